@@ -1,0 +1,183 @@
+"""Frozen messages the agent modules exchange (units in field names; world frame unless noted).
+
+Pose tuples are ``(x, y, z, yaw, pitch, roll)`` in metres and radians (see imavctl.geometry).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+Pose6 = tuple[float, float, float, float, float, float]
+Point3 = tuple[float, float, float]
+
+
+class FlightMode(str, Enum):
+    """The AR Drone's own flight modes (reference Sec. 8.1)."""
+
+    LANDED = "landed"
+    TAKING_OFF = "taking_off"
+    HOVERING = "hovering"
+    FLYING = "flying"
+    LANDING = "landing"
+    EMERGENCY = "emergency"
+
+
+class ModeCommand(str, Enum):
+    TAKE_OFF = "take_off"
+    LAND = "land"
+    HOVER = "hover"      # the drone's own hover: controller commands ignored
+    MOVE = "move"        # follow DroneCommand
+    EMERGENCY = "emergency"
+    RESET = "reset"
+
+
+@dataclass(frozen=True, slots=True)
+class DroneCommand:
+    """Normalized high-level commands in [-1, 1] (the AR Drone's interface).
+
+    pitch_cmd > 0 tilts the nose down (accelerates forward); roll_cmd > 0 tilts the right side
+    down (accelerates to the right, -y body); yaw_rate_cmd > 0 turns counter-clockwise (yaw grows);
+    climb_rate_cmd > 0 climbs. 1.0 maps to the platform's limits (see SimDriverConfig).
+    """
+
+    pitch_cmd: float = 0.0
+    roll_cmd: float = 0.0
+    yaw_rate_cmd: float = 0.0
+    climb_rate_cmd: float = 0.0
+
+
+HOVER_COMMAND = DroneCommand()
+
+
+@dataclass(frozen=True, slots=True)
+class Navdata:
+    """What the drone reports (30 Hz by default). Attitude in the world ZYX convention."""
+
+    time_s: float
+    mode: FlightMode
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float            # magnetometer/gyro yaw: drifts slowly, has an arbitrary offset
+    altitude_m: float         # ultrasonic, above the floor
+    vx_body_mps: float        # optical flow, forward
+    vy_body_mps: float        # optical flow, left
+    battery_pct: float
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryEstimate:
+    """Pose estimator output: world frame, origin and yaw aligned with the take-off pad."""
+
+    time_s: float
+    pose: Pose6
+    velocity_mps: Point3      # world frame
+    yaw_rate_radps: float
+    covariance_xyz_yaw: np.ndarray = field(default_factory=lambda: np.zeros((4, 4)))
+
+
+@dataclass(frozen=True, slots=True)
+class MarkerObservation:
+    marker_id: int
+    pose_in_drone: Pose6      # T_drone_marker, drone body frame (FLU) at the drone's centre
+    range_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class MarkerObservations:
+    time_s: float
+    observations: tuple[MarkerObservation, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Landmark:
+    marker_id: int
+    pose: Pose6
+    known: bool
+    covariance: np.ndarray | None = None   # 6x6 for mapped (unknown) markers
+    observations: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class LocalizationEstimate:
+    time_s: float
+    pose: Pose6
+    covariance: np.ndarray                 # 6x6
+    landmarks: tuple[Landmark, ...] = ()
+    markers_used: int = 0
+    markers_rejected: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class PoleObstacle:
+    name: str
+    center_xy: tuple[float, float]
+    radius_m: float
+    known: bool
+    markers_used: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class WallPiece:
+    """A solid rectangle of wall: a segment with a thickness (metres)."""
+
+    name: str
+    start_xy: tuple[float, float]
+    end_xy: tuple[float, float]
+    thickness_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class Obstacles:
+    """What the planner avoids besides other drones: known + mapped poles, wall pieces."""
+
+    time_s: float
+    poles: tuple[PoleObstacle, ...]
+    walls: tuple[WallPiece, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class PoseShare:
+    """The only thing agents share (as in the paper): who, when, where, and whether it is flying."""
+
+    drone_id: int
+    stamp_s: float
+    seq: int
+    x: float
+    y: float
+    z: float
+    yaw_rad: float
+    in_system: bool           # false while landed / after landing, as the original's isInTheSystem
+
+
+@dataclass(frozen=True, slots=True)
+class Neighbour:
+    drone_id: int
+    x: float
+    y: float
+    z: float
+    last_heard_s: float
+    online: bool              # false once silent longer than the timeout (kept during the grace time)
+
+
+@dataclass(frozen=True, slots=True)
+class MissionGoal:
+    """The scheduler's current goal; ``point`` None means no move (take-off, hover, land, sleep)."""
+
+    task_id: int
+    kind: str
+    point: Point3 | None
+    look_at_point: tuple[float, float] | None = None
+    look_at_yaw_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Trajectory:
+    """Planner output: waypoints from the current pose to the goal. Empty means hover in place."""
+
+    time_s: float
+    waypoints: tuple[Point3, ...]
+    goal: Point3 | None
+    status: str = "planned"   # planned | no_path | waiting | replanning | idle

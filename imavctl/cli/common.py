@@ -1,0 +1,46 @@
+"""Shared CLI plumbing: consoles, compiler-style error printing, exit codes."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from typing import Any, Callable, TypeVar
+
+import typer
+from rich.console import Console
+
+from imavctl.errors import ImavError
+
+stdout = Console(highlight=False, soft_wrap=True)
+stderr = Console(stderr=True, highlight=False, soft_wrap=True)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def print_error(error: ImavError) -> None:
+    where = f"{error.where}: " if error.where else ""
+    stderr.print(f"[bold]{where}[/bold][bold red]error[/bold red]: {error.message}", markup=True, highlight=False)
+    if error.hint:
+        stderr.print(f"  [cyan]help[/cyan]: {error.hint}")
+
+
+def cli_errors(func: F) -> F:
+    """Print ImavErrors like a compiler and exit with their code (1, or 2 for usage/unreadable)."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except ImavError as error:
+            print_error(error)
+            raise typer.Exit(error.exit_code) from None
+        except KeyboardInterrupt:
+            stderr.print("interrupted")
+            raise typer.Exit(130) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def fail_usage(message: str) -> None:
+    stderr.print(f"[bold red]error[/bold red]: {message}")
+    sys.exit(2)

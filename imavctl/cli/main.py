@@ -1,0 +1,33 @@
+"""The ``imavctl`` command: one module per sub-command, each thin (parse, call the library, render)."""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="imavctl",
+    help="Decentralized quadrotor swarm missions: validate, simulate, plan, run, analyse, tune.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# Each command module registers itself here (one line each; keep the order of the README).
+# validate-command
+# sim-command
+# plan-command
+# run-command
+# agent-command
+# report-command
+# sweep-command
+# log-command
+# tune-command
+
+
+@app.callback()
+def _main() -> None:
+    """imavctl: missions for teams of small quadrotors (IMAV 2013 indoor challenge and others)."""
+
+
+if __name__ == "__main__":
+    app()

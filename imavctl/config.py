@@ -1,0 +1,98 @@
+"""Strict configuration models and TOML loading shared by arena, profiles and sim settings.
+
+Unknown keys and NaN/inf are rejected; validation errors name the dotted key path.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, ValidationError
+
+from imavctl.errors import ConfigError, SourceLocation, UsageError
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("must be a finite number (NaN and inf are not allowed)")
+    return value
+
+
+FiniteFloat = Annotated[float, AfterValidator(_finite)]
+
+
+class StrictModel(BaseModel):
+    """Base for every config model: immutable, unknown keys rejected, no NaN/inf."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=False)
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _key_path(loc: tuple[Any, ...], data: Any) -> str:
+    """Dotted path like ``poles[3].radius_m``, using names for list items when they have one."""
+    parts: list[str] = []
+    node = data
+    for item in loc:
+        if isinstance(item, int):
+            label = f"[{item}]"
+            if isinstance(node, list) and 0 <= item < len(node) and isinstance(node[item], dict):
+                name = node[item].get("name", node[item].get("id"))
+                if name is not None:
+                    label = f"[{item}] ({name})"
+            parts.append(label)
+            node = node[item] if isinstance(node, list) and 0 <= item < len(node) else None
+        else:
+            parts.append(("." if parts else "") + str(item))
+            node = node.get(item) if isinstance(node, dict) else None
+    return "".join(parts) or "<root>"
+
+
+def validation_to_config_error(exc: ValidationError, file: str, data: Any) -> ConfigError:
+    """Turn a pydantic error into one ConfigError listing every bad key with its reason."""
+    lines = []
+    for err in exc.errors():
+        path = _key_path(tuple(err["loc"]), data)
+        reason = err["msg"]
+        if err["type"] == "extra_forbidden":
+            reason = "unknown key (check its spelling; see the documented keys)"
+        elif err["type"] == "missing":
+            reason = "required key is missing"
+        lines.append(f"{path}: {reason}")
+    first = lines[0]
+    where = SourceLocation(file=file, key=first.split(":", 1)[0])
+    message = first.split(":", 1)[1].strip()
+    if len(lines) > 1:
+        message += "\n" + "\n".join(f"  also {line}" for line in lines[1:])
+    return ConfigError(message, where)
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise UsageError(f"cannot read file: {exc.strerror or exc}", SourceLocation(str(path))) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        lineno = getattr(exc, "lineno", None)
+        colno = getattr(exc, "colno", None)
+        msg = getattr(exc, "msg", str(exc))
+        raise ConfigError(f"invalid TOML: {msg}", SourceLocation(str(path), lineno, colno)) from None
+
+
+def load_model(model: type[M], path: Path) -> M:
+    """Load and validate a TOML file into ``model``; errors name the key path."""
+    data = read_toml(path)
+    return parse_model(model, data, str(path))
+
+
+def parse_model(model: type[M], data: dict[str, Any], file: str) -> M:
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise validation_to_config_error(exc, file, data) from None

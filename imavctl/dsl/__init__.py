@@ -1,0 +1,1 @@
+"""The .imav mission language: grammar, compiler to a TaskGraph, diagnostics."""
