@@ -1,0 +1,98 @@
+"""Pose sharing between agents: the Bus protocol and the in-process bus of lockstep runs.
+
+Agents share only their poses (as in the paper). The in-process bus delivers with injectable
+latency, jitter and loss, seeded, on the virtual clock; the Zenoh bus (zenoh_bus.py) carries the
+same messages between processes.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from imavctl.agent.messages import PoseShare
+
+
+class Bus(Protocol):
+    def publish(self, message: PoseShare) -> None:
+        """Send this agent's pose to every other agent."""
+
+    def receive(self, now_s: float) -> list[PoseShare]:
+        """Pose messages from other agents delivered by ``now_s`` (each returned once)."""
+
+
+@dataclass
+class LinkQuality:
+    """Injected faults on pose messages: loss probability, latency and jitter (seconds)."""
+
+    loss: float = 0.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+
+
+@dataclass
+class _Pending:
+    deliver_at_s: float
+    order: int
+    message: PoseShare = field(compare=False)
+
+    def __lt__(self, other: "_Pending") -> bool:
+        return (self.deliver_at_s, self.order) < (other.deliver_at_s, other.order)
+
+
+class InProcessNetwork:
+    """The shared medium of a lockstep run: one queue per receiving agent."""
+
+    def __init__(self, drone_ids: list[int], rng: np.random.Generator, quality: LinkQuality | None = None):
+        self._queues: dict[int, list[_Pending]] = {i: [] for i in drone_ids}
+        self._rng = rng
+        self._order = 0
+        self.default_quality = quality or LinkQuality()
+        self.sender_quality: dict[int, LinkQuality] = {}
+        self.silenced: set[int] = set()   # fault: agent goes silent (its messages vanish)
+        self.sent = 0
+        self.dropped = 0
+        self.now_s = 0.0
+
+    def endpoint(self, drone_id: int) -> "InProcessBus":
+        return InProcessBus(self, drone_id)
+
+    def _send(self, message: PoseShare) -> None:
+        self.sent += 1
+        if message.drone_id in self.silenced:
+            self.dropped += 1
+            return
+        quality = self.sender_quality.get(message.drone_id, self.default_quality)
+        for receiver, queue in self._queues.items():
+            if receiver == message.drone_id:
+                continue
+            if quality.loss > 0.0 and self._rng.random() < quality.loss:
+                self.dropped += 1
+                continue
+            delay = quality.latency_s
+            if quality.jitter_s > 0.0:
+                delay += abs(self._rng.normal(0.0, quality.jitter_s))
+            self._order += 1
+            heapq.heappush(queue, _Pending(self.now_s + delay, self._order, message))
+
+    def _receive(self, drone_id: int, now_s: float) -> list[PoseShare]:
+        queue = self._queues[drone_id]
+        out = []
+        while queue and queue[0].deliver_at_s <= now_s:
+            out.append(heapq.heappop(queue).message)
+        return out
+
+
+class InProcessBus:
+    def __init__(self, network: InProcessNetwork, drone_id: int):
+        self._network = network
+        self.drone_id = drone_id
+
+    def publish(self, message: PoseShare) -> None:
+        self._network._send(message)
+
+    def receive(self, now_s: float) -> list[PoseShare]:
+        return self._network._receive(self.drone_id, now_s)
