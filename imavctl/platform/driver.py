@@ -8,7 +8,9 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from imavctl.agent.messages import DroneCommand, ModeCommand, Navdata
+import numpy as np
+
+from imavctl.agent.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
 
 
 class Driver(Protocol):
@@ -23,3 +25,7 @@ class Driver(Protocol):
 
     def link_ok(self) -> bool:
         """False while the link to the drone is lost (navdata stale)."""
+
+    def camera(self) -> "np.ndarray | MarkerObservations | None":
+        """The latest front-camera frame (grayscale, for the MarkerDetector), or marker
+        observations already made by a simulated camera+detector (the geometric sensor), or None."""
