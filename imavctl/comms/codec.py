@@ -1,0 +1,399 @@
+"""Wire format of every message that crosses a process boundary (Zenoh): compact, tagged JSON.
+
+An envelope ``{"t": <type tag>, "v": <schema version>, "d": <payload>}``, UTF-8 JSON without
+spaces. Decoding is strict because a message comes from another process (maybe another machine,
+maybe a bug): unknown types, versions or fields, wrong types, NaN/inf, out-of-range numbers and
+oversized messages raise ``MessageError`` naming the field and the reason. Decoding never raises
+anything else, whatever the bytes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from imavctl.agent.messages import (
+    DroneCommand,
+    FlightMode,
+    MarkerObservation,
+    MarkerObservations,
+    ModeCommand,
+    Navdata,
+    PoseShare,
+)
+from imavctl.errors import MessageError, SourceLocation
+
+SCHEMA_VERSION = 1
+MAX_MESSAGE_BYTES = 64 * 1024       # a status with 16 neighbours is ~2 KiB; anything huge is garbage
+MAX_OBSERVATIONS = 128              # markers seen in one frame (the IMAV arena has 40)
+MAX_DICT_DEPTH = 6
+MAX_LIST_ITEMS = 256
+MAX_STRING_CHARS = 512
+MAX_DRONE_ID = 999
+MAX_ABS_POSITION_M = 1.0e4          # any arena is far smaller
+MAX_ABS_ANGLE_RAD = 100.0           # angles need not be wrapped, but must be sane
+MAX_ABS_SPEED_MPS = 100.0
+MAX_TIME_S = 1.0e9
+MAX_SEQ = 2**53
+
+OPERATOR_COMMANDS = ("land", "emergency")
+CONTROL_COMMANDS = ("start", "stop")
+
+# ---------------------------------------------------------------------------------- field checks
+
+
+def _fail(tag: str, name: str, why: str) -> MessageError:
+    return MessageError(f"malformed {tag} message: field {name!r} {why}", SourceLocation("<bus>", key=f"{tag}.{name}"))
+
+
+def _number(lo: float, hi: float) -> Callable[[str, str, Any], float]:
+    def check(tag: str, name: str, value: Any) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise _fail(tag, name, f"must be a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise _fail(tag, name, "must be finite")
+        if not lo <= value <= hi:
+            raise _fail(tag, name, f"must be in [{lo:g}, {hi:g}], got {value:g}")
+        return value
+
+    return check
+
+
+def _integer(lo: int, hi: int) -> Callable[[str, str, Any], int]:
+    def check(tag: str, name: str, value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _fail(tag, name, f"must be an integer, got {type(value).__name__}")
+        if not lo <= value <= hi:
+            raise _fail(tag, name, f"must be in [{lo}, {hi}], got {value}")
+        return value
+
+    return check
+
+
+def _boolean(tag: str, name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise _fail(tag, name, f"must be true or false, got {type(value).__name__}")
+    return value
+
+
+def _choice(options: tuple[str, ...]) -> Callable[[str, str, Any], str]:
+    def check(tag: str, name: str, value: Any) -> str:
+        if not isinstance(value, str) or value not in options:
+            raise _fail(tag, name, f"must be one of {', '.join(options)}; got {_short(value)}")
+        return value
+
+    return check
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+POSITION = _number(-MAX_ABS_POSITION_M, MAX_ABS_POSITION_M)
+ANGLE = _number(-MAX_ABS_ANGLE_RAD, MAX_ABS_ANGLE_RAD)
+SPEED = _number(-MAX_ABS_SPEED_MPS, MAX_ABS_SPEED_MPS)
+TIME = _number(0.0, MAX_TIME_S)
+UNIT = _number(-1.0, 1.0)
+DRONE_ID = _integer(0, MAX_DRONE_ID)
+
+Check = Callable[[str, str, Any], Any]
+
+
+def _fields(tag: str, payload: Any, spec: dict[str, Check]) -> dict[str, Any]:
+    """Every field of ``spec`` present, checked; no other field."""
+    if not isinstance(payload, dict):
+        raise _fail(tag, "d", f"must be an object, got {type(payload).__name__}")
+    for name in payload:
+        if name not in spec:
+            raise _fail(tag, str(name)[:40], "is not a field of this message (unknown field)")
+    out = {}
+    for name, check in spec.items():
+        if name not in payload:
+            raise _fail(tag, name, "is missing")
+        out[name] = check(tag, name, payload[name])
+    return out
+
+
+def _json_value(tag: str, path: str, value: Any, depth: int = 0) -> Any:
+    """A bounded JSON tree: finite numbers, short strings, bounded lists/objects and depth."""
+    if depth > MAX_DICT_DEPTH:
+        raise _fail(tag, path, f"nests deeper than {MAX_DICT_DEPTH} levels")
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        if abs(value) > MAX_SEQ:
+            raise _fail(tag, path, "is an integer out of range")
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise _fail(tag, path, "must be finite")
+        return value
+    if isinstance(value, str):
+        if len(value) > MAX_STRING_CHARS:
+            raise _fail(tag, path, f"is a string longer than {MAX_STRING_CHARS} characters")
+        return value
+    if isinstance(value, (list, tuple)):
+        if len(value) > MAX_LIST_ITEMS:
+            raise _fail(tag, path, f"has more than {MAX_LIST_ITEMS} items")
+        return [_json_value(tag, f"{path}[{i}]", item, depth + 1) for i, item in enumerate(value)]
+    if isinstance(value, dict):
+        if len(value) > MAX_LIST_ITEMS:
+            raise _fail(tag, path, f"has more than {MAX_LIST_ITEMS} keys")
+        out = {}
+        for key, item in value.items():
+            if not isinstance(key, str) or len(key) > 64:
+                raise _fail(tag, path, "has a key that is not a short string")
+            out[key] = _json_value(tag, f"{path}.{key}" if path else key, item, depth + 1)
+        return out
+    raise _fail(tag, path, f"has a value of type {type(value).__name__}, not JSON")
+
+
+def _record(required: dict[str, Check]) -> Check:
+    """A free-form JSON object (status, summary, report) with a few required, checked fields."""
+
+    def check(tag: str, name: str, value: Any) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise _fail(tag, name, f"must be an object, got {type(value).__name__}")
+        out = _json_value(tag, "", value)
+        for key, key_check in required.items():
+            if key not in out:
+                raise _fail(tag, key, "is missing")
+            out[key] = key_check(tag, key, out[key])
+        return out
+
+    return check
+
+
+# ------------------------------------------------------------------------------------ message types
+
+POSE_SPEC: dict[str, Check] = {
+    "drone_id": DRONE_ID,
+    "stamp_s": TIME,
+    "seq": _integer(0, MAX_SEQ),
+    "x": POSITION,
+    "y": POSITION,
+    "z": POSITION,
+    "yaw_rad": ANGLE,
+    "in_system": _boolean,
+}
+
+NAVDATA_SPEC: dict[str, Check] = {
+    "time_s": TIME,
+    "mode": _choice(tuple(m.value for m in FlightMode)),
+    "roll_rad": ANGLE,
+    "pitch_rad": ANGLE,
+    "yaw_rad": ANGLE,
+    "altitude_m": POSITION,
+    "vx_body_mps": SPEED,
+    "vy_body_mps": SPEED,
+    "battery_pct": _number(0.0, 100.0),
+}
+
+COMMAND_SPEC: dict[str, Check] = {
+    "pitch_cmd": UNIT,
+    "roll_cmd": UNIT,
+    "yaw_rate_cmd": UNIT,
+    "climb_rate_cmd": UNIT,
+}
+
+MODE_SPEC: dict[str, Check] = {"mode": _choice(tuple(m.value for m in ModeCommand))}
+
+OBSERVATION_SPEC: dict[str, Check] = {
+    "marker_id": _integer(0, 10**6),
+    "pose_in_drone": lambda tag, name, v: _pose6(tag, name, v),
+    "range_m": _number(0.0, MAX_ABS_POSITION_M),
+}
+
+
+def _pose6(tag: str, name: str, value: Any) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != 6:
+        raise _fail(tag, name, "must be a list of 6 numbers [x, y, z, yaw, pitch, roll]")
+    checks = (POSITION, POSITION, POSITION, ANGLE, ANGLE, ANGLE)
+    return tuple(check(tag, f"{name}[{i}]", v) for i, (check, v) in enumerate(zip(checks, value)))
+
+
+def _observations(tag: str, name: str, value: Any) -> tuple[MarkerObservation, ...]:
+    if not isinstance(value, list):
+        raise _fail(tag, name, "must be a list")
+    if len(value) > MAX_OBSERVATIONS:
+        raise _fail(tag, name, f"has {len(value)} observations, more than {MAX_OBSERVATIONS}")
+    out = []
+    for i, item in enumerate(value):
+        fields = _fields(f"{tag}.{name}[{i}]", item, OBSERVATION_SPEC)
+        out.append(MarkerObservation(fields["marker_id"], fields["pose_in_drone"], fields["range_m"]))
+    return tuple(out)
+
+
+CAMERA_SPEC: dict[str, Check] = {"time_s": TIME, "observations": _observations}
+
+OPERATOR_SPEC: dict[str, Check] = {"command": _choice(OPERATOR_COMMANDS)}
+
+CLOCK_SPEC: dict[str, Check] = {
+    "time_s": TIME,                     # world (mission) time when sent
+    "running": _boolean,
+    "stopping": _boolean,
+    "n_drones": _integer(0, MAX_DRONE_ID + 1),
+}
+
+CONTROL_SPEC: dict[str, Check] = {"command": _choice(CONTROL_COMMANDS)}
+
+STATUS_SPEC: dict[str, Check] = {"status": _record({"drone_id": DRONE_ID})}
+SUMMARY_SPEC: dict[str, Check] = {"drone_id": DRONE_ID, "pid": _integer(0, 2**31), "summary": _record({})}
+WORLD_REPORT_SPEC: dict[str, Check] = {"report": _record({})}
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorCommand:
+    """From the operator (live view keys or another tool) to one agent or all: land | emergency."""
+
+    command: str
+
+
+@dataclass(frozen=True, slots=True)
+class WorldClock:
+    """The world's heartbeat: its mission time; agents derive their clock from it (any machine)."""
+
+    time_s: float
+    running: bool
+    stopping: bool = False
+    n_drones: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class WorldControl:
+    """From the launcher to the world: start the clock once every agent is up; stop at the end."""
+
+    command: str
+
+
+@dataclass(frozen=True, slots=True)
+class AgentStatusMessage:
+    """An agent's status (``AgentStatus.to_dict()``), at 5 Hz, for the live view."""
+
+    status: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class AgentSummaryMessage:
+    """An agent's final summary (``Agent.summary()``) and its process id, for the report."""
+
+    drone_id: int
+    pid: int
+    summary: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class WorldReportMessage:
+    """The world's ground-truth summary (collisions, minimum separation, truth paths)."""
+
+    report: dict[str, Any]
+
+
+def _dc(cls: type) -> Callable[[dict[str, Any]], Any]:
+    return lambda fields: cls(**fields)
+
+
+def _enc_dc(obj: Any) -> dict[str, Any]:
+    return {name: getattr(obj, name) for name in obj.__dataclass_fields__}
+
+
+def _enc_navdata(obj: Navdata) -> dict[str, Any]:
+    out = _enc_dc(obj)
+    out["mode"] = FlightMode(obj.mode).value
+    return out
+
+
+def _enc_camera(obj: MarkerObservations) -> dict[str, Any]:
+    return {
+        "time_s": obj.time_s,
+        "observations": [
+            {"marker_id": o.marker_id, "pose_in_drone": [float(v) for v in o.pose_in_drone], "range_m": o.range_m}
+            for o in obj.observations
+        ],
+    }
+
+
+# tag -> (python type, spec, encoder, constructor)
+_TYPES: dict[str, tuple[type, dict[str, Check], Callable[[Any], dict[str, Any]], Callable[[dict[str, Any]], Any]]] = {
+    "pose": (PoseShare, POSE_SPEC, _enc_dc, _dc(PoseShare)),
+    "navdata": (Navdata, NAVDATA_SPEC, _enc_navdata, lambda f: Navdata(**{**f, "mode": FlightMode(f["mode"])})),
+    "cmd": (DroneCommand, COMMAND_SPEC, _enc_dc, _dc(DroneCommand)),
+    "mode": (ModeCommand, MODE_SPEC, lambda m: {"mode": ModeCommand(m).value}, lambda f: ModeCommand(f["mode"])),
+    "camera": (MarkerObservations, CAMERA_SPEC, _enc_camera, _dc(MarkerObservations)),
+    "operator": (OperatorCommand, OPERATOR_SPEC, _enc_dc, _dc(OperatorCommand)),
+    "clock": (WorldClock, CLOCK_SPEC, _enc_dc, _dc(WorldClock)),
+    "control": (WorldControl, CONTROL_SPEC, _enc_dc, _dc(WorldControl)),
+    "status": (AgentStatusMessage, STATUS_SPEC, _enc_dc, _dc(AgentStatusMessage)),
+    "summary": (AgentSummaryMessage, SUMMARY_SPEC, _enc_dc, _dc(AgentSummaryMessage)),
+    "world_report": (WorldReportMessage, WORLD_REPORT_SPEC, _enc_dc, _dc(WorldReportMessage)),
+}
+_TAG_OF: dict[type, str] = {cls: tag for tag, (cls, *_rest) in _TYPES.items()}
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not allowed")
+
+
+def encode(message: Any) -> bytes:
+    """Bytes for ``message`` (one of the types above). Raises MessageError if it would not decode."""
+    tag = _TAG_OF.get(type(message))
+    if tag is None:
+        raise MessageError(f"cannot encode a {type(message).__name__}: not a wire message type")
+    _cls, spec, encoder, _build = _TYPES[tag]
+    payload = encoder(message)
+    try:
+        _fields(tag, payload, spec)     # never put on the wire what the receiver would reject
+        data = json.dumps({"t": tag, "v": SCHEMA_VERSION, "d": payload}, separators=(",", ":"), allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise MessageError(f"cannot encode {tag} message: {exc}") from None
+    raw = data.encode("utf-8")
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise MessageError(f"{tag} message is {len(raw)} bytes, more than {MAX_MESSAGE_BYTES}")
+    return raw
+
+
+def decode(raw: bytes | bytearray | memoryview, expect: str | None = None) -> Any:
+    """The message in ``raw``; ``expect`` (a type tag) also rejects messages of any other type."""
+    try:
+        return _decode(raw, expect)
+    except MessageError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the contract: only MessageError escapes
+        raise MessageError(f"malformed message: {type(exc).__name__}: {exc}"[:300]) from None
+
+
+def _decode(raw: Any, expect: str | None) -> Any:
+    if not isinstance(raw, (bytes, bytearray, memoryview)):
+        raise MessageError(f"malformed message: expected bytes, got {type(raw).__name__}")
+    raw = bytes(raw)
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise MessageError(f"malformed message: {len(raw)} bytes, more than {MAX_MESSAGE_BYTES}")
+    try:
+        text = raw.decode("utf-8")
+        envelope = json.loads(text, parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise MessageError(f"malformed message: not valid JSON ({str(exc)[:80]})") from None
+    if not isinstance(envelope, dict) or set(envelope) != {"t", "v", "d"}:
+        raise MessageError('malformed message: must be an object with exactly the keys "t", "v" and "d"')
+    tag = envelope["t"]
+    if not isinstance(tag, str) or tag not in _TYPES:
+        raise MessageError(f"malformed message: unknown type tag {_short(tag)}")
+    if expect is not None and tag != expect:
+        raise MessageError(f"malformed message: expected a {expect} message, got {tag}")
+    version = envelope["v"]
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
+        raise MessageError(
+            f"malformed {tag} message: schema version {_short(version)}, this build speaks {SCHEMA_VERSION}",
+            hint="run the same imavctl version on every machine",
+        )
+    _cls, spec, _enc, build = _TYPES[tag]
+    return build(_fields(tag, envelope["d"], spec))
+
+
+def message_types() -> dict[str, type]:
+    """Tag -> Python type of every wire message (for docs and tests)."""
+    return {tag: entry[0] for tag, entry in _TYPES.items()}
