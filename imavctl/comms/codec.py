@@ -293,6 +293,30 @@ class WorldReportMessage:
     report: dict[str, Any]
 
 
+def jsonable(value: Any) -> Any:
+    """A JSON-safe copy for free-form records: NaN/inf become None (unknown), tuples lists, enums values."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, (str, int, bool)) or value is None:
+        return value
+    if hasattr(value, "value") and isinstance(getattr(value, "value"), (str, int)):
+        return value.value
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "__dataclass_fields__"):
+        return {name: jsonable(getattr(value, name)) for name in value.__dataclass_fields__}
+    try:
+        return jsonable(float(value))   # numpy scalars
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def _enc_record(obj: Any) -> dict[str, Any]:
+    return {name: jsonable(getattr(obj, name)) for name in obj.__dataclass_fields__}
+
+
 def _dc(cls: type) -> Callable[[dict[str, Any]], Any]:
     return lambda fields: cls(**fields)
 
@@ -327,9 +351,9 @@ _TYPES: dict[str, tuple[type, dict[str, Check], Callable[[Any], dict[str, Any]],
     "operator": (OperatorCommand, OPERATOR_SPEC, _enc_dc, _dc(OperatorCommand)),
     "clock": (WorldClock, CLOCK_SPEC, _enc_dc, _dc(WorldClock)),
     "control": (WorldControl, CONTROL_SPEC, _enc_dc, _dc(WorldControl)),
-    "status": (AgentStatusMessage, STATUS_SPEC, _enc_dc, _dc(AgentStatusMessage)),
-    "summary": (AgentSummaryMessage, SUMMARY_SPEC, _enc_dc, _dc(AgentSummaryMessage)),
-    "world_report": (WorldReportMessage, WORLD_REPORT_SPEC, _enc_dc, _dc(WorldReportMessage)),
+    "status": (AgentStatusMessage, STATUS_SPEC, _enc_record, _dc(AgentStatusMessage)),
+    "summary": (AgentSummaryMessage, SUMMARY_SPEC, _enc_record, _dc(AgentSummaryMessage)),
+    "world_report": (WorldReportMessage, WORLD_REPORT_SPEC, _enc_record, _dc(WorldReportMessage)),
 }
 _TAG_OF: dict[type, str] = {cls: tag for tag, (cls, *_rest) in _TYPES.items()}
 

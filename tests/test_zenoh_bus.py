@@ -1,0 +1,72 @@
+"""ZenohBus between two real peer sessions on 127.0.0.1 (multicast scouting off)."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+
+from imavctl.agent.messages import PoseShare
+from imavctl.comms import codec
+from imavctl.comms.zenoh_bus import ZenohBus, key, open_session, session_config
+from imavctl.errors import UsageError
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait(predicate, timeout_s: float = 5.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
+
+
+def test_config_is_loopback_without_multicast():
+    text = str(session_config(connect=[], listen=["tcp/127.0.0.1:7999"]))
+    assert '"multicast"' in text or "multicast" in text
+    config = session_config()
+    assert config.get_json("scouting/multicast/enabled") == "false"
+    assert config.get_json("listen/endpoints") == '["tcp/127.0.0.1:7447"]'
+    assert config.get_json("transport/link/tx/lease") == "1000"
+    with pytest.raises(UsageError, match="not of the form"):
+        session_config(listen=["127.0.0.1"])
+
+
+def test_two_sessions_exchange_poses_and_count_malformed():
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    with open_session(listen=[endpoint]) as s1, open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as s2:
+        bus1 = ZenohBus(s1, "t", 1)
+        bus2 = ZenohBus(s2, "t", 2)
+        attacker = s2.declare_publisher(key("t", 3, "pose"))
+        # wait until the subscription is known to the other side (first message through)
+        assert _wait(lambda: (bus2.publish(PoseShare(2, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)), bus1.received > 0)[1])
+        assert _wait(lambda: (bus1.publish(PoseShare(1, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)), bus2.received > 0)[1])
+        bus1.receive(0.0)
+        bus2.receive(0.0)
+
+        for seq in range(1, 11):
+            bus2.publish(PoseShare(2, 0.1 * seq, seq, 1.0 + seq, 2.0, 1.5, 0.25, True))
+        attacker.put(b'{"t":"pose","v":1,"d":{"drone_id":3,"x":NaN}}')
+        attacker.put(b"\x00garbage")
+        attacker.put(codec.encode(PoseShare(4, 1.0, 1, 0.0, 0.0, 0.0, 0.0, True)))  # key says 3, payload 4
+        bus1.publish(PoseShare(1, 1.0, 11, 5.0, 5.0, 1.0, 0.0, True))
+        assert _wait(lambda: bus1.rejected >= 3 and bus1.received >= 11)
+        got = bus1.receive(1.0)
+        assert [m.seq for m in got] == list(range(1, 11))
+        assert got[-1] == PoseShare(2, 1.0, 10, 11.0, 2.0, 1.5, 0.25, True)
+        assert bus1.rejected == 3
+        assert "drone 4" in (bus1.last_rejection or "")
+        assert bus1.receive(2.0) == []          # each message once
+        # own poses are not delivered back to the sender; the agent still works after rejects
+        assert _wait(lambda: bus2.received >= 2)
+        assert all(m.drone_id == 1 for m in bus2.receive(3.0))
+        bus1.close()
+        bus2.close()
