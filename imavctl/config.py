@@ -6,6 +6,7 @@ Unknown keys and NaN/inf are rejected; validation errors name the dotted key pat
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
@@ -79,9 +80,12 @@ def read_toml(path: Path) -> dict[str, Any]:
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        lineno = getattr(exc, "lineno", None)
-        colno = getattr(exc, "colno", None)
-        msg = getattr(exc, "msg", str(exc))
+        msg = str(exc)
+        found = re.search(r"\s*\(at line (\d+), column (\d+)\)", msg)
+        lineno = colno = None
+        if found:  # Python 3.11's tomllib only gives the position inside the message
+            lineno, colno = int(found.group(1)), int(found.group(2))
+            msg = msg[: found.start()] + msg[found.end():]
         raise ConfigError(f"invalid TOML: {msg}", SourceLocation(str(path), lineno, colno)) from None
 
 
