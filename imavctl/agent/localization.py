@@ -1,0 +1,309 @@
+"""Localization: EKF-SLAM on the 6D drone pose plus the poses of markers it maps (paper Sec. 3.3.3).
+
+State ``[drone pose (6), mapped marker 1 (6), ...]`` with poses ``[x, y, z, yaw, pitch, roll]``.
+Choice: mapped (unknown) markers live IN the state (EKF-SLAM), not one filter per landmark. The
+drone and landmark errors are strongly correlated (a marker is mapped from the drone's own,
+uncertain pose); a filter per landmark drops that correlation and becomes overconfident when the
+same marker later corrects the drone. With at most a few dozen markers the state stays small
+(IMAV 2013: 6 + 6*16 = 102), so a stacked update is a few hundred microseconds at most.
+
+- predict: increment = (previous odometry)^-1 ⊕ (current odometry) composed on the drone pose with
+  the composition Jacobians: P_rr <- J1 P_rr J1' + J2 Q J2', P_rl <- J1 P_rl. Q is physical and
+  scales with the increment: sigma_xy = floor + k * distance, sigma_yaw = floor + k * |dyaw| + k' *
+  distance (the original's sigmas were converted deg->rad for x,y,z too: 0.0087 m / 0.70 rad a
+  step, ref Sec. 7; ours are LocalizationConfig defaults).
+- correct: innovation of the paper h = pose_difference((pose ⊕ z), marker) with wrapped angles;
+  known markers come from the arena (fixed), mapped ones from the state (dh/dm = -I). Each
+  marker is gated on its own (chi-square, 6 dof); the accepted ones are stacked in one update
+  (Joseph form). R grows with range^2 / size (depth), range / size (lateral, angles) and with the
+  facing angle (see ``observation_covariance``).
+- mapping: a marker id not in the map is added at pose ⊕ z when seen within ``init_max_range_m``,
+  with the covariance J1 P J1' + J2 R J2' and the cross-covariance J1 P_r. A mapped marker whose
+  observations are rejected ``reinit_after_rejections`` frames in a row (a planar-flip
+  initialisation) is re-initialised from the current view.
+Angles are wrapped with imavctl.geometry.wrap_angles after every step (the original wrapped once).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import Field
+
+from imavctl.agent.messages import (
+    Landmark,
+    LocalizationEstimate,
+    MarkerObservations,
+    OdometryEstimate,
+    Pose6,
+)
+from imavctl.arena.model import Arena
+from imavctl.config import FiniteFloat, StrictModel
+from imavctl.geometry import Array, compose, compose_jacobians, inverse, wrap_angles
+
+CHI2_6DOF_99 = 16.81
+
+
+class LocalizationConfig(StrictModel):
+    """Defaults are ours (ref Sec. 7's were buggy); obs sigmas fitted to the geometric sensor."""
+
+    initial_sigma_xy_m: FiniteFloat = Field(default=0.05, ge=0.0, description="take-off pad placement")
+    initial_sigma_z_m: FiniteFloat = Field(default=0.05, ge=0.0)
+    initial_sigma_yaw_deg: FiniteFloat = Field(default=2.0, ge=0.0)
+    initial_sigma_tilt_deg: FiniteFloat = Field(default=1.0, ge=0.0)
+    # Process noise per odometry increment (30 Hz).
+    q_xy_floor_m: FiniteFloat = Field(default=0.003, ge=0.0, description="per step, hover drift")
+    q_xy_per_m: FiniteFloat = Field(default=0.06, ge=0.0, description="optical-flow scale error")
+    q_z_floor_m: FiniteFloat = Field(default=0.002, ge=0.0)
+    q_z_per_m: FiniteFloat = Field(default=0.03, ge=0.0)
+    q_yaw_floor_rad: FiniteFloat = Field(default=0.001, ge=0.0)
+    q_yaw_per_rad: FiniteFloat = Field(default=0.03, ge=0.0)
+    q_yaw_per_m: FiniteFloat = Field(default=0.01, ge=0.0)
+    q_tilt_rad: FiniteFloat = Field(default=0.003, ge=0.0, description="pitch/roll per step")
+    # Observation model (sigma of T_drone_marker), for range r and marker size s.
+    obs_pos_floor_m: FiniteFloat = Field(default=0.01, gt=0.0, description="map + calibration error")
+    obs_depth_per_r2_s: FiniteFloat = Field(default=0.0012, ge=0.0, description="m per (m^2/m)")
+    obs_lateral_per_r_s: FiniteFloat = Field(default=0.0004, ge=0.0, description="m per (m/m)")
+    obs_angle_floor_deg: FiniteFloat = Field(default=0.5, gt=0.0)
+    obs_angle_per_r_s_deg: FiniteFloat = Field(default=0.22, ge=0.0, description="yaw/pitch, deg per (m/m)")
+    obs_facing_floor_cos: FiniteFloat = Field(default=0.3, gt=0.0, le=1.0, description="R /= max(cos, this)")
+    gate_chi2: FiniteFloat = Field(default=CHI2_6DOF_99, gt=0.0, description="chi-square 6 dof, 99%")
+    init_max_range_m: FiniteFloat = Field(default=4.0, gt=0.0, description="map new markers only this close")
+    reinit_after_rejections: int = Field(default=15, ge=1)
+    default_marker_size_m: FiniteFloat = Field(default=0.253, gt=0.0, description="ref 2.1")
+
+
+def observation_covariance(z: Array, size_m: float, cfg: LocalizationConfig) -> Array:
+    """6x6 covariance of a marker observation z = T_drone_marker.
+
+    Position: depth (along the ray) sigma = floor + k r^2/s, lateral = floor + k r/s. Angles:
+    yaw/pitch (rotations about the marker's in-plane axes, where IPPE is weakest) grow with r/s,
+    roll (about the normal) stays at the floor. Everything is divided by max(cos facing, floor).
+    """
+    p = z[:3]
+    r = max(math.sqrt(float(p @ p)), 1e-3)
+    ray = p / r
+    # Facing: the marker's normal (its x axis) against the ray back to the drone.
+    cy, sy = math.cos(z[3]), math.sin(z[3])
+    cp, sp = math.cos(z[4]), math.sin(z[4])
+    normal = np.array([cy * cp, sy * cp, -sp])
+    cos_facing = max(-float(normal @ ray), cfg.obs_facing_floor_cos)
+    scale = 1.0 / cos_facing
+    s_depth = (cfg.obs_pos_floor_m + cfg.obs_depth_per_r2_s * r * r / size_m) * scale
+    s_lat = (cfg.obs_pos_floor_m + cfg.obs_lateral_per_r_s * r / size_m) * scale
+    # Orthonormal basis with the ray first.
+    helper = np.array([0.0, 0.0, 1.0]) if abs(ray[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(helper, ray)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(ray, e1)
+    basis = np.column_stack([ray, e1, e2])
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = basis @ np.diag([s_depth**2, s_lat**2, s_lat**2]) @ basis.T
+    a_floor = math.radians(cfg.obs_angle_floor_deg)
+    a_grow = math.radians(cfg.obs_angle_per_r_s_deg) * r / size_m
+    s_ang = (a_floor + a_grow) * scale
+    cov[3, 3] = s_ang**2
+    cov[4, 4] = s_ang**2
+    cov[5, 5] = ((a_floor + 0.35 * a_grow) * scale) ** 2
+    return cov
+
+
+def process_covariance(increment: Array, cfg: LocalizationConfig) -> Array:
+    """Q for one odometry increment (body frame), scaled with the distance and angle travelled."""
+    dist = math.hypot(increment[0], increment[1])
+    s_xy = cfg.q_xy_floor_m + cfg.q_xy_per_m * dist
+    s_z = cfg.q_z_floor_m + cfg.q_z_per_m * abs(increment[2])
+    s_yaw = cfg.q_yaw_floor_rad + cfg.q_yaw_per_rad * abs(increment[3]) + cfg.q_yaw_per_m * dist
+    return np.diag([s_xy**2, s_xy**2, s_z**2, s_yaw**2, cfg.q_tilt_rad**2, cfg.q_tilt_rad**2])
+
+
+class Localization:
+    """EKF-SLAM over the drone pose and the mapped markers (see module docstring)."""
+
+    def __init__(self, arena: Arena, initial_pose: Pose6, config: LocalizationConfig | None = None):
+        self.config = cfg = config or LocalizationConfig()
+        self.arena = arena
+        self.known: dict[int, Array] = {m.id: np.array(m.pose) for m in arena.markers if m.known}
+        self.sizes: dict[int, float] = {m.id: m.size_m for m in arena.markers}
+        self.x = np.array(initial_pose, dtype=float)
+        self.x[3:6] = wrap_angles(self.x[3:6])
+        sxy, sz = cfg.initial_sigma_xy_m, cfg.initial_sigma_z_m
+        syaw, stilt = math.radians(cfg.initial_sigma_yaw_deg), math.radians(cfg.initial_sigma_tilt_deg)
+        self.P = np.diag([sxy**2, sxy**2, sz**2, syaw**2, stilt**2, stilt**2])
+        self.slots: dict[int, int] = {}  # marker id -> state offset
+        self.obs_count: dict[int, int] = {}
+        self.reject_streak: dict[int, int] = {}
+        self.prev_odom: Array | None = None
+        self.markers_used = 0
+        self.markers_rejected = 0
+        self.last_nis: list[float] = []
+        self.time_s = 0.0
+
+    # --- prediction -----------------------------------------------------------------------
+    def predict(self, odometry: OdometryEstimate) -> None:
+        current = np.array(odometry.pose, dtype=float)
+        self.time_s = odometry.time_s
+        if self.prev_odom is None:
+            self.prev_odom = current
+            return
+        inc = compose(inverse(self.prev_odom), current)
+        self.prev_odom = current
+        inc[3:] = wrap_angles(inc[3:])
+        j1, j2 = compose_jacobians(self.x[:6], inc)
+        self.x[:6] = compose(self.x[:6], inc)
+        q = process_covariance(inc, self.config)
+        P = self.P
+        P[:6, :6] = j1 @ P[:6, :6] @ j1.T + j2 @ q @ j2.T
+        if P.shape[0] > 6:
+            P[:6, 6:] = j1 @ P[:6, 6:]
+            P[6:, :6] = P[:6, 6:].T
+
+    # --- correction -----------------------------------------------------------------------
+    def correct(self, obs: MarkerObservations) -> None:
+        cfg = self.config
+        self.time_s = max(self.time_s, obs.time_s)
+        n = self.x.shape[0]
+        rows_h, rows_H, rows_R, ids = [], [], [], []
+        new: list[tuple[int, Array, Array]] = []
+        reinit: list[int] = []
+        self.last_nis = []
+        for ob in obs.observations:
+            z = np.array(ob.pose_in_drone, dtype=float)
+            size = self.sizes.get(ob.marker_id, cfg.default_marker_size_m)
+            R = observation_covariance(z, size, cfg)
+            mid = ob.marker_id
+            if mid in self.known:
+                m, slot = self.known[mid], None
+            elif mid in self.slots:
+                slot = self.slots[mid]
+                m = self.x[slot : slot + 6]
+            else:
+                if ob.range_m <= cfg.init_max_range_m:
+                    new.append((mid, z, R))
+                continue
+            j1, j2 = compose_jacobians(self.x[:6], z)
+            pred = compose(self.x[:6], z)
+            h = pred - m
+            h[3:] = wrap_angles(h[3:])
+            H = np.zeros((6, n))
+            H[:, :6] = j1
+            if slot is not None:
+                H[:, slot : slot + 6] = -np.eye(6)
+            Rz = j2 @ R @ j2.T
+            S = H @ self.P @ H.T + Rz
+            try:
+                nis = float(h @ np.linalg.solve(S, h))
+            except np.linalg.LinAlgError:
+                nis = math.inf
+            self.last_nis.append(nis)
+            if nis > cfg.gate_chi2:
+                self.markers_rejected += 1
+                if slot is not None:
+                    streak = self.reject_streak.get(mid, 0) + 1
+                    self.reject_streak[mid] = streak
+                    if streak >= cfg.reinit_after_rejections and ob.range_m <= cfg.init_max_range_m:
+                        reinit.append(mid)
+                        new.append((mid, z, R))
+                continue
+            if slot is not None:
+                self.reject_streak[mid] = 0
+            rows_h.append(h)
+            rows_H.append(H)
+            rows_R.append(Rz)
+            ids.append(mid)
+        if rows_h:
+            self._update(np.concatenate(rows_h), np.vstack(rows_H), _block_diag(rows_R))
+            self.markers_used += len(rows_h)
+            for mid in ids:
+                self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
+        for mid in reinit:
+            self._remove_landmark(mid)
+        for mid, z, R in new:
+            self._add_landmark(mid, z, R)
+
+    def _update(self, h: Array, H: Array, R: Array) -> None:
+        P = self.P
+        S = H @ P @ H.T + R
+        K = np.linalg.solve(S, H @ P).T  # P H' S^-1 (S symmetric)
+        self.x = self.x - K @ h
+        IKH = np.eye(P.shape[0]) - K @ H
+        self.P = IKH @ P @ IKH.T + K @ R @ K.T
+        self.P = 0.5 * (self.P + self.P.T)
+        self._wrap_state()
+
+    def _wrap_state(self) -> None:
+        n_poses = self.x.shape[0] // 6
+        ang = self.x.reshape(n_poses, 6)[:, 3:6]
+        self.x.reshape(n_poses, 6)[:, 3:6] = wrap_angles(ang)
+
+    def _add_landmark(self, mid: int, z: Array, R: Array) -> None:
+        j1, j2 = compose_jacobians(self.x[:6], z)
+        m = compose(self.x[:6], z)
+        n = self.x.shape[0]
+        P = self.P
+        p_mm = j1 @ P[:6, :6] @ j1.T + j2 @ R @ j2.T
+        p_mx = j1 @ P[:6, :]
+        newP = np.zeros((n + 6, n + 6))
+        newP[:n, :n] = P
+        newP[n:, :n] = p_mx
+        newP[:n, n:] = p_mx.T
+        newP[n:, n:] = p_mm
+        self.P = newP
+        self.x = np.concatenate([self.x, m])
+        self.slots[mid] = n
+        self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
+        self.reject_streak[mid] = 0
+
+    def _remove_landmark(self, mid: int) -> None:
+        slot = self.slots.pop(mid)
+        keep = np.r_[0:slot, slot + 6 : self.x.shape[0]]
+        self.x = self.x[keep]
+        self.P = self.P[np.ix_(keep, keep)]
+        for other, s in self.slots.items():
+            if s > slot:
+                self.slots[other] = s - 6
+        self.obs_count[mid] = 0
+
+    # --- output ---------------------------------------------------------------------------
+    def landmark_pose(self, marker_id: int) -> tuple[Array, Array] | None:
+        """(pose, 6x6 covariance) of a mapped marker, or None."""
+        slot = self.slots.get(marker_id)
+        if slot is None:
+            return None
+        return self.x[slot : slot + 6].copy(), self.P[slot : slot + 6, slot : slot + 6].copy()
+
+    def estimate(self, now_s: float) -> LocalizationEstimate:
+        landmarks = [
+            Landmark(marker_id=mid, pose=tuple(float(v) for v in pose), known=True, observations=self.obs_count.get(mid, 0))
+            for mid, pose in self.known.items()
+        ]
+        for mid, slot in sorted(self.slots.items()):
+            landmarks.append(
+                Landmark(
+                    marker_id=mid,
+                    pose=tuple(float(v) for v in self.x[slot : slot + 6]),
+                    known=False,
+                    covariance=self.P[slot : slot + 6, slot : slot + 6].copy(),
+                    observations=self.obs_count.get(mid, 0),
+                )
+            )
+        return LocalizationEstimate(
+            time_s=now_s,
+            pose=tuple(float(v) for v in self.x[:6]),
+            covariance=self.P[:6, :6].copy(),
+            landmarks=tuple(landmarks),
+            markers_used=self.markers_used,
+            markers_rejected=self.markers_rejected,
+        )
+
+
+def _block_diag(blocks: list[Array]) -> Array:
+    n = sum(b.shape[0] for b in blocks)
+    out = np.zeros((n, n))
+    k = 0
+    for b in blocks:
+        m = b.shape[0]
+        out[k : k + m, k : k + m] = b
+        k += m
+    return out
