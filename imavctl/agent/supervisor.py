@@ -1,0 +1,253 @@
+"""Supervisor ("brain"): mode sequences, pose sharing, the neighbour table, battery and link.
+
+Turns the scheduler's high-level requests (take_off, hover, move, land, sleep) into drone mode
+commands and controller start/stop, as the original's brain (reference Sec. 9) did. It also keeps
+the table of other agents: a neighbour silent for longer than ``neighbour_timeout_s`` is offline
+(paper: 5 s); unlike the original, which forgot it at once, its last pose stays an obstacle for
+``offline_grace_s`` because an agent that stopped talking may still be flying there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from imavctl.agent.messages import FlightMode, ModeCommand, Neighbour, PoseShare
+from imavctl.config import FiniteFloat, StrictModel
+from pydantic import Field
+
+
+class SupervisorState(str, Enum):
+    LANDED = "landed"
+    TAKE_OFF_SEQUENCE = "take_off_sequence"
+    ON_BOARD_HOVERING = "on_board_hovering"
+    OFF_BOARD_CONTROL = "off_board_control"
+    LAND_SEQUENCE = "land_sequence"
+    LINK_LOST_HOVERING = "link_lost_hovering"
+    EMERGENCY = "emergency"
+
+
+class BatteryState(str, Enum):
+    OK = "ok"
+    LOW = "low"            # finish the current task, then land
+    CRITICAL = "critical"  # land now
+
+
+class SupervisorConfig(StrictModel):
+    neighbour_timeout_s: FiniteFloat = Field(default=5.0, gt=0, description="paper Sec. 3.3.5: 5 s")
+    offline_grace_s: FiniteFloat = Field(default=10.0, ge=0, description="last pose kept as an obstacle")
+    forget_after_landing_s: FiniteFloat = Field(default=0.0, ge=0)
+    battery_low_pct: FiniteFloat = Field(default=25.0, ge=0, le=100, description="original threshold 25 %")
+    battery_critical_pct: FiniteFloat = Field(default=10.0, ge=0, le=100)
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorOutput:
+    mode_commands: tuple[ModeCommand, ...]
+    controller_active: bool
+    start_controller: bool          # controller must hold the current pose from now on
+    request_done: bool              # the scheduler's last request has been carried out
+    battery: BatteryState
+    events: tuple[str, ...] = ()
+
+
+@dataclass
+class _NeighbourRecord:
+    drone_id: int
+    x: float
+    y: float
+    z: float
+    last_heard_s: float
+    in_system: bool
+    received: int = 0
+    offline_since_s: float | None = None
+
+
+@dataclass
+class OfflineDetection:
+    drone_id: int
+    last_heard_s: float
+    detected_s: float
+
+    @property
+    def delay_s(self) -> float:
+        return self.detected_s - self.last_heard_s
+
+
+class Supervisor:
+    def __init__(self, drone_id: int, config: SupervisorConfig | None = None):
+        self.drone_id = drone_id
+        self.config = config or SupervisorConfig()
+        self.state = SupervisorState.LANDED
+        self._neighbours: dict[int, _NeighbourRecord] = {}
+        self._seq = 0
+        self._pending_request: str | None = None
+        self._request_done = True
+        self._emitted_first_mode = False
+        self.offline_detections: list[OfflineDetection] = []
+        self.neighbour_poses_received = 0
+        self.battery = BatteryState.OK
+        self.in_system = False
+
+    # ---- pose sharing -------------------------------------------------------------------
+    def pose_message(self, now_s: float, pose: tuple[float, ...]) -> PoseShare:
+        self._seq += 1
+        return PoseShare(
+            drone_id=self.drone_id,
+            stamp_s=now_s,
+            seq=self._seq,
+            x=float(pose[0]),
+            y=float(pose[1]),
+            z=float(pose[2]),
+            yaw_rad=float(pose[3]),
+            in_system=self.in_system,
+        )
+
+    def receive(self, now_s: float, messages: list[PoseShare]) -> None:
+        for msg in messages:
+            if msg.drone_id == self.drone_id:
+                continue
+            if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.z, msg.stamp_s)):
+                continue
+            record = self._neighbours.get(msg.drone_id)
+            if record is None:
+                record = _NeighbourRecord(msg.drone_id, msg.x, msg.y, msg.z, now_s, msg.in_system)
+                self._neighbours[msg.drone_id] = record
+            record.x, record.y, record.z = msg.x, msg.y, msg.z
+            record.last_heard_s = now_s
+            record.in_system = msg.in_system
+            record.received += 1
+            record.offline_since_s = None
+            self.neighbour_poses_received += 1
+
+    def neighbours(self, now_s: float) -> list[Neighbour]:
+        """Neighbours the planner must avoid: flying and online, or offline within the grace time."""
+        out = []
+        for record in list(self._neighbours.values()):
+            silent_s = now_s - record.last_heard_s
+            online = silent_s <= self.config.neighbour_timeout_s
+            if not online and record.offline_since_s is None:
+                record.offline_since_s = now_s
+                self.offline_detections.append(OfflineDetection(record.drone_id, record.last_heard_s, now_s))
+            if not record.in_system:
+                continue
+            if not online and silent_s > self.config.neighbour_timeout_s + self.config.offline_grace_s:
+                continue
+            out.append(Neighbour(record.drone_id, record.x, record.y, record.z, record.last_heard_s, online))
+        return out
+
+    def neighbour_table(self, now_s: float) -> list[dict]:
+        """All known agents with link state, for the status view."""
+        return [
+            {
+                "id": r.drone_id,
+                "online": now_s - r.last_heard_s <= self.config.neighbour_timeout_s,
+                "age_s": round(now_s - r.last_heard_s, 2),
+                "in_system": r.in_system,
+            }
+            for r in sorted(self._neighbours.values(), key=lambda r: r.drone_id)
+        ]
+
+    # ---- mode sequences -----------------------------------------------------------------
+    def request(self, request: str | None) -> None:
+        """A new high-level request from the scheduler (or the operator)."""
+        if request is not None and request != self._pending_request:
+            self._pending_request = request
+            self._request_done = False
+
+    def step(self, now_s: float, flight_mode: FlightMode | None, link_ok: bool, battery_pct: float | None) -> SupervisorOutput:
+        commands: list[ModeCommand] = []
+        events: list[str] = []
+        start_controller = False
+        self._update_battery(battery_pct, events, now_s)
+        request = self._pending_request
+        state = self.state
+        S = SupervisorState
+
+        if flight_mode == FlightMode.EMERGENCY and state != S.EMERGENCY:
+            self.state = S.EMERGENCY
+            self.in_system = False
+            events.append(f"{now_s:.1f}s drone reports emergency")
+        elif state == S.EMERGENCY:
+            pass
+        elif not link_ok and state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING):
+            self.state = S.LINK_LOST_HOVERING
+            commands.append(ModeCommand.HOVER)
+            events.append(f"{now_s:.1f}s link to the drone lost: hovering")
+        elif state == S.LINK_LOST_HOVERING:
+            if link_ok:
+                self.state = S.OFF_BOARD_CONTROL
+                commands.append(ModeCommand.MOVE)
+                start_controller = True
+                events.append(f"{now_s:.1f}s link recovered: resuming at the current pose")
+        elif request == "land" and not self._request_done:
+            if state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.TAKE_OFF_SEQUENCE):
+                self.state = S.LAND_SEQUENCE
+                commands.append(ModeCommand.LAND)
+            elif state == S.LAND_SEQUENCE:
+                if flight_mode == FlightMode.LANDED:
+                    self.state = S.LANDED
+                    self.in_system = False
+                    self._request_done = True
+                elif flight_mode not in (FlightMode.LANDING,):
+                    commands.append(ModeCommand.LAND)
+            elif state == S.LANDED:
+                self._request_done = True
+        elif request == "take_off" and not self._request_done:
+            if state == S.LANDED:
+                self.state = S.TAKE_OFF_SEQUENCE
+                self.in_system = True
+                commands.append(ModeCommand.TAKE_OFF)
+            elif state == S.TAKE_OFF_SEQUENCE:
+                if flight_mode == FlightMode.HOVERING:
+                    self.state = S.ON_BOARD_HOVERING
+                    self._request_done = True
+                elif flight_mode == FlightMode.LANDED:
+                    commands.append(ModeCommand.TAKE_OFF)
+            else:
+                self._request_done = True
+        elif request == "move" and not self._request_done:
+            if state == S.ON_BOARD_HOVERING:
+                self.state = S.OFF_BOARD_CONTROL
+                commands.append(ModeCommand.MOVE)
+                start_controller = True
+                self._request_done = True
+            elif state == S.OFF_BOARD_CONTROL:
+                self._request_done = True
+        elif request == "hover" and not self._request_done:
+            if state == S.OFF_BOARD_CONTROL:
+                self.state = S.ON_BOARD_HOVERING
+                commands.append(ModeCommand.HOVER)
+            elif state == S.ON_BOARD_HOVERING and flight_mode == FlightMode.HOVERING:
+                self._request_done = True
+            elif state != S.ON_BOARD_HOVERING:
+                self._request_done = True
+        elif request == "sleep" and not self._request_done:
+            self._request_done = True
+
+        return SupervisorOutput(
+            mode_commands=tuple(commands),
+            controller_active=self.state == S.OFF_BOARD_CONTROL,
+            start_controller=start_controller,
+            request_done=self._request_done,
+            battery=self.battery,
+            events=tuple(events),
+        )
+
+    def emergency(self) -> ModeCommand:
+        self.state = SupervisorState.EMERGENCY
+        self.in_system = False
+        return ModeCommand.EMERGENCY
+
+    def _update_battery(self, battery_pct: float | None, events: list[str], now_s: float) -> None:
+        if battery_pct is None:
+            return
+        new = BatteryState.OK
+        if battery_pct <= self.config.battery_critical_pct:
+            new = BatteryState.CRITICAL
+        elif battery_pct <= self.config.battery_low_pct:
+            new = BatteryState.LOW
+        if new != self.battery and (new == BatteryState.CRITICAL or self.battery == BatteryState.OK):
+            events.append(f"{now_s:.1f}s battery {new.value} ({battery_pct:.0f} %)")
+            self.battery = new

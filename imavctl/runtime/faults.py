@@ -1,0 +1,80 @@
+"""Fault injection for lockstep runs: ``--fault SPEC`` (repeatable).
+
+Syntax (drones are 1-based; times in simulated seconds):
+  silent:D@T        agent D stops at T: no more pose messages or commands; its drone hovers on
+                    its own and lands after ``SILENT_LAND_AFTER_S`` (an AR Drone without its
+                    ground station), so others must detect it offline and avoid it meanwhile
+  loss:P            every pose message is lost with probability P (0..1)
+  loss:P@D          only messages sent by drone D
+  latency:S         pose messages arrive S seconds late; latency:S~J adds |N(0, J)| jitter
+  blind:D@T0-T1     drone D sees no marker from T0 to T1
+  battery:DxF       drone D's battery drains F times faster
+  link:D@T0-T1      the link between agent D and its drone is lost from T0 to T1
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+from imavctl.errors import UsageError
+
+SILENT_LAND_AFTER_S = 20.0
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str
+    spec: str
+    drone: int | None = None
+    t0_s: float = 0.0
+    t1_s: float = math.inf
+    value: float = 0.0
+    jitter_s: float = 0.0
+
+    def describe(self) -> str:
+        return self.spec
+
+
+_NUM = r"(\d+(?:\.\d+)?)"
+_PATTERNS = {
+    "silent": re.compile(rf"^silent:(\d+)@{_NUM}$"),
+    "loss": re.compile(rf"^loss:{_NUM}(?:@(\d+))?$"),
+    "latency": re.compile(rf"^latency:{_NUM}(?:~{_NUM})?$"),
+    "blind": re.compile(rf"^blind:(\d+)@{_NUM}-{_NUM}$"),
+    "battery": re.compile(rf"^battery:(\d+)x{_NUM}$"),
+    "link": re.compile(rf"^link:(\d+)@{_NUM}-{_NUM}$"),
+}
+_EXAMPLES = "silent:2@60, loss:0.3, loss:0.3@2, latency:0.2~0.05, blind:1@30-60, battery:2x3, link:1@40-45"
+
+
+def parse_fault(spec: str, n_drones: int) -> Fault:
+    text = spec.strip().lower()
+    kind = text.split(":", 1)[0]
+    pattern = _PATTERNS.get(kind)
+    if pattern is None:
+        raise UsageError(f"--fault {spec!r}: unknown fault kind {kind!r}", hint=f"kinds: {', '.join(_PATTERNS)}; e.g. {_EXAMPLES}")
+    match = pattern.match(text)
+    if match is None:
+        raise UsageError(f"--fault {spec!r}: malformed {kind} fault", hint=f"see `imavctl sim --help`; e.g. {_EXAMPLES}")
+    g = match.groups()
+    if kind == "silent":
+        fault = Fault(kind, spec, drone=int(g[0]), t0_s=float(g[1]))
+    elif kind == "loss":
+        fault = Fault(kind, spec, drone=int(g[1]) if g[1] else None, value=float(g[0]))
+        if not 0.0 <= fault.value <= 1.0:
+            raise UsageError(f"--fault {spec!r}: loss must be a probability in 0..1")
+    elif kind == "latency":
+        fault = Fault(kind, spec, value=float(g[0]), jitter_s=float(g[1]) if g[1] else 0.0)
+    elif kind == "battery":
+        fault = Fault(kind, spec, drone=int(g[0]), value=float(g[1]))
+        if fault.value <= 0:
+            raise UsageError(f"--fault {spec!r}: the drain factor must be > 0")
+    else:
+        fault = Fault(kind, spec, drone=int(g[0]), t0_s=float(g[1]), t1_s=float(g[2]))
+        if fault.t1_s <= fault.t0_s:
+            raise UsageError(f"--fault {spec!r}: the interval must end after it starts")
+    if fault.drone is not None and not 1 <= fault.drone <= n_drones:
+        raise UsageError(f"--fault {spec!r}: drone {fault.drone} does not exist (drones 1..{n_drones})")
+    return fault

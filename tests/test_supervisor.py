@@ -1,0 +1,85 @@
+import pytest
+
+from imavctl.agent.messages import FlightMode, ModeCommand, PoseShare
+from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
+
+
+def _pose(drone_id, t, x=0.0, in_system=True):
+    return PoseShare(drone_id, t, 1, x, 0.0, 1.5, 0.0, in_system)
+
+
+def test_take_off_move_hover_land_sequence():
+    sup = Supervisor(1)
+    sup.request("take_off")
+    out = sup.step(0.0, FlightMode.LANDED, True, 100.0)
+    assert out.mode_commands == (ModeCommand.TAKE_OFF,) and not out.request_done
+    assert sup.in_system
+    out = sup.step(1.0, FlightMode.TAKING_OFF, True, 100.0)
+    assert out.mode_commands == () and not out.request_done
+    out = sup.step(3.1, FlightMode.HOVERING, True, 100.0)
+    assert out.request_done and sup.state == SupervisorState.ON_BOARD_HOVERING
+    sup.request("move")
+    out = sup.step(3.2, FlightMode.HOVERING, True, 100.0)
+    assert out.mode_commands == (ModeCommand.MOVE,) and out.start_controller and out.controller_active
+    sup.request("hover")
+    out = sup.step(5.0, FlightMode.FLYING, True, 100.0)
+    assert out.mode_commands == (ModeCommand.HOVER,) and not out.controller_active
+    sup.request("land")
+    out = sup.step(6.0, FlightMode.HOVERING, True, 100.0)
+    assert out.mode_commands == (ModeCommand.LAND,)
+    out = sup.step(8.0, FlightMode.LANDING, True, 100.0)
+    assert not out.request_done
+    out = sup.step(9.5, FlightMode.LANDED, True, 100.0)
+    assert out.request_done and sup.state == SupervisorState.LANDED and not sup.in_system
+
+
+def test_link_loss_hovers_and_recovery_resumes_control():
+    sup = Supervisor(1)
+    sup.state = SupervisorState.OFF_BOARD_CONTROL
+    out = sup.step(10.0, FlightMode.FLYING, False, 90.0)
+    assert out.mode_commands == (ModeCommand.HOVER,) and not out.controller_active
+    out = sup.step(11.0, FlightMode.HOVERING, False, 90.0)
+    assert out.mode_commands == ()
+    out = sup.step(12.0, FlightMode.HOVERING, True, 90.0)
+    assert out.mode_commands == (ModeCommand.MOVE,) and out.start_controller and out.controller_active
+
+
+def test_neighbour_goes_offline_after_timeout_and_stays_an_obstacle_for_the_grace_time():
+    sup = Supervisor(1, SupervisorConfig(neighbour_timeout_s=5.0, offline_grace_s=10.0))
+    sup.receive(0.0, [_pose(2, 0.0)])
+    sup.receive(1.0, [_pose(2, 1.0, x=2.0)])
+    assert [n.online for n in sup.neighbours(5.9)] == [True]
+    late = sup.neighbours(6.05)
+    assert len(late) == 1 and not late[0].online and late[0].x == 2.0
+    assert sup.offline_detections[0].delay_s == pytest.approx(5.05)
+    assert len(sup.neighbours(15.9)) == 1
+    assert sup.neighbours(16.1) == []
+    assert sup.neighbour_poses_received == 2
+
+
+def test_own_messages_and_landed_neighbours_are_not_obstacles():
+    sup = Supervisor(1)
+    sup.receive(0.0, [_pose(1, 0.0), _pose(3, 0.0, in_system=False)])
+    assert sup.neighbours(0.1) == []
+    assert [r["id"] for r in sup.neighbour_table(0.1)] == [3]
+
+
+def test_non_finite_pose_is_ignored():
+    sup = Supervisor(1)
+    sup.receive(0.0, [_pose(2, 0.0, x=float("nan"))])
+    assert sup.neighbours(0.1) == [] and sup.neighbour_poses_received == 0
+
+
+def test_battery_thresholds():
+    sup = Supervisor(1)
+    assert sup.step(0.0, FlightMode.LANDED, True, 30.0).battery == BatteryState.OK
+    assert sup.step(1.0, FlightMode.LANDED, True, 24.0).battery == BatteryState.LOW
+    out = sup.step(2.0, FlightMode.LANDED, True, 9.0)
+    assert out.battery == BatteryState.CRITICAL and out.events
+
+
+def test_emergency_reported_by_the_drone_takes_the_agent_out():
+    sup = Supervisor(1)
+    sup.state = SupervisorState.OFF_BOARD_CONTROL
+    out = sup.step(1.0, FlightMode.EMERGENCY, True, 80.0)
+    assert sup.state == SupervisorState.EMERGENCY and not out.controller_active and not sup.in_system
