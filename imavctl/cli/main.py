@@ -14,7 +14,9 @@ app = typer.Typer(
 
 # Each command module registers itself here (one line each; keep the order of the README).
 # validate-command
-# sim-command
+from imavctl.cli import sim as _sim_cmd  # noqa: E402
+
+app.command("sim")(_sim_cmd.sim)
 # plan-command
 # run-command
 # agent-command

@@ -1,0 +1,433 @@
+"""One agent: the modules of the paper's Fig. 2 wired together, stepped on injected time.
+
+The same class runs in ``sim`` (lockstep, virtual clock, in-process bus, simulated driver) and in
+``run`` (one process per agent, wall clock, Zenoh bus, remote driver). Each module runs at its own
+rate (DESIGN.md "Rates"); ``step(now_s)`` runs every module that is due.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from pydantic import Field
+
+from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
+from imavctl.agent.localization import Localization
+from imavctl.agent.marker_detector import MarkerDetector
+from imavctl.agent.messages import (
+    DroneCommand,
+    FlightMode,
+    LocalizationEstimate,
+    MarkerObservations,
+    ModeCommand,
+    Navdata,
+    Obstacles,
+    OdometryEstimate,
+    Trajectory,
+)
+from imavctl.agent.mission_scheduler import MissionScheduler
+from imavctl.agent.obstacle_detector import ObstacleDetector
+from imavctl.agent.pose_estimator import PoseEstimator
+from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
+from imavctl.agent.trajectory_controller import TrajectoryController
+from imavctl.agent.trajectory_planner import TrajectoryPlanner
+from imavctl.agent.yaw_commander import YawCommander
+from imavctl.arena.model import Arena
+from imavctl.comms.bus import Bus
+from imavctl.config import FiniteFloat, StrictModel
+from imavctl.dsl.taskgraph import TaskGraph
+from imavctl.geometry import compose, inverse, wrap_angle
+from imavctl.platform.camera import CameraModel
+from imavctl.platform.driver import Driver
+
+
+class AgentRates(StrictModel):
+    """Module rates in Hz (DESIGN.md; the original system's values)."""
+
+    odometry_hz: FiniteFloat = Field(default=30.0, gt=0)
+    localization_hz: FiniteFloat = Field(default=30.0, gt=0)
+    controller_hz: FiniteFloat = Field(default=30.0, gt=0)
+    planner_hz: FiniteFloat = Field(default=20.0, gt=0)
+    supervisor_hz: FiniteFloat = Field(default=20.0, gt=0)
+    scheduler_hz: FiniteFloat = Field(default=10.0, gt=0)
+    pose_share_hz: FiniteFloat = Field(default=20.0, gt=0)
+
+
+class AgentConfig(StrictModel):
+    rates: AgentRates = AgentRates()
+    use_localization: bool = Field(default=True, description="false: fly on odometry alone")
+
+
+@dataclass(frozen=True)
+class AgentStatus:
+    drone_id: int
+    time_s: float
+    flight_mode: str
+    supervisor_state: str
+    task_label: str
+    task_index: int
+    task_count: int
+    lap_index: int
+    x: float
+    y: float
+    z: float
+    yaw_rad: float
+    localization_sigma_m: float
+    battery_pct: float
+    link_ok: bool
+    neighbours: list[dict]
+    planner_status: str
+    waiting: bool
+    conflicts: int
+    replans: int
+    mission_completed: bool
+    finished: bool
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrackingStats:
+    """Sums for the RMS errors of paper Table 1 (estimate vs trajectory reference)."""
+
+    samples: int = 0
+    cross_track_sq: float = 0.0
+    horizontal_sq: float = 0.0
+    vertical_sq: float = 0.0
+    yaw_sq: float = 0.0
+
+    def add(self, cross_track_m: float, horizontal_m: float, vertical_m: float, yaw_rad: float) -> None:
+        self.samples += 1
+        self.cross_track_sq += cross_track_m * cross_track_m
+        self.horizontal_sq += horizontal_m * horizontal_m
+        self.vertical_sq += vertical_m * vertical_m
+        self.yaw_sq += yaw_rad * yaw_rad
+
+    def rms(self) -> dict[str, float | None]:
+        if not self.samples:
+            return {"rms_cross_track_m": None, "rms_horizontal_m": None, "rms_vertical_m": None, "rms_yaw_deg": None}
+        n = self.samples
+        return {
+            "rms_cross_track_m": math.sqrt(self.cross_track_sq / n),
+            "rms_horizontal_m": math.sqrt(self.horizontal_sq / n),
+            "rms_vertical_m": math.sqrt(self.vertical_sq / n),
+            "rms_yaw_deg": math.degrees(math.sqrt(self.yaw_sq / n)),
+        }
+
+
+class _Rate:
+    __slots__ = ("period_s", "next_s")
+
+    def __init__(self, hz: float):
+        self.period_s = 1.0 / hz
+        self.next_s = 0.0
+
+    def due(self, now_s: float) -> bool:
+        if now_s + 1e-9 < self.next_s:
+            return False
+        # keep the phase; skip missed periods instead of bursting
+        self.next_s += self.period_s * max(1, math.floor((now_s - self.next_s) / self.period_s) + 1)
+        return True
+
+
+class Agent:
+    def __init__(
+        self,
+        drone_id: int,
+        arena: Arena,
+        graph: TaskGraph,
+        driver: Driver,
+        bus: Bus,
+        config: AgentConfig | None = None,
+        *,
+        controller_profile: ControllerProfile | None = None,
+        pad_index: int | None = None,
+        planner: TrajectoryPlanner | None = None,
+        camera: CameraModel | None = None,
+    ):
+        self.drone_id = drone_id
+        self.arena = arena
+        self.graph = graph
+        self.driver = driver
+        self.bus = bus
+        self.config = config or AgentConfig()
+        rates = self.config.rates
+        pad = arena.pad_for(drone_id - 1 if pad_index is None else pad_index)
+        self.pad_pose = (pad.x, pad.y, 0.0, math.radians(pad.yaw_deg), 0.0, 0.0)
+
+        settings = graph.settings
+        self.supervisor = Supervisor(
+            drone_id,
+            SupervisorConfig(neighbour_timeout_s=settings.neighbour_timeout_s, offline_grace_s=settings.offline_grace_s),
+        )
+        self.pose_estimator = PoseEstimator()
+        self.localization: Localization | None = None
+        self.marker_detector = MarkerDetector(camera or CameraModel(), marker_size_m=_marker_size(arena))
+        self.obstacle_detector = ObstacleDetector(arena)
+        self.scheduler = MissionScheduler(graph)
+        self.yaw_commander = YawCommander()
+        self.planner = planner or TrajectoryPlanner(arena)
+        self.controller = TrajectoryController(controller_profile or load_controller_profile(None))
+
+        self._rate_odometry = _Rate(rates.odometry_hz)
+        self._rate_localization = _Rate(rates.localization_hz)
+        self._rate_controller = _Rate(rates.controller_hz)
+        self._rate_planner = _Rate(rates.planner_hz)
+        self._rate_supervisor = _Rate(rates.supervisor_hz)
+        self._rate_scheduler = _Rate(rates.scheduler_hz)
+        self._rate_share = _Rate(rates.pose_share_hz)
+        self._min_period_s = min(r.period_s for r in (self._rate_odometry, self._rate_controller, self._rate_planner,
+                                                      self._rate_supervisor, self._rate_scheduler))
+
+        self.navdata: Navdata | None = None
+        self.odometry: OdometryEstimate | None = None
+        self.estimate: LocalizationEstimate | None = None
+        self.obstacles: Obstacles | None = None
+        self.trajectory: Trajectory | None = None
+        self.last_command = DroneCommand()
+        self.yaw_ref_rad: float | None = None
+        self.goal = None
+        self.controller_active = False
+        self._last_landmark_count = -1
+        self._odometry_started = False
+        self._scheduler_output = None
+        self._operator_land = False
+        self.events: list[tuple[float, str]] = []
+        self.tracking = TrackingStats()
+        self.time_waiting_s = 0.0
+        self._last_wait_check_s: float | None = None
+        self.markers_seen: set[int] = set()
+        self.completion_time_s: float | None = None
+        self.now_s = 0.0
+        self.next_due_s = 0.0
+
+    # ---- the pose everything downstream uses ------------------------------------------------
+    def pose(self) -> tuple[float, float, float, float, float, float]:
+        """Localized pose (odometry before localization starts, the pad before take-off)."""
+        if self.estimate is not None:
+            return self.estimate.pose
+        if self.odometry is not None:
+            return self.odometry.pose
+        return self.pad_pose
+
+    def velocity_world(self) -> tuple[float, float, float]:
+        """Odometry velocity rotated into the localized frame (they differ by the yaw correction)."""
+        if self.odometry is None:
+            return (0.0, 0.0, 0.0)
+        vx, vy, vz = self.odometry.velocity_mps
+        if self.estimate is None:
+            return (vx, vy, vz)
+        dyaw = wrap_angle(self.estimate.pose[3] - self.odometry.pose[3])
+        c, s = math.cos(dyaw), math.sin(dyaw)
+        return (c * vx - s * vy, s * vx + c * vy, vz)
+
+    # ---- operator ---------------------------------------------------------------------------
+    def operator(self, command: str) -> None:
+        if command == "land":
+            self._operator_land = True
+            self.scheduler.abort_to_land()
+            self._event(self.now_s, "operator: land")
+        elif command == "emergency":
+            self.driver.send_mode(self.supervisor.emergency())
+            self._event(self.now_s, "operator: emergency stop")
+
+    def _event(self, now_s: float, text: str) -> None:
+        self.events.append((now_s, text))
+
+    # ---- the loop -----------------------------------------------------------------------------
+    def step(self, now_s: float) -> None:
+        self.now_s = now_s
+        navdata = self.driver.navdata()
+        if navdata is not None:
+            self.navdata = navdata
+        flight_mode = self.navdata.mode if self.navdata else FlightMode.LANDED
+
+        if self._rate_odometry.due(now_s):
+            self._step_odometry(now_s, navdata, flight_mode)
+        if self._rate_localization.due(now_s):
+            self._step_localization(now_s)
+        if self._rate_supervisor.due(now_s):
+            self._step_supervisor(now_s, flight_mode)
+        if self._rate_scheduler.due(now_s):
+            self._step_scheduler(now_s, flight_mode)
+        if self._rate_planner.due(now_s):
+            self._step_planner(now_s)
+        if self._rate_controller.due(now_s):
+            self._step_controller(now_s)
+        if self._rate_share.due(now_s):
+            self.bus.publish(self.supervisor.pose_message(now_s, self.pose()))
+        self.next_due_s = min(
+            r.next_s for r in (self._rate_odometry, self._rate_localization, self._rate_controller,
+                               self._rate_planner, self._rate_supervisor, self._rate_scheduler, self._rate_share)
+        )
+
+    def _step_odometry(self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode) -> None:
+        if not self._odometry_started:
+            # The original starts its estimators once the drone hovers after take-off (reference 9).
+            if self.navdata is not None and flight_mode in (FlightMode.HOVERING, FlightMode.FLYING):
+                start_pose = (self.pad_pose[0], self.pad_pose[1], self.navdata.altitude_m, self.pad_pose[3], 0.0, 0.0)
+                self.pose_estimator.start(now_s, self.navdata, start_pose)
+                self._odometry_started = True
+                if self.config.use_localization:
+                    self.localization = Localization(self.arena, start_pose)
+                self._event(now_s, "estimators started")
+            return
+        self.odometry = self.pose_estimator.step(now_s, navdata, self.last_command)
+        if self.localization is not None:
+            self.localization.predict(self.odometry)
+
+    def _step_localization(self, now_s: float) -> None:
+        frame = self.driver.camera()
+        if self.localization is None or frame is None:
+            return
+        observations = frame if isinstance(frame, MarkerObservations) else self.marker_detector.detect(frame, now_s)
+        if observations.observations:
+            self.localization.correct(observations)
+            self.markers_seen.update(o.marker_id for o in observations.observations)
+        self.estimate = self.localization.estimate(now_s)
+        landmarks = self.estimate.landmarks
+        if len(landmarks) != self._last_landmark_count or self.obstacles is None:
+            self._last_landmark_count = len(landmarks)
+        # refresh the obstacle map at the localization rate: mapped landmarks keep refining
+        self.obstacles = self.obstacle_detector.step(now_s, landmarks)
+
+    def _step_supervisor(self, now_s: float, flight_mode: FlightMode) -> None:
+        self.supervisor.receive(now_s, self.bus.receive(now_s))
+        battery = self.navdata.battery_pct if self.navdata else None
+        out = self.supervisor.step(now_s, self.navdata.mode if self.navdata else None, self.driver.link_ok(), battery)
+        for command in out.mode_commands:
+            self.driver.send_mode(command)
+        for text in out.events:
+            self._event(now_s, text)
+        if out.start_controller:
+            self.controller.hold(self.pose())
+            self.trajectory = None
+            self.planner_reset()
+        self.controller_active = out.controller_active
+        if out.battery == BatteryState.CRITICAL and not self._operator_land:
+            self._operator_land = True
+            self.scheduler.abort_to_land()
+            self._event(now_s, "battery critical: landing now")
+        elif out.battery == BatteryState.LOW and not getattr(self, "_low_battery_handled", False):
+            self._low_battery_handled = True
+            self.scheduler.land_after_current_task()
+            self._event(now_s, "battery low: landing after the current task")
+        self._supervisor_output = out
+
+    def planner_reset(self) -> None:
+        reset = getattr(self.planner, "reset", None)
+        if reset is not None:
+            reset()
+
+    def _step_scheduler(self, now_s: float, flight_mode: FlightMode) -> None:
+        neighbours = [(n.x, n.y) for n in self.supervisor.neighbours(now_s)]
+        out = self.scheduler.step(now_s, self.pose(), flight_mode, self.yaw_ref_rad, neighbours)
+        self._scheduler_output = out
+        self.supervisor.request(out.request)
+        self.goal = out.goal
+        for text in out.events:
+            self._event(now_s, text)
+        if out.finished and self.completion_time_s is None:
+            self.completion_time_s = now_s
+        self.yaw_ref_rad = self.yaw_commander.step(now_s, self.pose(), self.goal)
+
+    def _step_planner(self, now_s: float) -> None:
+        if not self.controller_active:
+            return
+        point = self.goal.point if self.goal is not None else None
+        neighbours = self.supervisor.neighbours(now_s)
+        trajectory = self.planner.step(now_s, self.pose(), point, self.obstacles, neighbours)
+        if trajectory is not None:
+            self.trajectory = trajectory
+            self.controller.set_trajectory(trajectory, now_s)
+        status = self.planner_status
+        if self._last_wait_check_s is not None and status in ("waiting", "no_path") and point is not None:
+            self.time_waiting_s += now_s - self._last_wait_check_s
+        self._last_wait_check_s = now_s
+
+    @property
+    def planner_status(self) -> str:
+        return getattr(self.planner, "last_status", self.trajectory.status if self.trajectory else "idle")
+
+    def _step_controller(self, now_s: float) -> None:
+        if not self.controller_active or not self.driver.link_ok():
+            self.last_command = DroneCommand()
+            return
+        command = self.controller.step(now_s, self.pose(), self.velocity_world(), self.yaw_ref_rad)
+        self.last_command = command
+        self.driver.send_command(command)
+        ref = self.controller.reference
+        if ref is not None and self.goal is not None and self.goal.point is not None:
+            self.tracking.add(ref.cross_track_error_m, ref.horizontal_error_m, ref.vertical_error_m, ref.yaw_error_rad)
+
+    # ---- reporting ----------------------------------------------------------------------------
+    @property
+    def mission_completed(self) -> bool:
+        out = self._scheduler_output
+        return bool(out is not None and out.finished and not self._operator_land)
+
+    @property
+    def finished(self) -> bool:
+        out = self._scheduler_output
+        landed = self.navdata is not None and self.navdata.mode in (FlightMode.LANDED, FlightMode.EMERGENCY)
+        emergency = self.supervisor.state == SupervisorState.EMERGENCY
+        return bool((out is not None and out.finished and landed) or emergency or (self._operator_land and landed and self._odometry_started))
+
+    def status(self) -> AgentStatus:
+        pose = self.pose()
+        out = self._scheduler_output
+        sigma = float("nan")
+        if self.estimate is not None:
+            cov = np.asarray(self.estimate.covariance)
+            sigma = float(math.sqrt(max(0.0, cov[0, 0] + cov[1, 1])))
+        return AgentStatus(
+            drone_id=self.drone_id,
+            time_s=self.now_s,
+            flight_mode=self.navdata.mode.value if self.navdata else "unknown",
+            supervisor_state=self.supervisor.state.value,
+            task_label=out.task_label if out else "",
+            task_index=out.task_id if out else 0,
+            task_count=len(self.graph.tasks),
+            lap_index=out.lap_index if out else 0,
+            x=pose[0],
+            y=pose[1],
+            z=pose[2],
+            yaw_rad=pose[3],
+            localization_sigma_m=sigma,
+            battery_pct=self.navdata.battery_pct if self.navdata else float("nan"),
+            link_ok=self.driver.link_ok(),
+            neighbours=self.supervisor.neighbour_table(self.now_s),
+            planner_status=self.planner_status,
+            waiting=self.planner_status in ("waiting", "no_path"),
+            conflicts=getattr(self.planner, "conflicts", 0),
+            replans=getattr(self.planner, "replans", 0),
+            mission_completed=self.mission_completed,
+            finished=self.finished,
+        )
+
+    def summary(self) -> dict:
+        """Per-drone report entries the agent itself can compute (no ground truth here)."""
+        data: dict = {
+            "id": self.drone_id,
+            "mission_completed": self.mission_completed,
+            "completion_time_s": self.completion_time_s,
+            "time_waiting_s": self.time_waiting_s,
+            "conflicts": getattr(self.planner, "conflicts", 0),
+            "replans": getattr(self.planner, "replans", 0),
+            "neighbour_poses_received": self.supervisor.neighbour_poses_received,
+            "markers_detected": len(self.markers_seen),
+            "offline_detections": [
+                {"drone": d.drone_id, "last_heard_s": d.last_heard_s, "detected_s": d.detected_s, "delay_s": d.delay_s}
+                for d in self.supervisor.offline_detections
+            ],
+            "final_state": self.supervisor.state.value,
+        }
+        data.update(self.tracking.rms())
+        return data
+
+
+def _marker_size(arena: Arena) -> float:
+    return arena.markers[0].size_m if arena.markers else 0.253

@@ -1,0 +1,323 @@
+"""The lockstep runtime of ``imavctl sim``: one process, a virtual clock, World + N Agents.
+
+Physics steps at 200 Hz for every drone at once; each agent runs its modules when they are due
+(the same Agent code as ``imavctl run``, with a SimDriver and the in-process bus). Deterministic:
+the same seed and inputs give the same report apart from wall time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from imavctl import __version__
+from imavctl.agent.agent import Agent, AgentConfig
+from imavctl.agent.controller_profile import ControllerProfile
+from imavctl.agent.messages import FlightMode, ModeCommand
+from imavctl.agent.trajectory_planner import TrajectoryPlanner
+from imavctl.analysis.metrics import SwarmMetrics
+from imavctl.arena.model import Arena
+from imavctl.comms.bus import InProcessNetwork, LinkQuality
+from imavctl.dsl.taskgraph import TaskGraph
+from imavctl.platform.sim_camera import CameraDriver, CameraMode, SimCamera
+from imavctl.platform.sim_driver import SimDriver
+from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault
+from imavctl.sim.world import World
+
+REPORT_SCHEMA_VERSION = 1
+AIRBORNE = (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING)
+
+
+@dataclass
+class SimOptions:
+    drones: int = 1
+    seed: int = 0
+    duration_s: float | None = None
+    stagger_s: float = 15.0
+    camera: CameraMode = "geometric"
+    faults: list[Fault] = field(default_factory=list)
+    controller_profile: ControllerProfile | None = None
+    use_localization: bool = True
+    physics_hz: float = 200.0
+    metrics_hz: float = 20.0
+    timeout_s: float | None = None
+    record_path: Path | None = None
+    record_hz: float = 10.0
+    mission_text: str | None = None
+
+
+def safety_timeout_s(graph: TaskGraph, options: SimOptions) -> float:
+    """Stop a run that cannot finish: generous against the mission's own estimate."""
+    if options.timeout_s is not None:
+        return options.timeout_s
+    moves = graph.flat_moves()
+    length = 0.0
+    for a, b in zip(moves, moves[1:]):
+        length += math.dist(a.target, b.target)
+    budget = sum(getattr(t, "budget_s", 0.0) + getattr(t, "duration_s", 0.0) for t in graph.tasks)
+    per_drone = 3.0 * length / graph.settings.cruise_speed_mps + 1.5 * budget + 120.0
+    return per_drone + options.stagger_s * max(0, options.drones - 1) + 60.0 * max(0, options.drones - 3)
+
+
+@dataclass
+class SimResult:
+    report: dict
+    agents: list[Agent]
+    world: World
+
+
+def run_simulation(
+    graph: TaskGraph,
+    arena: Arena,
+    options: SimOptions,
+    progress: Callable[[float, float], None] | None = None,
+) -> SimResult:
+    wall_start = time.perf_counter()
+    n = options.drones
+    world = World(arena, n, options.seed)
+    seeds = np.random.SeedSequence([options.seed, 0x1A3A]).spawn(n + 1)
+    network = InProcessNetwork(list(range(1, n + 1)), np.random.default_rng(seeds[-1]))
+    _apply_network_faults(network, options.faults)
+
+    planner_template = TrajectoryPlanner(arena)
+    roadmap = getattr(planner_template, "roadmap", None)
+    agents: list[Agent] = []
+    cameras: list[SimCamera] = []
+    drivers: list[SimDriver] = []
+    for i in range(n):
+        sim_driver = SimDriver(world, i)
+        camera = SimCamera(world, i, options.camera, np.random.default_rng(seeds[i]))
+        cameras.append(camera)
+        drivers.append(sim_driver)
+        planner = planner_template if i == 0 else TrajectoryPlanner(arena, roadmap=roadmap)
+        agents.append(
+            Agent(
+                i + 1,
+                arena,
+                graph,
+                CameraDriver(sim_driver, camera),
+                network.endpoint(i + 1),
+                AgentConfig(use_localization=options.use_localization),
+                controller_profile=options.controller_profile,
+                planner=planner,
+            )
+        )
+    for fault in options.faults:
+        if fault.kind == "blind":
+            cameras[fault.drone - 1].blind_from_s = fault.t0_s
+            cameras[fault.drone - 1].blind_until_s = fault.t1_s
+        elif fault.kind == "battery":
+            world.set_battery_drain_factor(fault.drone - 1, fault.value)
+
+    launch_s = [i * options.stagger_s for i in range(n)]
+    silent_at = {f.drone - 1: f.t0_s for f in options.faults if f.kind == "silent"}
+    link_faults = [f for f in options.faults if f.kind == "link"]
+    silenced: set[int] = set()
+    landed_after_silence: set[int] = set()
+
+    metrics = SwarmMetrics(arena, n, sample_period_s=1.0 / options.metrics_hz)
+    dt = 1.0 / options.physics_hz
+    limit_s = options.duration_s if options.duration_s is not None else safety_timeout_s(graph, options)
+    metrics_every = max(1, round(options.physics_hz / options.metrics_hz))
+    recorder = _open_recorder(options, arena, graph)
+    record_every = max(1, round(options.physics_hz / options.record_hz))
+    progress_every = max(1, round(options.physics_hz))  # once per simulated second
+
+    tick = 0
+    timed_out = False
+    try:
+        while True:
+            world.step(dt)
+            tick += 1
+            now = world.time_s
+            network.now_s = now
+            for fault in link_faults:
+                drivers[fault.drone - 1].set_link(not (fault.t0_s <= now < fault.t1_s))
+            for i, agent in enumerate(agents):
+                if now < launch_s[i]:
+                    continue
+                if i in silent_at and now >= silent_at[i]:
+                    if i not in silenced:
+                        silenced.add(i)
+                        network.silenced.add(i + 1)
+                        agent._event(now, "fault: agent silent")
+                        if world.flight_mode(i) in (FlightMode.FLYING, FlightMode.HOVERING):
+                            world.mode(i, ModeCommand.HOVER)
+                    if i not in landed_after_silence and now >= silent_at[i] + SILENT_LAND_AFTER_S:
+                        landed_after_silence.add(i)
+                        world.mode(i, ModeCommand.LAND)
+                    continue
+                if now + 1e-9 >= agent.next_due_s:
+                    agent.step(now)
+            if tick % metrics_every == 0:
+                _sample_metrics(metrics, world, agents, now)
+            if recorder is not None and tick % record_every == 0:
+                _record(recorder, world, agents, now)
+            if progress is not None and tick % progress_every == 0:
+                progress(now, limit_s)
+            if _all_done(agents, world, silenced):
+                break
+            if now >= limit_s:
+                timed_out = options.duration_s is None
+                break
+    finally:
+        if recorder is not None:
+            for agent in agents:
+                for t_s, text in agent.events:
+                    recorder.event(agent.drone_id, t_s, text)
+            recorder.close()
+
+    wall_s = time.perf_counter() - wall_start
+    report = build_report(graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network)
+    return SimResult(report, agents, world)
+
+
+def _apply_network_faults(network: InProcessNetwork, faults: list[Fault]) -> None:
+    quality = network.default_quality
+    for fault in faults:
+        if fault.kind == "loss" and fault.drone is None:
+            quality.loss = fault.value
+        elif fault.kind == "latency":
+            quality.latency_s, quality.jitter_s = fault.value, fault.jitter_s
+    for fault in faults:
+        if fault.kind == "loss" and fault.drone is not None:
+            network.sender_quality[fault.drone] = LinkQuality(fault.value, quality.latency_s, quality.jitter_s)
+
+
+def _airborne(world: World) -> np.ndarray:
+    return np.array([world.flight_mode(i) in AIRBORNE for i in range(world.n_drones)])
+
+
+def _sample_metrics(metrics: SwarmMetrics, world: World, agents: list[Agent], now: float) -> None:
+    truth = world.truth_array()
+    localized = [a.estimate.pose if a.estimate is not None else None for a in agents]
+    odometry = [a.odometry.pose if a.odometry is not None else None for a in agents]
+    metrics.sample(now, truth, _airborne(world), localized, odometry)
+
+
+def _all_done(agents: list[Agent], world: World, silenced: set[int]) -> bool:
+    for i, agent in enumerate(agents):
+        if i in silenced:
+            if world.flight_mode(i) in AIRBORNE:
+                return False
+            continue
+        if not agent.finished:
+            return False
+    return True
+
+
+def _open_recorder(options: SimOptions, arena: Arena, graph: TaskGraph):
+    if options.record_path is None:
+        return None
+    from imavctl.record.recorder import RunRecorder
+
+    recorder = RunRecorder(
+        options.record_path,
+        arena,
+        options.mission_text,
+        {"seed": options.seed, "drones": options.drones, "mission": graph.mission, "version": __version__},
+    )
+    return recorder.__enter__()
+
+
+def _record(recorder, world: World, agents: list[Agent], now: float) -> None:
+    for i, agent in enumerate(agents):
+        if world.flight_mode(i) == FlightMode.LANDED and agent.odometry is None:
+            continue
+        recorder.pose(agent.drone_id, "truth", now, world.truth_pose(i))
+        if agent.odometry is not None:
+            recorder.pose(agent.drone_id, "odometry", now, agent.odometry.pose)
+        if agent.estimate is not None:
+            recorder.pose(agent.drone_id, "localization", now, agent.estimate.pose)
+        ref = agent.controller.reference if agent.controller_active else None
+        if ref is not None:
+            x, y, z = ref.position_ref
+            recorder.pose(agent.drone_id, "reference", now, (x, y, z, ref.yaw_ref_rad, 0.0, 0.0))
+            recorder.tracking(agent.drone_id, now, {
+                "cross_track_error_m": ref.cross_track_error_m,
+                "horizontal_error_m": ref.horizontal_error_m,
+                "vertical_error_m": ref.vertical_error_m,
+                "yaw_error_deg": math.degrees(ref.yaw_error_rad),
+                "state": ref.state,
+            })
+        if agent.trajectory is not None and getattr(agent, "_recorded_trajectory", None) is not agent.trajectory:
+            agent._recorded_trajectory = agent.trajectory
+            recorder.trajectory(agent.drone_id, now, list(agent.trajectory.waypoints), agent.trajectory.status)
+        recorder.status(agent.drone_id, now, agent.status().to_dict())
+
+
+def build_report(graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network) -> dict:
+    sim_time = world.time_s
+    per_drone = []
+    for i, agent in enumerate(agents):
+        entry = agent.summary()
+        truth = metrics.per_drone(i)
+        entry.update(truth)
+        entry["collisions"] = truth["obstacle_collisions"] + sum(
+            1 for e in metrics.collision_events if e["with"].startswith("drone") and (e["drone"] == i + 1 or e["with"] == f"drone{i + 1}")
+        )
+        entry["silenced"] = i in silenced
+        entry["launch_time_s"] = i * options.stagger_s
+        entry["battery_final_pct"] = world.battery_pct(i)
+        entry["unknown_poles"] = _pole_estimates(arena, agent)
+        per_drone.append(entry)
+    completion = [d["completion_time_s"] for d in per_drone if d["completion_time_s"] is not None]
+    report = {
+        "schema_version": REPORT_SCHEMA_VERSION,
+        "imavctl_version": __version__,
+        "mission": graph.mission,
+        "arena": arena.name,
+        "seed": options.seed,
+        "drones": options.drones,
+        "camera": options.camera,
+        "localization": options.use_localization,
+        "faults": [f.spec for f in options.faults],
+        "sim_time_s": sim_time,
+        "wall_time_s": wall_s,
+        "real_time_factor": sim_time / wall_s if wall_s > 0 else None,
+        "timed_out": timed_out,
+        "all_missions_completed": all(d["mission_completed"] for i, d in enumerate(per_drone) if i not in silenced),
+        "makespan_s": max(completion) if completion else None,
+        "collisions": metrics.drone_drone_collisions + sum(d["obstacle_collisions"] for d in per_drone),
+        "drone_drone_collisions": metrics.drone_drone_collisions,
+        "collision_events": metrics.collision_events[:100],
+        "min_separation_m": metrics.min_separation_m if math.isfinite(metrics.min_separation_m) else None,
+        "pose_messages_sent": network.sent,
+        "pose_messages_dropped": network.dropped,
+        "per_drone": per_drone,
+    }
+    return json_safe(report)
+
+
+def json_safe(value):
+    """Plain JSON types only: numpy scalars to Python, NaN/inf to None (JSON has neither)."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _pole_estimates(arena: Arena, agent: Agent) -> list[dict]:
+    obstacles = agent.obstacles
+    found = {p.name: p for p in obstacles.poles} if obstacles is not None else {}
+    out = []
+    for pole in arena.poles:
+        if pole.known:
+            continue
+        est = found.get(pole.name)
+        entry = {"name": pole.name, "truth": list(pole.center), "estimate": None, "error_m": None}
+        if est is not None:
+            entry["estimate"] = [round(est.center_xy[0], 4), round(est.center_xy[1], 4)]
+            entry["error_m"] = math.dist(est.center_xy, pole.center)
+        out.append(entry)
+    return out
