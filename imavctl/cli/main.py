@@ -20,9 +20,13 @@ app.command("sim")(_sim_cmd.sim)
 # plan-command
 # run-command
 # agent-command
-# report-command
-# sweep-command
-# log-command
+from imavctl.cli.report import report_command  # noqa: E402
+app.command("report")(report_command)
+from imavctl.cli import sweep as _sweep_cmd  # noqa: E402
+
+app.command("sweep")(_sweep_cmd.sweep)
+from imavctl.cli.log import log_app  # noqa: E402
+app.add_typer(log_app, name="log")
 # tune-command
 
 
