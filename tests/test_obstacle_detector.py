@@ -1,0 +1,80 @@
+"""Obstacle detector: pole-centre rule, window opening with the 0.15 m offset, wall pieces."""
+
+import math
+
+import numpy as np
+import pytest
+
+from imavctl.agent.messages import Landmark
+from imavctl.agent.obstacle_detector import ObstacleDetector, pole_centre_from_marker
+
+
+def _lm(arena, mid, dx=0.0, dy=0.0, dyaw=0.0):
+    m = arena.marker_by_id[mid]
+    p = m.pose
+    return Landmark(mid, (p[0] + dx, p[1] + dy, p[2], p[3] + dyaw, p[4], p[5]), known=False, covariance=np.eye(6) * 1e-4)
+
+
+def test_pole_centre_rule_numbers():
+    # Marker facing +y (yaw 90 deg) at (3.3, 8.2): centre 0.2 m behind it at (3.3, 8.0).
+    cx, cy = pole_centre_from_marker((3.3, 8.2, 1.33, math.pi / 2, 0.0, 0.0), 0.2)
+    assert cx == pytest.approx(3.3, abs=1e-12) and cy == pytest.approx(8.0, abs=1e-12)
+    # Marker facing -x (yaw 180 deg) at (1.7, 6.2): centre at (1.9, 6.2).
+    cx, cy = pole_centre_from_marker((1.7, 6.2, 1.33, math.pi, 0.0, 0.0), 0.2)
+    assert (cx, cy) == pytest.approx((1.9, 6.2), abs=1e-12)
+
+
+def test_unknown_pole_mean_of_marker_estimates(imav_arena):
+    det = ObstacleDetector(imav_arena)
+    out = det.step(0.0, ())
+    names = {p.name for p in out.poles}
+    assert names == {"P1", "P2", "P3", "P4"}  # unknown poles absent until mapped
+    # C5: south marker off by +0.04 m in x, north marker off by -0.02 m in x -> mean +0.01.
+    lms = (_lm(imav_arena, 25, dx=0.04), _lm(imav_arena, 27, dx=-0.02))
+    out = det.step(1.0, lms)
+    c5 = next(p for p in out.poles if p.name == "C5")
+    assert not c5.known and c5.markers_used == 2 and c5.radius_m == 0.2
+    assert c5.center_xy == pytest.approx((3.31, 8.0), abs=1e-9)
+    # With the exact markers every unknown pole lands on its truth centre (within 1 mm).
+    lms = tuple(_lm(imav_arena, mid) for mid in range(25, 41))
+    out = det.step(2.0, lms)
+    for pole in imav_arena.poles:
+        est = next(p for p in out.poles if p.name == pole.name)
+        assert math.dist(est.center_xy, pole.center) < 1e-3
+
+
+def _pieces(out, wall_name):
+    return sorted(
+        (round(p.start_xy[0], 3), round(p.end_xy[0], 3)) for p in out.walls if p.name.startswith(wall_name)
+    )
+
+
+def test_window_opening_with_offset(imav_arena):
+    det = ObstacleDetector(imav_arena)
+    out = det.step(0.0, ())
+    assert _pieces(out, "window_wall") == [(0.0, 8.0)]  # no window seen: one solid piece
+    assert _pieces(out, "left_net") == [(-2.0, 0.0)] and _pieces(out, "right_net") == [(8.0, 10.0)]
+    # Only the left edge of the big window seen: still closed.
+    out = det.step(1.0, (_lm(imav_arena, 1),))
+    assert _pieces(out, "window_wall") == [(0.0, 8.0)]
+    # One marker of each edge (a lone pair member each): opens 0.8+0.15 .. 2.74-0.15.
+    out = det.step(2.0, (_lm(imav_arena, 2), _lm(imav_arena, 3)))
+    assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 8.0)]
+    # Both windows, pairs averaged; small window's left pair 6.05 +0.02 and 6.05 -0.04 along x:
+    # from = 6.04 + 0.15 = 6.19 (the same +0.15 as a lone marker: the original used -0.15 here),
+    # to = 6.95 - 0.15 = 6.80.
+    lms = tuple(_lm(imav_arena, m) for m in (1, 2, 3, 4, 7, 8)) + (_lm(imav_arena, 5, dx=0.02), _lm(imav_arena, 6, dx=-0.04))
+    out = det.step(3.0, lms)
+    assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 6.19), (6.8, 8.0)]
+    for piece in out.walls:
+        assert piece.thickness_m == 0.25 and piece.start_xy[1] == pytest.approx(0.125)
+    # Once opened, a window stays open when its markers are no longer listed.
+    out = det.step(4.0, ())
+    assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 6.19), (6.8, 8.0)]
+
+
+def test_known_window_open_from_start(lab_arena):
+    det = ObstacleDetector(lab_arena)
+    out = det.step(0.0, ())
+    assert _pieces(out, "divider") == [(0.0, 1.5), (2.7, 4.0)]
+    assert {p.name for p in out.poles} == {"A"}
