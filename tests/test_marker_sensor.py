@@ -1,0 +1,115 @@
+"""Geometric marker sensor: visibility rules, occlusion, camera-like noise (PnP) with numbers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from imavctl.geometry import compose, inverse, pose_difference
+from imavctl.platform.camera import CameraModel
+from imavctl.sim.marker_sensor import GeometricMarkerSensor, MarkerSensorConfig
+
+UP = math.pi / 2
+
+
+@pytest.fixture(scope="module")
+def sensor(imav_arena):
+    return GeometricMarkerSensor(imav_arena, CameraModel())
+
+
+def _visible(sensor, pose, occluders=None):
+    mask, _ = sensor.visible_mask(pose, occluders)
+    return sorted(sensor.ids[mask].tolist())
+
+
+def test_camera_mounting_optical_axis_is_body_x():
+    cam = CameraModel()
+    t = cam.T_body_camera_matrix
+    assert np.allclose(t[:3, 2], [1, 0, 0]) and np.allclose(t[:3, 0], [0, -1, 0]) and np.allclose(t[:3, 1], [0, 0, -1])
+    assert t[:3, 3] == pytest.approx([0.2, 0.0, 0.035])
+    assert cam.hfov_deg == pytest.approx(59.1, abs=0.2) and cam.vfov_deg == pytest.approx(35.5, abs=0.2)
+
+
+def test_visibility_from_take_off_pad(sensor):
+    # From pad 1 at 1.5 m facing the wall: exactly the small window's four markers (3.5 m away).
+    assert _visible(sensor, (6.8, -3.5, 1.5, UP, 0.0, 0.0)) == [5, 6, 7, 8]
+    # Turned around: nothing in front.
+    assert _visible(sensor, (6.8, -3.5, 1.5, -UP, 0.0, 0.0)) == []
+
+
+def test_range_and_size_limits(sensor):
+    # Marker 13 (P2 south face, 1.5 m high, facing -y) seen head-on through the big window.
+    for dist, expected in [(0.8, True), (2.0, True), (4.8, True), (5.3, False), (0.6, False)]:
+        pose = (1.2, 3.0 - dist, 1.5, UP, 0.0, 0.0)
+        assert (13 in _visible(sensor, pose)) is expected, dist
+
+
+def test_facing_limit(sensor):
+    # 2.5 m from marker 13 at a growing angle off its normal; the drone looks at it.
+    seen = []
+    for angle_deg in (0, 30, 60, 75):
+        a = math.radians(angle_deg)
+        x, y = 1.2 - 2.5 * math.sin(a), 3.0 - 2.5 * math.cos(a)
+        yaw = math.atan2(3.0 - y, 1.2 - x)
+        seen.append(13 in _visible(sensor, (x, y, 1.5, yaw, 0.0, 0.0)))
+    assert seen == [True, True, True, False]
+
+
+def test_occlusion_by_pole_and_by_wall(sensor):
+    # Marker 33 (C7 south) behind pole C8 from (4.2, 2.6); 0.6 m to the left the line clears C8.
+    assert _visible(sensor, (4.2, 2.6, 1.4, math.atan2(4.0, 1.8), 0.0, 0.0)) == [37]
+    assert 33 in _visible(sensor, (3.6, 2.6, 1.4, math.atan2(4.0, 2.4), 0.0, 0.0))
+    # Through the big window at 1.5 m marker 13 is seen; at 0.3 m the ray hits the wall below it.
+    assert 13 in _visible(sensor, (1.7, -2.0, 1.5, UP, 0.0, 0.0))
+    assert 13 not in _visible(sensor, (1.7, -2.0, 0.3, UP, 0.0, 0.0))
+    # An extra occluder (another drone as a sphere) in front of the camera blocks everything.
+    blocker = np.array([[1.55, -1.0, 1.55, 0.3]])
+    assert _visible(sensor, (1.7, -2.0, 1.5, UP, 0.0, 0.0), blocker) == []
+
+
+def test_noise_free_measurement_is_exact(imav_arena):
+    sensor = GeometricMarkerSensor(imav_arena, CameraModel(), MarkerSensorConfig(pixel_noise_px=0.0))
+    pose = np.array([4.2, 2.6, 1.4, math.atan2(4.0, 1.8), 0.03, -0.02])
+    obs = sensor.observe(tuple(pose), np.random.default_rng(0), 1.0)
+    assert [o.marker_id for o in obs.observations] == [37]
+    truth = compose(inverse(pose), np.array(imav_arena.marker_by_id[37].pose))
+    err = pose_difference(np.array(obs.observations[0].pose_in_drone), truth)
+    assert np.max(np.abs(err[:3])) < 1e-6 and np.max(np.abs(err[3:])) < 1e-5
+    assert obs.observations[0].range_m == pytest.approx(float(np.linalg.norm(truth[:3])), abs=1e-6)
+
+
+def _error_stats(sensor, imav_arena, seed=3, n=2500):
+    rng = np.random.default_rng(seed)
+    rows = []
+    for _ in range(n):
+        pose = np.array([rng.uniform(-1, 9), rng.uniform(-4, 12), rng.uniform(0.8, 2.0), rng.uniform(-math.pi, math.pi), 0.0, 0.0])
+        for ob in sensor.observe(tuple(pose), rng, 0.0).observations:
+            truth = compose(inverse(pose), np.array(imav_arena.marker_by_id[ob.marker_id].pose))
+            e = pose_difference(np.array(ob.pose_in_drone), truth)
+            rows.append((float(np.linalg.norm(truth[:3])), float(np.linalg.norm(e[:3])), abs(e[3])))
+    return np.array(rows)
+
+
+def test_error_grows_with_range_and_flips_happen(sensor, imav_arena):
+    stats = _error_stats(sensor, imav_arena)
+    near = stats[stats[:, 0] < 2.0]
+    far = stats[stats[:, 0] > 4.0]
+    assert len(near) > 50 and len(far) > 50
+    # 0.7 px corners: median position error ~1 cm near, several cm far (grows ~ range^2).
+    assert np.median(near[:, 1]) < 0.015
+    assert np.median(far[:, 1]) > 4.0 * np.median(near[:, 1])
+    # Planar-pose flips (> 10 deg yaw error): rare close, common far.
+    assert np.mean(near[:, 2] > math.radians(10)) < 0.02
+    assert np.mean(far[:, 2] > math.radians(10)) > 0.10
+
+
+def test_seeded_and_blur_dropout(sensor):
+    pose = (6.8, -3.5, 1.5, UP, 0.0, 0.0)
+    a = sensor.observe(pose, np.random.default_rng(7), 0.0)
+    b = sensor.observe(pose, np.random.default_rng(7), 0.0)
+    c = sensor.observe(pose, np.random.default_rng(8), 0.0)
+    assert a == b and a != c
+    assert len(sensor.observe(pose, np.random.default_rng(1), 0.0, yaw_rate_radps=4.0).observations) == 0
+    kept = [len(sensor.observe(pose, np.random.default_rng(s), 0.0, yaw_rate_radps=2.5).observations) for s in range(50)]
+    # Drop probability at 2.5 rad/s is (2.5 - 1.5) / (3.5 - 1.5) = 0.5 of 4 markers.
+    assert np.mean(kept) == pytest.approx(2.0, abs=0.4)
