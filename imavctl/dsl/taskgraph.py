@@ -59,6 +59,11 @@ class GotoTask(TaskBase):
     target: tuple[FiniteFloat, FiniteFloat, FiniteFloat]
     point_name: str | None = None
     look_at: LookAt = LookAt(kind="keep")
+    keep_xy: bool = Field(
+        default=False,
+        description="climb/turn in place: fly to target z keeping the drone's own x, y (each drone "
+        "starts on its own pad); target x, y are drone 1's pad, for summaries only",
+    )
 
 
 class HoverTask(TaskBase):
@@ -88,6 +93,10 @@ class LandTask(TaskBase):
     in_zone: bool = False
     spots: list[tuple[FiniteFloat, FiniteFloat]] = Field(default_factory=list)
     altitude_m: FiniteFloat | None = None
+    look_at: LookAt = Field(
+        default=LookAt(kind="keep"),
+        description="yaw while going to the spot and landing (original: yaw -90 deg at the landing point)",
+    )
 
 
 Task = Annotated[
