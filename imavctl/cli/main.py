@@ -13,7 +13,9 @@ app = typer.Typer(
 )
 
 # Each command module registers itself here (one line each; keep the order of the README).
-# validate-command
+from imavctl.cli import validate as _validate  # noqa: E402
+
+app.command("validate")(_validate.validate)
 from imavctl.cli import sim as _sim_cmd  # noqa: E402
 
 app.command("sim")(_sim_cmd.sim)

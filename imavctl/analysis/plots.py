@@ -1,0 +1,308 @@
+"""Report figures of one run (matplotlib, Agg: no screen needed), after paper Figs. 10, 12, 13.
+
+Each function takes a RunData and a path stem and writes ``stem.png`` and ``stem.svg``.
+Figure sizes are fixed (no tight bbox) so a PNG's pixel size is ``figsize * dpi``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
+
+from imavctl.arena.model import Arena  # noqa: E402
+from imavctl.record.reader import DroneData, PoseSeries, RunData  # noqa: E402
+from imavctl.record.recorder import drone_color  # noqa: E402
+
+DPI = 110
+OVERVIEW_SIZE_IN = (8.0, 8.5)
+LOCALIZATION_SIZE_IN = (8.0, 8.5)
+MAP_AXES = (0.08, 0.07, 0.58, 0.87)
+TIMESERIES_SIZE_IN = (9.0, 10.0)
+LINESTYLES = ("-", "-.", "--", ":")
+ESTIMATE_RED = "#d62728"
+
+
+def drone_style(drone_id: int) -> dict:
+    """Distinct colour and line style per drone (paper Fig. 11: solid, dash-dot, dashed ...)."""
+    return {"color": drone_color(drone_id), "linestyle": LINESTYLES[(max(1, drone_id) - 1) % len(LINESTYLES)]}
+
+
+def best_pose(data: DroneData, order: tuple[str, ...] = ("truth", "localization", "odometry")) -> tuple[str, PoseSeries] | None:
+    for kind in order:
+        series = data.pose_series(kind)
+        if series is not None:
+            return kind, series
+    return None
+
+
+def pole_estimates(run: RunData, drone_id: int) -> list[tuple[str, float, float, float]]:
+    """(name, x, y, radius) of the unknown poles as the drone last believed them.
+
+    From its ``obstacles`` channel when recorded; else from its mapped markers: each marker sits on
+    the pole surface facing outwards, so the centre is the marker minus radius along its normal.
+    """
+    data = run.drones.get(drone_id)
+    if data is None:
+        return []
+    if data.obstacles:
+        return [(p.name, p.center_xy[0], p.center_xy[1], p.radius_m) for p in data.obstacles[-1][1] if not p.known]
+    arena = run.arena
+    if arena is None or not data.landmarks:
+        return []
+    sums: dict[str, list[float]] = {}
+    for lm in data.landmarks[-1][1]:
+        marker = arena.marker_by_id.get(lm.marker_id)
+        if lm.known or marker is None or marker.on not in arena.pole_by_name:
+            continue
+        pole = arena.pole_by_name[marker.on]
+        x, y, _, yaw = lm.pose[:4]
+        acc = sums.setdefault(pole.name, [0.0, 0.0, 0.0, pole.radius_m])
+        acc[0] += x - pole.radius_m * math.cos(yaw)
+        acc[1] += y - pole.radius_m * math.sin(yaw)
+        acc[2] += 1
+    return [(name, sx / n, sy / n, r) for name, (sx, sy, n, r) in sums.items()]
+
+
+def mapped_window_markers(run: RunData, drone_id: int) -> list[tuple[float, float]]:
+    data = run.drones.get(drone_id)
+    if data is None or not data.landmarks or run.arena is None:
+        return []
+    windows = {w.name for _, w in run.arena.windows}
+    out = []
+    for lm in data.landmarks[-1][1]:
+        marker = run.arena.marker_by_id.get(lm.marker_id)
+        if not lm.known and marker is not None and marker.on in windows:
+            out.append((lm.pose[0], lm.pose[1]))
+    return out
+
+
+def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool = True) -> None:
+    """Walls (solid pieces filled, windows as gaps), nets, known poles in black, unknown poles'
+    true position as dashed outlines, pads, landing zone, bounds."""
+    alpha = 0.45 if faded else 1.0
+    b = arena.bounds
+    ax.add_patch(Rectangle((b.x_min, b.y_min), b.x_max - b.x_min, b.y_max - b.y_min, fill=False,
+                           edgecolor="0.6", linewidth=0.8, linestyle=":"))
+    first_net = first_wall = first_window = True
+    for wall in arena.walls:
+        ux, uy = wall.direction
+        nx, ny = -uy * wall.thickness_m / 2, ux * wall.thickness_m / 2
+        is_net = "net" in wall.name.lower()
+        for a, c in wall.solid_pieces():
+            (x0, y0), (x1, y1) = wall.point_at(a), wall.point_at(c)
+            poly = [(x0 + nx, y0 + ny), (x1 + nx, y1 + ny), (x1 - nx, y1 - ny), (x0 - nx, y0 - ny)]
+            lab = None
+            if label and is_net and first_net:
+                lab, first_net = "net (planner-only wall)", False
+            elif label and not is_net and first_wall:
+                lab, first_wall = "wall", False
+            ax.add_patch(Polygon(poly, closed=True, facecolor="0.75" if is_net else "black",
+                                 edgecolor="0.5" if is_net else "black", hatch="//" if is_net else None,
+                                 alpha=alpha, label=lab))
+        for window in wall.windows:
+            (x0, y0), (x1, y1) = wall.point_at(window.from_m), wall.point_at(window.to_m)
+            lab = None
+            if label and first_window:
+                lab, first_window = "window", False
+            ax.plot([x0, x1], [y0, y1], color="#1f77b4", linewidth=2.5, alpha=alpha, solid_capstyle="butt", label=lab)
+            ax.annotate(window.name, ((x0 + x1) / 2, (y0 + y1) / 2), textcoords="offset points", xytext=(0, 6),
+                        ha="center", fontsize=7, color="#1f77b4")
+    first_known = first_unknown = True
+    for pole in arena.poles:
+        if pole.known:
+            lab = None
+            if label and first_known:
+                lab, first_known = "known pole", False
+            ax.add_patch(Circle(pole.center, pole.radius_m, facecolor="black", edgecolor="black", alpha=alpha, label=lab))
+        else:
+            lab = None
+            if label and first_unknown:
+                lab, first_unknown = "unknown pole (true position)", False
+            ax.add_patch(Circle(pole.center, pole.radius_m, fill=False, edgecolor="black", linestyle="--",
+                                linewidth=1.0, alpha=alpha, label=lab))
+        ax.annotate(pole.name, pole.center, textcoords="offset points", xytext=(6, 6), fontsize=7)
+    for k, pad in enumerate(arena.pads):
+        ax.add_patch(Rectangle((pad.x - 0.3, pad.y - 0.3), 0.6, 0.6, fill=False, edgecolor="0.5", linewidth=0.7,
+                               label="take-off pads" if label and k == 0 else None))
+    zone = arena.landing_zone
+    if zone is not None:
+        ax.add_patch(Rectangle((zone.center[0] - zone.size[0] / 2, zone.center[1] - zone.size[1] / 2),
+                               zone.size[0], zone.size[1], fill=False, edgecolor="0.4", linestyle="--", linewidth=0.8,
+                               label="landing zone" if label else None))
+    ax.set_xlim(b.x_min - 0.5, b.x_max + 0.5)
+    ax.set_ylim(b.y_min - 0.5, b.y_max + 0.5)
+
+
+def _draw_estimates(ax: plt.Axes, run: RunData, drone_id: int) -> None:
+    estimates = pole_estimates(run, drone_id)
+    for k, (_, x, y, r) in enumerate(estimates):
+        ax.add_patch(Circle((x, y), r, facecolor=ESTIMATE_RED, edgecolor=ESTIMATE_RED, alpha=0.85,
+                            label=f"mapped pole (drone{drone_id})" if k == 0 else None))
+    windows = mapped_window_markers(run, drone_id)
+    if windows:
+        xs, ys = zip(*windows)
+        ax.plot(xs, ys, "x", color=ESTIMATE_RED, markersize=6, label=f"mapped window marker (drone{drone_id})")
+
+
+def _save(fig: plt.Figure, stem: Path) -> list[Path]:
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".svg")]
+    fig.savefig(paths[0], dpi=DPI)
+    fig.savefig(paths[1])
+    plt.close(fig)
+    return paths
+
+
+def _finish_map(ax: plt.Axes, title: str) -> None:
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m] (along the window wall)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, linewidth=0.3, alpha=0.5)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
+
+
+def plot_overview(run: RunData, stem: Path, estimates_of: int | None = None) -> list[Path]:
+    """Fig. 8/10: the arena and every drone's flown trajectory (ground truth when recorded)."""
+    fig = plt.figure(figsize=OVERVIEW_SIZE_IN)
+    ax = fig.add_axes(MAP_AXES)
+    if run.arena is not None:
+        draw_arena(ax, run.arena)
+    kinds = set()
+    for drone_id in run.drone_ids:
+        found = best_pose(run.drones[drone_id])
+        if found is None:
+            continue
+        kind, series = found
+        kinds.add(kind)
+        style = drone_style(drone_id)
+        ax.plot(series.x, series.y, linewidth=1.3, label=f"drone{drone_id}", **style)
+        ax.plot(series.x[:1], series.y[:1], "o", color=style["color"], markersize=4)
+        ax.plot(series.x[-1:], series.y[-1:], "s", color=style["color"], markersize=4)
+    if run.drone_ids:
+        _draw_estimates(ax, run, estimates_of if estimates_of is not None else run.drone_ids[0])
+    source = "/".join(sorted(kinds)) or "no poses"
+    _finish_map(ax, f"{run.arena_name}: trajectories ({source}); o start, \u25a1 end")
+    return _save(fig, stem)
+
+
+def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
+    """Fig. 12: odometry vs localization vs ground truth of one drone, known map black, mapped red."""
+    fig = plt.figure(figsize=LOCALIZATION_SIZE_IN)
+    ax = fig.add_axes(MAP_AXES)
+    if run.arena is not None:
+        draw_arena(ax, run.arena, faded=True)
+    data = run.drones.get(drone_id, DroneData(drone_id))
+    styles = {"truth": dict(color="black", linewidth=0.9, linestyle="-", label="ground truth"),
+              "localization": dict(color="#2ca02c", linewidth=1.2, linestyle="-", label="localization (drift-free)"),
+              "odometry": dict(color="#1f4fd8", linewidth=1.2, linestyle="-.", label="odometry (pose estimator)")}
+    for kind, style in styles.items():
+        series = data.pose_series(kind)
+        if series is not None:
+            ax.plot(series.x, series.y, **style)
+            ax.plot(series.x[-1:], series.y[-1:], "D", color=style["color"], markersize=4)
+    _draw_estimates(ax, run, drone_id)
+    _finish_map(ax, f"drone{drone_id}: odometry vs localization vs ground truth")
+    return _save(fig, stem)
+
+
+def _interp_angle(t: np.ndarray, ts: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    out = np.interp(t, ts, np.unwrap(angle))
+    return np.mod(out + math.pi, 2 * math.pi) - math.pi
+
+
+# Tracking-channel keys the report understands (first match wins), with the scale to m / rad.
+TRACKING_KEYS = {
+    "e_ct_m": (("e_ct_m", 1.0), ("cross_track_error_m", 1.0)),
+    "e_horizontal_m": (("e_horizontal_m", 1.0), ("horizontal_error_m", 1.0)),
+    "e_vertical_m": (("e_vertical_m", 1.0), ("vertical_error_m", 1.0)),
+    "e_yaw_rad": (("e_yaw_rad", 1.0), ("yaw_error_rad", 1.0), ("yaw_error_deg", math.pi / 180.0)),
+}
+
+
+def tracking_errors(data: DroneData) -> dict[str, np.ndarray] | None:
+    """Time series of cross-track errors: the recorded tracking channel when it has ``e_ct_m``,
+    else the localization (or odometry, truth) estimate against the controller reference."""
+    tr = data.tracking
+    if len(tr):
+        columns = {}
+        for name, aliases in TRACKING_KEYS.items():
+            column = np.full(len(tr), np.nan)
+            for alias, scale in aliases:
+                values = tr.column(alias)
+                if np.isfinite(values).any():
+                    column = values * scale
+                    break
+            columns[name] = column
+        if np.isfinite(columns["e_ct_m"]).any():
+            return {"t_s": tr.t_s, **columns}
+    ref = data.pose_series("reference")
+    found = best_pose(data, ("localization", "odometry", "truth"))
+    if ref is None or found is None or len(found[1]) < 2:
+        return None
+    est = found[1]
+    inside = (ref.t_s >= est.t_s[0]) & (ref.t_s <= est.t_s[-1])
+    t = ref.t_s[inside]
+    if len(t) == 0:
+        return None
+    dx = np.interp(t, est.t_s, est.x) - ref.x[inside]
+    dy = np.interp(t, est.t_s, est.y) - ref.y[inside]
+    dz = np.interp(t, est.t_s, est.z) - ref.z[inside]
+    dyaw = _interp_angle(t, est.t_s, est.yaw) - ref.yaw[inside]
+    horizontal = np.hypot(dx, dy)
+    return {"t_s": t, "e_ct_m": np.hypot(horizontal, dz), "e_horizontal_m": horizontal, "e_vertical_m": np.abs(dz),
+            "e_yaw_rad": np.mod(dyaw + math.pi, 2 * math.pi) - math.pi}
+
+
+def _break_wraps(t: np.ndarray, yaw_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Insert NaN where yaw jumps across +-180 deg so the plot shows no false vertical lines."""
+    jumps = np.nonzero(np.abs(np.diff(yaw_deg)) > 180.0)[0] + 1
+    return np.insert(t.astype(float), jumps, np.nan), np.insert(yaw_deg, jumps, np.nan)
+
+
+def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
+    """Fig. 13: x, y, z, yaw estimates with their references (and truth), and e_cross_track."""
+    data = run.drones.get(drone_id, DroneData(drone_id))
+    fig, axes = plt.subplots(5, 1, figsize=TIMESERIES_SIZE_IN, sharex=True)
+    fig.subplots_adjust(left=0.1, right=0.97, top=0.95, bottom=0.06, hspace=0.15)
+    colour = drone_color(drone_id)
+    est = best_pose(data, ("localization", "odometry", "truth"))
+    ref = data.pose_series("reference")
+    truth = data.pose_series("truth")
+    fields = (("x", "X [m]"), ("y", "Y [m]"), ("z", "Z [m]"), ("yaw", "yaw [deg]"))
+    for ax, (name, ylabel) in zip(axes, fields):
+        def series(s: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
+            if name == "yaw":
+                return _break_wraps(s.t_s, np.degrees(s.yaw))
+            return s.t_s, getattr(s, name)
+
+        if truth is not None and (est is None or est[0] != "truth"):
+            ax.plot(*series(truth), color="0.6", linewidth=0.8, label="ground truth")
+        if est is not None:
+            ax.plot(*series(est[1]), color=colour, linewidth=1.1, label=f"{est[0]} estimate")
+        if ref is not None:
+            ax.plot(*series(ref), color="black", linewidth=1.0, linestyle="--", label="reference")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, linewidth=0.3, alpha=0.5)
+    axes[0].legend(loc="upper right", fontsize=7, ncol=3)
+    errors = tracking_errors(data)
+    ax = axes[4]
+    if errors is not None:
+        ax.plot(errors["t_s"], errors["e_ct_m"], color=colour, linewidth=1.0, label="e_cross_track")
+        if np.isfinite(errors["e_horizontal_m"]).any():
+            ax.plot(errors["t_s"], errors["e_horizontal_m"], color="0.4", linewidth=0.7, linestyle=":",
+                    label="horizontal")
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
+    ax.set_ylim(bottom=0.0)
+    ax.set_ylabel("e_ct [m]")
+    ax.set_xlabel("time [s]")
+    ax.grid(True, linewidth=0.3, alpha=0.5)
+    axes[0].set_title(f"drone{drone_id}: flight performance (estimate vs reference)", fontsize=10)
+    return _save(fig, stem)

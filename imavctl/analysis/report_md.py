@@ -1,0 +1,192 @@
+"""Table 1 of the paper for one run, in the terminal (rich) and in ``report.md``, plus the plots.
+
+Metrics come from ``report.json`` when the runtime wrote one (it has the ground truth at full
+rate); otherwise they are recomputed from ``run.mcap`` (the recorded channels):
+- tracking errors: the ``tracking`` channel's ``e_ct_m`` ... when recorded, else the estimate
+  (localization, else odometry) against the controller ``reference`` pose;
+- localization / odometry RMS: that estimate against ground truth (interpolated at its times).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.markup import escape
+from rich.table import Table
+
+from imavctl.analysis import plots
+from imavctl.record.reader import PoseSeries, RunData, read_run
+
+PLOTS_DIR = "plots"
+
+# (key in report.json per_drone, row label, decimals; -1 = yes/no)
+TABLE1_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("rms_cross_track_m", "e_ct [m]", 4),
+    ("rms_horizontal_m", "horiz_ct [m]", 4),
+    ("rms_vertical_m", "vert_ct [m]", 4),
+    ("rms_yaw_deg", "yaw_error [deg]", 2),
+    ("localization_rms_m", "localization vs truth [m]", 4),
+    ("localization_yaw_rms_deg", "localization yaw vs truth [deg]", 2),
+    ("odometry_rms_m", "odometry vs truth [m]", 4),
+)
+OUTCOME_ROWS: tuple[tuple[str, str, int], ...] = (
+    ("mission_completed", "mission completed", -1),
+    ("completion_time_s", "completion time [s]", 1),
+    ("time_waiting_s", "time waiting [s]", 1),
+    ("conflicts", "conflicts", 0),
+    ("replans", "replans", 0),
+    ("min_obstacle_clearance_m", "min obstacle clearance [m]", 3),
+    ("collisions", "collisions", 0),
+)
+
+
+def _rms(values: np.ndarray) -> float | None:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(values * values))) if len(values) else None
+
+
+def _estimate_error(est: PoseSeries | None, truth: PoseSeries | None) -> tuple[float | None, float | None]:
+    """(RMS 3-D position error [m], RMS yaw error [deg]) of an estimate against ground truth."""
+    if est is None or truth is None or len(truth) < 2:
+        return None, None
+    inside = (est.t_s >= truth.t_s[0]) & (est.t_s <= truth.t_s[-1])
+    t = est.t_s[inside]
+    if not len(t):
+        return None, None
+    d = np.column_stack([est.x[inside] - np.interp(t, truth.t_s, truth.x),
+                         est.y[inside] - np.interp(t, truth.t_s, truth.y),
+                         est.z[inside] - np.interp(t, truth.t_s, truth.z)])
+    dyaw = plots._interp_angle(t, truth.t_s, truth.yaw) - est.yaw[inside]
+    dyaw = np.mod(dyaw + math.pi, 2 * math.pi) - math.pi
+    rms_yaw = _rms(dyaw)
+    return _rms(np.linalg.norm(d, axis=1)), None if rms_yaw is None else math.degrees(rms_yaw)
+
+
+def recompute_metrics(run: RunData) -> list[dict[str, Any]]:
+    """Per-drone Table 1 metrics from the recorded channels (keys as report.json's per_drone)."""
+    rows = []
+    for drone_id in run.drone_ids:
+        data = run.drones[drone_id]
+        row: dict[str, Any] = {"id": drone_id}
+        errors = plots.tracking_errors(data)
+        if errors is not None:
+            row["rms_cross_track_m"] = _rms(errors["e_ct_m"])
+            row["rms_horizontal_m"] = _rms(errors["e_horizontal_m"])
+            row["rms_vertical_m"] = _rms(errors["e_vertical_m"])
+            yaw = _rms(errors["e_yaw_rad"])
+            row["rms_yaw_deg"] = None if yaw is None else math.degrees(yaw)
+        truth = data.pose_series("truth")
+        row["localization_rms_m"], row["localization_yaw_rms_deg"] = _estimate_error(
+            data.pose_series("localization"), truth)
+        row["odometry_rms_m"], _ = _estimate_error(data.pose_series("odometry"), truth)
+        rows.append(row)
+    return rows
+
+
+def run_metrics(run: RunData) -> tuple[dict[str, Any], list[dict[str, Any]], str]:
+    """(run summary, per-drone rows, source) with source "report.json" or "run.mcap"."""
+    recomputed = {row["id"]: row for row in recompute_metrics(run)}
+    if run.report and isinstance(run.report.get("per_drone"), list):
+        per_drone = []
+        for entry in run.report["per_drone"]:
+            if not isinstance(entry, dict) or "id" not in entry:
+                continue
+            merged = dict(recomputed.get(entry["id"], {}))  # fill only what report.json lacks
+            merged.update({k: v for k, v in entry.items() if v is not None})
+            per_drone.append(merged)
+        summary = {k: v for k, v in run.report.items() if k != "per_drone"}
+        return summary, per_drone, "report.json"
+    summary = {"mission": run.metadata.get("mission", ""), "arena": run.arena_name,
+               "seed": run.metadata.get("seed", ""), "drones": len(run.drone_ids)}
+    return summary, list(recomputed.values()), "run.mcap"
+
+
+def fmt(value: Any, decimals: int) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    if decimals < 0 or isinstance(value, bool):
+        return "yes" if value is True else "no" if value is False else str(value)
+    if isinstance(value, (int, float)):
+        return f"{value:.{decimals}f}" if decimals else f"{round(value):d}"
+    return str(value)
+
+
+def _table_cells(per_drone: list[dict[str, Any]], rows) -> list[tuple[str, list[str]]]:
+    return [(label, [fmt(entry.get(key), dec) for entry in per_drone]) for key, label, dec in rows]
+
+
+def render_table(summary: dict[str, Any], per_drone: list[dict[str, Any]], source: str) -> Table:
+    """Table 1 (RMS errors) and the mission outcome, drones as columns like the paper."""
+    table = Table(title=f"Flight performance ({summary.get('mission') or 'run'}; from {source})",
+                  caption="RMS over the mission; tracking errors are estimate vs reference, as in Table 1")
+    table.add_column("metric")
+    for entry in per_drone:
+        table.add_column(f"drone{entry['id']}", justify="right")
+    for label, cells in _table_cells(per_drone, TABLE1_ROWS):
+        table.add_row(escape(label), *cells)
+    table.add_section()
+    for label, cells in _table_cells(per_drone, OUTCOME_ROWS):
+        table.add_row(escape(label), *cells)
+    return table
+
+
+def _md_table(per_drone: list[dict[str, Any]], rows) -> list[str]:
+    lines = ["| metric | " + " | ".join(f"drone{e['id']}" for e in per_drone) + " |",
+             "|---|" + "---:|" * len(per_drone)]
+    lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in _table_cells(per_drone, rows)]
+    return lines
+
+
+def write_markdown(path: Path, run: RunData, summary: dict[str, Any], per_drone: list[dict[str, Any]],
+                   source: str, images: list[Path]) -> Path:
+    lines = [f"# Run report: {summary.get('mission') or run.path.name}", ""]
+    facts = (("arena", summary.get("arena") or run.arena_name), ("seed", summary.get("seed")),
+             ("drones", summary.get("drones", len(run.drone_ids))),
+             ("simulated time [s]", fmt(summary.get("sim_time_s"), 1)),
+             ("wall time [s]", fmt(summary.get("wall_time_s"), 1)),
+             ("real-time factor", fmt(summary.get("real_time_factor"), 1)),
+             ("collisions", summary.get("collisions")),
+             ("minimum separation [m]", fmt(summary.get("min_separation_m"), 3)))
+    lines += [f"- {name}: {value}" for name, value in facts if value not in (None, "", "–")]
+    lines += [f"- metrics from: {source}", "", "## Table 1: trajectory following (RMS)", ""]
+    lines += _md_table(per_drone, TABLE1_ROWS)
+    lines += ["", "Tracking errors are the estimate against the controller reference (as the paper, which",
+              "had no ground truth); localization and odometry rows compare the estimates with ground truth.",
+              "", "## Mission outcome", ""]
+    lines += _md_table(per_drone, OUTCOME_ROWS)
+    lines += ["", "## Plots", ""]
+    for image in images:
+        if image.suffix == ".png":
+            rel = image.relative_to(path.parent).as_posix()
+            lines += [f"### {image.stem.replace('_', ' ')}", "", f"![{image.stem}]({rel}) ([svg]({rel[:-4]}.svg))", ""]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def make_report(run_dir: Path, drone_id: int | None = None, run: RunData | None = None) -> list[Path]:
+    """Write ``plots/*.png|svg`` and ``report.md`` into the run directory; returns the paths.
+
+    ``drone_id`` picks the drone of the localization figure (default: the first one);
+    ``run`` skips re-reading the MCAP when the caller already has it.
+    """
+    run = run if run is not None else read_run(run_dir)
+    out = run.path / PLOTS_DIR
+    written: list[Path] = []
+    focus = drone_id if drone_id is not None else (run.drone_ids[0] if run.drone_ids else None)
+    written += plots.plot_overview(run, out / "overview", estimates_of=focus)
+    if focus is not None:
+        written += plots.plot_localization(run, focus, out / f"localization_drone{focus}")
+    for i in run.drone_ids:
+        written += plots.plot_timeseries(run, i, out / f"tracking_drone{i}")
+    summary, per_drone, source = run_metrics(run)
+    written.append(write_markdown(run.path / "report.md", run, summary, per_drone, source, written))
+    return written
+
+
+def report_table(run_dir: Path, run: RunData | None = None) -> Table:
+    """The rich Table 1 of a run (for `imavctl report` and `sim --report`)."""
+    return render_table(*run_metrics(run if run is not None else read_run(run_dir)))
