@@ -1,0 +1,382 @@
+"""The tuning NLP: choose the controller's saturations (and position gain) by IPOPT.
+
+Single shooting: the closed loop of ``model.py`` is rolled out symbolically (casadi SX, step
+``dt_s``) over a few scenarios, and IPOPT minimizes
+
+    J = w_time * legs_time_s + w_rms * (rms_ct_legs_m + rms_ct_offset_m) + w_reg * sum((p/p0 - 1)^2)
+
+- ``legs_time_s``: the sum over the legs of max(time until the along-track distance to the goal is
+  within the move tolerance, time until a yaw step of the leg's yaw change is within the yaw tolerance);
+- ``rms_ct_legs_m``: time-weighted RMS cross-track error over the legs; ``rms_ct_offset_m``: RMS of a
+  leg started from rest with a lateral offset (how fast the loop kills an offset);
+- the regularization (default weight 0.01) only makes flat directions well posed: it pulls a parameter
+  that does not change the cost back to its default.
+
+Scenarios: an *offset leg* (representative length, from rest, ``initial_offset_m`` to the side); its
+state when the move is accepted seeds every *lap leg*, rotated by that leg's turn (0 deg = straight on,
+90 deg = corner); a *yaw step* per distinct yaw change.
+
+Constraints (each step of every rollout, plus static ones):
+- yaw rate: peak model yaw rate and yaw_rate_max_cmd x 1.75 rad/s (driver) <= blur-limited rate
+  ``max_blur_px / (fx_px * exposure_s)`` (or ``max_yaw_rate_radps`` if given);
+- speed: peak speed and v_at_max + v_ct_max (the 2-D reference limit) <= optical-flow limit;
+- tilt: peak pitch/roll <= the driver's euler_angle_max (0.21 rad) (pitch_max_cmd x 23.7 deg/cmd is a
+  static check: pitch_max is not a decision variable);
+- cross-track: peak |d| on every leg <= the planner's safety inflation (arena drone safety margin).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from pydantic import Field
+
+from imavctl.config import FiniteFloat, StrictModel
+from imavctl.tuning import model as M
+from imavctl.tuning.legs import Leg, imav2013_lap_legs
+
+# Decision variables: name -> (profile section, profile key, lower bound, upper bound).
+TUNABLE: dict[str, tuple[str, str, float, float]] = {
+    "v_at_max_mps": ("saturations", "v_at_max_mps", 0.25, 2.5),
+    "v_ct_max_mps": ("saturations", "v_ct_max_mps", 0.05, 1.0),
+    "yaw_rate_max_cmd": ("saturations", "yaw_rate_max_cmd", 0.05, 1.0),
+    "position_kp": ("position", "kp", 0.10, 0.75),  # <= 3x the original: noise in the real loop
+    "speed_kp": ("speed", "kp", 0.10, 1.0),
+    "speed_ki": ("speed", "ki", 0.05, 1.0),
+}
+DEFAULT_FREE = ("v_at_max_mps", "v_ct_max_mps", "yaw_rate_max_cmd", "position_kp")
+
+
+class TuneConstraints(StrictModel):
+    """Limits the tuned controller must respect (defaults and their origins in each description)."""
+
+    camera_fx_px: FiniteFloat = Field(default=564.4, gt=0, description="AR Drone front camera focal length (task brief)")
+    exposure_s: FiniteFloat = Field(default=0.010, gt=0, description="assumed exposure, 10 ms (brief: 10-20 ms)")
+    max_blur_px: FiniteFloat = Field(default=3.0, gt=0, description="blur the ArUco detector tolerates (brief: 2-3 px)")
+    max_yaw_rate_radps: FiniteFloat | None = Field(default=None, gt=0, description="overrides the blur-derived limit")
+    flow_max_speed_mps: FiniteFloat = Field(default=2.0, gt=0, description="optical-flow validity limit (ref 6.3: 2.0 m/s)")
+    tilt_max_rad: FiniteFloat = Field(default=M.DRIVER_TILT_MAX_RAD, gt=0, description="driver euler_angle_max (ref 6.2)")
+    cross_track_max_m: FiniteFloat = Field(default=0.24, gt=0, description="arena drone safety_margin_m (IMAV 0.24 m)")
+    initial_offset_m: FiniteFloat = Field(default=0.15, ge=0, description="lateral offset of the offset-leg scenario")
+    tolerance_m: FiniteFloat = Field(default=0.4, gt=0, description="move accepted within this per axis (ref 3.2)")
+    yaw_tolerance_deg: FiniteFloat = Field(default=20.0, gt=0, description="yaw accepted within this (ref 3.2)")
+
+    @property
+    def yaw_rate_limit_radps(self) -> float:
+        if self.max_yaw_rate_radps is not None:
+            return self.max_yaw_rate_radps
+        return self.max_blur_px / (self.camera_fx_px * self.exposure_s)
+
+
+class TuneWeights(StrictModel):
+    time_per_s: FiniteFloat = Field(default=1.0, ge=0)
+    rms_cross_track_per_m: FiniteFloat = Field(default=10.0, ge=0, description="1 cm RMS costs as much as 0.1 s")
+    regularization: FiniteFloat = Field(default=0.01, ge=0)
+
+
+class TuneSpec(StrictModel):
+    """Everything a solve depends on (hashed for the cache)."""
+
+    base: dict[str, Any] = Field(description="base controller profile, model_dump()")
+    legs: list[Leg] = Field(min_length=1)
+    constraints: TuneConstraints = TuneConstraints()
+    weights: TuneWeights = TuneWeights()
+    free: list[str] = Field(default_factory=lambda: list(DEFAULT_FREE))
+    dt_s: FiniteFloat = Field(default=0.05, gt=0, le=0.1)
+    legs_source: str = "representative IMAV 2013 lap (ref 3.2)"
+
+
+def profile_params(profile_dump: dict[str, Any]) -> dict[str, float]:
+    """The model's parameter dict from a profile dump (nested dict)."""
+    sat, pos, spd, yaw = (profile_dump[k] for k in ("saturations", "position", "speed", "yaw"))
+    return {
+        "v_at_max_mps": sat["v_at_max_mps"], "v_ct_max_mps": sat["v_ct_max_mps"],
+        "pitch_max_cmd": sat["pitch_max_cmd"], "roll_max_cmd": sat["roll_max_cmd"],
+        "yaw_rate_max_cmd": sat["yaw_rate_max_cmd"],
+        "position_kp": pos["kp"], "position_kd": pos["kd"],
+        "speed_kp": spd["kp"], "speed_ki": spd["ki"],
+        "yaw_kp": yaw["kp"], "yaw_kd": yaw["kd"],
+        "tilt_tr_s": profile_dump["filters"]["tilt_tr_s"],
+        "a_max_mps2": profile_dump["trajectory"]["a_max_mps2"],
+        "speed_tr_s": profile_dump["trajectory"]["speed_tr_s"],
+    }
+
+
+def apply_params(profile_dump: dict[str, Any], values: dict[str, float]) -> dict[str, Any]:
+    """A copy of the profile dump with the tuned values written in (vxy_max = v_at + v_ct, ref 5 ratios)."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in profile_dump.items()}
+    for name, value in values.items():
+        section, key, _, _ = TUNABLE[name]
+        out[section][key] = float(value)
+    sat = out["saturations"]
+    sat["vxy_max_mps"] = float(sat["v_at_max_mps"] + sat["v_ct_max_mps"])
+    return out
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+@dataclasses.dataclass(frozen=True)
+class Scenarios:
+    source_length_m: float
+    leg_groups: list[tuple[float, float, int]]  # (length_m, turn_deg, count)
+    yaw_groups: list[tuple[float, int]]  # (yaw_change_deg, count)
+    leg_index: list[tuple[int, int]]  # per leg: (leg group, yaw group or -1)
+    leg_steps: int
+    yaw_steps: int
+
+
+def scenarios_for(spec: TuneSpec) -> Scenarios:
+    legs = spec.legs
+    groups: dict[tuple[float, float], int] = {}
+    ygroups: dict[float, int] = {}
+    index = []
+    tol_yaw = spec.constraints.yaw_tolerance_deg
+    for leg in legs:
+        key = (round(leg.length_m, 1), round(leg.turn_deg / 5.0) * 5.0)
+        gi = groups.setdefault(key, len(groups))
+        yi = -1
+        if leg.yaw_change_deg > tol_yaw:
+            yi = ygroups.setdefault(round(leg.yaw_change_deg), len(ygroups))
+        index.append((gi, yi))
+    counts = [0] * len(groups)
+    ycounts = [0] * len(ygroups)
+    for gi, yi in index:
+        counts[gi] += 1
+        if yi >= 0:
+            ycounts[yi] += 1
+    leg_groups = [(k[0], k[1], counts[i]) for k, i in sorted(groups.items(), key=lambda kv: kv[1])]
+    yaw_groups = [(k, ycounts[i]) for k, i in sorted(ygroups.items(), key=lambda kv: kv[1])]
+    lengths = [g[0] for g in leg_groups if g[0] > spec.constraints.tolerance_m]
+    source = float(np.median(lengths)) if lengths else 4.3
+    v_lo = TUNABLE["v_at_max_mps"][2]
+    longest = max([g[0] for g in leg_groups] + [source])
+    leg_steps = int(math.ceil((longest / v_lo + 6.0) / spec.dt_s))
+    yaw_lo = TUNABLE["yaw_rate_max_cmd"][2] * M.YAW_RADPS_PER_CMD
+    biggest = max([math.radians(g[0]) for g in yaw_groups] + [0.0])
+    yaw_steps = int(math.ceil((biggest / yaw_lo + 3.0) / spec.dt_s)) if yaw_groups else 0
+    return Scenarios(source, leg_groups, yaw_groups, index, leg_steps, yaw_steps)
+
+
+# ----------------------------------------------------------------------------- numpy evaluation
+
+def evaluate(params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = None) -> dict[str, Any]:
+    """Hard-saturation numpy rollouts of every scenario: predicted times, errors and constraint values."""
+    scen = scen or scenarios_for(spec)
+    c, dt = spec.constraints, spec.dt_s
+    tol, tol_yaw = c.tolerance_m, math.radians(c.yaw_tolerance_deg)
+    x0 = M.LegState(d_m=c.initial_offset_m).as_list()
+    src = M.leg_rollout_np(params, x0, scen.source_length_m, scen.leg_steps, dt)
+    k_src = M.arrival_index(scen.source_length_m - src[:, 0], tol)
+    if k_src is None:
+        k_src = scen.leg_steps
+    offset_rms = float(np.sqrt(np.mean(src[: k_src + 1, 5] ** 2)))
+    peaks = {"speed": 0.0, "tilt": 0.0, "cross_track": 0.0, "yaw_rate": 0.0}
+
+    def _peaks(r: np.ndarray, upto: int) -> None:
+        r = r[: upto + 1]
+        peaks["speed"] = max(peaks["speed"], float(np.max(np.hypot(r[:, 1], r[:, 6]))))
+        peaks["tilt"] = max(peaks["tilt"], float(np.max(np.abs(r[:, [2, 7]]))))
+        peaks["cross_track"] = max(peaks["cross_track"], float(np.max(np.abs(r[:, 5]))))
+
+    _peaks(src, k_src)
+    group_times, group_rms2, group_n = [], [], []
+    arrived_all = True
+    for length, turn, _count in scen.leg_groups:
+        xs = M.rotate_state(list(src[k_src]), math.radians(turn))
+        r = M.leg_rollout_np(params, xs, length, scen.leg_steps, dt)
+        k = M.arrival_index(length - r[:, 0], tol)
+        if k is None:
+            arrived_all = False
+            k = scen.leg_steps
+        group_times.append(k * dt)
+        group_rms2.append(float(np.sum(r[: k + 1, 5] ** 2)))
+        group_n.append(k + 1)
+        _peaks(r, k)
+    yaw_times = []
+    for change_deg, _count in scen.yaw_groups:
+        dpsi = math.radians(change_deg)
+        r = M.yaw_rollout_np(params, dpsi, scen.yaw_steps, dt)
+        k = M.arrival_index(np.abs(dpsi - r[:, 0]), tol_yaw)
+        if k is None:
+            arrived_all = False
+            k = scen.yaw_steps
+        yaw_times.append(k * dt)
+        peaks["yaw_rate"] = max(peaks["yaw_rate"], float(np.max(np.abs(r[:, 1]))))
+    leg_times = []
+    rms_num = rms_den = 0.0
+    for gi, yi in scen.leg_index:
+        t = group_times[gi]
+        if yi >= 0:
+            t = max(t, yaw_times[yi])
+        leg_times.append(t)
+        rms_num += group_rms2[gi]
+        rms_den += group_n[gi]
+    legs_rms = math.sqrt(rms_num / rms_den) if rms_den else 0.0
+    legs_time = float(sum(leg_times))
+    w = spec.weights
+    return {
+        "legs_time_s": legs_time,
+        "leg_times_s": leg_times,
+        "rms_cross_track_m": legs_rms,
+        "offset_leg_rms_cross_track_m": offset_rms,
+        "offset_leg_time_s": k_src * dt,
+        "peak_cross_track_m": peaks["cross_track"],
+        "peak_speed_mps": peaks["speed"],
+        "peak_tilt_rad": peaks["tilt"],
+        "peak_yaw_rate_radps": peaks["yaw_rate"],
+        "all_arrived": arrived_all,
+        "cost_without_regularization": w.time_per_s * legs_time + w.rms_cross_track_per_m * (legs_rms + offset_rms),
+        "constraints": constraint_table(params, peaks, c),
+    }
+
+
+def constraint_table(params: dict[str, float], peaks: dict[str, float], c: TuneConstraints) -> list[dict[str, Any]]:
+    """Each constraint: value, limit and margin (limit - value; >= 0 means satisfied)."""
+    w_lim = c.yaw_rate_limit_radps
+    rows = [
+        ("yaw rate, driver (yaw_rate_max_cmd x 1.75 rad/s)", params["yaw_rate_max_cmd"] * M.DRIVER_YAW_RADPS_PER_CMD, w_lim, "rad/s"),
+        ("yaw rate, model peak", peaks["yaw_rate"], w_lim, "rad/s"),
+        ("speed reference (v_at_max + v_ct_max)", params["v_at_max_mps"] + params["v_ct_max_mps"], c.flow_max_speed_mps, "m/s"),
+        ("speed, model peak", peaks["speed"], c.flow_max_speed_mps, "m/s"),
+        ("tilt, pitch_max_cmd x 23.7 deg/cmd", params["pitch_max_cmd"] * M.PITCH_RAD_PER_CMD, c.tilt_max_rad, "rad"),
+        ("tilt, roll_max_cmd x 25.2 deg/cmd", params["roll_max_cmd"] * M.ROLL_RAD_PER_CMD, c.tilt_max_rad, "rad"),
+        ("tilt, model peak", peaks["tilt"], c.tilt_max_rad, "rad"),
+        ("cross-track, model peak", peaks["cross_track"], c.cross_track_max_m, "m"),
+    ]
+    return [{"name": n, "value": float(v), "limit": float(lim), "margin": float(lim - v), "unit": u} for n, v, lim, u in rows]
+
+
+# ----------------------------------------------------------------------------- the NLP
+
+KS_BLOCK = 25
+KS_RHO = 100.0
+
+
+def ks_blocks(row: Any, block: int = KS_BLOCK, rho: float = KS_RHO) -> Any:
+    """Smooth per-block maxima (Kreisselmeier-Steinhauser) of a 1 x N row of normalized constraints.
+
+    KS >= max and exceeds it by at most log(block)/rho (3 % here), so the aggregate is conservative;
+    it keeps IPOPT's KKT system small (one constraint per 25 steps instead of one per step).
+    """
+    n = row.shape[1]
+    out = []
+    for start in range(0, n, block):
+        seg = row[:, start:min(n, start + block)]
+        m = ca.mmax(seg)
+        out.append(m + ca.log(ca.sum2(ca.exp(rho * (seg - m)))) / rho)
+    return ca.vertcat(*out)
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveOutput:
+    values: dict[str, float]
+    status: str
+    success: bool
+    iterations: int
+    solve_time_s: float
+    build_time_s: float
+    objective: float
+
+
+def solve(spec: TuneSpec) -> SolveOutput:
+    """Build the single-shooting NLP (casadi ``mapaccum`` rollouts) and solve it with IPOPT."""
+    t0 = time.perf_counter()
+    scen = scenarios_for(spec)
+    base = profile_params(spec.base)
+    free = list(dict.fromkeys(spec.free))
+    for name in free:
+        if name not in TUNABLE:
+            raise ValueError(f"unknown tunable {name!r}")
+    z = ca.MX.sym("z", len(free))  # scaled: parameter = default * z
+    scale = [base[name] for name in free]
+    pvals: list[Any] = []
+    for key in M.PARAM_KEYS:
+        pvals.append(base[key] * z[free.index(key)] if key in free else base[key])
+    pv = ca.vertcat(*pvals)
+    c, dt, w = spec.constraints, spec.dt_s, spec.weights
+    tol, tol_yaw = c.tolerance_m, math.radians(c.yaw_tolerance_deg)
+    eps_s, eps_psi = 0.01, math.radians(0.5)
+    leg_roll = M.leg_step_function(dt).mapaccum("leg_roll", scen.leg_steps)
+    g: list[Any] = []
+
+    def sig(v: Any) -> Any:
+        return 0.5 * (1.0 + ca.tanh(0.5 * v))
+
+    def leg_constraints(xs: Any) -> None:
+        g.append(ks_blocks((xs[1, :] ** 2 + xs[6, :] ** 2) / c.flow_max_speed_mps**2))
+        g.append(ks_blocks((xs[2, :] / c.tilt_max_rad) ** 2))
+        g.append(ks_blocks((xs[7, :] / c.tilt_max_rad) ** 2))
+        g.append(ks_blocks((xs[5, :] / c.cross_track_max_m) ** 2))
+
+    x0 = ca.DM(M.LegState(d_m=c.initial_offset_m).as_list())
+    src = ca.horzcat(x0, leg_roll(x0, pv, scen.source_length_m))  # 10 x (N + 1)
+    leg_constraints(src[:, 1:])
+    moving = sig((scen.source_length_m - src[0, :] - tol) / eps_s)
+    arrived = 1.0 - moving
+    weights = arrived[1:] - arrived[:-1]
+    x_switch = ca.mtimes(src[:, 1:], weights.T) / ca.sum2(weights)
+    offset_rms = ca.sqrt(ca.sum2(moving * src[5, :] ** 2) / ca.sum2(moving) + 1e-8)
+
+    group_t, group_e2, group_n = [], [], []
+    for length, turn, _count in scen.leg_groups:
+        xs0 = ca.vertcat(*M.rotate_state([x_switch[j] for j in range(10)], math.radians(turn)))
+        xs = ca.horzcat(xs0, leg_roll(xs0, pv, length))
+        leg_constraints(xs[:, 1:])
+        mv = sig((length - xs[0, :] - tol) / eps_s)
+        group_t.append(dt * ca.sum2(mv[1:]))
+        group_e2.append(ca.sum2(mv * xs[5, :] ** 2))
+        group_n.append(ca.sum2(mv))
+    yaw_t = []
+    if scen.yaw_groups:
+        yaw_roll = M.yaw_step_function(dt).mapaccum("yaw_roll", scen.yaw_steps)
+    for change_deg, _count in scen.yaw_groups:
+        dpsi = math.radians(change_deg)
+        ys = ca.horzcat(ca.DM.zeros(3), yaw_roll(ca.DM.zeros(3), pv, dpsi))
+        g.append(ks_blocks((ys[1, 1:] / c.yaw_rate_limit_radps) ** 2))
+        mv = sig((ca.sqrt((dpsi - ys[0, :]) ** 2 + 1e-6) - tol_yaw) / eps_psi)
+        yaw_t.append(dt * ca.sum2(mv[1:]))
+    p = {k: pvals[i] for i, k in enumerate(M.PARAM_KEYS)}
+    g.append(p["yaw_rate_max_cmd"] * M.DRIVER_YAW_RADPS_PER_CMD / c.yaw_rate_limit_radps)
+    g.append((p["v_at_max_mps"] + p["v_ct_max_mps"]) / c.flow_max_speed_mps)
+
+    legs_time: Any = 0
+    e2: Any = 0
+    n: Any = 0
+    for gi, yi in scen.leg_index:
+        t = group_t[gi]
+        if yi >= 0:
+            t = M._smax(t, yaw_t[yi], 0.05)
+        legs_time = legs_time + t
+        e2 = e2 + group_e2[gi]
+        n = n + group_n[gi]
+    legs_rms = ca.sqrt(e2 / n + 1e-8)
+    reg = ca.sumsqr(z - 1.0)
+    cost = w.time_per_s * legs_time + w.rms_cross_track_per_m * (legs_rms + offset_rms) + w.regularization * reg
+
+    lbx = [TUNABLE[nm][2] / s for nm, s in zip(free, scale)]
+    ubx = [TUNABLE[nm][3] / s for nm, s in zip(free, scale)]
+    gg = ca.vertcat(*g)
+    nlp = {"x": z, "f": cost, "g": gg}
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
+            "ipopt.tol": 1e-6, "ipopt.hessian_approximation": "limited-memory"}
+    solver = ca.nlpsol("tune", "ipopt", nlp, opts)
+    build = time.perf_counter() - t0
+    z0 = [min(max(1.0, lo), hi) for lo, hi in zip(lbx, ubx)]
+    t1 = time.perf_counter()
+    sol = solver(x0=z0, lbx=lbx, ubx=ubx, lbg=-ca.inf, ubg=1.0)
+    solve_s = time.perf_counter() - t1
+    stats = solver.stats()
+    zs = np.array(sol["x"]).ravel()
+    values = {nm: float(zs[i] * scale[i]) for i, nm in enumerate(free)}
+    return SolveOutput(values=values, status=str(stats.get("return_status")), success=bool(stats.get("success")),
+                       iterations=int(stats.get("iter_count", -1)), solve_time_s=solve_s, build_time_s=build,
+                       objective=float(sol["f"]))
+
+
+def default_spec(base: dict[str, Any], **kwargs: Any) -> TuneSpec:
+    return TuneSpec(base=base, legs=imav2013_lap_legs(), **kwargs)
