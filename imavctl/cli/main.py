@@ -20,8 +20,10 @@ from imavctl.cli import sim as _sim_cmd  # noqa: E402
 
 app.command("sim")(_sim_cmd.sim)
 # plan-command
-# run-command
-# agent-command
+from imavctl.cli import run as _run_cmd  # noqa: E402
+app.command("run")(_run_cmd.run)
+from imavctl.cli import agent_cmd as _agent_cmd  # noqa: E402
+app.command("agent")(_agent_cmd.agent)
 from imavctl.cli.report import report_command  # noqa: E402
 app.command("report")(report_command)
 from imavctl.cli import sweep as _sweep_cmd  # noqa: E402

@@ -1,0 +1,52 @@
+"""``imavctl agent``: one agent process (its own ground station, as in the paper) over Zenoh."""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from imavctl.cli.common import cli_errors
+
+
+def agent(
+    drone_id: int = typer.Option(..., "--id", min=1, max=999, help="This agent's drone id (1-based; drone k takes off from pad k)."),
+    mission: Path = typer.Option(..., "--mission", help="The .imav mission file (the same on every machine)."),
+    arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (default: the mission header's arena)."),
+    connect: list[str] = typer.Option([], "--connect", help="Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable; default tcp/127.0.0.1:7447)."),
+    listen: list[str] = typer.Option([], "--listen", help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0, loopback only)."),
+    swarm: str = typer.Option("swarm", "--swarm", help="Swarm name: the key prefix imav/<swarm>/... shared by the whole run."),
+    launch_at: float = typer.Option(0.0, "--launch-at", min=0.0, help="Mission time (s) at which this agent starts its mission."),
+    odometry_only: bool = typer.Option(False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."),
+    parent_pid: Optional[int] = typer.Option(None, "--parent-pid", hidden=True, help="Exit when this process is gone (set by `imavctl run`)."),
+) -> None:
+    """Run one agent: it follows the world's clock, shares its pose and flies its mission."""
+    _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid)
+
+
+@cli_errors
+def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid) -> None:
+    from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
+    from imavctl.runtime.realtime import AgentProcessOptions, run_agent_process
+
+    check_swarm(swarm)
+    for endpoint in [*connect, *listen]:
+        check_endpoint(endpoint)
+    logging.basicConfig(level=os.environ.get("IMAVCTL_LOG", "WARNING"), format=f"agent {drone_id}: %(levelname)s %(message)s")
+    options = AgentProcessOptions(
+        drone_id=drone_id,
+        mission=mission,
+        arena=arena,
+        swarm=swarm,
+        connect=list(connect) or [DEFAULT_LISTEN],
+        listen=list(listen) or ["tcp/127.0.0.1:0"],
+        launch_s=launch_at,
+        parent_pid=parent_pid,
+        use_localization=not odometry_only,
+    )
+    code = run_agent_process(options)
+    if code:
+        raise typer.Exit(code)

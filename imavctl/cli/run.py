@@ -1,0 +1,144 @@
+"""``imavctl run``: the swarm on the wall clock, one process per agent over Zenoh, a live view."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from imavctl.cli.common import cli_errors, stderr, stdout
+
+
+def run(
+    mission: Path = typer.Argument(..., help="The .imav mission file."),
+    drones: int = typer.Option(1, "--drones", min=1, max=32, help="Number of drones: one agent process each."),
+    arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (default: the mission header's arena)."),
+    duration: Optional[float] = typer.Option(None, "--duration", min=0.1, help="Stop after this many mission seconds (default: until all landed or a safety timeout)."),
+    no_tui: bool = typer.Option(False, "--no-tui", help="Plain status lines every second instead of the live view."),
+    json_out: bool = typer.Option(False, "--json", help="Print report.json on stdout (status lines go to stderr)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default: runs/<mission>-run-n<drones>-<time>)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the simulated world's random streams."),
+    stagger: float = typer.Option(15.0, "--stagger", min=0.0, help="Seconds between launches (the paper launched every ~15 s)."),
+    swarm: str = typer.Option("swarm", "--swarm", help="Swarm name (Zenoh key prefix imav/<swarm>/...)."),
+    listen: Optional[str] = typer.Option(None, "--listen", help="World endpoint (default tcp/127.0.0.1:<free port>: loopback only). Use tcp/0.0.0.0:7447 to accept agents from other machines."),
+    external: list[int] = typer.Option([], "--external", help="Drone id whose agent runs elsewhere (`imavctl agent`); repeatable."),
+    record: bool = typer.Option(True, "--record/--no-record", help="Write DIR/run.mcap (ground truth, estimates, status, events)."),
+) -> None:
+    """Fly a mission on the wall clock: a World process plus one agent process per drone over Zenoh."""
+    _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record)
+
+
+@cli_errors
+def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record):
+    from imavctl.comms.zenoh_bus import check_endpoint
+    from imavctl.runtime.processes import LAND_ALL_TIMEOUT_S, RunOptions, SwarmLauncher
+    from imavctl.tui.live import KeyReader, status_lines, swarm_view
+
+    if listen is not None:
+        check_endpoint(listen)
+    from imavctl.dsl.compiler import load_mission
+
+    graph, _arena = load_mission(mission, arena)
+    run_dir = out or Path("runs") / f"{graph.mission}-run-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"
+    options = RunOptions(mission=mission, arena=arena, drones=drones, duration_s=duration, seed=seed, stagger_s=stagger,
+                         swarm=swarm, listen=listen, out_dir=run_dir, record=record, external=set(external))
+    lines_out = stderr if json_out else stdout
+    use_tui = not no_tui and stdout.is_terminal and not json_out
+    events: dict[int, str] = {}
+    message = {"text": ""}
+
+    with SwarmLauncher(options) as launcher:
+        limit = launcher.limit_s()
+
+        def view():
+            statuses, ages = launcher.snapshot()
+            return swarm_view(statuses, ages, drones, launcher.mission_time_s(), limit,
+                              title=f"imavctl run · {graph.mission} · {drones} drones · {launcher.world_endpoint}",
+                              events=events, message=message["text"])
+
+        def print_lines() -> None:
+            statuses, ages = launcher.snapshot()
+            for line in status_lines(statuses, ages, drones, launcher.mission_time_s(), limit, events):
+                lines_out.print(line, markup=False, highlight=False)
+
+        def on_key(command: str, target: int | None) -> None:
+            if target is not None and target > drones:
+                message["text"] = f"no drone {target}"
+                return
+            if command == "land" and target is None:
+                launcher.land_all()
+            else:
+                launcher.operator(target, command)
+            message["text"] = f"sent {command} to {'all drones' if target is None else f'drone {target}'}"
+
+        launcher.start()
+        if not json_out:
+            stderr.print(f"world and {drones - len(external)} agent process(es) started; waiting for the agents…")
+        launcher.wait_ready()
+        launcher.start_clock()
+        landing_deadline: float | None = None
+
+        def loop(render) -> None:
+            nonlocal landing_deadline
+            while not launcher.done():
+                if landing_deadline is not None and time.monotonic() > landing_deadline:
+                    launcher.stop_reason = "land timeout after Ctrl-C"
+                    return
+                render()
+
+        def interrupted() -> None:
+            nonlocal landing_deadline
+            launcher.land_all()
+            message["text"] = "Ctrl-C: landing every drone (Ctrl-C again to stop at once)"
+            landing_deadline = time.monotonic() + LAND_ALL_TIMEOUT_S
+            if not use_tui:
+                stderr.print(message["text"])
+
+        try:
+            if use_tui:
+                from rich.live import Live
+
+                with Live(view(), console=stdout, refresh_per_second=4, transient=False) as live, KeyReader(on_key):
+                    def render() -> None:
+                        live.update(view())
+                        time.sleep(0.25)
+
+                    try:
+                        loop(render)
+                    except KeyboardInterrupt:
+                        interrupted()
+                        loop(render)
+            else:
+                next_print = 0.0
+
+                def render() -> None:
+                    nonlocal next_print
+                    if time.monotonic() >= next_print:
+                        next_print = time.monotonic() + 1.0
+                        print_lines()
+                    time.sleep(0.1)
+
+                try:
+                    loop(render)
+                except KeyboardInterrupt:
+                    interrupted()
+                    loop(render)
+        except KeyboardInterrupt:
+            launcher.stop_reason = "interrupted twice"
+        launcher.stop()
+        report = launcher.report()
+    report["run_dir"] = str(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    if json_out:
+        sys.stdout.write(json.dumps(report, indent=2, allow_nan=False) + "\n")
+        sys.stdout.flush()
+    else:
+        from imavctl.cli.sim import summary_table
+
+        stdout.print(summary_table(report))
+        stdout.print(f"stopped: {report['stop_reason']} · run directory: {run_dir}")

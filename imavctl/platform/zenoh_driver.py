@@ -1,0 +1,94 @@
+"""The agent-side Driver of ``imavctl run``: the drone lives in another process (the World).
+
+Navdata and marker observations arrive on ``imav/<swarm>/<id>/navdata`` and ``/camera``
+(decoded strictly; malformed ones are counted and dropped); commands go out on ``/cmd`` and
+``/mode``. The link is lost when no navdata arrived for ``LINK_TIMEOUT_S`` of wall time (the
+original's 2.0 s WiFi timeout). A real drone's driver would publish the same keys.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+from imavctl.agent.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
+from imavctl.comms import codec
+from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, key, subscribe_decoded
+
+LINK_TIMEOUT_S = 2.0   # SWARM_AGENT_WIFI_TIMEOUT_THRESHOLD (original_code_facts.md)
+
+
+class ZenohDriver:
+    def __init__(self, session: Any, swarm: str, drone_id: int, link_timeout_s: float = LINK_TIMEOUT_S):
+        import zenoh
+
+        self.swarm = check_swarm(swarm)
+        self.drone_id = drone_id
+        self.link_timeout_s = link_timeout_s
+        self._lock = threading.Lock()
+        self._navdata: Navdata | None = None
+        self._navdata_new = False
+        self._navdata_mono: float | None = None
+        self._camera: MarkerObservations | None = None
+        self.rejects = RejectCounter(f"drone {drone_id} driver")
+        self.navdata_received = 0
+        self.camera_received = 0
+        self.commands_sent = 0
+        self._cmd_pub = session.declare_publisher(key(swarm, drone_id, "cmd"))
+        # mode changes must not be dropped under congestion: block instead
+        self._mode_pub = session.declare_publisher(key(swarm, drone_id, "mode"),
+                                                   congestion_control=zenoh.CongestionControl.BLOCK)
+        self._subs = [
+            subscribe_decoded(session, key(swarm, drone_id, "navdata"), "navdata", self._on_navdata, self.rejects),
+            subscribe_decoded(session, key(swarm, drone_id, "camera"), "camera", self._on_camera, self.rejects),
+        ]
+
+    def _on_navdata(self, _key: str, message: Navdata) -> None:
+        with self._lock:
+            self._navdata = message
+            self._navdata_new = True
+            self._navdata_mono = time.monotonic()
+            self.navdata_received += 1
+
+    def _on_camera(self, _key: str, message: MarkerObservations) -> None:
+        with self._lock:
+            self._camera = message
+            self.camera_received += 1
+
+    # ---- Driver --------------------------------------------------------------------------
+    def navdata(self) -> Navdata | None:
+        with self._lock:
+            if not self._navdata_new:
+                return None
+            self._navdata_new = False
+            return self._navdata
+
+    def send_command(self, command: DroneCommand) -> None:
+        self._cmd_pub.put(codec.encode(command))
+        self.commands_sent += 1
+
+    def send_mode(self, command: ModeCommand) -> None:
+        self._mode_pub.put(codec.encode(ModeCommand(command)))
+        self.commands_sent += 1
+
+    def link_ok(self) -> bool:
+        with self._lock:
+            heard = self._navdata_mono
+        return heard is not None and time.monotonic() - heard <= self.link_timeout_s
+
+    def camera(self) -> MarkerObservations | None:
+        with self._lock:
+            observations, self._camera = self._camera, None
+        return observations
+
+    @property
+    def rejected(self) -> int:
+        return self.rejects.count
+
+    def close(self) -> None:
+        for entity in self._subs + [self._cmd_pub, self._mode_pub]:
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001
+                pass

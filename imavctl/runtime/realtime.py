@@ -1,0 +1,223 @@
+"""The realtime runtime: one agent process on the wall clock, talking Zenoh (``imavctl agent``).
+
+The clock is the world's: the World publishes its mission time (``world/clock``, 5 Hz) and the
+agent keeps ``offset = max(world_time - monotonic)`` over the heartbeats it heard (network delay
+only makes the difference smaller), so ``now = monotonic + offset`` works across machines.
+The agent is the same ``Agent`` as in ``sim``; it steps when ``now >= agent.next_due_s``.
+
+Publishes its status at 5 Hz on ``imav/<swarm>/<id>/status`` (before the start too: that is how
+the launcher sees it is ready), obeys ``land``/``emergency`` on ``<id>/operator`` and
+``all/operator``. SIGTERM/SIGINT: land, then exit once landed (a second signal exits at once).
+At the end it publishes its summary (``<id>/summary``) and closes the session.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from imavctl.comms import codec
+from imavctl.comms.codec import AgentStatusMessage, AgentSummaryMessage, OperatorCommand, WorldClock
+from imavctl.comms.zenoh_bus import DEFAULT_PORT, RejectCounter, ZenohBus, key, open_session, subscribe_decoded
+
+log = logging.getLogger("imavctl.agent")
+
+STATUS_HZ = 5.0
+WORLD_SILENT_S = 10.0       # world heartbeat lost this long (after the start): land and leave
+LAND_TIMEOUT_S = 30.0       # after a signal: give up waiting for the landing
+MAX_SLEEP_S = 0.02
+
+
+@dataclass
+class AgentProcessOptions:
+    drone_id: int
+    mission: Path
+    arena: Path | None = None
+    swarm: str = "swarm"
+    connect: list[str] = field(default_factory=lambda: [f"tcp/127.0.0.1:{DEFAULT_PORT}"])
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    launch_s: float = 0.0                  # mission time at which this agent starts (the stagger)
+    parent_pid: int | None = None          # exit if this process (the launcher) goes away
+    use_localization: bool = True
+
+
+class WorldClockFollower:
+    """Mission time from the world's heartbeats (thread-safe; fed by the Zenoh thread)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.offset_s: float | None = None
+        self.running = False
+        self.stopping = False
+        self.n_drones = 0
+        self.last_heard_mono: float | None = None
+
+    def on_clock(self, _key: str, clock: WorldClock) -> None:
+        mono = time.monotonic()
+        with self._lock:
+            self.last_heard_mono = mono
+            self.n_drones = clock.n_drones
+            self.stopping = self.stopping or clock.stopping
+            if clock.running:
+                sample = clock.time_s - mono
+                self.offset_s = sample if self.offset_s is None else max(self.offset_s, sample)
+                self.running = True
+
+    def now(self, mono: float) -> float | None:
+        with self._lock:
+            return None if self.offset_s is None else mono + self.offset_s
+
+    def silent_s(self, mono: float) -> float:
+        with self._lock:
+            return math.inf if self.last_heard_mono is None else mono - self.last_heard_mono
+
+
+class AgentProcess:
+    """One agent's loop; ``run()`` returns the exit code. Separate from ``main`` for tests."""
+
+    def __init__(self, options: AgentProcessOptions):
+        self.options = options
+        self.clock = WorldClockFollower()
+        self._operator: deque[str] = deque()
+        self._signals = 0
+        self.rejects = RejectCounter(f"drone {options.drone_id} control")
+        self.exit_reason = ""
+        self._launched = False
+        self._events_sent = 0
+
+    def _on_operator(self, _key: str, message: OperatorCommand) -> None:
+        self._operator.append(message.command)
+
+    def request_stop(self, *_args: Any) -> None:
+        self._signals += 1
+
+    def run(self) -> int:
+        from imavctl.agent.agent import Agent, AgentConfig
+        from imavctl.dsl.compiler import load_mission
+        from imavctl.platform.zenoh_driver import ZenohDriver
+
+        o = self.options
+        graph, arena = load_mission(o.mission, o.arena)
+        with open_session(connect=o.connect, listen=o.listen) as session:
+            bus = ZenohBus(session, o.swarm, o.drone_id)
+            driver = ZenohDriver(session, o.swarm, o.drone_id)
+            agent = Agent(o.drone_id, arena, graph, driver, bus, AgentConfig(use_localization=o.use_localization))
+            subs = [
+                subscribe_decoded(session, key(o.swarm, "world", "clock"), "clock", self.clock.on_clock, self.rejects),
+                subscribe_decoded(session, key(o.swarm, o.drone_id, "operator"), "operator", self._on_operator,
+                                  self.rejects),
+                subscribe_decoded(session, key(o.swarm, "all", "operator"), "operator", self._on_operator, self.rejects),
+            ]
+            status_pub = session.declare_publisher(key(o.swarm, o.drone_id, "status"))
+            summary_pub = session.declare_publisher(key(o.swarm, o.drone_id, "summary"))
+            try:
+                self._loop(agent, bus, driver, status_pub)
+            finally:
+                summary = agent.summary()
+                summary["neighbour_poses_received"] = summary.get("neighbour_poses_received", bus.received)
+                summary["bus_poses_received"] = bus.received
+                summary["bus_poses_published"] = bus.published
+                summary["messages_rejected"] = bus.rejected + driver.rejected + self.rejects.count
+                summary["launched"] = self._launched
+                summary["exit_reason"] = self.exit_reason
+                summary["unknown_poles"] = _pole_estimates(arena, agent)
+                raw = codec.encode(AgentSummaryMessage(o.drone_id, os.getpid(), summary))
+                for _ in range(3):              # best effort, no acks: repeat
+                    summary_pub.put(raw)
+                    time.sleep(0.05)
+                for entity in subs + [status_pub, summary_pub]:
+                    try:
+                        entity.undeclare()
+                    except Exception:  # noqa: BLE001
+                        pass
+                bus.close()
+                driver.close()
+        return 0
+
+    def _status(self, agent: Any, bus: ZenohBus, driver: Any, now_s: float | None) -> AgentStatusMessage:
+        status = agent.status().to_dict()
+        status["time_s"] = now_s if now_s is not None else 0.0
+        status["pid"] = os.getpid()
+        status["launched"] = self._launched
+        status["launch_s"] = self.options.launch_s
+        status["poses_received"] = bus.received
+        status["rejected"] = bus.rejected + driver.rejected + self.rejects.count
+        events = agent.events[self._events_sent:][-20:]
+        self._events_sent = len(agent.events)
+        status["events"] = [[round(t, 3), text] for t, text in events]
+        return AgentStatusMessage(status)
+
+    def _loop(self, agent: Any, bus: ZenohBus, driver: Any, status_pub: Any) -> None:
+        o = self.options
+        self._launched = False
+        self._events_sent = 0
+        landing_since: float | None = None
+        next_status = 0.0
+        signals_seen = 0
+        while True:
+            mono = time.monotonic()
+            if o.parent_pid is not None and os.getppid() != o.parent_pid:
+                self.exit_reason = "launcher gone"
+                break
+            if self._signals > signals_seen:
+                signals_seen = self._signals
+                if signals_seen >= 2 or not self._launched:
+                    self.exit_reason = "signal"
+                    break
+                agent.operator("land")
+                landing_since = mono
+            while self._operator:
+                command = self._operator.popleft()
+                if self._launched:
+                    agent.operator(command)
+            now = self.clock.now(mono)
+            if self.clock.stopping:
+                self.exit_reason = "world stopped"
+                break
+            if self.clock.running and self.clock.silent_s(mono) > WORLD_SILENT_S:
+                self.exit_reason = "world silent"
+                if self._launched and landing_since is None:
+                    agent.operator("land")
+                break
+            if landing_since is not None and (agent.finished or mono - landing_since > LAND_TIMEOUT_S):
+                self.exit_reason = "landed after signal" if agent.finished else "land timeout after signal"
+                break
+            if now is not None and now >= o.launch_s:
+                if not self._launched:
+                    self._launched = True
+                if now + 1e-9 >= agent.next_due_s:
+                    agent.step(now)
+            if mono >= next_status:
+                next_status = mono + 1.0 / STATUS_HZ
+                status_pub.put(codec.encode(self._status(agent, bus, driver, now)))
+            now = self.clock.now(time.monotonic())
+            if now is not None and self._launched:
+                wait = min(max(agent.next_due_s - now, 0.0), MAX_SLEEP_S)
+            else:
+                wait = MAX_SLEEP_S
+            time.sleep(max(wait, 0.0005))
+
+
+def _pole_estimates(arena: Any, agent: Any) -> list[dict]:
+    """The same unknown-pole entries as sim's report (computed where the agent's map is)."""
+    try:
+        from imavctl.runtime.lockstep import _pole_estimates as estimates
+
+        return estimates(arena, agent)
+    except Exception:  # noqa: BLE001 - a report detail must not lose the summary
+        return []
+
+
+def run_agent_process(options: AgentProcessOptions) -> int:
+    process = AgentProcess(options)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, process.request_stop)
+    return process.run()

@@ -1,0 +1,368 @@
+"""The World process of ``imavctl run``: the simulator on the wall clock, served over Zenoh.
+
+Physics steps at 200 Hz and catches up after a slow iteration (a lag over ``MAX_CATCH_UP_S``
+is dropped and counted instead of bursting). Per drone it publishes navdata and geometric marker
+observations at 30 Hz (``imav/<swarm>/<id>/navdata``, ``/camera``) and obeys ``/cmd`` and
+``/mode``. Its clock (``imav/<swarm>/world/clock``, 5 Hz) is the mission time every agent
+follows; it starts when the launcher sends ``start`` on ``world/control`` and ends on ``stop``.
+
+It also holds the ground truth: collisions, separation and estimate errors (SwarmMetrics, fed
+with each agent's shared pose as its estimate), the run log (RunRecorder, if given a path), and
+the AR Drone's own watchdog: a drone whose agent fell silent hovers after 2 s and lands after
+``SILENT_LAND_AFTER_S``, as a real drone does without its ground station.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand, PoseShare
+from imavctl.comms import codec
+from imavctl.comms.codec import AgentStatusMessage, WorldClock, WorldControl, WorldReportMessage
+from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, drone_of_key, key, open_session, subscribe_decoded
+
+log = logging.getLogger("imavctl.world")
+
+PHYSICS_HZ = 200.0            # DESIGN.md rates
+NAVDATA_HZ = 30.0
+CAMERA_HZ = 30.0
+CLOCK_HZ = 5.0
+METRICS_HZ = 20.0
+RECORD_HZ = 10.0
+MAX_CATCH_UP_S = 0.25         # behind by more than this: skip ahead (counted in the report)
+AGENT_SILENT_HOVER_S = 2.0    # original: every link timeout is 2.0 s (original_code_facts.md)
+AIRBORNE = (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING)
+
+
+class WorldServer:
+    """The simulator stepped on a wall clock; its I/O over one Zenoh session.
+
+    ``poll(mono_s)`` advances physics to ``mono_s`` (after ``start``) and publishes what is due;
+    every world mutation happens in the caller's thread (Zenoh callbacks only queue)."""
+
+    def __init__(self, session: Any, swarm: str, arena: Any, n_drones: int, seed: int = 0,
+                 recorder: Any = None, camera_mode: str = "geometric"):
+        from imavctl.analysis.metrics import SwarmMetrics
+        from imavctl.platform.sim_camera import SimCamera
+        from imavctl.platform.sim_driver import SimDriver
+        from imavctl.sim.world import World
+
+        self.session = session
+        self.swarm = check_swarm(swarm)
+        self.arena = arena
+        self.n = n_drones
+        self.world = World(arena, n_drones, seed)
+        seeds = np.random.SeedSequence([seed, 0x1A3A]).spawn(n_drones + 1)
+        self.drivers = [SimDriver(self.world, i) for i in range(n_drones)]
+        self.cameras = [SimCamera(self.world, i, camera_mode, np.random.default_rng(seeds[i]))  # type: ignore[arg-type]
+                        for i in range(n_drones)]
+        self.metrics = SwarmMetrics(arena, n_drones, sample_period_s=1.0 / METRICS_HZ)
+        self.recorder = recorder
+        self.rejects = RejectCounter("world")
+        self._inbox: deque[tuple[str, int, Any]] = deque()
+        self._lock = threading.Lock()
+        self.latest_pose: list[PoseShare | None] = [None] * n_drones
+        self.pose_heard_mono: list[float | None] = [None] * n_drones
+        self.poses_heard = [0] * n_drones
+        self.commands_heard = [0] * n_drones
+        self.silent_since: list[float | None] = [None] * n_drones
+        self.watchdog_events: list[dict] = []
+        self.running = False
+        self.stopping = False
+        self.t0_mono: float | None = None
+        self.lag_dropped_s = 0.0
+        self.late_iterations = 0
+        self._dt = 1.0 / PHYSICS_HZ
+        self._tick = 0
+        self._next_navdata_s = 0.0
+        self._next_camera_s = 0.0
+        self._next_clock_mono = 0.0
+        self._next_metrics_s = 0.0
+        self._next_record_s = 0.0
+
+        self._nav_pubs = [session.declare_publisher(key(swarm, i + 1, "navdata")) for i in range(n_drones)]
+        self._cam_pubs = [session.declare_publisher(key(swarm, i + 1, "camera")) for i in range(n_drones)]
+        self._clock_pub = session.declare_publisher(key(swarm, "world", "clock"))
+        self._subs = [
+            subscribe_decoded(session, key(swarm, "*", "cmd"), "cmd", self._queue("cmd"), self.rejects),
+            subscribe_decoded(session, key(swarm, "*", "mode"), "mode", self._queue("mode"), self.rejects),
+            subscribe_decoded(session, key(swarm, "*", "pose"), "pose", self._on_pose, self.rejects),
+            subscribe_decoded(session, key(swarm, "*", "status"), "status", self._queue("status"), self.rejects),
+            subscribe_decoded(session, key(swarm, "world", "control"), "control", self._on_control, self.rejects),
+        ]
+
+    # ---- inputs (Zenoh threads) ------------------------------------------------------------
+    def _queue(self, kind: str):
+        def handler(key_expr: str, message: Any) -> None:
+            drone = drone_of_key(key_expr)
+            if drone is None or not 1 <= drone <= self.n:
+                raise codec.MessageError(f"{kind} for unknown drone {drone} (the world has {self.n})")
+            with self._lock:
+                self._inbox.append((kind, drone - 1, message))
+
+        return handler
+
+    def _on_pose(self, key_expr: str, message: PoseShare) -> None:
+        drone = drone_of_key(key_expr)
+        if drone is None or drone != message.drone_id or not 1 <= drone <= self.n:
+            raise codec.MessageError(f"pose of drone {message.drone_id} on key {key_expr}")
+        with self._lock:
+            self.latest_pose[drone - 1] = message
+            self.pose_heard_mono[drone - 1] = time.monotonic()
+            self.poses_heard[drone - 1] += 1
+
+    def _on_control(self, key_expr: str, message: WorldControl) -> None:
+        with self._lock:
+            self._inbox.append(("control", -1, message))
+
+    # ---- the loop ----------------------------------------------------------------------------
+    def start(self, mono_s: float) -> None:
+        if not self.running:
+            self.running = True
+            self.t0_mono = mono_s
+            log.info("world clock started")
+
+    def _drain(self) -> None:
+        with self._lock:
+            items = list(self._inbox)
+            self._inbox.clear()
+        now = self.world.time_s
+        for kind, i, message in items:
+            if kind == "control":
+                if message.command == "start":
+                    self.start(time.monotonic())
+                else:
+                    self.stopping = True
+            elif kind == "cmd":
+                self.commands_heard[i] += 1
+                self.drivers[i].send_command(message)
+            elif kind == "mode":
+                self.commands_heard[i] += 1
+                self.drivers[i].send_mode(message)
+            elif kind == "status" and self.recorder is not None:
+                status = message.status
+                self.recorder.status(i + 1, now, status)
+                for t_s, text in status.get("events") or []:
+                    self.recorder.event(i + 1, float(t_s), str(text))
+
+    def poll(self, mono_s: float) -> float:
+        """Advance to ``mono_s``; returns the seconds until the next physics tick is due."""
+        self._drain()
+        if mono_s >= self._next_clock_mono:
+            self._next_clock_mono = mono_s + 1.0 / CLOCK_HZ
+            self.publish_clock()
+        if not self.running or self.t0_mono is None:
+            return 0.02
+        target_s = mono_s - self.t0_mono
+        behind_s = target_s - self.world.time_s
+        if behind_s > MAX_CATCH_UP_S:
+            skip = behind_s - self._dt
+            self.t0_mono += skip          # the world's time runs slower than the wall for a moment
+            self.lag_dropped_s += skip
+            self.late_iterations += 1
+            target_s = mono_s - self.t0_mono
+        while self.world.time_s + self._dt <= target_s + 1e-9:
+            self._drain()
+            self.world.step(self._dt)
+            self._tick += 1
+            self._after_step()
+        return max(0.0, self.t0_mono + self.world.time_s + self._dt - time.monotonic())
+
+    def _after_step(self) -> None:
+        now = self.world.time_s
+        if now + 1e-9 >= self._next_navdata_s:
+            self._next_navdata_s += 1.0 / NAVDATA_HZ
+            for i, driver in enumerate(self.drivers):
+                navdata = driver.navdata()
+                if navdata is not None:
+                    self._nav_pubs[i].put(codec.encode(navdata))
+            self._watchdog(now)
+        if now + 1e-9 >= self._next_camera_s:
+            self._next_camera_s += 1.0 / CAMERA_HZ
+            for i, camera in enumerate(self.cameras):
+                if self.world.flight_mode(i) in AIRBORNE:
+                    observations = camera.capture(now)
+                    if observations is not None and not isinstance(observations, np.ndarray):
+                        self._cam_pubs[i].put(codec.encode(observations))
+        if now + 1e-9 >= self._next_metrics_s:
+            self._next_metrics_s += 1.0 / METRICS_HZ
+            self._sample_metrics(now)
+        if self.recorder is not None and now + 1e-9 >= self._next_record_s:
+            self._next_record_s += 1.0 / RECORD_HZ
+            self._record(now)
+
+    def _estimates(self) -> list[tuple | None]:
+        with self._lock:
+            poses = list(self.latest_pose)
+        return [None if p is None else (p.x, p.y, p.z, p.yaw_rad, 0.0, 0.0) for p in poses]
+
+    def _airborne(self) -> np.ndarray:
+        return np.array([self.world.flight_mode(i) in AIRBORNE for i in range(self.n)])
+
+    def _sample_metrics(self, now: float) -> None:
+        self.metrics.sample(now, self.world.truth_array(), self._airborne(), self._estimates(), [None] * self.n)
+
+    def _record(self, now: float) -> None:
+        estimates = self._estimates()
+        for i in range(self.n):
+            if self.world.flight_mode(i) == FlightMode.LANDED and estimates[i] is None:
+                continue
+            self.recorder.pose(i + 1, "truth", now, self.world.truth_pose(i))
+            if estimates[i] is not None:
+                self.recorder.pose(i + 1, "localization", now, estimates[i])
+
+    def _watchdog(self, now: float) -> None:
+        """The drone's own behaviour when its ground station goes quiet: hover, then land."""
+        from imavctl.runtime.faults import SILENT_LAND_AFTER_S
+
+        mono = time.monotonic()
+        with self._lock:
+            heard = list(self.pose_heard_mono)
+        for i in range(self.n):
+            if heard[i] is None or self.world.flight_mode(i) not in AIRBORNE:
+                self.silent_since[i] = None
+                continue
+            silent_s = mono - heard[i]
+            if silent_s < AGENT_SILENT_HOVER_S:
+                self.silent_since[i] = None
+                continue
+            if self.silent_since[i] is None:
+                self.silent_since[i] = now
+                self.drivers[i].send_mode(ModeCommand.HOVER)
+                self.watchdog_events.append({"t_s": round(now, 2), "drone": i + 1, "action": "hover (agent silent)"})
+                if self.recorder is not None:
+                    self.recorder.event(i + 1, now, "world: agent silent, drone hovers", "warning")
+            elif now - self.silent_since[i] >= SILENT_LAND_AFTER_S and self.world.flight_mode(i) != FlightMode.LANDING:
+                self.drivers[i].send_mode(ModeCommand.LAND)
+                self.watchdog_events.append({"t_s": round(now, 2), "drone": i + 1, "action": "land (agent silent)"})
+                self.silent_since[i] = now + 1e9   # once
+
+    def publish_clock(self) -> None:
+        clock = WorldClock(self.world.time_s if self.running else 0.0, self.running, self.stopping, self.n)
+        self._clock_pub.put(codec.encode(clock))
+
+    def report(self) -> dict:
+        m = self.metrics
+        per_drone = []
+        for i in range(self.n):
+            entry = dict(m.per_drone(i))
+            entry["id"] = i + 1
+            entry["collisions"] = entry["obstacle_collisions"] + sum(
+                1 for e in m.collision_events
+                if e["with"].startswith("drone") and (e["drone"] == i + 1 or e["with"] == f"drone{i + 1}"))
+            entry["battery_final_pct"] = float(self.world.battery_pct(i))
+            entry["final_flight_mode"] = FlightMode(self.world.flight_mode(i)).value
+            entry["pose_messages_heard_by_world"] = self.poses_heard[i]
+            entry["commands_heard_by_world"] = self.commands_heard[i]
+            per_drone.append(entry)
+        return {
+            "sim_time_s": self.world.time_s,
+            "collisions": m.drone_drone_collisions + sum(d["obstacle_collisions"] for d in per_drone),
+            "drone_drone_collisions": m.drone_drone_collisions,
+            "collision_events": m.collision_events[:100],
+            "min_separation_m": m.min_separation_m if math.isfinite(m.min_separation_m) else None,
+            "clock_lag_dropped_s": self.lag_dropped_s,
+            "late_iterations": self.late_iterations,
+            "messages_rejected": self.rejects.count,
+            "watchdog_events": self.watchdog_events[:100],
+            "recorded": self.recorder is not None,
+            "per_drone": per_drone,
+        }
+
+    def publish_report(self) -> None:
+        raw = codec.encode(WorldReportMessage(self.report()))
+        pub = self.session.declare_publisher(key(self.swarm, "world", "report"))
+        pub.put(raw)
+
+    def close(self) -> None:
+        for entity in self._subs + self._nav_pubs + self._cam_pubs + [self._clock_pub]:
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+def _parent_alive(parent_pid: int | None) -> bool:
+    if parent_pid is None:
+        return True
+    return os.getppid() == parent_pid
+
+
+def serve(args: argparse.Namespace) -> int:
+    """Run the world until ``stop`` (or SIGTERM/SIGINT, or the launcher dies)."""
+    from imavctl.dsl.compiler import load_mission
+
+    graph, arena = load_mission(Path(args.mission), Path(args.arena) if args.arena else None)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    recorder = None
+    if args.record:
+        try:
+            from imavctl.record.recorder import RunRecorder
+        except ImportError:  # pragma: no cover - the recorder is part of the package
+            RunRecorder = None  # type: ignore[assignment]
+        if RunRecorder is not None:
+            text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
+            recorder = RunRecorder(args.record, arena, text, {"seed": args.seed, "drones": args.drones,
+                                                             "mission": graph.mission, "runtime": "run"})
+    with open_session(connect=args.connect, listen=args.listen) as session:
+        server = WorldServer(session, args.swarm, arena, args.drones, args.seed, recorder)
+        try:
+            while not stop.is_set() and not server.stopping:
+                if not _parent_alive(args.parent_pid):
+                    log.warning("launcher is gone: stopping")
+                    break
+                wait_s = server.poll(time.monotonic())
+                time.sleep(min(max(wait_s, 0.0005), 0.02))
+            server.stopping = True
+            server._drain()
+            for _ in range(3):                      # tell the agents, then report (repeated: no acks)
+                server.publish_clock()
+                server.publish_report()
+                time.sleep(0.1)
+        finally:
+            server.close()
+            if recorder is not None:
+                recorder.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m imavctl.runtime.world_server",
+                                     description="The simulated world of `imavctl run` (started by it).")
+    parser.add_argument("--mission", required=True)
+    parser.add_argument("--arena", default=None)
+    parser.add_argument("--drones", type=int, required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--swarm", default="swarm")
+    parser.add_argument("--listen", action="append", default=[])
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
+    parser.add_argument("--parent-pid", type=int, default=None)
+    args = parser.parse_args(argv)
+    if not args.listen:
+        args.listen = ["tcp/127.0.0.1:7447"]
+    logging.basicConfig(level=os.environ.get("IMAVCTL_LOG", "WARNING"), format="world: %(levelname)s %(message)s")
+    from imavctl.errors import ImavError
+
+    try:
+        return serve(args)
+    except ImavError as error:
+        print(error, flush=True)
+        return error.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
