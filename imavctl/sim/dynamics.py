@@ -1,0 +1,369 @@
+"""Quadrotor dynamics of every drone, stepped together as one (N, 12) array, plus the flight modes.
+
+The model is the identified AR Drone 2.0 model of the original (ref 6.2), in our FLU/world frame:
+pitch and roll follow first-order lags, yaw rate and vertical speed second-order responses (all
+linear, integrated exactly with a zero-order hold, so step responses match the analytic ones at any
+dt), and the horizontal speed obeys ``a = ktr (g R(yaw) [sin(pitch), -sin(roll)] - ki (|v|+ci) v)``.
+
+Sign check (FLU, R = Rz Ry Rx): the thrust axis is R e_z; Ry(pitch) e_z = (sin(pitch), 0, cos(pitch)),
+so pitch > 0 (nose down) pushes forward; Rx(roll) e_z = (0, -sin(roll), cos(roll)), so roll > 0
+(right side down) pushes to -y body (right). The body vector is rotated into the world by Rz(yaw).
+
+Flight modes (ref 8.1, with our additions marked):
+- LANDED: frozen on the floor (z 0, no attitude, no speed).
+- TAKING_OFF: linear climb to takeoff_height_m in takeoff_duration_s, then HOVERING (FLYING if MOVE
+  arrived meanwhile; HOVER cancels that).
+- HOVERING: the drone's own hover: an internal velocity loop (through the same model) brakes to a
+  slowly wandering drift velocity and holds the altitude where the hover began. Not frozen (ours).
+- FLYING: the model driven by the last DroneCommand, from the current state.
+- LANDING: descends at landing_speed_mps (horizontal: the hover loop), LANDED at the floor.
+- EMERGENCY (any mode, ours): motors cut, free fall keeping the horizontal speed, stops at the
+  floor. RESET clears it once on the floor (-> LANDED); RESET is ignored in other modes.
+- Battery empty while airborne (ours): LANDING; take-off is refused with an empty battery.
+Commands are stored whenever they arrive but only act in FLYING. Touching the floor in FLYING or
+HOVERING clamps z at 0 and counts a floor contact (a hard landing); walls are not modelled here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand
+from imavctl.sim.config import SimConfig, VehicleModel
+
+Array = NDArray[np.float64]
+
+# State columns. Pose first so state[:, :6] is the (x, y, z, yaw, pitch, roll) pose; the linear
+# channels (z .. yaw_acc) are contiguous so one matrix product advances them all.
+X, Y, Z, YAW, PITCH, ROLL, VZ, VZ_ACC, YAW_RATE, YAW_ACC, VX, VY = range(12)
+N_STATE = 12
+LIN = slice(Z, YAW_ACC + 1)
+# Reference inputs of the linear block (physical units, after gains and clamps).
+U_PITCH, U_ROLL, U_YAW_RATE, U_VZ = range(4)
+
+AIRBORNE = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING})
+_AUTO_LAND = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING})
+_HOVER_LOOP = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.LANDING})
+
+
+def first_order_zoh(pole_per_s: float, dt_s: float) -> float:
+    """a in ``y1 = a y0 + (1 - a) r`` for ``y' = pole (r - y)`` with r held over dt."""
+    return math.exp(-pole_per_s * dt_s)
+
+
+def second_order_zoh(wn: float, zeta: float, dt_s: float) -> tuple[float, ...]:
+    """Exact ZOH step of ``y'' + 2 zeta wn y' + wn^2 y = wn^2 r`` and of its integral q.
+
+    Returns (p00, p01, p10, p11, g0, g1, qy, qyd, qr): ``[y, y']1 = P [y, y']0 + g r`` and
+    ``q1 = q0 + qy y0 + qyd y'0 + qr r``. The integral uses the ODE integrated over the step,
+    ``int y = r dt - (dy' + 2 zeta wn dy) / wn^2``, so it is exact too. Underdamped only.
+    """
+    sigma = zeta * wn
+    wd = wn * math.sqrt(1.0 - zeta * zeta)
+    e = math.exp(-sigma * dt_s)
+    c, s = math.cos(wd * dt_s), math.sin(wd * dt_s)
+    p00 = e * (c + sigma / wd * s)
+    p01 = e * s / wd
+    p10 = -e * wn * wn / wd * s
+    p11 = e * (c - sigma / wd * s)
+    g0, g1 = 1.0 - p00, -p10
+    w2 = wn * wn
+    qy = -(p10 + 2.0 * sigma * (p00 - 1.0)) / w2
+    qyd = -((p11 - 1.0) + 2.0 * sigma * p01) / w2
+    qr = dt_s - (g1 + 2.0 * sigma * g0) / w2
+    return p00, p01, p10, p11, g0, g1, qy, qyd, qr
+
+
+def linear_block(model: VehicleModel, dt_s: float) -> tuple[Array, Array]:
+    """(A 8x8, B 8x4) with ``lin1 = A lin0 + B u`` for lin = state[LIN] and u the references."""
+    a = np.zeros((8, 8))
+    b = np.zeros((8, 4))
+    o = Z  # offset of the block in the state
+    ap = first_order_zoh(model.pitch_pole_per_s, dt_s)
+    ar = first_order_zoh(model.roll_pole_per_s, dt_s)
+    a[PITCH - o, PITCH - o], b[PITCH - o, U_PITCH] = ap, 1.0 - ap
+    a[ROLL - o, ROLL - o], b[ROLL - o, U_ROLL] = ar, 1.0 - ar
+    for q, y, yd, u, (wn, zeta) in (
+        (YAW, YAW_RATE, YAW_ACC, U_YAW_RATE, model.yaw_rate_wn_zeta),
+        (Z, VZ, VZ_ACC, U_VZ, model.climb_wn_zeta),
+    ):
+        p00, p01, p10, p11, g0, g1, qy, qyd, qr = second_order_zoh(wn, zeta, dt_s)
+        q, y, yd = q - o, y - o, yd - o
+        a[y, y], a[y, yd], a[yd, y], a[yd, yd] = p00, p01, p10, p11
+        b[y, u], b[yd, u] = g0, g1
+        a[q, q], a[q, y], a[q, yd], b[q, u] = 1.0, qy, qyd, qr
+    return a, b
+
+
+def command_to_reference(model: VehicleModel, limits, cmd: DroneCommand) -> tuple[float, float, float, float]:
+    """Normalized command -> clamped physical references (pitch, roll rad; yaw rate rad/s; vz m/s)."""
+
+    def clip(v: float, m: float) -> float:
+        return -m if v < -m else (m if v > m else v)
+
+    def unit(v: float) -> float:
+        return -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
+
+    tilt = limits.euler_angle_max_rad
+    return (
+        clip(model.pitch_rad_per_cmd * unit(cmd.pitch_cmd), tilt),
+        clip(model.roll_rad_per_cmd * unit(cmd.roll_cmd), tilt),
+        clip(model.yaw_rate_radps_per_cmd * unit(cmd.yaw_rate_cmd), limits.control_yaw_radps),
+        clip(model.climb_gain_mps * unit(cmd.climb_rate_cmd), limits.control_vz_max_mps),
+    )
+
+
+class FleetDynamics:
+    """Ground-truth state and flight modes of N drones; ``step(dt_s)`` advances all of them.
+
+    ``rngs`` holds one Generator per drone for the hover drift (the only randomness here), so a
+    drone's motion does not depend on how many other drones fly.
+    """
+
+    _BLOCK = 256  # hover-noise samples drawn per refill (per drone)
+    _FLOOR_HYSTERESIS_M = 0.02
+
+    def __init__(self, config: SimConfig, start_xy_yaw: list[tuple[float, float, float]], rngs: list[np.random.Generator]):
+        if len(rngs) != len(start_xy_yaw):
+            raise ValueError("one generator per drone is required")
+        self.config = config
+        self.n = len(start_xy_yaw)
+        self.state = np.zeros((self.n, N_STATE))
+        for i, (x, y, yaw) in enumerate(start_xy_yaw):
+            self.state[i, X], self.state[i, Y], self.state[i, YAW] = x, y, yaw
+        self.modes: list[FlightMode] = [FlightMode.LANDED] * self.n
+        self.floor_contacts = [0] * self.n
+        self._on_floor = np.zeros(self.n, dtype=bool)
+        self._any_on_floor = False
+        self.battery_pct = np.full(self.n, config.battery_initial_pct)
+        self.drain_factor = np.ones(self.n)
+        self._rngs = rngs
+        self._ref_fly = np.zeros((self.n, 4))     # clamped references of the last command
+        self._z_hold = np.zeros(self.n)
+        self._drift = np.zeros((self.n, 3))       # hover set-point: vx, vy (world), yaw rate
+        self._move_after_takeoff = [False] * self.n
+        self._noise = np.zeros((self.n, self._BLOCK, 3))
+        self._noise_k = self._BLOCK
+        self._dt = -1.0
+        self._masks_dirty = True
+        m = config.vehicle
+        self._ktr, self._ki, self._ci, self._g = m.ktr, m.ki, m.ci, m.g_mps2
+        self._kbrake = 1.0 / (config.hover_brake_time_s * m.ktr * m.g_mps2)
+        lim = config.limits
+        self._ref_max = np.array(
+            [lim.euler_angle_max_rad, lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps]
+        )
+        self._takeoff_speed = config.takeoff_height_m / config.takeoff_duration_s
+
+    # ----------------------------------------------------------------------------- inputs
+    def set_command(self, i: int, cmd: DroneCommand) -> None:
+        values = (cmd.pitch_cmd, cmd.roll_cmd, cmd.yaw_rate_cmd, cmd.climb_rate_cmd)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"drone {i}: non-finite command {cmd}")
+        self._ref_fly[i] = command_to_reference(self.config.vehicle, self.config.limits, cmd)
+
+    def apply_mode(self, i: int, cmd: ModeCommand) -> FlightMode:
+        """Apply a mode command (transitions of ref 8.1); returns the resulting mode."""
+        mode = self.modes[i]
+        new = mode
+        if cmd is ModeCommand.EMERGENCY:
+            new = FlightMode.EMERGENCY
+        elif cmd is ModeCommand.RESET:
+            if mode is FlightMode.EMERGENCY and self.state[i, Z] <= 0.0:
+                new = FlightMode.LANDED
+        elif cmd is ModeCommand.TAKE_OFF:
+            if mode is FlightMode.LANDED and self.battery_pct[i] > 0.0:
+                new = FlightMode.TAKING_OFF
+                self._move_after_takeoff[i] = False
+        elif cmd is ModeCommand.LAND:
+            if mode in (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING):
+                new = FlightMode.LANDING
+        elif cmd is ModeCommand.HOVER:
+            if mode is FlightMode.FLYING:
+                new = FlightMode.HOVERING
+            elif mode is FlightMode.TAKING_OFF:
+                self._move_after_takeoff[i] = False
+        elif cmd is ModeCommand.MOVE:
+            if mode is FlightMode.HOVERING:
+                new = FlightMode.FLYING
+            elif mode is FlightMode.TAKING_OFF:
+                self._move_after_takeoff[i] = True
+        if new is not mode:
+            self._enter(i, new)
+        return new
+
+    def _enter(self, i: int, mode: FlightMode) -> None:
+        s = self.state[i]
+        if mode is FlightMode.HOVERING:
+            self._z_hold[i] = s[Z]
+        elif mode is FlightMode.LANDED:
+            yaw = s[YAW]
+            s[Z:] = 0.0
+            s[YAW] = yaw
+        self.modes[i] = mode
+        self._masks_dirty = True
+
+    def _refresh_masks(self) -> None:
+        modes = self.modes
+        self._fly_mask = np.array([m is FlightMode.FLYING for m in modes])[:, None]
+        self._idx_frozen = [i for i, m in enumerate(modes) if m is FlightMode.LANDED]
+        self._idx_takeoff = [i for i, m in enumerate(modes) if m is FlightMode.TAKING_OFF]
+        self._idx_landing = [i for i, m in enumerate(modes) if m is FlightMode.LANDING]
+        self._idx_emergency = [i for i, m in enumerate(modes) if m is FlightMode.EMERGENCY]
+        self._idx_airborne = [i for i, m in enumerate(modes) if m in AIRBORNE]
+        self._any_fly = bool(self._fly_mask.any())
+        self._any_hover_loop = any(m in _HOVER_LOOP for m in modes)
+        noise = self.config.noise
+        flying = np.array([m in AIRBORNE for m in modes])
+        per_min = np.where(flying, noise.battery_drain_flying_pct_per_min, noise.battery_drain_idle_pct_per_min)
+        self._drain_per_s = per_min / 60.0 * self.drain_factor
+        self._masks_dirty = False
+
+    def set_drain_factor(self, i: int, factor: float) -> None:
+        if not (math.isfinite(factor) and factor >= 0.0):
+            raise ValueError("battery drain factor must be finite and >= 0")
+        self.drain_factor[i] = factor
+        self._masks_dirty = True
+
+    # ----------------------------------------------------------------------------- physics
+    def _next_noise(self) -> Array:
+        if self._noise_k >= self._BLOCK:
+            for i, rng in enumerate(self._rngs):
+                self._noise[i] = rng.standard_normal((self._BLOCK, 3))
+            self._noise_k = 0
+        k = self._noise_k
+        self._noise_k = k + 1
+        return self._noise[:, k, :]
+
+    def _set_dt(self, dt_s: float) -> None:
+        a, b = linear_block(self.config.vehicle, dt_s)
+        self._a_t, self._b_t = a.T.copy(), b.T.copy()
+        cfg = self.config
+        self._ou_a = math.exp(-dt_s / cfg.hover_drift_tau_s)
+        w = math.sqrt(1.0 - self._ou_a * self._ou_a)
+        self._ou_b = np.array(
+            [cfg.hover_drift_speed_std_mps * w, cfg.hover_drift_speed_std_mps * w, cfg.hover_yaw_drift_std_radps * w]
+        )
+        self._dt = dt_s
+
+    def step(self, dt_s: float) -> None:
+        """Advance every drone by dt_s (the physics tick, 1/200 s by default)."""
+        if dt_s <= 0.0:
+            return
+        if dt_s != self._dt:
+            self._set_dt(dt_s)
+        if self._masks_dirty:
+            self._refresh_masks()
+        s = self.state
+        prev = s.copy()
+        drift = self._drift
+        drift *= self._ou_a
+        drift += self._next_noise() * self._ou_b
+
+        cy, sy = np.cos(s[:, YAW]), np.sin(s[:, YAW])
+        if self._any_hover_loop:
+            # Hover loop: tilt references that brake to the drift velocity, altitude hold, yaw wander.
+            dv = drift[:, :2] - s[:, VX:VY + 1]
+            u = np.empty((self.n, 4))
+            u[:, U_PITCH] = (cy * dv[:, 0] + sy * dv[:, 1]) * self._kbrake
+            u[:, U_ROLL] = (sy * dv[:, 0] - cy * dv[:, 1]) * self._kbrake
+            u[:, U_YAW_RATE] = drift[:, 2]
+            u[:, U_VZ] = (self._z_hold - s[:, Z]) * self.config.hover_altitude_gain_per_s
+            if self._any_fly:
+                u = np.where(self._fly_mask, self._ref_fly, u)
+            np.clip(u, -self._ref_max, self._ref_max, out=u)
+        else:
+            u = self._ref_fly.copy()   # already clamped (LANDED/EMERGENCY rows are overridden below)
+        # Soft ceiling: no climbing above altitude_max (the driver's limit).
+        np.minimum(u[:, U_VZ], 2.0 * (self.config.limits.altitude_max_m - s[:, Z]), out=u[:, U_VZ])
+
+        # Horizontal: explicit in attitude (from the start of the tick), semi-implicit in position.
+        g = self._g
+        ab_f = g * np.sin(s[:, PITCH])
+        ab_l = -g * np.sin(s[:, ROLL])
+        v = s[:, VX:VY + 1]
+        drag = self._ki * (np.hypot(v[:, 0], v[:, 1]) + self._ci)
+        k = self._ktr * dt_s
+        s[:, VX] += k * (cy * ab_f - sy * ab_l - drag * v[:, 0])
+        s[:, VY] += k * (sy * ab_f + cy * ab_l - drag * v[:, 1])
+        s[:, X:Y + 1] += dt_s * s[:, VX:VY + 1]
+        s[:, LIN] = prev[:, LIN] @ self._a_t + u @ self._b_t
+        s[:, YAW] = np.mod(s[:, YAW] + math.pi, 2.0 * math.pi) - math.pi
+
+        for i in self._idx_frozen:
+            s[i] = prev[i]
+        if self._idx_takeoff:
+            self._kinematic_takeoff(prev, dt_s)
+        if self._idx_landing:
+            self._kinematic_landing(prev, dt_s)
+        for i in self._idx_emergency:
+            self._fall(i, prev[i], dt_s)
+        z_min = s[:, Z].min()
+        if z_min < 0.0:
+            self._floor(prev)
+        if self._any_on_floor:
+            for i in np.flatnonzero(self._on_floor & (s[:, Z] > self._FLOOR_HYSTERESIS_M)):
+                self._on_floor[i] = False
+            self._any_on_floor = bool(self._on_floor.any())
+
+        b = self.battery_pct
+        b -= self._drain_per_s * dt_s
+        np.maximum(b, 0.0, out=b)
+        if self._idx_airborne and b.min() <= 0.0:
+            for i in self._idx_airborne:
+                if b[i] <= 0.0 and self.modes[i] in _AUTO_LAND:
+                    self._enter(i, FlightMode.LANDING)
+
+    def _kinematic_takeoff(self, prev: Array, dt_s: float) -> None:
+        h = self.config.takeoff_height_m
+        for i in self._idx_takeoff:
+            s = self.state[i]
+            z = prev[i, Z] + self._takeoff_speed * dt_s
+            s[VZ_ACC] = 0.0
+            if z >= h:
+                s[Z], s[VZ] = h, 0.0
+                self._enter(i, FlightMode.FLYING if self._move_after_takeoff[i] else FlightMode.HOVERING)
+                self._z_hold[i] = h
+            else:
+                s[Z], s[VZ] = z, self._takeoff_speed
+
+    def _kinematic_landing(self, prev: Array, dt_s: float) -> None:
+        v = self.config.landing_speed_mps
+        for i in self._idx_landing:
+            s = self.state[i]
+            z = prev[i, Z] - v * dt_s
+            s[VZ_ACC] = 0.0
+            if z <= 0.0:
+                self._enter(i, FlightMode.LANDED)
+            else:
+                s[Z], s[VZ] = z, -v
+
+    def _fall(self, i: int, prev: Array, dt_s: float) -> None:
+        s = self.state[i]
+        s[:] = prev
+        if s[Z] <= 0.0:
+            s[Z] = 0.0
+            s[VZ:] = 0.0
+            return
+        s[VZ] -= self._g * dt_s
+        s[VZ_ACC] = -self._g
+        s[X] += s[VX] * dt_s
+        s[Y] += s[VY] * dt_s
+        s[Z] += s[VZ] * dt_s
+        if s[Z] <= 0.0:
+            s[Z] = 0.0
+            s[VZ:] = 0.0
+
+    def _floor(self, prev: Array) -> None:
+        s = self.state
+        for i in np.flatnonzero(s[:, Z] < 0.0):
+            s[i, Z] = 0.0
+            s[i, VZ] = max(0.0, s[i, VZ])
+            s[i, VZ_ACC] = 0.0
+            if not self._on_floor[i]:   # a new contact, not the same one grinding on
+                self.floor_contacts[i] += 1
+                self._on_floor[i] = True
+                self._any_on_floor = True

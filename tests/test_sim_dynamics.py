@@ -1,0 +1,274 @@
+"""Simulator dynamics vs the analytic responses of the identified model (ref 6.2) and the modes (8.1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand
+from imavctl.arena.model import Pad
+from imavctl.sim.config import SimConfig, VehicleModel
+from imavctl.sim.dynamics import PITCH, ROLL, VZ, YAW_RATE, second_order_zoh
+from imavctl.sim.world import World
+
+QUIET = SimConfig(hover_drift_speed_std_mps=0.0, hover_yaw_drift_std_radps=0.0)
+DT = QUIET.physics_dt_s
+
+
+def with_pads(arena, n: int):
+    """The arena with n take-off pads on a 1 m grid (the sim ignores walls, so overlap is harmless)."""
+    pads = [Pad(name=f"p{k}", x=1.0 + k % 5, y=1.0 + k // 5, yaw_deg=30.0 * k) for k in range(n)]
+    return arena.model_copy(update={"pads": pads})
+
+
+def flying_world(arena, config=QUIET, seed=1, n=1) -> World:
+    world = World(arena, n, seed, config)
+    for i in range(n):
+        world.mode(i, ModeCommand.TAKE_OFF)
+    for _ in range(int(round(4.0 / DT))):   # 3 s take-off + 1 s hover to settle
+        world.step()
+    for i in range(n):
+        assert world.flight_mode(i) is FlightMode.HOVERING
+        world.mode(i, ModeCommand.MOVE)
+        assert world.flight_mode(i) is FlightMode.FLYING
+    return world
+
+
+def record(world: World, column: int, seconds: float, i: int = 0) -> np.ndarray:
+    out = [world.dynamics.state[i, column]]
+    for _ in range(int(round(seconds / DT))):
+        world.step()
+        out.append(world.dynamics.state[i, column])
+    return np.array(out)
+
+
+def crossing_time(values: np.ndarray, level: float) -> float:
+    """First time (linear interpolation between ticks) the series crosses ``level``."""
+    k = int(np.argmax(values >= level))
+    assert k > 0
+    frac = (level - values[k - 1]) / (values[k] - values[k - 1])
+    return (k - 1 + frac) * DT
+
+
+def second_order_step(t: np.ndarray, gain: float, wn: float, zeta: float) -> np.ndarray:
+    sigma, wd = zeta * wn, wn * math.sqrt(1 - zeta * zeta)
+    return gain * (1 - np.exp(-sigma * t) * (np.cos(wd * t) + sigma / wd * np.sin(wd * t)))
+
+
+@pytest.mark.parametrize(
+    "field, column, pole",
+    [("pitch_cmd", PITCH, 24.607), ("roll_cmd", ROLL, 15.317)],
+)
+def test_tilt_first_order_time_constant_within_5_percent(lab_arena, field, column, pole):
+    world = flying_world(lab_arena)
+    world.command(0, DroneCommand(**{field: 0.3}))
+    tilt = record(world, column, 1.0)
+    model = VehicleModel()
+    gain = model.pitch_rad_per_cmd if column == PITCH else model.roll_rad_per_cmd
+    target = 0.3 * gain
+    assert tilt[-1] == pytest.approx(target, rel=1e-3)
+    assert math.degrees(0.3 * model.pitch_rad_per_cmd) == pytest.approx(7.1, abs=0.05)
+    tau = crossing_time(tilt, tilt[0] + (1 - math.exp(-1)) * (target - tilt[0]))
+    assert tau == pytest.approx(1.0 / pole, rel=0.05)
+
+
+def test_tilt_clamped_to_euler_angle_max(lab_arena):
+    world = flying_world(lab_arena)
+    world.command(0, DroneCommand(pitch_cmd=1.0, roll_cmd=-1.0))
+    pitch = record(world, PITCH, 0.6)
+    assert pitch.max() == pytest.approx(0.21, abs=1e-4)   # 1.0 cmd would be 23.7 deg unclamped
+    assert world.dynamics.state[0, ROLL] == pytest.approx(-0.21, abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    "field, column, cmd",
+    [("yaw_rate_cmd", YAW_RATE, 0.5), ("climb_rate_cmd", VZ, 0.5), ("yaw_rate_cmd", YAW_RATE, -0.8)],
+)
+def test_second_order_channels_match_analytic_step(lab_arena, field, column, cmd):
+    world = flying_world(lab_arena)
+    start = world.dynamics.state[0, column]
+    world.command(0, DroneCommand(**{field: cmd}))
+    y = record(world, column, 2.0) - start
+    model = VehicleModel()
+    if column == YAW_RATE:
+        gain, (wn, zeta) = cmd * model.yaw_rate_radps_per_cmd, model.yaw_rate_wn_zeta
+        assert abs(gain) == pytest.approx(abs(cmd) * math.radians(93.0), rel=0.01)
+    else:
+        gain, (wn, zeta) = cmd * model.climb_gain_mps, model.climb_wn_zeta
+    analytic = second_order_step(np.arange(len(y)) * DT, gain, wn, zeta)
+    assert np.max(np.abs(y - analytic)) < 0.01 * abs(gain)
+    overshoot = np.max(np.abs(y)) / abs(gain) - 1.0
+    assert overshoot == pytest.approx(math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2)), abs=0.003)
+    # damping from the reference's Tw/zeta
+    assert zeta == pytest.approx(0.754 if column == YAW_RATE else 0.44037, abs=1e-3)
+
+
+def test_second_order_zoh_integral_is_exact():
+    # q (the yaw / z integral) after a step from rest equals the analytic integral of the response.
+    wn, zeta, dt = math.sqrt(14.598), 3.3651 / (2 * math.sqrt(14.598)), 0.3
+    *_, qy, qyd, qr = second_order_zoh(wn, zeta, dt)
+    t = np.linspace(0.0, dt, 20001)
+    numeric = np.trapezoid(second_order_step(t, 1.0, wn, zeta), t)
+    assert qr == pytest.approx(numeric, rel=1e-6)
+    assert qy == pytest.approx(np.trapezoid(second_order_step(t, -1.0, wn, zeta) + 1.0, t), rel=1e-6)
+
+
+def test_steady_speed_from_drag_law_within_2_percent_and_signs(lab_arena):
+    model = VehicleModel()
+    tilt = 0.3 * model.pitch_rad_per_cmd                # 7.1 deg
+    # g sin(theta) = ki (v + ci) v
+    v_ss = (-model.ci + math.sqrt(model.ci**2 + 4 * model.g_mps2 * math.sin(tilt) / model.ki)) / 2
+    assert v_ss == pytest.approx(model.steady_speed_mps(tilt))
+    world = flying_world(lab_arena)
+    yaw = world.truth_pose(0)[3]
+    world.command(0, DroneCommand(pitch_cmd=0.3))
+    for _ in range(int(15 / DT)):
+        world.step()
+    vx, vy, _ = world.truth_velocity(0)
+    forward = math.cos(yaw) * vx + math.sin(yaw) * vy
+    left = -math.sin(yaw) * vx + math.cos(yaw) * vy
+    assert forward == pytest.approx(v_ss, rel=0.02)      # positive pitch accelerates forward
+    assert abs(left) < 0.01
+    # At the full 23.7 deg of the reference the drag law gives about 4 m/s.
+    assert model.steady_speed_mps(model.pitch_rad_per_cmd) == pytest.approx(4.04, abs=0.02)
+
+    world = flying_world(lab_arena)
+    world.command(0, DroneCommand(roll_cmd=0.3))         # right side down -> accelerates to -y body
+    for _ in range(int(15 / DT)):
+        world.step()
+    vx, vy, _ = world.truth_velocity(0)
+    left = -math.sin(yaw) * vx + math.cos(yaw) * vy
+    assert left == pytest.approx(-model.steady_speed_mps(0.3 * model.roll_rad_per_cmd), rel=0.02)
+
+
+def test_yaw_rate_positive_turns_ccw(lab_arena):
+    world = flying_world(lab_arena)
+    yaw0 = world.truth_pose(0)[3]
+    world.command(0, DroneCommand(yaw_rate_cmd=0.2))
+    for _ in range(int(1.0 / DT)):
+        world.step()
+    assert 0.1 < (world.truth_pose(0)[3] - yaw0) < 0.35
+
+
+def test_takeoff_reaches_0_7_m_in_3_s_linearly(lab_arena):
+    world = World(lab_arena, 1, 3, QUIET)
+    world.mode(0, ModeCommand.TAKE_OFF)
+    z = record(world, 2, 3.5)
+    assert z[int(round(1.5 / DT))] == pytest.approx(0.35, abs=1e-6)
+    assert z[int(round(3.0 / DT))] == pytest.approx(0.7, abs=1e-6)
+    assert z[int(round(3.0 / DT)) - 2] < 0.7
+    assert world.flight_mode(0) is FlightMode.HOVERING
+    assert abs(z[-1] - 0.7) < 1e-3
+
+
+def test_move_during_takeoff_flies_after_it(lab_arena):
+    world = World(lab_arena, 1, 3, QUIET)
+    world.mode(0, ModeCommand.TAKE_OFF)
+    world.step()
+    world.mode(0, ModeCommand.MOVE)
+    assert world.flight_mode(0) is FlightMode.TAKING_OFF
+    for _ in range(int(3.1 / DT)):
+        world.step()
+    assert world.flight_mode(0) is FlightMode.FLYING
+
+
+def test_landing_descends_at_0_5_mps(lab_arena):
+    world = flying_world(lab_arena)
+    world.mode(0, ModeCommand.LAND)
+    assert world.flight_mode(0) is FlightMode.LANDING
+    z = record(world, 2, 1.0)
+    rate = (z[0] - z[-1]) / 1.0
+    assert rate == pytest.approx(0.5, rel=1e-3)
+    for _ in range(int(0.5 / DT)):
+        world.step()
+    assert world.flight_mode(0) is FlightMode.LANDED
+    assert world.truth_pose(0)[2] == 0.0
+    assert world.truth_velocity(0) == (0.0, 0.0, 0.0)
+
+
+def test_hover_drifts_a_little_over_30_s(lab_arena):
+    world = World(with_pads(lab_arena, 8), 8, 11)       # default config: drift on
+    for i in range(8):
+        world.mode(i, ModeCommand.TAKE_OFF)
+    for _ in range(int(3.0 / DT) + 1):
+        world.step()
+    start = world.truth_array().copy()
+    max_tilt = 0.0
+    for _ in range(int(30.0 / DT)):
+        world.step()
+        max_tilt = max(max_tilt, float(np.abs(world.truth_array()[:, 4:6]).max()))
+    end = world.truth_array()
+    drift = np.hypot(end[:, 0] - start[:, 0], end[:, 1] - start[:, 1])
+    assert all(world.flight_mode(i) is FlightMode.HOVERING for i in range(8))
+    assert np.all(drift > 0.01) and np.all(drift < 0.6)   # not frozen, a few tens of cm at most
+    assert 0.05 < float(np.sqrt(np.mean(drift**2))) < 0.4
+    assert np.all(np.abs(end[:, 2] - 0.7) < 0.02)
+    assert math.degrees(max_tilt) < 0.5
+
+
+def test_commands_ignored_while_hovering(lab_arena):
+    a, b = World(lab_arena, 1, 5), World(lab_arena, 1, 5)
+    for w in (a, b):
+        w.mode(0, ModeCommand.TAKE_OFF)
+    a.command(0, DroneCommand(pitch_cmd=1.0, yaw_rate_cmd=1.0, climb_rate_cmd=1.0))
+    for _ in range(int(6.0 / DT)):
+        a.step()
+        b.step()
+    np.testing.assert_array_equal(a.truth_array(), b.truth_array())
+    # and the stored command acts as soon as the drone flies
+    a.mode(0, ModeCommand.MOVE)
+    for _ in range(int(0.5 / DT)):
+        a.step()
+    assert a.dynamics.state[0, PITCH] == pytest.approx(0.21, abs=1e-3)
+
+
+def test_emergency_falls_then_reset_lands(lab_arena):
+    world = flying_world(lab_arena)
+    world.mode(0, ModeCommand.EMERGENCY)
+    assert world.mode(0, ModeCommand.RESET) is FlightMode.EMERGENCY   # still in the air
+    z = record(world, 2, 0.6)
+    fall_time = crossing_time(-z, -1e-12)
+    assert fall_time == pytest.approx(math.sqrt(2 * 0.7 / 9.81), abs=2 * DT)
+    assert world.truth_velocity(0) == (0.0, 0.0, 0.0)
+    assert world.mode(0, ModeCommand.TAKE_OFF) is FlightMode.EMERGENCY
+    assert world.mode(0, ModeCommand.RESET) is FlightMode.LANDED
+
+
+def test_floor_contact_is_counted_and_clamped(lab_arena):
+    world = flying_world(lab_arena)
+    world.command(0, DroneCommand(climb_rate_cmd=-1.0))
+    z = record(world, 2, 3.0)
+    assert z.min() == 0.0
+    assert world.floor_contacts(0) == 1
+    assert world.flight_mode(0) is FlightMode.FLYING
+
+
+def test_empty_battery_lands_and_refuses_take_off(lab_arena):
+    world = World(lab_arena, 1, 2, QUIET)
+    world.set_battery_drain_factor(0, 1000.0)      # 8 %/min x 1000: empty in ~0.75 s of flight
+    world.mode(0, ModeCommand.TAKE_OFF)
+    for _ in range(int(1.0 / DT)):
+        world.step()
+    assert world.battery_pct(0) == 0.0
+    assert world.flight_mode(0) is FlightMode.LANDING
+    for _ in range(int(2.0 / DT)):
+        world.step()
+    assert world.flight_mode(0) is FlightMode.LANDED
+    assert world.mode(0, ModeCommand.TAKE_OFF) is FlightMode.LANDED
+
+
+def test_battery_drain_rates(lab_arena):
+    world = World(lab_arena, 2, 2, QUIET)
+    world.mode(0, ModeCommand.TAKE_OFF)
+    for _ in range(int(60.0 / DT)):
+        world.step()
+    assert world.battery_pct(0) == pytest.approx(100.0 - 8.0, abs=1e-6)
+    assert world.battery_pct(1) == pytest.approx(100.0 - 0.3, abs=1e-6)
+
+
+def test_non_finite_command_rejected(lab_arena):
+    world = World(lab_arena, 1, 2)
+    with pytest.raises(ValueError):
+        world.command(0, DroneCommand(pitch_cmd=float("nan")))
