@@ -239,11 +239,24 @@ def test_unreadable_run_dirs_are_usage_errors(tmp_path):
     assert str(bad.value.where).endswith("run.mcap")
 
 
-def test_truncated_file_is_a_usage_error(synthetic, tmp_path):
-    data = (synthetic[0] / "run.mcap").read_bytes()
-    (tmp_path / "run.mcap").write_bytes(data[: len(data) // 2])
-    with pytest.raises(UsageError):
-        read_run(tmp_path)
+def test_unfinished_file_is_salvaged(tmp_path, imav_arena):
+    """A run killed before close() leaves no summary: read what the complete chunks hold."""
+    rec = RunRecorder(tmp_path / "run.mcap", imav_arena, MISSION_TEXT, {}, chunk_size=4096, flush_every=100)
+    for k in range(2000):
+        rec.pose(1, "truth", 0.1 * k, (0.01 * k, 0.0, 1.0, 0.0, 0.0, 0.0))
+    rec.flush()
+    rec._file.flush()  # simulate a crash: the writer never finishes; bytes so far are on disk
+    data = (tmp_path / "run.mcap").read_bytes()
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / "run.mcap").write_bytes(data[: len(data) - 100])
+    run = read_run(tmp_path / "cut")
+    truth = run.drones[1].poses["truth"]
+    assert run.truncated and run.mission_text == MISSION_TEXT and run.arena == imav_arena
+    assert 1000 < len(truth) < 2000
+    assert np.array_equal(truth.x, 0.01 * np.arange(len(truth)))
+    assert np.all(np.diff(truth.t_s) > 0)
+    rec.close()
+    assert not read_run(tmp_path).truncated
 
 
 def test_rejects_unknown_pose_kind(tmp_path, imav_arena):

@@ -306,3 +306,10 @@ def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     ax.grid(True, linewidth=0.3, alpha=0.5)
     axes[0].set_title(f"drone{drone_id}: flight performance (estimate vs reference)", fontsize=10)
     return _save(fig, stem)
+
+
+def make_report(run_dir: Path, drone_id: int | None = None) -> list[Path]:
+    """Plots + report.md of a run (see imavctl.analysis.report_md.make_report)."""
+    from imavctl.analysis.report_md import make_report as _make_report
+
+    return _make_report(Path(run_dir), drone_id)

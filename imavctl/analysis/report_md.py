@@ -152,6 +152,8 @@ def write_markdown(path: Path, run: RunData, summary: dict[str, Any], per_drone:
              ("collisions", summary.get("collisions")),
              ("minimum separation [m]", fmt(summary.get("min_separation_m"), 3)))
     lines += [f"- {name}: {value}" for name, value in facts if value not in (None, "", "–")]
+    if run.truncated:
+        lines.append("- run.mcap is unfinished (the run was killed?): plots show what was readable")
     lines += [f"- metrics from: {source}", "", "## Table 1: trajectory following (RMS)", ""]
     lines += _md_table(per_drone, TABLE1_ROWS)
     lines += ["", "Tracking errors are the estimate against the controller reference (as the paper, which",

@@ -130,6 +130,7 @@ class RunData:
     drones: dict[int, DroneData]
     events: list[EventRecord]                    # run-wide events (topic /events)
     report: dict[str, Any] | None                # report.json if present
+    truncated: bool = False                      # unfinished file (killed run): what was readable
 
     @property
     def drone_ids(self) -> list[int]:
@@ -187,11 +188,52 @@ def read_report_json(run_dir: Path) -> dict[str, Any] | None:
     return data
 
 
-def read_run(run_dir: Path | str) -> RunData:
-    """Everything a report needs from one run, as numpy arrays per drone and kind."""
+def _load_records(mcap_path: Path):
+    """(messages [(topic, log_time_ns, bytes)] in time order, metadata, attachments, truncated).
+
+    A finished file is read through its index; an unfinished one (a run killed before ``close``)
+    is read sequentially up to the first incomplete record, so a crash still leaves a usable log.
+    """
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
+    from mcap.records import Attachment, Channel, Message, Metadata
+    from mcap.stream_reader import StreamReader
 
+    try:
+        with open(mcap_path, "rb") as stream:
+            reader = make_reader(stream)
+            metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+            attachments = [(a.name, bytes(a.data)) for a in reader.iter_attachments()]
+            records = [(channel.topic, message.log_time, message.data)
+                       for _, channel, message in reader.iter_messages(log_time_order=True)]
+        return records, metadata, attachments, False
+    except (McapError, ValueError, KeyError, IndexError, TypeError, EOFError, OSError, AssertionError):
+        pass
+    channels: dict[int, str] = {}
+    records, metadata, attachments = [], [], []
+    complete = False
+    try:
+        with open(mcap_path, "rb") as stream:
+            for record in StreamReader(stream).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    records.append((channels[record.channel_id], record.log_time, record.data))
+                elif isinstance(record, Metadata):
+                    metadata.append((record.name, dict(record.metadata)))
+                elif isinstance(record, Attachment):
+                    attachments.append((record.name, bytes(record.data)))
+            complete = True
+    except Exception:  # noqa: BLE001 - any decoding failure ends the salvage; what was read stays
+        pass
+    if not records and not complete:
+        raise ValueError("no readable MCAP records")
+    records.sort(key=lambda r: r[1])
+    return records, metadata, attachments, True
+
+
+def read_run(run_dir: Path | str) -> RunData:
+    """Everything a report needs from one run, as numpy arrays per drone and kind."""
     directory, mcap_path = resolve_mcap(run_dir)
     raw_poses: dict[tuple[int, str], list[tuple]] = {}
     drones: dict[int, DroneData] = {}
@@ -208,76 +250,74 @@ def read_run(run_dir: Path | str) -> RunData:
         return drones[i]
 
     try:
-        with open(mcap_path, "rb") as stream:
-            reader = make_reader(stream)
-            for record in reader.iter_metadata():
-                if record.name == "run":
-                    metadata.update(record.metadata)
-            for attachment in reader.iter_attachments():
-                if attachment.name == "mission.imav":
-                    mission_text = bytes(attachment.data).decode()
-                elif attachment.name == "arena.json":
-                    arena = Arena.model_validate_json(bytes(attachment.data))
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
-                t_s = message.log_time / 1e9
-                topic = channel.topic
-                msg = json.loads(message.data)
-                if topic == "/arena":
-                    for entity in msg.get("entities", []):
-                        arena_name = _meta(entity).get("arena", arena_name)
-                    continue
-                if topic == "/events":
-                    run_events.append(EventRecord(t_s, None, LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
-                                                  msg.get("message", "")))
-                    continue
-                match = _TOPIC.match(topic)
-                if not match:
-                    continue
-                drone_id, kind = int(match.group(1)), match.group(2)
-                data = drone(drone_id)
-                if kind in POSE_KINDS:
-                    p, q = msg["pose"]["position"], msg["pose"]["orientation"]
-                    raw_poses.setdefault((drone_id, kind), []).append(
-                        (t_s, _f(p["x"]), _f(p["y"]), _f(p["z"]), _f(q["x"]), _f(q["y"]), _f(q["z"]), _f(q["w"])))
-                elif kind == "trajectory":
-                    for entity in msg.get("entities", []):
-                        meta = _meta(entity)
-                        lines = entity.get("lines", [])
-                        points = lines[0].get("points", []) if lines else []
-                        goal = tuple(json.loads(meta["goal"])) if "goal" in meta else None
-                        data.trajectories.append(TrajectorySample(
-                            t_s, np.array([[pt["x"], pt["y"], pt["z"]] for pt in points], dtype=float).reshape(-1, 3),
-                            meta.get("status", ""), goal))
-                elif kind == "events":
-                    data.events.append(EventRecord(t_s, drone_id, LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
-                                                   msg.get("message", "")))
-                elif kind in ("status", "tracking"):
-                    times, rows = plain.setdefault((drone_id, kind), ([], []))
-                    msg.pop("timestamp", None)
-                    msg.pop("t_s", None)
-                    times.append(t_s)
-                    rows.append(msg)
-                elif kind == "landmarks":
-                    items = []
-                    for entity in msg.get("entities", []):
-                        meta = _meta(entity)
-                        cube = entity["cubes"][0]
-                        p, q = cube["pose"]["position"], cube["pose"]["orientation"]
-                        yaw, pitch, roll = (float(v) for v in quaternion_to_zyx(
-                            *(np.float64(_f(q[k])) for k in "xyzw")))
-                        items.append(LandmarkRecord(int(meta.get("marker_id", -1)),
-                                                    (_f(p["x"]), _f(p["y"]), _f(p["z"]), yaw, pitch, roll),
-                                                    meta.get("known") == "true", int(meta.get("observations", 0))))
-                    data.landmarks.append((t_s, items))
-                elif kind == "obstacles":
-                    items = []
-                    for entity in msg.get("entities", []):
-                        meta = _meta(entity)
-                        p = entity["cylinders"][0]["pose"]["position"]
-                        items.append(PoleEstimate(meta.get("name", ""), (_f(p["x"]), _f(p["y"])),
-                                                  float(meta.get("radius_m", "nan")), meta.get("known") == "true"))
-                    data.obstacles.append((t_s, items))
-    except (McapError, ValueError, KeyError, IndexError, TypeError, EOFError, OSError) as error:
+        records, metadata_records, attachments, truncated = _load_records(mcap_path)
+        for name, data in metadata_records:
+            if name == "run":
+                metadata.update(data)
+        for name, data in attachments:
+            if name == "mission.imav":
+                mission_text = data.decode()
+            elif name == "arena.json":
+                arena = Arena.model_validate_json(data)
+        for topic, log_time, payload in records:
+            t_s = log_time / 1e9
+            msg = json.loads(payload)
+            if topic == "/arena":
+                for entity in msg.get("entities", []):
+                    arena_name = _meta(entity).get("arena", arena_name)
+                continue
+            if topic == "/events":
+                run_events.append(EventRecord(t_s, None, LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
+                                              msg.get("message", "")))
+                continue
+            match = _TOPIC.match(topic)
+            if not match:
+                continue
+            drone_id, kind = int(match.group(1)), match.group(2)
+            data = drone(drone_id)
+            if kind in POSE_KINDS:
+                p, q = msg["pose"]["position"], msg["pose"]["orientation"]
+                raw_poses.setdefault((drone_id, kind), []).append(
+                    (t_s, _f(p["x"]), _f(p["y"]), _f(p["z"]), _f(q["x"]), _f(q["y"]), _f(q["z"]), _f(q["w"])))
+            elif kind == "trajectory":
+                for entity in msg.get("entities", []):
+                    meta = _meta(entity)
+                    lines = entity.get("lines", [])
+                    points = lines[0].get("points", []) if lines else []
+                    goal = tuple(json.loads(meta["goal"])) if "goal" in meta else None
+                    data.trajectories.append(TrajectorySample(
+                        t_s, np.array([[pt["x"], pt["y"], pt["z"]] for pt in points], dtype=float).reshape(-1, 3),
+                        meta.get("status", ""), goal))
+            elif kind == "events":
+                data.events.append(EventRecord(t_s, drone_id, LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
+                                               msg.get("message", "")))
+            elif kind in ("status", "tracking"):
+                times, rows = plain.setdefault((drone_id, kind), ([], []))
+                msg.pop("timestamp", None)
+                msg.pop("t_s", None)
+                times.append(t_s)
+                rows.append(msg)
+            elif kind == "landmarks":
+                items = []
+                for entity in msg.get("entities", []):
+                    meta = _meta(entity)
+                    cube = entity["cubes"][0]
+                    p, q = cube["pose"]["position"], cube["pose"]["orientation"]
+                    yaw, pitch, roll = (float(v) for v in quaternion_to_zyx(
+                        *(np.float64(_f(q[k])) for k in "xyzw")))
+                    items.append(LandmarkRecord(int(meta.get("marker_id", -1)),
+                                                (_f(p["x"]), _f(p["y"]), _f(p["z"]), yaw, pitch, roll),
+                                                meta.get("known") == "true", int(meta.get("observations", 0))))
+                data.landmarks.append((t_s, items))
+            elif kind == "obstacles":
+                items = []
+                for entity in msg.get("entities", []):
+                    meta = _meta(entity)
+                    p = entity["cylinders"][0]["pose"]["position"]
+                    items.append(PoleEstimate(meta.get("name", ""), (_f(p["x"]), _f(p["y"])),
+                                              float(meta.get("radius_m", "nan")), meta.get("known") == "true"))
+                data.obstacles.append((t_s, items))
+    except (ValueError, KeyError, IndexError, TypeError, EOFError, OSError) as error:
         # json.JSONDecodeError and pydantic.ValidationError are ValueErrors
         raise UsageError(f"run.mcap is unreadable or truncated ({type(error).__name__}: {error})".splitlines()[0],
                          SourceLocation(str(mcap_path)),
@@ -292,7 +332,7 @@ def read_run(run_dir: Path | str) -> RunData:
     if not arena_name:
         arena_name = arena.name if arena is not None else metadata.get("arena", "")
     return RunData(directory, arena_name, arena, mission_text, metadata, drones, run_events,
-                   read_report_json(directory))
+                   read_report_json(directory), truncated)
 
 
 # --- CSV export ---------------------------------------------------------------------------------

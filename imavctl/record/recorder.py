@@ -268,8 +268,8 @@ class RunRecorder:
     """
 
     def __init__(self, path: Path | str, arena: Arena, mission_text: str | None = None,
-                 metadata: dict[str, Any] | None = None, *, chunk_size: int = 4 * 1024 * 1024,
-                 compression: str = "zstd", flush_every: int = 20000) -> None:
+                 metadata: dict[str, Any] | None = None, *, chunk_size: int = 1024 * 1024,
+                 compression: str = "zstd", flush_every: int = 5000) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
