@@ -1,0 +1,216 @@
+"""Trajectory Planner module (paper Sec. 3.3.8 / 3.4, reference Sec. 4): the replan rules around A*.
+
+Rules (the paper's, with the original code's numbers):
+- plan when the goal changes; replan only when the drone is off its path by more than
+  ``off_path_tolerance_m`` (0.6 m), or an obstacle (another drone, or a newly mapped obstacle)
+  enters the remaining path;
+- other drones count only when online and nearer than ``neighbour_radius_m``; each is a disc of
+  ``other_drone_radius_m`` + the inflation (keep-out 1.5 m on IMAV);
+- the goal inside another drone's keep-out -> wait: empty trajectory, status "waiting";
+- no feasible path -> empty trajectory, status "no_path" (the controller hovers);
+- a needed replan while a path is being flown first publishes an empty trajectory (status
+  "replanning"), the new path on the next cycle (the original's convention);
+- starting inside another drone's keep-out is allowed: that keep-out shrinks to the current
+  distance so the drone can move away but not closer (no deadlock).
+The a-priori map is the arena's known poles and known windows; an Obstacles message, when given,
+replaces it (it lists known + mapped poles and the wall pieces as currently known).
+"""
+
+from __future__ import annotations
+
+import math
+
+from imavctl.agent import messages
+from imavctl.arena.geometry import known_windows
+from imavctl.arena.model import Arena
+from imavctl.planning import PlannerConfig
+from imavctl.planning.costs import DroneDisc, Element, elements_from_arena, elements_from_obstacles, evaluate_segments, static_costs
+from imavctl.planning.roadmap import Roadmap, get_roadmap
+from imavctl.planning.search import PlanResult, clamp_drones, plan_path
+
+XY = tuple[float, float]
+
+
+def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> tuple[float, float]:
+    """(distance, t in [0, 1]) from a point to a segment."""
+    dx, dy = bx - ax, by - ay
+    den = dx * dx + dy * dy
+    t = 0.0 if den <= 0.0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / den))
+    return math.hypot(px - ax - t * dx, py - ay - t * dy), t
+
+
+def remaining_path(path: list[XY], xy: XY) -> tuple[float, list[XY]]:
+    """Distance from ``xy`` to the polyline and the rest of it from the closest point on."""
+    if len(path) == 1:
+        return math.dist(path[0], xy), [path[0]]
+    best, best_k, best_t = math.inf, 0, 0.0
+    for k in range(len(path) - 1):
+        d, t = _point_segment(xy[0], xy[1], *path[k], *path[k + 1])
+        if d < best - 1e-12:
+            best, best_k, best_t = d, k, t
+    (ax, ay), (bx, by) = path[best_k], path[best_k + 1]
+    proj = (ax + best_t * (bx - ax), ay + best_t * (by - ay))
+    return best, [proj] + path[best_k + 1:]
+
+
+class TrajectoryPlanner:
+    """One drone's planner. ``step`` returns a Trajectory when there is something new, else None."""
+
+    def __init__(self, arena: Arena, config: PlannerConfig | None = None, roadmap: Roadmap | None = None):
+        self.arena = arena
+        self.config = config or PlannerConfig()
+        self.roadmap = roadmap or get_roadmap(arena, self.config.roadmap)
+        self.inflation_m = self.roadmap.inflation_m
+        self.keepout_m = self.config.keepout_m(self.inflation_m)
+        self._apriori = elements_from_arena(arena, include_unknown_poles=False, open_windows=known_windows(arena))
+        self._elements: list[Element] = []
+        self._static = None
+        self._set_elements(self._apriori)
+        self._goal: messages.Point3 | None = None
+        self._path: list[XY] = []
+        self._pending = False
+        self._map_changed = False
+        self._last_attempt: tuple | None = None
+        self.last_status = "idle"
+        self.last_plan: PlanResult | None = None
+        self.last_trigger = ""
+        self.plans = 0        # A* runs
+        self.replans = 0      # replans triggered while flying a path (off path, drone, map)
+        self.conflicts = 0    # replans and waits caused by another drone
+
+    # --- inputs -------------------------------------------------------------------------------
+    def _set_elements(self, elements: list[Element]) -> None:
+        if self._static is not None and [e.key for e in elements] == [e.key for e in self._elements]:
+            return
+        self._elements = elements
+        self._static = static_costs(self.roadmap, elements, self.config.potential_weight, self.config.potential_sharpness_per_m)
+        self._map_changed = True
+
+    def nearby_drones(self, xy: XY, neighbours: list[messages.Neighbour]) -> list[DroneDisc]:
+        """Online drones nearer than the neighbourhood radius; the others are ignored entirely."""
+        r = self.config.neighbour_radius_m
+        return [
+            DroneDisc(n.drone_id, n.x, n.y, self.keepout_m)
+            for n in neighbours
+            if n.online and math.hypot(n.x - xy[0], n.y - xy[1]) < r
+        ]
+
+    @property
+    def path_xy(self) -> list[XY]:
+        return list(self._path)
+
+    # --- the module ---------------------------------------------------------------------------
+    def step(
+        self,
+        now_s: float,
+        pose: messages.Pose6,
+        goal: messages.Point3 | None,
+        obstacles: messages.Obstacles | None,
+        neighbours: list[messages.Neighbour],
+    ) -> messages.Trajectory | None:
+        xy = (float(pose[0]), float(pose[1]))
+        if obstacles is not None:
+            self._set_elements(elements_from_obstacles(obstacles))
+        map_changed, self._map_changed = self._map_changed, False
+        drones = self.nearby_drones(xy, neighbours)
+
+        if goal is None:
+            had = self._goal is not None or self._path or self.last_status not in ("idle",)
+            self._goal, self._path, self._pending = None, [], False
+            if had:
+                return self._publish(now_s, (), None, "idle")
+            return None
+
+        goal_changed = self._goal is None or math.dist(goal, self._goal) > self.config.goal_change_tolerance_m
+        trigger = ""
+        if goal_changed:
+            self._goal = goal
+            trigger = "goal"
+        elif self._pending:
+            trigger = self.last_trigger
+        elif self._path:
+            trigger = self._path_trigger(xy, drones, map_changed)
+            if trigger:
+                self.replans += 1
+                if trigger == "drone":
+                    self.conflicts += 1
+        else:
+            # no path (no_path / waiting): try again only when something changed
+            key = (
+                round(xy[0], 1),
+                round(xy[1], 1),
+                tuple((q.drone_id, round(q.x, 2), round(q.y, 2)) for q in drones),
+                id(self._static),
+            )
+            if key != self._last_attempt:
+                trigger = "retry"
+        if not trigger:
+            return None
+        self.last_trigger = trigger
+        if self._path and self.config.empty_before_replan and not self._pending:
+            self._path, self._pending = [], True
+            return self._publish(now_s, (), goal, "replanning")
+        self._pending = False
+        return self._plan(now_s, xy, goal, drones)
+
+    def _path_trigger(self, xy: XY, drones: list[DroneDisc], map_changed: bool) -> str:
+        off, rest = remaining_path(self._path, xy)
+        if off > self.config.off_path_tolerance_m:
+            return "off_path"
+        pts = [xy] + rest
+        for q in clamp_drones(xy, drones, self.roadmap.margin_m):
+            for a, b in zip(pts, pts[1:]):
+                if _point_segment(q.x, q.y, *a, *b)[0] < q.keepout_m:
+                    return "drone"
+        if map_changed and len(pts) >= 2:
+            import numpy as np
+
+            start_d = float(self._static.obstacles.clearance(np.array([xy]))[0]) - self.inflation_m
+            ev = evaluate_segments(
+                np.array(pts[:-1]), np.array(pts[1:]), self._static.obstacles, self.inflation_m, [],
+                self.config.potential_weight, self.config.potential_sharpness_per_m, self.roadmap.config.sample_step_m,
+            )
+            if float(ev.min_static.min()) < min(0.0, start_d) - 1e-6:
+                return "map"
+        return ""
+
+    def _plan(self, now_s: float, xy: XY, goal: messages.Point3, drones: list[DroneDisc]) -> messages.Trajectory | None:
+        self._last_attempt = (
+            round(xy[0], 1),
+            round(xy[1], 1),
+            tuple((q.drone_id, round(q.x, 2), round(q.y, 2)) for q in drones),
+            id(self._static),
+        )
+        gxy = (float(goal[0]), float(goal[1]))
+        for q in drones:
+            if math.hypot(gxy[0] - q.x, gxy[1] - q.y) < q.keepout_m:
+                self._path = []
+                if self.last_status != "waiting":
+                    self.conflicts += 1
+                    return self._publish(now_s, (), goal, "waiting")
+                return None
+        self.plans += 1
+        result = plan_path(
+            self.roadmap,
+            self._static,
+            xy,
+            gxy,
+            drones,
+            weight=self.config.potential_weight,
+            sharpness_per_m=self.config.potential_sharpness_per_m,
+            k_connect=self.config.k_connect,
+            simplify=self.config.simplify,
+        )
+        self.last_plan = result
+        if not result.ok:
+            self._path = []
+            if self.last_status != "no_path":
+                return self._publish(now_s, (), goal, "no_path")
+            return None
+        self._path = list(result.points)
+        z = float(goal[2])
+        return self._publish(now_s, tuple((x, y, z) for x, y in result.points), goal, "planned")
+
+    def _publish(self, now_s: float, waypoints, goal, status: str) -> messages.Trajectory:
+        self.last_status = status
+        return messages.Trajectory(time_s=now_s, waypoints=tuple(waypoints), goal=goal, status=status)

@@ -1,0 +1,89 @@
+"""2-D path planning: PRM roadmap + potential-field edge costs + A* (paper Sec. 3.3.8, reference Sec. 4).
+
+- ``roadmap``: nodes/edges built once per arena (cached), per-edge samples and obstacle columns.
+- ``costs``: potential field, static/mapped obstacle costs, other drones (local re-cost).
+- ``search``: A* + shortcutting, ``plan_path`` (pure).
+- ``reachability``: ``check_leg`` for ``imavctl validate``.
+The agent module wrapping this with the paper's replan rules is imavctl.agent.trajectory_planner.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import Field
+
+from imavctl.arena.model import Arena
+from imavctl.config import FiniteFloat, StrictModel
+from imavctl.planning.costs import DroneDisc, Element, elements_from_arena, static_costs
+from imavctl.planning.roadmap import Roadmap, RoadmapConfig, build_roadmap, get_roadmap
+from imavctl.planning.search import PlanResult, plan_path
+
+
+class PlannerConfig(StrictModel):
+    """Every planner parameter, with its origin."""
+
+    roadmap: RoadmapConfig = Field(default_factory=RoadmapConfig)
+    potential_weight: FiniteFloat = Field(default=4.0, ge=0.0, description="w in cost = length + w * integral of U; ours (the original's A = 1e10 made costs span 10 decades)")
+    potential_sharpness_per_m: FiniteFloat = Field(default=8.0, gt=0.0, description="k in U = 1/(1+exp(k d)), d metric (original k = 20 on a dimensionless implicit function)")
+    k_connect: int = Field(default=10, ge=1, le=40, description="start/goal linked to this many nearest visible nodes (original: 5)")
+    simplify: bool = Field(default=True, description="shortcut the A* path (original postCost rule)")
+    neighbour_radius_m: FiniteFloat = Field(default=5.0, gt=0.0, description="other drones nearer than this are obstacles (original DISTANCE_NEAR_ROBOT 5.0 m; paper text 2.5 m)")
+    other_drone_radius_m: FiniteFloat = Field(default=1.0, ge=0.0, description="another drone's radius before inflation (original OTHERS_QR_RADIUS 1.0 m; keep-out 1.0 + 0.5 m)")
+    off_path_tolerance_m: FiniteFloat = Field(default=0.6, gt=0.0, description="replan when farther than this from the path (original PRECISSION_IN_TRAJECTORY 0.6 m)")
+    goal_change_tolerance_m: FiniteFloat = Field(default=0.01, ge=0.0, description="a goal moved less than this is the same goal")
+    empty_before_replan: bool = Field(default=True, description="publish an empty trajectory (hover) on a needed replan, the new path next cycle (original convention)")
+
+    def keepout_m(self, inflation_m: float) -> float:
+        return self.other_drone_radius_m + inflation_m
+
+
+def ground_truth_elements(arena: Arena) -> list[Element]:
+    """Everything as it really is: all poles, every window open."""
+    return elements_from_arena(arena, include_unknown_poles=True, open_windows=None)
+
+
+def plan_ground_truth(
+    arena: Arena,
+    start_xy: tuple[float, float],
+    goal_xy: tuple[float, float],
+    drones_xy: list[tuple[float, float]] | None = None,
+    config: PlannerConfig | None = None,
+    roadmap: Roadmap | None = None,
+) -> PlanResult:
+    """One plan on the ground-truth arena (CLI, validate). ``drones_xy`` are other drones, all counted."""
+    config = config or PlannerConfig()
+    roadmap = roadmap or get_roadmap(arena, config.roadmap)
+    static = static_costs(roadmap, ground_truth_elements(arena), config.potential_weight, config.potential_sharpness_per_m)
+    keepout = config.keepout_m(roadmap.inflation_m)
+    drones = [DroneDisc(k + 1, float(x), float(y), keepout) for k, (x, y) in enumerate(drones_xy or [])]
+    return plan_path(
+        roadmap,
+        static,
+        start_xy,
+        goal_xy,
+        drones,
+        weight=config.potential_weight,
+        sharpness_per_m=config.potential_sharpness_per_m,
+        k_connect=config.k_connect,
+        simplify=config.simplify,
+    )
+
+
+def path_length(points) -> float:
+    return sum(math.dist(a, b) for a, b in zip(points, points[1:]))
+
+
+__all__ = [
+    "DroneDisc",
+    "Element",
+    "PlanResult",
+    "PlannerConfig",
+    "Roadmap",
+    "RoadmapConfig",
+    "build_roadmap",
+    "get_roadmap",
+    "ground_truth_elements",
+    "plan_ground_truth",
+    "plan_path",
+]

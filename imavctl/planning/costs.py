@@ -1,0 +1,273 @@
+"""Potential-field edge costs: static obstacles, mapped obstacles, other drones.
+
+Potential (a better-behaved equivalent of reference Sec. 4): with ``d`` the metric signed distance
+to an obstacle's *inflated* surface, ``U(d) = 1 / (1 + exp(k d))`` (0.5 on the surface, ~0 far away)
+and anything with ``d <= 0`` is blocked (the edge is removed, cost = inf). The original used
+A = 1e10 on a dimensionless implicit function and summed the arc length of (s, U(s)); that makes
+costs span 10 orders of magnitude. Here the cost of a segment is
+
+    cost = integral over the segment of (1 + w * sum_obstacles U(d(s))) ds  >= its length,
+
+so Euclidean distance is a consistent A* heuristic and A* is optimal for this cost. Because the
+integrand is a sum over obstacles, each obstacle contributes an independent per-edge *column*
+(integral and minimum clearance), cached by geometry on the roadmap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from imavctl.agent import messages
+from imavctl.arena.geometry import ObstacleSet, wall_rectangles
+from imavctl.arena.model import Arena
+from imavctl.planning.roadmap import Roadmap
+
+Array = NDArray[np.float64]
+
+
+NEGLIGIBLE = 1e-4  # potentials below this are treated as zero when skipping far obstacles
+
+
+def potential_reach_m(sharpness_per_m: float) -> float:
+    """Distance beyond an inflated surface where U < NEGLIGIBLE (1.15 m at k = 8 /m)."""
+    return math.log(1.0 / NEGLIGIBLE) / sharpness_per_m if sharpness_per_m > 0 else 1e9
+
+
+def potential(d_m: Array, sharpness_per_m: float) -> Array:
+    """U = 1 / (1 + exp(k d)); clipped exponent so far-away points give exactly ~0, never overflow."""
+    return 1.0 / (1.0 + np.exp(np.minimum(sharpness_per_m * d_m, 60.0)))
+
+
+@dataclass(frozen=True, slots=True)
+class Element:
+    """One obstacle: a circle (cx, cy, r) or a rectangle (cx, cy, half_len, half_thick, ux, uy)."""
+
+    name: str
+    kind: str   # "circle" | "rect"
+    params: tuple[float, ...]
+
+    @property
+    def key(self) -> tuple:
+        return (self.kind,) + tuple(round(p, 4) for p in self.params)
+
+
+def elements_from_arena(arena: Arena, *, include_unknown_poles: bool = True, open_windows: set[str] | None = None) -> list[Element]:
+    """Poles and solid wall pieces (bounds excluded: the planner always adds them)."""
+    out = [
+        Element(p.name, "circle", (float(p.center[0]), float(p.center[1]), float(p.radius_m)))
+        for p in arena.poles
+        if include_unknown_poles or p.known
+    ]
+    for wall in arena.walls:
+        for name, rect in wall_rectangles(wall, open_windows):
+            out.append(Element(name, "rect", tuple(float(v) for v in rect)))
+    return out
+
+
+def elements_from_obstacles(obstacles: messages.Obstacles) -> list[Element]:
+    """The obstacle detector's view (it replaces the a-priori map as a whole)."""
+    out = [Element(p.name, "circle", (p.center_xy[0], p.center_xy[1], p.radius_m)) for p in obstacles.poles]
+    for w in obstacles.walls:
+        (x0, y0), (x1, y1) = w.start_xy, w.end_xy
+        length = math.hypot(x1 - x0, y1 - y0)
+        if length <= 1e-9:
+            continue
+        out.append(Element(w.name, "rect", ((x0 + x1) / 2, (y0 + y1) / 2, length / 2, w.thickness_m / 2, (x1 - x0) / length, (y1 - y0) / length)))
+    return out
+
+
+def obstacle_set(elements: list[Element], bounds: tuple[float, float, float, float] | None) -> ObstacleSet:
+    circles = [e for e in elements if e.kind == "circle"]
+    rects = [e for e in elements if e.kind == "rect"]
+    return ObstacleSet(
+        tuple(e.name for e in circles),
+        np.array([e.params for e in circles], dtype=float).reshape(-1, 3),
+        tuple(e.name for e in rects),
+        np.array([e.params for e in rects], dtype=float).reshape(-1, 6),
+        bounds,
+    )
+
+
+def column(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) -> tuple[Array, Array]:
+    """(potential integral, minimum sampled distance to the inflated surface) per edge; cached.
+
+    ``element`` None is the arena boundary.
+    """
+    key = ("bounds",) if element is None else element.key
+    key = key + (round(sharpness_per_m, 6),)
+    hit = roadmap.columns.get(key)
+    if hit is not None:
+        return hit
+    if element is None:
+        obs = ObstacleSet(bounds=roadmap.bounds)
+    else:
+        obs = obstacle_set([element], None)
+    d = obs.distances(roadmap.samples)[:, 0] - roadmap.inflation_m
+    u = potential(d, sharpness_per_m)
+    integral = np.bincount(roadmap.sample_edge, weights=u * roadmap.sample_weight, minlength=roadmap.n_edges)
+    minimum = np.minimum.reduceat(d, roadmap.sample_start)
+    roadmap.columns[key] = (integral, minimum)
+    return integral, minimum
+
+
+@dataclass(eq=False)
+class StaticCosts:
+    """Edge costs for one set of static elements (+ bounds): reused while the obstacle set is unchanged."""
+
+    elements: tuple[Element, ...]
+    cost: Array           # (E,) length + w * integral; inf where blocked
+    blocking: NDArray[np.int64]  # (E,) index into elements of the blocking element (-1 none, -2 bounds)
+    obstacles: ObstacleSet  # the same elements + bounds, for connections and shortcuts
+    cost_list: list[float]  # cost as a Python list (what A* reads)
+
+
+def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharpness_per_m: float) -> StaticCosts:
+    key = ("static", tuple(e.key for e in elements), round(weight, 6), round(sharpness_per_m, 6))
+    hit = roadmap.columns.get(key)
+    if hit is not None and tuple(e.name for e in hit.elements) == tuple(e.name for e in elements):
+        return hit
+    total = np.zeros(roadmap.n_edges)
+    blocking = np.full(roadmap.n_edges, -1, dtype=np.int64)
+    limit = roadmap.margin_m
+    integral, minimum = column(roadmap, None, sharpness_per_m)
+    total += integral
+    blocking[minimum <= limit] = -2
+    for k, element in enumerate(elements):
+        integral, minimum = column(roadmap, element, sharpness_per_m)
+        total += integral
+        blocking[(minimum <= limit) & (blocking == -1)] = k
+    cost = roadmap.lengths + weight * total
+    cost[blocking != -1] = np.inf
+    result = StaticCosts(tuple(elements), cost, blocking, obstacle_set(elements, roadmap.bounds), cost.tolist())
+    roadmap.columns[key] = result
+    return result
+
+
+@dataclass(frozen=True, slots=True)
+class DroneDisc:
+    """Another drone as the planner sees it: keep-out radius already includes the inflation."""
+
+    drone_id: int
+    x: float
+    y: float
+    keepout_m: float
+
+
+def drone_cost_list(roadmap: Roadmap, static: StaticCosts, drones: list[DroneDisc], weight: float, sharpness_per_m: float) -> list[float]:
+    """The static cost list with the drones' potential added and their keep-outs blocked.
+
+    Only edges with samples near a drone are touched (spatial hash), so the cost is proportional
+    to the drones' neighbourhoods, not to the roadmap.
+    """
+    if not drones:
+        return static.cost_list
+    out = static.cost_list.copy()
+    margin = roadmap.margin_m
+    reach = potential_reach_m(sharpness_per_m)
+    for disc in drones:
+        idx = roadmap.samples_near((disc.x, disc.y), disc.keepout_m + reach)
+        if len(idx) == 0:
+            continue
+        pts = roadmap.samples[idx]
+        d = np.hypot(pts[:, 0] - disc.x, pts[:, 1] - disc.y) - disc.keepout_m
+        edge = roadmap.sample_edge[idx]
+        u = potential(d, sharpness_per_m) * roadmap.sample_weight[idx]
+        touched, inverse = np.unique(edge, return_inverse=True)
+        extra = np.bincount(inverse, weights=u) * weight
+        for e, v in zip(touched.tolist(), extra.tolist()):
+            out[e] += v
+        for e in np.unique(edge[d <= margin]).tolist():
+            out[e] = math.inf
+    return out
+
+
+def field_sum_min(points: Array, obstacles: ObstacleSet, inflation_m: float, sharpness_per_m: float) -> tuple[Array, Array]:
+    """(sum of potentials, min distance to an inflated surface) per point.
+
+    Obstacles farther than the potential's reach from the points' bounding box are skipped: they
+    can neither block nor add more than NEGLIGIBLE to the sum.
+    """
+    x = points[:, 0]
+    y = points[:, 1]
+    reach = inflation_m + potential_reach_m(sharpness_per_m)
+    lo_x, hi_x = float(x.min()), float(x.max())
+    lo_y, hi_y = float(y.min()), float(y.max())
+    if obstacles.bounds:
+        x_min, x_max, y_min, y_max = obstacles.bounds
+        dmin = np.minimum(np.minimum(x - x_min, x_max - x), np.minimum(y - y_min, y_max - y)) - inflation_m
+        usum = potential(dmin, sharpness_per_m)
+    else:
+        dmin = np.full(len(points), np.inf)
+        usum = np.zeros(len(points))
+    c = obstacles.circles
+    if len(c):
+        pad = c[:, 2] + reach
+        c = c[(c[:, 0] > lo_x - pad) & (c[:, 0] < hi_x + pad) & (c[:, 1] > lo_y - pad) & (c[:, 1] < hi_y + pad)]
+        if len(c):
+            d = np.hypot(x[:, None] - c[None, :, 0], y[:, None] - c[None, :, 1]) - (c[None, :, 2] + inflation_m)
+            usum = usum + potential(d, sharpness_per_m).sum(axis=1)
+            dmin = np.minimum(dmin, d.min(axis=1))
+    r = obstacles.rects
+    if len(r):
+        pad = r[:, 2] + r[:, 3] + reach
+        r = r[(r[:, 0] > lo_x - pad) & (r[:, 0] < hi_x + pad) & (r[:, 1] > lo_y - pad) & (r[:, 1] < hi_y + pad)]
+        if len(r):
+            dx = x[:, None] - r[None, :, 0]
+            dy = y[:, None] - r[None, :, 1]
+            along = np.abs(dx * r[None, :, 4] + dy * r[None, :, 5]) - r[None, :, 2]
+            across = np.abs(dy * r[None, :, 4] - dx * r[None, :, 5]) - r[None, :, 3]
+            d = np.hypot(np.maximum(along, 0.0), np.maximum(across, 0.0)) + np.minimum(np.maximum(along, across), 0.0) - inflation_m
+            usum = usum + potential(d, sharpness_per_m).sum(axis=1)
+            dmin = np.minimum(dmin, d.min(axis=1))
+    return usum, dmin
+
+
+@dataclass(frozen=True, slots=True)
+class SegmentEval:
+    cost: Array         # (M,)
+    min_static: Array   # (M,) min sampled distance to inflated static surfaces
+    min_drone: Array    # (M,) min sampled distance to drone keep-outs (inf if none)
+
+
+def evaluate_segments(
+    starts: Array,
+    ends: Array,
+    obstacles: ObstacleSet,
+    inflation_m: float,
+    drones: list[DroneDisc],
+    weight: float,
+    sharpness_per_m: float,
+    step_m: float,
+) -> SegmentEval:
+    """Cost and clearances of M straight segments, vectorized (same integrand as the roadmap).
+
+    Each segment gets its own sample count (spacing <= step_m), all in one flat array.
+    """
+    starts = np.atleast_2d(np.asarray(starts, dtype=float))
+    ends = np.atleast_2d(np.asarray(ends, dtype=float))
+    if len(starts) == 1 and len(ends) > 1:
+        starts = np.repeat(starts, len(ends), axis=0)
+    m = len(ends)
+    lengths = np.hypot(ends[:, 0] - starts[:, 0], ends[:, 1] - starts[:, 1])
+    counts = np.maximum(2, np.ceil(lengths / step_m).astype(np.int64) + 1)
+    first = np.zeros(m, dtype=np.int64)
+    np.cumsum(counts[:-1], out=first[1:])
+    seg = np.repeat(np.arange(m), counts)
+    t = (np.arange(len(seg)) - first[seg]) / (counts[seg] - 1)
+    flat = starts[seg] + (ends - starts)[seg] * t[:, None]
+    usum, dmin = field_sum_min(flat, obstacles, inflation_m, sharpness_per_m)
+    if drones:
+        c = np.array([[q.x, q.y, q.keepout_m] for q in drones])
+        dd = np.hypot(flat[:, None, 0] - c[None, :, 0], flat[:, None, 1] - c[None, :, 1]) - c[None, :, 2]
+        usum = usum + potential(dd, sharpness_per_m).sum(axis=1)
+        ddmin = np.minimum.reduceat(dd.min(axis=1), first)
+    else:
+        ddmin = np.full(m, np.inf)
+    mean_u = np.add.reduceat(usum, first) / counts
+    cost = lengths * (1.0 + weight * mean_u)
+    seg_min = np.minimum.reduceat(dmin, first)
+    return SegmentEval(cost, seg_min, ddmin)

@@ -1,0 +1,275 @@
+"""PRM roadmap: nodes + k-nearest edges, built once per arena, with per-edge sample points.
+
+Why this shape (the original, reference Sec. 4, sampled 3500 uniform + 500 window nodes, 5 nearest,
+and let the cost function reject collisions): a *jittered grid* covers the free space evenly with
+fewer nodes (about 1500 on the IMAV arena at a 0.40 m pitch), so A* stays in the low milliseconds;
+dense patches through every window and rings around every pole give the narrow passages enough
+nodes; k = 10 nearest neighbours keep the graph connected with near-straight paths.
+
+Everything static is precomputed: edge lengths, sample points every <= ``sample_step_m`` along each
+edge, and (lazily, cached per geometry) one *column* per obstacle element: its potential integral
+and its minimum sampled clearance on every edge. Opening a window or mapping a pole is therefore a
+different choice of columns, not a rebuild. Edges that cross the always-solid part of a wall or
+leave the bounds (inflated) are dropped at build time: they can never be flown.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from imavctl.arena.geometry import ObstacleSet, wall_rectangles
+from imavctl.arena.model import Arena
+from imavctl.config import FiniteFloat, StrictModel
+
+Array = NDArray[np.float64]
+
+
+class RoadmapConfig(StrictModel):
+    """Roadmap density and sampling (defaults chosen for a <= 5 ms replan on the IMAV arena)."""
+
+    seed: int = Field(default=0, description="numpy Generator seed for the grid jitter (deterministic)")
+    spacing_m: FiniteFloat = Field(default=0.40, gt=0.05, description="jittered-grid pitch; the original used 3500 uniform nodes")
+    jitter: FiniteFloat = Field(default=0.5, ge=0.0, le=1.0, description="jitter as a fraction of the pitch")
+    k_neighbours: int = Field(default=10, ge=2, le=40, description="k nearest neighbours per node (original: 5)")
+    window_nodes: bool = Field(default=True, description="dense node patch through each window (original: 500 in the big-window box)")
+    window_reach_m: FiniteFloat = Field(default=1.6, gt=0.0, description="patch extent on each side of the wall")
+    window_step_m: FiniteFloat = Field(default=0.20, gt=0.01, description="patch pitch along the window normal")
+    pole_rings: bool = Field(default=True, description="two rings of nodes around each pole")
+    sample_step_m: FiniteFloat = Field(default=0.10, gt=0.005, description="edge sampling step (original STEP_SIZE_IN_INTEGRATION_S 0.1 m)")
+    cell_m: FiniteFloat = Field(default=1.0, gt=0.05, description="spatial hash cell for re-costing edges near drones")
+
+
+def arena_key(arena: Arena, config: RoadmapConfig) -> str:
+    """Hash of everything the roadmap depends on (the arena and the settings)."""
+    text = arena.model_dump_json() + "|" + config.model_dump_json()
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass(eq=False)
+class Roadmap:
+    """The graph and its static per-edge data. ``columns`` caches obstacle columns by geometry."""
+
+    key: str
+    config: RoadmapConfig
+    inflation_m: float
+    bounds: tuple[float, float, float, float]
+    nodes: Array                  # (N, 2)
+    edges: NDArray[np.int64]      # (E, 2), i < j
+    lengths: Array                # (E,)
+    adjacency: list[list[tuple[int, int]]]  # node -> [(neighbour, edge)]
+    samples: Array                # (S, 2), contiguous per edge
+    sample_edge: NDArray[np.int64]   # (S,)
+    sample_weight: Array          # (S,) length / samples of its edge (mean x length = integral)
+    sample_start: NDArray[np.int64]  # (E,) first sample of each edge
+    cell_origin: tuple[float, float]
+    cell_shape: tuple[int, int]   # (nx, ny)
+    cell_order: NDArray[np.int64]    # sample indices sorted by cell id (row-major: iy * nx + ix)
+    cell_start: NDArray[np.int64]    # (nx * ny + 1,) slice bounds into cell_order
+    build_s: float = 0.0
+    columns: dict = field(default_factory=dict)
+    nodes_list: list[tuple[float, float]] = field(default_factory=list)
+
+    @property
+    def margin_m(self) -> float:
+        """Clearance is 1-Lipschitz, so between samples it can dip by at most half a step."""
+        return self.config.sample_step_m / 2.0
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.nodes)
+
+    @property
+    def n_edges(self) -> int:
+        return len(self.edges)
+
+    def nearest_nodes(self, xy: tuple[float, float], count: int) -> NDArray[np.int64]:
+        """Indices of the ``count`` nodes nearest to ``xy``, nearest first."""
+        d2 = (self.nodes[:, 0] - xy[0]) ** 2 + (self.nodes[:, 1] - xy[1]) ** 2
+        count = min(count, len(d2))
+        idx = np.argpartition(d2, count - 1)[:count]
+        return idx[np.argsort(d2[idx])]
+
+    def samples_near(self, xy: tuple[float, float], radius_m: float) -> NDArray[np.int64]:
+        """Sample indices in the cells overlapping the disc (a superset of those within radius)."""
+        ox, oy = self.cell_origin
+        nx, ny = self.cell_shape
+        c = self.config.cell_m
+        ix0 = max(0, int(math.floor((xy[0] - radius_m - ox) / c)))
+        ix1 = min(nx - 1, int(math.floor((xy[0] + radius_m - ox) / c)))
+        iy0 = max(0, int(math.floor((xy[1] - radius_m - oy) / c)))
+        iy1 = min(ny - 1, int(math.floor((xy[1] + radius_m - oy) / c)))
+        if ix0 > ix1 or iy0 > iy1:
+            return np.zeros(0, dtype=np.int64)
+        parts = []
+        for iy in range(iy0, iy1 + 1):
+            a = self.cell_start[iy * nx + ix0]
+            b = self.cell_start[iy * nx + ix1 + 1]
+            if b > a:
+                parts.append(self.cell_order[a:b])
+        if not parts:
+            return np.zeros(0, dtype=np.int64)
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+
+def _sample_edges(nodes: Array, edges: NDArray[np.int64], step_m: float):
+    p0 = nodes[edges[:, 0]]
+    p1 = nodes[edges[:, 1]]
+    lengths = np.hypot(*(p1 - p0).T)
+    counts = np.maximum(2, np.ceil(lengths / step_m).astype(np.int64) + 1)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    sample_edge = np.repeat(np.arange(len(edges), dtype=np.int64), counts)
+    offset = np.arange(int(counts.sum()), dtype=np.int64) - starts[sample_edge]
+    t = (offset / (counts[sample_edge] - 1))[:, None]
+    samples = p0[sample_edge] * (1.0 - t) + p1[sample_edge] * t
+    weight = (lengths / counts)[sample_edge]
+    return lengths, samples, sample_edge, weight, starts
+
+
+def _knn_pairs(nodes: Array, k: int) -> NDArray[np.int64]:
+    n = len(nodes)
+    k = min(k, n - 1)
+    pairs = []
+    chunk = 1024
+    for a in range(0, n, chunk):
+        block = nodes[a:a + chunk]
+        d2 = ((block[:, None, :] - nodes[None, :, :]) ** 2).sum(axis=2)
+        d2[np.arange(len(block)), np.arange(a, a + len(block))] = np.inf
+        idx = np.argpartition(d2, k - 1, axis=1)[:, :k]
+        rows = np.repeat(np.arange(a, a + len(block)), k)
+        pairs.append(np.stack([rows, idx.ravel()], axis=1))
+    p = np.concatenate(pairs)
+    p = np.sort(p, axis=1)
+    code = np.unique(p[:, 0] * n + p[:, 1])
+    return np.stack([code // n, code % n], axis=1).astype(np.int64)
+
+
+def sample_nodes(arena: Arena, config: RoadmapConfig) -> Array:
+    """Jittered grid over the inflated bounds + window patches + pole rings (deterministic per seed)."""
+    rng = np.random.default_rng(config.seed)
+    infl = arena.drone.inflation_radius_m
+    b = arena.bounds
+    lo_x, hi_x, lo_y, hi_y = b.x_min + infl, b.x_max - infl, b.y_min + infl, b.y_max - infl
+    s = config.spacing_m
+    nx = max(2, int(round((hi_x - lo_x) / s)) + 1)
+    ny = max(2, int(round((hi_y - lo_y) / s)) + 1)
+    gx, gy = np.meshgrid(np.linspace(lo_x, hi_x, nx), np.linspace(lo_y, hi_y, ny))
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    pts = pts + rng.uniform(-0.5, 0.5, pts.shape) * config.jitter * s
+    parts = [pts]
+    if config.window_nodes:
+        for wall, window in arena.windows:
+            ux, uy = wall.direction
+            centre = (window.from_m + window.to_m) / 2.0
+            half_free = window.width_m / 2.0 - infl
+            along = np.linspace(-0.8 * half_free, 0.8 * half_free, 3) if half_free > 0.0 else np.zeros(1)
+            normal = np.arange(-config.window_reach_m, config.window_reach_m + 1e-9, config.window_step_m)
+            for a in along:
+                cx, cy = wall.point_at(centre + a)
+                parts.append(np.stack([cx - uy * normal, cy + ux * normal], axis=1))
+    if config.pole_rings:
+        for k, pole in enumerate(arena.poles):
+            for ring, count in ((0.15, 8), (0.45, 12)):
+                r = pole.radius_m + infl + ring
+                ang = np.arange(count) * (2 * math.pi / count) + 0.3 * k + ring
+                parts.append(np.stack([pole.center[0] + r * np.cos(ang), pole.center[1] + r * np.sin(ang)], axis=1))
+    pts = np.concatenate(parts)
+    pts[:, 0] = np.clip(pts[:, 0], lo_x, hi_x)
+    pts[:, 1] = np.clip(pts[:, 1], lo_y, hi_y)
+    return pts
+
+
+def always_solid(arena: Arena, include_bounds: bool = True) -> ObstacleSet:
+    """What blocks under any knowledge: wall pieces with every window open (and the bounds)."""
+    names, rects = [], []
+    for wall in arena.walls:
+        for name, rect in wall_rectangles(wall, None):
+            names.append(name)
+            rects.append(rect)
+    b = arena.bounds
+    return ObstacleSet(
+        rect_names=tuple(names),
+        rects=np.array(rects, dtype=float).reshape(-1, 6),
+        bounds=(b.x_min, b.x_max, b.y_min, b.y_max) if include_bounds else None,
+    )
+
+
+def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
+    """Build the roadmap (no cache; see :func:`get_roadmap`)."""
+    import time
+
+    t0 = time.perf_counter()
+    config = config or RoadmapConfig()
+    infl = arena.drone.inflation_radius_m
+    step = config.sample_step_m
+    margin = step / 2.0
+    solid = always_solid(arena)
+    nodes = sample_nodes(arena, config)
+    nodes = nodes[solid.clearance(nodes) > infl + margin]
+    # Drop near-duplicates (window patches overlap the grid) so k-NN edges stay useful.
+    keep = np.ones(len(nodes), dtype=bool)
+    q = np.round(nodes / 0.05).astype(np.int64)
+    _, first = np.unique(q[:, 0] * 1_000_003 + q[:, 1], return_index=True)
+    keep[:] = False
+    keep[first] = True
+    nodes = nodes[np.sort(np.nonzero(keep)[0])]
+    edges = _knn_pairs(nodes, config.k_neighbours)
+    lengths, samples, sample_edge, weight, starts = _sample_edges(nodes, edges, step)
+    d = solid.clearance(samples)
+    edge_min = np.minimum.reduceat(d, starts)
+    ok = edge_min > infl + margin
+    edges = edges[ok]
+    lengths, samples, sample_edge, weight, starts = _sample_edges(nodes, edges, step)
+    adjacency: list[list[tuple[int, int]]] = [[] for _ in range(len(nodes))]
+    for e, (i, j) in enumerate(edges.tolist()):
+        adjacency[i].append((j, e))
+        adjacency[j].append((i, e))
+    b = arena.bounds
+    c = config.cell_m
+    ncx = max(1, int(math.ceil((b.x_max - b.x_min) / c)))
+    ncy = max(1, int(math.ceil((b.y_max - b.y_min) / c)))
+    ix = np.clip(np.floor((samples[:, 0] - b.x_min) / c).astype(np.int64), 0, ncx - 1)
+    iy = np.clip(np.floor((samples[:, 1] - b.y_min) / c).astype(np.int64), 0, ncy - 1)
+    cell = iy * ncx + ix
+    order = np.argsort(cell, kind="stable")
+    cell_start = np.searchsorted(cell[order], np.arange(ncx * ncy + 1))
+    roadmap = Roadmap(
+        key=arena_key(arena, config),
+        config=config,
+        inflation_m=infl,
+        bounds=(b.x_min, b.x_max, b.y_min, b.y_max),
+        nodes=nodes,
+        edges=edges,
+        lengths=lengths,
+        adjacency=adjacency,
+        samples=samples,
+        sample_edge=sample_edge,
+        sample_weight=weight,
+        sample_start=starts,
+        cell_origin=(b.x_min, b.y_min),
+        cell_shape=(ncx, ncy),
+        cell_order=order.astype(np.int64),
+        cell_start=cell_start.astype(np.int64),
+        nodes_list=[(float(x), float(y)) for x, y in nodes.tolist()],
+    )
+    roadmap.build_s = time.perf_counter() - t0
+    return roadmap
+
+
+_CACHE: dict[str, Roadmap] = {}
+
+
+def get_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
+    """The roadmap for this arena and settings, built once per process (keyed by their hash)."""
+    config = config or RoadmapConfig()
+    key = arena_key(arena, config)
+    roadmap = _CACHE.get(key)
+    if roadmap is None:
+        roadmap = build_roadmap(arena, config)
+        _CACHE[key] = roadmap
+    return roadmap

@@ -1,0 +1,217 @@
+"""A* over the roadmap (Euclidean heuristic: consistent because every cost >= length) + shortcuts.
+
+``plan_path`` is pure: roadmap + static costs + other drones in, a 2-D path (or the reason there is
+none) out. The start and goal are virtual nodes linked to their k nearest *visible* roadmap nodes
+(and to each other when the straight segment is free).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from imavctl.planning.costs import DroneDisc, StaticCosts, drone_cost_list, evaluate_segments
+from imavctl.planning.roadmap import Roadmap
+
+XY = tuple[float, float]
+INF = math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class PlanResult:
+    """A planned 2-D path, or why there is none.
+
+    reason: "" (ok) | "start_blocked" | "goal_blocked" | "goal_occupied" | "no_path".
+    """
+
+    ok: bool
+    points: tuple[XY, ...] = ()
+    cost: float = INF
+    length_m: float = INF
+    reason: str = ""
+    blocking: str | None = None
+    where: XY | None = None
+    expanded: int = 0
+    raw_points: tuple[XY, ...] = ()
+
+
+def clamp_drones(start: XY, drones: list[DroneDisc], margin_m: float) -> list[DroneDisc]:
+    """Shrink the keep-out of a drone we are already inside, so we may move away (never closer)."""
+    out = []
+    for q in drones:
+        dist = math.hypot(start[0] - q.x, start[1] - q.y)
+        if dist - q.keepout_m <= margin_m + 0.01:
+            out.append(DroneDisc(q.drone_id, q.x, q.y, max(0.0, dist - margin_m - 0.02)))
+        else:
+            out.append(q)
+    return out
+
+
+def astar(
+    adjacency: list[list[tuple[int, int]]],
+    cost: list[float],
+    h: list[float],
+    start_edges: list[tuple[int, float]],
+    goal_edges: dict[int, float],
+) -> tuple[list[int], list[float], int]:
+    """A* from virtual node S = N to virtual node G = N + 1; returns (nodes, g values, expansions)."""
+    n = len(adjacency)
+    s_id, g_id = n, n + 1
+    g = [INF] * (n + 2)
+    parent = [-1] * (n + 2)
+    g[s_id] = 0.0
+    heap: list[tuple[float, float, int]] = [(h[s_id], 0.0, s_id)]
+    push, pop = heapq.heappush, heapq.heappop
+    expanded = 0
+    goal_get = goal_edges.get
+    while heap:
+        _, gu, u = pop(heap)
+        if gu > g[u]:
+            continue
+        if u == g_id:
+            break
+        expanded += 1
+        if u == s_id:
+            for v, c in start_edges:
+                ng = gu + c
+                if ng < g[v]:
+                    g[v] = ng
+                    parent[v] = u
+                    push(heap, (ng + h[v], ng, v))
+            continue
+        for v, e in adjacency[u]:
+            ng = gu + cost[e]
+            if ng < g[v]:
+                g[v] = ng
+                parent[v] = u
+                push(heap, (ng + h[v], ng, v))
+        c = goal_get(u)
+        if c is not None:
+            ng = gu + c
+            if ng < g[g_id]:
+                g[g_id] = ng
+                parent[g_id] = u
+                push(heap, (ng, ng, g_id))
+    if g[g_id] == INF:
+        return [], [], expanded
+    chain = [g_id]
+    while chain[-1] != s_id:
+        chain.append(parent[chain[-1]])
+    chain.reverse()
+    return chain, [g[v] for v in chain], expanded
+
+
+def plan_path(
+    roadmap: Roadmap,
+    static: StaticCosts,
+    start: XY,
+    goal: XY,
+    drones: list[DroneDisc] | None = None,
+    *,
+    weight: float,
+    sharpness_per_m: float,
+    k_connect: int = 10,
+    simplify: bool = True,
+) -> PlanResult:
+    """Minimum-cost path from ``start`` to ``goal`` (2-D), avoiding static obstacles and drones."""
+    drones = list(drones or [])
+    margin = roadmap.margin_m
+    infl = roadmap.inflation_m
+    obs = static.obstacles
+    step = roadmap.config.sample_step_m
+    names = obs.names
+    for q in drones:
+        if math.hypot(goal[0] - q.x, goal[1] - q.y) <= q.keepout_m:
+            return PlanResult(False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y))
+    goal_d, goal_name = obs.nearest(np.array([goal]))
+    if goal_d[0] - infl <= margin:
+        return PlanResult(False, reason="goal_blocked", blocking=goal_name[0], where=goal)
+    drones = clamp_drones(start, drones, margin)
+    start_d = float(obs.clearance(np.array([start]))[0]) - infl
+    start_limit = min(margin, start_d - 1e-6)
+
+    def evaluate(origin: XY, targets: np.ndarray):
+        return evaluate_segments(np.array([origin]), targets, obs, infl, drones, weight, sharpness_per_m, step)
+
+    count = min(roadmap.n_nodes, 3 * k_connect)
+    n = roadmap.n_nodes
+    # start links (+ the direct segment to the goal, evaluated on its own: it may be long)
+    cand = roadmap.nearest_nodes(start, count)
+    ev = evaluate(start, roadmap.nodes[cand])
+    free = (ev.min_static >= start_limit) & (ev.min_drone > margin)
+    start_edges: list[tuple[int, float]] = []
+    for k in range(len(cand)):
+        if free[k] and len(start_edges) < k_connect:
+            start_edges.append((int(cand[k]), float(ev.cost[k])))
+    direct = evaluate(start, np.array([goal]))
+    if direct.min_static[0] >= start_limit and direct.min_drone[0] > margin:
+        start_edges.append((n + 1, float(direct.cost[0])))
+    if not start_edges:
+        _, near = obs.nearest(np.array([start]))
+        return PlanResult(False, reason="start_blocked", blocking=near[0] if near else None, where=start)
+    # goal links
+    cand = roadmap.nearest_nodes(goal, count)
+    ev = evaluate(goal, roadmap.nodes[cand])
+    free = (ev.min_static > margin) & (ev.min_drone > margin)
+    goal_edges: dict[int, float] = {}
+    for k in range(len(cand)):
+        if free[k] and len(goal_edges) < k_connect:
+            goal_edges[int(cand[k])] = float(ev.cost[k])
+    cost = drone_cost_list(roadmap, static, drones, weight, sharpness_per_m)
+    hx = roadmap.nodes[:, 0] - goal[0]
+    hy = roadmap.nodes[:, 1] - goal[1]
+    h = np.hypot(hx, hy).tolist()
+    h.append(math.hypot(start[0] - goal[0], start[1] - goal[1]))
+    h.append(0.0)
+    chain, gvals, expanded = astar(roadmap.adjacency, cost, h, start_edges, goal_edges)
+    if not chain:
+        return PlanResult(False, reason="no_path", expanded=expanded)
+    nodes_list = roadmap.nodes_list
+    pts: list[XY] = [start] + [nodes_list[v] for v in chain[1:-1]] + [goal]
+    raw = tuple(pts)
+    if simplify and len(pts) > 2:
+        pts = shortcut(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit)
+    length = sum(math.dist(a, b) for a, b in zip(pts, pts[1:]))
+    return PlanResult(True, tuple(pts), gvals[-1], length, expanded=expanded, raw_points=raw)
+
+
+def _candidates(i: int, m: int, near: int = 8) -> np.ndarray:
+    """Later path points to try from point i: the next ``near`` ones, then geometrically sparser, and the goal."""
+    js = list(range(i + 2, min(m, i + 1 + near) + 1))
+    step = 2.0
+    j = i + 1 + near
+    while j < m:
+        j = int(i + 1 + near + step)
+        step *= 1.5
+        if j < m:
+            js.append(j)
+    if js[-1] != m:
+        js.append(m)
+    return np.asarray(js)
+
+
+def shortcut(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit) -> list[XY]:
+    """Greedy shortcuts (the original's postCost rule, reference Sec. 4): from each kept point jump
+    to the farthest candidate later point whose straight segment is free and no costlier than the
+    chain it replaces. Candidates thin out with distance along the path (bounded work per jump)."""
+    arr = np.asarray(pts, dtype=float)
+    cum = np.asarray(gvals, dtype=float)
+    out = [pts[0]]
+    i, m = 0, len(pts) - 1
+    while i < m:
+        j = i + 1
+        if i + 2 <= m:
+            js = _candidates(i, m)
+            ev = evaluate_segments(arr[i:i + 1], arr[js], obs, infl, drones, weight, sharpness_per_m, step)
+            limit = start_limit if i == 0 else margin
+            chain = cum[js] - cum[i]
+            ok = (ev.min_static > limit) & (ev.min_drone > margin) & (ev.cost <= chain * (1 + 1e-9) + 1e-9)
+            hits = np.nonzero(ok)[0]
+            if len(hits):
+                j = int(js[hits[-1]])
+        out.append(pts[j])
+        i = j
+    return out
