@@ -237,6 +237,10 @@ def test_unreadable_run_dirs_are_usage_errors(tmp_path):
     with pytest.raises(UsageError, match="unreadable") as bad:
         read_run(tmp_path)
     assert str(bad.value.where).endswith("run.mcap")
+    for junk in (b"", b"junk\n"):
+        (tmp_path / "run.mcap").write_bytes(junk)
+        with pytest.raises(UsageError, match="unreadable"):
+            read_run(tmp_path)
 
 
 def test_unfinished_file_is_salvaged(tmp_path, imav_arena):

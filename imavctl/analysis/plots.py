@@ -208,6 +208,11 @@ def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
         if series is not None:
             ax.plot(series.x, series.y, **style)
             ax.plot(series.x[-1:], series.y[-1:], "D", color=style["color"], markersize=4)
+    planned = [tr for tr in data.trajectories if len(tr.waypoints) >= 2]
+    if planned:  # the paper's thick green line: the trajectory commanded last
+        last = planned[-1]
+        ax.plot(last.waypoints[:, 0], last.waypoints[:, 1], color="#2ca02c", linewidth=3.0, alpha=0.45,
+                label=f"last commanded trajectory (t = {last.t_s:.0f} s)")
     _draw_estimates(ax, run, drone_id)
     _finish_map(ax, f"drone{drone_id}: odometry vs localization vs ground truth")
     return _save(fig, stem)

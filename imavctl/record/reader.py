@@ -10,6 +10,7 @@ import csv
 import json
 import math
 import re
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,7 +195,6 @@ def _load_records(mcap_path: Path):
     A finished file is read through its index; an unfinished one (a run killed before ``close``)
     is read sequentially up to the first incomplete record, so a crash still leaves a usable log.
     """
-    from mcap.exceptions import McapError
     from mcap.reader import make_reader
     from mcap.records import Attachment, Channel, Message, Metadata
     from mcap.stream_reader import StreamReader
@@ -207,7 +207,7 @@ def _load_records(mcap_path: Path):
             records = [(channel.topic, message.log_time, message.data)
                        for _, channel, message in reader.iter_messages(log_time_order=True)]
         return records, metadata, attachments, False
-    except (McapError, ValueError, KeyError, IndexError, TypeError, EOFError, OSError, AssertionError):
+    except Exception:  # noqa: BLE001 - no summary/index or a damaged one: try the sequential salvage
         pass
     channels: dict[int, str] = {}
     records, metadata, attachments = [], [], []
@@ -317,7 +317,7 @@ def read_run(run_dir: Path | str) -> RunData:
                     items.append(PoleEstimate(meta.get("name", ""), (_f(p["x"]), _f(p["y"])),
                                               float(meta.get("radius_m", "nan")), meta.get("known") == "true"))
                 data.obstacles.append((t_s, items))
-    except (ValueError, KeyError, IndexError, TypeError, EOFError, OSError) as error:
+    except (ValueError, KeyError, IndexError, TypeError, EOFError, OSError, struct.error) as error:
         # json.JSONDecodeError and pydantic.ValidationError are ValueErrors
         raise UsageError(f"run.mcap is unreadable or truncated ({type(error).__name__}: {error})".splitlines()[0],
                          SourceLocation(str(mcap_path)),
