@@ -1,0 +1,87 @@
+"""Visual marker detector (paper Sec. 3.3.2): ArUco detection + planar PnP on a grayscale frame.
+
+The same module processes rendered frames (camera-in-the-loop simulation) and a real drone's
+front-camera frames. Settings follow the original droneArucoEye (reference Sec. 2.2):
+- adaptive threshold window 7 and constant 7. OpenCV scans window sizes; we scan 7..27 in steps
+  of 10 (7 first, as the original) because a single 7 px window misses large, close markers;
+- corner refinement: sub-pixel (CORNER_REFINE_SUBPIX, OpenCV's closest to ArUco 1.x LINES);
+- marker size 0.045-0.5 of the image in ArUco 1.x terms (perimeter over 4 * max(width, height)),
+  i.e. OpenCV perimeter rates 0.18-2.0.
+Each detected marker's 4 corners go through cv2.solvePnP(SOLVEPNP_IPPE_SQUARE) with the marker
+size (per-id sizes may be given) to T_camera_marker, then T_drone_marker in the body frame (FLU).
+Frames are assumed rectified (zero distortion), like the simulator's; pass ``undistort=True`` for a
+raw frame from the real camera, which applies the calibration's distortion in the PnP.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from imavctl.agent.messages import MarkerObservation, MarkerObservations
+from imavctl.platform.camera import CameraModel, marker_object_points
+from imavctl.sim.camera_render import DEFAULT_DICTIONARY
+from imavctl.sim.marker_sensor import camera_to_drone_marker
+
+
+class MarkerDetector:
+    def __init__(
+        self,
+        camera: CameraModel,
+        marker_size_m: float = 0.253,
+        dictionary: int = DEFAULT_DICTIONARY,
+        sizes_by_id: dict[int, float] | None = None,
+        valid_ids: set[int] | None = None,
+        undistort: bool = False,
+    ):
+        self.camera = camera
+        self.marker_size_m = marker_size_m
+        self.sizes_by_id = dict(sizes_by_id or {})
+        self.valid_ids = valid_ids
+        params = cv2.aruco.DetectorParameters()
+        params.adaptiveThreshWinSizeMin = 7
+        params.adaptiveThreshWinSizeMax = 27
+        params.adaptiveThreshWinSizeStep = 10
+        params.adaptiveThreshConstant = 7
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.minMarkerPerimeterRate = 4.0 * 0.045
+        params.maxMarkerPerimeterRate = 4.0 * 0.5
+        self.detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params)
+        self._K = camera.K
+        self._dist = np.array(camera.distortion, dtype=float) if undistort else camera.dist_coeffs_used
+        self._t_body_camera = camera.T_body_camera_matrix
+        self._objects: dict[float, np.ndarray] = {}
+
+    def _object_points(self, size: float) -> np.ndarray:
+        pts = self._objects.get(size)
+        if pts is None:
+            pts = self._objects[size] = marker_object_points(size)
+        return pts
+
+    def detect(self, frame: np.ndarray, now_s: float) -> MarkerObservations:
+        corners, ids, _ = self.detector.detectMarkers(frame)
+        observations = []
+        if ids is not None:
+            for quad, mid in zip(corners, ids.reshape(-1)):
+                mid = int(mid)
+                if self.valid_ids is not None and mid not in self.valid_ids:
+                    continue
+                size = self.sizes_by_id.get(mid, self.marker_size_m)
+                ok, rvec, tvec = cv2.solvePnP(
+                    self._object_points(size), quad.reshape(4, 2).astype(np.float64), self._K, self._dist,
+                    flags=cv2.SOLVEPNP_IPPE_SQUARE,
+                )
+                if not ok:
+                    continue
+                pose = camera_to_drone_marker(self.camera, rvec, tvec, self._t_body_camera)
+                observations.append(
+                    MarkerObservation(
+                        marker_id=mid,
+                        pose_in_drone=tuple(float(v) for v in pose),
+                        range_m=float(math.sqrt(pose[0] ** 2 + pose[1] ** 2 + pose[2] ** 2)),
+                    )
+                )
+        observations.sort(key=lambda o: o.marker_id)
+        return MarkerObservations(time_s=now_s, observations=tuple(observations))

@@ -1,0 +1,222 @@
+"""Front-camera renderer: a 640x360 grayscale frame of the arena for the camera-in-the-loop mode.
+
+Plain shading is enough for ArUco: a light background, a darker floor, walls as flat quads with
+their window openings cut out (truth: every window is an opening), poles as flat vertical
+rectangles between their silhouette lines, and every marker facing the camera warped into place
+with cv2.warpPerspective (only its bounding box). The marker texture is
+cv2.aruco.generateImageMarker with a one-cell white quiet zone; ``size_m`` is the black square.
+
+Dictionary: DICT_ARUCO_ORIGINAL (5x5 bits, 1024 ids), the dictionary of the ArUco 1.x library the
+original droneArucoEye used; it covers the reference's ids 0-100.
+
+Occlusion order (painter's algorithm, far to near): items on the far side of a wall (the segment
+camera -> item crosses a wall line) first, then the walls, then the near items; inside each group by
+decreasing distance. A pole is drawn with its own markers. This is exact for the collinear wall
+lines of our arenas; arbitrary wall layouts may mis-order.
+
+Frames are rendered undistorted (rectified): see imavctl.platform.camera. Optional horizontal
+motion blur of |yaw_rate| * exposure_s * fx pixels, and Gaussian pixel noise when an rng is given.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from imavctl.agent.messages import Pose6
+from imavctl.arena.model import Arena
+from imavctl.geometry import Array, pose_to_matrix
+from imavctl.platform.camera import CameraModel, marker_corners_in_marker_frame
+
+DEFAULT_DICTIONARY = cv2.aruco.DICT_ARUCO_ORIGINAL
+NEAR_M = 0.05
+SHADE_BACKGROUND = 185
+SHADE_FLOOR = 75
+SHADE_WALL = 150
+SHADE_POLE = 110
+TEXTURE_CELL_PX = 20
+
+
+def _clip_near(points_cam: Array) -> Array:
+    """Sutherland-Hodgman clip of a polygon (k, 3) against the plane z = NEAR_M."""
+    out = []
+    k = len(points_cam)
+    for i in range(k):
+        a, b = points_cam[i], points_cam[(i + 1) % k]
+        a_in, b_in = a[2] >= NEAR_M, b[2] >= NEAR_M
+        if a_in:
+            out.append(a)
+        if a_in != b_in:
+            t = (NEAR_M - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out).reshape(-1, 3)
+
+
+class CameraRenderer:
+    def __init__(self, arena: Arena, camera: CameraModel, dictionary: int = DEFAULT_DICTIONARY,
+                 exposure_s: float = 0.01, pixel_noise: float = 2.0):
+        self.arena = arena
+        self.camera = camera
+        self.dictionary_id = dictionary
+        self.dictionary = cv2.aruco.getPredefinedDictionary(dictionary)
+        self.exposure_s = exposure_s
+        self.pixel_noise = pixel_noise
+        self._t_body_camera = camera.T_body_camera_matrix
+        self._K = camera.K
+        bits = self.dictionary.markerSize
+        cells = bits + 2  # black border of one cell on each side
+        self._textures: dict[int, Array] = {}
+        self._marker_world: dict[int, tuple[Array, Array, Array]] = {}  # padded corners, centre, normal
+        for m in arena.markers:
+            img = cv2.aruco.generateImageMarker(self.dictionary, m.id, cells * TEXTURE_CELL_PX)
+            self._textures[m.id] = cv2.copyMakeBorder(
+                img, TEXTURE_CELL_PX, TEXTURE_CELL_PX, TEXTURE_CELL_PX, TEXTURE_CELL_PX, cv2.BORDER_CONSTANT, value=255
+            )
+            padded = m.size_m * (cells + 2) / cells
+            t = pose_to_matrix(np.array(m.pose))
+            corners = (t[:3, :3] @ marker_corners_in_marker_frame(padded).T).T + t[:3, 3]
+            # Lift 1 mm off the surface along the normal so it is drawn in front of its support.
+            corners = corners + 0.001 * t[:3, 0]
+            self._marker_world[m.id] = (corners, t[:3, 3].copy(), t[:3, 0].copy())
+        tex_px = (cells + 2) * TEXTURE_CELL_PX
+        self._tex_corners = np.array(
+            [[-0.5, -0.5], [tex_px - 0.5, -0.5], [tex_px - 0.5, tex_px - 0.5], [-0.5, tex_px - 0.5]], dtype=np.float32
+        )
+        self._pole_markers = {p.name: [mid for mid in p.marker_ids if mid in self._marker_world] for p in arena.poles}
+        on_pole = {mid for ids in self._pole_markers.values() for mid in ids}
+        self._free_markers = [m.id for m in arena.markers if m.id not in on_pole]
+        b = arena.bounds
+        pad = 30.0
+        self._floor = np.array(
+            [[b.x_min - pad, b.y_min - pad, 0.0], [b.x_max + pad, b.y_min - pad, 0.0],
+             [b.x_max + pad, b.y_max + pad, 0.0], [b.x_min - pad, b.y_max + pad, 0.0]]
+        )
+        self._wall_quads = [self._quads_of(w) for w in arena.walls]
+
+    @staticmethod
+    def _quads_of(wall) -> list[Array]:
+        """Solid quads of a wall's centre plane: solid pieces full height, windows' sills and lintels."""
+        quads = []
+
+        def quad(a, b, z0, z1):
+            pa, pb = wall.point_at(a), wall.point_at(b)
+            quads.append(np.array([[pa[0], pa[1], z0], [pb[0], pb[1], z0], [pb[0], pb[1], z1], [pa[0], pa[1], z1]]))
+
+        for a, b in wall.solid_pieces():
+            quad(a, b, 0.0, wall.height_m)
+        for w in wall.windows:
+            if w.bottom_m > 0.0:
+                quad(w.from_m, w.to_m, 0.0, w.bottom_m)
+            if w.top_m < wall.height_m:
+                quad(w.from_m, w.to_m, w.top_m, wall.height_m)
+        return quads
+
+    # --- drawing helpers --------------------------------------------------------------------
+    def _to_cam(self, pts: Array) -> Array:
+        return (pts - self._p_wc) @ self._r_wc
+
+    def _fill(self, img: Array, pts_world: Array, shade: int) -> None:
+        pc = _clip_near(self._to_cam(pts_world))
+        if len(pc) < 3:
+            return
+        u = self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx
+        v = self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy
+        poly = np.clip(np.stack([u, v], axis=1), -1e5, 1e5)
+        cv2.fillPoly(img, [np.round(poly * 16).astype(np.int32)], int(shade), lineType=cv2.LINE_AA, shift=4)
+
+    def _draw_marker(self, img: Array, mid: int) -> None:
+        corners, centre, normal = self._marker_world[mid]
+        if float((self._p_wc - centre) @ normal) <= 0.0:
+            return  # seen from behind
+        pc = self._to_cam(corners)
+        if np.any(pc[:, 2] < NEAR_M):
+            return
+        uv = np.stack([self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx,
+                       self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy], axis=1)
+        h, w = img.shape
+        x0, y0 = max(0, int(math.floor(uv[:, 0].min()))), max(0, int(math.floor(uv[:, 1].min())))
+        x1, y1 = min(w, int(math.ceil(uv[:, 0].max())) + 1), min(h, int(math.ceil(uv[:, 1].max())) + 1)
+        if x1 <= x0 or y1 <= y0:
+            return
+        dst = (uv - np.array([x0, y0])).astype(np.float32)
+        H = cv2.getPerspectiveTransform(self._tex_corners, dst)
+        roi = np.ascontiguousarray(img[y0:y1, x0:x1])
+        cv2.warpPerspective(self._textures[mid], H, (x1 - x0, y1 - y0), dst=roi,
+                            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+        img[y0:y1, x0:x1] = roi
+
+    def _draw_pole(self, img: Array, pole) -> None:
+        c = np.array(pole.center)
+        d = c - self._p_wc[:2]
+        dist = float(np.hypot(d[0], d[1]))
+        if dist <= pole.radius_m:
+            return
+        u = d / dist
+        perp = np.array([-u[1], u[0]])
+        # Tangent points of the silhouette from the camera.
+        s = pole.radius_m / dist
+        along = -u * pole.radius_m * s
+        side = perp * pole.radius_m * math.sqrt(max(0.0, 1.0 - s * s))
+        a, b = c + along + side, c + along - side
+        quad = np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0], [b[0], b[1], pole.height_m], [a[0], a[1], pole.height_m]])
+        self._fill(img, quad, SHADE_POLE)
+        for mid in self._pole_markers[pole.name]:
+            self._draw_marker(img, mid)
+
+    def _walls_crossed(self, target_xy: Array) -> int:
+        p = self._p_wc[:2]
+        d = target_xy - p
+        count = 0
+        for wall in self.arena.walls:
+            a = np.array(wall.start)
+            e = np.array(wall.end) - a
+            den = d[0] * (-e[1]) + e[0] * d[1]
+            if abs(den) < 1e-12:
+                continue
+            r = a - p
+            s = (r[0] * (-e[1]) + e[0] * r[1]) / den
+            t = (d[0] * r[1] - d[1] * r[0]) / den
+            if 0.0 < s < 1.0 and 0.0 <= t <= 1.0:
+                count += 1
+        return count
+
+    # --- public -----------------------------------------------------------------------------
+    def render(self, drone_pose: Pose6, yaw_rate_radps: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+        cam = self.camera
+        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
+        self._r_wc, self._p_wc = t_wc[:3, :3], t_wc[:3, 3]
+        img = np.full((cam.height_px, cam.width_px), SHADE_BACKGROUND, dtype=np.uint8)
+        self._fill(img, self._floor, SHADE_FLOOR)
+        items = []  # (group, distance, kind, payload); group 0 far side, 1 walls, 2 near side
+        p = self._p_wc[:2]
+        for wall, quads in zip(self.arena.walls, self._wall_quads):
+            a, e = np.array(wall.start), np.array(wall.end) - np.array(wall.start)
+            t = float(np.clip((p - a) @ e / (e @ e), 0.0, 1.0))
+            items.append((1, float(np.linalg.norm(a + t * e - p)), "wall", quads))
+        for pole in self.arena.poles:
+            c = np.array(pole.center)
+            group = 0 if self._walls_crossed(c) else 2
+            items.append((group, float(np.linalg.norm(c - p)), "pole", pole))
+        for mid in self._free_markers:
+            centre = self._marker_world[mid][1]
+            crossed = self._walls_crossed(centre[:2] + 0.02 * self._marker_world[mid][2][:2])
+            items.append((0 if crossed else 2, float(np.linalg.norm(centre[:2] - p)), "marker", mid))
+        items.sort(key=lambda it: (it[0], -it[1]))
+        for _, _, kind, payload in items:
+            if kind == "wall":
+                for quad in payload:
+                    self._fill(img, quad, SHADE_WALL)
+            elif kind == "pole":
+                self._draw_pole(img, payload)
+            else:
+                self._draw_marker(img, payload)
+        blur_px = abs(yaw_rate_radps) * self.exposure_s * cam.fx
+        if blur_px >= 1.5:
+            k = int(round(blur_px))
+            img = cv2.blur(img, (k, 1))
+        if rng is not None and self.pixel_noise > 0.0:
+            noise = rng.normal(0.0, self.pixel_noise, size=img.shape)
+            img = np.clip(img.astype(np.float64) + noise, 0, 255).astype(np.uint8)
+        return img
