@@ -274,9 +274,7 @@ class SwarmLauncher:
         pub = self._operator_pubs.get(leaf)
         if pub is None:
             pub = self._operator_pubs[leaf] = self.session.declare_publisher(key(self.options.swarm, leaf, "operator"))
-        raw = codec.encode(OperatorCommand(command))
-        for _ in range(2):
-            pub.put(raw)
+        pub.put(codec.encode(OperatorCommand(command)))   # reliable transport: once
 
     def land_all(self) -> None:
         self.landing_all = True
@@ -346,6 +344,7 @@ class SwarmLauncher:
         for child in self.children:
             if child.alive():
                 _signal_group(child.process, signal.SIGTERM)
+                _signal_group(child.process, signal.SIGCONT)   # a frozen (SIGSTOP) child must see it
         end = time.monotonic() + TERMINATE_GRACE_S
         for child in self.children:
             try:
@@ -448,6 +447,7 @@ class SwarmLauncher:
             "runtime": "run",
             "transport": "zenoh",
             "world_endpoint": self.world_endpoint,
+            "world_pid": next((c.pid for c in self.children if c.drone_id is None), None),
             "stop_reason": self.stop_reason,
             "world": {k: v for k, v in world.items() if k != "per_drone"},
             "launcher_messages_rejected": self.rejects.count,

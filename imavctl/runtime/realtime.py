@@ -169,7 +169,7 @@ class AgentProcess:
                 break
             if self._signals > signals_seen:
                 signals_seen = self._signals
-                if signals_seen >= 2 or not self._launched:
+                if signals_seen >= 2 or not self._launched or self.clock.silent_s(mono) > 2.0:
                     self.exit_reason = "signal"
                     break
                 agent.operator("land")

@@ -151,9 +151,10 @@ class WorldServer:
                 self.commands_heard[i] += 1
                 self.drivers[i].send_mode(message)
             elif kind == "status" and self.recorder is not None:
-                status = message.status
+                status = dict(message.status)
+                events = status.pop("events", None) or []
                 self.recorder.status(i + 1, now, status)
-                for t_s, text in status.get("events") or []:
+                for t_s, text in events:
                     self.recorder.event(i + 1, float(t_s), str(text))
 
     def poll(self, mono_s: float) -> float:

@@ -1,0 +1,72 @@
+"""Robustness of `imavctl run`: agents killed (SIGKILL) or frozen (SIGSTOP) are marked offline by the
+others within the neighbour timeout (+0.5 s), and the launcher still ends every process."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+from imavctl.runtime.processes import RunOptions, SwarmLauncher
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _neighbour(status: dict | None, drone: int) -> dict | None:
+    for n in (status or {}).get("neighbours") or []:
+        if n.get("id") == drone:
+            return n
+    return None
+
+
+def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeypatch):
+    monkeypatch.chdir(root)
+    options = RunOptions(mission=Path("examples/short.imav"), drones=3, duration_s=40.0, stagger_s=0.5,
+                         out_dir=tmp_path / "run", record=False)
+    with SwarmLauncher(options) as launcher:
+        launcher.start()
+        launcher.wait_ready()
+        launcher.start_clock()
+        timeout_s = launcher.graph.settings.neighbour_timeout_s
+        # everyone hears everyone
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end:
+            statuses, _ = launcher.snapshot()
+            if all((_neighbour(statuses.get(i), j) or {}).get("online") for i in (1, 2, 3) for j in (1, 2, 3) if i != j):
+                break
+            time.sleep(0.1)
+        else:
+            raise AssertionError(f"agents never all online: {launcher.snapshot()[0]}")
+        agents = {c.drone_id: c for c in launcher.children if c.drone_id is not None}
+        killed_at = time.monotonic()
+        os.kill(agents[2].pid, signal.SIGKILL)
+        os.kill(agents[3].pid, signal.SIGSTOP)
+        detected: dict[int, float] = {}
+        while time.monotonic() < killed_at + timeout_s + 3.0 and len(detected) < 2:
+            statuses, _ = launcher.snapshot()
+            for j in (2, 3):
+                n = _neighbour(statuses.get(1), j)
+                if j not in detected and n is not None and not n["online"]:
+                    detected[j] = time.monotonic() - killed_at
+            time.sleep(0.05)
+        assert set(detected) == {2, 3}, detected
+        for j, delay in detected.items():
+            assert delay <= timeout_s + 0.5, (j, delay)
+            assert delay >= timeout_s - 0.5, (j, delay)     # not offline before the timeout
+        # agent 1 is still alive and flying its mission
+        assert agents[1].alive()
+        pids = [c.pid for c in launcher.children]
+        launcher.stop()
+        report = launcher.report()
+    entry = report["per_drone"][0]
+    assert entry["summary_received"]
+    assert {d["drone"] for d in entry["offline_detections"]} >= {2, 3}
+    for pid in pids:
+        assert not _alive(pid), f"process {pid} left behind"
