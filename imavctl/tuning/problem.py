@@ -42,8 +42,8 @@ from imavctl.tuning.legs import Leg, imav2013_lap_legs
 
 # Decision variables: name -> (profile section, profile key, lower bound, upper bound).
 TUNABLE: dict[str, tuple[str, str, float, float]] = {
-    "v_at_max_mps": ("saturations", "v_at_max_mps", 0.25, 2.5),
-    "v_ct_max_mps": ("saturations", "v_ct_max_mps", 0.05, 1.0),
+    "v_at_max_mps": ("saturations", "v_at_max_mps", 0.30, 2.5),
+    "v_ct_max_mps": ("saturations", "v_ct_max_mps", 0.10, 1.0),
     "yaw_rate_max_cmd": ("saturations", "yaw_rate_max_cmd", 0.05, 1.0),
     "position_kp": ("position", "kp", 0.10, 0.75),  # <= 3x the original: noise in the real loop
     "speed_kp": ("speed", "kp", 0.10, 1.0),
@@ -60,6 +60,10 @@ class TuneConstraints(StrictModel):
     max_blur_px: FiniteFloat = Field(default=3.0, gt=0, description="blur the ArUco detector tolerates (brief: 2-3 px)")
     max_yaw_rate_radps: FiniteFloat | None = Field(default=None, gt=0, description="overrides the blur-derived limit")
     flow_max_speed_mps: FiniteFloat = Field(default=2.0, gt=0, description="optical-flow validity limit (ref 6.3: 2.0 m/s)")
+    marker_range_min_m: FiniteFloat | None = Field(
+        default=1.5, gt=0,
+        description="closest marker range in flight (the IMAV lap is 1.5 m outside the poles, ref 3.2); "
+        "bounds the translational blur fx*v*exposure/range; None = not constrained")
     tilt_max_rad: FiniteFloat = Field(default=M.DRIVER_TILT_MAX_RAD, gt=0, description="driver euler_angle_max (ref 6.2)")
     cross_track_max_m: FiniteFloat = Field(default=0.24, gt=0, description="arena drone safety_margin_m (IMAV 0.24 m)")
     initial_offset_m: FiniteFloat = Field(default=0.15, ge=0, description="lateral offset of the offset-leg scenario")
@@ -71,6 +75,18 @@ class TuneConstraints(StrictModel):
         if self.max_yaw_rate_radps is not None:
             return self.max_yaw_rate_radps
         return self.max_blur_px / (self.camera_fx_px * self.exposure_s)
+
+    @property
+    def blur_speed_limit_mps(self) -> float | None:
+        """Speed across the line of sight that blurs a marker at ``marker_range_min_m`` by max_blur_px."""
+        if self.marker_range_min_m is None:
+            return None
+        return self.max_blur_px * self.marker_range_min_m / (self.camera_fx_px * self.exposure_s)
+
+    @property
+    def speed_limit_mps(self) -> float:
+        blur = self.blur_speed_limit_mps
+        return self.flow_max_speed_mps if blur is None else min(self.flow_max_speed_mps, blur)
 
 
 class TuneWeights(StrictModel):
@@ -126,8 +142,17 @@ class Scenarios:
     leg_groups: list[tuple[float, float, int]]  # (length_m, turn_deg, count)
     yaw_groups: list[tuple[float, int]]  # (yaw_change_deg, count)
     leg_index: list[tuple[int, int]]  # per leg: (leg group, yaw group or -1)
-    leg_steps: int
-    yaw_steps: int
+    leg_steps: int  # horizon of the offset leg (the representative length)
+    yaw_steps: int  # horizon of the largest yaw step
+    dt_s: float = 0.05
+
+    def steps_for_leg(self, length_m: float) -> int:
+        """Long enough to arrive at the slowest allowed v_at_max, plus 5 s of transients."""
+        return int(math.ceil((length_m / TUNABLE["v_at_max_mps"][2] + 5.0) / self.dt_s))
+
+    def steps_for_yaw(self, change_deg: float) -> int:
+        rate = TUNABLE["yaw_rate_max_cmd"][2] * M.YAW_RADPS_PER_CMD
+        return int(math.ceil((math.radians(change_deg) / rate + 3.0) / self.dt_s))
 
 
 def scenarios_for(spec: TuneSpec) -> Scenarios:
@@ -153,13 +178,9 @@ def scenarios_for(spec: TuneSpec) -> Scenarios:
     yaw_groups = [(k, ycounts[i]) for k, i in sorted(ygroups.items(), key=lambda kv: kv[1])]
     lengths = [g[0] for g in leg_groups if g[0] > spec.constraints.tolerance_m]
     source = float(np.median(lengths)) if lengths else 4.3
-    v_lo = TUNABLE["v_at_max_mps"][2]
-    longest = max([g[0] for g in leg_groups] + [source])
-    leg_steps = int(math.ceil((longest / v_lo + 6.0) / spec.dt_s))
-    yaw_lo = TUNABLE["yaw_rate_max_cmd"][2] * M.YAW_RADPS_PER_CMD
-    biggest = max([math.radians(g[0]) for g in yaw_groups] + [0.0])
-    yaw_steps = int(math.ceil((biggest / yaw_lo + 3.0) / spec.dt_s)) if yaw_groups else 0
-    return Scenarios(source, leg_groups, yaw_groups, index, leg_steps, yaw_steps)
+    out = Scenarios(source, leg_groups, yaw_groups, index, 0, 0, spec.dt_s)
+    biggest = max([g[0] for g in yaw_groups] + [0.0])
+    return dataclasses.replace(out, leg_steps=out.steps_for_leg(source), yaw_steps=out.steps_for_yaw(biggest))
 
 
 # ----------------------------------------------------------------------------- numpy evaluation
@@ -188,11 +209,12 @@ def evaluate(params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = 
     arrived_all = True
     for length, turn, _count in scen.leg_groups:
         xs = M.rotate_state(list(src[k_src]), math.radians(turn))
-        r = M.leg_rollout_np(params, xs, length, scen.leg_steps, dt)
+        n_steps = scen.steps_for_leg(length)
+        r = M.leg_rollout_np(params, xs, length, n_steps, dt)
         k = M.arrival_index(length - r[:, 0], tol)
         if k is None:
             arrived_all = False
-            k = scen.leg_steps
+            k = n_steps
         group_times.append(k * dt)
         group_rms2.append(float(np.sum(r[: k + 1, 5] ** 2)))
         group_n.append(k + 1)
@@ -200,11 +222,12 @@ def evaluate(params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = 
     yaw_times = []
     for change_deg, _count in scen.yaw_groups:
         dpsi = math.radians(change_deg)
-        r = M.yaw_rollout_np(params, dpsi, scen.yaw_steps, dt)
+        n_steps = scen.steps_for_yaw(change_deg)
+        r = M.yaw_rollout_np(params, dpsi, n_steps, dt)
         k = M.arrival_index(np.abs(dpsi - r[:, 0]), tol_yaw)
         if k is None:
             arrived_all = False
-            k = scen.yaw_steps
+            k = n_steps
         yaw_times.append(k * dt)
         peaks["yaw_rate"] = max(peaks["yaw_rate"], float(np.max(np.abs(r[:, 1]))))
     leg_times = []
@@ -242,12 +265,15 @@ def constraint_table(params: dict[str, float], peaks: dict[str, float], c: TuneC
         ("yaw rate, driver (yaw_rate_max_cmd x 1.75 rad/s)", params["yaw_rate_max_cmd"] * M.DRIVER_YAW_RADPS_PER_CMD, w_lim, "rad/s"),
         ("yaw rate, model peak", peaks["yaw_rate"], w_lim, "rad/s"),
         ("speed reference (v_at_max + v_ct_max)", params["v_at_max_mps"] + params["v_ct_max_mps"], c.flow_max_speed_mps, "m/s"),
-        ("speed, model peak", peaks["speed"], c.flow_max_speed_mps, "m/s"),
+        ("speed, model peak (flow / translational blur)", peaks["speed"], c.speed_limit_mps, "m/s"),
         ("tilt, pitch_max_cmd x 23.7 deg/cmd", params["pitch_max_cmd"] * M.PITCH_RAD_PER_CMD, c.tilt_max_rad, "rad"),
         ("tilt, roll_max_cmd x 25.2 deg/cmd", params["roll_max_cmd"] * M.ROLL_RAD_PER_CMD, c.tilt_max_rad, "rad"),
         ("tilt, model peak", peaks["tilt"], c.tilt_max_rad, "rad"),
         ("cross-track, model peak", peaks["cross_track"], c.cross_track_max_m, "m"),
     ]
+    if c.blur_speed_limit_mps is not None:
+        rows.insert(3, (f"along-track limit v_at_max, blur at {c.marker_range_min_m:g} m", params["v_at_max_mps"],
+                        c.blur_speed_limit_mps, "m/s"))
     return [{"name": n, "value": float(v), "limit": float(lim), "margin": float(lim - v), "unit": u} for n, v, lim, u in rows]
 
 
@@ -301,14 +327,21 @@ def solve(spec: TuneSpec) -> SolveOutput:
     c, dt, w = spec.constraints, spec.dt_s, spec.weights
     tol, tol_yaw = c.tolerance_m, math.radians(c.yaw_tolerance_deg)
     eps_s, eps_psi = 0.01, math.radians(0.5)
-    leg_roll = M.leg_step_function(dt).mapaccum("leg_roll", scen.leg_steps)
+    leg_step = M.leg_step_function(dt)
+    rolls: dict[int, ca.Function] = {}
+
+    def leg_roll(x0: Any, pv: Any, length: float) -> Any:
+        n_steps = scen.steps_for_leg(length)
+        if n_steps not in rolls:
+            rolls[n_steps] = leg_step.mapaccum(f"leg_roll_{n_steps}", n_steps)
+        return rolls[n_steps](x0, pv, length)
     g: list[Any] = []
 
     def sig(v: Any) -> Any:
         return 0.5 * (1.0 + ca.tanh(0.5 * v))
 
     def leg_constraints(xs: Any) -> None:
-        g.append(ks_blocks((xs[1, :] ** 2 + xs[6, :] ** 2) / c.flow_max_speed_mps**2))
+        g.append(ks_blocks((xs[1, :] ** 2 + xs[6, :] ** 2) / c.speed_limit_mps**2))
         g.append(ks_blocks((xs[2, :] / c.tilt_max_rad) ** 2))
         g.append(ks_blocks((xs[7, :] / c.tilt_max_rad) ** 2))
         g.append(ks_blocks((xs[5, :] / c.cross_track_max_m) ** 2))
@@ -332,10 +365,10 @@ def solve(spec: TuneSpec) -> SolveOutput:
         group_e2.append(ca.sum2(mv * xs[5, :] ** 2))
         group_n.append(ca.sum2(mv))
     yaw_t = []
-    if scen.yaw_groups:
-        yaw_roll = M.yaw_step_function(dt).mapaccum("yaw_roll", scen.yaw_steps)
+    yaw_step = M.yaw_step_function(dt)
     for change_deg, _count in scen.yaw_groups:
         dpsi = math.radians(change_deg)
+        yaw_roll = yaw_step.mapaccum(f"yaw_roll_{change_deg:g}", scen.steps_for_yaw(change_deg))
         ys = ca.horzcat(ca.DM.zeros(3), yaw_roll(ca.DM.zeros(3), pv, dpsi))
         g.append(ks_blocks((ys[1, 1:] / c.yaw_rate_limit_radps) ** 2))
         mv = sig((ca.sqrt((dpsi - ys[0, :]) ** 2 + 1e-6) - tol_yaw) / eps_psi)
@@ -343,6 +376,8 @@ def solve(spec: TuneSpec) -> SolveOutput:
     p = {k: pvals[i] for i, k in enumerate(M.PARAM_KEYS)}
     g.append(p["yaw_rate_max_cmd"] * M.DRIVER_YAW_RADPS_PER_CMD / c.yaw_rate_limit_radps)
     g.append((p["v_at_max_mps"] + p["v_ct_max_mps"]) / c.flow_max_speed_mps)
+    if c.blur_speed_limit_mps is not None:
+        g.append(p["v_at_max_mps"] / c.blur_speed_limit_mps)
 
     legs_time: Any = 0
     e2: Any = 0

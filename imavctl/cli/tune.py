@@ -1,0 +1,153 @@
+"""``imavctl tune``: choose the trajectory controller's saturations by optimization (casadi + IPOPT).
+
+Writes a controller profile that ``sim`` and ``run`` accept with ``--controller`` and prints the
+model's predictions (default vs tuned) next to every constraint. Results are cached by a SHA-256 of
+the inputs, so a second run with the same inputs is instant.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.table import Table
+
+from imavctl.cli.common import cli_errors, stderr, stdout
+from imavctl.errors import ImavError, SourceLocation, UsageError
+
+DEFAULT_OUT = Path("tuned_controller.toml")
+
+
+def tune_command(
+    arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (its drone safety margin bounds the cross-track error)."),
+    mission: Optional[Path] = typer.Option(None, "--mission", help="Tune on this mission's legs (default: the representative IMAV 2013 lap)."),
+    out: Path = typer.Option(DEFAULT_OUT, "--out", help="Where to write the tuned controller profile (TOML)."),
+    base: Optional[Path] = typer.Option(None, "--base", help="Base controller profile (default: the packaged IMAV 2013 values)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout instead of tables."),
+    max_yaw_rate: Optional[float] = typer.Option(None, "--max-yaw-rate", help="Yaw-rate limit in rad/s (default: from motion blur, 3 px / (564.4 px x 10 ms) = 0.53 rad/s)."),
+    max_speed: Optional[float] = typer.Option(None, "--max-speed", help="Optical-flow speed limit in m/s (default 2.0, ref 6.3; lower it for a practical bound)."),
+    exposure: Optional[float] = typer.Option(None, "--exposure", help="Camera exposure in s for the blur limits (default 0.010)."),
+    gains: bool = typer.Option(False, "--gains", help="Also tune the speed-loop PI gains (default: saturations + position kp)."),
+    no_cache: bool = typer.Option(False, "--no-cache", help="Solve even if a cached result exists (and do not store it)."),
+    cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Cache directory (default: $IMAVCTL_CACHE_DIR or ~/.cache/imavctl/tune)."),
+) -> None:
+    """Tune the controller's saturations (and position gain) with IPOPT on the identified AR Drone model."""
+    _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir)
+
+
+def _positive(name: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{name} must be a positive number, not {value}")
+
+
+@cli_errors
+def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir) -> None:
+    from imavctl.agent.controller_profile import load_controller_profile
+    from imavctl.arena.model import load_arena
+    from imavctl.tuning.problem import DEFAULT_FREE, TuneConstraints
+    from imavctl.tuning.tune import build_spec, tune, write_profile
+
+    _positive("--max-yaw-rate", max_yaw_rate)
+    _positive("--max-speed", max_speed)
+    _positive("--exposure", exposure)
+    base_profile = load_controller_profile(base)
+    graph = arena_model = None
+    if mission is not None:
+        from imavctl.dsl.compiler import load_mission
+
+        graph, arena_model = load_mission(mission, arena)
+    elif arena is not None:
+        arena_model = load_arena(arena)
+    updates: dict[str, Any] = {}
+    if max_speed is not None:
+        updates["flow_max_speed_mps"] = max_speed
+    if exposure is not None:
+        updates["exposure_s"] = exposure
+    constraints = TuneConstraints.model_validate(updates)
+    free = list(DEFAULT_FREE) + (["speed_kp", "speed_ki"] if gains else [])
+    spec = build_spec(base_profile, arena=arena_model, graph=graph, mission_label=str(mission) if mission else None,
+                      max_yaw_rate_radps=max_yaw_rate, free=free, constraints=constraints)
+    result = tune(spec, cache_dir=cache_dir, use_cache=not no_cache)
+    if not result.success:
+        raise ImavError(
+            f"IPOPT did not find a feasible tuning ({result.status})",
+            SourceLocation(str(mission) if mission else "tune"),
+            hint="the constraints may be contradictory (e.g. --max-speed below 0.3 m/s, the slowest allowed "
+                 "v_at_max); relax them or check the base profile",
+        )
+    write_profile(result.profile, out)
+    if json_out:
+        print(json.dumps(dict(result.to_json(), out=str(out)), indent=2, allow_nan=False))
+        return
+    _render(result, out)
+
+
+def _f(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}" if math.isfinite(value) else "-"
+    return str(value)
+
+
+def _pct(before: float, after: float) -> str:
+    if not before:
+        return "-"
+    return f"{100.0 * (after - before) / before:+.1f} %"
+
+
+def _render(result, out: Path) -> None:
+    from imavctl.tuning.problem import TUNABLE
+
+    if result.cached:
+        stderr.print(f"[green]cache hit[/green] ({result.key[:16]}): no solve, {result.cache_path}")
+    else:
+        stderr.print(f"solved cold in {result.solve_time_s:.2f} s ({result.iterations} IPOPT iterations, {result.status})")
+    params = Table(title="Tuned parameters")
+    for col in ("parameter", "default", "tuned", "change"):
+        params.add_column(col, justify="left" if col == "parameter" else "right")
+    for name, tuned in result.tuned_values.items():
+        section, key, _, _ = TUNABLE[name]
+        before = result.default_values[name]
+        params.add_row(f"{section}.{key}", _f(before, 4), _f(tuned, 4), _pct(before, tuned))
+    sat = result.profile["saturations"]
+    params.add_row("saturations.vxy_max_mps (= v_at + v_ct)", "-", _f(sat["vxy_max_mps"], 4), "")
+    stdout.print(params)
+
+    d, t = result.predicted_default, result.predicted_tuned
+    perf = Table(title=f"Predicted by the model ({result.spec['legs_source']})")
+    for col in ("metric", "default", "tuned", "change"):
+        perf.add_column(col, justify="left" if col == "metric" else "right")
+    rows = [
+        ("legs / lap time s", "legs_time_s", 2),
+        ("mean leg time s", None, 2),
+        ("offset-leg time s", "offset_leg_time_s", 2),
+        ("RMS cross-track m (legs)", "rms_cross_track_m", 4),
+        ("RMS cross-track m (offset leg)", "offset_leg_rms_cross_track_m", 4),
+        ("peak cross-track m", "peak_cross_track_m", 3),
+        ("peak speed m/s", "peak_speed_mps", 3),
+        ("peak tilt rad", "peak_tilt_rad", 3),
+        ("peak yaw rate rad/s", "peak_yaw_rate_radps", 3),
+    ]
+    for label, key, digits in rows:
+        if key is None:
+            a = sum(d["leg_times_s"]) / max(1, len(d["leg_times_s"]))
+            b = sum(t["leg_times_s"]) / max(1, len(t["leg_times_s"]))
+        else:
+            a, b = d[key], t[key]
+        perf.add_row(label, _f(a, digits), _f(b, digits), _pct(a, b))
+    stdout.print(perf)
+
+    cons = Table(title="Constraints (margin = limit - value; the default profile's values for comparison)")
+    for col in ("constraint", "limit", "default", "tuned", "margin", "ok"):
+        cons.add_column(col, justify="left" if col == "constraint" else "right")
+    for row_d, row_t in zip(d["constraints"], t["constraints"]):
+        ok = row_t["margin"] >= -1e-6
+        cons.add_row(f"{row_t['name']} [{row_t['unit']}]", _f(row_t["limit"]), _f(row_d["value"]), _f(row_t["value"]),
+                     _f(row_t["margin"]), "[green]yes[/green]" if ok else "[red]NO[/red]")
+    stdout.print(cons)
+    stdout.print(f"wrote {out} (name {result.profile['name']!r}); fly it with "
+                 f"`imavctl sim MISSION --controller {out}`")

@@ -1,0 +1,194 @@
+"""Library entry points: build a tuning spec, solve it (cached), write the tuned profile, predict.
+
+``tune(spec)`` returns a ``TuneResult``; ``predict(profile_like)`` gives the model's predictions for
+any profile so reports can print predicted next to simulated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
+from imavctl.errors import ConfigError, ImavError, SourceLocation
+from imavctl.tuning import cache as C
+from imavctl.tuning.legs import Leg, imav2013_lap_legs, legs_from_taskgraph
+from imavctl.tuning.problem import (
+    DEFAULT_FREE,
+    TUNABLE,
+    TuneConstraints,
+    TuneSpec,
+    TuneWeights,
+    apply_params,
+    evaluate,
+    profile_params,
+    solve,
+)
+
+REPRESENTATIVE_LEGS = "representative IMAV 2013 lap (ref 3.2: 8 legs of 4.3 m, 4 corners of 90 deg)"
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneResult:
+    """Outcome of a tuning run (cached or fresh)."""
+
+    key: str
+    cached: bool
+    success: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    default_values: dict[str, float]
+    tuned_values: dict[str, float]
+    profile: dict[str, Any]  # the tuned ControllerProfile, model_dump()
+    predicted_default: dict[str, Any]
+    predicted_tuned: dict[str, Any]
+    spec: dict[str, Any]
+    cache_path: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def controller_profile(self) -> ControllerProfile:
+        return ControllerProfile.model_validate(self.profile)
+
+
+def _as_profile(profile_like: Any) -> ControllerProfile:
+    if profile_like is None:
+        return load_controller_profile()
+    if isinstance(profile_like, ControllerProfile):
+        return profile_like
+    if isinstance(profile_like, dict):
+        return ControllerProfile.model_validate(profile_like)
+    if isinstance(profile_like, (str, Path)):
+        return load_controller_profile(profile_like)
+    raise TypeError(f"cannot make a ControllerProfile from {type(profile_like).__name__}")
+
+
+def build_spec(
+    base: ControllerProfile | None = None,
+    *,
+    arena: Any = None,
+    graph: Any = None,
+    mission_label: str | None = None,
+    max_yaw_rate_radps: float | None = None,
+    free: list[str] | None = None,
+    constraints: TuneConstraints | None = None,
+    weights: TuneWeights | None = None,
+) -> TuneSpec:
+    """Inputs of a solve: base profile, legs (mission or representative), constraints from the arena."""
+    base = base or load_controller_profile()
+    cons = constraints or TuneConstraints()
+    updates: dict[str, Any] = {}
+    if arena is not None:
+        updates["cross_track_max_m"] = float(arena.drone.safety_margin_m)
+    if graph is not None:
+        tol = graph.settings.tolerance
+        updates["tolerance_m"] = float(min(tol.x_m, tol.y_m))
+        updates["yaw_tolerance_deg"] = float(tol.yaw_deg)
+    if max_yaw_rate_radps is not None:
+        updates["max_yaw_rate_radps"] = float(max_yaw_rate_radps)
+    if updates:
+        cons = TuneConstraints.model_validate({**cons.model_dump(), **updates})
+    if cons.cross_track_max_m <= cons.initial_offset_m:
+        cons = TuneConstraints.model_validate({**cons.model_dump(), "initial_offset_m": 0.5 * cons.cross_track_max_m})
+    legs: list[Leg]
+    source = REPRESENTATIVE_LEGS
+    if graph is not None:
+        legs = [leg for leg in legs_from_taskgraph(graph) if leg.length_m > 0.0 or leg.yaw_change_deg > 0.0]
+        if not legs:
+            raise ImavError("the mission has fewer than two goto moves: nothing to tune on",
+                            SourceLocation(mission_label or graph.source_file or graph.mission),
+                            hint="tune without --mission to use the representative IMAV 2013 lap")
+        source = f"mission {mission_label or graph.mission} ({len(legs)} legs)"
+    else:
+        legs = imav2013_lap_legs()
+    return TuneSpec(base=base.model_dump(mode="json"), legs=legs, constraints=cons,
+                    weights=weights or TuneWeights(), free=list(free or DEFAULT_FREE), legs_source=source)
+
+
+def predict(profile_like: Any = None, spec: TuneSpec | None = None) -> dict[str, Any]:
+    """The model's predictions for a profile (ControllerProfile, dump, TOML path or None = default):
+    legs (lap) time, per-leg times, RMS / peak cross-track, peaks and the constraint table."""
+    profile = _as_profile(profile_like)
+    spec = spec or build_spec(profile)
+    out = evaluate(profile_params(profile.model_dump()), spec)
+    out["legs_source"] = spec.legs_source
+    return out
+
+
+def _tuned_profile(spec: TuneSpec, values: dict[str, float], key: str) -> dict[str, Any]:
+    dump = apply_params(spec.base, values)
+    base_name = spec.base.get("name", "profile")
+    dump["name"] = f"{base_name}-tuned"
+    dump["source"] = (
+        f"imavctl tune: IPOPT on the identified AR Drone model (ref 6.2) from base profile '{base_name}', "
+        f"legs: {spec.legs_source}; yaw rate <= {spec.constraints.yaw_rate_limit_radps:.3f} rad/s, "
+        f"speed <= {spec.constraints.flow_max_speed_mps:g} m/s, tilt <= {spec.constraints.tilt_max_rad:g} rad, "
+        f"cross-track <= {spec.constraints.cross_track_max_m:g} m; inputs sha256 {key[:16]}"
+    )
+    try:
+        return ControllerProfile.model_validate(dump).model_dump(mode="json")
+    except Exception as exc:  # pydantic ValidationError: a tuned value outside the profile's own bounds
+        raise ConfigError(f"tuned values do not make a valid profile: {exc}", SourceLocation("<tuned profile>")) from None
+
+
+def _clean(values: dict[str, float]) -> dict[str, float]:
+    """Round down to 1e-4 (clean profile numbers; IPOPT may sit 1e-9 outside a static bound; all the
+    constraints are upper bounds that grow with these parameters) and keep within the variable bounds."""
+    out = {}
+    for name, value in values.items():
+        lo, hi = TUNABLE[name][2], TUNABLE[name][3]
+        out[name] = min(max(math.floor(value * 1e4) / 1e4, lo), hi)
+    return out
+
+
+def tune(spec: TuneSpec, cache_dir: Path | str | None = None, use_cache: bool = True) -> TuneResult:
+    """Solve (or fetch from the cache) and return the tuned profile with predictions."""
+    spec_dump = spec.model_dump(mode="json")
+    key = C.spec_key(spec_dump)
+    directory = C.default_cache_dir(cache_dir)
+    if use_cache:
+        hit = C.load(directory, key)
+        if hit is not None:
+            hit = {k: v for k, v in hit.items() if k in {f.name for f in dataclasses.fields(TuneResult)}}
+            hit.update(cached=True, key=key, cache_path=str(directory / f"{key}.json"))
+            try:
+                return TuneResult(**hit)
+            except TypeError:
+                pass  # an entry from another layout: recompute
+    t0 = time.perf_counter()
+    out = solve(spec)
+    out = dataclasses.replace(out, values=_clean(out.values))
+    base_params = profile_params(spec.base)
+    default_values = {name: float(base_params[name]) for name in out.values}
+    profile = _tuned_profile(spec, out.values, key)
+    result = TuneResult(
+        key=key, cached=False, success=out.success, status=out.status, iterations=out.iterations,
+        solve_time_s=time.perf_counter() - t0, default_values=default_values, tuned_values=dict(out.values),
+        profile=profile, predicted_default=evaluate(base_params, spec),
+        predicted_tuned=evaluate(profile_params(profile), spec), spec=spec_dump,
+    )
+    path = C.store(directory, key, result.to_json()) if use_cache and out.success else None
+    return dataclasses.replace(result, cache_path=str(path) if path else None)
+
+
+def write_profile(profile: dict[str, Any], path: Path) -> None:
+    """Write a profile dump as TOML (same schema as the packaged default)."""
+    ControllerProfile.model_validate(profile)
+    header = "# Controller profile written by `imavctl tune` (schema: imavctl.agent.controller_profile).\n"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(header + tomli_w.dumps(profile), encoding="utf-8")
+    except OSError as exc:
+        from imavctl.errors import UsageError
+
+        raise UsageError(f"cannot write the profile: {exc.strerror or exc}", SourceLocation(str(path))) from None
+
+
+__all__ = ["TUNABLE", "TuneResult", "TuneSpec", "build_spec", "predict", "tune", "write_profile"]
