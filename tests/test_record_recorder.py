@@ -46,7 +46,8 @@ DRONE_PATHS = {
 }
 
 
-def write_synthetic_run(run_dir: Path, arena, *, with_report_json: bool = True, dt: float = 0.1) -> dict:
+def write_synthetic_run(run_dir: Path, arena, *, with_report_json: bool = True, dt: float = 0.1,
+                        with_landmarks: bool = True) -> dict:
     """A fake 2-drone flight on the IMAV 2013 arena, written through RunRecorder.
 
     Returns what was recorded (per drone: arrays per kind) so tests can compare exactly.
@@ -91,7 +92,8 @@ def write_synthetic_run(run_dir: Path, arena, *, with_report_json: bool = True, 
             landmarks = [{"marker_id": m.id, "pose": (m.x + 0.1, m.y, m.z, math.radians(m.yaw_deg), 0.0, 0.0),
                           "known": False, "observations": 12} for m in c5]
             landmarks.append({"marker_id": 9, "pose": arena.marker_by_id[9].pose, "known": True, "observations": 3})
-            rec.landmarks(drone_id, samples[-1][0], landmarks)
+            if with_landmarks:
+                rec.landmarks(drone_id, samples[-1][0], landmarks)
             recorded[drone_id] = {kind: np.array(rows) for kind, rows in kinds.items()}
     if with_report_json:
         report = {

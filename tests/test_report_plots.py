@@ -146,3 +146,23 @@ def test_cli_errors_exit_2_with_location(tmp_path, imav_arena):
     shutil.rmtree(run_dir)
     result = runner.invoke(app, ["log", "export", str(tmp_path), "--csv"])
     assert result.exit_code == 2
+
+
+def test_pole_estimates_from_report_json(tmp_path, imav_arena):
+    """Without a landmark/obstacle channel the mapped poles come from report.json's unknown_poles."""
+    write_synthetic_run(tmp_path, imav_arena, with_landmarks=False)
+    report = json.loads((tmp_path / "report.json").read_text())
+    report["per_drone"][0]["unknown_poles"] = [
+        {"name": "C5", "truth": [3.3, 8.0], "estimate": [3.4, 8.1], "error_m": math.hypot(0.1, 0.1)},
+        {"name": "C6", "truth": [1.9, 6.2], "estimate": [2.2, 6.2], "error_m": 0.3},
+        {"name": "C7", "truth": [6.0, 6.8], "estimate": None, "error_m": None},
+    ]
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    run = read_run(tmp_path)
+    estimates = plots.pole_estimates(run, 1)
+    assert [(n, x, y) for n, x, y, _ in estimates] == [("C5", 3.4, 8.1), ("C6", 2.2, 6.2)]
+    assert plots.pole_estimates(run, 2) == []
+    make_report(tmp_path)
+    markdown = (tmp_path / "report.md").read_text()
+    assert "| unknown poles mapped | 2/3 | – |" in markdown
+    assert f"| mapped pole error, mean [m] | {(math.hypot(0.1, 0.1) + 0.3) / 2:.3f} | – |" in markdown

@@ -54,8 +54,17 @@ def pole_estimates(run: RunData, drone_id: int) -> list[tuple[str, float, float,
     if data.obstacles:
         return [(p.name, p.center_xy[0], p.center_xy[1], p.radius_m) for p in data.obstacles[-1][1] if not p.known]
     arena = run.arena
-    if arena is None or not data.landmarks:
+    if arena is None:
         return []
+    if not data.landmarks:  # the runtime's report.json: per_drone[].unknown_poles[].estimate
+        entry = next((d for d in (run.report or {}).get("per_drone", []) if isinstance(d, dict)
+                      and d.get("id") == drone_id), {})
+        out = []
+        for pole in entry.get("unknown_poles") or []:
+            est = pole.get("estimate") if isinstance(pole, dict) else None
+            if est and pole.get("name") in arena.pole_by_name:
+                out.append((pole["name"], float(est[0]), float(est[1]), arena.pole_by_name[pole["name"]].radius_m))
+        return out
     sums: dict[str, list[float]] = {}
     for lm in data.landmarks[-1][1]:
         marker = arena.marker_by_id.get(lm.marker_id)

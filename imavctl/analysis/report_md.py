@@ -39,6 +39,8 @@ OUTCOME_ROWS: tuple[tuple[str, str, int], ...] = (
     ("conflicts", "conflicts", 0),
     ("replans", "replans", 0),
     ("min_obstacle_clearance_m", "min obstacle clearance [m]", 3),
+    ("poles_mapped", "unknown poles mapped", -1),
+    ("pole_error_mean_m", "mapped pole error, mean [m]", 3),
     ("collisions", "collisions", 0),
 )
 
@@ -87,6 +89,15 @@ def recompute_metrics(run: RunData) -> list[dict[str, Any]]:
     return rows
 
 
+def _pole_summary(poles: Any) -> dict[str, Any]:
+    """"k/n" unknown poles with an estimate and their mean error, from report.json's unknown_poles."""
+    if not isinstance(poles, list) or not poles:
+        return {}
+    errors = [p["error_m"] for p in poles if isinstance(p, dict) and isinstance(p.get("error_m"), (int, float))]
+    return {"poles_mapped": f"{len(errors)}/{len(poles)}",
+            "pole_error_mean_m": sum(errors) / len(errors) if errors else None}
+
+
 def run_metrics(run: RunData) -> tuple[dict[str, Any], list[dict[str, Any]], str]:
     """(run summary, per-drone rows, source) with source "report.json" or "run.mcap"."""
     recomputed = {row["id"]: row for row in recompute_metrics(run)}
@@ -97,6 +108,7 @@ def run_metrics(run: RunData) -> tuple[dict[str, Any], list[dict[str, Any]], str
                 continue
             merged = dict(recomputed.get(entry["id"], {}))  # fill only what report.json lacks
             merged.update({k: v for k, v in entry.items() if v is not None})
+            merged.update(_pole_summary(entry.get("unknown_poles")))
             per_drone.append(merged)
         summary = {k: v for k, v in run.report.items() if k != "per_drone"}
         return summary, per_drone, "report.json"
