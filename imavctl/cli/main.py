@@ -19,7 +19,9 @@ app.command("validate")(_validate.validate)
 from imavctl.cli import sim as _sim_cmd  # noqa: E402
 
 app.command("sim")(_sim_cmd.sim)
-# plan-command
+from imavctl.cli import plan as _plan_cmd  # noqa: E402
+
+app.command("plan")(_plan_cmd.plan)
 from imavctl.cli import run as _run_cmd  # noqa: E402
 app.command("run")(_run_cmd.run)
 from imavctl.cli import agent_cmd as _agent_cmd  # noqa: E402

@@ -267,7 +267,9 @@ def evaluate_segments(
         ddmin = np.minimum.reduceat(dd.min(axis=1), first)
     else:
         ddmin = np.full(m, np.inf)
-    mean_u = np.add.reduceat(usum, first) / counts
+    last = first + counts - 1
+    trap = np.add.reduceat(usum, first) - 0.5 * (usum[first] + usum[last])
+    mean_u = trap / (counts - 1)
     cost = lengths * (1.0 + weight * mean_u)
     seg_min = np.minimum.reduceat(dmin, first)
     return SegmentEval(cost, seg_min, ddmin)

@@ -65,7 +65,7 @@ class Roadmap:
     adjacency: list[list[tuple[int, int]]]  # node -> [(neighbour, edge)]
     samples: Array                # (S, 2), contiguous per edge
     sample_edge: NDArray[np.int64]   # (S,)
-    sample_weight: Array          # (S,) length / samples of its edge (mean x length = integral)
+    sample_weight: Array          # (S,) trapezoid weights: sum(U * w) = integral of U along the edge
     sample_start: NDArray[np.int64]  # (E,) first sample of each edge
     cell_origin: tuple[float, float]
     cell_shape: tuple[int, int]   # (nx, ny)
@@ -127,7 +127,10 @@ def _sample_edges(nodes: Array, edges: NDArray[np.int64], step_m: float):
     offset = np.arange(int(counts.sum()), dtype=np.int64) - starts[sample_edge]
     t = (offset / (counts[sample_edge] - 1))[:, None]
     samples = p0[sample_edge] * (1.0 - t) + p1[sample_edge] * t
-    weight = (lengths / counts)[sample_edge]
+    # trapezoid weights: the integral no longer depends on how finely an edge is sampled
+    weight = (lengths / (counts - 1))[sample_edge]
+    ends = np.concatenate([starts, starts + counts - 1])
+    weight[ends] *= 0.5
     return lengths, samples, sample_edge, weight, starts
 
 

@@ -18,6 +18,7 @@ from imavctl.planning.roadmap import Roadmap
 
 XY = tuple[float, float]
 INF = math.inf
+SHORTCUT_TOLERANCE = 0.002  # relative: sampling noise between a chain and its shortcut
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,7 +209,7 @@ def shortcut(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margi
             ev = evaluate_segments(arr[i:i + 1], arr[js], obs, infl, drones, weight, sharpness_per_m, step)
             limit = start_limit if i == 0 else margin
             chain = cum[js] - cum[i]
-            ok = (ev.min_static > limit) & (ev.min_drone > margin) & (ev.cost <= chain * (1 + 1e-9) + 1e-9)
+            ok = (ev.min_static > limit) & (ev.min_drone > margin) & (ev.cost <= chain * (1.0 + SHORTCUT_TOLERANCE) + 1e-9)
             hits = np.nonzero(ok)[0]
             if len(hits):
                 j = int(js[hits[-1]])
