@@ -33,7 +33,8 @@ from imavctl.cli import sweep as _sweep_cmd  # noqa: E402
 app.command("sweep")(_sweep_cmd.sweep)
 from imavctl.cli.log import log_app  # noqa: E402
 app.add_typer(log_app, name="log")
-# tune-command
+from imavctl.cli.tune import tune_command as _tune_command  # noqa: E402
+app.command("tune")(_tune_command)
 
 
 @app.callback()
