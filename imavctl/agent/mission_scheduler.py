@@ -1,0 +1,277 @@
+"""Mission scheduler: runs the compiled TaskGraph task by task (reference Sec. 3.1, paper Sec. 3.3).
+
+Each cycle it tells the supervisor what to do at a high level (take_off | hover | move | land |
+sleep; the supervisor performs the drone's mode sequence) and publishes the current goal for the
+planner and the yaw commander. Completion rules (reference 3.1):
+- goto: |dx|, |dy|, |dz| each <= the mission tolerance and |yaw - yaw reference| <= the yaw tolerance
+  (checked from the task's second cycle on, so the yaw reference is the one computed for this goal);
+- take_off: the drone reports HOVERING; land: LANDED; hover and sleep: after their duration;
+- laps: the body repeats until the budget is spent, then the lap in progress is finished.
+Timers and the laps budget count only non-suspended time. Time is passed in; no clock is read.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from imavctl.agent.messages import FlightMode, MissionGoal, Pose6
+from imavctl.dsl.taskgraph import GotoTask, HoverTask, LandTask, LapsTask, SleepTask, TakeOffTask, TaskGraph
+from imavctl.geometry import angle_diff
+
+# A landing spot counts as taken when another drone is within this horizontal distance of it.
+SPOT_OCCUPIED_RADIUS_M = 1.0
+
+NeighboursXY = Sequence[tuple[float, float]]
+
+
+@dataclass(frozen=True, slots=True)
+class SchedulerOutput:
+    """What the scheduler wants now. ``request`` None: nothing to ask (finished or suspended)."""
+
+    request: str | None             # 'take_off' | 'hover' | 'move' | 'land' | 'sleep' | None
+    goal: MissionGoal | None
+    task_id: int                    # innermost task (a laps body goto inside laps); -1 for a forced landing
+    task_kind: str
+    task_label: str
+    lap_index: int                  # laps completed in the current laps task (0 outside laps)
+    laps_remaining_s: float         # budget left in the current laps task (0 outside laps)
+    finished: bool
+    events: tuple[str, ...] = ()
+    task_index: int = 0             # index of the top-level task in graph.tasks
+    suspended: bool = False
+    aborted: bool = False           # finished by abort_to_land / land_after_current_task
+    land_spot_xy: tuple[float, float] | None = None
+
+
+def choose_landing_spot(spots: Sequence[tuple[float, float]], pose_xy: tuple[float, float],
+                        neighbours_xy: NeighboursXY, radius_m: float = SPOT_OCCUPIED_RADIUS_M) -> tuple[float, float] | None:
+    """Nearest spot with no other drone within ``radius_m``; if all are taken, the nearest spot
+    (our decision: landing somewhere beats hovering until the battery dies)."""
+    if not spots:
+        return None
+
+    def dist(s: tuple[float, float]) -> float:
+        return math.hypot(s[0] - pose_xy[0], s[1] - pose_xy[1])
+
+    free = [s for s in spots if all(math.hypot(s[0] - n[0], s[1] - n[1]) > radius_m for n in neighbours_xy)]
+    candidates = free or list(spots)
+    best = min(candidates, key=dist)
+    return (float(best[0]), float(best[1]))
+
+
+class MissionScheduler:
+    """Executes a TaskGraph; ``step`` at ~10 Hz returns a SchedulerOutput."""
+
+    def __init__(self, graph: TaskGraph):
+        self.graph = graph
+        self._tol = graph.settings.tolerance
+        self._index = 0                 # top-level task
+        self._body = 0                  # laps body element
+        self._laps_done = 0
+        self._laps_start_active_s = 0.0
+        self._finished = False
+        self._aborted = False
+        self._forced: str | None = None       # label of a forced landing in progress
+        self._land_after = False
+        self._suspended = False
+        self._last_now_s: float | None = None
+        self._active_s = 0.0            # non-suspended time since the first step
+        self._pending_events: list[str] = []
+        self._new_task()
+
+    # ---- supervisor hooks --------------------------------------------------------------------
+    def suspend(self, now_s: float) -> None:
+        """Stop the clock and the requests (battery low / link loss handled by the supervisor)."""
+        self._advance(now_s)
+        if not self._suspended:
+            self._suspended = True
+            self._pending_events.append(f"mission suspended at {now_s:.1f} s")
+
+    def resume(self, now_s: float) -> None:
+        self._advance(now_s)
+        if self._suspended:
+            self._suspended = False
+            self._pending_events.append(f"mission resumed at {now_s:.1f} s")
+
+    def abort_to_land(self) -> None:
+        """Battery critical / operator: land where the drone is, now."""
+        if self._finished or self._forced == "abort: land now":
+            return
+        self._forced = "abort: land now"
+        self._aborted = True
+        self._new_task()
+
+    def land_after_current_task(self) -> None:
+        """Battery low: finish the task in progress (a laps body goto counts as the task), then land."""
+        if not self._finished and self._forced is None:
+            self._land_after = True
+
+    # ---- internals -----------------------------------------------------------------------------
+    def _advance(self, now_s: float) -> float:
+        dt = 0.0
+        if self._last_now_s is not None and not self._suspended:
+            dt = max(0.0, now_s - self._last_now_s)
+            self._active_s += dt
+        self._last_now_s = now_s
+        return dt
+
+    def _new_task(self) -> None:
+        self._task_start_active_s = self._active_s
+        self._task_steps = 0
+        self._hover_s = 0.0
+        self._land_phase = "approach"
+        self._spot: tuple[float, float] | None = None
+
+    def _current(self):
+        """The innermost task being executed (a forced landing is a synthetic LandTask)."""
+        if self._forced is not None:
+            return LandTask(id=-1, label=self._forced)
+        task = self.graph.tasks[self._index]
+        if isinstance(task, LapsTask):
+            return task.body[self._body]
+        return task
+
+    def _goal(self, task, pose: Pose6, neighbours_xy: NeighboursXY) -> MissionGoal:
+        if isinstance(task, GotoTask):
+            look = task.look_at
+            point = tuple(look.point) if look.kind == "point" and look.point is not None else None
+            yaw = math.radians(look.yaw_deg) if look.kind == "direction" and look.yaw_deg is not None else None
+            return MissionGoal(task.id, "goto", tuple(task.target), look_at_point=point, look_at_yaw_rad=yaw)
+        if isinstance(task, LandTask) and task.in_zone and task.spots and self._land_phase == "approach":
+            spot = choose_landing_spot(task.spots, (pose[0], pose[1]), neighbours_xy)
+            if spot != self._spot and self._spot is not None:
+                self._pending_events.append(f"landing spot {self._spot} taken: going to {spot}")
+            self._spot = spot
+            altitude = task.altitude_m if task.altitude_m is not None else self.graph.settings.altitude_m
+            return MissionGoal(task.id, "land", (spot[0], spot[1], altitude))
+        return MissionGoal(task.id, task.kind, None)
+
+    def _at(self, pose: Pose6, target: tuple[float, float, float], yaw_ref_rad: float | None) -> bool:
+        tol = self._tol
+        if abs(pose[0] - target[0]) > tol.x_m or abs(pose[1] - target[1]) > tol.y_m or abs(pose[2] - target[2]) > tol.z_m:
+            return False
+        if yaw_ref_rad is None:
+            return True
+        return abs(angle_diff(pose[3], yaw_ref_rad)) <= math.radians(tol.yaw_deg)
+
+    def _request_and_done(self, task, pose: Pose6, mode: FlightMode, yaw_ref_rad: float | None,
+                          goal: MissionGoal, dt_active: float) -> tuple[str, bool]:
+        elapsed = self._active_s - self._task_start_active_s
+        if isinstance(task, TakeOffTask):
+            airborne_at_start = self._task_steps == 1 and mode == FlightMode.FLYING
+            return "take_off", mode == FlightMode.HOVERING or airborne_at_start
+        if isinstance(task, GotoTask):
+            return "move", self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad)
+        if isinstance(task, HoverTask):
+            # the drone's own hover: its time runs once the drone has stopped flying under control
+            if mode not in (FlightMode.FLYING, FlightMode.TAKING_OFF, FlightMode.LANDING) and self._task_steps > 1:
+                self._hover_s += dt_active
+            return "hover", self._hover_s >= task.duration_s - 1e-9
+        if isinstance(task, SleepTask):
+            return "sleep", elapsed >= task.duration_s - 1e-9
+        if isinstance(task, LandTask):
+            if goal.point is not None:      # land in zone, approaching the spot
+                if self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad):
+                    self._land_phase = "land"
+                    self._pending_events.append(f"over landing spot {self._spot}: landing")
+                    return "land", mode == FlightMode.LANDED
+                return "move", False
+            return "land", mode == FlightMode.LANDED
+        raise AssertionError(f"unknown task {task!r}")
+
+    def _complete(self, now_s: float, task) -> None:
+        """Move the cursor past the finished innermost task."""
+        self._pending_events.append(f"task {task.id} {task.kind} done at {now_s:.1f} s")
+        if self._forced is not None:
+            self._finished = True
+            self._pending_events.append(f"mission ended by a forced landing at {now_s:.1f} s")
+            return
+        if self._land_after:
+            self._land_after = False
+            self._forced = "battery low: land"
+            self._aborted = True
+            self._new_task()
+            return
+        top = self.graph.tasks[self._index]
+        if isinstance(top, LapsTask):
+            if self._body + 1 < len(top.body):
+                self._body += 1
+                self._new_task()
+                return
+            self._laps_done += 1
+            spent = self._active_s - self._laps_start_active_s
+            self._pending_events.append(f"lap {self._laps_done} done at {now_s:.1f} s ({spent:.1f} of {top.budget_s:.0f} s)")
+            if spent < top.budget_s:
+                self._body = 0
+                self._new_task()
+                return
+        self._next_top(now_s)
+
+    def _next_top(self, now_s: float) -> None:
+        self._index += 1
+        self._body = 0
+        self._laps_done = 0
+        self._laps_start_active_s = self._active_s
+        self._new_task()
+        if self._index >= len(self.graph.tasks):
+            self._finished = True
+            self._pending_events.append(f"mission completed at {now_s:.1f} s")
+
+    # ---- the cycle ----------------------------------------------------------------------------
+    def step(self, now_s: float, pose: Pose6, flight_mode: FlightMode, yaw_ref_rad: float | None,
+             free_spot: NeighboursXY | Callable[[], NeighboursXY] | None = None) -> SchedulerOutput:
+        """``free_spot``: the other drones' (x, y) (or a callable returning them), for land-in-zone."""
+        dt_active = self._advance(now_s)
+        neighbours = list(free_spot() if callable(free_spot) else (free_spot or ()))
+        request: str | None = None
+        goal: MissionGoal | None = None
+        if not self._finished and not self._suspended:
+            task = self._current()
+            self._task_steps += 1
+            goal = self._goal(task, pose, neighbours)
+            request, done = self._request_and_done(task, pose, flight_mode, yaw_ref_rad, goal, dt_active)
+            if done:
+                self._complete(now_s, task)
+                if not self._finished:
+                    task = self._current()
+                    self._task_steps += 1
+                    goal = self._goal(task, pose, neighbours)
+                    request, _ = self._request_and_done(task, pose, flight_mode, yaw_ref_rad, goal, 0.0)
+                else:
+                    request, goal = None, None
+        elif self._suspended and not self._finished:
+            goal = self._goal(self._current(), pose, neighbours)
+        return self._output(request, goal)
+
+    def _output(self, request: str | None, goal: MissionGoal | None) -> SchedulerOutput:
+        events = tuple(self._pending_events)
+        self._pending_events.clear()
+        index = min(self._index, len(self.graph.tasks) - 1)
+        top = self.graph.tasks[index]
+        lap_index, remaining = 0, 0.0
+        if isinstance(top, LapsTask) and not self._finished and self._forced is None:
+            lap_index = self._laps_done
+            remaining = max(0.0, top.budget_s - (self._active_s - self._laps_start_active_s))
+        if self._finished:
+            task_id, kind, label = -1, "done", "finished"
+        else:
+            task = self._current()
+            task_id, kind = task.id, task.kind
+            label = task.label or (top.label if isinstance(top, LapsTask) else "") or kind
+        return SchedulerOutput(
+            request=request,
+            goal=goal,
+            task_id=task_id,
+            task_kind=kind,
+            task_label=label,
+            lap_index=lap_index,
+            laps_remaining_s=remaining,
+            finished=self._finished,
+            events=events,
+            task_index=index,
+            suspended=self._suspended,
+            aborted=self._aborted,
+            land_spot_xy=self._spot,
+        )
