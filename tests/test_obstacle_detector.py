@@ -78,3 +78,16 @@ def test_known_window_open_from_start(lab_arena):
     out = det.step(0.0, ())
     assert _pieces(out, "divider") == [(0.0, 1.5), (2.7, 4.0)]
     assert {p.name for p in out.poles} == {"A"}
+
+
+def test_poles_from_a_localized_flight(imav_arena):
+    """End to end: the localization loop maps unknown markers; their poles land near the truth."""
+    from test_localization import fly, loop_path
+
+    loc, _, _, _ = fly(imav_arena, loop_path(1800), seed=2)
+    out = ObstacleDetector(imav_arena).step(60.0, loc.estimate(60.0).landmarks)
+    mapped = [p for p in out.poles if not p.known]
+    assert len(mapped) >= 3  # C6, C7, C8 are seen on this loop (measured: 3 of 4)
+    for est in mapped:
+        truth = imav_arena.pole_by_name[est.name].center
+        assert math.dist(est.center_xy, truth) < 0.10, est.name  # measured <= 0.04 m
