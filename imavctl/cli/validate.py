@@ -53,7 +53,8 @@ def _print_summary(summary: MissionSummary, result: CompileResult) -> None:
     table.add_column()
     table.add_row("tasks", str(summary.tasks))
     table.add_row("waypoints", f"{summary.waypoints} ({summary.laps_waypoints} in laps)")
-    table.add_row("path length", f"{summary.path_length_m:.1f} m (one lap of {summary.lap_length_m:.1f} m counted once)")
+    laps_note = f" (one lap of {summary.lap_length_m:.1f} m counted once)" if summary.laps_budget_s else ""
+    table.add_row("path length", f"{summary.path_length_m:.1f} m{laps_note}")
     if summary.laps_budget_s:
         table.add_row("laps", f"{summary.laps} in a {format_duration(summary.laps_budget_s)} budget")
     table.add_row(

@@ -134,7 +134,7 @@ def check_leg(
             return LegProblem(
                 "E303",
                 f"this leg goes through {inside.name}, which is {_fmt(inside.width_m)} m wide: too small for the "
-                f"drone inflated to {_fmt(need)} m (needs more than 2 x {_fmt(radius)} m)",
+                f"inflated drone, which needs more than 2 x {_fmt(radius)} m = {_fmt(need)} m",
                 hint,
                 wall.name,
                 inside.name,

@@ -124,9 +124,20 @@ def _known_arena_names(mission_path: Path | None) -> list[str]:
 
 
 def did_you_mean(name: str, candidates: list[str]) -> str | None:
+    """The closest candidate(s) by difflib ratio, case-insensitive: "'P3'" or "one of 'P1', 'P2'"."""
     lowered = {c.lower(): c for c in candidates}
-    match = difflib.get_close_matches(name.lower(), list(lowered), n=1, cutoff=0.6)
-    return lowered[match[0]] if match else None
+    if name.lower() in lowered:
+        return f"'{lowered[name.lower()]}'"
+    scored = [(difflib.SequenceMatcher(None, name.lower(), low).ratio(), orig) for low, orig in lowered.items()]
+    cutoff = 0.5 if len(name) <= 3 else 0.6
+    good = [(score, orig) for score, orig in scored if score >= cutoff]
+    if not good:
+        return None
+    best = max(score for score, _ in good)
+    ties = sorted(orig for score, orig in good if score == best)[:5]
+    if len(ties) == 1:
+        return f"'{ties[0]}'"
+    return "one of " + ", ".join(f"'{t}'" for t in ties)
 
 
 def _span(s: ast.SrcSpan) -> Span:
@@ -188,10 +199,10 @@ class _Compiler:
             return None
         ceiling = self.arena.bounds.ceiling_m if self.arena else None
         if q.value <= 0 or (ceiling is not None and q.value >= ceiling):
-            top = f"{_fmt(ceiling)} m (the ceiling of arena {self.arena.name!r})" if self.arena else "the ceiling"
+            top = f"the {_fmt(ceiling)} m ceiling of arena '{self.arena.name}'" if self.arena else "the ceiling"
             self.report(
                 "E203",
-                f"{what} {_fmt(q.value)} m is outside (0, {top})",
+                f"{what} {_fmt(q.value)} m is not between 0 and {top}",
                 q.span,
                 "indoor missions fly at about 1.5 m (the original's cruise altitude)",
             )
@@ -213,7 +224,7 @@ class _Compiler:
         guess = did_you_mean(ref.name, candidates)
         kind = "point or pole" if poles else "point"
         if guess is not None:
-            hint = f"did you mean '{guess}'?"
+            hint = f"did you mean {guess}?"
         elif self.arena is None and not self.header_arena_ok:
             hint = "pole and arena point names are checked once the arena is found"
         elif candidates:
@@ -691,7 +702,7 @@ def compile_mission(
             header_ok = False
             known = _known_arena_names(mission_path)
             guess = did_you_mean(header.arena, known)
-            hint = f"did you mean '{guess}'?" if guess else (
+            hint = f"did you mean {guess}?" if guess else (
                 f"known arenas: {', '.join(known)}; or pass --arena PATH" if known else "pass --arena PATH to the arena file"
             )
             early.append(Diagnostic("E103", f"unknown arena '{header.arena}' (no arenas/{header.arena}.toml found)", header.arena_span, hint, file))

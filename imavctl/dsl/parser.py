@@ -8,6 +8,7 @@ reports several syntax errors (at most ``MAX_SYNTAX_ERRORS``).
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 from functools import lru_cache
@@ -36,12 +37,20 @@ class _IndentPostLexer:
 
     always_accept = ("_NL",)
 
+    def __init__(self) -> None:
+        self.keywords: dict[str, str] = {}  # keyword text -> terminal name, filled once the grammar is built
+
     def process(self, stream: Iterator[Token]) -> Iterator[Token]:
         levels = [0]
         last: Token | None = None
         for tok in stream:
             last = tok
             if tok.type != "_NL":
+                # keywords are reserved: the contextual lexer would read `goto facing` as a point named
+                # "facing"; retyping makes the error say what is missing instead
+                if tok.type == "NAME" and tok.value in self.keywords:
+                    tok = Token(self.keywords[tok.value], tok.value, tok.start_pos, tok.line, tok.column,
+                                tok.end_line, tok.end_column, tok.end_pos)
                 yield tok
                 continue
             yield tok
@@ -67,14 +76,20 @@ class _IndentPostLexer:
 @lru_cache(maxsize=1)
 def _parser() -> Lark:
     grammar = resources.files("imavctl.dsl").joinpath("imav.lark").read_text(encoding="utf-8")
-    return Lark(
+    postlex = _IndentPostLexer()
+    lark = Lark(
         grammar,
         parser="lalr",
         lexer="contextual",
         propagate_positions=True,
-        postlex=_IndentPostLexer(),
+        postlex=postlex,
         maybe_placeholders=False,
     )
+    name_re = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+    postlex.keywords = {
+        t.pattern.value: t.name for t in lark.terminals if t.pattern.type == "str" and name_re.match(t.pattern.value)
+    }
+    return lark
 
 
 def grammar_terminals() -> dict[str, str]:
@@ -104,6 +119,11 @@ STATEMENT_WORDS = (
     "take-off, goto, climb to, laps for, hover, sleep, land, point, altitude, tolerance, "
     "cruise speed, offline timeout, offline grace"
 )
+
+_STATEMENT_KEYWORDS = [
+    "take-off", "goto", "climb", "laps", "hover", "sleep", "land", "point", "altitude", "tolerance",
+    "cruise", "offline", "mission",
+]
 
 _STATEMENT_STARTERS = {"goto", "land", "hover", "sleep", "laps", "point", "altitude", "mission"}
 
@@ -237,7 +257,12 @@ def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Dia
     if hint is None and "'('" not in message and "a point like" in message:
         hint = "a point is written (x, y) or (x, y, z) in metres, or the name of a `point`"
     if hint is None and "a statement (" in message:
-        hint = "each line holds one statement, e.g. `goto (1.2, -3.0) facing 90 deg`"
+        first = re.match(r"[A-Za-z_-]+", lines[line - 1][col - 1 :]) if 1 <= line <= len(lines) else None
+        guess = difflib.get_close_matches(first.group(0).lower(), _STATEMENT_KEYWORDS, n=1, cutoff=0.6) if first else []
+        if guess:
+            hint = f"did you mean '{guess[0]}'?"
+        else:
+            hint = "each line holds one statement, e.g. `goto (1.2, -3.0) facing 90 deg`"
     return Diagnostic("E001", message, SrcSpan(line, col, line, end_col), hint, file)
 
 
