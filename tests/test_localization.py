@@ -167,3 +167,23 @@ def test_observation_covariance_grows_with_range_and_facing():
     assert math.sqrt(far[0, 0]) == pytest.approx(0.01 + 0.0012 * 16 / 0.253, rel=1e-9)
     assert far[1, 1] < far[0, 0]  # lateral tighter than depth
     assert oblique[0, 0] == pytest.approx(far[0, 0] * 4.0, rel=1e-6)  # 1 / cos(60 deg)^2
+
+
+def test_flipped_first_view_is_reinitialised(imav_arena):
+    # Marker 37 is first mapped from a flipped view (yaw +40 deg off); later exact views of it are
+    # rejected by the gate until, after reinit_after_rejections frames, it is re-mapped correctly.
+    truth = np.array([5.9, 0.6, 1.4, math.pi / 2, 0.0, 0.0])
+    cfg = LocalizationConfig()
+    loc = Localization(imav_arena, tuple(truth), cfg)
+    z37 = compose(inverse(truth), np.array(imav_arena.marker_by_id[37].pose))
+    z9 = compose(inverse(truth), np.array(imav_arena.marker_by_id[9].pose))
+    flipped = z37.copy()
+    flipped[3] += math.radians(40.0)
+    loc.correct(MarkerObservations(0.0, (MarkerObservation(37, tuple(flipped), 3.3),)))
+    assert abs(pose_difference(loc.landmark_pose(37)[0], np.array(imav_arena.marker_by_id[37].pose))[3]) > math.radians(35)
+    for k in range(cfg.reinit_after_rejections + 5):
+        loc.predict(_odom(k * DT, truth))
+        loc.correct(MarkerObservations(k * DT, (MarkerObservation(9, tuple(z9), 3.4), MarkerObservation(37, tuple(z37), 3.3))))
+    assert loc.markers_rejected == cfg.reinit_after_rejections
+    err = pose_difference(loc.landmark_pose(37)[0], np.array(imav_arena.marker_by_id[37].pose))
+    assert abs(err[3]) < math.radians(1.0) and np.linalg.norm(err[:3]) < 0.02
