@@ -127,7 +127,8 @@ def _render(result, out: Path) -> None:
         ("offset-leg time s", "offset_leg_time_s", 2),
         ("RMS cross-track m (legs)", "rms_cross_track_m", 4),
         ("RMS cross-track m (offset leg)", "offset_leg_rms_cross_track_m", 4),
-        ("peak cross-track m", "peak_cross_track_m", 3),
+        ("peak cross-track m (all, incl. offset)", "peak_cross_track_m", 3),
+        ("peak cross-track m (legs, corners)", "peak_cross_track_legs_m", 3),
         ("peak speed m/s", "peak_speed_mps", 3),
         ("peak tilt rad", "peak_tilt_rad", 3),
         ("peak yaw rate rad/s", "peak_yaw_rate_radps", 3),
@@ -141,12 +142,13 @@ def _render(result, out: Path) -> None:
         perf.add_row(label, _f(a, digits), _f(b, digits), _pct(a, b))
     stdout.print(perf)
 
-    cons = Table(title="Constraints (margin = limit - value; the default profile's values for comparison)")
+    cons = Table(title="Constraints (margin = limit - value of the tuned profile; red: the default violates it)")
     for col in ("constraint", "limit", "default", "tuned", "margin", "ok"):
         cons.add_column(col, justify="left" if col == "constraint" else "right")
     for row_d, row_t in zip(d["constraints"], t["constraints"]):
         ok = row_t["margin"] >= -1e-6
-        cons.add_row(f"{row_t['name']} [{row_t['unit']}]", _f(row_t["limit"]), _f(row_d["value"]), _f(row_t["value"]),
+        default_text = _f(row_d["value"]) if row_d["margin"] >= -1e-6 else f"[red]{_f(row_d['value'])}[/red]"
+        cons.add_row(f"{row_t['name']} [{row_t['unit']}]", _f(row_t["limit"]), default_text, _f(row_t["value"]),
                      _f(row_t["margin"]), "[green]yes[/green]" if ok else "[red]NO[/red]")
     stdout.print(cons)
     stdout.print(f"wrote {out} (name {result.profile['name']!r}); fly it with "

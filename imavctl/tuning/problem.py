@@ -205,6 +205,7 @@ def evaluate(params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = 
         peaks["cross_track"] = max(peaks["cross_track"], float(np.max(np.abs(r[:, 5]))))
 
     _peaks(src, k_src)
+    legs_peak_ct = 0.0
     group_times, group_rms2, group_n = [], [], []
     arrived_all = True
     for length, turn, _count in scen.leg_groups:
@@ -219,6 +220,7 @@ def evaluate(params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = 
         group_rms2.append(float(np.sum(r[: k + 1, 5] ** 2)))
         group_n.append(k + 1)
         _peaks(r, k)
+        legs_peak_ct = max(legs_peak_ct, float(np.max(np.abs(r[: k + 1, 5]))))
     yaw_times = []
     for change_deg, _count in scen.yaw_groups:
         dpsi = math.radians(change_deg)
@@ -249,6 +251,7 @@ def evaluate(params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = 
         "offset_leg_rms_cross_track_m": offset_rms,
         "offset_leg_time_s": k_src * dt,
         "peak_cross_track_m": peaks["cross_track"],
+        "peak_cross_track_legs_m": legs_peak_ct,
         "peak_speed_mps": peaks["speed"],
         "peak_tilt_rad": peaks["tilt"],
         "peak_yaw_rate_radps": peaks["yaw_rate"],
