@@ -1,0 +1,187 @@
+"""TrajectoryPlanner: the paper's replan rules, the empty-trajectory convention, waiting, map updates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from imavctl.agent import messages as m
+from imavctl.agent.trajectory_planner import TrajectoryPlanner, remaining_path
+from imavctl.arena.geometry import obstacles_from_arena, wall_rectangles
+from imavctl.planning import PlannerConfig
+
+Z = 1.5
+A, B = (8.3, 10.3, Z), (-0.3, 10.3, Z)    # two lap corners, straight free line between them
+
+
+def pose(x, y):
+    return (x, y, Z, 0.0, 0.0, 0.0)
+
+
+def nb(drone_id, x, y, online=True):
+    return m.Neighbour(drone_id, x, y, Z, 0.0, online)
+
+
+def detector_view(arena, open_windows, poles="known"):
+    """Obstacles as the obstacle detector reports them: poles + wall pieces with the found openings."""
+    walls = []
+    for wall in arena.walls:
+        for name, (cx, cy, hl, ht, ux, uy) in wall_rectangles(wall, open_windows):
+            walls.append(m.WallPiece(name, (cx - hl * ux, cy - hl * uy), (cx + hl * ux, cy + hl * uy), 2 * ht))
+    chosen = [p for p in arena.poles if poles == "all" or p.known or (isinstance(poles, set) and p.name in poles)]
+    return m.Obstacles(0.0, tuple(m.PoleObstacle(p.name, p.center, p.radius_m, p.known) for p in chosen), tuple(walls))
+
+
+@pytest.fixture
+def planner(imav_arena):
+    return TrajectoryPlanner(imav_arena)
+
+
+def test_first_plan_then_silence_waypoints_carry_goal_z(planner):
+    t = planner.step(0.0, pose(*A[:2]), B, None, [])
+    assert t.status == "planned" and planner.last_status == "planned"
+    assert t.waypoints[0][:2] == A[:2] and t.waypoints[-1] == B
+    assert all(w[2] == Z for w in t.waypoints)
+    assert len(t.waypoints) == 2                         # straight line, simplified
+    for k in range(5):                                   # nothing changes: nothing new
+        assert planner.step(0.05 * (k + 1), pose(8.0 - 0.2 * k, 10.3), B, None, []) is None
+    assert planner.plans == 1 and planner.replans == 0
+
+
+def test_goal_change_publishes_empty_then_the_new_path(planner):
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    t1 = planner.step(0.05, pose(*A[:2]), (4.0, 13.0, 1.2), None, [])
+    assert t1.waypoints == () and t1.status == "replanning"
+    t2 = planner.step(0.10, pose(*A[:2]), (4.0, 13.0, 1.2), None, [])
+    assert t2.status == "planned" and t2.waypoints[-1] == (4.0, 13.0, 1.2)
+    assert all(w[2] == 1.2 for w in t2.waypoints)
+
+
+def test_goal_change_without_the_empty_convention_replans_at_once(imav_arena):
+    planner = TrajectoryPlanner(imav_arena, PlannerConfig(empty_before_replan=False))
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    t = planner.step(0.05, pose(*A[:2]), (4.0, 13.0, Z), None, [])
+    assert t.status == "planned" and t.waypoints[-1] == (4.0, 13.0, Z)
+
+
+def test_off_path_trigger_at_0_6_m(planner):
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    assert planner.step(0.05, pose(5.0, 10.3 + 0.55), B, None, []) is None     # 0.55 m off: keep
+    t = planner.step(0.10, pose(5.0, 10.3 + 0.65), B, None, [])                # 0.65 m off: replan
+    assert t.status == "replanning" and planner.last_trigger == "off_path"
+    t = planner.step(0.15, pose(5.0, 10.95), B, None, [])
+    assert t.status == "planned" and t.waypoints[0][:2] == (5.0, 10.95)
+    assert planner.replans == 1 and planner.conflicts == 0
+
+
+def test_drone_entering_the_remaining_path_triggers_and_counts_a_conflict(planner):
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    # a drone 4.0 m ahead, 1.7 m beside the path: outside its 1.5 m keep-out -> nothing
+    assert planner.step(0.05, pose(*A[:2]), B, None, [nb(2, 4.3, 12.0)]) is None
+    # it moves to 1.2 m from the path: its keep-out now covers the path
+    t = planner.step(0.10, pose(*A[:2]), B, None, [nb(2, 4.3, 11.5)])
+    assert t.status == "replanning" and planner.last_trigger == "drone" and planner.conflicts == 1
+    t = planner.step(0.15, pose(*A[:2]), B, None, [nb(2, 4.3, 11.5)])
+    assert t.status == "planned"
+    pts = np.array([w[:2] for w in t.waypoints])
+    s = np.linspace(0, 1, 100)[:, None]
+    for a, b in zip(pts, pts[1:]):
+        seg = a * (1 - s) + b * s
+        assert np.hypot(seg[:, 0] - 4.3, seg[:, 1] - 11.5).min() > 1.5
+
+
+def test_drone_behind_us_on_the_flown_part_does_not_trigger(planner):
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    # we are at x = 4.0; a drone at x = 6.5 sits on the part already flown
+    assert planner.step(0.05, pose(4.0, 10.3), B, None, [nb(2, 6.5, 10.3)]) is None
+
+
+def test_neighbours_beyond_the_radius_or_offline_are_ignored(planner):
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    # on the path but 5.3 m away (radius 5.0 m): ignored entirely
+    assert planner.step(0.05, pose(*A[:2]), B, None, [nb(2, 3.0, 10.3)]) is None
+    # offline (silent longer than the timeout): ignored even when close
+    assert planner.step(0.10, pose(*A[:2]), B, None, [nb(3, 6.0, 10.3, online=False)]) is None
+    # the same drone at 4.8 m: considered
+    assert planner.step(0.15, pose(*A[:2]), B, None, [nb(2, 3.5, 10.3)]).status == "replanning"
+
+
+def test_neighbour_radius_is_configurable_paper_2_5_m(imav_arena):
+    planner = TrajectoryPlanner(imav_arena, PlannerConfig(neighbour_radius_m=2.5))
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    assert planner.step(0.05, pose(*A[:2]), B, None, [nb(2, 5.5, 10.3)]) is None      # 2.8 m away
+    assert planner.step(0.10, pose(*A[:2]), B, None, [nb(2, 6.0, 10.3)]).status == "replanning"  # 2.3 m
+
+
+def test_goal_occupied_waits_then_plans_when_free(planner):
+    # a drone 0.7 m from our goal but 8.6 m from us: beyond the radius, ignored
+    t = planner.step(0.0, pose(*A[:2]), B, None, [nb(2, -0.3, 11.0)])
+    assert t.status == "planned"
+    t = planner.step(0.05, pose(3.0, 10.3), B, None, [nb(2, -0.3, 11.0)])  # now 3.4 m away: seen
+    assert t.status == "replanning" and planner.last_trigger == "drone" and planner.conflicts == 1
+    t = planner.step(0.10, pose(3.0, 10.3), B, None, [nb(2, -0.3, 11.0)])
+    assert t.waypoints == () and t.status == "waiting" and planner.conflicts == 2
+    assert planner.step(0.15, pose(3.0, 10.3), B, None, [nb(2, -0.3, 11.0)]) is None   # still waiting
+    t = planner.step(0.20, pose(3.0, 10.3), B, None, [nb(2, -0.3, 12.5)])             # 2.2 m: free
+    assert t.status == "planned" and t.waypoints[-1] == B
+
+
+def test_no_feasible_path_gives_an_empty_trajectory_once(planner):
+    # the goal beyond the window wall: both windows unknown a priori, so the wall is closed
+    t = planner.step(0.0, pose(6.8, -3.5), (-0.3, 1.7, Z), None, [])
+    assert t.waypoints == () and t.status == "no_path"
+    assert planner.step(0.05, pose(6.8, -3.5), (-0.3, 1.7, Z), None, []) is None
+
+
+def test_unknown_window_closed_until_reported_then_path_through_it(imav_arena, planner):
+    view = detector_view(imav_arena, set())
+    assert planner.step(0.0, pose(1.2, -3.0), (-0.3, 1.7, Z), view, []).status == "no_path"
+    view = detector_view(imav_arena, {"small_window"})                  # too narrow: still none
+    assert planner.step(0.05, pose(1.2, -3.0), (-0.3, 1.7, Z), view, []) is None
+    view = detector_view(imav_arena, {"small_window", "big_window"})
+    t = planner.step(0.10, pose(1.2, -3.0), (-0.3, 1.7, Z), view, [])
+    assert t.status == "planned"
+    obs = obstacles_from_arena(imav_arena)
+    pts = [w[:2] for w in t.waypoints]
+    crossing = [(a, b) for a, b in zip(pts, pts[1:]) if (a[1] - 0.125) * (b[1] - 0.125) <= 0]
+    x = [a[0] + (0.125 - a[1]) / (b[1] - a[1]) * (b[0] - a[0]) for a, b in crossing if b[1] != a[1]]
+    assert x and all(1.45 < v < 2.09 for v in x)
+    for a, b in zip(pts, pts[1:]):
+        assert obs.segment_clearance(a, b, 0.01)[0] > 0.5
+
+
+def test_newly_mapped_pole_on_the_path_triggers_a_replan(imav_arena, planner):
+    start, goal = (4.8, 2.0), (4.8, 6.5)        # straight through unknown pole C8 (4.8, 4.1)
+    t = planner.step(0.0, pose(*start), (*goal, Z), None, [])
+    assert t.status == "planned" and len(t.waypoints) == 2
+    # a view without C8 changes nothing
+    assert planner.step(0.05, pose(*start), (*goal, Z), detector_view(imav_arena, set()), []) is None
+    t = planner.step(0.10, pose(*start), (*goal, Z), detector_view(imav_arena, set(), {"C8"}), [])
+    assert t.status == "replanning" and planner.last_trigger == "map"
+    t = planner.step(0.15, pose(*start), (*goal, Z), detector_view(imav_arena, set(), {"C8"}), [])
+    pts = [w[:2] for w in t.waypoints]
+    assert min(obstacles_from_arena(imav_arena).segment_clearance(a, b, 0.01)[0] for a, b in zip(pts, pts[1:])) > 0.5
+
+
+def test_start_inside_another_drones_keepout_does_not_deadlock(planner):
+    # another drone 1.0 m away (keep-out 1.5 m); our goal is on the far side from it
+    t = planner.step(0.0, pose(4.0, 6.0), (4.0, 2.0, Z), None, [nb(2, 4.0, 7.0)])
+    assert t.status == "planned"
+    # moving away along the path does not retrigger
+    assert planner.step(0.05, pose(4.0, 5.8), (4.0, 2.0, Z), None, [nb(2, 4.0, 7.0)]) is None
+
+
+def test_goal_none_publishes_idle_once(planner):
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    t = planner.step(0.05, pose(*A[:2]), None, None, [])
+    assert t.waypoints == () and t.status == "idle"
+    assert planner.step(0.10, pose(*A[:2]), None, None, []) is None
+
+
+def test_remaining_path_projection():
+    d, rest = remaining_path([(0.0, 0.0), (4.0, 0.0), (4.0, 4.0)], (3.0, 0.5))
+    assert d == pytest.approx(0.5) and rest[0] == pytest.approx((3.0, 0.0)) and rest[1:] == [(4.0, 0.0), (4.0, 4.0)]
+    d, rest = remaining_path([(0.0, 0.0), (4.0, 0.0), (4.0, 4.0)], (4.5, 2.0))
+    assert d == pytest.approx(0.5) and rest == [pytest.approx((4.0, 2.0)), (4.0, 4.0)]
