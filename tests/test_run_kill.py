@@ -57,6 +57,7 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
                     detected[j] = time.monotonic() - killed_at
             time.sleep(0.05)
         assert set(detected) == {2, 3}, detected
+        print(f"offline detected after (s): {detected}")
         for j, delay in detected.items():
             assert delay <= timeout_s + 0.5, (j, delay)
             assert delay >= timeout_s - 0.5, (j, delay)     # not offline before the timeout

@@ -29,7 +29,7 @@ def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, ro
     per_drone = report["per_drone"]
     assert [d["id"] for d in per_drone] == [1, 2, 3]
     pids = [d["pid"] for d in per_drone]
-    assert len(set(pids)) == 3 and proc.pid not in pids and os.getpid() not in pids
+    assert len(set(pids)) == 3 and os.getpid() not in pids and report["world_pid"] not in pids
     for d in per_drone:
         assert d["summary_received"], d
         assert d["neighbour_poses_received"] > 0, d

@@ -42,6 +42,7 @@ METRICS_HZ = 20.0
 RECORD_HZ = 10.0
 MAX_CATCH_UP_S = 0.25         # behind by more than this: skip ahead (counted in the report)
 AGENT_SILENT_HOVER_S = 2.0    # original: every link timeout is 2.0 s (original_code_facts.md)
+TRUTH_HISTORY_S = 2.0        # shared poses older than this are not scored
 AIRBORNE = (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING)
 
 
@@ -78,6 +79,11 @@ class WorldServer:
         self.commands_heard = [0] * n_drones
         self.silent_since: list[float | None] = [None] * n_drones
         self.watchdog_events: list[dict] = []
+        # estimate errors: each shared pose against the truth at its own stamp, once localized
+        self._truth_history: deque[tuple[float, np.ndarray]] = deque(maxlen=int(PHYSICS_HZ * TRUTH_HISTORY_S))
+        self.localized_since: list[float | None] = [None] * n_drones
+        self._scored_seq: list[int] = [-1] * n_drones
+        self._loc = [[0.0, 0.0, 0, 0.0] for _ in range(n_drones)]   # sum err², sum yaw err², n, max
         self.running = False
         self.stopping = False
         self.t0_mono: float | None = None
@@ -152,6 +158,8 @@ class WorldServer:
                 self.drivers[i].send_mode(message)
             elif kind == "status" and self.recorder is not None:
                 status = dict(message.status)
+                if self.localized_since[i] is None and status.get("localization_sigma_m") is not None:
+                    self.localized_since[i] = float(status.get("time_s") or now)
                 events = status.pop("events", None) or []
                 self.recorder.status(i + 1, now, status)
                 for t_s, text in events:
@@ -177,6 +185,7 @@ class WorldServer:
             self._drain()
             self.world.step(self._dt)
             self._tick += 1
+            self._truth_history.append((self.world.time_s, self.world.truth_array().copy()))
             self._after_step()
         return max(0.0, self.t0_mono + self.world.time_s + self._dt - time.monotonic())
 
@@ -203,25 +212,65 @@ class WorldServer:
             self._next_record_s += 1.0 / RECORD_HZ
             self._record(now)
 
-    def _estimates(self) -> list[tuple | None]:
-        with self._lock:
-            poses = list(self.latest_pose)
-        return [None if p is None else (p.x, p.y, p.z, p.yaw_rad, 0.0, 0.0) for p in poses]
-
     def _airborne(self) -> np.ndarray:
         return np.array([self.world.flight_mode(i) in AIRBORNE for i in range(self.n)])
 
     def _sample_metrics(self, now: float) -> None:
-        self.metrics.sample(now, self.world.truth_array(), self._airborne(), self._estimates(), [None] * self.n)
+        """Truth metrics as in sim; estimate errors scored separately (see ``_score_estimates``)."""
+        airborne = self._airborne()
+        self.metrics.sample(now, self.world.truth_array(), airborne, [None] * self.n, [None] * self.n)
+        self._score_estimates(airborne)
+
+    def _truth_at(self, t_s: float) -> np.ndarray | None:
+        history = self._truth_history
+        if not history or t_s < history[0][0] - 1e-9 or t_s > history[-1][0] + 0.05:
+            return None
+        k = min(len(history) - 1, max(0, int(round((t_s - history[0][0]) * PHYSICS_HZ))))
+        return history[k][1]
+
+    def _score_estimates(self, airborne: np.ndarray) -> None:
+        """A shared pose against the truth at its stamp (transport delay does not count as error),
+        from the agent's first localized status on (before that the share is the pad/odometry)."""
+        with self._lock:
+            poses = list(self.latest_pose)
+        for i, pose in enumerate(poses):
+            since = self.localized_since[i]
+            if pose is None or since is None or pose.seq == self._scored_seq[i] or not airborne[i]:
+                continue
+            if pose.stamp_s < since:
+                continue
+            truth = self._truth_at(pose.stamp_s)
+            if truth is None:
+                continue
+            self._scored_seq[i] = pose.seq
+            err = math.dist((pose.x, pose.y, pose.z), truth[i, :3])
+            yaw_err = math.remainder(pose.yaw_rad - float(truth[i, 3]), math.tau)
+            acc = self._loc[i]
+            acc[0] += err * err
+            acc[1] += yaw_err * yaw_err
+            acc[2] += 1
+            acc[3] = max(acc[3], err)
+
+    def _localization_stats(self, i: int) -> dict:
+        sq, yaw_sq, n, worst = self._loc[i]
+        return {
+            "localization_rms_m": math.sqrt(sq / n) if n else None,
+            "localization_max_m": worst if n else None,
+            "localization_yaw_rms_deg": math.degrees(math.sqrt(yaw_sq / n)) if n else None,
+            "localization_samples": n,
+        }
 
     def _record(self, now: float) -> None:
-        estimates = self._estimates()
+        with self._lock:
+            poses = list(self.latest_pose)
+        estimates = [None if p is None or self.localized_since[i] is None or p.stamp_s < self.localized_since[i]
+                     else (p.x, p.y, p.z, p.yaw_rad, 0.0, 0.0) for i, p in enumerate(poses)]
         for i in range(self.n):
             if self.world.flight_mode(i) == FlightMode.LANDED and estimates[i] is None:
                 continue
             self.recorder.pose(i + 1, "truth", now, self.world.truth_pose(i))
             if estimates[i] is not None:
-                self.recorder.pose(i + 1, "localization", now, estimates[i])
+                self.recorder.pose(i + 1, "localization", poses[i].stamp_s, estimates[i])
 
     def _watchdog(self, now: float) -> None:
         """The drone's own behaviour when its ground station goes quiet: hover, then land."""
@@ -258,6 +307,7 @@ class WorldServer:
         per_drone = []
         for i in range(self.n):
             entry = dict(m.per_drone(i))
+            entry.update(self._localization_stats(i))
             entry["id"] = i + 1
             entry["collisions"] = entry["obstacle_collisions"] + sum(
                 1 for e in m.collision_events
