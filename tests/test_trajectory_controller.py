@@ -263,3 +263,67 @@ def test_straight_safety_zone_sends_to_hover_at_the_segment_start():
     assert controller.reference.state == "hover" and controller.reference.position_ref == (0.0, 0.0, 1.0)
     controller.step(0.066, (0.3, 0.2, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)   # within 0.5 m: resume
     assert controller.reference.state == "straight"
+
+
+unit = st.floats(0.05, 1.0)
+gain = st.floats(0.0, 5.0)
+
+
+@st.composite
+def profiles(draw):
+    """Arbitrary saturations and gains (integrators on, tilt feed-forward on): the limits must still hold."""
+    sat = {k: draw(unit) for k in ("dz_at_max_cmd", "dz_ct_max_cmd", "pitch_max_cmd", "roll_max_cmd",
+                                   "yaw_rate_max_cmd", "climb_max_cmd")}
+    sat.update(v_at_max_mps=draw(st.floats(0.05, 2.0)), v_ct_max_mps=draw(st.floats(0.05, 1.0)),
+               vxy_max_mps=draw(st.floats(0.05, 3.0)))
+    pid = {name: {"kp": draw(gain), "ki": draw(gain), "kd": draw(gain)} for name in ("position", "speed", "yaw", "altitude")}
+    return ControllerProfile.model_validate({
+        "saturations": sat, **pid,
+        "trajectory": {"tilt_feedforward_enabled": True, "chk_radius_m": draw(st.floats(0.05, 1.0))},
+    })
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(profile=profiles(), waypoints=st.lists(point, min_size=0, max_size=5),
+       steps=st.lists(st.tuples(pose, velocity, yaw_ref, st.floats(0.0, 0.2)), min_size=1, max_size=20))
+def test_property_saturations_hold_for_arbitrary_profiles(profile, waypoints, steps):
+    s = profile.saturations
+    controller = TrajectoryController(profile)
+    controller.set_trajectory(Trajectory(0.0, tuple(waypoints), None), 0.0)
+    t = 0.0
+    for p, v, y, dt in steps:
+        t += dt
+        cmd = controller.step(t, p, v, y)
+        ref = controller.reference
+        assert abs(cmd.pitch_cmd) <= s.pitch_max_cmd + EPS and abs(cmd.roll_cmd) <= s.roll_max_cmd + EPS
+        assert abs(cmd.yaw_rate_cmd) <= s.yaw_rate_max_cmd + EPS and abs(cmd.climb_rate_cmd) <= s.climb_max_cmd + EPS
+        assert math.hypot(*ref.velocity_ref_mps[:2]) <= min(s.vxy_max_mps, s.v_at_max_mps + s.v_ct_max_mps) + EPS \
+            if ref.state in ("straight", "turn") else math.hypot(*ref.velocity_ref_mps[:2]) <= s.vxy_max_mps + EPS
+
+
+def test_speed_integrator_does_not_wind_up_while_the_drone_cannot_move():
+    controller = TrajectoryController(PROFILE)
+    controller.hold((3.0, 0.0, 1.0, 0.0, 0.0, 0.0))        # 3 m ahead: velocity reference saturates at 0.70
+    t = 0.0
+    for _ in range(300):                                    # 10 s stuck at the origin (velocity 0)
+        cmd = controller.step(t, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+        t += 1.0 / 30.0
+    # conditional integration stops within one integration step (0.322 * 0.70 / 30 = 0.0075) of the limit
+    assert SAT.pitch_max_cmd - 0.0076 <= cmd.pitch_cmd <= SAT.pitch_max_cmd
+    for _ in range(30):                                     # teleported onto the target, at rest
+        cmd = controller.step(t, (3.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+        t += 1.0 / 30.0
+    # integrating stops once P + I reaches pitch_max: I <= 0.30 - 0.322 * 0.70 = 0.075 (without
+    # anti-windup it would be 0.322 * 0.70 * 10 s = 2.25, i.e. a saturated 0.30 here)
+    assert 0.0 < cmd.pitch_cmd <= 0.30 - 0.322 * 0.70 + 0.005
+
+
+def test_turn_safety_zone_sends_to_hover_at_the_corner():
+    controller = TrajectoryController(PROFILE)
+    wps = ((0.0, 0.0, 1.0), (4.0, 0.0, 1.0), (4.0, 4.0, 1.0))
+    controller.set_trajectory(Trajectory(0.0, wps, None), 0.0)
+    d_turn = plan_trajectory(wps, PROFILE).turn_distance_m[1]
+    controller.step(0.0, (4.0 - d_turn + 0.01, 0.0, 1.0, 0.0, 0.0, 0.0), (0.3, 0.0, 0.0), 0.0)
+    assert controller.reference.state == "turn"
+    controller.step(0.033, (4.0, 0.05, 2.2, 0.0, 0.0, 0.0), (0.3, 0.0, 0.0), 0.0)   # 1.2 m above the arc
+    assert controller.reference.state == "hover" and controller.reference.position_ref == (4.0, 0.0, 1.0)
