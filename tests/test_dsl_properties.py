@@ -9,6 +9,7 @@ import re
 import tempfile
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -89,6 +90,50 @@ def test_generated_programs_compile_or_fail_located(text):
     else:
         assert result.graph is not None
         assert result.graph.tasks[0].kind == "take_off" and result.graph.tasks[-1].kind == "land"
+
+
+# valid by construction: free points on the poles' side of the wall, any order, any look
+
+FREE = [(-0.3, 1.7), (-0.3, 6.0), (-0.3, 10.3), (4.0, 10.3), (8.3, 10.3), (8.3, 6.0), (8.3, 1.7), (4.0, 1.7)]
+free_point = st.tuples(st.sampled_from(FREE), st.booleans()).map(
+    lambda t: (t[0], f"({t[0][0] * 100:g} cm, {t[0][1] * 100:g} cm)" if t[1] else f"({t[0][0]}, {t[0][1]})")
+)
+good_look = st.one_of(
+    st.just(""),
+    st.integers(-720, 720).map(lambda a: f" facing {a} deg"),
+    st.sampled_from(["P1", "P2", "P3", "P4", "(4.0, 6.0)"]).map(lambda n: f" looking at {n}"),
+)
+good_move = st.tuples(free_point, good_look)
+good_programs = st.tuples(
+    st.lists(good_move, max_size=5),
+    st.lists(st.tuples(st.integers(1, 600), st.lists(good_move, min_size=1, max_size=5)), max_size=2),
+    st.sampled_from(["land", "land in landing zone", "land facing -90 deg"]),
+    st.floats(1.0, 2.0).map(lambda z: round(z, 2)),
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(good_programs)
+def test_valid_programs_compile_to_their_tasks(parts):
+    moves, laps_blocks, land, altitude = parts
+    text = f'mission "ok" in arena "imav2013"\naltitude {altitude} m\ntake-off\n'
+    text += "goto (1.8, -1.5) facing 90 deg\ngoto (1.8, 1.7)\n"  # through the big window
+    text += "".join(f"goto {src}{lk}\n" for (xy, src), lk in moves)
+    for budget, body in laps_blocks:
+        text += f"laps for {budget} s:\n" + "".join(f"    {src}{lk}\n" for (xy, src), lk in body)
+    text += land + "\n"
+    result = compile_mission(text, arena=ARENA)
+    assert result.valid, [d.message for d in result.diagnostics]
+    tasks = result.graph.tasks
+    assert len(tasks) == 1 + 2 + len(moves) + len(laps_blocks) + 1
+    for task, ((xy, _), _) in zip(tasks[3 : 3 + len(moves)], moves):
+        assert task.target[0] == pytest.approx(xy[0], abs=1e-9) and task.target[1] == pytest.approx(xy[1], abs=1e-9)
+        assert task.target[2] == altitude
+    for task, (budget, body) in zip(tasks[3 + len(moves) : -1], laps_blocks):
+        assert task.kind == "laps" and task.budget_s == budget and len(task.body) == len(body)
+    for task in result.graph.flat_moves():
+        if task.look_at.kind == "direction":
+            assert -180.0 < task.look_at.yaw_deg <= 180.0
 
 
 # ---------------------------------------------------------------------------------------------

@@ -82,7 +82,10 @@ def _search_dirs(mission_path: Path | None) -> list[Path]:
     if mission_path is not None:
         here = mission_path.resolve().parent
         dirs += [here, *here.parents]
-    dirs.append(Path.cwd())
+    try:
+        dirs.append(Path.cwd())
+    except OSError:  # the working directory was removed
+        pass
     return list(dict.fromkeys(dirs))
 
 
