@@ -327,3 +327,23 @@ def test_turn_safety_zone_sends_to_hover_at_the_corner():
     assert controller.reference.state == "turn"
     controller.step(0.033, (4.0, 0.05, 2.2, 0.0, 0.0, 0.0), (0.3, 0.0, 0.0), 0.0)   # 1.2 m above the arc
     assert controller.reference.state == "hover" and controller.reference.position_ref == (4.0, 0.0, 1.0)
+
+
+def test_replanning_in_flight_keeps_the_speed():
+    controller = TrajectoryController(PROFILE)
+    plant = StandInPlant(0.0, 0.0, 1.5, 0.0)
+    controller.hold(plant.pose())
+    controller.set_trajectory(Trajectory(0.0, ((0.0, 0.0, 1.5), (10.0, 0.0, 1.5)), None), 0.0)
+    t, cmd = 0.0, controller.step(0.0, plant.pose(), (0.0, 0.0, 0.0), 0.0)
+    speeds_after_replan = []
+    for k in range(1, 300):
+        for _ in range(7):
+            plant.step(cmd, 1.0 / 210.0)
+        t += 1.0 / 30.0
+        if k >= 150 and k % 10 == 0:        # the planner sends a fresh trajectory from the current pose
+            controller.set_trajectory(Trajectory(t, ((plant.x, plant.y, plant.z), (10.0, 0.0, 1.5)), None), t)
+        cmd = controller.step(t, plant.pose(), (plant.vx, plant.vy, plant.vz), 0.0)
+        if k >= 150:
+            speeds_after_replan.append(controller.reference.velocity_ref_mps[0])
+    assert plant.vx > 0.5
+    assert min(speeds_after_replan) > 0.5          # not braked to the 0.25 m/s stall speed by each replan

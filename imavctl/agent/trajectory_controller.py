@@ -114,8 +114,12 @@ def clean_waypoints(waypoints: tuple[Point3, ...], chk_radius_m: float) -> list[
     return kept
 
 
-def plan_trajectory(waypoints: tuple[Point3, ...], profile: ControllerProfile) -> TrajectoryPlan:
+def plan_trajectory(waypoints: tuple[Point3, ...], profile: ControllerProfile,
+                    start_speed_mps: float = 0.0) -> TrajectoryPlan:
     """Segments, turn arcs (Rt, vc) and corner speeds per reference 5.
+
+    The first point's speed is max(stall speed, ``start_speed_mps``): a replan in flight must not
+    brake the drone to the stall speed (the reference is silent on the first point).
 
     alpha = pi - (angle between segments); Rt = (chk_R/2) sin(a/2) / (1 - sin(a/2)); an arc only for
     alpha in [turn_alpha_min, turn_alpha_max]; vc = sqrt(Rt a_max) capped at v_at_max; sharper
@@ -137,7 +141,7 @@ def plan_trajectory(waypoints: tuple[Point3, ...], profile: ControllerProfile) -
     cum = [0.0]
     for length in lens:
         cum.append(cum[-1] + length)
-    speeds = [min(tr.stall_speed_mps, v_max)] + [0.0] * (n - 1)
+    speeds = [min(max(tr.stall_speed_mps, start_speed_mps), v_max)] + [0.0] * (n - 1)
     turn_d = [0.0] * n
     arcs: list[TurnArc | None] = [None] * n
     half_c = tr.chk_radius_m / 2.0
@@ -175,8 +179,7 @@ def planned_speed(plan: TrajectoryPlan, path_pos_m: float, speed_mps: float, nex
                   profile: ControllerProfile) -> float:
     """Speed plan of reference 5: min over checkpoints within the look-ahead (forward and back) of
     sqrt(vc^2 + 2 a_max (distance - d_turn - speed_tr |v|)) ahead, sqrt(vc^2 + 2 a_max (distance - d_turn))
-    behind; capped at v_at_max. The trajectory start counts as a checkpoint at the stall speed
-    (our decision: the drone starts from rest and the reference is silent on the first point)."""
+    behind; capped at v_at_max. The trajectory start counts as a checkpoint (see plan_trajectory)."""
     tr = profile.trajectory
     a2 = 2.0 * tr.a_max_mps2
     v = profile.saturations.v_at_max_mps
@@ -275,6 +278,7 @@ class TrajectoryController:
         self._yaw_ref: float | None = None
         self._last_pose: Pose6 | None = None
         self._last_time_s: float | None = None
+        self._last_speed_mps = 0.0
         self._reset_loops()
         self._reference = ControllerReference((0.0, 0.0, 0.0), 0.0, "position", 0.0, 0.0, 0.0, 0.0, 0.0, True)
 
@@ -324,7 +328,7 @@ class TrajectoryController:
             self._finished = True
             self._reset_error_derivatives()
             return
-        plan = plan_trajectory(waypoints, self.profile)
+        plan = plan_trajectory(waypoints, self.profile, self._last_speed_mps)
         self._plan = plan
         self._waypoints = waypoints
         self._hold_pending = False
@@ -447,6 +451,7 @@ class TrajectoryController:
             self._yaw_ref = yaw
         vx, vy = saturate_2d(float(velocity_mps[0]), float(velocity_mps[1]), prof.filters.speed_derivative_max_mps)
         speed = min(_norm((vx, vy, float(velocity_mps[2]))), prof.filters.speed_derivative_max_mps)
+        self._last_speed_mps = speed
 
         if self._state in ("straight", "turn", "hover") and self._plan is not None:
             self._update_state(p)
