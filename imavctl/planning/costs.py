@@ -157,32 +157,40 @@ class DroneDisc:
     keepout_m: float
 
 
+DRONE_REACH_M = 1.0  # the drones' potential is cut beyond 1.0 m from the keep-out (U < 3.4e-4 at k = 8)
+
+
 def drone_cost_list(roadmap: Roadmap, static: StaticCosts, drones: list[DroneDisc], weight: float, sharpness_per_m: float) -> list[float]:
     """The static cost list with the drones' potential added and their keep-outs blocked.
 
-    Only edges with samples near a drone are touched (spatial hash), so the cost is proportional
-    to the drones' neighbourhoods, not to the roadmap.
+    Only edges near a drone are touched (midpoint spatial hash). Blocking uses the exact
+    point-segment distance; the potential integral uses Simpson's rule on the edge (ends + middle).
     """
     if not drones:
         return static.cost_list
-    out = static.cost_list.copy()
-    margin = roadmap.margin_m
-    reach = potential_reach_m(sharpness_per_m)
+    out = static.cost.copy()
+    nodes, edges = roadmap.nodes, roadmap.edges
     for disc in drones:
-        idx = roadmap.samples_near((disc.x, disc.y), disc.keepout_m + reach)
+        idx = roadmap.edges_near((disc.x, disc.y), disc.keepout_m + DRONE_REACH_M)
         if len(idx) == 0:
             continue
-        pts = roadmap.samples[idx]
-        d = np.hypot(pts[:, 0] - disc.x, pts[:, 1] - disc.y) - disc.keepout_m
-        edge = roadmap.sample_edge[idx]
-        u = potential(d, sharpness_per_m) * roadmap.sample_weight[idx]
-        touched, inverse = np.unique(edge, return_inverse=True)
-        extra = np.bincount(inverse, weights=u) * weight
-        for e, v in zip(touched.tolist(), extra.tolist()):
-            out[e] += v
-        for e in np.unique(edge[d <= margin]).tolist():
-            out[e] = math.inf
-    return out
+        e = edges[idx]
+        ax, ay = nodes[e[:, 0], 0], nodes[e[:, 0], 1]
+        bx, by = nodes[e[:, 1], 0], nodes[e[:, 1], 1]
+        dx, dy = bx - ax, by - ay
+        den = dx * dx + dy * dy
+        t = np.clip(((disc.x - ax) * dx + (disc.y - ay) * dy) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+        dist = np.hypot(ax + t * dx - disc.x, ay + t * dy - disc.y) - disc.keepout_m
+        near = dist < DRONE_REACH_M
+        idx, dist = idx[near], dist[near]
+        ax, ay, bx, by = ax[near], ay[near], bx[near], by[near]
+        d0 = np.hypot(ax - disc.x, ay - disc.y) - disc.keepout_m
+        d1 = np.hypot(bx - disc.x, by - disc.y) - disc.keepout_m
+        dm = np.hypot((ax + bx) / 2 - disc.x, (ay + by) / 2 - disc.y) - disc.keepout_m
+        u = (potential(d0, sharpness_per_m) + 4.0 * potential(dm, sharpness_per_m) + potential(d1, sharpness_per_m)) / 6.0
+        out[idx] += weight * u * roadmap.lengths[idx]
+        out[idx[dist <= 0.0]] = math.inf
+    return out.tolist()
 
 
 def field_sum_min(points: Array, obstacles: ObstacleSet, inflation_m: float, sharpness_per_m: float) -> tuple[Array, Array]:

@@ -71,6 +71,9 @@ class Roadmap:
     cell_shape: tuple[int, int]   # (nx, ny)
     cell_order: NDArray[np.int64]    # sample indices sorted by cell id (row-major: iy * nx + ix)
     cell_start: NDArray[np.int64]    # (nx * ny + 1,) slice bounds into cell_order
+    edge_cell_order: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # edges by midpoint cell
+    edge_cell_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
+    max_half_length_m: float = 0.0
     build_s: float = 0.0
     columns: dict = field(default_factory=dict)
     nodes_list: list[tuple[float, float]] = field(default_factory=list)
@@ -95,8 +98,15 @@ class Roadmap:
         idx = np.argpartition(d2, count - 1)[:count]
         return idx[np.argsort(d2[idx])]
 
+    def edges_near(self, xy: tuple[float, float], radius_m: float) -> NDArray[np.int64]:
+        """Edges that may come within ``radius_m`` of ``xy`` (by midpoint cell; a superset)."""
+        return self._cells_near(xy, radius_m + self.max_half_length_m, self.edge_cell_order, self.edge_cell_start)
+
     def samples_near(self, xy: tuple[float, float], radius_m: float) -> NDArray[np.int64]:
         """Sample indices in the cells overlapping the disc (a superset of those within radius)."""
+        return self._cells_near(xy, radius_m, self.cell_order, self.cell_start)
+
+    def _cells_near(self, xy, radius_m, order, start) -> NDArray[np.int64]:
         ox, oy = self.cell_origin
         nx, ny = self.cell_shape
         c = self.config.cell_m
@@ -108,10 +118,10 @@ class Roadmap:
             return np.zeros(0, dtype=np.int64)
         parts = []
         for iy in range(iy0, iy1 + 1):
-            a = self.cell_start[iy * nx + ix0]
-            b = self.cell_start[iy * nx + ix1 + 1]
+            a = start[iy * nx + ix0]
+            b = start[iy * nx + ix1 + 1]
             if b > a:
-                parts.append(self.cell_order[a:b])
+                parts.append(order[a:b])
         if not parts:
             return np.zeros(0, dtype=np.int64)
         return np.concatenate(parts) if len(parts) > 1 else parts[0]
@@ -241,6 +251,12 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
     cell = iy * ncx + ix
     order = np.argsort(cell, kind="stable")
     cell_start = np.searchsorted(cell[order], np.arange(ncx * ncy + 1))
+    mid = (nodes[edges[:, 0]] + nodes[edges[:, 1]]) / 2.0
+    ex = np.clip(np.floor((mid[:, 0] - b.x_min) / c).astype(np.int64), 0, ncx - 1)
+    ey = np.clip(np.floor((mid[:, 1] - b.y_min) / c).astype(np.int64), 0, ncy - 1)
+    ecell = ey * ncx + ex
+    eorder = np.argsort(ecell, kind="stable")
+    ecell_start = np.searchsorted(ecell[eorder], np.arange(ncx * ncy + 1))
     roadmap = Roadmap(
         key=arena_key(arena, config),
         config=config,
@@ -259,6 +275,9 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
         cell_order=order.astype(np.int64),
         cell_start=cell_start.astype(np.int64),
         nodes_list=[(float(x), float(y)) for x, y in nodes.tolist()],
+        edge_cell_order=eorder.astype(np.int64),
+        edge_cell_start=ecell_start.astype(np.int64),
+        max_half_length_m=float(lengths.max(initial=0.0)) / 2.0,
     )
     roadmap.build_s = time.perf_counter() - t0
     return roadmap
