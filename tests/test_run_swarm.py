@@ -20,7 +20,7 @@ def _alive(pid: int) -> bool:
 def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, root: Path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "3", "--no-tui",
-           "--json", "--duration", "12", "--stagger", "2", "--out", str(out)]
+           "--json", "--duration", "10", "--stagger", "2", "--out", str(out)]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(proc.stdout)
@@ -34,9 +34,9 @@ def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, ro
         assert d["summary_received"], d
         assert d["neighbour_poses_received"] > 0, d
         assert d["launch_time_s"] == 2.0 * (d["id"] - 1)
-    # 12 s of mission time, stopped by --duration (the clock ran; no safety timeout)
+    # 10 s of mission time, stopped by --duration (the clock ran; no safety timeout)
     assert report["stop_reason"] == "duration" and not report["timed_out"]
-    assert 11.9 <= report["sim_time_s"] <= 13.0
+    assert 9.9 <= report["sim_time_s"] <= 11.0
     # the same top-level keys as sim's report.json
     for key in ("schema_version", "mission", "arena", "drones", "sim_time_s", "wall_time_s", "collisions",
                 "min_separation_m", "per_drone", "all_missions_completed", "makespan_s"):

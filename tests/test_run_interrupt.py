@@ -1,0 +1,71 @@
+"""Ctrl-C on `imavctl run`: every drone lands, the run log is closed cleanly, no process is left."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from imavctl.record.reader import read_run
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "3", "--no-tui",
+           "--json", "--duration", "90", "--stagger", "0.5", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    stdout: list[str] = []
+    threads = [threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True),
+               threading.Thread(target=lambda: stdout.append(proc.stdout.read()), daemon=True)]
+    for t in threads:
+        t.start()
+    try:
+        # wait until all three are airborne and past take-off (their status lines say so)
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end:
+            latest = {}
+            for line in list(lines):
+                m = re.match(r"drone=(\d) \| mode=(\w+)", line)
+                if m:
+                    latest[int(m.group(1))] = m.group(2)
+            if len(latest) == 3 and all(mode in ("flying", "hovering") for mode in latest.values()):
+                break
+            time.sleep(0.2)
+        else:
+            raise AssertionError("drones never airborne:\n" + "".join(lines[-10:]))
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    for t in threads:
+        t.join(timeout=5)
+    assert proc.returncode == 0, "".join(lines[-20:])
+    report = json.loads(stdout[0])
+    assert report["stop_reason"] == "landed on operator request", report["stop_reason"]
+    assert any("landing every drone" in line for line in lines)
+    for d in report["per_drone"]:
+        assert d["final_flight_mode"] == "landed", d
+        assert d["summary_received"] and not d["mission_completed"]
+        assert d["collisions"] == 0
+    assert report["sim_time_s"] < 60.0            # landed, not stopped by --duration
+    run = read_run(out / "run.mcap")
+    assert not run.truncated
+    assert set(run.drone_ids) == {1, 2, 3}
+    assert any("operator: land" in e.text for d in run.drones.values() for e in d.events)
+    for pid in [d["pid"] for d in report["per_drone"]] + [report["world_pid"]]:
+        assert not _alive(pid), f"process {pid} left behind"
