@@ -19,7 +19,7 @@ from imavctl.arena.model import Arena
 from imavctl.cli.common import cli_errors, stdout
 from imavctl.errors import ImavError, SourceLocation, UsageError
 from imavctl.planning import PlannerConfig, plan_ground_truth
-from imavctl.planning.reachability import explain_blocking, window_at
+from imavctl.planning.reachability import explain_blocking, window_at, windows_passed
 from imavctl.planning.roadmap import get_roadmap
 
 XY = tuple[float, float]
@@ -50,24 +50,6 @@ def _inside_bounds(arena: Arena, xy: XY, option: str) -> None:
             SourceLocation(option),
             hint=f"the arena spans x {b.x_min:g}..{b.x_max:g}, y {b.y_min:g}..{b.y_max:g}",
         )
-
-
-def windows_passed(arena: Arena, points: list[XY]) -> list[str]:
-    """Windows whose opening a polyline crosses (in order)."""
-    out: list[str] = []
-    for a, b in zip(points, points[1:]):
-        for wall, window in arena.windows:
-            ux, uy = wall.direction
-            sa = -(a[0] - wall.start[0]) * uy + (a[1] - wall.start[1]) * ux
-            sb = -(b[0] - wall.start[0]) * uy + (b[1] - wall.start[1]) * ux
-            if sa == sb or (sa > 0) == (sb > 0) and sa != 0 and sb != 0:
-                continue
-            t = sa / (sa - sb)
-            px, py = a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])
-            along = (px - wall.start[0]) * ux + (py - wall.start[1]) * uy
-            if window.from_m <= along <= window.to_m and (not out or out[-1] != window.name):
-                out.append(window.name)
-    return out
 
 
 def path_report(arena: Arena, points: list[XY], z_m: float | None = None) -> dict:

@@ -33,6 +33,27 @@ class LegResult:
     where: XY | None
     detail: str = ""
     waypoints: tuple[XY, ...] = ()
+    windows: tuple[str, ...] = ()          # windows the planned path passes, in order
+    straight_blocking: str | None = None   # what the straight line start->end would enter (e.g. a
+                                           # too-narrow window) when the planner had to detour
+
+
+def windows_passed(arena: Arena, points) -> list[str]:
+    """Windows whose opening a polyline crosses (in order)."""
+    out: list[str] = []
+    for a, b in zip(points, points[1:]):
+        for wall, window in arena.windows:
+            ux, uy = wall.direction
+            sa = -(a[0] - wall.start[0]) * uy + (a[1] - wall.start[1]) * ux
+            sb = -(b[0] - wall.start[0]) * uy + (b[1] - wall.start[1]) * ux
+            if sa == sb or ((sa > 0) == (sb > 0) and sa != 0 and sb != 0):
+                continue
+            t = sa / (sa - sb)
+            px, py = a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])
+            along = (px - wall.start[0]) * ux + (py - wall.start[1]) * uy
+            if window.from_m <= along <= window.to_m and (not out or out[-1] != window.name):
+                out.append(window.name)
+    return out
 
 
 def window_at(arena: Arena, xy: XY, inflation_m: float):
@@ -99,7 +120,13 @@ def check_leg(arena: Arena, start_xy: XY, end_xy: XY, config: PlannerConfig | No
     else:
         result = plan_ground_truth(arena, start, end, None, config, roadmap)
     if result.ok:
-        return LegResult(True, result.length_m, None, None, "", result.points)
+        straight = None
+        detail = ""
+        if len(result.points) > 2:
+            straight, _, why = explain_blocking(arena, start, end, infl)
+            if straight is not None:
+                detail = f"the straight line is blocked ({why}); the planned path detours"
+        return LegResult(True, result.length_m, None, None, detail, result.points, tuple(windows_passed(arena, result.points)), straight)
     if result.reason in ("start_blocked", "goal_blocked"):
         point = start if result.reason == "start_blocked" else end
         which = "start" if result.reason == "start_blocked" else "end"
