@@ -204,7 +204,7 @@ def _table_expected(exc: UnexpectedToken) -> set[str]:
     except (AttributeError, KeyError, TypeError):
         return expected
     accepted = {k for k in table if k.isupper() or k.startswith("_") or k == "$END"}
-    return (expected & accepted) or expected
+    return (expected & accepted) or accepted or expected
 
 
 def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Diagnostic:
@@ -238,6 +238,8 @@ def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Dia
             prev_tok = str(history[-1].value)
         if tok.type == "_INDENT":
             hint = "only the waypoints of a `laps for ...:` block are indented"
+        elif expected == {"_INDENT"}:
+            hint = "indent the waypoints of the laps block, one a line, e.g. `    (-0.3, 1.7) looking at P2`"
         elif tok.type == "NAME" and expected & {"NUMBER"}:
             hint = "numbers are written like 1.5, -3.0 or 2e-1 (nan and inf are not numbers)"
     elif isinstance(exc, UnexpectedEOF):
@@ -447,6 +449,11 @@ def parse(text: str, file: str = "<mission>") -> tuple[ast.Program | None, list[
                 return _to_program(tree), []
             except (ValueError, IndexError, AssertionError, AttributeError) as exc:  # defensive
                 return None, [Diagnostic("E001", f"cannot read this mission ({type(exc).__name__})", None, None, file)]
+        if diagnostics and (
+            (diag.span, diag.message) == (diagnostics[-1].span, diagnostics[-1].message)
+            or diag.message.startswith("unexpected end of the file")  # a cascade of the lines blanked
+        ):
+            break
         diagnostics.append(diag)
         bad = diag.span.line if diag.span else 0
         if bad in blanked or not 1 <= bad <= len(work):
