@@ -92,6 +92,7 @@ class AgentProcess:
         self.exit_reason = ""
         self._launched = False
         self._events_sent = 0
+        self._recorded_trajectory: Any = None
 
     def _on_operator(self, _key: str, message: OperatorCommand) -> None:
         self._operator.append(message.command)
@@ -153,7 +154,33 @@ class AgentProcess:
         events = agent.events[self._events_sent:][-20:]
         self._events_sent = len(agent.events)
         status["events"] = [[round(t, 3), text] for t, text in events]
+        status["record"] = self._record_extras(agent)
         return AgentStatusMessage(status)
+
+    def _record_extras(self, agent: Any) -> dict:
+        """What the world's run log has of this agent beyond its shared pose (as sim records it)."""
+        extras: dict[str, Any] = {}
+        odometry = getattr(agent, "odometry", None)
+        if odometry is not None:
+            extras["odometry"] = [float(v) for v in odometry.pose]
+        controller = getattr(agent, "controller", None)
+        ref = controller.reference if controller is not None and getattr(agent, "controller_active", False) else None
+        if ref is not None:
+            x, y, z = ref.position_ref
+            extras["reference"] = [float(x), float(y), float(z), float(ref.yaw_ref_rad)]
+            extras["tracking"] = {
+                "cross_track_error_m": ref.cross_track_error_m,
+                "horizontal_error_m": ref.horizontal_error_m,
+                "vertical_error_m": ref.vertical_error_m,
+                "yaw_error_deg": math.degrees(ref.yaw_error_rad),
+                "state": str(ref.state),
+            }
+        trajectory = getattr(agent, "trajectory", None)
+        if trajectory is not None and trajectory is not self._recorded_trajectory:
+            self._recorded_trajectory = trajectory
+            extras["trajectory"] = {"status": trajectory.status,
+                                    "waypoints": [[float(v) for v in p] for p in trajectory.waypoints][:200]}
+        return extras
 
     def _loop(self, agent: Any, bus: ZenohBus, driver: Any, status_pub: Any) -> None:
         o = self.options

@@ -84,6 +84,7 @@ class WorldServer:
         self.localized_since: list[float | None] = [None] * n_drones
         self._scored_seq: list[int] = [-1] * n_drones
         self._loc = [[0.0, 0.0, 0, 0.0] for _ in range(n_drones)]   # sum err², sum yaw err², n, max
+        self._odo = [[0.0, 0] for _ in range(n_drones)]             # sum err², n (5 Hz status samples)
         self.running = False
         self.stopping = False
         self.t0_mono: float | None = None
@@ -156,12 +157,17 @@ class WorldServer:
             elif kind == "mode":
                 self.commands_heard[i] += 1
                 self.drivers[i].send_mode(message)
-            elif kind == "status" and self.recorder is not None:
+            elif kind == "status":
                 status = dict(message.status)
+                extras = status.pop("record", None) or {}
+                self._score_odometry(i, status, extras)
                 if self.localized_since[i] is None and status.get("localization_sigma_m") is not None:
                     self.localized_since[i] = float(status.get("time_s") or now)
                 events = status.pop("events", None) or []
+                if self.recorder is None:
+                    continue
                 self.recorder.status(i + 1, now, status)
+                self._record_extras(i + 1, float(status.get("time_s") or now), extras)
                 for t_s, text in events:
                     self.recorder.event(i + 1, float(t_s), str(text))
 
@@ -251,6 +257,37 @@ class WorldServer:
             acc[2] += 1
             acc[3] = max(acc[3], err)
 
+    def _score_odometry(self, i: int, status: dict, extras: dict) -> None:
+        """The agent's odometry (5 Hz, in its status) against the truth at the status time."""
+        pose = extras.get("odometry")
+        t_s = status.get("time_s")
+        if not isinstance(pose, list) or len(pose) < 3 or not isinstance(t_s, (int, float)):
+            return
+        if self.world.flight_mode(i) not in AIRBORNE:
+            return
+        truth = self._truth_at(float(t_s))
+        if truth is None:
+            return
+        err = math.dist([float(v) for v in pose[:3]], truth[i, :3])
+        self._odo[i][0] += err * err
+        self._odo[i][1] += 1
+
+    def _record_extras(self, drone_id: int, t_s: float, extras: dict) -> None:
+        try:
+            if isinstance(extras.get("odometry"), list):
+                self.recorder.pose(drone_id, "odometry", t_s, extras["odometry"][:6])
+            ref = extras.get("reference")
+            if isinstance(ref, list) and len(ref) == 4:
+                self.recorder.pose(drone_id, "reference", t_s, (*ref, 0.0, 0.0))
+            if isinstance(extras.get("tracking"), dict):
+                self.recorder.tracking(drone_id, t_s, extras["tracking"])
+            trajectory = extras.get("trajectory")
+            if isinstance(trajectory, dict):
+                self.recorder.trajectory(drone_id, t_s, trajectory.get("waypoints") or [],
+                                         str(trajectory.get("status", "planned")))
+        except (TypeError, ValueError, IndexError) as exc:   # a bad record must not stop the world
+            self.rejects.reject(f"drone {drone_id} status", f"unrecordable status extras: {exc}")
+
     def _localization_stats(self, i: int) -> dict:
         sq, yaw_sq, n, worst = self._loc[i]
         return {
@@ -258,6 +295,7 @@ class WorldServer:
             "localization_max_m": worst if n else None,
             "localization_yaw_rms_deg": math.degrees(math.sqrt(yaw_sq / n)) if n else None,
             "localization_samples": n,
+            "odometry_rms_m": math.sqrt(self._odo[i][0] / self._odo[i][1]) if self._odo[i][1] else None,
         }
 
     def _record(self, now: float) -> None:
