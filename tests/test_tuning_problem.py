@@ -140,3 +140,16 @@ def test_lap_legs_geometry():
     assert len(legs) == 8
     assert all(leg.length_m == pytest.approx(4.3) for leg in legs)
     assert sorted(abs(leg.turn_deg) for leg in legs) == pytest.approx([0.0] * 4 + [90.0] * 4)
+
+
+@pytest.mark.parametrize("exposure_s, blur_px", [(0.008, 2.0), (0.012, 3.0), (0.020, 2.5)])
+def test_solves_and_respects_constraints_across_camera_settings(exposure_s, blur_px):
+    cons = TuneConstraints(exposure_s=exposure_s, max_blur_px=blur_px)
+    spec = TuneSpec(base=BASE, legs=[Leg(length_m=4.3, turn_deg=-90.0, yaw_change_deg=90.0)], constraints=cons)
+    out = solve(spec)
+    assert out.success, out.status
+    pred = evaluate(profile_params(apply_params(BASE, out.values)), spec)
+    for row in pred["constraints"]:
+        assert row["value"] <= row["limit"] * (1 + 1e-6), row
+    # the blur limits scale as blur / exposure: the yaw saturation sits on its bound
+    assert out.values["yaw_rate_max_cmd"] == pytest.approx(blur_px / (564.4 * exposure_s) / 1.75, rel=0.01)

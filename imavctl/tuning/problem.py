@@ -312,6 +312,17 @@ class SolveOutput:
     objective: float
 
 
+def _initial_guess(free: list[str], base: dict[str, float], c: TuneConstraints, shrink: float) -> list[float]:
+    """Defaults pulled inside the static constraints (``shrink`` x each limit), in parameter units."""
+    guess = {name: base[name] for name in free}
+    if "yaw_rate_max_cmd" in guess:
+        guess["yaw_rate_max_cmd"] = min(guess["yaw_rate_max_cmd"], shrink * c.yaw_rate_limit_radps / M.DRIVER_YAW_RADPS_PER_CMD)
+    if "v_at_max_mps" in guess:
+        v_ct = guess.get("v_ct_max_mps", base["v_ct_max_mps"])
+        guess["v_at_max_mps"] = min(guess["v_at_max_mps"], shrink * (c.flow_max_speed_mps - v_ct), shrink * c.speed_limit_mps)
+    return [guess[name] for name in free]
+
+
 def solve(spec: TuneSpec) -> SolveOutput:
     """Build the single-shooting NLP (casadi ``mapaccum`` rollouts) and solve it with IPOPT."""
     t0 = time.perf_counter()
@@ -404,11 +415,15 @@ def solve(spec: TuneSpec) -> SolveOutput:
             "ipopt.tol": 1e-6, "ipopt.hessian_approximation": "limited-memory"}
     solver = ca.nlpsol("tune", "ipopt", nlp, opts)
     build = time.perf_counter() - t0
-    z0 = [min(max(1.0, lo), hi) for lo, hi in zip(lbx, ubx)]
     t1 = time.perf_counter()
-    sol = solver(x0=z0, lbx=lbx, ubx=ubx, lbg=-ca.inf, ubg=1.0)
+    for shrink in (0.9, 0.5, 0.25):  # start inside the static bounds; retry from slower starts
+        z0 = _initial_guess(free, base, c, shrink)
+        z0 = [min(max(v / s, lo), hi) for v, s, lo, hi in zip(z0, scale, lbx, ubx)]
+        sol = solver(x0=z0, lbx=lbx, ubx=ubx, lbg=-ca.inf, ubg=1.0)
+        stats = solver.stats()
+        if stats.get("success"):
+            break
     solve_s = time.perf_counter() - t1
-    stats = solver.stats()
     zs = np.array(sol["x"]).ravel()
     values = {nm: float(zs[i] * scale[i]) for i, nm in enumerate(free)}
     return SolveOutput(values=values, status=str(stats.get("return_status")), success=bool(stats.get("success")),

@@ -1,0 +1,120 @@
+"""Tuning cache, library API and the ``imavctl tune`` command."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from imavctl.agent.controller_profile import load_controller_profile
+from imavctl.cli.main import app
+from imavctl.tuning import cache as C
+from imavctl.tuning.legs import Leg
+from imavctl.tuning.problem import TuneConstraints, TuneSpec, evaluate, profile_params
+from imavctl.tuning.tune import build_spec, predict, tune
+
+runner = CliRunner()
+BASE = load_controller_profile().model_dump(mode="json")
+
+
+def _small_spec(**cons) -> TuneSpec:
+    return TuneSpec(base=BASE, legs=[Leg(length_m=4.3, turn_deg=-90.0, yaw_change_deg=90.0)],
+                    constraints=TuneConstraints(**cons))
+
+
+def test_cache_hit_returns_the_same_result(tmp_path):
+    spec = _small_spec()
+    first = tune(spec, cache_dir=tmp_path)
+    assert first.success and not first.cached
+    assert (tmp_path / f"{first.key}.json").exists()
+    second = tune(spec, cache_dir=tmp_path)
+    assert second.cached
+    assert second.tuned_values == first.tuned_values
+    assert second.profile == first.profile
+    assert second.predicted_tuned["legs_time_s"] == pytest.approx(first.predicted_tuned["legs_time_s"], abs=1e-12)
+    fresh = tune(spec, cache_dir=tmp_path, use_cache=False)
+    assert not fresh.cached
+    for name, value in first.tuned_values.items():
+        assert fresh.tuned_values[name] == pytest.approx(value, abs=2e-4)  # deterministic up to 1e-4 rounding
+
+
+def test_cache_key_follows_the_inputs(tmp_path):
+    a, b = _small_spec(), _small_spec(max_blur_px=2.0)
+    assert C.spec_key(a.model_dump(mode="json")) == C.spec_key(_small_spec().model_dump(mode="json"))
+    assert C.spec_key(a.model_dump(mode="json")) != C.spec_key(b.model_dump(mode="json"))
+    assert len(C.spec_key(a.model_dump(mode="json"))) == 64
+
+
+def test_cache_dir_precedence(monkeypatch, tmp_path):
+    monkeypatch.setenv("IMAVCTL_CACHE_DIR", str(tmp_path / "env"))
+    assert C.default_cache_dir() == tmp_path / "env"
+    assert C.default_cache_dir(tmp_path / "opt") == tmp_path / "opt"
+    monkeypatch.delenv("IMAVCTL_CACHE_DIR")
+    assert str(C.default_cache_dir()).endswith(".cache/imavctl/tune")
+
+
+def test_corrupt_cache_entry_is_a_miss(tmp_path):
+    spec = _small_spec(exposure_s=0.012)
+    key = C.spec_key(spec.model_dump(mode="json"))
+    (tmp_path / f"{key}.json").write_text("{not json")
+    result = tune(spec, cache_dir=tmp_path)
+    assert not result.cached and result.success
+    assert json.loads((tmp_path / f"{key}.json").read_text())["key"] == key
+
+
+def test_predict_accepts_profiles_and_paths(tmp_path):
+    by_none = predict()
+    spec = build_spec()
+    assert by_none["legs_time_s"] == pytest.approx(evaluate(profile_params(BASE), spec)["legs_time_s"])
+    assert by_none["legs_time_s"] == pytest.approx(65.0, abs=1.0)  # 8 legs of ~8.1 s at 0.525 m/s
+    assert len(by_none["leg_times_s"]) == 8
+    assert predict(load_controller_profile())["legs_time_s"] == by_none["legs_time_s"]
+
+
+def test_cli_writes_a_profile_that_round_trips(tmp_path):
+    out = tmp_path / "tuned.toml"
+    args = ["tune", "--out", str(out), "--cache-dir", str(tmp_path / "cache"), "--json"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    profile = load_controller_profile(out)
+    assert profile.model_dump(mode="json") == data["profile"]
+    assert profile.name == "imav2013-tuned" and "imavctl tune" in profile.source
+    sat = profile.saturations
+    assert sat.vxy_max_mps == pytest.approx(sat.v_at_max_mps + sat.v_ct_max_mps)
+    assert sat.yaw_rate_max_cmd * 1.75 <= 3.0 / (564.4 * 0.010) + 1e-9
+    # untouched sections are the default's
+    assert profile.altitude.model_dump() == load_controller_profile().altitude.model_dump()
+    assert data["predicted_tuned"]["legs_time_s"] < data["predicted_default"]["legs_time_s"]
+    again = runner.invoke(app, args[:-1])
+    assert again.exit_code == 0, again.output
+    assert "cache hit" in again.output and "Constraints" in again.output
+
+
+def test_cli_with_a_mission_uses_its_legs(tmp_path, root):
+    out = tmp_path / "m.toml"
+    result = runner.invoke(app, ["tune", "--mission", str(root / "missions" / "imav2013.imav"), "--out", str(out),
+                                 "--no-cache", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["spec"]["legs_source"].startswith("mission")
+    assert len(data["spec"]["legs"]) >= 8
+    assert data["cached"] is False and out.exists()
+
+
+@pytest.mark.parametrize(
+    "args, code, text",
+    [
+        (["--mission", "/nonexistent/x.imav"], 2, "x.imav"),
+        (["--max-yaw-rate", "-1"], 2, "--max-yaw-rate"),
+        (["--max-speed", "0.1"], 1, "feasible"),
+        (["--base", "/nonexistent/p.toml"], 2, "p.toml"),
+    ],
+)
+def test_cli_errors_are_reported_without_traceback(tmp_path, args, code, text):
+    result = runner.invoke(app, ["tune", "--out", str(tmp_path / "o.toml"), "--no-cache", *args])
+    assert result.exit_code == code, result.output
+    assert text in result.output and "error" in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "o.toml").exists()
