@@ -215,3 +215,15 @@ def test_binary_file_is_a_located_finding(tmp_path):
     assert [(d.code, d.span.line, d.span.col) for d in result.diagnostics] == [("E003", 2, 1)]
     path.write_bytes(b"take-off\nla\x00nd\n")
     assert [(d.code, d.span.line, d.span.col) for d in compile_mission(path).diagnostics] == [("E003", 2, 3)]
+
+
+def test_the_language_reference_example_is_valid(imav_arena):
+    import re
+
+    readme = (ROOT / "imavctl" / "dsl" / "README.md").read_text(encoding="utf-8")
+    block = re.search(r"```\n(.*?)```", readme, re.S).group(1)
+    result = compile_mission(block, arena=imav_arena)
+    assert result.valid and result.diagnostics == []
+    kinds = [t.kind for t in result.graph.tasks]
+    assert kinds == ["take_off", "hover", "sleep", "goto", "goto", "goto", "goto", "laps", "land"]
+    assert result.graph.settings.cruise_speed_mps == 0.5 and result.graph.settings.offline_grace_s == 10.0

@@ -172,6 +172,7 @@ class _Compiler:
     diags: list[Diagnostic] = field(default_factory=list)
     points: dict[str, tuple[ast.PointDef, tuple[float, float, float | None]]] = field(default_factory=dict)
     altitude_m: float = MissionSettings().altitude_m
+    bad_points: set[str] = field(default_factory=set)  # defined with an invalid value (already reported)
 
     def report(self, code: str, message: str, span: ast.SrcSpan | None, hint: str | None = None) -> None:
         self.diags.append(Diagnostic(code, message, span, hint, self.file))
@@ -282,8 +283,6 @@ class _Compiler:
             return LookAt(kind="direction", yaw_deg=yaw)
         target = look.target
         if isinstance(target, ast.NameRef) and self.arena is not None and target.name in self.arena.pole_by_name:
-            if target.name in self.points:
-                pass  # reported as a duplicate name already; the pole wins
             pole = self.arena.pole_by_name[target.name]
             if not pole.known:
                 self.report(
@@ -459,11 +458,11 @@ class _Compiler:
                 self.points[s.name] = (s, (p.x.value, p.y.value, z))
             else:
                 self.points[s.name] = (s, (0.0, 0.0, None))
-                self._bad_points = getattr(self, "_bad_points", set()) | {s.name}
+                self.bad_points.add(s.name)
 
     def goto_task(self, s: ast.Goto, task_id: int, resolved: list[_Resolved]) -> GotoTask | None:
         xyz, name = self.resolve_point(s.target)
-        if name is not None and name in getattr(self, "_bad_points", set()):
+        if name is not None and name in self.bad_points:
             xyz = None
         look = self.resolve_look(s.look)
         if xyz is None or look is None:
