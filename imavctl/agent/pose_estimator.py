@@ -99,10 +99,9 @@ class PoseEstimator:
         lim = c.limits
         self._lim = (lim.euler_angle_max_rad, lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps)
         self._coeff_cache: dict[float, tuple] = {}
-        self._q_fly = np.diag(
-            np.square([c.command_tilt_std, c.command_tilt_std, c.command_yaw_rate_std, c.command_climb_std])
-        )
-        self._q_hover = np.eye(4) * c.hover_command_std**2
+        # command noise variances (diagonal), used as (G * q) @ G.T
+        self._q_fly = np.square([c.command_tilt_std, c.command_tilt_std, c.command_yaw_rate_std, c.command_climb_std])
+        self._q_hover = np.full(4, c.hover_command_std**2)
         proc = np.zeros(N)
         proc[YAW], proc[Z] = c.process_yaw_std_rad**2, c.process_z_std_m**2
         proc[X] = proc[Y] = c.process_xy_std_m**2
@@ -218,8 +217,9 @@ class PoseEstimator:
     def _predict(self, h: float, u: tuple[float, float, float, float], q_u: np.ndarray) -> None:
         x1, F, G = self.transition(self.x, u, h)
         self.x = x1
-        self.P = F @ self.P @ F.T + G @ q_u @ G.T
-        self.P[np.diag_indices(N)] += self._proc_var * (h / self.config.integration_time_s)
+        P = F @ self.P @ F.T + (G * q_u) @ G.T
+        P.flat[:: N + 1] += self._proc_var * (h / self.config.integration_time_s)
+        self.P = P
 
     def transition(self, state: np.ndarray, u: tuple[float, float, float, float], h: float):
         """(x1, F = dx1/dx, G = dx1/du) of one model step of h seconds under normalized command u.

@@ -80,6 +80,11 @@ class World:
         """Read-only (N, 6) view of all poses [x, y, z, yaw, pitch, roll]; it updates in place."""
         return self._pose_view
 
+    def pad_pose(self, i: int) -> tuple[float, float, float, float, float, float]:
+        """Drone i's take-off pad as a Pose6 (z 0, level): what PoseEstimator.start expects."""
+        pad = self.arena.pad_for(i)
+        return (pad.x, pad.y, 0.0, math.radians(pad.yaw_deg), 0.0, 0.0)
+
     def flight_mode(self, i: int) -> FlightMode:
         return self.dynamics.modes[i]
 
