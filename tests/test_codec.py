@@ -215,3 +215,14 @@ def test_encode_refuses_what_decode_would_reject():
     with pytest.raises(MessageError, match="not a wire message type"):
         encode(object())
     assert set(codec.message_types()) >= {"pose", "navdata", "cmd", "mode", "camera", "operator", "status"}
+
+
+def test_status_records_are_made_json_safe():
+    """An AgentStatus dict holds NaN (unknown sigma/battery) and tuples: sent as null and lists."""
+    status = {"drone_id": 2, "localization_sigma_m": float("nan"), "battery_pct": float("inf"),
+              "neighbours": [{"id": 1, "online": True, "age_s": 0.25}], "pose": (1.0, 2.0, 3.0)}
+    back = decode(encode(AgentStatusMessage(status)))
+    assert back.status == {"drone_id": 2, "localization_sigma_m": None, "battery_pct": None,
+                           "neighbours": [{"id": 1, "online": True, "age_s": 0.25}], "pose": [1.0, 2.0, 3.0]}
+    summary = decode(encode(AgentSummaryMessage(3, 777, {"rms_yaw_deg": float("nan"), "conflicts": 2})))
+    assert summary == AgentSummaryMessage(3, 777, {"rms_yaw_deg": None, "conflicts": 2})

@@ -8,6 +8,7 @@ import signal
 import time
 from pathlib import Path
 
+from imavctl.comms.zenoh_bus import key
 from imavctl.runtime.processes import RunOptions, SwarmLauncher
 
 
@@ -45,6 +46,11 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
         else:
             raise AssertionError(f"agents never all online: {launcher.snapshot()[0]}")
         agents = {c.drone_id: c for c in launcher.children if c.drone_id is not None}
+        # garbage on agent 1's inputs: rejected and counted, the agent keeps flying
+        for leaf, payload in (("pose", b'{"t":"pose","v":1,"d":{"drone_id":1,"x":NaN}}'), ("navdata", b"\xff" * 10),
+                              ("operator", b'{"t":"operator","v":1,"d":{"command":"self-destruct"}}'),
+                              ("camera", b'{"t":"camera","v":9,"d":{}}')):
+            launcher.session.put(key("swarm", 1, leaf), payload)
         killed_at = time.monotonic()
         os.kill(agents[2].pid, signal.SIGKILL)
         os.kill(agents[3].pid, signal.SIGSTOP)
@@ -68,6 +74,11 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
         report = launcher.report()
     entry = report["per_drone"][0]
     assert entry["summary_received"]
+    assert entry["messages_rejected"] == 4, entry["messages_rejected"]
+    assert entry["exit_reason"] == "world stopped"
+    # the world hovered the two silent drones after 2 s (what an AR Drone does without its station)
+    hovered = {e["drone"] for e in report["world"]["watchdog_events"] if e["action"].startswith("hover")}
+    assert hovered == {2, 3}, report["world"]["watchdog_events"]
     assert {d["drone"] for d in entry["offline_detections"]} >= {2, 3}
     for pid in pids:
         assert not _alive(pid), f"process {pid} left behind"

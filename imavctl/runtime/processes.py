@@ -108,7 +108,7 @@ class SwarmLauncher:
         if options.drones > len(self.arena.pads):
             raise UsageError(
                 f"arena {self.arena.name!r} has {len(self.arena.pads)} take-off pads, --drones {options.drones} needs more",
-                hint="add [[pads]] to the arena file or fly fewer drones",
+                hint="add take-off pads to the arena file (one pads table per drone) or fly fewer drones",
             )
         bad = sorted(i for i in options.external if not 1 <= i <= options.drones)
         if bad:
