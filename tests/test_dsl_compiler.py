@@ -227,3 +227,18 @@ def test_the_language_reference_example_is_valid(imav_arena):
     kinds = [t.kind for t in result.graph.tasks]
     assert kinds == ["take_off", "hover", "sleep", "goto", "goto", "goto", "goto", "laps", "land"]
     assert result.graph.settings.cruise_speed_mps == 0.5 and result.graph.settings.offline_grace_s == 10.0
+
+
+def test_leg_check_is_replaceable(imav_arena):
+    from imavctl.dsl.checks import LegProblem
+
+    seen = []
+
+    def every_leg_blocked(arena, start_xy, end_xy, altitude_m=None):
+        seen.append((start_xy, end_xy, altitude_m))
+        return LegProblem("E303", "blocked", "hint", "w", None, start_xy)
+
+    text = HEAD + "take-off\ngoto (-0.3, 1.7)\ngoto (-0.3, 6.0)\nland\n"
+    result = compile_mission(text, arena=imav_arena, leg_check=every_leg_blocked)
+    assert [d.code for d in result.diagnostics] == ["E303", "E303"]
+    assert seen == [((6.8, -3.5), (-0.3, 1.7), 1.5), ((-0.3, 1.7), (-0.3, 6.0), 1.5)]

@@ -15,12 +15,13 @@ import difflib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from pydantic import ValidationError
 
 from imavctl.arena.model import Arena, load_arena
 from imavctl.dsl import ast
-from imavctl.dsl.checks import PointChecker, check_leg, fmt_xy
+from imavctl.dsl.checks import LegProblem, PointChecker, check_leg, fmt_xy
 from imavctl.dsl.diagnostics import Diagnostic, sort_key
 from imavctl.dsl.parser import parse
 from imavctl.dsl.taskgraph import (
@@ -173,6 +174,7 @@ class _Compiler:
     points: dict[str, tuple[ast.PointDef, tuple[float, float, float | None]]] = field(default_factory=dict)
     altitude_m: float = MissionSettings().altitude_m
     bad_points: set[str] = field(default_factory=set)  # defined with an invalid value (already reported)
+    leg_check: Callable[..., LegProblem | None] = check_leg
 
     def report(self, code: str, message: str, span: ast.SrcSpan | None, hint: str | None = None) -> None:
         self.diags.append(Diagnostic(code, message, span, hint, self.file))
@@ -603,7 +605,7 @@ class _Compiler:
 
     def leg(self, start: tuple[float, float, float], end: _Resolved, reported: set, closing: bool = False) -> None:
         z = end.xyz[2] if math.isfinite(end.xyz[2]) else start[2]
-        problem = check_leg(self.arena, (start[0], start[1]), (end.xyz[0], end.xyz[1]), altitude_m=z)  # type: ignore[arg-type]
+        problem = self.leg_check(self.arena, (start[0], start[1]), (end.xyz[0], end.xyz[1]), altitude_m=z)
         if problem is None:
             return
         key = (end.span.line, end.span.col, problem.code)
@@ -656,13 +658,16 @@ def compile_mission(
     arena_path: str | Path | None = None,
     *,
     file_name: str | None = None,
+    leg_check: Callable[..., LegProblem | None] = check_leg,
 ) -> CompileResult:
     """Parse, resolve and check a mission. ``path_or_text``: a Path (or a str ending in .imav) is
     read as a file, any other str is the mission text. The arena is ``arena``, else loaded from
     ``arena_path``, else found from the header's arena name (see ``find_arena_file``).
 
     Raises UsageError for an unreadable mission/arena file and ConfigError for a malformed arena
-    file; everything wrong inside the mission is a Diagnostic.
+    file; everything wrong inside the mission is a Diagnostic. ``leg_check(arena, start_xy, end_xy,
+    altitude_m=...) -> LegProblem | None`` decides whether a leg is flyable (default: the wall and
+    window rule of checks.check_leg; a roadmap reachability check can be passed instead).
     """
     mission_path: Path | None = None
     if isinstance(path_or_text, Path) or (
@@ -714,7 +719,7 @@ def compile_mission(
                 arena = load_arena(found)
             except ConfigError:
                 raise
-    compiler = _Compiler(program, lines, file, arena, header_arena_ok=header_ok)
+    compiler = _Compiler(program, lines, file, arena, header_arena_ok=header_ok, leg_check=leg_check)
     compiler.diags.extend(early)
     graph = compiler.compile()
     diags = sorted(compiler.diags, key=sort_key)
