@@ -225,3 +225,10 @@ def test_compiled_imav_mission_runs_to_the_end_with_scripted_perfect_flight(root
     laps = [task for task in task_graph.tasks if task.kind == "laps"]
     assert laps, "the IMAV mission has a laps task"
     assert t >= laps[0].budget_s                                    # the laps budget was spent in flight
+
+
+def test_land_in_zone_accepts_a_callable_for_the_neighbours():
+    land = {"kind": "land", "id": 5, "in_zone": True, "spots": [(0.0, 0.0), (2.0, 0.0)], "altitude_m": 1.0}
+    s = MissionScheduler(graph(land))
+    out = s.step(0.0, pose(0.2, 0.0), F.FLYING, None, lambda: [(0.1, 0.1)])
+    assert out.goal.point == (2.0, 0.0, 1.0) and out.goal.kind == "land"
