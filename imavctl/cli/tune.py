@@ -48,7 +48,7 @@ def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.arena.model import load_arena
     from imavctl.tuning.problem import DEFAULT_FREE, TuneConstraints
-    from imavctl.tuning.tune import build_spec, tune, write_profile
+    from imavctl.tuning.api import build_spec, tune, write_profile
 
     _positive("--max-yaw-rate", max_yaw_rate)
     _positive("--max-speed", max_speed)
