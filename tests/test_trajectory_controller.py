@@ -347,3 +347,15 @@ def test_replanning_in_flight_keeps_the_speed():
             speeds_after_replan.append(controller.reference.velocity_ref_mps[0])
     assert plant.vx > 0.5
     assert min(speeds_after_replan) > 0.5          # not braked to the 0.25 m/s stall speed by each replan
+
+
+def test_restart_after_a_pause_starts_like_a_fresh_controller():
+    paused = TrajectoryController(PROFILE)
+    paused.hold((0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    for k in range(30):
+        paused.step(k / 30.0, (0.5, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    paused.hold((2.0, 1.0, 1.0, 0.3, 0.0, 0.0))          # supervisor restarts the controller 60 s later
+    fresh = TrajectoryController(PROFILE)
+    fresh.hold((2.0, 1.0, 1.0, 0.3, 0.0, 0.0))
+    args = ((1.5, 1.2, 1.3, 0.1, 0.0, 0.0), (0.2, -0.1, 0.0), None)
+    assert paused.step(61.0, *args) == fresh.step(0.0, *args)

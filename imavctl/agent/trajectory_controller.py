@@ -24,6 +24,7 @@ from imavctl.geometry import angle_diff, world_to_body_xy
 
 GRAVITY_MPS2 = 9.81
 MIN_DT_S = 1e-4   # steps closer than this do not update derivatives (avoids inf/NaN from dt -> 0)
+MAX_DT_S = 0.5    # a longer gap means the loop was paused: integrate and filter as if 0.5 s passed
 STATES = ("straight", "turn", "hover", "position")
 
 
@@ -294,7 +295,7 @@ class TrajectoryController:
 
     def _reset_error_derivatives(self) -> None:
         """The reference jumps on a state change: restart the error derivatives (no derivative kick)."""
-        for d in (*self._d_pos, self._d_alt):
+        for d in (*self._d_pos, self._d_alt, *self._d_speed):
             d.reset()
 
     def hold(self, pose: Pose6) -> None:
@@ -309,6 +310,7 @@ class TrajectoryController:
         self._finished = True
         self._yaw_ref = float(pose[3])
         self._last_pose = pose
+        self._last_time_s = None      # the first step after a (re)start uses dt = 1 / rate_hz
 
     def set_trajectory(self, trajectory: Trajectory, now_s: float) -> None:
         """Start following a new trajectory; an identical one (same waypoints) keeps the progress."""
@@ -436,8 +438,7 @@ class TrajectoryController:
         sat = prof.saturations
         tr = prof.trajectory
         dt = (now_s - self._last_time_s) if self._last_time_s is not None else 1.0 / prof.rate_hz
-        if dt < 0.0:
-            dt = 0.0
+        dt = min(max(dt, 0.0), MAX_DT_S)
         self._last_time_s = now_s
         self._last_pose = pose
         p: Point3 = (float(pose[0]), float(pose[1]), float(pose[2]))
