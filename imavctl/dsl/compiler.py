@@ -702,7 +702,7 @@ def compile_mission(
 
     header = next((s for s in program.statements if isinstance(s, ast.Header)), None)
     early: list[Diagnostic] = []
-    header_ok = True
+    header_ok = arena is not None or header is not None  # without an arena, names cannot be checked
     if arena is None and header is not None:
         found = find_arena_file(header.arena, mission_path)
         if found is None:
