@@ -120,7 +120,11 @@ class PoseEstimator:
 
     # ------------------------------------------------------------------ public
     def start(self, now_s: float, navdata: Navdata, pad_pose: Pose6) -> OdometryEstimate:
-        """Reset on the take-off pad: position = pad, yaw = pad yaw (setInitDroneYaw)."""
+        """Reset on the take-off pad: position = pad x, y; yaw = pad yaw (setInitDroneYaw).
+
+        pad_pose z (and pitch, roll) are ignored: z is the ultrasonic altitude above the floor,
+        which is the world z. Starting in the air (e.g. hovering after take-off) is fine.
+        """
         c = self.config
         self._pad = tuple(float(v) for v in pad_pose)  # type: ignore[assignment]
         pad_yaw = self._pad[3]
@@ -177,10 +181,10 @@ class PoseEstimator:
 
     def estimate(self) -> OdometryEstimate:
         x = self.x
-        px, py, pz = self._pad[0], self._pad[1], self._pad[2]
+        px, py = self._pad[0], self._pad[1]
         return OdometryEstimate(
             time_s=self._t,
-            pose=(px + float(x[X]), py + float(x[Y]), pz + float(x[Z]), wrap_angle(float(x[YAW])),
+            pose=(px + float(x[X]), py + float(x[Y]), float(x[Z]), wrap_angle(float(x[YAW])),
                   float(x[PITCH]), float(x[ROLL])),
             velocity_mps=(float(x[VX]), float(x[VY]), float(x[VZ])),
             yaw_rate_radps=float(x[YAW_RATE]),
