@@ -30,6 +30,7 @@ DEFAULT_PORT = 7447
 DEFAULT_LISTEN = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 LEASE_MS = 1000                      # Zenoh default 10 s: too slow to notice a killed peer
 KEEP_ALIVE = 4                       # keep-alives per lease
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 _SWARM_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|quic|tls|ws)/\S+:\d{1,5}$")
 
@@ -71,6 +72,8 @@ def session_config(connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT
     config.insert_json5("scouting/gossip/enabled", "true")
     config.insert_json5("connect/endpoints", json.dumps(connect))
     config.insert_json5("listen/endpoints", json.dumps(listen))
+    # retry connecting quickly: agents may start before the world listens (default 1 s, then 4 s)
+    config.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     config.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     config.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
     return config

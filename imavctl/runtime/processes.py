@@ -170,6 +170,15 @@ class SwarmLauncher:
         if o.record and o.out_dir is not None:
             world_argv += ["--record", str(o.out_dir / "run.mcap")]
         world = self._spawn("world", None, world_argv)
+        for i in range(1, o.drones + 1):
+            if i in o.external:
+                continue
+            argv = [py, "-m", "imavctl.cli.main", "agent", "--id", str(i), "--mission", str(o.mission),
+                    "--swarm", o.swarm, "--connect", self.connect_endpoint, "--launch-at", repr(self.launch_s(i)),
+                    "--parent-pid", parent]
+            if o.arena is not None:
+                argv += ["--arena", str(o.arena)]
+            self._spawn(f"agent{i}", i, argv)
         host = self.connect_endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
         if not wait_port(host, self.port, 30.0, world.alive):
             raise ImavError(f"the world process did not start listening on {self.world_endpoint}",
@@ -183,15 +192,6 @@ class SwarmLauncher:
             subscribe_decoded(s, key(o.swarm, "world", "report"), "world_report", self._on_report, self.rejects),
         ]
         self._control_pub = s.declare_publisher(key(o.swarm, "world", "control"))
-        for i in range(1, o.drones + 1):
-            if i in o.external:
-                continue
-            argv = [py, "-m", "imavctl.cli.main", "agent", "--id", str(i), "--mission", str(o.mission),
-                    "--swarm", o.swarm, "--connect", self.connect_endpoint, "--launch-at", repr(self.launch_s(i)),
-                    "--parent-pid", parent]
-            if o.arena is not None:
-                argv += ["--arena", str(o.arena)]
-            self._spawn(f"agent{i}", i, argv)
 
     def launch_s(self, drone_id: int) -> float:
         return (drone_id - 1) * self.options.stagger_s
@@ -331,9 +331,11 @@ class SwarmLauncher:
             time.sleep(0.1)
             with self._lock:
                 have = set(self.summaries)
-            live_agents = {c.drone_id for c in self.children if c.drone_id is not None and c.alive()}
-            expected = {i for i in range(1, self.options.drones + 1) if i not in self.options.external} - (
-                {c.drone_id for c in self.children if c.drone_id is not None} - live_agents - have)
+            _statuses, ages = self.snapshot()
+            # summaries to wait for: agents alive and heard lately (a frozen one will not answer)
+            expected = {c.drone_id for c in self.children
+                        if c.drone_id is not None and c.alive() and ages.get(c.drone_id, math.inf) < 2.0}
+            expected |= {i for i in self.options.external if ages.get(i, math.inf) < 2.0}
             if self.world_report is not None and expected <= have:
                 break
         self.wall_time_s = time.perf_counter() - self.wall_start
