@@ -168,28 +168,25 @@ def drone_cost_list(roadmap: Roadmap, static: StaticCosts, drones: list[DroneDis
     """
     if not drones:
         return static.cost_list
-    out = static.cost.copy()
-    nodes, edges = roadmap.nodes, roadmap.edges
-    for disc in drones:
-        idx = roadmap.edges_near((disc.x, disc.y), disc.keepout_m + DRONE_REACH_M)
-        if len(idx) == 0:
-            continue
-        e = edges[idx]
-        ax, ay = nodes[e[:, 0], 0], nodes[e[:, 0], 1]
-        bx, by = nodes[e[:, 1], 0], nodes[e[:, 1], 1]
-        dx, dy = bx - ax, by - ay
-        den = dx * dx + dy * dy
-        t = np.clip(((disc.x - ax) * dx + (disc.y - ay) * dy) / np.where(den > 0, den, 1.0), 0.0, 1.0)
-        dist = np.hypot(ax + t * dx - disc.x, ay + t * dy - disc.y) - disc.keepout_m
-        near = dist < DRONE_REACH_M
-        idx, dist = idx[near], dist[near]
-        ax, ay, bx, by = ax[near], ay[near], bx[near], by[near]
-        d0 = np.hypot(ax - disc.x, ay - disc.y) - disc.keepout_m
-        d1 = np.hypot(bx - disc.x, by - disc.y) - disc.keepout_m
-        dm = np.hypot((ax + bx) / 2 - disc.x, (ay + by) / 2 - disc.y) - disc.keepout_m
-        u = (potential(d0, sharpness_per_m) + 4.0 * potential(dm, sharpness_per_m) + potential(d1, sharpness_per_m)) / 6.0
-        out[idx] += weight * u * roadmap.lengths[idx]
-        out[idx[dist <= 0.0]] = math.inf
+    parts = [roadmap.edges_near((q.x, q.y), q.keepout_m + DRONE_REACH_M) for q in drones]
+    owner = np.repeat(np.arange(len(drones)), [len(p) for p in parts])
+    idx = np.concatenate(parts)
+    if len(idx) == 0:
+        return static.cost_list
+    disc = np.array([[q.x, q.y, q.keepout_m] for q in drones])[owner]     # (M, 3), all drones at once
+    g = roadmap.edge_geom[idx]
+    ax, ay, dx, dy = g[:, 0], g[:, 1], g[:, 2], g[:, 3]
+    rx, ry = disc[:, 0] - ax, disc[:, 1] - ay                               # drone relative to edge start
+    t = np.clip((rx * dx + ry * dy) * g[:, 4], 0.0, 1.0)
+    dist = np.hypot(t * dx - rx, t * dy - ry) - disc[:, 2]
+    near = np.nonzero(dist < DRONE_REACH_M)[0]
+    idx, dist, g, rx, ry, ko = idx[near], dist[near], g[near], rx[near], ry[near], disc[near, 2]
+    dx, dy = g[:, 2], g[:, 3]
+    d3 = np.stack([np.hypot(rx, ry), np.hypot(0.5 * dx - rx, 0.5 * dy - ry), np.hypot(dx - rx, dy - ry)]) - ko
+    u3 = potential(d3, sharpness_per_m)
+    u = (u3[0] + 4.0 * u3[1] + u3[2]) * (weight / 6.0) * g[:, 5]                # Simpson's rule x length
+    out = static.cost + np.bincount(idx, weights=u, minlength=roadmap.n_edges)
+    out[idx[dist <= 0.0]] = math.inf
     return out.tolist()
 
 

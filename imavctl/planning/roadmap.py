@@ -74,6 +74,7 @@ class Roadmap:
     edge_cell_order: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # edges by midpoint cell
     edge_cell_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
     max_half_length_m: float = 0.0
+    edge_geom: Array = field(default_factory=lambda: np.zeros((0, 6)))  # ax, ay, dx, dy, 1/len^2, len
     build_s: float = 0.0
     columns: dict = field(default_factory=dict)
     nodes_list: list[tuple[float, float]] = field(default_factory=list)
@@ -278,6 +279,12 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
         edge_cell_order=eorder.astype(np.int64),
         edge_cell_start=ecell_start.astype(np.int64),
         max_half_length_m=float(lengths.max(initial=0.0)) / 2.0,
+        edge_geom=np.column_stack([
+            nodes[edges[:, 0]],
+            nodes[edges[:, 1]] - nodes[edges[:, 0]],
+            1.0 / np.maximum(lengths, 1e-12) ** 2,
+            lengths,
+        ]),
     )
     roadmap.build_s = time.perf_counter() - t0
     return roadmap
