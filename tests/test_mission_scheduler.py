@@ -232,3 +232,25 @@ def test_land_in_zone_accepts_a_callable_for_the_neighbours():
     s = MissionScheduler(graph(land))
     out = s.step(0.0, pose(0.2, 0.0), F.FLYING, None, lambda: [(0.1, 0.1)])
     assert out.goal.point == (2.0, 0.0, 1.0) and out.goal.kind == "land"
+
+
+def test_climb_keeps_each_drones_own_xy_not_the_compile_time_pad():
+    climb = goto(2, 6.8, -3.5, 1.5, look={"kind": "direction", "yaw_deg": 90.0})
+    climb["keep_xy"] = True
+    c = Clock(MissionScheduler(graph(climb, goto(3, 1.2, -3.0))))
+    out = c.step(pose(3.2, -1.7, 0.7))           # drone on pad 8, far from pad 1 (6.8, -3.5)
+    assert out.goal.point == (3.2, -1.7, 1.5)
+    out = c.step(pose(3.25, -1.68, 1.0))          # drifts while climbing: the anchor stays put
+    assert out.goal.point == (3.2, -1.7, 1.5)
+    assert out.goal.look_at_yaw_rad == pytest.approx(math.pi / 2)
+
+
+def test_land_keeps_its_look_at_during_the_approach_and_the_landing():
+    land = {"kind": "land", "id": 5, "in_zone": True, "spots": [(5.3, 14.0)],
+            "look_at": {"kind": "direction", "yaw_deg": -90.0}}
+    c = Clock(MissionScheduler(graph(land)))
+    out = c.step(pose(8.3, 13.3))
+    assert out.goal.point == (5.3, 14.0, Z) and out.goal.look_at_yaw_rad == pytest.approx(-math.pi / 2)
+    out = c.step(pose(5.3, 14.0, yaw=-math.pi / 2), yaw_ref=-math.pi / 2)
+    out = c.step(pose(5.3, 14.0, yaw=-math.pi / 2), F.LANDING, yaw_ref=-math.pi / 2)
+    assert out.goal.point is None and out.goal.look_at_yaw_rad == pytest.approx(-math.pi / 2)

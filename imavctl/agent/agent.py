@@ -323,8 +323,8 @@ class Agent:
             reset()
 
     def _step_scheduler(self, now_s: float, flight_mode: FlightMode) -> None:
-        neighbours = [(n.x, n.y) for n in self.supervisor.neighbours(now_s)]
-        out = self.scheduler.step(now_s, self.pose(), flight_mode, self.yaw_ref_rad, neighbours)
+        occupied = self.supervisor.occupied_xy(now_s)  # landed drones occupy landing spots too
+        out = self.scheduler.step(now_s, self.pose(), flight_mode, self.yaw_ref_rad, occupied)
         self._scheduler_output = out
         self.supervisor.request(out.request)
         self.goal = out.goal

@@ -123,6 +123,7 @@ class MissionScheduler:
         self._hover_s = 0.0
         self._land_phase = "approach"
         self._spot: tuple[float, float] | None = None
+        self._anchor_xy: tuple[float, float] | None = None
 
     def _current(self):
         """The innermost task being executed (a forced landing is a synthetic LandTask)."""
@@ -135,17 +136,25 @@ class MissionScheduler:
 
     def _goal(self, task, pose: Pose6, neighbours_xy: NeighboursXY) -> MissionGoal:
         if isinstance(task, GotoTask):
-            look = task.look_at
-            point = tuple(look.point) if look.kind == "point" and look.point is not None else None
-            yaw = math.radians(look.yaw_deg) if look.kind == "direction" and look.yaw_deg is not None else None
-            return MissionGoal(task.id, "goto", tuple(task.target), look_at_point=point, look_at_yaw_rad=yaw)
-        if isinstance(task, LandTask) and task.in_zone and task.spots and self._land_phase == "approach":
-            spot = choose_landing_spot(task.spots, (pose[0], pose[1]), neighbours_xy)
-            if spot != self._spot and self._spot is not None:
-                self._pending_events.append(f"landing spot {self._spot} taken: going to {spot}")
-            self._spot = spot
-            altitude = task.altitude_m if task.altitude_m is not None else self.graph.settings.altitude_m
-            return MissionGoal(task.id, "land", (spot[0], spot[1], altitude))
+            point, yaw = _look(task.look_at)
+            target = tuple(task.target)
+            if task.keep_xy:
+                # `climb to 1.5 m`: this drone's own x, y at the task start, not the pad the
+                # compiler used for its checks (every drone has its own pad)
+                if self._anchor_xy is None:
+                    self._anchor_xy = (float(pose[0]), float(pose[1]))
+                target = (self._anchor_xy[0], self._anchor_xy[1], target[2])
+            return MissionGoal(task.id, "goto", target, look_at_point=point, look_at_yaw_rad=yaw)
+        if isinstance(task, LandTask):
+            point, yaw = _look(task.look_at)
+            if task.in_zone and task.spots and self._land_phase == "approach":
+                spot = choose_landing_spot(task.spots, (pose[0], pose[1]), neighbours_xy)
+                if spot != self._spot and self._spot is not None:
+                    self._pending_events.append(f"landing spot {self._spot} taken: going to {spot}")
+                self._spot = spot
+                altitude = task.altitude_m if task.altitude_m is not None else self.graph.settings.altitude_m
+                return MissionGoal(task.id, "land", (spot[0], spot[1], altitude), look_at_point=point, look_at_yaw_rad=yaw)
+            return MissionGoal(task.id, "land", None, look_at_point=point, look_at_yaw_rad=yaw)
         return MissionGoal(task.id, task.kind, None)
 
     def _at(self, pose: Pose6, target: tuple[float, float, float], yaw_ref_rad: float | None) -> bool:
@@ -275,3 +284,10 @@ class MissionScheduler:
             aborted=self._aborted,
             land_spot_xy=self._spot,
         )
+
+
+def _look(look) -> tuple[tuple[float, float] | None, float | None]:
+    """(look-at point, fixed yaw in rad) of a task's LookAt; both None means keep the yaw."""
+    point = tuple(look.point) if look.kind == "point" and look.point is not None else None
+    yaw = math.radians(look.yaw_deg) if look.kind == "direction" and look.yaw_deg is not None else None
+    return point, yaw

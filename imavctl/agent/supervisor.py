@@ -137,6 +137,11 @@ class Supervisor:
             out.append(Neighbour(record.drone_id, record.x, record.y, record.z, record.last_heard_s, online))
         return out
 
+    def occupied_xy(self, now_s: float) -> list[tuple[float, float]]:
+        """Where other agents are, flying or landed (a landed drone still occupies its spot)."""
+        horizon_s = self.config.neighbour_timeout_s + self.config.offline_grace_s
+        return [(r.x, r.y) for r in self._neighbours.values() if now_s - r.last_heard_s <= horizon_s]
+
     def neighbour_table(self, now_s: float) -> list[dict]:
         """All known agents with link state, for the status view."""
         return [
