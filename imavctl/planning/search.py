@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from imavctl.planning.costs import DroneDisc, StaticCosts, drone_cost_list, evaluate_segments
+from imavctl.planning.costs import DroneDisc, StaticCosts, drone_cost_list, evaluate_segments, field_sum_min
 from imavctl.planning.roadmap import Roadmap
 
 XY = tuple[float, float]
@@ -123,44 +123,43 @@ def plan_path(
     infl = roadmap.inflation_m
     obs = static.obstacles
     step = roadmap.config.sample_step_m
-    names = obs.names
     for q in drones:
         if math.hypot(goal[0] - q.x, goal[1] - q.y) <= q.keepout_m:
             return PlanResult(False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y))
-    goal_d, goal_name = obs.nearest(np.array([goal]))
-    if goal_d[0] - infl <= margin:
+    _, d_ends = field_sum_min(np.array([start, goal]), obs, infl, sharpness_per_m)
+    if d_ends[1] <= margin:
+        _, goal_name = obs.nearest(np.array([goal]))
         return PlanResult(False, reason="goal_blocked", blocking=goal_name[0], where=goal)
     drones = clamp_drones(start, drones, margin)
-    start_d = float(obs.clearance(np.array([start]))[0]) - infl
-    start_limit = min(margin, start_d - 1e-6)
-
-    def evaluate(origin: XY, targets: np.ndarray):
-        return evaluate_segments(np.array([origin]), targets, obs, infl, drones, weight, sharpness_per_m, step)
+    start_limit = min(margin, float(d_ends[0]) - 1e-6)
 
     count = min(roadmap.n_nodes, 3 * k_connect)
     n = roadmap.n_nodes
-    # start links (+ the direct segment to the goal, evaluated on its own: it may be long)
-    cand = roadmap.nearest_nodes(start, count)
-    ev = evaluate(start, roadmap.nodes[cand])
-    free = (ev.min_static >= start_limit) & (ev.min_drone > margin)
+    # one batch: start -> its nearest nodes, start -> goal (direct), goal -> its nearest nodes
+    cand_s = roadmap.nearest_nodes(start, count)
+    cand_g = roadmap.nearest_nodes(goal, count)
+    ns, ng = len(cand_s), len(cand_g)
+    origins = np.empty((ns + 1 + ng, 2))
+    origins[: ns + 1] = start
+    origins[ns + 1:] = goal
+    targets = np.vstack([roadmap.nodes[cand_s], np.array([goal]), roadmap.nodes[cand_g]])
+    ev = evaluate_segments(origins, targets, obs, infl, drones, weight, sharpness_per_m, step)
+    drone_ok = ev.min_drone > margin
+    free_s = (ev.min_static[: ns + 1] >= start_limit) & drone_ok[: ns + 1]
+    free_g = ((ev.min_static[ns + 1:] > margin) & drone_ok[ns + 1:]).tolist()
+    costs = ev.cost.tolist()
     start_edges: list[tuple[int, float]] = []
-    for k in range(len(cand)):
-        if free[k] and len(start_edges) < k_connect:
-            start_edges.append((int(cand[k]), float(ev.cost[k])))
-    direct = evaluate(start, np.array([goal]))
-    if direct.min_static[0] >= start_limit and direct.min_drone[0] > margin:
-        start_edges.append((n + 1, float(direct.cost[0])))
+    for k in np.nonzero(free_s[:ns])[0].tolist()[:k_connect]:
+        start_edges.append((int(cand_s[k]), costs[k]))
+    if free_s[ns]:
+        start_edges.append((n + 1, costs[ns]))
     if not start_edges:
         _, near = obs.nearest(np.array([start]))
         return PlanResult(False, reason="start_blocked", blocking=near[0] if near else None, where=start)
-    # goal links
-    cand = roadmap.nearest_nodes(goal, count)
-    ev = evaluate(goal, roadmap.nodes[cand])
-    free = (ev.min_static > margin) & (ev.min_drone > margin)
     goal_edges: dict[int, float] = {}
-    for k in range(len(cand)):
-        if free[k] and len(goal_edges) < k_connect:
-            goal_edges[int(cand[k])] = float(ev.cost[k])
+    for k in range(ng):
+        if free_g[k] and len(goal_edges) < k_connect:
+            goal_edges[int(cand_g[k])] = costs[ns + 1 + k]
     cost = drone_cost_list(roadmap, static, drones, weight, sharpness_per_m)
     hx = roadmap.nodes[:, 0] - goal[0]
     hy = roadmap.nodes[:, 1] - goal[1]
