@@ -106,28 +106,36 @@ class GeometricMarkerSensor:
         cfg, cam = self.config, self.camera
         t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
         r_wc, p_wc = t_wc[:3, :3], t_wc[:3, 3]
-        pc = (self.corners_world - p_wc) @ r_wc  # (n, 4, 3) in the camera frame
+        n = len(self.ids)
+        mask = np.zeros(n, dtype=bool)
+        uv_all = np.full((n, 4, 2), np.nan)
+        # Cheap tests on the centres first (range, facing), then corners only for candidates.
+        to_cam = p_wc - self.centres
+        rng = np.sqrt(np.einsum("ij,ij->i", to_cam, to_cam))
+        cos_facing = np.einsum("ij,ij->i", to_cam, self.normals) / np.maximum(rng, 1e-9)
+        cand = np.flatnonzero((rng >= cfg.min_range_m) & (rng <= cfg.max_range_m) & (cos_facing >= self._cos_facing_min))
+        if not len(cand):
+            return mask, uv_all
+        pc = (self.corners_world[cand] - p_wc) @ r_wc  # (k, 4, 3) in the camera frame
         z = pc[..., 2]
         in_front = np.all(z > 0.05, axis=1)
         zs = np.where(z > 0.05, z, 1.0)
-        u = cam.fx * pc[..., 0] / zs + cam.cx
-        v = cam.fy * pc[..., 1] / zs + cam.cy
+        uv = np.empty(pc.shape[:2] + (2,))
+        uv[..., 0] = cam.fx * pc[..., 0] / zs + cam.cx
+        uv[..., 1] = cam.fy * pc[..., 1] / zs + cam.cy
         m = cfg.edge_margin_px
+        u, v = uv[..., 0], uv[..., 1]
         inside = np.all((u >= m) & (u <= cam.width_px - 1 - m) & (v >= m) & (v <= cam.height_px - 1 - m), axis=1)
-        to_cam = p_wc - self.centres
-        rng = np.linalg.norm(to_cam, axis=1)
-        in_range = (rng >= cfg.min_range_m) & (rng <= cfg.max_range_m)
-        cos_facing = np.einsum("ij,ij->i", to_cam, self.normals) / np.maximum(rng, 1e-9)
-        facing = cos_facing >= self._cos_facing_min
-        uv = np.stack([u, v], axis=-1)
-        perim = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2).sum(axis=1)
+        edges = uv - uv[:, [1, 2, 3, 0], :]
+        perim = np.sqrt((edges**2).sum(axis=2)).sum(axis=1)
         sized = (perim >= self._min_perimeter_px) & (perim <= self._max_perimeter_px)
-        mask = in_front & inside & in_range & facing & sized
-        if mask.any():
-            idx = np.flatnonzero(mask)
+        ok = in_front & inside & sized
+        uv_all[cand] = uv
+        idx = cand[ok]
+        if len(idx):
             blocked = self._occluded(p_wc, self.centres[idx], occluders)
-            mask[idx[blocked]] = False
-        return mask, uv
+            mask[idx[~blocked]] = True
+        return mask, uv_all
 
     def _occluded(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
         """(k,) True where the segment camera -> target is blocked. The segment stops 2 cm short
