@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -75,6 +76,11 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
                 launcher.operator(target, command)
             message["text"] = f"sent {command} to {'all drones' if target is None else f'drone {target}'}"
 
+        def terminate(*_args) -> None:
+            raise KeyboardInterrupt     # SIGTERM/SIGHUP: the same orderly landing as Ctrl-C
+
+        signal.signal(signal.SIGTERM, terminate)
+        signal.signal(signal.SIGHUP, terminate)
         launcher.start()
         if not json_out:
             stderr.print(f"world and {drones - len(external)} agent process(es) started; waiting for the agents…")

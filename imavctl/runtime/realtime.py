@@ -1,8 +1,9 @@
 """The realtime runtime: one agent process on the wall clock, talking Zenoh (``imavctl agent``).
 
 The clock is the world's: the World publishes its mission time (``world/clock``, 5 Hz) and the
-agent keeps ``offset = max(world_time - monotonic)`` over the heartbeats it heard (network delay
-only makes the difference smaller), so ``now = monotonic + offset`` works across machines.
+agent keeps ``offset = max(world_time - monotonic)`` over the heartbeats of the last 2 s (network
+delay only makes the difference smaller; the window follows a world that had to drop lag), so
+``now = monotonic + offset`` works across machines.
 The agent is the same ``Agent`` as in ``sim``; it steps when ``now >= agent.next_due_s``.
 
 Publishes its status at 5 Hz on ``imav/<swarm>/<id>/status`` (before the start too: that is how
@@ -34,6 +35,7 @@ STATUS_HZ = 5.0
 WORLD_SILENT_S = 10.0       # world heartbeat lost this long (after the start): land and leave
 LAND_TIMEOUT_S = 30.0       # after a signal: give up waiting for the landing
 MAX_SLEEP_S = 0.02
+OFFSET_WINDOW_S = 2.0       # clock offset = max over this window: drops delay, follows a world that lagged
 
 
 @dataclass
@@ -59,16 +61,20 @@ class WorldClockFollower:
         self.stopping = False
         self.n_drones = 0
         self.last_heard_mono: float | None = None
+        self._samples: deque[tuple[float, float]] = deque()
 
-    def on_clock(self, _key: str, clock: WorldClock) -> None:
-        mono = time.monotonic()
+    def on_clock(self, _key: str, clock: WorldClock, mono: float | None = None) -> None:
+        mono = time.monotonic() if mono is None else mono
         with self._lock:
             self.last_heard_mono = mono
             self.n_drones = clock.n_drones
             self.stopping = self.stopping or clock.stopping
             if clock.running:
-                sample = clock.time_s - mono
-                self.offset_s = sample if self.offset_s is None else max(self.offset_s, sample)
+                samples = self._samples
+                samples.append((mono, clock.time_s - mono))
+                while samples and samples[0][0] < mono - OFFSET_WINDOW_S:
+                    samples.popleft()
+                self.offset_s = max(sample for _, sample in samples)
                 self.running = True
 
     def now(self, mono: float) -> float | None:
