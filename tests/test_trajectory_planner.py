@@ -185,3 +185,10 @@ def test_remaining_path_projection():
     assert d == pytest.approx(0.5) and rest[0] == pytest.approx((3.0, 0.0)) and rest[1:] == [(4.0, 0.0), (4.0, 4.0)]
     d, rest = remaining_path([(0.0, 0.0), (4.0, 0.0), (4.0, 4.0)], (4.5, 2.0))
     assert d == pytest.approx(0.5) and rest == [pytest.approx((4.0, 2.0)), (4.0, 4.0)]
+
+
+def test_reset_forgets_the_path_and_plans_again_without_an_empty_first(planner):
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    planner.reset()
+    t = planner.step(0.05, pose(7.0, 10.3), B, None, [])
+    assert t.status == "planned" and t.waypoints[0][:2] == (7.0, 10.3) and planner.plans == 2

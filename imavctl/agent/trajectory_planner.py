@@ -78,6 +78,13 @@ class TrajectoryPlanner:
         self.replans = 0      # replans triggered while flying a path (off path, drone, map)
         self.conflicts = 0    # replans and waits caused by another drone
 
+    def reset(self) -> None:
+        """Forget the goal and the path (e.g. the controller restarted): the next step plans anew.
+
+        The map (obstacle view) and the counters are kept."""
+        self._goal, self._path, self._pending, self._last_attempt = None, [], False, None
+        self.last_status = "idle"
+
     # --- inputs -------------------------------------------------------------------------------
     def _set_elements(self, elements: list[Element]) -> None:
         if self._static is not None and [e.key for e in elements] == [e.key for e in self._elements]:
