@@ -152,6 +152,7 @@ class FleetDynamics:
         m = config.vehicle
         self._ktr, self._ki, self._ci, self._g = m.ktr, m.ki, m.ci, m.g_mps2
         self._kbrake = 1.0 / (config.hover_brake_time_s * m.ktr * m.g_mps2)
+        self._g_signs = np.array([m.g_mps2, -m.g_mps2])
         lim = config.limits
         self._ref_max = np.array(
             [lim.euler_angle_max_rad, lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps]
@@ -216,6 +217,7 @@ class FleetDynamics:
         self._idx_airborne = [i for i, m in enumerate(modes) if m in AIRBORNE]
         self._any_fly = bool(self._fly_mask.any())
         self._any_hover_loop = any(m in _HOVER_LOOP for m in modes)
+        self._needs_prev = bool(self._idx_frozen or self._idx_takeoff or self._idx_landing or self._idx_emergency)
         noise = self.config.noise
         flying = np.array([m in AIRBORNE for m in modes])
         per_min = np.where(flying, noise.battery_drain_flying_pct_per_min, noise.battery_drain_idle_pct_per_min)
@@ -258,18 +260,22 @@ class FleetDynamics:
         if self._masks_dirty:
             self._refresh_masks()
         s = self.state
-        prev = s.copy()
+        # Rows some modes overwrite need the start-of-tick state; skip the copy when all fly/hover.
+        prev = s.copy() if self._needs_prev else s
         drift = self._drift
         drift *= self._ou_a
         drift += self._next_noise() * self._ou_b
 
-        cy, sy = np.cos(s[:, YAW]), np.sin(s[:, YAW])
+        # Horizontal vectors as complex numbers x + iy: rotating by yaw is one multiply (fewer numpy
+        # calls, which dominate at these array sizes).
+        rot = np.exp(1j * s[:, YAW])
+        vel = s[:, VX:VY + 1].view(np.complex128)[:, 0]          # live view of (vx, vy)
         if self._any_hover_loop:
             # Hover loop: tilt references that brake to the drift velocity, altitude hold, yaw wander.
-            dv = drift[:, :2] - s[:, VX:VY + 1]
+            dv_body = (drift[:, 0:2].view(np.complex128)[:, 0] - vel) * rot.conj()   # forward + i left
             u = np.empty((self.n, 4))
-            u[:, U_PITCH] = (cy * dv[:, 0] + sy * dv[:, 1]) * self._kbrake
-            u[:, U_ROLL] = (sy * dv[:, 0] - cy * dv[:, 1]) * self._kbrake
+            u[:, U_PITCH] = dv_body.real * self._kbrake
+            u[:, U_ROLL] = dv_body.imag * -self._kbrake
             u[:, U_YAW_RATE] = drift[:, 2]
             u[:, U_VZ] = (self._z_hold - s[:, Z]) * self.config.hover_altitude_gain_per_s
             if self._any_fly:
@@ -281,16 +287,13 @@ class FleetDynamics:
         np.minimum(u[:, U_VZ], 2.0 * (self.config.limits.altitude_max_m - s[:, Z]), out=u[:, U_VZ])
 
         # Horizontal: explicit in attitude (from the start of the tick), semi-implicit in position.
-        g = self._g
-        ab_f = g * np.sin(s[:, PITCH])
-        ab_l = -g * np.sin(s[:, ROLL])
-        v = s[:, VX:VY + 1]
-        drag = self._ki * (np.hypot(v[:, 0], v[:, 1]) + self._ci)
-        k = self._ktr * dt_s
-        s[:, VX] += k * (cy * ab_f - sy * ab_l - drag * v[:, 0])
-        s[:, VY] += k * (sy * ab_f + cy * ab_l - drag * v[:, 1])
+        # body accel = g (sin(pitch), -sin(roll)) as forward + i left, rotated into the world.
+        accel = (np.sin(s[:, PITCH:ROLL + 1]) * self._g_signs).view(np.complex128)[:, 0] * rot
+        drag = (np.abs(vel) + self._ci) * self._ki
+        vel += (accel - drag * vel) * (self._ktr * dt_s)
         s[:, X:Y + 1] += dt_s * s[:, VX:VY + 1]
-        s[:, LIN] = prev[:, LIN] @ self._a_t + u @ self._b_t
+        lin = prev[:, LIN] if prev is not s else s[:, LIN].copy()
+        s[:, LIN] = lin @ self._a_t + u @ self._b_t
         s[:, YAW] = np.mod(s[:, YAW] + math.pi, 2.0 * math.pi) - math.pi
 
         for i in self._idx_frozen:
