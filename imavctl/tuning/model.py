@@ -180,6 +180,12 @@ def _speed_plan(s_rem, a_max, tr, lib):
     return -a_max * tr + math.sqrt((a_max * tr) ** 2 + 2.0 * a_max * s_pos)
 
 
+def _max_of(a, b, lib):
+    if lib is ca:
+        return _smax(a, b, 1e-4)
+    return max(a, b)
+
+
 def _leg_step(x, p, length_m, dt_s, lib):
     """One controller + plant step. ``p`` is a dict of parameters (floats or casadi symbols)."""
     s, va, ta, ua, ia, d, vc, tc, uc, ic = x
@@ -195,7 +201,9 @@ def _leg_step(x, p, length_m, dt_s, lib):
     vr_a = sat(v_plan, p["v_at_max_mps"])
     vr_c = sat(-p["position_kp"] * d - p["position_kd"] * vc, p["v_ct_max_mps"])
     ea, ec = vr_a - va, vr_c - vc
-    ia_n, ic_n = ia + ea * dt_s, ic + ec * dt_s
+    # integrator clamped at max(pitch_max, roll_max) / ki, as the controller does
+    i_lim = _max_of(p["pitch_max_cmd"], p["roll_max_cmd"], lib) / p["speed_ki"]
+    ia_n, ic_n = sat(ia + ea * dt_s, i_lim), sat(ic + ec * dt_s, i_lim)
     cmd_a = sat(p["speed_kp"] * ea + p["speed_ki"] * ia_n, p["pitch_max_cmd"])
     cmd_c = sat(p["speed_kp"] * ec + p["speed_ki"] * ic_n, p["roll_max_cmd"])
     ua_n = alpha * ua + (1.0 - alpha) * cmd_a

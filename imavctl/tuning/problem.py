@@ -284,6 +284,9 @@ def constraint_table(params: dict[str, float], peaks: dict[str, float], c: TuneC
 
 KS_BLOCK = 25
 KS_RHO = 100.0
+# Rollout constraints are imposed at 99 % of their limits: the hard-saturation (numpy, simulator) loop
+# differs from the smooth one IPOPT sees by up to ~0.5 % in peak values.
+DYNAMIC_BACKOFF = 0.99
 
 
 def ks_blocks(row: Any, block: int = KS_BLOCK, rho: float = KS_RHO) -> Any:
@@ -295,7 +298,7 @@ def ks_blocks(row: Any, block: int = KS_BLOCK, rho: float = KS_RHO) -> Any:
     n = row.shape[1]
     out = []
     for start in range(0, n, block):
-        seg = row[:, start:min(n, start + block)]
+        seg = row[:, start:min(n, start + block)] / DYNAMIC_BACKOFF**2
         m = ca.mmax(seg)
         out.append(m + ca.log(ca.sum2(ca.exp(rho * (seg - m)))) / rho)
     return ca.vertcat(*out)
