@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 
@@ -70,3 +71,20 @@ def test_two_sessions_exchange_poses_and_count_malformed():
         assert all(m.drone_id == 1 for m in bus2.receive(3.0))
         bus1.close()
         bus2.close()
+
+
+def test_unsendable_poses_are_counted_and_yaw_is_wrapped():
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    with open_session(listen=[endpoint]) as s1, open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as s2:
+        bus1 = ZenohBus(s1, "u", 1)
+        bus2 = ZenohBus(s2, "u", 2)
+        assert _wait(lambda: (bus2.publish(PoseShare(2, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)), bus1.received > 0)[1])
+        bus1.receive(0.0)
+        bus2.publish(PoseShare(2, 1.0, 1, float("nan"), 0.0, 1.0, 0.0, True))   # a diverged estimate
+        bus2.publish(PoseShare(2, 1.0, 2, 1.0, 0.0, 1.0, 250.0, True))          # yaw far beyond +-100 rad
+        assert bus2.unsendable == 1 and bus2.published >= 2
+        assert _wait(lambda: bus1.received >= 2)
+        got = [m for m in bus1.receive(1.0) if m.seq == 2]
+        assert len(got) == 1 and abs(got[0].yaw_rad - math.remainder(250.0, math.tau)) < 1e-9
+        assert abs(got[0].yaw_rad) <= math.pi
+        assert bus1.rejected == 0

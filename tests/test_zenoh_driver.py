@@ -5,7 +5,7 @@ from __future__ import annotations
 import socket
 import time
 
-from imavctl.agent.messages import FlightMode, MarkerObservations, ModeCommand, Navdata
+from imavctl.agent.messages import DroneCommand, FlightMode, MarkerObservations, ModeCommand, Navdata
 from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl
 from imavctl.comms.zenoh_bus import key, open_session
@@ -72,8 +72,14 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
         assert driver.rejected == 2
         assert driver.navdata_received > received + 5
 
+        # commands are clamped to [-1, 1]; a NaN component goes out as 0 (counted)
+        driver.send_command(DroneCommand(1.5, float("nan"), -0.25, -3.0))
+        pump(1.0, lambda: server.commands_heard[0] >= 2)
+        assert driver.invalid_commands == 1
+        assert server.drivers[0].last_command == DroneCommand(1.0, 0.0, -0.25, -1.0)
+
         report = server.report()
-        assert report["per_drone"][0]["commands_heard_by_world"] == 1
+        assert report["per_drone"][0]["commands_heard_by_world"] == 2
         assert report["per_drone"][0]["final_flight_mode"] in ("taking_off", "hovering")
         driver.close()
         server.close()

@@ -11,8 +11,10 @@ same process find each other, and a short lease so a dead peer's links close wit
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+import math
 import re
 import threading
 from collections import deque
@@ -148,6 +150,7 @@ class ZenohBus:
         self._rejects = RejectCounter(f"drone {drone_id} pose bus")
         self.received = 0
         self.published = 0
+        self.unsendable = 0
         self._publisher = session.declare_publisher(key(swarm, drone_id, "pose"))
         self._subscriber = subscribe_decoded(session, key(swarm, "*", "pose"), "pose", self._on_pose, self._rejects)
 
@@ -170,7 +173,18 @@ class ZenohBus:
             self.received += 1
 
     def publish(self, message: PoseShare) -> None:
-        self._publisher.put(codec.encode(message))
+        """Send; an unencodable pose (NaN from a diverged estimate) is counted and not sent:
+        the others then see this agent go silent, which is the truth about it."""
+        if math.isfinite(message.yaw_rad) and abs(message.yaw_rad) > math.pi:
+            message = dataclasses.replace(message, yaw_rad=math.remainder(message.yaw_rad, math.tau))
+        try:
+            raw = codec.encode(message)
+        except MessageError as err:
+            self.unsendable += 1
+            if self.unsendable <= 5:
+                log.warning("drone %d: pose not sent: %s", self.drone_id, err)
+            return
+        self._publisher.put(raw)
         self.published += 1
 
     def receive(self, now_s: float) -> list[PoseShare]:

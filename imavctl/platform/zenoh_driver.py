@@ -8,6 +8,7 @@ original's 2.0 s WiFi timeout). A real drone's driver would publish the same key
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Any
@@ -35,6 +36,7 @@ class ZenohDriver:
         self.navdata_received = 0
         self.camera_received = 0
         self.commands_sent = 0
+        self.invalid_commands = 0
         self._cmd_pub = session.declare_publisher(key(swarm, drone_id, "cmd"))
         # mode changes must not be dropped under congestion: block instead
         self._mode_pub = session.declare_publisher(key(swarm, drone_id, "mode"),
@@ -65,7 +67,14 @@ class ZenohDriver:
             return self._navdata
 
     def send_command(self, command: DroneCommand) -> None:
-        self._cmd_pub.put(codec.encode(command))
+        """Clamped to [-1, 1]; a non-finite component (a controller bug) is sent as 0 and counted."""
+        values = []
+        for value in (command.pitch_cmd, command.roll_cmd, command.yaw_rate_cmd, command.climb_rate_cmd):
+            if not math.isfinite(value):
+                self.invalid_commands += 1
+                value = 0.0
+            values.append(min(1.0, max(-1.0, float(value))))
+        self._cmd_pub.put(codec.encode(DroneCommand(*values)))
         self.commands_sent += 1
 
     def send_mode(self, command: ModeCommand) -> None:

@@ -136,7 +136,13 @@ class AgentProcess:
                 summary["launched"] = self._launched
                 summary["exit_reason"] = self.exit_reason
                 summary["unknown_poles"] = _pole_estimates(arena, agent)
-                raw = codec.encode(AgentSummaryMessage(o.drone_id, os.getpid(), summary))
+                try:
+                    raw = codec.encode(AgentSummaryMessage(o.drone_id, os.getpid(), summary))
+                except codec.MessageError as err:      # never lose the whole summary to one field
+                    log.warning("summary not encodable (%s); sending the essentials", err)
+                    keep = ("id", "mission_completed", "completion_time_s", "neighbour_poses_received", "exit_reason")
+                    raw = codec.encode(AgentSummaryMessage(o.drone_id, os.getpid(),
+                                                           {k: summary.get(k) for k in keep}))
                 for _ in range(3):              # best effort, no acks: repeat
                     summary_pub.put(raw)
                     time.sleep(0.05)
@@ -159,7 +165,7 @@ class AgentProcess:
         status["rejected"] = bus.rejected + driver.rejected + self.rejects.count
         events = agent.events[self._events_sent:][-20:]
         self._events_sent = len(agent.events)
-        status["events"] = [[round(t, 3), text] for t, text in events]
+        status["events"] = [[round(t, 3), str(text)[:200]] for t, text in events]
         status["record"] = self._record_extras(agent)
         return AgentStatusMessage(status)
 
@@ -230,7 +236,10 @@ class AgentProcess:
                     agent.step(now)
             if mono >= next_status:
                 next_status = mono + 1.0 / STATUS_HZ
-                status_pub.put(codec.encode(self._status(agent, bus, driver, now)))
+                try:
+                    status_pub.put(codec.encode(self._status(agent, bus, driver, now)))
+                except codec.MessageError as err:   # a status is for display: log, never stop flying
+                    self.rejects.reject("own status", f"not encodable: {err}")
             now = self.clock.now(time.monotonic())
             if now is not None and self._launched:
                 wait = min(max(agent.next_due_s - now, 0.0), MAX_SLEEP_S)
