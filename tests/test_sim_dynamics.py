@@ -272,3 +272,30 @@ def test_non_finite_command_rejected(lab_arena):
     world = World(lab_arena, 1, 2)
     with pytest.raises(ValueError):
         world.command(0, DroneCommand(pitch_cmd=float("nan")))
+
+
+from hypothesis import example, given, settings, strategies as st  # noqa: E402
+
+_cmd = st.floats(min_value=-1.5, max_value=1.5, allow_nan=False)
+
+
+@settings(max_examples=25, deadline=None)
+@example([(0.0, 0.0, 0.0, -1.0, 300), (0.0, 0.0, 0.0, 1.0, 300)])   # unclamped this peaks at 1.39 m/s
+@given(st.lists(st.tuples(_cmd, _cmd, _cmd, _cmd, st.integers(min_value=1, max_value=300)), min_size=1, max_size=6))
+def test_responses_never_exceed_driver_limits(lab_arena, segments):
+    """Any command sequence (even out of [-1, 1]): |tilt| <= 0.21 rad, |yaw rate| <= 1.75 rad/s, |vz| <= 1 m/s."""
+    world = World(lab_arena, 1, 0, QUIET)
+    dyn = world.dynamics
+    dyn.modes[0] = FlightMode.FLYING            # start flying at 1.5 m without the take-off
+    dyn.state[0, 2] = 1.5
+    dyn._masks_dirty = True
+    worst = np.zeros(4)
+    for pitch, roll, yaw, climb, ticks in segments:
+        world.command(0, DroneCommand(pitch, roll, yaw, climb))
+        for _ in range(ticks):
+            world.step()
+            s = dyn.state[0]
+            worst = np.maximum(worst, np.abs([s[PITCH], s[ROLL], s[YAW_RATE], s[VZ]]))
+    assert worst[0] <= 0.21 + 1e-12 and worst[1] <= 0.21 + 1e-12
+    assert worst[2] <= 1.75 + 1e-12
+    assert worst[3] <= 1.0 + 1e-12

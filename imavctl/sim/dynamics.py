@@ -15,7 +15,8 @@ Flight modes (ref 8.1, with our additions marked):
   arrived meanwhile; HOVER cancels that).
 - HOVERING: the drone's own hover: an internal velocity loop (through the same model) brakes to a
   slowly wandering drift velocity and holds the altitude where the hover began. Not frozen (ours).
-- FLYING: the model driven by the last DroneCommand, from the current state.
+- FLYING: the model driven by the last DroneCommand, from the current state. References are
+  clamped to the driver limits, and the vertical speed and yaw rate themselves are capped there.
 - LANDING: descends at landing_speed_mps (horizontal: the hover loop), LANDED at the floor.
 - EMERGENCY (any mode, ours): motors cut, free fall keeping the horizontal speed, stops at the
   floor. RESET clears it once on the floor (-> LANDED); RESET is ignored in other modes.
@@ -294,6 +295,10 @@ class FleetDynamics:
         s[:, X:Y + 1] += dt_s * s[:, VX:VY + 1]
         lin = prev[:, LIN] if prev is not s else s[:, LIN].copy()
         s[:, LIN] = lin @ self._a_t + u @ self._b_t
+        # The references are clamped already; this also caps the vertical channel's overshoot
+        # (zeta 0.44: a full-scale reversal would peak ~1.4 m/s) at the driver's limits.
+        np.clip(s[:, VZ], -self._ref_max[U_VZ], self._ref_max[U_VZ], out=s[:, VZ])
+        np.clip(s[:, YAW_RATE], -self._ref_max[U_YAW_RATE], self._ref_max[U_YAW_RATE], out=s[:, YAW_RATE])
         s[:, YAW] = np.mod(s[:, YAW] + math.pi, 2.0 * math.pi) - math.pi
 
         for i in self._idx_frozen:
