@@ -157,7 +157,7 @@ class DroneDisc:
     keepout_m: float
 
 
-DRONE_REACH_M = 1.0  # the drones' potential is cut beyond 1.0 m from the keep-out (U < 3.4e-4 at k = 8)
+DRONE_REACH_M = 0.8  # the drones' potential is cut 0.8 m beyond the keep-out (U < 1.7e-3 at k = 8)
 
 
 def drone_cost_list(roadmap: Roadmap, static: StaticCosts, drones: list[DroneDisc], weight: float, sharpness_per_m: float) -> list[float]:

@@ -42,7 +42,7 @@ class RoadmapConfig(StrictModel):
     window_step_m: FiniteFloat = Field(default=0.20, gt=0.01, description="patch pitch along the window normal")
     pole_rings: bool = Field(default=True, description="two rings of nodes around each pole")
     sample_step_m: FiniteFloat = Field(default=0.10, gt=0.005, description="edge sampling step (original STEP_SIZE_IN_INTEGRATION_S 0.1 m)")
-    cell_m: FiniteFloat = Field(default=1.0, gt=0.05, description="spatial hash cell for re-costing edges near drones")
+    cell_m: FiniteFloat = Field(default=0.5, gt=0.05, description="spatial hash cell (edge midpoints) for re-costing edges near drones")
 
 
 def arena_key(arena: Arena, config: RoadmapConfig) -> str:
