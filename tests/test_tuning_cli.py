@@ -90,6 +90,18 @@ def test_cli_writes_a_profile_that_round_trips(tmp_path):
     again = runner.invoke(app, args[:-1])
     assert again.exit_code == 0, again.output
     assert "cache hit" in again.output and "Constraints" in again.output
+    # simulated next to predicted, from two sim reports
+    rep_d, rep_t = tmp_path / "d.json", tmp_path / "t.json"
+    rep_d.write_text(json.dumps({"per_drone": [{"completion_time_s": 100.0, "rms_cross_track_m": 0.1}]}))
+    rep_t.write_text(json.dumps({"per_drone": [{"completion_time_s": 80.0, "rms_cross_track_m": 0.1}]}))
+    both = runner.invoke(app, args + ["--sim-default", str(rep_d), "--sim-tuned", str(rep_t)])
+    assert both.exit_code == 0, both.output
+    rows = json.loads(both.stdout)["comparison"]
+    assert rows[0]["simulated_change"] == pytest.approx(-0.2)
+    assert rows[0]["predicted_change"] == pytest.approx(
+        (data["predicted_tuned"]["legs_time_s"] - data["predicted_default"]["legs_time_s"]) / data["predicted_default"]["legs_time_s"])
+    bad = runner.invoke(app, args + ["--sim-default", str(tmp_path / "nope.json")])
+    assert bad.exit_code == 2 and "nope.json" in bad.output
 
 
 def test_cli_with_a_mission_uses_its_legs(tmp_path, root):
@@ -118,3 +130,19 @@ def test_cli_errors_are_reported_without_traceback(tmp_path, args, code, text):
     assert text in result.output and "error" in result.output
     assert "Traceback" not in result.output
     assert not (tmp_path / "o.toml").exists()
+
+
+def test_compare_with_simulation_rows():
+    from imavctl.tuning import compare_with_simulation
+
+    pd = {"legs_time_s": 80.0, "rms_cross_track_m": 0.02}
+    pt = {"legs_time_s": 60.0, "rms_cross_track_m": 0.015}
+    sim_d = {"per_drone": [{"completion_time_s": 100.0, "rms_cross_track_m": 0.09},
+                           {"completion_time_s": 110.0, "rms_cross_track_m": 0.11}]}
+    sim_t = {"per_drone": [{"completion_time_s": 84.0, "rms_cross_track_m": 0.1}]}
+    rows = compare_with_simulation(pd, pt, sim_d, sim_t)
+    assert rows[0]["predicted_change"] == pytest.approx(-0.25)
+    assert rows[0]["simulated_default"] == pytest.approx(105.0)
+    assert rows[0]["simulated_change"] == pytest.approx(-0.2)
+    assert rows[1]["simulated_change"] == pytest.approx(0.0)
+    assert compare_with_simulation(pd, pt)[0]["simulated_change"] is None

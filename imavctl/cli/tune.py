@@ -33,9 +33,28 @@ def tune_command(
     gains: bool = typer.Option(False, "--gains", help="Also tune the speed-loop PI gains (default: saturations + position kp)."),
     no_cache: bool = typer.Option(False, "--no-cache", help="Solve even if a cached result exists (and do not store it)."),
     cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Cache directory (default: $IMAVCTL_CACHE_DIR or ~/.cache/imavctl/tune)."),
+    sim_default: Optional[Path] = typer.Option(None, "--sim-default", help="report.json (or run dir) of `imavctl sim` with the default profile: print simulated next to predicted."),
+    sim_tuned: Optional[Path] = typer.Option(None, "--sim-tuned", help="report.json (or run dir) of `imavctl sim` with the tuned profile (same mission and seed)."),
 ) -> None:
     """Tune the controller's saturations (and position gain) with IPOPT on the identified AR Drone model."""
-    _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir)
+    _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir,
+          sim_default, sim_tuned)
+
+
+def _read_report(path: Path | None) -> dict | None:
+    if path is None:
+        return None
+    file = path / "report.json" if path.is_dir() else path
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError(f"cannot read sim report: {exc.strerror or exc}", SourceLocation(str(file))) from None
+    except ValueError as exc:
+        raise UsageError(f"not a JSON sim report: {exc}", SourceLocation(str(file))) from None
+    if not isinstance(data, dict) or not isinstance(data.get("per_drone"), list):
+        raise UsageError("not a sim report (no per_drone list)", SourceLocation(str(file)),
+                         hint="pass the report.json that `imavctl sim` writes in its run directory")
+    return data
 
 
 def _positive(name: str, value: float | None) -> None:
@@ -44,15 +63,17 @@ def _positive(name: str, value: float | None) -> None:
 
 
 @cli_errors
-def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir) -> None:
+def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir,
+          sim_default=None, sim_tuned=None) -> None:
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.arena.model import load_arena
     from imavctl.tuning.problem import DEFAULT_FREE, TuneConstraints
-    from imavctl.tuning.api import build_spec, tune, write_profile
+    from imavctl.tuning.api import build_spec, compare_with_simulation, tune, write_profile
 
     _positive("--max-yaw-rate", max_yaw_rate)
     _positive("--max-speed", max_speed)
     _positive("--exposure", exposure)
+    reports = (_read_report(sim_default), _read_report(sim_tuned))
     base_profile = load_controller_profile(base)
     graph = arena_model = None
     if mission is not None:
@@ -79,10 +100,26 @@ def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure
                  "v_at_max); relax them or check the base profile",
         )
     write_profile(result.profile, out)
+    comparison = compare_with_simulation(result.predicted_default, result.predicted_tuned, *reports)
     if json_out:
-        print(json.dumps(dict(result.to_json(), out=str(out)), indent=2, allow_nan=False))
+        print(json.dumps(dict(result.to_json(), out=str(out), comparison=comparison), indent=2, allow_nan=False))
         return
     _render(result, out)
+    if any(r is not None for r in reports):
+        _render_comparison(comparison)
+
+
+def _render_comparison(rows: list[dict]) -> None:
+    table = Table(title="Predicted (model) vs simulated (imavctl sim reports)")
+    for col in ("metric", "pred def", "pred tuned", "pred chg", "sim def", "sim tuned", "sim chg"):
+        table.add_column(col, justify="left" if col == "metric" else "right")
+    for r in rows:
+        def pct(v):
+            return "-" if v is None else f"{100.0 * v:+.1f} %"
+        table.add_row(r["metric"], _f(r["predicted_default"]), _f(r["predicted_tuned"]), pct(r["predicted_change"]),
+                      _f(r["simulated_default"]), _f(r["simulated_tuned"]), pct(r["simulated_change"]))
+    table.caption = "time: predicted legs time vs simulated mission completion time (same legs plus take-off and landing)"
+    stdout.print(table)
 
 
 def _f(value: Any, digits: int = 3) -> str:

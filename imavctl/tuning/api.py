@@ -191,4 +191,39 @@ def write_profile(profile: dict[str, Any], path: Path) -> None:
         raise UsageError(f"cannot write the profile: {exc.strerror or exc}", SourceLocation(str(path))) from None
 
 
-__all__ = ["TUNABLE", "TuneResult", "TuneSpec", "build_spec", "predict", "tune", "write_profile"]
+def _sim_metric(report: dict[str, Any] | None, key: str) -> float | None:
+    """Mean of a per-drone metric of a ``sim`` report.json (None when absent)."""
+    if not report:
+        return None
+    values = [d.get(key) for d in report.get("per_drone", [])]
+    values = [float(v) for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
+    return sum(values) / len(values) if values else None
+
+
+def compare_with_simulation(
+    predicted_default: dict[str, Any],
+    predicted_tuned: dict[str, Any],
+    sim_default: dict[str, Any] | None = None,
+    sim_tuned: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Rows {metric, predicted_default, predicted_tuned, predicted_change, simulated_default,
+    simulated_tuned, simulated_change} (changes as fractions) for a report printing predicted next to
+    simulated. Simulated values come from ``sim`` report.json dicts (per-drone means): the mission
+    completion time against the predicted legs time, and the RMS cross-track error."""
+    pairs = [("time s", "legs_time_s", "completion_time_s"),
+             ("RMS cross-track m", "rms_cross_track_m", "rms_cross_track_m")]
+    rows = []
+    for label, pkey, skey in pairs:
+        pd, pt = float(predicted_default[pkey]), float(predicted_tuned[pkey])
+        sd, st = _sim_metric(sim_default, skey), _sim_metric(sim_tuned, skey)
+        rows.append({
+            "metric": label, "predicted_default": pd, "predicted_tuned": pt,
+            "predicted_change": (pt - pd) / pd if pd else None,
+            "simulated_default": sd, "simulated_tuned": st,
+            "simulated_change": (st - sd) / sd if (sd and st is not None) else None,
+        })
+    return rows
+
+
+__all__ = ["TUNABLE", "TuneResult", "TuneSpec", "build_spec", "compare_with_simulation", "predict", "tune",
+           "write_profile"]
