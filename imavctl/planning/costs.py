@@ -265,10 +265,20 @@ def evaluate_segments(
     t = (np.arange(len(seg)) - first[seg]) / (counts[seg] - 1)
     flat = starts[seg] + (ends - starts)[seg] * t[:, None]
     usum, dmin = field_sum_min(flat, obstacles, inflation_m, sharpness_per_m)
-    if drones:
-        c = np.array([[q.x, q.y, q.keepout_m] for q in drones])
+    # drones: only those whose keep-out + reach touches the samples' bounding box; potential cut
+    # DRONE_REACH_M beyond the keep-out, as in drone_cost_list
+    lo_x, lo_y = float(flat[:, 0].min()), float(flat[:, 1].min())
+    hi_x, hi_y = float(flat[:, 0].max()), float(flat[:, 1].max())
+    near = [
+        (q.x, q.y, q.keepout_m)
+        for q in drones
+        if lo_x - q.keepout_m - DRONE_REACH_M < q.x < hi_x + q.keepout_m + DRONE_REACH_M
+        and lo_y - q.keepout_m - DRONE_REACH_M < q.y < hi_y + q.keepout_m + DRONE_REACH_M
+    ]
+    if near:
+        c = np.array(near)
         dd = np.hypot(flat[:, None, 0] - c[None, :, 0], flat[:, None, 1] - c[None, :, 1]) - c[None, :, 2]
-        usum = usum + potential(dd, sharpness_per_m).sum(axis=1)
+        usum = usum + np.where(dd < DRONE_REACH_M, potential(dd, sharpness_per_m), 0.0).sum(axis=1)
         ddmin = np.minimum.reduceat(dd.min(axis=1), first)
     else:
         ddmin = np.full(m, np.inf)
