@@ -107,3 +107,17 @@ def test_lab_arena_builds_and_paths_go_around_or_through_the_door(lab_arena):
     for a, b in zip(r.points, r.points[1:]):
         assert obs.segment_clearance(a, b, 0.01)[0] > 0.3
     assert r.length_m < 2.0 * math.dist((1.0, 1.0), (1.0, 3.0))
+
+
+def test_jittering_mapped_pole_reuses_columns_and_the_cache_stays_bounded(imav_arena):
+    from imavctl.planning.costs import Element, column
+
+    config = PlannerConfig()
+    roadmap = build_roadmap(imav_arena)
+    k = config.potential_sharpness_per_m
+    base = column(roadmap, Element("C8", "circle", (4.8, 4.1, 0.2)), k)
+    # 3 mm of estimate noise: same key, same cached column
+    assert column(roadmap, Element("C8", "circle", (4.803, 4.098, 0.2)), k) is base
+    for i in range(400):                      # 400 different 2 cm steps: evicted, never more than 256
+        column(roadmap, Element("C8", "circle", (4.8 + 0.02 * i, 4.1, 0.2)), k)
+    assert len(roadmap.columns) == 256

@@ -42,6 +42,9 @@ def potential(d_m: Array, sharpness_per_m: float) -> Array:
     return 1.0 / (1.0 + np.exp(np.minimum(sharpness_per_m * d_m, 60.0)))
 
 
+KEY_RESOLUTION = 0.01
+
+
 @dataclass(frozen=True, slots=True)
 class Element:
     """One obstacle: a circle (cx, cy, r) or a rectangle (cx, cy, half_len, half_thick, ux, uy)."""
@@ -52,7 +55,9 @@ class Element:
 
     @property
     def key(self) -> tuple:
-        return (self.kind,) + tuple(round(p, 4) for p in self.params)
+        """Geometry rounded to KEY_RESOLUTION: mapped obstacles jitter by millimetres between
+        messages; changes below 1 cm neither re-cost the roadmap nor count as a map change."""
+        return (self.kind,) + tuple(round(p / KEY_RESOLUTION) for p in self.params)
 
 
 def elements_from_arena(arena: Arena, *, include_unknown_poles: bool = True, open_windows: set[str] | None = None) -> list[Element]:
@@ -127,7 +132,7 @@ class StaticCosts:
 
 def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharpness_per_m: float) -> StaticCosts:
     key = ("static", tuple(e.key for e in elements), round(weight, 6), round(sharpness_per_m, 6))
-    hit = roadmap.columns.get(key)
+    hit = roadmap.static_sets.get(key)
     if hit is not None and tuple(e.name for e in hit.elements) == tuple(e.name for e in elements):
         return hit
     total = np.zeros(roadmap.n_edges)
@@ -143,7 +148,7 @@ def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharp
     cost = roadmap.lengths + weight * total
     cost[blocking != -1] = np.inf
     result = StaticCosts(tuple(elements), cost, blocking, obstacle_set(elements, roadmap.bounds), cost.tolist())
-    roadmap.columns[key] = result
+    roadmap.static_sets[key] = result
     return result
 
 

@@ -51,6 +51,31 @@ def arena_key(arena: Arena, config: RoadmapConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+class LruCache:
+    """A small bounded cache: mapped obstacles jitter, so geometry keys keep coming; old ones go."""
+
+    def __init__(self, max_items: int):
+        from collections import OrderedDict
+
+        self.max_items = max_items
+        self._data: "OrderedDict" = OrderedDict()
+
+    def get(self, key):
+        value = self._data.get(key)
+        if value is not None:
+            self._data.move_to_end(key)
+        return value
+
+    def __setitem__(self, key, value) -> None:
+        self._data[key] = value
+        self._data.move_to_end(key)
+        while len(self._data) > self.max_items:
+            self._data.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+
 @dataclass(eq=False)
 class Roadmap:
     """The graph and its static per-edge data. ``columns`` caches obstacle columns by geometry."""
@@ -76,7 +101,8 @@ class Roadmap:
     max_half_length_m: float = 0.0
     edge_geom: Array = field(default_factory=lambda: np.zeros((0, 6)))  # ax, ay, dx, dy, 1/len^2, len
     build_s: float = 0.0
-    columns: dict = field(default_factory=dict)
+    columns: "LruCache" = field(default_factory=lambda: LruCache(256))        # obstacle columns (~130 kB each)
+    static_sets: "LruCache" = field(default_factory=lambda: LruCache(16))     # StaticCosts per element set
     nodes_list: list[tuple[float, float]] = field(default_factory=list)
 
     @property
