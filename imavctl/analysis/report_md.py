@@ -201,6 +201,16 @@ def make_report(run_dir: Path, drone_id: int | None = None, run: RunData | None 
     return written
 
 
+def table_from_report(report: dict[str, Any]) -> Table:
+    """Table 1 + outcome straight from a report.json document (what `sim` prints at the end)."""
+    per_drone = []
+    for entry in report.get("per_drone", []):
+        row = {k: v for k, v in entry.items() if v is not None}
+        row.update(_pole_summary(entry.get("unknown_poles")))
+        per_drone.append(row)
+    return render_table(report, per_drone, "report.json")
+
+
 def report_table(run_dir: Path, run: RunData | None = None) -> Table:
     """The rich Table 1 of a run (for `imavctl report` and `sim --report`)."""
     return render_table(*run_metrics(run if run is not None else read_run(run_dir)))

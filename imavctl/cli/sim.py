@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import time
 from pathlib import Path
 from typing import Optional
 
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
 from imavctl.cli.common import cli_errors, stderr, stdout
 from imavctl.errors import UsageError
@@ -26,27 +26,13 @@ def _fmt(value, digits: int = 3) -> str:
     return str(value)
 
 
-def summary_table(report: dict) -> Table:
-    table = Table(title=f"{report['mission']} on {report['arena']}: {report['drones']} drone(s), seed {report['seed']}")
-    columns = [
-        ("drone", "id", 0), ("done", "mission_completed", 0), ("time s", "completion_time_s", 1),
-        ("RMS e_ct m", "rms_cross_track_m", 3), ("RMS horiz m", "rms_horizontal_m", 3),
-        ("RMS vert m", "rms_vertical_m", 3), ("RMS yaw deg", "rms_yaw_deg", 1),
-        ("loc RMS m", "localization_rms_m", 3), ("odom RMS m", "odometry_rms_m", 3),
-        ("wait s", "time_waiting_s", 1), ("conflicts", "conflicts", 0), ("replans", "replans", 0),
-        ("min clear m", "min_obstacle_clearance_m", 2), ("collisions", "collisions", 0),
-    ]
-    for title, _, _ in columns:
-        table.add_column(title, justify="right")
-    for d in report["per_drone"]:
-        table.add_row(*[_fmt(d.get(key), digits) for _, key, digits in columns])
-    table.caption = (
+def run_caption(report: dict) -> str:
+    return (
         f"sim {report['sim_time_s']:.1f} s in {report['wall_time_s']:.1f} s wall "
         f"({_fmt(report['real_time_factor'], 1)}x real time) · collisions {report['collisions']} · "
         f"min separation {_fmt(report['min_separation_m'], 2)} m · makespan {_fmt(report['makespan_s'], 1)} s"
         + (" · TIMED OUT" if report.get("timed_out") else "")
     )
-    return table
 
 
 def sim(
@@ -109,18 +95,33 @@ def _sim(mission, arena, drones, seed, duration, stagger, controller, camera, fa
         def progress(now_s: float, limit_s: float) -> None:
             bar.update(task, completed=now_s, total=limit_s)
 
-        result = run_simulation(graph, arena_model, options, progress)
+        previous = signal.signal(signal.SIGTERM, _terminate)  # close the log cleanly when killed
+        try:
+            result = run_simulation(graph, arena_model, options, progress)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     result.report["run_dir"] = str(run_dir)
     (run_dir / "report.json").write_text(json.dumps(result.report, indent=2, allow_nan=False) + "\n")
     if report:
-        from imavctl.analysis.plots import make_report
+        from imavctl.analysis.report_md import make_report, report_table
 
-        make_report(run_dir)
+        paths = make_report(run_dir)
+        if not json_out:
+            stdout.print(report_table(run_dir))
+            stdout.print(f"report: {run_dir / 'report.md'} ({len(paths)} files)")
     if json_out:
         print(json.dumps(result.report, indent=2, allow_nan=False))
     else:
-        stdout.print(summary_table(result.report))
+        from imavctl.analysis.report_md import table_from_report
+
+        if not report:  # --report already printed Table 1 read back from the log
+            stdout.print(table_from_report(result.report))
+        stdout.print(run_caption(result.report))
         stdout.print(f"run directory: {run_dir}")
     if result.report.get("timed_out"):
         stderr.print("[yellow]warning[/yellow]: the safety timeout stopped the run before every drone landed")
 
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt  # unwinds through run_simulation's finally, which closes run.mcap

@@ -249,6 +249,11 @@ def _record(recorder, world: World, agents: list[Agent], now: float) -> None:
             agent._recorded_trajectory = agent.trajectory
             recorder.trajectory(agent.drone_id, now, list(agent.trajectory.waypoints), agent.trajectory.status)
         recorder.status(agent.drone_id, now, agent.status().to_dict())
+        if agent.estimate is not None and now - getattr(agent, "_recorded_map_s", -1e9) >= 1.0:
+            agent._recorded_map_s = now  # the map as it is built, once a second
+            recorder.landmarks(agent.drone_id, now, [lm for lm in agent.estimate.landmarks if not lm.known])
+            if agent.obstacles is not None:
+                recorder.obstacles(agent.drone_id, now, list(agent.obstacles.poles))
 
 
 def build_report(graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network) -> dict:

@@ -1,0 +1,80 @@
+"""End-to-end runs of `imavctl sim` through the CLI and the lockstep runtime."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from imavctl.cli.main import app
+from imavctl.dsl.compiler import load_mission
+from imavctl.runtime.lockstep import SimOptions, run_simulation
+
+runner = CliRunner()
+
+REQUIRED_KEYS = {
+    "schema_version", "mission", "arena", "seed", "drones", "sim_time_s", "wall_time_s", "real_time_factor",
+    "collisions", "min_separation_m", "per_drone",
+}
+PER_DRONE_KEYS = {
+    "id", "mission_completed", "completion_time_s", "rms_cross_track_m", "rms_horizontal_m", "rms_vertical_m",
+    "rms_yaw_deg", "localization_rms_m", "localization_yaw_rms_deg", "time_waiting_s", "conflicts", "replans",
+    "min_obstacle_clearance_m", "collisions", "odometry_rms_m",
+}
+
+
+def test_short_mission_completes_through_the_cli(root, tmp_path):
+    result = runner.invoke(app, ["sim", str(root / "examples" / "short.imav"), "--drones", "1", "--seed", "1",
+                                 "--json", "--out", str(tmp_path / "run"), "--no-record"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert REQUIRED_KEYS <= report.keys()
+    drone = report["per_drone"][0]
+    assert PER_DRONE_KEYS <= drone.keys()
+    assert drone["mission_completed"] is True and report["timed_out"] is False
+    assert report["collisions"] == 0
+    assert drone["min_obstacle_clearance_m"] > 0.0
+    # localized flight: the estimate stays near the truth while odometry alone drifts more
+    assert drone["localization_rms_m"] < 0.15
+    assert drone["odometry_rms_m"] > drone["localization_rms_m"]
+    # the paper's Table 1 measured 0.12-0.20 m RMS cross-track error on real drones
+    assert drone["rms_cross_track_m"] < 0.3
+    assert (tmp_path / "run" / "report.json").exists()
+    assert json.loads((tmp_path / "run" / "report.json").read_text())["per_drone"][0]["mission_completed"]
+
+
+def _strip_wall_time(report):
+    return {k: v for k, v in report.items() if k not in ("wall_time_s", "real_time_factor")}
+
+
+def test_same_seed_same_report_different_seed_different_flight(root):
+    graph, arena = load_mission(root / "examples" / "lab_short.imav")
+    a = run_simulation(graph, arena, SimOptions(drones=2, seed=3, duration_s=25.0, stagger_s=5.0)).report
+    b = run_simulation(graph, arena, SimOptions(drones=2, seed=3, duration_s=25.0, stagger_s=5.0)).report
+    c = run_simulation(graph, arena, SimOptions(drones=2, seed=4, duration_s=25.0, stagger_s=5.0)).report
+    assert _strip_wall_time(a) == _strip_wall_time(b)
+    assert a["per_drone"][0]["rms_cross_track_m"] != c["per_drone"][0]["rms_cross_track_m"]
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["missing.imav"], "cannot read"),
+        (["examples/short.imav", "--fault", "crash:1"], "unknown fault kind"),
+        (["examples/short.imav", "--drones", "9"], "pads"),
+        (["examples/short.imav", "--camera", "lidar"], "--camera"),
+    ],
+)
+def test_bad_input_is_a_located_usage_error_not_a_traceback(root, args, needle, monkeypatch):
+    monkeypatch.chdir(root)
+    result = runner.invoke(app, ["sim", *args, "--no-record", "--duration", "1"])
+    assert result.exit_code == 2, result.output
+    assert needle in result.output
+    assert "Traceback" not in result.output
+
+
+def test_invalid_mission_exits_1_with_its_location(root, tmp_path):
+    bad = tmp_path / "bad.imav"
+    bad.write_text('mission "x" in arena "imav2013"\ntake-off\ngoto (6.35, 2.0) looking at P9\nland\n')
+    result = runner.invoke(app, ["sim", str(bad), "--arena", str(root / "arenas" / "imav2013.toml"), "--no-record"])
+    assert result.exit_code == 1
+    assert "bad.imav:3:" in result.output
