@@ -129,7 +129,7 @@ def _tuned_profile(spec: TuneSpec, values: dict[str, float], key: str) -> dict[s
     dump["source"] = (
         f"imavctl tune: IPOPT on the identified AR Drone model (ref 6.2) from base profile '{base_name}', "
         f"legs: {spec.legs_source}; yaw rate <= {spec.constraints.yaw_rate_limit_radps:.3f} rad/s, "
-        f"speed <= {spec.constraints.flow_max_speed_mps:g} m/s, tilt <= {spec.constraints.tilt_max_rad:g} rad, "
+        f"speed <= {spec.constraints.speed_limit_mps:.3f} m/s (flow, translational blur), tilt <= {spec.constraints.tilt_max_rad:g} rad, "
         f"cross-track <= {spec.constraints.cross_track_max_m:g} m; inputs sha256 {key[:16]}"
     )
     try:
