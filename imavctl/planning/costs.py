@@ -115,8 +115,9 @@ def column(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) ->
     u = potential(d, sharpness_per_m)
     integral = np.bincount(roadmap.sample_edge, weights=u * roadmap.sample_weight, minlength=roadmap.n_edges)
     minimum = np.minimum.reduceat(d, roadmap.sample_start)
-    roadmap.columns[key] = (integral, minimum)
-    return integral, minimum
+    result = (integral, minimum)
+    roadmap.columns[key] = result
+    return result
 
 
 @dataclass(eq=False)
