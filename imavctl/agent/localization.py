@@ -81,30 +81,28 @@ def observation_covariance(z: Array, size_m: float, cfg: LocalizationConfig) -> 
     yaw/pitch (rotations about the marker's in-plane axes, where IPPE is weakest) grow with r/s,
     roll (about the normal) stays at the floor. Everything is divided by max(cos facing, floor).
     """
-    p = z[:3]
-    r = max(math.sqrt(float(p @ p)), 1e-3)
-    ray = p / r
+    x, y, zz = float(z[0]), float(z[1]), float(z[2])
+    r = max(math.sqrt(x * x + y * y + zz * zz), 1e-3)
+    ux, uy, uz = x / r, y / r, zz / r
     # Facing: the marker's normal (its x axis) against the ray back to the drone.
-    cy, sy = math.cos(z[3]), math.sin(z[3])
-    cp, sp = math.cos(z[4]), math.sin(z[4])
-    normal = np.array([cy * cp, sy * cp, -sp])
-    cos_facing = max(-float(normal @ ray), cfg.obs_facing_floor_cos)
+    cp = math.cos(z[4])
+    nx, ny, nz = math.cos(z[3]) * cp, math.sin(z[3]) * cp, -math.sin(z[4])
+    cos_facing = max(-(nx * ux + ny * uy + nz * uz), cfg.obs_facing_floor_cos)
     scale = 1.0 / cos_facing
     s_depth = (cfg.obs_pos_floor_m + cfg.obs_depth_per_r2_s * r * r / size_m) * scale
     s_lat = (cfg.obs_pos_floor_m + cfg.obs_lateral_per_r_s * r / size_m) * scale
-    # Orthonormal basis with the ray first.
-    helper = np.array([0.0, 0.0, 1.0]) if abs(ray[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(helper, ray)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(ray, e1)
-    basis = np.column_stack([ray, e1, e2])
+    # Isotropic lateral part plus the extra depth variance along the ray.
+    ray = np.array([ux, uy, uz])
     cov = np.zeros((6, 6))
-    cov[:3, :3] = basis @ np.diag([s_depth**2, s_lat**2, s_lat**2]) @ basis.T
+    cov[:3, :3] = (s_depth * s_depth - s_lat * s_lat) * np.outer(ray, ray)
+    cov[0, 0] += s_lat * s_lat
+    cov[1, 1] += s_lat * s_lat
+    cov[2, 2] += s_lat * s_lat
     a_floor = math.radians(cfg.obs_angle_floor_deg)
     a_grow = math.radians(cfg.obs_angle_per_r_s_deg) * r / size_m
     s_ang = (a_floor + a_grow) * scale
-    cov[3, 3] = s_ang**2
-    cov[4, 4] = s_ang**2
+    cov[3, 3] = s_ang * s_ang
+    cov[4, 4] = s_ang * s_ang
     cov[5, 5] = ((a_floor + 0.35 * a_grow) * scale) ** 2
     return cov
 
@@ -139,6 +137,7 @@ class Localization:
         self.markers_rejected = 0
         self.last_nis: list[float] = []
         self.time_s = 0.0
+        self._known_cache: dict[int, Landmark] = {}
 
     # --- prediction -----------------------------------------------------------------------
     def predict(self, odometry: OdometryEstimate) -> None:
@@ -274,10 +273,15 @@ class Localization:
         return self.x[slot : slot + 6].copy(), self.P[slot : slot + 6, slot : slot + 6].copy()
 
     def estimate(self, now_s: float) -> LocalizationEstimate:
-        landmarks = [
-            Landmark(marker_id=mid, pose=tuple(float(v) for v in pose), known=True, observations=self.obs_count.get(mid, 0))
-            for mid, pose in self.known.items()
-        ]
+        landmarks = []
+        for mid, pose in self.known.items():
+            count = self.obs_count.get(mid, 0)
+            cached = self._known_cache.get(mid)
+            if cached is None or cached.observations != count:
+                cached = self._known_cache[mid] = Landmark(
+                    marker_id=mid, pose=tuple(float(v) for v in pose), known=True, observations=count
+                )
+            landmarks.append(cached)
         for mid, slot in sorted(self.slots.items()):
             landmarks.append(
                 Landmark(
