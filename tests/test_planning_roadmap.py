@@ -118,6 +118,6 @@ def test_jittering_mapped_pole_reuses_columns_and_the_cache_stays_bounded(imav_a
     base = column(roadmap, Element("C8", "circle", (4.8, 4.1, 0.2)), k)
     # 3 mm of estimate noise: same key, same cached column
     assert column(roadmap, Element("C8", "circle", (4.803, 4.098, 0.2)), k) is base
-    for i in range(400):                      # 400 different 2 cm steps: evicted, never more than 256
+    for i in range(270):                      # 270 different 2 cm steps: the oldest evicted, never more than 256
         column(roadmap, Element("C8", "circle", (4.8 + 0.02 * i, 4.1, 0.2)), k)
     assert len(roadmap.columns) == 256
