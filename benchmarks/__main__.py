@@ -1,0 +1,222 @@
+"""``python -m benchmarks [--quick] [--json] [--only NAME ...]``: run the benchmarks, print a table
+of rates and ratios with the targets (reporting, never asserting), or one JSON document."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from benchmarks import machine_info
+
+ROOT = Path(__file__).resolve().parents[1]
+NAMES = ("estimators", "camera", "planner", "zenoh", "sim", "memory")
+
+# (key, label, unit, target op, target value); None op: reported without a target
+ROWS = [
+    ("sim_rtf.1", "sim 1 drone", "x real time", None, None),
+    ("sim_rtf.3", "sim 3 drones", "x real time", None, None),
+    ("sim_rtf.5", "sim 5 drones (one core)", "x real time", ">=", 20.0),
+    ("sim_rtf.7", "sim 7 drones", "x real time", None, None),
+    ("sim_rtf.15", "sim 15 drones", "x real time", None, None),
+    ("sim_rtf.30", "sim 30 drones", "x real time", ">=", 1.0),
+    ("sim_rtf_camera.3", "sim 3 drones, camera in the loop", "x real time", ">=", 1.0),
+    ("roadmap_build_s", "roadmap build", "s", None, None),
+    ("replan_ms_p50", "replan p50 (worst of 0-6 drones)", "ms", None, None),
+    ("replan_ms_p99", "replan p99 (worst of 0-6 drones)", "ms", "<=", 5.0),
+    ("ekf_step_us", "odometry EKF step", "us", None, None),
+    ("localization_update_us", "localization correct, 3 markers", "us", None, None),
+    ("marker_sensor_us_per_frame", "geometric marker sensor", "us/frame", None, None),
+    ("render_ms_per_frame", "render 640x360", "ms/frame", None, None),
+    ("detect_ms_per_frame", "ArUco detect", "ms/frame", None, None),
+    ("zenoh_pose_latency_ms_p50", "Zenoh pose latency p50", "ms", None, None),
+    ("zenoh_pose_latency_ms_p99", "Zenoh pose latency p99", "ms", "<=", 5.0),
+    ("sim7_peak_rss_mb", "peak RSS, 7-drone sim", "MB", None, None),
+]
+# the CPU-time twin of a row (robust on a shared machine), shown next to it
+CPU_TWIN = {"sim_rtf": "sim_rtf_cpu", "sim_rtf_camera": "sim_rtf_camera_cpu"}
+WALL_TWIN = {"ekf_step_us": "ekf_step_wall_us", "localization_update_us": "localization_update_wall_us",
+             "marker_sensor_us_per_frame": "marker_sensor_wall_us_per_frame",
+             "render_ms_per_frame": "render_wall_ms_per_frame", "detect_ms_per_frame": "detect_wall_ms_per_frame"}
+
+
+def lookup(doc: dict, dotted: str):
+    value = doc
+    for part in dotted.split("."):
+        if not isinstance(value, dict) or part not in value:
+            return None
+        value = value[part]
+    return value
+
+
+def verdict(value, op, target) -> str:
+    if op is None:
+        return ""
+    if not isinstance(value, (int, float)):
+        return "n/a"
+    ok = value >= target if op == ">=" else value <= target
+    return "pass" if ok else "miss"
+
+
+def targets(doc: dict) -> list[dict]:
+    out = []
+    for key, label, unit, op, target in ROWS:
+        if op is None:
+            continue
+        value = lookup(doc, key)
+        entry = {"key": key, "label": label, "value": value, "target": f"{op} {target:g} {unit}",
+                 "result": verdict(value, op, target)}
+        head = key.split(".")[0]
+        if head in CPU_TWIN:
+            cpu = lookup(doc, CPU_TWIN[head] + "." + key.split(".")[1])
+            entry["value_cpu_time"] = cpu
+            entry["result_cpu_time"] = verdict(cpu, op, target)
+        out.append(entry)
+    return out
+
+
+def git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=5).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def collect(names: list[str], quick: bool, log, duration_s: float | None = None, core: int | None = None) -> dict:
+    doc: dict = {
+        "schema_version": 1,
+        "quick": quick,
+        "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "git_commit": git_commit(),
+        "machine": machine_info(),
+    }
+    details: dict = {}
+    timings: dict = {}
+    for name in names:
+        log(f"[benchmarks] {name} ...")
+        t0 = time.perf_counter()
+        try:
+            if name == "estimators":
+                from benchmarks import bench_estimators
+
+                r = bench_estimators.run(quick)
+                doc.update(r)
+            elif name == "camera":
+                from benchmarks import bench_camera
+
+                r = bench_camera.run(quick)
+                doc.update(r)
+            elif name == "planner":
+                from benchmarks import bench_planner
+
+                r = bench_planner.run(quick)
+                details["planner"] = r
+                doc["roadmap_build_s"] = r["roadmap_build_s"]
+                for q in ("p50", "p99"):
+                    by_n = r[f"replan_ms_{q}"]
+                    doc[f"replan_ms_{q}"] = max(by_n.values())
+                    doc[f"replan_ms_{q}_by_other_drones"] = by_n
+                    doc[f"mission_replan_ms_{q}"] = max(r[f"mission_replan_ms_{q}"].values())
+            elif name == "zenoh":
+                from benchmarks import bench_zenoh
+
+                doc.update(bench_zenoh.run(quick))
+            elif name == "sim":
+                from benchmarks import bench_sim
+
+                r = bench_sim.run(quick, duration_s=duration_s, core=core)
+                details["sim_runs"] = r.pop("sim_runs")
+                details["sim_camera_run"] = r.pop("sim_camera_run", None)
+                doc.update(r)
+                doc.setdefault("roadmap_build_s", r.get("sim_roadmap_build_s"))
+            elif name == "memory":
+                if "sim7_peak_rss_mb" in doc:
+                    log("[benchmarks] memory: reusing the 7-drone run of the sim benchmark")
+                else:
+                    from benchmarks import bench_memory
+
+                    r = bench_memory.run(quick, duration_s=duration_s, core=core)
+                    details["sim7_memory_run"] = r.pop("sim7_memory_run")
+                    doc.update(r)
+        except Exception as exc:  # noqa: BLE001 - report the failure, run the others
+            doc.setdefault("errors", {})[name] = f"{type(exc).__name__}: {exc}"
+            log(f"[benchmarks] {name} failed: {type(exc).__name__}: {exc}")
+        timings[name] = round(time.perf_counter() - t0, 1)
+    doc["targets"] = targets(doc)
+    doc["machine"]["load_avg_1min_end"] = round(__import__("os").getloadavg()[0], 2)
+    doc["benchmark_wall_s"] = timings
+    doc["details"] = details
+    return doc
+
+
+def fmt(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
+    return str(value)
+
+
+def print_table(doc: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    m = doc["machine"]
+    table = Table(title=f"imavctl benchmarks{' (quick)' if doc['quick'] else ''} - {m['cpu_model']}, "
+                        f"{m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, load {m['load_avg_1min']}")
+    for col in ("metric", "value", "other clock", "unit", "target", "result"):
+        table.add_column(col, justify="right" if col in ("value", "other clock") else "left")
+    for key, label, unit, op, target in ROWS:
+        value = lookup(doc, key)
+        if value is None:
+            continue  # not run (see --only) or failed (see errors)
+        head = key.split(".")[0]
+        other = ""
+        if head in CPU_TWIN:
+            cpu = lookup(doc, CPU_TWIN[head] + "." + key.split(".")[1])
+            other = f"{fmt(cpu)} cpu"
+            if op is not None:
+                other += f" ({verdict(cpu, op, target)})"
+        elif key in WALL_TWIN:
+            other = f"{fmt(doc.get(WALL_TWIN[key]))} wall"
+        res = verdict(value, op, target)
+        style = {"pass": "green", "miss": "red"}.get(res, "")
+        table.add_row(label, fmt(value), other, unit, f"{op} {target:g}" if op else "",
+                      f"[{style}]{res}[/{style}]" if style else res)
+    console = Console(width=max(110, Console().width))
+    console.print(table)
+    console.print("sim: wall-clock RTF in a process pinned to one core; 'cpu' = sim time / process CPU time "
+                  "(what one dedicated core would give). Micro-benchmarks: process CPU time, wall next to it.")
+    if doc.get("errors"):
+        console.print(f"[red]errors: {doc['errors']}[/red]")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="short runs (about 3 minutes instead of 30)")
+    parser.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    parser.add_argument("--only", action="append", choices=NAMES, metavar="NAME",
+                        help=f"run only this benchmark (repeatable): {', '.join(NAMES)}")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds per sim run (default 60, quick 20)")
+    parser.add_argument("--core", type=int, default=None, help="core to pin sim runs to (default: the last one)")
+    args = parser.parse_args(argv)
+    names = [n for n in NAMES if not args.only or n in args.only]
+
+    def log(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    doc = collect(names, args.quick, log, duration_s=args.duration, core=args.core)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        print_table(doc)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,57 @@
+"""Smoke test of the benchmark harness: each benchmark runs at trivial sizes and returns its keys.
+
+No timing assertions (speed is what the harness reports, not what tests check)."""
+
+import math
+
+import numpy as np
+
+from benchmarks import __main__ as cli
+from benchmarks import bench_estimators, bench_sim, bench_zenoh, percentile
+from imavctl.arena import load_arena
+from imavctl.arena.geometry import obstacles_from_arena
+
+ARENA = bench_sim.ROOT / "arenas" / "imav2013.toml"
+
+
+def test_bench_pads_for_30_drones_are_apart_and_free():
+    arena = load_arena(ARENA)
+    assert bench_sim.arena_with_pads(arena, 8) is arena  # the file's 8 pads are used as they are
+    big = bench_sim.arena_with_pads(arena, 30)
+    xy = np.array([(p.x, p.y) for p in big.pads])
+    assert len(xy) == 30
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=2) + np.eye(30) * 99
+    assert d.min() >= 1.6 - 1e-9
+    assert obstacles_from_arena(big).clearance(xy).min() > big.drone.inflation_radius_m
+
+
+def test_sim_child_reports_rates_and_memory():
+    r = bench_sim.run_child({"drones": 2, "duration_s": 0.5, "core": bench_sim.default_core()}, timeout_s=120)
+    assert "error" not in r, r.get("error")
+    assert r["drones"] == 2 and abs(r["sim_time_s"] - 0.5) < 0.01
+    for k in ("rtf", "rtf_cpu", "roadmap_build_s", "peak_rss_mb", "wall_s", "cpu_s"):
+        assert isinstance(r[k], float) and r[k] > 0, k
+    assert r["peak_rss_mb"] > 20  # an interpreter with numpy is never smaller
+    assert r["launched"] == 1    # stagger 1 s: the second drone starts at t = 1 s
+
+
+def test_estimators_and_zenoh_keys():
+    r = bench_estimators.run(quick=True)
+    for k in ("ekf_step_us", "localization_update_us", "marker_sensor_us_per_frame"):
+        assert r[k] > 0, k
+    assert len(r["localization_markers"]) == 3 and r["localization_markers_accepted"]
+    z = bench_zenoh.run(count=20)
+    assert "zenoh_error" not in z, z
+    assert z["zenoh_pose_latency_ms_received"] == 20
+    assert 0 < z["zenoh_pose_latency_ms_p50"] <= z["zenoh_pose_latency_ms_p99"]
+
+
+def test_targets_report_pass_miss_and_na():
+    doc = {"sim_rtf": {"5": 25.0, "30": 0.5}, "sim_rtf_cpu": {"5": 30.0, "30": 1.5}, "replan_ms_p99": 2.0}
+    by_key = {t["key"]: t for t in cli.targets(doc)}
+    assert by_key["sim_rtf.5"]["result"] == "pass"
+    assert by_key["sim_rtf.30"]["result"] == "miss" and by_key["sim_rtf.30"]["result_cpu_time"] == "pass"
+    assert by_key["replan_ms_p99"]["result"] == "pass"
+    assert by_key["zenoh_pose_latency_ms_p99"]["result"] == "n/a"
+    assert percentile([1.0, 2.0, 3.0, 4.0], 50) == 2.5
+    assert math.isclose(percentile(list(range(101)), 99), 99.0)
