@@ -69,3 +69,41 @@ def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
     assert any("operator: land" in e.text for d in run.drones.values() for e in d.events)
     for pid in [d["pid"] for d in report["per_drone"]] + [report["world_pid"]]:
         assert not _alive(pid), f"process {pid} left behind"
+
+
+def _children_of_launcher(launcher_pid: int) -> list[int]:
+    """Processes started by that launcher (they carry --parent-pid <launcher pid>)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            args = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"--parent-pid" in args and args[args.index(b"--parent-pid") + 1:][:1] == [str(launcher_pid).encode()]:
+            if _alive(int(entry.name)):
+                out.append(int(entry.name))
+    return out
+
+
+def test_children_leave_when_the_launcher_is_killed(tmp_path: Path, root: Path):
+    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "2", "--no-tui",
+           "--duration", "60", "--stagger", "1", "--no-record", "--out", str(tmp_path / "run")]
+    proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end and len(_children_of_launcher(proc.pid)) < 3:
+            time.sleep(0.2)
+        children = _children_of_launcher(proc.pid)
+        assert len(children) == 3, children          # the world and two agents
+        time.sleep(1.0)
+        proc.kill()                                  # SIGKILL: no atexit, no cleanup in the launcher
+        proc.wait(timeout=10)
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and any(_alive(pid) for pid in children):
+            time.sleep(0.1)
+        assert not [pid for pid in children if _alive(pid)], "children outlived their launcher"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
