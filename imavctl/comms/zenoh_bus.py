@@ -81,11 +81,26 @@ def session_config(connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT
     return config
 
 
+_LOG_READY = False
+
+
+def _init_zenoh_log() -> None:
+    """Zenoh's own (Rust) log: errors only unless RUST_LOG says otherwise; once per process."""
+    global _LOG_READY
+    if not _LOG_READY:
+        _LOG_READY = True
+        try:
+            zenoh.init_log_from_env_or("error")
+        except Exception:  # noqa: BLE001 - a logger already installed is fine
+            pass
+
+
 def open_session(connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_LISTEN,),
                  lease_ms: int = LEASE_MS) -> zenoh.Session:
     """Open a Zenoh peer session; use it as a context manager (``with open_session(...) as s``)
     so it is always closed: an unclosed session keeps threads alive and the process hangs at exit."""
     config = session_config(connect, listen, lease_ms)
+    _init_zenoh_log()
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
