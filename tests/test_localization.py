@@ -187,3 +187,23 @@ def test_flipped_first_view_is_reinitialised(imav_arena):
     assert loc.markers_rejected == cfg.reinit_after_rejections
     err = pose_difference(loc.landmark_pose(37)[0], np.array(imav_arena.marker_by_id[37].pose))
     assert abs(err[3]) < math.radians(1.0) and np.linalg.norm(err[:3]) < 0.02
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_step = st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.floats(-0.05, 0.05), st.floats(-0.5, 0.5))
+
+
+@settings(max_examples=40, deadline=None)
+@given(start_yaw=st.floats(-10.0, 10.0), steps=st.lists(_step, min_size=1, max_size=25))
+def test_property_predict_keeps_angles_wrapped_and_covariance_psd(imav_arena, start_yaw, steps):
+    loc = Localization(imav_arena, (4.0, 5.0, 1.5, start_yaw, 0.0, 0.0))
+    odom = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    loc.predict(_odom(0.0, odom))
+    for k, (dx, dy, dz, dyaw) in enumerate(steps):
+        odom = compose(odom, np.array([dx, dy, dz, dyaw, 0.0, 0.0]))
+        loc.predict(_odom((k + 1) * DT, odom))
+        assert all(-math.pi <= a < math.pi for a in loc.x[3:6])
+        assert np.allclose(loc.P, loc.P.T, atol=1e-12)
+        assert np.linalg.eigvalsh(loc.P).min() > 0.0
+        assert loc.P[0, 0] >= 0.05**2 and loc.P[3, 3] >= math.radians(2.0) ** 2 - 1e-12  # Q only adds

@@ -113,3 +113,22 @@ def test_seeded_and_blur_dropout(sensor):
     kept = [len(sensor.observe(pose, np.random.default_rng(s), 0.0, yaw_rate_radps=2.5).observations) for s in range(50)]
     # Drop probability at 2.5 rad/s is (2.5 - 1.5) / (3.5 - 1.5) = 0.5 of 4 markers.
     assert np.mean(kept) == pytest.approx(2.0, abs=0.4)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-1.5, 9.5), y=st.floats(-4.5, 12.0), z=st.floats(0.5, 2.5),
+    yaw=st.floats(-math.pi, math.pi), pitch=st.floats(-0.15, 0.15), roll=st.floats(-0.15, 0.15),
+)
+def test_property_noise_free_observations_are_exact(imav_arena, x, y, z, yaw, pitch, roll):
+    """Whatever the pose, every noise-free observation is the true T_drone_marker (frames chain)."""
+    sensor = GeometricMarkerSensor(imav_arena, CameraModel(), MarkerSensorConfig(pixel_noise_px=0.0))
+    pose = np.array([x, y, z, yaw, pitch, roll])
+    for ob in sensor.observe(tuple(pose), np.random.default_rng(0), 0.0).observations:
+        truth = compose(inverse(pose), np.array(imav_arena.marker_by_id[ob.marker_id].pose))
+        err = pose_difference(np.array(ob.pose_in_drone), truth)
+        assert np.max(np.abs(err[:3])) < 1e-5 and np.max(np.abs(err[3:])) < 1e-4
+        assert 0.5 <= np.linalg.norm(truth[:3]) <= 5.6
