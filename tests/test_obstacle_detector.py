@@ -60,17 +60,17 @@ def test_window_opening_with_offset(imav_arena):
     # One marker of each edge (a lone pair member each): opens 0.8+0.15 .. 2.74-0.15.
     out = det.step(2.0, (_lm(imav_arena, 2), _lm(imav_arena, 3)))
     assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 8.0)]
-    # Both windows, pairs averaged; small window's left pair 6.05 +0.02 and 6.05 -0.04 along x:
-    # from = 6.04 + 0.15 = 6.19 (the same +0.15 as a lone marker: the original used -0.15 here),
+    # Both windows, pairs averaged; small window's left pair 5.75 +0.02 and 5.75 -0.04 along x:
+    # from = 5.74 + 0.15 = 5.89 (the same +0.15 as every left edge: the original used -0.15 here),
     # to = 6.95 - 0.15 = 6.80.
     lms = tuple(_lm(imav_arena, m) for m in (1, 2, 3, 4, 7, 8)) + (_lm(imav_arena, 5, dx=0.02), _lm(imav_arena, 6, dx=-0.04))
     out = det.step(3.0, lms)
-    assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 6.19), (6.8, 8.0)]
+    assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 5.89), (6.8, 8.0)]
     for piece in out.walls:
         assert piece.thickness_m == 0.25 and piece.start_xy[1] == pytest.approx(0.125)
     # Once opened, a window stays open when its markers are no longer listed.
     out = det.step(4.0, ())
-    assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 6.19), (6.8, 8.0)]
+    assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 5.89), (6.8, 8.0)]
 
 
 def test_known_window_open_from_start(lab_arena):

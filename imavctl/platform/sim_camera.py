@@ -40,10 +40,21 @@ class SimCamera:
         pose = self.world.truth_pose(self.drone_index)
         if self.blind_from_s <= now_s < self.blind_until_s:
             return MarkerObservations(now_s, ()) if self.mode == "geometric" else None
+        yaw_rate = float(self.world.truth_yaw_rate(self.drone_index))
         if self.mode == "render":
-            yaw_rate = float(self.world.truth_yaw_rate(self.drone_index)) if hasattr(self.world, "truth_yaw_rate") else 0.0
             return self._renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self.rng)
-        return self._sensor.observe(pose, self.rng, now_s)
+        return self._sensor.observe(pose, self.rng, now_s, occluders=self._other_drones(), yaw_rate_radps=yaw_rate)
+
+    def _other_drones(self) -> np.ndarray | None:
+        """Other airborne drones as spheres [x, y, z, r]: they hide markers behind them."""
+        truth = self.world.truth_array()
+        others = [k for k in range(self.world.n_drones) if k != self.drone_index and truth[k, 2] > 0.05]
+        if not others:
+            return None
+        spheres = np.empty((len(others), 4))
+        spheres[:, :3] = truth[others, :3]
+        spheres[:, 3] = self.world.arena.drone.radius_m
+        return spheres
 
 
 class CameraDriver:
