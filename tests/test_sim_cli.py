@@ -60,7 +60,7 @@ def test_same_seed_same_report_different_seed_different_flight(root):
     [
         (["missing.imav"], "cannot read"),
         (["examples/short.imav", "--fault", "crash:1"], "unknown fault kind"),
-        (["examples/short.imav", "--drones", "9"], "pads"),
+        (["examples/short.imav", "--drones", "9"], "add [[pads]]"),
         (["examples/short.imav", "--camera", "lidar"], "--camera"),
     ],
 )

@@ -8,6 +8,7 @@ from typing import Any, Callable, TypeVar
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from imavctl.errors import ImavError
 
@@ -18,10 +19,10 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def print_error(error: ImavError) -> None:
-    where = f"{error.where}: " if error.where else ""
-    stderr.print(f"[bold]{where}[/bold][bold red]error[/bold red]: {error.message}", markup=True, highlight=False)
+    where = escape(f"{error.where}: ") if error.where else ""
+    stderr.print(f"[bold]{where}[/bold][bold red]error[/bold red]: {escape(error.message)}", highlight=False)
     if error.hint:
-        stderr.print(f"  [cyan]help[/cyan]: {error.hint}")
+        stderr.print(f"  [cyan]help[/cyan]: {escape(error.hint)}", highlight=False)
 
 
 def cli_errors(func: F) -> F:
@@ -42,5 +43,5 @@ def cli_errors(func: F) -> F:
 
 
 def fail_usage(message: str) -> None:
-    stderr.print(f"[bold red]error[/bold red]: {message}")
+    stderr.print(f"[bold red]error[/bold red]: {escape(message)}")
     sys.exit(2)
