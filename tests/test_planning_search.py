@@ -170,3 +170,29 @@ def test_shortcut_never_costlier_than_the_chain(gt):
     raw = sum(math.dist(a, b) for a, b in zip(r.raw_points, r.raw_points[1:]))
     assert r.length_m <= raw + 1e-9
     assert len(r.points) < len(r.raw_points)
+
+
+def test_alt_heuristic_keeps_astar_optimal(imav_arena):
+    """Same optimal cost with and without the landmark heuristic (it only prunes)."""
+    from imavctl.planning.roadmap import RoadmapConfig, build_roadmap
+
+    config = PlannerConfig()
+    plain = build_roadmap(imav_arena, RoadmapConfig(landmarks=0))
+    alt = build_roadmap(imav_arena, RoadmapConfig(landmarks=8))
+    assert np.array_equal(plain.edges, alt.edges)
+    w, k = config.potential_weight, config.potential_sharpness_per_m
+    sp = static_costs(plain, ground_truth_elements(imav_arena), w, k)
+    sa = static_costs(alt, ground_truth_elements(imav_arena), w, k)
+    rng = np.random.default_rng(11)
+    fewer = 0
+    for _ in range(25):
+        s, g = (rng.uniform(-1.4, 9.4), rng.uniform(-4.4, 14.4)), (rng.uniform(-1.4, 9.4), rng.uniform(-4.4, 14.4))
+        drones = [DroneDisc(2, rng.uniform(0, 8), rng.uniform(0, 12), 1.5)]
+        a = plan_path(plain, sp, s, g, drones, weight=w, sharpness_per_m=k, simplify=False)
+        b = plan_path(alt, sa, s, g, drones, weight=w, sharpness_per_m=k, simplify=False)
+        assert a.ok == b.ok and a.reason == b.reason
+        if a.ok:
+            assert b.cost == pytest.approx(a.cost, rel=1e-9, abs=1e-9)
+            assert b.expanded <= a.expanded
+            fewer += b.expanded < a.expanded
+    assert fewer >= 5

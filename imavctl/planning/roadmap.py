@@ -43,6 +43,7 @@ class RoadmapConfig(StrictModel):
     pole_rings: bool = Field(default=True, description="two rings of nodes around each pole")
     sample_step_m: FiniteFloat = Field(default=0.10, gt=0.005, description="edge sampling step (original STEP_SIZE_IN_INTEGRATION_S 0.1 m)")
     cell_m: FiniteFloat = Field(default=0.5, gt=0.05, description="spatial hash cell (edge midpoints) for re-costing edges near drones")
+    landmarks: int = Field(default=8, ge=0, le=32, description="ALT landmarks (farthest-point) for the A* heuristic; 0 = Euclidean only")
 
 
 def arena_key(arena: Arena, config: RoadmapConfig) -> str:
@@ -100,6 +101,7 @@ class Roadmap:
     edge_cell_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
     max_half_length_m: float = 0.0
     edge_geom: Array = field(default_factory=lambda: np.zeros((0, 6)))  # ax, ay, dx, dy, 1/len^2, len
+    landmark_dist: Array = field(default_factory=lambda: np.zeros((0, 0)))  # (L, N) graph distances (lengths)
     build_s: float = 0.0
     columns: "LruCache" = field(default_factory=lambda: LruCache(256))        # obstacle columns (~130 kB each)
     static_sets: "LruCache" = field(default_factory=lambda: LruCache(16))     # StaticCosts per element set
@@ -239,6 +241,47 @@ def always_solid(arena: Arena, include_bounds: bool = True) -> ObstacleSet:
     )
 
 
+UNREACHABLE_M = 1e6  # stands in for inf in landmark distances (keeps the ALT arithmetic finite)
+
+
+def dijkstra_lengths(adjacency: list[list[tuple[int, int]]], lengths: list[float], source: int) -> list[float]:
+    """Graph distances (edge lengths) from ``source`` to every node."""
+    import heapq
+
+    dist = [math.inf] * len(adjacency)
+    dist[source] = 0.0
+    heap = [(0.0, source)]
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > dist[u]:
+            continue
+        for v, e in adjacency[u]:
+            nd = d + lengths[e]
+            if nd < dist[v]:
+                dist[v] = nd
+                heapq.heappush(heap, (nd, v))
+    return dist
+
+
+def landmark_distances(adjacency, lengths: Array, count: int) -> Array:
+    """ALT landmarks by farthest-point selection on the length graph (all windows open: the
+    cheapest any obstacle knowledge can make it, so the bounds hold for every cost set)."""
+    n = len(adjacency)
+    if count == 0 or n == 0:
+        return np.zeros((0, n))
+    lens = lengths.tolist()
+    rows = []
+    seed = 0
+    closest = np.full(n, np.inf)
+    for _ in range(count):
+        d = np.array(dijkstra_lengths(adjacency, lens, seed))
+        d[~np.isfinite(d)] = UNREACHABLE_M
+        rows.append(d)
+        closest = np.minimum(closest, np.where(d >= UNREACHABLE_M, -1.0, d))
+        seed = int(np.argmax(closest))
+    return np.array(rows)
+
+
 def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
     """Build the roadmap (no cache; see :func:`get_roadmap`)."""
     import time
@@ -312,6 +355,7 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
             lengths,
         ]),
     )
+    roadmap.landmark_dist = landmark_distances(adjacency, lengths, config.landmarks)
     roadmap.build_s = time.perf_counter() - t0
     return roadmap
 

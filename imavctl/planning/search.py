@@ -105,6 +105,28 @@ def astar(
     return chain, [g[v] for v in chain], expanded
 
 
+def heuristic(roadmap: Roadmap, goal: XY, goal_edges: dict[int, float]) -> np.ndarray:
+    """Consistent lower bound on the cost from each node to the goal.
+
+    max(Euclidean, ALT): with D_L the length-graph distances from landmark L and c the goal's linked
+    nodes, cost(n -> goal) >= D_L[G] - D_L[n] where D_L[G] = min_c (D_L[c] + |c goal|), and
+    >= D_L[n] - max_c (D_L[c] - |c goal|). Each term changes by at most an edge's length across an
+    edge (and every cost >= length), so the max stays consistent: A* remains optimal. The ALT term
+    sees the wall: a leg that must detour through a window expands a few hundred nodes fewer.
+    """
+    h = np.hypot(roadmap.nodes[:, 0] - goal[0], roadmap.nodes[:, 1] - goal[1])
+    d = roadmap.landmark_dist
+    if len(d) and goal_edges:
+        cs = np.fromiter(goal_edges.keys(), dtype=np.int64, count=len(goal_edges))
+        link = np.hypot(roadmap.nodes[cs, 0] - goal[0], roadmap.nodes[cs, 1] - goal[1])
+        dc = d[:, cs]
+        d_goal = (dc + link).min(axis=1)
+        upper = (dc - link).max(axis=1)
+        alt = np.maximum(d_goal[:, None] - d, d - upper[:, None]).max(axis=0)
+        h = np.maximum(h, alt)
+    return h
+
+
 def plan_path(
     roadmap: Roadmap,
     static: StaticCosts,
@@ -161,9 +183,7 @@ def plan_path(
         if free_g[k] and len(goal_edges) < k_connect:
             goal_edges[int(cand_g[k])] = costs[ns + 1 + k]
     cost = drone_cost_list(roadmap, static, drones, weight, sharpness_per_m)
-    hx = roadmap.nodes[:, 0] - goal[0]
-    hy = roadmap.nodes[:, 1] - goal[1]
-    h = np.hypot(hx, hy).tolist()
+    h = heuristic(roadmap, goal, goal_edges).tolist()
     h.append(math.hypot(start[0] - goal[0], start[1] - goal[1]))
     h.append(0.0)
     chain, gvals, expanded = astar(roadmap.adjacency, cost, h, start_edges, goal_edges)
