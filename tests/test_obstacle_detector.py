@@ -35,9 +35,10 @@ def test_unknown_pole_mean_of_marker_estimates(imav_arena):
     c5 = next(p for p in out.poles if p.name == "C5")
     assert not c5.known and c5.markers_used == 2 and c5.radius_m == 0.2
     assert c5.center_xy == pytest.approx((3.31, 8.0), abs=1e-9)
-    # With the exact markers every unknown pole lands on its truth centre (within 1 mm).
+    # With the exact markers every unknown pole lands on its truth centre (within 1 mm); a fresh
+    # detector, since C5's 1 cm correction is below the republish tolerance (tested below).
     lms = tuple(_lm(imav_arena, mid) for mid in range(25, 41))
-    out = det.step(2.0, lms)
+    out = ObstacleDetector(imav_arena).step(2.0, lms)
     for pole in imav_arena.poles:
         est = next(p for p in out.poles if p.name == pole.name)
         assert math.dist(est.center_xy, pole.center) < 1e-3
@@ -91,3 +92,14 @@ def test_poles_from_a_localized_flight(imav_arena):
     for est in mapped:
         truth = imav_arena.pole_by_name[est.name].center
         assert math.dist(est.center_xy, truth) < 0.10, est.name  # measured <= 0.04 m
+
+
+def test_refinements_below_the_tolerance_are_not_republished(imav_arena):
+    det = ObstacleDetector(imav_arena)
+    first = {p.name: p.center_xy for p in det.step(0.0, (_lm(imav_arena, 25),)).poles}["C5"]
+    # 3 cm refinement: the planner keeps the published centre (no re-costing)
+    nudged = {p.name: p.center_xy for p in det.step(1.0, (_lm(imav_arena, 25, dx=0.03),)).poles}["C5"]
+    assert nudged == first
+    # 8 cm: a real change, published
+    moved = {p.name: p.center_xy for p in det.step(2.0, (_lm(imav_arena, 25, dx=0.08),)).poles}["C5"]
+    assert moved[0] == pytest.approx(first[0] + 0.08)

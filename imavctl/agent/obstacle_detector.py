@@ -13,6 +13,10 @@ Sec. 3.3.4, reference Sec. 2.3).
   windows are open from the start at their arena extent. Once open, a window stays open; its
   extent follows the latest landmark estimates.
 - Wall pieces: the solid parts of each wall (walls without windows, i.e. nets, are always solid).
+- Published geometry has hysteresis: a mapped pole centre or window edge is republished only when
+  its estimate moved by more than ``republish_tolerance_m`` (5 cm: below the map's accuracy and
+  the planner's safety margin). Every republished change makes the planner re-cost its roadmap;
+  without this it did so at the localization rate, for millimetre refinements.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from imavctl.agent.messages import Landmark, Obstacles, PoleObstacle, WallPiece
 from imavctl.arena.model import Arena
 
 WINDOW_EDGE_OFFSET_M = 0.15  # ref 2.1: aruco_width, window marker centre to the window edge
+REPUBLISH_TOLERANCE_M = 0.05
 
 
 def pole_centre_from_marker(pose: tuple[float, ...], radius_m: float) -> tuple[float, float]:
@@ -34,9 +39,12 @@ def pole_centre_from_marker(pose: tuple[float, ...], radius_m: float) -> tuple[f
 class ObstacleDetector:
     """Stateful only in which windows have been opened (see module docstring)."""
 
-    def __init__(self, arena: Arena, edge_offset_m: float = WINDOW_EDGE_OFFSET_M):
+    def __init__(self, arena: Arena, edge_offset_m: float = WINDOW_EDGE_OFFSET_M,
+                 republish_tolerance_m: float = REPUBLISH_TOLERANCE_M):
         self.arena = arena
         self.edge_offset_m = edge_offset_m
+        self.republish_tolerance_m = republish_tolerance_m
+        self._published_centres: dict[str, tuple[float, float]] = {}
         # window name -> (from_m, to_m) along its wall, for open windows.
         self.open_windows: dict[str, tuple[float, float]] = {
             w.name: (w.from_m, w.to_m) for _, w in arena.windows if w.known
@@ -58,7 +66,8 @@ class ObstacleDetector:
             if centres:
                 cx = sum(c[0] for c in centres) / len(centres)
                 cy = sum(c[1] for c in centres) / len(centres)
-                poles.append(PoleObstacle(pole.name, (cx, cy), pole.radius_m, False, len(centres)))
+                centre = self._hysteresis(pole.name, (cx, cy))
+                poles.append(PoleObstacle(pole.name, centre, pole.radius_m, False, len(centres)))
         walls = []
         for wall in self.arena.walls:
             openings = []
@@ -69,12 +78,22 @@ class ObstacleDetector:
                     if left and right:
                         start = sum(left) / len(left) + self.edge_offset_m
                         stop = sum(right) / len(right) - self.edge_offset_m
-                        if stop > start:
+                        previous = self.open_windows.get(window.name)
+                        moved = previous is None or max(abs(start - previous[0]), abs(stop - previous[1])) > self.republish_tolerance_m
+                        if stop > start and moved:
                             self.open_windows[window.name] = (start, stop)
                 if window.name in self.open_windows:
                     openings.append(self.open_windows[window.name])
             walls.extend(_solid_pieces(wall, openings))
         return Obstacles(time_s=now_s, poles=tuple(poles), walls=tuple(walls))
+
+
+    def _hysteresis(self, name: str, centre: tuple[float, float]) -> tuple[float, float]:
+        published = self._published_centres.get(name)
+        if published is None or math.dist(published, centre) > self.republish_tolerance_m:
+            self._published_centres[name] = centre
+            return centre
+        return published
 
 
 def _solid_pieces(wall, openings: list[tuple[float, float]]) -> list[WallPiece]:
