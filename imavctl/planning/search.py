@@ -225,10 +225,11 @@ def shortcut(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margi
         j = i + 1
         if i + 2 <= m:
             js = _candidates(i, m)
-            ev = evaluate_segments(arr[i:i + 1], arr[js], obs, infl, drones, weight, sharpness_per_m, step)
-            limit = start_limit if i == 0 else margin
+            # sampled twice as coarsely as the roadmap, so the clearance test keeps twice the margin
+            ev = evaluate_segments(arr[i:i + 1], arr[js], obs, infl, drones, weight, sharpness_per_m, 2.0 * step)
+            limit = start_limit if (i == 0 and start_limit < margin) else 2.0 * margin
             chain = cum[js] - cum[i]
-            ok = (ev.min_static > limit) & (ev.min_drone > margin) & (ev.cost <= chain * (1.0 + SHORTCUT_TOLERANCE) + 1e-9)
+            ok = (ev.min_static > limit) & (ev.min_drone > 2.0 * margin) & (ev.cost <= chain * (1.0 + SHORTCUT_TOLERANCE) + 1e-9)
             hits = np.nonzero(ok)[0]
             if len(hits):
                 j = int(js[hits[-1]])
