@@ -98,14 +98,19 @@ def test_drone_behind_us_on_the_flown_part_does_not_trigger(planner):
     assert planner.step(0.05, pose(4.0, 10.3), B, None, [nb(2, 6.5, 10.3)]) is None
 
 
-def test_neighbours_beyond_the_radius_or_offline_are_ignored(planner):
+def test_neighbours_beyond_the_radius_are_ignored(planner):
     planner.step(0.0, pose(*A[:2]), B, None, [])
     # on the path but 5.3 m away (radius 5.0 m): ignored entirely
     assert planner.step(0.05, pose(*A[:2]), B, None, [nb(2, 3.0, 10.3)]) is None
-    # offline (silent longer than the timeout): ignored even when close
-    assert planner.step(0.10, pose(*A[:2]), B, None, [nb(3, 6.0, 10.3, online=False)]) is None
     # the same drone at 4.8 m: considered
-    assert planner.step(0.15, pose(*A[:2]), B, None, [nb(2, 3.5, 10.3)]).status == "replanning"
+    assert planner.step(0.10, pose(*A[:2]), B, None, [nb(2, 3.5, 10.3)]).status == "replanning"
+
+
+def test_a_reported_offline_neighbour_is_still_avoided(planner):
+    # the Supervisor keeps a silent drone (online False) during its grace time: still an obstacle
+    planner.step(0.0, pose(*A[:2]), B, None, [])
+    t = planner.step(0.05, pose(*A[:2]), B, None, [nb(3, 6.0, 10.3, online=False)])
+    assert t.status == "replanning" and planner.last_trigger == "drone"
 
 
 def test_neighbour_radius_is_configurable_paper_2_5_m(imav_arena):

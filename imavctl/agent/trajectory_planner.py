@@ -4,7 +4,7 @@ Rules (the paper's, with the original code's numbers):
 - plan when the goal changes; replan only when the drone is off its path by more than
   ``off_path_tolerance_m`` (0.6 m), or an obstacle (another drone, or a newly mapped obstacle)
   enters the remaining path;
-- other drones count only when online and nearer than ``neighbour_radius_m``; each is a disc of
+- other drones (as the Supervisor reports them) count only when nearer than ``neighbour_radius_m``; each is a disc of
   ``other_drone_radius_m`` + the inflation (keep-out 1.5 m on IMAV);
 - the goal inside another drone's keep-out -> wait: empty trajectory, status "waiting";
 - no feasible path -> empty trajectory, status "no_path" (the controller hovers);
@@ -94,12 +94,16 @@ class TrajectoryPlanner:
         self._map_changed = True
 
     def nearby_drones(self, xy: XY, neighbours: list[messages.Neighbour]) -> list[DroneDisc]:
-        """Online drones nearer than the neighbourhood radius; the others are ignored entirely."""
+        """Drones nearer than the neighbourhood radius; the others are ignored entirely.
+
+        Which drones are reported is the Supervisor's call (paper: off-line drones are not
+        reported); it keeps a silent drone, marked offline, during a grace time, and we still
+        avoid it then, at its last known position."""
         r = self.config.neighbour_radius_m
         return [
             DroneDisc(n.drone_id, n.x, n.y, self.keepout_m)
             for n in neighbours
-            if n.online and math.hypot(n.x - xy[0], n.y - xy[1]) < r
+            if math.hypot(n.x - xy[0], n.y - xy[1]) < r
         ]
 
     @property
