@@ -204,3 +204,35 @@ class PointChecker:
             f"move the point at least {_fmt(self.radius_m - clearance)} m further away from {what}",
             name,
         )
+
+
+def check_leg_reachable(
+    arena: Arena,
+    start_xy: tuple[float, float],
+    end_xy: tuple[float, float],
+    altitude_m: float | None = None,
+) -> LegProblem | None:
+    """The wall rules of ``check_leg`` (their explicit messages: a window too narrow, a crossing
+    height outside the opening), then reachability on the planner's roadmap with the footprint in
+    the ground-truth arena: a leg is valid only if the planner can really fly it (E306)."""
+    problem = check_leg(arena, start_xy, end_xy, altitude_m)
+    if problem is not None:
+        return problem
+    if math.dist(start_xy, end_xy) < 1e-6:
+        return None
+    from imavctl.planning.reachability import check_leg as roadmap_check  # roadmap built once, cached
+
+    result = roadmap_check(arena, start_xy, end_xy)
+    if result.reachable:
+        return None
+    where = result.where or end_xy
+    return LegProblem(
+        "E306",
+        f"no flyable path for this leg: {result.detail}"
+        + (f" (blocked by {result.blocking})" if result.blocking and result.blocking not in result.detail else ""),
+        f"try `imavctl plan --arena <arena> --from {start_xy[0]:.2f},{start_xy[1]:.2f} --to {end_xy[0]:.2f},{end_xy[1]:.2f}`, "
+        "or add an intermediate point on a free route",
+        result.blocking or "",
+        None,
+        (float(where[0]), float(where[1])),
+    )

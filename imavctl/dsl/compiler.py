@@ -21,7 +21,7 @@ from pydantic import ValidationError
 
 from imavctl.arena.model import Arena, load_arena
 from imavctl.dsl import ast
-from imavctl.dsl.checks import LegProblem, PointChecker, check_leg, fmt_xy
+from imavctl.dsl.checks import LegProblem, PointChecker, check_leg_reachable, fmt_xy
 from imavctl.dsl.diagnostics import Diagnostic, sort_key
 from imavctl.dsl.parser import parse
 from imavctl.dsl.taskgraph import (
@@ -174,7 +174,7 @@ class _Compiler:
     points: dict[str, tuple[ast.PointDef, tuple[float, float, float | None]]] = field(default_factory=dict)
     altitude_m: float = MissionSettings().altitude_m
     bad_points: set[str] = field(default_factory=set)  # defined with an invalid value (already reported)
-    leg_check: Callable[..., LegProblem | None] = check_leg
+    leg_check: Callable[..., LegProblem | None] = check_leg_reachable
 
     def report(self, code: str, message: str, span: ast.SrcSpan | None, hint: str | None = None) -> None:
         self.diags.append(Diagnostic(code, message, span, hint, self.file))
@@ -658,7 +658,7 @@ def compile_mission(
     arena_path: str | Path | None = None,
     *,
     file_name: str | None = None,
-    leg_check: Callable[..., LegProblem | None] = check_leg,
+    leg_check: Callable[..., LegProblem | None] = check_leg_reachable,
 ) -> CompileResult:
     """Parse, resolve and check a mission. ``path_or_text``: a Path (or a str ending in .imav) is
     read as a file, any other str is the mission text. The arena is ``arena``, else loaded from

@@ -36,6 +36,7 @@ CODES: dict[str, tuple[Severity, str]] = {
     "E303": ("error", "leg crosses a wall where the drone cannot pass"),
     "E304": ("error", "altitude does not fit the window the leg crosses"),
     "E305": ("error", "the arena has no landing zone"),
+    "E306": ("error", "a leg the planner cannot fly (no path on its roadmap)"),
     "E401": ("error", "take-off must be the first task"),
     "E402": ("error", "missing take-off"),
     "E403": ("error", "missing land at the end"),

@@ -1,0 +1,46 @@
+"""validate uses the planner: a leg must be flyable on the roadmap (E306), beyond the wall rules."""
+
+import math
+
+from imavctl.arena.model import Arena
+from imavctl.dsl.compiler import compile_mission
+
+
+def _ring_arena() -> Arena:
+    """A goal at (4, 4) ringed by 8 poles 0.79 m apart (gaps 0.39 m < the 1.0 m the drone needs)."""
+    poles = [
+        {"name": f"R{k}", "center": [4.0 + math.cos(k * math.pi / 4), 4.0 + math.sin(k * math.pi / 4)], "radius_m": 0.2}
+        for k in range(8)
+    ]
+    return Arena.model_validate({
+        "name": "ring", "bounds": {"x_min": 0.0, "x_max": 8.0, "y_min": 0.0, "y_max": 8.0},
+        "poles": poles, "pads": [{"name": "pad1", "x": 1.0, "y": 1.0}],
+    })
+
+
+MISSION = 'mission "ring" in arena "ring"\ntake-off\ngoto (4.0, 4.0)\nland\n'
+
+
+def test_a_goal_enclosed_by_poles_is_unreachable_with_a_located_error():
+    result = compile_mission(MISSION, arena=_ring_arena(), file_name="ring.imav")
+    codes = [d.code for d in result.errors]
+    assert codes == ["E306"]
+    d = result.errors[0]
+    assert d.span.line == 3 and d.span.col == 6
+    assert "R" in d.message  # names the blocking pole
+    assert "imavctl plan" in d.hint
+
+
+def test_the_same_goal_is_reachable_once_the_ring_has_a_gap():
+    arena = _ring_arena()
+    open_ring = arena.model_copy(update={"poles": [p for p in arena.poles if p.name not in ("R4", "R5")]})
+    result = compile_mission(MISSION, arena=open_ring, file_name="ring.imav")
+    assert result.valid, [d.message for d in result.errors]
+
+
+def test_a_leg_through_the_small_window_is_rejected_naming_it(imav_arena):
+    text = ('mission "w" in arena "imav2013"\ntake-off\ngoto (6.35, -2.0) facing 90 deg\n'
+            'goto (6.35, 2.0) facing 90 deg\nland\n')
+    result = compile_mission(text, arena=imav_arena, file_name="w.imav")
+    assert [d.code for d in result.errors] == ["E303"]
+    assert "small_window" in result.errors[0].message and "big_window" in result.errors[0].hint
