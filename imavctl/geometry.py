@@ -121,55 +121,199 @@ def matrix_to_pose(transform: Array) -> Array:
     return np.array([transform[0, 3], transform[1, 3], transform[2, 3], yaw, pitch, roll])
 
 
+# compose / inverse and their Jacobians run thousands of times a second in the EKFs on 6-vectors:
+# numpy's per-call overhead (~1 us) dominated the old 3x3-product versions (~100 us a Jacobian), so
+# they are written in scalar math: rotations as 9-tuples (row-major), only the five entries of
+# R_a R_b the ZYX Euler angles depend on are formed, and each result array is built once.
+# tests/test_geometry.py checks them against the matrix-product formulation to 1e-12.
+
+
+def _rot9(yaw: float, pitch: float, roll: float) -> tuple[float, ...]:
+    """Row-major entries of R = Rz(yaw) Ry(pitch) Rx(roll) (same formula as rot_zyx)."""
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    return (
+        cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+        sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+        -sp, cp * sr, cp * cr,
+    )
+
+
+def _drot9(yaw: float, pitch: float, roll: float) -> tuple[tuple[float, ...], ...]:
+    """Row-major dR/dyaw, dR/dpitch, dR/droll of R = Rz Ry Rx (analytic, as _rot_zyx_derivatives)."""
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    d_yaw = (
+        -sy * cp, -sy * sp * sr - cy * cr, -sy * sp * cr + cy * sr,
+        cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+        0.0, 0.0, 0.0,
+    )
+    d_pitch = (
+        -cy * sp, cy * cp * sr, cy * cp * cr,
+        -sy * sp, sy * cp * sr, sy * cp * cr,
+        -cp, -sp * sr, -sp * cr,
+    )
+    d_roll = (
+        0.0, cy * sp * cr + sy * sr, -cy * sp * sr + sy * cr,
+        0.0, sy * sp * cr - cy * sr, -sy * sp * sr - cy * cr,
+        0.0, cp * cr, -cp * sr,
+    )
+    return d_yaw, d_pitch, d_roll
+
+
+def _euler5(r00: float, r10: float, r20: float, r21: float, r22: float) -> tuple[float, float, float]:
+    """euler_zyx from the five entries it reads."""
+    pitch = -math.asin(max(-1.0, min(1.0, r20)))
+    return math.atan2(r10, r00), pitch, math.atan2(r21, r22)
+
+
+def _euler5_weights(r00: float, r10: float, r20: float, r21: float, r22: float) -> tuple[float, ...]:
+    """The non-zero entries of _euler_zyx_jacobian: d yaw/d(r00, r10), d pitch/d r20, d roll/d(r21, r22)."""
+    n_yaw = r00 * r00 + r10 * r10
+    n_roll = r21 * r21 + r22 * r22
+    return (
+        -r10 / n_yaw, r00 / n_yaw,
+        -1.0 / math.sqrt(max(1e-300, 1.0 - r20 * r20)),
+        r22 / n_roll, -r21 / n_roll,
+    )
+
+
+def _pose6(a) -> list[float]:
+    """The first six entries of a pose (array, tuple or list) as Python floats."""
+    return np.asarray(a[:6], dtype=float).tolist() if isinstance(a, np.ndarray) else [float(v) for v in a[:6]]
+
+
 def compose(a: Array, b: Array) -> Array:
     """a ⊕ b: the pose of C in A, given B in A (a) and C in B (b)."""
-    ra = rot_zyx(a[3], a[4], a[5])
-    rb = rot_zyx(b[3], b[4], b[5])
-    position = np.asarray(a[:3]) + ra @ np.asarray(b[:3])
-    yaw, pitch, roll = euler_zyx(ra @ rb)
-    return np.array([position[0], position[1], position[2], yaw, pitch, roll])
+    ax, ay, az, *ea = _pose6(a)
+    bx, by, bz, *eb = _pose6(b)
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9(*ea)
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = _rot9(*eb)
+    yaw, pitch, roll = _euler5(
+        a00 * b00 + a01 * b10 + a02 * b20,
+        a10 * b00 + a11 * b10 + a12 * b20,
+        a20 * b00 + a21 * b10 + a22 * b20,
+        a20 * b01 + a21 * b11 + a22 * b21,
+        a20 * b02 + a21 * b12 + a22 * b22,
+    )
+    return np.array(
+        [
+            ax + a00 * bx + a01 * by + a02 * bz,
+            ay + a10 * bx + a11 * by + a12 * bz,
+            az + a20 * bx + a21 * by + a22 * bz,
+            yaw, pitch, roll,
+        ]
+    )
 
 
 def inverse(a: Array) -> Array:
     """⊖a: the pose of A in B, given B in A."""
-    ra = rot_zyx(a[3], a[4], a[5])
-    position = -ra.T @ np.asarray(a[:3])
-    yaw, pitch, roll = euler_zyx(ra.T)
-    return np.array([position[0], position[1], position[2], yaw, pitch, roll])
+    ax, ay, az, *ea = _pose6(a)
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9(*ea)
+    # R' entries (0,0), (1,0), (2,0), (2,1), (2,2) are R's (0,0), (0,1), (0,2), (1,2), (2,2).
+    yaw, pitch, roll = _euler5(a00, a01, a02, a12, a22)
+    return np.array(
+        [
+            -(a00 * ax + a10 * ay + a20 * az),
+            -(a01 * ax + a11 * ay + a21 * az),
+            -(a02 * ax + a12 * ay + a22 * az),
+            yaw, pitch, roll,
+        ]
+    )
 
 
 def compose_jacobians(a: Array, b: Array) -> tuple[Array, Array]:
-    """(d(a⊕b)/da, d(a⊕b)/db), both 6x6."""
-    ra = rot_zyx(a[3], a[4], a[5])
-    rb = rot_zyx(b[3], b[4], b[5])
-    dra = _rot_zyx_derivatives(a[3], a[4], a[5])
-    drb = _rot_zyx_derivatives(b[3], b[4], b[5])
-    pb = np.asarray(b[:3], dtype=float)
-    euler_jac = _euler_zyx_jacobian(ra @ rb)
+    """(d(a⊕b)/da, d(a⊕b)/db), both 6x6.
 
-    jac_a = np.zeros((6, 6))
-    jac_b = np.zeros((6, 6))
-    jac_a[:3, :3] = np.eye(3)
-    jac_b[:3, :3] = ra
-    for k in range(3):
-        jac_a[:3, 3 + k] = dra[k] @ pb
-        jac_a[3:, 3 + k] = euler_jac @ (dra[k] @ rb).reshape(9)
-        jac_b[3:, 3 + k] = euler_jac @ (ra @ drb[k]).reshape(9)
+    Position rows: d(pa + Ra pb) = I, (dRa_k pb) and Ra. Angle rows: the chain rule through
+    M = Ra Rb; the ZYX angles read only M's entries 00, 10, 20, 21, 22, so only those of
+    dRa_k Rb and Ra dRb_k are formed.
+    """
+    _, _, _, *ea = _pose6(a)
+    bx, by, bz, *eb = _pose6(b)
+    ra = a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9(*ea)
+    rb = b00, b01, b02, b10, b11, b12, b20, b21, b22 = _rot9(*eb)
+    wy0, wy1, wp, wr0, wr1 = _euler5_weights(
+        a00 * b00 + a01 * b10 + a02 * b20,
+        a10 * b00 + a11 * b10 + a12 * b20,
+        a20 * b00 + a21 * b10 + a22 * b20,
+        a20 * b01 + a21 * b11 + a22 * b21,
+        a20 * b02 + a21 * b12 + a22 * b22,
+    )
+
+    def angle_rows(l: tuple[float, ...], r: tuple[float, ...]) -> tuple[float, float, float]:
+        """d(yaw, pitch, roll) along dM = l @ r (row-major 3x3 tuples)."""
+        m00 = l[0] * r[0] + l[1] * r[3] + l[2] * r[6]
+        m10 = l[3] * r[0] + l[4] * r[3] + l[5] * r[6]
+        m20 = l[6] * r[0] + l[7] * r[3] + l[8] * r[6]
+        m21 = l[6] * r[1] + l[7] * r[4] + l[8] * r[7]
+        m22 = l[6] * r[2] + l[7] * r[5] + l[8] * r[8]
+        return wy0 * m00 + wy1 * m10, wp * m20, wr0 * m21 + wr1 * m22
+
+    cols_a = []  # (dpos 3, dangle 3) per a-angle
+    for d in _drot9(*ea):
+        cols_a.append(
+            (d[0] * bx + d[1] * by + d[2] * bz, d[3] * bx + d[4] * by + d[5] * bz,
+             d[6] * bx + d[7] * by + d[8] * bz, *angle_rows(d, rb))
+        )
+    cols_b = [angle_rows(ra, d) for d in _drot9(*eb)]
+    (p0, p1, p2), (q0, q1, q2), (s0, s1, s2) = cols_a[0][:3], cols_a[1][:3], cols_a[2][:3]
+    (u0, u1, u2), (v0, v1, v2), (w0, w1, w2) = cols_a[0][3:], cols_a[1][3:], cols_a[2][3:]
+    (e0, e1, e2), (f0, f1, f2), (g0, g1, g2) = cols_b
+    jac_a = np.array(
+        [
+            [1.0, 0.0, 0.0, p0, q0, s0],
+            [0.0, 1.0, 0.0, p1, q1, s1],
+            [0.0, 0.0, 1.0, p2, q2, s2],
+            [0.0, 0.0, 0.0, u0, v0, w0],
+            [0.0, 0.0, 0.0, u1, v1, w1],
+            [0.0, 0.0, 0.0, u2, v2, w2],
+        ]
+    )
+    jac_b = np.array(
+        [
+            [a00, a01, a02, 0.0, 0.0, 0.0],
+            [a10, a11, a12, 0.0, 0.0, 0.0],
+            [a20, a21, a22, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, e0, f0, g0],
+            [0.0, 0.0, 0.0, e1, f1, g1],
+            [0.0, 0.0, 0.0, e2, f2, g2],
+        ]
+    )
     return jac_a, jac_b
 
 
 def inverse_jacobian(a: Array) -> Array:
-    """d(⊖a)/da, 6x6."""
-    ra = rot_zyx(a[3], a[4], a[5])
-    dra = _rot_zyx_derivatives(a[3], a[4], a[5])
-    pa = np.asarray(a[:3], dtype=float)
-    euler_jac = _euler_zyx_jacobian(ra.T)
-    jac = np.zeros((6, 6))
-    jac[:3, :3] = -ra.T
-    for k in range(3):
-        jac[:3, 3 + k] = -dra[k].T @ pa
-        jac[3:, 3 + k] = euler_jac @ dra[k].T.reshape(9)
-    return jac
+    """d(⊖a)/da, 6x6 (scalar form: position -Ra' pa, angles of Ra' through the entries they read)."""
+    ax, ay, az, *ea = _pose6(a)
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9(*ea)
+    wy0, wy1, wp, wr0, wr1 = _euler5_weights(a00, a01, a02, a12, a22)
+    cols = []
+    for d in _drot9(*ea):
+        # -d' pa, and the Euler weights on d' entries 00, 10, 20, 21, 22 = d's 00, 01, 02, 12, 22.
+        cols.append(
+            (
+                -(d[0] * ax + d[3] * ay + d[6] * az),
+                -(d[1] * ax + d[4] * ay + d[7] * az),
+                -(d[2] * ax + d[5] * ay + d[8] * az),
+                wy0 * d[0] + wy1 * d[1],
+                wp * d[2],
+                wr0 * d[5] + wr1 * d[8],
+            )
+        )
+    c0, c1, c2 = cols
+    return np.array(
+        [
+            [-a00, -a10, -a20, c0[0], c1[0], c2[0]],
+            [-a01, -a11, -a21, c0[1], c1[1], c2[1]],
+            [-a02, -a12, -a22, c0[2], c1[2], c2[2]],
+            [0.0, 0.0, 0.0, c0[3], c1[3], c2[3]],
+            [0.0, 0.0, 0.0, c0[4], c1[4], c2[4]],
+            [0.0, 0.0, 0.0, c0[5], c1[5], c2[5]],
+        ]
+    )
 
 
 def pose_difference(a: Array, b: Array) -> Array:

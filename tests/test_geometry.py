@@ -97,3 +97,84 @@ def test_body_world_rotation_round_trip(vx, vy, yaw):
     f, l = world_to_body_xy(vx, vy, yaw)
     x, y = body_to_world_xy(f, l, yaw)
     assert math.isclose(x, vx, abs_tol=1e-9) and math.isclose(y, vy, abs_tol=1e-9)
+
+
+# --- the scalar compose / inverse / Jacobians against the matrix-product formulation they replaced
+def _ref_compose(a, b):
+    ra, rb = rot_zyx(a[3], a[4], a[5]), rot_zyx(b[3], b[4], b[5])
+    position = np.asarray(a[:3]) + ra @ np.asarray(b[:3])
+    return np.array([*position, *euler_zyx(ra @ rb)])
+
+
+def _ref_inverse(a):
+    ra = rot_zyx(a[3], a[4], a[5])
+    return np.array([*(-ra.T @ np.asarray(a[:3])), *euler_zyx(ra.T)])
+
+
+def _ref_drot(yaw, pitch, roll):
+    cy, sy, cp, sp, cr, sr = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    drz = np.array([[-sy, -cy, 0.0], [cy, -sy, 0.0], [0.0, 0.0, 0.0]])
+    dry = np.array([[-sp, 0.0, cp], [0.0, 0.0, 0.0], [-cp, 0.0, -sp]])
+    drx = np.array([[0.0, 0.0, 0.0], [0.0, -sr, -cr], [0.0, cr, -sr]])
+    return drz @ ry @ rx, rz @ dry @ rx, rz @ ry @ drx
+
+
+def _ref_euler_jac(r):
+    jac = np.zeros((3, 9))
+    n_yaw = r[0, 0] ** 2 + r[1, 0] ** 2
+    n_roll = r[2, 1] ** 2 + r[2, 2] ** 2
+    jac[0, 0], jac[0, 3] = -r[1, 0] / n_yaw, r[0, 0] / n_yaw
+    jac[1, 6] = -1.0 / math.sqrt(max(1e-300, 1.0 - r[2, 0] ** 2))
+    jac[2, 7], jac[2, 8] = r[2, 2] / n_roll, -r[2, 1] / n_roll
+    return jac
+
+
+def _ref_compose_jacobians(a, b):
+    ra, rb = rot_zyx(a[3], a[4], a[5]), rot_zyx(b[3], b[4], b[5])
+    dra, drb = _ref_drot(a[3], a[4], a[5]), _ref_drot(b[3], b[4], b[5])
+    ej = _ref_euler_jac(ra @ rb)
+    ja, jb = np.zeros((6, 6)), np.zeros((6, 6))
+    ja[:3, :3], jb[:3, :3] = np.eye(3), ra
+    for k in range(3):
+        ja[:3, 3 + k] = dra[k] @ np.asarray(b[:3])
+        ja[3:, 3 + k] = ej @ (dra[k] @ rb).reshape(9)
+        jb[3:, 3 + k] = ej @ (ra @ drb[k]).reshape(9)
+    return ja, jb
+
+
+def _ref_inverse_jacobian(a):
+    ra = rot_zyx(a[3], a[4], a[5])
+    dra = _ref_drot(a[3], a[4], a[5])
+    ej = _ref_euler_jac(ra.T)
+    jac = np.zeros((6, 6))
+    jac[:3, :3] = -ra.T
+    for k in range(3):
+        jac[:3, 3 + k] = -dra[k].T @ np.asarray(a[:3])
+        jac[3:, 3 + k] = ej @ dra[k].T.reshape(9)
+    return jac
+
+
+@settings(max_examples=300, deadline=None)
+@given(poses, poses)
+def test_scalar_compose_and_jacobians_equal_the_matrix_product_formulation(a, b):
+    """The scalar rewrite (for speed) must give the old matrix-product results to 1e-12."""
+    np.testing.assert_allclose(compose(a, b), _ref_compose(a, b), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(compose(tuple(a), list(b)), _ref_compose(a, b), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(inverse(a), _ref_inverse(a), rtol=0, atol=1e-12)
+    ja, jb = compose_jacobians(a, b)
+    ra, rb = _ref_compose_jacobians(a, b)
+    scale = max(1.0, float(np.abs(ra).max()), float(np.abs(rb).max()))
+    np.testing.assert_allclose(ja, ra, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(jb, rb, rtol=0, atol=1e-12 * scale)
+    ri = _ref_inverse_jacobian(a)
+    np.testing.assert_allclose(inverse_jacobian(a), ri, rtol=0, atol=1e-12 * max(1.0, float(np.abs(ri).max())))
+
+
+def test_compose_reads_the_first_six_entries_of_a_longer_state():
+    state = np.array([1.0, 2.0, 3.0, 0.3, 0.2, 0.1, 9.0, 9.0])
+    b = np.array([0.5, -0.2, 0.1, -0.4, 0.05, 0.3])
+    np.testing.assert_allclose(compose(state, b), _ref_compose(state[:6], b), rtol=0, atol=1e-12)
+    assert compose_jacobians(state, b)[0].shape == (6, 6)
