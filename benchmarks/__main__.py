@@ -196,6 +196,29 @@ def print_table(doc: dict) -> None:
         console.print(f"[red]errors: {doc['errors']}[/red]")
 
 
+def markdown_table(doc: dict) -> str:
+    """The figures as a Markdown table (for benchmarks/README.md), with the machine."""
+    m = doc["machine"]
+    lines = [f"Machine: {m['cpu_model']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, "
+             f"load average {m['load_avg_1min']} at start, {m.get('load_avg_1min_end')} at the end; "
+             f"commit {doc.get('git_commit')}, {doc['started_utc']}{' (--quick)' if doc['quick'] else ''}.",
+             "", "| metric | value | other clock | unit | target | result |", "|---|---:|---:|---|---|---|"]
+    for key, label, unit, op, target in ROWS:
+        value = lookup(doc, key)
+        if value is None:
+            continue
+        head = key.split(".")[0]
+        other = ""
+        if head in CPU_TWIN:
+            cpu = lookup(doc, CPU_TWIN[head] + "." + key.split(".")[1])
+            other = f"{fmt(cpu)} cpu" + (f" ({verdict(cpu, op, target)})" if op else "")
+        elif key in WALL_TWIN:
+            other = f"{fmt(doc.get(WALL_TWIN[key]))} wall"
+        lines.append(f"| {label} | {fmt(value)} | {other} | {unit} | {f'{op} {target:g}' if op else ''} | "
+                     f"{verdict(value, op, target)} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="short runs (about 3 minutes instead of 30)")
@@ -203,8 +226,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", action="append", choices=NAMES, metavar="NAME",
                         help=f"run only this benchmark (repeatable): {', '.join(NAMES)}")
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds per sim run (default 60, quick 20)")
+    parser.add_argument("--markdown", metavar="JSON", default=None,
+                        help="print the Markdown results table of a saved --json output and exit")
     parser.add_argument("--core", type=int, default=None, help="core to pin sim runs to (default: the last one)")
     args = parser.parse_args(argv)
+    if args.markdown:
+        print(markdown_table(json.loads(Path(args.markdown).read_text())))
+        return 0
     names = [n for n in NAMES if not args.only or n in args.only]
 
     def log(text: str) -> None:

@@ -1,10 +1,10 @@
 """Memory benchmark: peak resident set size of a 7-drone simulation.
 
 The same run as ``bench_sim`` for 7 drones (IMAV mission, seed 1, geometric sensor, fresh
-subprocess pinned to one core); the peak RSS is the child's ``ru_maxrss`` from the rusage the
-kernel returns when it is reaped (``os.wait4``: the per-child value that
-``resource.getrusage(RUSAGE_CHILDREN)`` would give with only this child). Includes the
-interpreter, numpy/OpenCV/casadi imports and the roadmap. ``python -m benchmarks`` reuses the
+subprocess pinned to one core); the peak RSS is ``resource.getrusage(RUSAGE_CHILDREN).ru_maxrss``
+read by a bare launcher process whose only child is the run (on Linux a child's ru_maxrss starts
+at its parent's RSS, so the harness itself must not be the parent). Includes the interpreter,
+numpy/OpenCV imports, the roadmap and the run's logs. ``python -m benchmarks`` reuses the
 7-drone run of ``bench_sim`` when both run.
 """
 

@@ -8,7 +8,8 @@ whose pads are a grid (1.7 m pitch) over the take-off side, then the landing sid
 8 pads). Each run is a fresh subprocess pinned to ONE core (``os.sched_setaffinity``); the
 roadmap is built (and cached in-process) before timing and reported separately. Per run:
 real-time factor from wall time (``rtf``) and from the process's CPU time (``rtf_cpu``, robust
-when the machine is shared), and the child's peak RSS (``os.wait4`` rusage, ru_maxrss).
+when the machine is shared), and the run's peak RSS (``getrusage(RUSAGE_CHILDREN).ru_maxrss`` in
+a bare launcher process; ``vm_hwm_mb``, the run's own VmHWM, agrees).
 """
 
 from __future__ import annotations
@@ -69,15 +70,17 @@ def child_main(args: dict) -> dict:
     t0 = time.perf_counter()
     from imavctl.dsl.compiler import load_mission
     from imavctl.planning import PlannerConfig
-    from imavctl.planning.roadmap import get_roadmap
+    from imavctl.planning.roadmap import build_roadmap, get_roadmap
     from imavctl.runtime.lockstep import SimOptions, run_simulation
 
     graph, arena = load_mission(Path(args.get("mission", MISSION)))
     arena = arena_with_pads(arena, args["drones"])
     import_s = time.perf_counter() - t0
+    config = PlannerConfig().roadmap
     t0 = time.perf_counter()
-    get_roadmap(arena, PlannerConfig().roadmap)  # the process cache TrajectoryPlanner uses
+    build_roadmap(arena, config)  # timed fresh (load_mission's leg checks may have cached one)
     roadmap_s = time.perf_counter() - t0
+    get_roadmap(arena, config)  # into the process cache the TrajectoryPlanners use, before timing
     options = SimOptions(drones=args["drones"], seed=args.get("seed", SEED), duration_s=args["duration_s"],
                          camera=args.get("camera", "geometric"), stagger_s=args.get("stagger_s", STAGGER_S),
                          record_path=None)
@@ -90,7 +93,7 @@ def child_main(args: dict) -> dict:
     return {
         "drones": args["drones"],
         "camera": options.camera,
-        "pads": "file" if len(arena.pads) <= 8 and args["drones"] <= 8 else "bench grid",
+        "pads": "arena file" if args["drones"] <= 8 else f"bench grid of {len(arena.pads)} pads",
         "sim_time_s": round(sim_s, 3),
         "wall_s": round(wall_s, 3),
         "cpu_s": round(cpu_s, 3),
@@ -102,33 +105,55 @@ def child_main(args: dict) -> dict:
         "collisions": report["collisions"],
         "pose_messages_sent": report["pose_messages_sent"],
         "core": args.get("core"),
+        "vm_hwm_mb": vm_hwm_mb(),
     }
 
 
+# A bare interpreter between the harness and the measured run: on Linux a child's ru_maxrss starts
+# at its parent's RSS (kept across fork/vfork + exec), so the rusage of a child of the harness
+# (numpy, OpenCV... loaded) would never be below the harness's own size.
+LAUNCHER = (
+    "import json, resource, subprocess, sys\n"
+    "rc = subprocess.run(sys.argv[1:]).returncode\n"
+    "sys.stdout.flush()\n"
+    "print('LAUNCHER ' + json.dumps({'rc': rc, 'maxrss_kb': resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))\n"
+)
+
+
+def vm_hwm_mb() -> float | None:
+    """This process's peak RSS (VmHWM, Linux) in MB."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return round(int(line.split()[1]) / 1024.0, 1)
+    except OSError:
+        pass
+    return None
+
+
 def run_child(args: dict, timeout_s: float | None = None) -> dict:
-    """Run ``child_main(args)`` in a fresh interpreter; adds its peak RSS (MB) from wait4."""
+    """Run ``child_main(args)`` in a fresh interpreter (under a bare launcher); adds the run's
+    peak RSS in MB (``getrusage(RUSAGE_CHILDREN).ru_maxrss`` in the launcher)."""
+    child = [sys.executable, "-m", "benchmarks.bench_sim", "--child", json.dumps(args)]
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen([sys.executable, "-m", "benchmarks.bench_sim", "--child", json.dumps(args)],
-                                cwd=ROOT, stdout=out, stderr=err)
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while True:
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-            if pid:
-                break
-            if deadline is not None and time.monotonic() > deadline:
-                proc.kill()
-                pid, status, usage = os.wait4(proc.pid, 0)
-                break
-            time.sleep(0.05)
-        proc.returncode = os.waitstatus_to_exitcode(status)
+        proc = subprocess.Popen([sys.executable, "-S", "-c", LAUNCHER] + child, cwd=ROOT, stdout=out, stderr=err,
+                                start_new_session=True)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, 9)
+            proc.wait()
+            return {"drones": args["drones"], "error": f"timed out after {timeout_s} s"}
         out.seek(0)
         err.seek(0)
-        text = out.read().strip().splitlines()
-        if proc.returncode != 0 or not text:
-            tail = err.read()[-2000:]
-            return {"drones": args["drones"], "error": f"exit {proc.returncode}: {tail}"}
-        result = json.loads(text[-1])
-        result["peak_rss_mb"] = round(usage.ru_maxrss / 1024.0, 1)  # Linux: kB
+        lines = out.read().strip().splitlines()
+        launcher = [json.loads(x[9:]) for x in lines if x.startswith("LAUNCHER ")]
+        results = [x for x in lines if x.startswith("{")]
+        if proc.returncode != 0 or not launcher or launcher[-1]["rc"] != 0 or not results:
+            return {"drones": args["drones"], "error": f"exit {proc.returncode}: {err.read()[-2000:]}"}
+        result = json.loads(results[-1])
+        result["peak_rss_mb"] = round(launcher[-1]["maxrss_kb"] / 1024.0, 1)  # Linux: kB
         return result
 
 
@@ -145,6 +170,8 @@ def run(quick: bool = False, counts: tuple[int, ...] = COUNTS, duration_s: float
         "sim_stagger_s": STAGGER_S,
         "sim_seed": SEED,
         "sim_core": core,
+        "sim_pads": {k: r.get("pads") for k, r in runs.items()},
+        "sim_launched": {k: r.get("launched") for k, r in runs.items()},
         "sim_rtf": {k: r.get("rtf") for k, r in runs.items()},
         "sim_rtf_cpu": {k: r.get("rtf_cpu") for k, r in runs.items()},
         "sim_runs": runs,
