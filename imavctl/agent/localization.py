@@ -91,20 +91,26 @@ def observation_covariance(z: Array, size_m: float, cfg: LocalizationConfig) -> 
     scale = 1.0 / cos_facing
     s_depth = (cfg.obs_pos_floor_m + cfg.obs_depth_per_r2_s * r * r / size_m) * scale
     s_lat = (cfg.obs_pos_floor_m + cfg.obs_lateral_per_r_s * r / size_m) * scale
-    # Isotropic lateral part plus the extra depth variance along the ray.
-    ray = np.array([ux, uy, uz])
-    cov = np.zeros((6, 6))
-    cov[:3, :3] = (s_depth * s_depth - s_lat * s_lat) * np.outer(ray, ray)
-    cov[0, 0] += s_lat * s_lat
-    cov[1, 1] += s_lat * s_lat
-    cov[2, 2] += s_lat * s_lat
+    # Isotropic lateral part plus the extra depth variance along the ray (built as one array: this
+    # runs per observation, and numpy's per-call overhead dominated the outer-product version).
+    extra = s_depth * s_depth - s_lat * s_lat
+    lat2 = s_lat * s_lat
     a_floor = math.radians(cfg.obs_angle_floor_deg)
     a_grow = math.radians(cfg.obs_angle_per_r_s_deg) * r / size_m
     s_ang = (a_floor + a_grow) * scale
-    cov[3, 3] = s_ang * s_ang
-    cov[4, 4] = s_ang * s_ang
-    cov[5, 5] = ((a_floor + 0.35 * a_grow) * scale) ** 2
-    return cov
+    s_roll = (a_floor + 0.35 * a_grow) * scale
+    exx, exy, exz = extra * ux * ux, extra * ux * uy, extra * ux * uz
+    eyy, eyz, ezz = extra * uy * uy, extra * uy * uz, extra * uz * uz
+    return np.array(
+        [
+            [exx + lat2, exy, exz, 0.0, 0.0, 0.0],
+            [exy, eyy + lat2, eyz, 0.0, 0.0, 0.0],
+            [exz, eyz, ezz + lat2, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, s_ang * s_ang, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, s_ang * s_ang, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 0.0, s_roll * s_roll],
+        ]
+    )
 
 
 def process_covariance(increment: Array, cfg: LocalizationConfig) -> Array:
@@ -160,10 +166,17 @@ class Localization:
 
     # --- correction -----------------------------------------------------------------------
     def correct(self, obs: MarkerObservations) -> None:
+        """Gate each observation on its own, then one stacked update with the accepted ones.
+
+        H is sparse: a row block is j1 on the drone pose and -I on the observed landmark (mapped
+        markers only), so S and the update use P[idx] for those columns, never a dense H @ P.
+        """
         cfg = self.config
         self.time_s = max(self.time_s, obs.time_s)
-        n = self.x.shape[0]
-        rows_h, rows_H, rows_R, ids = [], [], [], []
+        P = self.P
+        drone = self.x[:6]
+        p_rr = P[:6, :6]
+        rows_h, rows_j1, rows_slot, rows_R, ids = [], [], [], [], []
         new: list[tuple[int, Array, Array]] = []
         reinit: list[int] = []
         self.last_nis = []
@@ -181,16 +194,15 @@ class Localization:
                 if ob.range_m <= cfg.init_max_range_m:
                     new.append((mid, z, R))
                 continue
-            j1, j2 = compose_jacobians(self.x[:6], z)
-            pred = compose(self.x[:6], z)
-            h = pred - m
+            j1, j2 = compose_jacobians(drone, z)
+            h = compose(drone, z) - m
             h[3:] = wrap_angles(h[3:])
-            H = np.zeros((6, n))
-            H[:, :6] = j1
-            if slot is not None:
-                H[:, slot : slot + 6] = -np.eye(6)
             Rz = j2 @ R @ j2.T
-            S = H @ self.P @ H.T + Rz
+            # S = H P H' + Rz with H = [j1 .. -I(slot) ..]
+            S = j1 @ p_rr @ j1.T + Rz
+            if slot is not None:
+                a = j1 @ P[:6, slot : slot + 6]
+                S += P[slot : slot + 6, slot : slot + 6] - a - a.T
             try:
                 nis = float(h @ np.linalg.solve(S, h))
             except np.linalg.LinAlgError:
@@ -208,11 +220,12 @@ class Localization:
             if slot is not None:
                 self.reject_streak[mid] = 0
             rows_h.append(h)
-            rows_H.append(H)
+            rows_j1.append(j1)
+            rows_slot.append(slot)
             rows_R.append(Rz)
             ids.append(mid)
         if rows_h:
-            self._update(np.concatenate(rows_h), np.vstack(rows_H), _block_diag(rows_R))
+            self._update_sparse(np.concatenate(rows_h), rows_j1, rows_slot, _block_diag(rows_R))
             self.markers_used += len(rows_h)
             for mid in ids:
                 self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
@@ -221,14 +234,31 @@ class Localization:
         for mid, z, R in new:
             self._add_landmark(mid, z, R)
 
-    def _update(self, h: Array, H: Array, R: Array) -> None:
+    def _update_sparse(self, h: Array, j1s: list[Array], slots: list[int | None], R: Array) -> None:
+        """The stacked EKF update for H = rows [j1 on the drone, -I on the landmark's slot].
+
+        H is stored compactly over the columns idx it touches (the drone and the observed
+        landmarks), so H P = Hc P[idx], H P H' = (H P)[:, idx] Hc'. The covariance keeps the Joseph
+        form (I-KH) P (I-KH)' + K R K' for its robustness, evaluated by associativity:
+        A = P - K (H P), then A - (A H') K' + K R K' with A H' = A[:, idx] Hc' (no n x n x n product).
+        """
         P = self.P
-        S = H @ P @ H.T + R
-        K = np.linalg.solve(S, H @ P).T  # P H' S^-1 (S symmetric)
+        used = sorted({s for s in slots if s is not None})
+        col = {s: 6 + 6 * k for k, s in enumerate(used)}
+        idx = np.r_[0:6, [s + j for s in used for j in range(6)]].astype(int)
+        hc = np.zeros((len(h), len(idx)))
+        for r, (j1, slot) in enumerate(zip(j1s, slots)):
+            hc[6 * r : 6 * r + 6, :6] = j1
+            if slot is not None:
+                c = col[slot]
+                hc[6 * r : 6 * r + 6, c : c + 6] -= np.eye(6)
+        hp = hc @ P[idx, :]                       # H P, (m, n)
+        S = hp[:, idx] @ hc.T + R
+        K = np.linalg.solve(S, hp).T              # P H' S^-1 (S symmetric)
         self.x = self.x - K @ h
-        IKH = np.eye(P.shape[0]) - K @ H
-        self.P = IKH @ P @ IKH.T + K @ R @ K.T
-        self.P = 0.5 * (self.P + self.P.T)
+        A = P - K @ hp                            # (I - KH) P
+        P = A - (A[:, idx] @ hc.T) @ K.T + K @ R @ K.T
+        self.P = 0.5 * (P + P.T)
         self._wrap_state()
 
     def _wrap_state(self) -> None:
@@ -286,7 +316,7 @@ class Localization:
             landmarks.append(
                 Landmark(
                     marker_id=mid,
-                    pose=tuple(float(v) for v in self.x[slot : slot + 6]),
+                    pose=tuple(self.x[slot : slot + 6].tolist()),
                     known=False,
                     covariance=self.P[slot : slot + 6, slot : slot + 6].copy(),
                     observations=self.obs_count.get(mid, 0),
@@ -294,7 +324,7 @@ class Localization:
             )
         return LocalizationEstimate(
             time_s=now_s,
-            pose=tuple(float(v) for v in self.x[:6]),
+            pose=tuple(self.x[:6].tolist()),
             covariance=self.P[:6, :6].copy(),
             landmarks=tuple(landmarks),
             markers_used=self.markers_used,
