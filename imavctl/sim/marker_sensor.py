@@ -51,6 +51,16 @@ class MarkerSensorConfig(StrictModel):
     blur_full_radps: FiniteFloat = Field(default=3.5, gt=0.0, description="yaw rate where every marker is lost")
 
 
+def _segments_hit_balls(p: Array, d: Array, centres: Array, radii: Array) -> Array:
+    """(k,) True where a segment p + t d (t in [0, 1]) passes within radii of any centre (2D circles
+    or 3D spheres, by the dimension of the inputs): closest point by the clamped projection."""
+    rel = centres - p                                       # (K, dim)
+    den = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)    # (k,)
+    t = np.clip((d @ rel.T) / den[:, None], 0.0, 1.0)       # (k, K)
+    closest = d[:, None, :] * t[..., None] - rel
+    return (np.sqrt((closest * closest).sum(axis=2)) < radii).any(axis=1)
+
+
 def camera_to_drone_marker(camera: CameraModel, rvec: Array, tvec: Array, t_body_camera: Array | None = None) -> Array:
     """PnP result (OpenCV marker frame in the camera) -> T_drone_marker as a Pose6 array."""
     r_cam_cv, _ = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))
@@ -99,105 +109,125 @@ class GeometricMarkerSensor:
         max_dim = max(camera.width_px, camera.height_px)
         self._min_perimeter_px = 4.0 * self.config.min_size_ratio * max_dim
         self._max_perimeter_px = 4.0 * self.config.max_size_ratio * max_dim
+        # Per-arena constants of the per-frame tests (see visible_mask / _occluded).
+        self._points_world = np.concatenate([self.corners_world, self.centres[:, None, :]], axis=1)  # (n, 5, 3)
+        m = self.config.edge_margin_px
+        self._f_px = np.array([camera.fx, camera.fy])
+        self._c_px = np.array([camera.cx, camera.cy])
+        self._uv_lo = np.array([m, m])
+        self._uv_hi = np.array([camera.width_px - 1 - m, camera.height_px - 1 - m])
+        self._r_bc = self._t_body_camera[:3, :3].copy()
+        self._p_bc = self._t_body_camera[:3, 3].copy()
+        a = self.wall_segments[:, :2]
+        e = self.wall_segments[:, 2:] - a
+        self._wall_a, self._wall_e = a, e
+        self._wall_len = np.linalg.norm(e, axis=1)
+        # Unit normals and offsets of the wall lines: a segment whose ends are clearly on the same
+        # side of every wall line cannot cross a wall, which skips the exact test on most frames.
+        self._wall_n = np.c_[-e[:, 1], e[:, 0]] / np.maximum(self._wall_len, 1e-12)[:, None]
+        self._wall_c = np.einsum("ij,ij->i", self._wall_n, a)
+        wins = [(j, *w) for j, ws in enumerate(windows) for w in ws]
+        self._win_wall = np.array([w[0] for w in wins], dtype=int)
+        self._win_box = np.array([w[1:] for w in wins], dtype=float).reshape(-1, 4)  # from, to, bottom, top
+        self._win_onehot = np.zeros((len(wins), len(self.wall_segments)))
+        self._win_onehot[np.arange(len(wins)), self._win_wall] = 1.0
+        self._circle_r = self.circles[:, 2].copy() if len(self.circles) else np.zeros(0)
 
     # --- geometry -------------------------------------------------------------------------
     def visible_mask(self, drone_pose: Pose6 | Array, occluders: Array | None = None) -> tuple[Array, Array]:
-        """(mask over arena markers, (n, 4, 2) projected true corners)."""
-        cfg, cam = self.config, self.camera
-        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
-        r_wc, p_wc = t_wc[:3, :3], t_wc[:3, 3]
-        n = len(self.ids)
-        mask = np.zeros(n, dtype=bool)
-        uv_all = np.full((n, 4, 2), np.nan)
-        # Cheap tests on the centres first (range, facing), then corners only for candidates.
-        to_cam = p_wc - self.centres
-        rng = np.sqrt(np.einsum("ij,ij->i", to_cam, to_cam))
-        cos_facing = np.einsum("ij,ij->i", to_cam, self.normals) / np.maximum(rng, 1e-9)
-        cand = np.flatnonzero((rng >= cfg.min_range_m) & (rng <= cfg.max_range_m) & (cos_facing >= self._cos_facing_min))
-        if not len(cand):
-            return mask, uv_all
-        pc = (self.corners_world[cand] - p_wc) @ r_wc  # (k, 4, 3) in the camera frame
+        """(mask over arena markers, (n, 4, 2) projected true corners; NaN outside range/facing).
+
+        Runs once per camera frame per drone with ~40 markers, where numpy's per-call overhead, not
+        the arithmetic, is the cost: every test is one array operation over all markers (corners and
+        centre stacked as 5 points), with no per-candidate gathers; occlusion only for the survivors.
+        """
+        cfg = self.config
+        r_wc, p_wc = self._camera_in_world(drone_pose)
+        d = self._points_world - p_wc                          # (n, 5, 3) camera -> point, world
+        centre = d[:, 4]
+        rng = np.sqrt(np.einsum("ij,ij->i", centre, centre))
+        cos_facing = np.einsum("ij,ij->i", centre, self.normals) / -np.maximum(rng, 1e-9)
+        cand = (rng >= cfg.min_range_m) & (rng <= cfg.max_range_m) & (cos_facing >= self._cos_facing_min)
+        if not cand.any():
+            return np.zeros(len(self.ids), dtype=bool), np.full((len(self.ids), 4, 2), np.nan)
+        pc = d[:, :4] @ r_wc                                   # (n, 4, 3) corners in the camera frame
         z = pc[..., 2]
-        in_front = np.all(z > 0.05, axis=1)
-        zs = np.where(z > 0.05, z, 1.0)
-        uv = np.empty(pc.shape[:2] + (2,))
-        uv[..., 0] = cam.fx * pc[..., 0] / zs + cam.cx
-        uv[..., 1] = cam.fy * pc[..., 1] / zs + cam.cy
-        m = cfg.edge_margin_px
-        u, v = uv[..., 0], uv[..., 1]
-        inside = np.all((u >= m) & (u <= cam.width_px - 1 - m) & (v >= m) & (v <= cam.height_px - 1 - m), axis=1)
-        edges = uv - uv[:, [1, 2, 3, 0], :]
-        perim = np.sqrt((edges**2).sum(axis=2)).sum(axis=1)
-        sized = (perim >= self._min_perimeter_px) & (perim <= self._max_perimeter_px)
-        ok = in_front & inside & sized
-        uv_all[cand] = uv
-        idx = cand[ok]
+        front = z > 0.05
+        uv = pc[..., :2] * (self._f_px / np.where(front, z, 1.0)[..., None]) + self._c_px
+        inside = ((uv >= self._uv_lo) & (uv <= self._uv_hi)).all(axis=(1, 2))
+        uvc = uv.view(np.complex128)[..., 0]                  # (n, 4) corners as u + iv
+        perim = np.abs(np.diff(uvc, axis=1, append=uvc[:, :1])).sum(axis=1)
+        ok = cand & front.all(axis=1) & inside & (perim >= self._min_perimeter_px) & (perim <= self._max_perimeter_px)
+        uv_all = np.where(cand[:, None, None], uv, np.nan)
+        idx = np.flatnonzero(ok)
         if len(idx):
             blocked = self._occluded(p_wc, self.centres[idx], occluders)
-            mask[idx[~blocked]] = True
-        return mask, uv_all
+            ok[idx[blocked]] = False
+        return ok, uv_all
+
+    def _camera_in_world(self, drone_pose: Pose6 | Array) -> tuple[Array, Array]:
+        """(R, p) of the camera in the world: T_world_body T_body_camera with scalar trigonometry."""
+        x, y, z, yaw, pitch, roll = (float(v) for v in drone_pose[:6])
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        cr, sr = math.cos(roll), math.sin(roll)
+        r_wb = np.array(
+            [
+                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                [-sp, cp * sr, cp * cr],
+            ]
+        )
+        return r_wb @ self._r_bc, r_wb @ self._p_bc + (x, y, z)
 
     def _occluded(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
         """(k,) True where the segment camera -> target is blocked. The segment stops 2 cm short
         of the marker so the marker's own pole/wall face does not count (facing handles that)."""
         d = targets - cam_p
-        length = np.linalg.norm(d, axis=1)
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
         d_short = d * ((length - 0.02) / np.maximum(length, 1e-9))[:, None]
         blocked = np.zeros(len(targets), dtype=bool)
         if len(self.circles):
-            c = self.circles
-            rel = c[None, :, :2] - cam_p[None, None, :2]
-            dxy = d_short[:, None, :2]
-            den = np.maximum((dxy**2).sum(axis=2), 1e-12)
-            t = np.clip((rel * dxy).sum(axis=2) / den, 0.0, 1.0)
-            closest = dxy * t[..., None] - rel
-            dist = np.hypot(closest[..., 0], closest[..., 1])
-            blocked |= np.any(dist < c[None, :, 2], axis=1)
+            blocked |= _segments_hit_balls(cam_p[:2], d_short[:, :2], self.circles[:, :2], self._circle_r)
         if len(self.wall_segments):
             blocked |= self._walls_block(cam_p, d_short)
         if occluders is not None and len(occluders):
             occ = np.asarray(occluders, dtype=float)
             if occ.shape[1] == 3:  # circles in the plane
-                rel = occ[None, :, :2] - cam_p[None, None, :2]
-                dxy = d_short[:, None, :2]
-                den = np.maximum((dxy**2).sum(axis=2), 1e-12)
-                t = np.clip((rel * dxy).sum(axis=2) / den, 0.0, 1.0)
-                closest = dxy * t[..., None] - rel
-                blocked |= np.any(np.hypot(closest[..., 0], closest[..., 1]) < occ[None, :, 2], axis=1)
+                blocked |= _segments_hit_balls(cam_p[:2], d_short[:, :2], occ[:, :2], occ[:, 2])
             else:  # spheres (x, y, z, r)
-                rel = occ[None, :, :3] - cam_p[None, None, :]
-                dd = d_short[:, None, :]
-                den = np.maximum((dd**2).sum(axis=2), 1e-12)
-                t = np.clip((rel * dd).sum(axis=2) / den, 0.0, 1.0)
-                closest = dd * t[..., None] - rel
-                blocked |= np.any(np.linalg.norm(closest, axis=2) < occ[None, :, 3], axis=1)
+                blocked |= _segments_hit_balls(cam_p, d_short, occ[:, :3], occ[:, 3])
         return blocked
 
     def _walls_block(self, cam_p: Array, d: Array) -> Array:
-        w = self.wall_segments
-        a = w[:, :2]
-        e = w[:, 2:] - a
-        wall_len = np.linalg.norm(e, axis=1)
+        """(k,) True where a segment crosses a solid part of a wall (windows are openings)."""
         p = cam_p[:2]
+        side_cam = self._wall_n @ p - self._wall_c                       # (W,)
+        side_end = (p + d[:, :2]) @ self._wall_n.T - self._wall_c        # (k, W)
+        if not (side_cam * side_end < 1e-9).any():   # all ends on the camera's side of every wall line
+            return np.zeros(len(d), dtype=bool)
+        a, e = self._wall_a, self._wall_e
         # Solve p + s d = a + t e for each (ray, wall).
         dx, dy = d[:, None, 0], d[:, None, 1]
         ex, ey = e[None, :, 0], e[None, :, 1]
-        den = dx * (-ey) - dy * (-ex)
+        den = dy * ex - dx * ey
         rx, ry = a[None, :, 0] - p[0], a[None, :, 1] - p[1]
-        safe = np.where(np.abs(den) > 1e-12, den, 1.0)
-        s = (rx * (-ey) - ry * (-ex)) / safe
+        nonpar = np.abs(den) > 1e-12
+        safe = np.where(nonpar, den, 1.0)
+        s = (ry * ex - rx * ey) / safe
         t = (dx * ry - dy * rx) / safe
-        hit = (np.abs(den) > 1e-12) & (s > 0.0) & (s < 1.0) & (t >= 0.0) & (t <= 1.0)
+        hit = nonpar & (s > 0.0) & (s < 1.0) & (t >= 0.0) & (t <= 1.0)
         if not hit.any():
             return np.zeros(len(d), dtype=bool)
         z_hit = cam_p[2] + s * d[:, None, 2]
-        along = t * wall_len[None, :]
-        solid = hit & (z_hit <= self.wall_heights[None, :])
-        for j, wins in enumerate(self.wall_windows):
-            for w_from, w_to, w_bot, w_top in wins:
-                opening = (along[:, j] > w_from) & (along[:, j] < w_to) & (z_hit[:, j] > w_bot) & (z_hit[:, j] < w_top)
-                solid[:, j] &= ~opening
-        return np.any(solid, axis=1)
+        solid = hit & (z_hit <= self.wall_heights)
+        if len(self._win_wall):
+            ww, box = self._win_wall, self._win_box
+            along = t[:, ww] * self._wall_len[ww]
+            zw = z_hit[:, ww]
+            opening = (along > box[:, 0]) & (along < box[:, 1]) & (zw > box[:, 2]) & (zw < box[:, 3])
+            solid &= ~((opening @ self._win_onehot) > 0.0)   # any opening of that wall
+        return solid.any(axis=1)
 
     # --- measurement ----------------------------------------------------------------------
     def observe(
