@@ -32,13 +32,16 @@ def test_imav_arena_matches_the_reference(imav_arena):
     assert known_windows(a) == set()
 
 
-def test_pads_and_landing_spots_are_farther_apart_than_the_drone_keep_out(imav_arena):
-    pads = [(p.x, p.y) for p in imav_arena.pads]
-    spots = imav_arena.landing_zone.spots
-    for group in (pads, spots):
-        for i in range(len(group)):
-            for j in range(i + 1, len(group)):
-                assert math.dist(group[i], group[j]) > 1.5
+def test_pads_and_landing_spots_are_farther_apart_than_the_drone_keep_out(imav_arena, lab_arena):
+    from imavctl.planning import PlannerConfig
+
+    for arena in (imav_arena, lab_arena):
+        keep_out = PlannerConfig().keepout_m(arena.drone.inflation_radius_m, arena.drone.neighbour_radius_m)
+        pads = [(p.x, p.y) for p in arena.pads]
+        for group in (pads, arena.landing_zone.spots):
+            for i in range(len(group)):
+                for j in range(i + 1, len(group)):
+                    assert math.dist(group[i], group[j]) > keep_out
 
 
 def test_pads_and_spots_are_free_of_inflated_obstacles(imav_arena, lab_arena):

@@ -83,3 +83,11 @@ def test_emergency_reported_by_the_drone_takes_the_agent_out():
     sup.state = SupervisorState.OFF_BOARD_CONTROL
     out = sup.step(1.0, FlightMode.EMERGENCY, True, 80.0)
     assert sup.state == SupervisorState.EMERGENCY and not out.controller_active and not sup.in_system
+
+
+def test_a_drone_that_lands_on_its_own_takes_the_agent_to_landed():
+    sup = Supervisor(1)
+    sup.state, sup.in_system = SupervisorState.OFF_BOARD_CONTROL, True
+    out = sup.step(1.0, FlightMode.LANDED, True, 0.0)
+    assert sup.state == SupervisorState.LANDED and not sup.in_system and not out.controller_active
+    assert any("landed on its own" in e for e in out.events)

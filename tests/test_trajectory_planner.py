@@ -197,3 +197,36 @@ def test_reset_forgets_the_path_and_plans_again_without_an_empty_first(planner):
     planner.reset()
     t = planner.step(0.05, pose(7.0, 10.3), B, None, [])
     assert t.status == "planned" and t.waypoints[0][:2] == (7.0, 10.3) and planner.plans == 2
+
+
+def test_contested_goal_the_nearer_drone_has_the_right_of_way(imav_arena):
+    # Both drones head for B; drone 7 is 1.2 m from it (inside the 1.5 m keep-out, not on it).
+    near = TrajectoryPlanner(imav_arena, drone_id=3)     # we are 1.1 m from B: we go first
+    t = near.step(0.0, pose(-0.3, 9.2), B, None, [nb(7, 0.9, 10.3)])
+    assert t.status == "planned" and t.waypoints[-1] == B
+    far = TrajectoryPlanner(imav_arena, drone_id=7)      # the other drone, seeing us: it waits
+    t = far.step(0.0, pose(0.9, 10.3), B, None, [nb(3, -0.3, 9.2)])
+    assert t.status == "waiting" and t.waypoints == ()
+
+
+def test_contested_goal_ties_go_to_the_lower_id_and_occupied_goals_always_wait(imav_arena):
+    low = TrajectoryPlanner(imav_arena, drone_id=2)
+    high = TrajectoryPlanner(imav_arena, drone_id=5)
+    # symmetric: both 1.2 m from B
+    assert low.step(0.0, pose(-0.3, 9.1), B, None, [nb(5, 0.9, 10.3)]).status == "planned"
+    assert high.step(0.0, pose(0.9, 10.3), B, None, [nb(2, -0.3, 9.1)]).status == "waiting"
+    # a drone 0.8 m from B is ON it (< 2 x 0.5 m inflation): even a nearer drone waits
+    fresh = TrajectoryPlanner(imav_arena, drone_id=1)
+    assert fresh.step(0.0, pose(-0.3, 9.8), B, None, [nb(9, 0.5, 10.3)]).status == "waiting"
+
+
+def test_right_of_way_path_keeps_clear_of_the_waiting_drone(imav_arena):
+    near = TrajectoryPlanner(imav_arena, drone_id=1)
+    other = (0.9, 10.3)
+    t = near.step(0.0, pose(-0.3, 9.2), B, None, [nb(2, *other)])
+    pts = [w[:2] for w in t.waypoints]
+    closest = min(
+        math.hypot(other[0] - (a[0] + s * (b[0] - a[0])), other[1] - (a[1] + s * (b[1] - a[1])))
+        for a, b in zip(pts, pts[1:]) for s in np.linspace(0, 1, 50)
+    )
+    assert closest >= near.goal_occupied_m - 1e-6

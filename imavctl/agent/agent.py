@@ -169,7 +169,7 @@ class Agent:
         self.obstacle_detector = ObstacleDetector(arena)
         self.scheduler = MissionScheduler(graph)
         self.yaw_commander = YawCommander()
-        self.planner = planner or TrajectoryPlanner(arena)
+        self.planner = planner or TrajectoryPlanner(arena, drone_id=drone_id)
         self.controller = TrajectoryController(controller_profile or load_controller_profile(None))
 
         self._rate_odometry = _Rate(rates.odometry_hz)
@@ -372,7 +372,11 @@ class Agent:
     @property
     def finished(self) -> bool:
         out = self._scheduler_output
-        landed = self.navdata is not None and self.navdata.mode in (FlightMode.LANDED, FlightMode.EMERGENCY)
+        landed = (
+            self.navdata is not None
+            and self.navdata.mode in (FlightMode.LANDED, FlightMode.EMERGENCY)
+            and self.supervisor.state in (SupervisorState.LANDED, SupervisorState.EMERGENCY)
+        )
         emergency = self.supervisor.state == SupervisorState.EMERGENCY
         return bool((out is not None and out.finished and landed) or emergency or (self._operator_land and landed and self._odometry_started))
 

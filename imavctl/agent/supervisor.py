@@ -176,6 +176,13 @@ class Supervisor:
             events.append(f"{now_s:.1f}s drone reports emergency")
         elif state == S.EMERGENCY:
             pass
+        elif flight_mode == FlightMode.LANDED and state in (
+            S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.LINK_LOST_HOVERING
+        ) and self.in_system:
+            # the drone landed on its own (empty battery, its own watchdog): follow it
+            self.state = S.LANDED
+            self.in_system = False
+            events.append(f"{now_s:.1f}s the drone landed on its own")
         elif not link_ok and state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING):
             self.state = S.LINK_LOST_HOVERING
             commands.append(ModeCommand.HOVER)

@@ -6,7 +6,14 @@ Rules (the paper's, with the original code's numbers):
   enters the remaining path;
 - other drones (as the Supervisor reports them) count only when nearer than ``neighbour_radius_m``; each is a disc of
   ``other_drone_radius_m`` + the inflation (keep-out 1.5 m on IMAV);
-- the goal inside another drone's keep-out -> wait: empty trajectory, status "waiting";
+- the goal occupied by another drone (nearer to it than ``goal_occupied_m``) -> wait: empty
+  trajectory, status "waiting" (the paper's rule);
+- beyond the paper, a *contested* goal (inside another drone's keep-out but not occupied) has a
+  right of way decided from the shared poses alone: the drone nearer to the goal goes first (ties:
+  the lower id), the others wait. The one with the right of way sees the other's keep-out shrunk
+  so the goal lies just outside it. Every agent evaluates the same rule on the same poses, so two
+  drones heading for one waypoint (a lap start that is also a window exit) no longer wait for each
+  other forever, and none comes nearer another than ``goal_occupied_m``;
 - no feasible path -> empty trajectory, status "no_path" (the controller hovers);
 - a needed replan while a path is being flown first publishes an empty trajectory (status
   "replanning"), the new path on the next cycle (the original's convention);
@@ -56,12 +63,15 @@ def remaining_path(path: list[XY], xy: XY) -> tuple[float, list[XY]]:
 class TrajectoryPlanner:
     """One drone's planner. ``step`` returns a Trajectory when there is something new, else None."""
 
-    def __init__(self, arena: Arena, config: PlannerConfig | None = None, roadmap: Roadmap | None = None):
+    def __init__(self, arena: Arena, config: PlannerConfig | None = None, roadmap: Roadmap | None = None, drone_id: int = 0):
         self.arena = arena
         self.config = config or PlannerConfig()
         self.roadmap = roadmap or get_roadmap(arena, self.config.roadmap)
         self.inflation_m = self.roadmap.inflation_m
-        self.keepout_m = self.config.keepout_m(self.inflation_m)
+        self.keepout_m = self.config.keepout_m(self.inflation_m, arena.drone.neighbour_radius_m)
+        self.drone_id = drone_id
+        # "on the goal": the other drone's hull within our inflated goal region (IMAV: 1.0 m)
+        self.goal_occupied_m = 2.0 * self.inflation_m
         self._apriori = elements_from_arena(arena, include_unknown_poles=False, open_windows=known_windows(arena))
         self._elements: list[Element] = []
         self._static = None
@@ -164,11 +174,30 @@ class TrajectoryPlanner:
         self._pending = False
         return self._plan(now_s, xy, goal, drones)
 
+    def right_of_way(self, xy: XY, goal_xy: XY, drones: list[DroneDisc]) -> tuple[bool, list[DroneDisc]]:
+        """(must wait, drones as this drone may treat them) for a goal near other drones."""
+        out = []
+        d_me = math.dist(xy, goal_xy)
+        for q in drones:
+            dq = math.hypot(goal_xy[0] - q.x, goal_xy[1] - q.y)
+            if dq >= q.keepout_m:
+                out.append(q)
+                continue
+            tie = abs(dq - d_me) < 0.01  # within a centimetre: the lower id goes first
+            if dq < self.goal_occupied_m or (q.drone_id < self.drone_id if tie else dq < d_me):
+                return True, drones
+            # we have the right of way: reach the goal, never nearer q than goal_occupied_m
+            out.append(DroneDisc(q.drone_id, q.x, q.y, max(self.goal_occupied_m, dq - self.roadmap.margin_m - 0.02)))
+        return False, out
+
     def _path_trigger(self, xy: XY, drones: list[DroneDisc], map_changed: bool) -> str:
         off, rest = remaining_path(self._path, xy)
         if off > self.config.off_path_tolerance_m:
             return "off_path"
         pts = [xy] + rest
+        wait, drones = self.right_of_way(xy, rest[-1], drones)
+        if wait:
+            return "drone"
         for q in clamp_drones(xy, drones, self.roadmap.margin_m):
             for a, b in zip(pts, pts[1:]):
                 if _point_segment(q.x, q.y, *a, *b)[0] < q.keepout_m:
@@ -193,13 +222,13 @@ class TrajectoryPlanner:
             id(self._static),
         )
         gxy = (float(goal[0]), float(goal[1]))
-        for q in drones:
-            if math.hypot(gxy[0] - q.x, gxy[1] - q.y) < q.keepout_m:
-                self._path = []
-                if self.last_status != "waiting":
-                    self.conflicts += 1
-                    return self._publish(now_s, (), goal, "waiting")
-                return None
+        wait, drones = self.right_of_way(xy, gxy, drones)
+        if wait:
+            self._path = []
+            if self.last_status != "waiting":
+                self.conflicts += 1
+                return self._publish(now_s, (), goal, "waiting")
+            return None
         self.plans += 1
         result = plan_path(
             self.roadmap,

@@ -176,6 +176,12 @@ class DroneFootprint(StrictModel):
     size_m: FiniteFloat = Field(default=0.52, gt=0.0)
     safety_margin_m: FiniteFloat = Field(default=0.24, ge=0.0)
     take_off_height_m: FiniteFloat = Field(default=0.7, gt=0.0)
+    neighbour_radius_m: FiniteFloat = Field(
+        default=1.0,
+        ge=0.0,
+        description="the planner avoids other drones as discs of this radius plus its inflation: the "
+        "original's 1.0 m for AR Drones, whose ultrasound altimeters interfere when nearer (paper Sec. 4)",
+    )
 
     @property
     def radius_m(self) -> float:

@@ -8,7 +8,7 @@ same messages between processes.
 from __future__ import annotations
 
 import heapq
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -33,21 +33,12 @@ class LinkQuality:
     jitter_s: float = 0.0
 
 
-@dataclass
-class _Pending:
-    deliver_at_s: float
-    order: int
-    message: PoseShare = field(compare=False)
-
-    def __lt__(self, other: "_Pending") -> bool:
-        return (self.deliver_at_s, self.order) < (other.deliver_at_s, other.order)
-
-
 class InProcessNetwork:
     """The shared medium of a lockstep run: one queue per receiving agent."""
 
     def __init__(self, drone_ids: list[int], rng: np.random.Generator, quality: LinkQuality | None = None):
-        self._queues: dict[int, list[_Pending]] = {i: [] for i in drone_ids}
+        # per receiver: a heap of (deliver_at_s, order, message); tuples compare in C
+        self._queues: dict[int, list[tuple[float, int, PoseShare]]] = {i: [] for i in drone_ids}
         self._rng = rng
         self._order = 0
         self.default_quality = quality or LinkQuality()
@@ -76,13 +67,13 @@ class InProcessNetwork:
             if quality.jitter_s > 0.0:
                 delay += abs(self._rng.normal(0.0, quality.jitter_s))
             self._order += 1
-            heapq.heappush(queue, _Pending(self.now_s + delay, self._order, message))
+            heapq.heappush(queue, (self.now_s + delay, self._order, message))
 
     def _receive(self, drone_id: int, now_s: float) -> list[PoseShare]:
         queue = self._queues[drone_id]
         out = []
-        while queue and queue[0].deliver_at_s <= now_s:
-            out.append(heapq.heappop(queue).message)
+        while queue and queue[0][0] <= now_s:
+            out.append(heapq.heappop(queue)[2])
         return out
 
 

@@ -29,13 +29,15 @@ class PlannerConfig(StrictModel):
     k_connect: int = Field(default=10, ge=1, le=40, description="start/goal linked to this many nearest visible nodes (original: 5)")
     simplify: bool = Field(default=True, description="shortcut the A* path (original postCost rule)")
     neighbour_radius_m: FiniteFloat = Field(default=5.0, gt=0.0, description="other drones nearer than this are obstacles (original DISTANCE_NEAR_ROBOT 5.0 m; paper text 2.5 m)")
-    other_drone_radius_m: FiniteFloat = Field(default=1.0, ge=0.0, description="another drone's radius before inflation (original OTHERS_QR_RADIUS 1.0 m; keep-out 1.0 + 0.5 m)")
+    other_drone_radius_m: FiniteFloat | None = Field(default=None, ge=0.0, description="another drone's radius before inflation; None: the arena's drone.neighbour_radius_m (AR Drone: the original OTHERS_QR_RADIUS 1.0 m; keep-out 1.0 + 0.5 m)")
     off_path_tolerance_m: FiniteFloat = Field(default=0.6, gt=0.0, description="replan when farther than this from the path (original PRECISSION_IN_TRAJECTORY 0.6 m)")
     goal_change_tolerance_m: FiniteFloat = Field(default=0.01, ge=0.0, description="a goal moved less than this is the same goal")
     empty_before_replan: bool = Field(default=True, description="publish an empty trajectory (hover) on a needed replan, the new path next cycle (original convention)")
 
-    def keepout_m(self, inflation_m: float) -> float:
-        return self.other_drone_radius_m + inflation_m
+    def keepout_m(self, inflation_m: float, arena_neighbour_radius_m: float = 1.0) -> float:
+        """Centre distance kept from another drone: its radius (config, else the arena's) + inflation."""
+        radius = self.other_drone_radius_m if self.other_drone_radius_m is not None else arena_neighbour_radius_m
+        return radius + inflation_m
 
 
 def ground_truth_elements(arena: Arena) -> list[Element]:
@@ -55,7 +57,7 @@ def plan_ground_truth(
     config = config or PlannerConfig()
     roadmap = roadmap or get_roadmap(arena, config.roadmap)
     static = static_costs(roadmap, ground_truth_elements(arena), config.potential_weight, config.potential_sharpness_per_m)
-    keepout = config.keepout_m(roadmap.inflation_m)
+    keepout = config.keepout_m(roadmap.inflation_m, arena.drone.neighbour_radius_m)
     drones = [DroneDisc(k + 1, float(x), float(y), keepout) for k, (x, y) in enumerate(drones_xy or [])]
     return plan_path(
         roadmap,

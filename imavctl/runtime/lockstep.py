@@ -84,8 +84,8 @@ def run_simulation(
     network = InProcessNetwork(list(range(1, n + 1)), np.random.default_rng(seeds[-1]))
     _apply_network_faults(network, options.faults)
 
-    planner_template = TrajectoryPlanner(arena)
-    roadmap = getattr(planner_template, "roadmap", None)
+    planner_template = TrajectoryPlanner(arena, drone_id=1)
+    roadmap = planner_template.roadmap
     agents: list[Agent] = []
     cameras: list[SimCamera] = []
     drivers: list[SimDriver] = []
@@ -94,7 +94,7 @@ def run_simulation(
         camera = SimCamera(world, i, options.camera, np.random.default_rng(seeds[i]))
         cameras.append(camera)
         drivers.append(sim_driver)
-        planner = planner_template if i == 0 else TrajectoryPlanner(arena, roadmap=roadmap)
+        planner = planner_template if i == 0 else TrajectoryPlanner(arena, roadmap=roadmap, drone_id=i + 1)
         agents.append(
             Agent(
                 i + 1,
@@ -270,6 +270,7 @@ def build_report(graph, arena, options, agents, metrics, world, wall_s, timed_ou
         entry["launch_time_s"] = i * options.stagger_s
         entry["battery_final_pct"] = world.battery_pct(i)
         entry["unknown_poles"] = _pole_estimates(arena, agent)
+        entry["events"] = [[round(t_s, 2), text] for t_s, text in agent.events[:300]]
         per_drone.append(entry)
     completion = [d["completion_time_s"] for d in per_drone if d["completion_time_s"] is not None]
     report = {
