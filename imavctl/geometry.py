@@ -231,17 +231,32 @@ def compose_jacobians(a: Array, b: Array) -> tuple[Array, Array]:
     M = Ra Rb; the ZYX angles read only M's entries 00, 10, 20, 21, 22, so only those of
     dRa_k Rb and Ra dRb_k are formed.
     """
-    _, _, _, *ea = _pose6(a)
+    _, jac_a, jac_b = compose_with_jacobians(a, b)
+    return jac_a, jac_b
+
+
+def compose_with_jacobians(a: Array, b: Array) -> tuple[Array, Array, Array]:
+    """(a ⊕ b, d(a⊕b)/da, d(a⊕b)/db) in one pass (an EKF update needs all three; they share R_a R_b)."""
+    ax, ay, az, *ea = _pose6(a)
     bx, by, bz, *eb = _pose6(b)
     ra = a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9(*ea)
     rb = b00, b01, b02, b10, b11, b12, b20, b21, b22 = _rot9(*eb)
-    wy0, wy1, wp, wr0, wr1 = _euler5_weights(
+    m5 = (
         a00 * b00 + a01 * b10 + a02 * b20,
         a10 * b00 + a11 * b10 + a12 * b20,
         a20 * b00 + a21 * b10 + a22 * b20,
         a20 * b01 + a21 * b11 + a22 * b21,
         a20 * b02 + a21 * b12 + a22 * b22,
     )
+    pose = np.array(
+        [
+            ax + a00 * bx + a01 * by + a02 * bz,
+            ay + a10 * bx + a11 * by + a12 * bz,
+            az + a20 * bx + a21 * by + a22 * bz,
+            *_euler5(*m5),
+        ]
+    )
+    wy0, wy1, wp, wr0, wr1 = _euler5_weights(*m5)
 
     def angle_rows(l: tuple[float, ...], r: tuple[float, ...]) -> tuple[float, float, float]:
         """d(yaw, pitch, roll) along dM = l @ r (row-major 3x3 tuples)."""
@@ -282,7 +297,7 @@ def compose_jacobians(a: Array, b: Array) -> tuple[Array, Array]:
             [0.0, 0.0, 0.0, e2, f2, g2],
         ]
     )
-    return jac_a, jac_b
+    return pose, jac_a, jac_b
 
 
 def inverse_jacobian(a: Array) -> Array:

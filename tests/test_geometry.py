@@ -178,3 +178,13 @@ def test_compose_reads_the_first_six_entries_of_a_longer_state():
     b = np.array([0.5, -0.2, 0.1, -0.4, 0.05, 0.3])
     np.testing.assert_allclose(compose(state, b), _ref_compose(state[:6], b), rtol=0, atol=1e-12)
     assert compose_jacobians(state, b)[0].shape == (6, 6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(poses, poses)
+def test_compose_with_jacobians_is_compose_and_compose_jacobians(a, b):
+    from imavctl.geometry import compose_with_jacobians
+
+    pose, ja, jb = compose_with_jacobians(a, b)
+    ra, rb = compose_jacobians(a, b)
+    assert np.array_equal(pose, compose(a, b)) and np.array_equal(ja, ra) and np.array_equal(jb, rb)

@@ -40,7 +40,7 @@ from imavctl.agent.messages import (
 )
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
-from imavctl.geometry import Array, compose, compose_jacobians, inverse, wrap_angles
+from imavctl.geometry import Array, compose, compose_with_jacobians, inverse, wrap_angles
 
 CHI2_6DOF_99 = 16.81
 
@@ -155,8 +155,8 @@ class Localization:
         inc = compose(inverse(self.prev_odom), current)
         self.prev_odom = current
         inc[3:] = wrap_angles(inc[3:])
-        j1, j2 = compose_jacobians(self.x[:6], inc)
-        self.x[:6] = compose(self.x[:6], inc)
+        pose, j1, j2 = compose_with_jacobians(self.x[:6], inc)
+        self.x[:6] = pose
         q = process_covariance(inc, self.config)
         P = self.P
         P[:6, :6] = j1 @ P[:6, :6] @ j1.T + j2 @ q @ j2.T
@@ -169,17 +169,19 @@ class Localization:
         """Gate each observation on its own, then one stacked update with the accepted ones.
 
         H is sparse: a row block is j1 on the drone pose and -I on the observed landmark (mapped
-        markers only), so S and the update use P[idx] for those columns, never a dense H @ P.
+        markers only), so S and the update use P[idx] for those columns, never a dense H @ P. The
+        gates of a frame are independent (all against the prior P), so their innovation
+        covariances are formed and solved as one (k, 6, 6) stack.
         """
         cfg = self.config
         self.time_s = max(self.time_s, obs.time_s)
         P = self.P
         drone = self.x[:6]
-        p_rr = P[:6, :6]
-        rows_h, rows_j1, rows_slot, rows_R, ids = [], [], [], [], []
         new: list[tuple[int, Array, Array]] = []
         reinit: list[int] = []
         self.last_nis = []
+        cand = []  # (observation, z, R, slot)
+        hs, j1s, j2s, Rs = [], [], [], []
         for ob in obs.observations:
             z = np.array(ob.pose_in_drone, dtype=float)
             size = self.sizes.get(ob.marker_id, cfg.default_marker_size_m)
@@ -194,41 +196,49 @@ class Localization:
                 if ob.range_m <= cfg.init_max_range_m:
                     new.append((mid, z, R))
                 continue
-            j1, j2 = compose_jacobians(drone, z)
-            h = compose(drone, z) - m
-            h[3:] = wrap_angles(h[3:])
-            Rz = j2 @ R @ j2.T
+            pred, j1, j2 = compose_with_jacobians(drone, z)
+            hs.append(pred - m)
+            j1s.append(j1)
+            j2s.append(j2)
+            Rs.append(R)
+            cand.append((ob, z, R, slot))
+        if cand:
+            H = np.array(hs)
+            H[:, 3:] = wrap_angles(H[:, 3:])
+            J1, J2 = np.array(j1s), np.array(j2s)
+            Rz = J2 @ np.array(Rs) @ J2.transpose(0, 2, 1)
             # S = H P H' + Rz with H = [j1 .. -I(slot) ..]
-            S = j1 @ p_rr @ j1.T + Rz
-            if slot is not None:
-                a = j1 @ P[:6, slot : slot + 6]
-                S += P[slot : slot + 6, slot : slot + 6] - a - a.T
-            try:
-                nis = float(h @ np.linalg.solve(S, h))
-            except np.linalg.LinAlgError:
-                nis = math.inf
-            self.last_nis.append(nis)
-            if nis > cfg.gate_chi2:
-                self.markers_rejected += 1
+            S = J1 @ P[:6, :6] @ J1.transpose(0, 2, 1) + Rz
+            for i, (_, _, _, slot) in enumerate(cand):
                 if slot is not None:
-                    streak = self.reject_streak.get(mid, 0) + 1
-                    self.reject_streak[mid] = streak
-                    if streak >= cfg.reinit_after_rejections and ob.range_m <= cfg.init_max_range_m:
-                        reinit.append(mid)
-                        new.append((mid, z, R))
-                continue
-            if slot is not None:
-                self.reject_streak[mid] = 0
-            rows_h.append(h)
-            rows_j1.append(j1)
-            rows_slot.append(slot)
-            rows_R.append(Rz)
-            ids.append(mid)
-        if rows_h:
-            self._update_sparse(np.concatenate(rows_h), rows_j1, rows_slot, _block_diag(rows_R))
-            self.markers_used += len(rows_h)
-            for mid in ids:
-                self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
+                    a = J1[i] @ P[:6, slot : slot + 6]
+                    S[i] += P[slot : slot + 6, slot : slot + 6] - a - a.T
+            nis_all = _gate_statistics(S, H)
+            rows = []
+            for i, (ob, z, R, slot) in enumerate(cand):
+                mid = ob.marker_id
+                nis = nis_all[i]
+                self.last_nis.append(nis)
+                if nis > cfg.gate_chi2:
+                    self.markers_rejected += 1
+                    if slot is not None:
+                        streak = self.reject_streak.get(mid, 0) + 1
+                        self.reject_streak[mid] = streak
+                        if streak >= cfg.reinit_after_rejections and ob.range_m <= cfg.init_max_range_m:
+                            reinit.append(mid)
+                            new.append((mid, z, R))
+                    continue
+                if slot is not None:
+                    self.reject_streak[mid] = 0
+                rows.append(i)
+            if rows:
+                self._update_sparse(
+                    H[rows].reshape(-1), [J1[i] for i in rows], [cand[i][3] for i in rows], _block_diag([Rz[i] for i in rows])
+                )
+                self.markers_used += len(rows)
+                for i in rows:
+                    mid = cand[i][0].marker_id
+                    self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
         for mid in reinit:
             self._remove_landmark(mid)
         for mid, z, R in new:
@@ -245,7 +255,7 @@ class Localization:
         P = self.P
         used = sorted({s for s in slots if s is not None})
         col = {s: 6 + 6 * k for k, s in enumerate(used)}
-        idx = np.r_[0:6, [s + j for s in used for j in range(6)]].astype(int)
+        idx = np.array([*range(6), *(s + j for s in used for j in range(6))])
         hc = np.zeros((len(h), len(idx)))
         for r, (j1, slot) in enumerate(zip(j1s, slots)):
             hc[6 * r : 6 * r + 6, :6] = j1
@@ -267,8 +277,7 @@ class Localization:
         self.x.reshape(n_poses, 6)[:, 3:6] = wrap_angles(ang)
 
     def _add_landmark(self, mid: int, z: Array, R: Array) -> None:
-        j1, j2 = compose_jacobians(self.x[:6], z)
-        m = compose(self.x[:6], z)
+        m, j1, j2 = compose_with_jacobians(self.x[:6], z)
         n = self.x.shape[0]
         P = self.P
         p_mm = j1 @ P[:6, :6] @ j1.T + j2 @ R @ j2.T
@@ -330,6 +339,20 @@ class Localization:
             markers_used=self.markers_used,
             markers_rejected=self.markers_rejected,
         )
+
+
+def _gate_statistics(S: Array, h: Array) -> list[float]:
+    """h_i' S_i^-1 h_i for a (k, 6, 6) stack, one solve; inf for a singular S_i (as a lone solve)."""
+    try:
+        return np.einsum("ij,ij->i", h, np.linalg.solve(S, h[..., None])[..., 0]).tolist()
+    except np.linalg.LinAlgError:
+        out = []
+        for s_i, h_i in zip(S, h):
+            try:
+                out.append(float(h_i @ np.linalg.solve(s_i, h_i)))
+            except np.linalg.LinAlgError:
+                out.append(math.inf)
+        return out
 
 
 def _block_diag(blocks: list[Array]) -> Array:
