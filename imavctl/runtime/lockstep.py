@@ -155,7 +155,7 @@ def run_simulation(
                 if now + 1e-9 >= agent.next_due_s:
                     agent.step(now)
             if tick % metrics_every == 0:
-                _sample_metrics(metrics, world, agents, now)
+                _sample_metrics(metrics, world, agents, now, silenced)
             if recorder is not None and tick % record_every == 0:
                 _record(recorder, world, agents, now)
             if progress is not None and tick % progress_every == 0:
@@ -193,10 +193,11 @@ def _airborne(world: World) -> np.ndarray:
     return np.array([world.flight_mode(i) in AIRBORNE for i in range(world.n_drones)])
 
 
-def _sample_metrics(metrics: SwarmMetrics, world: World, agents: list[Agent], now: float) -> None:
+def _sample_metrics(metrics: SwarmMetrics, world: World, agents: list[Agent], now: float, silenced: set[int]) -> None:
     truth = world.truth_array()
-    localized = [a.estimate.pose if a.estimate is not None else None for a in agents]
-    odometry = [a.odometry.pose if a.odometry is not None else None for a in agents]
+    # a silenced agent no longer estimates anything: its frozen estimate is not scored
+    localized = [a.estimate.pose if a.estimate is not None and i not in silenced else None for i, a in enumerate(agents)]
+    odometry = [a.odometry.pose if a.odometry is not None and i not in silenced else None for i, a in enumerate(agents)]
     metrics.sample(now, truth, _airborne(world), localized, odometry)
 
 
