@@ -159,6 +159,11 @@ class FleetDynamics:
             [lim.euler_angle_max_rad, lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps]
         )
         self._takeoff_speed = config.takeoff_height_m / config.takeoff_duration_s
+        # Bounds of the linear block after a step: the vertical speed and yaw rate are capped at the
+        # driver's limits, the other channels are free (one np.clip over the block, not two).
+        self._lin_hi = np.full(YAW_ACC + 1 - Z, np.inf)
+        self._lin_hi[VZ - Z], self._lin_hi[YAW_RATE - Z] = lim.control_vz_max_mps, lim.control_yaw_radps
+        self._lin_lo = -self._lin_hi
 
     # ----------------------------------------------------------------------------- inputs
     def set_command(self, i: int, cmd: DroneCommand) -> None:
@@ -275,8 +280,8 @@ class FleetDynamics:
             # Hover loop: tilt references that brake to the drift velocity, altitude hold, yaw wander.
             dv_body = (drift[:, 0:2].view(np.complex128)[:, 0] - vel) * rot.conj()   # forward + i left
             u = np.empty((self.n, 4))
-            u[:, U_PITCH] = dv_body.real * self._kbrake
-            u[:, U_ROLL] = dv_body.imag * -self._kbrake
+            # pitch = forward * kbrake, roll = -left * kbrake: the conjugate scaled, viewed as 2 floats
+            u[:, U_PITCH:U_ROLL + 1] = (dv_body.conj() * self._kbrake).view(np.float64).reshape(self.n, 2)
             u[:, U_YAW_RATE] = drift[:, 2]
             u[:, U_VZ] = (self._z_hold - s[:, Z]) * self.config.hover_altitude_gain_per_s
             if self._any_fly:
@@ -293,12 +298,10 @@ class FleetDynamics:
         drag = (np.abs(vel) + self._ci) * self._ki
         vel += (accel - drag * vel) * (self._ktr * dt_s)
         s[:, X:Y + 1] += dt_s * s[:, VX:VY + 1]
-        lin = prev[:, LIN] if prev is not s else s[:, LIN].copy()
-        s[:, LIN] = lin @ self._a_t + u @ self._b_t
-        # The references are clamped already; this also caps the vertical channel's overshoot
+        lin = prev[:, LIN] if prev is not s else s[:, LIN]   # the product below reads it before the write
+        # The references are clamped already; the clip also caps the vertical channel's overshoot
         # (zeta 0.44: a full-scale reversal would peak ~1.4 m/s) at the driver's limits.
-        np.clip(s[:, VZ], -self._ref_max[U_VZ], self._ref_max[U_VZ], out=s[:, VZ])
-        np.clip(s[:, YAW_RATE], -self._ref_max[U_YAW_RATE], self._ref_max[U_YAW_RATE], out=s[:, YAW_RATE])
+        s[:, LIN] = np.clip(lin @ self._a_t + u @ self._b_t, self._lin_lo, self._lin_hi)
         s[:, YAW] = np.mod(s[:, YAW] + math.pi, 2.0 * math.pi) - math.pi
 
         for i in self._idx_frozen:
