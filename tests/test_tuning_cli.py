@@ -146,3 +146,18 @@ def test_compare_with_simulation_rows():
     assert rows[0]["simulated_change"] == pytest.approx(-0.2)
     assert rows[1]["simulated_change"] == pytest.approx(0.0)
     assert compare_with_simulation(pd, pt)[0]["simulated_change"] is None
+
+
+def test_simulate_flies_both_profiles_and_reports_predicted_next_to_simulated(root, tmp_path):
+    out = tmp_path / "tuned.toml"
+    result = CliRunner().invoke(app, ["tune", "--mission", str(root / "examples" / "lab_short.imav"), "--out", str(out),
+                                      "--simulate", "1", "--json", "--cache-dir", str(tmp_path / "cache")])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.stdout)
+    time_row = next(r for r in doc["comparison"] if r["metric"] == "time s")
+    assert time_row["simulated_default"] > 0 and time_row["simulated_tuned"] > 0
+    assert time_row["simulated_change"] == pytest.approx(
+        (time_row["simulated_tuned"] - time_row["simulated_default"]) / time_row["simulated_default"])
+    for label in ("default", "tuned"):
+        safety = doc["simulated_safety"][label]
+        assert safety["runs"] == 1 and safety["collisions"] == 0 and safety["completed"] == 1

@@ -35,10 +35,31 @@ def tune_command(
     cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Cache directory (default: $IMAVCTL_CACHE_DIR or ~/.cache/imavctl/tune)."),
     sim_default: Optional[Path] = typer.Option(None, "--sim-default", help="report.json (or run dir) of `imavctl sim` with the default profile: print simulated next to predicted."),
     sim_tuned: Optional[Path] = typer.Option(None, "--sim-tuned", help="report.json (or run dir) of `imavctl sim` with the tuned profile (same mission and seed)."),
+    simulate: int = typer.Option(0, "--simulate", min=0, max=20, help="Also fly --mission in `sim` with the default and the tuned profile on seeds 1..K (one drone) and print simulated next to predicted."),
 ) -> None:
     """Tune the controller's saturations (and position gain) with IPOPT on the identified AR Drone model."""
     _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir,
-          sim_default, sim_tuned)
+          sim_default, sim_tuned, simulate)
+
+
+def _simulate_both(graph, arena, default_profile, tuned_profile, seeds: int) -> tuple[dict, dict]:
+    """Fly the mission with each profile on seeds 1..K; per_drone entries of all seeds pooled."""
+    from imavctl.cli.common import stderr
+    from imavctl.runtime.lockstep import SimOptions, run_simulation
+
+    pooled = []
+    for label, profile in (("default", default_profile), ("tuned", tuned_profile)):
+        per_drone, collisions, clearance = [], 0, []
+        for seed in range(1, seeds + 1):
+            stderr.print(f"tune: flying the {label} profile, seed {seed}", highlight=False)
+            report = run_simulation(graph, arena, SimOptions(drones=1, seed=seed, controller_profile=profile)).report
+            per_drone += report["per_drone"]
+            collisions += report["collisions"]
+            clearance += [d["min_obstacle_clearance_m"] for d in report["per_drone"] if d["min_obstacle_clearance_m"] is not None]
+        pooled.append({"per_drone": per_drone, "collisions": collisions,
+                       "min_obstacle_clearance_m": min(clearance) if clearance else None,
+                       "completed": sum(1 for d in per_drone if d["mission_completed"]), "runs": len(per_drone)})
+    return pooled[0], pooled[1]
 
 
 def _read_report(path: Path | None) -> dict | None:
@@ -64,7 +85,7 @@ def _positive(name: str, value: float | None) -> None:
 
 @cli_errors
 def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir,
-          sim_default=None, sim_tuned=None) -> None:
+          sim_default=None, sim_tuned=None, simulate=0) -> None:
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.arena.model import load_arena
     from imavctl.tuning.problem import DEFAULT_FREE, TuneConstraints
@@ -74,6 +95,8 @@ def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure
     _positive("--max-speed", max_speed)
     _positive("--exposure", exposure)
     reports = (_read_report(sim_default), _read_report(sim_tuned))
+    if simulate and mission is None:
+        raise UsageError("--simulate needs --mission: the mission to fly with both profiles")
     base_profile = load_controller_profile(base)
     graph = arena_model = None
     if mission is not None:
@@ -100,13 +123,25 @@ def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure
                  "v_at_max); relax them or check the base profile",
         )
     write_profile(result.profile, out)
+    if simulate:
+        reports = _simulate_both(graph, arena_model, base_profile, load_controller_profile(out), simulate)
     comparison = compare_with_simulation(result.predicted_default, result.predicted_tuned, *reports)
+    safety = None
+    if simulate:
+        safety = {label: {k: r[k] for k in ("completed", "runs", "collisions", "min_obstacle_clearance_m")}
+                  for label, r in zip(("default", "tuned"), reports)}
     if json_out:
-        print(json.dumps(dict(result.to_json(), out=str(out), comparison=comparison), indent=2, allow_nan=False))
+        print(json.dumps(dict(result.to_json(), out=str(out), comparison=comparison, simulated_safety=safety), indent=2, allow_nan=False))
         return
     _render(result, out)
     if any(r is not None for r in reports):
         _render_comparison(comparison)
+    if safety:
+        from imavctl.cli.common import stdout
+
+        for label, v in safety.items():
+            stdout.print(f"simulated {label}: {v['completed']}/{v['runs']} missions completed, "
+                         f"{v['collisions']} collisions, minimum obstacle clearance {_f(v['min_obstacle_clearance_m'])} m")
 
 
 def _render_comparison(rows: list[dict]) -> None:
