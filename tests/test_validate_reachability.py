@@ -44,3 +44,13 @@ def test_a_leg_through_the_small_window_is_rejected_naming_it(imav_arena):
     result = compile_mission(text, arena=imav_arena, file_name="w.imav")
     assert [d.code for d in result.errors] == ["E303"]
     assert "small_window" in result.errors[0].message and "big_window" in result.errors[0].hint
+
+
+def test_lap_waypoints_nearer_than_the_keep_out_get_a_swarm_warning(imav_arena):
+    text = ('mission "t" in arena "imav2013"\ntake-off\ngoto (1.2, -3.0) facing 90 deg\ngoto (-0.3, 1.7)\n'
+            'laps for 30 s:\n    (-0.3, 1.7)\n    (-0.3, 2.7)\n    (-0.3, 4.7)\nland\n')
+    result = compile_mission(text, arena=imav_arena, file_name="t.imav")
+    assert result.valid  # a warning, not an error: one drone flies it fine
+    warnings = [d for d in result.warnings if d.code == "W504"]
+    assert [(d.span.line, d.span.col) for d in warnings] == [(7, 5)]
+    assert "1.00 m" in warnings[0].message and "1.50 m" in warnings[0].message

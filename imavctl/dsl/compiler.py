@@ -583,6 +583,8 @@ class _Compiler:
             if item == "laps-end":
                 if lap_first is not None and lap_last is not None and lap_first is not lap_last:
                     self.leg(lap_last.xyz, lap_first, reported, closing=True)
+                    self.lap_spacing(lap_last, lap_first)
+                lap_first, lap_last = None, None
                 continue
             if isinstance(item, str):
                 continue
@@ -598,10 +600,29 @@ class _Compiler:
                 self.report(problem.code, problem.message, item.span, problem.hint)
             elif problem is None:
                 self.leg(pos, item, reported)
+            if lap_first is not None and lap_last is not None:
+                self.lap_spacing(lap_last, item)
             pos = (xy[0], xy[1], z)
             if lap_first is None:
                 lap_first = item
             lap_last = item
+
+    def lap_spacing(self, previous: _Resolved, item: _Resolved) -> None:
+        """W504: lap waypoints nearer than the drone keep-out block each other in a swarm."""
+        from imavctl.planning import PlannerConfig
+
+        drone = self.arena.drone
+        keep_out = PlannerConfig().keepout_m(drone.inflation_radius_m, drone.neighbour_radius_m)
+        gap = math.dist(previous.xyz[:2], item.xyz[:2])
+        if 1e-6 < gap < keep_out:
+            self.report(
+                "W504",
+                f"this lap waypoint is {_fmt_m(gap)} m from the previous one, nearer than the {_fmt_m(keep_out)} m "
+                "the planner keeps between drones: with several drones, a drone on one waypoint makes the next "
+                "drone wait",
+                item.span,
+                f"space lap waypoints more than {_fmt_m(keep_out)} m apart (fine for a single drone)",
+            )
 
     def leg(self, start: tuple[float, float, float], end: _Resolved, reported: set, closing: bool = False) -> None:
         z = end.xyz[2] if math.isfinite(end.xyz[2]) else start[2]
@@ -740,3 +761,7 @@ def load_mission(path: str | Path, arena_path: str | Path | None = None) -> tupl
         more = f" (and {count - 1} more error{'s' if count > 2 else ''}; run `imavctl validate {path}`)" if count > 1 else ""
         raise ImavError(f"[{first.code}] {first.message}{more}", where, first.hint)
     return result.graph, result.arena
+
+
+def _fmt_m(value: float) -> str:
+    return f"{value:.2f}"

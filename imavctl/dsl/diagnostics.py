@@ -44,6 +44,7 @@ CODES: dict[str, tuple[Severity, str]] = {
     "W501": ("warning", "looking at a pole that is not known before flight"),
     "W502": ("warning", "setting given more than once (the last one wins)"),
     "W503": ("warning", "setting after the first task"),
+    "W504": ("warning", "lap waypoints nearer than the drone keep-out (they block each other in a swarm)"),
 }
 
 
