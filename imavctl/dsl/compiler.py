@@ -576,15 +576,18 @@ class _Compiler:
         reported: set[tuple[int, int]] = set()
         lap_first: _Resolved | None = None
         lap_last: _Resolved | None = None
+        in_lap = False
         for item in resolved:
             if item == "laps-start":
                 lap_first, lap_last = None, None
+                in_lap = True
                 continue
             if item == "laps-end":
                 if lap_first is not None and lap_last is not None and lap_first is not lap_last:
                     self.leg(lap_last.xyz, lap_first, reported, closing=True)
                     self.lap_spacing(lap_last, lap_first)
                 lap_first, lap_last = None, None
+                in_lap = False
                 continue
             if isinstance(item, str):
                 continue
@@ -600,7 +603,7 @@ class _Compiler:
                 self.report(problem.code, problem.message, item.span, problem.hint)
             elif problem is None:
                 self.leg(pos, item, reported)
-            if lap_first is not None and lap_last is not None:
+            if in_lap and lap_last is not None:
                 self.lap_spacing(lap_last, item)
             pos = (xy[0], xy[1], z)
             if lap_first is None:
