@@ -119,6 +119,23 @@ class SwarmMetrics:
                     return 10.0  # forces a collision
         return 0.0
 
+    def collisions_of(self, i: int) -> int:
+        """Collisions drone i took part in: with obstacles and with other drones (0-based index)."""
+        with_drones = sum(
+            1 for e in self.collision_events
+            if e["with"].startswith("drone") and (e["drone"] == i + 1 or e["with"] == f"drone{i + 1}")
+        )
+        return self.drones[i].collisions + with_drones
+
+    def swarm_summary(self) -> dict:
+        """The report's swarm-level safety keys."""
+        return {
+            "collisions": self.drone_drone_collisions + sum(s.collisions for s in self.drones),
+            "drone_drone_collisions": self.drone_drone_collisions,
+            "collision_events": self.collision_events[:100],
+            "min_separation_m": self.min_separation_m if math.isfinite(self.min_separation_m) else None,
+        }
+
     def per_drone(self, i: int) -> dict:
         s = self.drones[i]
         return {

@@ -264,9 +264,7 @@ def build_report(graph, arena, options, agents, metrics, world, wall_s, timed_ou
         entry = agent.summary()
         truth = metrics.per_drone(i)
         entry.update(truth)
-        entry["collisions"] = truth["obstacle_collisions"] + sum(
-            1 for e in metrics.collision_events if e["with"].startswith("drone") and (e["drone"] == i + 1 or e["with"] == f"drone{i + 1}")
-        )
+        entry["collisions"] = metrics.collisions_of(i)
         entry["silenced"] = i in silenced
         entry["launch_time_s"] = i * options.stagger_s
         entry["battery_final_pct"] = world.battery_pct(i)
@@ -290,10 +288,7 @@ def build_report(graph, arena, options, agents, metrics, world, wall_s, timed_ou
         "timed_out": timed_out,
         "all_missions_completed": all(d["mission_completed"] for i, d in enumerate(per_drone) if i not in silenced),
         "makespan_s": max(completion) if completion else None,
-        "collisions": metrics.drone_drone_collisions + sum(d["obstacle_collisions"] for d in per_drone),
-        "drone_drone_collisions": metrics.drone_drone_collisions,
-        "collision_events": metrics.collision_events[:100],
-        "min_separation_m": metrics.min_separation_m if math.isfinite(metrics.min_separation_m) else None,
+        **metrics.swarm_summary(),
         "pose_messages_sent": network.sent,
         "pose_messages_dropped": network.dropped,
         "per_drone": per_drone,

@@ -347,9 +347,7 @@ class WorldServer:
             entry = dict(m.per_drone(i))
             entry.update(self._localization_stats(i))
             entry["id"] = i + 1
-            entry["collisions"] = entry["obstacle_collisions"] + sum(
-                1 for e in m.collision_events
-                if e["with"].startswith("drone") and (e["drone"] == i + 1 or e["with"] == f"drone{i + 1}"))
+            entry["collisions"] = m.collisions_of(i)
             entry["battery_final_pct"] = float(self.world.battery_pct(i))
             entry["final_flight_mode"] = FlightMode(self.world.flight_mode(i)).value
             entry["pose_messages_heard_by_world"] = self.poses_heard[i]
@@ -357,10 +355,7 @@ class WorldServer:
             per_drone.append(entry)
         return {
             "sim_time_s": self.world.time_s,
-            "collisions": m.drone_drone_collisions + sum(d["obstacle_collisions"] for d in per_drone),
-            "drone_drone_collisions": m.drone_drone_collisions,
-            "collision_events": m.collision_events[:100],
-            "min_separation_m": m.min_separation_m if math.isfinite(m.min_separation_m) else None,
+            **m.swarm_summary(),
             "clock_lag_dropped_s": self.lag_dropped_s,
             "late_iterations": self.late_iterations,
             "messages_rejected": self.rejects.count,
