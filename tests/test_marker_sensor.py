@@ -205,10 +205,13 @@ class _PreviousSensor(GeometricMarkerSensor):
         return blocked | np.any(solid, axis=1)
 
 
-def test_vectorized_visibility_equals_the_previous_implementation(imav_arena):
+@pytest.mark.parametrize("scalar_max", [0, 1000], ids=["vectorized-occlusion", "scalar-occlusion"])
+def test_vectorized_visibility_equals_the_previous_implementation(imav_arena, scalar_max):
     """The rewrite (fewer numpy calls per frame, for speed) gives the same masks and corners (to
-    1e-9 px) as before, over random poses through the arena with and without drone occluders."""
+    1e-9 px) as before, over random poses through the arena with and without drone occluders,
+    with either occlusion path (array ops, or float loops for few targets)."""
     fast = GeometricMarkerSensor(imav_arena, CameraModel())
+    fast.SCALAR_OCCLUSION_MAX_TARGETS = scalar_max
     ref = _PreviousSensor(imav_arena, CameraModel())
     rng = np.random.default_rng(11)
     seen = blocked_by_drones = 0

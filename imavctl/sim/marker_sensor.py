@@ -61,6 +61,54 @@ def _segments_hit_balls(p: Array, d: Array, centres: Array, radii: Array) -> Arr
     return (np.sqrt((closest * closest).sum(axis=2)) < radii).any(axis=1)
 
 
+def _hits_circles(px: float, py: float, dx: float, dy: float, circles: list) -> bool:
+    """Segment (px, py) + t (dx, dy), t in [0, 1], within r of a circle (x, y, r, ...)? Scalar form
+    of _segments_hit_balls in 2D."""
+    den = max(dx * dx + dy * dy, 1e-12)
+    for c in circles:
+        rx, ry = c[0] - px, c[1] - py
+        t = min(max((dx * rx + dy * ry) / den, 0.0), 1.0)
+        qx, qy = dx * t - rx, dy * t - ry
+        if math.sqrt(qx * qx + qy * qy) < c[2]:
+            return True
+    return False
+
+
+def _hits_spheres(px: float, py: float, pz: float, dx: float, dy: float, dz: float, spheres: list) -> bool:
+    """The 3D case of _hits_circles for spheres (x, y, z, r)."""
+    den = max(dx * dx + dy * dy + dz * dz, 1e-12)
+    for c in spheres:
+        rx, ry, rz = c[0] - px, c[1] - py, c[2] - pz
+        t = min(max((dx * rx + dy * ry + dz * rz) / den, 0.0), 1.0)
+        qx, qy, qz = dx * t - rx, dy * t - ry, dz * t - rz
+        if math.sqrt(qx * qx + qy * qy + qz * qz) < c[3]:
+            return True
+    return False
+
+
+def _hits_walls(px: float, py: float, pz: float, dx: float, dy: float, dz: float, walls: list) -> bool:
+    """Scalar form of GeometricMarkerSensor._walls_block for one segment."""
+    ex_end, ey_end = px + dx, py + dy
+    for (ax, ay), (ex, ey), (nx, ny), c, wall_len, height, windows in walls:
+        if (nx * px + ny * py - c) * (ex_end * nx + ey_end * ny - c) >= 1e-9:
+            continue   # both ends clearly on one side of the wall line
+        den = dy * ex - dx * ey
+        if not abs(den) > 1e-12:
+            continue
+        rx, ry = ax - px, ay - py
+        s = (ry * ex - rx * ey) / den
+        t = (dx * ry - dy * rx) / den
+        if not (0.0 < s < 1.0 and 0.0 <= t <= 1.0):
+            continue
+        z_hit = pz + s * dz
+        if not z_hit <= height:
+            continue
+        along = t * wall_len
+        if not any(w_from < along < w_to and w_bot < z_hit < w_top for w_from, w_to, w_bot, w_top in windows):
+            return True
+    return False
+
+
 def camera_to_drone_marker(camera: CameraModel, rvec: Array, tvec: Array, t_body_camera: Array | None = None) -> Array:
     """PnP result (OpenCV marker frame in the camera) -> T_drone_marker as a Pose6 array."""
     r_cam_cv, _ = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))
@@ -132,6 +180,7 @@ class GeometricMarkerSensor:
         self._win_onehot = np.zeros((len(wins), len(self.wall_segments)))
         self._win_onehot[np.arange(len(wins)), self._win_wall] = 1.0
         self._circle_r = self.circles[:, 2].copy() if len(self.circles) else np.zeros(0)
+        self._scalar_scene: tuple | None = None   # the obstacles as Python lists, built on first use
 
     # --- geometry -------------------------------------------------------------------------
     def visible_mask(self, drone_pose: Pose6 | Array, occluders: Array | None = None) -> tuple[Array, Array]:
@@ -180,9 +229,50 @@ class GeometricMarkerSensor:
         )
         return r_wb @ self._r_bc, r_wb @ self._p_bc + (x, y, z)
 
+    # Below this many targets the occlusion test runs as plain-float loops: with ~2 visible markers
+    # a frame, ~35 numpy calls on tiny arrays cost more than the arithmetic itself.
+    SCALAR_OCCLUSION_MAX_TARGETS = 4
+
     def _occluded(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
         """(k,) True where the segment camera -> target is blocked. The segment stops 2 cm short
         of the marker so the marker's own pole/wall face does not count (facing handles that)."""
+        if len(targets) <= self.SCALAR_OCCLUSION_MAX_TARGETS:
+            return self._occluded_scalar(cam_p, targets, occluders)
+        return self._occluded_vectorized(cam_p, targets, occluders)
+
+    def _occluded_scalar(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
+        """_occluded_vectorized in Python floats, same formulas in the same order (for few targets)."""
+        if self._scalar_scene is None:
+            win = [[] for _ in range(len(self.wall_segments))]
+            for j, box in zip(self._win_wall.tolist(), self._win_box.tolist()):
+                win[j].append(box)
+            self._scalar_scene = (
+                self.circles.tolist(),
+                list(zip(self._wall_a.tolist(), self._wall_e.tolist(), self._wall_n.tolist(), self._wall_c.tolist(),
+                         self._wall_len.tolist(), self.wall_heights.tolist(), win)),
+            )
+        poles, walls = self._scalar_scene
+        px, py, pz = cam_p.tolist()
+        balls2, balls3 = [], []
+        if occluders is not None and len(occluders):
+            occ = np.asarray(occluders, dtype=float)
+            (balls2 if occ.shape[1] == 3 else balls3).extend(occ.tolist())
+        out = []
+        for tx, ty, tz in targets.tolist():
+            dx, dy, dz = tx - px, ty - py, tz - pz
+            length = math.sqrt(dx * dx + dy * dy + dz * dz)
+            f = (length - 0.02) / max(length, 1e-9)
+            dx, dy, dz = dx * f, dy * f, dz * f
+            out.append(
+                _hits_circles(px, py, dx, dy, poles)
+                or _hits_walls(px, py, pz, dx, dy, dz, walls)
+                or _hits_circles(px, py, dx, dy, balls2)
+                or _hits_spheres(px, py, pz, dx, dy, dz, balls3)
+            )
+        return np.array(out, dtype=bool)
+
+    def _occluded_vectorized(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
+        """_occluded as array operations over (targets x obstacles)."""
         d = targets - cam_p
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         d_short = d * ((length - 0.02) / np.maximum(length, 1e-9))[:, None]
