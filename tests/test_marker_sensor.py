@@ -234,3 +234,21 @@ def test_vectorized_visibility_equals_the_previous_implementation(imav_arena, sc
             blocked_by_drones += int(ref.visible_mask(pose)[0].sum() - m_ref.sum())
     # measured: 513 visible, 368 hidden by the drones
     assert seen > 300 and blocked_by_drones > 100
+
+
+def test_camera_to_drone_marker_equals_the_homogeneous_product():
+    import cv2
+
+    from imavctl.geometry import matrix_to_pose
+    from imavctl.platform.camera import R_MARKER_CVMARKER
+    from imavctl.sim.marker_sensor import camera_to_drone_marker
+
+    cam = CameraModel()
+    rng = np.random.default_rng(2)
+    for _ in range(500):
+        rvec, tvec = rng.normal(0, 1.5, 3), rng.uniform(-3, 3, 3) + [0, 0, 3]
+        t_cm = np.eye(4)
+        t_cm[:3, :3] = cv2.Rodrigues(rvec.reshape(3, 1))[0] @ R_MARKER_CVMARKER.T
+        t_cm[:3, 3] = tvec
+        ref = matrix_to_pose(cam.T_body_camera_matrix @ t_cm)
+        np.testing.assert_allclose(camera_to_drone_marker(cam, rvec, tvec), ref, rtol=0, atol=1e-12)

@@ -30,7 +30,7 @@ from imavctl.agent.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
-from imavctl.geometry import Array, matrix_to_pose, pose_to_matrix
+from imavctl.geometry import Array, euler_zyx, pose_to_matrix
 from imavctl.platform.camera import (
     R_MARKER_CVMARKER,
     CameraModel,
@@ -110,13 +110,19 @@ def _hits_walls(px: float, py: float, pz: float, dx: float, dy: float, dz: float
 
 
 def camera_to_drone_marker(camera: CameraModel, rvec: Array, tvec: Array, t_body_camera: Array | None = None) -> Array:
-    """PnP result (OpenCV marker frame in the camera) -> T_drone_marker as a Pose6 array."""
+    """PnP result (OpenCV marker frame in the camera) -> T_drone_marker as a Pose6 array.
+
+    T_body_camera T_camera_marker with 3x3 products instead of 4x4 homogeneous ones (per detection).
+    """
     r_cam_cv, _ = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))
-    t_cam_marker = np.eye(4)
-    t_cam_marker[:3, :3] = r_cam_cv @ R_MARKER_CVMARKER.T
-    t_cam_marker[:3, 3] = np.asarray(tvec, dtype=float).reshape(3)
     t_bc = camera.T_body_camera_matrix if t_body_camera is None else t_body_camera
-    return matrix_to_pose(t_bc @ t_cam_marker)
+    r_bc = t_bc[:3, :3]
+    rotation = r_bc @ (r_cam_cv @ _R_CVMARKER_MARKER)
+    position = r_bc @ np.asarray(tvec, dtype=float).reshape(3) + t_bc[:3, 3]
+    return np.array([*position.tolist(), *euler_zyx(rotation)])
+
+
+_R_CVMARKER_MARKER: Array = np.ascontiguousarray(R_MARKER_CVMARKER.T)
 
 
 class GeometricMarkerSensor:
@@ -180,6 +186,7 @@ class GeometricMarkerSensor:
         self._win_onehot = np.zeros((len(wins), len(self.wall_segments)))
         self._win_onehot[np.arange(len(wins)), self._win_wall] = 1.0
         self._circle_r = self.circles[:, 2].copy() if len(self.circles) else np.zeros(0)
+        self._id_list: list[int] = self.ids.tolist()
         self._scalar_scene: tuple | None = None   # the obstacles as Python lists, built on first use
 
     # --- geometry -------------------------------------------------------------------------
@@ -339,18 +346,19 @@ class GeometricMarkerSensor:
         observations = []
         if len(idx):
             noisy = uv[idx] + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
-            for j, k in enumerate(idx):
+            for j, k in enumerate(idx.tolist()):
                 ok, rvec, tvec = cv2.solvePnP(
                     self.object_points[k], noisy[j], self._K, self._zero_dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
                 )
                 if not ok:
                     continue
-                pose = camera_to_drone_marker(self.camera, rvec, tvec, self._t_body_camera)
+                pose = camera_to_drone_marker(self.camera, rvec, tvec, self._t_body_camera).tolist()
+                x, y, z = pose[0], pose[1], pose[2]
                 observations.append(
                     MarkerObservation(
-                        marker_id=int(self.ids[k]),
-                        pose_in_drone=tuple(float(x) for x in pose),
-                        range_m=float(math.sqrt(pose[0] ** 2 + pose[1] ** 2 + pose[2] ** 2)),
+                        marker_id=self._id_list[k],
+                        pose_in_drone=tuple(pose),
+                        range_m=math.sqrt(x**2 + y**2 + z**2),
                     )
                 )
         return MarkerObservations(time_s=now_s, observations=tuple(observations))
