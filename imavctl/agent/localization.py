@@ -81,12 +81,12 @@ def observation_covariance(z: Array, size_m: float, cfg: LocalizationConfig) -> 
     yaw/pitch (rotations about the marker's in-plane axes, where IPPE is weakest) grow with r/s,
     roll (about the normal) stays at the floor. Everything is divided by max(cos facing, floor).
     """
-    x, y, zz = float(z[0]), float(z[1]), float(z[2])
+    x, y, zz, yaw, pitch = (float(v) for v in z[:5])
     r = max(math.sqrt(x * x + y * y + zz * zz), 1e-3)
     ux, uy, uz = x / r, y / r, zz / r
     # Facing: the marker's normal (its x axis) against the ray back to the drone.
-    cp = math.cos(z[4])
-    nx, ny, nz = math.cos(z[3]) * cp, math.sin(z[3]) * cp, -math.sin(z[4])
+    cp = math.cos(pitch)
+    nx, ny, nz = math.cos(yaw) * cp, math.sin(yaw) * cp, -math.sin(pitch)
     cos_facing = max(-(nx * ux + ny * uy + nz * uz), cfg.obs_facing_floor_cos)
     scale = 1.0 / cos_facing
     s_depth = (cfg.obs_pos_floor_m + cfg.obs_depth_per_r2_s * r * r / size_m) * scale
@@ -250,7 +250,7 @@ class Localization:
         H is stored compactly over the columns idx it touches (the drone and the observed
         landmarks), so H P = Hc P[idx], H P H' = (H P)[:, idx] Hc'. The covariance keeps the Joseph
         form (I-KH) P (I-KH)' + K R K' for its robustness, evaluated by associativity:
-        A = P - K (H P), then A - (A H') K' + K R K' with A H' = A[:, idx] Hc' (no n x n x n product).
+        A = P - K (H P), then A - (A H' - K R) K' with A H' = A[:, idx] Hc' (no n x n x n product).
         """
         P = self.P
         used = sorted({s for s in slots if s is not None})
@@ -267,7 +267,7 @@ class Localization:
         K = np.linalg.solve(S, hp).T              # P H' S^-1 (S symmetric)
         self.x = self.x - K @ h
         A = P - K @ hp                            # (I - KH) P
-        P = A - (A[:, idx] @ hc.T) @ K.T + K @ R @ K.T
+        P = A - (A[:, idx] @ hc.T - K @ R) @ K.T  # = A (I-KH)' + K R K'
         self.P = 0.5 * (P + P.T)
         self._wrap_state()
 
