@@ -209,7 +209,8 @@ class GeometricMarkerSensor:
         pc = d[:, :4] @ r_wc                                   # (n, 4, 3) corners in the camera frame
         z = pc[..., 2]
         front = z > 0.05
-        uv = pc[..., :2] * (self._f_px / np.where(front, z, 1.0)[..., None]) + self._c_px
+        # (f x) / z + c, in the previous order: PnP amplifies even last-bit differences in corners
+        uv = pc[..., :2] * self._f_px / np.where(front, z, 1.0)[..., None] + self._c_px
         inside = ((uv >= self._uv_lo) & (uv <= self._uv_hi)).all(axis=(1, 2))
         uvc = uv.view(np.complex128)[..., 0]                  # (n, 4) corners as u + iv
         perim = np.abs(np.diff(uvc, axis=1, append=uvc[:, :1])).sum(axis=1)
@@ -222,19 +223,10 @@ class GeometricMarkerSensor:
         return ok, uv_all
 
     def _camera_in_world(self, drone_pose: Pose6 | Array) -> tuple[Array, Array]:
-        """(R, p) of the camera in the world: T_world_body T_body_camera with scalar trigonometry."""
-        x, y, z, yaw, pitch, roll = (float(v) for v in drone_pose[:6])
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        cp, sp = math.cos(pitch), math.sin(pitch)
-        cr, sr = math.cos(roll), math.sin(roll)
-        r_wb = np.array(
-            [
-                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                [-sp, cp * sr, cp * cr],
-            ]
-        )
-        return r_wb @ self._r_bc, r_wb @ self._p_bc + (x, y, z)
+        """(R, p) of the camera in the world, T_world_body T_body_camera (the 4x4 product, kept
+        bit-identical to the previous version; a 3x3 form is no faster)."""
+        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
+        return t_wc[:3, :3], t_wc[:3, 3]
 
     # Below this many targets the occlusion test runs as plain-float loops: with ~2 visible markers
     # a frame, ~35 numpy calls on tiny arrays cost more than the arithmetic itself.
