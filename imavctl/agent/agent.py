@@ -191,10 +191,10 @@ class Agent:
         self.yaw_ref_rad: float | None = None
         self.goal = None
         self.controller_active = False
-        self._last_landmark_count = -1
         self._odometry_started = False
         self._scheduler_output = None
         self._operator_land = False
+        self._low_battery_handled = False
         self.events: list[tuple[float, str]] = []
         self.tracking = TrackingStats()
         self.time_waiting_s = 0.0
@@ -288,11 +288,9 @@ class Agent:
             self.localization.correct(observations)
             self.markers_seen.update(o.marker_id for o in observations.observations)
         self.estimate = self.localization.estimate(now_s)
-        landmarks = self.estimate.landmarks
-        if len(landmarks) != self._last_landmark_count or self.obstacles is None:
-            self._last_landmark_count = len(landmarks)
-        # refresh the obstacle map at the localization rate: mapped landmarks keep refining
-        self.obstacles = self.obstacle_detector.step(now_s, landmarks)
+        # refresh the obstacle map at the localization rate (the detector publishes only changes
+        # above its tolerance, so the planner re-costs only when something really moved)
+        self.obstacles = self.obstacle_detector.step(now_s, self.estimate.landmarks)
 
     def _step_supervisor(self, now_s: float, flight_mode: FlightMode) -> None:
         self.supervisor.receive(now_s, self.bus.receive(now_s))
@@ -305,22 +303,17 @@ class Agent:
         if out.start_controller:
             self.controller.hold(self.pose())
             self.trajectory = None
-            self.planner_reset()
+            self.planner.reset()
         self.controller_active = out.controller_active
         if out.battery == BatteryState.CRITICAL and not self._operator_land:
             self._operator_land = True
             self.scheduler.abort_to_land()
             self._event(now_s, "battery critical: landing now")
-        elif out.battery == BatteryState.LOW and not getattr(self, "_low_battery_handled", False):
+        elif out.battery == BatteryState.LOW and not self._low_battery_handled:
             self._low_battery_handled = True
             self.scheduler.land_after_current_task()
             self._event(now_s, "battery low: landing after the current task")
         self._supervisor_output = out
-
-    def planner_reset(self) -> None:
-        reset = getattr(self.planner, "reset", None)
-        if reset is not None:
-            reset()
 
     def _step_scheduler(self, now_s: float, flight_mode: FlightMode) -> None:
         occupied = self.supervisor.occupied_xy(now_s)  # landed drones occupy landing spots too
@@ -350,7 +343,7 @@ class Agent:
 
     @property
     def planner_status(self) -> str:
-        return getattr(self.planner, "last_status", self.trajectory.status if self.trajectory else "idle")
+        return self.planner.last_status
 
     def _step_controller(self, now_s: float) -> None:
         if not self.controller_active or not self.driver.link_ok():
@@ -406,8 +399,8 @@ class Agent:
             neighbours=self.supervisor.neighbour_table(self.now_s),
             planner_status=self.planner_status,
             waiting=self.planner_status in ("waiting", "no_path"),
-            conflicts=getattr(self.planner, "conflicts", 0),
-            replans=getattr(self.planner, "replans", 0),
+            conflicts=self.planner.conflicts,
+            replans=self.planner.replans,
             mission_completed=self.mission_completed,
             finished=self.finished,
         )
@@ -419,8 +412,8 @@ class Agent:
             "mission_completed": self.mission_completed,
             "completion_time_s": self.completion_time_s,
             "time_waiting_s": self.time_waiting_s,
-            "conflicts": getattr(self.planner, "conflicts", 0),
-            "replans": getattr(self.planner, "replans", 0),
+            "conflicts": self.planner.conflicts,
+            "replans": self.planner.replans,
             "neighbour_poses_received": self.supervisor.neighbour_poses_received,
             "markers_detected": len(self.markers_seen),
             "offline_detections": [

@@ -125,6 +125,7 @@ def run_simulation(
     limit_s = options.duration_s if options.duration_s is not None else safety_timeout_s(graph, options)
     metrics_every = max(1, round(options.physics_hz / options.metrics_hz))
     recorder = _open_recorder(options, arena, graph)
+    record_state = _RecordState()
     record_every = max(1, round(options.physics_hz / options.record_hz))
     progress_every = max(1, round(options.physics_hz))  # once per simulated second
 
@@ -157,7 +158,7 @@ def run_simulation(
             if tick % metrics_every == 0:
                 _sample_metrics(metrics, world, agents, now, silenced)
             if recorder is not None and tick % record_every == 0:
-                _record(recorder, world, agents, now)
+                _record(recorder, world, agents, now, record_state)
             if progress is not None and tick % progress_every == 0:
                 progress(now, limit_s)
             if _all_done(agents, world, silenced):
@@ -226,7 +227,15 @@ def _open_recorder(options: SimOptions, arena: Arena, graph: TaskGraph):
     return recorder.__enter__()
 
 
-def _record(recorder, world: World, agents: list[Agent], now: float) -> None:
+@dataclass
+class _RecordState:
+    """What the recorder already wrote, per drone: the last trajectory and the last map time."""
+
+    trajectory: dict[int, object] = field(default_factory=dict)
+    map_s: dict[int, float] = field(default_factory=dict)
+
+
+def _record(recorder, world: World, agents: list[Agent], now: float, state: _RecordState) -> None:
     for i, agent in enumerate(agents):
         if world.flight_mode(i) == FlightMode.LANDED and agent.odometry is None:
             continue
@@ -246,12 +255,12 @@ def _record(recorder, world: World, agents: list[Agent], now: float) -> None:
                 "yaw_error_deg": math.degrees(ref.yaw_error_rad),
                 "state": ref.state,
             })
-        if agent.trajectory is not None and getattr(agent, "_recorded_trajectory", None) is not agent.trajectory:
-            agent._recorded_trajectory = agent.trajectory
+        if agent.trajectory is not None and state.trajectory.get(agent.drone_id) is not agent.trajectory:
+            state.trajectory[agent.drone_id] = agent.trajectory
             recorder.trajectory(agent.drone_id, now, list(agent.trajectory.waypoints), agent.trajectory.status)
         recorder.status(agent.drone_id, now, agent.status().to_dict())
-        if agent.estimate is not None and now - getattr(agent, "_recorded_map_s", -1e9) >= 1.0:
-            agent._recorded_map_s = now  # the map as it is built, once a second
+        if agent.estimate is not None and now - state.map_s.get(agent.drone_id, -1e9) >= 1.0:
+            state.map_s[agent.drone_id] = now  # the map as it is built, once a second
             recorder.landmarks(agent.drone_id, now, [lm for lm in agent.estimate.landmarks if not lm.known])
             if agent.obstacles is not None:
                 recorder.obstacles(agent.drone_id, now, list(agent.obstacles.poles))
