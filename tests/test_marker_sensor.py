@@ -211,7 +211,7 @@ def test_vectorized_visibility_equals_the_previous_implementation(imav_arena, sc
     1e-9 px) as before, over random poses through the arena with and without drone occluders,
     with either occlusion path (array ops, or float loops for few targets)."""
     fast = GeometricMarkerSensor(imav_arena, CameraModel())
-    fast.SCALAR_OCCLUSION_MAX_TARGETS = scalar_max
+    fast.SCALAR_OCCLUSION_MAX_TARGETS = fast.SCALAR_OCCLUSION_MAX_PAIRS = scalar_max
     ref = _PreviousSensor(imav_arena, CameraModel())
     rng = np.random.default_rng(11)
     seen = blocked_by_drones = 0

@@ -228,14 +228,18 @@ class GeometricMarkerSensor:
         t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
         return t_wc[:3, :3], t_wc[:3, 3]
 
-    # Below this many targets the occlusion test runs as plain-float loops: with ~2 visible markers
-    # a frame, ~35 numpy calls on tiny arrays cost more than the arithmetic itself.
+    # For few targets the occlusion test runs as plain-float loops: with ~2 visible markers a frame,
+    # ~35 numpy calls on tiny arrays cost more than the arithmetic (measured: 10-20 us against
+    # 30-60 us). The loops grow with targets x drone occluders, so many pairs take the array path.
     SCALAR_OCCLUSION_MAX_TARGETS = 4
+    SCALAR_OCCLUSION_MAX_PAIRS = 60   # targets x occluders (2 x 29 drones: 53 us scalar, 63 us arrays)
 
     def _occluded(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
         """(k,) True where the segment camera -> target is blocked. The segment stops 2 cm short
         of the marker so the marker's own pole/wall face does not count (facing handles that)."""
-        if len(targets) <= self.SCALAR_OCCLUSION_MAX_TARGETS:
+        k = len(targets)
+        n_occ = 0 if occluders is None else len(occluders)
+        if k <= self.SCALAR_OCCLUSION_MAX_TARGETS and k * n_occ <= self.SCALAR_OCCLUSION_MAX_PAIRS:
             return self._occluded_scalar(cam_p, targets, occluders)
         return self._occluded_vectorized(cam_p, targets, occluders)
 
