@@ -48,10 +48,12 @@ class SimCamera:
     def _other_drones(self) -> np.ndarray | None:
         """Other airborne drones as spheres [x, y, z, r]: they hide markers behind them."""
         truth = self.world.truth_array()
-        others = [k for k in range(self.world.n_drones) if k != self.drone_index and truth[k, 2] > 0.05]
-        if not others:
+        others = truth[:, 2] > 0.05          # one mask, not a Python loop over the fleet (30 drones)
+        others[self.drone_index] = False
+        count = int(others.sum())
+        if not count:
             return None
-        spheres = np.empty((len(others), 4))
+        spheres = np.empty((count, 4))
         spheres[:, :3] = truth[others, :3]
         spheres[:, 3] = self.world.arena.drone.radius_m
         return spheres
