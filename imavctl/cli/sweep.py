@@ -20,7 +20,7 @@ def sweep(
     jobs: Optional[int] = typer.Option(None, "--jobs", min=1, help="Worker processes (default: every core)."),
     arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (default: from the mission header)."),
     stagger: float = typer.Option(15.0, "--stagger", min=0.0, help="Seconds between launches."),
-    max_waiting: float = typer.Option(0.15, "--max-waiting", min=0.0, max=1.0, help="Waiting fraction above which a size is too crowded."),
+    max_waiting: float = typer.Option(0.05, "--max-waiting", min=0.0, max=1.0, help="Waiting fraction above which a size is too crowded (default 5 %: the paper's \"almost with no interruptions\")."),
     out: Path = typer.Option(Path("runs/sweep"), "--out", help="Output directory (CSV, JSON, PNG)."),
     json_out: bool = typer.Option(False, "--json", help="Print the sweep JSON on stdout."),
 ) -> None:
