@@ -242,3 +242,9 @@ def test_flipped_bytes_through_the_cli():
         path.write_bytes(raw[:k] + b"\xc3\x28" + raw[k + 1 :])
         result = runner.invoke(app, ["validate", str(path), "--arena", str(ROOT / "arenas" / "imav2013.toml")])
         assert result.exit_code == 1 and "error[E003]" in result.output
+
+
+def test_text_that_looks_like_a_file_name_is_still_text():
+    # found by hypothesis in CI: the str ".imav" was read as a path and raised
+    result = compile_mission(".imav", arena=ARENA)
+    assert not result.valid and all(d.span is not None for d in result.diagnostics)

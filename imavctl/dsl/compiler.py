@@ -684,8 +684,8 @@ def compile_mission(
     file_name: str | None = None,
     leg_check: Callable[..., LegProblem | None] = check_leg_reachable,
 ) -> CompileResult:
-    """Parse, resolve and check a mission. ``path_or_text``: a Path (or a str ending in .imav) is
-    read as a file, any other str is the mission text. The arena is ``arena``, else loaded from
+    """Parse, resolve and check a mission. ``path_or_text``: a Path is read as a file, a str is
+    always the mission text. The arena is ``arena``, else loaded from
     ``arena_path``, else found from the header's arena name (see ``find_arena_file``).
 
     Raises UsageError for an unreadable mission/arena file and ConfigError for a malformed arena
@@ -694,9 +694,7 @@ def compile_mission(
     window rule of checks.check_leg; a roadmap reachability check can be passed instead).
     """
     mission_path: Path | None = None
-    if isinstance(path_or_text, Path) or (
-        isinstance(path_or_text, str) and "\n" not in path_or_text and path_or_text.endswith(".imav")
-    ):
+    if isinstance(path_or_text, Path):  # a str is always mission text ('.imav' is a valid text too)
         mission_path = Path(path_or_text)
         file = file_name or str(path_or_text)
         text, bad = _read_source(mission_path)
