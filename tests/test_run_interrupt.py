@@ -13,13 +13,9 @@ from pathlib import Path
 
 from imavctl.record.reader import read_run
 
+from proc_helpers import alive
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
+
 
 
 def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
@@ -68,7 +64,7 @@ def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
     assert set(run.drone_ids) == {1, 2, 3}
     assert any("operator: land" in e.text for d in run.drones.values() for e in d.events)
     for pid in [d["pid"] for d in report["per_drone"]] + [report["world_pid"]]:
-        assert not _alive(pid), f"process {pid} left behind"
+        assert not alive(pid), f"process {pid} left behind"
 
 
 def _children_of_launcher(launcher_pid: int) -> list[int]:
@@ -82,7 +78,7 @@ def _children_of_launcher(launcher_pid: int) -> list[int]:
         except OSError:
             continue
         if b"--parent-pid" in args and args[args.index(b"--parent-pid") + 1:][:1] == [str(launcher_pid).encode()]:
-            if _alive(int(entry.name)):
+            if alive(int(entry.name)):
                 out.append(int(entry.name))
     return out
 
@@ -101,9 +97,9 @@ def test_children_leave_when_the_launcher_is_killed(tmp_path: Path, root: Path):
         proc.kill()                                  # SIGKILL: no atexit, no cleanup in the launcher
         proc.wait(timeout=10)
         end = time.monotonic() + 10.0
-        while time.monotonic() < end and any(_alive(pid) for pid in children):
+        while time.monotonic() < end and any(alive(pid) for pid in children):
             time.sleep(0.1)
-        assert not [pid for pid in children if _alive(pid)], "children outlived their launcher"
+        assert not [pid for pid in children if alive(pid)], "children outlived their launcher"
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -11,13 +11,9 @@ from pathlib import Path
 from imavctl.comms.zenoh_bus import key
 from imavctl.runtime.processes import RunOptions, SwarmLauncher
 
+from proc_helpers import alive
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
+
 
 
 def _neighbour(status: dict | None, drone: int) -> dict | None:
@@ -81,4 +77,4 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
     assert hovered == {2, 3}, report["world"]["watchdog_events"]
     assert {d["drone"] for d in entry["offline_detections"]} >= {2, 3}
     for pid in pids:
-        assert not _alive(pid), f"process {pid} left behind"
+        assert not alive(pid), f"process {pid} left behind"

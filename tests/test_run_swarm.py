@@ -8,13 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from proc_helpers import alive
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
+
 
 
 def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, root: Path):
@@ -45,4 +41,4 @@ def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, ro
     # the status lines went to stderr (stdout is pure JSON)
     assert "drone=1 | mode=" in proc.stderr
     for pid in pids + [report["world_pid"]]:
-        assert not _alive(pid), f"process {pid} left behind"
+        assert not alive(pid), f"process {pid} left behind"

@@ -110,13 +110,14 @@ def obstacles_from_arena(
     include_unknown_poles: bool = True,
     open_windows: set[str] | None = None,
     include_bounds: bool = True,
+    include_poles: bool = True,
 ) -> ObstacleSet:
     """The arena's obstacles. Ground truth by default (all poles, all windows open).
 
     An agent's a-priori map is ``include_unknown_poles=False`` and ``open_windows`` = the known
     windows; the obstacle detector adds what it maps.
     """
-    poles = [p for p in arena.poles if include_unknown_poles or p.known]
+    poles = [p for p in arena.poles if include_poles and (include_unknown_poles or p.known)]
     circles = np.array([[p.center[0], p.center[1], p.radius_m] for p in poles]).reshape(-1, 3)
     rect_names, rects = [], []
     for wall in arena.walls:

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from imavctl.arena.geometry import ObstacleSet, wall_rectangles
+from imavctl.arena.geometry import ObstacleSet, obstacles_from_arena, wall_rectangles
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
 
@@ -228,17 +228,7 @@ def sample_nodes(arena: Arena, config: RoadmapConfig) -> Array:
 
 def always_solid(arena: Arena, include_bounds: bool = True) -> ObstacleSet:
     """What blocks under any knowledge: wall pieces with every window open (and the bounds)."""
-    names, rects = [], []
-    for wall in arena.walls:
-        for name, rect in wall_rectangles(wall, None):
-            names.append(name)
-            rects.append(rect)
-    b = arena.bounds
-    return ObstacleSet(
-        rect_names=tuple(names),
-        rects=np.array(rects, dtype=float).reshape(-1, 6),
-        bounds=(b.x_min, b.x_max, b.y_min, b.y_max) if include_bounds else None,
-    )
+    return obstacles_from_arena(arena, include_poles=False, open_windows=None, include_bounds=include_bounds)
 
 
 UNREACHABLE_M = 1e6  # stands in for inf in landmark distances (keeps the ALT arithmetic finite)
