@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field
 
-from imavctl.arena.geometry import ObstacleSet, obstacles_from_arena, wall_rectangles
+from imavctl.arena.geometry import ObstacleSet, obstacles_from_arena
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
 
