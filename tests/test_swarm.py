@@ -66,6 +66,8 @@ def test_link_loss_hovers_then_resumes_and_completes(lab):
     texts = [text for _, text in d["events"]]
     assert any("link to the drone lost" in t for t in texts)
     assert any("link recovered" in t for t in texts)
+    # the mission clock stops while the drone hovers without its agent
+    assert any(t.startswith("mission suspended") for t in texts) and any(t.startswith("mission resumed") for t in texts)
     assert d["mission_completed"] and r["collisions"] == 0
 
 

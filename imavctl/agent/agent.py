@@ -195,6 +195,7 @@ class Agent:
         self._scheduler_output = None
         self._operator_land = False
         self._low_battery_handled = False
+        self.scheduler_suspended_for_link = False
         self.events: list[tuple[float, str]] = []
         self.tracking = TrackingStats()
         self.time_waiting_s = 0.0
@@ -305,6 +306,12 @@ class Agent:
             self.trajectory = None
             self.planner.reset()
         self.controller_active = out.controller_active
+        # while the link to the drone is down it hovers on its own: the mission clock stops
+        if self.supervisor.state == SupervisorState.LINK_LOST_HOVERING:
+            self.scheduler.suspend(now_s)
+        elif self.scheduler_suspended_for_link:
+            self.scheduler.resume(now_s)
+        self.scheduler_suspended_for_link = self.supervisor.state == SupervisorState.LINK_LOST_HOVERING
         if out.battery == BatteryState.CRITICAL and not self._operator_land:
             self._operator_land = True
             self.scheduler.abort_to_land()
