@@ -179,8 +179,8 @@ class Agent:
         self._rate_supervisor = _Rate(rates.supervisor_hz)
         self._rate_scheduler = _Rate(rates.scheduler_hz)
         self._rate_share = _Rate(rates.pose_share_hz)
-        self._min_period_s = min(r.period_s for r in (self._rate_odometry, self._rate_controller, self._rate_planner,
-                                                      self._rate_supervisor, self._rate_scheduler))
+        self._rates = (self._rate_odometry, self._rate_localization, self._rate_controller, self._rate_planner,
+                       self._rate_supervisor, self._rate_scheduler, self._rate_share)
 
         self.navdata: Navdata | None = None
         self.odometry: OdometryEstimate | None = None
@@ -260,10 +260,7 @@ class Agent:
             self._step_controller(now_s)
         if self._rate_share.due(now_s):
             self.bus.publish(self.supervisor.pose_message(now_s, self.pose()))
-        self.next_due_s = min(
-            r.next_s for r in (self._rate_odometry, self._rate_localization, self._rate_controller,
-                               self._rate_planner, self._rate_supervisor, self._rate_scheduler, self._rate_share)
-        )
+        self.next_due_s = min(r.next_s for r in self._rates)
 
     def _step_odometry(self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode) -> None:
         if not self._odometry_started:
@@ -320,7 +317,6 @@ class Agent:
             self._low_battery_handled = True
             self.scheduler.land_after_current_task()
             self._event(now_s, "battery low: landing after the current task")
-        self._supervisor_output = out
 
     def _step_scheduler(self, now_s: float, flight_mode: FlightMode) -> None:
         occupied = self.supervisor.occupied_xy(now_s)  # landed drones occupy landing spots too
