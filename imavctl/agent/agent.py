@@ -230,12 +230,12 @@ class Agent:
         if command == "land":
             self._operator_land = True
             self.scheduler.abort_to_land()
-            self._event(self.now_s, "operator: land")
+            self.log_event(self.now_s, "operator: land")
         elif command == "emergency":
             self.driver.send_mode(self.supervisor.emergency())
-            self._event(self.now_s, "operator: emergency stop")
+            self.log_event(self.now_s, "operator: emergency stop")
 
-    def _event(self, now_s: float, text: str) -> None:
+    def log_event(self, now_s: float, text: str) -> None:
         self.events.append((now_s, text))
 
     # ---- the loop -----------------------------------------------------------------------------
@@ -271,7 +271,7 @@ class Agent:
                 self._odometry_started = True
                 if self.config.use_localization:
                     self.localization = Localization(self.arena, start_pose)
-                self._event(now_s, "estimators started")
+                self.log_event(now_s, "estimators started")
             return
         self.odometry = self.pose_estimator.step(now_s, navdata, self.last_command)
         if self.localization is not None:
@@ -297,7 +297,7 @@ class Agent:
         for command in out.mode_commands:
             self.driver.send_mode(command)
         for text in out.events:
-            self._event(now_s, text)
+            self.log_event(now_s, text)
         if out.start_controller:
             self.controller.hold(self.pose())
             self.trajectory = None
@@ -312,11 +312,11 @@ class Agent:
         if out.battery == BatteryState.CRITICAL and not self._operator_land:
             self._operator_land = True
             self.scheduler.abort_to_land()
-            self._event(now_s, "battery critical: landing now")
+            self.log_event(now_s, "battery critical: landing now")
         elif out.battery == BatteryState.LOW and not self._low_battery_handled:
             self._low_battery_handled = True
             self.scheduler.land_after_current_task()
-            self._event(now_s, "battery low: landing after the current task")
+            self.log_event(now_s, "battery low: landing after the current task")
 
     def _step_scheduler(self, now_s: float, flight_mode: FlightMode) -> None:
         occupied = self.supervisor.occupied_xy(now_s)  # landed drones occupy landing spots too
@@ -325,7 +325,7 @@ class Agent:
         self.supervisor.request(out.request)
         self.goal = out.goal
         for text in out.events:
-            self._event(now_s, text)
+            self.log_event(now_s, text)
         if out.finished and self.completion_time_s is None:
             self.completion_time_s = now_s
         self.yaw_ref_rad = self.yaw_commander.step(now_s, self.pose(), self.goal)

@@ -146,7 +146,7 @@ def run_simulation(
                     if i not in silenced:
                         silenced.add(i)
                         network.silenced.add(i + 1)
-                        agent._event(now, "fault: agent silent")
+                        agent.log_event(now, "fault: agent silent")
                         if world.flight_mode(i) in (FlightMode.FLYING, FlightMode.HOVERING):
                             world.mode(i, ModeCommand.HOVER)
                     if i not in landed_after_silence and now >= silent_at[i] + SILENT_LAND_AFTER_S:
