@@ -42,3 +42,12 @@ def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, ro
     assert "drone=1 | mode=" in proc.stderr
     for pid in pids + [report["world_pid"]]:
         assert not alive(pid), f"process {pid} left behind"
+
+
+def test_plain_output_ends_with_table_1(tmp_path: Path, root: Path):
+    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "2", "--no-tui",
+           "--duration", "6", "--stagger", "1", "--out", str(tmp_path / "run"), "--no-record"]
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Flight performance" in proc.stdout and "drone2" in proc.stdout
+    assert "collisions 0" in proc.stdout

@@ -144,7 +144,9 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
         sys.stdout.write(json.dumps(report, indent=2, allow_nan=False) + "\n")
         sys.stdout.flush()
     else:
-        from imavctl.cli.sim import summary_table
+        from imavctl.analysis.report_md import table_from_report
+        from imavctl.cli.sim import run_caption
 
-        stdout.print(summary_table(report))
+        stdout.print(table_from_report(report))
+        stdout.print(run_caption(report))
         stdout.print(f"stopped: {report['stop_reason']} · run directory: {run_dir}")

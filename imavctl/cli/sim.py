@@ -27,10 +27,11 @@ def _fmt(value, digits: int = 3) -> str:
 
 
 def run_caption(report: dict) -> str:
+    """One line under Table 1 (used by `sim` and `run`; keys a report lacks print as '-')."""
     return (
-        f"sim {report['sim_time_s']:.1f} s in {report['wall_time_s']:.1f} s wall "
-        f"({_fmt(report['real_time_factor'], 1)}x real time) · collisions {report['collisions']} · "
-        f"min separation {_fmt(report['min_separation_m'], 2)} m · makespan {_fmt(report['makespan_s'], 1)} s"
+        f"sim {_fmt(report.get('sim_time_s'), 1)} s in {_fmt(report.get('wall_time_s'), 1)} s wall "
+        f"({_fmt(report.get('real_time_factor'), 1)}x real time) · collisions {_fmt(report.get('collisions'))} · "
+        f"min separation {_fmt(report.get('min_separation_m'), 2)} m · makespan {_fmt(report.get('makespan_s'), 1)} s"
         + (" · TIMED OUT" if report.get("timed_out") else "")
     )
 
