@@ -241,4 +241,6 @@ def test_leg_check_is_replaceable(imav_arena):
     text = HEAD + "take-off\ngoto (-0.3, 1.7)\ngoto (-0.3, 6.0)\nland\n"
     result = compile_mission(text, arena=imav_arena, leg_check=every_leg_blocked)
     assert [d.code for d in result.diagnostics] == ["E303", "E303"]
-    assert seen == [((6.8, -3.5), (-0.3, 1.7), 1.5), ((-0.3, 1.7), (-0.3, 6.0), 1.5)]
+    # the first leg from every drone's pad (pad 1 first), then the rest from the previous point
+    first = [((p.x, p.y), (-0.3, 1.7), 1.5) for p in imav_arena.pads]
+    assert seen == first + [((-0.3, 1.7), (-0.3, 6.0), 1.5)]

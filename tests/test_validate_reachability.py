@@ -54,3 +54,14 @@ def test_lap_waypoints_nearer_than_the_keep_out_get_a_swarm_warning(imav_arena):
     warnings = [d for d in result.warnings if d.code == "W504"]
     assert [(d.span.line, d.span.col) for d in warnings] == [(7, 5)]
     assert "1.00 m" in warnings[0].message and "1.50 m" in warnings[0].message
+
+
+def test_the_first_leg_is_checked_from_every_pad(lab_arena):
+    # a screen across the whole room at x 4.8 cuts pad 3 (5.5, 1.2) off from the first point;
+    # pads 1 and 2 are on the free side, so only that drone's leg is a problem
+    arena = lab_arena.model_copy(update={"walls": lab_arena.walls + [type(lab_arena.walls[0]).model_validate({
+        "name": "screen", "start": [4.8, 0.0], "end": [4.8, 5.0], "thickness_m": 0.1})]})
+    text = 'mission "p" in arena "lab-small"\ntake-off\ngoto (0.6, 1.5)\nland\n'
+    result = compile_mission(text, arena=arena, file_name="p.imav")
+    messages = [d.message for d in result.errors]
+    assert len(messages) == 1 and "pad 3 (pad3)" in messages[0] and "screen" in messages[0]

@@ -577,6 +577,7 @@ class _Compiler:
         lap_first: _Resolved | None = None
         lap_last: _Resolved | None = None
         in_lap = False
+        first_move = True
         for item in resolved:
             if item == "laps-start":
                 lap_first, lap_last = None, None
@@ -603,6 +604,10 @@ class _Compiler:
                 self.report(problem.code, problem.message, item.span, problem.hint)
             elif problem is None:
                 self.leg(pos, item, reported)
+                if first_move:  # every drone flies its first leg from its own pad
+                    for k, other in enumerate(arena.pads[1:], start=2):
+                        self.leg((other.x, other.y, pos[2]), item, reported, origin=f"pad {k} ({other.name})")
+            first_move = False
             if in_lap and lap_last is not None:
                 self.lap_spacing(lap_last, item)
             pos = (xy[0], xy[1], z)
@@ -627,7 +632,8 @@ class _Compiler:
                 f"space lap waypoints more than {_fmt_m(keep_out)} m apart (fine for a single drone)",
             )
 
-    def leg(self, start: tuple[float, float, float], end: _Resolved, reported: set, closing: bool = False) -> None:
+    def leg(self, start: tuple[float, float, float], end: _Resolved, reported: set, closing: bool = False,
+            origin: str | None = None) -> None:
         z = end.xyz[2] if math.isfinite(end.xyz[2]) else start[2]
         problem = self.leg_check(self.arena, (start[0], start[1]), (end.xyz[0], end.xyz[1]), altitude_m=z)
         if problem is None:
@@ -636,7 +642,7 @@ class _Compiler:
         if key in reported:
             return
         reported.add(key)
-        origin = "the end of the lap" if closing else "the previous position"
+        origin = origin or ("the end of the lap" if closing else "the previous position")
         message = f"{problem.message} (leg from {origin} {fmt_xy((start[0], start[1]))} to {fmt_xy((end.xyz[0], end.xyz[1]))})"
         self.report(problem.code, message, end.span, problem.hint)
 
