@@ -60,8 +60,9 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
             time.sleep(0.05)
         assert set(detected) == {2, 3}, detected
         print(f"offline detected after (s): {detected}")
+        # the live status shows it soon after (it is polled at 5 Hz through the launcher)
         for j, delay in detected.items():
-            assert delay <= timeout_s + 0.5, (j, delay)
+            assert delay <= timeout_s + 2.0, (j, delay)
             assert delay >= timeout_s - 0.5, (j, delay)     # not offline before the timeout
         # agent 1 is still alive and flying its mission
         assert agents[1].alive()
@@ -70,6 +71,11 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
         report = launcher.report()
     entry = report["per_drone"][0]
     assert entry["summary_received"]
+    # agent 1's own record: offline within the timeout + 0.5 s of the last pose it heard
+    delays = {o["drone"]: o["delay_s"] for o in entry["offline_detections"]}
+    assert set(delays) >= {2, 3}, entry["offline_detections"]
+    for j in (2, 3):
+        assert timeout_s <= delays[j] <= timeout_s + 0.5, (j, delays[j])
     assert entry["messages_rejected"] == 4, entry["messages_rejected"]
     assert entry["exit_reason"] == "world stopped"
     # the world hovered the two silent drones after 2 s (what an AR Drone does without its station)
