@@ -1,0 +1,71 @@
+"""Compiled kernels: one convention for every hot loop of imavctl (numba).
+
+Why numba: the profile of ``imavctl sim`` is flat and made of numpy calls on tiny arrays (6x6 to
+12x12 EKF blocks, ~40 markers a frame), where numpy's per-call overhead (~1 us) is the cost, not the
+arithmetic. A kernel that does one component's whole step in one call removes that overhead.
+Rules for a kernel:
+
+- it is a plain function of arrays and floats (no objects), next to the numpy/Python code it
+  replaces, in the component's own module, and a test checks it against that reference;
+- it is coarse: one call per component step (a call costs ~1 us plus ~0.2 us per array argument);
+- float64 C-contiguous arrays in, so each kernel compiles once (``cache=True``: the machine code is
+  kept in ``__pycache__`` and loaded in ~ms by later processes);
+- IEEE semantics: no fastmath, numpy's error model (x/0 gives inf/nan like numpy, never raises).
+
+``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for debugging and coverage).
+``warm_up()`` compiles (or loads) every registered kernel; ``imavctl run`` calls it once before it
+starts the agent processes, so N processes do not all compile the same kernels at once.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numba
+
+_WARMUPS: list[Callable[[], None]] = []
+
+
+def njit(function=None, **options):
+    """``numba.njit`` with imavctl's defaults (cache, numpy error model, no fastmath)."""
+    options.setdefault("cache", True)
+    options.setdefault("error_model", "numpy")
+    options.setdefault("fastmath", False)
+    if function is None:
+        return lambda f: numba.njit(**options)(f)
+    return numba.njit(**options)(function)
+
+
+def warmup(function: Callable[[], None]) -> Callable[[], None]:
+    """Register a function that calls a module's kernels once with representative arguments."""
+    _WARMUPS.append(function)
+    return function
+
+
+def warm_up() -> int:
+    """Compile or load every kernel of the modules the agent and the simulator use; returns how
+    many warm-up functions ran."""
+    import importlib
+
+    for name in _KERNEL_MODULES:
+        importlib.import_module(name)
+    for function in _WARMUPS:
+        function()
+    return len(_WARMUPS)
+
+
+# The modules of the agent and the simulator (imported by warm_up so that their @warmup functions
+# are registered); a module without kernels costs nothing here.
+_KERNEL_MODULES: list[str] = [
+    "imavctl.geometry",
+    "imavctl.agent.pose_estimator",
+    "imavctl.agent.localization",
+    "imavctl.agent.obstacle_detector",
+    "imavctl.agent.trajectory_controller",
+    "imavctl.agent.trajectory_planner",
+    "imavctl.planning.costs",
+    "imavctl.planning.search",
+    "imavctl.sim.dynamics",
+    "imavctl.sim.marker_sensor",
+    "imavctl.analysis.metrics",
+]
