@@ -81,6 +81,11 @@ def child_main(args: dict) -> dict:
     build_roadmap(arena, config)  # timed fresh (load_mission's leg checks may have cached one)
     roadmap_s = time.perf_counter() - t0
     get_roadmap(arena, config)  # into the process cache the TrajectoryPlanners use, before timing
+    from imavctl.jit import warm_up
+
+    t0 = time.perf_counter()
+    warm_up()  # numba kernels loaded (or compiled) before timing, like the roadmap
+    jit_warmup_s = time.perf_counter() - t0
     options = SimOptions(drones=args["drones"], seed=args.get("seed", SEED), duration_s=args["duration_s"],
                          camera=args.get("camera", "geometric"), stagger_s=args.get("stagger_s", STAGGER_S),
                          record_path=None)
@@ -101,6 +106,7 @@ def child_main(args: dict) -> dict:
         "rtf_cpu": round(sim_s / cpu_s, 3) if cpu_s > 0 else None,
         "roadmap_build_s": round(roadmap_s, 3),
         "startup_s": round(import_s, 3),
+        "jit_warmup_s": round(jit_warmup_s, 3),
         "launched": launched,
         "collisions": report["collisions"],
         "pose_messages_sent": report["pose_messages_sent"],

@@ -69,3 +69,17 @@ _KERNEL_MODULES: list[str] = [
     "imavctl.sim.marker_sensor",
     "imavctl.analysis.metrics",
 ]
+
+
+def prepare_kernels(console=None) -> float:
+    """``warm_up()`` behind a spinner on a terminal (the first run after an install compiles every
+    kernel, tens of seconds; later runs load them from the cache); returns the seconds it took."""
+    import time
+
+    start = time.perf_counter()
+    if console is not None and console.is_terminal:
+        with console.status("compiling kernels (first run after an install; cached afterwards)"):
+            warm_up()
+    else:
+        warm_up()
+    return time.perf_counter() - start

@@ -126,6 +126,9 @@ def run_sweep(mission: Path, arena: Path | None, drone_counts: list[int], seeds:
     # largest first: the longest jobs start early, so the pool finishes together
     work.sort(key=lambda j: -j.drones)
     jobs = jobs or os.cpu_count() or 1
+    from imavctl.jit import warm_up
+
+    warm_up()  # compile once here: the workers then load the kernels from the cache
     results = []
     if jobs == 1:
         for job in work:

@@ -52,6 +52,10 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
     events: dict[int, str] = {}
     message = {"text": ""}
 
+    from imavctl.jit import prepare_kernels
+
+    # compile here, once: N agent processes would otherwise all compile the same kernels at once
+    prepare_kernels(stderr)
     with SwarmLauncher(options) as launcher:
         limit = launcher.limit_s()
 

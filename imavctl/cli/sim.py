@@ -87,6 +87,9 @@ def _sim(mission, arena, drones, seed, duration, stagger, controller, camera, fa
         record_path=run_dir / "run.mcap" if record else None,
         mission_text=mission.read_text(encoding="utf-8", errors="replace"),
     )
+    from imavctl.jit import prepare_kernels
+
+    prepare_kernels(stderr)  # compiled before the clock starts, so the real-time factor is the sim's
     with Progress(
         TextColumn("[bold]sim[/bold] {task.description}"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
         TimeElapsedColumn(), console=stderr, transient=True, disable=not stderr.is_terminal,

@@ -47,6 +47,9 @@ def _simulate_both(graph, arena, default_profile, tuned_profile, seeds: int) -> 
     from imavctl.cli.common import stderr
     from imavctl.runtime.lockstep import SimOptions, run_simulation
 
+    from imavctl.jit import prepare_kernels
+
+    prepare_kernels(stderr)
     pooled = []
     for label, profile in (("default", default_profile), ("tuned", tuned_profile)):
         per_drone, collisions, clearance = [], 0, []

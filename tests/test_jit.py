@@ -1,0 +1,36 @@
+"""The kernel convention of imavctl.jit: numpy semantics inside kernels, a working warm-up."""
+
+import math
+
+import numpy as np
+
+from imavctl import jit
+
+
+@jit.njit
+def _ratio(a: np.ndarray, b: float) -> np.ndarray:
+    out = np.empty_like(a)
+    for i in range(a.shape[0]):
+        out[i] = a[i] / b
+    return out
+
+
+def test_kernels_follow_numpy_division_semantics():
+    # error_model="numpy": x / 0 is inf or nan as in numpy, never a ZeroDivisionError mid-run
+    out = _ratio(np.array([1.0, -2.0, 0.0]), 0.0)
+    assert out[0] == math.inf and out[1] == -math.inf and math.isnan(out[2])
+    assert _ratio(np.array([3.0]), 2.0)[0] == 1.5
+
+
+def test_warm_up_runs_every_registered_function(monkeypatch):
+    calls = []
+    monkeypatch.setattr(jit, "_WARMUPS", [lambda: calls.append("a"), lambda: calls.append("b")])
+    monkeypatch.setattr(jit, "_KERNEL_MODULES", ["imavctl.errors"])  # a module without kernels
+    assert jit.warm_up() == 2
+    assert calls == ["a", "b"]
+
+
+def test_every_kernel_module_imports_and_warms_up():
+    # the real registry: every listed module exists and its warm-up functions run without error
+    assert jit.warm_up() == len(jit._WARMUPS)
+    assert jit.prepare_kernels(None) >= 0.0
