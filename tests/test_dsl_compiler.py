@@ -50,6 +50,7 @@ def test_imav2013_mission_is_the_original(imav_arena):
     land = graph.tasks[7]
     assert isinstance(land, LandTask) and land.in_zone and land.spots[0] == (5.3, 14.0)
     assert land.look_at.kind == "direction" and land.look_at.yaw_deg == -90.0
+    assert land.hover_before_s == 0.5   # the original hovered 0.5 s over the landing point
     # spans point back at the source: the laps task starts on the `laps for 5 min:` line
     src = (ROOT / "missions" / "imav2013.imav").read_text().split("\n")
     assert src[laps.span.line - 1].startswith("laps for 5 min:")
@@ -164,6 +165,15 @@ def test_order_checks(imav_arena):
     assert codes(HEAD + "take-off\ntake-off\nland\n", imav_arena) == ["E401"]
     assert codes(HEAD, imav_arena) == ["E402"]
     assert codes('take-off\nmission "t" in arena "imav2013"\nland\n', imav_arena) == ["E102"]
+
+
+def test_land_after_hover_must_be_a_positive_time(imav_arena):
+    graph = compile_mission(HEAD + "take-off\nland after hover 2 s\n", arena=imav_arena).graph
+    assert graph.tasks[-1].hover_before_s == 2.0 and not graph.tasks[-1].in_zone
+    result = compile_mission(HEAD + "take-off\nland after hover 0 s\n", arena=imav_arena)
+    assert [d.code for d in result.diagnostics] == ["E202"]
+    assert "hover time before landing" in result.diagnostics[0].message
+    assert (result.diagnostics[0].span.line, result.diagnostics[0].span.col) == (3, 18)
 
 
 def test_header_arena_must_match_the_given_arena(lab_arena):

@@ -40,6 +40,13 @@ def test_take_off_spellings_and_land_forms():
     assert [type(x).__name__ for x in s] == ["TakeOff"] * 3 + ["Land", "Land"]
     assert s[3].in_zone is False and s[3].look is None
     assert s[4].in_zone is True and s[4].look.yaw.value == -90.0
+    assert s[3].hover_before is None
+
+
+def test_land_after_hover_form():
+    s = one("land after hover 500 s\nland in landing zone facing -90 deg after hover 0.5 min\n")
+    assert s[0].in_zone is False and s[0].look is None and s[0].hover_before.value == 500.0
+    assert s[1].in_zone is True and s[1].look.yaw.value == -90.0 and s[1].hover_before.value == 30.0
 
 
 def test_laps_block_with_comments_blank_lines_and_optional_goto():

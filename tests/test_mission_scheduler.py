@@ -162,6 +162,27 @@ def test_land_in_zone_picks_the_nearest_free_spot_then_lands():
     assert c.step(pose(1.1, 12.7, 0.0), F.LANDED).finished
 
 
+def test_land_in_zone_after_hover_hovers_over_the_spot_for_its_time_then_lands():
+    land = {"kind": "land", "id": 5, "in_zone": True, "spots": [(1.0, 12.8)], "hover_before_s": 0.5}
+    c = Clock(MissionScheduler(graph(land)))
+    assert c.step(pose(3.0, 10.0)).request == "move"
+    out = c.step(pose(1.1, 12.7))                                       # over the spot: hover first
+    assert out.request == "hover" and not out.finished
+    assert c.step(pose(1.1, 12.7), F.FLYING).request == "hover"         # still braking: no hover time yet
+    requests = [c.step(pose(1.1, 12.7), F.HOVERING).request for _ in range(6)]
+    # the 5th hovering step at 10 Hz completes 0.5 s of the drone's own hover: landing from then on
+    assert requests == ["hover"] * 4 + ["land", "land"]
+    assert "hovered 0.5 s: landing" in c.events
+    assert c.step(pose(1.1, 12.7, 0.0), F.LANDED).finished
+
+
+def test_plain_land_after_hover_hovers_where_it_is():
+    c = Clock(MissionScheduler(graph({"kind": "land", "id": 1, "hover_before_s": 0.2})))
+    assert c.step(pose(2.0, 2.0)).request == "hover"
+    requests = [c.step(pose(2.0, 2.0), F.HOVERING).request for _ in range(3)]
+    assert requests == ["hover", "land", "land"]
+
+
 def test_choose_landing_spot_with_numbers():
     spots = [(0.0, 0.0), (2.0, 0.0)]
     assert choose_landing_spot(spots, (0.1, 0.0), []) == (0.0, 0.0)

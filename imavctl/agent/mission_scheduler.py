@@ -181,12 +181,22 @@ class MissionScheduler:
         if isinstance(task, SleepTask):
             return "sleep", elapsed >= task.duration_s - 1e-9
         if isinstance(task, LandTask):
+            hover_first = task.hover_before_s > 0.0
             if goal.point is not None:      # land in zone, approaching the spot
                 if self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad):
-                    self._land_phase = "land"
-                    self._pending_events.append(f"over landing spot {self._spot}: landing")
-                    return "land", mode == FlightMode.LANDED
+                    self._land_phase = "hover" if hover_first else "land"
+                    self._pending_events.append(f"over landing spot {self._spot}: {'hovering' if hover_first else 'landing'}")
+                    return ("hover", False) if hover_first else ("land", mode == FlightMode.LANDED)
                 return "move", False
+            if hover_first and self._land_phase != "land":
+                # `after hover T`: the drone's own hover first, timed like a hover task
+                if self._land_phase == "hover" and mode not in (FlightMode.FLYING, FlightMode.TAKING_OFF, FlightMode.LANDING):
+                    self._hover_s += dt_active
+                self._land_phase = "hover"
+                if self._hover_s < task.hover_before_s - 1e-9:
+                    return "hover", False
+                self._land_phase = "land"
+                self._pending_events.append(f"hovered {task.hover_before_s:g} s: landing")
             return "land", mode == FlightMode.LANDED
         raise AssertionError(f"unknown task {task!r}")
 

@@ -124,6 +124,7 @@ class Land:
     in_zone: bool
     look: Look | None
     span: SrcSpan
+    hover_before: Quantity | None = None  # `after hover 0.5 s`: hover over the spot, then land
 
 
 @dataclass(frozen=True)

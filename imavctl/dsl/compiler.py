@@ -527,8 +527,12 @@ class _Compiler:
                     elif self.arena is not None:
                         spots = list(self.arena.landing_zone.spots)
                         resolved.append(_Resolved((spots[0][0], spots[0][1], math.nan), s.span))
-                if look is not None:
-                    tasks.append(LandTask(id=next_id, span=_span(s.span), label=label, in_zone=s.in_zone, spots=spots, look_at=look))
+                hover_s = 0.0
+                if s.hover_before is not None:
+                    hover_s = self.duration(s.hover_before, "hover time before landing")
+                if look is not None and hover_s is not None:
+                    tasks.append(LandTask(id=next_id, span=_span(s.span), label=label, in_zone=s.in_zone, spots=spots,
+                                          look_at=look, hover_before_s=hover_s))
             next_id += 1
         return tasks, resolved
 

@@ -375,7 +375,8 @@ def _statement(node: Tree) -> ast.Statement:
     if kind == "land":
         in_zone = any(isinstance(c, Tree) and c.data == "in_zone" for c in ch)
         _, look = _split_target_look(ch)
-        return ast.Land(in_zone, look, span)
+        hover = next((c for c in ch if isinstance(c, Tree) and c.data == "land_hover"), None)
+        return ast.Land(in_zone, look, span, _quantity(hover.children[0]) if hover is not None else None)
     if kind == "laps":
         budget = _quantity(ch[0])
         body = tuple(_statement(c) for c in ch[1:] if isinstance(c, Tree) and c.data == "waypoint")

@@ -97,6 +97,9 @@ class LandTask(TaskBase):
         default=LookAt(kind="keep"),
         description="yaw while going to the spot and landing (original: yaw -90 deg at the landing point)",
     )
+    hover_before_s: FiniteFloat = Field(
+        default=0.0, ge=0, description="`after hover 0.5 s`: the drone's own hover over the spot before it lands (the original's)"
+    )
 
 
 Task = Annotated[
