@@ -70,7 +70,7 @@ def test_summary_numbers(imav_arena):
     legs += math.dist((-0.3, 1.7), (8.3, 13.3)) + math.dist((8.3, 13.3), (5.3, 14.0))
     assert summary.path_length_m == pytest.approx(legs, abs=0.01)
     flown = legs - 34.4 + 5 * 34.4
-    expected = 3.0 + 1.0 + flown / 0.5 + 1.5 / 0.5
+    expected = 3.0 + 1.0 + flown / 0.5 + 0.5 + 1.5 / 0.5   # take-off, hover, legs, hover over the spot, landing
     assert summary.estimated_duration_s == pytest.approx(expected, abs=0.1)
 
 

@@ -90,7 +90,7 @@ def summarize(graph: TaskGraph, arena: Arena) -> MissionSummary:
                 d = move((spot[0], spot[1], pos[2]))
                 path += d
                 duration += d / speed
-            duration += pos[2] / LANDING_SPEED_MPS
+            duration += task.hover_before_s + pos[2] / LANDING_SPEED_MPS
     moves = graph.flat_moves()
     return MissionSummary(
         mission=graph.mission,
