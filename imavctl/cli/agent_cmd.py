@@ -22,17 +22,22 @@ def agent(
     launch_at: float = typer.Option(0.0, "--launch-at", min=0.0, help="Mission time (s) at which this agent starts its mission."),
     odometry_only: bool = typer.Option(False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."),
     parent_pid: Optional[int] = typer.Option(None, "--parent-pid", hidden=True, help="Exit when this process is gone (set by `imavctl run`)."),
+    fault: list[str] = typer.Option([], "--fault", help="Inject a fault (repeatable), as `imavctl run --fault`: this agent applies silent:D@T (if D is its id), loss:P[@D], latency:S[~J] to the poses it sends."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the injected pose loss and jitter."),
 ) -> None:
     """Run one agent: it follows the world's clock, shares its pose and flies its mission."""
-    _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid)
+    _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid, fault, seed)
 
 
 @cli_errors
-def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid) -> None:
+def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid, fault, seed) -> None:
     from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
     from imavctl.runtime.realtime import AgentProcessOptions, run_agent_process
 
+    from imavctl.runtime.faults import AGENT_FAULTS, parse_faults
+
     check_swarm(swarm)
+    faults = [f.spec for f in parse_faults(fault, 999) if f.kind in AGENT_FAULTS]
     for endpoint in [*connect, *listen]:
         check_endpoint(endpoint)
     logging.basicConfig(level=os.environ.get("IMAVCTL_LOG", "WARNING"), format=f"agent {drone_id}: %(levelname)s %(message)s")
@@ -46,6 +51,8 @@ def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry
         launch_s=launch_at,
         parent_pid=parent_pid,
         use_localization=not odometry_only,
+        faults=faults,
+        seed=seed,
     )
     code = run_agent_process(options)
     if code:

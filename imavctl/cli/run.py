@@ -28,13 +28,14 @@ def run(
     listen: Optional[str] = typer.Option(None, "--listen", help="World endpoint (default tcp/127.0.0.1:<free port>: loopback only). Use tcp/0.0.0.0:7447 to accept agents from other machines."),
     external: list[int] = typer.Option([], "--external", help="Drone id whose agent runs elsewhere (`imavctl agent`); repeatable."),
     record: bool = typer.Option(True, "--record/--no-record", help="Write DIR/run.mcap (ground truth, estimates, status, events)."),
+    fault: list[str] = typer.Option([], "--fault", help="Inject a fault (repeatable), as in sim: silent:D@T, loss:P[@D], latency:S[~J] (agents); blind:D@T0-T1, battery:DxF, link:D@T0-T1 (drones). Times are mission seconds."),
 ) -> None:
     """Fly a mission on the wall clock: a World process plus one agent process per drone over Zenoh."""
-    _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record)
+    _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record, fault)
 
 
 @cli_errors
-def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record):
+def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record, fault):
     from imavctl.comms.zenoh_bus import check_endpoint
     from imavctl.runtime.processes import LAND_ALL_TIMEOUT_S, RunOptions, SwarmLauncher
     from imavctl.tui.live import KeyReader, status_lines, swarm_view
@@ -46,13 +47,17 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
     graph, _arena = load_mission(mission, arena)
     run_dir = out or Path("runs") / f"{graph.mission}-run-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"
     options = RunOptions(mission=mission, arena=arena, drones=drones, duration_s=duration, seed=seed, stagger_s=stagger,
-                         swarm=swarm, listen=listen, out_dir=run_dir, record=record, external=set(external))
+                         swarm=swarm, listen=listen, out_dir=run_dir, record=record, external=set(external),
+                         faults=list(fault))
     lines_out = stderr if json_out else stdout
     use_tui = not no_tui and stdout.is_terminal and not json_out
     events: dict[int, str] = {}
     message = {"text": ""}
 
     from imavctl.jit import prepare_kernels
+    from imavctl.runtime.faults import parse_faults
+
+    parse_faults(list(fault), drones)   # a bad --fault fails here, before anything starts
 
     # compile here, once: N agent processes would otherwise all compile the same kernels at once
     prepare_kernels(stderr)

@@ -78,3 +78,82 @@ def parse_fault(spec: str, n_drones: int) -> Fault:
     if fault.drone is not None and not 1 <= fault.drone <= n_drones:
         raise UsageError(f"--fault {spec!r}: drone {fault.drone} does not exist (drones 1..{n_drones})")
     return fault
+
+
+# ---- `imavctl run`: which process carries out which fault ------------------------------------
+WORLD_FAULTS = ("blind", "battery", "link")       # the simulated drones (world process)
+AGENT_FAULTS = ("silent", "loss", "latency")      # the agents' side of the network
+
+
+def parse_faults(specs: list[str], n_drones: int) -> list[Fault]:
+    return [parse_fault(spec, n_drones) for spec in specs]
+
+
+class FaultyPublisher:
+    """Pose messages of one agent through injected loss and latency (``imavctl run``).
+
+    In ``sim`` the in-process network applies them at the receivers; over Zenoh they are applied
+    where this agent sends: a message is dropped with probability ``loss`` or held for
+    ``latency_s + |N(0, jitter_s)|`` of wall time. Seeded: the same seed drops the same messages.
+    """
+
+    def __init__(self, bus, loss: float, latency_s: float, jitter_s: float, rng, clock=None):
+        import time
+
+        self.bus = bus
+        self.loss = loss
+        self.latency_s = latency_s
+        self.jitter_s = jitter_s
+        self.rng = rng
+        self.clock = clock or time.monotonic
+        self.dropped = 0
+        self._held: list[tuple[float, int, object]] = []   # (due_mono, order, message) heap
+        self._order = 0
+
+    def publish(self, message) -> None:
+        import heapq
+
+        if self.loss > 0.0 and self.rng.random() < self.loss:
+            self.dropped += 1
+            return
+        delay = self.latency_s + (abs(self.rng.normal(0.0, self.jitter_s)) if self.jitter_s > 0 else 0.0)
+        if delay <= 0.0:
+            self.bus.publish(message)
+            return
+        self._order += 1
+        heapq.heappush(self._held, (self.clock() + delay, self._order, message))
+        self.flush()
+
+    def flush(self) -> None:
+        """Send every held message whose time has come (called from the agent's loop)."""
+        import heapq
+
+        now = self.clock()
+        while self._held and self._held[0][0] <= now:
+            self.bus.publish(heapq.heappop(self._held)[2])
+
+    def receive(self, now_s: float):
+        return self.bus.receive(now_s)
+
+    def __getattr__(self, name: str):
+        return getattr(self.bus, name)   # received, published, rejected... of the real bus
+
+
+def agent_link_quality(faults: list[Fault], drone_id: int) -> tuple[float, float, float]:
+    """(loss, latency_s, jitter_s) of the pose messages this agent sends, as in sim's network:
+    a per-sender loss overrides the global one; latency applies to every sender."""
+    loss, latency_s, jitter_s = 0.0, 0.0, 0.0
+    for fault in faults:
+        if fault.kind == "loss" and fault.drone is None:
+            loss = fault.value
+        elif fault.kind == "latency":
+            latency_s, jitter_s = fault.value, fault.jitter_s
+    for fault in faults:
+        if fault.kind == "loss" and fault.drone == drone_id:
+            loss = fault.value
+    return loss, latency_s, jitter_s
+
+
+def silent_from_s(faults: list[Fault], drone_id: int) -> float | None:
+    times = [f.t0_s for f in faults if f.kind == "silent" and f.drone == drone_id]
+    return min(times) if times else None

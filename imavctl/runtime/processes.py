@@ -68,6 +68,7 @@ class RunOptions:
     record: bool = True
     external: set[int] = field(default_factory=set)   # drone ids whose agents run elsewhere
     timeout_s: float | None = None
+    faults: list[str] = field(default_factory=list)   # --fault specs (checked against the run's drones)
 
 
 @dataclass
@@ -110,6 +111,11 @@ class SwarmLauncher:
                 f"arena {self.arena.name!r} has {len(self.arena.pads)} take-off pads, --drones {options.drones} needs more",
                 hint="add take-off pads to the arena file (one pads table per drone) or fly fewer drones",
             )
+        from imavctl.runtime.faults import AGENT_FAULTS, WORLD_FAULTS, parse_faults
+
+        self.faults = parse_faults(options.faults, options.drones)
+        self._world_faults = [f.spec for f in self.faults if f.kind in WORLD_FAULTS]
+        self._agent_faults = [f.spec for f in self.faults if f.kind in AGENT_FAULTS]
         bad = sorted(i for i in options.external if not 1 <= i <= options.drones)
         if bad:
             raise UsageError(f"--external {bad[0]} is not a drone of this run (1..{options.drones})")
@@ -169,6 +175,8 @@ class SwarmLauncher:
             world_argv += ["--arena", str(o.arena)]
         if o.record and o.out_dir is not None:
             world_argv += ["--record", str(o.out_dir / "run.mcap")]
+        for spec in self._world_faults:
+            world_argv += ["--fault", spec]
         world = self._spawn("world", None, world_argv)
         for i in range(1, o.drones + 1):
             if i in o.external:
@@ -178,6 +186,9 @@ class SwarmLauncher:
                     "--parent-pid", parent]
             if o.arena is not None:
                 argv += ["--arena", str(o.arena)]
+            for spec in self._agent_faults:
+                argv += ["--fault", spec]
+            argv += ["--seed", str(o.seed)]
             self._spawn(f"agent{i}", i, argv)
         host = self.connect_endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
         if not wait_port(host, self.port, 30.0, world.alive):
@@ -411,7 +422,7 @@ class SwarmLauncher:
             entry.update(summary)
             truth = world_drones.get(i, {})
             entry.update({k: v for k, v in truth.items() if k != "id"})
-            entry["silenced"] = False
+            entry["silenced"] = bool(summary.get("silenced", status.get("silenced", False)))
             entry["launch_time_s"] = self.launch_s(i)
             entry.setdefault("unknown_poles", [])
             child = next((c for c in self.children if c.drone_id == i), None)
@@ -432,12 +443,12 @@ class SwarmLauncher:
             "drones": self.options.drones,
             "camera": "geometric",
             "localization": True,
-            "faults": [],
+            "faults": [f.spec for f in self.faults],
             "sim_time_s": sim_time,
             "wall_time_s": wall,
             "real_time_factor": sim_time / wall if wall > 0 else None,
             "timed_out": self.timed_out,
-            "all_missions_completed": all(d["mission_completed"] for d in per_drone),
+            "all_missions_completed": all(d["mission_completed"] for d in per_drone if not d["silenced"]),
             "makespan_s": max(completion) if completion else None,
             "collisions": world.get("collisions"),
             "drone_drone_collisions": world.get("drone_drone_collisions"),

@@ -27,7 +27,9 @@ from typing import Any
 
 from imavctl.comms import codec
 from imavctl.comms.codec import AgentStatusMessage, AgentSummaryMessage, OperatorCommand, WorldClock
+from imavctl.agent.messages import FlightMode
 from imavctl.comms.zenoh_bus import DEFAULT_PORT, RejectCounter, ZenohBus, key, open_session, subscribe_decoded
+from imavctl.runtime.faults import FaultyPublisher, agent_link_quality, parse_faults, silent_from_s
 
 log = logging.getLogger("imavctl.agent")
 
@@ -49,6 +51,8 @@ class AgentProcessOptions:
     launch_s: float = 0.0                  # mission time at which this agent starts (the stagger)
     parent_pid: int | None = None          # exit if this process (the launcher) goes away
     use_localization: bool = True
+    faults: list[str] = field(default_factory=list)  # --fault specs; this process applies silent/loss/latency
+    seed: int = 0                                    # of the injected pose loss and jitter
 
 
 class WorldClockFollower:
@@ -99,6 +103,8 @@ class AgentProcess:
         self._launched = False
         self._events_sent = 0
         self._recorded_trajectory: Any = None
+        self.silent_from_s: float | None = None   # --fault silent:D@T for this drone
+        self.silenced = False
 
     def _on_operator(self, _key: str, message: OperatorCommand) -> None:
         self._operator.append(message.command)
@@ -113,8 +119,16 @@ class AgentProcess:
 
         o = self.options
         graph, arena = load_mission(o.mission, o.arena)
+        faults = parse_faults(o.faults, 999)   # the launcher checked the drone numbers against the run
+        self.silent_from_s = silent_from_s(faults, o.drone_id)
+        loss, latency_s, jitter_s = agent_link_quality(faults, o.drone_id)
         with open_session(connect=o.connect, listen=o.listen) as session:
             bus = ZenohBus(session, o.swarm, o.drone_id)
+            if loss > 0.0 or latency_s > 0.0 or jitter_s > 0.0:
+                import numpy as np
+
+                rng = np.random.default_rng(np.random.SeedSequence([o.seed, 0x10557, o.drone_id]))
+                bus = FaultyPublisher(bus, loss, latency_s, jitter_s, rng)
             driver = ZenohDriver(session, o.swarm, o.drone_id)
             agent = Agent(o.drone_id, arena, graph, driver, bus, AgentConfig(use_localization=o.use_localization))
             subs = [
@@ -132,6 +146,8 @@ class AgentProcess:
                 summary["neighbour_poses_received"] = summary.get("neighbour_poses_received", bus.received)
                 summary["bus_poses_received"] = bus.received
                 summary["bus_poses_published"] = bus.published
+                summary["pose_messages_dropped_by_fault"] = getattr(bus, "dropped", 0)
+                summary["silenced"] = self.silenced
                 summary["messages_rejected"] = bus.rejected + driver.rejected + self.rejects.count
                 summary["launched"] = self._launched
                 summary["exit_reason"] = self.exit_reason
@@ -157,6 +173,13 @@ class AgentProcess:
 
     def _status(self, agent: Any, bus: ZenohBus, driver: Any, now_s: float | None) -> AgentStatusMessage:
         status = agent.status().to_dict()
+        if self.silenced:
+            # the agent no longer flies its drone (fault): done once the drone has landed on its own
+            navdata = driver.navdata()
+            landed = navdata is not None and navdata.mode in (FlightMode.LANDED, FlightMode.EMERGENCY)
+            status["finished"] = status["finished"] or landed
+            status["supervisor_state"] = "silenced (fault)"
+        status["silenced"] = self.silenced
         status["time_s"] = now_s if now_s is not None else 0.0
         status["pid"] = os.getpid()
         status["launched"] = self._launched
@@ -208,7 +231,7 @@ class AgentProcess:
                 break
             if self._signals > signals_seen:
                 signals_seen = self._signals
-                if signals_seen >= 2 or not self._launched or self.clock.silent_s(mono) > 2.0:
+                if signals_seen >= 2 or not self._launched or self.silenced or self.clock.silent_s(mono) > 2.0:
                     self.exit_reason = "signal"
                     break
                 agent.operator("land")
@@ -229,7 +252,14 @@ class AgentProcess:
             if landing_since is not None and (agent.finished or mono - landing_since > LAND_TIMEOUT_S):
                 self.exit_reason = "landed after signal" if agent.finished else "land timeout after signal"
                 break
-            if now is not None and now >= o.launch_s:
+            if (now is not None and self.silent_from_s is not None and not self.silenced
+                    and now >= self.silent_from_s):
+                self.silenced = True   # from now on: no pose messages, no commands (its drone hovers, then lands)
+                agent.log_event(now, "fault: agent silent")
+            flush = getattr(bus, "flush", None)
+            if flush is not None:
+                flush()
+            if now is not None and now >= o.launch_s and not self.silenced:
                 if not self._launched:
                     self._launched = True
                 if now + 1e-9 >= agent.next_due_s:

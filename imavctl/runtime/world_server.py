@@ -31,6 +31,7 @@ from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand, PoseSh
 from imavctl.comms import codec
 from imavctl.comms.codec import AgentStatusMessage, WorldClock, WorldControl, WorldReportMessage
 from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, drone_of_key, key, open_session, subscribe_decoded
+from imavctl.runtime.faults import WORLD_FAULTS, parse_faults
 
 log = logging.getLogger("imavctl.world")
 
@@ -53,7 +54,7 @@ class WorldServer:
     every world mutation happens in the caller's thread (Zenoh callbacks only queue)."""
 
     def __init__(self, session: Any, swarm: str, arena: Any, n_drones: int, seed: int = 0,
-                 recorder: Any = None, camera_mode: str = "geometric"):
+                 recorder: Any = None, camera_mode: str = "geometric", faults: list | None = None):
         from imavctl.analysis.metrics import SwarmMetrics
         from imavctl.platform.sim_camera import SimCamera
         from imavctl.platform.sim_driver import SimDriver
@@ -69,6 +70,15 @@ class WorldServer:
         self.cameras = [SimCamera(self.world, i, camera_mode, np.random.default_rng(seeds[i]))  # type: ignore[arg-type]
                         for i in range(n_drones)]
         self.metrics = SwarmMetrics(arena, n_drones, sample_period_s=1.0 / METRICS_HZ)
+        # the drones' faults (--fault blind/battery/link; the agents carry out silent/loss/latency)
+        self.faults = [f for f in (faults or []) if f.kind in WORLD_FAULTS]
+        for fault in self.faults:
+            if fault.kind == "blind":
+                self.cameras[fault.drone - 1].blind_from_s = fault.t0_s
+                self.cameras[fault.drone - 1].blind_until_s = fault.t1_s
+            elif fault.kind == "battery":
+                self.world.set_battery_drain_factor(fault.drone - 1, fault.value)
+        self._link_faults = [f for f in self.faults if f.kind == "link"]
         self.recorder = recorder
         self.rejects = RejectCounter("world")
         self._inbox: deque[tuple[str, int, Any]] = deque()
@@ -191,6 +201,8 @@ class WorldServer:
             self._drain()
             self.world.step(self._dt)
             self._tick += 1
+            for fault in self._link_faults:
+                self.drivers[fault.drone - 1].set_link(not (fault.t0_s <= self.world.time_s < fault.t1_s))
             self._truth_history.append((self.world.time_s, self.world.truth_array().copy()))
             self._after_step()
         return max(0.0, self.t0_mono + self.world.time_s + self._dt - time.monotonic())
@@ -207,7 +219,7 @@ class WorldServer:
         if now + 1e-9 >= self._next_camera_s:
             self._next_camera_s += 1.0 / CAMERA_HZ
             for i, camera in enumerate(self.cameras):
-                if self.world.flight_mode(i) in AIRBORNE:
+                if self.world.flight_mode(i) in AIRBORNE and self.drivers[i].link_ok():
                     observations = camera.capture(now)
                     if observations is not None and not isinstance(observations, np.ndarray):
                         self._cam_pubs[i].put(codec.encode(observations))
@@ -360,6 +372,7 @@ class WorldServer:
             "late_iterations": self.late_iterations,
             "messages_rejected": self.rejects.count,
             "watchdog_events": self.watchdog_events[:100],
+            "faults": [f.spec for f in self.faults],
             "recorded": self.recorder is not None,
             "per_drone": per_drone,
         }
@@ -402,7 +415,8 @@ def serve(args: argparse.Namespace) -> int:
             recorder = RunRecorder(args.record, arena, text, {"seed": args.seed, "drones": args.drones,
                                                              "mission": graph.mission, "runtime": "run"})
     with open_session(connect=args.connect, listen=args.listen) as session:
-        server = WorldServer(session, args.swarm, arena, args.drones, args.seed, recorder)
+        server = WorldServer(session, args.swarm, arena, args.drones, args.seed, recorder,
+                             faults=parse_faults(args.fault, args.drones))
         try:
             while not stop.is_set() and not server.stopping:
                 if not _parent_alive(args.parent_pid):
@@ -435,6 +449,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
     parser.add_argument("--parent-pid", type=int, default=None)
+    parser.add_argument("--fault", action="append", default=[], help="as `imavctl run --fault` (blind, battery, link here)")
     args = parser.parse_args(argv)
     if not args.listen:
         args.listen = ["tcp/127.0.0.1:7447"]
