@@ -159,3 +159,17 @@ def test_run_rejects_a_bad_fault_before_starting(root: Path):
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
     assert "drone 5 does not exist" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_run_with_the_camera_in_the_loop(tmp_path: Path, root: Path):
+    # frames rendered by the world, sent as JPEG over Zenoh, detected by the agent's ArUco detector
+    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "1", "--no-tui",
+           "--json", "--duration", "14", "--out", str(tmp_path / "run"), "--no-record", "--camera", "render"]
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(proc.stdout)
+    assert report["camera"] == "render" and report["world"]["camera"] == "render"
+    (one,) = report["per_drone"]
+    assert one["messages_rejected"] == 0
+    assert one["markers_detected"] >= 4, one            # the window's markers, from the frames
+    assert one["localization_rms_m"] is not None and one["localization_rms_m"] < 0.3

@@ -421,3 +421,70 @@ def _decode(raw: Any, expect: str | None) -> Any:
 def message_types() -> dict[str, type]:
     """Tag -> Python type of every wire message (for docs and tests)."""
     return {tag: entry[0] for tag, entry in _TYPES.items()}
+
+
+# ---- camera frames (``imav/<swarm>/<id>/frame``, `imavctl run --camera render`) ----------------
+# Binary, not JSON: a 640x360 frame is ~30 KB as JPEG (quality 90; a real AR Drone's video is
+# lossy H.264 too; measured: the same 4 markers detected, poses within 1 mm of the raw frame's).
+# Layout: magic b"IMF1", float64 time_s, uint16 width, uint16 height (little endian), then JPEG.
+FRAME_MAGIC = b"IMF1"
+FRAME_HEADER = "<4sdHH"
+FRAME_JPEG_QUALITY = 90
+MAX_FRAME_BYTES = 2 * 1024 * 1024
+MAX_FRAME_SIDE_PX = 4096
+
+
+def encode_frame(time_s: float, image: Any) -> bytes:
+    """A grayscale uint8 frame and its capture time as one binary message."""
+    import struct
+
+    import cv2
+    import numpy as np
+
+    if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype != np.uint8:
+        raise MessageError("a frame must be a 2-D uint8 (grayscale) array")
+    height, width = image.shape
+    if not (0 < width <= MAX_FRAME_SIDE_PX and 0 < height <= MAX_FRAME_SIDE_PX):
+        raise MessageError(f"a {width}x{height} frame is outside 1..{MAX_FRAME_SIDE_PX} px")
+    if not math.isfinite(time_s) or not 0.0 <= time_s <= MAX_TIME_S:
+        raise MessageError(f"frame time {time_s!r} is not a time")
+    ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, FRAME_JPEG_QUALITY])
+    if not ok:
+        raise MessageError("the frame could not be JPEG-encoded")
+    raw = struct.pack(FRAME_HEADER, FRAME_MAGIC, float(time_s), width, height) + jpeg.tobytes()
+    if len(raw) > MAX_FRAME_BYTES:
+        raise MessageError(f"frame message is {len(raw)} bytes, more than {MAX_FRAME_BYTES}")
+    return raw
+
+
+def decode_frame(raw: bytes | bytearray | memoryview) -> tuple[float, Any]:
+    """(time_s, grayscale uint8 image) from ``raw``; only MessageError escapes, whatever the bytes."""
+    import struct
+
+    try:
+        import cv2
+        import numpy as np
+
+        if not isinstance(raw, (bytes, bytearray, memoryview)):
+            raise MessageError(f"malformed frame: expected bytes, got {type(raw).__name__}")
+        raw = bytes(raw)
+        size = struct.calcsize(FRAME_HEADER)
+        if len(raw) > MAX_FRAME_BYTES:
+            raise MessageError(f"malformed frame: {len(raw)} bytes, more than {MAX_FRAME_BYTES}")
+        if len(raw) <= size or raw[:4] != FRAME_MAGIC:
+            raise MessageError("malformed frame: no IMF1 header (not a camera frame, or another version)")
+        _magic, time_s, width, height = struct.unpack_from(FRAME_HEADER, raw)
+        if not math.isfinite(time_s) or not 0.0 <= time_s <= MAX_TIME_S:
+            raise MessageError(f"malformed frame: time {time_s!r}")
+        if not (0 < width <= MAX_FRAME_SIDE_PX and 0 < height <= MAX_FRAME_SIDE_PX):
+            raise MessageError(f"malformed frame: size {width}x{height}")
+        image = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8, offset=size), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise MessageError("malformed frame: the JPEG data does not decode")
+        if image.shape != (height, width):
+            raise MessageError(f"malformed frame: header says {width}x{height}, the image is {image.shape[1]}x{image.shape[0]}")
+        return time_s, image
+    except MessageError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the contract: only MessageError escapes
+        raise MessageError(f"malformed frame: {type(exc).__name__}: {exc}"[:300]) from None

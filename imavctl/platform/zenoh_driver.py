@@ -1,7 +1,8 @@
 """The agent-side Driver of ``imavctl run``: the drone lives in another process (the World).
 
-Navdata and marker observations arrive on ``imav/<swarm>/<id>/navdata`` and ``/camera``
-(decoded strictly; malformed ones are counted and dropped); commands go out on ``/cmd`` and
+Navdata and marker observations arrive on ``imav/<swarm>/<id>/navdata`` and ``/camera``, or
+camera frames on ``/frame`` (world ``--camera render``: binary JPEG frames the agent's ArUco
+detector processes, as a real drone's video) (decoded strictly; malformed ones are counted and dropped); commands go out on ``/cmd`` and
 ``/mode``. The link is lost when no navdata arrived for ``LINK_TIMEOUT_S`` of wall time (the
 original's 2.0 s WiFi timeout). A real drone's driver would publish the same keys.
 """
@@ -16,6 +17,7 @@ from typing import Any
 from imavctl.agent.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
 from imavctl.comms import codec
 from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, key, subscribe_decoded
+from imavctl.errors import MessageError
 
 LINK_TIMEOUT_S = 2.0   # SWARM_AGENT_WIFI_TIMEOUT_THRESHOLD (original_code_facts.md)
 
@@ -31,10 +33,11 @@ class ZenohDriver:
         self._navdata: Navdata | None = None
         self._navdata_new = False
         self._navdata_mono: float | None = None
-        self._camera: MarkerObservations | None = None
+        self._camera: Any = None                 # the latest MarkerObservations or frame (ndarray)
         self.rejects = RejectCounter(f"drone {drone_id} driver")
         self.navdata_received = 0
         self.camera_received = 0
+        self.frames_received = 0
         self.commands_sent = 0
         self.invalid_commands = 0
         self._cmd_pub = session.declare_publisher(key(swarm, drone_id, "cmd"))
@@ -44,6 +47,7 @@ class ZenohDriver:
         self._subs = [
             subscribe_decoded(session, key(swarm, drone_id, "navdata"), "navdata", self._on_navdata, self.rejects),
             subscribe_decoded(session, key(swarm, drone_id, "camera"), "camera", self._on_camera, self.rejects),
+            session.declare_subscriber(key(swarm, drone_id, "frame"), self._on_frame),
         ]
 
     def _on_navdata(self, _key: str, message: Navdata) -> None:
@@ -57,6 +61,20 @@ class ZenohDriver:
         with self._lock:
             self._camera = message
             self.camera_received += 1
+
+    def _on_frame(self, sample: Any) -> None:
+        """A binary camera frame (Zenoh thread: nothing may escape)."""
+        key_text = "?"
+        try:
+            key_text = str(sample.key_expr)
+            _time_s, image = codec.decode_frame(sample.payload.to_bytes())
+            with self._lock:
+                self._camera = image
+                self.frames_received += 1
+        except MessageError as err:
+            self.rejects.reject(key_text, err)
+        except Exception as exc:  # noqa: BLE001
+            self.rejects.reject(key_text, f"frame handler failed: {type(exc).__name__}: {exc}")
 
     # ---- Driver --------------------------------------------------------------------------
     def navdata(self) -> Navdata | None:
@@ -86,7 +104,8 @@ class ZenohDriver:
             heard = self._navdata_mono
         return heard is not None and time.monotonic() - heard <= self.link_timeout_s
 
-    def camera(self) -> MarkerObservations | None:
+    def camera(self) -> Any:
+        """The newest MarkerObservations or frame since the last call (each returned once)."""
         with self._lock:
             observations, self._camera = self._camera, None
         return observations

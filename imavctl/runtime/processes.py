@@ -69,6 +69,7 @@ class RunOptions:
     external: set[int] = field(default_factory=set)   # drone ids whose agents run elsewhere
     timeout_s: float | None = None
     faults: list[str] = field(default_factory=list)   # --fault specs (checked against the run's drones)
+    camera: str = "geometric"                         # or "render": frames over Zenoh, ArUco in the agents
 
 
 @dataclass
@@ -177,6 +178,7 @@ class SwarmLauncher:
             world_argv += ["--record", str(o.out_dir / "run.mcap")]
         for spec in self._world_faults:
             world_argv += ["--fault", spec]
+        world_argv += ["--camera", o.camera]
         world = self._spawn("world", None, world_argv)
         for i in range(1, o.drones + 1):
             if i in o.external:
@@ -441,7 +443,7 @@ class SwarmLauncher:
             "arena": self.arena.name,
             "seed": self.options.seed,
             "drones": self.options.drones,
-            "camera": "geometric",
+            "camera": self.options.camera,
             "localization": True,
             "faults": [f.spec for f in self.faults],
             "sim_time_s": sim_time,

@@ -109,7 +109,9 @@ class WorldServer:
         self._next_record_s = 0.0
 
         self._nav_pubs = [session.declare_publisher(key(swarm, i + 1, "navdata")) for i in range(n_drones)]
-        self._cam_pubs = [session.declare_publisher(key(swarm, i + 1, "camera")) for i in range(n_drones)]
+        self.camera_mode = camera_mode
+        leaf = "frame" if camera_mode == "render" else "camera"    # frames are binary (codec.encode_frame)
+        self._cam_pubs = [session.declare_publisher(key(swarm, i + 1, leaf)) for i in range(n_drones)]
         self._clock_pub = session.declare_publisher(key(swarm, "world", "clock"))
         self._subs = [
             subscribe_decoded(session, key(swarm, "*", "cmd"), "cmd", self._queue("cmd"), self.rejects),
@@ -221,7 +223,11 @@ class WorldServer:
             for i, camera in enumerate(self.cameras):
                 if self.world.flight_mode(i) in AIRBORNE and self.drivers[i].link_ok():
                     observations = camera.capture(now)
-                    if observations is not None and not isinstance(observations, np.ndarray):
+                    if observations is None:
+                        continue
+                    if isinstance(observations, np.ndarray):
+                        self._cam_pubs[i].put(codec.encode_frame(now, observations))
+                    else:
                         self._cam_pubs[i].put(codec.encode(observations))
         if now + 1e-9 >= self._next_metrics_s:
             self._next_metrics_s += 1.0 / METRICS_HZ
@@ -373,6 +379,7 @@ class WorldServer:
             "messages_rejected": self.rejects.count,
             "watchdog_events": self.watchdog_events[:100],
             "faults": [f.spec for f in self.faults],
+            "camera": self.camera_mode,
             "recorded": self.recorder is not None,
             "per_drone": per_drone,
         }
@@ -416,7 +423,7 @@ def serve(args: argparse.Namespace) -> int:
                                                              "mission": graph.mission, "runtime": "run"})
     with open_session(connect=args.connect, listen=args.listen) as session:
         server = WorldServer(session, args.swarm, arena, args.drones, args.seed, recorder,
-                             faults=parse_faults(args.fault, args.drones))
+                             camera_mode=args.camera, faults=parse_faults(args.fault, args.drones))
         try:
             while not stop.is_set() and not server.stopping:
                 if not _parent_alive(args.parent_pid):
@@ -449,6 +456,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
     parser.add_argument("--parent-pid", type=int, default=None)
+    parser.add_argument("--camera", choices=("geometric", "render"), default="geometric",
+                        help="geometric: marker observations; render: 640x360 frames (JPEG) for the agents' ArUco detector")
     parser.add_argument("--fault", action="append", default=[], help="as `imavctl run --fault` (blind, battery, link here)")
     args = parser.parse_args(argv)
     if not args.listen:
