@@ -84,8 +84,9 @@ def test_unsendable_poses_are_counted_and_yaw_is_wrapped():
         bus2.publish(PoseShare(2, 1.0, 1, float("nan"), 0.0, 1.0, 0.0, True))   # a diverged estimate
         bus2.publish(PoseShare(2, 1.0, 2, 1.0, 0.0, 1.0, 250.0, True))          # yaw far beyond +-100 rad
         assert bus2.unsendable == 1 and bus2.published >= 2
-        assert _wait(lambda: bus1.received >= 2)
-        got = [m for m in bus1.receive(1.0) if m.seq == 2]
+        # late copies of the seq-0 probes may still arrive: collect until seq 2 is in
+        got: list = []
+        assert _wait(lambda: (got.extend(m for m in bus1.receive(1.0) if m.seq == 2), len(got) > 0)[1])
         assert len(got) == 1 and abs(got[0].yaw_rad - math.remainder(250.0, math.tau)) < 1e-9
         assert abs(got[0].yaw_rad) <= math.pi
         assert bus1.rejected == 0
