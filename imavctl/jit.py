@@ -13,17 +13,61 @@ Rules for a kernel:
 - IEEE semantics: no fastmath, numpy's error model (x/0 gives inf/nan like numpy, never raises).
 
 ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for debugging and coverage).
+numba's cache checks only the source file of the kernel it loads, not the files of the kernels
+it calls (a kernel in localization.py that calls one in geometry.py would keep the old geometry
+code after an edit): so on import this module drops every cached kernel of the package when a
+module with kernels changed (``_drop_stale_kernel_cache``: a few ms).
 ``warm_up()`` compiles (or loads) every registered kernel; ``imavctl run`` calls it once before it
 starts the agent processes, so N processes do not all compile the same kernels at once.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
 from typing import Callable
 
 import numba
 
 _WARMUPS: list[Callable[[], None]] = []
+_PACKAGE = Path(__file__).resolve().parent
+_FINGERPRINT = _PACKAGE / "__pycache__" / "numba-sources.sha256"
+
+
+def _sources_fingerprint(package: Path) -> str:
+    """Of the modules with kernels (those that use this module), by content."""
+    digest = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")):
+        text = path.read_bytes()
+        if b"imavctl.jit" in text or path.name == "jit.py":
+            digest.update(f"{path.relative_to(package)}\n".encode())
+            digest.update(hashlib.sha256(text).digest())
+    return digest.hexdigest()
+
+
+def _drop_stale_kernel_cache(package: Path = _PACKAGE, fingerprint_file: Path = _FINGERPRINT) -> int:
+    """Delete the package's cached kernels (*.nbi, *.nbc) if any source changed since they were
+    written; returns how many files were deleted. A read-only install is left alone."""
+    try:
+        current = _sources_fingerprint(package)
+        if fingerprint_file.exists() and fingerprint_file.read_text().strip() == current:
+            return 0
+        removed = 0
+        for pattern in ("*.nbi", "*.nbc"):
+            for path in package.rglob(pattern):
+                path.unlink(missing_ok=True)
+                removed += 1
+        fingerprint_file.parent.mkdir(exist_ok=True)
+        tmp = fingerprint_file.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(current + "\n")
+        tmp.replace(fingerprint_file)
+        return removed
+    except OSError:
+        return 0
+
+
+_drop_stale_kernel_cache()
 
 
 def njit(function=None, **options):
