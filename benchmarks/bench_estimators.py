@@ -104,6 +104,9 @@ def bench_localization(min_time_s: float) -> dict:
 
 
 def run(quick: bool = False) -> dict:
+    from imavctl.jit import warm_up
+
+    warm_up()  # compiled kernels loaded before anything is timed
     t = 0.3 if quick else 2.0
     ekf = bench_ekf(t)
     loc = bench_localization(t)
