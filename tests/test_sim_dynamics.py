@@ -435,3 +435,78 @@ def test_step_equals_the_previous_implementation_through_every_mode(lab_arena):
     np.testing.assert_allclose(fleets[0].battery_pct, fleets[1].battery_pct, rtol=0, atol=1e-12)
     assert fleets[0].floor_contacts == fleets[1].floor_contacts and sum(fleets[1].floor_contacts) > 0
     assert {FlightMode.FLYING, FlightMode.HOVERING, FlightMode.LANDING, FlightMode.EMERGENCY, FlightMode.LANDED} <= modes_seen
+
+
+def _every_mode_inputs(f: FleetDynamics, tick: int, cmds: list[DroneCommand]) -> None:
+    """The inputs of the every-mode scenario at ``tick`` (7 drones): take-offs, moves, a landing,
+    an emergency, a hover and an emptied battery, plus saturating commands every 7 ticks."""
+    for i in range(7):
+        if tick == 10 * i:
+            f.apply_mode(i, ModeCommand.TAKE_OFF)
+        if tick == int((4.0 + 0.5 * i) / DT):
+            f.apply_mode(i, ModeCommand.MOVE)
+        if tick == int(25.0 / DT) and i in (1, 2):
+            f.apply_mode(i, ModeCommand.LAND if i == 1 else ModeCommand.EMERGENCY)
+        if tick == int(30.0 / DT) and i == 3:
+            f.apply_mode(i, ModeCommand.HOVER)
+    if tick == int(20.0 / DT):
+        f.set_drain_factor(4, 1e4)
+    if tick % 7 == 0:
+        for i in range(7):
+            f.set_command(i, cmds[i])
+
+
+def _every_mode_commands(rng: np.random.Generator) -> list[DroneCommand]:
+    return [DroneCommand(*(rng.uniform(-1.3, 1.3, 4) if i != 5 else (0.0, 0.0, 0.0, -1.0))) for i in range(7)]
+
+
+def _fleet7() -> FleetDynamics:
+    return FleetDynamics(SimConfig(), [(1.0 + k, 2.0, 0.3 * k) for k in range(7)], [np.random.default_rng(k) for k in range(7)])
+
+
+def test_kernel_matches_the_numpy_reference_through_every_mode():
+    """_fleet_ticks (FleetDynamics.step) vs step_numpy, its readable reference: same modes at every
+    tick, states within 1e-12 (relative to the largest state value), same battery and contacts."""
+    kernel, reference = _fleet7(), _fleet7()
+    rng = np.random.default_rng(5)
+    modes_seen = set()
+    for tick in range(int(40.0 / DT)):
+        if tick % 7 == 0:
+            cmds = _every_mode_commands(rng)
+        for f in (kernel, reference):
+            _every_mode_inputs(f, tick, cmds)
+        kernel.step(DT)
+        reference.step_numpy(DT)
+        modes_seen.update(kernel.modes)
+        assert kernel.modes == reference.modes, tick
+        np.testing.assert_allclose(kernel.state, reference.state, rtol=0, atol=1e-12 * max(1.0, np.abs(reference.state).max()))
+        np.testing.assert_allclose(kernel.battery_pct, reference.battery_pct, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(kernel._z_hold, reference._z_hold, rtol=0, atol=1e-12)
+    assert kernel.floor_contacts == reference.floor_contacts and sum(kernel.floor_contacts) > 0
+    assert set(FlightMode) <= modes_seen
+
+
+def test_batched_ticks_equal_single_ticks():
+    """step(dt, k) is k calls of step(dt), bit for bit: mode changes inside a batch (take-off end,
+    landing, empty battery) and hover-noise refills across a batch included."""
+    single, batched = _fleet7(), _fleet7()
+    rng = np.random.default_rng(5)
+    ticks = int(40.0 / DT)
+    inputs_at = sorted({10 * i for i in range(7)} | {int((4.0 + 0.5 * i) / DT) for i in range(7)}
+                       | {int(25.0 / DT), int(30.0 / DT), int(20.0 / DT)} | set(range(0, ticks, 7)))
+    changes = 0
+    for start, stop in zip(inputs_at, inputs_at[1:] + [ticks]):
+        if start % 7 == 0:
+            cmds = _every_mode_commands(rng)
+        for f in (single, batched):
+            _every_mode_inputs(f, start, cmds)
+        before = list(batched.modes)
+        for _ in range(stop - start):
+            single.step(DT)
+        batched.step(DT, stop - start)
+        changes += before != batched.modes
+        assert batched.modes == single.modes, start
+        assert np.array_equal(batched.state, single.state), start
+    assert np.array_equal(batched.battery_pct, single.battery_pct)
+    assert batched.floor_contacts == single.floor_contacts and sum(single.floor_contacts) > 0
+    assert changes >= 5   # the batches really contained mode changes

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand
+from imavctl.jit import njit, warmup
 from imavctl.sim.config import SimConfig, VehicleModel
 
 Array = NDArray[np.float64]
@@ -48,6 +49,19 @@ U_PITCH, U_ROLL, U_YAW_RATE, U_VZ = range(4)
 AIRBORNE = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING})
 _AUTO_LAND = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING})
 _HOVER_LOOP = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.LANDING})
+
+# Flight modes as small ints for the kernel (FleetDynamics.modes stays the list of FlightMode).
+M_LANDED, M_TAKING_OFF, M_HOVERING, M_FLYING, M_LANDING, M_EMERGENCY = range(6)
+_MODE_CODE = {
+    FlightMode.LANDED: M_LANDED, FlightMode.TAKING_OFF: M_TAKING_OFF, FlightMode.HOVERING: M_HOVERING,
+    FlightMode.FLYING: M_FLYING, FlightMode.LANDING: M_LANDING, FlightMode.EMERGENCY: M_EMERGENCY,
+}
+_CODE_MODE = {code: mode for mode, code in _MODE_CODE.items()}
+# Layout of the kernel's parameter vector (FleetDynamics._params).
+(P_DT, P_OU_A, P_OU_B0, P_OU_B1, P_OU_B2, P_KBRAKE, P_ALT_GAIN, P_TILT_MAX, P_YAW_RATE_MAX, P_VZ_MAX,
+ P_ALT_MAX, P_G, P_KTR, P_KI, P_CI, P_TAKEOFF_SPEED, P_TAKEOFF_HEIGHT, P_LANDING_SPEED, P_FLOOR_HYST,
+ P_DRAIN_FLYING, P_DRAIN_IDLE) = range(21)
+N_PARAMS = 21
 
 
 def first_order_zoh(pole_per_s: float, dt_s: float) -> float:
@@ -117,6 +131,142 @@ def command_to_reference(model: VehicleModel, limits, cmd: DroneCommand) -> tupl
     )
 
 
+@njit
+def _fleet_ticks(state, codes, ref_fly, z_hold, drift, noise, noise_k, n_ticks, a_t, b_t, params,
+                 on_floor, floor_contacts, battery_pct, drain_factor, move_after_takeoff):
+    """``n_ticks`` physics ticks of every drone (FleetDynamics.step_numpy, the reference, is one).
+
+    Drone by drone and tick by tick it does what the numpy step does for the fleet, mode
+    transitions included (codes, z_hold and the LANDED reset are updated here, as ``_enter`` does);
+    hover noise rows noise[:, noise_k + t] are used in turn. Returns 1 if any flight mode changed,
+    2 added if a floor contact was counted (the caller then syncs its Python lists).
+    """
+    n = state.shape[0]
+    dt = params[P_DT]
+    ou_a = params[P_OU_A]
+    kbrake = params[P_KBRAKE]
+    tilt_max = params[P_TILT_MAX]
+    yaw_rate_max = params[P_YAW_RATE_MAX]
+    vz_max = params[P_VZ_MAX]
+    g = params[P_G]
+    ktr_dt = params[P_KTR] * dt
+    two_pi = 2.0 * math.pi
+    changed = 0
+    prev = np.empty(N_STATE)
+    lin = np.empty(8)
+    u = np.empty(4)
+    for t in range(n_ticks):
+        k = noise_k + t
+        for i in range(n):
+            s = state[i]
+            mode0 = codes[i]          # the mode at the start of the tick selects the branches
+            for c in range(N_STATE):
+                prev[c] = s[c]
+            for c in range(3):
+                drift[i, c] = drift[i, c] * ou_a + noise[i, k, c] * params[P_OU_B0 + c]
+            cy, sy = math.cos(s[YAW]), math.sin(s[YAW])
+            vx, vy = s[VX], s[VY]
+            if mode0 == M_FLYING:
+                for c in range(4):
+                    u[c] = ref_fly[i, c]
+            else:
+                # hover loop: brake to the drift velocity (body frame: forward, left), hold altitude
+                dx, dy = drift[i, 0] - vx, drift[i, 1] - vy
+                forward = dx * cy - dy * -sy
+                left = dx * -sy + dy * cy
+                u[U_PITCH] = forward * kbrake
+                u[U_ROLL] = -left * kbrake
+                u[U_YAW_RATE] = drift[i, 2]
+                u[U_VZ] = (z_hold[i] - s[Z]) * params[P_ALT_GAIN]
+            u[U_PITCH] = min(max(u[U_PITCH], -tilt_max), tilt_max)
+            u[U_ROLL] = min(max(u[U_ROLL], -tilt_max), tilt_max)
+            u[U_YAW_RATE] = min(max(u[U_YAW_RATE], -yaw_rate_max), yaw_rate_max)
+            u[U_VZ] = min(max(u[U_VZ], -vz_max), vz_max)
+            u[U_VZ] = min(u[U_VZ], 2.0 * (params[P_ALT_MAX] - s[Z]))
+            # horizontal: explicit in attitude, semi-implicit in position
+            af, al = math.sin(s[PITCH]) * g, math.sin(s[ROLL]) * -g
+            ax, ay = af * cy - al * sy, af * sy + al * cy
+            drag = (math.hypot(vx, vy) + params[P_CI]) * params[P_KI]
+            vx += (ax - drag * vx) * ktr_dt
+            vy += (ay - drag * vy) * ktr_dt
+            s[VX], s[VY] = vx, vy
+            s[X] += dt * vx
+            s[Y] += dt * vy
+            for r in range(8):
+                lin[r] = prev[Z + r]
+            for j in range(8):
+                acc_a = 0.0
+                for r in range(8):
+                    acc_a += lin[r] * a_t[r, j]
+                acc_b = 0.0
+                for r in range(4):
+                    acc_b += u[r] * b_t[r, j]
+                s[Z + j] = acc_a + acc_b
+            s[VZ] = min(max(s[VZ], -vz_max), vz_max)
+            s[YAW_RATE] = min(max(s[YAW_RATE], -yaw_rate_max), yaw_rate_max)
+            s[YAW] = (s[YAW] + math.pi) % two_pi - math.pi   # float % as np.mod: the divisor's sign
+
+            if mode0 == M_LANDED:
+                for c in range(N_STATE):
+                    s[c] = prev[c]
+            elif mode0 == M_TAKING_OFF:
+                h = params[P_TAKEOFF_HEIGHT]
+                z = prev[Z] + params[P_TAKEOFF_SPEED] * dt
+                s[VZ_ACC] = 0.0
+                if z >= h:
+                    s[Z], s[VZ] = h, 0.0
+                    codes[i] = M_FLYING if move_after_takeoff[i] else M_HOVERING
+                    z_hold[i] = h
+                    changed |= 1
+                else:
+                    s[Z], s[VZ] = z, params[P_TAKEOFF_SPEED]
+            elif mode0 == M_LANDING:
+                v = params[P_LANDING_SPEED]
+                z = prev[Z] - v * dt
+                s[VZ_ACC] = 0.0
+                if z <= 0.0:
+                    codes[i] = M_LANDED
+                    for c in range(Z, N_STATE):
+                        if c != YAW:
+                            s[c] = 0.0
+                    changed |= 1
+                else:
+                    s[Z], s[VZ] = z, -v
+            elif mode0 == M_EMERGENCY:
+                for c in range(N_STATE):
+                    s[c] = prev[c]
+                if s[Z] > 0.0:
+                    s[VZ] -= g * dt
+                    s[VZ_ACC] = -g
+                    s[X] += s[VX] * dt
+                    s[Y] += s[VY] * dt
+                    s[Z] += s[VZ] * dt
+                if s[Z] <= 0.0:
+                    s[Z] = 0.0
+                    for c in range(VZ, N_STATE):
+                        s[c] = 0.0
+            if s[Z] < 0.0:   # a floor contact (only FLYING/HOVERING can get here)
+                s[Z] = 0.0
+                s[VZ] = max(0.0, s[VZ])
+                s[VZ_ACC] = 0.0
+                if not on_floor[i]:
+                    floor_contacts[i] += 1
+                    on_floor[i] = 1
+                    changed |= 2
+            if on_floor[i] and s[Z] > params[P_FLOOR_HYST]:
+                on_floor[i] = 0
+
+            airborne0 = mode0 == M_TAKING_OFF or mode0 == M_HOVERING or mode0 == M_FLYING or mode0 == M_LANDING
+            per_min = params[P_DRAIN_FLYING] if airborne0 else params[P_DRAIN_IDLE]
+            b = battery_pct[i] - per_min / 60.0 * drain_factor[i] * dt
+            battery_pct[i] = max(b, 0.0)
+            m = codes[i]
+            if airborne0 and battery_pct[i] <= 0.0 and (m == M_TAKING_OFF or m == M_HOVERING or m == M_FLYING):
+                codes[i] = M_LANDING
+                changed |= 1
+    return changed
+
+
 class FleetDynamics:
     """Ground-truth state and flight modes of N drones; ``step(dt_s)`` advances all of them.
 
@@ -136,8 +286,10 @@ class FleetDynamics:
         for i, (x, y, yaw) in enumerate(start_xy_yaw):
             self.state[i, X], self.state[i, Y], self.state[i, YAW] = x, y, yaw
         self.modes: list[FlightMode] = [FlightMode.LANDED] * self.n
+        self._codes = np.full(self.n, M_LANDED, dtype=np.int64)   # self.modes for the kernel
         self.floor_contacts = [0] * self.n
-        self._on_floor = np.zeros(self.n, dtype=bool)
+        self._contacts = np.zeros(self.n, dtype=np.int64)         # self.floor_contacts for the kernel
+        self._on_floor = np.zeros(self.n, dtype=np.int64)
         self._any_on_floor = False
         self.battery_pct = np.full(self.n, config.battery_initial_pct)
         self.drain_factor = np.ones(self.n)
@@ -145,7 +297,7 @@ class FleetDynamics:
         self._ref_fly = np.zeros((self.n, 4))     # clamped references of the last command
         self._z_hold = np.zeros(self.n)
         self._drift = np.zeros((self.n, 3))       # hover set-point: vx, vy (world), yaw rate
-        self._move_after_takeoff = [False] * self.n
+        self._move_after_takeoff = np.zeros(self.n, dtype=np.int64)
         self._noise = np.zeros((self.n, self._BLOCK, 3))
         self._noise_k = self._BLOCK
         self._dt = -1.0
@@ -164,6 +316,15 @@ class FleetDynamics:
         self._lin_hi = np.full(YAW_ACC + 1 - Z, np.inf)
         self._lin_hi[VZ - Z], self._lin_hi[YAW_RATE - Z] = lim.control_vz_max_mps, lim.control_yaw_radps
         self._lin_lo = -self._lin_hi
+        noise = config.noise
+        self._params = np.zeros(N_PARAMS)   # the kernel's constants (the dt-dependent ones: _set_dt)
+        p = self._params
+        p[P_KBRAKE], p[P_ALT_GAIN] = self._kbrake, config.hover_altitude_gain_per_s
+        p[P_TILT_MAX], p[P_YAW_RATE_MAX], p[P_VZ_MAX] = lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps
+        p[P_ALT_MAX], p[P_G], p[P_KTR], p[P_KI], p[P_CI] = lim.altitude_max_m, m.g_mps2, m.ktr, m.ki, m.ci
+        p[P_TAKEOFF_SPEED], p[P_TAKEOFF_HEIGHT] = self._takeoff_speed, config.takeoff_height_m
+        p[P_LANDING_SPEED], p[P_FLOOR_HYST] = config.landing_speed_mps, self._FLOOR_HYSTERESIS_M
+        p[P_DRAIN_FLYING], p[P_DRAIN_IDLE] = noise.battery_drain_flying_pct_per_min, noise.battery_drain_idle_pct_per_min
 
     # ----------------------------------------------------------------------------- inputs
     def set_command(self, i: int, cmd: DroneCommand) -> None:
@@ -211,10 +372,12 @@ class FleetDynamics:
             s[Z:] = 0.0
             s[YAW] = yaw
         self.modes[i] = mode
+        self._codes[i] = _MODE_CODE[mode]
         self._masks_dirty = True
 
     def _refresh_masks(self) -> None:
         modes = self.modes
+        self._codes[:] = [_MODE_CODE[m] for m in modes]   # modes may have been set directly (tests)
         self._fly_mask = np.array([m is FlightMode.FLYING for m in modes])[:, None]
         self._idx_frozen = [i for i, m in enumerate(modes) if m is FlightMode.LANDED]
         self._idx_takeoff = [i for i, m in enumerate(modes) if m is FlightMode.TAKING_OFF]
@@ -237,11 +400,14 @@ class FleetDynamics:
         self._masks_dirty = True
 
     # ----------------------------------------------------------------------------- physics
+    def _refill_noise(self) -> None:
+        for i, rng in enumerate(self._rngs):
+            self._noise[i] = rng.standard_normal((self._BLOCK, 3))
+        self._noise_k = 0
+
     def _next_noise(self) -> Array:
         if self._noise_k >= self._BLOCK:
-            for i, rng in enumerate(self._rngs):
-                self._noise[i] = rng.standard_normal((self._BLOCK, 3))
-            self._noise_k = 0
+            self._refill_noise()
         k = self._noise_k
         self._noise_k = k + 1
         return self._noise[:, k, :]
@@ -255,10 +421,43 @@ class FleetDynamics:
         self._ou_b = np.array(
             [cfg.hover_drift_speed_std_mps * w, cfg.hover_drift_speed_std_mps * w, cfg.hover_yaw_drift_std_radps * w]
         )
+        p = self._params
+        p[P_DT], p[P_OU_A] = dt_s, self._ou_a
+        p[P_OU_B0:P_OU_B2 + 1] = self._ou_b
         self._dt = dt_s
 
-    def step(self, dt_s: float) -> None:
-        """Advance every drone by dt_s (the physics tick, 1/200 s by default)."""
+    def step(self, dt_s: float, ticks: int = 1) -> None:
+        """Advance every drone by ``ticks`` physics ticks of dt_s (1/200 s by default).
+
+        One compiled call runs all the ticks (``_fleet_ticks``); several ticks per call are the same
+        as that many calls (the lockstep loop batches the ticks where no agent is due).
+        """
+        if dt_s <= 0.0 or ticks <= 0:
+            return
+        if dt_s != self._dt:
+            self._set_dt(dt_s)
+        if self._masks_dirty:
+            self._refresh_masks()
+        while ticks > 0:
+            if self._noise_k >= self._BLOCK:
+                self._refill_noise()
+            m = min(ticks, self._BLOCK - self._noise_k)
+            changed = _fleet_ticks(
+                self.state, self._codes, self._ref_fly, self._z_hold, self._drift, self._noise, self._noise_k, m,
+                self._a_t, self._b_t, self._params, self._on_floor, self._contacts, self.battery_pct,
+                self.drain_factor, self._move_after_takeoff,
+            )
+            self._noise_k += m
+            ticks -= m
+            if changed & 1:
+                self.modes[:] = [_CODE_MODE[c] for c in self._codes.tolist()]
+                self._masks_dirty = True
+            if changed & 2:
+                self.floor_contacts[:] = self._contacts.tolist()
+                self._any_on_floor = True
+
+    def step_numpy(self, dt_s: float) -> None:
+        """One tick with numpy over the fleet: the readable reference of ``_fleet_ticks`` (tests)."""
         if dt_s <= 0.0:
             return
         if dt_s != self._dt:
@@ -376,5 +575,13 @@ class FleetDynamics:
             s[i, VZ_ACC] = 0.0
             if not self._on_floor[i]:   # a new contact, not the same one grinding on
                 self.floor_contacts[i] += 1
+                self._contacts[i] += 1
                 self._on_floor[i] = True
                 self._any_on_floor = True
+
+
+@warmup
+def _warm_up() -> None:
+    """Compile (or load) _fleet_ticks with the argument types FleetDynamics passes."""
+    fleet = FleetDynamics(SimConfig(), [(0.0, 0.0, 0.0)], [np.random.default_rng(0)])
+    fleet.step(SimConfig().physics_dt_s)
