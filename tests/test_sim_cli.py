@@ -78,3 +78,20 @@ def test_invalid_mission_exits_1_with_its_location(root, tmp_path):
     result = runner.invoke(app, ["sim", str(bad), "--arena", str(root / "arenas" / "imav2013.toml"), "--no-record"])
     assert result.exit_code == 1
     assert "bad.imav:3:" in result.output
+
+
+def test_batched_physics_ticks_give_the_same_run_as_tick_by_tick(root):
+    """The lockstep loop steps the quiet ticks (no agent due, no sample) in one call: the report,
+    to the last bit, and the progress calls are those of the tick-by-tick loop, through a whole
+    mission (launches, the end when every agent is done)."""
+    graph, arena = load_mission(root / "examples" / "lab_short.imav")
+    runs = []
+    for batch in (True, False):
+        calls = []
+        options = SimOptions(drones=2, seed=3, stagger_s=2.5, batch_ticks=batch)
+        report = run_simulation(graph, arena, options, progress=lambda now, limit: calls.append(now)).report
+        runs.append((_strip_wall_time(report), calls))
+    (batched, batched_calls), (plain, plain_calls) = runs
+    assert plain["all_missions_completed"] and plain_calls
+    assert batched == plain
+    assert batched_calls == plain_calls

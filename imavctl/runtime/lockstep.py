@@ -49,6 +49,9 @@ class SimOptions:
     record_path: Path | None = None
     record_hz: float = 10.0
     mission_text: str | None = None
+    # Step the physics of the ticks where nothing else happens in one call (same results; False:
+    # one call a tick, the plain loop, kept to test that equivalence).
+    batch_ticks: bool = True
 
 
 def safety_timeout_s(graph: TaskGraph, options: SimOptions) -> float:
@@ -131,10 +134,15 @@ def run_simulation(
 
     tick = 0
     timed_out = False
+    # Ticks where nothing but physics happens can be batched only when no fault acts per tick.
+    batch = options.batch_ticks and not link_faults and not silent_at
+    periods = [metrics_every] + ([record_every] if recorder is not None else []) + (
+        [progress_every] if progress is not None else [])
     try:
         while True:
-            world.step(dt)
-            tick += 1
+            ticks = _quiet_ticks(world.time_s, dt, tick, periods, agents, launch_s, limit_s) if batch else 1
+            world.step(dt, ticks)
+            tick += ticks
             now = world.time_s
             network.now_s = now
             for fault in link_faults:
@@ -176,6 +184,31 @@ def run_simulation(
     wall_s = time.perf_counter() - wall_start
     report = build_report(graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network)
     return SimResult(report, agents, world)
+
+
+def _quiet_ticks(now_s: float, dt: float, tick: int, periods: list[int], agents: list[Agent],
+                 launch_s: list[float], limit_s: float) -> int:
+    """Ticks until (and including) the next one where the loop has more to do than physics: an
+    agent due or launched, a periodic sample (metrics, record, progress) or the time limit.
+
+    The clock is advanced here exactly as World.step does (t += dt a tick), so the tick found is
+    the one the tick-by-tick loop would act on. Being done (_all_done) changes only when agents
+    step, so it needs no check in between.
+    """
+    k_max = min(p - tick % p for p in periods)
+    due_s = math.inf      # earliest next_due_s of the launched agents
+    launch_next_s = math.inf
+    for i, agent in enumerate(agents):
+        if now_s < launch_s[i]:
+            launch_next_s = min(launch_next_s, launch_s[i])
+        else:
+            due_s = min(due_s, agent.next_due_s)
+    t = now_s
+    for k in range(1, k_max):
+        t += dt
+        if t + 1e-9 >= due_s or t >= launch_next_s or t >= limit_s:
+            return k
+    return k_max
 
 
 def _apply_network_faults(network: InProcessNetwork, faults: list[Fault]) -> None:

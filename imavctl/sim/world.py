@@ -46,12 +46,19 @@ class World:
         self._pose_view = view
 
     # ------------------------------------------------------------------ time
-    def step(self, dt_s: float | None = None) -> None:
-        """Advance all physics by dt_s (default: one physics tick, 1/physics_hz)."""
+    def step(self, dt_s: float | None = None, ticks: int = 1) -> None:
+        """Advance all physics by ``ticks`` ticks of dt_s (default: one tick of 1/physics_hz).
+
+        Several ticks in one call are the same as that many calls (the clock too is advanced tick
+        by tick, so its rounding does not depend on the batching).
+        """
         dt = self.config.physics_dt_s if dt_s is None else dt_s
-        self.dynamics.step(dt)
-        self._ticks += 1
-        self.time_s += dt
+        self.dynamics.step(dt, ticks)
+        self._ticks += ticks
+        t = self.time_s
+        for _ in range(ticks):
+            t += dt
+        self.time_s = t
 
     # ------------------------------------------------------------------ inputs
     def command(self, i: int, command: DroneCommand) -> None:
