@@ -103,3 +103,68 @@ def test_refinements_below_the_tolerance_are_not_republished(imav_arena):
     # 8 cm: a real change, published
     moved = {p.name: p.center_xy for p in det.step(2.0, (_lm(imav_arena, 25, dx=0.08),)).poles}["C5"]
     assert moved[0] == pytest.approx(first[0] + 0.08)
+
+
+class _ReferenceDetector(ObstacleDetector):
+    """ObstacleDetector.step as it was before its outputs were cached (the readable reference)."""
+
+    def step(self, now_s, landmarks):
+        from imavctl.agent.messages import Obstacles, PoleObstacle
+        from imavctl.agent.obstacle_detector import _solid_pieces
+
+        by_id = {lm.marker_id: lm for lm in landmarks}
+        poles = []
+        for pole in self.arena.poles:
+            if pole.known:
+                poles.append(PoleObstacle(pole.name, (pole.center[0], pole.center[1]), pole.radius_m, True, 0))
+                continue
+            centres = [pole_centre_from_marker(by_id[m].pose, pole.radius_m) for m in pole.marker_ids if m in by_id]
+            if centres:
+                cx = sum(c[0] for c in centres) / len(centres)
+                cy = sum(c[1] for c in centres) / len(centres)
+                centre = self._hysteresis(pole.name, (cx, cy))
+                poles.append(PoleObstacle(pole.name, centre, pole.radius_m, False, len(centres)))
+        walls = []
+        for wall in self.arena.walls:
+            openings = []
+            for window in wall.windows:
+                if window.name not in self._known_windows:
+                    left = [self._along(wall, by_id[m].pose) for m in window.left_marker_ids if m in by_id]
+                    right = [self._along(wall, by_id[m].pose) for m in window.right_marker_ids if m in by_id]
+                    if left and right:
+                        start = sum(left) / len(left) + self.edge_offset_m
+                        stop = sum(right) / len(right) - self.edge_offset_m
+                        previous = self.open_windows.get(window.name)
+                        moved = previous is None or max(abs(start - previous[0]), abs(stop - previous[1])) > self.republish_tolerance_m
+                        if stop > start and moved:
+                            self.open_windows[window.name] = (start, stop)
+                if window.name in self.open_windows:
+                    openings.append(self.open_windows[window.name])
+            walls.extend(_solid_pieces(wall, openings))
+        return Obstacles(time_s=now_s, poles=tuple(poles), walls=tuple(walls))
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_seen = st.lists(
+    st.tuples(st.integers(min_value=1, max_value=44), st.floats(-0.12, 0.12), st.floats(-0.12, 0.12)),
+    max_size=20,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_seen, min_size=1, max_size=8))
+def test_cached_outputs_equal_the_reference(imav_arena, frames):
+    """Any sequence of mapped-marker sets (unknown ids ignored, errors around the 5 cm tolerance):
+    the same poles and walls as the reference at every step; a repeated frame gives the same objects."""
+    fast, reference = ObstacleDetector(imav_arena), _ReferenceDetector(imav_arena)
+    ids = set(imav_arena.marker_by_id)
+    last = None
+    for k, frame in enumerate(frames + frames[-1:]):   # the last frame twice: nothing changes
+        lms = tuple(_lm(imav_arena, m, dx, dy) for m, dx, dy in frame if m in ids)
+        out, ref = fast.step(float(k), lms), reference.step(float(k), lms)
+        assert out.time_s == float(k)
+        assert out.poles == ref.poles and out.walls == ref.walls
+        assert fast.open_windows == reference.open_windows
+        previous, last = last if k else None, out
+    assert last.poles is previous.poles and last.walls is previous.walls   # the repeated frame

@@ -37,7 +37,12 @@ def pole_centre_from_marker(pose: tuple[float, ...], radius_m: float) -> tuple[f
 
 
 class ObstacleDetector:
-    """Stateful only in which windows have been opened (see module docstring)."""
+    """Stateful in which windows have been opened and what was published (see module docstring).
+
+    It runs at the localization rate (30 Hz) but its output changes rarely (hysteresis): the
+    poles and walls tuples are rebuilt only when a published value changed, and otherwise the
+    same tuple objects are returned again (a consumer may compare them by identity).
+    """
 
     def __init__(self, arena: Arena, edge_offset_m: float = WINDOW_EDGE_OFFSET_M,
                  republish_tolerance_m: float = REPUBLISH_TOLERANCE_M):
@@ -50,43 +55,82 @@ class ObstacleDetector:
             w.name: (w.from_m, w.to_m) for _, w in arena.windows if w.known
         }
         self._known_windows = {w.name for _, w in arena.windows if w.known}
+        # Per pole in arena order: the fixed obstacle of a known pole, or None (mapped at run time).
+        self._pole_plan = [
+            (pole, PoleObstacle(pole.name, (pole.center[0], pole.center[1]), pole.radius_m, True, 0) if pole.known else None)
+            for pole in arena.poles
+        ]
+        self._unknown_poles = [(p.name, p.radius_m, tuple(p.marker_ids)) for p in arena.poles if not p.known]
+        self._unknown_windows = [
+            (window, wall.start, wall.direction) for wall in arena.walls for window in wall.windows
+            if window.name not in self._known_windows
+        ]
+        # The markers whose estimates matter: those of unknown poles and unknown windows.
+        self._marker_ids = frozenset(
+            [m for pole in arena.poles if not pole.known for m in pole.marker_ids]
+            + [m for window, _, _ in self._unknown_windows for m in (*window.left_marker_ids, *window.right_marker_ids)]
+        )
+        self._poles_key: tuple | None = None
+        self._poles: tuple[PoleObstacle, ...] = ()
+        self._walls_key: tuple | None = None
+        self._walls: tuple[WallPiece, ...] = ()
 
     def _along(self, wall, pose) -> float:
         ux, uy = wall.direction
         return (pose[0] - wall.start[0]) * ux + (pose[1] - wall.start[1]) * uy
 
     def step(self, now_s: float, landmarks: tuple[Landmark, ...]) -> Obstacles:
-        by_id = {lm.marker_id: lm for lm in landmarks}
-        poles = []
-        for pole in self.arena.poles:
-            if pole.known:
-                poles.append(PoleObstacle(pole.name, (pole.center[0], pole.center[1]), pole.radius_m, True, 0))
-                continue
-            centres = [pole_centre_from_marker(by_id[m].pose, pole.radius_m) for m in pole.marker_ids if m in by_id]
-            if centres:
-                cx = sum(c[0] for c in centres) / len(centres)
-                cy = sum(c[1] for c in centres) / len(centres)
-                centre = self._hysteresis(pole.name, (cx, cy))
-                poles.append(PoleObstacle(pole.name, centre, pole.radius_m, False, len(centres)))
-        walls = []
-        for wall in self.arena.walls:
-            openings = []
-            for window in wall.windows:
-                if window.name not in self._known_windows:
-                    left = [self._along(wall, by_id[m].pose) for m in window.left_marker_ids if m in by_id]
-                    right = [self._along(wall, by_id[m].pose) for m in window.right_marker_ids if m in by_id]
-                    if left and right:
-                        start = sum(left) / len(left) + self.edge_offset_m
-                        stop = sum(right) / len(right) - self.edge_offset_m
-                        previous = self.open_windows.get(window.name)
-                        moved = previous is None or max(abs(start - previous[0]), abs(stop - previous[1])) > self.republish_tolerance_m
-                        if stop > start and moved:
-                            self.open_windows[window.name] = (start, stop)
-                if window.name in self.open_windows:
-                    openings.append(self.open_windows[window.name])
-            walls.extend(_solid_pieces(wall, openings))
-        return Obstacles(time_s=now_s, poles=tuple(poles), walls=tuple(walls))
+        relevant = self._marker_ids
+        by_id = {lm.marker_id: lm.pose for lm in landmarks if lm.marker_id in relevant}
+        key = []
+        for name, r, marker_ids in self._unknown_poles:
+            # mean of the markers' centre estimates (pole_centre_from_marker), in plain floats
+            sx = sy = 0.0
+            count = 0
+            for m in marker_ids:
+                pose = by_id.get(m)
+                if pose is not None:
+                    yaw = pose[3]
+                    sx += pose[0] - r * math.cos(yaw)
+                    sy += pose[1] - r * math.sin(yaw)
+                    count += 1
+            key.append((self._hysteresis(name, (sx / count, sy / count)), count) if count else None)
+        key = tuple(key)
+        if key != self._poles_key:
+            self._poles_key = key
+            self._poles = tuple(self._pole_obstacles(key))
 
+        tolerance = self.republish_tolerance_m
+        for window, (x0, y0), (ux, uy) in self._unknown_windows:
+            left = [(by_id[m][0] - x0) * ux + (by_id[m][1] - y0) * uy for m in window.left_marker_ids if m in by_id]
+            right = [(by_id[m][0] - x0) * ux + (by_id[m][1] - y0) * uy for m in window.right_marker_ids if m in by_id]
+            if left and right:
+                start = sum(left) / len(left) + self.edge_offset_m
+                stop = sum(right) / len(right) - self.edge_offset_m
+                previous = self.open_windows.get(window.name)
+                moved = previous is None or max(abs(start - previous[0]), abs(stop - previous[1])) > tolerance
+                if stop > start and moved:
+                    self.open_windows[window.name] = (start, stop)
+        walls_key = tuple(self.open_windows.items())
+        if walls_key != self._walls_key:
+            self._walls_key = walls_key
+            walls = []
+            for wall in self.arena.walls:
+                openings = [self.open_windows[w.name] for w in wall.windows if w.name in self.open_windows]
+                walls.extend(_solid_pieces(wall, openings))
+            self._walls = tuple(walls)
+        return Obstacles(time_s=now_s, poles=self._poles, walls=self._walls)
+
+    def _pole_obstacles(self, key: tuple):
+        """The published poles in arena order from the mapped poles' (centre, markers used) key."""
+        mapped = iter(key)
+        for pole, fixed in self._pole_plan:
+            if fixed is not None:
+                yield fixed
+                continue
+            entry = next(mapped)
+            if entry is not None:
+                yield PoleObstacle(pole.name, entry[0], pole.radius_m, False, entry[1])
 
     def _hysteresis(self, name: str, centre: tuple[float, float]) -> tuple[float, float]:
         published = self._published_centres.get(name)
