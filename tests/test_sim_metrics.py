@@ -1,0 +1,148 @@
+"""SwarmMetrics: the compiled truth geometry (clearances, separations) against the numpy reference."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from imavctl.analysis.metrics import SwarmMetrics
+from imavctl.geometry import wrap_angle
+
+
+class _ReferenceMetrics(SwarmMetrics):
+    """SwarmMetrics.sample as it was before _truth_geometry (numpy over the fleet, the reference)."""
+
+    def sample(
+        self,
+        now_s: float,
+        truth: np.ndarray,
+        airborne: np.ndarray,
+        localized: list[tuple | None],
+        odometry: list[tuple | None],
+    ) -> None:
+        """truth: (N, 6) poses; airborne: (N,) bool; localized/odometry: per drone pose or None."""
+        r = self._radius_m
+        idx = np.flatnonzero(airborne)
+        if len(idx):
+            clear = self._obstacles.clearance(truth[idx, :2]) - r
+            for k, i in enumerate(idx):
+                stats = self.drones[i]
+                stats.flight_time_s += self.sample_period_s
+                c = float(clear[k]) - self._wall_vertical_penalty(truth[i])
+                stats.min_clearance_m = min(stats.min_clearance_m, c)
+                colliding = c < 0.0
+                if colliding and not stats.in_collision:
+                    stats.collisions += 1
+                    self.collision_events.append({"t_s": round(now_s, 2), "drone": i + 1, "with": "obstacle"})
+                stats.in_collision = colliding
+        if len(idx) > 1:
+            p = truth[idx, :3]
+            d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+            iu = np.triu_indices(len(idx), 1)
+            pair_d = d[iu]
+            self.min_separation_m = min(self.min_separation_m, float(pair_d.min()))
+            for a, b, dist in zip(iu[0], iu[1], pair_d):
+                key = (int(idx[a]), int(idx[b]))
+                if dist < 2 * r:
+                    if key not in self._pair_in_collision:
+                        self._pair_in_collision.add(key)
+                        self.drone_drone_collisions += 1
+                        self.collision_events.append({"t_s": round(now_s, 2), "drone": key[0] + 1, "with": f"drone{key[1] + 1}"})
+                else:
+                    self._pair_in_collision.discard(key)
+        for i in range(self.n_drones):
+            if not airborne[i]:
+                continue
+            stats = self.drones[i]
+            if localized[i] is not None:
+                e = localized[i]
+                err = math.dist(e[:3], truth[i, :3])
+                stats.loc_sq += err * err
+                stats.loc_max_m = max(stats.loc_max_m, err)
+                stats.loc_yaw_sq += wrap_angle(e[3] - truth[i, 3]) ** 2
+                stats.loc_n += 1
+            if odometry[i] is not None:
+                err = math.dist(odometry[i][:3], truth[i, :3])
+                stats.odo_sq += err * err
+                stats.odo_n += 1
+
+    def _wall_vertical_penalty(self, pose: np.ndarray) -> float:
+        """A drone inside a window's opening but above/below it hits the wall: report it."""
+        r = self._radius_m
+        for wall, window in self._windows:
+            ux, uy = wall.direction
+            dx, dy = pose[0] - wall.start[0], pose[1] - wall.start[1]
+            along = dx * ux + dy * uy
+            across = abs(-dx * uy + dy * ux)
+            if across < wall.thickness_m / 2 + r and window.from_m <= along <= window.to_m:
+                if pose[2] - r < window.bottom_m or pose[2] + r > window.top_m:
+                    return 10.0  # forces a collision
+        return 0.0
+
+
+def _stats(m: SwarmMetrics) -> list:
+    return [dataclasses.astuple(s) for s in m.drones] + [
+        m.min_separation_m, m.drone_drone_collisions, sorted(m._pair_in_collision), m.collision_events]
+
+
+def _assert_same(fast: SwarmMetrics, ref: SwarmMetrics) -> None:
+    for a, b in zip(_stats(fast), _stats(ref)):
+        if isinstance(a, tuple):
+            assert a == pytest.approx(b, rel=0, abs=1e-12)
+        elif isinstance(a, float):
+            assert a == pytest.approx(b, rel=0, abs=1e-12) or a == b
+        else:
+            assert a == b
+
+
+_N = 4
+_coord = st.floats(-1.0, 1.0)
+_frame = st.tuples(
+    st.lists(st.tuples(st.floats(-2.5, 10.5), st.floats(-0.5, 10.5), st.floats(0.0, 2.6), st.floats(-4.0, 4.0)),
+             min_size=_N, max_size=_N),
+    st.lists(st.booleans(), min_size=_N, max_size=_N),
+    st.lists(st.sampled_from(["none", "loc", "odo", "both"]), min_size=_N, max_size=_N),
+)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(_frame, min_size=1, max_size=6), st.floats(0.0, 0.3), st.booleans())
+def test_sample_equals_the_reference(imav_arena, frames, spread_m, read_only_view):
+    """Random fleets over the IMAV arena (inside and around the walls, windows and poles, drones
+    close to each other, some landed, with and without estimates): the same statistics and events
+    as the numpy reference, to 1e-12. truth may be the World's read-only (N, 6) view."""
+    fast, ref = SwarmMetrics(imav_arena, _N), _ReferenceMetrics(imav_arena, _N)
+    for k, (poses, airborne, estimates) in enumerate(frames):
+        state = np.zeros((_N, 12))
+        for i, (x, y, z, yaw) in enumerate(poses):
+            # a cluster: drones 1.. near drone 0 at spread_m, so that pairs come into contact
+            state[i, :4] = (x, y, z, yaw) if i == 0 or spread_m == 0.0 else (
+                poses[0][0] + spread_m * math.cos(i), poses[0][1] + spread_m * math.sin(i), z, yaw)
+        truth = state[:, :6]
+        if read_only_view:
+            truth.flags.writeable = False
+        else:
+            truth = truth.copy()
+        loc = [tuple(state[i, :6] + 0.05 * i) if estimates[i] in ("loc", "both") else None for i in range(_N)]
+        odo = [tuple(state[i, :6] - 0.03 * i) if estimates[i] in ("odo", "both") else None for i in range(_N)]
+        mask = np.array(airborne)
+        fast.sample(0.05 * k, truth, mask, loc, odo)
+        ref.sample(0.05 * k, truth, mask, loc, odo)
+        _assert_same(fast, ref)
+
+
+def test_a_drone_through_a_window_frame_collides(imav_arena):
+    """Inside the big window's opening at the wrong height: a collision; at the right height: none."""
+    wall, window = next((w, win) for w, win in imav_arena.windows if win.name == "big_window")
+    along = (window.from_m + window.to_m) / 2
+    x, y = wall.point_at(along)
+    metrics = SwarmMetrics(imav_arena, 1)
+    metrics.sample(0.0, np.array([[x, y, (window.bottom_m + window.top_m) / 2, 0.0, 0.0, 0.0]]), np.array([True]), [None], [None])
+    assert metrics.per_drone(0)["obstacle_collisions"] == 0
+    metrics.sample(0.05, np.array([[x, y, window.top_m, 0.0, 0.0, 0.0]]), np.array([True]), [None], [None])
+    assert metrics.per_drone(0)["obstacle_collisions"] == 1
+    assert metrics.per_drone(0)["min_obstacle_clearance_m"] < -5.0
