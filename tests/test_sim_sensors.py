@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from imavctl.agent.messages import FlightMode
+from imavctl.agent.messages import FlightMode, Navdata
 from imavctl.geometry import wrap_angle
 from imavctl.sim.config import SensorNoise
 from imavctl.sim.sensors import DroneSensors
@@ -97,3 +97,60 @@ def test_altitude_never_negative_and_same_seed_same_stream():
     assert min(n.altitude_m for n in na) == 0.0
     assert na == nb
     assert na != nc
+
+
+class _ReferenceSensors(DroneSensors):
+    """DroneSensors.sample as it was before the noise was taken in pairs (the reference)."""
+
+    def sample(
+        self,
+        now_s: float,
+        mode: FlightMode,
+        pose: tuple[float, float, float, float, float, float] | list[float],
+        velocity_world: tuple[float, float, float] | list[float],
+        battery_pct: float,
+    ) -> Navdata:
+        n = self.noise
+        _, _, z, yaw, pitch, roll = pose
+        if self._last_s is not None and now_s > self._last_s:
+            self.yaw_drift_rad += n.yaw_drift_rw_rad_per_sqrt_s * math.sqrt(now_s - self._last_s) * self._yaw.next()
+        self._last_s = now_s
+        vx, vy = velocity_world[0], velocity_world[1]
+        c, s = math.cos(yaw), math.sin(yaw)
+        forward, left = c * vx + s * vy, -s * vx + c * vy
+        a = self._attitude
+        f = self._flow
+        return Navdata(
+            time_s=now_s,
+            mode=mode,
+            roll_rad=roll + n.attitude_std_rad * a.next(),
+            pitch_rad=pitch + n.attitude_std_rad * a.next(),
+            yaw_rad=wrap_angle(yaw + self.yaw_offset_rad + self.yaw_drift_rad + n.yaw_std_rad * self._yaw.next()),
+            altitude_m=max(0.0, z + n.altitude_std_m * self._altitude.next()),
+            vx_body_mps=forward * self.flow_scale + n.flow_std_mps * f.next(),
+            vy_body_mps=left * self.flow_scale + n.flow_std_mps * f.next(),
+            battery_pct=battery_pct,
+        )
+
+
+def test_sample_equals_the_reference_bit_for_bit():
+    """Same seed, same poses and times (repeated times too): identical navdata, through several
+    refills of every noise block."""
+    fast = DroneSensors(SensorNoise(), np.random.SeedSequence(4))
+    ref = _ReferenceSensors(SensorNoise(), np.random.SeedSequence(4))
+    rng = np.random.default_rng(1)
+    t = 0.0
+    for k in range(1500):
+        t += 0.0 if k % 97 == 0 else 1.0 / 30.0
+        pose = tuple(rng.uniform(-3.0, 3.0, 6))
+        vel = tuple(rng.uniform(-1.0, 1.0, 3))
+        assert fast.sample(t, FlightMode.FLYING, pose, vel, 50.0) == ref.sample(t, FlightMode.FLYING, pose, vel, 50.0)
+
+
+def test_pair_is_two_nexts_across_a_block_boundary():
+    from imavctl.sim.sensors import NormalStream
+
+    a, b = NormalStream(np.random.default_rng(3), block=5), NormalStream(np.random.default_rng(3), block=5)
+    a.next(), b.next()                      # odd offset: every 3rd pair straddles a refill
+    for _ in range(20):
+        assert a.pair() == (b.next(), b.next())

@@ -34,6 +34,14 @@ class NormalStream:
         self._k += 1
         return value
 
+    def pair(self) -> tuple[float, float]:
+        """The next two values (as two next() calls, one call: navdata takes its noise in pairs)."""
+        k = self._k
+        if k + 2 > len(self._buf):
+            return self.next(), self.next()
+        self._k = k + 2
+        return self._buf[k], self._buf[k + 1]
+
 
 class DroneSensors:
     """Attitude, magnetometer yaw, ultrasonic altitude, optical flow and battery of one drone.
@@ -50,6 +58,12 @@ class DroneSensors:
     def __init__(self, noise: SensorNoise, seed: np.random.SeedSequence):
         constants, attitude, yaw, altitude, flow = (np.random.default_rng(s) for s in seed.spawn(5))
         self.noise = noise
+        # the noise levels as plain floats (read at 30 Hz per drone)
+        self._attitude_std = float(noise.attitude_std_rad)
+        self._yaw_std = float(noise.yaw_std_rad)
+        self._yaw_rw = float(noise.yaw_drift_rw_rad_per_sqrt_s)
+        self._altitude_std = float(noise.altitude_std_m)
+        self._flow_std = float(noise.flow_std_mps)
         self.yaw_offset_rad = float(constants.uniform(-noise.yaw_offset_max_rad, noise.yaw_offset_max_rad))
         self.flow_scale = 1.0 + noise.flow_scale_std * float(constants.standard_normal())
         self.yaw_drift_rad = 0.0
@@ -67,24 +81,25 @@ class DroneSensors:
         velocity_world: tuple[float, float, float] | list[float],
         battery_pct: float,
     ) -> Navdata:
-        n = self.noise
         _, _, z, yaw, pitch, roll = pose
-        if self._last_s is not None and now_s > self._last_s:
-            self.yaw_drift_rad += n.yaw_drift_rw_rad_per_sqrt_s * math.sqrt(now_s - self._last_s) * self._yaw.next()
+        last_s = self._last_s
+        if last_s is not None and now_s > last_s:
+            self.yaw_drift_rad += self._yaw_rw * math.sqrt(now_s - last_s) * self._yaw.next()
         self._last_s = now_s
         vx, vy = velocity_world[0], velocity_world[1]
         c, s = math.cos(yaw), math.sin(yaw)
         forward, left = c * vx + s * vy, -s * vx + c * vy
-        a = self._attitude
-        f = self._flow
+        roll_noise, pitch_noise = self._attitude.pair()
+        flow_x_noise, flow_y_noise = self._flow.pair()
+        attitude_std, flow_std, flow_scale = self._attitude_std, self._flow_std, self.flow_scale
         return Navdata(
-            time_s=now_s,
-            mode=mode,
-            roll_rad=roll + n.attitude_std_rad * a.next(),
-            pitch_rad=pitch + n.attitude_std_rad * a.next(),
-            yaw_rad=wrap_angle(yaw + self.yaw_offset_rad + self.yaw_drift_rad + n.yaw_std_rad * self._yaw.next()),
-            altitude_m=max(0.0, z + n.altitude_std_m * self._altitude.next()),
-            vx_body_mps=forward * self.flow_scale + n.flow_std_mps * f.next(),
-            vy_body_mps=left * self.flow_scale + n.flow_std_mps * f.next(),
-            battery_pct=battery_pct,
+            now_s,
+            mode,
+            roll + attitude_std * roll_noise,
+            pitch + attitude_std * pitch_noise,
+            wrap_angle(yaw + self.yaw_offset_rad + self.yaw_drift_rad + self._yaw_std * self._yaw.next()),
+            max(0.0, z + self._altitude_std * self._altitude.next()),
+            forward * flow_scale + flow_std * flow_x_noise,
+            left * flow_scale + flow_std * flow_y_noise,
+            battery_pct,
         )
