@@ -113,21 +113,33 @@ def linear_block(model: VehicleModel, dt_s: float) -> tuple[Array, Array]:
     return a, b
 
 
+def _clip(v: float, m: float) -> float:
+    return -m if v < -m else (m if v > m else v)
+
+
+def _unit(v: float) -> float:
+    return -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
+
+
 def command_to_reference(model: VehicleModel, limits, cmd: DroneCommand) -> tuple[float, float, float, float]:
     """Normalized command -> clamped physical references (pitch, roll rad; yaw rate rad/s; vz m/s)."""
+    return _references(_reference_gains(model, limits), cmd)
 
-    def clip(v: float, m: float) -> float:
-        return -m if v < -m else (m if v > m else v)
 
-    def unit(v: float) -> float:
-        return -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
-
+def _reference_gains(model: VehicleModel, limits) -> tuple[float, ...]:
+    """(gain, limit) per channel, flattened: what _references needs, read once from the config."""
     tilt = limits.euler_angle_max_rad
+    return (model.pitch_rad_per_cmd, tilt, model.roll_rad_per_cmd, tilt,
+            model.yaw_rate_radps_per_cmd, limits.control_yaw_radps, model.climb_gain_mps, limits.control_vz_max_mps)
+
+
+def _references(gains: tuple[float, ...], cmd: DroneCommand) -> tuple[float, float, float, float]:
+    kp, mp, kr, mr, ky, my, kc, mc = gains
     return (
-        clip(model.pitch_rad_per_cmd * unit(cmd.pitch_cmd), tilt),
-        clip(model.roll_rad_per_cmd * unit(cmd.roll_cmd), tilt),
-        clip(model.yaw_rate_radps_per_cmd * unit(cmd.yaw_rate_cmd), limits.control_yaw_radps),
-        clip(model.climb_gain_mps * unit(cmd.climb_rate_cmd), limits.control_vz_max_mps),
+        _clip(kp * _unit(cmd.pitch_cmd), mp),
+        _clip(kr * _unit(cmd.roll_cmd), mr),
+        _clip(ky * _unit(cmd.yaw_rate_cmd), my),
+        _clip(kc * _unit(cmd.climb_rate_cmd), mc),
     )
 
 
@@ -311,6 +323,7 @@ class FleetDynamics:
             [lim.euler_angle_max_rad, lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps]
         )
         self._takeoff_speed = config.takeoff_height_m / config.takeoff_duration_s
+        self._gains = _reference_gains(m, lim)
         # Bounds of the linear block after a step: the vertical speed and yaw rate are capped at the
         # driver's limits, the other channels are free (one np.clip over the block, not two).
         self._lin_hi = np.full(YAW_ACC + 1 - Z, np.inf)
@@ -328,10 +341,11 @@ class FleetDynamics:
 
     # ----------------------------------------------------------------------------- inputs
     def set_command(self, i: int, cmd: DroneCommand) -> None:
-        values = (cmd.pitch_cmd, cmd.roll_cmd, cmd.yaw_rate_cmd, cmd.climb_rate_cmd)
-        if not all(math.isfinite(v) for v in values):
+        isfinite = math.isfinite
+        if not (isfinite(cmd.pitch_cmd) and isfinite(cmd.roll_cmd) and isfinite(cmd.yaw_rate_cmd)
+                and isfinite(cmd.climb_rate_cmd)):
             raise ValueError(f"drone {i}: non-finite command {cmd}")
-        self._ref_fly[i] = command_to_reference(self.config.vehicle, self.config.limits, cmd)
+        self._ref_fly[i] = _references(self._gains, cmd)
 
     def apply_mode(self, i: int, cmd: ModeCommand) -> FlightMode:
         """Apply a mode command (transitions of ref 8.1); returns the resulting mode."""
