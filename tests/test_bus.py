@@ -44,3 +44,49 @@ def test_silenced_sender_reaches_nobody():
     net.silenced.add(1)
     net.endpoint(1).publish(_msg(1))
     assert net.endpoint(2).receive(1.0) == [] and net.dropped == 1
+
+
+def _message_classes():
+    import dataclasses
+
+    from imavctl.agent import messages
+
+    return [c for c in vars(messages).values() if isinstance(c, type) and dataclasses.is_dataclass(c)]
+
+
+@pytest.mark.parametrize("cls", _message_classes(), ids=lambda c: c.__name__)
+def test_messages_fast_init_is_the_dataclass_init(cls):
+    """Every message (fast __init__ through the slot descriptors): positional and keyword arguments,
+    defaults and default factories as the plain frozen dataclass of the same fields; still frozen,
+    equal, hashable when its fields are, picklable."""
+    import dataclasses
+    import pickle
+
+    fields = dataclasses.fields(cls)
+    plain = dataclasses.make_dataclass(
+        cls.__name__, [(f.name, f.type, f) for f in fields], frozen=True, slots=True)
+    required = [f for f in fields if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    values = {f.name: (k + 1) * 1.5 for k, f in enumerate(fields)}
+    # only the required fields: the defaults and factories fill the rest
+    a = cls(*[values[f.name] for f in required])
+    b = plain(*[values[f.name] for f in required])
+    for f in fields:
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.shape == y.shape and np.array_equal(x, y)
+        else:
+            assert x == y, f.name
+    factory_fields = [f.name for f in fields if f.default_factory is not dataclasses.MISSING]
+    for name in factory_fields:   # a fresh object per instance
+        assert getattr(a, name) is not getattr(cls(*[values[f.name] for f in required]), name)
+    # every field given, by keyword
+    full = cls(**values)
+    assert [getattr(full, f.name) for f in fields] == list(values.values())
+    assert full == cls(*values.values()) and full != cls(**{**values, fields[0].name: -1.0})
+    assert hash(full) == hash(cls(**values))
+    assert pickle.loads(pickle.dumps(full)) == full
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(full, fields[0].name, 0.0)
+    with pytest.raises(TypeError):
+        cls(*values.values(), 0.0)
+    assert repr(full).startswith(cls.__name__ + "(")

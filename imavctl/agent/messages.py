@@ -5,13 +5,62 @@ Pose tuples are ``(x, y, z, yaw, pitch, roll)`` in metres and radians (see imavc
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import field
 from enum import Enum
 
 import numpy as np
 
 Pose6 = tuple[float, float, float, float, float, float]
 Point3 = tuple[float, float, float]
+
+
+class _Factory:
+    """Default of a field with a default factory in the fast ``__init__``'s signature."""
+
+    def __repr__(self) -> str:
+        return "<factory>"
+
+
+_FACTORY = _Factory()
+
+
+def _fast_init(cls):
+    """Give a frozen slots dataclass an ``__init__`` that sets each slot through its descriptor.
+
+    The generated one calls ``object.__setattr__(self, name, value)`` per field (a global lookup,
+    a method lookup and a name lookup each); messages are built at 20-30 Hz per module per agent,
+    so that was ~2 % of a simulation. Same signature, defaults and default factories; the
+    instances stay frozen (FrozenInstanceError on assignment).
+    """
+    namespace: dict = {"_MISSING": _FACTORY}
+    params, body = [], []
+    for f in dataclasses.fields(cls):
+        namespace[f"_set_{f.name}"] = cls.__dict__[f.name].__set__
+        if f.default is not dataclasses.MISSING:
+            namespace[f"_default_{f.name}"] = f.default
+            params.append(f"{f.name}=_default_{f.name}")
+        elif f.default_factory is not dataclasses.MISSING:
+            namespace[f"_factory_{f.name}"] = f.default_factory
+            params.append(f"{f.name}=_MISSING")
+            body.append(f"    if {f.name} is _MISSING: {f.name} = _factory_{f.name}()")
+        else:
+            params.append(f.name)
+        body.append(f"    _set_{f.name}(self, {f.name})")
+    exec(f"def __init__(self, {', '.join(params)}):\n" + "\n".join(body), namespace)
+    init = namespace["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    init.__doc__ = cls.__init__.__doc__
+    cls.__init__ = init
+    return cls
+
+
+def dataclass(cls=None, /, **options):
+    """``dataclasses.dataclass`` for messages: frozen slots classes get the fast ``__init__``."""
+    def wrap(c):
+        c = dataclasses.dataclass(c, **options)
+        return _fast_init(c) if options.get("frozen") and options.get("slots") else c
+    return wrap if cls is None else wrap(cls)
 
 
 class FlightMode(str, Enum):
