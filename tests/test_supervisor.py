@@ -91,3 +91,29 @@ def test_a_drone_that_lands_on_its_own_takes_the_agent_to_landed():
     out = sup.step(1.0, FlightMode.LANDED, True, 0.0)
     assert sup.state == SupervisorState.LANDED and not sup.in_system and not out.controller_active
     assert any("landed on its own" in e for e in out.events)
+
+
+def test_quiet_step_outputs_follow_every_field_they_carry():
+    """Steps that command nothing share one output object per (controller active, request done,
+    battery) value: each field still follows the supervisor through a whole flight."""
+    from imavctl.agent.supervisor import SupervisorOutput
+
+    sup = Supervisor(1)
+    plan = [("take_off", FlightMode.LANDED, 100.0), (None, FlightMode.TAKING_OFF, 100.0),
+            (None, FlightMode.HOVERING, 100.0), ("move", FlightMode.HOVERING, 100.0),
+            (None, FlightMode.FLYING, 30.0), (None, FlightMode.FLYING, 20.0), (None, FlightMode.FLYING, 20.0),
+            ("hover", FlightMode.FLYING, 9.0), (None, FlightMode.HOVERING, 9.0), ("land", FlightMode.HOVERING, 9.0),
+            (None, FlightMode.LANDING, 8.0), (None, FlightMode.LANDED, 8.0), (None, FlightMode.LANDED, 8.0)]
+    quiet = []
+    for k, (request, mode, battery) in enumerate(plan):
+        sup.request(request)
+        for repeat in range(2):
+            out = sup.step(float(k) + 0.5 * repeat, mode, True, battery)
+            expected = SupervisorOutput(out.mode_commands, sup.state == SupervisorState.OFF_BOARD_CONTROL,
+                                        out.start_controller, sup._request_done, sup.battery, out.events)
+            assert out == expected
+            if not out.mode_commands and not out.events and not out.start_controller:
+                quiet.append(out)
+    assert {q.battery for q in quiet} == {BatteryState.OK, BatteryState.LOW, BatteryState.CRITICAL}
+    assert {q.controller_active for q in quiet} == {True, False}
+    assert {q.request_done for q in quiet} == {True, False}

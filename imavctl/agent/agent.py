@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from operator import attrgetter
 
 import numpy as np
 from pydantic import Field
@@ -17,6 +18,7 @@ from imavctl.agent.controller_profile import ControllerProfile, load_controller_
 from imavctl.agent.localization import Localization
 from imavctl.agent.marker_detector import MarkerDetector
 from imavctl.agent.messages import (
+    HOVER_COMMAND,
     DroneCommand,
     FlightMode,
     LocalizationEstimate,
@@ -116,6 +118,9 @@ class TrackingStats:
             "rms_vertical_m": math.sqrt(self.vertical_sq / n),
             "rms_yaw_deg": math.degrees(math.sqrt(self.yaw_sq / n)),
         }
+
+
+_NEXT_S = attrgetter("next_s")
 
 
 class _Rate:
@@ -246,21 +251,23 @@ class Agent:
             self.navdata = navdata
         flight_mode = self.navdata.mode if self.navdata else FlightMode.LANDED
 
-        if self._rate_odometry.due(now_s):
+        # `late` (now_s + 1e-9 >= next_s) is _Rate.due's own test: the call is made only when due
+        late = now_s + 1e-9
+        if late >= self._rate_odometry.next_s and self._rate_odometry.due(now_s):
             self._step_odometry(now_s, navdata, flight_mode)
-        if self._rate_localization.due(now_s):
+        if late >= self._rate_localization.next_s and self._rate_localization.due(now_s):
             self._step_localization(now_s)
-        if self._rate_supervisor.due(now_s):
+        if late >= self._rate_supervisor.next_s and self._rate_supervisor.due(now_s):
             self._step_supervisor(now_s, flight_mode)
-        if self._rate_scheduler.due(now_s):
+        if late >= self._rate_scheduler.next_s and self._rate_scheduler.due(now_s):
             self._step_scheduler(now_s, flight_mode)
-        if self._rate_planner.due(now_s):
+        if late >= self._rate_planner.next_s and self._rate_planner.due(now_s):
             self._step_planner(now_s)
-        if self._rate_controller.due(now_s):
+        if late >= self._rate_controller.next_s and self._rate_controller.due(now_s):
             self._step_controller(now_s)
-        if self._rate_share.due(now_s):
+        if late >= self._rate_share.next_s and self._rate_share.due(now_s):
             self.bus.publish(self.supervisor.pose_message(now_s, self.pose()))
-        self.next_due_s = min(r.next_s for r in self._rates)
+        self.next_due_s = min(map(_NEXT_S, self._rates))
 
     def _step_odometry(self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode) -> None:
         if not self._odometry_started:
@@ -350,7 +357,7 @@ class Agent:
 
     def _step_controller(self, now_s: float) -> None:
         if not self.controller_active or not self.driver.link_ok():
-            self.last_command = DroneCommand()
+            self.last_command = HOVER_COMMAND
             return
         command = self.controller.step(now_s, self.pose(), self.velocity_world(), self.yaw_ref_rad)
         self.last_command = command

@@ -25,7 +25,7 @@ class _Factory:
 _FACTORY = _Factory()
 
 
-def _fast_init(cls):
+def fast_frozen_init(cls):
     """Give a frozen slots dataclass an ``__init__`` that sets each slot through its descriptor.
 
     The generated one calls ``object.__setattr__(self, name, value)`` per field (a global lookup,
@@ -59,7 +59,7 @@ def dataclass(cls=None, /, **options):
     """``dataclasses.dataclass`` for messages: frozen slots classes get the fast ``__init__``."""
     def wrap(c):
         c = dataclasses.dataclass(c, **options)
-        return _fast_init(c) if options.get("frozen") and options.get("slots") else c
+        return fast_frozen_init(c) if options.get("frozen") and options.get("slots") else c
     return wrap if cls is None else wrap(cls)
 
 

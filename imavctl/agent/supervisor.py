@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from imavctl.agent.messages import FlightMode, ModeCommand, Neighbour, PoseShare
+from imavctl.agent.messages import FlightMode, ModeCommand, Neighbour, PoseShare, fast_frozen_init
 from imavctl.config import FiniteFloat, StrictModel
 from pydantic import Field
 
@@ -42,6 +42,7 @@ class SupervisorConfig(StrictModel):
     battery_critical_pct: FiniteFloat = Field(default=10.0, ge=0, le=100)
 
 
+@fast_frozen_init
 @dataclass(frozen=True, slots=True)
 class SupervisorOutput:
     mode_commands: tuple[ModeCommand, ...]
@@ -89,6 +90,8 @@ class Supervisor:
         self.neighbour_poses_received = 0
         self.battery = BatteryState.OK
         self.in_system = False
+        # The outputs of the steps that command nothing (most of them), one per distinct value.
+        self._quiet_outputs: dict[tuple, SupervisorOutput] = {}
 
     # ---- pose sharing -------------------------------------------------------------------
     def pose_message(self, now_s: float, pose: tuple[float, ...]) -> PoseShare:
@@ -108,7 +111,8 @@ class Supervisor:
         for msg in messages:
             if msg.drone_id == self.drone_id:
                 continue
-            if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.z, msg.stamp_s)):
+            isfinite = math.isfinite
+            if not (isfinite(msg.x) and isfinite(msg.y) and isfinite(msg.z) and isfinite(msg.stamp_s)):
                 continue
             record = self._neighbours.get(msg.drone_id)
             if record is None:
@@ -238,9 +242,16 @@ class Supervisor:
         elif request == "sleep" and not self._request_done:
             self._request_done = True
 
+        controller_active = self.state == S.OFF_BOARD_CONTROL
+        if not commands and not events and not start_controller:
+            key = (controller_active, self._request_done, self.battery)
+            out = self._quiet_outputs.get(key)
+            if out is None:
+                out = self._quiet_outputs[key] = SupervisorOutput((), controller_active, False, self._request_done, self.battery, ())
+            return out
         return SupervisorOutput(
             mode_commands=tuple(commands),
-            controller_active=self.state == S.OFF_BOARD_CONTROL,
+            controller_active=controller_active,
             start_controller=start_controller,
             request_done=self._request_done,
             battery=self.battery,

@@ -223,8 +223,11 @@ def _apply_network_faults(network: InProcessNetwork, faults: list[Fault]) -> Non
             network.sender_quality[fault.drone] = LinkQuality(fault.value, quality.latency_s, quality.jitter_s)
 
 
+_AIRBORNE_SET = frozenset(AIRBORNE)
+
+
 def _airborne(world: World) -> np.ndarray:
-    return np.array([world.flight_mode(i) in AIRBORNE for i in range(world.n_drones)])
+    return np.array([world.flight_mode(i) in _AIRBORNE_SET for i in range(world.n_drones)])
 
 
 def _sample_metrics(metrics: SwarmMetrics, world: World, agents: list[Agent], now: float, silenced: set[int]) -> None:
