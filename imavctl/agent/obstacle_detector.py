@@ -61,18 +61,19 @@ class ObstacleDetector:
             for pole in arena.poles
         ]
         self._unknown_poles = [(p.name, p.radius_m, tuple(p.marker_ids)) for p in arena.poles if not p.known]
+        # Per unknown window: name, its wall's start and direction, (left, right) edge marker ids.
         self._unknown_windows = [
-            (window, wall.start, wall.direction) for wall in arena.walls for window in wall.windows
-            if window.name not in self._known_windows
+            (window.name, wall.start, wall.direction, (tuple(window.left_marker_ids), tuple(window.right_marker_ids)))
+            for wall in arena.walls for window in wall.windows if window.name not in self._known_windows
         ]
         # The markers whose estimates matter: those of unknown poles and unknown windows.
         self._marker_ids = frozenset(
             [m for pole in arena.poles if not pole.known for m in pole.marker_ids]
-            + [m for window, _, _ in self._unknown_windows for m in (*window.left_marker_ids, *window.right_marker_ids)]
+            + [m for *_, edges in self._unknown_windows for ids in edges for m in ids]
         )
         self._poles_key: tuple | None = None
         self._poles: tuple[PoleObstacle, ...] = ()
-        self._walls_key: tuple | None = None
+        self._walls_key: bool | None = None   # None until the walls are first built
         self._walls: tuple[WallPiece, ...] = ()
 
     def _along(self, wall, pose) -> float:
@@ -101,25 +102,36 @@ class ObstacleDetector:
             self._poles = tuple(self._pole_obstacles(key))
 
         tolerance = self.republish_tolerance_m
-        for window, (x0, y0), (ux, uy) in self._unknown_windows:
-            left = [(by_id[m][0] - x0) * ux + (by_id[m][1] - y0) * uy for m in window.left_marker_ids if m in by_id]
-            right = [(by_id[m][0] - x0) * ux + (by_id[m][1] - y0) * uy for m in window.right_marker_ids if m in by_id]
-            if left and right:
-                start = sum(left) / len(left) + self.edge_offset_m
-                stop = sum(right) / len(right) - self.edge_offset_m
-                previous = self.open_windows.get(window.name)
+        opened = self._walls_key is None
+        for name, (x0, y0), (ux, uy), edges in self._unknown_windows:
+            # mean position along the wall of each edge's mapped markers, in plain floats
+            means = []
+            for marker_ids in edges:
+                total, count = 0.0, 0
+                for m in marker_ids:
+                    pose = by_id.get(m)
+                    if pose is not None:
+                        total += (pose[0] - x0) * ux + (pose[1] - y0) * uy
+                        count += 1
+                if not count:
+                    break
+                means.append(total / count)
+            else:
+                start = means[0] + self.edge_offset_m
+                stop = means[1] - self.edge_offset_m
+                previous = self.open_windows.get(name)
                 moved = previous is None or max(abs(start - previous[0]), abs(stop - previous[1])) > tolerance
                 if stop > start and moved:
-                    self.open_windows[window.name] = (start, stop)
-        walls_key = tuple(self.open_windows.items())
-        if walls_key != self._walls_key:
-            self._walls_key = walls_key
+                    self.open_windows[name] = (start, stop)
+                    opened = True
+        if opened:
+            self._walls_key = True
             walls = []
             for wall in self.arena.walls:
                 openings = [self.open_windows[w.name] for w in wall.windows if w.name in self.open_windows]
                 walls.extend(_solid_pieces(wall, openings))
             self._walls = tuple(walls)
-        return Obstacles(time_s=now_s, poles=self._poles, walls=self._walls)
+        return Obstacles(now_s, self._poles, self._walls)
 
     def _pole_obstacles(self, key: tuple):
         """The published poles in arena order from the mapped poles' (centre, markers used) key."""
