@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
+from types import SimpleNamespace
 
 from imavctl.agent.messages import FlightMode, ModeCommand, Neighbour, PoseShare, fast_frozen_init
 from imavctl.config import FiniteFloat, StrictModel
@@ -32,6 +33,13 @@ class BatteryState(str, Enum):
     OK = "ok"
     LOW = "low"            # finish the current task, then land
     CRITICAL = "critical"  # land now
+
+
+# The members as plain attributes: reading ``SupervisorState.X`` goes through the enum class's
+# attribute machinery (~70 ns, a dozen reads a step at 20 Hz per agent); these are the same objects.
+_S = SimpleNamespace(**SupervisorState.__members__)
+_F = SimpleNamespace(**FlightMode.__members__)
+_B = SimpleNamespace(**BatteryState.__members__)
 
 
 class SupervisorConfig(StrictModel):
@@ -172,15 +180,15 @@ class Supervisor:
         self._update_battery(battery_pct, events, now_s)
         request = self._pending_request
         state = self.state
-        S = SupervisorState
+        S, F = _S, _F
 
-        if flight_mode == FlightMode.EMERGENCY and state != S.EMERGENCY:
+        if flight_mode == F.EMERGENCY and state != S.EMERGENCY:
             self.state = S.EMERGENCY
             self.in_system = False
             events.append(f"{now_s:.1f}s drone reports emergency")
         elif state == S.EMERGENCY:
             pass
-        elif flight_mode == FlightMode.LANDED and state in (
+        elif flight_mode == F.LANDED and state in (
             S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.LINK_LOST_HOVERING
         ) and self.in_system:
             # the drone landed on its own (empty battery, its own watchdog): follow it
@@ -202,11 +210,11 @@ class Supervisor:
                 self.state = S.LAND_SEQUENCE
                 commands.append(ModeCommand.LAND)
             elif state == S.LAND_SEQUENCE:
-                if flight_mode == FlightMode.LANDED:
+                if flight_mode == F.LANDED:
                     self.state = S.LANDED
                     self.in_system = False
                     self._request_done = True
-                elif flight_mode not in (FlightMode.LANDING,):
+                elif flight_mode not in (F.LANDING,):
                     commands.append(ModeCommand.LAND)
             elif state == S.LANDED:
                 self._request_done = True
@@ -216,10 +224,10 @@ class Supervisor:
                 self.in_system = True
                 commands.append(ModeCommand.TAKE_OFF)
             elif state == S.TAKE_OFF_SEQUENCE:
-                if flight_mode == FlightMode.HOVERING:
+                if flight_mode == F.HOVERING:
                     self.state = S.ON_BOARD_HOVERING
                     self._request_done = True
-                elif flight_mode == FlightMode.LANDED:
+                elif flight_mode == F.LANDED:
                     commands.append(ModeCommand.TAKE_OFF)
             else:
                 self._request_done = True
@@ -235,7 +243,7 @@ class Supervisor:
             if state == S.OFF_BOARD_CONTROL:
                 self.state = S.ON_BOARD_HOVERING
                 commands.append(ModeCommand.HOVER)
-            elif state == S.ON_BOARD_HOVERING and flight_mode == FlightMode.HOVERING:
+            elif state == S.ON_BOARD_HOVERING and flight_mode == F.HOVERING:
                 self._request_done = True
             elif state != S.ON_BOARD_HOVERING:
                 self._request_done = True
@@ -266,11 +274,12 @@ class Supervisor:
     def _update_battery(self, battery_pct: float | None, events: list[str], now_s: float) -> None:
         if battery_pct is None:
             return
-        new = BatteryState.OK
+        B = _B
+        new = B.OK
         if battery_pct <= self.config.battery_critical_pct:
-            new = BatteryState.CRITICAL
+            new = B.CRITICAL
         elif battery_pct <= self.config.battery_low_pct:
-            new = BatteryState.LOW
-        if new != self.battery and (new == BatteryState.CRITICAL or self.battery == BatteryState.OK):
+            new = B.LOW
+        if new != self.battery and (new == B.CRITICAL or self.battery == B.OK):
             events.append(f"{now_s:.1f}s battery {new.value} ({battery_pct:.0f} %)")
             self.battery = new
