@@ -121,6 +121,15 @@ class TrackingStats:
 
 
 _NEXT_S = attrgetter("next_s")
+# Enum members read at the agent's step rate, as module constants (an enum class attribute read
+# costs ~70 ns); the same objects.
+_LANDED = FlightMode.LANDED
+_ESTIMATOR_START_MODES = frozenset({FlightMode.HOVERING, FlightMode.FLYING})
+_LANDED_MODES = frozenset({FlightMode.LANDED, FlightMode.EMERGENCY})
+_LANDED_STATES = frozenset({SupervisorState.LANDED, SupervisorState.EMERGENCY})
+_SUP_EMERGENCY = SupervisorState.EMERGENCY
+_LINK_LOST = SupervisorState.LINK_LOST_HOVERING
+_BATTERY_CRITICAL, _BATTERY_LOW = BatteryState.CRITICAL, BatteryState.LOW
 
 
 class _Rate:
@@ -249,7 +258,7 @@ class Agent:
         navdata = self.driver.navdata()
         if navdata is not None:
             self.navdata = navdata
-        flight_mode = self.navdata.mode if self.navdata else FlightMode.LANDED
+        flight_mode = self.navdata.mode if self.navdata else _LANDED
 
         # `late` (now_s + 1e-9 >= next_s) is _Rate.due's own test: the call is made only when due
         late = now_s + 1e-9
@@ -272,7 +281,7 @@ class Agent:
     def _step_odometry(self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode) -> None:
         if not self._odometry_started:
             # The original starts its estimators once the drone hovers after take-off (reference 9).
-            if self.navdata is not None and flight_mode in (FlightMode.HOVERING, FlightMode.FLYING):
+            if self.navdata is not None and flight_mode in _ESTIMATOR_START_MODES:
                 start_pose = (self.pad_pose[0], self.pad_pose[1], self.navdata.altitude_m, self.pad_pose[3], 0.0, 0.0)
                 self.pose_estimator.start(now_s, self.navdata, start_pose)
                 self._odometry_started = True
@@ -311,16 +320,16 @@ class Agent:
             self.planner.reset()
         self.controller_active = out.controller_active
         # while the link to the drone is down it hovers on its own: the mission clock stops
-        if self.supervisor.state == SupervisorState.LINK_LOST_HOVERING:
+        if self.supervisor.state == _LINK_LOST:
             self.scheduler.suspend(now_s)
         elif self.scheduler_suspended_for_link:
             self.scheduler.resume(now_s)
-        self.scheduler_suspended_for_link = self.supervisor.state == SupervisorState.LINK_LOST_HOVERING
-        if out.battery == BatteryState.CRITICAL and not self._operator_land:
+        self.scheduler_suspended_for_link = self.supervisor.state == _LINK_LOST
+        if out.battery == _BATTERY_CRITICAL and not self._operator_land:
             self._operator_land = True
             self.scheduler.abort_to_land()
             self.log_event(now_s, "battery critical: landing now")
-        elif out.battery == BatteryState.LOW and not self._low_battery_handled:
+        elif out.battery == _BATTERY_LOW and not self._low_battery_handled:
             self._low_battery_handled = True
             self.scheduler.land_after_current_task()
             self.log_event(now_s, "battery low: landing after the current task")
@@ -377,10 +386,10 @@ class Agent:
         out = self._scheduler_output
         landed = (
             self.navdata is not None
-            and self.navdata.mode in (FlightMode.LANDED, FlightMode.EMERGENCY)
-            and self.supervisor.state in (SupervisorState.LANDED, SupervisorState.EMERGENCY)
+            and self.navdata.mode in _LANDED_MODES
+            and self.supervisor.state in _LANDED_STATES
         )
-        emergency = self.supervisor.state == SupervisorState.EMERGENCY
+        emergency = self.supervisor.state == _SUP_EMERGENCY
         return bool((out is not None and out.finished and landed) or emergency or (self._operator_land and landed and self._odometry_started))
 
     def status(self) -> AgentStatus:
