@@ -121,6 +121,7 @@ class TrackingStats:
 
 
 _NEXT_S = attrgetter("next_s")
+_MARKER_ID = attrgetter("marker_id")
 # Enum members read at the agent's step rate, as module constants (an enum class attribute read
 # costs ~70 ns); the same objects.
 _LANDED = FlightMode.LANDED
@@ -300,7 +301,7 @@ class Agent:
         observations = frame if isinstance(frame, MarkerObservations) else self.marker_detector.detect(frame, now_s)
         if observations.observations:
             self.localization.correct(observations)
-            self.markers_seen.update(o.marker_id for o in observations.observations)
+            self.markers_seen.update(map(_MARKER_ID, observations.observations))
         self.estimate = self.localization.estimate(now_s)
         # refresh the obstacle map at the localization rate (the detector publishes only changes
         # above its tolerance, so the planner re-costs only when something really moved)

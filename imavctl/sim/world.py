@@ -73,8 +73,7 @@ class World:
 
     # ------------------------------------------------------------------ truth
     def truth_pose(self, i: int) -> tuple[float, float, float, float, float, float]:
-        x, y, z, yaw, pitch, roll = self.dynamics.state[i, :6].tolist()
-        return (x, y, z, yaw, pitch, roll)
+        return tuple(self.dynamics.state[i, :6].tolist())
 
     def truth_velocity(self, i: int) -> tuple[float, float, float]:
         s = self.dynamics.state[i]
