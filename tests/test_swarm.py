@@ -78,3 +78,25 @@ def test_blind_camera_falls_back_on_odometry_and_still_completes(lab):
     assert blind["markers_detected"] == 0 and clear["markers_detected"] > 0
     # without markers the estimate is the odometry's, so its error against truth grows
     assert blind["localization_rms_m"] > clear["localization_rms_m"]
+
+
+def test_agent_rate_keeps_the_phase_as_before():
+    """_Rate.due (the agent's module rates) against the previous formula: same decisions and the
+    same next_s to the bit over irregular, sometimes late, sometimes repeated call times."""
+    import math
+
+    import numpy as np
+
+    from imavctl.agent.agent import _Rate
+
+    for hz in (10.0, 20.0, 30.0, 7.3):
+        rate, next_s, now = _Rate(hz), 0.0, 0.0
+        period = 1.0 / hz
+        rng = np.random.default_rng(int(hz * 10))
+        for _ in range(3000):
+            now += float(rng.choice([0.0, 1 / 200, 1 / 60, period, 3.7 * period]))
+            expected = not now + 1e-9 < next_s
+            if expected:
+                next_s += period * max(1, math.floor((now - next_s) / period) + 1)
+            assert rate.due(now) is expected
+            assert rate.next_s == next_s

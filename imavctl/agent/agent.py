@@ -141,10 +141,13 @@ class _Rate:
         self.next_s = 0.0
 
     def due(self, now_s: float) -> bool:
-        if now_s + 1e-9 < self.next_s:
+        next_s = self.next_s
+        if now_s + 1e-9 < next_s:
             return False
         # keep the phase; skip missed periods instead of bursting
-        self.next_s += self.period_s * max(1, math.floor((now_s - self.next_s) / self.period_s) + 1)
+        period_s = self.period_s
+        periods = math.floor((now_s - next_s) / period_s) + 1
+        self.next_s = next_s + period_s * (periods if periods > 1 else 1)
         return True
 
 
