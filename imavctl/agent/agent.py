@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from operator import attrgetter
 
 import numpy as np
 from pydantic import Field
@@ -17,6 +18,7 @@ from imavctl.agent.controller_profile import ControllerProfile, load_controller_
 from imavctl.agent.localization import Localization
 from imavctl.agent.marker_detector import MarkerDetector
 from imavctl.agent.messages import (
+    HOVER_COMMAND,
     DroneCommand,
     FlightMode,
     LocalizationEstimate,
@@ -118,6 +120,19 @@ class TrackingStats:
         }
 
 
+_NEXT_S = attrgetter("next_s")
+_MARKER_ID = attrgetter("marker_id")
+# Enum members read at the agent's step rate, as module constants (an enum class attribute read
+# costs ~70 ns); the same objects.
+_LANDED = FlightMode.LANDED
+_ESTIMATOR_START_MODES = frozenset({FlightMode.HOVERING, FlightMode.FLYING})
+_LANDED_MODES = frozenset({FlightMode.LANDED, FlightMode.EMERGENCY})
+_LANDED_STATES = frozenset({SupervisorState.LANDED, SupervisorState.EMERGENCY})
+_SUP_EMERGENCY = SupervisorState.EMERGENCY
+_LINK_LOST = SupervisorState.LINK_LOST_HOVERING
+_BATTERY_CRITICAL, _BATTERY_LOW = BatteryState.CRITICAL, BatteryState.LOW
+
+
 class _Rate:
     __slots__ = ("period_s", "next_s")
 
@@ -126,10 +141,13 @@ class _Rate:
         self.next_s = 0.0
 
     def due(self, now_s: float) -> bool:
-        if now_s + 1e-9 < self.next_s:
+        next_s = self.next_s
+        if now_s + 1e-9 < next_s:
             return False
         # keep the phase; skip missed periods instead of bursting
-        self.next_s += self.period_s * max(1, math.floor((now_s - self.next_s) / self.period_s) + 1)
+        period_s = self.period_s
+        periods = math.floor((now_s - next_s) / period_s) + 1
+        self.next_s = next_s + period_s * (periods if periods > 1 else 1)
         return True
 
 
@@ -244,28 +262,30 @@ class Agent:
         navdata = self.driver.navdata()
         if navdata is not None:
             self.navdata = navdata
-        flight_mode = self.navdata.mode if self.navdata else FlightMode.LANDED
+        flight_mode = self.navdata.mode if self.navdata else _LANDED
 
-        if self._rate_odometry.due(now_s):
+        # `late` (now_s + 1e-9 >= next_s) is _Rate.due's own test: the call is made only when due
+        late = now_s + 1e-9
+        if late >= self._rate_odometry.next_s and self._rate_odometry.due(now_s):
             self._step_odometry(now_s, navdata, flight_mode)
-        if self._rate_localization.due(now_s):
+        if late >= self._rate_localization.next_s and self._rate_localization.due(now_s):
             self._step_localization(now_s)
-        if self._rate_supervisor.due(now_s):
+        if late >= self._rate_supervisor.next_s and self._rate_supervisor.due(now_s):
             self._step_supervisor(now_s, flight_mode)
-        if self._rate_scheduler.due(now_s):
+        if late >= self._rate_scheduler.next_s and self._rate_scheduler.due(now_s):
             self._step_scheduler(now_s, flight_mode)
-        if self._rate_planner.due(now_s):
+        if late >= self._rate_planner.next_s and self._rate_planner.due(now_s):
             self._step_planner(now_s)
-        if self._rate_controller.due(now_s):
+        if late >= self._rate_controller.next_s and self._rate_controller.due(now_s):
             self._step_controller(now_s)
-        if self._rate_share.due(now_s):
+        if late >= self._rate_share.next_s and self._rate_share.due(now_s):
             self.bus.publish(self.supervisor.pose_message(now_s, self.pose()))
-        self.next_due_s = min(r.next_s for r in self._rates)
+        self.next_due_s = min(map(_NEXT_S, self._rates))
 
     def _step_odometry(self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode) -> None:
         if not self._odometry_started:
             # The original starts its estimators once the drone hovers after take-off (reference 9).
-            if self.navdata is not None and flight_mode in (FlightMode.HOVERING, FlightMode.FLYING):
+            if self.navdata is not None and flight_mode in _ESTIMATOR_START_MODES:
                 start_pose = (self.pad_pose[0], self.pad_pose[1], self.navdata.altitude_m, self.pad_pose[3], 0.0, 0.0)
                 self.pose_estimator.start(now_s, self.navdata, start_pose)
                 self._odometry_started = True
@@ -284,7 +304,7 @@ class Agent:
         observations = frame if isinstance(frame, MarkerObservations) else self.marker_detector.detect(frame, now_s)
         if observations.observations:
             self.localization.correct(observations)
-            self.markers_seen.update(o.marker_id for o in observations.observations)
+            self.markers_seen.update(map(_MARKER_ID, observations.observations))
         self.estimate = self.localization.estimate(now_s)
         # refresh the obstacle map at the localization rate (the detector publishes only changes
         # above its tolerance, so the planner re-costs only when something really moved)
@@ -304,16 +324,16 @@ class Agent:
             self.planner.reset()
         self.controller_active = out.controller_active
         # while the link to the drone is down it hovers on its own: the mission clock stops
-        if self.supervisor.state == SupervisorState.LINK_LOST_HOVERING:
+        if self.supervisor.state == _LINK_LOST:
             self.scheduler.suspend(now_s)
         elif self.scheduler_suspended_for_link:
             self.scheduler.resume(now_s)
-        self.scheduler_suspended_for_link = self.supervisor.state == SupervisorState.LINK_LOST_HOVERING
-        if out.battery == BatteryState.CRITICAL and not self._operator_land:
+        self.scheduler_suspended_for_link = self.supervisor.state == _LINK_LOST
+        if out.battery == _BATTERY_CRITICAL and not self._operator_land:
             self._operator_land = True
             self.scheduler.abort_to_land()
             self.log_event(now_s, "battery critical: landing now")
-        elif out.battery == BatteryState.LOW and not self._low_battery_handled:
+        elif out.battery == _BATTERY_LOW and not self._low_battery_handled:
             self._low_battery_handled = True
             self.scheduler.land_after_current_task()
             self.log_event(now_s, "battery low: landing after the current task")
@@ -350,7 +370,7 @@ class Agent:
 
     def _step_controller(self, now_s: float) -> None:
         if not self.controller_active or not self.driver.link_ok():
-            self.last_command = DroneCommand()
+            self.last_command = HOVER_COMMAND
             return
         command = self.controller.step(now_s, self.pose(), self.velocity_world(), self.yaw_ref_rad)
         self.last_command = command
@@ -370,10 +390,10 @@ class Agent:
         out = self._scheduler_output
         landed = (
             self.navdata is not None
-            and self.navdata.mode in (FlightMode.LANDED, FlightMode.EMERGENCY)
-            and self.supervisor.state in (SupervisorState.LANDED, SupervisorState.EMERGENCY)
+            and self.navdata.mode in _LANDED_MODES
+            and self.supervisor.state in _LANDED_STATES
         )
-        emergency = self.supervisor.state == SupervisorState.EMERGENCY
+        emergency = self.supervisor.state == _SUP_EMERGENCY
         return bool((out is not None and out.finished and landed) or emergency or (self._operator_land and landed and self._odometry_started))
 
     def status(self) -> AgentStatus:
