@@ -205,13 +205,11 @@ class _PreviousSensor(GeometricMarkerSensor):
         return blocked | np.any(solid, axis=1)
 
 
-@pytest.mark.parametrize("scalar_max", [0, 1000], ids=["vectorized-occlusion", "scalar-occlusion"])
-def test_vectorized_visibility_equals_the_previous_implementation(imav_arena, scalar_max):
-    """The rewrite (fewer numpy calls per frame, for speed) gives the same masks and corners (to
-    1e-9 px) as before, over random poses through the arena with and without drone occluders,
-    with either occlusion path (array ops, or float loops for few targets)."""
+def test_kernel_visibility_equals_the_reference_and_the_previous_implementation(imav_arena):
+    """The compiled kernel (visible_mask) gives the same masks and corners (to 1e-9 px) as the
+    vectorized numpy reference (visible_mask_reference) and the version before both, over random
+    poses through the arena with and without drone occluders (spheres, or circles every third)."""
     fast = GeometricMarkerSensor(imav_arena, CameraModel())
-    fast.SCALAR_OCCLUSION_MAX_TARGETS = fast.SCALAR_OCCLUSION_MAX_PAIRS = scalar_max
     ref = _PreviousSensor(imav_arena, CameraModel())
     rng = np.random.default_rng(11)
     seen = blocked_by_drones = 0
@@ -226,9 +224,11 @@ def test_vectorized_visibility_equals_the_previous_implementation(imav_arena, sc
             if k % 3 == 2:
                 occ = occ[:, [0, 1, 3]]
         m_fast, uv_fast = fast.visible_mask(pose, occ)
+        m_np, uv_np = fast.visible_mask_reference(pose, occ)
         m_ref, uv_ref = ref.visible_mask(pose, occ)
-        assert np.array_equal(m_fast, m_ref), pose
+        assert np.array_equal(m_fast, m_ref) and np.array_equal(m_np, m_ref), pose
         np.testing.assert_allclose(uv_fast, uv_ref, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(uv_np, uv_ref, rtol=0, atol=1e-9)
         seen += int(m_ref.sum())
         if occ is not None:
             blocked_by_drones += int(ref.visible_mask(pose)[0].sum() - m_ref.sum())

@@ -31,6 +31,7 @@ from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import Array, euler_zyx, pose_to_matrix
+from imavctl.jit import njit, warmup
 from imavctl.platform.camera import (
     R_MARKER_CVMARKER,
     CameraModel,
@@ -61,52 +62,174 @@ def _segments_hit_balls(p: Array, d: Array, centres: Array, radii: Array) -> Arr
     return (np.sqrt((closest * closest).sum(axis=2)) < radii).any(axis=1)
 
 
-def _hits_circles(px: float, py: float, dx: float, dy: float, circles: list) -> bool:
-    """Segment (px, py) + t (dx, dy), t in [0, 1], within r of a circle (x, y, r, ...)? Scalar form
-    of _segments_hit_balls in 2D."""
-    den = max(dx * dx + dy * dy, 1e-12)
-    for c in circles:
-        rx, ry = c[0] - px, c[1] - py
-        t = min(max((dx * rx + dy * ry) / den, 0.0), 1.0)
-        qx, qy = dx * t - rx, dy * t - ry
-        if math.sqrt(qx * qx + qy * qy) < c[2]:
-            return True
-    return False
+# --- compiled kernels (numba) -----------------------------------------------------------------
+# visible_mask runs once per camera frame per drone over ~40 markers: as numpy it is ~40 calls on
+# tiny arrays (~90 us a frame), as one kernel a few us. The kernel applies the rules of the module
+# docstring with the formulas of the numpy reference (GeometricMarkerSensor.visible_mask_reference,
+# which tests compare it to), marker by marker, and tests occlusion only for the markers that pass.
+
+# Layout of the packed per-arena constants the kernel reads (built once in GeometricMarkerSensor).
+_P_MIN_RANGE, _P_MAX_RANGE, _P_COS_FACING, _P_U_LO, _P_V_LO, _P_U_HI, _P_V_HI = 0, 1, 2, 3, 4, 5, 6
+_P_MIN_PERIM, _P_MAX_PERIM, _P_FX, _P_FY, _P_CX, _P_CY = 7, 8, 9, 10, 11, 12
+_W_AX, _W_AY, _W_EX, _W_EY, _W_NX, _W_NY, _W_C, _W_LEN, _W_HEIGHT, _W_WIN_FROM, _W_WIN_TO = range(11)
 
 
-def _hits_spheres(px: float, py: float, pz: float, dx: float, dy: float, dz: float, spheres: list) -> bool:
-    """The 3D case of _hits_circles for spheres (x, y, z, r)."""
+@njit
+def _segment_hits_balls(px, py, pz, dx, dy, dz, balls, dim):
+    """Segment p + t d (t in [0, 1]) within r of any ball: 2D circles (x, y, r) when dim == 2,
+    3D spheres (x, y, z, r) when dim == 3 (closest point by the clamped projection)."""
+    if dim == 2:
+        den = max(dx * dx + dy * dy, 1e-12)
+        for i in range(balls.shape[0]):
+            rx, ry = balls[i, 0] - px, balls[i, 1] - py
+            t = min(max((dx * rx + dy * ry) / den, 0.0), 1.0)
+            qx, qy = dx * t - rx, dy * t - ry
+            if math.sqrt(qx * qx + qy * qy) < balls[i, 2]:
+                return True
+        return False
     den = max(dx * dx + dy * dy + dz * dz, 1e-12)
-    for c in spheres:
-        rx, ry, rz = c[0] - px, c[1] - py, c[2] - pz
+    for i in range(balls.shape[0]):
+        rx, ry, rz = balls[i, 0] - px, balls[i, 1] - py, balls[i, 2] - pz
         t = min(max((dx * rx + dy * ry + dz * rz) / den, 0.0), 1.0)
         qx, qy, qz = dx * t - rx, dy * t - ry, dz * t - rz
-        if math.sqrt(qx * qx + qy * qy + qz * qz) < c[3]:
+        if math.sqrt(qx * qx + qy * qy + qz * qz) < balls[i, 3]:
             return True
     return False
 
 
-def _hits_walls(px: float, py: float, pz: float, dx: float, dy: float, dz: float, walls: list) -> bool:
-    """Scalar form of GeometricMarkerSensor._walls_block for one segment."""
+@njit
+def _segment_hits_walls(px, py, pz, dx, dy, dz, walls, windows):
+    """Segment p + s d (s in (0, 1)) through a solid part of a wall: below its height and not in
+    one of its windows (openings: along-wall interval x height interval)."""
     ex_end, ey_end = px + dx, py + dy
-    for (ax, ay), (ex, ey), (nx, ny), c, wall_len, height, windows in walls:
+    for j in range(walls.shape[0]):
+        nx, ny, c = walls[j, _W_NX], walls[j, _W_NY], walls[j, _W_C]
         if (nx * px + ny * py - c) * (ex_end * nx + ey_end * ny - c) >= 1e-9:
             continue   # both ends clearly on one side of the wall line
+        ex, ey = walls[j, _W_EX], walls[j, _W_EY]
         den = dy * ex - dx * ey
         if not abs(den) > 1e-12:
-            continue
-        rx, ry = ax - px, ay - py
+            continue   # parallel
+        rx, ry = walls[j, _W_AX] - px, walls[j, _W_AY] - py
         s = (ry * ex - rx * ey) / den
         t = (dx * ry - dy * rx) / den
         if not (0.0 < s < 1.0 and 0.0 <= t <= 1.0):
             continue
         z_hit = pz + s * dz
-        if not z_hit <= height:
+        if not z_hit <= walls[j, _W_HEIGHT]:
             continue
-        along = t * wall_len
-        if not any(w_from < along < w_to and w_bot < z_hit < w_top for w_from, w_to, w_bot, w_top in windows):
+        along = t * walls[j, _W_LEN]
+        opening = False
+        for w in range(int(walls[j, _W_WIN_FROM]), int(walls[j, _W_WIN_TO])):
+            if windows[w, 0] < along < windows[w, 1] and windows[w, 2] < z_hit < windows[w, 3]:
+                opening = True
+                break
+        if not opening:
             return True
     return False
+
+
+@njit
+def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, circles, walls, windows, occluders):
+    """visible_mask in one call: (mask (n,), uv (n, 4, 2), NaN for markers out of range/facing).
+
+    points (n, 5, 3): the 4 world corners + centre of each marker; params: see _P_*; walls: see
+    _W_*, windows (M, 4) from, to, bottom, top; occluders (K, 3) circles or (K, 4) spheres."""
+    # Camera in the world: T_world_body (R = Rz Ry Rx) T_body_camera, entries as in _camera_in_world.
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    r_wb = np.empty((3, 4))
+    r_wb[0, 0], r_wb[0, 1], r_wb[0, 2], r_wb[0, 3] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr, x
+    r_wb[1, 0], r_wb[1, 1], r_wb[1, 2], r_wb[1, 3] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr, y
+    r_wb[2, 0], r_wb[2, 1], r_wb[2, 2], r_wb[2, 3] = -sp, cp * sr, cp * cr, z
+    t_wc = np.empty((3, 4))
+    for i in range(3):
+        for j in range(4):
+            t_wc[i, j] = r_wb[i, 0] * t_bc[0, j] + r_wb[i, 1] * t_bc[1, j] + r_wb[i, 2] * t_bc[2, j] + r_wb[i, 3] * t_bc[3, j]
+    px, py, pz = t_wc[0, 3], t_wc[1, 3], t_wc[2, 3]
+
+    n = points.shape[0]
+    mask = np.zeros(n, dtype=np.bool_)
+    uv = np.full((n, 4, 2), np.nan)
+    fx, fy, ccx, ccy = params[_P_FX], params[_P_FY], params[_P_CX], params[_P_CY]
+    occ_dim = 2 if occluders.shape[1] == 3 else 3
+    for k in range(n):
+        dx, dy, dz = points[k, 4, 0] - px, points[k, 4, 1] - py, points[k, 4, 2] - pz   # camera -> centre
+        rng = math.sqrt(dx * dx + dy * dy + dz * dz)
+        cos_facing = (dx * normals[k, 0] + dy * normals[k, 1] + dz * normals[k, 2]) / -max(rng, 1e-9)
+        if not (rng >= params[_P_MIN_RANGE] and rng <= params[_P_MAX_RANGE] and cos_facing >= params[_P_COS_FACING]):
+            continue
+        ok = True
+        for j in range(4):
+            qx, qy, qz = points[k, j, 0] - px, points[k, j, 1] - py, points[k, j, 2] - pz
+            cam_x = qx * t_wc[0, 0] + qy * t_wc[1, 0] + qz * t_wc[2, 0]
+            cam_y = qx * t_wc[0, 1] + qy * t_wc[1, 1] + qz * t_wc[2, 1]
+            cam_z = qx * t_wc[0, 2] + qy * t_wc[1, 2] + qz * t_wc[2, 2]
+            front = cam_z > 0.05
+            zs = cam_z if front else 1.0
+            u = cam_x * fx / zs + ccx
+            v = cam_y * fy / zs + ccy
+            uv[k, j, 0], uv[k, j, 1] = u, v
+            if not (front and u >= params[_P_U_LO] and u <= params[_P_U_HI] and v >= params[_P_V_LO] and v <= params[_P_V_HI]):
+                ok = False
+        if not ok:
+            continue
+        perimeter = 0.0
+        for j in range(4):
+            i = (j + 1) % 4
+            perimeter += math.hypot(uv[k, i, 0] - uv[k, j, 0], uv[k, i, 1] - uv[k, j, 1])
+        if not (perimeter >= params[_P_MIN_PERIM] and perimeter <= params[_P_MAX_PERIM]):
+            continue
+        # Occlusion: the segment camera -> centre, stopped 2 cm short of the marker.
+        length = rng
+        f = (length - 0.02) / max(length, 1e-9)
+        sx, sy_, sz = dx * f, dy * f, dz * f
+        if _segment_hits_balls(px, py, pz, sx, sy_, sz, circles, 2):
+            continue
+        if _segment_hits_walls(px, py, pz, sx, sy_, sz, walls, windows):
+            continue
+        if _segment_hits_balls(px, py, pz, sx, sy_, sz, occluders, occ_dim):
+            continue
+        mask[k] = True
+    return mask, uv
+
+
+@njit
+def _drone_marker_kernel(rvec, tvec, t_bc):
+    """camera_to_drone_marker for one PnP result: [x, y, z, yaw, pitch, roll, range] (7,).
+
+    Rodrigues as OpenCV computes it (R = cos I + (1 - cos) r r^T + sin [r]x, r the unit axis),
+    then T_body_camera T_camera_cvmarker R_cvmarker_marker with 3x3 products and ZYX Euler angles."""
+    wx, wy, wz = rvec[0, 0], rvec[1, 0], rvec[2, 0]
+    theta = math.sqrt(wx * wx + wy * wy + wz * wz)
+    r = np.empty((3, 3))
+    if theta < 2.220446049250313e-16:
+        for i in range(3):
+            for j in range(3):
+                r[i, j] = 1.0 if i == j else 0.0
+    else:
+        c, s = math.cos(theta), math.sin(theta)
+        c1 = 1.0 - c
+        ax, ay, az = wx / theta, wy / theta, wz / theta
+        r[0, 0], r[0, 1], r[0, 2] = c + c1 * ax * ax, c1 * ax * ay - s * az, c1 * ax * az + s * ay
+        r[1, 0], r[1, 1], r[1, 2] = c1 * ay * ax + s * az, c + c1 * ay * ay, c1 * ay * az - s * ax
+        r[2, 0], r[2, 1], r[2, 2] = c1 * az * ax - s * ay, c1 * az * ay + s * ax, c + c1 * az * az
+    # R_camera_marker = R_camera_cvmarker R_cvmarker_marker; R_cvmarker_marker = R_MARKER_CVMARKER^T
+    # permutes columns: marker x = cv z, y = cv x, z = cv y.
+    out = np.empty(7)
+    rot = np.empty((3, 3))
+    for i in range(3):
+        b0, b1, b2 = t_bc[i, 0], t_bc[i, 1], t_bc[i, 2]
+        rot[i, 0] = b0 * r[0, 2] + b1 * r[1, 2] + b2 * r[2, 2]
+        rot[i, 1] = b0 * r[0, 0] + b1 * r[1, 0] + b2 * r[2, 0]
+        rot[i, 2] = b0 * r[0, 1] + b1 * r[1, 1] + b2 * r[2, 1]
+        out[i] = b0 * tvec[0, 0] + b1 * tvec[1, 0] + b2 * tvec[2, 0] + t_bc[i, 3]
+    out[3] = math.atan2(rot[1, 0], rot[0, 0])
+    out[4] = -math.asin(max(-1.0, min(1.0, rot[2, 0])))
+    out[5] = math.atan2(rot[2, 1], rot[2, 2])
+    out[6] = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+    return out
 
 
 def camera_to_drone_marker(camera: CameraModel, rvec: Array, tvec: Array, t_body_camera: Array | None = None) -> Array:
@@ -123,6 +246,7 @@ def camera_to_drone_marker(camera: CameraModel, rvec: Array, tvec: Array, t_body
 
 
 _R_CVMARKER_MARKER: Array = np.ascontiguousarray(R_MARKER_CVMARKER.T)
+_NO_OCCLUDERS: Array = np.zeros((0, 4))
 
 
 class GeometricMarkerSensor:
@@ -163,7 +287,7 @@ class GeometricMarkerSensor:
         max_dim = max(camera.width_px, camera.height_px)
         self._min_perimeter_px = 4.0 * self.config.min_size_ratio * max_dim
         self._max_perimeter_px = 4.0 * self.config.max_size_ratio * max_dim
-        # Per-arena constants of the per-frame tests (see visible_mask / _occluded).
+        # Per-arena constants of the per-frame tests (see visible_mask_reference / _occluded_vectorized).
         self._points_world = np.concatenate([self.corners_world, self.centres[:, None, :]], axis=1)  # (n, 5, 3)
         m = self.config.edge_margin_px
         self._f_px = np.array([camera.fx, camera.fy])
@@ -187,16 +311,41 @@ class GeometricMarkerSensor:
         self._win_onehot[np.arange(len(wins)), self._win_wall] = 1.0
         self._circle_r = self.circles[:, 2].copy() if len(self.circles) else np.zeros(0)
         self._id_list: list[int] = self.ids.tolist()
-        self._scalar_scene: tuple | None = None   # the obstacles as Python lists, built on first use
+        # The same constants packed for _visible_kernel (float64, C-contiguous; layouts _P_*, _W_*).
+        self._params = np.array([
+            self.config.min_range_m, self.config.max_range_m, self._cos_facing_min, m, m,
+            camera.width_px - 1 - m, camera.height_px - 1 - m, self._min_perimeter_px, self._max_perimeter_px,
+            camera.fx, camera.fy, camera.cx, camera.cy,
+        ], dtype=float)
+        order = np.argsort(self._win_wall, kind="stable")   # each wall's windows contiguous
+        self._windows_packed = np.ascontiguousarray(self._win_box[order])
+        counts = np.bincount(self._win_wall, minlength=len(self.wall_segments)) if len(wins) else np.zeros(len(self.wall_segments), int)
+        win_to = np.cumsum(counts)
+        self._walls_packed = np.ascontiguousarray(np.c_[
+            a, e, self._wall_n, self._wall_c, self._wall_len, self.wall_heights, win_to - counts, win_to,
+        ].reshape(-1, 11), dtype=float)
+        self._circles_packed = np.ascontiguousarray(self.circles[:, :3], dtype=float).reshape(-1, 3)
+        self._normals = np.ascontiguousarray(self.normals)
+        self._t_bc = np.ascontiguousarray(self._t_body_camera, dtype=float)
 
     # --- geometry -------------------------------------------------------------------------
     def visible_mask(self, drone_pose: Pose6 | Array, occluders: Array | None = None) -> tuple[Array, Array]:
         """(mask over arena markers, (n, 4, 2) projected true corners; NaN outside range/facing).
 
-        Runs once per camera frame per drone with ~40 markers, where numpy's per-call overhead, not
-        the arithmetic, is the cost: every test is one array operation over all markers (corners and
-        centre stacked as 5 points), with no per-candidate gathers; occlusion only for the survivors.
-        """
+        One compiled kernel call per camera frame (see _visible_kernel); visible_mask_reference is
+        the same rules as array operations, which tests compare the kernel to."""
+        x, y, z, yaw, pitch, roll = drone_pose
+        occ = _NO_OCCLUDERS if occluders is None else np.ascontiguousarray(occluders, dtype=float)
+        return _visible_kernel(
+            float(x), float(y), float(z), float(yaw), float(pitch), float(roll), self._t_bc, self._points_world,
+            self._normals, self._params, self._circles_packed, self._walls_packed, self._windows_packed,
+            occ.reshape(0, 4) if occ.size == 0 else occ,
+        )
+
+    def visible_mask_reference(self, drone_pose: Pose6 | Array, occluders: Array | None = None) -> tuple[Array, Array]:
+        """visible_mask as vectorized numpy over all markers (the documented reference): every test
+        is one array operation over all markers (corners and centre stacked as 5 points), occlusion
+        only for the survivors."""
         cfg = self.config
         r_wc, p_wc = self._camera_in_world(drone_pose)
         d = self._points_world - p_wc                          # (n, 5, 3) camera -> point, world
@@ -209,8 +358,7 @@ class GeometricMarkerSensor:
         pc = d[:, :4] @ r_wc                                   # (n, 4, 3) corners in the camera frame
         z = pc[..., 2]
         front = z > 0.05
-        # (f x) / z + c, in the previous order: PnP amplifies even last-bit differences in corners
-        uv = pc[..., :2] * self._f_px / np.where(front, z, 1.0)[..., None] + self._c_px
+        uv = pc[..., :2] * self._f_px / np.where(front, z, 1.0)[..., None] + self._c_px   # (f x) / z + c
         inside = ((uv >= self._uv_lo) & (uv <= self._uv_hi)).all(axis=(1, 2))
         uvc = uv.view(np.complex128)[..., 0]                  # (n, 4) corners as u + iv
         perim = np.abs(np.diff(uvc, axis=1, append=uvc[:, :1])).sum(axis=1)
@@ -218,64 +366,19 @@ class GeometricMarkerSensor:
         uv_all = np.where(cand[:, None, None], uv, np.nan)
         idx = np.flatnonzero(ok)
         if len(idx):
-            blocked = self._occluded(p_wc, self.centres[idx], occluders)
+            blocked = self._occluded_vectorized(p_wc, self.centres[idx], occluders)
             ok[idx[blocked]] = False
         return ok, uv_all
 
     def _camera_in_world(self, drone_pose: Pose6 | Array) -> tuple[Array, Array]:
-        """(R, p) of the camera in the world, T_world_body T_body_camera (the 4x4 product, kept
-        bit-identical to the previous version; a 3x3 form is no faster)."""
+        """(R, p) of the camera in the world, T_world_body T_body_camera."""
         t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
         return t_wc[:3, :3], t_wc[:3, 3]
 
-    # For few targets the occlusion test runs as plain-float loops: with ~2 visible markers a frame,
-    # ~35 numpy calls on tiny arrays cost more than the arithmetic (measured: 10-20 us against
-    # 30-60 us). The loops grow with targets x drone occluders, so many pairs take the array path.
-    SCALAR_OCCLUSION_MAX_TARGETS = 4
-    SCALAR_OCCLUSION_MAX_PAIRS = 60   # targets x occluders (2 x 29 drones: 53 us scalar, 63 us arrays)
-
-    def _occluded(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
-        """(k,) True where the segment camera -> target is blocked. The segment stops 2 cm short
-        of the marker so the marker's own pole/wall face does not count (facing handles that)."""
-        k = len(targets)
-        n_occ = 0 if occluders is None else len(occluders)
-        if k <= self.SCALAR_OCCLUSION_MAX_TARGETS and k * n_occ <= self.SCALAR_OCCLUSION_MAX_PAIRS:
-            return self._occluded_scalar(cam_p, targets, occluders)
-        return self._occluded_vectorized(cam_p, targets, occluders)
-
-    def _occluded_scalar(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
-        """_occluded_vectorized in Python floats, same formulas in the same order (for few targets)."""
-        if self._scalar_scene is None:
-            win = [[] for _ in range(len(self.wall_segments))]
-            for j, box in zip(self._win_wall.tolist(), self._win_box.tolist()):
-                win[j].append(box)
-            self._scalar_scene = (
-                self.circles.tolist(),
-                list(zip(self._wall_a.tolist(), self._wall_e.tolist(), self._wall_n.tolist(), self._wall_c.tolist(),
-                         self._wall_len.tolist(), self.wall_heights.tolist(), win)),
-            )
-        poles, walls = self._scalar_scene
-        px, py, pz = cam_p.tolist()
-        balls2, balls3 = [], []
-        if occluders is not None and len(occluders):
-            occ = np.asarray(occluders, dtype=float)
-            (balls2 if occ.shape[1] == 3 else balls3).extend(occ.tolist())
-        out = []
-        for tx, ty, tz in targets.tolist():
-            dx, dy, dz = tx - px, ty - py, tz - pz
-            length = math.sqrt(dx * dx + dy * dy + dz * dz)
-            f = (length - 0.02) / max(length, 1e-9)
-            dx, dy, dz = dx * f, dy * f, dz * f
-            out.append(
-                _hits_circles(px, py, dx, dy, poles)
-                or _hits_walls(px, py, pz, dx, dy, dz, walls)
-                or _hits_circles(px, py, dx, dy, balls2)
-                or _hits_spheres(px, py, pz, dx, dy, dz, balls3)
-            )
-        return np.array(out, dtype=bool)
-
     def _occluded_vectorized(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
-        """_occluded as array operations over (targets x obstacles)."""
+        """(k,) True where the segment camera -> target is blocked, as array operations over
+        (targets x obstacles). The segment stops 2 cm short of the marker so the marker's own
+        pole/wall face does not count (facing handles that)."""
         d = targets - cam_p
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
         d_short = d * ((length - 0.02) / np.maximum(length, 1e-9))[:, None]
@@ -348,13 +451,21 @@ class GeometricMarkerSensor:
                 )
                 if not ok:
                     continue
-                pose = camera_to_drone_marker(self.camera, rvec, tvec, self._t_body_camera).tolist()
-                x, y, z = pose[0], pose[1], pose[2]
-                observations.append(
-                    MarkerObservation(
-                        marker_id=self._id_list[k],
-                        pose_in_drone=tuple(pose),
-                        range_m=math.sqrt(x**2 + y**2 + z**2),
-                    )
-                )
+                *pose, range_m = _drone_marker_kernel(rvec, tvec, self._t_bc).tolist()
+                observations.append(MarkerObservation(self._id_list[k], tuple(pose), range_m))
         return MarkerObservations(time_s=now_s, observations=tuple(observations))
+
+
+@warmup
+def _warm_up_kernels() -> None:
+    """Compile (or load) the kernels with the argument types observe() passes."""
+    points = np.zeros((1, 5, 3))
+    points[0, :, 0] = 2.0
+    t_bc = np.eye(4)
+    params = np.array([0.5, 5.5, 0.3, 2.0, 2.0, 637.0, 357.0, 115.0, 1280.0, 560.0, 560.0, 320.0, 180.0])
+    walls = np.zeros((1, 11))
+    walls[0, [_W_EX, _W_NY, _W_LEN, _W_HEIGHT, _W_WIN_TO]] = 1.0
+    for occluders in (np.zeros((0, 4)), np.array([[1.0, 0.0, 0.0, 0.1]]), np.array([[1.0, 0.0, 0.1]])):
+        _visible_kernel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, t_bc, points, np.ones((1, 3)), params,
+                        np.zeros((1, 3)), walls, np.zeros((1, 4)), occluders)
+    _drone_marker_kernel(np.full((3, 1), 0.1), np.ones((3, 1)), t_bc)

@@ -1,0 +1,203 @@
+"""Compiled marker-sensor kernels against their numpy/OpenCV references, with numbers.
+
+Random poses through the arena rarely put a window edge, a pole or another drone on the line of
+sight, so these tests aim the camera at a chosen marker from inside its visibility cone: nearly
+every frame then has candidates whose fate is decided by occlusion (poles, solid wall, window
+openings, drones)."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from imavctl.platform.camera import CameraModel
+from imavctl.sim.marker_sensor import GeometricMarkerSensor, _drone_marker_kernel, camera_to_drone_marker
+
+
+@pytest.fixture(scope="module")
+def sensor(imav_arena):
+    return GeometricMarkerSensor(imav_arena, CameraModel())
+
+
+@pytest.fixture(scope="module")
+def open_sensor(imav_arena):
+    """The same sensor without poles and walls: what it sees is what occlusion could hide."""
+    s = GeometricMarkerSensor(imav_arena, CameraModel())
+    s._circles_packed = np.zeros((0, 3))
+    s._walls_packed = np.zeros((0, 11))
+    return s
+
+
+def _aimed_pose(sensor, marker, dist_m, off_normal_rad, elev_rad, aim_err, pitch, roll):
+    """A drone pose dist_m from marker's centre, off_normal_rad around its normal (in the plane)
+    and elev_rad above it, looking at it (yaw), with a yaw error aim_err and small tilts."""
+    c, n = sensor.centres[marker], sensor.normals[marker]
+    heading = math.atan2(n[1], n[0]) + off_normal_rad
+    p = c + dist_m * np.array([math.cos(heading) * math.cos(elev_rad), math.sin(heading) * math.cos(elev_rad),
+                               math.sin(elev_rad)])
+    yaw = math.atan2(c[1] - p[1], c[0] - p[0]) + aim_err
+    return (float(p[0]), float(p[1]), float(p[2]), yaw, pitch, roll)
+
+
+def _drones_on_the_way(pose, target, rng, count):
+    """count drone spheres near the line camera -> target (some block it, some do not)."""
+    p, t = np.array(pose[:3]), np.asarray(target)
+    s = rng.uniform(0.15, 0.95, (count, 1))
+    centres = p + s * (t - p) + rng.normal(0.0, 0.35, (count, 3))
+    return np.c_[centres, np.full(count, 0.3)]
+
+
+def _check_equal(sensor, pose, occ):
+    m_k, uv_k = sensor.visible_mask(pose, occ)
+    m_r, uv_r = sensor.visible_mask_reference(pose, occ)
+    assert np.array_equal(m_k, m_r), (pose, occ)
+    np.testing.assert_allclose(uv_k, uv_r, rtol=0, atol=1e-9)
+    return m_k
+
+
+def test_kernel_equals_reference_when_aimed_at_markers(sensor, open_sensor):
+    rng = np.random.default_rng(5)
+    n_markers = len(sensor.ids)
+    visible = hidden_by_scene = hidden_by_drones = 0
+    for k in range(3000):
+        marker = k % n_markers
+        pose = _aimed_pose(sensor, marker, rng.uniform(0.4, 6.0), rng.uniform(-1.3, 1.3), rng.uniform(-0.4, 0.4),
+                           rng.normal(0, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2))
+        occ = None
+        if k % 2:
+            occ = _drones_on_the_way(pose, sensor.centres[marker], rng, int(rng.integers(1, 5)))
+            if k % 4 == 3:
+                occ = np.ascontiguousarray(occ[:, [0, 1, 3]])   # drones as circles
+        m = _check_equal(sensor, pose, occ)
+        unoccluded = open_sensor.visible_mask(pose)[0]
+        alone = sensor.visible_mask(pose)[0]
+        visible += int(m.sum())
+        hidden_by_scene += int(unoccluded.sum() - alone.sum())
+        hidden_by_drones += int(alone.sum() - m.sum())
+    # Occlusion is exercised: by poles/walls (alone < unoccluded) and by drones (m < alone).
+    assert visible > 1500 and hidden_by_scene > 300 and hidden_by_drones > 300, (visible, hidden_by_scene, hidden_by_drones)
+
+
+def test_kernel_equals_reference_through_the_windows(sensor, imav_arena):
+    """Rays through the window openings, on and near their edges (the only place where the
+    window rule decides)."""
+    rng = np.random.default_rng(9)
+    through = blocked = 0
+    for wall in imav_arena.walls:
+        (ax, ay), (bx, by) = wall.start, wall.end
+        length = math.hypot(bx - ax, by - ay)
+        ux, uy = (bx - ax) / length, (by - ay) / length
+        for w in wall.windows:
+            for _ in range(800):
+                along = rng.uniform(w.from_m - 0.3, w.to_m + 0.3)
+                height = rng.uniform(w.bottom_m - 0.3, w.top_m + 0.3)
+                side = rng.choice([-1.0, 1.0])
+                back = rng.uniform(0.5, 3.0)
+                # camera behind the wall, looking through the point (along, height) of the wall
+                wx, wy = ax + ux * along, ay + uy * along
+                px, py = wx - side * uy * back + rng.normal(0, 0.5), wy + side * ux * back + rng.normal(0, 0.5)
+                pz = height + rng.normal(0, 0.3)
+                yaw = math.atan2(wy - py, wx - px)
+                pitch = -math.atan2(height - pz, math.hypot(wx - px, wy - py)) * 0.5
+                pose = (px, py, pz, yaw, pitch, rng.uniform(-0.1, 0.1))
+                m = _check_equal(sensor, pose, None)
+                through += int(m.sum())
+                blocked += int(len(m) - m.sum())
+    assert through > 200 and blocked > 200, (through, blocked)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    marker=st.integers(0, 39), dist=st.floats(0.3, 6.5), off_normal=st.floats(-1.5, 1.5), elev=st.floats(-0.6, 0.6),
+    aim_err=st.floats(-0.6, 0.6), pitch=st.floats(-0.3, 0.3), roll=st.floats(-0.3, 0.3),
+    drone=st.none() | st.tuples(st.floats(0.05, 0.95), st.floats(-0.5, 0.5), st.floats(-0.5, 0.5),
+                                 st.floats(0.05, 0.5), st.booleans()),
+)
+def test_property_kernel_equals_reference(sensor, marker, dist, off_normal, elev, aim_err, pitch, roll, drone):
+    """Any pose aimed near a marker, with or without a drone (sphere or circle) near the line."""
+    marker %= len(sensor.ids)
+    pose = _aimed_pose(sensor, marker, dist, off_normal, elev, aim_err, pitch, roll)
+    occ = None
+    if drone is not None:
+        s, ox, oy, r, as_sphere = drone
+        c = np.array(pose[:3]) + s * (sensor.centres[marker] - np.array(pose[:3])) + [ox, oy, 0.0]
+        occ = np.array([[c[0], c[1], c[2], r]]) if as_sphere else np.array([[c[0], c[1], r]])
+    _check_equal(sensor, pose, occ)
+
+
+def test_kernel_takes_any_pose_and_occluder_form(sensor):
+    """Pose as a tuple or a numpy array, occluders as a non-contiguous view or an empty array:
+    the same answer as the reference."""
+    pose = (6.8, -3.5, 1.5, math.pi / 2, 0.0, 0.0)
+    base = _check_equal(sensor, pose, None)
+    assert base.sum() == 4
+    assert np.array_equal(sensor.visible_mask(np.array(pose))[0], base)
+    assert np.array_equal(sensor.visible_mask(pose, np.zeros((0, 4)))[0], base)
+    wide = np.array([[6.8, -2.5, 1.5, 9.0, 0.4]])   # a sphere in columns 0, 1, 2, 4 (strided view)
+    view = wide[:, [0, 1, 2, 4]][:, :]
+    strided = np.zeros((1, 8))[:, ::2]
+    strided[:] = view
+    assert not strided.flags.c_contiguous
+    assert np.array_equal(sensor.visible_mask(pose, strided)[0], sensor.visible_mask_reference(pose, view)[0])
+    assert sensor.visible_mask(pose, strided)[0].sum() == 0   # the sphere hides all four
+
+
+def test_drone_marker_kernel_equals_camera_to_drone_marker_and_cv2_rodrigues():
+    cam = CameraModel()
+    t_bc = np.ascontiguousarray(cam.T_body_camera_matrix)
+    rng = np.random.default_rng(4)
+    rvecs = [rng.normal(0, 1.5, 3) for _ in range(1000)]
+    rvecs += [rng.normal(0, 1e-9, 3), np.zeros(3), np.array([math.pi, 0.0, 0.0]), np.array([0.0, 0.0, -3.0])]
+    for rvec in rvecs:
+        tvec = rng.uniform(-3, 3, 3) + [0, 0, 3]
+        out = _drone_marker_kernel(rvec.reshape(3, 1).copy(), tvec.reshape(3, 1).copy(), t_bc)
+        ref = camera_to_drone_marker(cam, rvec, tvec, t_bc)
+        np.testing.assert_allclose(out[:3], ref[:3], rtol=0, atol=1e-12)
+        # angles to 1e-12 except at the +-pi wrap of yaw/roll (the same angle)
+        d = (out[3:6] - ref[3:]) % (2 * math.pi)
+        np.testing.assert_allclose(np.minimum(d, 2 * math.pi - d), 0.0, atol=1e-11)
+        assert out[6] == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)
+
+
+def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
+    """observe() vs the same measurement made step by step with the reference conversion
+    (cv2.Rodrigues + matrix products), with noise and blur drop-out: same ids, same poses to 1e-10
+    (so the RNG draws are the same, in the same order). The corners come from visible_mask: PnP
+    amplifies last-bit corner differences (e.g. kernel vs numpy projection) to ~1e-9."""
+    from imavctl.sim.marker_sensor import MarkerSensorConfig
+
+    sensor = GeometricMarkerSensor(imav_arena, CameraModel(), MarkerSensorConfig())
+    rng_pose = np.random.default_rng(21)
+    compared = 0
+    for _ in range(400):
+        marker = int(rng_pose.integers(0, len(sensor.ids)))
+        pose = _aimed_pose(sensor, marker, rng_pose.uniform(0.8, 5.0), rng_pose.uniform(-1.0, 1.0),
+                           rng_pose.uniform(-0.2, 0.2), rng_pose.normal(0, 0.1), 0.02, -0.01)
+        yaw_rate = float(rng_pose.choice([0.0, 2.0]))
+        seed = int(rng_pose.integers(1 << 30))
+        obs = sensor.observe(pose, np.random.default_rng(seed), 1.0, yaw_rate_radps=yaw_rate)
+        # the reference chain
+        rng = np.random.default_rng(seed)
+        mask, uv = sensor.visible_mask(pose)
+        idx = np.flatnonzero(mask)
+        if len(idx) and yaw_rate > sensor.config.blur_start_radps:
+            p_drop = (yaw_rate - 1.5) / 2.0
+            idx = idx[rng.random(len(idx)) >= p_drop]
+        expected = []
+        if len(idx):
+            noisy = uv[idx] + rng.normal(0.0, sensor.config.pixel_noise_px, size=(len(idx), 4, 2))
+            for j, k in enumerate(idx):
+                ok, rvec, tvec = cv2.solvePnP(sensor.object_points[k], noisy[j], sensor._K, np.zeros(5),
+                                              flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                if ok:
+                    expected.append((int(sensor.ids[k]), camera_to_drone_marker(sensor.camera, rvec, tvec)))
+        assert [o.marker_id for o in obs.observations] == [e[0] for e in expected]
+        for o, (_, ref) in zip(obs.observations, expected):
+            got = np.array(o.pose_in_drone)
+            d = (got[3:] - ref[3:]) % (2 * math.pi)
+            assert np.max(np.abs(got[:3] - ref[:3])) < 1e-10 and np.max(np.minimum(d, 2 * math.pi - d)) < 1e-10
+            assert o.range_m == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)
+            compared += 1
+    assert compared > 300
