@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from imavctl.platform.camera import CameraModel
-from imavctl.sim.marker_sensor import GeometricMarkerSensor, _drone_marker_kernel, camera_to_drone_marker
+from imavctl.sim.marker_sensor import GeometricMarkerSensor, _drone_markers_kernel, camera_to_drone_marker
 
 
 @pytest.fixture(scope="module")
@@ -150,15 +150,16 @@ def test_drone_marker_kernel_equals_camera_to_drone_marker_and_cv2_rodrigues():
     rng = np.random.default_rng(4)
     rvecs = [rng.normal(0, 1.5, 3) for _ in range(1000)]
     rvecs += [rng.normal(0, 1e-9, 3), np.zeros(3), np.array([math.pi, 0.0, 0.0]), np.array([0.0, 0.0, -3.0])]
-    for rvec in rvecs:
-        tvec = rng.uniform(-3, 3, 3) + [0, 0, 3]
-        out = _drone_marker_kernel(rvec.reshape(3, 1).copy(), tvec.reshape(3, 1).copy(), t_bc)
+    tvecs = [rng.uniform(-3, 3, 3) + [0, 0, 3] for _ in rvecs]
+    out = _drone_markers_kernel(np.stack([np.stack([r, t]) for r, t in zip(rvecs, tvecs)]).reshape(-1, 2, 3, 1), t_bc)
+    assert out.shape == (len(rvecs), 7)
+    for rvec, tvec, got in zip(rvecs, tvecs, out):
         ref = camera_to_drone_marker(cam, rvec, tvec, t_bc)
-        np.testing.assert_allclose(out[:3], ref[:3], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[:3], ref[:3], rtol=0, atol=1e-12)
         # angles to 1e-12 except at the +-pi wrap of yaw/roll (the same angle)
-        d = (out[3:6] - ref[3:]) % (2 * math.pi)
+        d = (got[3:6] - ref[3:]) % (2 * math.pi)
         np.testing.assert_allclose(np.minimum(d, 2 * math.pi - d), 0.0, atol=1e-11)
-        assert out[6] == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)
+        assert got[6] == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)
 
 
 def test_observe_uses_pnp_and_the_reference_chain(imav_arena):

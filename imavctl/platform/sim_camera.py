@@ -13,6 +13,7 @@ import numpy as np
 
 from imavctl.agent.messages import MarkerObservations
 from imavctl.platform.camera import CameraModel
+from imavctl.sim.marker_sensor import other_drones_as_spheres
 from imavctl.sim.world import World
 
 CameraMode = Literal["geometric", "render"]
@@ -35,6 +36,7 @@ class SimCamera:
             from imavctl.sim.marker_sensor import GeometricMarkerSensor
 
             self._sensor = GeometricMarkerSensor(world.arena, self.camera)
+        self._drone_radius_m = world.arena.drone.radius_m
 
     def capture(self, now_s: float) -> np.ndarray | MarkerObservations | None:
         pose = self.world.truth_pose(self.drone_index)
@@ -47,16 +49,7 @@ class SimCamera:
 
     def _other_drones(self) -> np.ndarray | None:
         """Other airborne drones as spheres [x, y, z, r]: they hide markers behind them."""
-        truth = self.world.truth_array()
-        others = truth[:, 2] > 0.05          # one mask, not a Python loop over the fleet (30 drones)
-        others[self.drone_index] = False
-        count = int(others.sum())
-        if not count:
-            return None
-        spheres = np.empty((count, 4))
-        spheres[:, :3] = truth[others, :3]
-        spheres[:, 3] = self.world.arena.drone.radius_m
-        return spheres
+        return other_drones_as_spheres(self.world.truth_array(), self.drone_index, self._drone_radius_m)
 
 
 class CameraDriver:

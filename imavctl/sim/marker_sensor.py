@@ -131,7 +131,8 @@ def _segment_hits_walls(px, py, pz, dx, dy, dz, walls, windows):
 
 @njit
 def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, circles, walls, windows, occluders):
-    """visible_mask in one call: (mask (n,), uv (n, 4, 2), NaN for markers out of range/facing).
+    """visible_mask in one call: (mask (n,), uv (n, 4, 2), NaN for markers out of range/facing,
+    indices of the visible markers).
 
     points (n, 5, 3): the 4 world corners + centre of each marker; params: see _P_*; walls: see
     _W_*, windows (M, 4) from, to, bottom, top; occluders (K, 3) circles or (K, 4) spheres."""
@@ -192,44 +193,71 @@ def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, ci
         if _segment_hits_balls(px, py, pz, sx, sy_, sz, occluders, occ_dim):
             continue
         mask[k] = True
-    return mask, uv
+    return mask, uv, np.flatnonzero(mask)
 
 
 @njit
-def _drone_marker_kernel(rvec, tvec, t_bc):
-    """camera_to_drone_marker for one PnP result: [x, y, z, yaw, pitch, roll, range] (7,).
+def _drone_markers_kernel(pnp, t_bc):
+    """camera_to_drone_marker for a frame's PnP results pnp (k, 2, 3, 1) (rvec, tvec of each
+    detection): (k, 7) [x, y, z, yaw, pitch, roll, range].
 
     Rodrigues as OpenCV computes it (R = cos I + (1 - cos) r r^T + sin [r]x, r the unit axis),
     then T_body_camera T_camera_cvmarker R_cvmarker_marker with 3x3 products and ZYX Euler angles."""
-    wx, wy, wz = rvec[0, 0], rvec[1, 0], rvec[2, 0]
-    theta = math.sqrt(wx * wx + wy * wy + wz * wz)
+    out = np.empty((pnp.shape[0], 7))
     r = np.empty((3, 3))
-    if theta < 2.220446049250313e-16:
-        for i in range(3):
-            for j in range(3):
-                r[i, j] = 1.0 if i == j else 0.0
-    else:
-        c, s = math.cos(theta), math.sin(theta)
-        c1 = 1.0 - c
-        ax, ay, az = wx / theta, wy / theta, wz / theta
-        r[0, 0], r[0, 1], r[0, 2] = c + c1 * ax * ax, c1 * ax * ay - s * az, c1 * ax * az + s * ay
-        r[1, 0], r[1, 1], r[1, 2] = c1 * ay * ax + s * az, c + c1 * ay * ay, c1 * ay * az - s * ax
-        r[2, 0], r[2, 1], r[2, 2] = c1 * az * ax - s * ay, c1 * az * ay + s * ax, c + c1 * az * az
-    # R_camera_marker = R_camera_cvmarker R_cvmarker_marker; R_cvmarker_marker = R_MARKER_CVMARKER^T
-    # permutes columns: marker x = cv z, y = cv x, z = cv y.
-    out = np.empty(7)
     rot = np.empty((3, 3))
-    for i in range(3):
-        b0, b1, b2 = t_bc[i, 0], t_bc[i, 1], t_bc[i, 2]
-        rot[i, 0] = b0 * r[0, 2] + b1 * r[1, 2] + b2 * r[2, 2]
-        rot[i, 1] = b0 * r[0, 0] + b1 * r[1, 0] + b2 * r[2, 0]
-        rot[i, 2] = b0 * r[0, 1] + b1 * r[1, 1] + b2 * r[2, 1]
-        out[i] = b0 * tvec[0, 0] + b1 * tvec[1, 0] + b2 * tvec[2, 0] + t_bc[i, 3]
-    out[3] = math.atan2(rot[1, 0], rot[0, 0])
-    out[4] = -math.asin(max(-1.0, min(1.0, rot[2, 0])))
-    out[5] = math.atan2(rot[2, 1], rot[2, 2])
-    out[6] = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+    for k in range(pnp.shape[0]):
+        wx, wy, wz = pnp[k, 0, 0, 0], pnp[k, 0, 1, 0], pnp[k, 0, 2, 0]
+        theta = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if theta < 2.220446049250313e-16:   # DBL_EPSILON, as cv::Rodrigues
+            for i in range(3):
+                for j in range(3):
+                    r[i, j] = 1.0 if i == j else 0.0
+        else:
+            c, s = math.cos(theta), math.sin(theta)
+            c1 = 1.0 - c
+            ax, ay, az = wx / theta, wy / theta, wz / theta
+            r[0, 0], r[0, 1], r[0, 2] = c + c1 * ax * ax, c1 * ax * ay - s * az, c1 * ax * az + s * ay
+            r[1, 0], r[1, 1], r[1, 2] = c1 * ay * ax + s * az, c + c1 * ay * ay, c1 * ay * az - s * ax
+            r[2, 0], r[2, 1], r[2, 2] = c1 * az * ax - s * ay, c1 * az * ay + s * ax, c + c1 * az * az
+        # R_camera_marker = R_camera_cvmarker R_cvmarker_marker; R_cvmarker_marker = R_MARKER_CVMARKER^T
+        # permutes columns: marker x = cv z, y = cv x, z = cv y.
+        for i in range(3):
+            b0, b1, b2 = t_bc[i, 0], t_bc[i, 1], t_bc[i, 2]
+            rot[i, 0] = b0 * r[0, 2] + b1 * r[1, 2] + b2 * r[2, 2]
+            rot[i, 1] = b0 * r[0, 0] + b1 * r[1, 0] + b2 * r[2, 0]
+            rot[i, 2] = b0 * r[0, 1] + b1 * r[1, 1] + b2 * r[2, 1]
+            out[k, i] = b0 * pnp[k, 1, 0, 0] + b1 * pnp[k, 1, 1, 0] + b2 * pnp[k, 1, 2, 0] + t_bc[i, 3]
+        out[k, 3] = math.atan2(rot[1, 0], rot[0, 0])
+        out[k, 4] = -math.asin(max(-1.0, min(1.0, rot[2, 0])))
+        out[k, 5] = math.atan2(rot[2, 1], rot[2, 2])
+        out[k, 6] = math.sqrt(out[k, 0] ** 2 + out[k, 1] ** 2 + out[k, 2] ** 2)
     return out
+
+
+@njit
+def _other_drones_kernel(poses, self_index, radius_m, min_height_m):
+    """(K, 4) spheres [x, y, z, r] of the drones other than self_index above min_height_m, in
+    index order, from the fleet's (N, >=3) poses."""
+    count = 0
+    for i in range(poses.shape[0]):
+        if i != self_index and poses[i, 2] > min_height_m:
+            count += 1
+    out = np.empty((count, 4))
+    k = 0
+    for i in range(poses.shape[0]):
+        if i != self_index and poses[i, 2] > min_height_m:
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = poses[i, 0], poses[i, 1], poses[i, 2], radius_m
+            k += 1
+    return out
+
+
+def other_drones_as_spheres(poses: Array, self_index: int, radius_m: float, min_height_m: float = 0.05) -> Array | None:
+    """The occluders of drone self_index's camera: the other airborne drones as (K, 4) spheres
+    [x, y, z, r] in index order (None when there are none). One kernel call per frame (~1 us,
+    against ~14 us for the 6 numpy calls of the mask-and-gather form)."""
+    spheres = _other_drones_kernel(np.array(poses, dtype=float), int(self_index), float(radius_m), float(min_height_m))
+    return spheres if len(spheres) else None
 
 
 def camera_to_drone_marker(camera: CameraModel, rvec: Array, tvec: Array, t_body_camera: Array | None = None) -> Array:
@@ -311,6 +339,7 @@ class GeometricMarkerSensor:
         self._win_onehot[np.arange(len(wins)), self._win_wall] = 1.0
         self._circle_r = self.circles[:, 2].copy() if len(self.circles) else np.zeros(0)
         self._id_list: list[int] = self.ids.tolist()
+        self._object_points_list: list[Array] = [np.ascontiguousarray(p) for p in self.object_points]
         # The same constants packed for _visible_kernel (float64, C-contiguous; layouts _P_*, _W_*).
         self._params = np.array([
             self.config.min_range_m, self.config.max_range_m, self._cos_facing_min, m, m,
@@ -334,6 +363,11 @@ class GeometricMarkerSensor:
 
         One compiled kernel call per camera frame (see _visible_kernel); visible_mask_reference is
         the same rules as array operations, which tests compare the kernel to."""
+        mask, uv, _ = self._visible(drone_pose, occluders)
+        return mask, uv
+
+    def _visible(self, drone_pose: Pose6 | Array, occluders: Array | None) -> tuple[Array, Array, Array]:
+        """_visible_kernel on a pose and optional occluders: (mask, uv, visible indices)."""
         x, y, z, yaw, pitch, roll = drone_pose
         occ = _NO_OCCLUDERS if occluders is None else np.ascontiguousarray(occluders, dtype=float)
         return _visible_kernel(
@@ -436,8 +470,7 @@ class GeometricMarkerSensor:
     ) -> MarkerObservations:
         """Detections from the ground-truth pose; ``occluders`` are extra (K,3) circles or (K,4) spheres."""
         cfg = self.config
-        mask, uv = self.visible_mask(drone_pose, occluders)
-        idx = np.flatnonzero(mask)
+        _, uv, idx = self._visible(drone_pose, occluders)
         if len(idx) and abs(yaw_rate_radps) > cfg.blur_start_radps:
             span = max(cfg.blur_full_radps - cfg.blur_start_radps, 1e-9)
             p_drop = min(1.0, (abs(yaw_rate_radps) - cfg.blur_start_radps) / span)
@@ -445,14 +478,26 @@ class GeometricMarkerSensor:
         observations = []
         if len(idx):
             noisy = uv[idx] + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
+            # solvePnP writes rvec, tvec into pnp[j] (output arguments), so one kernel call converts all.
+            pnp = np.empty((len(idx), 2, 3, 1))
+            found = []
+            object_points, image_points = self._object_points_list, noisy
             for j, k in enumerate(idx.tolist()):
-                ok, rvec, tvec = cv2.solvePnP(
-                    self.object_points[k], noisy[j], self._K, self._zero_dist, flags=cv2.SOLVEPNP_IPPE_SQUARE
+                rvec, tvec = pnp[j, 0], pnp[j, 1]
+                ok, r, t = cv2.solvePnP(
+                    object_points[k], image_points[j], self._K, self._zero_dist, rvec, tvec,
+                    flags=cv2.SOLVEPNP_IPPE_SQUARE,
                 )
-                if not ok:
-                    continue
-                *pose, range_m = _drone_marker_kernel(rvec, tvec, self._t_bc).tolist()
-                observations.append(MarkerObservation(self._id_list[k], tuple(pose), range_m))
+                if ok:
+                    if r is not rvec or t is not tvec:   # OpenCV returned new arrays: copy them in
+                        rvec[:], tvec[:] = r.reshape(3, 1), t.reshape(3, 1)
+                    found.append((j, k))
+            if found:
+                poses = _drone_markers_kernel(pnp, self._t_bc).tolist()
+                ids = self._id_list
+                for j, k in found:
+                    *pose, range_m = poses[j]
+                    observations.append(MarkerObservation(ids[k], tuple(pose), range_m))
         return MarkerObservations(time_s=now_s, observations=tuple(observations))
 
 
@@ -468,4 +513,5 @@ def _warm_up_kernels() -> None:
     for occluders in (np.zeros((0, 4)), np.array([[1.0, 0.0, 0.0, 0.1]]), np.array([[1.0, 0.0, 0.1]])):
         _visible_kernel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, t_bc, points, np.ones((1, 3)), params,
                         np.zeros((1, 3)), walls, np.zeros((1, 4)), occluders)
-    _drone_marker_kernel(np.full((3, 1), 0.1), np.ones((3, 1)), t_bc)
+    _drone_markers_kernel(np.full((2, 2, 3, 1), 0.1), t_bc)
+    other_drones_as_spheres(np.zeros((3, 6)), 1, 0.26)
