@@ -131,7 +131,9 @@ def test_property_noise_free_observations_are_exact(imav_arena, x, y, z, yaw, pi
         truth = compose(inverse(pose), np.array(imav_arena.marker_by_id[ob.marker_id].pose))
         err = pose_difference(np.array(ob.pose_in_drone), truth)
         assert np.max(np.abs(err[:3])) < 1e-5 and np.max(np.abs(err[3:])) < 1e-4
-        assert 0.5 <= np.linalg.norm(truth[:3]) <= 5.6
+        # the range limits (0.5-5.5 m) are the camera's; the drone centre is 0.2 m behind it
+        offset = float(np.linalg.norm(CameraModel().T_body_camera_matrix[:3, 3]))
+        assert 0.5 - offset <= np.linalg.norm(truth[:3]) <= 5.5 + offset
 
 
 class _PreviousSensor(GeometricMarkerSensor):

@@ -132,7 +132,7 @@ def _segment_hits_walls(px, py, pz, dx, dy, dz, walls, windows):
 @njit
 def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, circles, walls, windows, occluders):
     """visible_mask in one call: (mask (n,), uv (n, 4, 2), NaN for markers out of range/facing,
-    indices of the visible markers).
+    indices of the visible markers (k,), their corners (k, 4, 2)).
 
     points (n, 5, 3): the 4 world corners + centre of each marker; params: see _P_*; walls: see
     _W_*, windows (M, 4) from, to, bottom, top; occluders (K, 3) circles or (K, 4) spheres."""
@@ -193,7 +193,11 @@ def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, ci
         if _segment_hits_balls(px, py, pz, sx, sy_, sz, occluders, occ_dim):
             continue
         mask[k] = True
-    return mask, uv, np.flatnonzero(mask)
+    visible = np.flatnonzero(mask)
+    corners = np.empty((len(visible), 4, 2))
+    for i in range(len(visible)):
+        corners[i] = uv[visible[i]]
+    return mask, uv, visible, corners
 
 
 @njit
@@ -275,6 +279,7 @@ def camera_to_drone_marker(camera: CameraModel, rvec: Array, tvec: Array, t_body
 
 _R_CVMARKER_MARKER: Array = np.ascontiguousarray(R_MARKER_CVMARKER.T)
 _NO_OCCLUDERS: Array = np.zeros((0, 4))
+_IPPE_SQUARE: int = cv2.SOLVEPNP_IPPE_SQUARE
 
 
 class GeometricMarkerSensor:
@@ -363,11 +368,11 @@ class GeometricMarkerSensor:
 
         One compiled kernel call per camera frame (see _visible_kernel); visible_mask_reference is
         the same rules as array operations, which tests compare the kernel to."""
-        mask, uv, _ = self._visible(drone_pose, occluders)
+        mask, uv, _, _ = self._visible(drone_pose, occluders)
         return mask, uv
 
-    def _visible(self, drone_pose: Pose6 | Array, occluders: Array | None) -> tuple[Array, Array, Array]:
-        """_visible_kernel on a pose and optional occluders: (mask, uv, visible indices)."""
+    def _visible(self, drone_pose: Pose6 | Array, occluders: Array | None) -> tuple[Array, Array, Array, Array]:
+        """_visible_kernel on a pose and optional occluders: (mask, uv, visible indices, their corners)."""
         x, y, z, yaw, pitch, roll = drone_pose
         occ = _NO_OCCLUDERS if occluders is None else np.ascontiguousarray(occluders, dtype=float)
         return _visible_kernel(
@@ -470,24 +475,23 @@ class GeometricMarkerSensor:
     ) -> MarkerObservations:
         """Detections from the ground-truth pose; ``occluders`` are extra (K,3) circles or (K,4) spheres."""
         cfg = self.config
-        _, uv, idx = self._visible(drone_pose, occluders)
+        _, _, idx, corners = self._visible(drone_pose, occluders)
         if len(idx) and abs(yaw_rate_radps) > cfg.blur_start_radps:
             span = max(cfg.blur_full_radps - cfg.blur_start_radps, 1e-9)
             p_drop = min(1.0, (abs(yaw_rate_radps) - cfg.blur_start_radps) / span)
-            idx = idx[rng.random(len(idx)) >= p_drop]
+            kept = rng.random(len(idx)) >= p_drop
+            idx, corners = idx[kept], corners[kept]
         observations = []
         if len(idx):
-            noisy = uv[idx] + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
+            noisy = corners + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
             # solvePnP writes rvec, tvec into pnp[j] (output arguments), so one kernel call converts all.
             pnp = np.empty((len(idx), 2, 3, 1))
             found = []
             object_points, image_points = self._object_points_list, noisy
             for j, k in enumerate(idx.tolist()):
                 rvec, tvec = pnp[j, 0], pnp[j, 1]
-                ok, r, t = cv2.solvePnP(
-                    object_points[k], image_points[j], self._K, self._zero_dist, rvec, tvec,
-                    flags=cv2.SOLVEPNP_IPPE_SQUARE,
-                )
+                # no distortion as None rather than zeros(5): the same result, ~1 us less a call
+                ok, r, t = cv2.solvePnP(object_points[k], image_points[j], self._K, None, rvec, tvec, False, _IPPE_SQUARE)
                 if ok:
                     if r is not rvec or t is not tvec:   # OpenCV returned new arrays: copy them in
                         rvec[:], tvec[:] = r.reshape(3, 1), t.reshape(3, 1)
