@@ -202,3 +202,19 @@ def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
             assert o.range_m == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)
             compared += 1
     assert compared > 300
+
+
+@pytest.mark.parametrize("variant", ["no walls or poles", "walls without windows"])
+def test_kernel_equals_reference_in_other_arenas(imav_arena, variant):
+    """The packed scene handles empty obstacle sets (no walls/poles, walls with no windows)."""
+    if variant == "no walls or poles":
+        arena = imav_arena.model_copy(update={"walls": [], "poles": []})
+    else:
+        arena = imav_arena.model_copy(update={"walls": [w.model_copy(update={"windows": []}) for w in imav_arena.walls]})
+    sensor = GeometricMarkerSensor(arena, CameraModel())
+    rng = np.random.default_rng(1)
+    seen = 0
+    for _ in range(1500):
+        pose = (rng.uniform(-1, 9), rng.uniform(-4, 12), rng.uniform(0.5, 2.5), rng.uniform(-math.pi, math.pi), 0.0, 0.0)
+        seen += int(_check_equal(sensor, pose, None).sum())
+    assert seen > 300
