@@ -1,7 +1,7 @@
 """Geometric marker sensor: what the front camera + ArUco detector would report, without pixels.
 
 For each arena marker the 4 true corners are projected with the camera intrinsics; a marker is
-visible when (all vectorized over markers):
+visible when:
 - every corner is in front of the camera and inside the image (``edge_margin_px``);
 - the camera-to-centre range is within [min_range_m, max_range_m] (0.5-5.5 m: the reference's
   0.8-5.5 m comment for a 0.253 m marker, with a closer near limit the image-size rule enforces anyway);
@@ -16,6 +16,11 @@ SOLVEPNP_IPPE_SQUARE, then T_camera_marker -> T_drone_marker (body FLU). Error t
 range and planar-pose flips happen at long range. Optional motion-blur drop-out: above
 ``blur_start_radps`` of yaw rate a marker is lost with a probability growing linearly to 1 at
 ``blur_full_radps`` (set blur_start_radps very large to disable).
+
+Speed: these rules run once per camera frame per drone (30 Hz x fleet) over ~40 markers, where
+numpy's per-call overhead is the cost; they run as one compiled kernel (_visible_kernel) checked
+against the vectorized numpy reference (visible_mask_reference). solvePnP (~9 us a detection)
+is then most of observe()'s cost.
 """
 
 from __future__ import annotations
@@ -147,7 +152,8 @@ def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, ci
     t_wc = np.empty((3, 4))
     for i in range(3):
         for j in range(4):
-            t_wc[i, j] = r_wb[i, 0] * t_bc[0, j] + r_wb[i, 1] * t_bc[1, j] + r_wb[i, 2] * t_bc[2, j] + r_wb[i, 3] * t_bc[3, j]
+            t_wc[i, j] = (r_wb[i, 0] * t_bc[0, j] + r_wb[i, 1] * t_bc[1, j] + r_wb[i, 2] * t_bc[2, j]
+                          + r_wb[i, 3] * t_bc[3, j])
     px, py, pz = t_wc[0, 3], t_wc[1, 3], t_wc[2, 3]
 
     n = points.shape[0]
@@ -172,7 +178,7 @@ def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, ci
             u = cam_x * fx / zs + ccx
             v = cam_y * fy / zs + ccy
             uv[k, j, 0], uv[k, j, 1] = u, v
-            if not (front and u >= params[_P_U_LO] and u <= params[_P_U_HI] and v >= params[_P_V_LO] and v <= params[_P_V_HI]):
+            if not (front and params[_P_U_LO] <= u <= params[_P_U_HI] and params[_P_V_LO] <= v <= params[_P_V_HI]):
                 ok = False
         if not ok:
             continue
@@ -316,7 +322,6 @@ class GeometricMarkerSensor:
         self._K = camera.K
         self._t_body_camera = camera.T_body_camera_matrix
         self._cos_facing_min = math.cos(math.radians(self.config.max_facing_deg))
-        self._zero_dist = np.zeros(5)
         max_dim = max(camera.width_px, camera.height_px)
         self._min_perimeter_px = 4.0 * self.config.min_size_ratio * max_dim
         self._max_perimeter_px = 4.0 * self.config.max_size_ratio * max_dim
@@ -327,8 +332,6 @@ class GeometricMarkerSensor:
         self._c_px = np.array([camera.cx, camera.cy])
         self._uv_lo = np.array([m, m])
         self._uv_hi = np.array([camera.width_px - 1 - m, camera.height_px - 1 - m])
-        self._r_bc = self._t_body_camera[:3, :3].copy()
-        self._p_bc = self._t_body_camera[:3, 3].copy()
         a = self.wall_segments[:, :2]
         e = self.wall_segments[:, 2:] - a
         self._wall_a, self._wall_e = a, e
@@ -353,7 +356,8 @@ class GeometricMarkerSensor:
         ], dtype=float)
         order = np.argsort(self._win_wall, kind="stable")   # each wall's windows contiguous
         self._windows_packed = np.ascontiguousarray(self._win_box[order])
-        counts = np.bincount(self._win_wall, minlength=len(self.wall_segments)) if len(wins) else np.zeros(len(self.wall_segments), int)
+        counts = np.zeros(len(self.wall_segments), dtype=int)   # windows per wall
+        np.add.at(counts, self._win_wall, 1)
         win_to = np.cumsum(counts)
         self._walls_packed = np.ascontiguousarray(np.c_[
             a, e, self._wall_n, self._wall_c, self._wall_len, self.wall_heights, win_to - counts, win_to,
