@@ -29,6 +29,7 @@ from pydantic import Field
 from imavctl.agent.messages import DroneCommand, FlightMode, Navdata, OdometryEstimate, Pose6
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import wrap_angle
+from imavctl.jit import njit, warmup
 from imavctl.sim.config import DriverLimits, VehicleModel
 from imavctl.sim.dynamics import (
     PITCH, ROLL, VX, VY, VZ, VZ_ACC, X, Y, YAW, YAW_ACC, YAW_RATE, Z, second_order_zoh,
@@ -36,8 +37,7 @@ from imavctl.sim.dynamics import (
 
 N = 12
 _DEG = math.pi / 180.0
-_OUT = [X, Y, Z, YAW]
-_OUT_IDX = (np.array(_OUT)[:, None], np.array(_OUT))
+assert (X, Y, Z, YAW) == (0, 1, 2, 3)   # estimate() reports P[:4, :4] as the x, y, z, yaw block
 _HCOLS = [PITCH, ROLL, YAW, YAW_RATE, YAW_ACC, VX, VY]
 # flat indices of F's state-dependent entries (rows VX, VY, X, Y x _HCOLS) and of G's non-zeros
 _F_IDX = np.array([r * 12 + col for r in (VX, VY, X, Y) for col in _HCOLS])
@@ -45,6 +45,260 @@ _G_IDX = np.array(
     [PITCH * 4 + 0, ROLL * 4 + 1, YAW_RATE * 4 + 2, YAW_ACC * 4 + 2, YAW * 4 + 2, VZ * 4 + 3, VZ_ACC * 4 + 3, Z * 4 + 3]
     + [r * 4 + col for r in (VX, VY, X, Y) for col in (0, 1, 2)]
 )
+
+# ---- compiled step (one call per PoseEstimator.step) ------------------------------------------
+# The numpy/Python methods below (transition, _predict, _correct) are the documented reference of
+# the model; the kernel does the same arithmetic in one call (numpy's per-call overhead on 12x12
+# arrays was most of the cost), and tests check the two agree to 1e-9.
+# params: per-estimator constants (layout P_*); coef: per-step-length coefficients (layout C_*).
+P_GAIN, P_LIM, P_G, P_KI, P_CI, P_KTR, P_Q_FLY, P_Q_HOVER, P_PROC, P_N = 0, 4, 8, 9, 10, 11, 12, 16, 20, 32
+C_AP, C_AR, C_BP, C_BR, C_CY, C_CZ, C_N = 0, 1, 2, 3, 4, 13, 22
+
+
+@njit
+def _wrap_angle_k(angle_rad: float) -> float:
+    """imavctl.geometry.wrap_angle, compiled: to [-pi, pi)."""
+    two_pi = 2.0 * math.pi
+    wrapped = np.fmod(angle_rad + math.pi, two_pi)   # = math.fmod (C fmod); numba lacks math.fmod
+    if wrapped < 0.0:
+        wrapped += two_pi
+    result = wrapped - math.pi
+    return -math.pi if result >= math.pi else result
+
+
+@njit
+def _transition_k(x0, u, h, coef, params, x1, F, G):
+    """PoseEstimator.transition, compiled: writes x1, F (dx1/dx) and G (dx1/du) in place."""
+    ref = np.empty(4)
+    dref = np.empty(4)
+    for i in range(4):
+        value, gain, lim = u[i], params[P_GAIN + i], params[P_LIM + i]
+        v = gain * (-1.0 if value < -1.0 else (1.0 if value > 1.0 else value))
+        if -lim < v < lim and -1.0 < value < 1.0:
+            ref[i] = v
+            dref[i] = gain
+        else:
+            ref[i] = max(-lim, min(lim, v))
+            dref[i] = 0.0
+    rp, rr, ry, rz = ref[0], ref[1], ref[2], ref[3]
+    dp, dr, dy, dz = dref[0], dref[1], dref[2], dref[3]
+    ap, ar, bp, br = coef[C_AP], coef[C_AR], coef[C_BP], coef[C_BR]
+    for i in range(N):
+        x1[i] = x0[i]
+        for j in range(N):
+            F[i, j] = 0.0
+        F[i, i] = 1.0
+        for j in range(4):
+            G[i, j] = 0.0
+    x1[PITCH] = ap * x0[PITCH] + (1.0 - ap) * rp
+    x1[ROLL] = ar * x0[ROLL] + (1.0 - ar) * rr
+    F[PITCH, PITCH], F[ROLL, ROLL] = ap, ar
+    G[PITCH, 0], G[ROLL, 1] = (1.0 - ap) * dp, (1.0 - ar) * dr
+    # the two second-order channels: yaw (rate, acc, angle) and z (vz, vz_acc, z)
+    for ch in range(2):
+        if ch == 0:
+            q, y, yd, r, d, o, col = YAW, YAW_RATE, YAW_ACC, ry, dy, C_CY, 2
+        else:
+            q, y, yd, r, d, o, col = Z, VZ, VZ_ACC, rz, dz, C_CZ, 3
+        p00, p01, p10, p11 = coef[o], coef[o + 1], coef[o + 2], coef[o + 3]
+        g0, g1, qy, qyd, qr = coef[o + 4], coef[o + 5], coef[o + 6], coef[o + 7], coef[o + 8]
+        y0, yd0 = x0[y], x0[yd]
+        x1[y] = p00 * y0 + p01 * yd0 + g0 * r
+        x1[yd] = p10 * y0 + p11 * yd0 + g1 * r
+        x1[q] = x0[q] + qy * y0 + qyd * yd0 + qr * r
+        F[y, y], F[y, yd], F[yd, y], F[yd, yd] = p00, p01, p10, p11
+        F[q, y], F[q, yd] = qy, qyd
+        G[y, col], G[yd, col], G[q, col] = g0 * d, g1 * d, qr * d
+
+    # horizontal: tilt and yaw averaged over the step
+    p_avg = bp * x0[PITCH] + (1.0 - bp) * rp
+    r_avg = br * x0[ROLL] + (1.0 - br) * rr
+    psi = 0.5 * (x0[YAW] + x1[YAW])
+    c, s = math.cos(psi), math.sin(psi)
+    g, ki = params[P_G], params[P_KI]
+    af, al = g * math.sin(p_avg), -g * math.sin(r_avg)
+    dafdp, daldr = g * math.cos(p_avg), -g * math.cos(r_avg)
+    vx, vy = x0[VX], x0[VY]
+    speed = math.hypot(vx, vy)
+    drag = ki * (speed + params[P_CI])
+    k = h * params[P_KTR]
+    x1[VX] = vx + k * (c * af - s * al - drag * vx)
+    x1[VY] = vy + k * (s * af + c * al - drag * vy)
+    half = 0.5 * h
+    x1[X] = x0[X] + half * (vx + x1[VX])
+    x1[Y] = x0[Y] + half * (vy + x1[VY])
+    if speed > 1e-9:
+        dxx, dxy, dyy = ki * vx * vx / speed, ki * vx * vy / speed, ki * vy * vy / speed
+    else:
+        dxx = dxy = dyy = 0.0
+    qy_, qyd_, qr_ = coef[C_CY + 6], coef[C_CY + 7], coef[C_CY + 8]
+    kx, ky = k * (-s * af - c * al), k * (c * af - s * al)
+    # rows VX, VY (X, Y = half of them, plus the trapezoid's own terms)
+    F[VX, PITCH], F[VX, ROLL], F[VX, YAW] = k * c * dafdp * bp, -k * s * daldr * br, kx
+    F[VX, YAW_RATE], F[VX, YAW_ACC] = 0.5 * kx * qy_, 0.5 * kx * qyd_
+    F[VX, VX], F[VX, VY] = 1.0 - k * (drag + dxx), -k * dxy
+    F[VY, PITCH], F[VY, ROLL], F[VY, YAW] = k * s * dafdp * bp, k * c * daldr * br, ky
+    F[VY, YAW_RATE], F[VY, YAW_ACC] = 0.5 * ky * qy_, 0.5 * ky * qyd_
+    F[VY, VX], F[VY, VY] = -k * dxy, 1.0 - k * (drag + dyy)
+    G[VX, 0], G[VX, 1], G[VX, 2] = k * c * dafdp * (1.0 - bp) * dp, -k * s * daldr * (1.0 - br) * dr, 0.5 * kx * qr_ * dy
+    G[VY, 0], G[VY, 1], G[VY, 2] = k * s * dafdp * (1.0 - bp) * dp, k * c * daldr * (1.0 - br) * dr, 0.5 * ky * qr_ * dy
+    for rv, rp_ in ((VX, X), (VY, Y)):
+        for j in (PITCH, ROLL, YAW, YAW_RATE, YAW_ACC, VX, VY):
+            F[rp_, j] = half * F[rv, j]
+        for j in range(3):
+            G[rp_, j] = half * G[rv, j]
+    F[X, VX] += half
+    F[Y, VY] += half
+
+
+@njit
+def _predict_k(x, P, u, h, q_u, coef, params, x1, F, G, FP):
+    """One prediction step in place: x <- f(x, u); P <- F P F' + G diag(q_u) G' + process noise.
+    F is identity plus ~40 entries: the products skip its zeros."""
+    _transition_k(x, u, h, coef, params, x1, F, G)
+    for i in range(N):
+        x[i] = x1[i]
+        for j in range(N):
+            FP[i, j] = 0.0
+        for k in range(N):
+            f = F[i, k]
+            if f != 0.0:
+                for j in range(N):
+                    FP[i, j] += f * P[k, j]
+    for i in range(N):
+        for j in range(N):
+            P[i, j] = 0.0
+    for j in range(N):
+        for k in range(N):
+            f = F[j, k]
+            if f != 0.0:
+                for i in range(N):
+                    P[i, j] += FP[i, k] * f
+    for c in range(4):
+        qc = q_u[c]
+        for i in range(N):
+            gi = G[i, c] * qc
+            if gi != 0.0:
+                for j in range(N):
+                    P[i, j] += gi * G[j, c]
+    scale = h / params[P_PROC + N]
+    for i in range(N):
+        P[i, i] += params[P_PROC + i] * scale
+
+
+@njit
+def _correct_k(x, P, H, innov, var, m):
+    """Batched EKF update in place with the first m rows of H, innov, var (K by Gauss elimination
+    with partial pivoting, like np.linalg.solve); P symmetrized."""
+    PHt = np.zeros((N, m))
+    for i in range(N):
+        for r in range(m):
+            acc = 0.0
+            for k in range(N):
+                hk = H[r, k]
+                if hk != 0.0:
+                    acc += P[i, k] * hk
+            PHt[i, r] = acc
+    # A = [S | PHt'] (m x (m + N)); solve S K' = PHt'
+    A = np.empty((m, m + N))
+    for r in range(m):
+        for c in range(m):
+            acc = 0.0
+            for k in range(N):
+                hk = H[r, k]
+                if hk != 0.0:
+                    acc += hk * PHt[k, c]
+            A[r, c] = acc
+        A[r, r] += var[r]
+        for j in range(N):
+            A[r, m + j] = PHt[j, r]
+    for col in range(m):
+        piv = col
+        best = abs(A[col, col])
+        for r in range(col + 1, m):
+            if abs(A[r, col]) > best:
+                best = abs(A[r, col])
+                piv = r
+        if piv != col:
+            for j in range(m + N):
+                A[col, j], A[piv, j] = A[piv, j], A[col, j]
+        d = A[col, col]
+        for r in range(col + 1, m):
+            f = A[r, col] / d
+            if f != 0.0:
+                for j in range(col, m + N):
+                    A[r, j] -= f * A[col, j]
+    Kt = np.empty((m, N))    # K transposed
+    for r in range(m - 1, -1, -1):
+        for j in range(N):
+            acc = A[r, m + j]
+            for c in range(r + 1, m):
+                acc -= A[r, c] * Kt[c, j]
+            Kt[r, j] = acc / A[r, r]
+    for i in range(N):
+        acc = 0.0
+        for r in range(m):
+            acc += Kt[r, i] * innov[r]
+        x[i] += acc
+    for i in range(N):
+        for j in range(N):
+            acc = 0.0
+            for r in range(m):
+                acc += Kt[r, i] * PHt[j, r]
+            P[i, j] -= acc
+    for i in range(N):
+        for j in range(i + 1, N):
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = v
+            P[j, i] = v
+
+
+@njit
+def _step_k(x, P, params, coef, n_sub, h, u0, u1, u2, u3, flying,
+            correct, pitch_m, roll_m, z_m, tilt_var, z_var, yaw_m, yaw_var, align_yaw_var, pad_yaw,
+            use_flow, flow_x, flow_y, flow_var):
+    """PoseEstimator.step's arithmetic in one call: n_sub predictions of h s under command u, then
+    (if correct) the navdata update. yaw_m is the magnetometer yaw in the pad-aligned frame;
+    align_yaw_var > 0 means aligning on the pad: yaw is reset to pad_yaw with that variance and
+    not measured. x and P are updated in place."""
+    if n_sub > 0:
+        u = np.array([u0, u1, u2, u3])
+        q_u = params[P_Q_FLY:P_Q_FLY + 4] if flying else params[P_Q_HOVER:P_Q_HOVER + 4]
+        x1 = np.empty(N)
+        F = np.empty((N, N))
+        G = np.empty((N, 4))
+        FP = np.empty((N, N))
+        for _ in range(n_sub):
+            _predict_k(x, P, u, h, q_u, coef, params, x1, F, G, FP)
+    if not correct:
+        return
+    H = np.zeros((6, N))
+    innov = np.empty(6)
+    var = np.empty(6)
+    H[0, PITCH], innov[0], var[0] = 1.0, pitch_m - x[PITCH], tilt_var
+    H[1, ROLL], innov[1], var[1] = 1.0, roll_m - x[ROLL], tilt_var
+    H[2, Z], innov[2], var[2] = 1.0, z_m - x[Z], z_var
+    m = 3
+    if align_yaw_var > 0.0:
+        for i in range(N):
+            P[YAW, i] = 0.0
+            P[i, YAW] = 0.0
+        P[YAW, YAW] = align_yaw_var
+        x[YAW] = pad_yaw
+    else:
+        H[3, YAW], innov[3], var[3] = 1.0, _wrap_angle_k(yaw_m - x[YAW]), yaw_var
+        m = 4
+    if use_flow:
+        yaw = x[YAW]
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        vxm = cy * x[VX] + sy * x[VY]
+        vym = -sy * x[VX] + cy * x[VY]
+        H[m, VX], H[m, VY], H[m, YAW] = cy, sy, vym
+        H[m + 1, VX], H[m + 1, VY], H[m + 1, YAW] = -sy, cy, -vxm
+        innov[m], innov[m + 1] = flow_x - vxm, flow_y - vym
+        var[m], var[m + 1] = flow_var, flow_var
+        m += 2
+    _correct_k(x, P, H, innov, var, m)
 
 
 class OdometryConfig(StrictModel):
@@ -91,6 +345,10 @@ class OdometryConfig(StrictModel):
 class PoseEstimator:
     """Odometry EKF of one drone. ``start`` once on the pad, then ``step`` at the navdata rate."""
 
+    #: False runs step with the numpy reference (transition, _predict, _correct) instead of the
+    #: compiled kernel; the two give the same result to rounding (tests compare them).
+    use_kernel: bool = True
+
     def __init__(self, config: OdometryConfig | None = None):
         self.config = c = config or OdometryConfig()
         m = c.vehicle
@@ -107,6 +365,18 @@ class PoseEstimator:
         proc[X] = proc[Y] = c.process_xy_std_m**2
         proc[VX] = proc[VY] = c.process_vxy_std_mps**2
         self._proc_var = proc
+        params = np.empty(P_N + 1)
+        params[P_GAIN:P_GAIN + 4] = (self._kp, self._kr, self._kyaw, self._kz)
+        params[P_LIM:P_LIM + 4] = self._lim
+        params[P_G], params[P_KI], params[P_CI], params[P_KTR] = m.g_mps2, m.ki, m.ci, m.ktr
+        params[P_Q_FLY:P_Q_FLY + 4] = self._q_fly
+        params[P_Q_HOVER:P_Q_HOVER + 4] = self._q_hover
+        params[P_PROC:P_PROC + N] = proc
+        params[P_PROC + N] = c.integration_time_s
+        self._params = params
+        self._tilt_var, self._z_var = c.meas_tilt_std_rad**2, c.meas_z_std_m**2
+        self._yaw_var = c.meas_yaw_std_rad**2
+        self._flow_var, self._landed_var = c.meas_flow_std_mps**2, c.landed_speed_std_mps**2
         self._started = False
         self.x = np.zeros(N)
         self.P = np.zeros((N, N))
@@ -154,41 +424,72 @@ class PoseEstimator:
         if not self._started:
             raise RuntimeError("PoseEstimator.step called before start()")
         gap = now_s - self._t
+        n, h, u, flying = 0, 0.0, (0.0, 0.0, 0.0, 0.0), False
         if gap > 0.0:
-            if self._mode is not FlightMode.LANDED:
+            mode = self._mode
+            if mode is not FlightMode.LANDED:
                 # up to 10 % over integration_time is one step (30 Hz on 200 Hz ticks gives 0.035 s)
                 n = max(1, math.ceil(gap / self.config.integration_time_s - 0.1))
                 h = gap / n
-                flying = self._mode is FlightMode.FLYING
+                flying = mode is FlightMode.FLYING
                 if flying:
                     lc = last_command
                     u = (lc.pitch_cmd, lc.roll_cmd, lc.yaw_rate_cmd, lc.climb_rate_cmd)
-                elif self._mode is FlightMode.TAKING_OFF:
+                elif mode is FlightMode.TAKING_OFF:
                     u = (0.0, 0.0, 0.0, self.config.takeoff_climb_mps / self._kz)
-                elif self._mode is FlightMode.LANDING:
+                elif mode is FlightMode.LANDING:
                     u = (0.0, 0.0, 0.0, -self.config.landing_descent_mps / self._kz)
-                else:
-                    u = (0.0, 0.0, 0.0, 0.0)
-                for _ in range(n):
-                    self._predict(h, u, self._q_fly if flying else self._q_hover)
             self._t = now_s
-        if navdata is not None:
-            self._mode = navdata.mode
-            if self._aligning and navdata.mode is not FlightMode.LANDED:
-                self._aligning = False
-            self._correct(navdata)
+        if not self.use_kernel:
+            for _ in range(n):
+                self._predict(h, u, self._q_fly if flying else self._q_hover)
+            if navdata is not None:
+                self._mode = navdata.mode
+                if self._aligning and navdata.mode is not FlightMode.LANDED:
+                    self._aligning = False
+                self._correct(navdata)
+            return self.estimate()
+        coef = self._coefficients(h)[7] if n else self._params   # (unused without prediction)
+        if navdata is None:
+            _step_k(self.x, self.P, self._params, coef, n, h, u[0], u[1], u[2], u[3], flying,
+                    False, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False, 0.0, 0.0, 1.0)
+            return self.estimate()
+        nav = navdata
+        self._mode = nav.mode
+        landed = nav.mode is FlightMode.LANDED
+        if self._aligning and not landed:
+            self._aligning = False
+        align_var = self._align_yaw(nav.yaw_rad)
+        yaw_m = nav.yaw_rad + self._yaw_offset
+        if landed:
+            use_flow, fx, fy, flow_var = True, 0.0, 0.0, self._landed_var
+        else:
+            fx, fy, flow_var = nav.vx_body_mps, nav.vy_body_mps, self._flow_var
+            use_flow = not math.hypot(fx, fy) > self.config.flow_limit_mps
+            if not use_flow:
+                self.rejected_flow += 1
+        _step_k(self.x, self.P, self._params, coef, n, h, u[0], u[1], u[2], u[3], flying,
+                True, nav.pitch_rad, nav.roll_rad, nav.altitude_m, self._tilt_var, self._z_var,
+                yaw_m, self._yaw_var, align_var, self._pad[3], use_flow, fx, fy, flow_var)
         return self.estimate()
 
+    def _align_yaw(self, nav_yaw_rad: float) -> float:
+        """On the pad before the first take-off: refine the magnetometer offset with this navdata's
+        yaw; returns the yaw variance to reset to (0 once aligned: yaw is then measured)."""
+        if not self._aligning:
+            return 0.0
+        self._align_n += 1
+        self._yaw_offset += wrap_angle(self._pad[3] - nav_yaw_rad - self._yaw_offset) / self._align_n
+        return self._yaw_var / self._align_n
+
     def estimate(self) -> OdometryEstimate:
-        x = self.x
-        px, py = self._pad[0], self._pad[1]
+        x = self.x.tolist()
         return OdometryEstimate(
             time_s=self._t,
-            pose=(px + float(x[X]), py + float(x[Y]), float(x[Z]), wrap_angle(float(x[YAW])),
-                  float(x[PITCH]), float(x[ROLL])),
-            velocity_mps=(float(x[VX]), float(x[VY]), float(x[VZ])),
-            yaw_rate_radps=float(x[YAW_RATE]),
-            covariance_xyz_yaw=self.P[_OUT_IDX],
+            pose=(self._pad[0] + x[X], self._pad[1] + x[Y], x[Z], wrap_angle(x[YAW]), x[PITCH], x[ROLL]),
+            velocity_mps=(x[VX], x[VY], x[VZ]),
+            yaw_rate_radps=x[YAW_RATE],
+            covariance_xyz_yaw=self.P[:4, :4].copy(),   # rows/columns X, Y, Z, YAW
         )
 
     # ------------------------------------------------------------------ model
@@ -208,11 +509,9 @@ class PoseEstimator:
             ):
                 template[y, y], template[y, yd], template[yd, y], template[yd, yd] = p00, p01, p10, p11
                 template[q, y], template[q, yd] = qy, qyd
-            cached = (
-                ap, ar,
-                (1.0 - ap) / (m.pitch_pole_per_s * h), (1.0 - ar) / (m.roll_pole_per_s * h),
-                cy, cz, template,
-            )
+            bp, br = (1.0 - ap) / (m.pitch_pole_per_s * h), (1.0 - ar) / (m.roll_pole_per_s * h)
+            flat = np.array((ap, ar, bp, br, *cy, *cz))     # the kernel's layout C_*
+            cached = (ap, ar, bp, br, cy, cz, template, flat)
             if len(self._coeff_cache) > 64:
                 self._coeff_cache.clear()
             self._coeff_cache[key] = cached
@@ -233,7 +532,7 @@ class PoseEstimator:
         into numpy arrays cost ~0.1-0.3 us each).
         """
         m = self.config.vehicle
-        ap, ar, bp, br, cy, cz, f_template = self._coefficients(h)
+        ap, ar, bp, br, cy, cz, f_template, _ = self._coefficients(h)
         # references (clamped like the driver) and their derivative w.r.t. the command
         refs, drefs = [], []
         for value, gain, lim in zip(u, (self._kp, self._kr, self._kyaw, self._kz), self._lim):
@@ -316,12 +615,10 @@ class PoseEstimator:
         var = [tilt_var, tilt_var, c.meas_z_std_m**2]
         if self._aligning:
             # on the pad before the first take-off: refine the magnetometer offset instead
-            self._align_n += 1
             pad_yaw = self._pad[3]
-            self._yaw_offset += wrap_angle(pad_yaw - nav.yaw_rad - self._yaw_offset) / self._align_n
             self.P[YAW, :] = 0.0
             self.P[:, YAW] = 0.0
-            self.P[YAW, YAW] = c.meas_yaw_std_rad**2 / self._align_n
+            self.P[YAW, YAW] = self._align_yaw(nav.yaw_rad)
             x[YAW] = xl[YAW] = pad_yaw
         else:
             cols.append([(YAW, 1.0)])
@@ -354,3 +651,14 @@ class PoseEstimator:
         self.x = x + K @ np.array(innov)
         P = self.P - K @ PHt.T
         self.P = 0.5 * (P + P.T)
+
+
+@warmup
+def _warm_up() -> None:
+    """Compile (or load) _step_k for the flying path with and without a navdata update."""
+    est = PoseEstimator()
+    nav = Navdata(time_s=0.0, mode=FlightMode.FLYING, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0,
+                  altitude_m=1.0, vx_body_mps=0.1, vy_body_mps=0.0, battery_pct=100.0)
+    est.start(0.0, nav, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    est.step(1.0 / 30.0, nav, DroneCommand(pitch_cmd=0.1))
+    est.step(2.0 / 30.0, None, DroneCommand())
