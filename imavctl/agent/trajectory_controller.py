@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from imavctl.agent.controller_profile import ControllerProfile
 from imavctl.agent.messages import DroneCommand, Point3, Pose6, Trajectory
-from imavctl.geometry import angle_diff, world_to_body_xy
+from imavctl.geometry import angle_diff
 
 GRAVITY_MPS2 = 9.81
 MIN_DT_S = 1e-4   # steps closer than this do not update derivatives (avoids inf/NaN from dt -> 0)
@@ -187,14 +187,17 @@ def planned_speed(plan: TrajectoryPlan, path_pos_m: float, speed_mps: float, nex
     reaction = tr.speed_tr_s * abs(speed_mps)
     look = tr.lookahead_checkpoints
     n = len(plan.points)
+    cumulative, corner, turn_d = plan.cumulative_m, plan.corner_speed_mps, plan.turn_distance_m
     for j in range(max(0, next_index - look), min(n, next_index + look)):
-        dist = plan.cumulative_m[j] - path_pos_m
-        vc = plan.corner_speed_mps[j]
+        vc = corner[j]
+        if vc >= v:
+            continue            # bound >= vc: this checkpoint cannot lower v (skipping is exact)
+        dist = cumulative[j] - path_pos_m
         if dist > 0.0:
-            room = dist - plan.turn_distance_m[j] - reaction
+            room = dist - turn_d[j] - reaction
         else:
-            room = -dist - plan.turn_distance_m[j]
-        bound = math.sqrt(vc * vc + a2 * max(0.0, room))
+            room = -dist - turn_d[j]
+        bound = math.sqrt(vc * vc + a2 * room) if room > 0.0 else math.sqrt(vc * vc)
         if bound < v:
             v = bound
     return v
@@ -239,16 +242,20 @@ class _Derivative:
         self.prev = None
         self.value = 0.0
 
-    def update(self, signal: float, dt_s: float, delta: float | None = None) -> float:
-        if self.prev is None or dt_s < MIN_DT_S:
-            if self.prev is None:
+    def update(self, signal: float, dt_s: float, alpha: float, delta: float | None = None) -> float:
+        """One sample; alpha = lowpass_alpha(dt_s, tr_s), computed once per step by the caller."""
+        prev = self.prev
+        if prev is None or dt_s < MIN_DT_S:
+            if prev is None:
                 self.prev = signal
             return self.value
-        raw = (signal - self.prev if delta is None else delta) / dt_s
+        raw = (signal - prev if delta is None else delta) / dt_s
         self.prev = signal
-        a = lowpass_alpha(dt_s, self.tr_s)
-        self.value = clip(a * self.value + (1.0 - a) * raw, self.limit)
-        return self.value
+        v = alpha * self.value + (1.0 - alpha) * raw
+        limit = self.limit
+        v = limit if v > limit else (-limit if v < -limit else v)
+        self.value = v
+        return v
 
 
 class TrajectoryController:
@@ -280,6 +287,7 @@ class TrajectoryController:
         self._last_pose: Pose6 | None = None
         self._last_time_s: float | None = None
         self._last_speed_mps = 0.0
+        self._straight_memo: tuple = (None, None)
         self._reset_loops()
         self._reference = ControllerReference((0.0, 0.0, 0.0), 0.0, "position", 0.0, 0.0, 0.0, 0.0, 0.0, True)
 
@@ -363,12 +371,18 @@ class TrajectoryController:
         """Along-track position s, perpendicular distance and the projected reference on the segment."""
         plan = self._plan
         i = self._segment
-        rel = _sub(p, plan.points[i])
+        key = (plan, i, p)
+        if self._straight_memo[0] == key:      # the state machine and the reference ask for the same p
+            return self._straight_memo[1]
+        a = plan.points[i]
         u = plan.directions[i]
-        s = _dot(rel, u)
-        perp = _norm(_sub(rel, _scale(u, s)))
+        rx, ry, rz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+        s = rx * u[0] + ry * u[1] + rz * u[2]
+        perp = _norm((rx - u[0] * s, ry - u[1] * s, rz - u[2] * s))
         s_clamped = min(max(s, 0.0), plan.lengths_m[i])
-        return s, perp, _add(plan.points[i], _scale(u, s_clamped))
+        out = (s, perp, (a[0] + u[0] * s_clamped, a[1] + u[1] * s_clamped, a[2] + u[2] * s_clamped))
+        self._straight_memo = (key, out)
+        return out
 
     def _turn_geometry(self, p: Point3) -> tuple[float, float, float]:
         """Arc angle, in-plane radius and out-of-plane offset of p for the current turn."""
@@ -484,85 +498,112 @@ class TrajectoryController:
             ref = self._hold_point
         trajectory_mode = state in ("straight", "turn")
 
-        err = _sub(ref, p)
-        along_err = _dot(err, along_dir) if along_dir is not None else 0.0
-        cross_vec = _sub(err, _scale(along_dir, along_err)) if along_dir is not None else err
+        ex, ey, ez = ref[0] - p[0], ref[1] - p[1], ref[2] - p[2]
+        if along_dir is not None:
+            ux_, uy_, uz_ = along_dir
+            along_err = ex * ux_ + ey * uy_ + ez * uz_
+            cross_vec = (ex - along_err * ux_, ey - along_err * uy_, ez - along_err * uz_)
+        else:
+            along_err = 0.0
+            cross_vec = (ex, ey, ez)
+
+        # filter coefficients of this step, one exp per time constant (lowpass_alpha inlined)
+        f = prof.filters
+        if dt > 0.0:
+            a_v = math.exp(-3.0 * dt / f.speed_derivative_tr_s)
+            a_z = math.exp(-3.0 * dt / f.climb_derivative_tr_s)
+            a_yaw = math.exp(-3.0 * dt / f.yaw_rate_derivative_tr_s)
+            a_tilt = math.exp(-3.0 * dt / f.tilt_tr_s)
+        else:
+            a_v = a_z = a_yaw = a_tilt = 1.0
 
         # position PID (world x/y) -> velocity correction
-        kp, ki, kd = prof.position.kp, prof.position.ki, prof.position.kd
-        ex, ey = err[0], err[1]
-        dex = self._d_pos[0].update(ex, dt)
-        dey = self._d_pos[1].update(ey, dt)
+        gains = prof.position
+        kp, ki, kd = gains.kp, gains.ki, gains.kd
+        dex = self._d_pos[0].update(ex, dt, a_v)
+        dey = self._d_pos[1].update(ey, dt, a_v)
         corr_limit = sat.v_ct_max_mps if trajectory_mode else sat.vxy_max_mps
-        cx = kp * ex + kd * dex + ki * self._i_pos[0]
-        cy = kp * ey + kd * dey + ki * self._i_pos[1]
+        i_pos = self._i_pos
+        cx = kp * ex + kd * dex + ki * i_pos[0]
+        cy = kp * ey + kd * dey + ki * i_pos[1]
         if ki > 0.0:
-            nx, ny = self._i_pos[0] + ex * dt, self._i_pos[1] + ey * dt
+            nx, ny = i_pos[0] + ex * dt, i_pos[1] + ey * dt
             tx, ty = cx + ki * ex * dt, cy + ki * ey * dt
-            if math.hypot(tx, ty) <= corr_limit or math.hypot(nx, ny) < math.hypot(*self._i_pos):
+            if math.hypot(tx, ty) <= corr_limit or math.hypot(nx, ny) < math.hypot(*i_pos):
                 self._i_pos = [nx, ny]
                 cx, cy = tx, ty
         cx, cy = saturate_2d(cx, cy, corr_limit)
+        vxy_max = sat.vxy_max_mps
         if trajectory_mode:
             fx, fy = saturate_2d(ff[0], ff[1], sat.v_at_max_mps)
-            vrx, vry = saturate_2d(fx + cx, fy + cy, sat.vxy_max_mps)
+            vrx, vry = saturate_2d(fx + cx, fy + cy, vxy_max)
         else:
             vrx, vry = cx, cy
-        vrx, vry = saturate_2d(vrx, vry, sat.vxy_max_mps)
+        vrx, vry = saturate_2d(vrx, vry, vxy_max)
 
         # speed PID (world) -> tilt in the world, rotated into the body by yaw
-        skp, ski, skd = prof.speed.kp, prof.speed.ki, prof.speed.kd
+        gains = prof.speed
+        skp, ski, skd = gains.kp, gains.ki, gains.kd
         evx, evy = vrx - vx, vry - vy
-        devx = self._d_speed[0].update(evx, dt)
-        devy = self._d_speed[1].update(evy, dt)
+        devx = self._d_speed[0].update(evx, dt, a_v)
+        devy = self._d_speed[1].update(evy, dt, a_v)
         ux = skp * evx + skd * devx
         uy = skp * evy + skd * devy
         if tr.tilt_feedforward_enabled:
-            ax = self._d_vref[0].update(vrx, dt)
-            ay = self._d_vref[1].update(vry, dt)
+            a_ff = lowpass_alpha(dt, tr.tilt_feedforward_tr_s)
+            ax = self._d_vref[0].update(vrx, dt, a_ff)
+            ay = self._d_vref[1].update(vry, dt, a_ff)
             ux += tr.tilt_feedforward_cmd_per_rad * math.atan(ax / GRAVITY_MPS2)
             uy += tr.tilt_feedforward_cmd_per_rad * math.atan(ay / GRAVITY_MPS2)
-        i_limit = max(sat.pitch_max_cmd, sat.roll_max_cmd)
+        pitch_max, roll_max = sat.pitch_max_cmd, sat.roll_max_cmd
+        cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)    # world -> body (forward, left)
         if ski > 0.0:
-            nix = clip(self._i_speed[0] + evx * dt, i_limit / ski)
-            niy = clip(self._i_speed[1] + evy * dt, i_limit / ski)
-            fwd, left = world_to_body_xy(ux + ski * nix, uy + ski * niy, yaw)
-            saturated = abs(fwd) > sat.pitch_max_cmd or abs(left) > sat.roll_max_cmd
-            if not saturated or math.hypot(nix, niy) < math.hypot(*self._i_speed):
-                self._i_speed = [nix, niy]
-            ux += ski * self._i_speed[0]
-            uy += ski * self._i_speed[1]
+            i_lim = max(pitch_max, roll_max) / ski
+            i_speed = self._i_speed
+            nix, niy = i_speed[0] + evx * dt, i_speed[1] + evy * dt
+            nix = i_lim if nix > i_lim else (-i_lim if nix < -i_lim else nix)
+            niy = i_lim if niy > i_lim else (-i_lim if niy < -i_lim else niy)
+            tx, ty = ux + ski * nix, uy + ski * niy
+            fwd, left = cos_yaw * tx + sin_yaw * ty, -sin_yaw * tx + cos_yaw * ty
+            saturated = abs(fwd) > pitch_max or abs(left) > roll_max
+            if not saturated or math.hypot(nix, niy) < math.hypot(*i_speed):
+                self._i_speed = i_speed = [nix, niy]
+            ux += ski * i_speed[0]
+            uy += ski * i_speed[1]
         else:
             self._i_speed = [0.0, 0.0]
-        fwd, left = world_to_body_xy(ux, uy, yaw)
-        pitch_raw = clip(fwd, sat.pitch_max_cmd)
-        roll_raw = clip(-left, sat.roll_max_cmd)
-        a_tilt = lowpass_alpha(dt, prof.filters.tilt_tr_s)
-        self._tilt[0] = clip(a_tilt * self._tilt[0] + (1.0 - a_tilt) * pitch_raw, sat.pitch_max_cmd)
-        self._tilt[1] = clip(a_tilt * self._tilt[1] + (1.0 - a_tilt) * roll_raw, sat.roll_max_cmd)
+        fwd, left = cos_yaw * ux + sin_yaw * uy, -sin_yaw * ux + cos_yaw * uy
+        left = -left
+        pitch_raw = pitch_max if fwd > pitch_max else (-pitch_max if fwd < -pitch_max else fwd)
+        roll_raw = roll_max if left > roll_max else (-roll_max if left < -roll_max else left)
+        tilt = self._tilt
+        tilt[0] = clip(a_tilt * tilt[0] + (1.0 - a_tilt) * pitch_raw, pitch_max)
+        tilt[1] = clip(a_tilt * tilt[1] + (1.0 - a_tilt) * roll_raw, roll_max)
 
         # yaw PD on the wrapped error
+        gains = prof.yaw
         yaw_err = angle_diff(self._yaw_ref, yaw)
         prev = self._d_yaw.prev
-        dyaw_err = self._d_yaw.update(yaw_err, dt, None if prev is None else angle_diff(yaw_err, prev))
-        yaw_cmd = prof.yaw.kp * yaw_err + prof.yaw.kd * dyaw_err
-        if prof.yaw.ki > 0.0:
+        dyaw_err = self._d_yaw.update(yaw_err, dt, a_yaw, None if prev is None else angle_diff(yaw_err, prev))
+        yaw_cmd = gains.kp * yaw_err + gains.kd * dyaw_err
+        yaw_max = sat.yaw_rate_max_cmd
+        if gains.ki > 0.0:
             n_i = self._i_yaw + yaw_err * dt
-            if abs(yaw_cmd + prof.yaw.ki * n_i) <= sat.yaw_rate_max_cmd or abs(n_i) < abs(self._i_yaw):
+            if abs(yaw_cmd + gains.ki * n_i) <= yaw_max or abs(n_i) < abs(self._i_yaw):
                 self._i_yaw = n_i
-            yaw_cmd += prof.yaw.ki * self._i_yaw
-        yaw_cmd = clip(yaw_cmd, sat.yaw_rate_max_cmd)
+            yaw_cmd += gains.ki * self._i_yaw
+        yaw_cmd = yaw_max if yaw_cmd > yaw_max else (-yaw_max if yaw_cmd < -yaw_max else yaw_cmd)
 
         # altitude PD (z up) -> climb; in trajectory mode correction <= dz_ct_max plus feed-forward <= dz_at_max
-        ez = err[2]
-        dez = self._d_alt.update(ez, dt)
-        climb = prof.altitude.kp * ez + prof.altitude.kd * dez
+        gains = prof.altitude
+        dez = self._d_alt.update(ez, dt, a_z)
+        climb = gains.kp * ez + gains.kd * dez
         climb_limit = sat.dz_ct_max_cmd if trajectory_mode else sat.climb_max_cmd
-        if prof.altitude.ki > 0.0:
+        if gains.ki > 0.0:
             n_i = self._i_alt + ez * dt
-            if abs(climb + prof.altitude.ki * n_i) <= climb_limit or abs(n_i) < abs(self._i_alt):
+            if abs(climb + gains.ki * n_i) <= climb_limit or abs(n_i) < abs(self._i_alt):
                 self._i_alt = n_i
-            climb += prof.altitude.ki * self._i_alt
+            climb += gains.ki * self._i_alt
         climb = clip(climb, climb_limit)
         vz_ff = 0.0
         if trajectory_mode:
@@ -571,18 +612,8 @@ class TrajectoryController:
             climb += ff_cmd
         climb = clip(climb, sat.climb_max_cmd)
 
-        horiz = math.hypot(err[0], err[1])
-        self._reference = ControllerReference(
-            position_ref=ref,
-            yaw_ref_rad=self._yaw_ref,
-            state=state,
-            cross_track_error_m=_norm(cross_vec),
-            along_track_error_m=along_err,
-            horizontal_error_m=horiz if along_dir is None else math.hypot(cross_vec[0], cross_vec[1]),
-            vertical_error_m=err[2] if along_dir is None else cross_vec[2],
-            yaw_error_rad=yaw_err,
-            trajectory_finished=self._finished,
-            velocity_ref_mps=(vrx, vry, vz_ff),
-            segment_index=self._segment,
+        self._reference = ControllerReference(   # positional: ref, yaw ref, state, then the errors
+            ref, self._yaw_ref, state, _norm(cross_vec), along_err, math.hypot(cross_vec[0], cross_vec[1]),
+            cross_vec[2], yaw_err, self._finished, (vrx, vry, vz_ff), self._segment,
         )
-        return DroneCommand(pitch_cmd=self._tilt[0], roll_cmd=self._tilt[1], yaw_rate_cmd=yaw_cmd, climb_rate_cmd=climb)
+        return DroneCommand(tilt[0], tilt[1], yaw_cmd, climb)
