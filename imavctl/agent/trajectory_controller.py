@@ -7,7 +7,8 @@ reference is the planned along-track feed-forward (2-D saturated to v_at_max) pl
 correction (2-D saturated to v_ct_max); in position mode the correction alone, saturated to vxy_max.
 Every output is clipped to its saturation and the tilt output is low-passed (a convex
 combination, so it stays inside the limits). Scalar ``math`` throughout: 3-vectors are too small
-for numpy to pay off (see DESIGN.md).
+for numpy to pay off (see DESIGN.md). The state machine and the geometry are Python; the PID
+cascade (``cascade``, plain Python on float arrays) runs compiled as one numba call per step.
 
 Conventions: world z up; pitch_cmd > 0 = nose down = forward, roll_cmd > 0 = right side down =
 towards -y body (see messages.DroneCommand), so pitch_cmd = body-forward, roll_cmd = -body-left.
@@ -18,9 +19,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from imavctl.agent.controller_profile import ControllerProfile
 from imavctl.agent.messages import DroneCommand, Point3, Pose6, Trajectory
-from imavctl.geometry import angle_diff
+from imavctl.jit import njit, warmup
 
 GRAVITY_MPS2 = 9.81
 MIN_DT_S = 1e-4   # steps closer than this do not update derivatives (avoids inf/NaN from dt -> 0)
@@ -227,35 +230,180 @@ class ControllerReference:
     segment_index: int = -1
 
 
-class _Derivative:
-    """Filtered derivative of a signal (reference 5: feedback speeds, alpha = exp(-3 dt / tr)), clipped."""
+# ---- the cascade: one call per step (numba) ------------------------------------------------------
+# ``cascade`` is plain Python on a float array of loop state and a float array of profile constants;
+# ``_cascade_k`` is the same source compiled (a numba call with its ~15 arguments costs ~1 us, the
+# ~100 Python lines it replaces ~5 us). Tests check the two agree.
+# Loop state (TrajectoryController._loop): integrators, the filtered tilt, then 8 filtered
+# derivatives of 3 slots each (has_prev 0/1, prev signal, filtered value).
+L_I_POS, L_I_SPEED, L_I_ALT, L_I_YAW, L_TILT = 0, 2, 4, 5, 6
+D_POS_X, D_POS_Y, D_ALT, D_YAW, D_SPEED_X, D_SPEED_Y, D_VREF_X, D_VREF_Y = 8, 11, 14, 17, 20, 23, 26, 29
+L_N = 32
+# Profile constants (cascade_params): gains, saturations, filters, feed-forward.
+(K_POS_KP, K_POS_KI, K_POS_KD, K_SPD_KP, K_SPD_KI, K_SPD_KD, K_YAW_KP, K_YAW_KI, K_YAW_KD,
+ K_ALT_KP, K_ALT_KI, K_ALT_KD, K_V_CT_MAX, K_VXY_MAX, K_V_AT_MAX, K_PITCH_MAX, K_ROLL_MAX,
+ K_YAW_RATE_MAX, K_DZ_CT_MAX, K_DZ_AT_MAX, K_CLIMB_MAX, K_TR_SPEED_D, K_TR_CLIMB_D, K_TR_YAW_D,
+ K_TR_TILT, K_SPEED_D_MAX, K_CLIMB_D_MAX, K_YAW_D_MAX, K_FF_ON, K_FF_GAIN, K_FF_TR,
+ K_CLIMB_PER_CMD, K_N) = range(33)
 
-    __slots__ = ("tr_s", "limit", "prev", "value")
 
-    def __init__(self, tr_s: float, limit: float):
-        self.tr_s = tr_s
-        self.limit = limit
-        self.prev: float | None = None
-        self.value = 0.0
+def cascade_params(profile: ControllerProfile) -> "np.ndarray":
+    """The profile's numbers in the layout K_* that ``cascade`` reads."""
+    sat, f, tr = profile.saturations, profile.filters, profile.trajectory
+    values = [0.0] * K_N
+    for base, gains in ((K_POS_KP, profile.position), (K_SPD_KP, profile.speed), (K_YAW_KP, profile.yaw),
+                        (K_ALT_KP, profile.altitude)):
+        values[base:base + 3] = gains.kp, gains.ki, gains.kd
+    values[K_V_CT_MAX:K_CLIMB_MAX + 1] = (sat.v_ct_max_mps, sat.vxy_max_mps, sat.v_at_max_mps, sat.pitch_max_cmd,
+                                          sat.roll_max_cmd, sat.yaw_rate_max_cmd, sat.dz_ct_max_cmd,
+                                          sat.dz_at_max_cmd, sat.climb_max_cmd)
+    values[K_TR_SPEED_D:K_TR_TILT + 1] = (f.speed_derivative_tr_s, f.climb_derivative_tr_s,
+                                          f.yaw_rate_derivative_tr_s, f.tilt_tr_s)
+    values[K_SPEED_D_MAX:K_YAW_D_MAX + 1] = (f.speed_derivative_max_mps, f.climb_derivative_max_mps,
+                                             f.yaw_rate_derivative_max_radps)
+    values[K_FF_ON:K_CLIMB_PER_CMD + 1] = (1.0 if tr.tilt_feedforward_enabled else 0.0, tr.tilt_feedforward_cmd_per_rad,
+                                           tr.tilt_feedforward_tr_s, tr.climb_rate_per_cmd_mps)
+    return np.array(values, dtype=np.float64)
 
-    def reset(self) -> None:
-        self.prev = None
-        self.value = 0.0
 
-    def update(self, signal: float, dt_s: float, alpha: float, delta: float | None = None) -> float:
-        """One sample; alpha = lowpass_alpha(dt_s, tr_s), computed once per step by the caller."""
-        prev = self.prev
-        if prev is None or dt_s < MIN_DT_S:
-            if prev is None:
-                self.prev = signal
-            return self.value
-        raw = (signal - prev if delta is None else delta) / dt_s
-        self.prev = signal
-        v = alpha * self.value + (1.0 - alpha) * raw
-        limit = self.limit
-        v = limit if v > limit else (-limit if v < -limit else v)
-        self.value = v
-        return v
+_saturate_2d_k = njit(saturate_2d)
+_clip_k = njit(clip)
+
+
+@njit
+def _wrap_angle_k(angle_rad: float) -> float:
+    """imavctl.geometry.wrap_angle, compiled (numba has no math.fmod; np.fmod is the same C fmod)."""
+    two_pi = 2.0 * math.pi
+    wrapped = np.fmod(angle_rad + math.pi, two_pi)
+    if wrapped < 0.0:
+        wrapped += two_pi
+    result = wrapped - math.pi
+    return -math.pi if result >= math.pi else result
+
+
+@njit
+def _derivative_k(loop, d: int, signal: float, dt_s: float, alpha: float, limit: float, wrapped: bool) -> float:
+    """Filtered derivative (reference 5: alpha = exp(-3 dt / tr)), clipped, in loop[d:d + 3].
+    The first sample (or dt < MIN_DT_S) only records the signal; ``wrapped``: the signal is an angle
+    (the difference is wrapped)."""
+    if loop[d] == 0.0 or dt_s < MIN_DT_S:
+        if loop[d] == 0.0:
+            loop[d], loop[d + 1] = 1.0, signal
+        return loop[d + 2]
+    delta = _wrap_angle_k(signal - loop[d + 1]) if wrapped else signal - loop[d + 1]
+    loop[d + 1] = signal
+    v = alpha * loop[d + 2] + (1.0 - alpha) * (delta / dt_s)
+    v = limit if v > limit else (-limit if v < -limit else v)
+    loop[d + 2] = v
+    return v
+
+
+def cascade(loop, k, ex: float, ey: float, ez: float, ffx: float, ffy: float, ffz: float, vx: float, vy: float,
+            yaw: float, yaw_ref: float, dt: float, trajectory_mode: bool):
+    """One step of the cascade PID (reference 5) on position error e (world, reference - estimate),
+    along-track feed-forward ff, the estimate's (saturated) horizontal speed and yaw; updates the
+    loop state in place. Returns (pitch, roll, yaw_rate, climb) commands, the speed reference
+    (vx, vy, vz feed-forward) and the wrapped yaw error."""
+    # filter coefficients of this step, one exp per time constant (lowpass_alpha)
+    if dt > 0.0:
+        a_v = math.exp(-3.0 * dt / k[K_TR_SPEED_D])
+        a_z = math.exp(-3.0 * dt / k[K_TR_CLIMB_D])
+        a_yaw = math.exp(-3.0 * dt / k[K_TR_YAW_D])
+        a_tilt = math.exp(-3.0 * dt / k[K_TR_TILT])
+        a_ff = math.exp(-3.0 * dt / k[K_FF_TR])
+    else:
+        a_v = a_z = a_yaw = a_tilt = a_ff = 1.0
+
+    # position PID (world x/y) -> velocity correction
+    kp, ki, kd = k[K_POS_KP], k[K_POS_KI], k[K_POS_KD]
+    dex = _derivative_k(loop, D_POS_X, ex, dt, a_v, k[K_SPEED_D_MAX], False)
+    dey = _derivative_k(loop, D_POS_Y, ey, dt, a_v, k[K_SPEED_D_MAX], False)
+    corr_limit = k[K_V_CT_MAX] if trajectory_mode else k[K_VXY_MAX]
+    ipx, ipy = loop[L_I_POS], loop[L_I_POS + 1]
+    cx = kp * ex + kd * dex + ki * ipx
+    cy = kp * ey + kd * dey + ki * ipy
+    if ki > 0.0:
+        nx, ny = ipx + ex * dt, ipy + ey * dt
+        tx, ty = cx + ki * ex * dt, cy + ki * ey * dt
+        if math.hypot(tx, ty) <= corr_limit or math.hypot(nx, ny) < math.hypot(ipx, ipy):
+            loop[L_I_POS], loop[L_I_POS + 1] = nx, ny
+            cx, cy = tx, ty
+    cx, cy = _saturate_2d_k(cx, cy, corr_limit)
+    if trajectory_mode:
+        fx, fy = _saturate_2d_k(ffx, ffy, k[K_V_AT_MAX])
+        vrx, vry = _saturate_2d_k(fx + cx, fy + cy, k[K_VXY_MAX])
+    else:
+        vrx, vry = cx, cy
+    vrx, vry = _saturate_2d_k(vrx, vry, k[K_VXY_MAX])
+
+    # speed PID (world) -> tilt in the world, rotated into the body by yaw
+    skp, ski, skd = k[K_SPD_KP], k[K_SPD_KI], k[K_SPD_KD]
+    evx, evy = vrx - vx, vry - vy
+    devx = _derivative_k(loop, D_SPEED_X, evx, dt, a_v, 100.0, False)
+    devy = _derivative_k(loop, D_SPEED_Y, evy, dt, a_v, 100.0, False)
+    ux = skp * evx + skd * devx
+    uy = skp * evy + skd * devy
+    if k[K_FF_ON] != 0.0:
+        ax = _derivative_k(loop, D_VREF_X, vrx, dt, a_ff, 100.0, False)
+        ay = _derivative_k(loop, D_VREF_Y, vry, dt, a_ff, 100.0, False)
+        ux += k[K_FF_GAIN] * math.atan(ax / GRAVITY_MPS2)
+        uy += k[K_FF_GAIN] * math.atan(ay / GRAVITY_MPS2)
+    pitch_max, roll_max = k[K_PITCH_MAX], k[K_ROLL_MAX]
+    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)    # world -> body (forward, left)
+    if ski > 0.0:
+        i_lim = max(pitch_max, roll_max) / ski
+        isx, isy = loop[L_I_SPEED], loop[L_I_SPEED + 1]
+        nix = _clip_k(isx + evx * dt, i_lim)
+        niy = _clip_k(isy + evy * dt, i_lim)
+        tx, ty = ux + ski * nix, uy + ski * niy
+        fwd, left = cos_yaw * tx + sin_yaw * ty, -sin_yaw * tx + cos_yaw * ty
+        saturated = abs(fwd) > pitch_max or abs(left) > roll_max
+        if not saturated or math.hypot(nix, niy) < math.hypot(isx, isy):
+            loop[L_I_SPEED], loop[L_I_SPEED + 1] = nix, niy
+        ux += ski * loop[L_I_SPEED]
+        uy += ski * loop[L_I_SPEED + 1]
+    else:
+        loop[L_I_SPEED], loop[L_I_SPEED + 1] = 0.0, 0.0
+    fwd, left = cos_yaw * ux + sin_yaw * uy, -sin_yaw * ux + cos_yaw * uy
+    pitch_raw = _clip_k(fwd, pitch_max)
+    roll_raw = _clip_k(-left, roll_max)
+    pitch = _clip_k(a_tilt * loop[L_TILT] + (1.0 - a_tilt) * pitch_raw, pitch_max)
+    roll = _clip_k(a_tilt * loop[L_TILT + 1] + (1.0 - a_tilt) * roll_raw, roll_max)
+    loop[L_TILT], loop[L_TILT + 1] = pitch, roll
+
+    # yaw PD on the wrapped error
+    yaw_err = _wrap_angle_k(yaw_ref - yaw)
+    dyaw_err = _derivative_k(loop, D_YAW, yaw_err, dt, a_yaw, k[K_YAW_D_MAX], True)
+    yaw_cmd = k[K_YAW_KP] * yaw_err + k[K_YAW_KD] * dyaw_err
+    yki, yaw_max = k[K_YAW_KI], k[K_YAW_RATE_MAX]
+    if yki > 0.0:
+        n_i = loop[L_I_YAW] + yaw_err * dt
+        if abs(yaw_cmd + yki * n_i) <= yaw_max or abs(n_i) < abs(loop[L_I_YAW]):
+            loop[L_I_YAW] = n_i
+        yaw_cmd += yki * loop[L_I_YAW]
+    yaw_cmd = _clip_k(yaw_cmd, yaw_max)
+
+    # altitude PD (z up) -> climb; in trajectory mode correction <= dz_ct_max plus feed-forward <= dz_at_max
+    dez = _derivative_k(loop, D_ALT, ez, dt, a_z, k[K_CLIMB_D_MAX], False)
+    climb = k[K_ALT_KP] * ez + k[K_ALT_KD] * dez
+    climb_limit = k[K_DZ_CT_MAX] if trajectory_mode else k[K_CLIMB_MAX]
+    aki = k[K_ALT_KI]
+    if aki > 0.0:
+        n_i = loop[L_I_ALT] + ez * dt
+        if abs(climb + aki * n_i) <= climb_limit or abs(n_i) < abs(loop[L_I_ALT]):
+            loop[L_I_ALT] = n_i
+        climb += aki * loop[L_I_ALT]
+    climb = _clip_k(climb, climb_limit)
+    vz_ff = 0.0
+    if trajectory_mode:
+        ff_cmd = _clip_k(ffz / k[K_CLIMB_PER_CMD], k[K_DZ_AT_MAX])
+        vz_ff = ff_cmd * k[K_CLIMB_PER_CMD]
+        climb += ff_cmd
+    climb = _clip_k(climb, k[K_CLIMB_MAX])
+    return pitch, roll, yaw_cmd, climb, vrx, vry, vz_ff, yaw_err
+
+
+_cascade_k = njit(cascade)
 
 
 class TrajectoryController:
@@ -266,16 +414,12 @@ class TrajectoryController:
     STRAIGHT/TURN along it and HOVER at its last point. ``hold(pose)``: position mode at a pose.
     """
 
+    #: False runs the cascade as plain Python (``cascade``) instead of its compiled twin.
+    use_kernel: bool = True
+
     def __init__(self, profile: ControllerProfile):
         self.profile = profile
-        f = profile.filters
-        self._d_pos = (_Derivative(f.speed_derivative_tr_s, f.speed_derivative_max_mps),
-                       _Derivative(f.speed_derivative_tr_s, f.speed_derivative_max_mps))
-        self._d_alt = _Derivative(f.climb_derivative_tr_s, f.climb_derivative_max_mps)
-        self._d_yaw = _Derivative(f.yaw_rate_derivative_tr_s, f.yaw_rate_derivative_max_radps)
-        self._d_speed = (_Derivative(f.speed_derivative_tr_s, 100.0), _Derivative(f.speed_derivative_tr_s, 100.0))
-        self._d_vref = (_Derivative(profile.trajectory.tilt_feedforward_tr_s, 100.0),
-                        _Derivative(profile.trajectory.tilt_feedforward_tr_s, 100.0))
+        self._loop = np.zeros(L_N)     # cascade loop state, layout L_* / D_*
         self._state = "position"
         self._plan: TrajectoryPlan | None = None
         self._waypoints: tuple[Point3, ...] | None = None
@@ -291,20 +435,25 @@ class TrajectoryController:
         self._reset_loops()
         self._reference = ControllerReference((0.0, 0.0, 0.0), 0.0, "position", 0.0, 0.0, 0.0, 0.0, 0.0, True)
 
+    @property
+    def profile(self) -> ControllerProfile:
+        return self._profile
+
+    @profile.setter
+    def profile(self, profile: ControllerProfile) -> None:
+        self._profile = profile
+        self._params = cascade_params(profile)
+
     # ---- inputs ----------------------------------------------------------------------------
     def _reset_loops(self) -> None:
-        self._i_pos = [0.0, 0.0]
-        self._i_speed = [0.0, 0.0]
-        self._i_alt = 0.0
-        self._i_yaw = 0.0
-        self._tilt = [0.0, 0.0]      # filtered pitch, roll
-        for d in (*self._d_pos, self._d_alt, self._d_yaw, *self._d_speed, *self._d_vref):
-            d.reset()
+        """Integrators, filtered tilt and every derivative back to rest."""
+        self._loop[:] = 0.0
 
     def _reset_error_derivatives(self) -> None:
         """The reference jumps on a state change: restart the error derivatives (no derivative kick)."""
-        for d in (*self._d_pos, self._d_alt, *self._d_speed):
-            d.reset()
+        loop = self._loop
+        for d in (D_POS_X, D_POS_Y, D_ALT, D_SPEED_X, D_SPEED_Y):
+            loop[d] = loop[d + 1] = loop[d + 2] = 0.0
 
     def hold(self, pose: Pose6) -> None:
         """Position mode at ``pose`` (x, y, z and its yaw); loops restart from rest."""
@@ -449,8 +598,6 @@ class TrajectoryController:
     def step(self, now_s: float, pose: Pose6, velocity_mps: tuple[float, float, float],
              yaw_ref_rad: float | None) -> DroneCommand:
         prof = self.profile
-        sat = prof.saturations
-        tr = prof.trajectory
         dt = (now_s - self._last_time_s) if self._last_time_s is not None else 1.0 / prof.rate_hz
         dt = min(max(dt, 0.0), MAX_DT_S)
         self._last_time_s = now_s
@@ -464,8 +611,9 @@ class TrajectoryController:
             self._yaw_ref = float(yaw_ref_rad)
         elif self._yaw_ref is None:
             self._yaw_ref = yaw
-        vx, vy = saturate_2d(float(velocity_mps[0]), float(velocity_mps[1]), prof.filters.speed_derivative_max_mps)
-        speed = min(_norm((vx, vy, float(velocity_mps[2]))), prof.filters.speed_derivative_max_mps)
+        v_max = self._params[K_SPEED_D_MAX]
+        vx, vy = saturate_2d(float(velocity_mps[0]), float(velocity_mps[1]), v_max)
+        speed = min(_norm((vx, vy, float(velocity_mps[2]))), v_max)
         self._last_speed_mps = speed
 
         if self._state in ("straight", "turn", "hover") and self._plan is not None:
@@ -507,113 +655,24 @@ class TrajectoryController:
             along_err = 0.0
             cross_vec = (ex, ey, ez)
 
-        # filter coefficients of this step, one exp per time constant (lowpass_alpha inlined)
-        f = prof.filters
-        if dt > 0.0:
-            a_v = math.exp(-3.0 * dt / f.speed_derivative_tr_s)
-            a_z = math.exp(-3.0 * dt / f.climb_derivative_tr_s)
-            a_yaw = math.exp(-3.0 * dt / f.yaw_rate_derivative_tr_s)
-            a_tilt = math.exp(-3.0 * dt / f.tilt_tr_s)
-        else:
-            a_v = a_z = a_yaw = a_tilt = 1.0
-
-        # position PID (world x/y) -> velocity correction
-        gains = prof.position
-        kp, ki, kd = gains.kp, gains.ki, gains.kd
-        dex = self._d_pos[0].update(ex, dt, a_v)
-        dey = self._d_pos[1].update(ey, dt, a_v)
-        corr_limit = sat.v_ct_max_mps if trajectory_mode else sat.vxy_max_mps
-        i_pos = self._i_pos
-        cx = kp * ex + kd * dex + ki * i_pos[0]
-        cy = kp * ey + kd * dey + ki * i_pos[1]
-        if ki > 0.0:
-            nx, ny = i_pos[0] + ex * dt, i_pos[1] + ey * dt
-            tx, ty = cx + ki * ex * dt, cy + ki * ey * dt
-            if math.hypot(tx, ty) <= corr_limit or math.hypot(nx, ny) < math.hypot(*i_pos):
-                self._i_pos = [nx, ny]
-                cx, cy = tx, ty
-        cx, cy = saturate_2d(cx, cy, corr_limit)
-        vxy_max = sat.vxy_max_mps
-        if trajectory_mode:
-            fx, fy = saturate_2d(ff[0], ff[1], sat.v_at_max_mps)
-            vrx, vry = saturate_2d(fx + cx, fy + cy, vxy_max)
-        else:
-            vrx, vry = cx, cy
-        vrx, vry = saturate_2d(vrx, vry, vxy_max)
-
-        # speed PID (world) -> tilt in the world, rotated into the body by yaw
-        gains = prof.speed
-        skp, ski, skd = gains.kp, gains.ki, gains.kd
-        evx, evy = vrx - vx, vry - vy
-        devx = self._d_speed[0].update(evx, dt, a_v)
-        devy = self._d_speed[1].update(evy, dt, a_v)
-        ux = skp * evx + skd * devx
-        uy = skp * evy + skd * devy
-        if tr.tilt_feedforward_enabled:
-            a_ff = lowpass_alpha(dt, tr.tilt_feedforward_tr_s)
-            ax = self._d_vref[0].update(vrx, dt, a_ff)
-            ay = self._d_vref[1].update(vry, dt, a_ff)
-            ux += tr.tilt_feedforward_cmd_per_rad * math.atan(ax / GRAVITY_MPS2)
-            uy += tr.tilt_feedforward_cmd_per_rad * math.atan(ay / GRAVITY_MPS2)
-        pitch_max, roll_max = sat.pitch_max_cmd, sat.roll_max_cmd
-        cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)    # world -> body (forward, left)
-        if ski > 0.0:
-            i_lim = max(pitch_max, roll_max) / ski
-            i_speed = self._i_speed
-            nix, niy = i_speed[0] + evx * dt, i_speed[1] + evy * dt
-            nix = i_lim if nix > i_lim else (-i_lim if nix < -i_lim else nix)
-            niy = i_lim if niy > i_lim else (-i_lim if niy < -i_lim else niy)
-            tx, ty = ux + ski * nix, uy + ski * niy
-            fwd, left = cos_yaw * tx + sin_yaw * ty, -sin_yaw * tx + cos_yaw * ty
-            saturated = abs(fwd) > pitch_max or abs(left) > roll_max
-            if not saturated or math.hypot(nix, niy) < math.hypot(*i_speed):
-                self._i_speed = i_speed = [nix, niy]
-            ux += ski * i_speed[0]
-            uy += ski * i_speed[1]
-        else:
-            self._i_speed = [0.0, 0.0]
-        fwd, left = cos_yaw * ux + sin_yaw * uy, -sin_yaw * ux + cos_yaw * uy
-        left = -left
-        pitch_raw = pitch_max if fwd > pitch_max else (-pitch_max if fwd < -pitch_max else fwd)
-        roll_raw = roll_max if left > roll_max else (-roll_max if left < -roll_max else left)
-        tilt = self._tilt
-        tilt[0] = clip(a_tilt * tilt[0] + (1.0 - a_tilt) * pitch_raw, pitch_max)
-        tilt[1] = clip(a_tilt * tilt[1] + (1.0 - a_tilt) * roll_raw, roll_max)
-
-        # yaw PD on the wrapped error
-        gains = prof.yaw
-        yaw_err = angle_diff(self._yaw_ref, yaw)
-        prev = self._d_yaw.prev
-        dyaw_err = self._d_yaw.update(yaw_err, dt, a_yaw, None if prev is None else angle_diff(yaw_err, prev))
-        yaw_cmd = gains.kp * yaw_err + gains.kd * dyaw_err
-        yaw_max = sat.yaw_rate_max_cmd
-        if gains.ki > 0.0:
-            n_i = self._i_yaw + yaw_err * dt
-            if abs(yaw_cmd + gains.ki * n_i) <= yaw_max or abs(n_i) < abs(self._i_yaw):
-                self._i_yaw = n_i
-            yaw_cmd += gains.ki * self._i_yaw
-        yaw_cmd = yaw_max if yaw_cmd > yaw_max else (-yaw_max if yaw_cmd < -yaw_max else yaw_cmd)
-
-        # altitude PD (z up) -> climb; in trajectory mode correction <= dz_ct_max plus feed-forward <= dz_at_max
-        gains = prof.altitude
-        dez = self._d_alt.update(ez, dt, a_z)
-        climb = gains.kp * ez + gains.kd * dez
-        climb_limit = sat.dz_ct_max_cmd if trajectory_mode else sat.climb_max_cmd
-        if gains.ki > 0.0:
-            n_i = self._i_alt + ez * dt
-            if abs(climb + gains.ki * n_i) <= climb_limit or abs(n_i) < abs(self._i_alt):
-                self._i_alt = n_i
-            climb += gains.ki * self._i_alt
-        climb = clip(climb, climb_limit)
-        vz_ff = 0.0
-        if trajectory_mode:
-            ff_cmd = clip(ff[2] / tr.climb_rate_per_cmd_mps, sat.dz_at_max_cmd)
-            vz_ff = ff_cmd * tr.climb_rate_per_cmd_mps
-            climb += ff_cmd
-        climb = clip(climb, sat.climb_max_cmd)
+        run = _cascade_k if self.use_kernel else cascade
+        pitch, roll, yaw_cmd, climb, vrx, vry, vz_ff, yaw_err = run(
+            self._loop, self._params, ex, ey, ez, ff[0], ff[1], ff[2], vx, vy, yaw, self._yaw_ref, dt, trajectory_mode)
 
         self._reference = ControllerReference(   # positional: ref, yaw ref, state, then the errors
             ref, self._yaw_ref, state, _norm(cross_vec), along_err, math.hypot(cross_vec[0], cross_vec[1]),
             cross_vec[2], yaw_err, self._finished, (vrx, vry, vz_ff), self._segment,
         )
-        return DroneCommand(tilt[0], tilt[1], yaw_cmd, climb)
+        return DroneCommand(pitch, roll, yaw_cmd, climb)
+
+
+@warmup
+def _warm_up() -> None:
+    """Compile (or load) the cascade kernel: one trajectory step and one position-mode step."""
+    from imavctl.agent.messages import Trajectory
+
+    controller = TrajectoryController(ControllerProfile())
+    controller.hold((0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    controller.step(0.0, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
+    controller.set_trajectory(Trajectory(0.0, ((0.0, 0.0, 1.0), (2.0, 0.0, 1.0)), (2.0, 0.0, 1.0)), 0.0)
+    controller.step(1.0 / 30.0, (0.1, 0.0, 1.0, 0.0, 0.0, 0.0), (0.1, 0.0, 0.0), 0.0)
