@@ -67,21 +67,21 @@ def _wrap_angle_k(angle_rad: float) -> float:
 
 
 @njit
+def _reference_k(value: float, gain: float, lim: float) -> tuple[float, float]:
+    """(reference, d reference / d command) of one command channel, clamped like the driver."""
+    v = gain * (-1.0 if value < -1.0 else (1.0 if value > 1.0 else value))
+    if -lim < v < lim and -1.0 < value < 1.0:
+        return v, gain
+    return max(-lim, min(lim, v)), 0.0
+
+
+@njit
 def _transition_k(x0, u, h, coef, params, x1, F, G):
     """PoseEstimator.transition, compiled: writes x1, F (dx1/dx) and G (dx1/du) in place."""
-    ref = np.empty(4)
-    dref = np.empty(4)
-    for i in range(4):
-        value, gain, lim = u[i], params[P_GAIN + i], params[P_LIM + i]
-        v = gain * (-1.0 if value < -1.0 else (1.0 if value > 1.0 else value))
-        if -lim < v < lim and -1.0 < value < 1.0:
-            ref[i] = v
-            dref[i] = gain
-        else:
-            ref[i] = max(-lim, min(lim, v))
-            dref[i] = 0.0
-    rp, rr, ry, rz = ref[0], ref[1], ref[2], ref[3]
-    dp, dr, dy, dz = dref[0], dref[1], dref[2], dref[3]
+    rp, dp = _reference_k(u[0], params[P_GAIN], params[P_LIM])
+    rr, dr = _reference_k(u[1], params[P_GAIN + 1], params[P_LIM + 1])
+    ry, dy = _reference_k(u[2], params[P_GAIN + 2], params[P_LIM + 2])
+    rz, dz = _reference_k(u[3], params[P_GAIN + 3], params[P_LIM + 3])
     ap, ar, bp, br = coef[C_AP], coef[C_AR], coef[C_BP], coef[C_BR]
     for i in range(N):
         x1[i] = x0[i]
@@ -187,68 +187,75 @@ def _predict_k(x, P, u, h, q_u, coef, params, x1, F, G, FP):
 
 
 @njit
-def _correct_k(x, P, H, innov, var, m):
-    """Batched EKF update in place with the first m rows of H, innov, var (K by Gauss elimination
-    with partial pivoting, like np.linalg.solve); P symmetrized."""
-    PHt = np.zeros((N, m))
+def _correct_k(x, P, H, innov, var, m, PHt, S, B, nz_col, nz_val, nz_n):
+    """Batched EKF update in place with the first m rows of H, innov, var: K by Gauss elimination
+    with partial pivoting (like np.linalg.solve), P symmetrized. H's rows have at most 3 non-zeros
+    (tilt, altitude, yaw: one; flow: three), so P H' and H P H' are sums over those.
+    Work buffers: PHt (N, m), S (m, m), B (m, N), nz_col, nz_val (m, 3), nz_n (m)."""
+    for r in range(m):
+        nz_n[r] = 0
+        for k in range(N):
+            if H[r, k] != 0.0:
+                nz_col[r, nz_n[r]] = k
+                nz_val[r, nz_n[r]] = H[r, k]
+                nz_n[r] += 1
     for i in range(N):
         for r in range(m):
             acc = 0.0
-            for k in range(N):
-                hk = H[r, k]
-                if hk != 0.0:
-                    acc += P[i, k] * hk
+            for q in range(nz_n[r]):
+                acc += P[i, nz_col[r, q]] * nz_val[r, q]
             PHt[i, r] = acc
-    # A = [S | PHt'] (m x (m + N)); solve S K' = PHt'
-    A = np.empty((m, m + N))
+    # solve S K' = B with S = H P H' + R, B = (P H')'; B becomes K'
     for r in range(m):
         for c in range(m):
             acc = 0.0
-            for k in range(N):
-                hk = H[r, k]
-                if hk != 0.0:
-                    acc += hk * PHt[k, c]
-            A[r, c] = acc
-        A[r, r] += var[r]
+            for q in range(nz_n[r]):
+                acc += nz_val[r, q] * PHt[nz_col[r, q], c]
+            S[r, c] = acc
+        S[r, r] += var[r]
         for j in range(N):
-            A[r, m + j] = PHt[j, r]
+            B[r, j] = PHt[j, r]
     for col in range(m):
         piv = col
-        best = abs(A[col, col])
+        best = abs(S[col, col])
         for r in range(col + 1, m):
-            if abs(A[r, col]) > best:
-                best = abs(A[r, col])
+            if abs(S[r, col]) > best:
+                best = abs(S[r, col])
                 piv = r
         if piv != col:
-            for j in range(m + N):
-                A[col, j], A[piv, j] = A[piv, j], A[col, j]
-        d = A[col, col]
+            for j in range(m):
+                S[col, j], S[piv, j] = S[piv, j], S[col, j]
+            for j in range(N):
+                B[col, j], B[piv, j] = B[piv, j], B[col, j]
+        d = S[col, col]
         for r in range(col + 1, m):
-            f = A[r, col] / d
+            f = S[r, col] / d
             if f != 0.0:
-                for j in range(col, m + N):
-                    A[r, j] -= f * A[col, j]
-    Kt = np.empty((m, N))    # K transposed
+                for j in range(col, m):
+                    S[r, j] -= f * S[col, j]
+                for j in range(N):
+                    B[r, j] -= f * B[col, j]
     for r in range(m - 1, -1, -1):
         for j in range(N):
-            acc = A[r, m + j]
+            acc = B[r, j]
             for c in range(r + 1, m):
-                acc -= A[r, c] * Kt[c, j]
-            Kt[r, j] = acc / A[r, r]
+                acc -= S[r, c] * B[c, j]
+            B[r, j] = acc / S[r, r]
+    Kt = B
     for i in range(N):
         acc = 0.0
         for r in range(m):
             acc += Kt[r, i] * innov[r]
         x[i] += acc
+    # P - K (P H')' is symmetric: compute the upper triangle from both sides, average, mirror
     for i in range(N):
-        for j in range(N):
-            acc = 0.0
+        for j in range(i, N):
+            a = 0.0
+            b = 0.0
             for r in range(m):
-                acc += Kt[r, i] * PHt[j, r]
-            P[i, j] -= acc
-    for i in range(N):
-        for j in range(i + 1, N):
-            v = 0.5 * (P[i, j] + P[j, i])
+                a += Kt[r, i] * PHt[j, r]
+                b += Kt[r, j] * PHt[i, r]
+            v = 0.5 * ((P[i, j] - a) + (P[j, i] - b))
             P[i, j] = v
             P[j, i] = v
 
@@ -262,12 +269,9 @@ def _step_k(x, P, params, coef, n_sub, h, u0, u1, u2, u3, flying,
     align_yaw_var > 0 means aligning on the pad: yaw is reset to pad_yaw with that variance and
     not measured. x and P are updated in place."""
     if n_sub > 0:
-        u = np.array([u0, u1, u2, u3])
+        u = np.array((u0, u1, u2, u3))
+        x1, F, G, FP = np.empty(N), np.empty((N, N)), np.empty((N, 4)), np.empty((N, N))
         q_u = params[P_Q_FLY:P_Q_FLY + 4] if flying else params[P_Q_HOVER:P_Q_HOVER + 4]
-        x1 = np.empty(N)
-        F = np.empty((N, N))
-        G = np.empty((N, 4))
-        FP = np.empty((N, N))
         for _ in range(n_sub):
             _predict_k(x, P, u, h, q_u, coef, params, x1, F, G, FP)
     if not correct:
@@ -298,7 +302,8 @@ def _step_k(x, P, params, coef, n_sub, h, u0, u1, u2, u3, flying,
         innov[m], innov[m + 1] = flow_x - vxm, flow_y - vym
         var[m], var[m + 1] = flow_var, flow_var
         m += 2
-    _correct_k(x, P, H, innov, var, m)
+    _correct_k(x, P, H, innov, var, m, np.empty((N, m)), np.empty((m, m)), np.empty((m, N)),
+               np.empty((m, 3), dtype=np.int64), np.empty((m, 3)), np.empty(m, dtype=np.int64))
 
 
 class OdometryConfig(StrictModel):
@@ -357,6 +362,7 @@ class PoseEstimator:
         lim = c.limits
         self._lim = (lim.euler_angle_max_rad, lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps)
         self._coeff_cache: dict[float, tuple] = {}
+        self._last_h, self._last_coef = -1.0, np.zeros(C_N)
         # command noise variances (diagonal), used as (G * q) @ G.T
         self._q_fly = np.square([c.command_tilt_std, c.command_tilt_std, c.command_yaw_rate_std, c.command_climb_std])
         self._q_hover = np.full(4, c.hover_command_std**2)
@@ -449,7 +455,13 @@ class PoseEstimator:
                     self._aligning = False
                 self._correct(navdata)
             return self.estimate()
-        coef = self._coefficients(h)[7] if n else self._params   # (unused without prediction)
+        if not n:
+            coef = self._params            # (unused without prediction)
+        elif h == self._last_h:            # the navdata period repeats: skip the cache lookup
+            coef = self._last_coef
+        else:
+            coef = self._last_coef = self._coefficients(h)[7]
+            self._last_h = h
         if navdata is None:
             _step_k(self.x, self.P, self._params, coef, n, h, u[0], u[1], u[2], u[3], flying,
                     False, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False, 0.0, 0.0, 1.0)
@@ -459,7 +471,7 @@ class PoseEstimator:
         landed = nav.mode is FlightMode.LANDED
         if self._aligning and not landed:
             self._aligning = False
-        align_var = self._align_yaw(nav.yaw_rad)
+        align_var = self._align_yaw(nav.yaw_rad) if self._aligning else 0.0
         yaw_m = nav.yaw_rad + self._yaw_offset
         if landed:
             use_flow, fx, fy, flow_var = True, 0.0, 0.0, self._landed_var
