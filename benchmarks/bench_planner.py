@@ -92,6 +92,8 @@ def run(quick: bool = False) -> dict:
         "cpu_count": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
+    # compile or load the planner's kernels before timing (imavctl run does it via jit.warm_up)
+    plan_path(roadmap, static, MISSION_A[0], MISSION_A[1], [DroneDisc(2, 5.0, -3.0, keepout)], weight=w, sharpness_per_m=k, k_connect=config.k_connect)
     for kind in ("random", "mission"):
         queries = _queries(rng, static.obstacles, roadmap.inflation_m, per_n, kind)
         p50, p99, wp50, wp99, fails = {}, {}, {}, {}, {}

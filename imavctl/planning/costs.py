@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from imavctl.jit import njit, warmup
+
 from imavctl.agent import messages
 from imavctl.arena.geometry import ObstacleSet, wall_rectangles
 from imavctl.arena.model import Arena
@@ -244,7 +246,7 @@ class SegmentEval:
     min_drone: Array    # (M,) min sampled distance to drone keep-outs (inf if none)
 
 
-def evaluate_segments(
+def evaluate_segments_reference(
     starts: Array,
     ends: Array,
     obstacles: ObstacleSet,
@@ -254,7 +256,8 @@ def evaluate_segments(
     sharpness_per_m: float,
     step_m: float,
 ) -> SegmentEval:
-    """Cost and clearances of M straight segments, vectorized (same integrand as the roadmap).
+    """Cost and clearances of M straight segments, vectorized numpy: the documented reference
+    for :func:`evaluate_segments` (same integrand as the roadmap).
 
     Each segment gets its own sample count (spacing <= step_m), all in one flat array.
     """
@@ -294,3 +297,172 @@ def evaluate_segments(
     cost = lengths * (1.0 + weight * mean_u)
     seg_min = np.minimum.reduceat(dmin, first)
     return SegmentEval(cost, seg_min, ddmin)
+
+
+# --- compiled kernels -------------------------------------------------------------------------
+# numpy's per-call overhead on the planner's small batches (~60 segments of ~10 samples, ~15
+# obstacles) was the cost, not the arithmetic: these kernels do the same sums in one call.
+
+
+@njit
+def potential_scalar(d_m: float, sharpness_per_m: float) -> float:
+    """:func:`potential` for one distance (same clipped exponent)."""
+    return 1.0 / (1.0 + math.exp(min(sharpness_per_m * d_m, 60.0)))
+
+
+@njit
+def segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_m, drones, weight, sharpness_per_m, step_m, out_cost, out_min_static, out_min_drone):
+    """:func:`evaluate_segments_reference` as one loop: the same samples (spacing <= step_m per
+    segment), the same obstacle and drone filter on the bounding box of *all* samples, the same
+    trapezoid mean; writes (cost, min static clearance, min drone clearance) per segment.
+
+    ``starts`` may have one row for all ``ends``. ``drones`` is (D, 3): x, y, keep-out radius.
+    """
+    m = ends.shape[0]
+    one_start = starts.shape[0] == 1 and m > 1
+    lo_x, lo_y, hi_x, hi_y = math.inf, math.inf, -math.inf, -math.inf
+    for s in range(m):
+        i = 0 if one_start else s
+        sx, sy = starts[i, 0], starts[i, 1]
+        # samples are sx + (ex - sx) t, monotone in t: the extremes are t = 0 and t = 1
+        lx, ly = sx + (ends[s, 0] - sx), sy + (ends[s, 1] - sy)
+        lo_x, hi_x = min(lo_x, sx, lx), max(hi_x, sx, lx)
+        lo_y, hi_y = min(lo_y, sy, ly), max(hi_y, sy, ly)
+    reach = inflation_m + (math.log(1.0 / NEGLIGIBLE) / sharpness_per_m if sharpness_per_m > 0 else 1e9)
+    keep_c = np.empty(circles.shape[0], dtype=np.int64)
+    nc = 0
+    for c in range(circles.shape[0]):
+        pad = circles[c, 2] + reach
+        if lo_x - pad < circles[c, 0] < hi_x + pad and lo_y - pad < circles[c, 1] < hi_y + pad:
+            keep_c[nc] = c
+            nc += 1
+    keep_r = np.empty(rects.shape[0], dtype=np.int64)
+    nr = 0
+    for r in range(rects.shape[0]):
+        pad = rects[r, 2] + rects[r, 3] + reach
+        if lo_x - pad < rects[r, 0] < hi_x + pad and lo_y - pad < rects[r, 1] < hi_y + pad:
+            keep_r[nr] = r
+            nr += 1
+    keep_q = np.empty(drones.shape[0], dtype=np.int64)
+    nq = 0
+    for q in range(drones.shape[0]):
+        pad = drones[q, 2] + DRONE_REACH_M
+        if lo_x - pad < drones[q, 0] < hi_x + pad and lo_y - pad < drones[q, 1] < hi_y + pad:
+            keep_q[nq] = q
+            nq += 1
+    for s in range(m):
+        i = 0 if one_start else s
+        sx, sy = starts[i, 0], starts[i, 1]
+        vx, vy = ends[s, 0] - sx, ends[s, 1] - sy
+        length = math.hypot(vx, vy)
+        count = max(2, np.int64(math.ceil(length / step_m)) + 1)
+        total, first_u, last_u = 0.0, 0.0, 0.0
+        seg_min, seg_drone = math.inf, math.inf
+        for k in range(count):
+            t = k / (count - 1)
+            x, y = sx + vx * t, sy + vy * t
+            if has_bounds:
+                dmin = min(min(x - bounds[0], bounds[1] - x), min(y - bounds[2], bounds[3] - y)) - inflation_m
+                usum = potential_scalar(dmin, sharpness_per_m)
+            else:
+                dmin = math.inf
+                usum = 0.0
+            if nc:
+                acc = 0.0
+                for j in range(nc):
+                    c = keep_c[j]
+                    d = math.hypot(x - circles[c, 0], y - circles[c, 1]) - (circles[c, 2] + inflation_m)
+                    acc += potential_scalar(d, sharpness_per_m)
+                    dmin = min(dmin, d)
+                usum = usum + acc
+            if nr:
+                acc = 0.0
+                for j in range(nr):
+                    r = keep_r[j]
+                    dx, dy = x - rects[r, 0], y - rects[r, 1]
+                    along = abs(dx * rects[r, 4] + dy * rects[r, 5]) - rects[r, 2]
+                    across = abs(dy * rects[r, 4] - dx * rects[r, 5]) - rects[r, 3]
+                    d = math.hypot(max(along, 0.0), max(across, 0.0)) + min(max(along, across), 0.0) - inflation_m
+                    acc += potential_scalar(d, sharpness_per_m)
+                    dmin = min(dmin, d)
+                usum = usum + acc
+            if nq:
+                acc = 0.0
+                for j in range(nq):
+                    q = keep_q[j]
+                    dd = math.hypot(x - drones[q, 0], y - drones[q, 1]) - drones[q, 2]
+                    if dd < DRONE_REACH_M:
+                        acc += potential_scalar(dd, sharpness_per_m)
+                    seg_drone = min(seg_drone, dd)
+                usum = usum + acc
+            total += usum
+            if k == 0:
+                first_u = usum
+            last_u = usum
+            seg_min = min(seg_min, dmin)
+        mean_u = (total - 0.5 * (first_u + last_u)) / (count - 1)
+        out_cost[s] = length * (1.0 + weight * mean_u)
+        out_min_static[s] = seg_min
+        out_min_drone[s] = seg_drone
+
+
+_NO_DRONES = np.zeros((0, 3))
+
+
+def drone_array(drones: list[DroneDisc]) -> Array:
+    """(D, 3) x, y, keep-out radius: the kernels' view of the other drones."""
+    if not drones:
+        return _NO_DRONES
+    return np.array([(q.x, q.y, q.keepout_m) for q in drones], dtype=np.float64)
+
+
+def obstacle_arrays(obstacles: ObstacleSet) -> tuple[Array, Array, Array, bool]:
+    """(circles, rects, bounds, has bounds) as C-contiguous float64, cached on the (frozen) set."""
+    hit = _OBSTACLE_ARRAYS.get(id(obstacles))
+    if hit is not None and hit[0] is obstacles:
+        return hit[1]
+    arrays = (
+        np.ascontiguousarray(obstacles.circles, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(obstacles.rects, dtype=np.float64).reshape(-1, 6),
+        np.array(obstacles.bounds if obstacles.bounds else (0.0, 0.0, 0.0, 0.0), dtype=np.float64),
+        bool(obstacles.bounds),
+    )
+    if len(_OBSTACLE_ARRAYS) > 64:
+        _OBSTACLE_ARRAYS.clear()
+    _OBSTACLE_ARRAYS[id(obstacles)] = (obstacles, arrays)
+    return arrays
+
+
+_OBSTACLE_ARRAYS: dict[int, tuple[ObstacleSet, tuple]] = {}
+
+
+def evaluate_segments_arrays(starts: Array, ends: Array, obstacles: ObstacleSet, inflation_m: float, drones: Array, weight: float, sharpness_per_m: float, step_m: float) -> tuple[Array, Array, Array]:
+    """:func:`evaluate_segments` on arrays (drones as :func:`drone_array`): (cost, min_static, min_drone)."""
+    circles, rects, bounds, has_bounds = obstacle_arrays(obstacles)
+    m = len(ends)
+    cost, min_static, min_drone = np.empty(m), np.empty(m), np.empty(m)
+    segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_m, drones, weight, sharpness_per_m, step_m, cost, min_static, min_drone)
+    return cost, min_static, min_drone
+
+
+def evaluate_segments(
+    starts: Array,
+    ends: Array,
+    obstacles: ObstacleSet,
+    inflation_m: float,
+    drones: list[DroneDisc],
+    weight: float,
+    sharpness_per_m: float,
+    step_m: float,
+) -> SegmentEval:
+    """Cost and clearances of M straight segments (same integrand as the roadmap); compiled
+    :func:`evaluate_segments_reference` (agrees to ~1e-12: only the summation order differs)."""
+    starts = np.ascontiguousarray(np.atleast_2d(np.asarray(starts, dtype=np.float64)))
+    ends = np.ascontiguousarray(np.atleast_2d(np.asarray(ends, dtype=np.float64)))
+    return SegmentEval(*evaluate_segments_arrays(starts, ends, obstacles, inflation_m, drone_array(drones), weight, sharpness_per_m, step_m))
+
+
+@warmup
+def _warm() -> None:
+    obs = ObstacleSet(("p",), np.array([[1.0, 1.0, 0.2]]), ("w",), np.array([[3.0, 0.0, 1.0, 0.1, 1.0, 0.0]]), (-5.0, 5.0, -5.0, 5.0))
+    evaluate_segments(np.zeros((1, 2)), np.array([[2.0, 2.0], [0.5, -1.0]]), obs, 0.5, [DroneDisc(1, 2.0, 0.0, 1.0)], 4.0, 8.0, 0.1)

@@ -102,6 +102,11 @@ class Roadmap:
     max_half_length_m: float = 0.0
     edge_geom: Array = field(default_factory=lambda: np.zeros((0, 6)))  # ax, ay, dx, dy, 1/len^2, len
     landmark_dist: Array = field(default_factory=lambda: np.zeros((0, 0)))  # (L, N) graph distances (lengths)
+    # ``adjacency`` as CSR arrays for the compiled A*: node u's (neighbour, edge) pairs are
+    # adj_node/adj_edge[adj_start[u]:adj_start[u + 1]], in the same order
+    adj_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
+    adj_node: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    adj_edge: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     build_s: float = 0.0
     columns: "LruCache" = field(default_factory=lambda: LruCache(256))        # obstacle columns (~130 kB each)
     static_sets: "LruCache" = field(default_factory=lambda: LruCache(16))     # StaticCosts per element set
@@ -272,6 +277,15 @@ def landmark_distances(adjacency, lengths: Array, count: int) -> Array:
     return np.array(rows)
 
 
+def adjacency_csr(adjacency: list[list[tuple[int, int]]]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """(start, neighbour, edge) CSR arrays of an adjacency list, keeping each node's order."""
+    start = np.zeros(len(adjacency) + 1, dtype=np.int64)
+    start[1:] = np.cumsum([len(a) for a in adjacency])
+    flat = [pair for a in adjacency for pair in a]
+    pairs = np.array(flat, dtype=np.int64).reshape(-1, 2)
+    return start, np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+
+
 def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
     """Build the roadmap (no cache; see :func:`get_roadmap`)."""
     import time
@@ -345,7 +359,8 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
             lengths,
         ]),
     )
-    roadmap.landmark_dist = landmark_distances(adjacency, lengths, config.landmarks)
+    roadmap.landmark_dist = np.ascontiguousarray(landmark_distances(adjacency, lengths, config.landmarks), dtype=np.float64)
+    roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge = adjacency_csr(adjacency)
     roadmap.build_s = time.perf_counter() - t0
     return roadmap
 
