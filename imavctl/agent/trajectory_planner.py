@@ -74,6 +74,8 @@ class TrajectoryPlanner:
         self.goal_occupied_m = 2.0 * self.inflation_m
         self._apriori = elements_from_arena(arena, include_unknown_poles=False, open_windows=known_windows(arena))
         self._elements: list[Element] = []
+        self._element_keys: list[tuple] = []
+        self._obstacles_seen: tuple | None = None  # (poles, walls) of the last Obstacles message
         self._static = None
         self._set_elements(self._apriori)
         self._goal: messages.Point3 | None = None
@@ -96,10 +98,21 @@ class TrajectoryPlanner:
         self.last_status = "idle"
 
     # --- inputs -------------------------------------------------------------------------------
+    def _set_obstacles(self, obstacles: messages.Obstacles) -> None:
+        """The detector sends its whole view at the localization rate, mostly unchanged: the
+        same poles and walls as last time are the same elements (no conversion, no key)."""
+        seen = (obstacles.poles, obstacles.walls)
+        if seen == self._obstacles_seen:
+            return
+        self._obstacles_seen = seen
+        self._set_elements(elements_from_obstacles(obstacles))
+
     def _set_elements(self, elements: list[Element]) -> None:
-        if self._static is not None and [e.key for e in elements] == [e.key for e in self._elements]:
+        keys = [e.key for e in elements]
+        if self._static is not None and keys == self._element_keys:
             return
         self._elements = elements
+        self._element_keys = keys
         self._static = static_costs(self.roadmap, elements, self.config.potential_weight, self.config.potential_sharpness_per_m)
         self._map_changed = True
 
@@ -131,7 +144,7 @@ class TrajectoryPlanner:
     ) -> messages.Trajectory | None:
         xy = (float(pose[0]), float(pose[1]))
         if obstacles is not None:
-            self._set_elements(elements_from_obstacles(obstacles))
+            self._set_obstacles(obstacles)
         map_changed, self._map_changed = self._map_changed, False
         drones = self.nearby_drones(xy, neighbours)
 

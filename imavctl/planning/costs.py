@@ -311,23 +311,9 @@ def potential_scalar(d_m: float, sharpness_per_m: float) -> float:
 
 
 @njit
-def segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_m, drones, weight, sharpness_per_m, step_m, out_cost, out_min_static, out_min_drone):
-    """:func:`evaluate_segments_reference` as one loop: the same samples (spacing <= step_m per
-    segment), the same obstacle and drone filter on the bounding box of *all* samples, the same
-    trapezoid mean; writes (cost, min static clearance, min drone clearance) per segment.
-
-    ``starts`` may have one row for all ``ends``. ``drones`` is (D, 3): x, y, keep-out radius.
-    """
-    m = ends.shape[0]
-    one_start = starts.shape[0] == 1 and m > 1
-    lo_x, lo_y, hi_x, hi_y = math.inf, math.inf, -math.inf, -math.inf
-    for s in range(m):
-        i = 0 if one_start else s
-        sx, sy = starts[i, 0], starts[i, 1]
-        # samples are sx + (ex - sx) t, monotone in t: the extremes are t = 0 and t = 1
-        lx, ly = sx + (ends[s, 0] - sx), sy + (ends[s, 1] - sy)
-        lo_x, hi_x = min(lo_x, sx, lx), max(hi_x, sx, lx)
-        lo_y, hi_y = min(lo_y, sy, ly), max(hi_y, sy, ly)
+def near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m):
+    """Indices of the circles, rectangles and drones that count for samples in this box: the
+    filter of :func:`field_sum_min` (potential reach) and of the drones (DRONE_REACH_M)."""
     reach = inflation_m + (math.log(1.0 / NEGLIGIBLE) / sharpness_per_m if sharpness_per_m > 0 else 1e9)
     keep_c = np.empty(circles.shape[0], dtype=np.int64)
     nc = 0
@@ -350,60 +336,93 @@ def segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_
         if lo_x - pad < drones[q, 0] < hi_x + pad and lo_y - pad < drones[q, 1] < hi_y + pad:
             keep_q[nq] = q
             nq += 1
+    return keep_c[:nc], keep_r[:nr], keep_q[:nq]
+
+
+@njit
+def segment_eval(sx, sy, ex, ey, circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, static_floor, static_strict, drone_floor):
+    """One segment of :func:`evaluate_segments_reference`: (cost, min static clearance, min drone
+    clearance, complete). Stops early (complete False, cost inf) once a sample is closer than
+    ``static_floor`` (at or below it if ``static_strict``) or at or below ``drone_floor`` from a
+    drone: the caller only wanted to know whether the segment is free (-inf floors: never stop)."""
+    vx, vy = ex - sx, ey - sy
+    length = math.hypot(vx, vy)
+    count = max(2, np.int64(math.ceil(length / step_m)) + 1)
+    total, first_u, last_u = 0.0, 0.0, 0.0
+    seg_min, seg_drone = math.inf, math.inf
+    for k in range(count):
+        t = k / (count - 1)
+        x, y = sx + vx * t, sy + vy * t
+        if has_bounds:
+            dmin = min(min(x - bounds[0], bounds[1] - x), min(y - bounds[2], bounds[3] - y)) - inflation_m
+            usum = potential_scalar(dmin, sharpness_per_m)
+        else:
+            dmin = math.inf
+            usum = 0.0
+        if keep_c.shape[0]:
+            acc = 0.0
+            for c in keep_c:
+                d = math.hypot(x - circles[c, 0], y - circles[c, 1]) - (circles[c, 2] + inflation_m)
+                acc += potential_scalar(d, sharpness_per_m)
+                dmin = min(dmin, d)
+            usum = usum + acc
+        if keep_r.shape[0]:
+            acc = 0.0
+            for r in keep_r:
+                dx, dy = x - rects[r, 0], y - rects[r, 1]
+                along = abs(dx * rects[r, 4] + dy * rects[r, 5]) - rects[r, 2]
+                across = abs(dy * rects[r, 4] - dx * rects[r, 5]) - rects[r, 3]
+                d = math.hypot(max(along, 0.0), max(across, 0.0)) + min(max(along, across), 0.0) - inflation_m
+                acc += potential_scalar(d, sharpness_per_m)
+                dmin = min(dmin, d)
+            usum = usum + acc
+        seg_min = min(seg_min, dmin)
+        if dmin < static_floor or (static_strict and dmin <= static_floor):
+            return math.inf, seg_min, seg_drone, False
+        if keep_q.shape[0]:
+            acc = 0.0
+            for q in keep_q:
+                dd = math.hypot(x - drones[q, 0], y - drones[q, 1]) - drones[q, 2]
+                if dd < DRONE_REACH_M:
+                    acc += potential_scalar(dd, sharpness_per_m)
+                seg_drone = min(seg_drone, dd)
+            usum = usum + acc
+            if seg_drone <= drone_floor:
+                return math.inf, seg_min, seg_drone, False
+        total += usum
+        if k == 0:
+            first_u = usum
+        last_u = usum
+    mean_u = (total - 0.5 * (first_u + last_u)) / (count - 1)
+    return length * (1.0 + weight * mean_u), seg_min, seg_drone, True
+
+
+@njit
+def segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_m, drones, weight, sharpness_per_m, step_m, out_cost, out_min_static, out_min_drone):
+    """:func:`evaluate_segments_reference` as one loop: the same samples (spacing <= step_m per
+    segment), the same obstacle and drone filter on the bounding box of *all* samples, the same
+    trapezoid mean; writes (cost, min static clearance, min drone clearance) per segment.
+
+    ``starts`` may have one row for all ``ends``. ``drones`` is (D, 3): x, y, keep-out radius.
+    """
+    m = ends.shape[0]
+    one_start = starts.shape[0] == 1 and m > 1
+    lo_x, lo_y, hi_x, hi_y = math.inf, math.inf, -math.inf, -math.inf
     for s in range(m):
         i = 0 if one_start else s
         sx, sy = starts[i, 0], starts[i, 1]
-        vx, vy = ends[s, 0] - sx, ends[s, 1] - sy
-        length = math.hypot(vx, vy)
-        count = max(2, np.int64(math.ceil(length / step_m)) + 1)
-        total, first_u, last_u = 0.0, 0.0, 0.0
-        seg_min, seg_drone = math.inf, math.inf
-        for k in range(count):
-            t = k / (count - 1)
-            x, y = sx + vx * t, sy + vy * t
-            if has_bounds:
-                dmin = min(min(x - bounds[0], bounds[1] - x), min(y - bounds[2], bounds[3] - y)) - inflation_m
-                usum = potential_scalar(dmin, sharpness_per_m)
-            else:
-                dmin = math.inf
-                usum = 0.0
-            if nc:
-                acc = 0.0
-                for j in range(nc):
-                    c = keep_c[j]
-                    d = math.hypot(x - circles[c, 0], y - circles[c, 1]) - (circles[c, 2] + inflation_m)
-                    acc += potential_scalar(d, sharpness_per_m)
-                    dmin = min(dmin, d)
-                usum = usum + acc
-            if nr:
-                acc = 0.0
-                for j in range(nr):
-                    r = keep_r[j]
-                    dx, dy = x - rects[r, 0], y - rects[r, 1]
-                    along = abs(dx * rects[r, 4] + dy * rects[r, 5]) - rects[r, 2]
-                    across = abs(dy * rects[r, 4] - dx * rects[r, 5]) - rects[r, 3]
-                    d = math.hypot(max(along, 0.0), max(across, 0.0)) + min(max(along, across), 0.0) - inflation_m
-                    acc += potential_scalar(d, sharpness_per_m)
-                    dmin = min(dmin, d)
-                usum = usum + acc
-            if nq:
-                acc = 0.0
-                for j in range(nq):
-                    q = keep_q[j]
-                    dd = math.hypot(x - drones[q, 0], y - drones[q, 1]) - drones[q, 2]
-                    if dd < DRONE_REACH_M:
-                        acc += potential_scalar(dd, sharpness_per_m)
-                    seg_drone = min(seg_drone, dd)
-                usum = usum + acc
-            total += usum
-            if k == 0:
-                first_u = usum
-            last_u = usum
-            seg_min = min(seg_min, dmin)
-        mean_u = (total - 0.5 * (first_u + last_u)) / (count - 1)
-        out_cost[s] = length * (1.0 + weight * mean_u)
-        out_min_static[s] = seg_min
-        out_min_drone[s] = seg_drone
+        # samples are sx + (ex - sx) t, monotone in t: the extremes are t = 0 and t = 1
+        lx, ly = sx + (ends[s, 0] - sx), sy + (ends[s, 1] - sy)
+        lo_x, hi_x = min(lo_x, sx, lx), max(hi_x, sx, lx)
+        lo_y, hi_y = min(lo_y, sy, ly), max(hi_y, sy, ly)
+    keep_c, keep_r, keep_q = near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m)
+    for s in range(m):
+        i = 0 if one_start else s
+        cost, min_static, min_drone, _ = segment_eval(
+            starts[i, 0], starts[i, 1], ends[s, 0], ends[s, 1], circles, keep_c, rects, keep_r, bounds, has_bounds,
+            drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, -math.inf, False, -math.inf,
+        )
+        out_cost[s], out_min_static[s], out_min_drone[s] = cost, min_static, min_drone
 
 
 _NO_DRONES = np.zeros((0, 3))

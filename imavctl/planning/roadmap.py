@@ -107,6 +107,7 @@ class Roadmap:
     adj_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
     adj_node: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     adj_edge: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    node_landmarks: Array = field(default_factory=lambda: np.zeros((0, 0)))  # landmark_dist.T, contiguous (A* reads a node's row)
     build_s: float = 0.0
     columns: "LruCache" = field(default_factory=lambda: LruCache(256))        # obstacle columns (~130 kB each)
     static_sets: "LruCache" = field(default_factory=lambda: LruCache(16))     # StaticCosts per element set
@@ -360,6 +361,7 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
         ]),
     )
     roadmap.landmark_dist = np.ascontiguousarray(landmark_distances(adjacency, lengths, config.landmarks), dtype=np.float64)
+    roadmap.node_landmarks = np.ascontiguousarray(roadmap.landmark_dist.T)
     roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge = adjacency_csr(adjacency)
     roadmap.build_s = time.perf_counter() - t0
     return roadmap

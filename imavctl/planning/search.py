@@ -23,6 +23,9 @@ from imavctl.planning.costs import (
     evaluate_segments_arrays,
     evaluate_segments_reference,
     field_sum_min,
+    near_box,
+    obstacle_arrays,
+    segment_eval,
     potential_scalar,
 )
 from imavctl.planning.roadmap import Roadmap
@@ -252,7 +255,7 @@ def shortcut_reference(pts, gvals, obs, infl, drones, weight, sharpness_per_m, s
 # --- compiled search (what plan_path runs) ----------------------------------------------------
 
 
-@njit
+@njit(inline="always")
 def _heap_less(f, g, v, a, b) -> bool:
     """Entry a before entry b: heapq's tuple order (f, g, node), so expansions match the reference."""
     if f[a] != f[b]:
@@ -262,7 +265,7 @@ def _heap_less(f, g, v, a, b) -> bool:
     return v[a] < v[b]
 
 
-@njit
+@njit(inline="always")
 def _heap_push(f, g, v, size, fk, gk, vk) -> int:
     i = size
     f[i], g[i], v[i] = fk, gk, vk
@@ -278,7 +281,7 @@ def _heap_push(f, g, v, size, fk, gk, vk) -> int:
     return size + 1
 
 
-@njit
+@njit(inline="always")
 def _heap_pop(f, g, v, size) -> int:
     """Move the last entry to the root and sift it down; the caller read the root before."""
     size -= 1
@@ -298,7 +301,7 @@ def _heap_pop(f, g, v, size) -> int:
         i = best
 
 
-@njit
+@njit(inline="always")
 def edge_cost_with_drones(e, static_cost, edge_geom, drones, weight, sharpness_per_m) -> float:
     """One edge of :func:`drone_cost_list`: static cost + the drones' Simpson potential, inf
     inside a keep-out. Same arithmetic as the reference; a drone farther than its reach from the
@@ -328,16 +331,17 @@ def edge_cost_with_drones(e, static_cost, edge_geom, drones, weight, sharpness_p
 
 
 @njit
-def astar_kernel(adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, landmark_dist, drones, weight, sharpness_per_m, start_xy, goal_xy, start_nodes, start_costs, goal_nodes, goal_costs):
+def astar_kernel(adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, node_landmarks, drones, weight, sharpness_per_m, start_xy, goal_xy, start_nodes, start_costs, goal_nodes, goal_costs):
     """:func:`astar` + :func:`heuristic` + :func:`drone_cost_list` in one loop over CSR arrays.
 
-    Virtual nodes: S = N, G = N + 1 (a start edge to N + 1 is the direct start-goal segment).
+    ``node_landmarks`` is :attr:`Roadmap.node_landmarks` ((N, L): a node's landmark distances
+    side by side). Virtual nodes: S = N, G = N + 1 (a start edge to N + 1 is the direct start-goal segment).
     Edge costs with the drones and the heuristic are computed only for the edges and nodes A*
     touches. Returns (chain of node ids S .. G, their g values, expansions); empty if no path.
     """
     n = nodes.shape[0]
     s_id, g_id = n, n + 1
-    n_land = landmark_dist.shape[0]
+    n_land = node_landmarks.shape[1]
     use_alt = n_land > 0 and goal_nodes.shape[0] > 0
     d_goal = np.empty(n_land)
     upper = np.empty(n_land)
@@ -347,8 +351,8 @@ def astar_kernel(adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, l
             for j in range(goal_nodes.shape[0]):
                 c = goal_nodes[j]
                 link = math.hypot(nodes[c, 0] - goal_xy[0], nodes[c, 1] - goal_xy[1])
-                lo = min(lo, landmark_dist[l, c] + link)
-                hi = max(hi, landmark_dist[l, c] - link)
+                lo = min(lo, node_landmarks[c, l] + link)
+                hi = max(hi, node_landmarks[c, l] - link)
             d_goal[l], upper[l] = lo, hi
     h = np.full(n + 2, -1.0)
     h[s_id] = math.hypot(start_xy[0] - goal_xy[0], start_xy[1] - goal_xy[1])
@@ -381,7 +385,7 @@ def astar_kernel(adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, l
                     g[v] = ng
                     parent[v] = u
                     if h[v] < 0.0:
-                        h[v] = _node_heuristic(v, nodes, goal_xy, landmark_dist, d_goal, upper, use_alt)
+                        h[v] = _node_heuristic(v, nodes, goal_xy, node_landmarks, d_goal, upper, use_alt)
                     size = _heap_push(hf, hg, hv, size, ng + h[v], ng, v)
             continue
         for k in range(adj_start[u], adj_start[u + 1]):
@@ -391,7 +395,7 @@ def astar_kernel(adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, l
                 g[v] = ng
                 parent[v] = u
                 if h[v] < 0.0:
-                    h[v] = _node_heuristic(v, nodes, goal_xy, landmark_dist, d_goal, upper, use_alt)
+                    h[v] = _node_heuristic(v, nodes, goal_xy, node_landmarks, d_goal, upper, use_alt)
                 size = _heap_push(hf, hg, hv, size, ng + h[v], ng, v)
         if is_goal[u]:
             ng = gu + goal_cost[u]
@@ -417,17 +421,119 @@ def astar_kernel(adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, l
     return chain, gvals, expanded
 
 
-@njit
-def _node_heuristic(v, nodes, goal_xy, landmark_dist, d_goal, upper, use_alt) -> float:
+@njit(inline="always")
+def _node_heuristic(v, nodes, goal_xy, node_landmarks, d_goal, upper, use_alt) -> float:
     """:func:`heuristic` for one node: max(Euclidean, ALT)."""
     h = math.hypot(nodes[v, 0] - goal_xy[0], nodes[v, 1] - goal_xy[1])
     if use_alt:
         alt = -math.inf
-        for l in range(landmark_dist.shape[0]):
-            d = landmark_dist[l, v]
+        for l in range(node_landmarks.shape[1]):
+            d = node_landmarks[v, l]
             alt = max(alt, max(d_goal[l] - d, d - upper[l]))
         h = max(h, alt)
     return h
+
+
+PLANNED, GOAL_BLOCKED, START_BLOCKED, NO_PATH = 0, 1, 2, 3  # plan_kernel's status
+
+
+@njit
+def nearest_kernel(nodes, x, y, count):
+    """:meth:`Roadmap.nearest_nodes` by insertion into a sorted buffer (one pass over the nodes)."""
+    count = min(count, nodes.shape[0])
+    best = np.empty(count, dtype=np.int64)
+    best_d = np.empty(count)
+    size = 0
+    for v in range(nodes.shape[0]):
+        d2 = (nodes[v, 0] - x) ** 2 + (nodes[v, 1] - y) ** 2
+        if size == count and d2 >= best_d[size - 1]:
+            continue
+        k = size if size < count else count - 1
+        while k > 0 and best_d[k - 1] > d2:
+            if k < count:
+                best_d[k], best[k] = best_d[k - 1], best[k - 1]
+            k -= 1
+        best_d[k], best[k] = d2, v
+        if size < count:
+            size += 1
+    return best
+
+
+@njit
+def plan_kernel(
+    adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, node_landmarks,
+    circles, rects, bounds, has_bounds, drones,
+    inflation_m, weight, sharpness_per_m, step_m, margin_m, start_xy, goal_xy, k_connect,
+):
+    """:func:`plan_path_reference` after its drone checks, in one call: start/goal clearance,
+    connections to the nearest visible nodes, A*. Returns (status, start_limit, chain, g values,
+    expansions), status one of PLANNED, GOAL_BLOCKED, START_BLOCKED, NO_PATH.
+
+    The connection segments see the obstacles and drones of the reference's batch (its bounding
+    box: start, goal and all 3 k candidates), but only until k free ones per end are found, and
+    a segment stops at its first sample that is not free (its cost is then not needed).
+    """
+    n = nodes.shape[0]
+    sx, sy, gx, gy = start_xy[0], start_xy[1], goal_xy[0], goal_xy[1]
+    no_chain, no_g = np.zeros(0, dtype=np.int64), np.zeros(0)
+    keep_c, keep_r, keep_q = near_box(min(sx, gx), min(sy, gy), max(sx, gx), max(sy, gy), circles, rects, drones[:0], inflation_m, sharpness_per_m)
+    _, d_goal, _, _ = segment_eval(gx, gy, gx, gy, circles, keep_c, rects, keep_r, bounds, has_bounds, drones[:0], keep_q, inflation_m, weight, sharpness_per_m, step_m, -math.inf, False, -math.inf)
+    if d_goal <= margin_m:
+        return GOAL_BLOCKED, margin_m, no_chain, no_g, 0
+    _, d_start, _, _ = segment_eval(sx, sy, sx, sy, circles, keep_c, rects, keep_r, bounds, has_bounds, drones[:0], keep_q, inflation_m, weight, sharpness_per_m, step_m, -math.inf, False, -math.inf)
+    start_limit = min(margin_m, d_start - 1e-6)
+
+    count = min(n, 3 * k_connect)
+    cand_s = nearest_kernel(nodes, sx, sy, count)
+    cand_g = nearest_kernel(nodes, gx, gy, count)
+    # the reference's batch box: samples run from an origin o to o + (target - o)
+    lo_x, lo_y, hi_x, hi_y = min(sx, gx), min(sy, gy), max(sx, gx), max(sy, gy)
+    for k in range(count + 1):
+        if k < count:
+            tx, ty = sx + (nodes[cand_s[k], 0] - sx), sy + (nodes[cand_s[k], 1] - sy)
+        else:
+            tx, ty = sx + (gx - sx), sy + (gy - sy)
+        lo_x, hi_x, lo_y, hi_y = min(lo_x, tx), max(hi_x, tx), min(lo_y, ty), max(hi_y, ty)
+    for k in range(count):
+        tx, ty = gx + (nodes[cand_g[k], 0] - gx), gy + (nodes[cand_g[k], 1] - gy)
+        lo_x, hi_x, lo_y, hi_y = min(lo_x, tx), max(hi_x, tx), min(lo_y, ty), max(hi_y, ty)
+    keep_c, keep_r, keep_q = near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m)
+
+    start_nodes = np.empty(k_connect + 1, dtype=np.int64)
+    start_costs = np.empty(k_connect + 1)
+    ns = 0
+    for k in range(count):
+        if ns == k_connect:
+            break
+        v = cand_s[k]
+        cost, _, _, free = segment_eval(sx, sy, nodes[v, 0], nodes[v, 1], circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, start_limit, False, margin_m)
+        if free:
+            start_nodes[ns], start_costs[ns] = v, cost
+            ns += 1
+    cost, _, _, free = segment_eval(sx, sy, gx, gy, circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, start_limit, False, margin_m)
+    if free:
+        start_nodes[ns], start_costs[ns] = n + 1, cost
+        ns += 1
+    if ns == 0:
+        return START_BLOCKED, start_limit, no_chain, no_g, 0
+    goal_nodes = np.empty(k_connect, dtype=np.int64)
+    goal_costs = np.empty(k_connect)
+    ng = 0
+    for k in range(count):
+        if ng == k_connect:
+            break
+        v = cand_g[k]
+        cost, _, _, free = segment_eval(gx, gy, nodes[v, 0], nodes[v, 1], circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, margin_m, True, margin_m)
+        if free:
+            goal_nodes[ng], goal_costs[ng] = v, cost
+            ng += 1
+    chain, gvals, expanded = astar_kernel(
+        adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, node_landmarks, drones, weight, sharpness_per_m,
+        start_xy, goal_xy, start_nodes[:ns], start_costs[:ns], goal_nodes[:ng], goal_costs[:ng],
+    )
+    if chain.shape[0] == 0:
+        return NO_PATH, start_limit, chain, gvals, expanded
+    return PLANNED, start_limit, chain, gvals, expanded
 
 
 def plan_path(
@@ -444,71 +550,42 @@ def plan_path(
 ) -> PlanResult:
     """Minimum-cost path from ``start`` to ``goal`` (2-D), avoiding static obstacles and drones.
 
-    Same rules and results as :func:`plan_path_reference` (tested on random queries), with the
-    segment costs, the drone re-cost and A* compiled: the drones' potential is added only to the
-    edges A* relaxes, the heuristic computed only for the nodes it reaches.
+    Same rules and results as :func:`plan_path_reference` (tested on random queries), compiled
+    (:func:`plan_kernel`): the drones' potential is added only to the edges A* relaxes, the
+    heuristic computed only for the nodes it reaches.
     """
     drones = list(drones or [])
+    for q in drones:
+        if math.hypot(goal[0] - q.x, goal[1] - q.y) <= q.keepout_m:
+            return PlanResult(False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y))
     margin = roadmap.margin_m
     infl = roadmap.inflation_m
     obs = static.obstacles
     step = roadmap.config.sample_step_m
-    for q in drones:
-        if math.hypot(goal[0] - q.x, goal[1] - q.y) <= q.keepout_m:
-            return PlanResult(False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y))
-    ends = np.array([start, goal], dtype=np.float64)
-    _, d_ends, _ = evaluate_segments_arrays(ends, ends, obs, infl, drone_array([]), weight, sharpness_per_m, step)
-    if d_ends[1] <= margin:
-        _, goal_name = obs.nearest(np.array([goal]))
-        return PlanResult(False, reason="goal_blocked", blocking=goal_name[0], where=goal)
     drones = clamp_drones(start, drones, margin)
     qs = drone_array(drones)
-    start_limit = min(margin, float(d_ends[0]) - 1e-6)
-
-    count = min(roadmap.n_nodes, 3 * k_connect)
-    n = roadmap.n_nodes
-    # one batch: start -> its nearest nodes, start -> goal (direct), goal -> its nearest nodes
-    cand_s = roadmap.nearest_nodes(start, count)
-    cand_g = roadmap.nearest_nodes(goal, count)
-    ns, ng = len(cand_s), len(cand_g)
-    origins = np.empty((ns + 1 + ng, 2))
-    origins[: ns + 1] = start
-    origins[ns + 1:] = goal
-    targets = np.empty((ns + 1 + ng, 2))
-    targets[:ns] = roadmap.nodes[cand_s]
-    targets[ns] = goal
-    targets[ns + 1:] = roadmap.nodes[cand_g]
-    cost, min_static, min_drone = evaluate_segments_arrays(origins, targets, obs, infl, qs, weight, sharpness_per_m, step)
-    drone_ok = min_drone > margin
-    free_s = (min_static[: ns + 1] >= start_limit) & drone_ok[: ns + 1]
-    free_g = (min_static[ns + 1:] > margin) & drone_ok[ns + 1:]
-    ks = np.flatnonzero(free_s[:ns])[:k_connect]
-    start_nodes = cand_s[ks]
-    start_costs = cost[ks]
-    if free_s[ns]:
-        start_nodes = np.append(start_nodes, n + 1)
-        start_costs = np.append(start_costs, cost[ns])
-    if len(start_nodes) == 0:
+    circles, rects, bounds, has_bounds = obstacle_arrays(obs)
+    status, start_limit, chain, gvals, expanded = plan_kernel(
+        roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge, static.cost, roadmap.edge_geom, roadmap.nodes, roadmap.node_landmarks,
+        circles, rects, bounds, has_bounds, qs,
+        infl, weight, sharpness_per_m, step, margin, np.array(start, dtype=np.float64), np.array(goal, dtype=np.float64), k_connect,
+    )
+    if status == GOAL_BLOCKED:
+        _, goal_name = obs.nearest(np.array([goal]))
+        return PlanResult(False, reason="goal_blocked", blocking=goal_name[0], where=goal)
+    if status == START_BLOCKED:
         _, near = obs.nearest(np.array([start]))
         return PlanResult(False, reason="start_blocked", blocking=near[0] if near else None, where=start)
-    kg = np.flatnonzero(free_g)[:k_connect]
-    chain, gvals, expanded = astar_kernel(
-        roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge, static.cost, roadmap.edge_geom, roadmap.nodes,
-        roadmap.landmark_dist, qs, weight, sharpness_per_m, ends[0], ends[1],
-        np.ascontiguousarray(start_nodes, dtype=np.int64), np.ascontiguousarray(start_costs),
-        np.ascontiguousarray(cand_g[kg], dtype=np.int64), np.ascontiguousarray(cost[ns + 1 + kg]),
-    )
     expanded = int(expanded)
-    if len(chain) == 0:
+    if status == NO_PATH:
         return PlanResult(False, reason="no_path", expanded=expanded)
     nodes_list = roadmap.nodes_list
     pts: list[XY] = [start] + [nodes_list[v] for v in chain[1:-1].tolist()] + [goal]
     raw = tuple(pts)
-    gl = gvals.tolist()
     if simplify and len(pts) > 2:
         pts = shortcut(pts, gvals, obs, infl, qs, weight, sharpness_per_m, step, margin, start_limit)
     length = sum(math.dist(a, b) for a, b in zip(pts, pts[1:]))
-    return PlanResult(True, tuple(pts), gl[-1], length, expanded=expanded, raw_points=raw)
+    return PlanResult(True, tuple(pts), float(gvals[-1]), length, expanded=expanded, raw_points=raw)
 
 
 def shortcut(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit) -> list[XY]:
