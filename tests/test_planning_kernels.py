@@ -129,3 +129,14 @@ def test_astar_kernel_expands_like_the_reference(roadmap, static):
         )
         assert kchain.tolist() == chain and kexpanded == expanded
         np.testing.assert_allclose(kg, gvals, rtol=1e-12)
+
+
+def test_column_kernel_matches_reference(imav_arena, roadmap):
+    """Each obstacle kind (bounds, circle, rectangle): the same integral (1e-12) and minimum."""
+    from imavctl.planning.costs import column_reference, column_values
+
+    for element in [None] + ground_truth_elements(imav_arena):
+        ref_integral, ref_min = column_reference(roadmap, element, K)
+        integral, minimum = column_values(roadmap, element, K)
+        np.testing.assert_allclose(integral, ref_integral, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(minimum, ref_min, rtol=1e-12, atol=1e-15)

@@ -109,6 +109,24 @@ def column(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) ->
     hit = roadmap.columns.get(key)
     if hit is not None:
         return hit
+    result = column_values(roadmap, element, sharpness_per_m)
+    roadmap.columns[key] = result
+    return result
+
+
+def column_values(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) -> tuple[Array, Array]:
+    """:func:`column` uncached (compiled :func:`column_reference`)."""
+    if element is None:
+        kind, params = 0, np.array(roadmap.bounds, dtype=np.float64)
+    else:
+        kind, params = (1 if element.kind == "circle" else 2), np.array(element.params, dtype=np.float64)
+    integral, minimum = np.empty(roadmap.n_edges), np.empty(roadmap.n_edges)
+    column_kernel(roadmap.samples, roadmap.sample_start, roadmap.sample_weight, kind, params, roadmap.inflation_m, sharpness_per_m, integral, minimum)
+    return integral, minimum
+
+
+def column_reference(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) -> tuple[Array, Array]:
+    """:func:`column` in numpy, uncached: the documented reference for :func:`column_kernel`."""
     if element is None:
         obs = ObstacleSet(bounds=roadmap.bounds)
     else:
@@ -117,9 +135,35 @@ def column(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) ->
     u = potential(d, sharpness_per_m)
     integral = np.bincount(roadmap.sample_edge, weights=u * roadmap.sample_weight, minlength=roadmap.n_edges)
     minimum = np.minimum.reduceat(d, roadmap.sample_start)
-    result = (integral, minimum)
-    roadmap.columns[key] = result
-    return result
+    return integral, minimum
+
+
+@njit
+def column_kernel(samples, sample_start, sample_weight, kind, params, inflation_m, sharpness_per_m, out_integral, out_min):
+    """One obstacle's column over every roadmap edge in one pass (a new mapped pole re-costs the
+    ~53k samples; numpy needed ~10 full-size temporaries). ``kind``: 0 the bounds (x_min, x_max,
+    y_min, y_max), 1 a circle (cx, cy, r), 2 a rectangle (cx, cy, half_len, half_thick, ux, uy);
+    distances as ObstacleSet.distances."""
+    n_edges = sample_start.shape[0]
+    n_samples = samples.shape[0]
+    for e in range(n_edges):
+        stop = sample_start[e + 1] if e + 1 < n_edges else n_samples
+        acc, low = 0.0, math.inf
+        for i in range(sample_start[e], stop):
+            x, y = samples[i, 0], samples[i, 1]
+            if kind == 0:
+                d = min(min(min(x - params[0], params[1] - x), y - params[2]), params[3] - y)
+            elif kind == 1:
+                d = math.hypot(x - params[0], y - params[1]) - params[2]
+            else:
+                dx, dy = x - params[0], y - params[1]
+                along = abs(dx * params[4] + dy * params[5]) - params[2]
+                across = abs(-dx * params[5] + dy * params[4]) - params[3]
+                d = math.hypot(max(along, 0.0), max(across, 0.0)) + min(max(along, across), 0.0)
+            d -= inflation_m
+            acc += potential_scalar(d, sharpness_per_m) * sample_weight[i]
+            low = min(low, d)
+        out_integral[e], out_min[e] = acc, low
 
 
 @dataclass(eq=False)
@@ -130,7 +174,14 @@ class StaticCosts:
     cost: Array           # (E,) length + w * integral; inf where blocked
     blocking: NDArray[np.int64]  # (E,) index into elements of the blocking element (-1 none, -2 bounds)
     obstacles: ObstacleSet  # the same elements + bounds, for connections and shortcuts
-    cost_list: list[float]  # cost as a Python list (what A* reads)
+    _cost_list: list[float] | None = None
+
+    @property
+    def cost_list(self) -> list[float]:
+        """cost as a Python list (what the reference A* reads); made on first use."""
+        if self._cost_list is None:
+            self._cost_list = self.cost.tolist()
+        return self._cost_list
 
 
 def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharpness_per_m: float) -> StaticCosts:
@@ -150,7 +201,7 @@ def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharp
         blocking[(minimum <= limit) & (blocking == -1)] = k
     cost = roadmap.lengths + weight * total
     cost[blocking != -1] = np.inf
-    result = StaticCosts(tuple(elements), cost, blocking, obstacle_set(elements, roadmap.bounds), cost.tolist())
+    result = StaticCosts(tuple(elements), cost, blocking, obstacle_set(elements, roadmap.bounds))
     roadmap.static_sets[key] = result
     return result
 
@@ -304,10 +355,17 @@ def evaluate_segments_reference(
 # obstacles) was the cost, not the arithmetic: these kernels do the same sums in one call.
 
 
+_U_CLIPPED = 1.0 / (1.0 + math.exp(60.0))  # the potential where the exponent is clipped
+
+
 @njit
 def potential_scalar(d_m: float, sharpness_per_m: float) -> float:
-    """:func:`potential` for one distance (same clipped exponent)."""
-    return 1.0 / (1.0 + math.exp(min(sharpness_per_m * d_m, 60.0)))
+    """:func:`potential` for one distance (same clipped exponent; no exp call where it is clipped,
+    the far half of the arena for most obstacles)."""
+    z = sharpness_per_m * d_m
+    if z >= 60.0:
+        return _U_CLIPPED
+    return 1.0 / (1.0 + math.exp(z))
 
 
 @njit
@@ -485,3 +543,7 @@ def evaluate_segments(
 def _warm() -> None:
     obs = ObstacleSet(("p",), np.array([[1.0, 1.0, 0.2]]), ("w",), np.array([[3.0, 0.0, 1.0, 0.1, 1.0, 0.0]]), (-5.0, 5.0, -5.0, 5.0))
     evaluate_segments(np.zeros((1, 2)), np.array([[2.0, 2.0], [0.5, -1.0]]), obs, 0.5, [DroneDisc(1, 2.0, 0.0, 1.0)], 4.0, 8.0, 0.1)
+    samples = np.array([[0.0, 0.0], [1.0, 0.0]])
+    out = np.empty(1), np.empty(1)
+    for kind, params in ((0, (-5.0, 5.0, -5.0, 5.0)), (1, (1.0, 1.0, 0.2)), (2, (3.0, 0.0, 1.0, 0.1, 1.0, 0.0))):
+        column_kernel(samples, np.zeros(1, dtype=np.int64), np.full(2, 0.5), kind, np.array(params), 0.5, 8.0, *out)

@@ -608,3 +608,16 @@ def shortcut(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margi
         out.append(pts[j])
         i = j
     return out
+
+
+@warmup
+def _warm() -> None:
+    """A 3-node line graph through every branch of plan_kernel (connections, A*, a drone)."""
+    nodes = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    start, nbr, edge = np.array([0, 1, 3, 4]), np.array([1, 0, 2, 1]), np.array([0, 0, 1, 1])
+    geom = np.array([[0.0, 0.0, 1.0, 0.0, 1.0, 1.0], [1.0, 0.0, 1.0, 0.0, 1.0, 1.0]])
+    plan_kernel(
+        start, nbr, edge, np.array([1.0, 1.0]), geom, nodes, np.zeros((3, 1)),
+        np.array([[1.0, 3.0, 0.2]]), np.array([[1.0, -3.0, 1.0, 0.1, 1.0, 0.0]]), np.array([-5.0, 5.0, -5.0, 5.0]), True,
+        np.array([[1.0, 1.5, 0.5]]), 0.3, 4.0, 8.0, 0.1, 0.05, np.array([0.0, 0.1]), np.array([2.0, 0.1]), 2,
+    )
