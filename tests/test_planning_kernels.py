@@ -123,7 +123,7 @@ def test_astar_kernel_expands_like_the_reference(roadmap, static):
         h = heuristic(roadmap, goal, goal_edges).tolist() + [math.dist(start, goal), 0.0]
         chain, gvals, expanded = astar(roadmap.adjacency, cost, h, start_edges, goal_edges)
         kchain, kg, kexpanded = astar_kernel(
-            roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge, static.cost, roadmap.edge_geom, roadmap.nodes,
+            roadmap.adj_start, roadmap.adj_node, static.adjacency_cost(roadmap), roadmap.adj_geom, roadmap.nodes,
             roadmap.node_landmarks, drone_array(drones), W, K, np.array(start), np.array(goal),
             np.array([a], dtype=np.int64), np.zeros(1), np.array([b], dtype=np.int64), np.zeros(1),
         )

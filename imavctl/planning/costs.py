@@ -175,6 +175,13 @@ class StaticCosts:
     blocking: NDArray[np.int64]  # (E,) index into elements of the blocking element (-1 none, -2 bounds)
     obstacles: ObstacleSet  # the same elements + bounds, for connections and shortcuts
     _cost_list: list[float] | None = None
+    _adjacency_cost: Array | None = None
+
+    def adjacency_cost(self, roadmap: Roadmap) -> Array:
+        """cost[roadmap.adj_edge]: the compiled A* reads a node's edges contiguously; made on first use."""
+        if self._adjacency_cost is None:
+            self._adjacency_cost = np.ascontiguousarray(self.cost[roadmap.adj_edge])
+        return self._adjacency_cost
 
     @property
     def cost_list(self) -> list[float]:

@@ -107,6 +107,7 @@ class Roadmap:
     adj_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
     adj_node: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     adj_edge: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    adj_geom: Array = field(default_factory=lambda: np.zeros((0, 6)))  # edge_geom[adj_edge]
     node_landmarks: Array = field(default_factory=lambda: np.zeros((0, 0)))  # landmark_dist.T, contiguous (A* reads a node's row)
     build_s: float = 0.0
     columns: "LruCache" = field(default_factory=lambda: LruCache(256))        # obstacle columns (~130 kB each)
@@ -363,6 +364,7 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
     roadmap.landmark_dist = np.ascontiguousarray(landmark_distances(adjacency, lengths, config.landmarks), dtype=np.float64)
     roadmap.node_landmarks = np.ascontiguousarray(roadmap.landmark_dist.T)
     roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge = adjacency_csr(adjacency)
+    roadmap.adj_geom = np.ascontiguousarray(roadmap.edge_geom[roadmap.adj_edge])
     roadmap.build_s = time.perf_counter() - t0
     return roadmap
 

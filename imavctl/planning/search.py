@@ -303,6 +303,7 @@ def _heap_pop(f, g, v, size) -> int:
 
 @njit(inline="always")
 def edge_cost_with_drones(e, static_cost, edge_geom, drones, weight, sharpness_per_m) -> float:
+    # (``e`` indexes both arrays: edges, or adjacency entries with their edges' rows)
     """One edge of :func:`drone_cost_list`: static cost + the drones' Simpson potential, inf
     inside a keep-out. Same arithmetic as the reference; a drone farther than its reach from the
     edge (midpoint distance - half length, a lower bound) is skipped as the reference's hash does."""
@@ -331,11 +332,13 @@ def edge_cost_with_drones(e, static_cost, edge_geom, drones, weight, sharpness_p
 
 
 @njit
-def astar_kernel(adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, node_landmarks, drones, weight, sharpness_per_m, start_xy, goal_xy, start_nodes, start_costs, goal_nodes, goal_costs):
+def astar_kernel(adj_start, adj_node, adj_cost, adj_geom, nodes, node_landmarks, drones, weight, sharpness_per_m, start_xy, goal_xy, start_nodes, start_costs, goal_nodes, goal_costs):
     """:func:`astar` + :func:`heuristic` + :func:`drone_cost_list` in one loop over CSR arrays.
 
-    ``node_landmarks`` is :attr:`Roadmap.node_landmarks` ((N, L): a node's landmark distances
-    side by side). Virtual nodes: S = N, G = N + 1 (a start edge to N + 1 is the direct start-goal segment).
+    Per-edge data is read in adjacency order (``adj_cost`` = static cost[adj_edge], ``adj_geom``
+    = edge_geom[adj_edge]): a node's edges are contiguous, which matters when the rest of the
+    simulation has evicted the roadmap from the caches. ``node_landmarks`` is
+    :attr:`Roadmap.node_landmarks` ((N, L): a node's landmark distances side by side). Virtual nodes: S = N, G = N + 1 (a start edge to N + 1 is the direct start-goal segment).
     Edge costs with the drones and the heuristic are computed only for the edges and nodes A*
     touches. Returns (chain of node ids S .. G, their g values, expansions); empty if no path.
     """
@@ -390,7 +393,7 @@ def astar_kernel(adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, n
             continue
         for k in range(adj_start[u], adj_start[u + 1]):
             v = adj_node[k]
-            ng = gu + edge_cost_with_drones(adj_edge[k], static_cost, edge_geom, drones, weight, sharpness_per_m)
+            ng = gu + edge_cost_with_drones(k, adj_cost, adj_geom, drones, weight, sharpness_per_m)
             if ng < g[v]:
                 g[v] = ng
                 parent[v] = u
@@ -461,7 +464,7 @@ def nearest_kernel(nodes, x, y, count):
 
 @njit
 def plan_kernel(
-    adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, node_landmarks,
+    adj_start, adj_node, adj_cost, adj_geom, nodes, node_landmarks,
     circles, rects, bounds, has_bounds, drones,
     inflation_m, weight, sharpness_per_m, step_m, margin_m, start_xy, goal_xy, k_connect,
 ):
@@ -528,7 +531,7 @@ def plan_kernel(
             goal_nodes[ng], goal_costs[ng] = v, cost
             ng += 1
     chain, gvals, expanded = astar_kernel(
-        adj_start, adj_node, adj_edge, static_cost, edge_geom, nodes, node_landmarks, drones, weight, sharpness_per_m,
+        adj_start, adj_node, adj_cost, adj_geom, nodes, node_landmarks, drones, weight, sharpness_per_m,
         start_xy, goal_xy, start_nodes[:ns], start_costs[:ns], goal_nodes[:ng], goal_costs[:ng],
     )
     if chain.shape[0] == 0:
@@ -566,7 +569,7 @@ def plan_path(
     qs = drone_array(drones)
     circles, rects, bounds, has_bounds = obstacle_arrays(obs)
     status, start_limit, chain, gvals, expanded = plan_kernel(
-        roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge, static.cost, roadmap.edge_geom, roadmap.nodes, roadmap.node_landmarks,
+        roadmap.adj_start, roadmap.adj_node, static.adjacency_cost(roadmap), roadmap.adj_geom, roadmap.nodes, roadmap.node_landmarks,
         circles, rects, bounds, has_bounds, qs,
         infl, weight, sharpness_per_m, step, margin, np.array(start, dtype=np.float64), np.array(goal, dtype=np.float64), k_connect,
     )
@@ -617,7 +620,7 @@ def _warm() -> None:
     start, nbr, edge = np.array([0, 1, 3, 4]), np.array([1, 0, 2, 1]), np.array([0, 0, 1, 1])
     geom = np.array([[0.0, 0.0, 1.0, 0.0, 1.0, 1.0], [1.0, 0.0, 1.0, 0.0, 1.0, 1.0]])
     plan_kernel(
-        start, nbr, edge, np.array([1.0, 1.0]), geom, nodes, np.zeros((3, 1)),
+        start, nbr, np.ones(4), geom[edge], nodes, np.zeros((3, 1)),
         np.array([[1.0, 3.0, 0.2]]), np.array([[1.0, -3.0, 1.0, 0.1, 1.0, 0.0]]), np.array([-5.0, 5.0, -5.0, 5.0]), True,
         np.array([[1.0, 1.5, 0.5]]), 0.3, 4.0, 8.0, 0.1, 0.05, np.array([0.0, 0.1]), np.array([2.0, 0.1]), 2,
     )
