@@ -27,11 +27,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from imavctl.agent import messages
 from imavctl.arena.geometry import known_windows
 from imavctl.arena.model import Arena
 from imavctl.planning import PlannerConfig
-from imavctl.planning.costs import DroneDisc, Element, elements_from_arena, elements_from_obstacles, evaluate_segments, static_costs
+from imavctl.jit import njit, warmup
+from imavctl.planning.costs import DroneDisc, Element, drone_array, elements_from_arena, elements_from_obstacles, evaluate_segments, static_costs
 from imavctl.planning.roadmap import Roadmap, get_roadmap
 from imavctl.planning.search import PlanResult, clamp_drones, plan_path
 
@@ -60,6 +63,50 @@ def remaining_path(path: list[XY], xy: XY) -> tuple[float, list[XY]]:
     return best, [proj] + path[best_k + 1:]
 
 
+@njit
+def path_check_kernel(path, x, y, drones):
+    """(distance from (x, y) to the path, whether a drone keep-out covers the rest of it): what
+    :func:`remaining_path` and the keep-out loop of ``_path_trigger_reference`` compute, in one
+    call (the planner checks its path at 20 Hz). ``drones`` is (D, 3): x, y, keep-out radius."""
+    n = path.shape[0]
+    if n == 1:
+        off, k0, px, py = math.hypot(path[0, 0] - x, path[0, 1] - y), 1, path[0, 0], path[0, 1]
+    else:
+        off, k0, t0 = math.inf, 0, 0.0
+        for k in range(n - 1):
+            d, t = _point_segment_nb(x, y, path[k, 0], path[k, 1], path[k + 1, 0], path[k + 1, 1])
+            if d < off - 1e-12:
+                off, k0, t0 = d, k, t
+        ax, ay, bx, by = path[k0, 0], path[k0, 1], path[k0 + 1, 0], path[k0 + 1, 1]
+        px, py = ax + t0 * (bx - ax), ay + t0 * (by - ay)
+        k0 += 1
+    # the rest: (x, y) -> (px, py) -> path[k0] -> ... -> path[n - 1]
+    for q in range(drones.shape[0]):
+        qx, qy, keepout = drones[q, 0], drones[q, 1], drones[q, 2]
+        if _point_segment_nb(qx, qy, x, y, px, py)[0] < keepout:
+            return off, True
+        ax, ay = px, py
+        for k in range(k0, n):
+            if _point_segment_nb(qx, qy, ax, ay, path[k, 0], path[k, 1])[0] < keepout:
+                return off, True
+            ax, ay = path[k, 0], path[k, 1]
+    return off, False
+
+
+@njit
+def _point_segment_nb(px, py, ax, ay, bx, by):
+    """:func:`_point_segment`, compiled."""
+    dx, dy = bx - ax, by - ay
+    den = dx * dx + dy * dy
+    t = 0.0 if den <= 0.0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / den))
+    return math.hypot(px - ax - t * dx, py - ay - t * dy), t
+
+
+@warmup
+def _warm() -> None:
+    path_check_kernel(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), 0.1, 0.1, np.array([[0.5, 0.5, 0.3]]))
+
+
 class TrajectoryPlanner:
     """One drone's planner. ``step`` returns a Trajectory when there is something new, else None."""
 
@@ -80,6 +127,8 @@ class TrajectoryPlanner:
         self._set_elements(self._apriori)
         self._goal: messages.Point3 | None = None
         self._path: list[XY] = []
+        self._path_array_of: list[XY] | None = None
+        self._path_xy = np.zeros((0, 2))
         self._pending = False
         self._map_changed = False
         self._last_attempt: tuple | None = None
@@ -204,6 +253,21 @@ class TrajectoryPlanner:
         return False, out
 
     def _path_trigger(self, xy: XY, drones: list[DroneDisc], map_changed: bool) -> str:
+        # the rest of the path always ends at path[-1]: the right of way needs no projection, so
+        # one kernel call measures the distance off the path and checks the keep-outs on it
+        wait, drones = self.right_of_way(xy, self._path[-1], drones)
+        discs = drone_array([] if wait else clamp_drones(xy, drones, self.roadmap.margin_m))
+        off, covered = path_check_kernel(self._path_array(), float(xy[0]), float(xy[1]), discs)
+        if off > self.config.off_path_tolerance_m:
+            return "off_path"
+        if wait or covered:
+            return "drone"
+        if map_changed:
+            return self._map_trigger(xy)
+        return ""
+
+    def _path_trigger_reference(self, xy: XY, drones: list[DroneDisc], map_changed: bool) -> str:
+        """:meth:`_path_trigger` in plain Python (the documented reference, used by a test)."""
         off, rest = remaining_path(self._path, xy)
         if off > self.config.off_path_tolerance_m:
             return "off_path"
@@ -215,17 +279,29 @@ class TrajectoryPlanner:
             for a, b in zip(pts, pts[1:]):
                 if _point_segment(q.x, q.y, *a, *b)[0] < q.keepout_m:
                     return "drone"
-        if map_changed and len(pts) >= 2:
-            import numpy as np
-
-            start_d = float(self._static.obstacles.clearance(np.array([xy]))[0]) - self.inflation_m
-            ev = evaluate_segments(
-                np.array(pts[:-1]), np.array(pts[1:]), self._static.obstacles, self.inflation_m, [],
-                self.config.potential_weight, self.config.potential_sharpness_per_m, self.roadmap.config.sample_step_m,
-            )
-            if float(ev.min_static.min()) < min(0.0, start_d) - 1e-6:
-                return "map"
+        if map_changed:
+            return self._map_trigger(xy)
         return ""
+
+    def _map_trigger(self, xy: XY) -> str:
+        """"map" when a newly known obstacle enters the rest of the path (deeper than we are now)."""
+        _, rest = remaining_path(self._path, xy)
+        pts = [xy] + rest
+        start_d = float(self._static.obstacles.clearance(np.array([xy]))[0]) - self.inflation_m
+        ev = evaluate_segments(
+            np.array(pts[:-1]), np.array(pts[1:]), self._static.obstacles, self.inflation_m, [],
+            self.config.potential_weight, self.config.potential_sharpness_per_m, self.roadmap.config.sample_step_m,
+        )
+        if float(ev.min_static.min()) < min(0.0, start_d) - 1e-6:
+            return "map"
+        return ""
+
+    def _path_array(self) -> np.ndarray:
+        """The current path as an (n, 2) array, remade only when the path changes."""
+        if self._path_array_of is not self._path:
+            self._path_array_of = self._path
+            self._path_xy = np.array(self._path, dtype=np.float64).reshape(-1, 2)
+        return self._path_xy
 
     def _plan(self, now_s: float, xy: XY, goal: messages.Point3, drones: list[DroneDisc]) -> messages.Trajectory | None:
         self._last_attempt = (
