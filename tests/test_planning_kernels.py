@@ -140,3 +140,25 @@ def test_column_kernel_matches_reference(imav_arena, roadmap):
         integral, minimum = column_values(roadmap, element, K)
         np.testing.assert_allclose(integral, ref_integral, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(minimum, ref_min, rtol=1e-12, atol=1e-15)
+
+
+def test_static_costs_match_numpy_assembly(imav_arena, roadmap):
+    """Costs and blocking element per edge, as the numpy assembly of the reference columns."""
+    from imavctl.planning.costs import column_reference
+
+    elements = ground_truth_elements(imav_arena)
+    static = static_costs(roadmap, elements, W, K)
+    total = np.zeros(roadmap.n_edges)
+    blocking = np.full(roadmap.n_edges, -1, dtype=np.int64)
+    integral, minimum = column_reference(roadmap, None, K)
+    total += integral
+    blocking[minimum <= roadmap.margin_m] = -2
+    for k, element in enumerate(elements):
+        integral, minimum = column_reference(roadmap, element, K)
+        total += integral
+        blocking[(minimum <= roadmap.margin_m) & (blocking == -1)] = k
+    cost = roadmap.lengths + W * total
+    cost[blocking != -1] = np.inf
+    assert np.array_equal(static.blocking, blocking)
+    assert set(blocking.tolist()) >= {-2, -1, 0}
+    np.testing.assert_allclose(static.cost, cost, rtol=1e-12)

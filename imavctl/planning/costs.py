@@ -16,7 +16,7 @@ integrand is a sum over obstacles, each obstacle contributes an independent per-
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,12 +54,17 @@ class Element:
     name: str
     kind: str   # "circle" | "rect"
     params: tuple[float, ...]
+    _key: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # the key is read several times per obstacle message: computed once
+        object.__setattr__(self, "_key", (self.kind,) + tuple(round(p / KEY_RESOLUTION) for p in self.params))
 
     @property
     def key(self) -> tuple:
         """Geometry rounded to KEY_RESOLUTION: mapped obstacles jitter by millimetres between
         messages; changes below 1 cm neither re-cost the roadmap nor count as a map change."""
-        return (self.kind,) + tuple(round(p / KEY_RESOLUTION) for p in self.params)
+        return self._key
 
 
 def elements_from_arena(arena: Arena, *, include_unknown_poles: bool = True, open_windows: set[str] | None = None) -> list[Element]:
@@ -166,6 +171,16 @@ def column_kernel(samples, sample_start, sample_weight, kind, params, inflation_
         out_integral[e], out_min[e] = acc, low
 
 
+@njit
+def add_column_kernel(total, blocking, integral, minimum, limit_m, index):
+    """total += integral; edges first blocked (minimum <= limit) by this column get ``index``
+    (one pass instead of four full-size numpy temporaries per obstacle)."""
+    for e in range(total.shape[0]):
+        total[e] += integral[e]
+        if blocking[e] == -1 and minimum[e] <= limit_m:
+            blocking[e] = index
+
+
 @dataclass(eq=False)
 class StaticCosts:
     """Edge costs for one set of static elements (+ bounds): reused while the obstacle set is unchanged."""
@@ -200,12 +215,10 @@ def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharp
     blocking = np.full(roadmap.n_edges, -1, dtype=np.int64)
     limit = roadmap.margin_m
     integral, minimum = column(roadmap, None, sharpness_per_m)
-    total += integral
-    blocking[minimum <= limit] = -2
+    add_column_kernel(total, blocking, integral, minimum, limit, -2)
     for k, element in enumerate(elements):
         integral, minimum = column(roadmap, element, sharpness_per_m)
-        total += integral
-        blocking[(minimum <= limit) & (blocking == -1)] = k
+        add_column_kernel(total, blocking, integral, minimum, limit, k)
     cost = roadmap.lengths + weight * total
     cost[blocking != -1] = np.inf
     result = StaticCosts(tuple(elements), cost, blocking, obstacle_set(elements, roadmap.bounds))
@@ -554,3 +567,4 @@ def _warm() -> None:
     out = np.empty(1), np.empty(1)
     for kind, params in ((0, (-5.0, 5.0, -5.0, 5.0)), (1, (1.0, 1.0, 0.2)), (2, (3.0, 0.0, 1.0, 0.1, 1.0, 0.0))):
         column_kernel(samples, np.zeros(1, dtype=np.int64), np.full(2, 0.5), kind, np.array(params), 0.5, 8.0, *out)
+    add_column_kernel(np.zeros(1), np.full(1, -1, dtype=np.int64), out[0], out[1], 0.05, -2)
