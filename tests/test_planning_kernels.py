@@ -160,5 +160,5 @@ def test_static_costs_match_numpy_assembly(imav_arena, roadmap):
     cost = roadmap.lengths + W * total
     cost[blocking != -1] = np.inf
     assert np.array_equal(static.blocking, blocking)
-    assert set(blocking.tolist()) >= {-2, -1, 0}
+    assert len(set(blocking.tolist())) >= 5  # several obstacles do block edges
     np.testing.assert_allclose(static.cost, cost, rtol=1e-12)
