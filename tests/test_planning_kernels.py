@@ -162,3 +162,27 @@ def test_static_costs_match_numpy_assembly(imav_arena, roadmap):
     assert np.array_equal(static.blocking, blocking)
     assert len(set(blocking.tolist())) >= 5  # several obstacles do block edges
     np.testing.assert_allclose(static.cost, cost, rtol=1e-12)
+
+
+def test_shortcut_kernel_matches_reference(roadmap, static):
+    """Same kept points as the reference on raw A* chains with drones beside them."""
+    from imavctl.planning.search import shortcut, shortcut_reference
+
+    rng = np.random.default_rng(8)
+    infl, margin, step = roadmap.inflation_m, roadmap.margin_m, roadmap.config.sample_step_m
+    checked = 0
+    for _ in range(60):
+        s = (float(rng.uniform(-1, 9)), float(rng.uniform(-4, 14)))
+        g = (float(rng.uniform(-1, 9)), float(rng.uniform(-4, 14)))
+        drones = [DroneDisc(k + 2, float(rng.uniform(-1, 9)), float(rng.uniform(-4, 14)), 1.5) for k in range(rng.integers(0, 4))]
+        r = plan_path_reference(roadmap, static, s, g, drones, weight=W, sharpness_per_m=K, simplify=False)
+        if not r.ok or len(r.raw_points) < 4:
+            continue
+        pts = list(r.raw_points)
+        gvals = np.cumsum([0.0] + [math.dist(a, b) * 1.05 for a, b in zip(pts, pts[1:])])  # a chain cost >= length
+        for start_limit in (margin, margin / 2):
+            ref = shortcut_reference(pts, gvals, static.obstacles, infl, drones, W, K, step, margin, start_limit)
+            new = shortcut(pts, gvals, static.obstacles, infl, drone_array(drones), W, K, step, margin, start_limit)
+            assert new == ref
+            checked += 1
+    assert checked >= 20

@@ -20,7 +20,6 @@ from imavctl.planning.costs import (
     StaticCosts,
     drone_array,
     drone_cost_list,
-    evaluate_segments_arrays,
     evaluate_segments_reference,
     field_sum_min,
     near_box,
@@ -592,25 +591,69 @@ def plan_path(
 
 
 def shortcut(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit) -> list[XY]:
-    """:func:`shortcut_reference` with compiled segment costs (``drones`` as a drone array)."""
-    arr = np.asarray(pts, dtype=np.float64)
-    cum = np.asarray(gvals, dtype=np.float64)
-    out = [pts[0]]
-    i, m = 0, len(pts) - 1
+    """:func:`shortcut_reference` compiled (:func:`shortcut_kernel`; ``drones`` as a drone array)."""
+    circles, rects, bounds, has_bounds = obstacle_arrays(obs)
+    kept = shortcut_kernel(
+        np.asarray(pts, dtype=np.float64), np.asarray(gvals, dtype=np.float64), circles, rects, bounds, has_bounds,
+        drones, infl, weight, sharpness_per_m, 2.0 * step, margin, start_limit,
+    )
+    return [pts[j] for j in kept.tolist()]
+
+
+@njit
+def shortcut_kernel(points, cum, circles, rects, bounds, has_bounds, drones, inflation_m, weight, sharpness_per_m, step_m, margin_m, start_limit):
+    """The greedy jumps of :func:`shortcut_reference`; returns the indices of the kept points.
+
+    From point i the candidates are :func:`_candidates` (i, m), their obstacles and drones those
+    of the reference's batch (its bounding box); they are tried from the farthest down and the
+    first acceptable one is taken (the reference's last hit), so nearer ones are not costed.
+    A segment stops at its first sample that fails a clearance limit.
+    """
+    m = points.shape[0] - 1
+    kept = np.empty(m + 1, dtype=np.int64)
+    kept[0] = 0
+    n_kept = 1
+    js = np.empty(m + 1, dtype=np.int64)
+    i = 0
     while i < m:
         j = i + 1
         if i + 2 <= m:
-            js = _candidates(i, m)
-            cost, min_static, min_drone = evaluate_segments_arrays(arr[i:i + 1], arr[js], obs, infl, drones, weight, sharpness_per_m, 2.0 * step)
-            limit = start_limit if (i == 0 and start_limit < margin) else 2.0 * margin
-            chain = cum[js] - cum[i]
-            ok = (min_static > limit) & (min_drone > 2.0 * margin) & (cost <= chain * (1.0 + SHORTCUT_TOLERANCE) + 1e-9)
-            hits = np.flatnonzero(ok)
-            if len(hits):
-                j = int(js[hits[-1]])
-        out.append(pts[j])
+            # _candidates(i, m): the next 8, then geometrically sparser, and the last point
+            nj = 0
+            for c in range(i + 2, min(m, i + 9) + 1):
+                js[nj] = c
+                nj += 1
+            grow, c = 2.0, i + 9
+            while c < m:
+                c = int(i + 9 + grow)
+                grow *= 1.5
+                if c < m:
+                    js[nj] = c
+                    nj += 1
+            if js[nj - 1] != m:
+                js[nj] = m
+                nj += 1
+            sx, sy = points[i, 0], points[i, 1]
+            lo_x, lo_y, hi_x, hi_y = sx, sy, sx, sy
+            for k in range(nj):
+                tx, ty = sx + (points[js[k], 0] - sx), sy + (points[js[k], 1] - sy)
+                lo_x, hi_x, lo_y, hi_y = min(lo_x, tx), max(hi_x, tx), min(lo_y, ty), max(hi_y, ty)
+            keep_c, keep_r, keep_q = near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m)
+            # sampled twice as coarsely as the roadmap, so the clearance test keeps twice the margin
+            limit = start_limit if (i == 0 and start_limit < margin_m) else 2.0 * margin_m
+            for k in range(nj - 1, -1, -1):
+                c = js[k]
+                cost, min_static, min_drone, complete = segment_eval(
+                    sx, sy, points[c, 0], points[c, 1], circles, keep_c, rects, keep_r, bounds, has_bounds,
+                    drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, limit, True, 2.0 * margin_m,
+                )
+                if complete and min_static > limit and min_drone > 2.0 * margin_m and cost <= (cum[c] - cum[i]) * (1.0 + SHORTCUT_TOLERANCE) + 1e-9:
+                    j = c
+                    break
+        kept[n_kept] = j
+        n_kept += 1
         i = j
-    return out
+    return kept[:n_kept]
 
 
 @warmup
@@ -624,3 +667,4 @@ def _warm() -> None:
         np.array([[1.0, 3.0, 0.2]]), np.array([[1.0, -3.0, 1.0, 0.1, 1.0, 0.0]]), np.array([-5.0, 5.0, -5.0, 5.0]), True,
         np.array([[1.0, 1.5, 0.5]]), 0.3, 4.0, 8.0, 0.1, 0.05, np.array([0.0, 0.1]), np.array([2.0, 0.1]), 2,
     )
+    shortcut_kernel(nodes, np.array([0.0, 1.0, 2.0]), np.zeros((0, 3)), np.zeros((0, 6)), np.array([-5.0, 5.0, -5.0, 5.0]), True, np.zeros((0, 3)), 0.3, 4.0, 8.0, 0.2, 0.05, 0.05)
