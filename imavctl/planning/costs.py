@@ -11,6 +11,10 @@ costs span 10 orders of magnitude. Here the cost of a segment is
 so Euclidean distance is a consistent A* heuristic and A* is optimal for this cost. Because the
 integrand is a sum over obstacles, each obstacle contributes an independent per-edge *column*
 (integral and minimum clearance), cached by geometry on the roadmap.
+
+The hot paths are numba kernels (``column_kernel``, ``segments_kernel`` / ``segment_eval``,
+``add_column_kernel``) next to their numpy references (``column_reference``,
+``evaluate_segments_reference``, ``field_sum_min``), which tests compare them with.
 """
 
 from __future__ import annotations

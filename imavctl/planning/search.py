@@ -3,6 +3,11 @@
 ``plan_path`` is pure: roadmap + static costs + other drones in, a 2-D path (or the reason there is
 none) out. The start and goal are virtual nodes linked to their k nearest *visible* roadmap nodes
 (and to each other when the straight segment is free).
+
+``plan_path`` runs compiled kernels (``plan_kernel``: connections + A*, ``shortcut_kernel``);
+``plan_path_reference`` (numpy + heapq: ``astar``, ``heuristic``, ``drone_cost_list``,
+``shortcut_reference``) is the readable definition they are tested against (same outcome, same
+optimal cost to 1e-9; in practice the same nodes and expansions).
 """
 
 from __future__ import annotations
