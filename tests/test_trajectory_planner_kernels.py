@@ -43,3 +43,23 @@ def test_path_check_kernel_distance_and_cover(path, here, drones):
     pts = [here] + rest
     ref_covered = any(_point_segment(x, y, *a, *b)[0] < r for (x, y), r in drones for a, b in zip(pts, pts[1:]))
     assert covered == ref_covered
+
+
+def test_unchanged_obstacle_messages_keep_the_cost_set(imav_arena):
+    """A resent or equal Obstacles message neither re-costs nor counts as a map change; a moved
+    pole does."""
+    from imavctl.agent import messages
+
+    planner = TrajectoryPlanner(imav_arena, drone_id=1)
+    poles = tuple(messages.PoleObstacle(p.name, (float(p.center[0]), float(p.center[1])), float(p.radius_m), True) for p in imav_arena.poles)
+    first = messages.Obstacles(time_s=1.0, poles=poles, walls=())
+    planner._set_obstacles(first)
+    static = planner._static
+    planner._map_changed = False
+    planner._set_obstacles(first)
+    planner._set_obstacles(messages.Obstacles(time_s=2.0, poles=tuple(poles), walls=()))
+    assert planner._static is static and not planner._map_changed
+    p0 = poles[0]
+    moved = (messages.PoleObstacle(p0.name, (p0.center_xy[0] + 0.3, p0.center_xy[1]), p0.radius_m, True),) + poles[1:]
+    planner._set_obstacles(messages.Obstacles(time_s=3.0, poles=moved, walls=()))
+    assert planner._static is not static and planner._map_changed

@@ -122,6 +122,7 @@ class TrajectoryPlanner:
         self._apriori = elements_from_arena(arena, include_unknown_poles=False, open_windows=known_windows(arena))
         self._elements: list[Element] = []
         self._element_keys: list[tuple] = []
+        self._obstacles_message: messages.Obstacles | None = None  # the last one (a resent object costs nothing)
         self._obstacles_seen: tuple | None = None  # (poles, walls) of the last Obstacles message
         self._static = None
         self._set_elements(self._apriori)
@@ -150,6 +151,9 @@ class TrajectoryPlanner:
     def _set_obstacles(self, obstacles: messages.Obstacles) -> None:
         """The detector sends its whole view at the localization rate, mostly unchanged: the
         same poles and walls as last time are the same elements (no conversion, no key)."""
+        if obstacles is self._obstacles_message:
+            return
+        self._obstacles_message = obstacles
         seen = (obstacles.poles, obstacles.walls)
         if seen == self._obstacles_seen:
             return
