@@ -11,15 +11,21 @@ costs span 10 orders of magnitude. Here the cost of a segment is
 so Euclidean distance is a consistent A* heuristic and A* is optimal for this cost. Because the
 integrand is a sum over obstacles, each obstacle contributes an independent per-edge *column*
 (integral and minimum clearance), cached by geometry on the roadmap.
+
+The hot paths are numba kernels (``column_kernel``, ``segments_kernel`` / ``segment_eval``,
+``add_column_kernel``) next to their numpy references (``column_reference``,
+``evaluate_segments_reference``, ``field_sum_min``), which tests compare them with.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+
+from imavctl.jit import njit, warmup
 
 from imavctl.agent import messages
 from imavctl.arena.geometry import ObstacleSet, wall_rectangles
@@ -52,12 +58,17 @@ class Element:
     name: str
     kind: str   # "circle" | "rect"
     params: tuple[float, ...]
+    _key: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # the key is read several times per obstacle message: computed once
+        object.__setattr__(self, "_key", (self.kind,) + tuple(round(p / KEY_RESOLUTION) for p in self.params))
 
     @property
     def key(self) -> tuple:
         """Geometry rounded to KEY_RESOLUTION: mapped obstacles jitter by millimetres between
         messages; changes below 1 cm neither re-cost the roadmap nor count as a map change."""
-        return (self.kind,) + tuple(round(p / KEY_RESOLUTION) for p in self.params)
+        return self._key
 
 
 def elements_from_arena(arena: Arena, *, include_unknown_poles: bool = True, open_windows: set[str] | None = None) -> list[Element]:
@@ -107,6 +118,24 @@ def column(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) ->
     hit = roadmap.columns.get(key)
     if hit is not None:
         return hit
+    result = column_values(roadmap, element, sharpness_per_m)
+    roadmap.columns[key] = result
+    return result
+
+
+def column_values(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) -> tuple[Array, Array]:
+    """:func:`column` uncached (compiled :func:`column_reference`)."""
+    if element is None:
+        kind, params = 0, np.array(roadmap.bounds, dtype=np.float64)
+    else:
+        kind, params = (1 if element.kind == "circle" else 2), np.array(element.params, dtype=np.float64)
+    integral, minimum = np.empty(roadmap.n_edges), np.empty(roadmap.n_edges)
+    column_kernel(roadmap.samples, roadmap.sample_start, roadmap.sample_weight, kind, params, roadmap.inflation_m, sharpness_per_m, integral, minimum)
+    return integral, minimum
+
+
+def column_reference(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) -> tuple[Array, Array]:
+    """:func:`column` in numpy, uncached: the documented reference for :func:`column_kernel`."""
     if element is None:
         obs = ObstacleSet(bounds=roadmap.bounds)
     else:
@@ -115,9 +144,45 @@ def column(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) ->
     u = potential(d, sharpness_per_m)
     integral = np.bincount(roadmap.sample_edge, weights=u * roadmap.sample_weight, minlength=roadmap.n_edges)
     minimum = np.minimum.reduceat(d, roadmap.sample_start)
-    result = (integral, minimum)
-    roadmap.columns[key] = result
-    return result
+    return integral, minimum
+
+
+@njit
+def column_kernel(samples, sample_start, sample_weight, kind, params, inflation_m, sharpness_per_m, out_integral, out_min):
+    """One obstacle's column over every roadmap edge in one pass (a new mapped pole re-costs the
+    ~53k samples; numpy needed ~10 full-size temporaries). ``kind``: 0 the bounds (x_min, x_max,
+    y_min, y_max), 1 a circle (cx, cy, r), 2 a rectangle (cx, cy, half_len, half_thick, ux, uy);
+    distances as ObstacleSet.distances."""
+    n_edges = sample_start.shape[0]
+    n_samples = samples.shape[0]
+    for e in range(n_edges):
+        stop = sample_start[e + 1] if e + 1 < n_edges else n_samples
+        acc, low = 0.0, math.inf
+        for i in range(sample_start[e], stop):
+            x, y = samples[i, 0], samples[i, 1]
+            if kind == 0:
+                d = min(min(min(x - params[0], params[1] - x), y - params[2]), params[3] - y)
+            elif kind == 1:
+                d = math.hypot(x - params[0], y - params[1]) - params[2]
+            else:
+                dx, dy = x - params[0], y - params[1]
+                along = abs(dx * params[4] + dy * params[5]) - params[2]
+                across = abs(-dx * params[5] + dy * params[4]) - params[3]
+                d = math.hypot(max(along, 0.0), max(across, 0.0)) + min(max(along, across), 0.0)
+            d -= inflation_m
+            acc += potential_scalar(d, sharpness_per_m) * sample_weight[i]
+            low = min(low, d)
+        out_integral[e], out_min[e] = acc, low
+
+
+@njit
+def add_column_kernel(total, blocking, integral, minimum, limit_m, index):
+    """total += integral; edges first blocked (minimum <= limit) by this column get ``index``
+    (one pass instead of four full-size numpy temporaries per obstacle)."""
+    for e in range(total.shape[0]):
+        total[e] += integral[e]
+        if blocking[e] == -1 and minimum[e] <= limit_m:
+            blocking[e] = index
 
 
 @dataclass(eq=False)
@@ -128,7 +193,21 @@ class StaticCosts:
     cost: Array           # (E,) length + w * integral; inf where blocked
     blocking: NDArray[np.int64]  # (E,) index into elements of the blocking element (-1 none, -2 bounds)
     obstacles: ObstacleSet  # the same elements + bounds, for connections and shortcuts
-    cost_list: list[float]  # cost as a Python list (what A* reads)
+    _cost_list: list[float] | None = None
+    _adjacency_cost: Array | None = None
+
+    def adjacency_cost(self, roadmap: Roadmap) -> Array:
+        """cost[roadmap.adj_edge]: the compiled A* reads a node's edges contiguously; made on first use."""
+        if self._adjacency_cost is None:
+            self._adjacency_cost = np.ascontiguousarray(self.cost[roadmap.adj_edge])
+        return self._adjacency_cost
+
+    @property
+    def cost_list(self) -> list[float]:
+        """cost as a Python list (what the reference A* reads); made on first use."""
+        if self._cost_list is None:
+            self._cost_list = self.cost.tolist()
+        return self._cost_list
 
 
 def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharpness_per_m: float) -> StaticCosts:
@@ -140,15 +219,13 @@ def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharp
     blocking = np.full(roadmap.n_edges, -1, dtype=np.int64)
     limit = roadmap.margin_m
     integral, minimum = column(roadmap, None, sharpness_per_m)
-    total += integral
-    blocking[minimum <= limit] = -2
+    add_column_kernel(total, blocking, integral, minimum, limit, -2)
     for k, element in enumerate(elements):
         integral, minimum = column(roadmap, element, sharpness_per_m)
-        total += integral
-        blocking[(minimum <= limit) & (blocking == -1)] = k
+        add_column_kernel(total, blocking, integral, minimum, limit, k)
     cost = roadmap.lengths + weight * total
     cost[blocking != -1] = np.inf
-    result = StaticCosts(tuple(elements), cost, blocking, obstacle_set(elements, roadmap.bounds), cost.tolist())
+    result = StaticCosts(tuple(elements), cost, blocking, obstacle_set(elements, roadmap.bounds))
     roadmap.static_sets[key] = result
     return result
 
@@ -244,7 +321,7 @@ class SegmentEval:
     min_drone: Array    # (M,) min sampled distance to drone keep-outs (inf if none)
 
 
-def evaluate_segments(
+def evaluate_segments_reference(
     starts: Array,
     ends: Array,
     obstacles: ObstacleSet,
@@ -254,7 +331,8 @@ def evaluate_segments(
     sharpness_per_m: float,
     step_m: float,
 ) -> SegmentEval:
-    """Cost and clearances of M straight segments, vectorized (same integrand as the roadmap).
+    """Cost and clearances of M straight segments, vectorized numpy: the documented reference
+    for :func:`evaluate_segments` (same integrand as the roadmap).
 
     Each segment gets its own sample count (spacing <= step_m), all in one flat array.
     """
@@ -294,3 +372,203 @@ def evaluate_segments(
     cost = lengths * (1.0 + weight * mean_u)
     seg_min = np.minimum.reduceat(dmin, first)
     return SegmentEval(cost, seg_min, ddmin)
+
+
+# --- compiled kernels -------------------------------------------------------------------------
+# numpy's per-call overhead on the planner's small batches (~60 segments of ~10 samples, ~15
+# obstacles) was the cost, not the arithmetic: these kernels do the same sums in one call.
+
+
+_U_CLIPPED = 1.0 / (1.0 + math.exp(60.0))  # the potential where the exponent is clipped
+
+
+@njit
+def potential_scalar(d_m: float, sharpness_per_m: float) -> float:
+    """:func:`potential` for one distance (same clipped exponent; no exp call where it is clipped,
+    the far half of the arena for most obstacles)."""
+    z = sharpness_per_m * d_m
+    if z >= 60.0:
+        return _U_CLIPPED
+    return 1.0 / (1.0 + math.exp(z))
+
+
+@njit
+def near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m):
+    """Indices of the circles, rectangles and drones that count for samples in this box: the
+    filter of :func:`field_sum_min` (potential reach) and of the drones (DRONE_REACH_M)."""
+    reach = inflation_m + (math.log(1.0 / NEGLIGIBLE) / sharpness_per_m if sharpness_per_m > 0 else 1e9)
+    keep_c = np.empty(circles.shape[0], dtype=np.int64)
+    nc = 0
+    for c in range(circles.shape[0]):
+        pad = circles[c, 2] + reach
+        if lo_x - pad < circles[c, 0] < hi_x + pad and lo_y - pad < circles[c, 1] < hi_y + pad:
+            keep_c[nc] = c
+            nc += 1
+    keep_r = np.empty(rects.shape[0], dtype=np.int64)
+    nr = 0
+    for r in range(rects.shape[0]):
+        pad = rects[r, 2] + rects[r, 3] + reach
+        if lo_x - pad < rects[r, 0] < hi_x + pad and lo_y - pad < rects[r, 1] < hi_y + pad:
+            keep_r[nr] = r
+            nr += 1
+    keep_q = np.empty(drones.shape[0], dtype=np.int64)
+    nq = 0
+    for q in range(drones.shape[0]):
+        pad = drones[q, 2] + DRONE_REACH_M
+        if lo_x - pad < drones[q, 0] < hi_x + pad and lo_y - pad < drones[q, 1] < hi_y + pad:
+            keep_q[nq] = q
+            nq += 1
+    return keep_c[:nc], keep_r[:nr], keep_q[:nq]
+
+
+@njit
+def segment_eval(sx, sy, ex, ey, circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, static_floor, static_strict, drone_floor):
+    """One segment of :func:`evaluate_segments_reference`: (cost, min static clearance, min drone
+    clearance, complete). Stops early (complete False, cost inf) once a sample is closer than
+    ``static_floor`` (at or below it if ``static_strict``) or at or below ``drone_floor`` from a
+    drone: the caller only wanted to know whether the segment is free (-inf floors: never stop)."""
+    vx, vy = ex - sx, ey - sy
+    length = math.hypot(vx, vy)
+    count = max(2, np.int64(math.ceil(length / step_m)) + 1)
+    total, first_u, last_u = 0.0, 0.0, 0.0
+    seg_min, seg_drone = math.inf, math.inf
+    for k in range(count):
+        t = k / (count - 1)
+        x, y = sx + vx * t, sy + vy * t
+        if has_bounds:
+            dmin = min(min(x - bounds[0], bounds[1] - x), min(y - bounds[2], bounds[3] - y)) - inflation_m
+            usum = potential_scalar(dmin, sharpness_per_m)
+        else:
+            dmin = math.inf
+            usum = 0.0
+        if keep_c.shape[0]:
+            acc = 0.0
+            for c in keep_c:
+                d = math.hypot(x - circles[c, 0], y - circles[c, 1]) - (circles[c, 2] + inflation_m)
+                acc += potential_scalar(d, sharpness_per_m)
+                dmin = min(dmin, d)
+            usum = usum + acc
+        if keep_r.shape[0]:
+            acc = 0.0
+            for r in keep_r:
+                dx, dy = x - rects[r, 0], y - rects[r, 1]
+                along = abs(dx * rects[r, 4] + dy * rects[r, 5]) - rects[r, 2]
+                across = abs(dy * rects[r, 4] - dx * rects[r, 5]) - rects[r, 3]
+                d = math.hypot(max(along, 0.0), max(across, 0.0)) + min(max(along, across), 0.0) - inflation_m
+                acc += potential_scalar(d, sharpness_per_m)
+                dmin = min(dmin, d)
+            usum = usum + acc
+        seg_min = min(seg_min, dmin)
+        if dmin < static_floor or (static_strict and dmin <= static_floor):
+            return math.inf, seg_min, seg_drone, False
+        if keep_q.shape[0]:
+            acc = 0.0
+            for q in keep_q:
+                dd = math.hypot(x - drones[q, 0], y - drones[q, 1]) - drones[q, 2]
+                if dd < DRONE_REACH_M:
+                    acc += potential_scalar(dd, sharpness_per_m)
+                seg_drone = min(seg_drone, dd)
+            usum = usum + acc
+            if seg_drone <= drone_floor:
+                return math.inf, seg_min, seg_drone, False
+        total += usum
+        if k == 0:
+            first_u = usum
+        last_u = usum
+    mean_u = (total - 0.5 * (first_u + last_u)) / (count - 1)
+    return length * (1.0 + weight * mean_u), seg_min, seg_drone, True
+
+
+@njit
+def segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_m, drones, weight, sharpness_per_m, step_m, out_cost, out_min_static, out_min_drone):
+    """:func:`evaluate_segments_reference` as one loop: the same samples (spacing <= step_m per
+    segment), the same obstacle and drone filter on the bounding box of *all* samples, the same
+    trapezoid mean; writes (cost, min static clearance, min drone clearance) per segment.
+
+    ``starts`` may have one row for all ``ends``. ``drones`` is (D, 3): x, y, keep-out radius.
+    """
+    m = ends.shape[0]
+    one_start = starts.shape[0] == 1 and m > 1
+    lo_x, lo_y, hi_x, hi_y = math.inf, math.inf, -math.inf, -math.inf
+    for s in range(m):
+        i = 0 if one_start else s
+        sx, sy = starts[i, 0], starts[i, 1]
+        # samples are sx + (ex - sx) t, monotone in t: the extremes are t = 0 and t = 1
+        lx, ly = sx + (ends[s, 0] - sx), sy + (ends[s, 1] - sy)
+        lo_x, hi_x = min(lo_x, sx, lx), max(hi_x, sx, lx)
+        lo_y, hi_y = min(lo_y, sy, ly), max(hi_y, sy, ly)
+    keep_c, keep_r, keep_q = near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m)
+    for s in range(m):
+        i = 0 if one_start else s
+        cost, min_static, min_drone, _ = segment_eval(
+            starts[i, 0], starts[i, 1], ends[s, 0], ends[s, 1], circles, keep_c, rects, keep_r, bounds, has_bounds,
+            drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, -math.inf, False, -math.inf,
+        )
+        out_cost[s], out_min_static[s], out_min_drone[s] = cost, min_static, min_drone
+
+
+_NO_DRONES = np.zeros((0, 3))
+
+
+def drone_array(drones: list[DroneDisc]) -> Array:
+    """(D, 3) x, y, keep-out radius: the kernels' view of the other drones."""
+    if not drones:
+        return _NO_DRONES
+    return np.array([(q.x, q.y, q.keepout_m) for q in drones], dtype=np.float64)
+
+
+def obstacle_arrays(obstacles: ObstacleSet) -> tuple[Array, Array, Array, bool]:
+    """(circles, rects, bounds, has bounds) as C-contiguous float64, cached on the (frozen) set."""
+    hit = _OBSTACLE_ARRAYS.get(id(obstacles))
+    if hit is not None and hit[0] is obstacles:
+        return hit[1]
+    arrays = (
+        np.ascontiguousarray(obstacles.circles, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(obstacles.rects, dtype=np.float64).reshape(-1, 6),
+        np.array(obstacles.bounds if obstacles.bounds else (0.0, 0.0, 0.0, 0.0), dtype=np.float64),
+        bool(obstacles.bounds),
+    )
+    if len(_OBSTACLE_ARRAYS) > 64:
+        _OBSTACLE_ARRAYS.clear()
+    _OBSTACLE_ARRAYS[id(obstacles)] = (obstacles, arrays)
+    return arrays
+
+
+_OBSTACLE_ARRAYS: dict[int, tuple[ObstacleSet, tuple]] = {}
+
+
+def evaluate_segments_arrays(starts: Array, ends: Array, obstacles: ObstacleSet, inflation_m: float, drones: Array, weight: float, sharpness_per_m: float, step_m: float) -> tuple[Array, Array, Array]:
+    """:func:`evaluate_segments` on arrays (drones as :func:`drone_array`): (cost, min_static, min_drone)."""
+    circles, rects, bounds, has_bounds = obstacle_arrays(obstacles)
+    m = len(ends)
+    cost, min_static, min_drone = np.empty(m), np.empty(m), np.empty(m)
+    segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_m, drones, weight, sharpness_per_m, step_m, cost, min_static, min_drone)
+    return cost, min_static, min_drone
+
+
+def evaluate_segments(
+    starts: Array,
+    ends: Array,
+    obstacles: ObstacleSet,
+    inflation_m: float,
+    drones: list[DroneDisc],
+    weight: float,
+    sharpness_per_m: float,
+    step_m: float,
+) -> SegmentEval:
+    """Cost and clearances of M straight segments (same integrand as the roadmap); compiled
+    :func:`evaluate_segments_reference` (agrees to ~1e-12: only the summation order differs)."""
+    starts = np.ascontiguousarray(np.atleast_2d(np.asarray(starts, dtype=np.float64)))
+    ends = np.ascontiguousarray(np.atleast_2d(np.asarray(ends, dtype=np.float64)))
+    return SegmentEval(*evaluate_segments_arrays(starts, ends, obstacles, inflation_m, drone_array(drones), weight, sharpness_per_m, step_m))
+
+
+@warmup
+def _warm() -> None:
+    obs = ObstacleSet(("p",), np.array([[1.0, 1.0, 0.2]]), ("w",), np.array([[3.0, 0.0, 1.0, 0.1, 1.0, 0.0]]), (-5.0, 5.0, -5.0, 5.0))
+    evaluate_segments(np.zeros((1, 2)), np.array([[2.0, 2.0], [0.5, -1.0]]), obs, 0.5, [DroneDisc(1, 2.0, 0.0, 1.0)], 4.0, 8.0, 0.1)
+    samples = np.array([[0.0, 0.0], [1.0, 0.0]])
+    out = np.empty(1), np.empty(1)
+    for kind, params in ((0, (-5.0, 5.0, -5.0, 5.0)), (1, (1.0, 1.0, 0.2)), (2, (3.0, 0.0, 1.0, 0.1, 1.0, 0.0))):
+        column_kernel(samples, np.zeros(1, dtype=np.int64), np.full(2, 0.5), kind, np.array(params), 0.5, 8.0, *out)
+    add_column_kernel(np.zeros(1), np.full(1, -1, dtype=np.int64), out[0], out[1], 0.05, -2)
