@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from imavctl.jit import njit, warmup
+
 Array = NDArray[np.float64]
 
 TWO_PI = 2.0 * math.pi
@@ -352,3 +354,110 @@ def world_to_body_xy(vx: float, vy: float, yaw: float) -> tuple[float, float]:
 def body_to_world_xy(forward: float, left: float, yaw: float) -> tuple[float, float]:
     c, s = math.cos(yaw), math.sin(yaw)
     return c * forward - s * left, s * forward + c * left
+
+
+# --- compiled forms (for the EKF kernels of imavctl.agent.localization) -------------------------
+# The same scalar helpers compiled with numba (one source for both), and compose / inverse /
+# compose_with_jacobians writing into caller-owned arrays, so a filter step can run as one kernel.
+# tests/test_geometry.py checks them against the Python functions above.
+
+_rot9_k = njit(_rot9)
+_drot9_k = njit(_drot9)
+_euler5_k = njit(_euler5)
+_euler5_weights_k = njit(_euler5_weights)
+
+
+@njit
+def wrap_angle_k(angle_rad: float) -> float:
+    """wrap_angles for one float inside a kernel (numpy's mod semantics: [-pi, pi), pi + eps -> -pi)."""
+    return np.mod(angle_rad + math.pi, TWO_PI) - math.pi
+
+
+@njit
+def compose_k(a: Array, b: Array, out: Array) -> None:
+    """compose(a, b) into out[:6]."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9_k(a[3], a[4], a[5])
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = _rot9_k(b[3], b[4], b[5])
+    yaw, pitch, roll = _euler5_k(
+        a00 * b00 + a01 * b10 + a02 * b20,
+        a10 * b00 + a11 * b10 + a12 * b20,
+        a20 * b00 + a21 * b10 + a22 * b20,
+        a20 * b01 + a21 * b11 + a22 * b21,
+        a20 * b02 + a21 * b12 + a22 * b22,
+    )
+    bx, by, bz = b[0], b[1], b[2]
+    out[0] = a[0] + a00 * bx + a01 * by + a02 * bz
+    out[1] = a[1] + a10 * bx + a11 * by + a12 * bz
+    out[2] = a[2] + a20 * bx + a21 * by + a22 * bz
+    out[3], out[4], out[5] = yaw, pitch, roll
+
+
+@njit
+def inverse_k(a: Array, out: Array) -> None:
+    """inverse(a) into out[:6]."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9_k(a[3], a[4], a[5])
+    yaw, pitch, roll = _euler5_k(a00, a01, a02, a12, a22)
+    ax, ay, az = a[0], a[1], a[2]
+    out[0] = -(a00 * ax + a10 * ay + a20 * az)
+    out[1] = -(a01 * ax + a11 * ay + a21 * az)
+    out[2] = -(a02 * ax + a12 * ay + a22 * az)
+    out[3], out[4], out[5] = yaw, pitch, roll
+
+
+@njit
+def _angle_rows_k(l, r, w):
+    """d(yaw, pitch, roll) along dM = l @ r (row-major 9-tuples), Euler weights w (see _euler5_weights)."""
+    m00 = l[0] * r[0] + l[1] * r[3] + l[2] * r[6]
+    m10 = l[3] * r[0] + l[4] * r[3] + l[5] * r[6]
+    m20 = l[6] * r[0] + l[7] * r[3] + l[8] * r[6]
+    m21 = l[6] * r[1] + l[7] * r[4] + l[8] * r[7]
+    m22 = l[6] * r[2] + l[7] * r[5] + l[8] * r[8]
+    return w[0] * m00 + w[1] * m10, w[2] * m20, w[3] * m21 + w[4] * m22
+
+
+@njit
+def compose_with_jacobians_k(a: Array, b: Array, pose: Array, jac_a: Array, jac_b: Array) -> None:
+    """compose_with_jacobians(a, b) into pose (6) and the 6x6 jac_a, jac_b (same formulas)."""
+    ra = _rot9_k(a[3], a[4], a[5])
+    rb = _rot9_k(b[3], b[4], b[5])
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = ra
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = rb
+    m00 = a00 * b00 + a01 * b10 + a02 * b20
+    m10 = a10 * b00 + a11 * b10 + a12 * b20
+    m20 = a20 * b00 + a21 * b10 + a22 * b20
+    m21 = a20 * b01 + a21 * b11 + a22 * b21
+    m22 = a20 * b02 + a21 * b12 + a22 * b22
+    bx, by, bz = b[0], b[1], b[2]
+    pose[0] = a[0] + a00 * bx + a01 * by + a02 * bz
+    pose[1] = a[1] + a10 * bx + a11 * by + a12 * bz
+    pose[2] = a[2] + a20 * bx + a21 * by + a22 * bz
+    pose[3], pose[4], pose[5] = _euler5_k(m00, m10, m20, m21, m22)
+    w = _euler5_weights_k(m00, m10, m20, m21, m22)
+    jac_a[:, :] = 0.0
+    jac_b[:, :] = 0.0
+    da = _drot9_k(a[3], a[4], a[5])
+    for k in range(3):
+        d = da[k]
+        jac_a[k, k] = 1.0
+        jac_a[0, 3 + k] = d[0] * bx + d[1] * by + d[2] * bz
+        jac_a[1, 3 + k] = d[3] * bx + d[4] * by + d[5] * bz
+        jac_a[2, 3 + k] = d[6] * bx + d[7] * by + d[8] * bz
+        u0, u1, u2 = _angle_rows_k(d, rb, w)
+        jac_a[3, 3 + k], jac_a[4, 3 + k], jac_a[5, 3 + k] = u0, u1, u2
+    db = _drot9_k(b[3], b[4], b[5])
+    for k in range(3):
+        for c in range(3):
+            jac_b[k, c] = ra[3 * k + c]
+        e0, e1, e2 = _angle_rows_k(ra, db[k], w)
+        jac_b[3, 3 + k], jac_b[4, 3 + k], jac_b[5, 3 + k] = e0, e1, e2
+
+
+@warmup
+def _warm_geometry() -> None:
+    a = np.array([1.0, 2.0, 0.5, 0.3, 0.1, -0.2])
+    b = np.array([0.2, -0.1, 0.3, -1.0, 0.05, 0.4])
+    pose, ja, jb = np.empty(6), np.empty((6, 6)), np.empty((6, 6))
+    compose_with_jacobians_k(a, b, pose, ja, jb)
+    compose_k(a, b, pose)
+    inverse_k(a, pose)
+    wrap_angle_k(4.0)

@@ -188,3 +188,37 @@ def test_compose_with_jacobians_is_compose_and_compose_jacobians(a, b):
     pose, ja, jb = compose_with_jacobians(a, b)
     ra, rb = compose_jacobians(a, b)
     assert np.array_equal(pose, compose(a, b)) and np.array_equal(ja, ra) and np.array_equal(jb, rb)
+
+
+wide_angle = st.floats(-20.0, 20.0, allow_nan=False)
+wide_poses = st.tuples(coord, coord, coord, wide_angle, pitch, wide_angle).map(np.array)
+
+
+@settings(max_examples=300, deadline=None)
+@given(wide_poses, wide_poses)
+def test_compiled_compose_inverse_and_jacobians_equal_the_python_functions(a, b):
+    """The numba forms used inside the EKF kernels give the Python functions' results (the same
+    scalar formulas; only libm vs LLVM sin/cos may differ in the last bit)."""
+    from imavctl.geometry import compose_k, compose_with_jacobians, compose_with_jacobians_k, inverse_k
+
+    pose, ja, jb = np.empty(6), np.full((6, 6), np.nan), np.full((6, 6), np.nan)
+    compose_with_jacobians_k(np.r_[a, 7.0], b, pose, ja, jb)  # reads the first six of a longer state
+    rp, ra, rb = compose_with_jacobians(a, b)
+    scale = max(1.0, float(np.abs(ra).max()), float(np.abs(rb).max()))
+    np.testing.assert_allclose(pose, rp, rtol=0, atol=1e-12 * max(1.0, float(np.abs(rp).max())))
+    np.testing.assert_allclose(ja, ra, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(jb, rb, rtol=0, atol=1e-12 * scale)
+    out = np.empty(6)
+    compose_k(a, b, out)
+    np.testing.assert_allclose(out, compose(a, b), rtol=0, atol=1e-12 * max(1.0, float(np.abs(rp).max())))
+    inverse_k(a, out)
+    np.testing.assert_allclose(out, inverse(a), rtol=0, atol=1e-11)
+
+
+@given(st.floats(-1e4, 1e4, allow_nan=False))
+def test_compiled_wrap_equals_wrap_angles(a):
+    from imavctl.geometry import wrap_angle_k
+
+    w = wrap_angle_k(a)
+    assert w == wrap_angles(np.array([a]))[0]
+    assert -math.pi <= w <= math.pi

@@ -40,7 +40,18 @@ from imavctl.agent.messages import (
 )
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
-from imavctl.geometry import Array, compose, compose_with_jacobians, inverse, wrap_angles
+from imavctl.geometry import (
+    Array,
+    compose,
+    compose_k,
+    compose_with_jacobians,
+    compose_with_jacobians_k,
+    inverse,
+    inverse_k,
+    wrap_angle_k,
+    wrap_angles,
+)
+from imavctl.jit import njit, warmup
 
 CHI2_6DOF_99 = 16.81
 
@@ -122,6 +133,370 @@ def process_covariance(increment: Array, cfg: LocalizationConfig) -> Array:
     return np.diag([s_xy**2, s_xy**2, s_z**2, s_yaw**2, cfg.q_tilt_rad**2, cfg.q_tilt_rad**2])
 
 
+# --- kernels -------------------------------------------------------------------------------
+# predict and correct each run as one numba call: numpy's per-call overhead on 6x6 blocks was the
+# cost, not the arithmetic. They are the same maths as Localization._predict_reference and
+# _correct_reference (kept as the readable form; tests/test_localization_kernels.py compares them).
+
+
+def _obs_config_array(cfg: LocalizationConfig) -> Array:
+    """The observation-model constants for _obs_cov_k (angles already in radians)."""
+    return np.array(
+        [
+            cfg.obs_pos_floor_m,
+            cfg.obs_depth_per_r2_s,
+            cfg.obs_lateral_per_r_s,
+            math.radians(cfg.obs_angle_floor_deg),
+            math.radians(cfg.obs_angle_per_r_s_deg),
+            cfg.obs_facing_floor_cos,
+        ]
+    )
+
+
+def _process_config_array(cfg: LocalizationConfig) -> Array:
+    """The process-noise constants for _predict_kernel."""
+    return np.array(
+        [
+            cfg.q_xy_floor_m,
+            cfg.q_xy_per_m,
+            cfg.q_z_floor_m,
+            cfg.q_z_per_m,
+            cfg.q_yaw_floor_rad,
+            cfg.q_yaw_per_rad,
+            cfg.q_yaw_per_m,
+            cfg.q_tilt_rad,
+        ]
+    )
+
+
+@njit
+def _obs_cov_k(z: Array, size_m: float, c: Array, out: Array) -> None:
+    """observation_covariance into out (6x6); c = _obs_config_array(cfg)."""
+    x, y, zz, yaw, pitch = z[0], z[1], z[2], z[3], z[4]
+    r = max(math.sqrt(x * x + y * y + zz * zz), 1e-3)
+    ux, uy, uz = x / r, y / r, zz / r
+    cp = math.cos(pitch)
+    nx, ny, nz = math.cos(yaw) * cp, math.sin(yaw) * cp, -math.sin(pitch)
+    cos_facing = max(-(nx * ux + ny * uy + nz * uz), c[5])
+    scale = 1.0 / cos_facing
+    s_depth = (c[0] + c[1] * r * r / size_m) * scale
+    s_lat = (c[0] + c[2] * r / size_m) * scale
+    extra = s_depth * s_depth - s_lat * s_lat
+    lat2 = s_lat * s_lat
+    a_grow = c[4] * r / size_m
+    s_ang = (c[3] + a_grow) * scale
+    s_roll = (c[3] + 0.35 * a_grow) * scale
+    u = (ux, uy, uz)
+    out[:, :] = 0.0
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = extra * u[i] * u[j]
+        out[i, i] += lat2
+    out[3, 3] = s_ang * s_ang
+    out[4, 4] = s_ang * s_ang
+    out[5, 5] = s_roll * s_roll
+
+
+@njit
+def _abt6(a: Array, b: Array, out: Array) -> None:
+    """out = a @ b.T for 6x6 blocks (b given row-major, so both inner reads are rows)."""
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += a[i, k] * b[j, k]
+            out[i, j] = acc
+
+
+@njit
+def _ab6(a: Array, b: Array, out: Array) -> None:
+    """out = a @ b for 6x6 blocks."""
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
+
+
+@njit
+def _lu_factor(a: Array, piv: Array) -> bool:
+    """In-place LU with partial pivoting (LAPACK getrf's choice of pivot); False if singular."""
+    n = a.shape[0]
+    for k in range(n):
+        p = k
+        best = abs(a[k, k])
+        for i in range(k + 1, n):
+            v = abs(a[i, k])
+            if v > best:
+                best, p = v, i
+        piv[k] = p
+        if a[p, k] == 0.0:
+            return False
+        if p != k:
+            for j in range(n):
+                a[k, j], a[p, j] = a[p, j], a[k, j]
+        inv = 1.0 / a[k, k]
+        for i in range(k + 1, n):
+            f = a[i, k] * inv
+            a[i, k] = f
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    a[i, j] -= f * a[k, j]
+    return True
+
+
+@njit
+def _lu_solve(lu: Array, piv: Array, b: Array) -> None:
+    """Solve (P L U) x = b in place for the columns of b (shape (n, m): m right-hand sides)."""
+    n, m = b.shape
+    for k in range(n):
+        p = piv[k]
+        if p != k:
+            for j in range(m):
+                b[k, j], b[p, j] = b[p, j], b[k, j]
+    for i in range(n):
+        for k in range(i):
+            f = lu[i, k]
+            if f != 0.0:
+                for j in range(m):
+                    b[i, j] -= f * b[k, j]
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, n):
+            f = lu[i, k]
+            if f != 0.0:
+                for j in range(m):
+                    b[i, j] -= f * b[k, j]
+        inv = 1.0 / lu[i, i]
+        for j in range(m):
+            b[i, j] *= inv
+
+
+@njit
+def _wrap_state_k(x: Array) -> None:
+    for p in range(x.shape[0] // 6):
+        for a in range(3, 6):
+            x[6 * p + a] = wrap_angle_k(x[6 * p + a])
+
+
+@njit
+def _predict_kernel(prev: Array, cur: Array, x: Array, P: Array, q_cfg: Array) -> None:
+    """Localization.predict in place on x and P: increment = prev^-1 ⊕ cur, x_r <- x_r ⊕ inc,
+    P_rr <- J1 P_rr J1' + J2 Q J2', P_rl <- J1 P_rl (and P_lr its transpose)."""
+    n = x.shape[0]
+    inv = np.empty(6)
+    inc = np.empty(6)
+    inverse_k(prev, inv)
+    compose_k(inv, cur, inc)
+    for a in range(3, 6):
+        inc[a] = wrap_angle_k(inc[a])
+    pose = np.empty(6)
+    j1 = np.empty((6, 6))
+    j2 = np.empty((6, 6))
+    compose_with_jacobians_k(x, inc, pose, j1, j2)
+    x[:6] = pose
+    dist = math.hypot(inc[0], inc[1])
+    s_xy = q_cfg[0] + q_cfg[1] * dist
+    s_z = q_cfg[2] + q_cfg[3] * abs(inc[2])
+    s_yaw = q_cfg[4] + q_cfg[5] * abs(inc[3]) + q_cfg[6] * dist
+    q = (s_xy**2, s_xy**2, s_z**2, s_yaw**2, q_cfg[7] ** 2, q_cfg[7] ** 2)
+    t = np.empty((6, 6))
+    prr = np.empty((6, 6))
+    _ab6(j1, P[:6, :6], t)
+    _abt6(t, j1, prr)
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += j2[i, k] * q[k] * j2[j, k]
+            P[i, j] = prr[i, j] + acc
+    if n > 6:
+        rows = np.zeros((6, n - 6))
+        for i in range(6):
+            for k in range(6):
+                w = j1[i, k]
+                if w != 0.0:
+                    for j in range(6, n):
+                        rows[i, j - 6] += w * P[k, j]
+        for i in range(6):
+            for j in range(6, n):
+                P[i, j] = rows[i, j - 6]
+                P[j, i] = rows[i, j - 6]
+
+
+@njit
+def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: float, nis: Array) -> int:
+    """Localization.correct's maths in place on x and P; returns the number of markers used
+    (-1 if the stacked S is singular: x and P are then untouched, as numpy's solve would raise).
+
+    obs rows: z = T_drone_marker (6), the known marker's pose (6; unused for a mapped one), marker
+    size, state slot of a mapped marker or -1. nis (out): each gate statistic against the prior.
+    Gate (per marker): h = wrap(x_r ⊕ z - m), S = J1 P_rr J1' + J2 R J2' (+ P_mm - A - A' with
+    A = J1 P_rm for a mapped marker), accepted if h' S^-1 h <= gate_chi2. The accepted rows are
+    stacked into one Joseph-form update, H = [J1 on the drone, -I on the slot] (sparse, as in
+    _update_sparse): HP = H P, S = HP H' + R, K' = S^-1 HP, x -= K h, A = P - K HP,
+    P = sym(A - (A H' - K R) K').
+    """
+    n = x.shape[0]
+    k_obs = obs.shape[0]
+    h = np.empty((k_obs, 6))
+    J1 = np.empty((k_obs, 6, 6))
+    Rz = np.empty((k_obs, 6, 6))
+    slots = np.empty(k_obs, dtype=np.int64)
+    pred = np.empty(6)
+    j2 = np.empty((6, 6))
+    R = np.empty((6, 6))
+    t = np.empty((6, 6))
+    S6 = np.empty((6, 6))
+    piv6 = np.empty(6, dtype=np.int64)
+    rhs = np.empty((6, 1))
+    drone = x[:6].copy()
+    accepted = np.empty(k_obs, dtype=np.int64)
+    n_acc = 0
+    for i in range(k_obs):
+        z = obs[i, 0:6]
+        slot = int(obs[i, 13])
+        slots[i] = slot
+        _obs_cov_k(z, obs[i, 12], obs_cfg, R)
+        compose_with_jacobians_k(drone, z, pred, J1[i], j2)
+        for a in range(6):
+            m_a = x[slot + a] if slot >= 0 else obs[i, 6 + a]
+            h[i, a] = pred[a] - m_a
+        for a in range(3, 6):
+            h[i, a] = wrap_angle_k(h[i, a])
+        _ab6(j2, R, t)
+        _abt6(t, j2, Rz[i])
+        _ab6(J1[i], P[:6, :6], t)
+        _abt6(t, J1[i], S6)
+        for a in range(6):
+            for b in range(6):
+                S6[a, b] += Rz[i, a, b]
+        if slot >= 0:
+            _ab6(J1[i], P[:6, slot : slot + 6], t)  # A = J1 P_rm
+            for a in range(6):
+                for b in range(6):
+                    S6[a, b] += P[slot + a, slot + b] - t[a, b] - t[b, a]
+        for a in range(6):
+            rhs[a, 0] = h[i, a]
+        if _lu_factor(S6, piv6):
+            _lu_solve(S6, piv6, rhs)
+            acc = 0.0
+            for a in range(6):
+                acc += h[i, a] * rhs[a, 0]
+            nis[i] = acc
+        else:
+            nis[i] = math.inf
+        if not nis[i] > gate_chi2:
+            accepted[n_acc] = i
+            n_acc += 1
+    if n_acc == 0:
+        return 0
+
+    m = 6 * n_acc
+    hv = np.empty(m)
+    HP = np.zeros((m, n))  # H P
+    for r in range(n_acc):
+        i = accepted[r]
+        slot = slots[i]
+        for a in range(6):
+            hv[6 * r + a] = h[i, a]
+            row = HP[6 * r + a]
+            for c in range(6):
+                w = J1[i, a, c]
+                if w != 0.0:
+                    for j in range(n):
+                        row[j] += w * P[c, j]
+            if slot >= 0:
+                for j in range(n):
+                    row[j] -= P[slot + a, j]
+    S = np.empty((m, m))  # HP H' + R
+    for p in range(m):
+        for r in range(n_acc):
+            i = accepted[r]
+            slot = slots[i]
+            for b in range(6):
+                acc = 0.0
+                for d in range(6):
+                    acc += HP[p, d] * J1[i, b, d]
+                if slot >= 0:
+                    acc -= HP[p, slot + b]
+                S[p, 6 * r + b] = acc
+    for r in range(n_acc):
+        i = accepted[r]
+        for a in range(6):
+            for b in range(6):
+                S[6 * r + a, 6 * r + b] += Rz[i, a, b]
+    piv = np.empty(m, dtype=np.int64)
+    if not _lu_factor(S, piv):
+        return -1
+    X = HP.copy()  # K' = S^-1 H P (S symmetric)
+    _lu_solve(S, piv, X)
+    for j in range(n):
+        acc = 0.0
+        for p in range(m):
+            acc += X[p, j] * hv[p]
+        x[j] -= acc
+    A = np.empty((n, n))  # (I - K H) P
+    tmp = np.empty(n)
+    for i in range(n):
+        tmp[:] = 0.0
+        for p in range(m):
+            w = X[p, i]
+            if w != 0.0:
+                row = HP[p]
+                for j in range(n):
+                    tmp[j] += w * row[j]
+        for j in range(n):
+            A[i, j] = P[i, j] - tmp[j]
+    B = np.empty((n, m))  # A H' - K R
+    for i in range(n):
+        for r in range(n_acc):
+            k = accepted[r]
+            slot = slots[k]
+            for b in range(6):
+                acc = 0.0
+                for d in range(6):
+                    acc += A[i, d] * J1[k, b, d]
+                if slot >= 0:
+                    acc -= A[i, slot + b]
+                kr = 0.0
+                for e in range(6):
+                    kr += X[6 * r + e, i] * Rz[k, e, b]
+                B[i, 6 * r + b] = acc - kr
+    for i in range(n):  # A - B K', into A
+        tmp[:] = 0.0
+        for p in range(m):
+            w = B[i, p]
+            if w != 0.0:
+                row = X[p]
+                for j in range(n):
+                    tmp[j] += w * row[j]
+        for j in range(n):
+            A[i, j] -= tmp[j]
+    for i in range(n):
+        P[i, i] = A[i, i]
+        for j in range(i + 1, n):
+            v = 0.5 * (A[i, j] + A[j, i])
+            P[i, j] = v
+            P[j, i] = v
+    _wrap_state_k(x)
+    return n_acc
+
+
+@warmup
+def _warm_localization() -> None:
+    x = np.array([1.0, 2.0, 1.5, 0.3, 0.01, -0.02, 3.0, 2.5, 1.4, 1.6, 0.0, 0.0])
+    P = np.eye(12) * 1e-3
+    _predict_kernel(np.zeros(6), np.array([0.01, 0.0, 0.0, 0.01, 0.0, 0.0]), x, P, _process_config_array(LocalizationConfig()))
+    obs = np.zeros((2, 14))
+    obs[0, :6] = (2.0, 0.1, 0.0, math.pi, 0.0, 0.0)
+    obs[0, 6:12] = (3.0, 2.0, 1.5, 1.6, 0.0, 0.0)
+    obs[0, 12:] = (0.253, -1.0)
+    obs[1, :6] = (2.0, -0.1, 0.0, math.pi, 0.0, 0.0)
+    obs[1, 12:] = (0.253, 6.0)
+    _correct_kernel(x, P, obs, _obs_config_array(LocalizationConfig()), CHI2_6DOF_99, np.empty(2))
+
+
 class Localization:
     """EKF-SLAM over the drone pose and the mapped markers (see module docstring)."""
 
@@ -144,9 +519,26 @@ class Localization:
         self.last_nis: list[float] = []
         self.time_s = 0.0
         self._known_cache: dict[int, Landmark] = {}
+        # For the kernels: the known markers' [pose, size] rows, the config as float arrays, and the
+        # landmarks tuple of estimate(), rebuilt only when the map changed (_map_version).
+        self._known_rows = {mid: (*(float(v) for v in p), self.sizes[mid]) for mid, p in self.known.items()}
+        self._obs_cfg = _obs_config_array(cfg)
+        self._q_cfg = _process_config_array(cfg)
+        self._map_version = 0
+        self._landmarks: tuple[Landmark, ...] = ()
+        self._landmarks_version = -1
 
     # --- prediction -----------------------------------------------------------------------
     def predict(self, odometry: OdometryEstimate) -> None:
+        """Compose the odometry increment on the drone pose (one kernel call, see _predict_kernel)."""
+        current = np.array(odometry.pose, dtype=float)
+        self.time_s = odometry.time_s
+        if self.prev_odom is not None:
+            _predict_kernel(self.prev_odom, current, self.x, self.P, self._q_cfg)
+        self.prev_odom = current
+
+    def _predict_reference(self, odometry: OdometryEstimate) -> None:
+        """The numpy form of predict (the documented reference the kernel is tested against)."""
         current = np.array(odometry.pose, dtype=float)
         self.time_s = odometry.time_s
         if self.prev_odom is None:
@@ -167,6 +559,65 @@ class Localization:
     # --- correction -----------------------------------------------------------------------
     def correct(self, obs: MarkerObservations) -> None:
         """Gate each observation on its own, then one stacked update with the accepted ones.
+
+        The maths run in one kernel (_correct_kernel: R, innovations, per-marker gate against the
+        prior, the stacked sparse Joseph update); here only the bookkeeping (which markers are
+        known, mapped or new, rejection streaks, counts, mapping). Same results as
+        _correct_reference to rounding.
+        """
+        cfg = self.config
+        self.time_s = max(self.time_s, obs.time_s)
+        new: list[tuple[int, Array, Array]] = []
+        reinit: list[int] = []
+        rows = []  # per candidate: z (6), known marker pose (6, zeros if mapped), size, slot or -1
+        cand = []
+        for ob in obs.observations:
+            mid = ob.marker_id
+            known = self._known_rows.get(mid)
+            if known is not None:
+                rows.append((*ob.pose_in_drone, *known, -1.0))
+            elif mid in self.slots:
+                size = self.sizes.get(mid, cfg.default_marker_size_m)
+                rows.append((*ob.pose_in_drone, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, size, float(self.slots[mid])))
+            else:
+                if ob.range_m <= cfg.init_max_range_m:
+                    z = np.array(ob.pose_in_drone, dtype=float)
+                    new.append((mid, z, observation_covariance(z, self.sizes.get(mid, cfg.default_marker_size_m), cfg)))
+                continue
+            cand.append(ob)
+        self.last_nis = []
+        if cand:
+            nis = np.empty(len(cand))
+            used = _correct_kernel(self.x, self.P, np.array(rows, dtype=float), self._obs_cfg, cfg.gate_chi2, nis)
+            if used < 0:
+                raise np.linalg.LinAlgError("Singular matrix")
+            self.last_nis = nis_list = nis.tolist()
+            gate = cfg.gate_chi2
+            for ob, n in zip(cand, nis_list):
+                mid = ob.marker_id
+                if n > gate:
+                    self.markers_rejected += 1
+                    if mid in self.slots:
+                        streak = self.reject_streak.get(mid, 0) + 1
+                        self.reject_streak[mid] = streak
+                        if streak >= cfg.reinit_after_rejections and ob.range_m <= cfg.init_max_range_m:
+                            z = np.array(ob.pose_in_drone, dtype=float)
+                            reinit.append(mid)
+                            new.append((mid, z, observation_covariance(z, self.sizes.get(mid, cfg.default_marker_size_m), cfg)))
+                    continue
+                if mid in self.slots:
+                    self.reject_streak[mid] = 0
+                self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
+            if used:
+                self.markers_used += used
+                self._map_version += 1
+        for mid in reinit:
+            self._remove_landmark(mid)
+        for mid, z, R in new:
+            self._add_landmark(mid, z, R)
+
+    def _correct_reference(self, obs: MarkerObservations) -> None:
+        """The numpy form of correct (the documented reference the kernel is tested against).
 
         H is sparse: a row block is j1 on the drone pose and -I on the observed landmark (mapped
         markers only), so S and the update use P[idx] for those columns, never a dense H @ P. The
@@ -236,6 +687,7 @@ class Localization:
                     H[rows].reshape(-1), [J1[i] for i in rows], [cand[i][3] for i in rows], _block_diag([Rz[i] for i in rows])
                 )
                 self.markers_used += len(rows)
+                self._map_version += 1
                 for i in rows:
                     mid = cand[i][0].marker_id
                     self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
@@ -292,6 +744,7 @@ class Localization:
         self.slots[mid] = n
         self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
         self.reject_streak[mid] = 0
+        self._map_version += 1
 
     def _remove_landmark(self, mid: int) -> None:
         slot = self.slots.pop(mid)
@@ -302,6 +755,7 @@ class Localization:
             if s > slot:
                 self.slots[other] = s - 6
         self.obs_count[mid] = 0
+        self._map_version += 1
 
     # --- output ---------------------------------------------------------------------------
     def landmark_pose(self, marker_id: int) -> tuple[Array, Array] | None:
@@ -312,6 +766,21 @@ class Localization:
         return self.x[slot : slot + 6].copy(), self.P[slot : slot + 6, slot : slot + 6].copy()
 
     def estimate(self, now_s: float) -> LocalizationEstimate:
+        """The drone pose and the map; the landmarks tuple is reused until the map changes (only an
+        accepted update or a landmark added/removed changes it; predict does not touch it)."""
+        if self._landmarks_version != self._map_version:
+            self._landmarks = self._build_landmarks()
+            self._landmarks_version = self._map_version
+        return LocalizationEstimate(
+            time_s=now_s,
+            pose=tuple(self.x[:6].tolist()),
+            covariance=self.P[:6, :6].copy(),
+            landmarks=self._landmarks,
+            markers_used=self.markers_used,
+            markers_rejected=self.markers_rejected,
+        )
+
+    def _build_landmarks(self) -> tuple[Landmark, ...]:
         landmarks = []
         for mid, pose in self.known.items():
             count = self.obs_count.get(mid, 0)
@@ -331,14 +800,7 @@ class Localization:
                     observations=self.obs_count.get(mid, 0),
                 )
             )
-        return LocalizationEstimate(
-            time_s=now_s,
-            pose=tuple(self.x[:6].tolist()),
-            covariance=self.P[:6, :6].copy(),
-            landmarks=tuple(landmarks),
-            markers_used=self.markers_used,
-            markers_rejected=self.markers_rejected,
-        )
+        return tuple(landmarks)
 
 
 def _gate_statistics(S: Array, h: Array) -> list[float]:
