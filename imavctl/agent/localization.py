@@ -334,8 +334,8 @@ def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: f
     Gate (per marker): h = wrap(x_r ⊕ z - m), S = J1 P_rr J1' + J2 R J2' (+ P_mm - A - A' with
     A = J1 P_rm for a mapped marker), accepted if h' S^-1 h <= gate_chi2. The accepted rows are
     stacked into one Joseph-form update, H = [J1 on the drone, -I on the slot] (sparse, as in
-    _update_sparse): HP = H P, S = HP H' + R, K' = S^-1 HP, x -= K h, A = P - K HP,
-    P = sym(A - (A H' - K R) K').
+    _update_sparse): HP = H P, S = HP H' + R, K' = S^-1 HP, x -= K h,
+    P = sym(P - K HP - (K HP)' + K S K') (the Joseph form (I-KH) P (I-KH)' + K R K' expanded).
     """
     n = x.shape[0]
     k_obs = obs.shape[0]
@@ -426,6 +426,7 @@ def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: f
         for a in range(6):
             for b in range(6):
                 S[6 * r + a, 6 * r + b] += Rz[i, a, b]
+    S0 = S.copy()
     piv = np.empty(m, dtype=np.int64)
     if not _lu_factor(S, piv):
         return -1
@@ -436,47 +437,34 @@ def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: f
         for p in range(m):
             acc += X[p, j] * hv[p]
         x[j] -= acc
-    A = np.empty((n, n))  # (I - K H) P
-    tmp = np.empty(n)
-    for i in range(n):
-        tmp[:] = 0.0
-        for p in range(m):
-            w = X[p, i]
+    # Joseph form expanded, P - K HP - (K HP)' + K S K', with K S K' = X' W and W = S X (not
+    # simplified to X' HP: that is what keeps the form valid for a K off by rounding). Grouped
+    # as P - (C + C') with C = X' V, V = HP - W / 2 (half the products of (I-KH) P (I-KH)' +
+    # K R K'), then symmetrised like _update_sparse. C is accumulated row by row (axpy loops,
+    # which numba vectorises; dot-product or triangular loops ran 2-3x slower).
+    V = HP.copy()
+    for p in range(m):
+        row = V[p]
+        for q in range(m):
+            w = 0.5 * S0[p, q]
             if w != 0.0:
-                row = HP[p]
+                xq = X[q]
                 for j in range(n):
-                    tmp[j] += w * row[j]
-        for j in range(n):
-            A[i, j] = P[i, j] - tmp[j]
-    B = np.empty((n, m))  # A H' - K R
-    for i in range(n):
-        for r in range(n_acc):
-            k = accepted[r]
-            slot = slots[k]
-            for b in range(6):
-                acc = 0.0
-                for d in range(6):
-                    acc += A[i, d] * J1[k, b, d]
-                if slot >= 0:
-                    acc -= A[i, slot + b]
-                kr = 0.0
-                for e in range(6):
-                    kr += X[6 * r + e, i] * Rz[k, e, b]
-                B[i, 6 * r + b] = acc - kr
-    for i in range(n):  # A - B K', into A
-        tmp[:] = 0.0
-        for p in range(m):
-            w = B[i, p]
-            if w != 0.0:
-                row = X[p]
+                    row[j] -= w * xq[j]
+    C = np.zeros((n, n))
+    for p in range(m):
+        xp = X[p]
+        vp = V[p]
+        for i in range(n):
+            a = xp[i]
+            if a != 0.0:
+                ci = C[i]
                 for j in range(n):
-                    tmp[j] += w * row[j]
-        for j in range(n):
-            A[i, j] -= tmp[j]
+                    ci[j] += a * vp[j]
     for i in range(n):
-        P[i, i] = A[i, i]
+        P[i, i] -= 2.0 * C[i, i]
         for j in range(i + 1, n):
-            v = 0.5 * (A[i, j] + A[j, i])
+            v = 0.5 * (P[i, j] + P[j, i]) - (C[i, j] + C[j, i])
             P[i, j] = v
             P[j, i] = v
     _wrap_state_k(x)
@@ -518,10 +506,11 @@ class Localization:
         self.markers_rejected = 0
         self.last_nis: list[float] = []
         self.time_s = 0.0
-        self._known_cache: dict[int, Landmark] = {}
         # For the kernels: the known markers' [pose, size] rows, the config as float arrays, and the
         # landmarks tuple of estimate(), rebuilt only when the map changed (_map_version).
         self._known_rows = {mid: (*(float(v) for v in p), self.sizes[mid]) for mid, p in self.known.items()}
+        self._known_landmarks: dict[int, Landmark] = {mid: self._known_landmark(mid) for mid in self.known}
+        self._known_dirty: set[int] = set()  # known markers whose observation count changed
         self._obs_cfg = _obs_config_array(cfg)
         self._q_cfg = _process_config_array(cfg)
         self._map_version = 0
@@ -607,6 +596,8 @@ class Localization:
                     continue
                 if mid in self.slots:
                     self.reject_streak[mid] = 0
+                elif mid in self.known:
+                    self._known_dirty.add(mid)
                 self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
             if used:
                 self.markers_used += used
@@ -691,6 +682,8 @@ class Localization:
                 for i in rows:
                     mid = cand[i][0].marker_id
                     self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
+                    if mid in self.known:
+                        self._known_dirty.add(mid)
         for mid in reinit:
             self._remove_landmark(mid)
         for mid, z, R in new:
@@ -781,26 +774,27 @@ class Localization:
         )
 
     def _build_landmarks(self) -> tuple[Landmark, ...]:
-        landmarks = []
-        for mid, pose in self.known.items():
-            count = self.obs_count.get(mid, 0)
-            cached = self._known_cache.get(mid)
-            if cached is None or cached.observations != count:
-                cached = self._known_cache[mid] = Landmark(
-                    marker_id=mid, pose=tuple(float(v) for v in pose), known=True, observations=count
-                )
-            landmarks.append(cached)
-        for mid, slot in sorted(self.slots.items()):
-            landmarks.append(
-                Landmark(
-                    marker_id=mid,
-                    pose=tuple(self.x[slot : slot + 6].tolist()),
-                    known=False,
-                    covariance=self.P[slot : slot + 6, slot : slot + 6].copy(),
-                    observations=self.obs_count.get(mid, 0),
-                )
-            )
-        return tuple(landmarks)
+        """Known markers (cached; only those whose count changed are rebuilt), then the mapped ones
+        by id, their poses and covariance blocks read from the state in one numpy call each."""
+        known = self._known_landmarks
+        for mid in self._known_dirty:
+            known[mid] = self._known_landmark(mid)
+        self._known_dirty.clear()
+        if not self.slots:
+            return tuple(known.values())
+        n_mapped = len(self.slots)
+        poses = self.x[6:].reshape(n_mapped, 6).tolist()
+        k = np.arange(n_mapped)
+        blocks = self.P[6:, 6:].reshape(n_mapped, 6, n_mapped, 6)[k, :, k, :]  # (n_mapped, 6, 6), a copy
+        counts = self.obs_count
+        mapped = [
+            Landmark(mid, tuple(poses[(slot - 6) // 6]), False, blocks[(slot - 6) // 6], counts.get(mid, 0))
+            for mid, slot in sorted(self.slots.items())
+        ]
+        return (*known.values(), *mapped)
+
+    def _known_landmark(self, mid: int) -> Landmark:
+        return Landmark(mid, self._known_rows[mid][:6], True, None, self.obs_count.get(mid, 0))
 
 
 def _gate_statistics(S: Array, h: Array) -> list[float]:
