@@ -325,6 +325,42 @@ def _predict_kernel(prev: Array, cur: Array, x: Array, P: Array, q_cfg: Array) -
 
 
 @njit
+def _axpy_rows(out: Array, a: Array, b: Array, scale: float) -> None:
+    """out += scale * a @ b, row by row (axpy inner loops: numba vectorises these)."""
+    m, n = b.shape
+    for p in range(out.shape[0]):
+        row = out[p]
+        for q in range(m):
+            w = scale * a[p, q]
+            if w != 0.0:
+                bq = b[q]
+                for j in range(n):
+                    row[j] += w * bq[j]
+
+
+@njit
+def _sym_update(P: Array, X: Array, V: Array) -> None:
+    """P <- sym(P) - (C + C') with C = X' V (X, V: (m, n)); C accumulated row by row."""
+    m, n = X.shape
+    C = np.zeros((n, n))
+    for p in range(m):
+        xp = X[p]
+        vp = V[p]
+        for i in range(n):
+            w = xp[i]
+            if w != 0.0:
+                ci = C[i]
+                for j in range(n):
+                    ci[j] += w * vp[j]
+    for i in range(n):
+        P[i, i] -= 2.0 * C[i, i]
+        for j in range(i + 1, n):
+            v = 0.5 * (P[i, j] + P[j, i]) - (C[i, j] + C[j, i])
+            P[i, j] = v
+            P[j, i] = v
+
+
+@njit
 def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: float, nis: Array) -> int:
     """Localization.correct's maths in place on x and P; returns the number of markers used
     (-1 if the stacked S is singular: x and P are then untouched, as numpy's solve would raise).
@@ -443,30 +479,8 @@ def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: f
     # K R K'), then symmetrised like _update_sparse. C is accumulated row by row (axpy loops,
     # which numba vectorises; dot-product or triangular loops ran 2-3x slower).
     V = HP.copy()
-    for p in range(m):
-        row = V[p]
-        for q in range(m):
-            w = 0.5 * S0[p, q]
-            if w != 0.0:
-                xq = X[q]
-                for j in range(n):
-                    row[j] -= w * xq[j]
-    C = np.zeros((n, n))
-    for p in range(m):
-        xp = X[p]
-        vp = V[p]
-        for i in range(n):
-            a = xp[i]
-            if a != 0.0:
-                ci = C[i]
-                for j in range(n):
-                    ci[j] += a * vp[j]
-    for i in range(n):
-        P[i, i] -= 2.0 * C[i, i]
-        for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i]) - (C[i, j] + C[j, i])
-            P[i, j] = v
-            P[j, i] = v
+    _axpy_rows(V, S0, X, -0.5)
+    _sym_update(P, X, V)
     _wrap_state_k(x)
     return n_acc
 
