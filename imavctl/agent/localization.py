@@ -340,22 +340,21 @@ def _axpy_rows(out: Array, a: Array, b: Array, scale: float) -> None:
 
 @njit
 def _sym_update(P: Array, X: Array, V: Array) -> None:
-    """P <- sym(P) - (C + C') with C = X' V (X, V: (m, n)); C accumulated row by row."""
+    """P <- sym(P) - (C + C') with C = X' V (X, V: (m, n)), as sym(P - 2 C): C is subtracted
+    row by row straight from P (no n x n temporary), then P is symmetrised."""
     m, n = X.shape
-    C = np.zeros((n, n))
     for p in range(m):
         xp = X[p]
         vp = V[p]
         for i in range(n):
-            w = xp[i]
+            w = 2.0 * xp[i]
             if w != 0.0:
-                ci = C[i]
+                pi = P[i]
                 for j in range(n):
-                    ci[j] += w * vp[j]
+                    pi[j] -= w * vp[j]
     for i in range(n):
-        P[i, i] -= 2.0 * C[i, i]
         for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i]) - (C[i, j] + C[j, i])
+            v = 0.5 * (P[i, j] + P[j, i])
             P[i, j] = v
             P[j, i] = v
 
@@ -476,8 +475,8 @@ def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: f
     # Joseph form expanded, P - K HP - (K HP)' + K S K', with K S K' = X' W and W = S X (not
     # simplified to X' HP: that is what keeps the form valid for a K off by rounding). Grouped
     # as P - (C + C') with C = X' V, V = HP - W / 2 (half the products of (I-KH) P (I-KH)' +
-    # K R K'), then symmetrised like _update_sparse. C is accumulated row by row (axpy loops,
-    # which numba vectorises; dot-product or triangular loops ran 2-3x slower).
+    # K R K'), then symmetrised like _update_sparse. Axpy loops throughout (numba vectorises
+    # them; dot-product or triangular loops ran 2-3x slower).
     V = HP.copy()
     _axpy_rows(V, S0, X, -0.5)
     _sym_update(P, X, V)
