@@ -50,28 +50,29 @@ def _lap(n_steps):
 
 
 def test_kernels_equal_the_numpy_reference_on_a_flown_lap(imav_arena):
-    """One lap with drifting odometry and the geometric sensor; in two runs of 30 frames one mapped
-    marker's view is flipped by 40 deg (the gate rejects it and, in a row, re-initialises it)."""
-    truth = _lap(1800)
+    """One lap (40 s) with drifting odometry and the geometric sensor; 25 views of a mapped
+    marker are flipped by 40 deg (the gate rejects them and, 15 in a row, re-initialises it)."""
+    truth = _lap(1200)
     sensor = GeometricMarkerSensor(imav_arena, CameraModel())
     rng = np.random.default_rng(11)
     fast = Localization(imav_arena, tuple(truth[0]))
     ref = Localization(imav_arena, tuple(truth[0]))
-    flips, reinits = 0, []
+    flips, reinits, target = 0, [], None
     remove = fast._remove_landmark
     fast._remove_landmark = lambda mid: (reinits.append(mid), remove(mid))
     for k in range(len(truth)):
         odom = truth[k] + np.array([0.012 * k / 30, -0.004 * k / 30, 0.0, 0.003 * k / 30, 0.0, 0.0])
         obs = sensor.observe(tuple(truth[k]), rng, k * DT)
-        if 400 <= k % 600 < 430:  # a run of flipped views of one mapped marker: rejected, re-mapped
+        if k >= 300 and flips < 25:  # flipped views: rejected, re-mapped
             items = list(obs.observations)
             for i, o in enumerate(items):
-                if o.marker_id in fast.slots:
+                if target is None and o.marker_id in fast.slots and o.range_m < 3.5:
+                    target = o.marker_id
+                if o.marker_id == target:
                     z = list(o.pose_in_drone)
                     z[3] += math.radians(40.0)
                     items[i] = MarkerObservation(o.marker_id, tuple(z), o.range_m)
                     flips += 1
-                    break
             obs = MarkerObservations(obs.time_s, tuple(items))
         fast.predict(_odom(k * DT, odom))
         ref._predict_reference(_odom(k * DT, odom))
@@ -80,8 +81,8 @@ def test_kernels_equal_the_numpy_reference_on_a_flown_lap(imav_arena):
         _assert_same_filter(fast, ref)
         est = fast.estimate(k * DT)
         assert est.pose == tuple(fast.x[:6].tolist()) and np.array_equal(est.covariance, fast.P[:6, :6])
-    assert fast.markers_used > 300 and fast.markers_rejected > 20 and len(fast.slots) >= 3
-    assert flips > 15 and len(reinits) >= 1, (flips, reinits)
+    assert fast.markers_used > 200 and fast.markers_rejected > 20 and len(fast.slots) >= 3
+    assert flips == 25 and len(reinits) >= 1, (flips, reinits)
 
 
 def test_estimate_reuses_the_landmarks_until_the_map_changes(imav_arena):

@@ -22,6 +22,11 @@ same marker later corrects the drone. With at most a few dozen markers the state
   observations are rejected ``reinit_after_rejections`` frames in a row (a planar-flip
   initialisation) is re-initialised from the current view.
 Angles are wrapped with imavctl.geometry.wrap_angles after every step (the original wrapped once).
+
+Speed: predict and correct each run as one numba kernel (_predict_kernel, _correct_kernel); the
+numpy forms they replace stay as Localization._predict_reference / _correct_reference, the
+documented reference the kernels are tested against. estimate() reuses its landmarks tuple until
+the map changes.
 """
 
 from __future__ import annotations
