@@ -111,11 +111,13 @@ def _euler_zyx_jacobian(rotation: Array) -> Array:
 
 
 def pose_to_matrix(pose: Array) -> Array:
-    """4x4 homogeneous transform of ``[x, y, z, yaw, pitch, roll]``."""
-    t = np.eye(4)
-    t[:3, :3] = rot_zyx(pose[3], pose[4], pose[5])
-    t[:3, 3] = pose[:3]
-    return t
+    """4x4 homogeneous transform of ``[x, y, z, yaw, pitch, roll]`` (built as one array: the marker
+    sensor calls this per frame, where np.eye + slice assignments cost more than the maths)."""
+    x, y, z, yaw, pitch, roll = _pose6(pose)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot9(yaw, pitch, roll)
+    return np.array(
+        [[r00, r01, r02, x], [r10, r11, r12, y], [r20, r21, r22, z], [0.0, 0.0, 0.0, 1.0]]
+    )
 
 
 def matrix_to_pose(transform: Array) -> Array:

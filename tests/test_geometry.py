@@ -222,3 +222,13 @@ def test_compiled_wrap_equals_wrap_angles(a):
     w = wrap_angle_k(a)
     assert w == wrap_angles(np.array([a]))[0]
     assert -math.pi <= w <= math.pi
+
+
+@settings(max_examples=200, deadline=None)
+@given(wide_poses)
+def test_pose_to_matrix_equals_rotation_and_translation_blocks(a):
+    expected = np.eye(4)
+    expected[:3, :3] = rot_zyx(a[3], a[4], a[5])
+    expected[:3, 3] = a[:3]
+    assert np.array_equal(pose_to_matrix(a), expected)
+    assert np.array_equal(pose_to_matrix(tuple(a.tolist())), expected)
