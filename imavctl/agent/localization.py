@@ -345,22 +345,21 @@ def _axpy_rows(out: Array, a: Array, b: Array, scale: float) -> None:
 
 @njit
 def _sym_update(P: Array, X: Array, V: Array) -> None:
-    """P <- sym(P) - (C + C') with C = X' V (X, V: (m, n)), as sym(P - 2 C): C is subtracted
-    row by row straight from P (no n x n temporary), then P is symmetrised."""
+    """P <- sym(P) - (C + C') with C = X' V (X, V: (m, n)), as sym(P - 2 C), in one sweep over P:
+    row i gets its m axpys (X, V stay in cache), then is averaged with the rows above it. (In the
+    sim P is cold in cache at every call: one pass over it is what costs.)"""
     m, n = X.shape
-    for p in range(m):
-        xp = X[p]
-        vp = V[p]
-        for i in range(n):
-            w = 2.0 * xp[i]
+    for i in range(n):
+        pi = P[i]
+        for p in range(m):
+            w = 2.0 * X[p, i]
             if w != 0.0:
-                pi = P[i]
+                vp = V[p]
                 for j in range(n):
                     pi[j] -= w * vp[j]
-    for i in range(n):
-        for j in range(i + 1, n):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
+        for j in range(i):
+            v = 0.5 * (pi[j] + P[j, i])
+            pi[j] = v
             P[j, i] = v
 
 
