@@ -81,6 +81,12 @@ def test_kernels_equal_the_numpy_reference_on_a_flown_lap(imav_arena):
         _assert_same_filter(fast, ref)
         est = fast.estimate(k * DT)
         assert est.pose == tuple(fast.x[:6].tolist()) and np.array_equal(est.covariance, fast.P[:6, :6])
+        mapped = [lm for lm in est.landmarks if not lm.known]
+        assert [lm.marker_id for lm in mapped] == sorted(fast.slots)
+        for lm in mapped:  # the estimate's landmarks are the state's, exactly
+            pose, cov = fast.landmark_pose(lm.marker_id)
+            assert lm.pose == tuple(pose.tolist()) and np.array_equal(lm.covariance, cov)
+            assert lm.observations == fast.obs_count[lm.marker_id]
     assert fast.markers_used > 200 and fast.markers_rejected > 20 and len(fast.slots) >= 3
     assert flips == 25 and len(reinits) >= 1, (flips, reinits)
 
@@ -200,5 +206,5 @@ def test_correct_kernel_gates_against_the_prior_and_reports_singular_gates_as_in
     obs[0, 12:] = (0.253, -1.0)
     zero_noise = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0])  # all sigmas zero
     nis = np.empty(1)
-    assert _correct_kernel(x, P, obs, zero_noise, 16.81, nis) == 0
+    assert _correct_kernel(x, P, obs, zero_noise, 16.81, nis, np.empty((0, 6, 6))) == 0
     assert nis[0] == math.inf and np.array_equal(x, [1.0, 2.0, 1.5, 0.0, 0.0, 0.0])

@@ -364,12 +364,16 @@ def _sym_update(P: Array, X: Array, V: Array) -> None:
 
 
 @njit
-def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: float, nis: Array) -> int:
+def _correct_kernel(
+    x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: float, nis: Array, blocks: Array
+) -> int:
     """Localization.correct's maths in place on x and P; returns the number of markers used
     (-1 if the stacked S is singular: x and P are then untouched, as numpy's solve would raise).
 
     obs rows: z = T_drone_marker (6), the known marker's pose (6; unused for a mapped one), marker
     size, state slot of a mapped marker or -1. nis (out): each gate statistic against the prior.
+    blocks (out, (mapped markers, 6, 6)): after an update, the landmarks' covariance blocks in
+    slot order, copied while P is in cache (for estimate()).
     Gate (per marker): h = wrap(x_r ⊕ z - m), S = J1 P_rr J1' + J2 R J2' (+ P_mm - A - A' with
     A = J1 P_rm for a mapped marker), accepted if h' S^-1 h <= gate_chi2. The accepted rows are
     stacked into one Joseph-form update, H = [J1 on the drone, -I on the slot] (sparse, as in
@@ -485,6 +489,9 @@ def _correct_kernel(x: Array, P: Array, obs: Array, obs_cfg: Array, gate_chi2: f
     _axpy_rows(V, S0, X, -0.5)
     _sym_update(P, X, V)
     _wrap_state_k(x)
+    for b in range(blocks.shape[0]):
+        s0 = 6 + 6 * b
+        blocks[b] = P[s0 : s0 + 6, s0 : s0 + 6]
     return n_acc
 
 
@@ -499,7 +506,7 @@ def _warm_localization() -> None:
     obs[0, 12:] = (0.253, -1.0)
     obs[1, :6] = (2.0, -0.1, 0.0, math.pi, 0.0, 0.0)
     obs[1, 12:] = (0.253, 6.0)
-    _correct_kernel(x, P, obs, _obs_config_array(LocalizationConfig()), CHI2_6DOF_99, np.empty(2))
+    _correct_kernel(x, P, obs, _obs_config_array(LocalizationConfig()), CHI2_6DOF_99, np.empty(2), np.empty((1, 6, 6)))
 
 
 class Localization:
@@ -533,6 +540,8 @@ class Localization:
         self._map_version = 0
         self._landmarks: tuple[Landmark, ...] = ()
         self._landmarks_version = -1
+        self._blocks = np.empty((0, 6, 6))  # the landmarks' covariance blocks at _blocks_version
+        self._blocks_version = -1
 
     # --- prediction -----------------------------------------------------------------------
     def predict(self, odometry: OdometryEstimate) -> None:
@@ -594,7 +603,8 @@ class Localization:
         self.last_nis = []
         if cand:
             nis = np.empty(len(cand))
-            used = _correct_kernel(self.x, self.P, np.array(rows, dtype=float), self._obs_cfg, cfg.gate_chi2, nis)
+            blocks = np.empty((len(self.slots), 6, 6))
+            used = _correct_kernel(self.x, self.P, np.array(rows, dtype=float), self._obs_cfg, cfg.gate_chi2, nis, blocks)
             if used < 0:
                 raise np.linalg.LinAlgError("Singular matrix")
             self.last_nis = nis_list = nis.tolist()
@@ -619,6 +629,7 @@ class Localization:
             if used:
                 self.markers_used += used
                 self._map_version += 1
+                self._blocks, self._blocks_version = blocks, self._map_version
         for mid in reinit:
             self._remove_landmark(mid)
         for mid, z, R in new:
@@ -792,7 +803,8 @@ class Localization:
 
     def _build_landmarks(self) -> tuple[Landmark, ...]:
         """Known markers (cached; only those whose count changed are rebuilt), then the mapped ones
-        by id, their poses and covariance blocks read from the state in one numpy call each."""
+        by id. Their covariance blocks come from the correct kernel, which copies them while P is
+        in cache (in the sim, P is cold by the time estimate runs); else one numpy call."""
         known = self._known_landmarks
         for mid in self._known_dirty:
             known[mid] = self._known_landmark(mid)
@@ -800,12 +812,15 @@ class Localization:
         if not self.slots:
             return tuple(known.values())
         n_mapped = len(self.slots)
-        poses = self.x[6:].reshape(n_mapped, 6).tolist()
-        k = np.arange(n_mapped)
-        blocks = self.P[6:, 6:].reshape(n_mapped, 6, n_mapped, 6)[k, :, k, :]  # (n_mapped, 6, 6), a copy
+        poses = self.x[6:].tolist()
+        if self._blocks_version == self._map_version:
+            blocks = self._blocks  # copied by the correct kernel (fresh array per update)
+        else:
+            k = np.arange(n_mapped)
+            blocks = self.P[6:, 6:].reshape(n_mapped, 6, n_mapped, 6)[k, :, k, :]  # a copy
         counts = self.obs_count
         mapped = [
-            Landmark(mid, tuple(poses[(slot - 6) // 6]), False, blocks[(slot - 6) // 6], counts.get(mid, 0))
+            Landmark(mid, tuple(poses[slot - 6 : slot]), False, blocks[(slot - 6) // 6], counts.get(mid, 0))
             for mid, slot in sorted(self.slots.items())
         ]
         return (*known.values(), *mapped)
