@@ -315,18 +315,17 @@ def _predict_kernel(prev: Array, cur: Array, x: Array, P: Array, q_cfg: Array) -
             for k in range(6):
                 acc += j2[i, k] * q[k] * j2[j, k]
             P[i, j] = prr[i, j] + acc
-    if n > 6:
-        rows = np.zeros((6, n - 6))
+    # P_rl <- J1 P_rl column by column (no temporary; P is cold in cache in the sim), P_lr = P_rl'.
+    col = np.empty(6)
+    for j in range(6, n):
+        for k in range(6):
+            col[k] = P[k, j]
         for i in range(6):
+            acc = 0.0
             for k in range(6):
-                w = j1[i, k]
-                if w != 0.0:
-                    for j in range(6, n):
-                        rows[i, j - 6] += w * P[k, j]
-        for i in range(6):
-            for j in range(6, n):
-                P[i, j] = rows[i, j - 6]
-                P[j, i] = rows[i, j - 6]
+                acc += j1[i, k] * col[k]
+            P[i, j] = acc
+            P[j, i] = acc
 
 
 @njit
