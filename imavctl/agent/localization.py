@@ -498,14 +498,15 @@ def _correct_kernel(
 def _warm_localization() -> None:
     x = np.array([1.0, 2.0, 1.5, 0.3, 0.01, -0.02, 3.0, 2.5, 1.4, 1.6, 0.0, 0.0])
     P = np.eye(12) * 1e-3
-    _predict_kernel(np.zeros(6), np.array([0.01, 0.0, 0.0, 0.01, 0.0, 0.0]), x, P, _process_config_array(LocalizationConfig()))
+    cfg = LocalizationConfig()
+    _predict_kernel(np.zeros(6), np.array([0.01, 0.0, 0.0, 0.01, 0.0, 0.0]), x, P, _process_config_array(cfg))
     obs = np.zeros((2, 14))
     obs[0, :6] = (2.0, 0.1, 0.0, math.pi, 0.0, 0.0)
     obs[0, 6:12] = (3.0, 2.0, 1.5, 1.6, 0.0, 0.0)
     obs[0, 12:] = (0.253, -1.0)
     obs[1, :6] = (2.0, -0.1, 0.0, math.pi, 0.0, 0.0)
     obs[1, 12:] = (0.253, 6.0)
-    _correct_kernel(x, P, obs, _obs_config_array(LocalizationConfig()), CHI2_6DOF_99, np.empty(2), np.empty((1, 6, 6)))
+    _correct_kernel(x, P, obs, _obs_config_array(cfg), CHI2_6DOF_99, np.empty(2), np.empty((1, 6, 6)))
 
 
 class Localization:
@@ -596,14 +597,16 @@ class Localization:
             else:
                 if ob.range_m <= cfg.init_max_range_m:
                     z = np.array(ob.pose_in_drone, dtype=float)
-                    new.append((mid, z, observation_covariance(z, self.sizes.get(mid, cfg.default_marker_size_m), cfg)))
+                    size = self.sizes.get(mid, cfg.default_marker_size_m)
+                    new.append((mid, z, observation_covariance(z, size, cfg)))
                 continue
             cand.append(ob)
         self.last_nis = []
         if cand:
             nis = np.empty(len(cand))
             blocks = np.empty((len(self.slots), 6, 6))
-            used = _correct_kernel(self.x, self.P, np.array(rows, dtype=float), self._obs_cfg, cfg.gate_chi2, nis, blocks)
+            rows_array = np.array(rows, dtype=float)
+            used = _correct_kernel(self.x, self.P, rows_array, self._obs_cfg, cfg.gate_chi2, nis, blocks)
             if used < 0:
                 raise np.linalg.LinAlgError("Singular matrix")
             self.last_nis = nis_list = nis.tolist()
@@ -617,8 +620,9 @@ class Localization:
                         self.reject_streak[mid] = streak
                         if streak >= cfg.reinit_after_rejections and ob.range_m <= cfg.init_max_range_m:
                             z = np.array(ob.pose_in_drone, dtype=float)
+                            size = self.sizes.get(mid, cfg.default_marker_size_m)
                             reinit.append(mid)
-                            new.append((mid, z, observation_covariance(z, self.sizes.get(mid, cfg.default_marker_size_m), cfg)))
+                            new.append((mid, z, observation_covariance(z, size, cfg)))
                     continue
                 if mid in self.slots:
                     self.reject_streak[mid] = 0
