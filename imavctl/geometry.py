@@ -370,6 +370,17 @@ _euler5_weights_k = njit(_euler5_weights)
 
 
 @njit
+def wrap_angle_scalar_k(angle_rad: float) -> float:
+    """wrap_angle (the scalar, C-fmod one) inside a kernel, bit for bit: numba has no math.fmod,
+    np.fmod is the same C fmod."""
+    wrapped = np.fmod(angle_rad + math.pi, TWO_PI)
+    if wrapped < 0.0:
+        wrapped += TWO_PI
+    result = wrapped - math.pi
+    return -math.pi if result >= math.pi else result
+
+
+@njit
 def wrap_angle_k(angle_rad: float) -> float:
     """wrap_angles for one float inside a kernel (numpy's mod semantics: [-pi, pi), pi + eps -> -pi)."""
     return np.mod(angle_rad + math.pi, TWO_PI) - math.pi

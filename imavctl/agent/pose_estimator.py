@@ -28,7 +28,7 @@ from pydantic import Field
 
 from imavctl.agent.messages import DroneCommand, FlightMode, Navdata, OdometryEstimate, Pose6
 from imavctl.config import FiniteFloat, StrictModel
-from imavctl.geometry import wrap_angle
+from imavctl.geometry import wrap_angle, wrap_angle_scalar_k
 from imavctl.jit import njit, warmup
 from imavctl.sim.config import DriverLimits, VehicleModel
 from imavctl.sim.dynamics import (
@@ -55,15 +55,7 @@ P_GAIN, P_LIM, P_G, P_KI, P_CI, P_KTR, P_Q_FLY, P_Q_HOVER, P_PROC, P_N = 0, 4, 8
 C_AP, C_AR, C_BP, C_BR, C_CY, C_CZ, C_N = 0, 1, 2, 3, 4, 13, 22
 
 
-@njit
-def _wrap_angle_k(angle_rad: float) -> float:
-    """imavctl.geometry.wrap_angle, compiled: to [-pi, pi)."""
-    two_pi = 2.0 * math.pi
-    wrapped = np.fmod(angle_rad + math.pi, two_pi)   # = math.fmod (C fmod); numba lacks math.fmod
-    if wrapped < 0.0:
-        wrapped += two_pi
-    result = wrapped - math.pi
-    return -math.pi if result >= math.pi else result
+_wrap_angle_k = wrap_angle_scalar_k   # imavctl.geometry.wrap_angle inside kernels
 
 
 @njit

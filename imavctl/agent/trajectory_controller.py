@@ -23,6 +23,7 @@ import numpy as np
 
 from imavctl.agent.controller_profile import ControllerProfile
 from imavctl.agent.messages import DroneCommand, Point3, Pose6, Trajectory
+from imavctl.geometry import wrap_angle_scalar_k
 from imavctl.jit import njit, warmup
 
 GRAVITY_MPS2 = 9.81
@@ -270,15 +271,7 @@ _saturate_2d_k = njit(saturate_2d)
 _clip_k = njit(clip)
 
 
-@njit
-def _wrap_angle_k(angle_rad: float) -> float:
-    """imavctl.geometry.wrap_angle, compiled (numba has no math.fmod; np.fmod is the same C fmod)."""
-    two_pi = 2.0 * math.pi
-    wrapped = np.fmod(angle_rad + math.pi, two_pi)
-    if wrapped < 0.0:
-        wrapped += two_pi
-    result = wrapped - math.pi
-    return -math.pi if result >= math.pi else result
+_wrap_angle_k = wrap_angle_scalar_k   # imavctl.geometry.wrap_angle inside kernels
 
 
 @njit
