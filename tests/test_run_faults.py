@@ -173,3 +173,19 @@ def test_run_with_the_camera_in_the_loop(tmp_path: Path, root: Path):
     assert one["messages_rejected"] == 0
     assert one["markers_detected"] >= 4, one            # the window's markers, from the frames
     assert one["localization_rms_m"] is not None and one["localization_rms_m"] < 0.3
+
+
+def test_run_flies_the_given_controller_profile_and_rejects_a_bad_one(tmp_path: Path, root: Path):
+    text = (root / "imavctl" / "profiles" / "default_controller.toml").read_text()
+    good = tmp_path / "tuned.toml"
+    good.write_text(text.replace('name = "imav2013"', 'name = "tuned-for-test"'))
+    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "1", "--no-tui",
+           "--json", "--duration", "5", "--out", str(tmp_path / "run"), "--no-record", "--controller", str(good)]
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads(proc.stdout)["per_drone"][0]["controller_profile"] == "tuned-for-test"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("[saturations]", "[saturations]\nmax_warp = 9"))
+    proc = subprocess.run(cmd[:-1] + [str(bad)], cwd=root, capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert "max_warp" in proc.stderr

@@ -444,6 +444,7 @@ class Agent:
                 for d in self.supervisor.offline_detections
             ],
             "final_state": self.supervisor.state.value,
+            "controller_profile": self.controller.profile.name,
         }
         data.update(self.tracking.rms())
         return data

@@ -24,19 +24,25 @@ def agent(
     parent_pid: Optional[int] = typer.Option(None, "--parent-pid", hidden=True, help="Exit when this process is gone (set by `imavctl run`)."),
     fault: list[str] = typer.Option([], "--fault", help="Inject a fault (repeatable), as `imavctl run --fault`: this agent applies silent:D@T (if D is its id), loss:P[@D], latency:S[~J] to the poses it sends."),
     seed: int = typer.Option(0, "--seed", help="Seed of the injected pose loss and jitter."),
+    controller: Optional[Path] = typer.Option(None, "--controller", help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`)."),
 ) -> None:
     """Run one agent: it follows the world's clock, shares its pose and flies its mission."""
-    _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid, fault, seed)
+    _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid, fault, seed, controller)
 
 
 @cli_errors
-def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid, fault, seed) -> None:
+def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid, fault, seed,
+           controller) -> None:
     from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
     from imavctl.runtime.realtime import AgentProcessOptions, run_agent_process
 
     from imavctl.runtime.faults import AGENT_FAULTS, parse_faults
 
     check_swarm(swarm)
+    if controller is not None:
+        from imavctl.agent.controller_profile import load_controller_profile
+
+        load_controller_profile(controller)   # a bad profile fails here, with its key path
     faults = [f.spec for f in parse_faults(fault, 999) if f.kind in AGENT_FAULTS]
     for endpoint in [*connect, *listen]:
         check_endpoint(endpoint)
@@ -53,6 +59,7 @@ def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry
         use_localization=not odometry_only,
         faults=faults,
         seed=seed,
+        controller=controller,
     )
     code = run_agent_process(options)
     if code:

@@ -28,17 +28,18 @@ def run(
     listen: Optional[str] = typer.Option(None, "--listen", help="World endpoint (default tcp/127.0.0.1:<free port>: loopback only). Use tcp/0.0.0.0:7447 to accept agents from other machines."),
     external: list[int] = typer.Option([], "--external", help="Drone id whose agent runs elsewhere (`imavctl agent`); repeatable."),
     record: bool = typer.Option(True, "--record/--no-record", help="Write DIR/run.mcap (ground truth, estimates, status, events)."),
+    controller: Optional[Path] = typer.Option(None, "--controller", help="Controller profile TOML for every agent (default: the original IMAV 2013 values; see `imavctl tune`)."),
     camera: str = typer.Option("geometric", "--camera", help="geometric (marker observations) or render (640x360 frames sent as JPEG over Zenoh; each agent runs the real ArUco detector on them)."),
     fault: list[str] = typer.Option([], "--fault", help="Inject a fault (repeatable), as in sim: silent:D@T, loss:P[@D], latency:S[~J] (agents); blind:D@T0-T1, battery:DxF, link:D@T0-T1 (drones). Times are mission seconds."),
 ) -> None:
     """Fly a mission on the wall clock: a World process plus one agent process per drone over Zenoh."""
     _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record, fault,
-         camera)
+         camera, controller)
 
 
 @cli_errors
 def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record, fault,
-         camera):
+         camera, controller):
     from imavctl.comms.zenoh_bus import check_endpoint
     from imavctl.runtime.processes import LAND_ALL_TIMEOUT_S, RunOptions, SwarmLauncher
     from imavctl.tui.live import KeyReader, status_lines, swarm_view
@@ -51,7 +52,7 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
     run_dir = out or Path("runs") / f"{graph.mission}-run-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"
     options = RunOptions(mission=mission, arena=arena, drones=drones, duration_s=duration, seed=seed, stagger_s=stagger,
                          swarm=swarm, listen=listen, out_dir=run_dir, record=record, external=set(external),
-                         faults=list(fault), camera=camera)
+                         faults=list(fault), camera=camera, controller=controller)
     lines_out = stderr if json_out else stdout
     use_tui = not no_tui and stdout.is_terminal and not json_out
     events: dict[int, str] = {}
@@ -65,6 +66,10 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
         from imavctl.errors import UsageError
 
         raise UsageError(f"--camera must be 'geometric' or 'render', not {camera!r}")
+    if controller is not None:
+        from imavctl.agent.controller_profile import load_controller_profile
+
+        load_controller_profile(controller)   # a bad profile fails here, before anything starts
 
     # compile here, once: N agent processes would otherwise all compile the same kernels at once
     prepare_kernels(stderr)

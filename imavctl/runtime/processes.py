@@ -70,6 +70,7 @@ class RunOptions:
     timeout_s: float | None = None
     faults: list[str] = field(default_factory=list)   # --fault specs (checked against the run's drones)
     camera: str = "geometric"                         # or "render": frames over Zenoh, ArUco in the agents
+    controller: Path | None = None                    # controller profile TOML for every agent
 
 
 @dataclass
@@ -191,6 +192,8 @@ class SwarmLauncher:
             for spec in self._agent_faults:
                 argv += ["--fault", spec]
             argv += ["--seed", str(o.seed)]
+            if o.controller is not None:
+                argv += ["--controller", str(o.controller)]
             self._spawn(f"agent{i}", i, argv)
         host = self.connect_endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
         if not wait_port(host, self.port, 30.0, world.alive):

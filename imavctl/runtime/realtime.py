@@ -53,6 +53,7 @@ class AgentProcessOptions:
     use_localization: bool = True
     faults: list[str] = field(default_factory=list)  # --fault specs; this process applies silent/loss/latency
     seed: int = 0                                    # of the injected pose loss and jitter
+    controller: Path | None = None                   # controller profile TOML (imavctl tune); None: default
 
 
 class WorldClockFollower:
@@ -130,7 +131,11 @@ class AgentProcess:
                 rng = np.random.default_rng(np.random.SeedSequence([o.seed, 0x10557, o.drone_id]))
                 bus = FaultyPublisher(bus, loss, latency_s, jitter_s, rng)
             driver = ZenohDriver(session, o.swarm, o.drone_id)
-            agent = Agent(o.drone_id, arena, graph, driver, bus, AgentConfig(use_localization=o.use_localization))
+            from imavctl.agent.controller_profile import load_controller_profile
+
+            profile = load_controller_profile(o.controller) if o.controller is not None else None
+            agent = Agent(o.drone_id, arena, graph, driver, bus, AgentConfig(use_localization=o.use_localization),
+                          controller_profile=profile)
             subs = [
                 subscribe_decoded(session, key(o.swarm, "world", "clock"), "clock", self.clock.on_clock, self.rejects),
                 subscribe_decoded(session, key(o.swarm, o.drone_id, "operator"), "operator", self._on_operator,
