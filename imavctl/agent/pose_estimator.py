@@ -30,7 +30,7 @@ from imavctl.agent.messages import DroneCommand, FlightMode, Navdata, OdometryEs
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import wrap_angle, wrap_angle_scalar_k
 from imavctl.jit import njit, warmup
-from imavctl.sim.config import DriverLimits, VehicleModel
+from imavctl.platform.ardrone import DriverLimits, VehicleModel
 from imavctl.sim.dynamics import (
     PITCH, ROLL, VX, VY, VZ, VZ_ACC, X, Y, YAW, YAW_ACC, YAW_RATE, Z, second_order_zoh,
 )
