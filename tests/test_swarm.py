@@ -100,3 +100,17 @@ def test_agent_rate_keeps_the_phase_as_before():
                 next_s += period * max(1, math.floor((now - next_s) / period) + 1)
             assert rate.due(now) is expected
             assert rate.next_s == next_s
+
+
+def test_agent_status_to_dict_equals_dataclasses_asdict():
+    import dataclasses
+
+    from imavctl.agent.agent import AgentStatus
+
+    neighbours = [{"id": 2, "x": 1.0, "offline": False}, {"id": 3, "x": -2.5, "offline": True}]
+    status = AgentStatus(1, 3.5, "flying", "flying", "goto", 2, 8, 0, 1.0, 2.0, 1.5, 0.1, 0.02, 88.0, True,
+                         neighbours, "planned", False, 1, 2, False, False)
+    out = status.to_dict()
+    assert out == dataclasses.asdict(status)
+    out["neighbours"][0]["x"] = 99.0          # a copy: the status itself is not changed
+    assert status.neighbours[0]["x"] == 1.0

@@ -8,7 +8,7 @@ rate (DESIGN.md "Rates"); ``step(now_s)`` runs every module that is due.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from operator import attrgetter
 
 import numpy as np
@@ -88,7 +88,14 @@ class AgentStatus:
     finished: bool
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """``dataclasses.asdict`` without its recursive deep copy (1/3 of recording a sim): the only
+        nested field is the neighbour table, a list of flat dicts, copied one level."""
+        out = {name: getattr(self, name) for name in _STATUS_FIELDS}
+        out["neighbours"] = [dict(row) for row in self.neighbours]
+        return out
+
+
+_STATUS_FIELDS = tuple(f.name for f in fields(AgentStatus))
 
 
 @dataclass
