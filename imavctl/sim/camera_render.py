@@ -217,6 +217,13 @@ class CameraRenderer:
             k = int(round(blur_px))
             img = cv2.blur(img, (k, 1))
         if rng is not None and self.pixel_noise > 0.0:
-            noise = rng.normal(0.0, self.pixel_noise, size=img.shape)
-            img = np.clip(img.astype(np.float64) + noise, 0, 255).astype(np.uint8)
+            # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of
+            # float64 (this was half of a frame's render time); + 0.5 so that the truncation to
+            # uint8 rounds (it used to floor: every noisy frame was 0.5 grey levels too dark)
+            noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
+            noisy *= np.float32(self.pixel_noise)
+            noisy += img
+            noisy += np.float32(0.5)
+            np.clip(noisy, 0.0, 255.0, out=noisy)
+            img = noisy.astype(np.uint8)
         return img
