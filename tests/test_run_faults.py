@@ -97,7 +97,7 @@ def test_link_quality_and_silence_per_agent():
         parse_faults(["silent:4@1"], 3)
 
 
-def _step(server: WorldServer, session: FakeSession, to_s: float) -> None:
+def _step(server: WorldServer, to_s: float) -> None:
     t = server.t0_mono + server.world.time_s
     while server.world.time_s < to_s - 1e-9:
         t += 0.005
@@ -113,9 +113,9 @@ def test_world_server_applies_link_blind_and_battery_faults():
     for i in range(2):
         server.drivers[i].send_mode(ModeCommand.TAKE_OFF)
     server.start(1000.0)
-    _step(server, session, 4.0)
+    _step(server, 4.0)
     before = {leaf: [session.count(leaf, d) for d in (1, 2)] for leaf in ("navdata", "camera")}
-    _step(server, session, 5.9)
+    _step(server, 5.9)
     during = {leaf: [session.count(leaf, d) - before[leaf][k] for k, d in enumerate((1, 2))] for leaf in ("navdata", "camera")}
     assert not server.drivers[0].link_ok() and server.drivers[1].link_ok()
     assert during["navdata"][0] == 0 and during["navdata"][1] >= 50      # 1.9 s at 30 Hz for drone 2
@@ -125,7 +125,7 @@ def test_world_server_applies_link_blind_and_battery_faults():
     seen_before = [c for c in cams if c.time_s < 4.0 and c.observations]
     blind = [c for c in cams if 4.0 <= c.time_s < 5.9]
     assert seen_before and len(blind) >= 50 and all(not c.observations for c in blind)
-    _step(server, session, 7.0)
+    _step(server, 7.0)
     assert server.drivers[0].link_ok()
     drain = [100.0 - server.world.battery_pct(i) for i in range(2)]
     assert drain[0] == pytest.approx(4.0 * drain[1], rel=0.05)

@@ -36,14 +36,7 @@ def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry
     from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
     from imavctl.runtime.realtime import AgentProcessOptions, run_agent_process
 
-    from imavctl.runtime.faults import AGENT_FAULTS, parse_faults
-
     check_swarm(swarm)
-    if controller is not None:
-        from imavctl.agent.controller_profile import load_controller_profile
-
-        load_controller_profile(controller)   # a bad profile fails here, with its key path
-    faults = [f.spec for f in parse_faults(fault, 999) if f.kind in AGENT_FAULTS]
     for endpoint in [*connect, *listen]:
         check_endpoint(endpoint)
     logging.basicConfig(level=os.environ.get("IMAVCTL_LOG", "WARNING"), format=f"agent {drone_id}: %(levelname)s %(message)s")
@@ -57,7 +50,7 @@ def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry
         launch_s=launch_at,
         parent_pid=parent_pid,
         use_localization=not odometry_only,
-        faults=faults,
+        faults=list(fault),   # parsed, like the profile, by the process before it opens a session
         seed=seed,
         controller=controller,
     )

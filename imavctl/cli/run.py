@@ -59,21 +59,11 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
     message = {"text": ""}
 
     from imavctl.jit import prepare_kernels
-    from imavctl.runtime.faults import parse_faults
 
-    parse_faults(list(fault), drones)   # a bad --fault fails here, before anything starts
-    if camera not in ("geometric", "render"):
-        from imavctl.errors import UsageError
-
-        raise UsageError(f"--camera must be 'geometric' or 'render', not {camera!r}")
-    if controller is not None:
-        from imavctl.agent.controller_profile import load_controller_profile
-
-        load_controller_profile(controller)   # a bad profile fails here, before anything starts
-
+    launcher = SwarmLauncher(options)   # checks every option (faults, camera, profile) before anything starts
     # compile here, once: N agent processes would otherwise all compile the same kernels at once
     prepare_kernels(stderr)
-    with SwarmLauncher(options) as launcher:
+    with launcher:
         limit = launcher.limit_s()
 
         def view():

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -436,9 +437,7 @@ MAX_FRAME_SIDE_PX = 4096
 
 def encode_frame(time_s: float, image: Any) -> bytes:
     """A grayscale uint8 frame and its capture time as one binary message."""
-    import struct
-
-    import cv2
+    import cv2   # lazily: every process imports the codec, only camera-in-the-loop runs need OpenCV
     import numpy as np
 
     if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype != np.uint8:
@@ -459,8 +458,6 @@ def encode_frame(time_s: float, image: Any) -> bytes:
 
 def decode_frame(raw: bytes | bytearray | memoryview) -> tuple[float, Any]:
     """(time_s, grayscale uint8 image) from ``raw``; only MessageError escapes, whatever the bytes."""
-    import struct
-
     try:
         import cv2
         import numpy as np

@@ -14,8 +14,10 @@ Syntax (drones are 1-based; times in simulated seconds):
 
 from __future__ import annotations
 
+import heapq
 import math
 import re
+import time
 from dataclasses import dataclass
 
 from imavctl.errors import UsageError
@@ -98,8 +100,6 @@ class FaultyPublisher:
     """
 
     def __init__(self, bus, loss: float, latency_s: float, jitter_s: float, rng, clock=None):
-        import time
-
         self.bus = bus
         self.loss = loss
         self.latency_s = latency_s
@@ -111,8 +111,6 @@ class FaultyPublisher:
         self._order = 0
 
     def publish(self, message) -> None:
-        import heapq
-
         if self.loss > 0.0 and self.rng.random() < self.loss:
             self.dropped += 1
             return
@@ -126,8 +124,6 @@ class FaultyPublisher:
 
     def flush(self) -> None:
         """Send every held message whose time has come (called from the agent's loop)."""
-        import heapq
-
         now = self.clock()
         while self._held and self._held[0][0] <= now:
             self.bus.publish(heapq.heappop(self._held)[2])
@@ -139,9 +135,10 @@ class FaultyPublisher:
         return getattr(self.bus, name)   # received, published, rejected... of the real bus
 
 
-def agent_link_quality(faults: list[Fault], drone_id: int) -> tuple[float, float, float]:
-    """(loss, latency_s, jitter_s) of the pose messages this agent sends, as in sim's network:
-    a per-sender loss overrides the global one; latency applies to every sender."""
+def agent_link_quality(faults: list[Fault], drone_id: int | None) -> tuple[float, float, float]:
+    """(loss, latency_s, jitter_s) of the pose messages drone ``drone_id`` sends (None: any drone
+    without a loss of its own), in ``sim``'s network and ``run``'s agents alike: a per-sender loss
+    overrides the global one; latency applies to every sender."""
     loss, latency_s, jitter_s = 0.0, 0.0, 0.0
     for fault in faults:
         if fault.kind == "loss" and fault.drone is None:

@@ -26,7 +26,7 @@ from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.dsl.taskgraph import TaskGraph
 from imavctl.platform.sim_camera import CameraDriver, CameraMode, SimCamera
 from imavctl.platform.sim_driver import SimDriver
-from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault
+from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
 from imavctl.sim.world import World
 
 REPORT_SCHEMA_VERSION = 1
@@ -212,15 +212,11 @@ def _quiet_ticks(now_s: float, dt: float, tick: int, periods: list[int], agents:
 
 
 def _apply_network_faults(network: InProcessNetwork, faults: list[Fault]) -> None:
+    """The senders' link qualities by the same rule as ``imavctl run`` (faults.agent_link_quality)."""
     quality = network.default_quality
-    for fault in faults:
-        if fault.kind == "loss" and fault.drone is None:
-            quality.loss = fault.value
-        elif fault.kind == "latency":
-            quality.latency_s, quality.jitter_s = fault.value, fault.jitter_s
-    for fault in faults:
-        if fault.kind == "loss" and fault.drone is not None:
-            network.sender_quality[fault.drone] = LinkQuality(fault.value, quality.latency_s, quality.jitter_s)
+    quality.loss, quality.latency_s, quality.jitter_s = agent_link_quality(faults, None)
+    for drone in {f.drone for f in faults if f.kind == "loss" and f.drone is not None}:
+        network.sender_quality[drone] = LinkQuality(*agent_link_quality(faults, drone))
 
 
 _AIRBORNE_SET = frozenset(AIRBORNE)

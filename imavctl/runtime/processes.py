@@ -116,6 +116,12 @@ class SwarmLauncher:
         from imavctl.runtime.faults import AGENT_FAULTS, WORLD_FAULTS, parse_faults
 
         self.faults = parse_faults(options.faults, options.drones)
+        if options.camera not in ("geometric", "render"):
+            raise UsageError(f"--camera must be 'geometric' or 'render', not {options.camera!r}")
+        if options.controller is not None:
+            from imavctl.agent.controller_profile import load_controller_profile
+
+            load_controller_profile(options.controller)   # a bad profile fails here, with its key path
         self._world_faults = [f.spec for f in self.faults if f.kind in WORLD_FAULTS]
         self._agent_faults = [f.spec for f in self.faults if f.kind in AGENT_FAULTS]
         bad = sorted(i for i in options.external if not 1 <= i <= options.drones)
