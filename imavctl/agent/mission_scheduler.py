@@ -165,6 +165,13 @@ class MissionScheduler:
             return True
         return abs(angle_diff(pose[3], yaw_ref_rad)) <= math.radians(tol.yaw_deg)
 
+    def _own_hover_s(self, mode: FlightMode, dt_active: float, started: bool) -> float:
+        """Time of the drone's own hover so far: it runs once the drone has stopped flying under
+        control (``started``: the hover was requested on an earlier cycle)."""
+        if started and mode not in (FlightMode.FLYING, FlightMode.TAKING_OFF, FlightMode.LANDING):
+            self._hover_s += dt_active
+        return self._hover_s
+
     def _request_and_done(self, task, pose: Pose6, mode: FlightMode, yaw_ref_rad: float | None,
                           goal: MissionGoal, dt_active: float) -> tuple[str, bool]:
         elapsed = self._active_s - self._task_start_active_s
@@ -174,10 +181,7 @@ class MissionScheduler:
         if isinstance(task, GotoTask):
             return "move", self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad)
         if isinstance(task, HoverTask):
-            # the drone's own hover: its time runs once the drone has stopped flying under control
-            if mode not in (FlightMode.FLYING, FlightMode.TAKING_OFF, FlightMode.LANDING) and self._task_steps > 1:
-                self._hover_s += dt_active
-            return "hover", self._hover_s >= task.duration_s - 1e-9
+            return "hover", self._own_hover_s(mode, dt_active, self._task_steps > 1) >= task.duration_s - 1e-9
         if isinstance(task, SleepTask):
             return "sleep", elapsed >= task.duration_s - 1e-9
         if isinstance(task, LandTask):
@@ -190,10 +194,9 @@ class MissionScheduler:
                 return "move", False
             if hover_first and self._land_phase != "land":
                 # `after hover T`: the drone's own hover first, timed like a hover task
-                if self._land_phase == "hover" and mode not in (FlightMode.FLYING, FlightMode.TAKING_OFF, FlightMode.LANDING):
-                    self._hover_s += dt_active
+                hovered_s = self._own_hover_s(mode, dt_active, self._land_phase == "hover")
                 self._land_phase = "hover"
-                if self._hover_s < task.hover_before_s - 1e-9:
+                if hovered_s < task.hover_before_s - 1e-9:
                     return "hover", False
                 self._land_phase = "land"
                 self._pending_events.append(f"hovered {task.hover_before_s:g} s: landing")
