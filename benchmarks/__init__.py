@@ -10,7 +10,7 @@ import os
 import platform
 import statistics
 import time
-from typing import Callable
+from collections.abc import Callable
 
 
 def machine_info() -> dict:
@@ -69,4 +69,8 @@ def time_per_call_us(fn: Callable[[], object], min_time_s: float, repeats: int =
             fn()
         wall.append((time.perf_counter() - w0) / batch * 1e6)
         cpu.append((time.process_time() - c0) / batch * 1e6)
-    return {"cpu_us": statistics.median(cpu), "wall_us": statistics.median(wall), "calls": batch * repeats}
+    return {
+        "cpu_us": statistics.median(cpu),
+        "wall_us": statistics.median(wall),
+        "calls": batch * repeats,
+    }

@@ -8,7 +8,7 @@ import json
 import subprocess
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from benchmarks import machine_info
@@ -39,9 +39,13 @@ ROWS = [
 ]
 # the CPU-time twin of a row (robust on a shared machine), shown next to it
 CPU_TWIN = {"sim_rtf": "sim_rtf_cpu", "sim_rtf_camera": "sim_rtf_camera_cpu"}
-WALL_TWIN = {"ekf_step_us": "ekf_step_wall_us", "localization_update_us": "localization_update_wall_us",
-             "marker_sensor_us_per_frame": "marker_sensor_wall_us_per_frame",
-             "render_ms_per_frame": "render_wall_ms_per_frame", "detect_ms_per_frame": "detect_wall_ms_per_frame"}
+WALL_TWIN = {
+    "ekf_step_us": "ekf_step_wall_us",
+    "localization_update_us": "localization_update_wall_us",
+    "marker_sensor_us_per_frame": "marker_sensor_wall_us_per_frame",
+    "render_ms_per_frame": "render_wall_ms_per_frame",
+    "detect_ms_per_frame": "detect_wall_ms_per_frame",
+}
 
 
 def lookup(doc: dict, dotted: str):
@@ -68,8 +72,13 @@ def targets(doc: dict) -> list[dict]:
         if op is None:
             continue
         value = lookup(doc, key)
-        entry = {"key": key, "label": label, "value": value, "target": f"{op} {target:g} {unit}",
-                 "result": verdict(value, op, target)}
+        entry = {
+            "key": key,
+            "label": label,
+            "value": value,
+            "target": f"{op} {target:g} {unit}",
+            "result": verdict(value, op, target),
+        }
         head = key.split(".")[0]
         if head in CPU_TWIN:
             cpu = lookup(doc, CPU_TWIN[head] + "." + key.split(".")[1])
@@ -81,17 +90,27 @@ def targets(doc: dict) -> list[dict]:
 
 def git_commit() -> str | None:
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, timeout=5).stdout.strip() or None
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "--short", "HEAD"],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=5,
+            ).stdout.strip()
+            or None
+        )
     except (OSError, subprocess.SubprocessError):
         return None
 
 
-def collect(names: list[str], quick: bool, log, duration_s: float | None = None, core: int | None = None) -> dict:
+def collect(
+    names: list[str], quick: bool, log, duration_s: float | None = None, core: int | None = None
+) -> dict:
     doc: dict = {
         "schema_version": 1,
         "quick": quick,
-        "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "git_commit": git_commit(),
         "machine": machine_info(),
     }
@@ -143,7 +162,7 @@ def collect(names: list[str], quick: bool, log, duration_s: float | None = None,
                     r = bench_memory.run(quick, duration_s=duration_s, core=core)
                     details["sim7_memory_run"] = r.pop("sim7_memory_run")
                     doc.update(r)
-        except Exception as exc:  # noqa: BLE001 - report the failure, run the others
+        except Exception as exc:
             doc.setdefault("errors", {})[name] = f"{type(exc).__name__}: {exc}"
             log(f"[benchmarks] {name} failed: {type(exc).__name__}: {exc}")
         timings[name] = round(time.perf_counter() - t0, 1)
@@ -167,8 +186,10 @@ def print_table(doc: dict) -> None:
     from rich.table import Table
 
     m = doc["machine"]
-    table = Table(title=f"imavctl benchmarks{' (quick)' if doc['quick'] else ''} - {m['cpu_model']}, "
-                        f"{m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, load {m['load_avg_1min']}")
+    table = Table(
+        title=f"imavctl benchmarks{' (quick)' if doc['quick'] else ''} - {m['cpu_model']}, "
+        f"{m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, load {m['load_avg_1min']}"
+    )
     for col in ("metric", "value", "other clock", "unit", "target", "result"):
         table.add_column(col, justify="right" if col in ("value", "other clock") else "left")
     for key, label, unit, op, target in ROWS:
@@ -186,12 +207,20 @@ def print_table(doc: dict) -> None:
             other = f"{fmt(doc.get(WALL_TWIN[key]))} wall"
         res = verdict(value, op, target)
         style = {"pass": "green", "miss": "red"}.get(res, "")
-        table.add_row(label, fmt(value), other, unit, f"{op} {target:g}" if op else "",
-                      f"[{style}]{res}[/{style}]" if style else res)
+        table.add_row(
+            label,
+            fmt(value),
+            other,
+            unit,
+            f"{op} {target:g}" if op else "",
+            f"[{style}]{res}[/{style}]" if style else res,
+        )
     console = Console(width=max(110, Console().width))
     console.print(table)
-    console.print("sim: wall-clock RTF in a process pinned to one core; 'cpu' = sim time / process CPU time "
-                  "(what one dedicated core would give). Micro-benchmarks: process CPU time, wall next to it.")
+    console.print(
+        "sim: wall-clock RTF in a process pinned to one core; 'cpu' = sim time / process CPU time "
+        "(what one dedicated core would give). Micro-benchmarks: process CPU time, wall next to it."
+    )
     if doc.get("errors"):
         console.print(f"[red]errors: {doc['errors']}[/red]")
 
@@ -199,10 +228,14 @@ def print_table(doc: dict) -> None:
 def markdown_table(doc: dict) -> str:
     """The figures as a Markdown table (for benchmarks/README.md), with the machine."""
     m = doc["machine"]
-    lines = [f"Machine: {m['cpu_model']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, "
-             f"load average {m['load_avg_1min']} at start, {m.get('load_avg_1min_end')} at the end; "
-             f"commit {doc.get('git_commit')}, {doc['started_utc']}{' (--quick)' if doc['quick'] else ''}.",
-             "", "| metric | value | other clock | unit | target | result |", "|---|---:|---:|---|---|---|"]
+    lines = [
+        f"Machine: {m['cpu_model']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, "
+        f"load average {m['load_avg_1min']} at start, {m.get('load_avg_1min_end')} at the end; "
+        f"commit {doc.get('git_commit')}, {doc['started_utc']}{' (--quick)' if doc['quick'] else ''}.",
+        "",
+        "| metric | value | other clock | unit | target | result |",
+        "|---|---:|---:|---|---|---|",
+    ]
     for key, label, unit, op, target in ROWS:
         value = lookup(doc, key)
         if value is None:
@@ -214,21 +247,41 @@ def markdown_table(doc: dict) -> str:
             other = f"{fmt(cpu)} cpu" + (f" ({verdict(cpu, op, target)})" if op else "")
         elif key in WALL_TWIN:
             other = f"{fmt(doc.get(WALL_TWIN[key]))} wall"
-        lines.append(f"| {label} | {fmt(value)} | {other} | {unit} | {f'{op} {target:g}' if op else ''} | "
-                     f"{verdict(value, op, target)} |")
+        lines.append(
+            f"| {label} | {fmt(value)} | {other} | {unit} | {f'{op} {target:g}' if op else ''} | "
+            f"{verdict(value, op, target)} |"
+        )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
-    parser.add_argument("--quick", action="store_true", help="short runs (about 3 minutes instead of 30)")
+    parser.add_argument(
+        "--quick", action="store_true", help="short runs (about 3 minutes instead of 30)"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document on stdout")
-    parser.add_argument("--only", action="append", choices=NAMES, metavar="NAME",
-                        help=f"run only this benchmark (repeatable): {', '.join(NAMES)}")
-    parser.add_argument("--duration", type=float, default=None, help="simulated seconds per sim run (default 60, quick 20)")
-    parser.add_argument("--markdown", metavar="JSON", default=None,
-                        help="print the Markdown results table of a saved --json output and exit")
-    parser.add_argument("--core", type=int, default=None, help="core to pin sim runs to (default: the last one)")
+    parser.add_argument(
+        "--only",
+        action="append",
+        choices=NAMES,
+        metavar="NAME",
+        help=f"run only this benchmark (repeatable): {', '.join(NAMES)}",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="simulated seconds per sim run (default 60, quick 20)",
+    )
+    parser.add_argument(
+        "--markdown",
+        metavar="JSON",
+        default=None,
+        help="print the Markdown results table of a saved --json output and exit",
+    )
+    parser.add_argument(
+        "--core", type=int, default=None, help="core to pin sim runs to (default: the last one)"
+    )
     args = parser.parse_args(argv)
     if args.markdown:
         print(markdown_table(json.loads(Path(args.markdown).read_text())))

@@ -19,14 +19,14 @@ from benchmarks import time_per_call_us
 ROOT = Path(__file__).resolve().parents[1]
 ARENA = ROOT / "arenas" / "imav2013.toml"
 POSES = [
-    (1.2, -3.0, 1.5, math.radians(90), 0.0, 0.0),     # window_front, facing the wall
+    (1.2, -3.0, 1.5, math.radians(90), 0.0, 0.0),  # window_front, facing the wall
     (-0.3, 1.7, 1.5, math.atan2(1.5, 1.5), 0.0, 0.0),  # lap corner looking at P2
     (-0.3, 6.0, 1.5, math.radians(-20), 0.0, 0.0),
     (4.0, 10.3, 1.5, math.radians(-45), 0.03, 0.0),
     (8.3, 10.3, 1.5, math.radians(-135), 0.0, 0.02),
     (8.3, 6.0, 1.5, math.radians(200), 0.0, 0.0),
     (4.0, 1.7, 1.5, math.radians(10), 0.02, -0.02),
-    (5.0, 2.0, 1.5, math.radians(80), 0.0, 0.0),        # unknown poles ahead
+    (5.0, 2.0, 1.5, math.radians(80), 0.0, 0.0),  # unknown poles ahead
 ]
 
 

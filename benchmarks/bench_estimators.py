@@ -47,12 +47,21 @@ def view_with_markers(arena, sensor, count: int = 3, max_range_m: float = 3.5):
 
 
 def bench_ekf(min_time_s: float) -> dict:
-    from imavctl.agent.messages import DroneCommand, FlightMode, Navdata
     from imavctl.agent.pose_estimator import PoseEstimator
+    from imavctl.messages import DroneCommand, FlightMode, Navdata
 
     est = PoseEstimator()
-    nav = Navdata(time_s=0.0, mode=FlightMode.FLYING, roll_rad=0.01, pitch_rad=-0.02, yaw_rad=1.2,
-                  altitude_m=1.5, vx_body_mps=0.3, vy_body_mps=-0.1, battery_pct=90.0)
+    nav = Navdata(
+        time_s=0.0,
+        mode=FlightMode.FLYING,
+        roll_rad=0.01,
+        pitch_rad=-0.02,
+        yaw_rad=1.2,
+        altitude_m=1.5,
+        vx_body_mps=0.3,
+        vy_body_mps=-0.1,
+        battery_pct=90.0,
+    )
     est.start(0.0, nav, (6.8, -3.5, 0.0, math.pi / 2, 0.0, 0.0))
     cmd = DroneCommand(pitch_cmd=0.1, roll_cmd=-0.05, yaw_rate_cmd=0.02, climb_rate_cmd=0.0)
     clock = [0.0]
@@ -66,7 +75,7 @@ def bench_ekf(min_time_s: float) -> dict:
 
 def bench_localization(min_time_s: float) -> dict:
     from imavctl.agent.localization import Localization
-    from imavctl.agent.messages import MarkerObservations, OdometryEstimate
+    from imavctl.messages import MarkerObservations, OdometryEstimate
     from imavctl.platform.camera import CameraModel
     from imavctl.sim.marker_sensor import GeometricMarkerSensor
 
@@ -76,7 +85,9 @@ def bench_localization(min_time_s: float) -> dict:
     obs = MarkerObservations(time_s=0.0, observations=tuple(seen))
     # at most 2 known (pole) markers are ever in view in this arena: for the 6-state update with
     # 3 known markers, the same arena with every marker known (a surveyed arena)
-    surveyed = arena.model_copy(update={"markers": [m.model_copy(update={"known": True}) for m in arena.markers]})
+    surveyed = arena.model_copy(
+        update={"markers": [m.model_copy(update={"known": True}) for m in arena.markers]}
+    )
     loc = Localization(surveyed, pose)
     correct = time_per_call_us(lambda: loc.correct(obs), min_time_s)
     used = loc.markers_used
@@ -92,15 +103,27 @@ def bench_localization(min_time_s: float) -> dict:
     def predict():
         clock[0] += 1.0 / 30.0
         p = (pose[0] + 0.01 * math.sin(clock[0]), pose[1], pose[2], pose[3], 0.0, 0.0)
-        loc2.predict(OdometryEstimate(time_s=clock[0], pose=p, velocity_mps=(0.0, 0.0, 0.0), yaw_rate_radps=0.0))
+        loc2.predict(
+            OdometryEstimate(
+                time_s=clock[0], pose=p, velocity_mps=(0.0, 0.0, 0.0), yaw_rate_radps=0.0
+            )
+        )
 
     predict_t = time_per_call_us(predict, min_time_s)
 
     rng = np.random.default_rng(1)
     observe = time_per_call_us(lambda: sensor.observe(pose, rng, 0.0), min_time_s)
-    return {"correct": correct, "mapped": mapped, "mapped_state": mapped_state, "predict": predict_t, "observe": observe, "pose": [round(v, 3) for v in pose],
-            "marker_ids": [o.marker_id for o in seen], "markers_used": used,
-            "markers_seen_by_sensor": len(sensor.observe(pose, rng, 0.0).observations)}
+    return {
+        "correct": correct,
+        "mapped": mapped,
+        "mapped_state": mapped_state,
+        "predict": predict_t,
+        "observe": observe,
+        "pose": [round(v, 3) for v in pose],
+        "marker_ids": [o.marker_id for o in seen],
+        "markers_used": used,
+        "markers_seen_by_sensor": len(sensor.observe(pose, rng, 0.0).observations),
+    }
 
 
 def run(quick: bool = False) -> dict:

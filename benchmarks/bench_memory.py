@@ -15,7 +15,9 @@ from benchmarks.bench_sim import default_core, run_child
 
 def run(quick: bool = False, duration_s: float | None = None, core: int | None = None) -> dict:
     duration = duration_s if duration_s is not None else (20.0 if quick else 60.0)
-    r = run_child({"drones": 7, "duration_s": duration, "core": default_core() if core is None else core})
+    r = run_child(
+        {"drones": 7, "duration_s": duration, "core": default_core() if core is None else core}
+    )
     return {"sim7_peak_rss_mb": r.get("peak_rss_mb"), "sim7_memory_run": r}
 
 

@@ -13,6 +13,7 @@ on a shared machine) and wall time (``*_wall_ms_*``). Target: replan p99 <= 5 ms
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -28,8 +29,21 @@ from imavctl.planning.roadmap import build_roadmap
 from imavctl.planning.search import plan_path
 
 ROOT = Path(__file__).resolve().parents[1]
-MISSION_A = [(6.8, -3.5), (1.2, -3.0), (-0.3, 1.7), (-0.3, 6.0), (-0.3, 10.3), (4.0, 10.3), (8.3, 10.3),
-             (8.3, 6.0), (8.3, 1.7), (4.0, 1.7), (-0.3, 1.7), (8.3, 13.3), (5.3, 14.0)]
+MISSION_A = [
+    (6.8, -3.5),
+    (1.2, -3.0),
+    (-0.3, 1.7),
+    (-0.3, 6.0),
+    (-0.3, 10.3),
+    (4.0, 10.3),
+    (8.3, 10.3),
+    (8.3, 6.0),
+    (8.3, 1.7),
+    (4.0, 1.7),
+    (-0.3, 1.7),
+    (8.3, 13.3),
+    (5.3, 14.0),
+]
 
 
 def _free(obs, xy, limit):
@@ -38,7 +52,7 @@ def _free(obs, xy, limit):
 
 def _queries(rng, obs, infl, count, kind):
     out = []
-    legs = list(zip(MISSION_A, MISSION_A[1:]))
+    legs = list(itertools.pairwise(MISSION_A))
     while len(out) < count:
         if kind == "mission":
             s, g = legs[len(out) % len(legs)]
@@ -93,7 +107,16 @@ def run(quick: bool = False) -> dict:
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
     # compile or load the planner's kernels before timing (imavctl run does it via jit.warm_up)
-    plan_path(roadmap, static, MISSION_A[0], MISSION_A[1], [DroneDisc(2, 5.0, -3.0, keepout)], weight=w, sharpness_per_m=k, k_connect=config.k_connect)
+    plan_path(
+        roadmap,
+        static,
+        MISSION_A[0],
+        MISSION_A[1],
+        [DroneDisc(2, 5.0, -3.0, keepout)],
+        weight=w,
+        sharpness_per_m=k,
+        k_connect=config.k_connect,
+    )
     for kind in ("random", "mission"):
         queries = _queries(rng, static.obstacles, roadmap.inflation_m, per_n, kind)
         p50, p99, wp50, wp99, fails = {}, {}, {}, {}, {}
@@ -102,13 +125,28 @@ def run(quick: bool = False) -> dict:
             for s, g in queries:
                 drones = _drones(rng, static.obstacles, s, g, n, keepout)
                 c0, w0 = time.thread_time(), time.perf_counter()
-                r = plan_path(roadmap, static, s, g, drones, weight=w, sharpness_per_m=k, k_connect=config.k_connect)
+                r = plan_path(
+                    roadmap,
+                    static,
+                    s,
+                    g,
+                    drones,
+                    weight=w,
+                    sharpness_per_m=k,
+                    k_connect=config.k_connect,
+                )
                 wall.append(time.perf_counter() - w0)
                 cpu.append(time.thread_time() - c0)
                 failed += not r.ok
             cpu_ms, wall_ms = np.array(cpu) * 1e3, np.array(wall) * 1e3
-            p50[n], p99[n] = round(float(np.percentile(cpu_ms, 50)), 3), round(float(np.percentile(cpu_ms, 99)), 3)
-            wp50[n], wp99[n] = round(float(np.percentile(wall_ms, 50)), 3), round(float(np.percentile(wall_ms, 99)), 3)
+            p50[n], p99[n] = (
+                round(float(np.percentile(cpu_ms, 50)), 3),
+                round(float(np.percentile(cpu_ms, 99)), 3),
+            )
+            wp50[n], wp99[n] = (
+                round(float(np.percentile(wall_ms, 50)), 3),
+                round(float(np.percentile(wall_ms, 99)), 3),
+            )
             fails[n] = failed
         prefix = "replan" if kind == "random" else "mission_replan"
         out[f"{prefix}_ms_p50"] = p50

@@ -28,8 +28,12 @@ COUNTS = (1, 3, 5, 7, 15, 30)
 STAGGER_S = 1.0
 SEED = 1
 PAD_PITCH_M = 1.7
-TAKEOFF_ROWS_Y = (-0.9, -2.6, -4.3)   # take-off side, between the bounds (y -5) and the wall face (y 0)
-LANDING_ROWS_Y = (12.4, 14.1)         # landing side, between the last poles (y 8.8) and the bounds (y 15)
+TAKEOFF_ROWS_Y = (
+    -0.9,
+    -2.6,
+    -4.3,
+)  # take-off side, between the bounds (y -5) and the wall face (y 0)
+LANDING_ROWS_Y = (12.4, 14.1)  # landing side, between the last poles (y 8.8) and the bounds (y 15)
 
 
 def default_core() -> int:
@@ -54,12 +58,16 @@ def arena_with_pads(arena, n: int):
     while x <= b.x_max - 0.8 + 1e-9:
         xs.append(round(x, 3))
         x += PAD_PITCH_M
-    points = [(x, y) for y in TAKEOFF_ROWS_Y for x in xs] + [(x, y) for y in LANDING_ROWS_Y for x in xs]
+    points = [(x, y) for y in TAKEOFF_ROWS_Y for x in xs] + [
+        (x, y) for y in LANDING_ROWS_Y for x in xs
+    ]
     clearance = obstacles_from_arena(arena).clearance(np.array(points))
     free = [p for p, c in zip(points, clearance) if c > arena.drone.inflation_radius_m + 0.1]
     if len(free) < n:
         raise ValueError(f"only {len(free)} free pad positions for {n} drones")
-    pads = [Pad(name=f"bench_pad{i + 1}", x=x, y=y, yaw_deg=90.0) for i, (x, y) in enumerate(free[:n])]
+    pads = [
+        Pad(name=f"bench_pad{i + 1}", x=x, y=y, yaw_deg=90.0) for i, (x, y) in enumerate(free[:n])
+    ]
     return arena.model_copy(update={"pads": pads, "name": arena.name})
 
 
@@ -86,9 +94,14 @@ def child_main(args: dict) -> dict:
     t0 = time.perf_counter()
     warm_up()  # numba kernels loaded (or compiled) before timing, like the roadmap
     jit_warmup_s = time.perf_counter() - t0
-    options = SimOptions(drones=args["drones"], seed=args.get("seed", SEED), duration_s=args["duration_s"],
-                         camera=args.get("camera", "geometric"), stagger_s=args.get("stagger_s", STAGGER_S),
-                         record_path=None)
+    options = SimOptions(
+        drones=args["drones"],
+        seed=args.get("seed", SEED),
+        duration_s=args["duration_s"],
+        camera=args.get("camera", "geometric"),
+        stagger_s=args.get("stagger_s", STAGGER_S),
+        record_path=None,
+    )
     c0, w0 = time.process_time(), time.perf_counter()
     result = run_simulation(graph, arena, options)
     wall_s, cpu_s = time.perf_counter() - w0, time.process_time() - c0
@@ -143,8 +156,13 @@ def run_child(args: dict, timeout_s: float | None = None) -> dict:
     peak RSS in MB (``getrusage(RUSAGE_CHILDREN).ru_maxrss`` in the launcher)."""
     child = [sys.executable, "-m", "benchmarks.bench_sim", "--child", json.dumps(args)]
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen([sys.executable, "-S", "-c", LAUNCHER] + child, cwd=ROOT, stdout=out, stderr=err,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-S", "-c", LAUNCHER, *child],
+            cwd=ROOT,
+            stdout=out,
+            stderr=err,
+            start_new_session=True,
+        )
         try:
             proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -157,14 +175,23 @@ def run_child(args: dict, timeout_s: float | None = None) -> dict:
         launcher = [json.loads(x[9:]) for x in lines if x.startswith("LAUNCHER ")]
         results = [x for x in lines if x.startswith("{")]
         if proc.returncode != 0 or not launcher or launcher[-1]["rc"] != 0 or not results:
-            return {"drones": args["drones"], "error": f"exit {proc.returncode}: {err.read()[-2000:]}"}
+            return {
+                "drones": args["drones"],
+                "error": f"exit {proc.returncode}: {err.read()[-2000:]}",
+            }
         result = json.loads(results[-1])
         result["peak_rss_mb"] = round(launcher[-1]["maxrss_kb"] / 1024.0, 1)  # Linux: kB
         return result
 
 
-def run(quick: bool = False, counts: tuple[int, ...] = COUNTS, duration_s: float | None = None,
-        camera_duration_s: float | None = None, core: int | None = None, camera: bool = True) -> dict:
+def run(
+    quick: bool = False,
+    counts: tuple[int, ...] = COUNTS,
+    duration_s: float | None = None,
+    camera_duration_s: float | None = None,
+    core: int | None = None,
+    camera: bool = True,
+) -> dict:
     duration = duration_s if duration_s is not None else (20.0 if quick else 60.0)
     cam_duration = camera_duration_s if camera_duration_s is not None else (8.0 if quick else 20.0)
     core = default_core() if core is None else core

@@ -36,9 +36,18 @@ def free_port() -> int:
 
 
 def _pose(drone_id: int, stamp_ns: int, seq: int):
-    from imavctl.agent.messages import PoseShare
+    from imavctl.messages import PoseShare
 
-    return PoseShare(drone_id=drone_id, stamp_s=stamp_ns / 1e9, seq=seq, x=1.0, y=2.0, z=1.5, yaw_rad=0.5, in_system=True)
+    return PoseShare(
+        drone_id=drone_id,
+        stamp_s=stamp_ns / 1e9,
+        seq=seq,
+        x=1.0,
+        y=2.0,
+        z=1.5,
+        yaw_rad=0.5,
+        in_system=True,
+    )
 
 
 def echo_main(listen: int, connect: int, count: int, timeout_s: float) -> dict:
@@ -59,13 +68,20 @@ def echo_main(listen: int, connect: int, count: int, timeout_s: float) -> dict:
             if len(latencies_ms) >= count:
                 done.set()
 
-    with open_session(connect=[f"tcp/127.0.0.1:{connect}"], listen=[f"tcp/127.0.0.1:{listen}"]) as session:
+    with open_session(
+        connect=[f"tcp/127.0.0.1:{connect}"], listen=[f"tcp/127.0.0.1:{listen}"]
+    ) as session:
         bus = EchoBus(session, SWARM, 2)
         print("ready", flush=True)
         done.wait(timeout_s)
         time.sleep(0.2)  # let the last echoes out
         bus.close()
-    return {"one_way_ms": latencies_ms, "rejected": bus.rejected, "last_rejection": bus.last_rejection, "received": bus.received}
+    return {
+        "one_way_ms": latencies_ms,
+        "rejected": bus.rejected,
+        "last_rejection": bus.last_rejection,
+        "received": bus.received,
+    }
 
 
 def pub_main(listen: int, connect: int, count: int, timeout_s: float) -> dict:
@@ -85,7 +101,9 @@ def pub_main(listen: int, connect: int, count: int, timeout_s: float) -> dict:
                 rtt_ms.append((now_ns - message.stamp_s * 1e9) / 1e6)
 
     t_end = time.monotonic() + timeout_s
-    with open_session(connect=[f"tcp/127.0.0.1:{connect}"], listen=[f"tcp/127.0.0.1:{listen}"]) as session:
+    with open_session(
+        connect=[f"tcp/127.0.0.1:{connect}"], listen=[f"tcp/127.0.0.1:{listen}"]
+    ) as session:
         bus = PubBus(session, SWARM, 1)
         # warm-up (seq < COUNTED_SEQ, not counted) until the route both ways works
         warm = 0
@@ -101,7 +119,13 @@ def pub_main(listen: int, connect: int, count: int, timeout_s: float) -> dict:
             time.sleep(max(0.0, next_t - time.monotonic()))
         time.sleep(0.3)
         bus.close()
-    return {"rtt_ms": rtt_ms, "warmed_up": echoed.is_set(), "warm_up_messages": warm, "rejected": bus.rejected, "last_rejection": bus.last_rejection}
+    return {
+        "rtt_ms": rtt_ms,
+        "warmed_up": echoed.is_set(),
+        "warm_up_messages": warm,
+        "rejected": bus.rejected,
+        "last_rejection": bus.last_rejection,
+    }
 
 
 def _stats(prefix: str, values: list[float], sent: int) -> dict:
@@ -118,21 +142,35 @@ def run(quick: bool = False, count: int | None = None) -> dict:
     timeout_s = 15.0 + count / RATE_HZ
     p_pub, p_echo = free_port(), free_port()
     cmd = [sys.executable, "-m", "benchmarks.bench_zenoh"]
-    echo = subprocess.Popen(cmd + ["--echo", str(p_echo), str(p_pub), str(count), str(timeout_s)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    echo = subprocess.Popen(
+        [*cmd, "--echo", str(p_echo), str(p_pub), str(count), str(timeout_s)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         first = echo.stdout.readline()
         if first.strip() != "ready":
-            return {"zenoh_error": f"echo process did not start: {first} {echo.stderr.read()[-1000:]}"}
-        pub = subprocess.run(cmd + ["--pub", str(p_pub), str(p_echo), str(count), str(timeout_s)],
-                             cwd=ROOT, capture_output=True, text=True, timeout=timeout_s + 30)
+            return {
+                "zenoh_error": f"echo process did not start: {first} {echo.stderr.read()[-1000:]}"
+            }
+        pub = subprocess.run(
+            [*cmd, "--pub", str(p_pub), str(p_echo), str(count), str(timeout_s)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s + 30,
+        )
         echo_out, echo_err = echo.communicate(timeout=timeout_s + 30)
     finally:
         if echo.poll() is None:
             echo.kill()
             echo.wait()
     if pub.returncode != 0 or echo.returncode != 0:
-        return {"zenoh_error": f"pub exit {pub.returncode}: {pub.stderr[-800:]} / echo exit {echo.returncode}: {echo_err[-800:]}"}
+        return {
+            "zenoh_error": f"pub exit {pub.returncode}: {pub.stderr[-800:]} / echo exit {echo.returncode}: {echo_err[-800:]}"
+        }
     one_way = json.loads(echo_out.strip().splitlines()[-1])["one_way_ms"]
     rtt = json.loads(pub.stdout.strip().splitlines()[-1])["rtt_ms"]
     out = {"zenoh_messages_sent": count, "zenoh_rate_hz": RATE_HZ}

@@ -76,7 +76,9 @@ def read_toml(path: Path) -> dict[str, Any]:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise UsageError(f"cannot read file: {exc.strerror or exc}", SourceLocation(str(path))) from None
+        raise UsageError(
+            f"cannot read file: {exc.strerror or exc}", SourceLocation(str(path))
+        ) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -85,8 +87,10 @@ def read_toml(path: Path) -> dict[str, Any]:
         lineno = colno = None
         if found:  # Python 3.11's tomllib only gives the position inside the message
             lineno, colno = int(found.group(1)), int(found.group(2))
-            msg = msg[: found.start()] + msg[found.end():]
-        raise ConfigError(f"invalid TOML: {msg}", SourceLocation(str(path), lineno, colno)) from None
+            msg = msg[: found.start()] + msg[found.end() :]
+        raise ConfigError(
+            f"invalid TOML: {msg}", SourceLocation(str(path), lineno, colno)
+        ) from None
 
 
 def load_model(model: type[M], path: Path) -> M:

@@ -138,9 +138,15 @@ def _rot9(yaw: float, pitch: float, roll: float) -> tuple[float, ...]:
     cp, sp = math.cos(pitch), math.sin(pitch)
     cr, sr = math.cos(roll), math.sin(roll)
     return (
-        cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
-        sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
-        -sp, cp * sr, cp * cr,
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
     )
 
 
@@ -150,43 +156,71 @@ def _drot9(yaw: float, pitch: float, roll: float) -> tuple[tuple[float, ...], ..
     cp, sp = math.cos(pitch), math.sin(pitch)
     cr, sr = math.cos(roll), math.sin(roll)
     d_yaw = (
-        -sy * cp, -sy * sp * sr - cy * cr, -sy * sp * cr + cy * sr,
-        cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
-        0.0, 0.0, 0.0,
+        -sy * cp,
+        -sy * sp * sr - cy * cr,
+        -sy * sp * cr + cy * sr,
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        0.0,
+        0.0,
+        0.0,
     )
     d_pitch = (
-        -cy * sp, cy * cp * sr, cy * cp * cr,
-        -sy * sp, sy * cp * sr, sy * cp * cr,
-        -cp, -sp * sr, -sp * cr,
+        -cy * sp,
+        cy * cp * sr,
+        cy * cp * cr,
+        -sy * sp,
+        sy * cp * sr,
+        sy * cp * cr,
+        -cp,
+        -sp * sr,
+        -sp * cr,
     )
     d_roll = (
-        0.0, cy * sp * cr + sy * sr, -cy * sp * sr + sy * cr,
-        0.0, sy * sp * cr - cy * sr, -sy * sp * sr - cy * cr,
-        0.0, cp * cr, -cp * sr,
+        0.0,
+        cy * sp * cr + sy * sr,
+        -cy * sp * sr + sy * cr,
+        0.0,
+        sy * sp * cr - cy * sr,
+        -sy * sp * sr - cy * cr,
+        0.0,
+        cp * cr,
+        -cp * sr,
     )
     return d_yaw, d_pitch, d_roll
 
 
-def _euler5(r00: float, r10: float, r20: float, r21: float, r22: float) -> tuple[float, float, float]:
+def _euler5(
+    r00: float, r10: float, r20: float, r21: float, r22: float
+) -> tuple[float, float, float]:
     """euler_zyx from the five entries it reads."""
     pitch = -math.asin(max(-1.0, min(1.0, r20)))
     return math.atan2(r10, r00), pitch, math.atan2(r21, r22)
 
 
-def _euler5_weights(r00: float, r10: float, r20: float, r21: float, r22: float) -> tuple[float, ...]:
+def _euler5_weights(
+    r00: float, r10: float, r20: float, r21: float, r22: float
+) -> tuple[float, ...]:
     """The non-zero entries of _euler_zyx_jacobian: d yaw/d(r00, r10), d pitch/d r20, d roll/d(r21, r22)."""
     n_yaw = r00 * r00 + r10 * r10
     n_roll = r21 * r21 + r22 * r22
     return (
-        -r10 / n_yaw, r00 / n_yaw,
+        -r10 / n_yaw,
+        r00 / n_yaw,
         -1.0 / math.sqrt(max(1e-300, 1.0 - r20 * r20)),
-        r22 / n_roll, -r21 / n_roll,
+        r22 / n_roll,
+        -r21 / n_roll,
     )
 
 
 def _pose6(a) -> list[float]:
     """The first six entries of a pose (array, tuple or list) as Python floats."""
-    return np.asarray(a[:6], dtype=float).tolist() if isinstance(a, np.ndarray) else [float(v) for v in a[:6]]
+    return (
+        np.asarray(a[:6], dtype=float).tolist()
+        if isinstance(a, np.ndarray)
+        else [float(v) for v in a[:6]]
+    )
 
 
 def compose(a: Array, b: Array) -> Array:
@@ -207,7 +241,9 @@ def compose(a: Array, b: Array) -> Array:
             ax + a00 * bx + a01 * by + a02 * bz,
             ay + a10 * bx + a11 * by + a12 * bz,
             az + a20 * bx + a21 * by + a22 * bz,
-            yaw, pitch, roll,
+            yaw,
+            pitch,
+            roll,
         ]
     )
 
@@ -223,7 +259,9 @@ def inverse(a: Array) -> Array:
             -(a00 * ax + a10 * ay + a20 * az),
             -(a01 * ax + a11 * ay + a21 * az),
             -(a02 * ax + a12 * ay + a22 * az),
-            yaw, pitch, roll,
+            yaw,
+            pitch,
+            roll,
         ]
     )
 
@@ -274,8 +312,12 @@ def compose_with_jacobians(a: Array, b: Array) -> tuple[Array, Array, Array]:
     cols_a = []  # (dpos 3, dangle 3) per a-angle
     for d in _drot9(*ea):
         cols_a.append(
-            (d[0] * bx + d[1] * by + d[2] * bz, d[3] * bx + d[4] * by + d[5] * bz,
-             d[6] * bx + d[7] * by + d[8] * bz, *angle_rows(d, rb))
+            (
+                d[0] * bx + d[1] * by + d[2] * bz,
+                d[3] * bx + d[4] * by + d[5] * bz,
+                d[6] * bx + d[7] * by + d[8] * bz,
+                *angle_rows(d, rb),
+            )
         )
     cols_b = [angle_rows(ra, d) for d in _drot9(*eb)]
     (p0, p1, p2), (q0, q1, q2), (s0, s1, s2) = cols_a[0][:3], cols_a[1][:3], cols_a[2][:3]

@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numba
 
@@ -46,7 +46,9 @@ def _sources_fingerprint(package: Path) -> str:
     return digest.hexdigest()
 
 
-def _drop_stale_kernel_cache(package: Path = _PACKAGE, fingerprint_file: Path = _FINGERPRINT) -> int:
+def _drop_stale_kernel_cache(
+    package: Path = _PACKAGE, fingerprint_file: Path = _FINGERPRINT
+) -> int:
     """Delete the package's cached kernels (*.nbi, *.nbc) if any source changed since they were
     written; returns how many files were deleted. A read-only install is left alone."""
     try:

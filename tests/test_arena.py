@@ -23,9 +23,11 @@ def test_imav_arena_matches_the_reference(imav_arena):
         ys = [a.marker_by_id[i].y for i in pole.marker_ids]
         assert math.isclose(sum(xs) / 4, pole.center[0], abs_tol=1e-9)
         assert math.isclose(sum(ys) / 4, pole.center[1], abs_tol=1e-9)
-    big = dict((w.name, w) for _, w in a.windows)["big_window"]
-    small = dict((w.name, w) for _, w in a.windows)["small_window"]
-    assert math.isclose(big.width_m, 1.64, abs_tol=1e-9) and math.isclose(small.width_m, 0.90, abs_tol=1e-9)
+    big = {w.name: w for _, w in a.windows}["big_window"]
+    small = {w.name: w for _, w in a.windows}["small_window"]
+    assert math.isclose(big.width_m, 1.64, abs_tol=1e-9) and math.isclose(
+        small.width_m, 0.90, abs_tol=1e-9
+    )
     assert a.drone.inflation_radius_m == pytest.approx(0.50)
     assert len(a.pads) >= 7
     assert (a.pads[0].x, a.pads[0].y) == (6.8, -3.5)
@@ -36,7 +38,9 @@ def test_pads_and_landing_spots_are_farther_apart_than_the_drone_keep_out(imav_a
     from imavctl.planning import PlannerConfig
 
     for arena in (imav_arena, lab_arena):
-        keep_out = PlannerConfig().keepout_m(arena.drone.inflation_radius_m, arena.drone.neighbour_radius_m)
+        keep_out = PlannerConfig().keepout_m(
+            arena.drone.inflation_radius_m, arena.drone.neighbour_radius_m
+        )
         pads = [(p.x, p.y) for p in arena.pads]
         for group in (pads, arena.landing_zone.spots):
             for i in range(len(group)):
@@ -61,7 +65,9 @@ def test_small_window_too_narrow_big_window_fits(imav_arena):
 
 
 def test_agent_a_priori_map_has_closed_unknown_windows(imav_arena):
-    a_priori = obstacles_from_arena(imav_arena, include_unknown_poles=False, open_windows=known_windows(imav_arena))
+    a_priori = obstacles_from_arena(
+        imav_arena, include_unknown_poles=False, open_windows=known_windows(imav_arena)
+    )
     clearance, _, _ = a_priori.segment_clearance((1.77, -1.0), (1.77, 1.0))
     assert clearance < 0  # solid until the windows are mapped
     assert "C5" not in a_priori.names

@@ -26,13 +26,15 @@ def test_bench_pads_for_30_drones_are_apart_and_free():
 
 
 def test_sim_child_reports_rates_and_memory():
-    r = bench_sim.run_child({"drones": 2, "duration_s": 0.5, "core": bench_sim.default_core()}, timeout_s=120)
+    r = bench_sim.run_child(
+        {"drones": 2, "duration_s": 0.5, "core": bench_sim.default_core()}, timeout_s=120
+    )
     assert "error" not in r, r.get("error")
     assert r["drones"] == 2 and abs(r["sim_time_s"] - 0.5) < 0.01
     for k in ("rtf", "rtf_cpu", "roadmap_build_s", "peak_rss_mb", "wall_s", "cpu_s"):
         assert isinstance(r[k], float) and r[k] > 0, k
     assert r["peak_rss_mb"] > 20  # an interpreter with numpy is never smaller
-    assert r["launched"] == 1    # stagger 1 s: the second drone starts at t = 1 s
+    assert r["launched"] == 1  # stagger 1 s: the second drone starts at t = 1 s
 
 
 def test_estimators_and_zenoh_keys():
@@ -47,10 +49,17 @@ def test_estimators_and_zenoh_keys():
 
 
 def test_targets_report_pass_miss_and_na():
-    doc = {"sim_rtf": {"5": 25.0, "30": 0.5}, "sim_rtf_cpu": {"5": 30.0, "30": 1.5}, "replan_ms_p99": 2.0}
+    doc = {
+        "sim_rtf": {"5": 25.0, "30": 0.5},
+        "sim_rtf_cpu": {"5": 30.0, "30": 1.5},
+        "replan_ms_p99": 2.0,
+    }
     by_key = {t["key"]: t for t in cli.targets(doc)}
     assert by_key["sim_rtf.5"]["result"] == "pass"
-    assert by_key["sim_rtf.30"]["result"] == "miss" and by_key["sim_rtf.30"]["result_cpu_time"] == "pass"
+    assert (
+        by_key["sim_rtf.30"]["result"] == "miss"
+        and by_key["sim_rtf.30"]["result_cpu_time"] == "pass"
+    )
     assert by_key["replan_ms_p99"]["result"] == "pass"
     assert by_key["zenoh_pose_latency_ms_p99"]["result"] == "n/a"
     assert percentile([1.0, 2.0, 3.0, 4.0], 50) == 2.5

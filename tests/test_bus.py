@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from imavctl.agent.messages import PoseShare
 from imavctl.comms.bus import InProcessNetwork, LinkQuality
+from imavctl.messages import PoseShare
 
 
 def _msg(i, t=0.0):
@@ -49,9 +49,11 @@ def test_silenced_sender_reaches_nobody():
 def _message_classes():
     import dataclasses
 
-    from imavctl.agent import messages
+    from imavctl import messages
 
-    return [c for c in vars(messages).values() if isinstance(c, type) and dataclasses.is_dataclass(c)]
+    return [
+        c for c in vars(messages).values() if isinstance(c, type) and dataclasses.is_dataclass(c)
+    ]
 
 
 @pytest.mark.parametrize("cls", _message_classes(), ids=lambda c: c.__name__)
@@ -64,8 +66,13 @@ def test_messages_fast_init_is_the_dataclass_init(cls):
 
     fields = dataclasses.fields(cls)
     plain = dataclasses.make_dataclass(
-        cls.__name__, [(f.name, f.type, f) for f in fields], frozen=True, slots=True)
-    required = [f for f in fields if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+        cls.__name__, [(f.name, f.type, f) for f in fields], frozen=True, slots=True
+    )
+    required = [
+        f
+        for f in fields
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
     values = {f.name: (k + 1) * 1.5 for k, f in enumerate(fields)}
     # only the required fields: the defaults and factories fill the rest
     a = cls(*[values[f.name] for f in required])
@@ -77,7 +84,7 @@ def test_messages_fast_init_is_the_dataclass_init(cls):
         else:
             assert x == y, f.name
     factory_fields = [f.name for f in fields if f.default_factory is not dataclasses.MISSING]
-    for name in factory_fields:   # a fresh object per instance
+    for name in factory_fields:  # a fresh object per instance
         assert getattr(a, name) is not getattr(cls(*[values[f.name] for f in required]), name)
     # every field given, by keyword
     full = cls(**values)

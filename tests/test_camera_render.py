@@ -42,7 +42,7 @@ def test_pixel_noise_is_zero_mean_with_the_configured_spread(renderer):
     pose = (6.8, -3.5, 1.5, math.pi / 2, 0.0, 0.0)
     clean = renderer.render(pose).astype(float)
     noisy = renderer.render(pose, rng=np.random.default_rng(11)).astype(float)
-    mid = (clean > 20) & (clean < 235)                  # away from the clipping at 0 and 255
+    mid = (clean > 20) & (clean < 235)  # away from the clipping at 0 and 255
     diff = (noisy - clean)[mid]
     assert mid.sum() > 100_000
     # rounded to uint8: no bias, 1/12 added to the variance

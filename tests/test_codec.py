@@ -9,15 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from imavctl.agent.messages import (
-    DroneCommand,
-    FlightMode,
-    MarkerObservation,
-    MarkerObservations,
-    ModeCommand,
-    Navdata,
-    PoseShare,
-)
 from imavctl.comms import codec
 from imavctl.comms.codec import (
     AgentStatusMessage,
@@ -30,6 +21,15 @@ from imavctl.comms.codec import (
     encode,
 )
 from imavctl.errors import MessageError
+from imavctl.messages import (
+    DroneCommand,
+    FlightMode,
+    MarkerObservation,
+    MarkerObservations,
+    ModeCommand,
+    Navdata,
+    PoseShare,
+)
 
 pos = st.floats(-50.0, 50.0, allow_nan=False)
 ang = st.floats(-math.pi, math.pi, allow_nan=False)
@@ -66,17 +66,23 @@ observation = st.builds(
     pose_in_drone=st.tuples(pos, pos, pos, ang, ang, ang),
     range_m=st.floats(0.0, 20.0),
 )
-cameras = st.builds(MarkerObservations, time_s=stamp, observations=st.lists(observation, max_size=8).map(tuple))
+cameras = st.builds(
+    MarkerObservations, time_s=stamp, observations=st.lists(observation, max_size=8).map(tuple)
+)
 json_leaf = st.one_of(st.none(), st.booleans(), st.integers(-1000, 1000), pos, st.text(max_size=20))
 json_tree = st.recursive(
     json_leaf,
-    lambda inner: st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=8), inner, max_size=4)),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=8), inner, max_size=4)
+    ),
     max_leaves=12,
 )
 statuses = st.builds(
     lambda i, extra: AgentStatusMessage({**extra, "drone_id": i}),
     st.integers(0, 20),
-    st.dictionaries(st.text(min_size=1, max_size=10).filter(lambda k: k != "drone_id"), json_tree, max_size=5),
+    st.dictionaries(
+        st.text(min_size=1, max_size=10).filter(lambda k: k != "drone_id"), json_tree, max_size=5
+    ),
 )
 messages = st.one_of(
     poses,
@@ -95,7 +101,11 @@ messages = st.one_of(
 
 def _normalize(message):
     """Statuses come back with lists where tuples went in (JSON has no tuples)."""
-    return json.loads(json.dumps(message.status)) if isinstance(message, AgentStatusMessage) else message
+    return (
+        json.loads(json.dumps(message.status))
+        if isinstance(message, AgentStatusMessage)
+        else message
+    )
 
 
 @settings(max_examples=300, deadline=None)
@@ -214,15 +224,35 @@ def test_encode_refuses_what_decode_would_reject():
         encode(PoseShare(1, 0.0, 0, float("nan"), 0.0, 0.0, 0.0, True))
     with pytest.raises(MessageError, match="not a wire message type"):
         encode(object())
-    assert set(codec.message_types()) >= {"pose", "navdata", "cmd", "mode", "camera", "operator", "status"}
+    assert set(codec.message_types()) >= {
+        "pose",
+        "navdata",
+        "cmd",
+        "mode",
+        "camera",
+        "operator",
+        "status",
+    }
 
 
 def test_status_records_are_made_json_safe():
     """An AgentStatus dict holds NaN (unknown sigma/battery) and tuples: sent as null and lists."""
-    status = {"drone_id": 2, "localization_sigma_m": float("nan"), "battery_pct": float("inf"),
-              "neighbours": [{"id": 1, "online": True, "age_s": 0.25}], "pose": (1.0, 2.0, 3.0)}
+    status = {
+        "drone_id": 2,
+        "localization_sigma_m": float("nan"),
+        "battery_pct": float("inf"),
+        "neighbours": [{"id": 1, "online": True, "age_s": 0.25}],
+        "pose": (1.0, 2.0, 3.0),
+    }
     back = decode(encode(AgentStatusMessage(status)))
-    assert back.status == {"drone_id": 2, "localization_sigma_m": None, "battery_pct": None,
-                           "neighbours": [{"id": 1, "online": True, "age_s": 0.25}], "pose": [1.0, 2.0, 3.0]}
-    summary = decode(encode(AgentSummaryMessage(3, 777, {"rms_yaw_deg": float("nan"), "conflicts": 2})))
+    assert back.status == {
+        "drone_id": 2,
+        "localization_sigma_m": None,
+        "battery_pct": None,
+        "neighbours": [{"id": 1, "online": True, "age_s": 0.25}],
+        "pose": [1.0, 2.0, 3.0],
+    }
+    summary = decode(
+        encode(AgentSummaryMessage(3, 777, {"rms_yaw_deg": float("nan"), "conflicts": 2}))
+    )
     assert summary == AgentSummaryMessage(3, 777, {"rms_yaw_deg": None, "conflicts": 2})

@@ -16,7 +16,7 @@ from imavctl.errors import MessageError
 def _frame() -> np.ndarray:
     rng = np.random.default_rng(3)
     image = np.full((360, 640), 120, dtype=np.uint8)
-    image[100:200, 300:420] = 20                         # a dark square, as a marker's border
+    image[100:200, 300:420] = 20  # a dark square, as a marker's border
     image += rng.integers(0, 4, size=image.shape, dtype=np.uint8)
     return image
 
@@ -30,9 +30,15 @@ def test_frame_round_trip_keeps_time_size_and_pixels_within_jpeg_error():
     assert np.abs(back.astype(int) - image.astype(int)).mean() < 2.0
 
 
-@pytest.mark.parametrize("bad", [
-    b"", b"IMF1", b"JSON{}", b"IMF1" + b"\x00" * 12 + b"not a jpeg",
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        b"",
+        b"IMF1",
+        b"JSON{}",
+        b"IMF1" + b"\x00" * 12 + b"not a jpeg",
+    ],
+)
 def test_malformed_frames_are_message_errors(bad):
     with pytest.raises(MessageError, match="malformed frame"):
         codec.decode_frame(bad)
@@ -40,7 +46,10 @@ def test_malformed_frames_are_message_errors(bad):
 
 def test_header_and_image_must_agree():
     raw = codec.encode_frame(1.0, _frame())
-    lying = struct.pack(codec.FRAME_HEADER, codec.FRAME_MAGIC, 1.0, 320, 240) + raw[struct.calcsize(codec.FRAME_HEADER):]
+    lying = (
+        struct.pack(codec.FRAME_HEADER, codec.FRAME_MAGIC, 1.0, 320, 240)
+        + raw[struct.calcsize(codec.FRAME_HEADER) :]
+    )
     with pytest.raises(MessageError, match="header says 320x240"):
         codec.decode_frame(lying)
     nan_time = struct.pack(codec.FRAME_HEADER, codec.FRAME_MAGIC, float("nan"), 640, 360) + raw[16:]

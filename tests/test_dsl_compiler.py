@@ -10,7 +10,7 @@ import pytest
 from imavctl.dsl.checks import PointChecker, check_leg
 from imavctl.dsl.compiler import compile_mission, did_you_mean, find_arena_file, load_mission
 from imavctl.dsl.summary import summarize
-from imavctl.dsl.taskgraph import GotoTask, HoverTask, LandTask, LapsTask, TakeOffTask, TaskGraph
+from imavctl.dsl.taskgraph import HoverTask, LandTask, LapsTask, TaskGraph
 from imavctl.errors import ImavError, UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -18,8 +18,15 @@ HEAD = 'mission "t" in arena "imav2013"\n'
 
 # original_code_facts.md Sec. 3.2 (Set A): laps waypoint -> pole looked at
 ORIGINAL_LAPS = [
-    ((-0.3, 1.7), "P2"), ((-0.3, 6.0), "P2"), ((-0.3, 10.3), "P3"), ((4.0, 10.3), "P3"),
-    ((8.3, 10.3), "P4"), ((8.3, 6.0), "P4"), ((8.3, 1.7), "P1"), ((4.0, 1.7), "P1"), ((-0.3, 1.7), "P2"),
+    ((-0.3, 1.7), "P2"),
+    ((-0.3, 6.0), "P2"),
+    ((-0.3, 10.3), "P3"),
+    ((4.0, 10.3), "P3"),
+    ((8.3, 10.3), "P4"),
+    ((8.3, 6.0), "P4"),
+    ((8.3, 1.7), "P1"),
+    ((4.0, 1.7), "P1"),
+    ((-0.3, 1.7), "P2"),
 ]
 
 
@@ -31,7 +38,12 @@ def test_imav2013_mission_is_the_original(imav_arena):
     graph, arena = load_mission(ROOT / "missions" / "imav2013.imav")
     assert arena.name == "imav2013" and graph.arena == "imav2013"
     s = graph.settings
-    assert (s.altitude_m, s.tolerance.x_m, s.tolerance.z_m, s.tolerance.yaw_deg) == (1.5, 0.4, 0.4, 20.0)
+    assert (s.altitude_m, s.tolerance.x_m, s.tolerance.z_m, s.tolerance.yaw_deg) == (
+        1.5,
+        0.4,
+        0.4,
+        20.0,
+    )
     assert (s.neighbour_timeout_s, s.offline_grace_s) == (5.0, 10.0)
     kinds = [t.kind for t in graph.tasks]
     assert kinds == ["take_off", "hover", "goto", "goto", "goto", "laps", "goto", "land"]
@@ -39,9 +51,17 @@ def test_imav2013_mission_is_the_original(imav_arena):
     climb = graph.tasks[2]
     assert climb.keep_xy and climb.target[2] == 1.5 and climb.look_at.yaw_deg == 90.0
     front = graph.tasks[3]
-    assert front.target == (1.2, -3.0, 1.5) and front.point_name == "window_front" and front.look_at.yaw_deg == 90.0
+    assert (
+        front.target == (1.2, -3.0, 1.5)
+        and front.point_name == "window_front"
+        and front.look_at.yaw_deg == 90.0
+    )
     cross = graph.tasks[4]
-    assert cross.target == (-0.3, 1.7, 1.5) and cross.look_at.pole == "P2" and cross.look_at.point == (1.2, 3.2)
+    assert (
+        cross.target == (-0.3, 1.7, 1.5)
+        and cross.look_at.pole == "P2"
+        and cross.look_at.point == (1.2, 3.2)
+    )
     laps = graph.tasks[5]
     assert isinstance(laps, LapsTask) and laps.budget_s == 300.0
     assert [(t.target[:2], t.look_at.pole) for t in laps.body] == ORIGINAL_LAPS
@@ -50,7 +70,7 @@ def test_imav2013_mission_is_the_original(imav_arena):
     land = graph.tasks[7]
     assert isinstance(land, LandTask) and land.in_zone and land.spots[0] == (5.3, 14.0)
     assert land.look_at.kind == "direction" and land.look_at.yaw_deg == -90.0
-    assert land.hover_before_s == 0.5   # the original hovered 0.5 s over the landing point
+    assert land.hover_before_s == 0.5  # the original hovered 0.5 s over the landing point
     # spans point back at the source: the laps task starts on the `laps for 5 min:` line
     src = (ROOT / "missions" / "imav2013.imav").read_text().split("\n")
     assert src[laps.span.line - 1].startswith("laps for 5 min:")
@@ -70,7 +90,9 @@ def test_summary_numbers(imav_arena):
     legs += math.dist((-0.3, 1.7), (8.3, 13.3)) + math.dist((8.3, 13.3), (5.3, 14.0))
     assert summary.path_length_m == pytest.approx(legs, abs=0.01)
     flown = legs - 34.4 + 5 * 34.4
-    expected = 3.0 + 1.0 + flown / 0.5 + 0.5 + 1.5 / 0.5   # take-off, hover, legs, hover over the spot, landing
+    expected = (
+        3.0 + 1.0 + flown / 0.5 + 0.5 + 1.5 / 0.5
+    )  # take-off, hover, legs, hover over the spot, landing
     assert summary.estimated_duration_s == pytest.approx(expected, abs=0.1)
 
 
@@ -138,7 +160,10 @@ def test_first_leg_starts_at_the_first_pad(imav_arena):
 
 
 def test_laps_closing_leg_is_checked(imav_arena):
-    text = HEAD + "take-off\ngoto (1.8, 1.7)\nlaps for 1 min:\n    (6.35, 1.7)\n    (6.35, -1.5)\nland\n"
+    text = (
+        HEAD
+        + "take-off\ngoto (1.8, 1.7)\nlaps for 1 min:\n    (6.35, 1.7)\n    (6.35, -1.5)\nland\n"
+    )
     result = compile_mission(text, arena=imav_arena)
     msgs = [d.message for d in result.diagnostics]
     assert [d.code for d in result.diagnostics] == ["E303", "E303"]
@@ -146,7 +171,10 @@ def test_laps_closing_leg_is_checked(imav_arena):
 
 
 def test_names_resolve_in_order_and_suggest(imav_arena):
-    text = HEAD + "point a = (1, 2, 1.2)\ntake-off\ngoto a looking at window_front\ngoto window_front\nland\n"
+    text = (
+        HEAD
+        + "point a = (1, 2, 1.2)\ntake-off\ngoto a looking at window_front\ngoto window_front\nland\n"
+    )
     result = compile_mission(text, arena=imav_arena)
     assert result.valid, [d.message for d in result.diagnostics]
     goto = result.graph.tasks[1]
@@ -190,7 +218,9 @@ def test_setting_warnings_keep_the_mission_valid(imav_arena):
 
 
 def test_yaw_is_wrapped(imav_arena):
-    result = compile_mission(HEAD + "take-off\ngoto (1, 2) facing 270 deg\nland facing -540\n", arena=imav_arena)
+    result = compile_mission(
+        HEAD + "take-off\ngoto (1, 2) facing 270 deg\nland facing -540\n", arena=imav_arena
+    )
     assert result.graph.tasks[1].look_at.yaw_deg == -90.0
     assert result.graph.tasks[2].look_at.yaw_deg == 180.0
 
@@ -204,8 +234,14 @@ def test_unknown_arena_still_checks_the_rest(tmp_path):
 
 
 def test_arena_lookup(tmp_path):
-    assert find_arena_file("imav2013", ROOT / "missions" / "imav2013.imav") == ROOT / "arenas" / "imav2013.toml"
-    assert find_arena_file("lab-small", ROOT / "examples" / "x.imav") == ROOT / "examples" / "lab_small.toml"
+    assert (
+        find_arena_file("imav2013", ROOT / "missions" / "imav2013.imav")
+        == ROOT / "arenas" / "imav2013.toml"
+    )
+    assert (
+        find_arena_file("lab-small", ROOT / "examples" / "x.imav")
+        == ROOT / "examples" / "lab_small.toml"
+    )
     assert find_arena_file("../arenas/imav2013", ROOT / "missions" / "x.imav") is None
 
 
@@ -224,7 +260,9 @@ def test_binary_file_is_a_located_finding(tmp_path):
     result = compile_mission(path)
     assert [(d.code, d.span.line, d.span.col) for d in result.diagnostics] == [("E003", 2, 1)]
     path.write_bytes(b"take-off\nla\x00nd\n")
-    assert [(d.code, d.span.line, d.span.col) for d in compile_mission(path).diagnostics] == [("E003", 2, 3)]
+    assert [(d.code, d.span.line, d.span.col) for d in compile_mission(path).diagnostics] == [
+        ("E003", 2, 3)
+    ]
 
 
 def test_the_language_reference_example_is_valid(imav_arena):
@@ -236,7 +274,10 @@ def test_the_language_reference_example_is_valid(imav_arena):
     assert result.valid and result.diagnostics == []
     kinds = [t.kind for t in result.graph.tasks]
     assert kinds == ["take_off", "hover", "sleep", "goto", "goto", "goto", "goto", "laps", "land"]
-    assert result.graph.settings.cruise_speed_mps == 0.5 and result.graph.settings.offline_grace_s == 10.0
+    assert (
+        result.graph.settings.cruise_speed_mps == 0.5
+        and result.graph.settings.offline_grace_s == 10.0
+    )
 
 
 def test_leg_check_is_replaceable(imav_arena):
@@ -253,4 +294,4 @@ def test_leg_check_is_replaceable(imav_arena):
     assert [d.code for d in result.diagnostics] == ["E303", "E303"]
     # the first leg from every drone's pad (pad 1 first), then the rest from the previous point
     first = [((p.x, p.y), (-0.3, 1.7), 1.5) for p in imav_arena.pads]
-    assert seen == first + [((-0.3, 1.7), (-0.3, 6.0), 1.5)]
+    assert seen == [*first, ((-0.3, 1.7), (-0.3, 6.0), 1.5)]

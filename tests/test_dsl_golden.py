@@ -66,7 +66,7 @@ def test_golden(path: Path):
     if status == 0:
         assert errors == []
     else:
-        assert set(c[:2] for c in errors) == {code[:2]}
+        assert {c[:2] for c in errors} == {code[:2]}
 
 
 def test_golden_locations_are_located():

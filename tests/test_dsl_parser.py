@@ -27,7 +27,9 @@ def test_units_and_defaults():
 
 
 def test_points_names_and_looks():
-    s = one("goto (1.2, -3.0, 1.0)\ngoto front looking at P2\ngoto (0, 0 m) looking at (1.2, 8.8)\n")
+    s = one(
+        "goto (1.2, -3.0, 1.0)\ngoto front looking at P2\ngoto (0, 0 m) looking at (1.2, 8.8)\n"
+    )
     p = s[0].target
     assert (p.x.value, p.y.value, p.z.value) == (1.2, -3.0, 1.0)
     assert isinstance(s[1].target, ast.NameRef) and s[1].target.name == "front"

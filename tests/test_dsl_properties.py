@@ -33,7 +33,9 @@ numbers = st.one_of(
     st.integers(-5, 400).map(str),
     st.sampled_from(["0", "-0.0", "1e400", "-1e999", "1e-400", ".5", "3."]),
 )
-names = st.sampled_from(["P1", "P2", "P3", "P4", "C5", "C6", "window_front", "final_landing", "a", "b", "P9", "zz"])
+names = st.sampled_from(
+    ["P1", "P2", "P3", "P4", "C5", "C6", "window_front", "final_landing", "a", "b", "P9", "zz"]
+)
 point = st.one_of(
     st.tuples(numbers, numbers).map(lambda p: f"({p[0]}, {p[1]})"),
     st.tuples(numbers, numbers, numbers).map(lambda p: f"({p[0]}, {p[1]}, {p[2]} m)"),
@@ -41,7 +43,9 @@ point = st.one_of(
 target = st.one_of(point, names)
 look = st.one_of(
     st.just(""),
-    st.tuples(numbers, st.sampled_from(["", " deg", " rad"])).map(lambda a: f" facing {a[0]}{a[1]}"),
+    st.tuples(numbers, st.sampled_from(["", " deg", " rad"])).map(
+        lambda a: f" facing {a[0]}{a[1]}"
+    ),
     target.map(lambda t: f" looking at {t}"),
 )
 duration = st.tuples(numbers, st.sampled_from(["", " s", " min"])).map(lambda d: f"{d[0]}{d[1]}")
@@ -61,9 +65,15 @@ simple = st.one_of(
     st.tuples(st.sampled_from(["a", "b", "P1"]), point).map(lambda t: f"point {t[0]} = {t[1]}"),
     st.sampled_from(['mission "m" in arena "imav2013"', 'mission "m" in arena "imav2031"']),
 )
-laps = st.tuples(duration, st.lists(st.tuples(target, look), min_size=1, max_size=4), st.sampled_from([2, 4, "\t"])).map(
-    lambda t: f"laps for {t[0]}:\n"
-    + "\n".join((t[2] if isinstance(t[2], str) else " " * t[2]) + f"{p}{lk}" for p, lk in t[1])
+laps = st.tuples(
+    duration,
+    st.lists(st.tuples(target, look), min_size=1, max_size=4),
+    st.sampled_from([2, 4, "\t"]),
+).map(
+    lambda t: (
+        f"laps for {t[0]}:\n"
+        + "\n".join((t[2] if isinstance(t[2], str) else " " * t[2]) + f"{p}{lk}" for p, lk in t[1])
+    )
 )
 programs = st.lists(st.one_of(simple, simple, simple, laps), max_size=12).map(
     lambda stmts: 'mission "gen" in arena "imav2013"\n' + "\n".join(stmts) + "\n"
@@ -94,9 +104,21 @@ def test_generated_programs_compile_or_fail_located(text):
 
 # valid by construction: free points on the poles' side of the wall, any order, any look
 
-FREE = [(-0.3, 1.7), (-0.3, 6.0), (-0.3, 10.3), (4.0, 10.3), (8.3, 10.3), (8.3, 6.0), (8.3, 1.7), (4.0, 1.7)]
+FREE = [
+    (-0.3, 1.7),
+    (-0.3, 6.0),
+    (-0.3, 10.3),
+    (4.0, 10.3),
+    (8.3, 10.3),
+    (8.3, 6.0),
+    (8.3, 1.7),
+    (4.0, 1.7),
+]
 free_point = st.tuples(st.sampled_from(FREE), st.booleans()).map(
-    lambda t: (t[0], f"({t[0][0] * 100:g} cm, {t[0][1] * 100:g} cm)" if t[1] else f"({t[0][0]}, {t[0][1]})")
+    lambda t: (
+        t[0],
+        f"({t[0][0] * 100:g} cm, {t[0][1] * 100:g} cm)" if t[1] else f"({t[0][0]}, {t[0][1]})",
+    )
 )
 good_look = st.one_of(
     st.just(""),
@@ -106,7 +128,9 @@ good_look = st.one_of(
 good_move = st.tuples(free_point, good_look)
 good_programs = st.tuples(
     st.lists(good_move, max_size=5),
-    st.lists(st.tuples(st.integers(1, 600), st.lists(good_move, min_size=1, max_size=5)), max_size=2),
+    st.lists(
+        st.tuples(st.integers(1, 600), st.lists(good_move, min_size=1, max_size=5)), max_size=2
+    ),
     st.sampled_from(["land", "land in landing zone", "land facing -90 deg"]),
     st.floats(1.0, 2.0).map(lambda z: round(z, 2)),
 )
@@ -127,7 +151,9 @@ def test_valid_programs_compile_to_their_tasks(parts):
     tasks = result.graph.tasks
     assert len(tasks) == 1 + 2 + len(moves) + len(laps_blocks) + 1
     for task, ((xy, _), _) in zip(tasks[3 : 3 + len(moves)], moves):
-        assert task.target[0] == pytest.approx(xy[0], abs=1e-9) and task.target[1] == pytest.approx(xy[1], abs=1e-9)
+        assert task.target[0] == pytest.approx(xy[0], abs=1e-9) and task.target[1] == pytest.approx(
+            xy[1], abs=1e-9
+        )
         assert task.target[2] == altitude
     for task, (budget, body) in zip(tasks[3 + len(moves) : -1], laps_blocks):
         assert task.kind == "laps" and task.budget_s == budget and len(task.body) == len(body)
@@ -189,7 +215,9 @@ def test_arbitrary_text_never_raises(text):
 def _mutate(lines: list[str], data) -> str:
     lines = list(lines)
     for _ in range(data.draw(st.integers(1, 4), label="n_mutations")):
-        op = data.draw(st.sampled_from(["delete", "duplicate", "swap", "flip", "number", "indent"]), label="op")
+        op = data.draw(
+            st.sampled_from(["delete", "duplicate", "swap", "flip", "number", "indent"]), label="op"
+        )
         i = data.draw(st.integers(0, len(lines) - 1), label="line")
         if op == "delete":
             del lines[i]
@@ -206,7 +234,21 @@ def _mutate(lines: list[str], data) -> str:
             numbers_in = list(re.finditer(r"-?\d+(\.\d+)?", lines[i]))
             if numbers_in:
                 m = data.draw(st.sampled_from(numbers_in), label="which")
-                new = data.draw(st.sampled_from(["1e400", "-1e400", "nan", "inf", "0", "-0", "1e-400", "99999999", "9" * 400]))
+                new = data.draw(
+                    st.sampled_from(
+                        [
+                            "1e400",
+                            "-1e400",
+                            "nan",
+                            "inf",
+                            "0",
+                            "-0",
+                            "1e-400",
+                            "99999999",
+                            "9" * 400,
+                        ]
+                    )
+                )
                 lines[i] = lines[i][: m.start()] + new + lines[i][m.end() :]
         elif op == "indent":
             lines[i] = data.draw(st.sampled_from(["  ", "\t", "      "])) + lines[i]
@@ -224,7 +266,9 @@ def test_mutations_exit_0_or_1_with_located_diagnostics(data):
     text = _mutate(MISSION_LINES, data)
     path = _TMP / "mutated.imav"
     path.write_text(text, encoding="utf-8")
-    result = runner.invoke(app, ["validate", str(path), "--arena", str(ROOT / "arenas" / "imav2013.toml")])
+    result = runner.invoke(
+        app, ["validate", str(path), "--arena", str(ROOT / "arenas" / "imav2013.toml")]
+    )
     assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
     assert result.exit_code in (0, 1), result.output
     assert "Traceback" not in result.output
@@ -240,7 +284,9 @@ def test_flipped_bytes_through_the_cli():
     path = _TMP / "bytes.imav"
     for k in (0, 100, 700, len(raw) - 2):
         path.write_bytes(raw[:k] + b"\xc3\x28" + raw[k + 1 :])
-        result = runner.invoke(app, ["validate", str(path), "--arena", str(ROOT / "arenas" / "imav2013.toml")])
+        result = runner.invoke(
+            app, ["validate", str(path), "--arena", str(ROOT / "arenas" / "imav2013.toml")]
+        )
         assert result.exit_code == 1 and "error[E003]" in result.output
 
 

@@ -15,9 +15,9 @@ from imavctl.geometry import (
     pose_difference,
     pose_to_matrix,
     rot_zyx,
+    world_to_body_xy,
     wrap_angle,
     wrap_angles,
-    world_to_body_xy,
 )
 
 coord = st.floats(-20, 20, allow_nan=False)
@@ -38,7 +38,9 @@ def test_wrap_is_idempotent_and_in_range(a):
 
 def test_wrap_handles_many_turns_unlike_the_original_single_step():
     assert math.isclose(wrap_angle(7 * math.pi + 0.1), -math.pi + 0.1, abs_tol=1e-9)
-    assert np.allclose(wrap_angles(np.array([3 * math.pi, -5 * math.pi / 2])), [-math.pi, -math.pi / 2])
+    assert np.allclose(
+        wrap_angles(np.array([3 * math.pi, -5 * math.pi / 2])), [-math.pi, -math.pi / 2]
+    )
 
 
 @given(poses)
@@ -112,7 +114,14 @@ def _ref_inverse(a):
 
 
 def _ref_drot(yaw, pitch, roll):
-    cy, sy, cp, sp, cr, sr = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+    cy, sy, cp, sp, cr, sr = (
+        math.cos(yaw),
+        math.sin(yaw),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(roll),
+        math.sin(roll),
+    )
     rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
     ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
@@ -170,7 +179,9 @@ def test_scalar_compose_and_jacobians_equal_the_matrix_product_formulation(a, b)
     np.testing.assert_allclose(ja, ra, rtol=0, atol=1e-12 * scale)
     np.testing.assert_allclose(jb, rb, rtol=0, atol=1e-12 * scale)
     ri = _ref_inverse_jacobian(a)
-    np.testing.assert_allclose(inverse_jacobian(a), ri, rtol=0, atol=1e-12 * max(1.0, float(np.abs(ri).max())))
+    np.testing.assert_allclose(
+        inverse_jacobian(a), ri, rtol=0, atol=1e-12 * max(1.0, float(np.abs(ri).max()))
+    )
 
 
 def test_compose_reads_the_first_six_entries_of_a_longer_state():
@@ -199,10 +210,17 @@ wide_poses = st.tuples(coord, coord, coord, wide_angle, pitch, wide_angle).map(n
 def test_compiled_compose_inverse_and_jacobians_equal_the_python_functions(a, b):
     """The numba forms used inside the EKF kernels give the Python functions' results (the same
     scalar formulas; only libm vs LLVM sin/cos may differ in the last bit)."""
-    from imavctl.geometry import compose_k, compose_with_jacobians, compose_with_jacobians_k, inverse_k
+    from imavctl.geometry import (
+        compose_k,
+        compose_with_jacobians,
+        compose_with_jacobians_k,
+        inverse_k,
+    )
 
     pose, ja, jb = np.empty(6), np.full((6, 6), np.nan), np.full((6, 6), np.nan)
-    compose_with_jacobians_k(np.r_[a, 7.0], b, pose, ja, jb)  # reads the first six of a longer state
+    compose_with_jacobians_k(
+        np.r_[a, 7.0], b, pose, ja, jb
+    )  # reads the first six of a longer state
     rp, ra, rb = compose_with_jacobians(a, b)
     scale = max(1.0, float(np.abs(ra).max()), float(np.abs(rb).max()))
     np.testing.assert_allclose(pose, rp, rtol=0, atol=1e-12 * max(1.0, float(np.abs(rp).max())))
@@ -210,7 +228,9 @@ def test_compiled_compose_inverse_and_jacobians_equal_the_python_functions(a, b)
     np.testing.assert_allclose(jb, rb, rtol=0, atol=1e-12 * scale)
     out = np.empty(6)
     compose_k(a, b, out)
-    np.testing.assert_allclose(out, compose(a, b), rtol=0, atol=1e-12 * max(1.0, float(np.abs(rp).max())))
+    np.testing.assert_allclose(
+        out, compose(a, b), rtol=0, atol=1e-12 * max(1.0, float(np.abs(rp).max()))
+    )
     inverse_k(a, out)
     np.testing.assert_allclose(out, inverse(a), rtol=0, atol=1e-11)
 

@@ -40,17 +40,20 @@ def test_stale_kernel_caches_are_dropped_when_a_source_changes(tmp_path):
     package = tmp_path / "pkg"
     (package / "__pycache__").mkdir(parents=True)
     (package / "a.py").write_text("from imavctl.jit import njit\n")
-    (package / "b.py").write_text("y = 1\n")                             # no kernels
+    (package / "b.py").write_text("y = 1\n")  # no kernels
     fingerprint = package / "__pycache__" / "numba-sources.sha256"
-    cached = [package / "__pycache__" / "a.f-1.py311.nbi", package / "__pycache__" / "a.f-1.py311.1.nbc"]
+    cached = [
+        package / "__pycache__" / "a.f-1.py311.nbi",
+        package / "__pycache__" / "a.f-1.py311.1.nbc",
+    ]
     for path in cached:
         path.write_bytes(b"old machine code")
-    assert jit._drop_stale_kernel_cache(package, fingerprint) == 2       # no fingerprint yet: dropped
+    assert jit._drop_stale_kernel_cache(package, fingerprint) == 2  # no fingerprint yet: dropped
     for path in cached:
         path.write_bytes(b"machine code")
-    assert jit._drop_stale_kernel_cache(package, fingerprint) == 0       # unchanged sources: kept
+    assert jit._drop_stale_kernel_cache(package, fingerprint) == 0  # unchanged sources: kept
     assert all(path.exists() for path in cached)
-    (package / "b.py").write_text("y = 2\n")                            # a module without kernels
+    (package / "b.py").write_text("y = 2\n")  # a module without kernels
     assert jit._drop_stale_kernel_cache(package, fingerprint) == 0
     (package / "a.py").write_text("from imavctl.jit import njit  # edited\n")
     assert jit._drop_stale_kernel_cache(package, fingerprint) == 2

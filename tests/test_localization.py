@@ -6,9 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from imavctl.agent.localization import Localization, LocalizationConfig, observation_covariance, process_covariance
-from imavctl.agent.messages import MarkerObservation, MarkerObservations, OdometryEstimate
+from imavctl.agent.localization import (
+    Localization,
+    LocalizationConfig,
+    observation_covariance,
+    process_covariance,
+)
 from imavctl.geometry import compose, inverse, pose_difference
+from imavctl.messages import MarkerObservation, MarkerObservations, OdometryEstimate
 from imavctl.platform.camera import CameraModel
 from imavctl.sim.marker_sensor import GeometricMarkerSensor
 
@@ -16,7 +21,12 @@ DT = 1.0 / 30.0
 
 
 def _odom(t, pose):
-    return OdometryEstimate(time_s=t, pose=tuple(float(v) for v in pose), velocity_mps=(0.0, 0.0, 0.0), yaw_rate_radps=0.0)
+    return OdometryEstimate(
+        time_s=t,
+        pose=tuple(float(v) for v in pose),
+        velocity_mps=(0.0, 0.0, 0.0),
+        yaw_rate_radps=0.0,
+    )
 
 
 def loop_path(n_steps):
@@ -108,7 +118,9 @@ def test_mapped_marker_refined_when_seen_again(imav_arena):
         loc.correct(obs)
         pose, cov = loc.landmark_pose(37)
         sigmas.append(math.sqrt(cov[0, 0] + cov[1, 1]))
-        errors.append(float(np.linalg.norm(pose[:3] - np.array(imav_arena.marker_by_id[37].pose)[:3])))
+        errors.append(
+            float(np.linalg.norm(pose[:3] - np.array(imav_arena.marker_by_id[37].pose)[:3]))
+        )
     assert loc.obs_count[37] > 40
     assert sigmas[-1] < 0.3 * sigmas[0]  # measured 0.090 -> 0.015 m
     assert errors[-1] < 0.03 and errors[-1] < 0.7 * errors[0]  # measured 0.044 -> 0.014 m
@@ -154,14 +166,18 @@ def test_process_noise_scales_with_motion():
     moving = process_covariance(np.array([0.05, 0.0, 0.0, 0.02, 0.0, 0.0]), cfg)
     assert math.sqrt(hover[0, 0]) == pytest.approx(cfg.q_xy_floor_m)
     assert math.sqrt(moving[0, 0]) == pytest.approx(cfg.q_xy_floor_m + 0.05 * cfg.q_xy_per_m)
-    assert math.sqrt(moving[3, 3]) == pytest.approx(cfg.q_yaw_floor_rad + 0.02 * cfg.q_yaw_per_rad + 0.05 * cfg.q_yaw_per_m)
+    assert math.sqrt(moving[3, 3]) == pytest.approx(
+        cfg.q_yaw_floor_rad + 0.02 * cfg.q_yaw_per_rad + 0.05 * cfg.q_yaw_per_m
+    )
 
 
 def test_observation_covariance_grows_with_range_and_facing():
     cfg = LocalizationConfig()
     near = observation_covariance(np.array([1.0, 0.0, 0.0, math.pi, 0.0, 0.0]), 0.253, cfg)
     far = observation_covariance(np.array([4.0, 0.0, 0.0, math.pi, 0.0, 0.0]), 0.253, cfg)
-    oblique = observation_covariance(np.array([4.0, 0.0, 0.0, math.pi + math.radians(60), 0.0, 0.0]), 0.253, cfg)
+    oblique = observation_covariance(
+        np.array([4.0, 0.0, 0.0, math.pi + math.radians(60), 0.0, 0.0]), 0.253, cfg
+    )
     # Depth sigma ~ floor + k r^2 / s: 0.0147 m at 1 m, 0.086 m at 4 m.
     assert math.sqrt(near[0, 0]) == pytest.approx(0.01 + 0.0012 / 0.253, rel=1e-9)
     assert math.sqrt(far[0, 0]) == pytest.approx(0.01 + 0.0012 * 16 / 0.253, rel=1e-9)
@@ -180,18 +196,28 @@ def test_flipped_first_view_is_reinitialised(imav_arena):
     flipped = z37.copy()
     flipped[3] += math.radians(40.0)
     loc.correct(MarkerObservations(0.0, (MarkerObservation(37, tuple(flipped), 3.3),)))
-    assert abs(pose_difference(loc.landmark_pose(37)[0], np.array(imav_arena.marker_by_id[37].pose))[3]) > math.radians(35)
+    assert abs(
+        pose_difference(loc.landmark_pose(37)[0], np.array(imav_arena.marker_by_id[37].pose))[3]
+    ) > math.radians(35)
     for k in range(cfg.reinit_after_rejections + 5):
         loc.predict(_odom(k * DT, truth))
-        loc.correct(MarkerObservations(k * DT, (MarkerObservation(9, tuple(z9), 3.4), MarkerObservation(37, tuple(z37), 3.3))))
+        loc.correct(
+            MarkerObservations(
+                k * DT,
+                (MarkerObservation(9, tuple(z9), 3.4), MarkerObservation(37, tuple(z37), 3.3)),
+            )
+        )
     assert loc.markers_rejected == cfg.reinit_after_rejections
     err = pose_difference(loc.landmark_pose(37)[0], np.array(imav_arena.marker_by_id[37].pose))
     assert abs(err[3]) < math.radians(1.0) and np.linalg.norm(err[:3]) < 0.02
 
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st
 
-_step = st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.floats(-0.05, 0.05), st.floats(-0.5, 0.5))
+_step = st.tuples(
+    st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.floats(-0.05, 0.05), st.floats(-0.5, 0.5)
+)
 
 
 @settings(max_examples=40, deadline=None)
@@ -206,13 +232,15 @@ def test_property_predict_keeps_angles_wrapped_and_covariance_psd(imav_arena, st
         assert all(-math.pi <= a < math.pi for a in loc.x[3:6])
         assert np.allclose(loc.P, loc.P.T, atol=1e-12)
         assert np.linalg.eigvalsh(loc.P).min() > 0.0
-        assert loc.P[0, 0] >= 0.05**2 and loc.P[3, 3] >= math.radians(2.0) ** 2 - 1e-12  # Q only adds
+        assert (
+            loc.P[0, 0] >= 0.05**2 and loc.P[3, 3] >= math.radians(2.0) ** 2 - 1e-12
+        )  # Q only adds
 
 
 def _dense_correct(loc, obs):
     """The previous correct(): dense H (6 x n per observation) and a dense Joseph update."""
-    from imavctl.geometry import compose_jacobians, wrap_angles
     from imavctl.agent.localization import _block_diag
+    from imavctl.geometry import compose_jacobians, wrap_angles
 
     cfg = loc.config
     loc.time_s = max(loc.time_s, obs.time_s)
@@ -247,7 +275,10 @@ def _dense_correct(loc, obs):
             loc.markers_rejected += 1
             if slot is not None:
                 loc.reject_streak[mid] = loc.reject_streak.get(mid, 0) + 1
-                if loc.reject_streak[mid] >= cfg.reinit_after_rejections and ob.range_m <= cfg.init_max_range_m:
+                if (
+                    loc.reject_streak[mid] >= cfg.reinit_after_rejections
+                    and ob.range_m <= cfg.init_max_range_m
+                ):
                     reinit.append(mid)
                     new.append((mid, z, R))
             continue
@@ -294,7 +325,9 @@ def test_sparse_update_equals_the_dense_joseph_update(imav_arena):
         fast.correct(obs)
         _dense_correct(ref, obs)
         assert fast.slots == ref.slots and fast.markers_used == ref.markers_used
-        np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-12 * max(1.0, np.abs(ref.x).max()))
+        np.testing.assert_allclose(
+            fast.x, ref.x, rtol=0, atol=1e-12 * max(1.0, np.abs(ref.x).max())
+        )
         np.testing.assert_allclose(fast.P, ref.P, rtol=0, atol=1e-12 * np.abs(ref.P).max())
         np.testing.assert_allclose(fast.last_nis, ref.last_nis, rtol=1e-9, atol=1e-12)
     # measured: 685 markers used, 214 observations of mapped markers, 4 mapped
@@ -305,17 +338,29 @@ def test_observation_covariance_equals_the_outer_product_form():
     cfg = LocalizationConfig()
     rng = np.random.default_rng(3)
     for _ in range(200):
-        z = np.r_[rng.uniform(-5, 5, 3), rng.uniform(-math.pi, math.pi), rng.uniform(-1.3, 1.3), rng.uniform(-3, 3)]
+        z = np.r_[
+            rng.uniform(-5, 5, 3),
+            rng.uniform(-math.pi, math.pi),
+            rng.uniform(-1.3, 1.3),
+            rng.uniform(-3, 3),
+        ]
         size = rng.uniform(0.1, 0.5)
         r = max(float(np.linalg.norm(z[:3])), 1e-3)
         ray = z[:3] / r
-        normal = np.array([math.cos(z[3]) * math.cos(z[4]), math.sin(z[3]) * math.cos(z[4]), -math.sin(z[4])])
+        normal = np.array(
+            [math.cos(z[3]) * math.cos(z[4]), math.sin(z[3]) * math.cos(z[4]), -math.sin(z[4])]
+        )
         scale = 1.0 / max(-float(normal @ ray), cfg.obs_facing_floor_cos)
         s_d = (cfg.obs_pos_floor_m + cfg.obs_depth_per_r2_s * r * r / size) * scale
         s_l = (cfg.obs_pos_floor_m + cfg.obs_lateral_per_r_s * r / size) * scale
-        a_f, a_g = math.radians(cfg.obs_angle_floor_deg), math.radians(cfg.obs_angle_per_r_s_deg) * r / size
+        a_f, a_g = (
+            math.radians(cfg.obs_angle_floor_deg),
+            math.radians(cfg.obs_angle_per_r_s_deg) * r / size,
+        )
         ref = np.zeros((6, 6))
         ref[:3, :3] = (s_d**2 - s_l**2) * np.outer(ray, ray) + s_l**2 * np.eye(3)
         ref[3, 3] = ref[4, 4] = ((a_f + a_g) * scale) ** 2
         ref[5, 5] = ((a_f + 0.35 * a_g) * scale) ** 2
-        np.testing.assert_allclose(observation_covariance(z, size, cfg), ref, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(
+            observation_covariance(z, size, cfg), ref, rtol=1e-12, atol=1e-15
+        )

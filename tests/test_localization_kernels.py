@@ -19,8 +19,8 @@ from imavctl.agent.localization import (
     _obs_cov_k,
     observation_covariance,
 )
-from imavctl.agent.messages import MarkerObservation, MarkerObservations, OdometryEstimate
 from imavctl.geometry import compose, inverse
+from imavctl.messages import MarkerObservation, MarkerObservations, OdometryEstimate
 from imavctl.platform.camera import CameraModel
 from imavctl.sim.marker_sensor import GeometricMarkerSensor
 
@@ -28,7 +28,12 @@ DT = 1.0 / 30.0
 
 
 def _odom(t, pose):
-    return OdometryEstimate(time_s=t, pose=tuple(float(v) for v in pose), velocity_mps=(0.0, 0.0, 0.0), yaw_rate_radps=0.0)
+    return OdometryEstimate(
+        time_s=t,
+        pose=tuple(float(v) for v in pose),
+        velocity_mps=(0.0, 0.0, 0.0),
+        yaw_rate_radps=0.0,
+    )
 
 
 def _assert_same_filter(fast, ref, tol=1e-9):
@@ -80,7 +85,9 @@ def test_kernels_equal_the_numpy_reference_on_a_flown_lap(imav_arena):
         ref._correct_reference(obs)
         _assert_same_filter(fast, ref)
         est = fast.estimate(k * DT)
-        assert est.pose == tuple(fast.x[:6].tolist()) and np.array_equal(est.covariance, fast.P[:6, :6])
+        assert est.pose == tuple(fast.x[:6].tolist()) and np.array_equal(
+            est.covariance, fast.P[:6, :6]
+        )
         mapped = [lm for lm in est.landmarks if not lm.known]
         assert [lm.marker_id for lm in mapped] == sorted(fast.slots)
         for lm in mapped:  # the estimate's landmarks are the state's, exactly
@@ -101,13 +108,19 @@ def test_estimate_reuses_the_landmarks_until_the_map_changes(imav_arena):
     first = loc.estimate(0.0)
     loc.predict(_odom(DT, truth + np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])))
     second = loc.estimate(DT)
-    assert second.landmarks is first.landmarks and second.pose != first.pose  # predict: map unchanged
+    assert (
+        second.landmarks is first.landmarks and second.pose != first.pose
+    )  # predict: map unchanged
     loc.correct(sensor.observe(tuple(truth), rng, 2 * DT))
     third = loc.estimate(2 * DT)
     assert third.landmarks is not first.landmarks
     for built, fresh in zip(third.landmarks, loc._build_landmarks(), strict=True):
         assert (built.marker_id, built.pose, built.known, built.observations) == (
-            fresh.marker_id, fresh.pose, fresh.known, fresh.observations)
+            fresh.marker_id,
+            fresh.pose,
+            fresh.known,
+            fresh.observations,
+        )
         assert (built.covariance is None) == (fresh.covariance is None)
         if built.covariance is not None:
             assert np.array_equal(built.covariance, fresh.covariance)
@@ -119,8 +132,14 @@ def test_estimate_reuses_the_landmarks_until_the_map_changes(imav_arena):
 def _random_filter(imav_arena, rng, n_mapped):
     """A filter at a random pose with n_mapped mapped markers and a random SPD covariance."""
     unknown = [m for m in imav_arena.markers if not m.known][:n_mapped]
-    drone = np.array([*rng.uniform([0.5, 0.5, 1.0], [8.0, 10.0, 2.0]), rng.uniform(-math.pi, math.pi),
-                      rng.normal(0, 0.05), rng.normal(0, 0.05)])
+    drone = np.array(
+        [
+            *rng.uniform([0.5, 0.5, 1.0], [8.0, 10.0, 2.0]),
+            rng.uniform(-math.pi, math.pi),
+            rng.normal(0, 0.05),
+            rng.normal(0, 0.05),
+        ]
+    )
     loc = Localization(imav_arena, tuple(drone))
     n = 6 + 6 * len(unknown)
     loc.x = np.concatenate([drone] + [np.array(m.pose) + rng.normal(0, 0.02, 6) for m in unknown])
@@ -131,9 +150,15 @@ def _random_filter(imav_arena, rng, n_mapped):
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n_mapped=st.integers(0, 8), n_obs=st.integers(1, 6),
-       noise=st.floats(0.0, 0.3))
-def test_property_correct_kernel_equals_reference_on_random_states(imav_arena, seed, n_mapped, n_obs, noise):
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_mapped=st.integers(0, 8),
+    n_obs=st.integers(1, 6),
+    noise=st.floats(0.0, 0.3),
+)
+def test_property_correct_kernel_equals_reference_on_random_states(
+    imav_arena, seed, n_mapped, n_obs, noise
+):
     """Random states and covariances, random views of known and mapped markers (noise large
     enough that some are gated out), one correct: kernel and reference agree to 1e-9."""
     rng = np.random.default_rng(seed)
@@ -145,7 +170,9 @@ def test_property_correct_kernel_equals_reference_on_random_states(imav_arena, s
     for mid in chosen:
         z = compose(inverse(fast.x[:6]), np.array(imav_arena.marker_by_id[int(mid)].pose))
         z = z + rng.normal(0, noise, 6) * np.array([0.3, 0.3, 0.3, 1.0, 1.0, 1.0])
-        items.append(MarkerObservation(int(mid), tuple(float(v) for v in z), float(np.linalg.norm(z[:3]))))
+        items.append(
+            MarkerObservation(int(mid), tuple(float(v) for v in z), float(np.linalg.norm(z[:3])))
+        )
     obs = MarkerObservations(0.0, tuple(items))
     fast.correct(obs)
     ref._correct_reference(obs)
@@ -154,7 +181,9 @@ def test_property_correct_kernel_equals_reference_on_random_states(imav_arena, s
 
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n_mapped=st.integers(0, 8), steps=st.integers(1, 5))
-def test_property_predict_kernel_equals_reference_on_random_states(imav_arena, seed, n_mapped, steps):
+def test_property_predict_kernel_equals_reference_on_random_states(
+    imav_arena, seed, n_mapped, steps
+):
     rng = np.random.default_rng(seed)
     fast = _random_filter(imav_arena, rng, n_mapped)
     ref = _random_filter(imav_arena, np.random.default_rng(seed), n_mapped)
@@ -162,7 +191,9 @@ def test_property_predict_kernel_equals_reference_on_random_states(imav_arena, s
     for k in range(steps + 1):
         fast.predict(_odom(k * DT, odom))
         ref._predict_reference(_odom(k * DT, odom))
-        odom = compose(odom, np.array([*rng.normal(0, 0.05, 3), rng.normal(0, 0.3), *rng.normal(0, 0.01, 2)]))
+        odom = compose(
+            odom, np.array([*rng.normal(0, 0.05, 3), rng.normal(0, 0.3), *rng.normal(0, 0.01, 2)])
+        )
     np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-12 * max(1.0, np.abs(ref.x).max()))
     np.testing.assert_allclose(fast.P, ref.P, rtol=0, atol=1e-12 * np.abs(ref.P).max())
 
@@ -173,7 +204,9 @@ def test_observation_covariance_kernel_equals_the_python_form():
     rng = np.random.default_rng(5)
     out = np.empty((6, 6))
     for _ in range(300):
-        z = np.r_[rng.uniform(-6, 6, 3), rng.uniform(-4, 4), rng.uniform(-1.3, 1.3), rng.uniform(-4, 4)]
+        z = np.r_[
+            rng.uniform(-6, 6, 3), rng.uniform(-4, 4), rng.uniform(-1.3, 1.3), rng.uniform(-4, 4)
+        ]
         size = rng.uniform(0.1, 0.5)
         _obs_cov_k(z, size, c, out)
         ref = observation_covariance(z, size, cfg)

@@ -24,7 +24,11 @@ POSES = [
 @pytest.fixture(scope="module")
 def setup(imav_arena):
     cam = CameraModel()
-    return CameraRenderer(imav_arena, cam), MarkerDetector(cam, 0.253), GeometricMarkerSensor(imav_arena, cam)
+    return (
+        CameraRenderer(imav_arena, cam),
+        MarkerDetector(cam, 0.253),
+        GeometricMarkerSensor(imav_arena, cam),
+    )
 
 
 def test_known_pose_recovery(setup, imav_arena):
@@ -43,7 +47,13 @@ def test_known_pose_recovery(setup, imav_arena):
             m = imav_arena.marker_by_id[int(mid)]
             truth = compose(inverse(np.array(pose)), np.array(m.pose))
             r = np.linalg.norm(truth[:3])
-            normal = np.array([math.cos(truth[3]) * math.cos(truth[4]), math.sin(truth[3]) * math.cos(truth[4]), -math.sin(truth[4])])
+            normal = np.array(
+                [
+                    math.cos(truth[3]) * math.cos(truth[4]),
+                    math.sin(truth[3]) * math.cos(truth[4]),
+                    -math.sin(truth[4]),
+                ]
+            )
             cos_f = -float(normal @ truth[:3]) / r  # facing: marker normal against the ray back
             if r < 4.0 and cos_f > math.cos(math.radians(50)):
                 assert int(mid) in found, (k, int(mid))
@@ -59,7 +69,14 @@ def test_known_pose_recovery(setup, imav_arena):
             checked += 1
             worst.append((np.linalg.norm(e[:3]) / r, math.degrees(abs(e[3]))))
     assert checked >= 12
-    print("checked", checked, "worst pos/range", max(w[0] for w in worst), "worst yaw deg", max(w[1] for w in worst))
+    print(
+        "checked",
+        checked,
+        "worst pos/range",
+        max(w[0] for w in worst),
+        "worst yaw deg",
+        max(w[1] for w in worst),
+    )
 
 
 def test_occluded_marker_not_detected(setup):

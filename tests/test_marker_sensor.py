@@ -25,9 +25,15 @@ def _visible(sensor, pose, occluders=None):
 def test_camera_mounting_optical_axis_is_body_x():
     cam = CameraModel()
     t = cam.T_body_camera_matrix
-    assert np.allclose(t[:3, 2], [1, 0, 0]) and np.allclose(t[:3, 0], [0, -1, 0]) and np.allclose(t[:3, 1], [0, 0, -1])
+    assert (
+        np.allclose(t[:3, 2], [1, 0, 0])
+        and np.allclose(t[:3, 0], [0, -1, 0])
+        and np.allclose(t[:3, 1], [0, 0, -1])
+    )
     assert t[:3, 3] == pytest.approx([0.2, 0.0, 0.035])
-    assert cam.hfov_deg == pytest.approx(59.1, abs=0.2) and cam.vfov_deg == pytest.approx(35.5, abs=0.2)
+    assert cam.hfov_deg == pytest.approx(59.1, abs=0.2) and cam.vfov_deg == pytest.approx(
+        35.5, abs=0.2
+    )
 
 
 def test_visibility_from_take_off_pad(sensor):
@@ -68,7 +74,9 @@ def test_occlusion_by_pole_and_by_wall(sensor):
 
 
 def test_noise_free_measurement_is_exact(imav_arena):
-    sensor = GeometricMarkerSensor(imav_arena, CameraModel(), MarkerSensorConfig(pixel_noise_px=0.0))
+    sensor = GeometricMarkerSensor(
+        imav_arena, CameraModel(), MarkerSensorConfig(pixel_noise_px=0.0)
+    )
     pose = np.array([4.2, 2.6, 1.4, math.atan2(4.0, 1.8), 0.03, -0.02])
     obs = sensor.observe(tuple(pose), np.random.default_rng(0), 1.0)
     assert [o.marker_id for o in obs.observations] == [37]
@@ -82,7 +90,16 @@ def _error_stats(sensor, imav_arena, seed=3, n=2500):
     rng = np.random.default_rng(seed)
     rows = []
     for _ in range(n):
-        pose = np.array([rng.uniform(-1, 9), rng.uniform(-4, 12), rng.uniform(0.8, 2.0), rng.uniform(-math.pi, math.pi), 0.0, 0.0])
+        pose = np.array(
+            [
+                rng.uniform(-1, 9),
+                rng.uniform(-4, 12),
+                rng.uniform(0.8, 2.0),
+                rng.uniform(-math.pi, math.pi),
+                0.0,
+                0.0,
+            ]
+        )
         for ob in sensor.observe(tuple(pose), rng, 0.0).observations:
             truth = compose(inverse(pose), np.array(imav_arena.marker_by_id[ob.marker_id].pose))
             e = pose_difference(np.array(ob.pose_in_drone), truth)
@@ -109,23 +126,36 @@ def test_seeded_and_blur_dropout(sensor):
     b = sensor.observe(pose, np.random.default_rng(7), 0.0)
     c = sensor.observe(pose, np.random.default_rng(8), 0.0)
     assert a == b and a != c
-    assert len(sensor.observe(pose, np.random.default_rng(1), 0.0, yaw_rate_radps=4.0).observations) == 0
-    kept = [len(sensor.observe(pose, np.random.default_rng(s), 0.0, yaw_rate_radps=2.5).observations) for s in range(50)]
+    assert (
+        len(sensor.observe(pose, np.random.default_rng(1), 0.0, yaw_rate_radps=4.0).observations)
+        == 0
+    )
+    kept = [
+        len(sensor.observe(pose, np.random.default_rng(s), 0.0, yaw_rate_radps=2.5).observations)
+        for s in range(50)
+    ]
     # Drop probability at 2.5 rad/s is (2.5 - 1.5) / (3.5 - 1.5) = 0.5 of 4 markers.
     assert np.mean(kept) == pytest.approx(2.0, abs=0.4)
 
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 
 @settings(max_examples=60, deadline=None)
 @given(
-    x=st.floats(-1.5, 9.5), y=st.floats(-4.5, 12.0), z=st.floats(0.5, 2.5),
-    yaw=st.floats(-math.pi, math.pi), pitch=st.floats(-0.15, 0.15), roll=st.floats(-0.15, 0.15),
+    x=st.floats(-1.5, 9.5),
+    y=st.floats(-4.5, 12.0),
+    z=st.floats(0.5, 2.5),
+    yaw=st.floats(-math.pi, math.pi),
+    pitch=st.floats(-0.15, 0.15),
+    roll=st.floats(-0.15, 0.15),
 )
 def test_property_noise_free_observations_are_exact(imav_arena, x, y, z, yaw, pitch, roll):
     """Whatever the pose, every noise-free observation is the true T_drone_marker (frames chain)."""
-    sensor = GeometricMarkerSensor(imav_arena, CameraModel(), MarkerSensorConfig(pixel_noise_px=0.0))
+    sensor = GeometricMarkerSensor(
+        imav_arena, CameraModel(), MarkerSensorConfig(pixel_noise_px=0.0)
+    )
     pose = np.array([x, y, z, yaw, pitch, roll])
     for ob in sensor.observe(tuple(pose), np.random.default_rng(0), 0.0).observations:
         truth = compose(inverse(pose), np.array(imav_arena.marker_by_id[ob.marker_id].pose))
@@ -151,22 +181,33 @@ class _PreviousSensor(GeometricMarkerSensor):
         to_cam = p_wc - self.centres
         rng = np.sqrt(np.einsum("ij,ij->i", to_cam, to_cam))
         cos_facing = np.einsum("ij,ij->i", to_cam, self.normals) / np.maximum(rng, 1e-9)
-        cand = np.flatnonzero((rng >= cfg.min_range_m) & (rng <= cfg.max_range_m) & (cos_facing >= self._cos_facing_min))
+        cand = np.flatnonzero(
+            (rng >= cfg.min_range_m)
+            & (rng <= cfg.max_range_m)
+            & (cos_facing >= self._cos_facing_min)
+        )
         if not len(cand):
             return mask, uv_all
         pc = (self.corners_world[cand] - p_wc) @ r_wc
         z = pc[..., 2]
         in_front = np.all(z > 0.05, axis=1)
         zs = np.where(z > 0.05, z, 1.0)
-        uv = np.empty(pc.shape[:2] + (2,))
+        uv = np.empty((*pc.shape[:2], 2))
         uv[..., 0] = cam.fx * pc[..., 0] / zs + cam.cx
         uv[..., 1] = cam.fy * pc[..., 1] / zs + cam.cy
         m = cfg.edge_margin_px
         u, v = uv[..., 0], uv[..., 1]
-        inside = np.all((u >= m) & (u <= cam.width_px - 1 - m) & (v >= m) & (v <= cam.height_px - 1 - m), axis=1)
+        inside = np.all(
+            (u >= m) & (u <= cam.width_px - 1 - m) & (v >= m) & (v <= cam.height_px - 1 - m), axis=1
+        )
         edges = uv - uv[:, [1, 2, 3, 0], :]
         perim = np.sqrt((edges**2).sum(axis=2)).sum(axis=1)
-        ok = in_front & inside & (perim >= self._min_perimeter_px) & (perim <= self._max_perimeter_px)
+        ok = (
+            in_front
+            & inside
+            & (perim >= self._min_perimeter_px)
+            & (perim <= self._max_perimeter_px)
+        )
         uv_all[cand] = uv
         idx = cand[ok]
         if len(idx):
@@ -181,7 +222,9 @@ class _PreviousSensor(GeometricMarkerSensor):
         balls = [(self.circles[:, :2], self.circles[:, 2], 2)]
         if occluders is not None and len(occluders):
             occ = np.asarray(occluders, dtype=float)
-            balls.append((occ[:, :2], occ[:, 2], 2) if occ.shape[1] == 3 else (occ[:, :3], occ[:, 3], 3))
+            balls.append(
+                (occ[:, :2], occ[:, 2], 2) if occ.shape[1] == 3 else (occ[:, :3], occ[:, 3], 3)
+            )
         for c, r, dim in balls:
             rel = c[None, :, :] - cam_p[None, None, :dim]
             dd = d_short[:, None, :dim]
@@ -203,7 +246,12 @@ class _PreviousSensor(GeometricMarkerSensor):
         solid = hit & (z_hit <= self.wall_heights[None, :])
         for j, wins in enumerate(self.wall_windows):
             for w_from, w_to, w_bot, w_top in wins:
-                solid[:, j] &= ~((along[:, j] > w_from) & (along[:, j] < w_to) & (z_hit[:, j] > w_bot) & (z_hit[:, j] < w_top))
+                solid[:, j] &= ~(
+                    (along[:, j] > w_from)
+                    & (along[:, j] < w_to)
+                    & (z_hit[:, j] > w_bot)
+                    & (z_hit[:, j] < w_top)
+                )
         return blocked | np.any(solid, axis=1)
 
 
@@ -216,12 +264,20 @@ def test_kernel_visibility_equals_the_reference_and_the_previous_implementation(
     rng = np.random.default_rng(11)
     seen = blocked_by_drones = 0
     for k in range(3000):
-        pose = (rng.uniform(-1, 12), rng.uniform(-4, 14), rng.uniform(0.3, 2.8), rng.uniform(-math.pi, math.pi),
-                rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3))
+        pose = (
+            rng.uniform(-1, 12),
+            rng.uniform(-4, 14),
+            rng.uniform(0.3, 2.8),
+            rng.uniform(-math.pi, math.pi),
+            rng.uniform(-0.3, 0.3),
+            rng.uniform(-0.3, 0.3),
+        )
         occ = None
         if k % 3:
             # other drones 0.5-3 m ahead of the camera, as spheres (or circles every third frame)
-            ahead = rng.uniform(0.5, 3.0, (3, 1)) * np.array([math.cos(pose[3]), math.sin(pose[3]), 0.0])
+            ahead = rng.uniform(0.5, 3.0, (3, 1)) * np.array(
+                [math.cos(pose[3]), math.sin(pose[3]), 0.0]
+            )
             occ = np.c_[np.array(pose[:3]) + ahead + rng.normal(0, 0.3, (3, 3)), np.full(3, 0.35)]
             if k % 3 == 2:
                 occ = occ[:, [0, 1, 3]]
@@ -248,7 +304,7 @@ def test_camera_to_drone_marker_equals_the_homogeneous_product():
     cam = CameraModel()
     rng = np.random.default_rng(2)
     for _ in range(500):
-        rvec, tvec = rng.normal(0, 1.5, 3), rng.uniform(-3, 3, 3) + [0, 0, 3]
+        rvec, tvec = rng.normal(0, 1.5, 3), [*rng.uniform(-3, 3, 3), 0, 0, 3]
         t_cm = np.eye(4)
         t_cm[:3, :3] = cv2.Rodrigues(rvec.reshape(3, 1))[0] @ R_MARKER_CVMARKER.T
         t_cm[:3, 3] = tvec

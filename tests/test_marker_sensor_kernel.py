@@ -10,10 +10,15 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imavctl.platform.camera import CameraModel
-from imavctl.sim.marker_sensor import GeometricMarkerSensor, _drone_markers_kernel, camera_to_drone_marker
+from imavctl.sim.marker_sensor import (
+    GeometricMarkerSensor,
+    _drone_markers_kernel,
+    camera_to_drone_marker,
+)
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +40,13 @@ def _aimed_pose(sensor, marker, dist_m, off_normal_rad, elev_rad, aim_err, pitch
     and elev_rad above it, looking at it (yaw), with a yaw error aim_err and small tilts."""
     c, n = sensor.centres[marker], sensor.normals[marker]
     heading = math.atan2(n[1], n[0]) + off_normal_rad
-    p = c + dist_m * np.array([math.cos(heading) * math.cos(elev_rad), math.sin(heading) * math.cos(elev_rad),
-                               math.sin(elev_rad)])
+    p = c + dist_m * np.array(
+        [
+            math.cos(heading) * math.cos(elev_rad),
+            math.sin(heading) * math.cos(elev_rad),
+            math.sin(elev_rad),
+        ]
+    )
     yaw = math.atan2(c[1] - p[1], c[0] - p[0]) + aim_err
     return (float(p[0]), float(p[1]), float(p[2]), yaw, pitch, roll)
 
@@ -63,13 +73,21 @@ def test_kernel_equals_reference_when_aimed_at_markers(sensor, open_sensor):
     visible = hidden_by_scene = hidden_by_drones = 0
     for k in range(3000):
         marker = k % n_markers
-        pose = _aimed_pose(sensor, marker, rng.uniform(0.4, 6.0), rng.uniform(-1.3, 1.3), rng.uniform(-0.4, 0.4),
-                           rng.normal(0, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2))
+        pose = _aimed_pose(
+            sensor,
+            marker,
+            rng.uniform(0.4, 6.0),
+            rng.uniform(-1.3, 1.3),
+            rng.uniform(-0.4, 0.4),
+            rng.normal(0, 0.2),
+            rng.uniform(-0.2, 0.2),
+            rng.uniform(-0.2, 0.2),
+        )
         occ = None
         if k % 2:
             occ = _drones_on_the_way(pose, sensor.centres[marker], rng, int(rng.integers(1, 5)))
             if k % 4 == 3:
-                occ = np.ascontiguousarray(occ[:, [0, 1, 3]])   # drones as circles
+                occ = np.ascontiguousarray(occ[:, [0, 1, 3]])  # drones as circles
         m = _check_equal(sensor, pose, occ)
         unoccluded = open_sensor.visible_mask(pose)[0]
         alone = sensor.visible_mask(pose)[0]
@@ -77,7 +95,11 @@ def test_kernel_equals_reference_when_aimed_at_markers(sensor, open_sensor):
         hidden_by_scene += int(unoccluded.sum() - alone.sum())
         hidden_by_drones += int(alone.sum() - m.sum())
     # Occlusion is exercised: by poles/walls (alone < unoccluded) and by drones (m < alone).
-    assert visible > 1500 and hidden_by_scene > 300 and hidden_by_drones > 300, (visible, hidden_by_scene, hidden_by_drones)
+    assert visible > 1500 and hidden_by_scene > 300 and hidden_by_drones > 300, (
+        visible,
+        hidden_by_scene,
+        hidden_by_drones,
+    )
 
 
 def test_kernel_equals_reference_through_the_windows(sensor, imav_arena):
@@ -97,7 +119,10 @@ def test_kernel_equals_reference_through_the_windows(sensor, imav_arena):
                 back = rng.uniform(0.5, 3.0)
                 # camera behind the wall, looking through the point (along, height) of the wall
                 wx, wy = ax + ux * along, ay + uy * along
-                px, py = wx - side * uy * back + rng.normal(0, 0.5), wy + side * ux * back + rng.normal(0, 0.5)
+                px, py = (
+                    wx - side * uy * back + rng.normal(0, 0.5),
+                    wy + side * ux * back + rng.normal(0, 0.5),
+                )
                 pz = height + rng.normal(0, 0.3)
                 yaw = math.atan2(wy - py, wx - px)
                 pitch = -math.atan2(height - pz, math.hypot(wx - px, wy - py)) * 0.5
@@ -110,12 +135,25 @@ def test_kernel_equals_reference_through_the_windows(sensor, imav_arena):
 
 @settings(max_examples=300, deadline=None)
 @given(
-    marker=st.integers(0, 39), dist=st.floats(0.3, 6.5), off_normal=st.floats(-1.5, 1.5), elev=st.floats(-0.6, 0.6),
-    aim_err=st.floats(-0.6, 0.6), pitch=st.floats(-0.3, 0.3), roll=st.floats(-0.3, 0.3),
-    drone=st.none() | st.tuples(st.floats(0.05, 0.95), st.floats(-0.5, 0.5), st.floats(-0.5, 0.5),
-                                 st.floats(0.05, 0.5), st.booleans()),
+    marker=st.integers(0, 39),
+    dist=st.floats(0.3, 6.5),
+    off_normal=st.floats(-1.5, 1.5),
+    elev=st.floats(-0.6, 0.6),
+    aim_err=st.floats(-0.6, 0.6),
+    pitch=st.floats(-0.3, 0.3),
+    roll=st.floats(-0.3, 0.3),
+    drone=st.none()
+    | st.tuples(
+        st.floats(0.05, 0.95),
+        st.floats(-0.5, 0.5),
+        st.floats(-0.5, 0.5),
+        st.floats(0.05, 0.5),
+        st.booleans(),
+    ),
 )
-def test_property_kernel_equals_reference(sensor, marker, dist, off_normal, elev, aim_err, pitch, roll, drone):
+def test_property_kernel_equals_reference(
+    sensor, marker, dist, off_normal, elev, aim_err, pitch, roll, drone
+):
     """Any pose aimed near a marker, with or without a drone (sphere or circle) near the line."""
     marker %= len(sensor.ids)
     pose = _aimed_pose(sensor, marker, dist, off_normal, elev, aim_err, pitch, roll)
@@ -135,13 +173,15 @@ def test_kernel_takes_any_pose_and_occluder_form(sensor):
     assert base.sum() == 4
     assert np.array_equal(sensor.visible_mask(np.array(pose))[0], base)
     assert np.array_equal(sensor.visible_mask(pose, np.zeros((0, 4)))[0], base)
-    wide = np.array([[6.8, -2.5, 1.5, 9.0, 0.4]])   # a sphere in columns 0, 1, 2, 4 (strided view)
+    wide = np.array([[6.8, -2.5, 1.5, 9.0, 0.4]])  # a sphere in columns 0, 1, 2, 4 (strided view)
     view = wide[:, [0, 1, 2, 4]][:, :]
     strided = np.zeros((1, 8))[:, ::2]
     strided[:] = view
     assert not strided.flags.c_contiguous
-    assert np.array_equal(sensor.visible_mask(pose, strided)[0], sensor.visible_mask_reference(pose, view)[0])
-    assert sensor.visible_mask(pose, strided)[0].sum() == 0   # the sphere hides all four
+    assert np.array_equal(
+        sensor.visible_mask(pose, strided)[0], sensor.visible_mask_reference(pose, view)[0]
+    )
+    assert sensor.visible_mask(pose, strided)[0].sum() == 0  # the sphere hides all four
 
 
 def test_drone_marker_kernel_equals_camera_to_drone_marker_and_cv2_rodrigues():
@@ -149,9 +189,16 @@ def test_drone_marker_kernel_equals_camera_to_drone_marker_and_cv2_rodrigues():
     t_bc = np.ascontiguousarray(cam.T_body_camera_matrix)
     rng = np.random.default_rng(4)
     rvecs = [rng.normal(0, 1.5, 3) for _ in range(1000)]
-    rvecs += [rng.normal(0, 1e-9, 3), np.zeros(3), np.array([math.pi, 0.0, 0.0]), np.array([0.0, 0.0, -3.0])]
-    tvecs = [rng.uniform(-3, 3, 3) + [0, 0, 3] for _ in rvecs]
-    out = _drone_markers_kernel(np.stack([np.stack([r, t]) for r, t in zip(rvecs, tvecs)]).reshape(-1, 2, 3, 1), t_bc)
+    rvecs += [
+        rng.normal(0, 1e-9, 3),
+        np.zeros(3),
+        np.array([math.pi, 0.0, 0.0]),
+        np.array([0.0, 0.0, -3.0]),
+    ]
+    tvecs = [[*rng.uniform(-3, 3, 3), 0, 0, 3] for _ in rvecs]
+    out = _drone_markers_kernel(
+        np.stack([np.stack([r, t]) for r, t in zip(rvecs, tvecs)]).reshape(-1, 2, 3, 1), t_bc
+    )
     assert out.shape == (len(rvecs), 7)
     for rvec, tvec, got in zip(rvecs, tvecs, out):
         ref = camera_to_drone_marker(cam, rvec, tvec, t_bc)
@@ -174,8 +221,16 @@ def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
     compared = 0
     for _ in range(400):
         marker = int(rng_pose.integers(0, len(sensor.ids)))
-        pose = _aimed_pose(sensor, marker, rng_pose.uniform(0.8, 5.0), rng_pose.uniform(-1.0, 1.0),
-                           rng_pose.uniform(-0.2, 0.2), rng_pose.normal(0, 0.1), 0.02, -0.01)
+        pose = _aimed_pose(
+            sensor,
+            marker,
+            rng_pose.uniform(0.8, 5.0),
+            rng_pose.uniform(-1.0, 1.0),
+            rng_pose.uniform(-0.2, 0.2),
+            rng_pose.normal(0, 0.1),
+            0.02,
+            -0.01,
+        )
         yaw_rate = float(rng_pose.choice([0.0, 2.0]))
         seed = int(rng_pose.integers(1 << 30))
         obs = sensor.observe(pose, np.random.default_rng(seed), 1.0, yaw_rate_radps=yaw_rate)
@@ -190,15 +245,25 @@ def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
         if len(idx):
             noisy = uv[idx] + rng.normal(0.0, sensor.config.pixel_noise_px, size=(len(idx), 4, 2))
             for j, k in enumerate(idx):
-                ok, rvec, tvec = cv2.solvePnP(sensor.object_points[k], noisy[j], sensor._K, np.zeros(5),
-                                              flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                ok, rvec, tvec = cv2.solvePnP(
+                    sensor.object_points[k],
+                    noisy[j],
+                    sensor._K,
+                    np.zeros(5),
+                    flags=cv2.SOLVEPNP_IPPE_SQUARE,
+                )
                 if ok:
-                    expected.append((int(sensor.ids[k]), camera_to_drone_marker(sensor.camera, rvec, tvec)))
+                    expected.append(
+                        (int(sensor.ids[k]), camera_to_drone_marker(sensor.camera, rvec, tvec))
+                    )
         assert [o.marker_id for o in obs.observations] == [e[0] for e in expected]
         for o, (_, ref) in zip(obs.observations, expected):
             got = np.array(o.pose_in_drone)
             d = (got[3:] - ref[3:]) % (2 * math.pi)
-            assert np.max(np.abs(got[:3] - ref[:3])) < 1e-10 and np.max(np.minimum(d, 2 * math.pi - d)) < 1e-10
+            assert (
+                np.max(np.abs(got[:3] - ref[:3])) < 1e-10
+                and np.max(np.minimum(d, 2 * math.pi - d)) < 1e-10
+            )
             assert o.range_m == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)
             compared += 1
     assert compared > 300
@@ -210,11 +275,20 @@ def test_kernel_equals_reference_in_other_arenas(imav_arena, variant):
     if variant == "no walls or poles":
         arena = imav_arena.model_copy(update={"walls": [], "poles": []})
     else:
-        arena = imav_arena.model_copy(update={"walls": [w.model_copy(update={"windows": []}) for w in imav_arena.walls]})
+        arena = imav_arena.model_copy(
+            update={"walls": [w.model_copy(update={"windows": []}) for w in imav_arena.walls]}
+        )
     sensor = GeometricMarkerSensor(arena, CameraModel())
     rng = np.random.default_rng(1)
     seen = 0
     for _ in range(1500):
-        pose = (rng.uniform(-1, 9), rng.uniform(-4, 12), rng.uniform(0.5, 2.5), rng.uniform(-math.pi, math.pi), 0.0, 0.0)
+        pose = (
+            rng.uniform(-1, 9),
+            rng.uniform(-4, 12),
+            rng.uniform(0.5, 2.5),
+            rng.uniform(-math.pi, math.pi),
+            0.0,
+            0.0,
+        )
         seen += int(_check_equal(sensor, pose, None).sum())
     assert seen > 300

@@ -5,14 +5,19 @@ import math
 import numpy as np
 import pytest
 
-from imavctl.agent.messages import Landmark
 from imavctl.agent.obstacle_detector import ObstacleDetector, pole_centre_from_marker
+from imavctl.messages import Landmark
 
 
 def _lm(arena, mid, dx=0.0, dy=0.0, dyaw=0.0):
     m = arena.marker_by_id[mid]
     p = m.pose
-    return Landmark(mid, (p[0] + dx, p[1] + dy, p[2], p[3] + dyaw, p[4], p[5]), known=False, covariance=np.eye(6) * 1e-4)
+    return Landmark(
+        mid,
+        (p[0] + dx, p[1] + dy, p[2], p[3] + dyaw, p[4], p[5]),
+        known=False,
+        covariance=np.eye(6) * 1e-4,
+    )
 
 
 def test_pole_centre_rule_numbers():
@@ -46,7 +51,9 @@ def test_unknown_pole_mean_of_marker_estimates(imav_arena):
 
 def _pieces(out, wall_name):
     return sorted(
-        (round(p.start_xy[0], 3), round(p.end_xy[0], 3)) for p in out.walls if p.name.startswith(wall_name)
+        (round(p.start_xy[0], 3), round(p.end_xy[0], 3))
+        for p in out.walls
+        if p.name.startswith(wall_name)
     )
 
 
@@ -64,7 +71,11 @@ def test_window_opening_with_offset(imav_arena):
     # Both windows, pairs averaged; small window's left pair 5.75 +0.02 and 5.75 -0.04 along x:
     # from = 5.74 + 0.15 = 5.89 (the same +0.15 as every left edge: the original used -0.15 here),
     # to = 6.95 - 0.15 = 6.80.
-    lms = tuple(_lm(imav_arena, m) for m in (1, 2, 3, 4, 7, 8)) + (_lm(imav_arena, 5, dx=0.02), _lm(imav_arena, 6, dx=-0.04))
+    lms = (
+        *tuple(_lm(imav_arena, m) for m in (1, 2, 3, 4, 7, 8)),
+        _lm(imav_arena, 5, dx=0.02),
+        _lm(imav_arena, 6, dx=-0.04),
+    )
     out = det.step(3.0, lms)
     assert _pieces(out, "window_wall") == [(0.0, 0.95), (2.59, 5.89), (6.8, 8.0)]
     for piece in out.walls:
@@ -98,10 +109,14 @@ def test_refinements_below_the_tolerance_are_not_republished(imav_arena):
     det = ObstacleDetector(imav_arena)
     first = {p.name: p.center_xy for p in det.step(0.0, (_lm(imav_arena, 25),)).poles}["C5"]
     # 3 cm refinement: the planner keeps the published centre (no re-costing)
-    nudged = {p.name: p.center_xy for p in det.step(1.0, (_lm(imav_arena, 25, dx=0.03),)).poles}["C5"]
+    nudged = {p.name: p.center_xy for p in det.step(1.0, (_lm(imav_arena, 25, dx=0.03),)).poles}[
+        "C5"
+    ]
     assert nudged == first
     # 8 cm: a real change, published
-    moved = {p.name: p.center_xy for p in det.step(2.0, (_lm(imav_arena, 25, dx=0.08),)).poles}["C5"]
+    moved = {p.name: p.center_xy for p in det.step(2.0, (_lm(imav_arena, 25, dx=0.08),)).poles}[
+        "C5"
+    ]
     assert moved[0] == pytest.approx(first[0] + 0.08)
 
 
@@ -109,16 +124,24 @@ class _ReferenceDetector(ObstacleDetector):
     """ObstacleDetector.step as it was before its outputs were cached (the readable reference)."""
 
     def step(self, now_s, landmarks):
-        from imavctl.agent.messages import Obstacles, PoleObstacle
         from imavctl.agent.obstacle_detector import _solid_pieces
+        from imavctl.messages import Obstacles, PoleObstacle
 
         by_id = {lm.marker_id: lm for lm in landmarks}
         poles = []
         for pole in self.arena.poles:
             if pole.known:
-                poles.append(PoleObstacle(pole.name, (pole.center[0], pole.center[1]), pole.radius_m, True, 0))
+                poles.append(
+                    PoleObstacle(
+                        pole.name, (pole.center[0], pole.center[1]), pole.radius_m, True, 0
+                    )
+                )
                 continue
-            centres = [pole_centre_from_marker(by_id[m].pose, pole.radius_m) for m in pole.marker_ids if m in by_id]
+            centres = [
+                pole_centre_from_marker(by_id[m].pose, pole.radius_m)
+                for m in pole.marker_ids
+                if m in by_id
+            ]
             if centres:
                 cx = sum(c[0] for c in centres) / len(centres)
                 cy = sum(c[1] for c in centres) / len(centres)
@@ -129,13 +152,25 @@ class _ReferenceDetector(ObstacleDetector):
             openings = []
             for window in wall.windows:
                 if window.name not in self._known_windows:
-                    left = [self._along(wall, by_id[m].pose) for m in window.left_marker_ids if m in by_id]
-                    right = [self._along(wall, by_id[m].pose) for m in window.right_marker_ids if m in by_id]
+                    left = [
+                        self._along(wall, by_id[m].pose)
+                        for m in window.left_marker_ids
+                        if m in by_id
+                    ]
+                    right = [
+                        self._along(wall, by_id[m].pose)
+                        for m in window.right_marker_ids
+                        if m in by_id
+                    ]
                     if left and right:
                         start = sum(left) / len(left) + self.edge_offset_m
                         stop = sum(right) / len(right) - self.edge_offset_m
                         previous = self.open_windows.get(window.name)
-                        moved = previous is None or max(abs(start - previous[0]), abs(stop - previous[1])) > self.republish_tolerance_m
+                        moved = (
+                            previous is None
+                            or max(abs(start - previous[0]), abs(stop - previous[1]))
+                            > self.republish_tolerance_m
+                        )
                         if stop > start and moved:
                             self.open_windows[window.name] = (start, stop)
                 if window.name in self.open_windows:
@@ -144,10 +179,13 @@ class _ReferenceDetector(ObstacleDetector):
         return Obstacles(time_s=now_s, poles=tuple(poles), walls=tuple(walls))
 
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 _seen = st.lists(
-    st.tuples(st.integers(min_value=1, max_value=44), st.floats(-0.12, 0.12), st.floats(-0.12, 0.12)),
+    st.tuples(
+        st.integers(min_value=1, max_value=44), st.floats(-0.12, 0.12), st.floats(-0.12, 0.12)
+    ),
     max_size=20,
 )
 
@@ -160,11 +198,11 @@ def test_cached_outputs_equal_the_reference(imav_arena, frames):
     fast, reference = ObstacleDetector(imav_arena), _ReferenceDetector(imav_arena)
     ids = set(imav_arena.marker_by_id)
     last = None
-    for k, frame in enumerate(frames + frames[-1:]):   # the last frame twice: nothing changes
+    for k, frame in enumerate(frames + frames[-1:]):  # the last frame twice: nothing changes
         lms = tuple(_lm(imav_arena, m, dx, dy) for m, dx, dy in frame if m in ids)
         out, ref = fast.step(float(k), lms), reference.step(float(k), lms)
         assert out.time_s == float(k)
         assert out.poles == ref.poles and out.walls == ref.walls
         assert fast.open_windows == reference.open_windows
         previous, last = last if k else None, out
-    assert last.poles is previous.poles and last.walls is previous.walls   # the repeated frame
+    assert last.poles is previous.poles and last.walls is previous.walls  # the repeated frame

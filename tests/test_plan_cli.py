@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 from typer.testing import CliRunner
@@ -17,40 +18,98 @@ def _run(*args):
 
 
 def test_json_path_through_the_big_window_clear_of_every_inflated_obstacle(root, imav_arena):
-    res = _run("--arena", str(root / "arenas" / "imav2013.toml"), "--from", "6.35,-2.0", "--to", "6.35,2.0", "--json")
+    res = _run(
+        "--arena",
+        str(root / "arenas" / "imav2013.toml"),
+        "--from",
+        "6.35,-2.0",
+        "--to",
+        "6.35,2.0",
+        "--json",
+    )
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
     assert data["ok"] and data["windows"] == ["big_window"]
     pts = [tuple(p[:2]) for p in data["waypoints"]]
     assert pts[0] == (6.35, -2.0) and pts[-1] == (6.35, 2.0)
     obs = obstacles_from_arena(imav_arena)
-    for a, b in zip(pts, pts[1:]):
-        assert obs.segment_clearance(a, b, 0.01)[0] > 0.5     # inflation radius
+    for a, b in itertools.pairwise(pts):
+        assert obs.segment_clearance(a, b, 0.01)[0] > 0.5  # inflation radius
     assert data["min_clearance_m"] > data["inflation_m"] == 0.5
     assert 8.0 < data["length_m"] < 12.0
 
 
 def test_no_path_exits_1_and_names_the_small_window(root):
-    res = _run("--arena", str(root / "arenas" / "imav2013.toml"), "--from", "6.35,-2.0", "--to", "6.35,0.125")
+    res = _run(
+        "--arena",
+        str(root / "arenas" / "imav2013.toml"),
+        "--from",
+        "6.35,-2.0",
+        "--to",
+        "6.35,0.125",
+    )
     assert res.exit_code == 1
     assert "small_window" in res.stderr and "0.90 m" in res.stderr and "imav2013.toml" in res.stderr
 
 
 def test_no_path_json_names_the_blocking_obstacle(root):
-    res = _run("--arena", str(root / "arenas" / "imav2013.toml"), "--from", "4.0,10.3", "--to", "3.4,8.1", "--json")
+    res = _run(
+        "--arena",
+        str(root / "arenas" / "imav2013.toml"),
+        "--from",
+        "4.0,10.3",
+        "--to",
+        "3.4,8.1",
+        "--json",
+    )
     assert res.exit_code == 1
     data = json.loads(res.stdout)
-    assert data == {"ok": False, "reason": "goal_blocked", "blocking": "C5", "where": [3.4, 8.1], "detail": data["detail"]}
+    assert data == {
+        "ok": False,
+        "reason": "goal_blocked",
+        "blocking": "C5",
+        "where": [3.4, 8.1],
+        "detail": data["detail"],
+    }
 
 
 def test_other_drone_on_the_goal_exits_1(root):
-    res = _run("--arena", str(root / "arenas" / "imav2013.toml"), "--from", "6.8,-3.5", "--to", "5.3,14", "--drone", "5.3,13.5")
+    res = _run(
+        "--arena",
+        str(root / "arenas" / "imav2013.toml"),
+        "--from",
+        "6.8,-3.5",
+        "--to",
+        "5.3,14",
+        "--drone",
+        "5.3,13.5",
+    )
     assert res.exit_code == 1 and "keep-out of drone 1" in res.stderr
 
 
 def test_other_drone_makes_the_path_go_around(root):
-    base = json.loads(_run("--arena", str(root / "arenas" / "imav2013.toml"), "--from", "8.3,10.3", "--to", "-0.3,10.3", "--json").stdout)
-    res = _run("--arena", str(root / "arenas" / "imav2013.toml"), "--from", "8.3,10.3", "--to", "-0.3,10.3", "--drone", "4.0,10.3", "--json")
+    base = json.loads(
+        _run(
+            "--arena",
+            str(root / "arenas" / "imav2013.toml"),
+            "--from",
+            "8.3,10.3",
+            "--to",
+            "-0.3,10.3",
+            "--json",
+        ).stdout
+    )
+    res = _run(
+        "--arena",
+        str(root / "arenas" / "imav2013.toml"),
+        "--from",
+        "8.3,10.3",
+        "--to",
+        "-0.3,10.3",
+        "--drone",
+        "4.0,10.3",
+        "--json",
+    )
     assert res.exit_code == 0
     around = json.loads(res.stdout)
     assert base["length_m"] == 8.6 and around["length_m"] > 8.9
@@ -72,7 +131,11 @@ def test_missing_arena_file_is_exit_2(tmp_path):
 
 
 def test_human_output_lists_waypoints_length_clearance_windows(root):
-    res = _run("--arena", str(root / "arenas" / "imav2013.toml"), "--from", "1.2,-3.0", "--to", "-0.3,1.7")
+    res = _run(
+        "--arena", str(root / "arenas" / "imav2013.toml"), "--from", "1.2,-3.0", "--to", "-0.3,1.7"
+    )
     assert res.exit_code == 0
-    assert "length" in res.stdout and "minimum clearance" in res.stdout and "big_window" in res.stdout
+    assert (
+        "length" in res.stdout and "minimum clearance" in res.stdout and "big_window" in res.stdout
+    )
     assert "ground truth" in res.stdout

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 from imavctl.arena.model import Arena
@@ -11,9 +12,13 @@ from imavctl.planning.reachability import check_leg
 def _without_window(arena, name):
     walls = []
     for wall in arena.walls:
-        walls.append(wall.model_copy(update={"windows": [w for w in wall.windows if w.name != name]}))
+        walls.append(
+            wall.model_copy(update={"windows": [w for w in wall.windows if w.name != name]})
+        )
     markers = [mk for mk in arena.markers if mk.on != name]
-    return Arena.model_validate(arena.model_copy(update={"walls": walls, "markers": markers}).model_dump())
+    return Arena.model_validate(
+        arena.model_copy(update={"walls": walls, "markers": markers}).model_dump()
+    )
 
 
 def _widen(arena, name, to_m):
@@ -28,10 +33,14 @@ def test_leg_across_the_wall_goes_through_the_big_window(imav_arena):
     r = check_leg(imav_arena, (6.35, -2.0), (6.35, 2.0))
     assert r.reachable and r.blocking is None
     assert r.windows == ("big_window",)
-    assert r.straight_blocking == "small_window"   # validate may warn: the straight leg would not fit
+    assert (
+        r.straight_blocking == "small_window"
+    )  # validate may warn: the straight leg would not fit
     # longer than the 4 m straight line: it detours through the big window (x 0.95-2.59)
     assert 8.0 < r.length_m < 12.0
-    crossing = [(a, b) for a, b in zip(r.waypoints, r.waypoints[1:]) if (a[1] - 0.125) * (b[1] - 0.125) <= 0]
+    crossing = [
+        (a, b) for a, b in zip(r.waypoints, r.waypoints[1:]) if (a[1] - 0.125) * (b[1] - 0.125) <= 0
+    ]
     assert crossing
     (ax, ay), (bx, by) = crossing[0]
     x = ax + (0.125 - ay) / (by - ay) * (bx - ax) if by != ay else ax
@@ -71,9 +80,22 @@ def test_end_point_at_a_pole_names_the_pole(imav_arena):
 
 
 def test_the_imav_set_a_mission_legs_are_all_reachable(imav_arena):
-    legs = [(6.8, -3.5), (1.2, -3.0), (-0.3, 1.7), (-0.3, 6.0), (-0.3, 10.3), (4.0, 10.3), (8.3, 10.3),
-            (8.3, 6.0), (8.3, 1.7), (4.0, 1.7), (-0.3, 1.7), (8.3, 13.3), (5.3, 14.0)]
-    for a, b in zip(legs, legs[1:]):
+    legs = [
+        (6.8, -3.5),
+        (1.2, -3.0),
+        (-0.3, 1.7),
+        (-0.3, 6.0),
+        (-0.3, 10.3),
+        (4.0, 10.3),
+        (8.3, 10.3),
+        (8.3, 6.0),
+        (8.3, 1.7),
+        (4.0, 1.7),
+        (-0.3, 1.7),
+        (8.3, 13.3),
+        (5.3, 14.0),
+    ]
+    for a, b in itertools.pairwise(legs):
         r = check_leg(imav_arena, a, b)
         assert r.reachable, (a, b, r)
         assert r.length_m >= math.dist(a, b) - 1e-9

@@ -36,7 +36,7 @@ def test_no_edge_touches_always_solid_walls_or_bounds(imav_arena):
     solid = always_solid(imav_arena)
     p0 = roadmap.nodes[roadmap.edges[:, 0]]
     p1 = roadmap.nodes[roadmap.edges[:, 1]]
-    t = np.linspace(0.0, 1.0, 81)[None, :, None]      # <= 2 cm apart on edges <= 1.6 m
+    t = np.linspace(0.0, 1.0, 81)[None, :, None]  # <= 2 cm apart on edges <= 1.6 m
     pts = (p0[:, None, :] * (1 - t) + p1[:, None, :] * t).reshape(-1, 2)
     assert roadmap.lengths.max() < 1.6
     assert solid.clearance(pts).min() > roadmap.inflation_m
@@ -45,11 +45,18 @@ def test_no_edge_touches_always_solid_walls_or_bounds(imav_arena):
 def test_big_window_has_crossing_edges_small_window_none_open(imav_arena):
     config = PlannerConfig()
     roadmap = get_roadmap(imav_arena)
-    gt = static_costs(roadmap, ground_truth_elements(imav_arena), config.potential_weight, config.potential_sharpness_per_m)
+    gt = static_costs(
+        roadmap,
+        ground_truth_elements(imav_arena),
+        config.potential_weight,
+        config.potential_sharpness_per_m,
+    )
     p0 = roadmap.nodes[roadmap.edges[:, 0]]
     p1 = roadmap.nodes[roadmap.edges[:, 1]]
     crosses = (p0[:, 1] - 0.125) * (p1[:, 1] - 0.125) < 0
-    x = p0[:, 0] + (0.125 - p0[:, 1]) / np.where(crosses, p1[:, 1] - p0[:, 1], 1.0) * (p1[:, 0] - p0[:, 0])
+    x = p0[:, 0] + (0.125 - p0[:, 1]) / np.where(crosses, p1[:, 1] - p0[:, 1], 1.0) * (
+        p1[:, 0] - p0[:, 0]
+    )
     open_crossing = crosses & np.isfinite(gt.cost)
     assert open_crossing.sum() >= 3
     assert np.all((x[open_crossing] > 0.95 + 0.5) & (x[open_crossing] < 2.59 - 0.5))
@@ -59,17 +66,37 @@ def test_window_closed_in_apriori_map_and_reporting_it_recosts_only_nearby_edges
     config = PlannerConfig()
     roadmap = get_roadmap(imav_arena)
     w, k = config.potential_weight, config.potential_sharpness_per_m
-    apriori = static_costs(roadmap, elements_from_arena(imav_arena, include_unknown_poles=False, open_windows=known_windows(imav_arena)), w, k)
-    opened = static_costs(roadmap, elements_from_arena(imav_arena, include_unknown_poles=False, open_windows={"big_window"}), w, k)
+    apriori = static_costs(
+        roadmap,
+        elements_from_arena(
+            imav_arena, include_unknown_poles=False, open_windows=known_windows(imav_arena)
+        ),
+        w,
+        k,
+    )
+    opened = static_costs(
+        roadmap,
+        elements_from_arena(imav_arena, include_unknown_poles=False, open_windows={"big_window"}),
+        w,
+        k,
+    )
     p0 = roadmap.nodes[roadmap.edges[:, 0]]
     p1 = roadmap.nodes[roadmap.edges[:, 1]]
     crosses = (p0[:, 1] - 0.125) * (p1[:, 1] - 0.125) < 0
-    assert not np.isfinite(apriori.cost[crosses]).any()          # wall closed a priori
-    assert np.isfinite(opened.cost[crosses]).sum() >= 3          # open once reported
-    changed = ~np.isclose(np.nan_to_num(apriori.cost, posinf=1e9), np.nan_to_num(opened.cost, posinf=1e9), rtol=1e-6, atol=1e-6)
+    assert not np.isfinite(apriori.cost[crosses]).any()  # wall closed a priori
+    assert np.isfinite(opened.cost[crosses]).sum() >= 3  # open once reported
+    changed = ~np.isclose(
+        np.nan_to_num(apriori.cost, posinf=1e9),
+        np.nan_to_num(opened.cost, posinf=1e9),
+        rtol=1e-6,
+        atol=1e-6,
+    )
     mid = (p0 + p1) / 2
     # only edges within the potential's reach (1.15 m) + inflation + edge length of the opening change
-    assert np.all(np.hypot(np.clip(mid[changed, 0], 0.95, 2.59) - mid[changed, 0], mid[changed, 1] - 0.125) < 0.5 + 1.2 + 0.6)
+    assert np.all(
+        np.hypot(np.clip(mid[changed, 0], 0.95, 2.59) - mid[changed, 0], mid[changed, 1] - 0.125)
+        < 0.5 + 1.2 + 0.6
+    )
     assert 0 < changed.sum() < 0.2 * roadmap.n_edges
 
 
@@ -80,7 +107,9 @@ def test_drone_recost_touches_only_edges_near_it(imav_arena):
     static = static_costs(roadmap, ground_truth_elements(imav_arena), w, k)
     with_drone = np.array(drone_cost_list(roadmap, static, [DroneDisc(2, 4.0, 10.0, 1.5)], w, k))
     base = np.array(static.cost_list)
-    changed = ~np.isclose(np.nan_to_num(with_drone, posinf=1e9), np.nan_to_num(base, posinf=1e9), rtol=1e-7, atol=1e-7)
+    changed = ~np.isclose(
+        np.nan_to_num(with_drone, posinf=1e9), np.nan_to_num(base, posinf=1e9), rtol=1e-7, atol=1e-7
+    )
     p0 = roadmap.nodes[roadmap.edges[:, 0]]
     p1 = roadmap.nodes[roadmap.edges[:, 1]]
     near = np.minimum(np.hypot(*(p0 - (4.0, 10.0)).T), np.hypot(*(p1 - (4.0, 10.0)).T))
@@ -89,7 +118,10 @@ def test_drone_recost_touches_only_edges_near_it(imav_arena):
     # a blocked edge comes within the keep-out + half a sampling step of the drone
     t = np.linspace(0, 1, 50)[None, :, None]
     seg = p0[blocked][:, None, :] * (1 - t) + p1[blocked][:, None, :] * t
-    assert np.hypot(seg[..., 0] - 4.0, seg[..., 1] - 10.0).min(axis=1).max() <= 1.5 + roadmap.margin_m + 1e-9
+    assert (
+        np.hypot(seg[..., 0] - 4.0, seg[..., 1] - 10.0).min(axis=1).max()
+        <= 1.5 + roadmap.margin_m + 1e-9
+    )
     # every edge that enters the keep-out is blocked
     ok = np.isfinite(with_drone)
     seg = p0[ok][:, None, :] * (1 - t) + p1[ok][:, None, :] * t
@@ -118,6 +150,6 @@ def test_jittering_mapped_pole_reuses_columns_and_the_cache_stays_bounded(imav_a
     base = column(roadmap, Element("C8", "circle", (4.8, 4.1, 0.2)), k)
     # 3 mm of estimate noise: same key, same cached column
     assert column(roadmap, Element("C8", "circle", (4.803, 4.098, 0.2)), k) is base
-    for i in range(270):                      # 270 different 2 cm steps: the oldest evicted, never more than 256
+    for i in range(270):  # 270 different 2 cm steps: the oldest evicted, never more than 256
         column(roadmap, Element("C8", "circle", (4.8 + 0.02 * i, 4.1, 0.2)), k)
     assert len(roadmap.columns) == 256

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 
 import numpy as np
@@ -21,8 +22,24 @@ GRID_M = 0.1
 # corridor is taken at its centre, not hugging the inflated corner). Stated bound:
 LENGTH_FACTOR = 1.3
 
-_MOVES = [(1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1),
-          (2, 1), (1, 2), (-1, 2), (-2, 1), (-2, -1), (-1, -2), (1, -2), (2, -1)]
+_MOVES = [
+    (1, 0),
+    (0, 1),
+    (-1, 0),
+    (0, -1),
+    (1, 1),
+    (1, -1),
+    (-1, 1),
+    (-1, -1),
+    (2, 1),
+    (1, 2),
+    (-1, 2),
+    (-2, 1),
+    (-2, -1),
+    (-1, -2),
+    (1, -2),
+    (2, -1),
+]
 
 
 class GridReference:
@@ -33,15 +50,21 @@ class GridReference:
         self.infl = arena.drone.inflation_radius_m
         b = arena.bounds
         self.x0, self.y0 = b.x_min, b.y_min
-        self.nx = int(round((b.x_max - b.x_min) / GRID_M)) + 1
-        self.ny = int(round((b.y_max - b.y_min) / GRID_M)) + 1
-        gx, gy = np.meshgrid(self.x0 + GRID_M * np.arange(self.nx), self.y0 + GRID_M * np.arange(self.ny), indexing="ij")
-        clear = self.obs.clearance(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(self.nx, self.ny)
+        self.nx = round((b.x_max - b.x_min) / GRID_M) + 1
+        self.ny = round((b.y_max - b.y_min) / GRID_M) + 1
+        gx, gy = np.meshgrid(
+            self.x0 + GRID_M * np.arange(self.nx),
+            self.y0 + GRID_M * np.arange(self.ny),
+            indexing="ij",
+        )
+        clear = self.obs.clearance(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(
+            self.nx, self.ny
+        )
         self.free = clear > self.infl
         self.clear = clear
 
     def cell(self, xy):
-        return int(round((xy[0] - self.x0) / GRID_M)), int(round((xy[1] - self.y0) / GRID_M))
+        return round((xy[0] - self.x0) / GRID_M), round((xy[1] - self.y0) / GRID_M)
 
     def length(self, start, goal) -> float:
         s, g = self.cell(start), self.cell(goal)
@@ -81,17 +104,26 @@ def _free_point(reference, rng_x, rng_y, margin=0.15):
 
 
 def assert_clear(obs, points, limit_m, step_m=0.01):
-    for a, b in zip(points, points[1:]):
+    for a, b in itertools.pairwise(points):
         c, where, name = obs.segment_clearance(a, b, step_m)
-        assert c > limit_m, f"segment {a}->{b} comes {c:.3f} m from {name} at {where} (limit {limit_m:.3f})"
+        assert c > limit_m, (
+            f"segment {a}->{b} comes {c:.3f} m from {name} at {where} (limit {limit_m:.3f})"
+        )
 
 
 coords = st.tuples(st.floats(-1.4, 9.4), st.floats(-4.4, 14.4))
 
 
-@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(start=coords, goal=coords)
-def test_paths_stay_out_of_inflated_obstacles_and_are_near_shortest(imav_arena, reference, start, goal):
+def test_paths_stay_out_of_inflated_obstacles_and_are_near_shortest(
+    imav_arena, reference, start, goal
+):
     assume(_free_point(reference, *start) and _free_point(reference, *goal))
     result = plan_ground_truth(imav_arena, start, goal)
     assert result.ok, result
@@ -108,24 +140,39 @@ def test_paths_stay_out_of_inflated_obstacles_and_are_near_shortest(imav_arena, 
 def gt(imav_arena):
     config = PlannerConfig()
     roadmap = get_roadmap(imav_arena, config.roadmap)
-    static = static_costs(roadmap, ground_truth_elements(imav_arena), config.potential_weight, config.potential_sharpness_per_m)
+    static = static_costs(
+        roadmap,
+        ground_truth_elements(imav_arena),
+        config.potential_weight,
+        config.potential_sharpness_per_m,
+    )
     return config, roadmap, static
 
 
 def _plan(gt, start, goal, drones=()):
     config, roadmap, static = gt
-    return plan_path(roadmap, static, start, goal, list(drones), weight=config.potential_weight,
-                     sharpness_per_m=config.potential_sharpness_per_m, k_connect=config.k_connect)
+    return plan_path(
+        roadmap,
+        static,
+        start,
+        goal,
+        list(drones),
+        weight=config.potential_weight,
+        sharpness_per_m=config.potential_sharpness_per_m,
+        k_connect=config.k_connect,
+    )
 
 
 def test_big_window_leg_crosses_the_wall_in_the_big_window(gt, imav_arena):
     r = _plan(gt, (6.35, -2.0), (6.35, 2.0))
     assert r.ok
-    crossings = [(a, b) for a, b in zip(r.points, r.points[1:]) if (a[1] - 0.125) * (b[1] - 0.125) < 0]
+    crossings = [
+        (a, b) for a, b in zip(r.points, r.points[1:]) if (a[1] - 0.125) * (b[1] - 0.125) < 0
+    ]
     assert len(crossings) == 1
     (ax, ay), (bx, by) = crossings[0]
     x = ax + (0.125 - ay) / (by - ay) * (bx - ax)
-    assert 0.95 + 0.5 < x < 2.59 - 0.5   # inside the big window minus the inflation
+    assert 0.95 + 0.5 < x < 2.59 - 0.5  # inside the big window minus the inflation
     assert_clear(obstacles_from_arena(imav_arena), r.points, 0.5)
 
 
@@ -135,21 +182,21 @@ def test_path_keeps_out_of_other_drones_keepout(gt):
     r = _plan(gt, (8.3, 10.3), (-0.3, 10.3), [drone])
     assert r.ok
     pts = np.array(r.points)
-    for a, b in zip(pts, pts[1:]):
+    for a, b in itertools.pairwise(pts):
         t = np.linspace(0, 1, 200)[:, None]
         seg = a * (1 - t) + b * t
         assert np.hypot(seg[:, 0] - 4.0, seg[:, 1] - 10.3).min() > 1.5
-    assert r.length_m > 8.6 + 0.3   # it had to go around
+    assert r.length_m > 8.6 + 0.3  # it had to go around
 
 
 def test_start_inside_a_drone_keepout_moves_away_not_closer(gt):
     drone = DroneDisc(2, 4.0, 5.0, 1.5)
-    start = (4.0, 4.0)              # 1.0 m from the drone, inside its 1.5 m keep-out
+    start = (4.0, 4.0)  # 1.0 m from the drone, inside its 1.5 m keep-out
     r = _plan(gt, start, (4.0, 1.5), [drone])
     assert r.ok
     pts = np.array(r.points)
     t = np.linspace(0, 1, 100)[:, None]
-    for a, b in zip(pts, pts[1:]):
+    for a, b in itertools.pairwise(pts):
         seg = a * (1 - t) + b * t
         assert np.hypot(seg[:, 0] - 4.0, seg[:, 1] - 5.0).min() >= 1.0 - 0.08
 
@@ -186,7 +233,10 @@ def test_alt_heuristic_keeps_astar_optimal(imav_arena):
     rng = np.random.default_rng(11)
     fewer = 0
     for _ in range(25):
-        s, g = (rng.uniform(-1.4, 9.4), rng.uniform(-4.4, 14.4)), (rng.uniform(-1.4, 9.4), rng.uniform(-4.4, 14.4))
+        s, g = (
+            (rng.uniform(-1.4, 9.4), rng.uniform(-4.4, 14.4)),
+            (rng.uniform(-1.4, 9.4), rng.uniform(-4.4, 14.4)),
+        )
         drones = [DroneDisc(2, rng.uniform(0, 8), rng.uniform(0, 12), 1.5)]
         a = plan_path(plain, sp, s, g, drones, weight=w, sharpness_per_m=k, simplify=False)
         b = plan_path(alt, sa, s, g, drones, weight=w, sharpness_per_m=k, simplify=False)

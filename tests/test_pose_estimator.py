@@ -18,10 +18,10 @@ import math
 import numpy as np
 import pytest
 
-from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.agent.pose_estimator import OdometryConfig, PoseEstimator
 from imavctl.arena.model import Pad
 from imavctl.geometry import wrap_angle
+from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.platform.sim_driver import SimDriver
 from imavctl.sim.config import SensorNoise, SimConfig
 from imavctl.sim.world import World
@@ -42,10 +42,15 @@ FLY_START, FLY_END = 5.5, 33.0
 
 MATCHED_SIM = SimConfig(noise=SensorNoise(flow_scale_std=0.0, yaw_drift_rw_rad_per_sqrt_s=0.0))
 MATCHED_EKF = OdometryConfig(
-    meas_tilt_std_rad=0.005, meas_yaw_std_rad=0.01, meas_z_std_m=0.015, meas_flow_std_mps=0.03,  # = SensorNoise
-    initial_xy_std_m=0.002,          # the sim puts the drone exactly on its pad
-    process_xy_std_m=0.0005, process_vxy_std_mps=0.003, process_yaw_std_rad=0.0005,
-    hover_command_std=0.02,          # what the simulated on-board hover loop commands, roughly
+    meas_tilt_std_rad=0.005,
+    meas_yaw_std_rad=0.01,
+    meas_z_std_m=0.015,
+    meas_flow_std_mps=0.03,  # = SensorNoise
+    initial_xy_std_m=0.002,  # the sim puts the drone exactly on its pad
+    process_xy_std_m=0.0005,
+    process_vxy_std_mps=0.003,
+    process_yaw_std_rad=0.0005,
+    hover_command_std=0.02,  # what the simulated on-board hover loop commands, roughly
 )
 
 
@@ -56,13 +61,17 @@ def chi2_quantile(p: float, dof: int) -> float:
     return dof * (1.0 - k + z * math.sqrt(k)) ** 3
 
 
-def fly(lab_arena, m: int, seed: int, sim: SimConfig, odo: OdometryConfig, t_end: float = 36.0) -> dict:
+def fly(
+    lab_arena, m: int, seed: int, sim: SimConfig, odo: OdometryConfig, t_end: float = 36.0
+) -> dict:
     pads = [Pad(name=f"p{k}", x=1.0 + k % 5, y=1.0 + k // 5, yaw_deg=37.0 * k) for k in range(m)]
     world = World(lab_arena.model_copy(update={"pads": pads}), m, seed, sim)
     drivers = [SimDriver(world, i) for i in range(m)]
     estimators = [PoseEstimator(odo) for _ in range(m)]
     for i, pad in enumerate(pads):
-        estimators[i].start(0.0, drivers[i].navdata(), (pad.x, pad.y, 0.0, math.radians(pad.yaw_deg), 0.0, 0.0))
+        estimators[i].start(
+            0.0, drivers[i].navdata(), (pad.x, pad.y, 0.0, math.radians(pad.yaw_deg), 0.0, 0.0)
+        )
     script = list(SCRIPT)
     out: dict[str, list] = {"t": [], "nees": [], "err": [], "verr": []}
     next_sample = 3.0
@@ -85,7 +94,9 @@ def fly(lab_arena, m: int, seed: int, sim: SimConfig, odo: OdometryConfig, t_end
             for i, est in enumerate(estimators):
                 e = est.estimate()
                 truth = world.truth_pose(i)
-                d = np.array([e.pose[0] - truth[0], e.pose[1] - truth[1], wrap_angle(e.pose[3] - truth[3])])
+                d = np.array(
+                    [e.pose[0] - truth[0], e.pose[1] - truth[1], wrap_angle(e.pose[3] - truth[3])]
+                )
                 cov = e.covariance_xyz_yaw[np.ix_([0, 1, 3], [0, 1, 3])]
                 nees.append(float(d @ np.linalg.solve(cov, d)))
                 err.append(d)
@@ -124,21 +135,25 @@ def test_matched_filter_tracks_velocity_and_position(matched_flight):
     verr = matched_flight["verr"][flying]
     rms_h = float(np.sqrt(np.mean(verr[:, :, :2] ** 2)))
     rms_z = float(np.sqrt(np.mean(verr[:, :, 2] ** 2)))
-    assert rms_h < 0.015      # measured ~0.007 m/s
+    assert rms_h < 0.015  # measured ~0.007 m/s
     assert rms_z < 0.03
     final_xy = float(np.sqrt(np.mean(np.sum(matched_flight["err"][-1, :, :2] ** 2, axis=1))))
-    assert 0.005 < final_xy < 0.15   # odometry drifts (measured ~0.04 m over the ~30 m flight), never zero
+    assert (
+        0.005 < final_xy < 0.15
+    )  # odometry drifts (measured ~0.04 m over the ~30 m flight), never zero
 
 
 def test_default_filter_is_conservative_and_drift_is_bounded(default_flight):
     nees = default_flight["nees"]
     m = nees.shape[1]
     hi = chi2_quantile(0.975, 3 * m) / m
-    assert float(nees.mean()) < hi        # not overconfident (measured ~0.4: the original's Q is generous)
+    assert (
+        float(nees.mean()) < hi
+    )  # not overconfident (measured ~0.4: the original's Q is generous)
     t = default_flight["t"]
     flying = (t > FLY_START) & (t < FLY_END)
     verr = default_flight["verr"][flying]
-    assert float(np.sqrt(np.mean(verr[:, :, :2] ** 2))) < 0.03   # measured ~0.016 m/s
+    assert float(np.sqrt(np.mean(verr[:, :, :2] ** 2))) < 0.03  # measured ~0.016 m/s
     final_xy = float(np.sqrt(np.mean(np.sum(default_flight["err"][-1, :, :2] ** 2, axis=1))))
     # flow scale error 2 % and yaw drift: a few tens of cm after the flight (measured ~0.3 m)
     assert 0.05 < final_xy < 0.8
@@ -147,21 +162,38 @@ def test_default_filter_is_conservative_and_drift_is_bounded(default_flight):
 
 
 # ----------------------------------------------------------------------------------- unit tests
-def nav(t=0.0, mode=FlightMode.LANDED, yaw=0.0, z=0.0, vx=0.0, vy=0.0, pitch=0.0, roll=0.0) -> Navdata:
+def nav(
+    t=0.0, mode=FlightMode.LANDED, yaw=0.0, z=0.0, vx=0.0, vy=0.0, pitch=0.0, roll=0.0
+) -> Navdata:
     return Navdata(t, mode, roll, pitch, yaw, z, vx, vy, 90.0)
 
 
 def test_jacobians_match_finite_differences():
     est = PoseEstimator()
     u = (0.2, -0.1, 0.3, 0.2)
-    for x0 in (np.array([0.3, -0.2, 1.1, 0.7, 0.05, -0.04, 0.1, 0.2, 0.3, -0.5, 0.4, -0.3]), np.zeros(12)):
+    for x0 in (
+        np.array([0.3, -0.2, 1.1, 0.7, 0.05, -0.04, 0.1, 0.2, 0.3, -0.5, 0.4, -0.3]),
+        np.zeros(12),
+    ):
         _, F, G = est.transition(x0, u, 0.033)
         eps = 1e-6
-        Fn = np.array([(est.transition(x0 + d, u, 0.033)[0] - est.transition(x0 - d, u, 0.033)[0]) / (2 * eps)
-                       for d in np.eye(12) * eps]).T
-        Gn = np.array([(est.transition(x0, tuple(np.add(u, d)), 0.033)[0]
-                        - est.transition(x0, tuple(np.subtract(u, d)), 0.033)[0]) / (2 * eps)
-                       for d in np.eye(4) * eps]).T
+        Fn = np.array(
+            [
+                (est.transition(x0 + d, u, 0.033)[0] - est.transition(x0 - d, u, 0.033)[0])
+                / (2 * eps)
+                for d in np.eye(12) * eps
+            ]
+        ).T
+        Gn = np.array(
+            [
+                (
+                    est.transition(x0, tuple(np.add(u, d)), 0.033)[0]
+                    - est.transition(x0, tuple(np.subtract(u, d)), 0.033)[0]
+                )
+                / (2 * eps)
+                for d in np.eye(4) * eps
+            ]
+        ).T
         np.testing.assert_allclose(F, Fn, atol=1e-7)
         np.testing.assert_allclose(G, Gn, atol=1e-7)
 
@@ -175,7 +207,11 @@ def test_start_on_pad_aligns_yaw_and_origin():
     # later magnetometer readings are shifted by the same offset
     est.step(2.1, nav(2.1, mode=FlightMode.HOVERING, yaw=-2.5 + 0.3, z=0.7), DroneCommand())
     for k in range(60):
-        e = est.step(2.1 + k / 30, nav(2.1 + k / 30, mode=FlightMode.HOVERING, yaw=-2.5 + 0.3, z=0.7), DroneCommand())
+        e = est.step(
+            2.1 + k / 30,
+            nav(2.1 + k / 30, mode=FlightMode.HOVERING, yaw=-2.5 + 0.3, z=0.7),
+            DroneCommand(),
+        )
     assert e.pose[3] == pytest.approx(math.pi / 2 + 0.3, abs=0.01)
 
 
@@ -189,8 +225,11 @@ def test_landed_estimate_does_not_drift_and_averages_the_offset():
     rng = np.random.default_rng(0)
     est.start(0.0, nav(0.0, yaw=1.0 + 0.05 * rng.standard_normal()), (1.0, 2.0, 0.0, 0.0, 0.0, 0.0))
     for k in range(1, 300):
-        e = est.step(k / 30, nav(k / 30, yaw=1.0 + 0.05 * rng.standard_normal(), vx=0.03 * rng.standard_normal()),
-                     DroneCommand(pitch_cmd=1.0))   # commands do nothing on the floor
+        e = est.step(
+            k / 30,
+            nav(k / 30, yaw=1.0 + 0.05 * rng.standard_normal(), vx=0.03 * rng.standard_normal()),
+            DroneCommand(pitch_cmd=1.0),
+        )  # commands do nothing on the floor
     assert e.pose[:2] == pytest.approx((1.0, 2.0), abs=1e-3)
     assert e.pose[3] == 0.0
     assert wrap_angle(est._yaw_offset + 1.0) == pytest.approx(0.0, abs=4 * 0.05 / math.sqrt(300))
@@ -199,9 +238,9 @@ def test_landed_estimate_does_not_drift_and_averages_the_offset():
 def test_prediction_follows_commands_only_when_flying():
     est = PoseEstimator()
     est.start(0.0, nav(0.0, mode=FlightMode.FLYING, z=1.0), (0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
-    for k in range(1, 91):   # 3 s of pitch 0.3 without measurements
+    for k in range(1, 91):  # 3 s of pitch 0.3 without measurements
         e = est.step(k / 30, None, DroneCommand(pitch_cmd=0.3))
-    assert e.velocity_mps[0] > 0.5 and abs(e.velocity_mps[1]) < 1e-6   # forward = +x at yaw 0
+    assert e.velocity_mps[0] > 0.5 and abs(e.velocity_mps[1]) < 1e-6  # forward = +x at yaw 0
     assert e.pose[4] == pytest.approx(0.3 * est.config.vehicle.pitch_rad_per_cmd, rel=1e-3)
     est = PoseEstimator()
     est.start(0.0, nav(0.0, mode=FlightMode.HOVERING, z=1.0), (0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
@@ -227,6 +266,10 @@ def test_flow_above_limit_is_rejected_and_yaw_innovation_wraps():
     est.start(0.0, nav(0.0, yaw=3.1), (0.0, 0.0, 0.0, 3.1, 0.0, 0.0))
     est.step(1 / 30, nav(1 / 30, mode=FlightMode.HOVERING, z=0.7, vx=3.0), DroneCommand())
     assert est.rejected_flow == 1
-    for k in range(2, 60):    # the magnetometer crosses +-pi: the estimate must follow, not spin
-        e = est.step(k / 30, nav(k / 30, mode=FlightMode.HOVERING, yaw=wrap_angle(3.1 + 0.1), z=0.7), DroneCommand())
+    for k in range(2, 60):  # the magnetometer crosses +-pi: the estimate must follow, not spin
+        e = est.step(
+            k / 30,
+            nav(k / 30, mode=FlightMode.HOVERING, yaw=wrap_angle(3.1 + 0.1), z=0.7),
+            DroneCommand(),
+        )
     assert wrap_angle(e.pose[3] - (3.2 - 2 * math.pi)) == pytest.approx(0.0, abs=0.02)

@@ -13,8 +13,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from imavctl.agent.messages import DroneCommand, FlightMode, Navdata
 from imavctl.agent.pose_estimator import N, PoseEstimator, _transition_k
+from imavctl.messages import DroneCommand, FlightMode, Navdata
 
 
 def pair() -> tuple[PoseEstimator, PoseEstimator]:
@@ -34,8 +34,14 @@ def script(rng: np.random.Generator):
     """(time, navdata or None, command): landed on the pad, take-off, a flight with random (also
     saturating) commands, flow spikes, dropped navdata and long gaps, landing, landed again."""
     t = 0.0
-    phases = [(FlightMode.LANDED, 1.0), (FlightMode.TAKING_OFF, 2.0), (FlightMode.HOVERING, 1.0),
-              (FlightMode.FLYING, 6.0), (FlightMode.LANDING, 2.0), (FlightMode.LANDED, 1.0)]
+    phases = [
+        (FlightMode.LANDED, 1.0),
+        (FlightMode.TAKING_OFF, 2.0),
+        (FlightMode.HOVERING, 1.0),
+        (FlightMode.FLYING, 6.0),
+        (FlightMode.LANDING, 2.0),
+        (FlightMode.LANDED, 1.0),
+    ]
     cmd = DroneCommand()
     for mode, duration in phases:
         end = t + duration
@@ -44,8 +50,15 @@ def script(rng: np.random.Generator):
             if rng.random() < 0.1:
                 cmd = DroneCommand(*rng.uniform(-1.3, 1.3, 4))
             flow = rng.normal(0.0, 0.3, 2) * (10.0 if rng.random() < 0.05 else 1.0)
-            nav = Navdata(t, mode, *rng.normal(0.0, 0.05, 2), math.remainder(3.0 + 0.3 * t, 2 * math.pi),
-                          1.0 + rng.normal(0.0, 0.05), *flow, 90.0)
+            nav = Navdata(
+                t,
+                mode,
+                *rng.normal(0.0, 0.05, 2),
+                math.remainder(3.0 + 0.3 * t, 2 * math.pi),
+                1.0 + rng.normal(0.0, 0.05),
+                *flow,
+                90.0,
+            )
             yield t, (None if rng.random() < 0.1 else nav), cmd
 
 
@@ -65,16 +78,19 @@ def test_kernel_matches_reference_through_every_mode():
         np.testing.assert_allclose(a.covariance_xyz_yaw, b.covariance_xyz_yaw, rtol=0, atol=1e-9)
         steps += 1
     assert steps > 300
-    assert kernel.rejected_flow > 0                      # the script did exercise the rejection
-    assert abs(kernel.x[0]) > 0.01                       # and the flight moved the estimate
+    assert kernel.rejected_flow > 0  # the script did exercise the rejection
+    assert abs(kernel.x[0]) > 0.01  # and the flight moved the estimate
 
 
 finite = st.floats(-1.0, 1.0, allow_nan=False)
 
 
 @settings(max_examples=200, deadline=None)
-@given(x0=st.lists(finite, min_size=N, max_size=N), u=st.lists(st.floats(-2.0, 2.0), min_size=4, max_size=4),
-       h=st.floats(0.001, 0.2))
+@given(
+    x0=st.lists(finite, min_size=N, max_size=N),
+    u=st.lists(st.floats(-2.0, 2.0), min_size=4, max_size=4),
+    h=st.floats(0.001, 0.2),
+)
 def test_transition_kernel_matches_reference(x0, u, h):
     est = PoseEstimator()
     state = np.array(x0) * np.array([5, 5, 3, 4, 0.3, 0.3, 1, 3, 1, 3, 2, 2])
@@ -87,16 +103,28 @@ def test_transition_kernel_matches_reference(x0, u, h):
 
 
 @settings(max_examples=100, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), mode=st.sampled_from(list(FlightMode)),
-       prev_mode=st.sampled_from(list(FlightMode)), gap=st.floats(0.0, 0.3), has_nav=st.booleans())
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    mode=st.sampled_from(list(FlightMode)),
+    prev_mode=st.sampled_from(list(FlightMode)),
+    gap=st.floats(0.0, 0.3),
+    has_nav=st.booleans(),
+)
 def test_one_step_from_a_random_state_matches_reference(seed, mode, prev_mode, gap, has_nav):
     rng = np.random.default_rng(seed)
     kernel, reference = pair()
     A = rng.normal(0.0, 0.1, (N, N))
     P = A @ A.T + 1e-4 * np.eye(N)
     x = rng.normal(0.0, 0.5, N)
-    nav = Navdata(gap, mode, *rng.normal(0.0, 0.1, 2), rng.uniform(-4.0, 4.0), 1.0 + rng.normal(0.0, 0.1),
-                  *rng.normal(0.0, 1.5, 2), 90.0)
+    nav = Navdata(
+        gap,
+        mode,
+        *rng.normal(0.0, 0.1, 2),
+        rng.uniform(-4.0, 4.0),
+        1.0 + rng.normal(0.0, 0.1),
+        *rng.normal(0.0, 1.5, 2),
+        90.0,
+    )
     cmd = DroneCommand(*rng.uniform(-1.5, 1.5, 4))
     for est in (kernel, reference):
         est.start(0.0, nav, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0))

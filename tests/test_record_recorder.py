@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 from pathlib import Path
@@ -19,17 +20,17 @@ from imavctl.record.recorder import RunRecorder, quaternion_zyx
 MISSION_TEXT = 'mission "synthetic" {\n  take_off\n  land\n}\n'
 
 # Offsets the synthetic flight builds in, so metrics have exact expected values.
-LOC_MINUS_REF = (0.12 * 0.6, 0.12 * 0.8, 0.05)   # horizontal 0.12 m, vertical 0.05 m -> e_ct 0.13 m
+LOC_MINUS_REF = (0.12 * 0.6, 0.12 * 0.8, 0.05)  # horizontal 0.12 m, vertical 0.05 m -> e_ct 0.13 m
 LOC_YAW_MINUS_REF_RAD = 0.1
-LOC_MINUS_TRUTH = (0.03, 0.04, 0.0)               # localization vs truth: 0.05 m
-ODOM_DRIFT_MPS = (0.01, 0.0, 0.0)                 # odometry = truth + drift * t
+LOC_MINUS_TRUTH = (0.03, 0.04, 0.0)  # localization vs truth: 0.05 m
+ODOM_DRIFT_MPS = (0.01, 0.0, 0.0)  # odometry = truth + drift * t
 
 
 def _path(points: list[tuple[float, float]], speed_mps: float, t0: float, dt: float):
     """Sample a polyline at constant speed: (t, x, y, yaw along the leg)."""
     out = []
     t = t0
-    for (x0, y0), (x1, y1) in zip(points, points[1:]):
+    for (x0, y0), (x1, y1) in itertools.pairwise(points):
         length = math.dist((x0, y0), (x1, y1))
         yaw = math.atan2(y1 - y0, x1 - x0)
         n = max(1, int(length / (speed_mps * dt)))
@@ -46,8 +47,14 @@ DRONE_PATHS = {
 }
 
 
-def write_synthetic_run(run_dir: Path, arena, *, with_report_json: bool = True, dt: float = 0.1,
-                        with_landmarks: bool = True) -> dict:
+def write_synthetic_run(
+    run_dir: Path,
+    arena,
+    *,
+    with_report_json: bool = True,
+    dt: float = 0.1,
+    with_landmarks: bool = True,
+) -> dict:
     """A fake 2-drone flight on the IMAV 2013 arena, written through RunRecorder.
 
     Returns what was recorded (per drone: arrays per kind) so tests can compare exactly.
@@ -55,59 +62,142 @@ def write_synthetic_run(run_dir: Path, arena, *, with_report_json: bool = True, 
     """
     run_dir.mkdir(parents=True, exist_ok=True)
     recorded: dict = {}
-    with RunRecorder(run_dir / "run.mcap", arena, MISSION_TEXT,
-                     {"seed": 7, "drones": 2, "mission": "synthetic", "version": "test"}) as rec:
+    with RunRecorder(
+        run_dir / "run.mcap",
+        arena,
+        MISSION_TEXT,
+        {"seed": 7, "drones": 2, "mission": "synthetic", "version": "test"},
+    ) as rec:
         rec.event(None, 0.0, "run started")
         for drone_id, points in DRONE_PATHS.items():
             samples = _path(points, 0.5, t0=5.0 * (drone_id - 1), dt=dt)
             kinds = {k: [] for k in ("reference", "localization", "truth", "odometry")}
             for k, (t, x, y, yaw) in enumerate(samples):
-                wobble = 0.02 * math.sin(0.7 * t)  # pitch/roll excitation for the quaternion round trip
+                wobble = 0.02 * math.sin(
+                    0.7 * t
+                )  # pitch/roll excitation for the quaternion round trip
                 ref = (x, y, 1.5, yaw, 0.0, 0.0)
-                loc = (x + LOC_MINUS_REF[0], y + LOC_MINUS_REF[1], 1.5 + LOC_MINUS_REF[2],
-                       math.remainder(yaw + LOC_YAW_MINUS_REF_RAD, 2 * math.pi), wobble, -wobble)
-                truth = (loc[0] - LOC_MINUS_TRUTH[0], loc[1] - LOC_MINUS_TRUTH[1], loc[2] - LOC_MINUS_TRUTH[2],
-                         loc[3], wobble, -wobble)
-                odo = (truth[0] + ODOM_DRIFT_MPS[0] * t, truth[1], truth[2], truth[3], wobble, -wobble)
-                for kind, pose in (("reference", ref), ("localization", loc), ("truth", truth), ("odometry", odo)):
+                loc = (
+                    x + LOC_MINUS_REF[0],
+                    y + LOC_MINUS_REF[1],
+                    1.5 + LOC_MINUS_REF[2],
+                    math.remainder(yaw + LOC_YAW_MINUS_REF_RAD, 2 * math.pi),
+                    wobble,
+                    -wobble,
+                )
+                truth = (
+                    loc[0] - LOC_MINUS_TRUTH[0],
+                    loc[1] - LOC_MINUS_TRUTH[1],
+                    loc[2] - LOC_MINUS_TRUTH[2],
+                    loc[3],
+                    wobble,
+                    -wobble,
+                )
+                odo = (
+                    truth[0] + ODOM_DRIFT_MPS[0] * t,
+                    truth[1],
+                    truth[2],
+                    truth[3],
+                    wobble,
+                    -wobble,
+                )
+                for kind, pose in (
+                    ("reference", ref),
+                    ("localization", loc),
+                    ("truth", truth),
+                    ("odometry", odo),
+                ):
                     rec.pose(drone_id, kind, t, np.array(pose) if kind == "truth" else pose)
                     kinds[kind].append((t, *pose))
                 if drone_id == 1:
-                    rec.tracking(drone_id, t, {"cross_track_error_m": 0.13, "horizontal_error_m": 0.12,
-                                               "vertical_error_m": 0.05,
-                                               "yaw_error_deg": math.degrees(LOC_YAW_MINUS_REF_RAD),
-                                               "state": "tracking"})
+                    rec.tracking(
+                        drone_id,
+                        t,
+                        {
+                            "cross_track_error_m": 0.13,
+                            "horizontal_error_m": 0.12,
+                            "vertical_error_m": 0.05,
+                            "yaw_error_deg": math.degrees(LOC_YAW_MINUS_REF_RAD),
+                            "state": "tracking",
+                        },
+                    )
                 if k % 10 == 0:
-                    rec.status(drone_id, t, {"flight_mode": "flying", "task_id": k // 100,
-                                             "battery_pct": np.float64(90.0 - 0.01 * k), "nested": {"a": 1},
-                                             "bad": float("nan")})
+                    rec.status(
+                        drone_id,
+                        t,
+                        {
+                            "flight_mode": "flying",
+                            "task_id": k // 100,
+                            "battery_pct": np.float64(90.0 - 0.01 * k),
+                            "nested": {"a": 1},
+                            "bad": float("nan"),
+                        },
+                    )
                 if k % 50 == 0:
-                    rest = [(px, py, 1.5) for px, py in points[1 + k * len(points) // (len(samples) + 1):]]
-                    rec.trajectory(drone_id, t, rest, "planned", goal=(points[-1][0], points[-1][1], 1.5))
+                    rest = [
+                        (px, py, 1.5)
+                        for px, py in points[1 + k * len(points) // (len(samples) + 1) :]
+                    ]
+                    rec.trajectory(
+                        drone_id, t, rest, "planned", goal=(points[-1][0], points[-1][1], 1.5)
+                    )
             rec.trajectory(drone_id, samples[-1][0], [], "idle")
             rec.event(drone_id, samples[0][0], "take-off")
             rec.event(drone_id, samples[-1][0], "conflict with drone 2", level="warning")
             # the map: unknown pole C5's markers, 0.1 m off in x, plus a known marker
             c5 = [m for m in arena.markers if m.on == "C5"]
-            landmarks = [{"marker_id": m.id, "pose": (m.x + 0.1, m.y, m.z, math.radians(m.yaw_deg), 0.0, 0.0),
-                          "known": False, "observations": 12} for m in c5]
-            landmarks.append({"marker_id": 9, "pose": arena.marker_by_id[9].pose, "known": True, "observations": 3})
+            landmarks = [
+                {
+                    "marker_id": m.id,
+                    "pose": (m.x + 0.1, m.y, m.z, math.radians(m.yaw_deg), 0.0, 0.0),
+                    "known": False,
+                    "observations": 12,
+                }
+                for m in c5
+            ]
+            landmarks.append(
+                {
+                    "marker_id": 9,
+                    "pose": arena.marker_by_id[9].pose,
+                    "known": True,
+                    "observations": 3,
+                }
+            )
             if with_landmarks:
                 rec.landmarks(drone_id, samples[-1][0], landmarks)
             recorded[drone_id] = {kind: np.array(rows) for kind, rows in kinds.items()}
     if with_report_json:
         report = {
-            "schema_version": 1, "mission": "synthetic", "arena": arena.name, "seed": 7, "drones": 2,
-            "sim_time_s": 60.0, "wall_time_s": 2.0, "real_time_factor": 30.0, "collisions": 0,
+            "schema_version": 1,
+            "mission": "synthetic",
+            "arena": arena.name,
+            "seed": 7,
+            "drones": 2,
+            "sim_time_s": 60.0,
+            "wall_time_s": 2.0,
+            "real_time_factor": 30.0,
+            "collisions": 0,
             "min_separation_m": 1.234,
             "per_drone": [
-                {"id": i, "mission_completed": True, "completion_time_s": 55.5 + i, "rms_cross_track_m": 0.1971 + i / 100,
-                 "rms_horizontal_m": 0.1723 + i / 100, "rms_vertical_m": 0.0957 + i / 100,
-                 "rms_yaw_deg": 26.97 + i, "localization_rms_m": 0.0512 + i / 1000,
-                 "localization_yaw_rms_deg": 1.25 + i, "odometry_rms_m": 0.3141 + i / 100,
-                 "time_waiting_s": 3.0 * i, "conflicts": i, "replans": 4 * i, "min_obstacle_clearance_m": 0.61,
-                 "collisions": 0}
-                for i in (1, 2)],
+                {
+                    "id": i,
+                    "mission_completed": True,
+                    "completion_time_s": 55.5 + i,
+                    "rms_cross_track_m": 0.1971 + i / 100,
+                    "rms_horizontal_m": 0.1723 + i / 100,
+                    "rms_vertical_m": 0.0957 + i / 100,
+                    "rms_yaw_deg": 26.97 + i,
+                    "localization_rms_m": 0.0512 + i / 1000,
+                    "localization_yaw_rms_deg": 1.25 + i,
+                    "odometry_rms_m": 0.3141 + i / 100,
+                    "time_waiting_s": 3.0 * i,
+                    "conflicts": i,
+                    "replans": 4 * i,
+                    "min_obstacle_clearance_m": 0.61,
+                    "collisions": 0,
+                }
+                for i in (1, 2)
+            ],
         }
         (run_dir / "report.json").write_text(json.dumps(report))
     return recorded
@@ -122,13 +212,18 @@ def synthetic(tmp_path_factory, imav_arena):
 
 def test_quaternion_matches_rotation_matrix():
     rng = np.random.default_rng(3)
-    for yaw, pitch, roll in rng.uniform([-math.pi, -1.5, -math.pi], [math.pi, 1.5, math.pi], (50, 3)):
+    for yaw, pitch, roll in rng.uniform(
+        [-math.pi, -1.5, -math.pi], [math.pi, 1.5, math.pi], (50, 3)
+    ):
         qx, qy, qz, qw = quaternion_zyx(yaw, pitch, roll)
         # rotation matrix of the quaternion
-        r = np.array([
-            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-            [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-            [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]])
+        r = np.array(
+            [
+                [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+                [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+                [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
+            ]
+        )
         assert np.allclose(r, rot_zyx(yaw, pitch, roll), atol=1e-12)
         back = quaternion_to_zyx(*(np.array([v]) for v in (qx, qy, qz, qw)))
         assert np.allclose([b[0] for b in back], [yaw, pitch, roll], atol=1e-9)
@@ -149,7 +244,9 @@ def test_round_trip_values(synthetic, imav_arena):
             assert np.allclose(series.t_s, rows[:, 0], atol=1e-9, rtol=0)
             # positions exactly (repr round-trips floats), angles through the quaternion to 1e-9 rad
             assert np.array_equal(series.as_array()[:, :3], rows[:, 1:4])
-            angle_error = np.mod(series.as_array()[:, 3:] - rows[:, 4:] + math.pi, 2 * math.pi) - math.pi
+            angle_error = (
+                np.mod(series.as_array()[:, 3:] - rows[:, 4:] + math.pi, 2 * math.pi) - math.pi
+            )
             assert np.abs(angle_error).max() < 1e-9
 
 
@@ -168,13 +265,15 @@ def test_trajectories_events_status_landmarks(synthetic, imav_arena):
     assert d1.status.column("battery_pct")[1] == pytest.approx(89.9, abs=1e-12)
     assert np.all(d1.tracking.column("cross_track_error_m") == 0.13)
     assert len(run.drones[2].tracking) == 0
-    t_last, items = d1.landmarks[-1]
+    _t_last, items = d1.landmarks[-1]
     c5 = {m.id: m for m in imav_arena.markers if m.on == "C5"}
     unknown = [lm for lm in items if not lm.known]
     assert sorted(lm.marker_id for lm in unknown) == sorted(c5)
     for lm in unknown:
         assert lm.pose[0] == pytest.approx(c5[lm.marker_id].x + 0.1, abs=1e-12)
-        assert lm.pose[3] == pytest.approx(math.remainder(math.radians(c5[lm.marker_id].yaw_deg), 2 * math.pi), abs=1e-9)
+        assert lm.pose[3] == pytest.approx(
+            math.remainder(math.radians(c5[lm.marker_id].yaw_deg), 2 * math.pi), abs=1e-9
+        )
         assert lm.observations == 12
 
 
@@ -197,13 +296,21 @@ def test_channels_use_foxglove_schemas(synthetic):
 
 def test_arena_scene_has_walls_poles_markers(synthetic, imav_arena):
     with open(synthetic[0] / "run.mcap", "rb") as stream:
-        messages = [json.loads(m.data) for _, ch, m in make_reader(stream).iter_messages(topics=["/arena"])]
+        messages = [
+            json.loads(m.data) for _, ch, m in make_reader(stream).iter_messages(topics=["/arena"])
+        ]
     assert len(messages) == 1
     entity = messages[0]["entities"][0]
     assert len(entity["cylinders"]) == len(imav_arena.poles) + len(imav_arena.pads)
     solid = sum(len(w.solid_pieces()) for w in imav_arena.walls)
-    above_below = sum((w.bottom_m > 0) + (w.top_m < wall.height_m) for wall in imav_arena.walls for w in wall.windows)
-    assert len(entity["cubes"]) == solid + above_below + len(imav_arena.markers) + 1  # + landing zone
+    above_below = sum(
+        (w.bottom_m > 0) + (w.top_m < wall.height_m)
+        for wall in imav_arena.walls
+        for w in wall.windows
+    )
+    assert (
+        len(entity["cubes"]) == solid + above_below + len(imav_arena.markers) + 1
+    )  # + landing zone
     # the big window is a gap: no full-height cube covers x = 1.77 on the wall
     for cube in entity["cubes"]:
         p, size = cube["pose"]["position"], cube["size"]
@@ -215,7 +322,16 @@ def test_csv_export_round_trips(synthetic, tmp_path):
     run_dir, recorded = synthetic
     paths = export_csv(run_dir, tmp_path / "csv")
     names = {p.name for p in paths}
-    for kind in ("truth", "odometry", "localization", "reference", "trajectory", "events", "status", "landmarks"):
+    for kind in (
+        "truth",
+        "odometry",
+        "localization",
+        "reference",
+        "trajectory",
+        "events",
+        "status",
+        "landmarks",
+    ):
         assert f"drone1_{kind}.csv" in names
     assert "drone1_tracking.csv" in names and "drone2_tracking.csv" not in names
     with open(tmp_path / "csv" / "drone2_truth.csv", newline="") as handle:
@@ -247,7 +363,9 @@ def test_unreadable_run_dirs_are_usage_errors(tmp_path):
 
 def test_unfinished_file_is_salvaged(tmp_path, imav_arena):
     """A run killed before close() leaves no summary: read what the complete chunks hold."""
-    rec = RunRecorder(tmp_path / "run.mcap", imav_arena, MISSION_TEXT, {}, chunk_size=4096, flush_every=100)
+    rec = RunRecorder(
+        tmp_path / "run.mcap", imav_arena, MISSION_TEXT, {}, chunk_size=4096, flush_every=100
+    )
     for k in range(2000):
         rec.pose(1, "truth", 0.1 * k, (0.01 * k, 0.0, 1.0, 0.0, 0.0, 0.0))
     rec.flush()

@@ -12,6 +12,13 @@ import shutil
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from test_record_recorder import (
+    LOC_MINUS_REF,
+    LOC_MINUS_TRUTH,
+    LOC_YAW_MINUS_REF_RAD,
+    ODOM_DRIFT_MPS,
+    write_synthetic_run,
+)
 from typer.testing import CliRunner
 
 from imavctl.analysis import plots
@@ -19,8 +26,6 @@ from imavctl.analysis.report_md import make_report, recompute_metrics, report_ta
 from imavctl.cli.main import app
 from imavctl.record.reader import read_run
 from imavctl.record.recorder import drone_color
-from test_record_recorder import (LOC_MINUS_REF, LOC_MINUS_TRUTH, LOC_YAW_MINUS_REF_RAD, ODOM_DRIFT_MPS,
-                                  write_synthetic_run)
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +44,12 @@ def test_report_files_exist_with_size(reported):
     names = {p.name for p in paths}
     expected = {"overview", "localization_drone1", "tracking_drone1", "tracking_drone2"}
     assert {f"{n}.png" for n in expected} | {f"{n}.svg" for n in expected} | {"report.md"} == names
-    sizes = {"overview": plots.OVERVIEW_SIZE_IN, "localization_drone1": plots.LOCALIZATION_SIZE_IN,
-             "tracking_drone1": plots.TIMESERIES_SIZE_IN, "tracking_drone2": plots.TIMESERIES_SIZE_IN}
+    sizes = {
+        "overview": plots.OVERVIEW_SIZE_IN,
+        "localization_drone1": plots.LOCALIZATION_SIZE_IN,
+        "tracking_drone1": plots.TIMESERIES_SIZE_IN,
+        "tracking_drone2": plots.TIMESERIES_SIZE_IN,
+    }
     for stem, (w_in, h_in) in sizes.items():
         image = mpimg.imread(run_dir / "plots" / f"{stem}.png")
         assert image.shape[:2] == (round(h_in * plots.DPI), round(w_in * plots.DPI))
@@ -53,9 +62,11 @@ def test_overview_shows_each_drone_colour_and_the_map(reported):
     run_dir, _ = reported
     image = mpimg.imread(run_dir / "plots" / "overview.png")
     for drone_id in (1, 2):
-        assert _colour_pixels(image, drone_color(drone_id)) > 200  # trajectory lines (~20 m long each)
+        assert (
+            _colour_pixels(image, drone_color(drone_id)) > 200
+        )  # trajectory lines (~20 m long each)
     assert _colour_pixels(image, (0.0, 0.0, 0.0), tol=0.05) > 500  # wall and known poles
-    red = tuple(int(plots.ESTIMATE_RED[i:i + 2], 16) / 255 for i in (1, 3, 5))
+    red = tuple(int(plots.ESTIMATE_RED[i : i + 2], 16) / 255 for i in (1, 3, 5))
     assert _colour_pixels(image, red, tol=0.1) > 30  # the mapped pole C5
 
 
@@ -68,13 +79,19 @@ def test_markdown_table_matches_report_json(reported):
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if len(cells) == 3 and cells[0] not in ("metric", "---"):
             rows[cells[0]] = cells[1:]
-    checks = {"e_ct [m]": ("rms_cross_track_m", 4), "horiz_ct [m]": ("rms_horizontal_m", 4),
-              "vert_ct [m]": ("rms_vertical_m", 4), "yaw_error [deg]": ("rms_yaw_deg", 2),
-              "localization vs truth [m]": ("localization_rms_m", 4), "odometry vs truth [m]": ("odometry_rms_m", 4),
-              "time waiting [s]": ("time_waiting_s", 1), "conflicts": ("conflicts", 0)}
+    checks = {
+        "e_ct [m]": ("rms_cross_track_m", 4),
+        "horiz_ct [m]": ("rms_horizontal_m", 4),
+        "vert_ct [m]": ("rms_vertical_m", 4),
+        "yaw_error [deg]": ("rms_yaw_deg", 2),
+        "localization vs truth [m]": ("localization_rms_m", 4),
+        "odometry vs truth [m]": ("odometry_rms_m", 4),
+        "time waiting [s]": ("time_waiting_s", 1),
+        "conflicts": ("conflicts", 0),
+    }
     for label, (key, decimals) in checks.items():
         expected = [round(d[key], decimals) for d in report["per_drone"]]
-        assert [float(c) for c in rows[label]] == pytest.approx(expected, abs=10 ** -decimals / 2)
+        assert [float(c) for c in rows[label]] == pytest.approx(expected, abs=10**-decimals / 2)
     assert rows["mission completed"] == ["yes", "yes"]
     assert "metrics from: report.json" in markdown
     for stem in ("overview", "localization_drone1", "tracking_drone2"):
@@ -88,16 +105,23 @@ def test_recomputed_metrics_without_report_json(tmp_path, imav_arena):
     assert run.report is None
     by_id = {row["id"]: row for row in recompute_metrics(run)}
     horizontal = math.hypot(LOC_MINUS_REF[0], LOC_MINUS_REF[1])
-    for drone_id in (1, 2):  # drone 1 from its tracking channel, drone 2 from reference vs localization
+    for drone_id in (
+        1,
+        2,
+    ):  # drone 1 from its tracking channel, drone 2 from reference vs localization
         row = by_id[drone_id]
         assert row["rms_horizontal_m"] == pytest.approx(horizontal, abs=1e-9)
         assert row["rms_vertical_m"] == pytest.approx(LOC_MINUS_REF[2], abs=1e-9)
-        assert row["rms_cross_track_m"] == pytest.approx(math.hypot(horizontal, LOC_MINUS_REF[2]), abs=1e-9)
+        assert row["rms_cross_track_m"] == pytest.approx(
+            math.hypot(horizontal, LOC_MINUS_REF[2]), abs=1e-9
+        )
         assert row["rms_yaw_deg"] == pytest.approx(math.degrees(LOC_YAW_MINUS_REF_RAD), abs=1e-6)
         assert row["localization_rms_m"] == pytest.approx(math.hypot(*LOC_MINUS_TRUTH), abs=1e-9)
         assert row["localization_yaw_rms_deg"] == pytest.approx(0.0, abs=1e-6)
         truth_t = run.drones[drone_id].poses["odometry"].t_s
-        assert row["odometry_rms_m"] == pytest.approx(ODOM_DRIFT_MPS[0] * math.sqrt(np.mean(truth_t ** 2)), rel=1e-9)
+        assert row["odometry_rms_m"] == pytest.approx(
+            ODOM_DRIFT_MPS[0] * math.sqrt(np.mean(truth_t**2)), rel=1e-9
+        )
     paths = make_report(tmp_path)
     markdown = (tmp_path / "report.md").read_text()
     assert "metrics from: run.mcap" in markdown
@@ -114,7 +138,9 @@ def test_report_json_gaps_are_filled_from_mcap(tmp_path, imav_arena):
     table = report_table(tmp_path)
     column = [str(c) for c in table.columns[2]._cells]
     assert column[4] == f"{math.hypot(*LOC_MINUS_TRUTH):.4f}"  # recomputed: 0.0500
-    assert column[0] == f"{report['per_drone'][1]['rms_cross_track_m']:.4f}"  # still from report.json
+    assert (
+        column[0] == f"{report['per_drone'][1]['rms_cross_track_m']:.4f}"
+    )  # still from report.json
 
 
 def test_cli_report_and_log_export(tmp_path, imav_arena):
@@ -125,7 +151,9 @@ def test_cli_report_and_log_export(tmp_path, imav_arena):
     assert result.exit_code == 0, result.output
     assert "e_ct [m]" in result.output and "0.2171" in result.output
     assert (run_dir / "plots" / "localization_drone2.png").is_file()
-    result = runner.invoke(app, ["log", "export", str(run_dir), "--csv", "--out", str(tmp_path / "csv")])
+    result = runner.invoke(
+        app, ["log", "export", str(run_dir), "--csv", "--out", str(tmp_path / "csv")]
+    )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "csv" / "drone2_reference.csv").is_file()
     assert len(re.findall(r"\.csv", result.output)) >= 16
@@ -153,7 +181,12 @@ def test_pole_estimates_from_report_json(tmp_path, imav_arena):
     write_synthetic_run(tmp_path, imav_arena, with_landmarks=False)
     report = json.loads((tmp_path / "report.json").read_text())
     report["per_drone"][0]["unknown_poles"] = [
-        {"name": "C5", "truth": [3.3, 8.0], "estimate": [3.4, 8.1], "error_m": math.hypot(0.1, 0.1)},
+        {
+            "name": "C5",
+            "truth": [3.3, 8.0],
+            "estimate": [3.4, 8.1],
+            "error_m": math.hypot(0.1, 0.1),
+        },
         {"name": "C6", "truth": [1.9, 6.2], "estimate": [2.2, 6.2], "error_m": 0.3},
         {"name": "C7", "truth": [6.0, 6.8], "estimate": None, "error_m": None},
     ]
@@ -165,4 +198,6 @@ def test_pole_estimates_from_report_json(tmp_path, imav_arena):
     make_report(tmp_path)
     markdown = (tmp_path / "report.md").read_text()
     assert "| unknown poles mapped | 2/3 | – |" in markdown
-    assert f"| mapped pole error, mean [m] | {(math.hypot(0.1, 0.1) + 0.3) / 2:.3f} | – |" in markdown
+    assert (
+        f"| mapped pole error, mean [m] | {(math.hypot(0.1, 0.1) + 0.3) / 2:.3f} | – |" in markdown
+    )

@@ -11,13 +11,15 @@ from imavctl.runtime.realtime import OFFSET_WINDOW_S, WorldClockFollower
 def test_offset_is_the_least_delayed_heartbeat_of_the_window():
     clock = WorldClockFollower()
     assert clock.now(100.0) is None
-    clock.on_clock("", WorldClock(0.0, False, False, 3), mono=100.0)      # not running yet: no time
+    clock.on_clock("", WorldClock(0.0, False, False, 3), mono=100.0)  # not running yet: no time
     assert clock.now(100.0) is None and clock.n_drones == 3 and not clock.running
     # heartbeats sent at world time t arrive 5..40 ms later; the world started at mono 100.0
     for k, delay in enumerate((0.040, 0.005, 0.020, 0.030)):
         clock.on_clock("", WorldClock(0.2 * k, True, False, 3), mono=100.0 + 0.2 * k + delay)
     assert clock.running
-    assert clock.now(101.0) == pytest.approx(1.0 - 0.005, abs=1e-9)   # off by the smallest delay only
+    assert clock.now(101.0) == pytest.approx(
+        1.0 - 0.005, abs=1e-9
+    )  # off by the smallest delay only
 
 
 def test_offset_follows_a_world_that_dropped_lag():

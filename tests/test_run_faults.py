@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from imavctl.agent.messages import ModeCommand, PoseShare
 from imavctl.arena.model import load_arena
 from imavctl.comms import codec
 from imavctl.errors import UsageError
+from imavctl.messages import ModeCommand, PoseShare
 from imavctl.runtime.faults import FaultyPublisher, agent_link_quality, parse_faults, silent_from_s
 from imavctl.runtime.world_server import WorldServer
 
@@ -48,7 +48,9 @@ class FakeSession:
 
 
 def _pose(seq: int) -> PoseShare:
-    return PoseShare(drone_id=1, stamp_s=seq * 0.05, seq=seq, x=0.0, y=0.0, z=1.0, yaw_rad=0.0, in_system=True)
+    return PoseShare(
+        drone_id=1, stamp_s=seq * 0.05, seq=seq, x=0.0, y=0.0, z=1.0, yaw_rad=0.0, in_system=True
+    )
 
 
 class _Sink:
@@ -68,7 +70,7 @@ def test_faulty_publisher_drops_the_given_fraction_and_holds_for_the_latency():
     for seq in range(2000):
         lossy.publish(_pose(seq))
     assert lossy.dropped + len(sink.published) == 2000
-    assert 0.27 < lossy.dropped / 2000 < 0.33                    # binomial(2000, 0.3): sd 0.010
+    assert 0.27 < lossy.dropped / 2000 < 0.33  # binomial(2000, 0.3): sd 0.010
     # the same seed drops the same messages
     again = FaultyPublisher(_Sink(), 0.3, 0.0, 0.0, np.random.default_rng(7), clock=lambda: 0.0)
     for seq in range(2000):
@@ -85,13 +87,13 @@ def test_faulty_publisher_drops_the_given_fraction_and_holds_for_the_latency():
     clock[0] = 10.2
     late.flush()
     assert [m.seq for m in sink.published] == [1]
-    assert late.published is sink.published            # the real bus's attributes show through
+    assert late.published is sink.published  # the real bus's attributes show through
 
 
 def test_link_quality_and_silence_per_agent():
     faults = parse_faults(["loss:0.2", "loss:0.6@2", "latency:0.1~0.02", "silent:3@40"], 3)
     assert agent_link_quality(faults, 1) == (0.2, 0.1, 0.02)
-    assert agent_link_quality(faults, 2) == (0.6, 0.1, 0.02)      # a per-sender loss overrides
+    assert agent_link_quality(faults, 2) == (0.6, 0.1, 0.02)  # a per-sender loss overrides
     assert silent_from_s(faults, 3) == 40.0 and silent_from_s(faults, 1) is None
     with pytest.raises(UsageError, match="drone 4 does not exist"):
         parse_faults(["silent:4@1"], 3)
@@ -109,17 +111,24 @@ def test_world_server_applies_link_blind_and_battery_faults():
     faults = parse_faults(["link:1@4-6", "blind:2@4-6", "battery:1x4", "loss:0.5"], 2)
     session = FakeSession()
     server = WorldServer(session, "t", arena, 2, seed=3, faults=faults)
-    assert server.report()["faults"] == ["link:1@4-6", "blind:2@4-6", "battery:1x4"]   # loss is the agents'
+    assert server.report()["faults"] == [
+        "link:1@4-6",
+        "blind:2@4-6",
+        "battery:1x4",
+    ]  # loss is the agents'
     for i in range(2):
         server.drivers[i].send_mode(ModeCommand.TAKE_OFF)
     server.start(1000.0)
     _step(server, 4.0)
     before = {leaf: [session.count(leaf, d) for d in (1, 2)] for leaf in ("navdata", "camera")}
     _step(server, 5.9)
-    during = {leaf: [session.count(leaf, d) - before[leaf][k] for k, d in enumerate((1, 2))] for leaf in ("navdata", "camera")}
+    during = {
+        leaf: [session.count(leaf, d) - before[leaf][k] for k, d in enumerate((1, 2))]
+        for leaf in ("navdata", "camera")
+    }
     assert not server.drivers[0].link_ok() and server.drivers[1].link_ok()
-    assert during["navdata"][0] == 0 and during["navdata"][1] >= 50      # 1.9 s at 30 Hz for drone 2
-    assert during["camera"][0] == 0                                       # no link, no video
+    assert during["navdata"][0] == 0 and during["navdata"][1] >= 50  # 1.9 s at 30 Hz for drone 2
+    assert during["camera"][0] == 0  # no link, no video
     # drone 2 is blind: its camera messages carry no marker
     cams = [codec.decode(raw) for k, raw in session.sent if k.endswith("/2/camera")]
     seen_before = [c for c in cams if c.time_s < 4.0 and c.observations]
@@ -133,9 +142,30 @@ def test_world_server_applies_link_blind_and_battery_faults():
 
 def test_run_with_faults_end_to_end(tmp_path: Path, root: Path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "2", "--no-tui",
-           "--json", "--duration", "16", "--stagger", "1", "--out", str(out), "--no-record",
-           "--fault", "silent:2@6", "--fault", "loss:0.5@1", "--fault", "battery:1x3"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "imavctl.cli.main",
+        "run",
+        "examples/short.imav",
+        "--drones",
+        "2",
+        "--no-tui",
+        "--json",
+        "--duration",
+        "16",
+        "--stagger",
+        "1",
+        "--out",
+        str(out),
+        "--no-record",
+        "--fault",
+        "silent:2@6",
+        "--fault",
+        "loss:0.5@1",
+        "--fault",
+        "battery:1x3",
+    ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(proc.stdout)
@@ -154,8 +184,18 @@ def test_run_with_faults_end_to_end(tmp_path: Path, root: Path):
 
 
 def test_run_rejects_a_bad_fault_before_starting(root: Path):
-    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "2", "--no-tui",
-           "--fault", "silent:5@3"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "imavctl.cli.main",
+        "run",
+        "examples/short.imav",
+        "--drones",
+        "2",
+        "--no-tui",
+        "--fault",
+        "silent:5@3",
+    ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0
     assert "drone 5 does not exist" in proc.stderr and "Traceback" not in proc.stderr
@@ -163,15 +203,31 @@ def test_run_rejects_a_bad_fault_before_starting(root: Path):
 
 def test_run_with_the_camera_in_the_loop(tmp_path: Path, root: Path):
     # frames rendered by the world, sent as JPEG over Zenoh, detected by the agent's ArUco detector
-    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "1", "--no-tui",
-           "--json", "--duration", "14", "--out", str(tmp_path / "run"), "--no-record", "--camera", "render"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "imavctl.cli.main",
+        "run",
+        "examples/short.imav",
+        "--drones",
+        "1",
+        "--no-tui",
+        "--json",
+        "--duration",
+        "14",
+        "--out",
+        str(tmp_path / "run"),
+        "--no-record",
+        "--camera",
+        "render",
+    ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(proc.stdout)
     assert report["camera"] == "render" and report["world"]["camera"] == "render"
     (one,) = report["per_drone"]
     assert one["messages_rejected"] == 0
-    assert one["markers_detected"] >= 4, one            # the window's markers, from the frames
+    assert one["markers_detected"] >= 4, one  # the window's markers, from the frames
     assert one["localization_rms_m"] is not None and one["localization_rms_m"] < 0.3
 
 
@@ -179,13 +235,31 @@ def test_run_flies_the_given_controller_profile_and_rejects_a_bad_one(tmp_path: 
     text = (root / "imavctl" / "profiles" / "default_controller.toml").read_text()
     good = tmp_path / "tuned.toml"
     good.write_text(text.replace('name = "imav2013"', 'name = "tuned-for-test"'))
-    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "1", "--no-tui",
-           "--json", "--duration", "5", "--out", str(tmp_path / "run"), "--no-record", "--controller", str(good)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "imavctl.cli.main",
+        "run",
+        "examples/short.imav",
+        "--drones",
+        "1",
+        "--no-tui",
+        "--json",
+        "--duration",
+        "5",
+        "--out",
+        str(tmp_path / "run"),
+        "--no-record",
+        "--controller",
+        str(good),
+    ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads(proc.stdout)["per_drone"][0]["controller_profile"] == "tuned-for-test"
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("[saturations]", "[saturations]\nmax_warp = 9"))
-    proc = subprocess.run(cmd[:-1] + [str(bad)], cwd=root, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [*cmd[:-1], str(bad)], cwd=root, capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert "max_warp" in proc.stderr

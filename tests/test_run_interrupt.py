@@ -11,22 +11,39 @@ import threading
 import time
 from pathlib import Path
 
-from imavctl.record.reader import read_run
-
 from proc_helpers import alive
 
-
+from imavctl.record.reader import read_run
 
 
 def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "3", "--no-tui",
-           "--json", "--duration", "90", "--stagger", "0.5", "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "imavctl.cli.main",
+        "run",
+        "examples/short.imav",
+        "--drones",
+        "3",
+        "--no-tui",
+        "--json",
+        "--duration",
+        "90",
+        "--stagger",
+        "0.5",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     lines: list[str] = []
     stdout: list[str] = []
-    threads = [threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True),
-               threading.Thread(target=lambda: stdout.append(proc.stdout.read()), daemon=True)]
+    threads = [
+        threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")), daemon=True),
+        threading.Thread(target=lambda: stdout.append(proc.stdout.read()), daemon=True),
+    ]
     for t in threads:
         t.start()
     try:
@@ -58,7 +75,7 @@ def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
         assert d["final_flight_mode"] == "landed", d
         assert d["summary_received"] and not d["mission_completed"]
         assert d["collisions"] == 0
-    assert report["sim_time_s"] < 60.0            # landed, not stopped by --duration
+    assert report["sim_time_s"] < 60.0  # landed, not stopped by --duration
     run = read_run(out / "run.mcap")
     assert not run.truncated
     assert set(run.drone_ids) == {1, 2, 3}
@@ -77,24 +94,42 @@ def _children_of_launcher(launcher_pid: int) -> list[int]:
             args = (entry / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"--parent-pid" in args and args[args.index(b"--parent-pid") + 1:][:1] == [str(launcher_pid).encode()]:
-            if alive(int(entry.name)):
-                out.append(int(entry.name))
+        if (
+            b"--parent-pid" in args
+            and args[args.index(b"--parent-pid") + 1 :][:1] == [str(launcher_pid).encode()]
+            and alive(int(entry.name))
+        ):
+            out.append(int(entry.name))
     return out
 
 
 def test_children_leave_when_the_launcher_is_killed(tmp_path: Path, root: Path):
-    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "2", "--no-tui",
-           "--duration", "60", "--stagger", "1", "--no-record", "--out", str(tmp_path / "run")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "imavctl.cli.main",
+        "run",
+        "examples/short.imav",
+        "--drones",
+        "2",
+        "--no-tui",
+        "--duration",
+        "60",
+        "--stagger",
+        "1",
+        "--no-record",
+        "--out",
+        str(tmp_path / "run"),
+    ]
     proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 30.0
         while time.monotonic() < end and len(_children_of_launcher(proc.pid)) < 3:
             time.sleep(0.2)
         children = _children_of_launcher(proc.pid)
-        assert len(children) == 3, children          # the world and two agents
+        assert len(children) == 3, children  # the world and two agents
         time.sleep(1.0)
-        proc.kill()                                  # SIGKILL: no atexit, no cleanup in the launcher
+        proc.kill()  # SIGKILL: no atexit, no cleanup in the launcher
         proc.wait(timeout=10)
         end = time.monotonic() + 10.0
         while time.monotonic() < end and any(alive(pid) for pid in children):

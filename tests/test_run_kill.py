@@ -8,12 +8,10 @@ import signal
 import time
 from pathlib import Path
 
-from imavctl.comms.zenoh_bus import key
-from imavctl.runtime.processes import RunOptions, SwarmLauncher
-
 from proc_helpers import alive
 
-
+from imavctl.comms.zenoh_bus import key
+from imavctl.runtime.processes import RunOptions, SwarmLauncher
 
 
 def _neighbour(status: dict | None, drone: int) -> dict | None:
@@ -25,8 +23,14 @@ def _neighbour(status: dict | None, drone: int) -> dict | None:
 
 def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeypatch):
     monkeypatch.chdir(root)
-    options = RunOptions(mission=Path("examples/short.imav"), drones=3, duration_s=40.0, stagger_s=0.5,
-                         out_dir=tmp_path / "run", record=False)
+    options = RunOptions(
+        mission=Path("examples/short.imav"),
+        drones=3,
+        duration_s=40.0,
+        stagger_s=0.5,
+        out_dir=tmp_path / "run",
+        record=False,
+    )
     with SwarmLauncher(options) as launcher:
         launcher.start()
         launcher.wait_ready()
@@ -36,16 +40,24 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
         end = time.monotonic() + 20.0
         while time.monotonic() < end:
             statuses, _ = launcher.snapshot()
-            if all((_neighbour(statuses.get(i), j) or {}).get("online") for i in (1, 2, 3) for j in (1, 2, 3) if i != j):
+            if all(
+                (_neighbour(statuses.get(i), j) or {}).get("online")
+                for i in (1, 2, 3)
+                for j in (1, 2, 3)
+                if i != j
+            ):
                 break
             time.sleep(0.1)
         else:
             raise AssertionError(f"agents never all online: {launcher.snapshot()[0]}")
         agents = {c.drone_id: c for c in launcher.children if c.drone_id is not None}
         # garbage on agent 1's inputs: rejected and counted, the agent keeps flying
-        for leaf, payload in (("pose", b'{"t":"pose","v":1,"d":{"drone_id":1,"x":NaN}}'), ("navdata", b"\xff" * 10),
-                              ("operator", b'{"t":"operator","v":1,"d":{"command":"self-destruct"}}'),
-                              ("camera", b'{"t":"camera","v":9,"d":{}}')):
+        for leaf, payload in (
+            ("pose", b'{"t":"pose","v":1,"d":{"drone_id":1,"x":NaN}}'),
+            ("navdata", b"\xff" * 10),
+            ("operator", b'{"t":"operator","v":1,"d":{"command":"self-destruct"}}'),
+            ("camera", b'{"t":"camera","v":9,"d":{}}'),
+        ):
             launcher.session.put(key("swarm", 1, leaf), payload)
         killed_at = time.monotonic()
         os.kill(agents[2].pid, signal.SIGKILL)
@@ -63,7 +75,7 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
         # the live status shows it soon after (it is polled at 5 Hz through the launcher)
         for j, delay in detected.items():
             assert delay <= timeout_s + 2.0, (j, delay)
-            assert delay >= timeout_s - 0.5, (j, delay)     # not offline before the timeout
+            assert delay >= timeout_s - 0.5, (j, delay)  # not offline before the timeout
         # agent 1 is still alive and flying its mission
         assert agents[1].alive()
         pids = [c.pid for c in launcher.children]
@@ -79,7 +91,9 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
     assert entry["messages_rejected"] == 4, entry["messages_rejected"]
     assert entry["exit_reason"] == "world stopped"
     # the world hovered the two silent drones after 2 s (what an AR Drone does without its station)
-    hovered = {e["drone"] for e in report["world"]["watchdog_events"] if e["action"].startswith("hover")}
+    hovered = {
+        e["drone"] for e in report["world"]["watchdog_events"] if e["action"].startswith("hover")
+    }
     assert hovered == {2, 3}, report["world"]["watchdog_events"]
     assert {d["drone"] for d in entry["offline_detections"]} >= {2, 3}
     for pid in pids:

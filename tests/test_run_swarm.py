@@ -11,12 +11,25 @@ from pathlib import Path
 from proc_helpers import alive
 
 
-
-
 def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, root: Path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "3", "--no-tui",
-           "--json", "--duration", "10", "--stagger", "2", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "imavctl.cli.main",
+        "run",
+        "examples/short.imav",
+        "--drones",
+        "3",
+        "--no-tui",
+        "--json",
+        "--duration",
+        "10",
+        "--stagger",
+        "2",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(proc.stdout)
@@ -34,19 +47,45 @@ def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, ro
     assert report["stop_reason"] == "duration" and not report["timed_out"]
     assert 9.9 <= report["sim_time_s"] <= 11.0
     # the same top-level keys as sim's report.json
-    for key in ("schema_version", "mission", "arena", "drones", "sim_time_s", "wall_time_s", "collisions",
-                "min_separation_m", "per_drone", "all_missions_completed", "makespan_s"):
+    for key in (
+        "schema_version",
+        "mission",
+        "arena",
+        "drones",
+        "sim_time_s",
+        "wall_time_s",
+        "collisions",
+        "min_separation_m",
+        "per_drone",
+        "all_missions_completed",
+        "makespan_s",
+    ):
         assert key in report
     assert (out / "report.json").exists() and (out / "run.mcap").stat().st_size > 1000
     # the status lines went to stderr (stdout is pure JSON)
     assert "drone=1 | mode=" in proc.stderr
-    for pid in pids + [report["world_pid"]]:
+    for pid in [*pids, report["world_pid"]]:
         assert not alive(pid), f"process {pid} left behind"
 
 
 def test_plain_output_ends_with_table_1(tmp_path: Path, root: Path):
-    cmd = [sys.executable, "-m", "imavctl.cli.main", "run", "examples/short.imav", "--drones", "2", "--no-tui",
-           "--duration", "6", "--stagger", "1", "--out", str(tmp_path / "run"), "--no-record"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "imavctl.cli.main",
+        "run",
+        "examples/short.imav",
+        "--drones",
+        "2",
+        "--no-tui",
+        "--duration",
+        "6",
+        "--stagger",
+        "1",
+        "--out",
+        str(tmp_path / "run"),
+        "--no-record",
+    ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "Flight performance" in proc.stdout and "drone2" in proc.stdout

@@ -12,24 +12,58 @@ from imavctl.runtime.lockstep import SimOptions, run_simulation
 runner = CliRunner()
 
 REQUIRED_KEYS = {
-    "schema_version", "mission", "arena", "seed", "drones", "sim_time_s", "wall_time_s", "real_time_factor",
-    "collisions", "min_separation_m", "per_drone",
+    "schema_version",
+    "mission",
+    "arena",
+    "seed",
+    "drones",
+    "sim_time_s",
+    "wall_time_s",
+    "real_time_factor",
+    "collisions",
+    "min_separation_m",
+    "per_drone",
 }
 PER_DRONE_KEYS = {
-    "id", "mission_completed", "completion_time_s", "rms_cross_track_m", "rms_horizontal_m", "rms_vertical_m",
-    "rms_yaw_deg", "localization_rms_m", "localization_yaw_rms_deg", "time_waiting_s", "conflicts", "replans",
-    "min_obstacle_clearance_m", "collisions", "odometry_rms_m",
+    "id",
+    "mission_completed",
+    "completion_time_s",
+    "rms_cross_track_m",
+    "rms_horizontal_m",
+    "rms_vertical_m",
+    "rms_yaw_deg",
+    "localization_rms_m",
+    "localization_yaw_rms_deg",
+    "time_waiting_s",
+    "conflicts",
+    "replans",
+    "min_obstacle_clearance_m",
+    "collisions",
+    "odometry_rms_m",
 }
 
 
 def test_short_mission_completes_through_the_cli(root, tmp_path):
-    result = runner.invoke(app, ["sim", str(root / "examples" / "short.imav"), "--drones", "1", "--seed", "1",
-                                 "--json", "--out", str(tmp_path / "run"), "--no-record"])
+    result = runner.invoke(
+        app,
+        [
+            "sim",
+            str(root / "examples" / "short.imav"),
+            "--drones",
+            "1",
+            "--seed",
+            "1",
+            "--json",
+            "--out",
+            str(tmp_path / "run"),
+            "--no-record",
+        ],
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
-    assert REQUIRED_KEYS <= report.keys()
+    assert report.keys() >= REQUIRED_KEYS
     drone = report["per_drone"][0]
-    assert PER_DRONE_KEYS <= drone.keys()
+    assert drone.keys() >= PER_DRONE_KEYS
     assert drone["mission_completed"] is True and report["timed_out"] is False
     assert report["collisions"] == 0
     assert drone["min_obstacle_clearance_m"] > 0.0
@@ -39,7 +73,9 @@ def test_short_mission_completes_through_the_cli(root, tmp_path):
     # the paper's Table 1 measured 0.12-0.20 m RMS cross-track error on real drones
     assert drone["rms_cross_track_m"] < 0.3
     assert (tmp_path / "run" / "report.json").exists()
-    assert json.loads((tmp_path / "run" / "report.json").read_text())["per_drone"][0]["mission_completed"]
+    assert json.loads((tmp_path / "run" / "report.json").read_text())["per_drone"][0][
+        "mission_completed"
+    ]
 
 
 def _strip_wall_time(report):
@@ -48,9 +84,15 @@ def _strip_wall_time(report):
 
 def test_same_seed_same_report_different_seed_different_flight(root):
     graph, arena = load_mission(root / "examples" / "lab_short.imav")
-    a = run_simulation(graph, arena, SimOptions(drones=2, seed=3, duration_s=25.0, stagger_s=5.0)).report
-    b = run_simulation(graph, arena, SimOptions(drones=2, seed=3, duration_s=25.0, stagger_s=5.0)).report
-    c = run_simulation(graph, arena, SimOptions(drones=2, seed=4, duration_s=25.0, stagger_s=5.0)).report
+    a = run_simulation(
+        graph, arena, SimOptions(drones=2, seed=3, duration_s=25.0, stagger_s=5.0)
+    ).report
+    b = run_simulation(
+        graph, arena, SimOptions(drones=2, seed=3, duration_s=25.0, stagger_s=5.0)
+    ).report
+    c = run_simulation(
+        graph, arena, SimOptions(drones=2, seed=4, duration_s=25.0, stagger_s=5.0)
+    ).report
     assert _strip_wall_time(a) == _strip_wall_time(b)
     assert a["per_drone"][0]["rms_cross_track_m"] != c["per_drone"][0]["rms_cross_track_m"]
 
@@ -74,8 +116,12 @@ def test_bad_input_is_a_located_usage_error_not_a_traceback(root, args, needle, 
 
 def test_invalid_mission_exits_1_with_its_location(root, tmp_path):
     bad = tmp_path / "bad.imav"
-    bad.write_text('mission "x" in arena "imav2013"\ntake-off\ngoto (6.35, 2.0) looking at P9\nland\n')
-    result = runner.invoke(app, ["sim", str(bad), "--arena", str(root / "arenas" / "imav2013.toml"), "--no-record"])
+    bad.write_text(
+        'mission "x" in arena "imav2013"\ntake-off\ngoto (6.35, 2.0) looking at P9\nland\n'
+    )
+    result = runner.invoke(
+        app, ["sim", str(bad), "--arena", str(root / "arenas" / "imav2013.toml"), "--no-record"]
+    )
     assert result.exit_code == 1
     assert "bad.imav:3:" in result.output
 
@@ -89,7 +135,9 @@ def test_batched_physics_ticks_give_the_same_run_as_tick_by_tick(root):
     for batch in (True, False):
         calls = []
         options = SimOptions(drones=2, seed=3, stagger_s=2.5, batch_ticks=batch)
-        report = run_simulation(graph, arena, options, progress=lambda now, limit: calls.append(now)).report
+        report = run_simulation(
+            graph, arena, options, progress=lambda now, limit: calls.append(now)
+        ).report
         runs.append((_strip_wall_time(report), calls))
     (batched, batched_calls), (plain, plain_calls) = runs
     assert plain["all_missions_completed"] and plain_calls

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand
 from imavctl.arena.model import Pad
+from imavctl.messages import DroneCommand, FlightMode, ModeCommand
 from imavctl.sim.config import SimConfig, VehicleModel
 from imavctl.sim.dynamics import (
     _AUTO_LAND,
@@ -22,12 +22,12 @@ from imavctl.sim.dynamics import (
     VX,
     VY,
     VZ,
-    X,
-    Y,
     YAW,
     YAW_RATE,
-    Z,
     FleetDynamics,
+    X,
+    Y,
+    Z,
     second_order_zoh,
 )
 from imavctl.sim.world import World
@@ -46,7 +46,7 @@ def flying_world(arena, config=QUIET, seed=1, n=1) -> World:
     world = World(arena, n, seed, config)
     for i in range(n):
         world.mode(i, ModeCommand.TAKE_OFF)
-    for _ in range(int(round(4.0 / DT))):   # 3 s take-off + 1 s hover to settle
+    for _ in range(round(4.0 / DT)):  # 3 s take-off + 1 s hover to settle
         world.step()
     for i in range(n):
         assert world.flight_mode(i) is FlightMode.HOVERING
@@ -57,7 +57,7 @@ def flying_world(arena, config=QUIET, seed=1, n=1) -> World:
 
 def record(world: World, column: int, seconds: float, i: int = 0) -> np.ndarray:
     out = [world.dynamics.state[i, column]]
-    for _ in range(int(round(seconds / DT))):
+    for _ in range(round(seconds / DT)):
         world.step()
         out.append(world.dynamics.state[i, column])
     return np.array(out)
@@ -97,13 +97,17 @@ def test_tilt_clamped_to_euler_angle_max(lab_arena):
     world = flying_world(lab_arena)
     world.command(0, DroneCommand(pitch_cmd=1.0, roll_cmd=-1.0))
     pitch = record(world, PITCH, 0.6)
-    assert pitch.max() == pytest.approx(0.21, abs=1e-4)   # 1.0 cmd would be 23.7 deg unclamped
+    assert pitch.max() == pytest.approx(0.21, abs=1e-4)  # 1.0 cmd would be 23.7 deg unclamped
     assert world.dynamics.state[0, ROLL] == pytest.approx(-0.21, abs=1e-4)
 
 
 @pytest.mark.parametrize(
     "field, column, cmd",
-    [("yaw_rate_cmd", YAW_RATE, 0.5), ("climb_rate_cmd", VZ, 0.5), ("yaw_rate_cmd", YAW_RATE, -0.8)],
+    [
+        ("yaw_rate_cmd", YAW_RATE, 0.5),
+        ("climb_rate_cmd", VZ, 0.5),
+        ("yaw_rate_cmd", YAW_RATE, -0.8),
+    ],
 )
 def test_second_order_channels_match_analytic_step(lab_arena, field, column, cmd):
     world = flying_world(lab_arena)
@@ -127,16 +131,18 @@ def test_second_order_channels_match_analytic_step(lab_arena, field, column, cmd
 def test_second_order_zoh_integral_is_exact():
     # q (the yaw / z integral) after a step from rest equals the analytic integral of the response.
     wn, zeta, dt = math.sqrt(14.598), 3.3651 / (2 * math.sqrt(14.598)), 0.3
-    *_, qy, qyd, qr = second_order_zoh(wn, zeta, dt)
+    *_, qy, _qyd, qr = second_order_zoh(wn, zeta, dt)
     t = np.linspace(0.0, dt, 20001)
     numeric = np.trapezoid(second_order_step(t, 1.0, wn, zeta), t)
     assert qr == pytest.approx(numeric, rel=1e-6)
-    assert qy == pytest.approx(np.trapezoid(second_order_step(t, -1.0, wn, zeta) + 1.0, t), rel=1e-6)
+    assert qy == pytest.approx(
+        np.trapezoid(second_order_step(t, -1.0, wn, zeta) + 1.0, t), rel=1e-6
+    )
 
 
 def test_steady_speed_from_drag_law_within_2_percent_and_signs(lab_arena):
     model = VehicleModel()
-    tilt = 0.3 * model.pitch_rad_per_cmd                # 7.1 deg
+    tilt = 0.3 * model.pitch_rad_per_cmd  # 7.1 deg
     # g sin(theta) = ki (v + ci) v
     v_ss = (-model.ci + math.sqrt(model.ci**2 + 4 * model.g_mps2 * math.sin(tilt) / model.ki)) / 2
     assert v_ss == pytest.approx(model.steady_speed_mps(tilt))
@@ -148,13 +154,13 @@ def test_steady_speed_from_drag_law_within_2_percent_and_signs(lab_arena):
     vx, vy, _ = world.truth_velocity(0)
     forward = math.cos(yaw) * vx + math.sin(yaw) * vy
     left = -math.sin(yaw) * vx + math.cos(yaw) * vy
-    assert forward == pytest.approx(v_ss, rel=0.02)      # positive pitch accelerates forward
+    assert forward == pytest.approx(v_ss, rel=0.02)  # positive pitch accelerates forward
     assert abs(left) < 0.01
     # At the full 23.7 deg of the reference the drag law gives about 4 m/s.
     assert model.steady_speed_mps(model.pitch_rad_per_cmd) == pytest.approx(4.04, abs=0.02)
 
     world = flying_world(lab_arena)
-    world.command(0, DroneCommand(roll_cmd=0.3))         # right side down -> accelerates to -y body
+    world.command(0, DroneCommand(roll_cmd=0.3))  # right side down -> accelerates to -y body
     for _ in range(int(15 / DT)):
         world.step()
     vx, vy, _ = world.truth_velocity(0)
@@ -175,9 +181,9 @@ def test_takeoff_reaches_0_7_m_in_3_s_linearly(lab_arena):
     world = World(lab_arena, 1, 3, QUIET)
     world.mode(0, ModeCommand.TAKE_OFF)
     z = record(world, 2, 3.5)
-    assert z[int(round(1.5 / DT))] == pytest.approx(0.35, abs=1e-6)
-    assert z[int(round(3.0 / DT))] == pytest.approx(0.7, abs=1e-6)
-    assert z[int(round(3.0 / DT)) - 2] < 0.7
+    assert z[round(1.5 / DT)] == pytest.approx(0.35, abs=1e-6)
+    assert z[round(3.0 / DT)] == pytest.approx(0.7, abs=1e-6)
+    assert z[round(3.0 / DT) - 2] < 0.7
     assert world.flight_mode(0) is FlightMode.HOVERING
     assert abs(z[-1] - 0.7) < 1e-3
 
@@ -208,7 +214,7 @@ def test_landing_descends_at_0_5_mps(lab_arena):
 
 
 def test_hover_drifts_a_little_over_30_s(lab_arena):
-    world = World(with_pads(lab_arena, 8), 8, 11)       # default config: drift on
+    world = World(with_pads(lab_arena, 8), 8, 11)  # default config: drift on
     for i in range(8):
         world.mode(i, ModeCommand.TAKE_OFF)
     for _ in range(int(3.0 / DT) + 1):
@@ -221,7 +227,7 @@ def test_hover_drifts_a_little_over_30_s(lab_arena):
     end = world.truth_array()
     drift = np.hypot(end[:, 0] - start[:, 0], end[:, 1] - start[:, 1])
     assert all(world.flight_mode(i) is FlightMode.HOVERING for i in range(8))
-    assert np.all(drift > 0.01) and np.all(drift < 0.6)   # not frozen, a few tens of cm at most
+    assert np.all(drift > 0.01) and np.all(drift < 0.6)  # not frozen, a few tens of cm at most
     assert 0.05 < float(np.sqrt(np.mean(drift**2))) < 0.4
     assert np.all(np.abs(end[:, 2] - 0.7) < 0.02)
     assert math.degrees(max_tilt) < 0.5
@@ -246,7 +252,7 @@ def test_commands_ignored_while_hovering(lab_arena):
 def test_emergency_falls_then_reset_lands(lab_arena):
     world = flying_world(lab_arena)
     world.mode(0, ModeCommand.EMERGENCY)
-    assert world.mode(0, ModeCommand.RESET) is FlightMode.EMERGENCY   # still in the air
+    assert world.mode(0, ModeCommand.RESET) is FlightMode.EMERGENCY  # still in the air
     z = record(world, 2, 0.6)
     fall_time = crossing_time(-z, -1e-12)
     assert fall_time == pytest.approx(math.sqrt(2 * 0.7 / 9.81), abs=2 * DT)
@@ -266,7 +272,7 @@ def test_floor_contact_is_counted_and_clamped(lab_arena):
 
 def test_empty_battery_lands_and_refuses_take_off(lab_arena):
     world = World(lab_arena, 1, 2, QUIET)
-    world.set_battery_drain_factor(0, 1000.0)      # 8 %/min x 1000: empty in ~0.75 s of flight
+    world.set_battery_drain_factor(0, 1000.0)  # 8 %/min x 1000: empty in ~0.75 s of flight
     world.mode(0, ModeCommand.TAKE_OFF)
     for _ in range(int(1.0 / DT)):
         world.step()
@@ -293,19 +299,28 @@ def test_non_finite_command_rejected(lab_arena):
         world.command(0, DroneCommand(pitch_cmd=float("nan")))
 
 
-from hypothesis import example, given, settings, strategies as st  # noqa: E402
+from hypothesis import example, given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 _cmd = st.floats(min_value=-1.5, max_value=1.5, allow_nan=False)
 
 
 @settings(max_examples=25, deadline=None)
-@example([(0.0, 0.0, 0.0, -1.0, 300), (0.0, 0.0, 0.0, 1.0, 300)])   # unclamped this peaks at 1.39 m/s
-@given(st.lists(st.tuples(_cmd, _cmd, _cmd, _cmd, st.integers(min_value=1, max_value=300)), min_size=1, max_size=6))
+@example(
+    [(0.0, 0.0, 0.0, -1.0, 300), (0.0, 0.0, 0.0, 1.0, 300)]
+)  # unclamped this peaks at 1.39 m/s
+@given(
+    st.lists(
+        st.tuples(_cmd, _cmd, _cmd, _cmd, st.integers(min_value=1, max_value=300)),
+        min_size=1,
+        max_size=6,
+    )
+)
 def test_responses_never_exceed_driver_limits(lab_arena, segments):
     """Any command sequence (even out of [-1, 1]): |tilt| <= 0.21 rad, |yaw rate| <= 1.75 rad/s, |vz| <= 1 m/s."""
     world = World(lab_arena, 1, 0, QUIET)
     dyn = world.dynamics
-    dyn.modes[0] = FlightMode.FLYING            # start flying at 1.5 m without the take-off
+    dyn.modes[0] = FlightMode.FLYING  # start flying at 1.5 m without the take-off
     dyn.state[0, 2] = 1.5
     dyn._masks_dirty = True
     worst = np.zeros(4)
@@ -318,7 +333,6 @@ def test_responses_never_exceed_driver_limits(lab_arena, segments):
     assert worst[0] <= 0.21 + 1e-12 and worst[1] <= 0.21 + 1e-12
     assert worst[2] <= 1.75 + 1e-12
     assert worst[3] <= 1.0 + 1e-12
-
 
 
 class _PreviousFleet(FleetDynamics):
@@ -342,10 +356,12 @@ class _PreviousFleet(FleetDynamics):
         # Horizontal vectors as complex numbers x + iy: rotating by yaw is one multiply (fewer numpy
         # calls, which dominate at these array sizes).
         rot = np.exp(1j * s[:, YAW])
-        vel = s[:, VX:VY + 1].view(np.complex128)[:, 0]          # live view of (vx, vy)
+        vel = s[:, VX : VY + 1].view(np.complex128)[:, 0]  # live view of (vx, vy)
         if self._any_hover_loop:
             # Hover loop: tilt references that brake to the drift velocity, altitude hold, yaw wander.
-            dv_body = (drift[:, 0:2].view(np.complex128)[:, 0] - vel) * rot.conj()   # forward + i left
+            dv_body = (
+                drift[:, 0:2].view(np.complex128)[:, 0] - vel
+            ) * rot.conj()  # forward + i left
             u = np.empty((self.n, 4))
             u[:, U_PITCH] = dv_body.real * self._kbrake
             u[:, U_ROLL] = dv_body.imag * -self._kbrake
@@ -355,22 +371,27 @@ class _PreviousFleet(FleetDynamics):
                 u = np.where(self._fly_mask, self._ref_fly, u)
             np.clip(u, -self._ref_max, self._ref_max, out=u)
         else:
-            u = self._ref_fly.copy()   # already clamped (LANDED/EMERGENCY rows are overridden below)
+            u = self._ref_fly.copy()  # already clamped (LANDED/EMERGENCY rows are overridden below)
         # Soft ceiling: no climbing above altitude_max (the driver's limit).
         np.minimum(u[:, U_VZ], 2.0 * (self.config.limits.altitude_max_m - s[:, Z]), out=u[:, U_VZ])
 
         # Horizontal: explicit in attitude (from the start of the tick), semi-implicit in position.
         # body accel = g (sin(pitch), -sin(roll)) as forward + i left, rotated into the world.
-        accel = (np.sin(s[:, PITCH:ROLL + 1]) * self._g_signs).view(np.complex128)[:, 0] * rot
+        accel = (np.sin(s[:, PITCH : ROLL + 1]) * self._g_signs).view(np.complex128)[:, 0] * rot
         drag = (np.abs(vel) + self._ci) * self._ki
         vel += (accel - drag * vel) * (self._ktr * dt_s)
-        s[:, X:Y + 1] += dt_s * s[:, VX:VY + 1]
+        s[:, X : Y + 1] += dt_s * s[:, VX : VY + 1]
         lin = prev[:, LIN] if prev is not s else s[:, LIN].copy()
         s[:, LIN] = lin @ self._a_t + u @ self._b_t
         # The references are clamped already; this also caps the vertical channel's overshoot
         # (zeta 0.44: a full-scale reversal would peak ~1.4 m/s) at the driver's limits.
         np.clip(s[:, VZ], -self._ref_max[U_VZ], self._ref_max[U_VZ], out=s[:, VZ])
-        np.clip(s[:, YAW_RATE], -self._ref_max[U_YAW_RATE], self._ref_max[U_YAW_RATE], out=s[:, YAW_RATE])
+        np.clip(
+            s[:, YAW_RATE],
+            -self._ref_max[U_YAW_RATE],
+            self._ref_max[U_YAW_RATE],
+            out=s[:, YAW_RATE],
+        )
         s[:, YAW] = np.mod(s[:, YAW] + math.pi, 2.0 * math.pi) - math.pi
 
         for i in self._idx_frozen:
@@ -406,7 +427,10 @@ def test_step_equals_the_previous_implementation_through_every_mode(lab_arena):
 
     cfg = Cfg()
     starts = [(1.0 + k, 2.0, 0.3 * k) for k in range(7)]
-    fleets = [cls(cfg, starts, [np.random.default_rng(k) for k in range(7)]) for cls in (FleetDynamics, _PreviousFleet)]
+    fleets = [
+        cls(cfg, starts, [np.random.default_rng(k) for k in range(7)])
+        for cls in (FleetDynamics, _PreviousFleet)
+    ]
     rng = np.random.default_rng(5)
     modes_seen = set()
     for tick in range(int(40.0 / DT)):
@@ -424,17 +448,33 @@ def test_step_equals_the_previous_implementation_through_every_mode(lab_arena):
             if tick == int(20.0 / DT):
                 f.set_drain_factor(4, 1e4)
         if tick % 7 == 0:
-            cmds = [DroneCommand(*(rng.uniform(-1.3, 1.3, 4) if i != 5 else (0.0, 0.0, 0.0, -1.0))) for i in range(7)]
+            cmds = [
+                DroneCommand(*(rng.uniform(-1.3, 1.3, 4) if i != 5 else (0.0, 0.0, 0.0, -1.0)))
+                for i in range(7)
+            ]
         for f in fleets:
             for i in range(7):
                 f.set_command(i, cmds[i])
             f.step(DT)
         modes_seen.update(fleets[1].modes)
         assert fleets[0].modes == fleets[1].modes, t
-        np.testing.assert_allclose(fleets[0].state, fleets[1].state, rtol=0, atol=1e-12 * max(1.0, np.abs(fleets[1].state).max()))
+        np.testing.assert_allclose(
+            fleets[0].state,
+            fleets[1].state,
+            rtol=0,
+            atol=1e-12 * max(1.0, np.abs(fleets[1].state).max()),
+        )
     np.testing.assert_allclose(fleets[0].battery_pct, fleets[1].battery_pct, rtol=0, atol=1e-12)
-    assert fleets[0].floor_contacts == fleets[1].floor_contacts and sum(fleets[1].floor_contacts) > 0
-    assert {FlightMode.FLYING, FlightMode.HOVERING, FlightMode.LANDING, FlightMode.EMERGENCY, FlightMode.LANDED} <= modes_seen
+    assert (
+        fleets[0].floor_contacts == fleets[1].floor_contacts and sum(fleets[1].floor_contacts) > 0
+    )
+    assert {
+        FlightMode.FLYING,
+        FlightMode.HOVERING,
+        FlightMode.LANDING,
+        FlightMode.EMERGENCY,
+        FlightMode.LANDED,
+    } <= modes_seen
 
 
 def _every_mode_inputs(f: FleetDynamics, tick: int, cmds: list[DroneCommand]) -> None:
@@ -457,11 +497,18 @@ def _every_mode_inputs(f: FleetDynamics, tick: int, cmds: list[DroneCommand]) ->
 
 
 def _every_mode_commands(rng: np.random.Generator) -> list[DroneCommand]:
-    return [DroneCommand(*(rng.uniform(-1.3, 1.3, 4) if i != 5 else (0.0, 0.0, 0.0, -1.0))) for i in range(7)]
+    return [
+        DroneCommand(*(rng.uniform(-1.3, 1.3, 4) if i != 5 else (0.0, 0.0, 0.0, -1.0)))
+        for i in range(7)
+    ]
 
 
 def _fleet7() -> FleetDynamics:
-    return FleetDynamics(SimConfig(), [(1.0 + k, 2.0, 0.3 * k) for k in range(7)], [np.random.default_rng(k) for k in range(7)])
+    return FleetDynamics(
+        SimConfig(),
+        [(1.0 + k, 2.0, 0.3 * k) for k in range(7)],
+        [np.random.default_rng(k) for k in range(7)],
+    )
 
 
 def test_kernel_matches_the_numpy_reference_through_every_mode():
@@ -479,7 +526,12 @@ def test_kernel_matches_the_numpy_reference_through_every_mode():
         reference.step_numpy(DT)
         modes_seen.update(kernel.modes)
         assert kernel.modes == reference.modes, tick
-        np.testing.assert_allclose(kernel.state, reference.state, rtol=0, atol=1e-12 * max(1.0, np.abs(reference.state).max()))
+        np.testing.assert_allclose(
+            kernel.state,
+            reference.state,
+            rtol=0,
+            atol=1e-12 * max(1.0, np.abs(reference.state).max()),
+        )
         np.testing.assert_allclose(kernel.battery_pct, reference.battery_pct, rtol=0, atol=1e-12)
         np.testing.assert_allclose(kernel._z_hold, reference._z_hold, rtol=0, atol=1e-12)
     assert kernel.floor_contacts == reference.floor_contacts and sum(kernel.floor_contacts) > 0
@@ -492,10 +544,14 @@ def test_batched_ticks_equal_single_ticks():
     single, batched = _fleet7(), _fleet7()
     rng = np.random.default_rng(5)
     ticks = int(40.0 / DT)
-    inputs_at = sorted({10 * i for i in range(7)} | {int((4.0 + 0.5 * i) / DT) for i in range(7)}
-                       | {int(25.0 / DT), int(30.0 / DT), int(20.0 / DT)} | set(range(0, ticks, 7)))
+    inputs_at = sorted(
+        {10 * i for i in range(7)}
+        | {int((4.0 + 0.5 * i) / DT) for i in range(7)}
+        | {int(25.0 / DT), int(30.0 / DT), int(20.0 / DT)}
+        | set(range(0, ticks, 7))
+    )
     changes = 0
-    for start, stop in zip(inputs_at, inputs_at[1:] + [ticks]):
+    for start, stop in zip(inputs_at, [*inputs_at[1:], ticks]):
         if start % 7 == 0:
             cmds = _every_mode_commands(rng)
         for f in (single, batched):
@@ -509,4 +565,4 @@ def test_batched_ticks_equal_single_ticks():
         assert np.array_equal(batched.state, single.state), start
     assert np.array_equal(batched.battery_pct, single.battery_pct)
     assert batched.floor_contacts == single.floor_contacts and sum(single.floor_contacts) > 0
-    assert changes >= 5   # the batches really contained mode changes
+    assert changes >= 5  # the batches really contained mode changes

@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imavctl.analysis.metrics import SwarmMetrics
 from imavctl.geometry import wrap_angle
@@ -37,7 +38,9 @@ class _ReferenceMetrics(SwarmMetrics):
                 colliding = c < 0.0
                 if colliding and not stats.in_collision:
                     stats.collisions += 1
-                    self.collision_events.append({"t_s": round(now_s, 2), "drone": i + 1, "with": "obstacle"})
+                    self.collision_events.append(
+                        {"t_s": round(now_s, 2), "drone": i + 1, "with": "obstacle"}
+                    )
                 stats.in_collision = colliding
         if len(idx) > 1:
             p = truth[idx, :3]
@@ -51,7 +54,13 @@ class _ReferenceMetrics(SwarmMetrics):
                     if key not in self._pair_in_collision:
                         self._pair_in_collision.add(key)
                         self.drone_drone_collisions += 1
-                        self.collision_events.append({"t_s": round(now_s, 2), "drone": key[0] + 1, "with": f"drone{key[1] + 1}"})
+                        self.collision_events.append(
+                            {
+                                "t_s": round(now_s, 2),
+                                "drone": key[0] + 1,
+                                "with": f"drone{key[1] + 1}",
+                            }
+                        )
                 else:
                     self._pair_in_collision.discard(key)
         for i in range(self.n_drones):
@@ -86,7 +95,11 @@ class _ReferenceMetrics(SwarmMetrics):
 
 def _stats(m: SwarmMetrics) -> list:
     return [dataclasses.astuple(s) for s in m.drones] + [
-        m.min_separation_m, m.drone_drone_collisions, sorted(m._pair_in_collision), m.collision_events]
+        m.min_separation_m,
+        m.drone_drone_collisions,
+        sorted(m._pair_in_collision),
+        m.collision_events,
+    ]
 
 
 def _assert_same(fast: SwarmMetrics, ref: SwarmMetrics) -> None:
@@ -102,8 +115,13 @@ def _assert_same(fast: SwarmMetrics, ref: SwarmMetrics) -> None:
 _N = 4
 _coord = st.floats(-1.0, 1.0)
 _frame = st.tuples(
-    st.lists(st.tuples(st.floats(-2.5, 10.5), st.floats(-0.5, 10.5), st.floats(0.0, 2.6), st.floats(-4.0, 4.0)),
-             min_size=_N, max_size=_N),
+    st.lists(
+        st.tuples(
+            st.floats(-2.5, 10.5), st.floats(-0.5, 10.5), st.floats(0.0, 2.6), st.floats(-4.0, 4.0)
+        ),
+        min_size=_N,
+        max_size=_N,
+    ),
     st.lists(st.booleans(), min_size=_N, max_size=_N),
     st.lists(st.sampled_from(["none", "loc", "odo", "both"]), min_size=_N, max_size=_N),
 )
@@ -120,15 +138,29 @@ def test_sample_equals_the_reference(imav_arena, frames, spread_m, read_only_vie
         state = np.zeros((_N, 12))
         for i, (x, y, z, yaw) in enumerate(poses):
             # a cluster: drones 1.. near drone 0 at spread_m, so that pairs come into contact
-            state[i, :4] = (x, y, z, yaw) if i == 0 or spread_m == 0.0 else (
-                poses[0][0] + spread_m * math.cos(i), poses[0][1] + spread_m * math.sin(i), z, yaw)
+            state[i, :4] = (
+                (x, y, z, yaw)
+                if i == 0 or spread_m == 0.0
+                else (
+                    poses[0][0] + spread_m * math.cos(i),
+                    poses[0][1] + spread_m * math.sin(i),
+                    z,
+                    yaw,
+                )
+            )
         truth = state[:, :6]
         if read_only_view:
             truth.flags.writeable = False
         else:
             truth = truth.copy()
-        loc = [tuple(state[i, :6] + 0.05 * i) if estimates[i] in ("loc", "both") else None for i in range(_N)]
-        odo = [tuple(state[i, :6] - 0.03 * i) if estimates[i] in ("odo", "both") else None for i in range(_N)]
+        loc = [
+            tuple(state[i, :6] + 0.05 * i) if estimates[i] in ("loc", "both") else None
+            for i in range(_N)
+        ]
+        odo = [
+            tuple(state[i, :6] - 0.03 * i) if estimates[i] in ("odo", "both") else None
+            for i in range(_N)
+        ]
         mask = np.array(airborne)
         fast.sample(0.05 * k, truth, mask, loc, odo)
         ref.sample(0.05 * k, truth, mask, loc, odo)
@@ -141,8 +173,16 @@ def test_a_drone_through_a_window_frame_collides(imav_arena):
     along = (window.from_m + window.to_m) / 2
     x, y = wall.point_at(along)
     metrics = SwarmMetrics(imav_arena, 1)
-    metrics.sample(0.0, np.array([[x, y, (window.bottom_m + window.top_m) / 2, 0.0, 0.0, 0.0]]), np.array([True]), [None], [None])
+    metrics.sample(
+        0.0,
+        np.array([[x, y, (window.bottom_m + window.top_m) / 2, 0.0, 0.0, 0.0]]),
+        np.array([True]),
+        [None],
+        [None],
+    )
     assert metrics.per_drone(0)["obstacle_collisions"] == 0
-    metrics.sample(0.05, np.array([[x, y, window.top_m, 0.0, 0.0, 0.0]]), np.array([True]), [None], [None])
+    metrics.sample(
+        0.05, np.array([[x, y, window.top_m, 0.0, 0.0, 0.0]]), np.array([True]), [None], [None]
+    )
     assert metrics.per_drone(0)["obstacle_collisions"] == 1
     assert metrics.per_drone(0)["min_obstacle_clearance_m"] < -5.0

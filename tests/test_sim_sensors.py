@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from imavctl.agent.messages import FlightMode, Navdata
 from imavctl.geometry import wrap_angle
+from imavctl.messages import FlightMode, Navdata
 from imavctl.sim.config import SensorNoise
 from imavctl.sim.sensors import DroneSensors
 
@@ -33,8 +33,13 @@ def test_attitude_altitude_flow_noise_std_within_10_percent():
     fwd, left = c * VEL[0] + s * VEL[1], -s * VEL[0] + c * VEL[1]
     fx = np.array([n.vx_body_mps for n in nav]) - fwd * sensors.flow_scale
     fy = np.array([n.vy_body_mps for n in nav]) - left * sensors.flow_scale
-    for err, std in ((pitch, noise.attitude_std_rad), (roll, noise.attitude_std_rad),
-                     (alt, noise.altitude_std_m), (fx, noise.flow_std_mps), (fy, noise.flow_std_mps)):
+    for err, std in (
+        (pitch, noise.attitude_std_rad),
+        (roll, noise.attitude_std_rad),
+        (alt, noise.altitude_std_m),
+        (fx, noise.flow_std_mps),
+        (fy, noise.flow_std_mps),
+    ):
         assert abs(err.mean()) < 4 * std / math.sqrt(N)
         assert err.std() == pytest.approx(std, rel=0.10)
     assert all(n.battery_pct == 77.0 and n.mode is FlightMode.FLYING for n in nav[:10])
@@ -48,7 +53,9 @@ def test_yaw_white_noise_and_offset():
     assert abs(err.mean()) < 4 * noise.yaw_std_rad / math.sqrt(N)
     offsets = [DroneSensors(noise, np.random.SeedSequence(s)).yaw_offset_rad for s in range(400)]
     assert max(offsets) <= math.pi and min(offsets) >= -math.pi
-    assert np.std(offsets) == pytest.approx(2 * math.pi / math.sqrt(12), rel=0.10)   # uniform on +-pi
+    assert np.std(offsets) == pytest.approx(
+        2 * math.pi / math.sqrt(12), rel=0.10
+    )  # uniform on +-pi
 
 
 def test_yaw_drift_is_a_random_walk_with_configured_rate():
@@ -56,7 +63,7 @@ def test_yaw_drift_is_a_random_walk_with_configured_rate():
     finals = []
     for seed in range(300):
         sensors = DroneSensors(noise, np.random.SeedSequence(seed))
-        for k in range(0, 61):   # one sample a second for 60 s (the walk is exact at any sampling)
+        for k in range(61):  # one sample a second for 60 s (the walk is exact at any sampling)
             nav = sensors.sample(float(k), FlightMode.HOVERING, POSE, VEL, 50.0)
         finals.append(wrap_angle(nav.yaw_rad - POSE[3]))
     expected = noise.yaw_drift_rw_rad_per_sqrt_s * math.sqrt(60.0)
@@ -79,10 +86,16 @@ def test_flow_scale_error_per_drone():
 def test_flow_is_in_the_yaw_rotated_body_frame():
     noise = SensorNoise(flow_std_mps=0.0, flow_scale_std=0.0)
     sensors = DroneSensors(noise, np.random.SeedSequence(1))
-    nav = sensors.sample(0.0, FlightMode.FLYING, (0, 0, 1, math.pi / 2, 0, 0), (0.0, 0.5, 0.0), 50.0)
-    assert nav.vx_body_mps == pytest.approx(0.5) and nav.vy_body_mps == pytest.approx(0.0, abs=1e-12)
-    nav = sensors.sample(0.1, FlightMode.FLYING, (0, 0, 1, math.pi / 2, 0, 0), (0.5, 0.0, 0.0), 50.0)
-    assert nav.vy_body_mps == pytest.approx(-0.5)     # moving +x world while facing +y = to the right
+    nav = sensors.sample(
+        0.0, FlightMode.FLYING, (0, 0, 1, math.pi / 2, 0, 0), (0.0, 0.5, 0.0), 50.0
+    )
+    assert nav.vx_body_mps == pytest.approx(0.5) and nav.vy_body_mps == pytest.approx(
+        0.0, abs=1e-12
+    )
+    nav = sensors.sample(
+        0.1, FlightMode.FLYING, (0, 0, 1, math.pi / 2, 0, 0), (0.5, 0.0, 0.0), 50.0
+    )
+    assert nav.vy_body_mps == pytest.approx(-0.5)  # moving +x world while facing +y = to the right
 
 
 def test_altitude_never_negative_and_same_seed_same_stream():
@@ -113,7 +126,9 @@ class _ReferenceSensors(DroneSensors):
         n = self.noise
         _, _, z, yaw, pitch, roll = pose
         if self._last_s is not None and now_s > self._last_s:
-            self.yaw_drift_rad += n.yaw_drift_rw_rad_per_sqrt_s * math.sqrt(now_s - self._last_s) * self._yaw.next()
+            self.yaw_drift_rad += (
+                n.yaw_drift_rw_rad_per_sqrt_s * math.sqrt(now_s - self._last_s) * self._yaw.next()
+            )
         self._last_s = now_s
         vx, vy = velocity_world[0], velocity_world[1]
         c, s = math.cos(yaw), math.sin(yaw)
@@ -125,7 +140,9 @@ class _ReferenceSensors(DroneSensors):
             mode=mode,
             roll_rad=roll + n.attitude_std_rad * a.next(),
             pitch_rad=pitch + n.attitude_std_rad * a.next(),
-            yaw_rad=wrap_angle(yaw + self.yaw_offset_rad + self.yaw_drift_rad + n.yaw_std_rad * self._yaw.next()),
+            yaw_rad=wrap_angle(
+                yaw + self.yaw_offset_rad + self.yaw_drift_rad + n.yaw_std_rad * self._yaw.next()
+            ),
             altitude_m=max(0.0, z + n.altitude_std_m * self._altitude.next()),
             vx_body_mps=forward * self.flow_scale + n.flow_std_mps * f.next(),
             vy_body_mps=left * self.flow_scale + n.flow_std_mps * f.next(),
@@ -144,13 +161,18 @@ def test_sample_equals_the_reference_bit_for_bit():
         t += 0.0 if k % 97 == 0 else 1.0 / 30.0
         pose = tuple(rng.uniform(-3.0, 3.0, 6))
         vel = tuple(rng.uniform(-1.0, 1.0, 3))
-        assert fast.sample(t, FlightMode.FLYING, pose, vel, 50.0) == ref.sample(t, FlightMode.FLYING, pose, vel, 50.0)
+        assert fast.sample(t, FlightMode.FLYING, pose, vel, 50.0) == ref.sample(
+            t, FlightMode.FLYING, pose, vel, 50.0
+        )
 
 
 def test_pair_is_two_nexts_across_a_block_boundary():
     from imavctl.sim.sensors import NormalStream
 
-    a, b = NormalStream(np.random.default_rng(3), block=5), NormalStream(np.random.default_rng(3), block=5)
-    a.next(), b.next()                      # odd offset: every 3rd pair straddles a refill
+    a, b = (
+        NormalStream(np.random.default_rng(3), block=5),
+        NormalStream(np.random.default_rng(3), block=5),
+    )
+    a.next(), b.next()  # odd offset: every 3rd pair straddles a refill
     for _ in range(20):
         assert a.pair() == (b.next(), b.next())

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.errors import ConfigError
+from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.platform.driver import Driver
 from imavctl.platform.sim_driver import SimDriver
 from imavctl.sim.world import World
@@ -38,7 +38,7 @@ def test_drones_start_landed_on_their_pads(imav_arena):
     world = World(imav_arena, 3, 0)
     for i in range(3):
         pad = imav_arena.pads[i]
-        x, y, z, yaw, pitch, roll = world.truth_pose(i)
+        x, y, z, yaw, _pitch, _roll = world.truth_pose(i)
         assert (x, y, z) == (pad.x, pad.y, 0.0)
         assert yaw == pytest.approx(math.radians(pad.yaw_deg))
         assert world.flight_mode(i) is FlightMode.LANDED
@@ -68,7 +68,9 @@ def test_drone_stream_does_not_depend_on_fleet_size(imav_arena):
     np.testing.assert_allclose(t1[:, 0], t3[:, 0], rtol=0, atol=1e-9)
     for a, b in zip(n1, n3, strict=True):
         assert a.time_s == b.time_s
-        assert (a.yaw_rad, a.vx_body_mps, a.altitude_m) == pytest.approx((b.yaw_rad, b.vx_body_mps, b.altitude_m), abs=1e-9)
+        assert (a.yaw_rad, a.vx_body_mps, a.altitude_m) == pytest.approx(
+            (b.yaw_rad, b.vx_body_mps, b.altitude_m), abs=1e-9
+        )
 
 
 def test_truth_array_is_a_live_read_only_view(imav_arena):
@@ -92,7 +94,7 @@ def test_sim_driver_fits_the_protocol_and_delivers_30_hz(imav_arena):
         nav = driver.navdata()
         if nav is not None:
             got.append(nav.time_s)
-        assert driver.navdata() is None          # nothing new right after a sample
+        assert driver.navdata() is None  # nothing new right after a sample
     assert len(got) == pytest.approx(300, abs=1)
     gaps = np.diff(got)
     assert gaps.max() <= 1 / 30 + DT + 1e-9 and gaps.min() >= 1 / 30 - DT - 1e-9
@@ -110,7 +112,7 @@ def test_sim_driver_link_fault_drops_navdata_and_commands(imav_arena):
     assert world.flight_mode(0) is FlightMode.FLYING
     driver.set_link(False)
     assert not driver.link_ok()
-    assert world.flight_mode(0) is FlightMode.HOVERING     # the firmware's link-loss hover
+    assert world.flight_mode(0) is FlightMode.HOVERING  # the firmware's link-loss hover
     driver.send_mode(ModeCommand.MOVE)
     driver.send_command(DroneCommand(pitch_cmd=-0.5))
     assert driver.commands_dropped == 2
@@ -128,7 +130,7 @@ def test_camera_occluders_are_the_other_airborne_drones_in_index_order(imav_aren
     world = World(imav_arena, 5, 3)
     for i in (0, 2, 3):
         world.mode(i, ModeCommand.TAKE_OFF)
-    for _ in range(200):   # 1 s: the three are above 0.05 m
+    for _ in range(200):  # 1 s: the three are above 0.05 m
         world.step()
     cam = SimCamera(world, 2, "geometric", np.random.default_rng(0))
     spheres = cam._other_drones()
@@ -137,5 +139,11 @@ def test_camera_occluders_are_the_other_airborne_drones_in_index_order(imav_aren
     assert expected == [0, 3]
     np.testing.assert_array_equal(spheres[:, :3], truth[expected, :3])
     assert np.all(spheres[:, 3] == imav_arena.drone.radius_m)
-    assert SimCamera(world, 1, "geometric", np.random.default_rng(0))._other_drones().shape == (3, 4)
-    assert SimCamera(World(imav_arena, 2, 3), 0, "geometric", np.random.default_rng(0))._other_drones() is None
+    assert SimCamera(world, 1, "geometric", np.random.default_rng(0))._other_drones().shape == (
+        3,
+        4,
+    )
+    assert (
+        SimCamera(World(imav_arena, 2, 3), 0, "geometric", np.random.default_rng(0))._other_drones()
+        is None
+    )

@@ -1,7 +1,7 @@
 import pytest
 
-from imavctl.agent.messages import FlightMode, ModeCommand, PoseShare
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
+from imavctl.messages import FlightMode, ModeCommand, PoseShare
 
 
 def _pose(drone_id, t, x=0.0, in_system=True):
@@ -20,7 +20,9 @@ def test_take_off_move_hover_land_sequence():
     assert out.request_done and sup.state == SupervisorState.ON_BOARD_HOVERING
     sup.request("move")
     out = sup.step(3.2, FlightMode.HOVERING, True, 100.0)
-    assert out.mode_commands == (ModeCommand.MOVE,) and out.start_controller and out.controller_active
+    assert (
+        out.mode_commands == (ModeCommand.MOVE,) and out.start_controller and out.controller_active
+    )
     sup.request("hover")
     out = sup.step(5.0, FlightMode.FLYING, True, 100.0)
     assert out.mode_commands == (ModeCommand.HOVER,) and not out.controller_active
@@ -41,7 +43,9 @@ def test_link_loss_hovers_and_recovery_resumes_control():
     out = sup.step(11.0, FlightMode.HOVERING, False, 90.0)
     assert out.mode_commands == ()
     out = sup.step(12.0, FlightMode.HOVERING, True, 90.0)
-    assert out.mode_commands == (ModeCommand.MOVE,) and out.start_controller and out.controller_active
+    assert (
+        out.mode_commands == (ModeCommand.MOVE,) and out.start_controller and out.controller_active
+    )
 
 
 def test_neighbour_goes_offline_after_timeout_and_stays_an_obstacle_for_the_grace_time():
@@ -82,7 +86,9 @@ def test_emergency_reported_by_the_drone_takes_the_agent_out():
     sup = Supervisor(1)
     sup.state = SupervisorState.OFF_BOARD_CONTROL
     out = sup.step(1.0, FlightMode.EMERGENCY, True, 80.0)
-    assert sup.state == SupervisorState.EMERGENCY and not out.controller_active and not sup.in_system
+    assert (
+        sup.state == SupervisorState.EMERGENCY and not out.controller_active and not sup.in_system
+    )
 
 
 def test_a_drone_that_lands_on_its_own_takes_the_agent_to_landed():
@@ -99,18 +105,34 @@ def test_quiet_step_outputs_follow_every_field_they_carry():
     from imavctl.agent.supervisor import SupervisorOutput
 
     sup = Supervisor(1)
-    plan = [("take_off", FlightMode.LANDED, 100.0), (None, FlightMode.TAKING_OFF, 100.0),
-            (None, FlightMode.HOVERING, 100.0), ("move", FlightMode.HOVERING, 100.0),
-            (None, FlightMode.FLYING, 30.0), (None, FlightMode.FLYING, 20.0), (None, FlightMode.FLYING, 20.0),
-            ("hover", FlightMode.FLYING, 9.0), (None, FlightMode.HOVERING, 9.0), ("land", FlightMode.HOVERING, 9.0),
-            (None, FlightMode.LANDING, 8.0), (None, FlightMode.LANDED, 8.0), (None, FlightMode.LANDED, 8.0)]
+    plan = [
+        ("take_off", FlightMode.LANDED, 100.0),
+        (None, FlightMode.TAKING_OFF, 100.0),
+        (None, FlightMode.HOVERING, 100.0),
+        ("move", FlightMode.HOVERING, 100.0),
+        (None, FlightMode.FLYING, 30.0),
+        (None, FlightMode.FLYING, 20.0),
+        (None, FlightMode.FLYING, 20.0),
+        ("hover", FlightMode.FLYING, 9.0),
+        (None, FlightMode.HOVERING, 9.0),
+        ("land", FlightMode.HOVERING, 9.0),
+        (None, FlightMode.LANDING, 8.0),
+        (None, FlightMode.LANDED, 8.0),
+        (None, FlightMode.LANDED, 8.0),
+    ]
     quiet = []
     for k, (request, mode, battery) in enumerate(plan):
         sup.request(request)
         for repeat in range(2):
             out = sup.step(float(k) + 0.5 * repeat, mode, True, battery)
-            expected = SupervisorOutput(out.mode_commands, sup.state == SupervisorState.OFF_BOARD_CONTROL,
-                                        out.start_controller, sup._request_done, sup.battery, out.events)
+            expected = SupervisorOutput(
+                out.mode_commands,
+                sup.state == SupervisorState.OFF_BOARD_CONTROL,
+                out.start_controller,
+                sup._request_done,
+                sup.battery,
+                out.events,
+            )
             assert out == expected
             if not out.mode_commands and not out.events and not out.start_controller:
                 quiet.append(out)

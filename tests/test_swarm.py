@@ -16,7 +16,13 @@ def lab(root):
 
 def _run(lab, drones, faults=(), seed=1, **kw):
     graph, arena = lab
-    options = SimOptions(drones=drones, seed=seed, stagger_s=4.0, faults=[parse_fault(f, drones) for f in faults], **kw)
+    options = SimOptions(
+        drones=drones,
+        seed=seed,
+        stagger_s=4.0,
+        faults=[parse_fault(f, drones) for f in faults],
+        **kw,
+    )
     return run_simulation(graph, arena, options).report
 
 
@@ -67,7 +73,9 @@ def test_link_loss_hovers_then_resumes_and_completes(lab):
     assert any("link to the drone lost" in t for t in texts)
     assert any("link recovered" in t for t in texts)
     # the mission clock stops while the drone hovers without its agent
-    assert any(t.startswith("mission suspended") for t in texts) and any(t.startswith("mission resumed") for t in texts)
+    assert any(t.startswith("mission suspended") for t in texts) and any(
+        t.startswith("mission resumed") for t in texts
+    )
     assert d["mission_completed"] and r["collisions"] == 0
 
 
@@ -108,9 +116,31 @@ def test_agent_status_to_dict_equals_dataclasses_asdict():
     from imavctl.agent.agent import AgentStatus
 
     neighbours = [{"id": 2, "x": 1.0, "offline": False}, {"id": 3, "x": -2.5, "offline": True}]
-    status = AgentStatus(1, 3.5, "flying", "flying", "goto", 2, 8, 0, 1.0, 2.0, 1.5, 0.1, 0.02, 88.0, True,
-                         neighbours, "planned", False, 1, 2, False, False)
+    status = AgentStatus(
+        1,
+        3.5,
+        "flying",
+        "flying",
+        "goto",
+        2,
+        8,
+        0,
+        1.0,
+        2.0,
+        1.5,
+        0.1,
+        0.02,
+        88.0,
+        True,
+        neighbours,
+        "planned",
+        False,
+        1,
+        2,
+        False,
+        False,
+    )
     out = status.to_dict()
     assert out == dataclasses.asdict(status)
-    out["neighbours"][0]["x"] = 99.0          # a copy: the status itself is not changed
+    out["neighbours"][0]["x"] = 99.0  # a copy: the status itself is not changed
     assert status.neighbours[0]["x"] == 1.0

@@ -5,10 +5,21 @@ from imavctl.errors import UsageError
 
 
 def _run(n, seed, waiting_s, completed=None, collisions=0, flight=400.0):
-    return {"drones": n, "seed": seed, "completed": n if completed is None else completed, "all_completed": True,
-            "makespan_s": 500.0 + n, "flight_time_s": flight * n, "waiting_s": waiting_s * n, "conflicts": 2 * n,
-            "min_separation_m": 3.0 - 0.3 * n, "collisions": collisions, "timed_out": False, "sim_time_s": 500.0,
-            "wall_time_s": 50.0}
+    return {
+        "drones": n,
+        "seed": seed,
+        "completed": n if completed is None else completed,
+        "all_completed": True,
+        "makespan_s": 500.0 + n,
+        "flight_time_s": flight * n,
+        "waiting_s": waiting_s * n,
+        "conflicts": 2 * n,
+        "min_separation_m": 3.0 - 0.3 * n,
+        "collisions": collisions,
+        "timed_out": False,
+        "sim_time_s": 500.0,
+        "wall_time_s": 50.0,
+    }
 
 
 def test_parse_range_forms_and_errors():
@@ -20,11 +31,17 @@ def test_parse_range_forms_and_errors():
 
 
 def test_summary_numbers_and_the_recommendation_with_its_reason():
-    runs = [_run(n, s, waiting_s=w) for n, w in ((2, 0.0), (3, 4.0), (4, 10.0), (5, 40.0)) for s in (1, 2)]
+    runs = [
+        _run(n, s, waiting_s=w)
+        for n, w in ((2, 0.0), (3, 4.0), (4, 10.0), (5, 40.0))
+        for s in (1, 2)
+    ]
     rows, rec = summarize(runs, max_waiting_fraction=0.05)
     by_n = {r["drones"]: r for r in rows}
     assert by_n[4]["waiting_fraction"] == pytest.approx(10.0 / 400.0)
-    assert by_n[3]["conflicts_per_drone_minute"] == pytest.approx((2 * 3 * 2) / (2 * 400.0 * 3 / 60.0))
+    assert by_n[3]["conflicts_per_drone_minute"] == pytest.approx(
+        (2 * 3 * 2) / (2 * 400.0 * 3 / 60.0)
+    )
     assert by_n[5]["min_separation_m"] == pytest.approx(1.5)
     assert rec["drones"] == 4 and "with 5: waiting 10.0 %" in rec["reason"]
 

@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
-from imavctl.agent import messages as m
+from imavctl import messages as m
 from imavctl.agent.trajectory_planner import TrajectoryPlanner, remaining_path
 from imavctl.arena.geometry import obstacles_from_arena, wall_rectangles
 from imavctl.planning import PlannerConfig
 
 Z = 1.5
-A, B = (8.3, 10.3, Z), (-0.3, 10.3, Z)    # two lap corners, straight free line between them
+A, B = (8.3, 10.3, Z), (-0.3, 10.3, Z)  # two lap corners, straight free line between them
 
 
 def pose(x, y):
@@ -29,9 +30,21 @@ def detector_view(arena, open_windows, poles="known"):
     walls = []
     for wall in arena.walls:
         for name, (cx, cy, hl, ht, ux, uy) in wall_rectangles(wall, open_windows):
-            walls.append(m.WallPiece(name, (cx - hl * ux, cy - hl * uy), (cx + hl * ux, cy + hl * uy), 2 * ht))
-    chosen = [p for p in arena.poles if poles == "all" or p.known or (isinstance(poles, set) and p.name in poles)]
-    return m.Obstacles(0.0, tuple(m.PoleObstacle(p.name, p.center, p.radius_m, p.known) for p in chosen), tuple(walls))
+            walls.append(
+                m.WallPiece(
+                    name, (cx - hl * ux, cy - hl * uy), (cx + hl * ux, cy + hl * uy), 2 * ht
+                )
+            )
+    chosen = [
+        p
+        for p in arena.poles
+        if poles == "all" or p.known or (isinstance(poles, set) and p.name in poles)
+    ]
+    return m.Obstacles(
+        0.0,
+        tuple(m.PoleObstacle(p.name, p.center, p.radius_m, p.known) for p in chosen),
+        tuple(walls),
+    )
 
 
 @pytest.fixture
@@ -44,8 +57,8 @@ def test_first_plan_then_silence_waypoints_carry_goal_z(planner):
     assert t.status == "planned" and planner.last_status == "planned"
     assert t.waypoints[0][:2] == A[:2] and t.waypoints[-1] == B
     assert all(w[2] == Z for w in t.waypoints)
-    assert len(t.waypoints) == 2                         # straight line, simplified
-    for k in range(5):                                   # nothing changes: nothing new
+    assert len(t.waypoints) == 2  # straight line, simplified
+    for k in range(5):  # nothing changes: nothing new
         assert planner.step(0.05 * (k + 1), pose(8.0 - 0.2 * k, 10.3), B, None, []) is None
     assert planner.plans == 1 and planner.replans == 0
 
@@ -68,8 +81,8 @@ def test_goal_change_without_the_empty_convention_replans_at_once(imav_arena):
 
 def test_off_path_trigger_at_0_6_m(planner):
     planner.step(0.0, pose(*A[:2]), B, None, [])
-    assert planner.step(0.05, pose(5.0, 10.3 + 0.55), B, None, []) is None     # 0.55 m off: keep
-    t = planner.step(0.10, pose(5.0, 10.3 + 0.65), B, None, [])                # 0.65 m off: replan
+    assert planner.step(0.05, pose(5.0, 10.3 + 0.55), B, None, []) is None  # 0.55 m off: keep
+    t = planner.step(0.10, pose(5.0, 10.3 + 0.65), B, None, [])  # 0.65 m off: replan
     assert t.status == "replanning" and planner.last_trigger == "off_path"
     t = planner.step(0.15, pose(5.0, 10.95), B, None, [])
     assert t.status == "planned" and t.waypoints[0][:2] == (5.0, 10.95)
@@ -87,7 +100,7 @@ def test_drone_entering_the_remaining_path_triggers_and_counts_a_conflict(planne
     assert t.status == "planned"
     pts = np.array([w[:2] for w in t.waypoints])
     s = np.linspace(0, 1, 100)[:, None]
-    for a, b in zip(pts, pts[1:]):
+    for a, b in itertools.pairwise(pts):
         seg = a * (1 - s) + b * s
         assert np.hypot(seg[:, 0] - 4.3, seg[:, 1] - 11.5).min() > 1.5
 
@@ -116,8 +129,10 @@ def test_a_reported_offline_neighbour_is_still_avoided(planner):
 def test_neighbour_radius_is_configurable_paper_2_5_m(imav_arena):
     planner = TrajectoryPlanner(imav_arena, PlannerConfig(neighbour_radius_m=2.5))
     planner.step(0.0, pose(*A[:2]), B, None, [])
-    assert planner.step(0.05, pose(*A[:2]), B, None, [nb(2, 5.5, 10.3)]) is None      # 2.8 m away
-    assert planner.step(0.10, pose(*A[:2]), B, None, [nb(2, 6.0, 10.3)]).status == "replanning"  # 2.3 m
+    assert planner.step(0.05, pose(*A[:2]), B, None, [nb(2, 5.5, 10.3)]) is None  # 2.8 m away
+    assert (
+        planner.step(0.10, pose(*A[:2]), B, None, [nb(2, 6.0, 10.3)]).status == "replanning"
+    )  # 2.3 m
 
 
 def test_goal_occupied_waits_then_plans_when_free(planner):
@@ -128,8 +143,10 @@ def test_goal_occupied_waits_then_plans_when_free(planner):
     assert t.status == "replanning" and planner.last_trigger == "drone" and planner.conflicts == 1
     t = planner.step(0.10, pose(3.0, 10.3), B, None, [nb(2, -0.3, 11.0)])
     assert t.waypoints == () and t.status == "waiting" and planner.conflicts == 2
-    assert planner.step(0.15, pose(3.0, 10.3), B, None, [nb(2, -0.3, 11.0)]) is None   # still waiting
-    t = planner.step(0.20, pose(3.0, 10.3), B, None, [nb(2, -0.3, 12.5)])             # 2.2 m: free
+    assert (
+        planner.step(0.15, pose(3.0, 10.3), B, None, [nb(2, -0.3, 11.0)]) is None
+    )  # still waiting
+    t = planner.step(0.20, pose(3.0, 10.3), B, None, [nb(2, -0.3, 12.5)])  # 2.2 m: free
     assert t.status == "planned" and t.waypoints[-1] == B
 
 
@@ -143,31 +160,39 @@ def test_no_feasible_path_gives_an_empty_trajectory_once(planner):
 def test_unknown_window_closed_until_reported_then_path_through_it(imav_arena, planner):
     view = detector_view(imav_arena, set())
     assert planner.step(0.0, pose(1.2, -3.0), (-0.3, 1.7, Z), view, []).status == "no_path"
-    view = detector_view(imav_arena, {"small_window"})                  # too narrow: still none
+    view = detector_view(imav_arena, {"small_window"})  # too narrow: still none
     assert planner.step(0.05, pose(1.2, -3.0), (-0.3, 1.7, Z), view, []) is None
     view = detector_view(imav_arena, {"small_window", "big_window"})
     t = planner.step(0.10, pose(1.2, -3.0), (-0.3, 1.7, Z), view, [])
     assert t.status == "planned"
     obs = obstacles_from_arena(imav_arena)
     pts = [w[:2] for w in t.waypoints]
-    crossing = [(a, b) for a, b in zip(pts, pts[1:]) if (a[1] - 0.125) * (b[1] - 0.125) <= 0]
+    crossing = [(a, b) for a, b in itertools.pairwise(pts) if (a[1] - 0.125) * (b[1] - 0.125) <= 0]
     x = [a[0] + (0.125 - a[1]) / (b[1] - a[1]) * (b[0] - a[0]) for a, b in crossing if b[1] != a[1]]
     assert x and all(1.45 < v < 2.09 for v in x)
-    for a, b in zip(pts, pts[1:]):
+    for a, b in itertools.pairwise(pts):
         assert obs.segment_clearance(a, b, 0.01)[0] > 0.5
 
 
 def test_newly_mapped_pole_on_the_path_triggers_a_replan(imav_arena, planner):
-    start, goal = (4.8, 2.0), (4.8, 6.5)        # straight through unknown pole C8 (4.8, 4.1)
+    start, goal = (4.8, 2.0), (4.8, 6.5)  # straight through unknown pole C8 (4.8, 4.1)
     t = planner.step(0.0, pose(*start), (*goal, Z), None, [])
     assert t.status == "planned" and len(t.waypoints) == 2
     # a view without C8 changes nothing
-    assert planner.step(0.05, pose(*start), (*goal, Z), detector_view(imav_arena, set()), []) is None
+    assert (
+        planner.step(0.05, pose(*start), (*goal, Z), detector_view(imav_arena, set()), []) is None
+    )
     t = planner.step(0.10, pose(*start), (*goal, Z), detector_view(imav_arena, set(), {"C8"}), [])
     assert t.status == "replanning" and planner.last_trigger == "map"
     t = planner.step(0.15, pose(*start), (*goal, Z), detector_view(imav_arena, set(), {"C8"}), [])
     pts = [w[:2] for w in t.waypoints]
-    assert min(obstacles_from_arena(imav_arena).segment_clearance(a, b, 0.01)[0] for a, b in zip(pts, pts[1:])) > 0.5
+    assert (
+        min(
+            obstacles_from_arena(imav_arena).segment_clearance(a, b, 0.01)[0]
+            for a, b in itertools.pairwise(pts)
+        )
+        > 0.5
+    )
 
 
 def test_start_inside_another_drones_keepout_does_not_deadlock(planner):
@@ -187,7 +212,11 @@ def test_goal_none_publishes_idle_once(planner):
 
 def test_remaining_path_projection():
     d, rest = remaining_path([(0.0, 0.0), (4.0, 0.0), (4.0, 4.0)], (3.0, 0.5))
-    assert d == pytest.approx(0.5) and rest[0] == pytest.approx((3.0, 0.0)) and rest[1:] == [(4.0, 0.0), (4.0, 4.0)]
+    assert (
+        d == pytest.approx(0.5)
+        and rest[0] == pytest.approx((3.0, 0.0))
+        and rest[1:] == [(4.0, 0.0), (4.0, 4.0)]
+    )
     d, rest = remaining_path([(0.0, 0.0), (4.0, 0.0), (4.0, 4.0)], (4.5, 2.0))
     assert d == pytest.approx(0.5) and rest == [pytest.approx((4.0, 2.0)), (4.0, 4.0)]
 
@@ -201,10 +230,10 @@ def test_reset_forgets_the_path_and_plans_again_without_an_empty_first(planner):
 
 def test_contested_goal_the_nearer_drone_has_the_right_of_way(imav_arena):
     # Both drones head for B; drone 7 is 1.2 m from it (inside the 1.5 m keep-out, not on it).
-    near = TrajectoryPlanner(imav_arena, drone_id=3)     # we are 1.1 m from B: we go first
+    near = TrajectoryPlanner(imav_arena, drone_id=3)  # we are 1.1 m from B: we go first
     t = near.step(0.0, pose(-0.3, 9.2), B, None, [nb(7, 0.9, 10.3)])
     assert t.status == "planned" and t.waypoints[-1] == B
-    far = TrajectoryPlanner(imav_arena, drone_id=7)      # the other drone, seeing us: it waits
+    far = TrajectoryPlanner(imav_arena, drone_id=7)  # the other drone, seeing us: it waits
     t = far.step(0.0, pose(0.9, 10.3), B, None, [nb(3, -0.3, 9.2)])
     assert t.status == "waiting" and t.waypoints == ()
 
@@ -227,6 +256,7 @@ def test_right_of_way_path_keeps_clear_of_the_waiting_drone(imav_arena):
     pts = [w[:2] for w in t.waypoints]
     closest = min(
         math.hypot(other[0] - (a[0] + s * (b[0] - a[0])), other[1] - (a[1] + s * (b[1] - a[1])))
-        for a, b in zip(pts, pts[1:]) for s in np.linspace(0, 1, 50)
+        for a, b in itertools.pairwise(pts)
+        for s in np.linspace(0, 1, 50)
     )
     assert closest >= near.goal_occupied_m - 1e-6

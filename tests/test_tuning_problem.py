@@ -33,7 +33,14 @@ def default_solution():
 
 def test_drag_law_steady_speed_matches_reference():
     # ref 6.2: at 23.7 deg of pitch the steady speed is about 4 m/s
-    p = dict(profile_params(BASE), pitch_max_cmd=1.0, speed_kp=50.0, speed_ki=0.0, v_at_max_mps=10.0, a_max_mps2=50.0)
+    p = dict(
+        profile_params(BASE),
+        pitch_max_cmd=1.0,
+        speed_kp=50.0,
+        speed_ki=0.0,
+        v_at_max_mps=10.0,
+        a_max_mps2=50.0,
+    )
     x = M.LegState().as_list()
     x[3] = 1.0  # filtered cmd already at 1.0
     theta = M.PITCH_RAD_PER_CMD
@@ -67,11 +74,23 @@ def test_solution_respects_every_constraint_in_numpy(default_solution):
     assert c.yaw_rate_limit_radps == pytest.approx(3.0 / (564.4 * 0.010), rel=1e-9)  # 0.5315 rad/s
     assert params["v_at_max_mps"] + params["v_ct_max_mps"] <= c.flow_max_speed_mps
     scen = scenarios_for(spec)
-    src = M.leg_rollout_np(params, M.LegState(d_m=c.initial_offset_m).as_list(), scen.source_length_m, scen.leg_steps, spec.dt_s)
+    src = M.leg_rollout_np(
+        params,
+        M.LegState(d_m=c.initial_offset_m).as_list(),
+        scen.source_length_m,
+        scen.leg_steps,
+        spec.dt_s,
+    )
     k = M.arrival_index(scen.source_length_m - src[:, 0], c.tolerance_m)
     assert k is not None
     for length, turn, _ in scen.leg_groups:
-        r = M.leg_rollout_np(params, M.rotate_state(list(src[k]), math.radians(turn)), length, scen.steps_for_leg(length), spec.dt_s)
+        r = M.leg_rollout_np(
+            params,
+            M.rotate_state(list(src[k]), math.radians(turn)),
+            length,
+            scen.steps_for_leg(length),
+            spec.dt_s,
+        )
         kk = M.arrival_index(length - r[:, 0], c.tolerance_m)
         r = r[: kk + 1]
         assert np.max(np.hypot(r[:, 1], r[:, 6])) <= c.speed_limit_mps * 1.001
@@ -105,9 +124,19 @@ def test_speed_known_answer_hits_the_optical_flow_bound():
     # One long leg, time-only objective, only v_at_max free, blur bound off, flow limit 0.9 m/s:
     # lap time falls with v_at_max, so the answer is the largest v_at_max whose (numpy) peak speed
     # is within 0.9 m/s, found here by bisection on the independent rollout.
-    cons = TuneConstraints(flow_max_speed_mps=0.9, marker_range_min_m=None, cross_track_max_m=1.0, max_yaw_rate_radps=10.0)
-    spec = TuneSpec(base=BASE, legs=[Leg(length_m=8.0)], constraints=cons,
-                    weights=TuneWeights(rms_cross_track_per_m=0.0, regularization=0.0), free=["v_at_max_mps"])
+    cons = TuneConstraints(
+        flow_max_speed_mps=0.9,
+        marker_range_min_m=None,
+        cross_track_max_m=1.0,
+        max_yaw_rate_radps=10.0,
+    )
+    spec = TuneSpec(
+        base=BASE,
+        legs=[Leg(length_m=8.0)],
+        constraints=cons,
+        weights=TuneWeights(rms_cross_track_per_m=0.0, regularization=0.0),
+        free=["v_at_max_mps"],
+    )
     out = solve(spec)
     assert out.success
     lo, hi = 0.3, 0.9 - BASE["saturations"]["v_ct_max_mps"]
@@ -122,7 +151,12 @@ def test_speed_known_answer_hits_the_optical_flow_bound():
 def test_cross_track_constraint_binds_when_tight():
     # A 90 deg corner entered at speed overshoots: 0.078 m at v_at_max 2.0 with the default gains,
     # 0.062 m at 0.3 m/s with kp 0.75. With a 6.8 cm margin the optimizer must trade speed for it.
-    cons = TuneConstraints(cross_track_max_m=0.068, initial_offset_m=0.0, marker_range_min_m=None, max_yaw_rate_radps=10.0)
+    cons = TuneConstraints(
+        cross_track_max_m=0.068,
+        initial_offset_m=0.0,
+        marker_range_min_m=None,
+        max_yaw_rate_radps=10.0,
+    )
     legs = [Leg(length_m=4.3, turn_deg=-90.0)]
     spec = TuneSpec(base=BASE, legs=legs, constraints=cons, free=["v_at_max_mps", "position_kp"])
     out = solve(spec)
@@ -145,11 +179,15 @@ def test_lap_legs_geometry():
 @pytest.mark.parametrize("exposure_s, blur_px", [(0.008, 2.0), (0.012, 3.0), (0.020, 2.5)])
 def test_solves_and_respects_constraints_across_camera_settings(exposure_s, blur_px):
     cons = TuneConstraints(exposure_s=exposure_s, max_blur_px=blur_px)
-    spec = TuneSpec(base=BASE, legs=[Leg(length_m=4.3, turn_deg=-90.0, yaw_change_deg=90.0)], constraints=cons)
+    spec = TuneSpec(
+        base=BASE, legs=[Leg(length_m=4.3, turn_deg=-90.0, yaw_change_deg=90.0)], constraints=cons
+    )
     out = solve(spec)
     assert out.success, out.status
     pred = evaluate(profile_params(apply_params(BASE, out.values)), spec)
     for row in pred["constraints"]:
         assert row["value"] <= row["limit"] * (1 + 1e-6), row
     # the blur limits scale as blur / exposure: the yaw saturation sits on its bound
-    assert out.values["yaw_rate_max_cmd"] == pytest.approx(blur_px / (564.4 * exposure_s) / 1.75, rel=0.01)
+    assert out.values["yaw_rate_max_cmd"] == pytest.approx(
+        blur_px / (564.4 * exposure_s) / 1.75, rel=0.01
+    )

@@ -36,7 +36,9 @@ def test_findings_exit_1_with_compiler_format():
     result = run(str(ROOT / "examples" / "broken" / "small_window.imav"))
     assert result.exit_code == 1
     out = result.output
-    assert re.search(r"small_window\.imav:6:6: error\[E303\]: this leg goes through small_window", out)
+    assert re.search(
+        r"small_window\.imav:6:6: error\[E303\]: this leg goes through small_window", out
+    )
     assert "   6 | goto (6.35, 1.7) facing 90 deg" in out
     assert "     |      ^~~~~~~~~~~" in out
     assert "help: go through big_window" in out
@@ -54,7 +56,17 @@ def test_json_document():
     doc = json.loads(result.stdout)
     assert doc["valid"] is False and doc["summary"] is None
     first = doc["diagnostics"][0]
-    assert set(first) == {"file", "line", "col", "end_line", "end_col", "severity", "code", "message", "hint"}
+    assert set(first) == {
+        "file",
+        "line",
+        "col",
+        "end_line",
+        "end_col",
+        "severity",
+        "code",
+        "message",
+        "hint",
+    }
     assert (first["line"], first["col"], first["end_line"], first["end_col"]) == (4, 28, 4, 30)
     assert first["severity"] == "error" and first["code"] == "E104"
     ok = json.loads(run(MISSION, "--json").stdout)
@@ -96,8 +108,10 @@ def test_no_traceback_on_junk(tmp_path):
     for name, data in {
         "empty.imav": b"",
         "bin.imav": bytes(range(256)) * 4,
-        "nul.imav": b"mission \"a\" in arena \"imav2013\"\n\x00\x00",
-        "huge.imav": b'mission "a" in arena "imav2013"\ntake-off\nhover ' + b"9" * 5000 + b"\nland\n",
+        "nul.imav": b'mission "a" in arena "imav2013"\n\x00\x00',
+        "huge.imav": b'mission "a" in arena "imav2013"\ntake-off\nhover '
+        + b"9" * 5000
+        + b"\nland\n",
     }.items():
         path = tmp_path / name
         path.write_bytes(data)

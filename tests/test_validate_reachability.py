@@ -9,13 +9,21 @@ from imavctl.dsl.compiler import compile_mission
 def _ring_arena() -> Arena:
     """A goal at (4, 4) ringed by 8 poles 0.79 m apart (gaps 0.39 m < the 1.0 m the drone needs)."""
     poles = [
-        {"name": f"R{k}", "center": [4.0 + math.cos(k * math.pi / 4), 4.0 + math.sin(k * math.pi / 4)], "radius_m": 0.2}
+        {
+            "name": f"R{k}",
+            "center": [4.0 + math.cos(k * math.pi / 4), 4.0 + math.sin(k * math.pi / 4)],
+            "radius_m": 0.2,
+        }
         for k in range(8)
     ]
-    return Arena.model_validate({
-        "name": "ring", "bounds": {"x_min": 0.0, "x_max": 8.0, "y_min": 0.0, "y_max": 8.0},
-        "poles": poles, "pads": [{"name": "pad1", "x": 1.0, "y": 1.0}],
-    })
+    return Arena.model_validate(
+        {
+            "name": "ring",
+            "bounds": {"x_min": 0.0, "x_max": 8.0, "y_min": 0.0, "y_max": 8.0},
+            "poles": poles,
+            "pads": [{"name": "pad1", "x": 1.0, "y": 1.0}],
+        }
+    )
 
 
 MISSION = 'mission "ring" in arena "ring"\ntake-off\ngoto (4.0, 4.0)\nland\n'
@@ -33,22 +41,28 @@ def test_a_goal_enclosed_by_poles_is_unreachable_with_a_located_error():
 
 def test_the_same_goal_is_reachable_once_the_ring_has_a_gap():
     arena = _ring_arena()
-    open_ring = arena.model_copy(update={"poles": [p for p in arena.poles if p.name not in ("R4", "R5")]})
+    open_ring = arena.model_copy(
+        update={"poles": [p for p in arena.poles if p.name not in ("R4", "R5")]}
+    )
     result = compile_mission(MISSION, arena=open_ring, file_name="ring.imav")
     assert result.valid, [d.message for d in result.errors]
 
 
 def test_a_leg_through_the_small_window_is_rejected_naming_it(imav_arena):
-    text = ('mission "w" in arena "imav2013"\ntake-off\ngoto (6.35, -2.0) facing 90 deg\n'
-            'goto (6.35, 2.0) facing 90 deg\nland\n')
+    text = (
+        'mission "w" in arena "imav2013"\ntake-off\ngoto (6.35, -2.0) facing 90 deg\n'
+        "goto (6.35, 2.0) facing 90 deg\nland\n"
+    )
     result = compile_mission(text, arena=imav_arena, file_name="w.imav")
     assert [d.code for d in result.errors] == ["E303"]
     assert "small_window" in result.errors[0].message and "big_window" in result.errors[0].hint
 
 
 def test_lap_waypoints_nearer_than_the_keep_out_get_a_swarm_warning(imav_arena):
-    text = ('mission "t" in arena "imav2013"\ntake-off\ngoto (1.2, -3.0) facing 90 deg\ngoto (-0.3, 1.7)\n'
-            'laps for 30 s:\n    (-0.3, 1.7)\n    (-0.3, 2.7)\n    (-0.3, 4.7)\nland\n')
+    text = (
+        'mission "t" in arena "imav2013"\ntake-off\ngoto (1.2, -3.0) facing 90 deg\ngoto (-0.3, 1.7)\n'
+        "laps for 30 s:\n    (-0.3, 1.7)\n    (-0.3, 2.7)\n    (-0.3, 4.7)\nland\n"
+    )
     result = compile_mission(text, arena=imav_arena, file_name="t.imav")
     assert result.valid  # a warning, not an error: one drone flies it fine
     warnings = [d for d in result.warnings if d.code == "W504"]
@@ -59,8 +73,16 @@ def test_lap_waypoints_nearer_than_the_keep_out_get_a_swarm_warning(imav_arena):
 def test_the_first_leg_is_checked_from_every_pad(lab_arena):
     # a screen across the whole room at x 4.8 cuts pad 3 (5.5, 1.2) off from the first point;
     # pads 1 and 2 are on the free side, so only that drone's leg is a problem
-    arena = lab_arena.model_copy(update={"walls": lab_arena.walls + [type(lab_arena.walls[0]).model_validate({
-        "name": "screen", "start": [4.8, 0.0], "end": [4.8, 5.0], "thickness_m": 0.1})]})
+    arena = lab_arena.model_copy(
+        update={
+            "walls": [
+                *lab_arena.walls,
+                type(lab_arena.walls[0]).model_validate(
+                    {"name": "screen", "start": [4.8, 0.0], "end": [4.8, 5.0], "thickness_m": 0.1}
+                ),
+            ]
+        }
+    )
     text = 'mission "p" in arena "lab-small"\ntake-off\ngoto (0.6, 1.5)\nland\n'
     result = compile_mission(text, arena=arena, file_name="p.imav")
     messages = [d.message for d in result.errors]

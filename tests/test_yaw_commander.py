@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from imavctl.agent.messages import MissionGoal
 from imavctl.agent.yaw_commander import YawCommander
+from imavctl.messages import MissionGoal
 
 
 def pose(x, y, yaw=0.0):
@@ -21,17 +21,27 @@ def test_nothing_commanded_yet_returns_none():
 
 def test_look_at_point_is_recomputed_from_the_current_pose_each_cycle():
     yc = YawCommander()
-    goal = MissionGoal(3, "goto", (-0.3, 1.7, 1.5), look_at_point=(1.2, 3.2))   # IMAV Set A: look at P2
-    assert yc.step(0.0, pose(1.2, -3.0), goal) == pytest.approx(math.pi / 2, abs=1e-12)   # straight ahead +y
-    assert yc.step(0.1, pose(-0.3, 1.7), goal) == pytest.approx(math.pi / 4, abs=1e-12)   # (1.5, 1.5) away
-    assert yc.step(0.2, pose(4.2, 3.2), goal) == pytest.approx(math.pi, abs=1e-12)        # behind: -x
+    goal = MissionGoal(
+        3, "goto", (-0.3, 1.7, 1.5), look_at_point=(1.2, 3.2)
+    )  # IMAV Set A: look at P2
+    assert yc.step(0.0, pose(1.2, -3.0), goal) == pytest.approx(
+        math.pi / 2, abs=1e-12
+    )  # straight ahead +y
+    assert yc.step(0.1, pose(-0.3, 1.7), goal) == pytest.approx(
+        math.pi / 4, abs=1e-12
+    )  # (1.5, 1.5) away
+    assert yc.step(0.2, pose(4.2, 3.2), goal) == pytest.approx(math.pi, abs=1e-12)  # behind: -x
     assert yc.step(0.3, pose(1.2, 6.2), goal) == pytest.approx(-math.pi / 2, abs=1e-12)
 
 
 def test_fixed_direction_passes_through_wrapped_and_point_wins_over_yaw():
     yc = YawCommander()
-    assert yc.step(0.0, pose(0, 0), MissionGoal(1, "goto", None, look_at_yaw_rad=math.radians(90))) == pytest.approx(math.pi / 2)
-    assert yc.step(0.1, pose(0, 0), MissionGoal(1, "goto", None, look_at_yaw_rad=math.radians(270))) == pytest.approx(-math.pi / 2)
+    assert yc.step(
+        0.0, pose(0, 0), MissionGoal(1, "goto", None, look_at_yaw_rad=math.radians(90))
+    ) == pytest.approx(math.pi / 2)
+    assert yc.step(
+        0.1, pose(0, 0), MissionGoal(1, "goto", None, look_at_yaw_rad=math.radians(270))
+    ) == pytest.approx(-math.pi / 2)
     both = MissionGoal(2, "goto", None, look_at_point=(0.0, -2.0), look_at_yaw_rad=0.5)
     assert yc.step(0.2, pose(0, 0), both) == pytest.approx(-math.pi / 2)
 
@@ -40,7 +50,7 @@ def test_keep_holds_the_yaw_from_when_the_look_at_was_cleared():
     yc = YawCommander()
     look = MissionGoal(4, "goto", (0.0, 0.0, 1.5), look_at_point=(7.04, 3.20))
     last = yc.step(0.0, pose(8.54, 1.70), look)
-    assert last == pytest.approx(math.atan2(1.5, -1.5))        # 135 deg
+    assert last == pytest.approx(math.atan2(1.5, -1.5))  # 135 deg
     # a hover task (no look-at) and a keep-yaw goto: the reference stays, even as the drone moves and turns
     assert yc.step(0.1, pose(5.0, 5.0, 2.0), MissionGoal(5, "hover", None)) == last
     assert yc.step(0.2, pose(1.0, 9.0, -1.0), MissionGoal(6, "goto", (1.0, 9.0, 1.5))) == last
@@ -51,5 +61,5 @@ def test_at_the_look_at_point_the_previous_reference_is_kept():
     yc = YawCommander()
     goal = MissionGoal(1, "goto", None, look_at_point=(2.0, 0.0))
     assert yc.step(0.0, pose(0.0, 0.0), goal) == pytest.approx(0.0)
-    assert yc.step(0.1, pose(1.95, 0.02), goal) == pytest.approx(0.0)      # 0.05 m away: keep
+    assert yc.step(0.1, pose(1.95, 0.02), goal) == pytest.approx(0.0)  # 0.05 m away: keep
     assert yc.step(0.2, pose(2.0, 1.0), goal) == pytest.approx(-math.pi / 2)

@@ -8,10 +8,10 @@ import time
 
 import pytest
 
-from imavctl.agent.messages import PoseShare
 from imavctl.comms import codec
 from imavctl.comms.zenoh_bus import ZenohBus, key, open_session, session_config
 from imavctl.errors import UsageError
+from imavctl.messages import PoseShare
 
 
 def _free_port() -> int:
@@ -43,13 +43,26 @@ def test_config_is_loopback_without_multicast():
 def test_two_sessions_exchange_poses_and_count_malformed():
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    with open_session(listen=[endpoint]) as s1, open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as s2:
+    with (
+        open_session(listen=[endpoint]) as s1,
+        open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as s2,
+    ):
         bus1 = ZenohBus(s1, "t", 1)
         bus2 = ZenohBus(s2, "t", 2)
         attacker = s2.declare_publisher(key("t", 3, "pose"))
         # wait until the subscription is known to the other side (first message through)
-        assert _wait(lambda: (bus2.publish(PoseShare(2, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)), bus1.received > 0)[1])
-        assert _wait(lambda: (bus1.publish(PoseShare(1, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)), bus2.received > 0)[1])
+        assert _wait(
+            lambda: (
+                bus2.publish(PoseShare(2, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)),
+                bus1.received > 0,
+            )[1]
+        )
+        assert _wait(
+            lambda: (
+                bus1.publish(PoseShare(1, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)),
+                bus2.received > 0,
+            )[1]
+        )
         bus1.receive(0.0)
         bus2.receive(0.0)
 
@@ -57,7 +70,9 @@ def test_two_sessions_exchange_poses_and_count_malformed():
             bus2.publish(PoseShare(2, 0.1 * seq, seq, 1.0 + seq, 2.0, 1.5, 0.25, True))
         attacker.put(b'{"t":"pose","v":1,"d":{"drone_id":3,"x":NaN}}')
         attacker.put(b"\x00garbage")
-        attacker.put(codec.encode(PoseShare(4, 1.0, 1, 0.0, 0.0, 0.0, 0.0, True)))  # key says 3, payload 4
+        attacker.put(
+            codec.encode(PoseShare(4, 1.0, 1, 0.0, 0.0, 0.0, 0.0, True))
+        )  # key says 3, payload 4
         bus1.publish(PoseShare(1, 1.0, 11, 5.0, 5.0, 1.0, 0.0, True))
         assert _wait(lambda: bus1.rejected >= 3 and bus1.received >= 11)
         # warm-up poses (seq 0) may still trickle in after the drain above: not part of the check
@@ -66,7 +81,7 @@ def test_two_sessions_exchange_poses_and_count_malformed():
         assert got[-1] == PoseShare(2, 1.0, 10, 11.0, 2.0, 1.5, 0.25, True)
         assert bus1.rejected == 3
         assert "drone 4" in (bus1.last_rejection or "")
-        assert [m for m in bus1.receive(2.0) if m.seq > 0] == []          # each message once
+        assert [m for m in bus1.receive(2.0) if m.seq > 0] == []  # each message once
         # own poses are not delivered back to the sender; the agent still works after rejects
         assert _wait(lambda: bus2.received >= 2)
         assert all(m.drone_id == 1 for m in bus2.receive(3.0))
@@ -76,17 +91,27 @@ def test_two_sessions_exchange_poses_and_count_malformed():
 
 def test_unsendable_poses_are_counted_and_yaw_is_wrapped():
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    with open_session(listen=[endpoint]) as s1, open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as s2:
+    with (
+        open_session(listen=[endpoint]) as s1,
+        open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as s2,
+    ):
         bus1 = ZenohBus(s1, "u", 1)
         bus2 = ZenohBus(s2, "u", 2)
-        assert _wait(lambda: (bus2.publish(PoseShare(2, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)), bus1.received > 0)[1])
+        assert _wait(
+            lambda: (
+                bus2.publish(PoseShare(2, 0.0, 0, 0.0, 0.0, 0.0, 0.0, True)),
+                bus1.received > 0,
+            )[1]
+        )
         bus1.receive(0.0)
-        bus2.publish(PoseShare(2, 1.0, 1, float("nan"), 0.0, 1.0, 0.0, True))   # a diverged estimate
-        bus2.publish(PoseShare(2, 1.0, 2, 1.0, 0.0, 1.0, 250.0, True))          # yaw far beyond +-100 rad
+        bus2.publish(PoseShare(2, 1.0, 1, float("nan"), 0.0, 1.0, 0.0, True))  # a diverged estimate
+        bus2.publish(PoseShare(2, 1.0, 2, 1.0, 0.0, 1.0, 250.0, True))  # yaw far beyond +-100 rad
         assert bus2.unsendable == 1 and bus2.published >= 2
         # late copies of the seq-0 probes may still arrive: collect until seq 2 is in
         got: list = []
-        assert _wait(lambda: (got.extend(m for m in bus1.receive(1.0) if m.seq == 2), len(got) > 0)[1])
+        assert _wait(
+            lambda: (got.extend(m for m in bus1.receive(1.0) if m.seq == 2), len(got) > 0)[1]
+        )
         assert len(got) == 1 and abs(got[0].yaw_rad - math.remainder(250.0, math.tau)) < 1e-9
         assert abs(got[0].yaw_rad) <= math.pi
         assert bus1.rejected == 0

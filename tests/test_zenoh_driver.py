@@ -5,10 +5,10 @@ from __future__ import annotations
 import socket
 import time
 
-from imavctl.agent.messages import DroneCommand, FlightMode, MarkerObservations, ModeCommand, Navdata
 from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl
 from imavctl.comms.zenoh_bus import key, open_session
+from imavctl.messages import DroneCommand, FlightMode, MarkerObservations, ModeCommand, Navdata
 from imavctl.platform.zenoh_driver import ZenohDriver
 from imavctl.runtime.realtime import WorldClockFollower
 from imavctl.runtime.world_server import NAVDATA_HZ, WorldServer
@@ -22,13 +22,17 @@ def _free_port() -> int:
 
 def test_driver_flies_a_drone_in_the_world_process(imav_arena):
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    with open_session(listen=[endpoint]) as world_session, \
-            open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as agent_session:
+    with (
+        open_session(listen=[endpoint]) as world_session,
+        open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as agent_session,
+    ):
         server = WorldServer(world_session, "t", imav_arena, 2, seed=3)
         driver = ZenohDriver(agent_session, "t", 1)
         clock = WorldClockFollower()
-        agent_session.declare_subscriber(key("t", "world", "clock"),
-                                         lambda s: clock.on_clock("", codec.decode(s.payload.to_bytes())))
+        agent_session.declare_subscriber(
+            key("t", "world", "clock"),
+            lambda s: clock.on_clock("", codec.decode(s.payload.to_bytes())),
+        )
         control = agent_session.declare_publisher(key("t", "world", "control"))
         bad = world_session.declare_publisher(key("t", 1, "navdata"))
 
@@ -51,13 +55,16 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
         pump(3.0)
         elapsed = time.monotonic() - t_start
         # navdata flows at ~30 Hz of world time (tolerance: scheduling on a busy machine)
-        assert driver.navdata_received >= 0.6 * NAVDATA_HZ * elapsed, (driver.navdata_received, elapsed)
+        assert driver.navdata_received >= 0.6 * NAVDATA_HZ * elapsed, (
+            driver.navdata_received,
+            elapsed,
+        )
         navdata = driver.navdata()
         assert isinstance(navdata, Navdata)
         assert navdata.mode in (FlightMode.TAKING_OFF, FlightMode.HOVERING)
-        assert driver.navdata() is None            # nothing new since the last call
+        assert driver.navdata() is None  # nothing new since the last call
         assert driver.link_ok()
-        assert server.world.flight_mode(1) == FlightMode.LANDED   # drone 2 untouched
+        assert server.world.flight_mode(1) == FlightMode.LANDED  # drone 2 untouched
         # the world clock is mission time: the follower's estimate is within 0.1 s of it
         assert clock.running
         assert abs(clock.now(time.monotonic()) - server.world.time_s) < 0.1
@@ -67,7 +74,7 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
         # malformed navdata is counted and dropped; good navdata keeps flowing
         received = driver.navdata_received
         bad.put(b'{"t":"navdata","v":1,"d":{"time_s":-1}}')
-        bad.put(codec.encode(WorldClock(1.0, True)))      # a valid message of the wrong type
+        bad.put(codec.encode(WorldClock(1.0, True)))  # a valid message of the wrong type
         pump(1.0, lambda: driver.rejected >= 2 and driver.navdata_received > received + 5)
         assert driver.rejected == 2
         assert driver.navdata_received > received + 5

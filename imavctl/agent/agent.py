@@ -8,7 +8,7 @@ rate (DESIGN.md "Rates"); ``step(now_s)`` runs every module that is due.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from operator import attrgetter
 
 import numpy as np
@@ -17,18 +17,6 @@ from pydantic import Field
 from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
 from imavctl.agent.localization import Localization
 from imavctl.agent.marker_detector import MarkerDetector
-from imavctl.agent.messages import (
-    HOVER_COMMAND,
-    DroneCommand,
-    FlightMode,
-    LocalizationEstimate,
-    MarkerObservations,
-    ModeCommand,
-    Navdata,
-    Obstacles,
-    OdometryEstimate,
-    Trajectory,
-)
 from imavctl.agent.mission_scheduler import MissionScheduler
 from imavctl.agent.obstacle_detector import ObstacleDetector
 from imavctl.agent.pose_estimator import PoseEstimator
@@ -40,7 +28,18 @@ from imavctl.arena.model import Arena
 from imavctl.comms.bus import Bus
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.dsl.taskgraph import TaskGraph
-from imavctl.geometry import compose, inverse, wrap_angle
+from imavctl.geometry import wrap_angle
+from imavctl.messages import (
+    HOVER_COMMAND,
+    DroneCommand,
+    FlightMode,
+    LocalizationEstimate,
+    MarkerObservations,
+    Navdata,
+    Obstacles,
+    OdometryEstimate,
+    Trajectory,
+)
 from imavctl.platform.camera import CameraModel
 from imavctl.platform.driver import Driver
 
@@ -108,7 +107,9 @@ class TrackingStats:
     vertical_sq: float = 0.0
     yaw_sq: float = 0.0
 
-    def add(self, cross_track_m: float, horizontal_m: float, vertical_m: float, yaw_rad: float) -> None:
+    def add(
+        self, cross_track_m: float, horizontal_m: float, vertical_m: float, yaw_rad: float
+    ) -> None:
         self.samples += 1
         self.cross_track_sq += cross_track_m * cross_track_m
         self.horizontal_sq += horizontal_m * horizontal_m
@@ -117,7 +118,12 @@ class TrackingStats:
 
     def rms(self) -> dict[str, float | None]:
         if not self.samples:
-            return {"rms_cross_track_m": None, "rms_horizontal_m": None, "rms_vertical_m": None, "rms_yaw_deg": None}
+            return {
+                "rms_cross_track_m": None,
+                "rms_horizontal_m": None,
+                "rms_vertical_m": None,
+                "rms_yaw_deg": None,
+            }
         n = self.samples
         return {
             "rms_cross_track_m": math.sqrt(self.cross_track_sq / n),
@@ -141,7 +147,7 @@ _BATTERY_CRITICAL, _BATTERY_LOW = BatteryState.CRITICAL, BatteryState.LOW
 
 
 class _Rate:
-    __slots__ = ("period_s", "next_s")
+    __slots__ = ("next_s", "period_s")
 
     def __init__(self, hz: float):
         self.period_s = 1.0 / hz
@@ -186,11 +192,16 @@ class Agent:
         settings = graph.settings
         self.supervisor = Supervisor(
             drone_id,
-            SupervisorConfig(neighbour_timeout_s=settings.neighbour_timeout_s, offline_grace_s=settings.offline_grace_s),
+            SupervisorConfig(
+                neighbour_timeout_s=settings.neighbour_timeout_s,
+                offline_grace_s=settings.offline_grace_s,
+            ),
         )
         self.pose_estimator = PoseEstimator()
         self.localization: Localization | None = None
-        self.marker_detector = MarkerDetector(camera or CameraModel(), marker_size_m=_marker_size(arena))
+        self.marker_detector = MarkerDetector(
+            camera or CameraModel(), marker_size_m=_marker_size(arena)
+        )
         self.obstacle_detector = ObstacleDetector(arena)
         self.scheduler = MissionScheduler(graph)
         self.yaw_commander = YawCommander()
@@ -204,8 +215,15 @@ class Agent:
         self._rate_supervisor = _Rate(rates.supervisor_hz)
         self._rate_scheduler = _Rate(rates.scheduler_hz)
         self._rate_share = _Rate(rates.pose_share_hz)
-        self._rates = (self._rate_odometry, self._rate_localization, self._rate_controller, self._rate_planner,
-                       self._rate_supervisor, self._rate_scheduler, self._rate_share)
+        self._rates = (
+            self._rate_odometry,
+            self._rate_localization,
+            self._rate_controller,
+            self._rate_planner,
+            self._rate_supervisor,
+            self._rate_scheduler,
+            self._rate_share,
+        )
 
         self.navdata: Navdata | None = None
         self.odometry: OdometryEstimate | None = None
@@ -289,11 +307,20 @@ class Agent:
             self.bus.publish(self.supervisor.pose_message(now_s, self.pose()))
         self.next_due_s = min(map(_NEXT_S, self._rates))
 
-    def _step_odometry(self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode) -> None:
+    def _step_odometry(
+        self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode
+    ) -> None:
         if not self._odometry_started:
             # The original starts its estimators once the drone hovers after take-off (reference 9).
             if self.navdata is not None and flight_mode in _ESTIMATOR_START_MODES:
-                start_pose = (self.pad_pose[0], self.pad_pose[1], self.navdata.altitude_m, self.pad_pose[3], 0.0, 0.0)
+                start_pose = (
+                    self.pad_pose[0],
+                    self.pad_pose[1],
+                    self.navdata.altitude_m,
+                    self.pad_pose[3],
+                    0.0,
+                    0.0,
+                )
                 self.pose_estimator.start(now_s, self.navdata, start_pose)
                 self._odometry_started = True
                 if self.config.use_localization:
@@ -308,7 +335,11 @@ class Agent:
         frame = self.driver.camera()
         if self.localization is None or frame is None:
             return
-        observations = frame if isinstance(frame, MarkerObservations) else self.marker_detector.detect(frame, now_s)
+        observations = (
+            frame
+            if isinstance(frame, MarkerObservations)
+            else self.marker_detector.detect(frame, now_s)
+        )
         if observations.observations:
             self.localization.correct(observations)
             self.markers_seen.update(map(_MARKER_ID, observations.observations))
@@ -320,7 +351,9 @@ class Agent:
     def _step_supervisor(self, now_s: float, flight_mode: FlightMode) -> None:
         self.supervisor.receive(now_s, self.bus.receive(now_s))
         battery = self.navdata.battery_pct if self.navdata else None
-        out = self.supervisor.step(now_s, self.navdata.mode if self.navdata else None, self.driver.link_ok(), battery)
+        out = self.supervisor.step(
+            now_s, self.navdata.mode if self.navdata else None, self.driver.link_ok(), battery
+        )
         for command in out.mode_commands:
             self.driver.send_mode(command)
         for text in out.events:
@@ -367,7 +400,11 @@ class Agent:
             self.trajectory = trajectory
             self.controller.set_trajectory(trajectory, now_s)
         status = self.planner_status
-        if self._last_wait_check_s is not None and status in ("waiting", "no_path") and point is not None:
+        if (
+            self._last_wait_check_s is not None
+            and status in ("waiting", "no_path")
+            and point is not None
+        ):
             self.time_waiting_s += now_s - self._last_wait_check_s
         self._last_wait_check_s = now_s
 
@@ -384,7 +421,12 @@ class Agent:
         self.driver.send_command(command)
         ref = self.controller.reference
         if ref is not None and self.goal is not None and self.goal.point is not None:
-            self.tracking.add(ref.cross_track_error_m, ref.horizontal_error_m, ref.vertical_error_m, ref.yaw_error_rad)
+            self.tracking.add(
+                ref.cross_track_error_m,
+                ref.horizontal_error_m,
+                ref.vertical_error_m,
+                ref.yaw_error_rad,
+            )
 
     # ---- reporting ----------------------------------------------------------------------------
     @property
@@ -401,7 +443,11 @@ class Agent:
             and self.supervisor.state in _LANDED_STATES
         )
         emergency = self.supervisor.state == _SUP_EMERGENCY
-        return bool((out is not None and out.finished and landed) or emergency or (self._operator_land and landed and self._odometry_started))
+        return bool(
+            (out is not None and out.finished and landed)
+            or emergency
+            or (self._operator_land and landed and self._odometry_started)
+        )
 
     def status(self) -> AgentStatus:
         pose = self.pose()
@@ -447,7 +493,12 @@ class Agent:
             "neighbour_poses_received": self.supervisor.neighbour_poses_received,
             "markers_detected": len(self.markers_seen),
             "offline_detections": [
-                {"drone": d.drone_id, "last_heard_s": d.last_heard_s, "detected_s": d.detected_s, "delay_s": d.delay_s}
+                {
+                    "drone": d.drone_id,
+                    "last_heard_s": d.last_heard_s,
+                    "detected_s": d.detected_s,
+                    "delay_s": d.delay_s,
+                }
                 for d in self.supervisor.offline_detections
             ],
             "final_state": self.supervisor.state.value,

@@ -22,13 +22,34 @@ DEFAULT_PROFILE_RESOURCE = "default_controller.toml"
 class Saturations(StrictModel):
     """Speed-reference and command limits (reference Sec. 5; cmd = normalized [-1, 1])."""
 
-    v_at_max_mps: FiniteFloat = Field(default=0.525, gt=0, description="along-track feed-forward 2-D limit: vxy_at_ratio 0.75 x 0.70 (ref 5)")
-    v_ct_max_mps: FiniteFloat = Field(default=0.175, gt=0, description="cross/along-track correction 2-D limit: 0.25 x 0.70 (ref 5)")
-    vxy_max_mps: FiniteFloat = Field(default=0.70, gt=0, description="speed reference limit in position mode (ref 5, Set B)")
-    dz_at_max_cmd: FiniteFloat = Field(default=0.75, gt=0, le=1, description="vertical feed-forward limit: dz_at_ratio 0.75 (ref 5)")
-    dz_ct_max_cmd: FiniteFloat = Field(default=0.25, gt=0, le=1, description="altitude-correction limit in trajectory mode (ref 5)")
-    pitch_max_cmd: FiniteFloat = Field(default=0.30, gt=0, le=1, description="ref 5, Set B [master 0.50]")
-    roll_max_cmd: FiniteFloat = Field(default=0.30, gt=0, le=1, description="ref 5, Set B [master 0.50]")
+    v_at_max_mps: FiniteFloat = Field(
+        default=0.525,
+        gt=0,
+        description="along-track feed-forward 2-D limit: vxy_at_ratio 0.75 x 0.70 (ref 5)",
+    )
+    v_ct_max_mps: FiniteFloat = Field(
+        default=0.175,
+        gt=0,
+        description="cross/along-track correction 2-D limit: 0.25 x 0.70 (ref 5)",
+    )
+    vxy_max_mps: FiniteFloat = Field(
+        default=0.70, gt=0, description="speed reference limit in position mode (ref 5, Set B)"
+    )
+    dz_at_max_cmd: FiniteFloat = Field(
+        default=0.75,
+        gt=0,
+        le=1,
+        description="vertical feed-forward limit: dz_at_ratio 0.75 (ref 5)",
+    )
+    dz_ct_max_cmd: FiniteFloat = Field(
+        default=0.25, gt=0, le=1, description="altitude-correction limit in trajectory mode (ref 5)"
+    )
+    pitch_max_cmd: FiniteFloat = Field(
+        default=0.30, gt=0, le=1, description="ref 5, Set B [master 0.50]"
+    )
+    roll_max_cmd: FiniteFloat = Field(
+        default=0.30, gt=0, le=1, description="ref 5, Set B [master 0.50]"
+    )
     yaw_rate_max_cmd: FiniteFloat = Field(default=0.75, gt=0, le=1, description="dyaw_max, ref 5")
     climb_max_cmd: FiniteFloat = Field(default=1.0, gt=0, le=1, description="dz_max, ref 5")
 
@@ -44,11 +65,17 @@ class PidGains(StrictModel):
 class Filters(StrictModel):
     """Low-pass filters alpha = exp(-3 dt / tr): tr is the ~95 % rise time (ref 5, LowPassFilter.cpp)."""
 
-    tilt_tr_s: FiniteFloat = Field(default=0.30, gt=0, description="pitch/roll output filter (ref 5)")
-    speed_derivative_tr_s: FiniteFloat = Field(default=0.15, gt=0, description="tr_v of the filtered x/y derivatives (ref 5)")
+    tilt_tr_s: FiniteFloat = Field(
+        default=0.30, gt=0, description="pitch/roll output filter (ref 5)"
+    )
+    speed_derivative_tr_s: FiniteFloat = Field(
+        default=0.15, gt=0, description="tr_v of the filtered x/y derivatives (ref 5)"
+    )
     yaw_rate_derivative_tr_s: FiniteFloat = Field(default=0.20, gt=0, description="tr_dyaw (ref 5)")
     climb_derivative_tr_s: FiniteFloat = Field(default=0.30, gt=0, description="tr_dz (ref 5)")
-    speed_derivative_max_mps: FiniteFloat = Field(default=2.0, gt=0, description="feedback speed saturation (ref 5)")
+    speed_derivative_max_mps: FiniteFloat = Field(
+        default=2.0, gt=0, description="feedback speed saturation (ref 5)"
+    )
     yaw_rate_derivative_max_radps: FiniteFloat = Field(default=3.5, gt=0, description="ref 5")
     climb_derivative_max_mps: FiniteFloat = Field(default=2.0, gt=0, description="ref 5")
 
@@ -56,23 +83,58 @@ class Filters(StrictModel):
 class TrajectoryLimits(StrictModel):
     """State machine, turn and speed-plan parameters (reference Sec. 5, Set B)."""
 
-    checkpoint_clearance_m: FiniteFloat = Field(default=0.5, gt=0, description="checkpoint reached at this 3-D distance; Set B 0.5 [A/master 0.35]")
-    chk_radius_m: FiniteFloat = Field(default=0.25, gt=0, description="planning radius chk_R; Set B 0.25 [0.35]")
-    a_max_mps2: FiniteFloat = Field(default=0.50, gt=0, description="speed-plan acceleration (ref 5)")
-    speed_tr_s: FiniteFloat = Field(default=1.70, ge=0, description="speed-plan reaction distance term speed_tr*|v| (ref 5)")
-    stall_speed_mps: FiniteFloat = Field(default=0.25, gt=0, description="speed at corners sharper than the arc range (ref 5)")
-    safety_zone_m: FiniteFloat = Field(default=1.0, gt=0, description="off-line / behind-start / radius / altitude limit before HOVER (ref 5)")
-    turn_safety_angle_deg: FiniteFloat = Field(default=-5.0, le=0, description="TURN aborts when the arc angle falls below this (ref 5)")
-    turn_alpha_min_deg: FiniteFloat = Field(default=75.0, gt=0, lt=180, description="arcs only for alpha >= this (ref 5)")
-    turn_alpha_max_deg: FiniteFloat = Field(default=171.0, gt=0, lt=180, description="arcs only for alpha <= this (ref 5)")
-    lookahead_checkpoints: int = Field(default=5, ge=1, description="speed plan looks this many checkpoints ahead (ref 5)")
-    tilt_feedforward_enabled: bool = Field(default=False, description="Set B sets activate_tiltfo 1, but old-dev read it from the wrong tag (ref 5): off")
-    tilt_feedforward_cmd_per_rad: FiniteFloat = Field(default=2.3873, ge=0, description="1/24 cmd per degree (ref 5)")
-    tilt_feedforward_tr_s: FiniteFloat = Field(default=0.30, gt=0, description="filter of the velocity-reference derivative (ref 5)")
-    climb_rate_per_cmd_mps: FiniteFloat = Field(default=1.0, gt=0, description="vertical speed at climb cmd 1.0: control_vz_max 1000 mm/s (ref 5, 6.2)")
+    checkpoint_clearance_m: FiniteFloat = Field(
+        default=0.5,
+        gt=0,
+        description="checkpoint reached at this 3-D distance; Set B 0.5 [A/master 0.35]",
+    )
+    chk_radius_m: FiniteFloat = Field(
+        default=0.25, gt=0, description="planning radius chk_R; Set B 0.25 [0.35]"
+    )
+    a_max_mps2: FiniteFloat = Field(
+        default=0.50, gt=0, description="speed-plan acceleration (ref 5)"
+    )
+    speed_tr_s: FiniteFloat = Field(
+        default=1.70, ge=0, description="speed-plan reaction distance term speed_tr*|v| (ref 5)"
+    )
+    stall_speed_mps: FiniteFloat = Field(
+        default=0.25, gt=0, description="speed at corners sharper than the arc range (ref 5)"
+    )
+    safety_zone_m: FiniteFloat = Field(
+        default=1.0,
+        gt=0,
+        description="off-line / behind-start / radius / altitude limit before HOVER (ref 5)",
+    )
+    turn_safety_angle_deg: FiniteFloat = Field(
+        default=-5.0, le=0, description="TURN aborts when the arc angle falls below this (ref 5)"
+    )
+    turn_alpha_min_deg: FiniteFloat = Field(
+        default=75.0, gt=0, lt=180, description="arcs only for alpha >= this (ref 5)"
+    )
+    turn_alpha_max_deg: FiniteFloat = Field(
+        default=171.0, gt=0, lt=180, description="arcs only for alpha <= this (ref 5)"
+    )
+    lookahead_checkpoints: int = Field(
+        default=5, ge=1, description="speed plan looks this many checkpoints ahead (ref 5)"
+    )
+    tilt_feedforward_enabled: bool = Field(
+        default=False,
+        description="Set B sets activate_tiltfo 1, but old-dev read it from the wrong tag (ref 5): off",
+    )
+    tilt_feedforward_cmd_per_rad: FiniteFloat = Field(
+        default=2.3873, ge=0, description="1/24 cmd per degree (ref 5)"
+    )
+    tilt_feedforward_tr_s: FiniteFloat = Field(
+        default=0.30, gt=0, description="filter of the velocity-reference derivative (ref 5)"
+    )
+    climb_rate_per_cmd_mps: FiniteFloat = Field(
+        default=1.0,
+        gt=0,
+        description="vertical speed at climb cmd 1.0: control_vz_max 1000 mm/s (ref 5, 6.2)",
+    )
 
     @model_validator(mode="after")
-    def _arc_range(self) -> "TrajectoryLimits":
+    def _arc_range(self) -> TrajectoryLimits:
         if self.turn_alpha_min_deg >= self.turn_alpha_max_deg:
             raise ValueError("turn_alpha_min_deg must be below turn_alpha_max_deg")
         return self
@@ -83,12 +145,25 @@ class ControllerProfile(StrictModel):
 
     name: str = "imav2013"
     source: str = "cvg_quadrotor_swarm Set B trajectory_controller_config.xml (reference Sec. 5)"
-    rate_hz: FiniteFloat = Field(default=30.0, gt=0, description="controller rate (ref 5: Ts 0.033)")
+    rate_hz: FiniteFloat = Field(
+        default=30.0, gt=0, description="controller rate (ref 5: Ts 0.033)"
+    )
     saturations: Saturations = Saturations()
-    position: PidGains = Field(default=PidGains(kp=0.255, ki=0.0, kd=0.124), description="(m/s)/m; 0.125 x (2.04, 0, 0.99)")
-    speed: PidGains = Field(default=PidGains(kp=0.322, ki=0.322, kd=0.0699), description="cmd per m/s; 0.045 x (7.1521, 7.1521, 1.5534)")
-    yaw: PidGains = Field(default=PidGains(kp=1.68, ki=0.0, kd=0.201), description="cmd per rad; 0.3 x (5.60, 0, 0.67)")
-    altitude: PidGains = Field(default=PidGains(kp=0.665, ki=0.0, kd=0.175), description="cmd per m, z-up; 0.5 x (1.33, 0, 0.35)")
+    position: PidGains = Field(
+        default=PidGains(kp=0.255, ki=0.0, kd=0.124), description="(m/s)/m; 0.125 x (2.04, 0, 0.99)"
+    )
+    speed: PidGains = Field(
+        default=PidGains(kp=0.322, ki=0.322, kd=0.0699),
+        description="cmd per m/s; 0.045 x (7.1521, 7.1521, 1.5534)",
+    )
+    yaw: PidGains = Field(
+        default=PidGains(kp=1.68, ki=0.0, kd=0.201),
+        description="cmd per rad; 0.3 x (5.60, 0, 0.67)",
+    )
+    altitude: PidGains = Field(
+        default=PidGains(kp=0.665, ki=0.0, kd=0.175),
+        description="cmd per m, z-up; 0.5 x (1.33, 0, 0.35)",
+    )
     filters: Filters = Filters()
     trajectory: TrajectoryLimits = TrajectoryLimits()
 
@@ -99,5 +174,7 @@ def load_controller_profile(path: Path | str | None = None) -> ControllerProfile
         resource = resources.files("imavctl.profiles").joinpath(DEFAULT_PROFILE_RESOURCE)
         with resources.as_file(resource) as real_path:
             data = read_toml(Path(real_path))
-            return parse_model(ControllerProfile, data, f"<package>/imavctl/profiles/{DEFAULT_PROFILE_RESOURCE}")
+            return parse_model(
+                ControllerProfile, data, f"<package>/imavctl/profiles/{DEFAULT_PROFILE_RESOURCE}"
+            )
     return load_model(ControllerProfile, Path(path))

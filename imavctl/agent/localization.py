@@ -36,13 +36,6 @@ import math
 import numpy as np
 from pydantic import Field
 
-from imavctl.agent.messages import (
-    Landmark,
-    LocalizationEstimate,
-    MarkerObservations,
-    OdometryEstimate,
-    Pose6,
-)
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import (
@@ -57,6 +50,13 @@ from imavctl.geometry import (
     wrap_angles,
 )
 from imavctl.jit import njit, warmup
+from imavctl.messages import (
+    Landmark,
+    LocalizationEstimate,
+    MarkerObservations,
+    OdometryEstimate,
+    Pose6,
+)
 
 CHI2_6DOF_99 = 16.81
 
@@ -64,7 +64,9 @@ CHI2_6DOF_99 = 16.81
 class LocalizationConfig(StrictModel):
     """Defaults are ours (ref Sec. 7's were buggy); obs sigmas fitted to the geometric sensor."""
 
-    initial_sigma_xy_m: FiniteFloat = Field(default=0.05, ge=0.0, description="take-off pad placement")
+    initial_sigma_xy_m: FiniteFloat = Field(
+        default=0.05, ge=0.0, description="take-off pad placement"
+    )
     initial_sigma_z_m: FiniteFloat = Field(default=0.05, ge=0.0)
     initial_sigma_yaw_deg: FiniteFloat = Field(default=2.0, ge=0.0)
     initial_sigma_tilt_deg: FiniteFloat = Field(default=1.0, ge=0.0)
@@ -78,14 +80,24 @@ class LocalizationConfig(StrictModel):
     q_yaw_per_m: FiniteFloat = Field(default=0.01, ge=0.0)
     q_tilt_rad: FiniteFloat = Field(default=0.003, ge=0.0, description="pitch/roll per step")
     # Observation model (sigma of T_drone_marker), for range r and marker size s.
-    obs_pos_floor_m: FiniteFloat = Field(default=0.01, gt=0.0, description="map + calibration error")
+    obs_pos_floor_m: FiniteFloat = Field(
+        default=0.01, gt=0.0, description="map + calibration error"
+    )
     obs_depth_per_r2_s: FiniteFloat = Field(default=0.0012, ge=0.0, description="m per (m^2/m)")
     obs_lateral_per_r_s: FiniteFloat = Field(default=0.0004, ge=0.0, description="m per (m/m)")
     obs_angle_floor_deg: FiniteFloat = Field(default=0.5, gt=0.0)
-    obs_angle_per_r_s_deg: FiniteFloat = Field(default=0.22, ge=0.0, description="yaw/pitch, deg per (m/m)")
-    obs_facing_floor_cos: FiniteFloat = Field(default=0.3, gt=0.0, le=1.0, description="R /= max(cos, this)")
-    gate_chi2: FiniteFloat = Field(default=CHI2_6DOF_99, gt=0.0, description="chi-square 6 dof, 99%")
-    init_max_range_m: FiniteFloat = Field(default=4.0, gt=0.0, description="map new markers only this close")
+    obs_angle_per_r_s_deg: FiniteFloat = Field(
+        default=0.22, ge=0.0, description="yaw/pitch, deg per (m/m)"
+    )
+    obs_facing_floor_cos: FiniteFloat = Field(
+        default=0.3, gt=0.0, le=1.0, description="R /= max(cos, this)"
+    )
+    gate_chi2: FiniteFloat = Field(
+        default=CHI2_6DOF_99, gt=0.0, description="chi-square 6 dof, 99%"
+    )
+    init_max_range_m: FiniteFloat = Field(
+        default=4.0, gt=0.0, description="map new markers only this close"
+    )
     reinit_after_rejections: int = Field(default=15, ge=1)
     default_marker_size_m: FiniteFloat = Field(default=0.253, gt=0.0, description="ref 2.1")
 
@@ -499,14 +511,18 @@ def _warm_localization() -> None:
     x = np.array([1.0, 2.0, 1.5, 0.3, 0.01, -0.02, 3.0, 2.5, 1.4, 1.6, 0.0, 0.0])
     P = np.eye(12) * 1e-3
     cfg = LocalizationConfig()
-    _predict_kernel(np.zeros(6), np.array([0.01, 0.0, 0.0, 0.01, 0.0, 0.0]), x, P, _process_config_array(cfg))
+    _predict_kernel(
+        np.zeros(6), np.array([0.01, 0.0, 0.0, 0.01, 0.0, 0.0]), x, P, _process_config_array(cfg)
+    )
     obs = np.zeros((2, 14))
     obs[0, :6] = (2.0, 0.1, 0.0, math.pi, 0.0, 0.0)
     obs[0, 6:12] = (3.0, 2.0, 1.5, 1.6, 0.0, 0.0)
     obs[0, 12:] = (0.253, -1.0)
     obs[1, :6] = (2.0, -0.1, 0.0, math.pi, 0.0, 0.0)
     obs[1, 12:] = (0.253, 6.0)
-    _correct_kernel(x, P, obs, _obs_config_array(cfg), CHI2_6DOF_99, np.empty(2), np.empty((1, 6, 6)))
+    _correct_kernel(
+        x, P, obs, _obs_config_array(cfg), CHI2_6DOF_99, np.empty(2), np.empty((1, 6, 6))
+    )
 
 
 class Localization:
@@ -520,7 +536,10 @@ class Localization:
         self.x = np.array(initial_pose, dtype=float)
         self.x[3:6] = wrap_angles(self.x[3:6])
         sxy, sz = cfg.initial_sigma_xy_m, cfg.initial_sigma_z_m
-        syaw, stilt = math.radians(cfg.initial_sigma_yaw_deg), math.radians(cfg.initial_sigma_tilt_deg)
+        syaw, stilt = (
+            math.radians(cfg.initial_sigma_yaw_deg),
+            math.radians(cfg.initial_sigma_tilt_deg),
+        )
         self.P = np.diag([sxy**2, sxy**2, sz**2, syaw**2, stilt**2, stilt**2])
         self.slots: dict[int, int] = {}  # marker id -> state offset
         self.obs_count: dict[int, int] = {}
@@ -532,8 +551,12 @@ class Localization:
         self.time_s = 0.0
         # For the kernels: the known markers' [pose, size] rows, the config as float arrays, and the
         # landmarks tuple of estimate(), rebuilt only when the map changed (_map_version).
-        self._known_rows = {mid: (*(float(v) for v in p), self.sizes[mid]) for mid, p in self.known.items()}
-        self._known_landmarks: dict[int, Landmark] = {mid: self._known_landmark(mid) for mid in self.known}
+        self._known_rows = {
+            mid: (*(float(v) for v in p), self.sizes[mid]) for mid, p in self.known.items()
+        }
+        self._known_landmarks: dict[int, Landmark] = {
+            mid: self._known_landmark(mid) for mid in self.known
+        }
         self._known_dirty: set[int] = set()  # known markers whose observation count changed
         self._obs_cfg = _obs_config_array(cfg)
         self._q_cfg = _process_config_array(cfg)
@@ -593,7 +616,9 @@ class Localization:
                 rows.append((*ob.pose_in_drone, *known, -1.0))
             elif mid in self.slots:
                 size = self.sizes.get(mid, cfg.default_marker_size_m)
-                rows.append((*ob.pose_in_drone, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, size, float(self.slots[mid])))
+                rows.append(
+                    (*ob.pose_in_drone, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, size, float(self.slots[mid]))
+                )
             else:
                 if ob.range_m <= cfg.init_max_range_m:
                     z = np.array(ob.pose_in_drone, dtype=float)
@@ -606,7 +631,9 @@ class Localization:
             nis = np.empty(len(cand))
             blocks = np.empty((len(self.slots), 6, 6))
             rows_array = np.array(rows, dtype=float)
-            used = _correct_kernel(self.x, self.P, rows_array, self._obs_cfg, cfg.gate_chi2, nis, blocks)
+            used = _correct_kernel(
+                self.x, self.P, rows_array, self._obs_cfg, cfg.gate_chi2, nis, blocks
+            )
             if used < 0:
                 raise np.linalg.LinAlgError("Singular matrix")
             self.last_nis = nis_list = nis.tolist()
@@ -618,7 +645,10 @@ class Localization:
                     if mid in self.slots:
                         streak = self.reject_streak.get(mid, 0) + 1
                         self.reject_streak[mid] = streak
-                        if streak >= cfg.reinit_after_rejections and ob.range_m <= cfg.init_max_range_m:
+                        if (
+                            streak >= cfg.reinit_after_rejections
+                            and ob.range_m <= cfg.init_max_range_m
+                        ):
                             z = np.array(ob.pose_in_drone, dtype=float)
                             size = self.sizes.get(mid, cfg.default_marker_size_m)
                             reinit.append(mid)
@@ -697,7 +727,10 @@ class Localization:
                     if slot is not None:
                         streak = self.reject_streak.get(mid, 0) + 1
                         self.reject_streak[mid] = streak
-                        if streak >= cfg.reinit_after_rejections and ob.range_m <= cfg.init_max_range_m:
+                        if (
+                            streak >= cfg.reinit_after_rejections
+                            and ob.range_m <= cfg.init_max_range_m
+                        ):
                             reinit.append(mid)
                             new.append((mid, z, R))
                     continue
@@ -706,7 +739,10 @@ class Localization:
                 rows.append(i)
             if rows:
                 self._update_sparse(
-                    H[rows].reshape(-1), [J1[i] for i in rows], [cand[i][3] for i in rows], _block_diag([Rz[i] for i in rows])
+                    H[rows].reshape(-1),
+                    [J1[i] for i in rows],
+                    [cand[i][3] for i in rows],
+                    _block_diag([Rz[i] for i in rows]),
                 )
                 self.markers_used += len(rows)
                 self._map_version += 1
@@ -738,11 +774,11 @@ class Localization:
             if slot is not None:
                 c = col[slot]
                 hc[6 * r : 6 * r + 6, c : c + 6] -= np.eye(6)
-        hp = hc @ P[idx, :]                       # H P, (m, n)
+        hp = hc @ P[idx, :]  # H P, (m, n)
         S = hp[:, idx] @ hc.T + R
-        K = np.linalg.solve(S, hp).T              # P H' S^-1 (S symmetric)
+        K = np.linalg.solve(S, hp).T  # P H' S^-1 (S symmetric)
         self.x = self.x - K @ h
-        A = P - K @ hp                            # (I - KH) P
+        A = P - K @ hp  # (I - KH) P
         P = A - (A[:, idx] @ hc.T - K @ R) @ K.T  # = A (I-KH)' + K R K'
         self.P = 0.5 * (P + P.T)
         self._wrap_state()
@@ -823,7 +859,13 @@ class Localization:
             blocks = self.P[6:, 6:].reshape(n_mapped, 6, n_mapped, 6)[k, :, k, :]  # a copy
         counts = self.obs_count
         mapped = [
-            Landmark(mid, tuple(poses[slot - 6 : slot]), False, blocks[(slot - 6) // 6], counts.get(mid, 0))
+            Landmark(
+                mid,
+                tuple(poses[slot - 6 : slot]),
+                False,
+                blocks[(slot - 6) // 6],
+                counts.get(mid, 0),
+            )
             for mid, slot in sorted(self.slots.items())
         ]
         return (*known.values(), *mapped)

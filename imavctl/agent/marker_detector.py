@@ -20,7 +20,7 @@ import math
 import cv2
 import numpy as np
 
-from imavctl.agent.messages import MarkerObservation, MarkerObservations
+from imavctl.messages import MarkerObservation, MarkerObservations
 from imavctl.platform.camera import CameraModel, marker_object_points
 from imavctl.sim.camera_render import DEFAULT_DICTIONARY
 from imavctl.sim.marker_sensor import camera_to_drone_marker
@@ -48,9 +48,13 @@ class MarkerDetector:
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.minMarkerPerimeterRate = 4.0 * 0.045
         params.maxMarkerPerimeterRate = 4.0 * 0.5
-        self.detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params)
+        self.detector = cv2.aruco.ArucoDetector(
+            cv2.aruco.getPredefinedDictionary(dictionary), params
+        )
         self._K = camera.K
-        self._dist = np.array(camera.distortion, dtype=float) if undistort else camera.dist_coeffs_used
+        self._dist = (
+            np.array(camera.distortion, dtype=float) if undistort else camera.dist_coeffs_used
+        )
         self._t_body_camera = camera.T_body_camera_matrix
         self._objects: dict[float, np.ndarray] = {}
 
@@ -70,7 +74,10 @@ class MarkerDetector:
                     continue
                 size = self.sizes_by_id.get(mid, self.marker_size_m)
                 ok, rvec, tvec = cv2.solvePnP(
-                    self._object_points(size), quad.reshape(4, 2).astype(np.float64), self._K, self._dist,
+                    self._object_points(size),
+                    quad.reshape(4, 2).astype(np.float64),
+                    self._K,
+                    self._dist,
                     flags=cv2.SOLVEPNP_IPPE_SQUARE,
                 )
                 if not ok:

@@ -16,9 +16,17 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from imavctl.agent.messages import FlightMode, MissionGoal, Pose6
-from imavctl.dsl.taskgraph import GotoTask, HoverTask, LandTask, LapsTask, SleepTask, TakeOffTask, TaskGraph
+from imavctl.dsl.taskgraph import (
+    GotoTask,
+    HoverTask,
+    LandTask,
+    LapsTask,
+    SleepTask,
+    TakeOffTask,
+    TaskGraph,
+)
 from imavctl.geometry import angle_diff
+from imavctl.messages import FlightMode, MissionGoal, Pose6
 
 # A landing spot counts as taken when another drone is within this horizontal distance of it.
 SPOT_OCCUPIED_RADIUS_M = 1.0
@@ -30,23 +38,27 @@ NeighboursXY = Sequence[tuple[float, float]]
 class SchedulerOutput:
     """What the scheduler wants now. ``request`` None: nothing to ask (finished or suspended)."""
 
-    request: str | None             # 'take_off' | 'hover' | 'move' | 'land' | 'sleep' | None
+    request: str | None  # 'take_off' | 'hover' | 'move' | 'land' | 'sleep' | None
     goal: MissionGoal | None
-    task_id: int                    # innermost task (a laps body goto inside laps); -1 for a forced landing
+    task_id: int  # innermost task (a laps body goto inside laps); -1 for a forced landing
     task_kind: str
     task_label: str
-    lap_index: int                  # laps completed in the current laps task (0 outside laps)
-    laps_remaining_s: float         # budget left in the current laps task (0 outside laps)
+    lap_index: int  # laps completed in the current laps task (0 outside laps)
+    laps_remaining_s: float  # budget left in the current laps task (0 outside laps)
     finished: bool
     events: tuple[str, ...] = ()
-    task_index: int = 0             # index of the top-level task in graph.tasks
+    task_index: int = 0  # index of the top-level task in graph.tasks
     suspended: bool = False
-    aborted: bool = False           # finished by abort_to_land / land_after_current_task
+    aborted: bool = False  # finished by abort_to_land / land_after_current_task
     land_spot_xy: tuple[float, float] | None = None
 
 
-def choose_landing_spot(spots: Sequence[tuple[float, float]], pose_xy: tuple[float, float],
-                        neighbours_xy: NeighboursXY, radius_m: float = SPOT_OCCUPIED_RADIUS_M) -> tuple[float, float] | None:
+def choose_landing_spot(
+    spots: Sequence[tuple[float, float]],
+    pose_xy: tuple[float, float],
+    neighbours_xy: NeighboursXY,
+    radius_m: float = SPOT_OCCUPIED_RADIUS_M,
+) -> tuple[float, float] | None:
     """Nearest spot with no other drone within ``radius_m``; if all are taken, the nearest spot
     (our decision: landing somewhere beats hovering until the battery dies)."""
     if not spots:
@@ -55,7 +67,11 @@ def choose_landing_spot(spots: Sequence[tuple[float, float]], pose_xy: tuple[flo
     def dist(s: tuple[float, float]) -> float:
         return math.hypot(s[0] - pose_xy[0], s[1] - pose_xy[1])
 
-    free = [s for s in spots if all(math.hypot(s[0] - n[0], s[1] - n[1]) > radius_m for n in neighbours_xy)]
+    free = [
+        s
+        for s in spots
+        if all(math.hypot(s[0] - n[0], s[1] - n[1]) > radius_m for n in neighbours_xy)
+    ]
     candidates = free or list(spots)
     best = min(candidates, key=dist)
     return (float(best[0]), float(best[1]))
@@ -67,17 +83,17 @@ class MissionScheduler:
     def __init__(self, graph: TaskGraph):
         self.graph = graph
         self._tol = graph.settings.tolerance
-        self._index = 0                 # top-level task
-        self._body = 0                  # laps body element
+        self._index = 0  # top-level task
+        self._body = 0  # laps body element
         self._laps_done = 0
         self._laps_start_active_s = 0.0
         self._finished = False
         self._aborted = False
-        self._forced: str | None = None       # label of a forced landing in progress
+        self._forced: str | None = None  # label of a forced landing in progress
         self._land_after = False
         self._suspended = False
         self._last_now_s: float | None = None
-        self._active_s = 0.0            # non-suspended time since the first step
+        self._active_s = 0.0  # non-suspended time since the first step
         self._pending_events: list[str] = []
         self._new_task()
 
@@ -152,14 +168,30 @@ class MissionScheduler:
                 if spot != self._spot and self._spot is not None:
                     self._pending_events.append(f"landing spot {self._spot} taken: going to {spot}")
                 self._spot = spot
-                altitude = task.altitude_m if task.altitude_m is not None else self.graph.settings.altitude_m
-                return MissionGoal(task.id, "land", (spot[0], spot[1], altitude), look_at_point=point, look_at_yaw_rad=yaw)
+                altitude = (
+                    task.altitude_m
+                    if task.altitude_m is not None
+                    else self.graph.settings.altitude_m
+                )
+                return MissionGoal(
+                    task.id,
+                    "land",
+                    (spot[0], spot[1], altitude),
+                    look_at_point=point,
+                    look_at_yaw_rad=yaw,
+                )
             return MissionGoal(task.id, "land", None, look_at_point=point, look_at_yaw_rad=yaw)
         return MissionGoal(task.id, task.kind, None)
 
-    def _at(self, pose: Pose6, target: tuple[float, float, float], yaw_ref_rad: float | None) -> bool:
+    def _at(
+        self, pose: Pose6, target: tuple[float, float, float], yaw_ref_rad: float | None
+    ) -> bool:
         tol = self._tol
-        if abs(pose[0] - target[0]) > tol.x_m or abs(pose[1] - target[1]) > tol.y_m or abs(pose[2] - target[2]) > tol.z_m:
+        if (
+            abs(pose[0] - target[0]) > tol.x_m
+            or abs(pose[1] - target[1]) > tol.y_m
+            or abs(pose[2] - target[2]) > tol.z_m
+        ):
             return False
         if yaw_ref_rad is None:
             return True
@@ -172,8 +204,15 @@ class MissionScheduler:
             self._hover_s += dt_active
         return self._hover_s
 
-    def _request_and_done(self, task, pose: Pose6, mode: FlightMode, yaw_ref_rad: float | None,
-                          goal: MissionGoal, dt_active: float) -> tuple[str, bool]:
+    def _request_and_done(
+        self,
+        task,
+        pose: Pose6,
+        mode: FlightMode,
+        yaw_ref_rad: float | None,
+        goal: MissionGoal,
+        dt_active: float,
+    ) -> tuple[str, bool]:
         elapsed = self._active_s - self._task_start_active_s
         if isinstance(task, TakeOffTask):
             airborne_at_start = self._task_steps == 1 and mode == FlightMode.FLYING
@@ -181,15 +220,19 @@ class MissionScheduler:
         if isinstance(task, GotoTask):
             return "move", self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad)
         if isinstance(task, HoverTask):
-            return "hover", self._own_hover_s(mode, dt_active, self._task_steps > 1) >= task.duration_s - 1e-9
+            return "hover", self._own_hover_s(
+                mode, dt_active, self._task_steps > 1
+            ) >= task.duration_s - 1e-9
         if isinstance(task, SleepTask):
             return "sleep", elapsed >= task.duration_s - 1e-9
         if isinstance(task, LandTask):
             hover_first = task.hover_before_s > 0.0
-            if goal.point is not None:      # land in zone, approaching the spot
+            if goal.point is not None:  # land in zone, approaching the spot
                 if self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad):
                     self._land_phase = "hover" if hover_first else "land"
-                    self._pending_events.append(f"over landing spot {self._spot}: {'hovering' if hover_first else 'landing'}")
+                    self._pending_events.append(
+                        f"over landing spot {self._spot}: {'hovering' if hover_first else 'landing'}"
+                    )
                     return ("hover", False) if hover_first else ("land", mode == FlightMode.LANDED)
                 return "move", False
             if hover_first and self._land_phase != "land":
@@ -224,7 +267,9 @@ class MissionScheduler:
                 return
             self._laps_done += 1
             spent = self._active_s - self._laps_start_active_s
-            self._pending_events.append(f"lap {self._laps_done} done at {now_s:.1f} s ({spent:.1f} of {top.budget_s:.0f} s)")
+            self._pending_events.append(
+                f"lap {self._laps_done} done at {now_s:.1f} s ({spent:.1f} of {top.budget_s:.0f} s)"
+            )
             if spent < top.budget_s:
                 self._body = 0
                 self._new_task()
@@ -242,8 +287,14 @@ class MissionScheduler:
             self._pending_events.append(f"mission completed at {now_s:.1f} s")
 
     # ---- the cycle ----------------------------------------------------------------------------
-    def step(self, now_s: float, pose: Pose6, flight_mode: FlightMode, yaw_ref_rad: float | None,
-             free_spot: NeighboursXY | Callable[[], NeighboursXY] | None = None) -> SchedulerOutput:
+    def step(
+        self,
+        now_s: float,
+        pose: Pose6,
+        flight_mode: FlightMode,
+        yaw_ref_rad: float | None,
+        free_spot: NeighboursXY | Callable[[], NeighboursXY] | None = None,
+    ) -> SchedulerOutput:
         """``free_spot``: the other drones' (x, y) (or a callable returning them), for land-in-zone."""
         dt_active = self._advance(now_s)
         neighbours = list(free_spot() if callable(free_spot) else (free_spot or ()))
@@ -253,14 +304,18 @@ class MissionScheduler:
             task = self._current()
             self._task_steps += 1
             goal = self._goal(task, pose, neighbours)
-            request, done = self._request_and_done(task, pose, flight_mode, yaw_ref_rad, goal, dt_active)
+            request, done = self._request_and_done(
+                task, pose, flight_mode, yaw_ref_rad, goal, dt_active
+            )
             if done:
                 self._complete(now_s, task)
                 if not self._finished:
                     task = self._current()
                     self._task_steps += 1
                     goal = self._goal(task, pose, neighbours)
-                    request, _ = self._request_and_done(task, pose, flight_mode, yaw_ref_rad, goal, 0.0)
+                    request, _ = self._request_and_done(
+                        task, pose, flight_mode, yaw_ref_rad, goal, 0.0
+                    )
                 else:
                     request, goal = None, None
         elif self._suspended and not self._finished:
@@ -302,5 +357,9 @@ class MissionScheduler:
 def _look(look) -> tuple[tuple[float, float] | None, float | None]:
     """(look-at point, fixed yaw in rad) of a task's LookAt; both None means keep the yaw."""
     point = tuple(look.point) if look.kind == "point" and look.point is not None else None
-    yaw = math.radians(look.yaw_deg) if look.kind == "direction" and look.yaw_deg is not None else None
+    yaw = (
+        math.radians(look.yaw_deg)
+        if look.kind == "direction" and look.yaw_deg is not None
+        else None
+    )
     return point, yaw

@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import math
 
-from imavctl.agent.messages import Landmark, Obstacles, PoleObstacle, WallPiece
 from imavctl.arena.model import Arena
+from imavctl.messages import Landmark, Obstacles, PoleObstacle, WallPiece
 
 WINDOW_EDGE_OFFSET_M = 0.15  # ref 2.1: aruco_width, window marker centre to the window edge
 REPUBLISH_TOLERANCE_M = 0.05
@@ -44,8 +44,12 @@ class ObstacleDetector:
     same tuple objects are returned again (a consumer may compare them by identity).
     """
 
-    def __init__(self, arena: Arena, edge_offset_m: float = WINDOW_EDGE_OFFSET_M,
-                 republish_tolerance_m: float = REPUBLISH_TOLERANCE_M):
+    def __init__(
+        self,
+        arena: Arena,
+        edge_offset_m: float = WINDOW_EDGE_OFFSET_M,
+        republish_tolerance_m: float = REPUBLISH_TOLERANCE_M,
+    ):
         self.arena = arena
         self.edge_offset_m = edge_offset_m
         self.republish_tolerance_m = republish_tolerance_m
@@ -57,14 +61,28 @@ class ObstacleDetector:
         self._known_windows = {w.name for _, w in arena.windows if w.known}
         # Per pole in arena order: the fixed obstacle of a known pole, or None (mapped at run time).
         self._pole_plan = [
-            (pole, PoleObstacle(pole.name, (pole.center[0], pole.center[1]), pole.radius_m, True, 0) if pole.known else None)
+            (
+                pole,
+                PoleObstacle(pole.name, (pole.center[0], pole.center[1]), pole.radius_m, True, 0)
+                if pole.known
+                else None,
+            )
             for pole in arena.poles
         ]
-        self._unknown_poles = [(p.name, p.radius_m, tuple(p.marker_ids)) for p in arena.poles if not p.known]
+        self._unknown_poles = [
+            (p.name, p.radius_m, tuple(p.marker_ids)) for p in arena.poles if not p.known
+        ]
         # Per unknown window: name, its wall's start and direction, (left, right) edge marker ids.
         self._unknown_windows = [
-            (window.name, wall.start, wall.direction, (tuple(window.left_marker_ids), tuple(window.right_marker_ids)))
-            for wall in arena.walls for window in wall.windows if window.name not in self._known_windows
+            (
+                window.name,
+                wall.start,
+                wall.direction,
+                (tuple(window.left_marker_ids), tuple(window.right_marker_ids)),
+            )
+            for wall in arena.walls
+            for window in wall.windows
+            if window.name not in self._known_windows
         ]
         # The markers whose estimates matter: those of unknown poles and unknown windows.
         self._marker_ids = frozenset(
@@ -73,7 +91,7 @@ class ObstacleDetector:
         )
         self._poles_key: tuple | None = None
         self._poles: tuple[PoleObstacle, ...] = ()
-        self._walls_key: bool | None = None   # None until the walls are first built
+        self._walls_key: bool | None = None  # None until the walls are first built
         self._walls: tuple[WallPiece, ...] = ()
 
     def _along(self, wall, pose) -> float:
@@ -120,7 +138,10 @@ class ObstacleDetector:
                 start = means[0] + self.edge_offset_m
                 stop = means[1] - self.edge_offset_m
                 previous = self.open_windows.get(name)
-                moved = previous is None or max(abs(start - previous[0]), abs(stop - previous[1])) > tolerance
+                moved = (
+                    previous is None
+                    or max(abs(start - previous[0]), abs(stop - previous[1])) > tolerance
+                )
                 if stop > start and moved:
                     self.open_windows[name] = (start, stop)
                     opened = True
@@ -128,7 +149,9 @@ class ObstacleDetector:
             self._walls_key = True
             walls = []
             for wall in self.arena.walls:
-                openings = [self.open_windows[w.name] for w in wall.windows if w.name in self.open_windows]
+                openings = [
+                    self.open_windows[w.name] for w in wall.windows if w.name in self.open_windows
+                ]
                 walls.extend(_solid_pieces(wall, openings))
             self._walls = tuple(walls)
         return Obstacles(now_s, self._poles, self._walls)

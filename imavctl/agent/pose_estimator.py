@@ -26,23 +26,44 @@ import math
 import numpy as np
 from pydantic import Field
 
-from imavctl.agent.messages import DroneCommand, FlightMode, Navdata, OdometryEstimate, Pose6
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import wrap_angle, wrap_angle_scalar_k
 from imavctl.jit import njit, warmup
+from imavctl.messages import DroneCommand, FlightMode, Navdata, OdometryEstimate, Pose6
 from imavctl.platform.ardrone import DriverLimits, VehicleModel
 from imavctl.sim.dynamics import (
-    PITCH, ROLL, VX, VY, VZ, VZ_ACC, X, Y, YAW, YAW_ACC, YAW_RATE, Z, second_order_zoh,
+    PITCH,
+    ROLL,
+    VX,
+    VY,
+    VZ,
+    VZ_ACC,
+    YAW,
+    YAW_ACC,
+    YAW_RATE,
+    X,
+    Y,
+    Z,
+    second_order_zoh,
 )
 
 N = 12
 _DEG = math.pi / 180.0
-assert (X, Y, Z, YAW) == (0, 1, 2, 3)   # estimate() reports P[:4, :4] as the x, y, z, yaw block
+assert (X, Y, Z, YAW) == (0, 1, 2, 3)  # estimate() reports P[:4, :4] as the x, y, z, yaw block
 _HCOLS = [PITCH, ROLL, YAW, YAW_RATE, YAW_ACC, VX, VY]
 # flat indices of F's state-dependent entries (rows VX, VY, X, Y x _HCOLS) and of G's non-zeros
 _F_IDX = np.array([r * 12 + col for r in (VX, VY, X, Y) for col in _HCOLS])
 _G_IDX = np.array(
-    [PITCH * 4 + 0, ROLL * 4 + 1, YAW_RATE * 4 + 2, YAW_ACC * 4 + 2, YAW * 4 + 2, VZ * 4 + 3, VZ_ACC * 4 + 3, Z * 4 + 3]
+    [
+        PITCH * 4 + 0,
+        ROLL * 4 + 1,
+        YAW_RATE * 4 + 2,
+        YAW_ACC * 4 + 2,
+        YAW * 4 + 2,
+        VZ * 4 + 3,
+        VZ_ACC * 4 + 3,
+        Z * 4 + 3,
+    ]
     + [r * 4 + col for r in (VX, VY, X, Y) for col in (0, 1, 2)]
 )
 
@@ -51,11 +72,22 @@ _G_IDX = np.array(
 # the model; the kernel does the same arithmetic in one call (numpy's per-call overhead on 12x12
 # arrays was most of the cost), and tests check the two agree to 1e-9.
 # params: per-estimator constants (layout P_*); coef: per-step-length coefficients (layout C_*).
-P_GAIN, P_LIM, P_G, P_KI, P_CI, P_KTR, P_Q_FLY, P_Q_HOVER, P_PROC, P_N = 0, 4, 8, 9, 10, 11, 12, 16, 20, 32
+P_GAIN, P_LIM, P_G, P_KI, P_CI, P_KTR, P_Q_FLY, P_Q_HOVER, P_PROC, P_N = (
+    0,
+    4,
+    8,
+    9,
+    10,
+    11,
+    12,
+    16,
+    20,
+    32,
+)
 C_AP, C_AR, C_BP, C_BR, C_CY, C_CZ, C_N = 0, 1, 2, 3, 4, 13, 22
 
 
-_wrap_angle_k = wrap_angle_scalar_k   # imavctl.geometry.wrap_angle inside kernels
+_wrap_angle_k = wrap_angle_scalar_k  # imavctl.geometry.wrap_angle inside kernels
 
 
 @njit
@@ -132,8 +164,16 @@ def _transition_k(x0, u, h, coef, params, x1, F, G):
     F[VY, PITCH], F[VY, ROLL], F[VY, YAW] = k * s * dafdp * bp, k * c * daldr * br, ky
     F[VY, YAW_RATE], F[VY, YAW_ACC] = 0.5 * ky * qy_, 0.5 * ky * qyd_
     F[VY, VX], F[VY, VY] = -k * dxy, 1.0 - k * (drag + dyy)
-    G[VX, 0], G[VX, 1], G[VX, 2] = k * c * dafdp * (1.0 - bp) * dp, -k * s * daldr * (1.0 - br) * dr, 0.5 * kx * qr_ * dy
-    G[VY, 0], G[VY, 1], G[VY, 2] = k * s * dafdp * (1.0 - bp) * dp, k * c * daldr * (1.0 - br) * dr, 0.5 * ky * qr_ * dy
+    G[VX, 0], G[VX, 1], G[VX, 2] = (
+        k * c * dafdp * (1.0 - bp) * dp,
+        -k * s * daldr * (1.0 - br) * dr,
+        0.5 * kx * qr_ * dy,
+    )
+    G[VY, 0], G[VY, 1], G[VY, 2] = (
+        k * s * dafdp * (1.0 - bp) * dp,
+        k * c * daldr * (1.0 - br) * dr,
+        0.5 * ky * qr_ * dy,
+    )
     for rv, rp_ in ((VX, X), (VY, Y)):
         for j in (PITCH, ROLL, YAW, YAW_RATE, YAW_ACC, VX, VY):
             F[rp_, j] = half * F[rv, j]
@@ -253,9 +293,33 @@ def _correct_k(x, P, H, innov, var, m, PHt, S, B, nz_col, nz_val, nz_n):
 
 
 @njit
-def _step_k(x, P, params, coef, n_sub, h, u0, u1, u2, u3, flying,
-            correct, pitch_m, roll_m, z_m, tilt_var, z_var, yaw_m, yaw_var, align_yaw_var, pad_yaw,
-            use_flow, flow_x, flow_y, flow_var):
+def _step_k(
+    x,
+    P,
+    params,
+    coef,
+    n_sub,
+    h,
+    u0,
+    u1,
+    u2,
+    u3,
+    flying,
+    correct,
+    pitch_m,
+    roll_m,
+    z_m,
+    tilt_var,
+    z_var,
+    yaw_m,
+    yaw_var,
+    align_yaw_var,
+    pad_yaw,
+    use_flow,
+    flow_x,
+    flow_y,
+    flow_var,
+):
     """PoseEstimator.step's arithmetic in one call: n_sub predictions of h s under command u, then
     (if correct) the navdata update. yaw_m is the magnetometer yaw in the pad-aligned frame;
     align_yaw_var > 0 means aligning on the pad: yaw is reset to pad_yaw with that variance and
@@ -263,7 +327,7 @@ def _step_k(x, P, params, coef, n_sub, h, u0, u1, u2, u3, flying,
     if n_sub > 0:
         u = np.array((u0, u1, u2, u3))
         x1, F, G, FP = np.empty(N), np.empty((N, N)), np.empty((N, 4)), np.empty((N, N))
-        q_u = params[P_Q_FLY:P_Q_FLY + 4] if flying else params[P_Q_HOVER:P_Q_HOVER + 4]
+        q_u = params[P_Q_FLY : P_Q_FLY + 4] if flying else params[P_Q_HOVER : P_Q_HOVER + 4]
         for _ in range(n_sub):
             _predict_k(x, P, u, h, q_u, coef, params, x1, F, G, FP)
     if not correct:
@@ -294,8 +358,20 @@ def _step_k(x, P, params, coef, n_sub, h, u0, u1, u2, u3, flying,
         innov[m], innov[m + 1] = flow_x - vxm, flow_y - vym
         var[m], var[m + 1] = flow_var, flow_var
         m += 2
-    _correct_k(x, P, H, innov, var, m, np.empty((N, m)), np.empty((m, m)), np.empty((m, N)),
-               np.empty((m, 3), dtype=np.int64), np.empty((m, 3)), np.empty(m, dtype=np.int64))
+    _correct_k(
+        x,
+        P,
+        H,
+        innov,
+        var,
+        m,
+        np.empty((N, m)),
+        np.empty((m, m)),
+        np.empty((m, N)),
+        np.empty((m, 3), dtype=np.int64),
+        np.empty((m, 3)),
+        np.empty(m, dtype=np.int64),
+    )
 
 
 class OdometryConfig(StrictModel):
@@ -304,7 +380,9 @@ class OdometryConfig(StrictModel):
 
     vehicle: VehicleModel = Field(default_factory=VehicleModel)
     limits: DriverLimits = Field(default_factory=DriverLimits)
-    integration_time_s: FiniteFloat = Field(0.033, gt=0, description="ref 6.4: gaps longer are sub-stepped")
+    integration_time_s: FiniteFloat = Field(
+        0.033, gt=0, description="ref 6.4: gaps longer are sub-stepped"
+    )
     # process noise per step (ref 6.3: states 5 and 8-12)
     process_yaw_std_rad: FiniteFloat = Field(0.333 * _DEG, ge=0, description="ref 6.3: 0.333 deg")
     process_z_std_m: FiniteFloat = Field(0.01666, ge=0, description="ref 6.3")
@@ -312,20 +390,28 @@ class OdometryConfig(StrictModel):
     process_vxy_std_mps: FiniteFloat = Field(0.01666, ge=0, description="ref 6.3")
     # command noise (through the input Jacobian), in normalized command units
     command_tilt_std: FiniteFloat = Field(0.333 / 24.0, ge=0, description="ref 6.3: 0.333 deg / 24")
-    command_yaw_rate_std: FiniteFloat = Field(0.666 / 100.0, ge=0, description="ref 6.3: 0.666 deg/s / 100")
+    command_yaw_rate_std: FiniteFloat = Field(
+        0.666 / 100.0, ge=0, description="ref 6.3: 0.666 deg/s / 100"
+    )
     command_climb_std: FiniteFloat = Field(0.00033, ge=0, description="ref 6.3")
     hover_command_std: FiniteFloat = Field(
-        0.1, ge=0, description="chosen: unknown on-board hover inputs when not FLYING (all four channels)"
+        0.1,
+        ge=0,
+        description="chosen: unknown on-board hover inputs when not FLYING (all four channels)",
     )
     # initial std (ref 6.3 unless marked)
     initial_tilt_std_rad: FiniteFloat = Field(0.666 * _DEG, ge=0, description="ref 6.3")
-    initial_yaw_rate_std_radps: FiniteFloat = Field(1.666 * _DEG, ge=0, description="ref 6.3 (both internals)")
+    initial_yaw_rate_std_radps: FiniteFloat = Field(
+        1.666 * _DEG, ge=0, description="ref 6.3 (both internals)"
+    )
     initial_vz_std_mps: FiniteFloat = Field(0.066, ge=0, description="ref 6.3 (both dz internals)")
     initial_z_std_m: FiniteFloat = Field(
         0.0666, gt=0, description="chosen = the altitude measurement std (ref 6.3 had 1.666 m)"
     )
     initial_xy_std_m: FiniteFloat = Field(
-        0.05, gt=0, description="chosen: drone set on the pad by hand (ref 6.3 had 6.666 m, frame-less)"
+        0.05,
+        gt=0,
+        description="chosen: drone set on the pad by hand (ref 6.3 had 6.666 m, frame-less)",
     )
     initial_vxy_std_mps: FiniteFloat = Field(0.666, ge=0, description="ref 6.3")
     # measurements (ref 6.3)
@@ -333,10 +419,18 @@ class OdometryConfig(StrictModel):
     meas_yaw_std_rad: FiniteFloat = Field(6.6666 * _DEG, gt=0, description="ref 6.3: yaw_odometry")
     meas_z_std_m: FiniteFloat = Field(0.0666, gt=0, description="ref 6.3")
     meas_flow_std_mps: FiniteFloat = Field(0.0666, gt=0, description="ref 6.3")
-    takeoff_climb_mps: FiniteFloat = Field(0.7 / 3.0, ge=0, description="ref 8.1: take-off climbs 0.7 m in 3 s")
-    landing_descent_mps: FiniteFloat = Field(0.5, ge=0, description="ref 8.1: landing descends at 0.5 m/s")
-    flow_limit_mps: FiniteFloat = Field(2.0, gt=0, description="ref 6.3: flow above this is rejected")
-    landed_speed_std_mps: FiniteFloat = Field(0.005, gt=0, description="chosen: zero-speed update while LANDED")
+    takeoff_climb_mps: FiniteFloat = Field(
+        0.7 / 3.0, ge=0, description="ref 8.1: take-off climbs 0.7 m in 3 s"
+    )
+    landing_descent_mps: FiniteFloat = Field(
+        0.5, ge=0, description="ref 8.1: landing descends at 0.5 m/s"
+    )
+    flow_limit_mps: FiniteFloat = Field(
+        2.0, gt=0, description="ref 6.3: flow above this is rejected"
+    )
+    landed_speed_std_mps: FiniteFloat = Field(
+        0.005, gt=0, description="chosen: zero-speed update while LANDED"
+    )
 
 
 class PoseEstimator:
@@ -352,11 +446,18 @@ class PoseEstimator:
         self._kp, self._kr = m.pitch_rad_per_cmd, m.roll_rad_per_cmd
         self._kyaw, self._kz = m.yaw_rate_radps_per_cmd, m.climb_gain_mps
         lim = c.limits
-        self._lim = (lim.euler_angle_max_rad, lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps)
+        self._lim = (
+            lim.euler_angle_max_rad,
+            lim.euler_angle_max_rad,
+            lim.control_yaw_radps,
+            lim.control_vz_max_mps,
+        )
         self._coeff_cache: dict[float, tuple] = {}
         self._last_h, self._last_coef = -1.0, np.zeros(C_N)
         # command noise variances (diagonal), used as (G * q) @ G.T
-        self._q_fly = np.square([c.command_tilt_std, c.command_tilt_std, c.command_yaw_rate_std, c.command_climb_std])
+        self._q_fly = np.square(
+            [c.command_tilt_std, c.command_tilt_std, c.command_yaw_rate_std, c.command_climb_std]
+        )
         self._q_hover = np.full(4, c.hover_command_std**2)
         proc = np.zeros(N)
         proc[YAW], proc[Z] = c.process_yaw_std_rad**2, c.process_z_std_m**2
@@ -364,12 +465,12 @@ class PoseEstimator:
         proc[VX] = proc[VY] = c.process_vxy_std_mps**2
         self._proc_var = proc
         params = np.empty(P_N + 1)
-        params[P_GAIN:P_GAIN + 4] = (self._kp, self._kr, self._kyaw, self._kz)
-        params[P_LIM:P_LIM + 4] = self._lim
+        params[P_GAIN : P_GAIN + 4] = (self._kp, self._kr, self._kyaw, self._kz)
+        params[P_LIM : P_LIM + 4] = self._lim
         params[P_G], params[P_KI], params[P_CI], params[P_KTR] = m.g_mps2, m.ki, m.ci, m.ktr
-        params[P_Q_FLY:P_Q_FLY + 4] = self._q_fly
-        params[P_Q_HOVER:P_Q_HOVER + 4] = self._q_hover
-        params[P_PROC:P_PROC + N] = proc
+        params[P_Q_FLY : P_Q_FLY + 4] = self._q_fly
+        params[P_Q_HOVER : P_Q_HOVER + 4] = self._q_hover
+        params[P_PROC : P_PROC + N] = proc
         params[P_PROC + N] = c.integration_time_s
         self._params = params
         self._tilt_var, self._z_var = c.meas_tilt_std_rad**2, c.meas_z_std_m**2
@@ -381,7 +482,7 @@ class PoseEstimator:
         self._t = 0.0
         self._mode = FlightMode.LANDED
         self._pad = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self._yaw_offset = 0.0        # magnetometer -> pad-aligned frame
+        self._yaw_offset = 0.0  # magnetometer -> pad-aligned frame
         self._aligning = False
         self._align_n = 0
         self.rejected_flow = 0
@@ -417,7 +518,9 @@ class PoseEstimator:
         self._started = True
         return self.estimate()
 
-    def step(self, now_s: float, navdata: Navdata | None, last_command: DroneCommand) -> OdometryEstimate:
+    def step(
+        self, now_s: float, navdata: Navdata | None, last_command: DroneCommand
+    ) -> OdometryEstimate:
         """Predict to now_s with the command in force since the last step, then correct with navdata."""
         if not self._started:
             raise RuntimeError("PoseEstimator.step called before start()")
@@ -448,15 +551,40 @@ class PoseEstimator:
                 self._correct(navdata)
             return self.estimate()
         if not n:
-            coef = self._params            # (unused without prediction)
-        elif h == self._last_h:            # the navdata period repeats: skip the cache lookup
+            coef = self._params  # (unused without prediction)
+        elif h == self._last_h:  # the navdata period repeats: skip the cache lookup
             coef = self._last_coef
         else:
             coef = self._last_coef = self._coefficients(h)[7]
             self._last_h = h
         if navdata is None:
-            _step_k(self.x, self.P, self._params, coef, n, h, u[0], u[1], u[2], u[3], flying,
-                    False, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, False, 0.0, 0.0, 1.0)
+            _step_k(
+                self.x,
+                self.P,
+                self._params,
+                coef,
+                n,
+                h,
+                u[0],
+                u[1],
+                u[2],
+                u[3],
+                flying,
+                False,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                1.0,
+                0.0,
+                1.0,
+                0.0,
+                0.0,
+                False,
+                0.0,
+                0.0,
+                1.0,
+            )
             return self.estimate()
         nav = navdata
         self._mode = nav.mode
@@ -472,9 +600,33 @@ class PoseEstimator:
             use_flow = not math.hypot(fx, fy) > self.config.flow_limit_mps
             if not use_flow:
                 self.rejected_flow += 1
-        _step_k(self.x, self.P, self._params, coef, n, h, u[0], u[1], u[2], u[3], flying,
-                True, nav.pitch_rad, nav.roll_rad, nav.altitude_m, self._tilt_var, self._z_var,
-                yaw_m, self._yaw_var, align_var, self._pad[3], use_flow, fx, fy, flow_var)
+        _step_k(
+            self.x,
+            self.P,
+            self._params,
+            coef,
+            n,
+            h,
+            u[0],
+            u[1],
+            u[2],
+            u[3],
+            flying,
+            True,
+            nav.pitch_rad,
+            nav.roll_rad,
+            nav.altitude_m,
+            self._tilt_var,
+            self._z_var,
+            yaw_m,
+            self._yaw_var,
+            align_var,
+            self._pad[3],
+            use_flow,
+            fx,
+            fy,
+            flow_var,
+        )
         return self.estimate()
 
     def _align_yaw(self, nav_yaw_rad: float) -> float:
@@ -483,17 +635,26 @@ class PoseEstimator:
         if not self._aligning:
             return 0.0
         self._align_n += 1
-        self._yaw_offset += wrap_angle(self._pad[3] - nav_yaw_rad - self._yaw_offset) / self._align_n
+        self._yaw_offset += (
+            wrap_angle(self._pad[3] - nav_yaw_rad - self._yaw_offset) / self._align_n
+        )
         return self._yaw_var / self._align_n
 
     def estimate(self) -> OdometryEstimate:
         x = self.x.tolist()
         return OdometryEstimate(
             time_s=self._t,
-            pose=(self._pad[0] + x[X], self._pad[1] + x[Y], x[Z], wrap_angle(x[YAW]), x[PITCH], x[ROLL]),
+            pose=(
+                self._pad[0] + x[X],
+                self._pad[1] + x[Y],
+                x[Z],
+                wrap_angle(x[YAW]),
+                x[PITCH],
+                x[ROLL],
+            ),
             velocity_mps=(x[VX], x[VY], x[VZ]),
             yaw_rate_radps=x[YAW_RATE],
-            covariance_xyz_yaw=self.P[:4, :4].copy(),   # rows/columns X, Y, Z, YAW
+            covariance_xyz_yaw=self.P[:4, :4].copy(),  # rows/columns X, Y, Z, YAW
         )
 
     # ------------------------------------------------------------------ model
@@ -509,12 +670,18 @@ class PoseEstimator:
             template = np.eye(N)
             template[PITCH, PITCH], template[ROLL, ROLL] = ap, ar
             for q, y, yd, (p00, p01, p10, p11, _, _, qy, qyd, _) in (
-                (YAW, YAW_RATE, YAW_ACC, cy), (Z, VZ, VZ_ACC, cz)
+                (YAW, YAW_RATE, YAW_ACC, cy),
+                (Z, VZ, VZ_ACC, cz),
             ):
-                template[y, y], template[y, yd], template[yd, y], template[yd, yd] = p00, p01, p10, p11
+                template[y, y], template[y, yd], template[yd, y], template[yd, yd] = (
+                    p00,
+                    p01,
+                    p10,
+                    p11,
+                )
                 template[q, y], template[q, yd] = qy, qyd
             bp, br = (1.0 - ap) / (m.pitch_pole_per_s * h), (1.0 - ar) / (m.roll_pole_per_s * h)
-            flat = np.array((ap, ar, bp, br, *cy, *cz))     # the kernel's layout C_*
+            flat = np.array((ap, ar, bp, br, *cy, *cz))  # the kernel's layout C_*
             cached = (ap, ar, bp, br, cy, cz, template, flat)
             if len(self._coeff_cache) > 64:
                 self._coeff_cache.clear()
@@ -587,12 +754,26 @@ class PoseEstimator:
             dxx = dxy = dyy = 0.0
         # psi = (yaw0 + yaw1) / 2 depends on yaw, yaw_rate, yaw_acc and the yaw-rate command
         qy_, qyd_, qr_ = cy[6], cy[7], cy[8]
-        kx, ky = k * (-s * af - c * al), k * (c * af - s * al)    # k * d(ax, ay)/d psi
+        kx, ky = k * (-s * af - c * al), k * (c * af - s * al)  # k * d(ax, ay)/d psi
         # columns: PITCH, ROLL, YAW, YAW_RATE, YAW_ACC, VX, VY
-        rvx = [k * c * dafdp * bp, -k * s * daldr * br, kx, 0.5 * kx * qy_, 0.5 * kx * qyd_,
-               1.0 - k * (drag + dxx), -k * dxy]
-        rvy = [k * s * dafdp * bp, k * c * daldr * br, ky, 0.5 * ky * qy_, 0.5 * ky * qyd_,
-               -k * dxy, 1.0 - k * (drag + dyy)]
+        rvx = [
+            k * c * dafdp * bp,
+            -k * s * daldr * br,
+            kx,
+            0.5 * kx * qy_,
+            0.5 * kx * qyd_,
+            1.0 - k * (drag + dxx),
+            -k * dxy,
+        ]
+        rvy = [
+            k * s * dafdp * bp,
+            k * c * daldr * br,
+            ky,
+            0.5 * ky * qy_,
+            0.5 * ky * qyd_,
+            -k * dxy,
+            1.0 - k * (drag + dyy),
+        ]
         half = 0.5 * h
         rx = [half * a for a in rvx]
         rx[5] += half
@@ -600,8 +781,16 @@ class PoseEstimator:
         ry_[6] += half
         F = f_template.copy()
         F.flat[_F_IDX] = rvx + rvy + rx + ry_
-        gvx = [k * c * dafdp * (1.0 - bp) * dp, -k * s * daldr * (1.0 - br) * dr, 0.5 * kx * qr_ * dy]
-        gvy = [k * s * dafdp * (1.0 - bp) * dp, k * c * daldr * (1.0 - br) * dr, 0.5 * ky * qr_ * dy]
+        gvx = [
+            k * c * dafdp * (1.0 - bp) * dp,
+            -k * s * daldr * (1.0 - br) * dr,
+            0.5 * kx * qr_ * dy,
+        ]
+        gvy = [
+            k * s * dafdp * (1.0 - bp) * dp,
+            k * c * daldr * (1.0 - br) * dr,
+            0.5 * ky * qr_ * dy,
+        ]
         G = np.zeros((N, 4))
         G.flat[_G_IDX] = g_lin + gvx + gvy + [half * a for a in gvx] + [half * a for a in gvy]
         return np.array(x1), F, G
@@ -647,7 +836,9 @@ class PoseEstimator:
             var += [flow_var, flow_var]
         m = len(cols)
         H = np.zeros((m, N))
-        H.flat[[r * N + j for r, row in enumerate(cols) for j, _ in row]] = [v for row in cols for _, v in row]
+        H.flat[[r * N + j for r, row in enumerate(cols) for j, _ in row]] = [
+            v for row in cols for _, v in row
+        ]
         PHt = self.P @ H.T
         S = H @ PHt
         S.flat[:: m + 1] += var
@@ -661,8 +852,17 @@ class PoseEstimator:
 def _warm_up() -> None:
     """Compile (or load) _step_k for the flying path with and without a navdata update."""
     est = PoseEstimator()
-    nav = Navdata(time_s=0.0, mode=FlightMode.FLYING, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0,
-                  altitude_m=1.0, vx_body_mps=0.1, vy_body_mps=0.0, battery_pct=100.0)
+    nav = Navdata(
+        time_s=0.0,
+        mode=FlightMode.FLYING,
+        roll_rad=0.0,
+        pitch_rad=0.0,
+        yaw_rad=0.0,
+        altitude_m=1.0,
+        vx_body_mps=0.1,
+        vy_body_mps=0.0,
+        battery_pct=100.0,
+    )
     est.start(0.0, nav, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
     est.step(1.0 / 30.0, nav, DroneCommand(pitch_cmd=0.1))
     est.step(2.0 / 30.0, None, DroneCommand())

@@ -10,13 +10,14 @@ the table of other agents: a neighbour silent for longer than ``neighbour_timeou
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from types import SimpleNamespace
 
-from imavctl.agent.messages import FlightMode, ModeCommand, Neighbour, PoseShare, fast_frozen_init
-from imavctl.config import FiniteFloat, StrictModel
 from pydantic import Field
+
+from imavctl.config import FiniteFloat, StrictModel
+from imavctl.messages import FlightMode, ModeCommand, Neighbour, PoseShare, fast_frozen_init
 
 
 class SupervisorState(str, Enum):
@@ -31,7 +32,7 @@ class SupervisorState(str, Enum):
 
 class BatteryState(str, Enum):
     OK = "ok"
-    LOW = "low"            # finish the current task, then land
+    LOW = "low"  # finish the current task, then land
     CRITICAL = "critical"  # land now
 
 
@@ -44,9 +45,13 @@ _B = SimpleNamespace(**BatteryState.__members__)
 
 class SupervisorConfig(StrictModel):
     neighbour_timeout_s: FiniteFloat = Field(default=5.0, gt=0, description="paper Sec. 3.3.5: 5 s")
-    offline_grace_s: FiniteFloat = Field(default=10.0, ge=0, description="last pose kept as an obstacle")
+    offline_grace_s: FiniteFloat = Field(
+        default=10.0, ge=0, description="last pose kept as an obstacle"
+    )
     forget_after_landing_s: FiniteFloat = Field(default=0.0, ge=0)
-    battery_low_pct: FiniteFloat = Field(default=25.0, ge=0, le=100, description="original threshold 25 %")
+    battery_low_pct: FiniteFloat = Field(
+        default=25.0, ge=0, le=100, description="original threshold 25 %"
+    )
     battery_critical_pct: FiniteFloat = Field(default=10.0, ge=0, le=100)
 
 
@@ -55,8 +60,8 @@ class SupervisorConfig(StrictModel):
 class SupervisorOutput:
     mode_commands: tuple[ModeCommand, ...]
     controller_active: bool
-    start_controller: bool          # controller must hold the current pose from now on
-    request_done: bool              # the scheduler's last request has been carried out
+    start_controller: bool  # controller must hold the current pose from now on
+    request_done: bool  # the scheduler's last request has been carried out
     battery: BatteryState
     events: tuple[str, ...] = ()
 
@@ -120,7 +125,9 @@ class Supervisor:
             if msg.drone_id == self.drone_id:
                 continue
             isfinite = math.isfinite
-            if not (isfinite(msg.x) and isfinite(msg.y) and isfinite(msg.z) and isfinite(msg.stamp_s)):
+            if not (
+                isfinite(msg.x) and isfinite(msg.y) and isfinite(msg.z) and isfinite(msg.stamp_s)
+            ):
                 continue
             record = self._neighbours.get(msg.drone_id)
             if record is None:
@@ -141,18 +148,29 @@ class Supervisor:
             online = silent_s <= self.config.neighbour_timeout_s
             if not online and record.offline_since_s is None:
                 record.offline_since_s = now_s
-                self.offline_detections.append(OfflineDetection(record.drone_id, record.last_heard_s, now_s))
+                self.offline_detections.append(
+                    OfflineDetection(record.drone_id, record.last_heard_s, now_s)
+                )
             if not record.in_system:
                 continue
-            if not online and silent_s > self.config.neighbour_timeout_s + self.config.offline_grace_s:
+            if (
+                not online
+                and silent_s > self.config.neighbour_timeout_s + self.config.offline_grace_s
+            ):
                 continue
-            out.append(Neighbour(record.drone_id, record.x, record.y, record.z, record.last_heard_s, online))
+            out.append(
+                Neighbour(
+                    record.drone_id, record.x, record.y, record.z, record.last_heard_s, online
+                )
+            )
         return out
 
     def occupied_xy(self, now_s: float) -> list[tuple[float, float]]:
         """Where other agents are, flying or landed (a landed drone still occupies its spot)."""
         horizon_s = self.config.neighbour_timeout_s + self.config.offline_grace_s
-        return [(r.x, r.y) for r in self._neighbours.values() if now_s - r.last_heard_s <= horizon_s]
+        return [
+            (r.x, r.y) for r in self._neighbours.values() if now_s - r.last_heard_s <= horizon_s
+        ]
 
     def neighbour_table(self, now_s: float) -> list[dict]:
         """All known agents with link state, for the status view."""
@@ -173,7 +191,9 @@ class Supervisor:
             self._pending_request = request
             self._request_done = False
 
-    def step(self, now_s: float, flight_mode: FlightMode | None, link_ok: bool, battery_pct: float | None) -> SupervisorOutput:
+    def step(
+        self, now_s: float, flight_mode: FlightMode | None, link_ok: bool, battery_pct: float | None
+    ) -> SupervisorOutput:
         commands: list[ModeCommand] = []
         events: list[str] = []
         start_controller = False
@@ -188,9 +208,11 @@ class Supervisor:
             events.append(f"{now_s:.1f}s drone reports emergency")
         elif state == S.EMERGENCY:
             pass
-        elif flight_mode == F.LANDED and state in (
-            S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.LINK_LOST_HOVERING
-        ) and self.in_system:
+        elif (
+            flight_mode == F.LANDED
+            and state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.LINK_LOST_HOVERING)
+            and self.in_system
+        ):
             # the drone landed on its own (empty battery, its own watchdog): follow it
             self.state = S.LANDED
             self.in_system = False
@@ -243,9 +265,9 @@ class Supervisor:
             if state == S.OFF_BOARD_CONTROL:
                 self.state = S.ON_BOARD_HOVERING
                 commands.append(ModeCommand.HOVER)
-            elif state == S.ON_BOARD_HOVERING and flight_mode == F.HOVERING:
-                self._request_done = True
-            elif state != S.ON_BOARD_HOVERING:
+            elif (
+                state == S.ON_BOARD_HOVERING and flight_mode == F.HOVERING
+            ) or state != S.ON_BOARD_HOVERING:
                 self._request_done = True
         elif request == "sleep" and not self._request_done:
             self._request_done = True
@@ -255,7 +277,9 @@ class Supervisor:
             key = (controller_active, self._request_done, self.battery)
             out = self._quiet_outputs.get(key)
             if out is None:
-                out = self._quiet_outputs[key] = SupervisorOutput((), controller_active, False, self._request_done, self.battery, ())
+                out = self._quiet_outputs[key] = SupervisorOutput(
+                    (), controller_active, False, self._request_done, self.battery, ()
+                )
             return out
         return SupervisorOutput(
             mode_commands=tuple(commands),

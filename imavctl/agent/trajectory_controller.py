@@ -16,19 +16,20 @@ towards -y body (see messages.DroneCommand), so pitch_cmd = body-forward, roll_c
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from imavctl.agent.controller_profile import ControllerProfile
-from imavctl.agent.messages import DroneCommand, Point3, Pose6, Trajectory
 from imavctl.geometry import wrap_angle_scalar_k
 from imavctl.jit import njit, warmup
+from imavctl.messages import DroneCommand, Point3, Pose6, Trajectory
 
 GRAVITY_MPS2 = 9.81
-MIN_DT_S = 1e-4   # steps closer than this do not update derivatives (avoids inf/NaN from dt -> 0)
-MAX_DT_S = 0.5    # a longer gap means the loop was paused: integrate and filter as if 0.5 s passed
+MIN_DT_S = 1e-4  # steps closer than this do not update derivatives (avoids inf/NaN from dt -> 0)
+MAX_DT_S = 0.5  # a longer gap means the loop was paused: integrate and filter as if 0.5 s passed
 STATES = ("straight", "turn", "hover", "position")
 
 
@@ -80,13 +81,16 @@ class TurnArc:
 
     radius_m: float
     center: Point3
-    e1: Point3            # unit, centre -> arc start
-    e2: Point3            # unit, tangent at the arc start (the incoming direction)
-    sweep_rad: float      # heading change pi - alpha
+    e1: Point3  # unit, centre -> arc start
+    e2: Point3  # unit, tangent at the arc start (the incoming direction)
+    sweep_rad: float  # heading change pi - alpha
 
     def point(self, theta_rad: float) -> Point3:
         c, s = math.cos(theta_rad), math.sin(theta_rad)
-        return _add(self.center, _add(_scale(self.e1, self.radius_m * c), _scale(self.e2, self.radius_m * s)))
+        return _add(
+            self.center,
+            _add(_scale(self.e1, self.radius_m * c), _scale(self.e2, self.radius_m * s)),
+        )
 
     def tangent(self, theta_rad: float) -> Point3:
         c, s = math.cos(theta_rad), math.sin(theta_rad)
@@ -98,12 +102,12 @@ class TrajectoryPlan:
     """Checkpoints, unit directions and lengths of the segments, and per-checkpoint speed limits."""
 
     points: tuple[Point3, ...]
-    directions: tuple[Point3, ...]        # per segment
-    lengths_m: tuple[float, ...]          # per segment
-    cumulative_m: tuple[float, ...]       # path position of each checkpoint
-    corner_speed_mps: tuple[float, ...]   # per checkpoint (start: stall speed, last: 0)
-    turn_distance_m: tuple[float, ...]    # per checkpoint: arc starts this far before it (0: no arc)
-    arcs: tuple[TurnArc | None, ...]      # per checkpoint
+    directions: tuple[Point3, ...]  # per segment
+    lengths_m: tuple[float, ...]  # per segment
+    cumulative_m: tuple[float, ...]  # path position of each checkpoint
+    corner_speed_mps: tuple[float, ...]  # per checkpoint (start: stall speed, last: 0)
+    turn_distance_m: tuple[float, ...]  # per checkpoint: arc starts this far before it (0: no arc)
+    arcs: tuple[TurnArc | None, ...]  # per checkpoint
 
 
 def clean_waypoints(waypoints: tuple[Point3, ...], chk_radius_m: float) -> list[Point3]:
@@ -119,8 +123,9 @@ def clean_waypoints(waypoints: tuple[Point3, ...], chk_radius_m: float) -> list[
     return kept
 
 
-def plan_trajectory(waypoints: tuple[Point3, ...], profile: ControllerProfile,
-                    start_speed_mps: float = 0.0) -> TrajectoryPlan:
+def plan_trajectory(
+    waypoints: tuple[Point3, ...], profile: ControllerProfile, start_speed_mps: float = 0.0
+) -> TrajectoryPlan:
     """Segments, turn arcs (Rt, vc) and corner speeds per reference 5.
 
     The first point's speed is max(stall speed, ``start_speed_mps``): a replan in flight must not
@@ -138,7 +143,7 @@ def plan_trajectory(waypoints: tuple[Point3, ...], profile: ControllerProfile,
     n = len(pts)
     dirs: list[Point3] = []
     lens: list[float] = []
-    for a, b in zip(pts[:-1], pts[1:]):
+    for a, b in itertools.pairwise(pts):
         d = _sub(b, a)
         length = _norm(d)
         lens.append(length)
@@ -153,7 +158,7 @@ def plan_trajectory(waypoints: tuple[Point3, ...], profile: ControllerProfile,
     a_min, a_max = math.radians(tr.turn_alpha_min_deg), math.radians(tr.turn_alpha_max_deg)
     for k in range(1, n - 1):
         u1, u2 = dirs[k - 1], dirs[k]
-        phi = math.acos(max(-1.0, min(1.0, _dot(u1, u2))))   # heading change
+        phi = math.acos(max(-1.0, min(1.0, _dot(u1, u2))))  # heading change
         alpha = math.pi - phi
         if alpha < a_min:
             speeds[k] = min(tr.stall_speed_mps, v_max)
@@ -177,11 +182,18 @@ def plan_trajectory(waypoints: tuple[Point3, ...], profile: ControllerProfile,
         arcs[k] = TurnArc(radius, center, e1, u1, phi)
         turn_d[k] = d_turn
         speeds[k] = min(math.sqrt(radius * tr.a_max_mps2), v_max)
-    return TrajectoryPlan(tuple(pts), tuple(dirs), tuple(lens), tuple(cum), tuple(speeds), tuple(turn_d), tuple(arcs))
+    return TrajectoryPlan(
+        tuple(pts), tuple(dirs), tuple(lens), tuple(cum), tuple(speeds), tuple(turn_d), tuple(arcs)
+    )
 
 
-def planned_speed(plan: TrajectoryPlan, path_pos_m: float, speed_mps: float, next_index: int,
-                  profile: ControllerProfile) -> float:
+def planned_speed(
+    plan: TrajectoryPlan,
+    path_pos_m: float,
+    speed_mps: float,
+    next_index: int,
+    profile: ControllerProfile,
+) -> float:
     """Speed plan of reference 5: min over checkpoints within the look-ahead (forward and back) of
     sqrt(vc^2 + 2 a_max (distance - d_turn - speed_tr |v|)) ahead, sqrt(vc^2 + 2 a_max (distance - d_turn))
     behind; capped at v_at_max. The trajectory start counts as a checkpoint (see plan_trajectory)."""
@@ -195,12 +207,9 @@ def planned_speed(plan: TrajectoryPlan, path_pos_m: float, speed_mps: float, nex
     for j in range(max(0, next_index - look), min(n, next_index + look)):
         vc = corner[j]
         if vc >= v:
-            continue            # bound >= vc: this checkpoint cannot lower v (skipping is exact)
+            continue  # bound >= vc: this checkpoint cannot lower v (skipping is exact)
         dist = cumulative[j] - path_pos_m
-        if dist > 0.0:
-            room = dist - turn_d[j] - reaction
-        else:
-            room = -dist - turn_d[j]
+        room = dist - turn_d[j] - reaction if dist > 0.0 else -dist - turn_d[j]
         bound = math.sqrt(vc * vc + a2 * room) if room > 0.0 else math.sqrt(vc * vc)
         if bound < v:
             v = bound
@@ -227,7 +236,11 @@ class ControllerReference:
     vertical_error_m: float
     yaw_error_rad: float
     trajectory_finished: bool
-    velocity_ref_mps: Point3 = (0.0, 0.0, 0.0)   # horizontal speed-loop reference; z: vertical feed-forward
+    velocity_ref_mps: Point3 = (
+        0.0,
+        0.0,
+        0.0,
+    )  # horizontal speed-loop reference; z: vertical feed-forward
     segment_index: int = -1
 
 
@@ -238,32 +251,94 @@ class ControllerReference:
 # Loop state (TrajectoryController._loop): integrators, the filtered tilt, then 8 filtered
 # derivatives of 3 slots each (has_prev 0/1, prev signal, filtered value).
 L_I_POS, L_I_SPEED, L_I_ALT, L_I_YAW, L_TILT = 0, 2, 4, 5, 6
-D_POS_X, D_POS_Y, D_ALT, D_YAW, D_SPEED_X, D_SPEED_Y, D_VREF_X, D_VREF_Y = 8, 11, 14, 17, 20, 23, 26, 29
+D_POS_X, D_POS_Y, D_ALT, D_YAW, D_SPEED_X, D_SPEED_Y, D_VREF_X, D_VREF_Y = (
+    8,
+    11,
+    14,
+    17,
+    20,
+    23,
+    26,
+    29,
+)
 L_N = 32
 # Profile constants (cascade_params): gains, saturations, filters, feed-forward.
-(K_POS_KP, K_POS_KI, K_POS_KD, K_SPD_KP, K_SPD_KI, K_SPD_KD, K_YAW_KP, K_YAW_KI, K_YAW_KD,
- K_ALT_KP, K_ALT_KI, K_ALT_KD, K_V_CT_MAX, K_VXY_MAX, K_V_AT_MAX, K_PITCH_MAX, K_ROLL_MAX,
- K_YAW_RATE_MAX, K_DZ_CT_MAX, K_DZ_AT_MAX, K_CLIMB_MAX, K_TR_SPEED_D, K_TR_CLIMB_D, K_TR_YAW_D,
- K_TR_TILT, K_SPEED_D_MAX, K_CLIMB_D_MAX, K_YAW_D_MAX, K_FF_ON, K_FF_GAIN, K_FF_TR,
- K_CLIMB_PER_CMD, K_N) = range(33)
+(
+    K_POS_KP,
+    K_POS_KI,
+    K_POS_KD,
+    K_SPD_KP,
+    K_SPD_KI,
+    K_SPD_KD,
+    K_YAW_KP,
+    K_YAW_KI,
+    K_YAW_KD,
+    K_ALT_KP,
+    K_ALT_KI,
+    K_ALT_KD,
+    K_V_CT_MAX,
+    K_VXY_MAX,
+    K_V_AT_MAX,
+    K_PITCH_MAX,
+    K_ROLL_MAX,
+    K_YAW_RATE_MAX,
+    K_DZ_CT_MAX,
+    K_DZ_AT_MAX,
+    K_CLIMB_MAX,
+    K_TR_SPEED_D,
+    K_TR_CLIMB_D,
+    K_TR_YAW_D,
+    K_TR_TILT,
+    K_SPEED_D_MAX,
+    K_CLIMB_D_MAX,
+    K_YAW_D_MAX,
+    K_FF_ON,
+    K_FF_GAIN,
+    K_FF_TR,
+    K_CLIMB_PER_CMD,
+    K_N,
+) = range(33)
 
 
-def cascade_params(profile: ControllerProfile) -> "np.ndarray":
+def cascade_params(profile: ControllerProfile) -> np.ndarray:
     """The profile's numbers in the layout K_* that ``cascade`` reads."""
     sat, f, tr = profile.saturations, profile.filters, profile.trajectory
     values = [0.0] * K_N
-    for base, gains in ((K_POS_KP, profile.position), (K_SPD_KP, profile.speed), (K_YAW_KP, profile.yaw),
-                        (K_ALT_KP, profile.altitude)):
-        values[base:base + 3] = gains.kp, gains.ki, gains.kd
-    values[K_V_CT_MAX:K_CLIMB_MAX + 1] = (sat.v_ct_max_mps, sat.vxy_max_mps, sat.v_at_max_mps, sat.pitch_max_cmd,
-                                          sat.roll_max_cmd, sat.yaw_rate_max_cmd, sat.dz_ct_max_cmd,
-                                          sat.dz_at_max_cmd, sat.climb_max_cmd)
-    values[K_TR_SPEED_D:K_TR_TILT + 1] = (f.speed_derivative_tr_s, f.climb_derivative_tr_s,
-                                          f.yaw_rate_derivative_tr_s, f.tilt_tr_s)
-    values[K_SPEED_D_MAX:K_YAW_D_MAX + 1] = (f.speed_derivative_max_mps, f.climb_derivative_max_mps,
-                                             f.yaw_rate_derivative_max_radps)
-    values[K_FF_ON:K_CLIMB_PER_CMD + 1] = (1.0 if tr.tilt_feedforward_enabled else 0.0, tr.tilt_feedforward_cmd_per_rad,
-                                           tr.tilt_feedforward_tr_s, tr.climb_rate_per_cmd_mps)
+    for base, gains in (
+        (K_POS_KP, profile.position),
+        (K_SPD_KP, profile.speed),
+        (K_YAW_KP, profile.yaw),
+        (K_ALT_KP, profile.altitude),
+    ):
+        values[base : base + 3] = gains.kp, gains.ki, gains.kd
+    values[K_V_CT_MAX : K_CLIMB_MAX + 1] = (
+        sat.v_ct_max_mps,
+        sat.vxy_max_mps,
+        sat.v_at_max_mps,
+        sat.pitch_max_cmd,
+        sat.roll_max_cmd,
+        sat.yaw_rate_max_cmd,
+        sat.dz_ct_max_cmd,
+        sat.dz_at_max_cmd,
+        sat.climb_max_cmd,
+    )
+    values[K_TR_SPEED_D : K_TR_TILT + 1] = (
+        f.speed_derivative_tr_s,
+        f.climb_derivative_tr_s,
+        f.yaw_rate_derivative_tr_s,
+        f.tilt_tr_s,
+    )
+    values[K_SPEED_D_MAX : K_YAW_D_MAX + 1] = (
+        f.speed_derivative_max_mps,
+        f.climb_derivative_max_mps,
+        f.yaw_rate_derivative_max_radps,
+    )
+    values[K_FF_ON : K_CLIMB_PER_CMD + 1] = (
+        1.0 if tr.tilt_feedforward_enabled else 0.0,
+        tr.tilt_feedforward_cmd_per_rad,
+        tr.tilt_feedforward_tr_s,
+        tr.climb_rate_per_cmd_mps,
+    )
     return np.array(values, dtype=np.float64)
 
 
@@ -271,11 +346,13 @@ _saturate_2d_k = njit(saturate_2d)
 _clip_k = njit(clip)
 
 
-_wrap_angle_k = wrap_angle_scalar_k   # imavctl.geometry.wrap_angle inside kernels
+_wrap_angle_k = wrap_angle_scalar_k  # imavctl.geometry.wrap_angle inside kernels
 
 
 @njit
-def _derivative_k(loop, d: int, signal: float, dt_s: float, alpha: float, limit: float, wrapped: bool) -> float:
+def _derivative_k(
+    loop, d: int, signal: float, dt_s: float, alpha: float, limit: float, wrapped: bool
+) -> float:
     """Filtered derivative (reference 5: alpha = exp(-3 dt / tr)), clipped, in loop[d:d + 3].
     The first sample (or dt < MIN_DT_S) only records the signal; ``wrapped``: the signal is an angle
     (the difference is wrapped)."""
@@ -291,8 +368,22 @@ def _derivative_k(loop, d: int, signal: float, dt_s: float, alpha: float, limit:
     return v
 
 
-def cascade(loop, k, ex: float, ey: float, ez: float, ffx: float, ffy: float, ffz: float, vx: float, vy: float,
-            yaw: float, yaw_ref: float, dt: float, trajectory_mode: bool):
+def cascade(
+    loop,
+    k,
+    ex: float,
+    ey: float,
+    ez: float,
+    ffx: float,
+    ffy: float,
+    ffz: float,
+    vx: float,
+    vy: float,
+    yaw: float,
+    yaw_ref: float,
+    dt: float,
+    trajectory_mode: bool,
+):
     """One step of the cascade PID (reference 5) on position error e (world, reference - estimate),
     along-track feed-forward ff, the estimate's (saturated) horizontal speed and yaw; updates the
     loop state in place. Returns (pitch, roll, yaw_rate, climb) commands, the speed reference
@@ -342,7 +433,7 @@ def cascade(loop, k, ex: float, ey: float, ez: float, ffx: float, ffy: float, ff
         ux += k[K_FF_GAIN] * math.atan(ax / GRAVITY_MPS2)
         uy += k[K_FF_GAIN] * math.atan(ay / GRAVITY_MPS2)
     pitch_max, roll_max = k[K_PITCH_MAX], k[K_ROLL_MAX]
-    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)    # world -> body (forward, left)
+    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)  # world -> body (forward, left)
     if ski > 0.0:
         i_lim = max(pitch_max, roll_max) / ski
         isx, isy = loop[L_I_SPEED], loop[L_I_SPEED + 1]
@@ -412,13 +503,13 @@ class TrajectoryController:
 
     def __init__(self, profile: ControllerProfile):
         self.profile = profile
-        self._loop = np.zeros(L_N)     # cascade loop state, layout L_* / D_*
+        self._loop = np.zeros(L_N)  # cascade loop state, layout L_* / D_*
         self._state = "position"
         self._plan: TrajectoryPlan | None = None
         self._waypoints: tuple[Point3, ...] | None = None
-        self._segment = -1           # STRAIGHT: segment index; TURN/HOVER: checkpoint index
+        self._segment = -1  # STRAIGHT: segment index; TURN/HOVER: checkpoint index
         self._hold_point: Point3 | None = None
-        self._hold_pending = True    # capture the hold point from the next pose
+        self._hold_pending = True  # capture the hold point from the next pose
         self._finished = True
         self._yaw_ref: float | None = None
         self._last_pose: Pose6 | None = None
@@ -426,7 +517,9 @@ class TrajectoryController:
         self._last_speed_mps = 0.0
         self._straight_memo: tuple = (None, None)
         self._reset_loops()
-        self._reference = ControllerReference((0.0, 0.0, 0.0), 0.0, "position", 0.0, 0.0, 0.0, 0.0, 0.0, True)
+        self._reference = ControllerReference(
+            (0.0, 0.0, 0.0), 0.0, "position", 0.0, 0.0, 0.0, 0.0, 0.0, True
+        )
 
     @property
     def profile(self) -> ControllerProfile:
@@ -460,7 +553,7 @@ class TrajectoryController:
         self._finished = True
         self._yaw_ref = float(pose[3])
         self._last_pose = pose
-        self._last_time_s = None      # the first step after a (re)start uses dt = 1 / rate_hz
+        self._last_time_s = None  # the first step after a (re)start uses dt = 1 / rate_hz
 
     def set_trajectory(self, trajectory: Trajectory, now_s: float) -> None:
         """Start following a new trajectory; an identical one (same waypoints) keeps the progress."""
@@ -514,7 +607,7 @@ class TrajectoryController:
         plan = self._plan
         i = self._segment
         key = (plan, i, p)
-        if self._straight_memo[0] == key:      # the state machine and the reference ask for the same p
+        if self._straight_memo[0] == key:  # the state machine and the reference ask for the same p
             return self._straight_memo[1]
         a = plan.points[i]
         u = plan.directions[i]
@@ -544,7 +637,7 @@ class TrajectoryController:
                 s, perp, _ = self._straight_geometry(p)
                 length = plan.lengths_m[i]
                 if perp > tr.safety_zone_m or s < -tr.safety_zone_m:
-                    self._enter_hover(i)          # safety zone: back to the segment's start checkpoint
+                    self._enter_hover(i)  # safety zone: back to the segment's start checkpoint
                     return
                 nxt = i + 1
                 if plan.arcs[nxt] is not None and s >= length - plan.turn_distance_m[nxt]:
@@ -564,8 +657,11 @@ class TrajectoryController:
                 k = self._segment
                 arc = plan.arcs[k]
                 theta, radius, offset = self._turn_geometry(p)
-                if (abs(radius - arc.radius_m) > tr.safety_zone_m or offset > tr.safety_zone_m
-                        or theta < math.radians(tr.turn_safety_angle_deg)):
+                if (
+                    abs(radius - arc.radius_m) > tr.safety_zone_m
+                    or offset > tr.safety_zone_m
+                    or theta < math.radians(tr.turn_safety_angle_deg)
+                ):
                     self._enter_hover(k)
                     return
                 if theta >= arc.sweep_rad:
@@ -588,8 +684,13 @@ class TrajectoryController:
             return
 
     # ---- the cascade -------------------------------------------------------------------------
-    def step(self, now_s: float, pose: Pose6, velocity_mps: tuple[float, float, float],
-             yaw_ref_rad: float | None) -> DroneCommand:
+    def step(
+        self,
+        now_s: float,
+        pose: Pose6,
+        velocity_mps: tuple[float, float, float],
+        yaw_ref_rad: float | None,
+    ) -> DroneCommand:
         prof = self.profile
         dt = (now_s - self._last_time_s) if self._last_time_s is not None else 1.0 / prof.rate_hz
         dt = min(max(dt, 0.0), MAX_DT_S)
@@ -650,11 +751,34 @@ class TrajectoryController:
 
         run = _cascade_k if self.use_kernel else cascade
         pitch, roll, yaw_cmd, climb, vrx, vry, vz_ff, yaw_err = run(
-            self._loop, self._params, ex, ey, ez, ff[0], ff[1], ff[2], vx, vy, yaw, self._yaw_ref, dt, trajectory_mode)
+            self._loop,
+            self._params,
+            ex,
+            ey,
+            ez,
+            ff[0],
+            ff[1],
+            ff[2],
+            vx,
+            vy,
+            yaw,
+            self._yaw_ref,
+            dt,
+            trajectory_mode,
+        )
 
-        self._reference = ControllerReference(   # positional: ref, yaw ref, state, then the errors
-            ref, self._yaw_ref, state, _norm(cross_vec), along_err, math.hypot(cross_vec[0], cross_vec[1]),
-            cross_vec[2], yaw_err, self._finished, (vrx, vry, vz_ff), self._segment,
+        self._reference = ControllerReference(  # positional: ref, yaw ref, state, then the errors
+            ref,
+            self._yaw_ref,
+            state,
+            _norm(cross_vec),
+            along_err,
+            math.hypot(cross_vec[0], cross_vec[1]),
+            cross_vec[2],
+            yaw_err,
+            self._finished,
+            (vrx, vry, vz_ff),
+            self._segment,
         )
         return DroneCommand(pitch, roll, yaw_cmd, climb)
 
@@ -662,10 +786,12 @@ class TrajectoryController:
 @warmup
 def _warm_up() -> None:
     """Compile (or load) the cascade kernel: one trajectory step and one position-mode step."""
-    from imavctl.agent.messages import Trajectory
+    from imavctl.messages import Trajectory
 
     controller = TrajectoryController(ControllerProfile())
     controller.hold((0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
     controller.step(0.0, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
-    controller.set_trajectory(Trajectory(0.0, ((0.0, 0.0, 1.0), (2.0, 0.0, 1.0)), (2.0, 0.0, 1.0)), 0.0)
+    controller.set_trajectory(
+        Trajectory(0.0, ((0.0, 0.0, 1.0), (2.0, 0.0, 1.0)), (2.0, 0.0, 1.0)), 0.0
+    )
     controller.step(1.0 / 30.0, (0.1, 0.0, 1.0, 0.0, 0.0, 0.0), (0.1, 0.0, 0.0), 0.0)

@@ -25,23 +25,34 @@ replaces it (it lists known + mapped poles and the wall pieces as currently know
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 
-from imavctl.agent import messages
+from imavctl import messages
 from imavctl.arena.geometry import known_windows
 from imavctl.arena.model import Arena
-from imavctl.planning import PlannerConfig
 from imavctl.jit import njit, warmup
-from imavctl.planning.costs import DroneDisc, Element, drone_array, elements_from_arena, elements_from_obstacles, evaluate_segments, static_costs
+from imavctl.planning import PlannerConfig
+from imavctl.planning.costs import (
+    DroneDisc,
+    Element,
+    drone_array,
+    elements_from_arena,
+    elements_from_obstacles,
+    evaluate_segments,
+    static_costs,
+)
 from imavctl.planning.roadmap import Roadmap, get_roadmap
 from imavctl.planning.search import PlanResult, clamp_drones, plan_path
 
 XY = tuple[float, float]
 
 
-def _point_segment(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> tuple[float, float]:
+def _point_segment(
+    px: float, py: float, ax: float, ay: float, bx: float, by: float
+) -> tuple[float, float]:
     """(distance, t in [0, 1]) from a point to a segment."""
     dx, dy = bx - ax, by - ay
     den = dx * dx + dy * dy
@@ -60,7 +71,7 @@ def remaining_path(path: list[XY], xy: XY) -> tuple[float, list[XY]]:
             best, best_k, best_t = d, k, t
     (ax, ay), (bx, by) = path[best_k], path[best_k + 1]
     proj = (ax + best_t * (bx - ax), ay + best_t * (by - ay))
-    return best, [proj] + path[best_k + 1:]
+    return best, [proj, *path[best_k + 1 :]]
 
 
 @njit
@@ -104,13 +115,21 @@ def _point_segment_nb(px, py, ax, ay, bx, by):
 
 @warmup
 def _warm() -> None:
-    path_check_kernel(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), 0.1, 0.1, np.array([[0.5, 0.5, 0.3]]))
+    path_check_kernel(
+        np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), 0.1, 0.1, np.array([[0.5, 0.5, 0.3]])
+    )
 
 
 class TrajectoryPlanner:
     """One drone's planner. ``step`` returns a Trajectory when there is something new, else None."""
 
-    def __init__(self, arena: Arena, config: PlannerConfig | None = None, roadmap: Roadmap | None = None, drone_id: int = 0):
+    def __init__(
+        self,
+        arena: Arena,
+        config: PlannerConfig | None = None,
+        roadmap: Roadmap | None = None,
+        drone_id: int = 0,
+    ):
         self.arena = arena
         self.config = config or PlannerConfig()
         self.roadmap = roadmap or get_roadmap(arena, self.config.roadmap)
@@ -119,10 +138,14 @@ class TrajectoryPlanner:
         self.drone_id = drone_id
         # "on the goal": the other drone's hull within our inflated goal region (IMAV: 1.0 m)
         self.goal_occupied_m = 2.0 * self.inflation_m
-        self._apriori = elements_from_arena(arena, include_unknown_poles=False, open_windows=known_windows(arena))
+        self._apriori = elements_from_arena(
+            arena, include_unknown_poles=False, open_windows=known_windows(arena)
+        )
         self._elements: list[Element] = []
         self._element_keys: list[tuple] = []
-        self._obstacles_message: messages.Obstacles | None = None  # the last one (a resent object costs nothing)
+        self._obstacles_message: messages.Obstacles | None = (
+            None  # the last one (a resent object costs nothing)
+        )
         self._obstacles_seen: tuple | None = None  # (poles, walls) of the last Obstacles message
         self._static = None
         self._set_elements(self._apriori)
@@ -136,9 +159,9 @@ class TrajectoryPlanner:
         self.last_status = "idle"
         self.last_plan: PlanResult | None = None
         self.last_trigger = ""
-        self.plans = 0        # A* runs
-        self.replans = 0      # replans triggered while flying a path (off path, drone, map)
-        self.conflicts = 0    # replans and waits caused by another drone
+        self.plans = 0  # A* runs
+        self.replans = 0  # replans triggered while flying a path (off path, drone, map)
+        self.conflicts = 0  # replans and waits caused by another drone
 
     def reset(self) -> None:
         """Forget the goal and the path (e.g. the controller restarted): the next step plans anew.
@@ -166,7 +189,12 @@ class TrajectoryPlanner:
             return
         self._elements = elements
         self._element_keys = keys
-        self._static = static_costs(self.roadmap, elements, self.config.potential_weight, self.config.potential_sharpness_per_m)
+        self._static = static_costs(
+            self.roadmap,
+            elements,
+            self.config.potential_weight,
+            self.config.potential_sharpness_per_m,
+        )
         self._map_changed = True
 
     def nearby_drones(self, xy: XY, neighbours: list[messages.Neighbour]) -> list[DroneDisc]:
@@ -208,7 +236,9 @@ class TrajectoryPlanner:
                 return self._publish(now_s, (), None, "idle")
             return None
 
-        goal_changed = self._goal is None or math.dist(goal, self._goal) > self.config.goal_change_tolerance_m
+        goal_changed = (
+            self._goal is None or math.dist(goal, self._goal) > self.config.goal_change_tolerance_m
+        )
         trigger = ""
         if goal_changed:
             self._goal = goal
@@ -240,7 +270,9 @@ class TrajectoryPlanner:
         self._pending = False
         return self._plan(now_s, xy, goal, drones)
 
-    def right_of_way(self, xy: XY, goal_xy: XY, drones: list[DroneDisc]) -> tuple[bool, list[DroneDisc]]:
+    def right_of_way(
+        self, xy: XY, goal_xy: XY, drones: list[DroneDisc]
+    ) -> tuple[bool, list[DroneDisc]]:
         """(must wait, drones as this drone may treat them) for a goal near other drones."""
         out = []
         d_me = math.dist(xy, goal_xy)
@@ -253,7 +285,14 @@ class TrajectoryPlanner:
             if dq < self.goal_occupied_m or (q.drone_id < self.drone_id if tie else dq < d_me):
                 return True, drones
             # we have the right of way: reach the goal, never nearer q than goal_occupied_m
-            out.append(DroneDisc(q.drone_id, q.x, q.y, max(self.goal_occupied_m, dq - self.roadmap.margin_m - 0.02)))
+            out.append(
+                DroneDisc(
+                    q.drone_id,
+                    q.x,
+                    q.y,
+                    max(self.goal_occupied_m, dq - self.roadmap.margin_m - 0.02),
+                )
+            )
         return False, out
 
     def _path_trigger(self, xy: XY, drones: list[DroneDisc], map_changed: bool) -> str:
@@ -275,12 +314,12 @@ class TrajectoryPlanner:
         off, rest = remaining_path(self._path, xy)
         if off > self.config.off_path_tolerance_m:
             return "off_path"
-        pts = [xy] + rest
+        pts = [xy, *rest]
         wait, drones = self.right_of_way(xy, rest[-1], drones)
         if wait:
             return "drone"
         for q in clamp_drones(xy, drones, self.roadmap.margin_m):
-            for a, b in zip(pts, pts[1:]):
+            for a, b in itertools.pairwise(pts):
                 if _point_segment(q.x, q.y, *a, *b)[0] < q.keepout_m:
                     return "drone"
         if map_changed:
@@ -288,13 +327,19 @@ class TrajectoryPlanner:
         return ""
 
     def _map_trigger(self, xy: XY) -> str:
-        """"map" when a newly known obstacle enters the rest of the path (deeper than we are now)."""
+        """ "map" when a newly known obstacle enters the rest of the path (deeper than we are now)."""
         _, rest = remaining_path(self._path, xy)
-        pts = [xy] + rest
+        pts = [xy, *rest]
         start_d = float(self._static.obstacles.clearance(np.array([xy]))[0]) - self.inflation_m
         ev = evaluate_segments(
-            np.array(pts[:-1]), np.array(pts[1:]), self._static.obstacles, self.inflation_m, [],
-            self.config.potential_weight, self.config.potential_sharpness_per_m, self.roadmap.config.sample_step_m,
+            np.array(pts[:-1]),
+            np.array(pts[1:]),
+            self._static.obstacles,
+            self.inflation_m,
+            [],
+            self.config.potential_weight,
+            self.config.potential_sharpness_per_m,
+            self.roadmap.config.sample_step_m,
         )
         if float(ev.min_static.min()) < min(0.0, start_d) - 1e-6:
             return "map"
@@ -307,7 +352,9 @@ class TrajectoryPlanner:
             self._path_xy = np.array(self._path, dtype=np.float64).reshape(-1, 2)
         return self._path_xy
 
-    def _plan(self, now_s: float, xy: XY, goal: messages.Point3, drones: list[DroneDisc]) -> messages.Trajectory | None:
+    def _plan(
+        self, now_s: float, xy: XY, goal: messages.Point3, drones: list[DroneDisc]
+    ) -> messages.Trajectory | None:
         self._last_attempt = (
             round(xy[0], 1),
             round(xy[1], 1),
@@ -346,4 +393,6 @@ class TrajectoryPlanner:
 
     def _publish(self, now_s: float, waypoints, goal, status: str) -> messages.Trajectory:
         self.last_status = status
-        return messages.Trajectory(time_s=now_s, waypoints=tuple(waypoints), goal=goal, status=status)
+        return messages.Trajectory(
+            time_s=now_s, waypoints=tuple(waypoints), goal=goal, status=status
+        )

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import math
 
-from imavctl.agent.messages import MissionGoal, Pose6
 from imavctl.geometry import wrap_angle
+from imavctl.messages import MissionGoal, Pose6
 
 # Closer than this to the look-at point the bearing is meaningless: keep the previous reference.
 MIN_LOOK_DISTANCE_M = 0.10

@@ -23,7 +23,9 @@ W_X0, W_Y0, W_UX, W_UY, W_HALF, W_FROM, W_TO, W_BOTTOM, W_TOP = range(9)
 
 
 @njit
-def _truth_geometry(truth, airborne, circles, rects, bounds, windows, radius_m, clearance_out, distance_out):
+def _truth_geometry(
+    truth, airborne, circles, rects, bounds, windows, radius_m, clearance_out, distance_out
+):
     """Clearances of the airborne drones and their pairwise distances, in one call.
 
     clearance_out[i]: signed distance from drone i's centre to the nearest obstacle of the truth
@@ -97,17 +99,30 @@ class SwarmMetrics:
         self.drones = [_DroneTruthStats() for _ in range(self.n_drones)]
         self._obstacles = obstacles_from_arena(self.arena)
         self._radius_m = self.arena.drone.radius_m
-        self._windows = [
-            (wall, window) for wall, window in self.arena.windows
-        ]
+        self._windows = [(wall, window) for wall, window in self.arena.windows]
         # The truth map as plain arrays for _truth_geometry.
         obstacles = self._obstacles
         self._circles = np.ascontiguousarray(obstacles.circles, dtype=float).reshape(-1, 3)
         self._rects = np.ascontiguousarray(obstacles.rects, dtype=float).reshape(-1, 6)
-        self._bounds = np.array(obstacles.bounds if obstacles.bounds else (-math.inf, math.inf, -math.inf, math.inf), dtype=float)
+        self._bounds = np.array(
+            obstacles.bounds if obstacles.bounds else (-math.inf, math.inf, -math.inf, math.inf),
+            dtype=float,
+        )
         self._window_table = np.array(
-            [[wall.start[0], wall.start[1], wall.direction[0], wall.direction[1], wall.thickness_m / 2 + self._radius_m,
-              window.from_m, window.to_m, window.bottom_m, window.top_m] for wall, window in self._windows],
+            [
+                [
+                    wall.start[0],
+                    wall.start[1],
+                    wall.direction[0],
+                    wall.direction[1],
+                    wall.thickness_m / 2 + self._radius_m,
+                    window.from_m,
+                    window.to_m,
+                    window.bottom_m,
+                    window.top_m,
+                ]
+                for wall, window in self._windows
+            ],
             dtype=float,
         ).reshape(-1, 9)
         self._clearance = np.zeros(self.n_drones)
@@ -124,8 +139,17 @@ class SwarmMetrics:
         """truth: (N, 6) poses; airborne: (N,) bool; localized/odometry: per drone pose or None."""
         truth = np.ascontiguousarray(truth, dtype=float)
         flying = np.ascontiguousarray(airborne, dtype=np.bool_)
-        _truth_geometry(truth, flying, self._circles, self._rects, self._bounds, self._window_table,
-                        self._radius_m, self._clearance, self._distance)
+        _truth_geometry(
+            truth,
+            flying,
+            self._circles,
+            self._rects,
+            self._bounds,
+            self._window_table,
+            self._radius_m,
+            self._clearance,
+            self._distance,
+        )
         idx = [i for i, a in enumerate(flying.tolist()) if a]
         if idx:
             clear = self._clearance.tolist()
@@ -137,7 +161,9 @@ class SwarmMetrics:
                 colliding = c < 0.0
                 if colliding and not stats.in_collision:
                     stats.collisions += 1
-                    self.collision_events.append({"t_s": round(now_s, 2), "drone": i + 1, "with": "obstacle"})
+                    self.collision_events.append(
+                        {"t_s": round(now_s, 2), "drone": i + 1, "with": "obstacle"}
+                    )
                 stats.in_collision = colliding
         if len(idx) > 1:
             distance = self._distance.tolist()
@@ -145,7 +171,7 @@ class SwarmMetrics:
             contact = 2 * self._radius_m
             for a, i in enumerate(idx):
                 row = distance[i]
-                for j in idx[a + 1:]:
+                for j in idx[a + 1 :]:
                     dist = row[j]
                     pair_min = min(pair_min, dist)
                     key = (i, j)
@@ -153,7 +179,9 @@ class SwarmMetrics:
                         if key not in self._pair_in_collision:
                             self._pair_in_collision.add(key)
                             self.drone_drone_collisions += 1
-                            self.collision_events.append({"t_s": round(now_s, 2), "drone": i + 1, "with": f"drone{j + 1}"})
+                            self.collision_events.append(
+                                {"t_s": round(now_s, 2), "drone": i + 1, "with": f"drone{j + 1}"}
+                            )
                     else:
                         self._pair_in_collision.discard(key)
             self.min_separation_m = min(self.min_separation_m, pair_min)
@@ -180,8 +208,10 @@ class SwarmMetrics:
     def collisions_of(self, i: int) -> int:
         """Collisions drone i took part in: with obstacles and with other drones (0-based index)."""
         with_drones = sum(
-            1 for e in self.collision_events
-            if e["with"].startswith("drone") and (e["drone"] == i + 1 or e["with"] == f"drone{i + 1}")
+            1
+            for e in self.collision_events
+            if e["with"].startswith("drone")
+            and (e["drone"] == i + 1 or e["with"] == f"drone{i + 1}")
         )
         return self.drones[i].collisions + with_drones
 
@@ -191,7 +221,9 @@ class SwarmMetrics:
             "collisions": self.drone_drone_collisions + sum(s.collisions for s in self.drones),
             "drone_drone_collisions": self.drone_drone_collisions,
             "collision_events": self.collision_events[:100],
-            "min_separation_m": self.min_separation_m if math.isfinite(self.min_separation_m) else None,
+            "min_separation_m": self.min_separation_m
+            if math.isfinite(self.min_separation_m)
+            else None,
         }
 
     def per_drone(self, i: int) -> dict:
@@ -199,9 +231,13 @@ class SwarmMetrics:
         return {
             "localization_rms_m": math.sqrt(s.loc_sq / s.loc_n) if s.loc_n else None,
             "localization_max_m": s.loc_max_m if s.loc_n else None,
-            "localization_yaw_rms_deg": math.degrees(math.sqrt(s.loc_yaw_sq / s.loc_n)) if s.loc_n else None,
+            "localization_yaw_rms_deg": math.degrees(math.sqrt(s.loc_yaw_sq / s.loc_n))
+            if s.loc_n
+            else None,
             "odometry_rms_m": math.sqrt(s.odo_sq / s.odo_n) if s.odo_n else None,
-            "min_obstacle_clearance_m": s.min_clearance_m if math.isfinite(s.min_clearance_m) else None,
+            "min_obstacle_clearance_m": s.min_clearance_m
+            if math.isfinite(s.min_clearance_m)
+            else None,
             "obstacle_collisions": s.collisions,
             "flight_time_s": s.flight_time_s,
         }
@@ -211,5 +247,14 @@ class SwarmMetrics:
 def _warm_up() -> None:
     """Compile (or load) _truth_geometry with the argument types SwarmMetrics.sample passes."""
     n = 2
-    _truth_geometry(np.zeros((n, 6)), np.ones(n, dtype=np.bool_), np.zeros((1, 3)), np.zeros((1, 6)),
-                    np.array([-1.0, 1.0, -1.0, 1.0]), np.zeros((1, 9)), 0.1, np.zeros(n), np.zeros((n, n)))
+    _truth_geometry(
+        np.zeros((n, 6)),
+        np.ones(n, dtype=np.bool_),
+        np.zeros((1, 3)),
+        np.zeros((1, 6)),
+        np.array([-1.0, 1.0, -1.0, 1.0]),
+        np.zeros((1, 9)),
+        0.1,
+        np.zeros(n),
+        np.zeros((n, n)),
+    )

@@ -12,13 +12,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Circle, Polygon, Rectangle
 
-from imavctl.arena.model import Arena  # noqa: E402
-from imavctl.record.reader import DroneData, PoseSeries, RunData  # noqa: E402
-from imavctl.record.recorder import drone_color  # noqa: E402
+from imavctl.arena.model import Arena
+from imavctl.record.reader import DroneData, PoseSeries, RunData
+from imavctl.record.recorder import drone_color
 
 DPI = 110
 OVERVIEW_SIZE_IN = (8.0, 8.5)
@@ -31,10 +31,15 @@ ESTIMATE_RED = "#d62728"
 
 def drone_style(drone_id: int) -> dict:
     """Distinct colour and line style per drone (paper Fig. 11: solid, dash-dot, dashed ...)."""
-    return {"color": drone_color(drone_id), "linestyle": LINESTYLES[(max(1, drone_id) - 1) % len(LINESTYLES)]}
+    return {
+        "color": drone_color(drone_id),
+        "linestyle": LINESTYLES[(max(1, drone_id) - 1) % len(LINESTYLES)],
+    }
 
 
-def best_pose(data: DroneData, order: tuple[str, ...] = ("truth", "localization", "odometry")) -> tuple[str, PoseSeries] | None:
+def best_pose(
+    data: DroneData, order: tuple[str, ...] = ("truth", "localization", "odometry")
+) -> tuple[str, PoseSeries] | None:
     for kind in order:
         series = data.pose_series(kind)
         if series is not None:
@@ -52,18 +57,35 @@ def pole_estimates(run: RunData, drone_id: int) -> list[tuple[str, float, float,
     if data is None:
         return []
     if data.obstacles:
-        return [(p.name, p.center_xy[0], p.center_xy[1], p.radius_m) for p in data.obstacles[-1][1] if not p.known]
+        return [
+            (p.name, p.center_xy[0], p.center_xy[1], p.radius_m)
+            for p in data.obstacles[-1][1]
+            if not p.known
+        ]
     arena = run.arena
     if arena is None:
         return []
     if not data.landmarks:  # the runtime's report.json: per_drone[].unknown_poles[].estimate
-        entry = next((d for d in (run.report or {}).get("per_drone", []) if isinstance(d, dict)
-                      and d.get("id") == drone_id), {})
+        entry = next(
+            (
+                d
+                for d in (run.report or {}).get("per_drone", [])
+                if isinstance(d, dict) and d.get("id") == drone_id
+            ),
+            {},
+        )
         out = []
         for pole in entry.get("unknown_poles") or []:
             est = pole.get("estimate") if isinstance(pole, dict) else None
             if est and pole.get("name") in arena.pole_by_name:
-                out.append((pole["name"], float(est[0]), float(est[1]), arena.pole_by_name[pole["name"]].radius_m))
+                out.append(
+                    (
+                        pole["name"],
+                        float(est[0]),
+                        float(est[1]),
+                        arena.pole_by_name[pole["name"]].radius_m,
+                    )
+                )
         return out
     sums: dict[str, list[float]] = {}
     for lm in data.landmarks[-1][1]:
@@ -97,8 +119,17 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
     true position as dashed outlines, pads, landing zone, bounds."""
     alpha = 0.45 if faded else 1.0
     b = arena.bounds
-    ax.add_patch(Rectangle((b.x_min, b.y_min), b.x_max - b.x_min, b.y_max - b.y_min, fill=False,
-                           edgecolor="0.6", linewidth=0.8, linestyle=":"))
+    ax.add_patch(
+        Rectangle(
+            (b.x_min, b.y_min),
+            b.x_max - b.x_min,
+            b.y_max - b.y_min,
+            fill=False,
+            edgecolor="0.6",
+            linewidth=0.8,
+            linestyle=":",
+        )
+    )
     first_net = first_wall = first_window = True
     for wall in arena.walls:
         ux, uy = wall.direction
@@ -112,39 +143,99 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
                 lab, first_net = "net (planner-only wall)", False
             elif label and not is_net and first_wall:
                 lab, first_wall = "wall", False
-            ax.add_patch(Polygon(poly, closed=True, facecolor="0.75" if is_net else "black",
-                                 edgecolor="0.5" if is_net else "black", hatch="//" if is_net else None,
-                                 alpha=alpha, label=lab))
+            ax.add_patch(
+                Polygon(
+                    poly,
+                    closed=True,
+                    facecolor="0.75" if is_net else "black",
+                    edgecolor="0.5" if is_net else "black",
+                    hatch="//" if is_net else None,
+                    alpha=alpha,
+                    label=lab,
+                )
+            )
         for window in wall.windows:
             (x0, y0), (x1, y1) = wall.point_at(window.from_m), wall.point_at(window.to_m)
             lab = None
             if label and first_window:
                 lab, first_window = "window", False
-            ax.plot([x0, x1], [y0, y1], color="#1f77b4", linewidth=2.5, alpha=alpha, solid_capstyle="butt", label=lab)
-            ax.annotate(window.name, ((x0 + x1) / 2, (y0 + y1) / 2), textcoords="offset points", xytext=(0, 6),
-                        ha="center", fontsize=7, color="#1f77b4")
+            ax.plot(
+                [x0, x1],
+                [y0, y1],
+                color="#1f77b4",
+                linewidth=2.5,
+                alpha=alpha,
+                solid_capstyle="butt",
+                label=lab,
+            )
+            ax.annotate(
+                window.name,
+                ((x0 + x1) / 2, (y0 + y1) / 2),
+                textcoords="offset points",
+                xytext=(0, 6),
+                ha="center",
+                fontsize=7,
+                color="#1f77b4",
+            )
     first_known = first_unknown = True
     for pole in arena.poles:
         if pole.known:
             lab = None
             if label and first_known:
                 lab, first_known = "known pole", False
-            ax.add_patch(Circle(pole.center, pole.radius_m, facecolor="black", edgecolor="black", alpha=alpha, label=lab))
+            ax.add_patch(
+                Circle(
+                    pole.center,
+                    pole.radius_m,
+                    facecolor="black",
+                    edgecolor="black",
+                    alpha=alpha,
+                    label=lab,
+                )
+            )
         else:
             lab = None
             if label and first_unknown:
                 lab, first_unknown = "unknown pole (true position)", False
-            ax.add_patch(Circle(pole.center, pole.radius_m, fill=False, edgecolor="black", linestyle="--",
-                                linewidth=1.0, alpha=alpha, label=lab))
+            ax.add_patch(
+                Circle(
+                    pole.center,
+                    pole.radius_m,
+                    fill=False,
+                    edgecolor="black",
+                    linestyle="--",
+                    linewidth=1.0,
+                    alpha=alpha,
+                    label=lab,
+                )
+            )
         ax.annotate(pole.name, pole.center, textcoords="offset points", xytext=(6, 6), fontsize=7)
     for k, pad in enumerate(arena.pads):
-        ax.add_patch(Rectangle((pad.x - 0.3, pad.y - 0.3), 0.6, 0.6, fill=False, edgecolor="0.5", linewidth=0.7,
-                               label="take-off pads" if label and k == 0 else None))
+        ax.add_patch(
+            Rectangle(
+                (pad.x - 0.3, pad.y - 0.3),
+                0.6,
+                0.6,
+                fill=False,
+                edgecolor="0.5",
+                linewidth=0.7,
+                label="take-off pads" if label and k == 0 else None,
+            )
+        )
     zone = arena.landing_zone
     if zone is not None:
-        ax.add_patch(Rectangle((zone.center[0] - zone.size[0] / 2, zone.center[1] - zone.size[1] / 2),
-                               zone.size[0], zone.size[1], fill=False, edgecolor="0.4", linestyle="--", linewidth=0.8,
-                               label="landing zone" if label else None))
+        ax.add_patch(
+            Rectangle(
+                (zone.center[0] - zone.size[0] / 2, zone.center[1] - zone.size[1] / 2),
+                zone.size[0],
+                zone.size[1],
+                fill=False,
+                edgecolor="0.4",
+                linestyle="--",
+                linewidth=0.8,
+                label="landing zone" if label else None,
+            )
+        )
     ax.set_xlim(b.x_min - 0.5, b.x_max + 0.5)
     ax.set_ylim(b.y_min - 0.5, b.y_max + 0.5)
 
@@ -152,12 +243,27 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
 def _draw_estimates(ax: plt.Axes, run: RunData, drone_id: int) -> None:
     estimates = pole_estimates(run, drone_id)
     for k, (_, x, y, r) in enumerate(estimates):
-        ax.add_patch(Circle((x, y), r, facecolor=ESTIMATE_RED, edgecolor=ESTIMATE_RED, alpha=0.85,
-                            label=f"mapped pole (drone{drone_id})" if k == 0 else None))
+        ax.add_patch(
+            Circle(
+                (x, y),
+                r,
+                facecolor=ESTIMATE_RED,
+                edgecolor=ESTIMATE_RED,
+                alpha=0.85,
+                label=f"mapped pole (drone{drone_id})" if k == 0 else None,
+            )
+        )
     windows = mapped_window_markers(run, drone_id)
     if windows:
         xs, ys = zip(*windows)
-        ax.plot(xs, ys, "x", color=ESTIMATE_RED, markersize=6, label=f"mapped window marker (drone{drone_id})")
+        ax.plot(
+            xs,
+            ys,
+            "x",
+            color=ESTIMATE_RED,
+            markersize=6,
+            label=f"mapped window marker (drone{drone_id})",
+        )
 
 
 def _save(fig: plt.Figure, stem: Path) -> list[Path]:
@@ -209,9 +315,21 @@ def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     if run.arena is not None:
         draw_arena(ax, run.arena, faded=True)
     data = run.drones.get(drone_id, DroneData(drone_id))
-    styles = {"truth": dict(color="black", linewidth=0.9, linestyle="-", label="ground truth"),
-              "localization": dict(color="#2ca02c", linewidth=1.2, linestyle="-", label="localization (drift-free)"),
-              "odometry": dict(color="#1f4fd8", linewidth=1.2, linestyle="-.", label="odometry (pose estimator)")}
+    styles = {
+        "truth": {"color": "black", "linewidth": 0.9, "linestyle": "-", "label": "ground truth"},
+        "localization": {
+            "color": "#2ca02c",
+            "linewidth": 1.2,
+            "linestyle": "-",
+            "label": "localization (drift-free)",
+        },
+        "odometry": {
+            "color": "#1f4fd8",
+            "linewidth": 1.2,
+            "linestyle": "-.",
+            "label": "odometry (pose estimator)",
+        },
+    }
     for kind, style in styles.items():
         series = data.pose_series(kind)
         if series is not None:
@@ -220,8 +338,14 @@ def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     planned = [tr for tr in data.trajectories if len(tr.waypoints) >= 2]
     if planned:  # the paper's thick green line: the trajectory commanded last
         last = planned[-1]
-        ax.plot(last.waypoints[:, 0], last.waypoints[:, 1], color="#2ca02c", linewidth=3.0, alpha=0.45,
-                label=f"last commanded trajectory (t = {last.t_s:.0f} s)")
+        ax.plot(
+            last.waypoints[:, 0],
+            last.waypoints[:, 1],
+            color="#2ca02c",
+            linewidth=3.0,
+            alpha=0.45,
+            label=f"last commanded trajectory (t = {last.t_s:.0f} s)",
+        )
     _draw_estimates(ax, run, drone_id)
     _finish_map(ax, f"drone{drone_id}: odometry vs localization vs ground truth")
     return _save(fig, stem)
@@ -271,8 +395,13 @@ def tracking_errors(data: DroneData) -> dict[str, np.ndarray] | None:
     dz = np.interp(t, est.t_s, est.z) - ref.z[inside]
     dyaw = _interp_angle(t, est.t_s, est.yaw) - ref.yaw[inside]
     horizontal = np.hypot(dx, dy)
-    return {"t_s": t, "e_ct_m": np.hypot(horizontal, dz), "e_horizontal_m": horizontal, "e_vertical_m": np.abs(dz),
-            "e_yaw_rad": np.mod(dyaw + math.pi, 2 * math.pi) - math.pi}
+    return {
+        "t_s": t,
+        "e_ct_m": np.hypot(horizontal, dz),
+        "e_horizontal_m": horizontal,
+        "e_vertical_m": np.abs(dz),
+        "e_yaw_rad": np.mod(dyaw + math.pi, 2 * math.pi) - math.pi,
+    }
 
 
 def _break_wraps(t: np.ndarray, yaw_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -292,6 +421,7 @@ def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     truth = data.pose_series("truth")
     fields = (("x", "X [m]"), ("y", "Y [m]"), ("z", "Z [m]"), ("yaw", "yaw [deg]"))
     for ax, (name, ylabel) in zip(axes, fields):
+
         def series(s: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
             if name == "yaw":
                 return _break_wraps(s.t_s, np.degrees(s.yaw))
@@ -311,8 +441,14 @@ def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     if errors is not None:
         ax.plot(errors["t_s"], errors["e_ct_m"], color=colour, linewidth=1.0, label="e_cross_track")
         if np.isfinite(errors["e_horizontal_m"]).any():
-            ax.plot(errors["t_s"], errors["e_horizontal_m"], color="0.4", linewidth=0.7, linestyle=":",
-                    label="horizontal")
+            ax.plot(
+                errors["t_s"],
+                errors["e_horizontal_m"],
+                color="0.4",
+                linewidth=0.7,
+                linestyle=":",
+                label="horizontal",
+            )
         ax.legend(loc="upper right", fontsize=7, ncol=2)
     ax.set_ylim(bottom=0.0)
     ax.set_ylabel("e_ct [m]")

@@ -51,7 +51,9 @@ def _rms(values: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(values * values))) if len(values) else None
 
 
-def _estimate_error(est: PoseSeries | None, truth: PoseSeries | None) -> tuple[float | None, float | None]:
+def _estimate_error(
+    est: PoseSeries | None, truth: PoseSeries | None
+) -> tuple[float | None, float | None]:
     """(RMS 3-D position error [m], RMS yaw error [deg]) of an estimate against ground truth."""
     if est is None or truth is None or len(truth) < 2:
         return None, None
@@ -59,9 +61,13 @@ def _estimate_error(est: PoseSeries | None, truth: PoseSeries | None) -> tuple[f
     t = est.t_s[inside]
     if not len(t):
         return None, None
-    d = np.column_stack([est.x[inside] - np.interp(t, truth.t_s, truth.x),
-                         est.y[inside] - np.interp(t, truth.t_s, truth.y),
-                         est.z[inside] - np.interp(t, truth.t_s, truth.z)])
+    d = np.column_stack(
+        [
+            est.x[inside] - np.interp(t, truth.t_s, truth.x),
+            est.y[inside] - np.interp(t, truth.t_s, truth.y),
+            est.z[inside] - np.interp(t, truth.t_s, truth.z),
+        ]
+    )
     dyaw = plots._interp_angle(t, truth.t_s, truth.yaw) - est.yaw[inside]
     dyaw = np.mod(dyaw + math.pi, 2 * math.pi) - math.pi
     rms_yaw = _rms(dyaw)
@@ -83,19 +89,26 @@ def recompute_metrics(run: RunData) -> list[dict[str, Any]]:
             row["rms_yaw_deg"] = None if yaw is None else math.degrees(yaw)
         truth = data.pose_series("truth")
         row["localization_rms_m"], row["localization_yaw_rms_deg"] = _estimate_error(
-            data.pose_series("localization"), truth)
+            data.pose_series("localization"), truth
+        )
         row["odometry_rms_m"], _ = _estimate_error(data.pose_series("odometry"), truth)
         rows.append(row)
     return rows
 
 
 def _pole_summary(poles: Any) -> dict[str, Any]:
-    """"k/n" unknown poles with an estimate and their mean error, from report.json's unknown_poles."""
+    """ "k/n" unknown poles with an estimate and their mean error, from report.json's unknown_poles."""
     if not isinstance(poles, list) or not poles:
         return {}
-    errors = [p["error_m"] for p in poles if isinstance(p, dict) and isinstance(p.get("error_m"), (int, float))]
-    return {"poles_mapped": f"{len(errors)}/{len(poles)}",
-            "pole_error_mean_m": sum(errors) / len(errors) if errors else None}
+    errors = [
+        p["error_m"]
+        for p in poles
+        if isinstance(p, dict) and isinstance(p.get("error_m"), (int, float))
+    ]
+    return {
+        "poles_mapped": f"{len(errors)}/{len(poles)}",
+        "pole_error_mean_m": sum(errors) / len(errors) if errors else None,
+    }
 
 
 def run_metrics(run: RunData) -> tuple[dict[str, Any], list[dict[str, Any]], str]:
@@ -112,8 +125,12 @@ def run_metrics(run: RunData) -> tuple[dict[str, Any], list[dict[str, Any]], str
             per_drone.append(merged)
         summary = {k: v for k, v in run.report.items() if k != "per_drone"}
         return summary, per_drone, "report.json"
-    summary = {"mission": run.metadata.get("mission", ""), "arena": run.arena_name,
-               "seed": run.metadata.get("seed", ""), "drones": len(run.drone_ids)}
+    summary = {
+        "mission": run.metadata.get("mission", ""),
+        "arena": run.arena_name,
+        "seed": run.metadata.get("seed", ""),
+        "drones": len(run.drone_ids),
+    }
     return summary, list(recomputed.values()), "run.mcap"
 
 
@@ -133,8 +150,10 @@ def _table_cells(per_drone: list[dict[str, Any]], rows) -> list[tuple[str, list[
 
 def render_table(summary: dict[str, Any], per_drone: list[dict[str, Any]], source: str) -> Table:
     """Table 1 (RMS errors) and the mission outcome, drones as columns like the paper."""
-    table = Table(title=f"Flight performance ({summary.get('mission') or 'run'}; from {source})",
-                  caption="RMS over the mission; tracking errors are estimate vs reference, as in Table 1")
+    table = Table(
+        title=f"Flight performance ({summary.get('mission') or 'run'}; from {source})",
+        caption="RMS over the mission; tracking errors are estimate vs reference, as in Table 1",
+    )
     table.add_column("metric")
     for entry in per_drone:
         table.add_column(f"drone{entry['id']}", justify="right")
@@ -147,41 +166,66 @@ def render_table(summary: dict[str, Any], per_drone: list[dict[str, Any]], sourc
 
 
 def _md_table(per_drone: list[dict[str, Any]], rows) -> list[str]:
-    lines = ["| metric | " + " | ".join(f"drone{e['id']}" for e in per_drone) + " |",
-             "|---|" + "---:|" * len(per_drone)]
-    lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in _table_cells(per_drone, rows)]
+    lines = [
+        "| metric | " + " | ".join(f"drone{e['id']}" for e in per_drone) + " |",
+        "|---|" + "---:|" * len(per_drone),
+    ]
+    lines += [
+        f"| {label} | " + " | ".join(cells) + " |" for label, cells in _table_cells(per_drone, rows)
+    ]
     return lines
 
 
-def write_markdown(path: Path, run: RunData, summary: dict[str, Any], per_drone: list[dict[str, Any]],
-                   source: str, images: list[Path]) -> Path:
+def write_markdown(
+    path: Path,
+    run: RunData,
+    summary: dict[str, Any],
+    per_drone: list[dict[str, Any]],
+    source: str,
+    images: list[Path],
+) -> Path:
     lines = [f"# Run report: {summary.get('mission') or run.path.name}", ""]
-    facts = (("arena", summary.get("arena") or run.arena_name), ("seed", summary.get("seed")),
-             ("drones", summary.get("drones", len(run.drone_ids))),
-             ("simulated time [s]", fmt(summary.get("sim_time_s"), 1)),
-             ("wall time [s]", fmt(summary.get("wall_time_s"), 1)),
-             ("real-time factor", fmt(summary.get("real_time_factor"), 1)),
-             ("collisions", summary.get("collisions")),
-             ("minimum separation [m]", fmt(summary.get("min_separation_m"), 3)))
+    facts = (
+        ("arena", summary.get("arena") or run.arena_name),
+        ("seed", summary.get("seed")),
+        ("drones", summary.get("drones", len(run.drone_ids))),
+        ("simulated time [s]", fmt(summary.get("sim_time_s"), 1)),
+        ("wall time [s]", fmt(summary.get("wall_time_s"), 1)),
+        ("real-time factor", fmt(summary.get("real_time_factor"), 1)),
+        ("collisions", summary.get("collisions")),
+        ("minimum separation [m]", fmt(summary.get("min_separation_m"), 3)),
+    )
     lines += [f"- {name}: {value}" for name, value in facts if value not in (None, "", "–")]
     if run.truncated:
         lines.append("- run.mcap is unfinished (the run was killed?): plots show what was readable")
     lines += [f"- metrics from: {source}", "", "## Table 1: trajectory following (RMS)", ""]
     lines += _md_table(per_drone, TABLE1_ROWS)
-    lines += ["", "Tracking errors are the estimate against the controller reference (as the paper, which",
-              "had no ground truth); localization and odometry rows compare the estimates with ground truth.",
-              "", "## Mission outcome", ""]
+    lines += [
+        "",
+        "Tracking errors are the estimate against the controller reference (as the paper, which",
+        "had no ground truth); localization and odometry rows compare the estimates with ground truth.",
+        "",
+        "## Mission outcome",
+        "",
+    ]
     lines += _md_table(per_drone, OUTCOME_ROWS)
     lines += ["", "## Plots", ""]
     for image in images:
         if image.suffix == ".png":
             rel = image.relative_to(path.parent).as_posix()
-            lines += [f"### {image.stem.replace('_', ' ')}", "", f"![{image.stem}]({rel}) ([svg]({rel[:-4]}.svg))", ""]
+            lines += [
+                f"### {image.stem.replace('_', ' ')}",
+                "",
+                f"![{image.stem}]({rel}) ([svg]({rel[:-4]}.svg))",
+                "",
+            ]
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
-def make_report(run_dir: Path, drone_id: int | None = None, run: RunData | None = None) -> list[Path]:
+def make_report(
+    run_dir: Path, drone_id: int | None = None, run: RunData | None = None
+) -> list[Path]:
     """Write ``plots/*.png|svg`` and ``report.md`` into the run directory; returns the paths.
 
     ``drone_id`` picks the drone of the localization figure (default: the first one);

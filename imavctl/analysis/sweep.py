@@ -39,7 +39,9 @@ def parse_range(text: str) -> list[int]:
         else:
             values = [int(v) for v in text.split(",")]
     except ValueError:
-        raise UsageError(f"--drones {text!r}: expected a range like 2..7 or a list like 2,4,6") from None
+        raise UsageError(
+            f"--drones {text!r}: expected a range like 2..7 or a list like 2,4,6"
+        ) from None
     if not values or min(values) < 1:
         raise UsageError(f"--drones {text!r}: drone counts must be >= 1 and the range not empty")
     return values
@@ -50,8 +52,12 @@ def run_job(job: SweepJob) -> dict:
     from imavctl.dsl.compiler import load_mission
     from imavctl.runtime.lockstep import SimOptions, run_simulation
 
-    graph, arena = load_mission(Path(job.mission_path), Path(job.arena_path) if job.arena_path else None)
-    result = run_simulation(graph, arena, SimOptions(drones=job.drones, seed=job.seed, stagger_s=job.stagger_s))
+    graph, arena = load_mission(
+        Path(job.mission_path), Path(job.arena_path) if job.arena_path else None
+    )
+    result = run_simulation(
+        graph, arena, SimOptions(drones=job.drones, seed=job.seed, stagger_s=job.stagger_s)
+    )
     r = result.report
     flight_time = sum(d.get("flight_time_s") or 0.0 for d in r["per_drone"])
     waiting = sum(d.get("time_waiting_s") or 0.0 for d in r["per_drone"])
@@ -80,21 +86,30 @@ def summarize(runs: list[dict], max_waiting_fraction: float) -> tuple[list[dict]
         flight = sum(r["flight_time_s"] for r in group)
         makespans = [r["makespan_s"] for r in group if r["makespan_s"] is not None]
         seps = [r["min_separation_m"] for r in group if r["min_separation_m"] is not None]
-        rows.append({
-            "drones": n,
-            "runs": len(group),
-            "completion_rate": sum(r["completed"] for r in group) / (n * len(group)),
-            "median_makespan_s": statistics.median(makespans) if makespans else None,
-            "waiting_fraction": (sum(r["waiting_s"] for r in group) / flight) if flight > 0 else None,
-            "conflicts_per_drone_minute": (sum(r["conflicts"] for r in group) / (flight / 60.0)) if flight > 0 else None,
-            "min_separation_m": min(seps) if seps else None,
-            "collisions": sum(r["collisions"] for r in group),
-            "timeouts": sum(1 for r in group if r["timed_out"]),
-        })
+        rows.append(
+            {
+                "drones": n,
+                "runs": len(group),
+                "completion_rate": sum(r["completed"] for r in group) / (n * len(group)),
+                "median_makespan_s": statistics.median(makespans) if makespans else None,
+                "waiting_fraction": (sum(r["waiting_s"] for r in group) / flight)
+                if flight > 0
+                else None,
+                "conflicts_per_drone_minute": (sum(r["conflicts"] for r in group) / (flight / 60.0))
+                if flight > 0
+                else None,
+                "min_separation_m": min(seps) if seps else None,
+                "collisions": sum(r["collisions"] for r in group),
+                "timeouts": sum(1 for r in group if r["timed_out"]),
+            }
+        )
     ok = [
-        row for row in rows
-        if row["completion_rate"] == 1.0 and row["collisions"] == 0
-        and row["waiting_fraction"] is not None and row["waiting_fraction"] <= max_waiting_fraction
+        row
+        for row in rows
+        if row["completion_rate"] == 1.0
+        and row["collisions"] == 0
+        and row["waiting_fraction"] is not None
+        and row["waiting_fraction"] <= max_waiting_fraction
     ]
     if ok:
         best = max(ok, key=lambda row: row["drones"])
@@ -110,19 +125,35 @@ def summarize(runs: list[dict], max_waiting_fraction: float) -> tuple[list[dict]
                 why.append(f"completion {nxt['completion_rate'] * 100:.0f} %")
             if nxt["collisions"]:
                 why.append(f"{nxt['collisions']} collisions")
-            if nxt["waiting_fraction"] is not None and nxt["waiting_fraction"] > max_waiting_fraction:
+            if (
+                nxt["waiting_fraction"] is not None
+                and nxt["waiting_fraction"] > max_waiting_fraction
+            ):
                 why.append(f"waiting {nxt['waiting_fraction'] * 100:.1f} %")
             reason += f"; with {nxt['drones']}: " + ", ".join(why)
         recommendation = {"drones": best["drones"], "reason": reason}
     else:
-        recommendation = {"drones": None, "reason": "no swarm size met the criteria (all complete, no collision, waiting under the threshold)"}
+        recommendation = {
+            "drones": None,
+            "reason": "no swarm size met the criteria (all complete, no collision, waiting under the threshold)",
+        }
     return rows, recommendation
 
 
-def run_sweep(mission: Path, arena: Path | None, drone_counts: list[int], seeds: int, jobs: int | None,
-              stagger_s: float, progress=None) -> list[dict]:
-    work = [SweepJob(str(mission), str(arena) if arena else None, n, seed, stagger_s)
-            for n in drone_counts for seed in range(1, seeds + 1)]
+def run_sweep(
+    mission: Path,
+    arena: Path | None,
+    drone_counts: list[int],
+    seeds: int,
+    jobs: int | None,
+    stagger_s: float,
+    progress=None,
+) -> list[dict]:
+    work = [
+        SweepJob(str(mission), str(arena) if arena else None, n, seed, stagger_s)
+        for n in drone_counts
+        for seed in range(1, seeds + 1)
+    ]
     # largest first: the longest jobs start early, so the pool finishes together
     work.sort(key=lambda j: -j.drones)
     jobs = jobs or os.cpu_count() or 1
@@ -144,7 +175,9 @@ def run_sweep(mission: Path, arena: Path | None, drone_counts: list[int], seeds:
     return sorted(results, key=lambda r: (r["drones"], r["seed"]))
 
 
-def write_outputs(out_dir: Path, runs: list[dict], rows: list[dict], recommendation: dict) -> list[Path]:
+def write_outputs(
+    out_dir: Path, runs: list[dict], rows: list[dict], recommendation: dict
+) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, data in (("sweep_runs.csv", runs), ("sweep.csv", rows)):
@@ -155,7 +188,14 @@ def write_outputs(out_dir: Path, runs: list[dict], rows: list[dict], recommendat
             writer.writerows(data)
         paths.append(path)
     path = out_dir / "sweep.json"
-    path.write_text(json.dumps({"summary": rows, "runs": runs, "recommendation": recommendation}, indent=2, allow_nan=False) + "\n")
+    path.write_text(
+        json.dumps(
+            {"summary": rows, "runs": runs, "recommendation": recommendation},
+            indent=2,
+            allow_nan=False,
+        )
+        + "\n"
+    )
     paths.append(path)
     paths.append(_plot(out_dir / "sweep.png", rows, recommendation))
     return paths

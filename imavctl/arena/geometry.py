@@ -25,7 +25,9 @@ class ObstacleSet:
     circle_names: tuple[str, ...] = ()
     circles: Array = field(default_factory=lambda: np.zeros((0, 3)))
     rect_names: tuple[str, ...] = ()
-    rects: Array = field(default_factory=lambda: np.zeros((0, 6)))  # cx, cy, half_len, half_thick, ux, uy
+    rects: Array = field(
+        default_factory=lambda: np.zeros((0, 6))
+    )  # cx, cy, half_len, half_thick, ux, uy
     bounds: tuple[float, float, float, float] | None = None  # x_min, x_max, y_min, y_max
 
     @property
@@ -71,17 +73,19 @@ class ObstacleSet:
         names = self.names
         return d[np.arange(len(d)), idx], [names[i] for i in idx]
 
-    def segment_clearance(self, start: tuple[float, float], end: tuple[float, float], step_m: float = 0.02) -> tuple[float, tuple[float, float], str]:
+    def segment_clearance(
+        self, start: tuple[float, float], end: tuple[float, float], step_m: float = 0.02
+    ) -> tuple[float, tuple[float, float], str]:
         """Minimum clearance along a segment: (clearance, where, obstacle name)."""
         length = math.dist(start, end)
-        n = max(2, int(math.ceil(length / step_m)) + 1)
+        n = max(2, math.ceil(length / step_m) + 1)
         t = np.linspace(0.0, 1.0, n)[:, None]
         pts = np.asarray(start, dtype=float) * (1 - t) + np.asarray(end, dtype=float) * t
         values, names = self.nearest(pts)
         k = int(values.argmin())
         return float(values[k]), (float(pts[k, 0]), float(pts[k, 1])), names[k]
 
-    def with_circles(self, names: tuple[str, ...], circles: Array) -> "ObstacleSet":
+    def with_circles(self, names: tuple[str, ...], circles: Array) -> ObstacleSet:
         """A copy with extra circles (e.g. other drones, mapped poles)."""
         return ObstacleSet(
             self.circle_names + tuple(names),
@@ -92,12 +96,14 @@ class ObstacleSet:
         )
 
 
-def wall_rectangles(wall: Wall, open_windows: set[str] | None = None) -> list[tuple[str, tuple[float, ...]]]:
+def wall_rectangles(
+    wall: Wall, open_windows: set[str] | None = None
+) -> list[tuple[str, tuple[float, ...]]]:
     """Solid pieces of a wall as rectangles; ``open_windows`` None means every window is open."""
     windows = [w for w in wall.windows if open_windows is None or w.name in open_windows]
     ux, uy = wall.direction
     rects = []
-    for k, (a, b) in enumerate(wall.solid_pieces(windows)):
+    for _k, (a, b) in enumerate(wall.solid_pieces(windows)):
         cx, cy = wall.point_at((a + b) / 2.0)
         label = wall.name if len(wall.windows) == 0 else f"{wall.name} (x-along {a:.2f}-{b:.2f} m)"
         rects.append((label, (cx, cy, (b - a) / 2.0, wall.thickness_m / 2.0, ux, uy)))

@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from functools import cached_property
 from pathlib import Path
-from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -29,7 +28,7 @@ class Bounds(StrictModel):
     ceiling_m: FiniteFloat = Field(default=3.0, gt=0.0)
 
     @model_validator(mode="after")
-    def _ordered(self) -> "Bounds":
+    def _ordered(self) -> Bounds:
         if self.x_min >= self.x_max:
             raise ValueError("x_min must be smaller than x_max")
         if self.y_min >= self.y_max:
@@ -45,12 +44,18 @@ class Window(StrictModel):
     to_m: FiniteFloat
     bottom_m: FiniteFloat = Field(ge=0.0)
     top_m: FiniteFloat
-    known: bool = Field(default=False, description="agents know where it is before seeing its markers")
-    left_marker_ids: list[int] = Field(default_factory=list, description="markers on the from_m edge")
-    right_marker_ids: list[int] = Field(default_factory=list, description="markers on the to_m edge")
+    known: bool = Field(
+        default=False, description="agents know where it is before seeing its markers"
+    )
+    left_marker_ids: list[int] = Field(
+        default_factory=list, description="markers on the from_m edge"
+    )
+    right_marker_ids: list[int] = Field(
+        default_factory=list, description="markers on the to_m edge"
+    )
 
     @model_validator(mode="after")
-    def _ordered(self) -> "Window":
+    def _ordered(self) -> Window:
         if self.from_m >= self.to_m:
             raise ValueError("from_m must be smaller than to_m")
         if self.bottom_m >= self.top_m:
@@ -73,7 +78,7 @@ class Wall(StrictModel):
     windows: list[Window] = Field(default_factory=list)
 
     @model_validator(mode="after")
-    def _windows_inside(self) -> "Wall":
+    def _windows_inside(self) -> Wall:
         length = self.length_m
         if length <= 0.0:
             raise ValueError("start and end must differ")
@@ -203,7 +208,9 @@ class Arena(StrictModel):
     markers: list[Marker] = Field(default_factory=list)
     pads: list[Pad] = Field(min_length=1)
     landing_zone: LandingZone | None = None
-    points: dict[str, Point2] = Field(default_factory=dict, description="named points missions may use")
+    points: dict[str, Point2] = Field(
+        default_factory=dict, description="named points missions may use"
+    )
 
     @field_validator("name")
     @classmethod
@@ -213,22 +220,32 @@ class Arena(StrictModel):
         return value
 
     @model_validator(mode="after")
-    def _consistent(self) -> "Arena":
+    def _consistent(self) -> Arena:
         seen: set[str] = set()
-        names = [w.name for w in self.walls] + [p.name for p in self.poles] + [p.name for p in self.pads]
+        names = (
+            [w.name for w in self.walls]
+            + [p.name for p in self.poles]
+            + [p.name for p in self.pads]
+        )
         names += [w.name for wall in self.walls for w in wall.windows]
         for name in names:
             if name in seen:
-                raise ValueError(f"name {name!r} is used twice (walls, windows, poles and pads share one namespace)")
+                raise ValueError(
+                    f"name {name!r} is used twice (walls, windows, poles and pads share one namespace)"
+                )
             seen.add(name)
         ids: set[int] = set()
-        attachable = {p.name for p in self.poles} | {w.name for wall in self.walls for w in wall.windows}
+        attachable = {p.name for p in self.poles} | {
+            w.name for wall in self.walls for w in wall.windows
+        }
         for marker in self.markers:
             if marker.id in ids:
                 raise ValueError(f"marker id {marker.id} is defined twice")
             ids.add(marker.id)
             if marker.on not in attachable:
-                raise ValueError(f"marker {marker.id} is on {marker.on!r}, which is not a pole or window")
+                raise ValueError(
+                    f"marker {marker.id} is on {marker.on!r}, which is not a pole or window"
+                )
         for pole in self.poles:
             for mid in pole.marker_ids:
                 if mid not in ids:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import os
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -13,33 +12,100 @@ from imavctl.cli.common import cli_errors
 
 
 def agent(
-    drone_id: int = typer.Option(..., "--id", min=1, max=999, help="This agent's drone id (1-based; drone k takes off from pad k)."),
-    mission: Path = typer.Option(..., "--mission", help="The .imav mission file (the same on every machine)."),
-    arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (default: the mission header's arena)."),
-    connect: list[str] = typer.Option([], "--connect", help="Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable; default tcp/127.0.0.1:7447)."),
-    listen: list[str] = typer.Option([], "--listen", help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0, loopback only)."),
-    swarm: str = typer.Option("swarm", "--swarm", help="Swarm name: the key prefix imav/<swarm>/... shared by the whole run."),
-    launch_at: float = typer.Option(0.0, "--launch-at", min=0.0, help="Mission time (s) at which this agent starts its mission."),
-    odometry_only: bool = typer.Option(False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."),
-    parent_pid: Optional[int] = typer.Option(None, "--parent-pid", hidden=True, help="Exit when this process is gone (set by `imavctl run`)."),
-    fault: list[str] = typer.Option([], "--fault", help="Inject a fault (repeatable), as `imavctl run --fault`: this agent applies silent:D@T (if D is its id), loss:P[@D], latency:S[~J] to the poses it sends."),
+    drone_id: int = typer.Option(
+        ...,
+        "--id",
+        min=1,
+        max=999,
+        help="This agent's drone id (1-based; drone k takes off from pad k).",
+    ),
+    mission: Path = typer.Option(
+        ..., "--mission", help="The .imav mission file (the same on every machine)."
+    ),
+    arena: Path | None = typer.Option(
+        None, "--arena", help="Arena TOML (default: the mission header's arena)."
+    ),
+    connect: list[str] = typer.Option(
+        [],
+        "--connect",
+        help="Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable; default tcp/127.0.0.1:7447).",
+    ),
+    listen: list[str] = typer.Option(
+        [],
+        "--listen",
+        help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0, loopback only).",
+    ),
+    swarm: str = typer.Option(
+        "swarm",
+        "--swarm",
+        help="Swarm name: the key prefix imav/<swarm>/... shared by the whole run.",
+    ),
+    launch_at: float = typer.Option(
+        0.0, "--launch-at", min=0.0, help="Mission time (s) at which this agent starts its mission."
+    ),
+    odometry_only: bool = typer.Option(
+        False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."
+    ),
+    parent_pid: int | None = typer.Option(
+        None,
+        "--parent-pid",
+        hidden=True,
+        help="Exit when this process is gone (set by `imavctl run`).",
+    ),
+    fault: list[str] = typer.Option(
+        [],
+        "--fault",
+        help="Inject a fault (repeatable), as `imavctl run --fault`: this agent applies silent:D@T (if D is its id), loss:P[@D], latency:S[~J] to the poses it sends.",
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the injected pose loss and jitter."),
-    controller: Optional[Path] = typer.Option(None, "--controller", help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`)."),
+    controller: Path | None = typer.Option(
+        None,
+        "--controller",
+        help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`).",
+    ),
 ) -> None:
     """Run one agent: it follows the world's clock, shares its pose and flies its mission."""
-    _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid, fault, seed, controller)
+    _agent(
+        drone_id,
+        mission,
+        arena,
+        connect,
+        listen,
+        swarm,
+        launch_at,
+        odometry_only,
+        parent_pid,
+        fault,
+        seed,
+        controller,
+    )
 
 
 @cli_errors
-def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry_only, parent_pid, fault, seed,
-           controller) -> None:
+def _agent(
+    drone_id,
+    mission,
+    arena,
+    connect,
+    listen,
+    swarm,
+    launch_at,
+    odometry_only,
+    parent_pid,
+    fault,
+    seed,
+    controller,
+) -> None:
     from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
     from imavctl.runtime.realtime import AgentProcessOptions, run_agent_process
 
     check_swarm(swarm)
     for endpoint in [*connect, *listen]:
         check_endpoint(endpoint)
-    logging.basicConfig(level=os.environ.get("IMAVCTL_LOG", "WARNING"), format=f"agent {drone_id}: %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=os.environ.get("IMAVCTL_LOG", "WARNING"),
+        format=f"agent {drone_id}: %(levelname)s %(message)s",
+    )
     options = AgentProcessOptions(
         drone_id=drone_id,
         mission=mission,
@@ -50,7 +116,7 @@ def _agent(drone_id, mission, arena, connect, listen, swarm, launch_at, odometry
         launch_s=launch_at,
         parent_pid=parent_pid,
         use_localization=not odometry_only,
-        faults=list(fault),   # parsed, like the profile, by the process before it opens a session
+        faults=list(fault),  # parsed, like the profile, by the process before it opens a session
         seed=seed,
         controller=controller,
     )

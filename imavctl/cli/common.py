@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import functools
 import sys
-from typing import Any, Callable, TypeVar
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -20,7 +21,9 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 def print_error(error: ImavError) -> None:
     where = escape(f"{error.where}: ") if error.where else ""
-    stderr.print(f"[bold]{where}[/bold][bold red]error[/bold red]: {escape(error.message)}", highlight=False)
+    stderr.print(
+        f"[bold]{where}[/bold][bold red]error[/bold red]: {escape(error.message)}", highlight=False
+    )
     if error.hint:
         stderr.print(f"  [cyan]help[/cyan]: {escape(error.hint)}", highlight=False)
 

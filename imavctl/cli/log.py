@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -17,7 +16,7 @@ log_app = typer.Typer(help="Inspect and convert run logs (run.mcap).", no_args_i
 def export_command(
     run_dir: Path = typer.Argument(..., help="run directory (holds run.mcap) or a run.mcap file"),
     csv: bool = typer.Option(False, "--csv", help="write one CSV per drone and channel kind"),
-    out: Optional[Path] = typer.Option(None, "--out", help="output directory (default: RUN_DIR/csv)"),
+    out: Path | None = typer.Option(None, "--out", help="output directory (default: RUN_DIR/csv)"),
 ) -> None:
     """Export a run log; one CSV per drone and channel (drone1_truth.csv, drone1_events.csv ...)."""
     from imavctl.errors import UsageError

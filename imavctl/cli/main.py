@@ -23,17 +23,22 @@ from imavctl.cli import plan as _plan_cmd  # noqa: E402
 
 app.command("plan")(_plan_cmd.plan)
 from imavctl.cli import run as _run_cmd  # noqa: E402
+
 app.command("run")(_run_cmd.run)
 from imavctl.cli import agent_cmd as _agent_cmd  # noqa: E402
+
 app.command("agent")(_agent_cmd.agent)
 from imavctl.cli.report import report_command  # noqa: E402
+
 app.command("report")(report_command)
 from imavctl.cli import sweep as _sweep_cmd  # noqa: E402
 
 app.command("sweep")(_sweep_cmd.sweep)
 from imavctl.cli.log import log_app  # noqa: E402
+
 app.add_typer(log_app, name="log")
 from imavctl.cli.tune import tune_command as _tune_command  # noqa: E402
+
 app.command("tune")(_tune_command)
 
 

@@ -5,10 +5,10 @@ Exit 0 with the path, 1 when there is none (the reason names the blocking obstac
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.table import Table
@@ -38,7 +38,11 @@ def parse_xy(text: str, option: str) -> XY:
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ValueError
     except ValueError:
-        raise UsageError(f"{option} {text!r} is not a point", SourceLocation(option), hint=f"write it as X,Y in metres, e.g. {option} 6.35,-2.0") from None
+        raise UsageError(
+            f"{option} {text!r} is not a point",
+            SourceLocation(option),
+            hint=f"write it as X,Y in metres, e.g. {option} 6.35,-2.0",
+        ) from None
     return (x, y)
 
 
@@ -57,14 +61,16 @@ def path_report(arena: Arena, points: list[XY], z_m: float | None = None) -> dic
     obs = obstacles_from_arena(arena)
     infl = arena.drone.inflation_radius_m
     best = (math.inf, None, "")
-    for a, b in zip(points, points[1:]):
+    for a, b in itertools.pairwise(points):
         c, where, name = obs.segment_clearance(a, b)
         if c < best[0]:
             best = (c, where, name)
-    length = sum(math.dist(a, b) for a, b in zip(points, points[1:]))
+    length = sum(math.dist(a, b) for a, b in itertools.pairwise(points))
     return {
         "ok": True,
-        "waypoints": [[round(x, 3), round(y, 3)] + ([z_m] if z_m is not None else []) for x, y in points],
+        "waypoints": [
+            [round(x, 3), round(y, 3)] + ([z_m] if z_m is not None else []) for x, y in points
+        ],
         "length_m": round(length, 3),
         "min_clearance_m": round(best[0], 3) if math.isfinite(best[0]) else None,
         "min_clearance_to": best[2] or None,
@@ -79,7 +85,9 @@ def plan(
     arena: Path = typer.Option(..., "--arena", help="arena TOML file"),
     from_: str = typer.Option(..., "--from", help="start X,Y in metres"),
     to: str = typer.Option(..., "--to", help="goal X,Y in metres"),
-    drone: Optional[list[str]] = typer.Option(None, "--drone", help="another drone at X,Y (repeatable); all given drones count"),
+    drone: list[str] | None = typer.Option(
+        None, "--drone", help="another drone at X,Y (repeatable); all given drones count"
+    ),
     as_json: bool = typer.Option(False, "--json", help="print JSON"),
 ) -> None:
     """Plan one 2-D path on the GROUND-TRUTH arena (every pole, every window open).
@@ -100,14 +108,22 @@ def plan(
     infl = roadmap.inflation_m
     if not result.ok:
         if result.reason == "goal_occupied":
-            name, where, detail = result.blocking, result.where, f"the goal is inside the keep-out of {result.blocking} at ({result.where[0]:.2f}, {result.where[1]:.2f})"
+            name, where, detail = (
+                result.blocking,
+                result.where,
+                f"the goal is inside the keep-out of {result.blocking} at ({result.where[0]:.2f}, {result.where[1]:.2f})",
+            )
         elif result.reason in ("start_blocked", "goal_blocked"):
             point = start if result.reason == "start_blocked" else goal
             hit = window_at(world, point, 0.0)
-            name = hit[1].name if hit is not None and hit[1].width_m <= 2 * infl else result.blocking
+            name = (
+                hit[1].name if hit is not None and hit[1].width_m <= 2 * infl else result.blocking
+            )
             where = point
             which = "start" if result.reason == "start_blocked" else "goal"
-            detail = f"the {which} ({point[0]:.2f}, {point[1]:.2f}) is within {infl:.2f} m of {name}"
+            detail = (
+                f"the {which} ({point[0]:.2f}, {point[1]:.2f}) is within {infl:.2f} m of {name}"
+            )
             if hit is not None and name == hit[1].name:
                 detail += f" ({name} is {hit[1].width_m:.2f} m wide, the drone needs more than {2 * infl:.2f} m)"
         else:
@@ -115,15 +131,31 @@ def plan(
             if others and name is None:
                 detail = "other drones block every route"
         if as_json:
-            stdout.print_json(json.dumps({"ok": False, "reason": result.reason, "blocking": name, "where": list(where) if where else None, "detail": detail}))
+            stdout.print_json(
+                json.dumps(
+                    {
+                        "ok": False,
+                        "reason": result.reason,
+                        "blocking": name,
+                        "where": list(where) if where else None,
+                        "detail": detail,
+                    }
+                )
+            )
             raise typer.Exit(1)
-        raise NoPathError(f"no path from ({start[0]:g}, {start[1]:g}) to ({goal[0]:g}, {goal[1]:g}): {detail}", SourceLocation(str(arena)), hint="move the point away from the obstacle or check the arena's windows and poles")
+        raise NoPathError(
+            f"no path from ({start[0]:g}, {start[1]:g}) to ({goal[0]:g}, {goal[1]:g}): {detail}",
+            SourceLocation(str(arena)),
+            hint="move the point away from the obstacle or check the arena's windows and poles",
+        )
     report = path_report(world, list(result.points))
     report["cost"] = round(result.cost, 3)
     if as_json:
         stdout.print_json(json.dumps(report))
         return
-    stdout.print(f"[bold green]path[/bold green] from ({start[0]:g}, {start[1]:g}) to ({goal[0]:g}, {goal[1]:g}) in arena '{world.name}' (ground truth)")
+    stdout.print(
+        f"[bold green]path[/bold green] from ({start[0]:g}, {start[1]:g}) to ({goal[0]:g}, {goal[1]:g}) in arena '{world.name}' (ground truth)"
+    )
     table = Table(box=None, pad_edge=False)
     table.add_column("#", justify="right")
     table.add_column("x (m)", justify="right")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -12,8 +11,12 @@ from imavctl.cli.common import cli_errors, stdout
 
 @cli_errors
 def report_command(
-    run_dir: Path = typer.Argument(..., help="run directory (holds run.mcap and report.json) or a run.mcap"),
-    drone: Optional[int] = typer.Option(None, "--drone", help="drone of the localization figure (default: first)"),
+    run_dir: Path = typer.Argument(
+        ..., help="run directory (holds run.mcap and report.json) or a run.mcap"
+    ),
+    drone: int | None = typer.Option(
+        None, "--drone", help="drone of the localization figure (default: first)"
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="only print the paths written"),
 ) -> None:
     """Plot a run (arena overview, localization, tracking time series) and print its Table 1."""
@@ -24,8 +27,10 @@ def report_command(
     if drone is not None and drone not in run.drones:
         from imavctl.errors import UsageError
 
-        raise UsageError(f"drone {drone} is not in this run (it has {', '.join(map(str, run.drone_ids)) or 'none'})",
-                         hint="pick one of the drones listed")
+        raise UsageError(
+            f"drone {drone} is not in this run (it has {', '.join(map(str, run.drone_ids)) or 'none'})",
+            hint="pick one of the drones listed",
+        )
     paths = make_report(run.path, drone_id=drone, run=run)
     if not quiet:
         stdout.print(report_table(run.path, run=run))

@@ -7,7 +7,6 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -16,30 +15,106 @@ from imavctl.cli.common import cli_errors, stderr, stdout
 
 def run(
     mission: Path = typer.Argument(..., help="The .imav mission file."),
-    drones: int = typer.Option(1, "--drones", min=1, max=32, help="Number of drones: one agent process each."),
-    arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (default: the mission header's arena)."),
-    duration: Optional[float] = typer.Option(None, "--duration", min=0.1, help="Stop after this many mission seconds (default: until all landed or a safety timeout)."),
-    no_tui: bool = typer.Option(False, "--no-tui", help="Plain status lines every second instead of the live view."),
-    json_out: bool = typer.Option(False, "--json", help="Print report.json on stdout (status lines go to stderr)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default: runs/<mission>-run-n<drones>-<time>)."),
+    drones: int = typer.Option(
+        1, "--drones", min=1, max=32, help="Number of drones: one agent process each."
+    ),
+    arena: Path | None = typer.Option(
+        None, "--arena", help="Arena TOML (default: the mission header's arena)."
+    ),
+    duration: float | None = typer.Option(
+        None,
+        "--duration",
+        min=0.1,
+        help="Stop after this many mission seconds (default: until all landed or a safety timeout).",
+    ),
+    no_tui: bool = typer.Option(
+        False, "--no-tui", help="Plain status lines every second instead of the live view."
+    ),
+    json_out: bool = typer.Option(
+        False, "--json", help="Print report.json on stdout (status lines go to stderr)."
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="Run directory (default: runs/<mission>-run-n<drones>-<time>)."
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulated world's random streams."),
-    stagger: float = typer.Option(15.0, "--stagger", min=0.0, help="Seconds between launches (the paper launched every ~15 s)."),
-    swarm: str = typer.Option("swarm", "--swarm", help="Swarm name (Zenoh key prefix imav/<swarm>/...)."),
-    listen: Optional[str] = typer.Option(None, "--listen", help="World endpoint (default tcp/127.0.0.1:<free port>: loopback only). Use tcp/0.0.0.0:7447 to accept agents from other machines."),
-    external: list[int] = typer.Option([], "--external", help="Drone id whose agent runs elsewhere (`imavctl agent`); repeatable."),
-    record: bool = typer.Option(True, "--record/--no-record", help="Write DIR/run.mcap (ground truth, estimates, status, events)."),
-    controller: Optional[Path] = typer.Option(None, "--controller", help="Controller profile TOML for every agent (default: the original IMAV 2013 values; see `imavctl tune`)."),
-    camera: str = typer.Option("geometric", "--camera", help="geometric (marker observations) or render (640x360 frames sent as JPEG over Zenoh; each agent runs the real ArUco detector on them)."),
-    fault: list[str] = typer.Option([], "--fault", help="Inject a fault (repeatable), as in sim: silent:D@T, loss:P[@D], latency:S[~J] (agents); blind:D@T0-T1, battery:DxF, link:D@T0-T1 (drones). Times are mission seconds."),
+    stagger: float = typer.Option(
+        15.0,
+        "--stagger",
+        min=0.0,
+        help="Seconds between launches (the paper launched every ~15 s).",
+    ),
+    swarm: str = typer.Option(
+        "swarm", "--swarm", help="Swarm name (Zenoh key prefix imav/<swarm>/...)."
+    ),
+    listen: str | None = typer.Option(
+        None,
+        "--listen",
+        help="World endpoint (default tcp/127.0.0.1:<free port>: loopback only). Use tcp/0.0.0.0:7447 to accept agents from other machines.",
+    ),
+    external: list[int] = typer.Option(
+        [], "--external", help="Drone id whose agent runs elsewhere (`imavctl agent`); repeatable."
+    ),
+    record: bool = typer.Option(
+        True,
+        "--record/--no-record",
+        help="Write DIR/run.mcap (ground truth, estimates, status, events).",
+    ),
+    controller: Path | None = typer.Option(
+        None,
+        "--controller",
+        help="Controller profile TOML for every agent (default: the original IMAV 2013 values; see `imavctl tune`).",
+    ),
+    camera: str = typer.Option(
+        "geometric",
+        "--camera",
+        help="geometric (marker observations) or render (640x360 frames sent as JPEG over Zenoh; each agent runs the real ArUco detector on them).",
+    ),
+    fault: list[str] = typer.Option(
+        [],
+        "--fault",
+        help="Inject a fault (repeatable), as in sim: silent:D@T, loss:P[@D], latency:S[~J] (agents); blind:D@T0-T1, battery:DxF, link:D@T0-T1 (drones). Times are mission seconds.",
+    ),
 ) -> None:
     """Fly a mission on the wall clock: a World process plus one agent process per drone over Zenoh."""
-    _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record, fault,
-         camera, controller)
+    _run(
+        mission,
+        drones,
+        arena,
+        duration,
+        no_tui,
+        json_out,
+        out,
+        seed,
+        stagger,
+        swarm,
+        listen,
+        external,
+        record,
+        fault,
+        camera,
+        controller,
+    )
 
 
 @cli_errors
-def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger, swarm, listen, external, record, fault,
-         camera, controller):
+def _run(
+    mission,
+    drones,
+    arena,
+    duration,
+    no_tui,
+    json_out,
+    out,
+    seed,
+    stagger,
+    swarm,
+    listen,
+    external,
+    record,
+    fault,
+    camera,
+    controller,
+):
     from imavctl.comms.zenoh_bus import check_endpoint
     from imavctl.runtime.processes import LAND_ALL_TIMEOUT_S, RunOptions, SwarmLauncher
     from imavctl.tui.live import KeyReader, status_lines, swarm_view
@@ -49,10 +124,25 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
     from imavctl.dsl.compiler import load_mission
 
     graph, _arena = load_mission(mission, arena)
-    run_dir = out or Path("runs") / f"{graph.mission}-run-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"
-    options = RunOptions(mission=mission, arena=arena, drones=drones, duration_s=duration, seed=seed, stagger_s=stagger,
-                         swarm=swarm, listen=listen, out_dir=run_dir, record=record, external=set(external),
-                         faults=list(fault), camera=camera, controller=controller)
+    run_dir = (
+        out or Path("runs") / f"{graph.mission}-run-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
+    options = RunOptions(
+        mission=mission,
+        arena=arena,
+        drones=drones,
+        duration_s=duration,
+        seed=seed,
+        stagger_s=stagger,
+        swarm=swarm,
+        listen=listen,
+        out_dir=run_dir,
+        record=record,
+        external=set(external),
+        faults=list(fault),
+        camera=camera,
+        controller=controller,
+    )
     lines_out = stderr if json_out else stdout
     use_tui = not no_tui and stdout.is_terminal and not json_out
     events: dict[int, str] = {}
@@ -60,7 +150,9 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
 
     from imavctl.jit import prepare_kernels
 
-    launcher = SwarmLauncher(options)   # checks every option (faults, camera, profile) before anything starts
+    launcher = SwarmLauncher(
+        options
+    )  # checks every option (faults, camera, profile) before anything starts
     # compile here, once: N agent processes would otherwise all compile the same kernels at once
     prepare_kernels(stderr)
     with launcher:
@@ -68,13 +160,22 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
 
         def view():
             statuses, ages = launcher.snapshot()
-            return swarm_view(statuses, ages, drones, launcher.mission_time_s(), limit,
-                              title=f"imavctl run · {graph.mission} · {drones} drones · {launcher.world_endpoint}",
-                              events=events, message=message["text"])
+            return swarm_view(
+                statuses,
+                ages,
+                drones,
+                launcher.mission_time_s(),
+                limit,
+                title=f"imavctl run · {graph.mission} · {drones} drones · {launcher.world_endpoint}",
+                events=events,
+                message=message["text"],
+            )
 
         def print_lines() -> None:
             statuses, ages = launcher.snapshot()
-            for line in status_lines(statuses, ages, drones, launcher.mission_time_s(), limit, events):
+            for line in status_lines(
+                statuses, ages, drones, launcher.mission_time_s(), limit, events
+            ):
                 lines_out.print(line, markup=False, highlight=False)
 
         def on_key(command: str, target: int | None) -> None:
@@ -85,16 +186,20 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
                 launcher.land_all()
             else:
                 launcher.operator(target, command)
-            message["text"] = f"sent {command} to {'all drones' if target is None else f'drone {target}'}"
+            message["text"] = (
+                f"sent {command} to {'all drones' if target is None else f'drone {target}'}"
+            )
 
         def terminate(*_args) -> None:
-            raise KeyboardInterrupt     # SIGTERM/SIGHUP: the same orderly landing as Ctrl-C
+            raise KeyboardInterrupt  # SIGTERM/SIGHUP: the same orderly landing as Ctrl-C
 
         signal.signal(signal.SIGTERM, terminate)
         signal.signal(signal.SIGHUP, terminate)
         launcher.start()
         if not json_out:
-            stderr.print(f"world and {drones - len(external)} agent process(es) started; waiting for the agents…")
+            stderr.print(
+                f"world and {drones - len(external)} agent process(es) started; waiting for the agents…"
+            )
         launcher.wait_ready()
         launcher.start_clock()
         landing_deadline: float | None = None
@@ -119,7 +224,11 @@ def _run(mission, drones, arena, duration, no_tui, json_out, out, seed, stagger,
             if use_tui:
                 from rich.live import Live
 
-                with Live(view(), console=stdout, refresh_per_second=4, transient=False) as live, KeyReader(on_key):
+                with (
+                    Live(view(), console=stdout, refresh_per_second=4, transient=False) as live,
+                    KeyReader(on_key),
+                ):
+
                     def render() -> None:
                         live.update(view())
                         time.sleep(0.25)

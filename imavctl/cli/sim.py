@@ -7,7 +7,6 @@ import math
 import signal
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -38,26 +37,90 @@ def run_caption(report: dict) -> str:
 
 def sim(
     mission: Path = typer.Argument(..., help="The .imav mission file."),
-    arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (default: the mission header's arena under arenas/)."),
-    drones: int = typer.Option(1, "--drones", min=1, max=64, help="Number of drones (each takes off from the next pad)."),
+    arena: Path | None = typer.Option(
+        None, "--arena", help="Arena TOML (default: the mission header's arena under arenas/)."
+    ),
+    drones: int = typer.Option(
+        1, "--drones", min=1, max=64, help="Number of drones (each takes off from the next pad)."
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of every random stream of the run."),
-    duration: Optional[float] = typer.Option(None, "--duration", min=0.1, help="Cap on simulated seconds (default: until all landed or a safety timeout)."),
-    stagger: float = typer.Option(15.0, "--stagger", min=0.0, help="Seconds between launches (the paper launched every ~15 s)."),
-    controller: Optional[Path] = typer.Option(None, "--controller", help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`)."),
-    camera: str = typer.Option("geometric", "--camera", help="geometric (fast marker sensor) or render (640x360 frames + real ArUco detection)."),
-    fault: list[str] = typer.Option([], "--fault", help="Inject a fault (repeatable): silent:D@T, loss:P[@D], latency:S[~J], blind:D@T0-T1, battery:DxF, link:D@T0-T1."),
-    odometry_only: bool = typer.Option(False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default: runs/<mission>-s<seed>-n<drones>-<time>)."),
-    record: bool = typer.Option(True, "--record/--no-record", help="Write DIR/run.mcap (Foxglove-readable)."),
-    report: bool = typer.Option(False, "--report", help="Also write plots and report.md (imavctl report)."),
+    duration: float | None = typer.Option(
+        None,
+        "--duration",
+        min=0.1,
+        help="Cap on simulated seconds (default: until all landed or a safety timeout).",
+    ),
+    stagger: float = typer.Option(
+        15.0,
+        "--stagger",
+        min=0.0,
+        help="Seconds between launches (the paper launched every ~15 s).",
+    ),
+    controller: Path | None = typer.Option(
+        None,
+        "--controller",
+        help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`).",
+    ),
+    camera: str = typer.Option(
+        "geometric",
+        "--camera",
+        help="geometric (fast marker sensor) or render (640x360 frames + real ArUco detection).",
+    ),
+    fault: list[str] = typer.Option(
+        [],
+        "--fault",
+        help="Inject a fault (repeatable): silent:D@T, loss:P[@D], latency:S[~J], blind:D@T0-T1, battery:DxF, link:D@T0-T1.",
+    ),
+    odometry_only: bool = typer.Option(
+        False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="Run directory (default: runs/<mission>-s<seed>-n<drones>-<time>)."
+    ),
+    record: bool = typer.Option(
+        True, "--record/--no-record", help="Write DIR/run.mcap (Foxglove-readable)."
+    ),
+    report: bool = typer.Option(
+        False, "--report", help="Also write plots and report.md (imavctl report)."
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print report.json on stdout."),
 ) -> None:
     """Fly a mission in the simulator with the real agent code, faster than real time."""
-    _sim(mission, arena, drones, seed, duration, stagger, controller, camera, fault, odometry_only, out, record, report, json_out)
+    _sim(
+        mission,
+        arena,
+        drones,
+        seed,
+        duration,
+        stagger,
+        controller,
+        camera,
+        fault,
+        odometry_only,
+        out,
+        record,
+        report,
+        json_out,
+    )
 
 
 @cli_errors
-def _sim(mission, arena, drones, seed, duration, stagger, controller, camera, fault, odometry_only, out, record, report, json_out):
+def _sim(
+    mission,
+    arena,
+    drones,
+    seed,
+    duration,
+    stagger,
+    controller,
+    camera,
+    fault,
+    odometry_only,
+    out,
+    record,
+    report,
+    json_out,
+):
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.dsl.compiler import load_mission
     from imavctl.runtime.faults import parse_fault
@@ -73,7 +136,9 @@ def _sim(mission, arena, drones, seed, duration, stagger, controller, camera, fa
         )
     profile = load_controller_profile(controller) if controller is not None else None
     faults = [parse_fault(spec, drones) for spec in fault]
-    run_dir = out or Path("runs") / f"{graph.mission}-s{seed}-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"
+    run_dir = (
+        out or Path("runs") / f"{graph.mission}-s{seed}-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
     run_dir.mkdir(parents=True, exist_ok=True)
     options = SimOptions(
         drones=drones,
@@ -89,10 +154,17 @@ def _sim(mission, arena, drones, seed, duration, stagger, controller, camera, fa
     )
     from imavctl.jit import prepare_kernels
 
-    prepare_kernels(stderr)  # compiled before the clock starts, so the real-time factor is the sim's
+    prepare_kernels(
+        stderr
+    )  # compiled before the clock starts, so the real-time factor is the sim's
     with Progress(
-        TextColumn("[bold]sim[/bold] {task.description}"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
-        TimeElapsedColumn(), console=stderr, transient=True, disable=not stderr.is_terminal,
+        TextColumn("[bold]sim[/bold] {task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
+        TimeElapsedColumn(),
+        console=stderr,
+        transient=True,
+        disable=not stderr.is_terminal,
     ) as bar:
         task = bar.add_task(graph.mission, total=1.0)
 
@@ -105,7 +177,9 @@ def _sim(mission, arena, drones, seed, duration, stagger, controller, camera, fa
         finally:
             signal.signal(signal.SIGTERM, previous)
     result.report["run_dir"] = str(run_dir)
-    (run_dir / "report.json").write_text(json.dumps(result.report, indent=2, allow_nan=False) + "\n")
+    (run_dir / "report.json").write_text(
+        json.dumps(result.report, indent=2, allow_nan=False) + "\n"
+    )
     if report:
         from imavctl.analysis.report_md import make_report, report_table
 
@@ -123,8 +197,9 @@ def _sim(mission, arena, drones, seed, duration, stagger, controller, camera, fa
         stdout.print(run_caption(result.report))
         stdout.print(f"run directory: {run_dir}")
     if result.report.get("timed_out"):
-        stderr.print("[yellow]warning[/yellow]: the safety timeout stopped the run before every drone landed")
-
+        stderr.print(
+            "[yellow]warning[/yellow]: the safety timeout stopped the run before every drone landed"
+        )
 
 
 def _terminate(signum, frame):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.table import Table
@@ -15,13 +14,27 @@ from imavctl.cli.common import cli_errors, stderr, stdout
 
 def sweep(
     mission: Path = typer.Argument(..., help="The .imav mission file."),
-    drones: str = typer.Option("2..7", "--drones", help="Swarm sizes: a range 2..7 or a list 2,4,6."),
+    drones: str = typer.Option(
+        "2..7", "--drones", help="Swarm sizes: a range 2..7 or a list 2,4,6."
+    ),
     seeds: int = typer.Option(3, "--seeds", min=1, help="Seeds per swarm size (1..K)."),
-    jobs: Optional[int] = typer.Option(None, "--jobs", min=1, help="Worker processes (default: every core)."),
-    arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (default: from the mission header)."),
+    jobs: int | None = typer.Option(
+        None, "--jobs", min=1, help="Worker processes (default: every core)."
+    ),
+    arena: Path | None = typer.Option(
+        None, "--arena", help="Arena TOML (default: from the mission header)."
+    ),
     stagger: float = typer.Option(15.0, "--stagger", min=0.0, help="Seconds between launches."),
-    max_waiting: float = typer.Option(0.05, "--max-waiting", min=0.0, max=1.0, help="Waiting fraction above which a size is too crowded (default 5 %: the paper's \"almost with no interruptions\")."),
-    out: Path = typer.Option(Path("runs/sweep"), "--out", help="Output directory (CSV, JSON, PNG)."),
+    max_waiting: float = typer.Option(
+        0.05,
+        "--max-waiting",
+        min=0.0,
+        max=1.0,
+        help='Waiting fraction above which a size is too crowded (default 5 %: the paper\'s "almost with no interruptions").',
+    ),
+    out: Path = typer.Option(
+        Path("runs/sweep"), "--out", help="Output directory (CSV, JSON, PNG)."
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print the sweep JSON on stdout."),
 ) -> None:
     """How many drones fit? Completion, waiting, conflicts and separation per swarm size."""
@@ -38,7 +51,9 @@ def _sweep(mission, drones, seeds, jobs, arena, stagger, max_waiting, out, json_
     if max(counts) > len(arena_model.pads):
         from imavctl.errors import UsageError
 
-        raise UsageError(f"the arena has {len(arena_model.pads)} pads; --drones {drones} needs {max(counts)}")
+        raise UsageError(
+            f"the arena has {len(arena_model.pads)} pads; --drones {drones} needs {max(counts)}"
+        )
 
     def progress(done: int, total: int) -> None:
         stderr.print(f"sweep: {done}/{total} runs done", highlight=False)
@@ -47,21 +62,50 @@ def _sweep(mission, drones, seeds, jobs, arena, stagger, max_waiting, out, json_
     rows, recommendation = summarize(runs, max_waiting)
     paths = write_outputs(out, runs, rows, recommendation)
     if json_out:
-        print(json.dumps({"summary": rows, "recommendation": recommendation, "files": [str(p) for p in paths]}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "summary": rows,
+                    "recommendation": recommendation,
+                    "files": [str(p) for p in paths],
+                },
+                indent=2,
+            )
+        )
         return
     table = Table(title=f"swarm size sweep: {mission.name}, seeds 1..{seeds}")
-    for col in ("drones", "completion", "median makespan s", "waiting %", "conflicts/drone-min", "min sep m", "collisions", "timeouts"):
+    for col in (
+        "drones",
+        "completion",
+        "median makespan s",
+        "waiting %",
+        "conflicts/drone-min",
+        "min sep m",
+        "collisions",
+        "timeouts",
+    ):
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(
-            str(r["drones"]), f"{r['completion_rate'] * 100:.0f} %", _f(r["median_makespan_s"], 0),
+            str(r["drones"]),
+            f"{r['completion_rate'] * 100:.0f} %",
+            _f(r["median_makespan_s"], 0),
             _f(None if r["waiting_fraction"] is None else 100 * r["waiting_fraction"], 1),
-            _f(r["conflicts_per_drone_minute"], 2), _f(r["min_separation_m"], 2), str(r["collisions"]), str(r["timeouts"]),
+            _f(r["conflicts_per_drone_minute"], 2),
+            _f(r["min_separation_m"], 2),
+            str(r["collisions"]),
+            str(r["timeouts"]),
         )
     stdout.print(table)
-    stdout.print(f"recommended: [bold]{recommendation['drones']}[/bold] — {recommendation['reason']}")
+    stdout.print(
+        f"recommended: [bold]{recommendation['drones']}[/bold] — {recommendation['reason']}"
+    )
     stdout.print("files: " + ", ".join(str(p) for p in paths))
 
 
 def _f(value, digits):
-    return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else f"{value:.{digits}f}"
+    return (
+        "-"
+        if value is None or (isinstance(value, float) and not math.isfinite(value))
+        else f"{value:.{digits}f}"
+    )

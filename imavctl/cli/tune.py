@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import typer
 from rich.table import Table
@@ -22,32 +22,91 @@ DEFAULT_OUT = Path("tuned_controller.toml")
 
 
 def tune_command(
-    arena: Optional[Path] = typer.Option(None, "--arena", help="Arena TOML (its drone safety margin bounds the cross-track error)."),
-    mission: Optional[Path] = typer.Option(None, "--mission", help="Tune on this mission's legs (default: the representative IMAV 2013 lap)."),
-    out: Path = typer.Option(DEFAULT_OUT, "--out", help="Where to write the tuned controller profile (TOML)."),
-    base: Optional[Path] = typer.Option(None, "--base", help="Base controller profile (default: the packaged IMAV 2013 values)."),
-    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout instead of tables."),
-    max_yaw_rate: Optional[float] = typer.Option(None, "--max-yaw-rate", help="Yaw-rate limit in rad/s (default: from motion blur, 3 px / (564.4 px x 10 ms) = 0.53 rad/s)."),
-    max_speed: Optional[float] = typer.Option(None, "--max-speed", help="Optical-flow speed limit in m/s (default 2.0, ref 6.3; lower it for a practical bound)."),
-    exposure: Optional[float] = typer.Option(None, "--exposure", help="Camera exposure in s for the blur limits (default 0.010)."),
-    gains: bool = typer.Option(False, "--gains", help="Also tune the speed-loop PI gains (default: saturations + position kp)."),
-    no_cache: bool = typer.Option(False, "--no-cache", help="Solve even if a cached result exists (and do not store it)."),
-    cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Cache directory (default: $IMAVCTL_CACHE_DIR or ~/.cache/imavctl/tune)."),
-    sim_default: Optional[Path] = typer.Option(None, "--sim-default", help="report.json (or run dir) of `imavctl sim` with the default profile: print simulated next to predicted."),
-    sim_tuned: Optional[Path] = typer.Option(None, "--sim-tuned", help="report.json (or run dir) of `imavctl sim` with the tuned profile (same mission and seed)."),
-    simulate: int = typer.Option(0, "--simulate", min=0, max=20, help="Also fly --mission in `sim` with the default and the tuned profile on seeds 1..K (one drone) and print simulated next to predicted."),
+    arena: Path | None = typer.Option(
+        None, "--arena", help="Arena TOML (its drone safety margin bounds the cross-track error)."
+    ),
+    mission: Path | None = typer.Option(
+        None,
+        "--mission",
+        help="Tune on this mission's legs (default: the representative IMAV 2013 lap).",
+    ),
+    out: Path = typer.Option(
+        DEFAULT_OUT, "--out", help="Where to write the tuned controller profile (TOML)."
+    ),
+    base: Path | None = typer.Option(
+        None, "--base", help="Base controller profile (default: the packaged IMAV 2013 values)."
+    ),
+    json_out: bool = typer.Option(
+        False, "--json", help="Print the result as JSON on stdout instead of tables."
+    ),
+    max_yaw_rate: float | None = typer.Option(
+        None,
+        "--max-yaw-rate",
+        help="Yaw-rate limit in rad/s (default: from motion blur, 3 px / (564.4 px x 10 ms) = 0.53 rad/s).",
+    ),
+    max_speed: float | None = typer.Option(
+        None,
+        "--max-speed",
+        help="Optical-flow speed limit in m/s (default 2.0, ref 6.3; lower it for a practical bound).",
+    ),
+    exposure: float | None = typer.Option(
+        None, "--exposure", help="Camera exposure in s for the blur limits (default 0.010)."
+    ),
+    gains: bool = typer.Option(
+        False,
+        "--gains",
+        help="Also tune the speed-loop PI gains (default: saturations + position kp).",
+    ),
+    no_cache: bool = typer.Option(
+        False, "--no-cache", help="Solve even if a cached result exists (and do not store it)."
+    ),
+    cache_dir: Path | None = typer.Option(
+        None,
+        "--cache-dir",
+        help="Cache directory (default: $IMAVCTL_CACHE_DIR or ~/.cache/imavctl/tune).",
+    ),
+    sim_default: Path | None = typer.Option(
+        None,
+        "--sim-default",
+        help="report.json (or run dir) of `imavctl sim` with the default profile: print simulated next to predicted.",
+    ),
+    sim_tuned: Path | None = typer.Option(
+        None,
+        "--sim-tuned",
+        help="report.json (or run dir) of `imavctl sim` with the tuned profile (same mission and seed).",
+    ),
+    simulate: int = typer.Option(
+        0,
+        "--simulate",
+        min=0,
+        max=20,
+        help="Also fly --mission in `sim` with the default and the tuned profile on seeds 1..K (one drone) and print simulated next to predicted.",
+    ),
 ) -> None:
     """Tune the controller's saturations (and position gain) with IPOPT on the identified AR Drone model."""
-    _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir,
-          sim_default, sim_tuned, simulate)
+    _tune(
+        arena,
+        mission,
+        out,
+        base,
+        json_out,
+        max_yaw_rate,
+        max_speed,
+        exposure,
+        gains,
+        no_cache,
+        cache_dir,
+        sim_default,
+        sim_tuned,
+        simulate,
+    )
 
 
 def _simulate_both(graph, arena, default_profile, tuned_profile, seeds: int) -> tuple[dict, dict]:
     """Fly the mission with each profile on seeds 1..K; per_drone entries of all seeds pooled."""
     from imavctl.cli.common import stderr
-    from imavctl.runtime.lockstep import SimOptions, run_simulation
-
     from imavctl.jit import prepare_kernels
+    from imavctl.runtime.lockstep import SimOptions, run_simulation
 
     prepare_kernels(stderr)
     pooled = []
@@ -55,13 +114,25 @@ def _simulate_both(graph, arena, default_profile, tuned_profile, seeds: int) -> 
         per_drone, collisions, clearance = [], 0, []
         for seed in range(1, seeds + 1):
             stderr.print(f"tune: flying the {label} profile, seed {seed}", highlight=False)
-            report = run_simulation(graph, arena, SimOptions(drones=1, seed=seed, controller_profile=profile)).report
+            report = run_simulation(
+                graph, arena, SimOptions(drones=1, seed=seed, controller_profile=profile)
+            ).report
             per_drone += report["per_drone"]
             collisions += report["collisions"]
-            clearance += [d["min_obstacle_clearance_m"] for d in report["per_drone"] if d["min_obstacle_clearance_m"] is not None]
-        pooled.append({"per_drone": per_drone, "collisions": collisions,
-                       "min_obstacle_clearance_m": min(clearance) if clearance else None,
-                       "completed": sum(1 for d in per_drone if d["mission_completed"]), "runs": len(per_drone)})
+            clearance += [
+                d["min_obstacle_clearance_m"]
+                for d in report["per_drone"]
+                if d["min_obstacle_clearance_m"] is not None
+            ]
+        pooled.append(
+            {
+                "per_drone": per_drone,
+                "collisions": collisions,
+                "min_obstacle_clearance_m": min(clearance) if clearance else None,
+                "completed": sum(1 for d in per_drone if d["mission_completed"]),
+                "runs": len(per_drone),
+            }
+        )
     return pooled[0], pooled[1]
 
 
@@ -72,12 +143,17 @@ def _read_report(path: Path | None) -> dict | None:
     try:
         data = json.loads(file.read_text(encoding="utf-8"))
     except OSError as exc:
-        raise UsageError(f"cannot read sim report: {exc.strerror or exc}", SourceLocation(str(file))) from None
+        raise UsageError(
+            f"cannot read sim report: {exc.strerror or exc}", SourceLocation(str(file))
+        ) from None
     except ValueError as exc:
         raise UsageError(f"not a JSON sim report: {exc}", SourceLocation(str(file))) from None
     if not isinstance(data, dict) or not isinstance(data.get("per_drone"), list):
-        raise UsageError("not a sim report (no per_drone list)", SourceLocation(str(file)),
-                         hint="pass the report.json that `imavctl sim` writes in its run directory")
+        raise UsageError(
+            "not a sim report (no per_drone list)",
+            SourceLocation(str(file)),
+            hint="pass the report.json that `imavctl sim` writes in its run directory",
+        )
     return data
 
 
@@ -87,12 +163,26 @@ def _positive(name: str, value: float | None) -> None:
 
 
 @cli_errors
-def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure, gains, no_cache, cache_dir,
-          sim_default=None, sim_tuned=None, simulate=0) -> None:
+def _tune(
+    arena,
+    mission,
+    out,
+    base,
+    json_out,
+    max_yaw_rate,
+    max_speed,
+    exposure,
+    gains,
+    no_cache,
+    cache_dir,
+    sim_default=None,
+    sim_tuned=None,
+    simulate=0,
+) -> None:
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.arena.model import load_arena
-    from imavctl.tuning.problem import DEFAULT_FREE, TuneConstraints
     from imavctl.tuning.api import build_spec, compare_with_simulation, tune, write_profile
+    from imavctl.tuning.problem import DEFAULT_FREE, TuneConstraints
 
     _positive("--max-yaw-rate", max_yaw_rate)
     _positive("--max-speed", max_speed)
@@ -115,26 +205,47 @@ def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure
         updates["exposure_s"] = exposure
     constraints = TuneConstraints.model_validate(updates)
     free = list(DEFAULT_FREE) + (["speed_kp", "speed_ki"] if gains else [])
-    spec = build_spec(base_profile, arena=arena_model, graph=graph, mission_label=str(mission) if mission else None,
-                      max_yaw_rate_radps=max_yaw_rate, free=free, constraints=constraints)
+    spec = build_spec(
+        base_profile,
+        arena=arena_model,
+        graph=graph,
+        mission_label=str(mission) if mission else None,
+        max_yaw_rate_radps=max_yaw_rate,
+        free=free,
+        constraints=constraints,
+    )
     result = tune(spec, cache_dir=cache_dir, use_cache=not no_cache)
     if not result.success:
         raise ImavError(
             f"IPOPT did not find a feasible tuning ({result.status})",
             SourceLocation(str(mission) if mission else "tune"),
             hint="the constraints may be contradictory (e.g. --max-speed below 0.3 m/s, the slowest allowed "
-                 "v_at_max); relax them or check the base profile",
+            "v_at_max); relax them or check the base profile",
         )
     write_profile(result.profile, out)
     if simulate:
-        reports = _simulate_both(graph, arena_model, base_profile, load_controller_profile(out), simulate)
+        reports = _simulate_both(
+            graph, arena_model, base_profile, load_controller_profile(out), simulate
+        )
     comparison = compare_with_simulation(result.predicted_default, result.predicted_tuned, *reports)
     safety = None
     if simulate:
-        safety = {label: {k: r[k] for k in ("completed", "runs", "collisions", "min_obstacle_clearance_m")}
-                  for label, r in zip(("default", "tuned"), reports)}
+        safety = {
+            label: {
+                k: r[k] for k in ("completed", "runs", "collisions", "min_obstacle_clearance_m")
+            }
+            for label, r in zip(("default", "tuned"), reports)
+        }
     if json_out:
-        print(json.dumps(dict(result.to_json(), out=str(out), comparison=comparison, simulated_safety=safety), indent=2, allow_nan=False))
+        print(
+            json.dumps(
+                dict(
+                    result.to_json(), out=str(out), comparison=comparison, simulated_safety=safety
+                ),
+                indent=2,
+                allow_nan=False,
+            )
+        )
         return
     _render(result, out)
     if any(r is not None for r in reports):
@@ -143,8 +254,10 @@ def _tune(arena, mission, out, base, json_out, max_yaw_rate, max_speed, exposure
         from imavctl.cli.common import stdout
 
         for label, v in safety.items():
-            stdout.print(f"simulated {label}: {v['completed']}/{v['runs']} missions completed, "
-                         f"{v['collisions']} collisions, minimum obstacle clearance {_f(v['min_obstacle_clearance_m'])} m")
+            stdout.print(
+                f"simulated {label}: {v['completed']}/{v['runs']} missions completed, "
+                f"{v['collisions']} collisions, minimum obstacle clearance {_f(v['min_obstacle_clearance_m'])} m"
+            )
 
 
 def _render_comparison(rows: list[dict]) -> None:
@@ -152,10 +265,19 @@ def _render_comparison(rows: list[dict]) -> None:
     for col in ("metric", "pred def", "pred tuned", "pred chg", "sim def", "sim tuned", "sim chg"):
         table.add_column(col, justify="left" if col == "metric" else "right")
     for r in rows:
+
         def pct(v):
             return "-" if v is None else f"{100.0 * v:+.1f} %"
-        table.add_row(r["metric"], _f(r["predicted_default"]), _f(r["predicted_tuned"]), pct(r["predicted_change"]),
-                      _f(r["simulated_default"]), _f(r["simulated_tuned"]), pct(r["simulated_change"]))
+
+        table.add_row(
+            r["metric"],
+            _f(r["predicted_default"]),
+            _f(r["predicted_tuned"]),
+            pct(r["predicted_change"]),
+            _f(r["simulated_default"]),
+            _f(r["simulated_tuned"]),
+            pct(r["simulated_change"]),
+        )
     table.caption = "time: predicted legs time vs simulated mission completion time (same legs plus take-off and landing)"
     stdout.print(table)
 
@@ -180,7 +302,9 @@ def _render(result, out: Path) -> None:
     if result.cached:
         stderr.print(f"[green]cache hit[/green] ({result.key[:16]}): no solve, {result.cache_path}")
     else:
-        stderr.print(f"solved cold in {result.solve_time_s:.2f} s ({result.iterations} IPOPT iterations, {result.status})")
+        stderr.print(
+            f"solved cold in {result.solve_time_s:.2f} s ({result.iterations} IPOPT iterations, {result.status})"
+        )
     params = Table(title="Tuned parameters")
     for col in ("parameter", "default", "tuned", "change"):
         params.add_column(col, justify="left" if col == "parameter" else "right")
@@ -217,14 +341,26 @@ def _render(result, out: Path) -> None:
         perf.add_row(label, _f(a, digits), _f(b, digits), _pct(a, b))
     stdout.print(perf)
 
-    cons = Table(title="Constraints (margin = limit - value of the tuned profile; red: the default violates it)")
+    cons = Table(
+        title="Constraints (margin = limit - value of the tuned profile; red: the default violates it)"
+    )
     for col in ("constraint", "limit", "default", "tuned", "margin", "ok"):
         cons.add_column(col, justify="left" if col == "constraint" else "right")
     for row_d, row_t in zip(d["constraints"], t["constraints"]):
         ok = row_t["margin"] >= -1e-6
-        default_text = _f(row_d["value"]) if row_d["margin"] >= -1e-6 else f"[red]{_f(row_d['value'])}[/red]"
-        cons.add_row(f"{row_t['name']} [{row_t['unit']}]", _f(row_t["limit"]), default_text, _f(row_t["value"]),
-                     _f(row_t["margin"]), "[green]yes[/green]" if ok else "[red]NO[/red]")
+        default_text = (
+            _f(row_d["value"]) if row_d["margin"] >= -1e-6 else f"[red]{_f(row_d['value'])}[/red]"
+        )
+        cons.add_row(
+            f"{row_t['name']} [{row_t['unit']}]",
+            _f(row_t["limit"]),
+            default_text,
+            _f(row_t["value"]),
+            _f(row_t["margin"]),
+            "[green]yes[/green]" if ok else "[red]NO[/red]",
+        )
     stdout.print(cons)
-    stdout.print(f"wrote {out} (name {result.profile['name']!r}); fly it with "
-                 f"`imavctl sim MISSION --controller {out}`")
+    stdout.print(
+        f"wrote {out} (name {result.profile['name']!r}); fly it with "
+        f"`imavctl sim MISSION --controller {out}`"
+    )

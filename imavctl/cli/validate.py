@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.table import Table
@@ -21,7 +20,11 @@ from imavctl.errors import SourceLocation, UsageError
 
 
 def _print_diagnostics(result: CompileResult) -> None:
-    lines = result.source.replace("\r\n", "\n").replace("\r", "\n").split("\n") if result.source else None
+    lines = (
+        result.source.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+        if result.source
+        else None
+    )
     for d in result.diagnostics:
         _head, _, rest = render(d, lines).partition("\n")
         styled = Text()
@@ -53,10 +56,14 @@ def _print_summary(summary: MissionSummary, result: CompileResult) -> None:
     table.add_column()
     table.add_row("tasks", str(summary.tasks))
     table.add_row("waypoints", f"{summary.waypoints} ({summary.laps_waypoints} in laps)")
-    laps_note = f" (one lap of {summary.lap_length_m:.1f} m counted once)" if summary.laps_budget_s else ""
+    laps_note = (
+        f" (one lap of {summary.lap_length_m:.1f} m counted once)" if summary.laps_budget_s else ""
+    )
     table.add_row("path length", f"{summary.path_length_m:.1f} m{laps_note}")
     if summary.laps_budget_s:
-        table.add_row("laps", f"{summary.laps} in a {format_duration(summary.laps_budget_s)} budget")
+        table.add_row(
+            "laps", f"{summary.laps} in a {format_duration(summary.laps_budget_s)} budget"
+        )
     table.add_row(
         "estimated duration",
         f"{format_duration(summary.estimated_duration_s)} at {summary.cruise_speed_mps:g} m/s cruise speed",
@@ -67,11 +74,17 @@ def _print_summary(summary: MissionSummary, result: CompileResult) -> None:
 @cli_errors
 def validate(
     mission: Path = typer.Argument(..., help="the .imav mission file", show_default=False),
-    arena: Optional[Path] = typer.Option(
-        None, "--arena", help="arena TOML file (default: arenas/<name>.toml found from the mission header)"
+    arena: Path | None = typer.Option(
+        None,
+        "--arena",
+        help="arena TOML file (default: arenas/<name>.toml found from the mission header)",
     ),
-    as_json: bool = typer.Option(False, "--json", help="print one JSON document (diagnostics, valid, summary)"),
-    emit: Optional[str] = typer.Option(None, "--emit", help="'graph': print the compiled TaskGraph as JSON"),
+    as_json: bool = typer.Option(
+        False, "--json", help="print one JSON document (diagnostics, valid, summary)"
+    ),
+    emit: str | None = typer.Option(
+        None, "--emit", help="'graph': print the compiled TaskGraph as JSON"
+    ),
 ) -> None:
     """Check a mission: syntax, names, arena geometry, task order. Exit 0 valid, 1 findings, 2 usage."""
     if emit is not None and emit != "graph":
@@ -102,5 +115,10 @@ def validate(
             _print_summary(summary, result)
         if not result.valid:
             n = len(result.errors)
-            stderr.print(Text(f"{result.file}: {n} error{'s' if n != 1 else ''}, {len(result.warnings)} warning{'s' if len(result.warnings) != 1 else ''}", style="bold red"))
+            stderr.print(
+                Text(
+                    f"{result.file}: {n} error{'s' if n != 1 else ''}, {len(result.warnings)} warning{'s' if len(result.warnings) != 1 else ''}",
+                    style="bold red",
+                )
+            )
     raise typer.Exit(0 if result.valid else 1)

@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from imavctl.agent.messages import PoseShare
+from imavctl.messages import PoseShare
 
 
 class Bus(Protocol):
@@ -36,19 +36,21 @@ class LinkQuality:
 class InProcessNetwork:
     """The shared medium of a lockstep run: one queue per receiving agent."""
 
-    def __init__(self, drone_ids: list[int], rng: np.random.Generator, quality: LinkQuality | None = None):
+    def __init__(
+        self, drone_ids: list[int], rng: np.random.Generator, quality: LinkQuality | None = None
+    ):
         # per receiver: a heap of (deliver_at_s, order, message); tuples compare in C
         self._queues: dict[int, list[tuple[float, int, PoseShare]]] = {i: [] for i in drone_ids}
         self._rng = rng
         self._order = 0
         self.default_quality = quality or LinkQuality()
         self.sender_quality: dict[int, LinkQuality] = {}
-        self.silenced: set[int] = set()   # fault: agent goes silent (its messages vanish)
+        self.silenced: set[int] = set()  # fault: agent goes silent (its messages vanish)
         self.sent = 0
         self.dropped = 0
         self.now_s = 0.0
 
-    def endpoint(self, drone_id: int) -> "InProcessBus":
+    def endpoint(self, drone_id: int) -> InProcessBus:
         return InProcessBus(self, drone_id)
 
     def _send(self, message: PoseShare) -> None:

@@ -12,10 +12,12 @@ from __future__ import annotations
 import json
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
-from imavctl.agent.messages import (
+from imavctl.errors import MessageError, SourceLocation
+from imavctl.messages import (
     DroneCommand,
     FlightMode,
     MarkerObservation,
@@ -24,17 +26,16 @@ from imavctl.agent.messages import (
     Navdata,
     PoseShare,
 )
-from imavctl.errors import MessageError, SourceLocation
 
 SCHEMA_VERSION = 1
-MAX_MESSAGE_BYTES = 64 * 1024       # a status with 16 neighbours is ~2 KiB; anything huge is garbage
-MAX_OBSERVATIONS = 128              # markers seen in one frame (the IMAV arena has 40)
+MAX_MESSAGE_BYTES = 64 * 1024  # a status with 16 neighbours is ~2 KiB; anything huge is garbage
+MAX_OBSERVATIONS = 128  # markers seen in one frame (the IMAV arena has 40)
 MAX_DICT_DEPTH = 6
 MAX_LIST_ITEMS = 256
 MAX_STRING_CHARS = 512
 MAX_DRONE_ID = 999
-MAX_ABS_POSITION_M = 1.0e4          # any arena is far smaller
-MAX_ABS_ANGLE_RAD = 100.0           # angles need not be wrapped, but must be sane
+MAX_ABS_POSITION_M = 1.0e4  # any arena is far smaller
+MAX_ABS_ANGLE_RAD = 100.0  # angles need not be wrapped, but must be sane
 MAX_ABS_SPEED_MPS = 100.0
 MAX_TIME_S = 1.0e9
 MAX_SEQ = 2**53
@@ -46,7 +47,10 @@ CONTROL_COMMANDS = ("start", "stop")
 
 
 def _fail(tag: str, name: str, why: str) -> MessageError:
-    return MessageError(f"malformed {tag} message: field {name!r} {why}", SourceLocation("<bus>", key=f"{tag}.{name}"))
+    return MessageError(
+        f"malformed {tag} message: field {name!r} {why}",
+        SourceLocation("<bus>", key=f"{tag}.{name}"),
+    )
 
 
 def _number(lo: float, hi: float) -> Callable[[str, str, Any], float]:
@@ -225,7 +229,9 @@ def _observations(tag: str, name: str, value: Any) -> tuple[MarkerObservation, .
     out = []
     for i, item in enumerate(value):
         fields = _fields(f"{tag}.{name}[{i}]", item, OBSERVATION_SPEC)
-        out.append(MarkerObservation(fields["marker_id"], fields["pose_in_drone"], fields["range_m"]))
+        out.append(
+            MarkerObservation(fields["marker_id"], fields["pose_in_drone"], fields["range_m"])
+        )
     return tuple(out)
 
 
@@ -234,7 +240,7 @@ CAMERA_SPEC: dict[str, Check] = {"time_s": TIME, "observations": _observations}
 OPERATOR_SPEC: dict[str, Check] = {"command": _choice(OPERATOR_COMMANDS)}
 
 CLOCK_SPEC: dict[str, Check] = {
-    "time_s": TIME,                     # world (mission) time when sent
+    "time_s": TIME,  # world (mission) time when sent
     "running": _boolean,
     "stopping": _boolean,
     "n_drones": _integer(0, MAX_DRONE_ID + 1),
@@ -243,7 +249,11 @@ CLOCK_SPEC: dict[str, Check] = {
 CONTROL_SPEC: dict[str, Check] = {"command": _choice(CONTROL_COMMANDS)}
 
 STATUS_SPEC: dict[str, Check] = {"status": _record({"drone_id": DRONE_ID})}
-SUMMARY_SPEC: dict[str, Check] = {"drone_id": DRONE_ID, "pid": _integer(0, 2**31), "summary": _record({})}
+SUMMARY_SPEC: dict[str, Check] = {
+    "drone_id": DRONE_ID,
+    "pid": _integer(0, 2**31),
+    "summary": _record({}),
+}
 WORLD_REPORT_SPEC: dict[str, Check] = {"report": _record({})}
 
 
@@ -300,7 +310,7 @@ def jsonable(value: Any) -> Any:
         return value if math.isfinite(value) else None
     if isinstance(value, (str, int, bool)) or value is None:
         return value
-    if hasattr(value, "value") and isinstance(getattr(value, "value"), (str, int)):
+    if hasattr(value, "value") and isinstance(value.value, (str, int)):
         return value.value
     if isinstance(value, dict):
         return {str(k): jsonable(v) for k, v in value.items()}
@@ -309,7 +319,7 @@ def jsonable(value: Any) -> Any:
     if hasattr(value, "__dataclass_fields__"):
         return {name: jsonable(getattr(value, name)) for name in value.__dataclass_fields__}
     try:
-        return jsonable(float(value))   # numpy scalars
+        return jsonable(float(value))  # numpy scalars
     except (TypeError, ValueError):
         return str(value)
 
@@ -336,18 +346,35 @@ def _enc_camera(obj: MarkerObservations) -> dict[str, Any]:
     return {
         "time_s": obj.time_s,
         "observations": [
-            {"marker_id": o.marker_id, "pose_in_drone": [float(v) for v in o.pose_in_drone], "range_m": o.range_m}
+            {
+                "marker_id": o.marker_id,
+                "pose_in_drone": [float(v) for v in o.pose_in_drone],
+                "range_m": o.range_m,
+            }
             for o in obj.observations
         ],
     }
 
 
 # tag -> (python type, spec, encoder, constructor)
-_TYPES: dict[str, tuple[type, dict[str, Check], Callable[[Any], dict[str, Any]], Callable[[dict[str, Any]], Any]]] = {
+_TYPES: dict[
+    str,
+    tuple[type, dict[str, Check], Callable[[Any], dict[str, Any]], Callable[[dict[str, Any]], Any]],
+] = {
     "pose": (PoseShare, POSE_SPEC, _enc_dc, _dc(PoseShare)),
-    "navdata": (Navdata, NAVDATA_SPEC, _enc_navdata, lambda f: Navdata(**{**f, "mode": FlightMode(f["mode"])})),
+    "navdata": (
+        Navdata,
+        NAVDATA_SPEC,
+        _enc_navdata,
+        lambda f: Navdata(**{**f, "mode": FlightMode(f["mode"])}),
+    ),
     "cmd": (DroneCommand, COMMAND_SPEC, _enc_dc, _dc(DroneCommand)),
-    "mode": (ModeCommand, MODE_SPEC, lambda m: {"mode": ModeCommand(m).value}, lambda f: ModeCommand(f["mode"])),
+    "mode": (
+        ModeCommand,
+        MODE_SPEC,
+        lambda m: {"mode": ModeCommand(m).value},
+        lambda f: ModeCommand(f["mode"]),
+    ),
     "camera": (MarkerObservations, CAMERA_SPEC, _enc_camera, _dc(MarkerObservations)),
     "operator": (OperatorCommand, OPERATOR_SPEC, _enc_dc, _dc(OperatorCommand)),
     "clock": (WorldClock, CLOCK_SPEC, _enc_dc, _dc(WorldClock)),
@@ -371,8 +398,10 @@ def encode(message: Any) -> bytes:
     _cls, spec, encoder, _build = _TYPES[tag]
     payload = encoder(message)
     try:
-        _fields(tag, payload, spec)     # never put on the wire what the receiver would reject
-        data = json.dumps({"t": tag, "v": SCHEMA_VERSION, "d": payload}, separators=(",", ":"), allow_nan=False)
+        _fields(tag, payload, spec)  # never put on the wire what the receiver would reject
+        data = json.dumps(
+            {"t": tag, "v": SCHEMA_VERSION, "d": payload}, separators=(",", ":"), allow_nan=False
+        )
     except (TypeError, ValueError) as exc:
         raise MessageError(f"cannot encode {tag} message: {exc}") from None
     raw = data.encode("utf-8")
@@ -387,7 +416,7 @@ def decode(raw: bytes | bytearray | memoryview, expect: str | None = None) -> An
         return _decode(raw, expect)
     except MessageError:
         raise
-    except Exception as exc:  # noqa: BLE001 - the contract: only MessageError escapes
+    except Exception as exc:
         raise MessageError(f"malformed message: {type(exc).__name__}: {exc}"[:300]) from None
 
 
@@ -403,7 +432,9 @@ def _decode(raw: Any, expect: str | None) -> Any:
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise MessageError(f"malformed message: not valid JSON ({str(exc)[:80]})") from None
     if not isinstance(envelope, dict) or set(envelope) != {"t", "v", "d"}:
-        raise MessageError('malformed message: must be an object with exactly the keys "t", "v" and "d"')
+        raise MessageError(
+            'malformed message: must be an object with exactly the keys "t", "v" and "d"'
+        )
     tag = envelope["t"]
     if not isinstance(tag, str) or tag not in _TYPES:
         raise MessageError(f"malformed message: unknown type tag {_short(tag)}")
@@ -437,7 +468,7 @@ MAX_FRAME_SIDE_PX = 4096
 
 def encode_frame(time_s: float, image: Any) -> bytes:
     """A grayscale uint8 frame and its capture time as one binary message."""
-    import cv2   # lazily: every process imports the codec, only camera-in-the-loop runs need OpenCV
+    import cv2  # lazily: every process imports the codec, only camera-in-the-loop runs need OpenCV
     import numpy as np
 
     if not isinstance(image, np.ndarray) or image.ndim != 2 or image.dtype != np.uint8:
@@ -469,7 +500,9 @@ def decode_frame(raw: bytes | bytearray | memoryview) -> tuple[float, Any]:
         if len(raw) > MAX_FRAME_BYTES:
             raise MessageError(f"malformed frame: {len(raw)} bytes, more than {MAX_FRAME_BYTES}")
         if len(raw) <= size or raw[:4] != FRAME_MAGIC:
-            raise MessageError("malformed frame: no IMF1 header (not a camera frame, or another version)")
+            raise MessageError(
+                "malformed frame: no IMF1 header (not a camera frame, or another version)"
+            )
         _magic, time_s, width, height = struct.unpack_from(FRAME_HEADER, raw)
         if not math.isfinite(time_s) or not 0.0 <= time_s <= MAX_TIME_S:
             raise MessageError(f"malformed frame: time {time_s!r}")
@@ -479,9 +512,11 @@ def decode_frame(raw: bytes | bytearray | memoryview) -> tuple[float, Any]:
         if image is None:
             raise MessageError("malformed frame: the JPEG data does not decode")
         if image.shape != (height, width):
-            raise MessageError(f"malformed frame: header says {width}x{height}, the image is {image.shape[1]}x{image.shape[0]}")
+            raise MessageError(
+                f"malformed frame: header says {width}x{height}, the image is {image.shape[1]}x{image.shape[0]}"
+            )
         return time_s, image
     except MessageError:
         raise
-    except Exception as exc:  # noqa: BLE001 - the contract: only MessageError escapes
+    except Exception as exc:
         raise MessageError(f"malformed frame: {type(exc).__name__}: {exc}"[:300]) from None

@@ -11,6 +11,7 @@ same process find each other, and a short lease so a dead peer's links close wit
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -18,20 +19,21 @@ import math
 import re
 import threading
 from collections import deque
-from typing import Any, Callable, Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import zenoh
 
-from imavctl.agent.messages import PoseShare
 from imavctl.comms import codec
 from imavctl.errors import MessageError, UsageError
+from imavctl.messages import PoseShare
 
 log = logging.getLogger("imavctl.comms")
 
 DEFAULT_PORT = 7447
 DEFAULT_LISTEN = f"tcp/127.0.0.1:{DEFAULT_PORT}"
-LEASE_MS = 1000                      # Zenoh default 10 s: too slow to notice a killed peer
-KEEP_ALIVE = 4                       # keep-alives per lease
+LEASE_MS = 1000  # Zenoh default 10 s: too slow to notice a killed peer
+KEEP_ALIVE = 4  # keep-alives per lease
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 _SWARM_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|quic|tls|ws)/\S+:\d{1,5}$")
@@ -39,15 +41,19 @@ _ENDPOINT_RE = re.compile(r"^(tcp|udp|quic|tls|ws)/\S+:\d{1,5}$")
 
 def check_swarm(swarm: str) -> str:
     if not _SWARM_RE.match(swarm):
-        raise UsageError(f"swarm name {swarm!r} is not a valid name",
-                         hint="use 1-32 letters, digits, '_' or '-' (it becomes part of Zenoh keys)")
+        raise UsageError(
+            f"swarm name {swarm!r} is not a valid name",
+            hint="use 1-32 letters, digits, '_' or '-' (it becomes part of Zenoh keys)",
+        )
     return swarm
 
 
 def check_endpoint(endpoint: str) -> str:
     if not _ENDPOINT_RE.match(endpoint):
-        raise UsageError(f"Zenoh endpoint {endpoint!r} is not of the form <proto>/<host>:<port>",
-                         hint="for example tcp/127.0.0.1:7447 or tcp/192.168.1.10:7447")
+        raise UsageError(
+            f"Zenoh endpoint {endpoint!r} is not of the form <proto>/<host>:<port>",
+            hint="for example tcp/127.0.0.1:7447 or tcp/192.168.1.10:7447",
+        )
     return endpoint
 
 
@@ -63,8 +69,9 @@ def drone_of_key(key_expr: str) -> int | None:
     return None
 
 
-def session_config(connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_LISTEN,),
-                   lease_ms: int = LEASE_MS) -> zenoh.Config:
+def session_config(
+    connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_LISTEN,), lease_ms: int = LEASE_MS
+) -> zenoh.Config:
     """A peer config: explicit endpoints, no multicast scouting, gossip on, short lease."""
     connect = [check_endpoint(e) for e in connect]
     listen = [check_endpoint(e) for e in listen]
@@ -89,14 +96,13 @@ def _init_zenoh_log() -> None:
     global _LOG_READY
     if not _LOG_READY:
         _LOG_READY = True
-        try:
+        with contextlib.suppress(Exception):
             zenoh.init_log_from_env_or("error")
-        except Exception:  # noqa: BLE001 - a logger already installed is fine
-            pass
 
 
-def open_session(connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_LISTEN,),
-                 lease_ms: int = LEASE_MS) -> zenoh.Session:
+def open_session(
+    connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_LISTEN,), lease_ms: int = LEASE_MS
+) -> zenoh.Session:
     """Open a Zenoh peer session; use it as a context manager (``with open_session(...) as s``)
     so it is always closed: an unclosed session keeps threads alive and the process hangs at exit."""
     config = session_config(connect, listen, lease_ms)
@@ -104,8 +110,10 @@ def open_session(connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_L
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
-        raise UsageError(f"cannot open a Zenoh session (listen {list(listen)}, connect {list(connect)}): {exc}",
-                         hint="is the port already in use? choose another with --port/--listen") from None
+        raise UsageError(
+            f"cannot open a Zenoh session (listen {list(listen)}, connect {list(connect)}): {exc}",
+            hint="is the port already in use? choose another with --port/--listen",
+        ) from None
 
 
 class RejectCounter:
@@ -126,8 +134,13 @@ class RejectCounter:
             log.warning("%s: rejected message #%d on %s: %s", self.where, n, key_expr, error)
 
 
-def subscribe_decoded(session: zenoh.Session, key_expr: str, expect: str | tuple[str, ...],
-                      handler: Callable[[str, Any], None], rejects: RejectCounter) -> Any:
+def subscribe_decoded(
+    session: zenoh.Session,
+    key_expr: str,
+    expect: str | tuple[str, ...],
+    handler: Callable[[str, Any], None],
+    rejects: RejectCounter,
+) -> Any:
     """Subscribe; decode each sample strictly, hand good ones to ``handler(key, message)``.
 
     Runs on a Zenoh thread: nothing raised here may escape (it would kill delivery)."""
@@ -140,11 +153,13 @@ def subscribe_decoded(session: zenoh.Session, key_expr: str, expect: str | tuple
             key_text = str(sample.key_expr)
             message = codec.decode(sample.payload.to_bytes())
             if type(message) not in tags:
-                raise MessageError(f"expected a {'/'.join(expected)} message here, got {type(message).__name__}")
+                raise MessageError(
+                    f"expected a {'/'.join(expected)} message here, got {type(message).__name__}"
+                )
             handler(key_text, message)
         except MessageError as err:
             rejects.reject(key_text, err)
-        except Exception as exc:  # noqa: BLE001 - a handler bug must not stop delivery
+        except Exception as exc:
             rejects.reject(key_text, f"handler failed: {type(exc).__name__}: {exc}")
 
     return session.declare_subscriber(key_expr, callback)
@@ -167,7 +182,9 @@ class ZenohBus:
         self.published = 0
         self.unsendable = 0
         self._publisher = session.declare_publisher(key(swarm, drone_id, "pose"))
-        self._subscriber = subscribe_decoded(session, key(swarm, "*", "pose"), "pose", self._on_pose, self._rejects)
+        self._subscriber = subscribe_decoded(
+            session, key(swarm, "*", "pose"), "pose", self._on_pose, self._rejects
+        )
 
     @property
     def rejected(self) -> int:
@@ -180,7 +197,9 @@ class ZenohBus:
     def _on_pose(self, key_expr: str, message: PoseShare) -> None:
         sender = drone_of_key(key_expr)
         if sender != message.drone_id:
-            raise MessageError(f"pose from drone {message.drone_id} published on the key of drone {sender}")
+            raise MessageError(
+                f"pose from drone {message.drone_id} published on the key of drone {sender}"
+            )
         if message.drone_id == self.drone_id:
             return
         with self._lock:
@@ -191,7 +210,9 @@ class ZenohBus:
         """Send; an unencodable pose (NaN from a diverged estimate) is counted and not sent:
         the others then see this agent go silent, which is the truth about it."""
         if math.isfinite(message.yaw_rad) and abs(message.yaw_rad) > math.pi:
-            message = dataclasses.replace(message, yaw_rad=math.remainder(message.yaw_rad, math.tau))
+            message = dataclasses.replace(
+                message, yaw_rad=math.remainder(message.yaw_rad, math.tau)
+            )
         try:
             raw = codec.encode(message)
         except MessageError as err:
@@ -210,7 +231,5 @@ class ZenohBus:
 
     def close(self) -> None:
         for entity in (self._subscriber, self._publisher):
-            try:
+            with contextlib.suppress(Exception):
                 entity.undeclare()
-            except Exception:  # noqa: BLE001 - already closed with its session
-                pass

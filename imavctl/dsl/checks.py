@@ -48,9 +48,7 @@ def _cross(ax: float, ay: float, bx: float, by: float) -> float:
     return ax * by - ay * bx
 
 
-def _segment_crossing(
-    p: tuple[float, float], q: tuple[float, float], wall: Wall
-) -> float | None:
+def _segment_crossing(p: tuple[float, float], q: tuple[float, float], wall: Wall) -> float | None:
     """Distance along the wall where segment p->q crosses its centre line (None if it does not)."""
     a, b = wall.start, wall.end
     rx, ry = q[0] - p[0], q[1] - p[1]
@@ -80,7 +78,11 @@ def _window_text(wall: Wall, window: Window) -> str:
 
 
 def _altitude_problem(
-    wall: Wall, window: Window, altitude_m: float | None, crossing: tuple[float, float], routed: bool
+    wall: Wall,
+    window: Window,
+    altitude_m: float | None,
+    crossing: tuple[float, float],
+    routed: bool,
 ) -> LegProblem | None:
     if altitude_m is None or not math.isfinite(altitude_m):
         return None
@@ -123,14 +125,21 @@ def check_leg(
         inside = next((w for w in wall.windows if w.from_m <= along <= w.to_m), None)
         if inside is not None and inside.width_m <= need:
             if fitting:
-                best = min(fitting, key=lambda ww: math.dist(crossing, ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2)))
+                best = min(
+                    fitting,
+                    key=lambda ww: math.dist(
+                        crossing, ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2)
+                    ),
+                )
                 centre = best[0].point_at((best[1].from_m + best[1].to_m) / 2)
                 hint = (
                     f"go through {_window_text(*best)} instead: e.g. add a goto to a point in front of it, "
                     f"near {fmt_xy((centre[0], centre[1] - 1.0 if start_xy[1] < centre[1] else centre[1] + 1.0))}"
                 )
             else:
-                hint = "no window of this arena is wide enough; fly a smaller drone or widen a window"
+                hint = (
+                    "no window of this arena is wide enough; fly a smaller drone or widen a window"
+                )
             return LegProblem(
                 "E303",
                 f"this leg goes through {inside.name}, which is {_fmt(inside.width_m)} m wide: too small for the "
@@ -156,7 +165,8 @@ def check_leg(
                 crossing,
             )
         best_wall, best = min(
-            fitting, key=lambda ww: math.dist(crossing, ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2))
+            fitting,
+            key=lambda ww: math.dist(crossing, ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2)),
         )
         problem = _altitude_problem(best_wall, best, altitude_m, crossing, routed=True)
         if problem:
@@ -193,10 +203,7 @@ class PointChecker:
         if clearance >= self.radius_m:
             return None
         what = f"pole {name}" if name in self.arena.pole_by_name else name
-        if clearance < 0:
-            where = f"inside {what}"
-        else:
-            where = f"{_fmt(clearance)} m from {what}"
+        where = f"inside {what}" if clearance < 0 else f"{_fmt(clearance)} m from {what}"
         return PointProblem(
             "E302",
             f"point {fmt_xy(xy)} is {where}; the drone needs {_fmt(self.radius_m)} m of clearance "
@@ -220,7 +227,9 @@ def check_leg_reachable(
         return problem
     if math.dist(start_xy, end_xy) < 1e-6:
         return None
-    from imavctl.planning.reachability import check_leg as roadmap_check  # roadmap built once, cached
+    from imavctl.planning.reachability import (
+        check_leg as roadmap_check,
+    )  # roadmap built once, cached
 
     result = roadmap_check(arena, start_xy, end_xy)
     if result.reachable:
@@ -229,7 +238,11 @@ def check_leg_reachable(
     return LegProblem(
         "E306",
         f"no flyable path for this leg: {result.detail}"
-        + (f" (blocked by {result.blocking})" if result.blocking and result.blocking not in result.detail else ""),
+        + (
+            f" (blocked by {result.blocking})"
+            if result.blocking and result.blocking not in result.detail
+            else ""
+        ),
         f"try `imavctl plan --arena <arena> --from {start_xy[0]:.2f},{start_xy[1]:.2f} --to {end_xy[0]:.2f},{end_xy[1]:.2f}`, "
         "or add an intermediate point on a free route",
         result.blocking or "",

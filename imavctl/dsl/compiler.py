@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import difflib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from pydantic import ValidationError
 
@@ -42,7 +42,10 @@ from imavctl.errors import ConfigError, ImavError, SourceLocation, UsageError
 # Range checks of mission settings (the schema only says > 0); origins in the comments.
 OFFLINE_TIMEOUT_RANGE_S = (0.5, 60.0)  # paper: 5 s; original code: 2 s; < 0.5 s would flap at 20 Hz
 OFFLINE_GRACE_RANGE_S = (0.0, 600.0)
-CRUISE_SPEED_RANGE_MPS = (0.05, 3.0)  # original vxy_max 0.7 m/s; the AR Drone flies ~4 m/s at full tilt
+CRUISE_SPEED_RANGE_MPS = (
+    0.05,
+    3.0,
+)  # original vxy_max 0.7 m/s; the AR Drone flies ~4 m/s at full tilt
 TOLERANCE_RANGE_M = (0.01, 5.0)
 TOLERANCE_RANGE_DEG = (0.1, 180.0)
 
@@ -132,7 +135,10 @@ def did_you_mean(name: str, candidates: list[str]) -> str | None:
     lowered = {c.lower(): c for c in candidates}
     if name.lower() in lowered:
         return f"'{lowered[name.lower()]}'"
-    scored = [(difflib.SequenceMatcher(None, name.lower(), low).ratio(), orig) for low, orig in lowered.items()]
+    scored = [
+        (difflib.SequenceMatcher(None, name.lower(), low).ratio(), orig)
+        for low, orig in lowered.items()
+    ]
     cutoff = 0.5 if len(name) <= 3 else 0.6
     good = [(score, orig) for score, orig in scored if score >= cutoff]
     if not good:
@@ -171,12 +177,18 @@ class _Compiler:
     arena: Arena | None
     header_arena_ok: bool = True
     diags: list[Diagnostic] = field(default_factory=list)
-    points: dict[str, tuple[ast.PointDef, tuple[float, float, float | None]]] = field(default_factory=dict)
+    points: dict[str, tuple[ast.PointDef, tuple[float, float, float | None]]] = field(
+        default_factory=dict
+    )
     altitude_m: float = MissionSettings().altitude_m
-    bad_points: set[str] = field(default_factory=set)  # defined with an invalid value (already reported)
+    bad_points: set[str] = field(
+        default_factory=set
+    )  # defined with an invalid value (already reported)
     leg_check: Callable[..., LegProblem | None] = check_leg_reachable
 
-    def report(self, code: str, message: str, span: ast.SrcSpan | None, hint: str | None = None) -> None:
+    def report(
+        self, code: str, message: str, span: ast.SrcSpan | None, hint: str | None = None
+    ) -> None:
         self.diags.append(Diagnostic(code, message, span, hint, self.file))
 
     # -- values ------------------------------------------------------------------------------
@@ -196,7 +208,12 @@ class _Compiler:
         if not self.finite(q, what):
             return None
         if q.value <= 0:
-            self.report("E202", f"{what} must be greater than zero, got {q.raw!r}", q.span, "e.g. `hover 1 s` or `laps for 5 min:`")
+            self.report(
+                "E202",
+                f"{what} must be greater than zero, got {q.raw!r}",
+                q.span,
+                "e.g. `hover 1 s` or `laps for 5 min:`",
+            )
             return None
         return q.value
 
@@ -205,7 +222,11 @@ class _Compiler:
             return None
         ceiling = self.arena.bounds.ceiling_m if self.arena else None
         if q.value <= 0 or (ceiling is not None and q.value >= ceiling):
-            top = f"the {_fmt(ceiling)} m ceiling of arena '{self.arena.name}'" if self.arena else "the ceiling"
+            top = (
+                f"the {_fmt(ceiling)} m ceiling of arena '{self.arena.name}'"
+                if self.arena
+                else "the ceiling"
+            )
             self.report(
                 "E203",
                 f"{what} {_fmt(q.value)} m is not between 0 and {top}",
@@ -240,7 +261,9 @@ class _Compiler:
             hint = "define it first with `point NAME = (x, y)`"
         self.report("E104", f"unknown {kind} '{ref.name}'", ref.span, hint)
 
-    def resolve_point(self, target: ast.Target) -> tuple[tuple[float, float, float | None] | None, str | None]:
+    def resolve_point(
+        self, target: ast.Target
+    ) -> tuple[tuple[float, float, float | None] | None, str | None]:
         """Coordinates (z None = mission altitude) and the point's name, or None on error."""
         if isinstance(target, ast.PointLit):
             ok = self.finite(target.x, "coordinate") & self.finite(target.y, "coordinate")
@@ -284,7 +307,11 @@ class _Compiler:
                 yaw = 180.0
             return LookAt(kind="direction", yaw_deg=yaw)
         target = look.target
-        if isinstance(target, ast.NameRef) and self.arena is not None and target.name in self.arena.pole_by_name:
+        if (
+            isinstance(target, ast.NameRef)
+            and self.arena is not None
+            and target.name in self.arena.pole_by_name
+        ):
             pole = self.arena.pole_by_name[target.name]
             if not pole.known:
                 self.report(
@@ -295,8 +322,10 @@ class _Compiler:
                     "a real drone only knows it once it has mapped the pole's markers",
                 )
             return LookAt(kind="point", point=pole.center, pole=pole.name, pole_known=pole.known)
-        if isinstance(target, ast.NameRef) and target.name not in self.points and (
-            self.arena is None or target.name not in self.arena.points
+        if (
+            isinstance(target, ast.NameRef)
+            and target.name not in self.points
+            and (self.arena is None or target.name not in self.arena.points)
         ):
             if self.arena is None and not self.header_arena_ok:
                 return None
@@ -354,9 +383,19 @@ class _Compiler:
             return None
         first = headers[0]
         if stmts[0] is not first:
-            self.report("E102", "the mission header must be the first statement", first.span, "move this line to the top of the file")
+            self.report(
+                "E102",
+                "the mission header must be the first statement",
+                first.span,
+                "move this line to the top of the file",
+            )
         for extra in headers[1:]:
-            self.report("E102", "a second mission header", extra.span, "a file holds one mission: remove this line")
+            self.report(
+                "E102",
+                "a second mission header",
+                extra.span,
+                "a file holds one mission: remove this line",
+            )
         if self.arena is not None and first.arena != self.arena.name:
             self.report(
                 "E103",
@@ -376,7 +415,11 @@ class _Compiler:
             if not isinstance(s, ast.Setting):
                 continue
             if s.name in seen:
-                self.report("W502", f"'{_setting_words(s.name)}' is set again (line {seen[s.name].span.line}); the last one wins", s.span)
+                self.report(
+                    "W502",
+                    f"'{_setting_words(s.name)}' is set again (line {seen[s.name].span.line}); the last one wins",
+                    s.span,
+                )
             seen[s.name] = s
             if index > first_task:
                 self.report(
@@ -396,7 +439,12 @@ class _Compiler:
                 dist = s.values[0]
                 good = self.finite(dist, "tolerance")
                 if good and not TOLERANCE_RANGE_M[0] <= dist.value <= TOLERANCE_RANGE_M[1]:
-                    self.report("E204", f"position tolerance {_fmt(dist.value)} m is outside {TOLERANCE_RANGE_M[0]}..{_fmt(TOLERANCE_RANGE_M[1])} m", dist.span, "the original used 0.4 m")
+                    self.report(
+                        "E204",
+                        f"position tolerance {_fmt(dist.value)} m is outside {TOLERANCE_RANGE_M[0]}..{_fmt(TOLERANCE_RANGE_M[1])} m",
+                        dist.span,
+                        "the original used 0.4 m",
+                    )
                     good = False
                 yaw = tolerance.yaw_deg
                 if len(s.values) > 1:
@@ -404,18 +452,30 @@ class _Compiler:
                     if not self.finite(ang, "yaw tolerance"):
                         good = False
                     elif not TOLERANCE_RANGE_DEG[0] <= ang.value <= TOLERANCE_RANGE_DEG[1]:
-                        self.report("E204", f"yaw tolerance {_fmt(ang.value)} deg is outside {TOLERANCE_RANGE_DEG[0]}..{_fmt(TOLERANCE_RANGE_DEG[1])} deg", ang.span, "the original used 20 deg")
+                        self.report(
+                            "E204",
+                            f"yaw tolerance {_fmt(ang.value)} deg is outside {TOLERANCE_RANGE_DEG[0]}..{_fmt(TOLERANCE_RANGE_DEG[1])} deg",
+                            ang.span,
+                            "the original used 20 deg",
+                        )
                         good = False
                     else:
                         yaw = ang.value
                 if good:
-                    tolerance = Tolerance(x_m=dist.value, y_m=dist.value, z_m=dist.value, yaw_deg=yaw)
+                    tolerance = Tolerance(
+                        x_m=dist.value, y_m=dist.value, z_m=dist.value, yaw_deg=yaw
+                    )
                     values["tolerance"] = tolerance
                 else:
                     ok = False
             else:
                 key, lo, hi, code, unit = {
-                    "offline_timeout": ("neighbour_timeout_s", *OFFLINE_TIMEOUT_RANGE_S, "E205", "s"),
+                    "offline_timeout": (
+                        "neighbour_timeout_s",
+                        *OFFLINE_TIMEOUT_RANGE_S,
+                        "E205",
+                        "s",
+                    ),
                     "offline_grace": ("offline_grace_s", *OFFLINE_GRACE_RANGE_S, "E205", "s"),
                     "cruise_speed": ("cruise_speed_mps", *CRUISE_SPEED_RANGE_MPS, "E206", "m/s"),
                 }[s.name]
@@ -428,8 +488,10 @@ class _Compiler:
                         code,
                         f"{_setting_words(s.name)} {_fmt(q.value)} {unit} is outside {_fmt(lo)}..{_fmt(hi)} {unit}",
                         q.span,
-                        {"E205": "the paper drops a neighbour after 5 s without its pose (`offline timeout 5 s`)",
-                         "E206": "the original flew at up to 0.7 m/s (`cruise speed 0.5 m/s`)"}[code],
+                        {
+                            "E205": "the paper drops a neighbour after 5 s without its pose (`offline timeout 5 s`)",
+                            "E206": "the original flew at up to 0.7 m/s (`cruise speed 0.5 m/s`)",
+                        }[code],
                     )
                     ok = False
                 else:
@@ -445,10 +507,20 @@ class _Compiler:
                 continue
             if s.name in self.points:
                 prev = self.points[s.name][0]
-                self.report("E105", f"point '{s.name}' is defined twice (first on line {prev.span.line})", s.name_span, "give each point its own name")
+                self.report(
+                    "E105",
+                    f"point '{s.name}' is defined twice (first on line {prev.span.line})",
+                    s.name_span,
+                    "give each point its own name",
+                )
                 continue
             if s.name in poles:
-                self.report("E105", f"'{s.name}' is already the name of a pole", s.name_span, "choose another name for the point")
+                self.report(
+                    "E105",
+                    f"'{s.name}' is already the name of a pole",
+                    s.name_span,
+                    "choose another name for the point",
+                )
                 continue
             p = s.point
             ok = self.finite(p.x, "coordinate") & self.finite(p.y, "coordinate")
@@ -472,7 +544,14 @@ class _Compiler:
         z = xyz[2] if xyz[2] is not None else self.altitude_m
         target_span = s.target.span
         resolved.append(_Resolved((xyz[0], xyz[1], z), target_span))
-        return GotoTask(id=task_id, span=_span(s.span), label=self.line_label(s.span), target=(xyz[0], xyz[1], z), point_name=name, look_at=look)
+        return GotoTask(
+            id=task_id,
+            span=_span(s.span),
+            label=self.line_label(s.span),
+            target=(xyz[0], xyz[1], z),
+            point_name=name,
+            look_at=look,
+        )
 
     def build_tasks(self, stmts: list[ast.Statement]) -> tuple[list, list[_Resolved | str]]:
         tasks: list = []
@@ -495,8 +574,19 @@ class _Compiler:
                 if alt is not None and look is not None:
                     pad = self.arena.pads[0] if self.arena else None
                     xy = (pad.x, pad.y) if pad else (0.0, 0.0)
-                    tasks.append(GotoTask(id=next_id, span=_span(s.span), label=label, target=(xy[0], xy[1], alt), look_at=look, keep_xy=True))
-                    resolved.append(_Resolved((math.nan, math.nan, alt), s.altitude.span, keep_xy=True))
+                    tasks.append(
+                        GotoTask(
+                            id=next_id,
+                            span=_span(s.span),
+                            label=label,
+                            target=(xy[0], xy[1], alt),
+                            look_at=look,
+                            keep_xy=True,
+                        )
+                    )
+                    resolved.append(
+                        _Resolved((math.nan, math.nan, alt), s.altitude.span, keep_xy=True)
+                    )
             elif isinstance(s, (ast.Hover, ast.Sleep)):
                 verb = "hover" if isinstance(s, ast.Hover) else "sleep"
                 d = self.duration(s.duration, f"{verb} time")
@@ -517,13 +607,26 @@ class _Compiler:
                         body.append(task)
                 resolved.append("laps-end")
                 if ok and body:
-                    tasks.append(LapsTask(id=laps_id, span=_span(s.span), label=self.line_label(s.head_span), budget_s=budget, body=body))
+                    tasks.append(
+                        LapsTask(
+                            id=laps_id,
+                            span=_span(s.span),
+                            label=self.line_label(s.head_span),
+                            budget_s=budget,
+                            body=body,
+                        )
+                    )
             elif isinstance(s, ast.Land):
                 look = self.resolve_look(s.look)
                 spots: list[tuple[float, float]] = []
                 if s.in_zone:
                     if self.arena is not None and self.arena.landing_zone is None:
-                        self.report("E305", f"arena '{self.arena.name}' has no landing zone", s.span, "use plain `land` to land where the drone is")
+                        self.report(
+                            "E305",
+                            f"arena '{self.arena.name}' has no landing zone",
+                            s.span,
+                            "use plain `land` to land where the drone is",
+                        )
                     elif self.arena is not None:
                         spots = list(self.arena.landing_zone.spots)
                         resolved.append(_Resolved((spots[0][0], spots[0][1], math.nan), s.span))
@@ -531,8 +634,17 @@ class _Compiler:
                 if s.hover_before is not None:
                     hover_s = self.duration(s.hover_before, "hover time before landing")
                 if look is not None and hover_s is not None:
-                    tasks.append(LandTask(id=next_id, span=_span(s.span), label=label, in_zone=s.in_zone, spots=spots,
-                                          look_at=look, hover_before_s=hover_s))
+                    tasks.append(
+                        LandTask(
+                            id=next_id,
+                            span=_span(s.span),
+                            label=label,
+                            in_zone=s.in_zone,
+                            spots=spots,
+                            look_at=look,
+                            hover_before_s=hover_s,
+                        )
+                    )
             next_id += 1
         return tasks, resolved
 
@@ -540,13 +652,25 @@ class _Compiler:
         tasks = [s for s in stmts if _is_task(s)]
         if not tasks:
             last = stmts[-1].span
-            self.report("E402", "the mission has no tasks", last, "add `take-off`, some `goto` lines and `land`")
+            self.report(
+                "E402",
+                "the mission has no tasks",
+                last,
+                "add `take-off`, some `goto` lines and `land`",
+            )
             return
         takeoffs = [t for t in tasks if isinstance(t, ast.TakeOff)]
-        first_land_index = next((i for i, t in enumerate(tasks) if isinstance(t, ast.Land)), len(tasks))
+        first_land_index = next(
+            (i for i, t in enumerate(tasks) if isinstance(t, ast.Land)), len(tasks)
+        )
         before_land = {id(t) for t in tasks[:first_land_index]}
         if not takeoffs:
-            self.report("E402", "the mission never takes off", tasks[0].span, "put `take-off` before the first move")
+            self.report(
+                "E402",
+                "the mission never takes off",
+                tasks[0].span,
+                "put `take-off` before the first move",
+            )
         elif tasks[0] is not takeoffs[0]:
             self.report(
                 "E401",
@@ -556,11 +680,21 @@ class _Compiler:
             )
         for extra in takeoffs[1:]:
             if id(extra) in before_land:
-                self.report("E401", "a second take-off: the drone is already flying", extra.span, "a mission takes off once, at its start")
+                self.report(
+                    "E401",
+                    "a second take-off: the drone is already flying",
+                    extra.span,
+                    "a mission takes off once, at its start",
+                )
         lands = [i for i, t in enumerate(tasks) if isinstance(t, ast.Land)]
         if not lands:
             end = tasks[-1].span
-            self.report("E403", "the mission does not land at the end", end, "add `land` (or `land in landing zone`) as the last line")
+            self.report(
+                "E403",
+                "the mission does not land at the end",
+                end,
+                "add `land` (or `land in landing zone`) as the last line",
+            )
             return
         first_land = lands[0]
         for t in tasks[first_land + 1 :]:
@@ -610,7 +744,12 @@ class _Compiler:
                 self.leg(pos, item, reported)
                 if first_move:  # every drone flies its first leg from its own pad
                     for k, other in enumerate(arena.pads[1:], start=2):
-                        self.leg((other.x, other.y, pos[2]), item, reported, origin=f"pad {k} ({other.name})")
+                        self.leg(
+                            (other.x, other.y, pos[2]),
+                            item,
+                            reported,
+                            origin=f"pad {k} ({other.name})",
+                        )
             first_move = False
             if in_lap and lap_last is not None:
                 self.lap_spacing(lap_last, item)
@@ -636,10 +775,18 @@ class _Compiler:
                 f"space lap waypoints more than {_fmt_m(keep_out)} m apart (fine for a single drone)",
             )
 
-    def leg(self, start: tuple[float, float, float], end: _Resolved, reported: set, closing: bool = False,
-            origin: str | None = None) -> None:
+    def leg(
+        self,
+        start: tuple[float, float, float],
+        end: _Resolved,
+        reported: set,
+        closing: bool = False,
+        origin: str | None = None,
+    ) -> None:
         z = end.xyz[2] if math.isfinite(end.xyz[2]) else start[2]
-        problem = self.leg_check(self.arena, (start[0], start[1]), (end.xyz[0], end.xyz[1]), altitude_m=z)
+        problem = self.leg_check(
+            self.arena, (start[0], start[1]), (end.xyz[0], end.xyz[1]), altitude_m=z
+        )
         if problem is None:
             return
         key = (end.span.line, end.span.col, problem.code)
@@ -651,11 +798,15 @@ class _Compiler:
         self.report(problem.code, message, end.span, problem.hint)
 
 
-EXAMPLE_HINT = 'a mission starts like: mission "demo" in arena "imav2013", then take-off, goto ..., land'
+EXAMPLE_HINT = (
+    'a mission starts like: mission "demo" in arena "imav2013", then take-off, goto ..., land'
+)
 
 
 def _is_task(s: ast.Statement) -> bool:
-    return isinstance(s, (ast.TakeOff, ast.Goto, ast.Climb, ast.Hover, ast.Sleep, ast.Laps, ast.Land))
+    return isinstance(
+        s, (ast.TakeOff, ast.Goto, ast.Climb, ast.Hover, ast.Sleep, ast.Laps, ast.Land)
+    )
 
 
 def _setting_words(name: str) -> str:
@@ -670,7 +821,9 @@ def _read_source(path: Path) -> tuple[str | None, Diagnostic | None]:
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise UsageError(f"cannot read mission file: {exc.strerror or exc}", SourceLocation(str(path))) from None
+        raise UsageError(
+            f"cannot read mission file: {exc.strerror or exc}", SourceLocation(str(path))
+        ) from None
     try:
         return data.decode("utf-8"), None
     except UnicodeDecodeError as exc:
@@ -717,14 +870,22 @@ def compile_mission(
     if arena is None and arena_path is not None:
         arena_file = Path(arena_path)
         if not arena_file.is_file():
-            raise UsageError("arena file not found", SourceLocation(str(arena_file)), "check the --arena path")
+            raise UsageError(
+                "arena file not found", SourceLocation(str(arena_file)), "check the --arena path"
+            )
         arena = load_arena(arena_file)
 
     if "\x00" in text:
         pos = text.index("\x00")
         line = text.count("\n", 0, pos) + 1
         col = pos - (text.rfind("\n", 0, pos) + 1) + 1
-        diag = Diagnostic("E003", "the file contains NUL bytes: this does not look like a mission file", ast.SrcSpan(line, col, line, col + 1), "save the mission as plain UTF-8 text", file)
+        diag = Diagnostic(
+            "E003",
+            "the file contains NUL bytes: this does not look like a mission file",
+            ast.SrcSpan(line, col, line, col + 1),
+            "save the mission as plain UTF-8 text",
+            file,
+        )
         return CompileResult(None, [diag], arena, text, file, arena_file)
 
     program, syntax = parse(text, file)
@@ -741,17 +902,33 @@ def compile_mission(
             header_ok = False
             known = _known_arena_names(mission_path)
             guess = did_you_mean(header.arena, known)
-            hint = f"did you mean {guess}?" if guess else (
-                f"known arenas: {', '.join(known)}; or pass --arena PATH" if known else "pass --arena PATH to the arena file"
+            hint = (
+                f"did you mean {guess}?"
+                if guess
+                else (
+                    f"known arenas: {', '.join(known)}; or pass --arena PATH"
+                    if known
+                    else "pass --arena PATH to the arena file"
+                )
             )
-            early.append(Diagnostic("E103", f"unknown arena '{header.arena}' (no arenas/{header.arena}.toml found)", header.arena_span, hint, file))
+            early.append(
+                Diagnostic(
+                    "E103",
+                    f"unknown arena '{header.arena}' (no arenas/{header.arena}.toml found)",
+                    header.arena_span,
+                    hint,
+                    file,
+                )
+            )
         else:
             arena_file = found
             try:
                 arena = load_arena(found)
             except ConfigError:
                 raise
-    compiler = _Compiler(program, lines, file, arena, header_arena_ok=header_ok, leg_check=leg_check)
+    compiler = _Compiler(
+        program, lines, file, arena, header_arena_ok=header_ok, leg_check=leg_check
+    )
     compiler.diags.extend(early)
     graph = compiler.compile()
     diags = sorted(compiler.diags, key=sort_key)
@@ -767,9 +944,17 @@ def load_mission(path: str | Path, arena_path: str | Path | None = None) -> tupl
         first = next((d for d in result.diagnostics if d.is_error), None)
         if first is None:
             raise ImavError("the mission could not be compiled", SourceLocation(str(path)))
-        where = SourceLocation(first.file or str(path), first.span.line if first.span else None, first.span.col if first.span else None)
+        where = SourceLocation(
+            first.file or str(path),
+            first.span.line if first.span else None,
+            first.span.col if first.span else None,
+        )
         count = len(result.errors)
-        more = f" (and {count - 1} more error{'s' if count > 2 else ''}; run `imavctl validate {path}`)" if count > 1 else ""
+        more = (
+            f" (and {count - 1} more error{'s' if count > 2 else ''}; run `imavctl validate {path}`)"
+            if count > 1
+            else ""
+        )
         raise ImavError(f"[{first.code}] {first.message}{more}", where, first.hint)
     return result.graph, result.arena
 

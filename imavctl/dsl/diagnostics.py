@@ -44,7 +44,10 @@ CODES: dict[str, tuple[Severity, str]] = {
     "W501": ("warning", "looking at a pole that is not known before flight"),
     "W502": ("warning", "setting given more than once (the last one wins)"),
     "W503": ("warning", "setting after the first task"),
-    "W504": ("warning", "lap waypoints nearer than the drone keep-out (they block each other in a swarm)"),
+    "W504": (
+        "warning",
+        "lap waypoints nearer than the drone keep-out (they block each other in a swarm)",
+    ),
 }
 
 
@@ -90,7 +93,9 @@ def sort_key(d: Diagnostic) -> tuple[int, int, str]:
 
 def _printable(line: str) -> str:
     """Source line safe for a terminal: control characters shown as '?'."""
-    return "".join(ch if (ch.isprintable() or ch == "\t") else "?" for ch in line).replace("\t", " ")
+    return "".join(ch if (ch.isprintable() or ch == "\t") else "?" for ch in line).replace(
+        "\t", " "
+    )
 
 
 def render(d: Diagnostic, source_lines: list[str] | None) -> str:

@@ -11,12 +11,18 @@ from __future__ import annotations
 import difflib
 import math
 import re
+from collections.abc import Iterator
 from functools import lru_cache
 from importlib import resources
-from typing import Iterator
 
 from lark import Lark, Token, Tree
-from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken
+from lark.exceptions import (
+    LarkError,
+    UnexpectedCharacters,
+    UnexpectedEOF,
+    UnexpectedInput,
+    UnexpectedToken,
+)
 
 from imavctl.dsl import ast
 from imavctl.dsl.ast import SrcSpan
@@ -38,7 +44,9 @@ class _IndentPostLexer:
     always_accept = ("_NL",)
 
     def __init__(self) -> None:
-        self.keywords: dict[str, str] = {}  # keyword text -> terminal name, filled once the grammar is built
+        self.keywords: dict[
+            str, str
+        ] = {}  # keyword text -> terminal name, filled once the grammar is built
 
     def process(self, stream: Iterator[Token]) -> Iterator[Token]:
         levels = [0]
@@ -49,8 +57,16 @@ class _IndentPostLexer:
                 # keywords are reserved: the contextual lexer would read `goto facing` as a point named
                 # "facing"; retyping makes the error say what is missing instead
                 if tok.type == "NAME" and tok.value in self.keywords:
-                    tok = Token(self.keywords[tok.value], tok.value, tok.start_pos, tok.line, tok.column,
-                                tok.end_line, tok.end_column, tok.end_pos)
+                    tok = Token(
+                        self.keywords[tok.value],
+                        tok.value,
+                        tok.start_pos,
+                        tok.line,
+                        tok.column,
+                        tok.end_line,
+                        tok.end_column,
+                        tok.end_pos,
+                    )
                 yield tok
                 continue
             yield tok
@@ -60,11 +76,20 @@ class _IndentPostLexer:
             col = tok.end_column or 1
             if indent > levels[-1]:
                 levels.append(indent)
-                yield Token("_INDENT", indent_str, line=line, column=1, end_line=line, end_column=col)
+                yield Token(
+                    "_INDENT", indent_str, line=line, column=1, end_line=line, end_column=col
+                )
             else:
                 while indent < levels[-1]:
                     levels.pop()
-                    yield Token("_DEDENT", indent_str, line=line, column=col, end_line=line, end_column=col + 1)
+                    yield Token(
+                        "_DEDENT",
+                        indent_str,
+                        line=line,
+                        column=col,
+                        end_line=line,
+                        end_column=col + 1,
+                    )
                 if indent != levels[-1]:
                     raise _IndentError(line, 1, col)
         while len(levels) > 1:
@@ -87,7 +112,9 @@ def _parser() -> Lark:
     )
     name_re = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
     postlex.keywords = {
-        t.pattern.value: t.name for t in lark.terminals if t.pattern.type == "str" and name_re.match(t.pattern.value)
+        t.pattern.value: t.name
+        for t in lark.terminals
+        if t.pattern.type == "str" and name_re.match(t.pattern.value)
     }
     return lark
 
@@ -121,8 +148,19 @@ STATEMENT_WORDS = (
 )
 
 _STATEMENT_KEYWORDS = [
-    "take-off", "goto", "climb", "laps", "hover", "sleep", "land", "point", "altitude", "tolerance",
-    "cruise", "offline", "mission",
+    "take-off",
+    "goto",
+    "climb",
+    "laps",
+    "hover",
+    "sleep",
+    "land",
+    "point",
+    "altitude",
+    "tolerance",
+    "cruise",
+    "offline",
+    "mission",
 ]
 
 _STATEMENT_STARTERS = {"goto", "land", "hover", "sleep", "laps", "point", "altitude", "mission"}
@@ -216,7 +254,11 @@ def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Dia
     hint: str | None = None
     prev_tok: str | None = None
     if isinstance(exc, UnexpectedCharacters):
-        ch = lines[line - 1][col - 1] if 1 <= line <= len(lines) and 1 <= col <= len(lines[line - 1]) else "?"
+        ch = (
+            lines[line - 1][col - 1]
+            if 1 <= line <= len(lines) and 1 <= col <= len(lines[line - 1])
+            else "?"
+        )
         what = f"unexpected character '{_printable(ch)}'"
         expected = set(exc.allowed or ())
         # quoted strings and names are the usual culprits: a quote never closed, a stray symbol
@@ -234,7 +276,11 @@ def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Dia
         what = f"unexpected {_describe_token(tok)}"
         expected = _table_expected(exc)
         history = getattr(exc, "token_history", None)
-        if history and history[-1] is not None and history[-1].type not in ("_NL", "_INDENT", "_DEDENT"):
+        if (
+            history
+            and history[-1] is not None
+            and history[-1].type not in ("_NL", "_INDENT", "_DEDENT")
+        ):
             prev_tok = str(history[-1].value)
         if tok.type == "_INDENT":
             hint = "only the waypoints of a `laps for ...:` block are indented"
@@ -259,8 +305,16 @@ def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Dia
     if hint is None and "'('" not in message and "a point like" in message:
         hint = "a point is written (x, y) or (x, y, z) in metres, or the name of a `point`"
     if hint is None and "a statement (" in message:
-        first = re.match(r"[A-Za-z_-]+", lines[line - 1][col - 1 :]) if 1 <= line <= len(lines) else None
-        guess = difflib.get_close_matches(first.group(0).lower(), _STATEMENT_KEYWORDS, n=1, cutoff=0.6) if first else []
+        first = (
+            re.match(r"[A-Za-z_-]+", lines[line - 1][col - 1 :])
+            if 1 <= line <= len(lines)
+            else None
+        )
+        guess = (
+            difflib.get_close_matches(first.group(0).lower(), _STATEMENT_KEYWORDS, n=1, cutoff=0.6)
+            if first
+            else []
+        )
         if guess:
             hint = f"did you mean '{guess[0]}'?"
         else:
@@ -314,7 +368,9 @@ def _quantity(tree: Tree) -> ast.Quantity:
 
 def _point(tree: Tree) -> ast.PointLit:
     coords = [_quantity(c) for c in tree.children if isinstance(c, Tree)]
-    return ast.PointLit(coords[0], coords[1], coords[2] if len(coords) > 2 else None, _span_tree(tree))
+    return ast.PointLit(
+        coords[0], coords[1], coords[2] if len(coords) > 2 else None, _span_tree(tree)
+    )
 
 
 def _target(node: Tree) -> ast.Target:
@@ -347,7 +403,9 @@ def _statement(node: Tree) -> ast.Statement:
     ch = node.children
     if kind == "header":
         mission, arena = ch[0], ch[1]
-        return ast.Header(str(mission)[1:-1], str(arena)[1:-1], span, _span_tok(mission), _span_tok(arena))
+        return ast.Header(
+            str(mission)[1:-1], str(arena)[1:-1], span, _span_tok(mission), _span_tok(arena)
+        )
     if kind in ("altitude", "tolerance", "offline_timeout", "offline_grace", "cruise"):
         name = "cruise_speed" if kind == "cruise" else str(kind)
         return ast.Setting(name, tuple(_quantity(c) for c in ch if isinstance(c, Tree)), span)
@@ -376,7 +434,9 @@ def _statement(node: Tree) -> ast.Statement:
         in_zone = any(isinstance(c, Tree) and c.data == "in_zone" for c in ch)
         _, look = _split_target_look(ch)
         hover = next((c for c in ch if isinstance(c, Tree) and c.data == "land_hover"), None)
-        return ast.Land(in_zone, look, span, _quantity(hover.children[0]) if hover is not None else None)
+        return ast.Land(
+            in_zone, look, span, _quantity(hover.children[0]) if hover is not None else None
+        )
     if kind == "laps":
         budget = _quantity(ch[0])
         body = tuple(_statement(c) for c in ch[1:] if isinstance(c, Tree) and c.data == "waypoint")
@@ -439,8 +499,20 @@ def parse(text: str, file: str = "<mission>") -> tuple[ast.Program | None, list[
             )
         except UnexpectedInput as exc:
             diag = _syntax_diagnostic(exc, lines, file)
-        except (LarkError, RecursionError, ValueError, IndexError, AssertionError) as exc:  # defensive
-            diag = Diagnostic("E001", f"cannot parse this mission ({type(exc).__name__})", SrcSpan(1, 1, 1, 2), None, file)
+        except (
+            LarkError,
+            RecursionError,
+            ValueError,
+            IndexError,
+            AssertionError,
+        ) as exc:  # defensive
+            diag = Diagnostic(
+                "E001",
+                f"cannot parse this mission ({type(exc).__name__})",
+                SrcSpan(1, 1, 1, 2),
+                None,
+                file,
+            )
             diagnostics.append(diag)
             return None, diagnostics
         else:
@@ -449,10 +521,16 @@ def parse(text: str, file: str = "<mission>") -> tuple[ast.Program | None, list[
             try:
                 return _to_program(tree), []
             except (ValueError, IndexError, AssertionError, AttributeError) as exc:  # defensive
-                return None, [Diagnostic("E001", f"cannot read this mission ({type(exc).__name__})", None, None, file)]
+                return None, [
+                    Diagnostic(
+                        "E001", f"cannot read this mission ({type(exc).__name__})", None, None, file
+                    )
+                ]
         if diagnostics and (
             (diag.span, diag.message) == (diagnostics[-1].span, diagnostics[-1].message)
-            or diag.message.startswith("unexpected end of the file")  # a cascade of the lines blanked
+            or diag.message.startswith(
+                "unexpected end of the file"
+            )  # a cascade of the lines blanked
         ):
             break
         diagnostics.append(diag)

@@ -12,7 +12,15 @@ import math
 from dataclasses import asdict, dataclass
 
 from imavctl.arena.model import Arena
-from imavctl.dsl.taskgraph import GotoTask, HoverTask, LandTask, LapsTask, SleepTask, TakeOffTask, TaskGraph
+from imavctl.dsl.taskgraph import (
+    GotoTask,
+    HoverTask,
+    LandTask,
+    LapsTask,
+    SleepTask,
+    TakeOffTask,
+    TaskGraph,
+)
 
 TAKE_OFF_S = 3.0  # original simulator: linear climb to 0.7 m in 3.0 s
 LANDING_SPEED_MPS = 0.5  # original simulator: LANDING descends at 0.5 m/s
@@ -77,7 +85,9 @@ def summarize(graph: TaskGraph, arena: Arena) -> MissionSummary:
             lap_time = lap / speed
             n = max(1, math.ceil(task.budget_s / lap_time)) if lap_time > 0 else 1
             # the last lap ends at the last waypoint, not back at the first
-            closing = _dist(task.body[-1].target, task.body[0].target) if len(task.body) > 1 else 0.0
+            closing = (
+                _dist(task.body[-1].target, task.body[0].target) if len(task.body) > 1 else 0.0
+            )
             flown = n * lap - closing
             path += entry + lap
             lap_len_total += lap
@@ -108,5 +118,5 @@ def summarize(graph: TaskGraph, arena: Arena) -> MissionSummary:
 
 
 def format_duration(seconds: float) -> str:
-    minutes, secs = divmod(int(round(seconds)), 60)
+    minutes, secs = divmod(round(seconds), 60)
     return f"{minutes} min {secs:02d} s" if minutes else f"{secs} s"

@@ -7,7 +7,7 @@ world frame, metres; angles in degrees here (the file format), radians in the ag
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import Field
 
@@ -98,12 +98,15 @@ class LandTask(TaskBase):
         description="yaw while going to the spot and landing (original: yaw -90 deg at the landing point)",
     )
     hover_before_s: FiniteFloat = Field(
-        default=0.0, ge=0, description="`after hover 0.5 s`: the drone's own hover over the spot before it lands (the original's)"
+        default=0.0,
+        ge=0,
+        description="`after hover 0.5 s`: the drone's own hover over the spot before it lands (the original's)",
     )
 
 
 Task = Annotated[
-    Union[TakeOffTask, GotoTask, HoverTask, SleepTask, LapsTask, LandTask], Field(discriminator="kind")
+    TakeOffTask | GotoTask | HoverTask | SleepTask | LapsTask | LandTask,
+    Field(discriminator="kind"),
 ]
 
 
@@ -111,8 +114,12 @@ class MissionSettings(StrictModel):
     altitude_m: FiniteFloat = Field(default=1.5, gt=0)
     tolerance: Tolerance = Tolerance()
     cruise_speed_mps: FiniteFloat = Field(default=0.5, gt=0, description="for duration estimates")
-    neighbour_timeout_s: FiniteFloat = Field(default=5.0, gt=0, description="paper: offline after 5 s")
-    offline_grace_s: FiniteFloat = Field(default=10.0, ge=0, description="last pose kept as an obstacle")
+    neighbour_timeout_s: FiniteFloat = Field(
+        default=5.0, gt=0, description="paper: offline after 5 s"
+    )
+    offline_grace_s: FiniteFloat = Field(
+        default=10.0, ge=0, description="last pose kept as an obstacle"
+    )
 
 
 class TaskGraph(StrictModel):

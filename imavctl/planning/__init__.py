@@ -9,6 +9,7 @@ The agent module wrapping this with the paper's replan rules is imavctl.agent.tr
 
 from __future__ import annotations
 
+import itertools
 import math
 
 from pydantic import Field
@@ -24,19 +25,55 @@ class PlannerConfig(StrictModel):
     """Every planner parameter, with its origin."""
 
     roadmap: RoadmapConfig = Field(default_factory=RoadmapConfig)
-    potential_weight: FiniteFloat = Field(default=4.0, ge=0.0, description="w in cost = length + w * integral of U; ours (the original's A = 1e10 made costs span 10 decades)")
-    potential_sharpness_per_m: FiniteFloat = Field(default=8.0, gt=0.0, description="k in U = 1/(1+exp(k d)), d metric (original k = 20 on a dimensionless implicit function)")
-    k_connect: int = Field(default=10, ge=1, le=40, description="start/goal linked to this many nearest visible nodes (original: 5)")
-    simplify: bool = Field(default=True, description="shortcut the A* path (original postCost rule)")
-    neighbour_radius_m: FiniteFloat = Field(default=5.0, gt=0.0, description="other drones nearer than this are obstacles (original DISTANCE_NEAR_ROBOT 5.0 m; paper text 2.5 m)")
-    other_drone_radius_m: FiniteFloat | None = Field(default=None, ge=0.0, description="another drone's radius before inflation; None: the arena's drone.neighbour_radius_m (AR Drone: the original OTHERS_QR_RADIUS 1.0 m; keep-out 1.0 + 0.5 m)")
-    off_path_tolerance_m: FiniteFloat = Field(default=0.6, gt=0.0, description="replan when farther than this from the path (original PRECISSION_IN_TRAJECTORY 0.6 m)")
-    goal_change_tolerance_m: FiniteFloat = Field(default=0.01, ge=0.0, description="a goal moved less than this is the same goal")
-    empty_before_replan: bool = Field(default=True, description="publish an empty trajectory (hover) on a needed replan, the new path next cycle (original convention)")
+    potential_weight: FiniteFloat = Field(
+        default=4.0,
+        ge=0.0,
+        description="w in cost = length + w * integral of U; ours (the original's A = 1e10 made costs span 10 decades)",
+    )
+    potential_sharpness_per_m: FiniteFloat = Field(
+        default=8.0,
+        gt=0.0,
+        description="k in U = 1/(1+exp(k d)), d metric (original k = 20 on a dimensionless implicit function)",
+    )
+    k_connect: int = Field(
+        default=10,
+        ge=1,
+        le=40,
+        description="start/goal linked to this many nearest visible nodes (original: 5)",
+    )
+    simplify: bool = Field(
+        default=True, description="shortcut the A* path (original postCost rule)"
+    )
+    neighbour_radius_m: FiniteFloat = Field(
+        default=5.0,
+        gt=0.0,
+        description="other drones nearer than this are obstacles (original DISTANCE_NEAR_ROBOT 5.0 m; paper text 2.5 m)",
+    )
+    other_drone_radius_m: FiniteFloat | None = Field(
+        default=None,
+        ge=0.0,
+        description="another drone's radius before inflation; None: the arena's drone.neighbour_radius_m (AR Drone: the original OTHERS_QR_RADIUS 1.0 m; keep-out 1.0 + 0.5 m)",
+    )
+    off_path_tolerance_m: FiniteFloat = Field(
+        default=0.6,
+        gt=0.0,
+        description="replan when farther than this from the path (original PRECISSION_IN_TRAJECTORY 0.6 m)",
+    )
+    goal_change_tolerance_m: FiniteFloat = Field(
+        default=0.01, ge=0.0, description="a goal moved less than this is the same goal"
+    )
+    empty_before_replan: bool = Field(
+        default=True,
+        description="publish an empty trajectory (hover) on a needed replan, the new path next cycle (original convention)",
+    )
 
     def keepout_m(self, inflation_m: float, arena_neighbour_radius_m: float = 1.0) -> float:
         """Centre distance kept from another drone: its radius (config, else the arena's) + inflation."""
-        radius = self.other_drone_radius_m if self.other_drone_radius_m is not None else arena_neighbour_radius_m
+        radius = (
+            self.other_drone_radius_m
+            if self.other_drone_radius_m is not None
+            else arena_neighbour_radius_m
+        )
         return radius + inflation_m
 
 
@@ -56,9 +93,16 @@ def plan_ground_truth(
     """One plan on the ground-truth arena (CLI, validate). ``drones_xy`` are other drones, all counted."""
     config = config or PlannerConfig()
     roadmap = roadmap or get_roadmap(arena, config.roadmap)
-    static = static_costs(roadmap, ground_truth_elements(arena), config.potential_weight, config.potential_sharpness_per_m)
+    static = static_costs(
+        roadmap,
+        ground_truth_elements(arena),
+        config.potential_weight,
+        config.potential_sharpness_per_m,
+    )
     keepout = config.keepout_m(roadmap.inflation_m, arena.drone.neighbour_radius_m)
-    drones = [DroneDisc(k + 1, float(x), float(y), keepout) for k, (x, y) in enumerate(drones_xy or [])]
+    drones = [
+        DroneDisc(k + 1, float(x), float(y), keepout) for k, (x, y) in enumerate(drones_xy or [])
+    ]
     return plan_path(
         roadmap,
         static,
@@ -73,7 +117,7 @@ def plan_ground_truth(
 
 
 def path_length(points) -> float:
-    return sum(math.dist(a, b) for a, b in zip(points, points[1:]))
+    return sum(math.dist(a, b) for a, b in itertools.pairwise(points))
 
 
 __all__ = [

@@ -25,11 +25,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from imavctl.jit import njit, warmup
-
-from imavctl.agent import messages
+from imavctl import messages
 from imavctl.arena.geometry import ObstacleSet, wall_rectangles
 from imavctl.arena.model import Arena
+from imavctl.jit import njit, warmup
 from imavctl.planning.roadmap import Roadmap
 
 Array = NDArray[np.float64]
@@ -56,13 +55,15 @@ class Element:
     """One obstacle: a circle (cx, cy, r) or a rectangle (cx, cy, half_len, half_thick, ux, uy)."""
 
     name: str
-    kind: str   # "circle" | "rect"
+    kind: str  # "circle" | "rect"
     params: tuple[float, ...]
     _key: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # the key is read several times per obstacle message: computed once
-        object.__setattr__(self, "_key", (self.kind,) + tuple(round(p / KEY_RESOLUTION) for p in self.params))
+        object.__setattr__(
+            self, "_key", (self.kind, *tuple(round(p / KEY_RESOLUTION) for p in self.params))
+        )
 
     @property
     def key(self) -> tuple:
@@ -71,7 +72,9 @@ class Element:
         return self._key
 
 
-def elements_from_arena(arena: Arena, *, include_unknown_poles: bool = True, open_windows: set[str] | None = None) -> list[Element]:
+def elements_from_arena(
+    arena: Arena, *, include_unknown_poles: bool = True, open_windows: set[str] | None = None
+) -> list[Element]:
     """Poles and solid wall pieces (bounds excluded: the planner always adds them)."""
     out = [
         Element(p.name, "circle", (float(p.center[0]), float(p.center[1]), float(p.radius_m)))
@@ -86,17 +89,35 @@ def elements_from_arena(arena: Arena, *, include_unknown_poles: bool = True, ope
 
 def elements_from_obstacles(obstacles: messages.Obstacles) -> list[Element]:
     """The obstacle detector's view (it replaces the a-priori map as a whole)."""
-    out = [Element(p.name, "circle", (p.center_xy[0], p.center_xy[1], p.radius_m)) for p in obstacles.poles]
+    out = [
+        Element(p.name, "circle", (p.center_xy[0], p.center_xy[1], p.radius_m))
+        for p in obstacles.poles
+    ]
     for w in obstacles.walls:
         (x0, y0), (x1, y1) = w.start_xy, w.end_xy
         length = math.hypot(x1 - x0, y1 - y0)
         if length <= 1e-9:
             continue
-        out.append(Element(w.name, "rect", ((x0 + x1) / 2, (y0 + y1) / 2, length / 2, w.thickness_m / 2, (x1 - x0) / length, (y1 - y0) / length)))
+        out.append(
+            Element(
+                w.name,
+                "rect",
+                (
+                    (x0 + x1) / 2,
+                    (y0 + y1) / 2,
+                    length / 2,
+                    w.thickness_m / 2,
+                    (x1 - x0) / length,
+                    (y1 - y0) / length,
+                ),
+            )
+        )
     return out
 
 
-def obstacle_set(elements: list[Element], bounds: tuple[float, float, float, float] | None) -> ObstacleSet:
+def obstacle_set(
+    elements: list[Element], bounds: tuple[float, float, float, float] | None
+) -> ObstacleSet:
     circles = [e for e in elements if e.kind == "circle"]
     rects = [e for e in elements if e.kind == "rect"]
     return ObstacleSet(
@@ -108,13 +129,15 @@ def obstacle_set(elements: list[Element], bounds: tuple[float, float, float, flo
     )
 
 
-def column(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) -> tuple[Array, Array]:
+def column(
+    roadmap: Roadmap, element: Element | None, sharpness_per_m: float
+) -> tuple[Array, Array]:
     """(potential integral, minimum sampled distance to the inflated surface) per edge; cached.
 
     ``element`` None is the arena boundary.
     """
     key = ("bounds",) if element is None else element.key
-    key = key + (round(sharpness_per_m, 6),)
+    key = (*key, round(sharpness_per_m, 6))
     hit = roadmap.columns.get(key)
     if hit is not None:
         return hit
@@ -123,32 +146,58 @@ def column(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) ->
     return result
 
 
-def column_values(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) -> tuple[Array, Array]:
+def column_values(
+    roadmap: Roadmap, element: Element | None, sharpness_per_m: float
+) -> tuple[Array, Array]:
     """:func:`column` uncached (compiled :func:`column_reference`)."""
     if element is None:
         kind, params = 0, np.array(roadmap.bounds, dtype=np.float64)
     else:
-        kind, params = (1 if element.kind == "circle" else 2), np.array(element.params, dtype=np.float64)
+        kind, params = (
+            (1 if element.kind == "circle" else 2),
+            np.array(element.params, dtype=np.float64),
+        )
     integral, minimum = np.empty(roadmap.n_edges), np.empty(roadmap.n_edges)
-    column_kernel(roadmap.samples, roadmap.sample_start, roadmap.sample_weight, kind, params, roadmap.inflation_m, sharpness_per_m, integral, minimum)
+    column_kernel(
+        roadmap.samples,
+        roadmap.sample_start,
+        roadmap.sample_weight,
+        kind,
+        params,
+        roadmap.inflation_m,
+        sharpness_per_m,
+        integral,
+        minimum,
+    )
     return integral, minimum
 
 
-def column_reference(roadmap: Roadmap, element: Element | None, sharpness_per_m: float) -> tuple[Array, Array]:
+def column_reference(
+    roadmap: Roadmap, element: Element | None, sharpness_per_m: float
+) -> tuple[Array, Array]:
     """:func:`column` in numpy, uncached: the documented reference for :func:`column_kernel`."""
-    if element is None:
-        obs = ObstacleSet(bounds=roadmap.bounds)
-    else:
-        obs = obstacle_set([element], None)
+    obs = ObstacleSet(bounds=roadmap.bounds) if element is None else obstacle_set([element], None)
     d = obs.distances(roadmap.samples)[:, 0] - roadmap.inflation_m
     u = potential(d, sharpness_per_m)
-    integral = np.bincount(roadmap.sample_edge, weights=u * roadmap.sample_weight, minlength=roadmap.n_edges)
+    integral = np.bincount(
+        roadmap.sample_edge, weights=u * roadmap.sample_weight, minlength=roadmap.n_edges
+    )
     minimum = np.minimum.reduceat(d, roadmap.sample_start)
     return integral, minimum
 
 
 @njit
-def column_kernel(samples, sample_start, sample_weight, kind, params, inflation_m, sharpness_per_m, out_integral, out_min):
+def column_kernel(
+    samples,
+    sample_start,
+    sample_weight,
+    kind,
+    params,
+    inflation_m,
+    sharpness_per_m,
+    out_integral,
+    out_min,
+):
     """One obstacle's column over every roadmap edge in one pass (a new mapped pole re-costs the
     ~53k samples; numpy needed ~10 full-size temporaries). ``kind``: 0 the bounds (x_min, x_max,
     y_min, y_max), 1 a circle (cx, cy, r), 2 a rectangle (cx, cy, half_len, half_thick, ux, uy);
@@ -190,8 +239,10 @@ class StaticCosts:
     """Edge costs for one set of static elements (+ bounds): reused while the obstacle set is unchanged."""
 
     elements: tuple[Element, ...]
-    cost: Array           # (E,) length + w * integral; inf where blocked
-    blocking: NDArray[np.int64]  # (E,) index into elements of the blocking element (-1 none, -2 bounds)
+    cost: Array  # (E,) length + w * integral; inf where blocked
+    blocking: NDArray[
+        np.int64
+    ]  # (E,) index into elements of the blocking element (-1 none, -2 bounds)
     obstacles: ObstacleSet  # the same elements + bounds, for connections and shortcuts
     _cost_list: list[float] | None = None
     _adjacency_cost: Array | None = None
@@ -210,7 +261,9 @@ class StaticCosts:
         return self._cost_list
 
 
-def static_costs(roadmap: Roadmap, elements: list[Element], weight: float, sharpness_per_m: float) -> StaticCosts:
+def static_costs(
+    roadmap: Roadmap, elements: list[Element], weight: float, sharpness_per_m: float
+) -> StaticCosts:
     key = ("static", tuple(e.key for e in elements), round(weight, 6), round(sharpness_per_m, 6))
     hit = roadmap.static_sets.get(key)
     if hit is not None and tuple(e.name for e in hit.elements) == tuple(e.name for e in elements):
@@ -243,7 +296,13 @@ class DroneDisc:
 DRONE_REACH_M = 0.8  # the drones' potential is cut 0.8 m beyond the keep-out (U < 1.7e-3 at k = 8)
 
 
-def drone_cost_list(roadmap: Roadmap, static: StaticCosts, drones: list[DroneDisc], weight: float, sharpness_per_m: float) -> list[float]:
+def drone_cost_list(
+    roadmap: Roadmap,
+    static: StaticCosts,
+    drones: list[DroneDisc],
+    weight: float,
+    sharpness_per_m: float,
+) -> list[float]:
     """The static cost list with the drones' potential added and their keep-outs blocked.
 
     Only edges near a drone are touched (midpoint spatial hash). Blocking uses the exact
@@ -256,24 +315,31 @@ def drone_cost_list(roadmap: Roadmap, static: StaticCosts, drones: list[DroneDis
     idx = np.concatenate(parts)
     if len(idx) == 0:
         return static.cost_list
-    disc = np.array([[q.x, q.y, q.keepout_m] for q in drones])[owner]     # (M, 3), all drones at once
+    disc = np.array([[q.x, q.y, q.keepout_m] for q in drones])[owner]  # (M, 3), all drones at once
     g = roadmap.edge_geom[idx]
     ax, ay, dx, dy = g[:, 0], g[:, 1], g[:, 2], g[:, 3]
-    rx, ry = disc[:, 0] - ax, disc[:, 1] - ay                               # drone relative to edge start
+    rx, ry = disc[:, 0] - ax, disc[:, 1] - ay  # drone relative to edge start
     t = np.clip((rx * dx + ry * dy) * g[:, 4], 0.0, 1.0)
     dist = np.hypot(t * dx - rx, t * dy - ry) - disc[:, 2]
     near = np.nonzero(dist < DRONE_REACH_M)[0]
     idx, dist, g, rx, ry, ko = idx[near], dist[near], g[near], rx[near], ry[near], disc[near, 2]
     dx, dy = g[:, 2], g[:, 3]
-    d3 = np.stack([np.hypot(rx, ry), np.hypot(0.5 * dx - rx, 0.5 * dy - ry), np.hypot(dx - rx, dy - ry)]) - ko
+    d3 = (
+        np.stack(
+            [np.hypot(rx, ry), np.hypot(0.5 * dx - rx, 0.5 * dy - ry), np.hypot(dx - rx, dy - ry)]
+        )
+        - ko
+    )
     u3 = potential(d3, sharpness_per_m)
-    u = (u3[0] + 4.0 * u3[1] + u3[2]) * (weight / 6.0) * g[:, 5]                # Simpson's rule x length
+    u = (u3[0] + 4.0 * u3[1] + u3[2]) * (weight / 6.0) * g[:, 5]  # Simpson's rule x length
     out = static.cost + np.bincount(idx, weights=u, minlength=roadmap.n_edges)
     out[idx[dist <= 0.0]] = math.inf
     return out.tolist()
 
 
-def field_sum_min(points: Array, obstacles: ObstacleSet, inflation_m: float, sharpness_per_m: float) -> tuple[Array, Array]:
+def field_sum_min(
+    points: Array, obstacles: ObstacleSet, inflation_m: float, sharpness_per_m: float
+) -> tuple[Array, Array]:
     """(sum of potentials, min distance to an inflated surface) per point.
 
     Obstacles farther than the potential's reach from the points' bounding box are skipped: they
@@ -286,7 +352,10 @@ def field_sum_min(points: Array, obstacles: ObstacleSet, inflation_m: float, sha
     lo_y, hi_y = float(y.min()), float(y.max())
     if obstacles.bounds:
         x_min, x_max, y_min, y_max = obstacles.bounds
-        dmin = np.minimum(np.minimum(x - x_min, x_max - x), np.minimum(y - y_min, y_max - y)) - inflation_m
+        dmin = (
+            np.minimum(np.minimum(x - x_min, x_max - x), np.minimum(y - y_min, y_max - y))
+            - inflation_m
+        )
         usum = potential(dmin, sharpness_per_m)
     else:
         dmin = np.full(len(points), np.inf)
@@ -294,21 +363,37 @@ def field_sum_min(points: Array, obstacles: ObstacleSet, inflation_m: float, sha
     c = obstacles.circles
     if len(c):
         pad = c[:, 2] + reach
-        c = c[(c[:, 0] > lo_x - pad) & (c[:, 0] < hi_x + pad) & (c[:, 1] > lo_y - pad) & (c[:, 1] < hi_y + pad)]
+        c = c[
+            (c[:, 0] > lo_x - pad)
+            & (c[:, 0] < hi_x + pad)
+            & (c[:, 1] > lo_y - pad)
+            & (c[:, 1] < hi_y + pad)
+        ]
         if len(c):
-            d = np.hypot(x[:, None] - c[None, :, 0], y[:, None] - c[None, :, 1]) - (c[None, :, 2] + inflation_m)
+            d = np.hypot(x[:, None] - c[None, :, 0], y[:, None] - c[None, :, 1]) - (
+                c[None, :, 2] + inflation_m
+            )
             usum = usum + potential(d, sharpness_per_m).sum(axis=1)
             dmin = np.minimum(dmin, d.min(axis=1))
     r = obstacles.rects
     if len(r):
         pad = r[:, 2] + r[:, 3] + reach
-        r = r[(r[:, 0] > lo_x - pad) & (r[:, 0] < hi_x + pad) & (r[:, 1] > lo_y - pad) & (r[:, 1] < hi_y + pad)]
+        r = r[
+            (r[:, 0] > lo_x - pad)
+            & (r[:, 0] < hi_x + pad)
+            & (r[:, 1] > lo_y - pad)
+            & (r[:, 1] < hi_y + pad)
+        ]
         if len(r):
             dx = x[:, None] - r[None, :, 0]
             dy = y[:, None] - r[None, :, 1]
             along = np.abs(dx * r[None, :, 4] + dy * r[None, :, 5]) - r[None, :, 2]
             across = np.abs(dy * r[None, :, 4] - dx * r[None, :, 5]) - r[None, :, 3]
-            d = np.hypot(np.maximum(along, 0.0), np.maximum(across, 0.0)) + np.minimum(np.maximum(along, across), 0.0) - inflation_m
+            d = (
+                np.hypot(np.maximum(along, 0.0), np.maximum(across, 0.0))
+                + np.minimum(np.maximum(along, across), 0.0)
+                - inflation_m
+            )
             usum = usum + potential(d, sharpness_per_m).sum(axis=1)
             dmin = np.minimum(dmin, d.min(axis=1))
     return usum, dmin
@@ -316,9 +401,9 @@ def field_sum_min(points: Array, obstacles: ObstacleSet, inflation_m: float, sha
 
 @dataclass(frozen=True, slots=True)
 class SegmentEval:
-    cost: Array         # (M,)
-    min_static: Array   # (M,) min sampled distance to inflated static surfaces
-    min_drone: Array    # (M,) min sampled distance to drone keep-outs (inf if none)
+    cost: Array  # (M,)
+    min_static: Array  # (M,) min sampled distance to inflated static surfaces
+    min_drone: Array  # (M,) min sampled distance to drone keep-outs (inf if none)
 
 
 def evaluate_segments_reference(
@@ -361,7 +446,10 @@ def evaluate_segments_reference(
     ]
     if near:
         c = np.array(near)
-        dd = np.hypot(flat[:, None, 0] - c[None, :, 0], flat[:, None, 1] - c[None, :, 1]) - c[None, :, 2]
+        dd = (
+            np.hypot(flat[:, None, 0] - c[None, :, 0], flat[:, None, 1] - c[None, :, 1])
+            - c[None, :, 2]
+        )
         usum = usum + np.where(dd < DRONE_REACH_M, potential(dd, sharpness_per_m), 0.0).sum(axis=1)
         ddmin = np.minimum.reduceat(dd.min(axis=1), first)
     else:
@@ -396,7 +484,9 @@ def potential_scalar(d_m: float, sharpness_per_m: float) -> float:
 def near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m):
     """Indices of the circles, rectangles and drones that count for samples in this box: the
     filter of :func:`field_sum_min` (potential reach) and of the drones (DRONE_REACH_M)."""
-    reach = inflation_m + (math.log(1.0 / NEGLIGIBLE) / sharpness_per_m if sharpness_per_m > 0 else 1e9)
+    reach = inflation_m + (
+        math.log(1.0 / NEGLIGIBLE) / sharpness_per_m if sharpness_per_m > 0 else 1e9
+    )
     keep_c = np.empty(circles.shape[0], dtype=np.int64)
     nc = 0
     for c in range(circles.shape[0]):
@@ -422,7 +512,27 @@ def near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpn
 
 
 @njit
-def segment_eval(sx, sy, ex, ey, circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, static_floor, static_strict, drone_floor):
+def segment_eval(
+    sx,
+    sy,
+    ex,
+    ey,
+    circles,
+    keep_c,
+    rects,
+    keep_r,
+    bounds,
+    has_bounds,
+    drones,
+    keep_q,
+    inflation_m,
+    weight,
+    sharpness_per_m,
+    step_m,
+    static_floor,
+    static_strict,
+    drone_floor,
+):
     """One segment of :func:`evaluate_segments_reference`: (cost, min static clearance, min drone
     clearance, complete). Stops early (complete False, cost inf) once a sample is closer than
     ``static_floor`` (at or below it if ``static_strict``) or at or below ``drone_floor`` from a
@@ -436,7 +546,10 @@ def segment_eval(sx, sy, ex, ey, circles, keep_c, rects, keep_r, bounds, has_bou
         t = k / (count - 1)
         x, y = sx + vx * t, sy + vy * t
         if has_bounds:
-            dmin = min(min(x - bounds[0], bounds[1] - x), min(y - bounds[2], bounds[3] - y)) - inflation_m
+            dmin = (
+                min(min(x - bounds[0], bounds[1] - x), min(y - bounds[2], bounds[3] - y))
+                - inflation_m
+            )
             usum = potential_scalar(dmin, sharpness_per_m)
         else:
             dmin = math.inf
@@ -454,7 +567,11 @@ def segment_eval(sx, sy, ex, ey, circles, keep_c, rects, keep_r, bounds, has_bou
                 dx, dy = x - rects[r, 0], y - rects[r, 1]
                 along = abs(dx * rects[r, 4] + dy * rects[r, 5]) - rects[r, 2]
                 across = abs(dy * rects[r, 4] - dx * rects[r, 5]) - rects[r, 3]
-                d = math.hypot(max(along, 0.0), max(across, 0.0)) + min(max(along, across), 0.0) - inflation_m
+                d = (
+                    math.hypot(max(along, 0.0), max(across, 0.0))
+                    + min(max(along, across), 0.0)
+                    - inflation_m
+                )
                 acc += potential_scalar(d, sharpness_per_m)
                 dmin = min(dmin, d)
             usum = usum + acc
@@ -480,7 +597,22 @@ def segment_eval(sx, sy, ex, ey, circles, keep_c, rects, keep_r, bounds, has_bou
 
 
 @njit
-def segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_m, drones, weight, sharpness_per_m, step_m, out_cost, out_min_static, out_min_drone):
+def segments_kernel(
+    starts,
+    ends,
+    circles,
+    rects,
+    bounds,
+    has_bounds,
+    inflation_m,
+    drones,
+    weight,
+    sharpness_per_m,
+    step_m,
+    out_cost,
+    out_min_static,
+    out_min_drone,
+):
     """:func:`evaluate_segments_reference` as one loop: the same samples (spacing <= step_m per
     segment), the same obstacle and drone filter on the bounding box of *all* samples, the same
     trapezoid mean; writes (cost, min static clearance, min drone clearance) per segment.
@@ -497,12 +629,31 @@ def segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_
         lx, ly = sx + (ends[s, 0] - sx), sy + (ends[s, 1] - sy)
         lo_x, hi_x = min(lo_x, sx, lx), max(hi_x, sx, lx)
         lo_y, hi_y = min(lo_y, sy, ly), max(hi_y, sy, ly)
-    keep_c, keep_r, keep_q = near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m)
+    keep_c, keep_r, keep_q = near_box(
+        lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m
+    )
     for s in range(m):
         i = 0 if one_start else s
         cost, min_static, min_drone, _ = segment_eval(
-            starts[i, 0], starts[i, 1], ends[s, 0], ends[s, 1], circles, keep_c, rects, keep_r, bounds, has_bounds,
-            drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, -math.inf, False, -math.inf,
+            starts[i, 0],
+            starts[i, 1],
+            ends[s, 0],
+            ends[s, 1],
+            circles,
+            keep_c,
+            rects,
+            keep_r,
+            bounds,
+            has_bounds,
+            drones,
+            keep_q,
+            inflation_m,
+            weight,
+            sharpness_per_m,
+            step_m,
+            -math.inf,
+            False,
+            -math.inf,
         )
         out_cost[s], out_min_static[s], out_min_drone[s] = cost, min_static, min_drone
 
@@ -537,12 +688,36 @@ def obstacle_arrays(obstacles: ObstacleSet) -> tuple[Array, Array, Array, bool]:
 _OBSTACLE_ARRAYS: dict[int, tuple[ObstacleSet, tuple]] = {}
 
 
-def evaluate_segments_arrays(starts: Array, ends: Array, obstacles: ObstacleSet, inflation_m: float, drones: Array, weight: float, sharpness_per_m: float, step_m: float) -> tuple[Array, Array, Array]:
+def evaluate_segments_arrays(
+    starts: Array,
+    ends: Array,
+    obstacles: ObstacleSet,
+    inflation_m: float,
+    drones: Array,
+    weight: float,
+    sharpness_per_m: float,
+    step_m: float,
+) -> tuple[Array, Array, Array]:
     """:func:`evaluate_segments` on arrays (drones as :func:`drone_array`): (cost, min_static, min_drone)."""
     circles, rects, bounds, has_bounds = obstacle_arrays(obstacles)
     m = len(ends)
     cost, min_static, min_drone = np.empty(m), np.empty(m), np.empty(m)
-    segments_kernel(starts, ends, circles, rects, bounds, has_bounds, inflation_m, drones, weight, sharpness_per_m, step_m, cost, min_static, min_drone)
+    segments_kernel(
+        starts,
+        ends,
+        circles,
+        rects,
+        bounds,
+        has_bounds,
+        inflation_m,
+        drones,
+        weight,
+        sharpness_per_m,
+        step_m,
+        cost,
+        min_static,
+        min_drone,
+    )
     return cost, min_static, min_drone
 
 
@@ -560,15 +735,54 @@ def evaluate_segments(
     :func:`evaluate_segments_reference` (agrees to ~1e-12: only the summation order differs)."""
     starts = np.ascontiguousarray(np.atleast_2d(np.asarray(starts, dtype=np.float64)))
     ends = np.ascontiguousarray(np.atleast_2d(np.asarray(ends, dtype=np.float64)))
-    return SegmentEval(*evaluate_segments_arrays(starts, ends, obstacles, inflation_m, drone_array(drones), weight, sharpness_per_m, step_m))
+    return SegmentEval(
+        *evaluate_segments_arrays(
+            starts,
+            ends,
+            obstacles,
+            inflation_m,
+            drone_array(drones),
+            weight,
+            sharpness_per_m,
+            step_m,
+        )
+    )
 
 
 @warmup
 def _warm() -> None:
-    obs = ObstacleSet(("p",), np.array([[1.0, 1.0, 0.2]]), ("w",), np.array([[3.0, 0.0, 1.0, 0.1, 1.0, 0.0]]), (-5.0, 5.0, -5.0, 5.0))
-    evaluate_segments(np.zeros((1, 2)), np.array([[2.0, 2.0], [0.5, -1.0]]), obs, 0.5, [DroneDisc(1, 2.0, 0.0, 1.0)], 4.0, 8.0, 0.1)
+    obs = ObstacleSet(
+        ("p",),
+        np.array([[1.0, 1.0, 0.2]]),
+        ("w",),
+        np.array([[3.0, 0.0, 1.0, 0.1, 1.0, 0.0]]),
+        (-5.0, 5.0, -5.0, 5.0),
+    )
+    evaluate_segments(
+        np.zeros((1, 2)),
+        np.array([[2.0, 2.0], [0.5, -1.0]]),
+        obs,
+        0.5,
+        [DroneDisc(1, 2.0, 0.0, 1.0)],
+        4.0,
+        8.0,
+        0.1,
+    )
     samples = np.array([[0.0, 0.0], [1.0, 0.0]])
     out = np.empty(1), np.empty(1)
-    for kind, params in ((0, (-5.0, 5.0, -5.0, 5.0)), (1, (1.0, 1.0, 0.2)), (2, (3.0, 0.0, 1.0, 0.1, 1.0, 0.0))):
-        column_kernel(samples, np.zeros(1, dtype=np.int64), np.full(2, 0.5), kind, np.array(params), 0.5, 8.0, *out)
+    for kind, params in (
+        (0, (-5.0, 5.0, -5.0, 5.0)),
+        (1, (1.0, 1.0, 0.2)),
+        (2, (3.0, 0.0, 1.0, 0.1, 1.0, 0.0)),
+    ):
+        column_kernel(
+            samples,
+            np.zeros(1, dtype=np.int64),
+            np.full(2, 0.5),
+            kind,
+            np.array(params),
+            0.5,
+            8.0,
+            *out,
+        )
     add_column_kernel(np.zeros(1), np.full(1, -1, dtype=np.int64), out[0], out[1], 0.05, -2)

@@ -9,6 +9,7 @@ window that fits.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -33,15 +34,15 @@ class LegResult:
     where: XY | None
     detail: str = ""
     waypoints: tuple[XY, ...] = ()
-    windows: tuple[str, ...] = ()          # windows the planned path passes, in order
-    straight_blocking: str | None = None   # what the straight line start->end would enter (e.g. a
-                                           # too-narrow window) when the planner had to detour
+    windows: tuple[str, ...] = ()  # windows the planned path passes, in order
+    straight_blocking: str | None = None  # what the straight line start->end would enter (e.g. a
+    # too-narrow window) when the planner had to detour
 
 
 def windows_passed(arena: Arena, points) -> list[str]:
     """Windows whose opening a polyline crosses (in order)."""
     out: list[str] = []
-    for a, b in zip(points, points[1:]):
+    for a, b in itertools.pairwise(points):
         for wall, window in arena.windows:
             ux, uy = wall.direction
             sa = -(a[0] - wall.start[0]) * uy + (a[1] - wall.start[1]) * ux
@@ -63,7 +64,10 @@ def window_at(arena: Arena, xy: XY, inflation_m: float):
         dx, dy = xy[0] - wall.start[0], xy[1] - wall.start[1]
         along = dx * ux + dy * uy
         across = abs(-dx * uy + dy * ux)
-        if window.from_m - inflation_m <= along <= window.to_m + inflation_m and across <= wall.thickness_m / 2 + inflation_m:
+        if (
+            window.from_m - inflation_m <= along <= window.to_m + inflation_m
+            and across <= wall.thickness_m / 2 + inflation_m
+        ):
             return wall, window
     return None
 
@@ -75,17 +79,26 @@ def _window_detail(window, inflation_m: float) -> str:
     )
 
 
-def explain_blocking(arena: Arena, start: XY, end: XY, inflation_m: float) -> tuple[str | None, XY | None, str]:
+def explain_blocking(
+    arena: Arena, start: XY, end: XY, inflation_m: float
+) -> tuple[str | None, XY | None, str]:
     """The first obstacle the straight segment start->end enters (inflated), named for people."""
-    obs = obstacle_set(ground_truth_elements(arena), (arena.bounds.x_min, arena.bounds.x_max, arena.bounds.y_min, arena.bounds.y_max))
+    obs = obstacle_set(
+        ground_truth_elements(arena),
+        (arena.bounds.x_min, arena.bounds.x_max, arena.bounds.y_min, arena.bounds.y_max),
+    )
     length = math.dist(start, end)
-    n = max(2, int(math.ceil(length / 0.02)) + 1)
+    n = max(2, math.ceil(length / 0.02) + 1)
     t = np.linspace(0.0, 1.0, n)[:, None]
     pts = np.asarray(start) * (1 - t) + np.asarray(end) * t
     values, names = obs.nearest(pts)
     inside = np.nonzero(values <= inflation_m)[0]
     if len(inside) == 0:
-        return None, None, "the straight line is clear; the roadmap found no connection (try a denser roadmap)"
+        return (
+            None,
+            None,
+            "the straight line is clear; the roadmap found no connection (try a denser roadmap)",
+        )
     k = int(inside[0])
     where = (round(float(pts[k, 0]), 3), round(float(pts[k, 1]), 3))
     # If the line passes through a window that is too narrow, that window is the culprit.
@@ -102,11 +115,18 @@ def explain_blocking(arena: Arena, start: XY, end: XY, inflation_m: float) -> tu
             narrow = [w for w in wall.windows if w.width_m <= 2 * inflation_m]
             if len(narrow) == len(wall.windows):
                 w = narrow[0]
-                return w.name, where, f"{detail}, and every window of {wall.name} is too narrow: " + _window_detail(w, inflation_m)
+                return (
+                    w.name,
+                    where,
+                    f"{detail}, and every window of {wall.name} is too narrow: "
+                    + _window_detail(w, inflation_m),
+                )
     return name, where, detail
 
 
-def check_leg(arena: Arena, start_xy: XY, end_xy: XY, config: PlannerConfig | None = None) -> LegResult:
+def check_leg(
+    arena: Arena, start_xy: XY, end_xy: XY, config: PlannerConfig | None = None
+) -> LegResult:
     """Is the leg flyable by the inflated drone (ground-truth arena, no other drones)?"""
     config = config or PlannerConfig()
     roadmap = get_roadmap(arena, config.roadmap)
@@ -126,14 +146,35 @@ def check_leg(arena: Arena, start_xy: XY, end_xy: XY, config: PlannerConfig | No
             straight, _, why = explain_blocking(arena, start, end, infl)
             if straight is not None:
                 detail = f"the straight line is blocked ({why}); the planned path detours"
-        return LegResult(True, result.length_m, None, None, detail, result.points, tuple(windows_passed(arena, result.points)), straight)
+        return LegResult(
+            True,
+            result.length_m,
+            None,
+            None,
+            detail,
+            result.points,
+            tuple(windows_passed(arena, result.points)),
+            straight,
+        )
     if result.reason in ("start_blocked", "goal_blocked"):
         point = start if result.reason == "start_blocked" else end
         which = "start" if result.reason == "start_blocked" else "end"
         hit = window_at(arena, point, 0.0)
         if hit is not None and hit[1].width_m <= 2 * infl:
-            return LegResult(False, None, hit[1].name, point, f"the leg's {which} point is in {hit[1].name}: " + _window_detail(hit[1], infl))
+            return LegResult(
+                False,
+                None,
+                hit[1].name,
+                point,
+                f"the leg's {which} point is in {hit[1].name}: " + _window_detail(hit[1], infl),
+            )
         name = result.blocking or "an obstacle"
-        return LegResult(False, None, name, point, f"the leg's {which} point ({point[0]:.2f}, {point[1]:.2f}) is within {infl:.2f} m of {name}")
+        return LegResult(
+            False,
+            None,
+            name,
+            point,
+            f"the leg's {which} point ({point[0]:.2f}, {point[1]:.2f}) is within {infl:.2f} m of {name}",
+        )
     name, where, detail = explain_blocking(arena, start, end, infl)
     return LegResult(False, None, name, where, "no path on the roadmap: " + detail)

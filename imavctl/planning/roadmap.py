@@ -33,17 +33,47 @@ Array = NDArray[np.float64]
 class RoadmapConfig(StrictModel):
     """Roadmap density and sampling (defaults chosen for a <= 5 ms replan on the IMAV arena)."""
 
-    seed: int = Field(default=0, description="numpy Generator seed for the grid jitter (deterministic)")
-    spacing_m: FiniteFloat = Field(default=0.40, gt=0.05, description="jittered-grid pitch; the original used 3500 uniform nodes")
-    jitter: FiniteFloat = Field(default=0.5, ge=0.0, le=1.0, description="jitter as a fraction of the pitch")
-    k_neighbours: int = Field(default=10, ge=2, le=40, description="k nearest neighbours per node (original: 5)")
-    window_nodes: bool = Field(default=True, description="dense node patch through each window (original: 500 in the big-window box)")
-    window_reach_m: FiniteFloat = Field(default=1.6, gt=0.0, description="patch extent on each side of the wall")
-    window_step_m: FiniteFloat = Field(default=0.20, gt=0.01, description="patch pitch along the window normal")
+    seed: int = Field(
+        default=0, description="numpy Generator seed for the grid jitter (deterministic)"
+    )
+    spacing_m: FiniteFloat = Field(
+        default=0.40,
+        gt=0.05,
+        description="jittered-grid pitch; the original used 3500 uniform nodes",
+    )
+    jitter: FiniteFloat = Field(
+        default=0.5, ge=0.0, le=1.0, description="jitter as a fraction of the pitch"
+    )
+    k_neighbours: int = Field(
+        default=10, ge=2, le=40, description="k nearest neighbours per node (original: 5)"
+    )
+    window_nodes: bool = Field(
+        default=True,
+        description="dense node patch through each window (original: 500 in the big-window box)",
+    )
+    window_reach_m: FiniteFloat = Field(
+        default=1.6, gt=0.0, description="patch extent on each side of the wall"
+    )
+    window_step_m: FiniteFloat = Field(
+        default=0.20, gt=0.01, description="patch pitch along the window normal"
+    )
     pole_rings: bool = Field(default=True, description="two rings of nodes around each pole")
-    sample_step_m: FiniteFloat = Field(default=0.10, gt=0.005, description="edge sampling step (original STEP_SIZE_IN_INTEGRATION_S 0.1 m)")
-    cell_m: FiniteFloat = Field(default=0.5, gt=0.05, description="spatial hash cell (edge midpoints) for re-costing edges near drones")
-    landmarks: int = Field(default=8, ge=0, le=32, description="ALT landmarks (farthest-point) for the A* heuristic; 0 = Euclidean only")
+    sample_step_m: FiniteFloat = Field(
+        default=0.10,
+        gt=0.005,
+        description="edge sampling step (original STEP_SIZE_IN_INTEGRATION_S 0.1 m)",
+    )
+    cell_m: FiniteFloat = Field(
+        default=0.5,
+        gt=0.05,
+        description="spatial hash cell (edge midpoints) for re-costing edges near drones",
+    )
+    landmarks: int = Field(
+        default=8,
+        ge=0,
+        le=32,
+        description="ALT landmarks (farthest-point) for the A* heuristic; 0 = Euclidean only",
+    )
 
 
 def arena_key(arena: Arena, config: RoadmapConfig) -> str:
@@ -59,7 +89,7 @@ class LruCache:
         from collections import OrderedDict
 
         self.max_items = max_items
-        self._data: "OrderedDict" = OrderedDict()
+        self._data: OrderedDict = OrderedDict()
 
     def get(self, key):
         value = self._data.get(key)
@@ -85,33 +115,45 @@ class Roadmap:
     config: RoadmapConfig
     inflation_m: float
     bounds: tuple[float, float, float, float]
-    nodes: Array                  # (N, 2)
-    edges: NDArray[np.int64]      # (E, 2), i < j
-    lengths: Array                # (E,)
+    nodes: Array  # (N, 2)
+    edges: NDArray[np.int64]  # (E, 2), i < j
+    lengths: Array  # (E,)
     adjacency: list[list[tuple[int, int]]]  # node -> [(neighbour, edge)]
-    samples: Array                # (S, 2), contiguous per edge
-    sample_edge: NDArray[np.int64]   # (S,)
-    sample_weight: Array          # (S,) trapezoid weights: sum(U * w) = integral of U along the edge
+    samples: Array  # (S, 2), contiguous per edge
+    sample_edge: NDArray[np.int64]  # (S,)
+    sample_weight: Array  # (S,) trapezoid weights: sum(U * w) = integral of U along the edge
     sample_start: NDArray[np.int64]  # (E,) first sample of each edge
     cell_origin: tuple[float, float]
-    cell_shape: tuple[int, int]   # (nx, ny)
-    cell_order: NDArray[np.int64]    # sample indices sorted by cell id (row-major: iy * nx + ix)
-    cell_start: NDArray[np.int64]    # (nx * ny + 1,) slice bounds into cell_order
-    edge_cell_order: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # edges by midpoint cell
+    cell_shape: tuple[int, int]  # (nx, ny)
+    cell_order: NDArray[np.int64]  # sample indices sorted by cell id (row-major: iy * nx + ix)
+    cell_start: NDArray[np.int64]  # (nx * ny + 1,) slice bounds into cell_order
+    edge_cell_order: NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64)
+    )  # edges by midpoint cell
     edge_cell_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
     max_half_length_m: float = 0.0
-    edge_geom: Array = field(default_factory=lambda: np.zeros((0, 6)))  # ax, ay, dx, dy, 1/len^2, len
-    landmark_dist: Array = field(default_factory=lambda: np.zeros((0, 0)))  # (L, N) graph distances (lengths)
+    edge_geom: Array = field(
+        default_factory=lambda: np.zeros((0, 6))
+    )  # ax, ay, dx, dy, 1/len^2, len
+    landmark_dist: Array = field(
+        default_factory=lambda: np.zeros((0, 0))
+    )  # (L, N) graph distances (lengths)
     # ``adjacency`` as CSR arrays for the compiled A*: node u's (neighbour, edge) pairs are
     # adj_node/adj_edge[adj_start[u]:adj_start[u + 1]], in the same order
     adj_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
     adj_node: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     adj_edge: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     adj_geom: Array = field(default_factory=lambda: np.zeros((0, 6)))  # edge_geom[adj_edge]
-    node_landmarks: Array = field(default_factory=lambda: np.zeros((0, 0)))  # landmark_dist.T, contiguous (A* reads a node's row)
+    node_landmarks: Array = field(
+        default_factory=lambda: np.zeros((0, 0))
+    )  # landmark_dist.T, contiguous (A* reads a node's row)
     build_s: float = 0.0
-    columns: "LruCache" = field(default_factory=lambda: LruCache(256))        # obstacle columns (~130 kB each)
-    static_sets: "LruCache" = field(default_factory=lambda: LruCache(16))     # StaticCosts per element set
+    columns: LruCache = field(
+        default_factory=lambda: LruCache(256)
+    )  # obstacle columns (~130 kB each)
+    static_sets: LruCache = field(
+        default_factory=lambda: LruCache(16)
+    )  # StaticCosts per element set
     nodes_list: list[tuple[float, float]] = field(default_factory=list)
 
     @property
@@ -136,7 +178,9 @@ class Roadmap:
 
     def edges_near(self, xy: tuple[float, float], radius_m: float) -> NDArray[np.int64]:
         """Edges that may come within ``radius_m`` of ``xy`` (by midpoint cell; a superset)."""
-        return self._cells_near(xy, radius_m + self.max_half_length_m, self.edge_cell_order, self.edge_cell_start)
+        return self._cells_near(
+            xy, radius_m + self.max_half_length_m, self.edge_cell_order, self.edge_cell_start
+        )
 
     def samples_near(self, xy: tuple[float, float], radius_m: float) -> NDArray[np.int64]:
         """Sample indices in the cells overlapping the disc (a superset of those within radius)."""
@@ -146,10 +190,10 @@ class Roadmap:
         ox, oy = self.cell_origin
         nx, ny = self.cell_shape
         c = self.config.cell_m
-        ix0 = max(0, int(math.floor((xy[0] - radius_m - ox) / c)))
-        ix1 = min(nx - 1, int(math.floor((xy[0] + radius_m - ox) / c)))
-        iy0 = max(0, int(math.floor((xy[1] - radius_m - oy) / c)))
-        iy1 = min(ny - 1, int(math.floor((xy[1] + radius_m - oy) / c)))
+        ix0 = max(0, math.floor((xy[0] - radius_m - ox) / c))
+        ix1 = min(nx - 1, math.floor((xy[0] + radius_m - ox) / c))
+        iy0 = max(0, math.floor((xy[1] - radius_m - oy) / c))
+        iy1 = min(ny - 1, math.floor((xy[1] + radius_m - oy) / c))
         if ix0 > ix1 or iy0 > iy1:
             return np.zeros(0, dtype=np.int64)
         parts = []
@@ -186,7 +230,7 @@ def _knn_pairs(nodes: Array, k: int) -> NDArray[np.int64]:
     pairs = []
     chunk = 1024
     for a in range(0, n, chunk):
-        block = nodes[a:a + chunk]
+        block = nodes[a : a + chunk]
         d2 = ((block[:, None, :] - nodes[None, :, :]) ** 2).sum(axis=2)
         d2[np.arange(len(block)), np.arange(a, a + len(block))] = np.inf
         idx = np.argpartition(d2, k - 1, axis=1)[:, :k]
@@ -205,8 +249,8 @@ def sample_nodes(arena: Arena, config: RoadmapConfig) -> Array:
     b = arena.bounds
     lo_x, hi_x, lo_y, hi_y = b.x_min + infl, b.x_max - infl, b.y_min + infl, b.y_max - infl
     s = config.spacing_m
-    nx = max(2, int(round((hi_x - lo_x) / s)) + 1)
-    ny = max(2, int(round((hi_y - lo_y) / s)) + 1)
+    nx = max(2, round((hi_x - lo_x) / s) + 1)
+    ny = max(2, round((hi_y - lo_y) / s) + 1)
     gx, gy = np.meshgrid(np.linspace(lo_x, hi_x, nx), np.linspace(lo_y, hi_y, ny))
     pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
     pts = pts + rng.uniform(-0.5, 0.5, pts.shape) * config.jitter * s
@@ -216,8 +260,14 @@ def sample_nodes(arena: Arena, config: RoadmapConfig) -> Array:
             ux, uy = wall.direction
             centre = (window.from_m + window.to_m) / 2.0
             half_free = window.width_m / 2.0 - infl
-            along = np.linspace(-0.8 * half_free, 0.8 * half_free, 3) if half_free > 0.0 else np.zeros(1)
-            normal = np.arange(-config.window_reach_m, config.window_reach_m + 1e-9, config.window_step_m)
+            along = (
+                np.linspace(-0.8 * half_free, 0.8 * half_free, 3)
+                if half_free > 0.0
+                else np.zeros(1)
+            )
+            normal = np.arange(
+                -config.window_reach_m, config.window_reach_m + 1e-9, config.window_step_m
+            )
             for a in along:
                 cx, cy = wall.point_at(centre + a)
                 parts.append(np.stack([cx - uy * normal, cy + ux * normal], axis=1))
@@ -226,7 +276,11 @@ def sample_nodes(arena: Arena, config: RoadmapConfig) -> Array:
             for ring, count in ((0.15, 8), (0.45, 12)):
                 r = pole.radius_m + infl + ring
                 ang = np.arange(count) * (2 * math.pi / count) + 0.3 * k + ring
-                parts.append(np.stack([pole.center[0] + r * np.cos(ang), pole.center[1] + r * np.sin(ang)], axis=1))
+                parts.append(
+                    np.stack(
+                        [pole.center[0] + r * np.cos(ang), pole.center[1] + r * np.sin(ang)], axis=1
+                    )
+                )
     pts = np.concatenate(parts)
     pts[:, 0] = np.clip(pts[:, 0], lo_x, hi_x)
     pts[:, 1] = np.clip(pts[:, 1], lo_y, hi_y)
@@ -235,13 +289,17 @@ def sample_nodes(arena: Arena, config: RoadmapConfig) -> Array:
 
 def always_solid(arena: Arena, include_bounds: bool = True) -> ObstacleSet:
     """What blocks under any knowledge: wall pieces with every window open (and the bounds)."""
-    return obstacles_from_arena(arena, include_poles=False, open_windows=None, include_bounds=include_bounds)
+    return obstacles_from_arena(
+        arena, include_poles=False, open_windows=None, include_bounds=include_bounds
+    )
 
 
 UNREACHABLE_M = 1e6  # stands in for inf in landmark distances (keeps the ALT arithmetic finite)
 
 
-def dijkstra_lengths(adjacency: list[list[tuple[int, int]]], lengths: list[float], source: int) -> list[float]:
+def dijkstra_lengths(
+    adjacency: list[list[tuple[int, int]]], lengths: list[float], source: int
+) -> list[float]:
     """Graph distances (edge lengths) from ``source`` to every node."""
     import heapq
 
@@ -279,7 +337,9 @@ def landmark_distances(adjacency, lengths: Array, count: int) -> Array:
     return np.array(rows)
 
 
-def adjacency_csr(adjacency: list[list[tuple[int, int]]]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+def adjacency_csr(
+    adjacency: list[list[tuple[int, int]]],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """(start, neighbour, edge) CSR arrays of an adjacency list, keeping each node's order."""
     start = np.zeros(len(adjacency) + 1, dtype=np.int64)
     start[1:] = np.cumsum([len(a) for a in adjacency])
@@ -320,8 +380,8 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
         adjacency[j].append((i, e))
     b = arena.bounds
     c = config.cell_m
-    ncx = max(1, int(math.ceil((b.x_max - b.x_min) / c)))
-    ncy = max(1, int(math.ceil((b.y_max - b.y_min) / c)))
+    ncx = max(1, math.ceil((b.x_max - b.x_min) / c))
+    ncy = max(1, math.ceil((b.y_max - b.y_min) / c))
     ix = np.clip(np.floor((samples[:, 0] - b.x_min) / c).astype(np.int64), 0, ncx - 1)
     iy = np.clip(np.floor((samples[:, 1] - b.y_min) / c).astype(np.int64), 0, ncy - 1)
     cell = iy * ncx + ix
@@ -354,14 +414,18 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
         edge_cell_order=eorder.astype(np.int64),
         edge_cell_start=ecell_start.astype(np.int64),
         max_half_length_m=float(lengths.max(initial=0.0)) / 2.0,
-        edge_geom=np.column_stack([
-            nodes[edges[:, 0]],
-            nodes[edges[:, 1]] - nodes[edges[:, 0]],
-            1.0 / np.maximum(lengths, 1e-12) ** 2,
-            lengths,
-        ]),
+        edge_geom=np.column_stack(
+            [
+                nodes[edges[:, 0]],
+                nodes[edges[:, 1]] - nodes[edges[:, 0]],
+                1.0 / np.maximum(lengths, 1e-12) ** 2,
+                lengths,
+            ]
+        ),
     )
-    roadmap.landmark_dist = np.ascontiguousarray(landmark_distances(adjacency, lengths, config.landmarks), dtype=np.float64)
+    roadmap.landmark_dist = np.ascontiguousarray(
+        landmark_distances(adjacency, lengths, config.landmarks), dtype=np.float64
+    )
     roadmap.node_landmarks = np.ascontiguousarray(roadmap.landmark_dist.T)
     roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge = adjacency_csr(adjacency)
     roadmap.adj_geom = np.ascontiguousarray(roadmap.edge_geom[roadmap.adj_edge])

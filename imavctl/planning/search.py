@@ -13,6 +13,7 @@ optimal cost to 1e-9; in practice the same nodes and expansions).
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -29,8 +30,8 @@ from imavctl.planning.costs import (
     field_sum_min,
     near_box,
     obstacle_arrays,
-    segment_eval,
     potential_scalar,
+    segment_eval,
 )
 from imavctl.planning.roadmap import Roadmap
 
@@ -165,7 +166,9 @@ def plan_path_reference(
     step = roadmap.config.sample_step_m
     for q in drones:
         if math.hypot(goal[0] - q.x, goal[1] - q.y) <= q.keepout_m:
-            return PlanResult(False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y))
+            return PlanResult(
+                False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y)
+            )
     _, d_ends = field_sum_min(np.array([start, goal]), obs, infl, sharpness_per_m)
     if d_ends[1] <= margin:
         _, goal_name = obs.nearest(np.array([goal]))
@@ -181,12 +184,14 @@ def plan_path_reference(
     ns, ng = len(cand_s), len(cand_g)
     origins = np.empty((ns + 1 + ng, 2))
     origins[: ns + 1] = start
-    origins[ns + 1:] = goal
+    origins[ns + 1 :] = goal
     targets = np.vstack([roadmap.nodes[cand_s], np.array([goal]), roadmap.nodes[cand_g]])
-    ev = evaluate_segments_reference(origins, targets, obs, infl, drones, weight, sharpness_per_m, step)
+    ev = evaluate_segments_reference(
+        origins, targets, obs, infl, drones, weight, sharpness_per_m, step
+    )
     drone_ok = ev.min_drone > margin
     free_s = (ev.min_static[: ns + 1] >= start_limit) & drone_ok[: ns + 1]
-    free_g = ((ev.min_static[ns + 1:] > margin) & drone_ok[ns + 1:]).tolist()
+    free_g = ((ev.min_static[ns + 1 :] > margin) & drone_ok[ns + 1 :]).tolist()
     costs = ev.cost.tolist()
     start_edges: list[tuple[int, float]] = []
     for k in np.nonzero(free_s[:ns])[0].tolist()[:k_connect]:
@@ -195,7 +200,9 @@ def plan_path_reference(
         start_edges.append((n + 1, costs[ns]))
     if not start_edges:
         _, near = obs.nearest(np.array([start]))
-        return PlanResult(False, reason="start_blocked", blocking=near[0] if near else None, where=start)
+        return PlanResult(
+            False, reason="start_blocked", blocking=near[0] if near else None, where=start
+        )
     goal_edges: dict[int, float] = {}
     for k in range(ng):
         if free_g[k] and len(goal_edges) < k_connect:
@@ -211,8 +218,10 @@ def plan_path_reference(
     pts: list[XY] = [start] + [nodes_list[v] for v in chain[1:-1]] + [goal]
     raw = tuple(pts)
     if simplify and len(pts) > 2:
-        pts = shortcut_reference(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit)
-    length = sum(math.dist(a, b) for a, b in zip(pts, pts[1:]))
+        pts = shortcut_reference(
+            pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit
+        )
+    length = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
     return PlanResult(True, tuple(pts), gvals[-1], length, expanded=expanded, raw_points=raw)
 
 
@@ -231,7 +240,9 @@ def _candidates(i: int, m: int, near: int = 8) -> np.ndarray:
     return np.asarray(js)
 
 
-def shortcut_reference(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit) -> list[XY]:
+def shortcut_reference(
+    pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit
+) -> list[XY]:
     """Greedy shortcuts (the original's postCost rule, reference Sec. 4): from each kept point jump
     to the farthest candidate later point whose straight segment is free and no costlier than the
     chain it replaces. Candidates thin out with distance along the path (bounded work per jump)."""
@@ -244,10 +255,16 @@ def shortcut_reference(pts, gvals, obs, infl, drones, weight, sharpness_per_m, s
         if i + 2 <= m:
             js = _candidates(i, m)
             # sampled twice as coarsely as the roadmap, so the clearance test keeps twice the margin
-            ev = evaluate_segments_reference(arr[i:i + 1], arr[js], obs, infl, drones, weight, sharpness_per_m, 2.0 * step)
+            ev = evaluate_segments_reference(
+                arr[i : i + 1], arr[js], obs, infl, drones, weight, sharpness_per_m, 2.0 * step
+            )
             limit = start_limit if (i == 0 and start_limit < margin) else 2.0 * margin
             chain = cum[js] - cum[i]
-            ok = (ev.min_static > limit) & (ev.min_drone > 2.0 * margin) & (ev.cost <= chain * (1.0 + SHORTCUT_TOLERANCE) + 1e-9)
+            ok = (
+                (ev.min_static > limit)
+                & (ev.min_drone > 2.0 * margin)
+                & (ev.cost <= chain * (1.0 + SHORTCUT_TOLERANCE) + 1e-9)
+            )
             hits = np.nonzero(ok)[0]
             if len(hits):
                 j = int(js[hits[-1]])
@@ -314,7 +331,14 @@ def edge_cost_with_drones(e, static_cost, edge_geom, drones, weight, sharpness_p
     c = static_cost[e]
     if drones.shape[0] == 0 or c == math.inf:
         return c
-    ax, ay, dx, dy, inv2, length = edge_geom[e, 0], edge_geom[e, 1], edge_geom[e, 2], edge_geom[e, 3], edge_geom[e, 4], edge_geom[e, 5]
+    ax, ay, dx, dy, inv2, length = (
+        edge_geom[e, 0],
+        edge_geom[e, 1],
+        edge_geom[e, 2],
+        edge_geom[e, 3],
+        edge_geom[e, 4],
+        edge_geom[e, 5],
+    )
     acc = 0.0
     for q in range(drones.shape[0]):
         ko = drones[q, 2]
@@ -336,7 +360,23 @@ def edge_cost_with_drones(e, static_cost, edge_geom, drones, weight, sharpness_p
 
 
 @njit
-def astar_kernel(adj_start, adj_node, adj_cost, adj_geom, nodes, node_landmarks, drones, weight, sharpness_per_m, start_xy, goal_xy, start_nodes, start_costs, goal_nodes, goal_costs):
+def astar_kernel(
+    adj_start,
+    adj_node,
+    adj_cost,
+    adj_geom,
+    nodes,
+    node_landmarks,
+    drones,
+    weight,
+    sharpness_per_m,
+    start_xy,
+    goal_xy,
+    start_nodes,
+    start_costs,
+    goal_nodes,
+    goal_costs,
+):
     """:func:`astar` + :func:`heuristic` + :func:`drone_cost_list` in one loop over CSR arrays.
 
     Per-edge data is read in adjacency order (``adj_cost`` = static cost[adj_edge], ``adj_geom``
@@ -392,7 +432,9 @@ def astar_kernel(adj_start, adj_node, adj_cost, adj_geom, nodes, node_landmarks,
                     g[v] = ng
                     parent[v] = u
                     if h[v] < 0.0:
-                        h[v] = _node_heuristic(v, nodes, goal_xy, node_landmarks, d_goal, upper, use_alt)
+                        h[v] = _node_heuristic(
+                            v, nodes, goal_xy, node_landmarks, d_goal, upper, use_alt
+                        )
                     size = _heap_push(hf, hg, hv, size, ng + h[v], ng, v)
             continue
         for k in range(adj_start[u], adj_start[u + 1]):
@@ -402,7 +444,9 @@ def astar_kernel(adj_start, adj_node, adj_cost, adj_geom, nodes, node_landmarks,
                 g[v] = ng
                 parent[v] = u
                 if h[v] < 0.0:
-                    h[v] = _node_heuristic(v, nodes, goal_xy, node_landmarks, d_goal, upper, use_alt)
+                    h[v] = _node_heuristic(
+                        v, nodes, goal_xy, node_landmarks, d_goal, upper, use_alt
+                    )
                 size = _heap_push(hf, hg, hv, size, ng + h[v], ng, v)
         if is_goal[u]:
             ng = gu + goal_cost[u]
@@ -468,9 +512,25 @@ def nearest_kernel(nodes, x, y, count):
 
 @njit
 def plan_kernel(
-    adj_start, adj_node, adj_cost, adj_geom, nodes, node_landmarks,
-    circles, rects, bounds, has_bounds, drones,
-    inflation_m, weight, sharpness_per_m, step_m, margin_m, start_xy, goal_xy, k_connect,
+    adj_start,
+    adj_node,
+    adj_cost,
+    adj_geom,
+    nodes,
+    node_landmarks,
+    circles,
+    rects,
+    bounds,
+    has_bounds,
+    drones,
+    inflation_m,
+    weight,
+    sharpness_per_m,
+    step_m,
+    margin_m,
+    start_xy,
+    goal_xy,
+    k_connect,
 ):
     """:func:`plan_path_reference` after its drone checks, in one call: start/goal clearance,
     connections to the nearest visible nodes, A*. Returns (status, start_limit, chain, g values,
@@ -483,11 +543,61 @@ def plan_kernel(
     n = nodes.shape[0]
     sx, sy, gx, gy = start_xy[0], start_xy[1], goal_xy[0], goal_xy[1]
     no_chain, no_g = np.zeros(0, dtype=np.int64), np.zeros(0)
-    keep_c, keep_r, keep_q = near_box(min(sx, gx), min(sy, gy), max(sx, gx), max(sy, gy), circles, rects, drones[:0], inflation_m, sharpness_per_m)
-    _, d_goal, _, _ = segment_eval(gx, gy, gx, gy, circles, keep_c, rects, keep_r, bounds, has_bounds, drones[:0], keep_q, inflation_m, weight, sharpness_per_m, step_m, -math.inf, False, -math.inf)
+    keep_c, keep_r, keep_q = near_box(
+        min(sx, gx),
+        min(sy, gy),
+        max(sx, gx),
+        max(sy, gy),
+        circles,
+        rects,
+        drones[:0],
+        inflation_m,
+        sharpness_per_m,
+    )
+    _, d_goal, _, _ = segment_eval(
+        gx,
+        gy,
+        gx,
+        gy,
+        circles,
+        keep_c,
+        rects,
+        keep_r,
+        bounds,
+        has_bounds,
+        drones[:0],
+        keep_q,
+        inflation_m,
+        weight,
+        sharpness_per_m,
+        step_m,
+        -math.inf,
+        False,
+        -math.inf,
+    )
     if d_goal <= margin_m:
         return GOAL_BLOCKED, margin_m, no_chain, no_g, 0
-    _, d_start, _, _ = segment_eval(sx, sy, sx, sy, circles, keep_c, rects, keep_r, bounds, has_bounds, drones[:0], keep_q, inflation_m, weight, sharpness_per_m, step_m, -math.inf, False, -math.inf)
+    _, d_start, _, _ = segment_eval(
+        sx,
+        sy,
+        sx,
+        sy,
+        circles,
+        keep_c,
+        rects,
+        keep_r,
+        bounds,
+        has_bounds,
+        drones[:0],
+        keep_q,
+        inflation_m,
+        weight,
+        sharpness_per_m,
+        step_m,
+        -math.inf,
+        False,
+        -math.inf,
+    )
     start_limit = min(margin_m, d_start - 1e-6)
 
     count = min(n, 3 * k_connect)
@@ -504,7 +614,9 @@ def plan_kernel(
     for k in range(count):
         tx, ty = gx + (nodes[cand_g[k], 0] - gx), gy + (nodes[cand_g[k], 1] - gy)
         lo_x, hi_x, lo_y, hi_y = min(lo_x, tx), max(hi_x, tx), min(lo_y, ty), max(hi_y, ty)
-    keep_c, keep_r, keep_q = near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m)
+    keep_c, keep_r, keep_q = near_box(
+        lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m
+    )
 
     start_nodes = np.empty(k_connect + 1, dtype=np.int64)
     start_costs = np.empty(k_connect + 1)
@@ -513,11 +625,51 @@ def plan_kernel(
         if ns == k_connect:
             break
         v = cand_s[k]
-        cost, _, _, free = segment_eval(sx, sy, nodes[v, 0], nodes[v, 1], circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, start_limit, False, margin_m)
+        cost, _, _, free = segment_eval(
+            sx,
+            sy,
+            nodes[v, 0],
+            nodes[v, 1],
+            circles,
+            keep_c,
+            rects,
+            keep_r,
+            bounds,
+            has_bounds,
+            drones,
+            keep_q,
+            inflation_m,
+            weight,
+            sharpness_per_m,
+            step_m,
+            start_limit,
+            False,
+            margin_m,
+        )
         if free:
             start_nodes[ns], start_costs[ns] = v, cost
             ns += 1
-    cost, _, _, free = segment_eval(sx, sy, gx, gy, circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, start_limit, False, margin_m)
+    cost, _, _, free = segment_eval(
+        sx,
+        sy,
+        gx,
+        gy,
+        circles,
+        keep_c,
+        rects,
+        keep_r,
+        bounds,
+        has_bounds,
+        drones,
+        keep_q,
+        inflation_m,
+        weight,
+        sharpness_per_m,
+        step_m,
+        start_limit,
+        False,
+        margin_m,
+    )
     if free:
         start_nodes[ns], start_costs[ns] = n + 1, cost
         ns += 1
@@ -530,13 +682,46 @@ def plan_kernel(
         if ng == k_connect:
             break
         v = cand_g[k]
-        cost, _, _, free = segment_eval(gx, gy, nodes[v, 0], nodes[v, 1], circles, keep_c, rects, keep_r, bounds, has_bounds, drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, margin_m, True, margin_m)
+        cost, _, _, free = segment_eval(
+            gx,
+            gy,
+            nodes[v, 0],
+            nodes[v, 1],
+            circles,
+            keep_c,
+            rects,
+            keep_r,
+            bounds,
+            has_bounds,
+            drones,
+            keep_q,
+            inflation_m,
+            weight,
+            sharpness_per_m,
+            step_m,
+            margin_m,
+            True,
+            margin_m,
+        )
         if free:
             goal_nodes[ng], goal_costs[ng] = v, cost
             ng += 1
     chain, gvals, expanded = astar_kernel(
-        adj_start, adj_node, adj_cost, adj_geom, nodes, node_landmarks, drones, weight, sharpness_per_m,
-        start_xy, goal_xy, start_nodes[:ns], start_costs[:ns], goal_nodes[:ng], goal_costs[:ng],
+        adj_start,
+        adj_node,
+        adj_cost,
+        adj_geom,
+        nodes,
+        node_landmarks,
+        drones,
+        weight,
+        sharpness_per_m,
+        start_xy,
+        goal_xy,
+        start_nodes[:ns],
+        start_costs[:ns],
+        goal_nodes[:ng],
+        goal_costs[:ng],
     )
     if chain.shape[0] == 0:
         return NO_PATH, start_limit, chain, gvals, expanded
@@ -564,7 +749,9 @@ def plan_path(
     drones = list(drones or [])
     for q in drones:
         if math.hypot(goal[0] - q.x, goal[1] - q.y) <= q.keepout_m:
-            return PlanResult(False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y))
+            return PlanResult(
+                False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y)
+            )
     margin = roadmap.margin_m
     infl = roadmap.inflation_m
     obs = static.obstacles
@@ -573,16 +760,34 @@ def plan_path(
     qs = drone_array(drones)
     circles, rects, bounds, has_bounds = obstacle_arrays(obs)
     status, start_limit, chain, gvals, expanded = plan_kernel(
-        roadmap.adj_start, roadmap.adj_node, static.adjacency_cost(roadmap), roadmap.adj_geom, roadmap.nodes, roadmap.node_landmarks,
-        circles, rects, bounds, has_bounds, qs,
-        infl, weight, sharpness_per_m, step, margin, np.array(start, dtype=np.float64), np.array(goal, dtype=np.float64), k_connect,
+        roadmap.adj_start,
+        roadmap.adj_node,
+        static.adjacency_cost(roadmap),
+        roadmap.adj_geom,
+        roadmap.nodes,
+        roadmap.node_landmarks,
+        circles,
+        rects,
+        bounds,
+        has_bounds,
+        qs,
+        infl,
+        weight,
+        sharpness_per_m,
+        step,
+        margin,
+        np.array(start, dtype=np.float64),
+        np.array(goal, dtype=np.float64),
+        k_connect,
     )
     if status == GOAL_BLOCKED:
         _, goal_name = obs.nearest(np.array([goal]))
         return PlanResult(False, reason="goal_blocked", blocking=goal_name[0], where=goal)
     if status == START_BLOCKED:
         _, near = obs.nearest(np.array([start]))
-        return PlanResult(False, reason="start_blocked", blocking=near[0] if near else None, where=start)
+        return PlanResult(
+            False, reason="start_blocked", blocking=near[0] if near else None, where=start
+        )
     expanded = int(expanded)
     if status == NO_PATH:
         return PlanResult(False, reason="no_path", expanded=expanded)
@@ -590,23 +795,52 @@ def plan_path(
     pts: list[XY] = [start] + [nodes_list[v] for v in chain[1:-1].tolist()] + [goal]
     raw = tuple(pts)
     if simplify and len(pts) > 2:
-        pts = shortcut(pts, gvals, obs, infl, qs, weight, sharpness_per_m, step, margin, start_limit)
-    length = sum(math.dist(a, b) for a, b in zip(pts, pts[1:]))
+        pts = shortcut(
+            pts, gvals, obs, infl, qs, weight, sharpness_per_m, step, margin, start_limit
+        )
+    length = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
     return PlanResult(True, tuple(pts), float(gvals[-1]), length, expanded=expanded, raw_points=raw)
 
 
-def shortcut(pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit) -> list[XY]:
+def shortcut(
+    pts, gvals, obs, infl, drones, weight, sharpness_per_m, step, margin, start_limit
+) -> list[XY]:
     """:func:`shortcut_reference` compiled (:func:`shortcut_kernel`; ``drones`` as a drone array)."""
     circles, rects, bounds, has_bounds = obstacle_arrays(obs)
     kept = shortcut_kernel(
-        np.asarray(pts, dtype=np.float64), np.asarray(gvals, dtype=np.float64), circles, rects, bounds, has_bounds,
-        drones, infl, weight, sharpness_per_m, 2.0 * step, margin, start_limit,
+        np.asarray(pts, dtype=np.float64),
+        np.asarray(gvals, dtype=np.float64),
+        circles,
+        rects,
+        bounds,
+        has_bounds,
+        drones,
+        infl,
+        weight,
+        sharpness_per_m,
+        2.0 * step,
+        margin,
+        start_limit,
     )
     return [pts[j] for j in kept.tolist()]
 
 
 @njit
-def shortcut_kernel(points, cum, circles, rects, bounds, has_bounds, drones, inflation_m, weight, sharpness_per_m, step_m, margin_m, start_limit):
+def shortcut_kernel(
+    points,
+    cum,
+    circles,
+    rects,
+    bounds,
+    has_bounds,
+    drones,
+    inflation_m,
+    weight,
+    sharpness_per_m,
+    step_m,
+    margin_m,
+    start_limit,
+):
     """The greedy jumps of :func:`shortcut_reference`; returns the indices of the kept points.
 
     From point i the candidates are :func:`_candidates` (i, m), their obstacles and drones those
@@ -643,16 +877,40 @@ def shortcut_kernel(points, cum, circles, rects, bounds, has_bounds, drones, inf
             for k in range(nj):
                 tx, ty = sx + (points[js[k], 0] - sx), sy + (points[js[k], 1] - sy)
                 lo_x, hi_x, lo_y, hi_y = min(lo_x, tx), max(hi_x, tx), min(lo_y, ty), max(hi_y, ty)
-            keep_c, keep_r, keep_q = near_box(lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m)
+            keep_c, keep_r, keep_q = near_box(
+                lo_x, lo_y, hi_x, hi_y, circles, rects, drones, inflation_m, sharpness_per_m
+            )
             # sampled twice as coarsely as the roadmap, so the clearance test keeps twice the margin
             limit = start_limit if (i == 0 and start_limit < margin_m) else 2.0 * margin_m
             for k in range(nj - 1, -1, -1):
                 c = js[k]
                 cost, min_static, min_drone, complete = segment_eval(
-                    sx, sy, points[c, 0], points[c, 1], circles, keep_c, rects, keep_r, bounds, has_bounds,
-                    drones, keep_q, inflation_m, weight, sharpness_per_m, step_m, limit, True, 2.0 * margin_m,
+                    sx,
+                    sy,
+                    points[c, 0],
+                    points[c, 1],
+                    circles,
+                    keep_c,
+                    rects,
+                    keep_r,
+                    bounds,
+                    has_bounds,
+                    drones,
+                    keep_q,
+                    inflation_m,
+                    weight,
+                    sharpness_per_m,
+                    step_m,
+                    limit,
+                    True,
+                    2.0 * margin_m,
                 )
-                if complete and min_static > limit and min_drone > 2.0 * margin_m and cost <= (cum[c] - cum[i]) * (1.0 + SHORTCUT_TOLERANCE) + 1e-9:
+                if (
+                    complete
+                    and min_static > limit
+                    and min_drone > 2.0 * margin_m
+                    and cost <= (cum[c] - cum[i]) * (1.0 + SHORTCUT_TOLERANCE) + 1e-9
+                ):
                     j = c
                     break
         kept[n_kept] = j
@@ -668,8 +926,38 @@ def _warm() -> None:
     start, nbr, edge = np.array([0, 1, 3, 4]), np.array([1, 0, 2, 1]), np.array([0, 0, 1, 1])
     geom = np.array([[0.0, 0.0, 1.0, 0.0, 1.0, 1.0], [1.0, 0.0, 1.0, 0.0, 1.0, 1.0]])
     plan_kernel(
-        start, nbr, np.ones(4), geom[edge], nodes, np.zeros((3, 1)),
-        np.array([[1.0, 3.0, 0.2]]), np.array([[1.0, -3.0, 1.0, 0.1, 1.0, 0.0]]), np.array([-5.0, 5.0, -5.0, 5.0]), True,
-        np.array([[1.0, 1.5, 0.5]]), 0.3, 4.0, 8.0, 0.1, 0.05, np.array([0.0, 0.1]), np.array([2.0, 0.1]), 2,
+        start,
+        nbr,
+        np.ones(4),
+        geom[edge],
+        nodes,
+        np.zeros((3, 1)),
+        np.array([[1.0, 3.0, 0.2]]),
+        np.array([[1.0, -3.0, 1.0, 0.1, 1.0, 0.0]]),
+        np.array([-5.0, 5.0, -5.0, 5.0]),
+        True,
+        np.array([[1.0, 1.5, 0.5]]),
+        0.3,
+        4.0,
+        8.0,
+        0.1,
+        0.05,
+        np.array([0.0, 0.1]),
+        np.array([2.0, 0.1]),
+        2,
     )
-    shortcut_kernel(nodes, np.array([0.0, 1.0, 2.0]), np.zeros((0, 3)), np.zeros((0, 6)), np.array([-5.0, 5.0, -5.0, 5.0]), True, np.zeros((0, 3)), 0.3, 4.0, 8.0, 0.2, 0.05, 0.05)
+    shortcut_kernel(
+        nodes,
+        np.array([0.0, 1.0, 2.0]),
+        np.zeros((0, 3)),
+        np.zeros((0, 6)),
+        np.array([-5.0, 5.0, -5.0, 5.0]),
+        True,
+        np.zeros((0, 3)),
+        0.3,
+        4.0,
+        8.0,
+        0.2,
+        0.05,
+        0.05,
+    )

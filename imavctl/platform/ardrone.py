@@ -22,16 +22,32 @@ class VehicleModel(StrictModel):
     Horizontal: ``a = ktr * (g * R(yaw) [sin(pitch), -sin(roll)] - ki (|v| + ci) v)`` (FLU).
     """
 
-    pitch_pole_per_s: FiniteFloat = Field(24.607, gt=0, description="ref 6.2: pitch pole (tau 0.040639 s)")
-    roll_pole_per_s: FiniteFloat = Field(15.317, gt=0, description="ref 6.2: roll pole (tau 0.065288 s)")
-    tilt_input_gain_deg: FiniteFloat = Field(10.0, gt=0, description="ref 6.1: 10 deg per unit pitch/roll")
-    pitch_gain: FiniteFloat = Field(2.3663, gt=0, description="ref 6.2: identified pitch gain (1 cmd = 23.7 deg)")
-    roll_gain: FiniteFloat = Field(2.5185, gt=0, description="ref 6.2: identified roll gain (1 cmd = 25.2 deg)")
-    yaw_rate_input_gain_degps: FiniteFloat = Field(100.0, gt=0, description="ref 6.1: 100 deg/s per unit")
-    yaw_rate_gain: FiniteFloat = Field(0.92985, gt=0, description="ref 6.2: identified yaw-rate gain (93 deg/s)")
+    pitch_pole_per_s: FiniteFloat = Field(
+        24.607, gt=0, description="ref 6.2: pitch pole (tau 0.040639 s)"
+    )
+    roll_pole_per_s: FiniteFloat = Field(
+        15.317, gt=0, description="ref 6.2: roll pole (tau 0.065288 s)"
+    )
+    tilt_input_gain_deg: FiniteFloat = Field(
+        10.0, gt=0, description="ref 6.1: 10 deg per unit pitch/roll"
+    )
+    pitch_gain: FiniteFloat = Field(
+        2.3663, gt=0, description="ref 6.2: identified pitch gain (1 cmd = 23.7 deg)"
+    )
+    roll_gain: FiniteFloat = Field(
+        2.5185, gt=0, description="ref 6.2: identified roll gain (1 cmd = 25.2 deg)"
+    )
+    yaw_rate_input_gain_degps: FiniteFloat = Field(
+        100.0, gt=0, description="ref 6.1: 100 deg/s per unit"
+    )
+    yaw_rate_gain: FiniteFloat = Field(
+        0.92985, gt=0, description="ref 6.2: identified yaw-rate gain (93 deg/s)"
+    )
     yaw_rate_a1: FiniteFloat = Field(12.821, gt=0, description="ref 6.2: s^2 + 12.821 s + 72.283")
     yaw_rate_a0: FiniteFloat = Field(72.283, gt=0, description="ref 6.2 (Tw 0.11762 s, zeta 0.754)")
-    climb_gain_mps: FiniteFloat = Field(0.97201, gt=0, description="ref 6.2: identified vz gain, m/s per unit")
+    climb_gain_mps: FiniteFloat = Field(
+        0.97201, gt=0, description="ref 6.2: identified vz gain, m/s per unit"
+    )
     climb_a1: FiniteFloat = Field(3.3651, gt=0, description="ref 6.2: s^2 + 3.3651 s + 14.598")
     climb_a0: FiniteFloat = Field(14.598, gt=0, description="ref 6.2 (Tw 0.26173 s, zeta 0.44037)")
     ktr: FiniteFloat = Field(2.0, gt=0, description="ref 6.2: horizontal acceleration gain")
@@ -40,11 +56,13 @@ class VehicleModel(StrictModel):
     g_mps2: FiniteFloat = Field(9.81, gt=0, description="ref 6.2")
 
     @model_validator(mode="after")
-    def _underdamped(self) -> "VehicleModel":
+    def _underdamped(self) -> VehicleModel:
         for name in ("yaw_rate", "climb"):
             zeta = getattr(self, f"{name}_a1") / (2.0 * math.sqrt(getattr(self, f"{name}_a0")))
             if not zeta < 1.0:
-                raise ValueError(f"{name} channel must be underdamped (zeta {zeta:.3f} >= 1 is not supported)")
+                raise ValueError(
+                    f"{name} channel must be underdamped (zeta {zeta:.3f} >= 1 is not supported)"
+                )
         return self
 
     @property

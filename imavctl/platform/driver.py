@@ -10,7 +10,7 @@ from typing import Protocol
 
 import numpy as np
 
-from imavctl.agent.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
+from imavctl.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
 
 
 class Driver(Protocol):
@@ -26,6 +26,6 @@ class Driver(Protocol):
     def link_ok(self) -> bool:
         """False while the link to the drone is lost (navdata stale)."""
 
-    def camera(self) -> "np.ndarray | MarkerObservations | None":
+    def camera(self) -> np.ndarray | MarkerObservations | None:
         """The latest front-camera frame (grayscale, for the MarkerDetector), or marker
         observations already made by a simulated camera+detector (the geometric sensor), or None."""

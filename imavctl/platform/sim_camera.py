@@ -11,7 +11,7 @@ from typing import Literal
 
 import numpy as np
 
-from imavctl.agent.messages import MarkerObservations
+from imavctl.messages import MarkerObservations
 from imavctl.platform.camera import CameraModel
 from imavctl.sim.marker_sensor import other_drones_as_spheres
 from imavctl.sim.world import World
@@ -20,7 +20,14 @@ CameraMode = Literal["geometric", "render"]
 
 
 class SimCamera:
-    def __init__(self, world: World, drone_index: int, mode: CameraMode, rng: np.random.Generator, camera: CameraModel | None = None):
+    def __init__(
+        self,
+        world: World,
+        drone_index: int,
+        mode: CameraMode,
+        rng: np.random.Generator,
+        camera: CameraModel | None = None,
+    ):
         self.world = world
         self.drone_index = drone_index
         self.mode = mode
@@ -45,11 +52,15 @@ class SimCamera:
         yaw_rate = float(self.world.truth_yaw_rate(self.drone_index))
         if self.mode == "render":
             return self._renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self.rng)
-        return self._sensor.observe(pose, self.rng, now_s, occluders=self._other_drones(), yaw_rate_radps=yaw_rate)
+        return self._sensor.observe(
+            pose, self.rng, now_s, occluders=self._other_drones(), yaw_rate_radps=yaw_rate
+        )
 
     def _other_drones(self) -> np.ndarray | None:
         """Other airborne drones as spheres [x, y, z, r]: they hide markers behind them."""
-        return other_drones_as_spheres(self.world.truth_array(), self.drone_index, self._drone_radius_m)
+        return other_drones_as_spheres(
+            self.world.truth_array(), self.drone_index, self._drone_radius_m
+        )
 
 
 class CameraDriver:

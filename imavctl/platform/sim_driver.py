@@ -7,7 +7,7 @@ firmware watchdog, a FLYING drone that loses its link falls back to its own hove
 
 from __future__ import annotations
 
-from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand, Navdata
+from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.sim.world import World
 
 
@@ -34,7 +34,7 @@ class SimDriver:
         if now + 1e-9 < self._next_due_s:
             return None
         self._next_due_s += self.period_s
-        if self._next_due_s <= now:          # fell behind by more than a period: resynchronise
+        if self._next_due_s <= now:  # fell behind by more than a period: resynchronise
             self._next_due_s = now + self.period_s
         return self.world.navdata(self.drone_index, now)
 

@@ -9,21 +9,24 @@ original's 2.0 s WiFi timeout). A real drone's driver would publish the same key
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
 from typing import Any
 
-from imavctl.agent.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
 from imavctl.comms import codec
 from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, key, subscribe_decoded
 from imavctl.errors import MessageError
+from imavctl.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
 
-LINK_TIMEOUT_S = 2.0   # SWARM_AGENT_WIFI_TIMEOUT_THRESHOLD (original_code_facts.md)
+LINK_TIMEOUT_S = 2.0  # SWARM_AGENT_WIFI_TIMEOUT_THRESHOLD (original_code_facts.md)
 
 
 class ZenohDriver:
-    def __init__(self, session: Any, swarm: str, drone_id: int, link_timeout_s: float = LINK_TIMEOUT_S):
+    def __init__(
+        self, session: Any, swarm: str, drone_id: int, link_timeout_s: float = LINK_TIMEOUT_S
+    ):
         import zenoh
 
         self.swarm = check_swarm(swarm)
@@ -33,7 +36,7 @@ class ZenohDriver:
         self._navdata: Navdata | None = None
         self._navdata_new = False
         self._navdata_mono: float | None = None
-        self._camera: Any = None                 # the latest MarkerObservations or frame (ndarray)
+        self._camera: Any = None  # the latest MarkerObservations or frame (ndarray)
         self.rejects = RejectCounter(f"drone {drone_id} driver")
         self.navdata_received = 0
         self.camera_received = 0
@@ -42,11 +45,16 @@ class ZenohDriver:
         self.invalid_commands = 0
         self._cmd_pub = session.declare_publisher(key(swarm, drone_id, "cmd"))
         # mode changes must not be dropped under congestion: block instead
-        self._mode_pub = session.declare_publisher(key(swarm, drone_id, "mode"),
-                                                   congestion_control=zenoh.CongestionControl.BLOCK)
+        self._mode_pub = session.declare_publisher(
+            key(swarm, drone_id, "mode"), congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self._subs = [
-            subscribe_decoded(session, key(swarm, drone_id, "navdata"), "navdata", self._on_navdata, self.rejects),
-            subscribe_decoded(session, key(swarm, drone_id, "camera"), "camera", self._on_camera, self.rejects),
+            subscribe_decoded(
+                session, key(swarm, drone_id, "navdata"), "navdata", self._on_navdata, self.rejects
+            ),
+            subscribe_decoded(
+                session, key(swarm, drone_id, "camera"), "camera", self._on_camera, self.rejects
+            ),
             session.declare_subscriber(key(swarm, drone_id, "frame"), self._on_frame),
         ]
 
@@ -73,7 +81,7 @@ class ZenohDriver:
                 self.frames_received += 1
         except MessageError as err:
             self.rejects.reject(key_text, err)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             self.rejects.reject(key_text, f"frame handler failed: {type(exc).__name__}: {exc}")
 
     # ---- Driver --------------------------------------------------------------------------
@@ -87,7 +95,12 @@ class ZenohDriver:
     def send_command(self, command: DroneCommand) -> None:
         """Clamped to [-1, 1]; a non-finite component (a controller bug) is sent as 0 and counted."""
         values = []
-        for value in (command.pitch_cmd, command.roll_cmd, command.yaw_rate_cmd, command.climb_rate_cmd):
+        for value in (
+            command.pitch_cmd,
+            command.roll_cmd,
+            command.yaw_rate_cmd,
+            command.climb_rate_cmd,
+        ):
             if not math.isfinite(value):
                 self.invalid_commands += 1
                 value = 0.0
@@ -115,8 +128,6 @@ class ZenohDriver:
         return self.rejects.count
 
     def close(self) -> None:
-        for entity in self._subs + [self._cmd_pub, self._mode_pub]:
-            try:
+        for entity in [*self._subs, self._cmd_pub, self._mode_pub]:
+            with contextlib.suppress(Exception):
                 entity.undeclare()
-            except Exception:  # noqa: BLE001
-                pass

@@ -49,7 +49,7 @@ class PoseSeries:
 @dataclass
 class TrajectorySample:
     t_s: float
-    waypoints: Array           # (K, 3); K = 0 means hover
+    waypoints: Array  # (K, 3); K = 0 means hover
     status: str
     goal: tuple[float, float, float] | None
 
@@ -123,15 +123,15 @@ class DroneData:
 
 @dataclass
 class RunData:
-    path: Path                                   # the run directory
+    path: Path  # the run directory
     arena_name: str
-    arena: Arena | None                          # from the arena.json attachment
+    arena: Arena | None  # from the arena.json attachment
     mission_text: str | None
     metadata: dict[str, str]
     drones: dict[int, DroneData]
-    events: list[EventRecord]                    # run-wide events (topic /events)
-    report: dict[str, Any] | None                # report.json if present
-    truncated: bool = False                      # unfinished file (killed run): what was readable
+    events: list[EventRecord]  # run-wide events (topic /events)
+    report: dict[str, Any] | None  # report.json if present
+    truncated: bool = False  # unfinished file (killed run): what was readable
 
     @property
     def drone_ids(self) -> list[int]:
@@ -160,15 +160,24 @@ def resolve_mcap(run_dir: Path | str) -> tuple[Path, Path]:
     if path.is_file() and path.suffix == ".mcap":
         return path.parent, path
     if not path.exists():
-        raise UsageError(f"run directory {str(path)!r} does not exist", SourceLocation(str(path)),
-                         hint="pass the --out directory of an `imavctl sim` or `imavctl run`")
+        raise UsageError(
+            f"run directory {str(path)!r} does not exist",
+            SourceLocation(str(path)),
+            hint="pass the --out directory of an `imavctl sim` or `imavctl run`",
+        )
     if not path.is_dir():
-        raise UsageError("not a run directory or an .mcap file", SourceLocation(str(path)),
-                         hint="pass the directory that holds run.mcap and report.json")
+        raise UsageError(
+            "not a run directory or an .mcap file",
+            SourceLocation(str(path)),
+            hint="pass the directory that holds run.mcap and report.json",
+        )
     mcap_path = path / "run.mcap"
     if not mcap_path.is_file():
-        raise UsageError("the run directory has no run.mcap", SourceLocation(str(mcap_path)),
-                         hint="was the run interrupted before it started recording?")
+        raise UsageError(
+            "the run directory has no run.mcap",
+            SourceLocation(str(mcap_path)),
+            hint="was the run interrupted before it started recording?",
+        )
     return path, mcap_path
 
 
@@ -181,9 +190,11 @@ def read_report_json(run_dir: Path) -> dict[str, Any] | None:
     except (OSError, UnicodeDecodeError) as error:
         raise UsageError(f"cannot read report.json: {error}", SourceLocation(str(path))) from None
     except json.JSONDecodeError as error:
-        raise UsageError(f"report.json is not valid JSON: {error.msg}",
-                         SourceLocation(str(path), error.lineno, error.colno),
-                         hint="delete it to recompute the metrics from run.mcap") from None
+        raise UsageError(
+            f"report.json is not valid JSON: {error.msg}",
+            SourceLocation(str(path), error.lineno, error.colno),
+            hint="delete it to recompute the metrics from run.mcap",
+        ) from None
     if not isinstance(data, dict):
         raise UsageError("report.json must hold a JSON object", SourceLocation(str(path)))
     return data
@@ -204,10 +215,12 @@ def _load_records(mcap_path: Path):
             reader = make_reader(stream)
             metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
             attachments = [(a.name, bytes(a.data)) for a in reader.iter_attachments()]
-            records = [(channel.topic, message.log_time, message.data)
-                       for _, channel, message in reader.iter_messages(log_time_order=True)]
+            records = [
+                (channel.topic, message.log_time, message.data)
+                for _, channel, message in reader.iter_messages(log_time_order=True)
+            ]
         return records, metadata, attachments, False
-    except Exception:  # noqa: BLE001 - no summary/index or a damaged one: try the sequential salvage
+    except Exception:
         pass
     channels: dict[int, str] = {}
     records, metadata, attachments = [], [], []
@@ -224,7 +237,7 @@ def _load_records(mcap_path: Path):
                 elif isinstance(record, Attachment):
                     attachments.append((record.name, bytes(record.data)))
             complete = True
-    except Exception:  # noqa: BLE001 - any decoding failure ends the salvage; what was read stays
+    except Exception:
         pass
     if not records and not complete:
         raise ValueError("no readable MCAP records")
@@ -267,8 +280,14 @@ def read_run(run_dir: Path | str) -> RunData:
                     arena_name = _meta(entity).get("arena", arena_name)
                 continue
             if topic == "/events":
-                run_events.append(EventRecord(t_s, None, LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
-                                              msg.get("message", "")))
+                run_events.append(
+                    EventRecord(
+                        t_s,
+                        None,
+                        LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
+                        msg.get("message", ""),
+                    )
+                )
                 continue
             match = _TOPIC.match(topic)
             if not match:
@@ -278,19 +297,42 @@ def read_run(run_dir: Path | str) -> RunData:
             if kind in POSE_KINDS:
                 p, q = msg["pose"]["position"], msg["pose"]["orientation"]
                 raw_poses.setdefault((drone_id, kind), []).append(
-                    (t_s, _f(p["x"]), _f(p["y"]), _f(p["z"]), _f(q["x"]), _f(q["y"]), _f(q["z"]), _f(q["w"])))
+                    (
+                        t_s,
+                        _f(p["x"]),
+                        _f(p["y"]),
+                        _f(p["z"]),
+                        _f(q["x"]),
+                        _f(q["y"]),
+                        _f(q["z"]),
+                        _f(q["w"]),
+                    )
+                )
             elif kind == "trajectory":
                 for entity in msg.get("entities", []):
                     meta = _meta(entity)
                     lines = entity.get("lines", [])
                     points = lines[0].get("points", []) if lines else []
                     goal = tuple(json.loads(meta["goal"])) if "goal" in meta else None
-                    data.trajectories.append(TrajectorySample(
-                        t_s, np.array([[pt["x"], pt["y"], pt["z"]] for pt in points], dtype=float).reshape(-1, 3),
-                        meta.get("status", ""), goal))
+                    data.trajectories.append(
+                        TrajectorySample(
+                            t_s,
+                            np.array(
+                                [[pt["x"], pt["y"], pt["z"]] for pt in points], dtype=float
+                            ).reshape(-1, 3),
+                            meta.get("status", ""),
+                            goal,
+                        )
+                    )
             elif kind == "events":
-                data.events.append(EventRecord(t_s, drone_id, LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
-                                               msg.get("message", "")))
+                data.events.append(
+                    EventRecord(
+                        t_s,
+                        drone_id,
+                        LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
+                        msg.get("message", ""),
+                    )
+                )
             elif kind in ("status", "tracking"):
                 times, rows = plain.setdefault((drone_id, kind), ([], []))
                 msg.pop("timestamp", None)
@@ -303,39 +345,67 @@ def read_run(run_dir: Path | str) -> RunData:
                     meta = _meta(entity)
                     cube = entity["cubes"][0]
                     p, q = cube["pose"]["position"], cube["pose"]["orientation"]
-                    yaw, pitch, roll = (float(v) for v in quaternion_to_zyx(
-                        *(np.float64(_f(q[k])) for k in "xyzw")))
-                    items.append(LandmarkRecord(int(meta.get("marker_id", -1)),
-                                                (_f(p["x"]), _f(p["y"]), _f(p["z"]), yaw, pitch, roll),
-                                                meta.get("known") == "true", int(meta.get("observations", 0))))
+                    yaw, pitch, roll = (
+                        float(v) for v in quaternion_to_zyx(*(np.float64(_f(q[k])) for k in "xyzw"))
+                    )
+                    items.append(
+                        LandmarkRecord(
+                            int(meta.get("marker_id", -1)),
+                            (_f(p["x"]), _f(p["y"]), _f(p["z"]), yaw, pitch, roll),
+                            meta.get("known") == "true",
+                            int(meta.get("observations", 0)),
+                        )
+                    )
                 data.landmarks.append((t_s, items))
             elif kind == "obstacles":
                 items = []
                 for entity in msg.get("entities", []):
                     meta = _meta(entity)
                     p = entity["cylinders"][0]["pose"]["position"]
-                    items.append(PoleEstimate(meta.get("name", ""), (_f(p["x"]), _f(p["y"])),
-                                              float(meta.get("radius_m", "nan")), meta.get("known") == "true"))
+                    items.append(
+                        PoleEstimate(
+                            meta.get("name", ""),
+                            (_f(p["x"]), _f(p["y"])),
+                            float(meta.get("radius_m", "nan")),
+                            meta.get("known") == "true",
+                        )
+                    )
                 data.obstacles.append((t_s, items))
     except (ValueError, KeyError, IndexError, TypeError, EOFError, OSError, struct.error) as error:
         # json.JSONDecodeError and pydantic.ValidationError are ValueErrors
-        raise UsageError(f"run.mcap is unreadable or truncated ({type(error).__name__}: {error})".splitlines()[0],
-                         SourceLocation(str(mcap_path)),
-                         hint="a run killed before it closed its log leaves an unfinished file; re-run it") from None
+        raise UsageError(
+            f"run.mcap is unreadable or truncated ({type(error).__name__}: {error})".splitlines()[
+                0
+            ],
+            SourceLocation(str(mcap_path)),
+            hint="a run killed before it closed its log leaves an unfinished file; re-run it",
+        ) from None
 
     for (drone_id, kind), rows in raw_poses.items():
         a = np.array(rows, dtype=float)
         yaw, pitch, roll = quaternion_to_zyx(a[:, 4], a[:, 5], a[:, 6], a[:, 7])
-        drones[drone_id].poses[kind] = PoseSeries(a[:, 0], a[:, 1], a[:, 2], a[:, 3], yaw, pitch, roll)
+        drones[drone_id].poses[kind] = PoseSeries(
+            a[:, 0], a[:, 1], a[:, 2], a[:, 3], yaw, pitch, roll
+        )
     for (drone_id, kind), (times, rows) in plain.items():
         setattr(drones[drone_id], kind, RecordSeries(np.array(times, dtype=float), rows))
     if not arena_name:
         arena_name = arena.name if arena is not None else metadata.get("arena", "")
-    return RunData(directory, arena_name, arena, mission_text, metadata, drones, run_events,
-                   read_report_json(directory), truncated)
+    return RunData(
+        directory,
+        arena_name,
+        arena,
+        mission_text,
+        metadata,
+        drones,
+        run_events,
+        read_report_json(directory),
+        truncated,
+    )
 
 
 # --- CSV export ---------------------------------------------------------------------------------
+
 
 def _flatten(row: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
@@ -365,7 +435,9 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise UsageError(f"cannot create the output directory: {error.strerror}", SourceLocation(str(out))) from None
+        raise UsageError(
+            f"cannot create the output directory: {error.strerror}", SourceLocation(str(out))
+        ) from None
     written: list[Path] = []
     for drone_id in run.drone_ids:
         data = run.drones[drone_id]
@@ -375,8 +447,13 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
             if series is None:
                 continue
             rows = np.column_stack([series.t_s, series.as_array()]).tolist()
-            written.append(_write_csv(out / f"{stem}_{kind}.csv",
-                                      ["t_s", "x_m", "y_m", "z_m", "yaw_rad", "pitch_rad", "roll_rad"], rows))
+            written.append(
+                _write_csv(
+                    out / f"{stem}_{kind}.csv",
+                    ["t_s", "x_m", "y_m", "z_m", "yaw_rad", "pitch_rad", "roll_rad"],
+                    rows,
+                )
+            )
         if data.trajectories:  # one row per waypoint; hover (no waypoints) is one row with index -1
             rows = []
             for sample in data.trajectories:
@@ -385,12 +462,31 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
                     rows.append([sample.t_s, sample.status, -1, "", "", "", *goal])
                 for k, (x, y, z) in enumerate(sample.waypoints.tolist()):
                     rows.append([sample.t_s, sample.status, k, x, y, z, *goal])
-            written.append(_write_csv(out / f"{stem}_trajectory.csv",
-                                      ["t_s", "status", "waypoint", "x_m", "y_m", "z_m", "goal_x_m", "goal_y_m",
-                                       "goal_z_m"], rows))
+            written.append(
+                _write_csv(
+                    out / f"{stem}_trajectory.csv",
+                    [
+                        "t_s",
+                        "status",
+                        "waypoint",
+                        "x_m",
+                        "y_m",
+                        "z_m",
+                        "goal_x_m",
+                        "goal_y_m",
+                        "goal_z_m",
+                    ],
+                    rows,
+                )
+            )
         if data.events:
-            written.append(_write_csv(out / f"{stem}_events.csv", ["t_s", "level", "text"],
-                                      [[e.t_s, e.level, e.text] for e in data.events]))
+            written.append(
+                _write_csv(
+                    out / f"{stem}_events.csv",
+                    ["t_s", "level", "text"],
+                    [[e.t_s, e.level, e.text] for e in data.events],
+                )
+            )
         for kind in ("status", "tracking"):
             series: RecordSeries = getattr(data, kind)
             if not len(series):
@@ -400,19 +496,59 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
             for row in flat:
                 keys.update(dict.fromkeys(row))
             header = list(keys)
-            written.append(_write_csv(out / f"{stem}_{kind}.csv", ["t_s", *header],
-                                      [[t, *(row.get(k, "") for k in header)] for t, row in zip(series.t_s.tolist(), flat)]))
+            written.append(
+                _write_csv(
+                    out / f"{stem}_{kind}.csv",
+                    ["t_s", *header],
+                    [
+                        [t, *(row.get(k, "") for k in header)]
+                        for t, row in zip(series.t_s.tolist(), flat)
+                    ],
+                )
+            )
         if data.landmarks:
-            rows = [[t, lm.marker_id, *lm.pose, int(lm.known), lm.observations]
-                    for t, items in data.landmarks for lm in items]
-            written.append(_write_csv(out / f"{stem}_landmarks.csv",
-                                      ["t_s", "marker_id", "x_m", "y_m", "z_m", "yaw_rad", "pitch_rad", "roll_rad",
-                                       "known", "observations"], rows))
+            rows = [
+                [t, lm.marker_id, *lm.pose, int(lm.known), lm.observations]
+                for t, items in data.landmarks
+                for lm in items
+            ]
+            written.append(
+                _write_csv(
+                    out / f"{stem}_landmarks.csv",
+                    [
+                        "t_s",
+                        "marker_id",
+                        "x_m",
+                        "y_m",
+                        "z_m",
+                        "yaw_rad",
+                        "pitch_rad",
+                        "roll_rad",
+                        "known",
+                        "observations",
+                    ],
+                    rows,
+                )
+            )
         if data.obstacles:
-            rows = [[t, p.name, *p.center_xy, p.radius_m, int(p.known)] for t, items in data.obstacles for p in items]
-            written.append(_write_csv(out / f"{stem}_obstacles.csv",
-                                      ["t_s", "name", "x_m", "y_m", "radius_m", "known"], rows))
+            rows = [
+                [t, p.name, *p.center_xy, p.radius_m, int(p.known)]
+                for t, items in data.obstacles
+                for p in items
+            ]
+            written.append(
+                _write_csv(
+                    out / f"{stem}_obstacles.csv",
+                    ["t_s", "name", "x_m", "y_m", "radius_m", "known"],
+                    rows,
+                )
+            )
     if run.events:
-        written.append(_write_csv(out / "events.csv", ["t_s", "level", "text"],
-                                  [[e.t_s, e.level, e.text] for e in run.events]))
+        written.append(
+            _write_csv(
+                out / "events.csv",
+                ["t_s", "level", "text"],
+                [[e.t_s, e.level, e.text] for e in run.events],
+            )
+        )
     return written

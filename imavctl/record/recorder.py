@@ -25,13 +25,14 @@ import dataclasses
 import enum
 import json
 import math
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
 from imavctl.arena.model import Arena
-from imavctl.errors import UsageError, SourceLocation
+from imavctl.errors import SourceLocation, UsageError
 
 POSE_KINDS = ("truth", "odometry", "localization", "reference")
 LOG_LEVELS = {"unknown": 0, "debug": 1, "info": 2, "warning": 3, "warn": 3, "error": 4, "fatal": 5}
@@ -40,8 +41,14 @@ LINE_STRIP = 0
 
 # Colours (r, g, b) per drone, shared with the plots so Foxglove and the report agree.
 DRONE_COLORS = (
-    (0.13, 0.63, 0.17), (0.12, 0.35, 0.85), (1.0, 0.5, 0.05), (0.58, 0.4, 0.74),
-    (0.55, 0.34, 0.29), (0.89, 0.2, 0.76), (0.5, 0.5, 0.0), (0.09, 0.75, 0.81),
+    (0.13, 0.63, 0.17),
+    (0.12, 0.35, 0.85),
+    (1.0, 0.5, 0.05),
+    (0.58, 0.4, 0.74),
+    (0.55, 0.34, 0.29),
+    (0.89, 0.2, 0.76),
+    (0.5, 0.5, 0.0),
+    (0.09, 0.75, 0.81),
 )
 
 
@@ -51,20 +58,37 @@ def drone_color(drone_id: int) -> tuple[float, float, float]:
 
 # --- JSON schemas (the subset of Foxglove's published schemas we write; names are what matter) ---
 
+
 def _num() -> dict:
     return {"type": "number"}
 
 
-_TIME = {"type": "object", "title": "time",
-         "properties": {"sec": {"type": "integer", "minimum": 0},
-                        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
+_TIME = {
+    "type": "object",
+    "title": "time",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+    },
+}
 _VEC3 = {"title": "foxglove.Vector3", "type": "object", "properties": {k: _num() for k in "xyz"}}
-_QUAT = {"title": "foxglove.Quaternion", "type": "object", "properties": {k: _num() for k in "xyzw"}}
-_POSE = {"title": "foxglove.Pose", "type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
+_QUAT = {
+    "title": "foxglove.Quaternion",
+    "type": "object",
+    "properties": {k: _num() for k in "xyzw"},
+}
+_POSE = {
+    "title": "foxglove.Pose",
+    "type": "object",
+    "properties": {"position": _VEC3, "orientation": _QUAT},
+}
 _COLOR = {"title": "foxglove.Color", "type": "object", "properties": {k: _num() for k in "rgba"}}
 _POINT3 = {"title": "foxglove.Point3", "type": "object", "properties": {k: _num() for k in "xyz"}}
-_KV = {"title": "foxglove.KeyValuePair", "type": "object",
-       "properties": {"key": {"type": "string"}, "value": {"type": "string"}}}
+_KV = {
+    "title": "foxglove.KeyValuePair",
+    "type": "object",
+    "properties": {"key": {"type": "string"}, "value": {"type": "string"}},
+}
 
 POSE_IN_FRAME_SCHEMA = {
     "title": "foxglove.PoseInFrame",
@@ -78,7 +102,11 @@ LOG_SCHEMA = {
     "type": "object",
     "properties": {
         "timestamp": _TIME,
-        "level": {"oneOf": [{"title": name.upper(), "const": value} for value, name in LEVEL_NAMES.items()]},
+        "level": {
+            "oneOf": [
+                {"title": name.upper(), "const": value} for value, name in LEVEL_NAMES.items()
+            ]
+        },
         "message": {"type": "string"},
         "name": {"type": "string"},
         "file": {"type": "string"},
@@ -86,45 +114,101 @@ LOG_SCHEMA = {
     },
 }
 _PRIMITIVE = {"type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR}}
-_CYLINDER = {"type": "object", "properties": {"pose": _POSE, "size": _VEC3, "bottom_scale": _num(),
-                                              "top_scale": _num(), "color": _COLOR}}
-_LINE = {"type": "object", "properties": {
-    "type": {"type": "integer"}, "pose": _POSE, "thickness": _num(), "scale_invariant": {"type": "boolean"},
-    "points": {"type": "array", "items": _POINT3}, "color": _COLOR,
-    "colors": {"type": "array", "items": _COLOR}, "indices": {"type": "array", "items": {"type": "integer"}}}}
-_TEXT = {"type": "object", "properties": {"pose": _POSE, "billboard": {"type": "boolean"}, "font_size": _num(),
-                                          "scale_invariant": {"type": "boolean"}, "color": _COLOR,
-                                          "text": {"type": "string"}}}
+_CYLINDER = {
+    "type": "object",
+    "properties": {
+        "pose": _POSE,
+        "size": _VEC3,
+        "bottom_scale": _num(),
+        "top_scale": _num(),
+        "color": _COLOR,
+    },
+}
+_LINE = {
+    "type": "object",
+    "properties": {
+        "type": {"type": "integer"},
+        "pose": _POSE,
+        "thickness": _num(),
+        "scale_invariant": {"type": "boolean"},
+        "points": {"type": "array", "items": _POINT3},
+        "color": _COLOR,
+        "colors": {"type": "array", "items": _COLOR},
+        "indices": {"type": "array", "items": {"type": "integer"}},
+    },
+}
+_TEXT = {
+    "type": "object",
+    "properties": {
+        "pose": _POSE,
+        "billboard": {"type": "boolean"},
+        "font_size": _num(),
+        "scale_invariant": {"type": "boolean"},
+        "color": _COLOR,
+        "text": {"type": "string"},
+    },
+}
 SCENE_UPDATE_SCHEMA = {
     "title": "foxglove.SceneUpdate",
     "description": "An update to the entities displayed in a 3D scene",
     "type": "object",
     "properties": {
-        "deletions": {"type": "array", "items": {"type": "object", "properties": {
-            "timestamp": _TIME, "type": {"type": "integer"}, "id": {"type": "string"}}}},
-        "entities": {"type": "array", "items": {"title": "foxglove.SceneEntity", "type": "object", "properties": {
-            "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
-            "lifetime": _TIME, "frame_locked": {"type": "boolean"},
-            "metadata": {"type": "array", "items": _KV},
-            "arrows": {"type": "array"}, "cubes": {"type": "array", "items": _PRIMITIVE},
-            "spheres": {"type": "array", "items": _PRIMITIVE},
-            "cylinders": {"type": "array", "items": _CYLINDER},
-            "lines": {"type": "array", "items": _LINE}, "triangles": {"type": "array"},
-            "texts": {"type": "array", "items": _TEXT}, "models": {"type": "array"}}}},
+        "deletions": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "timestamp": _TIME,
+                    "type": {"type": "integer"},
+                    "id": {"type": "string"},
+                },
+            },
+        },
+        "entities": {
+            "type": "array",
+            "items": {
+                "title": "foxglove.SceneEntity",
+                "type": "object",
+                "properties": {
+                    "timestamp": _TIME,
+                    "frame_id": {"type": "string"},
+                    "id": {"type": "string"},
+                    "lifetime": _TIME,
+                    "frame_locked": {"type": "boolean"},
+                    "metadata": {"type": "array", "items": _KV},
+                    "arrows": {"type": "array"},
+                    "cubes": {"type": "array", "items": _PRIMITIVE},
+                    "spheres": {"type": "array", "items": _PRIMITIVE},
+                    "cylinders": {"type": "array", "items": _CYLINDER},
+                    "lines": {"type": "array", "items": _LINE},
+                    "triangles": {"type": "array"},
+                    "texts": {"type": "array", "items": _TEXT},
+                    "models": {"type": "array"},
+                },
+            },
+        },
     },
 }
 
 
 def _plain_schema(title: str, description: str) -> dict:
-    return {"title": title, "description": description, "type": "object",
-            "properties": {"timestamp": _TIME, "t_s": _num()}, "additionalProperties": True}
+    return {
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": {"timestamp": _TIME, "t_s": _num()},
+        "additionalProperties": True,
+    }
 
 
-STATUS_SCHEMA = _plain_schema("imavctl.Status", "Agent status: flight mode, supervisor state, task, battery ...")
+STATUS_SCHEMA = _plain_schema(
+    "imavctl.Status", "Agent status: flight mode, supervisor state, task, battery ..."
+)
 TRACKING_SCHEMA = _plain_schema("imavctl.Tracking", "Trajectory-following errors (metres, radians)")
 
 
 # --- small pure helpers -------------------------------------------------------------------------
+
 
 def quaternion_zyx(yaw: float, pitch: float, roll: float) -> tuple[float, float, float, float]:
     """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
@@ -141,7 +225,7 @@ def quaternion_zyx(yaw: float, pitch: float, roll: float) -> tuple[float, float,
 
 def stamp(t_s: float) -> tuple[int, int, int]:
     """(log_time_ns, sec, nsec) of a run time in seconds (negative times clamp to 0)."""
-    ns = max(0, int(round(t_s * 1e9)))
+    ns = max(0, round(t_s * 1e9))
     return ns, ns // 1_000_000_000, ns % 1_000_000_000
 
 
@@ -173,9 +257,14 @@ def _dumps(obj: Any) -> bytes:
         return json.dumps(_jsonable(obj), allow_nan=False, separators=(",", ":")).encode()
 
 
-def _pose_dict(x: float, y: float, z: float, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0) -> dict:
+def _pose_dict(
+    x: float, y: float, z: float, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0
+) -> dict:
     qx, qy, qz, qw = quaternion_zyx(yaw, pitch, roll)
-    return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+    return {
+        "position": {"x": x, "y": y, "z": z},
+        "orientation": {"x": qx, "y": qy, "z": qz, "w": qw},
+    }
 
 
 def _color(rgb: Sequence[float], a: float = 1.0) -> dict:
@@ -183,10 +272,22 @@ def _color(rgb: Sequence[float], a: float = 1.0) -> dict:
 
 
 def _entity(entity_id: str, sec: int, nsec: int, **primitives: list) -> dict:
-    entity = {"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": "world", "id": entity_id,
-              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
-              "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
-              "triangles": [], "texts": [], "models": []}
+    entity = {
+        "timestamp": {"sec": sec, "nsec": nsec},
+        "frame_id": "world",
+        "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [],
+        "arrows": [],
+        "cubes": [],
+        "spheres": [],
+        "cylinders": [],
+        "lines": [],
+        "triangles": [],
+        "texts": [],
+        "models": [],
+    }
     entity.update(primitives)
     return entity
 
@@ -197,14 +298,21 @@ _POSE_TEMPLATE = (
 )
 
 
-def _pose_bytes(ns: int, x: float, y: float, z: float, yaw: float, pitch: float, roll: float) -> bytes:
+def _pose_bytes(
+    ns: int, x: float, y: float, z: float, yaw: float, pitch: float, roll: float
+) -> bytes:
     sec, nsec = divmod(ns, 1_000_000_000)
     if math.isfinite(x + y + z + yaw + pitch + roll):
         qx, qy, qz, qw = quaternion_zyx(yaw, pitch, roll)
         return (_POSE_TEMPLATE % (sec, nsec, x, y, z, qx, qy, qz, qw)).encode()
     # keep the file valid JSON: non-finite values become null (read back as NaN)
-    return _dumps({"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": "world",
-                   "pose": _pose_dict(x, y, z, yaw, pitch, roll)})
+    return _dumps(
+        {
+            "timestamp": {"sec": sec, "nsec": nsec},
+            "frame_id": "world",
+            "pose": _pose_dict(x, y, z, yaw, pitch, roll),
+        }
+    )
 
 
 def arena_scene(arena: Arena) -> dict:
@@ -220,8 +328,13 @@ def arena_scene(arena: Arena) -> dict:
 
         def box(a: float, b: float, z0: float, z1: float) -> None:
             cx, cy = wall.point_at(0.5 * (a + b))
-            cubes.append({"pose": _pose_dict(cx, cy, 0.5 * (z0 + z1), yaw),
-                          "size": {"x": b - a, "y": wall.thickness_m, "z": z1 - z0}, "color": _color(colour, alpha)})
+            cubes.append(
+                {
+                    "pose": _pose_dict(cx, cy, 0.5 * (z0 + z1), yaw),
+                    "size": {"x": b - a, "y": wall.thickness_m, "z": z1 - z0},
+                    "color": _color(colour, alpha),
+                }
+            )
 
         for a, b in wall.solid_pieces():
             box(a, b, 0.0, wall.height_m)
@@ -231,34 +344,86 @@ def arena_scene(arena: Arena) -> dict:
             if window.top_m < wall.height_m:
                 box(window.from_m, window.to_m, window.top_m, wall.height_m)
     for pole in arena.poles:
-        cylinders.append({"pose": _pose_dict(pole.center[0], pole.center[1], pole.height_m / 2),
-                          "size": {"x": 2 * pole.radius_m, "y": 2 * pole.radius_m, "z": pole.height_m},
-                          "bottom_scale": 1.0, "top_scale": 1.0, "color": _color(black if pole.known else red, 0.9)})
-        texts.append({"pose": _pose_dict(pole.center[0], pole.center[1], pole.height_m + 0.2), "billboard": True,
-                      "font_size": 14.0, "scale_invariant": True, "color": _color((1, 1, 1)), "text": pole.name})
+        cylinders.append(
+            {
+                "pose": _pose_dict(pole.center[0], pole.center[1], pole.height_m / 2),
+                "size": {"x": 2 * pole.radius_m, "y": 2 * pole.radius_m, "z": pole.height_m},
+                "bottom_scale": 1.0,
+                "top_scale": 1.0,
+                "color": _color(black if pole.known else red, 0.9),
+            }
+        )
+        texts.append(
+            {
+                "pose": _pose_dict(pole.center[0], pole.center[1], pole.height_m + 0.2),
+                "billboard": True,
+                "font_size": 14.0,
+                "scale_invariant": True,
+                "color": _color((1, 1, 1)),
+                "text": pole.name,
+            }
+        )
     for marker in arena.markers:
         x, y, z, yaw, pitch, roll = marker.pose
-        cubes.append({"pose": _pose_dict(x, y, z, yaw, pitch, roll),
-                      "size": {"x": 0.01, "y": marker.size_m, "z": marker.size_m},
-                      "color": _color((0.95, 0.95, 0.95) if marker.known else (1.0, 0.75, 0.75))})
+        cubes.append(
+            {
+                "pose": _pose_dict(x, y, z, yaw, pitch, roll),
+                "size": {"x": 0.01, "y": marker.size_m, "z": marker.size_m},
+                "color": _color((0.95, 0.95, 0.95) if marker.known else (1.0, 0.75, 0.75)),
+            }
+        )
     for pad in arena.pads:
-        cylinders.append({"pose": _pose_dict(pad.x, pad.y, 0.005), "size": {"x": 0.6, "y": 0.6, "z": 0.01},
-                          "bottom_scale": 1.0, "top_scale": 1.0, "color": _color((0.2, 0.6, 0.2), 0.6)})
+        cylinders.append(
+            {
+                "pose": _pose_dict(pad.x, pad.y, 0.005),
+                "size": {"x": 0.6, "y": 0.6, "z": 0.01},
+                "bottom_scale": 1.0,
+                "top_scale": 1.0,
+                "color": _color((0.2, 0.6, 0.2), 0.6),
+            }
+        )
     zone = arena.landing_zone
     if zone is not None:
-        cubes.append({"pose": _pose_dict(zone.center[0], zone.center[1], 0.005),
-                      "size": {"x": zone.size[0], "y": zone.size[1], "z": 0.01}, "color": _color((0.2, 0.4, 0.9), 0.3)})
+        cubes.append(
+            {
+                "pose": _pose_dict(zone.center[0], zone.center[1], 0.005),
+                "size": {"x": zone.size[0], "y": zone.size[1], "z": 0.01},
+                "color": _color((0.2, 0.4, 0.9), 0.3),
+            }
+        )
     b = arena.bounds
-    corners = [(b.x_min, b.y_min), (b.x_max, b.y_min), (b.x_max, b.y_max), (b.x_min, b.y_max), (b.x_min, b.y_min)]
-    bounds_line = {"type": LINE_STRIP, "pose": _pose_dict(0.0, 0.0, 0.0), "thickness": 0.03,
-                   "scale_invariant": False, "points": [{"x": x, "y": y, "z": 0.0} for x, y in corners],
-                   "color": _color((0.3, 0.3, 0.3)), "colors": [], "indices": []}
-    entity = _entity(f"arena/{arena.name}", 0, 0, cubes=cubes, cylinders=cylinders, texts=texts, lines=[bounds_line])
+    corners = [
+        (b.x_min, b.y_min),
+        (b.x_max, b.y_min),
+        (b.x_max, b.y_max),
+        (b.x_min, b.y_max),
+        (b.x_min, b.y_min),
+    ]
+    bounds_line = {
+        "type": LINE_STRIP,
+        "pose": _pose_dict(0.0, 0.0, 0.0),
+        "thickness": 0.03,
+        "scale_invariant": False,
+        "points": [{"x": x, "y": y, "z": 0.0} for x, y in corners],
+        "color": _color((0.3, 0.3, 0.3)),
+        "colors": [],
+        "indices": [],
+    }
+    entity = _entity(
+        f"arena/{arena.name}",
+        0,
+        0,
+        cubes=cubes,
+        cylinders=cylinders,
+        texts=texts,
+        lines=[bounds_line],
+    )
     entity["metadata"] = [{"key": "arena", "value": arena.name}]
     return {"deletions": [], "entities": [entity]}
 
 
 # --- the recorder -------------------------------------------------------------------------------
+
 
 class RunRecorder:
     """Writes one run to ``path`` (an .mcap file). Use as a context manager; ``close`` is idempotent.
@@ -267,17 +432,32 @@ class RunRecorder:
     they become the MCAP log time and the message timestamp.
     """
 
-    def __init__(self, path: Path | str, arena: Arena, mission_text: str | None = None,
-                 metadata: dict[str, Any] | None = None, *, chunk_size: int = 1024 * 1024,
-                 compression: str = "zstd", flush_every: int = 5000) -> None:
+    def __init__(
+        self,
+        path: Path | str,
+        arena: Arena,
+        mission_text: str | None = None,
+        metadata: dict[str, Any] | None = None,
+        *,
+        chunk_size: int = 1024 * 1024,
+        compression: str = "zstd",
+        flush_every: int = 5000,
+    ) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
         except OSError as error:
-            raise UsageError(f"cannot write the run log: {error.strerror}", SourceLocation(str(self.path)),
-                             hint="choose an --out directory you can write to") from None
-        kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+            raise UsageError(
+                f"cannot write the run log: {error.strerror}",
+                SourceLocation(str(self.path)),
+                hint="choose an --out directory you can write to",
+            ) from None
+        kind = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }[compression]
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=kind)
         self._writer.start(profile="", library="imavctl")
         self._schemas: dict[str, int] = {}
@@ -288,23 +468,34 @@ class RunRecorder:
         self._flush_every = max(1, flush_every)
         self.messages_written = 0
 
-        run_meta = {str(k): v if isinstance(v, str) else json.dumps(_jsonable(v)) for k, v in (metadata or {}).items()}
+        run_meta = {
+            str(k): v if isinstance(v, str) else json.dumps(_jsonable(v))
+            for k, v in (metadata or {}).items()
+        }
         run_meta.setdefault("arena", arena.name)
         from imavctl import __version__
 
         run_meta.setdefault("imavctl_version", __version__)
         self._writer.add_metadata("run", run_meta)
-        self._writer.add_attachment(0, 0, "arena.json", "application/json", arena.model_dump_json().encode())
+        self._writer.add_attachment(
+            0, 0, "arena.json", "application/json", arena.model_dump_json().encode()
+        )
         if mission_text is not None:
             self._writer.add_attachment(0, 0, "mission.imav", "text/plain", mission_text.encode())
-        self._write(self._channel(None, "arena", "/arena", SCENE_UPDATE_SCHEMA), 0, _dumps(arena_scene(arena)))
+        self._write(
+            self._channel(None, "arena", "/arena", SCENE_UPDATE_SCHEMA),
+            0,
+            _dumps(arena_scene(arena)),
+        )
 
     # -- plumbing --
     def _schema(self, schema: dict) -> int:
         name = schema["title"]
         schema_id = self._schemas.get(name)
         if schema_id is None:
-            schema_id = self._writer.register_schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
+            schema_id = self._writer.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(schema).encode()
+            )
             self._schemas[name] = schema_id
         return schema_id
 
@@ -314,8 +505,9 @@ class RunRecorder:
         if channel_id is None:
             if self._closed:
                 raise RuntimeError("RunRecorder is closed")
-            channel_id = self._writer.register_channel(topic=topic, message_encoding="json",
-                                                       schema_id=self._schema(schema))
+            channel_id = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=self._schema(schema)
+            )
             self._channels[key] = channel_id
             self._sequence[channel_id] = 0
         return channel_id
@@ -344,26 +536,51 @@ class RunRecorder:
         if channel_id is None:
             if kind not in POSE_KINDS:
                 raise ValueError(f"pose kind {kind!r} is not one of {POSE_KINDS}")
-            channel_id = self._channel(drone_id, kind, f"/drone{drone_id}/{kind}", POSE_IN_FRAME_SCHEMA)
+            channel_id = self._channel(
+                drone_id, kind, f"/drone{drone_id}/{kind}", POSE_IN_FRAME_SCHEMA
+            )
         x, y, z, yaw, pitch, roll = pose6[:6]
         # Buffered raw (serialized at flush): the hot-loop cost is a tuple and a list append.
-        self._pending.append((channel_id, max(0, int(round(t_s * 1e9))),
-                              (float(x), float(y), float(z), float(yaw), float(pitch), float(roll))))
+        self._pending.append(
+            (
+                channel_id,
+                max(0, round(t_s * 1e9)),
+                (float(x), float(y), float(z), float(yaw), float(pitch), float(roll)),
+            )
+        )
         if len(self._pending) >= self._flush_every:
             self.flush()
 
-    def trajectory(self, drone_id: int, t_s: float, waypoints: Iterable[Sequence[float]],
-                   status: str = "planned", goal: Sequence[float] | None = None) -> None:
+    def trajectory(
+        self,
+        drone_id: int,
+        t_s: float,
+        waypoints: Iterable[Sequence[float]],
+        status: str = "planned",
+        goal: Sequence[float] | None = None,
+    ) -> None:
         """The planned path (list of (x, y, z)); empty = hover in place. Drawn as a line strip."""
-        channel_id = self._channel(drone_id, "trajectory", f"/drone{drone_id}/trajectory", SCENE_UPDATE_SCHEMA)
+        channel_id = self._channel(
+            drone_id, "trajectory", f"/drone{drone_id}/trajectory", SCENE_UPDATE_SCHEMA
+        )
         ns, sec, nsec = stamp(t_s)
         points = [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2])} for p in waypoints]
-        line = {"type": LINE_STRIP, "pose": _pose_dict(0.0, 0.0, 0.0), "thickness": 0.05, "scale_invariant": False,
-                "points": points, "color": _color(drone_color(drone_id)), "colors": [], "indices": []}
+        line = {
+            "type": LINE_STRIP,
+            "pose": _pose_dict(0.0, 0.0, 0.0),
+            "thickness": 0.05,
+            "scale_invariant": False,
+            "points": points,
+            "color": _color(drone_color(drone_id)),
+            "colors": [],
+            "indices": [],
+        }
         entity = _entity(f"drone{drone_id}/trajectory", sec, nsec, lines=[line])
         entity["metadata"] = [{"key": "status", "value": str(status)}]
         if goal is not None:
-            entity["metadata"].append({"key": "goal", "value": json.dumps([float(v) for v in goal[:3]])})
+            entity["metadata"].append(
+                {"key": "goal", "value": json.dumps([float(v) for v in goal[:3]])}
+            )
         self._write(channel_id, ns, _dumps({"deletions": [], "entities": [entity]}))
 
     def event(self, drone_id: int | None, t_s: float, text: str, level: str = "info") -> None:
@@ -371,9 +588,20 @@ class RunRecorder:
         topic = "/events" if drone_id is None else f"/drone{drone_id}/events"
         channel_id = self._channel(drone_id, "events", topic, LOG_SCHEMA)
         ns, sec, nsec = stamp(t_s)
-        self._write(channel_id, ns, _dumps({
-            "timestamp": {"sec": sec, "nsec": nsec}, "level": LOG_LEVELS.get(level.lower(), 0), "message": str(text),
-            "name": "run" if drone_id is None else f"drone{drone_id}", "file": "", "line": 0}))
+        self._write(
+            channel_id,
+            ns,
+            _dumps(
+                {
+                    "timestamp": {"sec": sec, "nsec": nsec},
+                    "level": LOG_LEVELS.get(level.lower(), 0),
+                    "message": str(text),
+                    "name": "run" if drone_id is None else f"drone{drone_id}",
+                    "file": "",
+                    "line": 0,
+                }
+            ),
+        )
 
     def status(self, drone_id: int, t_s: float, data: dict[str, Any]) -> None:
         """Free-form agent status (flight_mode, supervisor_state, task_id, battery_pct ...)."""
@@ -383,7 +611,9 @@ class RunRecorder:
         """Tracking errors; the report reads ``e_ct_m``, ``e_horizontal_m``, ``e_vertical_m``, ``e_yaw_rad``."""
         self._plain(drone_id, "tracking", TRACKING_SCHEMA, t_s, data)
 
-    def _plain(self, drone_id: int, kind: str, schema: dict, t_s: float, data: dict[str, Any]) -> None:
+    def _plain(
+        self, drone_id: int, kind: str, schema: dict, t_s: float, data: dict[str, Any]
+    ) -> None:
         channel_id = self._channel(drone_id, kind, f"/drone{drone_id}/{kind}", schema)
         ns, sec, nsec = stamp(t_s)
         message = {"timestamp": {"sec": sec, "nsec": nsec}, "t_s": float(t_s)}
@@ -391,9 +621,11 @@ class RunRecorder:
         self._write(channel_id, ns, _dumps(message))
 
     def landmarks(self, drone_id: int, t_s: float, landmarks: Iterable[Any]) -> None:
-        """The drone's marker map: ``agent.messages.Landmark`` objects or dicts with
+        """The drone's marker map: ``imavctl.messages.Landmark`` objects or dicts with
         marker_id, pose (6), known, observations. Written as thin cubes (red = mapped)."""
-        channel_id = self._channel(drone_id, "landmarks", f"/drone{drone_id}/landmarks", SCENE_UPDATE_SCHEMA)
+        channel_id = self._channel(
+            drone_id, "landmarks", f"/drone{drone_id}/landmarks", SCENE_UPDATE_SCHEMA
+        )
         ns, sec, nsec = stamp(t_s)
         entities = []
         for item in landmarks:
@@ -401,19 +633,26 @@ class RunRecorder:
             marker_id = int(get("marker_id"))
             x, y, z, yaw, pitch, roll = (float(v) for v in get("pose"))
             known = bool(get("known", False))
-            cube = {"pose": _pose_dict(x, y, z, yaw, pitch, roll), "size": {"x": 0.02, "y": 0.253, "z": 0.253},
-                    "color": _color((0.1, 0.1, 0.1) if known else (0.85, 0.1, 0.1))}
+            cube = {
+                "pose": _pose_dict(x, y, z, yaw, pitch, roll),
+                "size": {"x": 0.02, "y": 0.253, "z": 0.253},
+                "color": _color((0.1, 0.1, 0.1) if known else (0.85, 0.1, 0.1)),
+            }
             entity = _entity(f"drone{drone_id}/marker{marker_id}", sec, nsec, cubes=[cube])
-            entity["metadata"] = [{"key": "marker_id", "value": str(marker_id)},
-                                  {"key": "known", "value": "true" if known else "false"},
-                                  {"key": "observations", "value": str(int(get("observations", 0) or 0))}]
+            entity["metadata"] = [
+                {"key": "marker_id", "value": str(marker_id)},
+                {"key": "known", "value": "true" if known else "false"},
+                {"key": "observations", "value": str(int(get("observations", 0) or 0))},
+            ]
             entities.append(entity)
         self._write(channel_id, ns, _dumps({"deletions": [], "entities": entities}))
 
     def obstacles(self, drone_id: int, t_s: float, poles: Iterable[Any]) -> None:
-        """The poles a drone plans around (``agent.messages.PoleObstacle`` or dicts with
+        """The poles a drone plans around (``imavctl.messages.PoleObstacle`` or dicts with
         name, center_xy, radius_m, known): cylinders, black known / red mapped."""
-        channel_id = self._channel(drone_id, "obstacles", f"/drone{drone_id}/obstacles", SCENE_UPDATE_SCHEMA)
+        channel_id = self._channel(
+            drone_id, "obstacles", f"/drone{drone_id}/obstacles", SCENE_UPDATE_SCHEMA
+        )
         ns, sec, nsec = stamp(t_s)
         entities = []
         for item in poles:
@@ -422,12 +661,19 @@ class RunRecorder:
             cx, cy = (float(v) for v in get("center_xy"))
             radius = float(get("radius_m"))
             known = bool(get("known", False))
-            cylinder = {"pose": _pose_dict(cx, cy, 1.5), "size": {"x": 2 * radius, "y": 2 * radius, "z": 3.0},
-                        "bottom_scale": 1.0, "top_scale": 1.0,
-                        "color": _color((0.1, 0.1, 0.1) if known else (0.85, 0.1, 0.1), 0.7)}
+            cylinder = {
+                "pose": _pose_dict(cx, cy, 1.5),
+                "size": {"x": 2 * radius, "y": 2 * radius, "z": 3.0},
+                "bottom_scale": 1.0,
+                "top_scale": 1.0,
+                "color": _color((0.1, 0.1, 0.1) if known else (0.85, 0.1, 0.1), 0.7),
+            }
             entity = _entity(f"drone{drone_id}/pole/{name}", sec, nsec, cylinders=[cylinder])
-            entity["metadata"] = [{"key": "name", "value": name}, {"key": "known", "value": "true" if known else "false"},
-                                  {"key": "radius_m", "value": repr(radius)}]
+            entity["metadata"] = [
+                {"key": "name", "value": name},
+                {"key": "known", "value": "true" if known else "false"},
+                {"key": "radius_m", "value": repr(radius)},
+            ]
             entities.append(entity)
         self._write(channel_id, ns, _dumps({"deletions": [], "entities": entities}))
 
@@ -442,7 +688,7 @@ class RunRecorder:
         finally:
             self._file.close()
 
-    def __enter__(self) -> "RunRecorder":
+    def __enter__(self) -> RunRecorder:
         return self
 
     def __exit__(self, *exc: object) -> None:

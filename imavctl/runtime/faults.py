@@ -48,7 +48,9 @@ _PATTERNS = {
     "battery": re.compile(rf"^battery:(\d+)x{_NUM}$"),
     "link": re.compile(rf"^link:(\d+)@{_NUM}-{_NUM}$"),
 }
-_EXAMPLES = "silent:2@60, loss:0.3, loss:0.3@2, latency:0.2~0.05, blind:1@30-60, battery:2x3, link:1@40-45"
+_EXAMPLES = (
+    "silent:2@60, loss:0.3, loss:0.3@2, latency:0.2~0.05, blind:1@30-60, battery:2x3, link:1@40-45"
+)
 
 
 def parse_fault(spec: str, n_drones: int) -> Fault:
@@ -56,10 +58,16 @@ def parse_fault(spec: str, n_drones: int) -> Fault:
     kind = text.split(":", 1)[0]
     pattern = _PATTERNS.get(kind)
     if pattern is None:
-        raise UsageError(f"--fault {spec!r}: unknown fault kind {kind!r}", hint=f"kinds: {', '.join(_PATTERNS)}; e.g. {_EXAMPLES}")
+        raise UsageError(
+            f"--fault {spec!r}: unknown fault kind {kind!r}",
+            hint=f"kinds: {', '.join(_PATTERNS)}; e.g. {_EXAMPLES}",
+        )
     match = pattern.match(text)
     if match is None:
-        raise UsageError(f"--fault {spec!r}: malformed {kind} fault", hint=f"see `imavctl sim --help`; e.g. {_EXAMPLES}")
+        raise UsageError(
+            f"--fault {spec!r}: malformed {kind} fault",
+            hint=f"see `imavctl sim --help`; e.g. {_EXAMPLES}",
+        )
     g = match.groups()
     if kind == "silent":
         fault = Fault(kind, spec, drone=int(g[0]), t0_s=float(g[1]))
@@ -78,13 +86,15 @@ def parse_fault(spec: str, n_drones: int) -> Fault:
         if fault.t1_s <= fault.t0_s:
             raise UsageError(f"--fault {spec!r}: the interval must end after it starts")
     if fault.drone is not None and not 1 <= fault.drone <= n_drones:
-        raise UsageError(f"--fault {spec!r}: drone {fault.drone} does not exist (drones 1..{n_drones})")
+        raise UsageError(
+            f"--fault {spec!r}: drone {fault.drone} does not exist (drones 1..{n_drones})"
+        )
     return fault
 
 
 # ---- `imavctl run`: which process carries out which fault ------------------------------------
-WORLD_FAULTS = ("blind", "battery", "link")       # the simulated drones (world process)
-AGENT_FAULTS = ("silent", "loss", "latency")      # the agents' side of the network
+WORLD_FAULTS = ("blind", "battery", "link")  # the simulated drones (world process)
+AGENT_FAULTS = ("silent", "loss", "latency")  # the agents' side of the network
 
 
 def parse_faults(specs: list[str], n_drones: int) -> list[Fault]:
@@ -107,14 +117,16 @@ class FaultyPublisher:
         self.rng = rng
         self.clock = clock or time.monotonic
         self.dropped = 0
-        self._held: list[tuple[float, int, object]] = []   # (due_mono, order, message) heap
+        self._held: list[tuple[float, int, object]] = []  # (due_mono, order, message) heap
         self._order = 0
 
     def publish(self, message) -> None:
         if self.loss > 0.0 and self.rng.random() < self.loss:
             self.dropped += 1
             return
-        delay = self.latency_s + (abs(self.rng.normal(0.0, self.jitter_s)) if self.jitter_s > 0 else 0.0)
+        delay = self.latency_s + (
+            abs(self.rng.normal(0.0, self.jitter_s)) if self.jitter_s > 0 else 0.0
+        )
         if delay <= 0.0:
             self.bus.publish(message)
             return
@@ -132,7 +144,7 @@ class FaultyPublisher:
         return self.bus.receive(now_s)
 
     def __getattr__(self, name: str):
-        return getattr(self.bus, name)   # received, published, rejected... of the real bus
+        return getattr(self.bus, name)  # received, published, rejected... of the real bus
 
 
 def agent_link_quality(faults: list[Fault], drone_id: int | None) -> tuple[float, float, float]:

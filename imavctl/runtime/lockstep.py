@@ -7,23 +7,24 @@ the same seed and inputs give the same report apart from wall time.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from imavctl import __version__
 from imavctl.agent.agent import Agent, AgentConfig
 from imavctl.agent.controller_profile import ControllerProfile
-from imavctl.agent.messages import FlightMode, ModeCommand
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
 from imavctl.analysis.metrics import SwarmMetrics
 from imavctl.arena.model import Arena
 from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.dsl.taskgraph import TaskGraph
+from imavctl.messages import FlightMode, ModeCommand
 from imavctl.platform.sim_camera import CameraDriver, CameraMode, SimCamera
 from imavctl.platform.sim_driver import SimDriver
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
@@ -60,11 +61,15 @@ def safety_timeout_s(graph: TaskGraph, options: SimOptions) -> float:
         return options.timeout_s
     moves = graph.flat_moves()
     length = 0.0
-    for a, b in zip(moves, moves[1:]):
+    for a, b in itertools.pairwise(moves):
         length += math.dist(a.target, b.target)
     budget = sum(getattr(t, "budget_s", 0.0) + getattr(t, "duration_s", 0.0) for t in graph.tasks)
     per_drone = 3.0 * length / graph.settings.cruise_speed_mps + 1.5 * budget + 120.0
-    return per_drone + options.stagger_s * max(0, options.drones - 1) + 60.0 * max(0, options.drones - 3)
+    return (
+        per_drone
+        + options.stagger_s * max(0, options.drones - 1)
+        + 60.0 * max(0, options.drones - 3)
+    )
 
 
 @dataclass
@@ -97,7 +102,11 @@ def run_simulation(
         camera = SimCamera(world, i, options.camera, np.random.default_rng(seeds[i]))
         cameras.append(camera)
         drivers.append(sim_driver)
-        planner = planner_template if i == 0 else TrajectoryPlanner(arena, roadmap=roadmap, drone_id=i + 1)
+        planner = (
+            planner_template
+            if i == 0
+            else TrajectoryPlanner(arena, roadmap=roadmap, drone_id=i + 1)
+        )
         agents.append(
             Agent(
                 i + 1,
@@ -125,7 +134,9 @@ def run_simulation(
 
     metrics = SwarmMetrics(arena, n, sample_period_s=1.0 / options.metrics_hz)
     dt = 1.0 / options.physics_hz
-    limit_s = options.duration_s if options.duration_s is not None else safety_timeout_s(graph, options)
+    limit_s = (
+        options.duration_s if options.duration_s is not None else safety_timeout_s(graph, options)
+    )
     metrics_every = max(1, round(options.physics_hz / options.metrics_hz))
     recorder = _open_recorder(options, arena, graph)
     record_state = _RecordState()
@@ -136,11 +147,18 @@ def run_simulation(
     timed_out = False
     # Ticks where nothing but physics happens can be batched only when no fault acts per tick.
     batch = options.batch_ticks and not link_faults and not silent_at
-    periods = [metrics_every] + ([record_every] if recorder is not None else []) + (
-        [progress_every] if progress is not None else [])
+    periods = (
+        [metrics_every]
+        + ([record_every] if recorder is not None else [])
+        + ([progress_every] if progress is not None else [])
+    )
     try:
         while True:
-            ticks = _quiet_ticks(world.time_s, dt, tick, periods, agents, launch_s, limit_s) if batch else 1
+            ticks = (
+                _quiet_ticks(world.time_s, dt, tick, periods, agents, launch_s, limit_s)
+                if batch
+                else 1
+            )
             world.step(dt, ticks)
             tick += ticks
             now = world.time_s
@@ -182,12 +200,21 @@ def run_simulation(
             recorder.close()
 
     wall_s = time.perf_counter() - wall_start
-    report = build_report(graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network)
+    report = build_report(
+        graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network
+    )
     return SimResult(report, agents, world)
 
 
-def _quiet_ticks(now_s: float, dt: float, tick: int, periods: list[int], agents: list[Agent],
-                 launch_s: list[float], limit_s: float) -> int:
+def _quiet_ticks(
+    now_s: float,
+    dt: float,
+    tick: int,
+    periods: list[int],
+    agents: list[Agent],
+    launch_s: list[float],
+    limit_s: float,
+) -> int:
     """Ticks until (and including) the next one where the loop has more to do than physics: an
     agent due or launched, a periodic sample (metrics, record, progress) or the time limit.
 
@@ -196,7 +223,7 @@ def _quiet_ticks(now_s: float, dt: float, tick: int, periods: list[int], agents:
     step, so it needs no check in between.
     """
     k_max = min(p - tick % p for p in periods)
-    due_s = math.inf      # earliest next_due_s of the launched agents
+    due_s = math.inf  # earliest next_due_s of the launched agents
     launch_next_s = math.inf
     for i, agent in enumerate(agents):
         if now_s < launch_s[i]:
@@ -226,11 +253,19 @@ def _airborne(world: World) -> np.ndarray:
     return np.array([world.flight_mode(i) in _AIRBORNE_SET for i in range(world.n_drones)])
 
 
-def _sample_metrics(metrics: SwarmMetrics, world: World, agents: list[Agent], now: float, silenced: set[int]) -> None:
+def _sample_metrics(
+    metrics: SwarmMetrics, world: World, agents: list[Agent], now: float, silenced: set[int]
+) -> None:
     truth = world.truth_array()
     # a silenced agent no longer estimates anything: its frozen estimate is not scored
-    localized = [a.estimate.pose if a.estimate is not None and i not in silenced else None for i, a in enumerate(agents)]
-    odometry = [a.odometry.pose if a.odometry is not None and i not in silenced else None for i, a in enumerate(agents)]
+    localized = [
+        a.estimate.pose if a.estimate is not None and i not in silenced else None
+        for i, a in enumerate(agents)
+    ]
+    odometry = [
+        a.odometry.pose if a.odometry is not None and i not in silenced else None
+        for i, a in enumerate(agents)
+    ]
     metrics.sample(now, truth, _airborne(world), localized, odometry)
 
 
@@ -254,7 +289,12 @@ def _open_recorder(options: SimOptions, arena: Arena, graph: TaskGraph):
         options.record_path,
         arena,
         options.mission_text,
-        {"seed": options.seed, "drones": options.drones, "mission": graph.mission, "version": __version__},
+        {
+            "seed": options.seed,
+            "drones": options.drones,
+            "mission": graph.mission,
+            "version": __version__,
+        },
     )
     return recorder.__enter__()
 
@@ -280,25 +320,38 @@ def _record(recorder, world: World, agents: list[Agent], now: float, state: _Rec
         if ref is not None:
             x, y, z = ref.position_ref
             recorder.pose(agent.drone_id, "reference", now, (x, y, z, ref.yaw_ref_rad, 0.0, 0.0))
-            recorder.tracking(agent.drone_id, now, {
-                "cross_track_error_m": ref.cross_track_error_m,
-                "horizontal_error_m": ref.horizontal_error_m,
-                "vertical_error_m": ref.vertical_error_m,
-                "yaw_error_deg": math.degrees(ref.yaw_error_rad),
-                "state": ref.state,
-            })
-        if agent.trajectory is not None and state.trajectory.get(agent.drone_id) is not agent.trajectory:
+            recorder.tracking(
+                agent.drone_id,
+                now,
+                {
+                    "cross_track_error_m": ref.cross_track_error_m,
+                    "horizontal_error_m": ref.horizontal_error_m,
+                    "vertical_error_m": ref.vertical_error_m,
+                    "yaw_error_deg": math.degrees(ref.yaw_error_rad),
+                    "state": ref.state,
+                },
+            )
+        if (
+            agent.trajectory is not None
+            and state.trajectory.get(agent.drone_id) is not agent.trajectory
+        ):
             state.trajectory[agent.drone_id] = agent.trajectory
-            recorder.trajectory(agent.drone_id, now, list(agent.trajectory.waypoints), agent.trajectory.status)
+            recorder.trajectory(
+                agent.drone_id, now, list(agent.trajectory.waypoints), agent.trajectory.status
+            )
         recorder.status(agent.drone_id, now, agent.status().to_dict())
         if agent.estimate is not None and now - state.map_s.get(agent.drone_id, -1e9) >= 1.0:
             state.map_s[agent.drone_id] = now  # the map as it is built, once a second
-            recorder.landmarks(agent.drone_id, now, [lm for lm in agent.estimate.landmarks if not lm.known])
+            recorder.landmarks(
+                agent.drone_id, now, [lm for lm in agent.estimate.landmarks if not lm.known]
+            )
             if agent.obstacles is not None:
                 recorder.obstacles(agent.drone_id, now, list(agent.obstacles.poles))
 
 
-def build_report(graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network) -> dict:
+def build_report(
+    graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network
+) -> dict:
     sim_time = world.time_s
     per_drone = []
     for i, agent in enumerate(agents):
@@ -327,7 +380,9 @@ def build_report(graph, arena, options, agents, metrics, world, wall_s, timed_ou
         "wall_time_s": wall_s,
         "real_time_factor": sim_time / wall_s if wall_s > 0 else None,
         "timed_out": timed_out,
-        "all_missions_completed": all(d["mission_completed"] for i, d in enumerate(per_drone) if i not in silenced),
+        "all_missions_completed": all(
+            d["mission_completed"] for i, d in enumerate(per_drone) if i not in silenced
+        ),
         "makespan_s": max(completion) if completion else None,
         **metrics.swarm_summary(),
         "pose_messages_sent": network.sent,

@@ -12,6 +12,7 @@ agents' summaries and the world's ground truth, with the same schema as ``sim``'
 from __future__ import annotations
 
 import atexit
+import contextlib
 import math
 import os
 import signal
@@ -26,10 +27,17 @@ from typing import Any
 
 from imavctl.comms import codec
 from imavctl.comms.codec import OperatorCommand, WorldControl
-from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, drone_of_key, key, open_session, subscribe_decoded
+from imavctl.comms.zenoh_bus import (
+    RejectCounter,
+    check_swarm,
+    drone_of_key,
+    key,
+    open_session,
+    subscribe_decoded,
+)
 from imavctl.errors import ImavError, UsageError
 
-READY_TIMEOUT_S = 60.0          # agents import numpy/opencv/casadi and build the roadmap: slow on 2 cores
+READY_TIMEOUT_S = 60.0  # agents import numpy/opencv/casadi and build the roadmap: slow on 2 cores
 STOP_TIMEOUT_S = 5.0
 TERMINATE_GRACE_S = 5.0
 LAND_ALL_TIMEOUT_S = 30.0
@@ -63,14 +71,16 @@ class RunOptions:
     seed: int = 0
     stagger_s: float = 15.0
     swarm: str = "swarm"
-    listen: str | None = None            # world endpoint; default tcp/127.0.0.1:<free port>
+    listen: str | None = None  # world endpoint; default tcp/127.0.0.1:<free port>
     out_dir: Path | None = None
     record: bool = True
-    external: set[int] = field(default_factory=set)   # drone ids whose agents run elsewhere
+    external: set[int] = field(default_factory=set)  # drone ids whose agents run elsewhere
     timeout_s: float | None = None
-    faults: list[str] = field(default_factory=list)   # --fault specs (checked against the run's drones)
-    camera: str = "geometric"                         # or "render": frames over Zenoh, ArUco in the agents
-    controller: Path | None = None                    # controller profile TOML for every agent
+    faults: list[str] = field(
+        default_factory=list
+    )  # --fault specs (checked against the run's drones)
+    camera: str = "geometric"  # or "render": frames over Zenoh, ArUco in the agents
+    controller: Path | None = None  # controller profile TOML for every agent
 
 
 @dataclass
@@ -88,7 +98,7 @@ class Child:
         return self.process.poll() is None
 
 
-_LIVE: list["SwarmLauncher"] = []
+_LIVE: list[SwarmLauncher] = []
 
 
 def _cleanup_all() -> None:
@@ -121,12 +131,16 @@ class SwarmLauncher:
         if options.controller is not None:
             from imavctl.agent.controller_profile import load_controller_profile
 
-            load_controller_profile(options.controller)   # a bad profile fails here, with its key path
+            load_controller_profile(
+                options.controller
+            )  # a bad profile fails here, with its key path
         self._world_faults = [f.spec for f in self.faults if f.kind in WORLD_FAULTS]
         self._agent_faults = [f.spec for f in self.faults if f.kind in AGENT_FAULTS]
         bad = sorted(i for i in options.external if not 1 <= i <= options.drones)
         if bad:
-            raise UsageError(f"--external {bad[0]} is not a drone of this run (1..{options.drones})")
+            raise UsageError(
+                f"--external {bad[0]} is not a drone of this run (1..{options.drones})"
+            )
         if options.listen is None:
             self.port = free_port()
             self.world_endpoint = f"tcp/127.0.0.1:{self.port}"
@@ -134,7 +148,9 @@ class SwarmLauncher:
             self.world_endpoint = options.listen
             self.port = int(options.listen.rsplit(":", 1)[1])
         host = self.world_endpoint.split("/", 1)[1].rsplit(":", 1)[0]
-        self.connect_endpoint = f"tcp/127.0.0.1:{self.port}" if host in ("0.0.0.0", "[::]") else self.world_endpoint
+        self.connect_endpoint = (
+            f"tcp/127.0.0.1:{self.port}" if host in ("0.0.0.0", "[::]") else self.world_endpoint
+        )
         self.children: list[Child] = []
         self.session: Any = None
         self._lock = threading.Lock()
@@ -162,8 +178,14 @@ class SwarmLauncher:
             out = open(log_path, "wb")
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
-        process = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                   start_new_session=True, env=env)
+        process = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env=env,
+        )
         if out is not subprocess.DEVNULL:
             out.close()
         child = Child(name, drone_id, process, log_path)
@@ -177,8 +199,23 @@ class SwarmLauncher:
             o.out_dir.mkdir(parents=True, exist_ok=True)
         py = sys.executable
         parent = str(os.getpid())
-        world_argv = [py, "-m", "imavctl.runtime.world_server", "--mission", str(o.mission), "--drones", str(o.drones),
-                      "--seed", str(o.seed), "--swarm", o.swarm, "--listen", self.world_endpoint, "--parent-pid", parent]
+        world_argv = [
+            py,
+            "-m",
+            "imavctl.runtime.world_server",
+            "--mission",
+            str(o.mission),
+            "--drones",
+            str(o.drones),
+            "--seed",
+            str(o.seed),
+            "--swarm",
+            o.swarm,
+            "--listen",
+            self.world_endpoint,
+            "--parent-pid",
+            parent,
+        ]
         if o.arena is not None:
             world_argv += ["--arena", str(o.arena)]
         if o.record and o.out_dir is not None:
@@ -190,9 +227,24 @@ class SwarmLauncher:
         for i in range(1, o.drones + 1):
             if i in o.external:
                 continue
-            argv = [py, "-m", "imavctl.cli.main", "agent", "--id", str(i), "--mission", str(o.mission),
-                    "--swarm", o.swarm, "--connect", self.connect_endpoint, "--launch-at", repr(self.launch_s(i)),
-                    "--parent-pid", parent]
+            argv = [
+                py,
+                "-m",
+                "imavctl.cli.main",
+                "agent",
+                "--id",
+                str(i),
+                "--mission",
+                str(o.mission),
+                "--swarm",
+                o.swarm,
+                "--connect",
+                self.connect_endpoint,
+                "--launch-at",
+                repr(self.launch_s(i)),
+                "--parent-pid",
+                parent,
+            ]
             if o.arena is not None:
                 argv += ["--arena", str(o.arena)]
             for spec in self._agent_faults:
@@ -203,15 +255,25 @@ class SwarmLauncher:
             self._spawn(f"agent{i}", i, argv)
         host = self.connect_endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
         if not wait_port(host, self.port, 30.0, world.alive):
-            raise ImavError(f"the world process did not start listening on {self.world_endpoint}",
-                            hint=self._log_hint(world))
+            raise ImavError(
+                f"the world process did not start listening on {self.world_endpoint}",
+                hint=self._log_hint(world),
+            )
         self.session = open_session(connect=[self.connect_endpoint], listen=["tcp/127.0.0.1:0"])
         s = self.session
         self._subs = [
-            subscribe_decoded(s, key(o.swarm, "*", "status"), "status", self._on_status, self.rejects),
-            subscribe_decoded(s, key(o.swarm, "*", "summary"), "summary", self._on_summary, self.rejects),
-            subscribe_decoded(s, key(o.swarm, "world", "clock"), "clock", self._on_clock, self.rejects),
-            subscribe_decoded(s, key(o.swarm, "world", "report"), "world_report", self._on_report, self.rejects),
+            subscribe_decoded(
+                s, key(o.swarm, "*", "status"), "status", self._on_status, self.rejects
+            ),
+            subscribe_decoded(
+                s, key(o.swarm, "*", "summary"), "summary", self._on_summary, self.rejects
+            ),
+            subscribe_decoded(
+                s, key(o.swarm, "world", "clock"), "clock", self._on_clock, self.rejects
+            ),
+            subscribe_decoded(
+                s, key(o.swarm, "world", "report"), "world_report", self._on_report, self.rejects
+            ),
         ]
         self._control_pub = s.declare_publisher(key(o.swarm, "world", "control"))
 
@@ -228,7 +290,9 @@ class SwarmLauncher:
     def _on_status(self, key_expr: str, message: codec.AgentStatusMessage) -> None:
         drone = drone_of_key(key_expr)
         if drone is None or drone != message.status.get("drone_id"):
-            raise codec.MessageError(f"status on {key_expr} names drone {message.status.get('drone_id')}")
+            raise codec.MessageError(
+                f"status on {key_expr} names drone {message.status.get('drone_id')}"
+            )
         with self._lock:
             self.statuses[drone] = message.status
             self.status_mono[drone] = time.monotonic()
@@ -254,7 +318,10 @@ class SwarmLauncher:
     def check_children(self) -> None:
         for child in self.children:
             if child.drone_id is None and not child.alive() and self.stop_reason == "":
-                raise ImavError(f"the world process exited (code {child.process.returncode})", hint=self._log_hint(child))
+                raise ImavError(
+                    f"the world process exited (code {child.process.returncode})",
+                    hint=self._log_hint(child),
+                )
 
     def wait_ready(self, timeout_s: float = READY_TIMEOUT_S, tick: Any = None) -> None:
         """Until every agent (local and external) has sent a status."""
@@ -264,8 +331,10 @@ class SwarmLauncher:
             self.check_children()
             for child in self.children:
                 if child.drone_id is not None and not child.alive():
-                    raise ImavError(f"agent {child.drone_id} exited before the start (code {child.process.returncode})",
-                                    hint=self._log_hint(child))
+                    raise ImavError(
+                        f"agent {child.drone_id} exited before the start (code {child.process.returncode})",
+                        hint=self._log_hint(child),
+                    )
             with self._lock:
                 have = set(self.statuses)
             if want <= have:
@@ -274,8 +343,10 @@ class SwarmLauncher:
                 tick()
             time.sleep(0.05)
         missing = sorted(want - set(self.statuses))
-        raise ImavError(f"agents {missing} did not report within {timeout_s:.0f} s",
-                        hint=f"external agents must connect to {self.connect_endpoint} with --swarm {self.options.swarm}")
+        raise ImavError(
+            f"agents {missing} did not report within {timeout_s:.0f} s",
+            hint=f"external agents must connect to {self.connect_endpoint} with --swarm {self.options.swarm}",
+        )
 
     def start_clock(self, timeout_s: float = 10.0) -> None:
         end = time.monotonic() + timeout_s
@@ -295,8 +366,10 @@ class SwarmLauncher:
         leaf = "all" if target is None else str(target)
         pub = self._operator_pubs.get(leaf)
         if pub is None:
-            pub = self._operator_pubs[leaf] = self.session.declare_publisher(key(self.options.swarm, leaf, "operator"))
-        pub.put(codec.encode(OperatorCommand(command)))   # reliable transport: once
+            pub = self._operator_pubs[leaf] = self.session.declare_publisher(
+                key(self.options.swarm, leaf, "operator")
+            )
+        pub.put(codec.encode(OperatorCommand(command)))  # reliable transport: once
 
     def land_all(self) -> None:
         self.landing_all = True
@@ -315,7 +388,9 @@ class SwarmLauncher:
             return self.options.timeout_s
         from imavctl.runtime.lockstep import SimOptions, safety_timeout_s
 
-        return safety_timeout_s(self.graph, SimOptions(drones=self.options.drones, stagger_s=self.options.stagger_s))
+        return safety_timeout_s(
+            self.graph, SimOptions(drones=self.options.drones, stagger_s=self.options.stagger_s)
+        )
 
     def done(self) -> bool:
         """True once the run should stop: duration/timeout, every agent finished or gone."""
@@ -333,7 +408,9 @@ class SwarmLauncher:
             if gone or (st is not None and st.get("finished")):
                 finished += 1
         if finished == self.options.drones:
-            self.stop_reason = "all landed" if not self.landing_all else "landed on operator request"
+            self.stop_reason = (
+                "all landed" if not self.landing_all else "landed on operator request"
+            )
             return True
         return False
 
@@ -341,7 +418,7 @@ class SwarmLauncher:
         for child in self.children:
             if child.drone_id == drone_id:
                 return not child.alive()
-        return status_age_s > 10.0     # an external agent silent for 10 s
+        return status_age_s > 10.0  # an external agent silent for 10 s
 
     def stop(self) -> None:
         """Stop the world, collect the summaries and the world's report, end the processes."""
@@ -355,8 +432,11 @@ class SwarmLauncher:
                 have = set(self.summaries)
             _statuses, ages = self.snapshot()
             # summaries to wait for: agents alive and heard lately (a frozen one will not answer)
-            expected = {c.drone_id for c in self.children
-                        if c.drone_id is not None and c.alive() and ages.get(c.drone_id, math.inf) < 2.0}
+            expected = {
+                c.drone_id
+                for c in self.children
+                if c.drone_id is not None and c.alive() and ages.get(c.drone_id, math.inf) < 2.0
+            }
             expected |= {i for i in self.options.external if ages.get(i, math.inf) < 2.0}
             if self.world_report is not None and expected <= have:
                 break
@@ -368,41 +448,33 @@ class SwarmLauncher:
         for child in self.children:
             if child.alive():
                 _signal_group(child.process, signal.SIGTERM)
-                _signal_group(child.process, signal.SIGCONT)   # a frozen (SIGSTOP) child must see it
+                _signal_group(child.process, signal.SIGCONT)  # a frozen (SIGSTOP) child must see it
         end = time.monotonic() + TERMINATE_GRACE_S
         for child in self.children:
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 child.process.wait(timeout=max(0.05, end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
         for child in self.children:
             if child.alive():
                 _signal_group(child.process, signal.SIGKILL)
                 _signal_group(child.process, signal.SIGCONT)
-                try:
+                with contextlib.suppress(subprocess.TimeoutExpired):
                     child.process.wait(timeout=2.0)
-                except subprocess.TimeoutExpired:
-                    pass
             else:
-                _signal_group(child.process, signal.SIGKILL)   # stragglers of a dead leader
+                _signal_group(child.process, signal.SIGKILL)  # stragglers of a dead leader
 
     def close(self) -> None:
         self.kill_children()
         if self.session is not None:
             for entity in self._subs:
-                try:
+                with contextlib.suppress(Exception):
                     entity.undeclare()
-                except Exception:  # noqa: BLE001
-                    pass
-            try:
+            with contextlib.suppress(Exception):
                 self.session.close()
-            except Exception:  # noqa: BLE001
-                pass
             self.session = None
         if self in _LIVE:
             _LIVE.remove(self)
 
-    def __enter__(self) -> "SwarmLauncher":
+    def __enter__(self) -> SwarmLauncher:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -437,11 +509,15 @@ class SwarmLauncher:
             entry["launch_time_s"] = self.launch_s(i)
             entry.setdefault("unknown_poles", [])
             child = next((c for c in self.children if c.drone_id == i), None)
-            entry["pid"] = self.summary_pids.get(i, child.pid if child is not None else status.get("pid"))
+            entry["pid"] = self.summary_pids.get(
+                i, child.pid if child is not None else status.get("pid")
+            )
             entry["summary_received"] = i in self.summaries
             entry["exit_code"] = child.process.returncode if child is not None else None
             per_drone.append(entry)
-        completion = [d["completion_time_s"] for d in per_drone if d.get("completion_time_s") is not None]
+        completion = [
+            d["completion_time_s"] for d in per_drone if d.get("completion_time_s") is not None
+        ]
         sim_time = world.get("sim_time_s", self.mission_time_s())
         wall = getattr(self, "wall_time_s", time.perf_counter() - self.wall_start)
         sent = sum(d.get("bus_poses_published", 0) for d in per_drone)
@@ -459,14 +535,16 @@ class SwarmLauncher:
             "wall_time_s": wall,
             "real_time_factor": sim_time / wall if wall > 0 else None,
             "timed_out": self.timed_out,
-            "all_missions_completed": all(d["mission_completed"] for d in per_drone if not d["silenced"]),
+            "all_missions_completed": all(
+                d["mission_completed"] for d in per_drone if not d["silenced"]
+            ),
             "makespan_s": max(completion) if completion else None,
             "collisions": world.get("collisions"),
             "drone_drone_collisions": world.get("drone_drone_collisions"),
             "collision_events": world.get("collision_events", []),
             "min_separation_m": world.get("min_separation_m"),
             "pose_messages_sent": sent,
-            "pose_messages_dropped": None,        # not observable over a real network
+            "pose_messages_dropped": None,  # not observable over a real network
             "per_drone": per_drone,
             "runtime": "run",
             "transport": "zenoh",
@@ -480,6 +558,6 @@ class SwarmLauncher:
 
 def _signal_group(process: subprocess.Popen, sig: int) -> None:
     try:
-        os.killpg(process.pid, sig)     # start_new_session: the child leads its own group
+        os.killpg(process.pid, sig)  # start_new_session: the child leads its own group
     except (ProcessLookupError, PermissionError):
         pass

@@ -14,6 +14,7 @@ At the end it publishes its summary (``<id>/summary``) and closes the session.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -27,17 +28,26 @@ from typing import Any
 
 from imavctl.comms import codec
 from imavctl.comms.codec import AgentStatusMessage, AgentSummaryMessage, OperatorCommand, WorldClock
-from imavctl.agent.messages import FlightMode
-from imavctl.comms.zenoh_bus import DEFAULT_PORT, RejectCounter, ZenohBus, key, open_session, subscribe_decoded
+from imavctl.comms.zenoh_bus import (
+    DEFAULT_PORT,
+    RejectCounter,
+    ZenohBus,
+    key,
+    open_session,
+    subscribe_decoded,
+)
+from imavctl.messages import FlightMode
 from imavctl.runtime.faults import FaultyPublisher, agent_link_quality, parse_faults, silent_from_s
 
 log = logging.getLogger("imavctl.agent")
 
 STATUS_HZ = 5.0
-WORLD_SILENT_S = 10.0       # world heartbeat lost this long (after the start): land and leave
-LAND_TIMEOUT_S = 30.0       # after a signal: give up waiting for the landing
+WORLD_SILENT_S = 10.0  # world heartbeat lost this long (after the start): land and leave
+LAND_TIMEOUT_S = 30.0  # after a signal: give up waiting for the landing
 MAX_SLEEP_S = 0.02
-OFFSET_WINDOW_S = 2.0       # clock offset = max over this window: drops delay, follows a world that lagged
+OFFSET_WINDOW_S = (
+    2.0  # clock offset = max over this window: drops delay, follows a world that lagged
+)
 
 
 @dataclass
@@ -48,12 +58,14 @@ class AgentProcessOptions:
     swarm: str = "swarm"
     connect: list[str] = field(default_factory=lambda: [f"tcp/127.0.0.1:{DEFAULT_PORT}"])
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
-    launch_s: float = 0.0                  # mission time at which this agent starts (the stagger)
-    parent_pid: int | None = None          # exit if this process (the launcher) goes away
+    launch_s: float = 0.0  # mission time at which this agent starts (the stagger)
+    parent_pid: int | None = None  # exit if this process (the launcher) goes away
     use_localization: bool = True
-    faults: list[str] = field(default_factory=list)  # --fault specs; this process applies silent/loss/latency
-    seed: int = 0                                    # of the injected pose loss and jitter
-    controller: Path | None = None                   # controller profile TOML (imavctl tune); None: default
+    faults: list[str] = field(
+        default_factory=list
+    )  # --fault specs; this process applies silent/loss/latency
+    seed: int = 0  # of the injected pose loss and jitter
+    controller: Path | None = None  # controller profile TOML (imavctl tune); None: default
 
 
 class WorldClockFollower:
@@ -104,7 +116,7 @@ class AgentProcess:
         self._launched = False
         self._events_sent = 0
         self._recorded_trajectory: Any = None
-        self.silent_from_s: float | None = None   # --fault silent:D@T for this drone
+        self.silent_from_s: float | None = None  # --fault silent:D@T for this drone
         self.silenced = False
 
     def _on_operator(self, _key: str, message: OperatorCommand) -> None:
@@ -120,7 +132,9 @@ class AgentProcess:
 
         o = self.options
         graph, arena = load_mission(o.mission, o.arena)
-        faults = parse_faults(o.faults, 999)   # the launcher checked the drone numbers against the run
+        faults = parse_faults(
+            o.faults, 999
+        )  # the launcher checked the drone numbers against the run
         self.silent_from_s = silent_from_s(faults, o.drone_id)
         loss, latency_s, jitter_s = agent_link_quality(faults, o.drone_id)
         with open_session(connect=o.connect, listen=o.listen) as session:
@@ -134,13 +148,37 @@ class AgentProcess:
             from imavctl.agent.controller_profile import load_controller_profile
 
             profile = load_controller_profile(o.controller) if o.controller is not None else None
-            agent = Agent(o.drone_id, arena, graph, driver, bus, AgentConfig(use_localization=o.use_localization),
-                          controller_profile=profile)
+            agent = Agent(
+                o.drone_id,
+                arena,
+                graph,
+                driver,
+                bus,
+                AgentConfig(use_localization=o.use_localization),
+                controller_profile=profile,
+            )
             subs = [
-                subscribe_decoded(session, key(o.swarm, "world", "clock"), "clock", self.clock.on_clock, self.rejects),
-                subscribe_decoded(session, key(o.swarm, o.drone_id, "operator"), "operator", self._on_operator,
-                                  self.rejects),
-                subscribe_decoded(session, key(o.swarm, "all", "operator"), "operator", self._on_operator, self.rejects),
+                subscribe_decoded(
+                    session,
+                    key(o.swarm, "world", "clock"),
+                    "clock",
+                    self.clock.on_clock,
+                    self.rejects,
+                ),
+                subscribe_decoded(
+                    session,
+                    key(o.swarm, o.drone_id, "operator"),
+                    "operator",
+                    self._on_operator,
+                    self.rejects,
+                ),
+                subscribe_decoded(
+                    session,
+                    key(o.swarm, "all", "operator"),
+                    "operator",
+                    self._on_operator,
+                    self.rejects,
+                ),
             ]
             status_pub = session.declare_publisher(key(o.swarm, o.drone_id, "status"))
             summary_pub = session.declare_publisher(key(o.swarm, o.drone_id, "summary"))
@@ -148,7 +186,9 @@ class AgentProcess:
                 self._loop(agent, bus, driver, status_pub)
             finally:
                 summary = agent.summary()
-                summary["neighbour_poses_received"] = summary.get("neighbour_poses_received", bus.received)
+                summary["neighbour_poses_received"] = summary.get(
+                    "neighbour_poses_received", bus.received
+                )
                 summary["bus_poses_received"] = bus.received
                 summary["bus_poses_published"] = bus.published
                 summary["pose_messages_dropped_by_fault"] = getattr(bus, "dropped", 0)
@@ -159,29 +199,41 @@ class AgentProcess:
                 summary["unknown_poles"] = _pole_estimates(arena, agent)
                 try:
                     raw = codec.encode(AgentSummaryMessage(o.drone_id, os.getpid(), summary))
-                except codec.MessageError as err:      # never lose the whole summary to one field
+                except codec.MessageError as err:  # never lose the whole summary to one field
                     log.warning("summary not encodable (%s); sending the essentials", err)
-                    keep = ("id", "mission_completed", "completion_time_s", "neighbour_poses_received", "exit_reason")
-                    raw = codec.encode(AgentSummaryMessage(o.drone_id, os.getpid(),
-                                                           {k: summary.get(k) for k in keep}))
-                for _ in range(3):              # best effort, no acks: repeat
+                    keep = (
+                        "id",
+                        "mission_completed",
+                        "completion_time_s",
+                        "neighbour_poses_received",
+                        "exit_reason",
+                    )
+                    raw = codec.encode(
+                        AgentSummaryMessage(
+                            o.drone_id, os.getpid(), {k: summary.get(k) for k in keep}
+                        )
+                    )
+                for _ in range(3):  # best effort, no acks: repeat
                     summary_pub.put(raw)
                     time.sleep(0.05)
-                for entity in subs + [status_pub, summary_pub]:
-                    try:
+                for entity in [*subs, status_pub, summary_pub]:
+                    with contextlib.suppress(Exception):
                         entity.undeclare()
-                    except Exception:  # noqa: BLE001
-                        pass
                 bus.close()
                 driver.close()
         return 0
 
-    def _status(self, agent: Any, bus: ZenohBus, driver: Any, now_s: float | None) -> AgentStatusMessage:
+    def _status(
+        self, agent: Any, bus: ZenohBus, driver: Any, now_s: float | None
+    ) -> AgentStatusMessage:
         status = agent.status().to_dict()
         if self.silenced:
             # the agent no longer flies its drone (fault): done once the drone has landed on its own
             navdata = driver.navdata()
-            landed = navdata is not None and navdata.mode in (FlightMode.LANDED, FlightMode.EMERGENCY)
+            landed = navdata is not None and navdata.mode in (
+                FlightMode.LANDED,
+                FlightMode.EMERGENCY,
+            )
             status["finished"] = status["finished"] or landed
             status["supervisor_state"] = "silenced (fault)"
         status["silenced"] = self.silenced
@@ -191,7 +243,7 @@ class AgentProcess:
         status["launch_s"] = self.options.launch_s
         status["poses_received"] = bus.received
         status["rejected"] = bus.rejected + driver.rejected + self.rejects.count
-        events = agent.events[self._events_sent:][-20:]
+        events = agent.events[self._events_sent :][-20:]
         self._events_sent = len(agent.events)
         status["events"] = [[round(t, 3), str(text)[:200]] for t, text in events]
         status["record"] = self._record_extras(agent)
@@ -204,7 +256,11 @@ class AgentProcess:
         if odometry is not None:
             extras["odometry"] = [float(v) for v in odometry.pose]
         controller = getattr(agent, "controller", None)
-        ref = controller.reference if controller is not None and getattr(agent, "controller_active", False) else None
+        ref = (
+            controller.reference
+            if controller is not None and getattr(agent, "controller_active", False)
+            else None
+        )
         if ref is not None:
             x, y, z = ref.position_ref
             extras["reference"] = [float(x), float(y), float(z), float(ref.yaw_ref_rad)]
@@ -218,8 +274,10 @@ class AgentProcess:
         trajectory = getattr(agent, "trajectory", None)
         if trajectory is not None and trajectory is not self._recorded_trajectory:
             self._recorded_trajectory = trajectory
-            extras["trajectory"] = {"status": trajectory.status,
-                                    "waypoints": [[float(v) for v in p] for p in trajectory.waypoints][:200]}
+            extras["trajectory"] = {
+                "status": trajectory.status,
+                "waypoints": [[float(v) for v in p] for p in trajectory.waypoints][:200],
+            }
         return extras
 
     def _loop(self, agent: Any, bus: ZenohBus, driver: Any, status_pub: Any) -> None:
@@ -236,7 +294,12 @@ class AgentProcess:
                 break
             if self._signals > signals_seen:
                 signals_seen = self._signals
-                if signals_seen >= 2 or not self._launched or self.silenced or self.clock.silent_s(mono) > 2.0:
+                if (
+                    signals_seen >= 2
+                    or not self._launched
+                    or self.silenced
+                    or self.clock.silent_s(mono) > 2.0
+                ):
                     self.exit_reason = "signal"
                     break
                 agent.operator("land")
@@ -254,12 +317,20 @@ class AgentProcess:
                 if self._launched and landing_since is None:
                     agent.operator("land")
                 break
-            if landing_since is not None and (agent.finished or mono - landing_since > LAND_TIMEOUT_S):
-                self.exit_reason = "landed after signal" if agent.finished else "land timeout after signal"
+            if landing_since is not None and (
+                agent.finished or mono - landing_since > LAND_TIMEOUT_S
+            ):
+                self.exit_reason = (
+                    "landed after signal" if agent.finished else "land timeout after signal"
+                )
                 break
-            if (now is not None and self.silent_from_s is not None and not self.silenced
-                    and now >= self.silent_from_s):
-                self.silenced = True   # from now on: no pose messages, no commands (its drone hovers, then lands)
+            if (
+                now is not None
+                and self.silent_from_s is not None
+                and not self.silenced
+                and now >= self.silent_from_s
+            ):
+                self.silenced = True  # from now on: no pose messages, no commands (its drone hovers, then lands)
                 agent.log_event(now, "fault: agent silent")
             flush = getattr(bus, "flush", None)
             if flush is not None:
@@ -273,7 +344,7 @@ class AgentProcess:
                 next_status = mono + 1.0 / STATUS_HZ
                 try:
                     status_pub.put(codec.encode(self._status(agent, bus, driver, now)))
-                except codec.MessageError as err:   # a status is for display: log, never stop flying
+                except codec.MessageError as err:  # a status is for display: log, never stop flying
                     self.rejects.reject("own status", f"not encodable: {err}")
             now = self.clock.now(time.monotonic())
             if now is not None and self._launched:
@@ -289,7 +360,7 @@ def _pole_estimates(arena: Any, agent: Any) -> list[dict]:
         from imavctl.runtime.lockstep import _pole_estimates as estimates
 
         return estimates(arena, agent)
-    except Exception:  # noqa: BLE001 - a report detail must not lose the summary
+    except Exception:
         return []
 
 

@@ -15,6 +15,7 @@ the AR Drone's own watchdog: a drone whose agent fell silent hovers after 2 s an
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
@@ -27,23 +28,30 @@ from typing import Any
 
 import numpy as np
 
-from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand, PoseShare
 from imavctl.comms import codec
-from imavctl.comms.codec import AgentStatusMessage, WorldClock, WorldControl, WorldReportMessage
-from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, drone_of_key, key, open_session, subscribe_decoded
+from imavctl.comms.codec import WorldClock, WorldControl, WorldReportMessage
+from imavctl.comms.zenoh_bus import (
+    RejectCounter,
+    check_swarm,
+    drone_of_key,
+    key,
+    open_session,
+    subscribe_decoded,
+)
+from imavctl.messages import FlightMode, ModeCommand, PoseShare
 from imavctl.runtime.faults import WORLD_FAULTS, parse_faults
 
 log = logging.getLogger("imavctl.world")
 
-PHYSICS_HZ = 200.0            # DESIGN.md rates
+PHYSICS_HZ = 200.0  # DESIGN.md rates
 NAVDATA_HZ = 30.0
 CAMERA_HZ = 30.0
 CLOCK_HZ = 5.0
 METRICS_HZ = 20.0
 RECORD_HZ = 10.0
-MAX_CATCH_UP_S = 0.25         # behind by more than this: skip ahead (counted in the report)
-AGENT_SILENT_HOVER_S = 2.0    # original: every link timeout is 2.0 s (original_code_facts.md)
-TRUTH_HISTORY_S = 2.0        # shared poses older than this are not scored
+MAX_CATCH_UP_S = 0.25  # behind by more than this: skip ahead (counted in the report)
+AGENT_SILENT_HOVER_S = 2.0  # original: every link timeout is 2.0 s (original_code_facts.md)
+TRUTH_HISTORY_S = 2.0  # shared poses older than this are not scored
 AIRBORNE = (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING)
 
 
@@ -53,8 +61,17 @@ class WorldServer:
     ``poll(mono_s)`` advances physics to ``mono_s`` (after ``start``) and publishes what is due;
     every world mutation happens in the caller's thread (Zenoh callbacks only queue)."""
 
-    def __init__(self, session: Any, swarm: str, arena: Any, n_drones: int, seed: int = 0,
-                 recorder: Any = None, camera_mode: str = "geometric", faults: list | None = None):
+    def __init__(
+        self,
+        session: Any,
+        swarm: str,
+        arena: Any,
+        n_drones: int,
+        seed: int = 0,
+        recorder: Any = None,
+        camera_mode: str = "geometric",
+        faults: list | None = None,
+    ):
         from imavctl.analysis.metrics import SwarmMetrics
         from imavctl.platform.sim_camera import SimCamera
         from imavctl.platform.sim_driver import SimDriver
@@ -67,8 +84,10 @@ class WorldServer:
         self.world = World(arena, n_drones, seed)
         seeds = np.random.SeedSequence([seed, 0x1A3A]).spawn(n_drones + 1)
         self.drivers = [SimDriver(self.world, i) for i in range(n_drones)]
-        self.cameras = [SimCamera(self.world, i, camera_mode, np.random.default_rng(seeds[i]))  # type: ignore[arg-type]
-                        for i in range(n_drones)]
+        self.cameras = [
+            SimCamera(self.world, i, camera_mode, np.random.default_rng(seeds[i]))  # type: ignore[arg-type]
+            for i in range(n_drones)
+        ]
         self.metrics = SwarmMetrics(arena, n_drones, sample_period_s=1.0 / METRICS_HZ)
         # the drones' faults (--fault blind/battery/link; the agents carry out silent/loss/latency)
         self.faults = [f for f in (faults or []) if f.kind in WORLD_FAULTS]
@@ -90,11 +109,13 @@ class WorldServer:
         self.silent_since: list[float | None] = [None] * n_drones
         self.watchdog_events: list[dict] = []
         # estimate errors: each shared pose against the truth at its own stamp, once localized
-        self._truth_history: deque[tuple[float, np.ndarray]] = deque(maxlen=int(PHYSICS_HZ * TRUTH_HISTORY_S))
+        self._truth_history: deque[tuple[float, np.ndarray]] = deque(
+            maxlen=int(PHYSICS_HZ * TRUTH_HISTORY_S)
+        )
         self.localized_since: list[float | None] = [None] * n_drones
         self._scored_seq: list[int] = [-1] * n_drones
-        self._loc = [[0.0, 0.0, 0, 0.0] for _ in range(n_drones)]   # sum err², sum yaw err², n, max
-        self._odo = [[0.0, 0] for _ in range(n_drones)]             # sum err², n (5 Hz status samples)
+        self._loc = [[0.0, 0.0, 0, 0.0] for _ in range(n_drones)]  # sum err², sum yaw err², n, max
+        self._odo = [[0.0, 0] for _ in range(n_drones)]  # sum err², n (5 Hz status samples)
         self.running = False
         self.stopping = False
         self.t0_mono: float | None = None
@@ -108,17 +129,33 @@ class WorldServer:
         self._next_metrics_s = 0.0
         self._next_record_s = 0.0
 
-        self._nav_pubs = [session.declare_publisher(key(swarm, i + 1, "navdata")) for i in range(n_drones)]
+        self._nav_pubs = [
+            session.declare_publisher(key(swarm, i + 1, "navdata")) for i in range(n_drones)
+        ]
         self.camera_mode = camera_mode
-        leaf = "frame" if camera_mode == "render" else "camera"    # frames are binary (codec.encode_frame)
-        self._cam_pubs = [session.declare_publisher(key(swarm, i + 1, leaf)) for i in range(n_drones)]
+        leaf = (
+            "frame" if camera_mode == "render" else "camera"
+        )  # frames are binary (codec.encode_frame)
+        self._cam_pubs = [
+            session.declare_publisher(key(swarm, i + 1, leaf)) for i in range(n_drones)
+        ]
         self._clock_pub = session.declare_publisher(key(swarm, "world", "clock"))
         self._subs = [
-            subscribe_decoded(session, key(swarm, "*", "cmd"), "cmd", self._queue("cmd"), self.rejects),
-            subscribe_decoded(session, key(swarm, "*", "mode"), "mode", self._queue("mode"), self.rejects),
-            subscribe_decoded(session, key(swarm, "*", "pose"), "pose", self._on_pose, self.rejects),
-            subscribe_decoded(session, key(swarm, "*", "status"), "status", self._queue("status"), self.rejects),
-            subscribe_decoded(session, key(swarm, "world", "control"), "control", self._on_control, self.rejects),
+            subscribe_decoded(
+                session, key(swarm, "*", "cmd"), "cmd", self._queue("cmd"), self.rejects
+            ),
+            subscribe_decoded(
+                session, key(swarm, "*", "mode"), "mode", self._queue("mode"), self.rejects
+            ),
+            subscribe_decoded(
+                session, key(swarm, "*", "pose"), "pose", self._on_pose, self.rejects
+            ),
+            subscribe_decoded(
+                session, key(swarm, "*", "status"), "status", self._queue("status"), self.rejects
+            ),
+            subscribe_decoded(
+                session, key(swarm, "world", "control"), "control", self._on_control, self.rejects
+            ),
         ]
 
     # ---- inputs (Zenoh threads) ------------------------------------------------------------
@@ -126,7 +163,9 @@ class WorldServer:
         def handler(key_expr: str, message: Any) -> None:
             drone = drone_of_key(key_expr)
             if drone is None or not 1 <= drone <= self.n:
-                raise codec.MessageError(f"{kind} for unknown drone {drone} (the world has {self.n})")
+                raise codec.MessageError(
+                    f"{kind} for unknown drone {drone} (the world has {self.n})"
+                )
             with self._lock:
                 self._inbox.append((kind, drone - 1, message))
 
@@ -173,7 +212,10 @@ class WorldServer:
                 status = dict(message.status)
                 extras = status.pop("record", None) or {}
                 self._score_odometry(i, status, extras)
-                if self.localized_since[i] is None and status.get("localization_sigma_m") is not None:
+                if (
+                    self.localized_since[i] is None
+                    and status.get("localization_sigma_m") is not None
+                ):
                     self.localized_since[i] = float(status.get("time_s") or now)
                 events = status.pop("events", None) or []
                 if self.recorder is None:
@@ -195,7 +237,7 @@ class WorldServer:
         behind_s = target_s - self.world.time_s
         if behind_s > MAX_CATCH_UP_S:
             skip = behind_s - self._dt
-            self.t0_mono += skip          # the world's time runs slower than the wall for a moment
+            self.t0_mono += skip  # the world's time runs slower than the wall for a moment
             self.lag_dropped_s += skip
             self.late_iterations += 1
             target_s = mono_s - self.t0_mono
@@ -204,7 +246,9 @@ class WorldServer:
             self.world.step(self._dt)
             self._tick += 1
             for fault in self._link_faults:
-                self.drivers[fault.drone - 1].set_link(not (fault.t0_s <= self.world.time_s < fault.t1_s))
+                self.drivers[fault.drone - 1].set_link(
+                    not (fault.t0_s <= self.world.time_s < fault.t1_s)
+                )
             self._truth_history.append((self.world.time_s, self.world.truth_array().copy()))
             self._after_step()
         return max(0.0, self.t0_mono + self.world.time_s + self._dt - time.monotonic())
@@ -242,14 +286,16 @@ class WorldServer:
     def _sample_metrics(self, now: float) -> None:
         """Truth metrics as in sim; estimate errors scored separately (see ``_score_estimates``)."""
         airborne = self._airborne()
-        self.metrics.sample(now, self.world.truth_array(), airborne, [None] * self.n, [None] * self.n)
+        self.metrics.sample(
+            now, self.world.truth_array(), airborne, [None] * self.n, [None] * self.n
+        )
         self._score_estimates(airborne)
 
     def _truth_at(self, t_s: float) -> np.ndarray | None:
         history = self._truth_history
         if not history or t_s < history[0][0] - 1e-9 or t_s > history[-1][0] + 0.05:
             return None
-        k = min(len(history) - 1, max(0, int(round((t_s - history[0][0]) * PHYSICS_HZ))))
+        k = min(len(history) - 1, max(0, round((t_s - history[0][0]) * PHYSICS_HZ)))
         return history[k][1]
 
     def _score_estimates(self, airborne: np.ndarray) -> None:
@@ -301,9 +347,13 @@ class WorldServer:
                 self.recorder.tracking(drone_id, t_s, extras["tracking"])
             trajectory = extras.get("trajectory")
             if isinstance(trajectory, dict):
-                self.recorder.trajectory(drone_id, t_s, trajectory.get("waypoints") or [],
-                                         str(trajectory.get("status", "planned")))
-        except (TypeError, ValueError, IndexError) as exc:   # a bad record must not stop the world
+                self.recorder.trajectory(
+                    drone_id,
+                    t_s,
+                    trajectory.get("waypoints") or [],
+                    str(trajectory.get("status", "planned")),
+                )
+        except (TypeError, ValueError, IndexError) as exc:  # a bad record must not stop the world
             self.rejects.reject(f"drone {drone_id} status", f"unrecordable status extras: {exc}")
 
     def _localization_stats(self, i: int) -> dict:
@@ -313,14 +363,20 @@ class WorldServer:
             "localization_max_m": worst if n else None,
             "localization_yaw_rms_deg": math.degrees(math.sqrt(yaw_sq / n)) if n else None,
             "localization_samples": n,
-            "odometry_rms_m": math.sqrt(self._odo[i][0] / self._odo[i][1]) if self._odo[i][1] else None,
+            "odometry_rms_m": math.sqrt(self._odo[i][0] / self._odo[i][1])
+            if self._odo[i][1]
+            else None,
         }
 
     def _record(self, now: float) -> None:
         with self._lock:
             poses = list(self.latest_pose)
-        estimates = [None if p is None or self.localized_since[i] is None or p.stamp_s < self.localized_since[i]
-                     else (p.x, p.y, p.z, p.yaw_rad, 0.0, 0.0) for i, p in enumerate(poses)]
+        estimates = [
+            None
+            if p is None or self.localized_since[i] is None or p.stamp_s < self.localized_since[i]
+            else (p.x, p.y, p.z, p.yaw_rad, 0.0, 0.0)
+            for i, p in enumerate(poses)
+        ]
         for i in range(self.n):
             if self.world.flight_mode(i) == FlightMode.LANDED and estimates[i] is None:
                 continue
@@ -346,16 +402,25 @@ class WorldServer:
             if self.silent_since[i] is None:
                 self.silent_since[i] = now
                 self.drivers[i].send_mode(ModeCommand.HOVER)
-                self.watchdog_events.append({"t_s": round(now, 2), "drone": i + 1, "action": "hover (agent silent)"})
+                self.watchdog_events.append(
+                    {"t_s": round(now, 2), "drone": i + 1, "action": "hover (agent silent)"}
+                )
                 if self.recorder is not None:
                     self.recorder.event(i + 1, now, "world: agent silent, drone hovers", "warning")
-            elif now - self.silent_since[i] >= SILENT_LAND_AFTER_S and self.world.flight_mode(i) != FlightMode.LANDING:
+            elif (
+                now - self.silent_since[i] >= SILENT_LAND_AFTER_S
+                and self.world.flight_mode(i) != FlightMode.LANDING
+            ):
                 self.drivers[i].send_mode(ModeCommand.LAND)
-                self.watchdog_events.append({"t_s": round(now, 2), "drone": i + 1, "action": "land (agent silent)"})
-                self.silent_since[i] = now + 1e9   # once
+                self.watchdog_events.append(
+                    {"t_s": round(now, 2), "drone": i + 1, "action": "land (agent silent)"}
+                )
+                self.silent_since[i] = now + 1e9  # once
 
     def publish_clock(self) -> None:
-        clock = WorldClock(self.world.time_s if self.running else 0.0, self.running, self.stopping, self.n)
+        clock = WorldClock(
+            self.world.time_s if self.running else 0.0, self.running, self.stopping, self.n
+        )
         self._clock_pub.put(codec.encode(clock))
 
     def report(self) -> dict:
@@ -391,10 +456,8 @@ class WorldServer:
 
     def close(self) -> None:
         for entity in self._subs + self._nav_pubs + self._cam_pubs + [self._clock_pub]:
-            try:
+            with contextlib.suppress(Exception):
                 entity.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
 
 
 def _parent_alive(parent_pid: int | None) -> bool:
@@ -419,11 +482,28 @@ def serve(args: argparse.Namespace) -> int:
             RunRecorder = None  # type: ignore[assignment]
         if RunRecorder is not None:
             text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
-            recorder = RunRecorder(args.record, arena, text, {"seed": args.seed, "drones": args.drones,
-                                                             "mission": graph.mission, "runtime": "run"})
+            recorder = RunRecorder(
+                args.record,
+                arena,
+                text,
+                {
+                    "seed": args.seed,
+                    "drones": args.drones,
+                    "mission": graph.mission,
+                    "runtime": "run",
+                },
+            )
     with open_session(connect=args.connect, listen=args.listen) as session:
-        server = WorldServer(session, args.swarm, arena, args.drones, args.seed, recorder,
-                             camera_mode=args.camera, faults=parse_faults(args.fault, args.drones))
+        server = WorldServer(
+            session,
+            args.swarm,
+            arena,
+            args.drones,
+            args.seed,
+            recorder,
+            camera_mode=args.camera,
+            faults=parse_faults(args.fault, args.drones),
+        )
         try:
             while not stop.is_set() and not server.stopping:
                 if not _parent_alive(args.parent_pid):
@@ -433,7 +513,7 @@ def serve(args: argparse.Namespace) -> int:
                 time.sleep(min(max(wait_s, 0.0005), 0.02))
             server.stopping = True
             server._drain()
-            for _ in range(3):                      # tell the agents, then report (repeated: no acks)
+            for _ in range(3):  # tell the agents, then report (repeated: no acks)
                 server.publish_clock()
                 server.publish_report()
                 time.sleep(0.1)
@@ -445,8 +525,10 @@ def serve(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m imavctl.runtime.world_server",
-                                     description="The simulated world of `imavctl run` (started by it).")
+    parser = argparse.ArgumentParser(
+        prog="python -m imavctl.runtime.world_server",
+        description="The simulated world of `imavctl run` (started by it).",
+    )
     parser.add_argument("--mission", required=True)
     parser.add_argument("--arena", default=None)
     parser.add_argument("--drones", type=int, required=True)
@@ -456,13 +538,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
     parser.add_argument("--parent-pid", type=int, default=None)
-    parser.add_argument("--camera", choices=("geometric", "render"), default="geometric",
-                        help="geometric: marker observations; render: 640x360 frames (JPEG) for the agents' ArUco detector")
-    parser.add_argument("--fault", action="append", default=[], help="as `imavctl run --fault` (blind, battery, link here)")
+    parser.add_argument(
+        "--camera",
+        choices=("geometric", "render"),
+        default="geometric",
+        help="geometric: marker observations; render: 640x360 frames (JPEG) for the agents' ArUco detector",
+    )
+    parser.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        help="as `imavctl run --fault` (blind, battery, link here)",
+    )
     args = parser.parse_args(argv)
     if not args.listen:
         args.listen = ["tcp/127.0.0.1:7447"]
-    logging.basicConfig(level=os.environ.get("IMAVCTL_LOG", "WARNING"), format="world: %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=os.environ.get("IMAVCTL_LOG", "WARNING"), format="world: %(levelname)s %(message)s"
+    )
     from imavctl.errors import ImavError
 
     try:

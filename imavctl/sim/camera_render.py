@@ -25,9 +25,9 @@ import math
 import cv2
 import numpy as np
 
-from imavctl.agent.messages import Pose6
 from imavctl.arena.model import Arena
 from imavctl.geometry import Array, pose_to_matrix
+from imavctl.messages import Pose6
 from imavctl.platform.camera import CameraModel, marker_corners_in_marker_frame
 
 DEFAULT_DICTIONARY = cv2.aruco.DICT_ARUCO_ORIGINAL
@@ -55,8 +55,14 @@ def _clip_near(points_cam: Array) -> Array:
 
 
 class CameraRenderer:
-    def __init__(self, arena: Arena, camera: CameraModel, dictionary: int = DEFAULT_DICTIONARY,
-                 exposure_s: float = 0.01, pixel_noise: float = 2.0):
+    def __init__(
+        self,
+        arena: Arena,
+        camera: CameraModel,
+        dictionary: int = DEFAULT_DICTIONARY,
+        exposure_s: float = 0.01,
+        pixel_noise: float = 2.0,
+    ):
         self.arena = arena
         self.camera = camera
         self.dictionary_id = dictionary
@@ -68,11 +74,19 @@ class CameraRenderer:
         bits = self.dictionary.markerSize
         cells = bits + 2  # black border of one cell on each side
         self._textures: dict[int, Array] = {}
-        self._marker_world: dict[int, tuple[Array, Array, Array]] = {}  # padded corners, centre, normal
+        self._marker_world: dict[
+            int, tuple[Array, Array, Array]
+        ] = {}  # padded corners, centre, normal
         for m in arena.markers:
             img = cv2.aruco.generateImageMarker(self.dictionary, m.id, cells * TEXTURE_CELL_PX)
             self._textures[m.id] = cv2.copyMakeBorder(
-                img, TEXTURE_CELL_PX, TEXTURE_CELL_PX, TEXTURE_CELL_PX, TEXTURE_CELL_PX, cv2.BORDER_CONSTANT, value=255
+                img,
+                TEXTURE_CELL_PX,
+                TEXTURE_CELL_PX,
+                TEXTURE_CELL_PX,
+                TEXTURE_CELL_PX,
+                cv2.BORDER_CONSTANT,
+                value=255,
             )
             padded = m.size_m * (cells + 2) / cells
             t = pose_to_matrix(np.array(m.pose))
@@ -82,16 +96,28 @@ class CameraRenderer:
             self._marker_world[m.id] = (corners, t[:3, 3].copy(), t[:3, 0].copy())
         tex_px = (cells + 2) * TEXTURE_CELL_PX
         self._tex_corners = np.array(
-            [[-0.5, -0.5], [tex_px - 0.5, -0.5], [tex_px - 0.5, tex_px - 0.5], [-0.5, tex_px - 0.5]], dtype=np.float32
+            [
+                [-0.5, -0.5],
+                [tex_px - 0.5, -0.5],
+                [tex_px - 0.5, tex_px - 0.5],
+                [-0.5, tex_px - 0.5],
+            ],
+            dtype=np.float32,
         )
-        self._pole_markers = {p.name: [mid for mid in p.marker_ids if mid in self._marker_world] for p in arena.poles}
+        self._pole_markers = {
+            p.name: [mid for mid in p.marker_ids if mid in self._marker_world] for p in arena.poles
+        }
         on_pole = {mid for ids in self._pole_markers.values() for mid in ids}
         self._free_markers = [m.id for m in arena.markers if m.id not in on_pole]
         b = arena.bounds
         pad = 30.0
         self._floor = np.array(
-            [[b.x_min - pad, b.y_min - pad, 0.0], [b.x_max + pad, b.y_min - pad, 0.0],
-             [b.x_max + pad, b.y_max + pad, 0.0], [b.x_min - pad, b.y_max + pad, 0.0]]
+            [
+                [b.x_min - pad, b.y_min - pad, 0.0],
+                [b.x_max + pad, b.y_min - pad, 0.0],
+                [b.x_max + pad, b.y_max + pad, 0.0],
+                [b.x_min - pad, b.y_max + pad, 0.0],
+            ]
         )
         self._wall_quads = [self._quads_of(w) for w in arena.walls]
 
@@ -102,7 +128,11 @@ class CameraRenderer:
 
         def quad(a, b, z0, z1):
             pa, pb = wall.point_at(a), wall.point_at(b)
-            quads.append(np.array([[pa[0], pa[1], z0], [pb[0], pb[1], z0], [pb[0], pb[1], z1], [pa[0], pa[1], z1]]))
+            quads.append(
+                np.array(
+                    [[pa[0], pa[1], z0], [pb[0], pb[1], z0], [pb[0], pb[1], z1], [pa[0], pa[1], z1]]
+                )
+            )
 
         for a, b in wall.solid_pieces():
             quad(a, b, 0.0, wall.height_m)
@@ -124,7 +154,9 @@ class CameraRenderer:
         u = self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx
         v = self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy
         poly = np.clip(np.stack([u, v], axis=1), -1e5, 1e5)
-        cv2.fillPoly(img, [np.round(poly * 16).astype(np.int32)], int(shade), lineType=cv2.LINE_AA, shift=4)
+        cv2.fillPoly(
+            img, [np.round(poly * 16).astype(np.int32)], int(shade), lineType=cv2.LINE_AA, shift=4
+        )
 
     def _draw_marker(self, img: Array, mid: int) -> None:
         corners, centre, normal = self._marker_world[mid]
@@ -133,18 +165,32 @@ class CameraRenderer:
         pc = self._to_cam(corners)
         if np.any(pc[:, 2] < NEAR_M):
             return
-        uv = np.stack([self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx,
-                       self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy], axis=1)
+        uv = np.stack(
+            [
+                self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx,
+                self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy,
+            ],
+            axis=1,
+        )
         h, w = img.shape
-        x0, y0 = max(0, int(math.floor(uv[:, 0].min()))), max(0, int(math.floor(uv[:, 1].min())))
-        x1, y1 = min(w, int(math.ceil(uv[:, 0].max())) + 1), min(h, int(math.ceil(uv[:, 1].max())) + 1)
+        x0, y0 = max(0, math.floor(uv[:, 0].min())), max(0, math.floor(uv[:, 1].min()))
+        x1, y1 = (
+            min(w, math.ceil(uv[:, 0].max()) + 1),
+            min(h, math.ceil(uv[:, 1].max()) + 1),
+        )
         if x1 <= x0 or y1 <= y0:
             return
         dst = (uv - np.array([x0, y0])).astype(np.float32)
         H = cv2.getPerspectiveTransform(self._tex_corners, dst)
         roi = np.ascontiguousarray(img[y0:y1, x0:x1])
-        cv2.warpPerspective(self._textures[mid], H, (x1 - x0, y1 - y0), dst=roi,
-                            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+        cv2.warpPerspective(
+            self._textures[mid],
+            H,
+            (x1 - x0, y1 - y0),
+            dst=roi,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_TRANSPARENT,
+        )
         img[y0:y1, x0:x1] = roi
 
     def _draw_pole(self, img: Array, pole) -> None:
@@ -160,7 +206,14 @@ class CameraRenderer:
         along = -u * pole.radius_m * s
         side = perp * pole.radius_m * math.sqrt(max(0.0, 1.0 - s * s))
         a, b = c + along + side, c + along - side
-        quad = np.array([[a[0], a[1], 0.0], [b[0], b[1], 0.0], [b[0], b[1], pole.height_m], [a[0], a[1], pole.height_m]])
+        quad = np.array(
+            [
+                [a[0], a[1], 0.0],
+                [b[0], b[1], 0.0],
+                [b[0], b[1], pole.height_m],
+                [a[0], a[1], pole.height_m],
+            ]
+        )
         self._fill(img, quad, SHADE_POLE)
         for mid in self._pole_markers[pole.name]:
             self._draw_marker(img, mid)
@@ -183,7 +236,9 @@ class CameraRenderer:
         return count
 
     # --- public -----------------------------------------------------------------------------
-    def render(self, drone_pose: Pose6, yaw_rate_radps: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+    def render(
+        self, drone_pose: Pose6, yaw_rate_radps: float = 0.0, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
         cam = self.camera
         t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
         self._r_wc, self._p_wc = t_wc[:3, :3], t_wc[:3, 3]
@@ -202,7 +257,9 @@ class CameraRenderer:
         for mid in self._free_markers:
             centre = self._marker_world[mid][1]
             crossed = self._walls_crossed(centre[:2] + 0.02 * self._marker_world[mid][2][:2])
-            items.append((0 if crossed else 2, float(np.linalg.norm(centre[:2] - p)), "marker", mid))
+            items.append(
+                (0 if crossed else 2, float(np.linalg.norm(centre[:2] - p)), "marker", mid)
+            )
         items.sort(key=lambda it: (it[0], -it[1]))
         for _, _, kind, payload in items:
             if kind == "wall":
@@ -214,7 +271,7 @@ class CameraRenderer:
                 self._draw_marker(img, payload)
         blur_px = abs(yaw_rate_radps) * self.exposure_s * cam.fx
         if blur_px >= 1.5:
-            k = int(round(blur_px))
+            k = round(blur_px)
             img = cv2.blur(img, (k, 1))
         if rng is not None and self.pixel_noise > 0.0:
             # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of

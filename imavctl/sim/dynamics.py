@@ -32,8 +32,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand
 from imavctl.jit import njit, warmup
+from imavctl.messages import DroneCommand, FlightMode, ModeCommand
 from imavctl.sim.config import SimConfig, VehicleModel
 
 Array = NDArray[np.float64]
@@ -46,21 +46,47 @@ LIN = slice(Z, YAW_ACC + 1)
 # Reference inputs of the linear block (physical units, after gains and clamps).
 U_PITCH, U_ROLL, U_YAW_RATE, U_VZ = range(4)
 
-AIRBORNE = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING})
+AIRBORNE = frozenset(
+    {FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING}
+)
 _AUTO_LAND = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING})
 _HOVER_LOOP = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.LANDING})
 
 # Flight modes as small ints for the kernel (FleetDynamics.modes stays the list of FlightMode).
 M_LANDED, M_TAKING_OFF, M_HOVERING, M_FLYING, M_LANDING, M_EMERGENCY = range(6)
 _MODE_CODE = {
-    FlightMode.LANDED: M_LANDED, FlightMode.TAKING_OFF: M_TAKING_OFF, FlightMode.HOVERING: M_HOVERING,
-    FlightMode.FLYING: M_FLYING, FlightMode.LANDING: M_LANDING, FlightMode.EMERGENCY: M_EMERGENCY,
+    FlightMode.LANDED: M_LANDED,
+    FlightMode.TAKING_OFF: M_TAKING_OFF,
+    FlightMode.HOVERING: M_HOVERING,
+    FlightMode.FLYING: M_FLYING,
+    FlightMode.LANDING: M_LANDING,
+    FlightMode.EMERGENCY: M_EMERGENCY,
 }
 _CODE_MODE = {code: mode for mode, code in _MODE_CODE.items()}
 # Layout of the kernel's parameter vector (FleetDynamics._params).
-(P_DT, P_OU_A, P_OU_B0, P_OU_B1, P_OU_B2, P_KBRAKE, P_ALT_GAIN, P_TILT_MAX, P_YAW_RATE_MAX, P_VZ_MAX,
- P_ALT_MAX, P_G, P_KTR, P_KI, P_CI, P_TAKEOFF_SPEED, P_TAKEOFF_HEIGHT, P_LANDING_SPEED, P_FLOOR_HYST,
- P_DRAIN_FLYING, P_DRAIN_IDLE) = range(21)
+(
+    P_DT,
+    P_OU_A,
+    P_OU_B0,
+    P_OU_B1,
+    P_OU_B2,
+    P_KBRAKE,
+    P_ALT_GAIN,
+    P_TILT_MAX,
+    P_YAW_RATE_MAX,
+    P_VZ_MAX,
+    P_ALT_MAX,
+    P_G,
+    P_KTR,
+    P_KI,
+    P_CI,
+    P_TAKEOFF_SPEED,
+    P_TAKEOFF_HEIGHT,
+    P_LANDING_SPEED,
+    P_FLOOR_HYST,
+    P_DRAIN_FLYING,
+    P_DRAIN_IDLE,
+) = range(21)
 N_PARAMS = 21
 
 
@@ -121,7 +147,9 @@ def _unit(v: float) -> float:
     return -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
 
 
-def command_to_reference(model: VehicleModel, limits, cmd: DroneCommand) -> tuple[float, float, float, float]:
+def command_to_reference(
+    model: VehicleModel, limits, cmd: DroneCommand
+) -> tuple[float, float, float, float]:
     """Normalized command -> clamped physical references (pitch, roll rad; yaw rate rad/s; vz m/s)."""
     return _references(_reference_gains(model, limits), cmd)
 
@@ -129,8 +157,16 @@ def command_to_reference(model: VehicleModel, limits, cmd: DroneCommand) -> tupl
 def _reference_gains(model: VehicleModel, limits) -> tuple[float, ...]:
     """(gain, limit) per channel, flattened: what _references needs, read once from the config."""
     tilt = limits.euler_angle_max_rad
-    return (model.pitch_rad_per_cmd, tilt, model.roll_rad_per_cmd, tilt,
-            model.yaw_rate_radps_per_cmd, limits.control_yaw_radps, model.climb_gain_mps, limits.control_vz_max_mps)
+    return (
+        model.pitch_rad_per_cmd,
+        tilt,
+        model.roll_rad_per_cmd,
+        tilt,
+        model.yaw_rate_radps_per_cmd,
+        limits.control_yaw_radps,
+        model.climb_gain_mps,
+        limits.control_vz_max_mps,
+    )
 
 
 def _references(gains: tuple[float, ...], cmd: DroneCommand) -> tuple[float, float, float, float]:
@@ -144,8 +180,24 @@ def _references(gains: tuple[float, ...], cmd: DroneCommand) -> tuple[float, flo
 
 
 @njit
-def _fleet_ticks(state, codes, ref_fly, z_hold, drift, noise, noise_k, n_ticks, a_t, b_t, params,
-                 on_floor, floor_contacts, battery_pct, drain_factor, move_after_takeoff):
+def _fleet_ticks(
+    state,
+    codes,
+    ref_fly,
+    z_hold,
+    drift,
+    noise,
+    noise_k,
+    n_ticks,
+    a_t,
+    b_t,
+    params,
+    on_floor,
+    floor_contacts,
+    battery_pct,
+    drain_factor,
+    move_after_takeoff,
+):
     """``n_ticks`` physics ticks of every drone (FleetDynamics.step_numpy, the reference, is one).
 
     Drone by drone and tick by tick it does what the numpy step does for the fleet, mode
@@ -171,7 +223,7 @@ def _fleet_ticks(state, codes, ref_fly, z_hold, drift, noise, noise_k, n_ticks, 
         k = noise_k + t
         for i in range(n):
             s = state[i]
-            mode0 = codes[i]          # the mode at the start of the tick selects the branches
+            mode0 = codes[i]  # the mode at the start of the tick selects the branches
             for c in range(N_STATE):
                 prev[c] = s[c]
             for c in range(3):
@@ -216,7 +268,7 @@ def _fleet_ticks(state, codes, ref_fly, z_hold, drift, noise, noise_k, n_ticks, 
                 s[Z + j] = acc_a + acc_b
             s[VZ] = min(max(s[VZ], -vz_max), vz_max)
             s[YAW_RATE] = min(max(s[YAW_RATE], -yaw_rate_max), yaw_rate_max)
-            s[YAW] = (s[YAW] + math.pi) % two_pi - math.pi   # float % as np.mod: the divisor's sign
+            s[YAW] = (s[YAW] + math.pi) % two_pi - math.pi  # float % as np.mod: the divisor's sign
 
             if mode0 == M_LANDED:
                 for c in range(N_STATE):
@@ -257,7 +309,7 @@ def _fleet_ticks(state, codes, ref_fly, z_hold, drift, noise, noise_k, n_ticks, 
                     s[Z] = 0.0
                     for c in range(VZ, N_STATE):
                         s[c] = 0.0
-            if s[Z] < 0.0:   # a floor contact (only FLYING/HOVERING can get here)
+            if s[Z] < 0.0:  # a floor contact (only FLYING/HOVERING can get here)
                 s[Z] = 0.0
                 s[VZ] = max(0.0, s[VZ])
                 s[VZ_ACC] = 0.0
@@ -268,12 +320,12 @@ def _fleet_ticks(state, codes, ref_fly, z_hold, drift, noise, noise_k, n_ticks, 
             if on_floor[i] and s[Z] > params[P_FLOOR_HYST]:
                 on_floor[i] = 0
 
-            airborne0 = mode0 == M_TAKING_OFF or mode0 == M_HOVERING or mode0 == M_FLYING or mode0 == M_LANDING
+            airborne0 = mode0 in (M_TAKING_OFF, M_HOVERING, M_FLYING, M_LANDING)
             per_min = params[P_DRAIN_FLYING] if airborne0 else params[P_DRAIN_IDLE]
             b = battery_pct[i] - per_min / 60.0 * drain_factor[i] * dt
             battery_pct[i] = max(b, 0.0)
             m = codes[i]
-            if airborne0 and battery_pct[i] <= 0.0 and (m == M_TAKING_OFF or m == M_HOVERING or m == M_FLYING):
+            if airborne0 and battery_pct[i] <= 0.0 and (m in (M_TAKING_OFF, M_HOVERING, M_FLYING)):
                 codes[i] = M_LANDING
                 changed |= 1
     return changed
@@ -289,7 +341,12 @@ class FleetDynamics:
     _BLOCK = 256  # hover-noise samples drawn per refill (per drone)
     _FLOOR_HYSTERESIS_M = 0.02
 
-    def __init__(self, config: SimConfig, start_xy_yaw: list[tuple[float, float, float]], rngs: list[np.random.Generator]):
+    def __init__(
+        self,
+        config: SimConfig,
+        start_xy_yaw: list[tuple[float, float, float]],
+        rngs: list[np.random.Generator],
+    ):
         if len(rngs) != len(start_xy_yaw):
             raise ValueError("one generator per drone is required")
         self.config = config
@@ -298,17 +355,17 @@ class FleetDynamics:
         for i, (x, y, yaw) in enumerate(start_xy_yaw):
             self.state[i, X], self.state[i, Y], self.state[i, YAW] = x, y, yaw
         self.modes: list[FlightMode] = [FlightMode.LANDED] * self.n
-        self._codes = np.full(self.n, M_LANDED, dtype=np.int64)   # self.modes for the kernel
+        self._codes = np.full(self.n, M_LANDED, dtype=np.int64)  # self.modes for the kernel
         self.floor_contacts = [0] * self.n
-        self._contacts = np.zeros(self.n, dtype=np.int64)         # self.floor_contacts for the kernel
+        self._contacts = np.zeros(self.n, dtype=np.int64)  # self.floor_contacts for the kernel
         self._on_floor = np.zeros(self.n, dtype=np.int64)
         self._any_on_floor = False
         self.battery_pct = np.full(self.n, config.battery_initial_pct)
         self.drain_factor = np.ones(self.n)
         self._rngs = rngs
-        self._ref_fly = np.zeros((self.n, 4))     # clamped references of the last command
+        self._ref_fly = np.zeros((self.n, 4))  # clamped references of the last command
         self._z_hold = np.zeros(self.n)
-        self._drift = np.zeros((self.n, 3))       # hover set-point: vx, vy (world), yaw rate
+        self._drift = np.zeros((self.n, 3))  # hover set-point: vx, vy (world), yaw rate
         self._move_after_takeoff = np.zeros(self.n, dtype=np.int64)
         self._noise = np.zeros((self.n, self._BLOCK, 3))
         self._noise_k = self._BLOCK
@@ -320,30 +377,55 @@ class FleetDynamics:
         self._g_signs = np.array([m.g_mps2, -m.g_mps2])
         lim = config.limits
         self._ref_max = np.array(
-            [lim.euler_angle_max_rad, lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps]
+            [
+                lim.euler_angle_max_rad,
+                lim.euler_angle_max_rad,
+                lim.control_yaw_radps,
+                lim.control_vz_max_mps,
+            ]
         )
         self._takeoff_speed = config.takeoff_height_m / config.takeoff_duration_s
         self._gains = _reference_gains(m, lim)
         # Bounds of the linear block after a step: the vertical speed and yaw rate are capped at the
         # driver's limits, the other channels are free (one np.clip over the block, not two).
         self._lin_hi = np.full(YAW_ACC + 1 - Z, np.inf)
-        self._lin_hi[VZ - Z], self._lin_hi[YAW_RATE - Z] = lim.control_vz_max_mps, lim.control_yaw_radps
+        self._lin_hi[VZ - Z], self._lin_hi[YAW_RATE - Z] = (
+            lim.control_vz_max_mps,
+            lim.control_yaw_radps,
+        )
         self._lin_lo = -self._lin_hi
         noise = config.noise
-        self._params = np.zeros(N_PARAMS)   # the kernel's constants (the dt-dependent ones: _set_dt)
+        self._params = np.zeros(N_PARAMS)  # the kernel's constants (the dt-dependent ones: _set_dt)
         p = self._params
         p[P_KBRAKE], p[P_ALT_GAIN] = self._kbrake, config.hover_altitude_gain_per_s
-        p[P_TILT_MAX], p[P_YAW_RATE_MAX], p[P_VZ_MAX] = lim.euler_angle_max_rad, lim.control_yaw_radps, lim.control_vz_max_mps
-        p[P_ALT_MAX], p[P_G], p[P_KTR], p[P_KI], p[P_CI] = lim.altitude_max_m, m.g_mps2, m.ktr, m.ki, m.ci
+        p[P_TILT_MAX], p[P_YAW_RATE_MAX], p[P_VZ_MAX] = (
+            lim.euler_angle_max_rad,
+            lim.control_yaw_radps,
+            lim.control_vz_max_mps,
+        )
+        p[P_ALT_MAX], p[P_G], p[P_KTR], p[P_KI], p[P_CI] = (
+            lim.altitude_max_m,
+            m.g_mps2,
+            m.ktr,
+            m.ki,
+            m.ci,
+        )
         p[P_TAKEOFF_SPEED], p[P_TAKEOFF_HEIGHT] = self._takeoff_speed, config.takeoff_height_m
         p[P_LANDING_SPEED], p[P_FLOOR_HYST] = config.landing_speed_mps, self._FLOOR_HYSTERESIS_M
-        p[P_DRAIN_FLYING], p[P_DRAIN_IDLE] = noise.battery_drain_flying_pct_per_min, noise.battery_drain_idle_pct_per_min
+        p[P_DRAIN_FLYING], p[P_DRAIN_IDLE] = (
+            noise.battery_drain_flying_pct_per_min,
+            noise.battery_drain_idle_pct_per_min,
+        )
 
     # ----------------------------------------------------------------------------- inputs
     def set_command(self, i: int, cmd: DroneCommand) -> None:
         isfinite = math.isfinite
-        if not (isfinite(cmd.pitch_cmd) and isfinite(cmd.roll_cmd) and isfinite(cmd.yaw_rate_cmd)
-                and isfinite(cmd.climb_rate_cmd)):
+        if not (
+            isfinite(cmd.pitch_cmd)
+            and isfinite(cmd.roll_cmd)
+            and isfinite(cmd.yaw_rate_cmd)
+            and isfinite(cmd.climb_rate_cmd)
+        ):
             raise ValueError(f"drone {i}: non-finite command {cmd}")
         self._ref_fly[i] = _references(self._gains, cmd)
 
@@ -391,7 +473,7 @@ class FleetDynamics:
 
     def _refresh_masks(self) -> None:
         modes = self.modes
-        self._codes[:] = [_MODE_CODE[m] for m in modes]   # modes may have been set directly (tests)
+        self._codes[:] = [_MODE_CODE[m] for m in modes]  # modes may have been set directly (tests)
         self._fly_mask = np.array([m is FlightMode.FLYING for m in modes])[:, None]
         self._idx_frozen = [i for i, m in enumerate(modes) if m is FlightMode.LANDED]
         self._idx_takeoff = [i for i, m in enumerate(modes) if m is FlightMode.TAKING_OFF]
@@ -400,10 +482,14 @@ class FleetDynamics:
         self._idx_airborne = [i for i, m in enumerate(modes) if m in AIRBORNE]
         self._any_fly = bool(self._fly_mask.any())
         self._any_hover_loop = any(m in _HOVER_LOOP for m in modes)
-        self._needs_prev = bool(self._idx_frozen or self._idx_takeoff or self._idx_landing or self._idx_emergency)
+        self._needs_prev = bool(
+            self._idx_frozen or self._idx_takeoff or self._idx_landing or self._idx_emergency
+        )
         noise = self.config.noise
         flying = np.array([m in AIRBORNE for m in modes])
-        per_min = np.where(flying, noise.battery_drain_flying_pct_per_min, noise.battery_drain_idle_pct_per_min)
+        per_min = np.where(
+            flying, noise.battery_drain_flying_pct_per_min, noise.battery_drain_idle_pct_per_min
+        )
         self._drain_per_s = per_min / 60.0 * self.drain_factor
         self._masks_dirty = False
 
@@ -433,11 +519,15 @@ class FleetDynamics:
         self._ou_a = math.exp(-dt_s / cfg.hover_drift_tau_s)
         w = math.sqrt(1.0 - self._ou_a * self._ou_a)
         self._ou_b = np.array(
-            [cfg.hover_drift_speed_std_mps * w, cfg.hover_drift_speed_std_mps * w, cfg.hover_yaw_drift_std_radps * w]
+            [
+                cfg.hover_drift_speed_std_mps * w,
+                cfg.hover_drift_speed_std_mps * w,
+                cfg.hover_yaw_drift_std_radps * w,
+            ]
         )
         p = self._params
         p[P_DT], p[P_OU_A] = dt_s, self._ou_a
-        p[P_OU_B0:P_OU_B2 + 1] = self._ou_b
+        p[P_OU_B0 : P_OU_B2 + 1] = self._ou_b
         self._dt = dt_s
 
     def step(self, dt_s: float, ticks: int = 1) -> None:
@@ -457,9 +547,22 @@ class FleetDynamics:
                 self._refill_noise()
             m = min(ticks, self._BLOCK - self._noise_k)
             changed = _fleet_ticks(
-                self.state, self._codes, self._ref_fly, self._z_hold, self._drift, self._noise, self._noise_k, m,
-                self._a_t, self._b_t, self._params, self._on_floor, self._contacts, self.battery_pct,
-                self.drain_factor, self._move_after_takeoff,
+                self.state,
+                self._codes,
+                self._ref_fly,
+                self._z_hold,
+                self._drift,
+                self._noise,
+                self._noise_k,
+                m,
+                self._a_t,
+                self._b_t,
+                self._params,
+                self._on_floor,
+                self._contacts,
+                self.battery_pct,
+                self.drain_factor,
+                self._move_after_takeoff,
             )
             self._noise_k += m
             ticks -= m
@@ -488,30 +591,36 @@ class FleetDynamics:
         # Horizontal vectors as complex numbers x + iy: rotating by yaw is one multiply (fewer numpy
         # calls, which dominate at these array sizes).
         rot = np.exp(1j * s[:, YAW])
-        vel = s[:, VX:VY + 1].view(np.complex128)[:, 0]          # live view of (vx, vy)
+        vel = s[:, VX : VY + 1].view(np.complex128)[:, 0]  # live view of (vx, vy)
         if self._any_hover_loop:
             # Hover loop: tilt references that brake to the drift velocity, altitude hold, yaw wander.
-            dv_body = (drift[:, 0:2].view(np.complex128)[:, 0] - vel) * rot.conj()   # forward + i left
+            dv_body = (
+                drift[:, 0:2].view(np.complex128)[:, 0] - vel
+            ) * rot.conj()  # forward + i left
             u = np.empty((self.n, 4))
             # pitch = forward * kbrake, roll = -left * kbrake: the conjugate scaled, viewed as 2 floats
-            u[:, U_PITCH:U_ROLL + 1] = (dv_body.conj() * self._kbrake).view(np.float64).reshape(self.n, 2)
+            u[:, U_PITCH : U_ROLL + 1] = (
+                (dv_body.conj() * self._kbrake).view(np.float64).reshape(self.n, 2)
+            )
             u[:, U_YAW_RATE] = drift[:, 2]
             u[:, U_VZ] = (self._z_hold - s[:, Z]) * self.config.hover_altitude_gain_per_s
             if self._any_fly:
                 u = np.where(self._fly_mask, self._ref_fly, u)
             np.clip(u, -self._ref_max, self._ref_max, out=u)
         else:
-            u = self._ref_fly.copy()   # already clamped (LANDED/EMERGENCY rows are overridden below)
+            u = self._ref_fly.copy()  # already clamped (LANDED/EMERGENCY rows are overridden below)
         # Soft ceiling: no climbing above altitude_max (the driver's limit).
         np.minimum(u[:, U_VZ], 2.0 * (self.config.limits.altitude_max_m - s[:, Z]), out=u[:, U_VZ])
 
         # Horizontal: explicit in attitude (from the start of the tick), semi-implicit in position.
         # body accel = g (sin(pitch), -sin(roll)) as forward + i left, rotated into the world.
-        accel = (np.sin(s[:, PITCH:ROLL + 1]) * self._g_signs).view(np.complex128)[:, 0] * rot
+        accel = (np.sin(s[:, PITCH : ROLL + 1]) * self._g_signs).view(np.complex128)[:, 0] * rot
         drag = (np.abs(vel) + self._ci) * self._ki
         vel += (accel - drag * vel) * (self._ktr * dt_s)
-        s[:, X:Y + 1] += dt_s * s[:, VX:VY + 1]
-        lin = prev[:, LIN] if prev is not s else s[:, LIN]   # the product below reads it before the write
+        s[:, X : Y + 1] += dt_s * s[:, VX : VY + 1]
+        lin = (
+            prev[:, LIN] if prev is not s else s[:, LIN]
+        )  # the product below reads it before the write
         # The references are clamped already; the clip also caps the vertical channel's overshoot
         # (zeta 0.44: a full-scale reversal would peak ~1.4 m/s) at the driver's limits.
         s[:, LIN] = np.clip(lin @ self._a_t + u @ self._b_t, self._lin_lo, self._lin_hi)
@@ -549,7 +658,9 @@ class FleetDynamics:
             s[VZ_ACC] = 0.0
             if z >= h:
                 s[Z], s[VZ] = h, 0.0
-                self._enter(i, FlightMode.FLYING if self._move_after_takeoff[i] else FlightMode.HOVERING)
+                self._enter(
+                    i, FlightMode.FLYING if self._move_after_takeoff[i] else FlightMode.HOVERING
+                )
                 self._z_hold[i] = h
             else:
                 s[Z], s[VZ] = z, self._takeoff_speed
@@ -587,7 +698,7 @@ class FleetDynamics:
             s[i, Z] = 0.0
             s[i, VZ] = max(0.0, s[i, VZ])
             s[i, VZ_ACC] = 0.0
-            if not self._on_floor[i]:   # a new contact, not the same one grinding on
+            if not self._on_floor[i]:  # a new contact, not the same one grinding on
                 self.floor_contacts[i] += 1
                 self._contacts[i] += 1
                 self._on_floor[i] = True

@@ -31,12 +31,12 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from imavctl.agent.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import Array, euler_zyx, pose_to_matrix
 from imavctl.jit import njit, warmup
+from imavctl.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.platform.camera import (
     R_MARKER_CVMARKER,
     CameraModel,
@@ -46,23 +46,41 @@ from imavctl.platform.camera import (
 
 
 class MarkerSensorConfig(StrictModel):
-    min_range_m: FiniteFloat = Field(default=0.5, gt=0.0, description="ref 8.2 says 0.8; image-size rule binds")
-    max_range_m: FiniteFloat = Field(default=5.5, gt=0.0, description="ref 8.2 comment: 5.5 m for 0.253 m")
-    max_facing_deg: FiniteFloat = Field(default=70.0, gt=0.0, le=90.0, description="decode limit (our choice)")
-    min_size_ratio: FiniteFloat = Field(default=0.045, gt=0.0, description="ref 2.2 detector min size")
-    max_size_ratio: FiniteFloat = Field(default=0.5, gt=0.0, description="ref 2.2 detector max size")
-    edge_margin_px: FiniteFloat = Field(default=2.0, ge=0.0, description="corners this far inside the image")
-    pixel_noise_px: FiniteFloat = Field(default=0.7, ge=0.0, description="corner noise std (our choice)")
-    blur_start_radps: FiniteFloat = Field(default=1.5, gt=0.0, description="yaw rate where blur drop-out starts")
-    blur_full_radps: FiniteFloat = Field(default=3.5, gt=0.0, description="yaw rate where every marker is lost")
+    min_range_m: FiniteFloat = Field(
+        default=0.5, gt=0.0, description="ref 8.2 says 0.8; image-size rule binds"
+    )
+    max_range_m: FiniteFloat = Field(
+        default=5.5, gt=0.0, description="ref 8.2 comment: 5.5 m for 0.253 m"
+    )
+    max_facing_deg: FiniteFloat = Field(
+        default=70.0, gt=0.0, le=90.0, description="decode limit (our choice)"
+    )
+    min_size_ratio: FiniteFloat = Field(
+        default=0.045, gt=0.0, description="ref 2.2 detector min size"
+    )
+    max_size_ratio: FiniteFloat = Field(
+        default=0.5, gt=0.0, description="ref 2.2 detector max size"
+    )
+    edge_margin_px: FiniteFloat = Field(
+        default=2.0, ge=0.0, description="corners this far inside the image"
+    )
+    pixel_noise_px: FiniteFloat = Field(
+        default=0.7, ge=0.0, description="corner noise std (our choice)"
+    )
+    blur_start_radps: FiniteFloat = Field(
+        default=1.5, gt=0.0, description="yaw rate where blur drop-out starts"
+    )
+    blur_full_radps: FiniteFloat = Field(
+        default=3.5, gt=0.0, description="yaw rate where every marker is lost"
+    )
 
 
 def _segments_hit_balls(p: Array, d: Array, centres: Array, radii: Array) -> Array:
     """(k,) True where a segment p + t d (t in [0, 1]) passes within radii of any centre (2D circles
     or 3D spheres, by the dimension of the inputs): closest point by the clamped projection."""
-    rel = centres - p                                       # (K, dim)
-    den = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)    # (k,)
-    t = np.clip((d @ rel.T) / den[:, None], 0.0, 1.0)       # (k, K)
+    rel = centres - p  # (K, dim)
+    den = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)  # (k,)
+    t = np.clip((d @ rel.T) / den[:, None], 0.0, 1.0)  # (k, K)
     closest = d[:, None, :] * t[..., None] - rel
     return (np.sqrt((closest * closest).sum(axis=2)) < radii).any(axis=1)
 
@@ -76,7 +94,9 @@ def _segments_hit_balls(p: Array, d: Array, centres: Array, radii: Array) -> Arr
 # Layout of the packed per-arena constants the kernel reads (built once in GeometricMarkerSensor).
 _P_MIN_RANGE, _P_MAX_RANGE, _P_COS_FACING, _P_U_LO, _P_V_LO, _P_U_HI, _P_V_HI = 0, 1, 2, 3, 4, 5, 6
 _P_MIN_PERIM, _P_MAX_PERIM, _P_FX, _P_FY, _P_CX, _P_CY = 7, 8, 9, 10, 11, 12
-_W_AX, _W_AY, _W_EX, _W_EY, _W_NX, _W_NY, _W_C, _W_LEN, _W_HEIGHT, _W_WIN_FROM, _W_WIN_TO = range(11)
+_W_AX, _W_AY, _W_EX, _W_EY, _W_NX, _W_NY, _W_C, _W_LEN, _W_HEIGHT, _W_WIN_FROM, _W_WIN_TO = range(
+    11
+)
 
 
 @njit
@@ -110,11 +130,11 @@ def _segment_hits_walls(px, py, pz, dx, dy, dz, walls, windows):
     for j in range(walls.shape[0]):
         nx, ny, c = walls[j, _W_NX], walls[j, _W_NY], walls[j, _W_C]
         if (nx * px + ny * py - c) * (ex_end * nx + ey_end * ny - c) >= 1e-9:
-            continue   # both ends clearly on one side of the wall line
+            continue  # both ends clearly on one side of the wall line
         ex, ey = walls[j, _W_EX], walls[j, _W_EY]
         den = dy * ex - dx * ey
         if not abs(den) > 1e-12:
-            continue   # parallel
+            continue  # parallel
         rx, ry = walls[j, _W_AX] - px, walls[j, _W_AY] - py
         s = (ry * ex - rx * ey) / den
         t = (dx * ry - dy * rx) / den
@@ -135,7 +155,9 @@ def _segment_hits_walls(px, py, pz, dx, dy, dz, walls, windows):
 
 
 @njit
-def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, circles, walls, windows, occluders):
+def _visible_kernel(
+    x, y, z, yaw, pitch, roll, t_bc, points, normals, params, circles, walls, windows, occluders
+):
     """visible_mask in one call: (mask (n,), uv (n, 4, 2), NaN for markers out of range/facing,
     indices of the visible markers (k,), their corners (k, 4, 2)).
 
@@ -146,14 +168,28 @@ def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, ci
     cp, sp = math.cos(pitch), math.sin(pitch)
     cr, sr = math.cos(roll), math.sin(roll)
     r_wb = np.empty((3, 4))
-    r_wb[0, 0], r_wb[0, 1], r_wb[0, 2], r_wb[0, 3] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr, x
-    r_wb[1, 0], r_wb[1, 1], r_wb[1, 2], r_wb[1, 3] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr, y
+    r_wb[0, 0], r_wb[0, 1], r_wb[0, 2], r_wb[0, 3] = (
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        x,
+    )
+    r_wb[1, 0], r_wb[1, 1], r_wb[1, 2], r_wb[1, 3] = (
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        y,
+    )
     r_wb[2, 0], r_wb[2, 1], r_wb[2, 2], r_wb[2, 3] = -sp, cp * sr, cp * cr, z
     t_wc = np.empty((3, 4))
     for i in range(3):
         for j in range(4):
-            t_wc[i, j] = (r_wb[i, 0] * t_bc[0, j] + r_wb[i, 1] * t_bc[1, j] + r_wb[i, 2] * t_bc[2, j]
-                          + r_wb[i, 3] * t_bc[3, j])
+            t_wc[i, j] = (
+                r_wb[i, 0] * t_bc[0, j]
+                + r_wb[i, 1] * t_bc[1, j]
+                + r_wb[i, 2] * t_bc[2, j]
+                + r_wb[i, 3] * t_bc[3, j]
+            )
     px, py, pz = t_wc[0, 3], t_wc[1, 3], t_wc[2, 3]
 
     n = points.shape[0]
@@ -162,10 +198,20 @@ def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, ci
     fx, fy, ccx, ccy = params[_P_FX], params[_P_FY], params[_P_CX], params[_P_CY]
     occ_dim = 2 if occluders.shape[1] == 3 else 3
     for k in range(n):
-        dx, dy, dz = points[k, 4, 0] - px, points[k, 4, 1] - py, points[k, 4, 2] - pz   # camera -> centre
+        dx, dy, dz = (
+            points[k, 4, 0] - px,
+            points[k, 4, 1] - py,
+            points[k, 4, 2] - pz,
+        )  # camera -> centre
         rng = math.sqrt(dx * dx + dy * dy + dz * dz)
-        cos_facing = (dx * normals[k, 0] + dy * normals[k, 1] + dz * normals[k, 2]) / -max(rng, 1e-9)
-        if not (rng >= params[_P_MIN_RANGE] and rng <= params[_P_MAX_RANGE] and cos_facing >= params[_P_COS_FACING]):
+        cos_facing = (dx * normals[k, 0] + dy * normals[k, 1] + dz * normals[k, 2]) / -max(
+            rng, 1e-9
+        )
+        if not (
+            rng >= params[_P_MIN_RANGE]
+            and rng <= params[_P_MAX_RANGE]
+            and cos_facing >= params[_P_COS_FACING]
+        ):
             continue
         ok = True
         for j in range(4):
@@ -178,7 +224,11 @@ def _visible_kernel(x, y, z, yaw, pitch, roll, t_bc, points, normals, params, ci
             u = cam_x * fx / zs + ccx
             v = cam_y * fy / zs + ccy
             uv[k, j, 0], uv[k, j, 1] = u, v
-            if not (front and params[_P_U_LO] <= u <= params[_P_U_HI] and params[_P_V_LO] <= v <= params[_P_V_HI]):
+            if not (
+                front
+                and params[_P_U_LO] <= u <= params[_P_U_HI]
+                and params[_P_V_LO] <= v <= params[_P_V_HI]
+            ):
                 ok = False
         if not ok:
             continue
@@ -219,7 +269,7 @@ def _drone_markers_kernel(pnp, t_bc):
     for k in range(pnp.shape[0]):
         wx, wy, wz = pnp[k, 0, 0, 0], pnp[k, 0, 1, 0], pnp[k, 0, 2, 0]
         theta = math.sqrt(wx * wx + wy * wy + wz * wz)
-        if theta < 2.220446049250313e-16:   # DBL_EPSILON, as cv::Rodrigues
+        if theta < 2.220446049250313e-16:  # DBL_EPSILON, as cv::Rodrigues
             for i in range(3):
                 for j in range(3):
                     r[i, j] = 1.0 if i == j else 0.0
@@ -227,9 +277,21 @@ def _drone_markers_kernel(pnp, t_bc):
             c, s = math.cos(theta), math.sin(theta)
             c1 = 1.0 - c
             ax, ay, az = wx / theta, wy / theta, wz / theta
-            r[0, 0], r[0, 1], r[0, 2] = c + c1 * ax * ax, c1 * ax * ay - s * az, c1 * ax * az + s * ay
-            r[1, 0], r[1, 1], r[1, 2] = c1 * ay * ax + s * az, c + c1 * ay * ay, c1 * ay * az - s * ax
-            r[2, 0], r[2, 1], r[2, 2] = c1 * az * ax - s * ay, c1 * az * ay + s * ax, c + c1 * az * az
+            r[0, 0], r[0, 1], r[0, 2] = (
+                c + c1 * ax * ax,
+                c1 * ax * ay - s * az,
+                c1 * ax * az + s * ay,
+            )
+            r[1, 0], r[1, 1], r[1, 2] = (
+                c1 * ay * ax + s * az,
+                c + c1 * ay * ay,
+                c1 * ay * az - s * ax,
+            )
+            r[2, 0], r[2, 1], r[2, 2] = (
+                c1 * az * ax - s * ay,
+                c1 * az * ay + s * ax,
+                c + c1 * az * az,
+            )
         # R_camera_marker = R_camera_cvmarker R_cvmarker_marker; R_cvmarker_marker = R_MARKER_CVMARKER^T
         # permutes columns: marker x = cv z, y = cv x, z = cv y.
         for i in range(3):
@@ -237,7 +299,9 @@ def _drone_markers_kernel(pnp, t_bc):
             rot[i, 0] = b0 * r[0, 2] + b1 * r[1, 2] + b2 * r[2, 2]
             rot[i, 1] = b0 * r[0, 0] + b1 * r[1, 0] + b2 * r[2, 0]
             rot[i, 2] = b0 * r[0, 1] + b1 * r[1, 1] + b2 * r[2, 1]
-            out[k, i] = b0 * pnp[k, 1, 0, 0] + b1 * pnp[k, 1, 1, 0] + b2 * pnp[k, 1, 2, 0] + t_bc[i, 3]
+            out[k, i] = (
+                b0 * pnp[k, 1, 0, 0] + b1 * pnp[k, 1, 1, 0] + b2 * pnp[k, 1, 2, 0] + t_bc[i, 3]
+            )
         out[k, 3] = math.atan2(rot[1, 0], rot[0, 0])
         out[k, 4] = -math.asin(max(-1.0, min(1.0, rot[2, 0])))
         out[k, 5] = math.atan2(rot[2, 1], rot[2, 2])
@@ -257,20 +321,31 @@ def _other_drones_kernel(poses, self_index, radius_m, min_height_m):
     k = 0
     for i in range(poses.shape[0]):
         if i != self_index and poses[i, 2] > min_height_m:
-            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = poses[i, 0], poses[i, 1], poses[i, 2], radius_m
+            out[k, 0], out[k, 1], out[k, 2], out[k, 3] = (
+                poses[i, 0],
+                poses[i, 1],
+                poses[i, 2],
+                radius_m,
+            )
             k += 1
     return out
 
 
-def other_drones_as_spheres(poses: Array, self_index: int, radius_m: float, min_height_m: float = 0.05) -> Array | None:
+def other_drones_as_spheres(
+    poses: Array, self_index: int, radius_m: float, min_height_m: float = 0.05
+) -> Array | None:
     """The occluders of drone self_index's camera: the other airborne drones as (K, 4) spheres
     [x, y, z, r] in index order (None when there are none). One kernel call per frame (~1 us,
     against ~14 us for the 6 numpy calls of the mask-and-gather form)."""
-    spheres = _other_drones_kernel(np.array(poses, dtype=float), int(self_index), float(radius_m), float(min_height_m))
+    spheres = _other_drones_kernel(
+        np.array(poses, dtype=float), int(self_index), float(radius_m), float(min_height_m)
+    )
     return spheres if len(spheres) else None
 
 
-def camera_to_drone_marker(camera: CameraModel, rvec: Array, tvec: Array, t_body_camera: Array | None = None) -> Array:
+def camera_to_drone_marker(
+    camera: CameraModel, rvec: Array, tvec: Array, t_body_camera: Array | None = None
+) -> Array:
     """PnP result (OpenCV marker frame in the camera) -> T_drone_marker as a Pose6 array.
 
     T_body_camera T_camera_marker with 3x3 products instead of 4x4 homogeneous ones (per detection).
@@ -307,9 +382,13 @@ class GeometricMarkerSensor:
             t = pose_to_matrix(np.array(m.pose))
             self.centres[k] = t[:3, 3]
             self.normals[k] = t[:3, 0]
-            self.corners_world[k] = (t[:3, :3] @ marker_corners_in_marker_frame(m.size_m).T).T + t[:3, 3]
+            self.corners_world[k] = (t[:3, :3] @ marker_corners_in_marker_frame(m.size_m).T).T + t[
+                :3, 3
+            ]
             self.object_points[k] = marker_object_points(m.size_m)
-        truth = obstacles_from_arena(arena, include_unknown_poles=True, open_windows=None, include_bounds=False)
+        truth = obstacles_from_arena(
+            arena, include_unknown_poles=True, open_windows=None, include_bounds=False
+        )
         self.circles = truth.circles  # (P, 3): every pole, known or not, is physically there
         # Walls as centre-line segments with window openings (along-wall intervals + heights).
         segs, windows = [], []
@@ -326,7 +405,9 @@ class GeometricMarkerSensor:
         self._min_perimeter_px = 4.0 * self.config.min_size_ratio * max_dim
         self._max_perimeter_px = 4.0 * self.config.max_size_ratio * max_dim
         # Per-arena constants of the per-frame tests (see visible_mask_reference / _occluded_vectorized).
-        self._points_world = np.concatenate([self.corners_world, self.centres[:, None, :]], axis=1)  # (n, 5, 3)
+        self._points_world = np.concatenate(
+            [self.corners_world, self.centres[:, None, :]], axis=1
+        )  # (n, 5, 3)
         m = self.config.edge_margin_px
         self._f_px = np.array([camera.fx, camera.fy])
         self._c_px = np.array([camera.cx, camera.cy])
@@ -342,32 +423,61 @@ class GeometricMarkerSensor:
         self._wall_c = np.einsum("ij,ij->i", self._wall_n, a)
         wins = [(j, *w) for j, ws in enumerate(windows) for w in ws]
         self._win_wall = np.array([w[0] for w in wins], dtype=int)
-        self._win_box = np.array([w[1:] for w in wins], dtype=float).reshape(-1, 4)  # from, to, bottom, top
+        self._win_box = np.array([w[1:] for w in wins], dtype=float).reshape(
+            -1, 4
+        )  # from, to, bottom, top
         self._win_onehot = np.zeros((len(wins), len(self.wall_segments)))
         self._win_onehot[np.arange(len(wins)), self._win_wall] = 1.0
         self._circle_r = self.circles[:, 2].copy() if len(self.circles) else np.zeros(0)
         self._id_list: list[int] = self.ids.tolist()
-        self._object_points_list: list[Array] = [np.ascontiguousarray(p) for p in self.object_points]
+        self._object_points_list: list[Array] = [
+            np.ascontiguousarray(p) for p in self.object_points
+        ]
         # The same constants packed for _visible_kernel (float64, C-contiguous; layouts _P_*, _W_*).
-        self._params = np.array([
-            self.config.min_range_m, self.config.max_range_m, self._cos_facing_min, m, m,
-            camera.width_px - 1 - m, camera.height_px - 1 - m, self._min_perimeter_px, self._max_perimeter_px,
-            camera.fx, camera.fy, camera.cx, camera.cy,
-        ], dtype=float)
-        order = np.argsort(self._win_wall, kind="stable")   # each wall's windows contiguous
+        self._params = np.array(
+            [
+                self.config.min_range_m,
+                self.config.max_range_m,
+                self._cos_facing_min,
+                m,
+                m,
+                camera.width_px - 1 - m,
+                camera.height_px - 1 - m,
+                self._min_perimeter_px,
+                self._max_perimeter_px,
+                camera.fx,
+                camera.fy,
+                camera.cx,
+                camera.cy,
+            ],
+            dtype=float,
+        )
+        order = np.argsort(self._win_wall, kind="stable")  # each wall's windows contiguous
         self._windows_packed = np.ascontiguousarray(self._win_box[order])
-        counts = np.zeros(len(self.wall_segments), dtype=int)   # windows per wall
+        counts = np.zeros(len(self.wall_segments), dtype=int)  # windows per wall
         np.add.at(counts, self._win_wall, 1)
         win_to = np.cumsum(counts)
-        self._walls_packed = np.ascontiguousarray(np.c_[
-            a, e, self._wall_n, self._wall_c, self._wall_len, self.wall_heights, win_to - counts, win_to,
-        ].reshape(-1, 11), dtype=float)
+        self._walls_packed = np.ascontiguousarray(
+            np.c_[
+                a,
+                e,
+                self._wall_n,
+                self._wall_c,
+                self._wall_len,
+                self.wall_heights,
+                win_to - counts,
+                win_to,
+            ].reshape(-1, 11),
+            dtype=float,
+        )
         self._circles_packed = np.ascontiguousarray(self.circles[:, :3], dtype=float).reshape(-1, 3)
         self._normals = np.ascontiguousarray(self.normals)
         self._t_bc = np.ascontiguousarray(self._t_body_camera, dtype=float)
 
     # --- geometry -------------------------------------------------------------------------
-    def visible_mask(self, drone_pose: Pose6 | Array, occluders: Array | None = None) -> tuple[Array, Array]:
+    def visible_mask(
+        self, drone_pose: Pose6 | Array, occluders: Array | None = None
+    ) -> tuple[Array, Array]:
         """(mask over arena markers, (n, 4, 2) projected true corners; NaN outside range/facing).
 
         One compiled kernel call per camera frame (see _visible_kernel); visible_mask_reference is
@@ -375,37 +485,64 @@ class GeometricMarkerSensor:
         mask, uv, _, _ = self._visible(drone_pose, occluders)
         return mask, uv
 
-    def _visible(self, drone_pose: Pose6 | Array, occluders: Array | None) -> tuple[Array, Array, Array, Array]:
+    def _visible(
+        self, drone_pose: Pose6 | Array, occluders: Array | None
+    ) -> tuple[Array, Array, Array, Array]:
         """_visible_kernel on a pose and optional occluders: (mask, uv, visible indices, their corners)."""
         x, y, z, yaw, pitch, roll = drone_pose
         occ = _NO_OCCLUDERS if occluders is None else np.ascontiguousarray(occluders, dtype=float)
         return _visible_kernel(
-            float(x), float(y), float(z), float(yaw), float(pitch), float(roll), self._t_bc, self._points_world,
-            self._normals, self._params, self._circles_packed, self._walls_packed, self._windows_packed,
+            float(x),
+            float(y),
+            float(z),
+            float(yaw),
+            float(pitch),
+            float(roll),
+            self._t_bc,
+            self._points_world,
+            self._normals,
+            self._params,
+            self._circles_packed,
+            self._walls_packed,
+            self._windows_packed,
             occ.reshape(0, 4) if occ.size == 0 else occ,
         )
 
-    def visible_mask_reference(self, drone_pose: Pose6 | Array, occluders: Array | None = None) -> tuple[Array, Array]:
+    def visible_mask_reference(
+        self, drone_pose: Pose6 | Array, occluders: Array | None = None
+    ) -> tuple[Array, Array]:
         """visible_mask as vectorized numpy over all markers (the documented reference): every test
         is one array operation over all markers (corners and centre stacked as 5 points), occlusion
         only for the survivors."""
         cfg = self.config
         r_wc, p_wc = self._camera_in_world(drone_pose)
-        d = self._points_world - p_wc                          # (n, 5, 3) camera -> point, world
+        d = self._points_world - p_wc  # (n, 5, 3) camera -> point, world
         centre = d[:, 4]
         rng = np.sqrt(np.einsum("ij,ij->i", centre, centre))
         cos_facing = np.einsum("ij,ij->i", centre, self.normals) / -np.maximum(rng, 1e-9)
-        cand = (rng >= cfg.min_range_m) & (rng <= cfg.max_range_m) & (cos_facing >= self._cos_facing_min)
+        cand = (
+            (rng >= cfg.min_range_m)
+            & (rng <= cfg.max_range_m)
+            & (cos_facing >= self._cos_facing_min)
+        )
         if not cand.any():
             return np.zeros(len(self.ids), dtype=bool), np.full((len(self.ids), 4, 2), np.nan)
-        pc = d[:, :4] @ r_wc                                   # (n, 4, 3) corners in the camera frame
+        pc = d[:, :4] @ r_wc  # (n, 4, 3) corners in the camera frame
         z = pc[..., 2]
         front = z > 0.05
-        uv = pc[..., :2] * self._f_px / np.where(front, z, 1.0)[..., None] + self._c_px   # (f x) / z + c
+        uv = (
+            pc[..., :2] * self._f_px / np.where(front, z, 1.0)[..., None] + self._c_px
+        )  # (f x) / z + c
         inside = ((uv >= self._uv_lo) & (uv <= self._uv_hi)).all(axis=(1, 2))
-        uvc = uv.view(np.complex128)[..., 0]                  # (n, 4) corners as u + iv
+        uvc = uv.view(np.complex128)[..., 0]  # (n, 4) corners as u + iv
         perim = np.abs(np.diff(uvc, axis=1, append=uvc[:, :1])).sum(axis=1)
-        ok = cand & front.all(axis=1) & inside & (perim >= self._min_perimeter_px) & (perim <= self._max_perimeter_px)
+        ok = (
+            cand
+            & front.all(axis=1)
+            & inside
+            & (perim >= self._min_perimeter_px)
+            & (perim <= self._max_perimeter_px)
+        )
         uv_all = np.where(cand[:, None, None], uv, np.nan)
         idx = np.flatnonzero(ok)
         if len(idx):
@@ -427,7 +564,9 @@ class GeometricMarkerSensor:
         d_short = d * ((length - 0.02) / np.maximum(length, 1e-9))[:, None]
         blocked = np.zeros(len(targets), dtype=bool)
         if len(self.circles):
-            blocked |= _segments_hit_balls(cam_p[:2], d_short[:, :2], self.circles[:, :2], self._circle_r)
+            blocked |= _segments_hit_balls(
+                cam_p[:2], d_short[:, :2], self.circles[:, :2], self._circle_r
+            )
         if len(self.wall_segments):
             blocked |= self._walls_block(cam_p, d_short)
         if occluders is not None and len(occluders):
@@ -441,9 +580,11 @@ class GeometricMarkerSensor:
     def _walls_block(self, cam_p: Array, d: Array) -> Array:
         """(k,) True where a segment crosses a solid part of a wall (windows are openings)."""
         p = cam_p[:2]
-        side_cam = self._wall_n @ p - self._wall_c                       # (W,)
-        side_end = (p + d[:, :2]) @ self._wall_n.T - self._wall_c        # (k, W)
-        if not (side_cam * side_end < 1e-9).any():   # all ends on the camera's side of every wall line
+        side_cam = self._wall_n @ p - self._wall_c  # (W,)
+        side_end = (p + d[:, :2]) @ self._wall_n.T - self._wall_c  # (k, W)
+        if not (
+            side_cam * side_end < 1e-9
+        ).any():  # all ends on the camera's side of every wall line
             return np.zeros(len(d), dtype=bool)
         a, e = self._wall_a, self._wall_e
         # Solve p + s d = a + t e for each (ray, wall).
@@ -464,8 +605,10 @@ class GeometricMarkerSensor:
             ww, box = self._win_wall, self._win_box
             along = t[:, ww] * self._wall_len[ww]
             zw = z_hit[:, ww]
-            opening = (along > box[:, 0]) & (along < box[:, 1]) & (zw > box[:, 2]) & (zw < box[:, 3])
-            solid &= ~((opening @ self._win_onehot) > 0.0)   # any opening of that wall
+            opening = (
+                (along > box[:, 0]) & (along < box[:, 1]) & (zw > box[:, 2]) & (zw < box[:, 3])
+            )
+            solid &= ~((opening @ self._win_onehot) > 0.0)  # any opening of that wall
         return solid.any(axis=1)
 
     # --- measurement ----------------------------------------------------------------------
@@ -495,9 +638,18 @@ class GeometricMarkerSensor:
             for j, k in enumerate(idx.tolist()):
                 rvec, tvec = pnp[j, 0], pnp[j, 1]
                 # no distortion as None rather than zeros(5): the same result, ~1 us less a call
-                ok, r, t = cv2.solvePnP(object_points[k], image_points[j], self._K, None, rvec, tvec, False, _IPPE_SQUARE)
+                ok, r, t = cv2.solvePnP(
+                    object_points[k],
+                    image_points[j],
+                    self._K,
+                    None,
+                    rvec,
+                    tvec,
+                    False,
+                    _IPPE_SQUARE,
+                )
                 if ok:
-                    if r is not rvec or t is not tvec:   # OpenCV returned new arrays: copy them in
+                    if r is not rvec or t is not tvec:  # OpenCV returned new arrays: copy them in
                         rvec[:], tvec[:] = r.reshape(3, 1), t.reshape(3, 1)
                     found.append((j, k))
             if found:
@@ -515,11 +667,31 @@ def _warm_up_kernels() -> None:
     points = np.zeros((1, 5, 3))
     points[0, :, 0] = 2.0
     t_bc = np.eye(4)
-    params = np.array([0.5, 5.5, 0.3, 2.0, 2.0, 637.0, 357.0, 115.0, 1280.0, 560.0, 560.0, 320.0, 180.0])
+    params = np.array(
+        [0.5, 5.5, 0.3, 2.0, 2.0, 637.0, 357.0, 115.0, 1280.0, 560.0, 560.0, 320.0, 180.0]
+    )
     walls = np.zeros((1, 11))
     walls[0, [_W_EX, _W_NY, _W_LEN, _W_HEIGHT, _W_WIN_TO]] = 1.0
-    for occluders in (np.zeros((0, 4)), np.array([[1.0, 0.0, 0.0, 0.1]]), np.array([[1.0, 0.0, 0.1]])):
-        _visible_kernel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, t_bc, points, np.ones((1, 3)), params,
-                        np.zeros((1, 3)), walls, np.zeros((1, 4)), occluders)
+    for occluders in (
+        np.zeros((0, 4)),
+        np.array([[1.0, 0.0, 0.0, 0.1]]),
+        np.array([[1.0, 0.0, 0.1]]),
+    ):
+        _visible_kernel(
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            t_bc,
+            points,
+            np.ones((1, 3)),
+            params,
+            np.zeros((1, 3)),
+            walls,
+            np.zeros((1, 4)),
+            occluders,
+        )
     _drone_markers_kernel(np.full((2, 2, 3, 1), 0.1), t_bc)
     other_drones_as_spheres(np.zeros((3, 6)), 1, 0.26)

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from imavctl.agent.messages import FlightMode, Navdata
 from imavctl.geometry import wrap_angle
+from imavctl.messages import FlightMode, Navdata
 from imavctl.sim.config import SensorNoise
 
 
@@ -64,7 +64,9 @@ class DroneSensors:
         self._yaw_rw = float(noise.yaw_drift_rw_rad_per_sqrt_s)
         self._altitude_std = float(noise.altitude_std_m)
         self._flow_std = float(noise.flow_std_mps)
-        self.yaw_offset_rad = float(constants.uniform(-noise.yaw_offset_max_rad, noise.yaw_offset_max_rad))
+        self.yaw_offset_rad = float(
+            constants.uniform(-noise.yaw_offset_max_rad, noise.yaw_offset_max_rad)
+        )
         self.flow_scale = 1.0 + noise.flow_scale_std * float(constants.standard_normal())
         self.yaw_drift_rad = 0.0
         self._attitude = NormalStream(attitude)
@@ -97,7 +99,9 @@ class DroneSensors:
             mode,
             roll + attitude_std * roll_noise,
             pitch + attitude_std * pitch_noise,
-            wrap_angle(yaw + self.yaw_offset_rad + self.yaw_drift_rad + self._yaw_std * self._yaw.next()),
+            wrap_angle(
+                yaw + self.yaw_offset_rad + self.yaw_drift_rad + self._yaw_std * self._yaw.next()
+            ),
             max(0.0, z + self._altitude_std * self._altitude.next()),
             forward * flow_scale + flow_std * flow_x_noise,
             left * flow_scale + flow_std * flow_y_noise,

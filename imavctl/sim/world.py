@@ -13,8 +13,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from imavctl.agent.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.arena.model import Arena
+from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.sim.config import SimConfig
 from imavctl.sim.dynamics import VX, VY, VZ, YAW_RATE, FleetDynamics
 from imavctl.sim.sensors import DroneSensors
@@ -38,7 +38,9 @@ class World:
             dyn_ss, sensor_ss = ss.spawn(2)
             dyn_rngs.append(np.random.default_rng(dyn_ss))
             self._sensors.append(DroneSensors(self.config.noise, sensor_ss))
-        self.dynamics = FleetDynamics(self.config, [(p.x, p.y, math.radians(p.yaw_deg)) for p in pads], dyn_rngs)
+        self.dynamics = FleetDynamics(
+            self.config, [(p.x, p.y, math.radians(p.yaw_deg)) for p in pads], dyn_rngs
+        )
         self.time_s = 0.0
         self._ticks = 0
         view = self.dynamics.state[:, :6]
@@ -106,7 +108,11 @@ class World:
         """A fresh navdata sample of drone i from the current truth (stamped now_s)."""
         s = self.dynamics.state[i].tolist()
         return self._sensors[i].sample(
-            now_s, self.dynamics.modes[i], s[:6], (s[VX], s[VY], s[VZ]), float(self.dynamics.battery_pct[i])
+            now_s,
+            self.dynamics.modes[i],
+            s[:6],
+            (s[VX], s[VY], s[VZ]),
+            float(self.dynamics.battery_pct[i]),
         )
 
     def sensors(self, i: int) -> DroneSensors:

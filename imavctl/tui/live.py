@@ -10,17 +10,27 @@ import math
 import os
 import sys
 import threading
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
-OFFLINE_AFTER_S = 5.0       # a status older than this: the agent is offline (the paper's 5 s)
-KEYS_HELP = "keys: l<n> land drone n · L land all · e<n> emergency stop drone n · Ctrl-C land all and stop"
+OFFLINE_AFTER_S = 5.0  # a status older than this: the agent is offline (the paper's 5 s)
+KEYS_HELP = (
+    "keys: l<n> land drone n · L land all · e<n> emergency stop drone n · Ctrl-C land all and stop"
+)
 
-_MODE_STYLE = {"flying": "green", "hovering": "cyan", "taking_off": "yellow", "landing": "yellow",
-               "landed": "dim", "emergency": "bold red", "unknown": "dim"}
+_MODE_STYLE = {
+    "flying": "green",
+    "hovering": "cyan",
+    "taking_off": "yellow",
+    "landing": "yellow",
+    "landed": "dim",
+    "emergency": "bold red",
+    "unknown": "dim",
+}
 
 
 def _num(value: Any, fmt: str = "{:.2f}", none: str = "-") -> str:
@@ -70,7 +80,11 @@ def _wait(st: dict) -> str:
     if st.get("waiting"):
         bits.append("WAITING")
     planner = st.get("planner_status")
-    if planner and planner not in ("planned", "idle") and not (planner == "waiting" and st.get("waiting")):
+    if (
+        planner
+        and planner not in ("planned", "idle")
+        and not (planner == "waiting" and st.get("waiting"))
+    ):
         bits.append(str(planner))
     bits.append(f"c{st.get('conflicts') or 0}/r{st.get('replans') or 0}")
     return " ".join(dict.fromkeys(bits))
@@ -89,16 +103,32 @@ def _last_event(st: dict, memory: dict[int, str] | None) -> str:
     return ""
 
 
-def drone_row(drone_id: int, st: dict | None, age_s: float | None, events: dict[int, str] | None = None) -> list[Any]:
+def drone_row(
+    drone_id: int, st: dict | None, age_s: float | None, events: dict[int, str] | None = None
+) -> list[Any]:
     link_text, link_style = _link(st, age_s)
     if st is None:
-        return [str(drone_id), "-", "-", "-", "-", "-", "-", Text(link_text, style=link_style), "-", "-", ""]
+        return [
+            str(drone_id),
+            "-",
+            "-",
+            "-",
+            "-",
+            "-",
+            "-",
+            Text(link_text, style=link_style),
+            "-",
+            "-",
+            "",
+        ]
     mode = str(st.get("flight_mode", "unknown"))
     state = str(st.get("supervisor_state", ""))
     if not st.get("launched", True):
         state = f"waiting launch @{_num(st.get('launch_s'), '{:.0f}')}s"
-    pose = (f"{_num(st.get('x'))} {_num(st.get('y'))} {_num(st.get('z'))} "
-            f"{_num(None if st.get('yaw_rad') is None else math.degrees(st['yaw_rad']), '{:.0f}')}°")
+    pose = (
+        f"{_num(st.get('x'))} {_num(st.get('y'))} {_num(st.get('z'))} "
+        f"{_num(None if st.get('yaw_rad') is None else math.degrees(st['yaw_rad']), '{:.0f}')}°"
+    )
     return [
         str(drone_id),
         Text(mode, style=_MODE_STYLE.get(mode, "")),
@@ -114,12 +144,28 @@ def drone_row(drone_id: int, st: dict | None, age_s: float | None, events: dict[
     ]
 
 
-COLUMNS = ("drone", "mode", "supervisor", "task", "pose x y z yaw", "loc σ", "batt", "link (last status)",
-           "neighbours (id:state age)", "wait/conflicts", "last event")
+COLUMNS = (
+    "drone",
+    "mode",
+    "supervisor",
+    "task",
+    "pose x y z yaw",
+    "loc σ",
+    "batt",
+    "link (last status)",
+    "neighbours (id:state age)",
+    "wait/conflicts",
+    "last event",
+)
 
 
-def summary_line(statuses: dict[int, dict], ages: dict[int, float], n_drones: int, mission_time_s: float,
-                 limit_s: float | None) -> str:
+def summary_line(
+    statuses: dict[int, dict],
+    ages: dict[int, float],
+    n_drones: int,
+    mission_time_s: float,
+    limit_s: float | None,
+) -> str:
     modes = [str(statuses[i].get("flight_mode")) for i in statuses]
     airborne = sum(m in ("flying", "hovering", "taking_off", "landing") for m in modes)
     offline = sum(1 for i in range(1, n_drones + 1) if ages.get(i, math.inf) > OFFLINE_AFTER_S)
@@ -128,29 +174,47 @@ def summary_line(statuses: dict[int, dict], ages: dict[int, float], n_drones: in
     conflicts = sum(int(st.get("conflicts") or 0) for st in statuses.values())
     poses = sum(int(st.get("poses_received") or 0) for st in statuses.values())
     limit = f"/{limit_s:.0f}" if limit_s is not None and math.isfinite(limit_s) else ""
-    return (f"t {mission_time_s:.1f}{limit} s · {n_drones} drones · airborne {airborne} · "
-            f"offline {offline} · completed {done} · waiting {waiting} · conflicts {conflicts} · "
-            f"poses received {poses}")
+    return (
+        f"t {mission_time_s:.1f}{limit} s · {n_drones} drones · airborne {airborne} · "
+        f"offline {offline} · completed {done} · waiting {waiting} · conflicts {conflicts} · "
+        f"poses received {poses}"
+    )
 
 
-def swarm_view(statuses: dict[int, dict], ages: dict[int, float], n_drones: int, mission_time_s: float = 0.0,
-               limit_s: float | None = None, title: str = "imavctl run", events: dict[int, str] | None = None,
-               message: str = "") -> Group:
+def swarm_view(
+    statuses: dict[int, dict],
+    ages: dict[int, float],
+    n_drones: int,
+    mission_time_s: float = 0.0,
+    limit_s: float | None = None,
+    title: str = "imavctl run",
+    events: dict[int, str] | None = None,
+    message: str = "",
+) -> Group:
     """The whole live view as one renderable."""
     table = Table(title=title, expand=False, pad_edge=False)
     for name in COLUMNS:
         table.add_column(name, overflow="fold")
     for i in range(1, n_drones + 1):
         table.add_row(*drone_row(i, statuses.get(i), ages.get(i), events))
-    parts: list[Any] = [table, Text(summary_line(statuses, ages, n_drones, mission_time_s, limit_s), style="bold")]
+    parts: list[Any] = [
+        table,
+        Text(summary_line(statuses, ages, n_drones, mission_time_s, limit_s), style="bold"),
+    ]
     parts.append(Text(KEYS_HELP, style="dim"))
     if message:
         parts.append(Text(message, style="yellow"))
     return Group(*parts)
 
 
-def status_lines(statuses: dict[int, dict], ages: dict[int, float], n_drones: int, mission_time_s: float = 0.0,
-                 limit_s: float | None = None, events: dict[int, str] | None = None) -> list[str]:
+def status_lines(
+    statuses: dict[int, dict],
+    ages: dict[int, float],
+    n_drones: int,
+    mission_time_s: float = 0.0,
+    limit_s: float | None = None,
+    events: dict[int, str] | None = None,
+) -> list[str]:
     """The same information as plain text lines (``--no-tui``)."""
     lines = []
     for i in range(1, n_drones + 1):
@@ -193,7 +257,7 @@ class KeyReader:
         self._thread: threading.Thread | None = None
         self.enabled = sys.stdin is not None and sys.stdin.isatty()
 
-    def __enter__(self) -> "KeyReader":
+    def __enter__(self) -> KeyReader:
         if not self.enabled:
             return self
         import termios

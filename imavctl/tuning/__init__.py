@@ -9,7 +9,15 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["TuneResult", "TuneSpec", "build_spec", "compare_with_simulation", "predict", "tune", "write_profile"]
+__all__ = [
+    "TuneResult",
+    "TuneSpec",
+    "build_spec",
+    "compare_with_simulation",
+    "predict",
+    "tune",
+    "write_profile",
+]
 
 
 def __getattr__(name: str) -> Any:

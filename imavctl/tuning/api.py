@@ -96,20 +96,34 @@ def build_spec(
     if updates:
         cons = TuneConstraints.model_validate({**cons.model_dump(), **updates})
     if cons.cross_track_max_m <= cons.initial_offset_m:
-        cons = TuneConstraints.model_validate({**cons.model_dump(), "initial_offset_m": 0.5 * cons.cross_track_max_m})
+        cons = TuneConstraints.model_validate(
+            {**cons.model_dump(), "initial_offset_m": 0.5 * cons.cross_track_max_m}
+        )
     legs: list[Leg]
     source = REPRESENTATIVE_LEGS
     if graph is not None:
-        legs = [leg for leg in legs_from_taskgraph(graph) if leg.length_m > 0.0 or leg.yaw_change_deg > 0.0]
+        legs = [
+            leg
+            for leg in legs_from_taskgraph(graph)
+            if leg.length_m > 0.0 or leg.yaw_change_deg > 0.0
+        ]
         if not legs:
-            raise ImavError("the mission has fewer than two goto moves: nothing to tune on",
-                            SourceLocation(mission_label or graph.source_file or graph.mission),
-                            hint="tune without --mission to use the representative IMAV 2013 lap")
+            raise ImavError(
+                "the mission has fewer than two goto moves: nothing to tune on",
+                SourceLocation(mission_label or graph.source_file or graph.mission),
+                hint="tune without --mission to use the representative IMAV 2013 lap",
+            )
         source = f"mission {mission_label or graph.mission} ({len(legs)} legs)"
     else:
         legs = imav2013_lap_legs()
-    return TuneSpec(base=base.model_dump(mode="json"), legs=legs, constraints=cons,
-                    weights=weights or TuneWeights(), free=list(free or DEFAULT_FREE), legs_source=source)
+    return TuneSpec(
+        base=base.model_dump(mode="json"),
+        legs=legs,
+        constraints=cons,
+        weights=weights or TuneWeights(),
+        free=list(free or DEFAULT_FREE),
+        legs_source=source,
+    )
 
 
 def predict(profile_like: Any = None, spec: TuneSpec | None = None) -> dict[str, Any]:
@@ -134,8 +148,12 @@ def _tuned_profile(spec: TuneSpec, values: dict[str, float], key: str) -> dict[s
     )
     try:
         return ControllerProfile.model_validate(dump).model_dump(mode="json")
-    except Exception as exc:  # pydantic ValidationError: a tuned value outside the profile's own bounds
-        raise ConfigError(f"tuned values do not make a valid profile: {exc}", SourceLocation("<tuned profile>")) from None
+    except (
+        Exception
+    ) as exc:  # pydantic ValidationError: a tuned value outside the profile's own bounds
+        raise ConfigError(
+            f"tuned values do not make a valid profile: {exc}", SourceLocation("<tuned profile>")
+        ) from None
 
 
 def _clean(values: dict[str, float]) -> dict[str, float]:
@@ -156,7 +174,11 @@ def tune(spec: TuneSpec, cache_dir: Path | str | None = None, use_cache: bool = 
     if use_cache:
         hit = C.load(directory, key)
         if hit is not None:
-            hit = {k: v for k, v in hit.items() if k in {f.name for f in dataclasses.fields(TuneResult)}}
+            hit = {
+                k: v
+                for k, v in hit.items()
+                if k in {f.name for f in dataclasses.fields(TuneResult)}
+            }
             hit.update(cached=True, key=key, cache_path=str(directory / f"{key}.json"))
             try:
                 return TuneResult(**hit)
@@ -169,10 +191,18 @@ def tune(spec: TuneSpec, cache_dir: Path | str | None = None, use_cache: bool = 
     default_values = {name: float(base_params[name]) for name in out.values}
     profile = _tuned_profile(spec, out.values, key)
     result = TuneResult(
-        key=key, cached=False, success=out.success, status=out.status, iterations=out.iterations,
-        solve_time_s=time.perf_counter() - t0, default_values=default_values, tuned_values=dict(out.values),
-        profile=profile, predicted_default=evaluate(base_params, spec),
-        predicted_tuned=evaluate(profile_params(profile), spec), spec=spec_dump,
+        key=key,
+        cached=False,
+        success=out.success,
+        status=out.status,
+        iterations=out.iterations,
+        solve_time_s=time.perf_counter() - t0,
+        default_values=default_values,
+        tuned_values=dict(out.values),
+        profile=profile,
+        predicted_default=evaluate(base_params, spec),
+        predicted_tuned=evaluate(profile_params(profile), spec),
+        spec=spec_dump,
     )
     path = C.store(directory, key, result.to_json()) if use_cache and out.success else None
     return dataclasses.replace(result, cache_path=str(path) if path else None)
@@ -188,7 +218,9 @@ def write_profile(profile: dict[str, Any], path: Path) -> None:
     except OSError as exc:
         from imavctl.errors import UsageError
 
-        raise UsageError(f"cannot write the profile: {exc.strerror or exc}", SourceLocation(str(path))) from None
+        raise UsageError(
+            f"cannot write the profile: {exc.strerror or exc}", SourceLocation(str(path))
+        ) from None
 
 
 def _sim_metric(report: dict[str, Any] | None, key: str) -> float | None:
@@ -210,20 +242,35 @@ def compare_with_simulation(
     simulated_tuned, simulated_change} (changes as fractions) for a report printing predicted next to
     simulated. Simulated values come from ``sim`` report.json dicts (per-drone means): the mission
     completion time against the predicted legs time, and the RMS cross-track error."""
-    pairs = [("time s", "legs_time_s", "completion_time_s"),
-             ("RMS cross-track m", "rms_cross_track_m", "rms_cross_track_m")]
+    pairs = [
+        ("time s", "legs_time_s", "completion_time_s"),
+        ("RMS cross-track m", "rms_cross_track_m", "rms_cross_track_m"),
+    ]
     rows = []
     for label, pkey, skey in pairs:
         pd, pt = float(predicted_default[pkey]), float(predicted_tuned[pkey])
         sd, st = _sim_metric(sim_default, skey), _sim_metric(sim_tuned, skey)
-        rows.append({
-            "metric": label, "predicted_default": pd, "predicted_tuned": pt,
-            "predicted_change": (pt - pd) / pd if pd else None,
-            "simulated_default": sd, "simulated_tuned": st,
-            "simulated_change": (st - sd) / sd if (sd and st is not None) else None,
-        })
+        rows.append(
+            {
+                "metric": label,
+                "predicted_default": pd,
+                "predicted_tuned": pt,
+                "predicted_change": (pt - pd) / pd if pd else None,
+                "simulated_default": sd,
+                "simulated_tuned": st,
+                "simulated_change": (st - sd) / sd if (sd and st is not None) else None,
+            }
+        )
     return rows
 
 
-__all__ = ["TUNABLE", "TuneResult", "TuneSpec", "build_spec", "compare_with_simulation", "predict", "tune",
-           "write_profile"]
+__all__ = [
+    "TUNABLE",
+    "TuneResult",
+    "TuneSpec",
+    "build_spec",
+    "compare_with_simulation",
+    "predict",
+    "tune",
+    "write_profile",
+]

@@ -41,7 +41,11 @@ def default_cache_dir(override: Path | str | None = None) -> Path:
 
 def spec_key(spec_dump: dict[str, Any]) -> str:
     """SHA-256 hex of the inputs (sorted keys, no whitespace) plus the model version."""
-    text = json.dumps({"model": MODEL_VERSION, "sources": _source_digest(), "spec": spec_dump}, sort_keys=True, separators=(",", ":"))
+    text = json.dumps(
+        {"model": MODEL_VERSION, "sources": _source_digest(), "spec": spec_dump},
+        sort_keys=True,
+        separators=(",", ":"),
+    )
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 

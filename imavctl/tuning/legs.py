@@ -30,8 +30,12 @@ IMAV2013_LAP: list[tuple[tuple[float, float], tuple[float, float]]] = [
 
 class Leg(StrictModel):
     length_m: FiniteFloat = Field(ge=0.0)
-    turn_deg: FiniteFloat = Field(default=0.0, ge=-180.0, le=180.0, description="heading change at the start, left +")
-    yaw_change_deg: FiniteFloat = Field(default=0.0, ge=0.0, le=180.0, description="yaw re-pointing during the leg")
+    turn_deg: FiniteFloat = Field(
+        default=0.0, ge=-180.0, le=180.0, description="heading change at the start, left +"
+    )
+    yaw_change_deg: FiniteFloat = Field(
+        default=0.0, ge=0.0, le=180.0, description="yaw re-pointing during the leg"
+    )
     label: str = ""
 
 
@@ -54,11 +58,19 @@ def legs_from_waypoints(
         (x0, y0), (x1, y1) = points[i - 1], points[i]
         length = math.hypot(x1 - x0, y1 - y0)
         heading = math.degrees(math.atan2(y1 - y0, x1 - x0)) if length > 1e-6 else prev_heading
-        turn = 0.0 if (prev_heading is None or heading is None) else _wrap_deg(heading - prev_heading)
+        turn = (
+            0.0 if (prev_heading is None or heading is None) else _wrap_deg(heading - prev_heading)
+        )
         target = yaws_deg[i] if yaws_deg[i] is not None else yaw
         change = abs(_wrap_deg(target - yaw)) if (target is not None and yaw is not None) else 0.0
-        legs.append(Leg(length_m=length, turn_deg=turn, yaw_change_deg=change,
-                        label=labels[i] if labels else f"leg {i}"))
+        legs.append(
+            Leg(
+                length_m=length,
+                turn_deg=turn,
+                yaw_change_deg=change,
+                label=labels[i] if labels else f"leg {i}",
+            )
+        )
         prev_heading = heading if length > 1e-6 else prev_heading
         yaw = target
     return legs
@@ -71,8 +83,8 @@ def imav2013_lap_legs() -> list[Leg]:
     # yaw wanted on arrival at point i: look at the pole of move i from point i
     yaws = [math.degrees(math.atan2(ly - py, lx - px)) for (px, py), (lx, ly) in zip(pts, looks)]
     # prepend the last leg so the first leg gets its periodic turn and yaw change
-    pts = [pts[-2]] + pts
-    yaws = [yaws[-2]] + yaws
+    pts = [pts[-2], *pts]
+    yaws = [yaws[-2], *yaws]
     legs = legs_from_waypoints(pts, yaws)[1:]
     return [leg.model_copy(update={"label": f"lap leg {i + 1}"}) for i, leg in enumerate(legs)]
 

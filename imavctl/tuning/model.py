@@ -39,7 +39,9 @@ KI_DRAG = 0.0496 * 2.45  # ref 6.2: 0.12152
 CI_DRAG_MPS = 4.0  # ref 6.2
 PITCH_POLE_PER_S = 24.607  # ref 6.2
 ROLL_POLE_PER_S = 15.317  # ref 6.2
-PITCH_RAD_PER_CMD = math.radians(10.0 * 2.3663)  # ref 6.2: 10 deg/unit input gain x 2.3663 = 23.7 deg
+PITCH_RAD_PER_CMD = math.radians(
+    10.0 * 2.3663
+)  # ref 6.2: 10 deg/unit input gain x 2.3663 = 23.7 deg
 ROLL_RAD_PER_CMD = math.radians(10.0 * 2.5185)  # ref 6.2: 25.2 deg
 YAW_WN2 = 72.283  # ref 6.2: s^2 + 12.821 s + 72.283
 YAW_2ZWN = 12.821
@@ -71,7 +73,7 @@ class ControllerParams:
     speed_tr_s: float
 
     @classmethod
-    def from_profile(cls, profile: object) -> "ControllerParams":
+    def from_profile(cls, profile: object) -> ControllerParams:
         p = profile
         return cls(
             v_at_max_mps=p.saturations.v_at_max_mps,
@@ -107,8 +109,18 @@ class LegState:
     ic: float = 0.0
 
     def as_list(self) -> list[float]:
-        return [self.s_m, self.va_mps, self.ta_rad, self.ua_cmd, self.ia,
-                self.d_m, self.vc_mps, self.tc_rad, self.uc_cmd, self.ic]
+        return [
+            self.s_m,
+            self.va_mps,
+            self.ta_rad,
+            self.ua_cmd,
+            self.ia,
+            self.d_m,
+            self.vc_mps,
+            self.tc_rad,
+            self.uc_cmd,
+            self.ic,
+        ]
 
 
 def rotate_state(x: list, turn_rad: float, lib=np) -> list:
@@ -128,7 +140,7 @@ def rotate_state(x: list, turn_rad: float, lib=np) -> list:
 def _expm(a: np.ndarray) -> np.ndarray:
     """Matrix exponential by scaling and squaring of a Taylor series (small matrices; no scipy)."""
     norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
-    squarings = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
+    squarings = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0.5 else 0
     m = a / (2.0**squarings)
     term = np.eye(a.shape[0])
     total = term.copy()
@@ -153,6 +165,7 @@ def yaw_discrete(dt_s: float) -> tuple[np.ndarray, np.ndarray]:
 
 # ----------------------------------------------------------------------------- smooth helpers (casadi)
 
+
 def _smax(a, b, eps=SMOOTH_EPS):
     return 0.5 * (a + b + ca.sqrt((a - b) ** 2 + eps**2))
 
@@ -171,6 +184,7 @@ def sigmoid(x):
 
 
 # ----------------------------------------------------------------------------- leg rollouts
+
 
 def _speed_plan(s_rem, a_max, tr, lib):
     if lib is ca:
@@ -193,8 +207,10 @@ def _leg_step(x, p, length_m, dt_s, lib):
         sat, sqrt, sin = ssat, ca.sqrt, ca.sin
         alpha = ca.exp(-3.0 * dt_s / p["tilt_tr_s"])
     else:
+
         def sat(v, m):
             return min(max(v, -m), m)
+
         sqrt, sin = math.sqrt, math.sin
         alpha = math.exp(-3.0 * dt_s / p["tilt_tr_s"])
     v_plan = _speed_plan(length_m - s, p["a_max_mps2"], p["speed_tr_s"], lib)
@@ -220,7 +236,9 @@ def _leg_step(x, p, length_m, dt_s, lib):
     return [s_n, va_n, ta_n, ua_n, ia_n, d_n, vc_n, tc_n, uc_n, ic_n]
 
 
-def leg_rollout_np(p: dict, x0: list[float], length_m: float, steps: int, dt_s: float) -> np.ndarray:
+def leg_rollout_np(
+    p: dict, x0: list[float], length_m: float, steps: int, dt_s: float
+) -> np.ndarray:
     """Hard-saturation rollout; returns states (steps + 1, 10), row 0 = x0."""
     out = np.empty((steps + 1, 10))
     x = [float(v) for v in x0]
@@ -243,13 +261,16 @@ def leg_rollout_ca(p: dict, x0: list, length_m: float, steps: int, dt_s: float) 
 
 # ----------------------------------------------------------------------------- yaw rollouts
 
+
 def _yaw_step(x, p, dpsi_rad, ad, bd, dt_s, lib):
     psi, w, wd = x
     if lib is ca:
         sat = ssat
     else:
+
         def sat(v, m):
             return min(max(v, -m), m)
+
     e = dpsi_rad - psi
     u = sat(p["yaw_kp"] * e - p["yaw_kd"] * w, p["yaw_rate_max_cmd"])
     w_n = ad[0, 0] * w + ad[0, 1] * wd + bd[0] * u
@@ -281,6 +302,7 @@ def yaw_rollout_ca(p: dict, dpsi_rad: float, steps: int, dt_s: float) -> list[li
 
 # ----------------------------------------------------------------------------- metrics (numpy)
 
+
 def arrival_index(remaining: np.ndarray, tol: float) -> int | None:
     """First index where ``remaining <= tol`` (None if never)."""
     hits = np.nonzero(remaining <= tol)[0]
@@ -289,9 +311,22 @@ def arrival_index(remaining: np.ndarray, tol: float) -> int | None:
 
 # ----------------------------------------------------------------------------- compact casadi steps
 
-PARAM_KEYS = ("v_at_max_mps", "v_ct_max_mps", "pitch_max_cmd", "roll_max_cmd", "yaw_rate_max_cmd",
-              "position_kp", "position_kd", "speed_kp", "speed_ki", "yaw_kp", "yaw_kd", "tilt_tr_s",
-              "a_max_mps2", "speed_tr_s")
+PARAM_KEYS = (
+    "v_at_max_mps",
+    "v_ct_max_mps",
+    "pitch_max_cmd",
+    "roll_max_cmd",
+    "yaw_rate_max_cmd",
+    "position_kp",
+    "position_kd",
+    "speed_kp",
+    "speed_ki",
+    "yaw_kp",
+    "yaw_kd",
+    "tilt_tr_s",
+    "a_max_mps2",
+    "speed_tr_s",
+)
 
 
 def leg_step_function(dt_s: float) -> ca.Function:

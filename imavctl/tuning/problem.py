@@ -55,20 +55,42 @@ DEFAULT_FREE = ("v_at_max_mps", "v_ct_max_mps", "yaw_rate_max_cmd", "position_kp
 class TuneConstraints(StrictModel):
     """Limits the tuned controller must respect (defaults and their origins in each description)."""
 
-    camera_fx_px: FiniteFloat = Field(default=564.4, gt=0, description="AR Drone front camera focal length (task brief)")
-    exposure_s: FiniteFloat = Field(default=0.010, gt=0, description="assumed exposure, 10 ms (brief: 10-20 ms)")
-    max_blur_px: FiniteFloat = Field(default=3.0, gt=0, description="blur the ArUco detector tolerates (brief: 2-3 px)")
-    max_yaw_rate_radps: FiniteFloat | None = Field(default=None, gt=0, description="overrides the blur-derived limit")
-    flow_max_speed_mps: FiniteFloat = Field(default=2.0, gt=0, description="optical-flow validity limit (ref 6.3: 2.0 m/s)")
+    camera_fx_px: FiniteFloat = Field(
+        default=564.4, gt=0, description="AR Drone front camera focal length (task brief)"
+    )
+    exposure_s: FiniteFloat = Field(
+        default=0.010, gt=0, description="assumed exposure, 10 ms (brief: 10-20 ms)"
+    )
+    max_blur_px: FiniteFloat = Field(
+        default=3.0, gt=0, description="blur the ArUco detector tolerates (brief: 2-3 px)"
+    )
+    max_yaw_rate_radps: FiniteFloat | None = Field(
+        default=None, gt=0, description="overrides the blur-derived limit"
+    )
+    flow_max_speed_mps: FiniteFloat = Field(
+        default=2.0, gt=0, description="optical-flow validity limit (ref 6.3: 2.0 m/s)"
+    )
     marker_range_min_m: FiniteFloat | None = Field(
-        default=1.5, gt=0,
+        default=1.5,
+        gt=0,
         description="closest marker range in flight (the IMAV lap is 1.5 m outside the poles, ref 3.2); "
-        "bounds the translational blur fx*v*exposure/range; None = not constrained")
-    tilt_max_rad: FiniteFloat = Field(default=M.DRIVER_TILT_MAX_RAD, gt=0, description="driver euler_angle_max (ref 6.2)")
-    cross_track_max_m: FiniteFloat = Field(default=0.24, gt=0, description="arena drone safety_margin_m (IMAV 0.24 m)")
-    initial_offset_m: FiniteFloat = Field(default=0.15, ge=0, description="lateral offset of the offset-leg scenario")
-    tolerance_m: FiniteFloat = Field(default=0.4, gt=0, description="move accepted within this per axis (ref 3.2)")
-    yaw_tolerance_deg: FiniteFloat = Field(default=20.0, gt=0, description="yaw accepted within this (ref 3.2)")
+        "bounds the translational blur fx*v*exposure/range; None = not constrained",
+    )
+    tilt_max_rad: FiniteFloat = Field(
+        default=M.DRIVER_TILT_MAX_RAD, gt=0, description="driver euler_angle_max (ref 6.2)"
+    )
+    cross_track_max_m: FiniteFloat = Field(
+        default=0.24, gt=0, description="arena drone safety_margin_m (IMAV 0.24 m)"
+    )
+    initial_offset_m: FiniteFloat = Field(
+        default=0.15, ge=0, description="lateral offset of the offset-leg scenario"
+    )
+    tolerance_m: FiniteFloat = Field(
+        default=0.4, gt=0, description="move accepted within this per axis (ref 3.2)"
+    )
+    yaw_tolerance_deg: FiniteFloat = Field(
+        default=20.0, gt=0, description="yaw accepted within this (ref 3.2)"
+    )
 
     @property
     def yaw_rate_limit_radps(self) -> float:
@@ -91,7 +113,9 @@ class TuneConstraints(StrictModel):
 
 class TuneWeights(StrictModel):
     time_per_s: FiniteFloat = Field(default=1.0, ge=0)
-    rms_cross_track_per_m: FiniteFloat = Field(default=10.0, ge=0, description="1 cm RMS costs as much as 0.1 s")
+    rms_cross_track_per_m: FiniteFloat = Field(
+        default=10.0, ge=0, description="1 cm RMS costs as much as 0.1 s"
+    )
     regularization: FiniteFloat = Field(default=0.01, ge=0)
 
 
@@ -111,12 +135,17 @@ def profile_params(profile_dump: dict[str, Any]) -> dict[str, float]:
     """The model's parameter dict from a profile dump (nested dict)."""
     sat, pos, spd, yaw = (profile_dump[k] for k in ("saturations", "position", "speed", "yaw"))
     return {
-        "v_at_max_mps": sat["v_at_max_mps"], "v_ct_max_mps": sat["v_ct_max_mps"],
-        "pitch_max_cmd": sat["pitch_max_cmd"], "roll_max_cmd": sat["roll_max_cmd"],
+        "v_at_max_mps": sat["v_at_max_mps"],
+        "v_ct_max_mps": sat["v_ct_max_mps"],
+        "pitch_max_cmd": sat["pitch_max_cmd"],
+        "roll_max_cmd": sat["roll_max_cmd"],
         "yaw_rate_max_cmd": sat["yaw_rate_max_cmd"],
-        "position_kp": pos["kp"], "position_kd": pos["kd"],
-        "speed_kp": spd["kp"], "speed_ki": spd["ki"],
-        "yaw_kp": yaw["kp"], "yaw_kd": yaw["kd"],
+        "position_kp": pos["kp"],
+        "position_kd": pos["kd"],
+        "speed_kp": spd["kp"],
+        "speed_ki": spd["ki"],
+        "yaw_kp": yaw["kp"],
+        "yaw_kd": yaw["kd"],
         "tilt_tr_s": profile_dump["filters"]["tilt_tr_s"],
         "a_max_mps2": profile_dump["trajectory"]["a_max_mps2"],
         "speed_tr_s": profile_dump["trajectory"]["speed_tr_s"],
@@ -136,6 +165,7 @@ def apply_params(profile_dump: dict[str, Any], values: dict[str, float]) -> dict
 
 # ----------------------------------------------------------------------------- scenarios
 
+
 @dataclasses.dataclass(frozen=True)
 class Scenarios:
     source_length_m: float
@@ -148,11 +178,11 @@ class Scenarios:
 
     def steps_for_leg(self, length_m: float) -> int:
         """Long enough to arrive at the slowest allowed v_at_max, plus 5 s of transients."""
-        return int(math.ceil((length_m / TUNABLE["v_at_max_mps"][2] + 5.0) / self.dt_s))
+        return math.ceil((length_m / TUNABLE["v_at_max_mps"][2] + 5.0) / self.dt_s)
 
     def steps_for_yaw(self, change_deg: float) -> int:
         rate = TUNABLE["yaw_rate_max_cmd"][2] * M.YAW_RADPS_PER_CMD
-        return int(math.ceil((math.radians(change_deg) / rate + 3.0) / self.dt_s))
+        return math.ceil((math.radians(change_deg) / rate + 3.0) / self.dt_s)
 
 
 def scenarios_for(spec: TuneSpec) -> Scenarios:
@@ -180,12 +210,17 @@ def scenarios_for(spec: TuneSpec) -> Scenarios:
     source = float(np.median(lengths)) if lengths else 4.3
     out = Scenarios(source, leg_groups, yaw_groups, index, 0, 0, spec.dt_s)
     biggest = max([g[0] for g in yaw_groups] + [0.0])
-    return dataclasses.replace(out, leg_steps=out.steps_for_leg(source), yaw_steps=out.steps_for_yaw(biggest))
+    return dataclasses.replace(
+        out, leg_steps=out.steps_for_leg(source), yaw_steps=out.steps_for_yaw(biggest)
+    )
 
 
 # ----------------------------------------------------------------------------- numpy evaluation
 
-def evaluate(params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = None) -> dict[str, Any]:
+
+def evaluate(
+    params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = None
+) -> dict[str, Any]:
     """Hard-saturation numpy rollouts of every scenario: predicted times, errors and constraint values."""
     scen = scen or scenarios_for(spec)
     c, dt = spec.constraints, spec.dt_s
@@ -256,28 +291,61 @@ def evaluate(params: dict[str, float], spec: TuneSpec, scen: Scenarios | None = 
         "peak_tilt_rad": peaks["tilt"],
         "peak_yaw_rate_radps": peaks["yaw_rate"],
         "all_arrived": arrived_all,
-        "cost_without_regularization": w.time_per_s * legs_time + w.rms_cross_track_per_m * (legs_rms + offset_rms),
+        "cost_without_regularization": w.time_per_s * legs_time
+        + w.rms_cross_track_per_m * (legs_rms + offset_rms),
         "constraints": constraint_table(params, peaks, c),
     }
 
 
-def constraint_table(params: dict[str, float], peaks: dict[str, float], c: TuneConstraints) -> list[dict[str, Any]]:
+def constraint_table(
+    params: dict[str, float], peaks: dict[str, float], c: TuneConstraints
+) -> list[dict[str, Any]]:
     """Each constraint: value, limit and margin (limit - value; >= 0 means satisfied)."""
     w_lim = c.yaw_rate_limit_radps
     rows = [
-        ("yaw rate, driver (yaw_rate_max_cmd x 1.75 rad/s)", params["yaw_rate_max_cmd"] * M.DRIVER_YAW_RADPS_PER_CMD, w_lim, "rad/s"),
+        (
+            "yaw rate, driver (yaw_rate_max_cmd x 1.75 rad/s)",
+            params["yaw_rate_max_cmd"] * M.DRIVER_YAW_RADPS_PER_CMD,
+            w_lim,
+            "rad/s",
+        ),
         ("yaw rate, model peak", peaks["yaw_rate"], w_lim, "rad/s"),
-        ("speed reference (v_at_max + v_ct_max)", params["v_at_max_mps"] + params["v_ct_max_mps"], c.flow_max_speed_mps, "m/s"),
+        (
+            "speed reference (v_at_max + v_ct_max)",
+            params["v_at_max_mps"] + params["v_ct_max_mps"],
+            c.flow_max_speed_mps,
+            "m/s",
+        ),
         ("speed, model peak (flow / translational blur)", peaks["speed"], c.speed_limit_mps, "m/s"),
-        ("tilt, pitch_max_cmd x 23.7 deg/cmd", params["pitch_max_cmd"] * M.PITCH_RAD_PER_CMD, c.tilt_max_rad, "rad"),
-        ("tilt, roll_max_cmd x 25.2 deg/cmd", params["roll_max_cmd"] * M.ROLL_RAD_PER_CMD, c.tilt_max_rad, "rad"),
+        (
+            "tilt, pitch_max_cmd x 23.7 deg/cmd",
+            params["pitch_max_cmd"] * M.PITCH_RAD_PER_CMD,
+            c.tilt_max_rad,
+            "rad",
+        ),
+        (
+            "tilt, roll_max_cmd x 25.2 deg/cmd",
+            params["roll_max_cmd"] * M.ROLL_RAD_PER_CMD,
+            c.tilt_max_rad,
+            "rad",
+        ),
         ("tilt, model peak", peaks["tilt"], c.tilt_max_rad, "rad"),
         ("cross-track, model peak", peaks["cross_track"], c.cross_track_max_m, "m"),
     ]
     if c.blur_speed_limit_mps is not None:
-        rows.insert(3, (f"along-track limit v_at_max, blur at {c.marker_range_min_m:g} m", params["v_at_max_mps"],
-                        c.blur_speed_limit_mps, "m/s"))
-    return [{"name": n, "value": float(v), "limit": float(lim), "margin": float(lim - v), "unit": u} for n, v, lim, u in rows]
+        rows.insert(
+            3,
+            (
+                f"along-track limit v_at_max, blur at {c.marker_range_min_m:g} m",
+                params["v_at_max_mps"],
+                c.blur_speed_limit_mps,
+                "m/s",
+            ),
+        )
+    return [
+        {"name": n, "value": float(v), "limit": float(lim), "margin": float(lim - v), "unit": u}
+        for n, v, lim, u in rows
+    ]
 
 
 # ----------------------------------------------------------------------------- the NLP
@@ -298,7 +366,7 @@ def ks_blocks(row: Any, block: int = KS_BLOCK, rho: float = KS_RHO) -> Any:
     n = row.shape[1]
     out = []
     for start in range(0, n, block):
-        seg = row[:, start:min(n, start + block)] / DYNAMIC_BACKOFF**2
+        seg = row[:, start : min(n, start + block)] / DYNAMIC_BACKOFF**2
         m = ca.mmax(seg)
         out.append(m + ca.log(ca.sum2(ca.exp(rho * (seg - m)))) / rho)
     return ca.vertcat(*out)
@@ -315,14 +383,22 @@ class SolveOutput:
     objective: float
 
 
-def _initial_guess(free: list[str], base: dict[str, float], c: TuneConstraints, shrink: float) -> list[float]:
+def _initial_guess(
+    free: list[str], base: dict[str, float], c: TuneConstraints, shrink: float
+) -> list[float]:
     """Defaults pulled inside the static constraints (``shrink`` x each limit), in parameter units."""
     guess = {name: base[name] for name in free}
     if "yaw_rate_max_cmd" in guess:
-        guess["yaw_rate_max_cmd"] = min(guess["yaw_rate_max_cmd"], shrink * c.yaw_rate_limit_radps / M.DRIVER_YAW_RADPS_PER_CMD)
+        guess["yaw_rate_max_cmd"] = min(
+            guess["yaw_rate_max_cmd"], shrink * c.yaw_rate_limit_radps / M.DRIVER_YAW_RADPS_PER_CMD
+        )
     if "v_at_max_mps" in guess:
         v_ct = guess.get("v_ct_max_mps", base["v_ct_max_mps"])
-        guess["v_at_max_mps"] = min(guess["v_at_max_mps"], shrink * (c.flow_max_speed_mps - v_ct), shrink * c.speed_limit_mps)
+        guess["v_at_max_mps"] = min(
+            guess["v_at_max_mps"],
+            shrink * (c.flow_max_speed_mps - v_ct),
+            shrink * c.speed_limit_mps,
+        )
     return [guess[name] for name in free]
 
 
@@ -352,6 +428,7 @@ def solve(spec: TuneSpec) -> SolveOutput:
         if n_steps not in rolls:
             rolls[n_steps] = leg_step.mapaccum(f"leg_roll_{n_steps}", n_steps)
         return rolls[n_steps](x0, pv, length)
+
     g: list[Any] = []
 
     def sig(v: Any) -> Any:
@@ -408,14 +485,24 @@ def solve(spec: TuneSpec) -> SolveOutput:
         n = n + group_n[gi]
     legs_rms = ca.sqrt(e2 / n + 1e-8)
     reg = ca.sumsqr(z - 1.0)
-    cost = w.time_per_s * legs_time + w.rms_cross_track_per_m * (legs_rms + offset_rms) + w.regularization * reg
+    cost = (
+        w.time_per_s * legs_time
+        + w.rms_cross_track_per_m * (legs_rms + offset_rms)
+        + w.regularization * reg
+    )
 
     lbx = [TUNABLE[nm][2] / s for nm, s in zip(free, scale)]
     ubx = [TUNABLE[nm][3] / s for nm, s in zip(free, scale)]
     gg = ca.vertcat(*g)
     nlp = {"x": z, "f": cost, "g": gg}
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
-            "ipopt.tol": 1e-6, "ipopt.hessian_approximation": "limited-memory"}
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": 300,
+        "ipopt.tol": 1e-6,
+        "ipopt.hessian_approximation": "limited-memory",
+    }
     solver = ca.nlpsol("tune", "ipopt", nlp, opts)
     build = time.perf_counter() - t0
     t1 = time.perf_counter()
@@ -429,9 +516,15 @@ def solve(spec: TuneSpec) -> SolveOutput:
     solve_s = time.perf_counter() - t1
     zs = np.array(sol["x"]).ravel()
     values = {nm: float(zs[i] * scale[i]) for i, nm in enumerate(free)}
-    return SolveOutput(values=values, status=str(stats.get("return_status")), success=bool(stats.get("success")),
-                       iterations=int(stats.get("iter_count", -1)), solve_time_s=solve_s, build_time_s=build,
-                       objective=float(sol["f"]))
+    return SolveOutput(
+        values=values,
+        status=str(stats.get("return_status")),
+        success=bool(stats.get("success")),
+        iterations=int(stats.get("iter_count", -1)),
+        solve_time_s=solve_s,
+        build_time_s=build,
+        objective=float(sol["f"]),
+    )
 
 
 def default_spec(base: dict[str, Any], **kwargs: Any) -> TuneSpec:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import field
 from enum import Enum
+from typing import Any, TypeVar, dataclass_transform
 
 import numpy as np
 
@@ -23,9 +24,10 @@ class _Factory:
 
 
 _FACTORY = _Factory()
+_T = TypeVar("_T")
 
 
-def fast_frozen_init(cls):
+def fast_frozen_init(cls: type[_T]) -> type[_T]:
     """Give a frozen slots dataclass an ``__init__`` that sets each slot through its descriptor.
 
     The generated one calls ``object.__setattr__(self, name, value)`` per field (a global lookup,
@@ -33,7 +35,7 @@ def fast_frozen_init(cls):
     so that was ~2 % of a simulation. Same signature, defaults and default factories; the
     instances stay frozen (FrozenInstanceError on assignment).
     """
-    namespace: dict = {"_MISSING": _FACTORY}
+    namespace: dict[str, Any] = {"_MISSING": _FACTORY}
     params, body = [], []
     for f in dataclasses.fields(cls):
         namespace[f"_set_{f.name}"] = cls.__dict__[f.name].__set__
@@ -51,16 +53,14 @@ def fast_frozen_init(cls):
     init = namespace["__init__"]
     init.__qualname__ = f"{cls.__qualname__}.__init__"
     init.__doc__ = cls.__init__.__doc__
-    cls.__init__ = init
+    cls.__init__ = init  # type: ignore[misc]
     return cls
 
 
-def dataclass(cls=None, /, **options):
-    """``dataclasses.dataclass`` for messages: frozen slots classes get the fast ``__init__``."""
-    def wrap(c):
-        c = dataclasses.dataclass(c, **options)
-        return fast_frozen_init(c) if options.get("frozen") and options.get("slots") else c
-    return wrap if cls is None else wrap(cls)
+@dataclass_transform(frozen_default=True, field_specifiers=(field,))
+def message(cls: type[_T]) -> type[_T]:
+    """A message type: a frozen slots dataclass with the fast ``__init__`` (see above)."""
+    return fast_frozen_init(dataclasses.dataclass(cls, frozen=True, slots=True))
 
 
 class FlightMode(str, Enum):
@@ -77,13 +77,13 @@ class FlightMode(str, Enum):
 class ModeCommand(str, Enum):
     TAKE_OFF = "take_off"
     LAND = "land"
-    HOVER = "hover"      # the drone's own hover: controller commands ignored
-    MOVE = "move"        # follow DroneCommand
+    HOVER = "hover"  # the drone's own hover: controller commands ignored
+    MOVE = "move"  # follow DroneCommand
     EMERGENCY = "emergency"
     RESET = "reset"
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class DroneCommand:
     """Normalized high-level commands in [-1, 1] (the AR Drone's interface).
 
@@ -101,7 +101,7 @@ class DroneCommand:
 HOVER_COMMAND = DroneCommand()
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Navdata:
     """What the drone reports (30 Hz by default). Attitude in the world ZYX convention."""
 
@@ -109,57 +109,57 @@ class Navdata:
     mode: FlightMode
     roll_rad: float
     pitch_rad: float
-    yaw_rad: float            # magnetometer/gyro yaw: drifts slowly, has an arbitrary offset
-    altitude_m: float         # ultrasonic, above the floor
-    vx_body_mps: float        # optical flow, forward
-    vy_body_mps: float        # optical flow, left
+    yaw_rad: float  # magnetometer/gyro yaw: drifts slowly, has an arbitrary offset
+    altitude_m: float  # ultrasonic, above the floor
+    vx_body_mps: float  # optical flow, forward
+    vy_body_mps: float  # optical flow, left
     battery_pct: float
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class OdometryEstimate:
     """Pose estimator output: world frame, origin and yaw aligned with the take-off pad."""
 
     time_s: float
     pose: Pose6
-    velocity_mps: Point3      # world frame
+    velocity_mps: Point3  # world frame
     yaw_rate_radps: float
     covariance_xyz_yaw: np.ndarray = field(default_factory=lambda: np.zeros((4, 4)))
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class MarkerObservation:
     marker_id: int
-    pose_in_drone: Pose6      # T_drone_marker, drone body frame (FLU) at the drone's centre
+    pose_in_drone: Pose6  # T_drone_marker, drone body frame (FLU) at the drone's centre
     range_m: float
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class MarkerObservations:
     time_s: float
     observations: tuple[MarkerObservation, ...]
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Landmark:
     marker_id: int
     pose: Pose6
     known: bool
-    covariance: np.ndarray | None = None   # 6x6 for mapped (unknown) markers
+    covariance: np.ndarray | None = None  # 6x6 for mapped (unknown) markers
     observations: int = 0
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class LocalizationEstimate:
     time_s: float
     pose: Pose6
-    covariance: np.ndarray                 # 6x6
+    covariance: np.ndarray  # 6x6
     landmarks: tuple[Landmark, ...] = ()
     markers_used: int = 0
     markers_rejected: int = 0
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class PoleObstacle:
     name: str
     center_xy: tuple[float, float]
@@ -168,7 +168,7 @@ class PoleObstacle:
     markers_used: int = 0
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class WallPiece:
     """A solid rectangle of wall: a segment with a thickness (metres)."""
 
@@ -178,7 +178,7 @@ class WallPiece:
     thickness_m: float
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Obstacles:
     """What the planner avoids besides other drones: known + mapped poles, wall pieces."""
 
@@ -187,7 +187,7 @@ class Obstacles:
     walls: tuple[WallPiece, ...]
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class PoseShare:
     """The only thing agents share (as in the paper): who, when, where, and whether it is flying."""
 
@@ -198,20 +198,20 @@ class PoseShare:
     y: float
     z: float
     yaw_rad: float
-    in_system: bool           # false while landed / after landing, as the original's isInTheSystem
+    in_system: bool  # false while landed / after landing, as the original's isInTheSystem
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Neighbour:
     drone_id: int
     x: float
     y: float
     z: float
     last_heard_s: float
-    online: bool              # false once silent longer than the timeout (kept during the grace time)
+    online: bool  # false once silent longer than the timeout (kept during the grace time)
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class MissionGoal:
     """The scheduler's current goal; ``point`` None means no move (take-off, hover, land, sleep)."""
 
@@ -222,11 +222,11 @@ class MissionGoal:
     look_at_yaw_rad: float | None = None
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Trajectory:
     """Planner output: waypoints from the current pose to the goal. Empty means hover in place."""
 
     time_s: float
     waypoints: tuple[Point3, ...]
     goal: Point3 | None
-    status: str = "planned"   # planned | no_path | waiting | replanning | idle
+    status: str = "planned"  # planned | no_path | waiting | replanning | idle
