@@ -37,7 +37,7 @@ def fast_frozen_init(cls: type[_T]) -> type[_T]:
     """
     namespace: dict[str, Any] = {"_MISSING": _FACTORY}
     params, body = [], []
-    for f in dataclasses.fields(cls):
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         namespace[f"_set_{f.name}"] = cls.__dict__[f.name].__set__
         if f.default is not dataclasses.MISSING:
             namespace[f"_default_{f.name}"] = f.default
@@ -53,7 +53,7 @@ def fast_frozen_init(cls: type[_T]) -> type[_T]:
     init = namespace["__init__"]
     init.__qualname__ = f"{cls.__qualname__}.__init__"
     init.__doc__ = cls.__init__.__doc__
-    cls.__init__ = init  # type: ignore[misc]
+    setattr(cls, "__init__", init)  # noqa: B010 (assigning a method: mypy would refuse it)
     return cls
 
 
