@@ -13,7 +13,8 @@ from typing import Annotated, Any, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, ValidationError
 
-from imavctl.errors import ConfigError, SourceLocation, UsageError
+from imavctl.errors import ConfigError, SourceLocation
+from imavctl.inputs import byte_position, read_input_file
 
 
 def _finite(value: float) -> float:
@@ -72,12 +73,16 @@ def validation_to_config_error(exc: ValidationError, file: str, data: Any) -> Co
     return ConfigError(message, where)
 
 
-def read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: Path, what: str = "file") -> dict[str, Any]:
+    data = read_input_file(path, what)  # regular files only, bounded: never hangs on a FIFO
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise UsageError(
-            f"cannot read file: {exc.strerror or exc}", SourceLocation(str(path))
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line, col = byte_position(data, exc.start)
+        raise ConfigError(
+            f"byte 0x{data[exc.start]:02x} is not UTF-8 text: this does not look like a TOML {what}",
+            SourceLocation(str(path), line, col),
+            hint="save the file as plain UTF-8 text",
         ) from None
     try:
         return tomllib.loads(text)
@@ -93,9 +98,9 @@ def read_toml(path: Path) -> dict[str, Any]:
         ) from None
 
 
-def load_model(model: type[M], path: Path) -> M:
+def load_model(model: type[M], path: Path, what: str = "file") -> M:
     """Load and validate a TOML file into ``model``; errors name the key path."""
-    data = read_toml(path)
+    data = read_toml(path, what)
     return parse_model(model, data, str(path))
 
 

@@ -102,8 +102,8 @@ def wall_rectangles(
     """Solid pieces of a wall as rectangles; ``open_windows`` None means every window is open."""
     windows = [w for w in wall.windows if open_windows is None or w.name in open_windows]
     ux, uy = wall.direction
-    rects = []
-    for _k, (a, b) in enumerate(wall.solid_pieces(windows)):
+    rects: list[tuple[str, tuple[float, ...]]] = []
+    for a, b in wall.solid_pieces(windows):
         cx, cy = wall.point_at((a + b) / 2.0)
         label = wall.name if len(wall.windows) == 0 else f"{wall.name} (x-along {a:.2f}-{b:.2f} m)"
         rects.append((label, (cx, cy, (b - a) / 2.0, wall.thickness_m / 2.0, ux, uy)))

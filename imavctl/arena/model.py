@@ -199,6 +199,28 @@ class DroneFootprint(StrictModel):
 
 
 class Arena(StrictModel):
+    """The static world a mission flies in, as loaded from an arena TOML file.
+
+    Attributes
+    ----------
+    name, description
+        The name missions use in their header (``in arena "NAME"``) and a line for people.
+    bounds
+        The flyable box (metres, world frame) and the ceiling (m).
+    drone
+        The vehicle's footprint: size, safety margin and the planner's inflation radius (m).
+    walls, poles, markers, pads
+        Obstacles, ArUco markers (metres, degrees), take-off pads (drone k uses ``pads[k-1]``).
+    landing_zone
+        Where ``land in landing zone`` lands (spots assigned first-free), or None.
+    points
+        Named points (x, y in metres) that missions may use.
+
+    Structural rules (unique names and marker ids, markers attached to a pole or window) are
+    checked on construction; the layout rules (everything inside the bounds and windows and wall
+    markers inside their walls) by :func:`layout_problems`, which :func:`load_arena` applies.
+    """
+
     name: str
     description: str = ""
     bounds: Bounds
@@ -275,5 +297,121 @@ class Arena(StrictModel):
         return self.pads[drone_index]
 
 
+MARKER_ON_WALL_TOLERANCE_M = 0.05
+"""How far a window's marker may sit off its wall's face (m): markers are glued on the surface."""
+
+
+def _inside_bounds(bounds: Bounds, x: float, y: float) -> bool:
+    return bounds.x_min <= x <= bounds.x_max and bounds.y_min <= y <= bounds.y_max
+
+
+def _fmt_xy(x: float, y: float) -> str:
+    return f"({x:g}, {y:g})"
+
+
+def layout_problems(arena: Arena) -> list[tuple[str, str]]:
+    """What is placed where it cannot be: a list of (key path, reason), empty when all is well.
+
+    Checked: wall ends, pole centres, markers, pads, landing spots and named points inside the
+    bounds (x, y, metres; on the boundary counts as inside); window openings below their wall's
+    height; markers of a window on that window's wall (along it, within its thickness plus
+    ``MARKER_ON_WALL_TOLERANCE_M`` of its centre line, between the floor and its height) and
+    markers below the ceiling. Key paths use the file's keys: ``poles[3] (P4).center``.
+    """
+    b = arena.bounds
+    out: list[tuple[str, str]] = []
+    box = f"x {b.x_min:g}..{b.x_max:g}, y {b.y_min:g}..{b.y_max:g} m"
+
+    def outside(key: str, what: str, x: float, y: float) -> None:
+        if not _inside_bounds(b, x, y):
+            out.append((key, f"{what} {_fmt_xy(x, y)} is outside the bounds ({box})"))
+
+    window_wall: dict[str, Wall] = {}
+    for i, wall in enumerate(arena.walls):
+        key = f"walls[{i}] ({wall.name})"
+        outside(f"{key}.start", "the wall's start", *wall.start)
+        outside(f"{key}.end", "the wall's end", *wall.end)
+        for j, window in enumerate(wall.windows):
+            window_wall[window.name] = wall
+            if window.top_m > wall.height_m:
+                out.append(
+                    (
+                        f"{key}.windows[{j}] ({window.name}).top_m",
+                        f"the window's top {window.top_m:g} m is above the wall's height "
+                        f"{wall.height_m:g} m",
+                    )
+                )
+    for i, pole in enumerate(arena.poles):
+        outside(f"poles[{i}] ({pole.name}).center", "the pole's centre", *pole.center)
+    for i, marker in enumerate(arena.markers):
+        key = f"markers[{i}] ({marker.id})"
+        outside(f"{key}.x", "the marker", marker.x, marker.y)
+        if not 0.0 <= marker.z <= b.ceiling_m:
+            out.append(
+                (
+                    f"{key}.z",
+                    f"the marker's z {marker.z:g} m is not between the floor "
+                    f"and the {b.ceiling_m:g} m ceiling",
+                )
+            )
+        host = window_wall.get(marker.on)
+        if host is None:
+            continue
+        ux, uy = host.direction
+        dx, dy = marker.x - host.start[0], marker.y - host.start[1]
+        along, across = dx * ux + dy * uy, abs(-dx * uy + dy * ux)
+        limit = host.thickness_m / 2.0 + MARKER_ON_WALL_TOLERANCE_M
+        if not (0.0 <= along <= host.length_m and across <= limit and marker.z <= host.height_m):
+            out.append(
+                (
+                    f"{key}.x",
+                    f"marker {marker.id} is on {marker.on!r} but {_fmt_xy(marker.x, marker.y)} "
+                    f"z {marker.z:g} m is not on its wall {host.name!r} (within {limit:g} m of "
+                    f"the wall's centre line, along its {host.length_m:.2f} m, below its "
+                    f"{host.height_m:g} m height)",
+                )
+            )
+    for i, pad in enumerate(arena.pads):
+        outside(f"pads[{i}] ({pad.name})", "the pad", pad.x, pad.y)
+    if arena.landing_zone is not None:
+        for i, spot in enumerate(arena.landing_zone.spots):
+            outside(f"landing_zone.spots[{i}]", "the landing spot", *spot)
+    for name, point in arena.points.items():
+        outside(f"points.{name}", "the point", *point)
+    return out
+
+
 def load_arena(path: Path | str) -> Arena:
-    return load_model(Arena, Path(path))
+    """Load and check an arena TOML file.
+
+    Parameters
+    ----------
+    path
+        The arena file (UTF-8 TOML, see ``arenas/imav2013.toml`` for a documented example).
+
+    Returns
+    -------
+    Arena
+        The arena; lengths in metres, angles in degrees as in the file.
+
+    Raises
+    ------
+    UsageError
+        The file is missing, not a regular file or too large (exit 2).
+    ConfigError
+        The file is not UTF-8 TOML, a key is unknown or has a bad value, or the layout is wrong
+        (see :func:`layout_problems`); the error names the file and the key path.
+    """
+    arena = load_model(Arena, Path(path), "arena file")
+    problems = layout_problems(arena)
+    if problems:
+        key, reason = problems[0]
+        message = reason + "".join(f"\n  also {k}: {r}" for k, r in problems[1:10])
+        if len(problems) > 10:
+            message += f"\n  and {len(problems) - 10} more"
+        raise ConfigError(
+            message,
+            SourceLocation(str(path), key=key),
+            hint="everything must lie inside [bounds], and a window's markers on its wall",
+        )
+    return arena

@@ -16,7 +16,7 @@ from imavctl.cli.common import cli_errors, stderr, stdout
 from imavctl.dsl.compiler import CompileResult, compile_mission
 from imavctl.dsl.diagnostics import render
 from imavctl.dsl.summary import MissionSummary, format_duration, summarize
-from imavctl.errors import SourceLocation, UsageError
+from imavctl.errors import UsageError
 
 
 def _print_diagnostics(result: CompileResult) -> None:
@@ -89,12 +89,12 @@ def validate(
     """Check a mission: syntax, names, arena geometry, task order. Exit 0 valid, 1 findings, 2 usage."""
     if emit is not None and emit != "graph":
         raise UsageError(f"unknown --emit value {emit!r}", hint="the only value is --emit graph")
-    if not mission.exists():
-        raise UsageError("mission file not found", SourceLocation(str(mission)))
-    if mission.is_dir():
-        raise UsageError("is a directory, not a mission file", SourceLocation(str(mission)))
     result = compile_mission(mission, arena_path=arena)
-    summary = summarize(result.graph, result.arena) if result.valid and result.arena else None
+    summary = (
+        summarize(result.graph, result.arena)
+        if result.valid and result.graph is not None and result.arena is not None
+        else None
+    )
     if as_json:
         doc = {
             "file": result.file,

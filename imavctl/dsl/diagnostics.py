@@ -31,6 +31,7 @@ CODES: dict[str, tuple[Severity, str]] = {
     "E204": ("error", "tolerance out of range"),
     "E205": ("error", "offline timeout or grace out of range"),
     "E206": ("error", "cruise speed out of range"),
+    "E207": ("error", "the mission's durations add up to more than a mission may last"),
     "E301": ("error", "point outside the arena bounds"),
     "E302": ("error", "point inside an obstacle (inflated by the drone's footprint)"),
     "E303": ("error", "leg crosses a wall where the drone cannot pass"),
@@ -85,6 +86,17 @@ class Diagnostic:
         if self.span is None:
             return self.file or "<mission>"
         return f"{self.file or '<mission>'}:{self.span.line}:{self.span.col}"
+
+
+EXCERPT_CHARS = 40
+"""Messages quote at most this many characters of a name or number from the mission."""
+
+
+def excerpt(text: str, limit: int = EXCERPT_CHARS) -> str:
+    """``text`` cut to ``limit`` characters (with '...' when cut), control characters escaped."""
+    if len(text) > limit:
+        text = text[: limit - 3] + "..."
+    return "".join(ch if ch.isprintable() else f"\\u{ord(ch):04x}" for ch in text)
 
 
 def sort_key(d: Diagnostic) -> tuple[int, int, str]:

@@ -91,7 +91,7 @@ class _IndentPostLexer:
                         end_column=col + 1,
                     )
                 if indent != levels[-1]:
-                    raise _IndentError(line, 1, col)
+                    raise _IndentError(line or 1, 1, col)
         while len(levels) > 1:
             levels.pop()
             line = (last.end_line or 1) if last is not None else 1
@@ -352,7 +352,7 @@ def _number(text: str) -> float:
 
 
 def _quantity(tree: Tree) -> ast.Quantity:
-    num: Token = tree.children[0]
+    num = tree.children[0]
     value = _number(str(num))
     raw = str(num)
     span = _span_tree(tree)
@@ -376,7 +376,8 @@ def _point(tree: Tree) -> ast.PointLit:
 def _target(node: Tree) -> ast.Target:
     if node.data == "point":
         return _point(node)
-    tok: Token = node.children[0]
+    tok = node.children[0]
+    assert isinstance(tok, Token)
     return ast.NameRef(str(tok), _span_tok(tok))
 
 
@@ -403,6 +404,7 @@ def _statement(node: Tree) -> ast.Statement:
     ch = node.children
     if kind == "header":
         mission, arena = ch[0], ch[1]
+        assert isinstance(mission, Token) and isinstance(arena, Token)
         return ast.Header(
             str(mission)[1:-1], str(arena)[1:-1], span, _span_tok(mission), _span_tok(arena)
         )
@@ -411,6 +413,7 @@ def _statement(node: Tree) -> ast.Statement:
         return ast.Setting(name, tuple(_quantity(c) for c in ch if isinstance(c, Tree)), span)
     if kind == "point_def":
         name_tok = ch[0]
+        assert isinstance(name_tok, Token) and isinstance(ch[1], Tree)
         return ast.PointDef(str(name_tok), _point(ch[1]), span, _span_tok(name_tok))
     if kind == "take_off":
         return ast.TakeOff(span)

@@ -1,0 +1,129 @@
+"""Leg checks: every waypoint against the arena, every leg between them flyable.
+
+The first leg is checked from every pad (each drone takes off from its own), the next ones from
+the previous point, at the take-off height first; a laps block also checks its closing leg (the
+last waypoint back to the first) and the spacing of consecutive lap waypoints (W504).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from imavctl.arena.model import Arena
+from imavctl.dsl.checks import LegProblem, PointChecker, check_leg_reachable, fmt_xy
+from imavctl.dsl.context import Context
+from imavctl.dsl.tasks import Flight, Resolved
+
+LegCheck = Callable[..., LegProblem | None]
+XYZ = tuple[float, float, float]
+
+
+class _Legs:
+    def __init__(self, ctx: Context, arena: Arena, leg_check: LegCheck):
+        self.ctx, self.arena, self.leg_check = ctx, arena, leg_check
+        self.reported: set[tuple] = set()
+        self.checker = PointChecker(arena)
+        self._keep_out_m: float | None = None
+        self._cache: dict[tuple[float, float, float, float, float], LegProblem | None] = {}
+
+    def keep_out_m(self) -> float:
+        if self._keep_out_m is None:
+            from imavctl.planning import PlannerConfig
+
+            drone = self.arena.drone
+            self._keep_out_m = PlannerConfig().keepout_m(
+                drone.inflation_radius_m, drone.neighbour_radius_m
+            )
+        return self._keep_out_m
+
+    def lap_spacing(self, previous: Resolved, item: Resolved) -> None:
+        """W504: lap waypoints nearer than the drone keep-out block each other in a swarm."""
+        gap = math.dist(previous.xyz[:2], item.xyz[:2])
+        if gap <= 1e-6:
+            return
+        keep_out = self.keep_out_m()
+        if gap < keep_out:
+            self.ctx.report(
+                "W504",
+                f"this lap waypoint is {gap:.2f} m from the previous one, nearer than the "
+                f"{keep_out:.2f} m the planner keeps between drones: with several drones, a drone "
+                "on one waypoint makes the next drone wait",
+                item.span,
+                f"space lap waypoints more than {keep_out:.2f} m apart (fine for a single drone)",
+            )
+
+    def leg(
+        self, start: XYZ, end: Resolved, closing: bool = False, origin: str | None = None
+    ) -> None:
+        z = end.xyz[2] if math.isfinite(end.xyz[2]) else start[2]
+        key = (start[0], start[1], end.xyz[0], end.xyz[1], z)
+        if key in self._cache:  # a repeated leg (laps, repeated gotos): checked once
+            problem = self._cache[key]
+        else:
+            problem = self.leg_check(
+                self.arena, (start[0], start[1]), (end.xyz[0], end.xyz[1]), altitude_m=z
+            )
+            self._cache[key] = problem
+        if problem is None:
+            return
+        seen = (end.span.line, end.span.col, problem.code)
+        if seen in self.reported:
+            return
+        self.reported.add(seen)
+        origin = origin or ("the end of the lap" if closing else "the previous position")
+        message = (
+            f"{problem.message} (leg from {origin} {fmt_xy((start[0], start[1]))} to "
+            f"{fmt_xy((end.xyz[0], end.xyz[1]))})"
+        )
+        self.ctx.report(problem.code, message, end.span, problem.hint)
+
+    def walk(self, flight: Flight) -> None:
+        arena = self.arena
+        pad = arena.pads[0]
+        pos: XYZ = (pad.x, pad.y, arena.drone.take_off_height_m)
+        lap_first: Resolved | None = None
+        lap_last: Resolved | None = None
+        in_lap = False
+        first_move = True
+        for item in flight:
+            if item == "laps-start":
+                lap_first, lap_last, in_lap = None, None, True
+                continue
+            if item == "laps-end":
+                if lap_first is not None and lap_last is not None and lap_first is not lap_last:
+                    self.leg(lap_last.xyz, lap_first, closing=True)
+                    self.lap_spacing(lap_last, lap_first)
+                lap_first, lap_last, in_lap = None, None, False
+                continue
+            if isinstance(item, str):
+                continue
+            if item.keep_xy:
+                pos = (pos[0], pos[1], item.xyz[2])
+                continue
+            xy = (item.xyz[0], item.xyz[1])
+            z = item.xyz[2] if math.isfinite(item.xyz[2]) else pos[2]
+            problem = self.checker.check(xy)
+            key = (item.span.line, item.span.col)
+            if problem is not None and key not in self.reported:
+                self.reported.add(key)
+                self.ctx.report(problem.code, problem.message, item.span, problem.hint)
+            elif problem is None:
+                self.leg(pos, item)
+                if first_move:  # every drone flies its first leg from its own pad
+                    for k, other in enumerate(arena.pads[1:], start=2):
+                        self.leg((other.x, other.y, pos[2]), item, origin=f"pad {k} ({other.name})")
+            first_move = False
+            if in_lap and lap_last is not None:
+                self.lap_spacing(lap_last, item)
+            pos = (xy[0], xy[1], z)
+            if lap_first is None:
+                lap_first = item
+            lap_last = item
+
+
+def check_legs(
+    ctx: Context, arena: Arena, flight: Flight, leg_check: LegCheck = check_leg_reachable
+) -> None:
+    """Report E301/E302 for waypoints, the leg check's findings for legs, W504 for laps."""
+    _Legs(ctx, arena, leg_check).walk(flight)

@@ -1,0 +1,192 @@
+"""Statements to tasks: points, gotos, climbs, hovers, sleeps, laps and land.
+
+Besides the tasks, ``build_tasks`` returns the resolved waypoints in flight order for the leg
+checks (imavctl/dsl/legs.py); the strings "laps-start"/"laps-end" delimit a lap's body.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from imavctl.dsl import ast
+from imavctl.dsl.context import Context, to_span
+from imavctl.dsl.names import resolve_look, resolve_point
+from imavctl.dsl.settings import is_task
+from imavctl.dsl.taskgraph import (
+    GotoTask,
+    HoverTask,
+    LandTask,
+    LapsTask,
+    SleepTask,
+    TakeOffTask,
+    Task,
+)
+
+
+@dataclass
+class Resolved:
+    """A waypoint with coordinates resolved (metres; z nan = keep the altitude), for the legs."""
+
+    xyz: tuple[float, float, float]
+    span: ast.SrcSpan
+    keep_xy: bool = False
+
+
+Flight = list[Resolved | str]
+
+
+def collect_points(ctx: Context, stmts: list[ast.Statement]) -> None:
+    """The mission's ``point NAME = (x, y[, z])`` definitions into ``ctx.points`` (E105 twice)."""
+    poles = {p.name for p in ctx.arena.poles} if ctx.arena else set()
+    for s in stmts:
+        if not isinstance(s, ast.PointDef):
+            continue
+        if s.name in ctx.points:
+            prev = ctx.points[s.name][0]
+            ctx.report(
+                "E105",
+                f"point '{s.name}' is defined twice (first on line {prev.span.line})",
+                s.name_span,
+                "give each point its own name",
+            )
+            continue
+        if s.name in poles:
+            ctx.report(
+                "E105",
+                f"'{s.name}' is already the name of a pole",
+                s.name_span,
+                "choose another name for the point",
+            )
+            continue
+        p = s.point
+        ok = ctx.finite(p.x, "coordinate") & ctx.finite(p.y, "coordinate")
+        z = None
+        if p.z is not None:
+            z = ctx.altitude(p.z, "the point's altitude")
+            ok = ok and z is not None
+        if ok:
+            ctx.points[s.name] = (s, (p.x.value, p.y.value, z))
+        else:
+            ctx.points[s.name] = (s, (0.0, 0.0, None))
+            ctx.bad_points.add(s.name)
+
+
+def goto_task(ctx: Context, s: ast.Goto, task_id: int, flight: Flight) -> GotoTask | None:
+    xyz, name = resolve_point(ctx, s.target)
+    if name is not None and name in ctx.bad_points:
+        xyz = None
+    look = resolve_look(ctx, s.look)
+    if xyz is None or look is None:
+        return None
+    z = xyz[2] if xyz[2] is not None else ctx.altitude_m
+    flight.append(Resolved((xyz[0], xyz[1], z), s.target.span))
+    return GotoTask(
+        id=task_id,
+        span=to_span(s.span),
+        label=ctx.line_label(s.span),
+        target=(xyz[0], xyz[1], z),
+        point_name=name,
+        look_at=look,
+    )
+
+
+def _laps(ctx: Context, s: ast.Laps, laps_id: int, flight: Flight) -> LapsTask | None:
+    budget = ctx.duration(s.budget, "laps time budget")
+    body: list[GotoTask] = []
+    flight.append("laps-start")
+    ok = budget is not None
+    for k, wp in enumerate(s.body):
+        task = goto_task(ctx, wp, laps_id * 1000 + k + 1, flight)
+        if task is None:
+            ok = False
+        else:
+            body.append(task)
+    flight.append("laps-end")
+    if not ok or not body or budget is None:
+        return None
+    return LapsTask(
+        id=laps_id,
+        span=to_span(s.span),
+        label=ctx.line_label(s.head_span),
+        budget_s=budget,
+        body=body,
+    )
+
+
+def _land(ctx: Context, s: ast.Land, task_id: int, flight: Flight) -> LandTask | None:
+    look = resolve_look(ctx, s.look)
+    spots: list[tuple[float, float]] = []
+    arena = ctx.arena
+    if s.in_zone and arena is not None:
+        if arena.landing_zone is None:
+            ctx.report(
+                "E305",
+                f"arena '{arena.name}' has no landing zone",
+                s.span,
+                "use plain `land` to land where the drone is",
+            )
+        else:
+            spots = list(arena.landing_zone.spots)
+            flight.append(Resolved((spots[0][0], spots[0][1], math.nan), s.span))
+    hover_s: float | None = 0.0
+    if s.hover_before is not None:
+        hover_s = ctx.duration(s.hover_before, "hover time before landing")
+    if look is None or hover_s is None:
+        return None
+    return LandTask(
+        id=task_id,
+        span=to_span(s.span),
+        label=ctx.line_label(s.span),
+        in_zone=s.in_zone,
+        spots=spots,
+        look_at=look,
+        hover_before_s=hover_s,
+    )
+
+
+def build_tasks(ctx: Context, stmts: list[ast.Statement]) -> tuple[list[Task], Flight]:
+    """The tasks (ids from 1 in order; a lap's waypoints are ``1000 * lap id + k``) and the flight."""
+    tasks: list[Task] = []
+    flight: Flight = []
+    next_id = 1
+    for s in stmts:
+        if not is_task(s):
+            continue
+        task: Task | None = None
+        if isinstance(s, ast.TakeOff):
+            task = TakeOffTask(id=next_id, span=to_span(s.span), label=ctx.line_label(s.span))
+            flight.append("take-off")
+        elif isinstance(s, ast.Goto):
+            task = goto_task(ctx, s, next_id, flight)
+        elif isinstance(s, ast.Climb):
+            alt = ctx.altitude(s.altitude, "climb altitude")
+            look = resolve_look(ctx, s.look)
+            if alt is not None and look is not None:
+                pad = ctx.arena.pads[0] if ctx.arena else None
+                xy = (pad.x, pad.y) if pad else (0.0, 0.0)
+                task = GotoTask(
+                    id=next_id,
+                    span=to_span(s.span),
+                    label=ctx.line_label(s.span),
+                    target=(xy[0], xy[1], alt),
+                    look_at=look,
+                    keep_xy=True,
+                )
+                flight.append(Resolved((math.nan, math.nan, alt), s.altitude.span, keep_xy=True))
+        elif isinstance(s, (ast.Hover, ast.Sleep)):
+            verb = "hover" if isinstance(s, ast.Hover) else "sleep"
+            d = ctx.duration(s.duration, f"{verb} time")
+            if d is not None:
+                cls = HoverTask if verb == "hover" else SleepTask
+                task = cls(
+                    id=next_id, span=to_span(s.span), label=ctx.line_label(s.span), duration_s=d
+                )
+        elif isinstance(s, ast.Laps):
+            task = _laps(ctx, s, next_id, flight)
+        elif isinstance(s, ast.Land):
+            task = _land(ctx, s, next_id, flight)
+        if task is not None:
+            tasks.append(task)
+        next_id += 1
+    return tasks, flight
