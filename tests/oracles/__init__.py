@@ -1,0 +1,1 @@
+"""Independent textbook implementations the production kernels are compared with."""
