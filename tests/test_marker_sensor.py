@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imavctl.geometry import compose, inverse, pose_difference
 from imavctl.platform.camera import CameraModel
@@ -136,10 +138,6 @@ def test_seeded_and_blur_dropout(sensor):
     ]
     # Drop probability at 2.5 rad/s is (2.5 - 1.5) / (3.5 - 1.5) = 0.5 of 4 markers.
     assert np.mean(kept) == pytest.approx(2.0, abs=0.4)
-
-
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st
 
 
 @settings(max_examples=60, deadline=None)
@@ -298,13 +296,12 @@ def test_camera_to_drone_marker_equals_the_homogeneous_product():
     import cv2
 
     from imavctl.geometry import matrix_to_pose
-    from imavctl.platform.camera import R_MARKER_CVMARKER
-    from imavctl.sim.marker_sensor import camera_to_drone_marker
+    from imavctl.platform.camera import R_MARKER_CVMARKER, camera_to_drone_marker
 
     cam = CameraModel()
     rng = np.random.default_rng(2)
     for _ in range(500):
-        rvec, tvec = rng.normal(0, 1.5, 3), [*rng.uniform(-3, 3, 3), 0, 0, 3]
+        rvec, tvec = rng.normal(0, 1.5, 3), rng.uniform(-3, 3, 3) + np.array([0.0, 0.0, 3.0])
         t_cm = np.eye(4)
         t_cm[:3, :3] = cv2.Rodrigues(rvec.reshape(3, 1))[0] @ R_MARKER_CVMARKER.T
         t_cm[:3, 3] = tvec

@@ -13,12 +13,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from imavctl.platform.camera import CameraModel
-from imavctl.sim.marker_sensor import (
-    GeometricMarkerSensor,
-    _drone_markers_kernel,
+from imavctl.geometry import matrix_to_pose
+from imavctl.platform.camera import (
+    R_MARKER_CVMARKER,
+    CameraModel,
     camera_to_drone_marker,
+    pnp_to_drone_markers,
 )
+from imavctl.sim.marker_sensor import GeometricMarkerSensor
 
 
 @pytest.fixture(scope="module")
@@ -184,7 +186,7 @@ def test_kernel_takes_any_pose_and_occluder_form(sensor):
     assert sensor.visible_mask(pose, strided)[0].sum() == 0  # the sphere hides all four
 
 
-def test_drone_marker_kernel_equals_camera_to_drone_marker_and_cv2_rodrigues():
+def test_pnp_to_drone_markers_equals_cv2_rodrigues_and_the_homogeneous_product():
     cam = CameraModel()
     t_bc = np.ascontiguousarray(cam.T_body_camera_matrix)
     rng = np.random.default_rng(4)
@@ -195,15 +197,18 @@ def test_drone_marker_kernel_equals_camera_to_drone_marker_and_cv2_rodrigues():
         np.array([math.pi, 0.0, 0.0]),
         np.array([0.0, 0.0, -3.0]),
     ]
-    tvecs = [[*rng.uniform(-3, 3, 3), 0, 0, 3] for _ in rvecs]
-    out = _drone_markers_kernel(
+    tvecs = [rng.uniform(-3, 3, 3) + np.array([0.0, 0.0, 3.0]) for _ in rvecs]
+    out = pnp_to_drone_markers(
         np.stack([np.stack([r, t]) for r, t in zip(rvecs, tvecs)]).reshape(-1, 2, 3, 1), t_bc
     )
     assert out.shape == (len(rvecs), 7)
     for rvec, tvec, got in zip(rvecs, tvecs, out):
-        ref = camera_to_drone_marker(cam, rvec, tvec, t_bc)
+        t_cm = np.eye(4)
+        t_cm[:3, :3] = cv2.Rodrigues(np.reshape(rvec, (3, 1)))[0] @ R_MARKER_CVMARKER.T
+        t_cm[:3, 3] = tvec
+        ref = matrix_to_pose(t_bc @ t_cm)
         np.testing.assert_allclose(got[:3], ref[:3], rtol=0, atol=1e-12)
-        # angles to 1e-12 except at the +-pi wrap of yaw/roll (the same angle)
+        # angles to 1e-11 except at the +-pi wrap of yaw/roll (the same angle)
         d = (got[3:6] - ref[3:]) % (2 * math.pi)
         np.testing.assert_allclose(np.minimum(d, 2 * math.pi - d), 0.0, atol=1e-11)
         assert got[6] == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)

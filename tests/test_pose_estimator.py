@@ -22,8 +22,8 @@ from imavctl.agent.pose_estimator import OdometryConfig, PoseEstimator
 from imavctl.arena.model import Pad
 from imavctl.geometry import wrap_angle
 from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
-from imavctl.platform.sim_driver import SimDriver
 from imavctl.sim.config import SensorNoise, SimConfig
+from imavctl.sim.driver import SimDriver
 from imavctl.sim.world import World
 
 SCRIPT = [

@@ -10,7 +10,7 @@ import pytest
 from imavctl.errors import ConfigError
 from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.platform.driver import Driver
-from imavctl.platform.sim_driver import SimDriver
+from imavctl.sim.driver import SimDriver
 from imavctl.sim.world import World
 
 DT = 1.0 / 200.0
@@ -125,7 +125,7 @@ def test_sim_driver_link_fault_drops_navdata_and_commands(imav_arena):
 
 
 def test_camera_occluders_are_the_other_airborne_drones_in_index_order(imav_arena):
-    from imavctl.platform.sim_camera import SimCamera
+    from imavctl.sim.camera import SimCamera
 
     world = World(imav_arena, 5, 3)
     for i in (0, 2, 3):

@@ -9,9 +9,9 @@ from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl
 from imavctl.comms.zenoh_bus import key, open_session
 from imavctl.messages import DroneCommand, FlightMode, MarkerObservations, ModeCommand, Navdata
-from imavctl.platform.zenoh_driver import ZenohDriver
 from imavctl.runtime.realtime import WorldClockFollower
 from imavctl.runtime.world_server import NAVDATA_HZ, WorldServer
+from imavctl.runtime.zenoh_driver import ZenohDriver
 
 
 def _free_port() -> int:
@@ -51,13 +51,14 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
         pump(3.0, lambda: (control.put(codec.encode(WorldControl("start"))), server.running)[1])
         assert server.running
         driver.send_mode(ModeCommand.TAKE_OFF)
-        t_start = time.monotonic()
-        pump(3.0)
-        elapsed = time.monotonic() - t_start
-        # navdata flows at ~30 Hz of world time (tolerance: scheduling on a busy machine)
-        assert driver.navdata_received >= 0.6 * NAVDATA_HZ * elapsed, (
+        world_start_s = server.world.time_s
+        # navdata flows (the deadline only catches a hang), at most 30 Hz of world time
+        pump(60.0, lambda: driver.navdata_received >= 45)
+        assert driver.navdata_received >= 45
+        world_elapsed_s = server.world.time_s - world_start_s
+        assert driver.navdata_received <= NAVDATA_HZ * world_elapsed_s + 2, (
             driver.navdata_received,
-            elapsed,
+            world_elapsed_s,
         )
         navdata = driver.navdata()
         assert isinstance(navdata, Navdata)

@@ -21,9 +21,12 @@ import cv2
 import numpy as np
 
 from imavctl.messages import MarkerObservation, MarkerObservations
-from imavctl.platform.camera import CameraModel, marker_object_points
-from imavctl.sim.camera_render import DEFAULT_DICTIONARY
-from imavctl.sim.marker_sensor import camera_to_drone_marker
+from imavctl.platform.camera import (
+    ARUCO_DICTIONARY,
+    CameraModel,
+    camera_to_drone_marker,
+    marker_object_points,
+)
 
 
 class MarkerDetector:
@@ -31,7 +34,7 @@ class MarkerDetector:
         self,
         camera: CameraModel,
         marker_size_m: float = 0.253,
-        dictionary: int = DEFAULT_DICTIONARY,
+        dictionary: int = ARUCO_DICTIONARY,
         sizes_by_id: dict[int, float] | None = None,
         valid_ids: set[int] | None = None,
         undistort: bool = False,

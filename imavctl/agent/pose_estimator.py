@@ -30,8 +30,7 @@ from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import wrap_angle, wrap_angle_scalar_k
 from imavctl.jit import njit, warmup
 from imavctl.messages import DroneCommand, FlightMode, Navdata, OdometryEstimate, Pose6
-from imavctl.platform.ardrone import DriverLimits, VehicleModel
-from imavctl.sim.dynamics import (
+from imavctl.platform.ardrone import (
     PITCH,
     ROLL,
     VX,
@@ -41,6 +40,8 @@ from imavctl.sim.dynamics import (
     YAW,
     YAW_ACC,
     YAW_RATE,
+    DriverLimits,
+    VehicleModel,
     X,
     Y,
     Z,

@@ -93,6 +93,41 @@ class VehicleModel(StrictModel):
         return (-self.ci + math.sqrt(self.ci * self.ci + 4.0 * thrust)) / 2.0
 
 
+# State layout of the identified model, shared by the simulator (which integrates it) and the
+# odometry EKF (which predicts with it). Pose first, so state[:6] is (x, y, z, yaw, pitch, roll);
+# the linear channels (z .. yaw_acc) are contiguous so one matrix product advances them all.
+X, Y, Z, YAW, PITCH, ROLL, VZ, VZ_ACC, YAW_RATE, YAW_ACC, VX, VY = range(12)
+N_STATE = 12
+
+
+def first_order_zoh(pole_per_s: float, dt_s: float) -> float:
+    """a in ``y1 = a y0 + (1 - a) r`` for ``y' = pole (r - y)`` with r held over dt."""
+    return math.exp(-pole_per_s * dt_s)
+
+
+def second_order_zoh(wn: float, zeta: float, dt_s: float) -> tuple[float, ...]:
+    """Exact ZOH step of ``y'' + 2 zeta wn y' + wn^2 y = wn^2 r`` and of its integral q.
+
+    Returns (p00, p01, p10, p11, g0, g1, qy, qyd, qr): ``[y, y']1 = P [y, y']0 + g r`` and
+    ``q1 = q0 + qy y0 + qyd y'0 + qr r``. The integral uses the ODE integrated over the step,
+    ``int y = r dt - (dy' + 2 zeta wn dy) / wn^2``, so it is exact too. Underdamped only.
+    """
+    sigma = zeta * wn
+    wd = wn * math.sqrt(1.0 - zeta * zeta)
+    e = math.exp(-sigma * dt_s)
+    c, s = math.cos(wd * dt_s), math.sin(wd * dt_s)
+    p00 = e * (c + sigma / wd * s)
+    p01 = e * s / wd
+    p10 = -e * wn * wn / wd * s
+    p11 = e * (c - sigma / wd * s)
+    g0, g1 = 1.0 - p00, -p10
+    w2 = wn * wn
+    qy = -(p10 + 2.0 * sigma * (p00 - 1.0)) / w2
+    qyd = -((p11 - 1.0) + 2.0 * sigma * p01) / w2
+    qr = dt_s - (g1 + 2.0 * sigma * g0) / w2
+    return p00, p01, p10, p11, g0, g1, qy, qyd, qr
+
+
 class DriverLimits(StrictModel):
     """AR Drone driver settings (ref 6.5, ardrone_indoors.launch): the references are clamped here."""
 

@@ -25,9 +25,9 @@ from imavctl.arena.model import Arena
 from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.dsl.taskgraph import TaskGraph
 from imavctl.messages import FlightMode, ModeCommand
-from imavctl.platform.sim_camera import CameraDriver, CameraMode, SimCamera
-from imavctl.platform.sim_driver import SimDriver
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
+from imavctl.sim.camera import CameraDriver, CameraMode, SimCamera
+from imavctl.sim.driver import SimDriver
 from imavctl.sim.world import World
 
 REPORT_SCHEMA_VERSION = 1

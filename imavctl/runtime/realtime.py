@@ -128,7 +128,7 @@ class AgentProcess:
     def run(self) -> int:
         from imavctl.agent.agent import Agent, AgentConfig
         from imavctl.dsl.compiler import load_mission
-        from imavctl.platform.zenoh_driver import ZenohDriver
+        from imavctl.runtime.zenoh_driver import ZenohDriver
 
         o = self.options
         graph, arena = load_mission(o.mission, o.arena)

@@ -73,8 +73,8 @@ class WorldServer:
         faults: list | None = None,
     ):
         from imavctl.analysis.metrics import SwarmMetrics
-        from imavctl.platform.sim_camera import SimCamera
-        from imavctl.platform.sim_driver import SimDriver
+        from imavctl.sim.camera import SimCamera
+        from imavctl.sim.driver import SimDriver
         from imavctl.sim.world import World
 
         self.session = session

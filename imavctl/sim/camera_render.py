@@ -6,8 +6,7 @@ rectangles between their silhouette lines, and every marker facing the camera wa
 with cv2.warpPerspective (only its bounding box). The marker texture is
 cv2.aruco.generateImageMarker with a one-cell white quiet zone; ``size_m`` is the black square.
 
-Dictionary: DICT_ARUCO_ORIGINAL (5x5 bits, 1024 ids), the dictionary of the ArUco 1.x library the
-original droneArucoEye used; it covers the reference's ids 0-100.
+Dictionary: imavctl.platform.camera.ARUCO_DICTIONARY, the one the detector decodes.
 
 Occlusion order (painter's algorithm, far to near): items on the far side of a wall (the segment
 camera -> item crosses a wall line) first, then the walls, then the near items; inside each group by
@@ -28,9 +27,8 @@ import numpy as np
 from imavctl.arena.model import Arena
 from imavctl.geometry import Array, pose_to_matrix
 from imavctl.messages import Pose6
-from imavctl.platform.camera import CameraModel, marker_corners_in_marker_frame
+from imavctl.platform.camera import ARUCO_DICTIONARY, CameraModel, marker_corners_in_marker_frame
 
-DEFAULT_DICTIONARY = cv2.aruco.DICT_ARUCO_ORIGINAL
 NEAR_M = 0.05
 SHADE_BACKGROUND = 185
 SHADE_FLOOR = 75
@@ -59,7 +57,7 @@ class CameraRenderer:
         self,
         arena: Arena,
         camera: CameraModel,
-        dictionary: int = DEFAULT_DICTIONARY,
+        dictionary: int = ARUCO_DICTIONARY,
         exposure_s: float = 0.01,
         pixel_noise: float = 2.0,
     ):

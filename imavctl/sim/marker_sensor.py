@@ -34,14 +34,14 @@ from pydantic import Field
 from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
-from imavctl.geometry import Array, euler_zyx, pose_to_matrix
+from imavctl.geometry import Array, pose_to_matrix
 from imavctl.jit import njit, warmup
 from imavctl.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.platform.camera import (
-    R_MARKER_CVMARKER,
     CameraModel,
     marker_corners_in_marker_frame,
     marker_object_points,
+    pnp_to_drone_markers,
 )
 
 
@@ -257,59 +257,6 @@ def _visible_kernel(
 
 
 @njit
-def _drone_markers_kernel(pnp, t_bc):
-    """camera_to_drone_marker for a frame's PnP results pnp (k, 2, 3, 1) (rvec, tvec of each
-    detection): (k, 7) [x, y, z, yaw, pitch, roll, range].
-
-    Rodrigues as OpenCV computes it (R = cos I + (1 - cos) r r^T + sin [r]x, r the unit axis),
-    then T_body_camera T_camera_cvmarker R_cvmarker_marker with 3x3 products and ZYX Euler angles."""
-    out = np.empty((pnp.shape[0], 7))
-    r = np.empty((3, 3))
-    rot = np.empty((3, 3))
-    for k in range(pnp.shape[0]):
-        wx, wy, wz = pnp[k, 0, 0, 0], pnp[k, 0, 1, 0], pnp[k, 0, 2, 0]
-        theta = math.sqrt(wx * wx + wy * wy + wz * wz)
-        if theta < 2.220446049250313e-16:  # DBL_EPSILON, as cv::Rodrigues
-            for i in range(3):
-                for j in range(3):
-                    r[i, j] = 1.0 if i == j else 0.0
-        else:
-            c, s = math.cos(theta), math.sin(theta)
-            c1 = 1.0 - c
-            ax, ay, az = wx / theta, wy / theta, wz / theta
-            r[0, 0], r[0, 1], r[0, 2] = (
-                c + c1 * ax * ax,
-                c1 * ax * ay - s * az,
-                c1 * ax * az + s * ay,
-            )
-            r[1, 0], r[1, 1], r[1, 2] = (
-                c1 * ay * ax + s * az,
-                c + c1 * ay * ay,
-                c1 * ay * az - s * ax,
-            )
-            r[2, 0], r[2, 1], r[2, 2] = (
-                c1 * az * ax - s * ay,
-                c1 * az * ay + s * ax,
-                c + c1 * az * az,
-            )
-        # R_camera_marker = R_camera_cvmarker R_cvmarker_marker; R_cvmarker_marker = R_MARKER_CVMARKER^T
-        # permutes columns: marker x = cv z, y = cv x, z = cv y.
-        for i in range(3):
-            b0, b1, b2 = t_bc[i, 0], t_bc[i, 1], t_bc[i, 2]
-            rot[i, 0] = b0 * r[0, 2] + b1 * r[1, 2] + b2 * r[2, 2]
-            rot[i, 1] = b0 * r[0, 0] + b1 * r[1, 0] + b2 * r[2, 0]
-            rot[i, 2] = b0 * r[0, 1] + b1 * r[1, 1] + b2 * r[2, 1]
-            out[k, i] = (
-                b0 * pnp[k, 1, 0, 0] + b1 * pnp[k, 1, 1, 0] + b2 * pnp[k, 1, 2, 0] + t_bc[i, 3]
-            )
-        out[k, 3] = math.atan2(rot[1, 0], rot[0, 0])
-        out[k, 4] = -math.asin(max(-1.0, min(1.0, rot[2, 0])))
-        out[k, 5] = math.atan2(rot[2, 1], rot[2, 2])
-        out[k, 6] = math.sqrt(out[k, 0] ** 2 + out[k, 1] ** 2 + out[k, 2] ** 2)
-    return out
-
-
-@njit
 def _other_drones_kernel(poses, self_index, radius_m, min_height_m):
     """(K, 4) spheres [x, y, z, r] of the drones other than self_index above min_height_m, in
     index order, from the fleet's (N, >=3) poses."""
@@ -343,22 +290,6 @@ def other_drones_as_spheres(
     return spheres if len(spheres) else None
 
 
-def camera_to_drone_marker(
-    camera: CameraModel, rvec: Array, tvec: Array, t_body_camera: Array | None = None
-) -> Array:
-    """PnP result (OpenCV marker frame in the camera) -> T_drone_marker as a Pose6 array.
-
-    T_body_camera T_camera_marker with 3x3 products instead of 4x4 homogeneous ones (per detection).
-    """
-    r_cam_cv, _ = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))
-    t_bc = camera.T_body_camera_matrix if t_body_camera is None else t_body_camera
-    r_bc = t_bc[:3, :3]
-    rotation = r_bc @ (r_cam_cv @ _R_CVMARKER_MARKER)
-    position = r_bc @ np.asarray(tvec, dtype=float).reshape(3) + t_bc[:3, 3]
-    return np.array([*position.tolist(), *euler_zyx(rotation)])
-
-
-_R_CVMARKER_MARKER: Array = np.ascontiguousarray(R_MARKER_CVMARKER.T)
 _NO_OCCLUDERS: Array = np.zeros((0, 4))
 _IPPE_SQUARE: int = cv2.SOLVEPNP_IPPE_SQUARE
 
@@ -653,7 +584,7 @@ class GeometricMarkerSensor:
                         rvec[:], tvec[:] = r.reshape(3, 1), t.reshape(3, 1)
                     found.append((j, k))
             if found:
-                poses = _drone_markers_kernel(pnp, self._t_bc).tolist()
+                poses = pnp_to_drone_markers(pnp, self._t_bc).tolist()
                 ids = self._id_list
                 for j, k in found:
                     *pose, range_m = poses[j]
@@ -693,5 +624,4 @@ def _warm_up_kernels() -> None:
             np.zeros((1, 4)),
             occluders,
         )
-    _drone_markers_kernel(np.full((2, 2, 3, 1), 0.1), t_bc)
     other_drones_as_spheres(np.zeros((3, 6)), 1, 0.26)
