@@ -3,7 +3,7 @@
 Workload, IMAV 2013 arena, ground truth (both windows open, all poles):
 - ``random``: start/goal pairs uniform over the free space (clearance > inflation + 0.15 m), the
   hard case (many cross the window wall, up to ~22 m);
-- ``mission``: the legs of the IMAV Set A mission (reference Sec. 3.2).
+- ``mission``: the legs of the IMAV Set A mission [ref §3.7].
 Each query places n other drones uniformly within the 5 m neighbourhood of the start, in free space,
 not covering the start or the goal (a covered goal is a 'wait', which costs nothing).
 A replan is one ``plan_path`` call (connections, drone re-cost, A*, shortcuts), what
@@ -89,6 +89,7 @@ def run(quick: bool = False) -> dict:
         t0 = time.perf_counter()
         roadmap = build_roadmap(arena, config.roadmap)
         builds.append(time.perf_counter() - t0)
+    assert roadmap is not None  # the loop runs at least once
     w, k = config.potential_weight, config.potential_sharpness_per_m
     t0 = time.perf_counter()
     static = static_costs(roadmap, ground_truth_elements(arena), w, k)

@@ -149,6 +149,7 @@ def run(quick: bool = False, count: int | None = None) -> dict:
         stderr=subprocess.PIPE,
         text=True,
     )
+    assert echo.stdout is not None and echo.stderr is not None  # both are PIPEs
     try:
         first = echo.stdout.readline()
         if first.strip() != "ready":

@@ -32,7 +32,7 @@ def default_solution():
 
 
 def test_drag_law_steady_speed_matches_reference():
-    # ref 6.2: at 23.7 deg of pitch the steady speed is about 4 m/s
+    # at 23.7 deg of pitch the steady speed is about 4 m/s [ref §5.1]
     p = dict(
         profile_params(BASE),
         pitch_max_cmd=1.0,

@@ -1,5 +1,5 @@
 """Obstacle detector: poles and wall pieces for the planner from the localizer's landmarks (paper
-Sec. 3.3.4, reference Sec. 2.3).
+Sec. 3.3.4, [ref §4.6]).
 
 - Known poles come from the arena (a priori).
 - An unknown pole appears once one of its markers (arena ``Pole.marker_ids``) is mapped. Each
@@ -9,7 +9,7 @@ Sec. 3.3.4, reference Sec. 2.3).
   edge, ``right_marker_ids`` on the to_m edge) is mapped. Edge positions along the wall:
   from = mean(along(left markers)) + offset, to = mean(along(right markers)) - offset, with
   offset = 0.15 m (the original's aruco_width: marker centre to window edge). The same sign is used
-  however many markers of a pair are seen (the original flipped it in two cases, ref 2.3). Known
+  however many markers of a pair are seen (the original flipped it in two cases, [ref §4.6]). Known
   windows are open from the start at their arena extent. Once open, a window stays open; its
   extent follows the latest landmark estimates.
 - Wall pieces: the solid parts of each wall (walls without windows, i.e. nets, are always solid).
@@ -26,7 +26,7 @@ import math
 from imavctl.arena.model import Arena
 from imavctl.messages import Landmark, Obstacles, PoleObstacle, WallPiece
 
-WINDOW_EDGE_OFFSET_M = 0.15  # ref 2.1: aruco_width, window marker centre to the window edge
+WINDOW_EDGE_OFFSET_M = 0.15  # aruco_width, window marker centre to the window edge [ref §3.6]
 REPUBLISH_TOLERANCE_M = 0.05
 
 
@@ -101,7 +101,7 @@ class ObstacleDetector:
     def step(self, now_s: float, landmarks: tuple[Landmark, ...]) -> Obstacles:
         relevant = self._marker_ids
         by_id = {lm.marker_id: lm.pose for lm in landmarks if lm.marker_id in relevant}
-        key = []
+        estimates: list[tuple[tuple[float, float], int] | None] = []
         for name, r, marker_ids in self._unknown_poles:
             # mean of the markers' centre estimates (pole_centre_from_marker), in plain floats
             sx = sy = 0.0
@@ -113,8 +113,10 @@ class ObstacleDetector:
                     sx += pose[0] - r * math.cos(yaw)
                     sy += pose[1] - r * math.sin(yaw)
                     count += 1
-            key.append((self._hysteresis(name, (sx / count, sy / count)), count) if count else None)
-        key = tuple(key)
+            estimates.append(
+                (self._hysteresis(name, (sx / count, sy / count)), count) if count else None
+            )
+        key = tuple(estimates)
         if key != self._poles_key:
             self._poles_key = key
             self._poles = tuple(self._pole_obstacles(key))

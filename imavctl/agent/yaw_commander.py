@@ -1,8 +1,8 @@
-"""Yaw commander: the yaw reference that keeps the camera on the markers (paper Sec. 3.3.6).
+"""Yaw commander: the yaw reference that keeps the camera on the markers (paper Sec. 3.3.7).
 
-Reference Sec. 10: looking at a point (a pole centre) recomputes yaw = atan2(yt - y, xt - x) from
+[ref §4.11] Looking at a point (a pole centre) recomputes yaw = atan2(yt - y, xt - x) from
 the current pose every cycle; a fixed direction passes through; otherwise the last reference is
-held. If a goal has both, the point wins (reference 3.1).
+held. If a goal has both, the point wins [ref §4.1].
 """
 
 from __future__ import annotations

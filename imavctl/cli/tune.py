@@ -47,7 +47,7 @@ def tune_command(
     max_speed: float | None = typer.Option(
         None,
         "--max-speed",
-        help="Optical-flow speed limit in m/s (default 2.0, ref 6.3; lower it for a practical bound).",
+        help="Optical-flow speed limit in m/s (default 2.0, [ref §4.4]; lower it for a practical bound).",
     ),
     exposure: float | None = typer.Option(
         None, "--exposure", help="Camera exposure in s for the blur limits (default 0.010)."
@@ -223,18 +223,20 @@ def _tune(
             "v_at_max); relax them or check the base profile",
         )
     write_profile(result.profile, out)
+    simulated: tuple[dict, dict] | None = None
     if simulate:
-        reports = _simulate_both(
+        simulated = _simulate_both(
             graph, arena_model, base_profile, load_controller_profile(out), simulate
         )
+        reports = simulated
     comparison = compare_with_simulation(result.predicted_default, result.predicted_tuned, *reports)
     safety = None
-    if simulate:
+    if simulated is not None:
         safety = {
             label: {
                 k: r[k] for k in ("completed", "runs", "collisions", "min_obstacle_clearance_m")
             }
-            for label, r in zip(("default", "tuned"), reports)
+            for label, r in zip(("default", "tuned"), simulated)
         }
     if json_out:
         print(
@@ -320,7 +322,7 @@ def _render(result, out: Path) -> None:
     perf = Table(title=f"Predicted by the model ({result.spec['legs_source']})")
     for col in ("metric", "default", "tuned", "change"):
         perf.add_column(col, justify="left" if col == "metric" else "right")
-    rows = [
+    rows: list[tuple[str, str | None, int]] = [
         ("legs / lap time s", "legs_time_s", 2),
         ("mean leg time s", None, 2),
         ("offset-leg time s", "offset_leg_time_s", 2),
@@ -332,12 +334,12 @@ def _render(result, out: Path) -> None:
         ("peak tilt rad", "peak_tilt_rad", 3),
         ("peak yaw rate rad/s", "peak_yaw_rate_radps", 3),
     ]
-    for label, key, digits in rows:
-        if key is None:
+    for label, metric, digits in rows:
+        if metric is None:
             a = sum(d["leg_times_s"]) / max(1, len(d["leg_times_s"]))
             b = sum(t["leg_times_s"]) / max(1, len(t["leg_times_s"]))
         else:
-            a, b = d[key], t[key]
+            a, b = d[metric], t[metric]
         perf.add_row(label, _f(a, digits), _f(b, digits), _pct(a, b))
     stdout.print(perf)
 

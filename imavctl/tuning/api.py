@@ -30,7 +30,9 @@ from imavctl.tuning.problem import (
     solve,
 )
 
-REPRESENTATIVE_LEGS = "representative IMAV 2013 lap (ref 3.2: 8 legs of 4.3 m, 4 corners of 90 deg)"
+REPRESENTATIVE_LEGS = (
+    "representative IMAV 2013 lap (8 legs of 4.3 m, 4 corners of 90 deg; [ref §3.7])"
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,7 +143,7 @@ def _tuned_profile(spec: TuneSpec, values: dict[str, float], key: str) -> dict[s
     base_name = spec.base.get("name", "profile")
     dump["name"] = f"{base_name}-tuned"
     dump["source"] = (
-        f"imavctl tune: IPOPT on the identified AR Drone model (ref 6.2) from base profile '{base_name}', "
+        f"imavctl tune: IPOPT on the identified AR Drone model [ref §5.1] from base profile '{base_name}', "
         f"legs: {spec.legs_source}; yaw rate <= {spec.constraints.yaw_rate_limit_radps:.3f} rad/s, "
         f"speed <= {spec.constraints.speed_limit_mps:.3f} m/s (flow, translational blur), tilt <= {spec.constraints.tilt_max_rad:g} rad, "
         f"cross-track <= {spec.constraints.cross_track_max_m:g} m; inputs sha256 {key[:16]}"

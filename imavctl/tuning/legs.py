@@ -8,12 +8,17 @@ while the yaw re-points by ``yaw_change_deg`` (modelled as a step at the leg's s
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from pydantic import Field
 
 from imavctl.config import FiniteFloat, StrictModel
 
-# Reference Sec. 3.2 (Set A, "vueltas"): waypoint -> pole looked at. Clockwise lap 1.5 m outside
+if TYPE_CHECKING:
+    from imavctl.dsl.taskgraph import TaskGraph
+
+# [ref §3.7] (Set A, "vueltas"): waypoint -> pole looked at. Clockwise lap 1.5 m outside
 # the known-pole square; 4.3 m legs.
 IMAV2013_LAP: list[tuple[tuple[float, float], tuple[float, float]]] = [
     ((-0.3, 1.7), (1.2, 3.2)),
@@ -44,9 +49,9 @@ def _wrap_deg(a: float) -> float:
 
 
 def legs_from_waypoints(
-    points: list[tuple[float, float]],
-    yaws_deg: list[float | None],
-    labels: list[str] | None = None,
+    points: Sequence[tuple[float, float]],
+    yaws_deg: Sequence[float | None],
+    labels: Sequence[str] | None = None,
     start_yaw_deg: float | None = None,
 ) -> list[Leg]:
     """Legs between consecutive waypoints. ``yaws_deg[i]`` is the yaw wanted on arrival at point i
@@ -89,7 +94,7 @@ def imav2013_lap_legs() -> list[Leg]:
     return [leg.model_copy(update={"label": f"lap leg {i + 1}"}) for i, leg in enumerate(legs)]
 
 
-def legs_from_taskgraph(graph: object) -> list[Leg]:
+def legs_from_taskgraph(graph: TaskGraph) -> list[Leg]:
     """Legs between the mission's gotos in order (laps bodies once). Look-at points become yaws."""
     moves = graph.flat_moves()
     pts: list[tuple[float, float]] = []

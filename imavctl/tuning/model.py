@@ -7,14 +7,14 @@ Two implementations of the same discrete-time closed loop (step ``dt``):
 - ``numpy`` rollouts with hard saturations (``leg_rollout_np``, ``yaw_rollout_np``): the independent
   check of a solution and the source of ``predict``.
 
-Plant (reference Sec. 6.2): first-order tilt response per axis, pitch pole 24.607/s with 23.7 deg per
+Plant [ref §5.1]: first-order tilt response per axis, pitch pole 24.607/s with 23.7 deg per
 cmd, roll pole 15.317/s with 25.2 deg per cmd; horizontal acceleration
 ``a = ktr*(g*sin(tilt) - ki*(|v| + ci)*v)`` with ktr 2.0, ki 0.12152, ci 4.0; yaw rate second order
 ``s^2 + 12.821 s + 72.283`` with 93 deg/s per cmd.
 
-Controller (reference Sec. 5, STRAIGHT state of trajectory mode): the position reference is the
+Controller (STRAIGHT state of trajectory mode; [ref §4.3]): the position reference is the
 projection of the pose on the segment, so the along-track feed-forward is the speed plan
-``v = -a*T + sqrt((a*T)^2 + 2*a*s_rem)`` (the positive root of ``v = sqrt(2 a (s_rem - T v))``, ref 5)
+``v = -a*T + sqrt((a*T)^2 + 2*a*s_rem)`` (the positive root of ``v = sqrt(2 a (s_rem - T v))``, [ref §4.3])
 saturated at v_at_max; the cross-track correction is ``-kp*d - kd*d_dot`` saturated at v_ct_max; a
 speed PI turns the velocity error into tilt cmds saturated at pitch_max / roll_max, low-passed with
 alpha = exp(-3 dt / tilt_tr). Yaw: PD on the yaw error saturated at yaw_rate_max.
@@ -29,25 +29,29 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
+if TYPE_CHECKING:
+    from imavctl.agent.controller_profile import ControllerProfile
+
 G_MPS2 = 9.81
-KTR = 2.0  # ref 6.2
-KI_DRAG = 0.0496 * 2.45  # ref 6.2: 0.12152
-CI_DRAG_MPS = 4.0  # ref 6.2
-PITCH_POLE_PER_S = 24.607  # ref 6.2
-ROLL_POLE_PER_S = 15.317  # ref 6.2
+KTR = 2.0  # [ref §5.1]
+KI_DRAG = 0.0496 * 2.45  # 0.12152 [ref §5.1]
+CI_DRAG_MPS = 4.0  # [ref §5.1]
+PITCH_POLE_PER_S = 24.607  # [ref §5.1]
+ROLL_POLE_PER_S = 15.317  # [ref §5.1]
 PITCH_RAD_PER_CMD = math.radians(
     10.0 * 2.3663
-)  # ref 6.2: 10 deg/unit input gain x 2.3663 = 23.7 deg
-ROLL_RAD_PER_CMD = math.radians(10.0 * 2.5185)  # ref 6.2: 25.2 deg
-YAW_WN2 = 72.283  # ref 6.2: s^2 + 12.821 s + 72.283
+)  # 10 deg/unit input gain x 2.3663 = 23.7 deg [ref §5.1]
+ROLL_RAD_PER_CMD = math.radians(10.0 * 2.5185)  # 25.2 deg [ref §5.1]
+YAW_WN2 = 72.283  # s^2 + 12.821 s + 72.283 [ref §5.1]
 YAW_2ZWN = 12.821
-YAW_RADPS_PER_CMD = math.radians(100.0 * 0.92985)  # ref 6.2: ~93 deg/s per unit
-DRIVER_YAW_RADPS_PER_CMD = 1.75  # ref 6.5: control_yaw 1.75 rad/s at cmd 1.0
-DRIVER_TILT_MAX_RAD = 0.21  # ref 6.2: euler_angle_max 0.21 rad
+YAW_RADPS_PER_CMD = math.radians(100.0 * 0.92985)  # ~93 deg/s per unit [ref §5.1]
+DRIVER_YAW_RADPS_PER_CMD = 1.75  # control_yaw 1.75 rad/s at cmd 1.0 [ref §5.2]
+DRIVER_TILT_MAX_RAD = 0.21  # euler_angle_max 0.21 rad [ref §5.2]
 
 # Softness of the smooth saturations used in the casadi rollouts (units of the saturated value).
 SMOOTH_EPS = 0.01
@@ -73,7 +77,7 @@ class ControllerParams:
     speed_tr_s: float
 
     @classmethod
-    def from_profile(cls, profile: object) -> ControllerParams:
+    def from_profile(cls, profile: ControllerProfile) -> ControllerParams:
         p = profile
         return cls(
             v_at_max_mps=p.saturations.v_at_max_mps,

@@ -68,16 +68,16 @@ class TuneConstraints(StrictModel):
         default=None, gt=0, description="overrides the blur-derived limit"
     )
     flow_max_speed_mps: FiniteFloat = Field(
-        default=2.0, gt=0, description="optical-flow validity limit (ref 6.3: 2.0 m/s)"
+        default=2.0, gt=0, description="optical-flow validity limit (2.0 m/s; [ref §4.4])"
     )
     marker_range_min_m: FiniteFloat | None = Field(
         default=1.5,
         gt=0,
-        description="closest marker range in flight (the IMAV lap is 1.5 m outside the poles, ref 3.2); "
+        description="closest marker range in flight (the IMAV lap is 1.5 m outside the poles, [ref §3.7]); "
         "bounds the translational blur fx*v*exposure/range; None = not constrained",
     )
     tilt_max_rad: FiniteFloat = Field(
-        default=M.DRIVER_TILT_MAX_RAD, gt=0, description="driver euler_angle_max (ref 6.2)"
+        default=M.DRIVER_TILT_MAX_RAD, gt=0, description="driver euler_angle_max [ref §5.2]"
     )
     cross_track_max_m: FiniteFloat = Field(
         default=0.24, gt=0, description="arena drone safety_margin_m (IMAV 0.24 m)"
@@ -86,10 +86,10 @@ class TuneConstraints(StrictModel):
         default=0.15, ge=0, description="lateral offset of the offset-leg scenario"
     )
     tolerance_m: FiniteFloat = Field(
-        default=0.4, gt=0, description="move accepted within this per axis (ref 3.2)"
+        default=0.4, gt=0, description="move accepted within this per axis [ref §3.7]"
     )
     yaw_tolerance_deg: FiniteFloat = Field(
-        default=20.0, gt=0, description="yaw accepted within this (ref 3.2)"
+        default=20.0, gt=0, description="yaw accepted within this [ref §3.7]"
     )
 
     @property
@@ -128,7 +128,7 @@ class TuneSpec(StrictModel):
     weights: TuneWeights = TuneWeights()
     free: list[str] = Field(default_factory=lambda: list(DEFAULT_FREE))
     dt_s: FiniteFloat = Field(default=0.05, gt=0, le=0.1)
-    legs_source: str = "representative IMAV 2013 lap (ref 3.2)"
+    legs_source: str = "representative IMAV 2013 lap [ref §3.7]"
 
 
 def profile_params(profile_dump: dict[str, Any]) -> dict[str, float]:
@@ -153,7 +153,7 @@ def profile_params(profile_dump: dict[str, Any]) -> dict[str, float]:
 
 
 def apply_params(profile_dump: dict[str, Any], values: dict[str, float]) -> dict[str, Any]:
-    """A copy of the profile dump with the tuned values written in (vxy_max = v_at + v_ct, ref 5 ratios)."""
+    """A copy of the profile dump with the tuned values written in (vxy_max = v_at + v_ct, [ref §4.3] ratios)."""
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in profile_dump.items()}
     for name, value in values.items():
         section, key, _, _ = TUNABLE[name]
@@ -495,7 +495,7 @@ def solve(spec: TuneSpec) -> SolveOutput:
     ubx = [TUNABLE[nm][3] / s for nm, s in zip(free, scale)]
     gg = ca.vertcat(*g)
     nlp = {"x": z, "f": cost, "g": gg}
-    opts = {
+    opts: dict[str, Any] = {
         "ipopt.print_level": 0,
         "print_time": False,
         "ipopt.sb": "yes",
