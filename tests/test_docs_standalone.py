@@ -148,7 +148,7 @@ PENDING = {
     "imavctl/agent/mission_scheduler.py",
     "imavctl/agent/pose_estimator.py",
     "imavctl/agent/supervisor.py",
-    "imavctl/agent/trajectory_controller.py",
+    "imavctl/agent/trajectory_plan.py",
     "imavctl/agent/trajectory_planner.py",
     "imavctl/messages.py",
     "imavctl/planning/__init__.py",
