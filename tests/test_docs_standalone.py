@@ -157,7 +157,7 @@ PENDING = {
     "imavctl/planning/search.py",
     "imavctl/platform/ardrone.py",
     "imavctl/platform/camera.py",
-    "imavctl/platform/zenoh_driver.py",
+    "imavctl/runtime/zenoh_driver.py",
     "imavctl/runtime/world_server.py",
     "imavctl/sim/README.md",
     "imavctl/sim/config.py",
