@@ -55,7 +55,22 @@ def _key_path(loc: tuple[Any, ...], data: Any) -> str:
 
 
 def validation_to_config_error(exc: ValidationError, file: str, data: Any) -> ConfigError:
-    """Turn a pydantic error into one ConfigError listing every bad key with its reason."""
+    """Turn a pydantic error into one ConfigError listing every bad key with its reason.
+
+    Parameters
+    ----------
+    exc : pydantic.ValidationError
+        The validation failure.
+    file : str
+        The file the data came from (for the error's location).
+    data : Any
+        The parsed data, used to spell key paths (``walls[2].from_m``) with list indices.
+
+    Returns
+    -------
+    ConfigError
+        Located at the first bad key; the message lists every other one ("also ...").
+    """
     lines = []
     for err in exc.errors():
         path = _key_path(tuple(err["loc"]), data)
@@ -74,6 +89,25 @@ def validation_to_config_error(exc: ValidationError, file: str, data: Any) -> Co
 
 
 def read_toml(path: Path, what: str = "file") -> dict[str, Any]:
+    """Read a TOML file safely (regular files only, bounded size, UTF-8).
+
+    Parameters
+    ----------
+    path : Path
+        The file to read.
+    what : str
+        What the file is, for messages ("arena file", "controller profile", ...).
+
+    Returns
+    -------
+    dict
+        The parsed TOML table.
+
+    Raises
+    ------
+    ConfigError
+        Not readable, not UTF-8 (located at the byte), or not valid TOML (line and column).
+    """
     data = read_input_file(path, what)  # regular files only, bounded: never hangs on a FIFO
     try:
         text = data.decode("utf-8")
@@ -99,12 +133,34 @@ def read_toml(path: Path, what: str = "file") -> dict[str, Any]:
 
 
 def load_model(model: type[M], path: Path, what: str = "file") -> M:
-    """Load and validate a TOML file into ``model``; errors name the key path."""
+    """Load and validate a TOML file into ``model``.
+
+    Parameters
+    ----------
+    model : type of StrictModel
+        The pydantic model (unknown keys are rejected, NaN and infinities too).
+    path : Path
+        The TOML file.
+    what : str
+        What the file is, for messages.
+
+    Returns
+    -------
+    StrictModel
+        The validated model.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable or invalid file, or invalid values; the error names the key path.
+    """
     data = read_toml(path, what)
     return parse_model(model, data, str(path))
 
 
 def parse_model(model: type[M], data: dict[str, Any], file: str) -> M:
+    """Validate already parsed data into ``model``; a failure is a ConfigError naming ``file``
+    and the key path (see ``validation_to_config_error``)."""
     try:
         return model.model_validate(data)
     except ValidationError as exc:

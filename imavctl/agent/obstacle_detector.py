@@ -31,7 +31,20 @@ REPUBLISH_TOLERANCE_M = 0.05
 
 
 def pole_centre_from_marker(pose: tuple[float, ...], radius_m: float) -> tuple[float, float]:
-    """Marker position + r behind it on its inward normal (yaw + 180 deg)."""
+    """Centre of a pole from one of its markers: r behind the marker on its inward normal.
+
+    Parameters
+    ----------
+    pose : tuple of float
+        The marker's world pose ``(x_m, y_m, z_m, yaw_rad, ...)``; its yaw is the outward normal.
+    radius_m : float
+        The pole's radius in m.
+
+    Returns
+    -------
+    tuple of float
+        The pole centre ``(x_m, y_m)`` in the world frame.
+    """
     yaw = pose[3]
     return (pose[0] - radius_m * math.cos(yaw), pose[1] - radius_m * math.sin(yaw))
 
@@ -99,6 +112,22 @@ class ObstacleDetector:
         return (pose[0] - wall.start[0]) * ux + (pose[1] - wall.start[1]) * uy
 
     def step(self, now_s: float, landmarks: tuple[Landmark, ...]) -> Obstacles:
+        """Obstacles for the planner from the localizer's current landmarks.
+
+        Parameters
+        ----------
+        now_s : float
+            Agent time in s, stamped on the output.
+        landmarks : tuple of Landmark
+            Every landmark the localizer holds (known and mapped), poses in the world frame (m,
+            rad). Markers that belong to no unknown pole or window are ignored.
+
+        Returns
+        -------
+        Obstacles
+            Known and mapped poles (centre in m, radius in m) and the solid wall pieces given the
+            windows opened so far. Unchanged geometry is returned as the same tuple objects.
+        """
         relevant = self._marker_ids
         by_id = {lm.marker_id: lm.pose for lm in landmarks if lm.marker_id in relevant}
         estimates: list[tuple[tuple[float, float], int] | None] = []

@@ -24,9 +24,29 @@ class YawCommander:
 
     @property
     def yaw_ref_rad(self) -> float | None:
+        """The last yaw reference in rad (world frame, wrapped to [-pi, pi)), None before any."""
         return self._yaw_ref
 
     def step(self, now_s: float, pose: Pose6, goal: MissionGoal | None) -> float | None:
+        """Yaw reference for the scheduler's current goal.
+
+        Parameters
+        ----------
+        now_s : float
+            Agent time in s (unused: the reference depends on the pose only).
+        pose : Pose6
+            The drone's estimated pose ``[x_m, y_m, z_m, yaw_rad, pitch_rad, roll_rad]``, world
+            frame.
+        goal : MissionGoal or None
+            The current goal; its ``look_at_point`` (x_m, y_m) wins over ``look_at_yaw_rad``.
+
+        Returns
+        -------
+        float or None
+            Yaw reference in rad, world frame: the bearing to the look-at point (kept when the
+            drone is within ``MIN_LOOK_DISTANCE_M`` of it), the goal's fixed yaw, or the previous
+            reference when the goal sets neither; None until some goal has set one.
+        """
         if goal is not None and goal.look_at_point is not None:
             dx = goal.look_at_point[0] - pose[0]
             dy = goal.look_at_point[1] - pose[1]

@@ -83,7 +83,36 @@ def build_spec(
     constraints: TuneConstraints | None = None,
     weights: TuneWeights | None = None,
 ) -> TuneSpec:
-    """Inputs of a solve: base profile, legs (mission or representative), constraints from the arena."""
+    """Inputs of a solve: base profile, legs (mission or representative), constraints.
+
+    Parameters
+    ----------
+    base : ControllerProfile, optional
+        Profile to start from (default: the packaged IMAV 2013 profile).
+    arena : Arena, optional
+        Its drone's safety margin (m) bounds the cross-track error.
+    graph : TaskGraph, optional
+        The compiled mission: its goto legs replace the representative IMAV lap, its tolerances
+        (m, deg) become the acceptance tolerances.
+    mission_label : str, optional
+        Name of the mission, for messages and ``legs_source``.
+    max_yaw_rate_radps : float, optional
+        Upper bound on the yaw rate in rad/s (default: the motion-blur limit).
+    free : list of str, optional
+        Names of the parameters to tune (``problem.TUNABLE``; default ``DEFAULT_FREE``).
+    constraints, weights : optional
+        Overrides of the defaults of ``TuneConstraints`` and ``TuneWeights``.
+
+    Returns
+    -------
+    TuneSpec
+        Everything the solve depends on (its hash is the cache key).
+
+    Raises
+    ------
+    ImavError
+        The mission has fewer than two goto moves.
+    """
     base = base or load_controller_profile()
     cons = constraints or TuneConstraints()
     updates: dict[str, Any] = {}
@@ -129,8 +158,22 @@ def build_spec(
 
 
 def predict(profile_like: Any = None, spec: TuneSpec | None = None) -> dict[str, Any]:
-    """The model's predictions for a profile (ControllerProfile, dump, TOML path or None = default):
-    legs (lap) time, per-leg times, RMS / peak cross-track, peaks and the constraint table."""
+    """The model's predictions for a profile, without solving.
+
+    Parameters
+    ----------
+    profile_like : ControllerProfile, dict, str or Path, optional
+        The profile, its dump, or a TOML path; None is the packaged default.
+    spec : TuneSpec, optional
+        Legs and constraints (default: ``build_spec`` of the profile).
+
+    Returns
+    -------
+    dict
+        ``legs_time_s`` (s), ``leg_times_s``, ``rms_cross_track_m`` and peak cross-track (m),
+        ``peak_speed_mps``, ``peak_tilt_rad``, ``peak_yaw_rate_radps``, the constraint table and
+        ``legs_source``.
+    """
     profile = _as_profile(profile_like)
     spec = spec or build_spec(profile)
     out = evaluate(profile_params(profile.model_dump()), spec)
@@ -169,7 +212,23 @@ def _clean(values: dict[str, float]) -> dict[str, float]:
 
 
 def tune(spec: TuneSpec, cache_dir: Path | str | None = None, use_cache: bool = True) -> TuneResult:
-    """Solve (or fetch from the cache) and return the tuned profile with predictions."""
+    """Solve (or fetch from the cache) and return the tuned profile with predictions.
+
+    Parameters
+    ----------
+    spec : TuneSpec
+        From ``build_spec``.
+    cache_dir : Path or str, optional
+        Cache directory (default: ``cache.default_cache_dir``).
+    use_cache : bool
+        False: always solve, and store nothing.
+
+    Returns
+    -------
+    TuneResult
+        Tuned values and profile, the model's predictions for the default and tuned profiles,
+        IPOPT's status and iterations, the solve time in s, and whether it came from the cache.
+    """
     spec_dump = spec.model_dump(mode="json")
     key = C.spec_key(spec_dump)
     directory = C.default_cache_dir(cache_dir)
@@ -211,7 +270,20 @@ def tune(spec: TuneSpec, cache_dir: Path | str | None = None, use_cache: bool = 
 
 
 def write_profile(profile: dict[str, Any], path: Path) -> None:
-    """Write a profile dump as TOML (same schema as the packaged default)."""
+    """Write a profile dump as TOML (same schema as the packaged default).
+
+    Parameters
+    ----------
+    profile : dict
+        A ``ControllerProfile`` dump; validated before writing.
+    path : Path
+        Destination; missing parent directories are created.
+
+    Raises
+    ------
+    UsageError
+        The file cannot be written.
+    """
     ControllerProfile.model_validate(profile)
     header = "# Controller profile written by `imavctl tune` (schema: imavctl.agent.controller_profile).\n"
     try:

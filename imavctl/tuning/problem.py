@@ -403,7 +403,24 @@ def _initial_guess(
 
 
 def solve(spec: TuneSpec) -> SolveOutput:
-    """Build the single-shooting NLP (casadi ``mapaccum`` rollouts) and solve it with IPOPT."""
+    """Build the single-shooting NLP (casadi ``mapaccum`` rollouts) and solve it with IPOPT.
+
+    Parameters
+    ----------
+    spec : TuneSpec
+        Base profile, legs, constraints, weights and the names of the free parameters.
+
+    Returns
+    -------
+    SolveOutput
+        The tuned values (profile units: m/s, normalized commands, gains), IPOPT's status,
+        success flag, iterations and objective, and the build and solve times in s.
+
+    Raises
+    ------
+    ValueError
+        A free parameter is not in ``TUNABLE``.
+    """
     t0 = time.perf_counter()
     scen = scenarios_for(spec)
     base = profile_params(spec.base)
