@@ -33,6 +33,10 @@ OLD_CITATION = re.compile(
 SECTION = re.compile(r"§\s*(\d+(?:\.\d+)*)")
 ISSUE = re.compile(r"\bissues?\s+#?\d+", re.IGNORECASE)
 MD_LINK = re.compile(r"(?<!!)\[[^\]\n]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
+# A repository path quoted whole in backticks: `imavctl/agent/agent.py`, `tests/oracles/`.
+REPO_PATH = re.compile(
+    r"`((?:imavctl|tests|docs|benchmarks|arenas|examples|missions|\.ci)/[A-Za-z0-9_./-]*)`"
+)
 SKIP_SUFFIXES = {".png", ".jpg", ".jpeg", ".gif", ".mcap", ".pdf", ".ico", ".gz", ".zip"}
 SKIP_DIRS = {".git", ".venv", "runs", "__pycache__", ".mypy_cache", ".ruff_cache", "build"}
 
@@ -103,6 +107,16 @@ def broken_links(path: Path, text: str) -> list[str]:
     return found
 
 
+def missing_paths(text: str) -> list[str]:
+    """Repository paths a Markdown page quotes in backticks that do not exist."""
+    found: list[str] = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        for m in REPO_PATH.finditer(line):
+            if not (ROOT / m.group(1).rstrip("/")).exists():
+                found.append(f"line {lineno}: {m.group(1)!r} does not exist in the repository")
+    return found
+
+
 SECTIONS = reference_sections(REFERENCE.read_text(encoding="utf-8"))
 
 
@@ -129,11 +143,15 @@ def test_the_checker_tells_citations_from_prose():
     assert "§99.9" in problems[2]
 
 
-def test_the_link_checker_finds_a_missing_target(tmp_path):
+def test_the_link_checker_finds_a_missing_target():
     page = ROOT / "docs" / "example.md"  # resolved relative to docs/, never written
     text = "[ok](reference.md) [anchor](#x) [web](https://example.org) [bad](nowhere.md)\n"
     text += "```\n[in code](missing.md)\n```\n"
     assert broken_links(page, text) == ["line 1: link target 'nowhere.md' does not exist"]
+    quoted = "`imavctl/agent/agent.py` `tests/oracles/` `imavctl/no_such.py` `runs/<dir>/x`"
+    assert missing_paths(quoted) == [
+        "line 1: 'imavctl/no_such.py' does not exist in the repository"
+    ]
 
 
 FILES = [p for p in tracked_files() if p.resolve() != THIS_FILE]
@@ -191,8 +209,8 @@ def test_every_citation_resolves_inside_the_repository(path: Path):
 @pytest.mark.parametrize(
     "path", [p for p in FILES if p.suffix == ".md"], ids=lambda p: str(p.relative_to(ROOT))
 )
-def test_every_relative_markdown_link_resolves(path: Path):
+def test_every_relative_markdown_link_and_quoted_path_resolves(path: Path):
     text = read_text(path)
     assert text is not None
-    problems = broken_links(path, text)
+    problems = broken_links(path, text) + missing_paths(text)
     assert not problems, f"{path.relative_to(ROOT)}:\n  " + "\n  ".join(problems)
