@@ -141,6 +141,17 @@ class MarkerObservations:
 
 
 @message
+class CameraFrame:
+    """One front-camera image as a driver delivers it, stamped with its capture time (s).
+
+    ``image``: uint8, (H, W) grayscale or (H, W, 3) BGR (OpenCV's channel order).
+    """
+
+    time_s: float
+    image: np.ndarray
+
+
+@message
 class Landmark:
     marker_id: int
     pose: Pose6

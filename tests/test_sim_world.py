@@ -125,25 +125,20 @@ def test_sim_driver_link_fault_drops_navdata_and_commands(imav_arena):
 
 
 def test_camera_occluders_are_the_other_airborne_drones_in_index_order(imav_arena):
-    from imavctl.sim.camera import SimCamera
+    from imavctl.sim.camera import GeometricMarkerSource
 
     world = World(imav_arena, 5, 3)
     for i in (0, 2, 3):
         world.mode(i, ModeCommand.TAKE_OFF)
     for _ in range(200):  # 1 s: the three are above 0.05 m
         world.step()
-    cam = SimCamera(world, 2, "geometric", np.random.default_rng(0))
-    spheres = cam._other_drones()
+    cam = GeometricMarkerSource(world, 2, np.random.default_rng(0))
+    spheres = cam.other_drones()
     truth = world.truth_array()
     expected = [k for k in range(5) if k != 2 and truth[k, 2] > 0.05]
     assert expected == [0, 3]
     np.testing.assert_array_equal(spheres[:, :3], truth[expected, :3])
     assert np.all(spheres[:, 3] == imav_arena.drone.radius_m)
-    assert SimCamera(world, 1, "geometric", np.random.default_rng(0))._other_drones().shape == (
-        3,
-        4,
-    )
-    assert (
-        SimCamera(World(imav_arena, 2, 3), 0, "geometric", np.random.default_rng(0))._other_drones()
-        is None
-    )
+    assert GeometricMarkerSource(world, 1, np.random.default_rng(0)).other_drones().shape == (3, 4)
+    alone = GeometricMarkerSource(World(imav_arena, 2, 3), 0, np.random.default_rng(0))
+    assert alone.other_drones() is None

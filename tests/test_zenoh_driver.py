@@ -69,7 +69,7 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
         # the world clock is mission time: the follower's estimate is within 0.1 s of it
         assert clock.running
         assert abs(clock.now(time.monotonic()) - server.world.time_s) < 0.1
-        cam = driver.camera()
+        cam = driver.detections.observe(0.0)
         assert cam is None or isinstance(cam, MarkerObservations)
 
         # malformed navdata is counted and dropped; good navdata keeps flowing

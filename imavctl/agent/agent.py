@@ -1,7 +1,8 @@
 """One agent: the modules of the paper's Fig. 2 wired together, stepped on injected time.
 
 The same class runs in ``sim`` (lockstep, virtual clock, in-process bus, simulated driver) and in
-``run`` (one process per agent, wall clock, Zenoh bus, remote driver). Each module runs at its own
+``run`` (one process per agent, wall clock, Zenoh bus, remote driver); on a real drone only the
+driver and the observation source differ (imavctl.platform.driver). Each module runs at its own
 rate (DESIGN.md "Rates"); ``step(now_s)`` runs every module that is due.
 """
 
@@ -16,7 +17,7 @@ from pydantic import Field
 
 from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
 from imavctl.agent.localization import Localization
-from imavctl.agent.marker_detector import MarkerDetector
+from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
 from imavctl.agent.mission_scheduler import MissionScheduler
 from imavctl.agent.obstacle_detector import ObstacleDetector
 from imavctl.agent.pose_estimator import PoseEstimator
@@ -34,14 +35,13 @@ from imavctl.messages import (
     DroneCommand,
     FlightMode,
     LocalizationEstimate,
-    MarkerObservations,
     Navdata,
     Obstacles,
     OdometryEstimate,
     Trajectory,
 )
 from imavctl.platform.camera import CameraModel
-from imavctl.platform.driver import Driver
+from imavctl.platform.driver import Driver, ObservationSource
 
 
 class AgentRates(StrictModel):
@@ -165,6 +165,35 @@ class _Rate:
 
 
 class Agent:
+    """One drone's on-board system (paper Fig. 2): estimators, supervisor, scheduler, planner,
+    controller, stepped on the time the runtime passes in.
+
+    Parameters
+    ----------
+    drone_id : int
+        The drone's id in the swarm (1-based).
+    arena : Arena
+        The arena the mission flies in (known markers, poles, walls).
+    graph : TaskGraph
+        The compiled mission.
+    driver : Driver
+        The link to the vehicle: navdata and frames in, commands out.
+    bus : Bus
+        Pose sharing with the other agents.
+    config : AgentConfig, optional
+        Module rates (Hz) and whether to localize on markers.
+    controller_profile : ControllerProfile, optional
+        Controller gains; None: the default profile.
+    pad_index : int, optional
+        Take-off pad (index into the arena's pads); None: ``drone_id - 1``.
+    planner : TrajectoryPlanner, optional
+        A planner to use (e.g. sharing a roadmap with other agents); None: a new one.
+    camera : CameraModel, optional
+        The front camera of the default observation source; None: the AR Drone's.
+    observation_source : ObservationSource, optional
+        Where marker observations come from; None: the ArUco detector over the driver's frames.
+    """
+
     def __init__(
         self,
         drone_id: int,
@@ -178,6 +207,7 @@ class Agent:
         pad_index: int | None = None,
         planner: TrajectoryPlanner | None = None,
         camera: CameraModel | None = None,
+        observation_source: ObservationSource | None = None,
     ):
         self.drone_id = drone_id
         self.arena = arena
@@ -199,8 +229,8 @@ class Agent:
         )
         self.pose_estimator = PoseEstimator()
         self.localization: Localization | None = None
-        self.marker_detector = MarkerDetector(
-            camera or CameraModel(), marker_size_m=_marker_size(arena)
+        self.observation_source: ObservationSource = observation_source or FrameDetectorSource(
+            driver, MarkerDetector.for_arena(arena, camera)
         )
         self.obstacle_detector = ObstacleDetector(arena)
         self.scheduler = MissionScheduler(graph)
@@ -283,6 +313,15 @@ class Agent:
 
     # ---- the loop -----------------------------------------------------------------------------
     def step(self, now_s: float) -> None:
+        """Run every module that is due at ``now_s``.
+
+        Parameters
+        ----------
+        now_s : float
+            Mission time (s): the virtual clock in ``sim``, the world's clock in ``run``. It must
+            not decrease between calls. The runtime calls ``step`` again at ``next_due_s`` (s),
+            the earliest time a module is due.
+        """
         self.now_s = now_s
         navdata = self.driver.navdata()
         if navdata is not None:
@@ -332,14 +371,10 @@ class Agent:
             self.localization.predict(self.odometry)
 
     def _step_localization(self, now_s: float) -> None:
-        frame = self.driver.camera()
-        if self.localization is None or frame is None:
+        # observed even before localization starts: a camera's frames keep coming regardless
+        observations = self.observation_source.observe(now_s)
+        if self.localization is None or observations is None:
             return
-        observations = (
-            frame
-            if isinstance(frame, MarkerObservations)
-            else self.marker_detector.detect(frame, now_s)
-        )
         if observations.observations:
             self.localization.correct(observations)
             self.markers_seen.update(map(_MARKER_ID, observations.observations))
@@ -506,7 +541,3 @@ class Agent:
         }
         data.update(self.tracking.rms())
         return data
-
-
-def _marker_size(arena: Arena) -> float:
-    return arena.markers[0].size_m if arena.markers else 0.253

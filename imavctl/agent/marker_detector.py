@@ -20,6 +20,7 @@ import math
 import cv2
 import numpy as np
 
+from imavctl.arena.model import Arena
 from imavctl.messages import MarkerObservation, MarkerObservations
 from imavctl.platform.camera import (
     ARUCO_DICTIONARY,
@@ -27,9 +28,28 @@ from imavctl.platform.camera import (
     camera_to_drone_marker,
     marker_object_points,
 )
+from imavctl.platform.driver import Driver
 
 
 class MarkerDetector:
+    """ArUco detection and per-marker PnP on one frame (settings in the module docstring).
+
+    Parameters
+    ----------
+    camera : CameraModel
+        Intrinsics and mounting of the camera the frames come from.
+    marker_size_m : float
+        Side of the black square (m) of markers not in ``sizes_by_id``.
+    dictionary : int
+        OpenCV ArUco dictionary id.
+    sizes_by_id : dict[int, float], optional
+        Per-marker sizes (m).
+    valid_ids : set[int], optional
+        Only these ids are reported (others are decoding errors).
+    undistort : bool
+        Apply the camera's distortion in the PnP (raw frames); False for rectified frames.
+    """
+
     def __init__(
         self,
         camera: CameraModel,
@@ -60,6 +80,16 @@ class MarkerDetector:
         )
         self._t_body_camera = camera.T_body_camera_matrix
         self._objects: dict[float, np.ndarray] = {}
+
+    @classmethod
+    def for_arena(cls, arena: Arena, camera: CameraModel | None = None) -> MarkerDetector:
+        """A detector for ``arena``'s markers (their sizes; others as the first one's, or 0.253 m)
+        seen by ``camera`` (None: the AR Drone's front camera)."""
+        return cls(
+            camera or CameraModel(),
+            marker_size_m=arena.markers[0].size_m if arena.markers else 0.253,
+            sizes_by_id={m.id: m.size_m for m in arena.markers},
+        )
 
     def _object_points(self, size: float) -> np.ndarray:
         pts = self._objects.get(size)
@@ -95,3 +125,21 @@ class MarkerDetector:
                 )
         observations.sort(key=lambda o: o.marker_id)
         return MarkerObservations(time_s=now_s, observations=tuple(observations))
+
+
+class FrameDetectorSource:
+    """ObservationSource of a real camera: ``detector`` run on each new frame of ``driver``.
+
+    ``observe`` returns None when the driver has no new frame, else the frame's detections
+    stamped with its capture time.
+    """
+
+    def __init__(self, driver: Driver, detector: MarkerDetector):
+        self.driver = driver
+        self.detector = detector
+
+    def observe(self, now_s: float) -> MarkerObservations | None:
+        frame = self.driver.frame()
+        if frame is None:
+            return None
+        return self.detector.detect(frame.image, frame.time_s)

@@ -1,31 +1,73 @@
-"""The Driver protocol: navdata in; attitude/yaw-rate/climb commands and mode commands out.
+"""What the agent needs of a drone: the Driver protocol, and where marker observations come from.
 
-The simulated driver is the first implementation; a real AR Drone (or any platform with an
-attitude-level autopilot) fits behind the same three methods.
+A driver is the agent's link to one vehicle. It delivers navdata, camera frames and the link state,
+and takes flight commands and mode commands; it does not detect markers. Marker observations come
+from an ``ObservationSource``: the ArUco detector over the driver's frames
+(``imavctl.agent.marker_detector.FrameDetectorSource``) on a real drone, or the simulator's
+geometric marker sensor (``imavctl.sim.camera.GeometricMarkerSource``), which the runtime hands to
+the agent instead. ``examples/custom_driver.py`` shows a new platform plugged in.
 """
 
 from __future__ import annotations
 
+from enum import Enum
 from typing import Protocol
 
-import numpy as np
+from imavctl.messages import CameraFrame, DroneCommand, MarkerObservations, ModeCommand, Navdata
 
-from imavctl.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
+
+class ControlLevel(str, Enum):
+    """What a platform's ``DroneCommand`` means to its autopilot."""
+
+    ATTITUDE = "attitude"
+    """Pitch, roll, yaw rate and climb rate, normalized to [-1, 1] (AR Drone, Tello)."""
+    VELOCITY = "velocity"
+    """Velocity set-points (PX4 / ArduPilot offboard)."""
 
 
 class Driver(Protocol):
+    """One vehicle as the agent sees it.
+
+    Attributes
+    ----------
+    platform : str
+        Short name of the platform ("sim", "ardrone", ...), for logs and reports.
+    control_level : ControlLevel
+        What ``send_command`` drives.
+    """
+
+    platform: str
+    control_level: ControlLevel
+
     def navdata(self) -> Navdata | None:
         """The latest navdata, or None if nothing new arrived since the last call."""
+        ...
 
-    def send_command(self, command: DroneCommand) -> None:
-        """Set the attitude/rate command (used only in FLYING)."""
-
-    def send_mode(self, command: ModeCommand) -> None:
-        """Take off, land, hover, move, emergency, reset."""
+    def frame(self) -> CameraFrame | None:
+        """The latest front-camera frame, or None (no camera, nothing new, or the link is down)."""
+        ...
 
     def link_ok(self) -> bool:
         """False while the link to the drone is lost (navdata stale)."""
+        ...
 
-    def camera(self) -> np.ndarray | MarkerObservations | None:
-        """The latest front-camera frame (grayscale, for the MarkerDetector), or marker
-        observations already made by a simulated camera+detector (the geometric sensor), or None."""
+    def send_command(self, command: DroneCommand) -> None:
+        """Set the flight command (the drone obeys it only while FLYING)."""
+        ...
+
+    def send_mode(self, command: ModeCommand) -> None:
+        """Take off, land, hover, move, emergency, reset."""
+        ...
+
+    def close(self) -> None:
+        """Release the link (sockets, threads); the driver is not used afterwards."""
+        ...
+
+
+class ObservationSource(Protocol):
+    """Where an agent's marker observations come from."""
+
+    def observe(self, now_s: float) -> MarkerObservations | None:
+        """The markers seen since the last call at ``now_s`` (s), or None when there is no new
+        image to look at; an empty ``MarkerObservations`` means an image without markers."""
+        ...

@@ -26,8 +26,8 @@ from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.dsl.taskgraph import TaskGraph
 from imavctl.messages import FlightMode, ModeCommand
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
-from imavctl.sim.camera import CameraDriver, CameraMode, SimCamera
-from imavctl.sim.driver import SimDriver
+from imavctl.sim.camera import CameraMode, GeometricMarkerSource, RenderedCamera
+from imavctl.sim.driver import SimDriver, sim_drone
 from imavctl.sim.world import World
 
 REPORT_SCHEMA_VERSION = 1
@@ -95,13 +95,12 @@ def run_simulation(
     planner_template = TrajectoryPlanner(arena, drone_id=1)
     roadmap = planner_template.roadmap
     agents: list[Agent] = []
-    cameras: list[SimCamera] = []
+    cameras: list[RenderedCamera | GeometricMarkerSource] = []
     drivers: list[SimDriver] = []
     for i in range(n):
-        sim_driver = SimDriver(world, i)
-        camera = SimCamera(world, i, options.camera, np.random.default_rng(seeds[i]))
-        cameras.append(camera)
-        drivers.append(sim_driver)
+        drone = sim_drone(world, i, options.camera, seeds[i])
+        cameras.append(drone.camera)
+        drivers.append(drone.driver)
         planner = (
             planner_template
             if i == 0
@@ -112,17 +111,17 @@ def run_simulation(
                 i + 1,
                 arena,
                 graph,
-                CameraDriver(sim_driver, camera),
+                drone.driver,
                 network.endpoint(i + 1),
                 AgentConfig(use_localization=options.use_localization),
                 controller_profile=options.controller_profile,
                 planner=planner,
+                observation_source=drone.observation_source,
             )
         )
     for fault in options.faults:
         if fault.kind == "blind":
-            cameras[fault.drone - 1].blind_from_s = fault.t0_s
-            cameras[fault.drone - 1].blind_until_s = fault.t1_s
+            cameras[fault.drone - 1].set_blind(fault.t0_s, fault.t1_s)
         elif fault.kind == "battery":
             world.set_battery_drain_factor(fault.drone - 1, fault.value)
 

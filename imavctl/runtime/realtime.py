@@ -127,6 +127,7 @@ class AgentProcess:
 
     def run(self) -> int:
         from imavctl.agent.agent import Agent, AgentConfig
+        from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
         from imavctl.dsl.compiler import load_mission
         from imavctl.runtime.zenoh_driver import ZenohDriver
 
@@ -145,6 +146,10 @@ class AgentProcess:
                 rng = np.random.default_rng(np.random.SeedSequence([o.seed, 0x10557, o.drone_id]))
                 bus = FaultyPublisher(bus, loss, latency_s, jitter_s, rng)
             driver = ZenohDriver(session, o.swarm, o.drone_id)
+            # the world's detections (geometric camera), else the agent's detector on its frames
+            driver.detections.fallback = FrameDetectorSource(
+                driver, MarkerDetector.for_arena(arena)
+            )
             from imavctl.agent.controller_profile import load_controller_profile
 
             profile = load_controller_profile(o.controller) if o.controller is not None else None
@@ -156,6 +161,7 @@ class AgentProcess:
                 bus,
                 AgentConfig(use_localization=o.use_localization),
                 controller_profile=profile,
+                observation_source=driver.detections,
             )
             subs = [
                 subscribe_decoded(

@@ -73,8 +73,7 @@ class WorldServer:
         faults: list | None = None,
     ):
         from imavctl.analysis.metrics import SwarmMetrics
-        from imavctl.sim.camera import SimCamera
-        from imavctl.sim.driver import SimDriver
+        from imavctl.sim.driver import sim_drone
         from imavctl.sim.world import World
 
         self.session = session
@@ -83,18 +82,18 @@ class WorldServer:
         self.n = n_drones
         self.world = World(arena, n_drones, seed)
         seeds = np.random.SeedSequence([seed, 0x1A3A]).spawn(n_drones + 1)
-        self.drivers = [SimDriver(self.world, i) for i in range(n_drones)]
-        self.cameras = [
-            SimCamera(self.world, i, camera_mode, np.random.default_rng(seeds[i]))  # type: ignore[arg-type]
+        self._sim_drones = [
+            sim_drone(self.world, i, camera_mode, seeds[i])  # type: ignore[arg-type]
             for i in range(n_drones)
         ]
+        self.drivers = [drone.driver for drone in self._sim_drones]
+        self.cameras = [drone.camera for drone in self._sim_drones]
         self.metrics = SwarmMetrics(arena, n_drones, sample_period_s=1.0 / METRICS_HZ)
         # the drones' faults (--fault blind/battery/link; the agents carry out silent/loss/latency)
         self.faults = [f for f in (faults or []) if f.kind in WORLD_FAULTS]
         for fault in self.faults:
             if fault.kind == "blind":
-                self.cameras[fault.drone - 1].blind_from_s = fault.t0_s
-                self.cameras[fault.drone - 1].blind_until_s = fault.t1_s
+                self.cameras[fault.drone - 1].set_blind(fault.t0_s, fault.t1_s)
             elif fault.kind == "battery":
                 self.world.set_battery_drain_factor(fault.drone - 1, fault.value)
         self._link_faults = [f for f in self.faults if f.kind == "link"]
@@ -264,15 +263,14 @@ class WorldServer:
             self._watchdog(now)
         if now + 1e-9 >= self._next_camera_s:
             self._next_camera_s += 1.0 / CAMERA_HZ
-            for i, camera in enumerate(self.cameras):
+            for i, drone in enumerate(self._sim_drones):
                 if self.world.flight_mode(i) in AIRBORNE and self.drivers[i].link_ok():
-                    observations = camera.capture(now)
-                    if observations is None:
-                        continue
-                    if isinstance(observations, np.ndarray):
-                        self._cam_pubs[i].put(codec.encode_frame(now, observations))
-                    else:
-                        self._cam_pubs[i].put(codec.encode(observations))
+                    if drone.observation_source is not None:  # geometric: detections
+                        observations = drone.observation_source.observe(now)
+                        if observations is not None:
+                            self._cam_pubs[i].put(codec.encode(observations))
+                    elif (frame := drone.driver.frame()) is not None:  # render: frames
+                        self._cam_pubs[i].put(codec.encode_frame(frame.time_s, frame.image))
         if now + 1e-9 >= self._next_metrics_s:
             self._next_metrics_s += 1.0 / METRICS_HZ
             self._sample_metrics(now)

@@ -1,10 +1,15 @@
 """The agent-side Driver of ``imavctl run``: the drone lives in another process (the World).
 
-Navdata and marker observations arrive on ``imav/<swarm>/<id>/navdata`` and ``/camera``, or
-camera frames on ``/frame`` (world ``--camera render``: binary JPEG frames the agent's ArUco
-detector processes, as a real drone's video) (decoded strictly; malformed ones are counted and dropped); commands go out on ``/cmd`` and
-``/mode``. The link is lost when no navdata arrived for ``LINK_TIMEOUT_S`` of wall time (the
-original's 2.0 s WiFi timeout). A real drone's driver would publish the same keys.
+Navdata arrives on ``imav/<swarm>/<id>/navdata``, camera frames on ``/frame`` (world
+``--camera render``: binary JPEG frames, as a real drone's video), both decoded strictly (malformed
+ones are counted and dropped); commands go out on ``/cmd`` and ``/mode``. The link is lost when no
+navdata arrived for ``LINK_TIMEOUT_S`` of wall time (the original's 2.0 s WiFi timeout). A real
+drone's bridge would publish the same keys.
+
+Marker detections made at the drone (world ``--camera geometric``: the simulator's sensor) arrive on
+``/camera``; ``ZenohDriver.detections`` is the ObservationSource that hands them to the agent, and
+while none arrive its ``fallback`` (the agent's detector over the frames), so an agent works with
+either camera mode without being told which.
 """
 
 from __future__ import annotations
@@ -18,12 +23,40 @@ from typing import Any
 from imavctl.comms import codec
 from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, key, subscribe_decoded
 from imavctl.errors import MessageError
-from imavctl.messages import DroneCommand, MarkerObservations, ModeCommand, Navdata
+from imavctl.messages import CameraFrame, DroneCommand, MarkerObservations, ModeCommand, Navdata
+from imavctl.platform.driver import ControlLevel, ObservationSource
 
 LINK_TIMEOUT_S = 2.0  # SWARM_AGENT_WIFI_TIMEOUT_THRESHOLD (original_code_facts.md)
 
 
+class RemoteDetections:
+    """ObservationSource: the newest detections received from the drone since the last call, or
+    while none arrive, ``fallback``'s observations (None: no fallback)."""
+
+    def __init__(self, fallback: ObservationSource | None = None):
+        self.fallback = fallback
+        self._lock = threading.Lock()
+        self._latest: MarkerObservations | None = None
+
+    def put(self, observations: MarkerObservations) -> None:
+        """A detection message arrived (Zenoh thread)."""
+        with self._lock:
+            self._latest = observations
+
+    def observe(self, now_s: float) -> MarkerObservations | None:
+        with self._lock:
+            latest, self._latest = self._latest, None
+        if latest is not None or self.fallback is None:
+            return latest
+        return self.fallback.observe(now_s)
+
+
 class ZenohDriver:
+    """The Driver of drone ``drone_id`` of swarm ``swarm`` over a Zenoh ``session``."""
+
+    platform = "zenoh"
+    control_level = ControlLevel.ATTITUDE
+
     def __init__(
         self, session: Any, swarm: str, drone_id: int, link_timeout_s: float = LINK_TIMEOUT_S
     ):
@@ -36,7 +69,8 @@ class ZenohDriver:
         self._navdata: Navdata | None = None
         self._navdata_new = False
         self._navdata_mono: float | None = None
-        self._camera: Any = None  # the latest MarkerObservations or frame (ndarray)
+        self._frame: CameraFrame | None = None  # the latest frame, until frame() takes it
+        self.detections = RemoteDetections()
         self.rejects = RejectCounter(f"drone {drone_id} driver")
         self.navdata_received = 0
         self.camera_received = 0
@@ -66,8 +100,8 @@ class ZenohDriver:
             self.navdata_received += 1
 
     def _on_camera(self, _key: str, message: MarkerObservations) -> None:
+        self.detections.put(message)
         with self._lock:
-            self._camera = message
             self.camera_received += 1
 
     def _on_frame(self, sample: Any) -> None:
@@ -75,9 +109,9 @@ class ZenohDriver:
         key_text = "?"
         try:
             key_text = str(sample.key_expr)
-            _time_s, image = codec.decode_frame(sample.payload.to_bytes())
+            time_s, image = codec.decode_frame(sample.payload.to_bytes())
             with self._lock:
-                self._camera = image
+                self._frame = CameraFrame(time_s, image)
                 self.frames_received += 1
         except MessageError as err:
             self.rejects.reject(key_text, err)
@@ -117,11 +151,11 @@ class ZenohDriver:
             heard = self._navdata_mono
         return heard is not None and time.monotonic() - heard <= self.link_timeout_s
 
-    def camera(self) -> Any:
-        """The newest MarkerObservations or frame since the last call (each returned once)."""
+    def frame(self) -> CameraFrame | None:
+        """The newest frame since the last call (each returned once)."""
         with self._lock:
-            observations, self._camera = self._camera, None
-        return observations
+            frame, self._frame = self._frame, None
+        return frame
 
     @property
     def rejected(self) -> int:

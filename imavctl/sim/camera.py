@@ -1,91 +1,117 @@
-"""The simulated front camera of a SimDriver: geometric marker sensor or rendered frames.
+"""The simulated front camera of drone i, in one of two modes (``CameraMode``).
 
-``geometric`` (default, fast) returns MarkerObservations made like a camera makes them (corners
-projected, pixel noise, PnP); ``render`` returns a 640x360 grayscale frame that the agent's real
-ArUco MarkerDetector processes, as it would a real drone's frames.
+``render``: ``RenderedCamera`` draws a 640x360 grayscale frame of the arena; the SimDriver delivers
+it like a real drone's video, and the agent's own ArUco detector finds the markers in it.
+``geometric`` (default, fast): ``GeometricMarkerSource`` is an ObservationSource that makes the
+detections straight from the truth, the way a camera and detector would (corners projected, pixel
+noise, PnP): the runtime gives it to the agent instead of the detector.
+
+Both take a "blind" fault window (``set_blind``): no frame (render), or images without markers
+(geometric).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
 
-from imavctl.messages import MarkerObservations
+from imavctl.messages import CameraFrame, MarkerObservations
 from imavctl.platform.camera import CameraModel
-from imavctl.sim.marker_sensor import other_drones_as_spheres
+from imavctl.sim.camera_render import CameraRenderer
+from imavctl.sim.marker_sensor import GeometricMarkerSensor, other_drones_as_spheres
 from imavctl.sim.world import World
 
 CameraMode = Literal["geometric", "render"]
 
 
-class SimCamera:
+class _BlindWindow:
+    """The "blind" fault: the camera sees nothing in [from, until) (s of world time)."""
+
+    def __init__(self) -> None:
+        self.blind_from_s = math.inf
+        self.blind_until_s = -math.inf
+
+    def set_blind(self, from_s: float, until_s: float) -> None:
+        self.blind_from_s, self.blind_until_s = from_s, until_s
+
+    def blind(self, now_s: float) -> bool:
+        return self.blind_from_s <= now_s < self.blind_until_s
+
+
+class RenderedCamera(_BlindWindow):
+    """Rendered frames of drone ``drone_index``'s front camera (noise drawn from ``rng``)."""
+
     def __init__(
         self,
         world: World,
         drone_index: int,
-        mode: CameraMode,
         rng: np.random.Generator,
         camera: CameraModel | None = None,
     ):
+        super().__init__()
         self.world = world
         self.drone_index = drone_index
-        self.mode = mode
         self.rng = rng
         self.camera = camera or CameraModel()
-        self.blind_until_s = -1.0
-        self.blind_from_s = float("inf")
-        if mode == "render":
-            from imavctl.sim.camera_render import CameraRenderer
+        self._renderer = CameraRenderer(world.arena, self.camera)
 
-            self._renderer = CameraRenderer(world.arena, self.camera)
-        else:
-            from imavctl.sim.marker_sensor import GeometricMarkerSensor
+    def frame(self, now_s: float) -> CameraFrame | None:
+        """The frame at the current truth, stamped ``now_s``; None while blind."""
+        if self.blind(now_s):
+            return None
+        i = self.drone_index
+        image = self._renderer.render(
+            self.world.truth_pose(i), yaw_rate_radps=self.world.truth_yaw_rate(i), rng=self.rng
+        )
+        return CameraFrame(now_s, image)
 
-            self._sensor = GeometricMarkerSensor(world.arena, self.camera)
+
+class GeometricMarkerSource(_BlindWindow):
+    """ObservationSource: the geometric marker sensor on drone ``drone_index``'s true pose.
+
+    ``link_ok`` (e.g. the SimDriver's): no observations while it is False, as no image would
+    arrive over a lost link. Other airborne drones hide the markers behind them.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        drone_index: int,
+        rng: np.random.Generator,
+        camera: CameraModel | None = None,
+        link_ok: Callable[[], bool] | None = None,
+    ):
+        super().__init__()
+        self.world = world
+        self.drone_index = drone_index
+        self.rng = rng
+        self.camera = camera or CameraModel()
+        self.link_ok = link_ok
+        self._sensor = GeometricMarkerSensor(world.arena, self.camera)
         self._drone_radius_m = world.arena.drone.radius_m
 
-    def capture(self, now_s: float) -> np.ndarray | MarkerObservations | None:
-        pose = self.world.truth_pose(self.drone_index)
-        if self.blind_from_s <= now_s < self.blind_until_s:
-            return MarkerObservations(now_s, ()) if self.mode == "geometric" else None
-        yaw_rate = float(self.world.truth_yaw_rate(self.drone_index))
-        if self.mode == "render":
-            return self._renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self.rng)
+    def observe(self, now_s: float) -> MarkerObservations | None:
+        """Detections at the current truth (stamped with the world's time; ``now_s`` is the
+        caller's clock, the same in lockstep); empty while blind, None while the link is down."""
+        if self.link_ok is not None and not self.link_ok():
+            return None
+        world, i = self.world, self.drone_index
+        t_s = world.time_s
+        if self.blind(t_s):
+            return MarkerObservations(t_s, ())
         return self._sensor.observe(
-            pose, self.rng, now_s, occluders=self._other_drones(), yaw_rate_radps=yaw_rate
+            world.truth_pose(i),
+            self.rng,
+            t_s,
+            occluders=self.other_drones(),
+            yaw_rate_radps=world.truth_yaw_rate(i),
         )
 
-    def _other_drones(self) -> np.ndarray | None:
+    def other_drones(self) -> np.ndarray | None:
         """Other airborne drones as spheres [x, y, z, r]: they hide markers behind them."""
         return other_drones_as_spheres(
             self.world.truth_array(), self.drone_index, self._drone_radius_m
         )
-
-
-class CameraDriver:
-    """A Driver that adds a simulated camera to a SimDriver (all other calls pass through)."""
-
-    def __init__(self, driver, camera: SimCamera):
-        self._driver = driver
-        self._camera = camera
-
-    def navdata(self):
-        return self._driver.navdata()
-
-    def send_command(self, command) -> None:
-        self._driver.send_command(command)
-
-    def send_mode(self, command) -> None:
-        self._driver.send_mode(command)
-
-    def link_ok(self) -> bool:
-        return self._driver.link_ok()
-
-    def camera(self):
-        if not self._driver.link_ok():
-            return None
-        return self._camera.capture(self._camera.world.time_s)
-
-    def __getattr__(self, name):
-        return getattr(self._driver, name)

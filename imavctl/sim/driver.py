@@ -1,5 +1,7 @@
 """SimDriver: the Driver protocol on top of the simulated World (time read from world.time_s).
 
+Frames come from a ``RenderedCamera`` when one is given (``--camera render``); with the geometric
+sensor the driver has no frames and the agent gets a ``GeometricMarkerSource`` instead.
 Navdata is sampled when due (every 1/navdata_hz of world time, phase kept so the long-run rate
 is exact). A link fault (``set_link(False)``) stops navdata and drops commands; like the AR Drone's
 firmware watchdog, a FLYING drone that loses its link falls back to its own hover.
@@ -7,20 +9,48 @@ firmware watchdog, a FLYING drone that loses its link falls back to its own hove
 
 from __future__ import annotations
 
-from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
+from typing import NamedTuple
+
+import numpy as np
+
+from imavctl.messages import CameraFrame, DroneCommand, FlightMode, ModeCommand, Navdata
+from imavctl.platform.driver import ControlLevel
+from imavctl.sim.camera import CameraMode, GeometricMarkerSource, RenderedCamera
 from imavctl.sim.world import World
 
 
 class SimDriver:
-    """Driver for drone ``drone_index`` of ``world``."""
+    """The Driver of drone ``drone_index`` of ``world`` (an AR Drone: attitude-level commands).
 
-    def __init__(self, world: World, drone_index: int, navdata_hz: float = 30.0):
+    Parameters
+    ----------
+    world : World
+        The simulated world; the driver reads its clock (``world.time_s``, s).
+    drone_index : int
+        Index of the drone in the world (0-based; the agent's drone id is ``drone_index + 1``).
+    navdata_hz : float
+        Navdata rate in Hz of world time.
+    camera : RenderedCamera, optional
+        Source of the frames ``frame()`` returns; None: no frames (geometric sensor).
+    """
+
+    platform = "sim"
+    control_level = ControlLevel.ATTITUDE
+
+    def __init__(
+        self,
+        world: World,
+        drone_index: int,
+        navdata_hz: float = 30.0,
+        camera: RenderedCamera | None = None,
+    ):
         if not navdata_hz > 0.0:
             raise ValueError("navdata_hz must be > 0")
         if not 0 <= drone_index < world.n_drones:
             raise ValueError(f"drone_index {drone_index} out of range (world has {world.n_drones})")
         self.world = world
         self.drone_index = drone_index
+        self.camera = camera
         self.period_s = 1.0 / navdata_hz
         self._next_due_s = world.time_s
         self._link = True
@@ -38,6 +68,12 @@ class SimDriver:
             self._next_due_s = now + self.period_s
         return self.world.navdata(self.drone_index, now)
 
+    def frame(self) -> CameraFrame | None:
+        """The camera's frame now (None without a camera, while blind or the link is down)."""
+        if self.camera is None or not self._link:
+            return None
+        return self.camera.frame(self.world.time_s)
+
     def send_command(self, command: DroneCommand) -> None:
         if not self._link:
             self.commands_dropped += 1
@@ -54,6 +90,9 @@ class SimDriver:
     def link_ok(self) -> bool:
         return self._link
 
+    def close(self) -> None:
+        """Nothing to release: the world belongs to the runtime."""
+
     def set_link(self, ok: bool) -> None:
         """Fault hook: lose (False) or restore (True) the link."""
         if self._link and not ok and self.world.flight_mode(self.drone_index) is FlightMode.FLYING:
@@ -61,3 +100,26 @@ class SimDriver:
         if ok and not self._link:
             self._next_due_s = self.world.time_s
         self._link = ok
+
+
+class SimDrone(NamedTuple):
+    """What the runtime wires into drone i's agent in a simulation."""
+
+    driver: SimDriver
+    observation_source: GeometricMarkerSource | None
+    """None: the agent's own detector over the driver's frames (render mode)."""
+    camera: RenderedCamera | GeometricMarkerSource
+    """Where the "blind" fault acts."""
+
+
+def sim_drone(
+    world: World, drone_index: int, mode: CameraMode, seed: np.random.SeedSequence | int
+) -> SimDrone:
+    """Drone ``drone_index``'s driver and camera in ``mode``, the camera's noise seeded by ``seed``."""
+    rng = np.random.default_rng(seed)
+    if mode == "render":
+        camera = RenderedCamera(world, drone_index, rng)
+        return SimDrone(SimDriver(world, drone_index, camera=camera), None, camera)
+    driver = SimDriver(world, drone_index)
+    source = GeometricMarkerSource(world, drone_index, rng, link_ok=driver.link_ok)
+    return SimDrone(driver, source, source)
