@@ -44,7 +44,7 @@ def test_imav2013_mission_is_the_original(imav_arena):
         0.4,
         20.0,
     )
-    assert (s.neighbour_timeout_s, s.offline_grace_s) == (5.0, 10.0)
+    assert (s.neighbour_timeout_s, s.offline_grace_s) == (5.0, 20.0)
     kinds = [t.kind for t in graph.tasks]
     assert kinds == ["take_off", "hover", "goto", "goto", "goto", "laps", "goto", "land"]
     assert isinstance(graph.tasks[1], HoverTask) and graph.tasks[1].duration_s == 1.0
@@ -276,7 +276,7 @@ def test_the_language_reference_example_is_valid(imav_arena):
     assert kinds == ["take_off", "hover", "sleep", "goto", "goto", "goto", "goto", "laps", "land"]
     assert (
         result.graph.settings.cruise_speed_mps == 0.5
-        and result.graph.settings.offline_grace_s == 10.0
+        and result.graph.settings.offline_grace_s == 20.0
     )
 
 

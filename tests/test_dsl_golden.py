@@ -30,6 +30,7 @@ PURPOSE = {
     "syntax_error": ("E001", 1),
     "unknown_arena": ("E103", 1),
     "unknown_pole_warning": ("W501", 0),
+    "short_grace": ("W505", 0),
     "window_height": ("E304", 1),
     "bad_indent": ("E002", 1),
     "not_finite": ("E201", 1),

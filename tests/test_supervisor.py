@@ -2,10 +2,11 @@ import pytest
 
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
 from imavctl.messages import FlightMode, ModeCommand, PoseShare
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
 
 
-def _pose(drone_id, t, x=0.0, in_system=True):
-    return PoseShare(drone_id, t, 1, x, 0.0, 1.5, 0.0, in_system)
+def _pose(drone_id, t, x=0.0, in_system=True, z=1.5):
+    return PoseShare(drone_id, t, 1, x, 0.0, z, 0.0, in_system)
 
 
 def test_take_off_move_hover_land_sequence():
@@ -48,17 +49,49 @@ def test_link_loss_hovers_and_recovery_resumes_control():
     )
 
 
-def test_neighbour_goes_offline_after_timeout_and_stays_an_obstacle_for_the_grace_time():
-    sup = Supervisor(1, SupervisorConfig(neighbour_timeout_s=5.0, offline_grace_s=10.0))
+def test_neighbour_goes_offline_after_timeout_and_stays_an_obstacle_for_a_longer_grace_time():
+    sup = Supervisor(1, SupervisorConfig(neighbour_timeout_s=5.0, offline_grace_s=40.0))
     sup.receive(0.0, [_pose(2, 0.0)])
     sup.receive(1.0, [_pose(2, 1.0, x=2.0)])
     assert [n.online for n in sup.neighbours(5.9)] == [True]
     late = sup.neighbours(6.05)
     assert len(late) == 1 and not late[0].online and late[0].x == 2.0
     assert sup.offline_detections[0].delay_s == pytest.approx(5.05)
-    assert len(sup.neighbours(15.9)) == 1
-    assert sup.neighbours(16.1) == []
+    assert len(sup.neighbours(45.9)) == 1  # the mission's grace is longer than the failsafe
+    assert sup.neighbours(46.1) == []
     assert sup.neighbour_poses_received == 2
+
+
+@pytest.mark.parametrize("altitude_m", [0.5, 1.5, 3.0])
+def test_a_silent_neighbour_stays_an_obstacle_until_the_failsafe_has_landed_it(altitude_m):
+    """A short grace never hides a drone the platform's failsafe may still be flying."""
+    failsafe = LinkLossFailsafe(hover_after_s=2.0, land_after_s=20.0, descent_mps=0.5)
+    sup = Supervisor(
+        1,
+        SupervisorConfig(
+            neighbour_timeout_s=5.0, offline_grace_s=1.0, failsafe=failsafe, failsafe_margin_s=0.0
+        ),
+    )
+    sup.receive(10.0, [_pose(2, 10.0, x=2.0, z=altitude_m)])
+    on_ground_s = 10.0 + 2.0 + 20.0 + altitude_m / 0.5
+    assert [n.drone_id for n in sup.neighbours(on_ground_s - 0.05)] == [2]
+    assert sup.neighbours(on_ground_s + 0.05) == []
+    # where it came down is still occupied for landing choices
+    assert sup.occupied_xy(on_ground_s + 100.0) == [(2.0, 0.0)]
+
+
+def test_the_default_grace_follows_the_platform_failsafe():
+    sup = Supervisor(1)
+    assert sup.keep_as_obstacle_s(1.5) == pytest.approx(
+        LINK_LOSS_FAILSAFE.on_ground_after_s(1.5) + sup.config.failsafe_margin_s
+    )
+    assert sup.keep_as_obstacle_s(1.5) > sup.config.neighbour_timeout_s + sup.config.offline_grace_s
+
+
+def test_the_failsafe_descent_is_the_simulated_drones_landing_speed():
+    from imavctl.sim.config import SimConfig
+
+    assert SimConfig().landing_speed_mps == LINK_LOSS_FAILSAFE.descent_mps
 
 
 def test_own_messages_and_landed_neighbours_are_not_obstacles():

@@ -3,8 +3,12 @@
 Turns the scheduler's high-level requests (take_off, hover, move, land, sleep) into drone mode
 commands and controller start/stop, as the original's brain (reference Sec. 9) did. It also keeps
 the table of other agents: a neighbour silent for longer than ``neighbour_timeout_s`` is offline
-(paper: 5 s); unlike the original, which forgot it at once, its last pose stays an obstacle for
-``offline_grace_s`` because an agent that stopped talking may still be flying there.
+(paper: 5 s). Unlike the original, which forgot it at once, its last pose stays an obstacle until
+the drone is known to be on the ground: an agent that stopped talking leaves its drone to the
+platform's link-loss failsafe (hover, land after a while, descend), so the pose is kept for
+``failsafe.on_ground_after_s(last altitude)`` after it was last heard, or for
+``neighbour_timeout_s + offline_grace_s`` if the mission asks for longer. A neighbour that said
+it landed (``in_system`` false) is no obstacle; its spot stays occupied for landing choices.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from pydantic import Field
 
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.messages import FlightMode, ModeCommand, Neighbour, PoseShare, fast_frozen_init
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
 
 
 class SupervisorState(str, Enum):
@@ -46,7 +51,16 @@ _B = SimpleNamespace(**BatteryState.__members__)
 class SupervisorConfig(StrictModel):
     neighbour_timeout_s: FiniteFloat = Field(default=5.0, gt=0, description="paper Sec. 3.3.5: 5 s")
     offline_grace_s: FiniteFloat = Field(
-        default=10.0, ge=0, description="last pose kept as an obstacle"
+        default=10.0,
+        ge=0,
+        description="last pose kept as an obstacle this long after going offline, at least "
+        "until the failsafe has landed the drone",
+    )
+    failsafe: LinkLossFailsafe = Field(
+        default=LINK_LOSS_FAILSAFE, description="what a drone does without its ground station"
+    )
+    failsafe_margin_s: FiniteFloat = Field(
+        default=1.0, ge=0, description="on top of the failsafe: landing detection, latency"
     )
     forget_after_landing_s: FiniteFloat = Field(default=0.0, ge=0)
     battery_low_pct: FiniteFloat = Field(
@@ -140,8 +154,17 @@ class Supervisor:
             record.offline_since_s = None
             self.neighbour_poses_received += 1
 
+    def keep_as_obstacle_s(self, altitude_m: float) -> float:
+        """How long (s) after its last pose a silent neighbour last seen at ``altitude_m`` (m)
+        may still be airborne: the failsafe's hover, landing delay and descent (plus a margin),
+        or the mission's timeout + grace when that is longer."""
+        cfg = self.config
+        failsafe_s = cfg.failsafe.on_ground_after_s(altitude_m) + cfg.failsafe_margin_s
+        return max(cfg.neighbour_timeout_s + cfg.offline_grace_s, failsafe_s)
+
     def neighbours(self, now_s: float) -> list[Neighbour]:
-        """Neighbours the planner must avoid: flying and online, or offline within the grace time."""
+        """Neighbours the planner must avoid: flying and online, or offline but possibly still
+        airborne (``keep_as_obstacle_s``)."""
         out = []
         for record in list(self._neighbours.values()):
             silent_s = now_s - record.last_heard_s
@@ -153,10 +176,7 @@ class Supervisor:
                 )
             if not record.in_system:
                 continue
-            if (
-                not online
-                and silent_s > self.config.neighbour_timeout_s + self.config.offline_grace_s
-            ):
+            if not online and silent_s > self.keep_as_obstacle_s(record.z):
                 continue
             out.append(
                 Neighbour(
@@ -166,11 +186,9 @@ class Supervisor:
         return out
 
     def occupied_xy(self, now_s: float) -> list[tuple[float, float]]:
-        """Where other agents are, flying or landed (a landed drone still occupies its spot)."""
-        horizon_s = self.config.neighbour_timeout_s + self.config.offline_grace_s
-        return [
-            (r.x, r.y) for r in self._neighbours.values() if now_s - r.last_heard_s <= horizon_s
-        ]
+        """Where other agents are, flying or landed: a landed drone still occupies its spot, and
+        a silent one stays where it was last heard (or lands there), so none is ever dropped."""
+        return [(r.x, r.y) for r in self._neighbours.values()]
 
     def neighbour_table(self, now_s: float) -> list[dict]:
         """All known agents with link state, for the status view."""

@@ -14,6 +14,7 @@ import numpy as np
 
 from imavctl.arena.geometry import ObstacleSet, obstacles_from_arena
 from imavctl.arena.model import Arena, Wall, Window
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
 
 
 @dataclass(frozen=True)
@@ -248,4 +249,22 @@ def check_leg_reachable(
         result.blocking or "",
         None,
         (float(where[0]), float(where[1])),
+    )
+
+
+def offline_grace_problem(
+    timeout_s: float, grace_s: float, altitude_m: float, failsafe: LinkLossFailsafe | None = None
+) -> tuple[str, str] | None:
+    """W505 (message, hint) when ``offline timeout`` + ``offline grace`` (s) end before the
+    platform's link-loss failsafe has landed a silent drone flying at ``altitude_m`` (m)."""
+    failsafe = failsafe or LINK_LOSS_FAILSAFE
+    on_ground_s = failsafe.on_ground_after_s(altitude_m)
+    if timeout_s + grace_s >= on_ground_s - 1e-9:
+        return None
+    return (
+        f"offline grace {_fmt(grace_s)} s is shorter than the drone's failsafe: a silent drone "
+        f"hovers {_fmt(failsafe.hover_after_s)} s, lands after {_fmt(failsafe.land_after_s)} s and "
+        f"descends from {_fmt(altitude_m)} m at {_fmt(failsafe.descent_mps)} m/s, so it may fly "
+        f"{_fmt(on_ground_s)} s after its last pose; the agents keep it as an obstacle that long",
+        f"write `offline grace {math.ceil(on_ground_s - timeout_s)} s` (or more) to say so",
     )

@@ -49,6 +49,7 @@ CODES: dict[str, tuple[Severity, str]] = {
         "warning",
         "lap waypoints nearer than the drone keep-out (they block each other in a swarm)",
     ),
+    "W505": ("warning", "offline grace shorter than the drone's link-loss failsafe"),
 }
 
 

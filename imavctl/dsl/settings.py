@@ -4,6 +4,7 @@ range checks and the ``MissionSettings`` they make. The last value of a repeated
 from __future__ import annotations
 
 from imavctl.dsl import ast
+from imavctl.dsl.checks import offline_grace_problem
 from imavctl.dsl.context import Context, fmt_value
 from imavctl.dsl.taskgraph import MissionSettings, Tolerance
 
@@ -141,4 +142,11 @@ def collect_settings(ctx: Context, stmts: list[ast.Statement]) -> MissionSetting
                 values[key] = q.value
     if not ok:
         return None
-    return MissionSettings.model_validate(values)
+    settings = MissionSettings.model_validate(values)
+    if "offline_grace" in seen:
+        problem = offline_grace_problem(
+            settings.neighbour_timeout_s, settings.offline_grace_s, settings.altitude_m
+        )
+        if problem is not None:
+            ctx.report("W505", problem[0], seen["offline_grace"].values[0].span, problem[1])
+    return settings

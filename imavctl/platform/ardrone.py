@@ -135,3 +135,21 @@ class DriverLimits(StrictModel):
     control_vz_max_mps: FiniteFloat = Field(1.0, gt=0, description="ref 6.5: 1000 mm/s")
     control_yaw_radps: FiniteFloat = Field(1.75, gt=0, description="ref 6.5: 1.75 rad/s")
     altitude_max_m: FiniteFloat = Field(7.0, gt=0, description="ref 6.5: 7000 mm")
+
+
+class LinkLossFailsafe(StrictModel):
+    """What the drone does on its own when its ground station goes quiet (the simulated firmware;
+    a real AR Drone's exact timing is unverified): after ``hover_after_s`` without commands it
+    hovers, after ``land_after_s`` more it lands, descending at ``descent_mps`` (ref 8.1)."""
+
+    hover_after_s: FiniteFloat = Field(2.0, ge=0, description="every link timeout is 2 s")
+    land_after_s: FiniteFloat = Field(20.0, ge=0, description="hovering this long, it lands")
+    descent_mps: FiniteFloat = Field(0.5, gt=0, description="ref 8.1: lands at 0.5 m/s")
+
+    def on_ground_after_s(self, altitude_m: float) -> float:
+        """Worst-case time (s) from the ground station's last message to the drone standing on the
+        floor, from ``altitude_m`` (m)."""
+        return self.hover_after_s + self.land_after_s + max(0.0, altitude_m) / self.descent_mps
+
+
+LINK_LOSS_FAILSAFE = LinkLossFailsafe()

@@ -1,9 +1,10 @@
 """Fault injection for lockstep runs: ``--fault SPEC`` (repeatable).
 
 Syntax (drones are 1-based; times in simulated seconds):
-  silent:D@T        agent D stops at T: no more pose messages or commands; its drone hovers on
-                    its own and lands after ``SILENT_LAND_AFTER_S`` (an AR Drone without its
-                    ground station), so others must detect it offline and avoid it meanwhile
+  silent:D@T        agent D stops at T: no more pose messages or commands; its drone follows
+                    the platform's link-loss failsafe (platform/ardrone.py: its last command
+                    holds for the link timeout, then it hovers, and lands ``SILENT_LAND_AFTER_S``
+                    later), so others must detect it offline and avoid it until it is down
   loss:P            every pose message is lost with probability P (0..1)
   loss:P@D          only messages sent by drone D
   latency:S         pose messages arrive S seconds late; latency:S~J adds |N(0, J)| jitter
@@ -21,8 +22,10 @@ import time
 from dataclasses import dataclass
 
 from imavctl.errors import UsageError
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 
-SILENT_LAND_AFTER_S = 20.0
+# the platform's link-loss failsafe (the agents derive how long a silent drone may fly from it)
+SILENT_LAND_AFTER_S = LINK_LOSS_FAILSAFE.land_after_s
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from imavctl.arena.model import Arena
 from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.dsl.taskgraph import TaskGraph
 from imavctl.messages import FlightMode, ModeCommand
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
 from imavctl.sim.camera import CameraMode, GeometricMarkerSource, RenderedCamera
 from imavctl.sim.driver import SimDriver, sim_drone
@@ -130,6 +131,7 @@ def run_simulation(
     link_faults = [f for f in options.faults if f.kind == "link"]
     silenced: set[int] = set()
     landed_after_silence: set[int] = set()
+    hovered_after_silence: set[int] = set()
 
     metrics = SwarmMetrics(arena, n, sample_period_s=1.0 / options.metrics_hz)
     dt = 1.0 / options.physics_hz
@@ -172,9 +174,14 @@ def run_simulation(
                         silenced.add(i)
                         network.silenced.add(i + 1)
                         agent.log_event(now, "fault: agent silent")
+                    # the platform's link-loss failsafe, as the world of `run` applies it: the
+                    # last command holds until the link timeout, then hover, then land
+                    hover_at_s = silent_at[i] + LINK_LOSS_FAILSAFE.hover_after_s
+                    if i not in hovered_after_silence and now >= hover_at_s:
+                        hovered_after_silence.add(i)
                         if world.flight_mode(i) in (FlightMode.FLYING, FlightMode.HOVERING):
                             world.mode(i, ModeCommand.HOVER)
-                    if i not in landed_after_silence and now >= silent_at[i] + SILENT_LAND_AFTER_S:
+                    if i not in landed_after_silence and now >= hover_at_s + SILENT_LAND_AFTER_S:
                         landed_after_silence.add(i)
                         world.mode(i, ModeCommand.LAND)
                     continue
