@@ -33,7 +33,7 @@ class _ReferenceMetrics(SwarmMetrics):
             for k, i in enumerate(idx):
                 stats = self.drones[i]
                 stats.flight_time_s += self.sample_period_s
-                c = float(clear[k]) - self._wall_vertical_penalty(truth[i])
+                c = min(float(clear[k]), self._window_frame_clearance(truth[i]))
                 stats.min_clearance_m = min(stats.min_clearance_m, c)
                 colliding = c < 0.0
                 if colliding and not stats.in_collision:
@@ -79,18 +79,18 @@ class _ReferenceMetrics(SwarmMetrics):
                 stats.odo_sq += err * err
                 stats.odo_n += 1
 
-    def _wall_vertical_penalty(self, pose: np.ndarray) -> float:
-        """A drone inside a window's opening but above/below it hits the wall: report it."""
+    def _window_frame_clearance(self, pose: np.ndarray) -> float:
+        """In a window's opening, the wall below and above it: signed vertical clearance (m)."""
         r = self._radius_m
+        best = math.inf
         for wall, window in self._windows:
             ux, uy = wall.direction
             dx, dy = pose[0] - wall.start[0], pose[1] - wall.start[1]
             along = dx * ux + dy * uy
             across = abs(-dx * uy + dy * ux)
             if across < wall.thickness_m / 2 + r and window.from_m <= along <= window.to_m:
-                if pose[2] - r < window.bottom_m or pose[2] + r > window.top_m:
-                    return 10.0  # forces a collision
-        return 0.0
+                best = min(best, pose[2] - r - window.bottom_m, window.top_m - pose[2] - r)
+        return best
 
 
 def _stats(m: SwarmMetrics) -> list:
@@ -185,4 +185,7 @@ def test_a_drone_through_a_window_frame_collides(imav_arena):
         0.05, np.array([[x, y, window.top_m, 0.0, 0.0, 0.0]]), np.array([True]), [None], [None]
     )
     assert metrics.per_drone(0)["obstacle_collisions"] == 1
-    assert metrics.per_drone(0)["min_obstacle_clearance_m"] < -5.0
+    # the real figure, not a sentinel: at the top edge the drone is in the wall by its radius
+    assert metrics.per_drone(0)["min_obstacle_clearance_m"] == pytest.approx(
+        -imav_arena.drone.radius_m
+    )

@@ -29,8 +29,9 @@ def _truth_geometry(
     """Clearances of the airborne drones and their pairwise distances, in one call.
 
     clearance_out[i]: signed distance from drone i's centre to the nearest obstacle of the truth
-    map (ObstacleSet.clearance: circles, rectangles, then the arena bounds), minus the radius, minus
-    10 m when it is inside a window's opening but above or below it (a certain collision).
+    map (ObstacleSet.clearance: circles, rectangles, then the arena bounds), minus the radius; in
+    a window's opening, also the vertical clearance to the wall below and above it (negative:
+    the drone is in the wall by that much).
     distance_out[i, j] (i < j, both airborne): centre distance in 3-D. Other entries are untouched.
     """
     n = truth.shape[0]
@@ -58,9 +59,8 @@ def _truth_geometry(
             along = dx * w[W_UX] + dy * w[W_UY]
             across = abs(-dx * w[W_UY] + dy * w[W_UX])
             if across < w[W_HALF] and w[W_FROM] <= along <= w[W_TO]:
-                if z - radius_m < w[W_BOTTOM] or z + radius_m > w[W_TOP]:
-                    c -= 10.0
-                    break
+                # in the opening's footprint: the wall below and above it count (signed, m)
+                c = min(c, (z - radius_m) - w[W_BOTTOM], w[W_TOP] - (z + radius_m))
         clearance_out[i] = c
         for j in range(i + 1, n):
             if airborne[j]:
