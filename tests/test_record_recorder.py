@@ -390,3 +390,52 @@ def test_rejects_unknown_pose_kind(tmp_path, imav_arena):
         rec.pose(1, "truth", 0.5, (float("nan"), 0, 0, 0, 0, 0))
     run = read_run(tmp_path)
     assert math.isnan(run.drones[1].poses["truth"].x[0]) and run.mission_text is None
+
+
+def test_sync_leaves_everything_so_far_readable_without_close(tmp_path, imav_arena):
+    """With the default 1 MB chunks nothing is on disk for minutes; ``sync`` (every second of
+    wall time in a run) writes a complete chunk, so a killed process loses nothing before it."""
+    rec = RunRecorder(tmp_path / "run.mcap", imav_arena, MISSION_TEXT, {}, sync_every_s=1e9)
+    for k in range(300):
+        rec.pose(1, "truth", 0.1 * k, (0.01 * k, 0.0, 1.0, 0.0, 0.0, 0.0))
+    rec.event(1, 29.9, "last before the crash")
+    (tmp_path / "before").mkdir()
+    (tmp_path / "before" / "run.mcap").write_bytes((tmp_path / "run.mcap").read_bytes())
+    with pytest.raises(UsageError, match="unreadable or truncated"):
+        read_run(tmp_path / "before")  # the old behaviour: the whole chunk is still in memory
+    rec.sync()
+    (tmp_path / "after").mkdir()
+    (tmp_path / "after" / "run.mcap").write_bytes((tmp_path / "run.mcap").read_bytes())
+    run = read_run(tmp_path / "after")
+    assert run.truncated and len(run.drones[1].poses["truth"]) == 300
+    assert [e.text for e in run.drones[1].events] == ["last before the crash"]
+    rec.close()
+
+
+def test_sync_runs_on_the_wall_clock(tmp_path, imav_arena, monkeypatch):
+    import imavctl.record.recorder as recorder_module
+
+    now = [1000.0]
+    monkeypatch.setattr(recorder_module.time, "monotonic", lambda: now[0])
+    rec = RunRecorder(tmp_path / "run.mcap", imav_arena, None, {}, sync_every_s=1.0)
+    rec.pose(1, "truth", 0.0, (0, 0, 1, 0, 0, 0))
+    size_before = (tmp_path / "run.mcap").stat().st_size
+    now[0] += 1.5
+    rec.pose(1, "truth", 0.1, (0, 0, 1, 0, 0, 0))
+    assert (tmp_path / "run.mcap").stat().st_size > size_before  # a chunk was written
+    rec.close()
+
+
+def test_log_times_never_go_back_within_a_channel(tmp_path, imav_arena):
+    """An agent's clock falls back when the world drops lag: its records keep their order."""
+    with RunRecorder(tmp_path / "run.mcap", imav_arena, None, {}) as rec:
+        for t in (1.0, 1.2, 0.9, 1.3):  # 0.9: the clock fell back by 0.3 s
+            rec.pose(1, "odometry", t, (t, 0, 1, 0, 0, 0))
+            rec.tracking(1, t, {"e_ct_m": t})
+        rec.pose(1, "truth", 0.5, (0, 0, 1, 0, 0, 0))  # another channel keeps its own time
+        assert rec.stamps_clamped == 2
+    run = read_run(tmp_path)
+    odometry = run.drones[1].poses["odometry"]
+    assert odometry.t_s.tolist() == [1.0, 1.2, 1.2, 1.3]
+    assert odometry.x.tolist() == [1.0, 1.2, 0.9, 1.3]  # the data itself is untouched
+    assert run.drones[1].poses["truth"].t_s.tolist() == [0.5]

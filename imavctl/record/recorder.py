@@ -2,8 +2,11 @@
 
 The runtime calls the methods below from its hot loop (20-50x real time, several drones), so
 each call is one small string format plus ``Writer.add_message``, which appends to an
-in-memory chunk (the writer compresses and flushes whole chunks: that is the buffer). The
-runtime decides the rates; 10-20 Hz per drone for poses is plenty for plots and Foxglove.
+in-memory chunk (the writer compresses and writes whole chunks). Crash safety: every
+``sync_every_s`` of wall time (1 s) the chunk in progress is ended and written to the file, so a
+process killed at any moment loses at most that much; ``reader`` reads such an unfinished file.
+Log times never go back within a channel (``_monotonic_s``). The runtime decides the rates;
+10-20 Hz per drone for poses is plenty for plots and Foxglove.
 
 Channels (``{id}`` is the 1-based drone id):
 - ``/drone{id}/{kind}`` for kind in truth | odometry | localization | reference: ``foxglove.PoseInFrame``
@@ -25,6 +28,7 @@ import dataclasses
 import enum
 import json
 import math
+import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -442,6 +446,7 @@ class RunRecorder:
         chunk_size: int = 1024 * 1024,
         compression: str = "zstd",
         flush_every: int = 5000,
+        sync_every_s: float = 1.0,
     ) -> None:
         self.path = Path(path)
         try:
@@ -466,6 +471,10 @@ class RunRecorder:
         self._closed = False
         self._pending: list[tuple[int, int, bytes | tuple]] = []
         self._flush_every = max(1, flush_every)
+        self._sync_every_s = sync_every_s
+        self._next_sync_mono = time.monotonic() + sync_every_s
+        self._last_ns: dict[int, int] = {}  # per channel: the latest log time written
+        self.stamps_clamped = 0
         self.messages_written = 0
 
         run_meta = {
@@ -510,12 +519,35 @@ class RunRecorder:
             )
             self._channels[key] = channel_id
             self._sequence[channel_id] = 0
+            self._last_ns[channel_id] = 0
         return channel_id
 
     def _write(self, channel_id: int, log_time_ns: int, data: bytes | tuple) -> None:
         self._pending.append((channel_id, log_time_ns, data))
-        if len(self._pending) >= self._flush_every:
-            self.flush()
+        if len(self._pending) >= self._flush_every or time.monotonic() >= self._next_sync_mono:
+            self.sync()
+
+    def _monotonic_s(self, channel_id: int, t_s: float) -> float:
+        """``t_s``, or the channel's last time if that is later: a channel's log times never go
+        back. In ``run`` the agents stamp their records with their own clock, which follows the
+        world's and falls back by the lag the world drops (up to ``MAX_CATCH_UP_S`` at a time);
+        the recorder is the one place every channel of ``sim`` and ``run`` passes, so the order
+        is kept here (the shift is at most that lag; ``stamps_clamped`` counts them)."""
+        ns = max(0, round(t_s * 1e9))
+        last = self._last_ns[channel_id]
+        if ns < last:
+            self.stamps_clamped += 1
+            return last / 1e9
+        self._last_ns[channel_id] = ns
+        return t_s
+
+    def sync(self) -> None:
+        """Write everything so far as a complete chunk and hand it to the OS: a process killed
+        after this loses nothing before it. Called every ``sync_every_s`` of wall time."""
+        self.flush()
+        if not self._closed:
+            self._writer.flush()  # ends the chunk in progress and flushes the file
+        self._next_sync_mono = time.monotonic() + self._sync_every_s
 
     def flush(self) -> None:
         """Serialize and hand the buffered messages to the MCAP writer (called automatically)."""
@@ -540,16 +572,21 @@ class RunRecorder:
                 drone_id, kind, f"/drone{drone_id}/{kind}", POSE_IN_FRAME_SCHEMA
             )
         x, y, z, yaw, pitch, roll = pose6[:6]
+        ns = max(0, round(t_s * 1e9))
+        if ns < self._last_ns[channel_id]:  # see _monotonic_s
+            ns = self._last_ns[channel_id]
+            self.stamps_clamped += 1
+        self._last_ns[channel_id] = ns
         # Buffered raw (serialized at flush): the hot-loop cost is a tuple and a list append.
         self._pending.append(
             (
                 channel_id,
-                max(0, round(t_s * 1e9)),
+                ns,
                 (float(x), float(y), float(z), float(yaw), float(pitch), float(roll)),
             )
         )
-        if len(self._pending) >= self._flush_every:
-            self.flush()
+        if len(self._pending) >= self._flush_every or time.monotonic() >= self._next_sync_mono:
+            self.sync()
 
     def trajectory(
         self,
@@ -563,6 +600,7 @@ class RunRecorder:
         channel_id = self._channel(
             drone_id, "trajectory", f"/drone{drone_id}/trajectory", SCENE_UPDATE_SCHEMA
         )
+        t_s = self._monotonic_s(channel_id, t_s)
         ns, sec, nsec = stamp(t_s)
         points = [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2])} for p in waypoints]
         line = {
@@ -587,6 +625,7 @@ class RunRecorder:
         """A mission event (task started/completed, conflict, mode change ...); drone_id None = run-wide."""
         topic = "/events" if drone_id is None else f"/drone{drone_id}/events"
         channel_id = self._channel(drone_id, "events", topic, LOG_SCHEMA)
+        t_s = self._monotonic_s(channel_id, t_s)
         ns, sec, nsec = stamp(t_s)
         self._write(
             channel_id,
@@ -615,6 +654,7 @@ class RunRecorder:
         self, drone_id: int, kind: str, schema: dict, t_s: float, data: dict[str, Any]
     ) -> None:
         channel_id = self._channel(drone_id, kind, f"/drone{drone_id}/{kind}", schema)
+        t_s = self._monotonic_s(channel_id, t_s)
         ns, sec, nsec = stamp(t_s)
         message = {"timestamp": {"sec": sec, "nsec": nsec}, "t_s": float(t_s)}
         message.update(data)
@@ -626,6 +666,7 @@ class RunRecorder:
         channel_id = self._channel(
             drone_id, "landmarks", f"/drone{drone_id}/landmarks", SCENE_UPDATE_SCHEMA
         )
+        t_s = self._monotonic_s(channel_id, t_s)
         ns, sec, nsec = stamp(t_s)
         entities = []
         for item in landmarks:
@@ -653,6 +694,7 @@ class RunRecorder:
         channel_id = self._channel(
             drone_id, "obstacles", f"/drone{drone_id}/obstacles", SCENE_UPDATE_SCHEMA
         )
+        t_s = self._monotonic_s(channel_id, t_s)
         ns, sec, nsec = stamp(t_s)
         entities = []
         for item in poles:

@@ -156,6 +156,7 @@ class SwarmLauncher:
         self._lock = threading.Lock()
         self.statuses: dict[int, dict] = {}
         self.status_mono: dict[int, float] = {}
+        self.drone_reports: dict[int, tuple[str, float]] = {}  # navdata: (mode, altitude_m)
         self.summaries: dict[int, dict] = {}
         self.summary_pids: dict[int, int] = {}
         self.world_report: dict | None = None
@@ -271,6 +272,10 @@ class SwarmLauncher:
             subscribe_decoded(
                 s, key(o.swarm, "world", "clock"), "clock", self._on_clock, self.rejects
             ),
+            # what each drone itself reports, for the live view (its agent may be silent)
+            subscribe_decoded(
+                s, key(o.swarm, "*", "navdata"), "navdata", self._on_navdata, self.rejects
+            ),
             subscribe_decoded(
                 s, key(o.swarm, "world", "report"), "world_report", self._on_report, self.rejects
             ),
@@ -297,6 +302,12 @@ class SwarmLauncher:
             self.statuses[drone] = message.status
             self.status_mono[drone] = time.monotonic()
 
+    def _on_navdata(self, key_expr: str, message: Any) -> None:
+        drone = drone_of_key(key_expr)
+        if drone is not None and 1 <= drone <= self.options.drones:
+            with self._lock:
+                self.drone_reports[drone] = (message.mode.value, float(message.altitude_m))
+
     def _on_summary(self, key_expr: str, message: codec.AgentSummaryMessage) -> None:
         with self._lock:
             self.summaries[message.drone_id] = message.summary
@@ -313,11 +324,25 @@ class SwarmLauncher:
         """Latest status per drone and its age in seconds (for the live view)."""
         now = time.monotonic()
         with self._lock:
-            return dict(self.statuses), {i: now - t for i, t in self.status_mono.items()}
+            statuses = {
+                i: {
+                    **st,
+                    "drone_mode": self.drone_reports[i][0],
+                    "drone_altitude_m": self.drone_reports[i][1],
+                }
+                if i in self.drone_reports
+                else st
+                for i, st in self.statuses.items()
+            }
+            return statuses, {i: now - t for i, t in self.status_mono.items()}
 
     def check_children(self) -> None:
         for child in self.children:
             if child.drone_id is None and not child.alive() and self.stop_reason == "":
+                if self.started_mono is not None:
+                    # mid-run: stop and still write report.json (run.mcap keeps what was synced)
+                    self.stop_reason = f"world died (exit code {child.process.returncode})"
+                    return
                 raise ImavError(
                     f"the world process exited (code {child.process.returncode})",
                     hint=self._log_hint(child),
@@ -395,6 +420,8 @@ class SwarmLauncher:
     def done(self) -> bool:
         """True once the run should stop: duration/timeout, every agent finished or gone."""
         self.check_children()
+        if self.stop_reason.startswith("world died"):
+            return True
         t = self.mission_time_s()
         if t >= self.limit_s():
             self.timed_out = self.options.duration_s is None

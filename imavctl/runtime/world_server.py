@@ -39,6 +39,7 @@ from imavctl.comms.zenoh_bus import (
     subscribe_decoded,
 )
 from imavctl.messages import FlightMode, ModeCommand, PoseShare
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.runtime.faults import WORLD_FAULTS, parse_faults
 
 log = logging.getLogger("imavctl.world")
@@ -50,7 +51,7 @@ CLOCK_HZ = 5.0
 METRICS_HZ = 20.0
 RECORD_HZ = 10.0
 MAX_CATCH_UP_S = 0.25  # behind by more than this: skip ahead (counted in the report)
-AGENT_SILENT_HOVER_S = 2.0  # original: every link timeout is 2.0 s (original_code_facts.md)
+AGENT_SILENT_HOVER_S = LINK_LOSS_FAILSAFE.hover_after_s  # the platform's link-loss failsafe
 TRUTH_HISTORY_S = 2.0  # shared poses older than this are not scored
 AIRBORNE = (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING)
 
@@ -502,10 +503,12 @@ def serve(args: argparse.Namespace) -> int:
             camera_mode=args.camera,
             faults=parse_faults(args.fault, args.drones),
         )
+        launcher_gone = False
         try:
             while not stop.is_set() and not server.stopping:
                 if not _parent_alive(args.parent_pid):
                     log.warning("launcher is gone: stopping")
+                    launcher_gone = True
                     break
                 wait_s = server.poll(time.monotonic())
                 time.sleep(min(max(wait_s, 0.0005), 0.02))
@@ -519,7 +522,46 @@ def serve(args: argparse.Namespace) -> int:
             server.close()
             if recorder is not None:
                 recorder.close()
+            if launcher_gone and args.record:
+                write_orphan_report(Path(args.record).parent, server, graph.mission, args.seed)
     return 0
+
+
+def write_orphan_report(run_dir: Path, server: WorldServer, mission: str, seed: int) -> None:
+    """report.json when the launcher died (it writes the report otherwise): the world's ground
+    truth, without the agents' summaries, so ``imavctl report`` still works on the run."""
+    import json
+
+    from imavctl import __version__
+    from imavctl.runtime.lockstep import REPORT_SCHEMA_VERSION
+
+    path = run_dir / "report.json"
+    if path.exists():
+        return
+    world = server.report()
+    report = {
+        "schema_version": REPORT_SCHEMA_VERSION,
+        "imavctl_version": __version__,
+        "mission": mission,
+        "arena": server.arena.name,
+        "seed": seed,
+        "drones": server.n,
+        "runtime": "run",
+        "stop_reason": "launcher died",
+        "written_by": "world",
+        "sim_time_s": world["sim_time_s"],
+        "collisions": world.get("collisions"),
+        "drone_drone_collisions": world.get("drone_drone_collisions"),
+        "collision_events": world.get("collision_events", []),
+        "min_separation_m": world.get("min_separation_m"),
+        "per_drone": world["per_drone"],
+        "world": {k: v for k, v in world.items() if k != "per_drone"},
+        "run_dir": str(run_dir),
+    }
+    try:
+        path.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    except (OSError, ValueError) as error:
+        log.error("cannot write %s: %s", path, error)
 
 
 def main(argv: list[str] | None = None) -> int:
