@@ -64,7 +64,7 @@ def test_live_view_shows_three_drones():
     assert "WAITING c2/r1" in text
     assert "t 12.0/60 s · 3 drones · airborne 2 · offline 1" in text
     assert "poses received 600" in text
-    assert "l<n> land drone n" in text
+    assert "l<n>⏎ land drone n" in text
 
 
 def test_plain_lines_match_the_view():
@@ -81,11 +81,77 @@ def test_not_launched_agent_says_so():
     assert "waiting launch @15s" in lines[1]
 
 
-def test_key_parser():
+def test_key_parser_addresses_drones_1_to_99():
     parser = KeyParser()
-    assert [parser.feed(c) for c in "l2"] == [None, ("land", 2)]
+
+    def feed(keys: str) -> list:
+        return [parser.feed(c) for c in keys]
+
+    assert feed("l2\r") == [None, None, ("land", 2)]
+    assert feed("l12\r")[-1] == ("land", 12)  # not drone 1
+    assert feed("e99 ")[-1] == ("emergency", 99)
     assert parser.feed("L") == ("land", None)
-    assert [parser.feed(c) for c in "e3"] == [None, ("emergency", 3)]
-    assert [parser.feed(c) for c in "lx"] == [None, None]  # not a digit: dropped
-    assert [parser.feed(c) for c in "l0"] == [None, None]  # drones are 1-based
+    assert feed("l1") == [None, None] and parser.pending.startswith("land drone 1")
+    assert feed("3\x7f\x7f4\n")[-1] == ("land", 4)  # backspace edits the number
+    assert feed("lx") == [None, None] and parser.feedback == "cancelled"
+    assert feed("l0\r") == [None, None, None] and "no drone 0" in parser.feedback
+    assert feed("l123") == [None] * 4 and "1-99" in parser.feedback
+    assert feed("l\x1b") == [None, None] and parser.pending == ""  # Esc
+    assert feed("l\r") == [None, None] and "none typed" in parser.feedback
     assert parser.feed("q") is None
+
+
+def _render(view, width: int, height: int) -> list[str]:
+    console = Console(record=True, width=width, height=height, color_system=None)
+    console.print(view)
+    return console.export_text().splitlines()
+
+
+def test_the_view_is_usable_at_80x24():
+    statuses = {
+        i: _status(i, events=[[11.0, f"task {i} goto done at 11.0 s with a long tail of text"]])
+        for i in range(1, 4)
+    }
+    view = swarm_view(
+        statuses,
+        {1: 0.1, 2: 0.2, 3: 0.3},
+        3,
+        12.0,
+        400.0,
+        title="imavctl run · short · 3 drones · tcp/127.0.0.1:43211",
+        message="sent land to drone 2",
+    )
+    lines = _render(view, 80, 24)
+    assert len(lines) <= 24 and max(len(line) for line in lines) <= 80
+    text = "\n".join(lines)
+    assert "t 12.0/400 s · 3 drones · air 3" in text  # the swarm line
+    assert "l<n>⏎ land n" in text and "L land all" in text  # the key help
+    assert "sent land to drone 2" in text  # the key feedback
+    rows = [line for line in lines if re.match(r"^\s*[123] ", line)]
+    assert len(rows) == 3 and all("flying" in row and "4/6" in row for row in rows), text
+
+
+def test_many_drones_at_80x24_keep_the_swarm_line_and_keys_visible():
+    statuses = {i: _status(i) for i in range(1, 41)}
+    lines = _render(swarm_view(statuses, dict.fromkeys(statuses, 0.1), 40, 1.0), 80, 24)
+    text = "\n".join(lines)
+    assert len(lines) <= 24 and "40 drones" in text and "L land all" in text
+    assert "more drones" in text
+
+
+def test_the_drones_own_report_wins_over_a_stale_agent_status():
+    """An emergency stop leaves the estimate at 1.49 m, a silent agent's status says flying: the
+    drone's navdata (merged by the launcher) shows the truth."""
+    stopped = _status(1, flight_mode="emergency", z=1.49)
+    landed_by_watchdog = _status(2, flight_mode="flying", drone_mode="landed", drone_altitude_m=0.0)
+    lines = status_lines({1: stopped, 2: landed_by_watchdog}, {1: 0.1, 2: 30.0}, 2)
+    assert "mode=emergency" in lines[0] and "1.00 2.50 0.00 90°" in lines[0]
+    assert "mode=landed" in lines[1] and "2.00 2.50 0.00 90°" in lines[1]
+    assert "airborne 0" in lines[2]
+
+
+def test_no_drone_link_lost_before_the_clock_has_run():
+    at_start = _status(1, link_ok=False, time_s=0.0)
+    later = _status(1, link_ok=False, time_s=30.0)
+    assert "drone link lost" not in status_lines({1: at_start}, {1: 0.1}, 1)[0]
+    assert "drone link lost" in status_lines({1: later}, {1: 0.1}, 1)[0]

@@ -21,6 +21,7 @@ from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
 from imavctl.agent.mission_scheduler import MissionScheduler
 from imavctl.agent.obstacle_detector import ObstacleDetector
 from imavctl.agent.pose_estimator import PoseEstimator
+from imavctl.agent.safe_landing import SafeLanding
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
 from imavctl.agent.trajectory_controller import TrajectoryController
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
@@ -233,9 +234,20 @@ class Agent:
             driver, MarkerDetector.for_arena(arena, camera)
         )
         self.obstacle_detector = ObstacleDetector(arena)
-        self.scheduler = MissionScheduler(graph)
         self.yaw_commander = YawCommander()
         self.planner = planner or TrajectoryPlanner(arena, drone_id=drone_id)
+        tolerance = graph.settings.tolerance
+        self.scheduler = MissionScheduler(
+            graph,
+            SafeLanding(
+                arena,
+                self.planner.roadmap.nodes,
+                self.planner.inflation_m,
+                self.planner.keepout_m,
+                math.hypot(tolerance.x_m, tolerance.y_m),
+                lambda: self.obstacles,
+            ),
+        )
         self.controller = TrajectoryController(controller_profile or load_controller_profile(None))
 
         self._rate_odometry = _Rate(rates.odometry_hz)
@@ -497,7 +509,7 @@ class Agent:
             flight_mode=self.navdata.mode.value if self.navdata else "unknown",
             supervisor_state=self.supervisor.state.value,
             task_label=out.task_label if out else "",
-            task_index=out.task_id if out else 0,
+            task_index=out.task_index if out else 0,  # 0-based, of graph.tasks (task_count)
             task_count=len(self.graph.tasks),
             lap_index=out.lap_index if out else 0,
             x=pose[0],

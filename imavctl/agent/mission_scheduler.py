@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from imavctl.dsl.taskgraph import (
     GotoTask,
@@ -27,6 +28,9 @@ from imavctl.dsl.taskgraph import (
 )
 from imavctl.geometry import angle_diff
 from imavctl.messages import FlightMode, MissionGoal, Pose6
+
+if TYPE_CHECKING:
+    from imavctl.agent.safe_landing import SafeLanding
 
 # A landing spot counts as taken when another drone is within this horizontal distance of it.
 SPOT_OCCUPIED_RADIUS_M = 1.0
@@ -80,8 +84,11 @@ def choose_landing_spot(
 class MissionScheduler:
     """Executes a TaskGraph; ``step`` at ~10 Hz returns a SchedulerOutput."""
 
-    def __init__(self, graph: TaskGraph):
+    def __init__(self, graph: TaskGraph, safe_landing: SafeLanding | None = None):
+        """``safe_landing``: where a forced landing (operator, battery) may set the drone down;
+        without it, forced landings land in place."""
         self.graph = graph
+        self.safe_landing = safe_landing
         self._tol = graph.settings.tolerance
         self._index = 0  # top-level task
         self._body = 0  # laps body element
@@ -90,6 +97,7 @@ class MissionScheduler:
         self._finished = False
         self._aborted = False
         self._forced: str | None = None  # label of a forced landing in progress
+        self._forced_task: LandTask | None = None  # its spot, chosen at its first cycle
         self._land_after = False
         self._suspended = False
         self._last_now_s: float | None = None
@@ -112,10 +120,12 @@ class MissionScheduler:
             self._pending_events.append(f"mission resumed at {now_s:.1f} s")
 
     def abort_to_land(self) -> None:
-        """Battery critical / operator: land where the drone is, now."""
+        """Battery critical / operator: land now, where the drone is if that is a safe place to
+        set it down, else first at the nearest safe point (``safe_landing``), on a planned path."""
         if self._finished or self._forced == "abort: land now":
             return
         self._forced = "abort: land now"
+        self._forced_task = None  # chosen anew from where the drone is now
         self._aborted = True
         self._new_task()
 
@@ -144,7 +154,7 @@ class MissionScheduler:
     def _current(self):
         """The innermost task being executed (a forced landing is a synthetic LandTask)."""
         if self._forced is not None:
-            return LandTask(id=-1, label=self._forced)
+            return self._forced_task or LandTask(id=-1, label=self._forced)
         task = self.graph.tasks[self._index]
         if isinstance(task, LapsTask):
             return task.body[self._body]
@@ -248,8 +258,10 @@ class MissionScheduler:
 
     def _complete(self, now_s: float, task) -> None:
         """Move the cursor past the finished innermost task."""
-        self._pending_events.append(f"task {task.id} {task.kind} done at {now_s:.1f} s")
+        if self._forced is None:
+            self._pending_events.append(f"task {task.id} {task.kind} done at {now_s:.1f} s")
         if self._forced is not None:
+            self._pending_events.append(f"{self._forced} done at {now_s:.1f} s")
             self._finished = True
             self._pending_events.append(f"mission ended by a forced landing at {now_s:.1f} s")
             return
@@ -300,6 +312,8 @@ class MissionScheduler:
         neighbours = list(free_spot() if callable(free_spot) else (free_spot or ()))
         request: str | None = None
         goal: MissionGoal | None = None
+        if self._forced is not None and self._forced_task is None and not self._finished:
+            self._forced_task = self._forced_landing(pose, flight_mode, neighbours)
         if not self._finished and not self._suspended:
             task = self._current()
             self._task_steps += 1
@@ -321,6 +335,30 @@ class MissionScheduler:
         elif self._suspended and not self._finished:
             goal = self._goal(self._current(), pose, neighbours)
         return self._output(request, goal)
+
+    def _forced_landing(
+        self, pose: Pose6, flight_mode: FlightMode, neighbours: NeighboursXY
+    ) -> LandTask:
+        """The forced landing as a task: in place, or via the nearest safe point (a one-spot
+        land-in-zone at the current altitude, so the planner flies there around everything)."""
+        assert self._forced is not None
+        in_place = LandTask(id=-1, label=self._forced)
+        if self.safe_landing is None or flight_mode not in (FlightMode.FLYING, FlightMode.HOVERING):
+            return in_place  # on the ground, taking off (over its pad) or already landing
+        spot = self.safe_landing.spot_for((float(pose[0]), float(pose[1])), neighbours)
+        if spot is None:
+            return in_place
+        self._pending_events.append(
+            f"{self._forced}: ({pose[0]:.2f}, {pose[1]:.2f}) is no place to land, "
+            f"going to ({spot[0]:.2f}, {spot[1]:.2f}) first"
+        )
+        return LandTask(
+            id=-1,
+            label=self._forced,
+            in_zone=True,
+            spots=[spot],
+            altitude_m=max(float(pose[2]), self.safe_landing.min_altitude_m),
+        )
 
     def _output(self, request: str | None, goal: MissionGoal | None) -> SchedulerOutput:
         events = tuple(self._pending_events)

@@ -1,0 +1,93 @@
+"""Forced landings (operator, land-all, Ctrl-C, battery) never set a drone down on an obstacle."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from imavctl.agent.mission_scheduler import MissionScheduler
+from imavctl.agent.safe_landing import SafeLanding
+from imavctl.agent.trajectory_planner import TrajectoryPlanner
+from imavctl.dsl.taskgraph import LandTask, TakeOffTask, TaskGraph
+from imavctl.messages import FlightMode
+
+
+@pytest.fixture(scope="module")
+def planner(imav_arena):
+    return TrajectoryPlanner(imav_arena)
+
+
+@pytest.fixture(scope="module")
+def landing(imav_arena, planner):
+    return SafeLanding(
+        imav_arena, planner.roadmap.nodes, planner.inflation_m, planner.keepout_m, 0.57
+    )
+
+
+def _window_centre(arena, name="big_window"):
+    wall, window = next((w, win) for w, win in arena.windows if win.name == name)
+    return wall.point_at((window.from_m + window.to_m) / 2)
+
+
+def test_inside_a_window_opening_is_no_place_to_land(imav_arena, landing, planner):
+    for name in ("big_window", "small_window"):
+        xy = _window_centre(imav_arena, name)
+        assert not landing.is_safe(xy)
+        spot = landing.spot_for(xy)
+        assert spot is not None and landing.is_safe(spot)
+        clearance = landing.clearance_m(np.array([spot]))[0]
+        assert clearance >= planner.inflation_m + 0.57 - 1e-9
+        assert math.dist(spot, xy) < 2.5  # the nearest, not any
+
+
+def test_next_to_a_pole_or_a_drone_is_no_place_to_land(imav_arena, landing, planner):
+    pole = imav_arena.poles[0]
+    near_pole = (pole.center[0] + pole.radius_m + 0.1, pole.center[1])
+    assert not landing.is_safe(near_pole)
+    open_floor = landing.spot_for(near_pole)
+    assert open_floor is not None and landing.is_safe(open_floor)
+    other = [open_floor]
+    assert not landing.is_safe(open_floor, other)  # another drone is there
+    spot = landing.spot_for(open_floor, other)
+    assert spot is not None and math.dist(spot, open_floor) >= planner.keepout_m
+
+
+def test_on_open_floor_the_drone_lands_in_place(imav_arena, landing):
+    pad = imav_arena.pad_for(0)
+    assert landing.is_safe((pad.x, pad.y)) and landing.spot_for((pad.x, pad.y)) is None
+
+
+def _graph():
+    return TaskGraph(mission="t", arena="imav2013", tasks=[TakeOffTask(id=1), LandTask(id=2)])
+
+
+def test_an_operator_landing_in_a_window_goes_to_the_safe_spot_first(imav_arena, landing):
+    scheduler = MissionScheduler(_graph(), landing)
+    x, y = _window_centre(imav_arena)
+    pose = (x, y, 1.5, 0.0, 0.0, 0.0)
+    scheduler.step(0.0, pose, FlightMode.HOVERING, None)
+    scheduler.abort_to_land()
+    out = scheduler.step(0.1, pose, FlightMode.FLYING, None)
+    spot = landing.spot_for((x, y))
+    assert out.request == "move" and out.goal is not None
+    assert out.goal.point == pytest.approx((*spot, 1.5))
+    assert any("no place to land" in e for e in out.events)
+    out = scheduler.step(0.2, pose, FlightMode.FLYING, None)
+    assert out.request == "move"  # not there yet: no landing
+    there = (*spot, 1.5, 0.0, 0.0, 0.0)
+    out = scheduler.step(5.0, there, FlightMode.FLYING, None)
+    assert out.request == "land"
+    out = scheduler.step(9.0, (*spot, 0.0, 0.0, 0.0, 0.0), FlightMode.LANDED, None)
+    assert out.finished and any(e.startswith("abort: land now done") for e in out.events)
+    assert not any("task -1" in e for e in out.events)
+
+
+def test_an_operator_landing_on_open_floor_lands_at_once(imav_arena, landing):
+    scheduler = MissionScheduler(_graph(), landing)
+    pad = imav_arena.pad_for(0)
+    pose = (pad.x, pad.y, 1.5, 0.0, 0.0, 0.0)
+    scheduler.step(0.0, pose, FlightMode.HOVERING, None)
+    scheduler.abort_to_land()
+    assert scheduler.step(0.1, pose, FlightMode.FLYING, None).request == "land"
