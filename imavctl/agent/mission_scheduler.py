@@ -163,7 +163,7 @@ class MissionScheduler:
     def _goal(self, task, pose: Pose6, neighbours_xy: NeighboursXY) -> MissionGoal:
         if isinstance(task, GotoTask):
             point, yaw = _look(task.look_at)
-            target = tuple(task.target)
+            target = (float(task.target[0]), float(task.target[1]), float(task.target[2]))
             if task.keep_xy:
                 # `climb to 1.5 m`: this drone's own x, y at the task start, not the pad the
                 # compiler used for its checks (every drone has its own pad)
@@ -175,6 +175,7 @@ class MissionScheduler:
             point, yaw = _look(task.look_at)
             if task.in_zone and task.spots and self._land_phase == "approach":
                 spot = choose_landing_spot(task.spots, (pose[0], pose[1]), neighbours_xy)
+                assert spot is not None  # task.spots is not empty
                 if spot != self._spot and self._spot is not None:
                     self._pending_events.append(f"landing spot {self._spot} taken: going to {spot}")
                 self._spot = spot
@@ -228,7 +229,10 @@ class MissionScheduler:
             airborne_at_start = self._task_steps == 1 and mode == FlightMode.FLYING
             return "take_off", mode == FlightMode.HOVERING or airborne_at_start
         if isinstance(task, GotoTask):
-            return "move", self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad)
+            point = goal.point
+            return "move", self._task_steps > 1 and point is not None and self._at(
+                pose, point, yaw_ref_rad
+            )
         if isinstance(task, HoverTask):
             return "hover", self._own_hover_s(
                 mode, dt_active, self._task_steps > 1

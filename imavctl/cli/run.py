@@ -226,7 +226,7 @@ def _run(
 
                 with (
                     Live(view(), console=stdout, refresh_per_second=4, transient=False) as live,
-                    KeyReader(on_key),
+                    KeyReader(on_key, on_feedback=lambda text: message.update(text=text)),
                 ):
 
                     def render() -> None:

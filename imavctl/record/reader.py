@@ -340,15 +340,14 @@ def read_run(run_dir: Path | str) -> RunData:
                 times.append(t_s)
                 rows.append(msg)
             elif kind == "landmarks":
-                items = []
+                landmark_items: list[LandmarkRecord] = []
                 for entity in msg.get("entities", []):
                     meta = _meta(entity)
                     cube = entity["cubes"][0]
                     p, q = cube["pose"]["position"], cube["pose"]["orientation"]
-                    yaw, pitch, roll = (
-                        float(v) for v in quaternion_to_zyx(*(np.float64(_f(q[k])) for k in "xyzw"))
-                    )
-                    items.append(
+                    qx, qy, qz, qw = (np.array(_f(q[k])) for k in "xyzw")
+                    yaw, pitch, roll = (float(v) for v in quaternion_to_zyx(qx, qy, qz, qw))
+                    landmark_items.append(
                         LandmarkRecord(
                             int(meta.get("marker_id", -1)),
                             (_f(p["x"]), _f(p["y"]), _f(p["z"]), yaw, pitch, roll),
@@ -356,13 +355,13 @@ def read_run(run_dir: Path | str) -> RunData:
                             int(meta.get("observations", 0)),
                         )
                     )
-                data.landmarks.append((t_s, items))
+                data.landmarks.append((t_s, landmark_items))
             elif kind == "obstacles":
-                items = []
+                pole_items: list[PoleEstimate] = []
                 for entity in msg.get("entities", []):
                     meta = _meta(entity)
                     p = entity["cylinders"][0]["pose"]["position"]
-                    items.append(
+                    pole_items.append(
                         PoleEstimate(
                             meta.get("name", ""),
                             (_f(p["x"]), _f(p["y"])),
@@ -370,7 +369,7 @@ def read_run(run_dir: Path | str) -> RunData:
                             meta.get("known") == "true",
                         )
                     )
-                data.obstacles.append((t_s, items))
+                data.obstacles.append((t_s, pole_items))
     except (ValueError, KeyError, IndexError, TypeError, EOFError, OSError, struct.error) as error:
         # json.JSONDecodeError and pydantic.ValidationError are ValueErrors
         raise UsageError(
@@ -381,14 +380,14 @@ def read_run(run_dir: Path | str) -> RunData:
             hint="a run killed before it closed its log leaves an unfinished file; re-run it",
         ) from None
 
-    for (drone_id, kind), rows in raw_poses.items():
-        a = np.array(rows, dtype=float)
-        yaw, pitch, roll = quaternion_to_zyx(a[:, 4], a[:, 5], a[:, 6], a[:, 7])
+    for (drone_id, kind), pose_rows in raw_poses.items():
+        a = np.array(pose_rows, dtype=float)
+        yaws, pitches, rolls = quaternion_to_zyx(a[:, 4], a[:, 5], a[:, 6], a[:, 7])
         drones[drone_id].poses[kind] = PoseSeries(
-            a[:, 0], a[:, 1], a[:, 2], a[:, 3], yaw, pitch, roll
+            a[:, 0], a[:, 1], a[:, 2], a[:, 3], yaws, pitches, rolls
         )
-    for (drone_id, kind), (times, rows) in plain.items():
-        setattr(drones[drone_id], kind, RecordSeries(np.array(times, dtype=float), rows))
+    for (drone_id, kind), (times, records) in plain.items():
+        setattr(drones[drone_id], kind, RecordSeries(np.array(times, dtype=float), records))
     if not arena_name:
         arena_name = arena.name if arena is not None else metadata.get("arena", "")
     return RunData(
@@ -488,10 +487,10 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
                 )
             )
         for kind in ("status", "tracking"):
-            series: RecordSeries = getattr(data, kind)
-            if not len(series):
+            record_series: RecordSeries = getattr(data, kind)
+            if not len(record_series):
                 continue
-            flat = [_flatten(row) for row in series.rows]
+            flat = [_flatten(row) for row in record_series.rows]
             keys: dict[str, None] = {}
             for row in flat:
                 keys.update(dict.fromkeys(row))
@@ -502,7 +501,7 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
                     ["t_s", *header],
                     [
                         [t, *(row.get(k, "") for k in header)]
-                        for t, row in zip(series.t_s.tolist(), flat)
+                        for t, row in zip(record_series.t_s.tolist(), flat)
                     ],
                 )
             )

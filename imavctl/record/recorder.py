@@ -29,7 +29,7 @@ import enum
 import json
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -302,6 +302,13 @@ _POSE_TEMPLATE = (
 )
 
 
+def _getter(item: Any) -> Callable[..., Any]:
+    """``get(key, default)`` on a dict or on an object's attributes (messages or dicts)."""
+    if isinstance(item, dict):
+        return item.get
+    return lambda key, default=None: getattr(item, key, default)
+
+
 def _pose_bytes(
     ns: int, x: float, y: float, z: float, yaw: float, pitch: float, roll: float
 ) -> bytes:
@@ -330,7 +337,13 @@ def arena_scene(arena: Arena) -> dict:
         is_net = "net" in wall.name.lower()
         colour, alpha = (grey, 0.35) if is_net else ((0.45, 0.45, 0.5), 0.9)
 
-        def box(a: float, b: float, z0: float, z1: float) -> None:
+        pieces = [(a, b, 0.0, wall.height_m) for a, b in wall.solid_pieces()]
+        for window in wall.windows:  # the wall below and above each opening
+            if window.bottom_m > 0.0:
+                pieces.append((window.from_m, window.to_m, 0.0, window.bottom_m))
+            if window.top_m < wall.height_m:
+                pieces.append((window.from_m, window.to_m, window.top_m, wall.height_m))
+        for a, b, z0, z1 in pieces:
             cx, cy = wall.point_at(0.5 * (a + b))
             cubes.append(
                 {
@@ -339,14 +352,6 @@ def arena_scene(arena: Arena) -> dict:
                     "color": _color(colour, alpha),
                 }
             )
-
-        for a, b in wall.solid_pieces():
-            box(a, b, 0.0, wall.height_m)
-        for window in wall.windows:  # the wall below and above each opening
-            if window.bottom_m > 0.0:
-                box(window.from_m, window.to_m, 0.0, window.bottom_m)
-            if window.top_m < wall.height_m:
-                box(window.from_m, window.to_m, window.top_m, wall.height_m)
     for pole in arena.poles:
         cylinders.append(
             {
@@ -395,13 +400,13 @@ def arena_scene(arena: Arena) -> dict:
                 "color": _color((0.2, 0.4, 0.9), 0.3),
             }
         )
-    b = arena.bounds
+    bounds = arena.bounds
     corners = [
-        (b.x_min, b.y_min),
-        (b.x_max, b.y_min),
-        (b.x_max, b.y_max),
-        (b.x_min, b.y_max),
-        (b.x_min, b.y_min),
+        (bounds.x_min, bounds.y_min),
+        (bounds.x_max, bounds.y_min),
+        (bounds.x_max, bounds.y_max),
+        (bounds.x_min, bounds.y_max),
+        (bounds.x_min, bounds.y_min),
     ]
     bounds_line = {
         "type": LINE_STRIP,
@@ -451,7 +456,7 @@ class RunRecorder:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")
+            self._file = open(self.path, "wb")  # noqa: SIM115 - open for the recorder's lifetime
         except OSError as error:
             raise UsageError(
                 f"cannot write the run log: {error.strerror}",
@@ -554,11 +559,10 @@ class RunRecorder:
         pending, self._pending = self._pending, []
         add, sequence = self._writer.add_message, self._sequence
         for channel_id, ns, data in pending:
-            if data.__class__ is tuple:
-                data = _pose_bytes(ns, *data)
+            payload = _pose_bytes(ns, *data) if isinstance(data, tuple) else data
             seq = sequence[channel_id]
             sequence[channel_id] = seq + 1
-            add(channel_id=channel_id, log_time=ns, data=data, publish_time=ns, sequence=seq)
+            add(channel_id=channel_id, log_time=ns, data=payload, publish_time=ns, sequence=seq)
         self.messages_written += len(pending)
 
     # -- channels --
@@ -670,7 +674,7 @@ class RunRecorder:
         ns, sec, nsec = stamp(t_s)
         entities = []
         for item in landmarks:
-            get = item.get if isinstance(item, dict) else lambda k, d=None, o=item: getattr(o, k, d)
+            get = _getter(item)
             marker_id = int(get("marker_id"))
             x, y, z, yaw, pitch, roll = (float(v) for v in get("pose"))
             known = bool(get("known", False))
@@ -698,7 +702,7 @@ class RunRecorder:
         ns, sec, nsec = stamp(t_s)
         entities = []
         for item in poles:
-            get = item.get if isinstance(item, dict) else lambda k, d=None, o=item: getattr(o, k, d)
+            get = _getter(item)
             name = str(get("name"))
             cx, cy = (float(v) for v in get("center_xy"))
             radius = float(get("radius_m"))

@@ -370,18 +370,19 @@ class WorldServer:
     def _record(self, now: float) -> None:
         with self._lock:
             poses = list(self.latest_pose)
-        estimates = [
-            None
-            if p is None or self.localized_since[i] is None or p.stamp_s < self.localized_since[i]
-            else (p.x, p.y, p.z, p.yaw_rad, 0.0, 0.0)
-            for i, p in enumerate(poses)
-        ]
-        for i in range(self.n):
-            if self.world.flight_mode(i) == FlightMode.LANDED and estimates[i] is None:
+        for i, p in enumerate(poses):
+            since = self.localized_since[i]
+            estimate = p if p is not None and since is not None and p.stamp_s >= since else None
+            if self.world.flight_mode(i) == FlightMode.LANDED and estimate is None:
                 continue
             self.recorder.pose(i + 1, "truth", now, self.world.truth_pose(i))
-            if estimates[i] is not None:
-                self.recorder.pose(i + 1, "localization", poses[i].stamp_s, estimates[i])
+            if estimate is not None:
+                self.recorder.pose(
+                    i + 1,
+                    "localization",
+                    estimate.stamp_s,
+                    (estimate.x, estimate.y, estimate.z, estimate.yaw_rad, 0.0, 0.0),
+                )
 
     def _watchdog(self, now: float) -> None:
         """The drone's own behaviour when its ground station goes quiet: hover, then land."""
@@ -391,14 +392,16 @@ class WorldServer:
         with self._lock:
             heard = list(self.pose_heard_mono)
         for i in range(self.n):
-            if heard[i] is None or self.world.flight_mode(i) not in AIRBORNE:
+            heard_mono = heard[i]
+            if heard_mono is None or self.world.flight_mode(i) not in AIRBORNE:
                 self.silent_since[i] = None
                 continue
-            silent_s = mono - heard[i]
+            silent_s = mono - heard_mono
             if silent_s < AGENT_SILENT_HOVER_S:
                 self.silent_since[i] = None
                 continue
-            if self.silent_since[i] is None:
+            since = self.silent_since[i]
+            if since is None:
                 self.silent_since[i] = now
                 self.drivers[i].send_mode(ModeCommand.HOVER)
                 self.watchdog_events.append(
@@ -407,7 +410,7 @@ class WorldServer:
                 if self.recorder is not None:
                     self.recorder.event(i + 1, now, "world: agent silent, drone hovers", "warning")
             elif (
-                now - self.silent_since[i] >= SILENT_LAND_AFTER_S
+                now - since >= SILENT_LAND_AFTER_S
                 and self.world.flight_mode(i) != FlightMode.LANDING
             ):
                 self.drivers[i].send_mode(ModeCommand.LAND)
@@ -475,23 +478,15 @@ def serve(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     recorder = None
     if args.record:
-        try:
-            from imavctl.record.recorder import RunRecorder
-        except ImportError:  # pragma: no cover - the recorder is part of the package
-            RunRecorder = None  # type: ignore[assignment]
-        if RunRecorder is not None:
-            text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
-            recorder = RunRecorder(
-                args.record,
-                arena,
-                text,
-                {
-                    "seed": args.seed,
-                    "drones": args.drones,
-                    "mission": graph.mission,
-                    "runtime": "run",
-                },
-            )
+        from imavctl.record.recorder import RunRecorder
+
+        text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
+        recorder = RunRecorder(
+            args.record,
+            arena,
+            text,
+            {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"},
+        )
     with open_session(connect=args.connect, listen=args.listen) as session:
         server = WorldServer(
             session,
