@@ -12,7 +12,8 @@ from imavctl.cli.main import app
 from imavctl.tuning import cache as C
 from imavctl.tuning.api import build_spec, predict, tune
 from imavctl.tuning.legs import Leg
-from imavctl.tuning.problem import TuneConstraints, TuneSpec, evaluate, profile_params
+from imavctl.tuning.problem import evaluate
+from imavctl.tuning.spec import TuneConstraints, TuneSpec, profile_params
 
 runner = CliRunner()
 BASE = load_controller_profile().model_dump(mode="json")

@@ -11,15 +11,13 @@ import pytest
 from imavctl.agent.controller_profile import load_controller_profile
 from imavctl.tuning import model as M
 from imavctl.tuning.legs import Leg, imav2013_lap_legs
-from imavctl.tuning.problem import (
+from imavctl.tuning.problem import evaluate, scenarios_for, solve
+from imavctl.tuning.spec import (
     TuneConstraints,
     TuneSpec,
     TuneWeights,
     apply_params,
-    evaluate,
     profile_params,
-    scenarios_for,
-    solve,
 )
 
 BASE = load_controller_profile().model_dump(mode="json")

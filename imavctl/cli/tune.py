@@ -182,7 +182,7 @@ def _tune(
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.arena.model import load_arena
     from imavctl.tuning.api import build_spec, compare_with_simulation, tune, write_profile
-    from imavctl.tuning.problem import DEFAULT_FREE, TuneConstraints
+    from imavctl.tuning.spec import DEFAULT_FREE, TuneConstraints
 
     _positive("--max-yaw-rate", max_yaw_rate)
     _positive("--max-speed", max_speed)
@@ -299,7 +299,7 @@ def _pct(before: float, after: float) -> str:
 
 
 def _render(result, out: Path) -> None:
-    from imavctl.tuning.problem import TUNABLE
+    from imavctl.tuning.spec import TUNABLE
 
     if result.cached:
         stderr.print(f"[green]cache hit[/green] ({result.key[:16]}): no solve, {result.cache_path}")

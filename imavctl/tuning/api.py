@@ -18,16 +18,15 @@ from imavctl.agent.controller_profile import ControllerProfile, load_controller_
 from imavctl.errors import ConfigError, ImavError, SourceLocation
 from imavctl.tuning import cache as C
 from imavctl.tuning.legs import Leg, imav2013_lap_legs, legs_from_taskgraph
-from imavctl.tuning.problem import (
+from imavctl.tuning.problem import evaluate, solve
+from imavctl.tuning.spec import (
     DEFAULT_FREE,
     TUNABLE,
     TuneConstraints,
     TuneSpec,
     TuneWeights,
     apply_params,
-    evaluate,
     profile_params,
-    solve,
 )
 
 REPRESENTATIVE_LEGS = (
@@ -99,7 +98,7 @@ def build_spec(
     max_yaw_rate_radps : float, optional
         Upper bound on the yaw rate in rad/s (default: the motion-blur limit).
     free : list of str, optional
-        Names of the parameters to tune (``problem.TUNABLE``; default ``DEFAULT_FREE``).
+        Names of the parameters to tune (``spec.TUNABLE``; default ``DEFAULT_FREE``).
     constraints, weights : optional
         Overrides of the defaults of ``TuneConstraints`` and ``TuneWeights``.
 

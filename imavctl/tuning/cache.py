@@ -16,7 +16,7 @@ from typing import Any
 # Bump when the meaning of a result changes; the key also hashes the tuner's own source files, so an
 # edited model or NLP never reuses old results.
 MODEL_VERSION = "tune-model-1"
-_SOURCES = ("model.py", "problem.py", "legs.py", "api.py")
+_SOURCES = ("model.py", "spec.py", "problem.py", "legs.py", "api.py")
 
 
 def _source_digest() -> str:
