@@ -173,12 +173,12 @@ def test_laps_closing_leg_is_checked(imav_arena):
 def test_names_resolve_in_order_and_suggest(imav_arena):
     text = (
         HEAD
-        + "point a = (1, 2, 1.2)\ntake-off\ngoto a looking at window_front\ngoto window_front\nland\n"
+        + "point a = (1, 2, 1.4)\ntake-off\ngoto a looking at window_front\ngoto window_front\nland\n"
     )
     result = compile_mission(text, arena=imav_arena)
     assert result.valid, [d.message for d in result.diagnostics]
     goto = result.graph.tasks[1]
-    assert goto.target == (1.0, 2.0, 1.2) and goto.look_at.point == (1.2, -3.0)
+    assert goto.target == (1.0, 2.0, 1.4) and goto.look_at.point == (1.2, -3.0)
     assert did_you_mean("p3", ["P3", "P4"]) == "'P3'"
     assert did_you_mean("windw_front", ["window_front", "final_landing"]) == "'window_front'"
     assert did_you_mean("zzz", ["P1"]) is None

@@ -132,7 +132,7 @@ good_programs = st.tuples(
         st.tuples(st.integers(1, 600), st.lists(good_move, min_size=1, max_size=5)), max_size=2
     ),
     st.sampled_from(["land", "land in landing zone", "land facing -90 deg"]),
-    st.floats(1.0, 2.0).map(lambda z: round(z, 2)),
+    st.floats(1.3, 1.7).map(lambda z: round(z, 2)),  # inside the windows less the clearance
 )
 
 

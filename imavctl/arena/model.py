@@ -188,9 +188,23 @@ class DroneFootprint(StrictModel):
         "original's 1.0 m for AR Drones, whose ultrasound altimeters interfere when nearer (paper Sec. 4)",
     )
 
+    vertical_margin_m: FiniteFloat = Field(
+        default=0.10,
+        ge=0.0,
+        description="altitude error allowed for when flying through a window (m): the controller "
+        "holds altitude within a few centimetres (rms 0.04 m), 0.10 m covers its peaks",
+    )
+
     @property
     def radius_m(self) -> float:
         return self.size_m / 2.0
+
+    @property
+    def vertical_clearance_m(self) -> float:
+        """Half the size plus the vertical margin (0.26 + 0.10 = 0.36 m for the AR Drone): a leg
+        through a window flies at least this far below its top and above its bottom. The drone
+        is a sphere of half its size there, as in the simulator's collision figures."""
+        return self.radius_m + self.vertical_margin_m
 
     @property
     def inflation_radius_m(self) -> float:

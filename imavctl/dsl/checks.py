@@ -79,27 +79,67 @@ def _window_text(wall: Wall, window: Window) -> str:
 
 
 def _altitude_problem(
+    arena: Arena,
     wall: Wall,
     window: Window,
     altitude_m: float | None,
     crossing: tuple[float, float],
     routed: bool,
 ) -> LegProblem | None:
+    """E304 when the leg's altitude is not inside the window's opening less the drone's
+    vertical clearance (half its size plus its vertical margin) at either edge."""
     if altitude_m is None or not math.isfinite(altitude_m):
         return None
-    if window.bottom_m < altitude_m < window.top_m:
+    clear = arena.drone.vertical_clearance_m
+    low, high = window.bottom_m + clear, window.top_m - clear
+    if low < altitude_m < high:
         return None
     via = "the planner takes it through" if routed else "it crosses"
+    opening = (
+        f"{window.name}, which is open between z {_fmt(window.bottom_m)} and {_fmt(window.top_m)} m"
+    )
+    need = (
+        f"the drone needs {_fmt(clear)} m above and below it (half its {_fmt(arena.drone.size_m)} m "
+        f"size plus a {_fmt(arena.drone.vertical_margin_m)} m altitude margin)"
+    )
+    if low < high:
+        hint = (
+            f"fly this leg at an altitude between {_fmt(low)} and {_fmt(high)} m, e.g. give the "
+            f"point a z of {_fmt((low + high) / 2)}"
+        )
+    else:
+        hint = f"{window.name} is too low for this drone at any altitude: use another window"
+    if routed:
+        hint += "; or add a point in front of a window at this leg's height"
     return LegProblem(
         "E304",
-        f"this leg flies at z {_fmt(altitude_m)} m but {via} {window.name}, which is open only between "
-        f"z {_fmt(window.bottom_m)} and {_fmt(window.top_m)} m",
-        f"fly this leg at an altitude between {_fmt(window.bottom_m)} and {_fmt(window.top_m)} m, "
-        f"e.g. give the point a z of {_fmt((window.bottom_m + window.top_m) / 2)}",
+        f"this leg flies at z {_fmt(altitude_m)} m but {via} {opening}: {need}",
+        hint,
         wall.name,
         window.name,
         crossing,
     )
+
+
+def _window_centre(ww: tuple[Wall, Window]) -> tuple[float, float]:
+    return ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2)
+
+
+def _approach_point(
+    arena: Arena, ww: tuple[Wall, Window], side_of: tuple[float, float]
+) -> tuple[float, float] | None:
+    """A free point in front of a window on ``side_of``'s side (checked like a waypoint)."""
+    wall, _ = ww
+    cx, cy = _window_centre(ww)
+    ux, uy = wall.direction
+    nx, ny = -uy, ux
+    side = 1.0 if (side_of[0] - cx) * nx + (side_of[1] - cy) * ny >= 0 else -1.0
+    checker = point_checker(arena)
+    for dist in (1.0, 1.5, 0.75, 2.0, 2.5):
+        p = (round(cx + side * nx * dist, 2), round(cy + side * ny * dist, 2))
+        if checker.check(p) is None:
+            return p
+    return None
 
 
 def check_leg(
@@ -107,13 +147,16 @@ def check_leg(
     start_xy: tuple[float, float],
     end_xy: tuple[float, float],
     altitude_m: float | None = None,
+    routed_guess: bool = True,
 ) -> LegProblem | None:
     """Can the drone get from start to end with respect to the walls? None if yes.
 
     A leg crossing a wall inside a window needs that window wider than the inflated drone
     (> 2 x inflation radius); a leg crossing a solid part of a wall is accepted when some window
-    of the arena fits (the planner routes through it). Crossing heights must lie strictly inside
-    the window's opening (bottom_m, top_m) when ``altitude_m`` is given.
+    of the arena fits (the planner routes through it). With ``altitude_m``, the leg's altitude
+    must lie inside the opening of each window it crosses less the drone's vertical clearance
+    (``DroneFootprint.vertical_clearance_m``) at both edges; for a crossing of a solid part the
+    nearest fitting window stands in for the route when ``routed_guess`` (without the planner).
     """
     radius = arena.drone.inflation_radius_m
     need = 2.0 * radius
@@ -126,17 +169,11 @@ def check_leg(
         inside = next((w for w in wall.windows if w.from_m <= along <= w.to_m), None)
         if inside is not None and inside.width_m <= need:
             if fitting:
-                best = min(
-                    fitting,
-                    key=lambda ww: math.dist(
-                        crossing, ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2)
-                    ),
-                )
-                centre = best[0].point_at((best[1].from_m + best[1].to_m) / 2)
-                hint = (
-                    f"go through {_window_text(*best)} instead: e.g. add a goto to a point in front of it, "
-                    f"near {fmt_xy((centre[0], centre[1] - 1.0 if start_xy[1] < centre[1] else centre[1] + 1.0))}"
-                )
+                best = min(fitting, key=lambda ww: math.dist(crossing, _window_centre(ww)))
+                hint = f"go through {_window_text(*best)} instead"
+                front = _approach_point(arena, best, start_xy)
+                if front is not None:
+                    hint += f": e.g. add a goto to {fmt_xy(front)}, a free point in front of it"
             else:
                 hint = (
                     "no window of this arena is wide enough; fly a smaller drone or widen a window"
@@ -151,7 +188,7 @@ def check_leg(
                 crossing,
             )
         if inside is not None:
-            problem = _altitude_problem(wall, inside, altitude_m, crossing, routed=False)
+            problem = _altitude_problem(arena, wall, inside, altitude_m, crossing, routed=False)
             if problem:
                 return problem
             continue
@@ -165,35 +202,36 @@ def check_leg(
                 None,
                 crossing,
             )
-        best_wall, best = min(
-            fitting,
-            key=lambda ww: math.dist(crossing, ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2)),
+        if not routed_guess:
+            continue  # the caller checks the planner's real route
+        best_wall, best_window = min(
+            fitting, key=lambda ww: math.dist(crossing, _window_centre(ww))
         )
-        problem = _altitude_problem(best_wall, best, altitude_m, crossing, routed=True)
+        problem = _altitude_problem(
+            arena, best_wall, best_window, altitude_m, crossing, routed=True
+        )
         if problem:
             return problem
     return None
 
 
 class PointChecker:
-    """Bounds and inflated-obstacle checks for waypoints (ground truth: all poles, all walls)."""
+    """Bounds and inflated-obstacle checks for waypoints (ground truth: all poles, all walls).
+
+    The one rule for "can the drone be at this point": ``imavctl validate`` applies it to every
+    waypoint and ``imavctl plan`` to its start and goal. A point needs more than the inflation
+    radius (m) of clearance from every pole, wall piece and the bounds.
+    """
 
     def __init__(self, arena: Arena):
         self.arena = arena
         self.radius_m = arena.drone.inflation_radius_m
         self.obstacles: ObstacleSet = obstacles_from_arena(arena, include_bounds=False)
 
-    def check(self, xy: tuple[float, float]) -> PointProblem | None:
+    def clearance(self, xy: tuple[float, float]) -> tuple[float, str]:
+        """Distance (m) to the nearest obstacle surface or the bounds, and its name."""
         b = self.arena.bounds
         x, y = xy
-        if not (b.x_min <= x <= b.x_max and b.y_min <= y <= b.y_max):
-            return PointProblem(
-                "E301",
-                f"point {fmt_xy(xy)} is outside the arena (x {_fmt(b.x_min)}..{_fmt(b.x_max)}, "
-                f"y {_fmt(b.y_min)}..{_fmt(b.y_max)} m)",
-                f"keep points at least {_fmt(self.radius_m)} m inside the bounds of arena {self.arena.name!r}",
-                "arena boundary",
-            )
         edge = min(x - b.x_min, b.x_max - x, y - b.y_min, b.y_max - y)
         clearance, name = math.inf, ""
         if self.obstacles.names:
@@ -201,17 +239,126 @@ class PointChecker:
             clearance, name = float(values[0]), names[0]
         if edge < clearance:
             clearance, name = edge, "arena boundary"
-        if clearance >= self.radius_m:
+        return clearance, name
+
+    def check(self, xy: tuple[float, float]) -> PointProblem | None:
+        """None when the drone fits at ``xy`` (metres), else E301 (outside) or E302 (too near)."""
+        b = self.arena.bounds
+        x, y = xy
+        if not (b.x_min <= x <= b.x_max and b.y_min <= y <= b.y_max):
+            return PointProblem(
+                "E301",
+                f"point {fmt_xy(xy)} is outside the arena (x {_fmt(b.x_min)}..{_fmt(b.x_max)}, "
+                f"y {_fmt(b.y_min)}..{_fmt(b.y_max)} m)",
+                f"keep points at least {_fmt(self.radius_m)} m inside the bounds of arena "
+                f"{self.arena.name!r}",
+                "arena boundary",
+            )
+        clearance, name = self.clearance(xy)
+        if clearance > self.radius_m or (clearance == self.radius_m and math.isfinite(clearance)):
             return None
-        what = f"pole {name}" if name in self.arena.pole_by_name else name
-        where = f"inside {what}" if clearance < 0 else f"{_fmt(clearance)} m from {what}"
+        opening = _opening_at(self.arena, xy)
+        if opening is not None:
+            name = opening.name
+            what = f"in the opening of {name} ({_fmt(opening.width_m)} m wide)"
+            where = what
+        else:
+            what = f"pole {name}" if name in self.arena.pole_by_name else name
+            where = f"inside {what}" if clearance < 0 else f"{_fmt(clearance)} m from {what}"
+        drone = self.arena.drone
         return PointProblem(
             "E302",
             f"point {fmt_xy(xy)} is {where}; the drone needs {_fmt(self.radius_m)} m of clearance "
-            f"(half its {_fmt(self.arena.drone.size_m)} m size plus a {_fmt(self.arena.drone.safety_margin_m)} m margin)",
-            f"move the point at least {_fmt(self.radius_m - clearance)} m further away from {what}",
+            f"(half its {_fmt(drone.size_m)} m size plus a {_fmt(drone.safety_margin_m)} m margin)",
+            f"move the point at least {_fmt(self.radius_m - clearance)} m further away from "
+            f"{name if opening is not None else what}",
             name,
         )
+
+
+def _opening_at(arena: Arena, xy: tuple[float, float]) -> Window | None:
+    """The window whose opening (between its edges, within its wall's thickness) holds ``xy``."""
+    for wall, window in arena.windows:
+        ux, uy = wall.direction
+        dx, dy = xy[0] - wall.start[0], xy[1] - wall.start[1]
+        along, across = dx * ux + dy * uy, abs(-dx * uy + dy * ux)
+        if window.from_m <= along <= window.to_m and across <= wall.thickness_m / 2:
+            return window
+    return None
+
+
+_CHECKERS: dict[int, tuple[Arena, PointChecker, _Straight]] = {}
+
+
+def _cached(arena: Arena) -> tuple[PointChecker, _Straight]:
+    entry = _CHECKERS.get(id(arena))
+    if entry is None or entry[0] is not arena:
+        if len(_CHECKERS) > 8:
+            _CHECKERS.clear()
+        entry = (arena, PointChecker(arena), _Straight(arena))
+        _CHECKERS[id(arena)] = entry
+    return entry[1], entry[2]
+
+
+def point_checker(arena: Arena) -> PointChecker:
+    """The arena's PointChecker, built once per arena object."""
+    return _cached(arena)[0]
+
+
+class _Straight:
+    """Exact clearance of a straight segment (no sampling) against the arena's obstacles.
+
+    A leg whose straight line keeps more than the planner's margin (inflation radius plus half
+    its sampling step) from every obstacle is the planner's direct edge: it needs no search.
+    """
+
+    def __init__(self, arena: Arena):
+        from imavctl.planning import PlannerConfig
+
+        obs = obstacles_from_arena(arena, include_bounds=False)
+        self.circles = obs.circles
+        self.rects = obs.rects
+        b = arena.bounds
+        self.bounds = (b.x_min, b.x_max, b.y_min, b.y_max)
+        step = PlannerConfig().roadmap.sample_step_m
+        self.need_m = arena.drone.inflation_radius_m + step / 2.0 + 1e-6
+
+    def clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
+        need = self.need_m
+        x0, x1, y0, y1 = self.bounds
+        for x, y in (a, b):  # the free box is convex: its clearance is the end points'
+            if min(x - x0, x1 - x, y - y0, y1 - y) <= need:
+                return False
+        ax, ay = a
+        dx, dy = b[0] - ax, b[1] - ay
+        length2 = dx * dx + dy * dy
+        if len(self.circles):
+            c = self.circles
+            t = np.clip(((c[:, 0] - ax) * dx + (c[:, 1] - ay) * dy) / max(length2, 1e-18), 0, 1)
+            gap = np.hypot(ax + t * dx - c[:, 0], ay + t * dy - c[:, 1]) - c[:, 2]
+            if float(gap.min()) <= need:
+                return False
+        if len(self.rects):
+            r = self.rects  # cx, cy, half_len, half_thick, ux, uy: grow by need, test crossing
+            hl, ht = r[:, 2] + need, r[:, 3] + need
+            ux, uy = r[:, 4], r[:, 5]
+            # the segment in each rectangle's frame; slab test against the grown box (a grown
+            # box contains the rounded one, so this is conservative: never calls a blocked leg clear)
+            px, py = ax - r[:, 0], ay - r[:, 1]
+            sa, sc = px * ux + py * uy, -px * uy + py * ux
+            da, dc = dx * ux + dy * uy, -dx * uy + dy * ux
+            lo, hi = np.zeros(len(r)), np.ones(len(r))
+            for p0, d, h in ((sa, da, hl), (sc, dc, ht)):
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t1, t2 = (-h - p0) / d, (h - p0) / d
+                parallel = np.abs(d) < 1e-15
+                inside = np.abs(p0) < h
+                tmin = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
+                tmax = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
+                lo, hi = np.maximum(lo, tmin), np.minimum(hi, tmax)
+            if bool((lo <= hi).any()):
+                return False
+        return True
 
 
 def check_leg_reachable(
@@ -220,20 +367,44 @@ def check_leg_reachable(
     end_xy: tuple[float, float],
     altitude_m: float | None = None,
 ) -> LegProblem | None:
-    """The wall rules of ``check_leg`` (their explicit messages: a window too narrow, a crossing
-    height outside the opening), then reachability on the planner's roadmap with the footprint in
-    the ground-truth arena: a leg is valid only if the planner can really fly it (E306)."""
-    problem = check_leg(arena, start_xy, end_xy, altitude_m)
+    """Can the inflated drone fly this leg in the ground-truth arena? None if it can.
+
+    Parameters
+    ----------
+    arena
+        The arena (every pole, every window open).
+    start_xy, end_xy
+        The leg's ends (m).
+    altitude_m
+        The leg's altitude (m), checked against every window the leg passes.
+
+    Returns
+    -------
+    LegProblem | None
+        The wall rules of :func:`check_leg` first (a window too narrow: E303; a window crossed
+        at a height outside its opening less the drone's vertical clearance: E304); then a leg
+        whose straight line is clear is flyable as it is; else the planner's roadmap must have a
+        path (E306 otherwise), and every window on the planned path must fit the altitude (E304,
+        whichever wall the window is in).
+    """
+    problem = check_leg(arena, start_xy, end_xy, altitude_m, routed_guess=False)
     if problem is not None:
         return problem
-    if math.dist(start_xy, end_xy) < 1e-6:
+    if math.dist(start_xy, end_xy) < 1e-6 or _cached(arena)[1].clear(start_xy, end_xy):
         return None
-    from imavctl.planning.reachability import (
-        check_leg as roadmap_check,
-    )  # roadmap built once, cached
+    from imavctl.planning.reachability import check_leg as roadmap_check
 
-    result = roadmap_check(arena, start_xy, end_xy)
+    result = roadmap_check(arena, start_xy, end_xy)  # the roadmap is built once per arena
     if result.reachable:
+        if altitude_m is not None:
+            by_name = {w.name: (wall, w) for wall, w in arena.windows}
+            for name in result.windows:
+                wall, window = by_name[name]
+                found = _altitude_problem(
+                    arena, wall, window, altitude_m, _window_centre((wall, window)), routed=True
+                )
+                if found is not None:
+                    return found
         return None
     where = result.where or end_xy
     return LegProblem(
@@ -244,8 +415,8 @@ def check_leg_reachable(
             if result.blocking and result.blocking not in result.detail
             else ""
         ),
-        f"try `imavctl plan --arena <arena> --from {start_xy[0]:.2f},{start_xy[1]:.2f} --to {end_xy[0]:.2f},{end_xy[1]:.2f}`, "
-        "or add an intermediate point on a free route",
+        f"try `imavctl plan --arena <arena> --from {start_xy[0]:.2f},{start_xy[1]:.2f} "
+        f"--to {end_xy[0]:.2f},{end_xy[1]:.2f}`, or add an intermediate point on a free route",
         result.blocking or "",
         None,
         (float(where[0]), float(where[1])),

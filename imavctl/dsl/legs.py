@@ -11,7 +11,7 @@ import math
 from collections.abc import Callable
 
 from imavctl.arena.model import Arena
-from imavctl.dsl.checks import LegProblem, PointChecker, check_leg_reachable, fmt_xy
+from imavctl.dsl.checks import LegProblem, check_leg_reachable, fmt_xy, point_checker
 from imavctl.dsl.context import Context
 from imavctl.dsl.tasks import Flight, Resolved
 
@@ -23,7 +23,7 @@ class _Legs:
     def __init__(self, ctx: Context, arena: Arena, leg_check: LegCheck):
         self.ctx, self.arena, self.leg_check = ctx, arena, leg_check
         self.reported: set[tuple] = set()
-        self.checker = PointChecker(arena)
+        self.checker = point_checker(arena)
         self._keep_out_m: float | None = None
         self._cache: dict[tuple[float, float, float, float, float], LegProblem | None] = {}
 
