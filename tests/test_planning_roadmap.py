@@ -8,7 +8,7 @@ import numpy as np
 
 from imavctl.arena.geometry import known_windows, obstacles_from_arena
 from imavctl.planning import PlannerConfig, get_roadmap, ground_truth_elements
-from imavctl.planning.costs import DroneDisc, drone_cost_list, elements_from_arena, static_costs
+from imavctl.planning.costs import elements_from_arena, static_costs
 from imavctl.planning.roadmap import RoadmapConfig, always_solid, build_roadmap
 
 
@@ -98,34 +98,6 @@ def test_window_closed_in_apriori_map_and_reporting_it_recosts_only_nearby_edges
         < 0.5 + 1.2 + 0.6
     )
     assert 0 < changed.sum() < 0.2 * roadmap.n_edges
-
-
-def test_drone_recost_touches_only_edges_near_it(imav_arena):
-    config = PlannerConfig()
-    roadmap = get_roadmap(imav_arena)
-    w, k = config.potential_weight, config.potential_sharpness_per_m
-    static = static_costs(roadmap, ground_truth_elements(imav_arena), w, k)
-    with_drone = np.array(drone_cost_list(roadmap, static, [DroneDisc(2, 4.0, 10.0, 1.5)], w, k))
-    base = np.array(static.cost_list)
-    changed = ~np.isclose(
-        np.nan_to_num(with_drone, posinf=1e9), np.nan_to_num(base, posinf=1e9), rtol=1e-7, atol=1e-7
-    )
-    p0 = roadmap.nodes[roadmap.edges[:, 0]]
-    p1 = roadmap.nodes[roadmap.edges[:, 1]]
-    near = np.minimum(np.hypot(*(p0 - (4.0, 10.0)).T), np.hypot(*(p1 - (4.0, 10.0)).T))
-    assert changed.any() and near[changed].max() < 1.5 + 1.15 + 1.2
-    blocked = np.isinf(with_drone) & np.isfinite(base)
-    # a blocked edge comes within the keep-out + half a sampling step of the drone
-    t = np.linspace(0, 1, 50)[None, :, None]
-    seg = p0[blocked][:, None, :] * (1 - t) + p1[blocked][:, None, :] * t
-    assert (
-        np.hypot(seg[..., 0] - 4.0, seg[..., 1] - 10.0).min(axis=1).max()
-        <= 1.5 + roadmap.margin_m + 1e-9
-    )
-    # every edge that enters the keep-out is blocked
-    ok = np.isfinite(with_drone)
-    seg = p0[ok][:, None, :] * (1 - t) + p1[ok][:, None, :] * t
-    assert np.hypot(seg[..., 0] - 4.0, seg[..., 1] - 10.0).min() > 1.5
 
 
 def test_lab_arena_builds_and_paths_go_around_or_through_the_door(lab_arena):

@@ -1,8 +1,8 @@
-"""Planner search: paths never enter inflated obstacles, and are near-shortest (grid reference)."""
+"""Planner search: paths keep the inflation clearance from obstacles and drones, and are
+near-shortest (against the textbook grid planner, tests/oracles/grid_planner.py)."""
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import math
 
@@ -10,92 +10,22 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+from oracles.grid_planner import GridPlanner
 
 from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.planning import PlannerConfig, get_roadmap, ground_truth_elements, plan_ground_truth
 from imavctl.planning.costs import DroneDisc, static_costs
 from imavctl.planning.search import plan_path
 
-GRID_M = 0.1
 # Our paths trade length for clearance (potential weight 4, sharpness 8 /m): measured 1.13 worst
 # over random pairs, about 1.22 for legs that turn around a wall end through the big window (the
 # corridor is taken at its centre, not hugging the inflated corner). Stated bound:
 LENGTH_FACTOR = 1.3
 
-_MOVES = [
-    (1, 0),
-    (0, 1),
-    (-1, 0),
-    (0, -1),
-    (1, 1),
-    (1, -1),
-    (-1, 1),
-    (-1, -1),
-    (2, 1),
-    (1, 2),
-    (-1, 2),
-    (-2, 1),
-    (-2, -1),
-    (-1, -2),
-    (1, -2),
-    (2, -1),
-]
-
-
-class GridReference:
-    """Fine-grid (0.1 m) shortest path in the inflated free space, 16-connected (<= 2.7 % long)."""
-
-    def __init__(self, arena):
-        self.obs = obstacles_from_arena(arena)
-        self.infl = arena.drone.inflation_radius_m
-        b = arena.bounds
-        self.x0, self.y0 = b.x_min, b.y_min
-        self.nx = round((b.x_max - b.x_min) / GRID_M) + 1
-        self.ny = round((b.y_max - b.y_min) / GRID_M) + 1
-        gx, gy = np.meshgrid(
-            self.x0 + GRID_M * np.arange(self.nx),
-            self.y0 + GRID_M * np.arange(self.ny),
-            indexing="ij",
-        )
-        clear = self.obs.clearance(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(
-            self.nx, self.ny
-        )
-        self.free = clear > self.infl
-        self.clear = clear
-
-    def cell(self, xy):
-        return round((xy[0] - self.x0) / GRID_M), round((xy[1] - self.y0) / GRID_M)
-
-    def length(self, start, goal) -> float:
-        s, g = self.cell(start), self.cell(goal)
-        free, nx, ny = self.free, self.nx, self.ny
-        dist = {s: 0.0}
-        heap = [(0.0, s)]
-        steps = [(dx, dy, GRID_M * math.hypot(dx, dy)) for dx, dy in _MOVES]
-        while heap:
-            d, (i, j) = heapq.heappop(heap)
-            if (i, j) == g:
-                return d
-            if d > dist[(i, j)]:
-                continue
-            for dx, dy, c in steps:
-                a, b = i + dx, j + dy
-                if 0 <= a < nx and 0 <= b < ny and free[a, b]:
-                    sx, sy = (dx > 0) - (dx < 0), (dy > 0) - (dy < 0)
-                    if abs(dx) == 2 and not (free[i + sx, j] and free[i + sx, j + dy]):
-                        continue
-                    if abs(dy) == 2 and not (free[i, j + sy] and free[i + dx, j + sy]):
-                        continue
-                    nd = d + c
-                    if nd < dist.get((a, b), math.inf):
-                        dist[(a, b)] = nd
-                        heapq.heappush(heap, (nd, (a, b)))
-        return math.inf
-
 
 @pytest.fixture(scope="module")
 def reference(imav_arena):
-    return GridReference(imav_arena)
+    return GridPlanner(imav_arena)
 
 
 def _free_point(reference, rng_x, rng_y, margin=0.15):
@@ -161,6 +91,44 @@ def _plan(gt, start, goal, drones=()):
         sharpness_per_m=config.potential_sharpness_per_m,
         k_connect=config.k_connect,
     )
+
+
+drone_spots = st.lists(st.tuples(st.floats(-1.4, 9.4), st.floats(-4.4, 14.4)), max_size=5)
+
+
+def _segment_distance(p, a, b) -> float:
+    """Exact distance from point p to segment a-b."""
+    a, b, p = np.asarray(a), np.asarray(b), np.asarray(p)
+    d = b - a
+    t = 0.0 if not d.any() else float(np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0))
+    return float(np.hypot(*(a + t * d - p)))
+
+
+@settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(start=coords, goal=coords, spots=drone_spots)
+def test_paths_keep_the_inflation_clearance_and_out_of_drone_keepouts(
+    gt, reference, start, goal, spots
+):
+    """Every segment of a planned path: farther than the inflation from every obstacle (sampled
+    every cm) and farther than its keep-out from every other drone (exact distance)."""
+    assume(_free_point(reference, *start) and _free_point(reference, *goal))
+    keepout = 1.5
+    drones = [
+        DroneDisc(k + 2, x, y, keepout)
+        for k, (x, y) in enumerate(spots)
+        if math.dist((x, y), start) > keepout + 0.1 and math.dist((x, y), goal) > keepout + 0.1
+    ]
+    result = _plan(gt, start, goal, drones)
+    assume(result.ok)
+    assert_clear(reference.obs, result.points, reference.infl)
+    for q in drones:
+        for a, b in itertools.pairwise(result.points):
+            assert _segment_distance((q.x, q.y), a, b) > q.keepout_m, (q, a, b)
 
 
 def test_big_window_leg_crosses_the_wall_in_the_big_window(gt, imav_arena):

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 
 import pytest
 import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
+from imavctl.agent.trajectory_controller import TrajectoryController
+from imavctl.agent.trajectory_plan import plan_trajectory, planned_speed
 from imavctl.errors import ConfigError
+from imavctl.messages import Trajectory
 
 
 def test_packaged_default_profile_equals_model_defaults_and_reference_numbers():
@@ -46,13 +52,6 @@ def test_profile_unknown_key_names_the_key_path(tmp_path):
 
 
 # ---- trajectory controller ----------------------------------------------------------------------
-import math
-
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
-from imavctl.agent.trajectory_controller import TrajectoryController, plan_trajectory, planned_speed
-from imavctl.messages import Trajectory
 
 PROFILE = ControllerProfile()
 SAT = PROFILE.saturations

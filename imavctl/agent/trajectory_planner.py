@@ -25,7 +25,6 @@ replaces it (it lists known + mapped poles and the wall pieces as currently know
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -38,79 +37,72 @@ from imavctl.planning import PlannerConfig
 from imavctl.planning.costs import (
     DroneDisc,
     Element,
+    StaticCosts,
     drone_array,
     elements_from_arena,
     elements_from_obstacles,
-    evaluate_segments,
     static_costs,
 )
+from imavctl.planning.field import FieldParams, evaluate_segments
 from imavctl.planning.roadmap import Roadmap, get_roadmap
 from imavctl.planning.search import PlanResult, clamp_drones, plan_path
 
 XY = tuple[float, float]
 
 
-def _point_segment(
-    px: float, py: float, ax: float, ay: float, bx: float, by: float
-) -> tuple[float, float]:
-    """(distance, t in [0, 1]) from a point to a segment."""
+@njit
+def point_segment(px, py, ax, ay, bx, by) -> tuple[float, float]:
+    """(distance, t in [0, 1]) from the point p to the segment a -> b (m)."""
     dx, dy = bx - ax, by - ay
     den = dx * dx + dy * dy
     t = 0.0 if den <= 0.0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / den))
     return math.hypot(px - ax - t * dx, py - ay - t * dy), t
 
 
+@njit
+def closest_on_path(path, x, y):
+    """(distance from (x, y) to the polyline ``path`` (n, 2), index of the first point after the
+    closest point, the closest point's x, y): the rest of the path is that point, then
+    ``path[index:]``."""
+    n = path.shape[0]
+    if n == 1:
+        return math.hypot(path[0, 0] - x, path[0, 1] - y), 1, path[0, 0], path[0, 1]
+    off, k0, t0 = math.inf, 0, 0.0
+    for k in range(n - 1):
+        d, t = point_segment(x, y, path[k, 0], path[k, 1], path[k + 1, 0], path[k + 1, 1])
+        if d < off - 1e-12:
+            off, k0, t0 = d, k, t
+    ax, ay, bx, by = path[k0, 0], path[k0, 1], path[k0 + 1, 0], path[k0 + 1, 1]
+    return off, k0 + 1, ax + t0 * (bx - ax), ay + t0 * (by - ay)
+
+
 def remaining_path(path: list[XY], xy: XY) -> tuple[float, list[XY]]:
-    """Distance from ``xy`` to the polyline and the rest of it from the closest point on."""
+    """Distance (m) from ``xy`` to the polyline and the rest of it from the closest point on."""
+    off, k0, px, py = closest_on_path(
+        np.array(path, dtype=np.float64).reshape(-1, 2), float(xy[0]), float(xy[1])
+    )
     if len(path) == 1:
-        return math.dist(path[0], xy), [path[0]]
-    best, best_k, best_t = math.inf, 0, 0.0
-    for k in range(len(path) - 1):
-        d, t = _point_segment(xy[0], xy[1], *path[k], *path[k + 1])
-        if d < best - 1e-12:
-            best, best_k, best_t = d, k, t
-    (ax, ay), (bx, by) = path[best_k], path[best_k + 1]
-    proj = (ax + best_t * (bx - ax), ay + best_t * (by - ay))
-    return best, [proj, *path[best_k + 1 :]]
+        return off, [path[0]]
+    return off, [(px, py), *path[k0:]]
 
 
 @njit
 def path_check_kernel(path, x, y, drones):
-    """(distance from (x, y) to the path, whether a drone keep-out covers the rest of it): what
-    :func:`remaining_path` and the keep-out loop of ``_path_trigger_reference`` compute, in one
+    """(distance from (x, y) to the path, whether a drone keep-out covers the rest of it), in one
     call (the planner checks its path at 20 Hz). ``drones`` is (D, 3): x, y, keep-out radius."""
     n = path.shape[0]
-    if n == 1:
-        off, k0, px, py = math.hypot(path[0, 0] - x, path[0, 1] - y), 1, path[0, 0], path[0, 1]
-    else:
-        off, k0, t0 = math.inf, 0, 0.0
-        for k in range(n - 1):
-            d, t = _point_segment_nb(x, y, path[k, 0], path[k, 1], path[k + 1, 0], path[k + 1, 1])
-            if d < off - 1e-12:
-                off, k0, t0 = d, k, t
-        ax, ay, bx, by = path[k0, 0], path[k0, 1], path[k0 + 1, 0], path[k0 + 1, 1]
-        px, py = ax + t0 * (bx - ax), ay + t0 * (by - ay)
-        k0 += 1
+    off, k0, px, py = closest_on_path(path, x, y)
     # the rest: (x, y) -> (px, py) -> path[k0] -> ... -> path[n - 1]
     for q in range(drones.shape[0]):
         qx, qy, keepout = drones[q, 0], drones[q, 1], drones[q, 2]
-        if _point_segment_nb(qx, qy, x, y, px, py)[0] < keepout:
+        if point_segment(qx, qy, x, y, px, py)[0] < keepout:
             return off, True
         ax, ay = px, py
         for k in range(k0, n):
-            if _point_segment_nb(qx, qy, ax, ay, path[k, 0], path[k, 1])[0] < keepout:
+            if point_segment(qx, qy, ax, ay, path[k, 0], path[k, 1])[0] < keepout:
                 return off, True
             ax, ay = path[k, 0], path[k, 1]
     return off, False
-
-
-@njit
-def _point_segment_nb(px, py, ax, ay, bx, by):
-    """:func:`_point_segment`, compiled."""
-    dx, dy = bx - ax, by - ay
-    den = dx * dx + dy * dy
-    t = 0.0 if den <= 0.0 else max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / den))
-    return math.hypot(px - ax - t * dx, py - ay - t * dy), t
 
 
 @warmup
@@ -147,7 +139,7 @@ class TrajectoryPlanner:
             None  # the last one (a resent object costs nothing)
         )
         self._obstacles_seen: tuple | None = None  # (poles, walls) of the last Obstacles message
-        self._static = None
+        self._static: StaticCosts | None = None
         self._set_elements(self._apriori)
         self._goal: messages.Point3 | None = None
         self._path: list[XY] = []
@@ -309,41 +301,31 @@ class TrajectoryPlanner:
             return self._map_trigger(xy)
         return ""
 
-    def _path_trigger_reference(self, xy: XY, drones: list[DroneDisc], map_changed: bool) -> str:
-        """:meth:`_path_trigger` in plain Python (the documented reference, used by a test)."""
-        off, rest = remaining_path(self._path, xy)
-        if off > self.config.off_path_tolerance_m:
-            return "off_path"
-        pts = [xy, *rest]
-        wait, drones = self.right_of_way(xy, rest[-1], drones)
-        if wait:
-            return "drone"
-        for q in clamp_drones(xy, drones, self.roadmap.margin_m):
-            for a, b in itertools.pairwise(pts):
-                if _point_segment(q.x, q.y, *a, *b)[0] < q.keepout_m:
-                    return "drone"
-        if map_changed:
-            return self._map_trigger(xy)
-        return ""
-
     def _map_trigger(self, xy: XY) -> str:
         """ "map" when a newly known obstacle enters the rest of the path (deeper than we are now)."""
         _, rest = remaining_path(self._path, xy)
         pts = [xy, *rest]
-        start_d = float(self._static.obstacles.clearance(np.array([xy]))[0]) - self.inflation_m
+        static = self._static_costs()
+        start_d = float(static.obstacles.clearance(np.array([xy]))[0]) - self.inflation_m
         ev = evaluate_segments(
             np.array(pts[:-1]),
             np.array(pts[1:]),
-            self._static.obstacles,
-            self.inflation_m,
-            [],
-            self.config.potential_weight,
-            self.config.potential_sharpness_per_m,
-            self.roadmap.config.sample_step_m,
+            static.obstacles,
+            drone_array([]),
+            FieldParams(
+                self.inflation_m,
+                self.config.potential_weight,
+                self.config.potential_sharpness_per_m,
+                self.roadmap.config.sample_step_m,
+            ),
         )
         if float(ev.min_static.min()) < min(0.0, start_d) - 1e-6:
             return "map"
         return ""
+
+    def _static_costs(self) -> StaticCosts:
+        assert self._static is not None, "set in __init__"
+        return self._static
 
     def _path_array(self) -> np.ndarray:
         """The current path as an (n, 2) array, remade only when the path changes."""
@@ -372,7 +354,7 @@ class TrajectoryPlanner:
         self.plans += 1
         result = plan_path(
             self.roadmap,
-            self._static,
+            self._static_costs(),
             xy,
             gxy,
             drones,

@@ -1,16 +1,15 @@
-"""2-D path planning: PRM roadmap + potential-field edge costs + A* (paper Sec. 3.3.8, reference Sec. 4).
+"""2-D path planning: PRM roadmap + potential-field edge costs + A*.
 
 - ``roadmap``: nodes/edges built once per arena (cached), per-edge samples and obstacle columns.
-- ``costs``: potential field, static/mapped obstacle costs, other drones (local re-cost).
-- ``search``: A* + shortcutting, ``plan_path`` (pure).
+- ``field``: the potential field on straight segments (cost, clearances), compiled.
+- ``costs``: static/mapped obstacle costs per edge (cached columns), other drones as discs.
+- ``astar``: the compiled A* (ALT heuristic, the drones' potential added on the fly).
+- ``search``: start/goal links, A*, shortcuts: ``plan_path`` (pure).
 - ``reachability``: ``check_leg`` for ``imavctl validate``.
 The agent module wrapping this with the paper's replan rules is imavctl.agent.trajectory_planner.
 """
 
 from __future__ import annotations
-
-import itertools
-import math
 
 from pydantic import Field
 
@@ -114,10 +113,6 @@ def plan_ground_truth(
         k_connect=config.k_connect,
         simplify=config.simplify,
     )
-
-
-def path_length(points) -> float:
-    return sum(math.dist(a, b) for a, b in itertools.pairwise(points))
 
 
 __all__ = [

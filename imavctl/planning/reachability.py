@@ -106,20 +106,19 @@ def explain_blocking(
         hit = window_at(arena, (float(pts[kk, 0]), float(pts[kk, 1])), 0.0)
         if hit is not None:
             _, window = hit
-            w = (round(float(pts[kk, 0]), 3), round(float(pts[kk, 1]), 3))
-            return window.name, w, _window_detail(window, inflation_m)
+            at = (round(float(pts[kk, 0]), 3), round(float(pts[kk, 1]), 3))
+            return window.name, at, _window_detail(window, inflation_m)
     name = names[k]
     detail = f"the straight line enters {name} (inflated by {inflation_m:.2f} m) at ({where[0]:.2f}, {where[1]:.2f})"
     for wall in arena.walls:
         if name.startswith(wall.name) and wall.windows:
             narrow = [w for w in wall.windows if w.width_m <= 2 * inflation_m]
             if len(narrow) == len(wall.windows):
-                w = narrow[0]
                 return (
-                    w.name,
+                    narrow[0].name,
                     where,
                     f"{detail}, and every window of {wall.name} is too narrow: "
-                    + _window_detail(w, inflation_m),
+                    + _window_detail(narrow[0], inflation_m),
                 )
     return name, where, detail
 
@@ -168,13 +167,14 @@ def check_leg(
                 point,
                 f"the leg's {which} point is in {hit[1].name}: " + _window_detail(hit[1], infl),
             )
-        name = result.blocking or "an obstacle"
+        blocking = result.blocking or "an obstacle"
         return LegResult(
             False,
             None,
-            name,
+            blocking,
             point,
-            f"the leg's {which} point ({point[0]:.2f}, {point[1]:.2f}) is within {infl:.2f} m of {name}",
+            f"the leg's {which} point ({point[0]:.2f}, {point[1]:.2f}) is within {infl:.2f} m of "
+            f"{blocking}",
         )
     name, where, detail = explain_blocking(arena, start, end, infl)
     return LegResult(False, None, name, where, "no path on the roadmap: " + detail)

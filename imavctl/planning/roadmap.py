@@ -16,7 +16,10 @@ leave the bounds (inflated) are dropped at build time: they can never be flown.
 from __future__ import annotations
 
 import hashlib
+import heapq
 import math
+import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,11 +66,6 @@ class RoadmapConfig(StrictModel):
         gt=0.005,
         description="edge sampling step (original STEP_SIZE_IN_INTEGRATION_S 0.1 m)",
     )
-    cell_m: FiniteFloat = Field(
-        default=0.5,
-        gt=0.05,
-        description="spatial hash cell (edge midpoints) for re-costing edges near drones",
-    )
     landmarks: int = Field(
         default=8,
         ge=0,
@@ -86,8 +84,6 @@ class LruCache:
     """A small bounded cache: mapped obstacles jitter, so geometry keys keep coming; old ones go."""
 
     def __init__(self, max_items: int):
-        from collections import OrderedDict
-
         self.max_items = max_items
         self._data: OrderedDict = OrderedDict()
 
@@ -115,46 +111,25 @@ class Roadmap:
     config: RoadmapConfig
     inflation_m: float
     bounds: tuple[float, float, float, float]
-    nodes: Array  # (N, 2)
+    nodes: Array  # (N, 2) m
     edges: NDArray[np.int64]  # (E, 2), i < j
-    lengths: Array  # (E,)
+    lengths: Array  # (E,) m
     adjacency: list[list[tuple[int, int]]]  # node -> [(neighbour, edge)]
-    samples: Array  # (S, 2), contiguous per edge
-    sample_edge: NDArray[np.int64]  # (S,)
+    samples: Array  # (S, 2) m, contiguous per edge
     sample_weight: Array  # (S,) trapezoid weights: sum(U * w) = integral of U along the edge
     sample_start: NDArray[np.int64]  # (E,) first sample of each edge
-    cell_origin: tuple[float, float]
-    cell_shape: tuple[int, int]  # (nx, ny)
-    cell_order: NDArray[np.int64]  # sample indices sorted by cell id (row-major: iy * nx + ix)
-    cell_start: NDArray[np.int64]  # (nx * ny + 1,) slice bounds into cell_order
-    edge_cell_order: NDArray[np.int64] = field(
-        default_factory=lambda: np.zeros(0, dtype=np.int64)
-    )  # edges by midpoint cell
-    edge_cell_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
-    max_half_length_m: float = 0.0
-    edge_geom: Array = field(
-        default_factory=lambda: np.zeros((0, 6))
-    )  # ax, ay, dx, dy, 1/len^2, len
-    landmark_dist: Array = field(
-        default_factory=lambda: np.zeros((0, 0))
-    )  # (L, N) graph distances (lengths)
+    nodes_list: list[tuple[float, float]]  # nodes as tuples (the path's points)
+    edge_geom: Array  # (E, 6) ax, ay, dx, dy (m), 1/len^2, len (m)
     # ``adjacency`` as CSR arrays for the compiled A*: node u's (neighbour, edge) pairs are
     # adj_node/adj_edge[adj_start[u]:adj_start[u + 1]], in the same order
-    adj_start: NDArray[np.int64] = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
-    adj_node: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    adj_edge: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    adj_geom: Array = field(default_factory=lambda: np.zeros((0, 6)))  # edge_geom[adj_edge]
-    node_landmarks: Array = field(
-        default_factory=lambda: np.zeros((0, 0))
-    )  # landmark_dist.T, contiguous (A* reads a node's row)
+    adj_start: NDArray[np.int64]
+    adj_node: NDArray[np.int64]
+    adj_edge: NDArray[np.int64]
+    adj_geom: Array  # edge_geom[adj_edge]
+    node_landmarks: Array  # (N, L) length-graph distance of each node to each ALT landmark
     build_s: float = 0.0
-    columns: LruCache = field(
-        default_factory=lambda: LruCache(256)
-    )  # obstacle columns (~130 kB each)
-    static_sets: LruCache = field(
-        default_factory=lambda: LruCache(16)
-    )  # StaticCosts per element set
-    nodes_list: list[tuple[float, float]] = field(default_factory=list)
+    columns: LruCache = field(default_factory=lambda: LruCache(256))  # obstacle columns, ~130 kB
+    static_sets: LruCache = field(default_factory=lambda: LruCache(16))  # StaticCosts per set
 
     @property
     def margin_m(self) -> float:
@@ -168,43 +143,6 @@ class Roadmap:
     @property
     def n_edges(self) -> int:
         return len(self.edges)
-
-    def nearest_nodes(self, xy: tuple[float, float], count: int) -> NDArray[np.int64]:
-        """Indices of the ``count`` nodes nearest to ``xy``, nearest first."""
-        d2 = (self.nodes[:, 0] - xy[0]) ** 2 + (self.nodes[:, 1] - xy[1]) ** 2
-        count = min(count, len(d2))
-        idx = np.argpartition(d2, count - 1)[:count]
-        return idx[np.argsort(d2[idx])]
-
-    def edges_near(self, xy: tuple[float, float], radius_m: float) -> NDArray[np.int64]:
-        """Edges that may come within ``radius_m`` of ``xy`` (by midpoint cell; a superset)."""
-        return self._cells_near(
-            xy, radius_m + self.max_half_length_m, self.edge_cell_order, self.edge_cell_start
-        )
-
-    def samples_near(self, xy: tuple[float, float], radius_m: float) -> NDArray[np.int64]:
-        """Sample indices in the cells overlapping the disc (a superset of those within radius)."""
-        return self._cells_near(xy, radius_m, self.cell_order, self.cell_start)
-
-    def _cells_near(self, xy, radius_m, order, start) -> NDArray[np.int64]:
-        ox, oy = self.cell_origin
-        nx, ny = self.cell_shape
-        c = self.config.cell_m
-        ix0 = max(0, math.floor((xy[0] - radius_m - ox) / c))
-        ix1 = min(nx - 1, math.floor((xy[0] + radius_m - ox) / c))
-        iy0 = max(0, math.floor((xy[1] - radius_m - oy) / c))
-        iy1 = min(ny - 1, math.floor((xy[1] + radius_m - oy) / c))
-        if ix0 > ix1 or iy0 > iy1:
-            return np.zeros(0, dtype=np.int64)
-        parts = []
-        for iy in range(iy0, iy1 + 1):
-            a = start[iy * nx + ix0]
-            b = start[iy * nx + ix1 + 1]
-            if b > a:
-                parts.append(order[a:b])
-        if not parts:
-            return np.zeros(0, dtype=np.int64)
-        return np.concatenate(parts) if len(parts) > 1 else parts[0]
 
 
 def _sample_edges(nodes: Array, edges: NDArray[np.int64], step_m: float):
@@ -221,7 +159,7 @@ def _sample_edges(nodes: Array, edges: NDArray[np.int64], step_m: float):
     weight = (lengths / (counts - 1))[sample_edge]
     ends = np.concatenate([starts, starts + counts - 1])
     weight[ends] *= 0.5
-    return lengths, samples, sample_edge, weight, starts
+    return lengths, samples, weight, starts
 
 
 def _knn_pairs(nodes: Array, k: int) -> NDArray[np.int64]:
@@ -301,8 +239,6 @@ def dijkstra_lengths(
     adjacency: list[list[tuple[int, int]]], lengths: list[float], source: int
 ) -> list[float]:
     """Graph distances (edge lengths) from ``source`` to every node."""
-    import heapq
-
     dist = [math.inf] * len(adjacency)
     dist[source] = 0.0
     heap = [(0.0, source)]
@@ -349,9 +285,22 @@ def adjacency_csr(
 
 
 def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
-    """Build the roadmap (no cache; see :func:`get_roadmap`)."""
-    import time
+    """Build the arena's roadmap (no cache; see :func:`get_roadmap`).
 
+    Parameters
+    ----------
+    arena
+        The arena: bounds, walls with their windows, poles, the drone's inflation radius (m).
+    config
+        Density and sampling; default :class:`RoadmapConfig`.
+
+    Returns
+    -------
+    Roadmap
+        Nodes at least the inflation + half a sampling step from every always-solid wall piece
+        and the bounds, k-nearest-neighbour edges that keep that clearance along their whole
+        length, their samples (every <= ``sample_step_m``), CSR adjacency and ALT landmarks.
+    """
     t0 = time.perf_counter()
     config = config or RoadmapConfig()
     infl = arena.drone.inflation_radius_m
@@ -361,39 +310,30 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
     nodes = sample_nodes(arena, config)
     nodes = nodes[solid.clearance(nodes) > infl + margin]
     # Drop near-duplicates (window patches overlap the grid) so k-NN edges stay useful.
-    keep = np.ones(len(nodes), dtype=bool)
     q = np.round(nodes / 0.05).astype(np.int64)
     _, first = np.unique(q[:, 0] * 1_000_003 + q[:, 1], return_index=True)
-    keep[:] = False
-    keep[first] = True
-    nodes = nodes[np.sort(np.nonzero(keep)[0])]
+    nodes = nodes[np.sort(first)]
     edges = _knn_pairs(nodes, config.k_neighbours)
-    lengths, samples, sample_edge, weight, starts = _sample_edges(nodes, edges, step)
-    d = solid.clearance(samples)
-    edge_min = np.minimum.reduceat(d, starts)
-    ok = edge_min > infl + margin
-    edges = edges[ok]
-    lengths, samples, sample_edge, weight, starts = _sample_edges(nodes, edges, step)
+    lengths, samples, weight, starts = _sample_edges(nodes, edges, step)
+    edge_min = np.minimum.reduceat(solid.clearance(samples), starts)
+    edges = edges[edge_min > infl + margin]
+    lengths, samples, weight, starts = _sample_edges(nodes, edges, step)
     adjacency: list[list[tuple[int, int]]] = [[] for _ in range(len(nodes))]
     for e, (i, j) in enumerate(edges.tolist()):
         adjacency[i].append((j, e))
         adjacency[j].append((i, e))
+    edge_geom = np.column_stack(
+        [
+            nodes[edges[:, 0]],
+            nodes[edges[:, 1]] - nodes[edges[:, 0]],
+            1.0 / np.maximum(lengths, 1e-12) ** 2,
+            lengths,
+        ]
+    )
+    adj_start, adj_node, adj_edge = adjacency_csr(adjacency)
+    landmarks = landmark_distances(adjacency, lengths, config.landmarks)
     b = arena.bounds
-    c = config.cell_m
-    ncx = max(1, math.ceil((b.x_max - b.x_min) / c))
-    ncy = max(1, math.ceil((b.y_max - b.y_min) / c))
-    ix = np.clip(np.floor((samples[:, 0] - b.x_min) / c).astype(np.int64), 0, ncx - 1)
-    iy = np.clip(np.floor((samples[:, 1] - b.y_min) / c).astype(np.int64), 0, ncy - 1)
-    cell = iy * ncx + ix
-    order = np.argsort(cell, kind="stable")
-    cell_start = np.searchsorted(cell[order], np.arange(ncx * ncy + 1))
-    mid = (nodes[edges[:, 0]] + nodes[edges[:, 1]]) / 2.0
-    ex = np.clip(np.floor((mid[:, 0] - b.x_min) / c).astype(np.int64), 0, ncx - 1)
-    ey = np.clip(np.floor((mid[:, 1] - b.y_min) / c).astype(np.int64), 0, ncy - 1)
-    ecell = ey * ncx + ex
-    eorder = np.argsort(ecell, kind="stable")
-    ecell_start = np.searchsorted(ecell[eorder], np.arange(ncx * ncy + 1))
-    roadmap = Roadmap(
+    return Roadmap(
         key=arena_key(arena, config),
         config=config,
         inflation_m=infl,
@@ -403,34 +343,17 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
         lengths=lengths,
         adjacency=adjacency,
         samples=samples,
-        sample_edge=sample_edge,
         sample_weight=weight,
         sample_start=starts,
-        cell_origin=(b.x_min, b.y_min),
-        cell_shape=(ncx, ncy),
-        cell_order=order.astype(np.int64),
-        cell_start=cell_start.astype(np.int64),
         nodes_list=[(float(x), float(y)) for x, y in nodes.tolist()],
-        edge_cell_order=eorder.astype(np.int64),
-        edge_cell_start=ecell_start.astype(np.int64),
-        max_half_length_m=float(lengths.max(initial=0.0)) / 2.0,
-        edge_geom=np.column_stack(
-            [
-                nodes[edges[:, 0]],
-                nodes[edges[:, 1]] - nodes[edges[:, 0]],
-                1.0 / np.maximum(lengths, 1e-12) ** 2,
-                lengths,
-            ]
-        ),
+        edge_geom=edge_geom,
+        adj_start=adj_start,
+        adj_node=adj_node,
+        adj_edge=adj_edge,
+        adj_geom=np.ascontiguousarray(edge_geom[adj_edge]),
+        node_landmarks=np.ascontiguousarray(landmarks.T, dtype=np.float64),
+        build_s=time.perf_counter() - t0,
     )
-    roadmap.landmark_dist = np.ascontiguousarray(
-        landmark_distances(adjacency, lengths, config.landmarks), dtype=np.float64
-    )
-    roadmap.node_landmarks = np.ascontiguousarray(roadmap.landmark_dist.T)
-    roadmap.adj_start, roadmap.adj_node, roadmap.adj_edge = adjacency_csr(adjacency)
-    roadmap.adj_geom = np.ascontiguousarray(roadmap.edge_geom[roadmap.adj_edge])
-    roadmap.build_s = time.perf_counter() - t0
-    return roadmap
 
 
 _CACHE: dict[str, Roadmap] = {}

@@ -1,41 +1,36 @@
-"""The planner's compiled path check against its plain-Python reference."""
+"""The planner's path check (distance off the path, keep-outs on the rest of it) against brute
+force: the polyline sampled every millimetre."""
 
 from __future__ import annotations
 
 import itertools
+import math
 
+import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from imavctl.agent.trajectory_planner import TrajectoryPlanner, path_check_kernel, remaining_path
 from imavctl.planning.costs import DroneDisc, drone_array
 
 xy = st.tuples(st.floats(-2.0, 10.0), st.floats(-5.0, 15.0))
+SAMPLE_M = 1e-3
+
+
+def dense(points) -> np.ndarray:
+    """The polyline through ``points`` sampled at least every SAMPLE_M."""
+    pts = [np.asarray(points[0], dtype=float)[None]]
+    for a, b in itertools.pairwise(points):
+        n = max(2, math.ceil(math.dist(a, b) / SAMPLE_M) + 1)
+        t = np.linspace(0.0, 1.0, n)[:, None]
+        pts.append(np.asarray(a) * (1 - t) + np.asarray(b) * t)
+    return np.concatenate(pts)
 
 
 @pytest.fixture(scope="module")
 def planner(imav_arena):
     return TrajectoryPlanner(imav_arena, drone_id=3)
-
-
-@settings(
-    max_examples=300,
-    deadline=None,
-    derandomize=True,
-    suppress_health_check=[HealthCheck.function_scoped_fixture],
-)
-@given(
-    path=st.lists(xy, min_size=1, max_size=8),
-    here=xy,
-    drones=st.lists(st.tuples(st.integers(1, 6), xy, st.floats(0.0, 3.0)), max_size=5),
-)
-def test_path_trigger_matches_reference(planner, path, here, drones):
-    discs = [DroneDisc(i, x, y, r) for i, (x, y), r in drones]
-    planner._path = list(path)
-    assert planner._path_trigger(here, discs, False) == planner._path_trigger_reference(
-        here, discs, False
-    )
 
 
 @settings(max_examples=300, deadline=None, derandomize=True)
@@ -44,27 +39,28 @@ def test_path_trigger_matches_reference(planner, path, here, drones):
     here=xy,
     drones=st.lists(st.tuples(xy, st.floats(0.0, 3.0)), max_size=4),
 )
-def test_path_check_kernel_distance_and_cover(path, here, drones):
-    """Distance off the path as remaining_path; covered iff some keep-out reaches the rest."""
-    import numpy as np
-
-    from imavctl.agent.trajectory_planner import _point_segment
-
+def test_path_check_against_brute_force(path, here, drones):
+    """The distance off the path is the polyline's distance; the rest of the path (from ``here``
+    to the closest point, then on) is covered iff some keep-out reaches it."""
     off, covered = path_check_kernel(
         np.array(path, dtype=float),
         here[0],
         here[1],
         drone_array([DroneDisc(1, x, y, r) for (x, y), r in drones]),
     )
-    ref_off, rest = remaining_path(path, here)
-    assert off == pytest.approx(ref_off, rel=1e-12, abs=1e-12)
-    pts = [here, *rest]
-    ref_covered = any(
-        _point_segment(x, y, *a, *b)[0] < r
-        for (x, y), r in drones
-        for a, b in itertools.pairwise(pts)
-    )
-    assert covered == ref_covered
+    samples = dense(path)
+    true_off = float(np.hypot(*(samples - here).T).min())
+    assert true_off - SAMPLE_M <= off <= true_off + 1e-9  # samples: at most SAMPLE_M off
+    d, rest = remaining_path(path, here)
+    assert d == off
+    assert math.dist(rest[0], here) == pytest.approx(off, abs=1e-9)
+    assert tuple(rest[-1]) == tuple(path[-1])
+    rest_samples = dense([here, *rest])
+    gaps = [float(np.hypot(*(rest_samples - q).T).min()) - r for q, r in drones]
+    if any(g < -SAMPLE_M for g in gaps):
+        assert covered
+    elif all(g > SAMPLE_M for g in gaps):
+        assert not covered
 
 
 def test_unchanged_obstacle_messages_keep_the_cost_set(imav_arena):
