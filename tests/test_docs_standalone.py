@@ -160,19 +160,12 @@ FILES = [p for p in tracked_files() if p.resolve() != THIS_FILE]
 # converted (comments and docstrings only) and removed from this set. Expected empty.
 PENDING = {
     "imavctl/agent/agent.py",
-    "imavctl/agent/controller_profile.py",
     "imavctl/agent/localization.py",
     "imavctl/agent/marker_detector.py",
     "imavctl/agent/mission_scheduler.py",
     "imavctl/agent/pose_estimator.py",
     "imavctl/agent/supervisor.py",
-    "imavctl/agent/trajectory_plan.py",
-    "imavctl/agent/trajectory_planner.py",
     "imavctl/messages.py",
-    "imavctl/planning/__init__.py",
-    "imavctl/planning/costs.py",
-    "imavctl/planning/roadmap.py",
-    "imavctl/planning/search.py",
     "imavctl/platform/ardrone.py",
     "imavctl/platform/camera.py",
     "imavctl/runtime/zenoh_driver.py",
@@ -187,7 +180,6 @@ PENDING = {
     "tests/test_dsl_compiler.py",
     "tests/test_mission_scheduler.py",
     "tests/test_sim_dynamics.py",
-    "tests/test_trajectory_controller.py",
 }
 
 

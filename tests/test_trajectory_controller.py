@@ -60,7 +60,7 @@ EPS = 1e-9
 
 class StandInPlant:
     """Tiny local AR-Drone-like plant (NOT the real simulator): first-order tilt (tau 0.05 s, 1 cmd =
-    0.21 rad), the ktr/ki/ci drag law of reference 6.2, first-order yaw rate (1 cmd = 1.75 rad/s) and
+    0.21 rad), the ktr/ki/ci drag law [ref §5.1], first-order yaw rate (1 cmd = 1.75 rad/s) and
     climb rate (1 cmd = 1 m/s)."""
 
     def __init__(self, x=0.0, y=0.0, z=1.5, yaw=0.0):

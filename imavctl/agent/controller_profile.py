@@ -2,7 +2,7 @@
 
 One pydantic model with plain float/bool/str fields, so a tuner (imavctl/tuning, casadi) can write
 profiles with ``tomli_w`` from ``model_dump()``. The defaults here are the original IMAV 2013 values
-(reference Sec. 5, config Set B) and equal the packaged ``imavctl/profiles/default_controller.toml``.
+(config Set B) [ref §4.3] and equal the packaged ``imavctl/profiles/default_controller.toml``.
 Effective gains are DeltaKp x K of the original; altitude signs are converted from its z-down frame
 to our z-up frame (the original Kp -0.665 /m in z-down is +0.665 /m here).
 """
@@ -20,38 +20,43 @@ DEFAULT_PROFILE_RESOURCE = "default_controller.toml"
 
 
 class Saturations(StrictModel):
-    """Speed-reference and command limits (reference Sec. 5; cmd = normalized [-1, 1])."""
+    """Speed-reference and command limits (cmd = normalized [-1, 1]) [ref §4.3]."""
 
     v_at_max_mps: FiniteFloat = Field(
         default=0.525,
         gt=0,
-        description="along-track feed-forward 2-D limit: vxy_at_ratio 0.75 x 0.70 (ref 5)",
+        description="along-track feed-forward 2-D limit: vxy_at_ratio 0.75 x 0.70 [ref §4.3]",
     )
     v_ct_max_mps: FiniteFloat = Field(
         default=0.175,
         gt=0,
-        description="cross/along-track correction 2-D limit: 0.25 x 0.70 (ref 5)",
+        description="cross/along-track correction 2-D limit: 0.25 x 0.70 [ref §4.3]",
     )
     vxy_max_mps: FiniteFloat = Field(
-        default=0.70, gt=0, description="speed reference limit in position mode (ref 5, Set B)"
+        default=0.70, gt=0, description="speed reference limit in position mode (Set B) [ref §4.3]"
     )
     dz_at_max_cmd: FiniteFloat = Field(
         default=0.75,
         gt=0,
         le=1,
-        description="vertical feed-forward limit: dz_at_ratio 0.75 (ref 5)",
+        description="vertical feed-forward limit: dz_at_ratio 0.75 [ref §4.3]",
     )
     dz_ct_max_cmd: FiniteFloat = Field(
-        default=0.25, gt=0, le=1, description="altitude-correction limit in trajectory mode (ref 5)"
+        default=0.25,
+        gt=0,
+        le=1,
+        description="altitude-correction limit in trajectory mode [ref §4.3]",
     )
     pitch_max_cmd: FiniteFloat = Field(
-        default=0.30, gt=0, le=1, description="ref 5, Set B [master 0.50]"
+        default=0.30, gt=0, le=1, description="Set B [master 0.50] [ref §4.3]"
     )
     roll_max_cmd: FiniteFloat = Field(
-        default=0.30, gt=0, le=1, description="ref 5, Set B [master 0.50]"
+        default=0.30, gt=0, le=1, description="Set B [master 0.50] [ref §4.3]"
     )
-    yaw_rate_max_cmd: FiniteFloat = Field(default=0.75, gt=0, le=1, description="dyaw_max, ref 5")
-    climb_max_cmd: FiniteFloat = Field(default=1.0, gt=0, le=1, description="dz_max, ref 5")
+    yaw_rate_max_cmd: FiniteFloat = Field(
+        default=0.75, gt=0, le=1, description="dyaw_max [ref §4.3]"
+    )
+    climb_max_cmd: FiniteFloat = Field(default=1.0, gt=0, le=1, description="dz_max [ref §4.3]")
 
 
 class PidGains(StrictModel):
@@ -63,25 +68,27 @@ class PidGains(StrictModel):
 
 
 class Filters(StrictModel):
-    """Low-pass filters alpha = exp(-3 dt / tr): tr is the ~95 % rise time (ref 5, LowPassFilter.cpp)."""
+    """Low-pass filters alpha = exp(-3 dt / tr): tr is the ~95 % rise time (LowPassFilter.cpp) [ref §4.3]."""
 
     tilt_tr_s: FiniteFloat = Field(
-        default=0.30, gt=0, description="pitch/roll output filter (ref 5)"
+        default=0.30, gt=0, description="pitch/roll output filter [ref §4.3]"
     )
     speed_derivative_tr_s: FiniteFloat = Field(
-        default=0.15, gt=0, description="tr_v of the filtered x/y derivatives (ref 5)"
+        default=0.15, gt=0, description="tr_v of the filtered x/y derivatives [ref §4.3]"
     )
-    yaw_rate_derivative_tr_s: FiniteFloat = Field(default=0.20, gt=0, description="tr_dyaw (ref 5)")
-    climb_derivative_tr_s: FiniteFloat = Field(default=0.30, gt=0, description="tr_dz (ref 5)")
+    yaw_rate_derivative_tr_s: FiniteFloat = Field(
+        default=0.20, gt=0, description="tr_dyaw [ref §4.3]"
+    )
+    climb_derivative_tr_s: FiniteFloat = Field(default=0.30, gt=0, description="tr_dz [ref §4.3]")
     speed_derivative_max_mps: FiniteFloat = Field(
-        default=2.0, gt=0, description="feedback speed saturation (ref 5)"
+        default=2.0, gt=0, description="feedback speed saturation [ref §4.3]"
     )
-    yaw_rate_derivative_max_radps: FiniteFloat = Field(default=3.5, gt=0, description="ref 5")
-    climb_derivative_max_mps: FiniteFloat = Field(default=2.0, gt=0, description="ref 5")
+    yaw_rate_derivative_max_radps: FiniteFloat = Field(default=3.5, gt=0, description="[ref §4.3]")
+    climb_derivative_max_mps: FiniteFloat = Field(default=2.0, gt=0, description="[ref §4.3]")
 
 
 class TrajectoryLimits(StrictModel):
-    """State machine, turn and speed-plan parameters (reference Sec. 5, Set B)."""
+    """State machine, turn and speed-plan parameters (Set B) [ref §4.3]."""
 
     checkpoint_clearance_m: FiniteFloat = Field(
         default=0.5,
@@ -92,45 +99,45 @@ class TrajectoryLimits(StrictModel):
         default=0.25, gt=0, description="planning radius chk_R; Set B 0.25 [0.35]"
     )
     a_max_mps2: FiniteFloat = Field(
-        default=0.50, gt=0, description="speed-plan acceleration (ref 5)"
+        default=0.50, gt=0, description="speed-plan acceleration [ref §4.3]"
     )
     speed_tr_s: FiniteFloat = Field(
-        default=1.70, ge=0, description="speed-plan reaction distance term speed_tr*|v| (ref 5)"
+        default=1.70, ge=0, description="speed-plan reaction distance term speed_tr*|v| [ref §4.3]"
     )
     stall_speed_mps: FiniteFloat = Field(
-        default=0.25, gt=0, description="speed at corners sharper than the arc range (ref 5)"
+        default=0.25, gt=0, description="speed at corners sharper than the arc range [ref §4.3]"
     )
     safety_zone_m: FiniteFloat = Field(
         default=1.0,
         gt=0,
-        description="off-line / behind-start / radius / altitude limit before HOVER (ref 5)",
+        description="off-line / behind-start / radius / altitude limit before HOVER [ref §4.3]",
     )
     turn_safety_angle_deg: FiniteFloat = Field(
-        default=-5.0, le=0, description="TURN aborts when the arc angle falls below this (ref 5)"
+        default=-5.0, le=0, description="TURN aborts when the arc angle falls below this [ref §4.3]"
     )
     turn_alpha_min_deg: FiniteFloat = Field(
-        default=75.0, gt=0, lt=180, description="arcs only for alpha >= this (ref 5)"
+        default=75.0, gt=0, lt=180, description="arcs only for alpha >= this [ref §4.3]"
     )
     turn_alpha_max_deg: FiniteFloat = Field(
-        default=171.0, gt=0, lt=180, description="arcs only for alpha <= this (ref 5)"
+        default=171.0, gt=0, lt=180, description="arcs only for alpha <= this [ref §4.3]"
     )
     lookahead_checkpoints: int = Field(
-        default=5, ge=1, description="speed plan looks this many checkpoints ahead (ref 5)"
+        default=5, ge=1, description="speed plan looks this many checkpoints ahead [ref §4.3]"
     )
     tilt_feedforward_enabled: bool = Field(
         default=False,
-        description="Set B sets activate_tiltfo 1, but old-dev read it from the wrong tag (ref 5): off",
+        description="Set B sets activate_tiltfo 1, but old-dev read it from the wrong tag [ref §4.3]: off",
     )
     tilt_feedforward_cmd_per_rad: FiniteFloat = Field(
-        default=2.3873, ge=0, description="1/24 cmd per degree (ref 5)"
+        default=2.3873, ge=0, description="1/24 cmd per degree [ref §4.3]"
     )
     tilt_feedforward_tr_s: FiniteFloat = Field(
-        default=0.30, gt=0, description="filter of the velocity-reference derivative (ref 5)"
+        default=0.30, gt=0, description="filter of the velocity-reference derivative [ref §4.3]"
     )
     climb_rate_per_cmd_mps: FiniteFloat = Field(
         default=1.0,
         gt=0,
-        description="vertical speed at climb cmd 1.0: control_vz_max 1000 mm/s (ref 5, 6.2)",
+        description="vertical speed at climb cmd 1.0: control_vz_max 1000 mm/s [ref §4.3, §5.1]",
     )
 
     @model_validator(mode="after")
@@ -144,9 +151,9 @@ class ControllerProfile(StrictModel):
     """Everything the trajectory controller needs; defaults = the original IMAV 2013 values."""
 
     name: str = "imav2013"
-    source: str = "cvg_quadrotor_swarm Set B trajectory_controller_config.xml (reference Sec. 5)"
+    source: str = "cvg_quadrotor_swarm Set B trajectory_controller_config.xml [ref §4.3]"
     rate_hz: FiniteFloat = Field(
-        default=30.0, gt=0, description="controller rate (ref 5: Ts 0.033)"
+        default=30.0, gt=0, description="controller rate (Ts 0.033) [ref §4.3]"
     )
     saturations: Saturations = Saturations()
     position: PidGains = Field(

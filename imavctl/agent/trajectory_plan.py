@@ -80,7 +80,7 @@ class TrajectoryPlan:
 
 
 def clean_waypoints(waypoints: tuple[Point3, ...], chk_radius_m: float) -> list[Point3]:
-    """Merge/drop segments shorter than chk_R (reference 5); the last point is always kept."""
+    """Merge/drop segments shorter than chk_R [ref §4.3]; the last point is always kept."""
     kept: list[Point3] = []
     last = len(waypoints) - 1
     for i, w in enumerate(waypoints):
@@ -95,7 +95,7 @@ def clean_waypoints(waypoints: tuple[Point3, ...], chk_radius_m: float) -> list[
 def plan_trajectory(
     waypoints: tuple[Point3, ...], profile: ControllerProfile, start_speed_mps: float = 0.0
 ) -> TrajectoryPlan:
-    """Segments, turn arcs (Rt, vc) and corner speeds per reference 5.
+    """Segments, turn arcs (Rt, vc) and corner speeds [ref §4.3].
 
     The first point's speed is max(stall speed, ``start_speed_mps``): a replan in flight must not
     brake the drone to the stall speed (the reference is silent on the first point).
@@ -163,7 +163,7 @@ def planned_speed(
     next_index: int,
     profile: ControllerProfile,
 ) -> float:
-    """Speed plan of reference 5: min over checkpoints within the look-ahead (forward and back) of
+    """Speed plan [ref §4.3]: min over checkpoints within the look-ahead (forward and back) of
     sqrt(vc^2 + 2 a_max (distance - d_turn - speed_tr |v|)) ahead, sqrt(vc^2 + 2 a_max (distance - d_turn))
     behind; capped at v_at_max. The trajectory start counts as a checkpoint (see plan_trajectory)."""
     tr = profile.trajectory

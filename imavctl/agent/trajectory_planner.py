@@ -1,4 +1,4 @@
-"""Trajectory Planner module (paper Sec. 3.3.8 / 3.4, reference Sec. 4): the replan rules around A*.
+"""Trajectory Planner module [ref §2.1, §4.2]: the replan rules around A*.
 
 Rules (the paper's, with the original code's numbers):
 - plan when the goal changes; replan only when the drone is off its path by more than

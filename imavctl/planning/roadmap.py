@@ -1,6 +1,6 @@
 """PRM roadmap: nodes + k-nearest edges, built once per arena, with per-edge sample points.
 
-Why this shape (the original, reference Sec. 4, sampled 3500 uniform + 500 window nodes, 5 nearest,
+Why this shape (the original [ref §4.2] sampled 3500 uniform + 500 window nodes, 5 nearest,
 and let the cost function reject collisions): a *jittered grid* covers the free space evenly with
 fewer nodes (about 1500 on the IMAV arena at a 0.40 m pitch), so A* stays in the low milliseconds;
 dense patches through every window and rings around every pole give the narrow passages enough
