@@ -91,3 +91,58 @@ def test_an_operator_landing_on_open_floor_lands_at_once(imav_arena, landing):
     scheduler.step(0.0, pose, FlightMode.HOVERING, None)
     scheduler.abort_to_land()
     assert scheduler.step(0.1, pose, FlightMode.FLYING, None).request == "land"
+
+
+@pytest.mark.slow
+def test_an_operator_landing_in_the_big_window_lands_clear_of_the_wall(imav_arena):
+    """The issue's case end to end in the simulator: `l1` while drone 1 is in the big window's
+    opening. Before, it landed in place, on the wall under the opening (a collision)."""
+    from pathlib import Path
+
+    from imavctl.agent.agent import Agent, AgentConfig
+    from imavctl.analysis.metrics import SwarmMetrics
+    from imavctl.comms.bus import InProcessNetwork
+    from imavctl.dsl.compiler import load_mission
+    from imavctl.planning.reachability import window_at
+    from imavctl.sim.driver import sim_drone
+    from imavctl.sim.world import World
+
+    graph, arena = load_mission(Path(__file__).resolve().parents[1] / "examples" / "short.imav")
+    world = World(arena, 1, 1)
+    drone = sim_drone(world, 0, "geometric", 1)
+    network = InProcessNetwork([1], np.random.default_rng(1))
+    agent = Agent(
+        1,
+        arena,
+        graph,
+        drone.driver,
+        network.endpoint(1),
+        AgentConfig(),
+        observation_source=drone.observation_source,
+    )
+    metrics = SwarmMetrics(arena, 1, sample_period_s=0.05)
+    dt, tick, ordered_at = 1.0 / 200.0, 0, None
+    while world.time_s < 120.0:
+        world.step(dt)
+        tick += 1
+        now = world.time_s
+        network.now_s = now
+        if now + 1e-9 >= agent.next_due_s:
+            agent.step(now)
+        truth = world.truth_array()
+        if tick % 10 == 0:
+            airborne = np.array([world.flight_mode(0) != FlightMode.LANDED])
+            metrics.sample(now, truth, airborne, [None], [None])
+        inside = window_at(arena, (float(truth[0, 0]), float(truth[0, 1])), 0.0)
+        if ordered_at is None and inside is not None and inside[1].name == "big_window":
+            agent.operator("land")  # what `l1⏎` sends
+            ordered_at = now
+        if ordered_at is not None and agent.finished:
+            break
+    assert ordered_at is not None, "the drone never reached the big window"
+    assert agent.finished and world.flight_mode(0) == FlightMode.LANDED
+    assert metrics.per_drone(0)["obstacle_collisions"] == 0, metrics.collision_events
+    assert metrics.per_drone(0)["min_obstacle_clearance_m"] > 0.0
+    final = world.truth_array()[0]
+    assert window_at(arena, (float(final[0]), float(final[1])), 0.3) is None
+    assert any("no place to land" in text for _, text in agent.events)
