@@ -37,6 +37,13 @@ PURPOSE = {
     "bad_settings": ("E203", 1),
     "missing_header": ("E101", 1),
     "empty": ("E004", 1),
+    "bad_tolerance": ("E204", 1),
+    "no_landing_zone": ("E305", 1),
+    "duration_overflow": ("E207", 1),
+    "fullwidth_digits": ("E001", 1),
+    "unit_typo": ("E001", 1),
+    "window_clearance": ("E304", 1),
+    "other_wall_window": ("E304", 1),
 }
 
 

@@ -79,6 +79,8 @@ class Context:
                 "e.g. `hover 1 s` or `laps for 5 min:`",
             )
             return None
+        if math.isinf(self.total_duration_s):
+            return None  # E207 already reported once
         total = self.total_duration_s + q.value
         if not total < MAX_TOTAL_DURATION_S:
             self.report(

@@ -234,6 +234,58 @@ def _printable(text: str) -> str:
     return "".join(ch if ch.isprintable() else f"\\u{ord(ch):04x}" for ch in text)
 
 
+# words people write for the language's units -> the unit (None: no such unit, with advice)
+_UNIT_WORDS: dict[str, tuple[str | None, str]] = {
+    **dict.fromkeys(("sec", "secs", "second", "seconds", "sek"), ("s", "TIME_UNIT")),
+    **dict.fromkeys(("mins", "minute", "minutes", "mn"), ("min", "TIME_UNIT")),
+    **dict.fromkeys(("h", "hr", "hrs", "hour", "hours"), (None, "TIME_UNIT")),
+    **dict.fromkeys(("ms", "msec"), (None, "TIME_UNIT")),
+    **dict.fromkeys(("degree", "degrees", "degs", "dg"), ("deg", "ANGLE_UNIT")),
+    **dict.fromkeys(("radian", "radians", "rads"), ("rad", "ANGLE_UNIT")),
+    **dict.fromkeys(("meter", "meters", "metre", "metres", "mtr"), ("m", "LENGTH_UNIT")),
+    **dict.fromkeys(("centimeter", "centimeters", "centimetre", "centimetres"), ("cm", "LENGTH_UNIT")),
+    **dict.fromkeys(("mm", "km"), (None, "LENGTH_UNIT")),
+    **dict.fromkeys(("mps", "ms-1"), ("m/s", "SPEED_UNIT")),
+}
+
+_NO_UNIT_ADVICE = {
+    "TIME_UNIT": "durations are in s or min (an hour is `60 min`)",
+    "LENGTH_UNIT": "lengths are in m or cm",
+    "ANGLE_UNIT": "angles are in deg or rad",
+    "SPEED_UNIT": "speeds are in m/s",
+}
+
+
+def _word_hint(word: str, expected: set[str]) -> str | None:
+    """Did-you-mean for a unit or keyword the parser did not expect (``5 sec``, ``faceing``)."""
+    if len(word) > 32:
+        return None
+    low = word.lower()
+    unit = _UNIT_WORDS.get(low)
+    if unit is not None and unit[1] in expected:
+        if unit[0] is None:
+            return f"'{word}' is not a unit here: {_NO_UNIT_ADVICE[unit[1]]}"
+        advice = _NO_UNIT_ADVICE[unit[1]]
+        return f"did you mean '{unit[0]}'? {advice[0].upper()}{advice[1:]}"
+    keywords = [lit for lit in (_literal(n) for n in expected) if lit and lit[:1].isalpha()]
+    guess = difflib.get_close_matches(low, keywords, n=1, cutoff=0.6)
+    if guess:
+        return f"did you mean '{guess[0]}'?"
+    units = [u for n in expected if n.endswith("_UNIT") for u in _UNITS_OF.get(n, ())]
+    guess = difflib.get_close_matches(low, units, n=1, cutoff=0.5)
+    if guess:
+        return f"did you mean '{guess[0]}'?"
+    return None
+
+
+_UNITS_OF = {
+    "TIME_UNIT": ("s", "min"),
+    "LENGTH_UNIT": ("m", "cm"),
+    "ANGLE_UNIT": ("deg", "rad"),
+    "SPEED_UNIT": ("m/s",),
+}
+
+
 def _table_expected(exc: UnexpectedToken) -> set[str]:
     """Terminals the parser state really accepts (the lexer's set also lists always-accepted _NL)."""
     expected = {e for e in (exc.expected or ()) if not e.startswith("__") and e != "COMMENT"}
@@ -261,6 +313,13 @@ def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Dia
         )
         what = f"unexpected character '{_printable(ch)}'"
         expected = set(exc.allowed or ())
+        if (ch.isdigit() or ch.isnumeric()) and not ch.isascii():
+            hint = (
+                f"numbers are written with the ASCII digits 0-9; '{_printable(ch)}' is "
+                f"U+{ord(ch):04X}"
+            )
+        elif not ch.isascii() and ch in "\uff0e\uff0c\uff08\uff09\uff0d\uff0b":
+            hint = "write the ASCII character: full-width punctuation is not part of the language"
         # quoted strings and names are the usual culprits: a quote never closed, a stray symbol
         if ch == '"':
             hint = 'names in quotes must be closed on the same line: mission "name" in arena "imav2013"'
@@ -288,6 +347,8 @@ def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Dia
             hint = "indent the waypoints of the laps block, one a line, e.g. `    (-0.3, 1.7) looking at P2`"
         elif tok.type == "NAME" and expected & {"NUMBER"}:
             hint = "numbers are written like 1.5, -3.0 or 2e-1 (nan and inf are not numbers)"
+        elif tok.type == "NAME":
+            hint = _word_hint(str(tok.value), expected)
     elif isinstance(exc, UnexpectedEOF):
         line = max(1, len(lines))
         col = len(lines[line - 1]) + 1 if lines else 1
