@@ -93,7 +93,15 @@ def _plan(gt, start, goal, drones=()):
     )
 
 
-drone_spots = st.lists(st.tuples(st.floats(-1.4, 9.4), st.floats(-4.4, 14.4)), max_size=5)
+# other drones near the straight line start -> goal: (fraction along it, offset across it in m)
+drone_spots = st.lists(st.tuples(st.floats(0.1, 0.9), st.floats(-2.5, 2.5)), min_size=1, max_size=4)
+
+
+def _along(a, b, fraction, offset_m):
+    (ax, ay), (bx, by) = a, b
+    length = math.dist(a, b) or 1.0
+    nx, ny = -(by - ay) / length, (bx - ax) / length
+    return ax + fraction * (bx - ax) + offset_m * nx, ay + fraction * (by - ay) + offset_m * ny
 
 
 def _segment_distance(p, a, b) -> float:
@@ -120,7 +128,7 @@ def test_paths_keep_the_inflation_clearance_and_out_of_drone_keepouts(
     keepout = 1.5
     drones = [
         DroneDisc(k + 2, x, y, keepout)
-        for k, (x, y) in enumerate(spots)
+        for k, (x, y) in enumerate(_along(start, goal, f, off) for f, off in spots)
         if math.dist((x, y), start) > keepout + 0.1 and math.dist((x, y), goal) > keepout + 0.1
     ]
     result = _plan(gt, start, goal, drones)

@@ -113,7 +113,19 @@ def _warm() -> None:
 
 
 class TrajectoryPlanner:
-    """One drone's planner. ``step`` returns a Trajectory when there is something new, else None."""
+    """One drone's trajectory planner: the replan rules of this module around :func:`plan_path`.
+
+    Parameters
+    ----------
+    arena
+        The arena; its known poles and known windows are the a-priori map.
+    config
+        Planner parameters (potential field, links, replan tolerances, keep-outs).
+    roadmap
+        The arena's roadmap; by default the process-wide cached one.
+    drone_id
+        This drone's id (breaks right-of-way ties with other drones).
+    """
 
     def __init__(
         self,
@@ -215,6 +227,29 @@ class TrajectoryPlanner:
         obstacles: messages.Obstacles | None,
         neighbours: list[messages.Neighbour],
     ) -> messages.Trajectory | None:
+        """One planner cycle: plan, replan, wait or keep the current path.
+
+        Parameters
+        ----------
+        now_s
+            Time (s), stamped on a published trajectory.
+        pose
+            The drone's estimated (x, y, z, yaw, pitch, roll) in m and rad; only x, y are used.
+        goal
+            Where to go (x, y, z in m; z is the published waypoints' altitude); None: idle.
+        obstacles
+            The obstacle detector's current view (replaces the a-priori map), or None to keep
+            the last one.
+        neighbours
+            Other drones as the supervisor reports them; those nearer than
+            ``config.neighbour_radius_m`` are keep-out discs.
+
+        Returns
+        -------
+        messages.Trajectory or None
+            A new trajectory (status "planned", "replanning", "waiting", "no_path" or "idle";
+            all but "planned" carry no waypoints: hover), or None when nothing changed.
+        """
         xy = (float(pose[0]), float(pose[1]))
         if obstacles is not None:
             self._set_obstacles(obstacles)
