@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from imavctl.arena.geometry import obstacles_from_arena
@@ -39,7 +40,7 @@ def test_json_path_through_the_big_window_clear_of_every_inflated_obstacle(root,
     assert 8.0 < data["length_m"] < 12.0
 
 
-def test_no_path_exits_1_and_names_the_small_window(root):
+def test_a_goal_in_the_small_window_is_refused_like_validate_does(root):
     res = _run(
         "--arena",
         str(root / "arenas" / "imav2013.toml"),
@@ -48,29 +49,46 @@ def test_no_path_exits_1_and_names_the_small_window(root):
         "--to",
         "6.35,0.125",
     )
-    assert res.exit_code == 1
-    assert "small_window" in res.stderr and "0.90 m" in res.stderr and "imav2013.toml" in res.stderr
+    assert res.exit_code == 2
+    assert "small_window" in res.stderr and "E302" in res.stderr and "--to" in res.stderr
 
 
-def test_no_path_json_names_the_blocking_obstacle(root):
-    res = _run(
-        "--arena",
-        str(root / "arenas" / "imav2013.toml"),
-        "--from",
-        "4.0,10.3",
-        "--to",
-        "3.4,8.1",
-        "--json",
-    )
-    assert res.exit_code == 1
+@pytest.mark.parametrize(
+    ("point", "what"),
+    [
+        ("1.2,3.2", "pole P2"),
+        ("4,0.125", "window_wall"),
+        ("6.35,0.125", "small_window"),
+        ("-2,-5", "arena boundary"),
+        ("20,3", "outside the arena"),
+    ],
+)
+def test_a_start_the_drone_cannot_be_at_exits_2(root, point, what):
+    res = _run("--arena", str(root / "arenas" / "imav2013.toml"), "--from", point, "--to", "5,-3")
+    assert res.exit_code == 2, res.output
+    assert what in res.stderr and res.stderr.startswith("--from")
+
+
+@pytest.mark.parametrize(
+    ("args", "drone"),
+    [
+        (["--from", "3,3", "--to", "5,-3", "--drone", "3,3"], "drone 1"),
+        (["--from", "1.77,-2.5", "--to", "1.77,2", "--drone", "1.77,-1.0"], "drone 1"),
+    ],
+)
+def test_a_blocking_drone_is_named(root, args, drone):
+    res = _run("--arena", str(root / "arenas" / "imav2013.toml"), *args, "--json")
+    assert res.exit_code == 1, res.output
     data = json.loads(res.stdout)
-    assert data == {
-        "ok": False,
-        "reason": "goal_blocked",
-        "blocking": "C5",
-        "where": [3.4, 8.1],
-        "detail": data["detail"],
-    }
+    assert data["blocking"] == drone, data
+
+
+def test_a_goal_beside_an_unknown_pole_is_refused_naming_it(root):
+    res = _run(
+        "--arena", str(root / "arenas" / "imav2013.toml"), "--from", "4.0,10.3", "--to", "3.4,8.1"
+    )
+    assert res.exit_code == 2
+    assert "pole C5" in res.stderr and res.stderr.startswith("--to")
 
 
 def test_other_drone_on_the_goal_exits_1(root):

@@ -17,6 +17,7 @@ from imavctl.arena import load_arena
 from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.arena.model import Arena
 from imavctl.cli.common import cli_errors, stdout
+from imavctl.dsl.checks import point_checker
 from imavctl.errors import ImavError, SourceLocation, UsageError
 from imavctl.planning import PlannerConfig, plan_ground_truth
 from imavctl.planning.reachability import explain_blocking, window_at, windows_passed
@@ -46,21 +47,52 @@ def parse_xy(text: str, option: str) -> XY:
     return (x, y)
 
 
-def _inside_bounds(arena: Arena, xy: XY, option: str) -> None:
-    b = arena.bounds
-    if not (b.x_min <= xy[0] <= b.x_max and b.y_min <= xy[1] <= b.y_max):
+def _flyable(arena: Arena, xy: XY, option: str) -> None:
+    """The rule validate applies to waypoints (E301/E302): exit 2 when the drone cannot be here."""
+    problem = point_checker(arena).check(xy)
+    if problem is not None:
         raise UsageError(
-            f"{option} ({xy[0]:g}, {xy[1]:g}) is outside arena {arena.name!r}",
+            f"{option} {problem.message} [{problem.code}]",
             SourceLocation(option),
-            hint=f"the arena spans x {b.x_min:g}..{b.x_max:g}, y {b.y_min:g}..{b.y_max:g}",
+            hint=problem.hint,
         )
+
+
+def _drone_blockers(
+    world: Arena, start: XY, goal: XY, others: list[XY], config: PlannerConfig, roadmap
+) -> tuple[str, XY, str] | None:
+    """When only the other drones block: the first drone whose keep-out the free path enters."""
+    keepout = config.keepout_m(roadmap.inflation_m, world.drone.neighbour_radius_m)
+    for k, (x, y) in enumerate(others, start=1):
+        if math.dist(start, (x, y)) <= keepout:
+            return (
+                f"drone {k}",
+                (x, y),
+                f"the start is inside the {keepout:.2f} m keep-out of drone {k} at ({x:.2f}, {y:.2f})",
+            )
+    free = plan_ground_truth(world, start, goal, [], config, roadmap)
+    if not free.ok:
+        return None
+    for a, b in itertools.pairwise(free.points):
+        for k, (x, y) in enumerate(others, start=1):
+            ax, ay = a
+            dx, dy = b[0] - ax, b[1] - ay
+            t = max(0.0, min(1.0, ((x - ax) * dx + (y - ay) * dy) / max(dx * dx + dy * dy, 1e-18)))
+            if math.dist((ax + t * dx, ay + t * dy), (x, y)) <= keepout:
+                return (
+                    f"drone {k}",
+                    (x, y),
+                    f"drone {k} at ({x:.2f}, {y:.2f}) blocks the route (its keep-out is "
+                    f"{keepout:.2f} m); without the other drones the path exists",
+                )
+    return None
 
 
 def path_report(arena: Arena, points: list[XY], z_m: float | None = None) -> dict:
     """Waypoints, length, minimum clearance (to obstacle surfaces, ground truth) and windows."""
     obs = obstacles_from_arena(arena)
     infl = arena.drone.inflation_radius_m
-    best = (math.inf, None, "")
+    best: tuple[float, tuple[float, float] | None, str] = (math.inf, None, "")
     for a, b in itertools.pairwise(points):
         c, where, name = obs.segment_clearance(a, b)
         if c < best[0]:
@@ -100,8 +132,8 @@ def plan(
     goal = parse_xy(to, "--to")
     others = [parse_xy(d, "--drone") for d in (drone or [])]
     world = load_arena(arena)
-    _inside_bounds(world, start, "--from")
-    _inside_bounds(world, goal, "--to")
+    _flyable(world, start, "--from")
+    _flyable(world, goal, "--to")
     config = PlannerConfig()
     roadmap = get_roadmap(world, config.roadmap)
     result = plan_ground_truth(world, start, goal, others, config, roadmap)
@@ -113,6 +145,8 @@ def plan(
                 result.where,
                 f"the goal is inside the keep-out of {result.blocking} at ({result.where[0]:.2f}, {result.where[1]:.2f})",
             )
+        elif others and (blocker := _drone_blockers(world, start, goal, others, config, roadmap)):
+            name, where, detail = blocker
         elif result.reason in ("start_blocked", "goal_blocked"):
             point = start if result.reason == "start_blocked" else goal
             hit = window_at(world, point, 0.0)
@@ -127,9 +161,15 @@ def plan(
             if hit is not None and name == hit[1].name:
                 detail += f" ({name} is {hit[1].width_m:.2f} m wide, the drone needs more than {2 * infl:.2f} m)"
         else:
-            name, where, detail = explain_blocking(world, start, goal, infl)
-            if others and name is None:
-                detail = "other drones block every route"
+            blocker = (
+                _drone_blockers(world, start, goal, others, config, roadmap) if others else None
+            )
+            if blocker is not None:
+                name, where, detail = blocker
+            else:
+                name, where, detail = explain_blocking(world, start, goal, infl)
+                if others and name is None:
+                    detail = "other drones block every route"
         if as_json:
             stdout.print_json(
                 json.dumps(
@@ -146,7 +186,12 @@ def plan(
         raise NoPathError(
             f"no path from ({start[0]:g}, {start[1]:g}) to ({goal[0]:g}, {goal[1]:g}): {detail}",
             SourceLocation(str(arena)),
-            hint="move the point away from the obstacle or check the arena's windows and poles",
+            hint=(
+                "move the start, the goal or the other drones (--drone): drones keep out of each "
+                "other's way"
+                if name and name.startswith("drone ")
+                else "move the point away from the obstacle or check the arena's windows and poles"
+            ),
         )
     report = path_report(world, list(result.points))
     report["cost"] = round(result.cost, 3)
