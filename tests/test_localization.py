@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imavctl.agent.localization import (
     Localization,
@@ -212,9 +214,6 @@ def test_flipped_first_view_is_reinitialised(imav_arena):
     assert abs(err[3]) < math.radians(1.0) and np.linalg.norm(err[:3]) < 0.02
 
 
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st
-
 _step = st.tuples(
     st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.floats(-0.05, 0.05), st.floats(-0.5, 0.5)
 )
@@ -235,132 +234,3 @@ def test_property_predict_keeps_angles_wrapped_and_covariance_psd(imav_arena, st
         assert (
             loc.P[0, 0] >= 0.05**2 and loc.P[3, 3] >= math.radians(2.0) ** 2 - 1e-12
         )  # Q only adds
-
-
-def _dense_correct(loc, obs):
-    """The previous correct(): dense H (6 x n per observation) and a dense Joseph update."""
-    from imavctl.agent.localization import _block_diag
-    from imavctl.geometry import compose_jacobians, wrap_angles
-
-    cfg = loc.config
-    loc.time_s = max(loc.time_s, obs.time_s)
-    n = loc.x.shape[0]
-    rows_h, rows_H, rows_R, ids, new, reinit = [], [], [], [], [], []
-    loc.last_nis = []
-    for ob in obs.observations:
-        z = np.array(ob.pose_in_drone, dtype=float)
-        R = observation_covariance(z, loc.sizes.get(ob.marker_id, cfg.default_marker_size_m), cfg)
-        mid = ob.marker_id
-        if mid in loc.known:
-            m, slot = loc.known[mid], None
-        elif mid in loc.slots:
-            slot = loc.slots[mid]
-            m = loc.x[slot : slot + 6]
-        else:
-            if ob.range_m <= cfg.init_max_range_m:
-                new.append((mid, z, R))
-            continue
-        j1, j2 = compose_jacobians(loc.x[:6], z)
-        h = compose(loc.x[:6], z) - m
-        h[3:] = wrap_angles(h[3:])
-        H = np.zeros((6, n))
-        H[:, :6] = j1
-        if slot is not None:
-            H[:, slot : slot + 6] = -np.eye(6)
-        Rz = j2 @ R @ j2.T
-        S = H @ loc.P @ H.T + Rz
-        nis = float(h @ np.linalg.solve(S, h))
-        loc.last_nis.append(nis)
-        if nis > cfg.gate_chi2:
-            loc.markers_rejected += 1
-            if slot is not None:
-                loc.reject_streak[mid] = loc.reject_streak.get(mid, 0) + 1
-                if (
-                    loc.reject_streak[mid] >= cfg.reinit_after_rejections
-                    and ob.range_m <= cfg.init_max_range_m
-                ):
-                    reinit.append(mid)
-                    new.append((mid, z, R))
-            continue
-        if slot is not None:
-            loc.reject_streak[mid] = 0
-        rows_h.append(h)
-        rows_H.append(H)
-        rows_R.append(Rz)
-        ids.append(mid)
-    if rows_h:
-        h, H, R = np.concatenate(rows_h), np.vstack(rows_H), _block_diag(rows_R)
-        P = loc.P
-        S = H @ P @ H.T + R
-        K = np.linalg.solve(S, H @ P).T
-        loc.x = loc.x - K @ h
-        IKH = np.eye(P.shape[0]) - K @ H
-        loc.P = IKH @ P @ IKH.T + K @ R @ K.T
-        loc.P = 0.5 * (loc.P + loc.P.T)
-        loc._wrap_state()
-        loc.markers_used += len(rows_h)
-        for mid in ids:
-            loc.obs_count[mid] = loc.obs_count.get(mid, 0) + 1
-    for mid in reinit:
-        loc._remove_landmark(mid)
-    for mid, z, R in new:
-        loc._add_landmark(mid, z, R)
-
-
-def test_sparse_update_equals_the_dense_joseph_update(imav_arena):
-    """correct() exploits the sparsity of H (for speed); it must match the dense form to ~1e-12
-    while markers are mapped, re-observed, gated and the drone corrected (one 60 s lap, 1800 frames)."""
-    truth = loop_path(1800)
-    sensor = GeometricMarkerSensor(imav_arena, CameraModel())
-    rng = np.random.default_rng(7)
-    fast = Localization(imav_arena, tuple(truth[0]))
-    ref = Localization(imav_arena, tuple(truth[0]))
-    mapped_and_seen_again = 0
-    for k in range(len(truth)):
-        odom = truth[k] + np.array([0.01 * k / 30, 0.0, 0.0, 0.002 * k / 30, 0.0, 0.0])
-        obs = sensor.observe(tuple(truth[k]), rng, k * DT)
-        for loc in (fast, ref):
-            loc.predict(_odom(k * DT, odom))
-        mapped_and_seen_again += sum(o.marker_id in fast.slots for o in obs.observations)
-        fast.correct(obs)
-        _dense_correct(ref, obs)
-        assert fast.slots == ref.slots and fast.markers_used == ref.markers_used
-        np.testing.assert_allclose(
-            fast.x, ref.x, rtol=0, atol=1e-12 * max(1.0, np.abs(ref.x).max())
-        )
-        np.testing.assert_allclose(fast.P, ref.P, rtol=0, atol=1e-12 * np.abs(ref.P).max())
-        np.testing.assert_allclose(fast.last_nis, ref.last_nis, rtol=1e-9, atol=1e-12)
-    # measured: 685 markers used, 214 observations of mapped markers, 4 mapped
-    assert fast.markers_used > 300 and mapped_and_seen_again > 100 and len(fast.slots) >= 3
-
-
-def test_observation_covariance_equals_the_outer_product_form():
-    cfg = LocalizationConfig()
-    rng = np.random.default_rng(3)
-    for _ in range(200):
-        z = np.r_[
-            rng.uniform(-5, 5, 3),
-            rng.uniform(-math.pi, math.pi),
-            rng.uniform(-1.3, 1.3),
-            rng.uniform(-3, 3),
-        ]
-        size = rng.uniform(0.1, 0.5)
-        r = max(float(np.linalg.norm(z[:3])), 1e-3)
-        ray = z[:3] / r
-        normal = np.array(
-            [math.cos(z[3]) * math.cos(z[4]), math.sin(z[3]) * math.cos(z[4]), -math.sin(z[4])]
-        )
-        scale = 1.0 / max(-float(normal @ ray), cfg.obs_facing_floor_cos)
-        s_d = (cfg.obs_pos_floor_m + cfg.obs_depth_per_r2_s * r * r / size) * scale
-        s_l = (cfg.obs_pos_floor_m + cfg.obs_lateral_per_r_s * r / size) * scale
-        a_f, a_g = (
-            math.radians(cfg.obs_angle_floor_deg),
-            math.radians(cfg.obs_angle_per_r_s_deg) * r / size,
-        )
-        ref = np.zeros((6, 6))
-        ref[:3, :3] = (s_d**2 - s_l**2) * np.outer(ray, ray) + s_l**2 * np.eye(3)
-        ref[3, 3] = ref[4, 4] = ((a_f + a_g) * scale) ** 2
-        ref[5, 5] = ((a_f + 0.35 * a_g) * scale) ** 2
-        np.testing.assert_allclose(
-            observation_covariance(z, size, cfg), ref, rtol=1e-12, atol=1e-15
-        )

@@ -1,4 +1,5 @@
-"""Odometry EKF: Jacobians, frames, modes, and consistency (NEES) on simulated flights.
+"""Odometry EKF: frames, modes, and consistency (NEES) on simulated flights (the model against
+its oracles: tests/test_pose_estimator_oracle.py).
 
 Consistency test (what it tests): 20 drones fly the same scripted command sequence (take-off, 28 s
 of pitch/roll/yaw/climb commands, hover) in one World, each with its own noise streams and pad
@@ -166,36 +167,6 @@ def nav(
     t=0.0, mode=FlightMode.LANDED, yaw=0.0, z=0.0, vx=0.0, vy=0.0, pitch=0.0, roll=0.0
 ) -> Navdata:
     return Navdata(t, mode, roll, pitch, yaw, z, vx, vy, 90.0)
-
-
-def test_jacobians_match_finite_differences():
-    est = PoseEstimator()
-    u = (0.2, -0.1, 0.3, 0.2)
-    for x0 in (
-        np.array([0.3, -0.2, 1.1, 0.7, 0.05, -0.04, 0.1, 0.2, 0.3, -0.5, 0.4, -0.3]),
-        np.zeros(12),
-    ):
-        _, F, G = est.transition(x0, u, 0.033)
-        eps = 1e-6
-        Fn = np.array(
-            [
-                (est.transition(x0 + d, u, 0.033)[0] - est.transition(x0 - d, u, 0.033)[0])
-                / (2 * eps)
-                for d in np.eye(12) * eps
-            ]
-        ).T
-        Gn = np.array(
-            [
-                (
-                    est.transition(x0, tuple(np.add(u, d)), 0.033)[0]
-                    - est.transition(x0, tuple(np.subtract(u, d)), 0.033)[0]
-                )
-                / (2 * eps)
-                for d in np.eye(4) * eps
-            ]
-        ).T
-        np.testing.assert_allclose(F, Fn, atol=1e-7)
-        np.testing.assert_allclose(G, Gn, atol=1e-7)
 
 
 def test_start_on_pad_aligns_yaw_and_origin():
