@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from imavctl.jit import njit, warmup
 
@@ -26,8 +26,13 @@ Array = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 
 
+# Angle wrapping: one semantics everywhere, [-pi, pi), computed with fmod (exact for any finite
+# input, so wrapping is idempotent; the original wrapped only once). Three forms: wrap_angle (a
+# Python float), wrap_angles (an array) and wrap_angle_k (inside compiled kernels).
+
+
 def wrap_angle(angle_rad: float) -> float:
-    """Wrap to [-pi, pi). Idempotent, exact for any finite input (the original wrapped only once)."""
+    """The angle in [-pi, pi) (rad); ``pi`` maps to ``-pi``."""
     wrapped = math.fmod(angle_rad + math.pi, TWO_PI)
     if wrapped < 0.0:
         wrapped += TWO_PI
@@ -35,9 +40,11 @@ def wrap_angle(angle_rad: float) -> float:
     return -math.pi if result >= math.pi else result
 
 
-def wrap_angles(angles_rad: Array) -> Array:
-    """Vectorized wrap_angle to [-pi, pi)."""
-    return np.mod(np.asarray(angles_rad, dtype=float) + math.pi, TWO_PI) - math.pi
+def wrap_angles(angles_rad: ArrayLike) -> Array:
+    """wrap_angle elementwise (rad): a new float array in [-pi, pi)."""
+    wrapped = np.fmod(np.asarray(angles_rad, dtype=float) + math.pi, TWO_PI)
+    wrapped = np.where(wrapped < 0.0, wrapped + TWO_PI, wrapped) - math.pi
+    return np.where(wrapped >= math.pi, -math.pi, wrapped)
 
 
 def angle_diff(a_rad: float, b_rad: float) -> float:
@@ -300,13 +307,13 @@ def compose_with_jacobians(a: Array, b: Array) -> tuple[Array, Array, Array]:
     )
     wy0, wy1, wp, wr0, wr1 = _euler5_weights(*m5)
 
-    def angle_rows(l: tuple[float, ...], r: tuple[float, ...]) -> tuple[float, float, float]:
-        """d(yaw, pitch, roll) along dM = l @ r (row-major 3x3 tuples)."""
-        m00 = l[0] * r[0] + l[1] * r[3] + l[2] * r[6]
-        m10 = l[3] * r[0] + l[4] * r[3] + l[5] * r[6]
-        m20 = l[6] * r[0] + l[7] * r[3] + l[8] * r[6]
-        m21 = l[6] * r[1] + l[7] * r[4] + l[8] * r[7]
-        m22 = l[6] * r[2] + l[7] * r[5] + l[8] * r[8]
+    def angle_rows(a: tuple[float, ...], r: tuple[float, ...]) -> tuple[float, float, float]:
+        """d(yaw, pitch, roll) along dM = a @ r (row-major 3x3 tuples)."""
+        m00 = a[0] * r[0] + a[1] * r[3] + a[2] * r[6]
+        m10 = a[3] * r[0] + a[4] * r[3] + a[5] * r[6]
+        m20 = a[6] * r[0] + a[7] * r[3] + a[8] * r[6]
+        m21 = a[6] * r[1] + a[7] * r[4] + a[8] * r[7]
+        m22 = a[6] * r[2] + a[7] * r[5] + a[8] * r[8]
         return wy0 * m00 + wy1 * m10, wp * m20, wr0 * m21 + wr1 * m22
 
     cols_a = []  # (dpos 3, dangle 3) per a-angle
@@ -412,20 +419,14 @@ _euler5_weights_k = njit(_euler5_weights)
 
 
 @njit
-def wrap_angle_scalar_k(angle_rad: float) -> float:
-    """wrap_angle (the scalar, C-fmod one) inside a kernel, bit for bit: numba has no math.fmod,
-    np.fmod is the same C fmod."""
+def wrap_angle_k(angle_rad: float) -> float:
+    """wrap_angle inside a compiled kernel, bit for bit (numba has no math.fmod; np.fmod is the
+    same C fmod)."""
     wrapped = np.fmod(angle_rad + math.pi, TWO_PI)
     if wrapped < 0.0:
         wrapped += TWO_PI
     result = wrapped - math.pi
     return -math.pi if result >= math.pi else result
-
-
-@njit
-def wrap_angle_k(angle_rad: float) -> float:
-    """wrap_angles for one float inside a kernel (numpy's mod semantics: [-pi, pi), pi + eps -> -pi)."""
-    return np.mod(angle_rad + math.pi, TWO_PI) - math.pi
 
 
 @njit
@@ -460,13 +461,14 @@ def inverse_k(a: Array, out: Array) -> None:
 
 
 @njit
-def _angle_rows_k(l, r, w):
-    """d(yaw, pitch, roll) along dM = l @ r (row-major 9-tuples), Euler weights w (see _euler5_weights)."""
-    m00 = l[0] * r[0] + l[1] * r[3] + l[2] * r[6]
-    m10 = l[3] * r[0] + l[4] * r[3] + l[5] * r[6]
-    m20 = l[6] * r[0] + l[7] * r[3] + l[8] * r[6]
-    m21 = l[6] * r[1] + l[7] * r[4] + l[8] * r[7]
-    m22 = l[6] * r[2] + l[7] * r[5] + l[8] * r[8]
+def _angle_rows_k(a, r, w):
+    """d(yaw, pitch, roll) along dM = a @ r (row-major 9-tuples), Euler weights w (see
+    _euler5_weights)."""
+    m00 = a[0] * r[0] + a[1] * r[3] + a[2] * r[6]
+    m10 = a[3] * r[0] + a[4] * r[3] + a[5] * r[6]
+    m20 = a[6] * r[0] + a[7] * r[3] + a[8] * r[6]
+    m21 = a[6] * r[1] + a[7] * r[4] + a[8] * r[7]
+    m22 = a[6] * r[2] + a[7] * r[5] + a[8] * r[8]
     return w[0] * m00 + w[1] * m10, w[2] * m20, w[3] * m21 + w[4] * m22
 
 

@@ -96,8 +96,8 @@ def test_frame_convention_yaw_90_faces_plus_y_and_positive_pitch_is_nose_down():
 
 @given(coord, coord, angle)
 def test_body_world_rotation_round_trip(vx, vy, yaw):
-    f, l = world_to_body_xy(vx, vy, yaw)
-    x, y = body_to_world_xy(f, l, yaw)
+    fwd, left = world_to_body_xy(vx, vy, yaw)
+    x, y = body_to_world_xy(fwd, left, yaw)
     assert math.isclose(x, vx, abs_tol=1e-9) and math.isclose(y, vy, abs_tol=1e-9)
 
 
@@ -235,13 +235,21 @@ def test_compiled_compose_inverse_and_jacobians_equal_the_python_functions(a, b)
     np.testing.assert_allclose(out, inverse(a), rtol=0, atol=1e-11)
 
 
-@given(st.floats(-1e4, 1e4, allow_nan=False))
-def test_compiled_wrap_equals_wrap_angles(a):
+_edges = st.sampled_from(
+    [math.pi, -math.pi, 3 * math.pi, -3 * math.pi, np.nextafter(math.pi, 0.0), -1e-300, 0.0]
+)
+
+
+@settings(deadline=None)
+@given(st.one_of(st.floats(-1e6, 1e6, allow_nan=False), _edges))
+def test_the_three_wrap_forms_agree_bit_for_bit_on_one_range(a):
     from imavctl.geometry import wrap_angle_k
 
-    w = wrap_angle_k(a)
-    assert w == wrap_angles(np.array([a]))[0]
-    assert -math.pi <= w <= math.pi
+    w = wrap_angle(a)
+    assert -math.pi <= w < math.pi
+    assert wrap_angle_k(a) == w
+    assert wrap_angles(np.array([a, a]))[1] == w
+    assert float(wrap_angles(a)) == w
 
 
 @settings(max_examples=200, deadline=None)

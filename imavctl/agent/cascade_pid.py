@@ -26,7 +26,7 @@ from enum import IntEnum
 import numpy as np
 
 from imavctl.agent.controller_profile import ControllerProfile
-from imavctl.geometry import wrap_angle_scalar_k
+from imavctl.geometry import wrap_angle_k
 from imavctl.jit import njit
 
 GRAVITY_MPS2 = 9.81
@@ -195,7 +195,7 @@ def filtered_derivative(
         return state.value
     delta = signal - state.previous
     if wrapped:
-        delta = wrap_angle_scalar_k(delta)
+        delta = wrap_angle_k(delta)
     state.previous = signal
     v = alpha * state.value + (1.0 - alpha) * (delta / dt_s)
     v = clip(v, limit)
@@ -301,7 +301,7 @@ def cascade_step(
     integ.tilt_pitch_cmd, integ.tilt_roll_cmd = pitch, roll
 
     # yaw PD on the wrapped error
-    yaw_err = wrap_angle_scalar_k(yaw_ref - yaw)
+    yaw_err = wrap_angle_k(yaw_ref - yaw)
     dyaw_err = filtered_derivative(
         derivatives[Signal.YAW_ERROR], yaw_err, dt, a_yaw, k.yaw_rate_derivative_max_radps, True
     )

@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.patches import Circle, Polygon, Rectangle
 
 from imavctl.arena.model import Arena
+from imavctl.geometry import wrap_angles
 from imavctl.record.reader import DroneData, PoseSeries, RunData
 from imavctl.record.recorder import drone_color
 
@@ -353,7 +354,7 @@ def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
 
 def _interp_angle(t: np.ndarray, ts: np.ndarray, angle: np.ndarray) -> np.ndarray:
     out = np.interp(t, ts, np.unwrap(angle))
-    return np.mod(out + math.pi, 2 * math.pi) - math.pi
+    return wrap_angles(out)
 
 
 # Tracking-channel keys the report understands (first match wins), with the scale to m / rad.
@@ -400,7 +401,7 @@ def tracking_errors(data: DroneData) -> dict[str, np.ndarray] | None:
         "e_ct_m": np.hypot(horizontal, dz),
         "e_horizontal_m": horizontal,
         "e_vertical_m": np.abs(dz),
-        "e_yaw_rad": np.mod(dyaw + math.pi, 2 * math.pi) - math.pi,
+        "e_yaw_rad": wrap_angles(dyaw),
     }
 
 

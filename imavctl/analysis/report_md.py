@@ -18,6 +18,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from imavctl.analysis import plots
+from imavctl.geometry import wrap_angles
 from imavctl.record.reader import PoseSeries, RunData, read_run
 
 PLOTS_DIR = "plots"
@@ -69,7 +70,7 @@ def _estimate_error(
         ]
     )
     dyaw = plots._interp_angle(t, truth.t_s, truth.yaw) - est.yaw[inside]
-    dyaw = np.mod(dyaw + math.pi, 2 * math.pi) - math.pi
+    dyaw = wrap_angles(dyaw)
     rms_yaw = _rms(dyaw)
     return _rms(np.linalg.norm(d, axis=1)), None if rms_yaw is None else math.degrees(rms_yaw)
 

@@ -26,6 +26,7 @@ import zenoh
 
 from imavctl.comms import codec
 from imavctl.errors import MessageError, UsageError
+from imavctl.geometry import wrap_angle
 from imavctl.messages import PoseShare
 
 log = logging.getLogger("imavctl.comms")
@@ -211,7 +212,7 @@ class ZenohBus:
         the others then see this agent go silent, which is the truth about it."""
         if math.isfinite(message.yaw_rad) and abs(message.yaw_rad) > math.pi:
             message = dataclasses.replace(
-                message, yaw_rad=math.remainder(message.yaw_rad, math.tau)
+                message, yaw_rad=wrap_angle(message.yaw_rad)
             )
         try:
             raw = codec.encode(message)

@@ -38,6 +38,7 @@ from imavctl.comms.zenoh_bus import (
     open_session,
     subscribe_decoded,
 )
+from imavctl.geometry import wrap_angle
 from imavctl.messages import FlightMode, ModeCommand, PoseShare
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.runtime.faults import WORLD_FAULTS, parse_faults
@@ -313,7 +314,7 @@ class WorldServer:
                 continue
             self._scored_seq[i] = pose.seq
             err = math.dist((pose.x, pose.y, pose.z), truth[i, :3])
-            yaw_err = math.remainder(pose.yaw_rad - float(truth[i, 3]), math.tau)
+            yaw_err = wrap_angle(pose.yaw_rad - float(truth[i, 3]))
             acc = self._loc[i]
             acc[0] += err * err
             acc[1] += yaw_err * yaw_err

@@ -32,6 +32,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from imavctl.geometry import wrap_angles
 from imavctl.jit import njit, warmup
 from imavctl.messages import DroneCommand, FlightMode, ModeCommand
 from imavctl.platform.ardrone import (
@@ -611,7 +612,7 @@ class FleetDynamics:
         # The references are clamped already; the clip also caps the vertical channel's overshoot
         # (zeta 0.44: a full-scale reversal would peak ~1.4 m/s) at the driver's limits.
         s[:, LIN] = np.clip(lin @ self._a_t + u @ self._b_t, self._lin_lo, self._lin_hi)
-        s[:, YAW] = np.mod(s[:, YAW] + math.pi, 2.0 * math.pi) - math.pi
+        s[:, YAW] = wrap_angles(s[:, YAW])
 
         for i in self._idx_frozen:
             s[i] = prev[i]

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from pydantic import Field
 
 from imavctl.config import FiniteFloat, StrictModel
+from imavctl.geometry import wrap_angle
 
 if TYPE_CHECKING:
     from imavctl.dsl.taskgraph import TaskGraph
@@ -45,7 +46,7 @@ class Leg(StrictModel):
 
 
 def _wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
+    return math.degrees(wrap_angle(math.radians(a)))
 
 
 def legs_from_waypoints(
