@@ -139,11 +139,14 @@ def plan(
     result = plan_ground_truth(world, start, goal, others, config, roadmap)
     infl = roadmap.inflation_m
     if not result.ok:
+        name: str | None
+        where: XY | None
         if result.reason == "goal_occupied":
+            at = result.where or goal
             name, where, detail = (
                 result.blocking,
-                result.where,
-                f"the goal is inside the keep-out of {result.blocking} at ({result.where[0]:.2f}, {result.where[1]:.2f})",
+                at,
+                f"the goal is inside the keep-out of {result.blocking} at ({at[0]:.2f}, {at[1]:.2f})",
             )
         elif others and (blocker := _drone_blockers(world, start, goal, others, config, roadmap)):
             name, where, detail = blocker

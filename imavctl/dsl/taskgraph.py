@@ -123,6 +123,25 @@ class MissionSettings(StrictModel):
 
 
 class TaskGraph(StrictModel):
+    """A compiled mission: what the mission scheduler of every drone executes.
+
+    Attributes
+    ----------
+    schema_version
+        The JSON format's version (``imavctl validate --emit graph``).
+    mission, arena
+        The mission's name and the name of the arena it was checked against.
+    source_file
+        The ``.imav`` file it was compiled from (for messages).
+    settings
+        Cruise altitude (m), completion tolerances (m, deg), cruise speed (m/s), neighbour
+        offline timeout and grace (s).
+    tasks
+        In order: take-off, gotos (targets in metres, world frame), hovers and sleeps (s),
+        laps (a body of gotos and a budget in s), land. Task ids are unique; a lap's waypoints
+        have ids ``1000 * lap id + k``.
+    """
+
     schema_version: int = SCHEMA_VERSION
     mission: str
     arena: str
