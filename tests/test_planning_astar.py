@@ -14,7 +14,7 @@ from oracles.graph_search import astar, dijkstra
 
 from imavctl.arena.geometry import known_windows
 from imavctl.planning import PlannerConfig, get_roadmap, ground_truth_elements
-from imavctl.planning.astar import Graph, Links, astar_kernel, edge_cost_with_drones
+from imavctl.planning.astar import Links, astar_kernel, edge_cost_with_drones
 from imavctl.planning.costs import DroneDisc, drone_array, elements_from_arena, static_costs
 from imavctl.planning.field import DRONE_REACH_M
 
@@ -87,14 +87,7 @@ def test_astar_cost_equals_dijkstra(roadmap, static, pair, spots):
     nodes = roadmap.nodes
     plain, _ = astar(graph, a, b, lambda v: float(np.hypot(*(nodes[v] - nodes[b]))))
     chain, gvals, _ = astar_kernel(
-        Graph(
-            roadmap.adj_start,
-            roadmap.adj_node,
-            static.adjacency_cost(roadmap),
-            roadmap.adj_geom,
-            nodes,
-            roadmap.node_landmarks,
-        ),
+        static.graph(roadmap),
         drone_array(drones),
         W,
         K,
@@ -124,14 +117,7 @@ def test_astar_with_alt_expands_fewer_nodes_than_plain_astar(roadmap, static):
         a, b = (int(v) for v in rng.integers(0, roadmap.n_nodes, 2))
         runs = []
         for landmarks in (roadmap.node_landmarks, no_landmarks):
-            graph = Graph(
-                roadmap.adj_start,
-                roadmap.adj_node,
-                static.adjacency_cost(roadmap),
-                roadmap.adj_geom,
-                roadmap.nodes,
-                np.ascontiguousarray(landmarks),
-            )
+            graph = static.graph(roadmap)._replace(landmarks=np.ascontiguousarray(landmarks))
             runs.append(
                 astar_kernel(
                     graph,

@@ -147,18 +147,31 @@ def astar_kernel(graph, drones, weight, sharpness_per_m, start_xy, goal_xy, star
 
     Returns (chain of node ids S .. G, their g values, expansions); empty arrays if no path.
     """
+    # unpacked once: the loops below read plain arrays
+    adj_start, neighbour, static_cost, geometry = (
+        graph.start,
+        graph.neighbour,
+        graph.cost,
+        graph.geometry,
+    )
     nodes, landmarks = graph.nodes, graph.landmarks
+    start_nodes, start_costs, goal_nodes, goal_costs = (
+        start.nodes,
+        start.costs,
+        goal.nodes,
+        goal.costs,
+    )
     n = nodes.shape[0]
     s_id, g_id = n, n + 1
     n_land = landmarks.shape[1]
-    use_alt = n_land > 0 and goal.nodes.shape[0] > 0
+    use_alt = n_land > 0 and goal_nodes.shape[0] > 0
     d_goal = np.empty(n_land)
     upper = np.empty(n_land)
     if use_alt:
         for lm in range(n_land):
             lo, hi = math.inf, -math.inf
-            for j in range(goal.nodes.shape[0]):
-                c = goal.nodes[j]
+            for j in range(goal_nodes.shape[0]):
+                c = goal_nodes[j]
                 link = math.hypot(nodes[c, 0] - goal_xy[0], nodes[c, 1] - goal_xy[1])
                 lo = min(lo, landmarks[c, lm] + link)
                 hi = max(hi, landmarks[c, lm] - link)
@@ -168,12 +181,12 @@ def astar_kernel(graph, drones, weight, sharpness_per_m, start_xy, goal_xy, star
     h[g_id] = 0.0
     goal_cost = np.full(n, math.inf)
     is_goal = np.zeros(n, dtype=np.bool_)
-    for j in range(goal.nodes.shape[0]):
-        goal_cost[goal.nodes[j]] = goal.costs[j]
-        is_goal[goal.nodes[j]] = True
+    for j in range(goal_nodes.shape[0]):
+        goal_cost[goal_nodes[j]] = goal_costs[j]
+        is_goal[goal_nodes[j]] = True
     g = np.full(n + 2, math.inf)
     parent = np.full(n + 2, -1, dtype=np.int64)
-    cap = graph.neighbour.shape[0] + start.nodes.shape[0] + n + 4
+    cap = neighbour.shape[0] + start_nodes.shape[0] + n + 4
     hf, hg, hv = np.empty(cap), np.empty(cap), np.empty(cap, dtype=np.int64)
     g[s_id] = 0.0
     size = _heap_push(hf, hg, hv, 0, h[s_id], 0.0, s_id)
@@ -187,9 +200,9 @@ def astar_kernel(graph, drones, weight, sharpness_per_m, start_xy, goal_xy, star
             break
         expanded += 1
         if u == s_id:
-            for j in range(start.nodes.shape[0]):
-                v = start.nodes[j]
-                ng = gu + start.costs[j]
+            for j in range(start_nodes.shape[0]):
+                v = start_nodes[j]
+                ng = gu + start_costs[j]
                 if ng < g[v]:
                     g[v] = ng
                     parent[v] = u
@@ -197,10 +210,10 @@ def astar_kernel(graph, drones, weight, sharpness_per_m, start_xy, goal_xy, star
                         h[v] = _node_heuristic(v, nodes, goal_xy, landmarks, d_goal, upper, use_alt)
                     size = _heap_push(hf, hg, hv, size, ng + h[v], ng, v)
             continue
-        for k in range(graph.start[u], graph.start[u + 1]):
-            v = graph.neighbour[k]
+        for k in range(adj_start[u], adj_start[u + 1]):
+            v = neighbour[k]
             ng = gu + edge_cost_with_drones(
-                k, graph.cost, graph.geometry, drones, weight, sharpness_per_m
+                k, static_cost, geometry, drones, weight, sharpness_per_m
             )
             if ng < g[v]:
                 g[v] = ng

@@ -25,6 +25,7 @@ from imavctl import messages
 from imavctl.arena.geometry import ObstacleSet, wall_rectangles
 from imavctl.arena.model import Arena
 from imavctl.jit import njit, warmup
+from imavctl.planning.astar import Graph
 from imavctl.planning.field import potential_scalar
 from imavctl.planning.roadmap import Roadmap
 
@@ -215,14 +216,21 @@ class StaticCosts:
     cost: Array  # (E,) length + w * integral (m); inf where blocked
     blocking: NDArray[np.int64]
     obstacles: ObstacleSet  # the same elements + bounds, for connections and shortcuts
-    _adjacency_cost: Array | None = None
+    _graph: Graph | None = None
 
-    def adjacency_cost(self, roadmap: Roadmap) -> Array:
-        """cost[roadmap.adj_edge]: the compiled A* reads a node's edges contiguously; made on
-        first use."""
-        if self._adjacency_cost is None:
-            self._adjacency_cost = np.ascontiguousarray(self.cost[roadmap.adj_edge])
-        return self._adjacency_cost
+    def graph(self, roadmap: Roadmap) -> Graph:
+        """The roadmap with these costs as A* reads it (a node's edges contiguous: cost in
+        adjacency order); made on first use."""
+        if self._graph is None:
+            self._graph = Graph(
+                roadmap.adj_start,
+                roadmap.adj_node,
+                np.ascontiguousarray(self.cost[roadmap.adj_edge]),
+                roadmap.adj_geom,
+                roadmap.nodes,
+                roadmap.node_landmarks,
+            )
+        return self._graph
 
 
 def static_costs(

@@ -120,7 +120,14 @@ def segment_eval(sx, sy, ex, ey, obstacles, drones, near, field, static_floor, s
     static surface (at or below it if ``strict``) or at or below ``drone_floor`` from a drone
     keep-out: the caller only wanted to know whether the segment is free (-inf: never stop).
     """
-    circles, rects, bounds = obstacles.circles, obstacles.rects, obstacles.bounds
+    # unpacked once: the loops below read plain arrays and floats
+    circles, rects, bounds, has_bounds = (
+        obstacles.circles,
+        obstacles.rects,
+        obstacles.bounds,
+        obstacles.has_bounds,
+    )
+    near_c, near_r, near_q = near.circles, near.rects, near.drones
     inflation_m, sharpness = field.inflation_m, field.sharpness_per_m
     vx, vy = ex - sx, ey - sy
     length = math.hypot(vx, vy)
@@ -130,7 +137,7 @@ def segment_eval(sx, sy, ex, ey, obstacles, drones, near, field, static_floor, s
     for k in range(count):
         t = k / (count - 1)
         x, y = sx + vx * t, sy + vy * t
-        if obstacles.has_bounds:
+        if has_bounds:
             dmin = (
                 min(min(x - bounds[0], bounds[1] - x), min(y - bounds[2], bounds[3] - y))
                 - inflation_m
@@ -139,16 +146,16 @@ def segment_eval(sx, sy, ex, ey, obstacles, drones, near, field, static_floor, s
         else:
             dmin = math.inf
             usum = 0.0
-        if near.circles.shape[0]:
+        if near_c.shape[0]:
             acc = 0.0
-            for c in near.circles:
+            for c in near_c:
                 d = math.hypot(x - circles[c, 0], y - circles[c, 1]) - (circles[c, 2] + inflation_m)
                 acc += potential_scalar(d, sharpness)
                 dmin = min(dmin, d)
             usum = usum + acc
-        if near.rects.shape[0]:
+        if near_r.shape[0]:
             acc = 0.0
-            for r in near.rects:
+            for r in near_r:
                 dx, dy = x - rects[r, 0], y - rects[r, 1]
                 along = abs(dx * rects[r, 4] + dy * rects[r, 5]) - rects[r, 2]
                 across = abs(dy * rects[r, 4] - dx * rects[r, 5]) - rects[r, 3]
@@ -163,9 +170,9 @@ def segment_eval(sx, sy, ex, ey, obstacles, drones, near, field, static_floor, s
         seg_min = min(seg_min, dmin)
         if dmin < static_floor or (strict and dmin <= static_floor):
             return math.inf, seg_min, seg_drone, False
-        if near.drones.shape[0]:
+        if near_q.shape[0]:
             acc = 0.0
-            for q in near.drones:
+            for q in near_q:
                 dd = math.hypot(x - drones[q, 0], y - drones[q, 1]) - drones[q, 2]
                 if dd < DRONE_REACH_M:
                     acc += potential_scalar(dd, sharpness)

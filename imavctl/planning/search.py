@@ -117,14 +117,17 @@ def _links(x, y, candidates, nodes, obstacles, drones, near, field, floor, stric
 
 
 @njit
-def plan_kernel(graph, obstacles, drones, field, margin_m, start_xy, goal_xy, k_connect):
-    """Start/goal clearance, links to the nearest visible nodes, A*, in one call.
+def plan_kernel(graph, obstacles, drones, field, margin_m, start_xy, goal_xy, k_connect, simplify):
+    """Start/goal clearance, links to the nearest visible nodes, A*, shortcuts, in one call (a
+    call with named tuples costs several microseconds to dispatch: one per plan).
 
-    Returns (status, start_limit, chain, g values, expansions), status one of PLANNED,
-    GOAL_BLOCKED, START_BLOCKED, NO_PATH; ``start_limit`` (m) is the clearance the first segment
-    must keep (less than the margin when the start itself is closer than that to an obstacle).
-    The links see the obstacles and drones near the box of start, goal and all 3 k candidates,
-    and a link stops at its first sample that is not free (its cost is then not needed).
+    Returns (status, chain, g values, expansions, kept), status one of PLANNED, GOAL_BLOCKED,
+    START_BLOCKED, NO_PATH; ``chain`` is S, nodes, G; ``kept`` the indices into the chain of the
+    points the shortcuts keep (all of them without ``simplify``). The links see the obstacles and
+    drones near the box of start, goal and all 3 k candidates, and a link stops at its first
+    sample that is not free (its cost is then not needed). The first segment must keep
+    ``start_limit`` (less than the margin when the start itself is closer than that to an
+    obstacle).
     """
     nodes = graph.nodes
     n = nodes.shape[0]
@@ -134,7 +137,7 @@ def plan_kernel(graph, obstacles, drones, field, margin_m, start_xy, goal_xy, k_
         min(sx, gx), min(sy, gy), max(sx, gx), max(sy, gy), obstacles, drones[:0], field
     )
     if _point_clearance(gx, gy, obstacles, near, field) <= margin_m:
-        return GOAL_BLOCKED, margin_m, no_chain, no_g, 0
+        return GOAL_BLOCKED, no_chain, no_g, 0, no_chain
     start_limit = min(margin_m, _point_clearance(sx, sy, obstacles, near, field) - 1e-6)
 
     count = min(n, 3 * k_connect)
@@ -174,7 +177,7 @@ def plan_kernel(graph, obstacles, drones, field, margin_m, start_xy, goal_xy, k_
         start_nodes[ns], start_costs[ns] = n + 1, cost
         ns += 1
     if ns == 0:
-        return START_BLOCKED, start_limit, no_chain, no_g, 0
+        return START_BLOCKED, no_chain, no_g, 0, no_chain
     goal_nodes, goal_costs, ng = _links(
         gx, gy, cand_g, nodes, obstacles, drones, near, field, margin_m, True, margin_m, k_connect
     )
@@ -188,9 +191,19 @@ def plan_kernel(graph, obstacles, drones, field, margin_m, start_xy, goal_xy, k_
         Links(start_nodes[:ns], start_costs[:ns]),
         Links(goal_nodes[:ng], goal_costs[:ng]),
     )
-    if chain.shape[0] == 0:
-        return NO_PATH, start_limit, chain, gvals, expanded
-    return PLANNED, start_limit, chain, gvals, expanded
+    m = chain.shape[0]
+    if m == 0:
+        return NO_PATH, chain, gvals, expanded, no_chain
+    if not simplify or m <= 2:
+        return PLANNED, chain, gvals, expanded, np.arange(m)
+    points = np.empty((m, 2))
+    points[0, 0], points[0, 1] = sx, sy
+    for i in range(1, m - 1):
+        points[i, 0], points[i, 1] = nodes[chain[i], 0], nodes[chain[i], 1]
+    points[m - 1, 0], points[m - 1, 1] = gx, gy
+    coarse = FieldParams(field.inflation_m, field.weight, field.sharpness_per_m, 2.0 * field.step_m)
+    kept = shortcut_kernel(points, gvals, obstacles, drones, coarse, margin_m, start_limit)
+    return PLANNED, chain, gvals, expanded, kept
 
 
 @njit
@@ -311,16 +324,8 @@ def plan_path(
     qs = drone_array(clamp_drones(start, drones, margin))
     obstacles = obstacle_arrays(obs)
     field = FieldParams(float(roadmap.inflation_m), float(weight), float(sharpness_per_m), step)
-    graph = Graph(
-        roadmap.adj_start,
-        roadmap.adj_node,
-        static.adjacency_cost(roadmap),
-        roadmap.adj_geom,
-        roadmap.nodes,
-        roadmap.node_landmarks,
-    )
-    status, start_limit, chain, gvals, expanded = plan_kernel(
-        graph,
+    status, chain, gvals, expanded, kept = plan_kernel(
+        static.graph(roadmap),
         obstacles,
         qs,
         field,
@@ -328,6 +333,7 @@ def plan_path(
         np.array(start, dtype=np.float64),
         np.array(goal, dtype=np.float64),
         k_connect,
+        simplify,
     )
     if status == GOAL_BLOCKED:
         _, goal_name = obs.nearest(np.array([goal]))
@@ -343,16 +349,7 @@ def plan_path(
     nodes_list = roadmap.nodes_list
     pts: list[XY] = [start] + [nodes_list[v] for v in chain[1:-1].tolist()] + [goal]
     raw = tuple(pts)
-    if simplify and len(pts) > 2:
-        kept = shortcut_kernel(
-            np.asarray(pts, dtype=np.float64),
-            gvals,
-            obstacles,
-            qs,
-            field._replace(step_m=2.0 * step),
-            margin,
-            start_limit,
-        )
+    if len(kept) < len(pts):
         pts = [pts[j] for j in kept.tolist()]
     length = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
     return PlanResult(True, tuple(pts), float(gvals[-1]), length, expanded=expanded, raw_points=raw)
@@ -380,7 +377,5 @@ def _warm() -> None:
         np.array([0.0, 0.1]),
         np.array([2.0, 0.1]),
         2,
-    )
-    shortcut_kernel(
-        nodes, np.array([0.0, 1.0, 2.0]), obstacles, np.zeros((0, 3)), field, 0.05, 0.05
+        True,
     )
