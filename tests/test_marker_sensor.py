@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles import projection
 
 from imavctl.geometry import compose, inverse, pose_difference
 from imavctl.platform.camera import CameraModel
@@ -164,101 +165,11 @@ def test_property_noise_free_observations_are_exact(imav_arena, x, y, z, yaw, pi
         assert 0.5 - offset <= np.linalg.norm(truth[:3]) <= 5.5 + offset
 
 
-class _PreviousSensor(GeometricMarkerSensor):
-    """visible_mask / _occluded as they were before the vectorized rewrite (reference for equality)."""
-
-    def visible_mask(self, drone_pose, occluders=None):
-        from imavctl.geometry import pose_to_matrix
-
-        cfg, cam = self.config, self.camera
-        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
-        r_wc, p_wc = t_wc[:3, :3], t_wc[:3, 3]
-        n = len(self.ids)
-        mask = np.zeros(n, dtype=bool)
-        uv_all = np.full((n, 4, 2), np.nan)
-        to_cam = p_wc - self.centres
-        rng = np.sqrt(np.einsum("ij,ij->i", to_cam, to_cam))
-        cos_facing = np.einsum("ij,ij->i", to_cam, self.normals) / np.maximum(rng, 1e-9)
-        cand = np.flatnonzero(
-            (rng >= cfg.min_range_m)
-            & (rng <= cfg.max_range_m)
-            & (cos_facing >= self._cos_facing_min)
-        )
-        if not len(cand):
-            return mask, uv_all
-        pc = (self.corners_world[cand] - p_wc) @ r_wc
-        z = pc[..., 2]
-        in_front = np.all(z > 0.05, axis=1)
-        zs = np.where(z > 0.05, z, 1.0)
-        uv = np.empty((*pc.shape[:2], 2))
-        uv[..., 0] = cam.fx * pc[..., 0] / zs + cam.cx
-        uv[..., 1] = cam.fy * pc[..., 1] / zs + cam.cy
-        m = cfg.edge_margin_px
-        u, v = uv[..., 0], uv[..., 1]
-        inside = np.all(
-            (u >= m) & (u <= cam.width_px - 1 - m) & (v >= m) & (v <= cam.height_px - 1 - m), axis=1
-        )
-        edges = uv - uv[:, [1, 2, 3, 0], :]
-        perim = np.sqrt((edges**2).sum(axis=2)).sum(axis=1)
-        ok = (
-            in_front
-            & inside
-            & (perim >= self._min_perimeter_px)
-            & (perim <= self._max_perimeter_px)
-        )
-        uv_all[cand] = uv
-        idx = cand[ok]
-        if len(idx):
-            mask[idx[~self._occluded(p_wc, self.centres[idx], occluders)]] = True
-        return mask, uv_all
-
-    def _occluded(self, cam_p, targets, occluders):
-        d = targets - cam_p
-        length = np.linalg.norm(d, axis=1)
-        d_short = d * ((length - 0.02) / np.maximum(length, 1e-9))[:, None]
-        blocked = np.zeros(len(targets), dtype=bool)
-        balls = [(self.circles[:, :2], self.circles[:, 2], 2)]
-        if occluders is not None and len(occluders):
-            occ = np.asarray(occluders, dtype=float)
-            balls.append(
-                (occ[:, :2], occ[:, 2], 2) if occ.shape[1] == 3 else (occ[:, :3], occ[:, 3], 3)
-            )
-        for c, r, dim in balls:
-            rel = c[None, :, :] - cam_p[None, None, :dim]
-            dd = d_short[:, None, :dim]
-            den = np.maximum((dd**2).sum(axis=2), 1e-12)
-            t = np.clip((rel * dd).sum(axis=2) / den, 0.0, 1.0)
-            blocked |= np.any(np.linalg.norm(dd * t[..., None] - rel, axis=2) < r[None, :], axis=1)
-        w = self.wall_segments
-        a, e = w[:, :2], w[:, 2:] - w[:, :2]
-        dx, dy = d_short[:, None, 0], d_short[:, None, 1]
-        ex, ey = e[None, :, 0], e[None, :, 1]
-        den = dx * (-ey) - dy * (-ex)
-        rx, ry = a[None, :, 0] - cam_p[0], a[None, :, 1] - cam_p[1]
-        safe = np.where(np.abs(den) > 1e-12, den, 1.0)
-        s = (rx * (-ey) - ry * (-ex)) / safe
-        t = (dx * ry - dy * rx) / safe
-        hit = (np.abs(den) > 1e-12) & (s > 0.0) & (s < 1.0) & (t >= 0.0) & (t <= 1.0)
-        z_hit = cam_p[2] + s * d_short[:, None, 2]
-        along = t * np.linalg.norm(e, axis=1)[None, :]
-        solid = hit & (z_hit <= self.wall_heights[None, :])
-        for j, wins in enumerate(self.wall_windows):
-            for w_from, w_to, w_bot, w_top in wins:
-                solid[:, j] &= ~(
-                    (along[:, j] > w_from)
-                    & (along[:, j] < w_to)
-                    & (z_hit[:, j] > w_bot)
-                    & (z_hit[:, j] < w_top)
-                )
-        return blocked | np.any(solid, axis=1)
-
-
-def test_kernel_visibility_equals_the_reference_and_the_previous_implementation(imav_arena):
-    """The compiled kernel (visible_mask) gives the same masks and corners (to 1e-9 px) as the
-    vectorized numpy reference (visible_mask_reference) and the version before both, over random
-    poses through the arena with and without drone occluders (spheres, or circles every third)."""
-    fast = GeometricMarkerSensor(imav_arena, CameraModel())
-    ref = _PreviousSensor(imav_arena, CameraModel())
+def test_kernel_visibility_equals_the_textbook_rules_on_random_poses(imav_arena):
+    """visible_mask against tests/oracles/projection.py (the same masks, corners to 1e-6 px) over
+    random poses through the arena with and without drone occluders (spheres, or circles every
+    third frame)."""
+    sensor = GeometricMarkerSensor(imav_arena, CameraModel())
     rng = np.random.default_rng(11)
     seen = blocked_by_drones = 0
     for k in range(3000):
@@ -279,15 +190,14 @@ def test_kernel_visibility_equals_the_reference_and_the_previous_implementation(
             occ = np.c_[np.array(pose[:3]) + ahead + rng.normal(0, 0.3, (3, 3)), np.full(3, 0.35)]
             if k % 3 == 2:
                 occ = occ[:, [0, 1, 3]]
-        m_fast, uv_fast = fast.visible_mask(pose, occ)
-        m_np, uv_np = fast.visible_mask_reference(pose, occ)
-        m_ref, uv_ref = ref.visible_mask(pose, occ)
-        assert np.array_equal(m_fast, m_ref) and np.array_equal(m_np, m_ref), pose
-        np.testing.assert_allclose(uv_fast, uv_ref, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(uv_np, uv_ref, rtol=0, atol=1e-9)
-        seen += int(m_ref.sum())
+        mask, uv = sensor.visible_mask(pose, occ)
+        want = projection.visible_markers(imav_arena, sensor.camera, sensor.config, pose, occ)
+        assert np.flatnonzero(mask).tolist() == sorted(want), pose
+        for i, corners in want.items():
+            np.testing.assert_allclose(uv[i], corners, rtol=0, atol=1e-6)
+        seen += len(want)
         if occ is not None:
-            blocked_by_drones += int(ref.visible_mask(pose)[0].sum() - m_ref.sum())
+            blocked_by_drones += int(sensor.visible_mask(pose)[0].sum()) - len(want)
     # measured: 513 visible, 368 hidden by the drones
     assert seen > 300 and blocked_by_drones > 100
 

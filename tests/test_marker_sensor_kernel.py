@@ -1,4 +1,4 @@
-"""Compiled marker-sensor kernels against their numpy/OpenCV references, with numbers.
+"""Compiled marker-sensor kernels against textbook rules and OpenCV (tests/oracles/projection.py).
 
 Random poses through the arena rarely put a window edge, a pole or another drone on the line of
 sight, so these tests aim the camera at a chosen marker from inside its visibility cone: nearly
@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles import projection
 
 from imavctl.geometry import matrix_to_pose
 from imavctl.platform.camera import (
     R_MARKER_CVMARKER,
     CameraModel,
-    camera_to_drone_marker,
     pnp_to_drone_markers,
 )
 from imavctl.sim.marker_sensor import GeometricMarkerSensor
@@ -62,14 +62,16 @@ def _drones_on_the_way(pose, target, rng, count):
 
 
 def _check_equal(sensor, pose, occ):
+    """The kernel's mask and corners against the textbook rules (tests/oracles/projection.py)."""
     m_k, uv_k = sensor.visible_mask(pose, occ)
-    m_r, uv_r = sensor.visible_mask_reference(pose, occ)
-    assert np.array_equal(m_k, m_r), (pose, occ)
-    np.testing.assert_allclose(uv_k, uv_r, rtol=0, atol=1e-9)
+    want = projection.visible_markers(sensor.arena, sensor.camera, sensor.config, pose, occ)
+    assert np.flatnonzero(m_k).tolist() == sorted(want), (pose, occ)
+    for k, uv in want.items():
+        np.testing.assert_allclose(uv_k[k], uv, rtol=0, atol=1e-6)
     return m_k
 
 
-def test_kernel_equals_reference_when_aimed_at_markers(sensor, open_sensor):
+def test_kernel_equals_the_textbook_rules_when_aimed_at_markers(sensor, open_sensor):
     rng = np.random.default_rng(5)
     n_markers = len(sensor.ids)
     visible = hidden_by_scene = hidden_by_drones = 0
@@ -104,7 +106,7 @@ def test_kernel_equals_reference_when_aimed_at_markers(sensor, open_sensor):
     )
 
 
-def test_kernel_equals_reference_through_the_windows(sensor, imav_arena):
+def test_kernel_equals_the_textbook_rules_through_the_windows(sensor, imav_arena):
     """Rays through the window openings, on and near their edges (the only place where the
     window rule decides)."""
     rng = np.random.default_rng(9)
@@ -153,7 +155,7 @@ def test_kernel_equals_reference_through_the_windows(sensor, imav_arena):
         st.booleans(),
     ),
 )
-def test_property_kernel_equals_reference(
+def test_property_kernel_equals_the_textbook_rules(
     sensor, marker, dist, off_normal, elev, aim_err, pitch, roll, drone
 ):
     """Any pose aimed near a marker, with or without a drone (sphere or circle) near the line."""
@@ -169,7 +171,7 @@ def test_property_kernel_equals_reference(
 
 def test_kernel_takes_any_pose_and_occluder_form(sensor):
     """Pose as a tuple or a numpy array, occluders as a non-contiguous view or an empty array:
-    the same answer as the reference."""
+    the same answer as the textbook rules."""
     pose = (6.8, -3.5, 1.5, math.pi / 2, 0.0, 0.0)
     base = _check_equal(sensor, pose, None)
     assert base.sum() == 4
@@ -180,9 +182,7 @@ def test_kernel_takes_any_pose_and_occluder_form(sensor):
     strided = np.zeros((1, 8))[:, ::2]
     strided[:] = view
     assert not strided.flags.c_contiguous
-    assert np.array_equal(
-        sensor.visible_mask(pose, strided)[0], sensor.visible_mask_reference(pose, view)[0]
-    )
+    assert np.array_equal(sensor.visible_mask(pose, strided)[0], _check_equal(sensor, pose, view))
     assert sensor.visible_mask(pose, strided)[0].sum() == 0  # the sphere hides all four
 
 
@@ -215,8 +215,8 @@ def test_pnp_to_drone_markers_equals_cv2_rodrigues_and_the_homogeneous_product()
 
 
 def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
-    """observe() vs the same measurement made step by step with the reference conversion
-    (cv2.Rodrigues + matrix products), with noise and blur drop-out: same ids, same poses to 1e-10
+    """observe() vs the same measurement made step by step by the oracle (solvePnP, cv2.Rodrigues,
+    homogeneous products), with noise and blur drop-out: same ids, same poses to 1e-10
     (so the RNG draws are the same, in the same order). The corners come from visible_mask: PnP
     amplifies last-bit corner differences (e.g. kernel vs numpy projection) to ~1e-9."""
     from imavctl.sim.marker_sensor import MarkerSensorConfig
@@ -250,17 +250,9 @@ def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
         if len(idx):
             noisy = uv[idx] + rng.normal(0.0, sensor.config.pixel_noise_px, size=(len(idx), 4, 2))
             for j, k in enumerate(idx):
-                ok, rvec, tvec = cv2.solvePnP(
-                    sensor.object_points[k],
-                    noisy[j],
-                    sensor._K,
-                    np.zeros(5),
-                    flags=cv2.SOLVEPNP_IPPE_SQUARE,
-                )
-                if ok:
-                    expected.append(
-                        (int(sensor.ids[k]), camera_to_drone_marker(sensor.camera, rvec, tvec))
-                    )
+                pose_in_drone = projection.measure(sensor.camera, sensor.sizes[k], noisy[j])
+                if pose_in_drone is not None:
+                    expected.append((int(sensor.ids[k]), pose_in_drone))
         assert [o.marker_id for o in obs.observations] == [e[0] for e in expected]
         for o, (_, ref) in zip(obs.observations, expected):
             got = np.array(o.pose_in_drone)

@@ -6,30 +6,27 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+from oracles import quadrotor
 
 from imavctl.arena.model import Pad
 from imavctl.messages import DroneCommand, FlightMode, ModeCommand
-from imavctl.sim.config import SimConfig, VehicleModel
-from imavctl.sim.dynamics import (
-    _AUTO_LAND,
-    LIN,
+from imavctl.platform.ardrone import (
     PITCH,
     ROLL,
-    U_PITCH,
-    U_ROLL,
-    U_VZ,
-    U_YAW_RATE,
     VX,
     VY,
     VZ,
     YAW,
     YAW_RATE,
-    FleetDynamics,
     X,
     Y,
     Z,
     second_order_zoh,
 )
+from imavctl.sim.config import SimConfig, VehicleModel
+from imavctl.sim.dynamics import FleetDynamics
 from imavctl.sim.world import World
 
 QUIET = SimConfig(hover_drift_speed_std_mps=0.0, hover_yaw_drift_std_radps=0.0)
@@ -299,9 +296,6 @@ def test_non_finite_command_rejected(lab_arena):
         world.command(0, DroneCommand(pitch_cmd=float("nan")))
 
 
-from hypothesis import example, given, settings  # noqa: E402
-from hypothesis import strategies as st
-
 _cmd = st.floats(min_value=-1.5, max_value=1.5, allow_nan=False)
 
 
@@ -322,7 +316,7 @@ def test_responses_never_exceed_driver_limits(lab_arena, segments):
     dyn = world.dynamics
     dyn.modes[0] = FlightMode.FLYING  # start flying at 1.5 m without the take-off
     dyn.state[0, 2] = 1.5
-    dyn._masks_dirty = True
+    dyn._codes_dirty = True
     worst = np.zeros(4)
     for pitch, roll, yaw, climb, ticks in segments:
         world.command(0, DroneCommand(pitch, roll, yaw, climb))
@@ -333,148 +327,6 @@ def test_responses_never_exceed_driver_limits(lab_arena, segments):
     assert worst[0] <= 0.21 + 1e-12 and worst[1] <= 0.21 + 1e-12
     assert worst[2] <= 1.75 + 1e-12
     assert worst[3] <= 1.0 + 1e-12
-
-
-class _PreviousFleet(FleetDynamics):
-    """FleetDynamics.step as it was before the rewrite with fewer numpy calls (reference)."""
-
-    def step(self, dt_s: float) -> None:
-        """The previous step."""
-        if dt_s <= 0.0:
-            return
-        if dt_s != self._dt:
-            self._set_dt(dt_s)
-        if self._masks_dirty:
-            self._refresh_masks()
-        s = self.state
-        # Rows some modes overwrite need the start-of-tick state; skip the copy when all fly/hover.
-        prev = s.copy() if self._needs_prev else s
-        drift = self._drift
-        drift *= self._ou_a
-        drift += self._next_noise() * self._ou_b
-
-        # Horizontal vectors as complex numbers x + iy: rotating by yaw is one multiply (fewer numpy
-        # calls, which dominate at these array sizes).
-        rot = np.exp(1j * s[:, YAW])
-        vel = s[:, VX : VY + 1].view(np.complex128)[:, 0]  # live view of (vx, vy)
-        if self._any_hover_loop:
-            # Hover loop: tilt references that brake to the drift velocity, altitude hold, yaw wander.
-            dv_body = (
-                drift[:, 0:2].view(np.complex128)[:, 0] - vel
-            ) * rot.conj()  # forward + i left
-            u = np.empty((self.n, 4))
-            u[:, U_PITCH] = dv_body.real * self._kbrake
-            u[:, U_ROLL] = dv_body.imag * -self._kbrake
-            u[:, U_YAW_RATE] = drift[:, 2]
-            u[:, U_VZ] = (self._z_hold - s[:, Z]) * self.config.hover_altitude_gain_per_s
-            if self._any_fly:
-                u = np.where(self._fly_mask, self._ref_fly, u)
-            np.clip(u, -self._ref_max, self._ref_max, out=u)
-        else:
-            u = self._ref_fly.copy()  # already clamped (LANDED/EMERGENCY rows are overridden below)
-        # Soft ceiling: no climbing above altitude_max (the driver's limit).
-        np.minimum(u[:, U_VZ], 2.0 * (self.config.limits.altitude_max_m - s[:, Z]), out=u[:, U_VZ])
-
-        # Horizontal: explicit in attitude (from the start of the tick), semi-implicit in position.
-        # body accel = g (sin(pitch), -sin(roll)) as forward + i left, rotated into the world.
-        accel = (np.sin(s[:, PITCH : ROLL + 1]) * self._g_signs).view(np.complex128)[:, 0] * rot
-        drag = (np.abs(vel) + self._ci) * self._ki
-        vel += (accel - drag * vel) * (self._ktr * dt_s)
-        s[:, X : Y + 1] += dt_s * s[:, VX : VY + 1]
-        lin = prev[:, LIN] if prev is not s else s[:, LIN].copy()
-        s[:, LIN] = lin @ self._a_t + u @ self._b_t
-        # The references are clamped already; this also caps the vertical channel's overshoot
-        # (zeta 0.44: a full-scale reversal would peak ~1.4 m/s) at the driver's limits.
-        np.clip(s[:, VZ], -self._ref_max[U_VZ], self._ref_max[U_VZ], out=s[:, VZ])
-        np.clip(
-            s[:, YAW_RATE],
-            -self._ref_max[U_YAW_RATE],
-            self._ref_max[U_YAW_RATE],
-            out=s[:, YAW_RATE],
-        )
-        s[:, YAW] = np.mod(s[:, YAW] + math.pi, 2.0 * math.pi) - math.pi
-
-        for i in self._idx_frozen:
-            s[i] = prev[i]
-        if self._idx_takeoff:
-            self._kinematic_takeoff(prev, dt_s)
-        if self._idx_landing:
-            self._kinematic_landing(prev, dt_s)
-        for i in self._idx_emergency:
-            self._fall(i, prev[i], dt_s)
-        z_min = s[:, Z].min()
-        if z_min < 0.0:
-            self._floor(prev)
-        if self._any_on_floor:
-            for i in np.flatnonzero(self._on_floor & (s[:, Z] > self._FLOOR_HYSTERESIS_M)):
-                self._on_floor[i] = False
-            self._any_on_floor = bool(self._on_floor.any())
-
-        b = self.battery_pct
-        b -= self._drain_per_s * dt_s
-        np.maximum(b, 0.0, out=b)
-        if self._idx_airborne and b.min() <= 0.0:
-            for i in self._idx_airborne:
-                if b[i] <= 0.0 and self.modes[i] in _AUTO_LAND:
-                    self._enter(i, FlightMode.LANDING)
-
-
-def test_step_equals_the_previous_implementation_through_every_mode(lab_arena):
-    """The faster step (merged clips, fewer temporaries) matches the previous one to 1e-12 on a
-    7-drone fleet through take-off, hover drift, flight with saturating commands, landing,
-    emergency, floor contacts and an empty battery."""
-    from imavctl.sim.config import SimConfig as Cfg
-
-    cfg = Cfg()
-    starts = [(1.0 + k, 2.0, 0.3 * k) for k in range(7)]
-    fleets = [
-        cls(cfg, starts, [np.random.default_rng(k) for k in range(7)])
-        for cls in (FleetDynamics, _PreviousFleet)
-    ]
-    rng = np.random.default_rng(5)
-    modes_seen = set()
-    for tick in range(int(40.0 / DT)):
-        t = tick * DT
-        for f in fleets:
-            for i in range(7):
-                if tick == 10 * i:
-                    f.apply_mode(i, ModeCommand.TAKE_OFF)
-                if tick == int((4.0 + 0.5 * i) / DT):
-                    f.apply_mode(i, ModeCommand.MOVE)
-                if tick == int(25.0 / DT) and i in (1, 2):
-                    f.apply_mode(i, ModeCommand.LAND if i == 1 else ModeCommand.EMERGENCY)
-                if tick == int(30.0 / DT) and i == 3:
-                    f.apply_mode(i, ModeCommand.HOVER)
-            if tick == int(20.0 / DT):
-                f.set_drain_factor(4, 1e4)
-        if tick % 7 == 0:
-            cmds = [
-                DroneCommand(*(rng.uniform(-1.3, 1.3, 4) if i != 5 else (0.0, 0.0, 0.0, -1.0)))
-                for i in range(7)
-            ]
-        for f in fleets:
-            for i in range(7):
-                f.set_command(i, cmds[i])
-            f.step(DT)
-        modes_seen.update(fleets[1].modes)
-        assert fleets[0].modes == fleets[1].modes, t
-        np.testing.assert_allclose(
-            fleets[0].state,
-            fleets[1].state,
-            rtol=0,
-            atol=1e-12 * max(1.0, np.abs(fleets[1].state).max()),
-        )
-    np.testing.assert_allclose(fleets[0].battery_pct, fleets[1].battery_pct, rtol=0, atol=1e-12)
-    assert (
-        fleets[0].floor_contacts == fleets[1].floor_contacts and sum(fleets[1].floor_contacts) > 0
-    )
-    assert {
-        FlightMode.FLYING,
-        FlightMode.HOVERING,
-        FlightMode.LANDING,
-        FlightMode.EMERGENCY,
-        FlightMode.LANDED,
-    } <= modes_seen
 
 
 def _every_mode_inputs(f: FleetDynamics, tick: int, cmds: list[DroneCommand]) -> None:
@@ -511,33 +363,6 @@ def _fleet7() -> FleetDynamics:
     )
 
 
-def test_kernel_matches_the_numpy_reference_through_every_mode():
-    """_fleet_ticks (FleetDynamics.step) vs step_numpy, its readable reference: same modes at every
-    tick, states within 1e-12 (relative to the largest state value), same battery and contacts."""
-    kernel, reference = _fleet7(), _fleet7()
-    rng = np.random.default_rng(5)
-    modes_seen = set()
-    for tick in range(int(40.0 / DT)):
-        if tick % 7 == 0:
-            cmds = _every_mode_commands(rng)
-        for f in (kernel, reference):
-            _every_mode_inputs(f, tick, cmds)
-        kernel.step(DT)
-        reference.step_numpy(DT)
-        modes_seen.update(kernel.modes)
-        assert kernel.modes == reference.modes, tick
-        np.testing.assert_allclose(
-            kernel.state,
-            reference.state,
-            rtol=0,
-            atol=1e-12 * max(1.0, np.abs(reference.state).max()),
-        )
-        np.testing.assert_allclose(kernel.battery_pct, reference.battery_pct, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(kernel._z_hold, reference._z_hold, rtol=0, atol=1e-12)
-    assert kernel.floor_contacts == reference.floor_contacts and sum(kernel.floor_contacts) > 0
-    assert set(FlightMode) <= modes_seen
-
-
 def test_batched_ticks_equal_single_ticks():
     """step(dt, k) is k calls of step(dt), bit for bit: mode changes inside a batch (take-off end,
     landing, empty battery) and hover-noise refills across a batch included."""
@@ -566,3 +391,41 @@ def test_batched_ticks_equal_single_ticks():
     assert np.array_equal(batched.battery_pct, single.battery_pct)
     assert batched.floor_contacts == single.floor_contacts and sum(single.floor_contacts) > 0
     assert changes >= 5  # the batches really contained mode changes
+
+
+_segment = st.tuples(
+    st.tuples(
+        st.floats(-1.2, 1.2),  # pitch: beyond 0.5 the tilt saturates at 0.21 rad
+        st.floats(-1.2, 1.2),
+        st.floats(-0.9, 0.9),  # yaw rate and climb stay below their caps (no state clamp)
+        st.floats(-0.7, 0.7),
+    ),
+    st.floats(0.2, 2.0),
+)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(_segment, min_size=1, max_size=5))
+def test_flight_matches_a_textbook_integration_of_the_model(lab_arena, segments):
+    """FLYING under any command sequence: the 200 Hz ZOH/semi-implicit kernel against RK4 of the
+    continuous model at 1 ms (tests/oracles/quadrotor.py), to physical tolerances."""
+    world = World(lab_arena, 1, 0, QUIET)
+    dyn = world.dynamics
+    dyn.modes[0] = FlightMode.FLYING
+    dyn._codes_dirty = True
+    dyn.state[0, Z] = 3.0  # far from the floor and the ceiling
+    start = dyn.state[0].copy()
+    segments = [(cmd, round(duration / DT) * DT) for cmd, duration in segments]
+    expected = quadrotor.fly(QUIET.vehicle, QUIET.limits, start, segments)
+    for (cmd, duration), want in zip(segments, expected):
+        world.command(0, DroneCommand(*cmd))
+        world.step(DT, round(duration / DT))
+        got = dyn.state[0]
+        elapsed = world.time_s
+        # position: 1 cm per 10 s flown; attitude and rates: 0.3 deg, 0.3 deg/s; speeds: 1 cm/s
+        assert np.abs(got[[X, Y, Z]] - want[[X, Y, Z]]).max() < 0.01 * max(1.0, elapsed / 10.0)
+        d_yaw = math.remainder(got[YAW] - want[YAW], 2 * math.pi)
+        assert abs(d_yaw) < math.radians(0.3)
+        assert np.abs(got[[PITCH, ROLL]] - want[[PITCH, ROLL]]).max() < math.radians(0.3)
+        assert abs(got[YAW_RATE] - want[YAW_RATE]) < math.radians(0.3)
+        assert np.abs(got[[VX, VY, VZ]] - want[[VX, VY, VZ]]).max() < 0.01

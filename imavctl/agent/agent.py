@@ -18,7 +18,7 @@ from pydantic import Field
 from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
 from imavctl.agent.localization import Localization
 from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
-from imavctl.agent.mission_scheduler import MissionScheduler
+from imavctl.agent.mission_scheduler import MissionScheduler, SchedulerOutput
 from imavctl.agent.obstacle_detector import ObstacleDetector
 from imavctl.agent.pose_estimator import PoseEstimator
 from imavctl.agent.safe_landing import SafeLanding
@@ -36,6 +36,7 @@ from imavctl.messages import (
     DroneCommand,
     FlightMode,
     LocalizationEstimate,
+    MissionGoal,
     Navdata,
     Obstacles,
     OdometryEstimate,
@@ -274,10 +275,10 @@ class Agent:
         self.trajectory: Trajectory | None = None
         self.last_command = DroneCommand()
         self.yaw_ref_rad: float | None = None
-        self.goal = None
+        self.goal: MissionGoal | None = None
         self.controller_active = False
         self._odometry_started = False
-        self._scheduler_output = None
+        self._scheduler_output: SchedulerOutput | None = None
         self._operator_land = False
         self._low_battery_handled = False
         self.scheduler_suspended_for_link = False

@@ -101,8 +101,8 @@ class MarkerDetector:
         corners, ids, _ = self.detector.detectMarkers(frame)
         observations = []
         if ids is not None:
-            for quad, mid in zip(corners, ids.reshape(-1)):
-                mid = int(mid)
+            for quad, raw_id in zip(corners, ids.reshape(-1).tolist()):
+                mid = int(raw_id)
                 if self.valid_ids is not None and mid not in self.valid_ids:
                     continue
                 size = self.sizes_by_id.get(mid, self.marker_size_m)
@@ -115,12 +115,15 @@ class MarkerDetector:
                 )
                 if not ok:
                     continue
-                pose = camera_to_drone_marker(self.camera, rvec, tvec, self._t_body_camera)
+                pose = camera_to_drone_marker(
+                    self.camera, np.asarray(rvec), np.asarray(tvec), self._t_body_camera
+                )
+                x, y, z, yaw, pitch, roll = (float(v) for v in pose)
                 observations.append(
                     MarkerObservation(
                         marker_id=mid,
-                        pose_in_drone=tuple(float(v) for v in pose),
-                        range_m=float(math.sqrt(pose[0] ** 2 + pose[1] ** 2 + pose[2] ** 2)),
+                        pose_in_drone=(x, y, z, yaw, pitch, roll),
+                        range_m=math.sqrt(x * x + y * y + z * z),
                     )
                 )
         observations.sort(key=lambda o: o.marker_id)

@@ -20,16 +20,19 @@ motion blur of |yaw_rate| * exposure_s * fx pixels, and Gaussian pixel noise whe
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
-from imavctl.arena.model import Arena
+from imavctl.arena.model import Arena, Pole
 from imavctl.geometry import Array, pose_to_matrix
 from imavctl.messages import Pose6
 from imavctl.platform.camera import ARUCO_DICTIONARY, CameraModel, marker_corners_in_marker_frame
 
 NEAR_M = 0.05
+Image = NDArray[np.uint8]
 SHADE_BACKGROUND = 185
 SHADE_FLOOR = 75
 SHADE_WALL = 150
@@ -71,20 +74,23 @@ class CameraRenderer:
         self._K = camera.K
         bits = self.dictionary.markerSize
         cells = bits + 2  # black border of one cell on each side
-        self._textures: dict[int, Array] = {}
+        self._textures: dict[int, Image] = {}
         self._marker_world: dict[
             int, tuple[Array, Array, Array]
         ] = {}  # padded corners, centre, normal
         for m in arena.markers:
             img = cv2.aruco.generateImageMarker(self.dictionary, m.id, cells * TEXTURE_CELL_PX)
-            self._textures[m.id] = cv2.copyMakeBorder(
-                img,
-                TEXTURE_CELL_PX,
-                TEXTURE_CELL_PX,
-                TEXTURE_CELL_PX,
-                TEXTURE_CELL_PX,
-                cv2.BORDER_CONSTANT,
-                value=255,
+            self._textures[m.id] = np.asarray(
+                cv2.copyMakeBorder(
+                    img,
+                    TEXTURE_CELL_PX,
+                    TEXTURE_CELL_PX,
+                    TEXTURE_CELL_PX,
+                    TEXTURE_CELL_PX,
+                    cv2.BORDER_CONSTANT,
+                    value=255,
+                ),
+                dtype=np.uint8,
             )
             padded = m.size_m * (cells + 2) / cells
             t = pose_to_matrix(np.array(m.pose))
@@ -145,7 +151,7 @@ class CameraRenderer:
     def _to_cam(self, pts: Array) -> Array:
         return (pts - self._p_wc) @ self._r_wc
 
-    def _fill(self, img: Array, pts_world: Array, shade: int) -> None:
+    def _fill(self, img: Image, pts_world: Array, shade: int) -> None:
         pc = _clip_near(self._to_cam(pts_world))
         if len(pc) < 3:
             return
@@ -156,7 +162,7 @@ class CameraRenderer:
             img, [np.round(poly * 16).astype(np.int32)], int(shade), lineType=cv2.LINE_AA, shift=4
         )
 
-    def _draw_marker(self, img: Array, mid: int) -> None:
+    def _draw_marker(self, img: Image, mid: int) -> None:
         corners, centre, normal = self._marker_world[mid]
         if float((self._p_wc - centre) @ normal) <= 0.0:
             return  # seen from behind
@@ -191,7 +197,7 @@ class CameraRenderer:
         )
         img[y0:y1, x0:x1] = roi
 
-    def _draw_pole(self, img: Array, pole) -> None:
+    def _draw_pole(self, img: Image, pole: Pole) -> None:
         c = np.array(pole.center)
         d = c - self._p_wc[:2]
         dist = float(np.hypot(d[0], d[1]))
@@ -240,9 +246,10 @@ class CameraRenderer:
         cam = self.camera
         t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
         self._r_wc, self._p_wc = t_wc[:3, :3], t_wc[:3, 3]
-        img = np.full((cam.height_px, cam.width_px), SHADE_BACKGROUND, dtype=np.uint8)
+        img: Image = np.full((cam.height_px, cam.width_px), SHADE_BACKGROUND, dtype=np.uint8)
         self._fill(img, self._floor, SHADE_FLOOR)
-        items = []  # (group, distance, kind, payload); group 0 far side, 1 walls, 2 near side
+        # (group, distance, kind, payload); group 0 far side, 1 walls, 2 near side
+        items: list[tuple[int, float, str, Any]] = []
         p = self._p_wc[:2]
         for wall, quads in zip(self.arena.walls, self._wall_quads):
             a, e = np.array(wall.start), np.array(wall.end) - np.array(wall.start)
@@ -270,7 +277,7 @@ class CameraRenderer:
         blur_px = abs(yaw_rate_radps) * self.exposure_s * cam.fx
         if blur_px >= 1.5:
             k = round(blur_px)
-            img = cv2.blur(img, (k, 1))
+            img = np.asarray(cv2.blur(img, (k, 1)), dtype=np.uint8)
         if rng is not None and self.pixel_noise > 0.0:
             # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of
             # float64 (this was half of a frame's render time); + 0.5 so that the truncation to

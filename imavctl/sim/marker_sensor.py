@@ -17,10 +17,9 @@ range and planar-pose flips happen at long range. Optional motion-blur drop-out:
 ``blur_start_radps`` of yaw rate a marker is lost with a probability growing linearly to 1 at
 ``blur_full_radps`` (set blur_start_radps very large to disable).
 
-Speed: these rules run once per camera frame per drone (30 Hz x fleet) over ~40 markers, where
-numpy's per-call overhead is the cost; they run as one compiled kernel (_visible_kernel) checked
-against the vectorized numpy reference (visible_mask_reference). solvePnP (~9 us a detection)
-is then most of observe()'s cost.
+These rules run once per camera frame per drone (30 Hz x fleet) over every marker, as one
+compiled kernel (_visible_kernel); tests/oracles/projection.py states them again, marker by
+marker, for the tests. solvePnP is then most of observe()'s cost.
 """
 
 from __future__ import annotations
@@ -75,21 +74,10 @@ class MarkerSensorConfig(StrictModel):
     )
 
 
-def _segments_hit_balls(p: Array, d: Array, centres: Array, radii: Array) -> Array:
-    """(k,) True where a segment p + t d (t in [0, 1]) passes within radii of any centre (2D circles
-    or 3D spheres, by the dimension of the inputs): closest point by the clamped projection."""
-    rel = centres - p  # (K, dim)
-    den = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)  # (k,)
-    t = np.clip((d @ rel.T) / den[:, None], 0.0, 1.0)  # (k, K)
-    closest = d[:, None, :] * t[..., None] - rel
-    return (np.sqrt((closest * closest).sum(axis=2)) < radii).any(axis=1)
-
-
 # --- compiled kernels (numba) -----------------------------------------------------------------
-# visible_mask runs once per camera frame per drone over ~40 markers: as numpy it is ~40 calls on
-# tiny arrays (~90 us a frame), as one kernel a few us. The kernel applies the rules of the module
-# docstring with the formulas of the numpy reference (GeometricMarkerSensor.visible_mask_reference,
-# which tests compare it to), marker by marker, and tests occlusion only for the markers that pass.
+# One call per camera frame applies the rules of the module docstring marker by marker (numpy
+# would be a few calls per marker on tiny arrays) and tests occlusion only for the markers that
+# pass the cheaper rules.
 
 # Layout of the packed per-arena constants the kernel reads (built once in GeometricMarkerSensor).
 _P_MIN_RANGE, _P_MAX_RANGE, _P_COS_FACING, _P_U_LO, _P_V_LO, _P_U_HI, _P_V_HI = 0, 1, 2, 3, 4, 5, 6
@@ -282,8 +270,7 @@ def other_drones_as_spheres(
     poses: Array, self_index: int, radius_m: float, min_height_m: float = 0.05
 ) -> Array | None:
     """The occluders of drone self_index's camera: the other airborne drones as (K, 4) spheres
-    [x, y, z, r] in index order (None when there are none). One kernel call per frame (~1 us,
-    against ~14 us for the 6 numpy calls of the mask-and-gather form)."""
+    [x, y, z, r] in index order (None when there are none). One kernel call per frame."""
     spheres = _other_drones_kernel(
         np.array(poses, dtype=float), int(self_index), float(radius_m), float(min_height_m)
     )
@@ -335,45 +322,36 @@ class GeometricMarkerSensor:
         max_dim = max(camera.width_px, camera.height_px)
         self._min_perimeter_px = 4.0 * self.config.min_size_ratio * max_dim
         self._max_perimeter_px = 4.0 * self.config.max_size_ratio * max_dim
-        # Per-arena constants of the per-frame tests (see visible_mask_reference / _occluded_vectorized).
+        # Per-arena constants of the per-frame kernel (float64, C-contiguous; layouts _P_*, _W_*).
         self._points_world = np.concatenate(
             [self.corners_world, self.centres[:, None, :]], axis=1
-        )  # (n, 5, 3)
-        m = self.config.edge_margin_px
-        self._f_px = np.array([camera.fx, camera.fy])
-        self._c_px = np.array([camera.cx, camera.cy])
-        self._uv_lo = np.array([m, m])
-        self._uv_hi = np.array([camera.width_px - 1 - m, camera.height_px - 1 - m])
+        )  # (n, 5, 3): the 4 corners and the centre of each marker
+        margin = self.config.edge_margin_px
         a = self.wall_segments[:, :2]
         e = self.wall_segments[:, 2:] - a
-        self._wall_a, self._wall_e = a, e
-        self._wall_len = np.linalg.norm(e, axis=1)
+        wall_len = np.linalg.norm(e, axis=1)
         # Unit normals and offsets of the wall lines: a segment whose ends are clearly on the same
-        # side of every wall line cannot cross a wall, which skips the exact test on most frames.
-        self._wall_n = np.c_[-e[:, 1], e[:, 0]] / np.maximum(self._wall_len, 1e-12)[:, None]
-        self._wall_c = np.einsum("ij,ij->i", self._wall_n, a)
+        # side of a wall line cannot cross that wall, which skips the exact test on most frames.
+        wall_n = np.c_[-e[:, 1], e[:, 0]] / np.maximum(wall_len, 1e-12)[:, None]
+        wall_c = np.einsum("ij,ij->i", wall_n, a)
         wins = [(j, *w) for j, ws in enumerate(windows) for w in ws]
-        self._win_wall = np.array([w[0] for w in wins], dtype=int)
-        self._win_box = np.array([w[1:] for w in wins], dtype=float).reshape(
+        win_wall = np.array([w[0] for w in wins], dtype=int)
+        win_box = np.array([w[1:] for w in wins], dtype=float).reshape(
             -1, 4
         )  # from, to, bottom, top
-        self._win_onehot = np.zeros((len(wins), len(self.wall_segments)))
-        self._win_onehot[np.arange(len(wins)), self._win_wall] = 1.0
-        self._circle_r = self.circles[:, 2].copy() if len(self.circles) else np.zeros(0)
         self._id_list: list[int] = self.ids.tolist()
         self._object_points_list: list[Array] = [
             np.ascontiguousarray(p) for p in self.object_points
         ]
-        # The same constants packed for _visible_kernel (float64, C-contiguous; layouts _P_*, _W_*).
         self._params = np.array(
             [
                 self.config.min_range_m,
                 self.config.max_range_m,
                 self._cos_facing_min,
-                m,
-                m,
-                camera.width_px - 1 - m,
-                camera.height_px - 1 - m,
+                margin,
+                margin,
+                camera.width_px - 1 - margin,
+                camera.height_px - 1 - margin,
                 self._min_perimeter_px,
                 self._max_perimeter_px,
                 camera.fx,
@@ -383,18 +361,18 @@ class GeometricMarkerSensor:
             ],
             dtype=float,
         )
-        order = np.argsort(self._win_wall, kind="stable")  # each wall's windows contiguous
-        self._windows_packed = np.ascontiguousarray(self._win_box[order])
+        order = np.argsort(win_wall, kind="stable")  # each wall's windows contiguous
+        self._windows_packed = np.ascontiguousarray(win_box[order])
         counts = np.zeros(len(self.wall_segments), dtype=int)  # windows per wall
-        np.add.at(counts, self._win_wall, 1)
+        np.add.at(counts, win_wall, 1)
         win_to = np.cumsum(counts)
         self._walls_packed = np.ascontiguousarray(
             np.c_[
                 a,
                 e,
-                self._wall_n,
-                self._wall_c,
-                self._wall_len,
+                wall_n,
+                wall_c,
+                wall_len,
                 self.wall_heights,
                 win_to - counts,
                 win_to,
@@ -411,8 +389,7 @@ class GeometricMarkerSensor:
     ) -> tuple[Array, Array]:
         """(mask over arena markers, (n, 4, 2) projected true corners; NaN outside range/facing).
 
-        One compiled kernel call per camera frame (see _visible_kernel); visible_mask_reference is
-        the same rules as array operations, which tests compare the kernel to."""
+        One compiled kernel call per camera frame (see _visible_kernel)."""
         mask, uv, _, _ = self._visible(drone_pose, occluders)
         return mask, uv
 
@@ -438,109 +415,6 @@ class GeometricMarkerSensor:
             self._windows_packed,
             occ.reshape(0, 4) if occ.size == 0 else occ,
         )
-
-    def visible_mask_reference(
-        self, drone_pose: Pose6 | Array, occluders: Array | None = None
-    ) -> tuple[Array, Array]:
-        """visible_mask as vectorized numpy over all markers (the documented reference): every test
-        is one array operation over all markers (corners and centre stacked as 5 points), occlusion
-        only for the survivors."""
-        cfg = self.config
-        r_wc, p_wc = self._camera_in_world(drone_pose)
-        d = self._points_world - p_wc  # (n, 5, 3) camera -> point, world
-        centre = d[:, 4]
-        rng = np.sqrt(np.einsum("ij,ij->i", centre, centre))
-        cos_facing = np.einsum("ij,ij->i", centre, self.normals) / -np.maximum(rng, 1e-9)
-        cand = (
-            (rng >= cfg.min_range_m)
-            & (rng <= cfg.max_range_m)
-            & (cos_facing >= self._cos_facing_min)
-        )
-        if not cand.any():
-            return np.zeros(len(self.ids), dtype=bool), np.full((len(self.ids), 4, 2), np.nan)
-        pc = d[:, :4] @ r_wc  # (n, 4, 3) corners in the camera frame
-        z = pc[..., 2]
-        front = z > 0.05
-        uv = (
-            pc[..., :2] * self._f_px / np.where(front, z, 1.0)[..., None] + self._c_px
-        )  # (f x) / z + c
-        inside = ((uv >= self._uv_lo) & (uv <= self._uv_hi)).all(axis=(1, 2))
-        uvc = uv.view(np.complex128)[..., 0]  # (n, 4) corners as u + iv
-        perim = np.abs(np.diff(uvc, axis=1, append=uvc[:, :1])).sum(axis=1)
-        ok = (
-            cand
-            & front.all(axis=1)
-            & inside
-            & (perim >= self._min_perimeter_px)
-            & (perim <= self._max_perimeter_px)
-        )
-        uv_all = np.where(cand[:, None, None], uv, np.nan)
-        idx = np.flatnonzero(ok)
-        if len(idx):
-            blocked = self._occluded_vectorized(p_wc, self.centres[idx], occluders)
-            ok[idx[blocked]] = False
-        return ok, uv_all
-
-    def _camera_in_world(self, drone_pose: Pose6 | Array) -> tuple[Array, Array]:
-        """(R, p) of the camera in the world, T_world_body T_body_camera."""
-        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
-        return t_wc[:3, :3], t_wc[:3, 3]
-
-    def _occluded_vectorized(self, cam_p: Array, targets: Array, occluders: Array | None) -> Array:
-        """(k,) True where the segment camera -> target is blocked, as array operations over
-        (targets x obstacles). The segment stops 2 cm short of the marker so the marker's own
-        pole/wall face does not count (facing handles that)."""
-        d = targets - cam_p
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        d_short = d * ((length - 0.02) / np.maximum(length, 1e-9))[:, None]
-        blocked = np.zeros(len(targets), dtype=bool)
-        if len(self.circles):
-            blocked |= _segments_hit_balls(
-                cam_p[:2], d_short[:, :2], self.circles[:, :2], self._circle_r
-            )
-        if len(self.wall_segments):
-            blocked |= self._walls_block(cam_p, d_short)
-        if occluders is not None and len(occluders):
-            occ = np.asarray(occluders, dtype=float)
-            if occ.shape[1] == 3:  # circles in the plane
-                blocked |= _segments_hit_balls(cam_p[:2], d_short[:, :2], occ[:, :2], occ[:, 2])
-            else:  # spheres (x, y, z, r)
-                blocked |= _segments_hit_balls(cam_p, d_short, occ[:, :3], occ[:, 3])
-        return blocked
-
-    def _walls_block(self, cam_p: Array, d: Array) -> Array:
-        """(k,) True where a segment crosses a solid part of a wall (windows are openings)."""
-        p = cam_p[:2]
-        side_cam = self._wall_n @ p - self._wall_c  # (W,)
-        side_end = (p + d[:, :2]) @ self._wall_n.T - self._wall_c  # (k, W)
-        if not (
-            side_cam * side_end < 1e-9
-        ).any():  # all ends on the camera's side of every wall line
-            return np.zeros(len(d), dtype=bool)
-        a, e = self._wall_a, self._wall_e
-        # Solve p + s d = a + t e for each (ray, wall).
-        dx, dy = d[:, None, 0], d[:, None, 1]
-        ex, ey = e[None, :, 0], e[None, :, 1]
-        den = dy * ex - dx * ey
-        rx, ry = a[None, :, 0] - p[0], a[None, :, 1] - p[1]
-        nonpar = np.abs(den) > 1e-12
-        safe = np.where(nonpar, den, 1.0)
-        s = (ry * ex - rx * ey) / safe
-        t = (dx * ry - dy * rx) / safe
-        hit = nonpar & (s > 0.0) & (s < 1.0) & (t >= 0.0) & (t <= 1.0)
-        if not hit.any():
-            return np.zeros(len(d), dtype=bool)
-        z_hit = cam_p[2] + s * d[:, None, 2]
-        solid = hit & (z_hit <= self.wall_heights)
-        if len(self._win_wall):
-            ww, box = self._win_wall, self._win_box
-            along = t[:, ww] * self._wall_len[ww]
-            zw = z_hit[:, ww]
-            opening = (
-                (along > box[:, 0]) & (along < box[:, 1]) & (zw > box[:, 2]) & (zw < box[:, 3])
-            )
-            solid &= ~((opening @ self._win_onehot) > 0.0)  # any opening of that wall
-        return solid.any(axis=1)
 
     # --- measurement ----------------------------------------------------------------------
     def observe(
@@ -568,7 +442,7 @@ class GeometricMarkerSensor:
             object_points, image_points = self._object_points_list, noisy
             for j, k in enumerate(idx.tolist()):
                 rvec, tvec = pnp[j, 0], pnp[j, 1]
-                # no distortion as None rather than zeros(5): the same result, ~1 us less a call
+                # no distortion as None rather than zeros(5): the same result, less work per call
                 ok, r, t = cv2.solvePnP(
                     object_points[k],
                     image_points[j],

@@ -3,7 +3,7 @@
 Each sensor draws from its own Generator, spawned from the drone's SeedSequence in a fixed order
 (constants, attitude, magnetometer yaw, ultrasonic, optical flow), so changing one sensor's use of
 randomness does not shift another's stream. Normals are drawn in blocks (one numpy call per 256
-samples) because a numpy call costs ~1 us and navdata is sampled per drone at 30 Hz.
+samples): a numpy call per sample would cost more than the sample itself at 30 Hz per drone.
 """
 
 from __future__ import annotations

@@ -21,7 +21,22 @@ from imavctl.sim.sensors import DroneSensors
 
 
 class World:
-    """All drones' physics and sensors. ``step(dt_s)`` advances time by one physics tick."""
+    """The ground truth of every drone, their physics and their navdata sensors.
+
+    ``step(dt_s)`` advances time (``time_s``, s) by one physics tick for all drones at once.
+
+    Parameters
+    ----------
+    arena : Arena
+        Where the drones fly; drone i starts LANDED on ``arena.pad_for(i)`` with the pad's yaw.
+    n_drones : int
+        How many drones (>= 1).
+    seed : int
+        Seed of every random draw (hover drift, sensor noise), drone by drone: drone i's draws
+        do not depend on how many drones fly.
+    config : SimConfig, optional
+        Vehicle model, driver limits, sensor noise and rates; None: the AR Drone 2.0 defaults.
+    """
 
     def __init__(self, arena: Arena, n_drones: int, seed: int, config: SimConfig | None = None):
         if n_drones < 1:
