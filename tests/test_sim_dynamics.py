@@ -405,6 +405,7 @@ _segment = st.tuples(
 
 
 @settings(max_examples=15, deadline=None)
+@example([((0.0, -1.0, 0.0, 0.0), 1.0), ((0.0, 1.0, 0.0, 0.0), 0.25)])  # a full roll reversal
 @given(st.lists(_segment, min_size=1, max_size=5))
 def test_flight_matches_a_textbook_integration_of_the_model(lab_arena, segments):
     """FLYING under any command sequence: the 200 Hz ZOH/semi-implicit kernel against RK4 of the
@@ -422,10 +423,12 @@ def test_flight_matches_a_textbook_integration_of_the_model(lab_arena, segments)
         world.step(DT, round(duration / DT))
         got = dyn.state[0]
         elapsed = world.time_s
-        # position: 1 cm per 10 s flown; attitude and rates: 0.3 deg, 0.3 deg/s; speeds: 1 cm/s
-        assert np.abs(got[[X, Y, Z]] - want[[X, Y, Z]]).max() < 0.01 * max(1.0, elapsed / 10.0)
+        # The kernel accelerates on the tilt at the start of each 5 ms tick: a lag of half a tick
+        # on up to ~8 m/s^2 (a full tilt reversal), so speeds agree to 3 cm/s and positions to
+        # 2 cm per 10 s flown; attitude and rates (exact ZOH) to 0.3 deg and 0.3 deg/s.
+        assert np.abs(got[[X, Y, Z]] - want[[X, Y, Z]]).max() < 0.02 * max(1.0, elapsed / 10.0)
         d_yaw = math.remainder(got[YAW] - want[YAW], 2 * math.pi)
         assert abs(d_yaw) < math.radians(0.3)
         assert np.abs(got[[PITCH, ROLL]] - want[[PITCH, ROLL]]).max() < math.radians(0.3)
         assert abs(got[YAW_RATE] - want[YAW_RATE]) < math.radians(0.3)
-        assert np.abs(got[[VX, VY, VZ]] - want[[VX, VY, VZ]]).max() < 0.01
+        assert np.abs(got[[VX, VY, VZ]] - want[[VX, VY, VZ]]).max() < 0.03
