@@ -349,7 +349,7 @@ def test_unreadable_run_dirs_are_usage_errors(tmp_path):
     with pytest.raises(UsageError) as missing:
         read_run(tmp_path / "nope")
     assert missing.value.exit_code == 2 and "nope" in str(missing.value.where)
-    with pytest.raises(UsageError, match="no run.mcap"):
+    with pytest.raises(UsageError, match=r"no run\.mcap"):
         read_run(tmp_path)
     (tmp_path / "run.mcap").write_bytes(b"\x89MCAP0\r\n garbage")
     with pytest.raises(UsageError, match="unreadable") as bad:
