@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imavctl.dsl import ast
 from imavctl.dsl.parser import parse
@@ -130,3 +132,44 @@ def test_deep_nesting_and_long_lines_do_not_raise():
     assert diags and diags[0].span.line == 3
     _, diags = parse("hover " + "9" * 20000 + " s\n")
     assert diags == []
+
+
+_num = st.one_of(
+    st.floats(-50, 50, allow_nan=False).map(lambda v: f"{v:.3g}"),
+    st.sampled_from(["0", "-0.0", "1e400", ".5", "3.", "+2", "1E-3"]),
+)
+_ws = st.sampled_from(["", " ", "  ", "\t"])
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    parts=st.tuples(
+        _ws,
+        _num,
+        st.sampled_from(["", " m", " cm", "cm"]),
+        _ws,
+        _num,
+        st.sampled_from(["", ", 1.2", ",3 m", " , 1e1 cm"]),
+        _ws,
+        st.sampled_from(["", " facing ", "facing ", " facing"]),
+        _num,
+        st.sampled_from(["", " deg", " rad", "deg"]),
+        st.sampled_from(["", "  # c", "#x"]),
+    )
+)
+def test_the_fast_goto_path_builds_the_ast_lark_builds(parts):
+    """parser._fast_goto is a shortcut for one statement form: same AST and spans as Lark."""
+    from imavctl.dsl.parser import _parser, _to_program, normalize_source
+
+    w1, x, ux, w2, y, z, w3, facing, a, ua, comment = parts
+    look = f"{facing}{a}{ua}" if facing else ""
+    line = f"goto{w1}({x}{ux},{w2}{y}{z}){w3}{look}{comment}"
+    text = f'mission "m" in arena "imav2013"\n{line}\nhover 1 s\n{line}\n'
+    try:
+        slow = _to_program(_parser().parse(normalize_source(text)))
+    except Exception:  # not in the language: the fast path must not accept it either
+        program, diags = parse(text)
+        assert program is None and diags
+        return
+    fast, diags = parse(text)
+    assert diags == [] and fast == slow

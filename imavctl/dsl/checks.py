@@ -241,6 +241,17 @@ class PointChecker:
             clearance, name = edge, "arena boundary"
         return clearance, name
 
+    def free_many(self, points: np.ndarray) -> np.ndarray:
+        """(K,) bool: which points (K, 2) pass :meth:`check` (one vectorized query)."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        b = self.arena.bounds
+        x, y = pts[:, 0], pts[:, 1]
+        edge = np.minimum.reduce([x - b.x_min, b.x_max - x, y - b.y_min, b.y_max - y])
+        clearance = edge
+        if self.obstacles.names and len(pts):
+            clearance = np.minimum(edge, self.obstacles.clearance(pts))
+        return (edge >= 0.0) & (clearance >= self.radius_m)
+
     def check(self, xy: tuple[float, float]) -> PointProblem | None:
         """None when the drone fits at ``xy`` (metres), else E301 (outside) or E302 (too near)."""
         b = self.arena.bounds
@@ -323,6 +334,39 @@ class _Straight:
         step = PlannerConfig().roadmap.sample_step_m
         self.need_m = arena.drone.inflation_radius_m + step / 2.0 + 1e-6
 
+    def clear_many(self, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """(K,) bool: :meth:`clear` for K legs at once (starts, ends: (K, 2) metres)."""
+        a = np.asarray(starts, dtype=float).reshape(-1, 2)
+        b = np.asarray(ends, dtype=float).reshape(-1, 2)
+        need = self.need_m
+        x0, x1, y0, y1 = self.bounds
+        ok = np.ones(len(a), dtype=bool)
+        for p in (a, b):
+            edge = np.minimum.reduce([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]])
+            ok &= edge > need
+        d = b - a
+        length2 = np.maximum((d * d).sum(axis=1), 1e-18)
+        for cx, cy, r in self.circles:
+            t = np.clip(((cx - a[:, 0]) * d[:, 0] + (cy - a[:, 1]) * d[:, 1]) / length2, 0, 1)
+            gap = np.hypot(a[:, 0] + t * d[:, 0] - cx, a[:, 1] + t * d[:, 1] - cy) - r
+            ok &= gap > need
+        for cx, cy, half_len, half_thick, ux, uy in self.rects:
+            px, py = a[:, 0] - cx, a[:, 1] - cy
+            lo, hi = np.zeros(len(a)), np.ones(len(a))
+            for p0, dd, h in (
+                (px * ux + py * uy, d[:, 0] * ux + d[:, 1] * uy, half_len + need),
+                (-px * uy + py * ux, -d[:, 0] * uy + d[:, 1] * ux, half_thick + need),
+            ):
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t1, t2 = (-h - p0) / dd, (h - p0) / dd
+                parallel = np.abs(dd) < 1e-15
+                inside = np.abs(p0) < h
+                tmin = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
+                tmax = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
+                lo, hi = np.maximum(lo, tmin), np.minimum(hi, tmax)
+            ok &= lo > hi
+        return ok
+
     def clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
         need = self.need_m
         x0, x1, y0, y1 = self.bounds
@@ -366,6 +410,8 @@ def check_leg_reachable(
     start_xy: tuple[float, float],
     end_xy: tuple[float, float],
     altitude_m: float | None = None,
+    *,
+    straight_clear: bool | None = None,
 ) -> LegProblem | None:
     """Can the inflated drone fly this leg in the ground-truth arena? None if it can.
 
@@ -377,6 +423,9 @@ def check_leg_reachable(
         The leg's ends (m).
     altitude_m
         The leg's altitude (m), checked against every window the leg passes.
+    straight_clear
+        Whether the straight line is clear, when the caller has computed it for many legs at
+        once (:func:`straight_legs_clear`); None: computed here.
 
     Returns
     -------
@@ -390,7 +439,9 @@ def check_leg_reachable(
     problem = check_leg(arena, start_xy, end_xy, altitude_m, routed_guess=False)
     if problem is not None:
         return problem
-    if math.dist(start_xy, end_xy) < 1e-6 or _cached(arena)[1].clear(start_xy, end_xy):
+    if straight_clear is None:
+        straight_clear = _cached(arena)[1].clear(start_xy, end_xy)
+    if math.dist(start_xy, end_xy) < 1e-6 or straight_clear:
         return None
     from imavctl.planning.reachability import check_leg as roadmap_check
 
@@ -439,3 +490,8 @@ def offline_grace_problem(
         f"{_fmt(on_ground_s)} s after its last pose; the agents keep it as an obstacle that long",
         f"write `offline grace {math.ceil(on_ground_s - timeout_s)} s` (or more) to say so",
     )
+
+
+def straight_legs_clear(arena: Arena, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """(K,) bool: which legs' straight lines keep the planner's margin from every obstacle."""
+    return _cached(arena)[1].clear_many(starts, ends)

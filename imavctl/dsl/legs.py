@@ -10,8 +10,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
+
 from imavctl.arena.model import Arena
-from imavctl.dsl.checks import LegProblem, check_leg_reachable, fmt_xy, point_checker
+from imavctl.dsl.checks import (
+    LegProblem,
+    check_leg_reachable,
+    fmt_xy,
+    point_checker,
+    straight_legs_clear,
+)
 from imavctl.dsl.context import Context
 from imavctl.dsl.tasks import Flight, Resolved
 
@@ -26,6 +34,8 @@ class _Legs:
         self.checker = point_checker(arena)
         self._keep_out_m: float | None = None
         self._cache: dict[tuple[float, float, float, float, float], LegProblem | None] = {}
+        self.free_points: dict[tuple[float, float], bool] = {}
+        self.clear_legs: dict[tuple[float, float, float, float], bool] = {}
 
     def keep_out_m(self) -> float:
         if self._keep_out_m is None:
@@ -61,9 +71,12 @@ class _Legs:
         if key in self._cache:  # a repeated leg (laps, repeated gotos): checked once
             problem = self._cache[key]
         else:
-            problem = self.leg_check(
-                self.arena, (start[0], start[1]), (end.xyz[0], end.xyz[1]), altitude_m=z
-            )
+            a, b = (start[0], start[1]), (end.xyz[0], end.xyz[1])
+            clear = self.clear_legs.get((a[0], a[1], b[0], b[1]))
+            if clear is not None and self.leg_check is check_leg_reachable:
+                problem = check_leg_reachable(self.arena, a, b, altitude_m=z, straight_clear=clear)
+            else:
+                problem = self.leg_check(self.arena, a, b, altitude_m=z)
             self._cache[key] = problem
         if problem is None:
             return
@@ -77,6 +90,32 @@ class _Legs:
             f"{fmt_xy((end.xyz[0], end.xyz[1]))})"
         )
         self.ctx.report(problem.code, message, end.span, problem.hint)
+
+    def precompute(self, flight: Flight) -> None:
+        """Point checks and straight-line clearances of every leg in two vectorized queries:
+        validation stays linear and fast for missions of many thousands of waypoints."""
+        points = [
+            (it.xyz[0], it.xyz[1]) for it in flight if isinstance(it, Resolved) and not it.keep_xy
+        ]
+        unique = list(dict.fromkeys(points))
+        if not unique:
+            return
+        free = self.checker.free_many(np.array(unique))
+        self.free_points = dict(zip(unique, free.tolist(), strict=True))
+        pad = self.arena.pads[0]
+        starts: list[tuple[float, float]] = []
+        ends: list[tuple[float, float]] = []
+        pos = (pad.x, pad.y)
+        for it in flight:
+            if isinstance(it, Resolved) and not it.keep_xy:
+                end = (it.xyz[0], it.xyz[1])
+                starts.append(pos)
+                ends.append(end)
+                pos = end
+        if starts:
+            clear = straight_legs_clear(self.arena, np.array(starts), np.array(ends))
+            for a, b, c in zip(starts, ends, clear.tolist(), strict=True):
+                self.clear_legs[(a[0], a[1], b[0], b[1])] = c
 
     def walk(self, flight: Flight) -> None:
         arena = self.arena
@@ -103,7 +142,8 @@ class _Legs:
                 continue
             xy = (item.xyz[0], item.xyz[1])
             z = item.xyz[2] if math.isfinite(item.xyz[2]) else pos[2]
-            problem = self.checker.check(xy)
+            free = self.free_points.get(xy)
+            problem = None if free else self.checker.check(xy)
             key = (item.span.line, item.span.col)
             if problem is not None and key not in self.reported:
                 self.reported.add(key)
@@ -126,4 +166,6 @@ def check_legs(
     ctx: Context, arena: Arena, flight: Flight, leg_check: LegCheck = check_leg_reachable
 ) -> None:
     """Report E301/E302 for waypoints, the leg check's findings for legs, W504 for laps."""
-    _Legs(ctx, arena, leg_check).walk(flight)
+    legs = _Legs(ctx, arena, leg_check)
+    legs.precompute(flight)
+    legs.walk(flight)

@@ -243,7 +243,9 @@ _UNIT_WORDS: dict[str, tuple[str | None, str]] = {
     **dict.fromkeys(("degree", "degrees", "degs", "dg"), ("deg", "ANGLE_UNIT")),
     **dict.fromkeys(("radian", "radians", "rads"), ("rad", "ANGLE_UNIT")),
     **dict.fromkeys(("meter", "meters", "metre", "metres", "mtr"), ("m", "LENGTH_UNIT")),
-    **dict.fromkeys(("centimeter", "centimeters", "centimetre", "centimetres"), ("cm", "LENGTH_UNIT")),
+    **dict.fromkeys(
+        ("centimeter", "centimeters", "centimetre", "centimetres"), ("cm", "LENGTH_UNIT")
+    ),
     **dict.fromkeys(("mm", "km"), (None, "LENGTH_UNIT")),
     **dict.fromkeys(("mps", "ms-1"), ("m/s", "SPEED_UNIT")),
 }
@@ -412,19 +414,21 @@ def _number(text: str) -> float:
         return math.inf
 
 
-def _quantity(tree: Tree) -> ast.Quantity:
-    num = tree.children[0]
-    value = _number(str(num))
-    raw = str(num)
-    span = _span_tree(tree)
-    if len(tree.children) > 1:
-        unit = str(tree.children[1])
+def _make_quantity(number: str, unit: str | None, span: SrcSpan) -> ast.Quantity:
+    value = _number(number)
+    raw = number
+    if unit is not None:
         raw += " " + unit
         if unit == "rad":
             value = math.degrees(value) if math.isfinite(value) else value
         else:
             value = value * _UNIT_SCALE[unit]
     return ast.Quantity(value, span, raw)
+
+
+def _quantity(tree: Tree) -> ast.Quantity:
+    unit = str(tree.children[1]) if len(tree.children) > 1 else None
+    return _make_quantity(str(tree.children[0]), unit, _span_tree(tree))
 
 
 def _point(tree: Tree) -> ast.PointLit:
@@ -543,10 +547,81 @@ def _blank_block(work: list[str], index: int) -> None:
         work[k] = ""
 
 
+# The most common statement, `goto (x, y[, z]) [facing A [unit]]` on a line of its own, read by
+# one regular expression (Lark's pure-Python LALR costs ~50 us a token: a 5 MB mission of gotos
+# took a minute). Its language is a subset of the grammar's and it builds the same AST, spans
+# included (tests/test_dsl_parser.py compares the two); every other line goes to Lark.
+_WS = r"[\t \f]*"
+_NUM = r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
+_COORD = rf"({_NUM})(?:{_WS}(m|cm)\b)?"
+_FAST_GOTO = re.compile(
+    rf"(goto){_WS}(\(){_WS}{_COORD}{_WS},{_WS}{_COORD}(?:{_WS},{_WS}{_COORD})?{_WS}(\))"
+    rf"(?:{_WS}(facing){_WS}({_NUM})(?:{_WS}(deg|rad)\b)?)?{_WS}(?:#[^\n]*)?\Z"
+)
+
+
+def _fast_goto(line: str, lineno: int) -> ast.Goto | None:
+    m = _FAST_GOTO.match(line)
+    if m is None:
+        return None
+
+    def span(a: int, b: int) -> SrcSpan:
+        return SrcSpan(lineno, m.start(a) + 1, lineno, m.end(b) + 1)
+
+    coords = []
+    for g in (3, 5, 7):
+        if m.group(g) is not None:
+            unit_group = g + 1
+            last = unit_group if m.group(unit_group) is not None else g
+            coords.append(_make_quantity(m.group(g), m.group(unit_group), span(g, last)))
+    point = ast.PointLit(coords[0], coords[1], coords[2] if len(coords) > 2 else None, span(2, 9))
+    look = None
+    end = 9
+    if m.group(10) is not None:
+        last = 12 if m.group(12) is not None else 11
+        angle = _make_quantity(m.group(11), m.group(12), span(11, last))
+        look = ast.Facing(angle, span(10, last))
+        end = last
+    return ast.Goto(point, look, span(1, end))
+
+
+def _fast_statements(work: list[str]) -> dict[int, ast.Statement]:
+    """Lines (0-based) read by the fast path, blanked in ``work`` for Lark."""
+    found: dict[int, ast.Statement] = {}
+    after_colon = False
+    for i, line in enumerate(work):
+        if line.startswith("goto") and not after_colon:
+            stmt = _fast_goto(line, i + 1)
+            if stmt is not None:
+                found[i] = stmt
+                work[i] = ""
+                continue
+        stripped = line.split("#", 1)[0].strip()
+        if stripped:
+            after_colon = stripped.endswith(":")
+    return found
+
+
+def _merge(program: ast.Program, fast: dict[int, ast.Statement]) -> ast.Program:
+    if not fast:
+        return program
+    merged = [(s.span.line, s) for s in program.statements]
+    merged += [(i + 1, s) for i, s in fast.items()]
+    merged.sort(key=lambda item: item[0])
+    return ast.Program(tuple(s for _, s in merged))
+
+
 def parse(text: str, file: str = "<mission>") -> tuple[ast.Program | None, list[Diagnostic]]:
     """Parse source text. Returns (program, []) or (None, syntax diagnostics)."""
     text = normalize_source(text)
     lines = text.split("\n")
+    fast_work = lines[:]
+    fast = _fast_statements(fast_work)
+    if fast:
+        try:
+            return _merge(_to_program(_parser().parse("\n".join(fast_work))), fast), []
+        except (LarkError, _IndentError, RecursionError, ValueError, IndexError, AssertionError):
+            pass  # any error: parse the whole text with Lark, for the same messages as always
     diagnostics: list[Diagnostic] = []
     blanked: set[int] = set()
     work = lines[:]
