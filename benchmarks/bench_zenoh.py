@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -22,17 +21,12 @@ import time
 from pathlib import Path
 
 from benchmarks import percentile
+from imavctl.comms.zenoh_bus import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 RATE_HZ = 50.0
 SWARM = "bench"
 COUNTED_SEQ = 1_000_000  # warm-up messages have seq below this and are not counted
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _pose(drone_id: int, stamp_ns: int, seq: int):

@@ -74,6 +74,12 @@ class FlightMode(str, Enum):
     EMERGENCY = "emergency"
 
 
+# The modes in which a drone is off the ground (scored for collisions and estimate errors).
+AIRBORNE_MODES = frozenset(
+    {FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING}
+)
+
+
 class ModeCommand(str, Enum):
     TAKE_OFF = "take_off"
     LAND = "land"

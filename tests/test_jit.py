@@ -31,9 +31,21 @@ def test_warm_up_runs_every_registered_function(monkeypatch):
 
 
 def test_every_kernel_module_imports_and_warms_up():
-    # the real registry: every listed module exists and its warm-up functions run without error
-    assert jit.warm_up() == len(jit._WARMUPS)
-    assert jit.prepare_kernels(None) >= 0.0
+    """The real registry: every listed module imports, its warm-up functions run, and each one
+    leaves a compiled kernel of its module behind (a warm-up that compiles nothing fails)."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    assert jit.warm_up() == len(jit._WARMUPS) > 0
+    for module_name in sorted({f.__module__ for f in jit._WARMUPS}):
+        module = importlib.import_module(module_name)
+        compiled = [
+            name
+            for name, value in vars(module).items()
+            if isinstance(value, CPUDispatcher) and value.signatures
+        ]
+        assert compiled, f"{module_name}: its warm-up compiled no kernel"
 
 
 def test_stale_kernel_caches_are_dropped_when_a_source_changes(tmp_path):

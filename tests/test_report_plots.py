@@ -22,7 +22,8 @@ from test_record_recorder import (
 from typer.testing import CliRunner
 
 from imavctl.analysis import plots
-from imavctl.analysis.report_md import make_report, recompute_metrics, report_table
+from imavctl.analysis.metrics import recompute_metrics
+from imavctl.analysis.report_md import make_report, report_table
 from imavctl.cli.main import app
 from imavctl.record.reader import read_run
 from imavctl.record.recorder import drone_color

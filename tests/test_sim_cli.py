@@ -43,6 +43,9 @@ PER_DRONE_KEYS = {
 }
 
 
+pytestmark = pytest.mark.slow  # every test here flies a simulation (tens of seconds each)
+
+
 def test_short_mission_completes_through_the_cli(root, tmp_path):
     result = runner.invoke(
         app,
@@ -61,6 +64,7 @@ def test_short_mission_completes_through_the_cli(root, tmp_path):
     )
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
+    assert report["passed"] is True and report["verdict"].startswith("PASSED: 1 mission")
     assert report.keys() >= REQUIRED_KEYS
     drone = report["per_drone"][0]
     assert drone.keys() >= PER_DRONE_KEYS
@@ -133,13 +137,77 @@ def test_batched_physics_ticks_give_the_same_run_as_tick_by_tick(root):
     graph, arena = load_mission(root / "examples" / "lab_short.imav")
     runs = []
     for batch in (True, False):
-        calls = []
+        calls: list[tuple[float, float]] = []
         options = SimOptions(drones=2, seed=3, stagger_s=2.5, batch_ticks=batch)
         report = run_simulation(
-            graph, arena, options, progress=lambda now, limit: calls.append(now)
+            graph, arena, options, lambda now, done, calls=calls: calls.append((now, done))
         ).report
         runs.append((_strip_wall_time(report), calls))
     (batched, batched_calls), (plain, plain_calls) = runs
     assert plain["all_missions_completed"] and plain_calls
     assert batched == plain
     assert batched_calls == plain_calls
+    # the progress: the share of the tasks done, never back, 100 % when the run completes
+    shares = [done for _, done in plain_calls]
+    assert shares == sorted(shares) and 0.0 <= shares[0] < 0.5 and shares[-1] == 1.0
+
+
+def test_a_mission_cut_short_fails_with_exit_1_and_says_which_drone_and_why(root, tmp_path):
+    result = runner.invoke(
+        app,
+        [
+            "sim",
+            str(root / "examples" / "short.imav"),
+            "--duration",
+            "5",
+            "--no-record",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+    )
+    assert result.exit_code == 1, result.output
+    last = result.output.strip().splitlines()[-1]
+    assert last == "FAILED: drone 1: mission not completed (stopped by --duration at 5.0 s)"
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert report["passed"] is False and report["verdict"] == last
+    assert report["per_drone"][0]["completion_time_s"] is None
+    assert report["all_missions_completed"] is False
+
+
+def test_the_tracking_channel_and_the_report_agree(root, tmp_path):
+    """The table's RMS tracking errors are the RMS of the recorded tracking samples of the
+    mission phase: recomputed from run.mcap alone they are the same numbers."""
+    from imavctl.analysis.metrics import PHASE_TAKE_OFF, SCORED_PHASE, recompute_metrics
+    from imavctl.record.reader import read_run
+
+    graph, arena = load_mission(root / "examples" / "lab_short.imav")
+    options = SimOptions(drones=2, seed=3, stagger_s=2.5, record_path=tmp_path / "run.mcap")
+    report = run_simulation(graph, arena, options).report
+    run = read_run(tmp_path)
+    recomputed = {row["id"]: row for row in recompute_metrics(run)}
+    for entry in report["per_drone"]:
+        again = recomputed[entry["id"]]
+        for key in ("rms_cross_track_m", "rms_horizontal_m", "rms_vertical_m", "rms_yaw_deg"):
+            assert again[key] == pytest.approx(entry[key], rel=1e-9), key
+        phases = [row["phase"] for row in run.drones[entry["id"]].tracking.rows]
+        assert phases[0] == PHASE_TAKE_OFF  # the climb after take-off is not scored
+        assert entry["tracking_samples"] == phases.count(SCORED_PHASE) > 0
+
+
+def test_an_agent_that_fell_silent_fails_the_run(root):
+    graph, arena = load_mission(root / "examples" / "lab_short.imav")
+    from imavctl.analysis.verdict import verdict
+    from imavctl.runtime.faults import parse_fault
+
+    options = SimOptions(
+        drones=2, seed=3, stagger_s=2.5, faults=[parse_fault("silent:2@8", 2)], timeout_s=200.0
+    )
+    report = run_simulation(graph, arena, options).report
+    drone2 = report["per_drone"][1]
+    assert drone2["silenced"] and not drone2["mission_completed"]
+    assert report["all_missions_completed"] is False
+    assert drone2["completion_time_s"] is None
+    result = verdict(report)
+    assert not result.passed and "drone 2: mission not completed (its agent fell silent" in (
+        result.line
+    )

@@ -189,3 +189,77 @@ def test_a_drone_through_a_window_frame_collides(imav_arena):
     assert metrics.per_drone(0)["min_obstacle_clearance_m"] == pytest.approx(
         -imav_arena.drone.radius_m
     )
+
+
+# ---- phases of the tracking errors and the verdict --------------------------------------------
+
+
+@dataclasses.dataclass
+class _Out:
+    task_index: int
+    task_kind: str = "goto"
+    finished: bool = False
+
+
+def test_flight_phases_exclude_the_take_off_transient_and_the_landing(root):
+    from imavctl.analysis.metrics import FlightPhases
+    from imavctl.dsl.compiler import load_mission
+    from imavctl.messages import FlightMode
+
+    graph, _ = load_mission(root / "examples" / "short.imav")
+    kinds = [t.kind for t in graph.tasks]
+    phases = FlightPhases(graph)
+    first = phases.first_mission_index
+    assert kinds[:first] == ["take_off", "goto"]  # the take-off and the climb in place
+    flying = FlightMode.FLYING
+    assert phases.phase(None, FlightMode.LANDED, 0.0) == "take-off"
+    assert phases.phase(_Out(0, "take_off"), FlightMode.TAKING_OFF, 0.8) == "take-off"
+    assert phases.phase(_Out(1), flying, 0.4) == "take-off"  # the climb
+    # the first move, until the height settles within 5 cm, then for good
+    assert phases.phase(_Out(first), flying, 0.3) == "take-off"
+    assert phases.phase(_Out(first), flying, 0.04) == "mission"
+    assert phases.phase(_Out(first + 1), flying, 0.3) == "mission"
+    assert phases.phase(_Out(first + 1, "land"), flying, 0.0) == "landing"
+    assert phases.phase(_Out(first + 1), FlightMode.LANDING, 0.0) == "landing"
+    assert phases.phase(_Out(first + 1, finished=True), FlightMode.LANDED, 0.0) == "landing"
+
+
+def test_only_mission_phase_tracking_samples_are_scored(imav_arena):
+    metrics = SwarmMetrics(imav_arena, 1)
+    sample = {
+        "cross_track_error_m": 0.3,
+        "horizontal_error_m": 0.0,
+        "vertical_error_m": 0.3,
+        "yaw_error_deg": 10.0,
+    }
+    assert not metrics.add_tracking(0, {**sample, "phase": "take-off"})
+    assert metrics.add_tracking(0, {**sample, "phase": "mission"})
+    assert metrics.add_tracking(0, {**sample, "cross_track_error_m": 0.1, "phase": "mission"})
+    assert not metrics.add_tracking(0, {**sample, "vertical_error_m": "x", "phase": "mission"})
+    assert not metrics.add_tracking(0, {"phase": "mission"})
+    entry = metrics.per_drone(0)
+    assert entry["tracking_samples"] == 2
+    assert entry["rms_cross_track_m"] == pytest.approx(math.sqrt((0.09 + 0.01) / 2))
+    assert entry["rms_yaw_deg"] == pytest.approx(10.0)
+
+
+def _report(**drone):
+    entry = {"id": 1, "mission_completed": True, "collisions": 0, **drone}
+    return {"per_drone": [entry], "makespan_s": 80.0, "sim_time_s": 80.0}
+
+
+def test_the_verdict_passes_only_completed_missions_without_collisions():
+    from imavctl.analysis.verdict import verdict
+
+    passed = verdict(_report())
+    assert passed.passed and passed.exit_code == 0
+    assert passed.line == "PASSED: 1 mission completed without a collision (makespan 80.0 s)"
+    collided = verdict(_report(collisions=2))
+    assert collided.exit_code == 1 and collided.line == "FAILED: drone 1: 2 collisions"
+    timed_out = verdict({**_report(mission_completed=False), "timed_out": True})
+    assert timed_out.line == "FAILED: drone 1: mission not completed (safety timeout at 80.0 s)"
+    silent = verdict(_report(mission_completed=False, silenced=True))
+    assert silent.line == "FAILED: drone 1: mission not completed (its agent fell silent)"
+    interrupted = verdict({**_report(mission_completed=False), "stop_reason": "interrupted twice"})
+    assert interrupted.line == "FAILED: drone 1: mission not completed (interrupted twice)"
+    assert not verdict({"per_drone": []}).passed

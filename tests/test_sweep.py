@@ -51,3 +51,42 @@ def test_a_collision_or_an_incomplete_mission_disqualifies_a_size():
     rows, rec = summarize(runs, 0.05)
     assert rec["drones"] == 2 and "1 collisions" in rec["reason"]
     assert {r["drones"]: r["completion_rate"] for r in rows}[4] == pytest.approx(0.75)
+
+
+def test_the_largest_size_tried_is_said_so_and_the_rule_is_stated(tmp_path):
+    from imavctl.analysis.sweep import write_outputs
+
+    runs = [_run(n, s, waiting_s=1.0) for n in (2, 3) for s in (1, 2)]
+    rows, rec = summarize(runs, max_waiting_fraction=0.05)
+    assert rec["drones"] == 3 and rec["largest_tried"]
+    assert "largest size tried" in rec["reason"]
+    assert rec["rule"].endswith("waiting at most 5 % of their flight time")
+    paths = write_outputs(tmp_path, runs, rows, rec)
+    png = tmp_path / "sweep.png"
+    assert png in paths and png.stat().st_size > 10_000
+
+
+def test_the_run_row_of_a_report():
+    from imavctl.analysis.sweep import run_row
+
+    report = {
+        "per_drone": [
+            {"mission_completed": True, "flight_time_s": 100.0, "time_waiting_s": 2.0},
+            {"mission_completed": False, "flight_time_s": 50.0, "conflicts": 3},
+        ],
+        "all_missions_completed": False,
+        "makespan_s": 120.0,
+        "min_separation_m": 1.2,
+        "collisions": 0,
+        "timed_out": False,
+        "sim_time_s": 130.0,
+        "wall_time_s": 10.0,
+    }
+    row = run_row(2, 7, report)
+    assert (row["completed"], row["flight_time_s"], row["waiting_s"], row["conflicts"]) == (
+        1,
+        150.0,
+        2.0,
+        3,
+    )
+    assert row["drones"] == 2 and row["seed"] == 7 and row["all_completed"] is False

@@ -3,21 +3,20 @@
 from __future__ import annotations
 
 import math
-import socket
 import time
 
 import pytest
 
 from imavctl.comms import codec
-from imavctl.comms.zenoh_bus import ZenohBus, key, open_session, session_config
+from imavctl.comms.zenoh_bus import (
+    ZenohBus,
+    key,
+    open_listening_session,
+    open_session,
+    session_config,
+)
 from imavctl.errors import UsageError
 from imavctl.messages import PoseShare
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _wait(predicate, timeout_s: float = 15.0) -> bool:  # generous: CI machines are busy
@@ -30,8 +29,10 @@ def _wait(predicate, timeout_s: float = 15.0) -> bool:  # generous: CI machines 
 
 
 def test_config_is_loopback_without_multicast():
-    text = str(session_config(connect=[], listen=["tcp/127.0.0.1:7999"]))
-    assert '"multicast"' in text or "multicast" in text
+    given = session_config(connect=["tcp/127.0.0.1:7998"], listen=["tcp/127.0.0.1:7999"])
+    assert given.get_json("listen/endpoints") == '["tcp/127.0.0.1:7999"]'
+    assert given.get_json("connect/endpoints") == '["tcp/127.0.0.1:7998"]'
+    assert given.get_json("scouting/multicast/enabled") == "false"
     config = session_config()
     assert config.get_json("scouting/multicast/enabled") == "false"
     assert config.get_json("listen/endpoints") == '["tcp/127.0.0.1:7447"]'
@@ -41,10 +42,9 @@ def test_config_is_loopback_without_multicast():
 
 
 def test_two_sessions_exchange_poses_and_count_malformed():
-    port = _free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    s1, endpoint = open_listening_session()
     with (
-        open_session(listen=[endpoint]) as s1,
+        s1,
         open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as s2,
     ):
         bus1 = ZenohBus(s1, "t", 1)
@@ -90,9 +90,9 @@ def test_two_sessions_exchange_poses_and_count_malformed():
 
 
 def test_unsendable_poses_are_counted_and_yaw_is_wrapped():
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    s1, endpoint = open_listening_session()
     with (
-        open_session(listen=[endpoint]) as s1,
+        s1,
         open_session(connect=[endpoint], listen=["tcp/127.0.0.1:0"]) as s2,
     ):
         bus1 = ZenohBus(s1, "u", 1)

@@ -99,42 +99,6 @@ class AgentStatus:
 _STATUS_FIELDS = tuple(f.name for f in fields(AgentStatus))
 
 
-@dataclass
-class TrackingStats:
-    """Sums for the RMS errors of paper Table 1 (estimate vs trajectory reference)."""
-
-    samples: int = 0
-    cross_track_sq: float = 0.0
-    horizontal_sq: float = 0.0
-    vertical_sq: float = 0.0
-    yaw_sq: float = 0.0
-
-    def add(
-        self, cross_track_m: float, horizontal_m: float, vertical_m: float, yaw_rad: float
-    ) -> None:
-        self.samples += 1
-        self.cross_track_sq += cross_track_m * cross_track_m
-        self.horizontal_sq += horizontal_m * horizontal_m
-        self.vertical_sq += vertical_m * vertical_m
-        self.yaw_sq += yaw_rad * yaw_rad
-
-    def rms(self) -> dict[str, float | None]:
-        if not self.samples:
-            return {
-                "rms_cross_track_m": None,
-                "rms_horizontal_m": None,
-                "rms_vertical_m": None,
-                "rms_yaw_deg": None,
-            }
-        n = self.samples
-        return {
-            "rms_cross_track_m": math.sqrt(self.cross_track_sq / n),
-            "rms_horizontal_m": math.sqrt(self.horizontal_sq / n),
-            "rms_vertical_m": math.sqrt(self.vertical_sq / n),
-            "rms_yaw_deg": math.degrees(math.sqrt(self.yaw_sq / n)),
-        }
-
-
 _NEXT_S = attrgetter("next_s")
 _MARKER_ID = attrgetter("marker_id")
 # Enum members read at the agent's step rate, as module constants (an enum class attribute read
@@ -283,7 +247,6 @@ class Agent:
         self._low_battery_handled = False
         self.scheduler_suspended_for_link = False
         self.events: list[tuple[float, str]] = []
-        self.tracking = TrackingStats()
         self.time_waiting_s = 0.0
         self._last_wait_check_s: float | None = None
         self.markers_seen: set[int] = set()
@@ -467,16 +430,13 @@ class Agent:
         command = self.controller.step(now_s, self.pose(), self.velocity_world(), self.yaw_ref_rad)
         self.last_command = command
         self.driver.send_command(command)
-        ref = self.controller.reference
-        if ref is not None and self.goal is not None and self.goal.point is not None:
-            self.tracking.add(
-                ref.cross_track_error_m,
-                ref.horizontal_error_m,
-                ref.vertical_error_m,
-                ref.yaw_error_rad,
-            )
 
     # ---- reporting ----------------------------------------------------------------------------
+    @property
+    def scheduler_output(self) -> SchedulerOutput | None:
+        """What the mission scheduler asked for at its last step (None before the first)."""
+        return self._scheduler_output
+
     @property
     def mission_completed(self) -> bool:
         out = self._scheduler_output
@@ -534,7 +494,8 @@ class Agent:
         data: dict = {
             "id": self.drone_id,
             "mission_completed": self.mission_completed,
-            "completion_time_s": self.completion_time_s,
+            # a drone landed on request (Ctrl-C, battery) finished without completing its mission
+            "completion_time_s": self.completion_time_s if self.mission_completed else None,
             "time_waiting_s": self.time_waiting_s,
             "conflicts": self.planner.conflicts,
             "replans": self.planner.replans,
@@ -552,5 +513,4 @@ class Agent:
             "final_state": self.supervisor.state.value,
             "controller_profile": self.controller.profile.name,
         }
-        data.update(self.tracking.rms())
         return data

@@ -14,7 +14,8 @@ from pathlib import Path
 
 from pydantic import Field, model_validator
 
-from imavctl.config import FiniteFloat, StrictModel, load_model, parse_model, read_toml
+from imavctl.config import FiniteFloat, StrictModel, parse_model, read_toml
+from imavctl.errors import ConfigError, SourceLocation
 
 DEFAULT_PROFILE_RESOURCE = "default_controller.toml"
 
@@ -184,4 +185,12 @@ def load_controller_profile(path: Path | str | None = None) -> ControllerProfile
             return parse_model(
                 ControllerProfile, data, f"<package>/imavctl/profiles/{DEFAULT_PROFILE_RESOURCE}"
             )
-    return load_model(ControllerProfile, Path(path))
+    data = read_toml(Path(path))
+    sections = set(ControllerProfile.model_fields) - {"name", "source"}
+    if {"walls", "poles", "bounds", "markers"} & set(data) and not sections & set(data):
+        raise ConfigError(
+            "this is an arena file, not a controller profile",
+            SourceLocation(str(path)),
+            hint="give it as --arena; a profile has [position], [yaw] ... (see `imavctl tune`)",
+        )
+    return parse_model(ControllerProfile, data, str(path))

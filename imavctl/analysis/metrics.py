@@ -1,21 +1,128 @@
-"""Ground-truth metrics of a run: what the paper reports and what it could not measure.
+"""Every figure of a run's report, computed once: what the paper reports and what it could not.
 
-Fed by the runtime with the World's truth and each agent's estimates at a fixed rate (20 Hz by
-default); the agents' own tracking errors (estimate vs trajectory reference, paper Table 1) come
-from Agent.summary().
+``sim`` and ``run`` feed one SwarmMetrics with the World's truth (collisions, separation,
+clearance: 20 Hz), each agent's estimates (localization and odometry error against the truth)
+and each drone's tracking samples (estimate against the trajectory reference, paper Table 1).
+The tracking samples are also what the runtime records in the ``tracking`` channel, so the
+table, report.json, the channel and the plots show the same numbers; ``recompute_metrics``
+derives the same figures from a run log alone (``imavctl report`` on a run without report.json).
+
+Phases (as the paper's Table 1, which reports the cruise between take-off and landing):
+
+- tracking errors (``rms_cross_track_m``, ``rms_horizontal_m``, ``rms_vertical_m``,
+  ``rms_yaw_deg``) cover the ``mission`` phase only (FlightPhases): from the first task after
+  take-off (the take-off, a hover and a climb in place belong to the ``take-off`` phase), once
+  the drone has settled within 5 cm of its reference height, until landing starts (the land
+  task, or the drone's own landing). The climb from the take-off height (0.7 m) to the mission
+  altitude is a deliberate step of the reference, not a tracking error;
+- localization and odometry errors against the truth cover the whole time the drone is airborne
+  (localization: once the agent has an estimate; in ``run``, from its first localized status);
+- collisions, clearance and separation cover the whole time the drone is airborne;
+- ``flight_time_s`` is the airborne time; ``completion_time_s`` is the mission time at which the
+  drone's scheduler finished its last task (None when it did not complete).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.arena.model import Arena
-from imavctl.geometry import wrap_angle
+from imavctl.dsl.taskgraph import GotoTask, TaskGraph
+from imavctl.geometry import wrap_angle, wrap_angles
 from imavctl.jit import njit, warmup
+from imavctl.messages import AIRBORNE_MODES, FlightMode
+from imavctl.record.reader import DroneData, PoseSeries, RunData
+
+# Phases of a drone's flight for the tracking errors (see the module docstring).
+PHASE_TAKE_OFF, PHASE_MISSION, PHASE_LANDING = "take-off", "mission", "landing"
+SCORED_PHASE = PHASE_MISSION
+SETTLED_VERTICAL_M = 0.05  # the take-off transient ends when the height first settles this close
+_TAKE_OFF_KINDS = ("take_off", "hover", "sleep")
+_LANDING_MODES = (FlightMode.LANDING, FlightMode.LANDED)
+_TRACKING_FIELDS = (
+    "cross_track_error_m",
+    "horizontal_error_m",
+    "vertical_error_m",
+    "yaw_error_deg",
+)
+
+
+def airborne_mask(world: Any) -> np.ndarray:
+    """(N,) bool: which drones of a World are off the ground."""
+    return np.array([world.flight_mode(i) in AIRBORNE_MODES for i in range(world.n_drones)])
+
+
+def first_mission_task(graph: TaskGraph) -> int:
+    """Index in ``graph.tasks`` of the first task of the mission phase: the first one that is not
+    the take-off, a hover/sleep or a climb in place before it."""
+    for index, task in enumerate(graph.tasks):
+        if task.kind in _TAKE_OFF_KINDS:
+            continue
+        if isinstance(task, GotoTask) and task.keep_xy:
+            continue
+        return index
+    return len(graph.tasks)
+
+
+class FlightPhases:
+    """The flight phase of one drone, sample by sample (the phase the tracking errors cover).
+
+    ``take-off`` lasts through the take-off, hovers and climbs in place before the first mission
+    task, and into that task until the drone first settles within ``SETTLED_VERTICAL_M`` of its
+    reference height (a climb completes within the mission's 0.4 m tolerance, so the first move
+    starts with most of the 0.8 m take-off step still to fly). ``landing`` begins with the land
+    task or the drone's own landing; the rest is ``mission``.
+    """
+
+    def __init__(self, graph: TaskGraph):
+        self.first_mission_index = first_mission_task(graph)
+        self.settled = False
+
+    def phase(self, scheduler_output: Any, flight_mode: Any, vertical_error_m: float) -> str:
+        out = scheduler_output
+        if out is None:
+            return PHASE_TAKE_OFF
+        if out.finished or out.task_kind == "land" or flight_mode in _LANDING_MODES:
+            return PHASE_LANDING
+        if out.task_index < self.first_mission_index:
+            return PHASE_TAKE_OFF
+        if not self.settled and abs(vertical_error_m) >= SETTLED_VERTICAL_M:
+            return PHASE_TAKE_OFF
+        self.settled = True
+        return PHASE_MISSION
+
+
+def tracking_sample(agent: Any, phases: FlightPhases) -> dict | None:
+    """One row of the ``tracking`` channel: the controller's errors against its reference now
+    (estimate vs reference, as the paper's Table 1) and the flight phase; None while the
+    controller is off (the drone's own take-off, hover or landing). ``phases`` is this drone's."""
+    controller = agent.controller
+    ref = controller.reference if agent.controller_active else None
+    if ref is None:
+        return None
+    mode = agent.navdata.mode if agent.navdata is not None else None
+    vertical_m = float(ref.vertical_error_m)
+    return {
+        "cross_track_error_m": float(ref.cross_track_error_m),
+        "horizontal_error_m": float(ref.horizontal_error_m),
+        "vertical_error_m": vertical_m,
+        "yaw_error_deg": math.degrees(float(ref.yaw_error_rad)),
+        "state": str(ref.state),
+        "phase": phases.phase(agent.scheduler_output, mode, vertical_m),
+    }
+
+
+def rms(values: Any) -> float | None:
+    """Root mean square of the finite values (None when there is none)."""
+    array = np.asarray(values, dtype=float)
+    array = array[np.isfinite(array)]
+    return float(np.sqrt(np.mean(array * array))) if len(array) else None
+
 
 # Columns of the windows table of _truth_geometry: wall start, wall direction, the half thickness
 # plus the drone radius, the window's extent along the wall and its bottom and top.
@@ -70,6 +177,11 @@ def _truth_geometry(
 
 @dataclass
 class _DroneTruthStats:
+    track_n: int = 0
+    track_ct_sq: float = 0.0
+    track_h_sq: float = 0.0
+    track_v_sq: float = 0.0
+    track_yaw_sq: float = 0.0
     loc_sq: float = 0.0
     loc_yaw_sq: float = 0.0
     loc_n: int = 0
@@ -193,17 +305,45 @@ class SwarmMetrics:
             if rows is None:
                 rows = truth.tolist()
             t = rows[i]
-            stats = self.drones[i]
             if e is not None:
-                err = math.dist(e[:3], t[:3])
-                stats.loc_sq += err * err
-                stats.loc_max_m = max(stats.loc_max_m, err)
-                stats.loc_yaw_sq += wrap_angle(e[3] - t[3]) ** 2
-                stats.loc_n += 1
+                self.add_localization(i, math.dist(e[:3], t[:3]), wrap_angle(e[3] - t[3]))
             if o is not None:
-                err = math.dist(o[:3], t[:3])
-                stats.odo_sq += err * err
-                stats.odo_n += 1
+                self.add_odometry(i, math.dist(o[:3], t[:3]))
+
+    def add_localization(self, i: int, error_m: float, yaw_error_rad: float) -> None:
+        """One localization sample of drone i (0-based): 3-D position and yaw error vs truth."""
+        stats = self.drones[i]
+        stats.loc_sq += error_m * error_m
+        stats.loc_max_m = max(stats.loc_max_m, error_m)
+        stats.loc_yaw_sq += yaw_error_rad * yaw_error_rad
+        stats.loc_n += 1
+
+    def add_odometry(self, i: int, error_m: float) -> None:
+        """One odometry sample of drone i (0-based): 3-D position error vs truth."""
+        stats = self.drones[i]
+        stats.odo_sq += error_m * error_m
+        stats.odo_n += 1
+
+    def add_tracking(self, i: int, sample: dict) -> bool:
+        """One ``tracking_sample`` of drone i (0-based), scored in the mission phase only; a
+        sample without the four finite errors (a malformed status over the network) is ignored.
+        Returns whether it was scored."""
+        if sample.get("phase", SCORED_PHASE) != SCORED_PHASE:
+            return False
+        values = [sample.get(name) for name in _TRACKING_FIELDS]
+        if not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in values
+        ):
+            return False
+        ct, h, v, yaw_deg = (float(x) for x in values)  # type: ignore[arg-type]
+        stats = self.drones[i]
+        stats.track_n += 1
+        stats.track_ct_sq += ct * ct
+        stats.track_h_sq += h * h
+        stats.track_v_sq += v * v
+        stats.track_yaw_sq += math.radians(yaw_deg) ** 2
+        return True
 
     def collisions_of(self, i: int) -> int:
         """Collisions drone i took part in: with obstacles and with other drones (0-based index)."""
@@ -227,13 +367,21 @@ class SwarmMetrics:
         }
 
     def per_drone(self, i: int) -> dict:
+        """Drone i's (0-based) entries of report.json's per_drone (phases: module docstring)."""
         s = self.drones[i]
+        n = s.track_n
         return {
+            "rms_cross_track_m": math.sqrt(s.track_ct_sq / n) if n else None,
+            "rms_horizontal_m": math.sqrt(s.track_h_sq / n) if n else None,
+            "rms_vertical_m": math.sqrt(s.track_v_sq / n) if n else None,
+            "rms_yaw_deg": math.degrees(math.sqrt(s.track_yaw_sq / n)) if n else None,
+            "tracking_samples": n,
             "localization_rms_m": math.sqrt(s.loc_sq / s.loc_n) if s.loc_n else None,
             "localization_max_m": s.loc_max_m if s.loc_n else None,
             "localization_yaw_rms_deg": math.degrees(math.sqrt(s.loc_yaw_sq / s.loc_n))
             if s.loc_n
             else None,
+            "localization_samples": s.loc_n,
             "odometry_rms_m": math.sqrt(s.odo_sq / s.odo_n) if s.odo_n else None,
             "min_obstacle_clearance_m": s.min_clearance_m
             if math.isfinite(s.min_clearance_m)
@@ -241,6 +389,23 @@ class SwarmMetrics:
             "obstacle_collisions": s.collisions,
             "flight_time_s": s.flight_time_s,
         }
+
+
+def unknown_pole_errors(arena: Arena, obstacles: Any) -> list[dict]:
+    """report.json's ``unknown_poles`` of one drone: each unknown pole's true centre, the agent's
+    estimate (None when not mapped) and the distance between them [m]."""
+    found = {p.name: p for p in obstacles.poles} if obstacles is not None else {}
+    out = []
+    for pole in arena.poles:
+        if pole.known:
+            continue
+        est = found.get(pole.name)
+        entry = {"name": pole.name, "truth": list(pole.center), "estimate": None, "error_m": None}
+        if est is not None:
+            entry["estimate"] = [round(est.center_xy[0], 4), round(est.center_xy[1], 4)]
+            entry["error_m"] = math.dist(est.center_xy, pole.center)
+        out.append(entry)
+    return out
 
 
 @warmup
@@ -258,3 +423,122 @@ def _warm_up() -> None:
         np.zeros(n),
         np.zeros((n, n)),
     )
+
+
+# ---- the same figures from a run log (run.mcap) --------------------------------------------
+
+# Tracking-channel keys understood (first match wins), with the scale to m / rad.
+TRACKING_KEYS = {
+    "e_ct_m": (("e_ct_m", 1.0), ("cross_track_error_m", 1.0)),
+    "e_horizontal_m": (("e_horizontal_m", 1.0), ("horizontal_error_m", 1.0)),
+    "e_vertical_m": (("e_vertical_m", 1.0), ("vertical_error_m", 1.0)),
+    "e_yaw_rad": (("e_yaw_rad", 1.0), ("yaw_error_rad", 1.0), ("yaw_error_deg", math.pi / 180.0)),
+}
+
+
+def interp_angle(t: np.ndarray, ts: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Angles [rad] sampled at ``ts`` interpolated at ``t`` across the +-pi wrap, wrapped back."""
+    out = np.interp(t, ts, np.unwrap(angle))
+    return wrap_angles(out)
+
+
+def tracking_errors(data: DroneData) -> dict[str, np.ndarray] | None:
+    """Time series of the tracking errors of one drone and ``scored`` (bool: in the phase the
+    report's RMS covers). From the recorded tracking channel (the samples the report scored);
+    for a log without it, the localization (else odometry, truth) estimate against the recorded
+    controller reference, every sample scored."""
+    tr = data.tracking
+    if len(tr):
+        columns = {}
+        for name, aliases in TRACKING_KEYS.items():
+            column = np.full(len(tr), np.nan)
+            for alias, scale in aliases:
+                values = tr.column(alias)
+                if np.isfinite(values).any():
+                    column = values * scale
+                    break
+            columns[name] = column
+        if np.isfinite(columns["e_ct_m"]).any():
+            scored = np.array([row.get("phase", SCORED_PHASE) == SCORED_PHASE for row in tr.rows])
+            return {"t_s": tr.t_s, **columns, "scored": scored}
+    ref = data.pose_series("reference")
+    found = _best_estimate(data)
+    if ref is None or found is None or len(found) < 2:
+        return None
+    est = found
+    inside = (ref.t_s >= est.t_s[0]) & (ref.t_s <= est.t_s[-1])
+    t = ref.t_s[inside]
+    if len(t) == 0:
+        return None
+    dx = np.interp(t, est.t_s, est.x) - ref.x[inside]
+    dy = np.interp(t, est.t_s, est.y) - ref.y[inside]
+    dz = np.interp(t, est.t_s, est.z) - ref.z[inside]
+    dyaw = interp_angle(t, est.t_s, est.yaw) - ref.yaw[inside]
+    horizontal = np.hypot(dx, dy)
+    return {
+        "t_s": t,
+        "e_ct_m": np.hypot(horizontal, dz),
+        "e_horizontal_m": horizontal,
+        "e_vertical_m": np.abs(dz),
+        "e_yaw_rad": wrap_angles(dyaw),
+        "scored": np.ones(len(t), dtype=bool),
+    }
+
+
+def _best_estimate(data: DroneData) -> PoseSeries | None:
+    for kind in ("localization", "odometry", "truth"):
+        series = data.pose_series(kind)
+        if series is not None:
+            return series
+    return None
+
+
+def estimate_error(
+    est: PoseSeries | None, truth: PoseSeries | None
+) -> tuple[float | None, float | None]:
+    """(RMS 3-D position error [m], RMS yaw error [deg]) of an estimate against ground truth."""
+    if est is None or truth is None or len(truth) < 2:
+        return None, None
+    inside = (est.t_s >= truth.t_s[0]) & (est.t_s <= truth.t_s[-1])
+    t = est.t_s[inside]
+    if not len(t):
+        return None, None
+    d = np.column_stack(
+        [
+            est.x[inside] - np.interp(t, truth.t_s, truth.x),
+            est.y[inside] - np.interp(t, truth.t_s, truth.y),
+            est.z[inside] - np.interp(t, truth.t_s, truth.z),
+        ]
+    )
+    dyaw = interp_angle(t, truth.t_s, truth.yaw) - est.yaw[inside]
+    dyaw = wrap_angles(dyaw)
+    rms_yaw = rms(dyaw)
+    return rms(np.linalg.norm(d, axis=1)), None if rms_yaw is None else math.degrees(rms_yaw)
+
+
+def recompute_metrics(run: RunData) -> list[dict[str, Any]]:
+    """Per-drone Table 1 metrics from the recorded channels (keys as report.json's per_drone).
+
+    Tracking RMS over the scored samples of the tracking channel: the same samples, so the same
+    values, as report.json. Estimate errors from the recorded poses (10 Hz; the report scores
+    20 Hz), so they agree with report.json to about a millimetre, not exactly.
+    """
+    rows = []
+    for drone_id in run.drone_ids:
+        data = run.drones[drone_id]
+        row: dict[str, Any] = {"id": drone_id}
+        errors = tracking_errors(data)
+        if errors is not None:
+            scored = errors["scored"]
+            row["rms_cross_track_m"] = rms(errors["e_ct_m"][scored])
+            row["rms_horizontal_m"] = rms(errors["e_horizontal_m"][scored])
+            row["rms_vertical_m"] = rms(errors["e_vertical_m"][scored])
+            yaw = rms(errors["e_yaw_rad"][scored])
+            row["rms_yaw_deg"] = None if yaw is None else math.degrees(yaw)
+        truth = data.pose_series("truth")
+        row["localization_rms_m"], row["localization_yaw_rms_deg"] = estimate_error(
+            data.pose_series("localization"), truth
+        )
+        row["odometry_rms_m"], _ = estimate_error(data.pose_series("odometry"), truth)
+        rows.append(row)
+    return rows

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -16,15 +17,17 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Circle, Polygon, Rectangle
 
+from imavctl.analysis.metrics import tracking_errors
 from imavctl.arena.model import Arena
-from imavctl.geometry import wrap_angles
 from imavctl.record.reader import DroneData, PoseSeries, RunData
 from imavctl.record.recorder import drone_color
 
 DPI = 110
 OVERVIEW_SIZE_IN = (8.0, 8.5)
-LOCALIZATION_SIZE_IN = (8.0, 8.5)
+LOCALIZATION_SIZE_IN = (8.0, 11.0)
 MAP_AXES = (0.08, 0.07, 0.58, 0.87)
+LOCALIZATION_MAP_AXES = (0.08, 0.29, 0.58, 0.67)
+LOCALIZATION_ERROR_AXES = (0.1, 0.05, 0.85, 0.17)
 TIMESERIES_SIZE_IN = (9.0, 10.0)
 LINESTYLES = ("-", "-.", "--", ":")
 ESTIMATE_RED = "#d62728"
@@ -292,16 +295,30 @@ def plot_overview(run: RunData, stem: Path, estimates_of: int | None = None) -> 
     if run.arena is not None:
         draw_arena(ax, run.arena)
     kinds = set()
-    for drone_id in run.drone_ids:
+    n = len(run.drone_ids)
+    for k, drone_id in enumerate(run.drone_ids):
         found = best_pose(run.drones[drone_id])
         if found is None:
             continue
         kind, series = found
         kinds.add(kind)
         style = drone_style(drone_id)
-        ax.plot(series.x, series.y, linewidth=1.3, label=f"drone{drone_id}", **style)
-        ax.plot(series.x[:1], series.y[:1], "o", color=style["color"], markersize=4)
-        ax.plot(series.x[-1:], series.y[-1:], "s", color=style["color"], markersize=4)
+        # drones flying the same laps overlap exactly: earlier drones are drawn wider and below,
+        # so each one shows as a coloured band around the next
+        width = 1.3 + 2.2 * (n - 1 - k)
+        ax.plot(
+            series.x,
+            series.y,
+            linewidth=width,
+            alpha=0.9,
+            zorder=2 + k,
+            label=f"drone{drone_id}",
+            solid_capstyle="round",
+            **style,
+        )
+        ax.plot(series.x[:1], series.y[:1], "o", color=style["color"], markersize=4, zorder=10)
+        ax.plot(series.x[-1:], series.y[-1:], "s", color=style["color"], markersize=4, zorder=10)
+    _mark_incidents(ax, run)
     if run.drone_ids:
         _draw_estimates(ax, run, estimates_of if estimates_of is not None else run.drone_ids[0])
     source = "/".join(sorted(kinds)) or "no poses"
@@ -312,12 +329,11 @@ def plot_overview(run: RunData, stem: Path, estimates_of: int | None = None) -> 
 def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     """Fig. 12: odometry vs localization vs ground truth of one drone, known map black, mapped red."""
     fig = plt.figure(figsize=LOCALIZATION_SIZE_IN)
-    ax = fig.add_axes(MAP_AXES)
+    ax = fig.add_axes(LOCALIZATION_MAP_AXES)
     if run.arena is not None:
         draw_arena(ax, run.arena, faded=True)
     data = run.drones.get(drone_id, DroneData(drone_id))
-    styles = {
-        "truth": {"color": "black", "linewidth": 0.9, "linestyle": "-", "label": "ground truth"},
+    styles: dict[str, dict[str, Any]] = {
         "localization": {
             "color": "#2ca02c",
             "linewidth": 1.2,
@@ -329,6 +345,14 @@ def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
             "linewidth": 1.2,
             "linestyle": "-.",
             "label": "odometry (pose estimator)",
+        },
+        # drawn last and on top: the truth stays visible where an estimate lies on it
+        "truth": {
+            "color": "black",
+            "linewidth": 0.8,
+            "linestyle": (0, (4, 2)),
+            "label": "ground truth",
+            "zorder": 6,
         },
     }
     for kind, style in styles.items():
@@ -349,66 +373,140 @@ def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
         )
     _draw_estimates(ax, run, drone_id)
     _finish_map(ax, f"drone{drone_id}: odometry vs localization vs ground truth")
+    _error_panel(fig.add_axes(LOCALIZATION_ERROR_AXES), data, styles)
     return _save(fig, stem)
 
 
-def _interp_angle(t: np.ndarray, ts: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    out = np.interp(t, ts, np.unwrap(angle))
-    return wrap_angles(out)
+def _position_error(est: PoseSeries, truth: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
+    """(t, |estimate - truth| [m]) at the estimate's times inside the truth's time span."""
+    inside = (est.t_s >= truth.t_s[0]) & (est.t_s <= truth.t_s[-1])
+    t = est.t_s[inside]
+    d = np.column_stack(
+        [
+            est.x[inside] - np.interp(t, truth.t_s, truth.x),
+            est.y[inside] - np.interp(t, truth.t_s, truth.y),
+            est.z[inside] - np.interp(t, truth.t_s, truth.z),
+        ]
+    )
+    return t, np.linalg.norm(d, axis=1)
 
 
-# Tracking-channel keys the report understands (first match wins), with the scale to m / rad.
-TRACKING_KEYS = {
-    "e_ct_m": (("e_ct_m", 1.0), ("cross_track_error_m", 1.0)),
-    "e_horizontal_m": (("e_horizontal_m", 1.0), ("horizontal_error_m", 1.0)),
-    "e_vertical_m": (("e_vertical_m", 1.0), ("vertical_error_m", 1.0)),
-    "e_yaw_rad": (("e_yaw_rad", 1.0), ("yaw_error_rad", 1.0), ("yaw_error_deg", math.pi / 180.0)),
-}
+def _error_panel(ax: plt.Axes, data: DroneData, styles: dict[str, dict[str, Any]]) -> None:
+    """The estimates' 3-D position error against the truth over time (what the map hides)."""
+    truth = data.pose_series("truth")
+    drawn = False
+    for kind in ("localization", "odometry"):
+        est = data.pose_series(kind)
+        if est is None or truth is None or len(truth) < 2:
+            continue
+        t, error = _position_error(est, truth)
+        if len(t):
+            rms = math.sqrt(float(np.mean(error * error)))
+            style = styles[kind]
+            ax.plot(
+                t,
+                error,
+                color=style["color"],
+                linestyle=style["linestyle"],
+                linewidth=1.0,
+                label=f"{kind} (RMS {rms:.3f} m over the recorded poses)",
+            )
+            drawn = True
+    if drawn:
+        ax.legend(loc="upper left", fontsize=7)
+    else:
+        ax.text(
+            0.5, 0.5, "no ground truth recorded", ha="center", va="center", transform=ax.transAxes
+        )
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("error vs truth [m]")
+    ax.grid(True, linewidth=0.3, alpha=0.5)
 
 
-def tracking_errors(data: DroneData) -> dict[str, np.ndarray] | None:
-    """Time series of cross-track errors: the recorded tracking channel when it has ``e_ct_m``,
-    else the localization (or odometry, truth) estimate against the controller reference."""
-    tr = data.tracking
-    if len(tr):
-        columns = {}
-        for name, aliases in TRACKING_KEYS.items():
-            column = np.full(len(tr), np.nan)
-            for alias, scale in aliases:
-                values = tr.column(alias)
-                if np.isfinite(values).any():
-                    column = values * scale
-                    break
-            columns[name] = column
-        if np.isfinite(columns["e_ct_m"]).any():
-            return {"t_s": tr.t_s, **columns}
-    ref = data.pose_series("reference")
-    found = best_pose(data, ("localization", "odometry", "truth"))
-    if ref is None or found is None or len(found[1]) < 2:
+def _position_at(run: RunData, drone_id: int, t_s: float) -> tuple[float, float] | None:
+    data = run.drones.get(drone_id)
+    found = best_pose(data) if data is not None else None
+    if found is None or not len(found[1]):
         return None
-    est = found[1]
-    inside = (ref.t_s >= est.t_s[0]) & (ref.t_s <= est.t_s[-1])
-    t = ref.t_s[inside]
-    if len(t) == 0:
-        return None
-    dx = np.interp(t, est.t_s, est.x) - ref.x[inside]
-    dy = np.interp(t, est.t_s, est.y) - ref.y[inside]
-    dz = np.interp(t, est.t_s, est.z) - ref.z[inside]
-    dyaw = _interp_angle(t, est.t_s, est.yaw) - ref.yaw[inside]
-    horizontal = np.hypot(dx, dy)
-    return {
-        "t_s": t,
-        "e_ct_m": np.hypot(horizontal, dz),
-        "e_horizontal_m": horizontal,
-        "e_vertical_m": np.abs(dz),
-        "e_yaw_rad": wrap_angles(dyaw),
-    }
+    series = found[1]
+    return float(np.interp(t_s, series.t_s, series.x)), float(np.interp(t_s, series.t_s, series.y))
+
+
+def _mark_incidents(ax: plt.Axes, run: RunData) -> None:
+    """Collisions (report.json's collision_events) and conflicts (where a drone's conflict
+    counter in its status channel went up) as markers on the map."""
+    collisions = []
+    for event in (run.report or {}).get("collision_events") or []:
+        if isinstance(event, dict) and isinstance(event.get("t_s"), (int, float)):
+            where = _position_at(run, int(event.get("drone", 0)), float(event["t_s"]))
+            if where is not None:
+                collisions.append(where)
+    if collisions:
+        xs, ys = zip(*collisions)
+        ax.plot(
+            xs,
+            ys,
+            "*",
+            color="red",
+            markeredgecolor="black",
+            markersize=13,
+            zorder=12,
+            label=f"collision ({len(collisions)})",
+        )
+    conflicts = []
+    for data in run.drones.values():
+        status = data.status
+        if not len(status):
+            continue
+        count = status.column("conflicts")
+        x, y = status.column("x"), status.column("y")
+        previous = 0.0
+        for k in range(len(count)):
+            if np.isfinite(count[k]) and count[k] > previous:
+                previous = count[k]
+                if np.isfinite(x[k]) and np.isfinite(y[k]):
+                    conflicts.append((x[k], y[k]))
+    if conflicts:
+        xs, ys = zip(*conflicts)
+        ax.plot(
+            xs,
+            ys,
+            "^",
+            color="orange",
+            markeredgecolor="black",
+            markersize=7,
+            zorder=11,
+            label=f"conflict ({len(conflicts)})",
+        )
 
 
 def _break_wraps(t: np.ndarray, yaw_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Insert NaN where yaw jumps across +-180 deg so the plot shows no false vertical lines."""
     jumps = np.nonzero(np.abs(np.diff(yaw_deg)) > 180.0)[0] + 1
     return np.insert(t.astype(float), jumps, np.nan), np.insert(yaw_deg, jumps, np.nan)
+
+
+def _shade_unscored(ax: plt.Axes, t: np.ndarray, scored: np.ndarray) -> None:
+    """Grey spans where the samples are outside the phase the report's RMS covers."""
+    first = True
+    k = 0
+    while k < len(t):
+        if scored[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(t) and not scored[j + 1]:
+            j += 1
+        ax.axvspan(
+            t[k],
+            t[min(j + 1, len(t) - 1)],
+            color="0.85",
+            zorder=0,
+            label="not scored (take-off, landing)" if first else None,
+        )
+        first = False
+        k = j + 1
 
 
 def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
@@ -440,6 +538,7 @@ def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     errors = tracking_errors(data)
     ax = axes[4]
     if errors is not None:
+        _shade_unscored(ax, errors["t_s"], errors["scored"])
         ax.plot(errors["t_s"], errors["e_ct_m"], color=colour, linewidth=1.0, label="e_cross_track")
         if np.isfinite(errors["e_horizontal_m"]).any():
             ax.plot(
@@ -457,10 +556,3 @@ def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     ax.grid(True, linewidth=0.3, alpha=0.5)
     axes[0].set_title(f"drone{drone_id}: flight performance (estimate vs reference)", fontsize=10)
     return _save(fig, stem)
-
-
-def make_report(run_dir: Path, drone_id: int | None = None) -> list[Path]:
-    """Plots + report.md of a run (see imavctl.analysis.report_md.make_report)."""
-    from imavctl.analysis.report_md import make_report as _make_report
-
-    return _make_report(Path(run_dir), drone_id)

@@ -1,10 +1,8 @@
 """Table 1 of the paper for one run, in the terminal (rich) and in ``report.md``, plus the plots.
 
-Metrics come from ``report.json`` when the runtime wrote one (it has the ground truth at full
-rate); otherwise they are recomputed from ``run.mcap`` (the recorded channels):
-- tracking errors: the ``tracking`` channel's ``e_ct_m`` ... when recorded, else the estimate
-  (localization, else odometry) against the controller ``reference`` pose;
-- localization / odometry RMS: that estimate against ground truth (interpolated at its times).
+Metrics come from ``report.json`` when the runtime wrote one; otherwise they are recomputed from
+``run.mcap`` by ``analysis.metrics.recompute_metrics`` (the same tracking samples; the phases
+each figure covers are in the docstring of ``imavctl.analysis.metrics``).
 """
 
 from __future__ import annotations
@@ -13,15 +11,19 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from rich.markup import escape
 from rich.table import Table
 
 from imavctl.analysis import plots
-from imavctl.geometry import wrap_angles
-from imavctl.record.reader import PoseSeries, RunData, read_run
+from imavctl.analysis.metrics import recompute_metrics
+from imavctl.record.reader import RunData, read_run
 
 PLOTS_DIR = "plots"
+TABLE_CAPTION = (
+    "RMS; tracking errors (estimate vs reference, as the paper's Table 1) from the first task "
+    "after take-off, once settled at its height, until landing starts; estimates vs truth "
+    "while airborne"
+)
 
 # (key in report.json per_drone, row label, decimals; -1 = yes/no)
 TABLE1_ROWS: tuple[tuple[str, str, int], ...] = (
@@ -44,57 +46,6 @@ OUTCOME_ROWS: tuple[tuple[str, str, int], ...] = (
     ("pole_error_mean_m", "mapped pole error, mean [m]", 3),
     ("collisions", "collisions", 0),
 )
-
-
-def _rms(values: np.ndarray) -> float | None:
-    values = np.asarray(values, dtype=float)
-    values = values[np.isfinite(values)]
-    return float(np.sqrt(np.mean(values * values))) if len(values) else None
-
-
-def _estimate_error(
-    est: PoseSeries | None, truth: PoseSeries | None
-) -> tuple[float | None, float | None]:
-    """(RMS 3-D position error [m], RMS yaw error [deg]) of an estimate against ground truth."""
-    if est is None or truth is None or len(truth) < 2:
-        return None, None
-    inside = (est.t_s >= truth.t_s[0]) & (est.t_s <= truth.t_s[-1])
-    t = est.t_s[inside]
-    if not len(t):
-        return None, None
-    d = np.column_stack(
-        [
-            est.x[inside] - np.interp(t, truth.t_s, truth.x),
-            est.y[inside] - np.interp(t, truth.t_s, truth.y),
-            est.z[inside] - np.interp(t, truth.t_s, truth.z),
-        ]
-    )
-    dyaw = plots._interp_angle(t, truth.t_s, truth.yaw) - est.yaw[inside]
-    dyaw = wrap_angles(dyaw)
-    rms_yaw = _rms(dyaw)
-    return _rms(np.linalg.norm(d, axis=1)), None if rms_yaw is None else math.degrees(rms_yaw)
-
-
-def recompute_metrics(run: RunData) -> list[dict[str, Any]]:
-    """Per-drone Table 1 metrics from the recorded channels (keys as report.json's per_drone)."""
-    rows = []
-    for drone_id in run.drone_ids:
-        data = run.drones[drone_id]
-        row: dict[str, Any] = {"id": drone_id}
-        errors = plots.tracking_errors(data)
-        if errors is not None:
-            row["rms_cross_track_m"] = _rms(errors["e_ct_m"])
-            row["rms_horizontal_m"] = _rms(errors["e_horizontal_m"])
-            row["rms_vertical_m"] = _rms(errors["e_vertical_m"])
-            yaw = _rms(errors["e_yaw_rad"])
-            row["rms_yaw_deg"] = None if yaw is None else math.degrees(yaw)
-        truth = data.pose_series("truth")
-        row["localization_rms_m"], row["localization_yaw_rms_deg"] = _estimate_error(
-            data.pose_series("localization"), truth
-        )
-        row["odometry_rms_m"], _ = _estimate_error(data.pose_series("odometry"), truth)
-        rows.append(row)
-    return rows
 
 
 def _pole_summary(poles: Any) -> dict[str, Any]:
@@ -153,7 +104,7 @@ def render_table(summary: dict[str, Any], per_drone: list[dict[str, Any]], sourc
     """Table 1 (RMS errors) and the mission outcome, drones as columns like the paper."""
     table = Table(
         title=f"Flight performance ({summary.get('mission') or 'run'}; from {source})",
-        caption="RMS over the mission; tracking errors are estimate vs reference, as in Table 1",
+        caption=TABLE_CAPTION,
     )
     table.add_column("metric")
     for entry in per_drone:
@@ -204,7 +155,10 @@ def write_markdown(
     lines += [
         "",
         "Tracking errors are the estimate against the controller reference (as the paper, which",
-        "had no ground truth); localization and odometry rows compare the estimates with ground truth.",
+        "had no ground truth), from the first task after take-off, once the drone has settled",
+        "within 5 cm of its reference height, until landing starts (the climb from the take-off",
+        "height is not scored); localization and odometry rows compare the estimates with",
+        "ground truth over the whole time airborne.",
         "",
         "## Mission outcome",
         "",

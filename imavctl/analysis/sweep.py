@@ -12,22 +12,10 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import statistics
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 from imavctl.errors import UsageError
-
-
-@dataclass(frozen=True)
-class SweepJob:
-    mission_path: str
-    arena_path: str | None
-    drones: int
-    seed: int
-    stagger_s: float
 
 
 def parse_range(text: str) -> list[int]:
@@ -47,35 +35,29 @@ def parse_range(text: str) -> list[int]:
     return values
 
 
-def run_job(job: SweepJob) -> dict:
-    """One simulation, in a worker process (each builds its own roadmap once, cached per process)."""
-    from imavctl.dsl.compiler import load_mission
-    from imavctl.runtime.lockstep import SimOptions, run_simulation
+RULE = (
+    "the largest size whose runs all completed without a collision while waiting at most "
+    "{threshold:.0f} % of their flight time"
+)
 
-    graph, arena = load_mission(
-        Path(job.mission_path), Path(job.arena_path) if job.arena_path else None
-    )
-    result = run_simulation(
-        graph, arena, SimOptions(drones=job.drones, seed=job.seed, stagger_s=job.stagger_s)
-    )
-    r = result.report
-    flight_time = sum(d.get("flight_time_s") or 0.0 for d in r["per_drone"])
-    waiting = sum(d.get("time_waiting_s") or 0.0 for d in r["per_drone"])
-    conflicts = sum(d.get("conflicts") or 0 for d in r["per_drone"])
+
+def run_row(drones: int, seed: int, report: dict) -> dict:
+    """One run of the sweep (a row of sweep_runs.csv) from its report.json document."""
+    per_drone = report["per_drone"]
     return {
-        "drones": job.drones,
-        "seed": job.seed,
-        "completed": sum(1 for d in r["per_drone"] if d["mission_completed"]),
-        "all_completed": r["all_missions_completed"],
-        "makespan_s": r["makespan_s"],
-        "flight_time_s": flight_time,
-        "waiting_s": waiting,
-        "conflicts": conflicts,
-        "min_separation_m": r["min_separation_m"],
-        "collisions": r["collisions"],
-        "timed_out": r["timed_out"],
-        "sim_time_s": r["sim_time_s"],
-        "wall_time_s": r["wall_time_s"],
+        "drones": drones,
+        "seed": seed,
+        "completed": sum(1 for d in per_drone if d["mission_completed"]),
+        "all_completed": report["all_missions_completed"],
+        "makespan_s": report["makespan_s"],
+        "flight_time_s": sum(d.get("flight_time_s") or 0.0 for d in per_drone),
+        "waiting_s": sum(d.get("time_waiting_s") or 0.0 for d in per_drone),
+        "conflicts": sum(d.get("conflicts") or 0 for d in per_drone),
+        "min_separation_m": report["min_separation_m"],
+        "collisions": report["collisions"],
+        "timed_out": report["timed_out"],
+        "sim_time_s": report["sim_time_s"],
+        "wall_time_s": report["wall_time_s"],
     }
 
 
@@ -131,48 +113,24 @@ def summarize(runs: list[dict], max_waiting_fraction: float) -> tuple[list[dict]
             ):
                 why.append(f"waiting {nxt['waiting_fraction'] * 100:.1f} %")
             reason += f"; with {nxt['drones']}: " + ", ".join(why)
-        recommendation = {"drones": best["drones"], "reason": reason}
+        else:
+            reason += (
+                f"; {best['drones']} is the largest size tried, so a larger swarm may fit too "
+                "(sweep further to find the limit)"
+            )
+        recommendation = {
+            "drones": best["drones"],
+            "reason": reason,
+            "largest_tried": not bigger,
+        }
     else:
         recommendation = {
             "drones": None,
             "reason": "no swarm size met the criteria (all complete, no collision, waiting under the threshold)",
         }
+    recommendation["rule"] = RULE.format(threshold=max_waiting_fraction * 100)
+    recommendation["max_waiting_fraction"] = max_waiting_fraction
     return rows, recommendation
-
-
-def run_sweep(
-    mission: Path,
-    arena: Path | None,
-    drone_counts: list[int],
-    seeds: int,
-    jobs: int | None,
-    stagger_s: float,
-    progress=None,
-) -> list[dict]:
-    work = [
-        SweepJob(str(mission), str(arena) if arena else None, n, seed, stagger_s)
-        for n in drone_counts
-        for seed in range(1, seeds + 1)
-    ]
-    # largest first: the longest jobs start early, so the pool finishes together
-    work.sort(key=lambda j: -j.drones)
-    jobs = jobs or os.cpu_count() or 1
-    from imavctl.jit import warm_up
-
-    warm_up()  # compile once here: the workers then load the kernels from the cache
-    results = []
-    if jobs == 1:
-        for job in work:
-            results.append(run_job(job))
-            if progress:
-                progress(len(results), len(work))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for res in pool.map(run_job, work):
-                results.append(res)
-                if progress:
-                    progress(len(results), len(work))
-    return sorted(results, key=lambda r: (r["drones"], r["seed"]))
 
 
 def write_outputs(
@@ -202,24 +160,52 @@ def write_outputs(
 
 
 def _plot(path: Path, rows: list[dict], recommendation: dict) -> Path:
+    """Waiting, conflicts and makespan against the swarm size, the recommendation and its rule."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     n = [r["drones"] for r in rows]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    axes[0].plot(n, [100 * (r["waiting_fraction"] or 0) for r in rows], "o-")
+    threshold_pct = 100 * recommendation.get("max_waiting_fraction", 0.05)
+    waiting = [100 * (r["waiting_fraction"] or 0) for r in rows]
+    conflicts = [r["conflicts_per_drone_minute"] or 0 for r in rows]
+    makespan = [r["median_makespan_s"] or math.nan for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    axes[0].plot(n, waiting, "o-")
+    axes[0].axhline(threshold_pct, color="tab:red", ls=":", lw=1.2)
+    axes[0].annotate(
+        f"threshold {threshold_pct:.0f} %",
+        (n[0], threshold_pct),
+        textcoords="offset points",
+        xytext=(2, 3),
+        fontsize=8,
+        color="tab:red",
+    )
+    # not zoomed into noise: the waiting axis always shows the threshold with room above
+    axes[0].set_ylim(0, max(2 * threshold_pct, 1.15 * max(waiting, default=0)))
     axes[0].set(xlabel="drones", ylabel="% of flight time waiting", title="time spent waiting")
-    axes[1].plot(n, [r["conflicts_per_drone_minute"] or 0 for r in rows], "o-", color="tab:orange")
+    axes[1].plot(n, conflicts, "o-", color="tab:orange")
+    axes[1].set_ylim(0, max(1.0, 1.15 * max(conflicts, default=0)))
     axes[1].set(xlabel="drones", ylabel="conflicts / drone-minute", title="conflicts")
-    axes[2].plot(n, [r["median_makespan_s"] or math.nan for r in rows], "o-", color="tab:green")
+    axes[2].plot(n, makespan, "o-", color="tab:green")
+    finite = [m for m in makespan if math.isfinite(m)]
+    axes[2].set_ylim(0, 1.15 * max(finite) if finite else 1.0)
     axes[2].set(xlabel="drones", ylabel="s", title="median makespan")
-    if recommendation.get("drones"):
-        for ax in axes:
+    for ax in axes:
+        ax.set_xticks(n)  # swarm sizes are whole drones
+        ax.set_xlim(min(n) - 0.5, max(n) + 0.5)
+        ax.grid(True, linewidth=0.3, alpha=0.5)
+        if recommendation.get("drones"):
             ax.axvline(recommendation["drones"], color="grey", ls="--", lw=1)
-    fig.suptitle(f"swarm size sweep; recommended: {recommendation.get('drones')}")
-    fig.tight_layout()
+    best = recommendation.get("drones")
+    title = f"swarm size sweep; recommended: {best if best else 'none'}"
+    if best and recommendation.get("largest_tried"):
+        title += " (the largest size tried)"
+    fig.suptitle(title)
+    rule = recommendation.get("rule") or ""
+    fig.text(0.5, 0.015, f"rule: {rule}", ha="center", fontsize=8, color="0.3")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -1,17 +1,23 @@
-"""Shared CLI plumbing: consoles, compiler-style error printing, exit codes."""
+"""Shared CLI plumbing: consoles, compiler-style error printing, exit codes.
+
+Exit codes of every command: 0 success (for ``sim``/``run``: every mission completed without a
+collision), 1 a failed outcome or an invalid input file, 2 a usage error (bad option, conflicting
+options, unreadable file), 130 interrupted before a result.
+"""
 
 from __future__ import annotations
 
 import functools
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 
-from imavctl.errors import ImavError
+from imavctl.errors import ImavError, UsageError
 
 stdout = Console(highlight=False, soft_wrap=True)
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -48,3 +54,33 @@ def cli_errors(func: F) -> F:
 def fail_usage(message: str) -> None:
     stderr.print(f"[bold red]error[/bold red]: {escape(message)}")
     sys.exit(2)
+
+
+def check_run_dir(out: Path | None) -> None:
+    """Refuse an --out that cannot be a run directory, before anything runs."""
+    if out is not None and out.exists() and not out.is_dir():
+        raise UsageError(
+            f"--out {out}: exists and is not a directory",
+            hint="give a new or an existing directory for the run's files",
+        )
+
+
+def add_verdict(report: dict) -> None:
+    """Store the verdict of a sim/run report in it (``passed``, ``verdict``)."""
+    from imavctl.analysis.verdict import verdict
+
+    result = verdict(report)
+    report["passed"] = result.passed
+    report["verdict"] = result.line
+
+
+def finish_with_verdict(report: dict, json_out: bool) -> None:
+    """Print the report's one-line verdict (stderr under --json) and exit 1 when it failed."""
+    from imavctl.analysis.verdict import verdict
+
+    result = verdict(report)
+    colour = "green" if result.passed else "red"
+    console = stderr if json_out else stdout
+    console.print(f"[bold {colour}]{escape(result.line)}[/bold {colour}]")
+    if not result.passed:
+        raise typer.Exit(result.exit_code)

@@ -10,6 +10,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click help: wraps at any width, prints [..] literally
 )
 
 # Each command module registers itself here (one line each; keep the order of the README).
@@ -42,8 +43,24 @@ from imavctl.cli.tune import tune_command as _tune_command  # noqa: E402
 app.command("tune")(_tune_command)
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from imavctl import __version__
+
+        typer.echo(f"imavctl {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _main() -> None:
+def _main(
+    version: bool = typer.Option(
+        False,
+        "--version",
+        callback=_print_version,
+        is_eager=True,
+        help="Print the version and exit.",
+    ),
+) -> None:
     """imavctl: missions for teams of small quadrotors (IMAV 2013 indoor challenge and others)."""
 
 

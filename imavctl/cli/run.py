@@ -10,7 +10,14 @@ from pathlib import Path
 
 import typer
 
-from imavctl.cli.common import cli_errors, stderr, stdout
+from imavctl.cli.common import (
+    add_verdict,
+    check_run_dir,
+    cli_errors,
+    finish_with_verdict,
+    stderr,
+    stdout,
+)
 
 
 def run(
@@ -36,7 +43,9 @@ def run(
     out: Path | None = typer.Option(
         None, "--out", help="Run directory (default: runs/<mission>-run-n<drones>-<time>)."
     ),
-    seed: int = typer.Option(0, "--seed", help="Seed of the simulated world's random streams."),
+    seed: int = typer.Option(
+        0, "--seed", min=0, help="Seed of the simulated world's random streams (0 or more)."
+    ),
     stagger: float = typer.Option(
         15.0,
         "--stagger",
@@ -121,6 +130,7 @@ def _run(
 
     if listen is not None:
         check_endpoint(listen)
+    check_run_dir(out)
     from imavctl.dsl.compiler import load_mission
 
     graph, _arena = load_mission(mission, arena)
@@ -258,6 +268,7 @@ def _run(
         launcher.stop()
         report = launcher.report()
     report["run_dir"] = str(run_dir)
+    add_verdict(report)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
     if json_out:
@@ -270,3 +281,4 @@ def _run(
         stdout.print(table_from_report(report))
         stdout.print(run_caption(report))
         stdout.print(f"stopped: {report['stop_reason']} · run directory: {run_dir}")
+    finish_with_verdict(report, json_out)

@@ -9,9 +9,16 @@ import time
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
-from imavctl.cli.common import cli_errors, stderr, stdout
+from imavctl.cli.common import (
+    add_verdict,
+    check_run_dir,
+    cli_errors,
+    finish_with_verdict,
+    stderr,
+    stdout,
+)
 from imavctl.errors import UsageError
 
 
@@ -43,7 +50,9 @@ def sim(
     drones: int = typer.Option(
         1, "--drones", min=1, max=64, help="Number of drones (each takes off from the next pad)."
     ),
-    seed: int = typer.Option(0, "--seed", help="Seed of every random stream of the run."),
+    seed: int = typer.Option(
+        0, "--seed", min=0, help="Seed of every random stream of the run (0 or more)."
+    ),
     duration: float | None = typer.Option(
         None,
         "--duration",
@@ -128,6 +137,12 @@ def _sim(
 
     if camera not in ("geometric", "render"):
         raise UsageError(f"--camera must be 'geometric' or 'render', not {camera!r}")
+    if report and not record:
+        raise UsageError(
+            "--report needs the run log: --no-record and --report conflict",
+            hint="drop --no-record (the report's plots are drawn from run.mcap)",
+        )
+    check_run_dir(out)
     graph, arena_model = load_mission(mission, arena)
     if drones > len(arena_model.pads):
         raise UsageError(
@@ -145,7 +160,7 @@ def _sim(
         seed=seed,
         duration_s=duration,
         stagger_s=stagger,
-        camera=camera,  # type: ignore[arg-type]
+        camera=camera,
         faults=faults,
         controller_profile=profile,
         use_localization=not odometry_only,
@@ -160,16 +175,17 @@ def _sim(
     with Progress(
         TextColumn("[bold]sim[/bold] {task.description}"),
         BarColumn(),
-        TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
+        TaskProgressColumn(),
+        TextColumn("of the tasks · {task.fields[sim_s]:.0f} s simulated"),
         TimeElapsedColumn(),
         console=stderr,
         transient=True,
         disable=not stderr.is_terminal,
     ) as bar:
-        task = bar.add_task(graph.mission, total=1.0)
+        task = bar.add_task(graph.mission, total=1.0, sim_s=0.0)
 
-        def progress(now_s: float, limit_s: float) -> None:
-            bar.update(task, completed=now_s, total=limit_s)
+        def progress(now_s: float, done: float) -> None:
+            bar.update(task, completed=done, sim_s=now_s)
 
         previous = signal.signal(signal.SIGTERM, _terminate)  # close the log cleanly when killed
         try:
@@ -177,6 +193,7 @@ def _sim(
         finally:
             signal.signal(signal.SIGTERM, previous)
     result.report["run_dir"] = str(run_dir)
+    add_verdict(result.report)
     (run_dir / "report.json").write_text(
         json.dumps(result.report, indent=2, allow_nan=False) + "\n"
     )
@@ -196,10 +213,7 @@ def _sim(
             stdout.print(table_from_report(result.report))
         stdout.print(run_caption(result.report))
         stdout.print(f"run directory: {run_dir}")
-    if result.report.get("timed_out"):
-        stderr.print(
-            "[yellow]warning[/yellow]: the safety timeout stopped the run before every drone landed"
-        )
+    finish_with_verdict(result.report, json_out)
 
 
 def _terminate(signum, frame):

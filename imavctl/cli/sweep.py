@@ -43,7 +43,8 @@ def sweep(
 
 @cli_errors
 def _sweep(mission, drones, seeds, jobs, arena, stagger, max_waiting, out, json_out):
-    from imavctl.analysis.sweep import parse_range, run_sweep, summarize, write_outputs
+    from imavctl.analysis.sweep import parse_range, summarize, write_outputs
+    from imavctl.runtime.sweep import run_sweep
     from imavctl.dsl.compiler import load_mission
 
     counts = parse_range(drones)
@@ -55,8 +56,13 @@ def _sweep(mission, drones, seeds, jobs, arena, stagger, max_waiting, out, json_
             f"the arena has {len(arena_model.pads)} pads; --drones {drones} needs {max(counts)}"
         )
 
-    def progress(done: int, total: int) -> None:
-        stderr.print(f"sweep: {done}/{total} runs done", highlight=False)
+    def progress(done: int, total: int, running: dict[str, float]) -> None:
+        within = ", ".join(f"{name} {share * 100:.0f} %" for name, share in sorted(running.items()))
+        stderr.print(
+            f"sweep: {done}/{total} runs done" + (f"; running: {within}" if within else ""),
+            highlight=False,
+            markup=False,
+        )
 
     runs = run_sweep(mission, arena, counts, seeds, jobs, stagger, progress)
     rows, recommendation = summarize(runs, max_waiting)

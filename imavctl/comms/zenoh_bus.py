@@ -17,6 +17,7 @@ import json
 import logging
 import math
 import re
+import socket
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -115,6 +116,31 @@ def open_session(
             f"cannot open a Zenoh session (listen {list(listen)}, connect {list(connect)}): {exc}",
             hint="is the port already in use? choose another with --port/--listen",
         ) from None
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port the OS had free a moment ago. Another process may bind it before the caller
+    does: ``open_listening_session`` retries with a new port when that happens."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def open_listening_session(
+    host: str = "127.0.0.1", connect: Iterable[str] = (), attempts: int = 20
+) -> tuple[zenoh.Session, str]:
+    """(session, endpoint): a Zenoh session listening on a port the OS picked. Zenoh cannot
+    report the port it bound for ``:0``, so a free port is picked first; when it was taken in
+    between, the bind fails and another port is tried (no bind/close/reuse race survives)."""
+    error: UsageError | None = None
+    for _ in range(attempts):
+        endpoint = f"tcp/{host}:{free_port(host)}"
+        try:
+            return open_session(connect=connect, listen=[endpoint]), endpoint
+        except UsageError as exc:
+            error = exc
+    assert error is not None
+    raise error
 
 
 class RejectCounter:

@@ -233,22 +233,22 @@ def stamp(t_s: float) -> tuple[int, int, int]:
     return ns, ns // 1_000_000_000, ns % 1_000_000_000
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
     """Turn numpy scalars/arrays, enums, dataclasses, paths into JSON values; NaN/inf -> null."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, (str, int, bool)) or value is None:
         return value
     if isinstance(value, enum.Enum):
-        return _jsonable(value.value)
+        return jsonable(value.value)
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if hasattr(value, "tolist"):  # numpy arrays and scalars
-        return _jsonable(value.tolist())
+        return jsonable(value.tolist())
     if isinstance(value, Path):
         return str(value)
     return str(value)
@@ -258,7 +258,7 @@ def _dumps(obj: Any) -> bytes:
     try:
         return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
     except (TypeError, ValueError):
-        return json.dumps(_jsonable(obj), allow_nan=False, separators=(",", ":")).encode()
+        return json.dumps(jsonable(obj), allow_nan=False, separators=(",", ":")).encode()
 
 
 def _pose_dict(
@@ -483,7 +483,7 @@ class RunRecorder:
         self.messages_written = 0
 
         run_meta = {
-            str(k): v if isinstance(v, str) else json.dumps(_jsonable(v))
+            str(k): v if isinstance(v, str) else json.dumps(jsonable(v))
             for k, v in (metadata or {}).items()
         }
         run_meta.setdefault("arena", arena.name)

@@ -20,19 +20,25 @@ from imavctl import __version__
 from imavctl.agent.agent import Agent, AgentConfig
 from imavctl.agent.controller_profile import ControllerProfile
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
-from imavctl.analysis.metrics import SwarmMetrics
+from imavctl.analysis.metrics import (
+    FlightPhases,
+    SwarmMetrics,
+    airborne_mask,
+    tracking_sample,
+    unknown_pole_errors,
+)
 from imavctl.arena.model import Arena
 from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.dsl.taskgraph import TaskGraph
-from imavctl.messages import FlightMode, ModeCommand
+from imavctl.messages import AIRBORNE_MODES, FlightMode, ModeCommand
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
+from imavctl.record.recorder import jsonable
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
 from imavctl.sim.camera import CameraMode, GeometricMarkerSource, RenderedCamera
 from imavctl.sim.driver import SimDriver, sim_drone
 from imavctl.sim.world import World
 
 REPORT_SCHEMA_VERSION = 1
-AIRBORNE = (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING)
 
 
 @dataclass
@@ -49,7 +55,7 @@ class SimOptions:
     metrics_hz: float = 20.0
     timeout_s: float | None = None
     record_path: Path | None = None
-    record_hz: float = 10.0
+    record_hz: float = 10.0  # also the rate of the tracking samples (scored and recorded)
     mission_text: str | None = None
     # Step the physics of the ticks where nothing else happens in one call (same results; False:
     # one call a tick, the plain loop, kept to test that equivalence).
@@ -86,6 +92,11 @@ def run_simulation(
     options: SimOptions,
     progress: Callable[[float, float], None] | None = None,
 ) -> SimResult:
+    """Fly ``graph`` with ``options.drones`` agents in one process on a virtual clock.
+
+    ``progress(now_s, done)`` is called once a simulated second with the share of the mission's
+    tasks done (0..1, averaged over the drones; 1 when every drone finished).
+    """
     wall_start = time.perf_counter()
     n = options.drones
     world = World(arena, n, options.seed)
@@ -122,12 +133,12 @@ def run_simulation(
         )
     for fault in options.faults:
         if fault.kind == "blind":
-            cameras[fault.drone - 1].set_blind(fault.t0_s, fault.t1_s)
+            cameras[_index(fault)].set_blind(fault.t0_s, fault.t1_s)
         elif fault.kind == "battery":
-            world.set_battery_drain_factor(fault.drone - 1, fault.value)
+            world.set_battery_drain_factor(_index(fault), fault.value)
 
     launch_s = [i * options.stagger_s for i in range(n)]
-    silent_at = {f.drone - 1: f.t0_s for f in options.faults if f.kind == "silent"}
+    silent_at = {_index(f): f.t0_s for f in options.faults if f.kind == "silent"}
     link_faults = [f for f in options.faults if f.kind == "link"]
     silenced: set[int] = set()
     landed_after_silence: set[int] = set()
@@ -146,13 +157,11 @@ def run_simulation(
 
     tick = 0
     timed_out = False
+    stop_reason = ""
     # Ticks where nothing but physics happens can be batched only when no fault acts per tick.
     batch = options.batch_ticks and not link_faults and not silent_at
-    periods = (
-        [metrics_every]
-        + ([record_every] if recorder is not None else [])
-        + ([progress_every] if progress is not None else [])
-    )
+    periods = [metrics_every, record_every] + ([progress_every] if progress is not None else [])
+    phases = [FlightPhases(graph) for _ in range(n)]
     try:
         while True:
             ticks = (
@@ -165,7 +174,7 @@ def run_simulation(
             now = world.time_s
             network.now_s = now
             for fault in link_faults:
-                drivers[fault.drone - 1].set_link(not (fault.t0_s <= now < fault.t1_s))
+                drivers[_index(fault)].set_link(not (fault.t0_s <= now < fault.t1_s))
             for i, agent in enumerate(agents):
                 if now < launch_s[i]:
                     continue
@@ -189,14 +198,18 @@ def run_simulation(
                     agent.step(now)
             if tick % metrics_every == 0:
                 _sample_metrics(metrics, world, agents, now, silenced)
-            if recorder is not None and tick % record_every == 0:
-                _record(recorder, world, agents, now, record_state)
+            if tick % record_every == 0:
+                tracking = _sample_tracking(metrics, agents, now, silenced, launch_s, phases)
+                if recorder is not None:
+                    _record(recorder, world, agents, now, record_state, tracking)
             if progress is not None and tick % progress_every == 0:
-                progress(now, limit_s)
+                progress(now, _mission_progress(agents, world, silenced))
             if _all_done(agents, world, silenced):
+                stop_reason = "all landed"
                 break
             if now >= limit_s:
                 timed_out = options.duration_s is None
+                stop_reason = "timeout" if timed_out else "duration"
                 break
     finally:
         if recorder is not None:
@@ -209,6 +222,9 @@ def run_simulation(
     report = build_report(
         graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network
     )
+    report["stop_reason"] = stop_reason
+    if progress is not None:
+        progress(world.time_s, _mission_progress(agents, world, silenced))
     return SimResult(report, agents, world)
 
 
@@ -244,19 +260,18 @@ def _quiet_ticks(
     return k_max
 
 
+def _index(fault: Fault) -> int:
+    """0-based index of the drone a per-drone fault acts on (parse_fault sets it for these)."""
+    assert fault.drone is not None, fault.spec
+    return fault.drone - 1
+
+
 def _apply_network_faults(network: InProcessNetwork, faults: list[Fault]) -> None:
     """The senders' link qualities by the same rule as ``imavctl run`` (faults.agent_link_quality)."""
     quality = network.default_quality
     quality.loss, quality.latency_s, quality.jitter_s = agent_link_quality(faults, None)
     for drone in {f.drone for f in faults if f.kind == "loss" and f.drone is not None}:
         network.sender_quality[drone] = LinkQuality(*agent_link_quality(faults, drone))
-
-
-_AIRBORNE_SET = frozenset(AIRBORNE)
-
-
-def _airborne(world: World) -> np.ndarray:
-    return np.array([world.flight_mode(i) in _AIRBORNE_SET for i in range(world.n_drones)])
 
 
 def _sample_metrics(
@@ -272,13 +287,47 @@ def _sample_metrics(
         a.odometry.pose if a.odometry is not None and i not in silenced else None
         for i, a in enumerate(agents)
     ]
-    metrics.sample(now, truth, _airborne(world), localized, odometry)
+    metrics.sample(now, truth, airborne_mask(world), localized, odometry)
+
+
+def _sample_tracking(
+    metrics: SwarmMetrics,
+    agents: list[Agent],
+    now: float,
+    silenced: set[int],
+    launch_s: list[float],
+    phases: list[FlightPhases],
+) -> list[dict | None]:
+    """Each agent's tracking sample now (None: controller off, not launched or silenced); the
+    mission-phase ones are scored. The same list is what the recorder writes."""
+    samples: list[dict | None] = []
+    for i, agent in enumerate(agents):
+        sample = None
+        if i not in silenced and now >= launch_s[i]:
+            sample = tracking_sample(agent, phases[i])
+        if sample is not None:
+            metrics.add_tracking(i, sample)
+        samples.append(sample)
+    return samples
+
+
+def _mission_progress(agents: list[Agent], world: World, silenced: set[int]) -> float:
+    """Share of the tasks done, averaged over the drones (a finished or silenced and landed drone
+    counts as done; a laps task counts as one task)."""
+    total = 0.0
+    for i, agent in enumerate(agents):
+        out = agent.scheduler_output
+        if agent.finished or (i in silenced and world.flight_mode(i) not in AIRBORNE_MODES):
+            total += 1.0
+        elif out is not None:
+            total += out.task_index / max(1, len(agent.graph.tasks))
+    return total / max(1, len(agents))
 
 
 def _all_done(agents: list[Agent], world: World, silenced: set[int]) -> bool:
     for i, agent in enumerate(agents):
         if i in silenced:
-            if world.flight_mode(i) in AIRBORNE:
+            if world.flight_mode(i) in AIRBORNE_MODES:
                 return False
             continue
         if not agent.finished:
@@ -313,7 +362,14 @@ class _RecordState:
     map_s: dict[int, float] = field(default_factory=dict)
 
 
-def _record(recorder, world: World, agents: list[Agent], now: float, state: _RecordState) -> None:
+def _record(
+    recorder,
+    world: World,
+    agents: list[Agent],
+    now: float,
+    state: _RecordState,
+    tracking: list[dict | None],
+) -> None:
     for i, agent in enumerate(agents):
         if world.flight_mode(i) == FlightMode.LANDED and agent.odometry is None:
             continue
@@ -326,17 +382,8 @@ def _record(recorder, world: World, agents: list[Agent], now: float, state: _Rec
         if ref is not None:
             x, y, z = ref.position_ref
             recorder.pose(agent.drone_id, "reference", now, (x, y, z, ref.yaw_ref_rad, 0.0, 0.0))
-            recorder.tracking(
-                agent.drone_id,
-                now,
-                {
-                    "cross_track_error_m": ref.cross_track_error_m,
-                    "horizontal_error_m": ref.horizontal_error_m,
-                    "vertical_error_m": ref.vertical_error_m,
-                    "yaw_error_deg": math.degrees(ref.yaw_error_rad),
-                    "state": ref.state,
-                },
-            )
+        if tracking[i] is not None:
+            recorder.tracking(agent.drone_id, now, tracking[i])
         if (
             agent.trajectory is not None
             and state.trajectory.get(agent.drone_id) is not agent.trajectory
@@ -368,7 +415,7 @@ def build_report(
         entry["silenced"] = i in silenced
         entry["launch_time_s"] = i * options.stagger_s
         entry["battery_final_pct"] = world.battery_pct(i)
-        entry["unknown_poles"] = _pole_estimates(arena, agent)
+        entry["unknown_poles"] = unknown_pole_errors(arena, agent.obstacles)
         entry["events"] = [[round(t_s, 2), text] for t_s, text in agent.events[:300]]
         per_drone.append(entry)
     completion = [d["completion_time_s"] for d in per_drone if d["completion_time_s"] is not None]
@@ -386,42 +433,11 @@ def build_report(
         "wall_time_s": wall_s,
         "real_time_factor": sim_time / wall_s if wall_s > 0 else None,
         "timed_out": timed_out,
-        "all_missions_completed": all(
-            d["mission_completed"] for i, d in enumerate(per_drone) if i not in silenced
-        ),
+        "all_missions_completed": all(d["mission_completed"] for d in per_drone),
         "makespan_s": max(completion) if completion else None,
         **metrics.swarm_summary(),
         "pose_messages_sent": network.sent,
         "pose_messages_dropped": network.dropped,
         "per_drone": per_drone,
     }
-    return json_safe(report)
-
-
-def json_safe(value):
-    """Plain JSON types only: numpy scalars to Python, NaN/inf to None (JSON has neither)."""
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def _pole_estimates(arena: Arena, agent: Agent) -> list[dict]:
-    obstacles = agent.obstacles
-    found = {p.name: p for p in obstacles.poles} if obstacles is not None else {}
-    out = []
-    for pole in arena.poles:
-        if pole.known:
-            continue
-        est = found.get(pole.name)
-        entry = {"name": pole.name, "truth": list(pole.center), "estimate": None, "error_m": None}
-        if est is not None:
-            entry["estimate"] = [round(est.center_xy[0], 4), round(est.center_xy[1], 4)]
-            entry["error_m"] = math.dist(est.center_xy, pole.center)
-        out.append(entry)
-    return out
+    return jsonable(report)

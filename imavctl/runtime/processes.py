@@ -31,6 +31,7 @@ from imavctl.comms.zenoh_bus import (
     RejectCounter,
     check_swarm,
     drone_of_key,
+    free_port,
     key,
     open_session,
     subscribe_decoded,
@@ -41,12 +42,6 @@ READY_TIMEOUT_S = 60.0  # agents import numpy/opencv/casadi and build the roadma
 STOP_TIMEOUT_S = 5.0
 TERMINATE_GRACE_S = 5.0
 LAND_ALL_TIMEOUT_S = 30.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_port(host: str, port: int, timeout_s: float, alive: Any = None) -> bool:
@@ -562,9 +557,7 @@ class SwarmLauncher:
             "wall_time_s": wall,
             "real_time_factor": sim_time / wall if wall > 0 else None,
             "timed_out": self.timed_out,
-            "all_missions_completed": all(
-                d["mission_completed"] for d in per_drone if not d["silenced"]
-            ),
+            "all_missions_completed": all(d["mission_completed"] for d in per_drone),
             "makespan_s": max(completion) if completion else None,
             "collisions": world.get("collisions"),
             "drone_drone_collisions": world.get("drone_drone_collisions"),

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from imavctl.analysis.metrics import FlightPhases, tracking_sample, unknown_pole_errors
 from imavctl.comms import codec
 from imavctl.comms.codec import AgentStatusMessage, AgentSummaryMessage, OperatorCommand, WorldClock
 from imavctl.comms.zenoh_bus import (
@@ -116,6 +117,7 @@ class AgentProcess:
         self._launched = False
         self._events_sent = 0
         self._recorded_trajectory: Any = None
+        self._phases: FlightPhases | None = None  # this drone's flight phases (tracking errors)
         self.silent_from_s: float | None = None  # --fault silent:D@T for this drone
         self.silenced = False
 
@@ -202,7 +204,7 @@ class AgentProcess:
                 summary["messages_rejected"] = bus.rejected + driver.rejected + self.rejects.count
                 summary["launched"] = self._launched
                 summary["exit_reason"] = self.exit_reason
-                summary["unknown_poles"] = _pole_estimates(arena, agent)
+                summary["unknown_poles"] = unknown_pole_errors(arena, agent.obstacles)
                 try:
                     raw = codec.encode(AgentSummaryMessage(o.drone_id, os.getpid(), summary))
                 except codec.MessageError as err:  # never lose the whole summary to one field
@@ -270,13 +272,9 @@ class AgentProcess:
         if ref is not None:
             x, y, z = ref.position_ref
             extras["reference"] = [float(x), float(y), float(z), float(ref.yaw_ref_rad)]
-            extras["tracking"] = {
-                "cross_track_error_m": ref.cross_track_error_m,
-                "horizontal_error_m": ref.horizontal_error_m,
-                "vertical_error_m": ref.vertical_error_m,
-                "yaw_error_deg": math.degrees(ref.yaw_error_rad),
-                "state": str(ref.state),
-            }
+            if self._phases is None:
+                self._phases = FlightPhases(agent.graph)
+            extras["tracking"] = tracking_sample(agent, self._phases)
         trajectory = getattr(agent, "trajectory", None)
         if trajectory is not None and trajectory is not self._recorded_trajectory:
             self._recorded_trajectory = trajectory
@@ -358,16 +356,6 @@ class AgentProcess:
             else:
                 wait = MAX_SLEEP_S
             time.sleep(max(wait, 0.0005))
-
-
-def _pole_estimates(arena: Any, agent: Any) -> list[dict]:
-    """The same unknown-pole entries as sim's report (computed where the agent's map is)."""
-    try:
-        from imavctl.runtime.lockstep import _pole_estimates as estimates
-
-        return estimates(arena, agent)
-    except Exception:
-        return []
 
 
 def run_agent_process(options: AgentProcessOptions) -> int:

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from imavctl.analysis.metrics import SwarmMetrics, airborne_mask
 from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl, WorldReportMessage
 from imavctl.comms.zenoh_bus import (
@@ -39,6 +40,7 @@ from imavctl.comms.zenoh_bus import (
     subscribe_decoded,
 )
 from imavctl.geometry import wrap_angle
+from imavctl.messages import AIRBORNE_MODES as AIRBORNE
 from imavctl.messages import FlightMode, ModeCommand, PoseShare
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.runtime.faults import WORLD_FAULTS, parse_faults
@@ -54,7 +56,6 @@ RECORD_HZ = 10.0
 MAX_CATCH_UP_S = 0.25  # behind by more than this: skip ahead (counted in the report)
 AGENT_SILENT_HOVER_S = LINK_LOSS_FAILSAFE.hover_after_s  # the platform's link-loss failsafe
 TRUTH_HISTORY_S = 2.0  # shared poses older than this are not scored
-AIRBORNE = (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING, FlightMode.LANDING)
 
 
 class WorldServer:
@@ -74,7 +75,6 @@ class WorldServer:
         camera_mode: str = "geometric",
         faults: list | None = None,
     ):
-        from imavctl.analysis.metrics import SwarmMetrics
         from imavctl.sim.driver import sim_drone
         from imavctl.sim.world import World
 
@@ -115,8 +115,6 @@ class WorldServer:
         )
         self.localized_since: list[float | None] = [None] * n_drones
         self._scored_seq: list[int] = [-1] * n_drones
-        self._loc = [[0.0, 0.0, 0, 0.0] for _ in range(n_drones)]  # sum err², sum yaw err², n, max
-        self._odo = [[0.0, 0] for _ in range(n_drones)]  # sum err², n (5 Hz status samples)
         self.running = False
         self.stopping = False
         self.t0_mono: float | None = None
@@ -213,6 +211,8 @@ class WorldServer:
                 status = dict(message.status)
                 extras = status.pop("record", None) or {}
                 self._score_odometry(i, status, extras)
+                if isinstance(extras.get("tracking"), dict):
+                    self.metrics.add_tracking(i, extras["tracking"])  # what is recorded below
                 if (
                     self.localized_since[i] is None
                     and status.get("localization_sigma_m") is not None
@@ -280,12 +280,9 @@ class WorldServer:
             self._next_record_s += 1.0 / RECORD_HZ
             self._record(now)
 
-    def _airborne(self) -> np.ndarray:
-        return np.array([self.world.flight_mode(i) in AIRBORNE for i in range(self.n)])
-
     def _sample_metrics(self, now: float) -> None:
         """Truth metrics as in sim; estimate errors scored separately (see ``_score_estimates``)."""
-        airborne = self._airborne()
+        airborne = airborne_mask(self.world)
         self.metrics.sample(
             now, self.world.truth_array(), airborne, [None] * self.n, [None] * self.n
         )
@@ -315,11 +312,7 @@ class WorldServer:
             self._scored_seq[i] = pose.seq
             err = math.dist((pose.x, pose.y, pose.z), truth[i, :3])
             yaw_err = wrap_angle(pose.yaw_rad - float(truth[i, 3]))
-            acc = self._loc[i]
-            acc[0] += err * err
-            acc[1] += yaw_err * yaw_err
-            acc[2] += 1
-            acc[3] = max(acc[3], err)
+            self.metrics.add_localization(i, err, yaw_err)
 
     def _score_odometry(self, i: int, status: dict, extras: dict) -> None:
         """The agent's odometry (5 Hz, in its status) against the truth at the status time."""
@@ -332,9 +325,7 @@ class WorldServer:
         truth = self._truth_at(float(t_s))
         if truth is None:
             return
-        err = math.dist([float(v) for v in pose[:3]], truth[i, :3])
-        self._odo[i][0] += err * err
-        self._odo[i][1] += 1
+        self.metrics.add_odometry(i, math.dist([float(v) for v in pose[:3]], truth[i, :3]))
 
     def _record_extras(self, drone_id: int, t_s: float, extras: dict) -> None:
         try:
@@ -355,18 +346,6 @@ class WorldServer:
                 )
         except (TypeError, ValueError, IndexError) as exc:  # a bad record must not stop the world
             self.rejects.reject(f"drone {drone_id} status", f"unrecordable status extras: {exc}")
-
-    def _localization_stats(self, i: int) -> dict:
-        sq, yaw_sq, n, worst = self._loc[i]
-        return {
-            "localization_rms_m": math.sqrt(sq / n) if n else None,
-            "localization_max_m": worst if n else None,
-            "localization_yaw_rms_deg": math.degrees(math.sqrt(yaw_sq / n)) if n else None,
-            "localization_samples": n,
-            "odometry_rms_m": math.sqrt(self._odo[i][0] / self._odo[i][1])
-            if self._odo[i][1]
-            else None,
-        }
 
     def _record(self, now: float) -> None:
         with self._lock:
@@ -431,7 +410,6 @@ class WorldServer:
         per_drone = []
         for i in range(self.n):
             entry = dict(m.per_drone(i))
-            entry.update(self._localization_stats(i))
             entry["id"] = i + 1
             entry["collisions"] = m.collisions_of(i)
             entry["battery_final_pct"] = float(self.world.battery_pct(i))

@@ -1,0 +1,101 @@
+"""Usage errors and conflicts of the CLI: refused before anything runs, exit 2, no traceback."""
+
+import pytest
+from typer.testing import CliRunner
+
+from imavctl import __version__
+from imavctl.cli.main import app
+
+runner = CliRunner()
+
+
+@pytest.fixture
+def no_simulation(monkeypatch):
+    """Fail the test if a simulation starts: these errors must be found before."""
+
+    def refuse(*_args, **_kwargs):
+        raise AssertionError("the simulation started")
+
+    monkeypatch.setattr("imavctl.runtime.lockstep.run_simulation", refuse)
+    monkeypatch.setattr("imavctl.jit.prepare_kernels", refuse)
+
+
+def _usage_error(result, needle):
+    assert result.exit_code == 2, result.output
+    assert needle in result.output
+    assert "Traceback" not in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_a_negative_seed_is_a_usage_error_and_leaves_no_run_folder(
+    root, tmp_path, command, no_simulation
+):
+    out = tmp_path / "run"
+    result = runner.invoke(
+        app, [command, str(root / "examples" / "short.imav"), "--seed", "-1", "--out", str(out)]
+    )
+    _usage_error(result, "--seed")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["sim", "run"])
+def test_out_naming_an_existing_file_is_a_usage_error(root, tmp_path, command, no_simulation):
+    existing = tmp_path / "notes.txt"
+    existing.write_text("keep me\n")
+    result = runner.invoke(
+        app, [command, str(root / "examples" / "short.imav"), "--out", str(existing)]
+    )
+    _usage_error(result, "is not a directory")
+    assert existing.read_text() == "keep me\n"
+
+
+def test_no_record_with_report_is_refused_before_the_simulation(root, tmp_path, no_simulation):
+    out = tmp_path / "run"
+    result = runner.invoke(
+        app,
+        [
+            "sim",
+            str(root / "examples" / "short.imav"),
+            "--no-record",
+            "--report",
+            "--out",
+            str(out),
+        ],
+    )
+    _usage_error(result, "--no-record and --report conflict")
+    assert "interrupted" not in result.output
+    assert not out.exists()
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0
+    assert result.output.strip() == f"imavctl {__version__}"
+
+
+def test_help_at_80_columns_is_wrapped_not_cut():
+    result = runner.invoke(app, ["sim", "--help"], env={"COLUMNS": "80"}, terminal_width=80)
+    assert result.exit_code == 0
+    lines = result.output.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    text = " ".join(result.output.split())
+    assert "…" not in text
+    assert "runs/<mission>-s<seed>-n<drones>-<time>" in text
+    assert "loss:P[@D]" in text  # brackets printed as written, not eaten as markup
+
+
+def test_an_arena_given_as_controller_profile_says_so_in_one_line(root, no_simulation):
+    result = runner.invoke(
+        app,
+        [
+            "sim",
+            str(root / "examples" / "short.imav"),
+            "--controller",
+            str(root / "arenas" / "imav2013.toml"),
+        ],
+    )
+    assert result.exit_code == 1, result.output
+    assert "this is an arena file, not a controller profile" in result.output
+    assert "unknown key" not in result.output
+    assert len([line for line in result.output.splitlines() if "error" in line]) == 1
