@@ -99,3 +99,39 @@ def test_an_arena_given_as_controller_profile_says_so_in_one_line(root, no_simul
     assert "this is an arena file, not a controller profile" in result.output
     assert "unknown key" not in result.output
     assert len([line for line in result.output.splitlines() if "error" in line]) == 1
+
+
+@pytest.mark.process
+def test_an_agent_started_by_hand_says_what_it_waits_for(root):
+    import subprocess
+    import sys
+
+    from imavctl.comms.zenoh_bus import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there: the agent waits
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "imavctl.cli.main",
+            "agent",
+            "--id",
+            "2",
+            "--mission",
+            "examples/short.imav",
+            "--connect",
+            endpoint,
+        ],
+        cwd=root,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()  # printed before the agent opens its session
+        assert f"agent 2: connecting to {endpoint}; waiting for the world clock" in line
+        assert "imav/swarm/world/clock" in line and "--external 2" in line
+    finally:
+        proc.kill()
+        proc.wait(timeout=60)

@@ -140,6 +140,7 @@ def test_world_server_applies_link_blind_and_battery_faults():
     assert drain[0] == pytest.approx(4.0 * drain[1], rel=0.05)
 
 
+@pytest.mark.process
 def test_run_with_faults_end_to_end(tmp_path: Path, root: Path):
     out = tmp_path / "run"
     cmd = [
@@ -167,7 +168,9 @@ def test_run_with_faults_end_to_end(tmp_path: Path, root: Path):
         "battery:1x3",
     ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=180)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr
     report = json.loads(proc.stdout)
     assert report["faults"] == ["silent:2@6", "loss:0.5@1", "battery:1x3"]
     assert report["world"]["faults"] == ["battery:1x3"]
@@ -183,6 +186,7 @@ def test_run_with_faults_end_to_end(tmp_path: Path, root: Path):
     assert 100.0 - one["battery_final_pct"] > 2.0 * (100.0 - two["battery_final_pct"])
 
 
+@pytest.mark.process
 def test_run_rejects_a_bad_fault_before_starting(root: Path):
     cmd = [
         sys.executable,
@@ -201,6 +205,7 @@ def test_run_rejects_a_bad_fault_before_starting(root: Path):
     assert "drone 5 does not exist" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.process
 def test_run_with_the_camera_in_the_loop(tmp_path: Path, root: Path):
     # frames rendered by the world, sent as JPEG over Zenoh, detected by the agent's ArUco detector
     cmd = [
@@ -222,7 +227,9 @@ def test_run_with_the_camera_in_the_loop(tmp_path: Path, root: Path):
         "render",
     ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=180)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr
     report = json.loads(proc.stdout)
     assert report["camera"] == "render" and report["world"]["camera"] == "render"
     (one,) = report["per_drone"]
@@ -231,6 +238,7 @@ def test_run_with_the_camera_in_the_loop(tmp_path: Path, root: Path):
     assert one["localization_rms_m"] is not None and one["localization_rms_m"] < 0.3
 
 
+@pytest.mark.process
 def test_run_flies_the_given_controller_profile_and_rejects_a_bad_one(tmp_path: Path, root: Path):
     text = (root / "imavctl" / "profiles" / "default_controller.toml").read_text()
     good = tmp_path / "tuned.toml"
@@ -254,7 +262,9 @@ def test_run_flies_the_given_controller_profile_and_rejects_a_bad_one(tmp_path: 
         str(good),
     ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr
     assert json.loads(proc.stdout)["per_drone"][0]["controller_profile"] == "tuned-for-test"
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("[saturations]", "[saturations]\nmax_warp = 9"))

@@ -47,8 +47,9 @@ def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
     for t in threads:
         t.start()
     try:
-        # wait until all three are airborne and past take-off (their status lines say so)
-        end = time.monotonic() + 60.0
+        # wait until all three are airborne and past take-off (their status lines say so);
+        # deadlines here only catch a hang, a loaded machine may take minutes
+        end = time.monotonic() + 300.0
         while time.monotonic() < end:
             latest = {}
             for line in list(lines):
@@ -61,19 +62,23 @@ def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
         else:
             raise AssertionError("drones never airborne:\n" + "".join(lines[-10:]))
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=60)
+        proc.wait(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
     for t in threads:
         t.join(timeout=5)
-    assert proc.returncode == 0, "".join(lines[-20:])
+    # landed on request before completing: a clean stop, but the verdict fails the run
+    assert proc.returncode == 1, "".join(lines[-20:])
     report = json.loads(stdout[0])
     assert report["stop_reason"] == "landed on operator request", report["stop_reason"]
+    assert report["passed"] is False
+    assert "(landed on operator request)" in report["verdict"], report["verdict"]
     assert any("landing every drone" in line for line in lines)
     for d in report["per_drone"]:
         assert d["final_flight_mode"] == "landed", d
         assert d["summary_received"] and not d["mission_completed"]
+        assert d["completion_time_s"] is None  # no completion time for a mission not completed
         assert d["collisions"] == 0
     assert report["sim_time_s"] < 60.0  # landed, not stopped by --duration
     run = read_run(out / "run.mcap")
@@ -123,15 +128,15 @@ def test_children_leave_when_the_launcher_is_killed(tmp_path: Path, root: Path):
     ]
     proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        end = time.monotonic() + 30.0
+        end = time.monotonic() + 300.0  # only catches a hang: imports and kernels load slowly
         while time.monotonic() < end and len(_children_of_launcher(proc.pid)) < 3:
             time.sleep(0.2)
         children = _children_of_launcher(proc.pid)
         assert len(children) == 3, children  # the world and two agents
         time.sleep(1.0)
         proc.kill()  # SIGKILL: no atexit, no cleanup in the launcher
-        proc.wait(timeout=10)
-        end = time.monotonic() + 10.0
+        proc.wait(timeout=60)
+        end = time.monotonic() + 120.0  # each child notices within a poll; generous under load
         while time.monotonic() < end and any(alive(pid) for pid in children):
             time.sleep(0.1)
         assert not [pid for pid in children if alive(pid)], "children outlived their launcher"

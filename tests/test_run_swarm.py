@@ -31,7 +31,9 @@ def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, ro
         str(out),
     ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr
     report = json.loads(proc.stdout)
     assert report["runtime"] == "run" and report["transport"] == "zenoh"
     assert report["world_endpoint"].startswith("tcp/127.0.0.1:")
@@ -87,6 +89,8 @@ def test_plain_output_ends_with_table_1(tmp_path: Path, root: Path):
         "--no-record",
     ]
     proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr
     assert "Flight performance" in proc.stdout and "drone2" in proc.stdout
     assert "collisions 0" in proc.stdout

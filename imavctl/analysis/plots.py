@@ -310,7 +310,6 @@ def plot_overview(run: RunData, stem: Path, estimates_of: int | None = None) -> 
             series.x,
             series.y,
             linewidth=width,
-            alpha=0.9,
             zorder=2 + k,
             label=f"drone{drone_id}",
             solid_capstyle="round",

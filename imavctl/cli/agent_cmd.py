@@ -120,6 +120,16 @@ def _agent(
         seed=seed,
         controller=controller,
     )
+    if parent_pid is None:  # started by hand: say what it waits for (run's agents stay quiet)
+        from imavctl.cli.common import stderr
+
+        stderr.print(
+            f"agent {drone_id}: connecting to {', '.join(options.connect)}; waiting for the world "
+            f"clock on imav/{swarm}/world/clock (the world of `imavctl run ... --external "
+            f"{drone_id}`); the mission starts when the world starts its clock",
+            markup=False,
+            highlight=False,
+        )
     code = run_agent_process(options)
     if code:
         raise typer.Exit(code)
