@@ -35,7 +35,25 @@ _PROCESS_FILES = {
     "test_zenoh_driver.py",
     "test_benchmarks_smoke.py",
 }
-_SLOW_FILES = {"test_swarm.py", "test_benchmarks_smoke.py"}
+_SLOW_FILES = {
+    "test_swarm.py",
+    "test_benchmarks_smoke.py",
+    "test_tuning_cli.py",  # casadi solves and short simulations
+    "test_tuning_problem.py",
+    "test_dsl_properties.py",  # hypothesis over whole programs
+    "test_report_plots.py",  # renders every figure
+}
+# Single tests of several seconds each (measured on a 2-core machine), by file::name prefix.
+_SLOW_TESTS = (
+    "test_sim_dynamics.py::test_kernel_matches_the_numpy_reference_through_every_mode",
+    "test_sim_dynamics.py::test_step_equals_the_previous_implementation_through_every_mode",
+    "test_marker_sensor.py::test_kernel_visibility_equals_the_reference",
+    "test_marker_sensor_kernel.py::test_kernel_equals_reference_when_aimed_at_markers",
+    "test_localization_kernels.py::test_kernels_equal_the_numpy_reference_on_a_flown_lap",
+    "test_trajectory_planner_kernels.py::test_path_check_kernel_distance_and_cover",
+    "test_geometry.py::test_compiled_compose_inverse_and_jacobians_equal_the_python_functions",
+    "test_codec.py::test_every_message_round_trips_exactly",
+)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -43,5 +61,5 @@ def pytest_collection_modifyitems(config, items):
         name = item.path.name
         if name in _PROCESS_FILES:
             item.add_marker(pytest.mark.process)
-        if name in _SLOW_FILES:
+        if name in _SLOW_FILES or f"{name}::{item.name}".startswith(_SLOW_TESTS):
             item.add_marker(pytest.mark.slow)

@@ -135,3 +135,12 @@ def test_an_agent_started_by_hand_says_what_it_waits_for(root):
     finally:
         proc.kill()
         proc.wait(timeout=60)
+
+
+def test_the_readme_test_command_is_what_ci_runs(root):
+    readme = (root / "README.md").read_text()
+    after = readme.split("this is exactly what `.ci/run` runs", 1)[1]
+    command = after.split("```bash\n", 1)[1].split("\n", 1)[0]
+    assert command.startswith("rm -rf .venv && python3 -m venv .venv")  # a fresh install
+    ci = (root / ".ci" / "run").read_text().splitlines()
+    assert command in ci

@@ -520,7 +520,7 @@ def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     fields = (("x", "X [m]"), ("y", "Y [m]"), ("z", "Z [m]"), ("yaw", "yaw [deg]"))
     for ax, (name, ylabel) in zip(axes, fields):
 
-        def series(s: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
+        def series(s: PoseSeries, name: str = name) -> tuple[np.ndarray, np.ndarray]:
             if name == "yaw":
                 return _break_wraps(s.t_s, np.degrees(s.yaw))
             return s.t_s, getattr(s, name)

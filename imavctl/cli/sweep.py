@@ -44,8 +44,8 @@ def sweep(
 @cli_errors
 def _sweep(mission, drones, seeds, jobs, arena, stagger, max_waiting, out, json_out):
     from imavctl.analysis.sweep import parse_range, summarize, write_outputs
-    from imavctl.runtime.sweep import run_sweep
     from imavctl.dsl.compiler import load_mission
+    from imavctl.runtime.sweep import run_sweep
 
     counts = parse_range(drones)
     _, arena_model = load_mission(mission, arena)  # fail fast on a bad mission, before forking
