@@ -26,8 +26,12 @@ def test_bench_pads_for_30_drones_are_apart_and_free():
 
 
 def test_sim_child_reports_rates_and_memory():
+    from imavctl.jit import warm_up
+
+    warm_up()  # compile (or load) the kernels here, so the child loads them from the cache
+    # the child's limit only catches a hang: a cold, loaded CI machine is slow, never stuck
     r = bench_sim.run_child(
-        {"drones": 2, "duration_s": 0.5, "core": bench_sim.default_core()}, timeout_s=120
+        {"drones": 2, "duration_s": 0.5, "core": bench_sim.default_core()}, timeout_s=900
     )
     assert "error" not in r, r.get("error")
     assert r["drones"] == 2 and abs(r["sim_time_s"] - 0.5) < 0.01

@@ -400,7 +400,12 @@ def unknown_pole_errors(arena: Arena, obstacles: Any) -> list[dict]:
         if pole.known:
             continue
         est = found.get(pole.name)
-        entry = {"name": pole.name, "truth": list(pole.center), "estimate": None, "error_m": None}
+        entry: dict[str, Any] = {
+            "name": pole.name,
+            "truth": list(pole.center),
+            "estimate": None,
+            "error_m": None,
+        }
         if est is not None:
             entry["estimate"] = [round(est.center_xy[0], 4), round(est.center_xy[1], 4)]
             entry["error_m"] = math.dist(est.center_xy, pole.center)
