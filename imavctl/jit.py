@@ -111,6 +111,7 @@ _KERNEL_MODULES: list[str] = [
     "imavctl.agent.trajectory_planner",
     "imavctl.planning.costs",
     "imavctl.planning.search",
+    "imavctl.planning.visibility",
     "imavctl.sim.dynamics",
     "imavctl.sim.marker_sensor",
     "imavctl.analysis.metrics",

@@ -1,6 +1,6 @@
 """Textbook marker visibility and measurement (an oracle for tests, never production).
 
-Written from the geometric sensor's rules (imavctl/sim/marker_sensor.py docstring), marker by
+Written from the geometric sensor's rules (imavctl/planning/visibility.py docstring), marker by
 marker with 4x4 homogeneous transforms, not from its kernel:
 - the camera pose is T_world_body T_body_camera; corners go to the camera frame by its inverse
   and through the pinhole u = fx x / z + cx, v = fy y / z + cy;
