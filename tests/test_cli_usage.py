@@ -83,6 +83,10 @@ def test_help_at_80_columns_is_wrapped_not_cut():
     assert "…" not in text
     assert "runs/<mission>-s<seed>-n<drones>-<time>" in text
     assert "loss:P[@D]" in text  # brackets printed as written, not eaten as markup
+    top = runner.invoke(app, ["--help"], env={"COLUMNS": "80"}, terminal_width=80)
+    commands = top.output.split("Commands:", 1)[1]
+    assert top.exit_code == 0 and "..." not in commands and "…" not in commands
+    assert max(len(line) for line in top.output.splitlines()) <= 80
 
 
 def test_an_arena_given_as_controller_profile_says_so_in_one_line(root, no_simulation):

@@ -16,31 +16,35 @@ app = typer.Typer(
 # Each command module registers itself here (one line each; keep the order of the README).
 from imavctl.cli import validate as _validate  # noqa: E402
 
-app.command("validate")(_validate.validate)
+app.command("validate", short_help="Check a mission against its arena.")(_validate.validate)
 from imavctl.cli import sim as _sim_cmd  # noqa: E402
 
-app.command("sim")(_sim_cmd.sim)
+app.command("sim", short_help="Fly a mission in the simulator (faster than real time).")(
+    _sim_cmd.sim
+)
 from imavctl.cli import plan as _plan_cmd  # noqa: E402
 
-app.command("plan")(_plan_cmd.plan)
+app.command("plan", short_help="Plan one path on the ground-truth arena.")(_plan_cmd.plan)
 from imavctl.cli import run as _run_cmd  # noqa: E402
 
-app.command("run")(_run_cmd.run)
+app.command("run", short_help="Fly a mission on the wall clock, one process per agent.")(
+    _run_cmd.run
+)
 from imavctl.cli import agent_cmd as _agent_cmd  # noqa: E402
 
-app.command("agent")(_agent_cmd.agent)
+app.command("agent", short_help="Run one agent (for agents on other machines).")(_agent_cmd.agent)
 from imavctl.cli.report import report_command  # noqa: E402
 
-app.command("report")(report_command)
+app.command("report", short_help="Plots and Table 1 of a run directory.")(report_command)
 from imavctl.cli import sweep as _sweep_cmd  # noqa: E402
 
-app.command("sweep")(_sweep_cmd.sweep)
+app.command("sweep", short_help="How many drones fit? The swarm-size study.")(_sweep_cmd.sweep)
 from imavctl.cli.log import log_app  # noqa: E402
 
-app.add_typer(log_app, name="log")
+app.add_typer(log_app, name="log", short_help="Inspect and convert run logs (run.mcap).")
 from imavctl.cli.tune import tune_command as _tune_command  # noqa: E402
 
-app.command("tune")(_tune_command)
+app.command("tune", short_help="Tune the controller profile (casadi).")(_tune_command)
 
 
 def _print_version(value: bool) -> None:
