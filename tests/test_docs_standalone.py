@@ -170,16 +170,10 @@ PENDING = {
     "imavctl/platform/camera.py",
     "imavctl/runtime/zenoh_driver.py",
     "imavctl/runtime/world_server.py",
-    "imavctl/sim/README.md",
-    "imavctl/sim/config.py",
-    "imavctl/sim/dynamics.py",
-    "imavctl/sim/marker_sensor.py",
-    "imavctl/sim/sensors.py",
     "missions/imav2013.imav",
     "tests/test_arena.py",
     "tests/test_dsl_compiler.py",
     "tests/test_mission_scheduler.py",
-    "tests/test_sim_dynamics.py",
 }
 
 

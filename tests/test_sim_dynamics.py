@@ -1,4 +1,4 @@
-"""Simulator dynamics vs the analytic responses of the identified model (ref 6.2) and the modes (8.1)."""
+"""Simulator dynamics vs the analytic responses of the identified model [ref §5.1] and the modes [ref §4.8]."""
 
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ visible when:
 - the camera-to-centre range is within [min_range_m, max_range_m] (0.5-5.5 m: the reference's
   0.8-5.5 m comment for a 0.253 m marker, with a closer near limit the image-size rule enforces anyway);
 - the marker faces the camera within ``max_facing_deg`` (70 deg: beyond it ArUco rarely decodes);
-- its image perimeter is within the real detector's 0.045-0.5 "size" (ref 2.2: ArUco 1.x counts
+- its image perimeter is within the real detector's 0.045-0.5 "size" ([ref §4.7]: ArUco 1.x counts
   perimeter >= 4 * 0.045 * max(width, height) px, i.e. sides of ~29-320 px on 640 px);
 - the ray camera -> marker centre is not blocked by a pole (circle), a solid part of a wall (a
   window is an opening between its bottom and top heights) or an extra occluder (e.g. a drone).
@@ -44,19 +44,19 @@ class VisibilityLimits(StrictModel):
     """The detector's geometric limits (the simulator's sensor config extends it)."""
 
     min_range_m: FiniteFloat = Field(
-        default=0.5, gt=0.0, description="ref 8.2 says 0.8; image-size rule binds"
+        default=0.5, gt=0.0, description="[ref §4.9] says 0.8; image-size rule binds"
     )
     max_range_m: FiniteFloat = Field(
-        default=5.5, gt=0.0, description="ref 8.2 comment: 5.5 m for 0.253 m"
+        default=5.5, gt=0.0, description="[ref §4.9] comment: 5.5 m for 0.253 m"
     )
     max_facing_deg: FiniteFloat = Field(
         default=70.0, gt=0.0, le=90.0, description="decode limit (our choice)"
     )
     min_size_ratio: FiniteFloat = Field(
-        default=0.045, gt=0.0, description="ref 2.2 detector min size"
+        default=0.045, gt=0.0, description="[ref §4.7] detector min size"
     )
     max_size_ratio: FiniteFloat = Field(
-        default=0.5, gt=0.0, description="ref 2.2 detector max size"
+        default=0.5, gt=0.0, description="[ref §4.7] detector max size"
     )
     edge_margin_px: FiniteFloat = Field(
         default=2.0, ge=0.0, description="corners this far inside the image"

@@ -1,7 +1,7 @@
 """Simulator configuration: the identified AR Drone 2.0 model, driver limits, sensor noise, rates.
 
-Every default is documented with its origin. "ref 6.2" etc. are sections of
-shared/reference/original_code_facts.md (the original cvg_quadrotor_swarm code); "chosen" marks
+Every default is documented with its origin: "[ref §N.M]" is a section of docs/reference.md
+(the original cvg_quadrotor_swarm code and the AR Drone's figures, with sources); "chosen" marks
 values the original did not have (its simulator had no noise, no drift, no battery model).
 """
 
@@ -16,10 +16,10 @@ from imavctl.platform.ardrone import DriverLimits, VehicleModel
 
 
 class SensorNoise(StrictModel):
-    """Navdata noise (chosen: the original simulator had none, ref 8.1). Standard deviations."""
+    """Navdata noise (chosen: the original simulator had none, [ref §4.8]). Standard deviations."""
 
     attitude_std_rad: FiniteFloat = Field(
-        0.005, ge=0, description="chosen ~0.3 deg, the EKF's 0.333 deg (ref 6.3)"
+        0.005, ge=0, description="chosen ~0.3 deg, the EKF's 0.333 deg [ref §4.4]"
     )
     yaw_std_rad: FiniteFloat = Field(
         0.01, ge=0, description="chosen ~0.6 deg white noise on the magnetometer yaw"
@@ -51,13 +51,13 @@ class SensorNoise(StrictModel):
 class SimConfig(StrictModel):
     """Rates, flight-mode profile, hover drift (plus the vehicle, limits and noise models)."""
 
-    physics_hz: FiniteFloat = Field(200.0, gt=0, description="ref 8.1: 200 Hz")
+    physics_hz: FiniteFloat = Field(200.0, gt=0, description="200 Hz [ref §4.8]")
     navdata_hz: FiniteFloat = Field(
-        30.0, gt=0, description="DESIGN rates: 30 Hz (the AR Drone sends 15-200 Hz)"
+        30.0, gt=0, description="30 Hz (the AR Drone sends 15-200 Hz) [ref §2.2]"
     )
-    takeoff_height_m: FiniteFloat = Field(0.7, gt=0, description="ref 8.1: linear climb to 0.7 m")
-    takeoff_duration_s: FiniteFloat = Field(3.0, gt=0, description="ref 8.1: in 3.0 s")
-    landing_speed_mps: FiniteFloat = Field(0.5, gt=0, description="ref 8.1: descends at 0.5 m/s")
+    takeoff_height_m: FiniteFloat = Field(0.7, gt=0, description="linear climb to 0.7 m [ref §4.8]")
+    takeoff_duration_s: FiniteFloat = Field(3.0, gt=0, description="in 3.0 s [ref §4.8]")
+    landing_speed_mps: FiniteFloat = Field(0.5, gt=0, description="descends at 0.5 m/s [ref §4.8]")
     hover_brake_time_s: FiniteFloat = Field(
         0.5,
         gt=0,

@@ -1,6 +1,6 @@
 """Quadrotor dynamics of every drone, stepped together as one (N, 12) array, plus the flight modes.
 
-The model is the identified AR Drone 2.0 model of the original (ref 6.2), in our FLU/world frame:
+The model is the identified AR Drone 2.0 model of the original [ref §5.1], in our FLU/world frame:
 pitch and roll follow first-order lags, yaw rate and vertical speed second-order responses (all
 linear, integrated exactly with a zero-order hold, so step responses match the analytic ones at any
 dt), and the horizontal speed obeys ``a = ktr (g R(yaw) [sin(pitch), -sin(roll)] - ki (|v|+ci) v)``.
@@ -9,7 +9,7 @@ Sign check (FLU, R = Rz Ry Rx): the thrust axis is R e_z; Ry(pitch) e_z = (sin(p
 so pitch > 0 (nose down) pushes forward; Rx(roll) e_z = (0, -sin(roll), cos(roll)), so roll > 0
 (right side down) pushes to -y body (right). The body vector is rotated into the world by Rz(yaw).
 
-Flight modes (ref 8.1, with our additions marked):
+Flight modes (with our additions marked; [ref §4.8]):
 - LANDED: frozen on the floor (z 0, no attitude, no speed).
 - TAKING_OFF: linear climb to takeoff_height_m in takeoff_duration_s, then HOVERING (FLYING if MOVE
   arrived meanwhile; HOVER cancels that).
@@ -400,7 +400,7 @@ class FleetDynamics:
         self._ref_fly[i] = _references(self._gains, cmd)
 
     def apply_mode(self, i: int, cmd: ModeCommand) -> FlightMode:
-        """Apply a mode command (transitions of ref 8.1); returns the resulting mode."""
+        """Apply a mode command (transitions of [ref §4.8]); returns the resulting mode."""
         mode = self.modes[i]
         new = mode
         if cmd is ModeCommand.EMERGENCY:

@@ -1,4 +1,4 @@
-"""Navdata of one drone from its ground truth plus noise (the original simulator had none, ref 8.1).
+"""Navdata of one drone from its ground truth plus noise (the original simulator had none, [ref §4.8]).
 
 Each sensor draws from its own Generator, spawned from the drone's SeedSequence in a fixed order
 (constants, attitude, magnetometer yaw, ultrasonic, optical flow), so changing one sensor's use of
