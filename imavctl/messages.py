@@ -64,7 +64,7 @@ def message(cls: type[_T]) -> type[_T]:
 
 
 class FlightMode(str, Enum):
-    """The AR Drone's own flight modes (reference Sec. 8.1)."""
+    """The AR Drone's own flight modes [ref §4.8]."""
 
     LANDED = "landed"
     TAKING_OFF = "taking_off"

@@ -2,7 +2,7 @@
 
 Both the simulator (which flies this model) and the agent's odometry EKF (which predicts with it)
 use these; they describe the vehicle, so they live with the platform, not in the simulator.
-"ref 6.2" etc. are sections of shared/reference/original_code_facts.md.
+"[ref §N.M]" is a section of docs/reference.md (the figures and where they come from).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from imavctl.config import FiniteFloat, StrictModel
 
 
 class VehicleModel(StrictModel):
-    """Identified AR Drone 2.0 response to normalized commands (ref 6.2; same model as the EKF).
+    """Identified AR Drone 2.0 response to normalized commands (same model as the EKF; [ref §5.1]).
 
     pitch/roll: first order ``tilt' = (K*u - tilt) * pole`` with K = input gain x identified gain.
     yaw rate and vertical speed: second order ``y'' + a1 y' + a0 y = a0 K u``.
@@ -23,37 +23,41 @@ class VehicleModel(StrictModel):
     """
 
     pitch_pole_per_s: FiniteFloat = Field(
-        24.607, gt=0, description="ref 6.2: pitch pole (tau 0.040639 s)"
+        24.607, gt=0, description="pitch pole (tau 0.040639 s) [ref §5.1]"
     )
     roll_pole_per_s: FiniteFloat = Field(
-        15.317, gt=0, description="ref 6.2: roll pole (tau 0.065288 s)"
+        15.317, gt=0, description="roll pole (tau 0.065288 s) [ref §5.1]"
     )
     tilt_input_gain_deg: FiniteFloat = Field(
-        10.0, gt=0, description="ref 6.1: 10 deg per unit pitch/roll"
+        10.0, gt=0, description="10 deg per unit pitch/roll [ref §5.1]"
     )
     pitch_gain: FiniteFloat = Field(
-        2.3663, gt=0, description="ref 6.2: identified pitch gain (1 cmd = 23.7 deg)"
+        2.3663, gt=0, description="identified pitch gain (1 cmd = 23.7 deg) [ref §5.1]"
     )
     roll_gain: FiniteFloat = Field(
-        2.5185, gt=0, description="ref 6.2: identified roll gain (1 cmd = 25.2 deg)"
+        2.5185, gt=0, description="identified roll gain (1 cmd = 25.2 deg) [ref §5.1]"
     )
     yaw_rate_input_gain_degps: FiniteFloat = Field(
-        100.0, gt=0, description="ref 6.1: 100 deg/s per unit"
+        100.0, gt=0, description="100 deg/s per unit [ref §5.1]"
     )
     yaw_rate_gain: FiniteFloat = Field(
-        0.92985, gt=0, description="ref 6.2: identified yaw-rate gain (93 deg/s)"
+        0.92985, gt=0, description="identified yaw-rate gain (93 deg/s) [ref §5.1]"
     )
-    yaw_rate_a1: FiniteFloat = Field(12.821, gt=0, description="ref 6.2: s^2 + 12.821 s + 72.283")
-    yaw_rate_a0: FiniteFloat = Field(72.283, gt=0, description="ref 6.2 (Tw 0.11762 s, zeta 0.754)")
+    yaw_rate_a1: FiniteFloat = Field(12.821, gt=0, description="s^2 + 12.821 s + 72.283 [ref §5.1]")
+    yaw_rate_a0: FiniteFloat = Field(
+        72.283, gt=0, description="[ref §5.1] (Tw 0.11762 s, zeta 0.754)"
+    )
     climb_gain_mps: FiniteFloat = Field(
-        0.97201, gt=0, description="ref 6.2: identified vz gain, m/s per unit"
+        0.97201, gt=0, description="identified vz gain, m/s per unit [ref §5.1]"
     )
-    climb_a1: FiniteFloat = Field(3.3651, gt=0, description="ref 6.2: s^2 + 3.3651 s + 14.598")
-    climb_a0: FiniteFloat = Field(14.598, gt=0, description="ref 6.2 (Tw 0.26173 s, zeta 0.44037)")
-    ktr: FiniteFloat = Field(2.0, gt=0, description="ref 6.2: horizontal acceleration gain")
-    ki: FiniteFloat = Field(0.12152, gt=0, description="ref 6.2: drag 0.0496 x 2.45")
-    ci: FiniteFloat = Field(4.0, ge=0, description="ref 6.2: drag offset, m/s")
-    g_mps2: FiniteFloat = Field(9.81, gt=0, description="ref 6.2")
+    climb_a1: FiniteFloat = Field(3.3651, gt=0, description="s^2 + 3.3651 s + 14.598 [ref §5.1]")
+    climb_a0: FiniteFloat = Field(
+        14.598, gt=0, description="[ref §5.1] (Tw 0.26173 s, zeta 0.44037)"
+    )
+    ktr: FiniteFloat = Field(2.0, gt=0, description="horizontal acceleration gain [ref §5.1]")
+    ki: FiniteFloat = Field(0.12152, gt=0, description="drag 0.0496 x 2.45 [ref §5.1]")
+    ci: FiniteFloat = Field(4.0, ge=0, description="drag offset, m/s [ref §5.1]")
+    g_mps2: FiniteFloat = Field(9.81, gt=0, description="[ref §5.1]")
 
     @model_validator(mode="after")
     def _underdamped(self) -> VehicleModel:
@@ -129,22 +133,22 @@ def second_order_zoh(wn: float, zeta: float, dt_s: float) -> tuple[float, ...]:
 
 
 class DriverLimits(StrictModel):
-    """AR Drone driver settings (ref 6.5, ardrone_indoors.launch): the references are clamped here."""
+    """AR Drone driver settings (ardrone_indoors.launch; [ref §5.2]): the references are clamped here."""
 
-    euler_angle_max_rad: FiniteFloat = Field(0.21, gt=0, description="ref 6.5: 0.21 rad (12 deg)")
-    control_vz_max_mps: FiniteFloat = Field(1.0, gt=0, description="ref 6.5: 1000 mm/s")
-    control_yaw_radps: FiniteFloat = Field(1.75, gt=0, description="ref 6.5: 1.75 rad/s")
-    altitude_max_m: FiniteFloat = Field(7.0, gt=0, description="ref 6.5: 7000 mm")
+    euler_angle_max_rad: FiniteFloat = Field(0.21, gt=0, description="0.21 rad (12 deg) [ref §5.2]")
+    control_vz_max_mps: FiniteFloat = Field(1.0, gt=0, description="1000 mm/s [ref §5.2]")
+    control_yaw_radps: FiniteFloat = Field(1.75, gt=0, description="1.75 rad/s [ref §5.2]")
+    altitude_max_m: FiniteFloat = Field(7.0, gt=0, description="7000 mm [ref §5.2]")
 
 
 class LinkLossFailsafe(StrictModel):
     """What the drone does on its own when its ground station goes quiet (the simulated firmware;
     a real AR Drone's exact timing is unverified): after ``hover_after_s`` without commands it
-    hovers, after ``land_after_s`` more it lands, descending at ``descent_mps`` (ref 8.1)."""
+    hovers, after ``land_after_s`` more it lands, descending at ``descent_mps`` [ref §4.8]."""
 
     hover_after_s: FiniteFloat = Field(2.0, ge=0, description="every link timeout is 2 s")
     land_after_s: FiniteFloat = Field(20.0, ge=0, description="hovering this long, it lands")
-    descent_mps: FiniteFloat = Field(0.5, gt=0, description="ref 8.1: lands at 0.5 m/s")
+    descent_mps: FiniteFloat = Field(0.5, gt=0, description="lands at 0.5 m/s [ref §4.8]")
 
     def on_ground_after_s(self, altitude_m: float) -> float:
         """Worst-case time (s) from the ground station's last message to the drone standing on the

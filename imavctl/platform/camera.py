@@ -1,4 +1,4 @@
-"""Front camera model of the AR Drone 2.0: intrinsics, distortion and mounting (reference Sec. 2.2).
+"""Front camera model of the AR Drone 2.0: intrinsics, distortion and mounting [ref §5.3].
 
 Frames:
 - Camera optical frame (OpenCV): x right, y down, z along the optical axis.
@@ -33,18 +33,18 @@ ARUCO_DICTIONARY: int = cv2.aruco.DICT_ARUCO_ORIGINAL
 class CameraModel(StrictModel):
     """Pinhole camera with a rigid mounting on the drone body."""
 
-    width_px: int = Field(default=640, gt=0, description="ref 2.2 ardrone_front.yaml")
-    height_px: int = Field(default=360, gt=0, description="ref 2.2")
-    fx: FiniteFloat = Field(default=564.4, gt=0.0, description="ref 2.2")
-    fy: FiniteFloat = Field(default=562.4, gt=0.0, description="ref 2.2")
-    cx: FiniteFloat = Field(default=324.2, description="ref 2.2")
-    cy: FiniteFloat = Field(default=194.4, description="ref 2.2")
+    width_px: int = Field(default=640, gt=0, description="[ref §5.3] ardrone_front.yaml")
+    height_px: int = Field(default=360, gt=0, description="[ref §5.3]")
+    fx: FiniteFloat = Field(default=564.4, gt=0.0, description="[ref §5.3]")
+    fy: FiniteFloat = Field(default=562.4, gt=0.0, description="[ref §5.3]")
+    cx: FiniteFloat = Field(default=324.2, description="[ref §5.3]")
+    cy: FiniteFloat = Field(default=194.4, description="[ref §5.3]")
     distortion: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat] = Field(
         default=(-0.514, 0.277, 0.0047, 0.0002, 0.0),
-        description="plumb-bob k1 k2 p1 p2 k3 (ref 2.2); not applied: frames are rectified",
+        description="plumb-bob k1 k2 p1 p2 k3 [ref §5.3]; not applied: frames are rectified",
     )
     mount_xyz_m: tuple[FiniteFloat, FiniteFloat, FiniteFloat] = Field(
-        default=(0.2, 0.0, 0.035), description="camera centre in the body frame (ref 2.2)"
+        default=(0.2, 0.0, 0.035), description="camera centre in the body frame [ref §5.3]"
     )
     tilt_up_deg: FiniteFloat = Field(
         default=0.0, description="optical axis pitch up from body +x; the reference has 5.5"
