@@ -159,18 +159,11 @@ FILES = [p for p in tracked_files() if p.resolve() != THIS_FILE]
 # Files whose comments still carry old citations while their owners land other work; each is
 # converted (comments and docstrings only) and removed from this set. Expected empty.
 PENDING = {
-    "imavctl/agent/agent.py",
-    "imavctl/agent/localization.py",
-    "imavctl/agent/marker_detector.py",
-    "imavctl/agent/mission_scheduler.py",
-    "imavctl/agent/pose_estimator.py",
-    "imavctl/agent/supervisor.py",
     "imavctl/runtime/zenoh_driver.py",
     "imavctl/runtime/world_server.py",
     "missions/imav2013.imav",
     "tests/test_arena.py",
     "tests/test_dsl_compiler.py",
-    "tests/test_mission_scheduler.py",
 }
 
 

@@ -1,4 +1,4 @@
-"""Mission scheduler: completion rules with scripted poses and flight modes (reference 3.1)."""
+"""Mission scheduler: completion rules with scripted poses and flight modes [ref §4.1]."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 The same class runs in ``sim`` (lockstep, virtual clock, in-process bus, simulated driver) and in
 ``run`` (one process per agent, wall clock, Zenoh bus, remote driver); on a real drone only the
 driver and the observation source differ (imavctl.platform.driver). Each module runs at its own
-rate (DESIGN.md "Rates"); ``step(now_s)`` runs every module that is due.
+rate ([ref §2.2]); ``step(now_s)`` runs every module that is due.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from imavctl.platform.driver import Driver, ObservationSource
 
 
 class AgentRates(StrictModel):
-    """Module rates in Hz (DESIGN.md; the original system's values)."""
+    """Module rates in Hz (the original system's values, [ref §2.2])."""
 
     odometry_hz: FiniteFloat = Field(default=30.0, gt=0)
     localization_hz: FiniteFloat = Field(default=30.0, gt=0)
@@ -326,7 +326,7 @@ class Agent:
         self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode
     ) -> None:
         if not self._odometry_started:
-            # The original starts its estimators once the drone hovers after take-off (reference 9).
+            # The original starts its estimators once the drone hovers after take-off [ref §4.10].
             if self.navdata is not None and flight_mode in _ESTIMATOR_START_MODES:
                 start_pose = (
                     self.pad_pose[0],

@@ -60,7 +60,7 @@ CHI2_6DOF_99 = 16.81
 
 
 class LocalizationConfig(StrictModel):
-    """Defaults are ours (ref Sec. 7's were buggy); obs sigmas fitted to the geometric sensor."""
+    """Defaults are ours (the original's were buggy, [ref §4.5]); obs sigmas fitted to the geometric sensor."""
 
     initial_sigma_xy_m: FiniteFloat = Field(
         default=0.05, ge=0.0, description="take-off pad placement"
@@ -97,7 +97,7 @@ class LocalizationConfig(StrictModel):
         default=4.0, gt=0.0, description="map new markers only this close"
     )
     reinit_after_rejections: int = Field(default=15, ge=1)
-    default_marker_size_m: FiniteFloat = Field(default=0.253, gt=0.0, description="ref 2.1")
+    default_marker_size_m: FiniteFloat = Field(default=0.253, gt=0.0, description="[ref §3.6]")
 
 
 def observation_model(cfg: LocalizationConfig) -> np.ndarray:

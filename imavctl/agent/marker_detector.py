@@ -1,7 +1,7 @@
 """Visual marker detector (paper Sec. 3.3.2): ArUco detection + planar PnP on a grayscale frame.
 
 The same module processes rendered frames (camera-in-the-loop simulation) and a real drone's
-front-camera frames. Settings follow the original droneArucoEye (reference Sec. 2.2):
+front-camera frames. Settings follow the original droneArucoEye [ref §4.7]:
 - adaptive threshold window 7 and constant 7. OpenCV scans window sizes; we scan 7..27 in steps
   of 10 (7 first, as the original) because a single 7 px window misses large, close markers;
 - corner refinement: sub-pixel (CORNER_REFINE_SUBPIX, OpenCV's closest to ArUco 1.x LINES);

@@ -1,8 +1,8 @@
-"""Mission scheduler: runs the compiled TaskGraph task by task (reference Sec. 3.1, paper Sec. 3.3).
+"""Mission scheduler: runs the compiled TaskGraph task by task (paper Sec. 3.3.6; [ref §4.1]).
 
 Each cycle it tells the supervisor what to do at a high level (take_off | hover | move | land |
 sleep; the supervisor performs the drone's mode sequence) and publishes the current goal for the
-planner and the yaw commander. Completion rules (reference 3.1):
+planner and the yaw commander. Completion rules [ref §4.1]:
 - goto: |dx|, |dy|, |dz| each <= the mission tolerance and |yaw - yaw reference| <= the yaw tolerance
   (checked from the task's second cycle on, so the yaw reference is the one computed for this goal);
 - take_off: the drone reports HOVERING; land: LANDED; hover and sleep: after their duration;

@@ -61,58 +61,64 @@ assert (X, Y, Z, YAW) == (0, 1, 2, 3)  # estimate() reports P[:4, :4] as the x, 
 
 
 class OdometryConfig(StrictModel):
-    """EKF model and noise (ref 6.3, Set A/master values unless marked). Std devs; per-step values
+    """EKF model and noise (Set A/master values unless marked; [ref §4.4]). Std devs; per-step values
     refer to a step of integration_time_s and scale with the square root of the actual step."""
 
     vehicle: VehicleModel = Field(default_factory=VehicleModel)
     limits: DriverLimits = Field(default_factory=DriverLimits)
     integration_time_s: FiniteFloat = Field(
-        0.033, gt=0, description="ref 6.4: gaps longer are sub-stepped"
+        0.033, gt=0, description="gaps longer are sub-stepped [ref §4.4]"
     )
-    # process noise per step (ref 6.3: states 5 and 8-12)
-    process_yaw_std_rad: FiniteFloat = Field(0.333 * _DEG, ge=0, description="ref 6.3: 0.333 deg")
-    process_z_std_m: FiniteFloat = Field(0.01666, ge=0, description="ref 6.3")
-    process_xy_std_m: FiniteFloat = Field(0.01666, ge=0, description="ref 6.3")
-    process_vxy_std_mps: FiniteFloat = Field(0.01666, ge=0, description="ref 6.3")
+    # process noise per step (states 5 and 8-12; [ref §4.4])
+    process_yaw_std_rad: FiniteFloat = Field(0.333 * _DEG, ge=0, description="0.333 deg [ref §4.4]")
+    process_z_std_m: FiniteFloat = Field(0.01666, ge=0, description="[ref §4.4]")
+    process_xy_std_m: FiniteFloat = Field(0.01666, ge=0, description="[ref §4.4]")
+    process_vxy_std_mps: FiniteFloat = Field(0.01666, ge=0, description="[ref §4.4]")
     # command noise (through the input Jacobian), in normalized command units
-    command_tilt_std: FiniteFloat = Field(0.333 / 24.0, ge=0, description="ref 6.3: 0.333 deg / 24")
-    command_yaw_rate_std: FiniteFloat = Field(
-        0.666 / 100.0, ge=0, description="ref 6.3: 0.666 deg/s / 100"
+    command_tilt_std: FiniteFloat = Field(
+        0.333 / 24.0, ge=0, description="0.333 deg / 24 [ref §4.4]"
     )
-    command_climb_std: FiniteFloat = Field(0.00033, ge=0, description="ref 6.3")
+    command_yaw_rate_std: FiniteFloat = Field(
+        0.666 / 100.0, ge=0, description="0.666 deg/s / 100 [ref §4.4]"
+    )
+    command_climb_std: FiniteFloat = Field(0.00033, ge=0, description="[ref §4.4]")
     hover_command_std: FiniteFloat = Field(
         0.1,
         ge=0,
         description="chosen: unknown on-board hover inputs when not FLYING (all four channels)",
     )
-    # initial std (ref 6.3 unless marked)
-    initial_tilt_std_rad: FiniteFloat = Field(0.666 * _DEG, ge=0, description="ref 6.3")
+    # initial std ([ref §4.4] unless marked)
+    initial_tilt_std_rad: FiniteFloat = Field(0.666 * _DEG, ge=0, description="[ref §4.4]")
     initial_yaw_rate_std_radps: FiniteFloat = Field(
-        1.666 * _DEG, ge=0, description="ref 6.3 (both internals)"
+        1.666 * _DEG, ge=0, description="[ref §4.4] (both internals)"
     )
-    initial_vz_std_mps: FiniteFloat = Field(0.066, ge=0, description="ref 6.3 (both dz internals)")
+    initial_vz_std_mps: FiniteFloat = Field(
+        0.066, ge=0, description="[ref §4.4] (both dz internals)"
+    )
     initial_z_std_m: FiniteFloat = Field(
-        0.0666, gt=0, description="chosen = the altitude measurement std (ref 6.3 had 1.666 m)"
+        0.0666, gt=0, description="chosen = the altitude measurement std ([ref §4.4] had 1.666 m)"
     )
     initial_xy_std_m: FiniteFloat = Field(
         0.05,
         gt=0,
-        description="chosen: drone set on the pad by hand (ref 6.3 had 6.666 m, frame-less)",
+        description="chosen: drone set on the pad by hand ([ref §4.4] had 6.666 m, frame-less)",
     )
-    initial_vxy_std_mps: FiniteFloat = Field(0.666, ge=0, description="ref 6.3")
-    # measurements (ref 6.3)
-    meas_tilt_std_rad: FiniteFloat = Field(0.3333 * _DEG, gt=0, description="ref 6.3")
-    meas_yaw_std_rad: FiniteFloat = Field(6.6666 * _DEG, gt=0, description="ref 6.3: yaw_odometry")
-    meas_z_std_m: FiniteFloat = Field(0.0666, gt=0, description="ref 6.3")
-    meas_flow_std_mps: FiniteFloat = Field(0.0666, gt=0, description="ref 6.3")
+    initial_vxy_std_mps: FiniteFloat = Field(0.666, ge=0, description="[ref §4.4]")
+    # measurements [ref §4.4]
+    meas_tilt_std_rad: FiniteFloat = Field(0.3333 * _DEG, gt=0, description="[ref §4.4]")
+    meas_yaw_std_rad: FiniteFloat = Field(
+        6.6666 * _DEG, gt=0, description="yaw_odometry [ref §4.4]"
+    )
+    meas_z_std_m: FiniteFloat = Field(0.0666, gt=0, description="[ref §4.4]")
+    meas_flow_std_mps: FiniteFloat = Field(0.0666, gt=0, description="[ref §4.4]")
     takeoff_climb_mps: FiniteFloat = Field(
-        0.7 / 3.0, ge=0, description="ref 8.1: take-off climbs 0.7 m in 3 s"
+        0.7 / 3.0, ge=0, description="take-off climbs 0.7 m in 3 s [ref §4.8]"
     )
     landing_descent_mps: FiniteFloat = Field(
-        0.5, ge=0, description="ref 8.1: landing descends at 0.5 m/s"
+        0.5, ge=0, description="landing descends at 0.5 m/s [ref §4.8]"
     )
     flow_limit_mps: FiniteFloat = Field(
-        2.0, gt=0, description="ref 6.3: flow above this is rejected"
+        2.0, gt=0, description="flow above this is rejected [ref §4.4]"
     )
     landed_speed_std_mps: FiniteFloat = Field(
         0.005, gt=0, description="chosen: zero-speed update while LANDED"

@@ -1,7 +1,7 @@
 """Supervisor ("brain"): mode sequences, pose sharing, the neighbour table, battery and link.
 
 Turns the scheduler's high-level requests (take_off, hover, move, land, sleep) into drone mode
-commands and controller start/stop, as the original's brain (reference Sec. 9) did. It also keeps
+commands and controller start/stop, as the original's brain [ref §4.10] did. It also keeps
 the table of other agents: a neighbour silent for longer than ``neighbour_timeout_s`` is offline
 (paper: 5 s). Unlike the original, which forgot it at once, its last pose stays an obstacle until
 the drone is known to be on the ground: an agent that stopped talking leaves its drone to the
