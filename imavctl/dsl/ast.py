@@ -7,11 +7,14 @@ so diagnostics can quote them. Names are not resolved here (the compiler does th
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 
-@dataclass(frozen=True)
-class SrcSpan:
-    """1-based line/col; end_col exclusive (the column after the last character)."""
+class SrcSpan(NamedTuple):
+    """1-based line/col; end_col exclusive (the column after the last character).
+
+    A NamedTuple (immutable, hashable): a big mission makes one per number, and a tuple is
+    several times cheaper to build than a frozen dataclass."""
 
     line: int
     col: int

@@ -412,6 +412,7 @@ def check_leg_reachable(
     altitude_m: float | None = None,
     *,
     straight_clear: bool | None = None,
+    crosses_wall: bool | None = None,
 ) -> LegProblem | None:
     """Can the inflated drone fly this leg in the ground-truth arena? None if it can.
 
@@ -426,6 +427,9 @@ def check_leg_reachable(
     straight_clear
         Whether the straight line is clear, when the caller has computed it for many legs at
         once (:func:`straight_legs_clear`); None: computed here.
+    crosses_wall
+        Whether the leg crosses any wall's centre line (:func:`legs_crossing_walls`); False
+        skips the wall rules, which only concern crossings. None: computed here.
 
     Returns
     -------
@@ -436,9 +440,10 @@ def check_leg_reachable(
         path (E306 otherwise), and every window on the planned path must fit the altitude (E304,
         whichever wall the window is in).
     """
-    problem = check_leg(arena, start_xy, end_xy, altitude_m, routed_guess=False)
-    if problem is not None:
-        return problem
+    if crosses_wall is not False:
+        problem = check_leg(arena, start_xy, end_xy, altitude_m, routed_guess=False)
+        if problem is not None:
+            return problem
     if straight_clear is None:
         straight_clear = _cached(arena)[1].clear(start_xy, end_xy)
     if math.dist(start_xy, end_xy) < 1e-6 or straight_clear:
@@ -495,3 +500,24 @@ def offline_grace_problem(
 def straight_legs_clear(arena: Arena, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     """(K,) bool: which legs' straight lines keep the planner's margin from every obstacle."""
     return _cached(arena)[1].clear_many(starts, ends)
+
+
+def legs_crossing_walls(arena: Arena, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """(K,) bool: which legs cross some wall's centre line (the test of ``_segment_crossing``,
+    with a small tolerance so that a leg touching a wall counts as crossing it)."""
+    p = np.asarray(starts, dtype=float).reshape(-1, 2)
+    q = np.asarray(ends, dtype=float).reshape(-1, 2)
+    r = q - p
+    out = np.zeros(len(p), dtype=bool)
+    eps = 1e-9
+    for wall in arena.walls:
+        a = np.asarray(wall.start, dtype=float)
+        sx, sy = wall.end[0] - a[0], wall.end[1] - a[1]
+        denom = r[:, 0] * sy - r[:, 1] * sx
+        ax, ay = a[0] - p[:, 0], a[1] - p[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (ax * sy - ay * sx) / denom
+            u = (ax * r[:, 1] - ay * r[:, 0]) / denom
+        hit = (np.abs(denom) >= 1e-12) & (t >= -eps) & (t <= 1 + eps) & (u >= -eps) & (u <= 1 + eps)
+        out |= hit
+    return out

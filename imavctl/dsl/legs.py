@@ -17,6 +17,7 @@ from imavctl.dsl.checks import (
     LegProblem,
     check_leg_reachable,
     fmt_xy,
+    legs_crossing_walls,
     point_checker,
     straight_legs_clear,
 )
@@ -35,7 +36,7 @@ class _Legs:
         self._keep_out_m: float | None = None
         self._cache: dict[tuple[float, float, float, float, float], LegProblem | None] = {}
         self.free_points: dict[tuple[float, float], bool] = {}
-        self.clear_legs: dict[tuple[float, float, float, float], bool] = {}
+        self.clear_legs: dict[tuple[float, float, float, float], tuple[bool, bool]] = {}
 
     def keep_out_m(self) -> float:
         if self._keep_out_m is None:
@@ -72,9 +73,11 @@ class _Legs:
             problem = self._cache[key]
         else:
             a, b = (start[0], start[1]), (end.xyz[0], end.xyz[1])
-            clear = self.clear_legs.get((a[0], a[1], b[0], b[1]))
-            if clear is not None and self.leg_check is check_leg_reachable:
-                problem = check_leg_reachable(self.arena, a, b, altitude_m=z, straight_clear=clear)
+            known = self.clear_legs.get((a[0], a[1], b[0], b[1]))
+            if known is not None and self.leg_check is check_leg_reachable:
+                problem = check_leg_reachable(
+                    self.arena, a, b, altitude_m=z, straight_clear=known[0], crosses_wall=known[1]
+                )
             else:
                 problem = self.leg_check(self.arena, a, b, altitude_m=z)
             self._cache[key] = problem
@@ -113,9 +116,11 @@ class _Legs:
                 ends.append(end)
                 pos = end
         if starts:
-            clear = straight_legs_clear(self.arena, np.array(starts), np.array(ends))
-            for a, b, c in zip(starts, ends, clear.tolist(), strict=True):
-                self.clear_legs[(a[0], a[1], b[0], b[1])] = c
+            s_arr, e_arr = np.array(starts), np.array(ends)
+            clear = straight_legs_clear(self.arena, s_arr, e_arr).tolist()
+            crossing = legs_crossing_walls(self.arena, s_arr, e_arr).tolist()
+            for a, b, c, x in zip(starts, ends, clear, crossing, strict=True):
+                self.clear_legs[(a[0], a[1], b[0], b[1])] = (c, x)
 
     def walk(self, flight: Flight) -> None:
         arena = self.arena

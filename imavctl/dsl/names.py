@@ -7,6 +7,7 @@ accepts poles (pole first). Unknown names get a did-you-mean hint.
 from __future__ import annotations
 
 import difflib
+from functools import lru_cache
 
 from imavctl.dsl import ast
 from imavctl.dsl.context import Context, fmt_value
@@ -116,15 +117,24 @@ def resolve_point(ctx: Context, target: ast.Target) -> tuple[XYZ | None, str | N
     return None, None
 
 
+@lru_cache(maxsize=4096)
+def _facing(yaw_deg: float) -> LookAt:
+    """LookAt is immutable: missions repeat a few headings, built once each."""
+    return LookAt(kind="direction", yaw_deg=yaw_deg)
+
+
+_KEEP = LookAt(kind="keep")
+
+
 def resolve_look(ctx: Context, look: ast.Look | None) -> LookAt | None:
     """Where the drone looks during a move; None after reporting an error."""
     if look is None:
-        return LookAt(kind="keep")
+        return _KEEP
     if isinstance(look, ast.Facing):
         if not ctx.finite(look.yaw, "yaw"):
             return None
         yaw = (look.yaw.value + 180.0) % 360.0 - 180.0  # to (-180, 180]
-        return LookAt(kind="direction", yaw_deg=180.0 if yaw == -180.0 else yaw)
+        return _facing(180.0 if yaw == -180.0 else yaw)
     target = look.target
     arena = ctx.arena
     if isinstance(target, ast.NameRef) and arena is not None and target.name in arena.pole_by_name:
