@@ -17,7 +17,7 @@ def test_imav_arena_matches_the_reference(imav_arena):
     assert all(not a.marker_by_id[i].known for i in range(25, 41))
     assert all(a.marker_by_id[i].known for i in range(9, 25))
     assert a.pole_by_name["P1"].center == (6.8, 3.2)
-    # pole centre = mean of its 4 markers (reference 1.4)
+    # pole centre = mean of its 4 markers [ref §3.4]
     for pole in a.poles:
         xs = [a.marker_by_id[i].x for i in pole.marker_ids]
         ys = [a.marker_by_id[i].y for i in pole.marker_ids]

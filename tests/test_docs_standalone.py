@@ -156,24 +156,8 @@ def test_the_link_checker_finds_a_missing_target():
 
 FILES = [p for p in tracked_files() if p.resolve() != THIS_FILE]
 
-# Files whose comments still carry old citations while their owners land other work; each is
-# converted (comments and docstrings only) and removed from this set. Expected empty.
-PENDING = {
-    "imavctl/runtime/zenoh_driver.py",
-    "imavctl/runtime/world_server.py",
-    "missions/imav2013.imav",
-    "tests/test_arena.py",
-    "tests/test_dsl_compiler.py",
-}
 
-
-def _param(path: Path):
-    name = str(path.relative_to(ROOT))
-    marks = [pytest.mark.xfail(reason="old citations, to convert")] if name in PENDING else []
-    return pytest.param(path, id=name, marks=marks)
-
-
-@pytest.mark.parametrize("path", [_param(p) for p in FILES])
+@pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_every_citation_resolves_inside_the_repository(path: Path):
     text = read_text(path)
     if text is None:

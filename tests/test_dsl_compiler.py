@@ -16,7 +16,7 @@ from imavctl.errors import ImavError, UsageError
 ROOT = Path(__file__).resolve().parents[1]
 HEAD = 'mission "t" in arena "imav2013"\n'
 
-# original_code_facts.md Sec. 3.2 (Set A): laps waypoint -> pole looked at
+# [ref §3.7] (Set A): laps waypoint -> pole looked at
 ORIGINAL_LAPS = [
     ((-0.3, 1.7), "P2"),
     ((-0.3, 6.0), "P2"),

@@ -47,7 +47,7 @@ from imavctl.runtime.faults import WORLD_FAULTS, parse_faults
 
 log = logging.getLogger("imavctl.world")
 
-PHYSICS_HZ = 200.0  # DESIGN.md rates
+PHYSICS_HZ = 200.0  # the original simulator's rate [ref §2.2]
 NAVDATA_HZ = 30.0
 CAMERA_HZ = 30.0
 CLOCK_HZ = 5.0

@@ -26,7 +26,7 @@ from imavctl.errors import MessageError
 from imavctl.messages import CameraFrame, DroneCommand, MarkerObservations, ModeCommand, Navdata
 from imavctl.platform.driver import ControlLevel, ObservationSource
 
-LINK_TIMEOUT_S = 2.0  # SWARM_AGENT_WIFI_TIMEOUT_THRESHOLD (original_code_facts.md)
+LINK_TIMEOUT_S = 2.0  # the original's WiFi timeout, SWARM_AGENT_WIFI_TIMEOUT_THRESHOLD [ref §4.10]
 
 
 class RemoteDetections:
