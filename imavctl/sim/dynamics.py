@@ -102,6 +102,15 @@ class FleetParams(NamedTuple):
     drain_idle_pct_per_min: float
 
 
+# FleetParams as a one-record structured array for the kernel: fields by name there too, and a
+# call types it by its dtype (a 21-field tuple argument is typed field by field on every call).
+_PARAMS_DTYPE = np.dtype([(name, np.float64) for name in FleetParams._fields])
+
+
+def _params_record(params: FleetParams) -> NDArray[np.void]:
+    return np.array([tuple(params)], dtype=_PARAMS_DTYPE)
+
+
 def linear_block(model: VehicleModel, dt_s: float) -> tuple[Array, Array]:
     """(A 8x8, B 8x4) with ``lin1 = A lin0 + B u`` for lin = state[Z : YAW_ACC + 1], u the references."""
     a = np.zeros((8, 8))
@@ -156,30 +165,32 @@ def _references(gains: tuple[float, ...], cmd: DroneCommand) -> tuple[float, flo
     )
 
 
-@njit
-def _drift_tick(drift, noise, p):
-    """One tick of the hover set-point drift [vx, vy, yaw rate] (Ornstein-Uhlenbeck), noise ~ N(0, 1)."""
-    drift[0] = drift[0] * p.drift_decay + noise[0] * p.drift_vx_std
-    drift[1] = drift[1] * p.drift_decay + noise[1] * p.drift_vy_std
-    drift[2] = drift[2] * p.drift_decay + noise[2] * p.drift_yaw_rate_std
+@njit(inline="always")
+def _drift_tick(drift, noise, i, k, p):
+    """One tick of drone i's hover set-point drift [vx, vy, yaw rate] (Ornstein-Uhlenbeck), with
+    the unit normals noise[i, k]."""
+    drift[i, 0] = drift[i, 0] * p.drift_decay + noise[i, k, 0] * p.drift_vx_std
+    drift[i, 1] = drift[i, 1] * p.drift_decay + noise[i, k, 1] * p.drift_vy_std
+    drift[i, 2] = drift[i, 2] * p.drift_decay + noise[i, k, 2] * p.drift_yaw_rate_std
 
 
-@njit
-def _tick_references(u, s, mode, ref_fly, drift, z_hold_m, p):
-    """u = the references of the tick [pitch, roll rad, yaw rate rad/s, vz m/s], clamped: the last
-    command's while FLYING, else the drone's own hover (brake to the drift velocity, hold z_hold_m)."""
+@njit(inline="always")
+def _tick_references(u, s, mode, ref_fly, drift, z_hold, i, p):
+    """u = drone i's references of the tick [pitch, roll rad, yaw rate rad/s, vz m/s], clamped:
+    the last command's while FLYING, else its own hover (brake to the drift velocity, hold
+    z_hold[i])."""
     if mode == M_FLYING:
         for c in range(4):
-            u[c] = ref_fly[c]
+            u[c] = ref_fly[i, c]
     else:
         cy, sy = math.cos(s[YAW]), math.sin(s[YAW])
-        dx, dy = drift[0] - s[VX], drift[1] - s[VY]  # velocity error, world frame
+        dx, dy = drift[i, 0] - s[VX], drift[i, 1] - s[VY]  # velocity error, world frame
         forward = dx * cy - dy * -sy
         left = dx * -sy + dy * cy
         u[U_PITCH] = forward * p.hover_brake
         u[U_ROLL] = -left * p.hover_brake
-        u[U_YAW_RATE] = drift[2]
-        u[U_VZ] = (z_hold_m - s[Z]) * p.hover_altitude_gain_per_s
+        u[U_YAW_RATE] = drift[i, 2]
+        u[U_VZ] = (z_hold[i] - s[Z]) * p.hover_altitude_gain_per_s
     u[U_PITCH] = min(max(u[U_PITCH], -p.tilt_max_rad), p.tilt_max_rad)
     u[U_ROLL] = min(max(u[U_ROLL], -p.tilt_max_rad), p.tilt_max_rad)
     u[U_YAW_RATE] = min(max(u[U_YAW_RATE], -p.yaw_rate_max_radps), p.yaw_rate_max_radps)
@@ -187,7 +198,7 @@ def _tick_references(u, s, mode, ref_fly, drift, z_hold_m, p):
     u[U_VZ] = min(u[U_VZ], 2.0 * (p.altitude_max_m - s[Z]))  # soft ceiling
 
 
-@njit
+@njit(inline="always")
 def _model_tick(s, prev, u, a_t, b_t, p):
     """The identified model over one tick from ``prev`` (the state at the tick's start; s starts
     equal to it) driven by u. Horizontal: explicit in attitude, semi-implicit in position; the
@@ -217,7 +228,7 @@ def _model_tick(s, prev, u, a_t, b_t, p):
     s[YAW] = wrap_angle_k(s[YAW])
 
 
-@njit
+@njit(inline="always")
 def _scripted_modes_tick(s, prev, mode, move_after_takeoff, p):
     """What LANDED, TAKING_OFF, LANDING and EMERGENCY do to the tick's state instead of (or after)
     the model; returns the mode after the tick."""
@@ -269,7 +280,7 @@ def fleet_ticks(
     n_ticks,
     a_t,
     b_t,
-    p,
+    params,
     on_floor,
     floor_contacts,
     battery_pct,
@@ -280,9 +291,11 @@ def fleet_ticks(
 
     state (N, 12) and codes (N,) (flight modes M_*) are advanced in place, with z_hold (hover
     altitude), drift (N, 3), on_floor / floor_contacts and battery_pct; hover noise rows
-    noise[i, noise_k + t] are used in turn; p is the FleetParams. Returns 1 if any flight mode
-    changed, 2 added if a floor contact was counted (the caller then syncs its Python lists).
+    noise[i, noise_k + t] are used in turn; params holds the FleetParams (one record). Returns 1
+    if any flight mode changed, 2 added if a floor contact was counted (the caller then syncs its
+    Python lists).
     """
+    p = params[0]
     changed = 0
     prev = np.empty(N_STATE)
     u = np.empty(4)
@@ -292,8 +305,8 @@ def fleet_ticks(
             mode0 = codes[i]  # the mode at the start of the tick selects the branches
             for c in range(N_STATE):
                 prev[c] = s[c]
-            _drift_tick(drift[i], noise[i, noise_k + t], p)
-            _tick_references(u, s, mode0, ref_fly[i], drift[i], z_hold[i], p)
+            _drift_tick(drift, noise, i, noise_k + t, p)
+            _tick_references(u, s, mode0, ref_fly, drift, z_hold, i, p)
             _model_tick(s, prev, u, a_t, b_t, p)
             mode = _scripted_modes_tick(s, prev, mode0, move_after_takeoff[i], p)
             if mode != mode0:
@@ -469,6 +482,7 @@ class FleetDynamics:
             drift_vy_std=cfg.hover_drift_speed_std_mps * w,
             drift_yaw_rate_std=cfg.hover_yaw_drift_std_radps * w,
         )
+        self._params_array = _params_record(self._params)
         self._dt = dt_s
 
     def step(self, dt_s: float, ticks: int = 1) -> None:
@@ -498,7 +512,7 @@ class FleetDynamics:
                 m,
                 self._a_t,
                 self._b_t,
-                self._params,
+                self._params_array,
                 self._on_floor,
                 self._contacts,
                 self.battery_pct,
