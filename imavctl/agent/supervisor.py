@@ -104,6 +104,32 @@ class OfflineDetection:
 
 
 class Supervisor:
+    """The agent's supervisor (paper Sec. 3.3.5; the original's "brain", [ref §4.10]).
+
+    It turns the scheduler's requests (take off, move, hover, land, sleep) into the drone's
+    mode commands, starts and stops the controller, follows what the drone does on its own
+    (lands, emergency), hovers while the link is lost, tracks the battery, and keeps the other
+    agents' shared poses (online, offline, kept as obstacles while they may be airborne).
+
+    Parameters
+    ----------
+    drone_id : int
+        This agent's drone id (its own shared poses are ignored when received).
+    config : SupervisorConfig, optional
+        Neighbour timeout and grace (s), failsafe model, battery thresholds (%).
+
+    Attributes
+    ----------
+    state : SupervisorState
+        The current state of the mode sequence.
+    battery : BatteryState
+        OK, LOW (finish the task, then land) or CRITICAL (land now).
+    in_system : bool
+        True from take-off until landed: what the shared pose says.
+    offline_detections : list of OfflineDetection
+        Each neighbour that went silent: when it was last heard and when it was marked offline.
+    """
+
     def __init__(self, drone_id: int, config: SupervisorConfig | None = None):
         self.drone_id = drone_id
         self.config = config or SupervisorConfig()
@@ -212,6 +238,26 @@ class Supervisor:
     def step(
         self, now_s: float, flight_mode: FlightMode | None, link_ok: bool, battery_pct: float | None
     ) -> SupervisorOutput:
+        """One supervisor step.
+
+        Parameters
+        ----------
+        now_s : float
+            Agent time in s.
+        flight_mode : FlightMode or None
+            The drone's own mode from its latest navdata (None before any).
+        link_ok : bool
+            False while the link to the drone is lost.
+        battery_pct : float or None
+            Battery charge in % (None when unknown).
+
+        Returns
+        -------
+        SupervisorOutput
+            The mode commands to send now, whether the controller runs (and must start holding
+            the current pose), whether the scheduler's last request is done, the battery state,
+            and event lines for the log.
+        """
         commands: list[ModeCommand] = []
         events: list[str] = []
         start_controller = False

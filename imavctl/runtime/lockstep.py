@@ -94,8 +94,27 @@ def run_simulation(
 ) -> SimResult:
     """Fly ``graph`` with ``options.drones`` agents in one process on a virtual clock.
 
-    ``progress(now_s, done)`` is called once a simulated second with the share of the mission's
-    tasks done (0..1, averaged over the drones; 1 when every drone finished).
+    Deterministic: the same graph, arena and options (seed included) give the same report apart
+    from the wall-clock figures.
+
+    Parameters
+    ----------
+    graph : TaskGraph
+        The compiled mission every drone flies.
+    arena : Arena
+        The arena: ground truth for the simulator, a-priori map for the agents.
+    options : SimOptions
+        Number of drones, seed, duration limit (s), launch stagger (s), camera mode, faults,
+        controller profile, physics and metrics rates (Hz), recording.
+    progress : callable, optional
+        ``progress(now_s, done)`` is called once a simulated second with the share of the
+        mission's tasks done (0..1, averaged over the drones; 1 when every drone finished).
+
+    Returns
+    -------
+    SimResult
+        ``report`` (the report.json dict: per-drone tracking and localization errors in m and
+        deg, completion times in s, separations, collisions), the agents and the world.
     """
     wall_start = time.perf_counter()
     n = options.drones
