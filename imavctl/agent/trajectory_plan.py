@@ -98,7 +98,7 @@ def plan_trajectory(
     """Segments, turn arcs (Rt, vc) and corner speeds [ref §4.3].
 
     The first point's speed is max(stall speed, ``start_speed_mps``): a replan in flight must not
-    brake the drone to the stall speed (the reference is silent on the first point).
+    brake the drone to the stall speed (the original is silent on the first point, [ref §4.3]).
 
     alpha = pi - (angle between segments); Rt = (chk_R/2) sin(a/2) / (1 - sin(a/2)); an arc only for
     alpha in [turn_alpha_min, turn_alpha_max]; vc = sqrt(Rt a_max) capped at v_at_max; sharper
