@@ -53,6 +53,14 @@ _SLOW_TESTS = (
     "test_trajectory_planner_kernels.py::test_path_check_kernel_distance_and_cover",
     "test_geometry.py::test_compiled_compose_inverse_and_jacobians_equal_the_python_functions",
     "test_codec.py::test_every_message_round_trips_exactly",
+    "test_marker_sensor_kernel.py::test_kernel_equals_the_textbook_rules",
+    "test_marker_sensor_kernel.py::test_kernel_equals_reference_in_other_arenas",
+    "test_marker_sensor.py::test_kernel_visibility_equals_the_textbook_rules",
+    "test_cascade_pid.py::test_cascade_matches_the_textbook_cascade",
+    "test_dsl_generated.py::test_generated_missions_validate_and_their_legs_are_reachable",
+    "test_planning_astar.py::test_astar_cost_equals_dijkstra",
+    "test_pose_estimator_oracle.py::test_transition_matches_the_continuous_model",
+    "test_trajectory_planner_path_check.py::test_path_check_against_brute_force",
 )
 
 
