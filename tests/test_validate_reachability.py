@@ -87,3 +87,19 @@ def test_the_first_leg_is_checked_from_every_pad(lab_arena):
     result = compile_mission(text, arena=arena, file_name="p.imav")
     messages = [d.message for d in result.errors]
     assert len(messages) == 1 and "pad 3 (pad3)" in messages[0] and "screen" in messages[0]
+
+
+def test_a_pole_that_blocks_the_way_to_a_window_is_named_not_the_wall(imav_arena):
+    """A pole in front of the big window: the straight line enters the wall, the pole blocks."""
+    extra = imav_arena.poles[0].model_copy(
+        update={"name": "Q", "center": (1.77, -0.5), "radius_m": 0.3, "marker_ids": []}
+    )
+    blocked = imav_arena.model_copy(update={"poles": [*imav_arena.poles, extra]})
+    text = (
+        'mission "q" in arena "imav2013"\ntake-off\ngoto (0.5, -2.0) facing 90 deg\n'
+        "goto (0.5, 2.0) facing 90 deg\nland\n"
+    )
+    result = compile_mission(text, arena=blocked, file_name="q.imav")
+    assert [d.code for d in result.errors] == ["E306"], [d.message for d in result.errors]
+    assert "pole Q" in result.errors[0].message
+    assert "window_wall" not in result.errors[0].message

@@ -7,6 +7,7 @@ reachability. Poles are not considered here: the planner routes around them.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -463,6 +464,18 @@ def check_leg_reachable(
                     return found
         return None
     where = result.where or end_xy
+    pole = _blocking_pole(arena, start_xy, end_xy, result.blocking)
+    if pole is not None:
+        name, at = pole
+        result = type(result)(
+            False,
+            None,
+            name,
+            at,
+            f"pole {name} blocks the only route: the path that exists without the poles passes "
+            f"{fmt_xy(at)}, too near it",
+        )
+        where = at
     return LegProblem(
         "E306",
         f"no flyable path for this leg: {result.detail}"
@@ -521,3 +534,33 @@ def legs_crossing_walls(arena: Arena, starts: np.ndarray, ends: np.ndarray) -> n
         hit = (np.abs(denom) >= 1e-12) & (t >= -eps) & (t <= 1 + eps) & (u >= -eps) & (u <= 1 + eps)
         out |= hit
     return out
+
+
+def _blocking_pole(
+    arena: Arena, start_xy: tuple[float, float], end_xy: tuple[float, float], blocking: str | None
+) -> tuple[str, tuple[float, float]] | None:
+    """When the roadmap blames something that is not a pole (a wall piece the straight line
+    enters, say) but the leg is flyable without the poles: the pole nearest the pole-free path."""
+    if not arena.poles or (blocking is not None and blocking in arena.pole_by_name):
+        return None
+    from imavctl.planning.reachability import check_leg as roadmap_check
+
+    names = {p.name for p in arena.poles}
+    bare = arena.model_copy(
+        update={"poles": [], "markers": [m for m in arena.markers if m.on not in names]}
+    )
+    free = roadmap_check(bare, start_xy, end_xy)
+    if not free.reachable or len(free.waypoints) < 2:
+        return None
+    best: tuple[float, str, tuple[float, float]] | None = None
+    for a, b in itertools.pairwise(free.waypoints):
+        dx, dy = b[0] - a[0], b[1] - a[1]
+        length2 = max(dx * dx + dy * dy, 1e-18)
+        for p in arena.poles:
+            cx, cy = p.center
+            t = max(0.0, min(1.0, ((cx - a[0]) * dx + (cy - a[1]) * dy) / length2))
+            at = (a[0] + t * dx, a[1] + t * dy)
+            gap = math.dist(at, (cx, cy)) - p.radius_m
+            if best is None or gap < best[0]:
+                best = (gap, p.name, (round(at[0], 2), round(at[1], 2)))
+    return (best[1], best[2]) if best is not None else None
