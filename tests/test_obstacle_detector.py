@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imavctl.agent.obstacle_detector import ObstacleDetector, pole_centre_from_marker
 from imavctl.messages import Landmark
@@ -178,9 +180,6 @@ class _ReferenceDetector(ObstacleDetector):
             walls.extend(_solid_pieces(wall, openings))
         return Obstacles(time_s=now_s, poles=tuple(poles), walls=tuple(walls))
 
-
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st
 
 _seen = st.lists(
     st.tuples(
