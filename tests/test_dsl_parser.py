@@ -159,14 +159,14 @@ _ws = st.sampled_from(["", " ", "  ", "\t"])
 )
 def test_the_fast_goto_path_builds_the_ast_lark_builds(parts):
     """parser._fast_goto is a shortcut for one statement form: same AST and spans as Lark."""
-    from imavctl.dsl.parser import _parser, _to_program, normalize_source
+    from imavctl.dsl.parser import _to_program, lark_parser, normalize_source
 
     w1, x, ux, w2, y, z, w3, facing, a, ua, comment = parts
     look = f"{facing}{a}{ua}" if facing else ""
     line = f"goto{w1}({x}{ux},{w2}{y}{z}){w3}{look}{comment}"
     text = f'mission "m" in arena "imav2013"\n{line}\nhover 1 s\n{line}\n'
     try:
-        slow = _to_program(_parser().parse(normalize_source(text)))
+        slow = _to_program(lark_parser().parse(normalize_source(text)))
     except Exception:  # not in the language: the fast path must not accept it either
         program, diags = parse(text)
         assert program is None and diags

@@ -3,387 +3,30 @@
 Lark LALR with ``propagate_positions=True``. Indentation (the body of ``laps for ...:``) is
 turned into _INDENT/_DEDENT tokens by a small post-lexer that reports bad dedents with their
 location. On a syntax error the offending line is blanked and the text parsed again, so one run
-reports several syntax errors (at most ``MAX_SYNTAX_ERRORS``).
+reports several syntax errors (at most ``MAX_SYNTAX_ERRORS``). The Lark parser and the
+post-lexer are in grammar.py, the syntax errors in words in syntax_errors.py.
 """
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
-from collections.abc import Iterator
-from functools import lru_cache
-from importlib import resources
 
-from lark import Lark, Token, Tree
+from lark import Token, Tree
 from lark.exceptions import (
     LarkError,
-    UnexpectedCharacters,
-    UnexpectedEOF,
     UnexpectedInput,
-    UnexpectedToken,
 )
 
 from imavctl.dsl import ast
 from imavctl.dsl.ast import SrcSpan
 from imavctl.dsl.diagnostics import Diagnostic
+from imavctl.dsl.grammar import TAB_WIDTH, IndentError, grammar_terminals, lark_parser
+from imavctl.dsl.syntax_errors import syntax_diagnostic
+
+__all__ = ["MAX_SYNTAX_ERRORS", "grammar_terminals", "lark_parser", "normalize_source", "parse"]
 
 MAX_SYNTAX_ERRORS = 10
-TAB_WIDTH = 8
-
-
-class _IndentError(Exception):
-    def __init__(self, line: int, col: int, end_col: int):
-        super().__init__("inconsistent indentation")
-        self.line, self.col, self.end_col = line, col, end_col
-
-
-class _IndentPostLexer:
-    """Emit _INDENT/_DEDENT after _NL tokens, like Python; positions at the indented line."""
-
-    always_accept = ("_NL",)
-
-    def __init__(self) -> None:
-        self.keywords: dict[
-            str, str
-        ] = {}  # keyword text -> terminal name, filled once the grammar is built
-
-    def process(self, stream: Iterator[Token]) -> Iterator[Token]:
-        levels = [0]
-        last: Token | None = None
-        for tok in stream:
-            last = tok
-            if tok.type != "_NL":
-                # keywords are reserved: the contextual lexer would read `goto facing` as a point named
-                # "facing"; retyping makes the error say what is missing instead
-                if tok.type == "NAME" and tok.value in self.keywords:
-                    tok = Token(
-                        self.keywords[tok.value],
-                        tok.value,
-                        tok.start_pos,
-                        tok.line,
-                        tok.column,
-                        tok.end_line,
-                        tok.end_column,
-                        tok.end_pos,
-                    )
-                yield tok
-                continue
-            yield tok
-            indent_str = tok.value.rsplit("\n", 1)[1]
-            indent = indent_str.count(" ") + indent_str.count("\t") * TAB_WIDTH
-            line = tok.end_line or tok.line
-            col = tok.end_column or 1
-            if indent > levels[-1]:
-                levels.append(indent)
-                yield Token(
-                    "_INDENT", indent_str, line=line, column=1, end_line=line, end_column=col
-                )
-            else:
-                while indent < levels[-1]:
-                    levels.pop()
-                    yield Token(
-                        "_DEDENT",
-                        indent_str,
-                        line=line,
-                        column=col,
-                        end_line=line,
-                        end_column=col + 1,
-                    )
-                if indent != levels[-1]:
-                    raise _IndentError(line or 1, 1, col)
-        while len(levels) > 1:
-            levels.pop()
-            line = (last.end_line or 1) if last is not None else 1
-            yield Token("_DEDENT", "", line=line, column=1, end_line=line, end_column=2)
-
-
-@lru_cache(maxsize=1)
-def _parser() -> Lark:
-    grammar = resources.files("imavctl.dsl").joinpath("imav.lark").read_text(encoding="utf-8")
-    postlex = _IndentPostLexer()
-    lark = Lark(
-        grammar,
-        parser="lalr",
-        lexer="contextual",
-        propagate_positions=True,
-        postlex=postlex,
-        maybe_placeholders=False,
-    )
-    name_re = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
-    postlex.keywords = {
-        t.pattern.value: t.name
-        for t in lark.terminals
-        if t.pattern.type == "str" and name_re.match(t.pattern.value)
-    }
-    return lark
-
-
-def grammar_terminals() -> dict[str, str]:
-    """Terminal name -> its literal text (keywords/punctuation) or regexp (for test generators)."""
-    return {t.name: t.pattern.value for t in _parser().terminals}
-
-
-# ---------------------------------------------------------------------------------------------
-# Syntax errors in words
-
-_NAMED_WORDS = {
-    "NUMBER": "a number",
-    "NAME": "a name",
-    "STRING": 'a quoted name like "imav2013"',
-    "_NL": "the end of the line",
-    "_INDENT": "an indented block of waypoints",
-    "_DEDENT": "the end of the indented block",
-    "$END": "the end of the file",
-    "LENGTH_UNIT": "a length unit (m, cm)",
-    "TIME_UNIT": "a time unit (s, min)",
-    "ANGLE_UNIT": "an angle unit (deg, rad)",
-    "SPEED_UNIT": "a speed unit (m/s)",
-    "TAKE_OFF": "'take-off'",
-}
-
-STATEMENT_WORDS = (
-    "take-off, goto, climb to, laps for, hover, sleep, land, point, altitude, tolerance, "
-    "cruise speed, offline timeout, offline grace"
-)
-
-_STATEMENT_KEYWORDS = [
-    "take-off",
-    "goto",
-    "climb",
-    "laps",
-    "hover",
-    "sleep",
-    "land",
-    "point",
-    "altitude",
-    "tolerance",
-    "cruise",
-    "offline",
-    "mission",
-]
-
-_STATEMENT_STARTERS = {"goto", "land", "hover", "sleep", "laps", "point", "altitude", "mission"}
-
-
-def _literal(name: str) -> str | None:
-    terms = grammar_terminals()
-    pattern = terms.get(name)
-    for t in _parser().terminals:
-        if t.name == name and t.pattern.type == "str":
-            return pattern
-    return None
-
-
-def _expected_words(expected: set[str]) -> str:
-    names = set(expected)
-    literals = {n: _literal(n) for n in names}
-    texts = {v for v in literals.values() if v}
-    if texts & _STATEMENT_STARTERS and len(texts & _STATEMENT_STARTERS) >= 3:
-        extra = ""
-        if "LPAR" in names:
-            extra = " or a waypoint like (1.2, -3.0)"
-        return f"a statement ({STATEMENT_WORDS}){extra}"
-    parts: list[str] = []
-    if "LPAR" in names and "NAME" in names:
-        parts.append("a point like (1.2, -3.0) or a point name")
-        names -= {"LPAR", "NAME"}
-    elif "LPAR" in names:
-        parts.append("a point like (1.2, -3.0)")
-        names.discard("LPAR")
-    if "NUMBER" in names:
-        parts.append("a number")
-        names.discard("NUMBER")
-    keyword_parts = sorted(f"'{literals[n]}'" for n in names if literals.get(n))
-    named_parts = [_NAMED_WORDS.get(n, n.lower()) for n in sorted(names) if not literals.get(n)]
-    parts += keyword_parts + named_parts
-    if not parts:
-        return "something else"
-    if len(parts) == 1:
-        return parts[0]
-    return ", ".join(parts[:-1]) + " or " + parts[-1]
-
-
-_PREV_WORD = re.compile(r"([A-Za-z_][\w-]*|[^\s\w])\s*$")
-
-
-def _previous_word(lines: list[str], line: int, col: int) -> str | None:
-    if not 1 <= line <= len(lines):
-        return None
-    before = lines[line - 1][: max(0, col - 1)]
-    m = _PREV_WORD.search(before)
-    return m.group(1) if m else None
-
-
-def _describe_token(tok: Token) -> str:
-    if tok.type == "_NL":
-        return "end of the line"
-    if tok.type == "$END":
-        return "end of the file"
-    if tok.type == "_INDENT":
-        return "indentation"
-    if tok.type == "_DEDENT":
-        return "end of the indented block"
-    text = str(tok.value)
-    if len(text) > 30:
-        text = text[:27] + "..."
-    return f"'{_printable(text)}'"
-
-
-def _printable(text: str) -> str:
-    return "".join(ch if ch.isprintable() else f"\\u{ord(ch):04x}" for ch in text)
-
-
-# words people write for the language's units -> the unit (None: no such unit, with advice)
-_UNIT_WORDS: dict[str, tuple[str | None, str]] = {
-    **dict.fromkeys(("sec", "secs", "second", "seconds", "sek"), ("s", "TIME_UNIT")),
-    **dict.fromkeys(("mins", "minute", "minutes", "mn"), ("min", "TIME_UNIT")),
-    **dict.fromkeys(("h", "hr", "hrs", "hour", "hours"), (None, "TIME_UNIT")),
-    **dict.fromkeys(("ms", "msec"), (None, "TIME_UNIT")),
-    **dict.fromkeys(("degree", "degrees", "degs", "dg"), ("deg", "ANGLE_UNIT")),
-    **dict.fromkeys(("radian", "radians", "rads"), ("rad", "ANGLE_UNIT")),
-    **dict.fromkeys(("meter", "meters", "metre", "metres", "mtr"), ("m", "LENGTH_UNIT")),
-    **dict.fromkeys(
-        ("centimeter", "centimeters", "centimetre", "centimetres"), ("cm", "LENGTH_UNIT")
-    ),
-    **dict.fromkeys(("mm", "km"), (None, "LENGTH_UNIT")),
-    **dict.fromkeys(("mps", "ms-1"), ("m/s", "SPEED_UNIT")),
-}
-
-_NO_UNIT_ADVICE = {
-    "TIME_UNIT": "durations are in s or min (an hour is `60 min`)",
-    "LENGTH_UNIT": "lengths are in m or cm",
-    "ANGLE_UNIT": "angles are in deg or rad",
-    "SPEED_UNIT": "speeds are in m/s",
-}
-
-
-def _word_hint(word: str, expected: set[str]) -> str | None:
-    """Did-you-mean for a unit or keyword the parser did not expect (``5 sec``, ``faceing``)."""
-    if len(word) > 32:
-        return None
-    low = word.lower()
-    unit = _UNIT_WORDS.get(low)
-    if unit is not None and unit[1] in expected:
-        if unit[0] is None:
-            return f"'{word}' is not a unit here: {_NO_UNIT_ADVICE[unit[1]]}"
-        advice = _NO_UNIT_ADVICE[unit[1]]
-        return f"did you mean '{unit[0]}'? {advice[0].upper()}{advice[1:]}"
-    keywords = [lit for lit in (_literal(n) for n in expected) if lit and lit[:1].isalpha()]
-    guess = difflib.get_close_matches(low, keywords, n=1, cutoff=0.6)
-    if guess:
-        return f"did you mean '{guess[0]}'?"
-    units = [u for n in expected if n.endswith("_UNIT") for u in _UNITS_OF.get(n, ())]
-    guess = difflib.get_close_matches(low, units, n=1, cutoff=0.5)
-    if guess:
-        return f"did you mean '{guess[0]}'?"
-    return None
-
-
-_UNITS_OF = {
-    "TIME_UNIT": ("s", "min"),
-    "LENGTH_UNIT": ("m", "cm"),
-    "ANGLE_UNIT": ("deg", "rad"),
-    "SPEED_UNIT": ("m/s",),
-}
-
-
-def _table_expected(exc: UnexpectedToken) -> set[str]:
-    """Terminals the parser state really accepts (the lexer's set also lists always-accepted _NL)."""
-    expected = {e for e in (exc.expected or ()) if not e.startswith("__") and e != "COMMENT"}
-    try:
-        table = _parser().parser.parser.parser.parse_table.states[exc.state.position]
-    except (AttributeError, KeyError, TypeError):
-        return expected
-    accepted = {k for k in table if k.isupper() or k.startswith("_") or k == "$END"}
-    return (expected & accepted) or accepted or expected
-
-
-def _syntax_diagnostic(exc: UnexpectedInput, lines: list[str], file: str) -> Diagnostic:
-    line = getattr(exc, "line", None) or 1
-    col = getattr(exc, "column", None) or 1
-    if line < 1:
-        line = max(1, len(lines))
-    end_col = col + 1
-    hint: str | None = None
-    prev_tok: str | None = None
-    if isinstance(exc, UnexpectedCharacters):
-        ch = (
-            lines[line - 1][col - 1]
-            if 1 <= line <= len(lines) and 1 <= col <= len(lines[line - 1])
-            else "?"
-        )
-        what = f"unexpected character '{_printable(ch)}'"
-        expected = set(exc.allowed or ())
-        if (ch.isdigit() or ch.isnumeric()) and not ch.isascii():
-            hint = (
-                f"numbers are written with the ASCII digits 0-9; '{_printable(ch)}' is "
-                f"U+{ord(ch):04X}"
-            )
-        elif not ch.isascii() and ch in "\uff0e\uff0c\uff08\uff09\uff0d\uff0b":
-            hint = "write the ASCII character: full-width punctuation is not part of the language"
-        # quoted strings and names are the usual culprits: a quote never closed, a stray symbol
-        if ch == '"':
-            hint = 'names in quotes must be closed on the same line: mission "name" in arena "imav2013"'
-    elif isinstance(exc, UnexpectedToken):
-        tok = exc.token
-        if tok.type == "$END":
-            line = max(1, len(lines))
-            col = len(lines[line - 1]) + 1 if lines else 1
-        else:
-            line, col = tok.line or line, tok.column or col
-            if tok.end_line == tok.line and tok.end_column:
-                end_col = max(col + 1, tok.end_column)
-        what = f"unexpected {_describe_token(tok)}"
-        expected = _table_expected(exc)
-        history = getattr(exc, "token_history", None)
-        if (
-            history
-            and history[-1] is not None
-            and history[-1].type not in ("_NL", "_INDENT", "_DEDENT")
-        ):
-            prev_tok = str(history[-1].value)
-        if tok.type == "_INDENT":
-            hint = "only the waypoints of a `laps for ...:` block are indented"
-        elif expected == {"_INDENT"}:
-            hint = "indent the waypoints of the laps block, one a line, e.g. `    (-0.3, 1.7) looking at P2`"
-        elif tok.type == "NAME" and expected & {"NUMBER"}:
-            hint = "numbers are written like 1.5, -3.0 or 2e-1 (nan and inf are not numbers)"
-        elif tok.type == "NAME":
-            hint = _word_hint(str(tok.value), expected)
-    elif isinstance(exc, UnexpectedEOF):
-        line = max(1, len(lines))
-        col = len(lines[line - 1]) + 1 if lines else 1
-        what = "unexpected end of the file"
-        expected = set(exc.expected or ())
-    else:  # pragma: no cover - lark only raises the three above
-        what = "syntax error"
-        expected = set()
-    prev = prev_tok if prev_tok is not None else _previous_word(lines, line, col)
-    message = what
-    if expected:
-        message += f": expected {_expected_words(expected)}"
-    if prev is not None and "statement (" not in message:
-        message += f" after '{_printable(prev)}'"
-    if hint is None and "'('" not in message and "a point like" in message:
-        hint = "a point is written (x, y) or (x, y, z) in metres, or the name of a `point`"
-    if hint is None and "a statement (" in message:
-        first = (
-            re.match(r"[A-Za-z_-]+", lines[line - 1][col - 1 :])
-            if 1 <= line <= len(lines)
-            else None
-        )
-        guess = (
-            difflib.get_close_matches(first.group(0).lower(), _STATEMENT_KEYWORDS, n=1, cutoff=0.6)
-            if first
-            else []
-        )
-        if guess:
-            hint = f"did you mean '{guess[0]}'?"
-        else:
-            hint = "each line holds one statement, e.g. `goto (1.2, -3.0) facing 90 deg`"
-    return Diagnostic("E001", message, SrcSpan(line, col, line, end_col), hint, file)
-
 
 # ---------------------------------------------------------------------------------------------
 # Tree -> AST
@@ -619,16 +262,16 @@ def parse(text: str, file: str = "<mission>") -> tuple[ast.Program | None, list[
     fast = _fast_statements(fast_work)
     if fast:
         try:
-            return _merge(_to_program(_parser().parse("\n".join(fast_work))), fast), []
-        except (LarkError, _IndentError, RecursionError, ValueError, IndexError, AssertionError):
+            return _merge(_to_program(lark_parser().parse("\n".join(fast_work))), fast), []
+        except (LarkError, IndentError, RecursionError, ValueError, IndexError, AssertionError):
             pass  # any error: parse the whole text with Lark, for the same messages as always
     diagnostics: list[Diagnostic] = []
     blanked: set[int] = set()
     work = lines[:]
     for _ in range(MAX_SYNTAX_ERRORS):
         try:
-            tree = _parser().parse("\n".join(work))
-        except _IndentError as exc:
+            tree = lark_parser().parse("\n".join(work))
+        except IndentError as exc:
             diag = Diagnostic(
                 "E002",
                 "this line's indentation does not match any enclosing block",
@@ -637,7 +280,7 @@ def parse(text: str, file: str = "<mission>") -> tuple[ast.Program | None, list[
                 file,
             )
         except UnexpectedInput as exc:
-            diag = _syntax_diagnostic(exc, lines, file)
+            diag = syntax_diagnostic(exc, lines, file)
         except (
             LarkError,
             RecursionError,
