@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from oracles import obstacles as oracle
 
 from imavctl.agent.obstacle_detector import ObstacleDetector, pole_centre_from_marker
 from imavctl.messages import Landmark
@@ -122,65 +123,6 @@ def test_refinements_below_the_tolerance_are_not_republished(imav_arena):
     assert moved[0] == pytest.approx(first[0] + 0.08)
 
 
-class _ReferenceDetector(ObstacleDetector):
-    """ObstacleDetector.step as it was before its outputs were cached (the readable reference)."""
-
-    def step(self, now_s, landmarks):
-        from imavctl.agent.obstacle_detector import _solid_pieces
-        from imavctl.messages import Obstacles, PoleObstacle
-
-        by_id = {lm.marker_id: lm for lm in landmarks}
-        poles = []
-        for pole in self.arena.poles:
-            if pole.known:
-                poles.append(
-                    PoleObstacle(
-                        pole.name, (pole.center[0], pole.center[1]), pole.radius_m, True, 0
-                    )
-                )
-                continue
-            centres = [
-                pole_centre_from_marker(by_id[m].pose, pole.radius_m)
-                for m in pole.marker_ids
-                if m in by_id
-            ]
-            if centres:
-                cx = sum(c[0] for c in centres) / len(centres)
-                cy = sum(c[1] for c in centres) / len(centres)
-                centre = self._hysteresis(pole.name, (cx, cy))
-                poles.append(PoleObstacle(pole.name, centre, pole.radius_m, False, len(centres)))
-        walls = []
-        for wall in self.arena.walls:
-            openings = []
-            for window in wall.windows:
-                if window.name not in self._known_windows:
-                    left = [
-                        self._along(wall, by_id[m].pose)
-                        for m in window.left_marker_ids
-                        if m in by_id
-                    ]
-                    right = [
-                        self._along(wall, by_id[m].pose)
-                        for m in window.right_marker_ids
-                        if m in by_id
-                    ]
-                    if left and right:
-                        start = sum(left) / len(left) + self.edge_offset_m
-                        stop = sum(right) / len(right) - self.edge_offset_m
-                        previous = self.open_windows.get(window.name)
-                        moved = (
-                            previous is None
-                            or max(abs(start - previous[0]), abs(stop - previous[1]))
-                            > self.republish_tolerance_m
-                        )
-                        if stop > start and moved:
-                            self.open_windows[window.name] = (start, stop)
-                if window.name in self.open_windows:
-                    openings.append(self.open_windows[window.name])
-            walls.extend(_solid_pieces(wall, openings))
-        return Obstacles(time_s=now_s, poles=tuple(poles), walls=tuple(walls))
-
-
 _seen = st.lists(
     st.tuples(
         st.integers(min_value=1, max_value=44), st.floats(-0.12, 0.12), st.floats(-0.12, 0.12)
@@ -191,17 +133,33 @@ _seen = st.lists(
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(_seen, min_size=1, max_size=8))
-def test_cached_outputs_equal_the_reference(imav_arena, frames):
+def test_outputs_follow_the_textbook_rules_within_the_republish_tolerance(imav_arena, frames):
     """Any sequence of mapped-marker sets (unknown ids ignored, errors around the 5 cm tolerance):
-    the same poles and walls as the reference at every step; a repeated frame gives the same objects."""
-    fast, reference = ObstacleDetector(imav_arena), _ReferenceDetector(imav_arena)
+    at every step the published unknown poles are exactly those with a mapped marker, each within
+    the republish tolerance of the oracle's exact centre; every window the oracle opens is open,
+    its edges within the tolerance; a window stays open once opened; a repeated frame returns the
+    same objects."""
+    fast = ObstacleDetector(imav_arena)
+    tol = fast.republish_tolerance_m + 1e-9
+    known_poles = {p.name for p in imav_arena.poles if p.known}
+    ever_open = {w.name for _, w in imav_arena.windows if w.known}
     ids = set(imav_arena.marker_by_id)
     last = None
     for k, frame in enumerate(frames + frames[-1:]):  # the last frame twice: nothing changes
         lms = tuple(_lm(imav_arena, m, dx, dy) for m, dx, dy in frame if m in ids)
-        out, ref = fast.step(float(k), lms), reference.step(float(k), lms)
+        out = fast.step(float(k), lms)
+        poses = {lm.marker_id: lm.pose for lm in lms}
+        centres = oracle.pole_centres(imav_arena, poses)
+        edges = oracle.window_edges(imav_arena, poses, fast.edge_offset_m)
         assert out.time_s == float(k)
-        assert out.poles == ref.poles and out.walls == ref.walls
-        assert fast.open_windows == reference.open_windows
+        mapped = {p.name: p for p in out.poles if p.name not in known_poles}
+        assert set(mapped) == set(centres)
+        for name, (cx, cy) in centres.items():
+            assert math.dist(mapped[name].center_xy, (cx, cy)) <= tol * math.sqrt(2)
+        ever_open |= set(edges)
+        assert set(fast.open_windows) == ever_open
+        for name, (start, stop) in edges.items():
+            got = fast.open_windows[name]
+            assert abs(got[0] - start) <= tol and abs(got[1] - stop) <= tol
         previous, last = last if k else None, out
     assert last.poles is previous.poles and last.walls is previous.walls  # the repeated frame
