@@ -153,6 +153,35 @@ def pcmd_arguments(command: DroneCommand | None) -> tuple[int, float, float, flo
     )
 
 
+def command_from_pcmd(args: tuple[int | str, ...]) -> DroneCommand | None:
+    """The inverse of :func:`pcmd_arguments` (the emulator's side): PCMD's raw arguments
+    ``(flag, roll, pitch, gaz, yaw)`` to a DroneCommand, None for a hover (flag bit 0 clear).
+
+    Raises :class:`ProtocolError` for the wrong number or type of arguments or a non-finite value.
+    """
+    if len(args) < 5 or not all(isinstance(a, int) for a in args[:5]):
+        raise ProtocolError(f"PCMD takes 5 integer arguments, got {len(args)}")
+    flag = int(args[0])
+    try:
+        roll, pitch, gaz, yaw = (float_from_arg(int(a)) for a in args[1:5])
+    except struct.error as error:
+        raise ProtocolError(f"PCMD argument is not an int32: {error}") from None
+    if not all(math.isfinite(v) for v in (roll, pitch, gaz, yaw)):
+        raise ProtocolError("PCMD argument is not a finite float")
+    if not flag & PCMD_PROGRESSIVE:
+        return None
+
+    def clip(v: float) -> float:
+        return max(-1.0, min(1.0, v))
+
+    return DroneCommand(
+        pitch_cmd=0.0 - clip(pitch),
+        roll_cmd=clip(roll),
+        yaw_rate_cmd=0.0 - clip(yaw),
+        climb_rate_cmd=clip(gaz),
+    )
+
+
 @dataclass
 class AtEncoder:
     """Builds AT command lines with strictly increasing sequence numbers (the first is 1)."""
