@@ -1,0 +1,525 @@
+"""An emulated AR.Drone 2.0: the drone's wire protocol on real sockets, flying the simulator.
+
+``ArdroneEmulator`` listens where a real drone does (UDP 5556 AT commands, UDP 5554 navdata,
+TCP 5555 video; every port a parameter, 0 = let the OS choose) and behaves like the firmware as
+far as docs/reference.md (the AR Drone 2.0 section) documents it:
+
+- **Navdata**: a datagram to the navdata port starts (or resumes) the stream to its sender.
+  Bootstrap packets (header + checksum, state bit 11) until ``general:navdata_demo`` is set TRUE,
+  then demo packets (tag 0) at ``navdata_hz`` (15 Hz, the demo rate), sequence numbers rising,
+  checksum valid. CONFIG sets the command-ack bit (6) until ``CTRL 5``.
+- **AT commands**: datagrams parsed by :mod:`imavctl.platform.ardrone_protocol`; a command whose
+  sequence number is not above the last is ignored, and seq 1 resets the counter. REF's take-off
+  bit takes off on its rising edge (LANDED -> taking off -> hovering) and lands when it clears;
+  the emergency bit's rising edge cuts the motors (or, in emergency on the floor, resets it).
+  PCMD with the progressive flag flies the command (FLYING); flag 0 hovers. FTRIM is accepted on
+  the ground.
+- **Firmware failsafes** (the simulated firmware's choices where the reference is silent):
+  no AT command for more than 50 ms (checked: the watchdog time of the developer guide) -> the
+  drone's own hover and the communication-watchdog bit (30) until COMWDG; no AT command for 2 s
+  (checked: the link-loss time) -> the com-lost bit (13), navdata stops until the client sends the
+  wake-up datagram again, the drone hovers, and after ``failsafe_land_after_s`` more (20 s by
+  default, ``LinkLossFailsafe.land_after_s``: **unverified**, the real firmware's timing is not
+  documented) it lands. Battery under ``low_battery_pct`` (20 %, **unverified**) -> VBAT_LOW
+  (bit 15) and a landing. Emergency -> motors cut (the simulator's free fall).
+- **Physics**: the project's simulator (``World``, one drone on the chosen pad), stepped at its
+  physics rate (200 Hz) by the emulator's own thread on the monotonic clock.
+- **Video**: the front camera rendered by ``sim.camera_render`` (640 x 360), encoded to H.264
+  by PyAV (libx264, baseline profile, ultrafast, zerolatency, one IDR a second so a late client
+  starts soon) and sent to each TCP client as PaVE frames at ``video_fps``.
+
+What the AR Drone emulator proves: the driver speaks the protocol as documented (AT syntax and
+sequence numbers, the navdata bootstrap and checksum, PaVE framing, H.264 decoding from the
+first IDR), the signs and units of commands and navdata end to end (a forward command moves the
+drone forward in the simulator), and the driver's and the agent's reaction to a silent uplink,
+a stale downlink and malformed packets. What it does not prove: the real firmware's timing and
+control (its take-off, hover and landing behaviour, how fast it reacts, what it does after a link
+loss and at low battery are the simulator's and this module's choices), WiFi behaviour (loss,
+jitter, reordering, bandwidth; loopback delivers everything at once), the real encoder's stream
+(Parrot's H.264 slices, 640 x 368 encoding, frame timing and latency), the navdata options other
+than demo, and the real camera's optics (frames are rendered rectified, without lens blur).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from fractions import Fraction
+
+import av
+import numpy as np
+
+from imavctl.arena.model import Arena
+from imavctl.messages import FlightMode, ModeCommand
+from imavctl.platform import ardrone_protocol as proto
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
+from imavctl.platform.ardrone_protocol import ControlState, FrameType, State
+from imavctl.platform.camera import CameraModel
+from imavctl.sim.camera_render import CameraRenderer
+from imavctl.sim.config import SimConfig
+from imavctl.sim.world import World
+
+WATCHDOG_S = 0.05  # checked: the developer guide's communication watchdog
+COM_LOST_S = 2.0  # checked: commands must come less than 2 s apart
+
+_CONTROL_STATE = {
+    FlightMode.LANDED: ControlState.LANDED,
+    FlightMode.TAKING_OFF: ControlState.TAKING_OFF,
+    FlightMode.HOVERING: ControlState.HOVERING,
+    FlightMode.FLYING: ControlState.FLYING,
+    FlightMode.LANDING: ControlState.LANDING,
+    FlightMode.EMERGENCY: ControlState.DEFAULT,
+}
+_AIRBORNE = (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING)
+
+
+@dataclass
+class EmulatorCounters:
+    """What the emulator received and sent (for tests and ``imavctl emulate``'s status)."""
+
+    at_datagrams: int = 0
+    at_commands: int = 0
+    at_rejected: int = 0
+    """Lines the codec refused."""
+    at_stale: int = 0
+    """Commands ignored for an old sequence number."""
+    navdata_sent: int = 0
+    wake_ups: int = 0
+    video_frames_sent: int = 0
+    video_clients: int = 0
+
+
+class ArdroneEmulator:
+    """One emulated AR.Drone 2.0 on real sockets (see the module docstring).
+
+    Parameters
+    ----------
+    arena : Arena
+        The arena the simulated drone flies in (and its camera sees).
+    pad : int
+        Index (0-based) of the arena pad the drone starts on.
+    host : str
+        Address to listen on (e.g. "127.0.0.2": one loopback address per emulated drone).
+    at_port, navdata_port, video_port : int
+        Ports to listen on; 0 lets the OS choose (read the bound ones from the attributes of the
+        same names).
+    seed : int
+        Seed of the simulator's noise (hover drift, sensors, pixel noise).
+    navdata_hz : float
+        Demo navdata rate (Hz); the drone sends about 15 Hz in demo mode.
+    video_fps : float
+        Video frame rate (Hz); 0 disables the video server.
+    failsafe_land_after_s : float
+        Hovering after a link loss this long (s), the drone lands.
+    low_battery_pct : float
+        Below this battery charge (%) VBAT_LOW is set and the drone lands.
+    config : SimConfig, optional
+        The simulator's configuration (vehicle, noise, rates).
+    clock : callable
+        Monotonic time source (s) of the physics thread and the firmware timers.
+    """
+
+    def __init__(
+        self,
+        arena: Arena,
+        pad: int = 0,
+        *,
+        host: str = "127.0.0.1",
+        at_port: int = proto.AT_PORT,
+        navdata_port: int = proto.NAVDATA_PORT,
+        video_port: int = proto.VIDEO_PORT,
+        seed: int = 0,
+        navdata_hz: float = 15.0,
+        video_fps: float = 15.0,
+        failsafe_land_after_s: float = LINK_LOSS_FAILSAFE.land_after_s,
+        low_battery_pct: float = 20.0,
+        config: SimConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        if not navdata_hz > 0.0:
+            raise ValueError("navdata_hz must be > 0")
+        self.world = World(arena.model_copy(update={"pads": [arena.pad_for(pad)]}), 1, seed, config)
+        self.world.step(
+            self.world.config.physics_dt_s
+        )  # compile/load the kernel before the clock starts
+        self.host = host
+        self.navdata_period_s = 1.0 / navdata_hz
+        self.video_fps = video_fps
+        self.failsafe_land_after_s = failsafe_land_after_s
+        self.low_battery_pct = low_battery_pct
+        self.clock = clock
+        self.counters = EmulatorCounters()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
+        # firmware state (under the lock)
+        self._last_at_seq = 0
+        self._last_at_s = -math.inf  # no command yet: the watchdog is not armed
+        self._ref_takeoff = False
+        self._ref_emergency = False
+        self._demo = False
+        self._ack = False
+        self._watchdog = False
+        self._com_lost = False
+        self._com_lost_since_s = math.inf
+        self._vbat_low = False
+        self._client: tuple[str, int] | None = None
+        self._nav_seq = 0
+
+        self._at_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._nav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._video_listener: socket.socket | None = None
+        try:
+            self._at_sock.bind((host, at_port))
+            self._nav_sock.bind((host, navdata_port))
+            self._at_sock.settimeout(0.1)
+            self._nav_sock.settimeout(0.1)
+            if video_fps > 0:
+                self._video_listener = socket.create_server((host, video_port))
+                self._video_listener.settimeout(0.1)
+        except OSError:
+            self._close_sockets()
+            raise
+        self.at_port = self._at_sock.getsockname()[1]
+        self.navdata_port = self._nav_sock.getsockname()[1]
+        self.video_port = (
+            self._video_listener.getsockname()[1] if self._video_listener is not None else 0
+        )
+        self._video_clients: list[socket.socket] = []
+        self._clients_lock = threading.Lock()
+        self._new_client = False
+        self._threads = [
+            threading.Thread(target=self._at_loop, name="emu-at", daemon=True),
+            threading.Thread(target=self._wake_loop, name="emu-navdata-rx", daemon=True),
+            threading.Thread(target=self._firmware_loop, name="emu-firmware", daemon=True),
+        ]
+        if self._video_listener is not None:
+            self._threads += [
+                threading.Thread(target=self._accept_loop, name="emu-accept", daemon=True),
+                threading.Thread(target=self._video_loop, name="emu-video", daemon=True),
+            ]
+        for thread in self._threads:
+            thread.start()
+
+    # ------------------------------------------------------------------ public
+    def close(self) -> None:
+        """Stop the threads (joined with a timeout) and close every socket."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=3.0)
+        self._close_sockets()
+
+    def __enter__(self) -> ArdroneEmulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def flight_mode(self) -> FlightMode:
+        with self._lock:
+            return self.world.flight_mode(0)
+
+    def truth_pose(self) -> tuple[float, float, float, float, float, float]:
+        """The simulated drone's true pose (x, y, z, yaw, pitch, roll), world frame (m, rad)."""
+        with self._lock:
+            return self.world.truth_pose(0)
+
+    def truth_velocity(self) -> tuple[float, float, float]:
+        """The simulated drone's true velocity (vx, vy, vz), world frame (m/s)."""
+        with self._lock:
+            return self.world.truth_velocity(0)
+
+    def state_bits(self) -> int:
+        """The state word the next navdata packet carries."""
+        with self._lock:
+            return self._state_word()
+
+    def set_battery_pct(self, pct: float) -> None:
+        """Fault hook: set the battery's charge (%)."""
+        with self._lock:
+            self.world.dynamics.battery_pct[0] = float(pct)
+
+    # ------------------------------------------------------------------ internals
+    def _close_sockets(self) -> None:
+        for sock in (self._at_sock, self._nav_sock, self._video_listener):
+            if sock is not None:
+                sock.close()
+        for client in getattr(self, "_video_clients", []):
+            client.close()
+
+    def _state_word(self) -> int:
+        mode = self.world.flight_mode(0)
+        bits = State(0)
+        if mode in (FlightMode.FLYING, FlightMode.HOVERING, FlightMode.TAKING_OFF):
+            bits |= State.FLYING
+        if mode is FlightMode.EMERGENCY:
+            bits |= State.EMERGENCY | State.CUTOUT
+        if mode in (FlightMode.LANDED, FlightMode.EMERGENCY):
+            bits |= State.MOTORS_DOWN
+        bits |= State.NAVDATA_DEMO if self._demo else State.NAVDATA_BOOTSTRAP
+        if self._ack:
+            bits |= State.COMMAND_ACK
+        if self._watchdog:
+            bits |= State.COM_WATCHDOG
+        if self._com_lost:
+            bits |= State.COM_LOST
+        if self._vbat_low:
+            bits |= State.VBAT_LOW
+        if self.video_fps > 0:
+            bits |= State.VIDEO_ENABLED
+        return int(bits)
+
+    def _mode(self, command: ModeCommand) -> None:
+        self.world.mode(0, command)
+
+    def _at_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, _ = self._at_sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            parsed = proto.parse_at_datagram(data)
+            now = self.clock()
+            with self._lock:
+                self.counters.at_datagrams += 1
+                self.counters.at_rejected += len(parsed.rejected)
+                for command in parsed.commands:
+                    if command.seq == 1:
+                        self._last_at_seq = 0  # seq 1 resets the counter
+                    if command.seq <= self._last_at_seq:
+                        self.counters.at_stale += 1
+                        continue
+                    self._last_at_seq = command.seq
+                    self.counters.at_commands += 1
+                    try:
+                        self._apply(command)
+                    except proto.ProtocolError:
+                        self.counters.at_rejected += 1
+                if parsed.commands:
+                    self._last_at_s = now
+                    if self._com_lost:
+                        self._com_lost = False
+                        self._com_lost_since_s = math.inf
+
+    def _apply(self, command: proto.AtCommand) -> None:
+        """One AT command's effect (lock held)."""
+        name, args = command.name, command.args
+        mode = self.world.flight_mode(0)
+        if name == "REF":
+            if not args or not isinstance(args[0], int):
+                raise proto.ProtocolError("REF takes one integer")
+            takeoff = bool(args[0] & proto.REF_TAKEOFF_BIT)
+            emergency = bool(args[0] & proto.REF_EMERGENCY_BIT)
+            if emergency and not self._ref_emergency:
+                if mode is FlightMode.EMERGENCY:
+                    self._mode(ModeCommand.RESET)
+                else:
+                    self._mode(ModeCommand.EMERGENCY)
+            elif takeoff and not self._ref_takeoff and mode is FlightMode.LANDED:
+                if not self._vbat_low:
+                    self._mode(ModeCommand.TAKE_OFF)
+            elif not takeoff and mode in _AIRBORNE:
+                self._mode(ModeCommand.LAND)
+            self._ref_takeoff, self._ref_emergency = takeoff, emergency
+        elif name == "PCMD":
+            drone_command = proto.command_from_pcmd(args)
+            if drone_command is None or self._watchdog:
+                if mode is FlightMode.FLYING:
+                    self._mode(ModeCommand.HOVER)
+            elif mode in (FlightMode.HOVERING, FlightMode.FLYING, FlightMode.TAKING_OFF):
+                self.world.command(0, drone_command)
+                self._mode(ModeCommand.MOVE)
+        elif name == "COMWDG":
+            self._watchdog = False
+        elif name == "CONFIG":
+            if len(args) >= 2 and args[0] == "general:navdata_demo":
+                self._demo = str(args[1]).upper() == "TRUE"
+            self._ack = True
+        elif name == "CTRL" and args and args[0] == 5:
+            self._ack = False
+        # FTRIM, CONFIG_IDS, CALIB, LED, ANIM, ...: accepted, no effect on the simulation
+
+    def _wake_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                _, source = self._nav_sock.recvfrom(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with self._lock:
+                self._client = source
+                self.counters.wake_ups += 1
+
+    def _firmware_loop(self) -> None:
+        dt = self.world.config.physics_dt_s
+        start = self.clock()
+        ticks_done = 0
+        next_nav_s = start
+        while not self._stop.is_set():
+            now = self.clock()
+            due = int((now - start) / dt) - ticks_done
+            if due > round(0.25 / dt):  # starved for long: skip time rather than jump
+                ticks_done += due - 1
+                due = 1
+            packet: bytes | None = None
+            client = None
+            with self._lock:
+                if due > 0:
+                    self.world.step(dt, due)
+                    ticks_done += due
+                self._firmware_timers(now)
+                if now >= next_nav_s:
+                    next_nav_s += self.navdata_period_s
+                    if next_nav_s < now:
+                        next_nav_s = now + self.navdata_period_s
+                    client = self._client
+                    if client is not None:
+                        packet = self._navdata_packet()
+            if packet is not None and client is not None:
+                with contextlib.suppress(OSError):
+                    self._nav_sock.sendto(packet, client)
+                    self.counters.navdata_sent += 1
+            self._stop.wait(max(0.0, min(dt, next_nav_s - self.clock())))
+
+    def _firmware_timers(self, now: float) -> None:
+        """Watchdog, link loss and battery (lock held)."""
+        mode = self.world.flight_mode(0)
+        silent_s = now - self._last_at_s
+        if silent_s > WATCHDOG_S and math.isfinite(silent_s) and not self._watchdog:
+            self._watchdog = True
+            if mode is FlightMode.FLYING:
+                self._mode(ModeCommand.HOVER)
+        if silent_s > COM_LOST_S and math.isfinite(silent_s) and not self._com_lost:
+            self._com_lost = True
+            self._com_lost_since_s = now
+            self._client = None  # the drone stops talking until the client asks again
+            if mode is FlightMode.FLYING:
+                self._mode(ModeCommand.HOVER)
+        failsafe_due = now - self._com_lost_since_s > self.failsafe_land_after_s
+        if self._com_lost and failsafe_due and self.world.flight_mode(0) in _AIRBORNE:
+            self._mode(ModeCommand.LAND)
+        if self.world.battery_pct(0) < self.low_battery_pct:
+            self._vbat_low = True
+            if self.world.flight_mode(0) in _AIRBORNE:
+                self._mode(ModeCommand.LAND)
+
+    def _navdata_packet(self) -> bytes:
+        """The next navdata datagram (lock held)."""
+        self._nav_seq += 1
+        demo = None
+        if self._demo:
+            world = self.world
+            sample = world.navdata(0, world.time_s)
+            demo = proto.demo_from_navdata(
+                sample, _CONTROL_STATE[sample.mode], vz_up_mps=world.truth_velocity(0)[2]
+            )
+        return proto.encode_navdata(proto.NavdataPacket(self._state_word(), self._nav_seq, 0, demo))
+
+    # ------------------------------------------------------------------ video
+    def _accept_loop(self) -> None:
+        assert self._video_listener is not None
+        while not self._stop.is_set():
+            try:
+                client, _ = self._video_listener.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with self._clients_lock:
+                self._video_clients.append(client)
+                self._new_client = True
+            self.counters.video_clients += 1
+
+    def _video_loop(self) -> None:
+        renderer = CameraRenderer(self.world.arena, CameraModel())
+        encoder = _H264Encoder(self.video_fps)
+        period_s = 1.0 / self.video_fps
+        next_s = self.clock()
+        frame_number = 0
+        while not self._stop.is_set():
+            with self._clients_lock:
+                clients = bool(self._video_clients)
+                if self._new_client:
+                    encoder.force_idr = True  # a late client starts at once
+                    self._new_client = False
+            now = self.clock()
+            if not clients:
+                next_s = now
+                self._stop.wait(0.05)
+                continue
+            if now < next_s:
+                self._stop.wait(next_s - now)
+                continue
+            next_s = max(next_s + period_s, now)
+            with self._lock:
+                pose = self.world.truth_pose(0)
+                yaw_rate = self.world.truth_yaw_rate(0)
+            image = renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self._rng)
+            for payload, keyframe in encoder.encode(image):
+                frame_number += 1
+                header = proto.PaveHeader(
+                    payload_size=len(payload),
+                    encoded_width=image.shape[1],
+                    encoded_height=image.shape[0],
+                    display_width=image.shape[1],
+                    display_height=image.shape[0],
+                    frame_number=frame_number,
+                    timestamp_ms=int(now * 1000.0) & 0xFFFFFFFF,
+                    frame_type=FrameType.IDR if keyframe else FrameType.P,
+                )
+                self._broadcast(proto.encode_pave(header, payload))
+
+    def _broadcast(self, data: bytes) -> None:
+        with self._clients_lock:
+            clients = list(self._video_clients)
+        for client in clients:
+            try:
+                client.sendall(data)
+            except OSError:
+                with self._clients_lock:
+                    self._video_clients.remove(client)
+                client.close()
+        self.counters.video_frames_sent += 1
+
+
+class _H264Encoder:
+    """Grayscale frames to H.264 access units (Annex B, SPS/PPS in every IDR) with PyAV."""
+
+    def __init__(self, fps: float):
+        self.codec = av.CodecContext.create("libx264", "w")
+        self.fps = max(1, round(fps))
+        self.codec.options = {
+            "preset": "ultrafast",
+            "tune": "zerolatency",
+            "profile": "baseline",
+        }
+        self.opened = False
+        self.force_idr = True
+        self.pts = 0
+
+    def encode(self, gray: np.ndarray) -> list[tuple[bytes, bool]]:
+        codec = self.codec
+        if not self.opened:
+            codec.width, codec.height = gray.shape[1], gray.shape[0]
+            codec.pix_fmt = "yuv420p"
+            codec.time_base = Fraction(1, self.fps)
+            codec.framerate = Fraction(self.fps, 1)
+            codec.gop_size = self.fps
+            codec.open()
+            self.opened = True
+        frame = av.VideoFrame.from_ndarray(gray, format="gray").reformat(format="yuv420p")
+        frame.pts = self.pts
+        self.pts += 1
+        if self.force_idr:
+            frame.pict_type = av.video.frame.PictureType.I
+            self.force_idr = False
+        return [(bytes(p), bool(p.is_keyframe)) for p in codec.encode(frame)]
