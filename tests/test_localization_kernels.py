@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from imavctl.agent.localization import Localization
-from imavctl.agent.localization_model import OBSERVATION_MODEL, OBSERVATION_ROW, correct
+from imavctl.agent.localization_model import OBSERVATION_ROW_FLOATS, ObservationModel, correct
 from imavctl.messages import OdometryEstimate
 from imavctl.platform.camera import CameraModel
 from imavctl.sim.marker_sensor import GeometricMarkerSensor
@@ -59,12 +59,11 @@ def test_correct_kernel_gates_against_the_prior_and_reports_singular_gates_as_in
     fed to the kernel directly it gives an infinite statistic (rejected), as numpy's gate did."""
     x = np.array([1.0, 2.0, 1.5, 0.0, 0.0, 0.0])
     P = np.zeros((6, 6))
-    obs = np.zeros(1, dtype=OBSERVATION_ROW)
-    obs[0]["z"] = (2.0, 0.0, 0.0, math.pi, 0.0, 0.0)
-    obs[0]["marker_pose"] = (3.0, 2.0, 1.5, math.pi, 0.0, 0.0)
-    obs[0]["size_m"], obs[0]["slot"] = 0.253, -1.0
-    zero_noise = np.zeros(1, dtype=OBSERVATION_MODEL)  # all sigmas zero
-    zero_noise["facing_floor_cos"] = 1.0
+    obs = np.zeros((1, OBSERVATION_ROW_FLOATS))
+    obs[0, :6] = (2.0, 0.0, 0.0, math.pi, 0.0, 0.0)
+    obs[0, 6:12] = (3.0, 2.0, 1.5, math.pi, 0.0, 0.0)
+    obs[0, 12:] = (0.253, -1.0)
+    zero_noise = tuple(ObservationModel(0.0, 0.0, 0.0, 0.0, 0.0, 1.0))  # all sigmas zero
     nis = np.empty(1)
     assert correct(x, P, obs, zero_noise, 16.81, nis, np.empty((0, 6, 6))) == 0
     assert nis[0] == math.inf and np.array_equal(x, [1.0, 2.0, 1.5, 0.0, 0.0, 0.0])

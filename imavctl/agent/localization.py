@@ -35,10 +35,9 @@ import numpy as np
 from pydantic import Field
 
 from imavctl.agent.localization_model import (
-    OBSERVATION_MODEL,
-    OBSERVATION_ROW,
     OBSERVATION_ROW_FLOATS,
-    PROCESS_NOISE,
+    ObservationModel,
+    ProcessNoise,
 )
 from imavctl.agent.localization_model import correct as _correct_k
 from imavctl.agent.localization_model import observation_covariance as _observation_covariance_k
@@ -100,26 +99,30 @@ class LocalizationConfig(StrictModel):
     default_marker_size_m: FiniteFloat = Field(default=0.253, gt=0.0, description="[ref §3.6]")
 
 
-def observation_model(cfg: LocalizationConfig) -> np.ndarray:
-    """The OBSERVATION_MODEL record (shape (1,)) of a config."""
-    rec = np.zeros(1, dtype=OBSERVATION_MODEL)
-    rec["pos_floor_m"] = cfg.obs_pos_floor_m
-    rec["depth_per_r2_s"] = cfg.obs_depth_per_r2_s
-    rec["lateral_per_r_s"] = cfg.obs_lateral_per_r_s
-    rec["angle_floor_rad"] = math.radians(cfg.obs_angle_floor_deg)
-    rec["angle_per_r_s_rad"] = math.radians(cfg.obs_angle_per_r_s_deg)
-    rec["facing_floor_cos"] = cfg.obs_facing_floor_cos
-    return rec
+def observation_model(cfg: LocalizationConfig) -> ObservationModel:
+    """The observation noise model of a config (angles in radians)."""
+    return ObservationModel(
+        pos_floor_m=cfg.obs_pos_floor_m,
+        depth_per_r2_s=cfg.obs_depth_per_r2_s,
+        lateral_per_r_s=cfg.obs_lateral_per_r_s,
+        angle_floor_rad=math.radians(cfg.obs_angle_floor_deg),
+        angle_per_r_s_rad=math.radians(cfg.obs_angle_per_r_s_deg),
+        facing_floor_cos=cfg.obs_facing_floor_cos,
+    )
 
 
-def process_noise(cfg: LocalizationConfig) -> np.ndarray:
-    """The PROCESS_NOISE record (shape (1,)) of a config."""
-    rec = np.zeros(1, dtype=PROCESS_NOISE)
-    rec["xy_floor_m"], rec["xy_per_m"] = cfg.q_xy_floor_m, cfg.q_xy_per_m
-    rec["z_floor_m"], rec["z_per_m"] = cfg.q_z_floor_m, cfg.q_z_per_m
-    rec["yaw_floor_rad"], rec["yaw_per_rad"] = cfg.q_yaw_floor_rad, cfg.q_yaw_per_rad
-    rec["yaw_per_m"], rec["tilt_rad"] = cfg.q_yaw_per_m, cfg.q_tilt_rad
-    return rec
+def process_noise(cfg: LocalizationConfig) -> ProcessNoise:
+    """The process noise model of a config."""
+    return ProcessNoise(
+        xy_floor_m=cfg.q_xy_floor_m,
+        xy_per_m=cfg.q_xy_per_m,
+        z_floor_m=cfg.q_z_floor_m,
+        z_per_m=cfg.q_z_per_m,
+        yaw_floor_rad=cfg.q_yaw_floor_rad,
+        yaw_per_rad=cfg.q_yaw_per_rad,
+        yaw_per_m=cfg.q_yaw_per_m,
+        tilt_rad=cfg.q_tilt_rad,
+    )
 
 
 def observation_covariance(z: Array, size_m: float, cfg: LocalizationConfig) -> Array:
@@ -130,14 +133,14 @@ def observation_covariance(z: Array, size_m: float, cfg: LocalizationConfig) -> 
     max(cos facing, floor).
     """
     out = np.empty((6, 6))
-    _observation_covariance_k(np.asarray(z, dtype=float), size_m, observation_model(cfg)[0], out)
+    _observation_covariance_k(np.asarray(z, dtype=float), size_m, observation_model(cfg), out)
     return out
 
 
 def process_covariance(increment: Array, cfg: LocalizationConfig) -> Array:
     """Q (6x6, m^2 and rad^2) for one odometry increment (body frame, m and rad)."""
     var = np.empty(6)
-    _process_variances_k(np.asarray(increment, dtype=float), process_noise(cfg)[0], var)
+    _process_variances_k(np.asarray(increment, dtype=float), process_noise(cfg), var)
     return np.diag(var)
 
 
@@ -146,15 +149,18 @@ def _warm_localization() -> None:
     x = np.array([1.0, 2.0, 1.5, 0.3, 0.01, -0.02, 3.0, 2.5, 1.4, 1.6, 0.0, 0.0])
     P = np.eye(12) * 1e-3
     cfg = LocalizationConfig()
-    _predict_k(np.zeros(6), np.array([0.01, 0.0, 0.0, 0.01, 0.0, 0.0]), x, P, process_noise(cfg))
+    _predict_k(
+        np.zeros(6), np.array([0.01, 0.0, 0.0, 0.01, 0.0, 0.0]), x, P, tuple(process_noise(cfg))
+    )
     obs = np.zeros((2, OBSERVATION_ROW_FLOATS))
     obs[0, :6] = (2.0, 0.1, 0.0, math.pi, 0.0, 0.0)
     obs[0, 6:12] = (3.0, 2.0, 1.5, 1.6, 0.0, 0.0)
     obs[0, 12:] = (0.253, -1.0)
     obs[1, :6] = (2.0, -0.1, 0.0, math.pi, 0.0, 0.0)
     obs[1, 12:] = (0.253, 6.0)
-    rows = obs.view(OBSERVATION_ROW).reshape(-1)
-    _correct_k(x, P, rows, observation_model(cfg), CHI2_6DOF_99, np.empty(2), np.empty((1, 6, 6)))
+    model = tuple(observation_model(cfg))
+    _correct_k(x, P, obs, model, CHI2_6DOF_99, np.empty(2), np.empty((1, 6, 6)))
+    _observation_covariance_k(obs[0, :6].copy(), 0.253, observation_model(cfg), np.empty((6, 6)))
 
 
 class Localization:
@@ -210,7 +216,8 @@ class Localization:
         }
         self._known_dirty: set[int] = set()  # known markers whose observation count changed
         self._obs_model = observation_model(cfg)
-        self._process_noise = process_noise(cfg)
+        self._obs_model_t = tuple(self._obs_model)  # the kernels are called with plain tuples
+        self._process_noise = tuple(process_noise(cfg))
         self._map_version = 0
         self._landmarks: tuple[Landmark, ...] = ()
         self._landmarks_version = -1
@@ -271,9 +278,9 @@ class Localization:
         if cand:
             nis = np.empty(len(cand))
             blocks = np.empty((len(self.slots), 6, 6))
-            rows_array = np.array(rows, dtype=float).view(OBSERVATION_ROW).reshape(-1)
+            rows_array = np.array(rows, dtype=float)
             used = _correct_k(
-                self.x, self.P, rows_array, self._obs_model, cfg.gate_chi2, nis, blocks
+                self.x, self.P, rows_array, self._obs_model_t, cfg.gate_chi2, nis, blocks
             )
             if used < 0:
                 raise np.linalg.LinAlgError("Singular matrix")
@@ -311,7 +318,7 @@ class Localization:
 
     def _observation_covariance(self, z: Array, size_m: float) -> Array:
         out = np.empty((6, 6))
-        _observation_covariance_k(z, size_m, self._obs_model[0], out)
+        _observation_covariance_k(z, size_m, self._obs_model, out)
         return out
 
     def _add_landmark(self, mid: int, z: Array, R: Array) -> None:

@@ -9,14 +9,16 @@ rad), angles kept wrapped to [-pi, pi).
   pose, or the mapped one's state), gated on its own against the prior (chi-square); the accepted
   ones stacked into one Joseph-form update with H = [J1 on the drone, -I on a mapped marker's slot].
 
-Constants travel as numpy structured records (named fields, dispatched by numba like a plain
-array): ``OBSERVATION_MODEL``, ``PROCESS_NOISE``; the observations of a frame as an
-``OBSERVATION_ROW`` array (all float64 fields, so it is a view of a (k, 14) float array).
+Constants are NamedTuples (``ObservationModel``, ``ProcessNoise``), passed into the kernels as
+plain tuples (numba dispatches those in C; named tuples and structured arrays go through Python,
+microseconds a call); a frame's observations cross as one (k, 14) float array whose columns are
+named once, by ``observation_columns``.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,55 +34,60 @@ from imavctl.linalg import (
     sym_update,
 )
 
-#: Marker observation noise (sigma of T_drone_marker) for range r (m) and marker size s (m):
-#: position depth = (pos_floor + depth_per_r2_s r^2/s) / facing, lateral = (pos_floor +
-#: lateral_per_r_s r/s) / facing; angles (angle_floor + angle_per_r_s r/s) / facing (roll with
-#: 0.35 of the growth); facing = max(cos of the viewing angle, facing_floor_cos).
-OBSERVATION_MODEL = np.dtype(
-    [
-        ("pos_floor_m", np.float64),
-        ("depth_per_r2_s", np.float64),
-        ("lateral_per_r_s", np.float64),
-        ("angle_floor_rad", np.float64),
-        ("angle_per_r_s_rad", np.float64),
-        ("facing_floor_cos", np.float64),
-    ]
-)
 
-#: Process noise (sigma) of one odometry increment: xy = xy_floor + xy_per_m d, z = z_floor +
-#: z_per_m |dz|, yaw = yaw_floor + yaw_per_rad |dyaw| + yaw_per_m d (d: horizontal distance),
-#: pitch and roll tilt_rad.
-PROCESS_NOISE = np.dtype(
-    [
-        ("xy_floor_m", np.float64),
-        ("xy_per_m", np.float64),
-        ("z_floor_m", np.float64),
-        ("z_per_m", np.float64),
-        ("yaw_floor_rad", np.float64),
-        ("yaw_per_rad", np.float64),
-        ("yaw_per_m", np.float64),
-        ("tilt_rad", np.float64),
-    ]
-)
+class ObservationModel(NamedTuple):
+    """Marker observation noise (sigma of T_drone_marker) for range r (m) and marker size s (m):
+    position depth = (pos_floor + depth_per_r2_s r^2/s) / facing, lateral = (pos_floor +
+    lateral_per_r_s r/s) / facing; angles (angle_floor + angle_per_r_s r/s) / facing (roll with
+    0.35 of the growth); facing = max(cos of the viewing angle, facing_floor_cos)."""
 
-#: One marker observation: z = T_drone_marker, the known marker's pose (unused for a mapped one),
-#: the marker's size (m) and the state slot of a mapped marker (-1 for a known one; a float so
-#: the row is 14 float64).
-OBSERVATION_ROW = np.dtype(
-    [
-        ("z", np.float64, (6,)),
-        ("marker_pose", np.float64, (6,)),
-        ("size_m", np.float64),
-        ("slot", np.float64),
-    ]
-)
-OBSERVATION_ROW_FLOATS = 14
+    pos_floor_m: float
+    depth_per_r2_s: float
+    lateral_per_r_s: float
+    angle_floor_rad: float
+    angle_per_r_s_rad: float
+    facing_floor_cos: float
+
+
+class ProcessNoise(NamedTuple):
+    """Process noise (sigma) of one odometry increment: xy = xy_floor + xy_per_m d, z = z_floor +
+    z_per_m |dz|, yaw = yaw_floor + yaw_per_rad |dyaw| + yaw_per_m d (d: horizontal distance),
+    pitch and roll tilt_rad."""
+
+    xy_floor_m: float
+    xy_per_m: float
+    z_floor_m: float
+    z_per_m: float
+    yaw_floor_rad: float
+    yaw_per_rad: float
+    yaw_per_m: float
+    tilt_rad: float
+
+
+class Observations(NamedTuple):
+    """The markers seen in one frame (k of them): z = T_drone_marker (k, 6), the known marker's
+    pose (k, 6; unused for a mapped one), the size (k, m) and the state slot of a mapped marker
+    (k; -1 for a known one)."""
+
+    z: Array
+    marker_pose: Array
+    size_m: Array
+    slot: Array
+
+
+OBSERVATION_ROW_FLOATS = 14  # a row of the frame's (k, 14) float array: z, marker pose, size, slot
+
+
+@njit
+def observation_columns(rows: Array) -> Observations:
+    """The named columns of a frame's (k, 14) observation rows (the one place of this layout)."""
+    return Observations(rows[:, 0:6], rows[:, 6:12], rows[:, 12], rows[:, 13])
 
 
 @njit
 def observation_covariance(z: Array, size_m: float, model, out: Array) -> None:
     """6x6 covariance of a marker observation z = T_drone_marker into out (model: an
-    OBSERVATION_MODEL record). Isotropic lateral part plus the extra depth variance along the ray;
+    ObservationModel). Isotropic lateral part plus the extra depth variance along the ray;
     yaw and pitch (about the marker's in-plane axes, where the PnP is weakest) grow with r/s, roll
     (about the normal) less."""
     x, y, zz, yaw, pitch = z[0], z[1], z[2], z[3], z[4]
@@ -109,8 +116,7 @@ def observation_covariance(z: Array, size_m: float, model, out: Array) -> None:
 
 @njit
 def process_variances(increment: Array, q, out: Array) -> None:
-    """The diagonal of Q for one odometry increment (body frame) into out (q: a PROCESS_NOISE
-    record)."""
+    """The diagonal of Q for one odometry increment (body frame) into out (q: ProcessNoise)."""
     dist = math.hypot(increment[0], increment[1])
     s_xy = q.xy_floor_m + q.xy_per_m * dist
     s_z = q.z_floor_m + q.z_per_m * abs(increment[2])
@@ -128,9 +134,9 @@ def wrap_pose_angles(x: Array) -> None:
 
 
 @njit
-def predict(prev: Array, cur: Array, x: Array, P: Array, q_rec) -> None:
+def predict(prev: Array, cur: Array, x: Array, P: Array, q_t: tuple) -> None:
     """Compose the odometry increment prev^-1 ⊕ cur on the drone pose, in place on x and P
-    (q_rec: a PROCESS_NOISE array of shape (1,))."""
+    (q_t: ProcessNoise as a plain tuple)."""
     n = x.shape[0]
     inv, inc = np.empty(6), np.empty(6)
     inverse_k(prev, inv)
@@ -141,7 +147,7 @@ def predict(prev: Array, cur: Array, x: Array, P: Array, q_rec) -> None:
     compose_with_jacobians_k(x, inc, pose, j1, j2)
     x[:6] = pose
     q = np.empty(6)
-    process_variances(inc, q_rec[0], q)
+    process_variances(inc, ProcessNoise(*q_t), q)
     t, prr = np.empty((6, 6)), np.empty((6, 6))
     matmul_into(j1, P[:6, :6], t)
     matmul_bt_into(t, j1, prr)
@@ -165,17 +171,34 @@ def predict(prev: Array, cur: Array, x: Array, P: Array, q_rec) -> None:
 
 
 @njit
-def gate_statistic(x: Array, P: Array, ob, model, h: Array, J1: Array, Rz: Array) -> float:
-    """One observation (ob: an OBSERVATION_ROW record) against the prior (x, P before any update
-    of this frame): writes its innovation h = wrap(x_r ⊕ z - m), J1 =
-    d(x_r ⊕ z)/dx_r and Rz = J2 R J2'; returns h' S^-1 h with S = H P H' + Rz (inf if singular)."""
-    slot = int(ob.slot)
-    pred, j2, R = np.empty(6), np.empty((6, 6)), np.empty((6, 6))
-    t, S = np.empty((6, 6)), np.empty((6, 6))
-    observation_covariance(ob.z, ob.size_m, model, R)
-    compose_with_jacobians_k(x, ob.z, pred, J1, j2)
+def gate_work():
+    """Scratch arrays of gate_statistic: pred (6), j2, R, t, S (6x6), piv (6), rhs (6x1)."""
+    return (
+        np.empty(6),
+        np.empty((6, 6)),
+        np.empty((6, 6)),
+        np.empty((6, 6)),
+        np.empty((6, 6)),
+        np.empty(6, dtype=np.int64),
+        np.empty((6, 1)),
+    )
+
+
+@njit
+def gate_statistic(
+    x: Array, P: Array, obs, i, model, h: Array, J1: Array, Rz: Array, work
+) -> float:
+    """Observation i (of Observations obs) against the prior (x, P before any update
+    of this frame): writes its innovation h = wrap(x_r ⊕ z - m), J1 = d(x_r ⊕ z)/dx_r and
+    Rz = J2 R J2'; returns h' S^-1 h with S = H P H' + Rz (inf if singular). work: the scratch
+    arrays of gate_work() (allocated once per frame)."""
+    slot = int(obs.slot[i])
+    z = obs.z[i]
+    pred, j2, R, t, S, piv, rhs = work
+    observation_covariance(z, obs.size_m[i], model, R)
+    compose_with_jacobians_k(x, z, pred, J1, j2)
     for a in range(6):
-        h[a] = pred[a] - (x[slot + a] if slot >= 0 else ob.marker_pose[a])
+        h[a] = pred[a] - (x[slot + a] if slot >= 0 else obs.marker_pose[i, a])
     for a in range(3, 6):
         h[a] = wrap_angle_k(h[a])
     matmul_into(j2, R, t)
@@ -190,8 +213,8 @@ def gate_statistic(x: Array, P: Array, ob, model, h: Array, J1: Array, Rz: Array
         for a in range(6):
             for b in range(6):
                 S[a, b] += P[slot + a, slot + b] - t[a, b] - t[b, a]
-    piv = np.empty(6, dtype=np.int64)
-    rhs = h.copy().reshape(6, 1)
+    for a in range(6):
+        rhs[a, 0] = h[a]
     if not lu_factor(S, piv):
         return math.inf
     lu_solve(S, piv, rhs)
@@ -202,8 +225,11 @@ def gate_statistic(x: Array, P: Array, ob, model, h: Array, J1: Array, Rz: Array
 
 
 @njit
-def correct(x: Array, P: Array, obs, model_rec, gate_chi2: float, nis: Array, blocks: Array) -> int:
-    """Gate every observation (an OBSERVATION_ROW array) against the prior, then one stacked
+def correct(
+    x: Array, P: Array, rows: Array, model_t: tuple, gate_chi2: float, nis: Array, blocks: Array
+) -> int:
+    """Gate every observation (rows: the frame's (k, 14) rows, see Observations; model_t:
+    ObservationModel as a plain tuple) against the prior, then one stacked
     Joseph-form update with the accepted ones, in place on x and P; returns the number of markers
     used (-1 if the stacked S is singular: x and P are then untouched).
 
@@ -214,15 +240,17 @@ def correct(x: Array, P: Array, obs, model_rec, gate_chi2: float, nis: Array, bl
     (I-KH) P (I-KH)' + K R K' expanded).
     """
     n = x.shape[0]
-    k_obs = obs.shape[0]
-    model = model_rec[0]
+    obs = observation_columns(rows)
+    k_obs = rows.shape[0]
+    model = ObservationModel(*model_t)
     h = np.empty((k_obs, 6))
     J1 = np.empty((k_obs, 6, 6))
     Rz = np.empty((k_obs, 6, 6))
     accepted = np.empty(k_obs, dtype=np.int64)
     n_acc = 0
+    work = gate_work()
     for i in range(k_obs):
-        nis[i] = gate_statistic(x, P, obs[i], model, h[i], J1[i], Rz[i])
+        nis[i] = gate_statistic(x, P, obs, i, model, h[i], J1[i], Rz[i], work)
         if not nis[i] > gate_chi2:
             accepted[n_acc] = i
             n_acc += 1
@@ -234,7 +262,7 @@ def correct(x: Array, P: Array, obs, model_rec, gate_chi2: float, nis: Array, bl
     HP = np.zeros((m, n))
     for r in range(n_acc):
         i = accepted[r]
-        slot = int(obs[i].slot)
+        slot = int(obs.slot[i])
         for a in range(6):
             hv[6 * r + a] = h[i, a]
             row = HP[6 * r + a]
@@ -250,7 +278,7 @@ def correct(x: Array, P: Array, obs, model_rec, gate_chi2: float, nis: Array, bl
     for p in range(m):
         for r in range(n_acc):
             i = accepted[r]
-            slot = int(obs[i].slot)
+            slot = int(obs.slot[i])
             for b in range(6):
                 acc = 0.0
                 for d in range(6):
