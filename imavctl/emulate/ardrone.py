@@ -91,6 +91,8 @@ class EmulatorCounters:
     navdata_sent: int = 0
     wake_ups: int = 0
     video_frames_sent: int = 0
+    watchdog_trips: int = 0
+    """Times the 50 ms communication watchdog fired."""
     video_clients: int = 0
 
 
@@ -395,6 +397,7 @@ class ArdroneEmulator:
         silent_s = now - self._last_at_s
         if silent_s > WATCHDOG_S and math.isfinite(silent_s) and not self._watchdog:
             self._watchdog = True
+            self.counters.watchdog_trips += 1
             if mode is FlightMode.FLYING:
                 self._mode(ModeCommand.HOVER)
         if silent_s > COM_LOST_S and math.isfinite(silent_s) and not self._com_lost:

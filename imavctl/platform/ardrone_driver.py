@@ -8,7 +8,8 @@ Three links, each served by its own daemon thread, so the agent's step never wai
   (FTRIM, CONFIG_IDS + CONFIG, CTRL), then REF (take-off bit held while flying, the emergency
   bit held until the drone's emergency state flips, as node-ar-drone does) and PCMD (progressive
   flag with the agent's command while the mode is MOVE, flag 0 = the drone's own hover
-  otherwise), and COMWDG while the navdata shows the communication-watchdog bit. Sequence numbers
+  otherwise), preceded by COMWDG while the navdata shows the communication-watchdog bit or when
+  the sender itself was more than the watchdog's 50 ms late. Sequence numbers
   strictly increase (one ``AtEncoder``).
 - **Navdata**, UDP ``navdata_port`` (5554): the wake-up datagram ``01 00 00 00`` starts the
   stream (sent again whenever navdata stops for ``rerequest_s``); while the drone is in
@@ -47,6 +48,7 @@ from imavctl.platform.driver import ControlLevel
 
 WAKE_UP = b"\x01\x00\x00\x00"
 _RECV_TIMEOUT_S = 0.1  # how often the reader threads look at the stop flag
+_WATCHDOG_S = 0.05  # the drone's communication watchdog (docs/reference.md)
 _CONFIG_RETRY_S = 0.5  # resend CONFIG / CTRL 5 this often until the ack bit answers
 
 
@@ -142,6 +144,7 @@ class ArdroneDriver:
         self._last_rx_s = -float("inf")  # monotonic time of the last accepted packet
         self._last_wake_s = -float("inf")
         self._last_config_s = -float("inf")
+        self._last_send_s = -float("inf")
         self._frame: CameraFrame | None = None
         self._frame_new = False
         self._video_sock: socket.socket | None = None
@@ -273,6 +276,11 @@ class ArdroneDriver:
         lines = self._pending
         self._pending = []
         state = self._state
+        # COMWDG first, so that this datagram's PCMD counts: when the navdata shows the watchdog
+        # bit, or when this thread itself was late (the drone's watchdog fires after 50 ms)
+        late = now - self._last_send_s > _WATCHDOG_S
+        if (state & State.COM_WATCHDOG or late) and now - self._last_rx_s <= self.link_timeout_s:
+            lines.insert(0, enc.comwdg())
         demo_ok = self._navdata is not None and bool(state & State.NAVDATA_DEMO)
         fresh = now - self._last_rx_s <= self.link_timeout_s
         if fresh and not demo_ok and now - self._last_config_s >= _CONFIG_RETRY_S:
@@ -296,8 +304,6 @@ class ArdroneDriver:
         lines.append(enc.ref(takeoff=self._ref_takeoff, emergency=emergency_bit))
         command = self._command if self._mode is ModeCommand.MOVE else None
         lines.append(enc.pcmd(command))
-        if state & State.COM_WATCHDOG and fresh:
-            lines.append(enc.comwdg())
         wake = now - self._last_rx_s > self.rerequest_s and now - self._last_wake_s >= (
             self.rerequest_s
         )
@@ -322,6 +328,8 @@ class ArdroneDriver:
                         self._at_sock.sendto(data, self.at_addr)
                         self.counters.commands_sent += n
                         self.counters.datagrams_sent += 1
+                        with self._lock:
+                            self._last_send_s = now
                 except OSError:
                     pass  # no route yet (drone booting, WiFi down): the next tick retries
             next_s += self.period_s
