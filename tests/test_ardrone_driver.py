@@ -20,6 +20,7 @@ from imavctl.agent.marker_detector import MarkerDetector
 from imavctl.arena import load_arena
 from imavctl.arena.model import Arena
 from imavctl.emulate.ardrone import ArdroneEmulator
+from imavctl.errors import ConfigError
 from imavctl.messages import DroneCommand, FlightMode, ModeCommand
 from imavctl.platform import ardrone_protocol as proto
 from imavctl.platform.ardrone_driver import ArdroneDriver
@@ -289,3 +290,57 @@ def test_close_does_not_hang_without_a_drone() -> None:
         assert as_driver.platform == "ardrone2"
         driver.close()
         assert not any(t.is_alive() for t in driver._threads)
+
+
+@pytest.fixture(scope="module")
+def idle_driver() -> Iterator[ArdroneDriver]:
+    """A driver talking to nobody (a bound, silent socket), for feeding it packets by hand."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as nobody:
+        nobody.bind(("127.0.0.1", 0))
+        port = nobody.getsockname()[1]
+        driver = ArdroneDriver(
+            "127.0.0.1", at_port=port, navdata_port=port, video_port=port, video=False
+        )
+        try:
+            yield driver
+        finally:
+            driver.close()
+
+
+_VALID = proto.encode_navdata(
+    proto.NavdataPacket(
+        int(State.NAVDATA_DEMO), 7, 0, proto.NavdataDemo(2 << 16, 80, 0, 0, 0, 0, 0, 0, 0)
+    )
+)
+
+
+@pytest.mark.process
+@given(
+    st.one_of(
+        st.binary(max_size=600),
+        st.tuples(st.integers(0, len(_VALID) - 1), st.integers(1, 255)).map(
+            lambda flip: (
+                _VALID[: flip[0]] + bytes([_VALID[flip[0]] ^ flip[1]]) + _VALID[flip[0] + 1 :]
+            )
+        ),
+        st.integers(0, len(_VALID) - 1).map(lambda n: _VALID[:n]),
+    )
+)
+def test_any_bad_navdata_is_counted_never_raised(idle_driver: ArdroneDriver, data: bytes) -> None:
+    before = idle_driver.counters.navdata_malformed
+    good_before = idle_driver.counters.navdata_packets + idle_driver.counters.navdata_stale
+    idle_driver._accept_navdata(data)  # what the navdata thread does with each datagram
+    accepted = idle_driver.counters.navdata_packets + idle_driver.counters.navdata_stale
+    assert (idle_driver.counters.navdata_malformed == before + 1) != (accepted == good_before + 1)
+
+
+def test_emulator_pad_by_name(arena: Arena) -> None:
+    pad = arena.pads[1]
+    emu = ArdroneEmulator(arena, pad.name, at_port=0, navdata_port=0, video_fps=0.0)
+    try:
+        x, y, *_ = emu.truth_pose()
+        assert (x, y) == pytest.approx((pad.x, pad.y))
+    finally:
+        emu.close()
+    with pytest.raises(ConfigError, match="nowhere"):
+        ArdroneEmulator(arena, "nowhere", at_port=0, navdata_port=0, video_fps=0.0)

@@ -55,6 +55,7 @@ import av
 import numpy as np
 
 from imavctl.arena.model import Arena
+from imavctl.errors import ConfigError
 from imavctl.messages import FlightMode, ModeCommand
 from imavctl.platform import ardrone_protocol as proto
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
@@ -103,8 +104,8 @@ class ArdroneEmulator:
     ----------
     arena : Arena
         The arena the simulated drone flies in (and its camera sees).
-    pad : int
-        Index (0-based) of the arena pad the drone starts on.
+    pad : int or str
+        The arena pad the drone starts on: its index (0-based) or its name.
     host : str
         Address to listen on (e.g. "127.0.0.2": one loopback address per emulated drone).
     at_port, navdata_port, video_port : int
@@ -129,7 +130,7 @@ class ArdroneEmulator:
     def __init__(
         self,
         arena: Arena,
-        pad: int = 0,
+        pad: int | str = 0,
         *,
         host: str = "127.0.0.1",
         at_port: int = proto.AT_PORT,
@@ -145,10 +146,17 @@ class ArdroneEmulator:
     ):
         if not navdata_hz > 0.0:
             raise ValueError("navdata_hz must be > 0")
-        self.world = World(arena.model_copy(update={"pads": [arena.pad_for(pad)]}), 1, seed, config)
-        self.world.step(
-            self.world.config.physics_dt_s
-        )  # compile/load the kernel before the clock starts
+        if isinstance(pad, str):
+            named = [p for p in arena.pads if p.name == pad]
+            if not named:
+                known = ", ".join(p.name for p in arena.pads)
+                raise ConfigError(f"pad {pad!r} is not in arena {arena.name!r} (pads: {known})")
+            start = named[0]
+        else:
+            start = arena.pad_for(pad)
+        self.world = World(arena.model_copy(update={"pads": [start]}), 1, seed, config)
+        # one tick now: the physics kernel compiles (or loads) before the firmware clock starts
+        self.world.step(self.world.config.physics_dt_s)
         self.host = host
         self.navdata_period_s = 1.0 / navdata_hz
         self.video_fps = video_fps

@@ -117,6 +117,7 @@ class ArdroneDriver:
     ):
         if not command_hz > 0.0:
             raise ValueError("command_hz must be > 0")
+        address = socket.gethostbyname(address)  # navdata is matched on the sender's IP
         self.address = address
         self.at_addr = (address, at_port)
         self.navdata_addr = (address, navdata_port)
