@@ -173,11 +173,12 @@ def test_laps_closing_leg_is_checked(imav_arena):
 def test_names_resolve_in_order_and_suggest(imav_arena):
     text = (
         HEAD
-        + "point a = (1, 2, 1.4)\ntake-off\ngoto a looking at window_front\ngoto window_front\nland\n"
-    )
+        + "point a = (1, 2, 1.4)\ntake-off\ngoto window_front facing 90 deg\n"
+        + "goto a looking at window_front\ngoto window_front\nland\n"
+    )  # (in front of the big window first: the drones must see it to fly through it, E307)
     result = compile_mission(text, arena=imav_arena)
     assert result.valid, [d.message for d in result.diagnostics]
-    goto = result.graph.tasks[1]
+    goto = result.graph.tasks[2]
     assert goto.target == (1.0, 2.0, 1.4) and goto.look_at.point == (1.2, -3.0)
     assert did_you_mean("p3", ["P3", "P4"]) == "'P3'"
     assert did_you_mean("windw_front", ["window_front", "final_landing"]) == "'window_front'"
@@ -219,8 +220,9 @@ def test_setting_warnings_keep_the_mission_valid(imav_arena):
 
 def test_yaw_is_wrapped(imav_arena):
     result = compile_mission(
-        HEAD + "take-off\ngoto (1, 2) facing 270 deg\nland facing -540\n", arena=imav_arena
+        HEAD + "take-off\ngoto (4, -2) facing 270 deg\nland facing -540\n", arena=imav_arena
     )
+    assert result.graph is not None, [d.message for d in result.diagnostics]
     assert result.graph.tasks[1].look_at.yaw_deg == -90.0
     assert result.graph.tasks[2].look_at.yaw_deg == 180.0
 

@@ -146,7 +146,8 @@ def test_valid_programs_compile_to_their_tasks(parts):
     for budget, body in laps_blocks:
         text += f"laps for {budget} s:\n" + "".join(f"    {src}{lk}\n" for (xy, src), lk in body)
     text += land + "\n"
-    result = compile_mission(text, arena=ARENA)
+    # the structure only: random looks and budgets may fly blind or past the battery (E307-E309)
+    result = compile_mission(text, arena=ARENA, flight_checks=False)
     assert result.valid, [d.message for d in result.diagnostics]
     tasks = result.graph.tasks
     assert len(tasks) == 1 + 2 + len(moves) + len(laps_blocks) + 1

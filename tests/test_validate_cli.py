@@ -45,7 +45,7 @@ def test_findings_exit_1_with_compiler_format():
 
 
 def test_warnings_only_exit_0():
-    result = run(str(ROOT / "examples" / "broken" / "unknown_pole_warning.imav"))
+    result = run(str(ROOT / "examples" / "broken" / "look_at_unknown_pole.imav"))
     assert result.exit_code == 0
     assert "warning[W501]" in result.output and "(1 warning)" in result.output
 

@@ -1,10 +1,17 @@
 """`imavctl validate MISSION`: compile a mission, print diagnostics like a compiler and a summary.
 
-Exit 0 valid (warnings allowed), 1 findings (errors), 2 usage or unreadable file.
+With ``--drones N [--seeds K]`` the mission is also flown in the lockstep simulator (geometric
+marker sensor, no recording) on seeds 1..K in parallel worker processes: predicted completion,
+makespan, waiting fraction, minimum separation and collisions per seed. Without ``--drones`` the
+check stays static and never imports the simulator (the runtime is imported lazily).
+
+Exit 0 valid (warnings allowed), 1 findings (errors, or a seed that collides or does not
+complete), 2 usage or unreadable file.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -12,11 +19,15 @@ import typer
 from rich.table import Table
 from rich.text import Text
 
+from imavctl.arena.model import Arena
 from imavctl.cli.common import cli_errors, stderr, stdout
+from imavctl.dsl.battery import per_drone_durations
 from imavctl.dsl.compiler import CompileResult, compile_mission
 from imavctl.dsl.diagnostics import render
 from imavctl.dsl.summary import MissionSummary, format_duration, summarize
+from imavctl.dsl.taskgraph import TaskGraph
 from imavctl.errors import UsageError
+from imavctl.platform.ardrone import ARDRONE_BATTERY
 
 
 def _print_diagnostics(result: CompileResult) -> None:
@@ -68,7 +79,110 @@ def _print_summary(summary: MissionSummary, result: CompileResult) -> None:
         "estimated duration",
         f"{format_duration(summary.estimated_duration_s)} at {summary.cruise_speed_mps:g} m/s cruise speed",
     )
+    if summary.per_drone_duration_s:
+        per = ", ".join(
+            f"{i + 1}: {format_duration(t)}" for i, t in enumerate(summary.per_drone_duration_s)
+        )
+        table.add_row("per drone", per)
+    if summary.battery_usable_s is not None:
+        table.add_row(
+            "battery",
+            f"{format_duration(ARDRONE_BATTERY.flight_time_s)} flight time, "
+            f"{ARDRONE_BATTERY.reserve_fraction:.0%} reserve: "
+            f"{format_duration(summary.battery_usable_s)} usable",
+        )
     stdout.print(table)
+
+
+def _predict_seed(graph: TaskGraph, arena: Arena, drones: int, seed: int) -> dict:
+    """One seed of the swarm prediction (in a worker process): the lockstep simulator with the
+    geometric marker sensor, no recording; the figures validate reports."""
+    from imavctl.jit import warm_up
+    from imavctl.runtime.lockstep import SimOptions, run_simulation
+
+    warm_up()
+    report = run_simulation(
+        graph, arena, SimOptions(drones=drones, seed=seed, camera="geometric")
+    ).report
+    per = report.get("per_drone", [])
+    flying = sum(float(d.get("flight_time_s") or 0.0) for d in per)
+    waiting = sum(float(d.get("time_waiting_s") or 0.0) for d in per)
+    completed = bool(report.get("all_missions_completed")) and not report.get("timed_out")
+    return {
+        "seed": seed,
+        "completed": completed,
+        "makespan_s": report.get("makespan_s"),
+        "waiting_fraction": waiting / flying if flying > 0 else 0.0,
+        "min_separation_m": report.get("min_separation_m"),
+        "collisions": int(report.get("collisions") or 0)
+        + int(report.get("drone_drone_collisions") or 0),
+        "stuck": [e for d in per for e in (d.get("events") or []) if "stuck" in str(e).lower()][:3],
+    }
+
+
+def predict_swarm(graph: TaskGraph, arena: Arena, drones: int, seeds: int) -> list[dict]:
+    """Fly the mission with ``drones`` drones on seeds 1..``seeds`` in parallel worker processes
+    (one per core at most), with a progress bar on a terminal; results in seed order."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    workers = max(1, min(seeds, os.cpu_count() or 1))
+    results: list[dict] = []
+    with (
+        Progress(
+            TextColumn("[bold]predicting[/bold] {task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=stderr,
+            transient=True,
+            disable=not stderr.is_terminal,
+        ) as bar,
+        ProcessPoolExecutor(max_workers=workers) as pool,
+    ):
+        task = bar.add_task(f"{drones} drone(s), {seeds} seed(s)", total=seeds)
+        futures = [
+            pool.submit(_predict_seed, graph, arena, drones, seed) for seed in range(1, seeds + 1)
+        ]
+        for future in as_completed(futures):
+            results.append(future.result())
+            bar.advance(task)
+    return sorted(results, key=lambda r: r["seed"])
+
+
+def _prediction_ok(results: list[dict]) -> bool:
+    return all(r["completed"] and r["collisions"] == 0 for r in results)
+
+
+def _print_prediction(results: list[dict], drones: int) -> None:
+    table = Table(title=f"swarm prediction: {drones} drone(s), simulator (geometric sensor)")
+    for name in ("seed", "completed", "makespan", "waiting", "min separation", "collisions"):
+        table.add_column(name)
+    for r in results:
+        sep = r["min_separation_m"]
+        table.add_row(
+            str(r["seed"]),
+            "yes" if r["completed"] else "[red]no[/red]",
+            format_duration(r["makespan_s"]) if r["makespan_s"] is not None else "-",
+            f"{r['waiting_fraction']:.0%}",
+            f"{sep:.2f} m" if sep is not None else "-",
+            str(r["collisions"]) if not r["collisions"] else f"[red]{r['collisions']}[/red]",
+        )
+    stdout.print(table)
+    for r in results:
+        for event in r["stuck"]:
+            stdout.print(Text(f"seed {r['seed']}: {event}", style="yellow"))
+    ok = _prediction_ok(results)
+    stdout.print(
+        Text(
+            "predicted: every seed completes without collision"
+            if ok
+            else "predicted: some seed collides or does not complete",
+            style="bold green" if ok else "bold red",
+        )
+    )
 
 
 @cli_errors
@@ -85,16 +199,41 @@ def validate(
     emit: str | None = typer.Option(
         None, "--emit", help="'graph': print the compiled TaskGraph as JSON"
     ),
+    drones: int | None = typer.Option(
+        None,
+        "--drones",
+        min=1,
+        max=64,
+        help="also fly the mission with N drones in the fast simulator (swarm prediction)",
+    ),
+    seeds: int = typer.Option(
+        3, "--seeds", min=1, max=64, help="with --drones: seeds 1..K, in parallel"
+    ),
 ) -> None:
-    """Check a mission: syntax, names, arena geometry, task order. Exit 0 valid, 1 findings, 2 usage."""
+    """Check a mission: syntax, names, arena geometry, task order, what the drones can see,
+    battery; with --drones N also predict the swarm in the simulator. Exit 0 valid, 1 findings
+    (or a predicted collision or unfinished mission), 2 usage."""
     if emit is not None and emit != "graph":
         raise UsageError(f"unknown --emit value {emit!r}", hint="the only value is --emit graph")
     result = compile_mission(mission, arena_path=arena)
     summary = (
-        summarize(result.graph, result.arena)
+        dataclasses.replace(
+            summarize(result.graph, result.arena),
+            per_drone_duration_s=per_drone_durations(result.graph, result.arena),
+            battery_usable_s=ARDRONE_BATTERY.usable_s,
+        )
         if result.valid and result.graph is not None and result.arena is not None
         else None
     )
+    prediction: list[dict] | None = None
+    if drones is not None and result.valid and result.graph is not None and result.arena:
+        if drones > len(result.arena.pads):
+            raise UsageError(
+                f"arena {result.arena.name!r} has {len(result.arena.pads)} take-off pads, "
+                f"--drones {drones} needs more",
+                hint="fly fewer drones or add [[pads]] to the arena file",
+            )
+        prediction = predict_swarm(result.graph, result.arena, drones, seeds)
     if as_json:
         doc = {
             "file": result.file,
@@ -103,6 +242,12 @@ def validate(
             "diagnostics": [d.to_dict() for d in result.diagnostics],
             "summary": summary.to_dict() if summary else None,
         }
+        if drones is not None:
+            doc["prediction"] = (
+                {"drones": drones, "seeds": prediction, "ok": _prediction_ok(prediction)}
+                if prediction is not None
+                else None
+            )
         if emit == "graph":
             doc["graph"] = result.graph.model_dump(mode="json") if result.graph else None
         typer.echo(json.dumps(doc, indent=2, allow_nan=False))
@@ -113,6 +258,8 @@ def validate(
                 typer.echo(result.graph.model_dump_json(indent=2))
         elif summary is not None:
             _print_summary(summary, result)
+        if prediction is not None and drones is not None:
+            _print_prediction(prediction, drones)
         if not result.valid:
             n = len(result.errors)
             stderr.print(
@@ -121,4 +268,5 @@ def validate(
                     style="bold red",
                 )
             )
-    raise typer.Exit(0 if result.valid else 1)
+    ok = result.valid and (prediction is None or _prediction_ok(prediction))
+    raise typer.Exit(0 if ok else 1)

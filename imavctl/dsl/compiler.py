@@ -21,9 +21,11 @@ from pydantic import ValidationError
 from imavctl.arena.files import find_arena_file, known_arena_names
 from imavctl.arena.model import Arena, load_arena
 from imavctl.dsl import ast
+from imavctl.dsl.battery import battery_diagnostics
 from imavctl.dsl.checks import LegProblem, check_leg_reachable
 from imavctl.dsl.context import Context
 from imavctl.dsl.diagnostics import Diagnostic, excerpt, sort_key
+from imavctl.dsl.knowledge import knowledge_diagnostics
 from imavctl.dsl.legs import check_legs
 from imavctl.dsl.names import did_you_mean
 from imavctl.dsl.order import check_header, check_order
@@ -170,6 +172,7 @@ def compile_mission(
     *,
     file_name: str | None = None,
     leg_check: Callable[..., LegProblem | None] = check_leg_reachable,
+    flight_checks: bool = True,
 ) -> CompileResult:
     """Parse, resolve and check a mission.
 
@@ -189,6 +192,10 @@ def compile_mission(
         ``leg_check(arena, start_xy, end_xy, altitude_m=...) -> LegProblem | None`` decides
         whether a leg (metres) is flyable; default: the wall and window rules, then the
         planner's roadmap (checks.check_leg_reachable).
+    flight_checks
+        Also run the checks of what a flight needs once the mission is otherwise valid: the
+        battery budget (battery.py, E309) and the knowledge replay (knowledge.py: E307, E308,
+        W506, W507). False checks the language and the arena geometry only.
 
     Returns
     -------
@@ -240,6 +247,14 @@ def compile_mission(
     ctx = Context(lines, file, arena, header_arena_ok=header_ok)
     ctx.diags.extend(early)
     graph = _compile(ctx, program, header.arena if header else "", leg_check)
+    if (
+        flight_checks
+        and graph is not None
+        and arena is not None
+        and not any(d.is_error for d in ctx.diags)
+    ):
+        ctx.diags.extend(battery_diagnostics(graph, arena, file))
+        ctx.diags.extend(knowledge_diagnostics(graph, arena, file))
     diags = sorted(ctx.diags, key=sort_key)
     if any(d.is_error for d in diags):
         graph = None

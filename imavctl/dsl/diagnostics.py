@@ -38,6 +38,9 @@ CODES: dict[str, tuple[Severity, str]] = {
     "E304": ("error", "altitude does not fit the window the leg crosses"),
     "E305": ("error", "the arena has no landing zone"),
     "E306": ("error", "a leg the planner cannot fly (no path on its roadmap)"),
+    "E307": ("error", "a leg through a window the drone cannot know yet (its markers never seen)"),
+    "E308": ("error", "a leg flown blind (camera facing away) towards an unmapped unknown pole"),
+    "E309": ("error", "the estimated flight time does not leave the battery reserve"),
     "E401": ("error", "take-off must be the first task"),
     "E402": ("error", "missing take-off"),
     "E403": ("error", "missing land at the end"),
@@ -50,6 +53,8 @@ CODES: dict[str, tuple[Severity, str]] = {
         "lap waypoints nearer than the drone keep-out (they block each other in a swarm)",
     ),
     "W505": ("warning", "offline grace shorter than the drone's link-loss failsafe"),
+    "W506": ("warning", "a short stretch flown blind towards an unmapped unknown pole"),
+    "W507": ("warning", "a long stretch with no known or mapped marker in view (odometry drift)"),
 }
 
 

@@ -39,6 +39,8 @@ class MissionSummary:
     laps_budget_s: float
     cruise_speed_mps: float
     estimated_duration_s: float
+    per_drone_duration_s: tuple[float, ...] = ()  # from each pad, in pad order (battery.py)
+    battery_usable_s: float | None = None  # the platform's flight time less its reserve
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -48,9 +50,10 @@ def _dist(a: tuple[float, float, float], b: tuple[float, float, float]) -> float
     return math.dist(a, b)
 
 
-def summarize(graph: TaskGraph, arena: Arena) -> MissionSummary:
+def summarize(graph: TaskGraph, arena: Arena, pad_index: int = 0) -> MissionSummary:
+    """The summary of the flight from pad ``pad_index`` (default the first: drone 1)."""
     speed = graph.settings.cruise_speed_mps
-    pad = arena.pads[0]
+    pad = arena.pads[pad_index]
     pos = (pad.x, pad.y, 0.0)
     path = lap_len_total = budget_total = 0.0
     duration = 0.0

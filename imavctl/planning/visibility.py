@@ -355,7 +355,7 @@ class MarkerVisibility:
         return mask, uv
 
     def visible(
-        self, drone_pose: Pose6 | Array, occluders: Array | None
+        self, drone_pose: Pose6 | Array, occluders: Array | None = None
     ) -> tuple[Array, Array, Array, Array]:
         """visible_kernel on a pose ``[x_m, y_m, z_m, yaw_rad, pitch_rad, roll_rad]`` and optional
         occluders ((K, 3) circles or (K, 4) spheres, m): (mask, uv, visible indices, their corners)."""

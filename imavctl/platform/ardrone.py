@@ -157,3 +157,25 @@ class LinkLossFailsafe(StrictModel):
 
 
 LINK_LOSS_FAILSAFE = LinkLossFailsafe()
+
+
+class BatteryBudget(StrictModel):
+    """Flight time on one charge and the share of it a mission must leave unused."""
+
+    flight_time_s: FiniteFloat = Field(
+        600.0,
+        gt=0,
+        description="ref 5.7: 10-12 min with the 1000 mAh pack (the lower figure; 18 min claimed "
+        "for the 1500 mAh pack is unverified)",
+    )
+    reserve_fraction: FiniteFloat = Field(
+        0.25, ge=0, lt=1, description="ref 4.10: the original's battery threshold 25 %"
+    )
+
+    @property
+    def usable_s(self) -> float:
+        """Flight time (s) a mission may use: the flight time less the reserve."""
+        return self.flight_time_s * (1.0 - self.reserve_fraction)
+
+
+ARDRONE_BATTERY = BatteryBudget()

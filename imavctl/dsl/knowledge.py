@@ -1,0 +1,454 @@
+"""Knowledge-aware checks: replay a compiled mission with what each agent can know in flight.
+
+An agent starts with the arena's a-priori map (known poles and their markers, known windows) and
+learns the rest from its front camera: a window is open for its planner once a marker of each of
+its edges has been seen, an unknown pole is an obstacle once one of its markers has been seen.
+This pass flies every drone (one per pad) along the planned path (straight legs, as the summary)
+with the yaw the mission's rules give (``looking at`` a point: the bearing to it from the current
+position; ``facing``: that yaw; otherwise the previous yaw, from the pad's yaw at take-off) and
+asks, every ``SAMPLE_STEP_M``, which markers the camera sees. Visibility is the simulator's own
+model (imavctl/planning/visibility.py: field of view, range, facing angle, image size, occlusion
+by walls and poles).
+
+Findings (stable codes):
+
+- E307: a leg crosses a wall through a window the drone cannot know when the leg starts (no
+  marker of one of its edges seen so far): the planner has no way through and the drone hovers.
+- E308 / W506: a leg flies towards an unmapped unknown pole (closer than its radius + the
+  inflation radius + ``POLE_REGION_MARGIN_M``, ahead of the drone) with the direction of travel
+  outside the camera's horizontal field of view; error when that blind distance exceeds
+  ``BLIND_ERROR_M``, warning below.
+- W507: a stretch of the path longer than ``drift_limit_m`` with no known or already-mapped marker
+  in view: odometry alone (``ODOMETRY_DRIFT_FRACTION`` of the distance flown) may drift beyond the
+  mission's horizontal tolerance before the next correction.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from imavctl.arena.model import Arena, Wall, Window
+from imavctl.dsl.ast import SrcSpan
+from imavctl.dsl.checks import _segment_crossing, fmt_xy, point_checker
+from imavctl.dsl.diagnostics import Diagnostic
+from imavctl.dsl.taskgraph import (
+    GotoTask,
+    LandTask,
+    LapsTask,
+    LookAt,
+    Span,
+    TakeOffTask,
+    TaskGraph,
+)
+from imavctl.planning import PlannerConfig
+from imavctl.planning.costs import StaticCosts, elements_from_arena, static_costs
+from imavctl.planning.roadmap import get_roadmap
+from imavctl.planning.search import plan_path
+from imavctl.planning.visibility import MarkerVisibility
+from imavctl.platform.camera import CameraModel
+
+SAMPLE_STEP_M = 0.2
+"""Distance between two views along a leg (m): a marker stays in view over many such steps."""
+
+BLIND_ERROR_M = 1.0
+"""Blind distance towards an unmapped pole above which E308 is an error (m); W506 below."""
+
+POLE_REGION_MARGIN_M = 1.0
+"""An unknown pole's region: its radius + the inflation radius + this (m)."""
+
+ODOMETRY_DRIFT_FRACTION = 0.05
+"""Odometry drift as a fraction of the distance flown without a marker correction: optical-flow
+speed with a per-drone scale error (the simulator draws 2 % std) and a drifting yaw; 5 % is about
+2.5 standard deviations of the scale error alone."""
+
+MIN_LOOK_DISTANCE_M = 0.10
+"""Closer than this to a look-at point the yaw is kept (as the agent's yaw commander)."""
+
+
+@dataclass(frozen=True)
+class _Leg:
+    start: tuple[float, float, float]
+    end: tuple[float, float, float]
+    look: LookAt
+    span: Span | None
+    what: str  # "goto", "land", "take-off"
+
+
+@dataclass
+class _Drone:
+    index: int
+    pad: str
+    yaw_rad: float
+    seen: np.ndarray  # bool (n_markers,): known a priori or seen so far
+    blind_stretch_m: float = 0.0
+    stretch_span: Span | None = None
+    stretch_start: tuple[float, float] | None = None
+    reported: set[tuple[str, int, int]] = field(default_factory=set)
+
+
+def _legs(graph: TaskGraph, arena: Arena, pad_index: int) -> list[_Leg]:
+    """The planned path of the drone on pad ``pad_index``: straight legs, laps flown twice (the
+    second lap flies with what the first mapped), the landing leg to the nearest spot."""
+    pad = arena.pads[pad_index]
+    pos = (pad.x, pad.y, 0.0)
+    legs: list[_Leg] = []
+
+    def fly(target: tuple[float, float, float], look: LookAt, span: Span | None, what: str) -> None:
+        nonlocal pos
+        legs.append(_Leg(pos, target, look, span, what))
+        pos = target
+
+    for task in graph.tasks:
+        if isinstance(task, TakeOffTask):
+            fly(
+                (pos[0], pos[1], arena.drone.take_off_height_m),
+                LookAt(kind="keep"),
+                task.span,
+                "take-off",
+            )
+        elif isinstance(task, GotoTask):
+            target = (pos[0], pos[1], task.target[2]) if task.keep_xy else task.target
+            fly(tuple(map(float, target)), task.look_at, task.span, "goto")  # type: ignore[arg-type]
+        elif isinstance(task, LapsTask):
+            body = task.body
+            for _ in range(2):
+                for wp in body:
+                    fly(tuple(map(float, wp.target)), wp.look_at, wp.span, "goto")  # type: ignore[arg-type]
+        elif isinstance(task, LandTask) and task.in_zone and task.spots:
+            spot = min(task.spots, key=lambda s: math.hypot(s[0] - pos[0], s[1] - pos[1]))
+            z = task.altitude_m if task.altitude_m is not None else pos[2]
+            fly((spot[0], spot[1], z), task.look_at, task.span, "land")
+    return legs
+
+
+def _yaw(look: LookAt, x: float, y: float, previous: float) -> float:
+    if look.kind == "point" and look.point is not None:
+        dx, dy = look.point[0] - x, look.point[1] - y
+        return math.atan2(dy, dx) if math.hypot(dx, dy) >= MIN_LOOK_DISTANCE_M else previous
+    if look.kind == "direction" and look.yaw_deg is not None:
+        return math.radians(look.yaw_deg)
+    return previous
+
+
+def _point_segment_m(
+    c: tuple[float, float], p: tuple[float, float], q: tuple[float, float]
+) -> float:
+    """Distance from point c to segment p-q (m)."""
+    dx, dy = q[0] - p[0], q[1] - p[1]
+    den = dx * dx + dy * dy
+    t = 0.0 if den < 1e-12 else min(1.0, max(0.0, ((c[0] - p[0]) * dx + (c[1] - p[1]) * dy) / den))
+    return math.hypot(p[0] + t * dx - c[0], p[1] + t * dy - c[1])
+
+
+def _src(span: Span | None) -> SrcSpan | None:
+    return SrcSpan(span.line, span.col, span.end_line, span.end_col) if span else None
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _deg(a_rad: float) -> str:
+    d = round(math.degrees(_wrap(a_rad)))
+    return str(180 if d == -180 else d)
+
+
+class KnowledgeReplay:
+    """Replays a mission's planned path per drone with the simulator's visibility model."""
+
+    def __init__(self, graph: TaskGraph, arena: Arena, file: str = ""):
+        self.graph = graph
+        self.arena = arena
+        self.file = file
+        self.camera = CameraModel()
+        self.vis = MarkerVisibility(arena, self.camera)
+        self.index_of = {m.id: k for k, m in enumerate(arena.markers)}
+        self.known = np.array([m.known for m in arena.markers], dtype=bool)
+        self.half_fov_rad = math.radians(self.camera.hfov_deg) / 2.0
+        tol = graph.settings.tolerance
+        self.drift_limit_m = min(tol.x_m, tol.y_m) / ODOMETRY_DRIFT_FRACTION
+        inflation = arena.drone.inflation_radius_m
+        self.unknown_poles = [
+            (p, p.radius_m + inflation + POLE_REGION_MARGIN_M, self._ids(p.marker_ids))
+            for p in arena.poles
+            if not p.known
+        ]
+        need = 2.0 * inflation
+        self.passable = [
+            (wall, w, self._ids(w.left_marker_ids), self._ids(w.right_marker_ids))
+            for wall, w in arena.windows
+            if w.width_m > need
+        ]
+        self.planner = PlannerConfig()
+        self.roadmap = get_roadmap(arena, self.planner.roadmap)
+        self._static: dict[tuple[frozenset[str], frozenset[str]], StaticCosts] = {}
+        self.diagnostics: list[Diagnostic] = []
+        self._keys: set[tuple[str, int, int]] = set()
+
+    def _ids(self, ids: list[int]) -> list[int]:
+        return [self.index_of[i] for i in ids if i in self.index_of]
+
+    def _report(self, code: str, message: str, span: Span | None, hint: str) -> None:
+        key = (code, span.line if span else 0, span.col if span else 0)
+        if key in self._keys:
+            return
+        self._keys.add(key)
+        self.diagnostics.append(Diagnostic(code, message, _src(span), hint, self.file))
+
+    def _view(self, x: float, y: float, z: float, yaw: float) -> np.ndarray:
+        mask, _, _, _ = self.vis.visible((x, y, z, yaw, 0.0, 0.0))
+        return mask
+
+    def _window_known(self, left: list[int], right: list[int], seen: np.ndarray) -> bool:
+        return bool(seen[left].any() and seen[right].any()) if left and right else False
+
+    # --- the replay --------------------------------------------------------------------------
+    def run(self) -> list[Diagnostic]:
+        """Every finding of the module docstring, in the order found (deduplicated per line)."""
+        n_pads = len(self.arena.pads)
+        drones = [
+            _Drone(
+                i,
+                self.arena.pads[i].name,
+                math.radians(self.arena.pads[i].yaw_deg),
+                self.known.copy(),
+            )
+            for i in range(n_pads)
+        ]
+        paths = [_legs(self.graph, self.arena, i) for i in range(n_pads)]
+        active = list(range(n_pads))
+        n_legs = len(paths[0]) if paths else 0
+        for k in range(n_legs):
+            lead = drones[active[0]] if active else None
+            for i in list(active):
+                d = drones[i]
+                leg = paths[i][k]
+                # A drone on the lead drone's path that knows at least as much finds nothing new.
+                if (
+                    lead is not None
+                    and d is not lead
+                    and leg.start == paths[lead.index][k].start
+                    and abs(_wrap(d.yaw_rad - lead.yaw_rad)) < 1e-9
+                    and bool(np.all(d.seen >= lead.seen))
+                    and d.blind_stretch_m <= lead.blind_stretch_m
+                ):
+                    active.remove(i)
+                    continue
+                self._fly(d, leg)
+        for i in active:
+            self._close_stretch(drones[i])
+        return self.diagnostics
+
+    def _route(self, d: _Drone, leg: _Leg, seen: np.ndarray) -> list[tuple[float, float]]:
+        """The leg as the drone's planner would fly it with what the drone knows: the straight
+        line when it keeps clear of every known or mapped pole, else the planner's path on the
+        known map (straight when there is none: E307 says why)."""
+        p, q = (leg.start[0], leg.start[1]), (leg.end[0], leg.end[1])
+        if math.dist(p, q) < 1e-6:
+            return [p, q]
+        mapped = frozenset(
+            pole.name for pole, _, ids in self.unknown_poles if ids and seen[ids].any()
+        )
+        opened = frozenset(
+            w.name
+            for _, w, left, right in self.passable
+            if w.known or self._window_known(left, right, seen)
+        )
+        crosses = any(_segment_crossing(p, q, wall) is not None for wall in self.arena.walls)
+        need = self.arena.drone.inflation_radius_m + 0.1
+        near_pole = any(
+            (pole.known or pole.name in mapped)
+            and _point_segment_m(pole.center, p, q) < pole.radius_m + need
+            for pole in self.arena.poles
+        )
+        if not crosses and not near_pole:
+            return [p, q]
+        key = (mapped, opened)
+        static = self._static.get(key)
+        if static is None:
+            unmapped = {pole.name for pole, _, _ in self.unknown_poles} - mapped
+            elements = [
+                e
+                for e in elements_from_arena(
+                    self.arena, include_unknown_poles=True, open_windows=set(opened)
+                )
+                if e.name not in unmapped
+            ]
+            static = static_costs(
+                self.roadmap,
+                elements,
+                self.planner.potential_weight,
+                self.planner.potential_sharpness_per_m,
+            )
+            self._static[key] = static
+        result = plan_path(
+            self.roadmap,
+            static,
+            p,
+            q,
+            [],
+            weight=self.planner.potential_weight,
+            sharpness_per_m=self.planner.potential_sharpness_per_m,
+            k_connect=self.planner.k_connect,
+            simplify=self.planner.simplify,
+        )
+        if not result.ok or len(result.points) < 2:
+            return [p, q]
+        return [(float(x), float(y)) for x, y in result.points]
+
+    def _fly(self, d: _Drone, leg: _Leg) -> None:
+        z0, z1 = leg.start[2], leg.end[2]
+        # The planner plans the leg at its start, with the new yaw's first view.
+        d.yaw_rad = _yaw(leg.look, leg.start[0], leg.start[1], d.yaw_rad)
+        first = self._view(leg.start[0], leg.start[1], z0, d.yaw_rad)
+        knows = d.seen | first
+        horizontal_leg = math.hypot(leg.end[0] - leg.start[0], leg.end[1] - leg.start[1]) > 1e-6
+        if horizontal_leg:
+            self._check_windows(d, leg, knows)
+        route = self._route(d, leg, knows) if horizontal_leg else [leg.start[:2], leg.end[:2]]
+        d.seen |= first
+        total_xy = sum(math.dist(a, b) for a, b in itertools.pairwise(route))
+        blind_m = 0.0
+        blind_pole = ""
+        travel_blind = 0.0
+        done_xy = 0.0
+        for (xa, ya), (xb, yb) in itertools.pairwise(route):
+            seg_xy = math.hypot(xb - xa, yb - ya)
+            dz = (z1 - z0) * (seg_xy / total_xy if total_xy > 1e-9 else 1.0)
+            length = math.hypot(seg_xy, dz)
+            n = max(1, math.ceil(length / SAMPLE_STEP_M))
+            step = length / n
+            travel = math.atan2(yb - ya, xb - xa) if seg_xy > 1e-6 else None
+            for i in range(1, n + 1):
+                f = i / n
+                x, y = xa + f * (xb - xa), ya + f * (yb - ya)
+                frac = (done_xy + f * seg_xy) / total_xy if total_xy > 1e-9 else f
+                z = z0 + frac * (z1 - z0)
+                d.yaw_rad = _yaw(leg.look, x, y, d.yaw_rad)
+                mask = self._view(x, y, z, d.yaw_rad)
+                if bool((mask & d.seen).any()):  # known or mapped before this view
+                    self._close_stretch(d)
+                else:
+                    if d.stretch_span is None:
+                        d.stretch_span, d.stretch_start = leg.span, (x, y)
+                    d.blind_stretch_m += step
+                if travel is not None and abs(_wrap(travel - d.yaw_rad)) > self.half_fov_rad:
+                    pole = self._unmapped_pole_ahead(d, x, y, travel)
+                    if pole:
+                        blind_m += step * seg_xy / length
+                        if not blind_pole:
+                            blind_pole, travel_blind = pole, travel
+                d.seen |= mask
+            done_xy += seg_xy
+        if blind_m > 0.0:
+            self._report_blind(d, leg, blind_m, blind_pole, travel_blind)
+
+    def _unmapped_pole_ahead(self, d: _Drone, x: float, y: float, travel: float) -> str:
+        ux, uy = math.cos(travel), math.sin(travel)
+        for pole, region_m, ids in self.unknown_poles:
+            if ids and d.seen[ids].any():
+                continue
+            dx, dy = pole.center[0] - x, pole.center[1] - y
+            if math.hypot(dx, dy) < region_m and dx * ux + dy * uy > 0.0:
+                return pole.name
+        return ""
+
+    def _close_stretch(self, d: _Drone) -> None:
+        if d.blind_stretch_m > self.drift_limit_m and d.stretch_start is not None:
+            tol = self.graph.settings.tolerance
+            drift = ODOMETRY_DRIFT_FRACTION * d.blind_stretch_m
+            self._report(
+                "W507",
+                f"drone {d.index + 1} (pad {d.pad}) flies {d.blind_stretch_m:.1f} m from "
+                f"{fmt_xy(d.stretch_start)} with no known or mapped marker in view: odometry may "
+                f"drift {drift:.2f} m ({ODOMETRY_DRIFT_FRACTION:.0%} of the distance), more than the "
+                f"{min(tol.x_m, tol.y_m):g} m tolerance",
+                d.stretch_span,
+                "look at a known pole (`looking at P1`) or a mapped marker along the way, or add a "
+                "waypoint from which one is in view",
+            )
+        d.blind_stretch_m = 0.0
+        d.stretch_span = None
+        d.stretch_start = None
+
+    def _check_windows(self, d: _Drone, leg: _Leg, seen: np.ndarray) -> None:
+        """A leg crossing a wall needs a passable window of it the drone knows (the planner routes
+        through any open window of the wall, not only the one on the straight line)."""
+        p, q = (leg.start[0], leg.start[1]), (leg.end[0], leg.end[1])
+        for wall in self.arena.walls:
+            along = _segment_crossing(p, q, wall)
+            if along is None:
+                continue
+            passable = [
+                entry for entry in self.passable if entry[0] is wall
+            ]  # (wall, window, left, right)
+            if not passable or any(
+                w.known or self._window_known(left, right, seen) for _, w, left, right in passable
+            ):
+                continue
+            window = min(passable, key=lambda e: abs((e[1].from_m + e[1].to_m) / 2 - along))[1]
+            ids = window.left_marker_ids + window.right_marker_ids
+            self._report(
+                "E307",
+                f"this {leg.what} crosses {wall.name}, but drone {d.index + 1} (pad {d.pad}) knows "
+                f"no window of it yet: the edge markers of {window.name} "
+                f"({', '.join(map(str, ids))}) were never in view along the path so far, so its "
+                "planner has no way through the wall",
+                leg.span,
+                self._window_hint(wall, window, p, leg.start[2]),
+            )
+
+    def _window_hint(
+        self, wall: Wall, window: Window, side_of: tuple[float, float], z: float
+    ) -> str:
+        """A free point in front of the window from which both edges' markers are in view."""
+        generic = f"add a waypoint in front of {window.name} facing it"
+        cx, cy = wall.point_at((window.from_m + window.to_m) / 2)
+        ux, uy = wall.direction
+        nx, ny = -uy, ux
+        side = 1.0 if (side_of[0] - cx) * nx + (side_of[1] - cy) * ny >= 0 else -1.0
+        checker = point_checker(self.arena)
+        left = self._ids(window.left_marker_ids)
+        right = self._ids(window.right_marker_ids)
+        z_view = max(z, self.graph.settings.altitude_m)
+        for dist in (3.0, 2.5, 3.5, 2.0, 4.0):
+            point = (round(cx + side * nx * dist, 2), round(cy + side * ny * dist, 2))
+            if checker.check(point) is not None:
+                continue
+            yaw = math.atan2(cy - point[1], cx - point[0])
+            if self._window_known(left, right, self._view(point[0], point[1], z_view, yaw)):
+                return (
+                    f"{generic}: `goto {fmt_xy(point)} facing {_deg(yaw)} deg` before this line "
+                    "(from there the camera sees the markers of both its edges)"
+                )
+        return generic
+
+    def _report_blind(self, d: _Drone, leg: _Leg, blind_m: float, pole: str, travel: float) -> None:
+        error = blind_m > BLIND_ERROR_M
+        if leg.what == "land":
+            fix = f"add `facing {_deg(travel)} deg` to the land line (its direction of travel)"
+        else:
+            fix = (
+                f"fly it facing its direction of travel (`facing {_deg(travel)} deg`) or add a "
+                f"waypoint from which {pole}'s markers are in view"
+            )
+        self._report(
+            "E308" if error else "W506",
+            f"drone {d.index + 1} (pad {d.pad}) flies this {leg.what} {blind_m:.1f} m towards "
+            f"unknown pole {pole} with the camera facing away from the direction of travel (yaw "
+            f"{_deg(d.yaw_rad)} deg, travel {_deg(travel)} deg): {pole} is not mapped, so the "
+            "planner cannot avoid it",
+            leg.span,
+            fix,
+        )
+
+
+def knowledge_diagnostics(graph: TaskGraph, arena: Arena, file: str = "") -> list[Diagnostic]:
+    """E307, E308/W506 and W507 of a compiled mission (see the module docstring)."""
+    if not arena.pads:
+        return []
+    return KnowledgeReplay(graph, arena, file).run()
