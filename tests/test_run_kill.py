@@ -51,7 +51,9 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
         else:
             raise AssertionError(f"agents never all online: {launcher.snapshot()[0]}")
         agents = {c.drone_id: c for c in launcher.children if c.drone_id is not None}
-        # garbage on agent 1's inputs: rejected and counted, the agent keeps flying
+        # garbage on agent 1's inputs from the launcher (identity "operator"): access control
+        # drops it on the keys the operator may not publish (pose, navdata, camera); the garbage
+        # on the operator key gets through and is rejected and counted; the agent keeps flying
         for leaf, payload in (
             ("pose", b'{"t":"pose","v":1,"d":{"drone_id":1,"x":NaN}}'),
             ("navdata", b"\xff" * 10),
@@ -88,7 +90,8 @@ def test_killed_and_frozen_agents_go_offline(tmp_path: Path, root: Path, monkeyp
     assert set(delays) >= {2, 3}, entry["offline_detections"]
     for j in (2, 3):
         assert timeout_s <= delays[j] <= timeout_s + 0.5, (j, delays[j])
-    assert entry["messages_rejected"] == 4, entry["messages_rejected"]
+    assert entry["messages_rejected"] == 1, entry["messages_rejected"]
+    assert entry["rejected_messages"] == {"malformed": 1}, entry["rejected_messages"]
     assert entry["exit_reason"] == "world stopped"
     # the world hovered the two silent drones after 2 s (what an AR Drone does without its station)
     hovered = {

@@ -33,7 +33,12 @@ def agent(
     listen: list[str] = typer.Option(
         [],
         "--listen",
-        help="Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0, loopback only).",
+        help="Without credentials only (an unauthenticated peer): Zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0, loopback only; a routable address is refused).",
+    ),
+    credentials: Path | None = typer.Option(
+        None,
+        "--credentials",
+        help="This agent's bus credentials file (0600; `imavctl run --external N` writes it). Default: $IMAVCTL_BUS_CREDENTIALS. With it the agent is an authenticated client of the world.",
     ),
     swarm: str = typer.Option(
         "swarm",
@@ -78,6 +83,7 @@ def agent(
         fault,
         seed,
         controller,
+        credentials,
     )
 
 
@@ -95,7 +101,9 @@ def _agent(
     fault,
     seed,
     controller,
+    credentials=None,
 ) -> None:
+    from imavctl.comms.security import credentials_from_env
     from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
     from imavctl.runtime.realtime import AgentProcessOptions, run_agent_process
 
@@ -119,7 +127,19 @@ def _agent(
         faults=list(fault),  # parsed, like the profile, by the process before it opens a session
         seed=seed,
         controller=controller,
+        credentials=credentials_from_env(credentials),
     )
+    if options.credentials is not None and options.credentials.user != f"agent{drone_id}":
+        from imavctl.errors import UsageError
+
+        raise UsageError(
+            f"these bus credentials are {options.credentials.user!r}'s, not agent{drone_id}'s",
+            hint="give each agent the credentials file written for its own drone id",
+        )
+    if options.credentials is None:
+        from imavctl.comms.security import require_auth_beyond_loopback
+
+        require_auth_beyond_loopback(options.listen, None)
     if parent_pid is None:  # started by hand: say what it waits for (run's agents stay quiet)
         from imavctl.cli.common import stderr
 

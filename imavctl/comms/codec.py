@@ -1,7 +1,9 @@
 """Wire format of every message that crosses a process boundary (Zenoh): compact, tagged JSON.
 
 An envelope ``{"t": <type tag>, "v": <schema version>, "d": <payload>}``, UTF-8 JSON without
-spaces. Decoding is strict because a message comes from another process (maybe another machine,
+spaces, optionally with ``"s"``: the sender's sequence number (:func:`next_seq`, strictly
+increasing within a process and larger than any earlier process's on this machine's clock), which
+receivers use to reject replayed and out-of-order messages. Decoding is strict because a message comes from another process (maybe another machine,
 maybe a bug): unknown types, versions or fields, wrong types, NaN/inf, out-of-range numbers and
 oversized messages raise ``MessageError`` naming the field and the reason. Decoding never raises
 anything else, whatever the bytes.
@@ -9,9 +11,12 @@ anything else, whatever the bytes.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import struct
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -390,8 +395,25 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not allowed")
 
 
-def encode(message: Any) -> bytes:
-    """Bytes for ``message`` (one of the types above). Raises MessageError if it would not decode."""
+_SEQ = itertools.count(time.time_ns() // 1000)  # microseconds: a restarted sender goes on higher
+_SEQ_LOCK = threading.Lock()
+
+
+def next_seq() -> int:
+    """The next sequence number of this process (thread-safe)."""
+    with _SEQ_LOCK:
+        return next(_SEQ)
+
+
+def encode_seq(message: Any) -> bytes:
+    """``encode`` with this process's next sequence number in the envelope."""
+    return encode(message, next_seq())
+
+
+def encode(message: Any, seq: int | None = None) -> bytes:
+    """Bytes for ``message`` (one of the types above). Raises MessageError if it would not decode.
+
+    ``seq``: the sender's sequence number, carried in the envelope (``"s"``)."""
     tag = _TAG_OF.get(type(message))
     if tag is None:
         raise MessageError(f"cannot encode a {type(message).__name__}: not a wire message type")
@@ -399,9 +421,12 @@ def encode(message: Any) -> bytes:
     payload = encoder(message)
     try:
         _fields(tag, payload, spec)  # never put on the wire what the receiver would reject
-        data = json.dumps(
-            {"t": tag, "v": SCHEMA_VERSION, "d": payload}, separators=(",", ":"), allow_nan=False
-        )
+        envelope: dict[str, Any] = {"t": tag, "v": SCHEMA_VERSION, "d": payload}
+        if seq is not None:
+            if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= MAX_SEQ:
+                raise ValueError(f"sequence number {seq!r} is not an integer in [0, 2^53]")
+            envelope["s"] = seq
+        data = json.dumps(envelope, separators=(",", ":"), allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise MessageError(f"cannot encode {tag} message: {exc}") from None
     raw = data.encode("utf-8")
@@ -412,6 +437,13 @@ def encode(message: Any) -> bytes:
 
 def decode(raw: bytes | bytearray | memoryview, expect: str | None = None) -> Any:
     """The message in ``raw``; ``expect`` (a type tag) also rejects messages of any other type."""
+    return decode_seq(raw, expect)[0]
+
+
+def decode_seq(
+    raw: bytes | bytearray | memoryview, expect: str | None = None
+) -> tuple[Any, int | None]:
+    """(message, sender's sequence number or None) from ``raw``."""
     try:
         return _decode(raw, expect)
     except MessageError:
@@ -420,7 +452,7 @@ def decode(raw: bytes | bytearray | memoryview, expect: str | None = None) -> An
         raise MessageError(f"malformed message: {type(exc).__name__}: {exc}"[:300]) from None
 
 
-def _decode(raw: Any, expect: str | None) -> Any:
+def _decode(raw: Any, expect: str | None) -> tuple[Any, int | None]:
     if not isinstance(raw, (bytes, bytearray, memoryview)):
         raise MessageError(f"malformed message: expected bytes, got {type(raw).__name__}")
     raw = bytes(raw)
@@ -431,10 +463,20 @@ def _decode(raw: Any, expect: str | None) -> Any:
         envelope = json.loads(text, parse_constant=_reject_constant)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise MessageError(f"malformed message: not valid JSON ({str(exc)[:80]})") from None
-    if not isinstance(envelope, dict) or set(envelope) != {"t", "v", "d"}:
+    if not isinstance(envelope, dict) or not {"t", "v", "d"} <= set(envelope) <= {
+        "t",
+        "v",
+        "d",
+        "s",
+    }:
         raise MessageError(
-            'malformed message: must be an object with exactly the keys "t", "v" and "d"'
+            'malformed message: must be an object with exactly the keys "t", "v" and "d" (and "s")'
         )
+    seq = envelope.get("s")
+    if seq is not None and (
+        isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= MAX_SEQ
+    ):
+        raise MessageError('malformed message: sequence number "s" must be an integer in [0, 2^53]')
     tag = envelope["t"]
     if not isinstance(tag, str) or tag not in _TYPES:
         raise MessageError(f"malformed message: unknown type tag {_short(tag)}")
@@ -447,7 +489,7 @@ def _decode(raw: Any, expect: str | None) -> Any:
             hint="run the same imavctl version on every machine",
         )
     _cls, spec, _enc, build = _TYPES[tag]
-    return build(_fields(tag, envelope["d"], spec))
+    return build(_fields(tag, envelope["d"], spec)), seq
 
 
 def message_types() -> dict[str, type]:

@@ -4,9 +4,11 @@ Keys: ``imav/<swarm>/<drone id>/<leaf>`` (leaf: pose, navdata, camera, cmd, mode
 operator, summary), ``imav/<swarm>/all/operator`` for everyone, and ``imav/<swarm>/world/<leaf>``
 (clock, control, report) for the world process. Payloads are ``imavctl.comms.codec`` bytes.
 
-Sessions are Zenoh peers (no broker, as the original's ROS LAN): multicast scouting off, explicit
-endpoints (loopback unless the user says otherwise), gossip on so peers that connected to the
-same process find each other, and a short lease so a dead peer's links close within seconds.
+A run's sessions (``open_router``/``open_client``): the World is the one Zenoh router and the
+only listener, with per-run authentication and access control (``imavctl.comms.security``);
+the launcher and the agents are its clients. ``open_session`` (a peer, no authentication) is
+kept for tests and benchmarks on loopback. Multicast scouting is always off, endpoints explicit,
+the lease short so a dead process's links close within seconds.
 """
 
 from __future__ import annotations
@@ -26,6 +28,13 @@ from typing import Any
 import zenoh
 
 from imavctl.comms import codec
+from imavctl.comms.security import (
+    REASONS,
+    BusCredentials,
+    StreamGuard,
+    access_control,
+    require_auth_beyond_loopback,
+)
 from imavctl.errors import MessageError, UsageError
 from imavctl.geometry import wrap_angle
 from imavctl.messages import PoseShare
@@ -90,6 +99,90 @@ def session_config(
     return config
 
 
+def _secure_config(
+    mode: str,
+    connect: Iterable[str],
+    listen: Iterable[str],
+    credentials: BusCredentials,
+    acl: dict | None,
+    lease_ms: int,
+) -> zenoh.Config:
+    connect = [check_endpoint(e) for e in connect]
+    listen = [check_endpoint(e) for e in listen]
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(connect))
+    config.insert_json5("listen/endpoints", json.dumps(listen))
+    config.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
+    config.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    config.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
+    config.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials.user))
+    config.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials.password))
+    if credentials.dictionary_file is not None:
+        config.insert_json5(
+            "transport/auth/usrpwd/dictionary_file", json.dumps(credentials.dictionary_file)
+        )
+    if acl is not None:
+        config.insert_json5("access_control", json.dumps(acl))
+        config.insert_json5("adminspace/enabled", "true")  # to read back the bound port
+    return config
+
+
+def open_router(
+    listen: Iterable[str],
+    credentials: BusCredentials,
+    swarm: str,
+    n_drones: int,
+    lease_ms: int = LEASE_MS,
+) -> zenoh.Session:
+    """The World's session: the run's only listener, authenticating and authorising every client."""
+    listen = list(listen)
+    require_auth_beyond_loopback(listen, credentials)
+    if credentials.dictionary_file is None:
+        raise UsageError("the world's bus credentials name no password dictionary_file")
+    config = _secure_config(
+        "router", [], listen, credentials, access_control(check_swarm(swarm), n_drones), lease_ms
+    )
+    _init_zenoh_log()
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise UsageError(
+            f"cannot listen on {', '.join(listen)}: {exc}".split(" at /")[0],
+            hint="is the port already in use (by another run)? choose another with --listen, "
+            "or leave --listen out for a free loopback port",
+        ) from None
+
+
+def open_client(
+    connect: Iterable[str], credentials: BusCredentials, lease_ms: int = LEASE_MS
+) -> zenoh.Session:
+    """A launcher's or agent's session: a client of the world's router, authenticated."""
+    connect = list(connect)
+    config = _secure_config("client", connect, [], credentials, None, lease_ms)
+    _init_zenoh_log()
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise UsageError(
+            f"cannot connect to the world at {', '.join(connect)} as {credentials.user!r}: "
+            f"{exc}".split(" at /")[0],
+            hint="is the world running there, and are these this run's credentials?",
+        ) from None
+
+
+def listening_locators(session: zenoh.Session, timeout_s: float = 5.0) -> list[str]:
+    """The endpoints a router session actually listens on (port 0 resolved), from its admin space."""
+    zid = str(session.info.zid())
+    for reply in session.get(f"@/{zid}/router", timeout=timeout_s):
+        ok = getattr(reply, "ok", None)
+        if ok is not None:
+            return [str(x) for x in json.loads(ok.payload.to_string()).get("locators", [])]
+    return []
+
+
 _LOG_READY = False
 
 
@@ -107,6 +200,7 @@ def open_session(
 ) -> zenoh.Session:
     """Open a Zenoh peer session; use it as a context manager (``with open_session(...) as s``)
     so it is always closed: an unclosed session keeps threads alive and the process hangs at exit."""
+    require_auth_beyond_loopback(list(listen), None)
     config = session_config(connect, listen, lease_ms)
     _init_zenoh_log()
     try:
@@ -114,7 +208,7 @@ def open_session(
     except zenoh.ZError as exc:
         raise UsageError(
             f"cannot open a Zenoh session (listen {list(listen)}, connect {list(connect)}): {exc}",
-            hint="is the port already in use? choose another with --port/--listen",
+            hint="is the port already in use? choose another with --listen",
         ) from None
 
 
@@ -143,22 +237,49 @@ def open_listening_session(
     raise error
 
 
+class RejectedMessage(MessageError):
+    """A well-formed message refused for a reason (``security.REASONS``): replay, stale, ..."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason if reason in REASONS else "malformed"
+
+
 class RejectCounter:
-    """Counts malformed messages and logs them without flooding (the first 5, then every 100th)."""
+    """Counts rejected messages by reason and logs them without flooding (the first 5, then every
+    100th)."""
 
     def __init__(self, where: str):
         self.where = where
         self.count = 0
+        self.by_reason: dict[str, int] = {}
         self.last_error: str | None = None
         self._lock = threading.Lock()
 
-    def reject(self, key_expr: str, error: MessageError | str) -> None:
+    def reject(self, key_expr: str, error: MessageError | str, reason: str | None = None) -> None:
+        if reason is None:
+            reason = error.reason if isinstance(error, RejectedMessage) else "malformed"
         with self._lock:
             self.count += 1
+            self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
             self.last_error = str(error)
             n = self.count
         if n <= 5 or n % 100 == 0:
-            log.warning("%s: rejected message #%d on %s: %s", self.where, n, key_expr, error)
+            log.warning(
+                "%s: rejected message #%d on %s (%s): %s", self.where, n, key_expr, reason, error
+            )
+
+    def counts(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.by_reason)
+
+
+def merge_counts(*counts: dict[str, int]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for c in counts:
+        for reason, n in c.items():
+            out[reason] = out.get(reason, 0) + n
+    return out
 
 
 def subscribe_decoded(
@@ -167,22 +288,29 @@ def subscribe_decoded(
     expect: str | tuple[str, ...],
     handler: Callable[[str, Any], None],
     rejects: RejectCounter,
+    guard: StreamGuard | None = None,
 ) -> Any:
     """Subscribe; decode each sample strictly, hand good ones to ``handler(key, message)``.
 
+    Messages carrying a sequence number must carry a larger one than the last accepted on their
+    key (``guard``, one per subscriber unless shared): replays and out-of-order ones are counted.
     Runs on a Zenoh thread: nothing raised here may escape (it would kill delivery)."""
     expected = (expect,) if isinstance(expect, str) else expect
     tags = {codec.message_types()[t] for t in expected}
+    guard = guard if guard is not None else StreamGuard()
 
     def callback(sample: zenoh.Sample) -> None:
         key_text = "?"
         try:
             key_text = str(sample.key_expr)
-            message = codec.decode(sample.payload.to_bytes())
+            message, seq = codec.decode_seq(sample.payload.to_bytes())
             if type(message) not in tags:
                 raise MessageError(
                     f"expected a {'/'.join(expected)} message here, got {type(message).__name__}"
                 )
+            reason = guard.check(key_text, seq)
+            if reason is not None:
+                raise RejectedMessage(reason, f"{reason.replace('_', ' ')} message (seq {seq})")
             handler(key_text, message)
         except MessageError as err:
             rejects.reject(key_text, err)
@@ -192,19 +320,37 @@ def subscribe_decoded(
     return session.declare_subscriber(key_expr, callback)
 
 
+STALE_POSE_S = 5.0  # older than a neighbour timeout: the receiver would drop it anyway
+FUTURE_POSE_S = 1.0  # clocks follow one world clock; more than this ahead is not a real pose
+
+
 class ZenohBus:
     """The Bus of one agent over Zenoh: publishes its PoseShare, receives everyone else's.
 
     Delivery is whatever the network gives (no injected latency); ``receive`` drains a
-    thread-safe inbox filled by the Zenoh callback thread. A pose whose key names another drone
-    than its payload is rejected (a confused or spoofing sender)."""
+    thread-safe inbox filled by the Zenoh callback thread. Rejected and counted by reason: a
+    pose whose key names another drone than its payload (``wrong_key``), a drone outside the
+    swarm (``unknown_drone``, once ``swarm_size`` knows the size), a sequence number not above
+    the sender's last (``replay``/``out_of_order``), a stamp older than ``STALE_POSE_S`` or more
+    than ``FUTURE_POSE_S`` ahead of ``now_s()`` (``stale``/``future``)."""
 
-    def __init__(self, session: zenoh.Session, swarm: str, drone_id: int, max_inbox: int = 2000):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        swarm: str,
+        drone_id: int,
+        max_inbox: int = 2000,
+        now_s: Callable[[], float | None] | None = None,
+        swarm_size: Callable[[], int] | None = None,
+    ):
         self.swarm = check_swarm(swarm)
         self.drone_id = drone_id
         self._inbox: deque[PoseShare] = deque(maxlen=max_inbox)
         self._lock = threading.Lock()
         self._rejects = RejectCounter(f"drone {drone_id} pose bus")
+        self._now_s = now_s
+        self._swarm_size = swarm_size
+        self._last_seq: dict[int, int] = {}
         self.received = 0
         self.published = 0
         self.unsendable = 0
@@ -218,20 +364,52 @@ class ZenohBus:
         return self._rejects.count
 
     @property
+    def rejects(self) -> RejectCounter:
+        return self._rejects
+
+    @property
     def last_rejection(self) -> str | None:
         return self._rejects.last_error
 
     def _on_pose(self, key_expr: str, message: PoseShare) -> None:
         sender = drone_of_key(key_expr)
         if sender != message.drone_id:
-            raise MessageError(
-                f"pose from drone {message.drone_id} published on the key of drone {sender}"
+            raise RejectedMessage(
+                "wrong_key",
+                f"pose from drone {message.drone_id} published on the key of drone {sender}",
             )
         if message.drone_id == self.drone_id:
             return
+        n = self._swarm_size() if self._swarm_size is not None else 0
+        if n > 0 and not 1 <= message.drone_id <= n:
+            raise RejectedMessage(
+                "unknown_drone", f"pose of drone {message.drone_id}, the swarm has 1..{n}"
+            )
+        now = self._now_s() if self._now_s is not None else None
+        if now is not None:
+            if message.stamp_s < now - STALE_POSE_S:
+                raise RejectedMessage(
+                    "stale",
+                    f"pose of drone {message.drone_id} stamped {message.stamp_s:.2f} s at {now:.2f} s",
+                )
+            if message.stamp_s > now + FUTURE_POSE_S:
+                raise RejectedMessage(
+                    "future",
+                    f"pose of drone {message.drone_id} stamped {message.stamp_s:.2f} s at {now:.2f} s",
+                )
         with self._lock:
-            self._inbox.append(message)
-            self.received += 1
+            last = self._last_seq.get(message.drone_id)
+            if last is not None and message.seq <= last:
+                reason = "replay" if message.seq == last else "out_of_order"
+            else:
+                reason = ""
+                self._last_seq[message.drone_id] = message.seq
+                self._inbox.append(message)
+                self.received += 1
+        if reason:
+            raise RejectedMessage(
+                reason, f"pose of drone {message.drone_id} with seq {message.seq}"
+            )
 
     def publish(self, message: PoseShare) -> None:
         """Send; an unencodable pose (NaN from a diverged estimate) is counted and not sent:
@@ -241,7 +419,7 @@ class ZenohBus:
                 message, yaw_rad=wrap_angle(message.yaw_rad)
             )
         try:
-            raw = codec.encode(message)
+            raw = codec.encode_seq(message)
         except MessageError as err:
             self.unsendable += 1
             if self.unsendable <= 5:

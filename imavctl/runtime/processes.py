@@ -4,19 +4,26 @@ Children run in their own process groups (the terminal's Ctrl-C reaches only the
 which lands the swarm in order) and watch the launcher's pid, so they leave if it dies. Every
 exit path (normal end, Ctrl-C, exception, interpreter exit) ends them: terminate, wait, kill.
 
-The launcher is a Zenoh peer too: it hears every status (for the live view), sends ``start``
-and ``stop`` to the world and operator commands to agents, and assembles the report from the
-agents' summaries and the world's ground truth, with the same schema as ``sim``'s report.json.
+The World is the run's Zenoh router and its only listener (loopback, a port the OS picks, unless
+``--listen``); the launcher creates fresh credentials for every identity of the run (world,
+operator, agent<N>; ``imavctl.comms.security``), hands each child its own in a 0600 file named
+by an environment variable, and starts the agents only once the world listens (it reads the
+bound endpoint back from a file the world writes), so a busy port fails before anything flies.
+
+The launcher is a client too (identity ``operator``): it hears every status (for the live view),
+sends ``start`` and ``stop`` to the world and operator commands to agents, and assembles the
+report from the agents' summaries and the world's ground truth, with the same schema as
+``sim``'s report.json.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
+import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,34 +34,33 @@ from typing import Any
 
 from imavctl.comms import codec
 from imavctl.comms.codec import OperatorCommand, WorldControl
+from imavctl.comms.security import (
+    CREDENTIALS_ENV,
+    OPERATOR_USER,
+    WORLD_USER,
+    RunCredentials,
+    agent_user,
+)
 from imavctl.comms.zenoh_bus import (
     RejectCounter,
+    RejectedMessage,
     check_swarm,
     drone_of_key,
     free_port,
     key,
-    open_session,
+    merge_counts,
+    open_client,
     subscribe_decoded,
 )
 from imavctl.errors import ImavError, UsageError
+from imavctl.runtime.realtime import WorldClockFollower
 
 READY_TIMEOUT_S = 60.0  # agents import numpy/opencv/casadi and build the roadmap: slow on 2 cores
 STOP_TIMEOUT_S = 5.0
 TERMINATE_GRACE_S = 5.0
 LAND_ALL_TIMEOUT_S = 30.0
-
-
-def wait_port(host: str, port: int, timeout_s: float, alive: Any = None) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if alive is not None and not alive():
-            return False
-        try:
-            with socket.create_connection((host, port), timeout=0.2):
-                return True
-        except OSError:
-            time.sleep(0.05)
-    return False
+EXIT_DEADLINE_S = 15.0  # after their summaries, children exit on their own; this only catches hangs
+WORLD_LISTEN_TIMEOUT_S = 30.0
 
 
 @dataclass
@@ -136,16 +142,13 @@ class SwarmLauncher:
             raise UsageError(
                 f"--external {bad[0]} is not a drone of this run (1..{options.drones})"
             )
-        if options.listen is None:
-            self.port = free_port()
-            self.world_endpoint = f"tcp/127.0.0.1:{self.port}"
-        else:
-            self.world_endpoint = options.listen
-            self.port = int(options.listen.rsplit(":", 1)[1])
-        host = self.world_endpoint.split("/", 1)[1].rsplit(":", 1)[0]
-        self.connect_endpoint = (
-            f"tcp/127.0.0.1:{self.port}" if host in ("0.0.0.0", "[::]") else self.world_endpoint
-        )
+        # the world binds this (port 0: the OS picks a free one, read back once it listens)
+        self.listen_endpoint = options.listen or "tcp/127.0.0.1:0"
+        self.world_endpoint = self.listen_endpoint
+        self.connect_endpoint = self.listen_endpoint
+        self.port = int(self.listen_endpoint.rsplit(":", 1)[1])
+        self.credentials: RunCredentials | None = None
+        self.external_credentials: dict[int, Path] = {}
         self.children: list[Child] = []
         self.session: Any = None
         self._lock = threading.Lock()
@@ -156,6 +159,7 @@ class SwarmLauncher:
         self.summary_pids: dict[int, int] = {}
         self.world_report: dict | None = None
         self.clock: codec.WorldClock | None = None
+        self._clock_follower = WorldClockFollower()
         self.rejects = RejectCounter("launcher")
         self.started_mono: float | None = None
         self.wall_start = time.perf_counter()
@@ -166,24 +170,29 @@ class SwarmLauncher:
         self._operator_pubs: dict[str, Any] = {}
 
     # ---- children ---------------------------------------------------------------------------
-    def _spawn(self, name: str, drone_id: int | None, argv: list[str]) -> Child:
+    def _spawn(
+        self, name: str, drone_id: int | None, argv: list[str], credentials: Path | None = None
+    ) -> Child:
         log_path = None
-        out = subprocess.DEVNULL
         if self.options.out_dir is not None:
             log_path = self.options.out_dir / f"{name}.log"
-            out = open(log_path, "wb")
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
-        process = subprocess.Popen(
-            argv,
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            env=env,
-        )
-        if out is not subprocess.DEVNULL:
-            out.close()
+        env.pop(CREDENTIALS_ENV, None)
+        if credentials is not None:  # a path to a 0600 file: the secret is never on a command line
+            env[CREDENTIALS_ENV] = str(credentials)
+        with contextlib.ExitStack() as stack:
+            out: Any = subprocess.DEVNULL
+            if log_path is not None:
+                out = stack.enter_context(open(log_path, "wb"))  # the child keeps its own copy
+            process = subprocess.Popen(
+                argv,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env=env,
+            )
         child = Child(name, drone_id, process, log_path)
         self.children.append(child)
         return child
@@ -195,6 +204,8 @@ class SwarmLauncher:
             o.out_dir.mkdir(parents=True, exist_ok=True)
         py = sys.executable
         parent = str(os.getpid())
+        self.credentials = creds = RunCredentials(o.drones)
+        ready_file = creds.dir / "world.ready"
         world_argv = [
             py,
             "-m",
@@ -208,7 +219,9 @@ class SwarmLauncher:
             "--swarm",
             o.swarm,
             "--listen",
-            self.world_endpoint,
+            self.listen_endpoint,
+            "--ready-file",
+            str(ready_file),
             "--parent-pid",
             parent,
         ]
@@ -219,9 +232,17 @@ class SwarmLauncher:
         for spec in self._world_faults:
             world_argv += ["--fault", spec]
         world_argv += ["--camera", o.camera]
-        world = self._spawn("world", None, world_argv)
+        world = self._spawn("world", None, world_argv, creds.path(WORLD_USER))
+        self._wait_world_listening(world, ready_file)
         for i in range(1, o.drones + 1):
             if i in o.external:
+                where = (o.out_dir or Path.cwd()) / "credentials"
+                self.external_credentials[i] = creds.export(agent_user(i), where)
+                print(
+                    f"agent {i} runs elsewhere: give it --connect {self.world_endpoint} and "
+                    f"--credentials {self.external_credentials[i]} (copy that file privately)",
+                    file=sys.stderr,
+                )
                 continue
             argv = [
                 py,
@@ -248,14 +269,8 @@ class SwarmLauncher:
             argv += ["--seed", str(o.seed)]
             if o.controller is not None:
                 argv += ["--controller", str(o.controller)]
-            self._spawn(f"agent{i}", i, argv)
-        host = self.connect_endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
-        if not wait_port(host, self.port, 30.0, world.alive):
-            raise ImavError(
-                f"the world process did not start listening on {self.world_endpoint}",
-                hint=self._log_hint(world),
-            )
-        self.session = open_session(connect=[self.connect_endpoint], listen=["tcp/127.0.0.1:0"])
+            self._spawn(f"agent{i}", i, argv, creds.path(agent_user(i)))
+        self.session = open_client([self.connect_endpoint], creds.credentials(OPERATOR_USER))
         s = self.session
         self._subs = [
             subscribe_decoded(
@@ -277,6 +292,43 @@ class SwarmLauncher:
         ]
         self._control_pub = s.declare_publisher(key(o.swarm, "world", "control"))
 
+    def _wait_world_listening(self, world: Child, ready_file: Path) -> None:
+        """Until the world has bound its endpoint (it writes the locators it listens on)."""
+        end = time.monotonic() + WORLD_LISTEN_TIMEOUT_S
+        while time.monotonic() < end:
+            if ready_file.exists():
+                try:
+                    locators = json.loads(ready_file.read_text(encoding="utf-8"))["locators"]
+                except (ValueError, KeyError, OSError):
+                    locators = None  # being written
+                if locators:
+                    self._use_locators([str(x) for x in locators])
+                    return
+            if not world.alive():
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    world.process.wait(timeout=1.0)
+                raise ImavError(
+                    f"the world process could not listen on {self.listen_endpoint} "
+                    f"(exit code {world.process.returncode}); no agent was started",
+                    hint=self._log_hint(world),
+                )
+            time.sleep(0.05)
+        raise ImavError(
+            f"the world process did not start listening on {self.listen_endpoint}",
+            hint=self._log_hint(world),
+        )
+
+    def _use_locators(self, locators: list[str]) -> None:
+        loopback = [x for x in locators if x.startswith("tcp/127.")]
+        self.connect_endpoint = loopback[0] if loopback else locators[0]
+        self.port = int(self.connect_endpoint.rsplit(":", 1)[1])
+        host = self.listen_endpoint.split("/", 1)[1].rsplit(":", 1)[0]
+        if host in ("0.0.0.0", "[::]"):
+            routable = [x for x in locators if not x.startswith(("tcp/127.", "tcp/[::1]"))]
+            self.world_endpoint = routable[0] if routable else self.connect_endpoint
+        else:
+            self.world_endpoint = self.connect_endpoint
+
     def launch_s(self, drone_id: int) -> float:
         return (drone_id - 1) * self.options.stagger_s
 
@@ -290,9 +342,11 @@ class SwarmLauncher:
     def _on_status(self, key_expr: str, message: codec.AgentStatusMessage) -> None:
         drone = drone_of_key(key_expr)
         if drone is None or drone != message.status.get("drone_id"):
-            raise codec.MessageError(
-                f"status on {key_expr} names drone {message.status.get('drone_id')}"
+            raise RejectedMessage(
+                "wrong_key", f"status on {key_expr} names drone {message.status.get('drone_id')}"
             )
+        if not 1 <= drone <= self.options.drones:
+            raise RejectedMessage("unknown_drone", f"status of drone {drone}")
         with self._lock:
             self.statuses[drone] = message.status
             self.status_mono[drone] = time.monotonic()
@@ -304,11 +358,16 @@ class SwarmLauncher:
                 self.drone_reports[drone] = (message.mode.value, float(message.altitude_m))
 
     def _on_summary(self, key_expr: str, message: codec.AgentSummaryMessage) -> None:
+        if drone_of_key(key_expr) != message.drone_id:
+            raise RejectedMessage("wrong_key", f"summary of drone {message.drone_id} on {key_expr}")
+        if not 1 <= message.drone_id <= self.options.drones:
+            raise RejectedMessage("unknown_drone", f"summary of drone {message.drone_id}")
         with self._lock:
             self.summaries[message.drone_id] = message.summary
             self.summary_pids[message.drone_id] = message.pid
 
-    def _on_clock(self, _key: str, message: codec.WorldClock) -> None:
+    def _on_clock(self, key_expr: str, message: codec.WorldClock) -> None:
+        self._clock_follower.on_clock(key_expr, message)  # a forged jump (time 1000) raises
         self.clock = message
 
     def _on_report(self, _key: str, message: codec.WorldReportMessage) -> None:
@@ -371,7 +430,7 @@ class SwarmLauncher:
     def start_clock(self, timeout_s: float = 10.0) -> None:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            self._control_pub.put(codec.encode(WorldControl("start")))
+            self._control_pub.put(codec.encode_seq(WorldControl("start")))
             time.sleep(0.1)
             clock = self.clock
             if clock is not None and clock.running:
@@ -389,7 +448,7 @@ class SwarmLauncher:
             pub = self._operator_pubs[leaf] = self.session.declare_publisher(
                 key(self.options.swarm, leaf, "operator")
             )
-        pub.put(codec.encode(OperatorCommand(command)))  # reliable transport: once
+        pub.put(codec.encode_seq(OperatorCommand(command)))  # reliable transport: once
 
     def land_all(self) -> None:
         self.landing_all = True
@@ -448,7 +507,7 @@ class SwarmLauncher:
             self.stop_reason = "stopped"
         end = time.monotonic() + STOP_TIMEOUT_S
         while time.monotonic() < end:
-            self._control_pub.put(codec.encode(WorldControl("stop")))
+            self._control_pub.put(codec.encode_seq(WorldControl("stop")))
             time.sleep(0.1)
             with self._lock:
                 have = set(self.summaries)
@@ -463,6 +522,12 @@ class SwarmLauncher:
             if self.world_report is not None and expected <= have:
                 break
         self.wall_time_s = time.perf_counter() - self.wall_start
+        # the children have said goodbye: let them exit 0 on their own; the deadline catches hangs
+        end = time.monotonic() + EXIT_DEADLINE_S
+        for child in self.children:
+            if child.alive() and (child.drone_id is None or child.drone_id in have):
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    child.process.wait(timeout=max(0.05, end - time.monotonic()))
         self.kill_children()
 
     def kill_children(self) -> None:
@@ -486,6 +551,9 @@ class SwarmLauncher:
 
     def close(self) -> None:
         self.kill_children()
+        if self.credentials is not None:
+            self.credentials.close()  # the external agents' copies stay in DIR/credentials
+            self.credentials = None
         if self.session is not None:
             for entity in self._subs:
                 with contextlib.suppress(Exception):
@@ -528,6 +596,7 @@ class SwarmLauncher:
             truth = world_drones.get(i, {})
             entry.update({k: v for k, v in truth.items() if k != "id"})
             entry["silenced"] = bool(summary.get("silenced", status.get("silenced", False)))
+            entry.setdefault("rejected_messages", status.get("rejected_by_reason") or {})
             entry["launch_time_s"] = self.launch_s(i)
             entry.setdefault("unknown_poles", [])
             child = next((c for c in self.children if c.drone_id == i), None)
@@ -573,11 +642,23 @@ class SwarmLauncher:
             "stop_reason": self.stop_reason,
             "world": {k: v for k, v in world.items() if k != "per_drone"},
             "launcher_messages_rejected": self.rejects.count,
+            "bus_security": {
+                "authentication": "zenoh usrpwd, per-run credentials",
+                "access_control": "zenoh ACL in the world's router, deny by default",
+            },
+            "rejected_messages": {
+                "total": merge_counts(
+                    self.rejects.counts(),
+                    world.get("rejected_messages") or {},
+                    *[d.get("rejected_messages") or {} for d in per_drone],
+                ),
+                "launcher": self.rejects.counts(),
+                "world": world.get("rejected_messages") or {},
+                "per_drone": {str(d["id"]): d.get("rejected_messages") or {} for d in per_drone},
+            },
         }
 
 
 def _signal_group(process: subprocess.Popen, sig: int) -> None:
-    try:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(process.pid, sig)  # start_new_session: the child leads its own group
-    except (ProcessLookupError, PermissionError):
-        pass

@@ -29,11 +29,15 @@ from typing import Any
 from imavctl.analysis.metrics import FlightPhases, tracking_sample, unknown_pole_errors
 from imavctl.comms import codec
 from imavctl.comms.codec import AgentStatusMessage, AgentSummaryMessage, OperatorCommand, WorldClock
+from imavctl.comms.security import BusCredentials
 from imavctl.comms.zenoh_bus import (
     DEFAULT_PORT,
     RejectCounter,
+    RejectedMessage,
     ZenohBus,
     key,
+    merge_counts,
+    open_client,
     open_session,
     subscribe_decoded,
 )
@@ -49,6 +53,10 @@ MAX_SLEEP_S = 0.02
 OFFSET_WINDOW_S = (
     2.0  # clock offset = max over this window: drops delay, follows a world that lagged
 )
+# the world's time never runs ahead of the wall clock, so the offset (world - monotonic) can grow
+# only by what the first heartbeat's delay hid; more than this is a forged or corrupt clock
+CLOCK_JUMP_S = 3.0
+FROZEN_GAP_S = 1.0  # the loop did not run this long: this process was stopped (or starved)
 
 
 @dataclass
@@ -67,10 +75,17 @@ class AgentProcessOptions:
     )  # --fault specs; this process applies silent/loss/latency
     seed: int = 0  # of the injected pose loss and jitter
     controller: Path | None = None  # controller profile TOML (imavctl tune); None: default
+    credentials: BusCredentials | None = None  # None: an unauthenticated peer (loopback only)
 
 
 class WorldClockFollower:
-    """Mission time from the world's heartbeats (thread-safe; fed by the Zenoh thread)."""
+    """Mission time from the world's heartbeats (thread-safe; fed by the Zenoh thread).
+
+    A heartbeat whose offset is more than ``CLOCK_JUMP_S`` above the first one's is rejected
+    (``clock_jump``): the world's time never runs faster than the wall clock, so a jump (``time_s``
+    1000 at 40 s) is forged or corrupt and must not end the run. The bound is against the first
+    offset, not the latest, so neither a slow first heartbeat locks the clock out nor can a
+    forger walk it forward step by step."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -79,11 +94,22 @@ class WorldClockFollower:
         self.stopping = False
         self.n_drones = 0
         self.last_heard_mono: float | None = None
+        self.resumed_mono: float | None = None
+        self._first_offset_s: float | None = None
         self._samples: deque[tuple[float, float]] = deque()
 
     def on_clock(self, _key: str, clock: WorldClock, mono: float | None = None) -> None:
         mono = time.monotonic() if mono is None else mono
         with self._lock:
+            first = self._first_offset_s
+            if clock.running and first is not None and clock.time_s - mono > first + CLOCK_JUMP_S:
+                raise RejectedMessage(
+                    "clock_jump",
+                    f"world clock {clock.time_s:.2f} s, {clock.time_s - mono - first:.2f} s "
+                    "ahead of the wall clock since the first heartbeat",
+                )
+            if clock.running and first is None:
+                self._first_offset_s = clock.time_s - mono
             self.last_heard_mono = mono
             self.n_drones = clock.n_drones
             self.stopping = self.stopping or clock.stopping
@@ -100,8 +126,20 @@ class WorldClockFollower:
             return None if self.offset_s is None else mono + self.offset_s
 
     def silent_s(self, mono: float) -> float:
+        """Seconds since the world was last heard, counted from the resumption of a frozen
+        process (a SIGSTOPped agent has heard nothing while stopped: not the world's fault)."""
         with self._lock:
-            return math.inf if self.last_heard_mono is None else mono - self.last_heard_mono
+            if self.last_heard_mono is None:
+                return math.inf
+            since = self.last_heard_mono
+            if self.resumed_mono is not None:
+                since = max(since, self.resumed_mono)
+            return mono - since
+
+    def mark_resumed(self, mono: float) -> None:
+        """This process was not running for a while: give the world's heartbeats time to arrive."""
+        with self._lock:
+            self.resumed_mono = mono
 
 
 class AgentProcess:
@@ -140,8 +178,18 @@ class AgentProcess:
         )  # the launcher checked the drone numbers against the run
         self.silent_from_s = silent_from_s(faults, o.drone_id)
         loss, latency_s, jitter_s = agent_link_quality(faults, o.drone_id)
-        with open_session(connect=o.connect, listen=o.listen) as session:
-            bus = ZenohBus(session, o.swarm, o.drone_id)
+        if o.credentials is not None:
+            opened = open_client(o.connect, o.credentials)
+        else:
+            opened = open_session(connect=o.connect, listen=o.listen)
+        with opened as session:
+            bus: Any = ZenohBus(
+                session,
+                o.swarm,
+                o.drone_id,
+                now_s=lambda: self.clock.now(time.monotonic()),
+                swarm_size=lambda: self.clock.n_drones,
+            )
             if loss > 0.0 or latency_s > 0.0 or jitter_s > 0.0:
                 import numpy as np
 
@@ -194,19 +242,23 @@ class AgentProcess:
                 self._loop(agent, bus, driver, status_pub)
             finally:
                 summary = agent.summary()
-                summary["neighbour_poses_received"] = summary.get(
-                    "neighbour_poses_received", bus.received
-                )
+                # received over the bus (accepted), not what the supervisor consumed of them
+                summary["neighbour_poses_consumed"] = summary.get("neighbour_poses_received")
+                summary["neighbour_poses_received"] = bus.received
                 summary["bus_poses_received"] = bus.received
                 summary["bus_poses_published"] = bus.published
                 summary["pose_messages_dropped_by_fault"] = getattr(bus, "dropped", 0)
                 summary["silenced"] = self.silenced
                 summary["messages_rejected"] = bus.rejected + driver.rejected + self.rejects.count
+                summary["rejected_messages"] = merge_counts(
+                    bus.rejects.counts(), driver.rejects.counts(), self.rejects.counts()
+                )
                 summary["launched"] = self._launched
                 summary["exit_reason"] = self.exit_reason
                 summary["unknown_poles"] = unknown_pole_errors(arena, agent.obstacles)
+                message = AgentSummaryMessage(o.drone_id, os.getpid(), summary)
                 try:
-                    raw = codec.encode(AgentSummaryMessage(o.drone_id, os.getpid(), summary))
+                    codec.encode(message)
                 except codec.MessageError as err:  # never lose the whole summary to one field
                     log.warning("summary not encodable (%s); sending the essentials", err)
                     keep = (
@@ -216,13 +268,11 @@ class AgentProcess:
                         "neighbour_poses_received",
                         "exit_reason",
                     )
-                    raw = codec.encode(
-                        AgentSummaryMessage(
-                            o.drone_id, os.getpid(), {k: summary.get(k) for k in keep}
-                        )
+                    message = AgentSummaryMessage(
+                        o.drone_id, os.getpid(), {k: summary.get(k) for k in keep}
                     )
-                for _ in range(3):  # best effort, no acks: repeat
-                    summary_pub.put(raw)
+                for _ in range(3):  # best effort, no acks: repeat (each its own sequence number)
+                    summary_pub.put(codec.encode_seq(message))
                     time.sleep(0.05)
                 for entity in [*subs, status_pub, summary_pub]:
                     with contextlib.suppress(Exception):
@@ -251,6 +301,9 @@ class AgentProcess:
         status["launch_s"] = self.options.launch_s
         status["poses_received"] = bus.received
         status["rejected"] = bus.rejected + driver.rejected + self.rejects.count
+        status["rejected_by_reason"] = merge_counts(
+            bus.rejects.counts(), driver.rejects.counts(), self.rejects.counts()
+        )
         events = agent.events[self._events_sent :][-20:]
         self._events_sent = len(agent.events)
         status["events"] = [[round(t, 3), str(text)[:200]] for t, text in events]
@@ -291,8 +344,16 @@ class AgentProcess:
         landing_since: float | None = None
         next_status = 0.0
         signals_seen = 0
+        last_mono = time.monotonic()
         while True:
             mono = time.monotonic()
+            if mono - last_mono > FROZEN_GAP_S:
+                # stopped (SIGSTOP) or starved: the world may well be alive; wait for its clock
+                self.clock.mark_resumed(mono)
+                log.warning(
+                    "loop did not run for %.1f s (frozen?): waiting for the world", mono - last_mono
+                )
+            last_mono = mono
             if o.parent_pid is not None and os.getppid() != o.parent_pid:
                 self.exit_reason = "launcher gone"
                 break
@@ -347,7 +408,7 @@ class AgentProcess:
             if mono >= next_status:
                 next_status = mono + 1.0 / STATUS_HZ
                 try:
-                    status_pub.put(codec.encode(self._status(agent, bus, driver, now)))
+                    status_pub.put(codec.encode_seq(self._status(agent, bus, driver, now)))
                 except codec.MessageError as err:  # a status is for display: log, never stop flying
                     self.rejects.reject("own status", f"not encodable: {err}")
             now = self.clock.now(time.monotonic())

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
 import math
 import os
@@ -31,11 +32,15 @@ import numpy as np
 from imavctl.analysis.metrics import SwarmMetrics, airborne_mask
 from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl, WorldReportMessage
+from imavctl.comms.security import credentials_from_env, write_private
 from imavctl.comms.zenoh_bus import (
     RejectCounter,
+    RejectedMessage,
     check_swarm,
     drone_of_key,
     key,
+    listening_locators,
+    open_router,
     open_session,
     subscribe_decoded,
 )
@@ -162,9 +167,11 @@ class WorldServer:
         def handler(key_expr: str, message: Any) -> None:
             drone = drone_of_key(key_expr)
             if drone is None or not 1 <= drone <= self.n:
-                raise codec.MessageError(
-                    f"{kind} for unknown drone {drone} (the world has {self.n})"
+                raise RejectedMessage(
+                    "unknown_drone", f"{kind} for unknown drone {drone} (the world has {self.n})"
                 )
+            if kind == "status" and message.status.get("drone_id") != drone:
+                raise RejectedMessage("wrong_key", f"status on {key_expr} names another drone")
             with self._lock:
                 self._inbox.append((kind, drone - 1, message))
 
@@ -172,9 +179,19 @@ class WorldServer:
 
     def _on_pose(self, key_expr: str, message: PoseShare) -> None:
         drone = drone_of_key(key_expr)
-        if drone is None or drone != message.drone_id or not 1 <= drone <= self.n:
-            raise codec.MessageError(f"pose of drone {message.drone_id} on key {key_expr}")
+        if drone is None or drone != message.drone_id:
+            raise RejectedMessage("wrong_key", f"pose of drone {message.drone_id} on {key_expr}")
+        if not 1 <= drone <= self.n:
+            raise RejectedMessage(
+                "unknown_drone", f"pose of drone {drone} (the world has {self.n})"
+            )
         with self._lock:
+            last = self.latest_pose[drone - 1]
+            if last is not None and message.seq <= last.seq:
+                raise RejectedMessage(
+                    "replay" if message.seq == last.seq else "out_of_order",
+                    f"pose of drone {drone} with seq {message.seq}",
+                )
             self.latest_pose[drone - 1] = message
             self.pose_heard_mono[drone - 1] = time.monotonic()
             self.poses_heard[drone - 1] += 1
@@ -261,7 +278,7 @@ class WorldServer:
             for i, driver in enumerate(self.drivers):
                 navdata = driver.navdata()
                 if navdata is not None:
-                    self._nav_pubs[i].put(codec.encode(navdata))
+                    self._nav_pubs[i].put(codec.encode_seq(navdata))
             self._watchdog(now)
         if now + 1e-9 >= self._next_camera_s:
             self._next_camera_s += 1.0 / CAMERA_HZ
@@ -270,7 +287,7 @@ class WorldServer:
                     if drone.observation_source is not None:  # geometric: detections
                         observations = drone.observation_source.observe(now)
                         if observations is not None:
-                            self._cam_pubs[i].put(codec.encode(observations))
+                            self._cam_pubs[i].put(codec.encode_seq(observations))
                     elif (frame := drone.driver.frame()) is not None:  # render: frames
                         self._cam_pubs[i].put(codec.encode_frame(frame.time_s, frame.image))
         if now + 1e-9 >= self._next_metrics_s:
@@ -403,7 +420,7 @@ class WorldServer:
         clock = WorldClock(
             self.world.time_s if self.running else 0.0, self.running, self.stopping, self.n
         )
-        self._clock_pub.put(codec.encode(clock))
+        self._clock_pub.put(codec.encode_seq(clock))
 
     def report(self) -> dict:
         m = self.metrics
@@ -423,6 +440,7 @@ class WorldServer:
             "clock_lag_dropped_s": self.lag_dropped_s,
             "late_iterations": self.late_iterations,
             "messages_rejected": self.rejects.count,
+            "rejected_messages": self.rejects.counts(),
             "watchdog_events": self.watchdog_events[:100],
             "faults": [f.spec for f in self.faults],
             "camera": self.camera_mode,
@@ -431,7 +449,7 @@ class WorldServer:
         }
 
     def publish_report(self) -> None:
-        raw = codec.encode(WorldReportMessage(self.report()))
+        raw = codec.encode_seq(WorldReportMessage(self.report()))
         pub = self.session.declare_publisher(key(self.swarm, "world", "report"))
         pub.put(raw)
 
@@ -466,7 +484,12 @@ def serve(args: argparse.Namespace) -> int:
             text,
             {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"},
         )
-    with open_session(connect=args.connect, listen=args.listen) as session:
+    credentials = credentials_from_env()
+    if credentials is not None:  # started by `imavctl run`: the run's authenticating router
+        opened = open_router(args.listen, credentials, args.swarm, args.drones)
+    else:  # by hand, for tests: an unauthenticated peer, loopback only
+        opened = open_session(connect=args.connect, listen=args.listen)
+    with opened as session:
         server = WorldServer(
             session,
             args.swarm,
@@ -478,6 +501,9 @@ def serve(args: argparse.Namespace) -> int:
             faults=parse_faults(args.fault, args.drones),
         )
         launcher_gone = False
+        if args.ready_file:  # tell the launcher where we listen (port 0 resolved)
+            locators = listening_locators(session) if credentials is not None else args.listen
+            write_private(Path(args.ready_file), json.dumps({"locators": locators}))
         try:
             while not stop.is_set() and not server.stopping:
                 if not _parent_alive(args.parent_pid):
@@ -552,6 +578,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
     parser.add_argument("--parent-pid", type=int, default=None)
+    parser.add_argument("--ready-file", default=None, help="write the bound endpoints here")
     parser.add_argument(
         "--camera",
         choices=("geometric", "render"),
