@@ -26,6 +26,7 @@ import pytest
 from imavctl.comms import codec
 from imavctl.comms.codec import OperatorCommand, WorldClock
 from imavctl.comms.security import (
+    BUS_USER,
     CREDENTIALS_ENV,
     OPERATOR_USER,
     WORLD_USER,
@@ -68,16 +69,17 @@ def test_run_credentials_are_private_and_never_printed(tmp_path):
     creds = RunCredentials(2)
     try:
         assert stat.S_IMODE(creds.dir.stat().st_mode) == 0o700
-        users = {WORLD_USER, OPERATOR_USER, agent_user(1), agent_user(2)}
+        users = {BUS_USER, WORLD_USER, OPERATOR_USER, agent_user(1), agent_user(2)}
         for user in users:
             path = creds.path(user)
             assert stat.S_IMODE(path.stat().st_mode) == 0o600
             c = creds.credentials(user)
             assert c.user == user and len(c.password) >= 24
             assert c.password not in repr(c) and c.password not in str(c)
-        assert len({creds.credentials(u).password for u in users}) == 4  # one secret each
-        assert creds.credentials(WORLD_USER).dictionary_file is not None
-        assert creds.credentials(OPERATOR_USER).dictionary_file is None
+        assert len({creds.credentials(u).password for u in users}) == 5  # one secret each
+        assert creds.credentials(BUS_USER).dictionary_file is not None  # only the router's
+        for user in users - {BUS_USER}:
+            assert creds.credentials(user).dictionary_file is None
         exported = creds.export(agent_user(2), tmp_path / "out")
         assert stat.S_IMODE(exported.stat().st_mode) == 0o600
         assert load_credentials(exported) == creds.credentials(agent_user(2))
@@ -229,11 +231,12 @@ def test_access_control_lets_each_identity_publish_only_its_own_keys():
         return callback
 
     try:
-        with open_router(["tcp/127.0.0.1:0"], creds.credentials(WORLD_USER), swarm, 2) as world:
-            endpoint = listening_locators(world)[0]
+        with open_router(["tcp/127.0.0.1:0"], creds.credentials(BUS_USER), swarm, 2) as bus:
+            endpoint = listening_locators(bus)[0]
             assert endpoint.startswith("tcp/127.0.0.1:") and not endpoint.endswith(":0")
-            world.declare_subscriber(f"imav/{swarm}/**", spy("world"))
+            bus.declare_subscriber(f"imav/{swarm}/**", spy("bus"))  # the router sees all passed
             with (
+                open_client([endpoint], creds.credentials(WORLD_USER)) as world,
                 open_client([endpoint], creds.credentials(agent_user(1))) as a1,
                 open_client([endpoint], creds.credentials(agent_user(2))) as a2,
                 open_client([endpoint], creds.credentials(OPERATOR_USER)) as op,
@@ -248,7 +251,7 @@ def test_access_control_lets_each_identity_publish_only_its_own_keys():
                         ("agent2", key(swarm, 1, "pose")) in got,
                     )[1]
                 )
-                assert ("world", key(swarm, 1, "pose")) in got
+                assert ("bus", key(swarm, 1, "pose")) in got
                 # the operator's command reaches agent 2
                 assert _wait(
                     lambda: (
@@ -266,6 +269,9 @@ def test_access_control_lets_each_identity_publish_only_its_own_keys():
                     (op, key(swarm, 2, "pose")),
                     (op, key(swarm, "world", "clock")),
                     (op, key(swarm, 2, "navdata")),
+                    (world, key(swarm, 2, "pose")),
+                    (world, key(swarm, 2, "operator")),
+                    (world, key(swarm, "world", "control")),
                 ]
                 for session, k in forbidden:
                     session.put(k, b"forged")
@@ -288,8 +294,8 @@ def test_access_control_lets_each_identity_publish_only_its_own_keys():
 def test_a_client_without_the_run_credentials_cannot_connect():
     creds = RunCredentials(1)
     try:
-        with open_router(["tcp/127.0.0.1:0"], creds.credentials(WORLD_USER), "x", 1) as world:
-            endpoint = listening_locators(world)[0]
+        with open_router(["tcp/127.0.0.1:0"], creds.credentials(BUS_USER), "x", 1) as bus:
+            endpoint = listening_locators(bus)[0]
             wrong = BusCredentials(user=agent_user(1), password="guessed")
             with pytest.raises(UsageError, match="cannot connect"):
                 open_client([endpoint], wrong)
@@ -319,7 +325,7 @@ def test_a_busy_listen_port_fails_at_once_naming_an_existing_option(tmp_path, ro
         )
         with SwarmLauncher(options) as launcher, pytest.raises(ImavError) as err:
             launcher.start()
-        assert [c.name for c in launcher.children] == ["world"]  # no agent was started
+        assert [c.name for c in launcher.children] == ["bus"]  # neither world nor agent started
     text = f"{err.value} {err.value.hint}"
     assert "--listen" in text and "--port" not in text, text
 

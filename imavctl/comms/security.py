@@ -1,7 +1,8 @@
 """Who may say what on the bus of one run: per-run credentials, Zenoh access control, replay checks.
 
-Topology: the World is a Zenoh **router** and the only process that listens; the launcher
-(identity ``operator``) and every agent (``agent<N>``) are Zenoh **clients** of it. Each client
+Topology: the run's bus (``imavctl.comms.router``, a process that only routes) is the one Zenoh
+**router** and the only process that listens; the world (identity ``world``), the launcher
+(``operator``) and every agent (``agent<N>``) are Zenoh **clients** of it. Each client
 authenticates with a per-run user name and password (Zenoh ``usrpwd``, a challenge-response: the
 password itself never crosses the link); the router holds the only dictionary of passwords and
 enforces the access-control lists built by :func:`access_control`, so a message an identity may
@@ -12,8 +13,8 @@ not send is dropped inside the router before any other process sees it:
   navdata/camera/frame;
 - ``operator`` publishes only ``*/operator`` and ``world/control`` and receives statuses,
   summaries, the clock and the world's report;
-- navdata, camera, frames, the clock and the report are published by the world itself (the
-  router's own session); nobody else may publish them.
+- ``world`` publishes only navdata, camera, frames, the clock and the report, and receives
+  commands, modes, poses, statuses and ``world/control``; nobody else may publish its keys.
 
 Credentials reach a child process in a 0600 file named by ``IMAVCTL_BUS_CREDENTIALS`` (never on
 a command line, never in a log or report). Receivers also check each stream's sequence numbers
@@ -38,6 +39,7 @@ from imavctl.errors import UsageError
 CREDENTIALS_ENV = "IMAVCTL_BUS_CREDENTIALS"
 OPERATOR_USER = "operator"
 WORLD_USER = "world"
+BUS_USER = "bus"  # the router: the only holder of the password dictionary
 AGENT_PUBLISHES = ("pose", "status", "summary", "cmd", "mode")
 AGENT_RECEIVES_OWN = ("operator", "navdata", "camera", "frame")
 _LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "[::1]", "::1")
@@ -110,12 +112,13 @@ class RunCredentials:
 
     def __init__(self, n_drones: int):
         self.dir = Path(tempfile.mkdtemp(prefix="imavctl-bus-"))
-        users = [WORLD_USER, OPERATOR_USER] + [agent_user(i) for i in range(1, n_drones + 1)]
+        users = [BUS_USER, WORLD_USER, OPERATOR_USER]
+        users += [agent_user(i) for i in range(1, n_drones + 1)]
         self._passwords = {user: secrets.token_urlsafe(24) for user in users}
         self.dictionary = self.dir / "passwords"
         write_private(self.dictionary, "".join(f"{u}:{p}\n" for u, p in self._passwords.items()))
         for user, password in self._passwords.items():
-            dictionary = str(self.dictionary) if user == WORLD_USER else None
+            dictionary = str(self.dictionary) if user == BUS_USER else None
             write_credentials(
                 self.path(user),
                 BusCredentials(user=user, password=password, dictionary_file=dictionary),
@@ -184,7 +187,19 @@ def access_control(swarm: str, n_drones: int) -> dict[str, Any]:
         _rule("operator-subscribes", "ingress", ["declare_subscriber"], operator_receives),
         _rule("operator-receives", "egress", ["put"], operator_receives),
     ]
-    subjects: list[dict[str, Any]] = [{"id": "operator", "usernames": [OPERATOR_USER]}]
+    world_receives = [f"{s}/*/{x}" for x in ("cmd", "mode", "pose", "status")]
+    world_receives.append(f"{s}/world/control")
+    world_publishes = [f"{s}/*/{x}" for x in ("navdata", "camera", "frame")]
+    world_publishes += [f"{s}/world/clock", f"{s}/world/report"]
+    rules += [
+        _rule("world-publishes", "ingress", ["put"], world_publishes),
+        _rule("world-subscribes", "ingress", ["declare_subscriber"], world_receives),
+        _rule("world-receives", "egress", ["put"], world_receives),
+    ]
+    subjects: list[dict[str, Any]] = [
+        {"id": "operator", "usernames": [OPERATOR_USER]},
+        {"id": "world", "usernames": [WORLD_USER]},
+    ]
     policies: list[dict[str, Any]] = [
         {
             "id": "operator",
@@ -195,7 +210,12 @@ def access_control(swarm: str, n_drones: int) -> dict[str, Any]:
                 "operator-subscribes",
                 "operator-receives",
             ],
-        }
+        },
+        {
+            "id": "world",
+            "subjects": ["world"],
+            "rules": ["see-subscribers", "world-publishes", "world-subscribes", "world-receives"],
+        },
     ]
     for i in range(1, n_drones + 1):
         receives = [f"{s}/*/pose", f"{s}/world/clock", f"{s}/all/operator"]

@@ -4,11 +4,12 @@ Children run in their own process groups (the terminal's Ctrl-C reaches only the
 which lands the swarm in order) and watch the launcher's pid, so they leave if it dies. Every
 exit path (normal end, Ctrl-C, exception, interpreter exit) ends them: terminate, wait, kill.
 
-The World is the run's Zenoh router and its only listener (loopback, a port the OS picks, unless
-``--listen``); the launcher creates fresh credentials for every identity of the run (world,
-operator, agent<N>; ``imavctl.comms.security``), hands each child its own in a 0600 file named
-by an environment variable, and starts the agents only once the world listens (it reads the
-bound endpoint back from a file the world writes), so a busy port fails before anything flies.
+The run's bus (``imavctl.comms.router``: a process that only routes) is the one Zenoh router and
+the only listener (loopback, a port the OS picks, unless ``--listen``); the launcher creates
+fresh credentials for every identity of the run (bus, world, operator, agent<N>;
+``imavctl.comms.security``), hands each child its own in a 0600 file named by an environment
+variable, and starts the world and the agents only once the bus listens (it reads the bound
+endpoint back from a file the bus writes), so a busy port fails before anything flies.
 
 The launcher is a client too (identity ``operator``): it hears every status (for the live view),
 sends ``start`` and ``stop`` to the world and operator commands to agents, and assembles the
@@ -35,6 +36,7 @@ from typing import Any
 from imavctl.comms import codec
 from imavctl.comms.codec import OperatorCommand, WorldControl
 from imavctl.comms.security import (
+    BUS_USER,
     CREDENTIALS_ENV,
     OPERATOR_USER,
     WORLD_USER,
@@ -205,7 +207,11 @@ class SwarmLauncher:
         py = sys.executable
         parent = str(os.getpid())
         self.credentials = creds = RunCredentials(o.drones)
-        ready_file = creds.dir / "world.ready"
+        ready_file = creds.dir / "bus.ready"
+        bus_argv = [py, "-m", "imavctl.comms.router", "--listen", self.listen_endpoint]
+        bus_argv += ["--swarm", o.swarm, "--drones", str(o.drones), "--ready-file", str(ready_file)]
+        bus = self._spawn("bus", None, [*bus_argv, "--parent-pid", parent], creds.path(BUS_USER))
+        self._wait_bus_listening(bus, ready_file)
         world_argv = [
             py,
             "-m",
@@ -218,10 +224,8 @@ class SwarmLauncher:
             str(o.seed),
             "--swarm",
             o.swarm,
-            "--listen",
-            self.listen_endpoint,
-            "--ready-file",
-            str(ready_file),
+            "--connect",
+            self.connect_endpoint,
             "--parent-pid",
             parent,
         ]
@@ -232,8 +236,7 @@ class SwarmLauncher:
         for spec in self._world_faults:
             world_argv += ["--fault", spec]
         world_argv += ["--camera", o.camera]
-        world = self._spawn("world", None, world_argv, creds.path(WORLD_USER))
-        self._wait_world_listening(world, ready_file)
+        self._spawn("world", None, world_argv, creds.path(WORLD_USER))
         for i in range(1, o.drones + 1):
             if i in o.external:
                 where = (o.out_dir or Path.cwd()) / "credentials"
@@ -292,8 +295,8 @@ class SwarmLauncher:
         ]
         self._control_pub = s.declare_publisher(key(o.swarm, "world", "control"))
 
-    def _wait_world_listening(self, world: Child, ready_file: Path) -> None:
-        """Until the world has bound its endpoint (it writes the locators it listens on)."""
+    def _wait_bus_listening(self, bus: Child, ready_file: Path) -> None:
+        """Until the bus has bound its endpoint (it writes the locators it listens on)."""
         end = time.monotonic() + WORLD_LISTEN_TIMEOUT_S
         while time.monotonic() < end:
             if ready_file.exists():
@@ -304,18 +307,18 @@ class SwarmLauncher:
                 if locators:
                     self._use_locators([str(x) for x in locators])
                     return
-            if not world.alive():
+            if not bus.alive():
                 with contextlib.suppress(subprocess.TimeoutExpired):
-                    world.process.wait(timeout=1.0)
+                    bus.process.wait(timeout=1.0)
                 raise ImavError(
-                    f"the world process could not listen on {self.listen_endpoint} "
-                    f"(exit code {world.process.returncode}); no agent was started",
-                    hint=self._log_hint(world),
+                    f"the run's bus could not listen on {self.listen_endpoint} "
+                    f"(exit code {bus.process.returncode}); neither the world nor an agent started",
+                    hint=self._log_hint(bus),
                 )
             time.sleep(0.05)
         raise ImavError(
-            f"the world process did not start listening on {self.listen_endpoint}",
-            hint=self._log_hint(world),
+            f"the run's bus did not start listening on {self.listen_endpoint}",
+            hint=self._log_hint(bus),
         )
 
     def _use_locators(self, locators: list[str]) -> None:
@@ -398,7 +401,7 @@ class SwarmLauncher:
                     self.stop_reason = f"world died (exit code {child.process.returncode})"
                     return
                 raise ImavError(
-                    f"the world process exited (code {child.process.returncode})",
+                    f"the {child.name} process exited (code {child.process.returncode})",
                     hint=self._log_hint(child),
                 )
 
@@ -525,7 +528,7 @@ class SwarmLauncher:
         # the children have said goodbye: let them exit 0 on their own; the deadline catches hangs
         end = time.monotonic() + EXIT_DEADLINE_S
         for child in self.children:
-            if child.alive() and (child.drone_id is None or child.drone_id in have):
+            if child.alive() and (child.name == "world" or child.drone_id in have):
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     child.process.wait(timeout=max(0.05, end - time.monotonic()))
         self.kill_children()
@@ -638,7 +641,7 @@ class SwarmLauncher:
             "runtime": "run",
             "transport": "zenoh",
             "world_endpoint": self.world_endpoint,
-            "world_pid": next((c.pid for c in self.children if c.drone_id is None), None),
+            "world_pid": next((c.pid for c in self.children if c.name == "world"), None),
             "stop_reason": self.stop_reason,
             "world": {k: v for k, v in world.items() if k != "per_drone"},
             "launcher_messages_rejected": self.rejects.count,

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import math
 import os
@@ -32,15 +31,14 @@ import numpy as np
 from imavctl.analysis.metrics import SwarmMetrics, airborne_mask
 from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl, WorldReportMessage
-from imavctl.comms.security import credentials_from_env, write_private
+from imavctl.comms.security import credentials_from_env
 from imavctl.comms.zenoh_bus import (
     RejectCounter,
     RejectedMessage,
     check_swarm,
     drone_of_key,
     key,
-    listening_locators,
-    open_router,
+    open_client,
     open_session,
     subscribe_decoded,
 )
@@ -485,8 +483,8 @@ def serve(args: argparse.Namespace) -> int:
             {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"},
         )
     credentials = credentials_from_env()
-    if credentials is not None:  # started by `imavctl run`: the run's authenticating router
-        opened = open_router(args.listen, credentials, args.swarm, args.drones)
+    if credentials is not None:  # started by `imavctl run`: a client of the run's bus
+        opened = open_client(args.connect, credentials)
     else:  # by hand, for tests: an unauthenticated peer, loopback only
         opened = open_session(connect=args.connect, listen=args.listen)
     with opened as session:
@@ -501,9 +499,6 @@ def serve(args: argparse.Namespace) -> int:
             faults=parse_faults(args.fault, args.drones),
         )
         launcher_gone = False
-        if args.ready_file:  # tell the launcher where we listen (port 0 resolved)
-            locators = listening_locators(session) if credentials is not None else args.listen
-            write_private(Path(args.ready_file), json.dumps({"locators": locators}))
         try:
             while not stop.is_set() and not server.stopping:
                 if not _parent_alive(args.parent_pid):
@@ -578,7 +573,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
     parser.add_argument("--parent-pid", type=int, default=None)
-    parser.add_argument("--ready-file", default=None, help="write the bound endpoints here")
     parser.add_argument(
         "--camera",
         choices=("geometric", "render"),
@@ -592,7 +586,7 @@ def main(argv: list[str] | None = None) -> int:
         help="as `imavctl run --fault` (blind, battery, link here)",
     )
     args = parser.parse_args(argv)
-    if not args.listen:
+    if not args.listen and not args.connect:
         args.listen = ["tcp/127.0.0.1:7447"]
     logging.basicConfig(
         level=os.environ.get("IMAVCTL_LOG", "WARNING"), format="world: %(levelname)s %(message)s"
