@@ -415,9 +415,7 @@ class ZenohBus:
         """Send; an unencodable pose (NaN from a diverged estimate) is counted and not sent:
         the others then see this agent go silent, which is the truth about it."""
         if math.isfinite(message.yaw_rad) and abs(message.yaw_rad) > math.pi:
-            message = dataclasses.replace(
-                message, yaw_rad=wrap_angle(message.yaw_rad)
-            )
+            message = dataclasses.replace(message, yaw_rad=wrap_angle(message.yaw_rad))
         try:
             raw = codec.encode_seq(message)
         except MessageError as err:

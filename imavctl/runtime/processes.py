@@ -48,7 +48,6 @@ from imavctl.comms.zenoh_bus import (
     RejectedMessage,
     check_swarm,
     drone_of_key,
-    free_port,
     key,
     merge_counts,
     open_client,
