@@ -1,0 +1,93 @@
+"""The Ryze/DJI Tello (EDU) as a platform: its vehicle model, driver limits, camera and failsafe.
+
+The same pydantic types as the AR Drone's (``imavctl.platform.ardrone``), so the simulator and
+the Tello emulator fly this model (``SimConfig(vehicle=TELLO_VEHICLE, limits=TELLO_LIMITS)``)
+and the odometry EKF predicts with it: ``OdometryConfig(vehicle=TELLO_VEHICLE,
+limits=TELLO_LIMITS)`` makes the EKF's prediction step use the Tello's tilt, yaw-rate and climb
+gains and poles and its drag (the model's ``*_per_cmd`` gains turn the normalized command the
+agent sent into the references the model follows; the limits clamp those references, as the
+driver's ``rc`` range clamps the command).
+
+No identified Tello model is published. Each figure says where it comes from: "published" is the
+maker's specification page (Ryze Tech, Tello and Tello EDU specs: 80 g / 87 g, 98 x 92.5 x 41 mm,
+max speed 8 m/s, max flight time 13 min, 1.1 Ah 3.8 V battery, camera 5 MP with an 82.6 deg
+field of view, 720p 30 fps video) or the Tello SDK 2.0/3.0 user guides; "estimate" is our own
+figure, scaled from the AR Drone's identified model [ref §5.1] for a smaller, lighter frame, to be
+replaced by an identification flight (docs/real-flight.md). [ref §N.M] is a section of
+docs/reference.md.
+"""
+
+from __future__ import annotations
+
+import math
+
+from imavctl.platform.ardrone import DriverLimits, LinkLossFailsafe, VehicleModel
+from imavctl.platform.camera import CameraModel
+
+TELLO_VEHICLE = VehicleModel(
+    # estimate: a 80 g frame responds faster than the 420 g AR Drone (tau 0.05 s both axes)
+    pitch_pole_per_s=20.0,
+    roll_pole_per_s=20.0,
+    # estimate: rc +-100 tilts ~20 deg (10 deg x 2.0)
+    tilt_input_gain_deg=10.0,
+    pitch_gain=2.0,
+    roll_gain=2.0,
+    # estimate: rc yaw +-100 turns ~100 deg/s, with the AR Drone's second-order shape
+    yaw_rate_input_gain_degps=100.0,
+    yaw_rate_gain=1.0,
+    yaw_rate_a1=12.821,
+    yaw_rate_a0=72.283,
+    # estimate: rc +-100 climbs ~1 m/s, with the AR Drone's second-order shape
+    climb_gain_mps=1.0,
+    climb_a1=3.3651,
+    climb_a0=14.598,
+    # estimate: the AR Drone's drag law; at 20 deg it settles near 4.1 m/s, below the published
+    # 8 m/s top speed (the app's fast mode; SDK flights are slower)
+    ktr=2.0,
+    ki=0.1,
+    ci=4.0,
+    g_mps2=9.81,
+)
+"""Default Tello vehicle model (estimates; see the module docstring)."""
+
+TELLO_LIMITS = DriverLimits(
+    euler_angle_max_rad=math.radians(20.0),  # estimate: the tilt of rc +-100
+    control_vz_max_mps=1.0,  # estimate: the climb of rc +-100
+    control_yaw_radps=math.radians(100.0),  # estimate: the yaw rate of rc +-100
+    altitude_max_m=10.0,  # published: the app's default height limit is 10 m
+)
+"""What rc +-100 means (estimates), and the height limit."""
+
+TELLO_CAMERA = CameraModel(
+    # published: 720p video (960 x 720 in SDK mode) and an 82.6 deg field of view, which we take
+    # as the diagonal one (estimate): f = 600 px / tan(41.3 deg) = 683 px
+    width_px=960,
+    height_px=720,
+    fx=683.0,
+    fy=683.0,
+    cx=480.0,
+    cy=360.0,
+    distortion=(0.0, 0.0, 0.0, 0.0, 0.0),  # estimate: use a calibration file on a real drone
+    mount_xyz_m=(0.04, 0.0, 0.0),  # estimate: at the nose, 4 cm ahead of the centre
+    tilt_up_deg=0.0,
+)
+"""Front camera of the Tello (uncalibrated defaults)."""
+
+TELLO_LINK_LOSS = LinkLossFailsafe(
+    hover_after_s=0.5,  # estimate: the emulator holds the last rc this long, then hovers
+    land_after_s=14.5,  # published: no command for 15 s lands the drone (SDK 2.0/3.0)
+    descent_mps=0.5,  # estimate
+)
+"""The firmware's own reaction to a silent ground station."""
+
+TELLO_STATE_HZ = 10.0
+"""State datagram rate (estimate: ~10 Hz is what djitellopy's users observe; not in the SDK)."""
+
+TELLO_TAKEOFF_HEIGHT_M = 0.8
+"""Height after ``takeoff`` (estimate: the Tello climbs to ~0.8 m)."""
+
+TELLO_FLIGHT_TIME_MIN = 13.0
+"""Published maximum flight time (the battery drain the emulator uses)."""
+
+TELLO_LOW_BATTERY_PCT = 10.0
+"""Below this the firmware lands and refuses take-off (estimate: the exact level is unverified)."""
