@@ -11,9 +11,9 @@ driver's ``rc`` range clamps the command).
 No identified Tello model is published. Each figure says where it comes from: "published" is the
 maker's specification page (Ryze Tech, Tello and Tello EDU specs: 80 g / 87 g, 98 x 92.5 x 41 mm,
 max speed 8 m/s, max flight time 13 min, 1.1 Ah 3.8 V battery, camera 5 MP with an 82.6 deg
-field of view, 720p 30 fps video) or the Tello SDK 2.0/3.0 user guides; "estimate" is our own
-figure, scaled from the AR Drone's identified model [ref §5.1] for a smaller, lighter frame, to be
-replaced by an identification flight (docs/real-flight.md). [ref §N.M] is a section of
+field of view, 720p 30 fps video; [ref §6.6]) or the Tello SDK 2.0/3.0 user guides [ref §6.1];
+"estimate" is our own figure, scaled from the AR Drone's identified model [ref §5.1] for a
+smaller, lighter frame, to be replaced by an identification flight (docs/real-flight.md). [ref §N.M] is a section of
 docs/reference.md.
 """
 

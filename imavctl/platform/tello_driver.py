@@ -30,7 +30,7 @@ autonomous landing (15 s silence, low battery) as ``h`` at 0 cm for half a secon
 State -> Navdata (docs/frames.md, the Tello section): FLU, ZYX, yaw counter-clockwise. The SDK
 gives pitch/roll/yaw in degrees, vgx/vgy/vgz in dm/s, tof in cm; their signs are taken as
 front-right-down (pitch > 0 nose up, yaw > 0 clockwise, vgy > 0 to the right), which the SDK
-text does not state: unverified on a real drone.
+text does not state: unverified on a real drone. Protocol facts: [ref §6.1], [ref §6.2], [ref §6.3], [ref §6.6].
 """
 
 from __future__ import annotations
