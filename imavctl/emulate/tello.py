@@ -153,6 +153,9 @@ class TelloEmulator:
         self.camera = camera
         self.video_period_s = 1.0 / video_fps
         self.world = World(self.arena, 1, seed, tello_sim_config(battery_initial_pct))
+        # one tick now (landed: nothing moves) compiles the physics kernel before the sockets
+        # open, so the first commands are not kept waiting behind a JIT compile
+        self.world.step(1.0 / PHYSICS_HZ)
         self._renderer = CameraRenderer(self.arena, camera)
         self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()

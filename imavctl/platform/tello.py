@@ -13,8 +13,8 @@ maker's specification page (Ryze Tech, Tello and Tello EDU specs: 80 g / 87 g, 9
 max speed 8 m/s, max flight time 13 min, 1.1 Ah 3.8 V battery, camera 5 MP with an 82.6 deg
 field of view, 720p 30 fps video; [ref §6.6]) or the Tello SDK 2.0/3.0 user guides [ref §6.1];
 "estimate" is our own figure, scaled from the AR Drone's identified model [ref §5.1] for a
-smaller, lighter frame, to be replaced by an identification flight (docs/real-flight.md). [ref §N.M] is a section of
-docs/reference.md.
+smaller, lighter frame, to be replaced by an identification flight (docs/real-flight.md).
+[ref §N.M] is a section of docs/reference.md.
 """
 
 from __future__ import annotations
