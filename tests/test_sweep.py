@@ -1,3 +1,5 @@
+import json
+
 import pytest
 
 from imavctl.analysis.sweep import parse_range, summarize
@@ -90,3 +92,61 @@ def test_the_run_row_of_a_report():
         3,
     )
     assert row["drones"] == 2 and row["seed"] == 7 and row["all_completed"] is False
+
+
+def test_combinations_are_summarized_apart_and_the_best_one_is_recommended():
+    runs = [
+        {"offline grace": g} | _run(n, s, waiting_s=w)
+        for g, waits in (("5", ((2, 0.0), (3, 40.0))), ("20", ((2, 0.0), (3, 4.0))))
+        for n, w in waits
+        for s in (1, 2, 3)
+    ]
+    rows, rec = summarize(runs, 0.05, ["offline grace"])
+    assert [(r["offline grace"], r["drones"]) for r in rows] == [
+        ("5", 2),
+        ("5", 3),
+        ("20", 2),
+        ("20", 3),
+    ]
+    assert rec["drones"] == 3 and rec["params"] == {"offline grace": "20"}
+    assert rec["reason"].startswith("with offline grace=20: 3 drones")
+    assert "across parameter values" in rec["rule"]
+    by = {c["params"]["offline grace"]: c["drones"] for c in rec["per_combination"]}
+    assert by == {"5": 2, "20": 3}
+
+
+def test_spread_and_failed_runs_in_the_aggregate(tmp_path):
+    from imavctl.analysis.sweep import failed_row, write_outputs
+
+    runs = [_run(2, s, 0.0) | {"makespan_s": m} for s, m in ((1, 100.0), (2, 200.0), (3, 400.0))]
+    runs += [failed_row(3, 1, {}, "k", "ImavError: boom"), _run(3, 2, 0.0)]
+    rows, rec = summarize(runs, 0.05)
+    two, three = rows
+    assert (two["makespan_q1_s"], two["median_makespan_s"], two["makespan_q3_s"]) == (
+        150.0,
+        200.0,
+        300.0,
+    )
+    assert (three["runs"], three["failed"]) == (2, 1)
+    assert rec["drones"] == 2 and "1 failed runs" in rec["reason"]
+    paths = write_outputs(tmp_path, runs, rows, rec)
+    text = (tmp_path / "sweep_runs.csv").read_text().splitlines()
+    assert len(text) == 1 + len(runs) and "ImavError: boom" in text[4]
+    assert json.loads((tmp_path / "sweep_runs.json").read_text())["runs"] == runs
+    assert tmp_path / "sweep.png" in paths
+
+
+def test_a_plot_per_parameter(tmp_path):
+    from imavctl.analysis.sweep import write_outputs
+
+    names = ["offline grace", "planner.k_connect"]
+    runs = [
+        {"offline grace": g, "planner.k_connect": k} | _run(n, 1, waiting_s=1.0)
+        for g in ("5", "20")
+        for k in ("5", "10")
+        for n in (1, 2)
+    ]
+    rows, rec = summarize(runs, 0.05, names)
+    paths = write_outputs(tmp_path, runs, rows, rec, names)
+    for name in ("sweep_offline_grace.png", "sweep_planner_k_connect.png"):
+        assert tmp_path / name in paths and (tmp_path / name).stat().st_size > 10_000

@@ -1,4 +1,4 @@
-"""``imavctl sweep``: the paper's Sec. 4 swarm-size study over seeds, on every core."""
+"""``imavctl sweep``: drones x seeds x parameter values, on every core or a Dask cluster."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from imavctl.cli.common import cli_errors, stderr, stdout
@@ -17,14 +18,30 @@ def sweep(
     drones: str = typer.Option(
         "2..7", "--drones", help="Swarm sizes: a range 2..7 or a list 2,4,6."
     ),
-    seeds: int = typer.Option(3, "--seeds", min=1, help="Seeds per swarm size (1..K)."),
+    seeds: int = typer.Option(3, "--seeds", min=1, help="Seeds per combination (1..K)."),
+    param: list[str] = typer.Option(
+        [],
+        "--param",
+        help='NAME=V1,V2,...: a mission setting ("offline grace=5,20") or a config key path '
+        '("planner.neighbour_radius_m=2.5,5"); repeat it: the full cross product runs.',
+    ),
     jobs: int | None = typer.Option(
-        None, "--jobs", min=1, help="Worker processes (default: every core)."
+        None, "--jobs", min=1, help="Local worker processes (default: every core)."
+    ),
+    scheduler: str | None = typer.Option(
+        None,
+        "--scheduler",
+        envvar="DASK_SCHEDULER_ADDRESS",
+        help="Run on this Dask scheduler (tcp://HOST:8786) instead of local processes; "
+        "needs pip install 'imavctl[cluster]'.",
     ),
     arena: Path | None = typer.Option(
         None, "--arena", help="Arena TOML (default: from the mission header)."
     ),
     stagger: float = typer.Option(15.0, "--stagger", min=0.0, help="Seconds between launches."),
+    duration: float | None = typer.Option(
+        None, "--duration", min=0.1, help="Stop each run after this many simulated seconds."
+    ),
     max_waiting: float = typer.Option(
         0.05,
         "--max-waiting",
@@ -33,83 +50,146 @@ def sweep(
         help='Waiting fraction above which a size is too crowded (default 5 %: the paper\'s "almost with no interruptions").',
     ),
     out: Path = typer.Option(
-        Path("runs/sweep"), "--out", help="Output directory (CSV, JSON, PNG)."
+        Path("runs/sweep"),
+        "--out",
+        help="Output directory (CSV, JSON, PNG; runs/ keeps finished runs: re-running skips them).",
     ),
     json_out: bool = typer.Option(False, "--json", help="Print the sweep JSON on stdout."),
 ) -> None:
-    """How many drones fit? Completion, waiting, conflicts and separation per swarm size."""
-    _sweep(mission, drones, seeds, jobs, arena, stagger, max_waiting, out, json_out)
+    """How many drones fit, and with which settings? Completion, waiting, conflicts and
+    separation per parameter combination and swarm size."""
+    _sweep(
+        mission,
+        drones,
+        seeds,
+        param,
+        jobs,
+        scheduler,
+        arena,
+        stagger,
+        duration,
+        max_waiting,
+        out,
+        json_out,
+    )
 
 
 @cli_errors
-def _sweep(mission, drones, seeds, jobs, arena, stagger, max_waiting, out, json_out):
+def _sweep(
+    mission: Path,
+    drones: str,
+    seeds: int,
+    param: list[str],
+    jobs: int | None,
+    scheduler: str | None,
+    arena: Path | None,
+    stagger: float,
+    duration: float | None,
+    max_waiting: float,
+    out: Path,
+    json_out: bool,
+) -> None:
     from imavctl.analysis.sweep import parse_range, summarize, write_outputs
-    from imavctl.dsl.compiler import load_mission
-    from imavctl.runtime.sweep import run_sweep
+    from imavctl.dsl.compiler import compile_mission, load_mission
+    from imavctl.errors import UsageError
+    from imavctl.inputs import read_input_file
+    from imavctl.runtime.sweep import make_tasks, resolve_params, run_sweep
 
     counts = parse_range(drones)
-    _, arena_model = load_mission(mission, arena)  # fail fast on a bad mission, before forking
-    if max(counts) > len(arena_model.pads):
-        from imavctl.errors import UsageError
-
+    params = resolve_params(param)  # every name and config value checked before anything runs
+    compiled = compile_mission(mission, arena_path=arena)
+    if compiled.graph is None or compiled.arena is None or compiled.arena_file is None:
+        load_mission(mission, arena)  # raises the located error of `sim`
+        raise UsageError(f"{mission}: the mission could not be compiled")
+    if max(counts) > len(compiled.arena.pads):
         raise UsageError(
-            f"the arena has {len(arena_model.pads)} pads; --drones {drones} needs {max(counts)}"
+            f"the arena has {len(compiled.arena.pads)} pads; --drones {drones} needs {max(counts)}"
         )
+    arena_text = read_input_file(compiled.arena_file, "arena file").decode()
+    tasks = make_tasks(compiled.source, arena_text, params, counts, seeds, stagger, duration)
+    names = [n for n, _ in params]
 
-    def progress(done: int, total: int, running: dict[str, float]) -> None:
-        within = ", ".join(f"{name} {share * 100:.0f} %" for name, share in sorted(running.items()))
-        stderr.print(
-            f"sweep: {done}/{total} runs done" + (f"; running: {within}" if within else ""),
-            highlight=False,
-            markup=False,
-        )
+    with Progress(
+        TextColumn("sweep"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("runs{task.description}"),
+        TimeElapsedColumn(),
+        console=stderr,
+        transient=False,
+    ) as bar:
+        bar_id = bar.add_task("", total=len(tasks))
 
-    runs = run_sweep(mission, arena, counts, seeds, jobs, stagger, progress)
-    rows, recommendation = summarize(runs, max_waiting)
-    paths = write_outputs(out, runs, rows, recommendation)
+        def progress(done: int, total: int, skipped: int) -> None:
+            note = f" ({skipped} already done, skipped)" if skipped else ""
+            bar.update(bar_id, completed=done, total=total, description=note)
+
+        runs, skipped = run_sweep(tasks, out, jobs, scheduler, progress)
+    rows, recommendation = summarize(runs, max_waiting, names)
+    paths = write_outputs(out, runs, rows, recommendation, names)
+    failed = [r for r in runs if r["status"] != "ok"]
     if json_out:
         print(
             json.dumps(
                 {
+                    "parameters": names,
+                    "runs": len(runs),
+                    "skipped": skipped,
+                    "failed": len(failed),
                     "summary": rows,
                     "recommendation": recommendation,
                     "files": [str(p) for p in paths],
                 },
                 indent=2,
+                allow_nan=False,
             )
         )
         return
-    table = Table(title=f"swarm size sweep: {mission.name}, seeds 1..{seeds}")
+    title = f"sweep: {mission.name}, seeds 1..{seeds}"
+    table = Table(title=title)
     for col in (
+        *names,
         "drones",
+        "runs",
         "completion",
-        "median makespan s",
+        "makespan s (q1-q3)",
         "waiting %",
         "conflicts/drone-min",
         "min sep m",
         "collisions",
         "timeouts",
+        "failed",
     ):
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(
+            *(str(r[n]) for n in names),
             str(r["drones"]),
+            str(r["runs"]),
             f"{r['completion_rate'] * 100:.0f} %",
-            _f(r["median_makespan_s"], 0),
+            f"{_f(r['median_makespan_s'], 0)} ({_f(r['makespan_q1_s'], 0)}-{_f(r['makespan_q3_s'], 0)})",
             _f(None if r["waiting_fraction"] is None else 100 * r["waiting_fraction"], 1),
             _f(r["conflicts_per_drone_minute"], 2),
             _f(r["min_separation_m"], 2),
             str(r["collisions"]),
             str(r["timeouts"]),
+            str(r["failed"]),
         )
     stdout.print(table)
+    for r in failed:
+        stdout.print(
+            f"failed: {r['drones']} drones seed {r['seed']}: {r['error']}",
+            markup=False,
+        )
+    stdout.print(f"{skipped} of {len(runs)} runs were already done in {out} (skipped)")
     stdout.print(
         f"recommended: [bold]{recommendation['drones']}[/bold] — {recommendation['reason']}"
     )
+    stdout.print(f"rule: {recommendation['rule']}", markup=False)
     stdout.print("files: " + ", ".join(str(p) for p in paths))
 
 
-def _f(value, digits):
+def _f(value: float | None, digits: int) -> str:
     return (
         "-"
         if value is None or (isinstance(value, float) and not math.isfinite(value))

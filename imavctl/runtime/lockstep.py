@@ -31,6 +31,7 @@ from imavctl.arena.model import Arena
 from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.dsl.taskgraph import TaskGraph
 from imavctl.messages import AIRBORNE_MODES, FlightMode, ModeCommand
+from imavctl.planning import PlannerConfig
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.record.recorder import jsonable
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
@@ -51,6 +52,9 @@ class SimOptions:
     faults: list[Fault] = field(default_factory=list)
     controller_profile: ControllerProfile | None = None
     use_localization: bool = True
+    # None: the defaults (with use_localization); set by sweeps over config values
+    agent_config: AgentConfig | None = None
+    planner_config: PlannerConfig | None = None
     physics_hz: float = 200.0
     metrics_hz: float = 20.0
     timeout_s: float | None = None
@@ -123,7 +127,7 @@ def run_simulation(
     network = InProcessNetwork(list(range(1, n + 1)), np.random.default_rng(seeds[-1]))
     _apply_network_faults(network, options.faults)
 
-    planner_template = TrajectoryPlanner(arena, drone_id=1)
+    planner_template = TrajectoryPlanner(arena, drone_id=1, config=options.planner_config)
     roadmap = planner_template.roadmap
     agents: list[Agent] = []
     cameras: list[RenderedCamera | GeometricMarkerSource] = []
@@ -135,7 +139,9 @@ def run_simulation(
         planner = (
             planner_template
             if i == 0
-            else TrajectoryPlanner(arena, roadmap=roadmap, drone_id=i + 1)
+            else TrajectoryPlanner(
+                arena, roadmap=roadmap, drone_id=i + 1, config=options.planner_config
+            )
         )
         agents.append(
             Agent(
@@ -144,7 +150,7 @@ def run_simulation(
                 graph,
                 drone.driver,
                 network.endpoint(i + 1),
-                AgentConfig(use_localization=options.use_localization),
+                options.agent_config or AgentConfig(use_localization=options.use_localization),
                 controller_profile=options.controller_profile,
                 planner=planner,
                 observation_source=drone.observation_source,

@@ -1,131 +1,359 @@
-"""The runs of ``imavctl sweep``: N drones x K seeds of the lockstep sim on every core.
+"""The runs of ``imavctl sweep``: drones x seeds x parameter values of the lockstep sim.
 
-Each worker reports its progress (share of the tasks done, as ``sim``'s bar) through a queue, so
-the sweep can show how far each running simulation is, not only how many runs are done.
+A parameter is a mission setting (named as in the mission language: ``offline grace``,
+``cruise speed``...) or an agent configuration value named by its key path in a config model
+(``planner.neighbour_radius_m``, ``controller.saturations.v_at_max_mps``, ``agent.rates.planner_hz``).
+Names and config values are checked before anything runs (:func:`resolve_params`); a mission
+setting's range is checked by the compiler when its run starts (a failed run, recorded).
+
+Each run (:class:`SweepTask`) carries the mission and arena TEXT, so it is a pure function of
+its fields and runs the same in this process, a local process pool or on a Dask worker that has
+only ``pip install imavctl[cluster]``. It is keyed by a hash of those fields: a finished run is
+stored under ``OUT/runs/KEY.json`` and skipped when the sweep runs again (resumable).
 """
 
 from __future__ import annotations
 
-import multiprocessing
+import difflib
+import hashlib
+import itertools
+import json
 import os
-import queue
-import time
-from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+import tempfile
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from imavctl.analysis.sweep import run_row
+from pydantic import BaseModel, ValidationError
 
-# progress(done_runs, total_runs, running): running maps "N drones seed S" to its share done.
-SweepProgress = Callable[[int, int, dict[str, float]], None]
+from imavctl.agent.agent import AgentConfig
+from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
+from imavctl.analysis.sweep import failed_row, run_row
+from imavctl.errors import UsageError
+from imavctl.planning import PlannerConfig
+
+# The mission language's settings (dsl/settings.py); a bare number takes the setting's unit.
+MISSION_SETTINGS = ("altitude", "tolerance", "offline timeout", "offline grace", "cruise speed")
+# Config sections a parameter can name: "section.key.path" -> the model and its default.
+CONFIG_SECTIONS: dict[str, Callable[[], BaseModel]] = {
+    "agent": AgentConfig,
+    "planner": PlannerConfig,
+    "controller": load_controller_profile,
+}
+CLUSTER_HINT = "install the cluster extra: pip install 'imavctl[cluster]'"
+
+# progress(done_runs, total_runs, skipped_runs)
+SweepProgress = Callable[[int, int, int], None]
+
+
+def _leaf_keys(model: type[BaseModel], prefix: str) -> list[str]:
+    keys = []
+    for name, field in model.model_fields.items():
+        sub = field.annotation
+        if isinstance(sub, type) and issubclass(sub, BaseModel):
+            keys.extend(_leaf_keys(sub, f"{prefix}{name}."))
+        else:
+            keys.append(prefix + name)
+    return keys
+
+
+def known_params() -> list[str]:
+    """Every name ``--param`` accepts: the mission settings, then the config key paths."""
+    models: dict[str, type[BaseModel]] = {
+        "agent": AgentConfig,
+        "planner": PlannerConfig,
+        "controller": ControllerProfile,
+    }
+    names = list(MISSION_SETTINGS)
+    for section, model in models.items():
+        names.extend(_leaf_keys(model, section + "."))
+    return [n for n in names if not n.endswith((".name", ".source"))]
+
+
+def parse_param(text: str) -> tuple[str, list[str]]:
+    """``'offline grace=5,20'`` -> ``('offline grace', ['5', '20'])``."""
+    name, sep, values = text.partition("=")
+    name = " ".join(name.split())
+    items = [v.strip() for v in values.split(",")]
+    if not sep or not name or not all(items):
+        raise UsageError(f'--param {text!r}: expected NAME=V1,V2,... (e.g. "offline grace=5,20")')
+    return name, items
+
+
+def _nested(key_path: str, value: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    node = out
+    parts = key_path.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+    return out
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def config_models(params: Iterable[tuple[str, str]]) -> dict[str, BaseModel]:
+    """The config models with the config parameters applied (sections without one: absent).
+
+    Raises
+    ------
+    UsageError
+        A value the model rejects, naming the key path and the reason.
+    """
+    overrides: dict[str, dict[str, Any]] = {}
+    for name, value in params:
+        section, _, path = name.partition(".")
+        if section in CONFIG_SECTIONS and path:
+            overrides[section] = _merge(overrides.get(section, {}), _nested(path, value))
+    models: dict[str, BaseModel] = {}
+    for section, data in overrides.items():
+        default = CONFIG_SECTIONS[section]()
+        try:
+            models[section] = type(default).model_validate(_merge(default.model_dump(), data))
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            key = ".".join(str(p) for p in (section, *err["loc"]))
+            raise UsageError(f"--param {key}: {err['msg']}") from None
+    return models
+
+
+def resolve_params(texts: list[str]) -> list[tuple[str, list[str]]]:
+    """Parse and check every ``--param`` before anything runs.
+
+    Raises
+    ------
+    UsageError
+        An unknown name (with the close matches), a name given twice, or a config value its
+        model rejects.
+    """
+    known = known_params()
+    resolved: list[tuple[str, list[str]]] = []
+    for text in texts:
+        name, values = parse_param(text)
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=5, cutoff=0.5)
+            close += [k for k in known if name in k and k not in close][:5]
+            raise UsageError(
+                f"--param {name!r}: no mission setting or config key of that name"
+                + (f"; close: {', '.join(close)}" if close else ""),
+                hint="mission settings: "
+                + ", ".join(MISSION_SETTINGS)
+                + "; config keys: agent.*, planner.*, controller.* (docs/sweeps.md)",
+            )
+        if any(name == n for n, _ in resolved):
+            raise UsageError(f"--param {name!r} is given twice: list all its values in one")
+        if name not in MISSION_SETTINGS:
+            for value in values:
+                config_models([(name, value)])
+        resolved.append((name, values))
+    return resolved
 
 
 @dataclass(frozen=True)
-class SweepJob:
-    mission_path: str
-    arena_path: str | None
+class SweepTask:
+    """One run: everything it depends on, as text (it travels to a worker as it is)."""
+
+    mission_text: str
+    arena_text: str
+    params: tuple[tuple[str, str], ...]
     drones: int
     seed: int
     stagger_s: float
+    duration_s: float | None
+
+    @property
+    def key(self) -> str:
+        """A hash of every input: the run's name in the output directory and on the cluster."""
+        text = json.dumps(asdict(self), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:20]
 
     @property
     def name(self) -> str:
-        return f"{self.drones} drones seed {self.seed}"
+        values = ", ".join(f"{n}={v}" for n, v in self.params)
+        return f"{self.drones} drones seed {self.seed}" + (f" ({values})" if values else "")
 
 
-def run_job(job: SweepJob, updates: Any = None) -> dict:
-    """One simulation (in a worker process); ``updates`` (a queue) receives (name, share done)."""
+def run_task(task: SweepTask) -> dict:
+    """Fly one run (anywhere: it reads no file of ours); a failure is a row with its error."""
+    try:
+        return run_row(task.drones, task.seed, _simulate(task), dict(task.params), task.key)
+    except Exception as exc:  # recorded in the table; the sweep goes on
+        return failed_row(task.drones, task.seed, dict(task.params), task.key, _error_text(exc))
+
+
+def _error_text(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    hint = getattr(exc, "hint", None)
+    return f"{type(exc).__name__}: {text}" + (f" ({hint})" if hint else "")
+
+
+def _simulate(task: SweepTask) -> dict:
     from imavctl.dsl.compiler import load_mission
     from imavctl.runtime.lockstep import SimOptions, run_simulation
 
-    graph, arena = load_mission(
-        Path(job.mission_path), Path(job.arena_path) if job.arena_path else None
+    settings = [(n, v) for n, v in task.params if n in MISSION_SETTINGS]
+    # the last value of a repeated setting wins: appended, they override the mission's own
+    text = task.mission_text.rstrip("\n") + "\n" + "".join(f"{n} {v}\n" for n, v in settings)
+    models = config_models(task.params)
+    with tempfile.TemporaryDirectory(prefix="imavctl-sweep-") as tmp:
+        mission_path, arena_path = Path(tmp, "mission.imav"), Path(tmp, "arena.toml")
+        mission_path.write_text(text)
+        arena_path.write_text(task.arena_text)
+        graph, arena = load_mission(mission_path, arena_path)
+    agent = models.get("agent")
+    options = SimOptions(
+        drones=task.drones,
+        seed=task.seed,
+        stagger_s=task.stagger_s,
+        duration_s=task.duration_s,
+        controller_profile=models.get("controller"),  # type: ignore[arg-type]
+        agent_config=agent,  # type: ignore[arg-type]
+        planner_config=models.get("planner"),  # type: ignore[arg-type]
     )
-
-    def progress(_now_s: float, done: float) -> None:
-        if updates is not None:
-            updates.put((job.name, done))
-
-    result = run_simulation(
-        graph,
-        arena,
-        SimOptions(drones=job.drones, seed=job.seed, stagger_s=job.stagger_s),
-        progress,
-    )
-    return run_row(job.drones, job.seed, result.report)
+    return run_simulation(graph, arena, options).report
 
 
-def run_sweep(
-    mission: Path,
-    arena: Path | None,
+def make_tasks(
+    mission_text: str,
+    arena_text: str,
+    params: list[tuple[str, list[str]]],
     drone_counts: list[int],
     seeds: int,
-    jobs: int | None,
     stagger_s: float,
-    progress: SweepProgress | None = None,
-    every_s: float = 5.0,
-) -> list[dict]:
-    """Every (N, seed) run, largest swarms first; ``progress`` is called every ``every_s``
-    seconds and after each finished run."""
-    work = [
-        SweepJob(str(mission), str(arena) if arena else None, n, seed, stagger_s)
+    duration_s: float | None,
+) -> list[SweepTask]:
+    """The full cross product: parameter values x drone counts x seeds 1..K."""
+    names = [n for n, _ in params]
+    combos = list(itertools.product(*(values for _, values in params)))
+    return [
+        SweepTask(
+            mission_text,
+            arena_text,
+            tuple(zip(names, combo, strict=True)),
+            n,
+            seed,
+            stagger_s,
+            duration_s,
+        )
+        for combo in combos
         for n in drone_counts
         for seed in range(1, seeds + 1)
     ]
-    # largest first: the longest jobs start early, so the pool finishes together
-    work.sort(key=lambda j: -j.drones)
-    jobs = jobs or os.cpu_count() or 1
+
+
+def run_sweep(
+    tasks: list[SweepTask],
+    out_dir: Path,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    progress: SweepProgress | None = None,
+) -> tuple[list[dict], int]:
+    """Run every task not already finished in ``out_dir/runs`` (skipped), storing each as it
+    finishes; returns the rows in the order of ``tasks`` and how many were skipped.
+
+    Parameters
+    ----------
+    tasks
+        The runs (:func:`make_tasks`).
+    out_dir
+        The sweep's output directory; ``runs/KEY.json`` holds each finished run.
+    jobs
+        Local worker processes (default: every core); 1 runs in this process.
+    scheduler
+        A Dask scheduler address (``tcp://host:8786``): run on that cluster instead.
+    progress
+        ``progress(done, total, skipped)`` after each finished run (and once at the start).
+    """
+    store = out_dir / "runs"
+    store.mkdir(parents=True, exist_ok=True)
+    rows: dict[str, dict] = {}
+    for task in tasks:
+        path = store / f"{task.key}.json"
+        if path.is_file():
+            try:
+                row = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue  # a half-written file: run it again
+            if row.get("status") == "ok":  # failed runs are tried again
+                rows[task.key] = row
+    skipped = len(rows)
+    todo = list({t.key: t for t in tasks if t.key not in rows}.values())
+    # largest swarms first: the longest runs start early, so the workers finish together
+    todo.sort(key=lambda t: -t.drones)
+
+    def finished(row: dict) -> None:
+        rows[row["run_key"]] = row
+        tmp = store / f"{row['run_key']}.json.tmp"
+        tmp.write_text(json.dumps(row, indent=1, allow_nan=False) + "\n")
+        tmp.replace(store / f"{row['run_key']}.json")
+        if progress is not None:
+            progress(len(rows), len(tasks), skipped)
+
+    if progress is not None:
+        progress(len(rows), len(tasks), skipped)
+    if todo:
+        if scheduler:
+            _run_dask(todo, scheduler, finished)
+        else:
+            _run_local(todo, jobs, finished)
+    return [rows[t.key] for t in tasks], skipped
+
+
+def _run_local(todo: list[SweepTask], jobs: int | None, finished: Callable[[dict], None]) -> None:
+    jobs = min(jobs or os.cpu_count() or 1, len(todo))
+    if jobs == 1:
+        for task in todo:
+            finished(run_task(task))
+        return
     from imavctl.jit import warm_up
 
     warm_up()  # compile once here: the workers then load the kernels from the cache
-    results: list[dict] = []
-    running: dict[str, float] = {}
-
-    def report() -> None:
-        if progress is not None:
-            progress(len(results), len(work), dict(running))
-
-    if jobs == 1:
-        direct = _Direct(running, report, every_s)
-        for job in work:
-            results.append(run_job(job, direct))
-            running.pop(job.name, None)
-            report()
-        return sorted(results, key=lambda r: (r["drones"], r["seed"]))
-    with multiprocessing.Manager() as manager, ProcessPoolExecutor(max_workers=jobs) as pool:
-        updates = manager.Queue()
-        pending = {pool.submit(run_job, job, updates): job for job in work}
-        done_names: set[str] = set()
-        while pending:
-            finished, _ = wait(pending, timeout=every_s, return_when=FIRST_COMPLETED)
-            while True:
-                try:
-                    name, done = updates.get_nowait()
-                except queue.Empty:
-                    break
-                if name not in done_names:
-                    running[name] = done
-            for future in finished:
-                job = pending.pop(future)
-                results.append(future.result())
-                done_names.add(job.name)
-                running.pop(job.name, None)
-            report()
-    return sorted(results, key=lambda r: (r["drones"], r["seed"]))
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(run_task, task): task for task in todo}
+        for future in as_completed(futures):
+            task = futures[future]
+            try:
+                row = future.result()
+            except Exception as exc:  # the worker died (run_task itself never raises)
+                row = failed_row(
+                    task.drones, task.seed, dict(task.params), task.key, _error_text(exc)
+                )
+            finished(row)
 
 
-class _Direct:
-    """The progress queue of a sweep without workers: updates the table, reports now and then."""
-
-    def __init__(self, running: dict[str, float], report: Callable[[], None], every_s: float):
-        self.running, self.report, self.every_s = running, report, every_s
-        self.next_mono = time.monotonic() + every_s
-
-    def put(self, item: tuple[str, float]) -> None:
-        name, done = item
-        self.running[name] = done
-        if time.monotonic() >= self.next_mono:
-            self.next_mono = time.monotonic() + self.every_s
-            self.report()
+def _run_dask(todo: list[SweepTask], address: str, finished: Callable[[dict], None]) -> None:
+    try:
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_completed
+    except ImportError:
+        raise UsageError("--scheduler needs dask.distributed", hint=CLUSTER_HINT) from None
+    try:
+        client = Client(address, timeout="30s")
+    except (OSError, TimeoutError) as exc:
+        raise UsageError(
+            f"cannot reach the Dask scheduler at {address}: {exc}",
+            hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`",
+        ) from None
+    with client:
+        # the run's key names the task: the same run submitted twice is computed once
+        futures = client.map(run_task, todo, key=[f"imavctl-run-{t.key}" for t in todo])
+        by_key = {f.key: t for f, t in zip(futures, todo, strict=True)}
+        for future in dask_completed(futures):
+            task = by_key[future.key]
+            try:
+                row = future.result()
+            except Exception as exc:  # a lost worker or an unpicklable result
+                row = failed_row(
+                    task.drones, task.seed, dict(task.params), task.key, _error_text(exc)
+                )
+            finished(row)
