@@ -16,12 +16,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from imavctl.agent.agent import Agent, AgentConfig
 from imavctl.agent.marker_detector import MarkerDetector
 from imavctl.arena import load_arena
 from imavctl.arena.model import Arena
+from imavctl.dsl.compiler import compile_mission
 from imavctl.emulate.ardrone import ArdroneEmulator
 from imavctl.errors import ConfigError
-from imavctl.messages import DroneCommand, FlightMode, ModeCommand
+from imavctl.jit import warm_up
+from imavctl.messages import DroneCommand, FlightMode, ModeCommand, PoseShare
 from imavctl.platform import ardrone_protocol as proto
 from imavctl.platform.ardrone_driver import ArdroneDriver
 from imavctl.platform.ardrone_protocol import State
@@ -344,3 +347,65 @@ def test_emulator_pad_by_name(arena: Arena) -> None:
         emu.close()
     with pytest.raises(ConfigError, match="nowhere"):
         ArdroneEmulator(arena, "nowhere", at_port=0, navdata_port=0, video_fps=0.0)
+
+
+E2E_MISSION = """
+mission "ardrone-e2e" in arena "imav2013"
+altitude 1.5 m
+
+take-off
+climb to 1.5 m facing 90 deg
+goto (4.5, -3.2) facing 90 deg
+land
+"""
+
+
+class _Alone:
+    """The agent's bus for a drone flying alone."""
+
+    def publish(self, message: PoseShare) -> None:
+        pass
+
+    def receive(self, now_s: float) -> list[PoseShare]:
+        return []
+
+
+@pytest.mark.process
+@pytest.mark.slow
+def test_the_agent_flies_a_mission_through_the_driver(arena: Arena) -> None:
+    """The real Agent, its ArUco detector on the decoded video, the driver and the emulator."""
+    warm_up()  # a kernel compiling inside the agent's step would stall it for minutes
+    graph = compile_mission(E2E_MISSION, arena=arena, file_name="e2e.imav").graph
+    assert graph is not None
+    emu = ArdroneEmulator(arena, 0, at_port=0, navdata_port=0, video_port=0, seed=1)
+    t0 = time.monotonic()
+
+    def clock() -> float:
+        return time.monotonic() - t0
+
+    driver = ArdroneDriver(
+        "127.0.0.1",
+        at_port=emu.at_port,
+        navdata_port=emu.navdata_port,
+        video_port=emu.video_port,
+        clock=clock,
+    )
+    try:
+        wait_until(driver.demo_mode, "demo navdata")
+        agent = Agent(1, arena, graph, driver, _Alone(), AgentConfig())
+        deadline = clock() + 600.0
+        while not agent.finished:
+            assert clock() < deadline, "hang: the mission did not end"
+            now = clock()
+            if now >= agent.next_due_s:
+                agent.step(now)
+            time.sleep(0.002)
+        assert agent.mission_completed
+        assert agent.estimate is not None and agent.estimate.markers_used > 0
+        wait_until(lambda: emu.flight_mode() is FlightMode.LANDED, "on the floor")
+        x, y, *_ = emu.truth_pose()
+        assert math.hypot(x - 4.5, y + 3.2) < 0.5
+        assert driver.counters.frames_decoded > 0 and driver.counters.navdata_malformed == 0
+    finally:
+        driver.close()
+        emu.close()
