@@ -232,3 +232,33 @@ def test_silence_auto_lands_and_a_lost_state_stream_drops_the_link(fly):
     assert driver.frame() is None
     emulator.state_paused = False
     wait_for(driver.link_ok, "link_ok() True again")
+
+
+def test_emergency_cuts_the_motors_and_the_drone_can_take_off_again(fly):
+    emulator, driver = fly("127.0.0.8")
+    take_off(emulator, driver)
+    driver.send_mode(ModeCommand.EMERGENCY)
+    assert driver.flight_mode is FlightMode.EMERGENCY
+    wait_for(lambda: emulator.flight_mode is FlightMode.LANDED, "the fall to the floor")
+    driver.send_mode(ModeCommand.RESET)
+    assert driver.flight_mode is FlightMode.LANDED
+    take_off(emulator, driver)  # the emergency's ``ok`` is not taken for take-off's reply
+    driver.send_mode(ModeCommand.LAND)
+    wait_for(lambda: driver.flight_mode is FlightMode.LANDED, "land reply")
+
+
+def test_low_battery_refuses_take_off(fly):
+    emulator, driver = fly("127.0.0.9", battery_initial_pct=9.0, low_battery_pct=10.0)
+    driver.send_mode(ModeCommand.TAKE_OFF)
+    wait_for(lambda: driver.counters.mode_commands_failed == 1, "the refused take-off")
+    assert driver.flight_mode is FlightMode.LANDED
+    assert emulator.flight_mode is FlightMode.LANDED
+
+
+def test_low_battery_in_flight_lands(fly):
+    # 10.2 % at power-on; the 3 s take-off drains 100 % / 13 min x 3 s = 0.38 %: below 10 %
+    emulator, driver = fly("127.0.0.10", battery_initial_pct=10.2, low_battery_pct=10.0)
+    driver.send_mode(ModeCommand.TAKE_OFF)
+    wait_for(lambda: emulator.low_battery_landings == 1, "the low-battery landing")
+    wait_for(lambda: emulator.flight_mode is FlightMode.LANDED, "the drone on the floor")
+    wait_for(lambda: driver.flight_mode is FlightMode.LANDED, "the driver to see the landing")

@@ -451,6 +451,12 @@ class TelloDriver:
             command = self._modes.get()
             if command is None or self._stop.is_set():
                 return
+            own = djitellopy_tello.drones.get(self.address)
+            if own is not None:
+                # nothing is outstanding here, so anything queued is a stale reply (the ``ok``
+                # to ``emergency``, a late one after a timeout): djitellopy would take it for
+                # this command's
+                own["responses"].clear()
             try:
                 if command is ModeCommand.TAKE_OFF:
                     self.tello.takeoff()
