@@ -10,8 +10,9 @@ interchangeable in the file name (arena ``lab-small`` is ``examples/lab_small.to
 from __future__ import annotations
 
 import contextlib
-from importlib import resources
 from pathlib import Path
+
+from imavctl.bundled import bundled_dir
 
 
 def _name_variants(name: str) -> list[str]:
@@ -20,15 +21,8 @@ def _name_variants(name: str) -> list[str]:
 
 
 def packaged_arenas_dir() -> Path | None:
-    """The ``arenas`` directory inside the installed package, or None when there is none."""
-    try:
-        folder = Path(str(resources.files("imavctl").joinpath("arenas")))
-    except (ModuleNotFoundError, TypeError, ValueError):
-        return None
-    with contextlib.suppress(OSError):
-        if folder.is_dir():
-            return folder
-    return None
+    """The bundled arenas (imavctl/bundled.py: the wheel's or the checkout's), or None."""
+    return bundled_dir("arenas")
 
 
 def _search_dirs(mission_path: Path | None) -> list[Path]:

@@ -45,6 +45,9 @@ app.add_typer(log_app, name="log", short_help="Inspect and convert run logs (run
 from imavctl.cli.tune import tune_command as _tune_command  # noqa: E402
 
 app.command("tune", short_help="Tune the controller profile (casadi).")(_tune_command)
+from imavctl.cli.arenas import arenas as _arenas_cmd  # noqa: E402
+
+app.command("arenas", short_help="List the bundled arenas and missions.")(_arenas_cmd)
 
 
 def _print_version(value: bool) -> None:

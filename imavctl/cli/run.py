@@ -131,8 +131,10 @@ def _run(
     if listen is not None:
         check_endpoint(listen)
     check_run_dir(out)
+    from imavctl.bundled import resolve_mission_path
     from imavctl.dsl.compiler import load_mission
 
+    mission = resolve_mission_path(mission)  # a bundled mission by name too
     graph, _arena = load_mission(mission, arena)
     run_dir = (
         out or Path("runs") / f"{graph.mission}-run-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"

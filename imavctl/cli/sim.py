@@ -131,6 +131,7 @@ def _sim(
     json_out,
 ):
     from imavctl.agent.controller_profile import load_controller_profile
+    from imavctl.bundled import resolve_mission_path
     from imavctl.dsl.compiler import load_mission
     from imavctl.runtime.faults import parse_fault
     from imavctl.runtime.lockstep import SimOptions, run_simulation
@@ -143,6 +144,7 @@ def _sim(
             hint="drop --no-record (the report's plots are drawn from run.mcap)",
         )
     check_run_dir(out)
+    mission = resolve_mission_path(mission)  # a bundled mission by name too
     graph, arena_model = load_mission(mission, arena)
     if drones > len(arena_model.pads):
         raise UsageError(

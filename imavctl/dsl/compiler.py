@@ -20,6 +20,7 @@ from pydantic import ValidationError
 
 from imavctl.arena.files import find_arena_file, known_arena_names
 from imavctl.arena.model import Arena, load_arena
+from imavctl.bundled import resolve_mission_path
 from imavctl.dsl import ast
 from imavctl.dsl.battery import battery_diagnostics
 from imavctl.dsl.checks import LegProblem, check_leg_reachable
@@ -211,8 +212,8 @@ def compile_mission(
     """
     mission_path: Path | None = None
     if isinstance(path_or_text, Path):  # a str is always mission text ('.imav' is a valid text too)
-        mission_path = path_or_text
-        file = file_name or str(path_or_text)
+        mission_path = resolve_mission_path(path_or_text)  # a bundled mission by name too
+        file = file_name or str(mission_path)
         text, bad = _read_source(mission_path, file)
         if text is None:
             return CompileResult(None, [bad] if bad else [], arena, "", file)

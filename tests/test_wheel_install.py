@@ -1,0 +1,107 @@
+"""A built wheel works anywhere: build it, install it in a fresh venv (no system site
+packages), and from an empty directory validate and fly the bundled mission by name.
+
+Slow (the venv installs the dependencies from the package index, the kernels compile cold)
+and a subprocess test; the default test command runs it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.process]
+
+ROOT = Path(__file__).resolve().parents[1]
+HANG_S = 1800  # a hang catcher only: a cold install and numba compile take minutes
+
+
+def _run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        args, cwd=cwd, env=env, capture_output=True, text=True, timeout=HANG_S, check=False
+    )
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str]]:
+    """(the venv's bin directory, an environment without PYTHONPATH) after installing the wheel."""
+    work = tmp_path_factory.mktemp("wheel")
+    env = {k: v for k, v in os.environ.items() if k not in {"PYTHONPATH", "VIRTUAL_ENV"}}
+    build = _run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(work / "dist"), str(ROOT)],
+        work,
+        env,
+    )
+    assert build.returncode == 0, build.stdout + build.stderr
+    wheels = sorted((work / "dist").glob("imavctl-*.whl"))
+    assert len(wheels) == 1, wheels
+    venv.EnvBuilder(with_pip=True, system_site_packages=False).create(work / "venv")
+    bin_dir = work / "venv" / ("Scripts" if os.name == "nt" else "bin")
+    install = _run([str(bin_dir / "python"), "-m", "pip", "install", str(wheels[0])], work, env)
+    assert install.returncode == 0, install.stdout + install.stderr
+    return bin_dir, env
+
+
+def test_the_wheel_ships_the_bundled_files_and_not_the_checkout(installed, tmp_path):
+    bin_dir, env = installed
+    out = _run([str(bin_dir / "imavctl"), "arenas", "--json"], tmp_path, env)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    site = _run(
+        [
+            str(bin_dir / "python"),
+            "-c",
+            "import imavctl, pathlib; print(pathlib.Path(imavctl.__file__).parent)",
+        ],
+        tmp_path,
+        env,
+    ).stdout.strip()
+    arenas = {a["name"]: a["file"] for a in doc["arenas"]}
+    missions = {m["name"]: m for m in doc["missions"]}
+    assert {p.stem for p in (ROOT / "arenas").glob("*.toml")} <= set(arenas)
+    assert missions["imav2013"]["arena"] == "imav2013"
+    for file in [*arenas.values(), missions["imav2013"]["file"]]:
+        assert file.startswith(site), (file, site)  # the package's copy, not the repository's
+
+
+def test_validate_and_sim_the_bundled_mission_by_name_from_an_empty_directory(installed, tmp_path):
+    bin_dir, env = installed
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    valid = _run([str(bin_dir / "imavctl"), "validate", "imav2013", "--json"], empty, env)
+    assert valid.returncode == 0, valid.stdout + valid.stderr
+    doc = json.loads(valid.stdout)
+    assert doc["valid"] is True
+    assert doc["summary"]["arena"] == "imav2013"
+
+    run_dir = tmp_path / "run"
+    sim = _run(
+        [
+            str(bin_dir / "imavctl"),
+            "sim",
+            "imav2013",
+            "--drones",
+            "1",
+            "--seed",
+            "1",
+            "--duration",
+            "5",
+            "--json",
+            "--out",
+            str(run_dir),
+        ],
+        empty,
+        env,
+    )
+    # --duration cuts the mission short: the verdict is exit 1, not a crash (2 or a traceback)
+    assert sim.returncode in (0, 1), sim.stdout + sim.stderr
+    assert "Traceback" not in sim.stderr
+    report = json.loads(sim.stdout)
+    assert report["mission"] == "imav2013-indoor"
+    assert (run_dir / "run.mcap").is_file()
