@@ -28,6 +28,8 @@ class _ReferenceMetrics(SwarmMetrics):
         """truth: (N, 6) poses; airborne: (N,) bool; localized/odometry: per drone pose or None."""
         r = self._radius_m
         idx = np.flatnonzero(airborne)
+        self._has_flown |= np.asarray(airborne, dtype=bool)
+        pairs = np.flatnonzero(self._has_flown)  # separation: landed after a flight counts too
         if len(idx):
             clear = self._obstacles.clearance(truth[idx, :2]) - r
             for k, i in enumerate(idx):
@@ -42,14 +44,14 @@ class _ReferenceMetrics(SwarmMetrics):
                         {"t_s": round(now_s, 2), "drone": i + 1, "with": "obstacle"}
                     )
                 stats.in_collision = colliding
-        if len(idx) > 1:
-            p = truth[idx, :3]
+        if len(pairs) > 1:
+            p = truth[pairs, :3]
             d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
-            iu = np.triu_indices(len(idx), 1)
+            iu = np.triu_indices(len(pairs), 1)
             pair_d = d[iu]
             self.min_separation_m = min(self.min_separation_m, float(pair_d.min()))
             for a, b, dist in zip(iu[0], iu[1], pair_d):
-                key = (int(idx[a]), int(idx[b]))
+                key = (int(pairs[a]), int(pairs[b]))
                 if dist < 2 * r:
                     if key not in self._pair_in_collision:
                         self._pair_in_collision.add(key)

@@ -103,6 +103,7 @@ class MissionScheduler:
         self._last_now_s: float | None = None
         self._active_s = 0.0  # non-suspended time since the first step
         self._pending_events: list[str] = []
+        self._last_mode = FlightMode.LANDED
         self._new_task()
 
     # ---- supervisor hooks --------------------------------------------------------------------
@@ -149,6 +150,7 @@ class MissionScheduler:
         self._hover_s = 0.0
         self._land_phase = "approach"
         self._spot: tuple[float, float] | None = None
+        self._spot_altitude_m: float | None = None  # a plain land's approach altitude (m)
         self._anchor_xy: tuple[float, float] | None = None
 
     def _current(self):
@@ -174,8 +176,7 @@ class MissionScheduler:
         if isinstance(task, LandTask):
             point, yaw = _look(task.look_at)
             if task.in_zone and task.spots and self._land_phase == "approach":
-                spot = choose_landing_spot(task.spots, (pose[0], pose[1]), neighbours_xy)
-                assert spot is not None  # task.spots is not empty
+                spot = self._zone_spot(task.spots, pose, neighbours_xy)
                 if spot != self._spot and self._spot is not None:
                     self._pending_events.append(f"landing spot {self._spot} taken: going to {spot}")
                 self._spot = spot
@@ -191,8 +192,63 @@ class MissionScheduler:
                     look_at_point=point,
                     look_at_yaw_rad=yaw,
                 )
+            if self._land_phase == "approach" and self._spot is None:
+                self._spot = self._plain_land_spot(task, pose, neighbours_xy)
+            if self._land_phase == "approach" and self._spot is not None:
+                altitude = max(float(pose[2]), self._min_altitude_m())
+                if self._spot_altitude_m is None:
+                    self._spot_altitude_m = altitude
+                return MissionGoal(
+                    task.id,
+                    "land",
+                    (self._spot[0], self._spot[1], self._spot_altitude_m),
+                    look_at_point=point,
+                    look_at_yaw_rad=yaw,
+                )
             return MissionGoal(task.id, "land", None, look_at_point=point, look_at_yaw_rad=yaw)
         return MissionGoal(task.id, task.kind, None)
+
+    def _min_altitude_m(self) -> float:
+        return self.safe_landing.min_altitude_m if self.safe_landing is not None else 0.0
+
+    def _zone_spot(
+        self, spots: Sequence[tuple[float, float]], pose: Pose6, neighbours_xy: NeighboursXY
+    ) -> tuple[float, float]:
+        """The free zone spot nearest the drone; when every spot is taken, the safe point nearest
+        the nearest spot (clear of the other drones' keep-out), never a taken spot if there is
+        any other place to land."""
+        xy = (float(pose[0]), float(pose[1]))
+        spot = choose_landing_spot(spots, xy, neighbours_xy)
+        assert spot is not None  # spots is not empty
+        if self.safe_landing is not None and not all(
+            math.hypot(spot[0] - n[0], spot[1] - n[1]) > SPOT_OCCUPIED_RADIUS_M
+            for n in neighbours_xy
+        ):
+            if self._spot is not None and self._spot not in spots:
+                return self._spot  # the overflow spot chosen before: keep it
+            return self.safe_landing.spot_for(spot, neighbours_xy) or spot
+        return spot
+
+    def _plain_land_spot(
+        self, task: LandTask, pose: Pose6, neighbours_xy: NeighboursXY
+    ) -> tuple[float, float] | None:
+        """A plain ``land`` lands where the drone is when that is a safe place clear of every
+        other drone's keep-out (landed ones included); else first at the nearest such point
+        (chosen once, at the task's first cycle, from the shared poses)."""
+        if (
+            self.safe_landing is None
+            or task.id < 0
+            or self._task_steps > 1
+            or self._last_mode not in (FlightMode.FLYING, FlightMode.HOVERING)
+        ):
+            return None
+        spot = self.safe_landing.spot_for((float(pose[0]), float(pose[1])), neighbours_xy)
+        if spot is not None:
+            self._pending_events.append(
+                f"land: ({pose[0]:.2f}, {pose[1]:.2f}) is taken or unsafe, "
+                f"landing at ({spot[0]:.2f}, {spot[1]:.2f})"
+            )
+        return spot
 
     def _at(
         self, pose: Pose6, target: tuple[float, float, float], yaw_ref_rad: float | None
@@ -313,6 +369,7 @@ class MissionScheduler:
     ) -> SchedulerOutput:
         """``free_spot``: the other drones' (x, y) (or a callable returning them), for land-in-zone."""
         dt_active = self._advance(now_s)
+        self._last_mode = flight_mode
         neighbours = list(free_spot() if callable(free_spot) else (free_spot or ()))
         request: str | None = None
         goal: MissionGoal | None = None

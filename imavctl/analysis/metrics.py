@@ -17,7 +17,9 @@ Phases (as the paper's Table 1, which reports the cruise between take-off and la
   altitude is a deliberate step of the reference, not a tracking error;
 - localization and odometry errors against the truth cover the whole time the drone is airborne
   (localization: once the agent has an estimate; in ``run``, from its first localized status);
-- collisions, clearance and separation cover the whole time the drone is airborne;
+- collisions with obstacles and clearance cover the whole time the drone is airborne; drone-drone
+  separation and collisions also count a drone that has landed after flying (a landed drone is
+  an obstacle to the others; drones still on their pads before take-off are left out);
 - ``flight_time_s`` is the airborne time; ``completion_time_s`` is the mission time at which the
   drone's scheduler finished its last task (None when it did not complete).
 """
@@ -133,7 +135,7 @@ W_X0, W_Y0, W_UX, W_UY, W_HALF, W_FROM, W_TO, W_BOTTOM, W_TOP = range(9)
 def _truth_geometry(
     truth, airborne, circles, rects, bounds, windows, radius_m, clearance_out, distance_out
 ):
-    """Clearances of the airborne drones and their pairwise distances, in one call.
+    """Clearances of the drones marked in ``airborne`` and their pairwise distances, in one call.
 
     clearance_out[i]: signed distance from drone i's centre to the nearest obstacle of the truth
     map (ObstacleSet.clearance: circles, rectangles, then the arena bounds), minus the radius; in
@@ -239,6 +241,7 @@ class SwarmMetrics:
         ).reshape(-1, 9)
         self._clearance = np.zeros(self.n_drones)
         self._distance = np.zeros((self.n_drones, self.n_drones))
+        self._has_flown = np.zeros(self.n_drones, dtype=np.bool_)
 
     def sample(
         self,
@@ -251,9 +254,11 @@ class SwarmMetrics:
         """truth: (N, 6) poses; airborne: (N,) bool; localized/odometry: per drone pose or None."""
         truth = np.ascontiguousarray(truth, dtype=float)
         flying = np.ascontiguousarray(airborne, dtype=np.bool_)
+        self._has_flown |= flying
+        present = self._has_flown  # airborne now, or landed after a flight: separation counts it
         _truth_geometry(
             truth,
-            flying,
+            present,
             self._circles,
             self._rects,
             self._bounds,
@@ -277,13 +282,14 @@ class SwarmMetrics:
                         {"t_s": round(now_s, 2), "drone": i + 1, "with": "obstacle"}
                     )
                 stats.in_collision = colliding
-        if len(idx) > 1:
+        pairs = [i for i, a in enumerate(present.tolist()) if a]
+        if len(pairs) > 1:
             distance = self._distance.tolist()
             pair_min = math.inf
             contact = 2 * self._radius_m
-            for a, i in enumerate(idx):
+            for a, i in enumerate(pairs):
                 row = distance[i]
-                for j in idx[a + 1 :]:
+                for j in pairs[a + 1 :]:
                     dist = row[j]
                     pair_min = min(pair_min, dist)
                     key = (i, j)
