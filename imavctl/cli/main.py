@@ -39,6 +39,21 @@ app.command("report", short_help="Plots and Table 1 of a run directory.")(report
 from imavctl.cli import sweep as _sweep_cmd  # noqa: E402
 
 app.command("sweep", short_help="How many drones fit? The swarm-size study.")(_sweep_cmd.sweep)
+from imavctl.cli import calibrate as _calibrate_cmd  # noqa: E402
+
+app.command("calibrate", short_help="Calibrate a camera from a ChArUco board.")(
+    _calibrate_cmd.calibrate
+)
+from imavctl.cli import preflight as _preflight_cmd  # noqa: E402
+
+app.command("preflight", short_help="Pre-flight checks of a fleet of real drones.")(
+    _preflight_cmd.preflight
+)
+from imavctl.cli import emulate as _emulate_cmd  # noqa: E402
+
+app.command("emulate", short_help="Emulated drones on loopback for a fleet file.")(
+    _emulate_cmd.emulate
+)
 from imavctl.cli.log import log_app  # noqa: E402
 
 app.add_typer(log_app, name="log", short_help="Inspect and convert run logs (run.mcap).")

@@ -1,0 +1,131 @@
+"""``imavctl emulate``: one emulated drone per fleet entry, on its loopback address, until Ctrl-C.
+
+Each emulator speaks its platform's real wire protocol on real sockets and flies the project's
+simulator (``imavctl.emulate``); ``imavctl run MISSION --fleet FLEET.toml`` (or ``preflight``)
+then flies them through the real drivers, exactly as it would fly the drones themselves.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from imavctl.cli.common import cli_errors, stdout
+
+EmulatorFactory = Callable[[Any, Any], tuple[Any, str]]
+"""(arena, FleetDrone) -> (an emulator with close(), where it listens)."""
+
+
+def _ardrone2(arena: Any, drone: Any) -> tuple[Any, str]:
+    from imavctl.emulate.ardrone import ArdroneEmulator
+    from imavctl.platform import ardrone_protocol as proto
+
+    settings = drone.emulator
+    kwargs: dict[str, Any] = {"seed": settings.seed if settings else 0}
+    if settings is not None and settings.video_fps is not None:
+        kwargs["video_fps"] = settings.video_fps
+    emulator = ArdroneEmulator(
+        arena,
+        drone.pad_index,
+        host=drone.address,
+        at_port=drone.ports.get("at", proto.AT_PORT),
+        navdata_port=drone.ports.get("navdata", proto.NAVDATA_PORT),
+        video_port=drone.ports.get("video", proto.VIDEO_PORT),
+        **kwargs,
+    )
+    if settings is not None and settings.battery_pct is not None:
+        emulator.set_battery_pct(settings.battery_pct)
+    where = (
+        f"AT udp {drone.address}:{emulator.at_port}, navdata udp {drone.address}:"
+        f"{emulator.navdata_port}, video tcp {drone.address}:{emulator.video_port}"
+    )
+    return emulator, where
+
+
+def _tello(arena: Any, drone: Any) -> tuple[Any, str]:
+    import importlib
+
+    tello: Any = importlib.import_module("imavctl.emulate.tello")  # the tello engineer's module
+    TelloEmulator = tello.TelloEmulator
+
+    settings = drone.emulator
+    kwargs: dict[str, Any] = {"seed": settings.seed if settings else 0}
+    if settings is not None and settings.video_fps is not None:
+        kwargs["video_fps"] = settings.video_fps
+    if settings is not None and settings.battery_pct is not None:
+        kwargs["battery_initial_pct"] = settings.battery_pct
+    emulator = TelloEmulator(arena, drone.pad_index, drone.address, **kwargs)
+    port = getattr(emulator, "command_port", 8889)
+    return emulator, f"SDK commands udp {drone.address}:{port}"
+
+
+EMULATORS: dict[str, EmulatorFactory] = {"ardrone2": _ardrone2, "tello": _tello}
+"""Platform name -> emulator factory (tests add fakes)."""
+
+
+def emulate(
+    fleet: Path = typer.Option(..., "--fleet", help="The fleet file (TOML)."),
+    arena: Path | None = typer.Option(
+        None, "--arena", help="Arena TOML (default: the fleet file's arena)."
+    ),
+) -> None:
+    """Start one emulated drone per fleet entry on its (loopback) address; run until Ctrl-C."""
+    _emulate(fleet, arena)
+
+
+@cli_errors
+def _emulate(fleet_path, arena_path):
+    from imavctl.cli.preflight import load_fleet_and_arena
+
+    fleet, arena = load_fleet_and_arena(fleet_path, arena_path)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    emulators = start_emulators(fleet, arena, print_line=_print)
+    try:
+        _print(f"{len(emulators)} emulated drone(s) running; Ctrl-C stops them")
+        while not stop.is_set():
+            time.sleep(0.1)
+    finally:
+        for emulator in emulators:
+            emulator.close()
+
+
+def _print(text: str) -> None:
+    stdout.print(text, markup=False, highlight=False)
+    stdout.file.flush()
+
+
+def start_emulators(fleet: Any, arena: Any, print_line: Callable[[str], None] = _print) -> list:
+    """One emulator per drone of ``fleet`` (closed again if one fails to start)."""
+    from imavctl.errors import UsageError
+
+    started: list[Any] = []
+    try:
+        for drone in sorted(fleet.drones, key=lambda d: d.id):
+            factory = EMULATORS.get(drone.platform)
+            if factory is None:
+                raise UsageError(
+                    f"drone {drone.id}: no emulator for platform {drone.platform!r}",
+                    hint="emulated platforms: " + ", ".join(sorted(EMULATORS)),
+                )
+            try:
+                emulator, where = factory(arena, drone)
+            except OSError as error:
+                raise UsageError(
+                    f"drone {drone.id}: cannot listen on {drone.address}: {error}",
+                    hint="another emulator (or a drone's program) already uses these ports",
+                ) from None
+            started.append(emulator)
+            print_line(f"drone {drone.id} ({drone.platform}, pad {drone.pad}) listening: {where}")
+    except BaseException:
+        for emulator in started:
+            emulator.close()
+        raise
+    return started

@@ -1,0 +1,149 @@
+"""Platforms a fleet file may name, and how to open each one's Driver.
+
+``PLATFORMS`` maps a platform name ("ardrone2", "tello") to a ``PlatformInfo``: the port names its
+fleet entries may set, the navdata rate its driver should see, the battery needed to take off, its
+own failsafe (what the drone does without its ground station) and ``open_driver``. The drivers are
+imported when a driver is opened, so a missing optional dependency only matters to its platform.
+
+"sim" is the simulated World of ``imavctl run --drones N``: it has no driver to open (the World
+process serves its drones); a fleet of real drones names real platforms. Tests and plug-ins add a
+platform with ``register_platform``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from imavctl.errors import UsageError
+from imavctl.platform.camera import CameraModel
+from imavctl.platform.driver import Driver
+
+DriverFactory = Callable[[str, Mapping[str, int], Callable[[], float]], Driver]
+"""(address, ports by name, clock) -> an open Driver."""
+
+
+@dataclass(frozen=True)
+class PlatformInfo:
+    """What the runtime and the pre-flight checks need to know of one platform."""
+
+    name: str
+    port_names: tuple[str, ...]
+    """Keys a fleet entry's ``ports`` table may have (anything else is an error)."""
+    navdata_hz: float
+    """Navdata rate the driver should receive (Hz)."""
+    takeoff_battery_min_pct: float
+    """Below this charge (%) the pre-flight check fails: no take-off."""
+    failsafe: str
+    """What the drone itself does on link loss, low battery or a silent ground station."""
+    factory: str = ""
+    """``module:function`` of the DriverFactory (imported on first use)."""
+    make_driver: DriverFactory | None = field(default=None, compare=False)
+    """The factory itself (instead of ``factory``)."""
+    camera: str = "imavctl.platform.camera:FRONT_CAMERA"
+    """``module:NAME`` of the platform's front-camera ``CameraModel`` (its mounting; a fleet
+    entry's calibration file replaces its intrinsics)."""
+
+    def base_camera(self) -> CameraModel:
+        """The platform's front camera (mounting and default intrinsics)."""
+        module_name, _, attr = self.camera.partition(":")
+        try:
+            camera = getattr(importlib.import_module(module_name), attr)
+        except (ImportError, AttributeError) as error:
+            raise UsageError(
+                f"the {self.name} camera model ({self.camera}) is missing: {error}"
+            ) from None
+        if not isinstance(camera, CameraModel):
+            raise UsageError(f"{self.camera} is not a CameraModel")
+        return camera
+
+    def open_driver(
+        self, address: str, ports: Mapping[str, int], clock: Callable[[], float] = time.monotonic
+    ) -> Driver:
+        """Open a driver to the drone at ``address`` (it connects on construction)."""
+        make = self.make_driver
+        if make is None:
+            if not self.factory:
+                raise UsageError(
+                    f"platform {self.name!r} has no driver to open",
+                    hint="platform 'sim' drones are flown by `imavctl run --drones N` (the World)",
+                )
+            module_name, _, attr = self.factory.partition(":")
+            try:
+                module = importlib.import_module(module_name)
+            except ImportError as error:
+                raise UsageError(
+                    f"the {self.name} driver ({module_name}) cannot be imported: {error}"
+                ) from None
+            make = getattr(module, attr)
+        return make(address, ports, clock)
+
+
+def _ardrone2(address: str, ports: Mapping[str, int], clock: Callable[[], float]) -> Driver:
+    from imavctl.platform import ardrone_protocol as proto
+    from imavctl.platform.ardrone_driver import ArdroneDriver
+
+    return ArdroneDriver(
+        address,
+        at_port=int(ports.get("at", proto.AT_PORT)),
+        navdata_port=int(ports.get("navdata", proto.NAVDATA_PORT)),
+        video_port=int(ports.get("video", proto.VIDEO_PORT)),
+        clock=clock,
+    )
+
+
+def _tello(address: str, ports: Mapping[str, int], clock: Callable[[], float]) -> Driver:
+    # imported by name: the Tello driver is another engineer's module, built alongside
+    tello_driver: Any = importlib.import_module("imavctl.platform.tello_driver")
+    kwargs = {f"{name}_port": int(port) for name, port in ports.items()}
+    driver: Driver = tello_driver.TelloDriver(address, clock=clock, **kwargs)
+    return driver
+
+
+PLATFORMS: dict[str, PlatformInfo] = {
+    "sim": PlatformInfo(
+        name="sim",
+        port_names=(),
+        navdata_hz=30.0,
+        takeoff_battery_min_pct=30.0,
+        failsafe="the World's AR Drone failsafe: hover after 2 s without commands, land 20 s later",
+    ),
+    "ardrone2": PlatformInfo(
+        name="ardrone2",
+        port_names=("at", "navdata", "video"),
+        navdata_hz=15.0,  # demo navdata rate
+        takeoff_battery_min_pct=30.0,
+        failsafe=(
+            "firmware: no AT command for 50 ms -> hover (watchdog); no command for 2 s -> "
+            "link lost, hover, then land; battery low (VBAT_LOW) -> land"
+        ),
+        make_driver=_ardrone2,
+    ),
+    "tello": PlatformInfo(
+        name="tello",
+        port_names=("state", "video"),
+        navdata_hz=10.0,  # the SDK's state string
+        takeoff_battery_min_pct=30.0,
+        failsafe=("firmware: rc stops -> hover; no command for 15 s -> land; battery low -> land"),
+        make_driver=_tello,
+        camera="imavctl.platform.tello:TELLO_CAMERA",
+    ),
+}
+
+
+def register_platform(info: PlatformInfo) -> None:
+    """Add (or replace) a platform, e.g. a test's fake driver."""
+    PLATFORMS[info.name] = info
+
+
+def platform_info(name: str) -> PlatformInfo:
+    """The platform called ``name``; a UsageError listing the known ones otherwise."""
+    info = PLATFORMS.get(name)
+    if info is None:
+        raise UsageError(
+            f"unknown platform {name!r}", hint="known platforms: " + ", ".join(sorted(PLATFORMS))
+        )
+    return info
