@@ -237,6 +237,25 @@ def test_pulling_the_link_hovers_then_lands_and_the_driver_sees_it(
 
 
 @pytest.mark.process
+def test_emulated_wifi_loss_both_ways_ends_in_the_failsafe_landing(
+    flying: tuple[ArdroneEmulator, ArdroneDriver],
+) -> None:
+    emu, driver = flying
+    driver.send_command(DroneCommand(roll_cmd=-0.2))
+    driver.send_mode(ModeCommand.MOVE)
+    wait_until(lambda: emu.flight_mode() is FlightMode.FLYING, "flying")
+    emu.set_link(False)
+    wait_until(lambda: not driver.link_ok(), "driver link_ok False")
+    wait_until(lambda: emu.flight_mode() is FlightMode.HOVERING, "the firmware's hover")
+    wait_until(lambda: bool(emu.state_bits() & State.COM_LOST), "com-lost bit")
+    wait_until(lambda: emu.flight_mode() is FlightMode.LANDED, "failsafe landing")
+    assert driver.counters.commands_sent > emu.counters.at_commands  # sent into the void
+    emu.set_link(True)
+    wait_until(driver.link_ok, "link back")
+    wait_until(lambda: not emu.state_bits() & State.COM_LOST, "com-lost bit clears")
+
+
+@pytest.mark.process
 def test_low_battery_lands_and_emergency_cuts(
     flying: tuple[ArdroneEmulator, ArdroneDriver],
 ) -> None:

@@ -24,6 +24,8 @@ far as docs/reference.md (the AR Drone 2.0 section) documents it:
   (bit 15) and a landing. Emergency -> motors cut (the simulator's free fall).
 - **Physics**: the project's simulator (``World``, one drone on the chosen pad), stepped at its
   physics rate (200 Hz) by the emulator's own thread on the monotonic clock.
+- **Fault hooks**: ``set_link(False)`` (a WiFi loss both ways: nothing in, nothing out) and
+  ``set_battery_pct``.
 - **Video**: the front camera rendered by ``sim.camera_render`` (640 x 360), encoded to H.264
   by PyAV (libx264, baseline profile, ultrafast, zerolatency, one IDR a second so a late client
   starts soon) and sent to each TCP client as PaVE frames at ``video_fps``.
@@ -180,6 +182,7 @@ class ArdroneEmulator:
         self._vbat_low = False
         self._client: tuple[str, int] | None = None
         self._nav_seq = 0
+        self._link_up = True
 
         self._at_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._nav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -249,6 +252,13 @@ class ArdroneEmulator:
         with self._lock:
             return self._state_word()
 
+    def set_link(self, up: bool) -> None:
+        """Fault hook: a WiFi loss both ways (False): AT datagrams and navdata wake-ups are dropped
+        unread, no navdata and no video frames leave; the firmware sees a silent client (watchdog,
+        then link loss and its failsafe). True restores the link."""
+        with self._lock:
+            self._link_up = up
+
     def set_battery_pct(self, pct: float) -> None:
         """Fault hook: set the battery's charge (%)."""
         with self._lock:
@@ -298,6 +308,8 @@ class ArdroneEmulator:
             parsed = proto.parse_at_datagram(data)
             now = self.clock()
             with self._lock:
+                if not self._link_up:
+                    continue
                 self.counters.at_datagrams += 1
                 self.counters.at_rejected += len(parsed.rejected)
                 for command in parsed.commands:
@@ -365,6 +377,8 @@ class ArdroneEmulator:
             except OSError:
                 return
             with self._lock:
+                if not self._link_up:
+                    continue
                 self._client = source
                 self.counters.wake_ups += 1
 
@@ -390,7 +404,7 @@ class ArdroneEmulator:
                     next_nav_s += self.navdata_period_s
                     if next_nav_s < now:
                         next_nav_s = now + self.navdata_period_s
-                    client = self._client
+                    client = self._client if self._link_up else None
                     if client is not None:
                         packet = self._navdata_packet()
             if packet is not None and client is not None:
@@ -474,6 +488,9 @@ class ArdroneEmulator:
             with self._lock:
                 pose = self.world.truth_pose(0)
                 yaw_rate = self.world.truth_yaw_rate(0)
+                link_up = self._link_up
+            if not link_up:
+                continue
             image = renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self._rng)
             for payload, keyframe in encoder.encode(image):
                 frame_number += 1
