@@ -181,6 +181,9 @@ def _tune(
 ) -> None:
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.arena.model import load_arena
+    from imavctl.extras import require
+
+    require("casadi", "tune", "imavctl tune")  # a clear message without the [tune] extra
     from imavctl.tuning.api import build_spec, compare_with_simulation, tune, write_profile
     from imavctl.tuning.spec import DEFAULT_FREE, TuneConstraints
 
