@@ -15,11 +15,16 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
+from imavctl.agent.agent import Agent, AgentConfig
 from imavctl.agent.marker_detector import MarkerDetector
+from imavctl.agent.pose_estimator import OdometryConfig, PoseEstimator
 from imavctl.arena.model import Pad
+from imavctl.dsl.compiler import compile_mission
 from imavctl.emulate.tello import TelloEmulator, state_string
-from imavctl.messages import DroneCommand, FlightMode, ModeCommand
+from imavctl.jit import warm_up
+from imavctl.messages import DroneCommand, FlightMode, ModeCommand, PoseShare
 from imavctl.platform.camera import CameraModel
+from imavctl.platform.tello import TELLO_LIMITS, TELLO_VEHICLE
 from imavctl.platform.tello_driver import (
     TelloDriver,
     navdata_from_state,
@@ -262,3 +267,61 @@ def test_low_battery_in_flight_lands(fly):
     wait_for(lambda: emulator.low_battery_landings == 1, "the low-battery landing")
     wait_for(lambda: emulator.flight_mode is FlightMode.LANDED, "the drone on the floor")
     wait_for(lambda: driver.flight_mode is FlightMode.LANDED, "the driver to see the landing")
+
+
+E2E_MISSION = """
+mission "tello-e2e" in arena "imav2013"
+altitude 1.5 m
+
+take-off
+climb to 1.5 m facing 90 deg
+goto (4.5, -3.2) facing 90 deg
+land
+"""
+
+
+class _Alone:
+    """The agent's bus for a drone flying alone."""
+
+    def publish(self, message: PoseShare) -> None:
+        pass
+
+    def receive(self, now_s: float) -> list[PoseShare]:
+        return []
+
+
+def test_the_agent_flies_a_mission_through_the_tello_driver(imav_arena):
+    """The real Agent (ArUco detector on the decoded video, the odometry EKF predicting with the
+    Tello model), the driver and the emulator: take-off from pad 1, climb, goto, land."""
+    warm_up()  # a kernel compiling inside the agent's step would stall it
+    graph = compile_mission(E2E_MISSION, arena=imav_arena, file_name="e2e.imav").graph
+    assert graph is not None
+    pad = imav_arena.pad_for(0)
+    emulator = TelloEmulator(imav_arena, 0, "127.0.0.11", camera=SMALL_CAMERA, video_fps=15.0)
+    t0 = time.monotonic()
+
+    def clock() -> float:
+        return time.monotonic() - t0
+
+    driver = TelloDriver("127.0.0.11", state_port=0, video_port=0, clock=clock)
+    try:
+        agent = Agent(1, imav_arena, graph, driver, _Alone(), AgentConfig(), camera=SMALL_CAMERA)
+        agent.pose_estimator = PoseEstimator(
+            OdometryConfig(vehicle=TELLO_VEHICLE, limits=TELLO_LIMITS)
+        )
+        deadline = clock() + 600.0
+        while not agent.finished:
+            assert clock() < deadline, "hang: the mission did not end"
+            now = clock()
+            if now >= agent.next_due_s:
+                agent.step(now)
+            time.sleep(0.002)
+        assert agent.mission_completed
+        assert agent.estimate is not None and agent.estimate.markers_used > 0
+        wait_for(lambda: emulator.flight_mode is FlightMode.LANDED, "on the floor")
+        x, y, *_ = emulator.truth_pose()
+        assert math.hypot(x - 4.5, y + 3.2) < 0.5, (x, y, pad)
+        assert driver.counters.frames_decoded > 0 and driver.counters.navdata_malformed == 0
+    finally:
+        driver.close()
+        emulator.close()
