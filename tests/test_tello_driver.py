@@ -325,3 +325,17 @@ def test_the_agent_flies_a_mission_through_the_tello_driver(imav_arena):
     finally:
         driver.close()
         emulator.close()
+
+
+def test_a_pulled_link_drops_the_driver_link_and_the_firmware_lands(fly):
+    emulator, driver = fly("127.0.0.12", auto_land_after_s=AUTO_LAND_S)
+    take_off(emulator, driver)
+    driver.send_mode(ModeCommand.MOVE)
+    driver.send_command(DroneCommand(pitch_cmd=0.1))
+    emulator.set_link(False)  # WiFi lost both ways: the driver's rc no longer arrives
+    wait_for(lambda: not driver.link_ok(), "link_ok() False")
+    wait_for(lambda: emulator.flight_mode is FlightMode.LANDED, "the firmware's landing")
+    assert emulator.auto_landings == 1
+    emulator.set_link(True)
+    wait_for(driver.link_ok, "link_ok() True again")
+    wait_for(lambda: driver.flight_mode is FlightMode.LANDED, "the driver to see the landing")

@@ -188,7 +188,8 @@ class TelloEmulator:
         self.auto_landings = 0
         self.low_battery_landings = 0
         self.state_paused = False
-        """Fault hook: True stops the state datagrams (the link-loss test)."""
+        """Fault hook: True stops the state datagrams only (commands still arrive)."""
+        self._link = True
         self._threads = [
             threading.Thread(target=loop, name=f"tello-emu-{address}-{name}", daemon=True)
             for name, loop in (
@@ -213,6 +214,12 @@ class TelloEmulator:
     def battery_pct(self) -> float:
         with self._lock:
             return self.world.battery_pct(0)
+
+    def set_link(self, ok: bool) -> None:
+        """Fault hook: a WiFi loss both ways (False): commands are dropped unread, no state or
+        video goes out; the firmware's silence timer runs, so it hovers and then lands."""
+        with self._lock:
+            self._link = ok
 
     def close(self) -> None:
         """Stop the threads (joined with timeouts) and close the sockets."""
@@ -241,6 +248,10 @@ class TelloEmulator:
                 continue
             except OSError:
                 return
+            with self._lock:
+                link = self._link
+            if not link:
+                continue
             try:
                 text = data.decode("ascii").strip()
             except UnicodeDecodeError:
@@ -383,7 +394,7 @@ class TelloEmulator:
 
     def _send_state(self) -> None:
         with self._lock:
-            if not self.sdk_mode or self.host is None or self.state_paused:
+            if not self.sdk_mode or self.host is None or self.state_paused or not self._link:
                 return
             world = self.world
             nav = world.navdata(0, world.time_s)
@@ -420,7 +431,7 @@ class TelloEmulator:
         while not self._stop.wait(max(0.0, next_s - time.monotonic())):
             next_s = max(next_s + self.video_period_s, time.monotonic())
             with self._lock:
-                streaming, host, port = self.streaming, self.host, self.video_port
+                streaming, host, port = self.streaming and self._link, self.host, self.video_port
                 pose = self.world.truth_pose(0)
                 yaw_rate = self.world.truth_yaw_rate(0)
             if not streaming or host is None:
