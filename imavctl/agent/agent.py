@@ -249,6 +249,8 @@ class Agent:
         self.events: list[tuple[float, str]] = []
         self.time_waiting_s = 0.0
         self._last_wait_check_s: float | None = None
+        self._stuck_since_s: float | None = None  # no progress (waiting, no path) since then
+        self.stuck: str | None = None  # the stuck report, once the stuck timeout has passed
         self.markers_seen: set[int] = set()
         self.completion_time_s: float | None = None
         self.now_s = 0.0
@@ -418,6 +420,41 @@ class Agent:
         ):
             self.time_waiting_s += now_s - self._last_wait_check_s
         self._last_wait_check_s = now_s
+        self._check_stuck(now_s, status, point)
+
+    def _check_stuck(self, now_s: float, status: str, point) -> None:
+        """The safety net: waiting or without a path for longer than the mission's stuck timeout,
+        the drone says why and lands at a safe spot (the scheduler's abort landing) instead of
+        hovering until its battery runs out. Once per flight."""
+        if status not in ("waiting", "no_path") or point is None or self.goal is None:
+            self._stuck_since_s = None
+            return
+        if self._stuck_since_s is None:
+            self._stuck_since_s = now_s
+            return
+        if (
+            self.stuck is not None
+            or now_s - self._stuck_since_s < self.graph.settings.stuck_timeout_s
+        ):
+            return
+        pose = self.pose()
+        plan = self.planner.last_plan
+        if status == "waiting":
+            because = "it is waiting for other drones on its way (right of way)"
+        elif plan is not None and plan.blocking:
+            because = f"{plan.reason.replace('_', ' ')}: blocked by {plan.blocking}"
+        else:
+            because = (
+                "its planner finds none on the map the drone knows (a window whose markers it "
+                "has not seen yet?)"
+            )
+        self.stuck = (
+            f"stuck at task {self.goal.task_id}: no path from ({pose[0]:.2f}, {pose[1]:.2f}) to "
+            f"({point[0]:.2f}, {point[1]:.2f}) because {because}; "
+            f"{now_s - self._stuck_since_s:.0f} s without progress: landing at a safe spot"
+        )
+        self.log_event(now_s, self.stuck)
+        self.scheduler.abort_to_land()
 
     @property
     def planner_status(self) -> str:
@@ -440,7 +477,9 @@ class Agent:
     @property
     def mission_completed(self) -> bool:
         out = self._scheduler_output
-        return bool(out is not None and out.finished and not self._operator_land)
+        return bool(
+            out is not None and out.finished and not self._operator_land and self.stuck is None
+        )
 
     @property
     def finished(self) -> bool:
@@ -497,6 +536,7 @@ class Agent:
             # a drone landed on request (Ctrl-C, battery) finished without completing its mission
             "completion_time_s": self.completion_time_s if self.mission_completed else None,
             "time_waiting_s": self.time_waiting_s,
+            "stuck": self.stuck,  # the stuck report (safety net), None when it never fired
             "conflicts": self.planner.conflicts,
             "replans": self.planner.replans,
             "neighbour_poses_received": self.supervisor.neighbour_poses_received,

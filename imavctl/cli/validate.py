@@ -107,7 +107,11 @@ def _predict_seed(graph: TaskGraph, arena: Arena, drones: int, seed: int) -> dic
     per = report.get("per_drone", [])
     flying = sum(float(d.get("flight_time_s") or 0.0) for d in per)
     waiting = sum(float(d.get("time_waiting_s") or 0.0) for d in per)
-    completed = bool(report.get("all_missions_completed")) and not report.get("timed_out")
+    completed = (
+        bool(report.get("all_missions_completed"))
+        and not report.get("timed_out")
+        and not any(d.get("stuck") for d in per)
+    )
     return {
         "seed": seed,
         "completed": completed,

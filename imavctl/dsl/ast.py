@@ -76,7 +76,7 @@ class Header:
 class Setting:
     """altitude / tolerance / offline timeout / offline grace / cruise speed."""
 
-    name: str  # "altitude", "tolerance", "offline_timeout", "offline_grace", "cruise_speed"
+    name: str  # "altitude", "tolerance", "offline_timeout", "offline_grace", "stuck_timeout", "cruise_speed"
     values: tuple[Quantity, ...]
     span: SrcSpan
 

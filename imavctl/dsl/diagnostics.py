@@ -38,6 +38,7 @@ CODES: dict[str, tuple[Severity, str]] = {
     "E304": ("error", "altitude does not fit the window the leg crosses"),
     "E305": ("error", "the arena has no landing zone"),
     "E306": ("error", "a leg the planner cannot fly (no path on its roadmap)"),
+    "E208": ("error", "stuck timeout out of range"),
     "E307": ("error", "a leg through a window the drone cannot know yet (its markers never seen)"),
     "E308": ("error", "a leg flown blind (camera facing away) towards an unmapped unknown pole"),
     "E309": ("error", "the estimated flight time does not leave the battery reserve"),

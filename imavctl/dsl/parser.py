@@ -116,7 +116,14 @@ def _statement(node: Tree) -> ast.Statement:
         return ast.Header(
             str(mission)[1:-1], str(arena)[1:-1], span, _span_tok(mission), _span_tok(arena)
         )
-    if kind in ("altitude", "tolerance", "offline_timeout", "offline_grace", "cruise"):
+    if kind in (
+        "altitude",
+        "tolerance",
+        "offline_timeout",
+        "offline_grace",
+        "stuck_timeout",
+        "cruise",
+    ):
         name = "cruise_speed" if kind == "cruise" else str(kind)
         return ast.Setting(name, tuple(_quantity(c) for c in ch if isinstance(c, Tree)), span)
     if kind == "point_def":

@@ -11,6 +11,10 @@ from imavctl.dsl.taskgraph import MissionSettings, Tolerance
 # Range checks of mission settings (the schema only says > 0); origins in the comments.
 OFFLINE_TIMEOUT_RANGE_S = (0.5, 60.0)  # paper: 5 s; original code: 2 s; < 0.5 s would flap at 20 Hz
 OFFLINE_GRACE_RANGE_S = (0.0, 600.0)
+STUCK_TIMEOUT_RANGE_S = (
+    5.0,
+    600.0,
+)  # shorter than a few planner retries would land drones that wait their turn
 CRUISE_SPEED_RANGE_MPS = (0.05, 3.0)  # original vxy_max 0.7 m/s; the AR Drone flies ~4 m/s flat out
 TOLERANCE_RANGE_M = (0.01, 5.0)
 TOLERANCE_RANGE_DEG = (0.1, 180.0)
@@ -30,6 +34,13 @@ _SCALARS = {
         "E205",
         "s",
         "the paper drops a neighbour after 5 s without its pose (`offline timeout 5 s`)",
+    ),
+    "stuck_timeout": (
+        "stuck_timeout_s",
+        *STUCK_TIMEOUT_RANGE_S,
+        "E208",
+        "s",
+        "a drone waiting or without a path this long lands at a safe spot (`stuck timeout 60 s`)",
     ),
     "cruise_speed": (
         "cruise_speed_mps",

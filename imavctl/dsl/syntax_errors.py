@@ -37,7 +37,7 @@ _NAMED_WORDS = {
 
 STATEMENT_WORDS = (
     "take-off, goto, climb to, laps for, hover, sleep, land, point, altitude, tolerance, "
-    "cruise speed, offline timeout, offline grace"
+    "cruise speed, offline timeout, offline grace, stuck timeout"
 )
 
 _STATEMENT_KEYWORDS = [

@@ -120,6 +120,11 @@ class MissionSettings(StrictModel):
     offline_grace_s: FiniteFloat = Field(
         default=10.0, ge=0, description="last pose kept as an obstacle"
     )
+    stuck_timeout_s: FiniteFloat = Field(
+        default=60.0,
+        gt=0,
+        description="no progress (no path, or waiting) this long: report it and land at a safe spot",
+    )
 
 
 class TaskGraph(StrictModel):

@@ -165,11 +165,11 @@ class BatteryBudget(StrictModel):
     flight_time_s: FiniteFloat = Field(
         600.0,
         gt=0,
-        description="ref 5.7: 10-12 min with the 1000 mAh pack (the lower figure; 18 min claimed "
+        description="[ref §5.7] 10-12 min with the 1000 mAh pack (the lower figure; 18 min claimed "
         "for the 1500 mAh pack is unverified)",
     )
     reserve_fraction: FiniteFloat = Field(
-        0.25, ge=0, lt=1, description="ref 4.10: the original's battery threshold 25 %"
+        0.25, ge=0, lt=1, description="[ref §4.10] the original's battery threshold 25 %"
     )
 
     @property
