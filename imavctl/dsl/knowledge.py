@@ -134,6 +134,27 @@ def _yaw(look: LookAt, x: float, y: float, previous: float) -> float:
     return previous
 
 
+_Outcome = tuple[
+    float,  # yaw at the end (rad)
+    np.ndarray,  # markers seen at the end
+    "tuple[Wall, Window] | None",  # E307: the wall crossed with no known window, and its window
+    list[tuple[bool, float, float, float]],  # per sample: useful marker in view, step (m), x, y
+    "tuple[float, str, float, float] | None",  # blind m, pole, travel and yaw (rad)
+]
+
+
+def _pole_ahead(
+    unmapped: list[tuple[str, float, float, float]], x: float, y: float, travel: float
+) -> str:
+    """The first unmapped pole whose region holds (x, y) and which lies ahead along ``travel``."""
+    ux, uy = math.cos(travel), math.sin(travel)
+    for name, px, py, region_m in unmapped:
+        dx, dy = px - x, py - y
+        if dx * dx + dy * dy < region_m * region_m and dx * ux + dy * uy > 0.0:
+            return name
+    return ""
+
+
 def _point_segment_m(
     c: tuple[float, float], p: tuple[float, float], q: tuple[float, float]
 ) -> float:
@@ -186,6 +207,7 @@ class KnowledgeReplay:
         self.planner = PlannerConfig()
         self.roadmap = get_roadmap(arena, self.planner.roadmap)
         self._static: dict[tuple[frozenset[str], frozenset[str]], StaticCosts] = {}
+        self._outcomes: dict[tuple, _Outcome] = {}
         self.diagnostics: list[Diagnostic] = []
         self._keys: set[tuple[str, int, int]] = set()
 
@@ -243,7 +265,7 @@ class KnowledgeReplay:
             self._close_stretch(drones[i])
         return self.diagnostics
 
-    def _route(self, d: _Drone, leg: _Leg, seen: np.ndarray) -> list[tuple[float, float]]:
+    def _route(self, leg: _Leg, seen: np.ndarray) -> list[tuple[float, float]]:
         """The leg as the drone's planner would fly it with what the drone knows: the straight
         line when it keeps clear of every known or mapped pole, else the planner's path on the
         known map (straight when there is none: E307 says why)."""
@@ -301,17 +323,51 @@ class KnowledgeReplay:
         return [(float(x), float(y)) for x, y in result.points]
 
     def _fly(self, d: _Drone, leg: _Leg) -> None:
+        """Fly one leg: its findings, the drone's yaw, what it has seen and its stretch without a
+        useful marker. A leg flown again from the same state (laps) reuses its outcome."""
+        key = (
+            leg.start,
+            leg.end,
+            leg.look.kind,
+            leg.look.point,
+            leg.look.yaw_deg,
+            round(d.yaw_rad, 9),
+            d.seen.tobytes(),
+        )
+        outcome = self._outcomes.get(key)
+        if outcome is None:
+            outcome = self._simulate(leg, d.yaw_rad, d.seen)
+            self._outcomes[key] = outcome
+        yaw_out, seen_out, window, samples, blind = outcome
+        if window is not None:
+            self._report_window(d, leg, *window)
+        for useful, step, x, y in samples:
+            if useful:
+                self._close_stretch(d)
+            else:
+                if d.stretch_span is None:
+                    d.stretch_span, d.stretch_start = leg.span, (x, y)
+                d.blind_stretch_m += step
+        if blind is not None:
+            self._report_blind(d, leg, *blind)
+        d.yaw_rad = yaw_out
+        d.seen = seen_out.copy()
+
+    def _simulate(self, leg: _Leg, yaw: float, seen_in: np.ndarray) -> _Outcome:
+        """What flying ``leg`` from yaw ``yaw`` (rad) with markers ``seen_in`` gives (pure)."""
+        seen = seen_in.copy()
         z0, z1 = leg.start[2], leg.end[2]
         # The planner plans the leg at its start, with the new yaw's first view.
-        d.yaw_rad = _yaw(leg.look, leg.start[0], leg.start[1], d.yaw_rad)
-        first = self._view(leg.start[0], leg.start[1], z0, d.yaw_rad)
-        knows = d.seen | first
+        yaw = _yaw(leg.look, leg.start[0], leg.start[1], yaw)
+        first = self._view(leg.start[0], leg.start[1], z0, yaw)
+        knows = seen | first
         horizontal_leg = math.hypot(leg.end[0] - leg.start[0], leg.end[1] - leg.start[1]) > 1e-6
-        if horizontal_leg:
-            self._check_windows(d, leg, knows)
-        route = self._route(d, leg, knows) if horizontal_leg else [leg.start[:2], leg.end[:2]]
-        d.seen |= first
+        window = self._window_problem(leg, knows) if horizontal_leg else None
+        route = self._route(leg, knows) if horizontal_leg else [leg.start[:2], leg.end[:2]]
+        seen |= first
+        unmapped = self._unmapped(seen)
         total_xy = sum(math.dist(a, b) for a, b in itertools.pairwise(route))
+        samples: list[tuple[bool, float, float, float]] = []
         blind_m = 0.0
         blind_pole = ""
         travel_blind = 0.0
@@ -328,34 +384,29 @@ class KnowledgeReplay:
                 x, y = xa + f * (xb - xa), ya + f * (yb - ya)
                 frac = (done_xy + f * seg_xy) / total_xy if total_xy > 1e-9 else f
                 z = z0 + frac * (z1 - z0)
-                d.yaw_rad = _yaw(leg.look, x, y, d.yaw_rad)
-                mask = self._view(x, y, z, d.yaw_rad)
-                if bool((mask & d.seen).any()):  # known or mapped before this view
-                    self._close_stretch(d)
-                else:
-                    if d.stretch_span is None:
-                        d.stretch_span, d.stretch_start = leg.span, (x, y)
-                    d.blind_stretch_m += step
-                if travel is not None and abs(_wrap(travel - d.yaw_rad)) > self.half_fov_rad:
-                    pole = self._unmapped_pole_ahead(d, x, y, travel)
+                yaw = _yaw(leg.look, x, y, yaw)
+                mask = self._view(x, y, z, yaw)
+                samples.append((bool((mask & seen).any()), step, x, y))  # known or mapped before
+                if unmapped and travel is not None and abs(_wrap(travel - yaw)) > self.half_fov_rad:
+                    pole = _pole_ahead(unmapped, x, y, travel)
                     if pole:
                         blind_m += step * seg_xy / length
                         if not blind_pole:
                             blind_pole, travel_blind = pole, travel
-                d.seen |= mask
+                if (mask & ~seen).any():
+                    seen |= mask
+                    unmapped = self._unmapped(seen)
             done_xy += seg_xy
-        if blind_m > 0.0:
-            self._report_blind(d, leg, blind_m, blind_pole, travel_blind)
+        blind = (blind_m, blind_pole, travel_blind, yaw) if blind_m > 0.0 else None
+        return yaw, seen, window, samples, blind
 
-    def _unmapped_pole_ahead(self, d: _Drone, x: float, y: float, travel: float) -> str:
-        ux, uy = math.cos(travel), math.sin(travel)
-        for pole, region_m, ids in self.unknown_poles:
-            if ids and d.seen[ids].any():
-                continue
-            dx, dy = pole.center[0] - x, pole.center[1] - y
-            if math.hypot(dx, dy) < region_m and dx * ux + dy * uy > 0.0:
-                return pole.name
-        return ""
+    def _unmapped(self, seen: np.ndarray) -> list[tuple[str, float, float, float]]:
+        """The unknown poles none of whose markers is in ``seen``: (name, x, y, region radius)."""
+        return [
+            (pole.name, pole.center[0], pole.center[1], region_m)
+            for pole, region_m, ids in self.unknown_poles
+            if not (ids and seen[ids].any())
+        ]
 
     def _close_stretch(self, d: _Drone) -> None:
         if d.blind_stretch_m > self.drift_limit_m and d.stretch_start is not None:
@@ -375,32 +426,35 @@ class KnowledgeReplay:
         d.stretch_span = None
         d.stretch_start = None
 
-    def _check_windows(self, d: _Drone, leg: _Leg, seen: np.ndarray) -> None:
-        """A leg crossing a wall needs a passable window of it the drone knows (the planner routes
-        through any open window of the wall, not only the one on the straight line)."""
+    def _window_problem(self, leg: _Leg, seen: np.ndarray) -> tuple[Wall, Window] | None:
+        """A wall the leg crosses with no passable window of it known, and the window to name
+        (the one nearest the crossing): the planner routes through any open window of the wall,
+        not only the one on the straight line."""
         p, q = (leg.start[0], leg.start[1]), (leg.end[0], leg.end[1])
         for wall in self.arena.walls:
             along = _segment_crossing(p, q, wall)
             if along is None:
                 continue
-            passable = [
-                entry for entry in self.passable if entry[0] is wall
-            ]  # (wall, window, left, right)
+            passable = [entry for entry in self.passable if entry[0] is wall]
             if not passable or any(
                 w.known or self._window_known(left, right, seen) for _, w, left, right in passable
             ):
                 continue
             window = min(passable, key=lambda e: abs((e[1].from_m + e[1].to_m) / 2 - along))[1]
-            ids = window.left_marker_ids + window.right_marker_ids
-            self._report(
-                "E307",
-                f"this {leg.what} crosses {wall.name}, but drone {d.index + 1} (pad {d.pad}) knows "
-                f"no window of it yet: the edge markers of {window.name} "
-                f"({', '.join(map(str, ids))}) were never in view along the path so far, so its "
-                "planner has no way through the wall",
-                leg.span,
-                self._window_hint(wall, window, p, leg.start[2]),
-            )
+            return wall, window
+        return None
+
+    def _report_window(self, d: _Drone, leg: _Leg, wall: Wall, window: Window) -> None:
+        ids = window.left_marker_ids + window.right_marker_ids
+        self._report(
+            "E307",
+            f"this {leg.what} crosses {wall.name}, but drone {d.index + 1} (pad {d.pad}) knows "
+            f"no window of it yet: the edge markers of {window.name} "
+            f"({', '.join(map(str, ids))}) were never in view along the path so far, so its "
+            "planner has no way through the wall",
+            leg.span,
+            self._window_hint(wall, window, (leg.start[0], leg.start[1]), leg.start[2]),
+        )
 
     def _window_hint(
         self, wall: Wall, window: Window, side_of: tuple[float, float], z: float
@@ -427,7 +481,9 @@ class KnowledgeReplay:
                 )
         return generic
 
-    def _report_blind(self, d: _Drone, leg: _Leg, blind_m: float, pole: str, travel: float) -> None:
+    def _report_blind(
+        self, d: _Drone, leg: _Leg, blind_m: float, pole: str, travel: float, yaw: float
+    ) -> None:
         error = blind_m > BLIND_ERROR_M
         if leg.what == "land":
             fix = f"add `facing {_deg(travel)} deg` to the land line (its direction of travel)"
@@ -440,7 +496,7 @@ class KnowledgeReplay:
             "E308" if error else "W506",
             f"drone {d.index + 1} (pad {d.pad}) flies this {leg.what} {blind_m:.1f} m towards "
             f"unknown pole {pole} with the camera facing away from the direction of travel (yaw "
-            f"{_deg(d.yaw_rad)} deg, travel {_deg(travel)} deg): {pole} is not mapped, so the "
+            f"{_deg(yaw)} deg, travel {_deg(travel)} deg): {pole} is not mapped, so the "
             "planner cannot avoid it",
             leg.span,
             fix,
