@@ -440,6 +440,9 @@ def build_report(
         entry["silenced"] = i in silenced
         entry["launch_time_s"] = i * options.stagger_s
         entry["battery_final_pct"] = world.battery_pct(i)
+        entry["final_flight_mode"] = FlightMode(
+            world.flight_mode(i)
+        ).value  # as run's world reports
         entry["unknown_poles"] = unknown_pole_errors(arena, agent.obstacles)
         entry["events"] = [[round(t_s, 2), text] for t_s, text in agent.events[:300]]
         per_drone.append(entry)
