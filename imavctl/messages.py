@@ -216,6 +216,11 @@ class PoseShare:
     z: float
     yaw_rad: float
     in_system: bool  # false while landed / after landing, as the original's isInTheSystem
+    # intent, beyond the paper: set while the drone waits, the goal (x, y in m) it waits for, so
+    # the drone it waits on can yield (deadlock-free deconfliction, agent/trajectory_planner.py)
+    waiting: bool = False
+    goal_x: float = 0.0
+    goal_y: float = 0.0
 
 
 @message
@@ -226,6 +231,9 @@ class Neighbour:
     z: float
     last_heard_s: float
     online: bool  # false once silent longer than the timeout (kept during the grace time)
+    waiting: bool = False  # its shared intent: waiting for the goal (goal_x, goal_y) in m
+    goal_x: float = 0.0
+    goal_y: float = 0.0
 
 
 @message

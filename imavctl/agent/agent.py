@@ -321,7 +321,8 @@ class Agent:
         if late >= self._rate_controller.next_s and self._rate_controller.due(now_s):
             self._step_controller(now_s)
         if late >= self._rate_share.next_s and self._rate_share.due(now_s):
-            self.bus.publish(self.supervisor.pose_message(now_s, self.pose()))
+            intent = self.planner.waiting_for_xy()  # shared so a drone we wait on can yield
+            self.bus.publish(self.supervisor.pose_message(now_s, self.pose(), intent))
         self.next_due_s = min(map(_NEXT_S, self._rates))
 
     def _step_odometry(

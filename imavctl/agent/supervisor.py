@@ -90,6 +90,9 @@ class _NeighbourRecord:
     in_system: bool
     received: int = 0
     offline_since_s: float | None = None
+    waiting: bool = False
+    goal_x: float = 0.0
+    goal_y: float = 0.0
 
 
 @dataclass
@@ -147,8 +150,16 @@ class Supervisor:
         self._quiet_outputs: dict[tuple, SupervisorOutput] = {}
 
     # ---- pose sharing -------------------------------------------------------------------
-    def pose_message(self, now_s: float, pose: tuple[float, ...]) -> PoseShare:
+    def pose_message(
+        self,
+        now_s: float,
+        pose: tuple[float, ...],
+        waiting_for_xy: tuple[float, float] | None = None,
+    ) -> PoseShare:
+        """The shared pose; ``waiting_for_xy``: the goal (m) the planner waits for, if it waits."""
         self._seq += 1
+        waiting = waiting_for_xy is not None and all(map(math.isfinite, waiting_for_xy))
+        goal_x, goal_y = waiting_for_xy if waiting and waiting_for_xy is not None else (0.0, 0.0)
         return PoseShare(
             drone_id=self.drone_id,
             stamp_s=now_s,
@@ -158,6 +169,9 @@ class Supervisor:
             z=float(pose[2]),
             yaw_rad=float(pose[3]),
             in_system=self.in_system,
+            waiting=waiting,
+            goal_x=float(goal_x),
+            goal_y=float(goal_y),
         )
 
     def receive(self, now_s: float, messages: list[PoseShare]) -> None:
@@ -176,6 +190,8 @@ class Supervisor:
             record.x, record.y, record.z = msg.x, msg.y, msg.z
             record.last_heard_s = now_s
             record.in_system = msg.in_system
+            record.waiting = msg.waiting and isfinite(msg.goal_x) and isfinite(msg.goal_y)
+            record.goal_x, record.goal_y = msg.goal_x, msg.goal_y
             record.received += 1
             record.offline_since_s = None
             self.neighbour_poses_received += 1
@@ -206,7 +222,15 @@ class Supervisor:
                 continue
             out.append(
                 Neighbour(
-                    record.drone_id, record.x, record.y, record.z, record.last_heard_s, online
+                    record.drone_id,
+                    record.x,
+                    record.y,
+                    record.z,
+                    record.last_heard_s,
+                    online,
+                    record.waiting and online,
+                    record.goal_x,
+                    record.goal_y,
                 )
             )
         return out

@@ -18,7 +18,17 @@ Rules (the paper's, with the original code's numbers):
 - a needed replan while a path is being flown first publishes an empty trajectory (status
   "replanning"), the new path on the next cycle (the original's convention);
 - starting inside another drone's keep-out is allowed: that keep-out shrinks to the current
-  distance so the drone can move away but not closer (no deadlock).
+  distance so the drone can move away but not closer (no deadlock);
+- beyond the paper, waits end (deadlock-free, still decentralized): a waiting drone shares its
+  intent (the goal it waits for) with its pose. The drone ids are a total priority order (lower
+  id first). A drone that is itself waiting (or has no path) and that blocks a *waiting* drone of
+  higher priority (it sits within the keep-out of that drone's goal or of the straight segment
+  to it) yields: it flies to the nearest roadmap node clear of that goal and segment and of every
+  other drone (a side pocket, or out of the corridor), holds there until the other drone has
+  reached its goal (or ``YIELD_HOLD_S``), then resumes its own goal. In every cycle of the
+  wait-for relation its lowest-priority member blocks a higher-priority waiting one, so every
+  cycle breaks; chains end at a drone that is not waiting and will move. Without a conflict
+  nothing changes (the paper's behaviour);
 The a-priori map is the arena's known poles and known windows; an Obstacles message, when given,
 replaces it (it lists known + mapped poles and the wall pieces as currently known).
 """
@@ -48,6 +58,9 @@ from imavctl.planning.roadmap import Roadmap, get_roadmap
 from imavctl.planning.search import PlanResult, clamp_drones, plan_path
 
 XY = tuple[float, float]
+
+YIELD_HOLD_S = 30.0  # a yielding drone resumes its own goal after this long (s) at the latest
+YIELD_MARGIN_M = 0.3  # a yield point is this much beyond the keep-out of the goal and segment
 
 
 @njit
@@ -166,12 +179,16 @@ class TrajectoryPlanner:
         self.plans = 0  # A* runs
         self.replans = 0  # replans triggered while flying a path (off path, drone, map)
         self.conflicts = 0  # replans and waits caused by another drone
+        self.yields = 0  # times this drone gave way to a waiting drone of higher priority
+        self._yield: tuple[XY, int, XY, float] | None = None  # (point, to drone, its goal, since)
+        self._mission_goal: messages.Point3 | None = None
 
     def reset(self) -> None:
         """Forget the goal and the path (e.g. the controller restarted): the next step plans anew.
 
         The map (obstacle view) and the counters are kept."""
         self._goal, self._path, self._pending, self._last_attempt = None, [], False, None
+        self._yield = None
         self.last_status = "idle"
 
     # --- inputs -------------------------------------------------------------------------------
@@ -254,6 +271,8 @@ class TrajectoryPlanner:
         if obstacles is not None:
             self._set_obstacles(obstacles)
         map_changed, self._map_changed = self._map_changed, False
+        self._mission_goal = goal
+        goal = self._deconflict(now_s, xy, goal, neighbours)
         drones = self.nearby_drones(xy, neighbours)
 
         if goal is None:
@@ -296,6 +315,110 @@ class TrajectoryPlanner:
             return self._publish(now_s, (), goal, "replanning")
         self._pending = False
         return self._plan(now_s, xy, goal, drones)
+
+    def waiting_for_xy(self) -> XY | None:
+        """The intent to share: the goal (x, y in m) this drone waits for, None if it moves."""
+        g = self._mission_goal
+        if g is None or self._yield is not None or self.last_status not in ("waiting", "no_path"):
+            return None
+        return (float(g[0]), float(g[1]))
+
+    def free_path(self, q: messages.Neighbour) -> np.ndarray:
+        """(n, 2) the path ``q`` would fly to the goal it waits for with no drone about (the same
+        planner on the same map: every agent computes it alike); the straight segment if none."""
+        result = plan_path(
+            self.roadmap,
+            self._static_costs(),
+            (q.x, q.y),
+            (q.goal_x, q.goal_y),
+            [],
+            weight=self.config.potential_weight,
+            sharpness_per_m=self.config.potential_sharpness_per_m,
+            k_connect=self.config.k_connect,
+            simplify=self.config.simplify,
+        )
+        points = list(result.points) if result.ok else [(q.x, q.y), (q.goal_x, q.goal_y)]
+        return np.array(points, dtype=np.float64).reshape(-1, 2)
+
+    def _blocked_by_me(self, xy: XY, q: messages.Neighbour, path: np.ndarray) -> bool:
+        """True when the keep-out of the goal ``q`` waits for, or of its path there, covers ``xy``."""
+        reach = self.keepout_m
+        if math.hypot(q.goal_x - xy[0], q.goal_y - xy[1]) < reach:
+            return True
+        return closest_on_path(path, float(xy[0]), float(xy[1]))[0] < reach
+
+    def _deconflict(
+        self,
+        now_s: float,
+        xy: XY,
+        goal: messages.Point3 | None,
+        neighbours: list[messages.Neighbour],
+    ) -> messages.Point3 | None:
+        """The goal to plan for: the mission's, or a yield point while giving way."""
+        if goal is None:
+            self._yield = None
+            return None
+        if self._yield is not None:
+            point, other, other_goal, since_s = self._yield
+            q = next((n for n in neighbours if n.drone_id == other), None)
+            arrived = q is None or math.hypot(q.x - other_goal[0], q.y - other_goal[1]) < 0.6
+            if arrived or now_s - since_s > YIELD_HOLD_S:
+                self._yield = None
+                return goal
+            return (point[0], point[1], float(goal[2]))
+        if self.last_status not in ("waiting", "no_path"):
+            return goal
+        r = self.config.neighbour_radius_m
+        for q in sorted(neighbours, key=lambda n: n.drone_id):
+            if q.drone_id >= self.drone_id or not q.waiting:
+                continue
+            if math.hypot(q.x - xy[0], q.y - xy[1]) >= r:
+                continue
+            path = self.free_path(q)
+            if not self._blocked_by_me(xy, q, path):
+                continue
+            point = self.yield_point(xy, q, path, neighbours)
+            if point is None:
+                continue
+            self._yield = (point, q.drone_id, (q.goal_x, q.goal_y), now_s)
+            self.yields += 1
+            return (point[0], point[1], float(goal[2]))
+        return goal
+
+    def yield_point(
+        self,
+        xy: XY,
+        q: messages.Neighbour,
+        path: np.ndarray,
+        neighbours: list[messages.Neighbour],
+    ) -> XY | None:
+        """The nearest roadmap node clear (by the keep-out and ``YIELD_MARGIN_M``) of the goal
+        ``q`` waits for and of its path there (``path``, (n, 2) m), and of every other drone."""
+        nodes = np.asarray(self.roadmap.nodes, dtype=float).reshape(-1, 2)
+        if not len(nodes):
+            return None
+        need = self.keepout_m + YIELD_MARGIN_M
+        seg = np.full(len(nodes), np.inf)
+        for k in range(max(1, len(path) - 1)):
+            ax, ay = path[k]
+            bx, by = path[min(k + 1, len(path) - 1)]
+            dx, dy = bx - ax, by - ay
+            den = dx * dx + dy * dy
+            t = np.zeros(len(nodes))
+            if den > 0.0:
+                t = np.clip(((nodes[:, 0] - ax) * dx + (nodes[:, 1] - ay) * dy) / den, 0.0, 1.0)
+            seg = np.minimum(seg, np.hypot(nodes[:, 0] - ax - t * dx, nodes[:, 1] - ay - t * dy))
+        gx, gy = q.goal_x, q.goal_y
+        ok = (seg >= need) & (np.hypot(nodes[:, 0] - gx, nodes[:, 1] - gy) >= need)
+        for n in neighbours:
+            if n.drone_id != q.drone_id:
+                ok &= np.hypot(nodes[:, 0] - n.x, nodes[:, 1] - n.y) >= self.keepout_m
+        clear = self._static_costs().obstacles.clearance(nodes) >= self.inflation_m
+        index = np.flatnonzero(ok & clear)
+        if not len(index):
+            return None
+        k = index[np.argmin(np.hypot(nodes[index, 0] - xy[0], nodes[index, 1] - xy[1]))]
+        return (float(nodes[k, 0]), float(nodes[k, 1]))
 
     def right_of_way(
         self, xy: XY, goal_xy: XY, drones: list[DroneDisc]

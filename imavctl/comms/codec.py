@@ -189,6 +189,9 @@ POSE_SPEC: dict[str, Check] = {
     "z": POSITION,
     "yaw_rad": ANGLE,
     "in_system": _boolean,
+    "waiting": _boolean,
+    "goal_x": POSITION,
+    "goal_y": POSITION,
 }
 
 NAVDATA_SPEC: dict[str, Check] = {
