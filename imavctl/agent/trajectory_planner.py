@@ -377,12 +377,12 @@ class TrajectoryPlanner:
             path = self.free_path(q)
             if not self._blocked_by_me(xy, q, path):
                 continue
-            point = self.yield_point(xy, q, path, neighbours)
-            if point is None:
+            spot = self.yield_point(xy, q, path, neighbours)
+            if spot is None:
                 continue
-            self._yield = (point, q.drone_id, (q.goal_x, q.goal_y), now_s)
+            self._yield = (spot, q.drone_id, (q.goal_x, q.goal_y), now_s)
             self.yields += 1
-            return (point[0], point[1], float(goal[2]))
+            return (spot[0], spot[1], float(goal[2]))
         return goal
 
     def yield_point(
