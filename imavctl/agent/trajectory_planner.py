@@ -182,6 +182,7 @@ class TrajectoryPlanner:
         self.yields = 0  # times this drone gave way to a waiting drone of higher priority
         self._yield: tuple[XY, int, XY, float] | None = None  # (point, to drone, its goal, since)
         self._mission_goal: messages.Point3 | None = None
+        self._free_paths: dict[tuple, np.ndarray] = {}  # other drones' drone-free paths (cache)
 
     def reset(self) -> None:
         """Forget the goal and the path (e.g. the controller restarted): the next step plans anew.
@@ -326,6 +327,17 @@ class TrajectoryPlanner:
     def free_path(self, q: messages.Neighbour) -> np.ndarray:
         """(n, 2) the path ``q`` would fly to the goal it waits for with no drone about (the same
         planner on the same map: every agent computes it alike); the straight segment if none."""
+        key = (
+            round(q.x, 1),
+            round(q.y, 1),
+            round(q.goal_x, 1),
+            round(q.goal_y, 1),
+            id(self._static),
+        )
+        if key in self._free_paths:
+            return self._free_paths[key]
+        if len(self._free_paths) > 64:
+            self._free_paths.clear()
         result = plan_path(
             self.roadmap,
             self._static_costs(),
@@ -338,7 +350,9 @@ class TrajectoryPlanner:
             simplify=self.config.simplify,
         )
         points = list(result.points) if result.ok else [(q.x, q.y), (q.goal_x, q.goal_y)]
-        return np.array(points, dtype=np.float64).reshape(-1, 2)
+        path = np.array(points, dtype=np.float64).reshape(-1, 2)
+        self._free_paths[key] = path
+        return path
 
     def _blocked_by_me(self, xy: XY, q: messages.Neighbour, path: np.ndarray) -> bool:
         """True when the keep-out of the goal ``q`` waits for, or of its path there, covers ``xy``."""
