@@ -74,7 +74,10 @@ def verdict(report: dict[str, Any]) -> Verdict:
         return Verdict(False, "FAILED: " + "; ".join(failures), tuple(failures))
     n = len(per_drone)
     makespan = report.get("makespan_s")
-    line = f"PASSED: {n} mission{'s' if n != 1 else ''} completed without a collision" + (
+    # a fleet run has no ground truth: collisions are not observed, so not claimed
+    unseen = report.get("collisions") is None and report.get("fleet") is not None
+    how = "(collisions not observable without ground truth)" if unseen else "without a collision"
+    line = f"PASSED: {n} mission{'s' if n != 1 else ''} completed {how}" + (
         f" (makespan {makespan:.1f} s)" if isinstance(makespan, (int, float)) else ""
     )
     return Verdict(True, line, ())

@@ -68,6 +68,11 @@ def agent(
         "--controller",
         help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`).",
     ),
+    fleet: Path | None = typer.Option(
+        None,
+        "--fleet",
+        help="Fleet file: fly this id's real drone through its platform's driver (not the World).",
+    ),
 ) -> None:
     """Run one agent: it follows the world's clock, shares its pose and flies its mission."""
     _agent(
@@ -84,6 +89,7 @@ def agent(
         seed,
         controller,
         credentials,
+        fleet,
     )
 
 
@@ -102,6 +108,7 @@ def _agent(
     seed,
     controller,
     credentials=None,
+    fleet=None,
 ) -> None:
     from imavctl.comms.security import credentials_from_env
     from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
@@ -128,6 +135,7 @@ def _agent(
         seed=seed,
         controller=controller,
         credentials=credentials_from_env(credentials),
+        fleet=fleet,
     )
     if options.credentials is not None and options.credentials.user != f"agent{drone_id}":
         from imavctl.errors import UsageError

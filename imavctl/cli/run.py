@@ -83,6 +83,14 @@ def run(
         "--fault",
         help="Inject a fault (repeatable), as in sim: silent:D@T, loss:P[@D], latency:S[~J] (agents); blind:D@T0-T1, battery:DxF, link:D@T0-T1 (drones). Times are mission seconds.",
     ),
+    fleet: Path | None = typer.Option(
+        None,
+        "--fleet",
+        help="Fly real (or emulated) drones from this fleet file through their drivers instead of the simulated World; pre-flight checks first.",
+    ),
+    yes: bool = typer.Option(
+        False, "--yes", help="With --fleet: arm after passed pre-flight checks without asking."
+    ),
 ) -> None:
     """Fly a mission on the wall clock: a World process plus one agent process per drone over Zenoh."""
     _run(
@@ -102,6 +110,8 @@ def run(
         fault,
         camera,
         controller,
+        fleet,
+        yes,
     )
 
 
@@ -123,6 +133,8 @@ def _run(
     fault,
     camera,
     controller,
+    fleet=None,
+    yes=False,
 ):
     from imavctl.comms.zenoh_bus import check_endpoint
     from imavctl.runtime.processes import LAND_ALL_TIMEOUT_S, RunOptions, SwarmLauncher
@@ -136,6 +148,9 @@ def _run(
 
     mission = resolve_mission_path(mission)  # a bundled mission by name too
     graph, _arena = load_mission(mission, arena)
+    lines_out = stderr if json_out else stdout
+    if fleet is not None:
+        drones = fleet_preflight(fleet, _arena, drones, yes, lines_out)
     run_dir = (
         out or Path("runs") / f"{graph.mission}-run-n{drones}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
@@ -154,8 +169,8 @@ def _run(
         faults=list(fault),
         camera=camera,
         controller=controller,
+        fleet=fleet,
     )
-    lines_out = stderr if json_out else stdout
     use_tui = not no_tui and stdout.is_terminal and not json_out
     events: dict[int, str] = {}
     message = {"text": ""}
@@ -284,3 +299,35 @@ def _run(
         stdout.print(run_caption(report))
         stdout.print(f"stopped: {report['stop_reason']} · run directory: {run_dir}")
     finish_with_verdict(report, json_out)
+
+
+def fleet_preflight(fleet_path: Path, arena, drones: int, yes: bool, lines_out) -> int:
+    """``run --fleet``: the fleet's pre-flight checks, then the operator's go (or ``--yes``);
+    returns the number of drones. Raises ImavError (nothing armed) if a check fails or the
+    operator says no."""
+    from imavctl.errors import ImavError, UsageError
+    from imavctl.platform.fleet import load_fleet
+    from imavctl.runtime.preflight import checklist_lines, run_preflight
+
+    fleet = load_fleet(fleet_path, arena_pads=len(arena.pads))
+    if drones not in (1, len(fleet.drones)):
+        raise UsageError(f"--drones {drones}, but {fleet_path} has {len(fleet.drones)} drones")
+    lines_out.print(f"pre-flight checks of {fleet_path} (no motor starts)…", markup=False)
+    results = run_preflight(fleet, arena)
+    for line in checklist_lines(results):
+        lines_out.print(line, markup=False, highlight=False)
+    failed = [r.drone_id for r in results if not r.ok]
+    if failed:
+        raise ImavError(
+            f"pre-flight failed for drone(s) {failed}: nothing armed",
+            hint="fix what the checklist says FAIL, then `imavctl preflight --fleet` again",
+        )
+    if not yes:
+        if not sys.stdin.isatty():
+            raise UsageError(
+                "pre-flight passed; arming needs the operator's confirmation",
+                hint="run from a terminal to answer the prompt, or pass --yes",
+            )
+        if not typer.confirm(f"pre-flight passed: arm and fly {len(fleet.drones)} drone(s)?"):
+            raise ImavError("not armed: the operator said no")
+    return len(fleet.drones)

@@ -83,6 +83,7 @@ class RunOptions:
     )  # --fault specs (checked against the run's drones)
     camera: str = "geometric"  # or "render": frames over Zenoh, ArUco in the agents
     controller: Path | None = None  # controller profile TOML for every agent
+    fleet: Path | None = None  # fleet file: real drones, the fleet server instead of the World
 
 
 @dataclass
@@ -138,6 +139,11 @@ class SwarmLauncher:
             )  # a bad profile fails here, with its key path
         self._world_faults = [f.spec for f in self.faults if f.kind in WORLD_FAULTS]
         self._agent_faults = [f.spec for f in self.faults if f.kind in AGENT_FAULTS]
+        if options.fleet is not None and self._world_faults:
+            raise UsageError(
+                f"--fault {self._world_faults[0]} acts on the simulated World; a --fleet run has none",
+                hint="fleet runs take the agents' faults (silent, loss, latency) only",
+            )
         bad = sorted(i for i in options.external if not 1 <= i <= options.drones)
         if bad:
             raise UsageError(
@@ -235,6 +241,8 @@ class SwarmLauncher:
         for spec in self._world_faults:
             world_argv += ["--fault", spec]
         world_argv += ["--camera", o.camera]
+        if o.fleet is not None:  # real drones: clock, log and report without a simulator
+            world_argv = fleet_server_argv(py, o, self.connect_endpoint, parent)
         self._spawn("world", None, world_argv, creds.path(WORLD_USER))
         for i in range(1, o.drones + 1):
             if i in o.external:
@@ -271,6 +279,8 @@ class SwarmLauncher:
             argv += ["--seed", str(o.seed)]
             if o.controller is not None:
                 argv += ["--controller", str(o.controller)]
+            if o.fleet is not None:
+                argv += ["--fleet", str(o.fleet)]
             self._spawn(f"agent{i}", i, argv, creds.path(agent_user(i)))
         self.session = open_client([self.connect_endpoint], creds.credentials(OPERATOR_USER))
         s = self.session
@@ -621,7 +631,8 @@ class SwarmLauncher:
             "arena": self.arena.name,
             "seed": self.options.seed,
             "drones": self.options.drones,
-            "camera": self.options.camera,
+            "camera": self.options.camera if self.options.fleet is None else "fleet",
+            "fleet": str(self.options.fleet) if self.options.fleet is not None else None,
             "localization": True,
             "faults": [f.spec for f in self.faults],
             "sim_time_s": sim_time,
@@ -659,6 +670,18 @@ class SwarmLauncher:
                 "per_drone": {str(d["id"]): d.get("rejected_messages") or {} for d in per_drone},
             },
         }
+
+
+def fleet_server_argv(py: str, o: RunOptions, connect: str, parent: str) -> list[str]:
+    """The command line of ``imavctl.runtime.fleet_server`` (the World's place in a fleet run)."""
+    argv = [py, "-m", "imavctl.runtime.fleet_server", "--mission", str(o.mission)]
+    argv += ["--fleet", str(o.fleet), "--swarm", o.swarm, "--connect", connect]
+    argv += ["--parent-pid", parent]
+    if o.arena is not None:
+        argv += ["--arena", str(o.arena)]
+    if o.record and o.out_dir is not None:
+        argv += ["--record", str(o.out_dir / "run.mcap")]
+    return argv
 
 
 def _signal_group(process: subprocess.Popen, sig: int) -> None:

@@ -76,6 +76,7 @@ class AgentProcessOptions:
     seed: int = 0  # of the injected pose loss and jitter
     controller: Path | None = None  # controller profile TOML (imavctl tune); None: default
     credentials: BusCredentials | None = None  # None: an unauthenticated peer (loopback only)
+    fleet: Path | None = None  # fleet file: fly this id's real drone through its driver
 
 
 class WorldClockFollower:
@@ -195,11 +196,24 @@ class AgentProcess:
 
                 rng = np.random.default_rng(np.random.SeedSequence([o.seed, 0x10557, o.drone_id]))
                 bus = FaultyPublisher(bus, loss, latency_s, jitter_s, rng)
-            driver = ZenohDriver(session, o.swarm, o.drone_id)
-            # the world's detections (geometric camera), else the agent's detector on its frames
-            driver.detections.fallback = FrameDetectorSource(
-                driver, MarkerDetector.for_arena(arena)
-            )
+            pad_index: int | None = None
+            if o.fleet is not None:  # a real drone: its platform's driver, its own calibration
+                from imavctl.runtime.fleet_agent import open_fleet_link
+
+                clock = self.clock
+                link = open_fleet_link(
+                    o.fleet, o.drone_id, arena, lambda: clock.now(time.monotonic()) or 0.0
+                )
+                driver: Any = link.driver
+                observation_source: Any = link.source
+                pad_index = link.entry.pad_index
+            else:
+                driver = ZenohDriver(session, o.swarm, o.drone_id)
+                # the world's detections (geometric camera), else the agent's detector on frames
+                driver.detections.fallback = FrameDetectorSource(
+                    driver, MarkerDetector.for_arena(arena)
+                )
+                observation_source = driver.detections
             from imavctl.agent.controller_profile import load_controller_profile
 
             profile = load_controller_profile(o.controller) if o.controller is not None else None
@@ -211,7 +225,8 @@ class AgentProcess:
                 bus,
                 AgentConfig(use_localization=o.use_localization),
                 controller_profile=profile,
-                observation_source=driver.detections,
+                observation_source=observation_source,
+                pad_index=pad_index,
             )
             subs = [
                 subscribe_decoded(

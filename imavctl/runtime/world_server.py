@@ -343,24 +343,7 @@ class WorldServer:
         self.metrics.add_odometry(i, math.dist([float(v) for v in pose[:3]], truth[i, :3]))
 
     def _record_extras(self, drone_id: int, t_s: float, extras: dict) -> None:
-        try:
-            if isinstance(extras.get("odometry"), list):
-                self.recorder.pose(drone_id, "odometry", t_s, extras["odometry"][:6])
-            ref = extras.get("reference")
-            if isinstance(ref, list) and len(ref) == 4:
-                self.recorder.pose(drone_id, "reference", t_s, (*ref, 0.0, 0.0))
-            if isinstance(extras.get("tracking"), dict):
-                self.recorder.tracking(drone_id, t_s, extras["tracking"])
-            trajectory = extras.get("trajectory")
-            if isinstance(trajectory, dict):
-                self.recorder.trajectory(
-                    drone_id,
-                    t_s,
-                    trajectory.get("waypoints") or [],
-                    str(trajectory.get("status", "planned")),
-                )
-        except (TypeError, ValueError, IndexError) as exc:  # a bad record must not stop the world
-            self.rejects.reject(f"drone {drone_id} status", f"unrecordable status extras: {exc}")
+        record_status_extras(self.recorder, self.rejects, drone_id, t_s, extras)
 
     def _record(self, now: float) -> None:
         with self._lock:
@@ -455,6 +438,31 @@ class WorldServer:
         for entity in self._subs + self._nav_pubs + self._cam_pubs + [self._clock_pub]:
             with contextlib.suppress(Exception):
                 entity.undeclare()
+
+
+def record_status_extras(
+    recorder: Any, rejects: RejectCounter, drone_id: int, t_s: float, extras: dict
+) -> None:
+    """Log what an agent's status carries beyond its shared pose (odometry, reference, tracking,
+    trajectory), as sim records it; a malformed field is counted in ``rejects``, never raised."""
+    try:
+        if isinstance(extras.get("odometry"), list):
+            recorder.pose(drone_id, "odometry", t_s, extras["odometry"][:6])
+        ref = extras.get("reference")
+        if isinstance(ref, list) and len(ref) == 4:
+            recorder.pose(drone_id, "reference", t_s, (*ref, 0.0, 0.0))
+        if isinstance(extras.get("tracking"), dict):
+            recorder.tracking(drone_id, t_s, extras["tracking"])
+        trajectory = extras.get("trajectory")
+        if isinstance(trajectory, dict):
+            recorder.trajectory(
+                drone_id,
+                t_s,
+                trajectory.get("waypoints") or [],
+                str(trajectory.get("status", "planned")),
+            )
+    except (TypeError, ValueError, IndexError) as exc:  # a bad record must not stop the world
+        rejects.reject(f"drone {drone_id} status", f"unrecordable status extras: {exc}")
 
 
 def _parent_alive(parent_pid: int | None) -> bool:

@@ -1,0 +1,299 @@
+"""The fleet's counterpart of the World process in ``imavctl run --fleet``: clock, log, report.
+
+With real (or emulated) drones there is no simulator: each agent talks to its drone through the
+platform's driver. What the World did besides physics still has to be done by someone, and this
+process does it, with the world's identity on the run's bus:
+
+- **the clock** (``imav/<swarm>/world/clock``, 5 Hz): the mission time every agent follows, started
+  by the launcher's ``start`` and ended by ``stop`` (as the World's);
+- **the run log** (``run.mcap``, RunRecorder): what the agents know, from their statuses (status,
+  events, odometry, reference, tracking, trajectories) and shared poses (``localization``); there
+  is no ``truth`` channel;
+- **the report**: per drone its platform, address and pad, tracking errors (the agent's estimate
+  against its reference, as in sim), final battery and flight mode from its last status; every
+  figure that needs the ground truth (localization and odometry errors, obstacle clearance,
+  collisions, separation) is ``null``, not estimated.
+
+The drones' own failsafes replace the World's watchdog: each platform's firmware hovers and lands
+without its ground station (``imavctl.platform.registry``, ``PlatformInfo.failsafe``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+import signal
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from imavctl.analysis.metrics import SwarmMetrics
+from imavctl.comms import codec
+from imavctl.comms.codec import WorldClock, WorldControl, WorldReportMessage
+from imavctl.comms.security import credentials_from_env
+from imavctl.comms.zenoh_bus import (
+    RejectCounter,
+    check_swarm,
+    drone_of_key,
+    key,
+    open_client,
+    open_session,
+    subscribe_decoded,
+)
+from imavctl.messages import PoseShare
+from imavctl.platform.fleet import Fleet, load_fleet
+from imavctl.runtime.world_server import record_status_extras
+
+log = logging.getLogger("imavctl.fleet")
+
+CLOCK_HZ = 5.0
+RECORD_HZ = 10.0
+TRUTH_ONLY_KEYS = (
+    "localization_rms_m",
+    "localization_max_m",
+    "localization_yaw_rms_deg",
+    "localization_samples",
+    "odometry_rms_m",
+    "min_obstacle_clearance_m",
+    "obstacle_collisions",
+    "flight_time_s",
+    "collisions",
+)
+"""per_drone keys that only the ground truth gives: null in a fleet run."""
+
+
+class FleetServer:
+    """Clock, recorder and report of a fleet run over one Zenoh ``session`` (see module doc)."""
+
+    def __init__(self, session: Any, swarm: str, arena: Any, fleet: Fleet, recorder: Any = None):
+        self.session = session
+        self.swarm = check_swarm(swarm)
+        self.arena = arena
+        self.fleet = fleet
+        self.n = len(fleet.drones)
+        self.recorder = recorder
+        self.metrics = SwarmMetrics(arena, self.n)
+        self.rejects = RejectCounter("fleet")
+        self._lock = threading.Lock()
+        self._inbox: deque[tuple[str, int, Any]] = deque()
+        self.latest_pose: list[PoseShare | None] = [None] * self.n
+        self._recorded_seq = [-1] * self.n
+        self.last_status: list[dict | None] = [None] * self.n
+        self.poses_heard = [0] * self.n
+        self.running = False
+        self.stopping = False
+        self.t0_mono: float | None = None
+        self._next_clock_mono = 0.0
+        self._next_record_mono = 0.0
+        self._clock_pub = session.declare_publisher(key(swarm, "world", "clock"))
+        self._subs = [
+            subscribe_decoded(
+                session, key(swarm, "*", "pose"), "pose", self._on_pose, self.rejects
+            ),
+            subscribe_decoded(
+                session, key(swarm, "*", "status"), "status", self._on_status, self.rejects
+            ),
+            subscribe_decoded(
+                session, key(swarm, "world", "control"), "control", self._on_control, self.rejects
+            ),
+        ]
+
+    # ---- inputs (Zenoh threads: only queue) ------------------------------------------------
+    def _drone(self, key_expr: str, claimed: int | None = None) -> int:
+        drone = drone_of_key(key_expr)
+        if drone is None or not 1 <= drone <= self.n or (claimed is not None and claimed != drone):
+            raise codec.MessageError(f"message on {key_expr} is not of a drone of this fleet")
+        return drone
+
+    def _on_pose(self, key_expr: str, message: PoseShare) -> None:
+        drone = self._drone(key_expr, message.drone_id)
+        with self._lock:
+            self.latest_pose[drone - 1] = message
+            self.poses_heard[drone - 1] += 1
+
+    def _on_status(self, key_expr: str, message: codec.AgentStatusMessage) -> None:
+        drone = self._drone(key_expr, message.status.get("drone_id"))
+        with self._lock:
+            self._inbox.append(("status", drone - 1, message))
+
+    def _on_control(self, _key: str, message: WorldControl) -> None:
+        with self._lock:
+            self._inbox.append(("control", -1, message))
+
+    # ---- the loop -------------------------------------------------------------------------
+    def time_s(self, mono_s: float) -> float:
+        return 0.0 if self.t0_mono is None else mono_s - self.t0_mono
+
+    def poll(self, mono_s: float) -> None:
+        """Handle what arrived, publish the clock and record what is due."""
+        with self._lock:
+            items = list(self._inbox)
+            self._inbox.clear()
+        now = self.time_s(mono_s)
+        for kind, i, message in items:
+            if kind == "control":
+                if message.command == "start" and not self.running:
+                    self.running = True
+                    self.t0_mono = mono_s
+                    log.info("fleet clock started")
+                elif message.command == "stop":
+                    self.stopping = True
+            else:
+                self._status(i, now, dict(message.status))
+        if mono_s >= self._next_clock_mono:
+            self._next_clock_mono = mono_s + 1.0 / CLOCK_HZ
+            self.publish_clock(mono_s)
+        if self.recorder is not None and self.running and mono_s >= self._next_record_mono:
+            self._next_record_mono = mono_s + 1.0 / RECORD_HZ
+            self._record_poses()
+
+    def _status(self, i: int, now: float, status: dict) -> None:
+        extras = status.pop("record", None) or {}
+        events = status.pop("events", None) or []
+        self.last_status[i] = status
+        if isinstance(extras.get("tracking"), dict):
+            self.metrics.add_tracking(i, extras["tracking"])
+        if self.recorder is None:
+            return
+        t_s = status.get("time_s")
+        t_s = float(t_s) if isinstance(t_s, (int, float)) else now
+        self.recorder.status(i + 1, now, status)
+        record_status_extras(self.recorder, self.rejects, i + 1, t_s, extras)
+        for event in events:
+            with contextlib.suppress(TypeError, ValueError):
+                self.recorder.event(i + 1, float(event[0]), str(event[1]))
+
+    def _record_poses(self) -> None:
+        with self._lock:
+            poses = list(self.latest_pose)
+        for i, p in enumerate(poses):
+            if p is None or p.seq == self._recorded_seq[i]:
+                continue
+            self._recorded_seq[i] = p.seq
+            self.recorder.pose(i + 1, "localization", p.stamp_s, (p.x, p.y, p.z, p.yaw_rad, 0, 0))
+
+    def publish_clock(self, mono_s: float) -> None:
+        clock = WorldClock(
+            self.time_s(mono_s) if self.running else 0.0, self.running, self.stopping, self.n
+        )
+        self._clock_pub.put(codec.encode(clock))
+
+    def report(self, mono_s: float) -> dict:
+        """The world-report part of report.json: what the agents know; truth-only keys null."""
+        per_drone = []
+        for i, drone in enumerate(sorted(self.fleet.drones, key=lambda d: d.id)):
+            entry: dict[str, Any] = dict(self.metrics.per_drone(i))
+            entry.update(dict.fromkeys(TRUTH_ONLY_KEYS))
+            status = self.last_status[i] or {}
+            battery = status.get("battery_pct")
+            entry.update(
+                {
+                    "id": drone.id,
+                    "platform": drone.platform,
+                    "address": drone.address,
+                    "pad": drone.pad,
+                    "battery_final_pct": battery if isinstance(battery, (int, float)) else None,
+                    "final_flight_mode": status.get("flight_mode"),
+                    "pose_messages_heard_by_world": self.poses_heard[i],
+                }
+            )
+            per_drone.append(entry)
+        return {
+            "sim_time_s": self.time_s(mono_s),
+            "collisions": None,
+            "drone_drone_collisions": None,
+            "collision_events": [],
+            "min_separation_m": None,
+            "ground_truth": False,
+            "platforms": self.fleet.platforms,
+            "messages_rejected": self.rejects.count,
+            "recorded": self.recorder is not None,
+            "per_drone": per_drone,
+        }
+
+    def publish_report(self, mono_s: float) -> None:
+        pub = self.session.declare_publisher(key(self.swarm, "world", "report"))
+        pub.put(codec.encode(WorldReportMessage(self.report(mono_s))))
+
+    def close(self) -> None:
+        for entity in [*self._subs, self._clock_pub]:
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+
+
+def serve(args: argparse.Namespace) -> int:
+    """Run until ``stop`` (or SIGTERM/SIGINT, or the launcher's exit)."""
+    from imavctl.dsl.compiler import load_mission
+
+    graph, arena = load_mission(Path(args.mission), Path(args.arena) if args.arena else None)
+    fleet = load_fleet(Path(args.fleet), arena_pads=len(arena.pads))
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    recorder = None
+    if args.record:
+        from imavctl.record.recorder import RunRecorder
+
+        text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
+        meta = {"drones": len(fleet.drones), "mission": graph.mission, "runtime": "run"}
+        meta["platforms"] = ",".join(fleet.platforms)
+        recorder = RunRecorder(args.record, arena, text, meta)
+    credentials = credentials_from_env()
+    if credentials is not None:  # started by `imavctl run --fleet`: a client of the run's bus
+        opened = open_client(args.connect, credentials)
+    else:  # by hand, for tests: an unauthenticated peer, loopback only
+        opened = open_session(connect=args.connect, listen=args.listen or ["tcp/127.0.0.1:0"])
+    with opened as session:
+        server = FleetServer(session, args.swarm, arena, fleet, recorder)
+        try:
+            while not stop.is_set() and not server.stopping:
+                if args.parent_pid is not None and os.getppid() != args.parent_pid:
+                    log.warning("launcher is gone: stopping")
+                    break
+                server.poll(time.monotonic())
+                time.sleep(0.01)
+            server.stopping = True
+            server.poll(time.monotonic())
+            for _ in range(3):  # tell the agents, then report (repeated: no acks)
+                server.publish_clock(time.monotonic())
+                server.publish_report(time.monotonic())
+                time.sleep(0.1)
+        finally:
+            server.close()
+            if recorder is not None:
+                recorder.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m imavctl.runtime.fleet_server",
+        description="Clock, run log and report of `imavctl run --fleet` (started by it).",
+    )
+    parser.add_argument("--mission", required=True)
+    parser.add_argument("--arena", default=None)
+    parser.add_argument("--fleet", required=True)
+    parser.add_argument("--swarm", default="swarm")
+    parser.add_argument("--listen", action="append", default=[])
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
+    parser.add_argument("--parent-pid", type=int, default=None)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=os.environ.get("IMAVCTL_LOG", "WARNING"), format="fleet: %(levelname)s %(message)s"
+    )
+    from imavctl.errors import ImavError
+
+    try:
+        return serve(args)
+    except ImavError as error:
+        print(error, flush=True)
+        return error.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,146 @@
+"""End to end: `imavctl emulate` + `imavctl run --fleet` fly examples/short.imav with two emulated
+drones through the real drivers, their video decoding and the ArUco detector.
+
+The emulators listen on the example fleets' own loopback addresses (127.0.0.2-3 for the AR Drones,
+127.0.0.4-5 for the Tellos: the two tests may run at once); every driver socket is OS-chosen. The
+deadlines only catch hangs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+HANG_S = 900.0
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def _start_emulators(fleet: Path, log: Path) -> subprocess.Popen:
+    """`imavctl emulate` until it says every drone listens (or it exits: the test fails)."""
+    out = open(log, "wb")  # noqa: SIM115 - closed with the process below
+    process = subprocess.Popen(
+        [sys.executable, "-m", "imavctl.cli.main", "emulate", "--fleet", str(fleet)],
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        env=_env(),
+        start_new_session=True,
+    )
+    out.close()
+    deadline = time.monotonic() + HANG_S
+    while "emulated drone(s) running" not in log.read_text(errors="replace"):
+        if process.poll() is not None:
+            pytest.fail(f"imavctl emulate exited ({process.returncode}): {log.read_text()}")
+        if time.monotonic() > deadline:
+            process.kill()
+            pytest.fail("hang: the emulators did not start")
+        time.sleep(0.1)
+    return process
+
+
+def _stop(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGINT)
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(timeout=10)
+
+
+@pytest.mark.slow
+@pytest.mark.process
+@pytest.mark.parametrize(
+    ("fleet_name", "platform"),
+    [("fleet-emulated-tello.toml", "tello"), ("fleet-emulated-ardrone.toml", "ardrone2")],
+)
+def test_emulated_fleet_flies_the_short_mission(tmp_path: Path, fleet_name: str, platform: str):
+    fleet = ROOT / "examples" / fleet_name
+    emulators = _start_emulators(fleet, tmp_path / "emulate.log")
+    out = tmp_path / "run"
+    try:
+        run = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "imavctl.cli.main",
+                "run",
+                str(ROOT / "examples" / "short.imav"),
+                "--fleet",
+                str(fleet),
+                "--yes",
+                "--no-tui",
+                "--json",
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            env=_env(),
+            timeout=HANG_S,
+        )
+    finally:
+        _stop(emulators)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "pre-flight" in run.stderr and "NOT READY" not in run.stderr
+    report = json.loads(run.stdout)
+    assert report == json.loads((out / "report.json").read_text())
+    assert report["fleet"] == str(fleet) and report["camera"] == "fleet"
+    assert [d["platform"] for d in report["per_drone"]] == [platform, platform]
+    assert all(d["mission_completed"] for d in report["per_drone"]), report["per_drone"]
+    assert report["all_missions_completed"] and report["stop_reason"] == "all landed"
+    # no ground truth: its metrics are null, not invented; what the agents know is there
+    assert report["collisions"] is None and report["min_separation_m"] is None
+    for drone in report["per_drone"]:
+        assert drone["localization_rms_m"] is None and drone["odometry_rms_m"] is None
+        assert drone["tracking_samples"] > 0 and drone["rms_cross_track_m"] is not None
+        assert drone["neighbour_poses_received"] > 0
+    assert "collisions not observable" in report["verdict"]
+    assert (out / "run.mcap").stat().st_size > 0
+
+
+@pytest.mark.process
+def test_failed_preflight_arms_nothing(tmp_path: Path):
+    """No drone answers at the fleet's address: the checklist says so and run exits 1."""
+    text = (ROOT / "examples" / "fleet-emulated-ardrone.toml").read_text()
+    text = text.replace("127.0.0.2", "127.0.0.9").replace("127.0.0.3", "127.0.0.10")
+    text = text.replace('"cameras/', f'"{ROOT / "examples" / "cameras"}/')
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text(text)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "imavctl.cli.main",
+            "run",
+            str(ROOT / "examples" / "short.imav"),
+            "--fleet",
+            str(fleet),
+            "--yes",
+            "--no-tui",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=HANG_S,
+    )
+    assert run.returncode == 1
+    output = run.stdout + run.stderr
+    assert "[FAIL] link: down after" in output
+    assert "pre-flight failed for drone(s) [1, 2]: nothing armed" in output
+    assert not (tmp_path / "run" / "report.json").exists()
