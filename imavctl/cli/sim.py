@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -93,6 +94,18 @@ def sim(
         False, "--report", help="Also write plots and report.md (imavctl report)."
     ),
     json_out: bool = typer.Option(False, "--json", help="Print report.json on stdout."),
+    live: bool = typer.Option(
+        False,
+        "--live",
+        help="Serve the run live to Foxglove (ws://127.0.0.1:8765) at real time (see --speed).",
+    ),
+    speed: float = typer.Option(
+        1.0, "--speed", min=0.01, help="With --live: simulated seconds per wall second."
+    ),
+    live_host: str = typer.Option("127.0.0.1", "--live-host", help="With --live: interface."),
+    live_port: int = typer.Option(
+        8765, "--live-port", min=0, max=65535, help="With --live: port (0: any free one)."
+    ),
 ) -> None:
     """Fly a mission in the simulator with the real agent code, faster than real time."""
     _sim(
@@ -110,6 +123,7 @@ def sim(
         record,
         report,
         json_out,
+        live_at=(live_host, live_port, speed) if live else None,
     )
 
 
@@ -129,6 +143,7 @@ def _sim(
     record,
     report,
     json_out,
+    live_at=None,
 ):
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.bundled import resolve_mission_path
@@ -142,6 +157,11 @@ def _sim(
         raise UsageError(
             "--report needs the run log: --no-record and --report conflict",
             hint="drop --no-record (the report's plots are drawn from run.mcap)",
+        )
+    if live_at is not None and not record:
+        raise UsageError(
+            "--live serves what is recorded: --no-record and --live conflict",
+            hint="drop --no-record",
         )
     check_run_dir(out)
     mission = resolve_mission_path(mission)  # a bundled mission by name too
@@ -169,6 +189,14 @@ def _sim(
         record_path=run_dir / "run.mcap" if record else None,
         mission_text=mission.read_text(encoding="utf-8", errors="replace"),
     )
+    live_sink = None
+    if live_at is not None:
+        from imavctl.record.live import FoxgloveSink
+
+        live_sink = FoxgloveSink(live_at[0], live_at[1])
+        options.live_sinks, options.pace_speed = (live_sink,), live_at[2]
+        # one plain line on stderr (scripts read the port when --live-port 0)
+        print(f"foxglove: {live_sink.url} (speed {live_at[2]:g})", file=sys.stderr, flush=True)
     from imavctl.jit import prepare_kernels
 
     prepare_kernels(
@@ -194,6 +222,8 @@ def _sim(
             result = run_simulation(graph, arena_model, options, progress)
         finally:
             signal.signal(signal.SIGTERM, previous)
+            if live_sink is not None:
+                live_sink.close()
     result.report["run_dir"] = str(run_dir)
     add_verdict(result.report)
     (run_dir / "report.json").write_text(

@@ -31,7 +31,7 @@ import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from mcap.writer import CompressionType, Writer
 
@@ -434,6 +434,16 @@ def arena_scene(arena: Arena) -> dict:
 # --- the recorder -------------------------------------------------------------------------------
 
 
+class MessageSink(Protocol):
+    """Where the recorder also sends what it writes (a live viewer): same channels, same bytes."""
+
+    def add_channel(self, channel_id: int, topic: str, schema: dict) -> None:
+        """A new channel (its JSON schema, whose ``title`` is the schema name)."""
+
+    def add_message(self, channel_id: int, log_time_ns: int, payload: bytes) -> None:
+        """One JSON message on a channel announced before."""
+
+
 class RunRecorder:
     """Writes one run to ``path`` (an .mcap file). Use as a context manager; ``close`` is idempotent.
 
@@ -452,8 +462,10 @@ class RunRecorder:
         compression: str = "zstd",
         flush_every: int = 5000,
         sync_every_s: float = 1.0,
+        sinks: Sequence[MessageSink] = (),
     ) -> None:
         self.path = Path(path)
+        self._sinks = tuple(sinks)  # live copies of every channel and message (record/live.py)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")  # noqa: SIM115 - open for the recorder's lifetime
@@ -525,9 +537,15 @@ class RunRecorder:
             self._channels[key] = channel_id
             self._sequence[channel_id] = 0
             self._last_ns[channel_id] = 0
+            for sink in self._sinks:
+                sink.add_channel(channel_id, topic, schema)
         return channel_id
 
     def _write(self, channel_id: int, log_time_ns: int, data: bytes | tuple) -> None:
+        if self._sinks:  # live: serialized now, not at the next flush
+            payload = _pose_bytes(log_time_ns, *data) if isinstance(data, tuple) else data
+            for sink in self._sinks:
+                sink.add_message(channel_id, log_time_ns, payload)
         self._pending.append((channel_id, log_time_ns, data))
         if len(self._pending) >= self._flush_every or time.monotonic() >= self._next_sync_mono:
             self.sync()
@@ -582,15 +600,9 @@ class RunRecorder:
             self.stamps_clamped += 1
         self._last_ns[channel_id] = ns
         # Buffered raw (serialized at flush): the hot-loop cost is a tuple and a list append.
-        self._pending.append(
-            (
-                channel_id,
-                ns,
-                (float(x), float(y), float(z), float(yaw), float(pitch), float(roll)),
-            )
+        self._write(
+            channel_id, ns, (float(x), float(y), float(z), float(yaw), float(pitch), float(roll))
         )
-        if len(self._pending) >= self._flush_every or time.monotonic() >= self._next_sync_mono:
-            self.sync()
 
     def trajectory(
         self,

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,6 +62,10 @@ class SimOptions:
     record_path: Path | None = None
     record_hz: float = 10.0  # also the rate of the tracking samples (scored and recorded)
     mission_text: str | None = None
+    # Live viewing (sim --live): the recorder's live sinks (record/live.py), and the pace: None as
+    # fast as possible, else simulated seconds per wall second (1.0: real time)
+    live_sinks: tuple[Any, ...] = ()
+    pace_speed: float | None = None
     # Step the physics of the ticks where nothing else happens in one call (same results; False:
     # one call a tick, the plain loop, kept to test that equivalence).
     batch_ticks: bool = True
@@ -227,6 +232,10 @@ def run_simulation(
                 tracking = _sample_tracking(metrics, agents, now, silenced, launch_s, phases)
                 if recorder is not None:
                     _record(recorder, world, agents, now, record_state, tracking)
+                if options.pace_speed is not None:  # a person watches: wait for the wall clock
+                    ahead_s = now / options.pace_speed - (time.perf_counter() - wall_start)
+                    if ahead_s > 0:
+                        time.sleep(ahead_s)
             if progress is not None and tick % progress_every == 0:
                 progress(now, _mission_progress(agents, world, silenced))
             if _all_done(agents, world, silenced):
@@ -375,6 +384,7 @@ def _open_recorder(options: SimOptions, arena: Arena, graph: TaskGraph):
             "mission": graph.mission,
             "version": __version__,
         },
+        sinks=options.live_sinks,
     )
     return recorder.__enter__()
 
