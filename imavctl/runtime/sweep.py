@@ -19,6 +19,7 @@ import hashlib
 import itertools
 import json
 import os
+import re
 import tempfile
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -192,9 +193,9 @@ def run_task(task: SweepTask) -> dict:
 
 
 def _error_text(exc: BaseException) -> str:
-    text = str(exc) or type(exc).__name__
-    hint = getattr(exc, "hint", None)
-    return f"{type(exc).__name__}: {text}" + (f" ({hint})" if hint else "")
+    """One line; the run's temporary directory left out (the same text on every worker)."""
+    text = (str(exc) or type(exc).__name__).replace("\n  help: ", "; help: ").replace("\n", " ")
+    return f"{type(exc).__name__}: " + re.sub(r"\S*imavctl-sweep-[^/\s]+/", "", text)
 
 
 def _simulate(task: SweepTask) -> dict:
