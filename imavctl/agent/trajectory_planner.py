@@ -27,7 +27,9 @@ Rules (the paper's, with the original code's numbers):
   other drone (a side pocket, or out of the corridor), holds there until the other drone has
   reached its goal (or ``YIELD_HOLD_S``), then resumes its own goal. In every cycle of the
   wait-for relation its lowest-priority member blocks a higher-priority waiting one, so every
-  cycle breaks; chains end at a drone that is not waiting and will move. Without a conflict
+  cycle breaks; chains end at a drone that is not waiting and will move. A drone that has waited
+  longer than ``WAIT_BOUND_S`` in a row yields to any nearby waiting drone of higher priority
+  (gridlocks of "no path" where no single drone covers another's path). Without a conflict
   nothing changes (the paper's behaviour);
 The a-priori map is the arena's known poles and known windows; an Obstacles message, when given,
 replaces it (it lists known + mapped poles and the wall pieces as currently known).
@@ -60,6 +62,7 @@ from imavctl.planning.search import PlanResult, clamp_drones, plan_path
 XY = tuple[float, float]
 
 YIELD_HOLD_S = 30.0  # a yielding drone resumes its own goal after this long (s) at the latest
+WAIT_BOUND_S = 20.0  # after this long waiting in a row, any nearby waiting drone of higher priority
 YIELD_MARGIN_M = 0.3  # a yield point is this much beyond the keep-out of the goal and segment
 
 
@@ -182,6 +185,7 @@ class TrajectoryPlanner:
         self.yields = 0  # times this drone gave way to a waiting drone of higher priority
         self._yield: tuple[XY, int, XY, float] | None = None  # (point, to drone, its goal, since)
         self._mission_goal: messages.Point3 | None = None
+        self._waiting_since_s: float | None = None  # start of the current wait (s)
         self._free_paths: dict[tuple, np.ndarray] = {}  # other drones' drone-free paths (cache)
 
     def reset(self) -> None:
@@ -381,7 +385,11 @@ class TrajectoryPlanner:
                 return goal
             return (point[0], point[1], float(goal[2]))
         if self.last_status not in ("waiting", "no_path"):
+            self._waiting_since_s = None
             return goal
+        if self._waiting_since_s is None:
+            self._waiting_since_s = now_s
+        overdue = now_s - self._waiting_since_s > WAIT_BOUND_S
         r = self.config.neighbour_radius_m
         for q in sorted(neighbours, key=lambda n: n.drone_id):
             if q.drone_id >= self.drone_id or not q.waiting:
@@ -389,12 +397,13 @@ class TrajectoryPlanner:
             if math.hypot(q.x - xy[0], q.y - xy[1]) >= r:
                 continue
             path = self.free_path(q)
-            if not self._blocked_by_me(xy, q, path):
+            if not (overdue or self._blocked_by_me(xy, q, path)):
                 continue
             spot = self.yield_point(xy, q, path, neighbours)
             if spot is None:
                 continue
             self._yield = (spot, q.drone_id, (q.goal_x, q.goal_y), now_s)
+            self._waiting_since_s = None
             self.yields += 1
             return (spot[0], spot[1], float(goal[2]))
         return goal
