@@ -1,9 +1,9 @@
 """The swarm property on a few generated cases (the larger run: tests/swarm_property.py).
 
 Seeds of the larger run's numbering (``--first-seed 1000``): each draws its arena kind and its
-drone count (2-7). Seed 1002 (a mixed arena, 6 drones) still ends with drones waiting until the
-cap and two drones 0.11 m apart in this planner-level harness: a known open failure, kept here
-as a strict xfail so that a fix shows."""
+drone count (2-7). Seed 1002 (a mixed arena, 6 drones) completes since the wait bound (211 s,
+longest wait 35 s) but two drones come 0.11 m apart in this planner-level harness (not yet
+explained): a known open failure, kept as a strict xfail so that a fix shows."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ def test_generated_swarm_completes_without_collision_or_endless_wait(seed):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known open: mixed arena, 6 drones, waits until the cap")
+@pytest.mark.xfail(strict=True, reason="known open: mixed arena, 6 drones, 0.11 m separation")
 def test_generated_swarm_known_failure():
     r = run_case(1002)
     assert r.problems == [], r
