@@ -56,12 +56,16 @@ from imavctl.comms.zenoh_bus import (
 from imavctl.errors import ImavError, UsageError
 from imavctl.runtime.realtime import WorldClockFollower
 
-READY_TIMEOUT_S = 60.0  # agents import numpy/opencv/casadi and build the roadmap: slow on 2 cores
+# Start-up deadlines only catch hangs: the world and the agents say they are ready (the world's
+# first clock, each agent's first status) once their imports and kernels are loaded, which on a
+# loaded machine after a kernel change (a cold numba compile) can take minutes.
+READY_TIMEOUT_S = 600.0
+START_TIMEOUT_S = 120.0  # the world is up and polls its control key: only a hang takes this long
 STOP_TIMEOUT_S = 5.0
 TERMINATE_GRACE_S = 5.0
 LAND_ALL_TIMEOUT_S = 30.0
 EXIT_DEADLINE_S = 15.0  # after their summaries, children exit on their own; this only catches hangs
-WORLD_LISTEN_TIMEOUT_S = 30.0
+WORLD_LISTEN_TIMEOUT_S = 120.0  # the bus imports only zenoh: this only catches a hang
 
 
 @dataclass
@@ -217,6 +221,11 @@ class SwarmLauncher:
         bus_argv += ["--swarm", o.swarm, "--drones", str(o.drones), "--ready-file", str(ready_file)]
         bus = self._spawn("bus", None, [*bus_argv, "--parent-pid", parent], creds.path(BUS_USER))
         self._wait_bus_listening(bus, ready_file)
+        from imavctl.jit import warm_up
+
+        # compile (or load) every kernel once here: the world and N agents then load them from
+        # the cache instead of all compiling the same kernels at once (minutes on a loaded machine)
+        warm_up()
         world_argv = [
             py,
             "-m",
@@ -415,7 +424,8 @@ class SwarmLauncher:
                 )
 
     def wait_ready(self, timeout_s: float = READY_TIMEOUT_S, tick: Any = None) -> None:
-        """Until every agent (local and external) has sent a status."""
+        """Until the world has sent its clock and every agent (local and external) a status: each
+        sends them only once its kernels are loaded. The deadline only catches a hang."""
         end = time.monotonic() + timeout_s
         want = set(range(1, self.options.drones + 1))
         while time.monotonic() < end:
@@ -428,18 +438,25 @@ class SwarmLauncher:
                     )
             with self._lock:
                 have = set(self.statuses)
-            if want <= have:
+            if want <= have and self.clock is not None:
                 return
             if tick is not None:
                 tick()
             time.sleep(0.05)
+        if self.clock is None:
+            world = next(c for c in self.children if c.name == "world")
+            raise ImavError(
+                f"the world did not come up within {timeout_s:.0f} s (no clock heard)",
+                hint=self._log_hint(world),
+            )
         missing = sorted(want - set(self.statuses))
         raise ImavError(
             f"agents {missing} did not report within {timeout_s:.0f} s",
             hint=f"external agents must connect to {self.connect_endpoint} with --swarm {self.options.swarm}",
         )
 
-    def start_clock(self, timeout_s: float = 10.0) -> None:
+    def start_clock(self, timeout_s: float = START_TIMEOUT_S) -> None:
+        """Send ``start`` until the world's clock runs (call after ``wait_ready``)."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             self._control_pub.put(codec.encode_seq(WorldControl("start")))
@@ -450,7 +467,11 @@ class SwarmLauncher:
                 self.wall_start = time.perf_counter()
                 return
             self.check_children()
-        raise ImavError("the world did not start its clock")
+        world = next(c for c in self.children if c.name == "world")
+        raise ImavError(
+            f"the world did not start its clock within {timeout_s:.0f} s of the start command",
+            hint=self._log_hint(world),
+        )
 
     def operator(self, target: int | None, command: str) -> None:
         """land | emergency to one drone (1-based) or to all (target None)."""

@@ -179,6 +179,11 @@ class AgentProcess:
         )  # the launcher checked the drone numbers against the run
         self.silent_from_s = silent_from_s(faults, o.drone_id)
         loss, latency_s, jitter_s = agent_link_quality(faults, o.drone_id)
+        from imavctl.jit import warm_up
+
+        # kernels loaded before the first status (the launcher's sign that this agent is ready),
+        # not inside the first steps after the start, where a load or compile would stall it
+        warm_up()
         if o.credentials is not None:
             opened = open_client(o.connect, o.credentials)
         else:

@@ -490,6 +490,11 @@ def serve(args: argparse.Namespace) -> int:
             text,
             {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"},
         )
+    from imavctl.jit import warm_up
+
+    # load every kernel before the first clock goes out (that clock tells the launcher the world
+    # is ready): a kernel loaded or compiled inside the first physics step would stall the world
+    warm_up()
     credentials = credentials_from_env()
     if credentials is not None:  # started by `imavctl run`: a client of the run's bus
         opened = open_client(args.connect, credentials)
