@@ -167,7 +167,7 @@ def test_run_with_faults_end_to_end(tmp_path: Path, root: Path):
         "--fault",
         "battery:1x3",
     ]
-    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=180)
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
     # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
     assert proc.returncode == 1, proc.stderr[-3000:]
     assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr
@@ -226,7 +226,7 @@ def test_run_with_the_camera_in_the_loop(tmp_path: Path, root: Path):
         "--camera",
         "render",
     ]
-    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=180)
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
     # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
     assert proc.returncode == 1, proc.stderr[-3000:]
     assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr
@@ -261,7 +261,7 @@ def test_run_flies_the_given_controller_profile_and_rejects_a_bad_one(tmp_path: 
         "--controller",
         str(good),
     ]
-    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
     # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
     assert proc.returncode == 1, proc.stderr[-3000:]
     assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr

@@ -129,10 +129,10 @@ def test_children_leave_when_the_launcher_is_killed(tmp_path: Path, root: Path):
     proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         end = time.monotonic() + 300.0  # only catches a hang: imports and kernels load slowly
-        while time.monotonic() < end and len(_children_of_launcher(proc.pid)) < 3:
+        while time.monotonic() < end and len(_children_of_launcher(proc.pid)) < 4:
             time.sleep(0.2)
         children = _children_of_launcher(proc.pid)
-        assert len(children) == 3, children  # the world and two agents
+        assert len(children) == 4, children  # the bus, the world and two agents
         time.sleep(1.0)
         proc.kill()  # SIGKILL: no atexit, no cleanup in the launcher
         proc.wait(timeout=60)

@@ -30,7 +30,7 @@ def test_three_agents_exchange_poses_and_leave_nothing_behind(tmp_path: Path, ro
         "--out",
         str(out),
     ]
-    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
     # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
     assert proc.returncode == 1, proc.stderr[-3000:]
     assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr
@@ -88,7 +88,7 @@ def test_plain_output_ends_with_table_1(tmp_path: Path, root: Path):
         str(tmp_path / "run"),
         "--no-record",
     ]
-    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=150)
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
     # cut short by --duration, no mission completes: the verdict fails the run (exit 1)
     assert proc.returncode == 1, proc.stderr[-3000:]
     assert "mission not completed (stopped by --duration" in proc.stdout + proc.stderr

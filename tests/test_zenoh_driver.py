@@ -14,6 +14,9 @@ from imavctl.runtime.zenoh_driver import ZenohDriver
 
 
 def test_driver_flies_a_drone_in_the_world_process(imav_arena):
+    from imavctl.jit import warm_up
+
+    warm_up()  # as the world process does before its first clock: no compile inside a step
     world_session, endpoint = open_listening_session()
     with (
         world_session,
@@ -37,11 +40,11 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
                     return
 
         # before the start: a clock that does not run, no navdata, link down
-        pump(5.0, lambda: clock.last_heard_mono is not None)
+        pump(60.0, lambda: clock.last_heard_mono is not None)  # deadlines here only catch hangs
         assert clock.last_heard_mono is not None and not clock.running and clock.n_drones == 2
         assert driver.navdata() is None and not driver.link_ok()
 
-        pump(3.0, lambda: (control.put(codec.encode(WorldControl("start"))), server.running)[1])
+        pump(60.0, lambda: (control.put(codec.encode(WorldControl("start"))), server.running)[1])
         assert server.running
         driver.send_mode(ModeCommand.TAKE_OFF)
         world_start_s = server.world.time_s
@@ -61,10 +64,11 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
         assert server.world.flight_mode(1) == FlightMode.LANDED  # drone 2 untouched
         # the world clock is mission time: the follower's estimate runs with it (bounded by the
         # clock's period and the world's largest catch-up step, whatever the machine's load)
+        pump(60.0, lambda: clock.running)
         assert clock.running
-        assert abs(clock.now(time.monotonic()) - server.world.time_s) < (
-            1.0 / CLOCK_HZ + MAX_CATCH_UP_S + 2.0
-        )
+        mono = time.monotonic()
+        server.poll(mono)  # the world's time brought up to mono, as the follower's estimate is
+        assert abs(clock.now(mono) - server.world.time_s) < (1.0 / CLOCK_HZ + MAX_CATCH_UP_S + 2.0)
         # the airborne drone's camera sends marker observations (geometric camera)
         cams: list = []
         pump(60.0, lambda: (cams.append(driver.detections.observe(0.0)), cams[-1] is not None)[1])
@@ -74,13 +78,14 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
         received = driver.navdata_received
         bad.put(b'{"t":"navdata","v":1,"d":{"time_s":-1}}')
         bad.put(codec.encode(WorldClock(1.0, True)))  # a valid message of the wrong type
-        pump(1.0, lambda: driver.rejected >= 2 and driver.navdata_received > received + 5)
+        # counted, not timed: the deadline only catches a hang (5 navdata are 1/6 s of world time)
+        pump(60.0, lambda: driver.rejected >= 2 and driver.navdata_received > received + 5)
         assert driver.rejected == 2
         assert driver.navdata_received > received + 5
 
         # commands are clamped to [-1, 1]; a NaN component goes out as 0 (counted)
         driver.send_command(DroneCommand(1.5, float("nan"), -0.25, -3.0))
-        pump(1.0, lambda: server.commands_heard[0] >= 2)
+        pump(60.0, lambda: server.commands_heard[0] >= 2)
         assert driver.invalid_commands == 1
         assert server.drivers[0].last_command == DroneCommand(1.0, 0.0, -0.25, -1.0)
 
