@@ -33,6 +33,7 @@ from imavctl.comms.security import (
     BusCredentials,
     RunCredentials,
     StreamGuard,
+    access_control,
     agent_user,
     load_credentials,
     require_auth_beyond_loopback,
@@ -528,3 +529,11 @@ def test_no_secret_on_command_lines_in_logs_or_the_report(attacked_run):
     assert [f.name for f in files] == ["agent3.credentials.json"]
     secret = load_credentials(files[0]).password
     assert secret not in text
+
+
+def test_the_operator_may_receive_navdata_but_never_publish_it():
+    # the launcher's live view shows each drone's own mode and altitude from its navdata
+    rules = {r["id"]: r for r in access_control("swarm", 2)["rules"]}
+    assert "imav/swarm/*/navdata" in rules["operator-receives"]["key_exprs"]
+    assert "imav/swarm/*/navdata" in rules["operator-subscribes"]["key_exprs"]
+    assert not any("navdata" in k for k in rules["operator-publishes"]["key_exprs"])

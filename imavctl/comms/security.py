@@ -12,7 +12,8 @@ not send is dropped inside the router before any other process sees it:
   pose, the world clock, its own and everyone's operator keys and its own drone's
   navdata/camera/frame;
 - ``operator`` publishes only ``*/operator`` and ``world/control`` and receives statuses,
-  summaries, the clock and the world's report;
+  summaries, every drone's navdata (the live view shows each drone's own flight mode and
+  altitude), the clock and the world's report;
 - ``world`` publishes only navdata, camera, frames, the clock and the report, and receives
   commands, modes, poses, statuses and ``world/control``; nobody else may publish its keys.
 
@@ -182,7 +183,13 @@ def access_control(swarm: str, n_drones: int) -> dict[str, Any]:
             [f"{s}/*/operator", f"{s}/world/control"],
         ),
     ]
-    operator_receives = [f"{s}/*/status", f"{s}/*/summary", f"{s}/world/clock", f"{s}/world/report"]
+    operator_receives = [
+        f"{s}/*/status",
+        f"{s}/*/summary",
+        f"{s}/*/navdata",
+        f"{s}/world/clock",
+        f"{s}/world/report",
+    ]
     rules += [
         _rule("operator-subscribes", "ingress", ["declare_subscriber"], operator_receives),
         _rule("operator-receives", "egress", ["put"], operator_receives),
