@@ -22,8 +22,20 @@ def _write(tmp_path: Path, text: str) -> Path:
     return path
 
 
+def _arena_files() -> list[Path]:
+    """Every arena file in the repository (examples/ also holds fleet and camera files)."""
+    examples = [
+        p
+        for p in (ROOT / "examples").rglob("*.toml")
+        if not p.name.startswith("fleet-") and "cameras" not in p.parts
+    ]
+    return [*(ROOT / "arenas").glob("*.toml"), *examples]
+
+
 def test_bundled_arenas_have_a_clean_layout():
-    for path in [*(ROOT / "arenas").glob("*.toml"), *(ROOT / "examples").rglob("*.toml")]:
+    files = _arena_files()
+    assert {p.name for p in files} >= {"imav2013.toml", "warehouse.toml", "lab_small.toml"}
+    for path in files:
         assert layout_problems(load_arena(path)) == [], path
 
 
