@@ -1,0 +1,312 @@
+"""Realism profiles of the simulator: what a real flight has that the identified model lacks.
+
+A ``RealismProfile`` switches on, one by one, the effects between the agent and the air it
+flies in: transport delays on every link (``delays``), indoor air (``air``: drafts, gusts, the
+downwash under a neighbour, ground effect), the battery's voltage sag and load-dependent drain
+(``battery``) and the camera model (``camera``). Two profiles are built in:
+
+- ``ideal``: every effect off. The simulator is then exactly what it was before the effects
+  existed (same seed, same numbers).
+- ``real`` (the default of ``imavctl sim``): every effect on with the figures below.
+
+Each figure cites its source in docs/reference.md as ``[ref §N.M]``; a figure no source gives
+is marked "our estimate" there and here. A TOML file can start from either profile and change
+any key (``base = "real"`` then e.g. ``[air.gusts] enabled = false``): see ``load_realism``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field
+
+from imavctl.config import FiniteFloat, StrictModel, parse_model, read_toml
+from imavctl.errors import ConfigError, SourceLocation
+
+Platform = Literal["ardrone2", "tello"]
+
+
+class DelayConfig(StrictModel):
+    """One-way transport delays (s) on each link of a drone, applied on the virtual clock.
+
+    What the agent receives stands for the world that long ago (stamped at its arrival, as a
+    real driver stamps it); what it sends acts that long later.
+    """
+
+    enabled: bool = True
+    command_uplink_s: FiniteFloat = Field(
+        0.075,
+        ge=0,
+        le=2.0,
+        description="[ref §8.4] AR Drone: command sent -> acted on (100 ms control delay of "
+        "[TUM] less the 25 ms navdata leg)",
+    )
+    navdata_s: FiniteFloat = Field(
+        0.025,
+        ge=0,
+        le=2.0,
+        description="[ref §8.4] AR Drone: measured -> received (half of [TUM]'s 25 ms navdata "
+        "ping plus its 20 ms allowance for ROS)",
+    )
+    video_s: FiniteFloat = Field(
+        0.100,
+        ge=0,
+        le=5.0,
+        description="[ref §8.4] AR Drone: capture + encode + WiFi + decode ([TUM]: video 75 ms "
+        "behind the navdata attitude, which is itself 25 ms late)",
+    )
+    pose_sharing_s: FiniteFloat = Field(
+        0.030,
+        ge=0,
+        le=2.0,
+        description="[ref §8.4] agent -> agent pose message over the ground network (our "
+        "estimate: one ROS hop between the ground computers)",
+    )
+
+
+PLATFORM_DELAYS: dict[str, DelayConfig] = {
+    "ardrone2": DelayConfig(),
+    # [ref §8.4] Tello: no published measurement; video at the low end of the users' reports
+    # [ref §8.2], command and state legs our estimate (one WiFi hop with the SDK's text protocol)
+    "tello": DelayConfig(
+        command_uplink_s=0.050, navdata_s=0.050, video_s=0.300, pose_sharing_s=0.030
+    ),
+}
+"""Delays per platform ([ref §8.4]); ``RealismProfile.platform`` picks one for ``real``."""
+
+
+class DraftConfig(StrictModel):
+    """Indoor drafts: a smooth random air velocity field of position and time (a sum of a few
+    travelling plane waves, phases and directions drawn from the sim seed)."""
+
+    enabled: bool = True
+    speed_std_mps: FiniteFloat = Field(
+        0.10,
+        ge=0,
+        le=3.0,
+        description="[ref §8.4] per horizontal axis; our estimate, inside the 0.15-0.2 m/s that "
+        "comfort standards treat as still indoor air",
+    )
+    vertical_fraction: FiniteFloat = Field(
+        0.3, ge=0, le=1.0, description="[ref §8.4] vertical std / horizontal std (our estimate)"
+    )
+    length_scale_m: FiniteFloat = Field(
+        6.0, gt=0, description="[ref §8.4] wavelength of the field (our estimate: hall-sized)"
+    )
+    time_scale_s: FiniteFloat = Field(
+        20.0, gt=0, description="[ref §8.4] period of the field's changes (our estimate)"
+    )
+    modes: int = Field(4, ge=1, le=16, description="plane waves per axis (bounded field)")
+
+
+class GustConfig(StrictModel):
+    """Gust events: the whole hall's air moves at once (a door, the ventilation), each gust a
+    1-cosine pulse in a random horizontal direction at Poisson-distributed times."""
+
+    enabled: bool = True
+    rate_per_min: FiniteFloat = Field(0.5, ge=0, le=60.0, description="[ref §8.4] our estimate")
+    peak_speed_mps: FiniteFloat = Field(
+        0.4, ge=0, le=5.0, description="[ref §8.4] our estimate (a door opening)"
+    )
+    duration_s: FiniteFloat = Field(4.0, gt=0, le=60.0, description="[ref §8.4] our estimate")
+
+
+class DownwashConfig(StrictModel):
+    """The disturbed air under a flying drone: a cylinder of downward flow of the drone's
+    radius below its rotors, weakening with the distance below it."""
+
+    enabled: bool = True
+    induced_speed_mps: FiniteFloat = Field(
+        3.7,
+        ge=0,
+        le=20.0,
+        description="[ref §8.4] momentum theory at hover: sqrt(m g / (2 rho A)) with m 0.42 kg, "
+        "four 0.1 m rotors, rho 1.2 kg/m^3",
+    )
+    decay_length_m: FiniteFloat = Field(
+        0.8, gt=0, description="[ref §8.4] e-folding distance below the drone (our estimate)"
+    )
+    depth_m: FiniteFloat = Field(
+        3.0, gt=0, description="[ref §8.4] no effect further below (our estimate)"
+    )
+    radius_m: FiniteFloat | None = Field(
+        None, gt=0, description="cylinder radius (None: the arena's drone radius)"
+    )
+
+
+class GroundEffectConfig(StrictModel):
+    """More thrust near the floor (Cheeseman-Bennett: T / T_free = 1 / (1 - (R / 4 h)^2))."""
+
+    enabled: bool = True
+    rotor_radius_m: FiniteFloat = Field(
+        0.1, gt=0, le=1.0, description="[ref §8.4] AR Drone rotor radius (our estimate)"
+    )
+
+
+class AirConfig(StrictModel):
+    """The air the drones fly in; each part can be switched off on its own."""
+
+    enabled: bool = True
+    drag_rate_per_s: FiniteFloat = Field(
+        0.97,
+        ge=0,
+        description="[ref §8.4] acceleration per m/s of vertical air speed: the identified "
+        "horizontal drag ktr ki ci [ref §5.1] (horizontally the model's own drag acts)",
+    )
+    draft: DraftConfig = Field(default_factory=DraftConfig)
+    gusts: GustConfig = Field(default_factory=GustConfig)
+    downwash: DownwashConfig = Field(default_factory=DownwashConfig)
+    ground_effect: GroundEffectConfig = Field(default_factory=GroundEffectConfig)
+
+
+class BatteryConfig(StrictModel):
+    """A 3-cell LiPo pack: open-circuit voltage by charge, sag under load, thrust ~ voltage^2."""
+
+    enabled: bool = True
+    cells: int = Field(3, ge=1, le=12, description="[ref §5.7] AR Drone 2.0: 3S LiPo")
+    capacity_mah: FiniteFloat = Field(
+        1000.0, gt=0, description="[ref §5.7] the AR Drone 2.0's stock pack"
+    )
+    hover_current_a: FiniteFloat = Field(
+        5.5,
+        gt=0,
+        description="[ref §8.4] 1000 mAh in 11 min (the middle of the published 10-12 min)",
+    )
+    internal_resistance_ohm: FiniteFloat = Field(
+        0.10, ge=0, description="[ref §8.4] pack resistance (our estimate)"
+    )
+    thrust_to_weight_full: FiniteFloat = Field(
+        1.7, gt=1.0, description="[ref §8.4] at full charge (our estimate)"
+    )
+    low_battery_land_pct: FiniteFloat = Field(
+        20.0,
+        ge=0,
+        le=100,
+        description="[ref §5.7] the firmware lands at its low-battery flag (VBAT_LOW); 20 % is "
+        "the level our AR Drone emulator uses (unverified)",
+    )
+
+
+PLATFORM_LOW_BATTERY_PCT: dict[str, float] = {"ardrone2": 20.0, "tello": 10.0}
+"""Charge (%) at which the firmware lands by itself ([ref §8.4]; both unverified)."""
+
+
+class CameraRealism(StrictModel):
+    """The camera model's realism (owned by the camera model: sim/marker_sensor.py).
+
+    Placeholder: ``enabled`` only; the fitted camera model adds its parameters here.
+    """
+
+    enabled: bool = True
+
+
+class RealismProfile(StrictModel):
+    """Which real-flight effects the simulator adds, with their figures ([ref §8.4])."""
+
+    name: str = Field("real", min_length=1, max_length=64)
+    platform: Platform = Field(
+        "ardrone2", description="the platform whose delays and low-battery level apply"
+    )
+    delays: DelayConfig = Field(default_factory=DelayConfig)
+    air: AirConfig = Field(default_factory=AirConfig)
+    battery: BatteryConfig = Field(default_factory=BatteryConfig)
+    camera: CameraRealism = Field(default_factory=CameraRealism)
+
+    @property
+    def any_delay(self) -> bool:
+        d = self.delays
+        return d.enabled and (
+            d.command_uplink_s > 0 or d.navdata_s > 0 or d.video_s > 0 or d.pose_sharing_s > 0
+        )
+
+    def delay_s(self, path: Literal["command", "navdata", "video", "pose"]) -> float:
+        """One link's delay in s (0 when delays are off)."""
+        d = self.delays
+        if not d.enabled:
+            return 0.0
+        return {
+            "command": d.command_uplink_s,
+            "navdata": d.navdata_s,
+            "video": d.video_s,
+            "pose": d.pose_sharing_s,
+        }[path]
+
+
+def _off(model: StrictModel) -> Any:
+    return model.model_copy(update={"enabled": False})
+
+
+def ideal_profile() -> RealismProfile:
+    """Every effect off: the simulator as it was before the realism effects."""
+    real = RealismProfile()
+    return RealismProfile(
+        name="ideal",
+        delays=_off(real.delays),
+        air=_off(real.air),
+        battery=_off(real.battery),
+        camera=_off(real.camera),
+    )
+
+
+def real_profile(platform: Platform = "ardrone2") -> RealismProfile:
+    """Every effect on, with ``platform``'s delays and low-battery level."""
+    battery = BatteryConfig(low_battery_land_pct=PLATFORM_LOW_BATTERY_PCT[platform])
+    return RealismProfile(
+        name="real", platform=platform, delays=PLATFORM_DELAYS[platform], battery=battery
+    )
+
+
+PROFILE_NAMES = ("ideal", "real")
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_realism(spec: str | Path) -> RealismProfile:
+    """The profile named ``spec`` ("ideal", "real") or read from the TOML file ``spec``.
+
+    A file may name its starting profile (``base = "real"``, the default, or "ideal") and then
+    set any key of the profile; unknown keys and bad values are ConfigErrors naming the key
+    path (``air.gusts.rate_per_min``). Without ``name`` the file's stem names the profile.
+    """
+    text = str(spec)
+    if text in PROFILE_NAMES:
+        return ideal_profile() if text == "ideal" else real_profile()
+    path = Path(text)
+    if not path.exists():
+        raise ConfigError(
+            f"--realism must be one of {', '.join(PROFILE_NAMES)} or a TOML file, not {text!r}",
+            SourceLocation(text),
+            hint="use --realism ideal, --realism real or --realism my-profile.toml",
+        )
+    data = read_toml(path, "realism profile")
+    base = data.pop("base", "real")
+    if base not in PROFILE_NAMES:
+        raise ConfigError(
+            f"base must be one of {', '.join(PROFILE_NAMES)}, not {base!r}",
+            SourceLocation(str(path), key="base"),
+        )
+    platform = data.get("platform", "ardrone2")
+    if base == "ideal":
+        start = ideal_profile()
+    else:
+        start = real_profile(platform if platform in PLATFORM_DELAYS else "ardrone2")
+    merged = _merge(start.model_dump(), {"name": path.stem, **data})
+    profile = parse_model(RealismProfile, merged, str(path))
+    return profile
+
+
+def downwash_speed_check_mps(mass_kg: float, rotor_radius_m: float, rotors: int = 4) -> float:
+    """Momentum-theory induced speed at hover, sqrt(m g / (2 rho A)) (m/s): the origin of
+    ``DownwashConfig.induced_speed_mps`` (air density 1.2 kg/m^3)."""
+    area_m2 = rotors * math.pi * rotor_radius_m**2
+    return math.sqrt(mass_kg * 9.81 / (2.0 * 1.2 * area_m2))
