@@ -8,7 +8,7 @@ app = typer.Typer(
     name="imavctl",
     help="Decentralized quadrotor swarm missions: validate, simulate, plan, run, analyse, tune.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, pwsh)
     pretty_exceptions_enable=False,
     rich_markup_mode=None,  # plain click help: wraps at any width, prints [..] literally
 )
