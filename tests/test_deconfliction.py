@@ -146,3 +146,25 @@ def test_the_intent_travels_with_the_pose(warehouse):
     assert len(n) == 1 and (n[0].waiting and (n[0].goal_x, n[0].goal_y) == (3.5, 4.5))
     plain = decode(encode(sup.pose_message(2.0, (1.0, 2.0, Z, 0.0, 0.0, 0.0))))
     assert not plain.waiting
+
+
+def test_trapped_blocker_the_higher_priority_drone_backs_off(warehouse):
+    """Drone 2 at the bay's end cannot yield (every way out passes drone 1 at the mouth, heading
+    in): after the inversion bound drone 1 backs off, drone 2 leaves, drone 1 goes in."""
+    legs = [[BAY_END], [BAY_ENTRY, (14.5, 4.0)]]
+    s = _Swarm(warehouse, [BAY_ENTRY, BAY_END], [leg[0] for leg in legs])
+    sep = math.inf
+    for _ in range(3000):
+        s.step()
+        sep = min(sep, s.min_separation())
+        for i, leg in enumerate(legs):
+            if leg and s.at_goal(i):
+                leg.pop(0)
+                if leg:
+                    s.goals[i] = (leg[0][0], leg[0][1], Z)
+        if not any(legs):
+            break
+    assert not any(legs), (s.xy, [p.last_status for p in s.planners])
+    assert s.planners[0].yields >= 1  # the higher priority gave way: drone 2 had no spot
+    assert max(s.waited_s) < 60.0
+    assert sep > 2 * s.planners[0].inflation_m

@@ -1,9 +1,11 @@
 """The swarm property on a few generated cases (the larger run: tests/swarm_property.py).
 
 Seeds of the larger run's numbering (``--first-seed 1000``): each draws its arena kind and its
-drone count (2-7). Seed 1002 (a mixed arena, 6 drones) completes since the wait bound (211 s,
-longest wait 35 s) but two drones come 0.11 m apart in this planner-level harness (not yet
-explained): a known open failure, kept as a strict xfail so that a fix shows."""
+drone count (2-7). Seed 1001 (walls, 3 drones) was a deadlock: the yield spot of the drone giving
+way lay behind the window that the drone it gave way to was blocking, so it could never reach
+it, and re-chose the same spot every hold time (yield spots are now reachable ones). Seed 1002
+(mixed, 6 drones) brought two drones 0.11 m apart: a yield spot on the take-off pad of a drone
+not yet launched (yield spots now keep clear of the other drones' pads and the landing spots)."""
 
 from __future__ import annotations
 
@@ -12,14 +14,7 @@ from swarm_property import run_case
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1000, 1001, 1003])
+@pytest.mark.parametrize("seed", [1000, 1001, 1002, 1003])
 def test_generated_swarm_completes_without_collision_or_endless_wait(seed):
     r = run_case(seed)
-    assert r.problems == [], r
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known open: mixed arena, 6 drones, 0.11 m separation")
-def test_generated_swarm_known_failure():
-    r = run_case(1002)
     assert r.problems == [], r

@@ -20,17 +20,11 @@ Rules (the paper's, with the original code's numbers):
 - starting inside another drone's keep-out is allowed: that keep-out shrinks to the current
   distance so the drone can move away but not closer (no deadlock);
 - beyond the paper, waits end (deadlock-free, still decentralized): a waiting drone shares its
-  intent (the goal it waits for) with its pose. The drone ids are a total priority order (lower
-  id first). A drone that is itself waiting (or has no path) and that blocks a *waiting* drone of
-  higher priority (it sits within the keep-out of that drone's goal or of the straight segment
-  to it) yields: it flies to the nearest roadmap node clear of that goal and segment and of every
-  other drone (a side pocket, or out of the corridor), holds there until the other drone has
-  reached its goal (or ``YIELD_HOLD_S``), then resumes its own goal. In every cycle of the
-  wait-for relation its lowest-priority member blocks a higher-priority waiting one, so every
-  cycle breaks; chains end at a drone that is not waiting and will move. A drone that has waited
-  longer than ``WAIT_BOUND_S`` in a row yields to any nearby waiting drone of higher priority
-  (gridlocks of "no path" where no single drone covers another's path). Without a conflict
-  nothing changes (the paper's behaviour);
+  intent (the goal it waits for) with its pose, and the drone ids are a total priority order; a
+  waiting drone that blocks a waiting drone of higher priority gives way to a reachable yield
+  spot, and bounded waits end the remaining gridlocks. The rules and why every wait ends:
+  :mod:`imavctl.planning.deconfliction`. Without a conflict nothing changes (the paper's
+  behaviour).
 The a-priori map is the arena's known poles and known windows; an Obstacles message, when given,
 replaces it (it lists known + mapped poles and the wall pieces as currently known).
 """
@@ -38,6 +32,7 @@ replaces it (it lists known + mapped poles and the wall pieces as currently know
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -55,15 +50,30 @@ from imavctl.planning.costs import (
     elements_from_obstacles,
     static_costs,
 )
+from imavctl.planning.deconfliction import (
+    INVERSION_BOUND_S,
+    WAIT_BOUND_S,
+    YIELD_HOLD_S,
+    covers,
+    yield_spot,
+)
 from imavctl.planning.field import FieldParams, evaluate_segments
 from imavctl.planning.roadmap import Roadmap, get_roadmap
 from imavctl.planning.search import PlanResult, clamp_drones, plan_path
 
 XY = tuple[float, float]
 
-YIELD_HOLD_S = 30.0  # a yielding drone resumes its own goal after this long (s) at the latest
-WAIT_BOUND_S = 20.0  # after this long waiting in a row, any nearby waiting drone of higher priority
-YIELD_MARGIN_M = 0.3  # a yield point is this much beyond the keep-out of the goal and segment
+
+@dataclass(slots=True)
+class YieldState:
+    """Giving way: fly to ``spot`` (m) and hold it, clear of the goal and path (m) of drone
+    ``to_drone``, since ``since_s``."""
+
+    spot: XY
+    to_drone: int
+    goal: XY
+    path: np.ndarray
+    since_s: float
 
 
 @njit
@@ -183,7 +193,14 @@ class TrajectoryPlanner:
         self.replans = 0  # replans triggered while flying a path (off path, drone, map)
         self.conflicts = 0  # replans and waits caused by another drone
         self.yields = 0  # times this drone gave way to a waiting drone of higher priority
-        self._yield: tuple[XY, int, XY, float] | None = None  # (point, to drone, its goal, since)
+        self._yield: YieldState | None = None
+        # where a drone may appear unreported: the other drones' pads and the landing spots
+        self._reserved: list[XY] = [
+            (p.x, p.y) for k, p in enumerate(arena.pads) if k != drone_id - 1
+        ] + [
+            (float(x), float(y))
+            for x, y in (arena.landing_zone.spots if arena.landing_zone else [])
+        ]
         self._mission_goal: messages.Point3 | None = None
         self._waiting_since_s: float | None = None  # start of the current wait (s)
         self._free_paths: dict[tuple, np.ndarray] = {}  # other drones' drone-free paths (cache)
@@ -358,13 +375,6 @@ class TrajectoryPlanner:
         self._free_paths[key] = path
         return path
 
-    def _blocked_by_me(self, xy: XY, q: messages.Neighbour, path: np.ndarray) -> bool:
-        """True when the keep-out of the goal ``q`` waits for, or of its path there, covers ``xy``."""
-        reach = self.keepout_m
-        if math.hypot(q.goal_x - xy[0], q.goal_y - xy[1]) < reach:
-            return True
-        return closest_on_path(path, float(xy[0]), float(xy[1]))[0] < reach
-
     def _deconflict(
         self,
         now_s: float,
@@ -372,76 +382,84 @@ class TrajectoryPlanner:
         goal: messages.Point3 | None,
         neighbours: list[messages.Neighbour],
     ) -> messages.Point3 | None:
-        """The goal to plan for: the mission's, or a yield point while giving way."""
+        """The goal to plan for: the mission's, or a yield spot while giving way (the rules of
+        :mod:`imavctl.planning.deconfliction`)."""
         if goal is None:
             self._yield = None
             return None
         if self._yield is not None:
-            point, other, other_goal, since_s = self._yield
-            q = next((n for n in neighbours if n.drone_id == other), None)
-            arrived = q is None or math.hypot(q.x - other_goal[0], q.y - other_goal[1]) < 0.6
-            if arrived or now_s - since_s > YIELD_HOLD_S:
-                self._yield = None
-                return goal
-            return (point[0], point[1], float(goal[2]))
+            return self._keep_yielding(now_s, xy, goal, neighbours)
         if self.last_status not in ("waiting", "no_path"):
             self._waiting_since_s = None
             return goal
         if self._waiting_since_s is None:
             self._waiting_since_s = now_s
-        overdue = now_s - self._waiting_since_s > WAIT_BOUND_S
+        waited_s = now_s - self._waiting_since_s
         r = self.config.neighbour_radius_m
-        for q in sorted(neighbours, key=lambda n: n.drone_id):
-            if q.drone_id >= self.drone_id or not q.waiting:
-                continue
-            if math.hypot(q.x - xy[0], q.y - xy[1]) >= r:
+        near = [
+            q
+            for q in sorted(neighbours, key=lambda n: n.drone_id)
+            if q.waiting and math.hypot(q.x - xy[0], q.y - xy[1]) < r
+        ]
+        # rules 3 and 4: give way to a waiting drone of higher priority; rule 5: back off for a
+        # waiting drone of lower priority that has found no spot of its own
+        for q in near:
+            if q.drone_id < self.drone_id:
+                if waited_s <= WAIT_BOUND_S and not self._covers(xy, q):
+                    continue
+            elif waited_s <= INVERSION_BOUND_S or not self._covers(xy, q):
                 continue
             path = self.free_path(q)
-            if not (overdue or self._blocked_by_me(xy, q, path)):
-                continue
-            spot = self.yield_point(xy, q, path, neighbours)
+            spot = self._yield_spot(xy, (q.goal_x, q.goal_y), path, neighbours)
             if spot is None:
                 continue
-            self._yield = (spot, q.drone_id, (q.goal_x, q.goal_y), now_s)
+            self._yield = YieldState(spot, q.drone_id, (q.goal_x, q.goal_y), path, now_s)
             self._waiting_since_s = None
             self.yields += 1
             return (spot[0], spot[1], float(goal[2]))
         return goal
 
-    def yield_point(
-        self,
-        xy: XY,
-        q: messages.Neighbour,
-        path: np.ndarray,
-        neighbours: list[messages.Neighbour],
+    def _keep_yielding(
+        self, now_s: float, xy: XY, goal: messages.Point3, neighbours: list[messages.Neighbour]
+    ) -> messages.Point3:
+        """Hold the yield spot until the drone yielded to reached its goal (or the hold time); a
+        spot that cannot be reached any more is replaced by the next one, or the yield ends."""
+        y = self._yield
+        assert y is not None
+        q = next((n for n in neighbours if n.drone_id == y.to_drone), None)
+        arrived = q is None or math.hypot(q.x - y.goal[0], q.y - y.goal[1]) < 0.6
+        if arrived or now_s - y.since_s > YIELD_HOLD_S:
+            self._yield = None
+            return goal
+        if self.last_status in ("waiting", "no_path") and math.dist(xy, y.spot) > 0.3:
+            spot = self._yield_spot(xy, y.goal, y.path, neighbours)
+            if spot is None:
+                self._yield = None
+                return goal
+            y.spot = spot
+        return (y.spot[0], y.spot[1], float(goal[2]))
+
+    def _covers(self, xy: XY, q: messages.Neighbour) -> bool:
+        """True when ``xy`` lies in the keep-out of the goal ``q`` waits for or of its path there."""
+        return covers(xy, (q.goal_x, q.goal_y), self.free_path(q), self.keepout_m)
+
+    def _yield_spot(
+        self, xy: XY, clear_goal: XY, clear_path: np.ndarray, neighbours: list[messages.Neighbour]
     ) -> XY | None:
-        """The nearest roadmap node clear (by the keep-out and ``YIELD_MARGIN_M``) of the goal
-        ``q`` waits for and of its path there (``path``, (n, 2) m), and of every other drone."""
-        nodes = np.asarray(self.roadmap.nodes, dtype=float).reshape(-1, 2)
-        if not len(nodes):
-            return None
-        need = self.keepout_m + YIELD_MARGIN_M
-        seg = np.full(len(nodes), np.inf)
-        for k in range(max(1, len(path) - 1)):
-            ax, ay = path[k]
-            bx, by = path[min(k + 1, len(path) - 1)]
-            dx, dy = bx - ax, by - ay
-            den = dx * dx + dy * dy
-            t = np.zeros(len(nodes))
-            if den > 0.0:
-                t = np.clip(((nodes[:, 0] - ax) * dx + (nodes[:, 1] - ay) * dy) / den, 0.0, 1.0)
-            seg = np.minimum(seg, np.hypot(nodes[:, 0] - ax - t * dx, nodes[:, 1] - ay - t * dy))
-        gx, gy = q.goal_x, q.goal_y
-        ok = (seg >= need) & (np.hypot(nodes[:, 0] - gx, nodes[:, 1] - gy) >= need)
-        for n in neighbours:
-            if n.drone_id != q.drone_id:
-                ok &= np.hypot(nodes[:, 0] - n.x, nodes[:, 1] - n.y) >= self.keepout_m
-        clear = self._static_costs().obstacles.clearance(nodes) >= self.inflation_m
-        index = np.flatnonzero(ok & clear)
-        if not len(index):
-            return None
-        k = index[np.argmin(np.hypot(nodes[index, 0] - xy[0], nodes[index, 1] - xy[1]))]
-        return (float(nodes[k, 0]), float(nodes[k, 1]))
+        drones = [DroneDisc(n.drone_id, n.x, n.y, self.keepout_m) for n in neighbours]
+        return yield_spot(
+            self.roadmap,
+            self._static_costs(),
+            xy,
+            clear_goal,
+            clear_path,
+            drones,
+            self.keepout_m,
+            self._reserved,
+            weight=self.config.potential_weight,
+            sharpness_per_m=self.config.potential_sharpness_per_m,
+            k_connect=self.config.k_connect,
+        )
 
     def right_of_way(
         self, xy: XY, goal_xy: XY, drones: list[DroneDisc]

@@ -1,0 +1,169 @@
+"""Deconfliction between drones: who waits, who gives way, and where to (decentralized).
+
+Every drone evaluates the same rules on the same shared data (the others' poses and intents:
+``Neighbour.waiting`` with the goal ``goal_x, goal_y`` it waits for) over the same arena map,
+so no negotiation is needed. The agent's trajectory planner
+(:mod:`imavctl.agent.trajectory_planner`) applies them each cycle; this module holds the
+geometry and the argument.
+
+Rules
+-----
+1. *Wait* (the paper's rule [ref §2.1]): a goal occupied by another drone, or contested (inside
+   its keep-out) with a drone nearer to it, means an empty trajectory, status "waiting"; no
+   path around the other drones means "no_path". Both are a *wait*, and a waiting drone shares
+   its intent.
+2. *Priority*: the drone ids are a total order, the lower id first.
+3. *Yield to a blocked higher-priority drone*: a drone L that waits and *covers* a waiting drone
+   H of higher priority (L lies within the keep-out of H's goal or of H's drone-free path to it,
+   :func:`covers`) gives way at once: it flies to a *yield spot* (:func:`yield_spot`) and holds
+   there until H has reached its goal or ``YIELD_HOLD_S`` has passed, then resumes its own goal.
+4. *Bounded wait*: a drone that has waited longer than ``WAIT_BOUND_S`` in a row yields to any
+   nearby waiting drone of higher priority, covered or not (a gridlock of "no path" where no
+   single drone covers another's path).
+5. *Trapped blocker*: when L cannot yield (no reachable yield spot: a dead end behind H), H
+   backs off instead: a drone that has waited longer than ``INVERSION_BOUND_S`` in a row and
+   covers a waiting drone of lower priority yields to it, by the same yield spots. The bound is
+   larger than ``WAIT_BOUND_S`` so that rules 3 and 4 act first wherever they can.
+
+A yield spot is a roadmap node that (a) keeps the keep-out plus ``YIELD_MARGIN_M`` from the goal
+and the path it clears, (b) keeps the keep-out from every other drone and from every other
+drone's take-off pad and the landing spots (a drone not yet flying is not reported, and one
+taking off there would meet the yielding drone at its pad), (c) keeps the inflation clearance
+from the static obstacles, and (d) is *reachable*: the planner finds a path to it around the
+other drones as they are now. Candidates are tried nearest first; a spot that becomes
+unreachable while the drone flies there is replaced by the next (or the yield ends).
+
+Why waits end
+-------------
+Take the wait-for relation: A -> B when A waits and B covers A's goal or path (or, for a "no
+path", is near A). In every cycle of it the member of lowest priority, L, waits and covers its
+predecessor, of higher priority: by rule 3 L leaves at once when it has a yield spot, and by
+rule 5 its predecessor leaves after ``INVERSION_BOUND_S`` when L has none, so no cycle lasts.
+A chain without a cycle ends at a drone that does not wait: it is moving along its path (or
+hovering at its goal for a bounded task), so the chain shortens. The drone yielded to never
+waits for the yielding one (the spot is clear of its goal and path), and a yield lasts at most
+``YIELD_HOLD_S``; after it the drones' goals are re-evaluated from scratch. What the rules
+cannot undo is a geometric impasse: two drones in a corridor with no side pocket, no spot to
+back into on either side and each one's goal beyond the other; the agent's stuck timeout then
+lands them (`stuck timeout` mission setting). The assumptions: the shared intents are current
+(the codec carries them with every pose) and the drones plan on the same map (the arena's known
+obstacles; mapped poles can differ between drones, making a free path differ, so the rules also
+re-check on every cycle).
+
+Checked by ``tests/test_deconfliction.py`` (the dead-end bay, both ways) and the swarm property
+over generated arenas (``tests/swarm_property.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+
+from imavctl.planning.costs import DroneDisc, StaticCosts
+from imavctl.planning.roadmap import Roadmap
+from imavctl.planning.search import plan_path
+
+XY = tuple[float, float]
+
+YIELD_HOLD_S = 30.0  # a yielding drone resumes its own goal after this long (s) at the latest
+WAIT_BOUND_S = 20.0  # after this long waiting in a row, any nearby waiting drone of higher priority
+INVERSION_BOUND_S = 30.0  # after this long waiting in a row, back off for a trapped lower one
+YIELD_MARGIN_M = 0.3  # a yield spot is this much beyond the keep-out of the goal and path
+YIELD_TRIES = 12  # yield spot candidates whose path is planned before giving up
+
+
+def polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance (m) from each of ``points`` (n, 2) to the polyline ``path`` (k, 2), k >= 1."""
+    out = np.full(len(points), np.inf)
+    for k in range(max(1, len(path) - 1)):
+        ax, ay = path[k]
+        bx, by = path[min(k + 1, len(path) - 1)]
+        dx, dy = bx - ax, by - ay
+        den = dx * dx + dy * dy
+        t = np.zeros(len(points))
+        if den > 0.0:
+            t = np.clip(((points[:, 0] - ax) * dx + (points[:, 1] - ay) * dy) / den, 0.0, 1.0)
+        out = np.minimum(out, np.hypot(points[:, 0] - ax - t * dx, points[:, 1] - ay - t * dy))
+    return out
+
+
+def covers(xy: XY, goal_xy: XY, path: np.ndarray, reach_m: float) -> bool:
+    """True when ``xy`` lies within ``reach_m`` of the goal ``goal_xy`` or of the polyline
+    ``path`` ((k, 2) m) leading to it: a drone there blocks the drone that flies that path."""
+    if math.hypot(goal_xy[0] - xy[0], goal_xy[1] - xy[1]) < reach_m:
+        return True
+    return bool(polyline_distance(np.array([xy], dtype=float), path)[0] < reach_m)
+
+
+def yield_spot(
+    roadmap: Roadmap,
+    static: StaticCosts,
+    xy: XY,
+    clear_goal: XY,
+    clear_path: np.ndarray,
+    drones: list[DroneDisc],
+    keepout_m: float,
+    reserved: Iterable[XY] = (),
+    *,
+    weight: float,
+    sharpness_per_m: float,
+    k_connect: int,
+) -> XY | None:
+    """The nearest reachable yield spot (see the module docstring) for a drone at ``xy`` (m).
+
+    Parameters
+    ----------
+    roadmap, static
+        The arena's roadmap and the drone's static costs (its map).
+    xy
+        The yielding drone's position (m).
+    clear_goal, clear_path
+        The goal (m) and the path ((k, 2) m) to keep clear, those of the drone yielded to.
+    drones
+        The other drones near ``xy`` as the yielding drone plans around them (keep-out discs);
+        the spot keeps ``keepout_m`` from each, and the path to it avoids them.
+    keepout_m
+        The centre distance kept from another drone (m).
+    reserved
+        Points (m) a drone may appear at without being reported: the other drones' take-off pads
+        and the landing spots; the spot keeps ``keepout_m`` from each.
+    weight, sharpness_per_m, k_connect
+        The planner's parameters (as :func:`imavctl.planning.search.plan_path`).
+
+    Returns
+    -------
+    (x, y) or None
+        The roadmap node (m), or None when no candidate is reachable.
+    """
+    nodes = np.asarray(roadmap.nodes, dtype=float).reshape(-1, 2)
+    if not len(nodes):
+        return None
+    need = keepout_m + YIELD_MARGIN_M
+    ok = polyline_distance(nodes, clear_path) >= need
+    ok &= np.hypot(nodes[:, 0] - clear_goal[0], nodes[:, 1] - clear_goal[1]) >= need
+    for q in drones:
+        ok &= np.hypot(nodes[:, 0] - q.x, nodes[:, 1] - q.y) >= keepout_m
+    for px, py in reserved:
+        ok &= np.hypot(nodes[:, 0] - px, nodes[:, 1] - py) >= keepout_m
+    ok &= static.obstacles.clearance(nodes) >= roadmap.inflation_m
+    index = np.flatnonzero(ok)
+    if not len(index):
+        return None
+    order = index[np.argsort(np.hypot(nodes[index, 0] - xy[0], nodes[index, 1] - xy[1]))]
+    for k in order[:YIELD_TRIES]:
+        spot = (float(nodes[k, 0]), float(nodes[k, 1]))
+        result = plan_path(
+            roadmap,
+            static,
+            xy,
+            spot,
+            drones,
+            weight=weight,
+            sharpness_per_m=sharpness_per_m,
+            k_connect=k_connect,
+        )
+        if result.ok:
+            return spot
+    return None
