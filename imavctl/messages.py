@@ -108,6 +108,20 @@ HOVER_COMMAND = DroneCommand()
 
 
 @message
+class VelocityCommand:
+    """A velocity set-point, for a platform that closes its own velocity loop (PX4, ArduPilot).
+
+    Heading frame FLU: the body's forward and left axes turned by yaw only (level), z up;
+    yaw_rate_radps > 0 turns counter-clockwise. m/s and rad/s.
+    """
+
+    forward_mps: float = 0.0
+    left_mps: float = 0.0
+    up_mps: float = 0.0
+    yaw_rate_radps: float = 0.0
+
+
+@message
 class Navdata:
     """What the drone reports (30 Hz by default). Attitude in the world ZYX convention."""
 

@@ -91,15 +91,18 @@ def test_pad_and_camera_checked_against_the_arena_and_disk(folder: Path):
 
 
 def test_registry():
-    assert {"sim", "ardrone2", "tello"} <= set(PLATFORMS)
+    assert {"sim", "ardrone2", "tello", "mavlink"} <= set(PLATFORMS)
     assert platform_info("ardrone2").base_camera() == CameraModel()
     with pytest.raises(Exception, match="known platforms"):
-        platform_info("mavlink")
+        platform_info("crazyflie")
     with pytest.raises(Exception, match="no driver to open"):
         platform_info("sim").open_driver("127.0.0.1", {})
 
 
-@pytest.mark.parametrize("name", ["fleet-emulated-ardrone.toml", "fleet-emulated-tello.toml"])
+@pytest.mark.parametrize(
+    "name",
+    ["fleet-emulated-ardrone.toml", "fleet-emulated-tello.toml", "fleet-emulated-mavlink.toml"],
+)
 def test_example_fleets_load(name: str):
     path = ROOT / "examples" / name
     fleet = load_fleet(path, arena_pads=4)

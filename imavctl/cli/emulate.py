@@ -65,7 +65,37 @@ def _tello(arena: Any, drone: Any) -> tuple[Any, str]:
     return emulator, f"SDK commands udp {drone.address}:{port}"
 
 
-EMULATORS: dict[str, EmulatorFactory] = {"ardrone2": _ardrone2, "tello": _tello}
+def _mavlink(arena: Any, drone: Any) -> tuple[Any, str]:
+    from imavctl.emulate.mavlink import MavlinkEmulator
+    from imavctl.platform import mavlink as mav
+
+    settings = drone.emulator
+    kwargs: dict[str, Any] = {"seed": settings.seed if settings else 0}
+    if settings is not None and settings.video_fps is not None:
+        kwargs["video_fps"] = settings.video_fps
+    if settings is not None and settings.battery_pct is not None:
+        kwargs["battery_initial_pct"] = settings.battery_pct
+    if settings is not None and settings.autopilot is not None:
+        kwargs["autopilot"] = settings.autopilot
+    emulator = MavlinkEmulator(
+        arena,
+        drone.pad_index,
+        drone.address,
+        port=drone.ports.get("mavlink", mav.DEFAULT_PORT),
+        video_port=drone.ports.get("video"),
+        **kwargs,
+    )
+    where = f"{emulator.autopilot} MAVLink udp {drone.address}:{emulator.port}"
+    if emulator.video_port is not None:
+        where += f", camera tcp {drone.address}:{emulator.video_port}"
+    return emulator, where
+
+
+EMULATORS: dict[str, EmulatorFactory] = {
+    "ardrone2": _ardrone2,
+    "tello": _tello,
+    "mavlink": _mavlink,
+}
 """Platform name -> emulator factory (tests add fakes)."""
 
 

@@ -13,7 +13,17 @@ from __future__ import annotations
 from enum import Enum
 from typing import Protocol
 
-from imavctl.messages import CameraFrame, DroneCommand, MarkerObservations, ModeCommand, Navdata
+import numpy as np
+
+from imavctl.messages import (
+    CameraFrame,
+    DroneCommand,
+    MarkerObservations,
+    ModeCommand,
+    Navdata,
+    Pose6,
+    VelocityCommand,
+)
 
 
 class ControlLevel(str, Enum):
@@ -22,7 +32,8 @@ class ControlLevel(str, Enum):
     ATTITUDE = "attitude"
     """Pitch, roll, yaw rate and climb rate, normalized to [-1, 1] (AR Drone, Tello)."""
     VELOCITY = "velocity"
-    """Velocity set-points (PX4 / ArduPilot offboard)."""
+    """Velocity set-points (PX4 / ArduPilot offboard): the platform closes its own velocity and
+    attitude loops, so the agent's controller stops at its position loop (``VelocityDriver``)."""
 
 
 class Driver(Protocol):
@@ -61,6 +72,20 @@ class Driver(Protocol):
 
     def close(self) -> None:
         """Release the link (sockets, threads); the driver is not used afterwards."""
+        ...
+
+
+class VelocityDriver(Driver, Protocol):
+    """A driver of ``ControlLevel.VELOCITY``: velocity set-points in, and the agent's pose out
+    to the autopilot's estimator (external vision)."""
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        """Set the velocity set-point (the drone follows it only while FLYING)."""
+        ...
+
+    def send_vision(self, time_s: float, pose: Pose6, covariance: np.ndarray) -> None:
+        """The agent's localized pose (world frame, m, rad) and its 6x6 covariance (pose order),
+        at ``time_s`` (s), for the autopilot's estimator."""
         ...
 
 

@@ -4,7 +4,7 @@ TOML, validated by pydantic (unknown keys rejected, errors name the key path)::
 
     [[drones]]
     id = 1                      # the agent's drone id (1..N, each once)
-    platform = "tello"          # ardrone2 | tello (imavctl.platform.registry)
+    platform = "tello"          # ardrone2 | tello | mavlink (imavctl.platform.registry)
     address = "192.168.1.21"    # the drone's IPv4 address
     ports = { state = 0, video = 0 }   # optional, the platform's port names (0: OS-chosen)
     camera = "cam-tello-1.toml" # camera calibration (imavctl calibrate), relative to this file
@@ -12,6 +12,13 @@ TOML, validated by pydantic (unknown keys rejected, errors name the key path)::
 
     [drones.emulator]           # optional: how `imavctl emulate` fakes this drone
     seed = 1
+
+A ``platform = "mavlink"`` drone (PX4 / ArduPilot) may add a ``[drones.mavlink]`` table: ``url``
+(the connection, default ``udpout://<address>:<ports.mavlink or 14550>``; ``serial:///dev/ttyAMA0:
+921600`` on a companion computer wired to the autopilot), ``video`` (the companion camera: a V4L2
+device index such as "0", a device path, or a stream URL; default ``tcp://<address>:<ports.video>``
+when the ports name one, else no camera) and ``autopilot`` ("px4", "ardupilot" or "auto": the
+driver refuses a vehicle whose heartbeat says otherwise).
 
 Paths are resolved against the fleet file's folder. A top-level ``arena = "imav2013"`` (a name,
 found as a mission header's arena is, or a TOML path) is the arena ``emulate`` and ``preflight``
@@ -22,6 +29,7 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -40,6 +48,27 @@ class EmulatorSettings(StrictModel):
     battery_pct: FiniteFloat | None = Field(
         default=None, ge=0.0, le=100.0, description="initial battery charge (%)"
     )
+    autopilot: Literal["px4", "ardupilot"] | None = Field(
+        default=None, description="the emulated autopilot of a mavlink drone (default px4)"
+    )
+
+
+class MavlinkSettings(StrictModel):
+    """How the driver reaches a PX4 / ArduPilot vehicle and its companion camera."""
+
+    url: str | None = Field(
+        default=None,
+        description="MAVLink connection URL (udp://, udpout://, tcp://, serial://); default "
+        "udpout://<address>:<ports.mavlink or 14550>",
+    )
+    video: str | None = Field(
+        default=None,
+        description="companion camera: a V4L2 index ('0'), a device path or a stream URL; "
+        "default tcp://<address>:<ports.video> when the ports name one",
+    )
+    autopilot: Literal["auto", "px4", "ardupilot"] = Field(
+        default="auto", description="the autopilot expected (its heartbeat must say so)"
+    )
 
 
 class FleetDrone(StrictModel):
@@ -52,6 +81,7 @@ class FleetDrone(StrictModel):
     camera: Path | None = Field(default=None, description="camera calibration TOML")
     pad: int = Field(ge=1, description="take-off pad number (1-based)")
     emulator: EmulatorSettings | None = None
+    mavlink: MavlinkSettings | None = None
 
     @field_validator("platform")
     @classmethod
@@ -86,7 +116,16 @@ class FleetDrone(StrictModel):
                 f"ports {unknown} are not ports of platform {self.platform!r} "
                 f"(it has: {', '.join(allowed) or 'none'})"
             )
+        if self.mavlink is not None and self.platform != "mavlink":
+            raise ValueError(f"a [mavlink] table on a {self.platform!r} drone (only 'mavlink')")
         return self
+
+    @property
+    def driver_settings(self) -> MavlinkSettings | None:
+        """The platform's own settings table (``mavlink``), for its driver factory."""
+        if self.platform == "mavlink":
+            return self.mavlink or MavlinkSettings()
+        return None
 
     @property
     def pad_index(self) -> int:

@@ -1,6 +1,6 @@
 """Platforms a fleet file may name, and how to open each one's Driver.
 
-``PLATFORMS`` maps a platform name ("ardrone2", "tello") to a ``PlatformInfo``: the port names its
+``PLATFORMS`` maps a platform name ("ardrone2", "tello", "mavlink") to a ``PlatformInfo``: the port names its
 fleet entries may set, the navdata rate its driver should see, the battery needed to take off, its
 own failsafe (what the drone does without its ground station) and ``open_driver``. The drivers are
 imported when a driver is opened, so a missing optional dependency only matters to its platform.
@@ -22,8 +22,9 @@ from imavctl.errors import UsageError
 from imavctl.platform.camera import CameraModel
 from imavctl.platform.driver import Driver
 
-DriverFactory = Callable[[str, Mapping[str, int], Callable[[], float]], Driver]
-"""(address, ports by name, clock) -> an open Driver."""
+DriverFactory = Callable[..., Driver]
+"""(address, ports by name, clock[, settings=...]) -> an open Driver; ``settings`` (the fleet
+entry's platform table, ``FleetDrone.driver_settings``) is passed only when there is one."""
 
 
 @dataclass(frozen=True)
@@ -61,9 +62,14 @@ class PlatformInfo:
         return camera
 
     def open_driver(
-        self, address: str, ports: Mapping[str, int], clock: Callable[[], float] = time.monotonic
+        self,
+        address: str,
+        ports: Mapping[str, int],
+        clock: Callable[[], float] = time.monotonic,
+        settings: Any = None,
     ) -> Driver:
-        """Open a driver to the drone at ``address`` (it connects on construction)."""
+        """Open a driver to the drone at ``address`` (it connects on construction); ``settings``
+        is the fleet entry's platform table (``FleetDrone.driver_settings``), if any."""
         make = self.make_driver
         if make is None:
             if not self.factory:
@@ -79,6 +85,8 @@ class PlatformInfo:
                     f"the {self.name} driver ({module_name}) cannot be imported: {error}"
                 ) from None
             make = getattr(module, attr)
+        if settings is not None:
+            return make(address, ports, clock, settings=settings)
         return make(address, ports, clock)
 
 
@@ -101,6 +109,14 @@ def _tello(address: str, ports: Mapping[str, int], clock: Callable[[], float]) -
     kwargs = {f"{name}_port": int(port) for name, port in ports.items()}
     driver: Driver = tello_driver.TelloDriver(address, clock=clock, **kwargs)
     return driver
+
+
+def _mavlink(
+    address: str, ports: Mapping[str, int], clock: Callable[[], float], settings: Any = None
+) -> Driver:
+    from imavctl.platform.mavlink_driver import open_mavlink_driver
+
+    return open_mavlink_driver(address, ports, clock, settings)
 
 
 PLATFORMS: dict[str, PlatformInfo] = {
@@ -130,6 +146,19 @@ PLATFORMS: dict[str, PlatformInfo] = {
         failsafe=("firmware: rc stops -> hover; no command for 15 s -> land; battery low -> land"),
         make_driver=_tello,
         camera="imavctl.platform.tello:TELLO_CAMERA",
+    ),
+    "mavlink": PlatformInfo(
+        name="mavlink",
+        port_names=("mavlink", "video"),
+        navdata_hz=30.0,  # LOCAL_POSITION_NED, asked at 30 Hz
+        takeoff_battery_min_pct=30.0,
+        failsafe=(
+            "autopilot: set-points stop for COM_OF_LOSS_T (PX4) / GUID_TIMEOUT (ArduPilot) -> "
+            "its offboard-loss action (hold, then land as configured); GCS heartbeat lost -> "
+            "its data-link failsafe (NAV_DLL_ACT / FS_GCS_ENABLE); battery low -> land"
+        ),
+        make_driver=_mavlink,
+        camera="imavctl.platform.mavlink_camera:COMPANION_CAMERA",
     ),
 }
 

@@ -15,10 +15,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
 from imavctl.arena.model import Arena
 from imavctl.errors import UsageError
-from imavctl.messages import CameraFrame, DroneCommand, ModeCommand, Navdata
+from imavctl.messages import (
+    CameraFrame,
+    DroneCommand,
+    ModeCommand,
+    Navdata,
+    Pose6,
+    VelocityCommand,
+)
 from imavctl.platform.calibration import load_calibration
 from imavctl.platform.driver import Driver
 from imavctl.platform.fleet import FleetDrone, load_fleet
@@ -74,6 +83,13 @@ class FleetDriver:
     def send_mode(self, command: ModeCommand) -> None:
         self.inner.send_mode(command)
 
+    # a velocity-level platform's (ControlLevel.VELOCITY: platform.driver.VelocityDriver)
+    def send_velocity(self, command: VelocityCommand) -> None:
+        self.inner.send_velocity(command)  # type: ignore[attr-defined]
+
+    def send_vision(self, time_s: float, pose: Pose6, covariance: np.ndarray) -> None:
+        self.inner.send_vision(time_s, pose, covariance)  # type: ignore[attr-defined]
+
     def close(self) -> None:
         self.inner.close()
 
@@ -107,7 +123,7 @@ def open_fleet_link(
         )
     calibration = load_calibration(entry.camera)
     camera = calibration.camera_model(info.base_camera())
-    inner: Any = info.open_driver(entry.address, entry.ports, clock)
+    inner: Any = info.open_driver(entry.address, entry.ports, clock, entry.driver_settings)
     driver = FleetDriver(inner, entry)
     detector = MarkerDetector.for_arena(arena, camera, undistort=calibration.has_distortion)
     source = FrameDetectorSource(driver, detector)

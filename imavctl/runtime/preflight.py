@@ -73,7 +73,8 @@ DriverOpener = Callable[[FleetDrone], Driver]
 
 def open_fleet_driver(drone: FleetDrone) -> Driver:
     """The drone's driver from the platform registry (it connects on construction)."""
-    return platform_info(drone.platform).open_driver(drone.address, drone.ports)
+    info = platform_info(drone.platform)
+    return info.open_driver(drone.address, drone.ports, settings=drone.driver_settings)
 
 
 def check_drone(
