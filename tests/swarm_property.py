@@ -1,7 +1,7 @@
 """Swarm deconfliction over generated arenas and missions (tests/generators.py), planner level.
 
 Each drone flies the compiled mission's moves (laps bodies once) from its own pad, launched every
-``STAGGER_S``, with the real TrajectoryPlanner of each agent and the shared poses and intents of
+``STAGGER_S`` (later while a flying drone is over its pad: the agent's take-off rule), with the real TrajectoryPlanner of each agent and the shared poses and intents of
 the others; a drone follows its published path at ``SPEED_MPS`` (a perfect controller, a
 virtual clock). A case passes when every drone finishes within ``CAP_S``, no drone waits
 (waiting or no path) longer than ``WAIT_BOUND_S`` in a row, and no two flying drones come nearer
@@ -46,6 +46,7 @@ class Swarm:
         self.z = altitude_m
         self.paths: list[list] = [[] for _ in starts]
         self.launch_s = [i * stagger_s for i in range(len(starts))]
+        self.launched = [False for _ in starts]
         self.step_m = speed_mps * DT_S
         self.wait_run_s = [0.0 for _ in starts]
         self.max_wait_s = [0.0 for _ in starts]
@@ -53,7 +54,13 @@ class Swarm:
         self.t = 0.0
 
     def flying(self, i):
-        return self.t >= self.launch_s[i] and bool(self.legs[i])
+        return self.launched[i] and bool(self.legs[i])
+
+    def _launch(self):
+        """A drone due takes off when its pad is clear of the flying drones (the agent's rule)."""
+        for i, p in enumerate(self.planners):
+            if not self.launched[i] and self.t >= self.launch_s[i]:
+                self.launched[i] = p.clear_to_take_off(self.xy[i], self.neighbours(i))
 
     def neighbours(self, i):
         out = []
@@ -67,6 +74,7 @@ class Swarm:
         return out
 
     def step(self):
+        self._launch()
         for i, p in enumerate(self.planners):
             if not self.flying(i):
                 continue

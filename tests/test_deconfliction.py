@@ -168,3 +168,48 @@ def test_trapped_blocker_the_higher_priority_drone_backs_off(warehouse):
     assert s.planners[0].yields >= 1  # the higher priority gave way: drone 2 had no spot
     assert max(s.waited_s) < 60.0
     assert sep > 2 * s.planners[0].inflation_m
+
+
+@pytest.mark.slow
+def test_take_off_waits_while_a_flying_drone_is_over_the_pad():
+    """Rule 0: drones on the ground are not reported, so the one taking off is the one to wait.
+    Drone 1's agent holds its take-off while drone 2 flies 1 m from its pad, then takes off."""
+    import numpy as np
+
+    from imavctl.agent.agent import Agent, AgentConfig
+    from imavctl.comms.bus import InProcessNetwork
+    from imavctl.dsl.compiler import load_mission
+    from imavctl.sim.driver import sim_drone
+    from imavctl.sim.world import World
+
+    graph, arena = load_mission(ROOT / "examples" / "short.imav")
+    world = World(arena, 1, 1)
+    drone = sim_drone(world, 0, "geometric", 1)
+    network = InProcessNetwork([1], np.random.default_rng(1))
+    agent = Agent(
+        1,
+        arena,
+        graph,
+        drone.driver,
+        network.endpoint(1),
+        AgentConfig(),
+        observation_source=drone.observation_source,
+    )
+    pad = arena.pad_for(0)
+    other = Supervisor(2)
+    other.in_system = True
+    dt, held_until = 1.0 / 200.0, None
+    while world.time_s < 20.0:
+        world.step(dt)
+        now = world.time_s
+        network.now_s = now
+        over_pad = now < 8.0
+        xy = (pad.x + 1.0, pad.y) if over_pad else (pad.x + 4.0, pad.y)
+        agent.supervisor.receive(now, [other.pose_message(now, (*xy, Z, 0.0, 0.0, 0.0))])
+        if now + 1e-9 >= agent.next_due_s:
+            agent.step(now)
+        if over_pad:
+            assert world.flight_mode(0) == m.FlightMode.LANDED, now
+        elif held_until is None and world.flight_mode(0) != m.FlightMode.LANDED:
+            held_until = now
+    assert held_until is not None and held_until < 12.0  # took off once the pad was clear

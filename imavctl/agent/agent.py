@@ -396,7 +396,17 @@ class Agent:
         occupied = self.supervisor.occupied_xy(now_s)  # landed drones occupy landing spots too
         out = self.scheduler.step(now_s, self.pose(), flight_mode, self.yaw_ref_rad, occupied)
         self._scheduler_output = out
-        self.supervisor.request(out.request)
+        request = out.request
+        # a flying drone over the pad: stay on the ground until it has passed
+        if (
+            request == "take_off"
+            and flight_mode == FlightMode.LANDED
+            and not self.planner.clear_to_take_off(
+                self.pose()[:2], self.supervisor.neighbours(now_s)
+            )
+        ):
+            request = None
+        self.supervisor.request(request)
         self.goal = out.goal
         for text in out.events:
             self.log_event(now_s, text)

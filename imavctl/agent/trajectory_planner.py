@@ -55,6 +55,7 @@ from imavctl.planning.deconfliction import (
     WAIT_BOUND_S,
     YIELD_HOLD_S,
     covers,
+    pad_clear,
     yield_spot,
 )
 from imavctl.planning.field import FieldParams, evaluate_segments
@@ -337,6 +338,11 @@ class TrajectoryPlanner:
             return self._publish(now_s, (), goal, "replanning")
         self._pending = False
         return self._plan(now_s, xy, goal, drones)
+
+    def clear_to_take_off(self, xy: XY, neighbours: list[messages.Neighbour]) -> bool:
+        """True when no flying drone is within the keep-out of ``xy`` (m), the pad: the take-off
+        rule of :mod:`imavctl.planning.deconfliction`."""
+        return pad_clear(xy, [(n.x, n.y) for n in neighbours], self.keepout_m)
 
     def waiting_for_xy(self) -> XY | None:
         """The intent to share: the goal (x, y in m) this drone waits for, None if it moves."""

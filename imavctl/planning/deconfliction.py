@@ -8,6 +8,9 @@ geometry and the argument.
 
 Rules
 -----
+0. *Take-off*: a drone takes off only when no flying drone is within the keep-out of its pad
+   (:func:`pad_clear`); drones on the ground are not reported, so a drone flying over a pad
+   cannot avoid the one that would climb into it.
 1. *Wait* (the paper's rule [ref §2.1]): a goal occupied by another drone, or contested (inside
    its keep-out) with a drone nearer to it, means an empty trajectory, status "waiting"; no
    path around the other drones means "no_path". Both are a *wait*, and a waiting drone shares
@@ -95,6 +98,12 @@ def covers(xy: XY, goal_xy: XY, path: np.ndarray, reach_m: float) -> bool:
     if math.hypot(goal_xy[0] - xy[0], goal_xy[1] - xy[1]) < reach_m:
         return True
     return bool(polyline_distance(np.array([xy], dtype=float), path)[0] < reach_m)
+
+
+def pad_clear(pad_xy: XY, flying_xy: Iterable[XY], keepout_m: float) -> bool:
+    """True when none of the flying drones ``flying_xy`` (m) is within ``keepout_m`` of the pad
+    at ``pad_xy`` (m): taking off there keeps the drones apart."""
+    return all(math.hypot(x - pad_xy[0], y - pad_xy[1]) >= keepout_m for x, y in flying_xy)
 
 
 def yield_spot(
