@@ -20,8 +20,12 @@ import numpy as np
 
 from imavctl.messages import CameraFrame, MarkerObservations
 from imavctl.platform.camera import CameraModel
-from imavctl.sim.camera_render import CameraRenderer
-from imavctl.sim.marker_sensor import GeometricMarkerSensor, other_drones_as_spheres
+from imavctl.sim.camera_render import CameraRenderer, RenderEffects
+from imavctl.sim.marker_sensor import (
+    GeometricMarkerSensor,
+    MarkerSensorConfig,
+    other_drones_as_spheres,
+)
 from imavctl.sim.world import World
 
 CameraMode = Literal["geometric", "render"]
@@ -42,7 +46,8 @@ class _BlindWindow:
 
 
 class RenderedCamera(_BlindWindow):
-    """Rendered frames of drone ``drone_index``'s front camera (noise drawn from ``rng``)."""
+    """Rendered frames of drone ``drone_index``'s front camera (noise drawn from ``rng``);
+    ``effects`` adds the real frames' blur, exposure and H.264 artefacts (None: none)."""
 
     def __init__(
         self,
@@ -50,27 +55,48 @@ class RenderedCamera(_BlindWindow):
         drone_index: int,
         rng: np.random.Generator,
         camera: CameraModel | None = None,
+        effects: RenderEffects | None = None,
     ):
         super().__init__()
         self.world = world
         self.drone_index = drone_index
         self.rng = rng
         self.camera = camera or CameraModel()
-        self._renderer = CameraRenderer(world.arena, self.camera)
+        self._renderer = CameraRenderer(world.arena, self.camera, effects=effects)
+        self._motion = effects is not None and effects.velocity_blur
+        self._last: tuple[float, float, float] | None = None  # time, pitch, roll
 
     def frame(self, now_s: float) -> CameraFrame | None:
         """The frame at the current truth, stamped ``now_s``; None while blind."""
         if self.blind(now_s):
             return None
         i = self.drone_index
+        pose, yaw_rate = self.world.truth_pose(i), self.world.truth_yaw_rate(i)
+        if not self._motion:
+            image = self._renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self.rng)
+            return CameraFrame(now_s, image)
+        # body rates: the yaw rate of the model, pitch and roll rates from the last frame (their
+        # change in Euler angles is the body rate to first order at the small tilts flown)
+        p_rate = q_rate = 0.0
+        if self._last is not None and now_s > self._last[0]:
+            dt = now_s - self._last[0]
+            q_rate = (pose[4] - self._last[1]) / dt  # about +y (left): nose down is +pitch
+            p_rate = (pose[5] - self._last[2]) / dt
+        self._last = (now_s, pose[4], pose[5])
         image = self._renderer.render(
-            self.world.truth_pose(i), yaw_rate_radps=self.world.truth_yaw_rate(i), rng=self.rng
+            pose,
+            yaw_rate_radps=yaw_rate,
+            rng=self.rng,
+            rates_radps=(p_rate, q_rate, yaw_rate),
+            velocity_mps=self.world.truth_velocity(i),
+            time_s=now_s,
         )
         return CameraFrame(now_s, image)
 
 
 class GeometricMarkerSource(_BlindWindow):
-    """ObservationSource: the geometric marker sensor on drone ``drone_index``'s true pose.
+    """ObservationSource: the geometric marker sensor on drone ``drone_index``'s true pose
+    (``config``: its limits and corner model; None: the ideal 0.7 px sensor).
 
     ``link_ok`` (e.g. the SimDriver's): no observations while it is False, as no image would
     arrive over a lost link. Other airborne drones hide the markers behind them.
@@ -83,6 +109,7 @@ class GeometricMarkerSource(_BlindWindow):
         rng: np.random.Generator,
         camera: CameraModel | None = None,
         link_ok: Callable[[], bool] | None = None,
+        config: MarkerSensorConfig | None = None,
     ):
         super().__init__()
         self.world = world
@@ -90,7 +117,7 @@ class GeometricMarkerSource(_BlindWindow):
         self.rng = rng
         self.camera = camera or CameraModel()
         self.link_ok = link_ok
-        self._sensor = GeometricMarkerSensor(world.arena, self.camera)
+        self._sensor = GeometricMarkerSensor(world.arena, self.camera, config)
         self._drone_radius_m = world.arena.drone.radius_m
 
     def observe(self, now_s: float) -> MarkerObservations | None:

@@ -13,13 +13,30 @@ camera -> item crosses a wall line) first, then the walls, then the near items; 
 decreasing distance. A pole is drawn with its own markers. This is exact for the collinear wall
 lines of our arenas; arbitrary wall layouts may mis-order.
 
-Frames are rendered undistorted (rectified): see imavctl.platform.camera. Optional horizontal
-motion blur of |yaw_rate| * exposure_s * fx pixels, and Gaussian pixel noise when an rng is given.
+Frames are rendered undistorted (rectified): see imavctl.platform.camera. By default (the
+``ideal`` camera) a horizontal motion blur of |yaw_rate| * exposure_s * fx pixels and Gaussian
+pixel noise when an rng is given. ``RenderEffects`` switches on, each on its own, what real frames
+have on top:
+
+- ``lens_blur_sigma_px``: the optics' softness, a Gaussian blur;
+- ``velocity_blur``: a linear motion blur along the image motion at the image centre over the
+  exposure, from the camera's angular rates and its linear velocity (at the mean depth of the
+  markers in view), replacing the yaw-only blur;
+- ``exposure_changes``: the auto-exposure's brightness gain, a slow random walk in log space
+  (Ornstein-Uhlenbeck, stationary std ``exposure_log_std``), clipped at 0 and 255;
+- ``h264``: the frame goes through an H.264 encoder and decoder (PyAV, libx264 at the AR Drone's
+  configured bitrate [ref §5.2], one IDR a second, single-threaded so it is deterministic), so
+  blocking and ringing from the previous frames' references are in the detector's input.
+
+The order is the camera's: motion blur (optics, during the exposure), exposure gain, sensor noise,
+then the encoder. Stateful effects (the exposure walk, the encoder's reference frames) belong to
+one stream: use one renderer per camera.
 """
 
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Any
 
 import cv2
@@ -27,9 +44,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from imavctl.arena.model import Arena, Pole
+from imavctl.extras import require
 from imavctl.geometry import Array, pose_to_matrix
 from imavctl.messages import Pose6
 from imavctl.platform.camera import ARUCO_DICTIONARY, CameraModel, marker_corners_in_marker_frame
+from imavctl.sim.realism import RenderEffects
 
 NEAR_M = 0.05
 Image = NDArray[np.uint8]
@@ -38,6 +57,92 @@ SHADE_FLOOR = 75
 SHADE_WALL = 150
 SHADE_POLE = 110
 TEXTURE_CELL_PX = 20
+
+
+def linear_blur_kernel(du_px: float, dv_px: float) -> Array | None:
+    """The normalised kernel of a straight motion blur of (du, dv) px, None under half a pixel.
+
+    The segment is sampled symmetrically about the kernel's centre (8 samples a pixel) and each
+    sample splatted bilinearly, so the kernel is centred exactly (no image shift) and sums to 1."""
+    length = math.hypot(du_px, dv_px)
+    if length < 0.5:
+        return None
+    half = math.ceil(max(abs(du_px), abs(dv_px)) / 2.0) + 1
+    size = 2 * half + 1
+    kernel = np.zeros((size, size))
+    t = np.linspace(-0.5, 0.5, 2 * math.ceil(4.0 * length) + 1)
+    x, y = half + t * du_px, half + t * dv_px
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    for dx, dy, w in (
+        (0, 0, (1 - fx) * (1 - fy)),
+        (1, 0, fx * (1 - fy)),
+        (0, 1, (1 - fx) * fy),
+        (1, 1, fx * fy),
+    ):
+        np.add.at(kernel, (y0 + dy, x0 + dx), w)
+    return kernel / kernel.sum()
+
+
+class H264Channel:
+    """Grayscale frames through libx264 and back (PyAV): the compression artefacts of a video link.
+
+    Deterministic: single-threaded encoder and decoder, constant frame rate, an IDR every
+    ``fps`` frames. The encoder is opened on the first frame (its size)."""
+
+    def __init__(self, bitrate_kbps: float = 1000.0, fps: int = 30):
+        self.bitrate_kbps = bitrate_kbps
+        self.fps = fps
+        self._encoder: Any = None
+        self._decoder: Any = None
+        self._pts = 0
+        self._yuv: Image | None = None
+
+    def _open(self, width: int, height: int) -> None:
+        av = require("av", "real", "the rendered camera's H.264 artefacts")
+
+        enc = av.CodecContext.create("libx264", "w")
+        enc.width, enc.height = width, height
+        enc.pix_fmt = "yuv420p"
+        enc.time_base = Fraction(1, self.fps)
+        enc.framerate = Fraction(self.fps, 1)
+        enc.gop_size = self.fps
+        enc.bit_rate = int(self.bitrate_kbps * 1000)
+        enc.thread_count = 1
+        kbps = str(int(self.bitrate_kbps))
+        enc.options = {
+            "preset": "ultrafast",
+            "tune": "zerolatency",
+            "profile": "baseline",
+            "threads": "1",
+            # constant bitrate with a one-frame buffer, as a live link streams it
+            "x264-params": f"vbv-maxrate={kbps}:vbv-bufsize={max(1, int(self.bitrate_kbps / self.fps))}:nal-hrd=none",
+        }
+        enc.open()
+        dec = av.CodecContext.create("h264", "r")
+        dec.thread_count = 1
+        self._encoder, self._decoder, self._av = enc, dec, av
+
+    def transmit(self, image: Image) -> Image:
+        """The decoded frame of ``image`` (the same size, uint8) after encoding it."""
+        h, w = image.shape
+        if self._encoder is None:
+            self._open(w + w % 2, h + h % 2)
+        # yuv420p built directly (the luma plane, neutral chroma): no colour conversion
+        he, we = h + h % 2, w + w % 2  # 4:2:0 needs even sizes: pad odd ones by a line
+        if self._yuv is None or self._yuv.shape != (he * 3 // 2, we):
+            self._yuv = np.full((he * 3 // 2, we), 128, dtype=np.uint8)
+        self._yuv[:h, :w] = image
+        frame = self._av.VideoFrame.from_ndarray(self._yuv, format="yuv420p")
+        frame.pts = self._pts
+        self._pts += 1
+        decoded = None
+        for packet in self._encoder.encode(frame):
+            for out in self._decoder.decode(packet):
+                decoded = out
+        if decoded is None:  # zerolatency gives one packet per frame; be safe anyway
+            return image
+        return np.array(decoded.to_ndarray()[:h, :w], dtype=np.uint8)
 
 
 def _clip_near(points_cam: Array) -> Array:
@@ -63,8 +168,19 @@ class CameraRenderer:
         dictionary: int = ARUCO_DICTIONARY,
         exposure_s: float = 0.01,
         pixel_noise: float = 2.0,
+        effects: RenderEffects | None = None,
     ):
         self.arena = arena
+        self.effects = effects or RenderEffects()
+        self.lens_blur_sigma_px = self.effects.lens_blur_sigma_px
+        self._gain_log = 0.0  # exposure walk state: log(gain), and the time of the last frame
+        self._gain_time_s: float | None = None
+        self._h264 = (
+            H264Channel(self.effects.h264_bitrate_kbps, self.effects.h264_fps)
+            if self.effects.h264
+            else None
+        )
+        self._depths: list[float] = []
         self.camera = camera
         self.dictionary_id = dictionary
         self.dictionary = cv2.aruco.getPredefinedDictionary(dictionary)
@@ -184,6 +300,7 @@ class CameraRenderer:
         )
         if x1 <= x0 or y1 <= y0:
             return
+        self._depths.append(float(pc[:, 2].mean()))
         dst = (uv - np.array([x0, y0])).astype(np.float32)
         H = cv2.getPerspectiveTransform(self._tex_corners, dst)
         roi = np.ascontiguousarray(img[y0:y1, x0:x1])
@@ -241,12 +358,77 @@ class CameraRenderer:
 
     # --- public -----------------------------------------------------------------------------
     def render(
-        self, drone_pose: Pose6, yaw_rate_radps: float = 0.0, rng: np.random.Generator | None = None
+        self,
+        drone_pose: Pose6,
+        yaw_rate_radps: float = 0.0,
+        rng: np.random.Generator | None = None,
+        *,
+        rates_radps: tuple[float, float, float] | None = None,
+        velocity_mps: tuple[float, float, float] | None = None,
+        time_s: float | None = None,
     ) -> np.ndarray:
+        """The (height, width) uint8 frame seen from ``drone_pose`` (world, m and rad).
+
+        Parameters
+        ----------
+        drone_pose : Pose6
+            The drone's true pose [x, y, z (m), yaw, pitch, roll (rad)].
+        yaw_rate_radps : float
+            Yaw rate (rad/s): the horizontal blur of the default camera, and the body z rate of
+            ``velocity_blur`` when ``rates_radps`` is not given.
+        rng : numpy.random.Generator, optional
+            Pixel noise and exposure walk draws; None renders a noise-free frame.
+        rates_radps : (3,) floats, optional
+            Body angular rates (FLU, rad/s) for ``velocity_blur``.
+        velocity_mps : (3,) floats, optional
+            The drone's world velocity (m/s) for ``velocity_blur``.
+        time_s : float, optional
+            The frame's time (s), for the exposure walk's step (else one frame at ``h264_fps``).
+        """
         cam = self.camera
+        fx = self.effects
         t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
         self._r_wc, self._p_wc = t_wc[:3, :3], t_wc[:3, 3]
+        self._depths = []
         img: Image = np.full((cam.height_px, cam.width_px), SHADE_BACKGROUND, dtype=np.uint8)
+        self._draw_scene(img)
+        if self.lens_blur_sigma_px > 0.0:
+            img = np.asarray(cv2.GaussianBlur(img, (0, 0), self.lens_blur_sigma_px), dtype=np.uint8)
+        if fx.velocity_blur:
+            kernel = self._motion_kernel(drone_pose, yaw_rate_radps, rates_radps, velocity_mps)
+            if kernel is not None:
+                img = np.asarray(
+                    cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REPLICATE), dtype=np.uint8
+                )
+        else:
+            blur_px = abs(yaw_rate_radps) * self.exposure_s * cam.fx
+            if blur_px >= 1.5:
+                k = round(blur_px)
+                img = np.asarray(cv2.blur(img, (k, 1)), dtype=np.uint8)
+        gain = self._exposure_gain(rng, time_s) if fx.exposure_changes else 1.0
+        if rng is not None and self.pixel_noise > 0.0:
+            # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of
+            # float64 (this was half of a frame's render time); + 0.5 so that the truncation to
+            # uint8 rounds (it used to floor: every noisy frame was 0.5 grey levels too dark)
+            noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
+            noisy *= np.float32(self.pixel_noise)
+            if gain != 1.0:
+                noisy += img.astype(np.float32) * np.float32(gain)
+            else:
+                noisy += img
+            noisy += np.float32(0.5)
+            np.clip(noisy, 0.0, 255.0, out=noisy)
+            img = noisy.astype(np.uint8)
+        elif gain != 1.0:
+            img = np.clip(img.astype(np.float32) * np.float32(gain) + 0.5, 0.0, 255.0).astype(
+                np.uint8
+            )
+        if self._h264 is not None:
+            img = self._h264.transmit(img)
+        return img
+
+    def _draw_scene(self, img: Image) -> None:
+        """Floor, walls, poles and markers in the painter's order (module docstring)."""
         self._fill(img, self._floor, SHADE_FLOOR)
         # (group, distance, kind, payload); group 0 far side, 1 walls, 2 near side
         items: list[tuple[int, float, str, Any]] = []
@@ -274,18 +456,44 @@ class CameraRenderer:
                 self._draw_pole(img, payload)
             else:
                 self._draw_marker(img, payload)
-        blur_px = abs(yaw_rate_radps) * self.exposure_s * cam.fx
-        if blur_px >= 1.5:
-            k = round(blur_px)
-            img = np.asarray(cv2.blur(img, (k, 1)), dtype=np.uint8)
-        if rng is not None and self.pixel_noise > 0.0:
-            # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of
-            # float64 (this was half of a frame's render time); + 0.5 so that the truncation to
-            # uint8 rounds (it used to floor: every noisy frame was 0.5 grey levels too dark)
-            noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
-            noisy *= np.float32(self.pixel_noise)
-            noisy += img
-            noisy += np.float32(0.5)
-            np.clip(noisy, 0.0, 255.0, out=noisy)
-            img = noisy.astype(np.uint8)
-        return img
+
+    def _motion_kernel(
+        self,
+        drone_pose: Pose6,
+        yaw_rate_radps: float,
+        rates_radps: tuple[float, float, float] | None,
+        velocity_mps: tuple[float, float, float] | None,
+    ) -> Array | None:
+        """The blur kernel of the image motion at the image centre over the exposure.
+
+        A static point at depth Z on the optical axis moves at (-v_x/Z - w_y, -v_y/Z + w_x)
+        (normalised image units per second) for a camera moving at v and turning at w (both in
+        the optical frame); Z is the mean depth of the markers drawn (3 m when none is)."""
+        r_wb = pose_to_matrix(np.asarray(drone_pose, dtype=float))[:3, :3]
+        w_body = np.array(rates_radps if rates_radps is not None else (0.0, 0.0, yaw_rate_radps))
+        r_bc = self._t_body_camera[:3, :3]
+        w_cam = r_bc.T @ w_body
+        v_world = np.zeros(3) if velocity_mps is None else np.asarray(velocity_mps, dtype=float)
+        # the camera sits ahead of the centre: its own velocity adds w x mount
+        v_cam = self._r_wc.T @ (v_world + r_wb @ np.cross(w_body, self._t_body_camera[:3, 3]))
+        depth_m = float(np.mean(self._depths)) if self._depths else 3.0
+        du = self.camera.fx * (-v_cam[0] / depth_m - w_cam[1]) * self.exposure_s
+        dv = self.camera.fy * (-v_cam[1] / depth_m + w_cam[0]) * self.exposure_s
+        return linear_blur_kernel(du, dv)
+
+    def _exposure_gain(self, rng: np.random.Generator | None, time_s: float | None) -> float:
+        """The auto-exposure's gain of this frame: exp of an Ornstein-Uhlenbeck walk."""
+        fx = self.effects
+        if rng is None:
+            return math.exp(self._gain_log)
+        sigma = fx.exposure_log_std
+        if self._gain_time_s is None:  # first frame: from the stationary distribution
+            self._gain_log = sigma * float(rng.standard_normal())
+        else:
+            dt = 1.0 / fx.h264_fps if time_s is None else max(0.0, time_s - self._gain_time_s)
+            decay = math.exp(-dt / fx.exposure_time_constant_s)
+            step = sigma * math.sqrt(1.0 - decay * decay) * float(rng.standard_normal())
+            self._gain_log = self._gain_log * decay + step
+        previous = self._gain_time_s if self._gain_time_s is not None else 0.0
+        self._gain_time_s = time_s if time_s is not None else previous + 1.0 / fx.h264_fps
+        return math.exp(self._gain_log)

@@ -16,6 +16,8 @@ import numpy as np
 from imavctl.messages import CameraFrame, DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.platform.driver import ControlLevel
 from imavctl.sim.camera import CameraMode, GeometricMarkerSource, RenderedCamera
+from imavctl.sim.marker_sensor import MarkerSensorConfig
+from imavctl.sim.realism import CameraRealism
 from imavctl.sim.world import World
 
 
@@ -113,13 +115,22 @@ class SimDrone(NamedTuple):
 
 
 def sim_drone(
-    world: World, drone_index: int, mode: CameraMode, seed: np.random.SeedSequence | int
+    world: World,
+    drone_index: int,
+    mode: CameraMode,
+    seed: np.random.SeedSequence | int,
+    camera_realism: CameraRealism | None = None,
 ) -> SimDrone:
-    """Drone ``drone_index``'s driver and camera in ``mode``, the camera's noise seeded by ``seed``."""
+    """Drone ``drone_index``'s driver and camera in ``mode``, the camera's noise seeded by ``seed``;
+    ``camera_realism`` (a realism profile's ``camera``) picks the corner model or the frames'
+    effects (None: the ideal camera)."""
     rng = np.random.default_rng(seed)
     if mode == "render":
-        camera = RenderedCamera(world, drone_index, rng)
+        effects = None if camera_realism is None else camera_realism.render_effects()
+        camera = RenderedCamera(world, drone_index, rng, effects=effects)
         return SimDrone(SimDriver(world, drone_index, camera=camera), None, camera)
     driver = SimDriver(world, drone_index)
-    source = GeometricMarkerSource(world, drone_index, rng, link_ok=driver.link_ok)
+    corners = None if camera_realism is None else camera_realism.active_corner_model()
+    config = None if corners is None else MarkerSensorConfig(corner_model=corners)
+    source = GeometricMarkerSource(world, drone_index, rng, link_ok=driver.link_ok, config=config)
     return SimDrone(driver, source, source)

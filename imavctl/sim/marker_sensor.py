@@ -4,12 +4,22 @@ Which markers are visible is imavctl/planning/visibility.py (MarkerVisibility: r
 image size, occlusion by poles, walls and other drones), the one model the mission validator's
 knowledge replay uses too.
 
-The measurement is made the camera's way: corners + Gaussian pixel noise (0.7 px std: a typical
-sub-pixel corner error of the refined ArUco detector on a 640x360 frame), cv2.solvePnP with
+The measurement is made the camera's way: corners + Gaussian pixel noise, cv2.solvePnP with
 SOLVEPNP_IPPE_SQUARE, then T_camera_marker -> T_drone_marker (body FLU). Error therefore grows with
 range and planar-pose flips happen at long range. Optional motion-blur drop-out: above
 ``blur_start_radps`` of yaw rate a marker is lost with a probability growing linearly to 1 at
 ``blur_full_radps`` (set blur_start_radps very large to disable).
+
+The corners come in two kinds:
+- ``ideal`` (``corner_model`` None): the true corners + 0.7 px noise (``pixel_noise_px``), no
+  bias: the sensor as it was before the fit;
+- ``real`` (a ``sim.realism.CornerModel``): the project's detector's corners on real-looking
+  frames. Each corner first moves by the fitted inward bias towards the centre of its marker's
+  image (the detected outline sits inside the true one, so ranges come out long), then gets
+  Gaussian noise whose sigma grows with the range and the viewing angle. The fit is
+  ``python -m imavctl.runtime.fit_camera`` (rendered frames with blur, noise, exposure and
+  compression artefacts through the detector); its parameters and provenance are in
+  ``imavctl/sim/camera_fit.toml`` (``sim.realism.fitted_corner_model``).
 
 solvePnP is most of observe()'s cost.
 """
@@ -22,18 +32,23 @@ from pydantic import Field
 
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat
-from imavctl.geometry import Array
+from imavctl.geometry import Array, pose_to_matrix
 from imavctl.jit import njit, warmup
 from imavctl.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.planning.visibility import MarkerVisibility, VisibilityLimits
 from imavctl.platform.camera import CameraModel, pnp_to_drone_markers
+from imavctl.sim.realism import CornerModel
 
 
 class MarkerSensorConfig(VisibilityLimits):
     """The detector's limits (VisibilityLimits) plus the measurement's noise and blur."""
 
     pixel_noise_px: FiniteFloat = Field(
-        default=0.7, ge=0.0, description="corner noise std (our choice)"
+        default=0.7, ge=0.0, description="corner noise std without a corner model (our choice)"
+    )
+    corner_model: CornerModel | None = Field(
+        default=None,
+        description="fitted noise + inward bias of real detection (None: pixel_noise_px, no bias)",
     )
     blur_start_radps: FiniteFloat = Field(
         default=1.5, gt=0.0, description="yaw rate where blur drop-out starts"
@@ -110,7 +125,10 @@ class GeometricMarkerSensor(MarkerVisibility):
             idx, corners = idx[kept], corners[kept]
         observations = []
         if len(idx):
-            noisy = corners + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
+            if cfg.corner_model is None:
+                noisy = corners + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
+            else:
+                noisy = self._detected_corners(drone_pose, idx, corners, rng, cfg.corner_model)
             # solvePnP writes rvec, tvec into pnp[j] (output arguments), so one kernel call converts all.
             pnp = np.empty((len(idx), 2, 3, 1))
             found = []
@@ -139,6 +157,25 @@ class GeometricMarkerSensor(MarkerVisibility):
                     *pose, range_m = poses[j]
                     observations.append(MarkerObservation(ids[k], tuple(pose), range_m))
         return MarkerObservations(time_s=now_s, observations=tuple(observations))
+
+    def _detected_corners(
+        self,
+        drone_pose: Pose6,
+        idx: Array,
+        corners: Array,
+        rng: np.random.Generator,
+        model: CornerModel,
+    ) -> Array:
+        """The true corners (k, 4, 2) as the detector finds them: shifted inward, then noisy."""
+        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
+        ray = self.centres[idx] - t_wc[:3, 3]
+        range_m = np.sqrt(np.einsum("ij,ij->i", ray, ray))
+        cos_facing = -np.einsum("ij,ij->i", ray, self.normals[idx]) / range_m
+        inward = corners.mean(axis=1, keepdims=True) - corners
+        inward /= np.maximum(np.linalg.norm(inward, axis=2, keepdims=True), 1e-9)
+        shifted = corners + model.bias_px(range_m)[:, None, None] * inward
+        sigma = model.sigma_px(range_m, cos_facing)[:, None, None]
+        return shifted + rng.normal(0.0, 1.0, size=corners.shape) * sigma
 
 
 @warmup

@@ -17,12 +17,15 @@ any key (``base = "real"`` then e.g. ``[air.gusts] enabled = false``): see ``loa
 from __future__ import annotations
 
 import math
+from functools import cache
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 from pydantic import Field
 
-from imavctl.config import FiniteFloat, StrictModel, parse_model, read_toml
+from imavctl.config import FiniteFloat, StrictModel, load_model, parse_model, read_toml
 from imavctl.errors import ConfigError, SourceLocation
 
 Platform = Literal["ardrone2", "tello"]
@@ -193,13 +196,115 @@ PLATFORM_LOW_BATTERY_PCT: dict[str, float] = {"ardrone2": 20.0, "tello": 10.0}
 """Charge (%) at which the firmware lands by itself ([ref §8.4]; both unverified)."""
 
 
-class CameraRealism(StrictModel):
-    """The camera model's realism (owned by the camera model: sim/marker_sensor.py).
+# --- camera: the geometric sensor's corner model (sim/marker_sensor.py) and the rendered
+# camera's effects (sim/camera_render.py)
 
-    Placeholder: ``enabled`` only; the fitted camera model adds its parameters here.
+CAMERA_FIT_FILE = Path(__file__).with_name("camera_fit.toml")
+"""The fitted corner model written by ``python -m imavctl.runtime.fit_camera``."""
+
+
+class FitProvenance(StrictModel):
+    """How a corner model was fitted (enough to re-run it: no date, no machine)."""
+
+    command: str = Field(description="the command that wrote the file")
+    seed: int
+    samples: int = Field(ge=0, description="rendered views")
+    corners: int = Field(ge=0, description="detected corners the fit used")
+    artefacts: str = Field(description="what the frames had")
+    marker_size_m: FiniteFloat = Field(gt=0.0)
+
+
+class CornerModel(StrictModel):
+    """Detected-corner error (px) against the true outline, by range r (m, camera to marker
+    centre) and viewing angle theta (off the marker's normal):
+
+    sigma_px = sigma_px_at_0 + sigma_px_per_m * r + sigma_px_per_tan2 * tan(theta)^2
+    (per image axis, after the bias), and an inward shift towards the marker's image centre
+    bias_px = bias_px_at_0 + bias_px_per_m * r (clipped at 0).
+    """
+
+    sigma_px_at_0: FiniteFloat = Field(ge=0.0, description="fitted, see provenance")
+    sigma_px_per_m: FiniteFloat = Field(description="fitted")
+    sigma_px_per_tan2: FiniteFloat = Field(description="fitted")
+    bias_px_at_0: FiniteFloat = Field(description="fitted")
+    bias_px_per_m: FiniteFloat = Field(description="fitted")
+    sigma_px_min: FiniteFloat = Field(default=0.05, gt=0.0, description="floor of sigma")
+    provenance: FitProvenance | None = None
+
+    def sigma_px(self, range_m: ArrayLike, cos_facing: ArrayLike) -> NDArray[np.float64]:
+        """Corner noise std (px) per image axis."""
+        cos2 = np.maximum(np.asarray(cos_facing) ** 2, 1e-6)
+        tan2 = (1.0 - cos2) / cos2
+        sigma = self.sigma_px_at_0 + self.sigma_px_per_m * np.asarray(range_m)
+        return np.maximum(sigma + self.sigma_px_per_tan2 * tan2, self.sigma_px_min)
+
+    def bias_px(self, range_m: ArrayLike) -> NDArray[np.float64]:
+        """Inward shift (px) of every corner towards its marker's image centre."""
+        return np.maximum(self.bias_px_at_0 + self.bias_px_per_m * np.asarray(range_m), 0.0)
+
+
+@cache
+def fitted_corner_model(path: Path = CAMERA_FIT_FILE) -> CornerModel:
+    """The corner model of ``imavctl/sim/camera_fit.toml`` (what ``fit_camera`` wrote)."""
+    return load_model(CornerModel, path, "camera fit file")
+
+
+class RenderEffects(StrictModel):
+    """The real-frame effects of the rendered camera, each switchable (all off: today's frames)."""
+
+    lens_blur_sigma_px: FiniteFloat = Field(
+        default=0.0, ge=0.0, description="Gaussian blur of the optics (px std; 0: off)"
+    )
+    velocity_blur: bool = Field(
+        default=False,
+        description="motion blur from the angular rates and the velocity (else yaw rate only)",
+    )
+    exposure_changes: bool = Field(default=False, description="auto-exposure gain random walk")
+    exposure_log_std: FiniteFloat = Field(
+        default=0.15, ge=0.0, description="stationary std of log(gain) (our choice)"
+    )
+    exposure_time_constant_s: FiniteFloat = Field(
+        default=2.0, gt=0.0, description="correlation time of the gain (our choice)"
+    )
+    h264: bool = Field(default=False, description="H.264 encode + decode of every frame")
+    h264_bitrate_kbps: FiniteFloat = Field(
+        default=1000.0, gt=0.0, description="[ref §5.2] the IMAV launch file's video bitrate"
+    )
+    h264_fps: int = Field(default=30, gt=0, description="[ref §5.6] 30 fps; one IDR a second")
+
+
+REAL_RENDER_EFFECTS = RenderEffects(
+    lens_blur_sigma_px=0.5, velocity_blur=True, exposure_changes=True, h264=False
+)
+"""The rendered camera's effects under ``real`` ([ref §8.4]); H.264 is off by default for its CPU
+cost (about 4 ms a frame) and switched on with ``[camera.render] h264 = true``."""
+
+
+class CameraRealism(StrictModel):
+    """The camera's realism (its models live in sim/marker_sensor.py and sim/camera_render.py).
+
+    ``corner_model``: the geometric sensor's corner noise growing with range and viewing angle
+    plus the detector's inward bias, fitted by ``python -m imavctl.runtime.fit_camera`` ([ref §8.4];
+    None: the ideal sensor's constant 0.7 px, no bias). ``render``: what ``--camera render``
+    frames get (blur, exposure, H.264). ``enabled = false`` is the ideal camera whatever the rest.
     """
 
     enabled: bool = True
+    corner_model: CornerModel | None = Field(
+        default_factory=fitted_corner_model,
+        description="[ref §8.4] fitted to detection on rendered frames (imavctl/sim/camera_fit.toml)",
+    )
+    render: RenderEffects = Field(
+        default_factory=lambda: REAL_RENDER_EFFECTS, description="[ref §8.4]"
+    )
+
+    def active_corner_model(self) -> CornerModel | None:
+        """The geometric sensor's corner model under this profile (None: the ideal sensor)."""
+        return self.corner_model if self.enabled else None
+
+    def render_effects(self) -> RenderEffects:
+        """The rendered camera's effects under this profile (none when disabled)."""
+        return self.render if self.enabled else RenderEffects()
 
 
 class RealismProfile(StrictModel):
