@@ -117,12 +117,17 @@ def _sweep(
         TimeElapsedColumn(),
         console=stderr,
         transient=False,
+        disable=not stderr.is_terminal,
     ) as bar:
         bar_id = bar.add_task("", total=len(tasks))
+        printed = {"done": -1}
 
         def progress(done: int, total: int, skipped: int) -> None:
             note = f" ({skipped} already done, skipped)" if skipped else ""
             bar.update(bar_id, completed=done, total=total, description=note)
+            if not stderr.is_terminal and done != printed["done"]:  # a pipe or a log: plain lines
+                printed["done"] = done
+                stderr.print(f"sweep: {done}/{total} runs done{note}", markup=False)
 
         runs, skipped = run_sweep(tasks, out, jobs, scheduler, progress)
     rows, recommendation = summarize(runs, max_waiting, names)
