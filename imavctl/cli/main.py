@@ -1,68 +1,162 @@
-"""The ``imavctl`` command: one module per sub-command, each thin (parse, call the library, render)."""
+"""The ``imavctl`` command: one module per sub-command, each thin (parse, call the library, render).
+
+Sub-command modules are imported only when their command runs (or its own ``--help`` is asked
+for): ``imavctl --help`` lists them from :data:`COMMANDS` without importing any, so it never pays
+for numpy, numba, OpenCV or Zenoh, and ``imavctl validate`` pays only for what validating needs.
+"""
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Iterator, MutableMapping
+from dataclasses import dataclass
+from typing import Any
+
 import typer
+from typer.core import TyperGroup
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    """Where a sub-command lives: ``module:attribute`` (a command function, or a ``typer.Typer``
+    group for ``group=True``) and the one line ``imavctl --help`` shows."""
+
+    target: str
+    short_help: str
+    group: bool = False
+
+
+# Keep the order of the README (it is the order of `imavctl --help`).
+COMMANDS: dict[str, CommandSpec] = {
+    "validate": CommandSpec("imavctl.cli.validate:validate", "Check a mission against its arena."),
+    "sim": CommandSpec(
+        "imavctl.cli.sim:sim", "Fly a mission in the simulator (faster than real time)."
+    ),
+    "plan": CommandSpec("imavctl.cli.plan:plan", "Plan one path on the ground-truth arena."),
+    "run": CommandSpec(
+        "imavctl.cli.run:run", "Fly a mission on the wall clock, one process per agent."
+    ),
+    "agent": CommandSpec(
+        "imavctl.cli.agent_cmd:agent", "Run one agent (for agents on other machines)."
+    ),
+    "report": CommandSpec(
+        "imavctl.cli.report:report_command", "Plots and Table 1 of a run directory."
+    ),
+    "sweep": CommandSpec("imavctl.cli.sweep:sweep", "How many drones fit? The swarm-size study."),
+    "calibrate": CommandSpec(
+        "imavctl.cli.calibrate:calibrate", "Calibrate a camera from a ChArUco board."
+    ),
+    "preflight": CommandSpec(
+        "imavctl.cli.preflight:preflight", "Pre-flight checks of a fleet of real drones."
+    ),
+    "emulate": CommandSpec(
+        "imavctl.cli.emulate:emulate", "Emulated drones on loopback for a fleet file."
+    ),
+    "tune": CommandSpec("imavctl.cli.tune:tune_command", "Tune the controller profile (casadi)."),
+    "arenas": CommandSpec("imavctl.cli.arenas:arenas", "List the bundled arenas and missions."),
+    "log": CommandSpec(
+        "imavctl.cli.log:log_app", "Inspect and convert run logs (run.mcap).", group=True
+    ),
+}
+
+# The settings of every generated click command (as the eager app had them).
+_TYPER_SETTINGS: dict[str, Any] = {
+    "add_completion": False,
+    "pretty_exceptions_enable": False,
+    "rich_markup_mode": None,  # plain click help: wraps at any width, prints [..] literally
+}
+
+
+def load_command(name: str) -> Any:
+    """Import the command's module and build its click command (as typer would in the app)."""
+    spec = COMMANDS[name]
+    module_name, _, attribute = spec.target.partition(":")
+    target = getattr(importlib.import_module(module_name), attribute)
+    holder = typer.Typer(**_TYPER_SETTINGS)
+    holder.callback()(lambda: None)  # a group, so the command is built exactly as in one
+    if spec.group:
+        holder.add_typer(target, name=name, short_help=spec.short_help)
+    else:
+        holder.command(name, short_help=spec.short_help)(target)
+    return typer.main.get_group(holder).commands[name]
+
+
+class _LazyCommands(MutableMapping):
+    """``name -> click command``: every name of :data:`COMMANDS` is a key; its command is built
+    on first access."""
+
+    def __init__(self) -> None:
+        self._loaded: dict[str, Any] = {}
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in self._loaded:
+            if name not in COMMANDS:
+                raise KeyError(name)
+            self._loaded[name] = load_command(name)
+        return self._loaded[name]
+
+    def __setitem__(self, name: str, command: Any) -> None:
+        self._loaded[name] = command
+
+    def __delitem__(self, name: str) -> None:
+        del self._loaded[name]
+
+    def __iter__(self) -> Iterator[str]:
+        yield from COMMANDS
+        yield from (n for n in self._loaded if n not in COMMANDS)
+
+    def __len__(self) -> int:
+        return len(set(COMMANDS) | set(self._loaded))
+
+    def __contains__(self, name: object) -> bool:
+        return name in COMMANDS or name in self._loaded
+
+
+class LazyGroup(TyperGroup):
+    """The top-level group: lists its commands from :data:`COMMANDS` and imports one only when
+    it is resolved (its name was typed)."""
+
+    def __init__(self, **attrs: Any) -> None:
+        super().__init__(**attrs)
+        eager = dict(self.commands)
+        self.commands = _LazyCommands()
+        for name, command in eager.items():
+            self.commands[name] = command
+
+    def list_commands(self, ctx: Any) -> list[str]:
+        return list(self.commands)
+
+    def _short_help(self, name: str) -> str:
+        spec = COMMANDS.get(name)
+        if spec is not None:
+            return spec.short_help
+        return self.commands[name].get_short_help_str()
+
+    def format_commands(self, ctx: Any, formatter: Any) -> None:
+        rows = [(name, self._short_help(name)) for name in self.list_commands(ctx)]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+    def shell_complete(self, ctx: Any, incomplete: str) -> list[Any]:
+        from typer._click.shell_completion import CompletionItem
+
+        names = [n for n in self.list_commands(ctx) if n.startswith(incomplete)]
+        return [CompletionItem(n, help=self._short_help(n)) for n in names] + super(
+            TyperGroup, self
+        ).shell_complete(ctx, incomplete)
+
 
 app = typer.Typer(
     name="imavctl",
     help="Decentralized quadrotor swarm missions: validate, simulate, plan, run, analyse, tune.",
     no_args_is_help=True,
-    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, pwsh)
-    pretty_exceptions_enable=False,
-    rich_markup_mode=None,  # plain click help: wraps at any width, prints [..] literally
+    cls=LazyGroup,
+    **{
+        **_TYPER_SETTINGS,
+        "add_completion": True,  # --install-completion / --show-completion (bash, zsh, fish, pwsh)
+    },
 )
-
-# Each command module registers itself here (one line each; keep the order of the README).
-from imavctl.cli import validate as _validate  # noqa: E402
-
-app.command("validate", short_help="Check a mission against its arena.")(_validate.validate)
-from imavctl.cli import sim as _sim_cmd  # noqa: E402
-
-app.command("sim", short_help="Fly a mission in the simulator (faster than real time).")(
-    _sim_cmd.sim
-)
-from imavctl.cli import plan as _plan_cmd  # noqa: E402
-
-app.command("plan", short_help="Plan one path on the ground-truth arena.")(_plan_cmd.plan)
-from imavctl.cli import run as _run_cmd  # noqa: E402
-
-app.command("run", short_help="Fly a mission on the wall clock, one process per agent.")(
-    _run_cmd.run
-)
-from imavctl.cli import agent_cmd as _agent_cmd  # noqa: E402
-
-app.command("agent", short_help="Run one agent (for agents on other machines).")(_agent_cmd.agent)
-from imavctl.cli.report import report_command  # noqa: E402
-
-app.command("report", short_help="Plots and Table 1 of a run directory.")(report_command)
-from imavctl.cli import sweep as _sweep_cmd  # noqa: E402
-
-app.command("sweep", short_help="How many drones fit? The swarm-size study.")(_sweep_cmd.sweep)
-from imavctl.cli import calibrate as _calibrate_cmd  # noqa: E402
-
-app.command("calibrate", short_help="Calibrate a camera from a ChArUco board.")(
-    _calibrate_cmd.calibrate
-)
-from imavctl.cli import preflight as _preflight_cmd  # noqa: E402
-
-app.command("preflight", short_help="Pre-flight checks of a fleet of real drones.")(
-    _preflight_cmd.preflight
-)
-from imavctl.cli import emulate as _emulate_cmd  # noqa: E402
-
-app.command("emulate", short_help="Emulated drones on loopback for a fleet file.")(
-    _emulate_cmd.emulate
-)
-from imavctl.cli.log import log_app  # noqa: E402
-
-app.add_typer(log_app, name="log", short_help="Inspect and convert run logs (run.mcap).")
-from imavctl.cli.tune import tune_command as _tune_command  # noqa: E402
-
-app.command("tune", short_help="Tune the controller profile (casadi).")(_tune_command)
-from imavctl.cli.arenas import arenas as _arenas_cmd  # noqa: E402
-
-app.command("arenas", short_help="List the bundled arenas and missions.")(_arenas_cmd)
 
 
 def _print_version(value: bool) -> None:
