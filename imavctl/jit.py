@@ -13,9 +13,10 @@ Rules for a kernel:
 - IEEE semantics: no fastmath, numpy's error model (x/0 gives inf/nan like numpy, never raises).
 
 ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for debugging and coverage).
-numba's cache checks only the source file of the kernel it loads, not the files of the kernels
+numba itself is imported by the first kernel call (``LazyKernel``): importing a module with kernels
+costs nothing until one runs. numba's cache checks only the source file of the kernel it loads, not the files of the kernels
 it calls (a kernel in localization.py that calls one in geometry.py would keep the old geometry
-code after an edit): so on import this module drops every cached kernel of the package when a
+code after an edit): so before numba loads anything this module drops every cached kernel of the package when a
 module with kernels changed (``_drop_stale_kernel_cache``: a few ms).
 ``warm_up()`` compiles (or loads) every registered kernel; ``imavctl run`` calls it once before it
 starts the agent processes, so N processes do not all compile the same kernels at once.
@@ -25,10 +26,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
-
-import numba
+from typing import Any
 
 _WARMUPS: list[Callable[[], None]] = []
 _PACKAGE = Path(__file__).resolve().parent
@@ -69,17 +70,92 @@ def _drop_stale_kernel_cache(
         return 0
 
 
-_drop_stale_kernel_cache()
+# numba is imported when the first kernel is called, not when a module defining kernels is
+# imported: `imavctl --help`, `validate` with its analysis cached, `report`... never pay for it.
+_LAZY: list[LazyKernel] = []
+_numba: Any = None
+
+
+def _load_numba() -> Any:
+    """Import numba (once), drop stale cached kernels, turn every lazy kernel into its numba
+    dispatcher and put the dispatchers where the lazy kernels were (module globals), so that
+    kernels calling kernels, and every later call, see plain numba dispatchers."""
+    global _numba
+    if _numba is None:
+        _drop_stale_kernel_cache()
+        import numba
+
+        _numba = numba
+        for kernel in _LAZY:
+            kernel._materialize()
+        _rebind_module_globals()
+    return _numba
+
+
+def _rebind_module_globals() -> None:
+    lazy = {id(k): k for k in _LAZY}
+    for module in list(sys.modules.values()):
+        namespace = getattr(module, "__dict__", None)
+        if not isinstance(namespace, dict):
+            continue
+        for name, value in list(namespace.items()):
+            if id(value) in lazy and type(value) is LazyKernel:
+                namespace[name] = value._dispatcher
+
+
+class LazyKernel:
+    """A kernel before numba is imported: the first call (or attribute access) imports numba and
+    compiles or loads every kernel defined so far (see :func:`_load_numba`)."""
+
+    def __init__(self, function: Callable[..., Any], options: dict[str, Any]):
+        self.py_func = function
+        self._options = options
+        self._dispatcher: Any = None
+        self.__name__ = function.__name__
+        self.__qualname__ = function.__qualname__
+        self.__doc__ = function.__doc__
+        self.__module__ = function.__module__
+        self.__wrapped__ = function
+
+    def _materialize(self) -> Any:
+        if self._dispatcher is None:
+            self._dispatcher = _numba.njit(**self._options)(self.py_func)
+        return self._dispatcher
+
+    def dispatcher(self) -> Any:
+        """The numba dispatcher (imports numba)."""
+        _load_numba()
+        return self._materialize()
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self.dispatcher()(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") or name in ("_dispatcher", "_options", "py_func"):
+            raise AttributeError(name)
+        return getattr(self.dispatcher(), name)
+
+    def __repr__(self) -> str:
+        return f"<imavctl.jit.LazyKernel {self.__module__}.{self.__qualname__}>"
 
 
 def njit(function=None, **options):
-    """``numba.njit`` with imavctl's defaults (cache, numpy error model, no fastmath)."""
+    """``numba.njit`` with imavctl's defaults (cache, numpy error model, no fastmath), imported
+    on the first call of any kernel (before that, the kernel is a :class:`LazyKernel`)."""
     options.setdefault("cache", True)
     options.setdefault("error_model", "numpy")
     options.setdefault("fastmath", False)
+
+    def wrap(f):
+        if _numba is not None:
+            return _numba.njit(**options)(f)
+        kernel = LazyKernel(f, dict(options))
+        _LAZY.append(kernel)
+        return kernel
+
     if function is None:
-        return lambda f: numba.njit(**options)(f)
-    return numba.njit(**options)(function)
+        return wrap
+    return wrap(function)
 
 
 def warmup(function: Callable[[], None]) -> Callable[[], None]:
@@ -95,6 +171,7 @@ def warm_up() -> int:
 
     for name in _KERNEL_MODULES:
         importlib.import_module(name)
+    _load_numba()
     for function in _WARMUPS:
         function()
     return len(_WARMUPS)
