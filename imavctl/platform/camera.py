@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 from pydantic import Field
 
@@ -26,8 +25,10 @@ from imavctl.geometry import Array, pose_to_matrix
 from imavctl.jit import njit, warmup
 
 # The markers' dictionary: DICT_ARUCO_ORIGINAL (5x5 bits, 1024 ids), that of the ArUco 1.x library
-# the original's detector used; it covers ids 0-100 of the IMAV 2013 arena.
-ARUCO_DICTIONARY: int = cv2.aruco.DICT_ARUCO_ORIGINAL
+# the original's detector used; it covers ids 0-100 of the IMAV 2013 arena. OpenCV's enum value,
+# written out so that importing the camera model (validate does) does not import OpenCV; a test
+# checks it against cv2.aruco.DICT_ARUCO_ORIGINAL.
+ARUCO_DICTIONARY: int = 16
 
 
 class CameraModel(StrictModel):
