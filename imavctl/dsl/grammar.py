@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import re
 from collections.abc import Iterator
 from functools import lru_cache
 from importlib import resources
 
 from lark import Lark, Token
+
+from imavctl.cache import cache_dir
 
 TAB_WIDTH = 8
 
@@ -82,6 +85,9 @@ class _IndentPostLexer:
 def lark_parser() -> Lark:
     grammar = resources.files("imavctl.dsl").joinpath("imav.lark").read_text(encoding="utf-8")
     postlex = _IndentPostLexer()
+    parser_cache = cache_dir("parser")
+    with contextlib.suppress(OSError):  # else lark builds in memory and only logs the failed write
+        parser_cache.mkdir(parents=True, exist_ok=True)
     lark = Lark(
         grammar,
         parser="lalr",
@@ -89,6 +95,9 @@ def lark_parser() -> Lark:
         propagate_positions=True,
         postlex=postlex,
         maybe_placeholders=False,
+        # the LALR tables are built once and kept on disk (lark checks the grammar, its options
+        # and its own version against the file; a bad or unwritable file means a fresh build)
+        cache=str(parser_cache / "imav-lark.cache"),
     )
     name_re = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
     postlex.keywords = {

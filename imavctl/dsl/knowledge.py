@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from imavctl.arena.model import Arena, Wall, Window
+from imavctl.cache import code_digest, key_of, read_json, write_json
 from imavctl.dsl.ast import SrcSpan
 from imavctl.dsl.checks import _segment_crossing, fmt_xy, point_checker
 from imavctl.dsl.diagnostics import Diagnostic
@@ -504,7 +505,28 @@ class KnowledgeReplay:
 
 
 def knowledge_diagnostics(graph: TaskGraph, arena: Arena, file: str = "") -> list[Diagnostic]:
-    """E307, E308/W506 and W507 of a compiled mission (see the module docstring)."""
+    """E307, E308/W506 and W507 of a compiled mission (see the module docstring).
+
+    The findings are kept on disk (:mod:`imavctl.cache`, kind ``knowledge``), keyed by the
+    compiled mission, the arena and imavctl's source: the replay runs once per mission version."""
     if not arena.pads:
         return []
-    return KnowledgeReplay(graph, arena, file).run()
+    key = key_of(
+        ["knowledge-1", graph.model_dump_json(), arena.model_dump_json(), file, code_digest()]
+    )
+    stored = read_json("knowledge", key)
+    if isinstance(stored, list):
+        try:
+            return [
+                Diagnostic(code, message, SrcSpan(*span) if span else None, hint, where)
+                for code, message, span, hint, where in stored
+            ]
+        except (TypeError, ValueError):
+            pass  # a damaged entry: replayed again
+    found = KnowledgeReplay(graph, arena, file).run()
+    write_json(
+        "knowledge",
+        key,
+        [[d.code, d.message, list(d.span) if d.span else None, d.hint, d.file] for d in found],
+    )
+    return found

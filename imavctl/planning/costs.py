@@ -17,17 +17,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from imavctl import messages
 from imavctl.arena.geometry import ObstacleSet, wall_rectangles
 from imavctl.arena.model import Arena
 from imavctl.jit import njit, warmup
 from imavctl.planning.astar import Graph
 from imavctl.planning.field import potential_scalar
 from imavctl.planning.roadmap import Roadmap
+
+if TYPE_CHECKING:  # annotations only: validate need not import the message types
+    from imavctl import messages
 
 Array = NDArray[np.float64]
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from imavctl.arena.model import Arena
+from imavctl.cache import code_digest, key_of, read_json, write_json
 from imavctl.planning import PlannerConfig, ground_truth_elements, plan_ground_truth
 from imavctl.planning.costs import obstacle_set
 from imavctl.planning.roadmap import get_roadmap
@@ -123,14 +124,71 @@ def explain_blocking(
     return name, where, detail
 
 
+def _leg_cache_key(arena: Arena, config: PlannerConfig) -> str:
+    return key_of(["legs-1", arena.model_dump_json(), config.model_dump_json(), code_digest()])
+
+
+_LEG_MEMOS: dict[str, dict[str, list]] = {}
+
+
+def _encode(result: LegResult) -> list:
+    return [
+        result.reachable,
+        result.length_m,
+        result.blocking,
+        list(result.where) if result.where is not None else None,
+        result.detail,
+        [list(p) for p in result.waypoints],
+        list(result.windows),
+        result.straight_blocking,
+    ]
+
+
+def _decode(value: list) -> LegResult:
+    reachable, length_m, blocking, where, detail, waypoints, windows, straight = value
+    return LegResult(
+        bool(reachable),
+        length_m,
+        blocking,
+        (where[0], where[1]) if where is not None else None,
+        detail,
+        tuple((p[0], p[1]) for p in waypoints),
+        tuple(windows),
+        straight,
+    )
+
+
 def check_leg(
     arena: Arena, start_xy: XY, end_xy: XY, config: PlannerConfig | None = None
 ) -> LegResult:
-    """Is the leg flyable by the inflated drone (ground-truth arena, no other drones)?"""
+    """Is the leg flyable by the inflated drone (ground-truth arena, no other drones)?
+
+    Answers are kept on disk (:mod:`imavctl.cache`, kind ``legs``: one entry per arena, planner
+    settings and imavctl source), so validating a mission again needs neither the roadmap nor a
+    compiled kernel."""
     config = config or PlannerConfig()
-    roadmap = get_roadmap(arena, config.roadmap)
     start = (float(start_xy[0]), float(start_xy[1]))
     end = (float(end_xy[0]), float(end_xy[1]))
+    key = _leg_cache_key(arena, config)
+    memo = _LEG_MEMOS.get(key)
+    if memo is None:
+        stored = read_json("legs", key)
+        memo = stored if isinstance(stored, dict) else {}
+        _LEG_MEMOS[key] = memo
+    leg = f"{start[0]!r},{start[1]!r},{end[0]!r},{end[1]!r}"
+    if leg in memo:
+        try:
+            return _decode(memo[leg])
+        except (TypeError, ValueError, IndexError):
+            pass  # a damaged entry: recomputed
+    result = _check_leg(arena, start, end, config)
+    memo[leg] = _encode(result)
+    write_json("legs", key, memo)
+    return result
+
+
+def _check_leg(arena: Arena, start: XY, end: XY, config: PlannerConfig) -> LegResult:
+    roadmap = get_roadmap(arena, config.roadmap)
     infl = roadmap.inflation_m
     obs = obstacle_set(ground_truth_elements(arena), roadmap.bounds)
     clear, near = obs.nearest(np.array([start]))

@@ -17,10 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import heapq
+import io
+import json
 import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +31,7 @@ from pydantic import Field
 
 from imavctl.arena.geometry import ObstacleSet, obstacles_from_arena
 from imavctl.arena.model import Arena
+from imavctl.cache import cache_dir, code_digest, key_of, write_atomic
 from imavctl.config import FiniteFloat, StrictModel
 
 Array = NDArray[np.float64]
@@ -358,13 +362,96 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
 
 _CACHE: dict[str, Roadmap] = {}
 
+# What a roadmap is derived from besides the arena and the settings: the code that builds it.
+_BUILD_SOURCES = ("planning/roadmap.py", "arena/geometry.py", "arena/model.py", "config.py")
+_ARRAYS = (
+    "nodes",
+    "edges",
+    "lengths",
+    "samples",
+    "sample_weight",
+    "sample_start",
+    "edge_geom",
+    "adj_start",
+    "adj_node",
+    "adj_edge",
+    "adj_geom",
+    "node_landmarks",
+)
+
+
+def disk_key(arena: Arena, config: RoadmapConfig) -> str:
+    """Key of the on-disk roadmap: the arena's content, the settings, imavctl's version and the
+    source of the code that builds it."""
+    return key_of(
+        [
+            "roadmap-1",
+            arena.model_dump_json(),
+            config.model_dump_json(),
+            code_digest(*_BUILD_SOURCES),
+        ]
+    )
+
+
+def save_roadmap(path: Path, roadmap: Roadmap, key: str) -> bool:
+    """Write the roadmap's arrays (``.npz``, no pickle) under ``key``; False when unwritable."""
+    meta = {
+        "key": key,
+        "arena_key": roadmap.key,
+        "inflation_m": roadmap.inflation_m,
+        "bounds": list(roadmap.bounds),
+        "build_s": roadmap.build_s,
+    }
+    buffer = io.BytesIO()
+    np.savez(buffer, meta=np.array(json.dumps(meta)), **{a: getattr(roadmap, a) for a in _ARRAYS})
+    return write_atomic(path, buffer.getvalue())
+
+
+def load_roadmap(path: Path, key: str, config: RoadmapConfig) -> Roadmap | None:
+    """The roadmap stored at ``path`` under ``key``, or None (missing, corrupt, another key)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            if meta.get("key") != key:
+                return None
+            arrays = {a: data[a] for a in _ARRAYS}
+    except Exception:  # a cache is a shortcut: any unreadable entry is rebuilt
+        return None
+    start, node, edge = (
+        arrays["adj_start"],
+        arrays["adj_node"].tolist(),
+        arrays["adj_edge"].tolist(),
+    )
+    bounds = start.tolist()
+    adjacency = [
+        list(zip(node[bounds[u] : bounds[u + 1]], edge[bounds[u] : bounds[u + 1]], strict=True))
+        for u in range(len(bounds) - 1)
+    ]
+    nodes = arrays["nodes"]
+    return Roadmap(
+        key=meta["arena_key"],
+        config=config,
+        inflation_m=float(meta["inflation_m"]),
+        bounds=tuple(float(b) for b in meta["bounds"]),  # type: ignore[arg-type]
+        adjacency=adjacency,
+        nodes_list=[(float(x), float(y)) for x, y in nodes.tolist()],
+        build_s=float(meta["build_s"]),
+        **arrays,
+    )
+
 
 def get_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
-    """The roadmap for this arena and settings, built once per process (keyed by their hash)."""
+    """The roadmap for this arena and settings: built once per process (keyed by their hash) and
+    kept on disk (:mod:`imavctl.cache`, kind ``roadmap``) for later processes."""
     config = config or RoadmapConfig()
     key = arena_key(arena, config)
     roadmap = _CACHE.get(key)
     if roadmap is None:
-        roadmap = build_roadmap(arena, config)
+        dkey = disk_key(arena, config)
+        path = cache_dir("roadmap") / f"{dkey}.npz"
+        roadmap = load_roadmap(path, dkey, config)
+        if roadmap is None:
+            roadmap = build_roadmap(arena, config)
+            save_roadmap(path, roadmap, dkey)
         _CACHE[key] = roadmap
     return roadmap

@@ -23,6 +23,7 @@ marker, for the tests.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field
@@ -32,12 +33,14 @@ from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import Array, pose_to_matrix
 from imavctl.jit import njit, warmup
-from imavctl.messages import Pose6
 from imavctl.platform.camera import (
     CameraModel,
     marker_corners_in_marker_frame,
     marker_object_points,
 )
+
+if TYPE_CHECKING:  # annotations only: validate need not import the message types
+    from imavctl.messages import Pose6
 
 
 class VisibilityLimits(StrictModel):
