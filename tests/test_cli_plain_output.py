@@ -20,7 +20,7 @@ import pytest
 pytestmark = pytest.mark.process
 
 ROOT = Path(__file__).resolve().parents[1]
-HANG_S = 600  # hang catchers only (a cold machine compiles the kernels in the sim runs)
+HANG_S = 1800  # hang catchers only: a sim run after a kernel change compiles them cold (minutes)
 MISSION = str(ROOT / "examples" / "short.imav")
 BROKEN = str(ROOT / "examples" / "broken" / "unknown_pole.imav")
 ARENA = str(ROOT / "arenas" / "imav2013.toml")

@@ -1,5 +1,6 @@
-"""`imavctl sim --live`: a Foxglove WebSocket client receives the arena scene and drone poses,
-each message valid against the JSON schema its channel advertises (the run.mcap schemas)."""
+"""`imavctl sim --live` and `imavctl run --foxglove`: a Foxglove WebSocket client receives the
+arena scene and drone poses, each message valid against the JSON schema its channel advertises
+(the run.mcap schemas)."""
 
 from __future__ import annotations
 
@@ -107,13 +108,14 @@ async def _watch(url: str, want: set[str]) -> dict[str, dict]:
     return got
 
 
-def test_a_client_receives_the_scene_and_the_poses(tmp_path):
+def _serve_and_watch(args: list[str], want: set[str]) -> dict[str, dict]:
+    """Start ``imavctl ARGS``, read the URL it prints on stderr, and return the first decoded
+    message of each topic in ``want`` (then stop the child: SIGTERM, an orderly end)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_COLOR": "1"}
     child = subprocess.Popen(
-        [sys.executable, "-m", "imavctl.cli.main", "sim", str(ROOT / "examples" / "short.imav"),
-         "--live", "--live-port", "0", "--speed", "1", "--duration", "120",
-         "--out", str(tmp_path / "run")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        [sys.executable, "-m", "imavctl.cli.main", *args],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        env=env,
     )  # fmt: skip
     lines: list[str] = []
     found = threading.Event()
@@ -132,16 +134,39 @@ def test_a_client_receives_the_scene_and_the_poses(tmp_path):
         url = re.search(r"ws://[0-9.]+:\d+", next(x for x in lines if x.startswith("foxglove:")))
         assert url is not None and url.group(0).startswith("ws://127.0.0.1:")
         try:
-            want = {"/arena", "/drone1/truth", "/drone1/localization"}
             asyncio.run(_advertised(url.group(0), want))
-            got = asyncio.run(_watch(url.group(0), want))
+            return asyncio.run(_watch(url.group(0), want))
         except websockets.exceptions.ConnectionClosed as closed:
             raise AssertionError(f"server closed: {closed}; child: {''.join(lines)}") from None
     finally:
         child.terminate()
         child.wait(HANG_S)
+
+
+def _check_drone1(got: dict[str, dict]) -> None:
     arena = got["/arena"]
     assert arena["entities"] and {e["frame_id"] for e in arena["entities"]} == {"world"}
     assert got["/drone1/truth"]["frame_id"] == "world"
     position = got["/drone1/truth"]["pose"]["position"]
     assert abs(position["x"] - 6.8) < 1.0 and abs(position["y"] + 3.5) < 1.0  # drone 1's pad
+
+
+def test_a_client_receives_the_scene_and_the_poses(tmp_path):
+    got = _serve_and_watch(
+        ["sim", str(ROOT / "examples" / "short.imav"), "--live", "--live-port", "0",
+         "--speed", "1", "--duration", "120", "--out", str(tmp_path / "run")],
+        {"/arena", "/drone1/truth", "/drone1/localization"},
+    )  # fmt: skip
+    _check_drone1(got)
+
+
+def test_run_foxglove_serves_the_channels_of_its_run_log(tmp_path):
+    """`imavctl run --foxglove`: the world process, which records run.mcap, serves the same
+    channels (the drone's pose from the world, its estimate from the agent over the bus)."""
+    got = _serve_and_watch(
+        ["run", str(ROOT / "examples" / "short.imav"), "--drones", "1", "--foxglove",
+         "--live-port", "0", "--no-tui", "--duration", "90", "--out", str(tmp_path / "run")],
+        {"/arena", "/drone1/truth", "/drone1/localization"},
+    )  # fmt: skip
+    _check_drone1(got)
+    assert (tmp_path / "run" / "run.mcap").exists()  # served and recorded alike

@@ -91,6 +91,15 @@ def run(
     yes: bool = typer.Option(
         False, "--yes", help="With --fleet: arm after passed pre-flight checks without asking."
     ),
+    foxglove: bool = typer.Option(
+        False,
+        "--foxglove",
+        help="Serve the run live to Foxglove (ws://127.0.0.1:8765): the channels of run.mcap.",
+    ),
+    live_host: str = typer.Option("127.0.0.1", "--live-host", help="With --foxglove: interface."),
+    live_port: int = typer.Option(
+        8765, "--live-port", min=0, max=65535, help="With --foxglove: port (0: any free one)."
+    ),
 ) -> None:
     """Fly a mission on the wall clock: a World process plus one agent process per drone over Zenoh."""
     _run(
@@ -112,6 +121,7 @@ def run(
         controller,
         fleet,
         yes,
+        (live_host, live_port) if foxglove else None,
     )
 
 
@@ -135,6 +145,7 @@ def _run(
     controller,
     fleet=None,
     yes=False,
+    foxglove_at=None,
 ):
     from imavctl.comms.zenoh_bus import check_endpoint
     from imavctl.runtime.processes import LAND_ALL_TIMEOUT_S, RunOptions, SwarmLauncher
@@ -143,6 +154,10 @@ def _run(
     if listen is not None:
         check_endpoint(listen)
     check_run_dir(out)
+    if foxglove_at is not None:
+        from imavctl.extras import require
+
+        require("foxglove", "live", "imavctl run --foxglove")  # here, not in the world process
     from imavctl.bundled import resolve_mission_path
     from imavctl.dsl.compiler import load_mission
 
@@ -170,6 +185,7 @@ def _run(
         camera=camera,
         controller=controller,
         fleet=fleet,
+        foxglove=foxglove_at,
     )
     use_tui = not no_tui and stdout.is_terminal and not json_out
     events: dict[int, str] = {}
@@ -227,7 +243,20 @@ def _run(
             stderr.print(
                 f"world and {drones - len(external)} agent process(es) started; waiting for the agents…"
             )
-        launcher.wait_ready()
+        announced = False
+
+        def announce_foxglove() -> (
+            None
+        ):  # one plain line on stderr, as sim --live (scripts read it)
+            nonlocal announced
+            url = launcher.foxglove_url()
+            if url is not None and not announced:
+                announced = True
+                print(f"foxglove: {url}", file=sys.stderr, flush=True)
+
+        launcher.wait_ready(tick=announce_foxglove if foxglove_at is not None else None)
+        if foxglove_at is not None:
+            announce_foxglove()
         launcher.start_clock()
         landing_deadline: float | None = None
 

@@ -234,14 +234,18 @@ def serve(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    recorder = None
+    recorder = live = None
     if args.record:
+        from imavctl.record.live import open_live_sink
         from imavctl.record.recorder import RunRecorder
 
+        live = open_live_sink(args.foxglove, args.foxglove_ready)  # run --foxglove: run.mcap live
         text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
         meta = {"drones": len(fleet.drones), "mission": graph.mission, "runtime": "run"}
         meta["platforms"] = ",".join(fleet.platforms)
-        recorder = RunRecorder(args.record, arena, text, meta)
+        recorder = RunRecorder(
+            args.record, arena, text, meta, sinks=(live,) if live is not None else ()
+        )
     credentials = credentials_from_env()
     if credentials is not None:  # started by `imavctl run --fleet`: a client of the run's bus
         opened = open_client(args.connect, credentials)
@@ -266,6 +270,8 @@ def serve(args: argparse.Namespace) -> int:
             server.close()
             if recorder is not None:
                 recorder.close()
+            if live is not None:
+                live.close()
     return 0
 
 
@@ -281,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--listen", action="append", default=[])
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
+    parser.add_argument("--foxglove", default=None, help="HOST:PORT: serve the run log live")
+    parser.add_argument("--foxglove-ready", default=None, help="write the live URL here")
     parser.add_argument("--parent-pid", type=int, default=None)
     args = parser.parse_args(argv)
     logging.basicConfig(

@@ -88,6 +88,7 @@ class RunOptions:
     camera: str = "geometric"  # or "render": frames over Zenoh, ArUco in the agents
     controller: Path | None = None  # controller profile TOML for every agent
     fleet: Path | None = None  # fleet file: real drones, the fleet server instead of the World
+    foxglove: tuple[str, int] | None = None  # (host, port): run.mcap served live (port 0: any)
 
 
 @dataclass
@@ -148,6 +149,10 @@ class SwarmLauncher:
                 f"--fault {self._world_faults[0]} acts on the simulated World; a --fleet run has none",
                 hint="fleet runs take the agents' faults (silent, loss, latency) only",
             )
+        if options.foxglove is not None and not (options.record and options.out_dir is not None):
+            raise UsageError(
+                "--foxglove serves what is recorded: --no-record and --foxglove conflict"
+            )
         bad = sorted(i for i in options.external if not 1 <= i <= options.drones)
         if bad:
             raise UsageError(
@@ -178,6 +183,7 @@ class SwarmLauncher:
         self.stop_reason = ""
         self.landing_all = False
         self._subs: list[Any] = []
+        self._foxglove_ready: Path | None = None
         self._operator_pubs: dict[str, Any] = {}
 
     # ---- children ---------------------------------------------------------------------------
@@ -252,6 +258,10 @@ class SwarmLauncher:
         world_argv += ["--camera", o.camera]
         if o.fleet is not None:  # real drones: clock, log and report without a simulator
             world_argv = fleet_server_argv(py, o, self.connect_endpoint, parent)
+        if o.foxglove is not None:  # the recording process serves its channels live
+            self._foxglove_ready = creds.dir / "foxglove.ready"
+            world_argv += ["--foxglove", f"{o.foxglove[0]}:{o.foxglove[1]}"]
+            world_argv += ["--foxglove-ready", str(self._foxglove_ready)]
         self._spawn("world", None, world_argv, creds.path(WORLD_USER))
         for i in range(1, o.drones + 1):
             if i in o.external:
@@ -349,6 +359,14 @@ class SwarmLauncher:
             self.world_endpoint = routable[0] if routable else self.connect_endpoint
         else:
             self.world_endpoint = self.connect_endpoint
+
+    def foxglove_url(self) -> str | None:
+        """``ws://host:port`` of the live Foxglove view once the world serves it (``foxglove``)."""
+        if self._foxglove_ready is None:
+            return None
+        from imavctl.record.live import read_live_url
+
+        return read_live_url(self._foxglove_ready)
 
     def launch_s(self, drone_id: int) -> float:
         return (drone_id - 1) * self.options.stagger_s

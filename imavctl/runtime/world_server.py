@@ -479,16 +479,19 @@ def serve(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    recorder = None
+    recorder = live = None
     if args.record:
+        from imavctl.record.live import open_live_sink
         from imavctl.record.recorder import RunRecorder
 
+        live = open_live_sink(args.foxglove, args.foxglove_ready)  # run --foxglove: run.mcap live
         text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
         recorder = RunRecorder(
             args.record,
             arena,
             text,
             {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"},
+            sinks=(live,) if live is not None else (),
         )
     from imavctl.jit import warm_up
 
@@ -530,6 +533,8 @@ def serve(args: argparse.Namespace) -> int:
             server.close()
             if recorder is not None:
                 recorder.close()
+            if live is not None:
+                live.close()
             if launcher_gone and args.record:
                 write_orphan_report(Path(args.record).parent, server, graph.mission, args.seed)
     return 0
@@ -585,6 +590,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--listen", action="append", default=[])
     parser.add_argument("--connect", action="append", default=[])
     parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
+    parser.add_argument("--foxglove", default=None, help="HOST:PORT: serve the run log live")
+    parser.add_argument("--foxglove-ready", default=None, help="write the live URL here")
     parser.add_argument("--parent-pid", type=int, default=None)
     parser.add_argument(
         "--camera",
