@@ -460,7 +460,7 @@ def compare(views: list[View], model: CornerModel, seed: int) -> str:
             )
     lines = [
         "| range | views | detected (image / ideal / fitted) | position error, median (image / ideal / fitted) "
-        "| orientation error, median | flips > 10° | flips head-on (< 15°) | range error, median |",
+        "| orientation error, median | flips > 10° | flips head-on (< 15°), of views | range error, median |",
         "|---|---|---|---|---|---|---|---|",
     ]
 
@@ -485,13 +485,14 @@ def compare(views: list[View], model: CornerModel, seed: int) -> str:
     names = ("image", "ideal", "fitted")
     for r0, r1 in itertools.pairwise(RANGE_BINS_M):
         n_views = sum(1 for row in rows["image"] if r0 <= row[0] < r1)
+        n_head_on = sum(1 for row in rows["image"] if r0 <= row[0] < r1 and row[1] < HEAD_ON_DEG)
         cols = [
             " / ".join(stat(name, r0, r1, w) for name in names)
             for w in ("detected", "pos", "rot", "flips", "head-on", "range")
         ]
         lines.append(
             f"| {r0:g}-{r1:g} m | {n_views} | {cols[0]} | {cols[1]} cm | {cols[2]}° | {cols[3]} % "
-            f"| {cols[4]} % | {cols[5]} % |"
+            f"| {cols[4]} % of {n_head_on} | {cols[5]} % |"
         )
     return "\n".join(lines)
 
