@@ -2,8 +2,8 @@
 drones through the real drivers, their video decoding and the ArUco detector.
 
 The emulators listen on the example fleets' own loopback addresses (127.0.0.2-3 for the AR Drones,
-127.0.0.4-5 for the Tellos: the two tests may run at once); every driver socket is OS-chosen. The
-deadlines only catch hangs.
+127.0.0.4-5 for the Tellos, 127.0.0.40-41 for the MAVLink pair, a PX4 and an ArduPilot: the tests
+may run at once); every driver socket is OS-chosen. The deadlines only catch hangs.
 """
 
 from __future__ import annotations
@@ -65,7 +65,11 @@ def _stop(process: subprocess.Popen) -> None:
 @pytest.mark.process
 @pytest.mark.parametrize(
     ("fleet_name", "platform"),
-    [("fleet-emulated-tello.toml", "tello"), ("fleet-emulated-ardrone.toml", "ardrone2")],
+    [
+        ("fleet-emulated-tello.toml", "tello"),
+        ("fleet-emulated-ardrone.toml", "ardrone2"),
+        ("fleet-emulated-mavlink.toml", "mavlink"),
+    ],
 )
 def test_emulated_fleet_flies_the_short_mission(tmp_path: Path, fleet_name: str, platform: str):
     fleet = ROOT / "examples" / fleet_name

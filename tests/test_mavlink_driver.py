@@ -1,6 +1,6 @@
 """The real MavlinkDriver against the MAVLink vehicle emulator, pymavlink on both ends, on loopback.
 
-Each emulator binds its own loopback address (127.0.0.30-37, used by no other test) on an
+Each emulator binds its own loopback address (127.0.0.30-38, used by no other test) on an
 OS-chosen UDP port; the driver sends to it (``udpout://``). Deadlines only catch hangs: every wait
 is on a condition. Each flight runs for both autopilot flavours.
 """
@@ -178,4 +178,38 @@ def test_link_loss_leaves_the_autopilot_in_charge(fly):
 
 def test_no_vehicle_is_a_clear_error():
     with pytest.raises(MavlinkLinkError, match="no autopilot heartbeat"):
-        MavlinkDriver("udpout://127.0.0.37:9", connect_timeout_s=0.5)
+        MavlinkDriver("udpout://127.0.0.38:9", connect_timeout_s=0.5)
+
+
+def test_a_stopped_drone_stays_an_obstacle_until_it_is_on_the_ground(fly):
+    """Drone 1's agent stops (its set-points and its shared poses end together): its autopilot
+    holds, then lands. Drone 2's supervisor, which last heard drone 1 in the air, keeps it among
+    the neighbours its planner avoids at every moment drone 1 is still off the ground.
+
+    What this tests: the real autopilot-side timeline (the emulator's set-point loss, hold, land
+    and descent) against the real Supervisor's keep-as-obstacle rule, on one clock. Not tested
+    here: the planner's avoidance itself (tests/test_deconfliction.py, the swarm property tests).
+    """
+    from imavctl.agent.supervisor import Supervisor
+    from imavctl.messages import PoseShare
+
+    emulator, driver = fly("127.0.0.37", "px4", hold_then_land_s=2.0)
+    take_off(emulator, driver)
+    driver.send_mode(ModeCommand.MOVE)
+    driver.send_velocity(VelocityCommand(forward_mps=0.3))
+    wait_for(lambda: emulator.truth_velocity()[1] > 0.2, "flying", driver.navdata)
+    other = Supervisor(2)
+    t0 = time.monotonic()
+    x, y, z = emulator.truth_pose()[:3]
+    other.receive(0.0, [PoseShare(1, 0.0, 1, x, y, z, 0.0, in_system=True)])
+    driver.setpoints_enabled = False  # the agent is gone: nothing more from it
+    samples = 0
+    while emulator.truth_pose()[2] > 0.0:
+        now = time.monotonic() - t0
+        assert now < HANG_S, "hang: drone 1 never landed"
+        assert [n.drone_id for n in other.neighbours(now)] == [1], f"dropped at {now:.1f} s"
+        samples += 1
+        driver.navdata()
+        time.sleep(0.05)
+    assert emulator.failsafe == "setpoint loss" and samples > 20
+    assert [text for _, text in emulator.failsafe_events][-1] == "setpoint loss: land"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from operator import attrgetter
+from typing import cast
 
 import numpy as np
 from pydantic import Field
@@ -43,7 +44,7 @@ from imavctl.messages import (
     Trajectory,
 )
 from imavctl.platform.camera import CameraModel
-from imavctl.platform.driver import Driver, ObservationSource
+from imavctl.platform.driver import ControlLevel, Driver, ObservationSource, VelocityDriver
 
 
 class AgentRates(StrictModel):
@@ -214,6 +215,11 @@ class Agent:
             ),
         )
         self.controller = TrajectoryController(controller_profile or load_controller_profile(None))
+        # a platform closing its own velocity loop takes the position loop's velocity reference
+        # and the localized pose for its estimator (external vision)
+        self.velocity_driver: VelocityDriver | None = (
+            cast(VelocityDriver, driver) if driver.control_level is ControlLevel.VELOCITY else None
+        )
 
         self._rate_odometry = _Rate(rates.odometry_hz)
         self._rate_localization = _Rate(rates.localization_hz)
@@ -348,6 +354,9 @@ class Agent:
         self.odometry = self.pose_estimator.step(now_s, navdata, self.last_command)
         if self.localization is not None:
             self.localization.predict(self.odometry)
+            if self.velocity_driver is not None:
+                fused = self.localization.estimate(now_s)
+                self.velocity_driver.send_vision(now_s, fused.pose, fused.covariance)
 
     def _step_localization(self, now_s: float) -> None:
         # observed even before localization starts: a camera's frames keep coming regardless
@@ -474,6 +483,15 @@ class Agent:
     def _step_controller(self, now_s: float) -> None:
         if not self.controller_active or not self.driver.link_ok():
             self.last_command = HOVER_COMMAND
+            return
+        if self.velocity_driver is not None:
+            # the odometry EKF's command model is attitude-level: a velocity platform's own
+            # loops are seen only through its navdata, so its prediction runs on hover
+            self.velocity_driver.send_velocity(
+                self.controller.step_velocity(
+                    now_s, self.pose(), self.velocity_world(), self.yaw_ref_rad
+                )
+            )
             return
         command = self.controller.step(now_s, self.pose(), self.velocity_world(), self.yaw_ref_rad)
         self.last_command = command

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, model_validator
 
 from imavctl.config import FiniteFloat, StrictModel, parse_model, read_toml
 from imavctl.errors import ConfigError, SourceLocation
+from imavctl.platform.driver import ControlLevel
 
 DEFAULT_PROFILE_RESOURCE = "default_controller.toml"
 
@@ -140,6 +142,12 @@ class TrajectoryLimits(StrictModel):
         gt=0,
         description="vertical speed at climb cmd 1.0: control_vz_max 1000 mm/s [ref §4.3, §5.1]",
     )
+    yaw_rate_per_cmd_radps: FiniteFloat = Field(
+        default=1.75,
+        gt=0,
+        description="yaw rate at yaw cmd 1.0 for velocity-level platforms: the AR Drone's "
+        "control_yaw 1.75 rad/s [ref §5.2]",
+    )
 
     @model_validator(mode="after")
     def _arc_range(self) -> TrajectoryLimits:
@@ -148,11 +156,25 @@ class TrajectoryLimits(StrictModel):
         return self
 
 
+CONTROLLER_LOOPS: dict[ControlLevel, tuple[str, ...]] = {
+    ControlLevel.ATTITUDE: ("position", "speed", "yaw", "altitude"),
+    ControlLevel.VELOCITY: ("position", "yaw", "altitude"),
+}
+"""The gain sections the controller runs for a platform of each control level: a platform that
+closes its own velocity loop (PX4, ArduPilot) leaves the speed loop (and the tilt filter and
+feed-forward) to its autopilot."""
+
+
 class ControllerProfile(StrictModel):
     """Everything the trajectory controller needs; defaults = the original IMAV 2013 values."""
 
     name: str = "imav2013"
     source: str = "cvg_quadrotor_swarm Set B trajectory_controller_config.xml [ref §4.3]"
+    control_level: Literal["attitude", "velocity"] = Field(
+        default="attitude",
+        description="the platform control level these gains were tuned for: attitude (the "
+        "whole cascade, AR Drone / Tello) or velocity (position, yaw and altitude loops only)",
+    )
     rate_hz: FiniteFloat = Field(
         default=30.0, gt=0, description="controller rate (Ts 0.033) [ref §4.3]"
     )
@@ -174,6 +196,11 @@ class ControllerProfile(StrictModel):
     )
     filters: Filters = Filters()
     trajectory: TrajectoryLimits = TrajectoryLimits()
+
+    @property
+    def tuned_loops(self) -> tuple[str, ...]:
+        """The gain sections this profile's tuning is for (``CONTROLLER_LOOPS``)."""
+        return CONTROLLER_LOOPS[ControlLevel(self.control_level)]
 
 
 def load_controller_profile(path: Path | str | None = None) -> ControllerProfile:

@@ -9,6 +9,12 @@ last checkpoint.
 
 Conventions: world z up; pitch_cmd > 0 = nose down = forward, roll_cmd > 0 = right side down =
 towards -y body (see messages.DroneCommand), so pitch_cmd = body-forward, roll_cmd = -body-left.
+
+The cascade stops at the loop the platform closes itself (``platform.driver.ControlLevel``):
+``step`` returns attitude-level commands (AR Drone, Tello: position -> speed -> tilt, yaw rate,
+climb rate); ``step_velocity`` returns the velocity reference of the position loop (PX4,
+ArduPilot: the autopilot closes velocity and attitude), with the altitude and yaw loops' rate
+commands in m/s and rad/s. Same state machine, same kernel: only the outputs taken differ.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from imavctl.agent.trajectory_plan import (
     sub3,
 )
 from imavctl.jit import warmup
-from imavctl.messages import DroneCommand, Point3, Pose6, Trajectory
+from imavctl.messages import DroneCommand, Point3, Pose6, Trajectory, VelocityCommand
 
 MAX_DT_S = 0.5  # a longer gap means the loop was paused: integrate and filter as if 0.5 s passed
 
@@ -293,6 +299,49 @@ class TrajectoryController:
             Pitch, roll, yaw-rate and climb commands (normalized, each within its saturation).
             :attr:`reference` then holds this step's reference and tracking errors.
         """
+        pitch, roll, yaw_cmd, climb = self._step(now_s, pose, velocity_mps, yaw_ref_rad)
+        return DroneCommand(pitch, roll, yaw_cmd, climb)
+
+    def step_velocity(
+        self,
+        now_s: float,
+        pose: Pose6,
+        velocity_mps: tuple[float, float, float],
+        yaw_ref_rad: float | None,
+    ) -> VelocityCommand:
+        """One control cycle for a platform that closes its own velocity loop.
+
+        Parameters as :meth:`step`.
+
+        Returns
+        -------
+        VelocityCommand
+            The position loop's velocity reference turned into the heading frame (forward,
+            left; m/s, within ``vxy_max_mps``), the altitude loop's climb (climb cmd x
+            ``climb_rate_per_cmd_mps``, m/s) and the yaw loop's rate (yaw cmd x
+            ``yaw_rate_per_cmd_radps``, rad/s). The speed loop's gains are not used.
+        """
+        _pitch, _roll, yaw_cmd, climb = self._step(now_s, pose, velocity_mps, yaw_ref_rad)
+        vrx, vry, _vz_ff = self._reference.velocity_ref_mps
+        yaw = float(pose[3])
+        c, s = math.cos(yaw), math.sin(yaw)
+        tr = self.profile.trajectory
+        return VelocityCommand(
+            forward_mps=c * vrx + s * vry,
+            left_mps=-s * vrx + c * vry,
+            up_mps=climb * tr.climb_rate_per_cmd_mps,
+            yaw_rate_radps=yaw_cmd * tr.yaw_rate_per_cmd_radps,
+        )
+
+    def _step(
+        self,
+        now_s: float,
+        pose: Pose6,
+        velocity_mps: tuple[float, float, float],
+        yaw_ref_rad: float | None,
+    ) -> tuple[float, float, float, float]:
+        """The state machine and the cascade kernel; sets :attr:`reference`; returns (pitch,
+        roll, yaw rate, climb) commands."""
         prof = self.profile
         dt = (now_s - self._last_time_s) if self._last_time_s is not None else 1.0 / prof.rate_hz
         dt = min(max(dt, 0.0), MAX_DT_S)
@@ -383,7 +432,7 @@ class TrajectoryController:
             (vrx, vry, vz_ff),
             self._segment,
         )
-        return DroneCommand(pitch, roll, yaw_cmd, climb)
+        return pitch, roll, yaw_cmd, climb
 
 
 @warmup

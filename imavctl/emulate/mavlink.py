@@ -54,6 +54,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import select
 import socket
 import threading
 import time
@@ -93,6 +94,7 @@ _KP_POS, _KP_Z = 1.0, 1.2  # position hold (1/s)
 _HOLD_SPEED_MPS = 0.6
 _JOIN_S = 3.0
 _PRESTREAM_S = 1.0
+_CLIENT_TIMEOUT_S = 3.0  # a GCS silent this long gets no more telemetry (another one took over)
 
 
 class _SocketWriter(io.RawIOBase):
@@ -227,6 +229,7 @@ class MavlinkEmulator:
             f"udpin:{address}:{port}",
             source_system=VEHICLE_SYSTEM_ID,
             source_component=VEHICLE_COMPONENT_ID,
+            udp_timeout=_CLIENT_TIMEOUT_S,
         )
         self.port: int = self.conn.port.getsockname()[1]
         self.camera = camera
@@ -311,35 +314,48 @@ class MavlinkEmulator:
 
     # ------------------------------------------------------------------ receiving
     def _reader_loop(self) -> None:
+        # pymavlink's UDP server adds each sender to a set that every write iterates: the reads
+        # run under the send lock (the wait for data outside it)
+        sock = self.conn.port
         while not self._stop.is_set():
             try:
-                msg = self.conn.recv_match(blocking=True, timeout=0.2)
-            except Exception:  # garbage on the socket: pymavlink's own errors
+                ready, _, _ = select.select([sock], [], [], 0.2)
+            except (OSError, ValueError):
+                return
+            if not ready:
                 continue
-            if msg is None or not self.link_ok:
-                continue
-            kind = msg.get_type()
-            now = time.monotonic() - self._t0
-            with self._lock:
-                if kind == "HEARTBEAT":
-                    if msg.type == mav.MAV_TYPE_GCS:
-                        self._last_gcs_s = now
-                elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-                    self._on_setpoint(msg, now)
-                elif kind == "VISION_POSITION_ESTIMATE":
-                    self._on_vision(msg, now)
-                elif kind == "COMMAND_LONG":
-                    if msg.target_system in (0, VEHICLE_SYSTEM_ID):
-                        self.commands_received[msg.command] = (
-                            self.commands_received.get(msg.command, 0) + 1
-                        )
-                        result = self._on_command(msg, now)
-                    else:
-                        result = None
-                else:
-                    result = None
-            if kind == "COMMAND_LONG" and result is not None:
-                self._ack(msg.command, result)
+            messages = []
+            with self._send_lock:
+                for _ in range(100):
+                    try:
+                        msg = self.conn.recv_msg()
+                    except Exception:  # garbage on the socket: pymavlink's own errors
+                        continue
+                    if msg is None:
+                        break
+                    messages.append(msg)
+            if self.link_ok:
+                for msg in messages:
+                    self._on_message(msg)
+
+    def _on_message(self, msg: Any) -> None:
+        kind = msg.get_type()
+        now = time.monotonic() - self._t0
+        result = None
+        with self._lock:
+            if kind == "HEARTBEAT":
+                if msg.type == mav.MAV_TYPE_GCS:
+                    self._last_gcs_s = now
+            elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                self._on_setpoint(msg, now)
+            elif kind == "VISION_POSITION_ESTIMATE":
+                self._on_vision(msg, now)
+            elif kind == "COMMAND_LONG" and msg.target_system in (0, VEHICLE_SYSTEM_ID):
+                count = self.commands_received.get(msg.command, 0)
+                self.commands_received[msg.command] = count + 1
+                result = self._on_command(msg, now)
+        if result is not None:
+            self._ack(msg.command, result)
 
     def _on_setpoint(self, msg: Any, now: float) -> None:
         """A velocity set-point (under the lock)."""

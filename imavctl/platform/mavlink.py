@@ -207,9 +207,16 @@ def pymavlink_device(url: str) -> tuple[str, int | None]:
     )
 
 
-def connect(device: str, *, baud: int | None = None, source_system: int, source_component: int):
+def connect(
+    device: str,
+    *,
+    baud: int | None = None,
+    source_system: int,
+    source_component: int,
+    udp_timeout: float = 0.0,
+):
     """A pymavlink connection speaking MAVLink 2 (the ardupilotmega dialect, a superset of
-    common.xml)."""
+    common.xml); ``udp_timeout``: a UDP server stops writing to a client silent that long (s)."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
@@ -221,6 +228,8 @@ def connect(device: str, *, baud: int | None = None, source_system: int, source_
     }
     if baud is not None:
         kwargs["baud"] = baud
+    if udp_timeout > 0.0:
+        kwargs["udp_timeout"] = udp_timeout
     return mavutil.mavlink_connection(device, **kwargs)
 
 
