@@ -104,3 +104,20 @@ def test_packaged_fit_is_in_the_measured_range():
         assert 0.1 < float(m.bias_px(r)) < 0.8
     assert m.provenance is not None and m.provenance.samples >= 1000
     assert m.provenance.command.startswith("python -m imavctl.runtime.fit_camera")
+
+
+def test_each_camera_effect_switches_off_on_its_own(tmp_path):
+    from imavctl.sim.realism import RenderEffects, load_realism
+
+    f = tmp_path / "no-corners.toml"
+    f.write_text("[camera]\ncorners = false\n[camera.render]\nh264 = true\nvelocity_blur = false\n")
+    p = load_realism(f)
+    assert p.camera.active_corner_model() is None and p.camera.enabled
+    fx = p.camera.render_effects()
+    assert fx.h264 and not fx.velocity_blur and fx.exposure_changes
+    g = tmp_path / "other-fit.toml"
+    g.write_text("[camera.corner_model]\nsigma_px_at_0 = 0.3\n")
+    m = load_realism(g).camera.active_corner_model()
+    assert m is not None and m.sigma_px_at_0 == 0.3
+    assert m.bias_px_per_m == fitted_corner_model().bias_px_per_m
+    assert ideal_profile().camera.render_effects() == RenderEffects()

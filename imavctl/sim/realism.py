@@ -284,13 +284,17 @@ class CameraRealism(StrictModel):
     """The camera's realism (its models live in sim/marker_sensor.py and sim/camera_render.py).
 
     ``corner_model``: the geometric sensor's corner noise growing with range and viewing angle
-    plus the detector's inward bias, fitted by ``python -m imavctl.runtime.fit_camera`` ([ref §8.4];
-    None: the ideal sensor's constant 0.7 px, no bias). ``render``: what ``--camera render``
-    frames get (blur, exposure, H.264). ``enabled = false`` is the ideal camera whatever the rest.
+    plus the detector's inward bias, fitted by ``python -m imavctl.runtime.fit_camera``
+    ([ref §8.4]); ``corners = false`` keeps the ideal sensor's constant 0.7 px and no bias.
+    ``render``: what ``--camera render`` frames get (lens and motion blur, exposure, H.264), each
+    switchable in ``[camera.render]``. ``enabled = false`` is the ideal camera whatever the rest.
     """
 
     enabled: bool = True
-    corner_model: CornerModel | None = Field(
+    corners: bool = Field(
+        default=True, description="the corner model in the geometric sensor (else 0.7 px, no bias)"
+    )
+    corner_model: CornerModel = Field(
         default_factory=fitted_corner_model,
         description="[ref §8.4] fitted to detection on rendered frames (imavctl/sim/camera_fit.toml)",
     )
@@ -300,7 +304,7 @@ class CameraRealism(StrictModel):
 
     def active_corner_model(self) -> CornerModel | None:
         """The geometric sensor's corner model under this profile (None: the ideal sensor)."""
-        return self.corner_model if self.enabled else None
+        return self.corner_model if self.enabled and self.corners else None
 
     def render_effects(self) -> RenderEffects:
         """The rendered camera's effects under this profile (none when disabled)."""
