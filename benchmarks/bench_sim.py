@@ -80,6 +80,7 @@ def child_main(args: dict) -> dict:
     from imavctl.planning import PlannerConfig
     from imavctl.planning.roadmap import build_roadmap, get_roadmap
     from imavctl.runtime.lockstep import SimOptions, run_simulation
+    from imavctl.sim.realism import load_realism
 
     graph, arena = load_mission(Path(args.get("mission", MISSION)))
     arena = arena_with_pads(arena, args["drones"])
@@ -101,6 +102,7 @@ def child_main(args: dict) -> dict:
         camera=args.get("camera", "geometric"),
         stagger_s=args.get("stagger_s", STAGGER_S),
         record_path=None,
+        realism=load_realism(args["realism"]) if args.get("realism") else None,
     )
     c0, w0 = time.process_time(), time.perf_counter()
     result = run_simulation(graph, arena, options)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from imavctl.errors import ConfigError
+from imavctl.errors import ConfigError, UsageError
 from imavctl.sim.realism import (
     PLATFORM_DELAYS,
     downwash_speed_check_mps,
@@ -69,5 +69,5 @@ def test_errors_name_the_key_path(tmp_path, text, key):
 
 
 def test_unknown_name_is_a_clear_error():
-    with pytest.raises(ConfigError, match="ideal, real"):
+    with pytest.raises(UsageError, match="ideal, real"):
         load_realism("realistic")

@@ -84,6 +84,12 @@ def sim(
     odometry_only: bool = typer.Option(
         False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."
     ),
+    realism: str = typer.Option(
+        "real",
+        "--realism",
+        help="real (delays, air, battery sag: what a real flight has), ideal (none: the bare "
+        "identified model) or a profile TOML (see imavctl/sim/realism.py).",
+    ),
     out: Path | None = typer.Option(
         None, "--out", help="Run directory (default: runs/<mission>-s<seed>-n<drones>-<time>)."
     ),
@@ -124,6 +130,7 @@ def sim(
         report,
         json_out,
         live_at=(live_host, live_port, speed) if live else None,
+        realism=realism,
     )
 
 
@@ -144,12 +151,14 @@ def _sim(
     report,
     json_out,
     live_at=None,
+    realism="real",
 ):
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.bundled import resolve_mission_path
     from imavctl.dsl.compiler import load_mission
     from imavctl.runtime.faults import parse_fault
     from imavctl.runtime.lockstep import SimOptions, run_simulation
+    from imavctl.sim.realism import load_realism
 
     if camera not in ("geometric", "render"):
         raise UsageError(f"--camera must be 'geometric' or 'render', not {camera!r}")
@@ -164,6 +173,7 @@ def _sim(
             hint="drop --no-record",
         )
     check_run_dir(out)
+    realism_profile = load_realism(realism)
     mission = resolve_mission_path(mission)  # a bundled mission by name too
     graph, arena_model = load_mission(mission, arena)
     if drones > len(arena_model.pads):
@@ -188,6 +198,7 @@ def _sim(
         use_localization=not odometry_only,
         record_path=run_dir / "run.mcap" if record else None,
         mission_text=mission.read_text(encoding="utf-8", errors="replace"),
+        realism=realism_profile,
     )
     live_sink = None
     if live_at is not None:

@@ -55,6 +55,11 @@ def sweep(
         help="Output directory (CSV, JSON, PNG; runs/ keeps finished runs: re-running skips them).",
     ),
     json_out: bool = typer.Option(False, "--json", help="Print the sweep JSON on stdout."),
+    realism: str = typer.Option(
+        "real",
+        "--realism",
+        help="The simulator's realism: real (delays, air, battery), ideal or a profile TOML.",
+    ),
 ) -> None:
     """How many drones fit, and with which settings? Completion, waiting, conflicts and
     separation per parameter combination and swarm size."""
@@ -71,6 +76,7 @@ def sweep(
         max_waiting,
         out,
         json_out,
+        realism,
     )
 
 
@@ -88,14 +94,17 @@ def _sweep(
     max_waiting: float,
     out: Path,
     json_out: bool,
+    realism: str = "real",
 ) -> None:
     from imavctl.analysis.sweep import parse_range, summarize, write_outputs
     from imavctl.dsl.compiler import compile_mission, load_mission
     from imavctl.errors import UsageError
     from imavctl.inputs import read_input_file
     from imavctl.runtime.sweep import make_tasks, resolve_params, run_sweep
+    from imavctl.sim.realism import load_realism
 
     counts = parse_range(drones)
+    profile = load_realism(realism)
     params = resolve_params(param)  # every name and config value checked before anything runs
     compiled = compile_mission(mission, arena_path=arena)
     if compiled.graph is None or compiled.arena is None or compiled.arena_file is None:
@@ -106,7 +115,16 @@ def _sweep(
             f"the arena has {len(compiled.arena.pads)} pads; --drones {drones} needs {max(counts)}"
         )
     arena_text = read_input_file(compiled.arena_file, "arena file").decode()
-    tasks = make_tasks(compiled.source, arena_text, params, counts, seeds, stagger, duration)
+    tasks = make_tasks(
+        compiled.source,
+        arena_text,
+        params,
+        counts,
+        seeds,
+        stagger,
+        duration,
+        profile.model_dump_json(),
+    )
     names = [n for n, _ in params]
 
     with Progress(
@@ -138,6 +156,7 @@ def _sweep(
             json.dumps(
                 {
                     "parameters": names,
+                    "realism": profile.name,
                     "runs": len(runs),
                     "skipped": skipped,
                     "failed": len(failed),
@@ -150,7 +169,7 @@ def _sweep(
             )
         )
         return
-    title = f"sweep: {mission.name}, seeds 1..{seeds}"
+    title = f"sweep: {mission.name}, seeds 1..{seeds}, realism {profile.name}"
     table = Table(title=title)
     for col in (
         *names,

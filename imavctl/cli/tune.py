@@ -82,6 +82,11 @@ def tune_command(
         max=20,
         help="Also fly --mission in `sim` with the default and the tuned profile on seeds 1..K (one drone) and print simulated next to predicted.",
     ),
+    realism: str = typer.Option(
+        "real",
+        "--realism",
+        help="With --simulate: the simulator's realism, real (delays, air, battery), ideal or a profile TOML.",
+    ),
 ) -> None:
     """Tune the controller's saturations (and position gain) with IPOPT on the identified AR Drone model."""
     _tune(
@@ -99,11 +104,15 @@ def tune_command(
         sim_default,
         sim_tuned,
         simulate,
+        realism,
     )
 
 
-def _simulate_both(graph, arena, default_profile, tuned_profile, seeds: int) -> tuple[dict, dict]:
-    """Fly the mission with each profile on seeds 1..K; per_drone entries of all seeds pooled."""
+def _simulate_both(
+    graph, arena, default_profile, tuned_profile, seeds: int, realism=None
+) -> tuple[dict, dict]:
+    """Fly the mission with each profile on seeds 1..K with the ``realism`` profile (None:
+    ideal); per_drone entries of all seeds pooled."""
     from imavctl.cli.common import stderr
     from imavctl.jit import prepare_kernels
     from imavctl.runtime.lockstep import SimOptions, run_simulation
@@ -115,7 +124,9 @@ def _simulate_both(graph, arena, default_profile, tuned_profile, seeds: int) -> 
         for seed in range(1, seeds + 1):
             stderr.print(f"tune: flying the {label} profile, seed {seed}", highlight=False)
             report = run_simulation(
-                graph, arena, SimOptions(drones=1, seed=seed, controller_profile=profile)
+                graph,
+                arena,
+                SimOptions(drones=1, seed=seed, controller_profile=profile, realism=realism),
             ).report
             per_drone += report["per_drone"]
             collisions += report["collisions"]
@@ -178,6 +189,7 @@ def _tune(
     sim_default=None,
     sim_tuned=None,
     simulate=0,
+    realism="real",
 ) -> None:
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.arena.model import load_arena
@@ -193,6 +205,11 @@ def _tune(
     reports = (_read_report(sim_default), _read_report(sim_tuned))
     if simulate and mission is None:
         raise UsageError("--simulate needs --mission: the mission to fly with both profiles")
+    realism_profile = None
+    if simulate:
+        from imavctl.sim.realism import load_realism
+
+        realism_profile = load_realism(realism)
     base_profile = load_controller_profile(base)
     graph = arena_model = None
     if mission is not None:
@@ -229,7 +246,12 @@ def _tune(
     simulated: tuple[dict, dict] | None = None
     if simulate:
         simulated = _simulate_both(
-            graph, arena_model, base_profile, load_controller_profile(out), simulate
+            graph,
+            arena_model,
+            base_profile,
+            load_controller_profile(out),
+            simulate,
+            realism_profile,
         )
         reports = simulated
     comparison = compare_with_simulation(result.predicted_default, result.predicted_tuned, *reports)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.table import Table
@@ -94,16 +95,18 @@ def _print_summary(summary: MissionSummary, result: CompileResult) -> None:
     stdout.print(table)
 
 
-def _predict_seed(graph: TaskGraph, arena: Arena, drones: int, seed: int) -> dict:
+def _predict_seed(
+    graph: TaskGraph, arena: Arena, drones: int, seed: int, realism: Any = None
+) -> dict:
     """One seed of the swarm prediction (in a worker process): the lockstep simulator with the
-    geometric marker sensor, no recording; the figures validate reports."""
+    geometric marker sensor and the ``realism`` profile (None: ideal), no recording; the figures
+    validate reports."""
     from imavctl.jit import warm_up
     from imavctl.runtime.lockstep import SimOptions, run_simulation
 
     warm_up()
-    report = run_simulation(
-        graph, arena, SimOptions(drones=drones, seed=seed, camera="geometric")
-    ).report
+    options = SimOptions(drones=drones, seed=seed, camera="geometric", realism=realism)
+    report = run_simulation(graph, arena, options).report
     per = report.get("per_drone", [])
     flying = sum(float(d.get("flight_time_s") or 0.0) for d in per)
     waiting = sum(float(d.get("time_waiting_s") or 0.0) for d in per)
@@ -124,9 +127,12 @@ def _predict_seed(graph: TaskGraph, arena: Arena, drones: int, seed: int) -> dic
     }
 
 
-def predict_swarm(graph: TaskGraph, arena: Arena, drones: int, seeds: int) -> list[dict]:
+def predict_swarm(
+    graph: TaskGraph, arena: Arena, drones: int, seeds: int, realism: Any = None
+) -> list[dict]:
     """Fly the mission with ``drones`` drones on seeds 1..``seeds`` in parallel worker processes
-    (one per core at most), with a progress bar on a terminal; results in seed order."""
+    (one per core at most) with the ``realism`` profile (None: ideal), with a progress bar on a
+    terminal; results in seed order."""
     import os
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -148,7 +154,8 @@ def predict_swarm(graph: TaskGraph, arena: Arena, drones: int, seeds: int) -> li
     ):
         task = bar.add_task(f"{drones} drone(s), {seeds} seed(s)", total=seeds)
         futures = [
-            pool.submit(_predict_seed, graph, arena, drones, seed) for seed in range(1, seeds + 1)
+            pool.submit(_predict_seed, graph, arena, drones, seed, realism)
+            for seed in range(1, seeds + 1)
         ]
         for future in as_completed(futures):
             results.append(future.result())
@@ -160,8 +167,10 @@ def _prediction_ok(results: list[dict]) -> bool:
     return all(r["completed"] and r["collisions"] == 0 for r in results)
 
 
-def _print_prediction(results: list[dict], drones: int) -> None:
-    table = Table(title=f"swarm prediction: {drones} drone(s), simulator (geometric sensor)")
+def _print_prediction(results: list[dict], drones: int, realism: str = "ideal") -> None:
+    table = Table(
+        title=f"swarm prediction: {drones} drone(s), simulator (geometric sensor, {realism})"
+    )
     for name in ("seed", "completed", "makespan", "waiting", "min separation", "collisions"):
         table.add_column(name)
     for r in results:
@@ -213,6 +222,12 @@ def validate(
     seeds: int = typer.Option(
         3, "--seeds", min=1, max=64, help="with --drones: seeds 1..K, in parallel"
     ),
+    realism: str = typer.Option(
+        "real",
+        "--realism",
+        help="with --drones: the simulator's realism, real (delays, air, battery), ideal or a "
+        "profile TOML",
+    ),
 ) -> None:
     """Check a mission: syntax, names, arena geometry, task order, what the drones can see,
     battery; with --drones N also predict the swarm in the simulator. Exit 0 valid, 1 findings
@@ -237,7 +252,10 @@ def validate(
                 f"--drones {drones} needs more",
                 hint="fly fewer drones or add [[pads]] to the arena file",
             )
-        prediction = predict_swarm(result.graph, result.arena, drones, seeds)
+        from imavctl.sim.realism import load_realism
+
+        profile = load_realism(realism)
+        prediction = predict_swarm(result.graph, result.arena, drones, seeds, profile)
     if as_json:
         doc = {
             "file": result.file,
@@ -248,7 +266,12 @@ def validate(
         }
         if drones is not None:
             doc["prediction"] = (
-                {"drones": drones, "seeds": prediction, "ok": _prediction_ok(prediction)}
+                {
+                    "drones": drones,
+                    "realism": profile.name,
+                    "seeds": prediction,
+                    "ok": _prediction_ok(prediction),
+                }
                 if prediction is not None
                 else None
             )
@@ -263,7 +286,7 @@ def validate(
         elif summary is not None:
             _print_summary(summary, result)
         if prediction is not None and drones is not None:
-            _print_prediction(prediction, drones)
+            _print_prediction(prediction, drones, profile.name)
         if not result.valid:
             n = len(result.errors)
             stderr.print(

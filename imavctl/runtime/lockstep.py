@@ -38,6 +38,7 @@ from imavctl.record.recorder import jsonable
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
 from imavctl.sim.camera import CameraMode, GeometricMarkerSource, RenderedCamera
 from imavctl.sim.driver import SimDriver, sim_drone
+from imavctl.sim.realism import RealismProfile, ideal_profile
 from imavctl.sim.world import World
 
 REPORT_SCHEMA_VERSION = 1
@@ -69,6 +70,8 @@ class SimOptions:
     # Step the physics of the ticks where nothing else happens in one call (same results; False:
     # one call a tick, the plain loop, kept to test that equivalence).
     batch_ticks: bool = True
+    # The real-flight effects (sim/realism.py): None is "ideal" (none); `imavctl sim` gives "real"
+    realism: RealismProfile | None = None
 
 
 def safety_timeout_s(graph: TaskGraph, options: SimOptions) -> float:
@@ -127,10 +130,11 @@ def run_simulation(
     """
     wall_start = time.perf_counter()
     n = options.drones
-    world = World(arena, n, options.seed)
+    realism = options.realism or ideal_profile()
+    world = World(arena, n, options.seed, realism=realism)
     seeds = np.random.SeedSequence([options.seed, 0x1A3A]).spawn(n + 1)
     network = InProcessNetwork(list(range(1, n + 1)), np.random.default_rng(seeds[-1]))
-    _apply_network_faults(network, options.faults)
+    _apply_network_faults(network, options.faults, realism.delay_s("pose"))
 
     planner_template = TrajectoryPlanner(arena, drone_id=1, config=options.planner_config)
     roadmap = planner_template.roadmap
@@ -138,7 +142,7 @@ def run_simulation(
     cameras: list[RenderedCamera | GeometricMarkerSource] = []
     drivers: list[SimDriver] = []
     for i in range(n):
-        drone = sim_drone(world, i, options.camera, seeds[i])
+        drone = sim_drone(world, i, options.camera, seeds[i], camera_realism=realism.camera)
         cameras.append(drone.camera)
         drivers.append(drone.driver)
         planner = (
@@ -300,12 +304,17 @@ def _index(fault: Fault) -> int:
     return fault.drone - 1
 
 
-def _apply_network_faults(network: InProcessNetwork, faults: list[Fault]) -> None:
-    """The senders' link qualities by the same rule as ``imavctl run`` (faults.agent_link_quality)."""
+def _apply_network_faults(
+    network: InProcessNetwork, faults: list[Fault], base_latency_s: float = 0.0
+) -> None:
+    """The senders' link qualities by the same rule as ``imavctl run`` (faults.agent_link_quality),
+    on top of the realism profile's pose-sharing delay ``base_latency_s`` (s)."""
     quality = network.default_quality
     quality.loss, quality.latency_s, quality.jitter_s = agent_link_quality(faults, None)
+    quality.latency_s += base_latency_s
     for drone in {f.drone for f in faults if f.kind == "loss" and f.drone is not None}:
-        network.sender_quality[drone] = LinkQuality(*agent_link_quality(faults, drone))
+        loss, latency_s, jitter_s = agent_link_quality(faults, drone)
+        network.sender_quality[drone] = LinkQuality(loss, latency_s + base_latency_s, jitter_s)
 
 
 def _sample_metrics(
@@ -465,6 +474,7 @@ def build_report(
         "seed": options.seed,
         "drones": options.drones,
         "camera": options.camera,
+        "realism": (options.realism or ideal_profile()).name,
         "localization": options.use_localization,
         "faults": [f.spec for f in options.faults],
         "sim_time_s": sim_time,

@@ -171,6 +171,8 @@ class SweepTask:
     seed: int
     stagger_s: float
     duration_s: float | None
+    realism_json: str = ""
+    """The simulator's realism profile (sim/realism.py) as JSON; empty: ideal."""
 
     @property
     def key(self) -> str:
@@ -201,6 +203,7 @@ def _error_text(exc: BaseException) -> str:
 def _simulate(task: SweepTask) -> dict:
     from imavctl.dsl.compiler import load_mission
     from imavctl.runtime.lockstep import SimOptions, run_simulation
+    from imavctl.sim.realism import RealismProfile
 
     settings = [(n, v) for n, v in task.params if n in MISSION_SETTINGS]
     # the last value of a repeated setting wins: appended, they override the mission's own
@@ -220,6 +223,9 @@ def _simulate(task: SweepTask) -> dict:
         controller_profile=models.get("controller"),  # type: ignore[arg-type]
         agent_config=agent,  # type: ignore[arg-type]
         planner_config=models.get("planner"),  # type: ignore[arg-type]
+        realism=(
+            RealismProfile.model_validate_json(task.realism_json) if task.realism_json else None
+        ),
     )
     return run_simulation(graph, arena, options).report
 
@@ -232,8 +238,10 @@ def make_tasks(
     seeds: int,
     stagger_s: float,
     duration_s: float | None,
+    realism_json: str = "",
 ) -> list[SweepTask]:
-    """The full cross product: parameter values x drone counts x seeds 1..K."""
+    """The full cross product: parameter values x drone counts x seeds 1..K (every run with the
+    realism profile ``realism_json``, a RealismProfile as JSON; empty: ideal)."""
     names = [n for n, _ in params]
     combos = list(itertools.product(*(values for _, values in params)))
     return [
@@ -245,6 +253,7 @@ def make_tasks(
             seed,
             stagger_s,
             duration_s,
+            realism_json,
         )
         for combo in combos
         for n in drone_counts

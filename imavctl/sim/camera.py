@@ -7,7 +7,8 @@ detections straight from the truth, the way a camera and detector would (corners
 noise, PnP): the runtime gives it to the agent instead of the detector.
 
 Both take a "blind" fault window (``set_blind``): no frame (render), or images without markers
-(geometric).
+(geometric). Both see the world as it was the realism profile's video delay ago (capture,
+encoding, WiFi, decoding), stamped with the time they are delivered.
 """
 
 from __future__ import annotations
@@ -65,13 +66,14 @@ class RenderedCamera(_BlindWindow):
         self._renderer = CameraRenderer(world.arena, self.camera, effects=effects)
         self._motion = effects is not None and effects.velocity_blur
         self._last: tuple[float, float, float] | None = None  # time, pitch, roll
+        self.delay_s = world.realism.delay_s("video")
 
     def frame(self, now_s: float) -> CameraFrame | None:
-        """The frame at the current truth, stamped ``now_s``; None while blind."""
+        """The frame of the truth the video delay ago, stamped ``now_s``; None while blind."""
         if self.blind(now_s):
             return None
-        i = self.drone_index
-        pose, yaw_rate = self.world.truth_pose(i), self.world.truth_yaw_rate(i)
+        i, world, delay = self.drone_index, self.world, self.delay_s
+        pose, yaw_rate = world.past_pose(i, delay), world.past_yaw_rate(i, delay)
         if not self._motion:
             image = self._renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self.rng)
             return CameraFrame(now_s, image)
@@ -88,7 +90,7 @@ class RenderedCamera(_BlindWindow):
             yaw_rate_radps=yaw_rate,
             rng=self.rng,
             rates_radps=(p_rate, q_rate, yaw_rate),
-            velocity_mps=self.world.truth_velocity(i),
+            velocity_mps=world.past_velocity(i, delay),
             time_s=now_s,
         )
         return CameraFrame(now_s, image)
@@ -119,6 +121,7 @@ class GeometricMarkerSource(_BlindWindow):
         self.link_ok = link_ok
         self._sensor = GeometricMarkerSensor(world.arena, self.camera, config)
         self._drone_radius_m = world.arena.drone.radius_m
+        self.delay_s = world.realism.delay_s("video")
 
     def observe(self, now_s: float) -> MarkerObservations | None:
         """Detections at the current truth (stamped with the world's time; ``now_s`` is the
@@ -129,16 +132,17 @@ class GeometricMarkerSource(_BlindWindow):
         t_s = world.time_s
         if self.blind(t_s):
             return MarkerObservations(t_s, ())
+        delay = self.delay_s
         return self._sensor.observe(
-            world.truth_pose(i),
+            world.past_pose(i, delay),
             self.rng,
             t_s,
             occluders=self.other_drones(),
-            yaw_rate_radps=world.truth_yaw_rate(i),
+            yaw_rate_radps=world.past_yaw_rate(i, delay),
         )
 
     def other_drones(self) -> np.ndarray | None:
         """Other airborne drones as spheres [x, y, z, r]: they hide markers behind them."""
         return other_drones_as_spheres(
-            self.world.truth_array(), self.drone_index, self._drone_radius_m
+            self.world.past_array(self.delay_s), self.drone_index, self._drone_radius_m
         )

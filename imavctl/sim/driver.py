@@ -5,6 +5,10 @@ sensor the driver has no frames and the agent gets a ``GeometricMarkerSource`` i
 Navdata is sampled when due (every 1/navdata_hz of world time, phase kept so the long-run rate
 is exact). A link fault (``set_link(False)``) stops navdata and drops commands; like the AR Drone's
 firmware watchdog, a FLYING drone that loses its link falls back to its own hover.
+
+With the World's realism profile delays on, the driver delays what it delivers and accepts, so
+the agent sees what a real link gives it: a navdata sample received at t describes the drone
+at t - d_navdata (stamped t), and a command sent at t acts at t + d_command.
 """
 
 from __future__ import annotations
@@ -58,6 +62,8 @@ class SimDriver:
         self._link = True
         self.commands_dropped = 0
         self.last_command = DroneCommand()
+        self.navdata_delay_s = world.realism.delay_s("navdata")
+        self.command_delay_s = world.realism.delay_s("command")
 
     def navdata(self) -> Navdata | None:
         if not self._link:
@@ -68,7 +74,7 @@ class SimDriver:
         self._next_due_s += self.period_s
         if self._next_due_s <= now:  # fell behind by more than a period: resynchronise
             self._next_due_s = now + self.period_s
-        return self.world.navdata(self.drone_index, now)
+        return self.world.navdata(self.drone_index, now, self.navdata_delay_s)
 
     def frame(self) -> CameraFrame | None:
         """The camera's frame now (None without a camera, while blind or the link is down)."""
@@ -81,13 +87,13 @@ class SimDriver:
             self.commands_dropped += 1
             return
         self.last_command = command
-        self.world.command(self.drone_index, command)
+        self.world.command(self.drone_index, command, self.command_delay_s)
 
     def send_mode(self, command: ModeCommand) -> None:
         if not self._link:
             self.commands_dropped += 1
             return
-        self.world.mode(self.drone_index, command)
+        self.world.mode(self.drone_index, command, self.command_delay_s)
 
     def link_ok(self) -> bool:
         return self._link
@@ -125,11 +131,14 @@ def sim_drone(
     ``camera_realism`` (a realism profile's ``camera``) picks the corner model or the frames'
     effects (None: the ideal camera)."""
     rng = np.random.default_rng(seed)
+    navdata_hz = world.realism.navdata_hz(world.config.navdata_hz)
     if mode == "render":
         effects = None if camera_realism is None else camera_realism.render_effects()
         camera = RenderedCamera(world, drone_index, rng, effects=effects)
-        return SimDrone(SimDriver(world, drone_index, camera=camera), None, camera)
-    driver = SimDriver(world, drone_index)
+        return SimDrone(
+            SimDriver(world, drone_index, navdata_hz=navdata_hz, camera=camera), None, camera
+        )
+    driver = SimDriver(world, drone_index, navdata_hz=navdata_hz)
     corners = None if camera_realism is None else camera_realism.active_corner_model()
     config = None if corners is None else MarkerSensorConfig(corner_model=corners)
     source = GeometricMarkerSource(world, drone_index, rng, link_ok=driver.link_ok, config=config)

@@ -54,7 +54,10 @@ from imavctl.platform.ardrone import (
     first_order_zoh,
     second_order_zoh,
 )
+from imavctl.sim.air import AirField, air_tick
+from imavctl.sim.battery import B_LOW_LAND_PCT, B_ON, battery_params, battery_tick
 from imavctl.sim.config import SimConfig
+from imavctl.sim.realism import RealismProfile, ideal_profile
 
 Array = NDArray[np.float64]
 
@@ -100,10 +103,13 @@ class FleetParams(NamedTuple):
     floor_hysteresis_m: float
     drain_flying_pct_per_min: float
     drain_idle_pct_per_min: float
+    air_on: float  # 1.0: the air (sim/air.py) acts; 0.0: still air, the kernel skips it
+    air_drag_rate_per_s: float
+    battery_on: float  # 1.0: the LiPo model (sim/battery.py); 0.0: constant drain rates
 
 
 # FleetParams as a one-record structured array for the kernel: fields by name there too, and a
-# call types it by its dtype (a 21-field tuple argument is typed field by field on every call).
+# call types it by its dtype (a 24-field tuple argument is typed field by field on every call).
 _PARAMS_DTYPE = np.dtype([(name, np.float64) for name in FleetParams._fields])
 
 
@@ -175,10 +181,10 @@ def _drift_tick(drift, noise, i, k, p):
 
 
 @njit(inline="always")
-def _tick_references(u, s, mode, ref_fly, drift, z_hold, i, p):
-    """u = drone i's references of the tick [pitch, roll rad, yaw rate rad/s, vz m/s], clamped:
-    the last command's while FLYING, else its own hover (brake to the drift velocity, hold
-    z_hold[i])."""
+def _tick_references(u, s, mode, ref_fly, drift, z_hold, i, p, tilt_max_rad):
+    """u = drone i's references of the tick [pitch, roll rad, yaw rate rad/s, vz m/s], clamped
+    (tilt to ``tilt_max_rad``): the last command's while FLYING, else its own hover (brake to the
+    drift velocity, hold z_hold[i])."""
     if mode == M_FLYING:
         for c in range(4):
             u[c] = ref_fly[i, c]
@@ -191,27 +197,38 @@ def _tick_references(u, s, mode, ref_fly, drift, z_hold, i, p):
         u[U_ROLL] = -left * p.hover_brake
         u[U_YAW_RATE] = drift[i, 2]
         u[U_VZ] = (z_hold[i] - s[Z]) * p.hover_altitude_gain_per_s
-    u[U_PITCH] = min(max(u[U_PITCH], -p.tilt_max_rad), p.tilt_max_rad)
-    u[U_ROLL] = min(max(u[U_ROLL], -p.tilt_max_rad), p.tilt_max_rad)
+    u[U_PITCH] = min(max(u[U_PITCH], -tilt_max_rad), tilt_max_rad)
+    u[U_ROLL] = min(max(u[U_ROLL], -tilt_max_rad), tilt_max_rad)
     u[U_YAW_RATE] = min(max(u[U_YAW_RATE], -p.yaw_rate_max_radps), p.yaw_rate_max_radps)
     u[U_VZ] = min(max(u[U_VZ], -p.vz_max_mps), p.vz_max_mps)
     u[U_VZ] = min(u[U_VZ], 2.0 * (p.altitude_max_m - s[Z]))  # soft ceiling
 
 
 @njit(inline="always")
-def _model_tick(s, prev, u, a_t, b_t, p):
+def _model_tick(s, prev, u, a_t, b_t, p, air, up_acc_max):
     """The identified model over one tick from ``prev`` (the state at the tick's start; s starts
     equal to it) driven by u. Horizontal: explicit in attitude, semi-implicit in position; the
     linear channels (z .. yaw_acc) by the exact ZOH step ``lin1 = A lin0 + B u`` (a_t = A^T,
-    b_t = B^T), with the vertical speed and yaw rate capped at the driver's limits."""
+    b_t = B^T), with the vertical speed and yaw rate capped at the driver's limits.
+
+    With the air on (p.air_on), air = [wx, wy, wz, az]: the drag acts on the speed relative to
+    the air, and the vertical air speed (through the drag rate) and az push the vertical speed.
+    up_acc_max caps the vertical speed's rise over the tick (m/s^2; the battery's thrust margin,
+    inf without it)."""
     cy, sy = math.cos(s[YAW]), math.sin(s[YAW])
     vx, vy = s[VX], s[VY]
     af, al = math.sin(s[PITCH]) * p.g_mps2, math.sin(s[ROLL]) * -p.g_mps2  # body forward, left
     ax, ay = af * cy - al * sy, af * sy + al * cy
-    drag = (math.hypot(vx, vy) + p.ci) * p.ki
     ktr_dt = p.ktr * p.dt_s
-    vx += (ax - drag * vx) * ktr_dt
-    vy += (ay - drag * vy) * ktr_dt
+    if p.air_on > 0.0:
+        rvx, rvy = vx - air[0], vy - air[1]  # airspeed
+        drag = (math.hypot(rvx, rvy) + p.ci) * p.ki
+        vx += (ax - drag * rvx) * ktr_dt
+        vy += (ay - drag * rvy) * ktr_dt
+    else:
+        drag = (math.hypot(vx, vy) + p.ci) * p.ki
+        vx += (ax - drag * vx) * ktr_dt
+        vy += (ay - drag * vy) * ktr_dt
     s[VX], s[VY] = vx, vy
     s[X] += p.dt_s * vx
     s[Y] += p.dt_s * vy
@@ -223,15 +240,21 @@ def _model_tick(s, prev, u, a_t, b_t, p):
         for r in range(4):
             acc_b += u[r] * b_t[r, j]
         s[Z + j] = acc_a + acc_b
+    if p.air_on > 0.0:
+        s[VZ] += (p.air_drag_rate_per_s * air[2] + air[3]) * p.dt_s
+    if s[VZ] > prev[VZ] + up_acc_max * p.dt_s:  # not enough thrust left to accelerate so
+        s[VZ] = prev[VZ] + up_acc_max * p.dt_s
+        s[VZ_ACC] = min(s[VZ_ACC], up_acc_max)
     s[VZ] = min(max(s[VZ], -p.vz_max_mps), p.vz_max_mps)
     s[YAW_RATE] = min(max(s[YAW_RATE], -p.yaw_rate_max_radps), p.yaw_rate_max_radps)
     s[YAW] = wrap_angle_k(s[YAW])
 
 
 @njit(inline="always")
-def _scripted_modes_tick(s, prev, mode, move_after_takeoff, p):
+def _scripted_modes_tick(s, prev, mode, move_after_takeoff, p, air):
     """What LANDED, TAKING_OFF, LANDING and EMERGENCY do to the tick's state instead of (or after)
-    the model; returns the mode after the tick."""
+    the model; returns the mode after the tick. With the air on, the ground effect (air[3])
+    slows the landing's descent by the thrust ratio it gives."""
     dt = p.dt_s
     if mode == M_LANDED:
         for c in range(N_STATE):
@@ -244,14 +267,17 @@ def _scripted_modes_tick(s, prev, mode, move_after_takeoff, p):
             return M_FLYING if move_after_takeoff else M_HOVERING
         s[Z], s[VZ] = z, p.takeoff_speed_mps
     elif mode == M_LANDING:  # linear descent to the floor
-        z = prev[Z] - p.landing_speed_mps * dt
+        speed = p.landing_speed_mps
+        if p.air_on > 0.0:
+            speed /= 1.0 + air[3] / p.g_mps2
+        z = prev[Z] - speed * dt
         s[VZ_ACC] = 0.0
         if z <= 0.0:
             for c in range(Z, N_STATE):
                 if c != YAW:
                     s[c] = 0.0
             return M_LANDED
-        s[Z], s[VZ] = z, -p.landing_speed_mps
+        s[Z], s[VZ] = z, -speed
     elif mode == M_EMERGENCY:  # motors cut: free fall keeping the horizontal speed
         for c in range(N_STATE):
             s[c] = prev[c]
@@ -286,29 +312,69 @@ def fleet_ticks(
     battery_pct,
     drain_factor,
     move_after_takeoff,
+    t0_s,
+    air_out,
+    draft_k,
+    draft_omega,
+    draft_phase,
+    draft_amp,
+    gusts,
+    gust_cursor,
+    air_params,
+    bp,
+    tw,
+    hist,
+    hist_k,
 ):
     """``n_ticks`` physics ticks of every drone (one row of each array per drone).
 
     state (N, 12) and codes (N,) (flight modes M_*) are advanced in place, with z_hold (hover
     altitude), drift (N, 3), on_floor / floor_contacts and battery_pct; hover noise rows
-    noise[i, noise_k + t] are used in turn; params holds the FleetParams (one record). Returns 1
-    if any flight mode changed, 2 added if a floor contact was counted (the caller then syncs its
-    Python lists).
+    noise[i, noise_k + t] are used in turn; params holds the FleetParams (one record). The air
+    (sim/air.py: air_out (N, 4) scratch, draft_*, gusts, gust_cursor, air_params) acts when
+    params.air_on, from the clock t0_s at the first tick (advanced by dt a tick, as World.step
+    does); the battery model (sim/battery.py, constants bp, thrust-to-weight tw (N,) out) when
+    params.battery_on. Each tick's end state, mode code and charge go to the ring buffer hist
+    (L, N, 14), row (hist_k + t) % L. Returns 1 if any flight mode changed, 2 added if a floor
+    contact was counted (the caller then syncs its Python lists).
     """
     p = params[0]
     changed = 0
     prev = np.empty(N_STATE)
     u = np.empty(4)
+    n_hist = hist.shape[0]
+    t_s = t0_s
+    idle_pct_per_s = p.drain_idle_pct_per_min / 60.0
     for t in range(n_ticks):
+        if p.air_on > 0.0:
+            air_tick(
+                air_out,
+                state,
+                codes,
+                t_s,
+                draft_k,
+                draft_omega,
+                draft_phase,
+                draft_amp,
+                gusts,
+                gust_cursor,
+                air_params,
+            )
         for i in range(state.shape[0]):
             s = state[i]
             mode0 = codes[i]  # the mode at the start of the tick selects the branches
             for c in range(N_STATE):
                 prev[c] = s[c]
+            tilt_max = p.tilt_max_rad
+            up_acc_max = math.inf
+            if p.battery_on > 0.0:  # the thrust margin the pack still gives
+                tw_i = tw[i]
+                tilt_max = min(tilt_max, math.acos(1.0 / tw_i) if tw_i > 1.0 else 0.0)
+                up_acc_max = (tw_i * math.cos(s[PITCH]) * math.cos(s[ROLL]) - 1.0) * p.g_mps2
             _drift_tick(drift, noise, i, noise_k + t, p)
-            _tick_references(u, s, mode0, ref_fly, drift, z_hold, i, p)
-            _model_tick(s, prev, u, a_t, b_t, p)
-            mode = _scripted_modes_tick(s, prev, mode0, move_after_takeoff[i], p)
+            _tick_references(u, s, mode0, ref_fly, drift, z_hold, i, p, tilt_max)
+            _model_tick(s, prev, u, a_t, b_t, p, air_out[i], up_acc_max)
+            mode = _scripted_modes_tick(s, prev, mode0, move_after_takeoff[i], p, air_out[i])
             if mode != mode0:
                 codes[i] = mode
                 if mode0 == M_TAKING_OFF:
@@ -325,20 +391,47 @@ def fleet_ticks(
             if on_floor[i] and s[Z] > p.floor_hysteresis_m:
                 on_floor[i] = 0
             airborne0 = mode0 in (M_TAKING_OFF, M_HOVERING, M_FLYING, M_LANDING)
-            per_min = p.drain_flying_pct_per_min if airborne0 else p.drain_idle_pct_per_min
-            b = battery_pct[i] - per_min / 60.0 * drain_factor[i] * p.dt_s
-            battery_pct[i] = max(b, 0.0)
-            if airborne0 and battery_pct[i] <= 0.0 and mode in (M_TAKING_OFF, M_HOVERING, M_FLYING):
+            low_pct = 0.0
+            if p.battery_on > 0.0:
+                battery_pct[i], tw[i], _ = battery_tick(
+                    bp,
+                    battery_pct[i],
+                    prev[PITCH],
+                    prev[ROLL],
+                    prev[VZ],
+                    airborne0,
+                    drain_factor[i],
+                    idle_pct_per_s,
+                    p.dt_s,
+                )
+                low_pct = bp[B_LOW_LAND_PCT]
+            else:
+                per_min = p.drain_flying_pct_per_min if airborne0 else p.drain_idle_pct_per_min
+                b = battery_pct[i] - per_min / 60.0 * drain_factor[i] * p.dt_s
+                battery_pct[i] = max(b, 0.0)
+            if (
+                airborne0
+                and battery_pct[i] <= low_pct
+                and mode in (M_TAKING_OFF, M_HOVERING, M_FLYING)
+            ):  # empty, or at the firmware's low-battery level: it lands by itself
                 codes[i] = M_LANDING
                 changed |= 1
+            row = hist[(hist_k + t) % n_hist, i]
+            for c in range(N_STATE):
+                row[c] = s[c]
+            row[N_STATE] = codes[i]
+            row[N_STATE + 1] = battery_pct[i]
+        t_s += p.dt_s
     return changed
 
 
 class FleetDynamics:
     """Ground-truth state and flight modes of N drones; ``step(dt_s)`` advances all of them.
 
-    ``rngs`` holds one Generator per drone for the hover drift (the only randomness here), so a
-    drone's motion does not depend on how many other drones fly.
+    ``rngs`` holds one Generator per drone for the hover drift, so a drone's motion does not
+    depend on how many other drones fly. ``realism`` (None: ideal) adds the air (drawn from
+    ``air_seed``, shared by all drones) and the battery model; ``history_ticks`` is the length of
+    the ring buffer of past states (``past_row``) the delayed sensors read.
     """
 
     _BLOCK = 256  # hover-noise samples drawn per refill (per drone)
@@ -349,10 +442,17 @@ class FleetDynamics:
         config: SimConfig,
         start_xy_yaw: list[tuple[float, float, float]],
         rngs: list[np.random.Generator],
+        realism: RealismProfile | None = None,
+        air_seed: np.random.SeedSequence | None = None,
+        drone_radius_m: float = 0.3,
+        history_ticks: int = 1,
     ):
         if len(rngs) != len(start_xy_yaw):
             raise ValueError("one generator per drone is required")
+        if history_ticks < 1:
+            raise ValueError("history_ticks must be >= 1")
         self.config = config
+        self.realism = realism or ideal_profile()
         self.n = len(start_xy_yaw)
         self.state = np.zeros((self.n, N_STATE))
         for i, (x, y, yaw) in enumerate(start_xy_yaw):
@@ -373,6 +473,18 @@ class FleetDynamics:
         self._noise_k = self._BLOCK
         self._dt = -1.0
         self._codes_dirty = True
+        self.time_s = 0.0  # the air field's clock (advanced only while the air is on)
+        r = self.realism
+        self.air = AirField(
+            r.air, air_seed or np.random.SeedSequence(0), drone_radius_m, config.vehicle.g_mps2
+        )
+        self._air_out = np.zeros((self.n, 4))
+        self._battery_params = battery_params(r.battery, r.air.downwash.induced_speed_mps)
+        self.thrust_to_weight = np.full(self.n, r.battery.thrust_to_weight_full)
+        # past states: row = [state (12), mode code, battery %], the latest at _hist_k - 1
+        self._hist = np.zeros((history_ticks, self.n, N_STATE + 2))
+        self._hist_k = 0
+        self._fill_history()
         m, lim, noise = config.vehicle, config.limits, config.noise
         self._gains = _reference_gains(m, lim)
         # the kernel's constants; the tick-dependent ones (dt, drift) are set by _set_dt
@@ -398,10 +510,14 @@ class FleetDynamics:
             floor_hysteresis_m=self._FLOOR_HYSTERESIS_M,
             drain_flying_pct_per_min=noise.battery_drain_flying_pct_per_min,
             drain_idle_pct_per_min=noise.battery_drain_idle_pct_per_min,
+            air_on=float(self.air.enabled),
+            air_drag_rate_per_s=self.air.drag_rate_per_s,
+            battery_on=float(self._battery_params[B_ON]),
         )
 
     # ----------------------------------------------------------------------------- inputs
-    def set_command(self, i: int, cmd: DroneCommand) -> None:
+    def check_command(self, i: int, cmd: DroneCommand) -> None:
+        """ValueError if ``cmd`` has a non-finite value."""
         isfinite = math.isfinite
         if not (
             isfinite(cmd.pitch_cmd)
@@ -410,6 +526,9 @@ class FleetDynamics:
             and isfinite(cmd.climb_rate_cmd)
         ):
             raise ValueError(f"drone {i}: non-finite command {cmd}")
+
+    def set_command(self, i: int, cmd: DroneCommand) -> None:
+        self.check_command(i, cmd)
         self._ref_fly[i] = _references(self._gains, cmd)
 
     def apply_mode(self, i: int, cmd: ModeCommand) -> FlightMode:
@@ -422,7 +541,7 @@ class FleetDynamics:
             if mode is FlightMode.EMERGENCY and self.state[i, Z] <= 0.0:
                 new = FlightMode.LANDED
         elif cmd is ModeCommand.TAKE_OFF:
-            if mode is FlightMode.LANDED and self.battery_pct[i] > 0.0:
+            if mode is FlightMode.LANDED and self.battery_pct[i] > self._takeoff_min_pct():
                 new = FlightMode.TAKING_OFF
                 self._move_after_takeoff[i] = False
         elif cmd is ModeCommand.LAND:
@@ -441,6 +560,29 @@ class FleetDynamics:
         if new is not mode:
             self._enter(i, new)
         return new
+
+    def _takeoff_min_pct(self) -> float:
+        """Take-off is refused at or below this charge (%): empty, or the firmware's low level."""
+        return float(self._battery_params[B_LOW_LAND_PCT])
+
+    # ----------------------------------------------------------------------------- history
+    def _fill_history(self) -> None:
+        """Every row of the ring buffer = the current state (the past before the first tick)."""
+        self._hist[:, :, :N_STATE] = self.state
+        self._hist[:, :, N_STATE] = self._codes
+        self._hist[:, :, N_STATE + 1] = self.battery_pct
+
+    def past_row(self, i: int, ticks_ago: int) -> NDArray[np.float64]:
+        """Drone i's ``[state (12), mode code, battery %]`` at the end of the tick ``ticks_ago``
+        ticks before the last one (0: the last tick's end; clamped to the buffer's length and to
+        the start of the run). A view: copy it to keep it."""
+        n_hist = self._hist.shape[0]
+        k = min(max(ticks_ago, 0), n_hist - 1)
+        return self._hist[(self._hist_k - 1 - k) % n_hist, i]
+
+    @staticmethod
+    def mode_of_code(code: float) -> FlightMode:
+        return _CODE_MODE[int(code)]
 
     def _enter(self, i: int, mode: FlightMode) -> None:
         s = self.state[i]
@@ -497,6 +639,7 @@ class FleetDynamics:
             self._set_dt(dt_s)
         if self._codes_dirty:
             self._sync_codes()
+        air = self.air
         while ticks > 0:
             if self._noise_k >= self._BLOCK:
                 self._refill_noise()
@@ -518,7 +661,26 @@ class FleetDynamics:
                 self.battery_pct,
                 self.drain_factor,
                 self._move_after_takeoff,
+                self.time_s,
+                self._air_out,
+                air.draft_k,
+                air.draft_omega,
+                air.draft_phase,
+                air.draft_amp,
+                air.gusts,
+                air.cursor,
+                air.params,
+                self._battery_params,
+                self.thrust_to_weight,
+                self._hist,
+                self._hist_k,
             )
+            self._hist_k = (self._hist_k + m) % self._hist.shape[0]
+            if air.enabled:  # the air's clock, advanced as World.step advances its own
+                t = self.time_s
+                for _ in range(m):
+                    t += dt_s
+                self.time_s = t
             self._noise_k += m
             ticks -= m
             if changed & 1:

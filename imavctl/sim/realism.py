@@ -26,19 +26,27 @@ from numpy.typing import ArrayLike, NDArray
 from pydantic import Field
 
 from imavctl.config import FiniteFloat, StrictModel, load_model, parse_model, read_toml
-from imavctl.errors import ConfigError, SourceLocation
+from imavctl.errors import ConfigError, SourceLocation, UsageError
 
 Platform = Literal["ardrone2", "tello"]
 
 
 class DelayConfig(StrictModel):
-    """One-way transport delays (s) on each link of a drone, applied on the virtual clock.
+    """The links' timing: one-way transport delays (s) on each link of a drone, applied on the
+    virtual clock, and the navdata rate the platform really sends.
 
     What the agent receives stands for the world that long ago (stamped at its arrival, as a
     real driver stamps it); what it sends acts that long later.
     """
 
     enabled: bool = True
+    navdata_hz: FiniteFloat = Field(
+        15.0,
+        gt=0,
+        le=1000.0,
+        description="[ref §5.2] AR Drone: the IMAV 2013 launch file's demo-mode navdata, about "
+        "15 Hz (the ideal simulator sends 30 Hz)",
+    )
     command_uplink_s: FiniteFloat = Field(
         0.075,
         ge=0,
@@ -74,7 +82,11 @@ PLATFORM_DELAYS: dict[str, DelayConfig] = {
     # [ref §8.4] Tello: no published measurement; video at the low end of the users' reports
     # [ref §8.2], command and state legs our estimate (one WiFi hop with the SDK's text protocol)
     "tello": DelayConfig(
-        command_uplink_s=0.050, navdata_s=0.050, video_s=0.300, pose_sharing_s=0.030
+        navdata_hz=10.0,  # [ref §6.2] the state datagrams, about 10 Hz
+        command_uplink_s=0.050,
+        navdata_s=0.050,
+        video_s=0.300,
+        pose_sharing_s=0.030,
     ),
 }
 """Delays per platform ([ref §8.4]); ``RealismProfile.platform`` picks one for ``real``."""
@@ -173,9 +185,10 @@ class BatteryConfig(StrictModel):
         1000.0, gt=0, description="[ref §5.7] the AR Drone 2.0's stock pack"
     )
     hover_current_a: FiniteFloat = Field(
-        5.5,
+        4.1,
         gt=0,
-        description="[ref §8.4] 1000 mAh in 11 min (the middle of the published 10-12 min)",
+        description="[ref §8.4] at full charge: hovering until the low-battery landing then "
+        "takes 11 min, the middle of the published 10-12 min",
     )
     internal_resistance_ohm: FiniteFloat = Field(
         0.10, ge=0, description="[ref §8.4] pack resistance (our estimate)"
@@ -330,6 +343,10 @@ class RealismProfile(StrictModel):
             d.command_uplink_s > 0 or d.navdata_s > 0 or d.video_s > 0 or d.pose_sharing_s > 0
         )
 
+    def navdata_hz(self, default_hz: float) -> float:
+        """The navdata rate (Hz): the platform's with delays on, else ``default_hz``."""
+        return self.delays.navdata_hz if self.delays.enabled else default_hz
+
     def delay_s(self, path: Literal["command", "navdata", "video", "pose"]) -> float:
         """One link's delay in s (0 when delays are off)."""
         d = self.delays
@@ -392,9 +409,8 @@ def load_realism(spec: str | Path) -> RealismProfile:
         return ideal_profile() if text == "ideal" else real_profile()
     path = Path(text)
     if not path.exists():
-        raise ConfigError(
+        raise UsageError(
             f"--realism must be one of {', '.join(PROFILE_NAMES)} or a TOML file, not {text!r}",
-            SourceLocation(text),
             hint="use --realism ideal, --realism real or --realism my-profile.toml",
         )
     data = read_toml(path, "realism profile")

@@ -4,6 +4,12 @@ Deterministic given the seed: ``SeedSequence(seed).spawn(n_drones)`` gives drone
 sequence (the same for any fleet size), split again into dynamics (hover drift) and sensors.
 Drones start LANDED on ``arena.pads[i]`` with the pad's yaw. The World does not handle walls:
 the runtime measures collisions from ``truth_array()``.
+
+A ``RealismProfile`` (sim/realism.py; None: ``ideal``, the World as it was before it) adds the
+air and the battery model to the dynamics, and the means of the delays: commands and mode
+commands given with ``delay_s`` act that long later (``DelayLine``, applied at the exact tick),
+and ``navdata(i, now_s, delay_s)`` / ``past_pose(i, delay_s)`` read the truth of that long ago
+from a ring buffer of past ticks. The drivers (sim/driver.py, sim/camera.py) pass the delays.
 """
 
 from __future__ import annotations
@@ -16,8 +22,12 @@ from numpy.typing import NDArray
 from imavctl.arena.model import Arena
 from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
 from imavctl.sim.config import SimConfig
-from imavctl.sim.dynamics import VX, VY, VZ, YAW_RATE, FleetDynamics
+from imavctl.sim.delays import DelayLine
+from imavctl.sim.dynamics import N_STATE, VX, VY, VZ, YAW_RATE, FleetDynamics
+from imavctl.sim.realism import RealismProfile, ideal_profile
 from imavctl.sim.sensors import DroneSensors
+
+_AIR_SEED_KEY = 0xA1E  # the air's stream: SeedSequence([seed, key]), the same for any fleet size
 
 
 class World:
@@ -36,12 +46,22 @@ class World:
         do not depend on how many drones fly.
     config : SimConfig, optional
         Vehicle model, driver limits, sensor noise and rates; None: the AR Drone 2.0 defaults.
+    realism : RealismProfile, optional
+        The real-flight effects (air, battery; the delays' buffers); None: ``ideal`` (none).
     """
 
-    def __init__(self, arena: Arena, n_drones: int, seed: int, config: SimConfig | None = None):
+    def __init__(
+        self,
+        arena: Arena,
+        n_drones: int,
+        seed: int,
+        config: SimConfig | None = None,
+        realism: RealismProfile | None = None,
+    ):
         if n_drones < 1:
             raise ValueError("n_drones must be >= 1")
         self.config = config or SimConfig()
+        self.realism = realism or ideal_profile()
         self.arena = arena
         self.n_drones = n_drones
         self.seed = seed
@@ -53,11 +73,23 @@ class World:
             dyn_ss, sensor_ss = ss.spawn(2)
             dyn_rngs.append(np.random.default_rng(dyn_ss))
             self._sensors.append(DroneSensors(self.config.noise, sensor_ss))
+        longest_s = max(self.realism.delay_s("navdata"), self.realism.delay_s("video"))
         self.dynamics = FleetDynamics(
-            self.config, [(p.x, p.y, math.radians(p.yaw_deg)) for p in pads], dyn_rngs
+            self.config,
+            [(p.x, p.y, math.radians(p.yaw_deg)) for p in pads],
+            dyn_rngs,
+            realism=self.realism,
+            air_seed=np.random.SeedSequence([seed, _AIR_SEED_KEY]),
+            drone_radius_m=arena.drone.radius_m,
+            history_ticks=self.ticks_for(longest_s) + 2,
         )
         self.time_s = 0.0
         self._ticks = 0
+        # commands on their way to the drones (capacity: a few per tick over the longest delay)
+        uplink_ticks = self.ticks_for(self.realism.delay_s("command"))
+        self._uplink: DelayLine[tuple[int, DroneCommand | ModeCommand]] = DelayLine(
+            4 * n_drones * (uplink_ticks + 2)
+        )
         view = self.dynamics.state[:, :6]
         view.flags.writeable = False
         self._pose_view = view
@@ -70,19 +102,50 @@ class World:
         by tick, so its rounding does not depend on the batching).
         """
         dt = self.config.physics_dt_s if dt_s is None else dt_s
-        self.dynamics.step(dt, ticks)
-        self._ticks += ticks
-        t = self.time_s
-        for _ in range(ticks):
-            t += dt
-        self.time_s = t
+        uplink = self._uplink
+        while ticks > 0:
+            k = ticks
+            if uplink:  # stop at the tick where the next command arrives
+                k = min(k, _ticks_until(self.time_s, dt, uplink.next_due_s(), ticks))
+            self.dynamics.step(dt, k)
+            self._ticks += k
+            t = self.time_s
+            for _ in range(k):
+                t += dt
+            self.time_s = t
+            ticks -= k
+            if uplink:
+                self._deliver(uplink)
+
+    def _deliver(self, uplink: DelayLine) -> None:
+        """Apply the commands whose delay has passed, in the order they were sent."""
+        for i, item in uplink.pop_due(self.time_s):
+            if isinstance(item, DroneCommand):
+                self.dynamics.set_command(i, item)
+            else:
+                self.dynamics.apply_mode(i, item)
+
+    def ticks_for(self, delay_s: float) -> int:
+        """A delay (s) in physics ticks (rounded to the nearest tick)."""
+        return max(0, round(delay_s / self.config.physics_dt_s))
 
     # ------------------------------------------------------------------ inputs
-    def command(self, i: int, command: DroneCommand) -> None:
-        self.dynamics.set_command(i, command)
+    def command(self, i: int, command: DroneCommand, delay_s: float = 0.0) -> None:
+        """Drone i's attitude command, acting ``delay_s`` (s) from now (at the first tick whose
+        start is at least that late; 0: now). Non-finite values raise ValueError at once."""
+        if delay_s <= 0.0:
+            self.dynamics.set_command(i, command)
+            return
+        self.dynamics.check_command(i, command)
+        self._uplink.push(self.time_s + delay_s, (i, command))
 
-    def mode(self, i: int, command: ModeCommand) -> FlightMode:
-        return self.dynamics.apply_mode(i, command)
+    def mode(self, i: int, command: ModeCommand, delay_s: float = 0.0) -> FlightMode:
+        """A mode command to drone i (after ``delay_s`` s, as ``command``); returns the mode it
+        leads to, or the current mode while it is on its way."""
+        if delay_s <= 0.0:
+            return self.dynamics.apply_mode(i, command)
+        self._uplink.push(self.time_s + delay_s, (i, command))
+        return self.dynamics.modes[i]
 
     def set_battery_drain_factor(self, i: int, factor: float) -> None:
         """Fault hook: drain drone i's battery ``factor`` times faster (0 = never drains)."""
@@ -118,18 +181,59 @@ class World:
         """Times drone i hit the floor while FLYING/HOVERING (hard landings)."""
         return self.dynamics.floor_contacts[i]
 
+    def past_pose(self, i: int, delay_s: float) -> tuple[float, float, float, float, float, float]:
+        """Drone i's true pose ``delay_s`` (s) ago (rounded to a tick; 0: now; before the
+        start: the start)."""
+        if delay_s <= 0.0:
+            return self.truth_pose(i)
+        return tuple(self.dynamics.past_row(i, self.ticks_for(delay_s))[:6].tolist())
+
+    def past_velocity(self, i: int, delay_s: float) -> tuple[float, float, float]:
+        """Drone i's true world-frame velocity ``delay_s`` (s) ago (m/s)."""
+        if delay_s <= 0.0:
+            return self.truth_velocity(i)
+        row = self.dynamics.past_row(i, self.ticks_for(delay_s))
+        return (float(row[VX]), float(row[VY]), float(row[VZ]))
+
+    def past_yaw_rate(self, i: int, delay_s: float) -> float:
+        """Drone i's true yaw rate ``delay_s`` (s) ago (rad/s)."""
+        if delay_s <= 0.0:
+            return self.truth_yaw_rate(i)
+        return float(self.dynamics.past_row(i, self.ticks_for(delay_s))[YAW_RATE])
+
+    def past_array(self, delay_s: float) -> NDArray[np.float64]:
+        """All poses ``delay_s`` (s) ago, (N, 6) (a copy; the live view when 0)."""
+        if delay_s <= 0.0:
+            return self._pose_view
+        k = self.ticks_for(delay_s)
+        return np.array([self.dynamics.past_row(i, k)[:6] for i in range(self.n_drones)])
+
     # ------------------------------------------------------------------ sensors
-    def navdata(self, i: int, now_s: float) -> Navdata:
-        """A fresh navdata sample of drone i from the current truth (stamped now_s)."""
-        s = self.dynamics.state[i].tolist()
-        return self._sensors[i].sample(
-            now_s,
-            self.dynamics.modes[i],
-            s[:6],
-            (s[VX], s[VY], s[VZ]),
-            float(self.dynamics.battery_pct[i]),
-        )
+    def navdata(self, i: int, now_s: float, delay_s: float = 0.0) -> Navdata:
+        """A navdata sample of drone i stamped ``now_s`` (its arrival): from the current truth,
+        or with ``delay_s`` > 0 from the truth (mode and charge too) of that long ago."""
+        if delay_s <= 0.0:
+            s = self.dynamics.state[i].tolist()
+            mode = self.dynamics.modes[i]
+            battery = float(self.dynamics.battery_pct[i])
+        else:
+            row = self.dynamics.past_row(i, self.ticks_for(delay_s)).tolist()
+            s = row[:N_STATE]
+            mode = self.dynamics.mode_of_code(row[N_STATE])
+            battery = row[N_STATE + 1]
+        return self._sensors[i].sample(now_s, mode, s[:6], (s[VX], s[VY], s[VZ]), battery)
 
     def sensors(self, i: int) -> DroneSensors:
         """Drone i's sensor model (its drawn yaw offset and flow scale are useful in tests/metrics)."""
         return self._sensors[i]
+
+
+def _ticks_until(now_s: float, dt_s: float, due_s: float, limit: int) -> int:
+    """Ticks from now until (and including) the first one that ends at or after ``due_s`` (the
+    clock advanced as World.step does; at least 1, at most ``limit``)."""
+    t = now_s
+    for k in range(1, limit):
+        t += dt_s
+        if t + 1e-9 >= due_s:
+            return k
+    return limit

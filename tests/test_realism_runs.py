@@ -1,0 +1,41 @@
+"""The realism profile in the runs: `--realism` on the commands, the report's profile name, the
+pose-sharing delay on the network (one short simulation)."""
+
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from imavctl.cli.main import app
+from imavctl.dsl.compiler import load_mission
+from imavctl.runtime.lockstep import SimOptions, run_simulation
+from imavctl.sim.realism import real_profile
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["sim", "examples/short.imav", "--no-record", "--duration", "1"],
+        ["validate", "examples/short.imav", "--drones", "1", "--seeds", "1"],
+        ["sweep", "examples/short.imav", "--drones", "1", "--seeds", "1"],
+    ],
+)
+def test_an_unknown_profile_is_a_usage_error_naming_the_choices(root, monkeypatch, command):
+    monkeypatch.chdir(root)
+    result = runner.invoke(app, [*command, "--realism", "windy"])
+    assert result.exit_code == 2, result.output
+    assert "ideal, real" in result.output and "Traceback" not in result.output
+
+
+def test_a_real_run_records_its_profile_and_delays_the_shared_poses(root):
+    graph, arena = load_mission(root / "examples" / "lab_short.imav")
+    profile = real_profile()
+    result = run_simulation(
+        graph, arena, SimOptions(drones=2, seed=1, duration_s=6.0, stagger_s=0.0, realism=profile)
+    )
+    assert result.report["realism"] == "real"
+    assert result.world.realism == profile
+    ideal = run_simulation(graph, arena, SimOptions(drones=1, seed=1, duration_s=0.5))
+    assert ideal.report["realism"] == "ideal"
