@@ -64,8 +64,65 @@ _SLOW_TESTS = (
 )
 
 
+def pytest_sessionstart(session):
+    """Compile (or load) every kernel once, in the controlling process, before pytest-xdist
+    starts its workers: on a clean checkout the numba cache is empty, and otherwise each worker
+    and each process a test starts would compile the same kernels at the same time."""
+    if hasattr(session.config, "workerinput"):  # an xdist worker: the controller did it
+        return
+    if not getattr(session.config.option, "numprocesses", None):
+        return  # one process: each kernel compiles when a test first needs it
+    from imavctl.jit import warm_up
+
+    warm_up()
+
+
+# The longest tests (end-to-end runs in real time, cold installs), longest first: started first,
+# so that pytest-xdist's workers (pyproject: --dist loadgroup without reordering, one test or
+# group at a time) fill the rest of the time with the short tests instead of ending on one long
+# test. Ordered by measured duration on a loaded 2-core machine; a test not listed keeps its
+# place after these.
+_LONGEST_FIRST = (
+    "test_wheel_install.py::",
+    "test_run_crash.py::test_a_killed_or_frozen_agent_causes_no_collision",
+    "test_sweep_cluster.py::",
+    "test_fleet_run.py::",
+    "test_mavlink",
+    "test_run_crash.py::",
+    "test_run_faults.py::",
+    "test_run_swarm.py::",
+    "test_ardrone_driver.py::test_the_agent_flies_a_mission_through_the_driver",
+    "test_run_interrupt.py::",
+    "test_bus_security.py::",
+    "test_custom_driver.py::",
+    "test_run_kill.py::",
+    "test_live_foxglove.py::",
+    "test_run_foxglove",
+    "test_marker_sensor_kernel.py::",
+    "test_report_plots.py::",
+    "test_offline_failsafe.py::",
+    "test_sim_cli.py::",
+    "test_tuning_cli.py::",
+    "test_tello_driver.py::",
+    "test_swarm_property.py::",
+)
+# Files whose tests share an expensive module-scoped fixture: one worker runs all of them.
+_ONE_WORKER_FILES = {"test_report_plots.py", "test_bus_security.py", "test_wheel_install.py"}
+
+
+def _start_rank(item: pytest.Item) -> int:
+    key = f"{item.path.name}::{item.name}"
+    for rank, prefix in enumerate(_LONGEST_FIRST):
+        if key.startswith(prefix):
+            return rank
+    return len(_LONGEST_FIRST)
+
+
 def pytest_collection_modifyitems(config, items):
+    items.sort(key=_start_rank)  # stable: the others keep their order
     for item in items:
+        if item.path.name in _ONE_WORKER_FILES:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
         name = item.path.name
         if name in _PROCESS_FILES:
             item.add_marker(pytest.mark.process)

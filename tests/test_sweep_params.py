@@ -131,7 +131,9 @@ def test_a_failing_run_is_recorded_and_the_store_skips_finished_runs(root, tmp_p
     assert skipped == 1 and rows[0]["status"] == "failed"
 
 
-def test_the_scheduler_option_without_a_scheduler_is_a_clear_error(root, tmp_path):
+def test_the_scheduler_option_without_a_scheduler_is_a_clear_error(root, tmp_path, monkeypatch):
+    # Dask retries a refused connection until its timeout: a short one, since nothing listens
+    monkeypatch.setattr("imavctl.runtime.sweep.SCHEDULER_CONNECT_TIMEOUT_S", 2.0)
     mission, arena = _texts(root)
     tasks = make_tasks(mission, arena, [], [1], 1, 15.0, 5.0)
     with pytest.raises(UsageError, match="cannot reach the Dask scheduler"):

@@ -1,8 +1,15 @@
-"""A built wheel works anywhere: build it, install it in a fresh venv (no system site
-packages), and from an empty directory validate and fly the bundled mission by name.
+"""A built wheel works anywhere: build it, install it in a fresh venv, and from an empty
+directory validate and fly the bundled mission by name.
 
-Slow (the venv installs the dependencies from the package index, the kernels compile cold)
-and a subprocess test; the default test command runs it.
+The fresh venv gets the wheel alone (``--no-deps``); its dependencies come from the test's own
+environment through a ``.pth`` path entry (a plain directory on ``sys.path``, so the checkout's
+editable install there is not activated, and the venv's own site-packages, holding the wheel,
+comes first). That keeps the test to what the wheel itself must get right (package data, entry
+point, kernels compiling from the installed location) without installing every dependency
+again from the package index. One test: the install is the expensive part.
+
+Slow (the kernels compile cold in the installed location) and a subprocess test; the default
+test command runs it.
 """
 
 from __future__ import annotations
@@ -11,6 +18,7 @@ import json
 import os
 import subprocess
 import sys
+import sysconfig
 import venv
 from pathlib import Path
 
@@ -43,13 +51,27 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
     assert len(wheels) == 1, wheels
     venv.EnvBuilder(with_pip=True, system_site_packages=False).create(work / "venv")
     bin_dir = work / "venv" / ("Scripts" if os.name == "nt" else "bin")
-    install = _run([str(bin_dir / "python"), "-m", "pip", "install", str(wheels[0])], work, env)
+    site_dir = _run(
+        [str(bin_dir / "python"), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+        work,
+        env,
+    ).stdout.strip()
+    # the dependencies, from this environment (see the module docstring)
+    (Path(site_dir) / "test-dependencies.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    install = _run(
+        [str(bin_dir / "python"), "-m", "pip", "install", "--no-deps", str(wheels[0])], work, env
+    )
     assert install.returncode == 0, install.stdout + install.stderr
     return bin_dir, env
 
 
-def test_the_wheel_ships_the_bundled_files_and_not_the_checkout(installed, tmp_path):
+def test_the_installed_wheel_works_from_an_empty_directory(installed, tmp_path):
     bin_dir, env = installed
+    _the_wheel_ships_the_bundled_files_and_not_the_checkout(bin_dir, env, tmp_path)
+    _validate_and_sim_the_bundled_mission_by_name(bin_dir, env, tmp_path)
+
+
+def _the_wheel_ships_the_bundled_files_and_not_the_checkout(bin_dir, env, tmp_path):
     out = _run([str(bin_dir / "imavctl"), "arenas", "--json"], tmp_path, env)
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
@@ -70,8 +92,7 @@ def test_the_wheel_ships_the_bundled_files_and_not_the_checkout(installed, tmp_p
         assert file.startswith(site), (file, site)  # the package's copy, not the repository's
 
 
-def test_validate_and_sim_the_bundled_mission_by_name_from_an_empty_directory(installed, tmp_path):
-    bin_dir, env = installed
+def _validate_and_sim_the_bundled_mission_by_name(bin_dir, env, tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
     valid = _run([str(bin_dir / "imavctl"), "validate", "imav2013", "--json"], empty, env)

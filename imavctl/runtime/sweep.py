@@ -341,6 +341,11 @@ def _run_local(todo: list[SweepTask], jobs: int | None, finished: Callable[[dict
             finished(row)
 
 
+# How long to try reaching a scheduler before the clear error (Dask retries a refused
+# connection until then).
+SCHEDULER_CONNECT_TIMEOUT_S = 30.0
+
+
 def _run_dask(todo: list[SweepTask], address: str, finished: Callable[[dict], None]) -> None:
     try:
         from dask.distributed import Client
@@ -348,7 +353,7 @@ def _run_dask(todo: list[SweepTask], address: str, finished: Callable[[dict], No
     except ImportError:
         raise UsageError("--scheduler needs dask.distributed", hint=CLUSTER_HINT) from None
     try:
-        client = Client(address, timeout="30s")
+        client = Client(address, timeout=f"{SCHEDULER_CONNECT_TIMEOUT_S}s")
     except (OSError, TimeoutError) as exc:
         raise UsageError(
             f"cannot reach the Dask scheduler at {address}: {exc}",
