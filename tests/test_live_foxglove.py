@@ -162,11 +162,13 @@ def test_a_client_receives_the_scene_and_the_poses(tmp_path):
 
 def test_run_foxglove_serves_the_channels_of_its_run_log(tmp_path):
     """`imavctl run --foxglove`: the world process, which records run.mcap, serves the same
-    channels (the drone's pose from the world, its estimate from the agent over the bus)."""
+    channels (the drone's pose from the world; its estimate and map from the agent over the bus)."""
     got = _serve_and_watch(
         ["run", str(ROOT / "examples" / "short.imav"), "--drones", "1", "--foxglove",
          "--live-port", "0", "--no-tui", "--duration", "90", "--out", str(tmp_path / "run")],
-        {"/arena", "/drone1/truth", "/drone1/localization"},
+        {"/arena", "/drone1/truth", "/drone1/localization", "/drone1/obstacles"},
     )  # fmt: skip
     _check_drone1(got)
+    poles = {e["id"] for e in got["/drone1/obstacles"]["entities"]}  # the agent's map, via the bus
+    assert {"drone1/pole/P1", "drone1/pole/P2"} <= poles, poles
     assert (tmp_path / "run" / "run.mcap").exists()  # served and recorded alike

@@ -157,6 +157,7 @@ class AgentProcess:
         self._events_sent = 0
         self._recorded_trajectory: Any = None
         self._phases: FlightPhases | None = None  # this drone's flight phases (tracking errors)
+        self._map_countdown = 0  # statuses until the map goes into the run log again
         self.silent_from_s: float | None = None  # --fault silent:D@T for this drone
         self.silenced = False
 
@@ -355,6 +356,31 @@ class AgentProcess:
                 "status": trajectory.status,
                 "waypoints": [[float(v) for v in p] for p in trajectory.waypoints][:200],
             }
+        estimate = getattr(agent, "estimate", None)
+        self._map_countdown -= 1
+        if estimate is not None and self._map_countdown <= 0:
+            self._map_countdown = int(STATUS_HZ)  # the map as it is built, once a second (as sim)
+            extras["landmarks"] = [
+                {
+                    "marker_id": int(lm.marker_id),
+                    "pose": [float(v) for v in lm.pose],
+                    "known": False,
+                    "observations": int(lm.observations),
+                }
+                for lm in estimate.landmarks
+                if not lm.known
+            ][:128]
+            obstacles = getattr(agent, "obstacles", None)
+            if obstacles is not None:
+                extras["obstacles"] = [
+                    {
+                        "name": str(pole.name),
+                        "center_xy": [float(v) for v in pole.center_xy],
+                        "radius_m": float(pole.radius_m),
+                        "known": bool(pole.known),
+                    }
+                    for pole in obstacles.poles
+                ][:128]
         return extras
 
     def _loop(self, agent: Any, bus: ZenohBus, driver: Any, status_pub: Any) -> None:

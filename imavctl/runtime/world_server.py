@@ -444,7 +444,8 @@ def record_status_extras(
     recorder: Any, rejects: RejectCounter, drone_id: int, t_s: float, extras: dict
 ) -> None:
     """Log what an agent's status carries beyond its shared pose (odometry, reference, tracking,
-    trajectory), as sim records it; a malformed field is counted in ``rejects``, never raised."""
+    trajectory, mapped markers and poles), as sim records it; a malformed field is counted in
+    ``rejects``, never raised."""
     try:
         if isinstance(extras.get("odometry"), list):
             recorder.pose(drone_id, "odometry", t_s, extras["odometry"][:6])
@@ -461,7 +462,16 @@ def record_status_extras(
                 trajectory.get("waypoints") or [],
                 str(trajectory.get("status", "planned")),
             )
-    except (TypeError, ValueError, IndexError) as exc:  # a bad record must not stop the world
+        if isinstance(extras.get("landmarks"), list):
+            recorder.landmarks(drone_id, t_s, extras["landmarks"])
+        if isinstance(extras.get("obstacles"), list):
+            recorder.obstacles(drone_id, t_s, extras["obstacles"])
+    except (
+        TypeError,
+        ValueError,
+        IndexError,
+        AttributeError,
+    ) as exc:  # a bad record must not stop the world
         rejects.reject(f"drone {drone_id} status", f"unrecordable status extras: {exc}")
 
 
