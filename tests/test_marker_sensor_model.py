@@ -121,3 +121,44 @@ def test_each_camera_effect_switches_off_on_its_own(tmp_path):
     assert m is not None and m.sigma_px_at_0 == 0.3
     assert m.bias_px_per_m == fitted_corner_model().bias_px_per_m
     assert ideal_profile().camera.render_effects() == RenderEffects()
+
+
+def test_corner_kernel_equals_the_textbook_model(imav_arena):
+    """The sensor's corner-model kernel against tests/oracles/corner_model.py: random poses and
+    models (biases and slopes of both signs, floors), the same standard normals, to 1e-9 px."""
+    from oracles import corner_model
+
+    from imavctl.sim.marker_sensor import _corner_model_kernel, corner_model_params
+
+    sensor = GeometricMarkerSensor(imav_arena, CAM)
+    rng = np.random.default_rng(4)
+    compared = 0
+    for _ in range(300):
+        pose = np.array(
+            [
+                rng.uniform(-1, 9),
+                rng.uniform(-4, 12),
+                rng.uniform(0.5, 2.5),
+                rng.uniform(-math.pi, math.pi),
+                rng.uniform(-0.2, 0.2),
+                rng.uniform(-0.2, 0.2),
+            ]
+        )
+        _, _, idx, corners = sensor.visible(tuple(pose))
+        if not len(idx):
+            continue
+        model = CornerModel(
+            sigma_px_at_0=rng.uniform(0.0, 0.5),
+            sigma_px_per_m=rng.uniform(-0.1, 0.1),
+            sigma_px_per_tan2=rng.uniform(-0.1, 0.2),
+            bias_px_at_0=rng.uniform(-0.3, 0.5),
+            bias_px_per_m=rng.uniform(-0.1, 0.1),
+            sigma_px_min=rng.uniform(0.01, 0.2),
+        )
+        z = rng.standard_normal(corners.shape)
+        args = (sensor.camera.T_body_camera_matrix, corners, sensor.centres[idx])
+        got = _corner_model_kernel(pose, *args, sensor.normals[idx], z, corner_model_params(model))
+        want = corner_model.detected_corners(model, pose, *args, sensor.normals[idx], z)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+        compared += len(idx)
+    assert compared > 100

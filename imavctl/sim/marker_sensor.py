@@ -26,13 +26,15 @@ solvePnP is most of observe()'s cost.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 from pydantic import Field
 
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat
-from imavctl.geometry import Array, pose_to_matrix
+from imavctl.geometry import Array
 from imavctl.jit import njit, warmup
 from imavctl.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.planning.visibility import MarkerVisibility, VisibilityLimits
@@ -102,6 +104,8 @@ class GeometricMarkerSensor(MarkerVisibility):
     def __init__(self, arena: Arena, camera: CameraModel, config: MarkerSensorConfig | None = None):
         super().__init__(arena, camera, config or MarkerSensorConfig())
         self._id_list: list[int] = self.ids.tolist()
+        model = self.config.corner_model
+        self._corner_params = None if model is None else corner_model_params(model)
         self._object_points_list: list[Array] = [
             np.ascontiguousarray(p) for p in self.object_points
         ]
@@ -128,7 +132,7 @@ class GeometricMarkerSensor(MarkerVisibility):
             if cfg.corner_model is None:
                 noisy = corners + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
             else:
-                noisy = self._detected_corners(drone_pose, idx, corners, rng, cfg.corner_model)
+                noisy = self._detected_corners(drone_pose, idx, corners, rng)
             # solvePnP writes rvec, tvec into pnp[j] (output arguments), so one kernel call converts all.
             pnp = np.empty((len(idx), 2, 3, 1))
             found = []
@@ -164,21 +168,81 @@ class GeometricMarkerSensor(MarkerVisibility):
         idx: Array,
         corners: Array,
         rng: np.random.Generator,
-        model: CornerModel,
     ) -> Array:
-        """The true corners (k, 4, 2) as the detector finds them: shifted inward, then noisy."""
-        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
-        ray = self.centres[idx] - t_wc[:3, 3]
-        range_m = np.sqrt(np.einsum("ij,ij->i", ray, ray))
-        cos_facing = -np.einsum("ij,ij->i", ray, self.normals[idx]) / range_m
-        inward = corners.mean(axis=1, keepdims=True) - corners
-        inward /= np.maximum(np.linalg.norm(inward, axis=2, keepdims=True), 1e-9)
-        shifted = corners + model.bias_px(range_m)[:, None, None] * inward
-        sigma = model.sigma_px(range_m, cos_facing)[:, None, None]
-        return shifted + rng.normal(0.0, 1.0, size=corners.shape) * sigma
+        """The true corners (k, 4, 2) as the config's corner model says the detector finds them:
+        shifted inward, then noisy (one kernel call; k x 4 x 2 standard normals drawn first)."""
+        assert self._corner_params is not None
+        z = rng.standard_normal(size=corners.shape)
+        return _corner_model_kernel(
+            np.asarray(drone_pose, dtype=float),
+            self._t_body_camera,
+            np.ascontiguousarray(corners),
+            self.centres[idx],
+            self.normals[idx],
+            z,
+            self._corner_params,
+        )
+
+
+def corner_model_params(model: CornerModel) -> Array:
+    """The CornerModel's numbers in the kernel's order: sigma a, b, c, sigma floor, bias d, e."""
+    return np.array(
+        [
+            model.sigma_px_at_0,
+            model.sigma_px_per_m,
+            model.sigma_px_per_tan2,
+            model.sigma_px_min,
+            model.bias_px_at_0,
+            model.bias_px_per_m,
+        ]
+    )
+
+
+@njit
+def _corner_model_kernel(pose, t_bc, corners, centres, normals, z, params):
+    """(k, 4, 2) detected corners: each true corner moved inward (towards its marker's mean
+    corner) by max(d + e r, 0) px, then + z * max(a + b r + c tan^2 theta, floor) px; r is the
+    camera-to-centre range (m) and cos theta = -ray . normal / r, the camera at pose's
+    T_world_body T_body_camera. The CornerModel's formula (sim/realism.py) in one call."""
+    cy, sy = math.cos(pose[3]), math.sin(pose[3])
+    cp, sp = math.cos(pose[4]), math.sin(pose[4])
+    cr, sr = math.cos(pose[5]), math.sin(pose[5])
+    # R = Rz(yaw) Ry(pitch) Rx(roll) applied to the camera's mount point
+    mx, my, mz = t_bc[0, 3], t_bc[1, 3], t_bc[2, 3]
+    cam = np.empty(3)
+    cam[0] = pose[0] + cy * cp * mx + (cy * sp * sr - sy * cr) * my + (cy * sp * cr + sy * sr) * mz
+    cam[1] = pose[1] + sy * cp * mx + (sy * sp * sr + cy * cr) * my + (sy * sp * cr - cy * sr) * mz
+    cam[2] = pose[2] - sp * mx + cp * sr * my + cp * cr * mz
+    a, b, c, floor, d, e = params[0], params[1], params[2], params[3], params[4], params[5]
+    out = np.empty_like(corners)
+    for k in range(corners.shape[0]):
+        rx, ry, rz = centres[k, 0] - cam[0], centres[k, 1] - cam[1], centres[k, 2] - cam[2]
+        r = math.sqrt(rx * rx + ry * ry + rz * rz)
+        cos_f = -(rx * normals[k, 0] + ry * normals[k, 1] + rz * normals[k, 2]) / r
+        cos2 = max(cos_f * cos_f, 1e-6)
+        sigma = max(a + b * r + c * (1.0 - cos2) / cos2, floor)
+        bias = max(d + e * r, 0.0)
+        mu = 0.25 * (corners[k, 0, 0] + corners[k, 1, 0] + corners[k, 2, 0] + corners[k, 3, 0])
+        mv = 0.25 * (corners[k, 0, 1] + corners[k, 1, 1] + corners[k, 2, 1] + corners[k, 3, 1])
+        for j in range(4):
+            du, dv = mu - corners[k, j, 0], mv - corners[k, j, 1]
+            norm = max(math.sqrt(du * du + dv * dv), 1e-9)
+            out[k, j, 0] = corners[k, j, 0] + bias * du / norm + sigma * z[k, j, 0]
+            out[k, j, 1] = corners[k, j, 1] + bias * dv / norm + sigma * z[k, j, 1]
+    return out
 
 
 @warmup
 def _warm_up_kernels() -> None:
-    """Compile (or load) the fleet-occluder kernel (the visibility kernel warms up in its module)."""
+    """Compile (or load) the fleet-occluder and corner-model kernels (the visibility kernel warms
+    up in its module)."""
     other_drones_as_spheres(np.zeros((3, 6)), 1, 0.26)
+    _corner_model_kernel(
+        np.zeros(6),
+        np.eye(4),
+        np.ones((1, 4, 2)),
+        np.ones((1, 3)),
+        np.ones((1, 3)),
+        np.zeros((1, 4, 2)),
+        np.ones(6),
+    )
