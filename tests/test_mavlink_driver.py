@@ -213,3 +213,23 @@ def test_a_stopped_drone_stays_an_obstacle_until_it_is_on_the_ground(fly):
         time.sleep(0.05)
     assert emulator.failsafe == "setpoint loss" and samples > 20
     assert [text for _, text in emulator.failsafe_events][-1] == "setpoint loss: land"
+
+
+def test_preflight_reads_the_autopilot_state(imav_arena):
+    """The checklist's autopilot row from the driver's pre-arm state (SYS_STATUS, heartbeat)."""
+    from imavctl.platform.fleet import FleetDrone
+    from imavctl.runtime.preflight import check_drone
+
+    with MavlinkEmulator(imav_arena, PAD, "127.0.0.30", port=0, autopilot="ardupilot") as emulator:
+        drone = FleetDrone(id=1, platform="mavlink", address="127.0.0.30", pad=1)
+        result = check_drone(
+            drone,
+            imav_arena,
+            opener=lambda _: MavlinkDriver(f"udpout://127.0.0.30:{emulator.port}"),
+            window_s=1.5,
+        )
+    checks = {c.name: c for c in result.checks}
+    assert checks["link"].ok and checks["navdata rate"].ok and checks["battery"].ok
+    assert checks["autopilot"].ok, checks["autopilot"]
+    assert checks["autopilot"].measured == "ardupilot in STABILIZE, disarmed, sensors healthy"
+    assert not checks["frames decoded"].ok  # no camera in this entry

@@ -8,7 +8,9 @@ no command but the drivers' own keep-alive) and, over ``window_s`` of listening:
 3. **battery**: the last navdata's charge, at least the platform's take-off minimum;
 4. **calibration**: the fleet entry names a calibration file, and it is for the frames' size;
 5. **frames**: decoded front-camera frames per second, at least ``MIN_FRAME_HZ``;
-6. **localized on its pad**: the arena's markers seen in those frames (the agent's ArUco detector
+6. **autopilot** (drivers that report one, e.g. MAVLink): the autopilot's own pre-arm state:
+   disarmed, and every sensor it enabled healthy (SYS_STATUS);
+7. **localized on its pad**: the arena's markers seen in those frames (the agent's ArUco detector
    and PnP), each giving the drone's position from the marker's known position and the marker's
    offset in the drone's frame (the drone level and heading the pad's way, as it is placed); their
    median is within ``PAD_TOLERANCE_M`` of the drone's own pad (a drone on the wrong pad, turned
@@ -169,10 +171,34 @@ def check_drone(
                 f">= {MIN_FRAME_HZ:.0f} Hz",
             )
         )
+        prearm = getattr(driver, "prearm_state", None)
+        if callable(prearm):
+            add(_autopilot_check(prearm()))
         add(_pad_check(drone, arena, calibration, frames))
     finally:
         driver.close()
     return result
+
+
+def _autopilot_check(state: dict[str, Any]) -> Check:
+    """The autopilot's own pre-arm state (a MAVLink driver's ``prearm_state``)."""
+    healthy = bool(state.get("sensors_healthy"))
+    armed = bool(state.get("armed"))
+    measured = (
+        f"{state.get('autopilot') or 'unknown'} in {state.get('mode')}, "
+        f"{'ARMED' if armed else 'disarmed'}, "
+        + (
+            "sensors healthy"
+            if healthy
+            else f"unhealthy sensors 0x{state.get('unhealthy_sensors', 0):x}"
+        )
+    )
+    return Check(
+        "autopilot",
+        healthy and not armed,
+        measured,
+        "disarmed, every enabled sensor healthy (SYS_STATUS)",
+    )
 
 
 def _pad_check(
