@@ -14,9 +14,10 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
+from imavctl.agent.supervisor import Supervisor
 from imavctl.arena.model import Pad
 from imavctl.emulate.mavlink import MavlinkEmulator
-from imavctl.messages import FlightMode, ModeCommand, VelocityCommand
+from imavctl.messages import FlightMode, ModeCommand, PoseShare, VelocityCommand
 from imavctl.platform import mavlink as mav
 from imavctl.platform.mavlink_driver import MavlinkDriver, MavlinkLinkError
 
@@ -74,7 +75,15 @@ def test_heartbeat_both_ways_and_telemetry(fly, address: str, autopilot: str):
         nonlocal navdata
         navdata = driver.navdata() or navdata
 
-    wait_for(lambda: navdata is not None and driver.state.sensors_present != 0, "telemetry", poll)
+    wait_for(
+        lambda: (
+            navdata is not None
+            and math.isfinite(navdata.battery_pct)
+            and driver.state.sensors_present != 0
+        ),
+        "telemetry with the battery",
+        poll,
+    )
     assert navdata is not None and navdata.mode is FlightMode.LANDED
     # on its pad, level, facing +y: our yaw pi/2 (ATTITUDE's NED yaw 0, north)
     assert navdata.yaw_rad == pytest.approx(math.pi / 2, abs=0.05)
@@ -91,8 +100,16 @@ def test_heartbeat_both_ways_and_telemetry(fly, address: str, autopilot: str):
     ("address", "autopilot"), [("127.0.0.32", "px4"), ("127.0.0.33", "ardupilot")]
 )
 def test_fly_a_velocity_then_stop_the_setpoints(fly, address: str, autopilot: str):
-    """Take-off, forward and left set-points move the drone the right way in NED; then the stream
-    stops: the autopilot holds (PX4 leaves OFFBOARD for HOLD) and lands on its own."""
+    """Take-off, forward and left set-points move the drone the right way in NED; then the agent
+    stops (its set-points and its shared poses end together): the autopilot holds (PX4 leaves
+    OFFBOARD for HOLD) and lands on its own, and another drone's Supervisor, which last heard this
+    one in the air, keeps it among the neighbours its planner avoids at every moment it is still
+    off the ground.
+
+    What this tests of the obstacle: the emulated autopilot's timeline (set-point loss, hold, land,
+    descent) against the real Supervisor's keep-as-obstacle rule, on one clock. Not here: the
+    planner's avoidance itself (tests/test_deconfliction.py, the swarm property tests).
+    """
     emulator, driver = fly(address, autopilot, hold_then_land_s=2.0)
     take_off(emulator, driver)
     driver.send_mode(ModeCommand.MOVE)
@@ -111,20 +128,30 @@ def test_fly_a_velocity_then_stop_the_setpoints(fly, address: str, autopilot: st
     wait_for(lambda: emulator.truth_pose()[0] < x1 - 0.5, "moving left (west)", driver.navdata)
     assert emulator.setpoints_received > 0 and emulator.setpoints_refused == 0
 
-    driver.setpoints_enabled = False
-    wait_for(
-        lambda: emulator.failsafe == "setpoint loss", "the set-point loss failsafe", driver.navdata
-    )
+    other = Supervisor(2)
+    t0 = time.monotonic()
+    x, y, z = emulator.truth_pose()[:3]
+    other.receive(0.0, [PoseShare(1, 0.0, 1, x, y, z, 0.0, in_system=True)])
+    driver.setpoints_enabled = False  # the agent is gone: nothing more from it
+    checked = []
+
+    def watch() -> None:
+        driver.navdata()
+        now = time.monotonic() - t0
+        if emulator.truth_pose()[2] > 0.0:
+            assert [n.drone_id for n in other.neighbours(now)] == [1], f"dropped at {now:.1f} s"
+            checked.append(now)
+
+    wait_for(lambda: emulator.failsafe == "setpoint loss", "the set-point loss failsafe", watch)
     hold = emulator.truth_pose()[:3]
     if autopilot == "px4":
         assert emulator.mode_name == "HOLD"
-        wait_for(
-            lambda: driver.flight_mode is FlightMode.HOVERING, "driver: hovering", driver.navdata
-        )
-    wait_for(lambda: emulator.mode_name == "LAND", "the failsafe landing", driver.navdata)
+        wait_for(lambda: driver.flight_mode is FlightMode.HOVERING, "driver: hovering", watch)
+    wait_for(lambda: emulator.mode_name == "LAND", "the failsafe landing", watch)
     drift = math.dist(hold[:2], emulator.truth_pose()[:2])
     assert drift < 0.3  # it held where it was
-    wait_for(lambda: driver.flight_mode is FlightMode.LANDED, "landed", driver.navdata)
+    wait_for(lambda: driver.flight_mode is FlightMode.LANDED, "landed", watch)
+    assert len(checked) > 20 and max(checked) > emulator.setpoint_loss_s + 2.0
     assert not emulator.armed and emulator.truth_pose()[2] == 0.0
     assert driver.link_ok()  # the link stayed up: only the set-points stopped
     assert [text for _, text in emulator.failsafe_events] == [
@@ -181,51 +208,17 @@ def test_no_vehicle_is_a_clear_error():
         MavlinkDriver("udpout://127.0.0.38:9", connect_timeout_s=0.5)
 
 
-def test_a_stopped_drone_stays_an_obstacle_until_it_is_on_the_ground(fly):
-    """Drone 1's agent stops (its set-points and its shared poses end together): its autopilot
-    holds, then lands. Drone 2's supervisor, which last heard drone 1 in the air, keeps it among
-    the neighbours its planner avoids at every moment drone 1 is still off the ground.
-
-    What this tests: the real autopilot-side timeline (the emulator's set-point loss, hold, land
-    and descent) against the real Supervisor's keep-as-obstacle rule, on one clock. Not tested
-    here: the planner's avoidance itself (tests/test_deconfliction.py, the swarm property tests).
-    """
-    from imavctl.agent.supervisor import Supervisor
-    from imavctl.messages import PoseShare
-
-    emulator, driver = fly("127.0.0.37", "px4", hold_then_land_s=2.0)
-    take_off(emulator, driver)
-    driver.send_mode(ModeCommand.MOVE)
-    driver.send_velocity(VelocityCommand(forward_mps=0.3))
-    wait_for(lambda: emulator.truth_velocity()[1] > 0.2, "flying", driver.navdata)
-    other = Supervisor(2)
-    t0 = time.monotonic()
-    x, y, z = emulator.truth_pose()[:3]
-    other.receive(0.0, [PoseShare(1, 0.0, 1, x, y, z, 0.0, in_system=True)])
-    driver.setpoints_enabled = False  # the agent is gone: nothing more from it
-    samples = 0
-    while emulator.truth_pose()[2] > 0.0:
-        now = time.monotonic() - t0
-        assert now < HANG_S, "hang: drone 1 never landed"
-        assert [n.drone_id for n in other.neighbours(now)] == [1], f"dropped at {now:.1f} s"
-        samples += 1
-        driver.navdata()
-        time.sleep(0.05)
-    assert emulator.failsafe == "setpoint loss" and samples > 20
-    assert [text for _, text in emulator.failsafe_events][-1] == "setpoint loss: land"
-
-
 def test_preflight_reads_the_autopilot_state(imav_arena):
     """The checklist's autopilot row from the driver's pre-arm state (SYS_STATUS, heartbeat)."""
     from imavctl.platform.fleet import FleetDrone
     from imavctl.runtime.preflight import check_drone
 
-    with MavlinkEmulator(imav_arena, PAD, "127.0.0.30", port=0, autopilot="ardupilot") as emulator:
-        drone = FleetDrone(id=1, platform="mavlink", address="127.0.0.30", pad=1)
+    with MavlinkEmulator(imav_arena, PAD, "127.0.0.37", port=0, autopilot="ardupilot") as emulator:
+        drone = FleetDrone(id=1, platform="mavlink", address="127.0.0.37", pad=1)
         result = check_drone(
             drone,
             imav_arena,
-            opener=lambda _: MavlinkDriver(f"udpout://127.0.0.30:{emulator.port}"),
+            opener=lambda _: MavlinkDriver(f"udpout://127.0.0.37:{emulator.port}"),
             window_s=1.5,
         )
     checks = {c.name: c for c in result.checks}

@@ -516,7 +516,7 @@ class MavlinkDriver:
                 altitude_m=float(altitude),
                 vx_body_mps=forward,
                 vy_body_mps=left,
-                battery_pct=battery if math.isfinite(battery) else 100.0,
+                battery_pct=battery,  # NaN until the vehicle reports it: the pre-flight check fails
             )
             self._navdata_new = True
         self.counters.navdata_packets += 1
