@@ -98,11 +98,12 @@ class DraftConfig(StrictModel):
 
     enabled: bool = True
     speed_std_mps: FiniteFloat = Field(
-        0.10,
+        0.25,
         ge=0,
         le=3.0,
-        description="[ref §8.4] per horizontal axis; our estimate, inside the 0.15-0.2 m/s that "
-        "comfort standards treat as still indoor air",
+        description="[ref §8.4] per horizontal axis. THE CALIBRATION KNOB: no published figure; "
+        "chosen in the plausible 0.1-0.3 m/s so that the IMAV mission reproduces the paper's "
+        "horizontal tracking error (Table 1, [ref §2.5]; docs/results.md)",
     )
     vertical_fraction: FiniteFloat = Field(
         0.3, ge=0, le=1.0, description="[ref §8.4] vertical std / horizontal std (our estimate)"
