@@ -93,7 +93,9 @@ def test_heartbeat_both_ways_and_telemetry(fly, address: str, autopilot: str):
     assert state["autopilot"] == autopilot and not state["armed"] and state["sensors_healthy"]
     wait_for(lambda: driver.counters.optical_flow_received > 0, "OPTICAL_FLOW_RAD", driver.navdata)
     # every telemetry rate was asked (MAV_CMD_SET_MESSAGE_INTERVAL acknowledged)
-    assert driver.counters.command_acks.get(f"{mav.MAV_CMD_SET_MESSAGE_INTERVAL}:0", 0) == 6
+    assert driver.counters.command_acks.get(f"{mav.MAV_CMD_SET_MESSAGE_INTERVAL}:0", 0) == 8
+    wait_for(lambda: driver.state.estimator_ok is not None, "the estimator's flags", driver.navdata)
+    assert driver.prearm_state()["estimator_ok"]
 
 
 @pytest.mark.parametrize(
@@ -224,5 +226,7 @@ def test_preflight_reads_the_autopilot_state(imav_arena):
     checks = {c.name: c for c in result.checks}
     assert checks["link"].ok and checks["navdata rate"].ok and checks["battery"].ok
     assert checks["autopilot"].ok, checks["autopilot"]
-    assert checks["autopilot"].measured == "ardupilot in STABILIZE, disarmed, sensors healthy"
+    assert checks["autopilot"].measured == (
+        "ardupilot in STABILIZE, disarmed, sensors healthy, local position"
+    )
     assert not checks["frames decoded"].ok  # no camera in this entry

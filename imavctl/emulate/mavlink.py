@@ -4,7 +4,8 @@ It listens on ``address``:``port`` (pymavlink ``udpin``) and talks to whoever se
 telemetry bridge on a companion computer does. It is system 1, component 1, and sends HEARTBEAT
 (type QUADROTOR, autopilot PX4 or ARDUPILOTMEGA, base_mode with the armed flag and custom mode,
 1 Hz), ATTITUDE and LOCAL_POSITION_NED (30 Hz), DISTANCE_SENSOR and OPTICAL_FLOW_RAD (10 Hz),
-EXTENDED_SYS_STATE (5 Hz), SYS_STATUS and BATTERY_STATUS (1 Hz); it answers COMMAND_LONG with
+EXTENDED_SYS_STATE (5 Hz), SYS_STATUS, BATTERY_STATUS and its estimator's flags (PX4
+ESTIMATOR_STATUS, ArduPilot EKF_STATUS_REPORT: a local position; 1 Hz); it answers COMMAND_LONG with
 COMMAND_ACK. Rates are fixed (MAV_CMD_SET_MESSAGE_INTERVAL is acknowledged, not obeyed).
 
 With ``video_port`` it also plays the companion computer's camera: the front camera rendered
@@ -536,6 +537,7 @@ class MavlinkEmulator:
             "flow": 10.0,
             "extended": 5.0,
             "status": 1.0,
+            "estimator": 1.0,
         }
         next_send = dict.fromkeys(schedule, 0.0)
         while not self._stop.is_set():
@@ -730,6 +732,25 @@ class MavlinkEmulator:
             else:
                 landed = mav.MAV_LANDED_STATE_IN_AIR
             self._send("extended_sys_state", 0, landed)
+        elif name == "estimator":
+            flags = mav.LOCAL_POSITION_FLAGS | mav.ESTIMATOR_VELOCITY_VERT
+            flags |= mav.ESTIMATOR_POS_VERT_ABS | mav.ESTIMATOR_POS_VERT_AGL
+            if self.autopilot == mav.PX4:
+                self._send(
+                    "estimator_status",
+                    int(now * 1e6),
+                    flags,
+                    0.1,
+                    0.1,
+                    0.1,
+                    0.0,
+                    0.1,
+                    0.0,
+                    0.1,
+                    0.1,
+                )
+            else:
+                self._send("ekf_status_report", flags, 0.01, 0.01, 0.01, 0.0, 0.0)
         elif name == "status":
             sensors = 0x3F  # gyro, accel, mag, pressure, diff pressure, gps bits: all healthy
             millivolts = round(3 * (3.5 + 0.7 * battery / 100.0) * 1000)

@@ -78,6 +78,8 @@ _TELEMETRY_HZ = {  # asked with MAV_CMD_SET_MESSAGE_INTERVAL after the first hea
     106: 10.0,  # OPTICAL_FLOW_RAD
     147: 1.0,  # BATTERY_STATUS
     245: 5.0,  # EXTENDED_SYS_STATE
+    mav.MSG_ESTIMATOR_STATUS: 1.0,  # PX4
+    mav.MSG_EKF_STATUS_REPORT: 1.0,  # ArduPilot
 }
 
 
@@ -123,6 +125,16 @@ class VehicleState:
     sensors_health: int = 0
     battery_pct: float = math.nan
     voltage_v: float = math.nan
+    estimator_flags: int | None = None
+    """ESTIMATOR_STATUS (PX4) / EKF_STATUS_REPORT (ArduPilot) flags; None before the first."""
+
+    @property
+    def estimator_ok(self) -> bool | None:
+        """A local position estimate (attitude, horizontal velocity, relative horizontal position);
+        None when the autopilot has not reported its estimator."""
+        if self.estimator_flags is None:
+            return None
+        return (self.estimator_flags & mav.LOCAL_POSITION_FLAGS) == mav.LOCAL_POSITION_FLAGS
 
     @property
     def sensors_healthy(self) -> bool:
@@ -376,7 +388,7 @@ class MavlinkDriver:
 
     def prearm_state(self) -> dict[str, Any]:
         """What the autopilot says before arming: mode, armed, system status, sensor health,
-        battery, landed state (for the pre-flight checklist)."""
+        battery, landed state, its estimator's flags (for the pre-flight checklist)."""
         with self._lock:
             s = self.state
             return {
@@ -388,6 +400,8 @@ class MavlinkDriver:
                 "unhealthy_sensors": s.sensors_enabled & ~s.sensors_health,
                 "battery_pct": s.battery_pct,
                 "landed_state": s.landed_state,
+                "estimator_ok": s.estimator_ok,
+                "estimator_flags": s.estimator_flags,
             }
 
     # ------------------------------------------------------------------ threads
@@ -482,6 +496,9 @@ class MavlinkDriver:
             with self._lock:
                 self.state.landed_state = int(msg.landed_state)
                 self._update_mode_locked()
+        elif kind in ("ESTIMATOR_STATUS", "EKF_STATUS_REPORT"):
+            with self._lock:
+                self.state.estimator_flags = int(msg.flags)
         elif kind == "OPTICAL_FLOW_RAD":
             self.counters.optical_flow_received += 1
         elif kind == "COMMAND_ACK":

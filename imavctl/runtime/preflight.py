@@ -9,7 +9,8 @@ no command but the drivers' own keep-alive) and, over ``window_s`` of listening:
 4. **calibration**: the fleet entry names a calibration file, and it is for the frames' size;
 5. **frames**: decoded front-camera frames per second, at least ``MIN_FRAME_HZ``;
 6. **autopilot** (drivers that report one, e.g. MAVLink): the autopilot's own pre-arm state:
-   disarmed, and every sensor it enabled healthy (SYS_STATUS);
+   disarmed, every sensor it enabled healthy (SYS_STATUS), and its estimator holding a local
+   position (when it reports its estimator);
 7. **localized on its pad**: the arena's markers seen in those frames (the agent's ArUco detector
    and PnP), each giving the drone's position from the marker's known position and the marker's
    offset in the drone's frame (the drone level and heading the pad's way, as it is placed); their
@@ -184,20 +185,26 @@ def _autopilot_check(state: dict[str, Any]) -> Check:
     """The autopilot's own pre-arm state (a MAVLink driver's ``prearm_state``)."""
     healthy = bool(state.get("sensors_healthy"))
     armed = bool(state.get("armed"))
+    estimator = state.get("estimator_ok")
+    sensors = (
+        "sensors healthy"
+        if healthy
+        else f"unhealthy sensors 0x{state.get('unhealthy_sensors', 0):x}"
+    )
+    if estimator is None:
+        position = "estimator not reported"
+    else:
+        position = "local position" if estimator else "NO local position"
     measured = (
         f"{state.get('autopilot') or 'unknown'} in {state.get('mode')}, "
-        f"{'ARMED' if armed else 'disarmed'}, "
-        + (
-            "sensors healthy"
-            if healthy
-            else f"unhealthy sensors 0x{state.get('unhealthy_sensors', 0):x}"
-        )
+        f"{'ARMED' if armed else 'disarmed'}, {sensors}, {position}"
     )
     return Check(
         "autopilot",
-        healthy and not armed,
+        healthy and not armed and estimator is not False,
         measured,
-        "disarmed, every enabled sensor healthy (SYS_STATUS)",
+        "disarmed, every enabled sensor healthy (SYS_STATUS), a local position estimate",
+        warning=estimator is None,
     )
 
 
