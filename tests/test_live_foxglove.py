@@ -108,9 +108,10 @@ async def _watch(url: str, want: set[str]) -> dict[str, dict]:
     return got
 
 
-def _serve_and_watch(args: list[str], want: set[str]) -> dict[str, dict]:
+def _serve_and_watch(args: list[str], want: set[str], stops: int = 1) -> dict[str, dict]:
     """Start ``imavctl ARGS``, read the URL it prints on stderr, and return the first decoded
-    message of each topic in ``want`` (then stop the child: SIGTERM, an orderly end)."""
+    message of each topic in ``want``; then stop the child with ``stops`` SIGTERMs (sim: one, an
+    orderly end; run: two, as Ctrl-C twice: at once, without flying the landings first)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_COLOR": "1"}
     child = subprocess.Popen(
         [sys.executable, "-m", "imavctl.cli.main", *args],
@@ -139,7 +140,12 @@ def _serve_and_watch(args: list[str], want: set[str]) -> dict[str, dict]:
         except websockets.exceptions.ConnectionClosed as closed:
             raise AssertionError(f"server closed: {closed}; child: {''.join(lines)}") from None
     finally:
-        child.terminate()
+        for _ in range(stops):
+            child.terminate()
+            try:
+                child.wait(1.0)
+            except subprocess.TimeoutExpired:
+                continue
         child.wait(HANG_S)
 
 
@@ -167,6 +173,7 @@ def test_run_foxglove_serves_the_channels_of_its_run_log(tmp_path):
         ["run", str(ROOT / "examples" / "short.imav"), "--drones", "1", "--foxglove",
          "--live-port", "0", "--no-tui", "--duration", "90", "--out", str(tmp_path / "run")],
         {"/arena", "/drone1/truth", "/drone1/localization", "/drone1/obstacles"},
+        stops=2,
     )  # fmt: skip
     _check_drone1(got)
     poles = {e["id"] for e in got["/drone1/obstacles"]["entities"]}  # the agent's map, via the bus
