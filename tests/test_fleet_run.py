@@ -148,3 +148,44 @@ def test_failed_preflight_arms_nothing(tmp_path: Path):
     assert "[FAIL] link: down after" in output
     assert "pre-flight failed for drone(s) [1, 2]: nothing armed" in output
     assert not (tmp_path / "run" / "report.json").exists()
+
+
+def _lost_link_supervisor():
+    from imavctl.agent.supervisor import Supervisor, SupervisorState
+
+    sup = Supervisor(2)
+    sup.state, sup.in_system = SupervisorState.OFF_BOARD_CONTROL, True
+    sup.pose_message(0.0, (1.0, 2.0, 1.5, 0.0, 0.0, 0.0))  # last known altitude 1.5 m
+    return sup
+
+
+def test_a_link_lost_for_good_ends_the_flight_once_the_failsafe_has_landed_the_drone():
+    """No navdata ever again: the agent hovers (it can command nothing), keeps sharing its last
+    pose as in flight until the platform's failsafe must have landed the drone (hover, land,
+    descend, + margin), then says it is down: the others stop avoiding it, its spot stays taken."""
+    from imavctl.agent.supervisor import SupervisorState
+    from imavctl.messages import FlightMode, ModeCommand
+
+    sup = _lost_link_supervisor()
+    out = sup.step(10.0, FlightMode.FLYING, False, 80.0)
+    assert out.mode_commands == (ModeCommand.HOVER,) and sup.link_losses == [[10.0, None]]
+    on_ground_s = sup.config.failsafe.on_ground_after_s(1.5) + sup.config.failsafe_margin_s
+    sup.step(10.0 + on_ground_s - 0.1, FlightMode.FLYING, False, 80.0)
+    assert sup.state == SupervisorState.LINK_LOST_HOVERING and sup.in_system
+    out = sup.step(10.0 + on_ground_s, FlightMode.FLYING, False, 80.0)
+    assert sup.state == SupervisorState.LANDED and not sup.in_system
+    assert sup.grounded is not None and sup.grounded.startswith("link lost at 10.0 s")
+    sup.request("take_off")  # nothing flies again on a link it cannot see
+    assert sup.step(60.0, FlightMode.FLYING, False, 80.0).mode_commands == ()
+
+
+def test_a_drone_landed_by_its_failsafe_during_a_link_loss_ends_the_flight():
+    from imavctl.agent.supervisor import SupervisorState
+    from imavctl.messages import FlightMode
+
+    sup = _lost_link_supervisor()
+    sup.step(10.0, FlightMode.FLYING, False, 80.0)
+    sup.step(30.0, FlightMode.LANDED, True, 80.0)  # the link is back: the drone is down
+    assert sup.state == SupervisorState.LANDED and not sup.in_system
+    assert sup.grounded == "the drone landed on its own at 30.0 s (its link-loss failsafe)"
+    assert sup.link_losses == [[10.0, 30.0]]

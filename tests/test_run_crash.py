@@ -4,7 +4,8 @@
   died ..."), run.mcap holds at least the first 38 s (the recorder syncs a chunk every second)
   and `imavctl report` works on the directory;
 - kill -9 or SIGSTOP (15 s) of an agent: its drone is never forgotten while it may fly, so no
-  collision (the others keep it as an obstacle until the failsafe has landed it).
+  collision (the others keep it as an obstacle until the failsafe has landed it); the frozen
+  agent, resumed, notices the gap, hovers until re-localized on markers and flies on.
 """
 
 from __future__ import annotations
@@ -97,22 +98,7 @@ def test_killing_the_world_keeps_the_record_and_the_report(tmp_path: Path, root:
 
 @pytest.mark.process
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "how",
-    [
-        "kill",
-        pytest.param(
-            "freeze",
-            marks=pytest.mark.xfail(
-                strict=False,
-                reason="known limitation: the agent resumed after SIGCONT leaves ('world silent'), "
-                "its drone stays with the platform failsafe, which lands it where it drifted to "
-                "(collided with an obstacle in 1 of 3 runs); a resumed agent that kept flying had "
-                "a 1.8 m stale estimate, so leaving is the lesser evil",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("how", ["kill", "freeze"])
 def test_a_killed_or_frozen_agent_causes_no_collision(tmp_path: Path, root: Path, how: str):
     run = _Run(root, tmp_path / "run", drones=3)
     run.wait_mission_time(40.0)
@@ -126,3 +112,8 @@ def test_a_killed_or_frozen_agent_causes_no_collision(tmp_path: Path, root: Path
     report = run.finish()
     assert report["collisions"] == 0, report["collision_events"]
     assert report["drone_drone_collisions"] == 0
+    if how == "freeze":  # it noticed the gap itself, re-localized and completed its mission
+        frozen = report["per_drone"][1]
+        gaps_s = [g["gap_s"] for g in frozen["step_gaps"]]  # a loaded machine may add short ones
+        assert any(13.0 <= g <= 17.0 for g in gaps_s), gaps_s
+        assert frozen["mission_completed"], frozen

@@ -23,6 +23,7 @@ from imavctl.agent.mission_scheduler import MissionScheduler, SchedulerOutput
 from imavctl.agent.obstacle_detector import ObstacleDetector
 from imavctl.agent.pose_estimator import PoseEstimator
 from imavctl.agent.safe_landing import SafeLanding
+from imavctl.agent.step_gap import StepGapGuard
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
 from imavctl.agent.trajectory_controller import TrajectoryController
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
@@ -62,6 +63,15 @@ class AgentRates(StrictModel):
 class AgentConfig(StrictModel):
     rates: AgentRates = AgentRates()
     use_localization: bool = Field(default=True, description="false: fly on odometry alone")
+    step_gap_fault_s: FiniteFloat = Field(
+        default=1.0,
+        gt=0,
+        description="no step for longer than this (a frozen or starved process, a suspended "
+        "machine) is a fault: the pose is not trusted until re-localized on markers",
+    )
+    relocalized_sigma_m: FiniteFloat = Field(
+        default=0.3, gt=0, description="after a gap, the pose is trusted again below this std"
+    )
 
 
 @dataclass(frozen=True)
@@ -110,6 +120,7 @@ _LANDED_MODES = frozenset({FlightMode.LANDED, FlightMode.EMERGENCY})
 _LANDED_STATES = frozenset({SupervisorState.LANDED, SupervisorState.EMERGENCY})
 _SUP_EMERGENCY = SupervisorState.EMERGENCY
 _LINK_LOST = SupervisorState.LINK_LOST_HOVERING
+_MISSION_PAUSED = frozenset({_LINK_LOST, SupervisorState.RELOCALIZING})
 _BATTERY_CRITICAL, _BATTERY_LOW = BatteryState.CRITICAL, BatteryState.LOW
 
 
@@ -261,6 +272,11 @@ class Agent:
         self.completion_time_s: float | None = None
         self.now_s = 0.0
         self.next_due_s = 0.0
+        self.step_gap = StepGapGuard(  # a frozen or starved agent re-localizes before flying on
+            self.config.step_gap_fault_s,
+            self.config.relocalized_sigma_m,
+            self.supervisor.config.failsafe.hover_after_s,
+        )
 
     # ---- the pose everything downstream uses ------------------------------------------------
     def pose(self) -> tuple[float, float, float, float, float, float]:
@@ -307,6 +323,13 @@ class Agent:
             the earliest time a module is due.
         """
         self.now_s = now_s
+        gap_s = self.step_gap.gap(now_s)
+        if gap_s is not None and self._odometry_started:
+            speed_mps = math.hypot(*self.velocity_world()[:2])
+            self.odometry, text = self.step_gap.after_gap(
+                now_s, gap_s, speed_mps, self.pose_estimator, self.localization
+            )
+            self.log_event(now_s, text)
         navdata = self.driver.navdata()
         if navdata is not None:
             self.navdata = navdata
@@ -351,6 +374,12 @@ class Agent:
                     self.localization = Localization(self.arena, start_pose)
                 self.log_event(now_s, "estimators started")
             return
+        resynced = self.step_gap.resync(
+            now_s, navdata, self.last_command, self.pose_estimator, self.localization
+        )
+        if resynced is not None:
+            self.odometry = resynced
+            return
         self.odometry = self.pose_estimator.step(now_s, navdata, self.last_command)
         if self.localization is not None:
             self.localization.predict(self.odometry)
@@ -374,8 +403,15 @@ class Agent:
     def _step_supervisor(self, now_s: float, flight_mode: FlightMode) -> None:
         self.supervisor.receive(now_s, self.bus.receive(now_s))
         battery = self.navdata.battery_pct if self.navdata else None
+        trusted, text = self.step_gap.trusted(now_s, self.estimate)
+        if text:
+            self.log_event(now_s, text)
         out = self.supervisor.step(
-            now_s, self.navdata.mode if self.navdata else None, self.driver.link_ok(), battery
+            now_s,
+            self.navdata.mode if self.navdata else None,
+            self.driver.link_ok(),
+            battery,
+            trusted,
         )
         for command in out.mode_commands:
             self.driver.send_mode(command)
@@ -386,12 +422,14 @@ class Agent:
             self.trajectory = None
             self.planner.reset()
         self.controller_active = out.controller_active
-        # while the link to the drone is down it hovers on its own: the mission clock stops
-        if self.supervisor.state == _LINK_LOST:
+        # while the link to the drone is down (or its pose not trusted) it hovers on its own: the
+        # mission clock stops
+        paused = self.supervisor.state in _MISSION_PAUSED or self.supervisor.grounded is not None
+        if paused:
             self.scheduler.suspend(now_s)
         elif self.scheduler_suspended_for_link:
             self.scheduler.resume(now_s)
-        self.scheduler_suspended_for_link = self.supervisor.state == _LINK_LOST
+        self.scheduler_suspended_for_link = paused
         if out.battery == _BATTERY_CRITICAL and not self._operator_land:
             self._operator_land = True
             self.scheduler.abort_to_land()
@@ -507,7 +545,10 @@ class Agent:
     def mission_completed(self) -> bool:
         out = self._scheduler_output
         return bool(
-            out is not None and out.finished and not self._operator_land and self.stuck is None
+            out is not None
+            and out.finished
+            and not (self._operator_land or self.supervisor.grounded is not None)
+            and self.stuck is None
         )
 
     @property
@@ -523,6 +564,8 @@ class Agent:
             (out is not None and out.finished and landed)
             or emergency
             or (self._operator_land and landed and self._odometry_started)
+            # landed on its own, or never heard again after its failsafe must have landed it
+            or (self.supervisor.grounded is not None and self.supervisor.state in _LANDED_STATES)
         )
 
     def status(self) -> AgentStatus:
@@ -580,6 +623,13 @@ class Agent:
                 for d in self.supervisor.offline_detections
             ],
             "final_state": self.supervisor.state.value,
+            # gaps in the agent's own steps (frozen, starved, suspended), each handled as a fault
+            "step_gaps": [{"t_s": t, "gap_s": g} for t, g in self.step_gap.gaps],
+            # the flight ended before the mission (landed on its own, link lost, no pose): why
+            "grounded": self.supervisor.grounded,
+            "link_losses": [
+                {"lost_s": a, "recovered_s": b} for a, b in self.supervisor.link_losses
+            ],
             "controller_profile": self.controller.profile.name,
         }
         return data

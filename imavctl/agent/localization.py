@@ -239,6 +239,21 @@ class Localization:
             _predict_k(self.prev_odom, current, self.x, self.P, self._process_noise)
         self.prev_odom = current
 
+    def inflate(self, xy_std_m: float, yaw_std_rad: float) -> None:
+        """Add ``xy_std_m`` (m) of position and ``yaw_std_rad`` (rad) of heading uncertainty to
+        the drone pose (in quadrature): after a gap in the agent's own steps the drone went
+        somewhere unobserved, and the next markers must be able to pull the estimate there
+        (not be gated out against a covariance that never grew)."""
+        self.P[0, 0] += xy_std_m**2
+        self.P[1, 1] += xy_std_m**2
+        self.P[3, 3] += yaw_std_rad**2
+
+    def rebase(self, odometry: OdometryEstimate) -> None:
+        """Compose the next increments from ``odometry``: a jump of the odometry itself (its
+        re-synchronisation after a gap) is not motion of the drone."""
+        self.prev_odom = np.array(odometry.pose, dtype=float)
+        self.time_s = odometry.time_s
+
     # --- correction -----------------------------------------------------------------------
     def correct(self, obs: MarkerObservations) -> None:
         """Gate each observation on its own, then one stacked update with the accepted ones.

@@ -262,6 +262,61 @@ class PoseEstimator:
         _step_k(self.x, self.P, self._params, self._last_coef, tuple(prediction), tuple(update))
         return self.estimate()
 
+    def coast(self, now_s: float, position_std_m: float) -> OdometryEstimate:
+        """Jump the clock to ``now_s`` over a gap in which nothing was integrated (the agent was
+        frozen, starved or suspended): the last command is not integrated over it (the drone did
+        something else meanwhile: its own hover, a failsafe). The position becomes uncertain by
+        ``position_std_m`` (m, added in quadrature) and the velocity by its initial std; the
+        next navdata's flow measures the speed again.
+
+        Parameters
+        ----------
+        now_s : float
+            The time (s) the gap ended.
+        position_std_m : float
+            How far (m, one std) the drone may have gone during the gap.
+
+        Returns
+        -------
+        OdometryEstimate
+            The estimate after the gap.
+        """
+        if not self._started:
+            raise RuntimeError("PoseEstimator.coast called before start()")
+        self._t = max(self._t, now_s)
+        self.x[VX] = self.x[VY] = 0.0
+        var_v = self.config.initial_vxy_std_mps**2
+        for k in (VX, VY):
+            self.P[k, :] = 0.0
+            self.P[:, k] = 0.0
+            self.P[k, k] = var_v
+        self.P[X, X] += position_std_m**2
+        self.P[Y, Y] += position_std_m**2
+        return self.estimate()
+
+    def resync(
+        self, now_s: float, navdata: Navdata, last_command: DroneCommand
+    ) -> OdometryEstimate:
+        """``step``, then the states the navdata measures directly (yaw, altitude, pitch, roll)
+        set to its values: after a gap (``coast``) they are stale by whatever the drone did, and
+        converging to them over the next steps would look like motion to whoever composes the
+        odometry's increments (the localization). Call it with the first navdata after a gap."""
+        self.step(now_s, navdata, last_command)
+        yaw = wrap_angle(navdata.yaw_rad + self._yaw_offset)
+        self.x[YAW] += wrap_angle(yaw - self.x[YAW])
+        self.x[Z] = navdata.altitude_m
+        self.x[PITCH], self.x[ROLL] = navdata.pitch_rad, navdata.roll_rad
+        for k, var in (
+            (YAW, self._yaw_var),
+            (Z, self._z_var),
+            (PITCH, self._tilt_var),
+            (ROLL, self._tilt_var),
+        ):
+            self.P[k, :] = 0.0
+            self.P[:, k] = 0.0
+            self.P[k, k] = var
+        return self.estimate()
+
     def _prediction(self, now_s: float, last_command: DroneCommand) -> Prediction:
         """The sub-steps to now_s and the command they run under (advances the clock)."""
         gap = now_s - self._t

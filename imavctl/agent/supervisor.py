@@ -32,6 +32,7 @@ class SupervisorState(str, Enum):
     OFF_BOARD_CONTROL = "off_board_control"
     LAND_SEQUENCE = "land_sequence"
     LINK_LOST_HOVERING = "link_lost_hovering"
+    RELOCALIZING = "relocalizing"  # the pose is not trusted: the drone's own hover until it is
     EMERGENCY = "emergency"
 
 
@@ -46,6 +47,8 @@ class BatteryState(str, Enum):
 _S = SimpleNamespace(**SupervisorState.__members__)
 _F = SimpleNamespace(**FlightMode.__members__)
 _B = SimpleNamespace(**BatteryState.__members__)
+MOVE_GRACE_S = 1.0  # hovering this long under control: the drone is in its own hover (not a
+# navdata behind our MOVE, nor an AR Drone's watchdog hover that the next command ends)
 
 
 class SupervisorConfig(StrictModel):
@@ -67,6 +70,11 @@ class SupervisorConfig(StrictModel):
         default=25.0, ge=0, le=100, description="original threshold 25 %"
     )
     battery_critical_pct: FiniteFloat = Field(default=10.0, ge=0, le=100)
+    relocalize_timeout_s: FiniteFloat = Field(
+        default=20.0,
+        gt=0,
+        description="hovering this long without a trusted pose again, the drone lands in place",
+    )
 
 
 @fast_frozen_init
@@ -146,6 +154,15 @@ class Supervisor:
         self.neighbour_poses_received = 0
         self.battery = BatteryState.OK
         self.in_system = False
+        self._relocalizing_since_s: float | None = None
+        self._off_board_since_s: float | None = None  # in OFF_BOARD_CONTROL since (s)
+        self._hovering_since_s: float | None = None  # under control, the drone hovers since (s)
+        # why the flight ended before the mission did (the drone landed on its own, its link was
+        # lost for good, no trusted pose): no later request counts; None while it has not
+        self.grounded: str | None = None
+        self.link_losses: list[list[float | None]] = []  # [lost at s, recovered at s or None]
+        self._altitude_m = 0.0  # of the latest shared pose (the failsafe's descent)
+        self._resume_state = SupervisorState.OFF_BOARD_CONTROL
         # The outputs of the steps that command nothing (most of them), one per distinct value.
         self._quiet_outputs: dict[tuple, SupervisorOutput] = {}
 
@@ -158,6 +175,7 @@ class Supervisor:
     ) -> PoseShare:
         """The shared pose; ``waiting_for_xy``: the goal (m) the planner waits for, if it waits."""
         self._seq += 1
+        self._altitude_m = float(pose[2])
         waiting = waiting_for_xy is not None and all(map(math.isfinite, waiting_for_xy))
         goal_x, goal_y = waiting_for_xy if waiting and waiting_for_xy is not None else (0.0, 0.0)
         return PoseShare(
@@ -255,12 +273,19 @@ class Supervisor:
     # ---- mode sequences -----------------------------------------------------------------
     def request(self, request: str | None) -> None:
         """A new high-level request from the scheduler (or the operator)."""
+        if self.grounded is not None:
+            return
         if request is not None and request != self._pending_request:
             self._pending_request = request
             self._request_done = False
 
     def step(
-        self, now_s: float, flight_mode: FlightMode | None, link_ok: bool, battery_pct: float | None
+        self,
+        now_s: float,
+        flight_mode: FlightMode | None,
+        link_ok: bool,
+        battery_pct: float | None,
+        pose_trusted: bool = True,
     ) -> SupervisorOutput:
         """One supervisor step.
 
@@ -274,6 +299,11 @@ class Supervisor:
             False while the link to the drone is lost.
         battery_pct : float or None
             Battery charge in % (None when unknown).
+        pose_trusted : bool, optional
+            False while the agent's own pose estimate must not be flown on (after a gap in its
+            steps, until it is re-localized): the controller stops and the drone hovers on its
+            own (RELOCALIZING) until it is True again, or lands in place after
+            ``relocalize_timeout_s``. The mission's clock stops meanwhile (the agent's part).
 
         Returns
         -------
@@ -289,6 +319,12 @@ class Supervisor:
         request = self._pending_request
         state = self.state
         S, F = _S, _F
+        if link_ok and self.link_losses and self.link_losses[-1][1] is None:
+            self.link_losses[-1][1] = now_s
+        if state != S.OFF_BOARD_CONTROL or flight_mode != F.HOVERING:
+            self._hovering_since_s = None
+        elif self._hovering_since_s is None:
+            self._hovering_since_s = now_s
 
         if flight_mode == F.EMERGENCY and state != S.EMERGENCY:
             self.state = S.EMERGENCY
@@ -298,23 +334,95 @@ class Supervisor:
             pass
         elif (
             flight_mode == F.LANDED
-            and state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.LINK_LOST_HOVERING)
+            and state
+            in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.LINK_LOST_HOVERING, S.RELOCALIZING)
             and self.in_system
         ):
             # the drone landed on its own (empty battery, its own watchdog): follow it
             self.state = S.LANDED
             self.in_system = False
-            events.append(f"{now_s:.1f}s the drone landed on its own")
-        elif not link_ok and state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING):
+            self.grounded = f"the drone landed on its own at {now_s:.1f} s"
+            if state == S.LINK_LOST_HOVERING:
+                self.grounded += " (its link-loss failsafe)"
+            events.append(f"{now_s:.1f}s {self.grounded.removeprefix('the drone ')}")
+        elif not link_ok and state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.RELOCALIZING):
+            if state != S.RELOCALIZING:
+                self._resume_state = state
             self.state = S.LINK_LOST_HOVERING
+            self.link_losses.append([now_s, None])
             commands.append(ModeCommand.HOVER)
             events.append(f"{now_s:.1f}s link to the drone lost: hovering")
         elif state == S.LINK_LOST_HOVERING:
-            if link_ok:
+            lost_s = self.link_losses[-1][0] if self.link_losses else now_s
+            assert lost_s is not None
+            on_ground_s = (
+                self.config.failsafe.on_ground_after_s(self._altitude_m)
+                + self.config.failsafe_margin_s
+            )
+            if not link_ok and now_s - lost_s >= on_ground_s:
+                # never heard again: by now the drone's own failsafe has landed it (hover, land,
+                # descend); the others may stop avoiding it, its spot stays taken
+                self.state = S.LANDED
+                self.in_system = False
+                self.grounded = (
+                    f"link lost at {lost_s:.1f} s and not back: the drone's own failsafe has "
+                    f"landed it ({on_ground_s:.0f} s later, assumed: no navdata since)"
+                )
+                events.append(f"{now_s:.1f}s {self.grounded}")
+            elif link_ok and not pose_trusted:
+                self._relocalize(now_s, events)
+            elif link_ok:
                 self.state = S.OFF_BOARD_CONTROL
                 commands.append(ModeCommand.MOVE)
                 start_controller = True
                 events.append(f"{now_s:.1f}s link recovered: resuming at the current pose")
+        elif not pose_trusted and state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING):
+            self._resume_state = state
+            if state == S.OFF_BOARD_CONTROL:
+                commands.append(ModeCommand.HOVER)
+            self._relocalize(now_s, events)
+        elif state == S.RELOCALIZING:
+            since = self._relocalizing_since_s
+            if (request == "land" and not self._request_done) or (
+                not pose_trusted
+                and since is not None
+                and now_s - since >= self.config.relocalize_timeout_s
+            ):
+                # no pose to fly to a landing spot on: the drone's own landing, where it hovers
+                self.state = S.LAND_SEQUENCE
+                self._pending_request, self._request_done = "land", False
+                commands.append(ModeCommand.LAND)
+                hovered_s = now_s - (since if since is not None else now_s)
+                if request == "land":
+                    events.append(f"{now_s:.1f}s landing in place: no trusted pose to move on")
+                else:
+                    self.grounded = (
+                        f"landed in place at {now_s:.1f} s: not re-localized after "
+                        f"{hovered_s:.1f} s of hovering without a trusted pose"
+                    )
+                    events.append(f"{now_s:.1f}s {self.grounded}")
+            elif pose_trusted:
+                self._relocalizing_since_s = None
+                if self._resume_state == S.OFF_BOARD_CONTROL:
+                    self.state = S.OFF_BOARD_CONTROL
+                    commands.append(ModeCommand.MOVE)
+                    start_controller = True
+                else:
+                    self.state = S.ON_BOARD_HOVERING
+                events.append(f"{now_s:.1f}s pose trusted again: resuming at the current pose")
+        elif (
+            self._hovering_since_s is not None
+            and now_s - self._hovering_since_s > MOVE_GRACE_S
+            and self._off_board_since_s is not None
+            and now_s - self._off_board_since_s > MOVE_GRACE_S
+        ):
+            # the drone stays in its own hover (its command watchdog, a world that hovered it):
+            # our commands do nothing until it is told to move again (a watchdog hover of a few
+            # navdata, that the next command ends, is not this)
+            commands.append(ModeCommand.MOVE)
+            start_controller = True
+            self._off_board_since_s = self._hovering_since_s = now_s
+            events.append(f"{now_s:.1f}s the drone hovers on its own: moving again from here")
         elif request == "land" and not self._request_done:
             if state in (S.OFF_BOARD_CONTROL, S.ON_BOARD_HOVERING, S.TAKE_OFF_SEQUENCE):
                 self.state = S.LAND_SEQUENCE
@@ -361,6 +469,10 @@ class Supervisor:
             self._request_done = True
 
         controller_active = self.state == S.OFF_BOARD_CONTROL
+        if not controller_active:
+            self._off_board_since_s = None
+        elif self._off_board_since_s is None or start_controller:
+            self._off_board_since_s = now_s
         if not commands and not events and not start_controller:
             key = (controller_active, self._request_done, self.battery)
             out = self._quiet_outputs.get(key)
@@ -377,6 +489,12 @@ class Supervisor:
             battery=self.battery,
             events=tuple(events),
         )
+
+    def _relocalize(self, now_s: float, events: list[str]) -> None:
+        self.state = SupervisorState.RELOCALIZING
+        if self._relocalizing_since_s is None:
+            self._relocalizing_since_s = now_s
+        events.append(f"{now_s:.1f}s pose not trusted: hovering until re-localized")
 
     def emergency(self) -> ModeCommand:
         self.state = SupervisorState.EMERGENCY

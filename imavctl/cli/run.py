@@ -81,7 +81,7 @@ def run(
     fault: list[str] = typer.Option(
         [],
         "--fault",
-        help="Inject a fault (repeatable), as in sim: silent:D@T, loss:P[@D], latency:S[~J] (agents); blind:D@T0-T1, battery:DxF, link:D@T0-T1 (drones). Times are mission seconds.",
+        help="Inject a fault (repeatable), as in sim: silent:D@T, freeze:D@T0-T1, loss:P[@D], latency:S[~J] (agents); blind:D@T0-T1, battery:DxF, link:D@T0-T1 (drones). Times are mission seconds.",
     ),
     fleet: Path | None = typer.Option(
         None,

@@ -79,7 +79,7 @@ def sim(
     fault: list[str] = typer.Option(
         [],
         "--fault",
-        help="Inject a fault (repeatable): silent:D@T, loss:P[@D], latency:S[~J], blind:D@T0-T1, battery:DxF, link:D@T0-T1.",
+        help="Inject a fault (repeatable): silent:D@T, loss:P[@D], latency:S[~J], blind:D@T0-T1, battery:DxF, link:D@T0-T1, freeze:D@T0-T1.",
     ),
     odometry_only: bool = typer.Option(
         False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."

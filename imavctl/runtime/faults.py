@@ -11,6 +11,9 @@ Syntax (drones are 1-based; times in simulated seconds):
   blind:D@T0-T1     drone D sees no marker from T0 to T1
   battery:DxF       drone D's battery drains F times faster
   link:D@T0-T1      the link between agent D and its drone is lost from T0 to T1
+  freeze:D@T0-T1    agent D does not run from T0 to T1 (a stopped or starved process, a
+                    suspended laptop): silent meanwhile, its drone under the failsafe as for
+                    ``silent``; then it runs again and must notice the gap itself
 """
 
 from __future__ import annotations
@@ -50,9 +53,11 @@ _PATTERNS = {
     "blind": re.compile(rf"^blind:(\d+)@{_NUM}-{_NUM}$"),
     "battery": re.compile(rf"^battery:(\d+)x{_NUM}$"),
     "link": re.compile(rf"^link:(\d+)@{_NUM}-{_NUM}$"),
+    "freeze": re.compile(rf"^freeze:(\d+)@{_NUM}-{_NUM}$"),
 }
 _EXAMPLES = (
-    "silent:2@60, loss:0.3, loss:0.3@2, latency:0.2~0.05, blind:1@30-60, battery:2x3, link:1@40-45"
+    "silent:2@60, loss:0.3, loss:0.3@2, latency:0.2~0.05, blind:1@30-60, battery:2x3, link:1@40-45, "
+    "freeze:2@40-55"
 )
 
 
@@ -97,7 +102,7 @@ def parse_fault(spec: str, n_drones: int) -> Fault:
 
 # ---- `imavctl run`: which process carries out which fault ------------------------------------
 WORLD_FAULTS = ("blind", "battery", "link")  # the simulated drones (world process)
-AGENT_FAULTS = ("silent", "loss", "latency")  # the agents' side of the network
+AGENT_FAULTS = ("silent", "loss", "latency", "freeze")  # the agents' side of the network
 
 
 def parse_faults(specs: list[str], n_drones: int) -> list[Fault]:
@@ -169,3 +174,8 @@ def agent_link_quality(faults: list[Fault], drone_id: int | None) -> tuple[float
 def silent_from_s(faults: list[Fault], drone_id: int) -> float | None:
     times = [f.t0_s for f in faults if f.kind == "silent" and f.drone == drone_id]
     return min(times) if times else None
+
+
+def freeze_windows(faults: list[Fault], drone_id: int) -> list[tuple[float, float]]:
+    """(start s, end s) of each freeze of agent ``drone_id``, in time order."""
+    return sorted((f.t0_s, f.t1_s) for f in faults if f.kind == "freeze" and f.drone == drone_id)

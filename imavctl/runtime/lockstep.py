@@ -173,6 +173,7 @@ def run_simulation(
 
     launch_s = [i * options.stagger_s for i in range(n)]
     silent_at = {_index(f): f.t0_s for f in options.faults if f.kind == "silent"}
+    frozen = {_index(f): (f.t0_s, f.t1_s) for f in options.faults if f.kind == "freeze"}
     link_faults = [f for f in options.faults if f.kind == "link"]
     silenced: set[int] = set()
     landed_after_silence: set[int] = set()
@@ -193,7 +194,7 @@ def run_simulation(
     timed_out = False
     stop_reason = ""
     # Ticks where nothing but physics happens can be batched only when no fault acts per tick.
-    batch = options.batch_ticks and not link_faults and not silent_at
+    batch = options.batch_ticks and not link_faults and not silent_at and not frozen
     periods = [metrics_every, record_every] + ([progress_every] if progress is not None else [])
     phases = [FlightPhases(graph) for _ in range(n)]
     try:
@@ -212,14 +213,23 @@ def run_simulation(
             for i, agent in enumerate(agents):
                 if now < launch_s[i]:
                     continue
-                if i in silent_at and now >= silent_at[i]:
+                window = frozen.get(i)
+                if window is not None and now >= window[1] and i in silenced:
+                    # the frozen agent runs again (its drone as the failsafe left it)
+                    silenced.discard(i)
+                    network.silenced.discard(i + 1)
+                    hovered_after_silence.discard(i)
+                    del frozen[i]
+                    window = None
+                quiet_from_s = silent_at.get(i, window[0] if window is not None else None)
+                if quiet_from_s is not None and now >= quiet_from_s:
                     if i not in silenced:
                         silenced.add(i)
                         network.silenced.add(i + 1)
-                        agent.log_event(now, "fault: agent silent")
+                        agent.log_event(now, "fault: agent " + ("frozen" if window else "silent"))
                     # the platform's link-loss failsafe, as the world of `run` applies it: the
                     # last command holds until the link timeout, then hover, then land
-                    hover_at_s = silent_at[i] + LINK_LOSS_FAILSAFE.hover_after_s
+                    hover_at_s = quiet_from_s + LINK_LOSS_FAILSAFE.hover_after_s
                     if i not in hovered_after_silence and now >= hover_at_s:
                         hovered_after_silence.add(i)
                         if world.flight_mode(i) in (FlightMode.FLYING, FlightMode.HOVERING):

@@ -42,7 +42,13 @@ from imavctl.comms.zenoh_bus import (
     subscribe_decoded,
 )
 from imavctl.messages import FlightMode
-from imavctl.runtime.faults import FaultyPublisher, agent_link_quality, parse_faults, silent_from_s
+from imavctl.runtime.faults import (
+    FaultyPublisher,
+    agent_link_quality,
+    freeze_windows,
+    parse_faults,
+    silent_from_s,
+)
 
 log = logging.getLogger("imavctl.agent")
 
@@ -159,6 +165,7 @@ class AgentProcess:
         self._phases: FlightPhases | None = None  # this drone's flight phases (tracking errors)
         self._map_countdown = 0  # statuses until the map goes into the run log again
         self.silent_from_s: float | None = None  # --fault silent:D@T for this drone
+        self.freezes: list[tuple[float, float]] = []  # --fault freeze:D@T0-T1 for this drone
         self.silenced = False
 
     def _on_operator(self, _key: str, message: OperatorCommand) -> None:
@@ -179,6 +186,7 @@ class AgentProcess:
             o.faults, 999
         )  # the launcher checked the drone numbers against the run
         self.silent_from_s = silent_from_s(faults, o.drone_id)
+        self.freezes = freeze_windows(faults, o.drone_id)
         loss, latency_s, jitter_s = agent_link_quality(faults, o.drone_id)
         from imavctl.jit import warm_up
 
@@ -443,6 +451,11 @@ class AgentProcess:
             ):
                 self.silenced = True  # from now on: no pose messages, no commands (its drone hovers, then lands)
                 agent.log_event(now, "fault: agent silent")
+            if now is not None and self.freezes and now >= self.freezes[0][0]:
+                t0_s, t1_s = self.freezes.pop(0)
+                log.warning("fault: agent frozen for %.1f s", t1_s - t0_s)
+                time.sleep(max(0.0, t1_s - now))  # the loop stops; Zenoh's threads do not
+                continue
             flush = getattr(bus, "flush", None)
             if flush is not None:
                 flush()
