@@ -29,11 +29,19 @@ def _env() -> dict[str, str]:
     return env
 
 
-def _start_emulators(fleet: Path, log: Path) -> subprocess.Popen:
+def _start_emulators(fleet: Path, log: Path, extra: list[str] | None = None) -> subprocess.Popen:
     """`imavctl emulate` until it says every drone listens (or it exits: the test fails)."""
     out = open(log, "wb")  # noqa: SIM115 - closed with the process below
     process = subprocess.Popen(
-        [sys.executable, "-m", "imavctl.cli.main", "emulate", "--fleet", str(fleet)],
+        [
+            sys.executable,
+            "-m",
+            "imavctl.cli.main",
+            "emulate",
+            "--fleet",
+            str(fleet),
+            *(extra or []),
+        ],
         stdout=out,
         stderr=subprocess.STDOUT,
         env=_env(),
@@ -189,3 +197,94 @@ def test_a_drone_landed_by_its_failsafe_during_a_link_loss_ends_the_flight():
     assert sup.state == SupervisorState.LANDED and not sup.in_system
     assert sup.grounded == "the drone landed on its own at 30.0 s (its link-loss failsafe)"
     assert sup.link_losses == [[10.0, 30.0]]
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_pulling_an_emulated_drones_link_lands_it_by_its_failsafe_and_the_other_avoids_it(
+    tmp_path: Path,
+):
+    """Two emulated AR Drones (their own loopback addresses: the other fleet tests may run at
+    once; the AR Drone's smaller video costs less than the Tello's); drone 2's link is pulled 8 s
+    after its take-off for good: no navdata, no video, AT commands dropped. The real pair: the
+    firmware hovers, declares the link lost after 2 s and lands 20 s later; the agent sees its
+    driver's link go down, hovers (it can command nothing), keeps sharing its last pose, so drone
+    1 keeps it as an obstacle, and ends the flight only once the failsafe must have landed the
+    drone; the report says so. The run is cut at 55 s (drone 1 still flying)."""
+    import math
+
+    text = (ROOT / "examples" / "fleet-emulated-ardrone.toml").read_text()
+    text = text.replace("127.0.0.2", "127.0.0.6").replace("127.0.0.3", "127.0.0.7")
+    text = text.replace('"cameras/', f'"{ROOT / "examples" / "cameras"}/')
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text(text)
+    truth_path = tmp_path / "truth.jsonl"
+    emulators = _start_emulators(
+        fleet,
+        tmp_path / "emulate.log",
+        ["--fault", "link:2@8-100000", "--truth", str(truth_path)],
+    )
+    out = tmp_path / "run"
+    try:
+        run = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "imavctl.cli.main",
+                "run",
+                str(ROOT / "examples" / "short.imav"),
+                "--fleet",
+                str(fleet),
+                "--yes",
+                "--no-tui",
+                "--json",
+                "--duration",
+                "55",
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            env=_env(),
+            timeout=HANG_S,
+        )
+    finally:
+        _stop(emulators)
+    assert "Traceback" not in run.stderr and run.stdout, run.stderr[-3000:]
+    assert "drone 2: link pulled" in (tmp_path / "emulate.log").read_text()
+    report = json.loads(run.stdout)
+    one, two = report["per_drone"]
+    # the agent saw the link go and never come back, and ended the flight on the failsafe's time
+    (loss,) = two["link_losses"]
+    assert loss["recovered_s"] is None, two["link_losses"]
+    assert two["grounded"].startswith(f"link lost at {loss['lost_s']:.1f} s"), two["grounded"]
+    assert not two["mission_completed"] and two["final_state"] == "landed"
+    assert report["sim_time_s"] < 60.0  # cut by --duration, not by a hang
+    # drone 1 kept hearing agent 2 (its last pose, in flight): never offline, so an obstacle
+    assert not [d for d in one["offline_detections"] if d["drone"] == 2], one
+    # the emulated firmware: the drone landed itself, before the agent assumed it had
+    rows = [json.loads(line) for line in truth_path.read_text().splitlines()]
+    track = {i: [r for r in rows if r["id"] == i] for i in (1, 2)}
+    airborne = [r["t"] for r in track[2] if r["mode"] not in ("landed", "emergency")]
+    took_off_s, down_s = airborne[0], airborne[-1]
+    assert track[2][-1]["mode"] == "landed" and track[2][-1]["z"] < 0.05
+    from imavctl.agent.supervisor import SupervisorConfig
+
+    config = SupervisorConfig()
+    failsafe = config.failsafe  # the AR Drone's: the emulator's timers
+    assumed_after_s = failsafe.on_ground_after_s(1.5) + config.failsafe_margin_s
+    landing_after_s = down_s - took_off_s
+    assert 8.0 + failsafe.hover_after_s + failsafe.land_after_s - 1.0 < landing_after_s
+    assert landing_after_s < 8.0 + assumed_after_s, landing_after_s
+    # no collision between the two (the truth of both emulators, sampled together)
+    by_time: dict[float, dict[int, dict]] = {}
+    for r in rows:
+        by_time.setdefault(round(r["t"], 1), {})[r["id"]] = r
+    separations = [
+        math.dist((a["x"], a["y"], a["z"]), (b["x"], b["y"], b["z"]))
+        for pair in by_time.values()
+        if len(pair) == 2
+        for a, b in [(pair[1], pair[2])]
+        if a["mode"] != "landed" and b["mode"] != "landed"
+    ]
+    assert separations and min(separations) > 0.5, min(separations)

@@ -104,25 +104,65 @@ def emulate(
     arena: Path | None = typer.Option(
         None, "--arena", help="Arena TOML (default: the fleet file's arena)."
     ),
+    fault: list[str] = typer.Option(
+        [],
+        "--fault",
+        help="Pull a drone's link (repeatable): link:D@T0-T1 = drone D (fleet id) sends nothing "
+        "and hears nothing from T0 to T1 s after its take-off; its firmware's failsafe acts.",
+    ),
+    truth: Path | None = typer.Option(
+        None,
+        "--truth",
+        help="Write each drone's true pose (JSON lines, 10 Hz: wall time, id, x, y, z, mode).",
+    ),
 ) -> None:
     """Start one emulated drone per fleet entry on its (loopback) address; run until Ctrl-C."""
-    _emulate(fleet, arena)
+    _emulate(fleet, arena, fault, truth)
 
 
 @cli_errors
-def _emulate(fleet_path, arena_path):
+def _emulate(fleet_path, arena_path, fault_specs=(), truth_path=None):
+    import json
+
     from imavctl.cli.preflight import load_fleet_and_arena
+    from imavctl.errors import UsageError
+    from imavctl.runtime.faults import EmulatorLinkPulls, parse_faults
 
     fleet, arena = load_fleet_and_arena(fleet_path, arena_path)
+    ids = sorted(d.id for d in fleet.drones)
+    faults = parse_faults(list(fault_specs), max(ids))
+    for f in faults:
+        if f.kind != "link" or f.drone not in ids:
+            raise UsageError(
+                f"--fault {f.spec}: emulate takes link:D@T0-T1 faults of the fleet's drones",
+                hint=f"fleet ids: {ids}",
+            )
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     emulators = start_emulators(fleet, arena, print_line=_print)
+    by_id = dict(zip(ids, emulators, strict=True))
+    pulls = EmulatorLinkPulls(faults, by_id)
+    truth_file = open(truth_path, "w", encoding="utf-8") if truth_path else None  # noqa: SIM115
     try:
         _print(f"{len(emulators)} emulated drone(s) running; Ctrl-C stops them")
         while not stop.is_set():
+            pulls.poll(time.monotonic())
+            while pulls.log:
+                _print(pulls.log.pop(0))
+            if truth_file is not None:
+                now = time.time()
+                for drone_id, emulator in by_id.items():
+                    x, y, z = emulator.truth_pose()[:3]
+                    mode = emulator.flight_mode
+                    mode = mode() if callable(mode) else mode
+                    row = {"t": now, "id": drone_id, "x": x, "y": y, "z": z, "mode": mode.value}
+                    truth_file.write(json.dumps(row) + "\n")
+                truth_file.flush()
             time.sleep(0.1)
     finally:
+        if truth_file is not None:
+            truth_file.close()
         for emulator in emulators:
             emulator.close()
 

@@ -179,3 +179,48 @@ def silent_from_s(faults: list[Fault], drone_id: int) -> float | None:
 def freeze_windows(faults: list[Fault], drone_id: int) -> list[tuple[float, float]]:
     """(start s, end s) of each freeze of agent ``drone_id``, in time order."""
     return sorted((f.t0_s, f.t1_s) for f in faults if f.kind == "freeze" and f.drone == drone_id)
+
+
+# ---- `imavctl emulate`: a pulled link ---------------------------------------------------------
+class EmulatorLinkPulls:
+    """``imavctl emulate --fault link:D@T0-T1``: drone D's link pulled (no navdata or video out,
+    commands dropped unread: the emulator's ``set_link``) from T0 to T1 seconds after its
+    take-off. The emulator has no mission clock; its own take-off is the one moment it knows.
+
+    Parameters
+    ----------
+    faults : list of Fault
+        ``link`` faults (drone numbers are fleet ids).
+    emulators : dict of int to emulator
+        Fleet id -> emulator (``flight_mode``, ``set_link(bool)``).
+    """
+
+    def __init__(self, faults: list[Fault], emulators: dict):
+        self.faults = [f for f in faults if f.kind == "link"]
+        self.emulators = emulators
+        self.took_off_s: dict[int, float] = {}
+        self.pulled: dict[int, bool] = {}
+        self.log: list[str] = []
+
+    def poll(self, now_s: float) -> None:
+        """Apply the faults at ``now_s`` (any monotonic clock, s)."""
+        from imavctl.messages import AIRBORNE_MODES
+
+        for fault in self.faults:
+            drone = int(fault.drone or 0)
+            emulator = self.emulators[drone]
+            if drone not in self.took_off_s:
+                mode = emulator.flight_mode
+                mode = mode() if callable(mode) else mode
+                if mode not in AIRBORNE_MODES:
+                    continue
+                self.took_off_s[drone] = now_s
+            since_s = now_s - self.took_off_s[drone]
+            pull = fault.t0_s <= since_s < fault.t1_s
+            if pull != self.pulled.get(drone, False):
+                self.pulled[drone] = pull
+                emulator.set_link(not pull)
+                self.log.append(
+                    f"drone {drone}: link {'pulled' if pull else 'restored'} {since_s:.1f} s "
+                    "after its take-off"
+                )
