@@ -63,6 +63,7 @@ from imavctl.planning.roadmap import Roadmap, get_roadmap
 from imavctl.planning.search import PlanResult, clamp_drones, plan_path
 
 XY = tuple[float, float]
+CLOSING_M = 0.1  # inside a higher-priority drone's keep-out, replan once it came this much nearer
 
 
 @dataclass(slots=True)
@@ -204,6 +205,7 @@ class TrajectoryPlanner:
         ]
         self._mission_goal: messages.Point3 | None = None
         self._waiting_since_s: float | None = None  # start of the current wait (s)
+        self._inside_m: dict[int, float] = {}  # distance (m) to each nearby drone at the last plan
         self._free_paths: dict[tuple, np.ndarray] = {}  # other drones' drone-free paths (cache)
 
     def reset(self) -> None:
@@ -500,11 +502,24 @@ class TrajectoryPlanner:
         off, covered = path_check_kernel(self._path_array(), float(xy[0]), float(xy[1]), discs)
         if off > self.config.off_path_tolerance_m:
             return "off_path"
-        if wait or covered:
+        if wait or covered or self._closing_in(xy, drones):
             return "drone"
         if map_changed:
             return self._map_trigger(xy)
         return ""
+
+    def _closing_in(self, xy: XY, drones: list[DroneDisc]) -> bool:
+        """True when a drone of higher priority inside our keep-out came nearer than at our last
+        plan: the keep-out of a drone we are inside shrinks to the current distance, which stops
+        us closing in on it but not two moving drones converging; the lower priority replans."""
+        closing = False
+        for q in drones:
+            d = math.hypot(q.x - xy[0], q.y - xy[1])
+            if q.drone_id >= self.drone_id or d >= self.keepout_m:
+                continue
+            if d < self._inside_m.get(q.drone_id, self.keepout_m) - CLOSING_M:
+                closing = True
+        return closing
 
     def _map_trigger(self, xy: XY) -> str:
         """ "map" when a newly known obstacle enters the rest of the path (deeper than we are now)."""
@@ -548,6 +563,7 @@ class TrajectoryPlanner:
             tuple((q.drone_id, round(q.x, 2), round(q.y, 2)) for q in drones),
             id(self._static),
         )
+        self._inside_m = {q.drone_id: math.hypot(q.x - xy[0], q.y - xy[1]) for q in drones}
         gxy = (float(goal[0]), float(goal[1]))
         wait, drones = self.right_of_way(xy, gxy, drones)
         if wait:
