@@ -48,7 +48,11 @@ waits for the yielding one (the spot is clear of its goal and path), and a yield
 ``YIELD_HOLD_S``; after it the drones' goals are re-evaluated from scratch. What the rules
 cannot undo is a geometric impasse: two drones in a corridor with no side pocket, no spot to
 back into on either side and each one's goal beyond the other; the agent's stuck timeout then
-lands them (`stuck timeout` mission setting). The assumptions: the shared intents are current
+lands them (`stuck timeout` mission setting). The gap in the argument: a drone holding a yield spot is neither waiting nor moving; its hold
+is bounded, but it may yield again to the same spot, and a spot may cover the goal of a third
+drone, so with several drones crossing one space in opposite directions the yields can repeat
+without progress (seen on a few generated cases: the README's swarm property figures). The
+assumptions: the shared intents are current
 (the codec carries them with every pose) and the drones plan on the same map (the arena's known
 obstacles; mapped poles can differ between drones, making a free path differ, so the rules also
 re-check on every cycle).
