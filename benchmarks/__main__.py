@@ -1,5 +1,8 @@
-"""``python -m benchmarks [--quick] [--json] [--only NAME ...]``: run the benchmarks, print a table
-of rates and ratios with the targets (reporting, never asserting), or one JSON document."""
+"""``python -m benchmarks [--quick] [--json] [--only NAME ...] [--baseline DIR]``: run the
+benchmarks, print a table of rates and ratios with the targets (reporting, never asserting), or
+one JSON document. ``--baseline DIR`` (a checkout of older code, e.g. ``git worktree add
+/tmp/base COMMIT``) measures the start-up, sim and memory benchmarks of that tree too, in the
+same run, with this harness: the table gets its figures next to ours (an A/B)."""
 
 from __future__ import annotations
 
@@ -14,17 +17,23 @@ from pathlib import Path
 from benchmarks import machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
-NAMES = ("estimators", "camera", "planner", "zenoh", "sim", "memory")
+NAMES = ("startup", "estimators", "camera", "planner", "zenoh", "sim", "memory")
+# what --baseline measures again on the old tree (the others have no A/B)
+BASELINE_NAMES = ("startup", "sim", "memory")
 
 # (key, label, unit, target op, target value); None op: reported without a target
 ROWS = [
+    ("cli_help_s", "imavctl --help (fresh process)", "s", "<=", 0.3),
+    ("cli_validate_s", "imavctl validate imav2013 (fresh process)", "s", "<=", 0.5),
+    ("first_run_s", "first run after an install (compile kernels)", "s", "<=", 10.0),
+    ("first_run_cached_s", "the same, kernels cached", "s", None, None),
     ("sim_rtf.1", "sim 1 drone", "x real time", None, None),
     ("sim_rtf.3", "sim 3 drones", "x real time", None, None),
-    ("sim_rtf.5", "sim 5 drones (one core)", "x real time", ">=", 20.0),
+    ("sim_rtf.5", "sim 5 drones (one core)", "x real time", ">=", 50.0),
     ("sim_rtf.7", "sim 7 drones", "x real time", None, None),
     ("sim_rtf.15", "sim 15 drones", "x real time", None, None),
-    ("sim_rtf.30", "sim 30 drones", "x real time", ">=", 1.0),
-    ("sim_rtf_camera.3", "sim 3 drones, camera in the loop", "x real time", ">=", 1.0),
+    ("sim_rtf.30", "sim 30 drones", "x real time", ">=", 10.0),
+    ("sim_rtf_camera.3", "sim 3 drones, camera in the loop", "x real time", ">=", 2.0),
     ("roadmap_build_s", "roadmap build", "s", None, None),
     ("replan_ms_p50", "replan p50 (worst of 0-6 drones)", "ms", None, None),
     ("replan_ms_p99", "replan p99 (worst of 0-6 drones)", "ms", "<=", 5.0),
@@ -35,10 +44,15 @@ ROWS = [
     ("detect_ms_per_frame", "ArUco detect", "ms/frame", None, None),
     ("zenoh_pose_latency_ms_p50", "Zenoh pose latency p50", "ms", None, None),
     ("zenoh_pose_latency_ms_p99", "Zenoh pose latency p99", "ms", "<=", 5.0),
-    ("sim7_peak_rss_mb", "peak RSS, 7-drone sim", "MB", None, None),
+    ("sim7_peak_rss_mb", "peak RSS, 7-drone sim", "MB", "<=", 226.0),
 ]
 # the CPU-time twin of a row (robust on a shared machine), shown next to it
 CPU_TWIN = {"sim_rtf": "sim_rtf_cpu", "sim_rtf_camera": "sim_rtf_camera_cpu"}
+CPU_OF = {  # start-up rows: the process's CPU time next to the wall time
+    "cli_help_s": "cli_help_cpu_s",
+    "cli_validate_s": "cli_validate_cpu_s",
+    "first_run_s": "first_run_cpu_s",
+}
 WALL_TWIN = {
     "ekf_step_us": "ekf_step_wall_us",
     "localization_update_us": "localization_update_wall_us",
@@ -88,12 +102,12 @@ def targets(doc: dict) -> list[dict]:
     return out
 
 
-def git_commit() -> str | None:
+def git_commit(tree: Path = ROOT) -> str | None:
     try:
         return (
             subprocess.run(
                 ["git", "rev-parse", "--short", "HEAD"],
-                cwd=ROOT,
+                cwd=tree,
                 capture_output=True,
                 text=True,
                 timeout=5,
@@ -105,13 +119,18 @@ def git_commit() -> str | None:
 
 
 def collect(
-    names: list[str], quick: bool, log, duration_s: float | None = None, core: int | None = None
+    names: list[str],
+    quick: bool,
+    log,
+    duration_s: float | None = None,
+    core: int | None = None,
+    tree: Path = ROOT,
 ) -> dict:
     doc: dict = {
         "schema_version": 1,
         "quick": quick,
         "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "git_commit": git_commit(),
+        "git_commit": git_commit(tree),
         "machine": machine_info(),
     }
     details: dict = {}
@@ -120,7 +139,14 @@ def collect(
         log(f"[benchmarks] {name} ...")
         t0 = time.perf_counter()
         try:
-            if name == "estimators":
+            if name == "startup":
+                from benchmarks import bench_startup
+
+                # the cold compile once, for this tree (minutes of CPU on a loaded machine)
+                r = bench_startup.run(quick, tree=tree, first_run=tree == ROOT)
+                details["startup_runs"] = r.pop("startup_runs")
+                doc.update(r)
+            elif name == "estimators":
                 from benchmarks import bench_estimators
 
                 r = bench_estimators.run(quick)
@@ -148,7 +174,7 @@ def collect(
             elif name == "sim":
                 from benchmarks import bench_sim
 
-                r = bench_sim.run(quick, duration_s=duration_s, core=core)
+                r = bench_sim.run(quick, duration_s=duration_s, core=core, tree=tree)
                 details["sim_runs"] = r.pop("sim_runs")
                 details["sim_camera_run"] = r.pop("sim_camera_run", None)
                 doc.update(r)
@@ -159,7 +185,7 @@ def collect(
                 else:
                     from benchmarks import bench_memory
 
-                    r = bench_memory.run(quick, duration_s=duration_s, core=core)
+                    r = bench_memory.run(quick, duration_s=duration_s, core=core, tree=tree)
                     details["sim7_memory_run"] = r.pop("sim7_memory_run")
                     doc.update(r)
         except Exception as exc:
@@ -181,6 +207,49 @@ def fmt(value) -> str:
     return str(value)
 
 
+def table_rows(doc: dict) -> list[tuple[str, str, str, str, str, str, str]]:
+    """(metric, value, other clock, unit, target, result, baseline) for each row with a value."""
+    base = doc.get("baseline")
+    rows = []
+    for key, label, unit, op, target in ROWS:
+        value = lookup(doc, key)
+        if value is None:
+            continue  # not run (see --only) or failed (see errors)
+        head = key.split(".")[0]
+        other, base_text = "", ""
+        if head in CPU_TWIN:
+            cpu = lookup(doc, CPU_TWIN[head] + "." + key.split(".")[1])
+            other = f"{fmt(cpu)} cpu"
+            if op is not None:
+                other += f" ({verdict(cpu, op, target)})"
+        elif key in CPU_OF:
+            other = f"{fmt(doc.get(CPU_OF[key]))} cpu"
+        elif key in WALL_TWIN:
+            other = f"{fmt(doc.get(WALL_TWIN[key]))} wall"
+        if base is not None:
+            old = lookup(base, key)
+            if old is not None:
+                base_text = fmt(old)
+                if head in CPU_TWIN:
+                    base_text += (
+                        f" ({fmt(lookup(base, CPU_TWIN[head] + '.' + key.split('.')[1]))} cpu)"
+                    )
+                elif key in CPU_OF:
+                    base_text += f" ({fmt(base.get(CPU_OF[key]))} cpu)"
+        rows.append(
+            (
+                label,
+                fmt(value),
+                other,
+                unit,
+                f"{op} {target:g}" if op else "",
+                verdict(value, op, target),
+                base_text,
+            )
+        )
+    return rows
+
+
 def print_table(doc: dict) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -190,66 +259,48 @@ def print_table(doc: dict) -> None:
         title=f"imavctl benchmarks{' (quick)' if doc['quick'] else ''} - {m['cpu_model']}, "
         f"{m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, load {m['load_avg_1min']}"
     )
-    for col in ("metric", "value", "other clock", "unit", "target", "result"):
-        table.add_column(col, justify="right" if col in ("value", "other clock") else "left")
-    for key, label, unit, op, target in ROWS:
-        value = lookup(doc, key)
-        if value is None:
-            continue  # not run (see --only) or failed (see errors)
-        head = key.split(".")[0]
-        other = ""
-        if head in CPU_TWIN:
-            cpu = lookup(doc, CPU_TWIN[head] + "." + key.split(".")[1])
-            other = f"{fmt(cpu)} cpu"
-            if op is not None:
-                other += f" ({verdict(cpu, op, target)})"
-        elif key in WALL_TWIN:
-            other = f"{fmt(doc.get(WALL_TWIN[key]))} wall"
-        res = verdict(value, op, target)
-        style = {"pass": "green", "miss": "red"}.get(res, "")
-        table.add_row(
-            label,
-            fmt(value),
-            other,
-            unit,
-            f"{op} {target:g}" if op else "",
-            f"[{style}]{res}[/{style}]" if style else res,
+    columns = ["metric", "value", "other clock", "unit", "target", "result"]
+    if doc.get("baseline") is not None:
+        columns.append(f"baseline {doc['baseline'].get('git_commit') or ''}".strip())
+    for col in columns:
+        table.add_column(
+            col, justify="left" if col in ("metric", "unit", "target", "result") else "right"
         )
+    for label, value, other, unit, target, res, base in table_rows(doc):
+        style = {"pass": "green", "miss": "red"}.get(res, "")
+        cells = [label, value, other, unit, target, f"[{style}]{res}[/{style}]" if style else res]
+        table.add_row(*cells, *([base] if len(columns) == 7 else []))
     console = Console(width=max(110, Console().width))
     console.print(table)
     console.print(
         "sim: wall-clock RTF in a process pinned to one core; 'cpu' = sim time / process CPU time "
-        "(what one dedicated core would give). Micro-benchmarks: process CPU time, wall next to it."
+        "(what one dedicated core would give). Start-up: min wall of fresh processes, their CPU "
+        "time next to it. Micro-benchmarks: process CPU time, wall next to it."
     )
     if doc.get("errors"):
         console.print(f"[red]errors: {doc['errors']}[/red]")
+    if doc.get("baseline", {}).get("errors"):
+        console.print(f"[red]baseline errors: {doc['baseline']['errors']}[/red]")
 
 
 def markdown_table(doc: dict) -> str:
     """The figures as a Markdown table (for benchmarks/README.md), with the machine."""
     m = doc["machine"]
+    base = doc.get("baseline")
     lines = [
         f"Machine: {m['cpu_model']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}, "
         f"load average {m['load_avg_1min']} at start, {m.get('load_avg_1min_end')} at the end; "
-        f"commit {doc.get('git_commit')}, {doc['started_utc']}{' (--quick)' if doc['quick'] else ''}.",
+        f"commit {doc.get('git_commit')}, {doc['started_utc']}{' (--quick)' if doc['quick'] else ''}"
+        + (f"; baseline: commit {base.get('git_commit')}." if base else "."),
         "",
-        "| metric | value | other clock | unit | target | result |",
-        "|---|---:|---:|---|---|---|",
+        "| metric | value | other clock | unit | target | result |"
+        + (" baseline |" if base else ""),
+        "|---|---:|---:|---|---|---|" + ("---:|" if base else ""),
     ]
-    for key, label, unit, op, target in ROWS:
-        value = lookup(doc, key)
-        if value is None:
-            continue
-        head = key.split(".")[0]
-        other = ""
-        if head in CPU_TWIN:
-            cpu = lookup(doc, CPU_TWIN[head] + "." + key.split(".")[1])
-            other = f"{fmt(cpu)} cpu" + (f" ({verdict(cpu, op, target)})" if op else "")
-        elif key in WALL_TWIN:
-            other = f"{fmt(doc.get(WALL_TWIN[key]))} wall"
+    for label, value, other, unit, target, res, old in table_rows(doc):
         lines.append(
-            f"| {label} | {fmt(value)} | {other} | {unit} | {f'{op} {target:g}' if op else ''} | "
-            f"{verdict(value, op, target)} |"
+            f"| {label} | {value} | {other} | {unit} | {target} | {res} |"
+            + (f" {old} |" if base else "")
         )
     return "\n".join(lines)
 
@@ -282,6 +333,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--core", type=int, default=None, help="core to pin sim runs to (default: the last one)"
     )
+    parser.add_argument(
+        "--baseline",
+        metavar="DIR",
+        type=Path,
+        default=None,
+        help="also measure start-up, sim and memory on this checkout of older code (A/B)",
+    )
     args = parser.parse_args(argv)
     if args.markdown:
         print(markdown_table(json.loads(Path(args.markdown).read_text())))
@@ -292,6 +350,15 @@ def main(argv: list[str] | None = None) -> int:
         print(text, file=sys.stderr, flush=True)
 
     doc = collect(names, args.quick, log, duration_s=args.duration, core=args.core)
+    if args.baseline is not None:
+        tree = args.baseline.resolve()
+        log(f"[benchmarks] baseline {tree} ...")
+        base_names = [n for n in names if n in BASELINE_NAMES]
+        doc["baseline"] = collect(
+            base_names, args.quick, log, duration_s=args.duration, core=args.core, tree=tree
+        )
+        doc["baseline"]["tree"] = str(tree)
+        doc["baseline"]["git_commit"] = git_commit(tree)
     if args.json:
         print(json.dumps(doc, indent=2))
     else:

@@ -10,13 +10,21 @@ numpy/OpenCV imports, the roadmap and the run's logs. ``python -m benchmarks`` r
 
 from __future__ import annotations
 
-from benchmarks.bench_sim import default_core, run_child
+from pathlib import Path
+
+from benchmarks.bench_sim import ROOT, default_core, run_child
 
 
-def run(quick: bool = False, duration_s: float | None = None, core: int | None = None) -> dict:
+def run(
+    quick: bool = False,
+    duration_s: float | None = None,
+    core: int | None = None,
+    tree: Path = ROOT,
+) -> dict:
     duration = duration_s if duration_s is not None else (20.0 if quick else 60.0)
     r = run_child(
-        {"drones": 7, "duration_s": duration, "core": default_core() if core is None else core}
+        {"drones": 7, "duration_s": duration, "core": default_core() if core is None else core},
+        tree=tree,
     )
     return {"sim7_peak_rss_mb": r.get("peak_rss_mb"), "sim7_memory_run": r}
 

@@ -153,14 +153,19 @@ def vm_hwm_mb() -> float | None:
     return None
 
 
-def run_child(args: dict, timeout_s: float | None = None) -> dict:
+def run_child(args: dict, timeout_s: float | None = None, tree: Path = ROOT) -> dict:
     """Run ``child_main(args)`` in a fresh interpreter (under a bare launcher); adds the run's
-    peak RSS in MB (``getrusage(RUSAGE_CHILDREN).ru_maxrss`` in the launcher)."""
-    child = [sys.executable, "-m", "benchmarks.bench_sim", "--child", json.dumps(args)]
+    peak RSS in MB (``getrusage(RUSAGE_CHILDREN).ru_maxrss`` in the launcher). ``tree``: the
+    source tree whose imavctl the run imports (first on PYTHONPATH; this file runs as a script,
+    so an older checkout is measured with this harness)."""
+    args = {"mission": str(tree / "missions" / "imav2013.imav"), **args}
+    child = [sys.executable, str(Path(__file__).resolve()), "--child", json.dumps(args)]
+    env = {**os.environ, "PYTHONPATH": str(tree)}
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(
             [sys.executable, "-S", "-c", LAUNCHER, *child],
-            cwd=ROOT,
+            cwd=tree,
+            env=env,
             stdout=out,
             stderr=err,
             start_new_session=True,
@@ -193,13 +198,14 @@ def run(
     camera_duration_s: float | None = None,
     core: int | None = None,
     camera: bool = True,
+    tree: Path = ROOT,
 ) -> dict:
     duration = duration_s if duration_s is not None else (20.0 if quick else 60.0)
     cam_duration = camera_duration_s if camera_duration_s is not None else (8.0 if quick else 20.0)
     core = default_core() if core is None else core
     runs = {}
     for n in counts:
-        runs[str(n)] = run_child({"drones": n, "duration_s": duration, "core": core})
+        runs[str(n)] = run_child({"drones": n, "duration_s": duration, "core": core}, tree=tree)
     out = {
         "sim_duration_s": duration,
         "sim_stagger_s": STAGGER_S,
@@ -217,7 +223,9 @@ def run(
     if "7" in runs and "peak_rss_mb" in runs["7"]:
         out["sim7_peak_rss_mb"] = runs["7"]["peak_rss_mb"]
     if camera:
-        cam = run_child({"drones": 3, "duration_s": cam_duration, "core": core, "camera": "render"})
+        cam = run_child(
+            {"drones": 3, "duration_s": cam_duration, "core": core, "camera": "render"}, tree=tree
+        )
         out["sim_camera_duration_s"] = cam_duration
         out["sim_rtf_camera"] = {"3": cam.get("rtf")}
         out["sim_rtf_camera_cpu"] = {"3": cam.get("rtf_cpu")}

@@ -54,8 +54,8 @@ def test_estimators_and_zenoh_keys():
 
 def test_targets_report_pass_miss_and_na():
     doc = {
-        "sim_rtf": {"5": 25.0, "30": 0.5},
-        "sim_rtf_cpu": {"5": 30.0, "30": 1.5},
+        "sim_rtf": {"5": 55.0, "30": 5.0},
+        "sim_rtf_cpu": {"5": 60.0, "30": 15.0},
         "replan_ms_p99": 2.0,
     }
     by_key = {t["key"]: t for t in cli.targets(doc)}
@@ -68,3 +68,42 @@ def test_targets_report_pass_miss_and_na():
     assert by_key["zenoh_pose_latency_ms_p99"]["result"] == "n/a"
     assert percentile([1.0, 2.0, 3.0, 4.0], 50) == 2.5
     assert math.isclose(percentile(list(range(101)), 99), 99.0)
+
+
+def test_startup_benchmark_keys(tmp_path, monkeypatch):
+    from benchmarks import bench_startup
+
+    monkeypatch.setenv("IMAVCTL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(bench_startup, "REPEATS", 1)
+    r = bench_startup.run(quick=True, first_run=False)
+    for k in ("cli_help_s", "cli_help_cpu_s", "cli_validate_s", "cli_validate_cpu_s"):
+        assert isinstance(r[k], float) and r[k] > 0, k
+    assert r["startup_runs"]["help"]["rc"] == 0 and r["startup_runs"]["validate"]["rc"] == 0
+
+
+def test_table_shows_targets_and_the_baseline_next_to_each_value():
+    doc = {
+        "quick": True,
+        "started_utc": "now",
+        "git_commit": "new",
+        "machine": {
+            "cpu_model": "cpu",
+            "cores": 2,
+            "python": "3",
+            "numpy": "2",
+            "load_avg_1min": 0,
+        },
+        "cli_help_s": 0.2,
+        "cli_help_cpu_s": 0.1,
+        "sim_rtf": {"5": 60.0},
+        "sim_rtf_cpu": {"5": 61.0},
+        "sim7_peak_rss_mb": 230.0,
+        "baseline": {"git_commit": "old", "cli_help_s": 1.0, "sim_rtf": {"5": 23.0}},
+    }
+    rows = {r[0]: r for r in cli.table_rows(doc)}
+    assert rows["imavctl --help (fresh process)"][5] == "pass"
+    assert rows["imavctl --help (fresh process)"][6].startswith("1")
+    assert rows["sim 5 drones (one core)"][5] == "pass" and rows["sim 5 drones (one core)"][6]
+    assert rows["peak RSS, 7-drone sim"][5] == "miss"
+    text = cli.markdown_table(doc)
+    assert "baseline: commit old" in text and "| baseline |" in text
