@@ -164,15 +164,19 @@ def warmup(function: Callable[[], None]) -> Callable[[], None]:
     return function
 
 
-def warm_up() -> int:
+def warm_up(progress: Callable[[str], None] | None = None) -> int:
     """Compile or load every kernel of the modules the agent and the simulator use; returns how
-    many warm-up functions ran."""
+    many warm-up functions ran. ``progress`` is told what is being done before each step."""
     import importlib
 
     for name in _KERNEL_MODULES:
         importlib.import_module(name)
+    if progress is not None:
+        progress("loading numba")
     _load_numba()
-    for function in _WARMUPS:
+    for k, function in enumerate(_WARMUPS):
+        if progress is not None:
+            progress(f"{function.__module__.removeprefix('imavctl.')} ({k + 1}/{len(_WARMUPS)})")
         function()
     return len(_WARMUPS)
 
@@ -202,8 +206,16 @@ def prepare_kernels(console=None) -> float:
 
     start = time.perf_counter()
     if console is not None and console.is_terminal:
-        with console.status("compiling kernels (first run after an install; cached afterwards)"):
-            warm_up()
+        head = "compiling kernels (first run after an install; cached afterwards)"
+        with console.status(head) as status:
+            warm_up(lambda step: status.update(f"{head}: {step}"))
     else:
         warm_up()
     return time.perf_counter() - start
+
+
+if __name__ == "__main__":  # `python -m imavctl.jit`: build the kernel cache now (after an install)
+    from rich.console import Console
+
+    seconds = prepare_kernels(Console(stderr=True))
+    print(f"imavctl kernels compiled or loaded in {seconds:.1f} s")

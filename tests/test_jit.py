@@ -28,6 +28,9 @@ def test_warm_up_runs_every_registered_function(monkeypatch):
     monkeypatch.setattr(jit, "_KERNEL_MODULES", ["imavctl.errors"])  # a module without kernels
     assert jit.warm_up() == 2
     assert calls == ["a", "b"]
+    steps: list[str] = []
+    assert jit.warm_up(steps.append) == 2  # what a spinner shows: numba, then each module
+    assert steps[0] == "loading numba" and steps[1].endswith("(1/2)") and len(steps) == 3
 
 
 def test_every_kernel_module_imports_and_warms_up():
