@@ -38,6 +38,20 @@ def _random_view(rng, size_m, distance_m, max_tilt_deg):
     return marker_object_points(size_m), r_cm, np.array([x, y, distance_m])
 
 
+def _rot(rvec):
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))[0]
+
+
+def _same_pose(rvec, tvec, pose, scale):
+    """Rotations to 1e-7 (OpenCV's rotation vector near a half turn is only that accurate: the
+    solver's is closer to the truth there, see the half-turn test), translations to 1e-9."""
+    return np.allclose(_rot(rvec), _rot(pose[0]), atol=1e-7) and np.allclose(
+        tvec, pose[1], rtol=0, atol=1e-9 * scale
+    )
+
+
 def _solve(object_points, image_points):
     out = np.empty((1, 2, 3, 1))
     ok = ippe_square(object_points[None], image_points[None], K, out)
@@ -63,13 +77,11 @@ def test_matches_opencv_on_random_poses(seed, size_m, distance_m, noise_px):
     scale = 1.0 + np.abs(tvec).max()
     if len(errors) < 2 or abs(errors[0] - errors[1]) > 1e-4 * max(errors[0], 1e-3):
         # one solution clearly better: exactly OpenCV's choice
-        assert np.allclose(rvec, poses[0][0], rtol=0, atol=1e-9)
-        assert np.allclose(tvec, poses[0][1], rtol=0, atol=1e-9 * scale)
+        assert _same_pose(rvec, tvec, poses[0], scale)
     else:  # both fit equally: one of the two (the flip)
-        assert any(
-            np.allclose(rvec, r, atol=1e-9) and np.allclose(tvec, t, atol=1e-9 * scale)
-            for r, t in poses
-        )
+        assert any(_same_pose(rvec, tvec, pose, scale) for pose in poses)
+    if noise_px == 0.0:  # exact corners: the true pose, at least as closely as OpenCV
+        assert np.abs(_rot(rvec) - r_cm).max() <= max(np.abs(_rot(poses[0][0]) - r_cm).max(), 1e-12)
 
 
 def test_the_planar_flip_both_solutions_reproject_and_the_choice_is_opencvs():
@@ -83,9 +95,8 @@ def test_the_planar_flip_both_solutions_reproject_and_the_choice_is_opencvs():
         poses, _ = opencv_ippe_square(obj, img, K)
         ok, rvec, tvec = _solve(obj, img)
         assert ok and len(poses) == 2
-        (r1, t1), (r2, _t2) = poses
-        assert np.allclose(rvec, r1, atol=1e-9) and np.allclose(tvec, t1, atol=1e-8)
-        flips += not np.allclose(r1, r2, atol=1e-3)
+        assert _same_pose(rvec, tvec, poses[0], 10.0)
+        flips += not np.allclose(_rot(poses[0][0]), _rot(poses[1][0]), atol=1e-3)
     assert flips > 100  # the ambiguity was really exercised (two distinct rotations)
 
 
@@ -99,6 +110,31 @@ def test_batch_of_markers_and_degenerate_corners():
     ok = ippe_square(obj, img, K, out)
     assert ok.tolist() == [True, False, True]
     for m in (0, 2):
-        (r, t), *_ = opencv_ippe_square(obj[m], img[m], K)[0]
-        assert np.allclose(out[m, 0].ravel(), r, atol=1e-9)
-        assert np.allclose(out[m, 1].ravel(), t, atol=1e-9)
+        best = opencv_ippe_square(obj[m], img[m], K)[0][0]
+        assert _same_pose(out[m, 0].ravel(), out[m, 1].ravel(), best, 5.0)
+
+
+def test_half_turns_give_the_true_rotation():
+    """Near a half turn (a marker facing the camera is about rot_x(pi) from it) the rotation
+    vector comes from the diagonal of R, not its vanishing skew part: the pose is the true one
+    (noise-free corners) and OpenCV's to its accuracy."""
+    import cv2
+
+    rng = np.random.default_rng(11)
+    for delta in (0.0, 1e-9, 1e-6, 1e-3, 0.1):
+        for _ in range(10):
+            axis = rng.normal(size=3)
+            axis[2] = 0.0  # a turn about an axis in the image plane: the marker faces the camera
+            axis /= np.linalg.norm(axis)
+            r_cm = cv2.Rodrigues(axis * (math.pi - delta))[0]
+            obj = marker_object_points(0.25)
+            img = _project(obj, r_cm, np.array([0.1, -0.05, 2.0]), 0.0, rng)
+            poses, _ = opencv_ippe_square(obj, img, K)
+            ok, rvec, tvec = _solve(obj, img)
+            assert ok
+            # within ~1e-5 rad of a half turn the axis comes from the diagonal (cv::Rodrigues'
+            # rule), which is only about that accurate
+            tol = 1e-9 if delta >= 1e-3 else 1e-5
+            assert np.abs(_rot(rvec) - r_cm).max() < tol
+            assert np.abs(tvec - [0.1, -0.05, 2.0]).max() < 1e-9
+            assert np.abs(_rot(rvec) - _rot(poses[0][0])).max() < max(tol, 1e-7)

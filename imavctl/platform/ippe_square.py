@@ -56,6 +56,7 @@ def ippe_square(object_points, image_points, camera_matrix, out):
     cols = np.empty((2, 3, 3))  # the two candidate rotations' columns before R_v
     rots = np.empty((2, 3, 3))
     trans = np.empty((2, 3))
+    polar = np.empty((3, 3))
     for m in range(n):
         obj = object_points[m]
         for i in range(4):  # normalized image coordinates (K^-1 x)
@@ -186,16 +187,48 @@ def ippe_square(object_points, image_points, camera_matrix, out):
             if sol == 0 or not (best_err < err):  # ties: the second, as OpenCV
                 best, best_err = sol, err
 
-        # 7. rvec of the winner (axis-angle from the skew part), tvec.
-        r = rots[best]
-        angle = math.acos(min(max((r[0, 0] + r[1, 1] + r[2, 2] - 1.0) / 2.0, -1.0), 1.0))
-        if angle < _FLOAT_EPS:
-            out[m, 0, 0, 0] = out[m, 0, 1, 0] = out[m, 0, 2, 0] = 0.0
+        # 7. rvec of the winner as cv::Rodrigues computes it: R made exactly orthonormal (its
+        # polar factor, OpenCV's U V^T of an SVD: near a half turn the skew part is small and any departure from
+        # orthonormality would show), the vector from the skew part, near a half turn (where
+        # that vanishes) from the diagonal; and tvec.
+        r = polar.copy()
+        r[:, :] = rots[best]
+        for _ in range(3):  # Newton for the polar factor: R <- (R + R^-T) / 2 (cofactors / det)
+            c00 = r[1, 1] * r[2, 2] - r[1, 2] * r[2, 1]
+            c01 = r[1, 2] * r[2, 0] - r[1, 0] * r[2, 2]
+            c02 = r[1, 0] * r[2, 1] - r[1, 1] * r[2, 0]
+            c10 = r[0, 2] * r[2, 1] - r[0, 1] * r[2, 2]
+            c11 = r[0, 0] * r[2, 2] - r[0, 2] * r[2, 0]
+            c12 = r[0, 1] * r[2, 0] - r[0, 0] * r[2, 1]
+            c20 = r[0, 1] * r[1, 2] - r[0, 2] * r[1, 1]
+            c21 = r[0, 2] * r[1, 0] - r[0, 0] * r[1, 2]
+            c22 = r[0, 0] * r[1, 1] - r[0, 1] * r[1, 0]
+            det = r[0, 0] * c00 + r[0, 1] * c01 + r[0, 2] * c02
+            polar[0, 0], polar[0, 1], polar[0, 2] = c00 / det, c01 / det, c02 / det
+            polar[1, 0], polar[1, 1], polar[1, 2] = c10 / det, c11 / det, c12 / det
+            polar[2, 0], polar[2, 1], polar[2, 2] = c20 / det, c21 / det, c22 / det
+            for i in range(3):
+                for jj in range(3):
+                    r[i, jj] = 0.5 * (r[i, jj] + polar[i, jj])
+        wx, wy, wz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+        sin_angle = math.sqrt((wx * wx + wy * wy + wz * wz) * 0.25)
+        cos_angle = min(max((r[0, 0] + r[1, 1] + r[2, 2] - 1.0) * 0.5, -1.0), 1.0)
+        angle = math.acos(cos_angle)
+        if sin_angle < 1e-5:
+            if cos_angle > 0.0:
+                wx = wy = wz = 0.0
+            else:
+                wx = math.sqrt(max((r[0, 0] + 1.0) * 0.5, 0.0))
+                wy = math.sqrt(max((r[1, 1] + 1.0) * 0.5, 0.0)) * (-1.0 if r[0, 1] < 0.0 else 1.0)
+                wz = math.sqrt(max((r[2, 2] + 1.0) * 0.5, 0.0)) * (-1.0 if r[0, 2] < 0.0 else 1.0)
+                if abs(wx) < abs(wy) and abs(wx) < abs(wz) and (r[1, 2] > 0.0) != (wy * wz > 0.0):
+                    wz = -wz
+                scale = angle / math.sqrt(wx * wx + wy * wy + wz * wz)
+                wx, wy, wz = wx * scale, wy * scale, wz * scale
         else:
-            scale = 1.0 / (2.0 * math.sin(angle)) * angle
-            out[m, 0, 0, 0] = scale * (r[2, 1] - r[1, 2])
-            out[m, 0, 1, 0] = scale * (r[0, 2] - r[2, 0])
-            out[m, 0, 2, 0] = scale * (r[1, 0] - r[0, 1])
+            scale = 1.0 / (2.0 * sin_angle) * angle
+            wx, wy, wz = wx * scale, wy * scale, wz * scale
+        out[m, 0, 0, 0], out[m, 0, 1, 0], out[m, 0, 2, 0] = wx, wy, wz
         for i in range(3):
             out[m, 1, i, 0] = trans[best, i]
         ok[m] = True
