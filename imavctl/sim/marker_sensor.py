@@ -6,8 +6,9 @@ knowledge replay uses too.
 
 The measurement is made the camera's way: corners + Gaussian pixel noise, the PnP of
 cv2.solvePnP's SOLVEPNP_IPPE_SQUARE (imavctl.platform.ippe_square, compiled), then
-T_camera_marker -> T_drone_marker (body FLU). Error therefore grows with range and planar-pose flips happen at long range. Optional motion-blur drop-out: above
-``blur_start_radps`` of yaw rate a marker is lost with a probability growing linearly to 1 at
+T_camera_marker -> T_drone_marker (body FLU). Error therefore grows with range and planar-pose
+flips happen at long range. Optional motion-blur drop-out: above ``blur_start_radps`` of yaw
+rate a marker is lost with a probability growing linearly to 1 at
 ``blur_full_radps`` (set blur_start_radps very large to disable).
 
 The corners come in two kinds:
