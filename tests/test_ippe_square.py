@@ -132,9 +132,7 @@ def test_half_turns_give_the_true_rotation():
             poses, _ = opencv_ippe_square(obj, img, K)
             ok, rvec, tvec = _solve(obj, img)
             assert ok
-            # within ~1e-5 rad of a half turn the axis comes from the diagonal (cv::Rodrigues'
-            # rule), which is only about that accurate
-            tol = 1e-9 if delta >= 1e-3 else 1e-5
-            assert np.abs(_rot(rvec) - r_cm).max() < tol
+            assert np.abs(_rot(rvec) - r_cm).max() < 1e-9
+            tol = 1e-9 if delta >= 1e-3 else 1e-5  # OpenCV's own vector, that close to pi
             assert np.abs(tvec - [0.1, -0.05, 2.0]).max() < 1e-9
             assert np.abs(_rot(rvec) - _rot(poses[0][0])).max() < max(tol, 1e-7)

@@ -187,10 +187,10 @@ def ippe_square(object_points, image_points, camera_matrix, out):
             if sol == 0 or not (best_err < err):  # ties: the second, as OpenCV
                 best, best_err = sol, err
 
-        # 7. rvec of the winner as cv::Rodrigues computes it: R made exactly orthonormal (its
-        # polar factor, OpenCV's U V^T of an SVD: near a half turn the skew part is small and any departure from
-        # orthonormality would show), the vector from the skew part, near a half turn (where
-        # that vanishes) from the diagonal; and tvec.
+        # 7. rvec of the winner: R made exactly orthonormal (its polar factor, as cv::Rodrigues
+        # does with an SVD: near a half turn the skew part is small and any departure from
+        # orthonormality would show), the vector from the skew part, or near a half turn (where
+        # that vanishes) from the symmetric part; and tvec.
         r = polar.copy()
         r[:, :] = rots[best]
         for _ in range(3):  # Newton for the polar factor: R <- (R + R^-T) / 2 (cofactors / det)
@@ -211,6 +211,7 @@ def ippe_square(object_points, image_points, camera_matrix, out):
                 for jj in range(3):
                     r[i, jj] = 0.5 * (r[i, jj] + polar[i, jj])
         wx, wy, wz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+        sx, sy, sz = wx, wy, wz
         sin_angle = math.sqrt((wx * wx + wy * wy + wz * wz) * 0.25)
         cos_angle = min(max((r[0, 0] + r[1, 1] + r[2, 2] - 1.0) * 0.5, -1.0), 1.0)
         angle = math.acos(cos_angle)
@@ -218,11 +219,26 @@ def ippe_square(object_points, image_points, camera_matrix, out):
             if cos_angle > 0.0:
                 wx = wy = wz = 0.0
             else:
-                wx = math.sqrt(max((r[0, 0] + 1.0) * 0.5, 0.0))
-                wy = math.sqrt(max((r[1, 1] + 1.0) * 0.5, 0.0)) * (-1.0 if r[0, 1] < 0.0 else 1.0)
-                wz = math.sqrt(max((r[2, 2] + 1.0) * 0.5, 0.0)) * (-1.0 if r[0, 2] < 0.0 else 1.0)
-                if abs(wx) < abs(wy) and abs(wx) < abs(wz) and (r[1, 2] > 0.0) != (wy * wz > 0.0):
-                    wz = -wz
+                # R = c I + (1 - c) n n^T + sin [n]x: the axis from the symmetric part (its
+                # largest component from the diagonal, the others from the off-diagonal sums)
+                one_c = 1.0 - cos_angle
+                d0, d1, d2 = r[0, 0] - cos_angle, r[1, 1] - cos_angle, r[2, 2] - cos_angle
+                if d0 >= d1 and d0 >= d2:
+                    wx = math.sqrt(max(d0 / one_c, 0.0))
+                    wy = (r[0, 1] + r[1, 0]) * 0.5 / (one_c * wx)
+                    wz = (r[0, 2] + r[2, 0]) * 0.5 / (one_c * wx)
+                elif d1 >= d2:
+                    wy = math.sqrt(max(d1 / one_c, 0.0))
+                    wx = (r[0, 1] + r[1, 0]) * 0.5 / (one_c * wy)
+                    wz = (r[1, 2] + r[2, 1]) * 0.5 / (one_c * wy)
+                else:
+                    wz = math.sqrt(max(d2 / one_c, 0.0))
+                    wx = (r[0, 2] + r[2, 0]) * 0.5 / (one_c * wz)
+                    wy = (r[1, 2] + r[2, 1]) * 0.5 / (one_c * wz)
+                # the symmetric part fixes the axis up to its sign; the small skew part (2 sin
+                # times the axis) still has the right one: a turn of pi - d, not of pi + d
+                if wx * sx + wy * sy + wz * sz < 0.0:
+                    wx, wy, wz = -wx, -wy, -wz
                 scale = angle / math.sqrt(wx * wx + wy * wy + wz * wz)
                 wx, wy, wz = wx * scale, wy * scale, wz * scale
         else:

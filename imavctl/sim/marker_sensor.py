@@ -4,11 +4,10 @@ Which markers are visible is imavctl/planning/visibility.py (MarkerVisibility: r
 image size, occlusion by poles, walls and other drones), the one model the mission validator's
 knowledge replay uses too.
 
-The measurement is made the camera's way: corners + Gaussian pixel noise, the PnP of
-cv2.solvePnP's SOLVEPNP_IPPE_SQUARE (imavctl.platform.ippe_square, compiled), then
-T_camera_marker -> T_drone_marker (body FLU). Error therefore grows with range and planar-pose
-flips happen at long range. Optional motion-blur drop-out: above ``blur_start_radps`` of yaw
-rate a marker is lost with a probability growing linearly to 1 at
+The measurement is made the camera's way: corners + Gaussian pixel noise, cv2.solvePnP with
+SOLVEPNP_IPPE_SQUARE, then T_camera_marker -> T_drone_marker (body FLU). Error therefore grows with
+range and planar-pose flips happen at long range. Optional motion-blur drop-out: above
+``blur_start_radps`` of yaw rate a marker is lost with a probability growing linearly to 1 at
 ``blur_full_radps`` (set blur_start_radps very large to disable).
 
 The corners come in two kinds:
@@ -21,12 +20,15 @@ The corners come in two kinds:
   ``python -m imavctl.runtime.fit_camera`` (rendered frames with blur, noise, exposure and
   compression artefacts through the detector); its parameters and provenance are in
   ``imavctl/sim/camera_fit.toml`` (``sim.realism.fitted_corner_model``).
+
+solvePnP is most of observe()'s cost.
 """
 
 from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 from pydantic import Field
 
@@ -37,7 +39,6 @@ from imavctl.jit import njit, warmup
 from imavctl.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.planning.visibility import MarkerVisibility, VisibilityLimits
 from imavctl.platform.camera import CameraModel, pnp_to_drone_markers
-from imavctl.platform.ippe_square import ippe_square
 from imavctl.sim.realism import CornerModel
 
 
@@ -92,6 +93,9 @@ def other_drones_as_spheres(
     return spheres if len(spheres) else None
 
 
+_IPPE_SQUARE: int = cv2.SOLVEPNP_IPPE_SQUARE
+
+
 class GeometricMarkerSensor(MarkerVisibility):
     """Simulated marker detections from the ground-truth pose (see module docstring)."""
 
@@ -129,10 +133,27 @@ class GeometricMarkerSensor(MarkerVisibility):
                 noisy = corners + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
             else:
                 noisy = self._detected_corners(drone_pose, idx, corners, rng)
-            # every marker's PnP (cv2.solvePnP's IPPE_SQUARE, compiled) into pnp[j], one call
+            # solvePnP writes rvec, tvec into pnp[j] (output arguments), so one kernel call converts all.
             pnp = np.empty((len(idx), 2, 3, 1))
-            ok = ippe_square(self.object_points[idx], noisy, self._K, pnp)
-            found = [(j, k) for j, k in enumerate(idx.tolist()) if ok[j]]
+            found = []
+            object_points, image_points = self._object_points_list, noisy
+            for j, k in enumerate(idx.tolist()):
+                rvec, tvec = pnp[j, 0], pnp[j, 1]
+                # no distortion as None rather than zeros(5): the same result, less work per call
+                ok, r, t = cv2.solvePnP(
+                    object_points[k],
+                    image_points[j],
+                    self._K,
+                    None,
+                    rvec,
+                    tvec,
+                    False,
+                    _IPPE_SQUARE,
+                )
+                if ok:
+                    if r is not rvec or t is not tvec:  # OpenCV returned new arrays: copy them in
+                        rvec[:], tvec[:] = r.reshape(3, 1), t.reshape(3, 1)
+                    found.append((j, k))
             if found:
                 poses = pnp_to_drone_markers(pnp, self._t_bc).tolist()
                 ids = self._id_list
