@@ -172,3 +172,43 @@ def test_quiet_step_outputs_follow_every_field_they_carry():
     assert {q.battery for q in quiet} == {BatteryState.OK, BatteryState.LOW, BatteryState.CRITICAL}
     assert {q.controller_active for q in quiet} == {True, False}
     assert {q.request_done for q in quiet} == {True, False}
+
+
+def _lost_for_good(failsafe, until_s):
+    """A flying drone whose link drops at 10 s and never returns; its states until ``until_s``."""
+    sup = Supervisor(1, SupervisorConfig(failsafe=failsafe, failsafe_margin_s=0.0))
+    sup.state, sup.in_system = SupervisorState.OFF_BOARD_CONTROL, True
+    t = 10.0
+    while t <= until_s:
+        sup.step(t, FlightMode.HOVERING, False, 90.0)
+        t += 0.5
+    return sup
+
+
+def test_a_link_lost_for_good_ends_the_flight_on_the_failsafe_time():
+    sup = _lost_for_good(LinkLossFailsafe(hover_after_s=2.0, land_after_s=5.0), 30.0)
+    assert sup.state == SupervisorState.LANDED and not sup.in_system
+    assert "failsafe has landed it" in (sup.grounded or "")
+
+
+def test_a_failsafe_not_known_to_land_keeps_the_drone_in_the_system():
+    """A platform whose own link-loss action may hold forever (MAVLink: the vehicle's
+    parameters decide): the drone never counts as landed, and a silent neighbour is never
+    dropped, however long the silence."""
+    sup = _lost_for_good(None, 600.0)
+    assert sup.state == SupervisorState.LINK_LOST_HOVERING and sup.in_system
+    assert sup.grounded is None
+    watcher = Supervisor(1, SupervisorConfig(failsafe=None))
+    watcher.receive(0.0, [_pose(2, 0.0, x=2.0)])
+    assert watcher.keep_as_obstacle_s(1.5) == float("inf")
+    assert [n.drone_id for n in watcher.neighbours(10_000.0)] == [2]
+
+
+def test_each_platform_says_whether_its_failsafe_lands_it():
+    from imavctl.platform.registry import PLATFORMS
+
+    assert PLATFORMS["mavlink"].link_loss is None
+    assert PLATFORMS["ardrone2"].link_loss == LINK_LOSS_FAILSAFE
+    tello = PLATFORMS["tello"].link_loss
+    assert tello is not None  # the SDK's 15 s without a command, then its descent
+    assert tello.on_ground_after_s(0.0) == pytest.approx(15.0)

@@ -44,6 +44,7 @@ from imavctl.messages import (
     OdometryEstimate,
     Trajectory,
 )
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
 from imavctl.platform.camera import CameraModel
 from imavctl.platform.driver import ControlLevel, Driver, ObservationSource, VelocityDriver
 
@@ -71,6 +72,12 @@ class AgentConfig(StrictModel):
     )
     relocalized_sigma_m: FiniteFloat = Field(
         default=0.3, gt=0, description="after a gap, the pose is trusted again below this std"
+    )
+    link_loss_failsafe: LinkLossFailsafe | None = Field(
+        default=LINK_LOSS_FAILSAFE,
+        description="what the drone does on its own when its link is lost (its platform's; "
+        "the simulated drone's by default); None: not known to land it, so a drone whose link "
+        "never comes back stays an obstacle at its last pose until the run ends",
     )
 
 
@@ -203,6 +210,7 @@ class Agent:
             SupervisorConfig(
                 neighbour_timeout_s=settings.neighbour_timeout_s,
                 offline_grace_s=settings.offline_grace_s,
+                failsafe=self.config.link_loss_failsafe,
             ),
         )
         self.pose_estimator = PoseEstimator()
@@ -275,7 +283,9 @@ class Agent:
         self.step_gap = StepGapGuard(  # a frozen or starved agent re-localizes before flying on
             self.config.step_gap_fault_s,
             self.config.relocalized_sigma_m,
-            self.supervisor.config.failsafe.hover_after_s,
+            # how long the drone flies its last command on its own (a failsafe not known to
+            # land it is assumed to hover after the simulated drone's delay)
+            (self.supervisor.config.failsafe or LINK_LOSS_FAILSAFE).hover_after_s,
         )
 
     # ---- the pose everything downstream uses ------------------------------------------------

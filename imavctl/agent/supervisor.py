@@ -59,8 +59,10 @@ class SupervisorConfig(StrictModel):
         description="last pose kept as an obstacle this long after going offline, at least "
         "until the failsafe has landed the drone",
     )
-    failsafe: LinkLossFailsafe = Field(
-        default=LINK_LOSS_FAILSAFE, description="what a drone does without its ground station"
+    failsafe: LinkLossFailsafe | None = Field(
+        default=LINK_LOSS_FAILSAFE,
+        description="what a drone does without its ground station; None: not known to land it "
+        "(a link lost for good then never ends its flight: it stays an obstacle)",
     )
     failsafe_margin_s: FiniteFloat = Field(
         default=1.0, ge=0, description="on top of the failsafe: landing detection, latency"
@@ -217,8 +219,11 @@ class Supervisor:
     def keep_as_obstacle_s(self, altitude_m: float) -> float:
         """How long (s) after its last pose a silent neighbour last seen at ``altitude_m`` (m)
         may still be airborne: the failsafe's hover, landing delay and descent (plus a margin),
-        or the mission's timeout + grace when that is longer."""
+        or the mission's timeout + grace when that is longer; forever when the failsafe is not known
+        to land the drone."""
         cfg = self.config
+        if cfg.failsafe is None:  # not known to land: it may be airborne as long as it is silent
+            return math.inf
         failsafe_s = cfg.failsafe.on_ground_after_s(altitude_m) + cfg.failsafe_margin_s
         return max(cfg.neighbour_timeout_s + cfg.offline_grace_s, failsafe_s)
 
@@ -355,9 +360,11 @@ class Supervisor:
         elif state == S.LINK_LOST_HOVERING:
             lost_s = self.link_losses[-1][0] if self.link_losses else now_s
             assert lost_s is not None
+            failsafe = self.config.failsafe
             on_ground_s = (
-                self.config.failsafe.on_ground_after_s(self._altitude_m)
-                + self.config.failsafe_margin_s
+                math.inf
+                if failsafe is None
+                else failsafe.on_ground_after_s(self._altitude_m) + self.config.failsafe_margin_s
             )
             if not link_ok and now_s - lost_s >= on_ground_s:
                 # never heard again: by now the drone's own failsafe has landed it (hover, land,

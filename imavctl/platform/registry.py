@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from imavctl.errors import UsageError
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
 from imavctl.platform.camera import CameraModel
 from imavctl.platform.driver import Driver
 
@@ -40,6 +41,10 @@ class PlatformInfo:
     """Below this charge (%) the pre-flight check fails: no take-off."""
     failsafe: str
     """What the drone itself does on link loss, low battery or a silent ground station."""
+    link_loss: LinkLossFailsafe | None = LINK_LOSS_FAILSAFE
+    """The same as a model the agent plans with: after a link lost for good, when the drone
+    stands on the floor. None when the platform is not known to land by itself (then the
+    drone, and a silent neighbour, stay obstacles at their last pose until the run ends)."""
     factory: str = ""
     """``module:function`` of the DriverFactory (imported on first use)."""
     make_driver: DriverFactory | None = field(default=None, compare=False)
@@ -144,6 +149,9 @@ PLATFORMS: dict[str, PlatformInfo] = {
         navdata_hz=10.0,  # the SDK's state string
         takeoff_battery_min_pct=30.0,
         failsafe=("firmware: rc stops -> hover; no command for 15 s -> land; battery low -> land"),
+        # lands 15 s after the last command [ref §6.1]: counted as 2 s of flying on plus 13 s of
+        # hovering; its descent speed is our estimate (the simulated drone's)
+        link_loss=LinkLossFailsafe(hover_after_s=2.0, land_after_s=13.0, descent_mps=0.5),
         make_driver=_tello,
         camera="imavctl.platform.tello:TELLO_CAMERA",
     ),
@@ -157,6 +165,8 @@ PLATFORMS: dict[str, PlatformInfo] = {
             "its offboard-loss action (hold, then land as configured); GCS heartbeat lost -> "
             "its data-link failsafe (NAV_DLL_ACT / FS_GCS_ENABLE); battery low -> land"
         ),
+        # the action is the vehicle's parameters' (it may hold forever [ref §7.1, §7.3])
+        link_loss=None,
         make_driver=_mavlink,
         camera="imavctl.platform.mavlink_camera:COMPANION_CAMERA",
     ),

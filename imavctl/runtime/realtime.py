@@ -211,7 +211,9 @@ class AgentProcess:
                 rng = np.random.default_rng(np.random.SeedSequence([o.seed, 0x10557, o.drone_id]))
                 bus = FaultyPublisher(bus, loss, latency_s, jitter_s, rng)
             pad_index: int | None = None
+            agent_config = AgentConfig(use_localization=o.use_localization)
             if o.fleet is not None:  # a real drone: its platform's driver, its own calibration
+                from imavctl.platform.registry import platform_info
                 from imavctl.runtime.fleet_agent import open_fleet_link
 
                 clock = self.clock
@@ -221,6 +223,10 @@ class AgentProcess:
                 driver: Any = link.driver
                 observation_source: Any = link.source
                 pad_index = link.entry.pad_index
+                # what the real drone does on a link lost for good (its platform's failsafe)
+                agent_config = agent_config.model_copy(
+                    update={"link_loss_failsafe": platform_info(link.entry.platform).link_loss}
+                )
             else:
                 driver = ZenohDriver(session, o.swarm, o.drone_id)
                 # the world's detections (geometric camera), else the agent's detector on frames
@@ -237,7 +243,7 @@ class AgentProcess:
                 graph,
                 driver,
                 bus,
-                AgentConfig(use_localization=o.use_localization),
+                agent_config,
                 controller_profile=profile,
                 observation_source=observation_source,
                 pad_index=pad_index,
