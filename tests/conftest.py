@@ -87,6 +87,7 @@ _LONGEST_FIRST = (
     "test_run_crash.py::test_a_killed_or_frozen_agent_causes_no_collision",
     "test_sweep_cluster.py::",
     "test_fleet_run.py::",
+    "test_cli_plain_output.py::",
     "test_mavlink",
     "test_run_crash.py::",
     "test_run_faults.py::",
