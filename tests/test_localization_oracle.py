@@ -146,6 +146,7 @@ def test_covariance_stays_symmetric_positive_definite_over_a_flight(imav_arena, 
     loc = Localization(imav_arena, tuple(truth[0]))
     odom = truth[0].copy()
     scale = rng.uniform(0.95, 1.05)
+    seen = 0  # marker views the sensor gave (some starts look away from every marker)
     for k in range(len(truth)):
         if k:
             inc = compose(inverse(truth[k - 1]), truth[k])
@@ -154,6 +155,7 @@ def test_covariance_stays_symmetric_positive_definite_over_a_flight(imav_arena, 
             odom = compose(odom, inc)
         loc.predict(odom_at(k * DT, odom))
         obs = sensor.observe(tuple(truth[k]), rng, k * DT)
+        seen += len(obs.observations)
         if flips and rng.random() < 0.2:
             obs = MarkerObservations(
                 obs.time_s,
@@ -172,4 +174,4 @@ def test_covariance_stays_symmetric_positive_definite_over_a_flight(imav_arena, 
         assert np.linalg.eigvalsh(P).min() > 0.0
         poses = loc.x.reshape(-1, 6)
         assert np.all((poses[:, 3:] >= -math.pi) & (poses[:, 3:] < math.pi))
-    assert loc.markers_used > 0
+    assert loc.markers_used > 0 or seen == 0
