@@ -22,6 +22,7 @@ from imavctl.errors import UsageError
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
 from imavctl.platform.camera import CameraModel
 from imavctl.platform.driver import Driver
+from imavctl.platform.tello import TELLO_LINK_LOSS
 
 DriverFactory = Callable[..., Driver]
 """(address, ports by name, clock[, settings=...]) -> an open Driver; ``settings`` (the fleet
@@ -149,9 +150,7 @@ PLATFORMS: dict[str, PlatformInfo] = {
         navdata_hz=10.0,  # the SDK's state string
         takeoff_battery_min_pct=30.0,
         failsafe=("firmware: rc stops -> hover; no command for 15 s -> land; battery low -> land"),
-        # lands 15 s after the last command [ref §6.1]: counted as 2 s of flying on plus 13 s of
-        # hovering; its descent speed is our estimate (the simulated drone's)
-        link_loss=LinkLossFailsafe(hover_after_s=2.0, land_after_s=13.0, descent_mps=0.5),
+        link_loss=TELLO_LINK_LOSS,  # lands 15 s after the last command [ref §6.1]
         make_driver=_tello,
         camera="imavctl.platform.tello:TELLO_CAMERA",
     ),
