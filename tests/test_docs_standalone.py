@@ -20,11 +20,11 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "docs" / "reference.md"
 THIS_FILE = Path(__file__).resolve()
 
-# Paths outside the repository, and the names of the developers' notes that live there.
-OUTSIDE = re.compile(
-    r"\.\./shared|shared/reference|/work/shared|DESIGN\.md|original_code_facts|"
-    r"platform_protocols\.md|mavlink_and_latency|imav2013_paper\.txt"
-)
+# Paths outside the repository: a relative path climbing out of the file's folder ("../x",
+# resolved against the file: outside when it leaves the repository's root), and an absolute path
+# into a machine's work or home directories.
+CLIMB = re.compile(r"(?:\.\./)+[\w.-]+")
+ABSOLUTE = re.compile(r"(?<![\w.:/~-])/(?:work|home|root|Users)/[\w./-]+")
 # The old citation forms: "ref 6.2", "reference Sec. 5", "ref Sec. 7", "reference 3.1" (their
 # sections were 1-10). "yaw reference 179 deg" or "velocity ref 0.255" are not citations.
 OLD_CITATION = re.compile(
@@ -71,12 +71,22 @@ def reference_sections(text: str) -> set[str]:
     return {m.group(1) for m in re.finditer(r"^#{2,4}\s+(\d+(?:\.\d+)*)\.?\s", text, re.MULTILINE)}
 
 
-def citation_problems(text: str, sections: set[str]) -> list[str]:
-    """Every outside path, old-form citation, unknown section and issue number in ``text``."""
+def outside_paths(line: str, folder: Path) -> list[str]:
+    """The paths in ``line`` (of a file in ``folder``) that lead out of the repository."""
+    found = [m.group(0) for m in ABSOLUTE.finditer(line)]
+    for m in CLIMB.finditer(line):
+        if not (folder / m.group(0)).resolve().is_relative_to(ROOT):
+            found.append(m.group(0))
+    return found
+
+
+def citation_problems(text: str, sections: set[str], folder: Path = ROOT) -> list[str]:
+    """Every outside path, old-form citation, unknown section and issue number in ``text`` (a
+    file in ``folder``)."""
     found: list[str] = []
     for lineno, line in enumerate(text.splitlines(), start=1):
-        for m in OUTSIDE.finditer(line):
-            found.append(f"line {lineno}: names a file outside the repository: {m.group(0)!r}")
+        for outside in outside_paths(line, folder):
+            found.append(f"line {lineno}: names a file outside the repository: {outside!r}")
         for m in OLD_CITATION.finditer(line):
             found.append(f"line {lineno}: old citation {m.group(0)!r}: cite [ref §N.M]")
         for m in SECTION.finditer(line):
@@ -132,7 +142,7 @@ def test_the_checker_tells_citations_from_prose():
             "pole (ref 6.2: tau)",  # old form
             "as reference Sec. 5 says",  # old form
             "[ref §5.1] and [ref §99.9]",  # one good, one unknown section
-            "see ../shared/DESIGN.md",  # outside path (twice: directory and file)
+            "see ../notes/plan.md or /work/notes/plan.md",  # two outside paths
             "decided in issue 7",  # issue number
             "yaw reference 179 deg, velocity ref 0.255 m/s, reference 90: fine",  # prose
         ]
@@ -141,6 +151,9 @@ def test_the_checker_tells_citations_from_prose():
     lines = [p.split(":")[0] for p in problems]
     assert lines == ["line 1", "line 2", "line 3", "line 4", "line 4", "line 5"], problems
     assert "§99.9" in problems[2]
+    # a link climbing out of docs/ to the repository's root stays inside it
+    assert outside_paths("[readme](../README.md)", ROOT / "docs") == []
+    assert outside_paths("[readme](../README.md)", ROOT) == ["../README.md"]
 
 
 def test_the_link_checker_finds_a_missing_target():
@@ -162,7 +175,7 @@ def test_every_citation_resolves_inside_the_repository(path: Path):
     text = read_text(path)
     if text is None:
         pytest.skip("not a text file")
-    problems = citation_problems(text, SECTIONS)
+    problems = citation_problems(text, SECTIONS, path.parent)
     assert not problems, f"{path.relative_to(ROOT)}:\n  " + "\n  ".join(problems)
 
 
