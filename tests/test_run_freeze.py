@@ -64,7 +64,11 @@ def test_never_re_localized_lands_in_place_and_ignores_later_requests():
     assert out.mode_commands == (ModeCommand.LAND,) and (sup.grounded or "").startswith(
         "landed in place at 15.0 s: not re-localized"
     )
-    assert any("not re-localized after 5.0 s" in text for text in out.events)
+    assert any(
+        text.startswith("15.0s re-localization timed out: landed in place")
+        and "not re-localized after 5.0 s" in text
+        for text in out.events
+    ), out.events
     sup.request("move")  # a scheduler that still wants to fly is not obeyed
     sup.step(16.0, FlightMode.LANDING, True, 90.0, pose_trusted=False)
     out = sup.step(19.0, FlightMode.LANDED, True, 90.0, pose_trusted=False)

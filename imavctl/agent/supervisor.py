@@ -407,7 +407,7 @@ class Supervisor:
                         f"landed in place at {now_s:.1f} s: not re-localized after "
                         f"{hovered_s:.1f} s of hovering without a trusted pose"
                     )
-                    events.append(f"{now_s:.1f}s {self.grounded}")
+                    events.append(f"{now_s:.1f}s re-localization timed out: {self.grounded}")
             elif pose_trusted:
                 self._relocalizing_since_s = None
                 if self._resume_state == S.OFF_BOARD_CONTROL:

@@ -167,6 +167,7 @@ class AgentProcess:
         self.silent_from_s: float | None = None  # --fault silent:D@T for this drone
         self.freezes: list[tuple[float, float]] = []  # --fault freeze:D@T0-T1 for this drone
         self.silenced = False
+        self._grounded_logged = False
 
     def _on_operator(self, _key: str, message: OperatorCommand) -> None:
         self._operator.append(message.command)
@@ -341,6 +342,12 @@ class AgentProcess:
         )
         events = agent.events[self._events_sent :][-20:]
         self._events_sent = len(agent.events)
+        for t_s, text in events:  # in this agent's log too: a status message may be dropped
+            log.info("%.2f %s", t_s, text)
+        grounded = getattr(getattr(agent, "supervisor", None), "grounded", None)
+        if grounded is not None and not self._grounded_logged:
+            self._grounded_logged = True  # the flight ended before the mission: always said
+            log.warning("grounded: %s", grounded)
         status["events"] = [[round(t, 3), str(text)[:200]] for t, text in events]
         status["record"] = self._record_extras(agent)
         return AgentStatusMessage(status)
