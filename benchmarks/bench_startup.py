@@ -30,7 +30,11 @@ ENTRY = "import sys; sys.argv[0] = 'imavctl'; from imavctl.cli.main import app; 
 
 
 def _env(tree: Path, **extra: str) -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": str(tree), **extra}
+    """The child's environment: ``tree`` first on the path, and bytecode written (without
+    ``PYTHONDONTWRITEBYTECODE``: pip compiles an installed package's bytecode, so a user's warm
+    run never recompiles the sources; the untimed first run writes it here)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return {**env, "PYTHONPATH": str(tree), **extra}
 
 
 def timed(argv: list[str], env: dict[str, str], cwd: Path, timeout_s: float = 1800) -> dict:

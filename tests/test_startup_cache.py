@@ -190,5 +190,5 @@ def test_help_and_a_cached_validate_import_neither_numba_nor_opencv(tmp_path):
     first = _modules_after(["validate", str(MISSION)], env)  # fills the caches
     assert "numba" in first  # the analysis ran: its kernels were needed
     cached = _modules_after(["validate", str(MISSION)], env)
-    assert not {"numba", "cv2", "zenoh", "casadi"} & cached
+    assert not {"numba", "cv2", "zenoh", "casadi", "lark"} & cached  # the parse is cached too
     assert "imavctl.cli.sim" not in cached and "imavctl.runtime" not in cached

@@ -21,6 +21,7 @@ from pydantic import ValidationError
 from imavctl.arena.files import find_arena_file, known_arena_names
 from imavctl.arena.model import Arena, load_arena
 from imavctl.bundled import resolve_mission_path
+from imavctl.cache import code_digest, key_of, read_pickle, write_pickle
 from imavctl.dsl import ast
 from imavctl.dsl.battery import battery_diagnostics
 from imavctl.dsl.checks import LegProblem, check_leg_reachable
@@ -30,7 +31,6 @@ from imavctl.dsl.knowledge import knowledge_diagnostics
 from imavctl.dsl.legs import check_legs
 from imavctl.dsl.names import did_you_mean
 from imavctl.dsl.order import check_header, check_order
-from imavctl.dsl.parser import parse
 from imavctl.dsl.settings import collect_settings
 from imavctl.dsl.taskgraph import TaskGraph
 from imavctl.dsl.tasks import build_tasks, collect_points
@@ -115,6 +115,21 @@ def _compile(
     except ValidationError as exc:  # defensive: the checks above should have caught it
         ctx.report("E201", f"invalid value: {exc.errors()[0]['msg']}", None)
         return None
+
+
+def _parse(text: str, file: str) -> tuple[ast.Program | None, list[Diagnostic]]:
+    """``parser.parse``, its successful results cached on disk (keyed by the text and the code of
+    dsl/, grammar included): re-validating an unchanged mission neither imports Lark nor lexes."""
+    key = key_of(["ast-1", text, code_digest("dsl")])
+    program = read_pickle("ast", key)
+    if isinstance(program, ast.Program):
+        return program, []
+    from imavctl.dsl.parser import parse
+
+    program, syntax = parse(text, file)
+    if program is not None and not syntax:
+        write_pickle("ast", key, program)
+    return program, syntax
 
 
 def _read_source(path: Path, file: str) -> tuple[str | None, Diagnostic | None]:
@@ -229,7 +244,7 @@ def compile_mission(
     if nul is not None:
         return CompileResult(None, [nul], arena, text, file, arena_file)
 
-    program, syntax = parse(text, file)
+    program, syntax = _parse(text, file)
     if program is None:
         return CompileResult(None, sorted(syntax, key=sort_key), arena, text, file, arena_file)
 
