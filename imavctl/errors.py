@@ -6,6 +6,7 @@ errors and unreadable files exit 2.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 
@@ -60,3 +61,14 @@ class UsageError(ImavError):
 
 class MessageError(ImavError):
     """A malformed message arrived on the bus; agents count and drop these."""
+
+
+def exit_code_of(serve: Callable[[], int]) -> int:
+    """``serve()``'s exit code, or, when it fails with an ImavError, that error printed (its text
+    includes the hint) and its exit code: the ``main()`` of a process that ``imavctl run``
+    starts."""
+    try:
+        return serve()
+    except ImavError as error:
+        print(error, flush=True)
+        return error.exit_code

@@ -74,7 +74,7 @@ class AgentConfig(StrictModel):
         default=0.3, gt=0, description="after a gap, the pose is trusted again below this std"
     )
     link_loss_failsafe: LinkLossFailsafe | None = Field(
-        default=LINK_LOSS_FAILSAFE,
+        default=SupervisorConfig.model_fields["failsafe"].default,  # one home: the supervisor's
         description="what the drone does on its own when its link is lost (its platform's; "
         "the simulated drone's by default); None: not known to land it, so a drone whose link "
         "never comes back stays an obstacle at its last pose until the run ends",

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from imavctl.comms.security import credentials_from_env, write_private
 from imavctl.comms.zenoh_bus import listening_locators, open_router
-from imavctl.errors import ImavError, UsageError
+from imavctl.errors import UsageError, exit_code_of
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -46,11 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ready-file", required=True)
     parser.add_argument("--parent-pid", type=int, default=None)
     args = parser.parse_args(argv)
-    try:
-        return serve(args)
-    except ImavError as error:
-        print(error, flush=True)  # its text includes the hint
-        return error.exit_code
+    return exit_code_of(lambda: serve(args))
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ from imavctl.comms.zenoh_bus import (
 )
 from imavctl.messages import PoseShare
 from imavctl.platform.fleet import Fleet, load_fleet
-from imavctl.runtime.world_server import record_status_extras
+from imavctl.runtime.world_server import record_status_extras, run_server, server_parser
 
 log = logging.getLogger("imavctl.fleet")
 
@@ -276,31 +276,12 @@ def serve(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m imavctl.runtime.fleet_server",
-        description="Clock, run log and report of `imavctl run --fleet` (started by it).",
+    parser = server_parser(
+        "python -m imavctl.runtime.fleet_server",
+        "Clock, run log and report of `imavctl run --fleet` (started by it).",
     )
-    parser.add_argument("--mission", required=True)
-    parser.add_argument("--arena", default=None)
     parser.add_argument("--fleet", required=True)
-    parser.add_argument("--swarm", default="swarm")
-    parser.add_argument("--listen", action="append", default=[])
-    parser.add_argument("--connect", action="append", default=[])
-    parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
-    parser.add_argument("--foxglove", default=None, help="HOST:PORT: serve the run log live")
-    parser.add_argument("--foxglove-ready", default=None, help="write the live URL here")
-    parser.add_argument("--parent-pid", type=int, default=None)
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=os.environ.get("IMAVCTL_LOG", "WARNING"), format="fleet: %(levelname)s %(message)s"
-    )
-    from imavctl.errors import ImavError
-
-    try:
-        return serve(args)
-    except ImavError as error:
-        print(error, flush=True)
-        return error.exit_code
+    return run_server(serve, parser.parse_args(argv), "fleet")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import signal
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ from imavctl.comms.zenoh_bus import (
     open_session,
     subscribe_decoded,
 )
+from imavctl.errors import exit_code_of
 from imavctl.geometry import wrap_angle
 from imavctl.messages import AIRBORNE_MODES as AIRBORNE
 from imavctl.messages import FlightMode, ModeCommand, PoseShare
@@ -587,15 +589,11 @@ def write_orphan_report(run_dir: Path, server: WorldServer, mission: str, seed: 
         log.error("cannot write %s: %s", path, error)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m imavctl.runtime.world_server",
-        description="The simulated world of `imavctl run` (started by it).",
-    )
+def server_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    """The command line the World's processes share (the world, the fleet server)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--mission", required=True)
     parser.add_argument("--arena", default=None)
-    parser.add_argument("--drones", type=int, required=True)
-    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--swarm", default="swarm")
     parser.add_argument("--listen", action="append", default=[])
     parser.add_argument("--connect", action="append", default=[])
@@ -603,6 +601,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--foxglove", default=None, help="HOST:PORT: serve the run log live")
     parser.add_argument("--foxglove-ready", default=None, help="write the live URL here")
     parser.add_argument("--parent-pid", type=int, default=None)
+    return parser
+
+
+def run_server(
+    serve: Callable[[argparse.Namespace], int], args: argparse.Namespace, name: str
+) -> int:
+    """``serve(args)`` with the process's logging (``IMAVCTL_LOG``, lines prefixed ``name``) and
+    its exit code (an ImavError printed, not a traceback)."""
+    logging.basicConfig(
+        level=os.environ.get("IMAVCTL_LOG", "WARNING"), format=f"{name}: %(levelname)s %(message)s"
+    )
+    return exit_code_of(lambda: serve(args))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = server_parser(
+        "python -m imavctl.runtime.world_server",
+        "The simulated world of `imavctl run` (started by it).",
+    )
+    parser.add_argument("--drones", type=int, required=True)
+    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--camera",
         choices=("geometric", "render"),
@@ -618,16 +637,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.listen and not args.connect:
         args.listen = ["tcp/127.0.0.1:7447"]
-    logging.basicConfig(
-        level=os.environ.get("IMAVCTL_LOG", "WARNING"), format="world: %(levelname)s %(message)s"
-    )
-    from imavctl.errors import ImavError
-
-    try:
-        return serve(args)
-    except ImavError as error:
-        print(error, flush=True)
-        return error.exit_code
+    return run_server(serve, args, "world")
 
 
 if __name__ == "__main__":
