@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import contextlib
 import socket
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,10 +40,11 @@ from dataclasses import dataclass
 import av
 import numpy as np
 
-from imavctl.messages import CameraFrame, DroneCommand, FlightMode, ModeCommand, Navdata
+from imavctl.messages import CameraFrame, DroneCommand, FlightMode, ModeCommand
 from imavctl.platform import ardrone_protocol as proto
 from imavctl.platform.ardrone_protocol import AtEncoder, FrameType, State
 from imavctl.platform.driver import ControlLevel
+from imavctl.platform.link import DriverCounters, LinkedDriver
 
 WAKE_UP = b"\x01\x00\x00\x00"
 _RECV_TIMEOUT_S = 0.1  # how often the reader threads look at the stop flag
@@ -53,19 +53,14 @@ _CONFIG_RETRY_S = 0.5  # resend CONFIG / CTRL 5 this often until the ack bit ans
 
 
 @dataclass
-class DriverCounters:
-    """What the driver saw and sent since it opened (for the pre-flight check and the report)."""
+class ArdroneCounters(DriverCounters):
+    """The AR Drone's counters (``navdata_malformed``: bad magic, size or checksum)."""
 
-    navdata_packets: int = 0
-    """Valid navdata packets accepted."""
-    navdata_malformed: int = 0
-    """Packets dropped by the codec (bad magic, size or checksum)."""
     navdata_stale: int = 0
     """Packets dropped because their sequence number was not above the last one."""
     frames_decoded: int = 0
     frames_skipped: int = 0
     """PaVE frames dropped before the first IDR frame (not decodable)."""
-    decode_errors: int = 0
     commands_sent: int = 0
     """AT commands sent (lines, not datagrams)."""
     datagrams_sent: int = 0
@@ -73,7 +68,7 @@ class DriverCounters:
     video_connects: int = 0
 
 
-class ArdroneDriver:
+class ArdroneDriver(LinkedDriver):
     """One AR.Drone 2.0 over its WiFi protocol (platform "ardrone2", attitude-level commands).
 
     Parameters
@@ -118,17 +113,15 @@ class ArdroneDriver:
         if not command_hz > 0.0:
             raise ValueError("command_hz must be > 0")
         address = socket.gethostbyname(address)  # navdata is matched on the sender's IP
+        super().__init__("ardrone", link_timeout_s, time.monotonic)
         self.address = address
         self.at_addr = (address, at_port)
         self.navdata_addr = (address, navdata_port)
         self.video_addr = (address, video_port)
         self.period_s = 1.0 / command_hz
-        self.link_timeout_s = link_timeout_s
         self.rerequest_s = rerequest_s
         self.clock = clock
-        self.counters = DriverCounters()
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
+        self.counters = ArdroneCounters()
         self._encoder = AtEncoder()
         self._pending: list[str] = []  # one-shot AT lines for the next datagram
         self._mode = ModeCommand.HOVER
@@ -137,17 +130,11 @@ class ArdroneDriver:
         self._emergency_hold_until_s = -1.0  # hold REF bit 8 until the emergency bit flips
         self._emergency_target: bool | None = None
         self._sending = True
-        # navdata state
-        self._navdata: Navdata | None = None
-        self._navdata_new = False
-        self._state = 0
+        self._state = 0  # of the newest navdata
         self._last_seq = -1
-        self._last_rx_s = -float("inf")  # monotonic time of the last accepted packet
         self._last_wake_s = -float("inf")
         self._last_config_s = -float("inf")
         self._last_send_s = -float("inf")
-        self._frame: CameraFrame | None = None
-        self._frame_new = False
         self._video_sock: socket.socket | None = None
 
         self._at_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -162,36 +149,12 @@ class ArdroneDriver:
             raise
         with self._lock:
             self._pending.append(self._encoder.ref(takeoff=False))
-        self._threads = [
-            threading.Thread(target=self._send_loop, name="ardrone-at", daemon=True),
-            threading.Thread(target=self._navdata_loop, name="ardrone-navdata", daemon=True),
-        ]
+        self._start(self._send_loop, "at")
+        self._start(self._navdata_loop, "navdata")
         if video:
-            self._threads.append(
-                threading.Thread(target=self._video_loop, name="ardrone-video", daemon=True)
-            )
-        for thread in self._threads:
-            thread.start()
+            self._start(self._video_loop, "video")
 
     # ------------------------------------------------------------------ Driver
-    def navdata(self) -> Navdata | None:
-        with self._lock:
-            if not self._navdata_new:
-                return None
-            self._navdata_new = False
-            return self._navdata
-
-    def frame(self) -> CameraFrame | None:
-        with self._lock:
-            if not self._frame_new:
-                return None
-            self._frame_new = False
-            return self._frame
-
-    def link_ok(self) -> bool:
-        with self._lock:
-            return time.monotonic() - self._last_rx_s <= self.link_timeout_s
-
     def send_command(self, command: DroneCommand) -> None:
         with self._lock:
             self._command = command
@@ -201,7 +164,8 @@ class ArdroneDriver:
         with self._lock:
             enc = self._encoder
             if command is ModeCommand.TAKE_OFF:
-                if self._navdata is None or self._navdata.mode is FlightMode.LANDED:
+                navdata = self._navdata.peek()
+                if navdata is None or navdata.mode is FlightMode.LANDED:
                     self._pending.append(enc.ftrim())
                 # a REF land first: the take-off bit's rising edge is what takes off
                 self._pending.append(enc.ref(takeoff=False))
@@ -228,17 +192,10 @@ class ArdroneDriver:
         if video is not None:
             with contextlib.suppress(OSError):
                 video.shutdown(socket.SHUT_RDWR)
-        for thread in self._threads:
-            thread.join(timeout=2.0)
+        self._join_threads(2.0)
         for sock in (self._at_sock, self._nav_sock, video):
             if sock is not None:
                 sock.close()
-
-    def __enter__(self) -> ArdroneDriver:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ------------------------------------------------------------------ extras
     @property
@@ -250,12 +207,7 @@ class ArdroneDriver:
     def demo_mode(self) -> bool:
         """True once the drone streams demo navdata (the bootstrap is over)."""
         with self._lock:
-            return bool(self._state & State.NAVDATA_DEMO) and self._navdata is not None
-
-    def latest_navdata(self) -> Navdata | None:
-        """The newest navdata, whether or not ``navdata()`` already returned it."""
-        with self._lock:
-            return self._navdata
+            return bool(self._state & State.NAVDATA_DEMO) and self._navdata.peek() is not None
 
     @property
     def navdata_local_address(self) -> tuple[str, int]:
@@ -282,7 +234,7 @@ class ArdroneDriver:
         late = now - self._last_send_s > _WATCHDOG_S
         if (state & State.COM_WATCHDOG or late) and now - self._last_rx_s <= self.link_timeout_s:
             lines.insert(0, enc.comwdg())
-        demo_ok = self._navdata is not None and bool(state & State.NAVDATA_DEMO)
+        demo_ok = self._navdata.peek() is not None and bool(state & State.NAVDATA_DEMO)
         fresh = now - self._last_rx_s <= self.link_timeout_s
         if fresh and not demo_ok and now - self._last_config_s >= _CONFIG_RETRY_S:
             # bootstrap: ask for demo navdata; the ack bit answers, CTRL 5 clears it
@@ -371,8 +323,7 @@ class ArdroneDriver:
             self._state = packet.state
             navdata = proto.to_navdata(packet, stamp)
             if navdata is not None:
-                self._navdata = navdata
-                self._navdata_new = True
+                self._navdata.put(navdata)
             self.counters.navdata_packets += 1
 
     def _video_loop(self) -> None:
@@ -427,8 +378,5 @@ class ArdroneDriver:
             image = np.ascontiguousarray(
                 frame.to_ndarray(format="gray")[: header.display_height, : header.display_width]
             )
-            stamp = self.clock()
-            with self._lock:
-                self._frame = CameraFrame(stamp, image)
-                self._frame_new = True
+            self._frame.put(CameraFrame(self.clock(), image))
             self.counters.frames_decoded += 1

@@ -41,7 +41,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import queue
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -63,6 +62,7 @@ from imavctl.messages import (
 )
 from imavctl.platform import mavlink as mav
 from imavctl.platform.driver import ControlLevel
+from imavctl.platform.link import DriverCounters, ModeKeepingDriver
 
 log = logging.getLogger("imavctl.mavlink")
 
@@ -88,13 +88,11 @@ class MavlinkLinkError(ImavError):
 
 
 @dataclass
-class MavlinkCounters:
-    """What the driver saw and sent since it opened (for the pre-flight check and the report)."""
+class MavlinkCounters(DriverCounters):
+    """The MAVLink driver's counters (``navdata_packets``: one per LOCAL_POSITION_NED;
+    ``navdata_malformed``: bytes pymavlink could not parse; ``decode_errors``: frames the
+    companion camera could not read)."""
 
-    navdata_packets: int = 0
-    """Navdata made (one per LOCAL_POSITION_NED)."""
-    navdata_malformed: int = 0
-    """Bytes pymavlink could not parse (bad CRC, truncated)."""
     heartbeats_received: int = 0
     heartbeats_sent: int = 0
     setpoints_sent: int = 0
@@ -105,8 +103,6 @@ class MavlinkCounters:
     command_acks: dict[str, int] = field(default_factory=dict)
     """COMMAND_ACK results by command and result ('400:0' ...)."""
     mode_commands_failed: int = 0
-    decode_errors: int = 0
-    """Camera frames the companion camera could not read."""
 
 
 @dataclass
@@ -146,7 +142,7 @@ class VehicleState:
         return mav.mode_name(self.autopilot, self.custom_mode) if self.autopilot else "unknown"
 
 
-class MavlinkDriver:
+class MavlinkDriver(ModeKeepingDriver):
     """One PX4 or ArduPilot multicopter at ``url`` (platform "mavlink", velocity set-points).
 
     Parameters
@@ -191,10 +187,10 @@ class MavlinkDriver:
         if not setpoint_hz > 2.0:
             raise ValueError("setpoint_hz must be above 2 Hz (PX4 leaves offboard below it)")
         device, baud = mav.pymavlink_device(url)
+        super().__init__(f"mavlink-{url}", heartbeat_timeout_s, clock)
         self.url = url
         self.vehicle = vehicle
         self.setpoint_period_s = 1.0 / setpoint_hz
-        self.heartbeat_timeout_s = heartbeat_timeout_s
         self.agent_timeout_s = agent_timeout_s
         self.clock = clock
         self.counters = MavlinkCounters()
@@ -203,29 +199,20 @@ class MavlinkDriver:
         """Fault hook / test hook: False stops the set-point stream (the autopilot's failsafe)."""
         self.vision_enabled = True
         self._camera = camera
-        self._lock = threading.Lock()
         self._send_lock = threading.Lock()
-        self._stop = threading.Event()
         self._first_heartbeat = threading.Event()
         self._t0 = time.monotonic()
-        self._mode = FlightMode.LANDED
-        self._move = False
         self._velocity = VelocityCommand()
         self._climb_mps = 0.0  # the PX4 take-off's climb set-point
         self._stream = False  # the streamer sends (PX4: from before OFFBOARD)
         self._last_poll_mono = time.monotonic()
-        self._last_heartbeat_s = -math.inf
         self._yaw_ned = 0.0
         self._attitude = (0.0, 0.0, 0.0)
         self._range_m: float | None = None
         self._range_s = -math.inf
         self._local_z_ned = 0.0
-        self._navdata: Navdata | None = None
-        self._navdata_new = False
         self._acks: dict[int, int] = {}
         self._ack_event = threading.Condition(self._lock)
-        self._modes: queue.Queue[ModeCommand | None] = queue.Queue()
-        self._threads: list[threading.Thread] = []
         try:
             self.conn = mav.connect(
                 device,
@@ -265,10 +252,7 @@ class MavlinkDriver:
     def navdata(self) -> Navdata | None:
         with self._lock:
             self._last_poll_mono = time.monotonic()
-            if not self._navdata_new:
-                return None
-            self._navdata_new = False
-            return self._navdata
+        return self._navdata.take()
 
     def frame(self) -> CameraFrame | None:
         camera = self._camera
@@ -277,10 +261,6 @@ class MavlinkDriver:
         frame: CameraFrame | None = camera.frame()
         self.counters.decode_errors = int(getattr(camera, "decode_errors", 0))
         return frame
-
-    def link_ok(self) -> bool:
-        with self._lock:
-            return self.clock() - self._last_heartbeat_s <= self.heartbeat_timeout_s
 
     def send_command(self, command: DroneCommand) -> None:
         """Attitude-level commands are not this platform's: refused (counted), never flown."""
@@ -324,30 +304,9 @@ class MavlinkDriver:
             )
             return
         with self._lock:
-            if command is ModeCommand.MOVE:
-                self._move = True
-                if self._mode is FlightMode.HOVERING:
-                    self._mode = FlightMode.FLYING
-                return
-            if command is ModeCommand.HOVER:
-                self._move = False
-                if self._mode is FlightMode.FLYING:
-                    self._mode = FlightMode.HOVERING
-                return
-            if command is ModeCommand.RESET:
-                if self._mode is FlightMode.EMERGENCY and not self.state.armed:
-                    self._mode = FlightMode.LANDED
-                return
-            if command is ModeCommand.TAKE_OFF:
-                if self._mode is not FlightMode.LANDED:
-                    return
-                self._mode = FlightMode.TAKING_OFF
-                self._move = False
-            elif command is ModeCommand.LAND:
-                if self._mode not in AIRBORNE_MODES:
-                    return
-                self._mode = FlightMode.LANDING
-        self._modes.put(command)
+            queued = self._change_mode_locked(command, can_reset=not self.state.armed)
+        if queued:
+            self._modes.put(command)
 
     def close(self) -> None:
         """Stop the threads (joined with timeouts) and close the link and the camera.
@@ -358,11 +317,7 @@ class MavlinkDriver:
         if airborne and not self._stop.is_set() and hasattr(self, "conn"):
             with contextlib.suppress(Exception):
                 self._send_land()
-        self._stop.set()
-        self._modes.put(None)
-        for thread in self._threads:
-            if thread is not threading.current_thread():
-                thread.join(_JOIN_S)
+        self._join_threads(_JOIN_S)
         if self._camera is not None:
             with contextlib.suppress(Exception):
                 self._camera.close()
@@ -376,15 +331,6 @@ class MavlinkDriver:
     def autopilot(self) -> str:
         """ "px4" or "ardupilot" (from the vehicle's heartbeat)."""
         return self.state.autopilot
-
-    @property
-    def flight_mode(self) -> FlightMode:
-        with self._lock:
-            return self._mode
-
-    def heartbeat_age_s(self) -> float:
-        with self._lock:
-            return self.clock() - self._last_heartbeat_s
 
     def prearm_state(self) -> dict[str, Any]:
         """What the autopilot says before arming: mode, armed, system status, sensor health,
@@ -405,11 +351,6 @@ class MavlinkDriver:
             }
 
     # ------------------------------------------------------------------ threads
-    def _start(self, target: Callable[[], None], name: str) -> None:
-        thread = threading.Thread(target=target, name=f"mavlink-{self.url}-{name}", daemon=True)
-        self._threads.append(thread)
-        thread.start()
-
     def _send(self, name: str, *args: Any) -> bool:
         """``conn.mav.<name>_send(*args)`` under the send lock; False if the socket refused."""
         with self._send_lock:
@@ -464,7 +405,7 @@ class MavlinkDriver:
                 s.custom_mode = int(msg.custom_mode)
                 s.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
                 s.system_status = int(msg.system_status)
-                self._last_heartbeat_s = self.clock()
+                self._last_rx_s = self.clock()  # the link's age: the vehicle's heartbeat
                 self._update_mode_locked()
             self.counters.heartbeats_received += 1
             self._first_heartbeat.set()
@@ -524,18 +465,19 @@ class MavlinkDriver:
                 self._mode = FlightMode.FLYING if self._move else FlightMode.HOVERING
             roll, pitch, yaw = self._attitude
             battery = self.state.battery_pct
-            self._navdata = Navdata(
-                time_s=now,
-                mode=self._mode,
-                roll_rad=roll,
-                pitch_rad=pitch,
-                yaw_rad=yaw,
-                altitude_m=float(altitude),
-                vx_body_mps=forward,
-                vy_body_mps=left,
-                battery_pct=battery,  # NaN until the vehicle reports it: the pre-flight check fails
+            self._navdata.put(
+                Navdata(
+                    time_s=now,
+                    mode=self._mode,
+                    roll_rad=roll,
+                    pitch_rad=pitch,
+                    yaw_rad=yaw,
+                    altitude_m=float(altitude),
+                    vx_body_mps=forward,
+                    vy_body_mps=left,
+                    battery_pct=battery,  # NaN until the vehicle reports it: the pre-flight check fails
+                )
             )
-            self._navdata_new = True
         self.counters.navdata_packets += 1
 
     def _update_mode_locked(self) -> None:
@@ -669,8 +611,8 @@ class MavlinkDriver:
                 self._climb_mps = v.takeoff_climb_mps
             reached = self._wait(
                 lambda: (
-                    self._navdata is not None
-                    and self._navdata.altitude_m >= v.takeoff_height_m - 0.05
+                    (navdata := self._navdata.peek()) is not None
+                    and navdata.altitude_m >= v.takeoff_height_m - 0.05
                 ),
                 4.0 * v.takeoff_height_m / v.takeoff_climb_mps + 5.0,
             )
@@ -689,10 +631,7 @@ class MavlinkDriver:
         return self._wait(lambda: self._mode is not FlightMode.TAKING_OFF, 30.0)
 
     def _mode_loop(self) -> None:
-        while True:
-            command = self._modes.get()
-            if command is None or self._stop.is_set():
-                return
+        while (command := self._next_mode_command()) is not None:
             if command is ModeCommand.TAKE_OFF:
                 ok = self._take_off()
                 with self._lock:
