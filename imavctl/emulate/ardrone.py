@@ -57,15 +57,15 @@ import av
 import numpy as np
 
 from imavctl.arena.model import Arena
-from imavctl.errors import ConfigError
+from imavctl.emulate.base import EmulatedDrone, PhysicsClock, accept_clients
 from imavctl.messages import FlightMode, ModeCommand
 from imavctl.platform import ardrone_protocol as proto
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.platform.ardrone_protocol import ControlState, FrameType, State
 from imavctl.platform.camera import CameraModel
+from imavctl.platform.link import receive_datagrams
 from imavctl.sim.camera_render import CameraRenderer
 from imavctl.sim.config import SimConfig
-from imavctl.sim.world import World
 
 WATCHDOG_S = 0.05  # checked: the developer guide's communication watchdog
 COM_LOST_S = 2.0  # checked: commands must come less than 2 s apart
@@ -99,7 +99,7 @@ class EmulatorCounters:
     video_clients: int = 0
 
 
-class ArdroneEmulator:
+class ArdroneEmulator(EmulatedDrone):
     """One emulated AR.Drone 2.0 on real sockets (see the module docstring).
 
     Parameters
@@ -148,17 +148,7 @@ class ArdroneEmulator:
     ):
         if not navdata_hz > 0.0:
             raise ValueError("navdata_hz must be > 0")
-        if isinstance(pad, str):
-            named = [p for p in arena.pads if p.name == pad]
-            if not named:
-                known = ", ".join(p.name for p in arena.pads)
-                raise ConfigError(f"pad {pad!r} is not in arena {arena.name!r} (pads: {known})")
-            start = named[0]
-        else:
-            start = arena.pad_for(pad)
-        self.world = World(arena.model_copy(update={"pads": [start]}), 1, seed, config)
-        # one tick now: the physics kernel compiles (or loads) before the firmware clock starts
-        self.world.step(self.world.config.physics_dt_s)
+        super().__init__(arena, pad, seed, config)
         self.host = host
         self.navdata_period_s = 1.0 / navdata_hz
         self.video_fps = video_fps
@@ -166,8 +156,6 @@ class ArdroneEmulator:
         self.low_battery_pct = low_battery_pct
         self.clock = clock
         self.counters = EmulatorCounters()
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
         self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         # firmware state (under the lock)
         self._last_at_seq = 0
@@ -206,46 +194,26 @@ class ArdroneEmulator:
         self._video_clients: list[socket.socket] = []
         self._clients_lock = threading.Lock()
         self._new_client = False
-        self._threads = [
-            threading.Thread(target=self._at_loop, name="emu-at", daemon=True),
-            threading.Thread(target=self._wake_loop, name="emu-navdata-rx", daemon=True),
-            threading.Thread(target=self._firmware_loop, name="emu-firmware", daemon=True),
+        loops = [
+            ("at", lambda: receive_datagrams(self._at_sock, self._stop, 65536, self._on_at)),
+            (
+                "navdata-rx",
+                lambda: receive_datagrams(self._nav_sock, self._stop, 4096, self._on_wake),
+            ),
+            ("firmware", self._firmware_loop),
         ]
         if self._video_listener is not None:
-            self._threads += [
-                threading.Thread(target=self._accept_loop, name="emu-accept", daemon=True),
-                threading.Thread(target=self._video_loop, name="emu-video", daemon=True),
+            listener = self._video_listener
+            loops += [
+                ("accept", lambda: accept_clients(listener, self._stop, self._on_video_client)),
+                ("video", self._video_loop),
             ]
-        for thread in self._threads:
-            thread.start()
+        self._start("emu", loops)
 
     # ------------------------------------------------------------------ public
-    def close(self) -> None:
-        """Stop the threads (joined with a timeout) and close every socket."""
-        self._stop.set()
-        for thread in self._threads:
-            thread.join(timeout=3.0)
-        self._close_sockets()
-
-    def __enter__(self) -> ArdroneEmulator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def flight_mode(self) -> FlightMode:
         with self._lock:
             return self.world.flight_mode(0)
-
-    def truth_pose(self) -> tuple[float, float, float, float, float, float]:
-        """The simulated drone's true pose (x, y, z, yaw, pitch, roll), world frame (m, rad)."""
-        with self._lock:
-            return self.world.truth_pose(0)
-
-    def truth_velocity(self) -> tuple[float, float, float]:
-        """The simulated drone's true velocity (vx, vy, vz), world frame (m/s)."""
-        with self._lock:
-            return self.world.truth_velocity(0)
 
     def state_bits(self) -> int:
         """The state word the next navdata packet carries."""
@@ -297,38 +265,31 @@ class ArdroneEmulator:
     def _mode(self, command: ModeCommand) -> None:
         self.world.mode(0, command)
 
-    def _at_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, _ = self._at_sock.recvfrom(65536)
-            except TimeoutError:
-                continue
-            except OSError:
+    def _on_at(self, data: bytes, _sender: tuple[str, int]) -> None:
+        parsed = proto.parse_at_datagram(data)
+        now = self.clock()
+        with self._lock:
+            if not self._link_up:
                 return
-            parsed = proto.parse_at_datagram(data)
-            now = self.clock()
-            with self._lock:
-                if not self._link_up:
+            self.counters.at_datagrams += 1
+            self.counters.at_rejected += len(parsed.rejected)
+            for command in parsed.commands:
+                if command.seq == 1:
+                    self._last_at_seq = 0  # seq 1 resets the counter
+                if command.seq <= self._last_at_seq:
+                    self.counters.at_stale += 1
                     continue
-                self.counters.at_datagrams += 1
-                self.counters.at_rejected += len(parsed.rejected)
-                for command in parsed.commands:
-                    if command.seq == 1:
-                        self._last_at_seq = 0  # seq 1 resets the counter
-                    if command.seq <= self._last_at_seq:
-                        self.counters.at_stale += 1
-                        continue
-                    self._last_at_seq = command.seq
-                    self.counters.at_commands += 1
-                    try:
-                        self._apply(command)
-                    except proto.ProtocolError:
-                        self.counters.at_rejected += 1
-                if parsed.commands:
-                    self._last_at_s = now
-                    if self._com_lost:
-                        self._com_lost = False
-                        self._com_lost_since_s = math.inf
+                self._last_at_seq = command.seq
+                self.counters.at_commands += 1
+                try:
+                    self._apply(command)
+                except proto.ProtocolError:
+                    self.counters.at_rejected += 1
+            if parsed.commands:
+                self._last_at_s = now
+                if self._com_lost:
+                    self._com_lost = False
+                    self._com_lost_since_s = math.inf
 
     def _apply(self, command: proto.AtCommand) -> None:
         """One AT command's effect (lock held)."""
@@ -368,37 +329,25 @@ class ArdroneEmulator:
             self._ack = False
         # FTRIM, CONFIG_IDS, CALIB, LED, ANIM, ...: accepted, no effect on the simulation
 
-    def _wake_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                _, source = self._nav_sock.recvfrom(4096)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            with self._lock:
-                if not self._link_up:
-                    continue
+    def _on_wake(self, _data: bytes, source: tuple[str, int]) -> None:
+        with self._lock:
+            if self._link_up:
                 self._client = source
                 self.counters.wake_ups += 1
 
     def _firmware_loop(self) -> None:
         dt = self.world.config.physics_dt_s
-        start = self.clock()
-        ticks_done = 0
-        next_nav_s = start
+        # starved for long: skip time rather than jump
+        ticks = PhysicsClock(dt, self.clock(), round(0.25 / dt), skip=True)
+        next_nav_s = ticks.start_s
         while not self._stop.is_set():
             now = self.clock()
-            due = int((now - start) / dt) - ticks_done
-            if due > round(0.25 / dt):  # starved for long: skip time rather than jump
-                ticks_done += due - 1
-                due = 1
+            due = ticks.due(now)
             packet: bytes | None = None
             client = None
             with self._lock:
                 if due > 0:
                     self.world.step(dt, due)
-                    ticks_done += due
                 self._firmware_timers(now)
                 if now >= next_nav_s:
                     next_nav_s += self.navdata_period_s
@@ -449,20 +398,12 @@ class ArdroneEmulator:
         return proto.encode_navdata(proto.NavdataPacket(self._state_word(), self._nav_seq, 0, demo))
 
     # ------------------------------------------------------------------ video
-    def _accept_loop(self) -> None:
-        assert self._video_listener is not None
-        while not self._stop.is_set():
-            try:
-                client, _ = self._video_listener.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            with self._clients_lock:
-                self._video_clients.append(client)
-                self._new_client = True
-            self.counters.video_clients += 1
+    def _on_video_client(self, client: socket.socket) -> None:
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        with self._clients_lock:
+            self._video_clients.append(client)
+            self._new_client = True
+        self.counters.video_clients += 1
 
     def _video_loop(self) -> None:
         renderer = CameraRenderer(self.world.arena, CameraModel())

@@ -66,6 +66,7 @@ import av
 import numpy as np
 
 from imavctl.arena.model import Arena, Pad
+from imavctl.emulate.base import EmulatedDrone, PhysicsClock, accept_clients
 from imavctl.geometry import wrap_angle
 from imavctl.messages import AIRBORNE_MODES, DroneCommand, FlightMode, ModeCommand
 from imavctl.platform import mavlink as mav
@@ -74,7 +75,6 @@ from imavctl.platform.camera import CameraModel
 from imavctl.platform.mavlink_camera import COMPANION_CAMERA
 from imavctl.sim.camera_render import CameraRenderer
 from imavctl.sim.config import SimConfig
-from imavctl.sim.world import World
 
 PHYSICS_HZ = 200.0
 CONTROL_HZ = 100.0
@@ -93,7 +93,6 @@ _VISION_GAIN = 0.5  # pull of one vision sample on the position estimate
 _KV_P, _KV_I = 0.8, 0.6  # velocity loop (tilt cmd per m/s, per m)
 _KP_POS, _KP_Z = 1.0, 1.2  # position hold (1/s)
 _HOLD_SPEED_MPS = 0.6
-_JOIN_S = 3.0
 _PRESTREAM_S = 1.0
 _CLIENT_TIMEOUT_S = 3.0  # a GCS silent this long gets no more telemetry (another one took over)
 
@@ -124,7 +123,7 @@ def mavlink_sim_config(battery_initial_pct: float = 100.0) -> SimConfig:
     )
 
 
-class MavlinkEmulator:
+class MavlinkEmulator(EmulatedDrone):
     """One emulated PX4 / ArduPilot multicopter on ``address``:``port`` (see the module doc).
 
     Parameters
@@ -180,8 +179,7 @@ class MavlinkEmulator:
             raise ValueError("video_fps must be > 0")
         if autopilot not in (mav.PX4, mav.ARDUPILOT):
             raise ValueError(f"autopilot must be 'px4' or 'ardupilot', not {autopilot!r}")
-        the_pad = arena.pad_for(pad) if isinstance(pad, int) else pad
-        self.arena = arena.model_copy(update={"pads": [the_pad]})
+        super().__init__(arena, pad, seed, mavlink_sim_config(battery_initial_pct))
         self.address = address
         self.autopilot = autopilot
         self.setpoint_loss_s = (
@@ -190,12 +188,8 @@ class MavlinkEmulator:
         self.hold_then_land_s = hold_then_land_s
         self.gcs_loss_s = gcs_loss_s
         self.low_battery_pct = low_battery_pct
-        self.world = World(self.arena, 1, seed, mavlink_sim_config(battery_initial_pct))
-        self.world.step(1.0 / PHYSICS_HZ)  # compile the physics kernel before the socket opens
         self._rng = np.random.default_rng(seed)
-        self._lock = threading.Lock()
         self._send_lock = threading.Lock()
-        self._stop = threading.Event()
         self._t0 = time.monotonic()
         # the autopilot's state
         self.armed = False
@@ -254,12 +248,7 @@ class MavlinkEmulator:
             self.video_port = sock.getsockname()[1]
             self._renderer = CameraRenderer(self.arena, camera)
             loops.append(("video", self._video_loop))
-        self._threads = [
-            threading.Thread(target=loop, name=f"mavlink-emu-{address}-{name}", daemon=True)
-            for name, loop in loops
-        ]
-        for thread in self._threads:
-            thread.start()
+        self._start(f"mavlink-emu-{address}", loops)
 
     # ------------------------------------------------------------------ public
     @property
@@ -272,36 +261,15 @@ class MavlinkEmulator:
         with self._lock:
             return mav.mode_name(self.autopilot, self.custom_mode)
 
-    def truth_pose(self) -> tuple[float, float, float, float, float, float]:
-        with self._lock:
-            return self.world.truth_pose(0)
-
-    def truth_velocity(self) -> tuple[float, float, float]:
-        with self._lock:
-            return self.world.truth_velocity(0)
-
-    def battery_pct(self) -> float:
-        with self._lock:
-            return self.world.battery_pct(0)
-
     def elapsed_s(self) -> float:
         """Monotonic seconds since the emulator started (the time base of vision_times_s)."""
         return time.monotonic() - self._t0
 
-    def close(self) -> None:
-        self._stop.set()
-        for thread in self._threads:
-            thread.join(_JOIN_S)
+    def _close_sockets(self) -> None:
         with contextlib.suppress(Exception):
             self.conn.close()
         if self._video_sock is not None:
             self._video_sock.close()
-
-    def __enter__(self) -> MavlinkEmulator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ------------------------------------------------------------------ sending
     def _send(self, name: str, *args: Any) -> None:
@@ -527,8 +495,8 @@ class MavlinkEmulator:
     def _physics_loop(self) -> None:
         dt = 1.0 / PHYSICS_HZ
         ticks_per_control = max(1, round(PHYSICS_HZ / CONTROL_HZ))
-        start = time.monotonic()
-        ticks_done = 0
+        # a stalled host: at most 1 s at once
+        ticks = PhysicsClock(dt, time.monotonic(), int(PHYSICS_HZ))
         schedule = {
             "heartbeat": 1.0,
             "attitude": 30.0,
@@ -542,9 +510,8 @@ class MavlinkEmulator:
         next_send = dict.fromkeys(schedule, 0.0)
         while not self._stop.is_set():
             now_mono = time.monotonic()
-            due = int((now_mono - start) / dt) - ticks_done
+            due = ticks.due(now_mono)
             if due > 0:
-                due = min(due, int(PHYSICS_HZ))  # a stalled host: at most 1 s at once
                 with self._lock:
                     done = 0
                     while done < due:
@@ -553,7 +520,6 @@ class MavlinkEmulator:
                         self.world.step(dt, n)
                         self._estimate(n * dt)
                         done += n
-                    ticks_done += due
             now = now_mono - self._t0
             for name, hz in schedule.items():
                 if now >= next_send[name]:
@@ -776,19 +742,14 @@ class MavlinkEmulator:
     # ------------------------------------------------------------------ video
     def _video_loop(self) -> None:
         """Accept one client at a time and stream the rendered camera to it until it leaves."""
-        server = self._video_sock
-        assert server is not None
-        while not self._stop.is_set():
-            try:
-                client, _ = server.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            with client:
-                client.settimeout(2.0)
-                with contextlib.suppress(OSError, av.error.FFmpegError, ValueError):
-                    self._stream_to(client)
+        assert self._video_sock is not None
+        accept_clients(self._video_sock, self._stop, self._serve_video)
+
+    def _serve_video(self, client: socket.socket) -> None:
+        with client:
+            client.settimeout(2.0)
+            with contextlib.suppress(OSError, av.error.FFmpegError, ValueError):
+                self._stream_to(client)
 
     def _stream_to(self, client: socket.socket) -> None:
         cam = self.camera

@@ -1,0 +1,143 @@
+"""What the emulators share: one simulated drone on an arena pad, its threads, and the clock that
+steps its physics in real time."""
+
+from __future__ import annotations
+
+import socket
+import threading
+from collections.abc import Callable
+from typing import Self
+
+from imavctl.arena.model import Arena, Pad
+from imavctl.errors import ConfigError
+from imavctl.sim.config import SimConfig
+from imavctl.sim.world import World
+
+JOIN_S = 3.0
+
+
+def start_pad(arena: Arena, pad: Pad | int | str) -> Pad:
+    """The pad a drone starts on: a Pad, the index of one of ``arena.pads`` or its name."""
+    if isinstance(pad, Pad):
+        return pad
+    if isinstance(pad, int):
+        return arena.pad_for(pad)
+    named = [p for p in arena.pads if p.name == pad]
+    if not named:
+        known = ", ".join(p.name for p in arena.pads)
+        raise ConfigError(f"pad {pad!r} is not in arena {arena.name!r} (pads: {known})")
+    return named[0]
+
+
+class PhysicsClock:
+    """The physics ticks due at each look at a monotonic clock.
+
+    Parameters
+    ----------
+    dt_s : float
+        Physics step (s).
+    start_s : float
+        Clock time of tick 0 (s).
+    max_ticks : int
+        Most ticks stepped at one look (a stalled host).
+    skip : bool
+        Beyond ``max_ticks``: True skips the time (one tick, the rest dropped), False steps
+        ``max_ticks`` now and the rest at the next looks.
+    """
+
+    def __init__(self, dt_s: float, start_s: float, max_ticks: int, *, skip: bool = False):
+        self.dt_s = dt_s
+        self.start_s = start_s
+        self.max_ticks = max_ticks
+        self.skip = skip
+        self.ticks_done = 0
+
+    def due(self, now_s: float) -> int:
+        """How many ticks to step now (counted as done)."""
+        due = int((now_s - self.start_s) / self.dt_s) - self.ticks_done
+        if due > self.max_ticks:
+            if self.skip:
+                self.ticks_done += due - 1
+            due = 1 if self.skip else self.max_ticks
+        due = max(due, 0)
+        self.ticks_done += due
+        return due
+
+
+class EmulatedDrone:
+    """Base of the emulators: the simulated drone (``world``, drone 0, on its start pad), the lock
+    that guards it, the stop flag and the threads (joined by ``close``).
+
+    Parameters
+    ----------
+    arena : Arena
+        Where it flies.
+    pad : Pad, int or str
+        Where it stands at power-on (``start_pad``).
+    seed : int
+        Seed of the simulator's noise.
+    config : SimConfig, optional
+        The simulator's settings (vehicle, limits, rates).
+    """
+
+    def __init__(self, arena: Arena, pad: Pad | int | str, seed: int, config: SimConfig | None):
+        self.arena = arena.model_copy(update={"pads": [start_pad(arena, pad)]})
+        self.world = World(self.arena, 1, seed, config)
+        # one tick now (landed: nothing moves) compiles the physics kernel before the sockets
+        # open, so the first commands are not kept waiting behind a JIT compile
+        self.world.step(self.world.config.physics_dt_s)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    def _start(self, prefix: str, loops: list[tuple[str, Callable[[], None]]]) -> None:
+        """Start a daemon thread per (name, loop), named ``<prefix>-<name>``."""
+        for name, loop in loops:
+            thread = threading.Thread(target=loop, name=f"{prefix}-{name}", daemon=True)
+            self._threads.append(thread)
+            thread.start()
+
+    def truth_pose(self) -> tuple[float, float, float, float, float, float]:
+        """The simulated drone's true pose (x, y, z, yaw, pitch, roll), world frame (m, rad)."""
+        with self._lock:
+            return self.world.truth_pose(0)
+
+    def truth_velocity(self) -> tuple[float, float, float]:
+        """The simulated drone's true velocity (vx, vy, vz), world frame (m/s)."""
+        with self._lock:
+            return self.world.truth_velocity(0)
+
+    def battery_pct(self) -> float:
+        with self._lock:
+            return self.world.battery_pct(0)
+
+    def close(self) -> None:
+        """Stop the threads (joined with timeouts) and close the sockets."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(JOIN_S)
+        self._close_sockets()
+
+    def _close_sockets(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def accept_clients(
+    server: socket.socket, stop: threading.Event, handle: Callable[[socket.socket], None]
+) -> None:
+    """Hand each connection to ``server`` (a timeout set) to ``handle`` until ``stop`` is set or
+    the server socket is closed."""
+    while not stop.is_set():
+        try:
+            client, _ = server.accept()
+        except TimeoutError:
+            continue
+        except OSError:
+            return
+        handle(client)
