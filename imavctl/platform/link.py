@@ -1,11 +1,6 @@
-"""What the real drivers share: the counters the runtime reads, the newest-item hand-off, the link's
-age, their threads, the flight mode of drivers that keep it themselves, and a datagram reader
-(the emulators' too).
-
-A driver's reader threads ``put`` the newest navdata and frame into a :class:`Latest`; the agent's
-step ``take``s each at most once, so it never waits on a socket. ``link_ok()`` is the age of the
-last thing heard from the vehicle (``_last_rx_s`` on ``_link_clock``) against ``link_timeout_s``.
-"""
+"""What the real drivers share: the counters the runtime reads, the newest-item hand-off (reader
+threads ``put``, the agent's step ``take``s: it never waits on a socket), the link's age, threads,
+the flight mode of drivers that keep it themselves, and a datagram reader (the emulators' too)."""
 
 from __future__ import annotations
 
@@ -24,13 +19,10 @@ T = TypeVar("T")
 
 @dataclass
 class DriverCounters:
-    """What a driver saw since it opened (for the pre-flight check and the report); each driver
-    adds its own."""
+    """What a driver saw since it opened (pre-flight check, report); each driver adds its own."""
 
     navdata_packets: int = 0
-    """Navdata accepted."""
     navdata_malformed: int = 0
-    """Packets or messages dropped as malformed."""
     decode_errors: int = 0
     """Camera frames that could not be decoded."""
 
@@ -62,18 +54,9 @@ class Latest(Generic[T]):
 
 
 class LinkedDriver:
-    """Base of the real drivers: lock, stop flag and threads, navdata and frames handed out once,
-    the link's age.
-
-    Parameters
-    ----------
-    thread_prefix : str
-        Names the driver's threads (``<prefix>-<name>``).
-    link_timeout_s : float
-        ``link_ok()`` is False once the last thing heard is older than this (s).
-    link_clock : callable
-        The clock of ``_last_rx_s`` (s).
-    """
+    """Base of the real drivers: lock, stop flag, threads (named ``thread_prefix-name``), navdata
+    and frames handed out once; ``link_ok()`` is False once the last thing heard (``_last_rx_s``
+    on ``link_clock``, s) is older than ``link_timeout_s``."""
 
     def __init__(
         self, thread_prefix: str, link_timeout_s: float, link_clock: Callable[[], float]

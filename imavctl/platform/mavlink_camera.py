@@ -27,6 +27,7 @@ import numpy as np
 
 from imavctl.messages import CameraFrame
 from imavctl.platform.camera import CameraModel
+from imavctl.platform.link import Latest
 
 COMPANION_CAMERA = CameraModel(
     # chosen: a 640 x 360 camera with the AR Drone's front-camera intrinsics and no distortion;
@@ -84,21 +85,15 @@ class CompanionCamera:
         self.opens = 0
         self.ended = threading.Event()
         """Set when a ``reopen=False`` source has been read to its end (or failed to open)."""
-        self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._frame: CameraFrame | None = None
-        self._new = False
+        self._frame: Latest[CameraFrame] = Latest()
         self._capture: Any = None
         self._thread = threading.Thread(target=self._loop, name=f"camera-{source}", daemon=True)
         self._thread.start()
 
     def frame(self) -> CameraFrame | None:
         """The latest frame not yet returned, or None."""
-        with self._lock:
-            if not self._new:
-                return None
-            self._new = False
-            return self._frame
+        return self._frame.take()
 
     def close(self) -> None:
         self._stop.set()
@@ -136,7 +131,5 @@ class CompanionCamera:
     def _store(self, image: np.ndarray) -> None:
         if image.ndim == 3:
             image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        frame = CameraFrame(self.clock(), np.ascontiguousarray(image))
-        with self._lock:
-            self._frame, self._new = frame, True
+        self._frame.put(CameraFrame(self.clock(), np.ascontiguousarray(image)))
         self.frames_read += 1

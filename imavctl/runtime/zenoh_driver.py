@@ -25,6 +25,7 @@ from imavctl.comms.zenoh_bus import RejectCounter, check_swarm, key, subscribe_d
 from imavctl.errors import MessageError
 from imavctl.messages import CameraFrame, DroneCommand, MarkerObservations, ModeCommand, Navdata
 from imavctl.platform.driver import ControlLevel, ObservationSource
+from imavctl.platform.link import Latest
 
 LINK_TIMEOUT_S = 2.0  # the original's WiFi timeout, SWARM_AGENT_WIFI_TIMEOUT_THRESHOLD [ref §4.10]
 
@@ -66,10 +67,9 @@ class ZenohDriver:
         self.drone_id = drone_id
         self.link_timeout_s = link_timeout_s
         self._lock = threading.Lock()
-        self._navdata: Navdata | None = None
-        self._navdata_new = False
+        self._navdata: Latest[Navdata] = Latest()
         self._navdata_mono: float | None = None
-        self._frame: CameraFrame | None = None  # the latest frame, until frame() takes it
+        self._frame: Latest[CameraFrame] = Latest()
         self.detections = RemoteDetections()
         self.rejects = RejectCounter(f"drone {drone_id} driver")
         self.navdata_received = 0
@@ -93,9 +93,8 @@ class ZenohDriver:
         ]
 
     def _on_navdata(self, _key: str, message: Navdata) -> None:
+        self._navdata.put(message)
         with self._lock:
-            self._navdata = message
-            self._navdata_new = True
             self._navdata_mono = time.monotonic()
             self.navdata_received += 1
 
@@ -110,8 +109,8 @@ class ZenohDriver:
         try:
             key_text = str(sample.key_expr)
             time_s, image = codec.decode_frame(sample.payload.to_bytes())
+            self._frame.put(CameraFrame(time_s, image))
             with self._lock:
-                self._frame = CameraFrame(time_s, image)
                 self.frames_received += 1
         except MessageError as err:
             self.rejects.reject(key_text, err)
@@ -120,11 +119,7 @@ class ZenohDriver:
 
     # ---- Driver --------------------------------------------------------------------------
     def navdata(self) -> Navdata | None:
-        with self._lock:
-            if not self._navdata_new:
-                return None
-            self._navdata_new = False
-            return self._navdata
+        return self._navdata.take()
 
     def send_command(self, command: DroneCommand) -> None:
         """Clamped to [-1, 1]; a non-finite component (a controller bug) is sent as 0 and counted."""
@@ -153,9 +148,7 @@ class ZenohDriver:
 
     def frame(self) -> CameraFrame | None:
         """The newest frame since the last call (each returned once)."""
-        with self._lock:
-            frame, self._frame = self._frame, None
-        return frame
+        return self._frame.take()
 
     @property
     def rejected(self) -> int:
