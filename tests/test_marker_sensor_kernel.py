@@ -214,16 +214,31 @@ def test_pnp_to_drone_markers_equals_cv2_rodrigues_and_the_homogeneous_product()
         assert got[6] == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)
 
 
-def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
-    """observe() vs the same measurement made step by step by the oracle (solvePnP, cv2.Rodrigues,
-    homogeneous products), with noise and blur drop-out: same ids, same poses to 1e-10
-    (so the RNG draws are the same, in the same order). The corners come from visible_mask: PnP
-    amplifies last-bit corner differences (e.g. kernel vs numpy projection) to ~1e-9."""
+def _angle_gap(a, b) -> float:
+    d = (np.asarray(a) - np.asarray(b)) % (2 * math.pi)
+    return float(np.max(np.minimum(d, 2 * math.pi - d)))
+
+
+@pytest.mark.parametrize("noise_px", [0.0, 0.7])
+def test_observe_measures_the_true_pose_and_fits_the_corners_as_opencv_does(imav_arena, noise_px):
+    """observe() (the compiled IPPE-square solver) against independent references, with blur
+    drop-out, on the same random draws in the same order (so the same markers):
+
+    - exact corners: every pose is the ground truth T_drone_marker (arena marker pose and true
+      drone pose, tests/oracles/projection.py) to 1e-9 m and rad;
+    - noisy corners: each pose reprojects onto the noisy corners (textbook pinhole) no worse
+      than OpenCV's solvePnP(SOLVEPNP_IPPE_SQUARE) does (+1e-6 px), and it is OpenCV's pose to
+      1e-9 m and 1e-6 rad unless both of the planar ambiguity's solutions fit equally well (the
+      flip; then either). OpenCV's rotation vector is only good to ~1e-8 near the half turn at
+      which every facing marker is seen (tests/test_ippe_square.py), so no tighter agreement with
+      it is meaningful; the ground truth is the check of the pose itself.
+    The corners come from visible_mask (the oracle's own corners differ in the last bits)."""
     from imavctl.sim.marker_sensor import MarkerSensorConfig
 
-    sensor = GeometricMarkerSensor(imav_arena, CameraModel(), MarkerSensorConfig())
+    config = MarkerSensorConfig(pixel_noise_px=noise_px)
+    sensor = GeometricMarkerSensor(imav_arena, CameraModel(), config)
     rng_pose = np.random.default_rng(21)
-    compared = 0
+    compared = flips = 0
     for _ in range(400):
         marker = int(rng_pose.integers(0, len(sensor.ids)))
         pose = _aimed_pose(
@@ -239,7 +254,7 @@ def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
         yaw_rate = float(rng_pose.choice([0.0, 2.0]))
         seed = int(rng_pose.integers(1 << 30))
         obs = sensor.observe(pose, np.random.default_rng(seed), 1.0, yaw_rate_radps=yaw_rate)
-        # the reference chain
+        # the same draws, step by step
         rng = np.random.default_rng(seed)
         mask, uv = sensor.visible_mask(pose)
         idx = np.flatnonzero(mask)
@@ -248,22 +263,34 @@ def test_observe_uses_pnp_and_the_reference_chain(imav_arena):
             idx = idx[rng.random(len(idx)) >= p_drop]
         expected = []
         if len(idx):
-            noisy = uv[idx] + rng.normal(0.0, sensor.config.pixel_noise_px, size=(len(idx), 4, 2))
+            noisy = uv[idx] + rng.normal(0.0, noise_px, size=(len(idx), 4, 2))
             for j, k in enumerate(idx):
-                pose_in_drone = projection.measure(sensor.camera, sensor.sizes[k], noisy[j])
-                if pose_in_drone is not None:
-                    expected.append((int(sensor.ids[k]), pose_in_drone))
-        assert [o.marker_id for o in obs.observations] == [e[0] for e in expected]
-        for o, (_, ref) in zip(obs.observations, expected):
+                cv_pose = projection.measure(sensor.camera, sensor.sizes[k], noisy[j])
+                if cv_pose is not None:
+                    expected.append((int(k), noisy[j], cv_pose))
+        assert [o.marker_id for o in obs.observations] == [
+            int(sensor.ids[k]) for k, _, _ in expected
+        ]
+        for o, (k, corners, cv_pose) in zip(obs.observations, expected):
             got = np.array(o.pose_in_drone)
-            d = (got[3:] - ref[3:]) % (2 * math.pi)
-            assert (
-                np.max(np.abs(got[:3] - ref[:3])) < 1e-10
-                and np.max(np.minimum(d, 2 * math.pi - d)) < 1e-10
+            assert o.range_m == pytest.approx(float(np.linalg.norm(got[:3])), abs=1e-12)
+            if noise_px == 0.0:
+                truth = projection.true_pose_in_drone(imav_arena, k, pose)
+                assert np.max(np.abs(got[:3] - truth[:3])) < 1e-9
+                assert _angle_gap(got[3:], truth[3:]) < 1e-9
+            size = float(sensor.sizes[k])
+            ours = projection.reprojection_rms_px(sensor.camera, size, got, corners)
+            opencv = projection.reprojection_rms_px(sensor.camera, size, cv_pose, corners)
+            assert ours <= opencv + 1e-6
+            same = (
+                np.max(np.abs(got[:3] - cv_pose[:3])) < 1e-9
+                and _angle_gap(got[3:], cv_pose[3:]) < 1e-6
             )
-            assert o.range_m == pytest.approx(float(np.linalg.norm(ref[:3])), abs=1e-12)
+            if not same:  # the other solution of the planar ambiguity: it fits as well
+                assert abs(ours - opencv) < 1e-6
+                flips += 1
             compared += 1
-    assert compared > 300
+    assert compared > 300 and flips < compared // 10
 
 
 @pytest.mark.parametrize("variant", ["no walls or poles", "walls without windows"])

@@ -4,8 +4,9 @@ Which markers are visible is imavctl/planning/visibility.py (MarkerVisibility: r
 image size, occlusion by poles, walls and other drones), the one model the mission validator's
 knowledge replay uses too.
 
-The measurement is made the camera's way: corners + Gaussian pixel noise, cv2.solvePnP with
-SOLVEPNP_IPPE_SQUARE, then T_camera_marker -> T_drone_marker (body FLU). Error therefore grows with
+The measurement is made the camera's way: corners + Gaussian pixel noise, the IPPE-square pose
+(Collins and Bartoli 2014: imavctl/platform/ippe_square.py, OpenCV's SOLVEPNP_IPPE_SQUARE in one
+compiled call per frame), then T_camera_marker -> T_drone_marker (body FLU). Error therefore grows with
 range and planar-pose flips happen at long range. Optional motion-blur drop-out: above
 ``blur_start_radps`` of yaw rate a marker is lost with a probability growing linearly to 1 at
 ``blur_full_radps`` (set blur_start_radps very large to disable).
@@ -21,14 +22,12 @@ The corners come in two kinds:
   compression artefacts through the detector); its parameters and provenance are in
   ``imavctl/sim/camera_fit.toml`` (``sim.realism.fitted_corner_model``).
 
-solvePnP is most of observe()'s cost.
 """
 
 from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 from pydantic import Field
 
@@ -39,6 +38,7 @@ from imavctl.jit import njit, warmup
 from imavctl.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.planning.visibility import MarkerVisibility, VisibilityLimits
 from imavctl.platform.camera import CameraModel, pnp_to_drone_markers
+from imavctl.platform.ippe_square import ippe_square
 from imavctl.sim.realism import CornerModel
 
 
@@ -93,9 +93,6 @@ def other_drones_as_spheres(
     return spheres if len(spheres) else None
 
 
-_IPPE_SQUARE: int = cv2.SOLVEPNP_IPPE_SQUARE
-
-
 class GeometricMarkerSensor(MarkerVisibility):
     """Simulated marker detections from the ground-truth pose (see module docstring)."""
 
@@ -106,9 +103,6 @@ class GeometricMarkerSensor(MarkerVisibility):
         self._id_list: list[int] = self.ids.tolist()
         model = self.config.corner_model
         self._corner_params = None if model is None else corner_model_params(model)
-        self._object_points_list: list[Array] = [
-            np.ascontiguousarray(p) for p in self.object_points
-        ]
 
     # --- measurement ----------------------------------------------------------------------
     def observe(
@@ -133,27 +127,13 @@ class GeometricMarkerSensor(MarkerVisibility):
                 noisy = corners + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
             else:
                 noisy = self._detected_corners(drone_pose, idx, corners, rng)
-            # solvePnP writes rvec, tvec into pnp[j] (output arguments), so one kernel call converts all.
+            # one compiled IPPE-square call for every marker of the frame (Collins and Bartoli
+            # 2014, platform/ippe_square.py: OpenCV's SOLVEPNP_IPPE_SQUARE without a call per
+            # marker); it writes rvec, tvec into pnp[j]
             pnp = np.empty((len(idx), 2, 3, 1))
-            found = []
-            object_points, image_points = self._object_points_list, noisy
-            for j, k in enumerate(idx.tolist()):
-                rvec, tvec = pnp[j, 0], pnp[j, 1]
-                # no distortion as None rather than zeros(5): the same result, less work per call
-                ok, r, t = cv2.solvePnP(
-                    object_points[k],
-                    image_points[j],
-                    self._K,
-                    None,
-                    rvec,
-                    tvec,
-                    False,
-                    _IPPE_SQUARE,
-                )
-                if ok:
-                    if r is not rvec or t is not tvec:  # OpenCV returned new arrays: copy them in
-                        rvec[:], tvec[:] = r.reshape(3, 1), t.reshape(3, 1)
-                    found.append((j, k))
+            solved = ippe_square(self.object_points[idx], noisy, self._K, pnp)
+            idx_list = idx.tolist()
+            found = [(j, idx_list[j]) for j in np.flatnonzero(solved).tolist()]
             if found:
                 poses = pnp_to_drone_markers(pnp, self._t_bc).tolist()
                 ids = self._id_list

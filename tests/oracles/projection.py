@@ -138,3 +138,28 @@ def measure(camera: CameraModel, size_m: float, corners_px: np.ndarray) -> np.nd
     t_cv_marker = np.eye(4)
     t_cv_marker[:3, :3] = R_MARKER_CVMARKER.T
     return matrix_to_pose(camera.T_body_camera_matrix @ t_cam_cv @ t_cv_marker)
+
+
+def true_pose_in_drone(arena: Arena, marker_index: int, drone_pose) -> np.ndarray:
+    """The ground truth of a measurement: T_drone_marker (x, y, z, yaw, pitch, roll) from the
+    arena's marker pose and the drone's true pose (no camera, no solver)."""
+    t_wd = pose_to_matrix(np.asarray(drone_pose, dtype=float))
+    t_wm = pose_to_matrix(np.array(arena.markers[marker_index].pose, dtype=float))
+    return matrix_to_pose(np.linalg.inv(t_wd) @ t_wm)
+
+
+def reprojection_rms_px(
+    camera: CameraModel, size_m: float, pose_in_drone, corners_px: np.ndarray
+) -> float:
+    """RMS distance (px, over the 8 coordinates) between the pinhole images of a marker's corners
+    at ``pose_in_drone`` (T_drone_marker) and ``corners_px``: how well a pose fits the corners."""
+    t_cm = np.linalg.inv(camera.T_body_camera_matrix) @ pose_to_matrix(
+        np.asarray(pose_in_drone, dtype=float)
+    )
+    corners = marker_corners_in_marker_frame(size_m)
+    in_cam = (t_cm @ np.c_[corners, np.ones(4)].T).T[:, :3]
+    uv = np.c_[
+        camera.fx * in_cam[:, 0] / in_cam[:, 2] + camera.cx,
+        camera.fy * in_cam[:, 1] / in_cam[:, 2] + camera.cy,
+    ]
+    return float(np.sqrt(np.mean((uv - np.asarray(corners_px)) ** 2)))
