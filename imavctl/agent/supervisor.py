@@ -67,7 +67,6 @@ class SupervisorConfig(StrictModel):
     failsafe_margin_s: FiniteFloat = Field(
         default=1.0, ge=0, description="on top of the failsafe: landing detection, latency"
     )
-    forget_after_landing_s: FiniteFloat = Field(default=0.0, ge=0)
     battery_low_pct: FiniteFloat = Field(
         default=25.0, ge=0, le=100, description="original threshold 25 %"
     )
@@ -151,7 +150,6 @@ class Supervisor:
         self._seq = 0
         self._pending_request: str | None = None
         self._request_done = True
-        self._emitted_first_mode = False
         self.offline_detections: list[OfflineDetection] = []
         self.neighbour_poses_received = 0
         self.battery = BatteryState.OK
