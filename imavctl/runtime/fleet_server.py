@@ -24,7 +24,6 @@ import argparse
 import contextlib
 import logging
 import os
-import signal
 import threading
 import time
 from collections import deque
@@ -34,19 +33,22 @@ from typing import Any
 from imavctl.analysis.metrics import SwarmMetrics
 from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl, WorldReportMessage
-from imavctl.comms.security import credentials_from_env
 from imavctl.comms.zenoh_bus import (
     RejectCounter,
     check_swarm,
     drone_of_key,
     key,
-    open_client,
-    open_session,
     subscribe_decoded,
 )
 from imavctl.messages import PoseShare
 from imavctl.platform.fleet import Fleet, load_fleet
-from imavctl.runtime.world_server import record_status_extras, run_server, server_parser
+from imavctl.runtime.world_server import (
+    record_status_extras,
+    run_server,
+    server_parser,
+    server_session,
+    stop_on_signals,
+)
 
 log = logging.getLogger("imavctl.fleet")
 
@@ -231,27 +233,11 @@ def serve(args: argparse.Namespace) -> int:
 
     graph, arena = load_mission(Path(args.mission), Path(args.arena) if args.arena else None)
     fleet = load_fleet(Path(args.fleet), arena_pads=len(arena.pads))
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    recorder = live = None
-    if args.record:
-        from imavctl.record.live import open_live_sink
-        from imavctl.record.recorder import RunRecorder
-
-        live = open_live_sink(args.foxglove, args.foxglove_ready)  # run --foxglove: run.mcap live
-        text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
-        meta = {"drones": len(fleet.drones), "mission": graph.mission, "runtime": "run"}
-        meta["platforms"] = ",".join(fleet.platforms)
-        recorder = RunRecorder(
-            args.record, arena, text, meta, sinks=(live,) if live is not None else ()
-        )
-    credentials = credentials_from_env()
-    if credentials is not None:  # started by `imavctl run --fleet`: a client of the run's bus
-        opened = open_client(args.connect, credentials)
-    else:  # by hand, for tests: an unauthenticated peer, loopback only
-        opened = open_session(connect=args.connect, listen=args.listen or ["tcp/127.0.0.1:0"])
-    with opened as session:
+    stop = stop_on_signals()
+    meta = {"drones": len(fleet.drones), "mission": graph.mission, "runtime": "run"}
+    meta["platforms"] = ",".join(fleet.platforms)
+    listen = args.listen or ["tcp/127.0.0.1:0"]
+    with server_session(args, arena, meta, listen) as (session, recorder):
         server = FleetServer(session, args.swarm, arena, fleet, recorder)
         try:
             while not stop.is_set() and not server.stopping:
@@ -268,10 +254,6 @@ def serve(args: argparse.Namespace) -> int:
                 time.sleep(0.1)
         finally:
             server.close()
-            if recorder is not None:
-                recorder.close()
-            if live is not None:
-                live.close()
     return 0
 
 

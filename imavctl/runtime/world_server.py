@@ -23,7 +23,7 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -483,14 +483,20 @@ def _parent_alive(parent_pid: int | None) -> bool:
     return os.getppid() == parent_pid
 
 
-def serve(args: argparse.Namespace) -> int:
-    """Run the world until ``stop`` (or SIGTERM/SIGINT, or the launcher dies)."""
-    from imavctl.dsl.compiler import load_mission
-
-    graph, arena = load_mission(Path(args.mission), Path(args.arena) if args.arena else None)
+def stop_on_signals() -> threading.Event:
+    """An event that SIGTERM and SIGINT set (a World process stops on either)."""
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+@contextlib.contextmanager
+def server_session(
+    args: argparse.Namespace, arena: Any, meta: dict[str, Any], listen: list[str]
+) -> Iterator[tuple[Any, Any]]:
+    """The bus session and the run log (``--record``; live with ``--foxglove``) of a World
+    process, as (session, recorder or None); the log is closed before the session."""
     recorder = live = None
     if args.record:
         from imavctl.record.live import open_live_sink
@@ -498,24 +504,36 @@ def serve(args: argparse.Namespace) -> int:
 
         live = open_live_sink(args.foxglove, args.foxglove_ready)  # run --foxglove: run.mcap live
         text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
-        recorder = RunRecorder(
-            args.record,
-            arena,
-            text,
-            {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"},
-            sinks=(live,) if live is not None else (),
-        )
-    from imavctl.jit import warm_up
-
-    # load every kernel before the first clock goes out (that clock tells the launcher the world
-    # is ready): a kernel loaded or compiled inside the first physics step would stall the world
-    warm_up()
+        sinks = (live,) if live is not None else ()
+        recorder = RunRecorder(args.record, arena, text, meta, sinks=sinks)
     credentials = credentials_from_env()
     if credentials is not None:  # started by `imavctl run`: a client of the run's bus
         opened = open_client(args.connect, credentials)
     else:  # by hand, for tests: an unauthenticated peer, loopback only
-        opened = open_session(connect=args.connect, listen=args.listen)
+        opened = open_session(connect=args.connect, listen=listen)
     with opened as session:
+        try:
+            yield session, recorder
+        finally:
+            if recorder is not None:
+                recorder.close()
+            if live is not None:
+                live.close()
+
+
+def serve(args: argparse.Namespace) -> int:
+    """Run the world until ``stop`` (or SIGTERM/SIGINT, or the launcher dies)."""
+    from imavctl.dsl.compiler import load_mission
+    from imavctl.jit import warm_up
+
+    graph, arena = load_mission(Path(args.mission), Path(args.arena) if args.arena else None)
+    stop = stop_on_signals()
+    # load every kernel before the first clock goes out (that clock tells the launcher the world
+    # is ready): a kernel loaded or compiled inside the first physics step would stall the world
+    warm_up()
+    meta = {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"}
+    launcher_gone = False
+    with server_session(args, arena, meta, args.listen) as (session, recorder):
         server = WorldServer(
             session,
             args.swarm,
@@ -526,7 +544,6 @@ def serve(args: argparse.Namespace) -> int:
             camera_mode=args.camera,
             faults=parse_faults(args.fault, args.drones),
         )
-        launcher_gone = False
         try:
             while not stop.is_set() and not server.stopping:
                 if not _parent_alive(args.parent_pid):
@@ -543,12 +560,8 @@ def serve(args: argparse.Namespace) -> int:
                 time.sleep(0.1)
         finally:
             server.close()
-            if recorder is not None:
-                recorder.close()
-            if live is not None:
-                live.close()
-            if launcher_gone and args.record:
-                write_orphan_report(Path(args.record).parent, server, graph.mission, args.seed)
+    if launcher_gone and args.record:
+        write_orphan_report(Path(args.record).parent, server, graph.mission, args.seed)
     return 0
 
 
