@@ -11,6 +11,7 @@ import typer
 from imavctl.cli.common import cli_errors
 
 
+@cli_errors
 def agent(
     drone_id: int = typer.Option(
         ...,
@@ -75,41 +76,6 @@ def agent(
     ),
 ) -> None:
     """Run one agent: it follows the world's clock, shares its pose and flies its mission."""
-    _agent(
-        drone_id,
-        mission,
-        arena,
-        connect,
-        listen,
-        swarm,
-        launch_at,
-        odometry_only,
-        parent_pid,
-        fault,
-        seed,
-        controller,
-        credentials,
-        fleet,
-    )
-
-
-@cli_errors
-def _agent(
-    drone_id,
-    mission,
-    arena,
-    connect,
-    listen,
-    swarm,
-    launch_at,
-    odometry_only,
-    parent_pid,
-    fault,
-    seed,
-    controller,
-    credentials=None,
-    fleet=None,
-) -> None:
     from imavctl.comms.security import credentials_from_env
     from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
     from imavctl.runtime.realtime import AgentProcessOptions, run_agent_process

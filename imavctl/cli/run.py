@@ -20,6 +20,7 @@ from imavctl.cli.common import (
 )
 
 
+@cli_errors
 def run(
     mission: Path = typer.Argument(..., help="The .imav mission file."),
     drones: int = typer.Option(
@@ -102,51 +103,7 @@ def run(
     ),
 ) -> None:
     """Fly a mission on the wall clock: a World process plus one agent process per drone over Zenoh."""
-    _run(
-        mission,
-        drones,
-        arena,
-        duration,
-        no_tui,
-        json_out,
-        out,
-        seed,
-        stagger,
-        swarm,
-        listen,
-        external,
-        record,
-        fault,
-        camera,
-        controller,
-        fleet,
-        yes,
-        (live_host, live_port) if foxglove else None,
-    )
-
-
-@cli_errors
-def _run(
-    mission,
-    drones,
-    arena,
-    duration,
-    no_tui,
-    json_out,
-    out,
-    seed,
-    stagger,
-    swarm,
-    listen,
-    external,
-    record,
-    fault,
-    camera,
-    controller,
-    fleet=None,
-    yes=False,
-    foxglove_at=None,
-):
+    foxglove_at = (live_host, live_port) if foxglove else None
     from imavctl.comms.zenoh_bus import check_endpoint
     from imavctl.runtime.processes import LAND_ALL_TIMEOUT_S, RunOptions, SwarmLauncher
     from imavctl.tui.live import KeyReader, status_lines, swarm_view

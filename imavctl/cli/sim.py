@@ -43,6 +43,7 @@ def run_caption(report: dict) -> str:
     )
 
 
+@cli_errors
 def sim(
     mission: Path = typer.Argument(..., help="The .imav mission file."),
     arena: Path | None = typer.Option(
@@ -114,45 +115,7 @@ def sim(
     ),
 ) -> None:
     """Fly a mission in the simulator with the real agent code, faster than real time."""
-    _sim(
-        mission,
-        arena,
-        drones,
-        seed,
-        duration,
-        stagger,
-        controller,
-        camera,
-        fault,
-        odometry_only,
-        out,
-        record,
-        report,
-        json_out,
-        live_at=(live_host, live_port, speed) if live else None,
-        realism=realism,
-    )
-
-
-@cli_errors
-def _sim(
-    mission,
-    arena,
-    drones,
-    seed,
-    duration,
-    stagger,
-    controller,
-    camera,
-    fault,
-    odometry_only,
-    out,
-    record,
-    report,
-    json_out,
-    live_at=None,
-    realism="real",
-):
+    live_at = (live_host, live_port, speed) if live else None
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.bundled import resolve_mission_path
     from imavctl.dsl.compiler import load_mission
@@ -192,7 +155,7 @@ def _sim(
         seed=seed,
         duration_s=duration,
         stagger_s=stagger,
-        camera=camera,
+        camera="render" if camera == "render" else "geometric",  # checked above
         faults=faults,
         controller_profile=profile,
         use_localization=not odometry_only,

@@ -21,6 +21,7 @@ from imavctl.errors import ImavError, SourceLocation, UsageError
 DEFAULT_OUT = Path("tuned_controller.toml")
 
 
+@cli_errors
 def tune_command(
     arena: Path | None = typer.Option(
         None, "--arena", help="Arena TOML (its drone safety margin bounds the cross-track error)."
@@ -89,108 +90,6 @@ def tune_command(
     ),
 ) -> None:
     """Tune the controller's saturations (and position gain) with IPOPT on the identified AR Drone model."""
-    _tune(
-        arena,
-        mission,
-        out,
-        base,
-        json_out,
-        max_yaw_rate,
-        max_speed,
-        exposure,
-        gains,
-        no_cache,
-        cache_dir,
-        sim_default,
-        sim_tuned,
-        simulate,
-        realism,
-    )
-
-
-def _simulate_both(
-    graph, arena, default_profile, tuned_profile, seeds: int, realism=None
-) -> tuple[dict, dict]:
-    """Fly the mission with each profile on seeds 1..K with the ``realism`` profile (None:
-    ideal); per_drone entries of all seeds pooled."""
-    from imavctl.cli.common import stderr
-    from imavctl.jit import prepare_kernels
-    from imavctl.runtime.lockstep import SimOptions, run_simulation
-
-    prepare_kernels(stderr)
-    pooled = []
-    for label, profile in (("default", default_profile), ("tuned", tuned_profile)):
-        per_drone, collisions, clearance = [], 0, []
-        for seed in range(1, seeds + 1):
-            stderr.print(f"tune: flying the {label} profile, seed {seed}", highlight=False)
-            report = run_simulation(
-                graph,
-                arena,
-                SimOptions(drones=1, seed=seed, controller_profile=profile, realism=realism),
-            ).report
-            per_drone += report["per_drone"]
-            collisions += report["collisions"]
-            clearance += [
-                d["min_obstacle_clearance_m"]
-                for d in report["per_drone"]
-                if d["min_obstacle_clearance_m"] is not None
-            ]
-        pooled.append(
-            {
-                "per_drone": per_drone,
-                "collisions": collisions,
-                "min_obstacle_clearance_m": min(clearance) if clearance else None,
-                "completed": sum(1 for d in per_drone if d["mission_completed"]),
-                "runs": len(per_drone),
-            }
-        )
-    return pooled[0], pooled[1]
-
-
-def _read_report(path: Path | None) -> dict | None:
-    if path is None:
-        return None
-    file = path / "report.json" if path.is_dir() else path
-    try:
-        data = json.loads(file.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise UsageError(
-            f"cannot read sim report: {exc.strerror or exc}", SourceLocation(str(file))
-        ) from None
-    except ValueError as exc:
-        raise UsageError(f"not a JSON sim report: {exc}", SourceLocation(str(file))) from None
-    if not isinstance(data, dict) or not isinstance(data.get("per_drone"), list):
-        raise UsageError(
-            "not a sim report (no per_drone list)",
-            SourceLocation(str(file)),
-            hint="pass the report.json that `imavctl sim` writes in its run directory",
-        )
-    return data
-
-
-def _positive(name: str, value: float | None) -> None:
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise UsageError(f"{name} must be a positive number, not {value}")
-
-
-@cli_errors
-def _tune(
-    arena,
-    mission,
-    out,
-    base,
-    json_out,
-    max_yaw_rate,
-    max_speed,
-    exposure,
-    gains,
-    no_cache,
-    cache_dir,
-    sim_default=None,
-    sim_tuned=None,
-    simulate=0,
-    realism="real",
-) -> None:
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.arena.model import load_arena
     from imavctl.extras import require
@@ -285,6 +184,71 @@ def _tune(
                 f"simulated {label}: {v['completed']}/{v['runs']} missions completed, "
                 f"{v['collisions']} collisions, minimum obstacle clearance {_f(v['min_obstacle_clearance_m'])} m"
             )
+
+
+def _simulate_both(
+    graph, arena, default_profile, tuned_profile, seeds: int, realism=None
+) -> tuple[dict, dict]:
+    """Fly the mission with each profile on seeds 1..K with the ``realism`` profile (None:
+    ideal); per_drone entries of all seeds pooled."""
+    from imavctl.cli.common import stderr
+    from imavctl.jit import prepare_kernels
+    from imavctl.runtime.lockstep import SimOptions, run_simulation
+
+    prepare_kernels(stderr)
+    pooled = []
+    for label, profile in (("default", default_profile), ("tuned", tuned_profile)):
+        per_drone, collisions, clearance = [], 0, []
+        for seed in range(1, seeds + 1):
+            stderr.print(f"tune: flying the {label} profile, seed {seed}", highlight=False)
+            report = run_simulation(
+                graph,
+                arena,
+                SimOptions(drones=1, seed=seed, controller_profile=profile, realism=realism),
+            ).report
+            per_drone += report["per_drone"]
+            collisions += report["collisions"]
+            clearance += [
+                d["min_obstacle_clearance_m"]
+                for d in report["per_drone"]
+                if d["min_obstacle_clearance_m"] is not None
+            ]
+        pooled.append(
+            {
+                "per_drone": per_drone,
+                "collisions": collisions,
+                "min_obstacle_clearance_m": min(clearance) if clearance else None,
+                "completed": sum(1 for d in per_drone if d["mission_completed"]),
+                "runs": len(per_drone),
+            }
+        )
+    return pooled[0], pooled[1]
+
+
+def _read_report(path: Path | None) -> dict | None:
+    if path is None:
+        return None
+    file = path / "report.json" if path.is_dir() else path
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError(
+            f"cannot read sim report: {exc.strerror or exc}", SourceLocation(str(file))
+        ) from None
+    except ValueError as exc:
+        raise UsageError(f"not a JSON sim report: {exc}", SourceLocation(str(file))) from None
+    if not isinstance(data, dict) or not isinstance(data.get("per_drone"), list):
+        raise UsageError(
+            "not a sim report (no per_drone list)",
+            SourceLocation(str(file)),
+            hint="pass the report.json that `imavctl sim` writes in its run directory",
+        )
+    return data
+
+
+def _positive(name: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{name} must be a positive number, not {value}")
 
 
 def _render_comparison(rows: list[dict]) -> None:

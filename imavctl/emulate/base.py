@@ -30,20 +30,9 @@ def start_pad(arena: Arena, pad: Pad | int | str) -> Pad:
 
 
 class PhysicsClock:
-    """The physics ticks due at each look at a monotonic clock.
-
-    Parameters
-    ----------
-    dt_s : float
-        Physics step (s).
-    start_s : float
-        Clock time of tick 0 (s).
-    max_ticks : int
-        Most ticks stepped at one look (a stalled host).
-    skip : bool
-        Beyond ``max_ticks``: True skips the time (one tick, the rest dropped), False steps
-        ``max_ticks`` now and the rest at the next looks.
-    """
+    """The physics ticks (``dt_s``, from ``start_s`` on a monotonic clock, s) due at each look; at
+    most ``max_ticks`` at once (a stalled host): beyond, ``skip`` drops the time (one tick),
+    otherwise the rest are stepped at the next looks."""
 
     def __init__(self, dt_s: float, start_s: float, max_ticks: int, *, skip: bool = False):
         self.dt_s = dt_s
@@ -65,20 +54,9 @@ class PhysicsClock:
 
 
 class EmulatedDrone:
-    """Base of the emulators: the simulated drone (``world``, drone 0, on its start pad), the lock
-    that guards it, the stop flag and the threads (joined by ``close``).
-
-    Parameters
-    ----------
-    arena : Arena
-        Where it flies.
-    pad : Pad, int or str
-        Where it stands at power-on (``start_pad``).
-    seed : int
-        Seed of the simulator's noise.
-    config : SimConfig, optional
-        The simulator's settings (vehicle, limits, rates).
-    """
+    """Base of the emulators: the simulated drone (``world``, drone 0, on its start pad in
+    ``arena``, noise ``seed``, simulator ``config``), the lock that guards it, the stop flag and
+    the threads (joined by ``close``)."""
 
     def __init__(self, arena: Arena, pad: Pad | int | str, seed: int, config: SimConfig | None):
         self.arena = arena.model_copy(update={"pads": [start_pad(arena, pad)]})
