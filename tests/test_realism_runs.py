@@ -37,5 +37,10 @@ def test_a_real_run_records_its_profile_and_delays_the_shared_poses(root):
     )
     assert result.report["realism"] == "real"
     assert result.world.realism == profile
+    # the agents compensate the video's lag behind the navdata (75 ms on the AR Drone)
+    lag_s = profile.delays.video_s - profile.delays.navdata_s
+    assert [a.config.video_lag_s for a in result.agents] == [pytest.approx(lag_s)] * 2
+    assert all(a.video_lag is not None for a in result.agents)
     ideal = run_simulation(graph, arena, SimOptions(drones=1, seed=1, duration_s=0.5))
     assert ideal.report["realism"] == "ideal"
+    assert ideal.agents[0].video_lag is None

@@ -27,6 +27,7 @@ from imavctl.agent.step_gap import StepGapGuard
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
 from imavctl.agent.trajectory_controller import TrajectoryController
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
+from imavctl.agent.video_lag import VideoLag
 from imavctl.agent.yaw_commander import YawCommander
 from imavctl.arena.model import Arena
 from imavctl.comms.bus import Bus
@@ -78,6 +79,14 @@ class AgentConfig(StrictModel):
         description="what the drone does on its own when its link is lost (its platform's; "
         "the simulated drone's by default); None: not known to land it, so a drone whose link "
         "never comes back stays an obstacle at its last pose until the run ends",
+    )
+    video_lag_s: FiniteFloat = Field(
+        default=0.0,
+        ge=0.0,
+        le=1.0,
+        description="how much older a marker view is than the navdata arriving with it (s; "
+        "the AR Drone's 75 ms, [ref §8.4]); views are moved to the present by the odometry's "
+        "motion since (agent/video_lag.py); 0: fused as they are",
     )
 
 
@@ -280,6 +289,7 @@ class Agent:
         self.completion_time_s: float | None = None
         self.now_s = 0.0
         self.next_due_s = 0.0
+        self.video_lag = VideoLag(self.config.video_lag_s) if self.config.video_lag_s else None
         self.step_gap = StepGapGuard(  # a frozen or starved agent re-localizes before flying on
             self.config.step_gap_fault_s,
             self.config.relocalized_sigma_m,
@@ -340,6 +350,8 @@ class Agent:
                 now_s, gap_s, speed_mps, self.pose_estimator, self.localization
             )
             self.log_event(now_s, text)
+            if self.video_lag is not None:
+                self.video_lag.reset()
         navdata = self.driver.navdata()
         if navdata is not None:
             self.navdata = navdata
@@ -389,8 +401,12 @@ class Agent:
         )
         if resynced is not None:
             self.odometry = resynced
+            if self.video_lag is not None:
+                self.video_lag.reset()
             return
         self.odometry = self.pose_estimator.step(now_s, navdata, self.last_command)
+        if self.video_lag is not None:
+            self.video_lag.record(self.odometry)
         if self.localization is not None:
             self.localization.predict(self.odometry)
             if self.velocity_driver is not None:
@@ -403,6 +419,8 @@ class Agent:
         if self.localization is None or observations is None:
             return
         if observations.observations:
+            if self.video_lag is not None:
+                observations = self.video_lag.compensate(observations)
             self.localization.correct(observations)
             self.markers_seen.update(map(_MARKER_ID, observations.observations))
         self.estimate = self.localization.estimate(now_s)

@@ -136,6 +136,10 @@ def run_simulation(
     network = InProcessNetwork(list(range(1, n + 1)), np.random.default_rng(seeds[-1]))
     _apply_network_faults(network, options.faults, realism.delay_s("pose"))
 
+    agent_config = options.agent_config or AgentConfig(use_localization=options.use_localization)
+    if realism.video_lag_s() > 0.0 and "video_lag_s" not in agent_config.model_fields_set:
+        # the agent knows its platform's video lag, as a real one is configured with it
+        agent_config = agent_config.model_copy(update={"video_lag_s": realism.video_lag_s()})
     planner_template = TrajectoryPlanner(arena, drone_id=1, config=options.planner_config)
     roadmap = planner_template.roadmap
     agents: list[Agent] = []
@@ -159,7 +163,7 @@ def run_simulation(
                 graph,
                 drone.driver,
                 network.endpoint(i + 1),
-                options.agent_config or AgentConfig(use_localization=options.use_localization),
+                agent_config,
                 controller_profile=options.controller_profile,
                 planner=planner,
                 observation_source=drone.observation_source,

@@ -348,6 +348,11 @@ class RealismProfile(StrictModel):
         """The navdata rate (Hz): the platform's with delays on, else ``default_hz``."""
         return self.delays.navdata_hz if self.delays.enabled else default_hz
 
+    def video_lag_s(self) -> float:
+        """How much older a marker view is than the navdata arriving with it (s, >= 0): what
+        the agent's ``AgentConfig.video_lag_s`` compensates ([TUM]'s 75 ms for the AR Drone)."""
+        return max(0.0, self.delay_s("video") - self.delay_s("navdata"))
+
     def delay_s(self, path: Literal["command", "navdata", "video", "pose"]) -> float:
         """One link's delay in s (0 when delays are off)."""
         d = self.delays
