@@ -59,6 +59,33 @@ def _start_emulators(fleet: Path, log: Path, extra: list[str] | None = None) -> 
     return process
 
 
+def _diagnosis(out: Path, emulate_log: Path, truth: Path | None = None) -> str:
+    """What a failed flight leaves behind: each drone's events from run.mcap, the emulated
+    firmware's mode changes from the truth file, the emulator's log (for the failure message)."""
+    lines = []
+    try:
+        from imavctl.record.reader import read_run
+
+        data = read_run(out)
+        for drone_id in data.drone_ids:
+            lines += [
+                f"drone {e.drone_id} {e.t_s:.1f}s {e.text}" for e in data.drones[drone_id].events
+            ]
+        lines += [f"run {e.t_s:.1f}s {e.text}" for e in data.events]
+    except Exception as error:  # a diagnosis must not hide the failure
+        lines.append(f"(run.mcap unreadable: {error})")
+    if truth is not None and truth.exists():
+        rows = [json.loads(line) for line in truth.read_text().splitlines()]
+        last: dict[int, str] = {}
+        for row in rows:
+            if last.get(row["id"]) != row["mode"]:
+                last[row["id"]] = row["mode"]
+                t_s = row["t"] - rows[0]["t"]
+                lines.append(f"truth drone {row['id']} +{t_s:.1f}s {row['mode']} z {row['z']:.2f}")
+    lines += ["emulate.log:", *emulate_log.read_text(errors="replace").splitlines()[-20:]]
+    return "\n".join(lines)
+
+
 def _stop(process: subprocess.Popen) -> None:
     if process.poll() is None:
         os.killpg(process.pid, signal.SIGINT)
@@ -81,7 +108,8 @@ def _stop(process: subprocess.Popen) -> None:
 )
 def test_emulated_fleet_flies_the_short_mission(tmp_path: Path, fleet_name: str, platform: str):
     fleet = ROOT / "examples" / fleet_name
-    emulators = _start_emulators(fleet, tmp_path / "emulate.log")
+    truth = tmp_path / "truth.jsonl"
+    emulators = _start_emulators(fleet, tmp_path / "emulate.log", ["--truth", str(truth)])
     out = tmp_path / "run"
     try:
         run = subprocess.run(
@@ -106,7 +134,9 @@ def test_emulated_fleet_flies_the_short_mission(tmp_path: Path, fleet_name: str,
         )
     finally:
         _stop(emulators)
-    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.returncode == 0, (
+        run.stderr[-3000:] + "\n" + _diagnosis(out, tmp_path / "emulate.log", truth)
+    )
     assert "pre-flight" in run.stderr and "NOT READY" not in run.stderr
     report = json.loads(run.stdout)
     assert report == json.loads((out / "report.json").read_text())

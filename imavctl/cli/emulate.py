@@ -146,18 +146,24 @@ def _emulate(fleet_path, arena_path, fault_specs=(), truth_path=None):
     truth_file = open(truth_path, "w", encoding="utf-8") if truth_path else None  # noqa: SIM115
     try:
         _print(f"{len(emulators)} emulated drone(s) running; Ctrl-C stops them")
+        modes: dict[int, str] = {}
         while not stop.is_set():
             pulls.poll(time.monotonic())
             while pulls.log:
                 _print(pulls.log.pop(0))
-            if truth_file is not None:
-                now = time.time()
-                for drone_id, emulator in by_id.items():
+            now = time.time()
+            for drone_id, emulator in by_id.items():
+                mode = emulator.flight_mode
+                mode = (mode() if callable(mode) else mode).value
+                if modes.get(drone_id) != mode:
+                    # what the firmware did, on the console: a landing nobody commanded shows
+                    _print(f"drone {drone_id}: {mode}{_own_landings(emulator)}")
+                    modes[drone_id] = mode
+                if truth_file is not None:
                     x, y, z = emulator.truth_pose()[:3]
-                    mode = emulator.flight_mode
-                    mode = mode() if callable(mode) else mode
-                    row = {"t": now, "id": drone_id, "x": x, "y": y, "z": z, "mode": mode.value}
+                    row = {"t": now, "id": drone_id, "x": x, "y": y, "z": z, "mode": mode}
                     truth_file.write(json.dumps(row) + "\n")
+            if truth_file is not None:
                 truth_file.flush()
             time.sleep(0.1)
     finally:
@@ -165,6 +171,19 @@ def _emulate(fleet_path, arena_path, fault_specs=(), truth_path=None):
             truth_file.close()
         for emulator in emulators:
             emulator.close()
+
+
+def _own_landings(emulator: Any) -> str:
+    """The firmware's own landings so far (the Tello counts them), for the mode-change line."""
+    counts = [
+        f"{label} {getattr(emulator, name)}"
+        for name, label in (
+            ("auto_landings", "no-command landings"),
+            ("low_battery_landings", "low-battery landings"),
+        )
+        if getattr(emulator, name, 0)
+    ]
+    return f" ({', '.join(counts)})" if counts else ""
 
 
 def _print(text: str) -> None:
