@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -140,3 +141,36 @@ def test_preflight_against_the_ardrone_emulator(tmp_path, imav_arena):
     pad = next(c for c in result.checks if c.name == "localized on its pad")
     assert pad.warning  # on the ground the camera sees no whole marker of this arena
     assert "[warn] localized on its pad" in "\n".join(checklist_lines([result]))
+
+
+class _StallingDriver(FakeDriver):
+    """The first frame, then nothing for ``stall_s`` (a busy host, a WiFi hiccup), then 10 Hz."""
+
+    def __init__(self, image: np.ndarray, stall_s: float, **kwargs):
+        super().__init__(image, **kwargs)
+        self.stall_s = stall_s
+
+    def frame(self):
+        if self.frames_sent == 1:
+            if time.monotonic() - self.t0 < self.stall_s:
+                return None
+            self.t0 += self.stall_s - self.frame_period_s  # resumes at its rate, no burst
+        return super().frame()
+
+
+def test_a_rate_dip_is_measured_again_and_a_slow_stream_still_fails(
+    tmp_path, imav_arena, pad_views
+):
+    fleet = load_fleet(fleet_file(tmp_path, n=2), arena_pads=len(imav_arena.pads))
+
+    def opener(drone):
+        if drone.id == 1:
+            return _StallingDriver(pad_views[1], stall_s=1.2)
+        return FakeDriver(pad_views[2], frame_hz=3.0)  # below 5 Hz in every window
+
+    one, two = run_preflight(fleet, imav_arena, opener, window_s=1.0)
+    ok, measured = checks(one)["frames decoded"]
+    assert ok and "best of" in measured, measured
+    ok, measured = checks(two)["frames decoded"]
+    assert not ok and measured.endswith("best of 3 windows)"), measured
+    assert checks(two)["navdata rate"][0] is True  # measured in the same windows, and it passed

@@ -1,7 +1,9 @@
 """Pre-flight checks of a fleet of real (or emulated) drones, before any motor starts.
 
 For each drone of the fleet file its driver is opened (the drone stays on the ground: no take-off,
-no command but the drivers' own keep-alive) and, over ``window_s`` of listening:
+no command but the drivers' own keep-alive) and, over ``window_s`` of listening from the first
+decoded frame on (a rate below its threshold is measured again, up to ``MAX_WINDOWS`` windows, and
+the best window is reported: a host or WiFi stall of a moment is not a drone fault):
 
 1. **link**: the driver's ``link_ok()`` within ``LINK_WAIT_S``;
 2. **navdata rate**: navdata packets per second, at least ``RATE_FRACTION`` of the platform's rate;
@@ -46,6 +48,7 @@ LINK_WAIT_S = 10.0  # a driver connecting (Tello: SDK mode, first state datagram
 WINDOW_S = 3.0  # listening window for the rates
 RATE_FRACTION = 0.7  # navdata rate at least this fraction of the platform's
 MIN_FRAME_HZ = 5.0
+MAX_WINDOWS = 3  # a rate below its threshold is measured again, up to this many windows
 PAD_TOLERANCE_M = 0.5  # horizontal distance of the marker fix to the pad centre
 
 
@@ -118,26 +121,51 @@ def check_drone(
         if not link:
             return result
         counters = getattr(driver, "counters", None)
-        packets0 = getattr(counters, "navdata_packets", None)
-        polled = 0
         navdata = None
         frames: list[Any] = []
-        start = time.monotonic()
-        while time.monotonic() - start < window_s:
-            item = driver.navdata()
-            if item is not None:
-                navdata = item
-                polled += 1
+        # the stream's first frame can wait for a key frame: the rates are counted from it on
+        deadline = time.monotonic() + LINK_WAIT_S
+        while not frames and time.monotonic() < deadline:
+            navdata = driver.navdata() or navdata
             frame = driver.frame()
             if frame is not None:
                 frames.append(frame)
             time.sleep(0.002)
-        elapsed = time.monotonic() - start
-        packets1 = getattr(counters, "navdata_packets", None)
-        packets = packets1 - packets0 if packets0 is not None and packets1 is not None else polled
-        rate = packets / elapsed
         want = RATE_FRACTION * info.navdata_hz
-        add(Check("navdata rate", rate >= want, f"{rate:.1f} Hz", f">= {want:.1f} Hz"))
+        best: tuple[float, float, int, float] | None = None  # (navdata Hz, frame Hz, n, s)
+        windows = 0
+        while windows < MAX_WINDOWS and not (
+            best is not None and best[0] >= want and best[1] >= MIN_FRAME_HZ
+        ):
+            # a transient stall (the host, the WiFi) is measured again, up to MAX_WINDOWS
+            windows += 1
+            packets0 = getattr(counters, "navdata_packets", None)
+            polled, counted = 0, 0
+            start = time.monotonic()
+            while time.monotonic() - start < window_s:
+                item = driver.navdata()
+                if item is not None:
+                    navdata = item
+                    polled += 1
+                frame = driver.frame()
+                if frame is not None:
+                    frames.append(frame)
+                    counted += 1
+                time.sleep(0.002)
+            elapsed = time.monotonic() - start
+            packets1 = getattr(counters, "navdata_packets", None)
+            packets = (
+                packets1 - packets0 if packets0 is not None and packets1 is not None else polled
+            )
+            window = (packets / elapsed, counted / elapsed, counted, elapsed)
+            if best is None or min(window[0] / want, window[1] / MIN_FRAME_HZ) > min(
+                best[0] / want, best[1] / MIN_FRAME_HZ
+            ):
+                best = window
+        assert best is not None
+        rate, frame_hz, counted, elapsed = best
+        of = f", best of {windows} windows" if windows > 1 else ""
+        add(Check("navdata rate", rate >= want, f"{rate:.1f} Hz{of}", f">= {want:.1f} Hz"))
         battery = navdata.battery_pct if navdata is not None else None
         add(
             Check(
@@ -147,7 +175,6 @@ def check_drone(
                 f">= {info.takeoff_battery_min_pct:.0f} %",
             )
         )
-        frame_hz = len(frames) / elapsed
         size = (
             f"{frames[-1].image.shape[1]}x{frames[-1].image.shape[0]} px" if frames else "no frame"
         )
@@ -168,7 +195,7 @@ def check_drone(
             Check(
                 "frames decoded",
                 frame_hz >= MIN_FRAME_HZ,
-                f"{len(frames)} in {elapsed:.1f} s ({frame_hz:.1f} Hz)",
+                f"{counted} in {elapsed:.1f} s ({frame_hz:.1f} Hz{of})",
                 f">= {MIN_FRAME_HZ:.0f} Hz",
             )
         )
