@@ -82,6 +82,8 @@ def _diagnosis(out: Path, emulate_log: Path, truth: Path | None = None) -> str:
                 last[row["id"]] = row["mode"]
                 t_s = row["t"] - rows[0]["t"]
                 lines.append(f"truth drone {row['id']} +{t_s:.1f}s {row['mode']} z {row['z']:.2f}")
+    for log in sorted(out.glob("agent*.log")):  # every agent event, even if a status was lost
+        lines += [f"{log.name}:", *log.read_text(errors="replace").splitlines()[-15:]]
     lines += ["emulate.log:", *emulate_log.read_text(errors="replace").splitlines()[-20:]]
     return "\n".join(lines)
 
