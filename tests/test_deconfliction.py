@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from imavctl import messages as m
@@ -16,6 +17,7 @@ from imavctl.agent.supervisor import Supervisor
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
 from imavctl.arena import load_arena
 from imavctl.comms.codec import decode, encode
+from imavctl.planning.costs import DroneDisc
 
 ROOT = Path(__file__).resolve().parents[1]
 Z = 1.2
@@ -213,3 +215,110 @@ def test_take_off_waits_while_a_flying_drone_is_over_the_pad():
         elif held_until is None and world.flight_mode(0) != m.FlightMode.LANDED:
             held_until = now
     assert held_until is not None and held_until < 12.0  # took off once the pad was clear
+
+
+# --- yield spots: route order, third drones, holding drones (the swarm property's seeds 1088,
+# 1182 and 1194 of ``tests/swarm_property.py``) -----------------------------------------------
+
+
+def _wall_arena():
+    """16 x 10 m with a wall across at y = 5 m and no window: nothing behind it can be reached."""
+    from imavctl.arena.model import Arena
+
+    return Arena.model_validate(
+        {
+            "name": "one-wall",
+            "bounds": {"x_min": 0, "x_max": 16, "y_min": 0, "y_max": 10, "ceiling_m": 3.5},
+            "walls": [
+                {
+                    "name": "wall1",
+                    "start": [0, 5],
+                    "end": [16, 5],
+                    "thickness_m": 0.2,
+                    "height_m": 3.5,
+                }
+            ],
+            "poles": [],
+            "markers": [],
+            "pads": [{"name": "pad1", "x": 1.0, "y": 1.0}],
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def wall_arena():
+    return _wall_arena()
+
+
+def _spot_args(p: TrajectoryPlanner):
+    c = p.config
+    return {
+        "weight": c.potential_weight,
+        "sharpness_per_m": c.potential_sharpness_per_m,
+        "k_connect": c.k_connect,
+    }
+
+
+def test_yield_spots_are_tried_nearest_by_route_not_by_straight_line(wall_arena):
+    """Drone 4 sits on the goal of drone 1 (waiting south of it), with drones 2 and 3 on either
+    side, against a wall without a window. The candidates nearest in a straight line are all
+    behind the wall (they were tried first, a dozen of them, and none could be reached: no
+    spot); by route they are unreachable and the spot is one south of the wall."""
+    from imavctl.planning.deconfliction import route_lengths, yield_spot
+
+    p = TrajectoryPlanner(wall_arena, drone_id=4)
+    me = goal = (8.0, 4.3)
+    path = np.array([(8.0, 1.0), goal])
+    others = [
+        DroneDisc(k, x, y, p.keepout_m)
+        for k, x, y in ((1, 8.0, 1.0), (2, 6.0, 3.8), (3, 10.0, 3.8))
+    ]
+    static = p._static_costs()
+    spot = yield_spot(p.roadmap, static, me, goal, path, others, p.keepout_m, **_spot_args(p))
+    assert spot is not None and spot[1] < 5.0, spot
+    assert all(math.hypot(spot[0] - q.x, spot[1] - q.y) >= p.keepout_m for q in others)
+    route = route_lengths(p.roadmap, static, me, others, p.config.k_connect)
+    nodes = np.asarray(p.roadmap.nodes)
+    assert np.isinf(route[nodes[:, 1] > 5.0]).all()
+    assert np.isfinite(route[nodes[:, 1] < 5.0]).any()
+
+
+def test_a_yield_spot_keeps_off_a_third_waiting_drones_goal(wall_arena):
+    """The spot found for one drone is moved off the goal of another waiting drone of higher
+    priority when a spot clear of both exists (``avoid_goals``), and ignored when none does."""
+    from imavctl.planning.deconfliction import YIELD_MARGIN_M, yield_spot
+
+    p = TrajectoryPlanner(wall_arena, drone_id=5)
+    me = (10.0, 3.0)
+    goal = (13.0, 3.0)
+    path = np.array([(14.5, 3.0), goal])
+    args = (p.roadmap, p._static_costs(), me, goal, path, [], p.keepout_m)
+    first = yield_spot(*args, **_spot_args(p))
+    assert first is not None
+    second = yield_spot(*args, **_spot_args(p), avoid_goals=[first])
+    assert second is not None
+    assert math.dist(second, first) >= p.keepout_m + YIELD_MARGIN_M
+    everywhere = [tuple(n) for n in np.asarray(p.roadmap.nodes)[::3]]
+    assert yield_spot(*args, **_spot_args(p), avoid_goals=everywhere) is not None
+
+
+def test_a_holding_drone_moves_off_a_higher_priority_drones_goal(wall_arena):
+    """Drone 7 holds a yield spot for drone 4; then drone 2 waits for a goal at that spot. Drone
+    7 re-chooses its spot clear of drone 2's goal (before, it held it until the hold time)."""
+    from imavctl.agent.trajectory_planner import YieldState
+    from imavctl.planning.deconfliction import YIELD_MARGIN_M
+
+    p = TrajectoryPlanner(wall_arena, drone_id=7)
+    me = (10.0, 3.0)
+    pose = (me[0], me[1], Z, 0.0, 0.0, 0.0)
+    four_goal = (13.0, 3.0)
+    p._yield = YieldState(me, 4, four_goal, np.array([(14.5, 3.0), four_goal]), 0.0)
+    p.last_status = "planned"
+    four = m.Neighbour(4, 14.5, 3.0, Z, 0.0, True, True, *four_goal)
+    two = m.Neighbour(2, 10.0, 0.8, Z, 0.0, True, True, 10.2, 3.1)
+    p.step(0.1, pose, (1.2, 2.5, Z), None, [four])
+    assert p._yield is not None and p._yield.spot == me  # nothing to clear yet
+    p.step(0.2, pose, (1.2, 2.5, Z), None, [four, two])
+    assert p._yield is not None
+    assert math.dist(p._yield.spot, (10.2, 3.1)) >= p.keepout_m + YIELD_MARGIN_M
+    assert math.dist(p._yield.spot, four_goal) >= p.keepout_m + YIELD_MARGIN_M

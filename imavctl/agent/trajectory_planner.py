@@ -32,7 +32,7 @@ replaces it (it lists known + mapped poles and the wall pieces as currently know
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -76,6 +76,7 @@ class YieldState:
     goal: XY
     path: np.ndarray
     since_s: float
+    cleared: set[int] = field(default_factory=set)  # drones the spot was re-chosen for
 
 
 @njit
@@ -418,7 +419,7 @@ class TrajectoryPlanner:
             elif waited_s <= INVERSION_BOUND_S or not self._covers(xy, q):
                 continue
             path = self.free_path(q)
-            spot = self._yield_spot(xy, (q.goal_x, q.goal_y), path, neighbours)
+            spot = self._yield_spot(xy, (q.goal_x, q.goal_y), path, neighbours, q.drone_id)
             if spot is None:
                 continue
             self._yield = YieldState(spot, q.drone_id, (q.goal_x, q.goal_y), path, now_s)
@@ -440,21 +441,55 @@ class TrajectoryPlanner:
             self._yield = None
             return goal
         if self.last_status in ("waiting", "no_path") and math.dist(xy, y.spot) > 0.3:
-            spot = self._yield_spot(xy, y.goal, y.path, neighbours)
+            spot = self._yield_spot(xy, y.goal, y.path, neighbours, y.to_drone)
             if spot is None:
                 self._yield = None
                 return goal
             y.spot = spot
+        else:
+            self._clear_third(xy, y, neighbours)
         return (y.spot[0], y.spot[1], float(goal[2]))
+
+    def _clear_third(self, xy: XY, y: YieldState, neighbours: list[messages.Neighbour]) -> None:
+        """Rule 3 while holding: a yielding drone that covers another waiting drone of higher
+        priority (its goal or path) moves to a spot clear of that drone's goal as well, once per
+        drone and yield."""
+        r = self.config.neighbour_radius_m
+        for q in sorted(neighbours, key=lambda n: n.drone_id):
+            if (
+                not q.waiting
+                or q.drone_id >= self.drone_id
+                or q.drone_id == y.to_drone
+                or q.drone_id in y.cleared
+                or math.hypot(q.x - xy[0], q.y - xy[1]) >= r
+                or not self._covers(xy, q)
+            ):
+                continue
+            y.cleared.add(q.drone_id)
+            spot = self._yield_spot(xy, y.goal, y.path, neighbours, y.to_drone)
+            if spot is not None:
+                y.spot = spot
+            return
 
     def _covers(self, xy: XY, q: messages.Neighbour) -> bool:
         """True when ``xy`` lies in the keep-out of the goal ``q`` waits for or of its path there."""
         return covers(xy, (q.goal_x, q.goal_y), self.free_path(q), self.keepout_m)
 
     def _yield_spot(
-        self, xy: XY, clear_goal: XY, clear_path: np.ndarray, neighbours: list[messages.Neighbour]
+        self,
+        xy: XY,
+        clear_goal: XY,
+        clear_path: np.ndarray,
+        neighbours: list[messages.Neighbour],
+        to_drone: int,
     ) -> XY | None:
         drones = [DroneDisc(n.drone_id, n.x, n.y, self.keepout_m) for n in neighbours]
+        # a spot for one drone should not block another waiting drone that goes before us
+        avoid = [
+            (n.goal_x, n.goal_y)
+            for n in neighbours
+            if n.waiting and n.drone_id != to_drone and n.drone_id < self.drone_id
+        ]
         return yield_spot(
             self.roadmap,
             self._static_costs(),
@@ -467,6 +502,7 @@ class TrajectoryPlanner:
             weight=self.config.potential_weight,
             sharpness_per_m=self.config.potential_sharpness_per_m,
             k_connect=self.config.k_connect,
+            avoid_goals=avoid,
         )
 
     def right_of_way(

@@ -27,14 +27,24 @@ Rules
    backs off instead: a drone that has waited longer than ``INVERSION_BOUND_S`` in a row and
    covers a waiting drone of lower priority yields to it, by the same yield spots. The bound is
    larger than ``WAIT_BOUND_S`` so that rules 3 and 4 act first wherever they can.
+6. *A yield blocks no one before us*: a yield spot keeps clear of the goals of the other waiting
+   drones of higher priority than the yielding one (when a spot that does exists), and a drone
+   holding a yield spot that comes to cover the goal or path of another waiting drone of higher
+   priority re-chooses its spot, clear of that goal too (once per drone and yield). Without it,
+   the spot found for one drone could sit on a third drone's goal for the whole hold, and that
+   third drone's wait would outlast every bound (the swarm property's seeds 1088, 1182, 1194).
 
 A yield spot is a roadmap node that (a) keeps the keep-out plus ``YIELD_MARGIN_M`` from the goal
 and the path it clears, (b) keeps the keep-out from every other drone and from every other
 drone's take-off pad and the landing spots (a drone not yet flying is not reported, and one
 taking off there would meet the yielding drone at its pad), (c) keeps the inflation clearance
-from the static obstacles, and (d) is *reachable*: the planner finds a path to it around the
-other drones as they are now. Candidates are tried nearest first; a spot that becomes
-unreachable while the drone flies there is replaced by the next (or the yield ends).
+from the static obstacles, (d) is *reachable*: the planner finds a path to it around the other
+drones as they are now, and (e) by rule 6, keeps clear of the goals of the waiting drones of
+higher priority when it can. Candidates are tried nearest *by route* first
+(:func:`route_lengths`: the roadmap distance around the static obstacles and the other drones'
+keep-outs; the straight-line nearest can all lie behind a wall, and trying a dozen of those
+found no spot where a reachable one existed); a spot that becomes unreachable while the drone
+flies there is replaced by the next (or the yield ends).
 
 Why waits end
 -------------
@@ -45,24 +55,28 @@ rule 5 its predecessor leaves after ``INVERSION_BOUND_S`` when L has none, so no
 A chain without a cycle ends at a drone that does not wait: it is moving along its path (or
 hovering at its goal for a bounded task), so the chain shortens. The drone yielded to never
 waits for the yielding one (the spot is clear of its goal and path), and a yield lasts at most
-``YIELD_HOLD_S``; after it the drones' goals are re-evaluated from scratch. What the rules
+``YIELD_HOLD_S``; after it the drones' goals are re-evaluated from scratch. A drone holding a
+yield spot is neither waiting nor moving: by rule 6 it does not stay on the goal or path of a
+waiting drone of higher priority, so such a drone never waits on a holder for long; a holder
+may still cover the goal of a waiting drone of *lower* priority, for at most ``YIELD_HOLD_S``,
+after which it is a waiting drone like any other and the argument above applies. What the rules
 cannot undo is a geometric impasse: two drones in a corridor with no side pocket, no spot to
 back into on either side and each one's goal beyond the other; the agent's stuck timeout then
-lands them (`stuck timeout` mission setting). The gap in the argument: a drone holding a yield spot is neither waiting nor moving; its hold
-is bounded, but it may yield again to the same spot, and a spot may cover the goal of a third
-drone, so with several drones crossing one space in opposite directions the yields can repeat
-without progress (seen on a few generated cases: the README's swarm property figures). The
-assumptions: the shared intents are current
-(the codec carries them with every pose) and the drones plan on the same map (the arena's known
-obstacles; mapped poles can differ between drones, making a free path differ, so the rules also
-re-check on every cycle).
+lands them (`stuck timeout` mission setting). The remaining gap: yields can repeat (a drone may
+yield again after its hold ends), and nothing here bounds how often, so the bound on a wait is
+measured (the swarm property, 200 generated cases: the README), not proved. The assumptions:
+the shared intents are current (the codec carries them with every pose) and the drones plan on
+the same map (the arena's known obstacles; mapped poles can differ between drones, making a free
+path differ, so the rules also re-check on every cycle).
 
-Checked by ``tests/test_deconfliction.py`` (the dead-end bay, both ways) and the swarm property
-over generated arenas (``tests/swarm_property.py``).
+Checked by ``tests/test_deconfliction.py`` (the dead-end bay, both ways; route order, third
+drones' goals, a holder moving off one) and the swarm property over generated arenas
+(``tests/swarm_property.py``).
 """
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Iterable
 
@@ -70,7 +84,7 @@ import numpy as np
 
 from imavctl.planning.costs import DroneDisc, StaticCosts
 from imavctl.planning.roadmap import Roadmap
-from imavctl.planning.search import plan_path
+from imavctl.planning.search import clamp_drones, plan_path
 
 XY = tuple[float, float]
 
@@ -110,6 +124,63 @@ def pad_clear(pad_xy: XY, flying_xy: Iterable[XY], keepout_m: float) -> bool:
     return all(math.hypot(x - pad_xy[0], y - pad_xy[1]) >= keepout_m for x, y in flying_xy)
 
 
+def route_lengths(
+    roadmap: Roadmap,
+    static: StaticCosts,
+    xy: XY,
+    drones: list[DroneDisc],
+    k_connect: int,
+) -> np.ndarray:
+    """Length (m) of the shortest roadmap route from ``xy`` to every node, inf where none.
+
+    A route uses only edges the static costs leave open and that stay out of every drone's
+    keep-out (one we are already inside shrinks as :func:`imavctl.planning.search.clamp_drones`
+    does, so we may leave it); ``xy`` links to its ``k_connect`` nearest nodes whose straight
+    segment keeps the inflation clearance and the keep-outs. This orders yield spot candidates
+    by how far the drone must fly, not by straight-line distance (a spot just behind a wall is
+    near in a straight line and far by air)."""
+    nodes = np.asarray(roadmap.nodes, dtype=float).reshape(-1, 2)
+    n = len(nodes)
+    dist = np.full(n, math.inf)
+    if n == 0:
+        return dist
+    discs = clamp_drones(xy, drones, roadmap.margin_m)
+    geom = roadmap.edge_geom
+    open_edge = np.isfinite(static.cost)
+    for q in discs:
+        rx, ry = q.x - geom[:, 0], q.y - geom[:, 1]
+        t = np.clip((rx * geom[:, 2] + ry * geom[:, 3]) * geom[:, 4], 0.0, 1.0)
+        open_edge &= np.hypot(t * geom[:, 2] - rx, t * geom[:, 3] - ry) > q.keepout_m
+    near = np.argsort(np.hypot(nodes[:, 0] - xy[0], nodes[:, 1] - xy[1]))[: max(1, k_connect)]
+    heap: list[tuple[float, int]] = []
+    step = roadmap.config.sample_step_m
+    floor = roadmap.inflation_m - roadmap.margin_m
+    for v in near.tolist():
+        seg = np.array([xy, nodes[v]])
+        length = float(math.dist(xy, nodes[v]))
+        count = max(2, math.ceil(length / step) + 1)
+        pts = seg[0] + np.linspace(0.0, 1.0, count)[:, None] * (seg[1] - seg[0])
+        if float(static.obstacles.clearance(pts).min()) < floor:
+            continue
+        if any(polyline_distance(np.array([[q.x, q.y]]), seg)[0] <= q.keepout_m for q in discs):
+            continue
+        dist[v] = length
+        heapq.heappush(heap, (length, v))
+    lengths = roadmap.lengths
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > dist[u]:
+            continue
+        for v, e in roadmap.adjacency[u]:
+            if not open_edge[e]:
+                continue
+            nd = d + float(lengths[e])
+            if nd < dist[v]:
+                dist[v] = nd
+                heapq.heappush(heap, (nd, v))
+    return dist
+
+
 def yield_spot(
     roadmap: Roadmap,
     static: StaticCosts,
@@ -123,6 +194,7 @@ def yield_spot(
     weight: float,
     sharpness_per_m: float,
     k_connect: int,
+    avoid_goals: Iterable[XY] = (),
 ) -> XY | None:
     """The nearest reachable yield spot (see the module docstring) for a drone at ``xy`` (m).
 
@@ -144,6 +216,10 @@ def yield_spot(
         and the landing spots; the spot keeps ``keepout_m`` from each.
     weight, sharpness_per_m, k_connect
         The planner's parameters (as :func:`imavctl.planning.search.plan_path`).
+    avoid_goals
+        The goals (m) other waiting drones of higher priority wait for: a spot keeps the
+        keep-out plus ``YIELD_MARGIN_M`` from them too when any candidate does (rule 3's spot
+        must not block a third drone), else they are ignored.
 
     Returns
     -------
@@ -161,10 +237,15 @@ def yield_spot(
     for px, py in reserved:
         ok &= np.hypot(nodes[:, 0] - px, nodes[:, 1] - py) >= keepout_m
     ok &= static.obstacles.clearance(nodes) >= roadmap.inflation_m
-    index = np.flatnonzero(ok)
+    route = route_lengths(roadmap, static, xy, drones, k_connect)
+    ok &= np.isfinite(route)
+    polite = ok.copy()
+    for gx, gy in avoid_goals:
+        polite &= np.hypot(nodes[:, 0] - gx, nodes[:, 1] - gy) >= need
+    index = np.flatnonzero(polite if polite.any() else ok)
     if not len(index):
         return None
-    order = index[np.argsort(np.hypot(nodes[index, 0] - xy[0], nodes[index, 1] - xy[1]))]
+    order = index[np.argsort(route[index], kind="stable")]
     for k in order[:YIELD_TRIES]:
         spot = (float(nodes[k, 0]), float(nodes[k, 1]))
         result = plan_path(
