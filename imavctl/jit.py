@@ -19,7 +19,8 @@ it calls (a kernel in localization.py that calls one in geometry.py would keep t
 code after an edit): so before numba loads anything this module drops every cached kernel of the package when a
 module with kernels changed (``_drop_stale_kernel_cache``: a few ms).
 ``warm_up()`` compiles (or loads) every registered kernel; ``imavctl run`` calls it once before it
-starts the agent processes, so N processes do not all compile the same kernels at once.
+starts the agent processes, so N processes do not all compile the same kernels at once. With an
+empty cache it compiles in one worker process per core (``_COMPILE_GROUPS``).
 """
 
 from __future__ import annotations
@@ -164,9 +165,15 @@ def warmup(function: Callable[[], None]) -> Callable[[], None]:
     return function
 
 
-def warm_up(progress: Callable[[str], None] | None = None) -> int:
+def warm_up(progress: Callable[[str], None] | None = None, jobs: int | None = None) -> int:
     """Compile or load every kernel of the modules the agent and the simulator use; returns how
-    many warm-up functions ran. ``progress`` is told what is being done before each step."""
+    many warm-up functions ran. ``progress`` is told what is being done before each step.
+
+    With an empty cache (the first run after an install or an edit) the kernels are compiled in
+    ``jobs`` worker processes at once (default: ``IMAVCTL_COMPILE_JOBS``, else the usable cores,
+    at most ``len(_COMPILE_GROUPS)``), each writing the on-disk cache; this process then loads
+    them. The CPU time is the same (a little more: each worker imports numba), the wall time is
+    about halved on two idle cores. With a filled cache nothing is compiled."""
     import importlib
 
     for name in _KERNEL_MODULES:
@@ -174,11 +181,83 @@ def warm_up(progress: Callable[[str], None] | None = None) -> int:
     if progress is not None:
         progress("loading numba")
     _load_numba()
+    cold = _cold_kernels()
+    jobs = _compile_jobs() if jobs is None else jobs
+    # a cold cache (an install, or any kernel source edited: _drop_stale_kernel_cache drops all);
+    # a few kernels no warm-up calls stay uncached for good and must not start workers each run
+    if jobs > 1 and 4 * cold >= len(_LAZY):
+        _compile_in_workers(jobs, cold, progress)
     for k, function in enumerate(_WARMUPS):
         if progress is not None:
             progress(f"{function.__module__.removeprefix('imavctl.')} ({k + 1}/{len(_WARMUPS)})")
         function()
     return len(_WARMUPS)
+
+
+def _cold_kernels() -> int:
+    """How many kernels have nothing in numba's on-disk cache (their index is missing or stale);
+    ``inline="always"`` helpers are compiled into their callers, never cached on their own."""
+    cold = 0
+    for kernel in _LAZY:
+        if kernel._options.get("inline") == "always":
+            continue
+        try:
+            cold += not kernel._materialize()._cache._cache_file._load_index()
+        except Exception:  # numba's cache internals moved: assume warm (compile here, serially)
+            return 0
+    return cold
+
+
+def _compile_jobs() -> int:
+    try:
+        return max(1, int(os.environ["IMAVCTL_COMPILE_JOBS"]))
+    except (KeyError, ValueError):
+        pass
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, len(_COMPILE_GROUPS)))
+
+
+def _compile_in_workers(jobs: int, cold: int, progress: Callable[[str], None] | None) -> None:
+    """Fill the kernel cache with ``jobs`` worker processes, one group of modules each. A worker
+    that fails only costs its time: this process compiles whatever is still missing."""
+    import subprocess
+
+    groups = [list(g) for g in _COMPILE_GROUPS[:jobs]]
+    for extra in _COMPILE_GROUPS[jobs:]:
+        groups[-1].extend(extra)
+    if progress is not None:
+        progress(f"compiling {cold} kernels in {len(groups)} processes")
+    workers = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                f"from imavctl.jit import _compile_group; _compile_group({g!r})",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        for g in groups
+    ]
+    for done, worker in enumerate(workers, 1):
+        worker.wait()
+        if progress is not None:
+            progress(f"compiling {cold} kernels in {len(groups)} processes ({done} done)")
+
+
+def _compile_group(modules: list[str]) -> None:
+    """In a worker: import ``modules`` and run the warm-ups they define (numba caches each)."""
+    import importlib
+
+    for name in modules:
+        importlib.import_module(name)
+    _load_numba()
+    for function in _WARMUPS:
+        if function.__module__ in modules:
+            function()
 
 
 # The modules of the agent and the simulator (imported by warm_up so that their @warmup functions
@@ -197,6 +276,32 @@ _KERNEL_MODULES: list[str] = [
     "imavctl.sim.marker_sensor",
     "imavctl.analysis.metrics",
 ]
+
+# The warm-up modules split for a parallel cold compile: modules whose kernels call each other
+# stay together (a kernel compiles its callees in its own process); the two groups cost about the
+# same to compile (measured per module with an empty cache: the planner's search and the
+# localization EKF are the two largest).
+_COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
+    (
+        "imavctl.agent.localization",
+        "imavctl.agent.pose_estimator",
+        "imavctl.agent.trajectory_controller",
+        "imavctl.agent.obstacle_detector",
+        "imavctl.analysis.metrics",
+        "imavctl.sim.dynamics",
+    ),
+    (
+        "imavctl.planning.search",
+        "imavctl.planning.costs",
+        "imavctl.planning.field",
+        "imavctl.planning.visibility",
+        "imavctl.platform.camera",
+        "imavctl.agent.trajectory_planner",
+        "imavctl.geometry",
+        "imavctl.sim.marker_sensor",
+        "imavctl.platform.ippe_square",
+    ),
+)
 
 
 def prepare_kernels(console=None) -> float:

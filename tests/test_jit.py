@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from imavctl import jit
 
@@ -26,11 +27,47 @@ def test_warm_up_runs_every_registered_function(monkeypatch):
     calls = []
     monkeypatch.setattr(jit, "_WARMUPS", [lambda: calls.append("a"), lambda: calls.append("b")])
     monkeypatch.setattr(jit, "_KERNEL_MODULES", ["imavctl.errors"])  # a module without kernels
+    monkeypatch.setattr(jit, "_cold_kernels", lambda: 0)  # a filled cache: no worker processes
     assert jit.warm_up() == 2
     assert calls == ["a", "b"]
     steps: list[str] = []
     assert jit.warm_up(steps.append) == 2  # what a spinner shows: numba, then each module
     assert steps[0] == "loading numba" and steps[1].endswith("(1/2)") and len(steps) == 3
+
+
+def test_every_warm_up_module_is_in_one_compile_group():
+    """A new kernel module must be given to a worker of the parallel cold compile (else this
+    process compiles it alone, after the workers)."""
+    import importlib
+
+    for name in jit._KERNEL_MODULES:
+        importlib.import_module(name)
+    grouped = [m for group in jit._COMPILE_GROUPS for m in group]
+    assert len(grouped) == len(set(grouped))
+    assert {f.__module__ for f in jit._WARMUPS} <= set(grouped)
+
+
+def test_compile_jobs_follow_the_environment_and_the_cores(monkeypatch):
+    monkeypatch.setenv("IMAVCTL_COMPILE_JOBS", "1")
+    assert jit._compile_jobs() == 1
+    monkeypatch.delenv("IMAVCTL_COMPILE_JOBS")
+    assert 1 <= jit._compile_jobs() <= len(jit._COMPILE_GROUPS)
+
+
+@pytest.mark.process
+def test_a_cold_cache_is_compiled_in_worker_processes_then_loaded(monkeypatch):
+    """The worker path end to end on modules without kernels (cheap): one process per group,
+    the spinner told, then every warm-up runs here (loading what the workers cached)."""
+    calls: list[str] = []
+    monkeypatch.setattr(jit, "_WARMUPS", [lambda: calls.append("a")])
+    monkeypatch.setattr(jit, "_KERNEL_MODULES", ["imavctl.errors"])
+    monkeypatch.setattr(jit, "_COMPILE_GROUPS", (("imavctl.errors",), ("imavctl.no_such",)))
+    monkeypatch.setattr(jit, "_cold_kernels", lambda: 5)
+    steps: list[str] = []
+    assert jit.warm_up(steps.append, jobs=2) == 1  # a failing worker (no such module) is no error
+    assert calls == ["a"]
+    assert "compiling 5 kernels in 2 processes" in steps
+    assert steps[-2] == "compiling 5 kernels in 2 processes (2 done)"
 
 
 def test_every_kernel_module_imports_and_warms_up():

@@ -131,9 +131,8 @@ class GeometricMarkerSensor(MarkerVisibility):
             # 2014, platform/ippe_square.py: OpenCV's SOLVEPNP_IPPE_SQUARE without a call per
             # marker); it writes rvec, tvec into pnp[j]
             pnp = np.empty((len(idx), 2, 3, 1))
-            solved = ippe_square(self.object_points[idx], noisy, self._K, pnp)
-            idx_list = idx.tolist()
-            found = [(j, idx_list[j]) for j in np.flatnonzero(solved).tolist()]
+            solved = ippe_square(self.object_points[idx], noisy, self._K, pnp).tolist()
+            found = [(j, k) for j, k in enumerate(idx.tolist()) if solved[j]]
             if found:
                 poses = pnp_to_drone_markers(pnp, self._t_bc).tolist()
                 ids = self._id_list
