@@ -30,7 +30,6 @@ from __future__ import annotations
 import contextlib
 import math
 import socket
-import threading
 import time
 from fractions import Fraction
 
@@ -38,9 +37,11 @@ import av
 import numpy as np
 
 from imavctl.arena.model import Arena, Pad
+from imavctl.emulate.base import EmulatedDrone, PhysicsClock
 from imavctl.geometry import wrap_angle
 from imavctl.messages import AIRBORNE_MODES, DroneCommand, FlightMode, ModeCommand
 from imavctl.platform.camera import CameraModel
+from imavctl.platform.link import receive_datagrams
 from imavctl.platform.tello import (
     TELLO_CAMERA,
     TELLO_FLIGHT_TIME_MIN,
@@ -53,14 +54,12 @@ from imavctl.platform.tello import (
 )
 from imavctl.sim.camera_render import CameraRenderer
 from imavctl.sim.config import SensorNoise, SimConfig
-from imavctl.sim.world import World
 
 COMMAND_PORT = 8889
 STATE_PORT = 8890
 VIDEO_PORT = 11111
 VIDEO_DATAGRAM_BYTES = 1460
 PHYSICS_HZ = 200.0
-_JOIN_S = 3.0
 
 
 def tello_sim_config(battery_initial_pct: float = 100.0) -> SimConfig:
@@ -100,7 +99,7 @@ def state_string(
     ).encode("ascii")
 
 
-class TelloEmulator:
+class TelloEmulator(EmulatedDrone):
     """One emulated Tello on ``address`` (see the module docstring for what it speaks).
 
     Parameters
@@ -144,22 +143,15 @@ class TelloEmulator:
     ):
         if not video_fps > 0.0:
             raise ValueError("video_fps must be > 0")
-        the_pad = arena.pad_for(pad) if isinstance(pad, int) else pad
-        self.arena = arena.model_copy(update={"pads": [the_pad]})
+        super().__init__(arena, pad, seed, tello_sim_config(battery_initial_pct))
         self.address = address
         self.auto_land_after_s = auto_land_after_s
         self.rc_hold_s = rc_hold_s
         self.low_battery_pct = low_battery_pct
         self.camera = camera
         self.video_period_s = 1.0 / video_fps
-        self.world = World(self.arena, 1, seed, tello_sim_config(battery_initial_pct))
-        # one tick now (landed: nothing moves) compiles the physics kernel before the sockets
-        # open, so the first commands are not kept waiting behind a JIT compile
-        self.world.step(1.0 / PHYSICS_HZ)
         self._renderer = CameraRenderer(self.arena, camera)
         self._rng = np.random.default_rng(seed)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((address, command_port))
@@ -190,16 +182,14 @@ class TelloEmulator:
         self.state_paused = False
         """Fault hook: True stops the state datagrams only (commands still arrive)."""
         self._link = True
-        self._threads = [
-            threading.Thread(target=loop, name=f"tello-emu-{address}-{name}", daemon=True)
-            for name, loop in (
+        self._start(
+            f"tello-emu-{address}",
+            [
                 ("commands", self._command_loop),
                 ("physics", self._physics_loop),
                 ("video", self._video_loop),
-            )
-        ]
-        for thread in self._threads:
-            thread.start()
+            ],
+        )
 
     # ------------------------------------------------------------------ public
     @property
@@ -207,33 +197,15 @@ class TelloEmulator:
         with self._lock:
             return self.world.flight_mode(0)
 
-    def truth_pose(self) -> tuple[float, float, float, float, float, float]:
-        with self._lock:
-            return self.world.truth_pose(0)
-
-    def battery_pct(self) -> float:
-        with self._lock:
-            return self.world.battery_pct(0)
-
     def set_link(self, ok: bool) -> None:
         """Fault hook: a WiFi loss both ways (False): commands are dropped unread, no state or
         video goes out; the firmware's silence timer runs, so it hovers and then lands."""
         with self._lock:
             self._link = ok
 
-    def close(self) -> None:
-        """Stop the threads (joined with timeouts) and close the sockets."""
-        self._stop.set()
-        for thread in self._threads:
-            thread.join(_JOIN_S)
+    def _close_sockets(self) -> None:
         self._sock.close()
         self._out.close()
-
-    def __enter__(self) -> TelloEmulator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ------------------------------------------------------------------ commands
     def _reply(self, text: str, to: tuple[str, int]) -> None:
@@ -241,25 +213,21 @@ class TelloEmulator:
             self._sock.sendto(text.encode("ascii"), to)
 
     def _command_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, sender = self._sock.recvfrom(1024)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            with self._lock:
-                link = self._link
-            if not link:
-                continue
-            try:
-                text = data.decode("ascii").strip()
-            except UnicodeDecodeError:
-                self._reply("error", sender)
-                continue
-            reply = self._handle(text, sender)
-            if reply is not None:
-                self._reply(reply, sender)
+        receive_datagrams(self._sock, self._stop, 1024, self._on_command)
+
+    def _on_command(self, data: bytes, sender: tuple[str, int]) -> None:
+        with self._lock:
+            link = self._link
+        if not link:
+            return
+        try:
+            text = data.decode("ascii").strip()
+        except UnicodeDecodeError:
+            self._reply("error", sender)
+            return
+        reply = self._handle(text, sender)
+        if reply is not None:
+            self._reply(reply, sender)
 
     def _handle(self, text: str, sender: tuple[str, int]) -> str | None:
         """The reply to one command (None: no reply now; take-off/land answer when done)."""
@@ -342,17 +310,15 @@ class TelloEmulator:
     def _physics_loop(self) -> None:
         dt = 1.0 / PHYSICS_HZ
         state_period = 1.0 / TELLO_STATE_HZ
-        start = time.monotonic()
-        ticks_done = 0
-        next_state_s = start
+        # a stalled host: at most 1 s at once
+        ticks = PhysicsClock(dt, time.monotonic(), int(PHYSICS_HZ))
+        next_state_s = ticks.start_s
         while not self._stop.is_set():
             now = time.monotonic()
-            due = int((now - start) / dt) - ticks_done
+            due = ticks.due(now)
             if due > 0:
-                due = min(due, int(PHYSICS_HZ))  # a stalled host: at most 1 s at once
                 with self._lock:
                     self.world.step(dt, due)
-                    ticks_done += due
                     self._firmware(now, due * dt)
             if now >= next_state_s:
                 next_state_s = max(next_state_s + state_period, now)

@@ -38,7 +38,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import queue
 import socket
 import threading
 import time
@@ -61,6 +60,7 @@ from imavctl.messages import (
     Navdata,
 )
 from imavctl.platform.driver import ControlLevel
+from imavctl.platform.link import DriverCounters, ModeKeepingDriver, receive_datagrams
 
 SDK_STATE_PORT = 8890
 """Where the firmware sends its state by default (SDK 2.0)."""
@@ -85,18 +85,14 @@ class TelloLinkError(ImavError):
 
 
 @dataclass
-class TelloCounters:
-    """What the driver saw and sent since it opened (for the pre-flight check and the report)."""
+class TelloCounters(DriverCounters):
+    """The Tello driver's counters (``navdata_packets``: state datagrams accepted;
+    ``navdata_malformed``: dropped, not ASCII or missing a field of STATE_KEYS)."""
 
-    navdata_packets: int = 0
-    """State datagrams accepted."""
-    navdata_malformed: int = 0
-    """State datagrams dropped: not ASCII, or missing a field of STATE_KEYS."""
     navdata_foreign: int = 0
     """Datagrams on the state socket from another address (dropped)."""
     video_datagrams: int = 0
     frames_decoded: int = 0
-    decode_errors: int = 0
     rc_sent: int = 0
     commands_rejected: int = 0
     """Non-finite DroneCommands (sent as 0)."""
@@ -151,7 +147,7 @@ def navdata_from_state(state: dict[str, Any], time_s: float, mode: FlightMode) -
     )
 
 
-class TelloDriver:
+class TelloDriver(ModeKeepingDriver):
     """One Tello (EDU) at ``address`` (platform "tello", attitude-level commands).
 
     Connects on construction: binds its state and video sockets, enters SDK mode (``command``),
@@ -200,26 +196,15 @@ class TelloDriver:
             raise ValueError("rc_hz must be > 0")
         if not link_timeout_s > 0.0:
             raise ValueError("link_timeout_s must be > 0")
+        super().__init__(f"tello-{address}", link_timeout_s, clock)
         self.address = address
         self.rc_period_s = 1.0 / rc_hz
-        self.link_timeout_s = link_timeout_s
         self.clock = clock
         self.counters = TelloCounters()
         self.rc_enabled = True
         """Fault hook / test hook: False stops the rc sender (the firmware's 15 s timer runs)."""
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._mode = FlightMode.LANDED
-        self._move = False
         self._command = DroneCommand()
-        self._navdata: Navdata | None = None
-        self._navdata_new = False
-        self._last_state_s = -math.inf
         self._ground_since_s: float | None = None
-        self._frame: CameraFrame | None = None
-        self._frame_new = False
-        self._modes: queue.Queue[ModeCommand | None] = queue.Queue()
-        self._threads: list[threading.Thread] = []
         if Tello.LOGGER.level < logging.WARNING:
             # djitellopy logs every command (rc 20 times a second) at INFO
             Tello.LOGGER.setLevel(logging.WARNING)
@@ -240,9 +225,9 @@ class TelloDriver:
             if self.state_port != SDK_STATE_PORT or self.video_port != SDK_VIDEO_PORT:
                 self.tello.set_network_ports(self.state_port, self.video_port)
             deadline = time.monotonic() + connect_timeout_s
-            while self._navdata is None and time.monotonic() < deadline:
+            while self.latest_navdata() is None and time.monotonic() < deadline:
                 time.sleep(0.02)
-            if self._navdata is None:
+            if self.latest_navdata() is None:
                 raise TelloLinkError(
                     f"Tello {address}: no state datagram on UDP {self.state_port} "
                     f"within {connect_timeout_s} s of entering SDK mode"
@@ -260,23 +245,8 @@ class TelloDriver:
         self._start(self._mode_loop, "modes")
 
     # ------------------------------------------------------------------ Driver
-    def navdata(self) -> Navdata | None:
-        with self._lock:
-            if not self._navdata_new:
-                return None
-            self._navdata_new = False
-            return self._navdata
-
     def frame(self) -> CameraFrame | None:
-        with self._lock:
-            if not self._frame_new or not self._link_ok_locked():
-                return None
-            self._frame_new = False
-            return self._frame
-
-    def link_ok(self) -> bool:
-        with self._lock:
-            return self._link_ok_locked()
+        return self._frame.take() if self.link_ok() else None
 
     def send_command(self, command: DroneCommand) -> None:
         values = (
@@ -298,30 +268,9 @@ class TelloDriver:
             self.tello.emergency()
             return
         with self._lock:
-            if command is ModeCommand.MOVE:
-                self._move = True
-                if self._mode is FlightMode.HOVERING:
-                    self._mode = FlightMode.FLYING
-                return
-            if command is ModeCommand.HOVER:
-                self._move = False
-                if self._mode is FlightMode.FLYING:
-                    self._mode = FlightMode.HOVERING
-                return
-            if command is ModeCommand.RESET:
-                if self._mode is FlightMode.EMERGENCY:
-                    self._mode = FlightMode.LANDED
-                return
-            if command is ModeCommand.TAKE_OFF:
-                if self._mode is not FlightMode.LANDED:
-                    return
-                self._mode = FlightMode.TAKING_OFF
-                self._move = False
-            elif command is ModeCommand.LAND:
-                if self._mode not in AIRBORNE_MODES:
-                    return
-                self._mode = FlightMode.LANDING
-        self._modes.put(command)
+            queued = self._change_mode_locked(command)
+        if queued:
+            self._modes.put(command)
 
     def close(self) -> None:
         """Stop the threads (each joined with a timeout) and close the sockets.
@@ -334,11 +283,7 @@ class TelloDriver:
         if airborne and not self._stop.is_set():
             with contextlib.suppress(OSError):
                 self.tello.send_command_without_return("land")
-        self._stop.set()
-        self._modes.put(None)
-        for thread in self._threads:
-            if thread is not threading.current_thread():
-                thread.join(_JOIN_S)
+        self._join_threads(_JOIN_S)
         for sock in (self._state_sock, self._video_sock):
             if sock is not None:
                 sock.close()
@@ -347,18 +292,6 @@ class TelloDriver:
             tello.is_flying = False  # djitellopy's __del__ would otherwise land, blocking
             tello.stream_on = False
             djitellopy_tello.drones.pop(self.address, None)
-
-    # ------------------------------------------------------------------ extra
-    @property
-    def flight_mode(self) -> FlightMode:
-        """The mode the driver believes the drone is in (from its commands and the state)."""
-        with self._lock:
-            return self._mode
-
-    def state_age_s(self) -> float:
-        """Age of the last state datagram (s; inf before the first)."""
-        with self._lock:
-            return self.clock() - self._last_state_s
 
     # ------------------------------------------------------------------ threads
     @staticmethod
@@ -375,26 +308,13 @@ class TelloDriver:
         sock.settimeout(_RECV_POLL_S)
         return sock
 
-    def _start(self, target: Callable[[], None], name: str) -> None:
-        thread = threading.Thread(target=target, name=f"tello-{self.address}-{name}", daemon=True)
-        self._threads.append(thread)
-        thread.start()
-
-    def _link_ok_locked(self) -> bool:
-        return self.clock() - self._last_state_s <= self.link_timeout_s
-
     def _state_loop(self) -> None:
-        sock = self._state_sock
-        while not self._stop.is_set():
-            try:
-                data, (host, _port) = sock.recvfrom(4096)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if host != self.address:
-                self.counters.navdata_foreign += 1
-                continue
+        receive_datagrams(self._state_sock, self._stop, 4096, self._on_datagram)
+
+    def _on_datagram(self, data: bytes, sender: tuple[str, int]) -> None:
+        if sender[0] != self.address:
+            self.counters.navdata_foreign += 1
+        else:
             self._on_state(data)
 
     def _on_state(self, data: bytes) -> None:
@@ -403,8 +323,8 @@ class TelloDriver:
             now = self.clock()
             with self._lock:
                 self._infer_landing(state, now)
-                navdata = navdata_from_state(state, now, self._mode)
-                self._navdata, self._navdata_new, self._last_state_s = navdata, True, now
+                self._navdata.put(navdata_from_state(state, now, self._mode))
+                self._last_rx_s = now
         except (UnicodeDecodeError, KeyError, ValueError, TypeError):
             self.counters.navdata_malformed += 1
             return
@@ -447,10 +367,7 @@ class TelloDriver:
             self.counters.rc_sent += 1
 
     def _mode_loop(self) -> None:
-        while True:
-            command = self._modes.get()
-            if command is None or self._stop.is_set():
-                return
+        while (command := self._next_mode_command()) is not None:
             own = djitellopy_tello.drones.get(self.address)
             if own is not None:
                 # nothing is outstanding here, so anything queued is a stale reply (the ``ok``
@@ -498,9 +415,7 @@ class TelloDriver:
                 for packet in codec.parse(chunk):
                     for decoded in codec.decode(packet):
                         image = np.ascontiguousarray(decoded.to_ndarray(format="gray"))
-                        frame = CameraFrame(self.clock(), image)
-                        with self._lock:
-                            self._frame, self._frame_new = frame, True
+                        self._frame.put(CameraFrame(self.clock(), image))
                         self.counters.frames_decoded += 1
             except av.error.FFmpegError:
                 self.counters.decode_errors += 1
