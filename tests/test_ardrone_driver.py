@@ -78,7 +78,7 @@ def flying(arena: Arena) -> Iterator[tuple[ArdroneEmulator, ArdroneDriver]]:
     try:
         wait_until(driver.demo_mode, "demo navdata")
         driver.send_mode(ModeCommand.TAKE_OFF)
-        wait_until(lambda: emu.flight_mode() is FlightMode.HOVERING, "take-off to hover")
+        wait_until(lambda: emu.flight_mode is FlightMode.HOVERING, "take-off to hover")
         yield emu, driver
     finally:
         driver.close()
@@ -136,11 +136,11 @@ def test_bootstrap_takeoff_commands_move_the_right_way_and_land(
         x0, y0, z0, yaw0, _, _ = emu.truth_pose()
         driver.send_command(command)
         driver.send_mode(ModeCommand.MOVE)
-        wait_until(lambda: emu.flight_mode() is FlightMode.FLYING, "MOVE flies")
+        wait_until(lambda: emu.flight_mode is FlightMode.FLYING, "MOVE flies")
         time.sleep(hold_s)
         x1, y1, z1, yaw1, _, _ = emu.truth_pose()
         driver.send_mode(ModeCommand.HOVER)
-        wait_until(lambda: emu.flight_mode() is FlightMode.HOVERING, "HOVER hovers")
+        wait_until(lambda: emu.flight_mode is FlightMode.HOVERING, "HOVER hovers")
         dx, dy = x1 - x0, y1 - y0
         c, s = math.cos(yaw0), math.sin(yaw0)
         return (c * dx + s * dy, -s * dx + c * dy, z1 - z0, yaw1 - yaw0)
@@ -155,7 +155,7 @@ def test_bootstrap_takeoff_commands_move_the_right_way_and_land(
     assert turned > 0.1  # yaw rate > 0: counter-clockwise
 
     driver.send_mode(ModeCommand.LAND)
-    wait_until(lambda: emu.flight_mode() is FlightMode.LANDED, "landing")
+    wait_until(lambda: emu.flight_mode is FlightMode.LANDED, "landing")
     wait_until(
         lambda: (n := driver.latest_navdata()) is not None and n.mode is FlightMode.LANDED,
         "navdata says landed",
@@ -203,13 +203,13 @@ def test_emulator_ignores_old_sequence_numbers_and_seq_1_resets(arena: Arena) ->
             land, takeoff = proto.ref_argument(takeoff=False), proto.ref_argument(takeoff=True)
             send(f"AT*REF=10,{land}\r")
             send(f"AT*REF=11,{takeoff}\r")
-            wait_until(lambda: emu.flight_mode() is FlightMode.TAKING_OFF, "take-off")
+            wait_until(lambda: emu.flight_mode is FlightMode.TAKING_OFF, "take-off")
             send(f"AT*REF=5,{land}\rAT*BAD\r")  # old: ignored; bad line: rejected
             assert emu.counters.at_stale == 1 and emu.counters.at_rejected == 1
-            assert emu.flight_mode() is FlightMode.TAKING_OFF
+            assert emu.flight_mode is FlightMode.TAKING_OFF
             send(f"AT*REF=1,{land}\r")  # seq 1 resets the counter: obeyed
             wait_until(
-                lambda: emu.flight_mode() in (FlightMode.LANDING, FlightMode.LANDED), "landing"
+                lambda: emu.flight_mode in (FlightMode.LANDING, FlightMode.LANDED), "landing"
             )
     finally:
         emu.close()
@@ -222,18 +222,18 @@ def test_pulling_the_link_hovers_then_lands_and_the_driver_sees_it(
     emu, driver = flying
     driver.send_command(DroneCommand(pitch_cmd=0.2))
     driver.send_mode(ModeCommand.MOVE)
-    wait_until(lambda: emu.flight_mode() is FlightMode.FLYING, "flying")
+    wait_until(lambda: emu.flight_mode is FlightMode.FLYING, "flying")
     driver.set_sending(False)
     wait_until(lambda: bool(emu.state_bits() & State.COM_WATCHDOG), "watchdog bit")
-    wait_until(lambda: emu.flight_mode() is FlightMode.HOVERING, "the firmware's hover")
+    wait_until(lambda: emu.flight_mode is FlightMode.HOVERING, "the firmware's hover")
     wait_until(lambda: not driver.link_ok(), "driver link_ok False")
     assert emu.state_bits() & State.COM_LOST
-    wait_until(lambda: emu.flight_mode() is FlightMode.LANDED, "failsafe landing")
+    wait_until(lambda: emu.flight_mode is FlightMode.LANDED, "failsafe landing")
     driver.set_sending(True)
     wait_until(driver.link_ok, "link back after the wake-up datagram")
     wait_until(lambda: not emu.state_bits() & (State.COM_LOST | State.COM_WATCHDOG), "bits clear")
     time.sleep(0.5)
-    assert emu.flight_mode() is FlightMode.LANDED  # the held take-off bit does not take off again
+    assert emu.flight_mode is FlightMode.LANDED  # the held take-off bit does not take off again
 
 
 @pytest.mark.process
@@ -243,12 +243,12 @@ def test_emulated_wifi_loss_both_ways_ends_in_the_failsafe_landing(
     emu, driver = flying
     driver.send_command(DroneCommand(roll_cmd=-0.2))
     driver.send_mode(ModeCommand.MOVE)
-    wait_until(lambda: emu.flight_mode() is FlightMode.FLYING, "flying")
+    wait_until(lambda: emu.flight_mode is FlightMode.FLYING, "flying")
     emu.set_link(False)
     wait_until(lambda: not driver.link_ok(), "driver link_ok False")
-    wait_until(lambda: emu.flight_mode() is FlightMode.HOVERING, "the firmware's hover")
+    wait_until(lambda: emu.flight_mode is FlightMode.HOVERING, "the firmware's hover")
     wait_until(lambda: bool(emu.state_bits() & State.COM_LOST), "com-lost bit")
-    wait_until(lambda: emu.flight_mode() is FlightMode.LANDED, "failsafe landing")
+    wait_until(lambda: emu.flight_mode is FlightMode.LANDED, "failsafe landing")
     assert driver.counters.commands_sent > emu.counters.at_commands  # sent into the void
     emu.set_link(True)
     wait_until(driver.link_ok, "link back")
@@ -262,16 +262,16 @@ def test_low_battery_lands_and_emergency_cuts(
     emu, driver = flying
     emu.set_battery_pct(15.0)
     wait_until(lambda: bool(driver.state & State.VBAT_LOW), "VBAT_LOW in navdata")
-    wait_until(lambda: emu.flight_mode() is FlightMode.LANDING, "low-battery landing")
+    wait_until(lambda: emu.flight_mode is FlightMode.LANDING, "low-battery landing")
     driver.send_mode(ModeCommand.EMERGENCY)
-    wait_until(lambda: emu.flight_mode() is FlightMode.EMERGENCY, "motors cut")
+    wait_until(lambda: emu.flight_mode is FlightMode.EMERGENCY, "motors cut")
     wait_until(
         lambda: (n := driver.latest_navdata()) is not None and n.mode is FlightMode.EMERGENCY,
         "navdata says emergency",
     )
     wait_until(lambda: emu.truth_pose()[2] <= 0.0, "on the floor")
     driver.send_mode(ModeCommand.RESET)
-    wait_until(lambda: emu.flight_mode() is FlightMode.LANDED, "reset")
+    wait_until(lambda: emu.flight_mode is FlightMode.LANDED, "reset")
 
 
 @pytest.mark.process
@@ -281,7 +281,7 @@ def test_video_frames_decode_and_show_the_arena_markers(arena: Arena) -> None:
     try:
         wait_until(driver.demo_mode, "demo navdata")
         driver.send_mode(ModeCommand.TAKE_OFF)
-        wait_until(lambda: emu.flight_mode() is FlightMode.HOVERING, "hover above the pad")
+        wait_until(lambda: emu.flight_mode is FlightMode.HOVERING, "hover above the pad")
         detector = MarkerDetector.for_arena(arena)
         seen: set[int] = set()
 
@@ -421,7 +421,7 @@ def test_the_agent_flies_a_mission_through_the_driver(arena: Arena) -> None:
             time.sleep(0.002)
         assert agent.mission_completed
         assert agent.estimate is not None and agent.estimate.markers_used > 0
-        wait_until(lambda: emu.flight_mode() is FlightMode.LANDED, "on the floor")
+        wait_until(lambda: emu.flight_mode is FlightMode.LANDED, "on the floor")
         x, y, *_ = emu.truth_pose()
         assert math.hypot(x - 4.5, y + 3.2) < 0.5
         assert driver.counters.frames_decoded > 0 and driver.counters.navdata_malformed == 0

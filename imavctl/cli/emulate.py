@@ -153,8 +153,7 @@ def _emulate(fleet_path, arena_path, fault_specs=(), truth_path=None):
                 _print(pulls.log.pop(0))
             now = time.time()
             for drone_id, emulator in by_id.items():
-                mode = emulator.flight_mode
-                mode = (mode() if callable(mode) else mode).value
+                mode = emulator.flight_mode.value
                 if modes.get(drone_id) != mode:
                     # what the firmware did, on the console: a landing nobody commanded shows
                     _print(f"drone {drone_id}: {mode}{_own_landings(emulator)}")

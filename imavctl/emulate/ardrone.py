@@ -211,10 +211,6 @@ class ArdroneEmulator(EmulatedDrone):
         self._start("emu", loops)
 
     # ------------------------------------------------------------------ public
-    def flight_mode(self) -> FlightMode:
-        with self._lock:
-            return self.world.flight_mode(0)
-
     def state_bits(self) -> int:
         """The state word the next navdata packet carries."""
         with self._lock:

@@ -10,6 +10,7 @@ from typing import Self
 
 from imavctl.arena.model import Arena, Pad
 from imavctl.errors import ConfigError
+from imavctl.messages import FlightMode
 from imavctl.sim.config import SimConfig
 from imavctl.sim.world import World
 
@@ -74,6 +75,12 @@ class EmulatedDrone:
             thread = threading.Thread(target=loop, name=f"{prefix}-{name}", daemon=True)
             self._threads.append(thread)
             thread.start()
+
+    @property
+    def flight_mode(self) -> FlightMode:
+        """The simulated drone's flight mode."""
+        with self._lock:
+            return self.world.flight_mode(0)
 
     def truth_pose(self) -> tuple[float, float, float, float, float, float]:
         """The simulated drone's true pose (x, y, z, yaw, pitch, roll), world frame (m, rad)."""

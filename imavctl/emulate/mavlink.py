@@ -252,11 +252,6 @@ class MavlinkEmulator(EmulatedDrone):
 
     # ------------------------------------------------------------------ public
     @property
-    def flight_mode(self) -> FlightMode:
-        with self._lock:
-            return self.world.flight_mode(0)
-
-    @property
     def mode_name(self) -> str:
         with self._lock:
             return mav.mode_name(self.autopilot, self.custom_mode)

@@ -192,11 +192,6 @@ class TelloEmulator(EmulatedDrone):
         )
 
     # ------------------------------------------------------------------ public
-    @property
-    def flight_mode(self) -> FlightMode:
-        with self._lock:
-            return self.world.flight_mode(0)
-
     def set_link(self, ok: bool) -> None:
         """Fault hook: a WiFi loss both ways (False): commands are dropped unread, no state or
         video goes out; the firmware's silence timer runs, so it hovers and then lands."""

@@ -210,9 +210,7 @@ class EmulatorLinkPulls:
             drone = int(fault.drone or 0)
             emulator = self.emulators[drone]
             if drone not in self.took_off_s:
-                mode = emulator.flight_mode
-                mode = mode() if callable(mode) else mode
-                if mode not in AIRBORNE_MODES:
+                if emulator.flight_mode not in AIRBORNE_MODES:
                     continue
                 self.took_off_s[drone] = now_s
             since_s = now_s - self.took_off_s[drone]
