@@ -5,7 +5,10 @@
   and `imavctl report` works on the directory;
 - kill -9 or SIGSTOP (15 s) of an agent: its drone is never forgotten while it may fly, so no
   collision (the others keep it as an obstacle until the failsafe has landed it); the frozen
-  agent, resumed, notices the gap, hovers until re-localized on markers and flies on.
+  agent, resumed, notices the gap, hovers until re-localized on markers and flies on. The resumed
+  process is first handed what its transport held from before the stop (a detection from where
+  the drone was): before the agent dropped such data, it could snap the widened estimate back
+  there and fly on it 1.3 m off (once, under load, into drone 3).
 """
 
 from __future__ import annotations
@@ -98,22 +101,7 @@ def test_killing_the_world_keeps_the_record_and_the_report(tmp_path: Path, root:
 
 @pytest.mark.process
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "how",
-    [
-        "kill",
-        pytest.param(
-            "freeze",
-            marks=pytest.mark.xfail(
-                strict=False,
-                reason="known open: intermittent. In a loaded CI-equivalent run the resumed "
-                "drone 2 was trusted again at once while its localization stayed 1.3 m off "
-                "(the drift of the 15 s freeze), flew on it and touched drone 3, which avoided "
-                "its shared (wrong) pose; it passed 3 runs in a row before",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("how", ["kill", "freeze"])
 def test_a_killed_or_frozen_agent_causes_no_collision(tmp_path: Path, root: Path, how: str):
     run = _Run(root, tmp_path / "run", drones=3)
     run.wait_mission_time(40.0)

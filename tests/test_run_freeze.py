@@ -118,7 +118,8 @@ def test_freeze_fault_syntax():
 @pytest.mark.slow
 def test_a_frozen_agent_re_localizes_before_it_flies_on_in_sim():
     """short.imav, 2 drones: agent 2 frozen 40-55 s (its drone held the last command, then
-    hovered, drifting 1.3 m from where the agent last knew it), then run again until 80 s."""
+    hovered, drifting 1.3 m from where the agent last knew it), then run again until 80 s,
+    handed first the detection it had not read before the freeze (as `run` hands it over)."""
     graph, arena = load_mission(ROOT / "examples" / "short.imav")
     options = SimOptions(drones=2, duration_s=80.0, faults=[parse_fault("freeze:2@40-55", 2)])
     result = run_simulation(graph, arena, options)
@@ -131,6 +132,9 @@ def test_a_frozen_agent_re_localizes_before_it_flies_on_in_sim():
     assert any("pose trusted again" in text for text in texts), texts
     agent = result.agents[1]
     assert agent.step_gap.gaps and math.isclose(agent.step_gap.gaps[0][1], 15.0, abs_tol=0.1)
+    # the held-over detection (from where the drone was at 40 s) was dropped, not corrected on:
+    # before, it collapsed the widened estimate there and the drone flew on 1.3 m off
+    assert agent.step_gap.stale_dropped == 1
     # flying on again, on a good estimate (before the fix it stayed about 9 m off)
     truth = np.array(result.world.truth_pose(1)[:2])
     assert math.dist(agent.pose()[:2], truth) < 0.3

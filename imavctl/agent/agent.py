@@ -352,7 +352,7 @@ class Agent:
             self.log_event(now_s, text)
             if self.video_lag is not None:
                 self.video_lag.reset()
-        navdata = self.driver.navdata()
+        navdata = self.step_gap.fresh(self.driver.navdata())  # none from before a gap's end
         if navdata is not None:
             self.navdata = navdata
         flight_mode = self.navdata.mode if self.navdata else _LANDED
@@ -415,13 +415,14 @@ class Agent:
 
     def _step_localization(self, now_s: float) -> None:
         # observed even before localization starts: a camera's frames keep coming regardless
-        observations = self.observation_source.observe(now_s)
+        observations = self.step_gap.fresh(self.observation_source.observe(now_s))
         if self.localization is None or observations is None:
             return
         if observations.observations:
             if self.video_lag is not None:
                 observations = self.video_lag.compensate(observations)
             self.localization.correct(observations)
+            self.step_gap.corrected(self.localization)  # after a gap: do the markers agree?
             self.markers_seen.update(map(_MARKER_ID, observations.observations))
         self.estimate = self.localization.estimate(now_s)
         # refresh the obstacle map at the localization rate (the detector publishes only changes

@@ -31,9 +31,10 @@ from imavctl.analysis.metrics import (
 from imavctl.arena.model import Arena
 from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.dsl.taskgraph import TaskGraph
-from imavctl.messages import AIRBORNE_MODES, FlightMode, ModeCommand
+from imavctl.messages import AIRBORNE_MODES, FlightMode, MarkerObservations, ModeCommand
 from imavctl.planning import PlannerConfig
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
+from imavctl.platform.driver import ObservationSource
 from imavctl.record.recorder import jsonable
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
 from imavctl.sim.camera import CameraMode, GeometricMarkerSource, RenderedCamera
@@ -96,6 +97,20 @@ class SimResult:
     report: dict
     agents: list[Agent]
     world: World
+
+
+class _HeldOver:
+    """A resumed agent's observation source: first ``held`` (what its transport still held from
+    before the freeze: a process stopped and resumed is handed at least the last message from
+    before the stop, stamped then), then ``source``'s detections."""
+
+    def __init__(self, source: ObservationSource, held: MarkerObservations | None):
+        self.source = source
+        self.held = held
+
+    def observe(self, now_s: float) -> MarkerObservations | None:
+        held, self.held = self.held, None
+        return held if held is not None else self.source.observe(now_s)
 
 
 def run_simulation(
@@ -178,6 +193,7 @@ def run_simulation(
     launch_s = [i * options.stagger_s for i in range(n)]
     silent_at = {_index(f): f.t0_s for f in options.faults if f.kind == "silent"}
     frozen = {_index(f): (f.t0_s, f.t1_s) for f in options.faults if f.kind == "freeze"}
+    held_over: dict[int, MarkerObservations | None] = {}  # a frozen agent's unread detection
     link_faults = [f for f in options.faults if f.kind == "link"]
     silenced: set[int] = set()
     landed_after_silence: set[int] = set()
@@ -219,18 +235,24 @@ def run_simulation(
                     continue
                 window = frozen.get(i)
                 if window is not None and now >= window[1] and i in silenced:
-                    # the frozen agent runs again (its drone as the failsafe left it)
+                    # the frozen agent runs again (its drone as the failsafe left it), handed
+                    # first what its transport held from before the freeze, as in `run`
                     silenced.discard(i)
                     network.silenced.discard(i + 1)
                     hovered_after_silence.discard(i)
                     del frozen[i]
                     window = None
+                    agent.observation_source = _HeldOver(
+                        agent.observation_source, held_over.pop(i, None)
+                    )
                 quiet_from_s = silent_at.get(i, window[0] if window is not None else None)
                 if quiet_from_s is not None and now >= quiet_from_s:
                     if i not in silenced:
                         silenced.add(i)
                         network.silenced.add(i + 1)
                         agent.log_event(now, "fault: agent " + ("frozen" if window else "silent"))
+                        if window is not None:  # the detection it had not read yet
+                            held_over[i] = agent.observation_source.observe(now)
                     # the platform's link-loss failsafe, as the world of `run` applies it: the
                     # last command holds until the link timeout, then hover, then land
                     hover_at_s = quiet_from_s + LINK_LOSS_FAILSAFE.hover_after_s
