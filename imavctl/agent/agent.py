@@ -131,7 +131,7 @@ _MARKER_ID = attrgetter("marker_id")
 # Enum members read at the agent's step rate, as module constants (an enum class attribute read
 # costs ~70 ns); the same objects.
 _LANDED = FlightMode.LANDED
-_ESTIMATOR_START_MODES = frozenset({FlightMode.HOVERING, FlightMode.FLYING})
+_ESTIMATOR_START_MODES = frozenset({FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING})
 _LANDED_MODES = frozenset({FlightMode.LANDED, FlightMode.EMERGENCY})
 _LANDED_STATES = frozenset({SupervisorState.LANDED, SupervisorState.EMERGENCY})
 _SUP_EMERGENCY = SupervisorState.EMERGENCY
@@ -380,7 +380,11 @@ class Agent:
         self, now_s: float, navdata: Navdata | None, flight_mode: FlightMode
     ) -> None:
         if not self._odometry_started:
-            # The original starts its estimators once the drone hovers after take-off [ref §4.10].
+            # The original starts its estimators once the drone hovers after take-off [ref §4.10];
+            # we start them as it takes off: in a draft the climb drifts (0.4 m in the real
+            # profile), and an estimate started after it begins at the pad, off by that drift
+            # with the pad's 5 cm sigma, so the localization gates out the markers that would
+            # correct it (the lab and warehouse examples flew into walls that way).
             if self.navdata is not None and flight_mode in _ESTIMATOR_START_MODES:
                 start_pose = (
                     self.pad_pose[0],
