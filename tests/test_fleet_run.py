@@ -9,6 +9,7 @@ may run at once); every driver socket is OS-chosen. The deadlines only catch han
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -98,6 +99,55 @@ def _stop(process: subprocess.Popen) -> None:
             process.wait(timeout=10)
 
 
+def _fly(
+    fleet: Path, tmp_path: Path, emulate_args: list[str], run_args: list[str]
+) -> subprocess.CompletedProcess:
+    """`imavctl emulate --fleet FLEET` (with ``emulate_args``), then `imavctl run
+    examples/short.imav --fleet FLEET --yes --no-tui --json --out tmp_path/run` (with
+    ``run_args``); the emulators are stopped whatever happens."""
+    emulators = _start_emulators(fleet, tmp_path / "emulate.log", emulate_args)
+    try:
+        return subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "imavctl.cli.main",
+                "run",
+                str(ROOT / "examples" / "short.imav"),
+                "--fleet",
+                str(fleet),
+                "--yes",
+                "--no-tui",
+                "--json",
+                *run_args,
+                "--out",
+                str(tmp_path / "run"),
+            ],
+            capture_output=True,
+            text=True,
+            env=_env(),
+            timeout=HANG_S,
+        )
+    finally:
+        _stop(emulators)
+
+
+def _airborne_separations(truth: Path) -> list[float]:
+    """True distances (m) between drones 1 and 2 while both fly, from `emulate --truth` rows
+    sampled together (0.1 s apart)."""
+    by_time: dict[float, dict[int, dict]] = {}
+    for line in truth.read_text().splitlines():
+        row = json.loads(line)
+        by_time.setdefault(round(row["t"], 1), {})[row["id"]] = row
+    return [
+        math.dist((a["x"], a["y"], a["z"]), (b["x"], b["y"], b["z"]))
+        for pair in by_time.values()
+        if len(pair) == 2
+        for a, b in [(pair[1], pair[2])]
+        if a["mode"] != "landed" and b["mode"] != "landed"
+    ]
+
+
 @pytest.mark.slow
 @pytest.mark.process
 @pytest.mark.parametrize(
@@ -111,31 +161,8 @@ def _stop(process: subprocess.Popen) -> None:
 def test_emulated_fleet_flies_the_short_mission(tmp_path: Path, fleet_name: str, platform: str):
     fleet = ROOT / "examples" / fleet_name
     truth = tmp_path / "truth.jsonl"
-    emulators = _start_emulators(fleet, tmp_path / "emulate.log", ["--truth", str(truth)])
     out = tmp_path / "run"
-    try:
-        run = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "imavctl.cli.main",
-                "run",
-                str(ROOT / "examples" / "short.imav"),
-                "--fleet",
-                str(fleet),
-                "--yes",
-                "--no-tui",
-                "--json",
-                "--out",
-                str(out),
-            ],
-            capture_output=True,
-            text=True,
-            env=_env(),
-            timeout=HANG_S,
-        )
-    finally:
-        _stop(emulators)
+    run = _fly(fleet, tmp_path, ["--truth", str(truth)], [])
     assert run.returncode == 0, (
         run.stderr[-3000:] + "\n" + _diagnosis(out, tmp_path / "emulate.log", truth)
     )
@@ -154,6 +181,9 @@ def test_emulated_fleet_flies_the_short_mission(tmp_path: Path, fleet_name: str,
         assert drone["neighbour_poses_received"] > 0
     assert "collisions not observable" in report["verdict"]
     assert (out / "run.mcap").stat().st_size > 0
+    # what the run cannot observe, the emulators' truth shows: the two never came close
+    separations = _airborne_separations(truth)
+    assert separations and min(separations) > 0.5, min(separations)
 
 
 @pytest.mark.process
@@ -243,46 +273,23 @@ def test_pulling_an_emulated_drones_link_lands_it_by_its_failsafe_and_the_other_
     driver's link go down, hovers (it can command nothing), keeps sharing its last pose, so drone
     1 keeps it as an obstacle, and ends the flight only once the failsafe must have landed the
     drone; the report says so. The run is cut at 55 s (drone 1 still flying)."""
-    import math
-
     text = (ROOT / "examples" / "fleet-emulated-ardrone.toml").read_text()
     text = text.replace("127.0.0.2", "127.0.0.6").replace("127.0.0.3", "127.0.0.7")
     text = text.replace('"cameras/', f'"{ROOT / "examples" / "cameras"}/')
     fleet = tmp_path / "fleet.toml"
     fleet.write_text(text)
     truth_path = tmp_path / "truth.jsonl"
-    emulators = _start_emulators(
+    run = _fly(
         fleet,
-        tmp_path / "emulate.log",
+        tmp_path,
         ["--fault", "link:2@8-100000", "--truth", str(truth_path)],
+        ["--duration", "55"],
     )
-    out = tmp_path / "run"
-    try:
-        run = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "imavctl.cli.main",
-                "run",
-                str(ROOT / "examples" / "short.imav"),
-                "--fleet",
-                str(fleet),
-                "--yes",
-                "--no-tui",
-                "--json",
-                "--duration",
-                "55",
-                "--out",
-                str(out),
-            ],
-            capture_output=True,
-            text=True,
-            env=_env(),
-            timeout=HANG_S,
-        )
-    finally:
-        _stop(emulators)
-    assert "Traceback" not in run.stderr and run.stdout, run.stderr[-3000:]
+    assert "Traceback" not in run.stderr and run.stdout, (
+        run.stderr[-3000:]
+        + "\n"
+        + _diagnosis(tmp_path / "run", tmp_path / "emulate.log", truth_path)
+    )
     assert "drone 2: link pulled" in (tmp_path / "emulate.log").read_text()
     report = json.loads(run.stdout)
     one, two = report["per_drone"]
@@ -309,14 +316,5 @@ def test_pulling_an_emulated_drones_link_lands_it_by_its_failsafe_and_the_other_
     assert 8.0 + failsafe.hover_after_s + failsafe.land_after_s - 1.0 < landing_after_s
     assert landing_after_s < 8.0 + assumed_after_s, landing_after_s
     # no collision between the two (the truth of both emulators, sampled together)
-    by_time: dict[float, dict[int, dict]] = {}
-    for r in rows:
-        by_time.setdefault(round(r["t"], 1), {})[r["id"]] = r
-    separations = [
-        math.dist((a["x"], a["y"], a["z"]), (b["x"], b["y"], b["z"]))
-        for pair in by_time.values()
-        if len(pair) == 2
-        for a, b in [(pair[1], pair[2])]
-        if a["mode"] != "landed" and b["mode"] != "landed"
-    ]
+    separations = _airborne_separations(truth_path)
     assert separations and min(separations) > 0.5, min(separations)
