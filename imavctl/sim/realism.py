@@ -3,7 +3,8 @@
 A ``RealismProfile`` switches on, one by one, the effects between the agent and the air it
 flies in: transport delays on every link (``delays``), indoor air (``air``: drafts, gusts, the
 downwash under a neighbour, ground effect), the battery's voltage sag and load-dependent drain
-(``battery``) and the camera model (``camera``). Two profiles are built in:
+(``battery``), the ultrasonic altimeter's floor clutter and crosstalk (``sonar``) and the camera
+model (``camera``). Two profiles are built in:
 
 - ``ideal``: every effect off. The simulator is then exactly what it was before the effects
   existed (same seed, same numbers).
@@ -206,6 +207,43 @@ class BatteryConfig(StrictModel):
     )
 
 
+class SonarConfig(StrictModel):
+    """The ultrasonic altimeter's errors beyond its white noise (sim/sonar.py): the floor's
+    clutter under the beam, the neighbours' pings, the firmware's filtering."""
+
+    enabled: bool = True
+    floor_std_m: FiniteFloat = Field(
+        0.05,
+        ge=0,
+        le=0.5,
+        description="[ref §8.4] relief of the floor under the beam (mats, cables, pads). THE "
+        "VERTICAL CALIBRATION KNOB: no published figure; chosen so that the IMAV mission's "
+        "vertical error approaches the paper's (Table 1, [ref §2.5]; docs/results.md)",
+    )
+    floor_length_m: FiniteFloat = Field(
+        1.0, gt=0, description="[ref §8.4] wavelength of the relief (our estimate)"
+    )
+    crosstalk_range_m: FiniteFloat = Field(
+        4.0,
+        ge=0,
+        description="[ref §8.4] a neighbour's pings are heard within this horizontal distance "
+        "(our estimate: off the floor, a ping at 4 m travels about 5 m at 1.5 m altitude, "
+        "within the altimeter's range)",
+    )
+    crosstalk_prob: FiniteFloat = Field(
+        0.1, ge=0, le=1, description="[ref §8.4] per sample and neighbour in range (our estimate)"
+    )
+    min_range_m: FiniteFloat = Field(
+        0.25, ge=0, description="[ref §8.4] the shortest range the altimeter reports (our estimate)"
+    )
+    firmware_time_constant_s: FiniteFloat = Field(
+        0.3,
+        ge=0,
+        description="[ref §8.4] the firmware's altitude filter (our estimate; it also fuses the "
+        "accelerometers, so single echoes reach the navdata smoothed)",
+    )
+
+
 PLATFORM_LOW_BATTERY_PCT: dict[str, float] = {"ardrone2": 20.0, "tello": 10.0}
 """Charge (%) at which the firmware lands by itself ([ref §8.4]; both unverified)."""
 
@@ -335,6 +373,7 @@ class RealismProfile(StrictModel):
     delays: DelayConfig = Field(default_factory=DelayConfig)
     air: AirConfig = Field(default_factory=AirConfig)
     battery: BatteryConfig = Field(default_factory=BatteryConfig)
+    sonar: SonarConfig = Field(default_factory=SonarConfig)
     camera: CameraRealism = Field(default_factory=CameraRealism)
 
     @property
@@ -378,6 +417,7 @@ def ideal_profile() -> RealismProfile:
         delays=_off(real.delays),
         air=_off(real.air),
         battery=_off(real.battery),
+        sonar=_off(real.sonar),
         camera=_off(real.camera),
     )
 

@@ -49,7 +49,7 @@ class DroneSensors:
     - attitude: truth + N(0, attitude_std_rad) on pitch and roll;
     - yaw: truth + offset (uniform +-yaw_offset_max_rad, fixed per drone) + drift (random walk,
       yaw_drift_rw_rad_per_sqrt_s, advanced by the time between samples) + N(0, yaw_std_rad), wrapped;
-    - altitude: truth z + N(0, altitude_std_m), never below 0;
+    - altitude: truth z + N(0, altitude_std_m) (+ the sonar's error, when given), never below 0;
     - optical flow: horizontal velocity in the yaw-rotated body frame (forward, left) times a per-drone
       scale 1 + N(0, flow_scale_std), + N(0, flow_std_mps) per axis;
     - battery: the World's truth, no noise.
@@ -82,7 +82,10 @@ class DroneSensors:
         pose: tuple[float, float, float, float, float, float] | list[float],
         velocity_world: tuple[float, float, float] | list[float],
         battery_pct: float,
+        altitude_error_m: float = 0.0,
     ) -> Navdata:
+        """One navdata sample; ``altitude_error_m`` is the altimeter's error beyond its white
+        noise (sim/sonar.py; 0 without one)."""
         _, _, z, yaw, pitch, roll = pose
         last_s = self._last_s
         if last_s is not None and now_s > last_s:
@@ -102,7 +105,7 @@ class DroneSensors:
             wrap_angle(
                 yaw + self.yaw_offset_rad + self.yaw_drift_rad + self._yaw_std * self._yaw.next()
             ),
-            max(0.0, z + self._altitude_std * self._altitude.next()),
+            max(0.0, z + altitude_error_m + self._altitude_std * self._altitude.next()),
             forward * flow_scale + flow_std * flow_x_noise,
             left * flow_scale + flow_std * flow_y_noise,
             battery_pct,

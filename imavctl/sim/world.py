@@ -26,8 +26,11 @@ from imavctl.sim.delays import DelayLine
 from imavctl.sim.dynamics import N_STATE, VX, VY, VZ, YAW_RATE, FleetDynamics
 from imavctl.sim.realism import RealismProfile, ideal_profile
 from imavctl.sim.sensors import DroneSensors
+from imavctl.sim.sonar import Sonar
 
 _AIR_SEED_KEY = 0xA1E  # the air's stream: SeedSequence([seed, key]), the same for any fleet size
+_AIRBORNE_M = 0.2  # a neighbour higher than this pings (a landed drone's motors are off)
+_SONAR_SEED_KEY = 0x50A  # the altimeters' floor and crosstalk, the same way
 
 
 class World:
@@ -73,6 +76,12 @@ class World:
             dyn_ss, sensor_ss = ss.spawn(2)
             dyn_rngs.append(np.random.default_rng(dyn_ss))
             self._sensors.append(DroneSensors(self.config.noise, sensor_ss))
+        sonar = self.realism.sonar
+        self._sonar = (
+            Sonar(sonar, np.random.SeedSequence([seed, _SONAR_SEED_KEY]), n_drones)
+            if sonar.enabled
+            else None
+        )
         longest_s = max(self.realism.delay_s("navdata"), self.realism.delay_s("video"))
         self.dynamics = FleetDynamics(
             self.config,
@@ -221,7 +230,20 @@ class World:
             s = row[:N_STATE]
             mode = self.dynamics.mode_of_code(row[N_STATE])
             battery = row[N_STATE + 1]
-        return self._sensors[i].sample(now_s, mode, s[:6], (s[VX], s[VY], s[VZ]), battery)
+        if self._sonar is None:
+            return self._sensors[i].sample(now_s, mode, s[:6], (s[VX], s[VY], s[VZ]), battery)
+        # the neighbours' pings: their positions now (a navdata delay earlier changes nothing
+        # a crosstalk probability can tell)
+        state = self.dynamics.state
+        others = [
+            (state[j, 0], state[j, 1], state[j, 2])
+            for j in range(self.n_drones)
+            if j != i and state[j, 2] > _AIRBORNE_M
+        ]
+        error = self._sonar.error_m(i, now_s, (s[0], s[1], s[2]), others)
+        return self._sensors[i].sample(
+            now_s, mode, s[:6], (s[VX], s[VY], s[VZ]), battery, altitude_error_m=error
+        )
 
     def sensors(self, i: int) -> DroneSensors:
         """Drone i's sensor model (its drawn yaw offset and flow scale are useful in tests/metrics)."""
