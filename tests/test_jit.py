@@ -63,6 +63,8 @@ def test_a_cold_cache_is_compiled_in_worker_processes_then_loaded(monkeypatch):
     monkeypatch.setattr(jit, "_KERNEL_MODULES", ["imavctl.errors"])
     monkeypatch.setattr(jit, "_COMPILE_GROUPS", (("imavctl.errors",), ("imavctl.no_such",)))
     monkeypatch.setattr(jit, "_cold_kernels", lambda: 5)
+    # the registry as if only these modules were loaded (in a full run, every kernel module is)
+    monkeypatch.setattr(jit, "_LAZY", [])
     steps: list[str] = []
     assert jit.warm_up(steps.append, jobs=2) == 1  # a failing worker (no such module) is no error
     assert calls == ["a"]
