@@ -1,4 +1,5 @@
-"""SwarmMetrics: the compiled truth geometry (clearances, separations) against the numpy reference."""
+"""SwarmMetrics: the compiled truth geometry (clearances, separations, contacts) against the
+brute-force oracle of tests/oracles/swarm_truth.py; flight phases and the verdict."""
 
 from __future__ import annotations
 
@@ -7,111 +8,35 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from imavctl.analysis.metrics import SwarmMetrics
-from imavctl.geometry import wrap_angle
+from tests.oracles.swarm_truth import Frame, TruthFigures, truth_figures
 
 
-class _ReferenceMetrics(SwarmMetrics):
-    """SwarmMetrics.sample as it was before _truth_geometry (numpy over the fleet, the reference)."""
+def _compare(metrics: SwarmMetrics, oracle: TruthFigures) -> None:
+    """SwarmMetrics' report figures against the oracle's (1e-9 m: physical, not bit-exact)."""
+    for i, expected in enumerate(oracle.per_drone):
+        got = metrics.per_drone(i)
+        for key, value in expected.items():
+            if value is None or isinstance(value, int):
+                assert got[key] == value, (i, key)
+            else:
+                assert got[key] == pytest.approx(value, rel=0, abs=1e-9), (i, key)
+    summary = metrics.swarm_summary()
+    if oracle.min_separation_m is None:
+        assert summary["min_separation_m"] is None
+    else:
+        assert summary["min_separation_m"] == pytest.approx(oracle.min_separation_m, abs=1e-9)
+    assert summary["drone_drone_collisions"] == oracle.drone_drone_collisions
+    obstacle = sum(d["obstacle_collisions"] for d in oracle.per_drone)
+    assert summary["collisions"] == oracle.drone_drone_collisions + obstacle
 
-    def sample(
-        self,
-        now_s: float,
-        truth: np.ndarray,
-        airborne: np.ndarray,
-        localized: list[tuple | None],
-        odometry: list[tuple | None],
-    ) -> None:
-        """truth: (N, 6) poses; airborne: (N,) bool; localized/odometry: per drone pose or None."""
-        r = self._radius_m
-        idx = np.flatnonzero(airborne)
-        self._has_flown |= np.asarray(airborne, dtype=bool)
-        pairs = np.flatnonzero(self._has_flown)  # separation: landed after a flight counts too
-        if len(idx):
-            clear = self._obstacles.clearance(truth[idx, :2]) - r
-            for k, i in enumerate(idx):
-                stats = self.drones[i]
-                stats.flight_time_s += self.sample_period_s
-                c = min(float(clear[k]), self._window_frame_clearance(truth[i]))
-                stats.min_clearance_m = min(stats.min_clearance_m, c)
-                colliding = c < 0.0
-                if colliding and not stats.in_collision:
-                    stats.collisions += 1
-                    self.collision_events.append(
-                        {"t_s": round(now_s, 2), "drone": i + 1, "with": "obstacle"}
-                    )
-                stats.in_collision = colliding
-        if len(pairs) > 1:
-            p = truth[pairs, :3]
-            d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
-            iu = np.triu_indices(len(pairs), 1)
-            pair_d = d[iu]
-            self.min_separation_m = min(self.min_separation_m, float(pair_d.min()))
-            for a, b, dist in zip(iu[0], iu[1], pair_d):
-                key = (int(pairs[a]), int(pairs[b]))
-                if dist < 2 * r:
-                    if key not in self._pair_in_collision:
-                        self._pair_in_collision.add(key)
-                        self.drone_drone_collisions += 1
-                        self.collision_events.append(
-                            {
-                                "t_s": round(now_s, 2),
-                                "drone": key[0] + 1,
-                                "with": f"drone{key[1] + 1}",
-                            }
-                        )
-                else:
-                    self._pair_in_collision.discard(key)
-        for i in range(self.n_drones):
-            if not airborne[i]:
-                continue
-            stats = self.drones[i]
-            if localized[i] is not None:
-                e = localized[i]
-                err = math.dist(e[:3], truth[i, :3])
-                stats.loc_sq += err * err
-                stats.loc_max_m = max(stats.loc_max_m, err)
-                stats.loc_yaw_sq += wrap_angle(e[3] - truth[i, 3]) ** 2
-                stats.loc_n += 1
-            if odometry[i] is not None:
-                err = math.dist(odometry[i][:3], truth[i, :3])
-                stats.odo_sq += err * err
-                stats.odo_n += 1
+    def key(e: dict) -> tuple:
+        return (e["t_s"], e["drone"], e["with"])
 
-    def _window_frame_clearance(self, pose: np.ndarray) -> float:
-        """In a window's opening, the wall below and above it: signed vertical clearance (m)."""
-        r = self._radius_m
-        best = math.inf
-        for wall, window in self._windows:
-            ux, uy = wall.direction
-            dx, dy = pose[0] - wall.start[0], pose[1] - wall.start[1]
-            along = dx * ux + dy * uy
-            across = abs(-dx * uy + dy * ux)
-            if across < wall.thickness_m / 2 + r and window.from_m <= along <= window.to_m:
-                best = min(best, pose[2] - r - window.bottom_m, window.top_m - pose[2] - r)
-        return best
-
-
-def _stats(m: SwarmMetrics) -> list:
-    return [dataclasses.astuple(s) for s in m.drones] + [
-        m.min_separation_m,
-        m.drone_drone_collisions,
-        sorted(m._pair_in_collision),
-        m.collision_events,
-    ]
-
-
-def _assert_same(fast: SwarmMetrics, ref: SwarmMetrics) -> None:
-    for a, b in zip(_stats(fast), _stats(ref)):
-        if isinstance(a, tuple):
-            assert a == pytest.approx(b, rel=0, abs=1e-12)
-        elif isinstance(a, float):
-            assert a == pytest.approx(b, rel=0, abs=1e-12) or a == b
-        else:
-            assert a == b
+    assert sorted(metrics.collision_events, key=key) == sorted(oracle.collision_events, key=key)
 
 
 _N = 4
@@ -131,11 +56,13 @@ _frame = st.tuples(
 
 @settings(max_examples=80, deadline=None)
 @given(st.lists(_frame, min_size=1, max_size=6), st.floats(0.0, 0.3), st.booleans())
-def test_sample_equals_the_reference(imav_arena, frames, spread_m, read_only_view):
+def test_sample_equals_the_textbook_oracle(imav_arena, frames, spread_m, read_only_view):
     """Random fleets over the IMAV arena (inside and around the walls, windows and poles, drones
-    close to each other, some landed, with and without estimates): the same statistics and events
-    as the numpy reference, to 1e-12. truth may be the World's read-only (N, 6) view."""
-    fast, ref = SwarmMetrics(imav_arena, _N), _ReferenceMetrics(imav_arena, _N)
+    close to each other, some landed, with and without estimates): the clearances, separations,
+    contacts, events and estimate errors of a brute-force oracle. truth may be the World's
+    read-only (N, 6) view."""
+    metrics = SwarmMetrics(imav_arena, _N)
+    replay = []
     for k, (poses, airborne, estimates) in enumerate(frames):
         state = np.zeros((_N, 12))
         for i, (x, y, z, yaw) in enumerate(poses):
@@ -163,10 +90,11 @@ def test_sample_equals_the_reference(imav_arena, frames, spread_m, read_only_vie
             tuple(state[i, :6] - 0.03 * i) if estimates[i] in ("odo", "both") else None
             for i in range(_N)
         ]
-        mask = np.array(airborne)
-        fast.sample(0.05 * k, truth, mask, loc, odo)
-        ref.sample(0.05 * k, truth, mask, loc, odo)
-        _assert_same(fast, ref)
+        metrics.sample(0.05 * k, truth, np.array(airborne), loc, odo)
+        replay.append(Frame(0.05 * k, state[:, :6].tolist(), list(airborne), loc, odo))
+    oracle = truth_figures(imav_arena, replay, metrics.sample_period_s)
+    assume(oracle.margin_m > 1e-9)  # a contact decided by rounding is no test of either side
+    _compare(metrics, oracle)
 
 
 def test_a_drone_through_a_window_frame_collides(imav_arena):
