@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from imavctl.geometry import wrap_angle
-from imavctl.messages import FlightMode, Navdata
+from imavctl.messages import FlightMode
 from imavctl.sim.config import SensorNoise
 from imavctl.sim.sensors import DroneSensors
 
@@ -112,58 +112,54 @@ def test_altitude_never_negative_and_same_seed_same_stream():
     assert na != nc
 
 
-class _ReferenceSensors(DroneSensors):
-    """DroneSensors.sample as it was before the noise was taken in pairs (the reference)."""
-
-    def sample(
-        self,
-        now_s: float,
-        mode: FlightMode,
-        pose: tuple[float, float, float, float, float, float] | list[float],
-        velocity_world: tuple[float, float, float] | list[float],
-        battery_pct: float,
-    ) -> Navdata:
-        n = self.noise
-        _, _, z, yaw, pitch, roll = pose
-        if self._last_s is not None and now_s > self._last_s:
-            self.yaw_drift_rad += (
-                n.yaw_drift_rw_rad_per_sqrt_s * math.sqrt(now_s - self._last_s) * self._yaw.next()
-            )
-        self._last_s = now_s
-        vx, vy = velocity_world[0], velocity_world[1]
-        c, s = math.cos(yaw), math.sin(yaw)
-        forward, left = c * vx + s * vy, -s * vx + c * vy
-        a = self._attitude
-        f = self._flow
-        return Navdata(
-            time_s=now_s,
-            mode=mode,
-            roll_rad=roll + n.attitude_std_rad * a.next(),
-            pitch_rad=pitch + n.attitude_std_rad * a.next(),
-            yaw_rad=wrap_angle(
-                yaw + self.yaw_offset_rad + self.yaw_drift_rad + n.yaw_std_rad * self._yaw.next()
-            ),
-            altitude_m=max(0.0, z + n.altitude_std_m * self._altitude.next()),
-            vx_body_mps=forward * self.flow_scale + n.flow_std_mps * f.next(),
-            vy_body_mps=left * self.flow_scale + n.flow_std_mps * f.next(),
-            battery_pct=battery_pct,
-        )
-
-
-def test_sample_equals_the_reference_bit_for_bit():
-    """Same seed, same poses and times (repeated times too): identical navdata, through several
-    refills of every noise block."""
-    fast = DroneSensors(SensorNoise(), np.random.SeedSequence(4))
-    ref = _ReferenceSensors(SensorNoise(), np.random.SeedSequence(4))
+def test_same_seed_same_stream_through_block_refills_and_repeated_times():
+    """Two drones with one seed give identical navdata over random poses and times (repeated and
+    backward times too), through several refills of every noise block; another seed differs."""
+    a, b, c = (DroneSensors(SensorNoise(), np.random.SeedSequence(s)) for s in (4, 4, 5))
     rng = np.random.default_rng(1)
     t = 0.0
     for k in range(1500):
-        t += 0.0 if k % 97 == 0 else 1.0 / 30.0
+        t += 0.0 if k % 97 == 0 else (-0.01 if k % 89 == 0 else 1.0 / 30.0)
         pose = tuple(rng.uniform(-3.0, 3.0, 6))
         vel = tuple(rng.uniform(-1.0, 1.0, 3))
-        assert fast.sample(t, FlightMode.FLYING, pose, vel, 50.0) == ref.sample(
-            t, FlightMode.FLYING, pose, vel, 50.0
-        )
+        na = a.sample(t, FlightMode.FLYING, pose, vel, 50.0)
+        assert na == b.sample(t, FlightMode.FLYING, pose, vel, 50.0)
+        assert na != c.sample(t, FlightMode.FLYING, pose, vel, 50.0)
+
+
+def test_noise_channels_are_independent_and_white():
+    """The six noise channels, normalised by their configured std: no correlation between
+    channels nor between any channel and any channel of the next sample (|r| < 4.5 / sqrt(N), N samples)."""
+    noise = SensorNoise(yaw_drift_rw_rad_per_sqrt_s=0.0)
+    sensors, nav = samples(noise, seed=11)
+    c, s = math.cos(POSE[3]), math.sin(POSE[3])
+    fwd, left = c * VEL[0] + s * VEL[1], -s * VEL[0] + c * VEL[1]
+    channels = np.array(
+        [
+            [n.roll_rad - POSE[5] for n in nav],
+            [n.pitch_rad - POSE[4] for n in nav],
+            [wrap_angle(n.yaw_rad - POSE[3] - sensors.yaw_offset_rad) for n in nav],
+            [n.altitude_m - POSE[2] for n in nav],
+            [n.vx_body_mps - fwd * sensors.flow_scale for n in nav],
+            [n.vy_body_mps - left * sensors.flow_scale for n in nav],
+        ]
+    )
+    bound = 4.5 / math.sqrt(N)
+    r = np.corrcoef(channels)
+    assert np.all(np.abs(r[np.triu_indices(6, 1)]) < bound), r
+    lagged = np.corrcoef(channels[:, :-1], channels[:, 1:])[:6, 6:]  # sample n vs sample n+1
+    assert np.all(np.abs(lagged) < bound), lagged
+
+
+def test_a_zero_or_backward_time_step_does_not_advance_the_yaw_drift():
+    noise = SensorNoise(yaw_std_rad=0.0, yaw_offset_max_rad=0.0, yaw_drift_rw_rad_per_sqrt_s=0.1)
+    sensors = DroneSensors(noise, np.random.SeedSequence(2))
+    first = sensors.sample(5.0, FlightMode.FLYING, POSE, VEL, 50.0)
+    assert first.yaw_rad == pytest.approx(POSE[3], abs=1e-15)  # no drift before a time step
+    drifted = sensors.sample(6.0, FlightMode.FLYING, POSE, VEL, 50.0).yaw_rad
+    assert drifted != first.yaw_rad
+    for t in (6.0, 6.0, 5.5):
+        assert sensors.sample(t, FlightMode.FLYING, POSE, VEL, 50.0).yaw_rad == drifted
 
 
 def test_pair_is_two_nexts_across_a_block_boundary():
