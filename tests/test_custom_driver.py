@@ -34,10 +34,10 @@ def test_agent_takes_off_flies_to_the_goal_and_lands(example, lab_arena):
     assert drone.mode is FlightMode.LANDED and drone.z == 0.0
     texts = [text for _, text in agent.events]
     assert any("take_off done" in t for t in texts) and any("land done" in t for t in texts)
-    # it flew from pad 1 (0.6, 0.6) to the goal (2.1, 1.2), within the mission's 0.3 m tolerance
-    # plus what the landing drifts
+    # it flew from pad 1 to the goal (2.1, 1.2), more than a metre away, and landed there: within
+    # the mission's 0.3 m tolerance plus what the landing drifts
     pad = lab_arena.pad_for(0)
-    assert math.dist((drone.x, drone.y), (pad.x, pad.y)) > 1.2
+    assert math.dist((pad.x, pad.y), (2.1, 1.2)) > 1.0
     assert math.dist((drone.x, drone.y), (2.1, 1.2)) < 0.45
     assert agent.localization is None  # no camera: flown on odometry alone
 

@@ -288,6 +288,33 @@ class PointChecker:
         )
 
 
+# How far (m) a take-off climb or a landing descent may carry the drone sideways: the firmware's
+# hover holds a velocity, not the pad, so a draft moves it. 0.36-0.48 m measured in the
+# simulator's real profile on the lab example; real AR Drones drift on take-off too.
+TAKE_OFF_DRIFT_M = 0.5
+
+
+def vertical_clearance_problem(
+    arena: Arena, xy: tuple[float, float], what: str
+) -> tuple[str, str] | None:
+    """W508 message and hint when ``what`` (a pad or a landing spot at ``xy``, metres) is nearer
+    an obstacle or the bounds than :data:`TAKE_OFF_DRIFT_M` plus half the drone's size: a drift
+    that large would touch it."""
+    radius_m = arena.drone.size_m / 2.0
+    need_m = TAKE_OFF_DRIFT_M + radius_m
+    clearance, name = point_checker(arena).clearance(xy)
+    if clearance >= need_m:
+        return None
+    near = f"pole {name}" if name in arena.pole_by_name else name
+    return (
+        f"{what} {fmt_xy(xy)} is {_fmt(clearance)} m from {near}: taking off or landing there, "
+        f"a draft may carry the drone {_fmt(TAKE_OFF_DRIFT_M)} m sideways, plus its "
+        f"{_fmt(radius_m)} m radius would touch it",
+        f"in arena {arena.name!r}, keep it at least {_fmt(need_m)} m from walls, poles and the "
+        f"bounds (move it {_fmt(need_m - clearance)} m further from {near})",
+    )
+
+
 def _opening_at(arena: Arena, xy: tuple[float, float]) -> Window | None:
     """The window whose opening (between its edges, within its wall's thickness) holds ``xy``."""
     for wall, window in arena.windows:

@@ -56,6 +56,10 @@ CODES: dict[str, tuple[Severity, str]] = {
     "W505": ("warning", "offline grace shorter than the drone's link-loss failsafe"),
     "W506": ("warning", "a short stretch flown blind towards an unmapped unknown pole"),
     "W507": ("warning", "a long stretch with no known or mapped marker in view (odometry drift)"),
+    "W508": (
+        "warning",
+        "a pad or landing spot nearer an obstacle than the take-off/landing drift plus the drone",
+    ),
 }
 
 

@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 from imavctl.dsl import ast
+from imavctl.dsl.checks import vertical_clearance_problem
 from imavctl.dsl.context import Context, to_span
 from imavctl.dsl.names import resolve_look, resolve_point
 from imavctl.dsl.settings import is_task
@@ -114,6 +115,17 @@ def _laps(ctx: Context, s: ast.Laps, laps_id: int, flight: Flight) -> LapsTask |
     )
 
 
+def _check_drift_room(
+    ctx: Context, places: list[tuple[str, tuple[float, float]]], s: ast.Statement
+) -> None:
+    """W508 at ``s`` for each pad / landing spot a take-off or landing drift could touch."""
+    assert ctx.arena is not None
+    for what, xy in places:
+        problem = vertical_clearance_problem(ctx.arena, xy, what)
+        if problem is not None:
+            ctx.report("W508", problem[0], s.span, problem[1])
+
+
 def _land(ctx: Context, s: ast.Land, task_id: int, flight: Flight) -> LandTask | None:
     look = resolve_look(ctx, s.look)
     spots: list[tuple[float, float]] = []
@@ -128,6 +140,7 @@ def _land(ctx: Context, s: ast.Land, task_id: int, flight: Flight) -> LandTask |
             )
         else:
             spots = list(arena.landing_zone.spots)
+            _check_drift_room(ctx, [(f"landing spot {k}", xy) for k, xy in enumerate(spots, 1)], s)
             flight.append(Resolved((spots[0][0], spots[0][1], math.nan), s.span))
     hover_s: float | None = 0.0
     if s.hover_before is not None:
@@ -157,6 +170,8 @@ def build_tasks(ctx: Context, stmts: list[ast.Statement]) -> tuple[list[Task], F
         if isinstance(s, ast.TakeOff):
             task = TakeOffTask(id=next_id, span=to_span(s.span), label=ctx.line_label(s.span))
             flight.append("take-off")
+            if ctx.arena is not None:
+                _check_drift_room(ctx, [(f"pad {p.name}", (p.x, p.y)) for p in ctx.arena.pads], s)
         elif isinstance(s, ast.Goto):
             task = goto_task(ctx, s, next_id, flight)
         elif isinstance(s, ast.Climb):
