@@ -260,3 +260,22 @@ def test_right_of_way_path_keeps_clear_of_the_waiting_drone(imav_arena):
         for s in np.linspace(0, 1, 50)
     )
     assert closest >= near.goal_occupied_m - 1e-6
+
+
+def test_a_stale_neighbour_keep_out_grows_with_the_age_of_its_last_pose(planner):
+    """A drone whose poses stopped (its agent silent or frozen) hovers on its firmware, which
+    holds a speed, not a place: its keep-out grows by the drift it may have made, up to a cap."""
+    config = planner.config
+    heard = m.Neighbour(2, 1.0, 1.0, Z, 10.0, True)
+    (fresh,) = planner.nearby_drones((0.0, 0.0), [heard], 10.0 + config.stale_neighbour_after_s)
+    assert fresh.keepout_m == planner.keepout_m
+    (late,) = planner.nearby_drones(
+        (0.0, 0.0), [heard], 10.0 + config.stale_neighbour_after_s + 4.0
+    )
+    assert late.keepout_m == pytest.approx(
+        planner.keepout_m + 4.0 * config.stale_neighbour_drift_mps
+    )
+    (old,) = planner.nearby_drones((0.0, 0.0), [heard], 1000.0)
+    assert old.keepout_m == pytest.approx(planner.keepout_m + config.stale_neighbour_margin_max_m)
+    (undated,) = planner.nearby_drones((0.0, 0.0), [heard])  # no clock given: as before
+    assert undated.keepout_m == planner.keepout_m

@@ -244,15 +244,26 @@ class TrajectoryPlanner:
         )
         self._map_changed = True
 
-    def nearby_drones(self, xy: XY, neighbours: list[messages.Neighbour]) -> list[DroneDisc]:
+    def nearby_drones(
+        self, xy: XY, neighbours: list[messages.Neighbour], now_s: float | None = None
+    ) -> list[DroneDisc]:
         """Drones nearer than the neighbourhood radius; the others are ignored entirely.
 
         Which drones are reported is the Supervisor's call (paper: off-line drones are not
         reported); it keeps a silent drone, marked offline, during a grace time, and we still
-        avoid it then, at its last known position."""
+        avoid it then, around its last known position. Given ``now_s``, a neighbour whose last
+        pose is stale gets a keep-out grown by the drift it may have made since
+        (``PlannerConfig.stale_margin_m``): a drone its agent no longer commands hovers on its
+        firmware, which holds a speed, not a place."""
         r = self.config.neighbour_radius_m
         return [
-            DroneDisc(n.drone_id, n.x, n.y, self.keepout_m)
+            DroneDisc(
+                n.drone_id,
+                n.x,
+                n.y,
+                self.keepout_m
+                + (0.0 if now_s is None else self.config.stale_margin_m(now_s - n.last_heard_s)),
+            )
             for n in neighbours
             if math.hypot(n.x - xy[0], n.y - xy[1]) < r
         ]
@@ -299,7 +310,7 @@ class TrajectoryPlanner:
         map_changed, self._map_changed = self._map_changed, False
         self._mission_goal = goal
         goal = self._deconflict(now_s, xy, goal, neighbours)
-        drones = self.nearby_drones(xy, neighbours)
+        drones = self.nearby_drones(xy, neighbours, now_s)
 
         if goal is None:
             had = self._goal is not None or self._path or self.last_status not in ("idle",)

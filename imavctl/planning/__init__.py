@@ -53,6 +53,21 @@ class PlannerConfig(StrictModel):
         ge=0.0,
         description="another drone's radius before inflation; None: the arena's drone.neighbour_radius_m (AR Drone: the original OTHERS_QR_RADIUS 1.0 m; keep-out 1.0 + 0.5 m)",
     )
+    stale_neighbour_after_s: FiniteFloat = Field(
+        default=0.5,
+        ge=0.0,
+        description="a neighbour's shared pose older than this grows its keep-out (poses come at 10-30 Hz; ours)",
+    )
+    stale_neighbour_drift_mps: FiniteFloat = Field(
+        default=0.1,
+        ge=0.0,
+        description="how fast a drone nobody commands may drift from its last shared pose: its firmware's hover holds a speed, not a place, and a draft moves it (the simulator's real profile drifts a hovering AR Drone 0.07-0.1 m/s; ours)",
+    )
+    stale_neighbour_margin_max_m: FiniteFloat = Field(
+        default=1.0,
+        ge=0.0,
+        description="the growth of a stale neighbour's keep-out stops here (about the failsafe's hover time at the drift speed; ours)",
+    )
     off_path_tolerance_m: FiniteFloat = Field(
         default=0.6,
         gt=0.0,
@@ -74,6 +89,12 @@ class PlannerConfig(StrictModel):
             else arena_neighbour_radius_m
         )
         return radius + inflation_m
+
+    def stale_margin_m(self, age_s: float) -> float:
+        """Extra keep-out (m) of a neighbour whose last shared pose is ``age_s`` old: the drift
+        it may have made since (zero while its poses are fresh)."""
+        late_s = max(0.0, age_s - self.stale_neighbour_after_s)
+        return min(self.stale_neighbour_margin_max_m, self.stale_neighbour_drift_mps * late_s)
 
 
 def ground_truth_elements(arena: Arena) -> list[Element]:
