@@ -146,7 +146,7 @@ def _emulate(fleet_path, arena_path, fault_specs=(), truth_path=None):
     truth_file = open(truth_path, "w", encoding="utf-8") if truth_path else None  # noqa: SIM115
     try:
         _print(f"{len(emulators)} emulated drone(s) running; Ctrl-C stops them")
-        modes: dict[int, str] = {}
+        modes = {}  # drone id -> its last printed flight mode
         while not stop.is_set():
             pulls.poll(time.monotonic())
             while pulls.log:
