@@ -71,7 +71,9 @@ def test_ctrl_c_lands_every_drone(tmp_path: Path, root: Path):
     # landed on request before completing: a clean stop, but the verdict fails the run
     assert proc.returncode == 1, "".join(lines[-20:])
     report = json.loads(stdout[0])
-    assert report["stop_reason"] == "landed on operator request", report["stop_reason"]
+    assert report["stop_reason"] == "landed on operator request", (
+        report["stop_reason"] + "\n" + "".join(lines[-30:])
+    )
     assert report["passed"] is False
     assert "(landed on operator request)" in report["verdict"], report["verdict"]
     assert any("landing every drone" in line for line in lines)

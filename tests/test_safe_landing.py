@@ -146,3 +146,35 @@ def test_an_operator_landing_in_the_big_window_lands_clear_of_the_wall(imav_aren
     final = world.truth_array()[0]
     assert window_at(arena, (float(final[0]), float(final[1])), 0.3) is None
     assert any("no place to land" in text for _, text in agent.events)
+
+
+def test_an_operator_land_said_again_is_obeyed_once():
+    """The launcher repeats Ctrl-C's land every second until all are down: the agent takes the
+    first, the repeats change nothing (no new abort, no new event)."""
+    from pathlib import Path
+
+    from imavctl.agent.agent import Agent, AgentConfig
+    from imavctl.comms.bus import InProcessNetwork
+    from imavctl.dsl.compiler import load_mission
+    from imavctl.sim.driver import sim_drone
+    from imavctl.sim.world import World
+
+    graph, arena = load_mission(Path(__file__).resolve().parents[1] / "examples" / "short.imav")
+    world = World(arena, 1, 1)
+    drone = sim_drone(world, 0, "geometric", 1)
+    network = InProcessNetwork([1], np.random.default_rng(1))
+    agent = Agent(
+        1,
+        arena,
+        graph,
+        drone.driver,
+        network.endpoint(1),
+        AgentConfig(),
+        observation_source=drone.observation_source,
+    )
+    agent.operator("land")
+    forced = agent.scheduler._forced
+    agent.operator("land")
+    agent.operator("land")
+    assert forced == "abort: land now" and agent.scheduler._forced == forced
+    assert [text for _, text in agent.events].count("operator: land") == 1

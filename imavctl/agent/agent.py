@@ -321,6 +321,8 @@ class Agent:
     # ---- operator ---------------------------------------------------------------------------
     def operator(self, command: str) -> None:
         if command == "land":
+            if self._operator_land:
+                return  # the launcher repeats it until every drone is down: once is enough
             self._operator_land = True
             self.scheduler.abort_to_land()
             self.log_event(self.now_s, "operator: land")

@@ -105,7 +105,12 @@ def run(
     """Fly a mission on the wall clock: a World process plus one agent process per drone over Zenoh."""
     foxglove_at = (live_host, live_port) if foxglove else None
     from imavctl.comms.zenoh_bus import check_endpoint
-    from imavctl.runtime.processes import LAND_ALL_TIMEOUT_S, RunOptions, SwarmLauncher
+    from imavctl.runtime.processes import (
+        LAND_ALL_REPEAT_S,
+        LAND_ALL_TIMEOUT_S,
+        RunOptions,
+        SwarmLauncher,
+    )
     from imavctl.tui.live import KeyReader, status_lines, swarm_view
 
     if listen is not None:
@@ -216,18 +221,28 @@ def run(
             announce_foxglove()
         launcher.start_clock()
         landing_deadline: float | None = None
+        next_land_s = 0.0
 
         def loop(render) -> None:
-            nonlocal landing_deadline
+            nonlocal landing_deadline, next_land_s
             while not launcher.done():
-                if landing_deadline is not None and time.monotonic() > landing_deadline:
-                    launcher.stop_reason = "land timeout after Ctrl-C"
-                    return
+                if landing_deadline is not None:
+                    now = time.monotonic()
+                    if now > landing_deadline:
+                        launcher.stop_reason = "land timeout after Ctrl-C"
+                        return
+                    if now >= next_land_s:
+                        # said again every second until all are down: one lost message (a
+                        # loaded host, a publisher declared just now) must not leave a drone
+                        # flying; an agent obeys the first and ignores the rest
+                        next_land_s = now + LAND_ALL_REPEAT_S
+                        launcher.land_all()
                 render()
 
         def interrupted() -> None:
-            nonlocal landing_deadline
+            nonlocal landing_deadline, next_land_s
             launcher.land_all()
+            next_land_s = time.monotonic() + LAND_ALL_REPEAT_S
             message["text"] = "Ctrl-C: landing every drone (Ctrl-C again to stop at once)"
             landing_deadline = time.monotonic() + LAND_ALL_TIMEOUT_S
             if not use_tui:

@@ -64,6 +64,7 @@ START_TIMEOUT_S = 120.0  # the world is up and polls its control key: only a han
 STOP_TIMEOUT_S = 5.0
 TERMINATE_GRACE_S = 5.0
 LAND_ALL_TIMEOUT_S = 30.0
+LAND_ALL_REPEAT_S = 1.0  # Ctrl-C's land is sent again this often until every drone is down
 EXIT_DEADLINE_S = 15.0  # after their summaries, children exit on their own; this only catches hangs
 WORLD_LISTEN_TIMEOUT_S = 120.0  # the bus imports only zenoh: this only catches a hang
 
