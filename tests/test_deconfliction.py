@@ -176,27 +176,10 @@ def test_trapped_blocker_the_higher_priority_drone_backs_off(warehouse):
 def test_take_off_waits_while_a_flying_drone_is_over_the_pad():
     """Rule 0: drones on the ground are not reported, so the one taking off is the one to wait.
     Drone 1's agent holds its take-off while drone 2 flies 1 m from its pad, then takes off."""
-    import numpy as np
 
-    from imavctl.agent.agent import Agent, AgentConfig
-    from imavctl.comms.bus import InProcessNetwork
-    from imavctl.dsl.compiler import load_mission
-    from imavctl.sim.driver import sim_drone
-    from imavctl.sim.world import World
+    from tests.sim_agent import one_sim_agent
 
-    graph, arena = load_mission(ROOT / "examples" / "short.imav")
-    world = World(arena, 1, 1)
-    drone = sim_drone(world, 0, "geometric", 1)
-    network = InProcessNetwork([1], np.random.default_rng(1))
-    agent = Agent(
-        1,
-        arena,
-        graph,
-        drone.driver,
-        network.endpoint(1),
-        AgentConfig(),
-        observation_source=drone.observation_source,
-    )
+    world, agent, network, arena = one_sim_agent(ROOT / "examples" / "short.imav")
     pad = arena.pad_for(0)
     other = Supervisor(2)
     other.in_system = True

@@ -99,27 +99,12 @@ def test_an_operator_landing_in_the_big_window_lands_clear_of_the_wall(imav_aren
     opening. Before, it landed in place, on the wall under the opening (a collision)."""
     from pathlib import Path
 
-    from imavctl.agent.agent import Agent, AgentConfig
     from imavctl.analysis.metrics import SwarmMetrics
-    from imavctl.comms.bus import InProcessNetwork
-    from imavctl.dsl.compiler import load_mission
     from imavctl.planning.reachability import window_at
-    from imavctl.sim.driver import sim_drone
-    from imavctl.sim.world import World
+    from tests.sim_agent import one_sim_agent
 
-    graph, arena = load_mission(Path(__file__).resolve().parents[1] / "examples" / "short.imav")
-    world = World(arena, 1, 1)
-    drone = sim_drone(world, 0, "geometric", 1)
-    network = InProcessNetwork([1], np.random.default_rng(1))
-    agent = Agent(
-        1,
-        arena,
-        graph,
-        drone.driver,
-        network.endpoint(1),
-        AgentConfig(),
-        observation_source=drone.observation_source,
-    )
+    root = Path(__file__).resolve().parents[1]
+    world, agent, network, arena = one_sim_agent(root / "examples" / "short.imav")
     metrics = SwarmMetrics(arena, 1, sample_period_s=0.05)
     dt, tick, ordered_at = 1.0 / 200.0, 0, None
     while world.time_s < 120.0:
@@ -153,25 +138,10 @@ def test_an_operator_land_said_again_is_obeyed_once():
     first, the repeats change nothing (no new abort, no new event)."""
     from pathlib import Path
 
-    from imavctl.agent.agent import Agent, AgentConfig
-    from imavctl.comms.bus import InProcessNetwork
-    from imavctl.dsl.compiler import load_mission
-    from imavctl.sim.driver import sim_drone
-    from imavctl.sim.world import World
+    from tests.sim_agent import one_sim_agent
 
-    graph, arena = load_mission(Path(__file__).resolve().parents[1] / "examples" / "short.imav")
-    world = World(arena, 1, 1)
-    drone = sim_drone(world, 0, "geometric", 1)
-    network = InProcessNetwork([1], np.random.default_rng(1))
-    agent = Agent(
-        1,
-        arena,
-        graph,
-        drone.driver,
-        network.endpoint(1),
-        AgentConfig(),
-        observation_source=drone.observation_source,
-    )
+    root = Path(__file__).resolve().parents[1]
+    agent = one_sim_agent(root / "examples" / "short.imav").agent
     agent.operator("land")
     forced = agent.scheduler._forced
     agent.operator("land")

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from imavctl import messages as m
@@ -22,25 +21,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.slow
 def test_the_estimate_follows_the_drift_of_the_take_off():
-    from imavctl.agent.agent import Agent, AgentConfig
-    from imavctl.comms.bus import InProcessNetwork
-    from imavctl.dsl.compiler import load_mission
-    from imavctl.sim.driver import sim_drone
     from imavctl.sim.realism import real_profile
-    from imavctl.sim.world import World
+    from tests.sim_agent import one_sim_agent
 
-    graph, arena = load_mission(ROOT / "examples" / "lab_short.imav")
-    world = World(arena, 1, 3, realism=real_profile())
-    drone = sim_drone(world, 0, "geometric", 3)
-    network = InProcessNetwork([1], np.random.default_rng(3))
-    agent = Agent(
-        1,
-        arena,
-        graph,
-        drone.driver,
-        network.endpoint(1),
-        AgentConfig(),
-        observation_source=drone.observation_source,
+    world, agent, network, arena = one_sim_agent(
+        ROOT / "examples" / "lab_short.imav", seed=3, realism=real_profile()
     )
     pad = arena.pad_for(0)
     dt = 1.0 / 200.0
