@@ -121,46 +121,31 @@ def check_drone(
         if not link:
             return result
         counters = getattr(driver, "counters", None)
-        navdata = None
         frames: list[Any] = []
         # the stream's first frame can wait for a key frame: the rates are counted from it on
-        deadline = time.monotonic() + LINK_WAIT_S
-        while not frames and time.monotonic() < deadline:
-            navdata = driver.navdata() or navdata
-            frame = driver.frame()
-            if frame is not None:
-                frames.append(frame)
-            time.sleep(0.002)
+        navdata, _n, _k = _listen(driver, frames, LINK_WAIT_S, until_frame=True)
         want = RATE_FRACTION * info.navdata_hz
+
+        def margin(window: tuple[float, float, int, float]) -> float:
+            """How far the worse of the two rates is from its threshold (>= 1: both pass)."""
+            return min(window[0] / want, window[1] / MIN_FRAME_HZ)
+
         best: tuple[float, float, int, float] | None = None  # (navdata Hz, frame Hz, n, s)
         windows = 0
-        while windows < MAX_WINDOWS and not (
-            best is not None and best[0] >= want and best[1] >= MIN_FRAME_HZ
-        ):
+        while windows < MAX_WINDOWS and (best is None or margin(best) < 1.0):
             # a transient stall (the host, the WiFi) is measured again, up to MAX_WINDOWS
             windows += 1
             packets0 = getattr(counters, "navdata_packets", None)
-            polled, counted = 0, 0
             start = time.monotonic()
-            while time.monotonic() - start < window_s:
-                item = driver.navdata()
-                if item is not None:
-                    navdata = item
-                    polled += 1
-                frame = driver.frame()
-                if frame is not None:
-                    frames.append(frame)
-                    counted += 1
-                time.sleep(0.002)
+            latest, polled, counted = _listen(driver, frames, window_s)
+            navdata = latest or navdata
             elapsed = time.monotonic() - start
             packets1 = getattr(counters, "navdata_packets", None)
             packets = (
                 packets1 - packets0 if packets0 is not None and packets1 is not None else polled
             )
             window = (packets / elapsed, counted / elapsed, counted, elapsed)
-            if best is None or min(window[0] / want, window[1] / MIN_FRAME_HZ) > min(
-                best[0] / want, best[1] / MIN_FRAME_HZ
-            ):
+            if best is None or margin(window) > margin(best):
                 best = window
         assert best is not None
         rate, frame_hz, counted, elapsed = best
@@ -206,6 +191,26 @@ def check_drone(
     finally:
         driver.close()
     return result
+
+
+def _listen(
+    driver: Driver, frames: list[Any], duration_s: float, until_frame: bool = False
+) -> tuple[Any, int, int]:
+    """Poll the driver for ``duration_s`` (or, with ``until_frame``, until its first frame),
+    appending each frame to ``frames``; returns (the last navdata or None, navdata polled,
+    frames got)."""
+    navdata, polled, counted = None, 0, 0
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end and not (until_frame and counted):
+        item = driver.navdata()
+        if item is not None:
+            navdata, polled = item, polled + 1
+        frame = driver.frame()
+        if frame is not None:
+            frames.append(frame)
+            counted += 1
+        time.sleep(0.002)
+    return navdata, polled, counted
 
 
 def _autopilot_check(state: dict[str, Any]) -> Check:
