@@ -149,13 +149,18 @@ class _StallingDriver(FakeDriver):
     def __init__(self, image: np.ndarray, stall_s: float, **kwargs):
         super().__init__(image, **kwargs)
         self.stall_s = stall_s
+        self.first_s = 0.0
 
     def frame(self):
         if self.frames_sent == 1:
-            if time.monotonic() - self.t0 < self.stall_s:
+            now = time.monotonic()
+            if now - self.first_s < self.stall_s:  # timed from the first frame, not from start
                 return None
-            self.t0 += self.stall_s - self.frame_period_s  # resumes at its rate, no burst
-        return super().frame()
+            self.t0 = now - self.frame_period_s  # resumes at its rate from here, no burst
+        frame = super().frame()
+        if frame is not None and self.frames_sent == 1:
+            self.first_s = time.monotonic()
+        return frame
 
 
 def test_a_rate_dip_is_measured_again_and_a_slow_stream_still_fails(
