@@ -81,18 +81,6 @@ def rot_zyx(yaw: float, pitch: float, roll: float) -> Array:
     )
 
 
-def _rot_zyx_derivatives(yaw: float, pitch: float, roll: float) -> tuple[Array, Array, Array]:
-    """dR/dyaw, dR/dpitch, dR/droll of R = Rz Ry Rx."""
-    rz, ry, rx = rot_z(yaw), rot_y(pitch), rot_x(roll)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cr, sr = math.cos(roll), math.sin(roll)
-    drz = np.array([[-sy, -cy, 0.0], [cy, -sy, 0.0], [0.0, 0.0, 0.0]])
-    dry = np.array([[-sp, 0.0, cp], [0.0, 0.0, 0.0], [-cp, 0.0, -sp]])
-    drx = np.array([[0.0, 0.0, 0.0], [0.0, -sr, -cr], [0.0, cr, -sr]])
-    return drz @ ry @ rx, rz @ dry @ rx, rz @ ry @ drx
-
-
 def euler_zyx(rotation: Array) -> tuple[float, float, float]:
     """(yaw, pitch, roll) of a rotation matrix; pitch in [-pi/2, pi/2]."""
     r = rotation
@@ -100,21 +88,6 @@ def euler_zyx(rotation: Array) -> tuple[float, float, float]:
     yaw = math.atan2(float(r[1, 0]), float(r[0, 0]))
     roll = math.atan2(float(r[2, 1]), float(r[2, 2]))
     return yaw, pitch, roll
-
-
-def _euler_zyx_jacobian(rotation: Array) -> Array:
-    """d(yaw, pitch, roll) / d vec(R) as a 3x9 matrix (row-major vec). Singular at pitch = ±90°."""
-    r = rotation
-    jac = np.zeros((3, 9))
-    r00, r10, r20, r21, r22 = r[0, 0], r[1, 0], r[2, 0], r[2, 1], r[2, 2]
-    n_yaw = r00 * r00 + r10 * r10
-    jac[0, 0] = -r10 / n_yaw  # d yaw / d r00
-    jac[0, 3] = r00 / n_yaw  # d yaw / d r10
-    jac[1, 6] = -1.0 / math.sqrt(max(1e-300, 1.0 - r20 * r20))  # d pitch / d r20
-    n_roll = r21 * r21 + r22 * r22
-    jac[2, 7] = r22 / n_roll  # d roll / d r21
-    jac[2, 8] = -r21 / n_roll  # d roll / d r22
-    return jac
 
 
 def pose_to_matrix(pose: Array) -> Array:
@@ -135,8 +108,9 @@ def matrix_to_pose(transform: Array) -> Array:
 # compose / inverse and their Jacobians run thousands of times a second in the EKFs on 6-vectors:
 # numpy's per-call overhead (~1 us) dominated the old 3x3-product versions (~100 us a Jacobian), so
 # they are written in scalar math: rotations as 9-tuples (row-major), only the five entries of
-# R_a R_b the ZYX Euler angles depend on are formed, and each result array is built once.
-# tests/test_geometry.py checks them against the matrix-product formulation to 1e-12.
+# R_a R_b the ZYX Euler angles depend on are formed, compiled (the kernels below, which the
+# Python functions call). tests/test_geometry.py checks them against the matrix-product
+# formulation to 1e-12.
 
 
 def _rot9(yaw: float, pitch: float, roll: float) -> tuple[float, ...]:
@@ -158,7 +132,7 @@ def _rot9(yaw: float, pitch: float, roll: float) -> tuple[float, ...]:
 
 
 def _drot9(yaw: float, pitch: float, roll: float) -> tuple[tuple[float, ...], ...]:
-    """Row-major dR/dyaw, dR/dpitch, dR/droll of R = Rz Ry Rx (analytic, as _rot_zyx_derivatives)."""
+    """Row-major dR/dyaw, dR/dpitch, dR/droll of R = Rz Ry Rx (analytic)."""
     cy, sy = math.cos(yaw), math.sin(yaw)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cr, sr = math.cos(roll), math.sin(roll)
@@ -209,7 +183,8 @@ def _euler5(
 def _euler5_weights(
     r00: float, r10: float, r20: float, r21: float, r22: float
 ) -> tuple[float, ...]:
-    """The non-zero entries of _euler_zyx_jacobian: d yaw/d(r00, r10), d pitch/d r20, d roll/d(r21, r22)."""
+    """The non-zero entries of d(yaw, pitch, roll) / d vec(R) (row-major vec): d yaw/d(r00, r10),
+    d pitch/d r20, d roll/d(r21, r22); singular at pitch = ±90°."""
     n_yaw = r00 * r00 + r10 * r10
     n_roll = r21 * r21 + r22 * r22
     return (
@@ -230,47 +205,23 @@ def _pose6(a) -> list[float]:
     )
 
 
+def _vec6(a) -> Array:
+    """The first six entries of a pose (array, tuple or list) as a float64 array (kernel input)."""
+    return np.asarray(a, dtype=np.float64)[:6]
+
+
 def compose(a: Array, b: Array) -> Array:
     """a ⊕ b: the pose of C in A, given B in A (a) and C in B (b)."""
-    ax, ay, az, *ea = _pose6(a)
-    bx, by, bz, *eb = _pose6(b)
-    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9(*ea)
-    b00, b01, b02, b10, b11, b12, b20, b21, b22 = _rot9(*eb)
-    yaw, pitch, roll = _euler5(
-        a00 * b00 + a01 * b10 + a02 * b20,
-        a10 * b00 + a11 * b10 + a12 * b20,
-        a20 * b00 + a21 * b10 + a22 * b20,
-        a20 * b01 + a21 * b11 + a22 * b21,
-        a20 * b02 + a21 * b12 + a22 * b22,
-    )
-    return np.array(
-        [
-            ax + a00 * bx + a01 * by + a02 * bz,
-            ay + a10 * bx + a11 * by + a12 * bz,
-            az + a20 * bx + a21 * by + a22 * bz,
-            yaw,
-            pitch,
-            roll,
-        ]
-    )
+    out = np.empty(6)
+    compose_k(_vec6(a), _vec6(b), out)
+    return out
 
 
 def inverse(a: Array) -> Array:
     """⊖a: the pose of A in B, given B in A."""
-    ax, ay, az, *ea = _pose6(a)
-    a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9(*ea)
-    # R' entries (0,0), (1,0), (2,0), (2,1), (2,2) are R's (0,0), (0,1), (0,2), (1,2), (2,2).
-    yaw, pitch, roll = _euler5(a00, a01, a02, a12, a22)
-    return np.array(
-        [
-            -(a00 * ax + a10 * ay + a20 * az),
-            -(a01 * ax + a11 * ay + a21 * az),
-            -(a02 * ax + a12 * ay + a22 * az),
-            yaw,
-            pitch,
-            roll,
-        ]
-    )
+    out = np.empty(6)
+    inverse_k(_vec6(a), out)
+    return out
 
 
 def compose_with_jacobians(a: Array, b: Array) -> tuple[Array, Array, Array]:
@@ -280,70 +231,8 @@ def compose_with_jacobians(a: Array, b: Array) -> tuple[Array, Array, Array]:
     M = Ra Rb; the ZYX angles read only M's entries 00, 10, 20, 21, 22, so only those of
     dRa_k Rb and Ra dRb_k are formed.
     """
-    ax, ay, az, *ea = _pose6(a)
-    bx, by, bz, *eb = _pose6(b)
-    ra = a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rot9(*ea)
-    rb = b00, b01, b02, b10, b11, b12, b20, b21, b22 = _rot9(*eb)
-    m5 = (
-        a00 * b00 + a01 * b10 + a02 * b20,
-        a10 * b00 + a11 * b10 + a12 * b20,
-        a20 * b00 + a21 * b10 + a22 * b20,
-        a20 * b01 + a21 * b11 + a22 * b21,
-        a20 * b02 + a21 * b12 + a22 * b22,
-    )
-    pose = np.array(
-        [
-            ax + a00 * bx + a01 * by + a02 * bz,
-            ay + a10 * bx + a11 * by + a12 * bz,
-            az + a20 * bx + a21 * by + a22 * bz,
-            *_euler5(*m5),
-        ]
-    )
-    wy0, wy1, wp, wr0, wr1 = _euler5_weights(*m5)
-
-    def angle_rows(a: tuple[float, ...], r: tuple[float, ...]) -> tuple[float, float, float]:
-        """d(yaw, pitch, roll) along dM = a @ r (row-major 3x3 tuples)."""
-        m00 = a[0] * r[0] + a[1] * r[3] + a[2] * r[6]
-        m10 = a[3] * r[0] + a[4] * r[3] + a[5] * r[6]
-        m20 = a[6] * r[0] + a[7] * r[3] + a[8] * r[6]
-        m21 = a[6] * r[1] + a[7] * r[4] + a[8] * r[7]
-        m22 = a[6] * r[2] + a[7] * r[5] + a[8] * r[8]
-        return wy0 * m00 + wy1 * m10, wp * m20, wr0 * m21 + wr1 * m22
-
-    cols_a = []  # (dpos 3, dangle 3) per a-angle
-    for d in _drot9(*ea):
-        cols_a.append(
-            (
-                d[0] * bx + d[1] * by + d[2] * bz,
-                d[3] * bx + d[4] * by + d[5] * bz,
-                d[6] * bx + d[7] * by + d[8] * bz,
-                *angle_rows(d, rb),
-            )
-        )
-    cols_b = [angle_rows(ra, d) for d in _drot9(*eb)]
-    (p0, p1, p2), (q0, q1, q2), (s0, s1, s2) = cols_a[0][:3], cols_a[1][:3], cols_a[2][:3]
-    (u0, u1, u2), (v0, v1, v2), (w0, w1, w2) = cols_a[0][3:], cols_a[1][3:], cols_a[2][3:]
-    (e0, e1, e2), (f0, f1, f2), (g0, g1, g2) = cols_b
-    jac_a = np.array(
-        [
-            [1.0, 0.0, 0.0, p0, q0, s0],
-            [0.0, 1.0, 0.0, p1, q1, s1],
-            [0.0, 0.0, 1.0, p2, q2, s2],
-            [0.0, 0.0, 0.0, u0, v0, w0],
-            [0.0, 0.0, 0.0, u1, v1, w1],
-            [0.0, 0.0, 0.0, u2, v2, w2],
-        ]
-    )
-    jac_b = np.array(
-        [
-            [a00, a01, a02, 0.0, 0.0, 0.0],
-            [a10, a11, a12, 0.0, 0.0, 0.0],
-            [a20, a21, a22, 0.0, 0.0, 0.0],
-            [0.0, 0.0, 0.0, e0, f0, g0],
-            [0.0, 0.0, 0.0, e1, f1, g1],
-            [0.0, 0.0, 0.0, e2, f2, g2],
-        ]
-    )
+    pose, jac_a, jac_b = np.empty(6), np.empty((6, 6)), np.empty((6, 6))
+    compose_with_jacobians_k(_vec6(a), _vec6(b), pose, jac_a, jac_b)
     return pose, jac_a, jac_b
 
 
@@ -367,9 +256,9 @@ def body_to_world_xy(forward: float, left: float, yaw: float) -> tuple[float, fl
 
 
 # --- compiled forms (for the EKF kernels of imavctl.agent.localization) -------------------------
-# The same scalar helpers compiled with numba (one source for both), and compose / inverse /
-# compose_with_jacobians writing into caller-owned arrays, so a filter step can run as one kernel.
-# tests/test_geometry.py checks them against the Python functions above.
+# The scalar helpers above compiled with numba (one source for both), and compose / inverse /
+# compose_with_jacobians writing into caller-owned arrays, so a filter step can run as one kernel
+# (the Python compose / inverse / compose_with_jacobians call these).
 
 _rot9_k = njit(_rot9)
 _drot9_k = njit(_drot9)

@@ -128,14 +128,3 @@ def sym_update(P: Array, X: Array, V: Array) -> None:
             v = 0.5 * (pi[j] + P[j, i])
             pi[j] = v
             P[j, i] = v
-
-
-@njit
-def symmetrize(P: Array) -> None:
-    """P <- (P + P') / 2 in place."""
-    n = P.shape[0]
-    for i in range(n):
-        for j in range(i):
-            v = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = v
-            P[j, i] = v

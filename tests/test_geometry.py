@@ -42,12 +42,14 @@ def test_wrap_handles_many_turns_unlike_the_original_single_step():
     )
 
 
+@settings(deadline=None)  # the first call compiles the kernels
 @given(poses)
 def test_compose_with_inverse_is_identity(a):
     assert np.allclose(pose_difference(compose(a, inverse(a)), np.zeros(6)), 0.0, atol=1e-9)
     assert np.allclose(pose_difference(compose(inverse(a), a), np.zeros(6)), 0.0, atol=1e-9)
 
 
+@settings(deadline=None)
 @given(poses, poses)
 def test_compose_matches_matrix_product(a, b):
     expected = matrix_to_pose(pose_to_matrix(a) @ pose_to_matrix(b))
@@ -69,7 +71,7 @@ def _numeric(f, x, eps=1e-6):
     return jac
 
 
-@settings(max_examples=60)
+@settings(max_examples=60, deadline=None)
 @given(poses, poses)
 def test_compose_jacobians_match_finite_differences(a, b):
     _, ja, jb = compose_with_jacobians(a, b)
@@ -170,36 +172,6 @@ def test_compose_reads_the_first_six_entries_of_a_longer_state():
 
 wide_angle = st.floats(-20.0, 20.0, allow_nan=False)
 wide_poses = st.tuples(coord, coord, coord, wide_angle, pitch, wide_angle).map(np.array)
-
-
-@settings(max_examples=300, deadline=None)
-@given(wide_poses, wide_poses)
-def test_compiled_compose_inverse_and_jacobians_equal_the_python_functions(a, b):
-    """The numba forms used inside the EKF kernels give the Python functions' results (the same
-    scalar formulas; only libm vs LLVM sin/cos may differ in the last bit)."""
-    from imavctl.geometry import (
-        compose_k,
-        compose_with_jacobians,
-        compose_with_jacobians_k,
-        inverse_k,
-    )
-
-    pose, ja, jb = np.empty(6), np.full((6, 6), np.nan), np.full((6, 6), np.nan)
-    compose_with_jacobians_k(
-        np.r_[a, 7.0], b, pose, ja, jb
-    )  # reads the first six of a longer state
-    rp, ra, rb = compose_with_jacobians(a, b)
-    scale = max(1.0, float(np.abs(ra).max()), float(np.abs(rb).max()))
-    np.testing.assert_allclose(pose, rp, rtol=0, atol=1e-12 * max(1.0, float(np.abs(rp).max())))
-    np.testing.assert_allclose(ja, ra, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(jb, rb, rtol=0, atol=1e-12 * scale)
-    out = np.empty(6)
-    compose_k(a, b, out)
-    np.testing.assert_allclose(
-        out, compose(a, b), rtol=0, atol=1e-12 * max(1.0, float(np.abs(rp).max()))
-    )
-    inverse_k(a, out)
-    np.testing.assert_allclose(out, inverse(a), rtol=0, atol=1e-11)
 
 
 _edges = st.sampled_from(

@@ -12,7 +12,6 @@ from imavctl.linalg import (
     matmul_bt_into,
     matmul_into,
     sym_update,
-    symmetrize,
 )
 
 
@@ -50,8 +49,3 @@ def test_products_and_updates_equal_numpy(seed, n, m):
     expected = 0.5 * (P + P.T) - (C + C.T)
     sym_update(P, X, V)
     np.testing.assert_allclose(P, expected, rtol=1e-12, atol=1e-12)
-    Q = rng.normal(size=(n, n))
-    expected = 0.5 * (Q + Q.T)
-    symmetrize(Q)
-    np.testing.assert_array_equal(Q, Q.T)
-    np.testing.assert_allclose(Q, expected, rtol=1e-15, atol=1e-15)

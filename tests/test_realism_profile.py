@@ -18,13 +18,12 @@ def test_ideal_switches_every_effect_off():
     p = ideal_profile()
     assert p.name == "ideal"
     assert not (p.delays.enabled or p.air.enabled or p.battery.enabled or p.camera.enabled)
-    assert not p.any_delay
     assert p.delay_s("command") == 0.0 and p.delay_s("video") == 0.0
 
 
 def test_real_has_the_platform_figures():
     p = real_profile()
-    assert p.name == "real" and p.any_delay
+    assert p.name == "real" and p.delays.enabled
     assert p.delay_s("command") == PLATFORM_DELAYS["ardrone2"].command_uplink_s
     tello = real_profile("tello")
     assert tello.delay_s("video") == PLATFORM_DELAYS["tello"].video_s
@@ -48,7 +47,7 @@ def test_toml_overrides_one_effect(tmp_path):
     g = tmp_path / "only-delays.toml"
     g.write_text('base = "ideal"\n[delays]\nenabled = true\n')
     q = load_realism(g)
-    assert q.any_delay and not q.air.enabled and not q.battery.enabled
+    assert q.delays.enabled and not q.air.enabled and not q.battery.enabled
 
 
 @pytest.mark.parametrize(

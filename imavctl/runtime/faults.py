@@ -44,9 +44,6 @@ class Fault:
     value: float = 0.0
     jitter_s: float = 0.0
 
-    def describe(self) -> str:
-        return self.spec
-
 
 _NUM = r"(\d+(?:\.\d+)?)"
 _PATTERNS = {

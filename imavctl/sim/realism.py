@@ -376,13 +376,6 @@ class RealismProfile(StrictModel):
     sonar: SonarConfig = Field(default_factory=SonarConfig)
     camera: CameraRealism = Field(default_factory=CameraRealism)
 
-    @property
-    def any_delay(self) -> bool:
-        d = self.delays
-        return d.enabled and (
-            d.command_uplink_s > 0 or d.navdata_s > 0 or d.video_s > 0 or d.pose_sharing_s > 0
-        )
-
     def navdata_hz(self, default_hz: float) -> float:
         """The navdata rate (Hz): the platform's with delays on, else ``default_hz``."""
         return self.delays.navdata_hz if self.delays.enabled else default_hz

@@ -2,8 +2,8 @@
 
 Two implementations of the same discrete-time closed loop (step ``dt``):
 
-- ``casadi`` rollouts with smooth saturations, so IPOPT gets derivatives (``leg_rollout_ca``,
-  ``yaw_rollout_ca``);
+- ``casadi`` steps with smooth saturations, so IPOPT gets derivatives (``leg_step_function``,
+  ``yaw_step_function``, rolled out with ``mapaccum``);
 - ``numpy`` rollouts with hard saturations (``leg_rollout_np``, ``yaw_rollout_np``): the independent
   check of a solution and the source of ``predict``.
 
@@ -29,13 +29,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
-
-if TYPE_CHECKING:
-    pass
 
 G_MPS2 = 9.81
 KTR = 2.0  # [ref §5.1]
@@ -209,16 +205,6 @@ def leg_rollout_np(
     return out
 
 
-def leg_rollout_ca(p: dict, x0: list, length_m: float, steps: int, dt_s: float) -> list[list]:
-    """Symbolic rollout with smooth saturations; returns the list of states (steps + 1 entries)."""
-    xs = [list(x0)]
-    x = list(x0)
-    for _ in range(steps):
-        x = _leg_step(x, p, length_m, dt_s, ca)
-        xs.append(x)
-    return xs
-
-
 # ----------------------------------------------------------------------------- yaw rollouts
 
 
@@ -248,16 +234,6 @@ def yaw_rollout_np(p: dict, dpsi_rad: float, steps: int, dt_s: float) -> np.ndar
         x = _yaw_step(x, p, dpsi_rad, ad, bd, dt_s, np)
         out[k + 1] = x
     return out
-
-
-def yaw_rollout_ca(p: dict, dpsi_rad: float, steps: int, dt_s: float) -> list[list]:
-    ad, bd = yaw_discrete(dt_s)
-    xs = [[0.0, 0.0, 0.0]]
-    x = [0.0, 0.0, 0.0]
-    for _ in range(steps):
-        x = _yaw_step(x, p, dpsi_rad, ad, bd, dt_s, ca)
-        xs.append(x)
-    return xs
 
 
 # ----------------------------------------------------------------------------- metrics (numpy)
