@@ -7,7 +7,7 @@ import re
 
 from rich.console import Console
 
-from imavctl.tui.live import KeyParser, status_lines, swarm_view
+from imavctl.tui.live import KeyParser, SwarmView, status_lines
 
 
 def _status(i: int, **changes) -> dict:
@@ -53,7 +53,7 @@ def test_live_view_shows_three_drones():
     statuses[1]["neighbours"][1] = {"id": 3, "online": False, "age_s": 6.2, "in_system": True}
     ages = {1: 0.1, 2: 0.2, 3: 7.5}
     console = Console(record=True, width=250, color_system=None)
-    console.print(swarm_view(statuses, ages, 3, mission_time_s=12.0, limit_s=60.0))
+    console.print(SwarmView(statuses, ages, 3, mission_time_s=12.0, limit_s=60.0))
     text = console.export_text()
     rows = [line for line in text.splitlines() if re.match(r"^│\s*[123]\s*│", line)]
     assert [row.split("│")[2].strip() for row in rows] == ["flying", "flying", "landed"], text
@@ -112,7 +112,7 @@ def test_the_view_is_usable_at_80x24():
         i: _status(i, events=[[11.0, f"task {i} goto done at 11.0 s with a long tail of text"]])
         for i in range(1, 4)
     }
-    view = swarm_view(
+    view = SwarmView(
         statuses,
         {1: 0.1, 2: 0.2, 3: 0.3},
         3,
@@ -133,7 +133,7 @@ def test_the_view_is_usable_at_80x24():
 
 def test_many_drones_at_80x24_keep_the_swarm_line_and_keys_visible():
     statuses = {i: _status(i) for i in range(1, 41)}
-    lines = _render(swarm_view(statuses, dict.fromkeys(statuses, 0.1), 40, 1.0), 80, 24)
+    lines = _render(SwarmView(statuses, dict.fromkeys(statuses, 0.1), 40, 1.0), 80, 24)
     text = "\n".join(lines)
     assert len(lines) <= 24 and "40 drones" in text and "L land all" in text
     assert "more drones" in text

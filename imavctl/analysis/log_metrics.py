@@ -161,10 +161,21 @@ def estimate_error(
     """(RMS 3-D position error [m], RMS yaw error [deg]) of an estimate against ground truth."""
     if est is None or truth is None or len(truth) < 2:
         return None, None
-    inside = (est.t_s >= truth.t_s[0]) & (est.t_s <= truth.t_s[-1])
+    inside, error = position_error(est, truth)
     t = est.t_s[inside]
     if not len(t):
         return None, None
+    dyaw = interp_angle(t, truth.t_s, truth.yaw) - est.yaw[inside]
+    dyaw = wrap_angles(dyaw)
+    rms_yaw = rms(dyaw)
+    return rms(error), None if rms_yaw is None else math.degrees(rms_yaw)
+
+
+def position_error(est: PoseSeries, truth: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
+    """(mask of the estimate's samples inside the truth's time span, |estimate - truth| [m] at
+    those samples)."""
+    inside = (est.t_s >= truth.t_s[0]) & (est.t_s <= truth.t_s[-1])
+    t = est.t_s[inside]
     d = np.column_stack(
         [
             est.x[inside] - np.interp(t, truth.t_s, truth.x),
@@ -172,10 +183,7 @@ def estimate_error(
             est.z[inside] - np.interp(t, truth.t_s, truth.z),
         ]
     )
-    dyaw = interp_angle(t, truth.t_s, truth.yaw) - est.yaw[inside]
-    dyaw = wrap_angles(dyaw)
-    rms_yaw = rms(dyaw)
-    return rms(np.linalg.norm(d, axis=1)), None if rms_yaw is None else math.degrees(rms_yaw)
+    return inside, np.linalg.norm(d, axis=1)
 
 
 def recompute_metrics(run: RunData) -> list[dict[str, Any]]:

@@ -21,6 +21,7 @@ from imavctl.analysis.log_metrics import (
     best_pose,
     mapped_window_markers,
     pole_estimates,
+    position_error,
     tracking_errors,
 )
 from imavctl.arena.model import Arena
@@ -62,7 +63,15 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
             linestyle=":",
         )
     )
-    first_net = first_wall = first_window = True
+    shown: set[str] = set()
+
+    def once(name: str) -> str | None:
+        """The legend label for the first patch of a kind (None when unlabelled or shown)."""
+        if not label or name in shown:
+            return None
+        shown.add(name)
+        return name
+
     for wall in arena.walls:
         ux, uy = wall.direction
         nx, ny = -uy * wall.thickness_m / 2, ux * wall.thickness_m / 2
@@ -70,11 +79,6 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
         for a, c in wall.solid_pieces():
             (x0, y0), (x1, y1) = wall.point_at(a), wall.point_at(c)
             poly = [(x0 + nx, y0 + ny), (x1 + nx, y1 + ny), (x1 - nx, y1 - ny), (x0 - nx, y0 - ny)]
-            lab = None
-            if label and is_net and first_net:
-                lab, first_net = "net (planner-only wall)", False
-            elif label and not is_net and first_wall:
-                lab, first_wall = "wall", False
             ax.add_patch(
                 Polygon(
                     poly,
@@ -83,14 +87,11 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
                     edgecolor="0.5" if is_net else "black",
                     hatch="//" if is_net else None,
                     alpha=alpha,
-                    label=lab,
+                    label=once("net (planner-only wall)" if is_net else "wall"),
                 )
             )
         for window in wall.windows:
             (x0, y0), (x1, y1) = wall.point_at(window.from_m), wall.point_at(window.to_m)
-            lab = None
-            if label and first_window:
-                lab, first_window = "window", False
             ax.plot(
                 [x0, x1],
                 [y0, y1],
@@ -98,7 +99,7 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
                 linewidth=2.5,
                 alpha=alpha,
                 solid_capstyle="butt",
-                label=lab,
+                label=once("window"),
             )
             ax.annotate(
                 window.name,
@@ -109,38 +110,13 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
                 fontsize=7,
                 color="#1f77b4",
             )
-    first_known = first_unknown = True
     for pole in arena.poles:
         if pole.known:
-            lab = None
-            if label and first_known:
-                lab, first_known = "known pole", False
-            ax.add_patch(
-                Circle(
-                    pole.center,
-                    pole.radius_m,
-                    facecolor="black",
-                    edgecolor="black",
-                    alpha=alpha,
-                    label=lab,
-                )
-            )
+            style: dict = {"facecolor": "black", "label": once("known pole")}
         else:
-            lab = None
-            if label and first_unknown:
-                lab, first_unknown = "unknown pole (true position)", False
-            ax.add_patch(
-                Circle(
-                    pole.center,
-                    pole.radius_m,
-                    fill=False,
-                    edgecolor="black",
-                    linestyle="--",
-                    linewidth=1.0,
-                    alpha=alpha,
-                    label=lab,
-                )
-            )
+            style = {"fill": False, "linestyle": "--", "linewidth": 1.0}
+            style["label"] = once("unknown pole (true position)")
+        ax.add_patch(Circle(pole.center, pole.radius_m, edgecolor="black", alpha=alpha, **style))
         ax.annotate(pole.name, pole.center, textcoords="offset points", xytext=(6, 6), fontsize=7)
     for k, pad in enumerate(arena.pads):
         ax.add_patch(
@@ -304,20 +280,6 @@ def plot_localization(run: RunData, drone_id: int, stem: Path) -> list[Path]:
     return _save(fig, stem)
 
 
-def _position_error(est: PoseSeries, truth: PoseSeries) -> tuple[np.ndarray, np.ndarray]:
-    """(t, |estimate - truth| [m]) at the estimate's times inside the truth's time span."""
-    inside = (est.t_s >= truth.t_s[0]) & (est.t_s <= truth.t_s[-1])
-    t = est.t_s[inside]
-    d = np.column_stack(
-        [
-            est.x[inside] - np.interp(t, truth.t_s, truth.x),
-            est.y[inside] - np.interp(t, truth.t_s, truth.y),
-            est.z[inside] - np.interp(t, truth.t_s, truth.z),
-        ]
-    )
-    return t, np.linalg.norm(d, axis=1)
-
-
 def _error_panel(ax: plt.Axes, data: DroneData, styles: dict[str, dict[str, Any]]) -> None:
     """The estimates' 3-D position error against the truth over time (what the map hides)."""
     truth = data.pose_series("truth")
@@ -326,7 +288,8 @@ def _error_panel(ax: plt.Axes, data: DroneData, styles: dict[str, dict[str, Any]
         est = data.pose_series(kind)
         if est is None or truth is None or len(truth) < 2:
             continue
-        t, error = _position_error(est, truth)
+        inside, error = position_error(est, truth)
+        t = est.t_s[inside]
         if len(t):
             rms = math.sqrt(float(np.mean(error * error)))
             style = styles[kind]

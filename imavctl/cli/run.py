@@ -111,7 +111,7 @@ def run(
         RunOptions,
         SwarmLauncher,
     )
-    from imavctl.tui.live import KeyReader, status_lines, swarm_view
+    from imavctl.tui.live import KeyReader, SwarmView, status_lines
 
     if listen is not None:
         check_endpoint(listen)
@@ -165,7 +165,7 @@ def run(
 
         def view():
             statuses, ages = launcher.snapshot()
-            return swarm_view(
+            return SwarmView(
                 statuses,
                 ages,
                 drones,

@@ -81,15 +81,20 @@ def drone_of_key(key_expr: str) -> int | None:
 
 
 def session_config(
-    connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_LISTEN,), lease_ms: int = LEASE_MS
+    connect: Iterable[str] = (),
+    listen: Iterable[str] = (DEFAULT_LISTEN,),
+    lease_ms: int = LEASE_MS,
+    mode: str = "peer",
+    gossip: bool = True,
 ) -> zenoh.Config:
-    """A peer config: explicit endpoints, no multicast scouting, gossip on, short lease."""
+    """A peer config (by default): explicit endpoints, no multicast scouting, gossip on, short
+    lease."""
     connect = [check_endpoint(e) for e in connect]
     listen = [check_endpoint(e) for e in listen]
     config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
+    config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "true")
+    config.insert_json5("scouting/gossip/enabled", json.dumps(gossip))
     config.insert_json5("connect/endpoints", json.dumps(connect))
     config.insert_json5("listen/endpoints", json.dumps(listen))
     # retry connecting quickly: agents may start before the world listens (default 1 s, then 4 s)
@@ -107,17 +112,7 @@ def _secure_config(
     acl: dict | None,
     lease_ms: int,
 ) -> zenoh.Config:
-    connect = [check_endpoint(e) for e in connect]
-    listen = [check_endpoint(e) for e in listen]
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    config.insert_json5("connect/endpoints", json.dumps(connect))
-    config.insert_json5("listen/endpoints", json.dumps(listen))
-    config.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
-    config.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
-    config.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
+    config = session_config(connect, listen, lease_ms, mode, gossip=False)
     config.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials.user))
     config.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials.password))
     if credentials.dictionary_file is not None:

@@ -17,6 +17,8 @@ from imavctl.errors import SourceLocation, UsageError
 from imavctl.record.foxglove import POSE_KINDS
 from imavctl.record.reader import RecordSeries, read_run
 
+_POSE_COLUMNS = ["x_m", "y_m", "z_m", "yaw_rad", "pitch_rad", "roll_rad"]
+
 
 def _flatten(row: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
@@ -61,7 +63,7 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
             written.append(
                 _write_csv(
                     out / f"{stem}_{kind}.csv",
-                    ["t_s", "x_m", "y_m", "z_m", "yaw_rad", "pitch_rad", "roll_rad"],
+                    ["t_s", *_POSE_COLUMNS],
                     rows,
                 )
             )
@@ -126,18 +128,7 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
             written.append(
                 _write_csv(
                     out / f"{stem}_landmarks.csv",
-                    [
-                        "t_s",
-                        "marker_id",
-                        "x_m",
-                        "y_m",
-                        "z_m",
-                        "yaw_rad",
-                        "pitch_rad",
-                        "roll_rad",
-                        "known",
-                        "observations",
-                    ],
+                    ["t_s", "marker_id", *_POSE_COLUMNS, "known", "observations"],
                     rows,
                 )
             )

@@ -11,6 +11,7 @@ import os
 import sys
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from rich.console import Group
@@ -239,25 +240,20 @@ def _compact_row(drone_id: int, st: dict | None, age_s: float | None) -> list[An
     ]
 
 
+@dataclass
 class SwarmView:
-    """The live view; lays itself out for the console it is drawn on. Narrow consoles (an 80x24
-    terminal) get one line per drone with the essential columns, and the swarm line, the key
-    help and the key feedback come first so no height cut can hide them."""
+    """The whole live view as one renderable; it lays itself out for the console it is drawn on.
+    Narrow consoles (an 80x24 terminal) get one line per drone with the essential columns, and
+    the swarm line, the key help and the key feedback come first so no height cut can hide them."""
 
-    def __init__(
-        self,
-        statuses: dict[int, dict],
-        ages: dict[int, float],
-        n_drones: int,
-        mission_time_s: float,
-        limit_s: float | None,
-        title: str,
-        events: dict[int, str] | None,
-        message: str,
-    ):
-        self.statuses, self.ages, self.n_drones = statuses, ages, n_drones
-        self.mission_time_s, self.limit_s, self.title = mission_time_s, limit_s, title
-        self.events, self.message = events, message
+    statuses: dict[int, dict]
+    ages: dict[int, float]
+    n_drones: int
+    mission_time_s: float = 0.0
+    limit_s: float | None = None
+    title: str = "imavctl run"
+    events: dict[int, str] | None = None
+    message: str = ""
 
     def _full(self) -> Group:
         table = Table(title=self.title, expand=False, pad_edge=False)
@@ -315,20 +311,6 @@ class SwarmView:
 
 
 COLUMNS_COMPACT_WIDTHS = {"#": 2, "mode": 10, "task": 16, "z": 4, "batt": 4, "link": 12}
-
-
-def swarm_view(
-    statuses: dict[int, dict],
-    ages: dict[int, float],
-    n_drones: int,
-    mission_time_s: float = 0.0,
-    limit_s: float | None = None,
-    title: str = "imavctl run",
-    events: dict[int, str] | None = None,
-    message: str = "",
-) -> SwarmView:
-    """The whole live view as one renderable (it picks its layout from the console's size)."""
-    return SwarmView(statuses, ages, n_drones, mission_time_s, limit_s, title, events, message)
 
 
 def status_lines(
