@@ -8,6 +8,7 @@ options, unreadable file), 130 interrupted before a result.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -22,6 +23,18 @@ stdout = Console(highlight=False, soft_wrap=True)
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+def fmt_value(value: Any, digits: int = 3) -> str:
+    """A table cell: "-" for None and non-finite floats, yes/no for booleans, floats to
+    ``digits`` decimals."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}" if math.isfinite(value) else "-"
+    return str(value)
 
 
 def print_error(error: ImavError) -> None:

@@ -22,14 +22,23 @@ EmulatorFactory = Callable[[Any, Any], tuple[Any, str]]
 """(arena, FleetDrone) -> (an emulator with close(), where it listens)."""
 
 
+def _settings(drone: Any, battery_keyword: str | None = None) -> dict[str, Any]:
+    """The fleet entry's emulator settings as keyword arguments: seed, video_fps and, for an
+    emulator that takes it at construction, the battery level as ``battery_keyword``."""
+    settings = drone.emulator
+    kwargs: dict[str, Any] = {"seed": settings.seed if settings else 0}
+    if settings is not None and settings.video_fps is not None:
+        kwargs["video_fps"] = settings.video_fps
+    if battery_keyword and settings is not None and settings.battery_pct is not None:
+        kwargs[battery_keyword] = settings.battery_pct
+    return kwargs
+
+
 def _ardrone2(arena: Any, drone: Any) -> tuple[Any, str]:
     from imavctl.emulate.ardrone import ArdroneEmulator
     from imavctl.platform import ardrone_protocol as proto
 
     settings = drone.emulator
-    kwargs: dict[str, Any] = {"seed": settings.seed if settings else 0}
-    if settings is not None and settings.video_fps is not None:
-        kwargs["video_fps"] = settings.video_fps
     emulator = ArdroneEmulator(
         arena,
         drone.pad_index,
@@ -37,7 +46,7 @@ def _ardrone2(arena: Any, drone: Any) -> tuple[Any, str]:
         at_port=drone.ports.get("at", proto.AT_PORT),
         navdata_port=drone.ports.get("navdata", proto.NAVDATA_PORT),
         video_port=drone.ports.get("video", proto.VIDEO_PORT),
-        **kwargs,
+        **_settings(drone),
     )
     if settings is not None and settings.battery_pct is not None:
         emulator.set_battery_pct(settings.battery_pct)
@@ -49,20 +58,11 @@ def _ardrone2(arena: Any, drone: Any) -> tuple[Any, str]:
 
 
 def _tello(arena: Any, drone: Any) -> tuple[Any, str]:
-    import importlib
+    from imavctl.emulate.tello import TelloEmulator
 
-    tello: Any = importlib.import_module("imavctl.emulate.tello")  # the tello engineer's module
-    TelloEmulator = tello.TelloEmulator
-
-    settings = drone.emulator
-    kwargs: dict[str, Any] = {"seed": settings.seed if settings else 0}
-    if settings is not None and settings.video_fps is not None:
-        kwargs["video_fps"] = settings.video_fps
-    if settings is not None and settings.battery_pct is not None:
-        kwargs["battery_initial_pct"] = settings.battery_pct
+    kwargs = _settings(drone, "battery_initial_pct")
     emulator = TelloEmulator(arena, drone.pad_index, drone.address, **kwargs)
-    port = getattr(emulator, "command_port", 8889)
-    return emulator, f"SDK commands udp {drone.address}:{port}"
+    return emulator, f"SDK commands udp {drone.address}:{emulator.command_port}"
 
 
 def _mavlink(arena: Any, drone: Any) -> tuple[Any, str]:
@@ -70,11 +70,7 @@ def _mavlink(arena: Any, drone: Any) -> tuple[Any, str]:
     from imavctl.platform import mavlink as mav
 
     settings = drone.emulator
-    kwargs: dict[str, Any] = {"seed": settings.seed if settings else 0}
-    if settings is not None and settings.video_fps is not None:
-        kwargs["video_fps"] = settings.video_fps
-    if settings is not None and settings.battery_pct is not None:
-        kwargs["battery_initial_pct"] = settings.battery_pct
+    kwargs = _settings(drone, "battery_initial_pct")
     if settings is not None and settings.autopilot is not None:
         kwargs["autopilot"] = settings.autopilot
     emulator = MavlinkEmulator(

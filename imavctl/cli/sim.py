@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import signal
 import sys
 import time
@@ -17,28 +16,19 @@ from imavctl.cli.common import (
     check_run_dir,
     cli_errors,
     finish_with_verdict,
+    fmt_value,
     stderr,
     stdout,
 )
 from imavctl.errors import UsageError
 
 
-def _fmt(value, digits: int = 3) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}" if math.isfinite(value) else "-"
-    return str(value)
-
-
 def run_caption(report: dict) -> str:
     """One line under Table 1 (used by `sim` and `run`; keys a report lacks print as '-')."""
     return (
-        f"sim {_fmt(report.get('sim_time_s'), 1)} s in {_fmt(report.get('wall_time_s'), 1)} s wall "
-        f"({_fmt(report.get('real_time_factor'), 1)}x real time) · collisions {_fmt(report.get('collisions'))} · "
-        f"min separation {_fmt(report.get('min_separation_m'), 2)} m · makespan {_fmt(report.get('makespan_s'), 1)} s"
+        f"sim {fmt_value(report.get('sim_time_s'), 1)} s in {fmt_value(report.get('wall_time_s'), 1)} s wall "
+        f"({fmt_value(report.get('real_time_factor'), 1)}x real time) · collisions {fmt_value(report.get('collisions'))} · "
+        f"min separation {fmt_value(report.get('min_separation_m'), 2)} m · makespan {fmt_value(report.get('makespan_s'), 1)} s"
         + (" · TIMED OUT" if report.get("timed_out") else "")
     )
 

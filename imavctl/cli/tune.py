@@ -15,7 +15,7 @@ from typing import Any
 import typer
 from rich.table import Table
 
-from imavctl.cli.common import cli_errors, stderr, stdout
+from imavctl.cli.common import cli_errors, fmt_value, stderr, stdout
 from imavctl.errors import ImavError, SourceLocation, UsageError
 
 DEFAULT_OUT = Path("tuned_controller.toml")
@@ -182,7 +182,7 @@ def tune_command(
         for label, v in safety.items():
             stdout.print(
                 f"simulated {label}: {v['completed']}/{v['runs']} missions completed, "
-                f"{v['collisions']} collisions, minimum obstacle clearance {_f(v['min_obstacle_clearance_m'])} m"
+                f"{v['collisions']} collisions, minimum obstacle clearance {fmt_value(v['min_obstacle_clearance_m'])} m"
             )
 
 
@@ -262,23 +262,15 @@ def _render_comparison(rows: list[dict]) -> None:
 
         table.add_row(
             r["metric"],
-            _f(r["predicted_default"]),
-            _f(r["predicted_tuned"]),
+            fmt_value(r["predicted_default"]),
+            fmt_value(r["predicted_tuned"]),
             pct(r["predicted_change"]),
-            _f(r["simulated_default"]),
-            _f(r["simulated_tuned"]),
+            fmt_value(r["simulated_default"]),
+            fmt_value(r["simulated_tuned"]),
             pct(r["simulated_change"]),
         )
     table.caption = "time: predicted legs time vs simulated mission completion time (same legs plus take-off and landing)"
     stdout.print(table)
-
-
-def _f(value: Any, digits: int = 3) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}" if math.isfinite(value) else "-"
-    return str(value)
 
 
 def _pct(before: float, after: float) -> str:
@@ -302,9 +294,13 @@ def _render(result, out: Path) -> None:
     for name, tuned in result.tuned_values.items():
         section, key, _, _ = TUNABLE[name]
         before = result.default_values[name]
-        params.add_row(f"{section}.{key}", _f(before, 4), _f(tuned, 4), _pct(before, tuned))
+        params.add_row(
+            f"{section}.{key}", fmt_value(before, 4), fmt_value(tuned, 4), _pct(before, tuned)
+        )
     sat = result.profile["saturations"]
-    params.add_row("saturations.vxy_max_mps (= v_at + v_ct)", "-", _f(sat["vxy_max_mps"], 4), "")
+    params.add_row(
+        "saturations.vxy_max_mps (= v_at + v_ct)", "-", fmt_value(sat["vxy_max_mps"], 4), ""
+    )
     stdout.print(params)
 
     d, t = result.predicted_default, result.predicted_tuned
@@ -329,7 +325,7 @@ def _render(result, out: Path) -> None:
             b = sum(t["leg_times_s"]) / max(1, len(t["leg_times_s"]))
         else:
             a, b = d[metric], t[metric]
-        perf.add_row(label, _f(a, digits), _f(b, digits), _pct(a, b))
+        perf.add_row(label, fmt_value(a, digits), fmt_value(b, digits), _pct(a, b))
     stdout.print(perf)
 
     cons = Table(
@@ -340,14 +336,16 @@ def _render(result, out: Path) -> None:
     for row_d, row_t in zip(d["constraints"], t["constraints"]):
         ok = row_t["margin"] >= -1e-6
         default_text = (
-            _f(row_d["value"]) if row_d["margin"] >= -1e-6 else f"[red]{_f(row_d['value'])}[/red]"
+            fmt_value(row_d["value"])
+            if row_d["margin"] >= -1e-6
+            else f"[red]{fmt_value(row_d['value'])}[/red]"
         )
         cons.add_row(
             f"{row_t['name']} [{row_t['unit']}]",
-            _f(row_t["limit"]),
+            fmt_value(row_t["limit"]),
             default_text,
-            _f(row_t["value"]),
-            _f(row_t["margin"]),
+            fmt_value(row_t["value"]),
+            fmt_value(row_t["margin"]),
             "[green]yes[/green]" if ok else "[red]NO[/red]",
         )
     stdout.print(cons)

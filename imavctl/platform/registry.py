@@ -118,11 +118,10 @@ def _ardrone2(address: str, ports: Mapping[str, int], clock: Callable[[], float]
 
 
 def _tello(address: str, ports: Mapping[str, int], clock: Callable[[], float]) -> Driver:
-    # imported by name: the Tello driver is another engineer's module, built alongside
-    tello_driver: Any = importlib.import_module("imavctl.platform.tello_driver")
-    kwargs = {f"{name}_port": int(port) for name, port in ports.items()}
-    driver: Driver = tello_driver.TelloDriver(address, clock=clock, **kwargs)
-    return driver
+    from imavctl.platform.tello_driver import TelloDriver
+
+    kwargs: dict[str, Any] = {f"{name}_port": int(port) for name, port in ports.items()}
+    return TelloDriver(address, clock=clock, **kwargs)
 
 
 def _mavlink(
