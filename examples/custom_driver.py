@@ -28,7 +28,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from imavctl.agent.agent import Agent, AgentConfig
+from imavctl.agent.agent import Agent
+from imavctl.agent.agent_config import AgentConfig
 from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
 from imavctl.arena import load_arena
 from imavctl.arena.model import Arena

@@ -8,7 +8,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from imavctl.agent.agent import Agent, AgentConfig
+from imavctl.agent.agent import Agent
+from imavctl.agent.agent_config import AgentConfig
 from imavctl.comms.bus import InProcessNetwork
 from imavctl.dsl.compiler import load_mission
 from imavctl.sim.driver import sim_drone

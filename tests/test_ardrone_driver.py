@@ -16,7 +16,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from imavctl.agent.agent import Agent, AgentConfig
+from imavctl.agent.agent import Agent
+from imavctl.agent.agent_config import AgentConfig
 from imavctl.agent.marker_detector import MarkerDetector
 from imavctl.arena import load_arena
 from imavctl.arena.model import Arena

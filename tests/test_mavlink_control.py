@@ -15,7 +15,8 @@ import sys
 import numpy as np
 import pytest
 
-from imavctl.agent.agent import Agent, AgentConfig
+from imavctl.agent.agent import Agent
+from imavctl.agent.agent_config import AgentConfig
 from imavctl.agent.controller_profile import (
     CONTROLLER_LOOPS,
     ControllerProfile,

@@ -89,16 +89,16 @@ def test_blind_camera_falls_back_on_odometry_and_still_completes(lab):
 
 
 def test_agent_rate_keeps_the_phase_as_before():
-    """_Rate.due (the agent's module rates) against the previous formula: same decisions and the
+    """ModuleRate.due (the agent's module rates) against the previous formula: same decisions and the
     same next_s to the bit over irregular, sometimes late, sometimes repeated call times."""
     import math
 
     import numpy as np
 
-    from imavctl.agent.agent import _Rate
+    from imavctl.agent.agent_config import ModuleRate
 
     for hz in (10.0, 20.0, 30.0, 7.3):
-        rate, next_s, now = _Rate(hz), 0.0, 0.0
+        rate, next_s, now = ModuleRate(hz), 0.0, 0.0
         period = 1.0 / hz
         rng = np.random.default_rng(int(hz * 10))
         for _ in range(3000):
@@ -113,7 +113,7 @@ def test_agent_rate_keeps_the_phase_as_before():
 def test_agent_status_to_dict_equals_dataclasses_asdict():
     import dataclasses
 
-    from imavctl.agent.agent import AgentStatus
+    from imavctl.agent.status import AgentStatus
 
     neighbours = [{"id": 2, "x": 1.0, "offline": False}, {"id": 3, "x": -2.5, "offline": True}]
     status = AgentStatus(

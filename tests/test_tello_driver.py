@@ -15,7 +15,8 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from imavctl.agent.agent import Agent, AgentConfig
+from imavctl.agent.agent import Agent
+from imavctl.agent.agent_config import AgentConfig
 from imavctl.agent.marker_detector import MarkerDetector
 from imavctl.agent.pose_estimator import OdometryConfig, PoseEstimator
 from imavctl.arena.model import Pad

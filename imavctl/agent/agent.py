@@ -9,13 +9,10 @@ rate ([ref §2.2]); ``step(now_s)`` runs every module that is due.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
 from operator import attrgetter
 from typing import cast
 
-import numpy as np
-from pydantic import Field
-
+from imavctl.agent.agent_config import AgentConfig, ModuleRate
 from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
 from imavctl.agent.localization import Localization
 from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
@@ -24,6 +21,7 @@ from imavctl.agent.obstacle_detector import ObstacleDetector
 from imavctl.agent.pose_estimator import PoseEstimator
 from imavctl.agent.safe_landing import SafeLanding
 from imavctl.agent.step_gap import StepGapGuard
+from imavctl.agent.stuck_watch import StuckWatch
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
 from imavctl.agent.trajectory_controller import TrajectoryController
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
@@ -31,9 +29,8 @@ from imavctl.agent.video_lag import VideoLag
 from imavctl.agent.yaw_commander import YawCommander
 from imavctl.arena.model import Arena
 from imavctl.comms.bus import Bus
-from imavctl.config import FiniteFloat, StrictModel
 from imavctl.dsl.taskgraph import TaskGraph
-from imavctl.geometry import wrap_angle
+from imavctl.geometry import body_to_world_xy, wrap_angle
 from imavctl.messages import (
     HOVER_COMMAND,
     DroneCommand,
@@ -46,86 +43,9 @@ from imavctl.messages import (
     Trajectory,
 )
 from imavctl.planning.visibility import MarkerVisibility
-from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
+from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.platform.camera import CameraModel
 from imavctl.platform.driver import ControlLevel, Driver, ObservationSource, VelocityDriver
-
-
-class AgentRates(StrictModel):
-    """Module rates in Hz (the original system's values, [ref §2.2])."""
-
-    odometry_hz: FiniteFloat = Field(default=30.0, gt=0)
-    localization_hz: FiniteFloat = Field(default=30.0, gt=0)
-    controller_hz: FiniteFloat = Field(default=30.0, gt=0)
-    planner_hz: FiniteFloat = Field(default=20.0, gt=0)
-    supervisor_hz: FiniteFloat = Field(default=20.0, gt=0)
-    scheduler_hz: FiniteFloat = Field(default=10.0, gt=0)
-    pose_share_hz: FiniteFloat = Field(default=20.0, gt=0)
-
-
-class AgentConfig(StrictModel):
-    rates: AgentRates = AgentRates()
-    use_localization: bool = Field(default=True, description="false: fly on odometry alone")
-    step_gap_fault_s: FiniteFloat = Field(
-        default=1.0,
-        gt=0,
-        description="no step for longer than this (a frozen or starved process, a suspended "
-        "machine) is a fault: the pose is not trusted until re-localized on markers",
-    )
-    relocalized_sigma_m: FiniteFloat = Field(
-        default=0.3, gt=0, description="after a gap, the pose is trusted again below this std"
-    )
-    link_loss_failsafe: LinkLossFailsafe | None = Field(
-        default=SupervisorConfig.model_fields["failsafe"].default,  # one home: the supervisor's
-        description="what the drone does on its own when its link is lost (its platform's; "
-        "the simulated drone's by default); None: not known to land it, so a drone whose link "
-        "never comes back stays an obstacle at its last pose until the run ends",
-    )
-    video_lag_s: FiniteFloat = Field(
-        default=0.0,
-        ge=0.0,
-        le=1.0,
-        description="how much older a marker view is than the navdata arriving with it (s; "
-        "the AR Drone's 75 ms, [ref §8.4]); views are moved to the present by the odometry's "
-        "motion since (agent/video_lag.py); 0: fused as they are",
-    )
-
-
-@dataclass(frozen=True)
-class AgentStatus:
-    drone_id: int
-    time_s: float
-    flight_mode: str
-    supervisor_state: str
-    task_label: str
-    task_index: int
-    task_count: int
-    lap_index: int
-    x: float
-    y: float
-    z: float
-    yaw_rad: float
-    localization_sigma_m: float
-    battery_pct: float
-    link_ok: bool
-    neighbours: list[dict]
-    planner_status: str
-    waiting: bool
-    conflicts: int
-    replans: int
-    mission_completed: bool
-    finished: bool
-
-    def to_dict(self) -> dict:
-        """``dataclasses.asdict`` without its recursive deep copy (1/3 of recording a sim): the only
-        nested field is the neighbour table, a list of flat dicts, copied one level."""
-        out = {name: getattr(self, name) for name in _STATUS_FIELDS}
-        out["neighbours"] = [dict(row) for row in self.neighbours]
-        return out
-
-
-_STATUS_FIELDS = tuple(f.name for f in fields(AgentStatus))
-
 
 _NEXT_S = attrgetter("next_s")
 _MARKER_ID = attrgetter("marker_id")
@@ -142,24 +62,6 @@ _SUP_EMERGENCY = SupervisorState.EMERGENCY
 _LINK_LOST = SupervisorState.LINK_LOST_HOVERING
 _MISSION_PAUSED = frozenset({_LINK_LOST, SupervisorState.RELOCALIZING})
 _BATTERY_CRITICAL, _BATTERY_LOW = BatteryState.CRITICAL, BatteryState.LOW
-
-
-class _Rate:
-    __slots__ = ("next_s", "period_s")
-
-    def __init__(self, hz: float):
-        self.period_s = 1.0 / hz
-        self.next_s = 0.0
-
-    def due(self, now_s: float) -> bool:
-        next_s = self.next_s
-        if now_s + 1e-9 < next_s:
-            return False
-        # keep the phase; skip missed periods instead of bursting
-        period_s = self.period_s
-        periods = math.floor((now_s - next_s) / period_s) + 1
-        self.next_s = next_s + period_s * (periods if periods > 1 else 1)
-        return True
 
 
 class Agent:
@@ -254,13 +156,13 @@ class Agent:
             cast(VelocityDriver, driver) if driver.control_level is ControlLevel.VELOCITY else None
         )
 
-        self._rate_odometry = _Rate(rates.odometry_hz)
-        self._rate_localization = _Rate(rates.localization_hz)
-        self._rate_controller = _Rate(rates.controller_hz)
-        self._rate_planner = _Rate(rates.planner_hz)
-        self._rate_supervisor = _Rate(rates.supervisor_hz)
-        self._rate_scheduler = _Rate(rates.scheduler_hz)
-        self._rate_share = _Rate(rates.pose_share_hz)
+        self._rate_odometry = ModuleRate(rates.odometry_hz)
+        self._rate_localization = ModuleRate(rates.localization_hz)
+        self._rate_controller = ModuleRate(rates.controller_hz)
+        self._rate_planner = ModuleRate(rates.planner_hz)
+        self._rate_supervisor = ModuleRate(rates.supervisor_hz)
+        self._rate_scheduler = ModuleRate(rates.scheduler_hz)
+        self._rate_share = ModuleRate(rates.pose_share_hz)
         self._rates = (
             self._rate_odometry,
             self._rate_localization,
@@ -286,10 +188,7 @@ class Agent:
         self._low_battery_handled = False
         self.scheduler_suspended_for_link = False
         self.events: list[tuple[float, str]] = []
-        self.time_waiting_s = 0.0
-        self._last_wait_check_s: float | None = None
-        self._stuck_since_s: float | None = None  # no progress (waiting, no path) since then
-        self.stuck: str | None = None  # the stuck report, once the stuck timeout has passed
+        self.stuck_watch = StuckWatch(graph.settings.stuck_timeout_s)
         self.markers_seen: set[int] = set()
         self.completion_time_s: float | None = None
         self.now_s = 0.0
@@ -336,8 +235,7 @@ class Agent:
         if self.estimate is None:
             return (vx, vy, vz)
         dyaw = wrap_angle(self.estimate.pose[3] - self.odometry.pose[3])
-        c, s = math.cos(dyaw), math.sin(dyaw)
-        return (c * vx - s * vy, s * vx + c * vy, vz)
+        return (*body_to_world_xy(vx, vy, dyaw), vz)
 
     # ---- operator ---------------------------------------------------------------------------
     def operator(self, command: str) -> None:
@@ -380,7 +278,7 @@ class Agent:
             self.navdata = navdata
         flight_mode = self.navdata.mode if self.navdata else _LANDED
 
-        # `late` (now_s + 1e-9 >= next_s) is _Rate.due's own test: the call is made only when due
+        # `late` (now_s + 1e-9 >= next_s) is ModuleRate.due's own test: called only when due
         late = now_s + 1e-9
         if late >= self._rate_odometry.next_s and self._rate_odometry.due(now_s):
             self._step_odometry(now_s, navdata, flight_mode)
@@ -531,49 +429,12 @@ class Agent:
         if trajectory is not None:
             self.trajectory = trajectory
             self.controller.set_trajectory(trajectory, now_s)
-        status = self.planner_status
-        if (
-            self._last_wait_check_s is not None
-            and status in ("waiting", "no_path")
-            and point is not None
-        ):
-            self.time_waiting_s += now_s - self._last_wait_check_s
-        self._last_wait_check_s = now_s
-        self._check_stuck(now_s, status, point)
-
-    def _check_stuck(self, now_s: float, status: str, point) -> None:
-        """The safety net: waiting or without a path for longer than the mission's stuck timeout,
-        the drone says why and lands at a safe spot (the scheduler's abort landing) instead of
-        hovering until its battery runs out. Once per flight."""
-        if status not in ("waiting", "no_path") or point is None or self.goal is None:
-            self._stuck_since_s = None
-            return
-        if self._stuck_since_s is None:
-            self._stuck_since_s = now_s
-            return
-        if (
-            self.stuck is not None
-            or now_s - self._stuck_since_s < self.graph.settings.stuck_timeout_s
-        ):
-            return
-        pose = self.pose()
-        plan = self.planner.last_plan
-        if status == "waiting":
-            because = "it is waiting for other drones on its way (right of way)"
-        elif plan is not None and plan.blocking:
-            because = f"{plan.reason.replace('_', ' ')}: blocked by {plan.blocking}"
-        else:
-            because = (
-                "its planner finds none on the map the drone knows (a window whose markers it "
-                "has not seen yet?)"
-            )
-        self.stuck = (
-            f"stuck at task {self.goal.task_id}: no path from ({pose[0]:.2f}, {pose[1]:.2f}) to "
-            f"({point[0]:.2f}, {point[1]:.2f}) because {because}; "
-            f"{now_s - self._stuck_since_s:.0f} s without progress: landing at a safe spot"
+        stuck = self.stuck_watch.step(
+            now_s, self.planner_status, self.goal, self.pose(), self.planner.last_plan
         )
-        self.log_event(now_s, self.stuck)
-        self.scheduler.abort_to_land()
+        if stuck is not None:
+            self.log_event(now_s, stuck)
+            self.scheduler.abort_to_land()
 
     @property
     def planner_status(self) -> str:
@@ -609,7 +470,7 @@ class Agent:
             out is not None
             and out.finished
             and not (self._operator_land or self.supervisor.grounded is not None)
-            and self.stuck is None
+            and self.stuck_watch.report is None
         )
 
     @property
@@ -628,69 +489,3 @@ class Agent:
             # landed on its own, or never heard again after its failsafe must have landed it
             or (self.supervisor.grounded is not None and self.supervisor.state in _LANDED_STATES)
         )
-
-    def status(self) -> AgentStatus:
-        pose = self.pose()
-        out = self._scheduler_output
-        sigma = float("nan")
-        if self.estimate is not None:
-            cov = np.asarray(self.estimate.covariance)
-            sigma = float(math.sqrt(max(0.0, cov[0, 0] + cov[1, 1])))
-        return AgentStatus(
-            drone_id=self.drone_id,
-            time_s=self.now_s,
-            flight_mode=self.navdata.mode.value if self.navdata else "unknown",
-            supervisor_state=self.supervisor.state.value,
-            task_label=out.task_label if out else "",
-            task_index=out.task_index if out else 0,  # 0-based, of graph.tasks (task_count)
-            task_count=len(self.graph.tasks),
-            lap_index=out.lap_index if out else 0,
-            x=pose[0],
-            y=pose[1],
-            z=pose[2],
-            yaw_rad=pose[3],
-            localization_sigma_m=sigma,
-            battery_pct=self.navdata.battery_pct if self.navdata else float("nan"),
-            link_ok=self.driver.link_ok(),
-            neighbours=self.supervisor.neighbour_table(self.now_s),
-            planner_status=self.planner_status,
-            waiting=self.planner_status in ("waiting", "no_path"),
-            conflicts=self.planner.conflicts,
-            replans=self.planner.replans,
-            mission_completed=self.mission_completed,
-            finished=self.finished,
-        )
-
-    def summary(self) -> dict:
-        """Per-drone report entries the agent itself can compute (no ground truth here)."""
-        data: dict = {
-            "id": self.drone_id,
-            "mission_completed": self.mission_completed,
-            # a drone landed on request (Ctrl-C, battery) finished without completing its mission
-            "completion_time_s": self.completion_time_s if self.mission_completed else None,
-            "time_waiting_s": self.time_waiting_s,
-            "stuck": self.stuck,  # the stuck report (safety net), None when it never fired
-            "conflicts": self.planner.conflicts,
-            "replans": self.planner.replans,
-            "neighbour_poses_received": self.supervisor.neighbour_poses_received,
-            "markers_detected": len(self.markers_seen),
-            "offline_detections": [
-                {
-                    "drone": d.drone_id,
-                    "last_heard_s": d.last_heard_s,
-                    "detected_s": d.detected_s,
-                    "delay_s": d.delay_s,
-                }
-                for d in self.supervisor.offline_detections
-            ],
-            "final_state": self.supervisor.state.value,
-            # gaps in the agent's own steps (frozen, starved, suspended), each handled as a fault
-            "step_gaps": [{"t_s": t, "gap_s": g} for t, g in self.step_gap.gaps],
-            # the flight ended before the mission (landed on its own, link lost, no pose): why
-            "grounded": self.supervisor.grounded,
-            "link_losses": [
-                {"lost_s": a, "recovered_s": b} for a, b in self.supervisor.link_losses
-            ],
-            "controller_profile": self.controller.profile.name,
-        }
-        return data

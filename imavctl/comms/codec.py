@@ -182,7 +182,8 @@ class AgentStatusMessage:
 
 @dataclass(frozen=True, slots=True)
 class AgentSummaryMessage:
-    """An agent's final summary (``Agent.summary()``) and its process id, for the report."""
+    """An agent's final summary (``imavctl.agent.status.agent_summary``) and its process id, for
+    the report."""
 
     drone_id: int
     pid: int

@@ -18,8 +18,10 @@ from typing import Any
 import numpy as np
 
 from imavctl import __version__
-from imavctl.agent.agent import Agent, AgentConfig
+from imavctl.agent.agent import Agent
+from imavctl.agent.agent_config import AgentConfig
 from imavctl.agent.controller_profile import ControllerProfile
+from imavctl.agent.status import agent_status, agent_summary
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
 from imavctl.analysis.metrics import (
     FlightPhases,
@@ -488,7 +490,7 @@ def _record(
             recorder.trajectory(
                 agent.drone_id, now, list(agent.trajectory.waypoints), agent.trajectory.status
             )
-        recorder.status(agent.drone_id, now, agent.status().to_dict())
+        recorder.status(agent.drone_id, now, agent_status(agent).to_dict())
         if agent.estimate is not None and now - state.map_s.get(agent.drone_id, -1e9) >= 1.0:
             state.map_s[agent.drone_id] = now  # the map as it is built, once a second
             recorder.landmarks(
@@ -504,7 +506,7 @@ def build_report(
     sim_time = world.time_s
     per_drone = []
     for i, agent in enumerate(agents):
-        entry = agent.summary()
+        entry = agent_summary(agent)
         truth = metrics.per_drone(i)
         entry.update(truth)
         entry["collisions"] = metrics.collisions_of(i)

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from imavctl.agent.status import agent_status, agent_summary
 from imavctl.analysis.metrics import FlightPhases, tracking_sample, unknown_pole_errors
 from imavctl.comms import codec
 from imavctl.comms.codec import AgentStatusMessage, AgentSummaryMessage, OperatorCommand, WorldClock
@@ -179,7 +180,8 @@ class AgentProcess:
         self._signals += 1
 
     def run(self) -> int:
-        from imavctl.agent.agent import Agent, AgentConfig
+        from imavctl.agent.agent import Agent
+        from imavctl.agent.agent_config import AgentConfig
         from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
         from imavctl.dsl.compiler import load_mission
         from imavctl.runtime.zenoh_driver import ZenohDriver
@@ -285,7 +287,7 @@ class AgentProcess:
                 self._loop(agent, bus, driver, status_pub)
             finally:
                 self.guard.stop()
-                summary = agent.summary()
+                summary = agent_summary(agent)
                 # received over the bus (accepted), not what the supervisor consumed of them
                 summary["neighbour_poses_consumed"] = summary.get("neighbour_poses_received")
                 summary["neighbour_poses_received"] = bus.received
@@ -329,7 +331,7 @@ class AgentProcess:
     def _status(
         self, agent: Any, bus: ZenohBus, driver: Any, now_s: float | None
     ) -> AgentStatusMessage:
-        status = agent.status().to_dict()
+        status = agent_status(agent).to_dict()
         if self.silenced:
             # the agent no longer flies its drone (fault): done once the drone has landed on its own
             navdata = driver.navdata()

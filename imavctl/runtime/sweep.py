@@ -29,7 +29,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from imavctl.agent.agent import AgentConfig
+from imavctl.agent.agent_config import AgentConfig
 from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
 from imavctl.analysis.sweep import failed_row, run_row
 from imavctl.errors import UsageError
