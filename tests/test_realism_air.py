@@ -9,7 +9,7 @@ from oracles import air as oracle
 
 from imavctl.platform.ardrone import X, Y, Z
 from imavctl.sim.air import AirField
-from imavctl.sim.dynamics import M_FLYING, M_HOVERING, M_LANDED
+from imavctl.sim.fleet_kernel import M_FLYING, M_HOVERING, M_LANDED
 from imavctl.sim.realism import AirConfig, real_profile
 
 

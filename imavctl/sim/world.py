@@ -21,9 +21,10 @@ from numpy.typing import NDArray
 
 from imavctl.arena.model import Arena
 from imavctl.messages import DroneCommand, FlightMode, ModeCommand, Navdata
+from imavctl.platform.ardrone import N_STATE, VX, VY, VZ, YAW_RATE
 from imavctl.sim.config import SimConfig
 from imavctl.sim.delays import DelayLine
-from imavctl.sim.dynamics import N_STATE, VX, VY, VZ, YAW_RATE, FleetDynamics
+from imavctl.sim.dynamics import FleetDynamics
 from imavctl.sim.realism import RealismProfile, ideal_profile
 from imavctl.sim.sensors import DroneSensors
 from imavctl.sim.sonar import Sonar
