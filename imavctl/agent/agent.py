@@ -20,6 +20,7 @@ from imavctl.agent.mission_scheduler import MissionScheduler, SchedulerOutput
 from imavctl.agent.obstacle_detector import ObstacleDetector
 from imavctl.agent.pose_estimator import PoseEstimator
 from imavctl.agent.safe_landing import SafeLanding
+from imavctl.agent.safety_relocalize import RelocalizeWatch
 from imavctl.agent.step_gap import StepGapGuard
 from imavctl.agent.stuck_watch import StuckWatch
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
@@ -136,6 +137,7 @@ class Agent:
         self.obstacle_detector = ObstacleDetector(arena)
         # a drone holding its place for others turns its camera to the known markers
         self.yaw_commander = YawCommander(MarkerVisibility(arena, camera or CameraModel()))
+        self.relocalize = RelocalizeWatch()  # ... and so does one whose position std grew
         self.planner = planner or TrajectoryPlanner(arena, drone_id=drone_id)
         tolerance = graph.settings.tolerance
         self.scheduler = MissionScheduler(
@@ -417,7 +419,10 @@ class Agent:
         if out.finished and self.completion_time_s is None:
             self.completion_time_s = now_s
         pose = self.pose()
-        hold = self.controller_active and self.planner.holding((pose[0], pose[1]))
+        lost, told = self.relocalize.step(self.estimate if self.controller_active else None)
+        if told:
+            self.log_event(now_s, told)
+        hold = self.controller_active and (lost or self.planner.holding((pose[0], pose[1])))
         self.yaw_ref_rad = self.yaw_commander.step(now_s, pose, self.goal, hold)
 
     def _step_planner(self, now_s: float) -> None:
