@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -52,6 +53,42 @@ def test_next_to_a_pole_or_a_drone_is_no_place_to_land(imav_arena, landing, plan
     assert not landing.is_safe(open_floor, other)  # another drone is there
     spot = landing.spot_for(open_floor, other)
     assert spot is not None and math.dist(spot, open_floor) >= planner.keepout_m
+
+
+def test_a_diverted_landing_comes_down_where_the_drone_has_flown(imav_arena, planner):
+    """short_blind_leg.imav, 3 drones, seed 2: drone 3's place at (3.51, 2.90) was taken (drones 1
+    and 2 had landed at (3.80, 2.20) and (2.67, 3.29)); the nearest roadmap node was on unknown pole
+    C8 (4.8, 4.1), which the drone had never seen. Its own track is ground it knows is free: a
+    point of it is chosen (here back through the big window it came through), and without a
+    track the roadmap node as before."""
+    others = [(3.80, 2.20), (2.67, 3.29)]
+    here = (3.51, 2.90)
+    fresh = SafeLanding(
+        imav_arena, planner.roadmap.nodes, planner.inflation_m, planner.keepout_m, 0.57
+    )
+    node = fresh.spot_for(here, others)
+    assert node is not None
+    c8 = next(p for p in imav_arena.poles if p.name == "C8")
+    assert math.dist(node, c8.center) < c8.radius_m + planner.inflation_m  # the old spot
+    # the track: pad 3, window_front, through the big window, (1.8, 1.7), (3.0, 2.9), here
+    legs = [(imav_arena.pad_for(2).x, imav_arena.pad_for(2).y), (1.8, -3.0), (1.8, 1.7)]
+    legs += [(3.0, 2.9), here]
+    for a, b in itertools.pairwise(legs):
+        for t in np.linspace(0.0, 1.0, 40):
+            fresh.flown((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
+    spot = fresh.spot_for(here, others)
+    assert spot is not None and fresh.is_safe(spot, others)
+    on_track = min(_segment_distance(spot, a, b) for a, b in itertools.pairwise(legs))
+    assert on_track < 1e-6
+    for pole in imav_arena.poles:
+        assert math.dist(spot, pole.center) > pole.radius_m + planner.inflation_m
+
+
+def _segment_distance(p, a, b):
+    ax, ay, bx, by = *a, *b
+    den = (bx - ax) ** 2 + (by - ay) ** 2
+    t = max(0.0, min(1.0, ((p[0] - ax) * (bx - ax) + (p[1] - ay) * (by - ay)) / den))
+    return math.dist(p, (ax + t * (bx - ax), ay + t * (by - ay)))
 
 
 def test_on_open_floor_the_drone_lands_in_place(imav_arena, landing):
@@ -148,3 +185,20 @@ def test_an_operator_land_said_again_is_obeyed_once():
     agent.operator("land")
     assert forced == "abort: land now" and agent.scheduler._forced == forced
     assert [text for _, text in agent.events].count("operator: land") == 1
+
+
+def test_the_scheduler_gives_the_track_only_while_flying(imav_arena, planner):
+    """The track is where the drone flew: not its pad before take-off, nor where it landed."""
+    fresh = SafeLanding(
+        imav_arena, planner.roadmap.nodes, planner.inflation_m, planner.keepout_m, 0.57
+    )
+    scheduler = MissionScheduler(_graph(), fresh)
+    pad = imav_arena.pad_for(0)
+    scheduler.step(0.0, (pad.x, pad.y, 0.0, 0.0, 0.0, 0.0), FlightMode.LANDED, None)
+    scheduler.step(0.1, (pad.x, pad.y, 0.3, 0.0, 0.0, 0.0), FlightMode.TAKING_OFF, None)
+    assert fresh._track == []
+    for k in range(10):  # 1 m at 0.1 m a step: a point every TRACK_STEP_M
+        scheduler.step(
+            0.2 + 0.1 * k, (pad.x, pad.y + 0.1 * k, 1.0, 0, 0, 0), FlightMode.FLYING, None
+        )
+    assert len(fresh._track) == 4 and fresh._track[0] == pytest.approx((pad.x, pad.y))

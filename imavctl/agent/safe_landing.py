@@ -4,10 +4,18 @@ Landing in place is what the original did, and a drone inside a window's opening
 down on the wall below it. A place is safe when the drone's inflated footprint is clear of every
 wall piece with the windows *closed* (the wall under and over an opening is still there), of
 the poles it knows (a-priori and mapped), of the arena bounds, and of the other drones'
-keep-out. If the drone is not over a safe place, the nearest safe node of the planner's roadmap
-(free space the planner can reach) that a straight line from the drone reaches without crossing
-a wall is the target: the scheduler flies there on the planner's path, then lands. An
-emergency stop is not a landing and never goes through this (motors off, at once).
+keep-out. If the drone is not over a safe place, the nearest safe point that a straight line from
+the drone reaches without crossing a wall is the target: the scheduler flies there on the
+planner's path, then lands. An emergency stop is not a landing and never goes through this
+(motors off, at once).
+
+The safe points tried first are where the drone itself has flown (its track, thinned to
+``TRACK_STEP_M``): the only ground it knows to be free of the unknown poles it has not mapped
+(a pole stands from floor to ceiling, and the drone was there). Only when none of them will do,
+the planner's roadmap nodes (free space on the known map) are tried. Found in
+``examples/broken/short_blind_leg.imav`` with 3 drones, seed 2: drone 3's landing place was
+taken, and the nearest roadmap node was 0.15 m from the centre of unknown pole C8, which its
+camera, looking back at P2, never saw; it landed on it.
 """
 
 from __future__ import annotations
@@ -24,7 +32,8 @@ from imavctl.planning.roadmap import always_solid
 
 XY = tuple[float, float]
 
-CANDIDATES_CHECKED = 40  # nearest roadmap nodes tried for a straight, wall-free approach
+CANDIDATES_CHECKED = 40  # nearest candidates tried for a straight, wall-free approach
+TRACK_STEP_M = 0.25  # the drone's own track is kept as points this far apart (m)
 
 
 class SafeLanding:
@@ -62,6 +71,13 @@ class SafeLanding:
         self._walls = always_solid(arena, include_bounds=True)
         self._nodes = np.asarray(nodes_xy, dtype=float).reshape(-1, 2)
         self._node_clearance = self._ground.clearance(self._nodes) if len(self._nodes) else None
+        self._track: list[XY] = []  # where the drone has flown, TRACK_STEP_M apart (m)
+
+    def flown(self, xy: XY) -> None:
+        """The drone is flying at ``xy`` (m, its estimated position): a place it has been."""
+        track = self._track
+        if not track or math.dist(track[-1], xy) >= TRACK_STEP_M:
+            track.append((float(xy[0]), float(xy[1])))
 
     def _mapped(self) -> ObstacleSet | None:
         view = self._obstacles() if self._obstacles is not None else None
@@ -89,26 +105,50 @@ class SafeLanding:
         )
 
     def spot_for(self, xy: XY, others: Sequence[XY] = ()) -> XY | None:
-        """None when landing at ``xy`` is safe; else the nearest safe point to go to first
-        (None too if there is none at all: landing in place is then all that is left)."""
+        """None when landing at ``xy`` is safe; else the nearest safe point to go to first, on
+        the drone's own track if one will do, else a roadmap node (None too if there is none at
+        all: landing in place is then all that is left)."""
         if self.is_safe(xy, others) or self._node_clearance is None:
             return None
-        need_m = self.footprint_m + self.approach_tolerance_m
-        ok = self._node_clearance >= need_m
-        mapped = self._mapped()
-        if mapped is not None:
-            ok &= mapped.clearance(self._nodes) >= need_m
-        margin = self.keepout_m + self.approach_tolerance_m
-        for other in others:
-            ok &= np.hypot(self._nodes[:, 0] - other[0], self._nodes[:, 1] - other[1]) >= margin
+        if self._track:
+            track = np.array(self._track)
+            spot = self._nearest_reachable(xy, track, self._ground.clearance(track), others)
+            if spot is not None:
+                return spot
+        spot = self._nearest_reachable(xy, self._nodes, self._node_clearance, others)
+        if spot is not None:
+            return spot
+        ok = self._candidates(self._nodes, self._node_clearance, others)
         index = np.flatnonzero(ok)
         if not len(index):
             return None
         d = np.hypot(self._nodes[index, 0] - xy[0], self._nodes[index, 1] - xy[1])
-        order = index[np.argsort(d)]
-        for k in order[:CANDIDATES_CHECKED]:
-            spot = (float(self._nodes[k, 0]), float(self._nodes[k, 1]))
+        k = index[np.argmin(d)]
+        return (float(self._nodes[k, 0]), float(self._nodes[k, 1]))
+
+    def _candidates(
+        self, points: np.ndarray, ground_clearance: np.ndarray, others: Sequence[XY]
+    ) -> np.ndarray:
+        """(K,) bool: the points (K, 2) (m) clear of what the drone knows and of the others."""
+        need_m = self.footprint_m + self.approach_tolerance_m
+        ok = ground_clearance >= need_m
+        mapped = self._mapped()
+        if mapped is not None:
+            ok &= mapped.clearance(points) >= need_m
+        margin = self.keepout_m + self.approach_tolerance_m
+        for other in others:
+            ok &= np.hypot(points[:, 0] - other[0], points[:, 1] - other[1]) >= margin
+        return ok
+
+    def _nearest_reachable(
+        self, xy: XY, points: np.ndarray, ground_clearance: np.ndarray, others: Sequence[XY]
+    ) -> XY | None:
+        """The nearest of the safe ``points`` a straight line from ``xy`` reaches without
+        crossing a wall (of the ``CANDIDATES_CHECKED`` nearest), or None."""
+        index = np.flatnonzero(self._candidates(points, ground_clearance, others))
+        d = np.hypot(points[index, 0] - xy[0], points[index, 1] - xy[1])
+        for k in index[np.argsort(d)][:CANDIDATES_CHECKED]:
+            spot = (float(points[k, 0]), float(points[k, 1]))
             if self._walls.segment_clearance(xy, spot)[0] > 0.0:
                 return spot
-        k = order[0]
-        return (float(self._nodes[k, 0]), float(self._nodes[k, 1]))
+        return None
