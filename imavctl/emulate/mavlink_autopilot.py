@@ -154,7 +154,6 @@ class EmulatedAutopilot(EmulatedDrone):
         x, y, z, _yaw, _p, _r = self.world.truth_pose(0)
         self._est = [x, y, z]  # the local position estimate (world frame)
         self._est_velocity = (0.0, 0.0, 0.0)
-        self._last_vision_s = -math.inf
         self.vision_received = 0
         self.vision_times_s: list[float] = []
         """Arrival times (monotonic, s) of the vision estimates (the last 2000)."""
@@ -208,7 +207,6 @@ class EmulatedAutopilot(EmulatedDrone):
         self.vision_received += 1
         self.vision_times_s.append(now)
         del self.vision_times_s[:-2000]
-        self._last_vision_s = now
         tx, ty, tz = self.world.truth_pose(0)[:3]
         self.last_vision_error_m = math.dist((x, y, z), (tx, ty, tz))
         est = self._est

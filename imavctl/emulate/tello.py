@@ -175,7 +175,6 @@ class TelloEmulator(EmulatedDrone):
         self.video_port = VIDEO_PORT
         self.streaming = False
         self._last_command_s = time.monotonic()
-        self._rc_active = False
         self._pending_takeoff: tuple[str, int] | None = None
         self._pending_land: tuple[str, int] | None = None
         self._motor_time_s = 0.0
@@ -304,7 +303,6 @@ class TelloEmulator(EmulatedDrone):
             ),
         )
         moving = (a, b, c, d) != (0, 0, 0, 0)
-        self._rc_active = moving
         world.mode(0, ModeCommand.MOVE if moving else ModeCommand.HOVER)
         return None
 

@@ -134,7 +134,6 @@ class MavlinkDriver(MavlinkSequences):
         self._attitude = (0.0, 0.0, 0.0)
         self._range_m: float | None = None
         self._range_s = -math.inf
-        self._local_z_ned = 0.0
         try:
             self.conn = mav.connect(
                 device,
@@ -337,7 +336,6 @@ class MavlinkDriver(MavlinkSequences):
         now = self.clock()
         with self._lock:
             forward, left = mav.ned_velocity_to_body_flu(msg.vx, msg.vy, self._yaw_ned)
-            self._local_z_ned = float(msg.z)
             rng = self._range_m
             fresh = rng is not None and now - self._range_s <= _ALTITUDE_STALE_S
             altitude = rng if fresh and rng is not None else max(0.0, -float(msg.z))

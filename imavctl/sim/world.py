@@ -94,7 +94,6 @@ class World:
             history_ticks=self.ticks_for(longest_s) + 2,
         )
         self.time_s = 0.0
-        self._ticks = 0
         # commands on their way to the drones (capacity: a few per tick over the longest delay)
         uplink_ticks = self.ticks_for(self.realism.delay_s("command"))
         self._uplink: DelayLine[tuple[int, DroneCommand | ModeCommand]] = DelayLine(
@@ -118,7 +117,6 @@ class World:
             if uplink:  # stop at the tick where the next command arrives
                 k = min(k, _ticks_until(self.time_s, dt, uplink.next_due_s(), ticks))
             self.dynamics.step(dt, k)
-            self._ticks += k
             t = self.time_s
             for _ in range(k):
                 t += dt
