@@ -25,49 +25,24 @@ from enum import IntEnum
 
 import numpy as np
 
-from imavctl.agent.controller_profile import ControllerProfile
+from imavctl.agent.controller_profile import ControllerProfile, Filters, Saturations
 from imavctl.geometry import wrap_angle_k
 from imavctl.jit import njit
 
 GRAVITY_MPS2 = 9.81
 MIN_DT_S = 1e-4  # steps closer than this do not update derivatives (avoids inf/NaN from dt -> 0)
 
+# the PID gains, every Saturations and Filters field under its own name, the feed-forward settings
 CASCADE_CONSTANTS = np.dtype(
     [
+        (f"{loop}_{g}", np.float64)
+        for loop in ("pos", "speed", "yaw", "alt")
+        for g in ("kp", "ki", "kd")
+    ]
+    + [(name, np.float64) for name in (*Saturations.model_fields, *Filters.model_fields)]
+    + [
         (name, np.float64)
-        for name in (
-            "pos_kp",
-            "pos_ki",
-            "pos_kd",
-            "speed_kp",
-            "speed_ki",
-            "speed_kd",
-            "yaw_kp",
-            "yaw_ki",
-            "yaw_kd",
-            "alt_kp",
-            "alt_ki",
-            "alt_kd",
-            "v_ct_max_mps",
-            "vxy_max_mps",
-            "v_at_max_mps",
-            "pitch_max_cmd",
-            "roll_max_cmd",
-            "yaw_rate_max_cmd",
-            "dz_ct_max_cmd",
-            "dz_at_max_cmd",
-            "climb_max_cmd",
-            "speed_derivative_tr_s",
-            "climb_derivative_tr_s",
-            "yaw_rate_derivative_tr_s",
-            "tilt_tr_s",
-            "speed_derivative_max_mps",
-            "climb_derivative_max_mps",
-            "yaw_rate_derivative_max_radps",
-            "feedforward_cmd_per_rad",
-            "feedforward_tr_s",
-            "climb_rate_per_cmd_mps",
-        )
+        for name in ("feedforward_cmd_per_rad", "feedforward_tr_s", "climb_rate_per_cmd_mps")
     ]
     + [("feedforward_on", np.bool_)]
 )
@@ -128,27 +103,9 @@ def cascade_constants(profile: ControllerProfile) -> np.ndarray:
         ("alt", profile.altitude),
     ):
         row[f"{prefix}_kp"], row[f"{prefix}_ki"], row[f"{prefix}_kd"] = gains.kp, gains.ki, gains.kd
-    for name in (
-        "v_ct_max_mps",
-        "vxy_max_mps",
-        "v_at_max_mps",
-        "pitch_max_cmd",
-        "roll_max_cmd",
-        "yaw_rate_max_cmd",
-        "dz_ct_max_cmd",
-        "dz_at_max_cmd",
-        "climb_max_cmd",
-    ):
+    for name in Saturations.model_fields:
         row[name] = getattr(sat, name)
-    for name in (
-        "speed_derivative_tr_s",
-        "climb_derivative_tr_s",
-        "yaw_rate_derivative_tr_s",
-        "tilt_tr_s",
-        "speed_derivative_max_mps",
-        "climb_derivative_max_mps",
-        "yaw_rate_derivative_max_radps",
-    ):
+    for name in Filters.model_fields:
         row[name] = getattr(f, name)
     row["feedforward_on"] = tr.tilt_feedforward_enabled
     row["feedforward_cmd_per_rad"] = tr.tilt_feedforward_cmd_per_rad

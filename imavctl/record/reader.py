@@ -244,6 +244,13 @@ def _load_records(mcap_path: Path):
     return records, metadata, attachments, True
 
 
+def _event(t_s: float, drone_id: int | None, msg: dict) -> EventRecord:
+    """An event of the run (``drone_id`` None) or of one drone, from its Foxglove Log message."""
+    return EventRecord(
+        t_s, drone_id, LEVEL_NAMES.get(msg.get("level", 0), "unknown"), msg.get("message", "")
+    )
+
+
 def read_run(run_dir: Path | str) -> RunData:
     """Everything a report needs from one run, as numpy arrays per drone and kind."""
     directory, mcap_path = resolve_mcap(run_dir)
@@ -279,14 +286,7 @@ def read_run(run_dir: Path | str) -> RunData:
                     arena_name = _meta(entity).get("arena", arena_name)
                 continue
             if topic == "/events":
-                run_events.append(
-                    EventRecord(
-                        t_s,
-                        None,
-                        LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
-                        msg.get("message", ""),
-                    )
-                )
+                run_events.append(_event(t_s, None, msg))
                 continue
             match = _TOPIC.match(topic)
             if not match:
@@ -324,14 +324,7 @@ def read_run(run_dir: Path | str) -> RunData:
                         )
                     )
             elif kind == "events":
-                data.events.append(
-                    EventRecord(
-                        t_s,
-                        drone_id,
-                        LEVEL_NAMES.get(msg.get("level", 0), "unknown"),
-                        msg.get("message", ""),
-                    )
-                )
+                data.events.append(_event(t_s, drone_id, msg))
             elif kind in ("status", "tracking"):
                 times, rows = plain.setdefault((drone_id, kind), ([], []))
                 msg.pop("timestamp", None)

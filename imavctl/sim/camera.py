@@ -32,10 +32,19 @@ from imavctl.sim.world import World
 CameraMode = Literal["geometric", "render"]
 
 
-class _BlindWindow:
-    """The "blind" fault: the camera sees nothing in [from, until) (s of world time)."""
+class _DroneCamera:
+    """What both camera modes hold: drone ``drone_index``'s camera in ``world`` (noise from
+    ``rng``), its video delay, and the "blind" fault: it sees nothing in [from, until) (s of world
+    time)."""
 
-    def __init__(self) -> None:
+    def __init__(
+        self, world: World, drone_index: int, rng: np.random.Generator, camera: CameraModel | None
+    ) -> None:
+        self.world = world
+        self.drone_index = drone_index
+        self.rng = rng
+        self.camera = camera or CameraModel()
+        self.delay_s = world.realism.delay_s("video")
         self.blind_from_s = math.inf
         self.blind_until_s = -math.inf
 
@@ -46,7 +55,7 @@ class _BlindWindow:
         return self.blind_from_s <= now_s < self.blind_until_s
 
 
-class RenderedCamera(_BlindWindow):
+class RenderedCamera(_DroneCamera):
     """Rendered frames of drone ``drone_index``'s front camera (noise drawn from ``rng``);
     ``effects`` adds the real frames' blur, exposure and H.264 artefacts (None: none)."""
 
@@ -58,15 +67,10 @@ class RenderedCamera(_BlindWindow):
         camera: CameraModel | None = None,
         effects: RenderEffects | None = None,
     ):
-        super().__init__()
-        self.world = world
-        self.drone_index = drone_index
-        self.rng = rng
-        self.camera = camera or CameraModel()
+        super().__init__(world, drone_index, rng, camera)
         self._renderer = CameraRenderer(world.arena, self.camera, effects=effects)
         self._motion = effects is not None and effects.velocity_blur
         self._last: tuple[float, float, float] | None = None  # time, pitch, roll
-        self.delay_s = world.realism.delay_s("video")
 
     def frame(self, now_s: float) -> CameraFrame | None:
         """The frame of the truth the video delay ago, stamped ``now_s``; None while blind."""
@@ -96,7 +100,7 @@ class RenderedCamera(_BlindWindow):
         return CameraFrame(now_s, image)
 
 
-class GeometricMarkerSource(_BlindWindow):
+class GeometricMarkerSource(_DroneCamera):
     """ObservationSource: the geometric marker sensor on drone ``drone_index``'s true pose
     (``config``: its limits and corner model; None: the ideal 0.7 px sensor).
 
@@ -113,15 +117,10 @@ class GeometricMarkerSource(_BlindWindow):
         link_ok: Callable[[], bool] | None = None,
         config: MarkerSensorConfig | None = None,
     ):
-        super().__init__()
-        self.world = world
-        self.drone_index = drone_index
-        self.rng = rng
-        self.camera = camera or CameraModel()
+        super().__init__(world, drone_index, rng, camera)
         self.link_ok = link_ok
         self._sensor = GeometricMarkerSensor(world.arena, self.camera, config)
         self._drone_radius_m = world.arena.drone.radius_m
-        self.delay_s = world.realism.delay_s("video")
 
     def observe(self, now_s: float) -> MarkerObservations | None:
         """Detections at the current truth (stamped with the world's time; ``now_s`` is the
