@@ -1,17 +1,23 @@
-"""End to end: `imavctl emulate` + `imavctl run --fleet` fly a mission with two emulated drones
-through the real drivers, their video decoding and the ArUco detector: tests/data/one_lap.imav
-(examples/short.imav with one lap instead of 40 s of laps: the same take-off, window, lap round
-pole P2 and landing; the second lap checked nothing the first does not, and each flight decodes
-video in real time for its whole length), and short.imav itself where the run is cut before its
-end (the link pull: drone 1 still flies when it is cut).
+"""End to end: `imavctl emulate` + `imavctl run --fleet` fly a mission with emulated drones
+through the real drivers, their video decoding and the ArUco detector: one mixed fleet
+(tests/data/fleet-emulated-mixed.toml: an AR Drone 2.0, a Tello and a MAVLink PX4, each its
+example fleet's drone) flies tests/data/one_lap.imav (examples/short.imav with one lap instead
+of 40 s of laps: the same take-off, window, lap round pole P2 and landing; the second lap checked
+nothing the first does not, and each flight decodes video in real time for its whole length),
+and two AR Drones fly short.imav itself where the run is cut before its end (the link pull:
+drone 1 still flies when it is cut). One mixed flight instead of one flight per platform: each
+driver still flies the whole mission, beside the other two, and the three share one flight's
+wall time.
 
-The emulators listen on the example fleets' own loopback addresses (127.0.0.2-3 for the AR Drones,
-127.0.0.4-5 for the Tellos, 127.0.0.40-41 for the MAVLink pair, a PX4 and an ArduPilot: the tests
-may run at once); every driver socket is OS-chosen. The deadlines only catch hangs.
+The emulators listen on loopback addresses of their own (127.0.0.50-52 for the mixed fleet,
+127.0.0.6-7 for the link pull, 127.0.0.9-10 answer nothing: the tests may run at once); every
+driver socket is OS-chosen. The example fleets (examples/fleet-emulated-*.toml) are loaded by
+tests/test_fleet_file.py and by the mixed fleet's test below. The deadlines only catch hangs.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -27,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HANG_S = 900.0
 SHORT = ROOT / "examples" / "short.imav"
 ONE_LAP = ROOT / "tests" / "data" / "one_lap.imav"
+MIXED = ROOT / "tests" / "data" / "fleet-emulated-mixed.toml"
 
 
 def _env() -> dict[str, str]:
@@ -139,7 +146,7 @@ def _fly(
 
 
 def _airborne_separations(truth: Path) -> list[float]:
-    """True distances (m) between drones 1 and 2 while both fly, from `emulate --truth` rows
+    """True distances (m) between every two drones while both fly, from `emulate --truth` rows
     sampled together (0.1 s apart)."""
     by_time: dict[float, dict[int, dict]] = {}
     for line in truth.read_text().splitlines():
@@ -147,36 +154,47 @@ def _airborne_separations(truth: Path) -> list[float]:
         by_time.setdefault(round(row["t"], 1), {})[row["id"]] = row
     return [
         math.dist((a["x"], a["y"], a["z"]), (b["x"], b["y"], b["z"]))
-        for pair in by_time.values()
-        if len(pair) == 2
-        for a, b in [(pair[1], pair[2])]
+        for rows in by_time.values()
+        for a, b in itertools.combinations(sorted(rows.values(), key=lambda r: r["id"]), 2)
         if a["mode"] != "landed" and b["mode"] != "landed"
     ]
 
 
+def test_the_mixed_fleet_is_the_example_fleets_drones():
+    """Each drone of the mixed fleet is its platform's example drone (settings, camera) on an
+    address of its own."""
+    from imavctl.platform.fleet import load_fleet
+
+    mixed = load_fleet(MIXED, arena_pads=4)
+    assert [d.platform for d in mixed.drones] == ["ardrone2", "tello", "mavlink"]
+    assert [d.pad for d in mixed.drones] == [1, 2, 3]
+    examples = {}
+    for name in ("ardrone", "tello", "mavlink"):
+        example = load_fleet(ROOT / "examples" / f"fleet-emulated-{name}.toml", arena_pads=4)
+        examples[example.platforms[0]] = example.drones[0]
+        assert not {d.address for d in example.drones} & {d.address for d in mixed.drones}
+    for drone in mixed.drones:
+        example = examples[drone.platform]
+        assert drone.camera == example.camera and drone.ports == example.ports
+        assert drone.mavlink == example.mavlink
+
+
 @pytest.mark.slow
 @pytest.mark.process
-@pytest.mark.parametrize(
-    ("fleet_name", "platform"),
-    [
-        ("fleet-emulated-tello.toml", "tello"),
-        ("fleet-emulated-ardrone.toml", "ardrone2"),
-        ("fleet-emulated-mavlink.toml", "mavlink"),
-    ],
-)
-def test_emulated_fleet_flies_a_whole_mission(tmp_path: Path, fleet_name: str, platform: str):
-    fleet = ROOT / "examples" / fleet_name
+def test_an_emulated_mixed_fleet_flies_a_whole_mission(tmp_path: Path):
+    """An AR Drone 2.0, a Tello and a MAVLink quadrotor (PX4) in one fleet: each flies the whole
+    mission through its own driver, protocol, video decoding and the ArUco detector."""
     truth = tmp_path / "truth.jsonl"
     out = tmp_path / "run"
-    run = _fly(ONE_LAP, fleet, tmp_path, ["--truth", str(truth)], [])
+    run = _fly(ONE_LAP, MIXED, tmp_path, ["--truth", str(truth)], [])
     assert run.returncode == 0, (
         run.stderr[-3000:] + "\n" + _diagnosis(out, tmp_path / "emulate.log", truth)
     )
     assert "pre-flight" in run.stderr and "NOT READY" not in run.stderr
     report = json.loads(run.stdout)
     assert report == json.loads((out / "report.json").read_text())
-    assert report["fleet"] == str(fleet) and report["camera"] == "fleet"
-    assert [d["platform"] for d in report["per_drone"]] == [platform, platform]
+    assert report["fleet"] == str(MIXED) and report["camera"] == "fleet"
+    assert [d["platform"] for d in report["per_drone"]] == ["ardrone2", "tello", "mavlink"]
     assert all(d["mission_completed"] for d in report["per_drone"]), report["per_drone"]
     assert report["all_missions_completed"] and report["stop_reason"] == "all landed"
     # no ground truth: its metrics are null, not invented; what the agents know is there
@@ -187,7 +205,7 @@ def test_emulated_fleet_flies_a_whole_mission(tmp_path: Path, fleet_name: str, p
         assert drone["neighbour_poses_received"] > 0
     assert "collisions not observable" in report["verdict"]
     assert (out / "run.mcap").stat().st_size > 0
-    # what the run cannot observe, the emulators' truth shows: the two never came close
+    # what the run cannot observe, the emulators' truth shows: no two ever came close
     separations = _airborne_separations(truth)
     assert separations and min(separations) > 0.5, min(separations)
 
