@@ -39,7 +39,7 @@ import numpy as np
 from imavctl.arena.model import Arena, Pad
 from imavctl.emulate.base import EmulatedDrone, PhysicsClock
 from imavctl.emulate.video_lag import DelayedFrames
-from imavctl.geometry import wrap_angle
+from imavctl.geometry import world_to_body_xy, wrap_angle
 from imavctl.messages import AIRBORNE_MODES, DroneCommand, FlightMode, ModeCommand
 from imavctl.platform.camera import CameraModel
 from imavctl.platform.link import receive_datagrams
@@ -366,9 +366,8 @@ class TelloEmulator(EmulatedDrone):
             nav = world.navdata(0, world.time_s)
             _x, _y, z, yaw, _pitch, _roll = world.truth_pose(0)
             vz = world.truth_velocity(0)[2]
-            c, s = math.cos(yaw), math.sin(yaw)
             ax, ay, az = self._accel_world
-            a_forward, a_left = c * ax + s * ay, -s * ax + c * ay
+            a_forward, a_left = world_to_body_xy(ax, ay, yaw)
             g = world.config.vehicle.g_mps2
             mg = 1000.0 / g
             datagram = state_string(

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from imavctl.geometry import wrap_angle
+from imavctl.geometry import world_to_body_xy, wrap_angle
 from imavctl.messages import FlightMode, Navdata
 from imavctl.sim.config import SensorNoise
 
@@ -92,8 +92,7 @@ class DroneSensors:
             self.yaw_drift_rad += self._yaw_rw * math.sqrt(now_s - last_s) * self._yaw.next()
         self._last_s = now_s
         vx, vy = velocity_world[0], velocity_world[1]
-        c, s = math.cos(yaw), math.sin(yaw)
-        forward, left = c * vx + s * vy, -s * vx + c * vy
+        forward, left = world_to_body_xy(vx, vy, yaw)
         roll_noise, pitch_noise = self._attitude.pair()
         flow_x_noise, flow_y_noise = self._flow.pair()
         attitude_std, flow_std, flow_scale = self._attitude_std, self._flow_std, self.flow_scale
