@@ -17,11 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from imavctl import __version__
 from imavctl.agent.agent import Agent
 from imavctl.agent.agent_config import AgentConfig
 from imavctl.agent.controller_profile import ControllerProfile
-from imavctl.agent.status import agent_status, agent_summary
+from imavctl.agent.status import agent_summary
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
 from imavctl.analysis.metrics import (
     FlightPhases,
@@ -40,12 +39,12 @@ from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.platform.driver import ObservationSource
 from imavctl.runtime.agent_watchdog import AGENT_LOST_S, UNSAFE_HOLD_S, landing_here_is_safe
 from imavctl.runtime.faults import SILENT_LAND_AFTER_S, Fault, agent_link_quality
+from imavctl.runtime.run_report import report_head, report_times
+from imavctl.runtime.sim_record import RecordState, open_recorder, record_tick
 from imavctl.sim.camera import CameraMode, GeometricMarkerSource, RenderedCamera
 from imavctl.sim.driver import SimDriver, sim_drone
 from imavctl.sim.realism import RealismProfile, ideal_profile
 from imavctl.sim.world import World
-
-REPORT_SCHEMA_VERSION = 1
 
 
 @dataclass
@@ -209,8 +208,16 @@ def run_simulation(
         options.duration_s if options.duration_s is not None else safety_timeout_s(graph, options)
     )
     metrics_every = max(1, round(options.physics_hz / options.metrics_hz))
-    recorder = _open_recorder(options, arena, graph)
-    record_state = _RecordState()
+    recorder = open_recorder(
+        options.record_path,
+        arena,
+        graph,
+        options.mission_text,
+        options.seed,
+        options.drones,
+        options.live_sinks,
+    )
+    record_state = RecordState()
     record_every = max(1, round(options.physics_hz / options.record_hz))
     progress_every = max(1, round(options.physics_hz))  # once per simulated second
 
@@ -289,7 +296,7 @@ def run_simulation(
             if tick % record_every == 0:
                 tracking = _sample_tracking(metrics, agents, now, silenced, launch_s, phases)
                 if recorder is not None:
-                    _record(recorder, world, agents, now, record_state, tracking)
+                    record_tick(recorder, world, agents, now, record_state, tracking)
                 if options.pace_speed is not None:  # a person watches: wait for the wall clock
                     ahead_s = now / options.pace_speed - (time.perf_counter() - wall_start)
                     if ahead_s > 0:
@@ -432,74 +439,6 @@ def _all_done(agents: list[Agent], world: World, silenced: set[int]) -> bool:
     return True
 
 
-def _open_recorder(options: SimOptions, arena: Arena, graph: TaskGraph):
-    if options.record_path is None:
-        return None
-    from imavctl.record.recorder import RunRecorder
-
-    recorder = RunRecorder(
-        options.record_path,
-        arena,
-        options.mission_text,
-        {
-            "seed": options.seed,
-            "drones": options.drones,
-            "mission": graph.mission,
-            "version": __version__,
-        },
-        sinks=options.live_sinks,
-    )
-    return recorder.__enter__()
-
-
-@dataclass
-class _RecordState:
-    """What the recorder already wrote, per drone: the last trajectory and the last map time."""
-
-    trajectory: dict[int, object] = field(default_factory=dict)
-    map_s: dict[int, float] = field(default_factory=dict)
-
-
-def _record(
-    recorder,
-    world: World,
-    agents: list[Agent],
-    now: float,
-    state: _RecordState,
-    tracking: list[dict | None],
-) -> None:
-    for i, agent in enumerate(agents):
-        if world.flight_mode(i) == FlightMode.LANDED and agent.odometry is None:
-            continue
-        recorder.pose(agent.drone_id, "truth", now, world.truth_pose(i))
-        if agent.odometry is not None:
-            recorder.pose(agent.drone_id, "odometry", now, agent.odometry.pose)
-        if agent.estimate is not None:
-            recorder.pose(agent.drone_id, "localization", now, agent.estimate.pose)
-        ref = agent.controller.reference if agent.controller_active else None
-        if ref is not None:
-            x, y, z = ref.position_ref
-            recorder.pose(agent.drone_id, "reference", now, (x, y, z, ref.yaw_ref_rad, 0.0, 0.0))
-        if tracking[i] is not None:
-            recorder.tracking(agent.drone_id, now, tracking[i])
-        if (
-            agent.trajectory is not None
-            and state.trajectory.get(agent.drone_id) is not agent.trajectory
-        ):
-            state.trajectory[agent.drone_id] = agent.trajectory
-            recorder.trajectory(
-                agent.drone_id, now, list(agent.trajectory.waypoints), agent.trajectory.status
-            )
-        recorder.status(agent.drone_id, now, agent_status(agent).to_dict())
-        if agent.estimate is not None and now - state.map_s.get(agent.drone_id, -1e9) >= 1.0:
-            state.map_s[agent.drone_id] = now  # the map as it is built, once a second
-            recorder.landmarks(
-                agent.drone_id, now, [lm for lm in agent.estimate.landmarks if not lm.known]
-            )
-            if agent.obstacles is not None:
-                recorder.obstacles(agent.drone_id, now, list(agent.obstacles.poles))
-
-
 def build_report(
     graph, arena, options, agents, metrics, world, wall_s, timed_out, silenced, network
 ) -> dict:
@@ -519,24 +458,18 @@ def build_report(
         entry["unknown_poles"] = unknown_pole_errors(arena, agent.obstacles)
         entry["events"] = [[round(t_s, 2), text] for t_s, text in agent.events[:300]]
         per_drone.append(entry)
-    completion = [d["completion_time_s"] for d in per_drone if d["completion_time_s"] is not None]
     report = {
-        "schema_version": REPORT_SCHEMA_VERSION,
-        "imavctl_version": __version__,
-        "mission": graph.mission,
-        "arena": arena.name,
-        "seed": options.seed,
-        "drones": options.drones,
-        "camera": options.camera,
-        "realism": (options.realism or ideal_profile()).name,
-        "localization": options.use_localization,
-        "faults": [f.spec for f in options.faults],
-        "sim_time_s": sim_time,
-        "wall_time_s": wall_s,
-        "real_time_factor": sim_time / wall_s if wall_s > 0 else None,
-        "timed_out": timed_out,
-        "all_missions_completed": all(d["mission_completed"] for d in per_drone),
-        "makespan_s": max(completion) if completion else None,
+        **report_head(
+            graph.mission,
+            arena.name,
+            options.seed,
+            options.drones,
+            camera=options.camera,
+            realism=(options.realism or ideal_profile()).name,
+            localization=options.use_localization,
+            faults=[f.spec for f in options.faults],
+        ),
+        **report_times(per_drone, sim_time, wall_s, timed_out),
         **metrics.swarm_summary(),
         "pose_messages_sent": network.sent,
         "pose_messages_dropped": network.dropped,

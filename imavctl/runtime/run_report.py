@@ -1,6 +1,9 @@
-"""The report of ``imavctl run``: the same schema as ``sim``'s report.json, from what the
-launcher heard (the agents' statuses and summaries, the world's ground truth), plus the run's
-processes (pids, exit codes), endpoint and rejected messages. Used by ``runtime/processes.py``.
+"""report.json: the head every report starts with (``sim``'s, ``run``'s, and the one the World
+writes when the launcher died), and the report of ``imavctl run``.
+
+``run``'s report has the same schema as ``sim``'s, from what the launcher heard (the agents'
+statuses and summaries, the world's ground truth), plus the run's processes (pids, exit codes),
+endpoint and rejected messages. Used by ``runtime/processes.py``.
 """
 
 from __future__ import annotations
@@ -11,6 +14,40 @@ from typing import Any
 from imavctl import __version__
 from imavctl.comms.zenoh_bus import RejectCounter, merge_counts
 from imavctl.runtime.children import Child
+
+REPORT_SCHEMA_VERSION = 1
+
+
+def report_head(mission: str, arena: str, seed: int, drones: int, **settings: Any) -> dict:
+    """The keys every report.json starts with: its schema and imavctl's version, what was flown,
+    then ``settings`` (the runtime's own: camera, faults, ...) in the order given."""
+    return {
+        "schema_version": REPORT_SCHEMA_VERSION,
+        "imavctl_version": __version__,
+        "mission": mission,
+        "arena": arena,
+        "seed": seed,
+        "drones": drones,
+        **settings,
+    }
+
+
+def report_times(
+    per_drone: list[dict], sim_time_s: float, wall_time_s: float, timed_out: bool
+) -> dict:
+    """The run's mission and wall time (s), whether it timed out, and its completion: every
+    mission completed, and the makespan (the last completion time, s; None: none completed)."""
+    completion = [
+        d["completion_time_s"] for d in per_drone if d.get("completion_time_s") is not None
+    ]
+    return {
+        "sim_time_s": sim_time_s,
+        "wall_time_s": wall_time_s,
+        "real_time_factor": sim_time_s / wall_time_s if wall_time_s > 0 else None,
+        "timed_out": timed_out,
+        "all_missions_completed": all(d["mission_completed"] for d in per_drone),
+        "makespan_s": max(completion) if completion else None,
+    }
 
 
 def run_report(
@@ -41,8 +78,6 @@ def run_report(
     ``world_report`` the world's ground truth (None if it never came), ``launch_s(i)`` drone i's
     launch time (s), ``mission_time_s`` and ``wall_time_s`` the run's clock and wall durations (s).
     """
-    from imavctl.runtime.lockstep import REPORT_SCHEMA_VERSION
-
     world = world_report or {}
     world_drones = {d.get("id"): d for d in world.get("per_drone", [])}
     per_drone = []
@@ -70,28 +105,20 @@ def run_report(
         entry["summary_received"] = i in summaries
         entry["exit_code"] = child.process.returncode if child is not None else None
         per_drone.append(entry)
-    completion = [
-        d["completion_time_s"] for d in per_drone if d.get("completion_time_s") is not None
-    ]
     sim_time = world.get("sim_time_s", mission_time_s)
     sent = sum(d.get("bus_poses_published", 0) for d in per_drone)
     return {
-        "schema_version": REPORT_SCHEMA_VERSION,
-        "imavctl_version": __version__,
-        "mission": mission,
-        "arena": arena,
-        "seed": seed,
-        "drones": drones,
-        "camera": camera if fleet is None else "fleet",
-        "fleet": fleet,
-        "localization": True,
-        "faults": faults,
-        "sim_time_s": sim_time,
-        "wall_time_s": wall_time_s,
-        "real_time_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
-        "timed_out": timed_out,
-        "all_missions_completed": all(d["mission_completed"] for d in per_drone),
-        "makespan_s": max(completion) if completion else None,
+        **report_head(
+            mission,
+            arena,
+            seed,
+            drones,
+            camera=camera if fleet is None else "fleet",
+            fleet=fleet,
+            localization=True,
+            faults=faults,
+        ),
+        **report_times(per_drone, sim_time, wall_time_s, timed_out),
         "collisions": world.get("collisions"),
         "drone_drone_collisions": world.get("drone_drone_collisions"),
         "collision_events": world.get("collision_events", []),

@@ -570,23 +570,22 @@ def write_orphan_report(run_dir: Path, server: WorldServer, mission: str, seed: 
     truth, without the agents' summaries, so ``imavctl report`` still works on the run."""
     import json
 
-    from imavctl import __version__
-    from imavctl.runtime.lockstep import REPORT_SCHEMA_VERSION
+    from imavctl.runtime.run_report import report_head
 
     path = run_dir / "report.json"
     if path.exists():
         return
     world = server.report()
     report = {
-        "schema_version": REPORT_SCHEMA_VERSION,
-        "imavctl_version": __version__,
-        "mission": mission,
-        "arena": server.arena.name,
-        "seed": seed,
-        "drones": server.n,
-        "runtime": "run",
-        "stop_reason": "launcher died",
-        "written_by": "world",
+        **report_head(
+            mission,
+            server.arena.name,
+            seed,
+            server.n,
+            runtime="run",
+            stop_reason="launcher died",
+            written_by="world",
+        ),
         "sim_time_s": world["sim_time_s"],
         "collisions": world.get("collisions"),
         "drone_drone_collisions": world.get("drone_drone_collisions"),
