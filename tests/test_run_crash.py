@@ -100,7 +100,7 @@ def _fly_and_kill_the_world(root: Path, out: Path) -> dict:
     run = _Run(root, out, drones=1, mission=SHORT)
     try:
         run.wait_mission_time(40.0)
-        os.kill(run.child("world_server"), signal.SIGKILL)
+        os.kill(run.child("world_process"), signal.SIGKILL)
         return run.finish()
     finally:
         run.kill()

@@ -42,13 +42,13 @@ from imavctl.comms.zenoh_bus import (
 )
 from imavctl.messages import PoseShare
 from imavctl.platform.fleet import Fleet, load_fleet
-from imavctl.runtime.world_server import (
-    record_status_extras,
+from imavctl.runtime.world_process import (
     run_server,
     server_parser,
     server_session,
     stop_on_signals,
 )
+from imavctl.runtime.world_server import record_status_extras
 
 log = logging.getLogger("imavctl.fleet")
 

@@ -1,6 +1,6 @@
 """What ``imavctl run`` is asked to do (``RunOptions``), and the command lines it starts from it.
 
-The world (``runtime.world_server``, or ``runtime.fleet_server`` for real drones) and one agent
+The world (``runtime.world_process``, or ``runtime.fleet_server`` for real drones) and one agent
 per drone (``imavctl agent``) each get their options on the command line; their credentials
 come separately (``runtime/children.py``). Used by ``runtime/processes.py``.
 """
@@ -45,7 +45,7 @@ def world_server_argv(
     """The command line of the World process (``fleet_server_argv`` with ``--fleet``)."""
     if o.fleet is not None:  # real drones: clock, log and report without a simulator
         return fleet_server_argv(py, o, connect, parent)
-    argv = [py, "-m", "imavctl.runtime.world_server", "--mission", str(o.mission)]
+    argv = [py, "-m", "imavctl.runtime.world_process", "--mission", str(o.mission)]
     argv += ["--drones", str(o.drones), "--seed", str(o.seed), "--swarm", o.swarm]
     argv += ["--connect", connect, "--parent-pid", parent]
     if o.arena is not None:

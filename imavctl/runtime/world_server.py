@@ -1,4 +1,5 @@
-"""The World process of ``imavctl run``: the simulator on the wall clock, served over Zenoh.
+"""The World of ``imavctl run``: the simulator on the wall clock, served over Zenoh
+(``WorldServer``; its process is runtime/world_process.py).
 
 Physics steps at 200 Hz and catches up after a slow iteration (a lag over ``MAX_CATCH_UP_S``
 is dropped and counted instead of bursting). Per drone it publishes navdata and geometric marker
@@ -14,17 +15,12 @@ the AR Drone's own watchdog: a drone whose agent fell silent hovers after 2 s an
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 import math
-import os
-import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,23 +28,19 @@ import numpy as np
 from imavctl.analysis.metrics import SwarmMetrics, airborne_mask
 from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl, WorldReportMessage
-from imavctl.comms.security import credentials_from_env
 from imavctl.comms.zenoh_bus import (
     RejectCounter,
     RejectedMessage,
     check_swarm,
     drone_of_key,
     key,
-    open_client,
-    open_session,
     subscribe_decoded,
 )
-from imavctl.errors import exit_code_of
 from imavctl.geometry import wrap_angle
 from imavctl.messages import AIRBORNE_MODES as AIRBORNE
 from imavctl.messages import FlightMode, ModeCommand, PoseShare
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
-from imavctl.runtime.faults import WORLD_FAULTS, parse_faults
+from imavctl.runtime.faults import WORLD_FAULTS
 
 log = logging.getLogger("imavctl.world")
 
@@ -475,182 +467,3 @@ def record_status_extras(
         AttributeError,
     ) as exc:  # a bad record must not stop the world
         rejects.reject(f"drone {drone_id} status", f"unrecordable status extras: {exc}")
-
-
-def _parent_alive(parent_pid: int | None) -> bool:
-    if parent_pid is None:
-        return True
-    return os.getppid() == parent_pid
-
-
-def stop_on_signals() -> threading.Event:
-    """An event that SIGTERM and SIGINT set (a World process stops on either)."""
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    return stop
-
-
-@contextlib.contextmanager
-def server_session(
-    args: argparse.Namespace, arena: Any, meta: dict[str, Any], listen: list[str]
-) -> Iterator[tuple[Any, Any]]:
-    """The bus session and the run log (``--record``; live with ``--foxglove``) of a World
-    process, as (session, recorder or None); the log is closed before the session."""
-    recorder = live = None
-    if args.record:
-        from imavctl.record.live import open_live_sink
-        from imavctl.record.recorder import RunRecorder
-
-        live = open_live_sink(args.foxglove, args.foxglove_ready)  # run --foxglove: run.mcap live
-        text = Path(args.mission).read_text(encoding="utf-8", errors="replace")
-        sinks = (live,) if live is not None else ()
-        recorder = RunRecorder(args.record, arena, text, meta, sinks=sinks)
-    credentials = credentials_from_env()
-    if credentials is not None:  # started by `imavctl run`: a client of the run's bus
-        opened = open_client(args.connect, credentials)
-    else:  # by hand, for tests: an unauthenticated peer, loopback only
-        opened = open_session(connect=args.connect, listen=listen)
-    with opened as session:
-        try:
-            yield session, recorder
-        finally:
-            if recorder is not None:
-                recorder.close()
-            if live is not None:
-                live.close()
-
-
-def serve(args: argparse.Namespace) -> int:
-    """Run the world until ``stop`` (or SIGTERM/SIGINT, or the launcher dies)."""
-    from imavctl.dsl.compiler import load_mission
-    from imavctl.jit import warm_up
-
-    graph, arena = load_mission(Path(args.mission), Path(args.arena) if args.arena else None)
-    stop = stop_on_signals()
-    # load every kernel before the first clock goes out (that clock tells the launcher the world
-    # is ready): a kernel loaded or compiled inside the first physics step would stall the world
-    warm_up()
-    meta = {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"}
-    launcher_gone = False
-    with server_session(args, arena, meta, args.listen) as (session, recorder):
-        server = WorldServer(
-            session,
-            args.swarm,
-            arena,
-            args.drones,
-            args.seed,
-            recorder,
-            camera_mode=args.camera,
-            faults=parse_faults(args.fault, args.drones),
-        )
-        try:
-            while not stop.is_set() and not server.stopping:
-                if not _parent_alive(args.parent_pid):
-                    log.warning("launcher is gone: stopping")
-                    launcher_gone = True
-                    break
-                wait_s = server.poll(time.monotonic())
-                time.sleep(min(max(wait_s, 0.0005), 0.02))
-            server.stopping = True
-            server._drain()
-            for _ in range(3):  # tell the agents, then report (repeated: no acks)
-                server.publish_clock()
-                server.publish_report()
-                time.sleep(0.1)
-        finally:
-            server.close()
-    if launcher_gone and args.record:
-        write_orphan_report(Path(args.record).parent, server, graph.mission, args.seed)
-    return 0
-
-
-def write_orphan_report(run_dir: Path, server: WorldServer, mission: str, seed: int) -> None:
-    """report.json when the launcher died (it writes the report otherwise): the world's ground
-    truth, without the agents' summaries, so ``imavctl report`` still works on the run."""
-    import json
-
-    from imavctl.runtime.run_report import report_head
-
-    path = run_dir / "report.json"
-    if path.exists():
-        return
-    world = server.report()
-    report = {
-        **report_head(
-            mission,
-            server.arena.name,
-            seed,
-            server.n,
-            runtime="run",
-            stop_reason="launcher died",
-            written_by="world",
-        ),
-        "sim_time_s": world["sim_time_s"],
-        "collisions": world.get("collisions"),
-        "drone_drone_collisions": world.get("drone_drone_collisions"),
-        "collision_events": world.get("collision_events", []),
-        "min_separation_m": world.get("min_separation_m"),
-        "per_drone": world["per_drone"],
-        "world": {k: v for k, v in world.items() if k != "per_drone"},
-        "run_dir": str(run_dir),
-    }
-    try:
-        path.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
-    except (OSError, ValueError) as error:
-        log.error("cannot write %s: %s", path, error)
-
-
-def server_parser(prog: str, description: str) -> argparse.ArgumentParser:
-    """The command line the World's processes share (the world, the fleet server)."""
-    parser = argparse.ArgumentParser(prog=prog, description=description)
-    parser.add_argument("--mission", required=True)
-    parser.add_argument("--arena", default=None)
-    parser.add_argument("--swarm", default="swarm")
-    parser.add_argument("--listen", action="append", default=[])
-    parser.add_argument("--connect", action="append", default=[])
-    parser.add_argument("--record", default=None, help="write the run log (MCAP) here")
-    parser.add_argument("--foxglove", default=None, help="HOST:PORT: serve the run log live")
-    parser.add_argument("--foxglove-ready", default=None, help="write the live URL here")
-    parser.add_argument("--parent-pid", type=int, default=None)
-    return parser
-
-
-def run_server(
-    serve: Callable[[argparse.Namespace], int], args: argparse.Namespace, name: str
-) -> int:
-    """``serve(args)`` with the process's logging (``IMAVCTL_LOG``, lines prefixed ``name``) and
-    its exit code (an ImavError printed, not a traceback)."""
-    logging.basicConfig(
-        level=os.environ.get("IMAVCTL_LOG", "WARNING"), format=f"{name}: %(levelname)s %(message)s"
-    )
-    return exit_code_of(lambda: serve(args))
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = server_parser(
-        "python -m imavctl.runtime.world_server",
-        "The simulated world of `imavctl run` (started by it).",
-    )
-    parser.add_argument("--drones", type=int, required=True)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--camera",
-        choices=("geometric", "render"),
-        default="geometric",
-        help="geometric: marker observations; render: 640x360 frames (JPEG) for the agents' ArUco detector",
-    )
-    parser.add_argument(
-        "--fault",
-        action="append",
-        default=[],
-        help="as `imavctl run --fault` (blind, battery, link here)",
-    )
-    args = parser.parse_args(argv)
-    if not args.listen and not args.connect:
-        args.listen = ["tcp/127.0.0.1:7447"]
-    return run_server(serve, args, "world")
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
