@@ -52,21 +52,6 @@ def angle_diff(a_rad: float, b_rad: float) -> float:
     return wrap_angle(a_rad - b_rad)
 
 
-def rot_x(angle: float) -> Array:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(angle: float) -> Array:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_z(angle: float) -> Array:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def rot_zyx(yaw: float, pitch: float, roll: float) -> Array:
     """R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cy, sy = math.cos(yaw), math.sin(yaw)

@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from imavctl.geometry import rot_x, rot_zyx
+from imavctl.geometry import rot_zyx
 from imavctl.platform.camera import CameraModel, marker_object_points
 from imavctl.platform.ippe_square import ippe_square
 from tests.oracles.pnp import opencv_ippe_square
@@ -32,7 +32,7 @@ def _random_view(rng, size_m, distance_m, max_tilt_deg):
     # the marker's z axis towards the camera (OpenCV's marker frame), then tilted and turned
     r_cm = rot_zyx(
         rng.uniform(-math.pi, math.pi), rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt)
-    ) @ rot_x(math.pi)
+    ) @ rot_zyx(0.0, 0.0, math.pi)
     x = rng.uniform(-0.3, 0.3) * distance_m
     y = rng.uniform(-0.15, 0.15) * distance_m
     return marker_object_points(size_m), r_cm, np.array([x, y, distance_m])

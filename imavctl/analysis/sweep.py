@@ -306,6 +306,18 @@ def write_outputs(
     return paths
 
 
+def _save_with_rule(fig, path: Path, recommendation: dict) -> Path:
+    """Write a sweep figure with the recommendation's rule as its footer, and close it."""
+    import matplotlib.pyplot as plt
+
+    rule = recommendation.get("rule") or ""
+    fig.text(0.5, 0.015, f"rule: {rule}", ha="center", fontsize=8, color="0.3")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _plot_param(path: Path, name: str, rows: list[dict], recommendation: dict) -> Path:
     """Waiting, conflicts and makespan (median, quartile bars) against the swarm size, one line
     per value of ``name``, the other parameters at their recommended values."""
@@ -354,12 +366,7 @@ def _plot_param(path: Path, name: str, rows: list[dict], recommendation: dict) -
         f"{k}={v}" for k, v in (recommendation.get("params") or {}).items() if k != name
     )
     fig.suptitle(f"sweep over {name}" + (f" ({others})" if others else ""))
-    rule = recommendation.get("rule") or ""
-    fig.text(0.5, 0.015, f"rule: {rule}", ha="center", fontsize=8, color="0.3")
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save_with_rule(fig, path, recommendation)
 
 
 def _plot(path: Path, rows: list[dict], recommendation: dict) -> Path:
@@ -406,9 +413,4 @@ def _plot(path: Path, rows: list[dict], recommendation: dict) -> Path:
     if best and recommendation.get("largest_tried"):
         title += " (the largest size tried)"
     fig.suptitle(title)
-    rule = recommendation.get("rule") or ""
-    fig.text(0.5, 0.015, f"rule: {rule}", ha="center", fontsize=8, color="0.3")
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save_with_rule(fig, path, recommendation)
