@@ -232,6 +232,17 @@ def rgba(rgb: Sequence[float], a: float = 1.0) -> dict:
     return {"r": rgb[0], "g": rgb[1], "b": rgb[2], "a": a}
 
 
+def cube(pose: dict, x: float, y: float, z: float, color: dict) -> dict:
+    """A foxglove CubePrimitive of size x, y, z (m)."""
+    return {"pose": pose, "size": {"x": x, "y": y, "z": z}, "color": color}
+
+
+def cylinder(pose: dict, diameter: float, height: float, color: dict) -> dict:
+    """An upright foxglove CylinderPrimitive (m)."""
+    size = {"x": diameter, "y": diameter, "z": height}
+    return {"pose": pose, "size": size, "bottom_scale": 1.0, "top_scale": 1.0, "color": color}
+
+
 def scene_entity(entity_id: str, sec: int, nsec: int, **primitives: list) -> dict:
     entity = {
         "timestamp": {"sec": sec, "nsec": nsec},
@@ -302,23 +313,12 @@ def arena_scene(arena: Arena) -> dict:
                 pieces.append((window.from_m, window.to_m, window.top_m, wall.height_m))
         for a, b, z0, z1 in pieces:
             cx, cy = wall.point_at(0.5 * (a + b))
-            cubes.append(
-                {
-                    "pose": pose_json(cx, cy, 0.5 * (z0 + z1), yaw),
-                    "size": {"x": b - a, "y": wall.thickness_m, "z": z1 - z0},
-                    "color": rgba(colour, alpha),
-                }
-            )
+            pose = pose_json(cx, cy, 0.5 * (z0 + z1), yaw)
+            cubes.append(cube(pose, b - a, wall.thickness_m, z1 - z0, rgba(colour, alpha)))
     for pole in arena.poles:
-        cylinders.append(
-            {
-                "pose": pose_json(pole.center[0], pole.center[1], pole.height_m / 2),
-                "size": {"x": 2 * pole.radius_m, "y": 2 * pole.radius_m, "z": pole.height_m},
-                "bottom_scale": 1.0,
-                "top_scale": 1.0,
-                "color": rgba(black if pole.known else red, 0.9),
-            }
-        )
+        pose = pose_json(pole.center[0], pole.center[1], pole.height_m / 2)
+        tint = rgba(black if pole.known else red, 0.9)
+        cylinders.append(cylinder(pose, 2 * pole.radius_m, pole.height_m, tint))
         texts.append(
             {
                 "pose": pose_json(pole.center[0], pole.center[1], pole.height_m + 0.2),
@@ -331,32 +331,17 @@ def arena_scene(arena: Arena) -> dict:
         )
     for marker in arena.markers:
         x, y, z, yaw, pitch, roll = marker.pose
-        cubes.append(
-            {
-                "pose": pose_json(x, y, z, yaw, pitch, roll),
-                "size": {"x": 0.01, "y": marker.size_m, "z": marker.size_m},
-                "color": rgba((0.95, 0.95, 0.95) if marker.known else (1.0, 0.75, 0.75)),
-            }
-        )
+        tint = rgba((0.95, 0.95, 0.95) if marker.known else (1.0, 0.75, 0.75))
+        pose = pose_json(x, y, z, yaw, pitch, roll)
+        cubes.append(cube(pose, 0.01, marker.size_m, marker.size_m, tint))
     for pad in arena.pads:
         cylinders.append(
-            {
-                "pose": pose_json(pad.x, pad.y, 0.005),
-                "size": {"x": 0.6, "y": 0.6, "z": 0.01},
-                "bottom_scale": 1.0,
-                "top_scale": 1.0,
-                "color": rgba((0.2, 0.6, 0.2), 0.6),
-            }
+            cylinder(pose_json(pad.x, pad.y, 0.005), 0.6, 0.01, rgba((0.2, 0.6, 0.2), 0.6))
         )
     zone = arena.landing_zone
     if zone is not None:
-        cubes.append(
-            {
-                "pose": pose_json(zone.center[0], zone.center[1], 0.005),
-                "size": {"x": zone.size[0], "y": zone.size[1], "z": 0.01},
-                "color": rgba((0.2, 0.4, 0.9), 0.3),
-            }
-        )
+        pose = pose_json(zone.center[0], zone.center[1], 0.005)
+        cubes.append(cube(pose, zone.size[0], zone.size[1], 0.01, rgba((0.2, 0.4, 0.9), 0.3)))
     bounds = arena.bounds
     corners = [
         (bounds.x_min, bounds.y_min),

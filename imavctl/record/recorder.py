@@ -45,6 +45,8 @@ from imavctl.record.foxglove import (
     STATUS_SCHEMA,
     TRACKING_SCHEMA,
     arena_scene,
+    cube,
+    cylinder,
     drone_color,
     field_getter,
     json_bytes,
@@ -317,12 +319,9 @@ class RunRecorder:
             marker_id = int(get("marker_id"))
             x, y, z, yaw, pitch, roll = (float(v) for v in get("pose"))
             known = bool(get("known", False))
-            cube = {
-                "pose": pose_json(x, y, z, yaw, pitch, roll),
-                "size": {"x": 0.02, "y": 0.253, "z": 0.253},
-                "color": rgba((0.1, 0.1, 0.1) if known else (0.85, 0.1, 0.1)),
-            }
-            entity = scene_entity(f"drone{drone_id}/marker{marker_id}", sec, nsec, cubes=[cube])
+            colour = rgba((0.1, 0.1, 0.1) if known else (0.85, 0.1, 0.1))
+            thin = cube(pose_json(x, y, z, yaw, pitch, roll), 0.02, 0.253, 0.253, colour)
+            entity = scene_entity(f"drone{drone_id}/marker{marker_id}", sec, nsec, cubes=[thin])
             entity["metadata"] = [
                 {"key": "marker_id", "value": str(marker_id)},
                 {"key": "known", "value": "true" if known else "false"},
@@ -344,14 +343,9 @@ class RunRecorder:
             cx, cy = (float(v) for v in get("center_xy"))
             radius = float(get("radius_m"))
             known = bool(get("known", False))
-            cylinder = {
-                "pose": pose_json(cx, cy, 1.5),
-                "size": {"x": 2 * radius, "y": 2 * radius, "z": 3.0},
-                "bottom_scale": 1.0,
-                "top_scale": 1.0,
-                "color": rgba((0.1, 0.1, 0.1) if known else (0.85, 0.1, 0.1), 0.7),
-            }
-            entity = scene_entity(f"drone{drone_id}/pole/{name}", sec, nsec, cylinders=[cylinder])
+            colour = rgba((0.1, 0.1, 0.1) if known else (0.85, 0.1, 0.1), 0.7)
+            pole = cylinder(pose_json(cx, cy, 1.5), 2 * radius, 3.0, colour)
+            entity = scene_entity(f"drone{drone_id}/pole/{name}", sec, nsec, cylinders=[pole])
             entity["metadata"] = [
                 {"key": "name", "value": name},
                 {"key": "known", "value": "true" if known else "false"},
