@@ -46,10 +46,6 @@ class MissionSummary:
         return asdict(self)
 
 
-def _dist(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
-    return math.dist(a, b)
-
-
 def summarize(graph: TaskGraph, arena: Arena, pad_index: int = 0) -> MissionSummary:
     """The summary of the flight from pad ``pad_index`` (default the first: drone 1)."""
     speed = graph.settings.cruise_speed_mps
@@ -62,7 +58,7 @@ def summarize(graph: TaskGraph, arena: Arena, pad_index: int = 0) -> MissionSumm
 
     def move(target: tuple[float, float, float]) -> float:
         nonlocal pos
-        d = _dist(pos, target)
+        d = math.dist(pos, target)
         pos = target
         return d
 
@@ -83,13 +79,13 @@ def summarize(graph: TaskGraph, arena: Arena, pad_index: int = 0) -> MissionSumm
             lap = 0.0
             for wp in task.body[1:]:
                 lap += move(wp.target)
-            lap += _dist(pos, task.body[0].target) if len(task.body) > 1 else 0.0
+            lap += math.dist(pos, task.body[0].target) if len(task.body) > 1 else 0.0
             pos = task.body[-1].target
             lap_time = lap / speed
             n = max(1, math.ceil(task.budget_s / lap_time)) if lap_time > 0 else 1
             # the last lap ends at the last waypoint, not back at the first
             closing = (
-                _dist(task.body[-1].target, task.body[0].target) if len(task.body) > 1 else 0.0
+                math.dist(task.body[-1].target, task.body[0].target) if len(task.body) > 1 else 0.0
             )
             flown = n * lap - closing
             path += entry + lap

@@ -13,21 +13,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from imavctl.cache import code_digest
+
 # Bump when the meaning of a result changes; the key also hashes the tuner's own source files, so an
 # edited model or NLP never reuses old results.
 MODEL_VERSION = "tune-model-1"
-_SOURCES = ("model.py", "spec.py", "problem.py", "legs.py", "api.py")
-
-
-def _source_digest() -> str:
-    digest = hashlib.sha256()
-    here = Path(__file__).parent
-    for name in _SOURCES:
-        try:
-            digest.update((here / name).read_bytes())
-        except OSError:
-            digest.update(name.encode())
-    return digest.hexdigest()
+_SOURCES = tuple(
+    f"tuning/{name}" for name in ("model.py", "spec.py", "problem.py", "legs.py", "api.py")
+)
 
 
 def default_cache_dir(override: Path | str | None = None) -> Path:
@@ -42,7 +35,7 @@ def default_cache_dir(override: Path | str | None = None) -> Path:
 def spec_key(spec_dump: dict[str, Any]) -> str:
     """SHA-256 hex of the inputs (sorted keys, no whitespace) plus the model version."""
     text = json.dumps(
-        {"model": MODEL_VERSION, "sources": _source_digest(), "spec": spec_dump},
+        {"model": MODEL_VERSION, "sources": code_digest(*_SOURCES), "spec": spec_dump},
         sort_keys=True,
         separators=(",", ":"),
     )
