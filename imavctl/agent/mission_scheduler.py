@@ -151,6 +151,8 @@ class MissionScheduler:
         self._land_phase = "approach"
         self._spot: tuple[float, float] | None = None
         self._spot_altitude_m: float | None = None  # a plain land's approach altitude (m)
+        self._spot_yaw_rad: float | None = None  # ... and its heading there (rad)
+        self._turn_at: tuple[float, float] | None = None  # where it turns to that heading (m)
         self._anchor_xy: tuple[float, float] | None = None
 
     def _current(self):
@@ -192,19 +194,30 @@ class MissionScheduler:
                     look_at_point=point,
                     look_at_yaw_rad=yaw,
                 )
-            if self._land_phase == "approach" and self._spot is None:
-                self._spot = self._plain_land_spot(task, pose, neighbours_xy)
+            if self._land_phase == "approach" and (
+                self._spot is None
+                or (self.safe_landing is not None and not self.safe_landing.still_clear(self._spot))
+            ):
+                self._spot = self._plain_land_spot(task, pose, neighbours_xy, self._spot)
             if self._land_phase == "approach" and self._spot is not None:
                 altitude = max(float(pose[2]), self._min_altitude_m())
                 if self._spot_altitude_m is None:
                     self._spot_altitude_m = altitude
+                toward = self._spot
+                if self._turn_at is not None:  # turn to face the way first, where it chose
+                    off = abs(angle_diff(float(pose[3]), self._spot_yaw_rad or 0.0))
+                    if off <= math.radians(self._tol.yaw_deg):
+                        self._turn_at = None
+                    else:
+                        toward = self._turn_at
                 return MissionGoal(
                     task.id,
                     "land",
-                    (self._spot[0], self._spot[1], self._spot_altitude_m),
-                    look_at_point=point,
-                    look_at_yaw_rad=yaw,
+                    (toward[0], toward[1], self._spot_altitude_m),
+                    look_at_yaw_rad=self._spot_yaw_rad,  # facing its way (see _plain_land_spot)
                 )
+            if self._spot_yaw_rad is not None:  # diverted: down facing the way it came
+                point, yaw = None, self._spot_yaw_rad
             return MissionGoal(task.id, "land", None, look_at_point=point, look_at_yaw_rad=yaw)
         return MissionGoal(task.id, task.kind, None)
 
@@ -230,23 +243,38 @@ class MissionScheduler:
         return spot
 
     def _plain_land_spot(
-        self, task: LandTask, pose: Pose6, neighbours_xy: NeighboursXY
+        self,
+        task: LandTask,
+        pose: Pose6,
+        neighbours_xy: NeighboursXY,
+        unsafe: tuple[float, float] | None = None,
     ) -> tuple[float, float] | None:
         """A plain ``land`` lands where the drone is when that is a safe place clear of every
         other drone's keep-out (landed ones included); else first at the nearest such point
-        (chosen once, at the task's first cycle, from the shared poses)."""
+        (chosen at the task's first cycle from the shared poses, and again when a pole mapped on
+        the way leaves the spot chosen, ``unsafe``, no place to land). The drone flies there
+        facing the spot as seen from where it chose it (``_spot_yaw_rad``), turned to it before
+        it leaves (``_turn_at``): off the mission's path, its camera watches the way for unknown
+        poles."""
         if (
             self.safe_landing is None
             or task.id < 0
-            or self._task_steps > 1
+            or (self._task_steps > 1 and unsafe is None)
             or self._last_mode not in (FlightMode.FLYING, FlightMode.HOVERING)
         ):
             return None
-        spot = self.safe_landing.spot_for((float(pose[0]), float(pose[1])), neighbours_xy)
+        xy = (float(pose[0]), float(pose[1]))
+        spot = self.safe_landing.spot_for(xy, neighbours_xy)
         if spot is not None:
+            self._spot_yaw_rad = math.atan2(spot[1] - xy[1], spot[0] - xy[0])
+            self._turn_at = xy
+            reason = (
+                "is taken or unsafe"
+                if unsafe is None
+                else f"and ({unsafe[0]:.2f}, {unsafe[1]:.2f}) are taken or unsafe"
+            )
             self._pending_events.append(
-                f"land: ({pose[0]:.2f}, {pose[1]:.2f}) is taken or unsafe, "
-                f"landing at ({spot[0]:.2f}, {spot[1]:.2f})"
+                f"land: ({xy[0]:.2f}, {xy[1]:.2f}) {reason}, landing at ({spot[0]:.2f}, {spot[1]:.2f})"
             )
         return spot
 
@@ -298,6 +326,8 @@ class MissionScheduler:
         if isinstance(task, LandTask):
             hover_first = task.hover_before_s > 0.0
             if goal.point is not None:  # land in zone, approaching the spot
+                if self._turn_at is not None:
+                    return "move", False  # still turning to face the way to a diverted spot
                 if self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad):
                     self._land_phase = "hover" if hover_first else "land"
                     self._pending_events.append(

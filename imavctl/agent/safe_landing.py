@@ -11,8 +11,12 @@ planner's path, then lands. An emergency stop is not a landing and never goes th
 
 The safe points tried first are where the drone itself has flown (its track, thinned to
 ``TRACK_STEP_M``): the only ground it knows to be free of the unknown poles it has not mapped
-(a pole stands from floor to ceiling, and the drone was there). Only when none of them will do,
-the planner's roadmap nodes (free space on the known map) are tried. Found in
+(a pole stands from floor to ceiling, and the drone was there). A track point must be reached on a
+straight line clear of every wall (windows closed: no second window passage to land, beside
+drones already down in front of it) and of the known poles. Only when none of them will do, the
+planner's roadmap nodes (free space on the known map) are tried; a plain ``land`` diverted there
+flies facing its way, so that the camera maps an unknown pole ahead, and chooses again if a pole
+mapped meanwhile leaves the spot short of the footprint (``still_clear``). Found in
 ``examples/broken/short_blind_leg.imav`` with 3 drones, seed 2: drone 3's landing place was
 taken, and the nearest roadmap node was 0.15 m from the centre of unknown pole C8, which its
 camera, looking back at P2, never saw; it landed on it.
@@ -111,11 +115,15 @@ class SafeLanding:
         if self.is_safe(xy, others) or self._node_clearance is None:
             return None
         if self._track:
+            # on its own track, reached without passing a window (the riskiest part of a
+            # flight) nor a pole it knows: the straight line clear of all of them
             track = np.array(self._track)
-            spot = self._nearest_reachable(xy, track, self._ground.clearance(track), others)
+            spot = self._nearest_reachable(
+                xy, track, self._ground.clearance(track), others, self._ground
+            )
             if spot is not None:
                 return spot
-        spot = self._nearest_reachable(xy, self._nodes, self._node_clearance, others)
+        spot = self._nearest_reachable(xy, self._nodes, self._node_clearance, others, self._walls)
         if spot is not None:
             return spot
         ok = self._candidates(self._nodes, self._node_clearance, others)
@@ -140,15 +148,26 @@ class SafeLanding:
             ok &= np.hypot(points[:, 0] - other[0], points[:, 1] - other[1]) >= margin
         return ok
 
+    def still_clear(self, spot: XY) -> bool:
+        """True while ``spot`` (m) keeps the landing footprint from the poles mapped so far (a
+        pole mapped on the way there can make a chosen spot no place to land)."""
+        mapped = self._mapped()
+        return mapped is None or bool(mapped.clearance(np.array([spot]))[0] >= self.footprint_m)
+
     def _nearest_reachable(
-        self, xy: XY, points: np.ndarray, ground_clearance: np.ndarray, others: Sequence[XY]
+        self,
+        xy: XY,
+        points: np.ndarray,
+        ground_clearance: np.ndarray,
+        others: Sequence[XY],
+        blocking: ObstacleSet,
     ) -> XY | None:
-        """The nearest of the safe ``points`` a straight line from ``xy`` reaches without
-        crossing a wall (of the ``CANDIDATES_CHECKED`` nearest), or None."""
+        """The nearest of the safe ``points`` a straight line from ``xy`` reaches clear of
+        ``blocking`` (of the ``CANDIDATES_CHECKED`` nearest), or None."""
         index = np.flatnonzero(self._candidates(points, ground_clearance, others))
         d = np.hypot(points[index, 0] - xy[0], points[index, 1] - xy[1])
         for k in index[np.argsort(d)][:CANDIDATES_CHECKED]:
             spot = (float(points[k, 0]), float(points[k, 1]))
-            if self._walls.segment_clearance(xy, spot)[0] > 0.0:
+            if blocking.segment_clearance(xy, spot)[0] > 0.0:
                 return spot
         return None
