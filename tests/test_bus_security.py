@@ -49,7 +49,7 @@ from imavctl.comms.zenoh_bus import (
 )
 from imavctl.errors import ImavError, UsageError
 from imavctl.messages import PoseShare
-from imavctl.runtime.realtime import WorldClockFollower
+from imavctl.runtime.world_clock import WorldClockFollower
 
 ROOT = Path(__file__).resolve().parents[1]
 

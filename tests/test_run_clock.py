@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from imavctl.comms.codec import WorldClock
-from imavctl.runtime.realtime import OFFSET_WINDOW_S, WorldClockFollower
+from imavctl.runtime.world_clock import OFFSET_WINDOW_S, WorldClockFollower
 
 
 def test_offset_is_the_least_delayed_heartbeat_of_the_window():

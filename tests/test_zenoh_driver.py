@@ -8,7 +8,7 @@ from imavctl.comms import codec
 from imavctl.comms.codec import WorldClock, WorldControl
 from imavctl.comms.zenoh_bus import key, open_listening_session, open_session
 from imavctl.messages import DroneCommand, FlightMode, MarkerObservations, ModeCommand, Navdata
-from imavctl.runtime.realtime import WorldClockFollower
+from imavctl.runtime.world_clock import WorldClockFollower
 from imavctl.runtime.world_server import CLOCK_HZ, MAX_CATCH_UP_S, NAVDATA_HZ, WorldServer
 from imavctl.runtime.zenoh_driver import ZenohDriver
 

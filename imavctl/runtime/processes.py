@@ -51,9 +51,9 @@ from imavctl.comms.zenoh_bus import (
 )
 from imavctl.errors import ImavError, UsageError
 from imavctl.runtime.children import Child, end_children, endpoints, spawn_child, wait_listening
-from imavctl.runtime.realtime import WorldClockFollower
 from imavctl.runtime.run_options import RunOptions, agent_argv, launch_s, world_server_argv
 from imavctl.runtime.run_report import run_report
+from imavctl.runtime.world_clock import WorldClockFollower
 
 # Start-up deadlines only catch hangs: the world and the agents say they are ready (the world's
 # first clock, each agent's first status) once their imports and kernels are loaded, which on a
