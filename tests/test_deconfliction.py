@@ -365,6 +365,30 @@ def test_a_yield_spot_keeps_off_a_third_waiting_drones_goal(wall_arena):
     assert yield_spot(*args, **_spot_args(p), avoid_goals=everywhere) is not None
 
 
+def test_a_yield_spot_keeps_off_the_paths_of_the_other_waiting_drones(wall_arena):
+    """Rule 8: the spot keeps the keep-out plus the margin from the drone-free path of another
+    waiting drone (``avoid_paths``) when a spot clear of it exists, and the path is ignored when
+    none does (a spot is still found)."""
+    from imavctl.planning.deconfliction import YIELD_MARGIN_M, polyline_distance, yield_spot
+
+    p = TrajectoryPlanner(wall_arena, drone_id=5)
+    me = (10.0, 3.0)
+    goal = (13.0, 3.0)
+    path = np.array([(14.5, 3.0), goal])
+    args = (p.roadmap, p._static_costs(), me, goal, path, [], p.keepout_m)
+    first = yield_spot(*args, **_spot_args(p))
+    assert first is not None
+    # another waiting drone's way runs through the first spot
+    way = np.array([(first[0] - 3.0, first[1]), (first[0] + 3.0, first[1])])
+    second = yield_spot(*args, **_spot_args(p), avoid_paths=[way])
+    assert second is not None
+    need = p.keepout_m + YIELD_MARGIN_M
+    assert polyline_distance(np.array([second]), way)[0] >= need
+    nodes = np.asarray(p.roadmap.nodes)
+    everywhere = [np.array([n, n]) for n in nodes[::2]] + [np.array([n, n]) for n in nodes[1::2]]
+    assert yield_spot(*args, **_spot_args(p), avoid_paths=everywhere) == first
+
+
 def test_a_holding_drone_moves_off_a_higher_priority_drones_goal(wall_arena):
     """Drone 7 holds a yield spot for drone 4; then drone 2 waits for a goal at that spot. Drone
     7 re-chooses its spot clear of drone 2's goal (before, it held it until the hold time)."""

@@ -5,7 +5,10 @@ drone count (2-7). Seed 1001 (walls, 3 drones) was a deadlock: the yield spot of
 way lay behind the window that the drone it gave way to was blocking, so it could never reach
 it, and re-chose the same spot every hold time (yield spots are now reachable ones). Seed 1002
 (mixed, 6 drones) brought two drones 0.11 m apart: a yield spot on the take-off pad of a drone
-not yet launched (yield spots now keep clear of the other drones' pads and the landing spots)."""
+not yet launched (yield spots now keep clear of the other drones' pads and the landing spots).
+Seeds 1079 (mixed, 7 drones: drone 1 waited 698 s and no drone completed) and 1182 (poles, 7
+drones: a wait of 63.1 s) were gridlocks started by yield spots on the ways of other waiting
+drones (rule 8 of the deconfliction rules: spots keep clear of those paths when they can)."""
 
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ from swarm_property import run_case
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1000, 1001, 1002, 1003])
+@pytest.mark.parametrize("seed", [1000, 1001, 1002, 1003, 1079, 1182])
 def test_generated_swarm_completes_without_collision_or_endless_wait(seed):
     r = run_case(seed)
     assert r.problems == [], r

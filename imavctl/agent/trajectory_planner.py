@@ -605,6 +605,9 @@ class TrajectoryPlanner:
             k_connect=self.config.k_connect,
             avoid_goals=avoid,
             in_view=self._marker_in_view,
+            avoid_paths=[
+                self.free_path(n) for n in neighbours if n.waiting and n.drone_id != to_drone
+            ],
         )
 
     def _marker_in_view(self, xy: XY) -> bool:

@@ -39,6 +39,17 @@ Rules
    3-5 ask only waiting drones to move, so a drone flying laps in a dead-end bay made the one
    waiting at the bay's mouth wait out its whole laps task (the warehouse example needed a
    150 s stuck timeout).
+8. *A yield blocks no waiting drone's way*: a yield spot keeps clear (the keep-out plus
+   ``YIELD_MARGIN_M``) of the drone-free path (the one every agent computes alike from the
+   shared pose and intent) of every other waiting drone, of any priority, when a spot that does
+   exists (after rule 6's goals; else this is dropped). Rules 3-7 kept a spot clear of the drone
+   yielded to and of the higher-priority goals only, so a spot could sit on the one way out of
+   another waiting drone that had no spot of its own: in the swarm property's seed 1079 (mixed
+   arena, 7 drones, one bay off the only corridor) yield spots at the bay's mouth and in the
+   corridor lay on the ways of two to five waiting drones, and each yield there started the
+   next jam (drone 1 waited 698 s); in seed 1182 (poles, 7 drones) a wait of 63.1 s came from
+   the same. Preferring spots with a marker in view or with room (below) made such spots likelier
+   (they lie farther by route), but the gap was this rule's.
 
 A drone *holding* (waiting, or at its yield spot) has no direction of travel to watch: its yaw
 commander turns the camera to the known markers (:mod:`imavctl.agent.yaw_commander`), and yield
@@ -49,8 +60,9 @@ and the path it clears, (b) keeps the keep-out from every other drone and from e
 drone's take-off pad and the landing spots (a drone not yet flying is not reported, and one
 taking off there would meet the yielding drone at its pad), (c) keeps the inflation clearance
 from the static obstacles, (d) is *reachable*: the planner finds a path to it around the other
-drones as they are now, and (e) by rule 6, keeps clear of the goals of the waiting drones of
-higher priority when it can. Among the ``YIELD_VIEW_CANDIDATES`` nearest by route, the spots
+drones as they are now, (e) by rule 6, keeps clear of the goals of the waiting drones of
+higher priority when it can, and (f) by rule 8, of the paths of the other waiting drones when
+it can. Among the ``YIELD_VIEW_CANDIDATES`` nearest by route, the spots
 with a known marker in view from some heading (the visibility model of the marker sensor,
 :func:`imavctl.planning.visibility.best_view_yaw`) come first, then those with
 ``YIELD_MARGIN_M`` of room beyond the inflation clearance: a holding drone drifts, and a spot at
@@ -92,7 +104,7 @@ the cover of its goal and path, the pad it may be over and the closing-in replan
 
 Checked by ``tests/test_deconfliction.py`` (the dead-end bay, both ways; route order, third
 drones' goals, a holder moving off one, a drone flying laps giving way, the stale neighbour's
-keep-out in every rule) and the swarm property over generated arenas
+keep-out in every rule, the other waiting drones' paths) and the swarm property over generated arenas
 (``tests/swarm_property.py``).
 """
 
@@ -162,6 +174,7 @@ def yield_spot(
     k_connect: int,
     avoid_goals: Iterable[XY] = (),
     in_view: Callable[[XY], bool] | None = None,
+    avoid_paths: Iterable[np.ndarray] = (),
 ) -> XY | None:
     """The nearest reachable yield spot (see the module docstring) for a drone at ``xy`` (m).
 
@@ -189,6 +202,11 @@ def yield_spot(
         The goals (m) other waiting drones of higher priority wait for: a spot keeps the
         keep-out plus ``YIELD_MARGIN_M`` from them too when any candidate does (rule 3's spot
         must not block a third drone), else they are ignored.
+    avoid_paths
+        The drone-free paths ((k, 2) m each) of the other waiting drones, of any priority: a spot
+        keeps the keep-out plus ``YIELD_MARGIN_M`` from them too when any candidate left by
+        ``avoid_goals`` does (rule 8: a holder must not close another waiting drone's way), else
+        they are ignored.
     in_view
         ``in_view(spot)``: a marker of the drone's map is in view from the spot at some heading
         (a drone holding a spot turns its camera to the markers; where none is in view it hovers
@@ -216,7 +234,12 @@ def yield_spot(
     polite = ok.copy()
     for gx, gy in avoid_goals:
         polite &= np.hypot(nodes[:, 0] - gx, nodes[:, 1] - gy) >= need
-    index = np.flatnonzero(polite if polite.any() else ok)
+    if not polite.any():
+        polite = ok
+    kind = polite.copy()
+    for path in avoid_paths:
+        kind &= polyline_distance(nodes, path) >= need
+    index = np.flatnonzero(kind if kind.any() else polite)
     if not len(index):
         return None
     order = index[np.argsort(route[index], kind="stable")]
