@@ -8,7 +8,8 @@ it, and re-chose the same spot every hold time (yield spots are now reachable on
 not yet launched (yield spots now keep clear of the other drones' pads and the landing spots).
 Seeds 1079 (mixed, 7 drones: drone 1 waited 698 s and no drone completed) and 1182 (poles, 7
 drones: a wait of 63.1 s) were gridlocks started by yield spots on the ways of other waiting
-drones (rule 8 of the deconfliction rules: spots keep clear of those paths when they can)."""
+drones (rule 8 of the deconfliction rules: spots keep clear of those paths when they can); with
+rule 8 alone, seed 1145 (poles, 6 drones) waited 60.9 s (rule 4 now counts the longer wait)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from swarm_property import run_case
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1000, 1001, 1002, 1003, 1079, 1182])
+@pytest.mark.parametrize("seed", [1000, 1001, 1002, 1003, 1079, 1145, 1182])
 def test_generated_swarm_completes_without_collision_or_endless_wait(seed):
     r = run_case(seed)
     assert r.problems == [], r

@@ -467,7 +467,9 @@ class TrajectoryPlanner:
         # waiting drone of lower priority that has found no spot of its own
         for q in near:
             if q.drone_id < self.drone_id:
-                if waited_s <= WAIT_BOUND_S and not self._covers(xy, q):
+                # rule 4 counts the longer of the two waits: ours, or q's as we have seen it
+                seen_s = now_s - self._seen_waiting_s.get(q.drone_id, now_s)
+                if max(waited_s, seen_s) <= WAIT_BOUND_S and not self._covers(xy, q):
                     continue
             elif waited_s <= INVERSION_BOUND_S or not self._covers(xy, q):
                 continue

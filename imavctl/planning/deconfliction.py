@@ -20,9 +20,13 @@ Rules
    H of higher priority (L lies within the keep-out of H's goal or of H's drone-free path to it,
    :func:`covers`) gives way at once: it flies to a *yield spot* (:func:`yield_spot`) and holds
    there until H has reached its goal or ``YIELD_HOLD_S`` has passed, then resumes its own goal.
-4. *Bounded wait*: a drone that has waited longer than ``WAIT_BOUND_S`` in a row yields to any
-   nearby waiting drone of higher priority, covered or not (a gridlock of "no path" where no
-   single drone covers another's path).
+4. *Bounded wait*: a drone that waits yields to any nearby waiting drone of higher priority,
+   covered or not, once either of the two has waited longer than ``WAIT_BOUND_S`` in a row (its
+   own wait, or the other's since it has seen it waiting): a gridlock of "no path" where no
+   single drone covers another's path. The other's wait counts too: a drone that starts
+   waiting late (it was holding a yield spot) otherwise adds its own bound to a wait already
+   long (the swarm property's seed 1145, poles, 6 drones: 30 s of holds, then 20 s more, a
+   60.9 s wait).
 5. *Trapped blocker*: when L cannot yield (no reachable yield spot: a dead end behind H), H
    backs off instead: a drone that has waited longer than ``INVERSION_BOUND_S`` in a row and
    covers a waiting drone of lower priority yields to it, by the same yield spots. The bound is
