@@ -28,7 +28,8 @@ far as docs/reference.md (the AR Drone 2.0 section) documents it:
   ``set_battery_pct``.
 - **Video**: the front camera rendered by ``sim.camera_render`` (640 x 360), encoded to H.264
   by PyAV (libx264, baseline profile, ultrafast, zerolatency, one IDR a second so a late client
-  starts soon) and sent to each TCP client as PaVE frames at ``video_fps``.
+  starts soon) and sent to each TCP client as PaVE frames at ``video_fps``
+  (emulate/ardrone_video.py).
 
 What the AR Drone emulator proves: the driver speaks the protocol as documented (AT syntax and
 sequence numbers, the navdata bootstrap and checksum, PaVE framing, H.264 decoding from the
@@ -47,26 +48,20 @@ from __future__ import annotations
 import contextlib
 import math
 import socket
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from fractions import Fraction
 
-import av
 import numpy as np
 
 from imavctl.arena.model import Arena
+from imavctl.emulate.ardrone_video import PaveVideo
 from imavctl.emulate.base import EmulatedDrone, PhysicsClock, accept_clients
-from imavctl.emulate.video_lag import DelayedFrames
-from imavctl.messages import FlightMode, ModeCommand
+from imavctl.messages import FlightMode, ModeCommand, Pose6
 from imavctl.platform import ardrone_protocol as proto
 from imavctl.platform.ardrone import ARDRONE_VIDEO_LAG_S, LINK_LOSS_FAILSAFE
-from imavctl.platform.ardrone_pave import FrameType, PaveHeader, encode_pave
 from imavctl.platform.ardrone_protocol import ControlState, State
-from imavctl.platform.camera import CameraModel
 from imavctl.platform.link import receive_datagrams
-from imavctl.sim.camera_render import CameraRenderer
 from imavctl.sim.config import SimConfig
 
 WATCHDOG_S = 0.05  # checked: the developer guide's communication watchdog
@@ -198,9 +193,9 @@ class ArdroneEmulator(EmulatedDrone):
         self.video_port = (
             self._video_listener.getsockname()[1] if self._video_listener is not None else 0
         )
-        self._video_clients: list[socket.socket] = []
-        self._clients_lock = threading.Lock()
-        self._new_client = False
+        self._video = PaveVideo(
+            self.world.arena, video_fps, video_lag_s, clock, self._rng, self.counters
+        )
         loops = [
             ("at", lambda: receive_datagrams(self._at_sock, self._stop, 65536, self._on_at)),
             (
@@ -212,8 +207,8 @@ class ArdroneEmulator(EmulatedDrone):
         if self._video_listener is not None:
             listener = self._video_listener
             loops += [
-                ("accept", lambda: accept_clients(listener, self._stop, self._on_video_client)),
-                ("video", self._video_loop),
+                ("accept", lambda: accept_clients(listener, self._stop, self._video.add_client)),
+                ("video", lambda: self._video.loop(self._stop, self._capture)),
             ]
         self._start("emu", loops)
 
@@ -240,8 +235,9 @@ class ArdroneEmulator(EmulatedDrone):
         for sock in (self._at_sock, self._nav_sock, self._video_listener):
             if sock is not None:
                 sock.close()
-        for client in getattr(self, "_video_clients", []):
-            client.close()
+        video = getattr(self, "_video", None)
+        if video is not None:
+            video.close()
 
     def _state_word(self) -> int:
         mode = self.world.flight_mode(0)
@@ -264,6 +260,13 @@ class ArdroneEmulator(EmulatedDrone):
         if self.video_fps > 0:
             bits |= State.VIDEO_ENABLED
         return int(bits)
+
+    def _capture(self) -> tuple[Pose6, float] | None:
+        """The camera's pose and yaw rate now; None while the link is down (no frame leaves)."""
+        with self._lock:
+            if not self._link_up:
+                return None
+            return self.world.truth_pose(0), self.world.truth_yaw_rate(0)
 
     def _mode(self, command: ModeCommand) -> None:
         self.world.mode(0, command)
@@ -399,104 +402,3 @@ class ArdroneEmulator(EmulatedDrone):
                 sample, _CONTROL_STATE[sample.mode], vz_up_mps=world.truth_velocity(0)[2]
             )
         return proto.encode_navdata(proto.NavdataPacket(self._state_word(), self._nav_seq, 0, demo))
-
-    # ------------------------------------------------------------------ video
-    def _on_video_client(self, client: socket.socket) -> None:
-        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        with self._clients_lock:
-            self._video_clients.append(client)
-            self._new_client = True
-        self.counters.video_clients += 1
-
-    def _video_loop(self) -> None:
-        renderer = CameraRenderer(self.world.arena, CameraModel())
-        encoder = _H264Encoder(self.video_fps)
-        period_s = 1.0 / self.video_fps
-        next_s = self.clock()
-        frame_number = 0
-        delayed: DelayedFrames[bytes] = DelayedFrames(self.video_lag_s)
-        while not self._stop.is_set():
-            with self._clients_lock:
-                clients = bool(self._video_clients)
-                if self._new_client:
-                    encoder.force_idr = True  # a late client starts at once
-                    self._new_client = False
-            now = self.clock()
-            for data in delayed.due(now):  # captured video_lag_s ago: it leaves now
-                self._broadcast(data)
-            if not clients:
-                next_s = now
-                delayed.clear()
-                self._stop.wait(0.05)
-                continue
-            if now < next_s:
-                self._stop.wait(min(next_s, delayed.next_due_s()) - now)
-                continue
-            next_s = max(next_s + period_s, now)
-            with self._lock:
-                pose = self.world.truth_pose(0)
-                yaw_rate = self.world.truth_yaw_rate(0)
-                link_up = self._link_up
-            if not link_up:
-                delayed.clear()
-                continue
-            image = renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self._rng)
-            for payload, keyframe in encoder.encode(image):
-                frame_number += 1
-                header = PaveHeader(
-                    payload_size=len(payload),
-                    encoded_width=image.shape[1],
-                    encoded_height=image.shape[0],
-                    display_width=image.shape[1],
-                    display_height=image.shape[0],
-                    frame_number=frame_number,
-                    timestamp_ms=int(now * 1000.0) & 0xFFFFFFFF,
-                    frame_type=FrameType.IDR if keyframe else FrameType.P,
-                )
-                delayed.push(now, encode_pave(header, payload))
-
-    def _broadcast(self, data: bytes) -> None:
-        with self._clients_lock:
-            clients = list(self._video_clients)
-        for client in clients:
-            try:
-                client.sendall(data)
-            except OSError:
-                with self._clients_lock:
-                    self._video_clients.remove(client)
-                client.close()
-        self.counters.video_frames_sent += 1
-
-
-class _H264Encoder:
-    """Grayscale frames to H.264 access units (Annex B, SPS/PPS in every IDR) with PyAV."""
-
-    def __init__(self, fps: float):
-        self.codec = av.CodecContext.create("libx264", "w")
-        self.fps = max(1, round(fps))
-        self.codec.options = {
-            "preset": "ultrafast",
-            "tune": "zerolatency",
-            "profile": "baseline",
-        }
-        self.opened = False
-        self.force_idr = True
-        self.pts = 0
-
-    def encode(self, gray: np.ndarray) -> list[tuple[bytes, bool]]:
-        codec = self.codec
-        if not self.opened:
-            codec.width, codec.height = gray.shape[1], gray.shape[0]
-            codec.pix_fmt = "yuv420p"
-            codec.time_base = Fraction(1, self.fps)
-            codec.framerate = Fraction(self.fps, 1)
-            codec.gop_size = self.fps
-            codec.open()
-            self.opened = True
-        frame = av.VideoFrame.from_ndarray(gray, format="gray").reformat(format="yuv420p")
-        frame.pts = self.pts
-        self.pts += 1
-        if self.force_idr:
-            frame.pict_type = av.video.frame.PictureType.I
-            self.force_idr = False
-        return [(bytes(p), bool(p.is_keyframe)) for p in codec.encode(frame)]
