@@ -1,18 +1,18 @@
-"""End to end: `imavctl emulate` + `imavctl run --fleet` fly a mission with emulated drones
-through the real drivers, their video decoding and the ArUco detector: one mixed fleet
-(tests/data/fleet-emulated-mixed.toml: an AR Drone 2.0, a Tello and a MAVLink PX4, each its
-example fleet's drone) flies tests/data/one_lap.imav (examples/short.imav with one lap instead
-of 40 s of laps: the same take-off, window, lap round pole P2 and landing; the second lap checked
-nothing the first does not, and each flight decodes video in real time for its whole length),
-and two AR Drones fly short.imav itself where the run is cut before its end (the link pull:
-drone 1 still flies when it is cut). One mixed flight instead of one flight per platform: each
-driver still flies the whole mission, beside the other two, and the three share one flight's
-wall time.
+"""End to end: `imavctl emulate` + `imavctl run --fleet` fly a mission with two emulated drones
+through the real drivers, their video decoding and the ArUco detector: two mixed fleets
+(tests/data/fleet-emulated-mixed-{a,b}.toml: a MAVLink PX4 and an AR Drone 2.0, a Tello and a
+MAVLink ArduPilot, each an example fleet's drone, from the pads they fly from there) fly
+tests/data/one_lap.imav (examples/short.imav with one lap instead of 40 s of laps: the same
+take-off, window, lap round pole P2 and landing; the second lap checked nothing the first does
+not, and each flight decodes video in real time for its whole length), and two AR Drones fly
+short.imav itself where the run is cut before its end (the link pull: drone 1 still flies when it
+is cut). Two mixed flights instead of one per platform (three): every emulated drone still flies
+the whole mission, and a fleet of several platforms is flown too.
 
-The emulators listen on loopback addresses of their own (127.0.0.50-52 for the mixed fleet,
+The emulators listen on loopback addresses of their own (127.0.0.50-53 for the mixed fleets,
 127.0.0.6-7 for the link pull, 127.0.0.9-10 answer nothing: the tests may run at once); every
 driver socket is OS-chosen. The example fleets (examples/fleet-emulated-*.toml) are loaded by
-tests/test_fleet_file.py and by the mixed fleet's test below. The deadlines only catch hangs.
+tests/test_fleet_file.py and by the mixed fleets' test below. The deadlines only catch hangs.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HANG_S = 900.0
 SHORT = ROOT / "examples" / "short.imav"
 ONE_LAP = ROOT / "tests" / "data" / "one_lap.imav"
-MIXED = ROOT / "tests" / "data" / "fleet-emulated-mixed.toml"
+MIXED = {k: ROOT / "tests" / "data" / f"fleet-emulated-mixed-{k}.toml" for k in ("a", "b")}
 
 
 def _env() -> dict[str, str]:
@@ -160,41 +160,58 @@ def _airborne_separations(truth: Path) -> list[float]:
     ]
 
 
-def test_the_mixed_fleet_is_the_example_fleets_drones():
-    """Each drone of the mixed fleet is its platform's example drone (settings, camera) on an
-    address of its own."""
+def _autopilot(drone) -> str | None:
+    return drone.mavlink.autopilot if drone.mavlink is not None else None
+
+
+def test_the_mixed_fleets_are_the_example_fleets_drones():
+    """Each drone of the two mixed fleets is an example fleet's drone (platform, autopilot,
+    settings, camera) on an address of its own; together they are every example drone."""
     from imavctl.platform.fleet import load_fleet
 
-    mixed = load_fleet(MIXED, arena_pads=4)
-    assert [d.platform for d in mixed.drones] == ["ardrone2", "tello", "mavlink"]
-    assert [d.pad for d in mixed.drones] == [1, 2, 3]
     examples = {}
     for name in ("ardrone", "tello", "mavlink"):
         example = load_fleet(ROOT / "examples" / f"fleet-emulated-{name}.toml", arena_pads=4)
-        examples[example.platforms[0]] = example.drones[0]
-        assert not {d.address for d in example.drones} & {d.address for d in mixed.drones}
-    for drone in mixed.drones:
-        example = examples[drone.platform]
-        assert drone.camera == example.camera and drone.ports == example.ports
-        assert drone.mavlink == example.mavlink
+        for drone in example.drones:
+            examples[(drone.platform, _autopilot(drone))] = drone
+    flown = []
+    for path in MIXED.values():
+        mixed = load_fleet(path, arena_pads=4)
+        assert len(mixed.platforms) == 2 and [d.pad for d in mixed.drones] == [1, 2]
+        for drone in mixed.drones:
+            example = examples[(drone.platform, _autopilot(drone))]
+            assert drone.camera == example.camera and drone.ports == example.ports
+            assert drone.mavlink == example.mavlink
+            assert drone.address not in {d.address for d in examples.values()}
+            flown.append((drone.platform, _autopilot(drone)))
+    assert sorted(flown, key=str) == sorted(examples, key=str)
 
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_an_emulated_mixed_fleet_flies_a_whole_mission(tmp_path: Path):
-    """An AR Drone 2.0, a Tello and a MAVLink quadrotor (PX4) in one fleet: each flies the whole
+@pytest.mark.parametrize(
+    ("fleet_name", "platforms"),
+    [("a", ["mavlink", "ardrone2"]), ("b", ["tello", "mavlink"])],
+    ids=["px4+ardrone", "tello+ardupilot"],
+)
+def test_an_emulated_mixed_fleet_flies_a_whole_mission(
+    tmp_path: Path, fleet_name: str, platforms: list[str]
+):
+    """Two drones of different platforms in one fleet (between the two fleets: every example
+    drone, the AR Drone 2.0, the Tello and the MAVLink PX4 and ArduPilot): each flies the whole
     mission through its own driver, protocol, video decoding and the ArUco detector."""
+    fleet = MIXED[fleet_name]
     truth = tmp_path / "truth.jsonl"
     out = tmp_path / "run"
-    run = _fly(ONE_LAP, MIXED, tmp_path, ["--truth", str(truth)], [])
+    run = _fly(ONE_LAP, fleet, tmp_path, ["--truth", str(truth)], [])
     assert run.returncode == 0, (
         run.stderr[-3000:] + "\n" + _diagnosis(out, tmp_path / "emulate.log", truth)
     )
     assert "pre-flight" in run.stderr and "NOT READY" not in run.stderr
     report = json.loads(run.stdout)
     assert report == json.loads((out / "report.json").read_text())
-    assert report["fleet"] == str(MIXED) and report["camera"] == "fleet"
-    assert [d["platform"] for d in report["per_drone"]] == ["ardrone2", "tello", "mavlink"]
+    assert report["fleet"] == str(fleet) and report["camera"] == "fleet"
+    assert [d["platform"] for d in report["per_drone"]] == platforms
     assert all(d["mission_completed"] for d in report["per_drone"]), report["per_drone"]
     assert report["all_missions_completed"] and report["stop_reason"] == "all landed"
     # no ground truth: its metrics are null, not invented; what the agents know is there
@@ -205,7 +222,7 @@ def test_an_emulated_mixed_fleet_flies_a_whole_mission(tmp_path: Path):
         assert drone["neighbour_poses_received"] > 0
     assert "collisions not observable" in report["verdict"]
     assert (out / "run.mcap").stat().st_size > 0
-    # what the run cannot observe, the emulators' truth shows: no two ever came close
+    # what the run cannot observe, the emulators' truth shows: the two never came close
     separations = _airborne_separations(truth)
     assert separations and min(separations) > 0.5, min(separations)
 
