@@ -184,7 +184,7 @@ def test_a_drone_that_keeps_moving_gives_way_to_a_long_wait(warehouse):
     for _ in range(1500):
         s.step()
         sep = min(sep, s.min_separation())
-        if s.at_goal(1) and not s.planners[1]._yield:
+        if s.at_goal(1) and not s.planners[1].give_way.state:
             lap.reverse()
             s.goals[1] = (lap[0][0], lap[0][1], Z)
         if s.at_goal(0):
@@ -235,9 +235,9 @@ def test_a_stale_neighbours_grown_keep_out_is_the_one_every_rule_uses(warehouse)
     assert not p.clear_to_take_off(between, [stale], now)  # the take-off rule
     pose = (*between, Z, 0.0, 0.0, 0.0)
     p.step(now, pose, (14.0, 1.0, Z), None, [fresh])
-    assert not p._covers(between, fresh)
+    assert not p.give_way.covers(between, fresh)
     p.step(now + 0.05, pose, (14.0, 1.0, Z), None, [stale])  # the cycle's keep-outs
-    assert p._covers(between, stale)  # goal and path cover
+    assert p.give_way.covers(between, stale)  # goal and path cover
     # yield spots: the nearest spot with the fixed keep-out lies where the stale drone may have
     # drifted to; the planner's spot keeps the grown one
     far = (14.0, 1.0)
@@ -248,7 +248,7 @@ def test_a_stale_neighbours_grown_keep_out_is_the_one_every_rule_uses(warehouse)
         p.roadmap, p._static_costs(), me, far, path, [fixed], p.keepout_m, **_spot_args(p)
     )
     assert spot is not None and p.keepout_m <= math.dist(spot, at) < grown, spot
-    spot = p._yield_spot(me, far, path, [stale], 1)
+    spot = p.give_way.find_spot(me, far, path, [stale], 1)
     assert spot is not None and math.dist(spot, at) >= grown, spot
 
 
@@ -392,20 +392,20 @@ def test_a_yield_spot_keeps_off_the_paths_of_the_other_waiting_drones(wall_arena
 def test_a_holding_drone_moves_off_a_higher_priority_drones_goal(wall_arena):
     """Drone 7 holds a yield spot for drone 4; then drone 2 waits for a goal at that spot. Drone
     7 re-chooses its spot clear of drone 2's goal (before, it held it until the hold time)."""
-    from imavctl.agent.trajectory_planner import YieldState
     from imavctl.planning.deconfliction import YIELD_MARGIN_M
+    from imavctl.planning.giving_way import YieldState
 
     p = TrajectoryPlanner(wall_arena, drone_id=7)
     me = (10.0, 3.0)
     pose = (me[0], me[1], Z, 0.0, 0.0, 0.0)
     four_goal = (13.0, 3.0)
-    p._yield = YieldState(me, 4, four_goal, np.array([(14.5, 3.0), four_goal]), 0.0)
+    p.give_way.state = YieldState(me, 4, four_goal, np.array([(14.5, 3.0), four_goal]), 0.0)
     p.last_status = "planned"
     four = m.Neighbour(4, 14.5, 3.0, Z, 0.0, True, True, *four_goal)
     two = m.Neighbour(2, 10.0, 0.8, Z, 0.0, True, True, 10.2, 3.1)
     p.step(0.1, pose, (1.2, 2.5, Z), None, [four])
-    assert p._yield is not None and p._yield.spot == me  # nothing to clear yet
+    assert p.give_way.state is not None and p.give_way.state.spot == me  # nothing to clear yet
     p.step(0.2, pose, (1.2, 2.5, Z), None, [four, two])
-    assert p._yield is not None
-    assert math.dist(p._yield.spot, (10.2, 3.1)) >= p.keepout_m + YIELD_MARGIN_M
-    assert math.dist(p._yield.spot, four_goal) >= p.keepout_m + YIELD_MARGIN_M
+    assert p.give_way.state is not None
+    assert math.dist(p.give_way.state.spot, (10.2, 3.1)) >= p.keepout_m + YIELD_MARGIN_M
+    assert math.dist(p.give_way.state.spot, four_goal) >= p.keepout_m + YIELD_MARGIN_M

@@ -24,7 +24,8 @@ Rules (the paper's, with the original code's numbers):
   waiting drone that blocks a waiting drone of higher priority gives way to a reachable yield
   spot, a drone that keeps moving gives way to one that has waited long, and bounded waits end
   the remaining gridlocks. The rules and why every wait ends:
-  :mod:`imavctl.planning.deconfliction`. Without a conflict nothing changes (the paper's
+  :mod:`imavctl.planning.deconfliction`; this drone's side of them (the goal to plan for) is
+  :class:`imavctl.planning.giving_way.GiveWay`. Without a conflict nothing changes (the paper's
   behaviour);
 - every rule takes a neighbour's keep-out from one figure (:meth:`TrajectoryPlanner.
   neighbour_keepout_m`: grown when its last pose is stale), computed once per neighbour a cycle;
@@ -37,7 +38,6 @@ replaces it (it lists known + mapped poles and the wall pieces as currently know
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -55,36 +55,14 @@ from imavctl.planning.costs import (
     elements_from_obstacles,
     static_costs,
 )
-from imavctl.planning.deconfliction import (
-    INVERSION_BOUND_S,
-    WAIT_BOUND_S,
-    YIELD_HOLD_S,
-    covers,
-    pad_clear,
-    yield_spot,
-)
+from imavctl.planning.deconfliction import pad_clear
 from imavctl.planning.field import FieldParams, evaluate_segments
+from imavctl.planning.giving_way import GiveWay
 from imavctl.planning.roadmap import Roadmap, get_roadmap
 from imavctl.planning.search import PlanResult, clamp_drones, plan_path
-from imavctl.planning.visibility import MarkerVisibility, best_view_yaw
-from imavctl.platform.camera import CameraModel
 
 XY = tuple[float, float]
 CLOSING_M = 0.1  # inside a higher-priority drone's keep-out, replan once it came this much nearer
-YIELD_AT_SPOT_M = 0.3  # a yielding drone this near its spot holds it (not flying there)
-
-
-@dataclass(slots=True)
-class YieldState:
-    """Giving way: fly to ``spot`` (m) and hold it, clear of the goal and path (m) of drone
-    ``to_drone``, since ``since_s``."""
-
-    spot: XY
-    to_drone: int
-    goal: XY
-    path: np.ndarray
-    since_s: float
-    cleared: set[int] = field(default_factory=set)  # drones the spot was re-chosen for
 
 
 @njit
@@ -203,32 +181,20 @@ class TrajectoryPlanner:
         self.plans = 0  # A* runs
         self.replans = 0  # replans triggered while flying a path (off path, drone, map)
         self.conflicts = 0  # replans and waits caused by another drone
-        self.yields = 0  # times this drone gave way to a waiting drone of higher priority
-        self._yield: YieldState | None = None
-        # where a drone may appear unreported: the other drones' pads and the landing spots
-        self._reserved: list[XY] = [
-            (p.x, p.y) for k, p in enumerate(arena.pads) if k != drone_id - 1
-        ] + [
-            (float(x), float(y))
-            for x, y in (arena.landing_zone.spots if arena.landing_zone else [])
-        ]
+        # giving way to other drones (rules 3-8 of planning.deconfliction)
+        self.give_way = GiveWay(
+            arena, self.roadmap, self.config, drone_id, self.keepout_m, self._static_costs
+        )
         self._mission_goal: messages.Point3 | None = None
-        self._waiting_since_s: float | None = None  # start of the current wait (s)
-        self._seen_waiting_s: dict[int, float] = {}  # since when each neighbour waits (s)
-        self._moved_for: set[int] = set()  # drones given way to by rule 7 in their current wait
         self._inside_m: dict[int, float] = {}  # distance (m) to each nearby drone at the last plan
-        self._free_paths: dict[tuple, np.ndarray] = {}  # other drones' drone-free paths (cache)
         self._keepouts: dict[int, float] = {}  # each neighbour's keep-out this cycle (m)
-        self._visibility: MarkerVisibility | None = None  # made when a yield first asks
-        self._known_markers = np.zeros(0, dtype=bool)
-        self._in_view: dict[tuple, bool] = {}  # yield spot candidates with a marker in view
 
     def reset(self) -> None:
         """Forget the goal and the path (e.g. the controller restarted): the next step plans anew.
 
         The map (obstacle view) and the counters are kept."""
         self._goal, self._path, self._pending, self._last_attempt = None, [], False, None
-        self._yield = None
+        self.give_way.state = None
         self.last_status = "idle"
 
     # --- inputs -------------------------------------------------------------------------------
@@ -289,6 +255,11 @@ class TrajectoryPlanner:
         return keepout_m + self.config.stale_margin_m(now_s - n.last_heard_s)
 
     @property
+    def yields(self) -> int:
+        """Times this drone gave way to another (rules 3-8)."""
+        return self.give_way.yields
+
+    @property
     def path_xy(self) -> list[XY]:
         return list(self._path)
 
@@ -331,7 +302,7 @@ class TrajectoryPlanner:
         self._mission_goal = goal
         # each neighbour's keep-out, once a cycle: the path around it and every rule use it
         self._keepouts = {n.drone_id: self.neighbour_keepout_m(n, now_s) for n in neighbours}
-        goal = self._deconflict(now_s, xy, goal, neighbours)
+        goal = self.give_way.goal_for(now_s, xy, goal, neighbours, self.last_status, self._keepouts)
         r = self.config.neighbour_radius_m
         drones = [
             DroneDisc(n.drone_id, n.x, n.y, self._keepouts[n.drone_id])
@@ -392,9 +363,8 @@ class TrajectoryPlanner:
         """True when the drone at ``xy`` (m) holds its place for other drones: it waits (right
         of way, or no path with drones near), or it is at its yield spot. It has no direction
         of travel to watch (the yaw commander points the camera at markers then)."""
-        y = self._yield
-        if y is not None:
-            return math.dist(xy, y.spot) < YIELD_AT_SPOT_M
+        if self.give_way.state is not None:
+            return self.give_way.holding(xy)
         if self.last_status == "waiting":
             return True
         return self.last_status == "no_path" and bool(self._inside_m)
@@ -402,232 +372,17 @@ class TrajectoryPlanner:
     def waiting_for_xy(self) -> XY | None:
         """The intent to share: the goal (x, y in m) this drone waits for, None if it moves."""
         g = self._mission_goal
-        if g is None or self._yield is not None or self.last_status not in ("waiting", "no_path"):
+        if (
+            g is None
+            or self.give_way.state is not None
+            or self.last_status not in ("waiting", "no_path")
+        ):
             return None
         return (float(g[0]), float(g[1]))
-
-    def free_path(self, q: messages.Neighbour) -> np.ndarray:
-        """(n, 2) the path ``q`` would fly to the goal it waits for with no drone about (the same
-        planner on the same map: every agent computes it alike); the straight segment if none."""
-        key = (
-            round(q.x, 1),
-            round(q.y, 1),
-            round(q.goal_x, 1),
-            round(q.goal_y, 1),
-            id(self._static),
-        )
-        if key in self._free_paths:
-            return self._free_paths[key]
-        if len(self._free_paths) > 64:
-            self._free_paths.clear()
-        result = plan_path(
-            self.roadmap,
-            self._static_costs(),
-            (q.x, q.y),
-            (q.goal_x, q.goal_y),
-            [],
-            weight=self.config.potential_weight,
-            sharpness_per_m=self.config.potential_sharpness_per_m,
-            k_connect=self.config.k_connect,
-            simplify=self.config.simplify,
-        )
-        points = list(result.points) if result.ok else [(q.x, q.y), (q.goal_x, q.goal_y)]
-        path = np.array(points, dtype=np.float64).reshape(-1, 2)
-        self._free_paths[key] = path
-        return path
-
-    def _deconflict(
-        self,
-        now_s: float,
-        xy: XY,
-        goal: messages.Point3 | None,
-        neighbours: list[messages.Neighbour],
-    ) -> messages.Point3 | None:
-        """The goal to plan for: the mission's, or a yield spot while giving way (the rules of
-        :mod:`imavctl.planning.deconfliction`)."""
-        if goal is None:
-            self._yield = None
-            return None
-        self._note_waits(now_s, neighbours)
-        if self._yield is not None:
-            return self._keep_yielding(now_s, xy, goal, neighbours)
-        if self.last_status not in ("waiting", "no_path"):
-            self._waiting_since_s = None
-            return self._give_way_moving(now_s, xy, goal, neighbours)
-        if self._waiting_since_s is None:
-            self._waiting_since_s = now_s
-        waited_s = now_s - self._waiting_since_s
-        r = self.config.neighbour_radius_m
-        near = [
-            q
-            for q in sorted(neighbours, key=lambda n: n.drone_id)
-            if q.waiting and math.hypot(q.x - xy[0], q.y - xy[1]) < r
-        ]
-        # rules 3 and 4: give way to a waiting drone of higher priority; rule 5: back off for a
-        # waiting drone of lower priority that has found no spot of its own
-        for q in near:
-            if q.drone_id < self.drone_id:
-                # rule 4 counts the longer of the two waits: ours, or q's as we have seen it
-                seen_s = now_s - self._seen_waiting_s.get(q.drone_id, now_s)
-                if max(waited_s, seen_s) <= WAIT_BOUND_S and not self._covers(xy, q):
-                    continue
-            elif waited_s <= INVERSION_BOUND_S or not self._covers(xy, q):
-                continue
-            path = self.free_path(q)
-            spot = self._yield_spot(xy, (q.goal_x, q.goal_y), path, neighbours, q.drone_id)
-            if spot is None:
-                continue
-            self._yield = YieldState(spot, q.drone_id, (q.goal_x, q.goal_y), path, now_s)
-            self._waiting_since_s = None
-            self.yields += 1
-            return (spot[0], spot[1], float(goal[2]))
-        return goal
-
-    def _note_waits(self, now_s: float, neighbours: list[messages.Neighbour]) -> None:
-        """Since when each neighbour has been waiting without a break (as its shared intents
-        say); a neighbour that stops waiting is forgotten, and may be given way to again."""
-        waiting = {q.drone_id for q in neighbours if q.waiting}
-        for d in list(self._seen_waiting_s):
-            if d not in waiting:
-                del self._seen_waiting_s[d]
-                self._moved_for.discard(d)
-        for d in waiting:
-            self._seen_waiting_s.setdefault(d, now_s)
-
-    def _give_way_moving(
-        self,
-        now_s: float,
-        xy: XY,
-        goal: messages.Point3,
-        neighbours: list[messages.Neighbour],
-    ) -> messages.Point3:
-        """Rule 7: a drone that is not waiting (it flies its mission, or holds at its goal) and
-        covers a nearby drone of higher priority that has waited longer than ``WAIT_BOUND_S``
-        gives way to a yield spot, once per such wait: a drone that keeps moving (laps in a
-        dead-end bay) would otherwise make the other wait out its whole task."""
-        r = self.config.neighbour_radius_m
-        for q in sorted(neighbours, key=lambda n: n.drone_id):
-            if (
-                not q.waiting
-                or q.drone_id >= self.drone_id
-                or q.drone_id in self._moved_for
-                or now_s - self._seen_waiting_s.get(q.drone_id, now_s) <= WAIT_BOUND_S
-                or math.hypot(q.x - xy[0], q.y - xy[1]) >= r
-                or not self._covers(xy, q)
-            ):
-                continue
-            self._moved_for.add(q.drone_id)
-            path = self.free_path(q)
-            spot = self._yield_spot(xy, (q.goal_x, q.goal_y), path, neighbours, q.drone_id)
-            if spot is None:
-                continue
-            self._yield = YieldState(spot, q.drone_id, (q.goal_x, q.goal_y), path, now_s)
-            self.yields += 1
-            return (spot[0], spot[1], float(goal[2]))
-        return goal
-
-    def _keep_yielding(
-        self, now_s: float, xy: XY, goal: messages.Point3, neighbours: list[messages.Neighbour]
-    ) -> messages.Point3:
-        """Hold the yield spot until the drone yielded to reached its goal (or the hold time); a
-        spot that cannot be reached any more is replaced by the next one, or the yield ends."""
-        y = self._yield
-        assert y is not None
-        q = next((n for n in neighbours if n.drone_id == y.to_drone), None)
-        arrived = q is None or math.hypot(q.x - y.goal[0], q.y - y.goal[1]) < 0.6
-        if arrived or now_s - y.since_s > YIELD_HOLD_S:
-            self._yield = None
-            return goal
-        if self.last_status in ("waiting", "no_path") and math.dist(xy, y.spot) > YIELD_AT_SPOT_M:
-            spot = self._yield_spot(xy, y.goal, y.path, neighbours, y.to_drone)
-            if spot is None:
-                self._yield = None
-                return goal
-            y.spot = spot
-        else:
-            self._clear_third(xy, y, neighbours)
-        return (y.spot[0], y.spot[1], float(goal[2]))
-
-    def _clear_third(self, xy: XY, y: YieldState, neighbours: list[messages.Neighbour]) -> None:
-        """Rule 3 while holding: a yielding drone that covers another waiting drone of higher
-        priority (its goal or path) moves to a spot clear of that drone's goal as well, once per
-        drone and yield."""
-        r = self.config.neighbour_radius_m
-        for q in sorted(neighbours, key=lambda n: n.drone_id):
-            if (
-                not q.waiting
-                or q.drone_id >= self.drone_id
-                or q.drone_id == y.to_drone
-                or q.drone_id in y.cleared
-                or math.hypot(q.x - xy[0], q.y - xy[1]) >= r
-                or not self._covers(xy, q)
-            ):
-                continue
-            y.cleared.add(q.drone_id)
-            spot = self._yield_spot(xy, y.goal, y.path, neighbours, y.to_drone)
-            if spot is not None:
-                y.spot = spot
-            return
-
-    def _covers(self, xy: XY, q: messages.Neighbour) -> bool:
-        """True when ``xy`` lies in the keep-out of the goal ``q`` waits for or of its path there."""
-        return covers(xy, (q.goal_x, q.goal_y), self.free_path(q), self._keepout(q.drone_id))
 
     def _keepout(self, drone_id: int) -> float:
         """This cycle's keep-out (m) of neighbour ``drone_id`` (the plain one if not reported)."""
         return self._keepouts.get(drone_id, self.keepout_m)
-
-    def _yield_spot(
-        self,
-        xy: XY,
-        clear_goal: XY,
-        clear_path: np.ndarray,
-        neighbours: list[messages.Neighbour],
-        to_drone: int,
-    ) -> XY | None:
-        drones = [DroneDisc(n.drone_id, n.x, n.y, self._keepout(n.drone_id)) for n in neighbours]
-        to = next((q for q in drones if q.drone_id == to_drone), None)
-        # a spot for one drone should not block another waiting drone that goes before us
-        avoid = [
-            (n.goal_x, n.goal_y)
-            for n in neighbours
-            if n.waiting and n.drone_id != to_drone and n.drone_id < self.drone_id
-        ]
-        return yield_spot(
-            self.roadmap,
-            self._static_costs(),
-            xy,
-            clear_goal,
-            clear_path,
-            drones,
-            self.keepout_m if to is None else to.keepout_m,
-            self._reserved,
-            weight=self.config.potential_weight,
-            sharpness_per_m=self.config.potential_sharpness_per_m,
-            k_connect=self.config.k_connect,
-            avoid_goals=avoid,
-            in_view=self._marker_in_view,
-            avoid_paths=[
-                self.free_path(n) for n in neighbours if n.waiting and n.drone_id != to_drone
-            ],
-        )
-
-    def _marker_in_view(self, xy: XY) -> bool:
-        """True when a known marker is in view from ``xy`` (m) at the mission goal's altitude
-        from some heading (the yaw commander's choice while holding; memoized per point)."""
-        z = float(self._mission_goal[2]) if self._mission_goal is not None else 1.0
-        key = (round(xy[0], 2), round(xy[1], 2), round(z, 1))
-        seen = self._in_view.get(key)
-        if seen is None:
-            if self._visibility is None:
-                self._visibility = MarkerVisibility(self.arena, CameraModel())
-                self._known_markers = np.array([m.known for m in self.arena.markers], dtype=bool)
-            seen = bool(
-                self._known_markers.any()
-                and best_view_yaw(self._visibility, xy[0], xy[1], z, self._known_markers, 0.0)[1]
-            )
-            self._in_view[key] = seen
-        return seen
 
     def right_of_way(
         self, xy: XY, goal_xy: XY, drones: list[DroneDisc]

@@ -2,9 +2,11 @@
 
 Every drone evaluates the same rules on the same shared data (the others' poses and intents:
 ``Neighbour.waiting`` with the goal ``goal_x, goal_y`` it waits for) over the same arena map,
-so no negotiation is needed. The agent's trajectory planner
-(:mod:`imavctl.agent.trajectory_planner`) applies them each cycle; this module holds the
-geometry and the argument.
+so no negotiation is needed. One drone's side of them (which goal to plan for: the mission's
+or a yield spot, and the state the rules keep between cycles) is
+:class:`imavctl.planning.giving_way.GiveWay`, which the agent's trajectory planner
+(:mod:`imavctl.agent.trajectory_planner`) asks each cycle; this module holds the geometry and
+the argument.
 
 Rules
 -----
