@@ -98,7 +98,13 @@ cannot undo is a geometric impasse: two drones in a corridor with no side pocket
 back into on either side and each one's goal beyond the other; the agent's stuck timeout then
 lands them (`stuck timeout` mission setting). The remaining gap: yields can repeat (a drone may
 yield again after its hold ends), and nothing here bounds how often, so the bound on a wait is
-measured (the swarm property, 200 generated cases: the README), not proved. The assumptions:
+measured (the swarm property, 200 generated cases: the README), not proved. Two measured waits
+still pass the property's 60 s bound by a few seconds, both a drone of lower priority with no
+reachable spot of its own on the goal of a waiting one of higher priority: in seed 1194 a holder
+boxed in by other holders keeps that goal for its whole hold (rule 6 finds no spot clear of
+it); in seed 2101 a waiting drone in a pocket, whose way out the higher one blocks without
+covering its path, so rule 5 does not send that one back. Both end when the holds around them
+end. The assumptions:
 the shared intents are current (the codec carries them with every pose) and the drones plan on
 the same map (the arena's known obstacles; mapped poles can differ between drones, making a free
 path differ, so the rules also re-check on every cycle).
