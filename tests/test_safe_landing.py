@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -11,7 +10,6 @@ import pytest
 from imavctl.agent.mission_scheduler import MissionScheduler
 from imavctl.agent.safe_landing import SafeLanding
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
-from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.dsl.taskgraph import LandTask, LookAt, TakeOffTask, TaskGraph
 from imavctl.messages import FlightMode, Obstacles, PoleObstacle
 
@@ -56,44 +54,12 @@ def test_next_to_a_pole_or_a_drone_is_no_place_to_land(imav_arena, landing, plan
     assert spot is not None and math.dist(spot, open_floor) >= planner.keepout_m
 
 
-def _flown_track(arena, landing, here):
-    """short_blind_leg.imav's track from pad 3: window_front, through the big window, (1.8, 1.7),
-    (3.0, 2.9), ``here``; fed to ``landing`` as the scheduler does, and returned as legs."""
-    legs = [(arena.pad_for(2).x, arena.pad_for(2).y), (1.8, -3.0), (1.8, 1.7), (3.0, 2.9), here]
-    for a, b in itertools.pairwise(legs):
-        for t in np.linspace(0.0, 1.0, 40):
-            landing.flown((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
-    return legs
-
-
-def test_a_diverted_landing_comes_down_where_the_drone_has_flown(imav_arena, planner):
-    """short_blind_leg.imav, 3 drones: drone 3's place at (3.51, 2.90) is taken (drone 1 landed at
-    (3.80, 2.20)). The nearest roadmap node lies towards unknown pole C8 (4.8, 4.1), on ground the
-    drone has not seen; its own track is ground it knows is free: a point of it is chosen, reached
-    without passing a wall or a known pole."""
-    others, here = [(3.80, 2.20)], (3.51, 2.90)
-    fresh = SafeLanding(
-        imav_arena, planner.roadmap.nodes, planner.inflation_m, planner.keepout_m, 0.57
-    )
-    node = fresh.spot_for(here, others)
-    assert node is not None and node[1] > 4.0  # north-east, towards C8
-    legs = _flown_track(imav_arena, fresh, here)
-    spot = fresh.spot_for(here, others)
-    assert spot is not None and fresh.is_safe(spot, others)
-    assert min(_segment_distance(spot, a, b) for a, b in itertools.pairwise(legs)) < 1e-6
-    assert spot[1] > 0.5  # on this side of the window wall
-    ground = obstacles_from_arena(imav_arena, include_unknown_poles=False, open_windows=set())
-    assert ground.segment_clearance(here, spot)[0] > 0.0
-
-
-def test_with_no_track_point_left_the_node_is_dropped_once_a_pole_is_mapped_on_it(
-    imav_arena, planner
-):
-    """The same with drone 2 landed at (2.67, 3.29) too (seed 2): no point of the track is far
-    enough from both but those beyond the big window, and a second window passage to land is
-    not taken. The roadmap node chosen is 0.16 m from C8's centre (it landed on it before); once
-    C8 is mapped (the approach faces its way: test_mission_scheduler) the spot is not clear any
-    more and the next choice keeps the footprint from C8."""
+def test_a_diverted_spot_is_dropped_once_a_pole_is_mapped_on_it(imav_arena, planner):
+    """short_blind_leg.imav, 3 drones, seed 2: drone 3's place at (3.51, 2.90) is taken (drones 1
+    and 2 landed at (3.80, 2.20) and (2.67, 3.29)). The roadmap node chosen is 0.16 m from unknown
+    pole C8's centre (it landed on it before: its camera never saw C8); once C8 is mapped (the
+    approach faces its way: the next test) the spot is not clear any more and the next choice
+    keeps the footprint from C8."""
     others, here = [(3.80, 2.20), (2.67, 3.29)], (3.51, 2.90)
     view: list[Obstacles | None] = [None]
     fresh = SafeLanding(
@@ -104,7 +70,6 @@ def test_with_no_track_point_left_the_node_is_dropped_once_a_pole_is_mapped_on_i
         0.57,
         lambda: view[0],
     )
-    _flown_track(imav_arena, fresh, here)
     c8 = next(p for p in imav_arena.poles if p.name == "C8")
     spot = fresh.spot_for(here, others)
     assert spot is not None and math.dist(spot, c8.center) < c8.radius_m + planner.inflation_m
@@ -114,13 +79,6 @@ def test_with_no_track_point_left_the_node_is_dropped_once_a_pole_is_mapped_on_i
     again = fresh.spot_for(here, others)
     assert again is not None and fresh.still_clear(again)
     assert math.dist(again, c8.center) >= c8.radius_m + planner.inflation_m + 0.57 - 1e-9
-
-
-def _segment_distance(p, a, b):
-    ax, ay, bx, by = *a, *b
-    den = (bx - ax) ** 2 + (by - ay) ** 2
-    t = max(0.0, min(1.0, ((p[0] - ax) * (bx - ax) + (p[1] - ay) * (by - ay)) / den))
-    return math.dist(p, (ax + t * (bx - ax), ay + t * (by - ay)))
 
 
 def test_on_open_floor_the_drone_lands_in_place(imav_arena, landing):
@@ -219,27 +177,11 @@ def test_an_operator_land_said_again_is_obeyed_once():
     assert [text for _, text in agent.events].count("operator: land") == 1
 
 
-def test_the_scheduler_gives_the_track_only_while_flying(imav_arena, planner):
-    """The track is where the drone flew: not its pad before take-off, nor where it landed."""
-    fresh = SafeLanding(
-        imav_arena, planner.roadmap.nodes, planner.inflation_m, planner.keepout_m, 0.57
-    )
-    scheduler = MissionScheduler(_graph(), fresh)
-    pad = imav_arena.pad_for(0)
-    scheduler.step(0.0, (pad.x, pad.y, 0.0, 0.0, 0.0, 0.0), FlightMode.LANDED, None)
-    scheduler.step(0.1, (pad.x, pad.y, 0.3, 0.0, 0.0, 0.0), FlightMode.TAKING_OFF, None)
-    assert fresh._track == []
-    for k in range(10):  # 1 m at 0.1 m a step: a point every TRACK_STEP_M
-        scheduler.step(
-            0.2 + 0.1 * k, (pad.x, pad.y + 0.1 * k, 1.0, 0, 0, 0), FlightMode.FLYING, None
-        )
-    assert len(fresh._track) == 4 and fresh._track[0] == pytest.approx((pad.x, pad.y))
-
-
 def test_a_diverted_plain_land_faces_its_way_and_chooses_again_when_a_pole_is_mapped(
     imav_arena, planner
 ):
-    """The scheduler's side of the case above: the plain land diverted to the node by C8 flies
+    """The scheduler's side of the case above: the plain land diverted to the node by C8 turns to
+    face it first, then flies
     facing the spot (the camera sees the way, not the mission's yaw), and once C8 is mapped
     it is given a new spot (an event says so) clear of C8, facing that one."""
     view: list[Obstacles | None] = [None]

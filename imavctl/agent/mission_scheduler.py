@@ -400,8 +400,6 @@ class MissionScheduler:
         """``free_spot``: the other drones' (x, y) (or a callable returning them), for land-in-zone."""
         dt_active = self._advance(now_s)
         self._last_mode = flight_mode
-        if self.safe_landing is not None and flight_mode is FlightMode.FLYING:
-            self.safe_landing.flown((float(pose[0]), float(pose[1])))  # ground known to be free
         neighbours = list(free_spot() if callable(free_spot) else (free_spot or ()))
         request: str | None = None
         goal: MissionGoal | None = None

@@ -9,17 +9,16 @@ the drone reaches without crossing a wall is the target: the scheduler flies the
 planner's path, then lands. An emergency stop is not a landing and never goes through this
 (motors off, at once).
 
-The safe points tried first are where the drone itself has flown (its track, thinned to
-``TRACK_STEP_M``): the only ground it knows to be free of the unknown poles it has not mapped
-(a pole stands from floor to ceiling, and the drone was there). A track point must be reached on a
-straight line clear of every wall (windows closed: no second window passage to land, beside
-drones already down in front of it) and of the known poles. Only when none of them will do, the
-planner's roadmap nodes (free space on the known map) are tried; a plain ``land`` diverted there
-flies facing its way, so that the camera maps an unknown pole ahead, and chooses again if a pole
-mapped meanwhile leaves the spot short of the footprint (``still_clear``). Found in
+The safe points are the planner's roadmap nodes (free space on the known map). A plain ``land``
+diverted to one first turns to face it, flies there facing it, so that the camera maps an unknown
+pole on the way, and chooses again if a pole mapped meanwhile leaves the spot short of the
+landing footprint (``still_clear``; the mission scheduler). Found in
 ``examples/broken/short_blind_leg.imav`` with 3 drones, seed 2: drone 3's landing place was
-taken, and the nearest roadmap node was 0.15 m from the centre of unknown pole C8, which its
-camera, looking back at P2, never saw; it landed on it.
+taken, and the nearest roadmap node was 0.16 m from the centre of unknown pole C8, which its
+camera, looking back at P2, never saw; it flew there backwards and landed on it. (Preferring the
+drone's own track, ground it knows is free, was tried: on ``examples/short.imav`` with 3 drones,
+seed 3, it set drone 2 down on the laps circuit the others were still flying, and drone 3, going
+round it, touched an obstacle.)
 """
 
 from __future__ import annotations
@@ -37,7 +36,6 @@ from imavctl.planning.roadmap import always_solid
 XY = tuple[float, float]
 
 CANDIDATES_CHECKED = 40  # nearest candidates tried for a straight, wall-free approach
-TRACK_STEP_M = 0.25  # the drone's own track is kept as points this far apart (m)
 
 
 class SafeLanding:
@@ -75,13 +73,6 @@ class SafeLanding:
         self._walls = always_solid(arena, include_bounds=True)
         self._nodes = np.asarray(nodes_xy, dtype=float).reshape(-1, 2)
         self._node_clearance = self._ground.clearance(self._nodes) if len(self._nodes) else None
-        self._track: list[XY] = []  # where the drone has flown, TRACK_STEP_M apart (m)
-
-    def flown(self, xy: XY) -> None:
-        """The drone is flying at ``xy`` (m, its estimated position): a place it has been."""
-        track = self._track
-        if not track or math.dist(track[-1], xy) >= TRACK_STEP_M:
-            track.append((float(xy[0]), float(xy[1])))
 
     def _mapped(self) -> ObstacleSet | None:
         view = self._obstacles() if self._obstacles is not None else None
@@ -109,21 +100,11 @@ class SafeLanding:
         )
 
     def spot_for(self, xy: XY, others: Sequence[XY] = ()) -> XY | None:
-        """None when landing at ``xy`` is safe; else the nearest safe point to go to first, on
-        the drone's own track if one will do, else a roadmap node (None too if there is none at
-        all: landing in place is then all that is left)."""
+        """None when landing at ``xy`` is safe; else the nearest safe point to go to first
+        (None too if there is none at all: landing in place is then all that is left)."""
         if self.is_safe(xy, others) or self._node_clearance is None:
             return None
-        if self._track:
-            # on its own track, reached without passing a window (the riskiest part of a
-            # flight) nor a pole it knows: the straight line clear of all of them
-            track = np.array(self._track)
-            spot = self._nearest_reachable(
-                xy, track, self._ground.clearance(track), others, self._ground
-            )
-            if spot is not None:
-                return spot
-        spot = self._nearest_reachable(xy, self._nodes, self._node_clearance, others, self._walls)
+        spot = self._nearest_reachable(xy, self._nodes, self._node_clearance, others)
         if spot is not None:
             return spot
         ok = self._candidates(self._nodes, self._node_clearance, others)
@@ -160,14 +141,13 @@ class SafeLanding:
         points: np.ndarray,
         ground_clearance: np.ndarray,
         others: Sequence[XY],
-        blocking: ObstacleSet,
     ) -> XY | None:
-        """The nearest of the safe ``points`` a straight line from ``xy`` reaches clear of
-        ``blocking`` (of the ``CANDIDATES_CHECKED`` nearest), or None."""
+        """The nearest of the safe ``points`` a straight line from ``xy`` reaches without
+        crossing a wall (of the ``CANDIDATES_CHECKED`` nearest), or None."""
         index = np.flatnonzero(self._candidates(points, ground_clearance, others))
         d = np.hypot(points[index, 0] - xy[0], points[index, 1] - xy[1])
         for k in index[np.argsort(d)][:CANDIDATES_CHECKED]:
             spot = (float(points[k, 0]), float(points[k, 1]))
-            if blocking.segment_clearance(xy, spot)[0] > 0.0:
+            if self._walls.segment_clearance(xy, spot)[0] > 0.0:
                 return spot
         return None
