@@ -7,7 +7,11 @@ position covariance grows with the distance flown blind. Above ``LOST_SIGMA_M`` 
 (``sqrt(var_x + var_y)``) the drone turns its camera to the heading that sees the most known
 markers, as a drone holding its place does (the yaw commander's holding view: the visibility
 model of the marker sensor and the validator), and keeps flying its path; once the std is below
-``RELOCALIZED_SIGMA_M`` again the mission's yaw rules are back.
+``RELOCALIZED_SIGMA_M`` again the mission's yaw rules are back. That is well below the threshold:
+the EKF is confident again sooner than it is right (``no_marker_in_view`` 3 drones seed 1: drone
+2 was still 0.43 m off at a std of 0.11 m), so the drone keeps looking until the markers have had
+the time to pull the estimate in (with 0.10 m, drone 3 of that flight touched the north bound
+again).
 
 Inert while the localization is good: the threshold is above what a flight that sees markers
 reaches (the IMAV mission's 1-drone flights peak at 0.13 m of std, before the first markers
@@ -24,7 +28,7 @@ import math
 from imavctl.messages import LocalizationEstimate
 
 LOST_SIGMA_M = 0.20  # position std (m) above which the camera looks for markers
-RELOCALIZED_SIGMA_M = 0.10  # ... and below which the mission's yaw is back (hysteresis)
+RELOCALIZED_SIGMA_M = 0.05  # ... and below which the mission's yaw is back (hysteresis)
 
 
 def position_std_m(estimate: LocalizationEstimate) -> float:
