@@ -20,7 +20,7 @@ from imavctl.agent.mission_scheduler import MissionScheduler, SchedulerOutput
 from imavctl.agent.obstacle_detector import ObstacleDetector
 from imavctl.agent.pose_estimator import PoseEstimator
 from imavctl.agent.safe_landing import SafeLanding
-from imavctl.agent.safety_relocalize import RelocalizeWatch
+from imavctl.agent.safety_relocalize import RelocalizeWatch, position_std_m
 from imavctl.agent.step_gap import StepGapGuard
 from imavctl.agent.stuck_watch import StuckWatch
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
@@ -221,13 +221,7 @@ class Agent:
             return 0.0
         if self.estimate is None:
             return self.step_gap.gap_std_m
-        cov = self.estimate.covariance
-        std_m = math.sqrt(max(0.0, cov[0][0] + cov[1][1]))
-        return (
-            min(std_m, MAX_SHARED_UNCERTAINTY_M)
-            if math.isfinite(std_m)
-            else MAX_SHARED_UNCERTAINTY_M
-        )
+        return min(position_std_m(self.estimate), MAX_SHARED_UNCERTAINTY_M)  # inf if not finite
 
     def velocity_world(self) -> tuple[float, float, float]:
         """Odometry velocity rotated into the localized frame (they differ by the yaw correction)."""

@@ -45,6 +45,7 @@ from typing import TypeVar
 
 from imavctl.agent.localization import Localization
 from imavctl.agent.pose_estimator import PoseEstimator
+from imavctl.agent.safety_relocalize import position_std_m
 from imavctl.messages import (
     DroneCommand,
     LocalizationEstimate,
@@ -203,8 +204,7 @@ class StepGapGuard:
             or estimate.time_s <= since
         ):
             return False, ""
-        cov = estimate.covariance
-        if math.sqrt(max(0.0, cov[0][0] + cov[1][1])) > self.relocalized_sigma_m:
+        if position_std_m(estimate) > self.relocalized_sigma_m:
             return False, ""
         self.untrusted_since_s = None
         stale = self.stale_dropped - self._stale_at_gap
