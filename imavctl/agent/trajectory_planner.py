@@ -38,6 +38,7 @@ replaces it (it lists known + mapped poles and the wall pieces as currently know
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -235,9 +236,18 @@ class TrajectoryPlanner:
         pose is stale gets a keep-out grown by the drift it may have made since
         (``PlannerConfig.stale_margin_m``): a drone its agent no longer commands hovers on its
         firmware, which holds a speed, not a place."""
+        return self._discs(xy, neighbours, lambda n: self.neighbour_keepout_m(n, now_s))
+
+    def _discs(
+        self,
+        xy: XY,
+        neighbours: list[messages.Neighbour],
+        keepout_m: Callable[[messages.Neighbour], float],
+    ) -> list[DroneDisc]:
+        """The neighbours nearer than the neighbourhood radius as discs of ``keepout_m(n)``."""
         r = self.config.neighbour_radius_m
         return [
-            DroneDisc(n.drone_id, n.x, n.y, self.neighbour_keepout_m(n, now_s))
+            DroneDisc(n.drone_id, n.x, n.y, keepout_m(n))
             for n in neighbours
             if math.hypot(n.x - xy[0], n.y - xy[1]) < r
         ]
@@ -258,10 +268,6 @@ class TrajectoryPlanner:
     def yields(self) -> int:
         """Times this drone gave way to another (rules 3-8)."""
         return self.give_way.yields
-
-    @property
-    def path_xy(self) -> list[XY]:
-        return list(self._path)
 
     # --- the module ---------------------------------------------------------------------------
     def step(
@@ -303,12 +309,7 @@ class TrajectoryPlanner:
         # each neighbour's keep-out, once a cycle: the path around it and every rule use it
         self._keepouts = {n.drone_id: self.neighbour_keepout_m(n, now_s) for n in neighbours}
         goal = self.give_way.goal_for(now_s, xy, goal, neighbours, self.last_status, self._keepouts)
-        r = self.config.neighbour_radius_m
-        drones = [
-            DroneDisc(n.drone_id, n.x, n.y, self._keepouts[n.drone_id])
-            for n in neighbours
-            if math.hypot(n.x - xy[0], n.y - xy[1]) < r
-        ]  # as nearby_drones(xy, neighbours, now_s)
+        drones = self._discs(xy, neighbours, lambda n: self._keepouts[n.drone_id])
 
         if goal is None:
             had = self._goal is not None or self._path or self.last_status not in ("idle",)
