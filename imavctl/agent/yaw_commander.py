@@ -67,8 +67,9 @@ class YawCommander:
         goal : MissionGoal or None
             The current goal; its ``look_at_point`` (x_m, y_m) wins over ``look_at_yaw_rad``.
         hold : bool
-            The drone holds its place for other drones (waiting, or at a yield spot): look at
-            the markers instead (see the module docstring).
+            The drone holds its place for other drones (waiting, or at a yield spot), or it is
+            lost (its position std past ``safety_relocalize.LOST_SIGMA_M``): look at the
+            markers instead (see the module docstring).
 
         Returns
         -------
