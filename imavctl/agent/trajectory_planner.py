@@ -10,10 +10,7 @@ Rules (the paper's, with the original code's numbers):
   trajectory, status "waiting" (the paper's rule);
 - beyond the paper, a *contested* goal (inside another drone's keep-out but not occupied) has a
   right of way decided from the shared poses alone: the drone nearer to the goal goes first (ties:
-  the lower id), the others wait. The one with the right of way sees the other's keep-out shrunk
-  so the goal lies just outside it. Every agent evaluates the same rule on the same poses, so two
-  drones heading for one waypoint (a lap start that is also a window exit) no longer wait for each
-  other forever, and none comes nearer another than ``goal_occupied_m``;
+  the lower id), the others wait (:func:`imavctl.planning.deconfliction.right_of_way`);
 - no feasible path -> empty trajectory, status "no_path" (the controller hovers);
 - a needed replan while a path is being flown first publishes an empty trajectory (status
   "replanning"), the new path on the next cycle (the original's convention);
@@ -56,7 +53,7 @@ from imavctl.planning.costs import (
     elements_from_obstacles,
     static_costs,
 )
-from imavctl.planning.deconfliction import pad_clear
+from imavctl.planning.deconfliction import pad_clear, right_of_way
 from imavctl.planning.field import FieldParams, evaluate_segments
 from imavctl.planning.giving_way import GiveWay
 from imavctl.planning.roadmap import Roadmap, get_roadmap
@@ -385,35 +382,17 @@ class TrajectoryPlanner:
         """This cycle's keep-out (m) of neighbour ``drone_id`` (the plain one if not reported)."""
         return self._keepouts.get(drone_id, self.keepout_m)
 
-    def right_of_way(
+    def _right_of_way(
         self, xy: XY, goal_xy: XY, drones: list[DroneDisc]
     ) -> tuple[bool, list[DroneDisc]]:
-        """(must wait, drones as this drone may treat them) for a goal near other drones."""
-        out = []
-        d_me = math.dist(xy, goal_xy)
-        for q in drones:
-            dq = math.hypot(goal_xy[0] - q.x, goal_xy[1] - q.y)
-            if dq >= q.keepout_m:
-                out.append(q)
-                continue
-            tie = abs(dq - d_me) < 0.01  # within a centimetre: the lower id goes first
-            if dq < self.goal_occupied_m or (q.drone_id < self.drone_id if tie else dq < d_me):
-                return True, drones
-            # we have the right of way: reach the goal, never nearer q than goal_occupied_m
-            out.append(
-                DroneDisc(
-                    q.drone_id,
-                    q.x,
-                    q.y,
-                    max(self.goal_occupied_m, dq - self.roadmap.margin_m - 0.02),
-                )
-            )
-        return False, out
+        """Rule 1's contested goal: :func:`imavctl.planning.deconfliction.right_of_way`."""
+        margin_m = self.roadmap.margin_m
+        return right_of_way(self.drone_id, xy, goal_xy, drones, self.goal_occupied_m, margin_m)
 
     def _path_trigger(self, xy: XY, drones: list[DroneDisc], map_changed: bool) -> str:
         # the rest of the path always ends at path[-1]: the right of way needs no projection, so
         # one kernel call measures the distance off the path and checks the keep-outs on it
-        wait, drones = self.right_of_way(xy, self._path[-1], drones)
+        wait, drones = self._right_of_way(xy, self._path[-1], drones)
         discs = drone_array([] if wait else clamp_drones(xy, drones, self.roadmap.margin_m))
         off, covered = path_check_kernel(self._path_array(), float(xy[0]), float(xy[1]), discs)
         if off > self.config.off_path_tolerance_m:
@@ -482,7 +461,7 @@ class TrajectoryPlanner:
         )
         self._inside_m = {q.drone_id: math.hypot(q.x - xy[0], q.y - xy[1]) for q in drones}
         gxy = (float(goal[0]), float(goal[1]))
-        wait, drones = self.right_of_way(xy, gxy, drones)
+        wait, drones = self._right_of_way(xy, gxy, drones)
         if wait:
             self._path = []
             if self.last_status != "waiting":

@@ -14,9 +14,9 @@ Rules
    (:func:`pad_clear`); drones on the ground are not reported, so a drone flying over a pad
    cannot avoid the one that would climb into it.
 1. *Wait* (the paper's rule [ref §2.1]): a goal occupied by another drone, or contested (inside
-   its keep-out) with a drone nearer to it, means an empty trajectory, status "waiting"; no
-   path around the other drones means "no_path". Both are a *wait*, and a waiting drone shares
-   its intent.
+   its keep-out) with a drone nearer to it (:func:`right_of_way`), means an empty trajectory,
+   status "waiting"; no path around the other drones means "no_path". Both are a *wait*, and a
+   waiting drone shares its intent.
 2. *Priority*: the drone ids are a total order, the lower id first.
 3. *Yield to a blocked higher-priority drone*: a drone L that waits and *covers* a waiting drone
    H of higher priority (L lies within the keep-out of H's goal or of H's drone-free path to it,
@@ -163,6 +163,43 @@ def covers(xy: XY, goal_xy: XY, path: np.ndarray, reach_m: float) -> bool:
     if math.hypot(goal_xy[0] - xy[0], goal_xy[1] - xy[1]) < reach_m:
         return True
     return bool(polyline_distance(np.array([xy], dtype=float), path)[0] < reach_m)
+
+
+def right_of_way(
+    drone_id: int,
+    xy: XY,
+    goal_xy: XY,
+    drones: list[DroneDisc],
+    occupied_m: float,
+    margin_m: float,
+) -> tuple[bool, list[DroneDisc]]:
+    """Rule 1's contested goal: must drone ``drone_id`` at ``xy`` (m) wait for ``goal_xy`` (m)?
+
+    A goal within ``occupied_m`` of another drone is occupied: wait. A goal inside another
+    drone's keep-out but not occupied is contested, and the right of way is decided from the
+    shared poses alone: the drone nearer to the goal goes first (within a centimetre: the lower
+    id), the others wait. Every agent evaluates this on the same poses, so two drones heading for
+    one waypoint (a lap start that is also a window exit) do not wait for each other forever.
+
+    Returns
+    -------
+    (bool, list of DroneDisc)
+        Whether to wait, and the drones as this one may plan around them: the keep-out of a
+        drone it has the right of way over shrinks (to ``margin_m`` + 2 cm inside the goal's
+        distance, never below ``occupied_m``) so the goal lies just outside it.
+    """
+    out = []
+    d_me = math.dist(xy, goal_xy)
+    for q in drones:
+        dq = math.hypot(goal_xy[0] - q.x, goal_xy[1] - q.y)
+        if dq >= q.keepout_m:
+            out.append(q)
+            continue
+        tie = abs(dq - d_me) < 0.01
+        if dq < occupied_m or (q.drone_id < drone_id if tie else dq < d_me):
+            return True, drones
+        out.append(DroneDisc(q.drone_id, q.x, q.y, max(occupied_m, dq - margin_m - 0.02)))
+    return False, out
 
 
 def pad_clear(pad_xy: XY, flying: Iterable[tuple[float, float, float]]) -> bool:
