@@ -8,7 +8,7 @@ waypoints is flyable with respect to walls; ``dsl/leg_reach.py`` adds the planne
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -16,6 +16,7 @@ import numpy as np
 
 from imavctl.arena.geometry import ObstacleSet, obstacles_from_arena
 from imavctl.arena.model import Arena, Wall, Window
+from imavctl.dsl.context import fmt_value
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
 
 T = TypeVar("T")
@@ -41,12 +42,8 @@ class PointProblem:
     obstacle: str
 
 
-def fmt_m(v: float) -> str:
-    return f"{v:.2f}".rstrip("0").rstrip(".") if abs(v) < 1e6 else f"{v:.3g}"
-
-
 def fmt_xy(xy: tuple[float, float]) -> str:
-    return f"({fmt_m(xy[0])}, {fmt_m(xy[1])})"
+    return f"({fmt_value(xy[0])}, {fmt_value(xy[1])})"
 
 
 def _cross(ax: float, ay: float, bx: float, by: float) -> float:
@@ -77,8 +74,8 @@ def passable_windows(arena: Arena) -> list[tuple[Wall, Window]]:
 def _window_text(wall: Wall, window: Window) -> str:
     a, b = wall.point_at(window.from_m), wall.point_at(window.to_m)
     return (
-        f"{window.name} ({fmt_m(window.width_m)} m wide, from {fmt_xy(a)} to {fmt_xy(b)}, "
-        f"z {fmt_m(window.bottom_m)}-{fmt_m(window.top_m)} m)"
+        f"{window.name} ({fmt_value(window.width_m)} m wide, from {fmt_xy(a)} to {fmt_xy(b)}, "
+        f"z {fmt_value(window.bottom_m)}-{fmt_value(window.top_m)} m)"
     )
 
 
@@ -99,15 +96,15 @@ def altitude_problem(
     if low < altitude_m < high:
         return None
     via = "the planner takes it through" if routed else "it crosses"
-    opening = f"{window.name}, which is open between z {fmt_m(window.bottom_m)} and {fmt_m(window.top_m)} m"
+    opening = f"{window.name}, which is open between z {fmt_value(window.bottom_m)} and {fmt_value(window.top_m)} m"
     need = (
-        f"the drone needs {fmt_m(clear)} m above and below it (half its {fmt_m(arena.drone.size_m)} m "
-        f"size plus a {fmt_m(arena.drone.vertical_margin_m)} m altitude margin)"
+        f"the drone needs {fmt_value(clear)} m above and below it (half its {fmt_value(arena.drone.size_m)} m "
+        f"size plus a {fmt_value(arena.drone.vertical_margin_m)} m altitude margin)"
     )
     if low < high:
         hint = (
-            f"fly this leg at an altitude between {fmt_m(low)} and {fmt_m(high)} m, e.g. give the "
-            f"point a z of {fmt_m((low + high) / 2)}"
+            f"fly this leg at an altitude between {fmt_value(low)} and {fmt_value(high)} m, e.g. give the "
+            f"point a z of {fmt_value((low + high) / 2)}"
         )
     else:
         hint = f"{window.name} is too low for this drone at any altitude: use another window"
@@ -115,7 +112,7 @@ def altitude_problem(
         hint += "; or add a point in front of a window at this leg's height"
     return LegProblem(
         "E304",
-        f"this leg flies at z {fmt_m(altitude_m)} m but {via} {opening}: {need}",
+        f"this leg flies at z {fmt_value(altitude_m)} m but {via} {opening}: {need}",
         hint,
         wall.name,
         window.name,
@@ -127,21 +124,24 @@ def window_centre(ww: tuple[Wall, Window]) -> tuple[float, float]:
     return ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2)
 
 
-def _approach_point(
-    arena: Arena, ww: tuple[Wall, Window], side_of: tuple[float, float]
-) -> tuple[float, float] | None:
-    """A free point in front of a window on ``side_of``'s side (checked like a waypoint)."""
+def front_points(
+    arena: Arena,
+    ww: tuple[Wall, Window],
+    side_of: tuple[float, float],
+    distances_m: tuple[float, ...],
+) -> Iterator[tuple[float, float]]:
+    """The free points (checked like a waypoint; rounded to cm) in front of a window on
+    ``side_of``'s side, at each of ``distances_m`` (m) from its centre along the wall's normal."""
     wall, _ = ww
     cx, cy = window_centre(ww)
     ux, uy = wall.direction
     nx, ny = -uy, ux
     side = 1.0 if (side_of[0] - cx) * nx + (side_of[1] - cy) * ny >= 0 else -1.0
     checker = point_checker(arena)
-    for dist in (1.0, 1.5, 0.75, 2.0, 2.5):
+    for dist in distances_m:
         p = (round(cx + side * nx * dist, 2), round(cy + side * ny * dist, 2))
         if checker.check(p) is None:
-            return p
-    return None
+            yield p
 
 
 def check_leg(
@@ -173,7 +173,7 @@ def check_leg(
             if fitting:
                 best = min(fitting, key=lambda ww: math.dist(crossing, window_centre(ww)))
                 hint = f"go through {_window_text(*best)} instead"
-                front = _approach_point(arena, best, start_xy)
+                front = next(front_points(arena, best, start_xy, (1.0, 1.5, 0.75, 2.0, 2.5)), None)
                 if front is not None:
                     hint += f": e.g. add a goto to {fmt_xy(front)}, a free point in front of it"
             else:
@@ -182,8 +182,8 @@ def check_leg(
                 )
             return LegProblem(
                 "E303",
-                f"this leg goes through {inside.name}, which is {fmt_m(inside.width_m)} m wide: too small for the "
-                f"inflated drone, which needs more than 2 x {fmt_m(radius)} m = {fmt_m(need)} m",
+                f"this leg goes through {inside.name}, which is {fmt_value(inside.width_m)} m wide: too small for the "
+                f"inflated drone, which needs more than 2 x {fmt_value(radius)} m = {fmt_value(need)} m",
                 hint,
                 wall.name,
                 inside.name,
@@ -198,7 +198,7 @@ def check_leg(
             return LegProblem(
                 "E303",
                 f"this leg crosses {wall.name} at {fmt_xy(crossing)} and no window of the arena is wide enough "
-                f"for the drone inflated to {fmt_m(need)} m",
+                f"for the drone inflated to {fmt_value(need)} m",
                 "keep the mission on one side of the wall, or use an arena with a wider window",
                 wall.name,
                 None,
@@ -257,9 +257,9 @@ class PointChecker:
         if not (b.x_min <= x <= b.x_max and b.y_min <= y <= b.y_max):
             return PointProblem(
                 "E301",
-                f"point {fmt_xy(xy)} is outside the arena (x {fmt_m(b.x_min)}..{fmt_m(b.x_max)}, "
-                f"y {fmt_m(b.y_min)}..{fmt_m(b.y_max)} m)",
-                f"keep points at least {fmt_m(self.radius_m)} m inside the bounds of arena "
+                f"point {fmt_xy(xy)} is outside the arena (x {fmt_value(b.x_min)}..{fmt_value(b.x_max)}, "
+                f"y {fmt_value(b.y_min)}..{fmt_value(b.y_max)} m)",
+                f"keep points at least {fmt_value(self.radius_m)} m inside the bounds of arena "
                 f"{self.arena.name!r}",
                 "arena boundary",
             )
@@ -269,17 +269,17 @@ class PointChecker:
         opening = _opening_at(self.arena, xy)
         if opening is not None:
             name = opening.name
-            what = f"in the opening of {name} ({fmt_m(opening.width_m)} m wide)"
+            what = f"in the opening of {name} ({fmt_value(opening.width_m)} m wide)"
             where = what
         else:
             what = f"pole {name}" if name in self.arena.pole_by_name else name
-            where = f"inside {what}" if clearance < 0 else f"{fmt_m(clearance)} m from {what}"
+            where = f"inside {what}" if clearance < 0 else f"{fmt_value(clearance)} m from {what}"
         drone = self.arena.drone
         return PointProblem(
             "E302",
-            f"point {fmt_xy(xy)} is {where}; the drone needs {fmt_m(self.radius_m)} m of clearance "
-            f"(half its {fmt_m(drone.size_m)} m size plus a {fmt_m(drone.safety_margin_m)} m margin)",
-            f"move the point at least {fmt_m(self.radius_m - clearance)} m further away from "
+            f"point {fmt_xy(xy)} is {where}; the drone needs {fmt_value(self.radius_m)} m of clearance "
+            f"(half its {fmt_value(drone.size_m)} m size plus a {fmt_value(drone.safety_margin_m)} m margin)",
+            f"move the point at least {fmt_value(self.radius_m - clearance)} m further away from "
             f"{name if opening is not None else what}",
             name,
         )
@@ -304,11 +304,11 @@ def vertical_clearance_problem(
         return None
     near = f"pole {name}" if name in arena.pole_by_name else name
     return (
-        f"{what} {fmt_xy(xy)} is {fmt_m(clearance)} m from {near}: taking off or landing there, "
-        f"a draft may carry the drone {fmt_m(TAKE_OFF_DRIFT_M)} m sideways, plus its "
-        f"{fmt_m(radius_m)} m radius would touch it",
-        f"in arena {arena.name!r}, keep it at least {fmt_m(need_m)} m from walls, poles and the "
-        f"bounds (move it {fmt_m(need_m - clearance)} m further from {near})",
+        f"{what} {fmt_xy(xy)} is {fmt_value(clearance)} m from {near}: taking off or landing there, "
+        f"a draft may carry the drone {fmt_value(TAKE_OFF_DRIFT_M)} m sideways, plus its "
+        f"{fmt_value(radius_m)} m radius would touch it",
+        f"in arena {arena.name!r}, keep it at least {fmt_value(need_m)} m from walls, poles and the "
+        f"bounds (move it {fmt_value(need_m - clearance)} m further from {near})",
     )
 
 
@@ -353,9 +353,9 @@ def offline_grace_problem(
     if timeout_s + grace_s >= on_ground_s - 1e-9:
         return None
     return (
-        f"offline grace {fmt_m(grace_s)} s is shorter than the drone's failsafe: a silent drone "
-        f"hovers {fmt_m(failsafe.hover_after_s)} s, lands after {fmt_m(failsafe.land_after_s)} s and "
-        f"descends from {fmt_m(altitude_m)} m at {fmt_m(failsafe.descent_mps)} m/s, so it may fly "
-        f"{fmt_m(on_ground_s)} s after its last pose; the agents keep it as an obstacle that long",
+        f"offline grace {fmt_value(grace_s)} s is shorter than the drone's failsafe: a silent drone "
+        f"hovers {fmt_value(failsafe.hover_after_s)} s, lands after {fmt_value(failsafe.land_after_s)} s and "
+        f"descends from {fmt_value(altitude_m)} m at {fmt_value(failsafe.descent_mps)} m/s, so it may fly "
+        f"{fmt_value(on_ground_s)} s after its last pose; the agents keep it as an obstacle that long",
         f"write `offline grace {math.ceil(on_ground_s - timeout_s)} s` (or more) to say so",
     )

@@ -8,7 +8,8 @@ with the yaw the mission's rules give (``looking at`` a point: the bearing to it
 position; ``facing``: that yaw; otherwise the previous yaw, from the pad's yaw at take-off) and
 asks, every ``SAMPLE_STEP_M``, which markers the camera sees. Visibility is the simulator's own
 model (imavctl/planning/visibility.py: field of view, range, facing angle, image size, occlusion
-by walls and poles).
+by walls and poles). The legs, the yaw rules and each leg's route on the known map are
+imavctl/dsl/flight_path.py.
 
 Findings (stable codes):
 
@@ -32,28 +33,24 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from imavctl.arena.model import Arena, Wall, Window
 from imavctl.cache import code_digest, key_of, read_json, write_json
 from imavctl.dsl.ast import SrcSpan
-from imavctl.dsl.checks import fmt_xy, point_checker, segment_crossing
-from imavctl.dsl.diagnostics import Diagnostic
-from imavctl.dsl.taskgraph import (
-    GotoTask,
-    LandTask,
-    LapsTask,
-    LookAt,
-    Span,
-    TakeOffTask,
-    TaskGraph,
+from imavctl.dsl.checks import (
+    fmt_xy,
+    front_points,
+    passable_windows,
+    segment_crossing,
+    window_centre,
 )
-from imavctl.planning import PlannerConfig
-from imavctl.planning.costs import StaticCosts, elements_from_arena, static_costs
-from imavctl.planning.roadmap import get_roadmap
-from imavctl.planning.search import plan_path
+from imavctl.dsl.diagnostics import Diagnostic
+from imavctl.dsl.flight_path import KnownMapRouter, Leg, look_yaw, planned_legs
+from imavctl.dsl.taskgraph import Span, TaskGraph
+from imavctl.geometry import wrap_angle
 from imavctl.planning.visibility import MarkerVisibility, best_view_yaw
 from imavctl.platform.camera import CameraModel
 
@@ -71,18 +68,6 @@ ODOMETRY_DRIFT_FRACTION = 0.05
 speed with a per-drone scale error (the simulator draws 2 % std) and a drifting yaw; 5 % is about
 2.5 standard deviations of the scale error alone."""
 
-MIN_LOOK_DISTANCE_M = 0.10
-"""Closer than this to a look-at point the yaw is kept (as the agent's yaw commander)."""
-
-
-@dataclass(frozen=True)
-class _Leg:
-    start: tuple[float, float, float]
-    end: tuple[float, float, float]
-    look: LookAt
-    span: Span | None
-    what: str  # "goto", "land", "take-off"
-
 
 @dataclass
 class _Drone:
@@ -93,51 +78,6 @@ class _Drone:
     blind_stretch_m: float = 0.0
     stretch_span: Span | None = None
     stretch_start: tuple[float, float] | None = None
-    reported: set[tuple[str, int, int]] = field(default_factory=set)
-
-
-def _legs(graph: TaskGraph, arena: Arena, pad_index: int) -> list[_Leg]:
-    """The planned path of the drone on pad ``pad_index``: straight legs, laps flown twice (the
-    second lap flies with what the first mapped), the landing leg to the nearest spot."""
-    pad = arena.pads[pad_index]
-    pos = (pad.x, pad.y, 0.0)
-    legs: list[_Leg] = []
-
-    def fly(target: tuple[float, float, float], look: LookAt, span: Span | None, what: str) -> None:
-        nonlocal pos
-        legs.append(_Leg(pos, target, look, span, what))
-        pos = target
-
-    for task in graph.tasks:
-        if isinstance(task, TakeOffTask):
-            fly(
-                (pos[0], pos[1], arena.drone.take_off_height_m),
-                LookAt(kind="keep"),
-                task.span,
-                "take-off",
-            )
-        elif isinstance(task, GotoTask):
-            target = (pos[0], pos[1], task.target[2]) if task.keep_xy else task.target
-            fly(tuple(map(float, target)), task.look_at, task.span, "goto")  # type: ignore[arg-type]
-        elif isinstance(task, LapsTask):
-            body = task.body
-            for _ in range(2):
-                for wp in body:
-                    fly(tuple(map(float, wp.target)), wp.look_at, wp.span, "goto")  # type: ignore[arg-type]
-        elif isinstance(task, LandTask) and task.in_zone and task.spots:
-            spot = min(task.spots, key=lambda s: math.hypot(s[0] - pos[0], s[1] - pos[1]))
-            z = task.altitude_m if task.altitude_m is not None else pos[2]
-            fly((spot[0], spot[1], z), task.look_at, task.span, "land")
-    return legs
-
-
-def _yaw(look: LookAt, x: float, y: float, previous: float) -> float:
-    if look.kind == "point" and look.point is not None:
-        dx, dy = look.point[0] - x, look.point[1] - y
-        return math.atan2(dy, dx) if math.hypot(dx, dy) >= MIN_LOOK_DISTANCE_M else previous
-    if look.kind == "direction" and look.yaw_deg is not None:
-        return math.radians(look.yaw_deg)
-    return previous
 
 
 _Outcome = tuple[
@@ -161,26 +101,12 @@ def _pole_ahead(
     return ""
 
 
-def _point_segment_m(
-    c: tuple[float, float], p: tuple[float, float], q: tuple[float, float]
-) -> float:
-    """Distance from point c to segment p-q (m)."""
-    dx, dy = q[0] - p[0], q[1] - p[1]
-    den = dx * dx + dy * dy
-    t = 0.0 if den < 1e-12 else min(1.0, max(0.0, ((c[0] - p[0]) * dx + (c[1] - p[1]) * dy) / den))
-    return math.hypot(p[0] + t * dx - c[0], p[1] + t * dy - c[1])
-
-
 def _src(span: Span | None) -> SrcSpan | None:
     return SrcSpan(span.line, span.col, span.end_line, span.end_col) if span else None
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _deg(a_rad: float) -> str:
-    d = round(math.degrees(_wrap(a_rad)))
+    d = round(math.degrees(wrap_angle(a_rad)))
     return str(180 if d == -180 else d)
 
 
@@ -204,19 +130,15 @@ class KnowledgeReplay:
             for p in arena.poles
             if not p.known
         ]
-        need = 2.0 * inflation
         self.passable = [
             (wall, w, self._ids(w.left_marker_ids), self._ids(w.right_marker_ids))
-            for wall, w in arena.windows
-            if w.width_m > need
+            for wall, w in passable_windows(arena)
         ]
-        self.planner = PlannerConfig()
-        self.roadmap = get_roadmap(arena, self.planner.roadmap)
-        self._static: dict[tuple[frozenset[str], frozenset[str]], StaticCosts] = {}
+        self.router = KnownMapRouter(arena, frozenset(p.name for p, _, _ in self.unknown_poles))
         self._outcomes: dict[tuple, _Outcome] = {}
         self.diagnostics: list[Diagnostic] = []
         self._keys: set[tuple[str, int, int]] = set()
-        self.keepout_m = self.planner.keepout_m(inflation, arena.drone.neighbour_radius_m)
+        self.keepout_m = self.router.planner.keepout_m(inflation, arena.drone.neighbour_radius_m)
         self._wait_checked: set[tuple] = set()
 
     def _ids(self, ids: list[int]) -> list[int]:
@@ -249,7 +171,7 @@ class KnowledgeReplay:
             )
             for i in range(n_pads)
         ]
-        paths = [_legs(self.graph, self.arena, i) for i in range(n_pads)]
+        paths = [planned_legs(self.graph, self.arena, i) for i in range(n_pads)]
         active = list(range(n_pads))
         n_legs = len(paths[0]) if paths else 0
         for k in range(n_legs):
@@ -262,7 +184,7 @@ class KnowledgeReplay:
                     lead is not None
                     and d is not lead
                     and leg.start == paths[lead.index][k].start
-                    and abs(_wrap(d.yaw_rad - lead.yaw_rad)) < 1e-9
+                    and abs(wrap_angle(d.yaw_rad - lead.yaw_rad)) < 1e-9
                     and bool(np.all(d.seen >= lead.seen))
                     and d.blind_stretch_m <= lead.blind_stretch_m
                 ):
@@ -273,13 +195,8 @@ class KnowledgeReplay:
             self._close_stretch(drones[i])
         return self.diagnostics
 
-    def _route(self, leg: _Leg, seen: np.ndarray) -> list[tuple[float, float]]:
-        """The leg as the drone's planner would fly it with what the drone knows: the straight
-        line when it keeps clear of every known or mapped pole, else the planner's path on the
-        known map (straight when there is none: E307 says why)."""
-        p, q = (leg.start[0], leg.start[1]), (leg.end[0], leg.end[1])
-        if math.dist(p, q) < 1e-6:
-            return [p, q]
+    def _route(self, leg: Leg, seen: np.ndarray) -> list[tuple[float, float]]:
+        """The leg as the drone's planner would fly it with the markers ``seen``."""
         mapped = frozenset(
             pole.name for pole, _, ids in self.unknown_poles if ids and seen[ids].any()
         )
@@ -288,49 +205,9 @@ class KnowledgeReplay:
             for _, w, left, right in self.passable
             if w.known or self._window_known(left, right, seen)
         )
-        crosses = any(segment_crossing(p, q, wall) is not None for wall in self.arena.walls)
-        need = self.arena.drone.inflation_radius_m + 0.1
-        near_pole = any(
-            (pole.known or pole.name in mapped)
-            and _point_segment_m(pole.center, p, q) < pole.radius_m + need
-            for pole in self.arena.poles
-        )
-        if not crosses and not near_pole:
-            return [p, q]
-        key = (mapped, opened)
-        static = self._static.get(key)
-        if static is None:
-            unmapped = {pole.name for pole, _, _ in self.unknown_poles} - mapped
-            elements = [
-                e
-                for e in elements_from_arena(
-                    self.arena, include_unknown_poles=True, open_windows=set(opened)
-                )
-                if e.name not in unmapped
-            ]
-            static = static_costs(
-                self.roadmap,
-                elements,
-                self.planner.potential_weight,
-                self.planner.potential_sharpness_per_m,
-            )
-            self._static[key] = static
-        result = plan_path(
-            self.roadmap,
-            static,
-            p,
-            q,
-            [],
-            weight=self.planner.potential_weight,
-            sharpness_per_m=self.planner.potential_sharpness_per_m,
-            k_connect=self.planner.k_connect,
-            simplify=self.planner.simplify,
-        )
-        if not result.ok or len(result.points) < 2:
-            return [p, q]
-        return [(float(x), float(y)) for x, y in result.points]
+        return self.router.route(leg, mapped, opened)
 
-    def _fly(self, d: _Drone, leg: _Leg) -> None:
+    def _fly(self, d: _Drone, leg: Leg) -> None:
         """Fly one leg: its findings, the drone's yaw, what it has seen and its stretch without a
         useful marker. A leg flown again from the same state (laps) reuses its outcome."""
         key = (
@@ -363,7 +240,7 @@ class KnowledgeReplay:
         if leg.what == "goto" and len(self.arena.pads) > 1:
             self._check_wait(d, leg)
 
-    def _check_wait(self, d: _Drone, leg: _Leg) -> None:
+    def _check_wait(self, d: _Drone, leg: Leg) -> None:
         """W509: from neither the leg's end nor the point one keep-out before it on the leg is
         a known or mapped marker in view at any heading (where drones wait for the waypoint)."""
         (x0, y0, _), (x1, y1, z) = leg.start, leg.end
@@ -389,12 +266,12 @@ class KnowledgeReplay:
             "known marker is in view",
         )
 
-    def _simulate(self, leg: _Leg, yaw: float, seen_in: np.ndarray) -> _Outcome:
+    def _simulate(self, leg: Leg, yaw: float, seen_in: np.ndarray) -> _Outcome:
         """What flying ``leg`` from yaw ``yaw`` (rad) with markers ``seen_in`` gives (pure)."""
         seen = seen_in.copy()
         z0, z1 = leg.start[2], leg.end[2]
         # The planner plans the leg at its start, with the new yaw's first view.
-        yaw = _yaw(leg.look, leg.start[0], leg.start[1], yaw)
+        yaw = look_yaw(leg.look, leg.start[0], leg.start[1], yaw)
         first = self._view(leg.start[0], leg.start[1], z0, yaw)
         knows = seen | first
         horizontal_leg = math.hypot(leg.end[0] - leg.start[0], leg.end[1] - leg.start[1]) > 1e-6
@@ -420,10 +297,14 @@ class KnowledgeReplay:
                 x, y = xa + f * (xb - xa), ya + f * (yb - ya)
                 frac = (done_xy + f * seg_xy) / total_xy if total_xy > 1e-9 else f
                 z = z0 + frac * (z1 - z0)
-                yaw = _yaw(leg.look, x, y, yaw)
+                yaw = look_yaw(leg.look, x, y, yaw)
                 mask = self._view(x, y, z, yaw)
                 samples.append((bool((mask & seen).any()), step, x, y))  # known or mapped before
-                if unmapped and travel is not None and abs(_wrap(travel - yaw)) > self.half_fov_rad:
+                if (
+                    unmapped
+                    and travel is not None
+                    and abs(wrap_angle(travel - yaw)) > self.half_fov_rad
+                ):
                     pole = _pole_ahead(unmapped, x, y, travel)
                     if pole:
                         blind_m += step * seg_xy / length
@@ -462,7 +343,7 @@ class KnowledgeReplay:
         d.stretch_span = None
         d.stretch_start = None
 
-    def _window_problem(self, leg: _Leg, seen: np.ndarray) -> tuple[Wall, Window] | None:
+    def _window_problem(self, leg: Leg, seen: np.ndarray) -> tuple[Wall, Window] | None:
         """A wall the leg crosses with no passable window of it known, and the window to name
         (the one nearest the crossing): the planner routes through any open window of the wall,
         not only the one on the straight line."""
@@ -480,7 +361,7 @@ class KnowledgeReplay:
             return wall, window
         return None
 
-    def _report_window(self, d: _Drone, leg: _Leg, wall: Wall, window: Window) -> None:
+    def _report_window(self, d: _Drone, leg: Leg, wall: Wall, window: Window) -> None:
         ids = window.left_marker_ids + window.right_marker_ids
         self._report(
             "E307",
@@ -497,18 +378,11 @@ class KnowledgeReplay:
     ) -> str:
         """A free point in front of the window from which both edges' markers are in view."""
         generic = f"add a waypoint in front of {window.name} facing it"
-        cx, cy = wall.point_at((window.from_m + window.to_m) / 2)
-        ux, uy = wall.direction
-        nx, ny = -uy, ux
-        side = 1.0 if (side_of[0] - cx) * nx + (side_of[1] - cy) * ny >= 0 else -1.0
-        checker = point_checker(self.arena)
+        cx, cy = window_centre((wall, window))
         left = self._ids(window.left_marker_ids)
         right = self._ids(window.right_marker_ids)
         z_view = max(z, self.graph.settings.altitude_m)
-        for dist in (3.0, 2.5, 3.5, 2.0, 4.0):
-            point = (round(cx + side * nx * dist, 2), round(cy + side * ny * dist, 2))
-            if checker.check(point) is not None:
-                continue
+        for point in front_points(self.arena, (wall, window), side_of, (3.0, 2.5, 3.5, 2.0, 4.0)):
             yaw = math.atan2(cy - point[1], cx - point[0])
             if self._window_known(left, right, self._view(point[0], point[1], z_view, yaw)):
                 return (
@@ -518,7 +392,7 @@ class KnowledgeReplay:
         return generic
 
     def _report_blind(
-        self, d: _Drone, leg: _Leg, blind_m: float, pole: str, travel: float, yaw: float
+        self, d: _Drone, leg: Leg, blind_m: float, pole: str, travel: float, yaw: float
     ) -> None:
         error = blind_m > BLIND_ERROR_M
         if leg.what == "land":
