@@ -282,17 +282,19 @@ def test_the_language_reference_example_is_valid(imav_arena):
     )
 
 
-def test_leg_check_is_replaceable(imav_arena):
+def test_every_leg_is_checked_first_legs_from_every_pad(imav_arena, monkeypatch):
+    from imavctl.dsl import legs
     from imavctl.dsl.checks import LegProblem
 
     seen = []
 
-    def every_leg_blocked(arena, start_xy, end_xy, altitude_m=None):
+    def every_leg_blocked(arena, start_xy, end_xy, altitude_m=None, **_):
         seen.append((start_xy, end_xy, altitude_m))
         return LegProblem("E303", "blocked", "hint", "w", None, start_xy)
 
+    monkeypatch.setattr(legs, "check_leg_reachable", every_leg_blocked)
     text = HEAD + "take-off\ngoto (-0.3, 1.7)\ngoto (-0.3, 6.0)\nland\n"
-    result = compile_mission(text, arena=imav_arena, leg_check=every_leg_blocked)
+    result = compile_mission(text, arena=imav_arena)
     assert [d.code for d in result.diagnostics] == ["E303", "E303"]
     # the first leg from every drone's pad (pad 1 first), then the rest from the previous point
     first = [((p.x, p.y), (-0.3, 1.7), 1.5) for p in imav_arena.pads]

@@ -12,7 +12,6 @@ Only unreadable files (mission or --arena) raise (UsageError) and malformed aren
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,11 +23,9 @@ from imavctl.bundled import resolve_mission_path
 from imavctl.cache import code_digest, key_of, read_pickle, write_pickle
 from imavctl.dsl import ast
 from imavctl.dsl.battery import battery_diagnostics
-from imavctl.dsl.checks import LegProblem
 from imavctl.dsl.context import Context
 from imavctl.dsl.diagnostics import Diagnostic, excerpt, sort_key
 from imavctl.dsl.knowledge import knowledge_diagnostics
-from imavctl.dsl.leg_reach import check_leg_reachable
 from imavctl.dsl.legs import check_legs
 from imavctl.dsl.names import did_you_mean
 from imavctl.dsl.order import check_header, check_order
@@ -89,12 +86,7 @@ class CompileResult:
         return self.graph is not None and not self.errors
 
 
-def _compile(
-    ctx: Context,
-    program: ast.Program,
-    header_arena: str,
-    leg_check: Callable[..., LegProblem | None],
-) -> TaskGraph | None:
+def _compile(ctx: Context, program: ast.Program, header_arena: str) -> TaskGraph | None:
     stmts = list(program.statements)
     if not stmts:
         ctx.report("E004", "the mission file is empty", ast.SrcSpan(1, 1, 1, 2), EXAMPLE_HINT)
@@ -105,7 +97,7 @@ def _compile(
     tasks, flight = build_tasks(ctx, stmts)
     check_order(ctx, stmts)
     if ctx.arena is not None:
-        check_legs(ctx, ctx.arena, flight, leg_check)
+        check_legs(ctx, ctx.arena, flight)
     if any(d.is_error for d in ctx.diags) or header is None or settings is None:
         return None
     try:
@@ -191,7 +183,6 @@ def compile_mission(
     arena_path: str | Path | None = None,
     *,
     file_name: str | None = None,
-    leg_check: Callable[..., LegProblem | None] = check_leg_reachable,
     flight_checks: bool = True,
 ) -> CompileResult:
     """Parse, resolve and check a mission.
@@ -208,10 +199,6 @@ def compile_mission(
         An arena TOML file.
     file_name
         The name diagnostics use for the mission (default: the path, or ``<mission>``).
-    leg_check
-        ``leg_check(arena, start_xy, end_xy, altitude_m=...) -> LegProblem | None`` decides
-        whether a leg (metres) is flyable; default: the wall and window rules, then the
-        planner's roadmap (leg_reach.check_leg_reachable).
     flight_checks
         Also run the checks of what a flight needs once the mission is otherwise valid: the
         battery budget (battery.py, E309) and the knowledge replay (knowledge.py: E307, E308,
@@ -266,7 +253,7 @@ def compile_mission(
     lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     ctx = Context(lines, file, arena, header_arena_ok=header_ok)
     ctx.diags.extend(early)
-    graph = _compile(ctx, program, header.arena if header else "", leg_check)
+    graph = _compile(ctx, program, header.arena if header else "")
     if (
         flight_checks
         and graph is not None

@@ -89,33 +89,8 @@ class StraightChecker:
         return ok
 
     def clear(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
-        need = self.need_m
-        x0, x1, y0, y1 = self.bounds
-        for x, y in (a, b):  # the free box is convex: its clearance is the end points'
-            if min(x - x0, x1 - x, y - y0, y1 - y) <= need:
-                return False
-        ax, ay = a
-        dx, dy = b[0] - ax, b[1] - ay
-        length2 = dx * dx + dy * dy
-        if len(self.circles):
-            c = self.circles
-            t = np.clip(((c[:, 0] - ax) * dx + (c[:, 1] - ay) * dy) / max(length2, 1e-18), 0, 1)
-            gap = np.hypot(ax + t * dx - c[:, 0], ay + t * dy - c[:, 1]) - c[:, 2]
-            if float(gap.min()) <= need:
-                return False
-        if len(self.rects):
-            r = self.rects  # cx, cy, half_len, half_thick, ux, uy: grow by need, test crossing
-            hl, ht = r[:, 2] + need, r[:, 3] + need
-            ux, uy = r[:, 4], r[:, 5]
-            # the segment in each rectangle's frame; slab test against the grown box (a grown
-            # box contains the rounded one, so this is conservative: never calls a blocked leg clear)
-            px, py = ax - r[:, 0], ay - r[:, 1]
-            sa, sc = px * ux + py * uy, -px * uy + py * ux
-            da, dc = dx * ux + dy * uy, -dx * uy + dy * ux
-            lo, hi = slab_interval(len(r), ((sa, da, hl), (sc, dc, ht)))
-            if bool((lo <= hi).any()):
-                return False
-        return True
+        """Whether the straight leg a-b (m) keeps more than ``need_m`` from every obstacle."""
+        return bool(self.clear_many(np.array([a]), np.array([b]))[0])
 
 
 straight_checker = per_arena(StraightChecker)

@@ -8,7 +8,6 @@ last waypoint back to the first) and the spacing of consecutive lap waypoints (W
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 
@@ -18,13 +17,12 @@ from imavctl.dsl.context import Context
 from imavctl.dsl.leg_reach import check_leg_reachable, legs_crossing_walls, straight_legs_clear
 from imavctl.dsl.tasks import Flight, Resolved
 
-LegCheck = Callable[..., LegProblem | None]
 XYZ = tuple[float, float, float]
 
 
 class _Legs:
-    def __init__(self, ctx: Context, arena: Arena, leg_check: LegCheck):
-        self.ctx, self.arena, self.leg_check = ctx, arena, leg_check
+    def __init__(self, ctx: Context, arena: Arena):
+        self.ctx, self.arena = ctx, arena
         self.reported: set[tuple] = set()
         self.checker = point_checker(arena)
         self._keep_out_m: float | None = None
@@ -67,13 +65,17 @@ class _Legs:
             problem = self._cache[key]
         else:
             a, b = (start[0], start[1]), (end.xyz[0], end.xyz[1])
-            known = self.clear_legs.get((a[0], a[1], b[0], b[1]))
-            if known is not None and self.leg_check is check_leg_reachable:
-                problem = check_leg_reachable(
-                    self.arena, a, b, altitude_m=z, straight_clear=known[0], crosses_wall=known[1]
-                )
-            else:
-                problem = self.leg_check(self.arena, a, b, altitude_m=z)
+            straight_clear, crosses_wall = self.clear_legs.get(
+                (a[0], a[1], b[0], b[1]), (None, None)
+            )
+            problem = check_leg_reachable(
+                self.arena,
+                a,
+                b,
+                altitude_m=z,
+                straight_clear=straight_clear,
+                crosses_wall=crosses_wall,
+            )
             self._cache[key] = problem
         if problem is None:
             return
@@ -161,10 +163,8 @@ class _Legs:
             lap_last = item
 
 
-def check_legs(
-    ctx: Context, arena: Arena, flight: Flight, leg_check: LegCheck = check_leg_reachable
-) -> None:
+def check_legs(ctx: Context, arena: Arena, flight: Flight) -> None:
     """Report E301/E302 for waypoints, the leg check's findings for legs, W504 for laps."""
-    legs = _Legs(ctx, arena, leg_check)
+    legs = _Legs(ctx, arena)
     legs.precompute(flight)
     legs.walk(flight)
