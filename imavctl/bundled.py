@@ -48,16 +48,18 @@ def bundled_files(kind: str) -> list[Path]:
     return []
 
 
-def find_bundled_mission(name: str) -> Path | None:
-    """The bundled mission file called ``name`` (``imav2013`` or ``imav2013.imav``), or None.
-
-    ``-`` and ``_`` are interchangeable, like arena names. Names with a path separator are
-    never looked up (they are paths).
-    """
+def name_variants(name: str) -> list[str]:
+    """The spellings of a bundled file's name: ``-`` and ``_`` are interchangeable. Empty for a
+    name with a path separator, a leading dot or a NUL (a path, never looked up)."""
     if not name or "/" in name or "\\" in name or name.startswith(".") or "\x00" in name:
-        return None
-    stem = name.removesuffix(KINDS["missions"])
-    wanted = {stem, stem.replace("-", "_"), stem.replace("_", "-")}
+        return []
+    return list(dict.fromkeys((name, name.replace("-", "_"), name.replace("_", "-"))))
+
+
+def find_bundled_mission(name: str) -> Path | None:
+    """The bundled mission file called ``name`` (``imav2013`` or ``imav2013.imav``), or None
+    (spellings: :func:`name_variants`)."""
+    wanted = name_variants(name.removesuffix(KINDS["missions"]))
     for path in bundled_files("missions"):
         if path.stem in wanted:
             return path

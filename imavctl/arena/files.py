@@ -12,17 +12,7 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
-from imavctl.bundled import bundled_dir
-
-
-def _name_variants(name: str) -> list[str]:
-    variants = [name, name.replace("-", "_"), name.replace("_", "-")]
-    return list(dict.fromkeys(v for v in variants if v))
-
-
-def packaged_arenas_dir() -> Path | None:
-    """The bundled arenas (imavctl/bundled.py: the wheel's or the checkout's), or None."""
-    return bundled_dir("arenas")
+from imavctl.bundled import bundled_dir, name_variants
 
 
 def _search_dirs(mission_path: Path | None) -> list[Path]:
@@ -38,7 +28,7 @@ def _search_dirs(mission_path: Path | None) -> list[Path]:
 
 def _arena_folders(mission_path: Path | None) -> list[Path]:
     folders = [d / "arenas" for d in _search_dirs(mission_path)]
-    packaged = packaged_arenas_dir()
+    packaged = bundled_dir("arenas")  # the wheel's or the checkout's (imavctl/bundled.py)
     if packaged is not None:
         folders.append(packaged)
     return list(dict.fromkeys(folders))
@@ -60,11 +50,9 @@ def find_arena_file(name: str, mission_path: Path | None) -> Path | None:
     Path | None
         The first existing regular file in the search order of this module's docstring.
     """
-    if not name or "/" in name or "\\" in name or name.startswith(".") or "\x00" in name:
-        return None
     mission_dir = mission_path.resolve().parent if mission_path is not None else None
     for folder in _arena_folders(mission_path):
-        for variant in _name_variants(name):
+        for variant in name_variants(name):
             candidates = [folder / f"{variant}.toml"]
             if folder.parent == mission_dir:
                 candidates.append(folder.parent / f"{variant}.toml")
