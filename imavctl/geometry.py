@@ -54,25 +54,13 @@ def angle_diff(a_rad: float, b_rad: float) -> float:
 
 def rot_zyx(yaw: float, pitch: float, roll: float) -> Array:
     """R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cr, sr = math.cos(roll), math.sin(roll)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    return np.array(_rot9(yaw, pitch, roll)).reshape(3, 3)
 
 
 def euler_zyx(rotation: Array) -> tuple[float, float, float]:
     """(yaw, pitch, roll) of a rotation matrix; pitch in [-pi/2, pi/2]."""
     r = rotation
-    pitch = -math.asin(max(-1.0, min(1.0, float(r[2, 0]))))
-    yaw = math.atan2(float(r[1, 0]), float(r[0, 0]))
-    roll = math.atan2(float(r[2, 1]), float(r[2, 2]))
-    return yaw, pitch, roll
+    return _euler5(float(r[0, 0]), float(r[1, 0]), float(r[2, 0]), float(r[2, 1]), float(r[2, 2]))
 
 
 def pose_to_matrix(pose: Array) -> Array:
@@ -99,7 +87,7 @@ def matrix_to_pose(transform: Array) -> Array:
 
 
 def _rot9(yaw: float, pitch: float, roll: float) -> tuple[float, ...]:
-    """Row-major entries of R = Rz(yaw) Ry(pitch) Rx(roll) (same formula as rot_zyx)."""
+    """Row-major entries of R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cy, sy = math.cos(yaw), math.sin(yaw)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cr, sr = math.cos(roll), math.sin(roll)

@@ -335,15 +335,3 @@ def compare_with_simulation(
             }
         )
     return rows
-
-
-__all__ = [
-    "TUNABLE",
-    "TuneResult",
-    "TuneSpec",
-    "build_spec",
-    "compare_with_simulation",
-    "predict",
-    "tune",
-    "write_profile",
-]

@@ -28,7 +28,7 @@ tolerance), with its velocity, tilt and integrator state rotated into the new le
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 
 import casadi as ca
 import numpy as np
@@ -69,21 +69,11 @@ class LegState:
     ic: float = 0.0
 
     def as_list(self) -> list[float]:
-        return [
-            self.s_m,
-            self.va_mps,
-            self.ta_rad,
-            self.ua_cmd,
-            self.ia,
-            self.d_m,
-            self.vc_mps,
-            self.tc_rad,
-            self.uc_cmd,
-            self.ic,
-        ]
+        """The state as the rollouts take it (field order)."""
+        return list(astuple(self))
 
 
-def rotate_state(x: list, turn_rad: float, lib=np) -> list:
+def rotate_state(x: list, turn_rad: float) -> list:
     """State at the end of a leg expressed in the next leg's frame (turned by ``turn_rad``, left +).
 
     Position restarts at 0 (the planner plans from the current pose); velocity, tilt, filtered cmd
