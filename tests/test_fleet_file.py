@@ -92,7 +92,7 @@ def test_pad_and_camera_checked_against_the_arena_and_disk(folder: Path):
 
 def test_registry():
     assert {"sim", "ardrone2", "tello", "mavlink"} <= set(PLATFORMS)
-    assert platform_info("ardrone2").base_camera() == CameraModel()
+    assert platform_info("ardrone2").camera == CameraModel()
     with pytest.raises(Exception, match="known platforms"):
         platform_info("crazyflie")
     with pytest.raises(Exception, match="no driver to open"):

@@ -196,11 +196,11 @@ def test_link_loss_leaves_the_autopilot_in_charge(fly):
     failsafe lands it (the driver fakes nothing)."""
     emulator, driver = fly("127.0.0.36", "ardupilot", gcs_loss_s=1.5)
     take_off(emulator, driver)
-    emulator.link_ok = False
+    emulator.set_link(False)
     wait_for(lambda: not driver.link_ok(), "the driver seeing the link down", driver.navdata)
     wait_for(lambda: emulator.failsafe == "gcs loss", "the GCS-loss failsafe")
     wait_for(lambda: emulator.truth_pose()[2] == 0.0 and not emulator.armed, "landed")
-    emulator.link_ok = True
+    emulator.set_link(True)
     wait_for(driver.link_ok, "the link back", driver.navdata)
     wait_for(lambda: driver.flight_mode is FlightMode.LANDED, "driver: landed", driver.navdata)
 

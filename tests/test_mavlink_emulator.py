@@ -117,10 +117,11 @@ def test_frames_by_hand():
 
 @given(coords, coords, coords, angles, st.floats(-1.0, 1.0), st.floats(-1.0, 1.0))
 def test_pose_round_trip(x, y, z, yaw, pitch, roll):
-    back = mav.ned_to_pose(*mav.pose_to_ned((x, y, z, yaw, pitch, roll)))
-    assert back[:3] == pytest.approx((x, y, z))
-    assert wrap_angle(back[3] - yaw) == pytest.approx(0.0, abs=1e-9)
-    assert back[4:] == pytest.approx((pitch, roll))
+    n, e, d, r, p, psi = mav.pose_to_ned((x, y, z, yaw, pitch, roll))
+    assert mav.ned_to_enu(n, e, d) == pytest.approx((x, y, z))
+    back_roll, back_pitch, back_yaw = mav.attitude_frd_to_flu(r, p, psi)
+    assert wrap_angle(back_yaw - yaw) == pytest.approx(0.0, abs=1e-9)
+    assert (back_pitch, back_roll) == pytest.approx((pitch, roll))
 
 
 @given(st.lists(st.floats(-1.0, 1.0), min_size=36, max_size=36))
@@ -129,7 +130,9 @@ def test_covariance_is_the_ned_upper_triangle(values):
     cov = a @ a.T  # symmetric positive semi-definite
     urt = mav.covariance_to_ned_urt(cov)
     assert len(urt) == 21
-    ned = mav.urt_to_matrix(urt)
+    ned = np.zeros((6, 6))
+    ned[np.triu_indices(6)] = urt
+    ned = ned + np.triu(ned, 1).T
     # NED order (n, e, d, roll, pitch, yaw) from ours (x, y, z, yaw, pitch, roll)
     index = [1, 0, 2, 5, 4, 3]
     sign = np.array([1.0, 1.0, -1.0, 1.0, -1.0, -1.0])

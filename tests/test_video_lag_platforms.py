@@ -1,5 +1,5 @@
 """The video lag of the real drivers: a platform figure, set from the platform in `run --fleet`,
-and served by the emulators (emulate/video_lag.py)."""
+and served by the emulators (emulate/video.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from imavctl.emulate.video_lag import DelayedFrames
+from imavctl.emulate.video import DelayedFrames
 from imavctl.platform.registry import platform_info
 from imavctl.sim.realism import real_profile
 

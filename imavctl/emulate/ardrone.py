@@ -64,9 +64,6 @@ from imavctl.platform.ardrone_protocol import ControlState, State
 from imavctl.platform.link import receive_datagrams
 from imavctl.sim.config import SimConfig
 
-WATCHDOG_S = 0.05  # checked: the developer guide's communication watchdog
-COM_LOST_S = 2.0  # checked: commands must come less than 2 s apart
-
 _CONTROL_STATE = {
     FlightMode.LANDED: ControlState.LANDED,
     FlightMode.TAKING_OFF: ControlState.TAKING_OFF,
@@ -88,12 +85,6 @@ class EmulatorCounters:
     """Lines the codec refused."""
     at_stale: int = 0
     """Commands ignored for an old sequence number."""
-    navdata_sent: int = 0
-    wake_ups: int = 0
-    video_frames_sent: int = 0
-    watchdog_trips: int = 0
-    """Times the 50 ms communication watchdog fired."""
-    video_clients: int = 0
 
 
 class ArdroneEmulator(EmulatedDrone):
@@ -172,7 +163,6 @@ class ArdroneEmulator(EmulatedDrone):
         self._vbat_low = False
         self._client: tuple[str, int] | None = None
         self._nav_seq = 0
-        self._link_up = True
 
         self._at_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._nav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -193,9 +183,7 @@ class ArdroneEmulator(EmulatedDrone):
         self.video_port = (
             self._video_listener.getsockname()[1] if self._video_listener is not None else 0
         )
-        self._video = PaveVideo(
-            self.world.arena, video_fps, video_lag_s, clock, self._rng, self.counters
-        )
+        self._video = PaveVideo(self.world.arena, video_fps, video_lag_s, clock, self._rng)
         loops = [
             ("at", lambda: receive_datagrams(self._at_sock, self._stop, 65536, self._on_at)),
             (
@@ -217,13 +205,6 @@ class ArdroneEmulator(EmulatedDrone):
         """The state word the next navdata packet carries."""
         with self._lock:
             return self._state_word()
-
-    def set_link(self, up: bool) -> None:
-        """Fault hook: a WiFi loss both ways (False): AT datagrams and navdata wake-ups are dropped
-        unread, no navdata and no video frames leave; the firmware sees a silent client (watchdog,
-        then link loss and its failsafe). True restores the link."""
-        with self._lock:
-            self._link_up = up
 
     def set_battery_pct(self, pct: float) -> None:
         """Fault hook: set the battery's charge (%)."""
@@ -339,7 +320,6 @@ class ArdroneEmulator(EmulatedDrone):
         with self._lock:
             if self._link_up:
                 self._client = source
-                self.counters.wake_ups += 1
 
     def _firmware_loop(self) -> None:
         dt = self.world.config.physics_dt_s
@@ -365,19 +345,17 @@ class ArdroneEmulator(EmulatedDrone):
             if packet is not None and client is not None:
                 with contextlib.suppress(OSError):
                     self._nav_sock.sendto(packet, client)
-                    self.counters.navdata_sent += 1
             self._stop.wait(max(0.0, min(dt, next_nav_s - self.clock())))
 
     def _firmware_timers(self, now: float) -> None:
         """Watchdog, link loss and battery (lock held)."""
         mode = self.world.flight_mode(0)
         silent_s = now - self._last_at_s
-        if silent_s > WATCHDOG_S and math.isfinite(silent_s) and not self._watchdog:
+        if silent_s > proto.WATCHDOG_S and math.isfinite(silent_s) and not self._watchdog:
             self._watchdog = True
-            self.counters.watchdog_trips += 1
             if mode is FlightMode.FLYING:
                 self._mode(ModeCommand.HOVER)
-        if silent_s > COM_LOST_S and math.isfinite(silent_s) and not self._com_lost:
+        if silent_s > proto.COM_LOST_S and math.isfinite(silent_s) and not self._com_lost:
             self._com_lost = True
             self._com_lost_since_s = now
             self._client = None  # the drone stops talking until the client asks again

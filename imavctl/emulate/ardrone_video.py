@@ -1,9 +1,9 @@
 """The emulated AR Drone's video: the rendered front camera, H.264-encoded, PaVE-framed, on TCP.
 
 ``PaveVideo`` renders the camera (``sim.camera_render``, 640 x 360) at ``fps``, encodes each frame
-with ``H264Encoder`` (PyAV, libx264, baseline profile, ultrafast, zero latency, one IDR a second
-and one at once for a new client) and sends it to every connected client as a PaVE frame
-(platform/ardrone_pave.py), ``lag_s`` after it was captured. Used by ``emulate/ardrone.py``.
+(``emulate.video.H264Encoder``: one IDR a second and one at once for a new client) and sends it
+to every connected client as a PaVE frame (platform/ardrone_pave.py), ``lag_s`` after it was
+captured. Used by ``emulate/ardrone.py``.
 """
 
 from __future__ import annotations
@@ -11,14 +11,12 @@ from __future__ import annotations
 import socket
 import threading
 from collections.abc import Callable
-from fractions import Fraction
-from typing import Any
 
-import av
 import numpy as np
+from numpy.typing import NDArray
 
 from imavctl.arena.model import Arena
-from imavctl.emulate.video_lag import DelayedFrames
+from imavctl.emulate.video import H264Encoder, stream_video
 from imavctl.messages import Pose6
 from imavctl.platform.ardrone_pave import FrameType, PaveHeader, encode_pave
 from imavctl.platform.camera import CameraModel
@@ -40,8 +38,6 @@ class PaveVideo:
         The emulator's clock (s).
     rng : numpy.random.Generator
         The renderer's noise.
-    counters : Any
-        The emulator's counters (``video_clients``, ``video_frames_sent`` are counted here).
     """
 
     def __init__(
@@ -51,17 +47,17 @@ class PaveVideo:
         lag_s: float,
         clock: Callable[[], float],
         rng: np.random.Generator,
-        counters: Any,
     ):
         self._arena = arena
         self.fps = fps
         self.lag_s = lag_s
         self.clock = clock
         self._rng = rng
-        self.counters = counters
         self._clients: list[socket.socket] = []
         self._clients_lock = threading.Lock()
         self._new_client = False
+        self._camera = CameraModel()
+        self._frame_number = 0
 
     def close(self) -> None:
         """Close every client's connection."""
@@ -74,7 +70,6 @@ class PaveVideo:
         with self._clients_lock:
             self._clients.append(client)
             self._new_client = True
-        self.counters.video_clients += 1
 
     def loop(
         self,
@@ -83,51 +78,37 @@ class PaveVideo:
     ) -> None:
         """Render, encode and send frames at ``fps`` until ``stop``; ``capture()`` gives the
         camera's pose and yaw rate, or None while the link is down (nothing leaves then)."""
-        renderer = CameraRenderer(self._arena, CameraModel())
+        renderer = CameraRenderer(self._arena, self._camera)
         encoder = H264Encoder(self.fps)
-        period_s = 1.0 / self.fps
-        next_s = self.clock()
-        frame_number = 0
-        delayed: DelayedFrames[bytes] = DelayedFrames(self.lag_s)
-        while not stop.is_set():
+
+        def image() -> tuple[NDArray[np.uint8], None] | None:
             with self._clients_lock:
                 clients = bool(self._clients)
                 if self._new_client:
                     encoder.force_idr = True  # a late client starts at once
                     self._new_client = False
-            now = self.clock()
-            for data in delayed.due(now):  # captured video_lag_s ago: it leaves now
-                self._broadcast(data)
-            if not clients:
-                next_s = now
-                delayed.clear()
-                stop.wait(0.05)
-                continue
-            if now < next_s:
-                stop.wait(min(next_s, delayed.next_due_s()) - now)
-                continue
-            next_s = max(next_s + period_s, now)
-            captured = capture()
+            captured = capture() if clients else None
             if captured is None:
-                delayed.clear()
-                continue
+                return None
             pose, yaw_rate = captured
-            image = renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self._rng)
-            for payload, keyframe in encoder.encode(image):
-                frame_number += 1
-                header = PaveHeader(
-                    payload_size=len(payload),
-                    encoded_width=image.shape[1],
-                    encoded_height=image.shape[0],
-                    display_width=image.shape[1],
-                    display_height=image.shape[0],
-                    frame_number=frame_number,
-                    timestamp_ms=int(now * 1000.0) & 0xFFFFFFFF,
-                    frame_type=FrameType.IDR if keyframe else FrameType.P,
-                )
-                delayed.push(now, encode_pave(header, payload))
+            return renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self._rng), None
 
-    def _broadcast(self, data: bytes) -> None:
+        stream_video(stop, encoder, self.lag_s, self.clock, image, self._broadcast)
+
+    def _broadcast(self, payload: bytes, keyframe: bool, captured_s: float, _where: None) -> None:
+        self._frame_number += 1
+        width, height = self._camera.width_px, self._camera.height_px
+        header = PaveHeader(
+            payload_size=len(payload),
+            encoded_width=width,
+            encoded_height=height,
+            display_width=width,
+            display_height=height,
+            frame_number=self._frame_number,
+            timestamp_ms=int(captured_s * 1000.0) & 0xFFFFFFFF,
+            frame_type=FrameType.IDR if keyframe else FrameType.P,
+        )
+        data = encode_pave(header, payload)
         with self._clients_lock:
             clients = list(self._clients)
         for client in clients:
@@ -137,38 +118,3 @@ class PaveVideo:
                 with self._clients_lock:
                     self._clients.remove(client)
                 client.close()
-        self.counters.video_frames_sent += 1
-
-
-class H264Encoder:
-    """Grayscale frames to H.264 access units (Annex B, SPS/PPS in every IDR) with PyAV."""
-
-    def __init__(self, fps: float):
-        self.codec = av.CodecContext.create("libx264", "w")
-        self.fps = max(1, round(fps))
-        self.codec.options = {
-            "preset": "ultrafast",
-            "tune": "zerolatency",
-            "profile": "baseline",
-        }
-        self.opened = False
-        self.force_idr = True
-        self.pts = 0
-
-    def encode(self, gray: np.ndarray) -> list[tuple[bytes, bool]]:
-        codec = self.codec
-        if not self.opened:
-            codec.width, codec.height = gray.shape[1], gray.shape[0]
-            codec.pix_fmt = "yuv420p"
-            codec.time_base = Fraction(1, self.fps)
-            codec.framerate = Fraction(self.fps, 1)
-            codec.gop_size = self.fps
-            codec.open()
-            self.opened = True
-        frame = av.VideoFrame.from_ndarray(gray, format="gray").reformat(format="yuv420p")
-        frame.pts = self.pts
-        self.pts += 1
-        if self.force_idr:
-            frame.pict_type = av.video.frame.PictureType.I
-            self.force_idr = False
-        return [(bytes(p), bool(p.is_keyframe)) for p in codec.encode(frame)]

@@ -15,6 +15,8 @@ from imavctl.sim.config import SimConfig
 from imavctl.sim.world import World
 
 JOIN_S = 3.0
+PHYSICS_HZ = 200.0
+"""The Tello and MAVLink emulators step their physics at this rate (Hz)."""
 
 
 def start_pad(arena: Arena, pad: Pad | int | str) -> Pad:
@@ -56,8 +58,8 @@ class PhysicsClock:
 
 class EmulatedDrone:
     """Base of the emulators: the simulated drone (``world``, drone 0, on its start pad in
-    ``arena``, noise ``seed``, simulator ``config``), the lock that guards it, the stop flag and
-    the threads (joined by ``close``)."""
+    ``arena``, noise ``seed``, simulator ``config``), the lock that guards it, the link's fault
+    hook, the stop flag and the threads (joined by ``close``)."""
 
     def __init__(self, arena: Arena, pad: Pad | int | str, seed: int, config: SimConfig | None):
         self.arena = arena.model_copy(update={"pads": [start_pad(arena, pad)]})
@@ -68,6 +70,14 @@ class EmulatedDrone:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._link_up = True
+
+    def set_link(self, up: bool) -> None:
+        """Fault hook: a radio link lost both ways (False): what arrives is dropped unread and
+        nothing leaves (navdata or telemetry, video); the firmware sees a silent ground station
+        and its failsafe acts. True restores the link."""
+        with self._lock:
+            self._link_up = up
 
     def _start(self, prefix: str, loops: list[tuple[str, Callable[[], None]]]) -> None:
         """Start a daemon thread per (name, loop), named ``<prefix>-<name>``."""

@@ -60,20 +60,30 @@ import time
 from typing import Any
 
 from imavctl.arena.model import Arena, Pad
-from imavctl.emulate.base import PhysicsClock, accept_clients
-from imavctl.emulate.mavlink_autopilot import PHYSICS_HZ, EmulatedAutopilot
-from imavctl.emulate.mavlink_telemetry import TELEMETRY_HZ, VehicleSnapshot, telemetry
+from imavctl.emulate.base import PHYSICS_HZ, PhysicsClock, accept_clients
+from imavctl.emulate.mavlink_autopilot import EmulatedAutopilot
 from imavctl.emulate.mavlink_video import stream_mpegts
-from imavctl.geometry import wrap_angle
+from imavctl.geometry import world_to_body_xy
+from imavctl.messages import FlightMode
 from imavctl.platform import mavlink as mav
 from imavctl.platform.camera import CameraModel
-from imavctl.platform.mavlink_camera import COMPANION_CAMERA
 from imavctl.sim.camera_render import CameraRenderer
 
 CONTROL_HZ = 100.0
 VEHICLE_SYSTEM_ID = 1
 VEHICLE_COMPONENT_ID = 1
 _CLIENT_TIMEOUT_S = 3.0  # a GCS silent this long gets no more telemetry (another one took over)
+TELEMETRY_HZ = {
+    "heartbeat": 1.0,
+    "attitude": 30.0,
+    "local_position": 30.0,
+    "distance": 10.0,
+    "flow": 10.0,
+    "extended": 5.0,
+    "status": 1.0,
+    "estimator": 1.0,
+}
+"""Each telemetry stream's rate (Hz); MAV_CMD_SET_MESSAGE_INTERVAL does not change them."""
 
 
 class MavlinkEmulator(EmulatedAutopilot):
@@ -125,7 +135,7 @@ class MavlinkEmulator(EmulatedAutopilot):
         battery_initial_pct: float = 100.0,
         low_battery_pct: float = 15.0,
         video_port: int | None = None,
-        camera: CameraModel = COMPANION_CAMERA,
+        camera: CameraModel = mav.COMPANION_CAMERA,
         video_fps: float = 10.0,
     ):
         if not video_fps > 0.0:
@@ -143,9 +153,6 @@ class MavlinkEmulator(EmulatedAutopilot):
         )
         self.address = address
         self._send_lock = threading.Lock()
-        self.commands_received: dict[int, int] = {}
-        self.link_ok = True
-        """Fault hook: False drops everything both ways (a radio out of range)."""
         self.conn = mav.connect(
             f"udpin:{address}:{port}",
             source_system=VEHICLE_SYSTEM_ID,
@@ -182,10 +189,6 @@ class MavlinkEmulator(EmulatedAutopilot):
         with self._lock:
             return mav.mode_name(self.autopilot, self.custom_mode)
 
-    def elapsed_s(self) -> float:
-        """Monotonic seconds since the emulator started (the time base of vision_times_s)."""
-        return time.monotonic() - self._t0
-
     def _close_sockets(self) -> None:
         with contextlib.suppress(Exception):
             self.conn.close()
@@ -194,7 +197,7 @@ class MavlinkEmulator(EmulatedAutopilot):
 
     # ------------------------------------------------------------------ sending
     def _send(self, name: str, *args: Any) -> None:
-        if not self.link_ok:
+        if not self._link_up:
             return
         with self._send_lock, contextlib.suppress(OSError):
             getattr(self.conn.mav, f"{name}_send")(*args)
@@ -224,7 +227,7 @@ class MavlinkEmulator(EmulatedAutopilot):
                     if msg is None:
                         break
                     messages.append(msg)
-            if self.link_ok:
+            if self._link_up:
                 for msg in messages:
                     self._on_message(msg)
 
@@ -239,10 +242,8 @@ class MavlinkEmulator(EmulatedAutopilot):
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                 self._on_setpoint(msg, now)
             elif kind == "VISION_POSITION_ESTIMATE":
-                self._on_vision(msg, now)
+                self._on_vision(msg)
             elif kind == "COMMAND_LONG" and msg.target_system in (0, VEHICLE_SYSTEM_ID):
-                count = self.commands_received.get(msg.command, 0)
-                self.commands_received[msg.command] = count + 1
                 result = self._on_command(msg, now)
         if result is not None:
             self._ack(msg.command, result)
@@ -275,25 +276,89 @@ class MavlinkEmulator(EmulatedAutopilot):
 
     # ------------------------------------------------------------------ telemetry
     def _telemetry(self, name: str, now: float) -> None:
+        """Send the messages of telemetry stream ``name`` (a key of ``TELEMETRY_HZ``), time-stamped
+        ``now`` (s since boot) [ref §7.1], [ref §7.3]."""
         with self._lock:
-            world = self.world
-            _x, _y, z, yaw, pitch, roll = world.truth_pose(0)
-            vehicle = VehicleSnapshot(
-                z_m=z,
-                yaw_rad=yaw,
-                measured_yaw_rad=yaw + float(self._rng.normal(0.0, 0.003)),
-                pitch_rad=pitch,
-                roll_rad=roll,
-                yaw_rate_radps=world.truth_yaw_rate(0),
-                mode=world.flight_mode(0),
-                armed=self.armed,
-                custom_mode=self.custom_mode,
-                position_m=tuple(self._est),
-                velocity_mps=self._est_velocity,
-                battery_pct=world.battery_pct(0),
-            )
-        for message, args in telemetry(name, vehicle, self.autopilot, now):
+            messages = self._telemetry_messages(name, now)
+        for message, args in messages:
             self._send(message, *args)
+
+    def _telemetry_messages(self, name: str, now_s: float) -> list[tuple[str, tuple[Any, ...]]]:
+        """Stream ``name``'s messages as (pymavlink message name without ``_send``, its positional
+        arguments), from the vehicle now: its truth, and its estimate of position and velocity
+        (under the lock)."""
+        world = self.world
+        boot_ms = int(now_s * 1000) & 0xFFFFFFFF
+        _x, _y, z, yaw, pitch, roll = world.truth_pose(0)
+        est_v = self._est_velocity
+        if name == "heartbeat":
+            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if self.armed:
+                base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+            autopilot_id = (
+                mav.MAV_AUTOPILOT_PX4
+                if self.autopilot == mav.PX4
+                else mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+            )
+            state = mav.MAV_STATE_ACTIVE if self.armed else mav.MAV_STATE_STANDBY
+            return [
+                ("heartbeat", (mav.MAV_TYPE_QUADROTOR, autopilot_id, base, self.custom_mode, state))
+            ]
+        if name == "attitude":
+            measured_yaw = yaw + float(self._rng.normal(0.0, 0.003))  # the estimate's noise
+            r, p, psi = mav.attitude_flu_to_frd(roll, pitch, measured_yaw)
+            return [("attitude", (boot_ms, r, p, psi, 0.0, 0.0, -world.truth_yaw_rate(0)))]
+        if name == "local_position":
+            n, e, d = mav.enu_to_ned(*self._est)
+            vn, ve, vd = mav.enu_to_ned(*est_v)
+            return [("local_position_ned", (boot_ms, n, e, d, vn, ve, vd))]
+        if name == "distance":
+            cm = max(5, round(100.0 * max(0.0, z)))
+            laser = 0  # MAV_DISTANCE_SENSOR_LASER
+            return [
+                (
+                    "distance_sensor",
+                    (boot_ms, 5, 800, cm, laser, 0, mav.MAV_SENSOR_ROTATION_PITCH_270, 0),
+                )
+            ]
+        if name == "flow":
+            forward, left = world_to_body_xy(est_v[0], est_v[1], yaw)
+            h = max(0.05, z)
+            dt_us = 100_000
+            quality = 255 if z > 0.05 else 0
+            # integrated flow (rad) over 0.1 s: about -y for forward motion (right-hand, FRD)
+            flow = (forward / h * 0.1, left / h * 0.1, 0.0, 0.0, 0.0, 0, quality, 0, h)
+            return [("optical_flow_rad", (int(now_s * 1e6), 0, dt_us, *flow))]
+        if name == "extended":
+            return [("extended_sys_state", (0, self._landed_state()))]
+        if name == "estimator":
+            flags = mav.LOCAL_POSITION_FLAGS | mav.ESTIMATOR_VELOCITY_VERT
+            flags |= mav.ESTIMATOR_POS_VERT_ABS | mav.ESTIMATOR_POS_VERT_AGL
+            if self.autopilot == mav.PX4:
+                ratios = (0.1, 0.1, 0.1, 0.0, 0.1, 0.0, 0.1, 0.1)
+                return [("estimator_status", (int(now_s * 1e6), flags, *ratios))]
+            return [("ekf_status_report", (flags, 0.01, 0.01, 0.01, 0.0, 0.0))]
+        if name == "status":
+            sensors = 0x3F  # gyro, accel, mag, pressure, diff pressure, gps bits: all healthy
+            battery = world.battery_pct(0)
+            millivolts = round(3 * (3.5 + 0.7 * battery / 100.0) * 1000)
+            health = (sensors, sensors, sensors, 200, millivolts, 500, round(battery))
+            cells = [round(millivolts / 3)] * 3 + [65535] * 7
+            return [
+                ("sys_status", (*health, 0, 0, 0, 0, 0, 0)),
+                ("battery_status", (0, 0, 0, 2500, cells, 500, -1, -1, round(battery), 0, 0)),
+            ]
+        raise ValueError(f"unknown telemetry stream {name!r}")
+
+    def _landed_state(self) -> int:
+        mode = self.world.flight_mode(0)
+        if mode is FlightMode.LANDED or not self.armed:
+            return mav.MAV_LANDED_STATE_ON_GROUND
+        if mode is FlightMode.TAKING_OFF:
+            return mav.MAV_LANDED_STATE_TAKEOFF
+        if mode is FlightMode.LANDING:
+            return mav.MAV_LANDED_STATE_LANDING
+        return mav.MAV_LANDED_STATE_IN_AIR
 
     # ------------------------------------------------------------------ video
     def _video_loop(self) -> None:
@@ -306,7 +371,7 @@ class MavlinkEmulator(EmulatedAutopilot):
         stream_mpegts(client, size, self.video_period_s, self._stop, self._image, self._sent)
 
     def _image(self) -> Any:
-        if not self.link_ok:
+        if not self._link_up:
             return None
         with self._lock:
             pose = self.world.truth_pose(0)
@@ -315,8 +380,3 @@ class MavlinkEmulator(EmulatedAutopilot):
 
     def _sent(self) -> None:
         self.frames_sent += 1
-
-    # the heading, for tests that check a set-point's direction
-    def yaw_rad(self) -> float:
-        with self._lock:
-            return wrap_angle(self.world.truth_pose(0)[3])

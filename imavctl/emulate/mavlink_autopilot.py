@@ -19,14 +19,13 @@ from typing import Any
 import numpy as np
 
 from imavctl.arena.model import Arena, Pad
-from imavctl.emulate.base import EmulatedDrone
+from imavctl.emulate.base import PHYSICS_HZ, EmulatedDrone
 from imavctl.geometry import body_to_world_xy, world_to_body_xy
 from imavctl.messages import AIRBORNE_MODES, DroneCommand, FlightMode, ModeCommand
 from imavctl.platform import mavlink as mav
 from imavctl.platform.ardrone import DriverLimits
 from imavctl.sim.config import SimConfig
 
-PHYSICS_HZ = 200.0
 MAVLINK_EMULATED_LIMITS = DriverLimits(
     euler_angle_max_rad=math.radians(20.0),  # chosen: a small PX4/ArduPilot quad tilts further
     control_vz_max_mps=1.0,
@@ -155,8 +154,6 @@ class EmulatedAutopilot(EmulatedDrone):
         self._est = [x, y, z]  # the local position estimate (world frame)
         self._est_velocity = (0.0, 0.0, 0.0)
         self.vision_received = 0
-        self.vision_times_s: list[float] = []
-        """Arrival times (monotonic, s) of the vision estimates (the last 2000)."""
         self.last_vision_error_m = math.nan
         """Distance of the last vision position to the true position (m)."""
         self.setpoints_received = 0
@@ -198,15 +195,11 @@ class EmulatedAutopilot(EmulatedDrone):
         ):
             self._control = "velocity"
 
-    def _on_vision(self, msg: Any, now: float) -> None:
-        x, y, z, _yaw, _pitch, _roll = mav.ned_to_pose(
-            msg.x, msg.y, msg.z, msg.roll, msg.pitch, msg.yaw
-        )
+    def _on_vision(self, msg: Any) -> None:
+        x, y, z = mav.ned_to_enu(msg.x, msg.y, msg.z)
         if not all(math.isfinite(v) for v in (x, y, z)):
             return
         self.vision_received += 1
-        self.vision_times_s.append(now)
-        del self.vision_times_s[:-2000]
         tx, ty, tz = self.world.truth_pose(0)[:3]
         self.last_vision_error_m = math.dist((x, y, z), (tx, ty, tz))
         est = self._est
@@ -278,17 +271,12 @@ class EmulatedAutopilot(EmulatedDrone):
     def _set_mode(self, msg: Any, now: float, airborne: bool) -> int:
         if self.autopilot == mav.PX4:
             custom = mav.px4_custom_mode(round(msg.param2), round(msg.param3))
-            known: tuple[int, ...] = (mav.PX4_OFFBOARD, mav.PX4_HOLD, mav.PX4_LAND, mav.PX4_POSCTL)
+            # the emulated PX4 enters TAKEOFF through MAV_CMD_NAV_TAKEOFF only
+            known = custom in mav.PX4_MODE_NAMES and custom != mav.PX4_TAKEOFF
         else:
             custom = round(msg.param2)
-            known = (
-                mav.COPTER_GUIDED,
-                mav.COPTER_LOITER,
-                mav.COPTER_LAND,
-                mav.COPTER_BRAKE,
-                mav.COPTER_STABILIZE,
-            )
-        if custom not in known:
+            known = custom in mav.COPTER_MODE_NAMES
+        if not known:
             return mav.MAV_RESULT_UNSUPPORTED
         # PX4 enters OFFBOARD only with a set-point stream running for more than a second
         if (

@@ -31,19 +31,20 @@ import contextlib
 import math
 import socket
 import time
-from fractions import Fraction
 
-import av
 import numpy as np
 
 from imavctl.arena.model import Arena, Pad
-from imavctl.emulate.base import EmulatedDrone, PhysicsClock
-from imavctl.emulate.video_lag import DelayedFrames
+from imavctl.emulate.base import PHYSICS_HZ, EmulatedDrone, PhysicsClock
+from imavctl.emulate.video import H264Encoder, stream_video
 from imavctl.geometry import world_to_body_xy, wrap_angle
 from imavctl.messages import AIRBORNE_MODES, DroneCommand, FlightMode, ModeCommand
 from imavctl.platform.camera import CameraModel
 from imavctl.platform.link import receive_datagrams
 from imavctl.platform.tello import (
+    SDK_COMMAND_PORT,
+    SDK_STATE_PORT,
+    SDK_VIDEO_PORT,
     TELLO_CAMERA,
     TELLO_FLIGHT_TIME_MIN,
     TELLO_LIMITS,
@@ -53,15 +54,10 @@ from imavctl.platform.tello import (
     TELLO_TAKEOFF_HEIGHT_M,
     TELLO_VEHICLE,
     TELLO_VIDEO_LAG_S,
+    VIDEO_DATAGRAM_BYTES,
 )
 from imavctl.sim.camera_render import CameraRenderer
 from imavctl.sim.config import SensorNoise, SimConfig
-
-COMMAND_PORT = 8889
-STATE_PORT = 8890
-VIDEO_PORT = 11111
-VIDEO_DATAGRAM_BYTES = 1460
-PHYSICS_HZ = 200.0
 
 
 def tello_sim_config(battery_initial_pct: float = 100.0) -> SimConfig:
@@ -137,7 +133,7 @@ class TelloEmulator(EmulatedDrone):
         pad: Pad | int,
         address: str,
         *,
-        command_port: int = COMMAND_PORT,
+        command_port: int = SDK_COMMAND_PORT,
         seed: int = 0,
         auto_land_after_s: float = TELLO_LINK_LOSS.hover_after_s + TELLO_LINK_LOSS.land_after_s,
         rc_hold_s: float = TELLO_LINK_LOSS.hover_after_s,
@@ -155,7 +151,7 @@ class TelloEmulator(EmulatedDrone):
         self.rc_hold_s = rc_hold_s
         self.low_battery_pct = low_battery_pct
         self.camera = camera
-        self.video_period_s = 1.0 / video_fps
+        self.video_fps = video_fps
         self.video_lag_s = video_lag_s
         self._renderer = CameraRenderer(self.arena, camera)
         self._rng = np.random.default_rng(seed)
@@ -171,8 +167,8 @@ class TelloEmulator(EmulatedDrone):
         self._out.bind((address, 0))  # state and video come from the drone's address
         self.sdk_mode = False
         self.host: str | None = None
-        self.state_port = STATE_PORT
-        self.video_port = VIDEO_PORT
+        self.state_port = SDK_STATE_PORT
+        self.video_port = SDK_VIDEO_PORT
         self.streaming = False
         self._last_command_s = time.monotonic()
         self._pending_takeoff: tuple[str, int] | None = None
@@ -180,14 +176,10 @@ class TelloEmulator(EmulatedDrone):
         self._motor_time_s = 0.0
         self._prev_velocity = (0.0, 0.0, 0.0)
         self._accel_world = (0.0, 0.0, 0.0)
-        self.commands_received = 0
-        self.state_sent = 0
-        self.frames_sent = 0
         self.auto_landings = 0
         self.low_battery_landings = 0
         self.state_paused = False
         """Fault hook: True stops the state datagrams only (commands still arrive)."""
-        self._link = True
         self._start(
             f"tello-emu-{address}",
             [
@@ -198,12 +190,6 @@ class TelloEmulator(EmulatedDrone):
         )
 
     # ------------------------------------------------------------------ public
-    def set_link(self, ok: bool) -> None:
-        """Fault hook: a WiFi loss both ways (False): commands are dropped unread, no state or
-        video goes out; the firmware's silence timer runs, so it hovers and then lands."""
-        with self._lock:
-            self._link = ok
-
     def _close_sockets(self) -> None:
         self._sock.close()
         self._out.close()
@@ -218,7 +204,7 @@ class TelloEmulator(EmulatedDrone):
 
     def _on_command(self, data: bytes, sender: tuple[str, int]) -> None:
         with self._lock:
-            link = self._link
+            link = self._link_up
         if not link:
             return
         try:
@@ -237,7 +223,6 @@ class TelloEmulator(EmulatedDrone):
             return "error"
         verb, args = words[0], words[1:]
         with self._lock:
-            self.commands_received += 1
             self._last_command_s = time.monotonic()
             if verb == "command":
                 self.sdk_mode, self.host = True, sender[0]
@@ -360,7 +345,7 @@ class TelloEmulator(EmulatedDrone):
 
     def _send_state(self) -> None:
         with self._lock:
-            if not self.sdk_mode or self.host is None or self.state_paused or not self._link:
+            if not self.sdk_mode or self.host is None or self.state_paused or not self._link_up:
                 return
             world = self.world
             nav = world.navdata(0, world.time_s)
@@ -383,58 +368,34 @@ class TelloEmulator(EmulatedDrone):
                 a_frd_mg=(a_forward * mg, -a_left * mg, -(az + g) * mg),
             )
             to = (self.host, self.state_port)
-            self.state_sent += 1
         with contextlib.suppress(OSError):
             self._out.sendto(datagram, to)
 
     # ------------------------------------------------------------------ video
     def _video_loop(self) -> None:
-        cam = self.camera
-        encoder: av.VideoCodecContext | None = None
-        frame_index = 0
-        next_s = time.monotonic()
-        delayed: DelayedFrames[tuple[bytes, tuple[str, int]]] = DelayedFrames(self.video_lag_s)
-        while not self._stop.wait(max(0.0, min(next_s, delayed.next_due_s()) - time.monotonic())):
-            now = time.monotonic()
-            for data, to in delayed.due(now):  # rendered video_lag_s ago: it leaves now
-                self._send_video(data, to)
-            if now < next_s:
-                continue
-            next_s = max(next_s + self.video_period_s, now)
-            with self._lock:
-                streaming, host, port = self.streaming and self._link, self.host, self.video_port
-                pose = self.world.truth_pose(0)
-                yaw_rate = self.world.truth_yaw_rate(0)
-            if not streaming or host is None:
-                encoder = None  # a new stream starts with a key frame
-                delayed.clear()
-                continue
-            if encoder is None:
-                encoder = av.VideoCodecContext.create("libx264", "w")
-                encoder.width, encoder.height = cam.width_px, cam.height_px
-                encoder.pix_fmt = "yuv420p"
-                encoder.time_base = Fraction(1, 90000)
-                encoder.options = {
-                    "preset": "ultrafast",
-                    "tune": "zerolatency",
-                    "g": "15",  # a key frame (with SPS/PPS) every 15 frames: late joiners decode
-                }
-                frame_index = 0
-            image = self._renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self._rng)
-            frame = av.VideoFrame.from_ndarray(image, format="gray").reformat(format="yuv420p")
-            frame.pts = frame_index * round(90000 * self.video_period_s)
-            frame_index += 1
-            for packet in encoder.encode(frame):
-                delayed.push(now, (bytes(packet), (host, port)))
+        stream_video(
+            self._stop,
+            H264Encoder(self.video_fps),
+            self.video_lag_s,
+            time.monotonic,
+            self._video_image,
+            self._send_video,
+        )
 
-    def _send_video(self, data: bytes, to: tuple[str, int]) -> None:
+    def _video_image(self) -> tuple[np.ndarray, tuple[str, int]] | None:
+        """The rendered front camera and where it goes, or None when no stream is on."""
+        with self._lock:
+            streaming, host, port = self.streaming and self._link_up, self.host, self.video_port
+            pose = self.world.truth_pose(0)
+            yaw_rate = self.world.truth_yaw_rate(0)
+        if not streaming or host is None:
+            return None
+        return self._renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self._rng), (host, port)
+
+    def _send_video(self, data: bytes, _key: bool, _captured_s: float, to: tuple[str, int]) -> None:
         size = VIDEO_DATAGRAM_BYTES
-        try:
+        with contextlib.suppress(OSError):
             for k in range(0, len(data), size):
                 self._out.sendto(data[k : k + size], to)
             if len(data) % size == 0:
                 self._out.sendto(b"", to)  # a full last datagram: an empty one ends the frame
-        except OSError:
-            return
-        with self._lock:
-            self.frames_sent += 1

@@ -47,9 +47,7 @@ from imavctl.platform.ardrone_protocol import AtEncoder, State
 from imavctl.platform.driver import ControlLevel
 from imavctl.platform.link import DriverCounters, LinkedDriver
 
-WAKE_UP = b"\x01\x00\x00\x00"
 _RECV_TIMEOUT_S = 0.1  # how often the reader threads look at the stop flag
-_WATCHDOG_S = 0.05  # the drone's communication watchdog (docs/reference.md)
 _CONFIG_RETRY_S = 0.5  # resend CONFIG / CTRL 5 this often until the ack bit answers
 
 
@@ -60,13 +58,9 @@ class ArdroneCounters(DriverCounters):
     navdata_stale: int = 0
     """Packets dropped because their sequence number was not above the last one."""
     frames_decoded: int = 0
-    frames_skipped: int = 0
-    """PaVE frames dropped before the first IDR frame (not decodable)."""
     commands_sent: int = 0
     """AT commands sent (lines, not datagrams)."""
-    datagrams_sent: int = 0
     wake_ups_sent: int = 0
-    video_connects: int = 0
 
 
 class ArdroneDriver(LinkedDriver):
@@ -232,21 +226,21 @@ class ArdroneDriver(LinkedDriver):
         state = self._state
         # COMWDG first, so that this datagram's PCMD counts: when the navdata shows the watchdog
         # bit, or when this thread itself was late (the drone's watchdog fires after 50 ms)
-        late = now - self._last_send_s > _WATCHDOG_S
-        if (state & State.COM_WATCHDOG or late) and now - self._last_rx_s <= self.link_timeout_s:
+        late = now - self._last_send_s > proto.WATCHDOG_S
+        fresh = now - self._last_rx_s <= self.link_timeout_s
+        if (state & State.COM_WATCHDOG or late) and fresh:
             lines.insert(0, enc.comwdg())
         demo_ok = self._navdata.peek() is not None and bool(state & State.NAVDATA_DEMO)
-        fresh = now - self._last_rx_s <= self.link_timeout_s
-        if fresh and not demo_ok and now - self._last_config_s >= _CONFIG_RETRY_S:
+        ack = bool(state & State.COMMAND_ACK)
+        if ((fresh and not demo_ok) or (demo_ok and ack)) and (
+            now - self._last_config_s >= _CONFIG_RETRY_S
+        ):
             # bootstrap: ask for demo navdata; the ack bit answers, CTRL 5 clears it
-            if state & State.COMMAND_ACK:
+            if ack:
                 lines.append(enc.ctrl(5))
             else:
                 lines.append(enc.config_ids("00000000", "00000000", "00000000"))
                 lines.append(enc.config("general:navdata_demo", "TRUE"))
-            self._last_config_s = now
-        elif demo_ok and state & State.COMMAND_ACK and now - self._last_config_s >= _CONFIG_RETRY_S:
-            lines.append(enc.ctrl(5))
             self._last_config_s = now
         emergency_bit = False
         if self._emergency_target is not None:
@@ -276,12 +270,11 @@ class ArdroneDriver(LinkedDriver):
             if sending:
                 try:
                     if wake:
-                        self._nav_sock.sendto(WAKE_UP, self.navdata_addr)
+                        self._nav_sock.sendto(proto.WAKE_UP, self.navdata_addr)
                         self.counters.wake_ups_sent += 1
                     if len(data) <= proto.AT_MAX_DATAGRAM:
                         self._at_sock.sendto(data, self.at_addr)
                         self.counters.commands_sent += n
-                        self.counters.datagrams_sent += 1
                         with self._lock:
                             self._last_send_s = now
                 except OSError:
@@ -339,7 +332,6 @@ class ArdroneDriver(LinkedDriver):
                     sock.close()
                     return
                 self._video_sock = sock
-            self.counters.video_connects += 1
             try:
                 self._read_video(sock)
             finally:
@@ -363,11 +355,9 @@ class ArdroneDriver(LinkedDriver):
             if not chunk:
                 return
             for header, payload in parser.feed(chunk):
-                if not seen_idr and header.frame_type != FrameType.IDR:
-                    self.counters.frames_skipped += 1
-                    continue
-                seen_idr = True
-                self._decode(codec, header, payload)
+                seen_idr = seen_idr or header.frame_type == FrameType.IDR
+                if seen_idr:  # what comes before the first IDR frame cannot be decoded
+                    self._decode(codec, header, payload)
 
     def _decode(self, codec: av.CodecContext, header: PaveHeader, payload: bytes) -> None:
         try:

@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 import struct
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 
 from imavctl.messages import DroneCommand, FlightMode, Navdata
 
@@ -41,6 +42,9 @@ DEMO_TAG = 0
 DEMO_SIZE = 148  # bytes, including the 4-byte option head
 DEMO_FIELDS = struct.Struct("<IIfffifffI")  # the demo option's first 40 bytes after its head
 AT_MAX_DATAGRAM = 1024
+WAKE_UP = b"\x01\x00\x00\x00"  # to the navdata port: starts (or resumes) the stream
+WATCHDOG_S = 0.05  # the communication watchdog: no AT command this long, the drone hovers
+COM_LOST_S = 2.0  # no AT command this long: the link is lost
 
 # REF: bits 18, 20, 22, 24 and 28 are always set; bit 9 take-off (1) / land (0); bit 8 toggles
 # the emergency state.
@@ -60,17 +64,12 @@ class State(enum.IntFlag):
 
     FLYING = 1 << 0
     VIDEO_ENABLED = 1 << 1
-    VISION_ENABLED = 1 << 2
-    CONTROL_ALGO_RATE = 1 << 3
-    ALTITUDE_CONTROL = 1 << 4
     COMMAND_ACK = 1 << 6
     NAVDATA_DEMO = 1 << 10
     NAVDATA_BOOTSTRAP = 1 << 11
     MOTORS_DOWN = 1 << 12
     COM_LOST = 1 << 13
     VBAT_LOW = 1 << 15
-    USER_EMERGENCY = 1 << 16
-    ANGLES_OUT_OF_RANGE = 1 << 19
     CUTOUT = 1 << 22
     COM_WATCHDOG = 1 << 30
     EMERGENCY = 1 << 31
@@ -229,31 +228,16 @@ class AtParseResult:
     rejected: list[str] = field(default_factory=list)  # why each bad line was dropped
 
 
+_ARG = r'"[^"]*"|-?[0-9]+'  # a quoted string (no quote inside) or a decimal integer
+_ARGS = re.compile(rf"(?:(?:{_ARG})(?:,(?:{_ARG}))*)?")
+
+
 def _split_args(text: str) -> list[int | str]:
-    out: list[int | str] = []
-    i = 0
-    while i < len(text):
-        if text[i] == '"':
-            end = text.find('"', i + 1)
-            if end < 0:
-                raise ProtocolError("unterminated string argument")
-            out.append(text[i + 1 : end])
-            i = end + 1
-        else:
-            end = text.find(",", i)
-            end = len(text) if end < 0 else end
-            token = text[i:end]
-            if not token or not (token.lstrip("-").isdigit() and token.isascii()):
-                raise ProtocolError(f"argument {token[:20]!r} is not an integer")
-            out.append(int(token))
-            i = end
-        if i < len(text):
-            if text[i] != ",":
-                raise ProtocolError("arguments must be separated by commas")
-            i += 1
-            if i == len(text):
-                raise ProtocolError("trailing comma")
-    return out
+    if not _ARGS.fullmatch(text):
+        raise ProtocolError(
+            f"arguments {text[:20]!r} are not integers and quoted strings separated by commas"
+        )
+    return [a[1:-1] if a.startswith('"') else int(a) for a in re.findall(_ARG, text)]
 
 
 def parse_at_datagram(data: bytes) -> AtParseResult:
@@ -338,19 +322,7 @@ def encode_navdata(packet: NavdataPacket) -> bytes:
         NAVDATA_HEADER.pack(NAVDATA_MAGIC, packet.state & 0xFFFFFFFF, packet.seq, packet.vision)
     ]
     if packet.demo is not None:
-        d = packet.demo
-        body = DEMO_FIELDS.pack(
-            d.ctrl_state,
-            d.battery_pct,
-            d.theta_mdeg,
-            d.phi_mdeg,
-            d.psi_mdeg,
-            d.altitude_mm,
-            d.vx_mmps,
-            d.vy_mmps,
-            d.vz_mmps,
-            d.num_frames,
-        )
+        body = DEMO_FIELDS.pack(*astuple(packet.demo))  # the fields in the option's order
         body += bytes(DEMO_SIZE - OPTION_HEAD.size - len(body))  # deprecated fields, zero
         parts.append(OPTION_HEAD.pack(DEMO_TAG, DEMO_SIZE) + body)
     for tag, data in packet.other_options:
@@ -396,8 +368,7 @@ def decode_navdata(data: bytes) -> NavdataPacket:
         if tag == DEMO_TAG:
             if len(body) < DEMO_FIELDS.size:
                 raise ProtocolError(f"demo option at byte {offset} is {size} bytes, too short")
-            f = DEMO_FIELDS.unpack_from(body, 0)
-            demo = NavdataDemo(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9])
+            demo = NavdataDemo(*DEMO_FIELDS.unpack_from(body, 0))
         else:
             others.append((tag, bytes(body)))
         offset += size

@@ -27,6 +27,7 @@ import numpy as np
 
 from imavctl.errors import ImavError
 from imavctl.geometry import wrap_angle
+from imavctl.platform.camera import CameraModel
 
 DEFAULT_PORT = 14550
 """UDP port of an emulated vehicle (and of the usual telemetry-radio / mavlink-router set-up)."""
@@ -42,7 +43,6 @@ MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_INVALID = 8
 MAV_AUTOPILOT_PX4 = 12
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_GUIDED_ENABLED = 8
 MAV_MODE_FLAG_STABILIZE_ENABLED = 16
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_STATE_STANDBY = 3
@@ -58,10 +58,8 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 FORCE_DISARM_MAGIC = 21196
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that disarms even in flight (the kill) [ref §7.1]."""
 MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_DENIED = 2
 MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
 MAV_LANDED_STATE_UNDEFINED = 0
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_IN_AIR = 2
@@ -84,7 +82,6 @@ MAV_SENSOR_ROTATION_PITCH_270 = 25
 VELOCITY_YAW_RATE_MASK = 1479
 """SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz and yaw_rate; ignore position (1|2|4),
 acceleration (64|128|256) and yaw (1024) [ref §7.1]."""
-TYPE_MASK_IGNORE_POSITION = 1 | 2 | 4
 TYPE_MASK_IGNORE_VELOCITY = 8 | 16 | 32
 TYPE_MASK_IGNORE_YAW_RATE = 2048
 
@@ -140,26 +137,29 @@ def land_mode(autopilot: str) -> int:
     return PX4_LAND if autopilot == PX4 else COPTER_LAND
 
 
+PX4_MODE_NAMES = {
+    PX4_OFFBOARD: "OFFBOARD",
+    PX4_HOLD: "HOLD",
+    PX4_LAND: "LAND",
+    PX4_TAKEOFF: "TAKEOFF",
+    PX4_POSCTL: "POSCTL",
+}
+COPTER_MODE_NAMES = {
+    COPTER_STABILIZE: "STABILIZE",
+    COPTER_GUIDED: "GUIDED",
+    COPTER_LOITER: "LOITER",
+    COPTER_LAND: "LAND",
+    COPTER_BRAKE: "BRAKE",
+}
+"""The custom modes we name (and the emulator flies), per autopilot."""
+
+
 def mode_name(autopilot: str, custom_mode: int) -> str:
     """A short readable name of a custom mode, for logs and the pre-flight checklist."""
     if autopilot == PX4:
-        names = {
-            PX4_OFFBOARD: "OFFBOARD",
-            PX4_HOLD: "HOLD",
-            PX4_LAND: "LAND",
-            PX4_TAKEOFF: "TAKEOFF",
-            PX4_POSCTL: "POSCTL",
-        }
         main, sub = px4_mode_parts(custom_mode)
-        return names.get(custom_mode, f"main {main} sub {sub}")
-    names = {
-        COPTER_STABILIZE: "STABILIZE",
-        COPTER_GUIDED: "GUIDED",
-        COPTER_LOITER: "LOITER",
-        COPTER_LAND: "LAND",
-        COPTER_BRAKE: "BRAKE",
-    }
-    return names.get(custom_mode, f"mode {custom_mode}")
+        return PX4_MODE_NAMES.get(custom_mode, f"main {main} sub {sub}")
+    return COPTER_MODE_NAMES.get(custom_mode, f"mode {custom_mode}")
 
 
 def set_mode_params(autopilot: str, custom_mode: int) -> tuple[float, float, float]:
@@ -245,13 +245,14 @@ def connect(
 
 
 # ---- frames [ref §7.2] -----------------------------------------------------------------------
+# Each swap between our frames and MAVLink's is its own inverse, so one function serves both
+# directions (the second name is the same function).
 def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
     """A world (ENU, z up) vector in the local NED frame: (north, east, down) = (y, x, -z)."""
     return y, x, -z
 
 
-def ned_to_enu(n: float, e: float, d: float) -> tuple[float, float, float]:
-    return e, n, -d
+ned_to_enu = enu_to_ned
 
 
 def yaw_enu_to_ned(yaw_rad: float) -> float:
@@ -259,8 +260,7 @@ def yaw_enu_to_ned(yaw_rad: float) -> float:
     return wrap_angle(math.pi / 2.0 - yaw_rad)
 
 
-def yaw_ned_to_enu(yaw_rad: float) -> float:
-    return wrap_angle(math.pi / 2.0 - yaw_rad)
+yaw_ned_to_enu = yaw_enu_to_ned
 
 
 def attitude_frd_to_flu(
@@ -271,10 +271,7 @@ def attitude_frd_to_flu(
     return roll_rad, -pitch_rad, yaw_ned_to_enu(yaw_rad)
 
 
-def attitude_flu_to_frd(
-    roll_rad: float, pitch_rad: float, yaw_rad: float
-) -> tuple[float, float, float]:
-    return roll_rad, -pitch_rad, yaw_enu_to_ned(yaw_rad)
+attitude_flu_to_frd = attitude_frd_to_flu
 
 
 def ned_velocity_to_body_flu(
@@ -295,11 +292,7 @@ def heading_flu_to_body_ned(
     return forward_mps, -left_mps, -up_mps, -yaw_rate_ccw_radps
 
 
-def body_ned_to_heading_flu(
-    vx: float, vy: float, vz: float, yaw_rate: float
-) -> tuple[float, float, float, float]:
-    return vx, -vy, -vz, -yaw_rate
-
+body_ned_to_heading_flu = heading_flu_to_body_ned
 
 # pose (x, y, z, yaw, pitch, roll) ENU/FLU -> (n, e, d, roll, pitch, yaw) NED/FRD: linear part
 _POSE_TO_NED = np.zeros((6, 6))
@@ -314,17 +307,7 @@ _POSE_TO_NED[5, 3] = -1.0  # yaw = pi/2 - yaw
 def pose_to_ned(pose: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
     """Our pose (x, y, z, yaw, pitch, roll) as (north, east, down, roll, pitch, yaw) NED/FRD."""
     x, y, z, yaw, pitch, roll = (float(v) for v in pose[:6])
-    n, e, d = enu_to_ned(x, y, z)
-    r, p, psi = attitude_flu_to_frd(roll, pitch, yaw)
-    return n, e, d, r, p, psi
-
-
-def ned_to_pose(
-    n: float, e: float, d: float, roll: float, pitch: float, yaw: float
-) -> tuple[float, float, float, float, float, float]:
-    x, y, z = ned_to_enu(n, e, d)
-    r, p, psi = attitude_frd_to_flu(roll, pitch, yaw)
-    return x, y, z, psi, p, r
+    return (*enu_to_ned(x, y, z), *attitude_flu_to_frd(roll, pitch, yaw))
 
 
 def covariance_to_ned_urt(covariance: np.ndarray) -> list[float]:
@@ -335,18 +318,7 @@ def covariance_to_ned_urt(covariance: np.ndarray) -> list[float]:
     if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
         return [math.nan] + [0.0] * 20
     ned = _POSE_TO_NED @ cov @ _POSE_TO_NED.T
-    return [float(ned[i, j]) for i in range(6) for j in range(i, 6)]
-
-
-def urt_to_matrix(urt: list[float] | tuple[float, ...]) -> np.ndarray:
-    """MAVLink's 21-element upper right triangle as the symmetric 6x6 matrix."""
-    out = np.zeros((6, 6))
-    k = 0
-    for i in range(6):
-        for j in range(i, 6):
-            out[i, j] = out[j, i] = urt[k]
-            k += 1
-    return out
+    return [float(v) for v in ned[np.triu_indices(6)]]
 
 
 @dataclass(frozen=True)
@@ -364,3 +336,12 @@ class MavlinkVehicle:
 
 
 MAVLINK_VEHICLE = MavlinkVehicle()
+
+COMPANION_CAMERA = CameraModel(
+    # chosen: a 640 x 360 camera with the AR Drone's front-camera intrinsics and no distortion;
+    # what the emulator renders (examples/cameras/mavlink-emulated.toml). A real camera: calibrate
+    distortion=(0.0, 0.0, 0.0, 0.0, 0.0),
+    mount_xyz_m=(0.1, 0.0, 0.05),
+)
+"""The front camera on a MAVLink drone's companion computer (``imavctl.platform.mavlink_camera``
+reads it): its default model, mounting and (uncalibrated) intrinsics."""

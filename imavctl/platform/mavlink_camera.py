@@ -26,16 +26,7 @@ import cv2
 import numpy as np
 
 from imavctl.messages import CameraFrame
-from imavctl.platform.camera import CameraModel
 from imavctl.platform.link import Latest
-
-COMPANION_CAMERA = CameraModel(
-    # chosen: a 640 x 360 camera with the AR Drone's front-camera intrinsics and no distortion;
-    # what the emulator renders (examples/cameras/mavlink-emulated.toml). A real camera: calibrate
-    distortion=(0.0, 0.0, 0.0, 0.0, 0.0),
-    mount_xyz_m=(0.1, 0.0, 0.05),
-)
-"""The companion camera's default model: mounting and (uncalibrated) intrinsics."""
 
 _REOPEN_S = 0.5
 _JOIN_S = 3.0

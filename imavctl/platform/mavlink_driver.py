@@ -123,7 +123,6 @@ class MavlinkDriver(MavlinkSequences):
         self.clock = clock
         self.setpoints_enabled = True
         """Fault hook / test hook: False stops the set-point stream (the autopilot's failsafe)."""
-        self.vision_enabled = True
         self._camera = camera
         self._send_lock = threading.Lock()
         self._first_heartbeat = threading.Event()
@@ -207,7 +206,7 @@ class MavlinkDriver(MavlinkSequences):
 
     def send_vision(self, time_s: float, pose: Pose6, covariance: np.ndarray) -> None:
         """VISION_POSITION_ESTIMATE of the agent's pose (NED/FRD, covariance) [ref §7.2]."""
-        if not self.vision_enabled or not all(math.isfinite(float(v)) for v in pose):
+        if not all(math.isfinite(float(v)) for v in pose):
             return
         n, e, d, roll, pitch, yaw = mav.pose_to_ned(pose)
         usec = int((time.monotonic() - self._t0) * 1e6)
@@ -271,10 +270,9 @@ class MavlinkDriver(MavlinkSequences):
 
     def _heartbeat_loop(self) -> None:
         while not self._stop.is_set():
-            if self._send(
+            self._send(
                 "heartbeat", mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE
-            ):
-                self.counters.heartbeats_sent += 1
+            )
             self._stop.wait(1.0)
 
     def _reader_loop(self) -> None:
@@ -309,7 +307,6 @@ class MavlinkDriver(MavlinkSequences):
                 self.state.on_heartbeat(msg)
                 self._last_rx_s = self.clock()  # the link's age: the vehicle's heartbeat
                 self._update_mode_locked()
-            self.counters.heartbeats_received += 1
             self._first_heartbeat.set()
         elif kind == "ATTITUDE":
             with self._lock:
@@ -411,8 +408,7 @@ class MavlinkDriver(MavlinkSequences):
             frame, mask, zero3 = mav.MAV_FRAME_BODY_NED, mav.VELOCITY_YAW_RATE_MASK, (0.0,) * 3
             # position (ignored), velocity, acceleration (ignored), yaw (ignored), yaw rate
             values = (*zero3, vx, vy, vz, *zero3, 0.0, yaw_rate)
-            if self._send("set_position_target_local_ned", boot_ms, *target, frame, mask, *values):
-                self.counters.setpoints_sent += 1
+            self._send("set_position_target_local_ned", boot_ms, *target, frame, mask, *values)
 
 
 def open_mavlink_driver(

@@ -33,9 +33,6 @@ class MavlinkCounters(DriverCounters):
     ``navdata_malformed``: bytes pymavlink could not parse; ``decode_errors``: frames the
     companion camera could not read)."""
 
-    heartbeats_received: int = 0
-    heartbeats_sent: int = 0
-    setpoints_sent: int = 0
     vision_sent: int = 0
     optical_flow_received: int = 0
     commands_rejected: int = 0
@@ -60,7 +57,6 @@ class VehicleState:
     sensors_enabled: int = 0
     sensors_health: int = 0
     battery_pct: float = math.nan
-    voltage_v: float = math.nan
     estimator_flags: int | None = None
     """ESTIMATOR_STATUS (PX4) / EKF_STATUS_REPORT (ArduPilot) flags; None before the first."""
 
@@ -109,7 +105,6 @@ class VehicleState:
             self.sensors_present = int(msg.onboard_control_sensors_present)
             self.sensors_enabled = int(msg.onboard_control_sensors_enabled)
             self.sensors_health = int(msg.onboard_control_sensors_health)
-            self.voltage_v = msg.voltage_battery / 1000.0
             if msg.battery_remaining >= 0 and math.isnan(self.battery_pct):
                 self.battery_pct = float(msg.battery_remaining)
         elif kind == "EXTENDED_SYS_STATE":

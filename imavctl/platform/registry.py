@@ -6,13 +6,12 @@ own failsafe (what the drone does without its ground station) and ``open_driver`
 imported when a driver is opened, so a missing optional dependency only matters to its platform.
 
 "sim" is the simulated World of ``imavctl run --drones N``: it has no driver to open (the World
-process serves its drones); a fleet of real drones names real platforms. Tests and plug-ins add a
-platform with ``register_platform``.
+process serves its drones); a fleet of real drones names real platforms. A plug-in adds its
+platform to ``PLATFORMS``.
 """
 
 from __future__ import annotations
 
-import importlib
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -20,9 +19,10 @@ from typing import Any
 
 from imavctl.errors import UsageError
 from imavctl.platform.ardrone import ARDRONE_VIDEO_LAG_S, LINK_LOSS_FAILSAFE, LinkLossFailsafe
-from imavctl.platform.camera import CameraModel
+from imavctl.platform.camera import FRONT_CAMERA, CameraModel
 from imavctl.platform.driver import Driver
-from imavctl.platform.tello import TELLO_LINK_LOSS, TELLO_VIDEO_LAG_S
+from imavctl.platform.mavlink import COMPANION_CAMERA
+from imavctl.platform.tello import TELLO_CAMERA, TELLO_LINK_LOSS, TELLO_VIDEO_LAG_S
 
 COMPANION_VIDEO_LAG_S = 0.05
 """A MAVLink drone's companion camera (a USB/CSI camera read on the companion computer): how much
@@ -54,26 +54,11 @@ class PlatformInfo:
     video_lag_s: float = 0.0
     """How much older a camera frame is than the navdata arriving with it (s): the agent moves
     each marker view to the present by the odometry's motion over it (``AgentConfig.video_lag_s``)."""
-    factory: str = ""
-    """``module:function`` of the DriverFactory (imported on first use)."""
     make_driver: DriverFactory | None = field(default=None, compare=False)
-    """The factory itself (instead of ``factory``)."""
-    camera: str = "imavctl.platform.camera:FRONT_CAMERA"
-    """``module:NAME`` of the platform's front-camera ``CameraModel`` (its mounting; a fleet
-    entry's calibration file replaces its intrinsics)."""
-
-    def base_camera(self) -> CameraModel:
-        """The platform's front camera (mounting and default intrinsics)."""
-        module_name, _, attr = self.camera.partition(":")
-        try:
-            camera = getattr(importlib.import_module(module_name), attr)
-        except (ImportError, AttributeError) as error:
-            raise UsageError(
-                f"the {self.name} camera model ({self.camera}) is missing: {error}"
-            ) from None
-        if not isinstance(camera, CameraModel):
-            raise UsageError(f"{self.camera} is not a CameraModel")
-        return camera
+    """Opens the platform's driver (importing its module then); None: no driver to open."""
+    camera: CameraModel = FRONT_CAMERA
+    """The platform's front camera (its mounting and default intrinsics; a fleet entry's
+    calibration file replaces the intrinsics)."""
 
     def open_driver(
         self,
@@ -86,19 +71,10 @@ class PlatformInfo:
         is the fleet entry's platform table (``FleetDrone.driver_settings``), if any."""
         make = self.make_driver
         if make is None:
-            if not self.factory:
-                raise UsageError(
-                    f"platform {self.name!r} has no driver to open",
-                    hint="platform 'sim' drones are flown by `imavctl run --drones N` (the World)",
-                )
-            module_name, _, attr = self.factory.partition(":")
-            try:
-                module = importlib.import_module(module_name)
-            except ImportError as error:
-                raise UsageError(
-                    f"the {self.name} driver ({module_name}) cannot be imported: {error}"
-                ) from None
-            make = getattr(module, attr)
+            raise UsageError(
+                f"platform {self.name!r} has no driver to open",
+                hint="platform 'sim' drones are flown by `imavctl run --drones N` (the World)",
+            )
         if settings is not None:
             return make(address, ports, clock, settings=settings)
         return make(address, ports, clock)
@@ -161,7 +137,7 @@ PLATFORMS: dict[str, PlatformInfo] = {
         link_loss=TELLO_LINK_LOSS,  # lands 15 s after the last command [ref §6.1]
         video_lag_s=TELLO_VIDEO_LAG_S,  # an assumption [ref §8.2]
         make_driver=_tello,
-        camera="imavctl.platform.tello:TELLO_CAMERA",
+        camera=TELLO_CAMERA,
     ),
     "mavlink": PlatformInfo(
         name="mavlink",
@@ -177,14 +153,9 @@ PLATFORMS: dict[str, PlatformInfo] = {
         link_loss=None,
         video_lag_s=COMPANION_VIDEO_LAG_S,  # an assumption [ref §8.5]
         make_driver=_mavlink,
-        camera="imavctl.platform.mavlink_camera:COMPANION_CAMERA",
+        camera=COMPANION_CAMERA,
     ),
 }
-
-
-def register_platform(info: PlatformInfo) -> None:
-    """Add (or replace) a platform, e.g. a test's fake driver."""
-    PLATFORMS[info.name] = info
 
 
 def platform_info(name: str) -> PlatformInfo:

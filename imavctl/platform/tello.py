@@ -86,6 +86,15 @@ assumption: no measurement is published; users report anything from under 50 ms 
 depending on the reader's buffering [ref §8.2]. The simulator's Tello delays say the same
 (video 0.30 s, state 0.05 s)."""
 
+SDK_COMMAND_PORT = 8889
+"""Where the firmware listens for SDK commands (and answers from)."""
+SDK_STATE_PORT = 8890
+"""Where the firmware sends its state by default (SDK 2.0)."""
+SDK_VIDEO_PORT = 11111
+"""Where the firmware sends its H.264 stream by default (SDK 2.0)."""
+VIDEO_DATAGRAM_BYTES = 1460
+"""The stream comes in datagrams of this size; a shorter one ends a frame."""
+
 TELLO_STATE_HZ = 10.0
 """State datagram rate (estimate: ~10 Hz is what djitellopy's users observe; not in the SDK)."""
 

@@ -61,14 +61,13 @@ from imavctl.messages import (
 )
 from imavctl.platform.driver import ControlLevel
 from imavctl.platform.link import DriverCounters, ModeKeepingDriver, receive_datagrams
-from imavctl.platform.tello import TELLO_LINK_TIMEOUT_S
+from imavctl.platform.tello import (
+    SDK_STATE_PORT,
+    SDK_VIDEO_PORT,
+    TELLO_LINK_TIMEOUT_S,
+    VIDEO_DATAGRAM_BYTES,
+)
 
-SDK_STATE_PORT = 8890
-"""Where the firmware sends its state by default (SDK 2.0)."""
-SDK_VIDEO_PORT = 11111
-"""Where the firmware sends its H.264 stream by default (SDK 2.0)."""
-VIDEO_DATAGRAM_BYTES = 1460
-"""The stream comes in datagrams of this size; a shorter one ends a frame."""
 STATE_KEYS = ("pitch", "roll", "yaw", "vgx", "vgy", "vgz", "tof", "h", "bat")
 """State fields a datagram must carry to become a Navdata."""
 TOF_GROUND_CM = 10
@@ -92,7 +91,6 @@ class TelloCounters(DriverCounters):
 
     navdata_foreign: int = 0
     """Datagrams on the state socket from another address (dropped)."""
-    video_datagrams: int = 0
     frames_decoded: int = 0
     rc_sent: int = 0
     commands_rejected: int = 0
@@ -408,7 +406,6 @@ class TelloDriver(ModeKeepingDriver):
                 return
             if host != self.address:
                 continue
-            self.counters.video_datagrams += 1
             buffer += data
             if len(data) >= VIDEO_DATAGRAM_BYTES and len(buffer) < _MAX_VIDEO_BUFFER_BYTES:
                 continue

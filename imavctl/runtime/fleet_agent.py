@@ -122,7 +122,7 @@ def open_fleet_link(
             hint="imavctl calibrate ... --out cam.toml, then camera = 'cam.toml' in the fleet file",
         )
     calibration = load_calibration(entry.camera)
-    camera = calibration.camera_model(info.base_camera())
+    camera = calibration.camera_model(info.camera)
     inner: Any = info.open_driver(entry.address, entry.ports, clock, entry.driver_settings)
     driver = FleetDriver(inner, entry)
     detector = MarkerDetector.for_arena(arena, camera, undistort=calibration.has_distortion)
