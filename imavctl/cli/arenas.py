@@ -60,19 +60,18 @@ def arenas(
     if as_json:
         typer.echo(json.dumps({"arenas": arena_rows, "missions": mission_rows}, indent=2))
         return
-    table = Table(title="arenas", title_justify="left", box=None, pad_edge=False)
-    for column in ("name", "description"):
-        table.add_column(column, overflow="fold")
-    table.add_column("file", no_wrap=True, overflow="fold")  # a path kept whole where it fits
-    for row in arena_rows:
-        table.add_row(row["name"], row["description"], row["file"])
-    stdout.print(table)
-    stdout.print()
-    table = Table(title="missions", title_justify="left", box=None, pad_edge=False)
-    for column in ("name", "mission", "arena"):
-        table.add_column(column, overflow="fold")
-    table.add_column("file", no_wrap=True, overflow="fold")
-    for row in mission_rows:
-        table.add_row(row["name"], row["mission"], row["arena"], row["file"])
-    stdout.print(table)
+    tables = (
+        ("arenas", arena_rows, ("name", "description")),
+        ("missions", mission_rows, ("name", "mission", "arena")),
+    )
+    for k, (title, rows, columns) in enumerate(tables):
+        if k:
+            stdout.print()
+        table = Table(title=title, title_justify="left", box=None, pad_edge=False)
+        for column in columns:
+            table.add_column(column, overflow="fold")
+        table.add_column("file", no_wrap=True, overflow="fold")  # a path kept whole where it fits
+        for row in rows:
+            table.add_row(*(row[column] for column in (*columns, "file")))
+        stdout.print(table)
     stdout.print("use a name where a file is expected: imavctl validate imav2013")

@@ -13,6 +13,7 @@ from imavctl.cli.common import cli_errors, stdout
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm"}
 
 
+@cli_errors
 def calibrate(
     source: Path = typer.Argument(
         ..., help="A folder of images of the board, or a video file (every --every-th frame)."
@@ -29,11 +30,6 @@ def calibrate(
     out: Path = typer.Option(..., "--out", help="The calibration TOML to write."),
 ) -> None:
     """Calibrate a camera (intrinsics, distortion) from a ChArUco board; prints the RMS reprojection error."""
-    _calibrate(source, charuco, square_m, marker_m, dictionary, every, out)
-
-
-@cli_errors
-def _calibrate(source, charuco, square_m, marker_m, dictionary, every, out):
     from imavctl.config import parse_model
     from imavctl.errors import UsageError
     from imavctl.platform.calibration import CharucoBoardSpec, calibrate_charuco

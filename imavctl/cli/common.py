@@ -8,7 +8,9 @@ options, unreadable file), 130 interrupted before a result.
 from __future__ import annotations
 
 import functools
+import json
 import math
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -72,19 +74,47 @@ def check_run_dir(out: Path | None) -> None:
         )
 
 
-def add_verdict(report: dict) -> None:
-    """Store the verdict of a sim/run report in it (``passed``, ``verdict``)."""
+def run_caption(report: dict) -> str:
+    """One line under Table 1 (used by `sim` and `run`; keys a report lacks print as '-')."""
+    return (
+        f"sim {fmt_value(report.get('sim_time_s'), 1)} s in {fmt_value(report.get('wall_time_s'), 1)} s wall "
+        f"({fmt_value(report.get('real_time_factor'), 1)}x real time) · collisions {fmt_value(report.get('collisions'))} · "
+        f"min separation {fmt_value(report.get('min_separation_m'), 2)} m · makespan {fmt_value(report.get('makespan_s'), 1)} s"
+        + (" · TIMED OUT" if report.get("timed_out") else "")
+    )
+
+
+def save_report(report: dict, run_dir: Path) -> str:
+    """Store the run directory and the verdict (``passed``, ``verdict``) in a sim/run report and
+    write it to ``run_dir/report.json``; returns that file's text."""
     from imavctl.analysis.verdict import verdict
 
+    report["run_dir"] = str(run_dir)
     result = verdict(report)
     report["passed"] = result.passed
     report["verdict"] = result.line
+    text = json.dumps(report, indent=2, allow_nan=False) + "\n"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "report.json").write_text(text)
+    return text
 
 
-def finish_with_verdict(report: dict, json_out: bool) -> None:
-    """Print the report's one-line verdict (stderr under --json) and exit 1 when it failed."""
+def finish_run(report: dict, text: str, json_out: bool, last_line: str, table: bool = True) -> None:
+    """Print a sim/run report: its JSON ``text`` on stdout (``--json``), else Table 1 (unless
+    ``table`` is False), its caption and ``last_line``; then the one-line verdict (stderr under
+    --json), and exit 1 when it failed."""
     from imavctl.analysis.verdict import verdict
 
+    if json_out:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    else:
+        from imavctl.analysis.report_md import table_from_report
+
+        if table:
+            stdout.print(table_from_report(report))
+        stdout.print(run_caption(report))
+        stdout.print(last_line)
     result = verdict(report)
     colour = "green" if result.passed else "red"
     console = stderr if json_out else stdout

@@ -95,6 +95,7 @@ EMULATORS: dict[str, EmulatorFactory] = {
 """Platform name -> emulator factory (tests add fakes)."""
 
 
+@cli_errors
 def emulate(
     fleet: Path = typer.Option(..., "--fleet", help="The fleet file (TOML)."),
     arena: Path | None = typer.Option(
@@ -113,20 +114,15 @@ def emulate(
     ),
 ) -> None:
     """Start one emulated drone per fleet entry on its (loopback) address; run until Ctrl-C."""
-    _emulate(fleet, arena, fault, truth)
-
-
-@cli_errors
-def _emulate(fleet_path, arena_path, fault_specs=(), truth_path=None):
     import json
 
     from imavctl.cli.preflight import load_fleet_and_arena
     from imavctl.errors import UsageError
     from imavctl.runtime.faults import EmulatorLinkPulls, parse_faults
 
-    fleet, arena = load_fleet_and_arena(fleet_path, arena_path)
-    ids = sorted(d.id for d in fleet.drones)
-    faults = parse_faults(list(fault_specs), max(ids))
+    fleet_model, arena_model = load_fleet_and_arena(fleet, arena)
+    ids = sorted(d.id for d in fleet_model.drones)
+    faults = parse_faults(fault, max(ids))
     for f in faults:
         if f.kind != "link" or f.drone not in ids:
             raise UsageError(
@@ -136,13 +132,13 @@ def _emulate(fleet_path, arena_path, fault_specs=(), truth_path=None):
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    emulators = start_emulators(fleet, arena, print_line=_print)
+    emulators = start_emulators(fleet_model, arena_model, print_line=_print)
     by_id = dict(zip(ids, emulators, strict=True))
     pulls = EmulatorLinkPulls(faults, by_id)
-    truth_file = open(truth_path, "w", encoding="utf-8") if truth_path else None  # noqa: SIM115
+    truth_file = open(truth, "w", encoding="utf-8") if truth else None  # noqa: SIM115
     try:
         _print(f"{len(emulators)} emulated drone(s) running; Ctrl-C stops them")
-        modes = {}  # drone id -> its last printed flight mode
+        modes: dict[int, str] = {}  # drone id -> its last printed flight mode
         while not stop.is_set():
             pulls.poll(time.monotonic())
             while pulls.log:

@@ -163,16 +163,10 @@ def plan(
             )
             if hit is not None and name == hit[1].name:
                 detail += f" ({name} is {hit[1].width_m:.2f} m wide, the drone needs more than {2 * infl:.2f} m)"
-        else:
-            blocker = (
-                _drone_blockers(world, start, goal, others, config, roadmap) if others else None
-            )
-            if blocker is not None:
-                name, where, detail = blocker
-            else:
-                name, where, detail = explain_blocking(world, start, goal, infl)
-                if others and name is None:
-                    detail = "other drones block every route"
+        else:  # the other drones were found not to block above
+            name, where, detail = explain_blocking(world, start, goal, infl)
+            if others and name is None:
+                detail = "other drones block every route"
         if as_json:
             stdout.print_json(
                 json.dumps(

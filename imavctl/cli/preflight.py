@@ -9,6 +9,7 @@ import typer
 from imavctl.cli.common import cli_errors, stdout
 
 
+@cli_errors
 def preflight(
     fleet: Path = typer.Option(..., "--fleet", help="The fleet file (TOML)."),
     arena: Path | None = typer.Option(
@@ -19,15 +20,10 @@ def preflight(
     ),
 ) -> None:
     """Check each drone on the ground (link, navdata rate, battery, calibration, frames, pad); exit 1 if any fails."""
-    _preflight(fleet, arena, window)
-
-
-@cli_errors
-def _preflight(fleet_path, arena_path, window):
     from imavctl.runtime.preflight import checklist_lines, run_preflight
 
-    fleet, arena = load_fleet_and_arena(fleet_path, arena_path)
-    results = run_preflight(fleet, arena, window_s=window)
+    fleet_model, arena_model = load_fleet_and_arena(fleet, arena)
+    results = run_preflight(fleet_model, arena_model, window_s=window)
     for line in checklist_lines(results):
         stdout.print(line, markup=False, highlight=False)
     failed = [r.drone_id for r in results if not r.ok]

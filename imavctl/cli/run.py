@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import signal
 import sys
 import time
@@ -10,14 +9,7 @@ from pathlib import Path
 
 import typer
 
-from imavctl.cli.common import (
-    add_verdict,
-    check_run_dir,
-    cli_errors,
-    finish_with_verdict,
-    stderr,
-    stdout,
-)
+from imavctl.cli.common import check_run_dir, cli_errors, finish_run, save_report, stderr, stdout
 
 
 @cli_errors
@@ -289,21 +281,9 @@ def run(
             launcher.stop_reason = "interrupted twice"
         launcher.stop()
         report = launcher.report()
-    report["run_dir"] = str(run_dir)
-    add_verdict(report)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
-    if json_out:
-        sys.stdout.write(json.dumps(report, indent=2, allow_nan=False) + "\n")
-        sys.stdout.flush()
-    else:
-        from imavctl.analysis.report_md import table_from_report
-        from imavctl.cli.sim import run_caption
-
-        stdout.print(table_from_report(report))
-        stdout.print(run_caption(report))
-        stdout.print(f"stopped: {report['stop_reason']} · run directory: {run_dir}")
-    finish_with_verdict(report, json_out)
+    text = save_report(report, run_dir)
+    last_line = f"stopped: {report['stop_reason']} · run directory: {run_dir}"
+    finish_run(report, text, json_out, last_line)
 
 
 def fleet_preflight(fleet_path: Path, arena, drones: int, yes: bool, lines_out) -> int:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import signal
 import sys
 import time
@@ -12,25 +11,14 @@ import typer
 from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
 from imavctl.cli.common import (
-    add_verdict,
     check_run_dir,
     cli_errors,
-    finish_with_verdict,
-    fmt_value,
+    finish_run,
+    save_report,
     stderr,
     stdout,
 )
 from imavctl.errors import UsageError
-
-
-def run_caption(report: dict) -> str:
-    """One line under Table 1 (used by `sim` and `run`; keys a report lacks print as '-')."""
-    return (
-        f"sim {fmt_value(report.get('sim_time_s'), 1)} s in {fmt_value(report.get('wall_time_s'), 1)} s wall "
-        f"({fmt_value(report.get('real_time_factor'), 1)}x real time) · collisions {fmt_value(report.get('collisions'))} · "
-        f"min separation {fmt_value(report.get('min_separation_m'), 2)} m · makespan {fmt_value(report.get('makespan_s'), 1)} s"
-        + (" · TIMED OUT" if report.get("timed_out") else "")
-    )
 
 
 @cli_errors
@@ -188,11 +176,7 @@ def sim(
             signal.signal(signal.SIGTERM, previous)
             if live_sink is not None:
                 live_sink.close()
-    result.report["run_dir"] = str(run_dir)
-    add_verdict(result.report)
-    (run_dir / "report.json").write_text(
-        json.dumps(result.report, indent=2, allow_nan=False) + "\n"
-    )
+    text = save_report(result.report, run_dir)
     if report:
         from imavctl.analysis.report_md import make_report, report_table
 
@@ -200,16 +184,8 @@ def sim(
         if not json_out:
             stdout.print(report_table(run_dir))
             stdout.print(f"report: {run_dir / 'report.md'} ({len(paths)} files)")
-    if json_out:
-        print(json.dumps(result.report, indent=2, allow_nan=False))
-    else:
-        from imavctl.analysis.report_md import table_from_report
-
-        if not report:  # --report already printed Table 1 read back from the log
-            stdout.print(table_from_report(result.report))
-        stdout.print(run_caption(result.report))
-        stdout.print(f"run directory: {run_dir}")
-    finish_with_verdict(result.report, json_out)
+    # --report already printed Table 1 read back from the log
+    finish_run(result.report, text, json_out, f"run directory: {run_dir}", table=not report)
 
 
 def _terminate(signum, frame):

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from imavctl.cli.common import cli_errors, stderr, stdout
+from imavctl.cli.common import cli_errors, fmt_value, stderr, stdout
 
 
+@cli_errors
 def sweep(
     mission: Path = typer.Argument(..., help="The .imav mission file."),
     drones: str = typer.Option(
@@ -63,39 +63,6 @@ def sweep(
 ) -> None:
     """How many drones fit, and with which settings? Completion, waiting, conflicts and
     separation per parameter combination and swarm size."""
-    _sweep(
-        mission,
-        drones,
-        seeds,
-        param,
-        jobs,
-        scheduler,
-        arena,
-        stagger,
-        duration,
-        max_waiting,
-        out,
-        json_out,
-        realism,
-    )
-
-
-@cli_errors
-def _sweep(
-    mission: Path,
-    drones: str,
-    seeds: int,
-    param: list[str],
-    jobs: int | None,
-    scheduler: str | None,
-    arena: Path | None,
-    stagger: float,
-    duration: float | None,
-    max_waiting: float,
-    out: Path,
-    json_out: bool,
-    realism: str = "real",
-) -> None:
     from imavctl.analysis.sweep import parse_range, summarize, write_outputs
     from imavctl.dsl.compiler import compile_mission, load_mission
     from imavctl.errors import UsageError
@@ -191,10 +158,10 @@ def _sweep(
             str(r["drones"]),
             str(r["runs"]),
             f"{r['completion_rate'] * 100:.0f} %",
-            f"{_f(r['median_makespan_s'], 0)} ({_f(r['makespan_q1_s'], 0)}-{_f(r['makespan_q3_s'], 0)})",
-            _f(None if r["waiting_fraction"] is None else 100 * r["waiting_fraction"], 1),
-            _f(r["conflicts_per_drone_minute"], 2),
-            _f(r["min_separation_m"], 2),
+            f"{fmt_value(r['median_makespan_s'], 0)} ({fmt_value(r['makespan_q1_s'], 0)}-{fmt_value(r['makespan_q3_s'], 0)})",
+            fmt_value(None if r["waiting_fraction"] is None else 100 * r["waiting_fraction"], 1),
+            fmt_value(r["conflicts_per_drone_minute"], 2),
+            fmt_value(r["min_separation_m"], 2),
             str(r["collisions"]),
             str(r["timeouts"]),
             str(r["failed"]),
@@ -211,11 +178,3 @@ def _sweep(
     )
     stdout.print(f"rule: {recommendation['rule']}", markup=False)
     stdout.print("files: " + ", ".join(str(p) for p in paths))
-
-
-def _f(value: float | None, digits: int) -> str:
-    return (
-        "-"
-        if value is None or (isinstance(value, float) and not math.isfinite(value))
-        else f"{value:.{digits}f}"
-    )

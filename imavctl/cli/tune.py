@@ -177,8 +177,6 @@ def tune_command(
     if any(r is not None for r in reports):
         _render_comparison(comparison)
     if safety:
-        from imavctl.cli.common import stdout
-
         for label, v in safety.items():
             stdout.print(
                 f"simulated {label}: {v['completed']}/{v['runs']} missions completed, "
@@ -191,7 +189,6 @@ def _simulate_both(
 ) -> tuple[dict, dict]:
     """Fly the mission with each profile on seeds 1..K with the ``realism`` profile (None:
     ideal); per_drone entries of all seeds pooled."""
-    from imavctl.cli.common import stderr
     from imavctl.jit import prepare_kernels
     from imavctl.runtime.lockstep import SimOptions, run_simulation
 
