@@ -173,80 +173,35 @@ def _rule(rule_id: str, flow: str, messages: list[str], keys: list[str]) -> dict
 def access_control(swarm: str, n_drones: int) -> dict[str, Any]:
     """The router's ``access_control`` config: deny by default, then one policy per identity."""
     s = f"imav/{swarm}"
-    rules: list[dict[str, Any]] = [
-        # knowing that someone subscribes somewhere is not a secret (clients need it to publish)
-        _rule("see-subscribers", "egress", ["declare_subscriber"], [f"{s}/**"]),
-        _rule(
-            "operator-publishes",
-            "ingress",
-            ["put"],
-            [f"{s}/*/operator", f"{s}/world/control"],
-        ),
-    ]
-    operator_receives = [
-        f"{s}/*/status",
-        f"{s}/*/summary",
-        f"{s}/*/navdata",
-        f"{s}/world/clock",
-        f"{s}/world/report",
-    ]
-    rules += [
-        _rule("operator-subscribes", "ingress", ["declare_subscriber"], operator_receives),
-        _rule("operator-receives", "egress", ["put"], operator_receives),
-    ]
+    operator_receives = [f"{s}/*/{x}" for x in ("status", "summary", "navdata")]
+    operator_receives += [f"{s}/world/clock", f"{s}/world/report"]
     world_receives = [f"{s}/*/{x}" for x in ("cmd", "mode", "pose", "status")]
     world_receives.append(f"{s}/world/control")
     world_publishes = [f"{s}/*/{x}" for x in ("navdata", "camera", "frame")]
     world_publishes += [f"{s}/world/clock", f"{s}/world/report"]
-    rules += [
-        _rule("world-publishes", "ingress", ["put"], world_publishes),
-        _rule("world-subscribes", "ingress", ["declare_subscriber"], world_receives),
-        _rule("world-receives", "egress", ["put"], world_receives),
-    ]
-    subjects: list[dict[str, Any]] = [
-        {"id": "operator", "usernames": [OPERATOR_USER]},
-        {"id": "world", "usernames": [WORLD_USER]},
-    ]
-    policies: list[dict[str, Any]] = [
-        {
-            "id": "operator",
-            "subjects": ["operator"],
-            "rules": [
-                "see-subscribers",
-                "operator-publishes",
-                "operator-subscribes",
-                "operator-receives",
-            ],
-        },
-        {
-            "id": "world",
-            "subjects": ["world"],
-            "rules": ["see-subscribers", "world-publishes", "world-subscribes", "world-receives"],
-        },
-    ]
+    # identity -> (its user name, the keys it publishes, the keys it subscribes to and receives)
+    identities = {
+        "operator": (OPERATOR_USER, [f"{s}/*/operator", f"{s}/world/control"], operator_receives),
+        "world": (WORLD_USER, world_publishes, world_receives),
+    }
     for i in range(1, n_drones + 1):
         receives = [f"{s}/*/pose", f"{s}/world/clock", f"{s}/all/operator"]
         receives += [f"{s}/{i}/{leaf}" for leaf in AGENT_RECEIVES_OWN]
+        publishes = [f"{s}/{i}/{x}" for x in AGENT_PUBLISHES]
+        identities[f"agent{i}"] = (agent_user(i), publishes, receives)
+    # knowing that someone subscribes somewhere is not a secret (clients need it to publish)
+    rules = [_rule("see-subscribers", "egress", ["declare_subscriber"], [f"{s}/**"])]
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for name, (user, publishes, receives) in identities.items():
         rules += [
-            _rule(
-                f"agent{i}-publishes", "ingress", ["put"], [f"{s}/{i}/{x}" for x in AGENT_PUBLISHES]
-            ),
-            _rule(f"agent{i}-subscribes", "ingress", ["declare_subscriber"], receives),
-            _rule(f"agent{i}-receives", "egress", ["put"], receives),
+            _rule(f"{name}-publishes", "ingress", ["put"], publishes),
+            _rule(f"{name}-subscribes", "ingress", ["declare_subscriber"], receives),
+            _rule(f"{name}-receives", "egress", ["put"], receives),
         ]
-        subjects.append({"id": f"agent{i}", "usernames": [agent_user(i)]})
-        policies.append(
-            {
-                "id": f"agent{i}",
-                "subjects": [f"agent{i}"],
-                "rules": [
-                    "see-subscribers",
-                    f"agent{i}-publishes",
-                    f"agent{i}-subscribes",
-                    f"agent{i}-receives",
-                ],
-            }
-        )
+        subjects.append({"id": name, "usernames": [user]})
+        own_rules = [f"{name}-{r}" for r in ("publishes", "subscribes", "receives")]
+        policies.append({"id": name, "subjects": [name], "rules": ["see-subscribers", *own_rules]})
     return {
         "enabled": True,
         "default_permission": "deny",

@@ -342,7 +342,7 @@ class ZenohBus:
         self.drone_id = drone_id
         self._inbox: deque[PoseShare] = deque(maxlen=max_inbox)
         self._lock = threading.Lock()
-        self._rejects = RejectCounter(f"drone {drone_id} pose bus")
+        self.rejects = RejectCounter(f"drone {drone_id} pose bus")
         self._now_s = now_s
         self._swarm_size = swarm_size
         self._last_seq: dict[int, int] = {}
@@ -351,20 +351,16 @@ class ZenohBus:
         self.unsendable = 0
         self._publisher = session.declare_publisher(key(swarm, drone_id, "pose"))
         self._subscriber = subscribe_decoded(
-            session, key(swarm, "*", "pose"), "pose", self._on_pose, self._rejects
+            session, key(swarm, "*", "pose"), "pose", self._on_pose, self.rejects
         )
 
     @property
     def rejected(self) -> int:
-        return self._rejects.count
-
-    @property
-    def rejects(self) -> RejectCounter:
-        return self._rejects
+        return self.rejects.count
 
     @property
     def last_rejection(self) -> str | None:
-        return self._rejects.last_error
+        return self.rejects.last_error
 
     def _on_pose(self, key_expr: str, message: PoseShare) -> None:
         sender = drone_of_key(key_expr)

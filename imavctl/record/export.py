@@ -33,14 +33,6 @@ def _flatten(row: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> Path:
-    with open(path, "w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(header)
-        writer.writerows(rows)
-    return path
-
-
 def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[Path]:
     """One CSV per drone and channel kind (``drone1_truth.csv`` ...) plus ``events.csv``."""
     run = read_run(run_dir)
@@ -52,21 +44,24 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
             f"cannot create the output directory: {error.strerror}", SourceLocation(str(out))
         ) from None
     written: list[Path] = []
+
+    def write(name: str, header: list[str], rows: list[list[Any]]) -> None:
+        path = out / name
+        with open(path, "w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(header)
+            writer.writerows(rows)
+        written.append(path)
+
+    event_header = ["t_s", "level", "text"]
     for drone_id in run.drone_ids:
         data = run.drones[drone_id]
         stem = f"drone{drone_id}"
         for kind in POSE_KINDS:
             series = data.pose_series(kind)
-            if series is None:
-                continue
-            rows = np.column_stack([series.t_s, series.as_array()]).tolist()
-            written.append(
-                _write_csv(
-                    out / f"{stem}_{kind}.csv",
-                    ["t_s", *_POSE_COLUMNS],
-                    rows,
-                )
-            )
+            if series is not None:
+                rows = np.column_stack([series.t_s, series.as_array()]).tolist()
+                write(f"{stem}_{kind}.csv", ["t_s", *_POSE_COLUMNS], rows)
         if data.trajectories:  # one row per waypoint; hover (no waypoints) is one row with index -1
             rows = []
             for sample in data.trajectories:
@@ -75,31 +70,11 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
                     rows.append([sample.t_s, sample.status, -1, "", "", "", *goal])
                 for k, (x, y, z) in enumerate(sample.waypoints.tolist()):
                     rows.append([sample.t_s, sample.status, k, x, y, z, *goal])
-            written.append(
-                _write_csv(
-                    out / f"{stem}_trajectory.csv",
-                    [
-                        "t_s",
-                        "status",
-                        "waypoint",
-                        "x_m",
-                        "y_m",
-                        "z_m",
-                        "goal_x_m",
-                        "goal_y_m",
-                        "goal_z_m",
-                    ],
-                    rows,
-                )
-            )
+            header = ["t_s", "status", "waypoint", "x_m", "y_m", "z_m"]
+            write(f"{stem}_trajectory.csv", [*header, "goal_x_m", "goal_y_m", "goal_z_m"], rows)
         if data.events:
-            written.append(
-                _write_csv(
-                    out / f"{stem}_events.csv",
-                    ["t_s", "level", "text"],
-                    [[e.t_s, e.level, e.text] for e in data.events],
-                )
-            )
+            rows = [[e.t_s, e.level, e.text] for e in data.events]
+            write(f"{stem}_events.csv", event_header, rows)
         for kind in ("status", "tracking"):
             record_series: RecordSeries = getattr(data, kind)
             if not len(record_series):
@@ -109,48 +84,26 @@ def export_csv(run_dir: Path | str, out_dir: Path | str | None = None) -> list[P
             for row in flat:
                 keys.update(dict.fromkeys(row))
             header = list(keys)
-            written.append(
-                _write_csv(
-                    out / f"{stem}_{kind}.csv",
-                    ["t_s", *header],
-                    [
-                        [t, *(row.get(k, "") for k in header)]
-                        for t, row in zip(record_series.t_s.tolist(), flat)
-                    ],
-                )
-            )
+            rows = [
+                [t, *(row.get(k, "") for k in header)]
+                for t, row in zip(record_series.t_s.tolist(), flat)
+            ]
+            write(f"{stem}_{kind}.csv", ["t_s", *header], rows)
         if data.landmarks:
             rows = [
                 [t, lm.marker_id, *lm.pose, int(lm.known), lm.observations]
                 for t, items in data.landmarks
                 for lm in items
             ]
-            written.append(
-                _write_csv(
-                    out / f"{stem}_landmarks.csv",
-                    ["t_s", "marker_id", *_POSE_COLUMNS, "known", "observations"],
-                    rows,
-                )
-            )
+            header = ["t_s", "marker_id", *_POSE_COLUMNS, "known", "observations"]
+            write(f"{stem}_landmarks.csv", header, rows)
         if data.obstacles:
             rows = [
                 [t, p.name, *p.center_xy, p.radius_m, int(p.known)]
                 for t, items in data.obstacles
                 for p in items
             ]
-            written.append(
-                _write_csv(
-                    out / f"{stem}_obstacles.csv",
-                    ["t_s", "name", "x_m", "y_m", "radius_m", "known"],
-                    rows,
-                )
-            )
+            write(f"{stem}_obstacles.csv", ["t_s", "name", "x_m", "y_m", "radius_m", "known"], rows)
     if run.events:
-        written.append(
-            _write_csv(
-                out / "events.csv",
-                ["t_s", "level", "text"],
-                [[e.t_s, e.level, e.text] for e in run.events],
-            )
-        )
+        write("events.csv", event_header, [[e.t_s, e.level, e.text] for e in run.events])
     return written

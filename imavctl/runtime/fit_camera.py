@@ -274,9 +274,7 @@ def compare(views: list[View], model: CornerModel, seed: int) -> str:
         "fitted": GeometricMarkerSensor(arena, camera, MarkerSensorConfig(corner_model=model)),
     }
     rows: dict[str, list[tuple[float, float, bool, tuple[float, float, float] | None]]] = {
-        "image": [],
-        "ideal": [],
-        "fitted": [],
+        name: [] for name in ("image", *sensors)
     }
     for n, v in enumerate(views):
         rows["image"].append(

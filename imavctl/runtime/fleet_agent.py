@@ -13,21 +13,11 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import Any, cast
 
 from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
 from imavctl.arena.model import Arena
 from imavctl.errors import UsageError
-from imavctl.messages import (
-    CameraFrame,
-    DroneCommand,
-    ModeCommand,
-    Navdata,
-    Pose6,
-    VelocityCommand,
-)
 from imavctl.platform.calibration import load_calibration
 from imavctl.platform.driver import Driver
 from imavctl.platform.fleet import FleetDrone, load_fleet
@@ -37,14 +27,13 @@ log = logging.getLogger("imavctl.agent")
 
 
 class FleetDriver:
-    """The platform's driver as the realtime runtime uses it: the Driver protocol, plus
-    ``rejected`` (malformed navdata, undecodable video and refused frames, for the status)."""
+    """The platform's driver as the realtime runtime uses it: the Driver protocol (the inner
+    driver's own methods), plus ``rejected`` (malformed navdata, undecodable video and refused
+    frames, for the status)."""
 
     def __init__(self, driver: Driver, entry: FleetDrone):
         self.inner = driver
         self.entry = entry
-        self.platform = driver.platform
-        self.control_level = driver.control_level
         self.source: FrameDetectorSource | None = None
         self._size_error_logged = False
 
@@ -68,30 +57,8 @@ class FleetDriver:
     def rejected(self) -> int:
         return sum(self.counts().values())
 
-    def navdata(self) -> Navdata | None:
-        return self.inner.navdata()
-
-    def frame(self) -> CameraFrame | None:
-        return self.inner.frame()
-
-    def link_ok(self) -> bool:
-        return self.inner.link_ok()
-
-    def send_command(self, command: DroneCommand) -> None:
-        self.inner.send_command(command)
-
-    def send_mode(self, command: ModeCommand) -> None:
-        self.inner.send_mode(command)
-
-    # a velocity-level platform's (ControlLevel.VELOCITY: platform.driver.VelocityDriver)
-    def send_velocity(self, command: VelocityCommand) -> None:
-        self.inner.send_velocity(command)  # type: ignore[attr-defined]
-
-    def send_vision(self, time_s: float, pose: Pose6, covariance: np.ndarray) -> None:
-        self.inner.send_vision(time_s, pose, covariance)  # type: ignore[attr-defined]
-
-    def close(self) -> None:
-        self.inner.close()
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)  # the Driver protocol (and VelocityDriver's) as it is
 
 
 @dataclass
@@ -126,6 +93,6 @@ def open_fleet_link(
     inner: Any = info.open_driver(entry.address, entry.ports, clock, entry.driver_settings)
     driver = FleetDriver(inner, entry)
     detector = MarkerDetector.for_arena(arena, camera, undistort=calibration.has_distortion)
-    source = FrameDetectorSource(driver, detector)
+    source = FrameDetectorSource(cast(Driver, driver), detector)
     driver.source = source
     return FleetLink(driver, source, entry)

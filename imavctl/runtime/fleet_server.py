@@ -27,6 +27,7 @@ import os
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -92,16 +93,14 @@ class FleetServer:
         self._next_clock_mono = 0.0
         self._next_record_mono = 0.0
         self._clock_pub = session.declare_publisher(key(swarm, "world", "clock"))
+        inputs: list[tuple[str, str, Callable[[str, Any], None]]] = [
+            ("*", "pose", self._on_pose),
+            ("*", "status", self._on_status),
+            ("world", "control", self._on_control),
+        ]
         self._subs = [
-            subscribe_decoded(
-                session, key(swarm, "*", "pose"), "pose", self._on_pose, self.rejects
-            ),
-            subscribe_decoded(
-                session, key(swarm, "*", "status"), "status", self._on_status, self.rejects
-            ),
-            subscribe_decoded(
-                session, key(swarm, "world", "control"), "control", self._on_control, self.rejects
-            ),
+            subscribe_decoded(session, key(swarm, leaf, kind), kind, handler, self.rejects)
+            for leaf, kind, handler in inputs
         ]
 
     # ---- inputs (Zenoh threads: only queue) ------------------------------------------------

@@ -51,7 +51,7 @@ from imavctl.comms.zenoh_bus import (
 )
 from imavctl.errors import ImavError, UsageError
 from imavctl.runtime.children import Child, end_children, endpoints, spawn_child, wait_listening
-from imavctl.runtime.run_options import RunOptions, agent_argv, launch_s, world_server_argv
+from imavctl.runtime.run_options import RunOptions, agent_argv, world_server_argv
 from imavctl.runtime.run_report import run_report
 from imavctl.runtime.world_clock import WorldClockFollower
 
@@ -72,7 +72,7 @@ _LIVE: list[SwarmLauncher] = []
 
 def _cleanup_all() -> None:
     for launcher in list(_LIVE):
-        launcher.kill_children()
+        end_children(launcher.children)
 
 
 atexit.register(_cleanup_all)
@@ -123,7 +123,6 @@ class SwarmLauncher:
         self.listen_endpoint = options.listen or "tcp/127.0.0.1:0"
         self.world_endpoint = self.listen_endpoint
         self.connect_endpoint = self.listen_endpoint
-        self.port = int(self.listen_endpoint.rsplit(":", 1)[1])
         self.credentials: RunCredentials | None = None
         self.external_credentials: dict[int, Path] = {}
         self.children: list[Child] = []
@@ -167,7 +166,9 @@ class SwarmLauncher:
         bus_argv = [py, "-m", "imavctl.comms.router", "--listen", self.listen_endpoint]
         bus_argv += ["--swarm", o.swarm, "--drones", str(o.drones), "--ready-file", str(ready_file)]
         bus = self._spawn("bus", None, [*bus_argv, "--parent-pid", parent], creds.path(BUS_USER))
-        self._wait_bus_listening(bus, ready_file)
+        # until the bus has bound its endpoint (it writes the locators it listens on)
+        locators = wait_listening(bus, ready_file, self.listen_endpoint, WORLD_LISTEN_TIMEOUT_S)
+        self.connect_endpoint, self.world_endpoint = endpoints(self.listen_endpoint, locators)
         from imavctl.jit import warm_up
 
         # compile (or load) every kernel once here: the world and N agents then load them from
@@ -206,12 +207,6 @@ class SwarmLauncher:
         ]
         self._control_pub = s.declare_publisher(key(o.swarm, "world", "control"))
 
-    def _wait_bus_listening(self, bus: Child, ready_file: Path) -> None:
-        """Until the bus has bound its endpoint (it writes the locators it listens on)."""
-        locators = wait_listening(bus, ready_file, self.listen_endpoint, WORLD_LISTEN_TIMEOUT_S)
-        self.connect_endpoint, self.world_endpoint = endpoints(self.listen_endpoint, locators)
-        self.port = int(self.connect_endpoint.rsplit(":", 1)[1])
-
     def foxglove_url(self) -> str | None:
         """``ws://host:port`` of the live Foxglove view once the world serves it (``foxglove``)."""
         if self._foxglove_ready is None:
@@ -219,9 +214,6 @@ class SwarmLauncher:
         from imavctl.record.live import read_live_url
 
         return read_live_url(self._foxglove_ready)
-
-    def launch_s(self, drone_id: int) -> float:
-        return launch_s(self.options, drone_id)
 
     # ---- inputs -------------------------------------------------------------------------------
     def _on_status(self, key_expr: str, message: codec.AgentStatusMessage) -> None:
@@ -425,14 +417,10 @@ class SwarmLauncher:
             if child.alive() and (child.name == "world" or child.drone_id in have):
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     child.process.wait(timeout=max(0.05, end - time.monotonic()))
-        self.kill_children()
-
-    def kill_children(self) -> None:
-        """Terminate every child's process group, wait, then kill what is left."""
         end_children(self.children)
 
     def close(self) -> None:
-        self.kill_children()
+        end_children(self.children)
         if self.credentials is not None:
             self.credentials.close()  # the external agents' copies stay in DIR/credentials
             self.credentials = None
@@ -455,25 +443,4 @@ class SwarmLauncher:
     # ---- report -------------------------------------------------------------------------------
     def report(self) -> dict:
         """The same schema as sim's report.json, plus per_drone[].pid (and runtime: run)."""
-        o = self.options
-        return run_report(
-            mission=self.graph.mission,
-            arena=self.arena.name,
-            seed=o.seed,
-            drones=o.drones,
-            camera=o.camera,
-            fleet=str(o.fleet) if o.fleet is not None else None,
-            faults=[f.spec for f in self.faults],
-            world_report=self.world_report,
-            statuses=self.snapshot()[0],
-            summaries=self.summaries,
-            summary_pids=self.summary_pids,
-            children=self.children,
-            launch_s=self.launch_s,
-            mission_time_s=self.mission_time_s(),
-            wall_time_s=getattr(self, "wall_time_s", time.perf_counter() - self.wall_start),
-            timed_out=self.timed_out,
-            world_endpoint=self.world_endpoint,
-            stop_reason=self.stop_reason,
-            rejects=self.rejects,
-        )
+        return run_report(self)

@@ -17,6 +17,7 @@ import os
 import signal
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -181,28 +182,14 @@ class AgentProcess:
                 observation_source=observation_source,
                 pad_index=pad_index,
             )
+            inputs: list[tuple[int | str, str, Callable[[str, Any], None]]] = [
+                ("world", "clock", self.clock.on_clock),
+                (o.drone_id, "operator", self._on_operator),
+                ("all", "operator", self._on_operator),
+            ]
             subs = [
-                subscribe_decoded(
-                    session,
-                    key(o.swarm, "world", "clock"),
-                    "clock",
-                    self.clock.on_clock,
-                    self.rejects,
-                ),
-                subscribe_decoded(
-                    session,
-                    key(o.swarm, o.drone_id, "operator"),
-                    "operator",
-                    self._on_operator,
-                    self.rejects,
-                ),
-                subscribe_decoded(
-                    session,
-                    key(o.swarm, "all", "operator"),
-                    "operator",
-                    self._on_operator,
-                    self.rejects,
-                ),
+                subscribe_decoded(session, key(o.swarm, leaf, kind), kind, handler, self.rejects)
+                for leaf, kind, handler in inputs
             ]
             status_pub = session.declare_publisher(key(o.swarm, o.drone_id, "status"))
             summary_pub = session.declare_publisher(key(o.swarm, o.drone_id, "summary"))

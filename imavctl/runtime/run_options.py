@@ -42,16 +42,18 @@ def launch_s(o: RunOptions, drone_id: int) -> float:
 def world_server_argv(
     py: str, o: RunOptions, connect: str, parent: str, world_faults: list[str]
 ) -> list[str]:
-    """The command line of the World process (``fleet_server_argv`` with ``--fleet``)."""
-    if o.fleet is not None:  # real drones: clock, log and report without a simulator
-        return fleet_server_argv(py, o, connect, parent)
-    argv = [py, "-m", "imavctl.runtime.world_process", "--mission", str(o.mission)]
-    argv += ["--drones", str(o.drones), "--seed", str(o.seed), "--swarm", o.swarm]
-    argv += ["--connect", connect, "--parent-pid", parent]
+    """The command line of the World process, or with ``--fleet`` of
+    ``imavctl.runtime.fleet_server`` (the World's place in a fleet run)."""
+    module = "world_process" if o.fleet is None else "fleet_server"
+    argv = [py, "-m", f"imavctl.runtime.{module}", "--mission", str(o.mission)]
+    argv += ["--swarm", o.swarm, "--connect", connect, "--parent-pid", parent]
     if o.arena is not None:
         argv += ["--arena", str(o.arena)]
     if o.record and o.out_dir is not None:
         argv += ["--record", str(o.out_dir / "run.mcap")]
+    if o.fleet is not None:  # real drones: clock, log and report without a simulator
+        return [*argv, "--fleet", str(o.fleet)]
+    argv += ["--drones", str(o.drones), "--seed", str(o.seed)]
     for spec in world_faults:
         argv += ["--fault", spec]
     return [*argv, "--camera", o.camera]
@@ -74,16 +76,4 @@ def agent_argv(
         argv += ["--controller", str(o.controller)]
     if o.fleet is not None:
         argv += ["--fleet", str(o.fleet)]
-    return argv
-
-
-def fleet_server_argv(py: str, o: RunOptions, connect: str, parent: str) -> list[str]:
-    """The command line of ``imavctl.runtime.fleet_server`` (the World's place in a fleet run)."""
-    argv = [py, "-m", "imavctl.runtime.fleet_server", "--mission", str(o.mission)]
-    argv += ["--fleet", str(o.fleet), "--swarm", o.swarm, "--connect", connect]
-    argv += ["--parent-pid", parent]
-    if o.arena is not None:
-        argv += ["--arena", str(o.arena)]
-    if o.record and o.out_dir is not None:
-        argv += ["--record", str(o.out_dir / "run.mcap")]
     return argv

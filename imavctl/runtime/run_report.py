@@ -8,12 +8,12 @@ endpoint and rejected messages. Used by ``runtime/processes.py``.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import time
 from typing import Any
 
 from imavctl import __version__
-from imavctl.comms.zenoh_bus import RejectCounter, merge_counts
-from imavctl.runtime.children import Child
+from imavctl.comms.zenoh_bus import merge_counts
+from imavctl.runtime.run_options import launch_s
 
 REPORT_SCHEMA_VERSION = 1
 
@@ -50,38 +50,22 @@ def report_times(
     }
 
 
-def run_report(
-    *,
-    mission: str,
-    arena: str,
-    seed: int,
-    drones: int,
-    camera: str,
-    fleet: str | None,
-    faults: list[str],
-    world_report: dict | None,
-    statuses: dict[int, dict],
-    summaries: dict[int, dict],
-    summary_pids: dict[int, int],
-    children: Sequence[Child],
-    launch_s: Callable[[int], float],
-    mission_time_s: float,
-    wall_time_s: float,
-    timed_out: bool,
-    world_endpoint: str,
-    stop_reason: str,
-    rejects: RejectCounter,
-) -> dict:
+def run_report(launcher: Any) -> dict:
     """The run's report.json: sim's schema, plus per_drone[].pid and the runtime's own keys.
 
-    ``statuses`` and ``summaries`` are the latest status and the final summary per drone (1-based),
-    ``world_report`` the world's ground truth (None if it never came), ``launch_s(i)`` drone i's
-    launch time (s), ``mission_time_s`` and ``wall_time_s`` the run's clock and wall durations (s).
+    From what ``launcher`` (a ``runtime.processes.SwarmLauncher``) heard: the latest status and
+    the final summary per drone (1-based), the world's ground truth (``world_report``, None if
+    it never came), its children, the run's mission clock and wall duration (s).
     """
-    world = world_report or {}
+    o = launcher.options
+    statuses = launcher.snapshot()[0]
+    summaries, children, rejects = launcher.summaries, launcher.children, launcher.rejects
+    mission_time_s = launcher.mission_time_s()
+    wall_time_s = getattr(launcher, "wall_time_s", time.perf_counter() - launcher.wall_start)
+    world = launcher.world_report or {}
     world_drones = {d.get("id"): d for d in world.get("per_drone", [])}
     per_drone = []
-    for i in range(1, drones + 1):
+    for i in range(1, o.drones + 1):
         summary = dict(summaries.get(i) or {})
         status = statuses.get(i, {})
         entry: dict[str, Any] = {
@@ -98,10 +82,11 @@ def run_report(
         entry.update({k: v for k, v in truth.items() if k != "id"})
         entry["silenced"] = bool(summary.get("silenced", status.get("silenced", False)))
         entry.setdefault("rejected_messages", status.get("rejected_by_reason") or {})
-        entry["launch_time_s"] = launch_s(i)
+        entry["launch_time_s"] = launch_s(o, i)
         entry.setdefault("unknown_poles", [])
         child = next((c for c in children if c.drone_id == i), None)
-        entry["pid"] = summary_pids.get(i, child.pid if child is not None else status.get("pid"))
+        pid = child.pid if child is not None else status.get("pid")
+        entry["pid"] = launcher.summary_pids.get(i, pid)
         entry["summary_received"] = i in summaries
         entry["exit_code"] = child.process.returncode if child is not None else None
         per_drone.append(entry)
@@ -109,16 +94,16 @@ def run_report(
     sent = sum(d.get("bus_poses_published", 0) for d in per_drone)
     return {
         **report_head(
-            mission,
-            arena,
-            seed,
-            drones,
-            camera=camera if fleet is None else "fleet",
-            fleet=fleet,
+            launcher.graph.mission,
+            launcher.arena.name,
+            o.seed,
+            o.drones,
+            camera=o.camera if o.fleet is None else "fleet",
+            fleet=str(o.fleet) if o.fleet is not None else None,
             localization=True,
-            faults=faults,
+            faults=[f.spec for f in launcher.faults],
         ),
-        **report_times(per_drone, sim_time, wall_time_s, timed_out),
+        **report_times(per_drone, sim_time, wall_time_s, launcher.timed_out),
         "collisions": world.get("collisions"),
         "drone_drone_collisions": world.get("drone_drone_collisions"),
         "collision_events": world.get("collision_events", []),
@@ -128,9 +113,9 @@ def run_report(
         "per_drone": per_drone,
         "runtime": "run",
         "transport": "zenoh",
-        "world_endpoint": world_endpoint,
+        "world_endpoint": launcher.world_endpoint,
         "world_pid": next((c.pid for c in children if c.name == "world"), None),
-        "stop_reason": stop_reason,
+        "stop_reason": launcher.stop_reason,
         "world": {k: v for k, v in world.items() if k != "per_drone"},
         "launcher_messages_rejected": rejects.count,
         "bus_security": {

@@ -191,7 +191,21 @@ def run_task(task: SweepTask) -> dict:
     try:
         return run_row(task.drones, task.seed, _simulate(task), dict(task.params), task.key)
     except Exception as exc:  # recorded in the table; the sweep goes on
-        return failed_row(task.drones, task.seed, dict(task.params), task.key, _error_text(exc))
+        return _failed_row(task, exc)
+
+
+def _failed_row(task: SweepTask, exc: BaseException) -> dict:
+    return failed_row(task.drones, task.seed, dict(task.params), task.key, _error_text(exc))
+
+
+def _collect(future: Any, task: SweepTask, finished: Callable[[dict], None]) -> None:
+    """``finished`` with the future's row; a failed row when it raised (a worker that died, a
+    lost worker or an unpicklable result: run_task itself never raises)."""
+    try:
+        row = future.result()
+    except Exception as exc:
+        row = _failed_row(task, exc)
+    finished(row)
 
 
 def _error_text(exc: BaseException) -> str:
@@ -331,14 +345,7 @@ def _run_local(todo: list[SweepTask], jobs: int | None, finished: Callable[[dict
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         futures = {pool.submit(run_task, task): task for task in todo}
         for future in as_completed(futures):
-            task = futures[future]
-            try:
-                row = future.result()
-            except Exception as exc:  # the worker died (run_task itself never raises)
-                row = failed_row(
-                    task.drones, task.seed, dict(task.params), task.key, _error_text(exc)
-                )
-            finished(row)
+            _collect(future, futures[future], finished)
 
 
 # How long to try reaching a scheduler before the clear error (Dask retries a refused
@@ -364,11 +371,4 @@ def _run_dask(todo: list[SweepTask], address: str, finished: Callable[[dict], No
         futures = client.map(run_task, todo, key=[f"imavctl-run-{t.key}" for t in todo])
         by_key = {f.key: t for f, t in zip(futures, todo, strict=True)}
         for future in dask_completed(futures):
-            task = by_key[future.key]
-            try:
-                row = future.result()
-            except Exception as exc:  # a lost worker or an unpicklable result
-                row = failed_row(
-                    task.drones, task.seed, dict(task.params), task.key, _error_text(exc)
-                )
-            finished(row)
+            _collect(future, by_key[future.key], finished)

@@ -29,12 +29,6 @@ from imavctl.runtime.world_server import WorldServer
 log = logging.getLogger("imavctl.world")
 
 
-def parent_alive(parent_pid: int | None) -> bool:
-    if parent_pid is None:
-        return True
-    return os.getppid() == parent_pid
-
-
 def stop_on_signals() -> threading.Event:
     """An event that SIGTERM and SIGINT set (a World process stops on either)."""
     stop = threading.Event()
@@ -98,7 +92,7 @@ def serve(args: argparse.Namespace) -> int:
         )
         try:
             while not stop.is_set() and not server.stopping:
-                if not parent_alive(args.parent_pid):
+                if args.parent_pid is not None and os.getppid() != args.parent_pid:
                     log.warning("launcher is gone: stopping")
                     launcher_gone = True
                     break

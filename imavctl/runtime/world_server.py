@@ -21,6 +21,7 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -118,7 +119,6 @@ class WorldServer:
         self.lag_dropped_s = 0.0
         self.late_iterations = 0
         self._dt = 1.0 / PHYSICS_HZ
-        self._tick = 0
         self._next_navdata_s = 0.0
         self._next_camera_s = 0.0
         self._next_clock_mono = 0.0
@@ -136,22 +136,16 @@ class WorldServer:
             session.declare_publisher(key(swarm, i + 1, leaf)) for i in range(n_drones)
         ]
         self._clock_pub = session.declare_publisher(key(swarm, "world", "clock"))
+        inputs: list[tuple[str, str, Callable[[str, Any], None]]] = [
+            ("*", "cmd", self._queue("cmd")),
+            ("*", "mode", self._queue("mode")),
+            ("*", "pose", self._on_pose),
+            ("*", "status", self._queue("status")),
+            ("world", "control", self._on_control),
+        ]
         self._subs = [
-            subscribe_decoded(
-                session, key(swarm, "*", "cmd"), "cmd", self._queue("cmd"), self.rejects
-            ),
-            subscribe_decoded(
-                session, key(swarm, "*", "mode"), "mode", self._queue("mode"), self.rejects
-            ),
-            subscribe_decoded(
-                session, key(swarm, "*", "pose"), "pose", self._on_pose, self.rejects
-            ),
-            subscribe_decoded(
-                session, key(swarm, "*", "status"), "status", self._queue("status"), self.rejects
-            ),
-            subscribe_decoded(
-                session, key(swarm, "world", "control"), "control", self._on_control, self.rejects
-            ),
+            subscribe_decoded(session, key(swarm, leaf, kind), kind, handler, self.rejects)
+            for leaf, kind, handler in inputs
         ]
 
     # ---- inputs (Zenoh threads) ------------------------------------------------------------
@@ -231,7 +225,8 @@ class WorldServer:
                 if self.recorder is None:
                     continue
                 self.recorder.status(i + 1, now, status)
-                self._record_extras(i + 1, float(status.get("time_s") or now), extras)
+                t_s = float(status.get("time_s") or now)
+                record_status_extras(self.recorder, self.rejects, i + 1, t_s, extras)
                 for t_s, text in events:
                     self.recorder.event(i + 1, float(t_s), str(text))
 
@@ -254,7 +249,6 @@ class WorldServer:
         while self.world.time_s + self._dt <= target_s + 1e-9:
             self._drain()
             self.world.step(self._dt)
-            self._tick += 1
             for fault in self._link_faults:
                 self.drivers[fault.drone - 1].set_link(
                     not (fault.t0_s <= self.world.time_s < fault.t1_s)
@@ -335,9 +329,6 @@ class WorldServer:
         if truth is None:
             return
         self.metrics.add_odometry(i, math.dist([float(v) for v in pose[:3]], truth[i, :3]))
-
-    def _record_extras(self, drone_id: int, t_s: float, extras: dict) -> None:
-        record_status_extras(self.recorder, self.rejects, drone_id, t_s, extras)
 
     def _record(self, now: float) -> None:
         with self._lock:

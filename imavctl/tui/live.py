@@ -144,19 +144,7 @@ def drone_row(
 ) -> list[Any]:
     link_text, link_style = _link(st, age_s)
     if st is None:
-        return [
-            str(drone_id),
-            "-",
-            "-",
-            "-",
-            "-",
-            "-",
-            "-",
-            Text(link_text, style=link_style),
-            "-",
-            "-",
-            "",
-        ]
+        return [str(drone_id), *["-"] * 6, Text(link_text, style=link_style), "-", "-", ""]
     mode = flight_mode(st)
     state = str(st.get("supervisor_state", ""))
     if not st.get("launched", True):
