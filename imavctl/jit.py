@@ -275,6 +275,7 @@ _KERNEL_MODULES: list[str] = [
     "imavctl.planning.visibility",
     "imavctl.sim.dynamics",
     "imavctl.sim.marker_sensor",
+    "imavctl.sim.camera_noise",
     "imavctl.analysis.metrics",
 ]
 
@@ -290,6 +291,7 @@ _COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
         "imavctl.agent.obstacle_detector",
         "imavctl.analysis.metrics",
         "imavctl.sim.dynamics",
+        "imavctl.sim.camera_noise",
     ),
     (
         "imavctl.planning.search",

@@ -11,7 +11,11 @@ Dictionary: imavctl.platform.camera.ARUCO_DICTIONARY, the one the detector decod
 Occlusion order (painter's algorithm, far to near): items on the far side of a wall (the segment
 camera -> item crosses a wall line) first, then the walls, then the near items; inside each group by
 decreasing distance. A pole is drawn with its own markers. This is exact for the collinear wall
-lines of our arenas; arbitrary wall layouts may mis-order.
+lines of our arenas; arbitrary wall layouts may mis-order. Before that, one vectorised frustum
+test per frame drops every polygon and marker that certainly changes no pixel (wholly behind the
+near plane, or wholly beyond one side of the frame by a margin wider than what the anti-aliased
+edges reach, or a marker seen from behind): the rest are drawn as if nothing had been dropped, so
+the frame is the same.
 
 Frames are rendered undistorted (rectified): see imavctl.platform.camera. By default (the
 ``ideal`` camera) a horizontal motion blur of |yaw_rate| * exposure_s * fx pixels and Gaussian
@@ -48,6 +52,7 @@ from imavctl.extras import require
 from imavctl.geometry import Array, pose_to_matrix
 from imavctl.messages import Pose6
 from imavctl.platform.camera import ARUCO_DICTIONARY, CameraModel, marker_corners_in_marker_frame
+from imavctl.sim.camera_noise import add_pixel_noise
 from imavctl.sim.realism import RenderEffects
 
 NEAR_M = 0.05
@@ -57,6 +62,12 @@ SHADE_FLOOR = 75
 SHADE_WALL = 150
 SHADE_POLE = 110
 TEXTURE_CELL_PX = 20
+# The frustum test's margins (px beyond the frame's outermost pixel centres): a filled polygon's
+# anti-aliased edges reach about a pixel past its outline; a marker's warp box is empty once its
+# corners are a pixel past the frame. Rounding in the test is far below both.
+FILL_MARGIN_PX = 4.0
+MARKER_MARGIN_PX = 1.5
+_SLACK = 1e-9  # m (near plane) and m^2 (facing test): far above rounding, far below any detail
 
 
 def linear_blur_kernel(du_px: float, dv_px: float) -> Array | None:
@@ -240,6 +251,30 @@ class CameraRenderer:
             ]
         )
         self._wall_quads = [self._quads_of(w) for w in arena.walls]
+        # what the frustum test reads: every drawable's world vertices, one array per kind
+        self._marker_slot = {mid: k for k, mid in enumerate(self._marker_world)}
+        world = list(self._marker_world.values())
+        self._marker_corners = np.array([c for c, _, _ in world]).reshape(-1, 4, 3)
+        self._marker_centres = np.array([c for _, c, _ in world]).reshape(-1, 3)
+        self._marker_normals = np.array([n for _, _, n in world]).reshape(-1, 3)
+        quads = [self._floor, *(q for qs in self._wall_quads for q in qs)]
+        self._quads = np.array(quads).reshape(-1, 4, 3)  # the floor, then every wall's quads
+        self._wall_slots: list[list[int]] = []
+        for qs in self._wall_quads:
+            start = 1 + sum(len(s) for s in self._wall_slots)
+            self._wall_slots.append(list(range(start, start + len(qs))))
+        # a pole's silhouette quad lies in its bounding box
+        self._pole_boxes = np.array(
+            [
+                [
+                    [p.center[0] + sx * p.radius_m, p.center[1] + sy * p.radius_m, z]
+                    for sx in (-1.0, 1.0)
+                    for sy in (-1.0, 1.0)
+                    for z in (0.0, p.height_m)
+                ]
+                for p in arena.poles
+            ]
+        ).reshape(-1, 8, 3)
 
     @staticmethod
     def _quads_of(wall) -> list[Array]:
@@ -314,7 +349,9 @@ class CameraRenderer:
         )
         img[y0:y1, x0:x1] = roi
 
-    def _draw_pole(self, img: Image, pole: Pole) -> None:
+    def _draw_pole(self, img: Image, pole: Pole, quad_in_view: bool, marker_ids: list[int]) -> None:
+        """The pole's silhouette (if ``quad_in_view``) and then ``marker_ids``, its markers that
+        may be in view; nothing when the camera is inside it."""
         c = np.array(pole.center)
         d = c - self._p_wc[:2]
         dist = float(np.hypot(d[0], d[1]))
@@ -335,8 +372,9 @@ class CameraRenderer:
                 [a[0], a[1], pole.height_m],
             ]
         )
-        self._fill(img, quad, SHADE_POLE)
-        for mid in self._pole_markers[pole.name]:
+        if quad_in_view:
+            self._fill(img, quad, SHADE_POLE)
+        for mid in marker_ids:
             self._draw_marker(img, mid)
 
     def _walls_crossed(self, target_xy: Array) -> int:
@@ -407,18 +445,7 @@ class CameraRenderer:
                 img = np.asarray(cv2.blur(img, (k, 1)), dtype=np.uint8)
         gain = self._exposure_gain(rng, time_s) if fx.exposure_changes else 1.0
         if rng is not None and self.pixel_noise > 0.0:
-            # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of
-            # float64 (this was half of a frame's render time); + 0.5 so that the truncation to
-            # uint8 rounds (it used to floor: every noisy frame was 0.5 grey levels too dark)
-            noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
-            noisy *= np.float32(self.pixel_noise)
-            if gain != 1.0:
-                noisy += img.astype(np.float32) * np.float32(gain)
-            else:
-                noisy += img
-            noisy += np.float32(0.5)
-            np.clip(noisy, 0.0, 255.0, out=noisy)
-            img = noisy.astype(np.uint8)
+            img = add_pixel_noise(img, rng, self.pixel_noise, gain)
         elif gain != 1.0:
             img = np.clip(img.astype(np.float32) * np.float32(gain) + 0.5, 0.0, 255.0).astype(
                 np.uint8
@@ -427,21 +454,54 @@ class CameraRenderer:
             img = self._h264.transmit(img)
         return img
 
+    def _in_view(self, points_world: Array, margin_px: float, whole: bool) -> NDArray[np.bool_]:
+        """For each polygon of ``points_world`` (n, k, 3): False when drawing it certainly changes
+        no pixel, True otherwise. Out of view: every vertex beyond one side of the frame by more
+        than ``margin_px`` (a plane through the camera: its clipped part is beyond it too), or
+        every vertex behind the near plane (``whole``: any vertex, a marker's rule)."""
+        pc = (points_world - self._p_wc) @ self._r_wc
+        x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
+        cam = self.camera
+        behind = z < NEAR_M - _SLACK
+        out = np.any(behind, axis=-1) if whole else np.all(behind, axis=-1)
+        right = cam.width_px - 1 + margin_px - cam.cx
+        bottom = cam.height_px - 1 + margin_px - cam.cy
+        out |= np.all(cam.fx * x + (cam.cx + margin_px) * z < 0.0, axis=-1)
+        out |= np.all(cam.fx * x - right * z > 0.0, axis=-1)
+        out |= np.all(cam.fy * y + (cam.cy + margin_px) * z < 0.0, axis=-1)
+        out |= np.all(cam.fy * y - bottom * z > 0.0, axis=-1)
+        return ~out
+
     def _draw_scene(self, img: Image) -> None:
-        """Floor, walls, poles and markers in the painter's order (module docstring)."""
-        self._fill(img, self._floor, SHADE_FLOOR)
+        """Floor, walls, poles and markers in the painter's order (module docstring), the ones
+        the frustum test keeps."""
+        quads_in = self._in_view(self._quads, FILL_MARGIN_PX, whole=False)
+        poles_in = self._in_view(self._pole_boxes, FILL_MARGIN_PX, whole=False)
+        markers_in = self._in_view(self._marker_corners, MARKER_MARGIN_PX, whole=True)
+        facing = np.einsum("ij,ij->i", self._p_wc - self._marker_centres, self._marker_normals)
+        markers_in &= facing > -_SLACK
+        if quads_in[0]:
+            self._fill(img, self._floor, SHADE_FLOOR)
         # (group, distance, kind, payload); group 0 far side, 1 walls, 2 near side
         items: list[tuple[int, float, str, Any]] = []
         p = self._p_wc[:2]
-        for wall, quads in zip(self.arena.walls, self._wall_quads):
+        for wall, quads, slots in zip(self.arena.walls, self._wall_quads, self._wall_slots):
+            quads = [q for q, k in zip(quads, slots) if quads_in[k]]
+            if not quads:
+                continue
             a, e = np.array(wall.start), np.array(wall.end) - np.array(wall.start)
             t = float(np.clip((p - a) @ e / (e @ e), 0.0, 1.0))
             items.append((1, float(np.linalg.norm(a + t * e - p)), "wall", quads))
-        for pole in self.arena.poles:
+        for k, pole in enumerate(self.arena.poles):
+            ids = [m for m in self._pole_markers[pole.name] if markers_in[self._marker_slot[m]]]
+            if not poles_in[k] and not ids:
+                continue
             c = np.array(pole.center)
             group = 0 if self._walls_crossed(c) else 2
-            items.append((group, float(np.linalg.norm(c - p)), "pole", pole))
+            items.append((group, float(np.linalg.norm(c - p)), "pole", (pole, poles_in[k], ids)))
         for mid in self._free_markers:
+            if not markers_in[self._marker_slot[mid]]:
+                continue
             centre = self._marker_world[mid][1]
             crossed = self._walls_crossed(centre[:2] + 0.02 * self._marker_world[mid][2][:2])
             items.append(
@@ -453,7 +513,7 @@ class CameraRenderer:
                 for quad in payload:
                     self._fill(img, quad, SHADE_WALL)
             elif kind == "pole":
-                self._draw_pole(img, payload)
+                self._draw_pole(img, *payload)
             else:
                 self._draw_marker(img, payload)
 

@@ -1,0 +1,385 @@
+"""Oracle of the camera renderer: the painter's loop over every wall, pole and marker and the
+per-pixel noise in numpy, as imavctl/sim/camera_render.py did it before its frustum test and its
+compiled noise kernel (the production frames must be bitwise identical to these)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+
+from imavctl.arena.model import Arena, Pole
+from imavctl.geometry import Array, pose_to_matrix
+from imavctl.messages import Pose6
+from imavctl.platform.camera import ARUCO_DICTIONARY, CameraModel, marker_corners_in_marker_frame
+from imavctl.sim.camera_render import (
+    NEAR_M,
+    SHADE_BACKGROUND,
+    SHADE_FLOOR,
+    SHADE_POLE,
+    SHADE_WALL,
+    TEXTURE_CELL_PX,
+    H264Channel,
+    Image,
+    linear_blur_kernel,
+)
+from imavctl.sim.realism import RenderEffects
+
+
+def _clip_near(points_cam: Array) -> Array:
+    """Sutherland-Hodgman clip of a polygon (k, 3) against the plane z = NEAR_M."""
+    out = []
+    k = len(points_cam)
+    for i in range(k):
+        a, b = points_cam[i], points_cam[(i + 1) % k]
+        a_in, b_in = a[2] >= NEAR_M, b[2] >= NEAR_M
+        if a_in:
+            out.append(a)
+        if a_in != b_in:
+            t = (NEAR_M - a[2]) / (b[2] - a[2])
+            out.append(a + t * (b - a))
+    return np.array(out).reshape(-1, 3)
+
+
+class ReferenceRenderer:
+    """The renderer as it was before the frustum test and the compiled noise (every item drawn,
+    numpy's own normals): frames must equal it bit for bit."""
+
+    def __init__(
+        self,
+        arena: Arena,
+        camera: CameraModel,
+        dictionary: int = ARUCO_DICTIONARY,
+        exposure_s: float = 0.01,
+        pixel_noise: float = 2.0,
+        effects: RenderEffects | None = None,
+    ):
+        self.arena = arena
+        self.effects = effects or RenderEffects()
+        self.lens_blur_sigma_px = self.effects.lens_blur_sigma_px
+        self._gain_log = 0.0  # exposure walk state: log(gain), and the time of the last frame
+        self._gain_time_s: float | None = None
+        self._h264 = (
+            H264Channel(self.effects.h264_bitrate_kbps, self.effects.h264_fps)
+            if self.effects.h264
+            else None
+        )
+        self._depths: list[float] = []
+        self.camera = camera
+        self.dictionary_id = dictionary
+        self.dictionary = cv2.aruco.getPredefinedDictionary(dictionary)
+        self.exposure_s = exposure_s
+        self.pixel_noise = pixel_noise
+        self._t_body_camera = camera.T_body_camera_matrix
+        self._K = camera.K
+        bits = self.dictionary.markerSize
+        cells = bits + 2  # black border of one cell on each side
+        self._textures: dict[int, Image] = {}
+        self._marker_world: dict[
+            int, tuple[Array, Array, Array]
+        ] = {}  # padded corners, centre, normal
+        for m in arena.markers:
+            img = cv2.aruco.generateImageMarker(self.dictionary, m.id, cells * TEXTURE_CELL_PX)
+            self._textures[m.id] = np.asarray(
+                cv2.copyMakeBorder(
+                    img,
+                    TEXTURE_CELL_PX,
+                    TEXTURE_CELL_PX,
+                    TEXTURE_CELL_PX,
+                    TEXTURE_CELL_PX,
+                    cv2.BORDER_CONSTANT,
+                    value=255,
+                ),
+                dtype=np.uint8,
+            )
+            padded = m.size_m * (cells + 2) / cells
+            t = pose_to_matrix(np.array(m.pose))
+            corners = (t[:3, :3] @ marker_corners_in_marker_frame(padded).T).T + t[:3, 3]
+            # Lift 1 mm off the surface along the normal so it is drawn in front of its support.
+            corners = corners + 0.001 * t[:3, 0]
+            self._marker_world[m.id] = (corners, t[:3, 3].copy(), t[:3, 0].copy())
+        tex_px = (cells + 2) * TEXTURE_CELL_PX
+        self._tex_corners = np.array(
+            [
+                [-0.5, -0.5],
+                [tex_px - 0.5, -0.5],
+                [tex_px - 0.5, tex_px - 0.5],
+                [-0.5, tex_px - 0.5],
+            ],
+            dtype=np.float32,
+        )
+        self._pole_markers = {
+            p.name: [mid for mid in p.marker_ids if mid in self._marker_world] for p in arena.poles
+        }
+        on_pole = {mid for ids in self._pole_markers.values() for mid in ids}
+        self._free_markers = [m.id for m in arena.markers if m.id not in on_pole]
+        b = arena.bounds
+        pad = 30.0
+        self._floor = np.array(
+            [
+                [b.x_min - pad, b.y_min - pad, 0.0],
+                [b.x_max + pad, b.y_min - pad, 0.0],
+                [b.x_max + pad, b.y_max + pad, 0.0],
+                [b.x_min - pad, b.y_max + pad, 0.0],
+            ]
+        )
+        self._wall_quads = [self._quads_of(w) for w in arena.walls]
+
+    @staticmethod
+    def _quads_of(wall) -> list[Array]:
+        """Solid quads of a wall's centre plane: solid pieces full height, windows' sills and lintels."""
+        quads = []
+
+        def quad(a, b, z0, z1):
+            pa, pb = wall.point_at(a), wall.point_at(b)
+            quads.append(
+                np.array(
+                    [[pa[0], pa[1], z0], [pb[0], pb[1], z0], [pb[0], pb[1], z1], [pa[0], pa[1], z1]]
+                )
+            )
+
+        for a, b in wall.solid_pieces():
+            quad(a, b, 0.0, wall.height_m)
+        for w in wall.windows:
+            if w.bottom_m > 0.0:
+                quad(w.from_m, w.to_m, 0.0, w.bottom_m)
+            if w.top_m < wall.height_m:
+                quad(w.from_m, w.to_m, w.top_m, wall.height_m)
+        return quads
+
+    # --- drawing helpers --------------------------------------------------------------------
+    def _to_cam(self, pts: Array) -> Array:
+        return (pts - self._p_wc) @ self._r_wc
+
+    def _fill(self, img: Image, pts_world: Array, shade: int) -> None:
+        pc = _clip_near(self._to_cam(pts_world))
+        if len(pc) < 3:
+            return
+        u = self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx
+        v = self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy
+        poly = np.clip(np.stack([u, v], axis=1), -1e5, 1e5)
+        cv2.fillPoly(
+            img, [np.round(poly * 16).astype(np.int32)], int(shade), lineType=cv2.LINE_AA, shift=4
+        )
+
+    def _draw_marker(self, img: Image, mid: int) -> None:
+        corners, centre, normal = self._marker_world[mid]
+        if float((self._p_wc - centre) @ normal) <= 0.0:
+            return  # seen from behind
+        pc = self._to_cam(corners)
+        if np.any(pc[:, 2] < NEAR_M):
+            return
+        uv = np.stack(
+            [
+                self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx,
+                self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy,
+            ],
+            axis=1,
+        )
+        h, w = img.shape
+        x0, y0 = max(0, math.floor(uv[:, 0].min())), max(0, math.floor(uv[:, 1].min()))
+        x1, y1 = (
+            min(w, math.ceil(uv[:, 0].max()) + 1),
+            min(h, math.ceil(uv[:, 1].max()) + 1),
+        )
+        if x1 <= x0 or y1 <= y0:
+            return
+        self._depths.append(float(pc[:, 2].mean()))
+        dst = (uv - np.array([x0, y0])).astype(np.float32)
+        H = cv2.getPerspectiveTransform(self._tex_corners, dst)
+        roi = np.ascontiguousarray(img[y0:y1, x0:x1])
+        cv2.warpPerspective(
+            self._textures[mid],
+            H,
+            (x1 - x0, y1 - y0),
+            dst=roi,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_TRANSPARENT,
+        )
+        img[y0:y1, x0:x1] = roi
+
+    def _draw_pole(self, img: Image, pole: Pole) -> None:
+        c = np.array(pole.center)
+        d = c - self._p_wc[:2]
+        dist = float(np.hypot(d[0], d[1]))
+        if dist <= pole.radius_m:
+            return
+        u = d / dist
+        perp = np.array([-u[1], u[0]])
+        # Tangent points of the silhouette from the camera.
+        s = pole.radius_m / dist
+        along = -u * pole.radius_m * s
+        side = perp * pole.radius_m * math.sqrt(max(0.0, 1.0 - s * s))
+        a, b = c + along + side, c + along - side
+        quad = np.array(
+            [
+                [a[0], a[1], 0.0],
+                [b[0], b[1], 0.0],
+                [b[0], b[1], pole.height_m],
+                [a[0], a[1], pole.height_m],
+            ]
+        )
+        self._fill(img, quad, SHADE_POLE)
+        for mid in self._pole_markers[pole.name]:
+            self._draw_marker(img, mid)
+
+    def _walls_crossed(self, target_xy: Array) -> int:
+        p = self._p_wc[:2]
+        d = target_xy - p
+        count = 0
+        for wall in self.arena.walls:
+            a = np.array(wall.start)
+            e = np.array(wall.end) - a
+            den = d[0] * (-e[1]) + e[0] * d[1]
+            if abs(den) < 1e-12:
+                continue
+            r = a - p
+            s = (r[0] * (-e[1]) + e[0] * r[1]) / den
+            t = (d[0] * r[1] - d[1] * r[0]) / den
+            if 0.0 < s < 1.0 and 0.0 <= t <= 1.0:
+                count += 1
+        return count
+
+    # --- public -----------------------------------------------------------------------------
+    def render(
+        self,
+        drone_pose: Pose6,
+        yaw_rate_radps: float = 0.0,
+        rng: np.random.Generator | None = None,
+        *,
+        rates_radps: tuple[float, float, float] | None = None,
+        velocity_mps: tuple[float, float, float] | None = None,
+        time_s: float | None = None,
+    ) -> np.ndarray:
+        """The (height, width) uint8 frame seen from ``drone_pose`` (world, m and rad).
+
+        Parameters
+        ----------
+        drone_pose : Pose6
+            The drone's true pose [x, y, z (m), yaw, pitch, roll (rad)].
+        yaw_rate_radps : float
+            Yaw rate (rad/s): the horizontal blur of the default camera, and the body z rate of
+            ``velocity_blur`` when ``rates_radps`` is not given.
+        rng : numpy.random.Generator, optional
+            Pixel noise and exposure walk draws; None renders a noise-free frame.
+        rates_radps : (3,) floats, optional
+            Body angular rates (FLU, rad/s) for ``velocity_blur``.
+        velocity_mps : (3,) floats, optional
+            The drone's world velocity (m/s) for ``velocity_blur``.
+        time_s : float, optional
+            The frame's time (s), for the exposure walk's step (else one frame at ``h264_fps``).
+        """
+        cam = self.camera
+        fx = self.effects
+        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
+        self._r_wc, self._p_wc = t_wc[:3, :3], t_wc[:3, 3]
+        self._depths = []
+        img: Image = np.full((cam.height_px, cam.width_px), SHADE_BACKGROUND, dtype=np.uint8)
+        self._draw_scene(img)
+        if self.lens_blur_sigma_px > 0.0:
+            img = np.asarray(cv2.GaussianBlur(img, (0, 0), self.lens_blur_sigma_px), dtype=np.uint8)
+        if fx.velocity_blur:
+            kernel = self._motion_kernel(drone_pose, yaw_rate_radps, rates_radps, velocity_mps)
+            if kernel is not None:
+                img = np.asarray(
+                    cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REPLICATE), dtype=np.uint8
+                )
+        else:
+            blur_px = abs(yaw_rate_radps) * self.exposure_s * cam.fx
+            if blur_px >= 1.5:
+                k = round(blur_px)
+                img = np.asarray(cv2.blur(img, (k, 1)), dtype=np.uint8)
+        gain = self._exposure_gain(rng, time_s) if fx.exposure_changes else 1.0
+        if rng is not None and self.pixel_noise > 0.0:
+            # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of
+            # float64 (this was half of a frame's render time); + 0.5 so that the truncation to
+            # uint8 rounds (it used to floor: every noisy frame was 0.5 grey levels too dark)
+            noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
+            noisy *= np.float32(self.pixel_noise)
+            if gain != 1.0:
+                noisy += img.astype(np.float32) * np.float32(gain)
+            else:
+                noisy += img
+            noisy += np.float32(0.5)
+            np.clip(noisy, 0.0, 255.0, out=noisy)
+            img = noisy.astype(np.uint8)
+        elif gain != 1.0:
+            img = np.clip(img.astype(np.float32) * np.float32(gain) + 0.5, 0.0, 255.0).astype(
+                np.uint8
+            )
+        if self._h264 is not None:
+            img = self._h264.transmit(img)
+        return img
+
+    def _draw_scene(self, img: Image) -> None:
+        """Floor, walls, poles and markers in the painter's order (module docstring)."""
+        self._fill(img, self._floor, SHADE_FLOOR)
+        # (group, distance, kind, payload); group 0 far side, 1 walls, 2 near side
+        items: list[tuple[int, float, str, Any]] = []
+        p = self._p_wc[:2]
+        for wall, quads in zip(self.arena.walls, self._wall_quads):
+            a, e = np.array(wall.start), np.array(wall.end) - np.array(wall.start)
+            t = float(np.clip((p - a) @ e / (e @ e), 0.0, 1.0))
+            items.append((1, float(np.linalg.norm(a + t * e - p)), "wall", quads))
+        for pole in self.arena.poles:
+            c = np.array(pole.center)
+            group = 0 if self._walls_crossed(c) else 2
+            items.append((group, float(np.linalg.norm(c - p)), "pole", pole))
+        for mid in self._free_markers:
+            centre = self._marker_world[mid][1]
+            crossed = self._walls_crossed(centre[:2] + 0.02 * self._marker_world[mid][2][:2])
+            items.append(
+                (0 if crossed else 2, float(np.linalg.norm(centre[:2] - p)), "marker", mid)
+            )
+        items.sort(key=lambda it: (it[0], -it[1]))
+        for _, _, kind, payload in items:
+            if kind == "wall":
+                for quad in payload:
+                    self._fill(img, quad, SHADE_WALL)
+            elif kind == "pole":
+                self._draw_pole(img, payload)
+            else:
+                self._draw_marker(img, payload)
+
+    def _motion_kernel(
+        self,
+        drone_pose: Pose6,
+        yaw_rate_radps: float,
+        rates_radps: tuple[float, float, float] | None,
+        velocity_mps: tuple[float, float, float] | None,
+    ) -> Array | None:
+        """The blur kernel of the image motion at the image centre over the exposure.
+
+        A static point at depth Z on the optical axis moves at (-v_x/Z - w_y, -v_y/Z + w_x)
+        (normalised image units per second) for a camera moving at v and turning at w (both in
+        the optical frame); Z is the mean depth of the markers drawn (3 m when none is)."""
+        r_wb = pose_to_matrix(np.asarray(drone_pose, dtype=float))[:3, :3]
+        w_body = np.array(rates_radps if rates_radps is not None else (0.0, 0.0, yaw_rate_radps))
+        r_bc = self._t_body_camera[:3, :3]
+        w_cam = r_bc.T @ w_body
+        v_world = np.zeros(3) if velocity_mps is None else np.asarray(velocity_mps, dtype=float)
+        # the camera sits ahead of the centre: its own velocity adds w x mount
+        v_cam = self._r_wc.T @ (v_world + r_wb @ np.cross(w_body, self._t_body_camera[:3, 3]))
+        depth_m = float(np.mean(self._depths)) if self._depths else 3.0
+        du = self.camera.fx * (-v_cam[0] / depth_m - w_cam[1]) * self.exposure_s
+        dv = self.camera.fy * (-v_cam[1] / depth_m + w_cam[0]) * self.exposure_s
+        return linear_blur_kernel(du, dv)
+
+    def _exposure_gain(self, rng: np.random.Generator | None, time_s: float | None) -> float:
+        """The auto-exposure's gain of this frame: exp of an Ornstein-Uhlenbeck walk."""
+        fx = self.effects
+        if rng is None:
+            return math.exp(self._gain_log)
+        sigma = fx.exposure_log_std
+        if self._gain_time_s is None:  # first frame: from the stationary distribution
+            self._gain_log = sigma * float(rng.standard_normal())
+        else:
+            dt = 1.0 / fx.h264_fps if time_s is None else max(0.0, time_s - self._gain_time_s)
+            decay = math.exp(-dt / fx.exposure_time_constant_s)
+            step = sigma * math.sqrt(1.0 - decay * decay) * float(rng.standard_normal())
+            self._gain_log = self._gain_log * decay + step
+        previous = self._gain_time_s if self._gain_time_s is not None else 0.0
+        self._gain_time_s = time_s if time_s is not None else previous + 1.0 / fx.h264_fps
+        return math.exp(self._gain_log)
