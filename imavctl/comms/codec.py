@@ -58,6 +58,7 @@ SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024  # a status with 16 neighbours is ~2 KiB; anything huge is garbage
 MAX_OBSERVATIONS = 128  # markers seen in one frame (the IMAV arena has 40)
 
+ENVELOPE_KEYS = {"t", "v", "d", "s"}  # type, schema version, payload, sequence number (optional)
 OPERATOR_COMMANDS = ("land", "emergency")
 CONTROL_COMMANDS = ("start", "stop")
 
@@ -331,12 +332,7 @@ def _decode(raw: Any, expect: str | None) -> tuple[Any, int | None]:
         envelope = json.loads(text, parse_constant=_reject_constant)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise MessageError(f"malformed message: not valid JSON ({str(exc)[:80]})") from None
-    if not isinstance(envelope, dict) or not {"t", "v", "d"} <= set(envelope) <= {
-        "t",
-        "v",
-        "d",
-        "s",
-    }:
+    if not isinstance(envelope, dict) or not {"t", "v", "d"} <= set(envelope) <= ENVELOPE_KEYS:
         raise MessageError(
             'malformed message: must be an object with exactly the keys "t", "v" and "d" (and "s")'
         )

@@ -295,18 +295,8 @@ def read_run(run_dir: Path | str) -> RunData:
             data = drone(drone_id)
             if kind in POSE_KINDS:
                 p, q = msg["pose"]["position"], msg["pose"]["orientation"]
-                raw_poses.setdefault((drone_id, kind), []).append(
-                    (
-                        t_s,
-                        _f(p["x"]),
-                        _f(p["y"]),
-                        _f(p["z"]),
-                        _f(q["x"]),
-                        _f(q["y"]),
-                        _f(q["z"]),
-                        _f(q["w"]),
-                    )
-                )
+                row = (t_s, *(_f(p[k]) for k in "xyz"), *(_f(q[k]) for k in "xyzw"))
+                raw_poses.setdefault((drone_id, kind), []).append(row)
             elif kind == "trajectory":
                 for entity in msg.get("entities", []):
                     meta = _meta(entity)

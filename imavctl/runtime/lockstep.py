@@ -208,15 +208,7 @@ def run_simulation(
         options.duration_s if options.duration_s is not None else safety_timeout_s(graph, options)
     )
     metrics_every = max(1, round(options.physics_hz / options.metrics_hz))
-    recorder = open_recorder(
-        options.record_path,
-        arena,
-        graph,
-        options.mission_text,
-        options.seed,
-        options.drones,
-        options.live_sinks,
-    )
+    recorder = open_recorder(options, arena, graph)
     record_state = RecordState()
     record_every = max(1, round(options.physics_hz / options.record_hz))
     progress_every = max(1, round(options.physics_hz))  # once per simulated second

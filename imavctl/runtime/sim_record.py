@@ -8,7 +8,6 @@ rate: the truth and each agent's estimates, reference, tracking, trajectory, sta
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from imavctl import __version__
@@ -20,22 +19,19 @@ from imavctl.messages import FlightMode
 from imavctl.sim.world import World
 
 
-def open_recorder(
-    path: Path | None,
-    arena: Arena,
-    graph: TaskGraph,
-    mission_text: str | None,
-    seed: int,
-    drones: int,
-    sinks: tuple[Any, ...],
-) -> Any:
-    """The run log (record/recorder.py) at ``path`` opened, or None without a path."""
-    if path is None:
+def open_recorder(options: Any, arena: Arena, graph: TaskGraph) -> Any:
+    """The run log (record/recorder.py) at ``options.record_path`` opened, with the seed, drone
+    count, mission text and live sinks of ``options`` (a lockstep SimOptions); None without a
+    path."""
+    if options.record_path is None:
         return None
     from imavctl.record.recorder import RunRecorder
 
-    meta = {"seed": seed, "drones": drones, "mission": graph.mission, "version": __version__}
-    return RunRecorder(path, arena, mission_text, meta, sinks=sinks).__enter__()
+    meta = {"seed": options.seed, "drones": options.drones, "mission": graph.mission}
+    meta["version"] = __version__
+    return RunRecorder(
+        options.record_path, arena, options.mission_text, meta, sinks=options.live_sinks
+    ).__enter__()
 
 
 @dataclass
