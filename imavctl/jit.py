@@ -276,6 +276,7 @@ _KERNEL_MODULES: list[str] = [
     "imavctl.sim.dynamics",
     "imavctl.sim.marker_sensor",
     "imavctl.sim.camera_noise",
+    "imavctl.sim.camera_render",
     "imavctl.analysis.metrics",
 ]
 
@@ -292,6 +293,7 @@ _COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
         "imavctl.analysis.metrics",
         "imavctl.sim.dynamics",
         "imavctl.sim.camera_noise",
+        "imavctl.sim.camera_render",
     ),
     (
         "imavctl.planning.search",

@@ -11,11 +11,16 @@ Dictionary: imavctl.platform.camera.ARUCO_DICTIONARY, the one the detector decod
 Occlusion order (painter's algorithm, far to near): items on the far side of a wall (the segment
 camera -> item crosses a wall line) first, then the walls, then the near items; inside each group by
 decreasing distance. A pole is drawn with its own markers. This is exact for the collinear wall
-lines of our arenas; arbitrary wall layouts may mis-order. Before that, one vectorised frustum
-test per frame drops every polygon and marker that certainly changes no pixel (wholly behind the
-near plane, or wholly beyond one side of the frame by a margin wider than what the anti-aliased
-edges reach, or a marker seen from behind): the rest are drawn as if nothing had been dropped, so
-the frame is the same.
+lines of our arenas; arbitrary wall layouts may mis-order.
+
+A frame's geometry is computed for every item at once: the camera-frame vertices of all markers,
+wall quads and pole silhouettes (one stacked matrix product each, the products the painter's loop
+made one item at a time) and then, in compiled kernels, the near-plane clip and projection of
+each polygon, each marker's warp window, and which items lie beyond a wall. Python then only
+sorts what is in view and calls OpenCV to fill and warp it; a polygon wholly beyond one side of
+the frame by more than its anti-aliased edges reach (``FILL_MARGIN_PX``) is not filled, a marker
+seen from behind or whose window is empty is not warped. Every value OpenCV is given is the
+one the item-by-item loop computed, in the same order of operations, so the frames are the same.
 
 Frames are rendered undistorted (rectified): see imavctl.platform.camera. By default (the
 ``ideal`` camera) a horizontal motion blur of |yaw_rate| * exposure_s * fx pixels and Gaussian
@@ -47,9 +52,10 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from imavctl.arena.model import Arena, Pole
+from imavctl.arena.model import Arena
 from imavctl.extras import require
 from imavctl.geometry import Array, pose_to_matrix
+from imavctl.jit import njit, warmup
 from imavctl.messages import Pose6
 from imavctl.platform.camera import ARUCO_DICTIONARY, CameraModel, marker_corners_in_marker_frame
 from imavctl.sim.camera_noise import add_pixel_noise
@@ -62,12 +68,11 @@ SHADE_FLOOR = 75
 SHADE_WALL = 150
 SHADE_POLE = 110
 TEXTURE_CELL_PX = 20
-# The frustum test's margins (px beyond the frame's outermost pixel centres): a filled polygon's
-# anti-aliased edges reach about a pixel past its outline; a marker's warp box is empty once its
-# corners are a pixel past the frame. Rounding in the test is far below both.
+# A polygon wholly this far (px) beyond the frame's outermost pixel centres is not filled: its
+# anti-aliased edges reach about a pixel past its outline (tests/test_camera_render_identity.py).
 FILL_MARGIN_PX = 4.0
-MARKER_MARGIN_PX = 1.5
-_SLACK = 1e-9  # m (near plane) and m^2 (facing test): far above rounding, far below any detail
+_FACING_SLACK = 1e-9  # m^2: the vectorised facing test defers closer calls to the exact one
+_CLIP_PX = 1e5  # projected coordinates are clipped to +-this (fillPoly's fixed point)
 
 
 def linear_blur_kernel(du_px: float, dv_px: float) -> Array | None:
@@ -156,19 +161,145 @@ class H264Channel:
         return np.array(decoded.to_ndarray()[:h, :w], dtype=np.uint8)
 
 
-def _clip_near(points_cam: Array) -> Array:
-    """Sutherland-Hodgman clip of a polygon (k, 3) against the plane z = NEAR_M."""
-    out = []
-    k = len(points_cam)
-    for i in range(k):
-        a, b = points_cam[i], points_cam[(i + 1) % k]
-        a_in, b_in = a[2] >= NEAR_M, b[2] >= NEAR_M
-        if a_in:
-            out.append(a)
-        if a_in != b_in:
-            t = (NEAR_M - a[2]) / (b[2] - a[2])
-            out.append(a + t * (b - a))
-    return np.array(out).reshape(-1, 3)
+@njit
+def _project_polygons(
+    pc: Array, camera: Array, margin_px: float, out_px: NDArray[np.int32], counts: NDArray[np.int64]
+) -> None:
+    """Each polygon of ``pc`` (n, k, 3; camera frame, m) clipped to z >= NEAR_M
+    (Sutherland-Hodgman), projected with ``camera`` [fx, fy, cx, cy, width, height] (px),
+    clipped to +-_CLIP_PX and put in fillPoly's 1/16 px fixed point: ``out_px[i, :counts[i]]``
+    (n, 2k, 2). ``counts[i]`` is 0 when fewer than 3 vertices are left or all are more than
+    ``margin_px`` beyond one side of the frame (nothing to fill)."""
+    fx, fy, cx, cy, w, h = camera[0], camera[1], camera[2], camera[3], camera[4], camera[5]
+    k = pc.shape[1]
+    clipped = np.empty((2 * k, 3))
+    for q in range(pc.shape[0]):
+        m = 0
+        for i in range(k):
+            j = (i + 1) % k
+            a_in, b_in = pc[q, i, 2] >= NEAR_M, pc[q, j, 2] >= NEAR_M
+            if a_in:
+                clipped[m, :] = pc[q, i, :]
+                m += 1
+            if a_in != b_in:
+                t = (NEAR_M - pc[q, i, 2]) / (pc[q, j, 2] - pc[q, i, 2])
+                for c in range(3):
+                    clipped[m, c] = pc[q, i, c] + t * (pc[q, j, c] - pc[q, i, c])
+                m += 1
+        left = right = above = below = True
+        for i in range(m):
+            u = min(max(fx * clipped[i, 0] / clipped[i, 2] + cx, -_CLIP_PX), _CLIP_PX)
+            v = min(max(fy * clipped[i, 1] / clipped[i, 2] + cy, -_CLIP_PX), _CLIP_PX)
+            left = left and u < -margin_px
+            right = right and u > w - 1.0 + margin_px
+            above = above and v < -margin_px
+            below = below and v > h - 1.0 + margin_px
+            out_px[q, i, 0] = np.int32(np.rint(u * 16.0))
+            out_px[q, i, 1] = np.int32(np.rint(v * 16.0))
+        counts[q] = 0 if m < 3 or left or right or above or below else m
+
+
+@njit
+def _marker_windows(
+    pc: Array, camera: Array, boxes: NDArray[np.int64], dst: NDArray[np.float32]
+) -> NDArray[np.bool_]:
+    """Each marker of ``pc`` (n, 4, 3; its padded corners in the camera frame, m): whether it is
+    warped (every corner at z >= NEAR_M and a non-empty window), its window ``boxes[i]`` = (x0,
+    y0, x1, y1) in the frame (px, end exclusive) and its corners in the window ``dst[i]`` (4, 2;
+    px, float32, the warp's target)."""
+    fx, fy, cx, cy, w, h = camera[0], camera[1], camera[2], camera[3], camera[4], camera[5]
+    n = pc.shape[0]
+    drawn = np.zeros(n, dtype=np.bool_)
+    uv = np.empty((4, 2))
+    for q in range(n):
+        if (
+            pc[q, 0, 2] < NEAR_M
+            or pc[q, 1, 2] < NEAR_M
+            or pc[q, 2, 2] < NEAR_M
+            or pc[q, 3, 2] < NEAR_M
+        ):
+            continue
+        for j in range(4):
+            uv[j, 0] = fx * pc[q, j, 0] / pc[q, j, 2] + cx
+            uv[j, 1] = fy * pc[q, j, 1] / pc[q, j, 2] + cy
+        x0 = max(0, int(np.floor(uv[:, 0].min())))
+        y0 = max(0, int(np.floor(uv[:, 1].min())))
+        x1 = min(int(w), int(np.ceil(uv[:, 0].max())) + 1)
+        y1 = min(int(h), int(np.ceil(uv[:, 1].max())) + 1)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        boxes[q, 0], boxes[q, 1], boxes[q, 2], boxes[q, 3] = x0, y0, x1, y1
+        for j in range(4):
+            dst[q, j, 0] = np.float32(uv[j, 0] - np.float64(x0))
+            dst[q, j, 1] = np.float32(uv[j, 1] - np.float64(y0))
+        drawn[q] = True
+    return drawn
+
+
+@njit
+def _pole_silhouettes(
+    camera_xy: Array, centres: Array, radii: Array, heights: Array, quads: Array
+) -> NDArray[np.bool_]:
+    """Each pole's silhouette from ``camera_xy`` (m): the vertical quad ``quads[i]`` (4, 3)
+    between the tangent points of its circle, False for a pole the camera is inside."""
+    n = centres.shape[0]
+    seen = np.zeros(n, dtype=np.bool_)
+    for k in range(n):
+        d0, d1 = centres[k, 0] - camera_xy[0], centres[k, 1] - camera_xy[1]
+        dist = math.hypot(d0, d1)
+        r = radii[k]
+        if dist <= r:
+            continue
+        u0, u1 = d0 / dist, d1 / dist
+        s = r / dist
+        along0, along1 = -u0 * r * s, -u1 * r * s
+        half = math.sqrt(max(0.0, 1.0 - s * s))
+        side0, side1 = -u1 * r * half, u0 * r * half
+        a0, a1 = centres[k, 0] + along0 + side0, centres[k, 1] + along1 + side1
+        b0, b1 = centres[k, 0] + along0 - side0, centres[k, 1] + along1 - side1
+        quads[k, 0, 0], quads[k, 0, 1], quads[k, 0, 2] = a0, a1, 0.0
+        quads[k, 1, 0], quads[k, 1, 1], quads[k, 1, 2] = b0, b1, 0.0
+        quads[k, 2, 0], quads[k, 2, 1], quads[k, 2, 2] = b0, b1, heights[k]
+        quads[k, 3, 0], quads[k, 3, 1], quads[k, 3, 2] = a0, a1, heights[k]
+        seen[k] = True
+    return seen
+
+
+@njit
+def _beyond_a_wall(
+    camera_xy: Array, targets: Array, starts: Array, spans: Array
+) -> NDArray[np.bool_]:
+    """For each target point (n, 2): does the segment from ``camera_xy`` cross a wall line
+    (``starts[j]`` + [0, 1] ``spans[j]``, m) strictly inside the segment?"""
+    n = targets.shape[0]
+    beyond = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        d0, d1 = targets[i, 0] - camera_xy[0], targets[i, 1] - camera_xy[1]
+        for j in range(starts.shape[0]):
+            e0, e1 = spans[j, 0], spans[j, 1]
+            den = d0 * (-e1) + e0 * d1
+            if abs(den) < 1e-12:
+                continue
+            r0, r1 = starts[j, 0] - camera_xy[0], starts[j, 1] - camera_xy[1]
+            s = (r0 * (-e1) + e0 * r1) / den
+            t = (d0 * r1 - d1 * r0) / den
+            if 0.0 < s < 1.0 and 0.0 <= t <= 1.0:
+                beyond[i] = True
+    return beyond
+
+
+@warmup
+def _warm_up_kernels() -> None:
+    """Compile (or load) the frame geometry kernels."""
+    camera = np.array([500.0, 500.0, 320.0, 180.0, 640.0, 360.0])
+    pc = np.ones((1, 4, 3))
+    _project_polygons(
+        pc, camera, FILL_MARGIN_PX, np.zeros((1, 8, 2), np.int32), np.zeros(1, np.int64)
+    )
+    _marker_windows(pc, camera, np.zeros((1, 4), np.int64), np.zeros((1, 4, 2), np.float32))
+    xy = np.zeros(2)
+    _pole_silhouettes(xy, np.ones((1, 2)), np.ones(1), np.ones(1), np.zeros((1, 4, 3)))
+    _beyond_a_wall(xy, np.ones((1, 2)), np.ones((1, 2)), np.ones((1, 2)))
 
 
 class CameraRenderer:
@@ -251,7 +382,7 @@ class CameraRenderer:
             ]
         )
         self._wall_quads = [self._quads_of(w) for w in arena.walls]
-        # what the frustum test reads: every drawable's world vertices, one array per kind
+        # every item's world geometry as arrays, for the frame's stacked products and kernels
         self._marker_slot = {mid: k for k, mid in enumerate(self._marker_world)}
         world = list(self._marker_world.values())
         self._marker_corners = np.array([c for c, _, _ in world]).reshape(-1, 4, 3)
@@ -263,18 +394,34 @@ class CameraRenderer:
         for qs in self._wall_quads:
             start = 1 + sum(len(s) for s in self._wall_slots)
             self._wall_slots.append(list(range(start, start + len(qs))))
-        # a pole's silhouette quad lies in its bounding box
-        self._pole_boxes = np.array(
+        poles = arena.poles
+        self._pole_centres = np.array([p.center for p in poles], dtype=float).reshape(-1, 2)
+        self._pole_radii = np.array([p.radius_m for p in poles], dtype=float)
+        self._pole_heights = np.array([p.height_m for p in poles], dtype=float)
+        walls = arena.walls
+        self._wall_starts = np.array([w.start for w in walls], dtype=float).reshape(-1, 2)
+        self._wall_spans = (
+            np.array([w.end for w in walls], dtype=float).reshape(-1, 2) - self._wall_starts
+        )
+        # what decides a free marker's side of the walls: 2 cm in front of its centre
+        self._free_targets = np.array(
             [
-                [
-                    [p.center[0] + sx * p.radius_m, p.center[1] + sy * p.radius_m, z]
-                    for sx in (-1.0, 1.0)
-                    for sy in (-1.0, 1.0)
-                    for z in (0.0, p.height_m)
-                ]
-                for p in arena.poles
+                self._marker_world[m][1][:2] + 0.02 * self._marker_world[m][2][:2]
+                for m in self._free_markers
             ]
-        ).reshape(-1, 8, 3)
+        ).reshape(-1, 2)
+        self._camera_px = np.array(
+            [camera.fx, camera.fy, camera.cx, camera.cy, camera.width_px, camera.height_px],
+            dtype=float,
+        )
+        n_markers, n_poles = len(world), len(poles)
+        self._boxes = np.zeros((n_markers, 4), dtype=np.int64)
+        self._dst = np.zeros((n_markers, 4, 2), dtype=np.float32)
+        self._pole_quads = np.zeros((n_poles, 4, 3))
+        self._quad_px = np.zeros((len(self._quads), 8, 2), dtype=np.int32)
+        self._quad_n = np.zeros(len(self._quads), dtype=np.int64)
+        self._pole_px = np.zeros((n_poles, 8, 2), dtype=np.int32)
+        self._pole_n = np.zeros(n_poles, dtype=np.int64)
 
     @staticmethod
     def _quads_of(wall) -> list[Array]:
@@ -299,45 +446,15 @@ class CameraRenderer:
         return quads
 
     # --- drawing helpers --------------------------------------------------------------------
-    def _to_cam(self, pts: Array) -> Array:
-        return (pts - self._p_wc) @ self._r_wc
+    def _fill(self, img: Image, px: NDArray[np.int32], shade: int) -> None:
+        cv2.fillPoly(img, [px], int(shade), lineType=cv2.LINE_AA, shift=4)
 
-    def _fill(self, img: Image, pts_world: Array, shade: int) -> None:
-        pc = _clip_near(self._to_cam(pts_world))
-        if len(pc) < 3:
-            return
-        u = self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx
-        v = self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy
-        poly = np.clip(np.stack([u, v], axis=1), -1e5, 1e5)
-        cv2.fillPoly(
-            img, [np.round(poly * 16).astype(np.int32)], int(shade), lineType=cv2.LINE_AA, shift=4
-        )
-
-    def _draw_marker(self, img: Image, mid: int) -> None:
-        corners, centre, normal = self._marker_world[mid]
-        if float((self._p_wc - centre) @ normal) <= 0.0:
-            return  # seen from behind
-        pc = self._to_cam(corners)
-        if np.any(pc[:, 2] < NEAR_M):
-            return
-        uv = np.stack(
-            [
-                self.camera.fx * pc[:, 0] / pc[:, 2] + self.camera.cx,
-                self.camera.fy * pc[:, 1] / pc[:, 2] + self.camera.cy,
-            ],
-            axis=1,
-        )
-        h, w = img.shape
-        x0, y0 = max(0, math.floor(uv[:, 0].min())), max(0, math.floor(uv[:, 1].min()))
-        x1, y1 = (
-            min(w, math.ceil(uv[:, 0].max()) + 1),
-            min(h, math.ceil(uv[:, 1].max()) + 1),
-        )
-        if x1 <= x0 or y1 <= y0:
-            return
-        self._depths.append(float(pc[:, 2].mean()))
-        dst = (uv - np.array([x0, y0])).astype(np.float32)
-        H = cv2.getPerspectiveTransform(self._tex_corners, dst)
+    def _warp_marker(self, img: Image, slot: int, mid: int, pc: Array) -> None:
+        """Marker ``mid`` (its ``slot`` in the frame's arrays) warped into its window."""
+        x0, y0, x1, y1 = (int(v) for v in self._boxes[slot])
+        if self.effects.velocity_blur:  # the blur's depth: the drawn markers' mean depth
+            self._depths.append(float(pc[slot, :, 2].mean()))
+        H = cv2.getPerspectiveTransform(self._tex_corners, self._dst[slot])
         roi = np.ascontiguousarray(img[y0:y1, x0:x1])
         cv2.warpPerspective(
             self._textures[mid],
@@ -348,51 +465,6 @@ class CameraRenderer:
             borderMode=cv2.BORDER_TRANSPARENT,
         )
         img[y0:y1, x0:x1] = roi
-
-    def _draw_pole(self, img: Image, pole: Pole, quad_in_view: bool, marker_ids: list[int]) -> None:
-        """The pole's silhouette (if ``quad_in_view``) and then ``marker_ids``, its markers that
-        may be in view; nothing when the camera is inside it."""
-        c = np.array(pole.center)
-        d = c - self._p_wc[:2]
-        dist = float(np.hypot(d[0], d[1]))
-        if dist <= pole.radius_m:
-            return
-        u = d / dist
-        perp = np.array([-u[1], u[0]])
-        # Tangent points of the silhouette from the camera.
-        s = pole.radius_m / dist
-        along = -u * pole.radius_m * s
-        side = perp * pole.radius_m * math.sqrt(max(0.0, 1.0 - s * s))
-        a, b = c + along + side, c + along - side
-        quad = np.array(
-            [
-                [a[0], a[1], 0.0],
-                [b[0], b[1], 0.0],
-                [b[0], b[1], pole.height_m],
-                [a[0], a[1], pole.height_m],
-            ]
-        )
-        if quad_in_view:
-            self._fill(img, quad, SHADE_POLE)
-        for mid in marker_ids:
-            self._draw_marker(img, mid)
-
-    def _walls_crossed(self, target_xy: Array) -> int:
-        p = self._p_wc[:2]
-        d = target_xy - p
-        count = 0
-        for wall in self.arena.walls:
-            a = np.array(wall.start)
-            e = np.array(wall.end) - a
-            den = d[0] * (-e[1]) + e[0] * d[1]
-            if abs(den) < 1e-12:
-                continue
-            r = a - p
-            s = (r[0] * (-e[1]) + e[0] * r[1]) / den
-            t = (d[0] * r[1] - d[1] * r[0]) / den
-            if 0.0 < s < 1.0 and 0.0 <= t <= 1.0:
-                count += 1
-        return count
 
     # --- public -----------------------------------------------------------------------------
     def render(
@@ -454,68 +526,75 @@ class CameraRenderer:
             img = self._h264.transmit(img)
         return img
 
-    def _in_view(self, points_world: Array, margin_px: float, whole: bool) -> NDArray[np.bool_]:
-        """For each polygon of ``points_world`` (n, k, 3): False when drawing it certainly changes
-        no pixel, True otherwise. Out of view: every vertex beyond one side of the frame by more
-        than ``margin_px`` (a plane through the camera: its clipped part is beyond it too), or
-        every vertex behind the near plane (``whole``: any vertex, a marker's rule)."""
-        pc = (points_world - self._p_wc) @ self._r_wc
-        x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
-        cam = self.camera
-        behind = z < NEAR_M - _SLACK
-        out = np.any(behind, axis=-1) if whole else np.all(behind, axis=-1)
-        right = cam.width_px - 1 + margin_px - cam.cx
-        bottom = cam.height_px - 1 + margin_px - cam.cy
-        out |= np.all(cam.fx * x + (cam.cx + margin_px) * z < 0.0, axis=-1)
-        out |= np.all(cam.fx * x - right * z > 0.0, axis=-1)
-        out |= np.all(cam.fy * y + (cam.cy + margin_px) * z < 0.0, axis=-1)
-        out |= np.all(cam.fy * y - bottom * z > 0.0, axis=-1)
-        return ~out
+    def _to_cam(self, points_world: Array) -> Array:
+        """(..., k, 3) world points in the camera frame: one product per item, stacked."""
+        return (points_world - self._p_wc) @ self._r_wc
 
     def _draw_scene(self, img: Image) -> None:
-        """Floor, walls, poles and markers in the painter's order (module docstring), the ones
-        the frustum test keeps."""
-        quads_in = self._in_view(self._quads, FILL_MARGIN_PX, whole=False)
-        poles_in = self._in_view(self._pole_boxes, FILL_MARGIN_PX, whole=False)
-        markers_in = self._in_view(self._marker_corners, MARKER_MARGIN_PX, whole=True)
+        """Floor, walls, poles and markers in the painter's order (module docstring)."""
+        camera_xy = self._p_wc[:2]
+        quads_pc = self._to_cam(self._quads)
+        _project_polygons(quads_pc, self._camera_px, FILL_MARGIN_PX, self._quad_px, self._quad_n)
+        pole_seen = _pole_silhouettes(
+            camera_xy, self._pole_centres, self._pole_radii, self._pole_heights, self._pole_quads
+        )
+        poles_pc = self._to_cam(self._pole_quads)
+        _project_polygons(poles_pc, self._camera_px, FILL_MARGIN_PX, self._pole_px, self._pole_n)
+        markers_pc = self._to_cam(self._marker_corners)
+        drawn = _marker_windows(markers_pc, self._camera_px, self._boxes, self._dst)
         facing = np.einsum("ij,ij->i", self._p_wc - self._marker_centres, self._marker_normals)
-        markers_in &= facing > -_SLACK
-        if quads_in[0]:
-            self._fill(img, self._floor, SHADE_FLOOR)
+        for q in np.flatnonzero(drawn & (np.abs(facing) <= _FACING_SLACK)):  # the exact test
+            centre, normal = self._marker_centres[q], self._marker_normals[q]
+            facing[q] = float((self._p_wc - centre) @ normal)
+        drawn &= facing > 0.0
+        pole_beyond = _beyond_a_wall(
+            camera_xy, self._pole_centres, self._wall_starts, self._wall_spans
+        )
+        free_beyond = _beyond_a_wall(
+            camera_xy, self._free_targets, self._wall_starts, self._wall_spans
+        )
+        quad_n, pole_n = self._quad_n, self._pole_n
+        if quad_n[0]:
+            self._fill(img, self._quad_px[0, : quad_n[0]], SHADE_FLOOR)
         # (group, distance, kind, payload); group 0 far side, 1 walls, 2 near side
         items: list[tuple[int, float, str, Any]] = []
-        p = self._p_wc[:2]
-        for wall, quads, slots in zip(self.arena.walls, self._wall_quads, self._wall_slots):
-            quads = [q for q, k in zip(quads, slots) if quads_in[k]]
-            if not quads:
+        p = camera_xy
+        for wall, slots in zip(self.arena.walls, self._wall_slots):
+            shown = [k for k in slots if quad_n[k]]
+            if not shown:
                 continue
             a, e = np.array(wall.start), np.array(wall.end) - np.array(wall.start)
             t = float(np.clip((p - a) @ e / (e @ e), 0.0, 1.0))
-            items.append((1, float(np.linalg.norm(a + t * e - p)), "wall", quads))
+            items.append((1, float(np.linalg.norm(a + t * e - p)), "wall", shown))
+        slot = self._marker_slot
         for k, pole in enumerate(self.arena.poles):
-            ids = [m for m in self._pole_markers[pole.name] if markers_in[self._marker_slot[m]]]
-            if not poles_in[k] and not ids:
+            if not pole_seen[k]:
+                continue  # the camera is inside it
+            ids = [m for m in self._pole_markers[pole.name] if drawn[slot[m]]]
+            if not pole_n[k] and not ids:
                 continue
             c = np.array(pole.center)
-            group = 0 if self._walls_crossed(c) else 2
-            items.append((group, float(np.linalg.norm(c - p)), "pole", (pole, poles_in[k], ids)))
-        for mid in self._free_markers:
-            if not markers_in[self._marker_slot[mid]]:
+            group = 0 if pole_beyond[k] else 2
+            items.append((group, float(np.linalg.norm(c - p)), "pole", (k, ids)))
+        for k, mid in enumerate(self._free_markers):
+            if not drawn[slot[mid]]:
                 continue
             centre = self._marker_world[mid][1]
-            crossed = self._walls_crossed(centre[:2] + 0.02 * self._marker_world[mid][2][:2])
-            items.append(
-                (0 if crossed else 2, float(np.linalg.norm(centre[:2] - p)), "marker", mid)
-            )
+            group = 0 if free_beyond[k] else 2
+            items.append((group, float(np.linalg.norm(centre[:2] - p)), "marker", mid))
         items.sort(key=lambda it: (it[0], -it[1]))
         for _, _, kind, payload in items:
             if kind == "wall":
-                for quad in payload:
-                    self._fill(img, quad, SHADE_WALL)
+                for k in payload:
+                    self._fill(img, self._quad_px[k, : quad_n[k]], SHADE_WALL)
             elif kind == "pole":
-                self._draw_pole(img, *payload)
+                k, ids = payload
+                if pole_n[k]:
+                    self._fill(img, self._pole_px[k, : pole_n[k]], SHADE_POLE)
+                for mid in ids:
+                    self._warp_marker(img, slot[mid], mid, markers_pc)
             else:
-                self._draw_marker(img, payload)
+                self._warp_marker(img, slot[payload], payload, markers_pc)
 
     def _motion_kernel(
         self,
