@@ -12,8 +12,9 @@ from imavctl.agent.localization import (
     Localization,
     LocalizationConfig,
     observation_covariance,
-    process_covariance,
+    process_noise,
 )
+from imavctl.agent.localization_model import process_variances
 from imavctl.geometry import compose, inverse, pose_difference
 from imavctl.messages import MarkerObservation, MarkerObservations, OdometryEstimate
 from imavctl.platform.camera import CameraModel
@@ -118,7 +119,7 @@ def test_mapped_marker_refined_when_seen_again(imav_arena):
         obs = sensor.observe(tuple(truth), rng, k * DT)
         assert sorted(o.marker_id for o in obs.observations) == [9, 37]
         loc.correct(obs)
-        pose, cov = loc.landmark_pose(37)
+        pose, cov = _landmark_pose(loc, 37)
         sigmas.append(math.sqrt(cov[0, 0] + cov[1, 1]))
         errors.append(
             float(np.linalg.norm(pose[:3] - np.array(imav_arena.marker_by_id[37].pose)[:3]))
@@ -162,10 +163,21 @@ def test_yaw_wraps_through_pi_on_prediction(imav_arena):
     assert loc.x[3] == pytest.approx(math.radians(-175.0), abs=1e-9)
 
 
+def _process_covariance(increment, cfg):
+    var = np.empty(6)
+    process_variances(np.asarray(increment, dtype=float), process_noise(cfg), var)
+    return np.diag(var)
+
+
+def _landmark_pose(loc, marker_id):
+    slot = loc.slots[marker_id]
+    return loc.x[slot : slot + 6].copy(), loc.P[slot : slot + 6, slot : slot + 6].copy()
+
+
 def test_process_noise_scales_with_motion():
     cfg = LocalizationConfig()
-    hover = process_covariance(np.zeros(6), cfg)
-    moving = process_covariance(np.array([0.05, 0.0, 0.0, 0.02, 0.0, 0.0]), cfg)
+    hover = _process_covariance(np.zeros(6), cfg)
+    moving = _process_covariance(np.array([0.05, 0.0, 0.0, 0.02, 0.0, 0.0]), cfg)
     assert math.sqrt(hover[0, 0]) == pytest.approx(cfg.q_xy_floor_m)
     assert math.sqrt(moving[0, 0]) == pytest.approx(cfg.q_xy_floor_m + 0.05 * cfg.q_xy_per_m)
     assert math.sqrt(moving[3, 3]) == pytest.approx(
@@ -199,7 +211,7 @@ def test_flipped_first_view_is_reinitialised(imav_arena):
     flipped[3] += math.radians(40.0)
     loc.correct(MarkerObservations(0.0, (MarkerObservation(37, tuple(flipped), 3.3),)))
     assert abs(
-        pose_difference(loc.landmark_pose(37)[0], np.array(imav_arena.marker_by_id[37].pose))[3]
+        pose_difference(_landmark_pose(loc, 37)[0], np.array(imav_arena.marker_by_id[37].pose))[3]
     ) > math.radians(35)
     for k in range(cfg.reinit_after_rejections + 5):
         loc.predict(_odom(k * DT, truth))
@@ -210,7 +222,7 @@ def test_flipped_first_view_is_reinitialised(imav_arena):
             )
         )
     assert loc.markers_rejected == cfg.reinit_after_rejections
-    err = pose_difference(loc.landmark_pose(37)[0], np.array(imav_arena.marker_by_id[37].pose))
+    err = pose_difference(_landmark_pose(loc, 37)[0], np.array(imav_arena.marker_by_id[37].pose))
     assert abs(err[3]) < math.radians(1.0) and np.linalg.norm(err[:3]) < 0.02
 
 

@@ -51,7 +51,7 @@ def test_estimate_reuses_the_landmarks_until_the_map_changes(imav_arena):
             assert np.array_equal(built.covariance, fresh.covariance)
     mapped = next(lm for lm in third.landmarks if lm.marker_id == 37)
     assert mapped.observations == loc.obs_count[37] == 2
-    assert mapped.pose == tuple(loc.landmark_pose(37)[0].tolist())
+    assert mapped.pose == tuple(loc.x[loc.slots[37] : loc.slots[37] + 6].tolist())
 
 
 def test_correct_kernel_gates_against_the_prior_and_reports_singular_gates_as_inf():

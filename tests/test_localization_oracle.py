@@ -15,8 +15,9 @@ from imavctl.agent.localization import (
     Localization,
     LocalizationConfig,
     observation_covariance,
-    process_covariance,
+    process_noise,
 )
+from imavctl.agent.localization_model import process_variances
 from imavctl.geometry import compose, inverse
 from imavctl.messages import MarkerObservation, MarkerObservations, OdometryEstimate
 from imavctl.platform.camera import CameraModel
@@ -33,6 +34,12 @@ def odom_at(t, pose):
         velocity_mps=(0.0, 0.0, 0.0),
         yaw_rate_radps=0.0,
     )
+
+
+def _process_variances(increment, cfg):
+    var = np.empty(6)
+    process_variances(np.asarray(increment, dtype=float), process_noise(cfg), var)
+    return var
 
 
 def random_filter(arena, rng, n_mapped):
@@ -66,7 +73,7 @@ def test_predict_equals_the_textbook_ekf(imav_arena, seed, n_mapped):
     cur = compose(prev, step)
     cfg = loc.config
     x_ref, P_ref = oracle.localization_predict(
-        loc.x, loc.P, prev, cur, lambda inc: np.diag(process_covariance(inc, cfg))
+        loc.x, loc.P, prev, cur, lambda inc: _process_variances(inc, cfg)
     )
     loc.predict(odom_at(0.0, prev))
     loc.predict(odom_at(DT, cur))

@@ -8,7 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from oracles import obstacles as oracle
 
-from imavctl.agent.obstacle_detector import ObstacleDetector, pole_centre_from_marker
+from imavctl.agent.obstacle_detector import (
+    REPUBLISH_TOLERANCE_M,
+    WINDOW_EDGE_OFFSET_M,
+    ObstacleDetector,
+)
 from imavctl.messages import Landmark
 
 
@@ -23,13 +27,17 @@ def _lm(arena, mid, dx=0.0, dy=0.0, dyaw=0.0):
     )
 
 
-def test_pole_centre_rule_numbers():
-    # Marker facing +y (yaw 90 deg) at (3.3, 8.2): centre 0.2 m behind it at (3.3, 8.0).
-    cx, cy = pole_centre_from_marker((3.3, 8.2, 1.33, math.pi / 2, 0.0, 0.0), 0.2)
-    assert cx == pytest.approx(3.3, abs=1e-12) and cy == pytest.approx(8.0, abs=1e-12)
+def test_pole_centre_rule_numbers(imav_arena):
+    # One mapped marker of C5 (radius 0.2 m): the centre is 0.2 m behind it on its inward normal.
+    def centre(pose):
+        lm = Landmark(25, pose, known=False, covariance=np.eye(6) * 1e-4)
+        out = ObstacleDetector(imav_arena).step(0.0, (lm,))
+        return next(p for p in out.poles if p.name == "C5").center_xy
+
+    # Marker facing +y (yaw 90 deg) at (3.3, 8.2): centre at (3.3, 8.0).
+    assert centre((3.3, 8.2, 1.33, math.pi / 2, 0.0, 0.0)) == pytest.approx((3.3, 8.0), abs=1e-12)
     # Marker facing -x (yaw 180 deg) at (1.7, 6.2): centre at (1.9, 6.2).
-    cx, cy = pole_centre_from_marker((1.7, 6.2, 1.33, math.pi, 0.0, 0.0), 0.2)
-    assert (cx, cy) == pytest.approx((1.9, 6.2), abs=1e-12)
+    assert centre((1.7, 6.2, 1.33, math.pi, 0.0, 0.0)) == pytest.approx((1.9, 6.2), abs=1e-12)
 
 
 def test_unknown_pole_mean_of_marker_estimates(imav_arena):
@@ -140,7 +148,7 @@ def test_outputs_follow_the_textbook_rules_within_the_republish_tolerance(imav_a
     its edges within the tolerance; a window stays open once opened; a repeated frame returns the
     same objects."""
     fast = ObstacleDetector(imav_arena)
-    tol = fast.republish_tolerance_m + 1e-9
+    tol = REPUBLISH_TOLERANCE_M + 1e-9
     known_poles = {p.name for p in imav_arena.poles if p.known}
     ever_open = {w.name for _, w in imav_arena.windows if w.known}
     ids = set(imav_arena.marker_by_id)
@@ -150,7 +158,7 @@ def test_outputs_follow_the_textbook_rules_within_the_republish_tolerance(imav_a
         out = fast.step(float(k), lms)
         poses = {lm.marker_id: lm.pose for lm in lms}
         centres = oracle.pole_centres(imav_arena, poses)
-        edges = oracle.window_edges(imav_arena, poses, fast.edge_offset_m)
+        edges = oracle.window_edges(imav_arena, poses, WINDOW_EDGE_OFFSET_M)
         assert out.time_s == float(k)
         mapped = {p.name: p for p in out.poles if p.name not in known_poles}
         assert set(mapped) == set(centres)

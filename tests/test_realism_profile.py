@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from imavctl.errors import ConfigError, UsageError
 from imavctl.sim.realism import (
     PLATFORM_DELAYS,
-    downwash_speed_check_mps,
     ideal_profile,
     load_realism,
     real_profile,
@@ -32,7 +33,9 @@ def test_real_has_the_platform_figures():
 
 
 def test_downwash_speed_is_the_momentum_theory_figure():
-    assert downwash_speed_check_mps(0.42, 0.1) == pytest.approx(
+    # sqrt(m g / (2 rho A)): 0.42 kg, four 0.1 m rotors, air 1.2 kg/m^3 (the field's description)
+    area_m2 = 4 * math.pi * 0.1**2
+    assert math.sqrt(0.42 * 9.81 / (2.0 * 1.2 * area_m2)) == pytest.approx(
         real_profile().air.downwash.induced_speed_mps, abs=0.05
     )
 

@@ -42,7 +42,6 @@ from imavctl.agent.localization_model import (
 from imavctl.agent.localization_model import correct as _correct_k
 from imavctl.agent.localization_model import observation_covariance as _observation_covariance_k
 from imavctl.agent.localization_model import predict as _predict_k
-from imavctl.agent.localization_model import process_variances as _process_variances_k
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.geometry import Array, compose_with_jacobians, wrap_angles
@@ -137,13 +136,6 @@ def observation_covariance(z: Array, size_m: float, cfg: LocalizationConfig) -> 
     return out
 
 
-def process_covariance(increment: Array, cfg: LocalizationConfig) -> Array:
-    """Q (6x6, m^2 and rad^2) for one odometry increment (body frame, m and rad)."""
-    var = np.empty(6)
-    _process_variances_k(np.asarray(increment, dtype=float), process_noise(cfg), var)
-    return np.diag(var)
-
-
 @warmup
 def _warm_localization() -> None:
     x = np.array([1.0, 2.0, 1.5, 0.3, 0.01, -0.02, 3.0, 2.5, 1.4, 1.6, 0.0, 0.0])
@@ -215,8 +207,7 @@ class Localization:
             mid: self._known_landmark(mid) for mid in self.known
         }
         self._known_dirty: set[int] = set()  # known markers whose observation count changed
-        self._obs_model = observation_model(cfg)
-        self._obs_model_t = tuple(self._obs_model)  # the kernels are called with plain tuples
+        self._obs_model_t = tuple(observation_model(cfg))  # the kernels take plain tuples
         self._process_noise = tuple(process_noise(cfg))
         self._map_version = 0
         self._landmarks: tuple[Landmark, ...] = ()
@@ -286,7 +277,7 @@ class Localization:
                 if ob.range_m <= cfg.init_max_range_m:
                     z = np.array(ob.pose_in_drone, dtype=float)
                     size = self.sizes.get(mid, cfg.default_marker_size_m)
-                    new.append((mid, z, self._observation_covariance(z, size)))
+                    new.append((mid, z, observation_covariance(z, size, cfg)))
                 continue
             cand.append(ob)
         self.last_nis = []
@@ -315,7 +306,7 @@ class Localization:
                             z = np.array(ob.pose_in_drone, dtype=float)
                             size = self.sizes.get(mid, cfg.default_marker_size_m)
                             reinit.append(mid)
-                            new.append((mid, z, self._observation_covariance(z, size)))
+                            new.append((mid, z, observation_covariance(z, size, cfg)))
                     continue
                 if mid in self.slots:
                     self.reject_streak[mid] = 0
@@ -330,11 +321,6 @@ class Localization:
             self._remove_landmark(mid)
         for mid, z, R in new:
             self._add_landmark(mid, z, R)
-
-    def _observation_covariance(self, z: Array, size_m: float) -> Array:
-        out = np.empty((6, 6))
-        _observation_covariance_k(z, size_m, self._obs_model, out)
-        return out
 
     def _add_landmark(self, mid: int, z: Array, R: Array) -> None:
         m, j1, j2 = compose_with_jacobians(self.x[:6], z)
@@ -366,13 +352,6 @@ class Localization:
         self._map_version += 1
 
     # --- output ---------------------------------------------------------------------------
-    def landmark_pose(self, marker_id: int) -> tuple[Array, Array] | None:
-        """(pose, 6x6 covariance) of a mapped marker, or None."""
-        slot = self.slots.get(marker_id)
-        if slot is None:
-            return None
-        return self.x[slot : slot + 6].copy(), self.P[slot : slot + 6, slot : slot + 6].copy()
-
     def estimate(self, now_s: float) -> LocalizationEstimate:
         """The drone pose and the map.
 

@@ -14,7 +14,7 @@ Sec. 3.3.4, [ref §4.6]).
   extent follows the latest landmark estimates.
 - Wall pieces: the solid parts of each wall (walls without windows, i.e. nets, are always solid).
 - Published geometry has hysteresis: a mapped pole centre or window edge is republished only when
-  its estimate moved by more than ``republish_tolerance_m`` (5 cm: below the map's accuracy and
+  its estimate moved by more than ``REPUBLISH_TOLERANCE_M`` (5 cm: below the map's accuracy and
   the planner's safety margin). Every republished change makes the planner re-cost its roadmap;
   without this it did so at the localization rate, for millimetre refinements.
 """
@@ -30,25 +30,6 @@ WINDOW_EDGE_OFFSET_M = 0.15  # aruco_width, window marker centre to the window e
 REPUBLISH_TOLERANCE_M = 0.05
 
 
-def pole_centre_from_marker(pose: tuple[float, ...], radius_m: float) -> tuple[float, float]:
-    """Centre of a pole from one of its markers: r behind the marker on its inward normal.
-
-    Parameters
-    ----------
-    pose : tuple of float
-        The marker's world pose ``(x_m, y_m, z_m, yaw_rad, ...)``; its yaw is the outward normal.
-    radius_m : float
-        The pole's radius in m.
-
-    Returns
-    -------
-    tuple of float
-        The pole centre ``(x_m, y_m)`` in the world frame.
-    """
-    yaw = pose[3]
-    return (pose[0] - radius_m * math.cos(yaw), pose[1] - radius_m * math.sin(yaw))
-
-
 class ObstacleDetector:
     """Stateful in which windows have been opened and what was published (see module docstring).
 
@@ -57,15 +38,8 @@ class ObstacleDetector:
     same tuple objects are returned again (a consumer may compare them by identity).
     """
 
-    def __init__(
-        self,
-        arena: Arena,
-        edge_offset_m: float = WINDOW_EDGE_OFFSET_M,
-        republish_tolerance_m: float = REPUBLISH_TOLERANCE_M,
-    ):
+    def __init__(self, arena: Arena):
         self.arena = arena
-        self.edge_offset_m = edge_offset_m
-        self.republish_tolerance_m = republish_tolerance_m
         self._published_centres: dict[str, tuple[float, float]] = {}
         # window name -> (from_m, to_m) along its wall, for open windows.
         self.open_windows: dict[str, tuple[float, float]] = {
@@ -107,10 +81,6 @@ class ObstacleDetector:
         self._walls_key: bool | None = None  # None until the walls are first built
         self._walls: tuple[WallPiece, ...] = ()
 
-    def _along(self, wall, pose) -> float:
-        ux, uy = wall.direction
-        return (pose[0] - wall.start[0]) * ux + (pose[1] - wall.start[1]) * uy
-
     def step(self, now_s: float, landmarks: tuple[Landmark, ...]) -> Obstacles:
         """Obstacles for the planner from the localizer's current landmarks.
 
@@ -132,7 +102,8 @@ class ObstacleDetector:
         by_id = {lm.marker_id: lm.pose for lm in landmarks if lm.marker_id in relevant}
         estimates: list[tuple[tuple[float, float], int] | None] = []
         for name, r, marker_ids in self._unknown_poles:
-            # mean of the markers' centre estimates (pole_centre_from_marker), in plain floats
+            # mean of the markers' centre estimates (r behind each marker on its inward normal),
+            # in plain floats
             sx = sy = 0.0
             count = 0
             for m in marker_ids:
@@ -150,7 +121,7 @@ class ObstacleDetector:
             self._poles_key = key
             self._poles = tuple(self._pole_obstacles(key))
 
-        tolerance = self.republish_tolerance_m
+        tolerance = REPUBLISH_TOLERANCE_M
         opened = self._walls_key is None
         for name, (x0, y0), (ux, uy), edges in self._unknown_windows:
             # mean position along the wall of each edge's mapped markers, in plain floats
@@ -166,8 +137,8 @@ class ObstacleDetector:
                     break
                 means.append(total / count)
             else:
-                start = means[0] + self.edge_offset_m
-                stop = means[1] - self.edge_offset_m
+                start = means[0] + WINDOW_EDGE_OFFSET_M
+                stop = means[1] - WINDOW_EDGE_OFFSET_M
                 previous = self.open_windows.get(name)
                 moved = (
                     previous is None
@@ -200,7 +171,7 @@ class ObstacleDetector:
 
     def _hysteresis(self, name: str, centre: tuple[float, float]) -> tuple[float, float]:
         published = self._published_centres.get(name)
-        if published is None or math.dist(published, centre) > self.republish_tolerance_m:
+        if published is None or math.dist(published, centre) > REPUBLISH_TOLERANCE_M:
             self._published_centres[name] = centre
             return centre
         return published

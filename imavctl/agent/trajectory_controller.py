@@ -52,15 +52,13 @@ class ControllerReference:
 
     cross_track_error_m: 3-D distance to the reference minus its along-track part (in hover/position
     modes: the whole position error); horizontal/vertical: the xy norm and the signed z part of
-    (reference - estimate); along_track_error_m: signed, non-zero only before a segment start or past
-    its end (the reference is the pose projected onto the segment).
+    that cross-track error.
     """
 
     position_ref: Point3
     yaw_ref_rad: float
     state: str
     cross_track_error_m: float
-    along_track_error_m: float
     horizontal_error_m: float
     vertical_error_m: float
     yaw_error_rad: float
@@ -70,7 +68,6 @@ class ControllerReference:
         0.0,
         0.0,
     )  # horizontal speed-loop reference; z: vertical feed-forward
-    segment_index: int = -1
 
 
 class TrajectoryController:
@@ -104,7 +101,7 @@ class TrajectoryController:
         self._straight_memo: tuple = (None, None)
         self._reset_loops()
         self._reference = ControllerReference(
-            (0.0, 0.0, 0.0), 0.0, "position", 0.0, 0.0, 0.0, 0.0, 0.0, True
+            (0.0, 0.0, 0.0), 0.0, "position", 0.0, 0.0, 0.0, 0.0, True
         )
 
     @property
@@ -424,13 +421,11 @@ class TrajectoryController:
             self._yaw_ref,
             state,
             norm3(cross_vec),
-            along_err,
             math.hypot(cross_vec[0], cross_vec[1]),
             cross_vec[2],
             yaw_err,
             self._finished,
             (vrx, vry, vz_ff),
-            self._segment,
         )
         return pitch, roll, yaw_cmd, climb
 

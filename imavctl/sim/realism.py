@@ -17,7 +17,6 @@ any key (``base = "real"`` then e.g. ``[air.gusts] enabled = false``): see ``loa
 
 from __future__ import annotations
 
-import math
 from functools import cache
 from pathlib import Path
 from typing import Any, Literal
@@ -465,12 +464,4 @@ def load_realism(spec: str | Path) -> RealismProfile:
     else:
         start = real_profile(platform if platform in PLATFORM_DELAYS else "ardrone2")
     merged = _merge(start.model_dump(), {"name": path.stem, **data})
-    profile = parse_model(RealismProfile, merged, str(path))
-    return profile
-
-
-def downwash_speed_check_mps(mass_kg: float, rotor_radius_m: float, rotors: int = 4) -> float:
-    """Momentum-theory induced speed at hover, sqrt(m g / (2 rho A)) (m/s): the origin of
-    ``DownwashConfig.induced_speed_mps`` (air density 1.2 kg/m^3)."""
-    area_m2 = rotors * math.pi * rotor_radius_m**2
-    return math.sqrt(mass_kg * 9.81 / (2.0 * 1.2 * area_m2))
+    return parse_model(RealismProfile, merged, str(path))
