@@ -62,13 +62,15 @@ def test_kernel_matches_the_oracle():
     pos = [(x, y, z) for x, y, z in rng.uniform([-2, -2, 0.02], [2, 2, 3], (12, 3))]
     pos += [(0.0, 0.0, 2.0), (0.1, 0.0, 1.0)]  # one under the other
     state, codes = fleet(pos, [M_FLYING] * 13 + [M_HOVERING])
-    amp = f.draft_amp
+    amp = f.arrays.draft_amp
     dw = f.config.downwash
-    for t in [0.0, 17.0] + [float(g[0]) + 1.0 for g in f.gusts[:3]]:
+    for t in [0.0, 17.0] + [float(g[0]) + 1.0 for g in f.arrays.gusts[:3]]:
         w = f.sample(state, codes, t)
-        gx, gy = oracle.gust(f.gusts.tolist(), f.config.gusts.duration_s, t)
+        gx, gy = oracle.gust(f.arrays.gusts.tolist(), f.config.gusts.duration_s, t)
         for i, me in enumerate(pos):
-            d = oracle.draft(f.draft_k, f.draft_omega, f.draft_phase, amp, me[0], me[1], t)
+            d = oracle.draft(
+                f.arrays.draft_k, f.arrays.draft_omega, f.arrays.draft_phase, amp, me[0], me[1], t
+            )
             others = [p for j, p in enumerate(pos) if j != i]
             wz = d[2] + oracle.downwash(
                 me, others, 0.3, dw.depth_m, dw.induced_speed_mps, dw.decay_length_m

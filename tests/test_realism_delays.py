@@ -65,7 +65,7 @@ def test_a_command_sent_at_t_acts_at_t_plus_d(lab_arena, batched):
     world = World(lab_arena, 1, 0, QUIET, delays_only(command_uplink_s=d))
     flying(world)
     t_sent = world.time_s
-    ref0 = world.dynamics._ref_fly[0].copy()
+    ref0 = world.dynamics._arrays.ref_fly[0].copy()
     world.command(0, DroneCommand(pitch_cmd=0.5), delay_s=d)
     ticks = round(d / DT)
     if batched:
@@ -73,11 +73,11 @@ def test_a_command_sent_at_t_acts_at_t_plus_d(lab_arena, batched):
     else:
         for _ in range(ticks - 1):
             world.step(DT)
-            assert np.array_equal(world.dynamics._ref_fly[0], ref0)
-    assert np.array_equal(world.dynamics._ref_fly[0], ref0)
+            assert np.array_equal(world.dynamics._arrays.ref_fly[0], ref0)
+    assert np.array_equal(world.dynamics._arrays.ref_fly[0], ref0)
     world.step(DT)
     assert world.time_s == pytest.approx(t_sent + d)
-    assert not np.array_equal(world.dynamics._ref_fly[0], ref0)
+    assert not np.array_equal(world.dynamics._arrays.ref_fly[0], ref0)
 
 
 def test_batched_ticks_give_the_same_flight_as_tick_by_tick_with_every_effect(lab_arena):

@@ -22,6 +22,7 @@ depend on its index (only on where it is).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,8 +52,23 @@ N_PARAMS = 11
 _AIRBORNE_MIN, _AIRBORNE_MAX = 1, 4
 
 
+class AirArrays(NamedTuple):
+    """What ``air_tick`` reads: the draft's waves (``draft_k`` (3, K, 2) wave vectors in rad/m,
+    ``draft_omega`` and ``draft_phase`` (3, K) in rad/s and rad, ``draft_amp`` (3,) in m/s), the
+    gust table (G, 4) ``[start_s, cos, sin, peak_mps]``, the gust cursor (1,) (its state) and
+    ``params`` (the P_* layout)."""
+
+    draft_k: Array
+    draft_omega: Array
+    draft_phase: Array
+    draft_amp: Array
+    gusts: Array
+    cursor: NDArray[np.int64]
+    params: Array
+
+
 class AirField:
-    """The constant arrays of ``air_tick`` for one run.
+    """The constant arrays of ``air_tick`` for one run (``arrays``).
 
     Parameters
     ----------
@@ -84,13 +100,13 @@ class AirField:
         rng = np.random.default_rng(draft_ss)
         heading = rng.uniform(0.0, 2.0 * math.pi, (3, k_modes))
         wavenumber = 2.0 * math.pi / d.length_scale_m * rng.uniform(0.5, 1.5, (3, k_modes))
-        self.draft_k = np.ascontiguousarray(
+        draft_k = np.ascontiguousarray(
             np.stack([wavenumber * np.cos(heading), wavenumber * np.sin(heading)], axis=-1)
         )
-        self.draft_omega = 2.0 * math.pi / d.time_scale_s * rng.uniform(0.5, 1.5, (3, k_modes))
-        self.draft_phase = rng.uniform(0.0, 2.0 * math.pi, (3, k_modes))
+        draft_omega = 2.0 * math.pi / d.time_scale_s * rng.uniform(0.5, 1.5, (3, k_modes))
+        draft_phase = rng.uniform(0.0, 2.0 * math.pi, (3, k_modes))
         std = np.array([1.0, 1.0, d.vertical_fraction]) * d.speed_std_mps
-        self.draft_amp = std * math.sqrt(2.0 / k_modes)
+        draft_amp = std * math.sqrt(2.0 / k_modes)
         self.draft_bound_mps = std * math.sqrt(2.0 * k_modes)
         g = config.gusts
         rng = np.random.default_rng(gust_ss)
@@ -104,10 +120,9 @@ class AirField:
                     break
                 angle = float(rng.uniform(0.0, 2.0 * math.pi))
                 rows.append((t, math.cos(angle), math.sin(angle), g.peak_speed_mps))
-        self.gusts = np.array(rows, dtype=np.float64).reshape(-1, 4)
+        gusts = np.array(rows, dtype=np.float64).reshape(-1, 4)
         w = config.downwash
-        self.params = np.zeros(N_PARAMS)
-        p = self.params
+        p = np.zeros(N_PARAMS)
         p[P_DRAFT_ON] = float(on and d.enabled and d.speed_std_mps > 0.0)
         p[P_GUST_ON] = float(on and g.enabled and len(rows) > 0)
         p[P_GUST_DURATION_S] = g.duration_s
@@ -121,36 +136,24 @@ class AirField:
         p[P_G_MPS2] = g_mps2
         self.enabled = bool(p[P_DRAFT_ON] or p[P_GUST_ON] or p[P_DOWNWASH_ON] or p[P_GROUND_ON])
         self.drag_rate_per_s = config.drag_rate_per_s if self.enabled else 0.0
-        self.cursor = np.zeros(1, dtype=np.int64)  # first gust not yet over (air_tick's state)
+        cursor = np.zeros(1, dtype=np.int64)  # first gust not yet over (air_tick's state)
+        self.arrays = AirArrays(draft_k, draft_omega, draft_phase, draft_amp, gusts, cursor, p)
 
     def sample(self, state: Array, codes: NDArray[np.int64], t_s: float) -> Array:
         """Every drone's ``[wx, wy, wz, az]`` at ``t_s`` (a fresh (N, 4) array; for tests)."""
         out = np.zeros((state.shape[0], 4))
-        cursor = np.zeros(1, dtype=np.int64)
-        air_tick(
-            out,
-            state,
-            codes,
-            t_s,
-            self.draft_k,
-            self.draft_omega,
-            self.draft_phase,
-            self.draft_amp,
-            self.gusts,
-            cursor,
-            self.params,
-        )
+        air_tick(out, state, codes, t_s, self.arrays._replace(cursor=np.zeros(1, dtype=np.int64)))
         return out
 
 
 @njit
-def air_tick(
-    out, state, codes, t_s, draft_k, draft_omega, draft_phase, draft_amp, gusts, cursor, p
-):
+def air_tick(out, state, codes, t_s, air):
     """out[i] = drone i's ``[wx, wy, wz, az]`` at ``t_s``: air velocity (m/s, world) and the
     ground effect's extra vertical acceleration (m/s^2). state is the dynamics' (N, 12) array
-    (x, y, z in columns 0-2), codes its flight modes; cursor[0] (the first gust not yet over) is
-    advanced as t_s grows (t_s must not decrease between calls sharing a cursor)."""
+    (x, y, z in columns 0-2), codes its flight modes, air the ``AirArrays``; air.cursor[0] (the
+    first gust not yet over) is advanced as t_s grows (t_s must not decrease between calls
+    sharing a cursor)."""
+    p, gusts, cursor, draft_k = air.params, air.gusts, air.cursor, air.draft_k
     n = state.shape[0]
     gx = 0.0
     gy = 0.0
@@ -180,15 +183,15 @@ def air_tick(
                     acc += math.cos(
                         draft_k[c, m, 0] * x
                         + draft_k[c, m, 1] * y
-                        - draft_omega[c, m] * t_s
-                        + draft_phase[c, m]
+                        - air.draft_omega[c, m] * t_s
+                        + air.draft_phase[c, m]
                     )
                 if c == 0:
-                    w0 += draft_amp[0] * acc
+                    w0 += air.draft_amp[0] * acc
                 elif c == 1:
-                    w1 += draft_amp[1] * acc
+                    w1 += air.draft_amp[1] * acc
                 else:
-                    w2 += draft_amp[2] * acc
+                    w2 += air.draft_amp[2] * acc
         if p[P_DOWNWASH_ON] > 0.0:
             r2 = p[P_RADIUS_M] * p[P_RADIUS_M]
             for j in range(n):

@@ -41,6 +41,7 @@ from imavctl.sim.fleet_kernel import (
     M_LANDED,
     M_LANDING,
     M_TAKING_OFF,
+    FleetArrays,
     FleetParams,
     fleet_ticks,
     linear_block,
@@ -120,36 +121,46 @@ class FleetDynamics:
             raise ValueError("history_ticks must be >= 1")
         self.config = config
         self.realism = realism or ideal_profile()
-        self.n = len(start_xy_yaw)
-        self.state = np.zeros((self.n, N_STATE))
+        self.n = n = len(start_xy_yaw)
+        r = self.realism
+        # the kernel's arrays; state, battery_pct, drain_factor and thrust_to_weight are public
+        # attributes too (the same arrays)
+        self._arrays = k = FleetArrays(
+            state=np.zeros((n, N_STATE)),
+            codes=np.full(n, M_LANDED, dtype=np.int64),  # self.modes for the kernel
+            ref_fly=np.zeros((n, 4)),
+            z_hold=np.zeros(n),
+            drift=np.zeros((n, 3)),
+            noise=np.zeros((n, self._BLOCK, 3)),
+            move_after_takeoff=np.zeros(n, dtype=np.int64),
+            on_floor=np.zeros(n, dtype=np.int64),
+            floor_contacts=np.zeros(n, dtype=np.int64),  # self.floor_contacts for the kernel
+            battery_pct=np.full(n, config.battery_initial_pct),
+            drain_factor=np.ones(n),
+            thrust_to_weight=np.full(n, r.battery.thrust_to_weight_full),
+            air_out=np.zeros((n, 4)),
+            # past states: row = [state (12), mode code, battery %], the latest at _hist_k - 1
+            hist=np.zeros((history_ticks, n, N_STATE + 2)),
+        )
+        self.state = k.state
+        self.battery_pct = k.battery_pct
+        self.drain_factor = k.drain_factor
+        self.thrust_to_weight = k.thrust_to_weight
         for i, (x, y, yaw) in enumerate(start_xy_yaw):
             self.state[i, X], self.state[i, Y], self.state[i, YAW] = x, y, yaw
-        self.modes: list[FlightMode] = [FlightMode.LANDED] * self.n
-        self._codes = np.full(self.n, M_LANDED, dtype=np.int64)  # self.modes for the kernel
-        self.floor_contacts = [0] * self.n
-        self._contacts = np.zeros(self.n, dtype=np.int64)  # self.floor_contacts for the kernel
-        self._on_floor = np.zeros(self.n, dtype=np.int64)
-        self.battery_pct = np.full(self.n, config.battery_initial_pct)
-        self.drain_factor = np.ones(self.n)
+        self.modes: list[FlightMode] = [FlightMode.LANDED] * n
+        self.floor_contacts = [0] * n
         self._rngs = rngs
-        self._ref_fly = np.zeros((self.n, 4))  # clamped references of the last command
-        self._z_hold = np.zeros(self.n)
-        self._drift = np.zeros((self.n, 3))  # hover set-point: vx, vy (world), yaw rate
-        self._move_after_takeoff = np.zeros(self.n, dtype=np.int64)
-        self._noise = np.zeros((self.n, self._BLOCK, 3))
         self._noise_k = self._BLOCK
         self._dt = -1.0
         self._codes_dirty = True
         self.time_s = 0.0  # the air field's clock (advanced only while the air is on)
-        r = self.realism
         self.air = AirField(
             r.air, air_seed or np.random.SeedSequence(0), drone_radius_m, config.vehicle.g_mps2
         )
-        self._air_out = np.zeros((self.n, 4))
         self._battery_params = battery_params(r.battery, r.air.downwash.induced_speed_mps)
-        self.thrust_to_weight = np.full(self.n, r.battery.thrust_to_weight_full)
-        # past states: row = [state (12), mode code, battery %], the latest at _hist_k - 1
-        self._hist = np.zeros((history_ticks, self.n, N_STATE + 2))
+        # what fleet_ticks takes: plain tuples (see there)
+        self._kernel_arrays = (tuple(k), tuple(self.air.arrays))
         self._hist_k = 0
         self._fill_history()
         m, lim, noise = config.vehicle, config.limits, config.noise
@@ -196,7 +207,7 @@ class FleetDynamics:
 
     def set_command(self, i: int, cmd: DroneCommand) -> None:
         self.check_command(i, cmd)
-        self._ref_fly[i] = _references(self._gains, cmd)
+        self._arrays.ref_fly[i] = _references(self._gains, cmd)
 
     def apply_mode(self, i: int, cmd: ModeCommand) -> FlightMode:
         """Apply a mode command (transitions of [ref §4.8]); returns the resulting mode."""
@@ -210,7 +221,7 @@ class FleetDynamics:
         elif cmd is ModeCommand.TAKE_OFF:
             if mode is FlightMode.LANDED and self.battery_pct[i] > self._takeoff_min_pct():
                 new = FlightMode.TAKING_OFF
-                self._move_after_takeoff[i] = False
+                self._arrays.move_after_takeoff[i] = False
         elif cmd is ModeCommand.LAND:
             if mode in (FlightMode.TAKING_OFF, FlightMode.HOVERING, FlightMode.FLYING):
                 new = FlightMode.LANDING
@@ -218,12 +229,12 @@ class FleetDynamics:
             if mode is FlightMode.FLYING:
                 new = FlightMode.HOVERING
             elif mode is FlightMode.TAKING_OFF:
-                self._move_after_takeoff[i] = False
+                self._arrays.move_after_takeoff[i] = False
         elif cmd is ModeCommand.MOVE:
             if mode is FlightMode.HOVERING:
                 new = FlightMode.FLYING
             elif mode is FlightMode.TAKING_OFF:
-                self._move_after_takeoff[i] = True
+                self._arrays.move_after_takeoff[i] = True
         if new is not mode:
             self._enter(i, new)
         return new
@@ -235,17 +246,18 @@ class FleetDynamics:
     # ----------------------------------------------------------------------------- history
     def _fill_history(self) -> None:
         """Every row of the ring buffer = the current state (the past before the first tick)."""
-        self._hist[:, :, :N_STATE] = self.state
-        self._hist[:, :, N_STATE] = self._codes
-        self._hist[:, :, N_STATE + 1] = self.battery_pct
+        hist = self._arrays.hist
+        hist[:, :, :N_STATE] = self.state
+        hist[:, :, N_STATE] = self._arrays.codes
+        hist[:, :, N_STATE + 1] = self.battery_pct
 
     def past_row(self, i: int, ticks_ago: int) -> NDArray[np.float64]:
         """Drone i's ``[state (12), mode code, battery %]`` at the end of the tick ``ticks_ago``
         ticks before the last one (0: the last tick's end; clamped to the buffer's length and to
         the start of the run). A view: copy it to keep it."""
-        n_hist = self._hist.shape[0]
+        n_hist = self._arrays.hist.shape[0]
         k = min(max(ticks_ago, 0), n_hist - 1)
-        return self._hist[(self._hist_k - 1 - k) % n_hist, i]
+        return self._arrays.hist[(self._hist_k - 1 - k) % n_hist, i]
 
     @staticmethod
     def mode_of_code(code: float) -> FlightMode:
@@ -254,17 +266,17 @@ class FleetDynamics:
     def _enter(self, i: int, mode: FlightMode) -> None:
         s = self.state[i]
         if mode is FlightMode.HOVERING:
-            self._z_hold[i] = s[Z]
+            self._arrays.z_hold[i] = s[Z]
         elif mode is FlightMode.LANDED:
             yaw = s[YAW]
             s[Z:] = 0.0
             s[YAW] = yaw
         self.modes[i] = mode
-        self._codes[i] = _MODE_CODE[mode]
+        self._arrays.codes[i] = _MODE_CODE[mode]
 
     def _sync_codes(self) -> None:
         """The kernel's mode codes from self.modes (which tests may set directly)."""
-        self._codes[:] = [_MODE_CODE[m] for m in self.modes]
+        self._arrays.codes[:] = [_MODE_CODE[m] for m in self.modes]
         self._codes_dirty = False
 
     def set_drain_factor(self, i: int, factor: float) -> None:
@@ -275,7 +287,7 @@ class FleetDynamics:
     # ----------------------------------------------------------------------------- physics
     def _refill_noise(self) -> None:
         for i, rng in enumerate(self._rngs):
-            self._noise[i] = rng.standard_normal((self._BLOCK, 3))
+            self._arrays.noise[i] = rng.standard_normal((self._BLOCK, 3))
         self._noise_k = 0
 
     def _set_dt(self, dt_s: float) -> None:
@@ -311,38 +323,20 @@ class FleetDynamics:
             if self._noise_k >= self._BLOCK:
                 self._refill_noise()
             m = min(ticks, self._BLOCK - self._noise_k)
+            fleet_arrays, air_arrays = self._kernel_arrays
             changed = fleet_ticks(
-                self.state,
-                self._codes,
-                self._ref_fly,
-                self._z_hold,
-                self._drift,
-                self._noise,
+                fleet_arrays,
                 self._noise_k,
                 m,
                 self._a_t,
                 self._b_t,
                 self._params_array,
-                self._on_floor,
-                self._contacts,
-                self.battery_pct,
-                self.drain_factor,
-                self._move_after_takeoff,
                 self.time_s,
-                self._air_out,
-                air.draft_k,
-                air.draft_omega,
-                air.draft_phase,
-                air.draft_amp,
-                air.gusts,
-                air.cursor,
-                air.params,
+                air_arrays,
                 self._battery_params,
-                self.thrust_to_weight,
-                self._hist,
                 self._hist_k,
             )
-            self._hist_k = (self._hist_k + m) % self._hist.shape[0]
+            self._hist_k = (self._hist_k + m) % self._arrays.hist.shape[0]
             if air.enabled:  # the air's clock, advanced as World.step advances its own
                 t = self.time_s
                 for _ in range(m):
@@ -351,9 +345,9 @@ class FleetDynamics:
             self._noise_k += m
             ticks -= m
             if changed & 1:
-                self.modes[:] = [_CODE_MODE[c] for c in self._codes.tolist()]
+                self.modes[:] = [_CODE_MODE[c] for c in self._arrays.codes.tolist()]
             if changed & 2:
-                self.floor_contacts[:] = self._contacts.tolist()
+                self.floor_contacts[:] = self._arrays.floor_contacts.tolist()
 
 
 @warmup

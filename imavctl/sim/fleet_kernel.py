@@ -42,7 +42,7 @@ from imavctl.platform.ardrone import (
     first_order_zoh,
     second_order_zoh,
 )
-from imavctl.sim.air import air_tick
+from imavctl.sim.air import AirArrays, air_tick
 from imavctl.sim.battery import B_LOW_LAND_PCT, battery_tick
 
 Array = NDArray[np.float64]
@@ -83,6 +83,25 @@ class FleetParams(NamedTuple):
     air_on: float  # 1.0: the air (sim/air.py) acts; 0.0: still air, the kernel skips it
     air_drag_rate_per_s: float
     battery_on: float  # 1.0: the LiPo model (sim/battery.py); 0.0: constant drain rates
+
+
+class FleetArrays(NamedTuple):
+    """The fleet's arrays ``fleet_ticks`` advances in place or reads, one row per drone."""
+
+    state: Array  # (N, 12) the true state (platform layout)
+    codes: NDArray[np.int64]  # (N,) flight modes M_*
+    ref_fly: Array  # (N, 4) clamped references of the last command
+    z_hold: Array  # (N,) hover altitude (m)
+    drift: Array  # (N, 3) hover set-point: vx, vy (world, m/s), yaw rate (rad/s)
+    noise: Array  # (N, B, 3) unit normals of the hover drift, used in turn
+    move_after_takeoff: NDArray[np.int64]  # (N,) 1: FLYING once the take-off ends
+    on_floor: NDArray[np.int64]  # (N,) 1 while touching the floor
+    floor_contacts: NDArray[np.int64]  # (N,) floor contacts counted
+    battery_pct: Array  # (N,) charge (%)
+    drain_factor: Array  # (N,) battery drain multiplier
+    thrust_to_weight: Array  # (N,) the pack's thrust-to-weight ratio (battery model)
+    air_out: Array  # (N, 4) scratch: the tick's air (sim/air.py)
+    hist: Array  # (L, N, 14) ring buffer of each tick's end: state, mode code, charge
 
 
 # FleetParams as a one-record structured array for the kernel: fields by name there too, and a
@@ -240,50 +259,25 @@ def _scripted_modes_tick(s, prev, mode, move_after_takeoff, p, air):
 
 
 @njit
-def fleet_ticks(
-    state,
-    codes,
-    ref_fly,
-    z_hold,
-    drift,
-    noise,
-    noise_k,
-    n_ticks,
-    a_t,
-    b_t,
-    params,
-    on_floor,
-    floor_contacts,
-    battery_pct,
-    drain_factor,
-    move_after_takeoff,
-    t0_s,
-    air_out,
-    draft_k,
-    draft_omega,
-    draft_phase,
-    draft_amp,
-    gusts,
-    gust_cursor,
-    air_params,
-    bp,
-    tw,
-    hist,
-    hist_k,
-):
-    """``n_ticks`` physics ticks of every drone (one row of each array per drone).
+def fleet_ticks(fleet_arrays, noise_k, n_ticks, a_t, b_t, params, t0_s, air_arrays, bp, hist_k):
+    """``n_ticks`` physics ticks of every drone.
 
-    state (N, 12) and codes (N,) (flight modes M_*) are advanced in place, with z_hold (hover
-    altitude), drift (N, 3), on_floor / floor_contacts and battery_pct; hover noise rows
-    noise[i, noise_k + t] are used in turn; params holds the FleetParams (one record). The air
-    (sim/air.py: air_out (N, 4) scratch, draft_*, gusts, gust_cursor, air_params) acts when
-    params.air_on, from the clock t0_s at the first tick (advanced by dt a tick, as World.step
-    does); the battery model (sim/battery.py, constants bp, thrust-to-weight tw (N,) out) when
-    params.battery_on. Each tick's end state, mode code and charge go to the ring buffer hist
-    (L, N, 14), row (hist_k + t) % L. Returns 1 if any flight mode changed, 2 added if a floor
-    contact was counted (the caller then syncs its Python lists).
+    The fleet's arrays (``FleetArrays``) are advanced in place: state and codes, with z_hold,
+    drift, on_floor / floor_contacts and battery_pct; hover noise rows noise[i, noise_k + t] are
+    used in turn; params holds the FleetParams (one record). The air (sim/air.py: its
+    ``AirArrays``, the tick's air in air_out) acts when params.air_on, from the clock t0_s at the
+    first tick (advanced by dt a tick, as World.step does); the battery model (sim/battery.py,
+    constants bp, thrust_to_weight out) when params.battery_on. Each tick's end state, mode code
+    and charge go to the ring buffer hist, row (hist_k + t) % L. Returns 1 if any flight mode
+    changed, 2 added if a floor contact was counted (the caller then syncs its Python lists).
     """
+    # Both array sets cross the call as plain tuples and are named here: numba types a
+    # NamedTuple argument field by field in Python on every call (about 0.5 us a field), a plain
+    # tuple of arrays on its fast path.
+    fleet, air = FleetArrays(*fleet_arrays), AirArrays(*air_arrays)
     p = params[0]
+    state, codes, hist = fleet.state, fleet.codes, fleet.hist
+    on_floor, battery_pct, tw = fleet.on_floor, fleet.battery_pct, fleet.thrust_to_weight
     changed = 0
     prev = np.empty(N_STATE)
     u = np.empty(4)
@@ -292,19 +286,7 @@ def fleet_ticks(
     idle_pct_per_s = p.drain_idle_pct_per_min / 60.0
     for t in range(n_ticks):
         if p.air_on > 0.0:
-            air_tick(
-                air_out,
-                state,
-                codes,
-                t_s,
-                draft_k,
-                draft_omega,
-                draft_phase,
-                draft_amp,
-                gusts,
-                gust_cursor,
-                air_params,
-            )
+            air_tick(fleet.air_out, state, codes, t_s, air)
         for i in range(state.shape[0]):
             s = state[i]
             mode0 = codes[i]  # the mode at the start of the tick selects the branches
@@ -316,21 +298,22 @@ def fleet_ticks(
                 tw_i = tw[i]
                 tilt_max = min(tilt_max, math.acos(1.0 / tw_i) if tw_i > 1.0 else 0.0)
                 up_acc_max = (tw_i * math.cos(s[PITCH]) * math.cos(s[ROLL]) - 1.0) * p.g_mps2
-            _drift_tick(drift, noise, i, noise_k + t, p)
-            _tick_references(u, s, mode0, ref_fly, drift, z_hold, i, p, tilt_max)
-            _model_tick(s, prev, u, a_t, b_t, p, air_out[i], up_acc_max)
-            mode = _scripted_modes_tick(s, prev, mode0, move_after_takeoff[i], p, air_out[i])
+            _drift_tick(fleet.drift, fleet.noise, i, noise_k + t, p)
+            _tick_references(u, s, mode0, fleet.ref_fly, fleet.drift, fleet.z_hold, i, p, tilt_max)
+            air_i = fleet.air_out[i]
+            _model_tick(s, prev, u, a_t, b_t, p, air_i, up_acc_max)
+            mode = _scripted_modes_tick(s, prev, mode0, fleet.move_after_takeoff[i], p, air_i)
             if mode != mode0:
                 codes[i] = mode
                 if mode0 == M_TAKING_OFF:
-                    z_hold[i] = p.takeoff_height_m
+                    fleet.z_hold[i] = p.takeoff_height_m
                 changed |= 1
             if s[Z] < 0.0:  # a floor contact (only FLYING/HOVERING can get here)
                 s[Z] = 0.0
                 s[VZ] = max(0.0, s[VZ])
                 s[VZ_ACC] = 0.0
                 if not on_floor[i]:  # a new contact, not the same one grinding on
-                    floor_contacts[i] += 1
+                    fleet.floor_contacts[i] += 1
                     on_floor[i] = 1
                     changed |= 2
             if on_floor[i] and s[Z] > p.floor_hysteresis_m:
@@ -345,14 +328,14 @@ def fleet_ticks(
                     prev[ROLL],
                     prev[VZ],
                     airborne0,
-                    drain_factor[i],
+                    fleet.drain_factor[i],
                     idle_pct_per_s,
                     p.dt_s,
                 )
                 low_pct = bp[B_LOW_LAND_PCT]
             else:
                 per_min = p.drain_flying_pct_per_min if airborne0 else p.drain_idle_pct_per_min
-                b = battery_pct[i] - per_min / 60.0 * drain_factor[i] * p.dt_s
+                b = battery_pct[i] - per_min / 60.0 * fleet.drain_factor[i] * p.dt_s
                 battery_pct[i] = max(b, 0.0)
             if (
                 airborne0
