@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 
 import numpy as np
 
@@ -131,19 +131,6 @@ def _leg_cache_key(arena: Arena, config: PlannerConfig) -> str:
 _LEG_MEMOS: dict[str, dict[str, list]] = {}
 
 
-def _encode(result: LegResult) -> list:
-    return [
-        result.reachable,
-        result.length_m,
-        result.blocking,
-        list(result.where) if result.where is not None else None,
-        result.detail,
-        [list(p) for p in result.waypoints],
-        list(result.windows),
-        result.straight_blocking,
-    ]
-
-
 def _decode(value: list) -> LegResult:
     reachable, length_m, blocking, where, detail, waypoints, windows, straight = value
     return LegResult(
@@ -182,7 +169,7 @@ def check_leg(
         except (TypeError, ValueError, IndexError):
             pass  # a damaged entry: recomputed
     result = _check_leg(arena, start, end, config)
-    memo[leg] = _encode(result)
+    memo[leg] = list(astuple(result))  # JSON: the fields in order, tuples as lists
     write_json("legs", key, memo)
     return result
 
