@@ -26,10 +26,9 @@ def battery_diagnostics(
     arena: Arena,
     file: str = "",
     budget: BatteryBudget = ARDRONE_BATTERY,
-    durations: tuple[float, ...] | None = None,
 ) -> list[Diagnostic]:
     """E309 when a drone's estimated flight time exceeds the flight time less the reserve."""
-    durations = per_drone_durations(graph, arena) if durations is None else durations
+    durations = per_drone_durations(graph, arena)
     if not durations:
         return []
     worst = max(range(len(durations)), key=lambda i: durations[i])

@@ -40,16 +40,7 @@ class _IndentPostLexer:
                 # keywords are reserved: the contextual lexer would read `goto facing` as a point named
                 # "facing"; retyping makes the error say what is missing instead
                 if tok.type == "NAME" and tok.value in self.keywords:
-                    tok = Token(
-                        self.keywords[tok.value],
-                        tok.value,
-                        tok.start_pos,
-                        tok.line,
-                        tok.column,
-                        tok.end_line,
-                        tok.end_column,
-                        tok.end_pos,
-                    )
+                    tok = tok.update(type=self.keywords[tok.value])
                 yield tok
                 continue
             yield tok

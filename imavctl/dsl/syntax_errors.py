@@ -14,7 +14,7 @@ from lark.exceptions import (
 )
 
 from imavctl.dsl.ast import SrcSpan
-from imavctl.dsl.diagnostics import Diagnostic
+from imavctl.dsl.diagnostics import Diagnostic, excerpt
 from imavctl.dsl.grammar import grammar_terminals, lark_parser
 
 # ---------------------------------------------------------------------------------------------
@@ -117,10 +117,7 @@ def _describe_token(tok: Token) -> str:
         return "indentation"
     if tok.type == "_DEDENT":
         return "end of the indented block"
-    text = str(tok.value)
-    if len(text) > 30:
-        text = text[:27] + "..."
-    return f"'{_printable(text)}'"
+    return f"'{excerpt(str(tok.value), 30)}'"
 
 
 def _printable(text: str) -> str:
