@@ -176,8 +176,9 @@ def warm_up(progress: Callable[[str], None] | None = None, jobs: int | None = No
     about halved on two idle cores. With a filled cache nothing is compiled."""
     import importlib
 
-    for name in _KERNEL_MODULES:
-        importlib.import_module(name)
+    for group in _COMPILE_GROUPS:
+        for name in group:
+            importlib.import_module(name)
     if progress is not None:
         progress("loading numba")
     _load_numba()
@@ -260,30 +261,11 @@ def _compile_group(modules: list[str]) -> None:
             function()
 
 
-# The modules of the agent and the simulator (imported by warm_up so that their @warmup functions
-# are registered); a module without kernels costs nothing here.
-_KERNEL_MODULES: list[str] = [
-    "imavctl.geometry",
-    "imavctl.agent.pose_estimator",
-    "imavctl.agent.localization",
-    "imavctl.agent.obstacle_detector",
-    "imavctl.agent.trajectory_controller",
-    "imavctl.agent.trajectory_planner",
-    "imavctl.planning.costs",
-    "imavctl.planning.search",
-    "imavctl.planning.routes",
-    "imavctl.planning.visibility",
-    "imavctl.sim.dynamics",
-    "imavctl.sim.marker_sensor",
-    "imavctl.sim.camera_noise",
-    "imavctl.sim.camera_render",
-    "imavctl.analysis.metrics",
-]
-
-# The warm-up modules split for a parallel cold compile: modules whose kernels call each other
-# stay together (a kernel compiles its callees in its own process); the two groups cost about the
-# same to compile (measured per module with an empty cache: the planner's search and the
-# localization EKF are the two largest).
+# The modules with kernels of the agent and the simulator (imported by warm_up so that their
+# @warmup functions are registered), split for a parallel cold compile: modules whose kernels
+# call each other stay together (a kernel compiles its callees in its own process); the two
+# groups cost about the same to compile (measured per module with an empty cache: the planner's
+# search and the localization EKF are the two largest).
 _COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
     (
         "imavctl.agent.localization",

@@ -1,6 +1,8 @@
 """The kernel convention of imavctl.jit: numpy semantics inside kernels, a working warm-up."""
 
 import math
+import sys
+import types
 
 import numpy as np
 import pytest
@@ -26,7 +28,7 @@ def test_kernels_follow_numpy_division_semantics():
 def test_warm_up_runs_every_registered_function(monkeypatch):
     calls = []
     monkeypatch.setattr(jit, "_WARMUPS", [lambda: calls.append("a"), lambda: calls.append("b")])
-    monkeypatch.setattr(jit, "_KERNEL_MODULES", ["imavctl.errors"])  # a module without kernels
+    monkeypatch.setattr(jit, "_COMPILE_GROUPS", (("imavctl.errors",),))  # a module without kernels
     monkeypatch.setattr(jit, "_cold_kernels", lambda: 0)  # a filled cache: no worker processes
     assert jit.warm_up() == 2
     assert calls == ["a", "b"]
@@ -40,9 +42,9 @@ def test_every_warm_up_module_is_in_one_compile_group():
     process compiles it alone, after the workers)."""
     import importlib
 
-    for name in jit._KERNEL_MODULES:
-        importlib.import_module(name)
     grouped = [m for group in jit._COMPILE_GROUPS for m in group]
+    for name in grouped:
+        importlib.import_module(name)
     assert len(grouped) == len(set(grouped))
     assert {f.__module__ for f in jit._WARMUPS} <= set(grouped)
 
@@ -60,7 +62,8 @@ def test_a_cold_cache_is_compiled_in_worker_processes_then_loaded(monkeypatch):
     the spinner told, then every warm-up runs here (loading what the workers cached)."""
     calls: list[str] = []
     monkeypatch.setattr(jit, "_WARMUPS", [lambda: calls.append("a")])
-    monkeypatch.setattr(jit, "_KERNEL_MODULES", ["imavctl.errors"])
+    # a module this process has (imported) but a worker cannot find: that worker fails
+    monkeypatch.setitem(sys.modules, "imavctl.no_such", types.ModuleType("imavctl.no_such"))
     monkeypatch.setattr(jit, "_COMPILE_GROUPS", (("imavctl.errors",), ("imavctl.no_such",)))
     monkeypatch.setattr(jit, "_cold_kernels", lambda: 5)
     # the registry as if only these modules were loaded (in a full run, every kernel module is)
