@@ -19,7 +19,7 @@ IndexArray = NDArray[np.int64]
 
 @njit
 def matmul_into(a: Array, b: Array, out: Array) -> None:
-    """out = a @ b."""
+    """out = a @ b (``b`` may be a transposed view: ``a @ c.T`` reads both along rows)."""
     n, k_dim = a.shape
     m = b.shape[1]
     for i in range(n):
@@ -27,19 +27,6 @@ def matmul_into(a: Array, b: Array, out: Array) -> None:
             acc = 0.0
             for k in range(k_dim):
                 acc += a[i, k] * b[k, j]
-            out[i, j] = acc
-
-
-@njit
-def matmul_bt_into(a: Array, b: Array, out: Array) -> None:
-    """out = a @ b.T (both read along rows)."""
-    n, k_dim = a.shape
-    m = b.shape[0]
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for k in range(k_dim):
-                acc += a[i, k] * b[j, k]
             out[i, j] = acc
 
 

@@ -9,7 +9,6 @@ from imavctl.linalg import (
     axpy_rows,
     lu_factor,
     lu_solve,
-    matmul_bt_into,
     matmul_into,
     sym_update,
 )
@@ -38,7 +37,7 @@ def test_products_and_updates_equal_numpy(seed, n, m):
     out = np.empty((n, n))
     matmul_into(a, b, out)
     np.testing.assert_allclose(out, a @ b, rtol=1e-12, atol=1e-12)
-    matmul_bt_into(a, b.T.copy(), out)
+    matmul_into(a, b.T.copy().T, out)  # a transposed view, as the EKF passes J.T
     np.testing.assert_allclose(out, a @ b, rtol=1e-12, atol=1e-12)
     v, s = rng.normal(size=(n, n)), rng.normal(size=(n, m))
     expected = v + 0.5 * s @ b

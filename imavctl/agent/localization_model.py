@@ -29,7 +29,6 @@ from imavctl.linalg import (
     axpy_rows,
     lu_factor,
     lu_solve,
-    matmul_bt_into,
     matmul_into,
     sym_update,
 )
@@ -150,7 +149,7 @@ def predict(prev: Array, cur: Array, x: Array, P: Array, q_t: tuple) -> None:
     process_variances(inc, ProcessNoise(*q_t), q)
     t, prr = np.empty((6, 6)), np.empty((6, 6))
     matmul_into(j1, P[:6, :6], t)
-    matmul_bt_into(t, j1, prr)
+    matmul_into(t, j1.T, prr)
     for i in range(6):
         for j in range(6):
             acc = 0.0
@@ -202,9 +201,9 @@ def gate_statistic(
     for a in range(3, 6):
         h[a] = wrap_angle_k(h[a])
     matmul_into(j2, R, t)
-    matmul_bt_into(t, j2, Rz)
+    matmul_into(t, j2.T, Rz)
     matmul_into(J1, P[:6, :6], t)
-    matmul_bt_into(t, J1, S)
+    matmul_into(t, J1.T, S)
     for a in range(6):
         for b in range(6):
             S[a, b] += Rz[a, b]
