@@ -211,11 +211,9 @@ class SwarmMetrics:
 
     def __post_init__(self) -> None:
         self.drones = [_DroneTruthStats() for _ in range(self.n_drones)]
-        self._obstacles = obstacles_from_arena(self.arena)
         self._radius_m = self.arena.drone.radius_m
-        self._windows = [(wall, window) for wall, window in self.arena.windows]
         # The truth map as plain arrays for _truth_geometry.
-        obstacles = self._obstacles
+        obstacles = obstacles_from_arena(self.arena)
         self._circles = np.ascontiguousarray(obstacles.circles, dtype=float).reshape(-1, 3)
         self._rects = np.ascontiguousarray(obstacles.rects, dtype=float).reshape(-1, 6)
         self._bounds = np.array(
@@ -235,7 +233,7 @@ class SwarmMetrics:
                     window.bottom_m,
                     window.top_m,
                 ]
-                for wall, window in self._windows
+                for wall, window in self.arena.windows
             ],
             dtype=float,
         ).reshape(-1, 9)

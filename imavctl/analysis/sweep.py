@@ -306,10 +306,28 @@ def write_outputs(
     return paths
 
 
-def _save_with_rule(fig, path: Path, recommendation: dict) -> Path:
-    """Write a sweep figure with the recommendation's rule as its footer, and close it."""
+def _figure(makespan_title: str) -> tuple[Any, Any]:
+    """The sweep figure: waiting, conflicts and makespan panels against the swarm size."""
+    import matplotlib
+
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    axes[0].set(xlabel="drones", ylabel="% of flight time waiting", title="time spent waiting")
+    axes[1].set(xlabel="drones", ylabel="conflicts / drone-minute", title="conflicts")
+    axes[2].set(xlabel="drones", ylabel="s", title=makespan_title)
+    return fig, axes
+
+
+def _finish(fig: Any, axes: Any, sizes: list[int], path: Path, recommendation: dict) -> Path:
+    """Whole-drone ticks and a grid on every panel, the rule as the footer; written and closed."""
+    import matplotlib.pyplot as plt
+
+    for ax in axes:
+        ax.set_xticks(sizes)  # swarm sizes are whole drones
+        ax.set_xlim(min(sizes) - 0.5, max(sizes) + 0.5)
+        ax.grid(True, linewidth=0.3, alpha=0.5)
     rule = recommendation.get("rule") or ""
     fig.text(0.5, 0.015, f"rule: {rule}", ha="center", fontsize=8, color="0.3")
     fig.tight_layout(rect=(0, 0.05, 1, 1))
@@ -321,13 +339,8 @@ def _save_with_rule(fig, path: Path, recommendation: dict) -> Path:
 def _plot_param(path: Path, name: str, rows: list[dict], recommendation: dict) -> Path:
     """Waiting, conflicts and makespan (median, quartile bars) against the swarm size, one line
     per value of ``name``, the other parameters at their recommended values."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     threshold_pct = 100 * recommendation.get("max_waiting_fraction", 0.05)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    fig, axes = _figure("makespan (median, quartiles)")
     values = list(dict.fromkeys(str(r[name]) for r in rows))
     sizes = sorted({r["drones"] for r in rows})
     for value in values:
@@ -351,37 +364,24 @@ def _plot_param(path: Path, name: str, rows: list[dict], recommendation: dict) -
         axes[1].plot(n, conflicts, "o-", label=label)
         axes[2].errorbar(n, med, yerr=[low, high], fmt="o-", capsize=3, label=label)
     axes[0].axhline(threshold_pct, color="tab:red", ls=":", lw=1.2)
-    axes[0].set_ylim(bottom=0)
-    axes[0].set(xlabel="drones", ylabel="% of flight time waiting", title="time spent waiting")
-    axes[1].set_ylim(bottom=0)
-    axes[1].set(xlabel="drones", ylabel="conflicts / drone-minute", title="conflicts")
-    axes[2].set_ylim(bottom=0)
-    axes[2].set(xlabel="drones", ylabel="s", title="makespan (median, quartiles)")
     for ax in axes:
-        ax.set_xticks(sizes)  # swarm sizes are whole drones
-        ax.set_xlim(min(sizes) - 0.5, max(sizes) + 0.5)
-        ax.grid(True, linewidth=0.3, alpha=0.5)
+        ax.set_ylim(bottom=0)
     axes[0].legend(fontsize=8)
     others = ", ".join(
         f"{k}={v}" for k, v in (recommendation.get("params") or {}).items() if k != name
     )
     fig.suptitle(f"sweep over {name}" + (f" ({others})" if others else ""))
-    return _save_with_rule(fig, path, recommendation)
+    return _finish(fig, axes, sizes, path, recommendation)
 
 
 def _plot(path: Path, rows: list[dict], recommendation: dict) -> Path:
     """Waiting, conflicts and makespan against the swarm size, the recommendation and its rule."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     n = [r["drones"] for r in rows]
     threshold_pct = 100 * recommendation.get("max_waiting_fraction", 0.05)
     waiting = [100 * (r["waiting_fraction"] or 0) for r in rows]
     conflicts = [r["conflicts_per_drone_minute"] or 0 for r in rows]
     makespan = [r["median_makespan_s"] or math.nan for r in rows]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    fig, axes = _figure("median makespan")
     axes[0].plot(n, waiting, "o-")
     axes[0].axhline(threshold_pct, color="tab:red", ls=":", lw=1.2)
     axes[0].annotate(
@@ -394,23 +394,17 @@ def _plot(path: Path, rows: list[dict], recommendation: dict) -> Path:
     )
     # not zoomed into noise: the waiting axis always shows the threshold with room above
     axes[0].set_ylim(0, max(2 * threshold_pct, 1.15 * max(waiting, default=0)))
-    axes[0].set(xlabel="drones", ylabel="% of flight time waiting", title="time spent waiting")
     axes[1].plot(n, conflicts, "o-", color="tab:orange")
     axes[1].set_ylim(0, max(1.0, 1.15 * max(conflicts, default=0)))
-    axes[1].set(xlabel="drones", ylabel="conflicts / drone-minute", title="conflicts")
     axes[2].plot(n, makespan, "o-", color="tab:green")
     finite = [m for m in makespan if math.isfinite(m)]
     axes[2].set_ylim(0, 1.15 * max(finite) if finite else 1.0)
-    axes[2].set(xlabel="drones", ylabel="s", title="median makespan")
-    for ax in axes:
-        ax.set_xticks(n)  # swarm sizes are whole drones
-        ax.set_xlim(min(n) - 0.5, max(n) + 0.5)
-        ax.grid(True, linewidth=0.3, alpha=0.5)
-        if recommendation.get("drones"):
-            ax.axvline(recommendation["drones"], color="grey", ls="--", lw=1)
     best = recommendation.get("drones")
+    if best:
+        for ax in axes:
+            ax.axvline(best, color="grey", ls="--", lw=1)
     title = f"swarm size sweep; recommended: {best if best else 'none'}"
     if best and recommendation.get("largest_tried"):
         title += " (the largest size tried)"
     fig.suptitle(title)
-    return _save_with_rule(fig, path, recommendation)
+    return _finish(fig, axes, n, path, recommendation)
