@@ -96,18 +96,17 @@ def write_atomic(path: Path, data: bytes) -> bool:
     return True
 
 
-def evict(directory: Path, keep: int | None = None) -> int:
-    """Delete the oldest entries (by modification time) of a cache directory beyond ``keep``
-    (default :data:`MAX_ENTRIES`); returns how many were deleted. Called after each write (writes
-    are the misses: rare)."""
-    keep = MAX_ENTRIES if keep is None else keep
+def evict(directory: Path) -> int:
+    """Delete the oldest entries (by modification time) of a cache directory beyond
+    :data:`MAX_ENTRIES`; returns how many were deleted. Called after each write (writes are the
+    misses: rare)."""
     try:
         entries = [e for e in os.scandir(directory) if e.is_file() and not e.name.startswith(".")]
-        if len(entries) <= keep:
+        if len(entries) <= MAX_ENTRIES:
             return 0
         entries.sort(key=lambda e: e.stat().st_mtime_ns, reverse=True)
         removed = 0
-        for entry in entries[keep:]:
+        for entry in entries[MAX_ENTRIES:]:
             with contextlib.suppress(OSError):
                 os.unlink(entry.path)
                 removed += 1

@@ -317,10 +317,6 @@ MARKER_ON_WALL_TOLERANCE_M = 0.05
 """How far a window's marker may sit off its wall's face (m): markers are glued on the surface."""
 
 
-def _inside_bounds(bounds: Bounds, x: float, y: float) -> bool:
-    return bounds.x_min <= x <= bounds.x_max and bounds.y_min <= y <= bounds.y_max
-
-
 def _fmt_xy(x: float, y: float) -> str:
     return f"({x:g}, {y:g})"
 
@@ -339,7 +335,7 @@ def layout_problems(arena: Arena) -> list[tuple[str, str]]:
     box = f"x {b.x_min:g}..{b.x_max:g}, y {b.y_min:g}..{b.y_max:g} m"
 
     def outside(key: str, what: str, x: float, y: float) -> None:
-        if not _inside_bounds(b, x, y):
+        if not (b.x_min <= x <= b.x_max and b.y_min <= y <= b.y_max):
             out.append((key, f"{what} {_fmt_xy(x, y)} is outside the bounds ({box})"))
 
     window_wall: dict[str, Wall] = {}  # a marker's host wall, by its window's or its own name

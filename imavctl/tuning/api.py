@@ -55,9 +55,6 @@ class TuneResult:
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
-    def controller_profile(self) -> ControllerProfile:
-        return ControllerProfile.model_validate(self.profile)
-
 
 def _as_profile(profile_like: Any) -> ControllerProfile:
     if profile_like is None:

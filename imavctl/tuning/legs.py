@@ -53,13 +53,12 @@ def legs_from_waypoints(
     points: Sequence[tuple[float, float]],
     yaws_deg: Sequence[float | None],
     labels: Sequence[str] | None = None,
-    start_yaw_deg: float | None = None,
 ) -> list[Leg]:
     """Legs between consecutive waypoints. ``yaws_deg[i]`` is the yaw wanted on arrival at point i
     (None = keep); the turn of the first leg is 0 (it starts from a stop)."""
     legs: list[Leg] = []
     prev_heading: float | None = None
-    yaw = start_yaw_deg if start_yaw_deg is not None else yaws_deg[0]
+    yaw = yaws_deg[0]
     for i in range(1, len(points)):
         (x0, y0), (x1, y1) = points[i - 1], points[i]
         length = math.hypot(x1 - x0, y1 - y0)
