@@ -1,8 +1,9 @@
-"""``python -m benchmarks [--quick] [--json] [--only NAME ...] [--baseline DIR]``: run the
-benchmarks, print a table of rates and ratios with the targets (reporting, never asserting), or
-one JSON document. ``--baseline DIR`` (a checkout of older code, e.g. ``git worktree add
-/tmp/base COMMIT``) measures the start-up, sim and memory benchmarks of that tree too, in the
-same run, with this harness: the table gets its figures next to ours (an A/B)."""
+"""``python -m benchmarks [--quick] [--json] [--only NAME ...] [--baseline DIR] [--camera-only]``:
+run the benchmarks, print a table of rates and ratios with the targets (reporting, never
+asserting), or one JSON document. ``--baseline DIR`` (a checkout of older code, e.g. ``git
+worktree add /tmp/base COMMIT``) measures the start-up, sim and memory benchmarks of that tree
+too, in the same run, with this harness: the table gets its figures next to ours (an A/B).
+``--camera-only`` limits the sim benchmark to its camera-in-the-loop run."""
 
 from __future__ import annotations
 
@@ -125,6 +126,7 @@ def collect(
     duration_s: float | None = None,
     core: int | None = None,
     tree: Path = ROOT,
+    camera_only: bool = False,
 ) -> dict:
     doc: dict = {
         "schema_version": 1,
@@ -174,7 +176,8 @@ def collect(
             elif name == "sim":
                 from benchmarks import bench_sim
 
-                r = bench_sim.run(quick, duration_s=duration_s, core=core, tree=tree)
+                counts = () if camera_only else bench_sim.COUNTS
+                r = bench_sim.run(quick, counts, duration_s=duration_s, core=core, tree=tree)
                 details["sim_runs"] = r.pop("sim_runs")
                 details["sim_camera_run"] = r.pop("sim_camera_run", None)
                 doc.update(r)
@@ -340,6 +343,11 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="also measure start-up, sim and memory on this checkout of older code (A/B)",
     )
+    parser.add_argument(
+        "--camera-only",
+        action="store_true",
+        help="sim: only the camera-in-the-loop run (3 drones), not the geometric-sensor runs",
+    )
     args = parser.parse_args(argv)
     if args.markdown:
         print(markdown_table(json.loads(Path(args.markdown).read_text())))
@@ -349,14 +357,13 @@ def main(argv: list[str] | None = None) -> int:
     def log(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
-    doc = collect(names, args.quick, log, duration_s=args.duration, core=args.core)
+    options = {"duration_s": args.duration, "core": args.core, "camera_only": args.camera_only}
+    doc = collect(names, args.quick, log, **options)
     if args.baseline is not None:
         tree = args.baseline.resolve()
         log(f"[benchmarks] baseline {tree} ...")
         base_names = [n for n in names if n in BASELINE_NAMES]
-        doc["baseline"] = collect(
-            base_names, args.quick, log, duration_s=args.duration, core=args.core, tree=tree
-        )
+        doc["baseline"] = collect(base_names, args.quick, log, tree=tree, **options)
         doc["baseline"]["tree"] = str(tree)
         doc["baseline"]["git_commit"] = git_commit(tree)
     if args.json:
