@@ -7,7 +7,7 @@ so diagnostics can quote them. Names are not resolved here (the compiler does th
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 
 class SrcSpan(NamedTuple):
@@ -111,13 +111,10 @@ class Climb:
 
 
 @dataclass(frozen=True)
-class Hover:
-    duration: Quantity
-    span: SrcSpan
+class Pause:
+    """``hover`` (the drone's own hover) or ``sleep`` (holding the reference) for a duration."""
 
-
-@dataclass(frozen=True)
-class Sleep:
+    kind: Literal["hover", "sleep"]
     duration: Quantity
     span: SrcSpan
 
@@ -138,7 +135,7 @@ class Laps:
     head_span: SrcSpan  # just the `laps for ...:` line
 
 
-Statement = Header | Setting | PointDef | TakeOff | Goto | Climb | Hover | Sleep | Land | Laps
+Statement = Header | Setting | PointDef | TakeOff | Goto | Climb | Pause | Land | Laps
 
 
 @dataclass(frozen=True)

@@ -144,10 +144,8 @@ def _statement(node: Tree) -> ast.Statement:
     if kind == "climb":
         _, look = _split_target_look(ch)
         return ast.Climb(_quantity(ch[0]), look, span)
-    if kind == "hover":
-        return ast.Hover(_quantity(ch[0]), span)
-    if kind == "sleep":
-        return ast.Sleep(_quantity(ch[0]), span)
+    if kind in ("hover", "sleep"):
+        return ast.Pause("hover" if kind == "hover" else "sleep", _quantity(ch[0]), span)
     if kind == "land":
         in_zone = any(isinstance(c, Tree) and c.data == "in_zone" for c in ch)
         _, look = _split_target_look(ch)

@@ -57,9 +57,7 @@ def setting_words(name: str) -> str:
 
 
 def is_task(s: ast.Statement) -> bool:
-    return isinstance(
-        s, (ast.TakeOff, ast.Goto, ast.Climb, ast.Hover, ast.Sleep, ast.Laps, ast.Land)
-    )
+    return isinstance(s, (ast.TakeOff, ast.Goto, ast.Climb, ast.Pause, ast.Laps, ast.Land))
 
 
 def _tolerance(ctx: Context, s: ast.Setting) -> Tolerance | None:

@@ -15,7 +15,7 @@ from lark.exceptions import (
 
 from imavctl.dsl.ast import SrcSpan
 from imavctl.dsl.diagnostics import Diagnostic, excerpt
-from imavctl.dsl.grammar import grammar_terminals, lark_parser
+from imavctl.dsl.grammar import lark_parser
 
 # ---------------------------------------------------------------------------------------------
 # Syntax errors in words
@@ -60,12 +60,11 @@ _STATEMENT_STARTERS = {"goto", "land", "hover", "sleep", "laps", "point", "altit
 
 
 def _literal(name: str) -> str | None:
-    terms = grammar_terminals()
-    pattern = terms.get(name)
-    for t in lark_parser().terminals:
-        if t.name == name and t.pattern.type == "str":
-            return pattern
-    return None
+    """The text of a keyword or punctuation terminal (None for a regexp terminal)."""
+    terminals = lark_parser().terminals
+    return next(
+        (t.pattern.value for t in terminals if t.name == name and t.pattern.type == "str"), None
+    )
 
 
 def _expected_words(expected: set[str]) -> str:

@@ -189,11 +189,10 @@ def build_tasks(ctx: Context, stmts: list[ast.Statement]) -> tuple[list[Task], F
                     keep_xy=True,
                 )
                 flight.append(Resolved((math.nan, math.nan, alt), s.altitude.span, keep_xy=True))
-        elif isinstance(s, (ast.Hover, ast.Sleep)):
-            verb = "hover" if isinstance(s, ast.Hover) else "sleep"
-            d = ctx.duration(s.duration, f"{verb} time")
+        elif isinstance(s, ast.Pause):
+            d = ctx.duration(s.duration, f"{s.kind} time")
             if d is not None:
-                cls = HoverTask if verb == "hover" else SleepTask
+                cls = HoverTask if s.kind == "hover" else SleepTask
                 task = cls(
                     id=next_id, span=to_span(s.span), label=ctx.line_label(s.span), duration_s=d
                 )
