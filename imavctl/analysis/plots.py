@@ -378,25 +378,17 @@ def _break_wraps(t: np.ndarray, yaw_deg: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def _shade_unscored(ax: plt.Axes, t: np.ndarray, scored: np.ndarray) -> None:
-    """Grey spans where the samples are outside the phase the report's RMS covers."""
-    first = True
-    k = 0
-    while k < len(t):
-        if scored[k]:
-            k += 1
-            continue
-        j = k
-        while j + 1 < len(t) and not scored[j + 1]:
-            j += 1
+    """Grey spans where the samples are outside the phase the report's RMS covers (each from its
+    first unscored sample to the next scored one, or the last sample)."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([1], np.asarray(scored, dtype=np.int8), [1]))))
+    for k, (start, stop) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
         ax.axvspan(
-            t[k],
-            t[min(j + 1, len(t) - 1)],
+            t[start],
+            t[min(stop, len(t) - 1)],
             color="0.85",
             zorder=0,
-            label="not scored (take-off, landing)" if first else None,
+            label="not scored (take-off, landing)" if k == 0 else None,
         )
-        first = False
-        k = j + 1
 
 
 def plot_timeseries(run: RunData, drone_id: int, stem: Path) -> list[Path]:
