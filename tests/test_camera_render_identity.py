@@ -179,3 +179,21 @@ def test_polygons_beyond_the_fill_margin_draw_nothing():
     near = np.array([[w - 0.5, 10], [w - 0.5, 90], [w + 30, 50]])
     cv2.fillPoly(img, [np.round(near * 16).astype(np.int32)], 255, cv2.LINE_AA, shift=4)
     assert img.any()
+
+
+def test_the_warm_up_compiles_what_a_frame_runs(imav_arena):
+    """Every kernel of a frame has exactly the signature its warm-up compiled (none compiled in
+    the middle of a run, after ``imavctl.jit.warm_up``)."""
+    from imavctl.jit import _load_numba
+    from imavctl.sim import camera_render
+
+    _load_numba()
+    camera_noise._warm_up_kernels()
+    camera_render._warm_up_kernels()
+    renderer = CameraRenderer(imav_arena, CameraModel())
+    renderer.render(POSES[0], rng=np.random.default_rng(1))
+    kernels = [camera_noise._standard_normals_pcg64, camera_noise._noisy_frame]
+    kernels += [getattr(camera_render, name) for name in ("_project_polygons", "_marker_windows")]
+    kernels += [getattr(camera_render, name) for name in ("_pole_silhouettes", "_beyond_a_wall")]
+    for kernel in kernels:
+        assert len(kernel.signatures) == 1, (kernel, kernel.signatures)

@@ -88,12 +88,11 @@ def _standard_normals_pcg64(
     wi: NDArray[np.float32],
     fi: NDArray[np.float32],
 ) -> None:
-    """``out`` (C-contiguous) filled in C order with numpy's float32 standard normals
+    """``out`` (1-D) filled in order with numpy's float32 standard normals
     (``random_standard_normal_f``) of the PCG64 ``state`` ([state_hi, state_lo, inc_hi, inc_lo,
     has_uint32, uinteger]), which is advanced; ``ki, wi, fi``: :func:`_ziggurat_tables`."""
-    flat = out.reshape(-1)
     s_hi, s_lo, i_hi, i_lo, has, kept = state[0], state[1], state[2], state[3], state[4], state[5]
-    for i in range(flat.size):
+    for i in range(out.size):
         while True:
             r, s_hi, s_lo, has, kept = _next32(s_hi, s_lo, i_hi, i_lo, has, kept)
             idx = r & np.uint32(0xFF)
@@ -116,7 +115,7 @@ def _standard_normals_pcg64(
             f = (fi[idx - 1] - fi[idx]) * _to_float(u) + fi[idx]
             if np.float64(f) < math.exp(-0.5 * np.float64(x) * np.float64(x)):
                 break
-        flat[i] = x
+        out[i] = x
     state[0], state[1], state[4], state[5] = s_hi, s_lo, has, kept
 
 
@@ -128,19 +127,17 @@ def _noisy_frame(
     gain: np.float32,
     out: NDArray[np.uint8],
 ) -> None:
-    """``out`` = ``image`` with the noise of ``draws`` (one standard normal a pixel, all three
-    C-contiguous of one shape), numpy's float32 operations in their order: draw * sigma +
-    pixel * gain (* 1 is exact: gain 1 adds the pixel itself), + 0.5, clipped to 0..255,
-    truncated."""
-    src, z, dst = image.reshape(-1), draws.reshape(-1), out.reshape(-1)
-    for i in range(src.size):
-        v = z[i] * sigma + np.float32(src[i]) * gain
+    """``out`` = ``image`` with the noise of ``draws`` (one standard normal a pixel; all three
+    1-D, one size), numpy's float32 operations in their order: draw * sigma + pixel * gain (* 1
+    is exact: gain 1 adds the pixel itself), + 0.5, clipped to 0..255, truncated."""
+    for i in range(image.size):
+        v = draws[i] * sigma + np.float32(image[i]) * gain
         v = v + np.float32(0.5)
         if v < np.float32(0.0):
             v = np.float32(0.0)
         elif v > np.float32(255.0):
             v = np.float32(255.0)
-        dst[i] = np.uint8(v)
+        out[i] = np.uint8(v)
 
 
 def _pcg64_state(rng: np.random.Generator) -> NDArray[np.uint64]:
@@ -195,14 +192,14 @@ def add_pixel_noise(
     ``standard_normal(image.shape, dtype=np.float32)`` and ``rng`` is advanced past them."""
     image = np.ascontiguousarray(image, dtype=np.uint8)
     if type(rng.bit_generator) is np.random.PCG64 and _pcg64_matches_numpy():
-        draws = np.empty(image.shape, dtype=np.float32)
+        draws = np.empty(image.size, dtype=np.float32)
         state = _pcg64_state(rng)
         _standard_normals_pcg64(state, draws, *_ziggurat_tables())
         _set_pcg64_state(rng, state)
     else:
-        draws = rng.standard_normal(size=image.shape, dtype=np.float32)
+        draws = rng.standard_normal(size=image.size, dtype=np.float32)
     out = np.empty_like(image)
-    _noisy_frame(image, draws, np.float32(sigma), np.float32(gain), out)
+    _noisy_frame(image.reshape(-1), draws, np.float32(sigma), np.float32(gain), out.reshape(-1))
     return out
 
 
@@ -210,6 +207,6 @@ def add_pixel_noise(
 def _warm_up_kernels() -> None:
     """Compile (or load) both kernels (the self-check runs the PCG64 one)."""
     _pcg64_matches_numpy()
-    image = np.zeros((2, 2), dtype=np.uint8)
-    draws = np.zeros((2, 2), dtype=np.float32)
+    image = np.zeros(4, dtype=np.uint8)
+    draws = np.zeros(4, dtype=np.float32)
     _noisy_frame(image, draws, np.float32(1.0), np.float32(1.0), np.empty_like(image))

@@ -532,7 +532,7 @@ class CameraRenderer:
 
     def _draw_scene(self, img: Image) -> None:
         """Floor, walls, poles and markers in the painter's order (module docstring)."""
-        camera_xy = self._p_wc[:2]
+        camera_xy = np.ascontiguousarray(self._p_wc[:2])  # the kernels' (and warm-up's) layout
         quads_pc = self._to_cam(self._quads)
         _project_polygons(quads_pc, self._camera_px, FILL_MARGIN_PX, self._quad_px, self._quad_n)
         pole_seen = _pole_silhouettes(
