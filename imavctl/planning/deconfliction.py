@@ -98,24 +98,23 @@ cannot undo is a geometric impasse: two drones in a corridor with no side pocket
 back into on either side and each one's goal beyond the other; the agent's stuck timeout then
 lands them (`stuck timeout` mission setting). The remaining gap: yields can repeat (a drone may
 yield again after its hold ends), and nothing here bounds how often, so the bound on a wait is
-measured (the swarm property, three runs of 200 generated cases: the README), not proved. Two measured waits
-exceed the property's 60 s bound by a few seconds. Seed 1194 (bay, 6 drones, 60.3 s): drone 2
-held a spot for drone 1 on the way of drones 3 and 4, which took off and began to wait after
-the spot was chosen (rule 8 is checked when a spot is chosen, and rule 6's re-choice while
-holding clears only drones of higher priority); unable to pass, they blocked drone 1's way into
-the bay for the whole hold, and the next yield, drone 3's into the bay, sat by drone 1's goal
-for another. Seed 2101 (bay, 7 drones, 64.3 s): drone 5, in the pocket beside the bay, sat on
-drone 4's goal; drone 4 at the pocket's mouth covered drone 5's way out but had no reachable
-spot while drone 3 waited in the corridor behind it, and drone 3, covering that way too, backed
-off by rule 5 only after 30 s of its own wait, which began 25 s into drone 5's. Each has a
-measured fix: a holder re-choosing its spot off the way of any waiting drone (1194: 31.9 s),
-and rule 5 counting the longer of the two waits as rule 4 does (2101: 50.2 s); together they
-pass seeds 1000-1199, 2000-2199 and 3000-3199, 600 of 600. They are not in these rules: in the
-full simulator they change the warehouse example's flights for the worse. With 3 drones, drone
-3 touches a bay wall's end in seeds 2, 3 and 6 of 1-8 (in 2 and 3 leaving the bay after a hold,
-its position estimate 0.4-0.9 m off, on a path 0.1 m beyond the inflation from that end),
-where these rules fly all eight clean; with 5 drones, seed 1, drone 2 waits 60 s at the bay
-and its stuck timeout lands it. The assumptions:
+measured (the swarm property, three runs of 200 generated cases: the README), not proved. Two
+measured waits exceed the property's 60 s bound by a few seconds. Seed 1194 (bay, 6 drones,
+60.3 s): drone 2 held a spot for drone 1 on the way of drones 3 and 4, which took off and began
+to wait after the spot was chosen (rule 8 is checked when a spot is chosen, and rule 6's
+re-choice while holding clears only drones of higher priority); unable to pass, they blocked
+drone 1's way into the bay for the whole hold, and the next yield, drone 3's into the bay, sat
+by drone 1's goal for another. Seed 2101 (bay, 7 drones, 64.3 s): drone 5, in the pocket beside
+the bay, sat on drone 4's goal; drone 4 at the pocket's mouth covered drone 5's way out but had
+no reachable spot while drone 3 waited in the corridor behind it, and drone 3, covering that way
+too, backed off by rule 5 only after 30 s of its own wait, which began 25 s into drone 5's. Each
+has a measured fix: a holder re-choosing its spot off the way of any waiting drone (1194:
+31.9 s), and rule 5 counting the longer of the two waits as rule 4 does (2101: 50.2 s); together
+they pass seeds 1000-1199, 2000-2199 and 3000-3199, 600 of 600. They are not in these rules: in
+the full simulator they change the warehouse example's flights for the worse. With 3 drones,
+drone 3 touches a bay wall's end in seeds 2, 3 and 6 of 1-3 and 5-8 (in 2 and 3 after a hold,
+its position estimate 0.4-0.9 m off), where these rules fly seeds 1-8 clean; with 5 drones, seed
+1, drone 2 waits 60 s at the bay and its stuck timeout lands it. The assumptions:
 the shared intents are current (the codec carries them with every pose) and the drones plan on
 the same map (the arena's known obstacles; mapped poles can differ between drones, making a free
 path differ, so the rules also re-check on every cycle).
