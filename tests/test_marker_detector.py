@@ -42,7 +42,7 @@ def test_known_pose_recovery(setup, imav_arena):
         found = {o.marker_id: o for o in obs.observations}
         assert set(found) <= set(imav_arena.marker_by_id), "no stray ids"
         # Every marker the geometric model calls well visible (< 4 m, facing < 50 deg) is detected.
-        mask, _ = sensor.visible_mask(pose)
+        mask, _ = sensor.visible(pose)[:2]
         for mid in sensor.ids[mask]:
             m = imav_arena.marker_by_id[int(mid)]
             truth = compose(inverse(np.array(pose)), np.array(m.pose))

@@ -21,7 +21,7 @@ def sensor(imav_arena):
 
 
 def _visible(sensor, pose, occluders=None):
-    mask, _ = sensor.visible_mask(pose, occluders)
+    mask, _ = sensor.visible(pose, occluders)[:2]
     return sorted(sensor.ids[mask].tolist())
 
 
@@ -166,7 +166,7 @@ def test_property_noise_free_observations_are_exact(imav_arena, x, y, z, yaw, pi
 
 
 def test_kernel_visibility_equals_the_textbook_rules_on_random_poses(imav_arena):
-    """visible_mask against tests/oracles/projection.py (the same masks, corners to 1e-6 px) over
+    """MarkerVisibility.visible against tests/oracles/projection.py (the same masks, corners to 1e-6 px) over
     random poses through the arena with and without drone occluders (spheres, or circles every
     third frame)."""
     sensor = GeometricMarkerSensor(imav_arena, CameraModel())
@@ -190,14 +190,14 @@ def test_kernel_visibility_equals_the_textbook_rules_on_random_poses(imav_arena)
             occ = np.c_[np.array(pose[:3]) + ahead + rng.normal(0, 0.3, (3, 3)), np.full(3, 0.35)]
             if k % 3 == 2:
                 occ = occ[:, [0, 1, 3]]
-        mask, uv = sensor.visible_mask(pose, occ)
+        mask, uv = sensor.visible(pose, occ)[:2]
         want = projection.visible_markers(imav_arena, sensor.camera, sensor.config, pose, occ)
         assert np.flatnonzero(mask).tolist() == sorted(want), pose
         for i, corners in want.items():
             np.testing.assert_allclose(uv[i], corners, rtol=0, atol=1e-6)
         seen += len(want)
         if occ is not None:
-            blocked_by_drones += int(sensor.visible_mask(pose)[0].sum()) - len(want)
+            blocked_by_drones += int(sensor.visible(pose)[0].sum()) - len(want)
     # measured: 513 visible, 368 hidden by the drones
     assert seen > 300 and blocked_by_drones > 100
 

@@ -63,7 +63,7 @@ def _drones_on_the_way(pose, target, rng, count):
 
 def _check_equal(sensor, pose, occ):
     """The kernel's mask and corners against the textbook rules (tests/oracles/projection.py)."""
-    m_k, uv_k = sensor.visible_mask(pose, occ)
+    m_k, uv_k = sensor.visible(pose, occ)[:2]
     want = projection.visible_markers(sensor.arena, sensor.camera, sensor.config, pose, occ)
     assert np.flatnonzero(m_k).tolist() == sorted(want), (pose, occ)
     for k, uv in want.items():
@@ -93,8 +93,8 @@ def test_kernel_equals_the_textbook_rules_when_aimed_at_markers(sensor, open_sen
             if k % 4 == 3:
                 occ = np.ascontiguousarray(occ[:, [0, 1, 3]])  # drones as circles
         m = _check_equal(sensor, pose, occ)
-        unoccluded = open_sensor.visible_mask(pose)[0]
-        alone = sensor.visible_mask(pose)[0]
+        unoccluded = open_sensor.visible(pose)[0]
+        alone = sensor.visible(pose)[0]
         visible += int(m.sum())
         hidden_by_scene += int(unoccluded.sum() - alone.sum())
         hidden_by_drones += int(alone.sum() - m.sum())
@@ -175,15 +175,15 @@ def test_kernel_takes_any_pose_and_occluder_form(sensor):
     pose = (6.8, -3.5, 1.5, math.pi / 2, 0.0, 0.0)
     base = _check_equal(sensor, pose, None)
     assert base.sum() == 4
-    assert np.array_equal(sensor.visible_mask(np.array(pose))[0], base)
-    assert np.array_equal(sensor.visible_mask(pose, np.zeros((0, 4)))[0], base)
+    assert np.array_equal(sensor.visible(np.array(pose))[0], base)
+    assert np.array_equal(sensor.visible(pose, np.zeros((0, 4)))[0], base)
     wide = np.array([[6.8, -2.5, 1.5, 9.0, 0.4]])  # a sphere in columns 0, 1, 2, 4 (strided view)
     view = wide[:, [0, 1, 2, 4]][:, :]
     strided = np.zeros((1, 8))[:, ::2]
     strided[:] = view
     assert not strided.flags.c_contiguous
-    assert np.array_equal(sensor.visible_mask(pose, strided)[0], _check_equal(sensor, pose, view))
-    assert sensor.visible_mask(pose, strided)[0].sum() == 0  # the sphere hides all four
+    assert np.array_equal(sensor.visible(pose, strided)[0], _check_equal(sensor, pose, view))
+    assert sensor.visible(pose, strided)[0].sum() == 0  # the sphere hides all four
 
 
 def test_pnp_to_drone_markers_equals_cv2_rodrigues_and_the_homogeneous_product():
@@ -232,7 +232,7 @@ def test_observe_measures_the_true_pose_and_fits_the_corners_as_opencv_does(imav
       flip; then either). OpenCV's rotation vector is only good to ~1e-8 near the half turn at
       which every facing marker is seen (tests/test_ippe_square.py), so no tighter agreement with
       it is meaningful; the ground truth is the check of the pose itself.
-    The corners come from visible_mask (the oracle's own corners differ in the last bits)."""
+    The corners come from MarkerVisibility.visible (the oracle's own corners differ in the last bits)."""
     from imavctl.sim.marker_sensor import MarkerSensorConfig
 
     config = MarkerSensorConfig(pixel_noise_px=noise_px)
@@ -256,7 +256,7 @@ def test_observe_measures_the_true_pose_and_fits_the_corners_as_opencv_does(imav
         obs = sensor.observe(pose, np.random.default_rng(seed), 1.0, yaw_rate_radps=yaw_rate)
         # the same draws, step by step
         rng = np.random.default_rng(seed)
-        mask, uv = sensor.visible_mask(pose)
+        mask, uv = sensor.visible(pose)[:2]
         idx = np.flatnonzero(mask)
         if len(idx) and yaw_rate > sensor.config.blur_start_radps:
             p_drop = (yaw_rate - 1.5) / 2.0

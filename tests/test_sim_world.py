@@ -43,7 +43,6 @@ def test_drones_start_landed_on_their_pads(imav_arena):
         assert yaw == pytest.approx(math.radians(pad.yaw_deg))
         assert world.flight_mode(i) is FlightMode.LANDED
         assert world.battery_pct(i) == 100.0
-        assert world.pad_pose(i) == pytest.approx(world.truth_pose(i))
 
 
 def test_too_many_drones_for_the_pads_is_a_config_error(lab_arena):

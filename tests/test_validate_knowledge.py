@@ -38,7 +38,7 @@ def test_the_simulator_sensor_is_the_visibility_model(imav_arena):
     rng = np.random.default_rng(3)
     for _ in range(50):
         pose = (rng.uniform(0, 9), rng.uniform(-3, 14), 1.5, rng.uniform(-math.pi, math.pi), 0, 0)
-        assert np.array_equal(sensor.visible_mask(pose)[0], model.visible_mask(pose)[0])
+        assert np.array_equal(sensor.visible(pose)[0], model.visible(pose)[0])
 
 
 def test_window_markers_seen_in_front_of_the_window_not_behind_the_wall(imav_arena):

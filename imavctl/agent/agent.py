@@ -185,7 +185,8 @@ class Agent:
         self.goal: MissionGoal | None = None
         self.controller_active = False
         self._odometry_started = False
-        self._scheduler_output: SchedulerOutput | None = None
+        # what the mission scheduler asked for at its last step (None before the first)
+        self.scheduler_output: SchedulerOutput | None = None
         self._operator_land = False
         self._low_battery_handled = False
         self.scheduler_suspended_for_link = False
@@ -395,7 +396,7 @@ class Agent:
     def _step_scheduler(self, now_s: float, flight_mode: FlightMode) -> None:
         occupied = self.supervisor.occupied_xy(now_s)  # landed drones occupy landing spots too
         out = self.scheduler.step(now_s, self.pose(), flight_mode, self.yaw_ref_rad, occupied)
-        self._scheduler_output = out
+        self.scheduler_output = out
         request = out.request
         # a flying drone over the pad: stay on the ground until it has passed
         if (
@@ -429,15 +430,11 @@ class Agent:
             self.trajectory = trajectory
             self.controller.set_trajectory(trajectory, now_s)
         stuck = self.stuck_watch.step(
-            now_s, self.planner_status, self.goal, self.pose(), self.planner.last_plan
+            now_s, self.planner.last_status, self.goal, self.pose(), self.planner.last_plan
         )
         if stuck is not None:
             self.log_event(now_s, stuck)
             self.scheduler.abort_to_land()
-
-    @property
-    def planner_status(self) -> str:
-        return self.planner.last_status
 
     def _step_controller(self, now_s: float) -> None:
         if not self.controller_active or not self.driver.link_ok():
@@ -458,13 +455,8 @@ class Agent:
 
     # ---- reporting ----------------------------------------------------------------------------
     @property
-    def scheduler_output(self) -> SchedulerOutput | None:
-        """What the mission scheduler asked for at its last step (None before the first)."""
-        return self._scheduler_output
-
-    @property
     def mission_completed(self) -> bool:
-        out = self._scheduler_output
+        out = self.scheduler_output
         return bool(
             out is not None
             and out.finished
@@ -474,7 +466,7 @@ class Agent:
 
     @property
     def finished(self) -> bool:
-        out = self._scheduler_output
+        out = self.scheduler_output
         landed = (
             self.navdata is not None
             and self.navdata.mode in _LANDED_MODES

@@ -51,12 +51,8 @@ class MarkerDetector:
         Intrinsics and mounting of the camera the frames come from.
     marker_size_m : float
         Side of the black square (m) of markers not in ``sizes_by_id``.
-    dictionary : int
-        OpenCV ArUco dictionary id.
     sizes_by_id : dict[int, float], optional
         Per-marker sizes (m).
-    valid_ids : set[int], optional
-        Only these ids are reported (others are decoding errors).
     undistort : bool
         Apply the camera's distortion in the PnP (raw frames); False for rectified frames.
     """
@@ -65,15 +61,12 @@ class MarkerDetector:
         self,
         camera: CameraModel,
         marker_size_m: float = 0.253,
-        dictionary: int = ARUCO_DICTIONARY,
         sizes_by_id: dict[int, float] | None = None,
-        valid_ids: set[int] | None = None,
         undistort: bool = False,
     ):
         self.camera = camera
         self.marker_size_m = marker_size_m
         self.sizes_by_id = dict(sizes_by_id or {})
-        self.valid_ids = valid_ids
         params = cv2.aruco.DetectorParameters()
         params.adaptiveThreshWinSizeMin = 7
         params.adaptiveThreshWinSizeMax = 27
@@ -83,7 +76,7 @@ class MarkerDetector:
         params.minMarkerPerimeterRate = 4.0 * 0.045
         params.maxMarkerPerimeterRate = 4.0 * 0.5
         self.detector = cv2.aruco.ArucoDetector(
-            cv2.aruco.getPredefinedDictionary(dictionary), params
+            cv2.aruco.getPredefinedDictionary(ARUCO_DICTIONARY), params
         )
         self._K = camera.K
         self._dist = (
@@ -135,8 +128,6 @@ class MarkerDetector:
         if ids is not None:
             for quad, raw_id in zip(corners, ids.reshape(-1).tolist()):
                 mid = int(raw_id)
-                if self.valid_ids is not None and mid not in self.valid_ids:
-                    continue
                 size = self.sizes_by_id.get(mid, self.marker_size_m)
                 image_points = quad.reshape(4, 2).astype(np.float64)
                 if self._undistort:  # raw frame: corners to the ideal pinhole image, then PnP

@@ -64,7 +64,7 @@ def agent_status(agent: Agent) -> AgentStatus:
     if agent.estimate is not None:
         cov = agent.estimate.covariance
         sigma = math.sqrt(max(0.0, cov[0][0] + cov[1][1]))
-    planner_status = agent.planner_status
+    planner_status = agent.planner.last_status
     return AgentStatus(
         drone_id=agent.drone_id,
         time_s=agent.now_s,

@@ -138,7 +138,7 @@ def _segment_hits_walls(px, py, pz, dx, dy, dz, walls, windows):
 def visible_kernel(
     x, y, z, yaw, pitch, roll, t_bc, points, normals, params, circles, walls, windows, occluders
 ):
-    """visible_mask in one call: (mask (n,), uv (n, 4, 2), NaN for markers out of range/facing,
+    """MarkerVisibility.visible in one call: (mask (n,), uv (n, 4, 2), NaN for markers out of range/facing,
     indices of the visible markers (k,), their corners (k, 4, 2)).
 
     points (n, 5, 3): the 4 world corners + centre of each marker; params: see _P_*; walls: see
@@ -348,20 +348,13 @@ class MarkerVisibility:
         self._t_bc = np.ascontiguousarray(self._t_body_camera, dtype=float)
 
     # --- geometry -------------------------------------------------------------------------
-    def visible_mask(
-        self, drone_pose: Pose6 | Array, occluders: Array | None = None
-    ) -> tuple[Array, Array]:
-        """(mask over arena markers, (n, 4, 2) projected true corners; NaN outside range/facing).
-
-        One compiled kernel call per camera frame (see visible_kernel)."""
-        mask, uv, _, _ = self.visible(drone_pose, occluders)
-        return mask, uv
-
     def visible(
         self, drone_pose: Pose6 | Array, occluders: Array | None = None
     ) -> tuple[Array, Array, Array, Array]:
         """visible_kernel on a pose ``[x_m, y_m, z_m, yaw_rad, pitch_rad, roll_rad]`` and optional
-        occluders ((K, 3) circles or (K, 4) spheres, m): (mask, uv, visible indices, their corners)."""
+        occluders ((K, 3) circles or (K, 4) spheres, m): (mask over the arena's markers, (n, 4, 2)
+        projected true corners (NaN outside range/facing), visible indices, their corners). One
+        compiled kernel call per camera frame."""
         x, y, z, yaw, pitch, roll = drone_pose
         occ = _NO_OCCLUDERS if occluders is None else np.ascontiguousarray(occluders, dtype=float)
         return visible_kernel(

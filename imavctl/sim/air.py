@@ -139,12 +139,6 @@ class AirField:
         cursor = np.zeros(1, dtype=np.int64)  # first gust not yet over (air_tick's state)
         self.arrays = AirArrays(draft_k, draft_omega, draft_phase, draft_amp, gusts, cursor, p)
 
-    def sample(self, state: Array, codes: NDArray[np.int64], t_s: float) -> Array:
-        """Every drone's ``[wx, wy, wz, az]`` at ``t_s`` (a fresh (N, 4) array; for tests)."""
-        out = np.zeros((state.shape[0], 4))
-        air_tick(out, state, codes, t_s, self.arrays._replace(cursor=np.zeros(1, dtype=np.int64)))
-        return out
-
 
 @njit
 def air_tick(out, state, codes, t_s, air):

@@ -174,11 +174,6 @@ class World:
         """Read-only (N, 6) view of all poses [x, y, z, yaw, pitch, roll]; it updates in place."""
         return self._pose_view
 
-    def pad_pose(self, i: int) -> tuple[float, float, float, float, float, float]:
-        """Drone i's take-off pad as a Pose6 (z 0, level): what PoseEstimator.start expects."""
-        pad = self.arena.pad_for(i)
-        return (pad.x, pad.y, 0.0, math.radians(pad.yaw_deg), 0.0, 0.0)
-
     def flight_mode(self, i: int) -> FlightMode:
         return self.dynamics.modes[i]
 
@@ -243,10 +238,6 @@ class World:
         return self._sensors[i].sample(
             now_s, mode, s[:6], (s[VX], s[VY], s[VZ]), battery, altitude_error_m=error
         )
-
-    def sensors(self, i: int) -> DroneSensors:
-        """Drone i's sensor model (its drawn yaw offset and flow scale are useful in tests/metrics)."""
-        return self._sensors[i]
 
 
 def _ticks_until(now_s: float, dt_s: float, due_s: float, limit: int) -> int:
