@@ -90,43 +90,42 @@ class SafeLanding:
             clear = np.minimum(clear, mapped.clearance(pts))
         return clear
 
-    def _free_of_drones(self, xy: XY, others: Sequence[XY], keepout_m: float) -> bool:
-        return all(math.hypot(xy[0] - o[0], xy[1] - o[1]) >= keepout_m for o in others)
-
     def is_safe(self, xy: XY, others: Sequence[XY] = ()) -> bool:
         """True if the drone can be set down right at ``xy`` (m)."""
-        return bool(self.clearance_m(np.array([xy]))[0] >= self.footprint_m) and (
-            self._free_of_drones(xy, others, self.keepout_m)
+        return bool(self.clearance_m(np.array([xy]))[0] >= self.footprint_m) and all(
+            math.hypot(xy[0] - o[0], xy[1] - o[1]) >= self.keepout_m for o in others
         )
 
     def spot_for(self, xy: XY, others: Sequence[XY] = ()) -> XY | None:
-        """None when landing at ``xy`` is safe; else the nearest safe point to go to first
-        (None too if there is none at all: landing in place is then all that is left)."""
+        """None when landing at ``xy`` is safe; else the nearest safe point to go to first: of
+        the ``CANDIDATES_CHECKED`` nearest, the first a straight line from ``xy`` reaches without
+        crossing a wall, else the nearest (None too if there is none at all: landing in place is
+        then all that is left)."""
         if self.is_safe(xy, others) or self._node_clearance is None:
             return None
-        spot = self._nearest_reachable(xy, self._nodes, self._node_clearance, others)
-        if spot is not None:
-            return spot
-        ok = self._candidates(self._nodes, self._node_clearance, others)
-        index = np.flatnonzero(ok)
+        nodes = self._nodes
+        index = np.flatnonzero(self._candidates(others))
         if not len(index):
             return None
-        d = np.hypot(self._nodes[index, 0] - xy[0], self._nodes[index, 1] - xy[1])
+        d = np.hypot(nodes[index, 0] - xy[0], nodes[index, 1] - xy[1])
+        for k in index[np.argsort(d)][:CANDIDATES_CHECKED]:
+            spot = (float(nodes[k, 0]), float(nodes[k, 1]))
+            if self._walls.segment_clearance(xy, spot)[0] > 0.0:
+                return spot
         k = index[np.argmin(d)]
-        return (float(self._nodes[k, 0]), float(self._nodes[k, 1]))
+        return (float(nodes[k, 0]), float(nodes[k, 1]))
 
-    def _candidates(
-        self, points: np.ndarray, ground_clearance: np.ndarray, others: Sequence[XY]
-    ) -> np.ndarray:
-        """(K,) bool: the points (K, 2) (m) clear of what the drone knows and of the others."""
+    def _candidates(self, others: Sequence[XY]) -> np.ndarray:
+        """(N,) bool: the roadmap nodes clear of what the drone knows and of the others."""
         need_m = self.footprint_m + self.approach_tolerance_m
-        ok = ground_clearance >= need_m
+        assert self._node_clearance is not None
+        ok = self._node_clearance >= need_m
         mapped = self._mapped()
         if mapped is not None:
-            ok &= mapped.clearance(points) >= need_m
+            ok &= mapped.clearance(self._nodes) >= need_m
         margin = self.keepout_m + self.approach_tolerance_m
         for other in others:
-            ok &= np.hypot(points[:, 0] - other[0], points[:, 1] - other[1]) >= margin
+            ok &= np.hypot(self._nodes[:, 0] - other[0], self._nodes[:, 1] - other[1]) >= margin
         return ok
 
     def still_clear(self, spot: XY) -> bool:
@@ -134,20 +133,3 @@ class SafeLanding:
         pole mapped on the way there can make a chosen spot no place to land)."""
         mapped = self._mapped()
         return mapped is None or bool(mapped.clearance(np.array([spot]))[0] >= self.footprint_m)
-
-    def _nearest_reachable(
-        self,
-        xy: XY,
-        points: np.ndarray,
-        ground_clearance: np.ndarray,
-        others: Sequence[XY],
-    ) -> XY | None:
-        """The nearest of the safe ``points`` a straight line from ``xy`` reaches without
-        crossing a wall (of the ``CANDIDATES_CHECKED`` nearest), or None."""
-        index = np.flatnonzero(self._candidates(points, ground_clearance, others))
-        d = np.hypot(points[index, 0] - xy[0], points[index, 1] - xy[1])
-        for k in index[np.argsort(d)][:CANDIDATES_CHECKED]:
-            spot = (float(points[k, 0]), float(points[k, 1]))
-            if self._walls.segment_clearance(xy, spot)[0] > 0.0:
-                return spot
-        return None

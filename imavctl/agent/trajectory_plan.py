@@ -117,9 +117,7 @@ def plan_trajectory(
         length = norm3(d)
         lens.append(length)
         dirs.append(scale3(d, 1.0 / length))
-    cum = [0.0]
-    for length in lens:
-        cum.append(cum[-1] + length)
+    cum = list(itertools.accumulate(lens, initial=0.0))
     speeds = [min(max(tr.stall_speed_mps, start_speed_mps), v_max)] + [0.0] * (n - 1)
     turn_d = [0.0] * n
     arcs: list[TurnArc | None] = [None] * n
