@@ -118,7 +118,7 @@ def test_validate_analyses_are_cached_per_mission_content(cache_root, monkeypatc
     arena_file = ARENA
     cold = compile_mission(mission, arena_path=arena_file)
     assert cold.valid
-    assert list((cache_root / "knowledge").glob("*.json"))
+    assert list((cache_root / "knowledge").glob("*.pickle"))
     assert list((cache_root / "legs").glob("*.json"))
 
     def refuse(*args, **kwargs):
@@ -138,12 +138,16 @@ def test_validate_analyses_are_cached_per_mission_content(cache_root, monkeypatc
 
 def test_a_damaged_analysis_cache_entry_is_recomputed(cache_root, tmp_path):
     cold = compile_mission(MISSION)
-    for path in [*(cache_root / "knowledge").glob("*.json"), *(cache_root / "legs").glob("*")]:
+    for path in (cache_root / "legs").glob("*"):
         doc = json.loads(path.read_text())
-        value = doc["value"]
-        doc["value"] = [["E999"]] if isinstance(value, list) else {k: [1] for k in value}
+        doc["value"] = {k: [1] for k in doc["value"]}
         path.write_text(json.dumps(doc))
+    (entry,) = (cache_root / "knowledge").glob("*.pickle")
+    key = entry.stem
+    cache.write_pickle("knowledge", key, [["E999"]])  # readable, but not findings
     reachability._LEG_MEMOS.clear()
+    assert _diagnostics(compile_mission(MISSION)) == _diagnostics(cold)
+    entry.write_bytes(b"not a pickle")  # unreadable
     assert _diagnostics(compile_mission(MISSION)) == _diagnostics(cold)
     (cache_root / "knowledge").rename(tmp_path / "gone")
     (cache_root / "knowledge").write_text("a file where the directory was")  # unwritable

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from imavctl.arena.model import Arena, Wall, Window
-from imavctl.cache import code_digest, key_of, read_json, write_json
+from imavctl.cache import code_digest, key_of, read_pickle, write_pickle
 from imavctl.dsl.ast import SrcSpan
 from imavctl.dsl.checks import (
     fmt_xy,
@@ -423,19 +423,9 @@ def knowledge_diagnostics(graph: TaskGraph, arena: Arena, file: str = "") -> lis
     key = key_of(
         ["knowledge-1", graph.model_dump_json(), arena.model_dump_json(), file, code_digest()]
     )
-    stored = read_json("knowledge", key)
-    if isinstance(stored, list):
-        try:
-            return [
-                Diagnostic(code, message, SrcSpan(*span) if span else None, hint, where)
-                for code, message, span, hint, where in stored
-            ]
-        except (TypeError, ValueError):
-            pass  # a damaged entry: replayed again
-    found = KnowledgeReplay(graph, arena, file).run()
-    write_json(
-        "knowledge",
-        key,
-        [[d.code, d.message, list(d.span) if d.span else None, d.hint, d.file] for d in found],
-    )
+    stored = read_pickle("knowledge", key)
+    if isinstance(stored, list) and all(isinstance(d, Diagnostic) for d in stored):
+        return stored
+    found = KnowledgeReplay(graph, arena, file).run()  # no entry, or a damaged one
+    write_pickle("knowledge", key, found)
     return found
