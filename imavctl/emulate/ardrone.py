@@ -6,7 +6,7 @@ far as docs/reference.md (the AR Drone 2.0 section) documents it:
 
 - **Navdata**: a datagram to the navdata port starts (or resumes) the stream to its sender.
   Bootstrap packets (header + checksum, state bit 11) until ``general:navdata_demo`` is set TRUE,
-  then demo packets (tag 0) at ``navdata_hz`` (15 Hz, the demo rate), sequence numbers rising,
+  then demo packets (tag 0) at ``NAVDATA_HZ`` (15 Hz, the demo rate), sequence numbers rising,
   checksum valid. CONFIG sets the command-ack bit (6) until ``CTRL 5``.
 - **AT commands**: datagrams parsed by :mod:`imavctl.platform.ardrone_protocol`; a command whose
   sequence number is not above the last is ignored, and seq 1 resets the counter. REF's take-off
@@ -20,7 +20,7 @@ far as docs/reference.md (the AR Drone 2.0 section) documents it:
   (checked: the link-loss time) -> the com-lost bit (13), navdata stops until the client sends the
   wake-up datagram again, the drone hovers, and after ``failsafe_land_after_s`` more (20 s by
   default, ``LinkLossFailsafe.land_after_s``: **unverified**, the real firmware's timing is not
-  documented) it lands. Battery under ``low_battery_pct`` (20 %, **unverified**) -> VBAT_LOW
+  documented) it lands. Battery under ``LOW_BATTERY_PCT`` (20 %, **unverified**) -> VBAT_LOW
   (bit 15) and a landing. Emergency -> motors cut (the simulator's free fall).
 - **Physics**: the project's simulator (``World``, one drone on the chosen pad), stepped at its
   physics rate (200 Hz) by the emulator's own thread on the monotonic clock.
@@ -49,7 +49,6 @@ import contextlib
 import math
 import socket
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,7 +61,11 @@ from imavctl.platform import ardrone_protocol as proto
 from imavctl.platform.ardrone import ARDRONE_VIDEO_LAG_S, LINK_LOSS_FAILSAFE
 from imavctl.platform.ardrone_protocol import ControlState, State
 from imavctl.platform.link import receive_datagrams
-from imavctl.sim.config import SimConfig
+
+NAVDATA_HZ = 15.0
+"""Demo navdata rate (Hz): the drone sends about 15 Hz in demo mode."""
+LOW_BATTERY_PCT = 20.0
+"""Below this battery charge (%) VBAT_LOW is set and the drone lands."""
 
 _CONTROL_STATE = {
     FlightMode.LANDED: ControlState.LANDED,
@@ -103,21 +106,10 @@ class ArdroneEmulator(EmulatedDrone):
         same names).
     seed : int
         Seed of the simulator's noise (hover drift, sensors, pixel noise).
-    navdata_hz : float
-        Demo navdata rate (Hz); the drone sends about 15 Hz in demo mode.
     video_fps : float
         Video frame rate (Hz); 0 disables the video server.
-    video_lag_s : float
-        Each frame leaves this long (s) after it was rendered: the real drone's video lag
-        behind its navdata ([ref §8.5]).
     failsafe_land_after_s : float
         Hovering after a link loss this long (s), the drone lands.
-    low_battery_pct : float
-        Below this battery charge (%) VBAT_LOW is set and the drone lands.
-    config : SimConfig, optional
-        The simulator's configuration (vehicle, noise, rates).
-    clock : callable
-        Monotonic time source (s) of the physics thread and the firmware timers.
     """
 
     def __init__(
@@ -130,24 +122,13 @@ class ArdroneEmulator(EmulatedDrone):
         navdata_port: int = proto.NAVDATA_PORT,
         video_port: int = proto.VIDEO_PORT,
         seed: int = 0,
-        navdata_hz: float = 15.0,
         video_fps: float = 15.0,
-        video_lag_s: float = ARDRONE_VIDEO_LAG_S,
         failsafe_land_after_s: float = LINK_LOSS_FAILSAFE.land_after_s,
-        low_battery_pct: float = 20.0,
-        config: SimConfig | None = None,
-        clock: Callable[[], float] = time.monotonic,
     ):
-        if not navdata_hz > 0.0:
-            raise ValueError("navdata_hz must be > 0")
-        super().__init__(arena, pad, seed, config)
+        super().__init__(arena, pad, seed, None)
         self.host = host
-        self.navdata_period_s = 1.0 / navdata_hz
         self.video_fps = video_fps
-        self.video_lag_s = video_lag_s
         self.failsafe_land_after_s = failsafe_land_after_s
-        self.low_battery_pct = low_battery_pct
-        self.clock = clock
         self.counters = EmulatorCounters()
         self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         # firmware state (under the lock)
@@ -183,7 +164,8 @@ class ArdroneEmulator(EmulatedDrone):
         self.video_port = (
             self._video_listener.getsockname()[1] if self._video_listener is not None else 0
         )
-        self._video = PaveVideo(self.world.arena, video_fps, video_lag_s, clock, self._rng)
+        # each frame leaves the real drone's video lag behind its navdata [ref §8.5]
+        self._video = PaveVideo(self.world.arena, video_fps, ARDRONE_VIDEO_LAG_S, self._rng)
         loops = [
             ("at", lambda: receive_datagrams(self._at_sock, self._stop, 65536, self._on_at)),
             (
@@ -254,7 +236,7 @@ class ArdroneEmulator(EmulatedDrone):
 
     def _on_at(self, data: bytes, _sender: tuple[str, int]) -> None:
         parsed = proto.parse_at_datagram(data)
-        now = self.clock()
+        now = time.monotonic()
         with self._lock:
             if not self._link_up:
                 return
@@ -324,10 +306,10 @@ class ArdroneEmulator(EmulatedDrone):
     def _firmware_loop(self) -> None:
         dt = self.world.config.physics_dt_s
         # starved for long: skip time rather than jump
-        ticks = PhysicsClock(dt, self.clock(), round(0.25 / dt), skip=True)
+        ticks = PhysicsClock(dt, time.monotonic(), round(0.25 / dt), skip=True)
         next_nav_s = ticks.start_s
         while not self._stop.is_set():
-            now = self.clock()
+            now = time.monotonic()
             due = ticks.due(now)
             packet: bytes | None = None
             client = None
@@ -336,16 +318,16 @@ class ArdroneEmulator(EmulatedDrone):
                     self.world.step(dt, due)
                 self._firmware_timers(now)
                 if now >= next_nav_s:
-                    next_nav_s += self.navdata_period_s
+                    next_nav_s += 1.0 / NAVDATA_HZ
                     if next_nav_s < now:
-                        next_nav_s = now + self.navdata_period_s
+                        next_nav_s = now + 1.0 / NAVDATA_HZ
                     client = self._client if self._link_up else None
                     if client is not None:
                         packet = self._navdata_packet()
             if packet is not None and client is not None:
                 with contextlib.suppress(OSError):
                     self._nav_sock.sendto(packet, client)
-            self._stop.wait(max(0.0, min(dt, next_nav_s - self.clock())))
+            self._stop.wait(max(0.0, min(dt, next_nav_s - time.monotonic())))
 
     def _firmware_timers(self, now: float) -> None:
         """Watchdog, link loss and battery (lock held)."""
@@ -364,7 +346,7 @@ class ArdroneEmulator(EmulatedDrone):
         failsafe_due = now - self._com_lost_since_s > self.failsafe_land_after_s
         if self._com_lost and failsafe_due and self.world.flight_mode(0) in _AIRBORNE:
             self._mode(ModeCommand.LAND)
-        if self.world.battery_pct(0) < self.low_battery_pct:
+        if self.world.battery_pct(0) < LOW_BATTERY_PCT:
             self._vbat_low = True
             if self.world.flight_mode(0) in _AIRBORNE:
                 self._mode(ModeCommand.LAND)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import socket
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -34,8 +35,6 @@ class PaveVideo:
         Frames a second.
     lag_s : float
         How long (s) a frame leaves after its capture (the video's lag behind the navdata).
-    clock : callable
-        The emulator's clock (s).
     rng : numpy.random.Generator
         The renderer's noise.
     """
@@ -45,13 +44,11 @@ class PaveVideo:
         arena: Arena,
         fps: float,
         lag_s: float,
-        clock: Callable[[], float],
         rng: np.random.Generator,
     ):
         self._arena = arena
         self.fps = fps
         self.lag_s = lag_s
-        self.clock = clock
         self._rng = rng
         self._clients: list[socket.socket] = []
         self._clients_lock = threading.Lock()
@@ -93,7 +90,7 @@ class PaveVideo:
             pose, yaw_rate = captured
             return renderer.render(pose, yaw_rate_radps=yaw_rate, rng=self._rng), None
 
-        stream_video(stop, encoder, self.lag_s, self.clock, image, self._broadcast)
+        stream_video(stop, encoder, self.lag_s, time.monotonic, image, self._broadcast)
 
     def _broadcast(self, payload: bytes, keyframe: bool, captured_s: float, _where: None) -> None:
         self._frame_number += 1

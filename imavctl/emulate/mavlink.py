@@ -25,7 +25,7 @@ Autopilot behaviour, per flavour (``autopilot="px4"`` or ``"ardupilot"``) [ref Â
 - modes: PX4 OFFBOARD (accepted only while a set-point stream has run for more than 1 s), HOLD
   (AUTO_LOITER), LAND (AUTO_LAND, also MAV_CMD_NAV_LAND), TAKEOFF; ArduPilot GUIDED, LOITER,
   LAND, BRAKE;
-- arming: refused (DENIED) without a GCS heartbeat, below ``low_battery_pct``, in LAND, or (PX4) in
+- arming: refused (DENIED) without a GCS heartbeat, below ``LOW_BATTERY_PCT``, in LAND, or (PX4) in
   OFFBOARD without a set-point stream; MAV_CMD_COMPONENT_ARM_DISARM with param2 21196 disarms in
   flight (motors off: the model falls); an ordinary disarm only on the ground; it disarms itself
   once landed;
@@ -36,7 +36,7 @@ Autopilot behaviour, per flavour (``autopilot="px4"`` or ``"ardupilot"``) [ref Â
 - failsafes: no set-point for ``setpoint_loss_s`` (PX4 COM_OF_LOSS_T 1 s; ArduPilot GUID_TIMEOUT
   3 s) -> hold where it is (PX4: mode HOLD; ArduPilot: stays GUIDED, stopped), and after
   ``hold_then_land_s`` of that hold -> LAND; no GCS heartbeat for ``gcs_loss_s`` while airborne ->
-  LAND (ArduPilot FS_GCS_ENABLE 5; PX4 NAV_DLL_ACT); battery below ``low_battery_pct`` -> LAND.
+  LAND (ArduPilot FS_GCS_ENABLE 5; PX4 NAV_DLL_ACT); battery below ``LOW_BATTERY_PCT`` -> LAND.
 
 What the emulator proves, and what it does not: flying the real MavlinkDriver (pymavlink on both
 ends) against it shows that the driver's messages are well-formed MAVLink 2 with the fields,
@@ -66,7 +66,6 @@ from imavctl.emulate.mavlink_video import stream_mpegts
 from imavctl.geometry import world_to_body_xy
 from imavctl.messages import FlightMode
 from imavctl.platform import mavlink as mav
-from imavctl.platform.camera import CameraModel
 from imavctl.sim.camera_render import CameraRenderer
 
 CONTROL_HZ = 100.0
@@ -109,13 +108,11 @@ class MavlinkEmulator(EmulatedAutopilot):
         How long it holds after a set-point loss before it lands (s).
     gcs_loss_s : float
         No GCS heartbeat this long while airborne: it lands (s).
-    battery_initial_pct, low_battery_pct : float
-        Charge at power-on, and the level below which it refuses to arm and lands (%).
+    battery_initial_pct : float
+        Charge at power-on (%).
     video_port : int, optional
         Serve the companion camera on TCP ``address``:``video_port`` (0 = any) as H.264 in
         MPEG-TS (one client at a time); None: no camera.
-    camera : CameraModel
-        Render size and intrinsics of that camera.
     video_fps : float
         Frames rendered and sent per second.
     """
@@ -133,9 +130,7 @@ class MavlinkEmulator(EmulatedAutopilot):
         hold_then_land_s: float = 5.0,
         gcs_loss_s: float = 5.0,
         battery_initial_pct: float = 100.0,
-        low_battery_pct: float = 15.0,
         video_port: int | None = None,
-        camera: CameraModel = mav.COMPANION_CAMERA,
         video_fps: float = 10.0,
     ):
         if not video_fps > 0.0:
@@ -149,7 +144,6 @@ class MavlinkEmulator(EmulatedAutopilot):
             hold_then_land_s=hold_then_land_s,
             gcs_loss_s=gcs_loss_s,
             battery_initial_pct=battery_initial_pct,
-            low_battery_pct=low_battery_pct,
         )
         self.address = address
         self._send_lock = threading.Lock()
@@ -160,7 +154,7 @@ class MavlinkEmulator(EmulatedAutopilot):
             udp_timeout=_CLIENT_TIMEOUT_S,
         )
         self.port: int = self.conn.port.getsockname()[1]
-        self.camera = camera
+        self.camera = mav.COMPANION_CAMERA
         self.video_period_s = 1.0 / video_fps
         self.frames_sent = 0
         self._video_sock: socket.socket | None = None
@@ -179,7 +173,7 @@ class MavlinkEmulator(EmulatedAutopilot):
             sock.settimeout(0.2)
             self._video_sock = sock
             self.video_port = sock.getsockname()[1]
-            self._renderer = CameraRenderer(self.arena, camera)
+            self._renderer = CameraRenderer(self.arena, self.camera)
             loops.append(("video", self._video_loop))
         self._start(f"mavlink-emu-{address}", loops)
 

@@ -34,6 +34,8 @@ MAVLINK_EMULATED_LIMITS = DriverLimits(
 )
 SETPOINT_LOSS_S = {mav.PX4: 1.0, mav.ARDUPILOT: 3.0}
 """Default set-point timeouts: PX4 COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT [ref §7.1], [ref §7.3]."""
+LOW_BATTERY_PCT = 15.0
+"""Below this charge (%) the autopilot refuses to arm, and lands."""
 _VISION_GAIN = 0.5  # pull of one vision sample on the position estimate
 _PRESTREAM_S = 1.0
 
@@ -122,7 +124,6 @@ class EmulatedAutopilot(EmulatedDrone):
         hold_then_land_s: float,
         gcs_loss_s: float,
         battery_initial_pct: float,
-        low_battery_pct: float,
     ):
         if autopilot not in (mav.PX4, mav.ARDUPILOT):
             raise ValueError(f"autopilot must be 'px4' or 'ardupilot', not {autopilot!r}")
@@ -133,7 +134,6 @@ class EmulatedAutopilot(EmulatedDrone):
         )
         self.hold_then_land_s = hold_then_land_s
         self.gcs_loss_s = gcs_loss_s
-        self.low_battery_pct = low_battery_pct
         self._rng = np.random.default_rng(seed)
         self._t0 = time.monotonic()
         # the autopilot's state
@@ -254,7 +254,7 @@ class EmulatedAutopilot(EmulatedDrone):
             return mav.MAV_RESULT_ACCEPTED
         if now - self._last_gcs_s > self.gcs_loss_s:
             return mav.MAV_RESULT_DENIED
-        if self.world.battery_pct(0) < self.low_battery_pct:
+        if self.world.battery_pct(0) < LOW_BATTERY_PCT:
             return mav.MAV_RESULT_DENIED
         if self.custom_mode == mav.land_mode(self.autopilot):
             return mav.MAV_RESULT_DENIED
@@ -374,7 +374,7 @@ class EmulatedAutopilot(EmulatedDrone):
         if now - self._last_gcs_s > self.gcs_loss_s:
             self._land("gcs loss")
             return
-        if self.world.battery_pct(0) < self.low_battery_pct:
+        if self.world.battery_pct(0) < LOW_BATTERY_PCT:
             self._land("battery")
             return
         if self._control == "velocity" and now - self._setpoint_s > self.setpoint_loss_s:

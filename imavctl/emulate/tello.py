@@ -118,9 +118,6 @@ class TelloEmulator(EmulatedDrone):
         Render size and intrinsics of the front camera (default: the Tello's 960 x 720).
     video_fps : float
         Frames rendered and sent per second after ``streamon``.
-    video_lag_s : float
-        Each frame leaves this long (s) after it was rendered: the real drone's video lag
-        behind its state ([ref §8.5]).
     battery_initial_pct : float
         Battery at power-on (%).
     low_battery_pct : float
@@ -136,10 +133,8 @@ class TelloEmulator(EmulatedDrone):
         command_port: int = SDK_COMMAND_PORT,
         seed: int = 0,
         auto_land_after_s: float = TELLO_LINK_LOSS.hover_after_s + TELLO_LINK_LOSS.land_after_s,
-        rc_hold_s: float = TELLO_LINK_LOSS.hover_after_s,
         camera: CameraModel = TELLO_CAMERA,
         video_fps: float = 15.0,
-        video_lag_s: float = TELLO_VIDEO_LAG_S,
         battery_initial_pct: float = 100.0,
         low_battery_pct: float = TELLO_LOW_BATTERY_PCT,
     ):
@@ -148,11 +143,9 @@ class TelloEmulator(EmulatedDrone):
         super().__init__(arena, pad, seed, tello_sim_config(battery_initial_pct))
         self.address = address
         self.auto_land_after_s = auto_land_after_s
-        self.rc_hold_s = rc_hold_s
         self.low_battery_pct = low_battery_pct
         self.camera = camera
         self.video_fps = video_fps
-        self.video_lag_s = video_lag_s
         self._renderer = CameraRenderer(self.arena, camera)
         self._rng = np.random.default_rng(seed)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -334,7 +327,7 @@ class TelloEmulator(EmulatedDrone):
             elif world.battery_pct(0) < self.low_battery_pct:
                 world.mode(0, ModeCommand.LAND)
                 self.low_battery_landings += 1
-            elif mode is FlightMode.FLYING and silent_s >= self.rc_hold_s:
+            elif mode is FlightMode.FLYING and silent_s >= TELLO_LINK_LOSS.hover_after_s:
                 world.mode(0, ModeCommand.HOVER)
         v = world.truth_velocity(0)
         if elapsed_s > 0.0:
@@ -376,7 +369,7 @@ class TelloEmulator(EmulatedDrone):
         stream_video(
             self._stop,
             H264Encoder(self.video_fps),
-            self.video_lag_s,
+            TELLO_VIDEO_LAG_S,  # each frame leaves the real drone's video lag behind its state
             time.monotonic,
             self._video_image,
             self._send_video,

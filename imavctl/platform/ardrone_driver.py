@@ -4,7 +4,7 @@ Three links, each served by its own daemon thread, so the agent's step never wai
 (``navdata()`` and ``frame()`` return the latest item or None):
 
 - **AT commands**, UDP ``at_port`` (5556): a sender thread sends one datagram every
-  1/``command_hz`` s (30 Hz, the SDK's recommended 30 ms): the queued one-shot commands
+  ``COMMAND_PERIOD_S`` (30 Hz, the SDK's recommended 30 ms): the queued one-shot commands
   (FTRIM, CONFIG_IDS + CONFIG, CTRL), then REF (take-off bit held while flying, the emergency
   bit held until the drone's emergency state flips, as node-ar-drone does) and PCMD (progressive
   flag with the agent's command while the mode is MOVE, flag 0 = the drone's own hover
@@ -12,12 +12,12 @@ Three links, each served by its own daemon thread, so the agent's step never wai
   the sender itself was more than the watchdog's 50 ms late. Sequence numbers
   strictly increase (one ``AtEncoder``).
 - **Navdata**, UDP ``navdata_port`` (5554): the wake-up datagram ``01 00 00 00`` starts the
-  stream (sent again whenever navdata stops for ``rerequest_s``); while the drone is in
+  stream (sent again whenever navdata stops for ``LINK_TIMEOUT_S``); while the drone is in
   bootstrap mode the sender asks for demo mode (``general:navdata_demo`` TRUE), waits for the
   command-ack bit and clears it with ``CTRL 5,0``. Packets are decoded and checksum-verified by
   :mod:`imavctl.platform.ardrone_protocol`; a malformed packet is counted and dropped, and so is
   one whose sequence number is not above the last (unless the stream was silent for
-  ``link_timeout_s``: the drone restarts its numbering after a link loss).
+  ``LINK_TIMEOUT_S``: the drone restarts its numbering after a link loss).
 - **Video**, TCP ``video_port`` (5555): PaVE frames are split by ``PaveParser`` and decoded by
   PyAV's H.264 decoder into grayscale ``CameraFrame``s (cropped to the PaVE display size);
   frames before the first IDR frame are skipped (they cannot be decoded). The connection is
@@ -47,6 +47,11 @@ from imavctl.platform.ardrone_protocol import AtEncoder, State
 from imavctl.platform.driver import ControlLevel
 from imavctl.platform.link import DriverCounters, LinkedDriver
 
+COMMAND_PERIOD_S = 1.0 / 30.0
+"""One AT datagram this often (s): 30 Hz, the SDK recommends a command every 30 ms."""
+LINK_TIMEOUT_S = 0.5
+"""``link_ok()`` is False once the newest navdata is older than this (s); navdata silent this
+long, the wake-up datagram is sent again."""
 _RECV_TIMEOUT_S = 0.1  # how often the reader threads look at the stop flag
 _CONFIG_RETRY_S = 0.5  # resend CONFIG / CTRL 5 this often until the ack bit answers
 
@@ -73,19 +78,11 @@ class ArdroneDriver(LinkedDriver):
         emulator).
     at_port, navdata_port, video_port : int
         The drone's AT (UDP), navdata (UDP) and video (TCP) ports.
-    command_hz : float
-        AT send rate (Hz); the SDK recommends a command every 30 ms.
-    link_timeout_s : float
-        ``link_ok()`` is False once the newest navdata is older than this (s).
-    rerequest_s : float
-        Navdata silent this long (s): send the wake-up datagram again.
     video : bool
         Connect to the video port and decode frames.
     clock : callable
         Time source (s) stamping navdata and frames; the monotonic clock by default (the runtime
         may pass its mission clock).
-    local_host : str
-        Local address the UDP sockets bind to (an ephemeral port each).
     """
 
     platform = "ardrone2"
@@ -98,23 +95,15 @@ class ArdroneDriver(LinkedDriver):
         at_port: int = proto.AT_PORT,
         navdata_port: int = proto.NAVDATA_PORT,
         video_port: int = proto.VIDEO_PORT,
-        command_hz: float = 30.0,
-        link_timeout_s: float = 0.5,
-        rerequest_s: float = 0.5,
         video: bool = True,
         clock: Callable[[], float] = time.monotonic,
-        local_host: str = "",
     ):
-        if not command_hz > 0.0:
-            raise ValueError("command_hz must be > 0")
         address = socket.gethostbyname(address)  # navdata is matched on the sender's IP
-        super().__init__("ardrone", link_timeout_s, time.monotonic)
+        super().__init__("ardrone", LINK_TIMEOUT_S, time.monotonic)
         self.address = address
         self.at_addr = (address, at_port)
         self.navdata_addr = (address, navdata_port)
         self.video_addr = (address, video_port)
-        self.period_s = 1.0 / command_hz
-        self.rerequest_s = rerequest_s
         self.clock = clock
         self.counters = ArdroneCounters()
         self._encoder = AtEncoder()
@@ -135,8 +124,8 @@ class ArdroneDriver(LinkedDriver):
         self._at_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._nav_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._at_sock.bind((local_host, 0))
-            self._nav_sock.bind((local_host, 0))
+            self._at_sock.bind(("", 0))  # an ephemeral port each
+            self._nav_sock.bind(("", 0))
             self._nav_sock.settimeout(_RECV_TIMEOUT_S)
         except OSError:
             self._at_sock.close()
@@ -252,9 +241,7 @@ class ArdroneDriver(LinkedDriver):
         lines.append(enc.ref(takeoff=self._ref_takeoff, emergency=emergency_bit))
         command = self._command if self._mode is ModeCommand.MOVE else None
         lines.append(enc.pcmd(command))
-        wake = now - self._last_rx_s > self.rerequest_s and now - self._last_wake_s >= (
-            self.rerequest_s
-        )
+        wake = now - self._last_rx_s > LINK_TIMEOUT_S and now - self._last_wake_s >= LINK_TIMEOUT_S
         if wake:
             self._last_wake_s = now
         data = "".join(lines).encode("ascii")
@@ -279,9 +266,9 @@ class ArdroneDriver(LinkedDriver):
                             self._last_send_s = now
                 except OSError:
                     pass  # no route yet (drone booting, WiFi down): the next tick retries
-            next_s += self.period_s
-            if next_s < now - self.period_s:  # fell behind: do not burst to catch up
-                next_s = now + self.period_s
+            next_s += COMMAND_PERIOD_S
+            if next_s < now - COMMAND_PERIOD_S:  # fell behind: do not burst to catch up
+                next_s = now + COMMAND_PERIOD_S
             self._stop.wait(max(0.0, next_s - time.monotonic()))
 
     def _navdata_loop(self) -> None:

@@ -13,9 +13,9 @@ a thread of our own): ArduPilot counts only SYSID_MYGCS's heartbeats and PX4 tho
 
 Control (``ControlLevel.VELOCITY``): the agent's ``VelocityCommand`` (heading-frame FLU) goes out as
 SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED (velocity turned by the vehicle's heading: PX4
-and ArduPilot both) with type_mask 1479 (velocity and yaw rate), from a streamer thread at
-``setpoint_hz`` (20 Hz; PX4 needs more than 2 Hz) [ref §7.1]. The streamer runs only while the
-agent is alive (it polled ``navdata()`` within ``agent_timeout_s``) and ``setpoints_enabled``: a
+and ArduPilot both) with type_mask 1479 (velocity and yaw rate), from a streamer thread every
+``SETPOINT_PERIOD_S`` (20 Hz; PX4 needs more than 2 Hz) [ref §7.1]. The streamer runs only while
+the agent is alive (it polled ``navdata()`` within ``AGENT_TIMEOUT_S``) and ``setpoints_enabled``: a
 stuck agent stops the stream, and the autopilot's own offboard-loss failsafe (PX4
 COM_OF_LOSS_T, ArduPilot GUID_TIMEOUT) takes over: the driver never fakes it.
 
@@ -63,6 +63,10 @@ from imavctl.platform.driver import ControlLevel
 from imavctl.platform.mavlink_sequences import MavlinkSequences
 from imavctl.platform.mavlink_vehicle import TELEMETRY_REQUEST_HZ, VehicleState
 
+SETPOINT_PERIOD_S = 1.0 / 20.0
+"""The set-point stream's period (s): 20 Hz, well above the 2 Hz below which PX4 leaves offboard."""
+AGENT_TIMEOUT_S = 1.0
+"""The stream stops when the agent has not polled ``navdata()`` for this long (s)."""
 _JOIN_S = 2.0
 _RECV_POLL_S = 0.2
 _ALTITUDE_STALE_S = 0.5
@@ -82,18 +86,12 @@ class MavlinkDriver(MavlinkSequences):
         ``serial:///dev/ttyAMA0:921600``).
     camera : object, optional
         Frame source with ``frame()`` and ``close()`` (a ``CompanionCamera``); None: no frames.
-    setpoint_hz : float
-        Set-point stream rate (Hz).
     heartbeat_timeout_s : float
         ``link_ok()`` is False once the vehicle's last heartbeat is older than this (s).
-    agent_timeout_s : float
-        The stream stops when the agent has not polled ``navdata()`` for this long (s).
     connect_timeout_s : float
         How long to wait for the vehicle's first heartbeat (s).
     expect_autopilot : str
         "px4", "ardupilot", or "auto" (any of the two).
-    vehicle : MavlinkVehicle
-        Take-off height and climb, set-point limits.
     clock : callable
         Time source of the Navdata stamps and the link timeout (s).
     """
@@ -106,20 +104,13 @@ class MavlinkDriver(MavlinkSequences):
         url: str,
         *,
         camera: Any = None,
-        setpoint_hz: float = 20.0,
         heartbeat_timeout_s: float = 3.0,
-        agent_timeout_s: float = 1.0,
         connect_timeout_s: float = 10.0,
         expect_autopilot: str = "auto",
-        vehicle: mav.MavlinkVehicle = mav.MAVLINK_VEHICLE,
         clock: Callable[[], float] = time.monotonic,
     ):
-        if not setpoint_hz > 2.0:
-            raise ValueError("setpoint_hz must be above 2 Hz (PX4 leaves offboard below it)")
         device, baud = mav.pymavlink_device(url)
-        super().__init__(url, vehicle, heartbeat_timeout_s, clock)
-        self.setpoint_period_s = 1.0 / setpoint_hz
-        self.agent_timeout_s = agent_timeout_s
+        super().__init__(url, heartbeat_timeout_s, clock)
         self.clock = clock
         self.setpoints_enabled = True
         """Fault hook / test hook: False stops the set-point stream (the autopilot's failsafe)."""
@@ -381,12 +372,12 @@ class MavlinkDriver(MavlinkSequences):
     def _setpoint_loop(self) -> None:
         next_s = time.monotonic()
         while not self._stop.wait(max(0.0, next_s - time.monotonic())):
-            next_s += self.setpoint_period_s
+            next_s += SETPOINT_PERIOD_S
             now = time.monotonic()
             if next_s < now:  # fell behind (a stalled host): do not burst
-                next_s = now + self.setpoint_period_s
+                next_s = now + SETPOINT_PERIOD_S
             with self._lock:
-                alive = now - self._last_poll_mono <= self.agent_timeout_s
+                alive = now - self._last_poll_mono <= AGENT_TIMEOUT_S
                 mode = self._mode
                 px4 = self.state.autopilot == mav.PX4
                 streaming = self._stream and (

@@ -34,13 +34,12 @@ class MavlinkSequences(ModeKeepingDriver):
     def __init__(
         self,
         url: str,
-        vehicle: mav.MavlinkVehicle,
         link_timeout_s: float,
         clock: Callable[[], float],
     ) -> None:
         super().__init__(f"mavlink-{url}", link_timeout_s, clock)
         self.url = url
-        self.vehicle = vehicle
+        self.vehicle = mav.MAVLINK_VEHICLE
         self.counters = MavlinkCounters()
         self.state = VehicleState()
         self._climb_mps = 0.0  # the PX4 take-off's climb set-point

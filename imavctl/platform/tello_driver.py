@@ -18,7 +18,7 @@ rewritten:
   and also fills djitellopy's per-drone state, so its getters keep working; it stamps each
   datagram (``link_ok``), which djitellopy does not.
 
-Commands: ``rc a b c d`` from a sender thread at ``rc_hz`` (20 Hz by default; the firmware lands
+Commands: ``rc a b c d`` from a sender thread every ``RC_PERIOD_S`` (20 Hz; the firmware lands
 after 15 s without any command, and rc is its only continuous command), only while the drone is
 airborne. DroneCommand [-1, 1] -> rc -100..100: a = roll (right > 0), b = pitch (forward > 0),
 c = climb (up > 0), d = yaw (clockwise > 0, so d = -100 yaw_rate_cmd: ours is counter-clockwise).
@@ -74,6 +74,9 @@ TOF_GROUND_CM = 10
 """The ToF reading at and below which the drone is taken to be on the floor (estimate)."""
 
 _MAX_VIDEO_BUFFER_BYTES = 4 * 1024 * 1024
+RC_PERIOD_S = 1.0 / 20.0
+"""The rc sender's period while airborne (s)."""
+
 _LANDED_AFTER_S = 0.5  # h == 0 this long while airborne: the firmware landed on its own
 _JOIN_S = 2.0
 _RECV_POLL_S = 0.2  # socket timeouts: how fast a reader thread notices close()
@@ -99,13 +102,13 @@ class TelloCounters(DriverCounters):
     """take-off / land commands the drone refused or did not answer."""
 
 
-def _use_own_reply_socket(bind_host: str) -> None:
+def _use_own_reply_socket() -> None:
     """Give djitellopy its process-wide reply socket on an ephemeral port, once (see module doc)."""
     with _REPLY_SOCKET_LOCK:
         if djitellopy_tello.threads_initialized:
             return
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind((bind_host, 0))
+        sock.bind(("", 0))
         djitellopy_tello.client_socket = sock
         threading.Thread(
             target=Tello.udp_response_receiver, name="djitellopy-replies", daemon=True
@@ -161,10 +164,6 @@ class TelloDriver(ModeKeepingDriver):
     state_port, video_port : int
         Local UDP ports for the state string and the H.264 stream (0: the OS picks one; anything
         but 8890/11111 needs a firmware with the SDK 3.0 ``port`` command).
-    bind_host : str
-        Local address of the sockets ("" = every interface).
-    rc_hz : float
-        rc sender rate in Hz while airborne.
     link_timeout_s : float
         ``link_ok()`` is False once the last state datagram is older than this (s; ten state
         periods by default, ``TELLO_LINK_TIMEOUT_S``).
@@ -185,20 +184,15 @@ class TelloDriver(ModeKeepingDriver):
         *,
         state_port: int = SDK_STATE_PORT,
         video_port: int = SDK_VIDEO_PORT,
-        bind_host: str = "",
-        rc_hz: float = 20.0,
         link_timeout_s: float = TELLO_LINK_TIMEOUT_S,
         video: bool = True,
         connect_timeout_s: float = 5.0,
         clock: Callable[[], float] = time.monotonic,
     ):
-        if not rc_hz > 0.0:
-            raise ValueError("rc_hz must be > 0")
         if not link_timeout_s > 0.0:
             raise ValueError("link_timeout_s must be > 0")
         super().__init__(f"tello-{address}", link_timeout_s, clock)
         self.address = address
-        self.rc_period_s = 1.0 / rc_hz
         self.clock = clock
         self.counters = TelloCounters()
         self.rc_enabled = True
@@ -209,14 +203,14 @@ class TelloDriver(ModeKeepingDriver):
             # djitellopy logs every command (rc 20 times a second) at INFO
             Tello.LOGGER.setLevel(logging.WARNING)
 
-        self._state_sock = self._bind(bind_host, state_port)
-        self._video_sock = self._bind(bind_host, video_port) if video else None
+        self._state_sock = self._bind(state_port)
+        self._video_sock = self._bind(video_port) if video else None
         self.state_port = self._state_sock.getsockname()[1]
         # without video the firmware still needs a valid video port in ``port``
         self.video_port = (
             self._video_sock.getsockname()[1] if self._video_sock else video_port or SDK_VIDEO_PORT
         )
-        _use_own_reply_socket(bind_host)
+        _use_own_reply_socket()
         self.tello = Tello(host=address)
         self.tello.vs_udp_port = self.video_port
         try:
@@ -295,14 +289,15 @@ class TelloDriver(ModeKeepingDriver):
 
     # ------------------------------------------------------------------ threads
     @staticmethod
-    def _bind(host: str, port: int) -> socket.socket:
+    def _bind(port: int) -> socket.socket:
+        """A UDP socket on ``port`` of every local interface."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            sock.bind((host, port))
+            sock.bind(("", port))
         except OSError as exc:
             sock.close()
             raise TelloLinkError(
-                f"cannot bind UDP {host or '*'}:{port}: {exc}",
+                f"cannot bind UDP *:{port}: {exc}",
                 hint="another process holds the port: give each drone its own port (0 = any)",
             ) from exc
         sock.settimeout(_RECV_POLL_S)
@@ -349,10 +344,10 @@ class TelloDriver(ModeKeepingDriver):
     def _rc_loop(self) -> None:
         next_s = time.monotonic()
         while not self._stop.wait(max(0.0, next_s - time.monotonic())):
-            next_s += self.rc_period_s
+            next_s += RC_PERIOD_S
             now = time.monotonic()
             if next_s < now:  # fell behind (a stalled host): do not burst
-                next_s = now + self.rc_period_s
+                next_s = now + RC_PERIOD_S
             with self._lock:
                 flying = self._mode is FlightMode.FLYING and self._move
                 airborne = self._mode in (FlightMode.HOVERING, FlightMode.FLYING)
