@@ -53,10 +53,11 @@ def test_good_fleet(folder: Path):
     path = write(folder, GOOD)
     fleet = load_fleet(path, arena_pads=4)
     assert [d.platform for d in fleet.drones] == ["ardrone2", "tello"]
-    assert fleet.drone(2).ports == {"state": 0, "video": 0}
-    assert fleet.drone(2).emulator is not None and fleet.drone(2).emulator.seed == 4
-    assert fleet.drone(1).camera == (folder / "cam.toml").resolve()  # relative to the file
-    assert fleet.drone(2).pad_index == 1
+    first, second = fleet.drones
+    assert second.ports == {"state": 0, "video": 0}
+    assert second.emulator is not None and second.emulator.seed == 4
+    assert first.camera == (folder / "cam.toml").resolve()  # relative to the file
+    assert second.pad_index == 1
     arena = fleet_arena_path(fleet, path)
     assert arena is not None and arena.name == "imav2013.toml"
 

@@ -40,7 +40,11 @@ control (its take-off, hover and landing behaviour, how fast it reacts, what it 
 loss and at low battery are the simulator's and this module's choices), WiFi behaviour (loss,
 jitter, reordering, bandwidth; loopback delivers everything at once), the real encoder's stream
 (Parrot's H.264 slices, 640 x 368 encoding, frame timing and latency), the navdata options other
-than demo, and the real camera's optics (frames are rendered rectified, without lens blur).
+than demo, and the real camera's optics (frames are rendered rectified, without lens blur). Nor
+does it check the byte layouts themselves: the emulator decodes with the driver's own codec
+(``platform/ardrone_protocol.py``, ``ardrone_pave.py``: one definition of each layout, timing and
+bit), so a layout wrong in the codec would be wrong on both ends alike; the protocol's tests
+check the codec against layouts written out by hand from the SDK (tests/test_ardrone_protocol.py).
 """
 
 from __future__ import annotations
@@ -126,7 +130,6 @@ class ArdroneEmulator(EmulatedDrone):
         failsafe_land_after_s: float = LINK_LOSS_FAILSAFE.land_after_s,
     ):
         super().__init__(arena, pad, seed, None)
-        self.host = host
         self.video_fps = video_fps
         self.failsafe_land_after_s = failsafe_land_after_s
         self.counters = EmulatorCounters()
@@ -180,7 +183,7 @@ class ArdroneEmulator(EmulatedDrone):
                 ("accept", lambda: accept_clients(listener, self._stop, self._video.add_client)),
                 ("video", lambda: self._video.loop(self._stop, self._capture)),
             ]
-        self._start("emu", loops)
+        self._start_loops("emu", loops)
 
     # ------------------------------------------------------------------ public
     def state_bits(self) -> int:
@@ -205,7 +208,7 @@ class ArdroneEmulator(EmulatedDrone):
     def _state_word(self) -> int:
         mode = self.world.flight_mode(0)
         bits = State(0)
-        if mode in (FlightMode.FLYING, FlightMode.HOVERING, FlightMode.TAKING_OFF):
+        if mode in _AIRBORNE:
             bits |= State.FLYING
         if mode is FlightMode.EMERGENCY:
             bits |= State.EMERGENCY | State.CUTOUT
@@ -230,9 +233,6 @@ class ArdroneEmulator(EmulatedDrone):
             if not self._link_up:
                 return None
             return self.world.truth_pose(0), self.world.truth_yaw_rate(0)
-
-    def _mode(self, command: ModeCommand) -> None:
-        self.world.mode(0, command)
 
     def _on_at(self, data: bytes, _sender: tuple[str, int]) -> None:
         parsed = proto.parse_at_datagram(data)
@@ -271,23 +271,23 @@ class ArdroneEmulator(EmulatedDrone):
             emergency = bool(args[0] & proto.REF_EMERGENCY_BIT)
             if emergency and not self._ref_emergency:
                 if mode is FlightMode.EMERGENCY:
-                    self._mode(ModeCommand.RESET)
+                    self.world.mode(0, ModeCommand.RESET)
                 else:
-                    self._mode(ModeCommand.EMERGENCY)
+                    self.world.mode(0, ModeCommand.EMERGENCY)
             elif takeoff and not self._ref_takeoff and mode is FlightMode.LANDED:
                 if not self._vbat_low:
-                    self._mode(ModeCommand.TAKE_OFF)
+                    self.world.mode(0, ModeCommand.TAKE_OFF)
             elif not takeoff and mode in _AIRBORNE:
-                self._mode(ModeCommand.LAND)
+                self.world.mode(0, ModeCommand.LAND)
             self._ref_takeoff, self._ref_emergency = takeoff, emergency
         elif name == "PCMD":
             drone_command = proto.command_from_pcmd(args)
             if drone_command is None or self._watchdog:
                 if mode is FlightMode.FLYING:
-                    self._mode(ModeCommand.HOVER)
-            elif mode in (FlightMode.HOVERING, FlightMode.FLYING, FlightMode.TAKING_OFF):
+                    self.world.mode(0, ModeCommand.HOVER)
+            elif mode in _AIRBORNE:
                 self.world.command(0, drone_command)
-                self._mode(ModeCommand.MOVE)
+                self.world.mode(0, ModeCommand.MOVE)
         elif name == "COMWDG":
             self._watchdog = False
         elif name == "CONFIG":
@@ -336,20 +336,20 @@ class ArdroneEmulator(EmulatedDrone):
         if silent_s > proto.WATCHDOG_S and math.isfinite(silent_s) and not self._watchdog:
             self._watchdog = True
             if mode is FlightMode.FLYING:
-                self._mode(ModeCommand.HOVER)
+                self.world.mode(0, ModeCommand.HOVER)
         if silent_s > proto.COM_LOST_S and math.isfinite(silent_s) and not self._com_lost:
             self._com_lost = True
             self._com_lost_since_s = now
             self._client = None  # the drone stops talking until the client asks again
             if mode is FlightMode.FLYING:
-                self._mode(ModeCommand.HOVER)
+                self.world.mode(0, ModeCommand.HOVER)
         failsafe_due = now - self._com_lost_since_s > self.failsafe_land_after_s
         if self._com_lost and failsafe_due and self.world.flight_mode(0) in _AIRBORNE:
-            self._mode(ModeCommand.LAND)
+            self.world.mode(0, ModeCommand.LAND)
         if self.world.battery_pct(0) < LOW_BATTERY_PCT:
             self._vbat_low = True
             if self.world.flight_mode(0) in _AIRBORNE:
-                self._mode(ModeCommand.LAND)
+                self.world.mode(0, ModeCommand.LAND)
 
     def _navdata_packet(self) -> bytes:
         """The next navdata datagram (lock held)."""

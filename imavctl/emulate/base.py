@@ -6,11 +6,11 @@ from __future__ import annotations
 import socket
 import threading
 from collections.abc import Callable
-from typing import Self
 
 from imavctl.arena.model import Arena, Pad
 from imavctl.errors import ConfigError
 from imavctl.messages import FlightMode
+from imavctl.platform.link import Threads
 from imavctl.sim.config import SimConfig
 from imavctl.sim.world import World
 
@@ -56,20 +56,18 @@ class PhysicsClock:
         return due
 
 
-class EmulatedDrone:
+class EmulatedDrone(Threads):
     """Base of the emulators: the simulated drone (``world``, drone 0, on its start pad in
-    ``arena``, noise ``seed``, simulator ``config``), the lock that guards it, the link's fault
-    hook, the stop flag and the threads (joined by ``close``)."""
+    ``arena``, noise ``seed``, simulator ``config``), guarded by the lock, and the link's fault
+    hook."""
 
     def __init__(self, arena: Arena, pad: Pad | int | str, seed: int, config: SimConfig | None):
+        super().__init__("emu")
         self.arena = arena.model_copy(update={"pads": [start_pad(arena, pad)]})
         self.world = World(self.arena, 1, seed, config)
         # one tick now (landed: nothing moves) compiles the physics kernel before the sockets
         # open, so the first commands are not kept waiting behind a JIT compile
         self.world.step(self.world.config.physics_dt_s)
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._threads: list[threading.Thread] = []
         self._link_up = True
 
     def set_link(self, up: bool) -> None:
@@ -79,12 +77,11 @@ class EmulatedDrone:
         with self._lock:
             self._link_up = up
 
-    def _start(self, prefix: str, loops: list[tuple[str, Callable[[], None]]]) -> None:
+    def _start_loops(self, prefix: str, loops: list[tuple[str, Callable[[], None]]]) -> None:
         """Start a daemon thread per (name, loop), named ``<prefix>-<name>``."""
+        self._thread_prefix = prefix
         for name, loop in loops:
-            thread = threading.Thread(target=loop, name=f"{prefix}-{name}", daemon=True)
-            self._threads.append(thread)
-            thread.start()
+            self._start(loop, name)
 
     @property
     def flight_mode(self) -> FlightMode:
@@ -108,19 +105,11 @@ class EmulatedDrone:
 
     def close(self) -> None:
         """Stop the threads (joined with timeouts) and close the sockets."""
-        self._stop.set()
-        for thread in self._threads:
-            thread.join(JOIN_S)
+        self._join_threads(JOIN_S)
         self._close_sockets()
 
     def _close_sockets(self) -> None:
         raise NotImplementedError
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def accept_clients(

@@ -145,7 +145,6 @@ class MavlinkEmulator(EmulatedAutopilot):
             gcs_loss_s=gcs_loss_s,
             battery_initial_pct=battery_initial_pct,
         )
-        self.address = address
         self._send_lock = threading.Lock()
         self.conn = mav.connect(
             f"udpin:{address}:{port}",
@@ -161,13 +160,9 @@ class MavlinkEmulator(EmulatedAutopilot):
         self.video_port: int | None = None
         loops = [("reader", self._reader_loop), ("physics", self._physics_loop)]
         if video_port is not None:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                sock.bind((address, video_port))
-                sock.listen(1)
+            try:  # create_server sets SO_REUSEADDR, and closes the socket if it fails
+                sock = socket.create_server((address, video_port), backlog=1)
             except OSError:
-                sock.close()
                 self.conn.close()
                 raise
             sock.settimeout(0.2)
@@ -175,7 +170,7 @@ class MavlinkEmulator(EmulatedAutopilot):
             self.video_port = sock.getsockname()[1]
             self._renderer = CameraRenderer(self.arena, self.camera)
             loops.append(("video", self._video_loop))
-        self._start(f"mavlink-emu-{address}", loops)
+        self._start_loops(f"mavlink-emu-{address}", loops)
 
     # ------------------------------------------------------------------ public
     @property

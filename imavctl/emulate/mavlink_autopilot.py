@@ -341,13 +341,11 @@ class EmulatedAutopilot(EmulatedDrone):
         if mode is FlightMode.TAKING_OFF:
             return  # the model's own lift-off
         if self._control == "takeoff":
+            self._hold_point = (self._est[0], self._est[1], self._takeoff_target_m)
             if world.truth_pose(0)[2] >= self._takeoff_target_m - 0.05:
-                self._hold_point = (self._est[0], self._est[1], self._takeoff_target_m)
                 self._control = "hold"
                 if self.autopilot == mav.PX4 and self.custom_mode == mav.PX4_TAKEOFF:
                     self.custom_mode = mav.PX4_HOLD
-            else:
-                self._hold_point = (self._est[0], self._est[1], self._takeoff_target_m)
         if self._control != "land":
             self._failsafes(now)
         if self._control == "land":
@@ -370,7 +368,6 @@ class EmulatedAutopilot(EmulatedDrone):
         world.command(0, command)
 
     def _failsafes(self, now: float) -> None:
-        airborne_s = now
         if now - self._last_gcs_s > self.gcs_loss_s:
             self._land("gcs loss")
             return
@@ -380,7 +377,7 @@ class EmulatedAutopilot(EmulatedDrone):
         if self._control == "velocity" and now - self._setpoint_s > self.setpoint_loss_s:
             self._hold_here()
             self.failsafe = "setpoint loss"
-            self._failsafe_since_s = airborne_s
+            self._failsafe_since_s = now
             self.failsafe_events.append((now, "setpoint loss: hold"))
             if self.autopilot == mav.PX4:
                 self.custom_mode = mav.PX4_HOLD  # leaves OFFBOARD (COM_OBL_RC_ACT: hold)

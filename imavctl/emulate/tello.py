@@ -141,7 +141,6 @@ class TelloEmulator(EmulatedDrone):
         if not video_fps > 0.0:
             raise ValueError("video_fps must be > 0")
         super().__init__(arena, pad, seed, tello_sim_config(battery_initial_pct))
-        self.address = address
         self.auto_land_after_s = auto_land_after_s
         self.low_battery_pct = low_battery_pct
         self.camera = camera
@@ -173,7 +172,7 @@ class TelloEmulator(EmulatedDrone):
         self.low_battery_landings = 0
         self.state_paused = False
         """Fault hook: True stops the state datagrams only (commands still arrive)."""
-        self._start(
+        self._start_loops(
             f"tello-emu-{address}",
             [
                 ("commands", self._command_loop),

@@ -100,7 +100,6 @@ class ArdroneDriver(LinkedDriver):
     ):
         address = socket.gethostbyname(address)  # navdata is matched on the sender's IP
         super().__init__("ardrone", LINK_TIMEOUT_S, time.monotonic)
-        self.address = address
         self.at_addr = (address, at_port)
         self.navdata_addr = (address, navdata_port)
         self.video_addr = (address, video_port)

@@ -123,6 +123,11 @@ def _quote(text: str) -> str:
     return f'"{text}"'
 
 
+def _clip1(v: float) -> float:
+    """``v`` clipped to [-1, 1]; 0 when it is not finite."""
+    return max(-1.0, min(1.0, float(v))) if math.isfinite(v) else 0.0
+
+
 def ref_argument(*, takeoff: bool, emergency: bool = False) -> int:
     """The REF argument: take-off (True) or land (False), optionally toggling emergency."""
     return REF_BASE | (REF_TAKEOFF_BIT if takeoff else 0) | (REF_EMERGENCY_BIT if emergency else 0)
@@ -137,16 +142,12 @@ def pcmd_arguments(command: DroneCommand | None) -> tuple[int, float, float, flo
     """
     if command is None:
         return 0, 0.0, 0.0, 0.0, 0.0
-
-    def clip(v: float) -> float:
-        return max(-1.0, min(1.0, float(v))) if math.isfinite(v) else 0.0
-
     return (
         PCMD_PROGRESSIVE,
-        clip(command.roll_cmd),
-        0.0 - clip(command.pitch_cmd),  # 0.0 - x: no negative zero on the wire
-        clip(command.climb_rate_cmd),
-        0.0 - clip(command.yaw_rate_cmd),
+        _clip1(command.roll_cmd),
+        0.0 - _clip1(command.pitch_cmd),  # 0.0 - x: no negative zero on the wire
+        _clip1(command.climb_rate_cmd),
+        0.0 - _clip1(command.yaw_rate_cmd),
     )
 
 
@@ -167,15 +168,11 @@ def command_from_pcmd(args: tuple[int | str, ...]) -> DroneCommand | None:
         raise ProtocolError("PCMD argument is not a finite float")
     if not flag & PCMD_PROGRESSIVE:
         return None
-
-    def clip(v: float) -> float:
-        return max(-1.0, min(1.0, v))
-
     return DroneCommand(
-        pitch_cmd=0.0 - clip(pitch),
-        roll_cmd=clip(roll),
-        yaw_rate_cmd=0.0 - clip(yaw),
-        climb_rate_cmd=clip(gaz),
+        pitch_cmd=0.0 - _clip1(pitch),
+        roll_cmd=_clip1(roll),
+        yaw_rate_cmd=0.0 - _clip1(yaw),
+        climb_rate_cmd=_clip1(gaz),
     )
 
 

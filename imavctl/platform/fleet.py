@@ -163,9 +163,6 @@ class Fleet(StrictModel):
             seen[drone.address] = drone
         return self
 
-    def drone(self, drone_id: int) -> FleetDrone:
-        return next(d for d in self.drones if d.id == drone_id)
-
     @property
     def platforms(self) -> list[str]:
         return sorted({d.platform for d in self.drones})

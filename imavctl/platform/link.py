@@ -1,6 +1,7 @@
 """What the real drivers share: the counters the runtime reads, the newest-item hand-off (reader
-threads ``put``, the agent's step ``take``s: it never waits on a socket), the link's age, threads,
-the flight mode of drivers that keep it themselves, and a datagram reader (the emulators' too)."""
+threads ``put``, the agent's step ``take``s: it never waits on a socket), the link's age, threads
+(the emulators' too), the flight mode of drivers that keep it themselves, and a datagram reader
+(the emulators' too)."""
 
 from __future__ import annotations
 
@@ -53,40 +54,15 @@ class Latest(Generic[T]):
             return self._value
 
 
-class LinkedDriver:
-    """Base of the real drivers: lock, stop flag, threads (named ``thread_prefix-name``), navdata
-    and frames handed out once; ``link_ok()`` is False once the last thing heard (``_last_rx_s``
-    on ``link_clock``, s) is older than ``link_timeout_s``."""
+class Threads:
+    """A lock, a stop flag and daemon threads named ``thread_prefix-name``, joined by ``close``
+    (a context manager): the base of the drivers and the emulators."""
 
-    def __init__(
-        self, thread_prefix: str, link_timeout_s: float, link_clock: Callable[[], float]
-    ) -> None:
-        self.link_timeout_s = link_timeout_s
-        self._link_clock = link_clock
+    def __init__(self, thread_prefix: str) -> None:
         self._thread_prefix = thread_prefix
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._navdata: Latest[Navdata] = Latest()
-        self._frame: Latest[CameraFrame] = Latest()
-        self._last_rx_s = -math.inf
-
-    def navdata(self) -> Navdata | None:
-        return self._navdata.take()
-
-    def frame(self) -> CameraFrame | None:
-        return self._frame.take()
-
-    def latest_navdata(self) -> Navdata | None:
-        """The newest navdata, whether or not ``navdata()`` already returned it."""
-        return self._navdata.peek()
-
-    def link_ok(self) -> bool:
-        with self._lock:
-            return self._link_ok_locked()
-
-    def _link_ok_locked(self) -> bool:
-        return self._link_clock() - self._last_rx_s <= self.link_timeout_s
 
     def _start(self, target: Callable[[], None], name: str) -> None:
         thread = threading.Thread(target=target, name=f"{self._thread_prefix}-{name}", daemon=True)
@@ -107,6 +83,38 @@ class LinkedDriver:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class LinkedDriver(Threads):
+    """Base of the real drivers: navdata and frames handed out once; ``link_ok()`` is False once
+    the last thing heard (``_last_rx_s`` on ``link_clock``, s) is older than ``link_timeout_s``."""
+
+    def __init__(
+        self, thread_prefix: str, link_timeout_s: float, link_clock: Callable[[], float]
+    ) -> None:
+        super().__init__(thread_prefix)
+        self.link_timeout_s = link_timeout_s
+        self._link_clock = link_clock
+        self._navdata: Latest[Navdata] = Latest()
+        self._frame: Latest[CameraFrame] = Latest()
+        self._last_rx_s = -math.inf
+
+    def navdata(self) -> Navdata | None:
+        return self._navdata.take()
+
+    def frame(self) -> CameraFrame | None:
+        return self._frame.take()
+
+    def latest_navdata(self) -> Navdata | None:
+        """The newest navdata, whether or not ``navdata()`` already returned it."""
+        return self._navdata.peek()
+
+    def link_ok(self) -> bool:
+        with self._lock:
+            return self._link_ok_locked()
+
+    def _link_ok_locked(self) -> bool:
+        return self._link_clock() - self._last_rx_s <= self.link_timeout_s
 
 
 class ModeKeepingDriver(LinkedDriver):

@@ -121,11 +121,7 @@ PX4_POSCTL = px4_custom_mode(PX4_MAIN_POSCTL)
 PX4 = "px4"
 ARDUPILOT = "ardupilot"
 AUTOPILOT_IDS = {MAV_AUTOPILOT_PX4: PX4, MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
-
-
-def autopilot_name(autopilot_id: int) -> str | None:
-    """ "px4" / "ardupilot" for a HEARTBEAT.autopilot value, None for any other autopilot."""
-    return AUTOPILOT_IDS.get(autopilot_id)
+"""HEARTBEAT.autopilot values of the autopilots this driver flies, and their names."""
 
 
 def offboard_mode(autopilot: str) -> int:

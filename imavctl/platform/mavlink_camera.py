@@ -112,15 +112,12 @@ class CompanionCamera:
                     if self.reopen:
                         self.decode_errors += 1
                     break
-                self._store(image)
+                if image.ndim == 3:
+                    image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+                self._frame.put(CameraFrame(self.clock(), np.ascontiguousarray(image)))
+                self.frames_read += 1
             capture.release()
             if not self.reopen:
                 break
             self._stop.wait(_REOPEN_S)
         self.ended.set()
-
-    def _store(self, image: np.ndarray) -> None:
-        if image.ndim == 3:
-            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        self._frame.put(CameraFrame(self.clock(), np.ascontiguousarray(image)))
-        self.frames_read += 1

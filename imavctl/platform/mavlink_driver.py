@@ -43,6 +43,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import astuple
 from typing import Any
 
 import numpy as np
@@ -178,8 +179,7 @@ class MavlinkDriver(MavlinkSequences):
         self.counters.commands_rejected += 1
 
     def send_velocity(self, command: VelocityCommand) -> None:
-        values = (command.forward_mps, command.left_mps, command.up_mps, command.yaw_rate_radps)
-        if not all(math.isfinite(v) for v in values):
+        if not all(math.isfinite(v) for v in astuple(command)):
             self.counters.commands_rejected += 1
             command = VelocityCommand()
         v = self.vehicle

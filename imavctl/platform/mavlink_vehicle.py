@@ -80,7 +80,7 @@ class VehicleState:
     def on_heartbeat(self, msg: Any) -> None:
         """An autopilot's HEARTBEAT: its kind and ids (from the first), mode, armed, status."""
         if not self.autopilot:
-            self.autopilot = mav.autopilot_name(msg.autopilot) or ""
+            self.autopilot = mav.AUTOPILOT_IDS.get(msg.autopilot, "")
             self.system_id, self.component_id = msg.get_srcSystem(), msg.get_srcComponent()
         self.custom_mode = int(msg.custom_mode)
         self.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)

@@ -42,7 +42,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 from typing import Any
 
 import av
@@ -243,13 +243,7 @@ class TelloDriver(ModeKeepingDriver):
         return self._frame.take() if self.link_ok() else None
 
     def send_command(self, command: DroneCommand) -> None:
-        values = (
-            command.pitch_cmd,
-            command.roll_cmd,
-            command.yaw_rate_cmd,
-            command.climb_rate_cmd,
-        )
-        if not all(math.isfinite(v) for v in values):
+        if not all(math.isfinite(v) for v in astuple(command)):
             self.counters.commands_rejected += 1
             command = DroneCommand()
         with self._lock:
