@@ -191,9 +191,6 @@ class MavlinkEmulator(EmulatedAutopilot):
         with self._send_lock, contextlib.suppress(OSError):
             getattr(self.conn.mav, f"{name}_send")(*args)
 
-    def _ack(self, command: int, result: int) -> None:
-        self._send("command_ack", command, result, 0, 0, mav.GCS_SYSTEM_ID, 0)
-
     # ------------------------------------------------------------------ receiving
     def _reader_loop(self) -> None:
         # pymavlink's UDP server adds each sender to a set that every write iterates: the reads
@@ -235,7 +232,7 @@ class MavlinkEmulator(EmulatedAutopilot):
             elif kind == "COMMAND_LONG" and msg.target_system in (0, VEHICLE_SYSTEM_ID):
                 result = self._on_command(msg, now)
         if result is not None:
-            self._ack(msg.command, result)
+            self._send("command_ack", msg.command, result, 0, 0, mav.GCS_SYSTEM_ID, 0)
 
     def _physics_loop(self) -> None:
         dt = 1.0 / PHYSICS_HZ

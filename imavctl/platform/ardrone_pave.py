@@ -23,7 +23,6 @@ class FrameType(enum.IntEnum):
     IDR = 1  # with SPS/PPS
     I = 2  # noqa: E741 (the protocol's own name)
     P = 3
-    HEADERS = 4
 
 
 @dataclass(frozen=True)

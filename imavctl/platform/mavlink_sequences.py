@@ -59,26 +59,21 @@ class MavlinkSequences(ModeKeepingDriver):
         key = f"{command}:{result}"
         self.counters.command_acks[key] = self.counters.command_acks.get(key, 0) + 1
 
-    def _command_long(
-        self, command: int, *params: float, wait: bool = True, tries: int = 3
-    ) -> int | None:
+    def _command_long(self, command: int, *params: float, wait: bool = True) -> int | None:
         """Send COMMAND_LONG (params padded to 7) and, with ``wait``, its COMMAND_ACK result
-        (None: no answer after ``tries``)."""
+        (None: no answer after three tries)."""
         p = list(params) + [0.0] * (7 - len(params))
-        for attempt in range(tries if wait else 1):
+        for attempt in range(3 if wait else 1):
             with self._lock:
                 self._acks.pop(command, None)
                 target = (self.state.system_id, self.state.component_id)
             self._send("command_long", target[0], target[1], command, attempt, *p)
             if not wait:
                 return None
-            deadline = time.monotonic() + _COMMAND_TIMEOUT_S
             with self._lock:
-                while command not in self._acks and not self._stop.is_set():
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        break
-                    self._ack_event.wait(left)
+                self._ack_event.wait_for(
+                    lambda: command in self._acks or self._stop.is_set(), _COMMAND_TIMEOUT_S
+                )
                 if command in self._acks:
                     return self._acks[command]
         return None

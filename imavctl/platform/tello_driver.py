@@ -298,15 +298,12 @@ class TelloDriver(ModeKeepingDriver):
         return sock
 
     def _state_loop(self) -> None:
-        receive_datagrams(self._state_sock, self._stop, 4096, self._on_datagram)
+        receive_datagrams(self._state_sock, self._stop, 4096, self._on_state)
 
-    def _on_datagram(self, data: bytes, sender: tuple[str, int]) -> None:
+    def _on_state(self, data: bytes, sender: tuple[str, int]) -> None:
         if sender[0] != self.address:
             self.counters.navdata_foreign += 1
-        else:
-            self._on_state(data)
-
-    def _on_state(self, data: bytes) -> None:
+            return
         try:
             state = Tello.parse_state(data.decode("ascii"))
             now = self.clock()
