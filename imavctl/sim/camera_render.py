@@ -179,7 +179,8 @@ def _project_polygons(
             j = (i + 1) % k
             a_in, b_in = pc[q, i, 2] >= NEAR_M, pc[q, j, 2] >= NEAR_M
             if a_in:
-                clipped[m, :] = pc[q, i, :]
+                for c in range(3):
+                    clipped[m, c] = pc[q, i, c]
                 m += 1
             if a_in != b_in:
                 t = (NEAR_M - pc[q, i, 2]) / (pc[q, j, 2] - pc[q, i, 2])
@@ -194,8 +195,8 @@ def _project_polygons(
             right = right and u > w - 1.0 + margin_px
             above = above and v < -margin_px
             below = below and v > h - 1.0 + margin_px
-            out_px[q, i, 0] = np.int32(np.rint(u * 16.0))
-            out_px[q, i, 1] = np.int32(np.rint(v * 16.0))
+            out_px[q, i, 0] = round(u * 16.0)  # half to even, as np.round
+            out_px[q, i, 1] = round(v * 16.0)
         counts[q] = 0 if m < 3 or left or right or above or below else m
 
 
@@ -212,6 +213,8 @@ def _marker_windows(
     drawn = np.zeros(n, dtype=np.bool_)
     uv = np.empty((4, 2))
     for q in range(n):
+        u_min = v_min = math.inf
+        u_max = v_max = -math.inf
         if (
             pc[q, 0, 2] < NEAR_M
             or pc[q, 1, 2] < NEAR_M
@@ -220,12 +223,15 @@ def _marker_windows(
         ):
             continue
         for j in range(4):
-            uv[j, 0] = fx * pc[q, j, 0] / pc[q, j, 2] + cx
-            uv[j, 1] = fy * pc[q, j, 1] / pc[q, j, 2] + cy
-        x0 = max(0, int(np.floor(uv[:, 0].min())))
-        y0 = max(0, int(np.floor(uv[:, 1].min())))
-        x1 = min(int(w), int(np.ceil(uv[:, 0].max())) + 1)
-        y1 = min(int(h), int(np.ceil(uv[:, 1].max())) + 1)
+            u = fx * pc[q, j, 0] / pc[q, j, 2] + cx
+            v = fy * pc[q, j, 1] / pc[q, j, 2] + cy
+            uv[j, 0], uv[j, 1] = u, v
+            u_min, u_max = min(u_min, u), max(u_max, u)
+            v_min, v_max = min(v_min, v), max(v_max, v)
+        x0 = max(0, math.floor(u_min))
+        y0 = max(0, math.floor(v_min))
+        x1 = min(int(w), math.ceil(u_max) + 1)
+        y1 = min(int(h), math.ceil(v_max) + 1)
         if x1 <= x0 or y1 <= y0:
             continue
         boxes[q, 0], boxes[q, 1], boxes[q, 2], boxes[q, 3] = x0, y0, x1, y1
