@@ -5,9 +5,10 @@ A frame's noise is ``rng.standard_normal(shape, dtype=np.float32)`` times sigma,
 it rounds). Two kernels do it: ``_standard_normals_pcg64`` draws the normals, bit for bit the
 ones numpy draws, and leaves the generator in the state numpy leaves it in, for numpy's default
 bit generator PCG64 (the PCG XSL-RR 128/64 step of O'Neill 2014 and numpy's float32 ziggurat of
-256 strips, Marsaglia and Tsang 2000): about a third of numpy's time for a frame, because the
-step is inlined and the sign is applied without a branch. ``_noisy_frame`` does the arithmetic
-on them, in numpy's float32 order. Any other bit generator: numpy draws the normals.
+256 strips, Marsaglia and Tsang 2000), faster than numpy's own loop because the step is inlined
+(no call through the bit generator's function pointer) and the sign is applied without a
+branch. ``_noisy_frame`` does the arithmetic on them, in numpy's float32 order. Any other bit
+generator: numpy draws the normals.
 
 The PCG64 kernel checks itself once per process against numpy (a few thousand draws, through
 the ziggurat's rejection and tail branches): if numpy's stream ever changed, numpy draws them.
