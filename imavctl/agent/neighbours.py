@@ -91,9 +91,7 @@ class NeighbourTable:
             if msg.drone_id == self.drone_id:
                 continue
             isfinite = math.isfinite
-            if not (
-                isfinite(msg.x) and isfinite(msg.y) and isfinite(msg.z) and isfinite(msg.stamp_s)
-            ):
+            if not all(map(isfinite, (msg.x, msg.y, msg.z, msg.stamp_s))):
                 continue
             record = self._neighbours.get(msg.drone_id)
             if record is None:

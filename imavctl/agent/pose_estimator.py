@@ -371,10 +371,9 @@ class PoseEstimator:
         )
 
     def _align_yaw(self, nav_yaw_rad: float) -> float:
-        """On the pad before the first take-off: refine the magnetometer offset with this navdata's
-        yaw; returns the yaw variance to reset to (0 once aligned: yaw is then measured)."""
-        if not self._aligning:
-            return 0.0
+        """On the pad before the first take-off (only then called: once aligned, yaw is measured):
+        refine the magnetometer offset with this navdata's yaw; returns the yaw variance to reset
+        to."""
         self._align_n += 1
         self._yaw_offset += (
             wrap_angle(self._pad[3] - nav_yaw_rad - self._yaw_offset) / self._align_n

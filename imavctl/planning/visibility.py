@@ -282,7 +282,6 @@ class MarkerVisibility:
             segs.append((*wall.start, *wall.end))
             windows.append([(w.from_m, w.to_m, w.bottom_m, w.top_m) for w in wall.windows])
         self.wall_segments = np.array(segs, dtype=float).reshape(-1, 4)
-        self.wall_windows = windows
         self.wall_heights = np.array([w.height_m for w in arena.walls], dtype=float)
         self._K = camera.K
         self._t_body_camera = camera.T_body_camera_matrix

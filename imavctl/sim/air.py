@@ -8,7 +8,7 @@ tick (the dynamics kernel calls it once a tick):
   ``w_c = a_c sqrt(2/K) sum_k cos(k_ck . (x, y) - omega_ck t + phi_ck)``: standard deviation
   ``a_c``, bounded by ``a_c sqrt(2 K)``, smooth, the same for every drone at the same place;
 - gusts: 1-cosine pulses of the whole hall's air, ``peak (1 - cos(2 pi s / T)) / 2`` over
-  ``s in [0, T)``, at Poisson times drawn once (a table for ``horizon_s``);
+  ``s in [0, T)``, at Poisson times drawn once (a table for ``GUST_HORIZON_S``);
 - downwash: under each airborne neighbour, within its radius horizontally and ``depth_m``
   vertically, a downward flow ``v_i exp(-dz / L)``;
 - ground effect: the extra upward acceleration ``g (1 / (1 - (R / 4 h)^2) - 1)`` (Cheeseman-
@@ -48,6 +48,8 @@ Array = NDArray[np.float64]
 ) = range(11)
 N_PARAMS = 11
 
+GUST_HORIZON_S = 4 * 3600.0  # gusts are drawn for this long (s); none after it
+
 # Flight-mode codes of the dynamics kernel that are airborne (TAKING_OFF .. LANDING).
 _AIRBORNE_MIN, _AIRBORNE_MAX = 1, 4
 
@@ -80,8 +82,6 @@ class AirField:
         Downwash cylinder radius when the config gives none (m).
     g_mps2 : float
         Gravity (m/s^2).
-    horizon_s : float
-        Gusts are drawn for this long (s); none after it.
     """
 
     def __init__(
@@ -90,7 +90,6 @@ class AirField:
         seed: np.random.SeedSequence,
         drone_radius_m: float,
         g_mps2: float = 9.81,
-        horizon_s: float = 4 * 3600.0,
     ):
         self.config = config
         draft_ss, gust_ss = seed.spawn(2)
@@ -116,7 +115,7 @@ class AirField:
             mean_gap_s = 60.0 / g.rate_per_min
             while len(rows) < 100_000:
                 t += float(rng.exponential(mean_gap_s))
-                if t >= horizon_s:
+                if t >= GUST_HORIZON_S:
                     break
                 angle = float(rng.uniform(0.0, 2.0 * math.pi))
                 rows.append((t, math.cos(angle), math.sin(angle), g.peak_speed_mps))

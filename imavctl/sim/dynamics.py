@@ -196,13 +196,8 @@ class FleetDynamics:
     # ----------------------------------------------------------------------------- inputs
     def check_command(self, i: int, cmd: DroneCommand) -> None:
         """ValueError if ``cmd`` has a non-finite value."""
-        isfinite = math.isfinite
-        if not (
-            isfinite(cmd.pitch_cmd)
-            and isfinite(cmd.roll_cmd)
-            and isfinite(cmd.yaw_rate_cmd)
-            and isfinite(cmd.climb_rate_cmd)
-        ):
+        values = (cmd.pitch_cmd, cmd.roll_cmd, cmd.yaw_rate_cmd, cmd.climb_rate_cmd)
+        if not all(map(math.isfinite, values)):
             raise ValueError(f"drone {i}: non-finite command {cmd}")
 
     def set_command(self, i: int, cmd: DroneCommand) -> None:
