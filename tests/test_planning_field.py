@@ -13,13 +13,20 @@ from oracles.potential_field import inflated_distances, segment_cost
 
 from imavctl.arena.geometry import ObstacleSet
 from imavctl.planning import PlannerConfig, get_roadmap, ground_truth_elements
-from imavctl.planning.costs import column_values, obstacle_set, static_costs
+from imavctl.planning.costs import (
+    Element,
+    column,
+    column_values,
+    obstacle_set,
+    static_costs,
+)
 from imavctl.planning.field import (
     DRONE_REACH_M,
     FieldParams,
     evaluate_segments,
     potential_reach_m,
 )
+from imavctl.planning.roadmap import build_roadmap
 
 CONFIG = PlannerConfig()
 W, K = CONFIG.potential_weight, CONFIG.potential_sharpness_per_m
@@ -92,9 +99,7 @@ def test_columns_match_brute_force_on_sampled_edges(imav_arena):
     rng = np.random.default_rng(4)
     edges = rng.choice(roadmap.n_edges, 150, replace=False)
     for element in [None, *ground_truth_elements(imav_arena)[:12]]:
-        # uncached: column() shares its cache on the roadmap, keyed by geometry rounded to
-        # KEY_RESOLUTION (1 cm) on purpose, so a mapped pole a few mm from this one that an
-        # earlier test costed would be handed back here (an order-dependent 3.7 mm miss)
+        # uncached: the oracle is given the element's exact geometry (column() caches by key)
         integral, minimum = column_values(roadmap, element, K)
         single = (
             ObstacleSet(bounds=roadmap.bounds) if element is None else obstacle_set([element], None)
@@ -125,3 +130,30 @@ def test_every_finite_edge_keeps_the_inflation_clearance(imav_arena):
         assert inflated_distances(obs, pts, roadmap.inflation_m).min() > 0.0
     costs = static.cost[free]
     assert np.all(costs >= roadmap.lengths[free] - 1e-12)
+
+
+def test_a_cached_column_is_the_same_whichever_geometry_of_its_key_came_first(imav_arena):
+    """Columns are cached by geometry rounded to 1 cm (mapped obstacles jitter by millimetres).
+    What a key stands for must not depend on history: a pole costed at its true centre (the
+    validation's replay) and then estimated 3 mm away (the flight) gets the column a fresh
+    process computes for the estimate; so do a wall and a slanted wall."""
+    fresh_then_near, near_only = (
+        build_roadmap(imav_arena, CONFIG.roadmap),
+        build_roadmap(imav_arena, CONFIG.roadmap),
+    )
+    pairs = [
+        (Element("C1", "circle", (4.5, 6.0, 0.1)), Element("C1", "circle", (4.503, 5.998, 0.1))),
+        (
+            Element("w", "rect", (3.0, 9.0, 2.0, 0.06, 0.6, 0.8)),
+            Element("w", "rect", (3.004, 9.0, 2.002, 0.061, 0.6012, 0.7991)),
+        ),
+    ]
+    for first, near in pairs:
+        assert near.key == first.key and near.params == first.params
+        column(fresh_then_near, first, K)
+        cached = column(fresh_then_near, near, K)
+        computed = column(near_only, near, K)
+        for a, b in zip(cached, computed, strict=True):
+            np.testing.assert_array_equal(a, b)
+    # positions in whole centimetres are the geometry itself, unchanged by the rounding
+    assert Element("P", "circle", (0.35, 4.5, 0.1)).params == (0.35, 4.5, 0.1)

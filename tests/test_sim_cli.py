@@ -1,6 +1,9 @@
 """End-to-end runs of `imavctl sim` through the CLI and the lockstep runtime."""
 
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 from typer.testing import CliRunner
@@ -212,3 +215,28 @@ def test_an_agent_that_fell_silent_fails_the_run(root):
     assert not result.passed and "drone 2: mission not completed (its agent fell silent" in (
         result.line
     )
+
+
+@pytest.mark.process
+def test_a_second_run_with_the_derived_data_cache_filled_flies_the_same(root, tmp_path):
+    """The first `sim` after an install (or an edit) computes the leg checks and the knowledge
+    replay, which cost the arena's true poles on the roadmap; later ones read them from the
+    cache. The flight must not depend on which happened: the IMAV drone maps its first unknown
+    pole within 20 s, and a cost cached for the true pole once stood in for its estimate."""
+    env = {**os.environ, "PYTHONPATH": str(root), "IMAVCTL_CACHE_DIR": str(tmp_path / "cache")}
+    command = [sys.executable, "-m", "imavctl", "sim", str(root / "missions" / "imav2013.imav")]
+    options = ["--drones", "1", "--seed", "1", "--realism", "ideal", "--duration", "20", "--json"]
+    reports = []
+    for run in ("empty", "filled"):
+        done = subprocess.run(
+            [*command, *options, "--no-record", "--out", str(tmp_path / run)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=900,
+        )
+        assert done.returncode == 1, done.stderr  # stopped by --duration: not completed
+        reports.append(_strip_wall_time(json.loads(done.stdout)))
+    for report in reports:
+        report.pop("run_dir", None)
+    assert reports[0] == reports[1]

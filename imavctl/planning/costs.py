@@ -36,11 +36,18 @@ Array = NDArray[np.float64]
 
 
 KEY_RESOLUTION = 0.01
+_KEY_STEPS_PER_M = 100  # 1 / KEY_RESOLUTION, an integer: k / 100 is the double nearest k cm
 
 
 @dataclass(frozen=True, slots=True)
 class Element:
-    """One obstacle: a circle (cx, cy, r) or a rectangle (cx, cy, half_len, half_thick, ux, uy)."""
+    """One obstacle: a circle (cx, cy, r) or a rectangle (cx, cy, half_len, half_thick, ux, uy).
+
+    ``params`` is the geometry on the KEY_RESOLUTION grid (the direction of a rectangle: its
+    rounded components, normalised): everything costed from an element is a function of its key
+    alone, so a cached column or cost set is the same whichever geometry of the same key was
+    costed first (the validation's true pole, another drone's estimate, an earlier message).
+    Positions given in whole centimetres are unchanged."""
 
     name: str
     kind: str  # "circle" | "rect"
@@ -49,9 +56,13 @@ class Element:
 
     def __post_init__(self) -> None:
         # the key is read several times per obstacle message: computed once
-        object.__setattr__(
-            self, "_key", (self.kind, *tuple(round(p / KEY_RESOLUTION) for p in self.params))
-        )
+        steps = tuple(round(p * _KEY_STEPS_PER_M) for p in self.params)
+        snapped = [k / _KEY_STEPS_PER_M for k in steps]
+        if self.kind == "rect":
+            norm = math.hypot(steps[4], steps[5])
+            snapped[4:6] = (steps[4] / norm, steps[5] / norm) if norm else self.params[4:6]
+        object.__setattr__(self, "params", tuple(snapped))
+        object.__setattr__(self, "_key", (self.kind, *steps))
 
     @property
     def key(self) -> tuple:
