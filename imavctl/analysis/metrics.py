@@ -419,16 +419,21 @@ def unknown_pole_errors(arena: Arena, obstacles: Any) -> list[dict]:
 
 @warmup
 def _warm_up() -> None:
-    """Compile (or load) _truth_geometry with the argument types SwarmMetrics.sample passes."""
+    """Compile (or load) _truth_geometry with the argument types SwarmMetrics.sample passes: the
+    simulator hands it a read-only view of the fleet's state, other callers a writable array
+    (numba compiles each once)."""
     n = 2
-    _truth_geometry(
-        np.zeros((n, 6)),
-        np.ones(n, dtype=np.bool_),
-        np.zeros((1, 3)),
-        np.zeros((1, 6)),
-        np.array([-1.0, 1.0, -1.0, 1.0]),
-        np.zeros((1, 9)),
-        0.1,
-        np.zeros(n),
-        np.zeros((n, n)),
-    )
+    for writable in (True, False):
+        truth = np.zeros((n, 6))
+        truth.flags.writeable = writable
+        _truth_geometry(
+            truth,
+            np.ones(n, dtype=np.bool_),
+            np.zeros((1, 3)),
+            np.zeros((1, 6)),
+            np.array([-1.0, 1.0, -1.0, 1.0]),
+            np.zeros((1, 9)),
+            0.1,
+            np.zeros(n),
+            np.zeros((n, n)),
+        )
