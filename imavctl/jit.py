@@ -276,6 +276,7 @@ _COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
         "imavctl.sim.dynamics",
         "imavctl.sim.camera_noise",
         "imavctl.sim.camera_render",
+        "imavctl.sim.camera_geometry",
     ),
     (
         "imavctl.planning.search",

@@ -17,7 +17,8 @@ from benchmarks.bench_camera import POSES
 from imavctl.arena import load_arena
 from imavctl.platform.camera import CameraModel
 from imavctl.sim import camera_noise
-from imavctl.sim.camera_render import FILL_MARGIN_PX, CameraRenderer
+from imavctl.sim.camera_geometry import FILL_MARGIN_PX
+from imavctl.sim.camera_render import CameraRenderer
 from imavctl.sim.realism import RenderEffects
 
 
@@ -185,15 +186,15 @@ def test_the_warm_up_compiles_what_a_frame_runs(imav_arena):
     """Every kernel of a frame has exactly the signature its warm-up compiled (none compiled in
     the middle of a run, after ``imavctl.jit.warm_up``)."""
     from imavctl.jit import _load_numba
-    from imavctl.sim import camera_render
+    from imavctl.sim import camera_geometry
 
     _load_numba()
     camera_noise._warm_up_kernels()
-    camera_render._warm_up_kernels()
+    camera_geometry._warm_up_kernels()
     renderer = CameraRenderer(imav_arena, CameraModel())
     renderer.render(POSES[0], rng=np.random.default_rng(1))
     kernels = [camera_noise._standard_normals_pcg64, camera_noise._noisy_frame]
-    kernels += [getattr(camera_render, name) for name in ("_project_polygons", "_marker_windows")]
-    kernels += [getattr(camera_render, name) for name in ("_pole_silhouettes", "_beyond_a_wall")]
+    kernels += [camera_geometry.project_polygons, camera_geometry.marker_windows]
+    kernels += [camera_geometry.pole_silhouettes, camera_geometry.beyond_a_wall]
     for kernel in kernels:
         assert len(kernel.signatures) == 1, (kernel, kernel.signatures)

@@ -14,8 +14,8 @@ from imavctl.arena.model import Arena, Pole
 from imavctl.geometry import Array, pose_to_matrix
 from imavctl.messages import Pose6
 from imavctl.platform.camera import ARUCO_DICTIONARY, CameraModel, marker_corners_in_marker_frame
+from imavctl.sim.camera_geometry import NEAR_M
 from imavctl.sim.camera_render import (
-    NEAR_M,
     SHADE_BACKGROUND,
     SHADE_FLOOR,
     SHADE_POLE,
