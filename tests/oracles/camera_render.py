@@ -10,22 +10,18 @@ from typing import Any
 import cv2
 import numpy as np
 
-from imavctl.arena.model import Arena, Pole
+from imavctl.arena.model import Pole
 from imavctl.geometry import Array, pose_to_matrix
 from imavctl.messages import Pose6
-from imavctl.platform.camera import ARUCO_DICTIONARY, CameraModel, marker_corners_in_marker_frame
 from imavctl.sim.camera_geometry import NEAR_M
 from imavctl.sim.camera_render import (
     SHADE_BACKGROUND,
     SHADE_FLOOR,
     SHADE_POLE,
     SHADE_WALL,
-    TEXTURE_CELL_PX,
-    H264Channel,
+    CameraRenderer,
     Image,
-    linear_blur_kernel,
 )
-from imavctl.sim.realism import RenderEffects
 
 
 def _clip_near(points_cam: Array) -> Array:
@@ -43,116 +39,14 @@ def _clip_near(points_cam: Array) -> Array:
     return np.array(out).reshape(-1, 3)
 
 
-class ReferenceRenderer:
+class ReferenceRenderer(CameraRenderer):
     """The renderer as it was before the frustum test and the compiled noise (every item drawn,
-    numpy's own normals): frames must equal it bit for bit."""
-
-    def __init__(
-        self,
-        arena: Arena,
-        camera: CameraModel,
-        dictionary: int = ARUCO_DICTIONARY,
-        exposure_s: float = 0.01,
-        pixel_noise: float = 2.0,
-        effects: RenderEffects | None = None,
-    ):
-        self.arena = arena
-        self.effects = effects or RenderEffects()
-        self.lens_blur_sigma_px = self.effects.lens_blur_sigma_px
-        self._gain_log = 0.0  # exposure walk state: log(gain), and the time of the last frame
-        self._gain_time_s: float | None = None
-        self._h264 = (
-            H264Channel(self.effects.h264_bitrate_kbps, self.effects.h264_fps)
-            if self.effects.h264
-            else None
-        )
-        self._depths: list[float] = []
-        self.camera = camera
-        self.dictionary_id = dictionary
-        self.dictionary = cv2.aruco.getPredefinedDictionary(dictionary)
-        self.exposure_s = exposure_s
-        self.pixel_noise = pixel_noise
-        self._t_body_camera = camera.T_body_camera_matrix
-        self._K = camera.K
-        bits = self.dictionary.markerSize
-        cells = bits + 2  # black border of one cell on each side
-        self._textures: dict[int, Image] = {}
-        self._marker_world: dict[
-            int, tuple[Array, Array, Array]
-        ] = {}  # padded corners, centre, normal
-        for m in arena.markers:
-            img = cv2.aruco.generateImageMarker(self.dictionary, m.id, cells * TEXTURE_CELL_PX)
-            self._textures[m.id] = np.asarray(
-                cv2.copyMakeBorder(
-                    img,
-                    TEXTURE_CELL_PX,
-                    TEXTURE_CELL_PX,
-                    TEXTURE_CELL_PX,
-                    TEXTURE_CELL_PX,
-                    cv2.BORDER_CONSTANT,
-                    value=255,
-                ),
-                dtype=np.uint8,
-            )
-            padded = m.size_m * (cells + 2) / cells
-            t = pose_to_matrix(np.array(m.pose))
-            corners = (t[:3, :3] @ marker_corners_in_marker_frame(padded).T).T + t[:3, 3]
-            # Lift 1 mm off the surface along the normal so it is drawn in front of its support.
-            corners = corners + 0.001 * t[:3, 0]
-            self._marker_world[m.id] = (corners, t[:3, 3].copy(), t[:3, 0].copy())
-        tex_px = (cells + 2) * TEXTURE_CELL_PX
-        self._tex_corners = np.array(
-            [
-                [-0.5, -0.5],
-                [tex_px - 0.5, -0.5],
-                [tex_px - 0.5, tex_px - 0.5],
-                [-0.5, tex_px - 0.5],
-            ],
-            dtype=np.float32,
-        )
-        self._pole_markers = {
-            p.name: [mid for mid in p.marker_ids if mid in self._marker_world] for p in arena.poles
-        }
-        on_pole = {mid for ids in self._pole_markers.values() for mid in ids}
-        self._free_markers = [m.id for m in arena.markers if m.id not in on_pole]
-        b = arena.bounds
-        pad = 30.0
-        self._floor = np.array(
-            [
-                [b.x_min - pad, b.y_min - pad, 0.0],
-                [b.x_max + pad, b.y_min - pad, 0.0],
-                [b.x_max + pad, b.y_max + pad, 0.0],
-                [b.x_min - pad, b.y_max + pad, 0.0],
-            ]
-        )
-        self._wall_quads = [self._quads_of(w) for w in arena.walls]
-
-    @staticmethod
-    def _quads_of(wall) -> list[Array]:
-        """Solid quads of a wall's centre plane: solid pieces full height, windows' sills and lintels."""
-        quads = []
-
-        def quad(a, b, z0, z1):
-            pa, pb = wall.point_at(a), wall.point_at(b)
-            quads.append(
-                np.array(
-                    [[pa[0], pa[1], z0], [pb[0], pb[1], z0], [pb[0], pb[1], z1], [pa[0], pa[1], z1]]
-                )
-            )
-
-        for a, b in wall.solid_pieces():
-            quad(a, b, 0.0, wall.height_m)
-        for w in wall.windows:
-            if w.bottom_m > 0.0:
-                quad(w.from_m, w.to_m, 0.0, w.bottom_m)
-            if w.top_m < wall.height_m:
-                quad(w.from_m, w.to_m, w.top_m, wall.height_m)
-        return quads
+    numpy's own normals): frames must equal it bit for bit. Its own are the frame: the painter's
+    loop item by item and the noise; the set-up (textures, the scene's world geometry), the
+    motion blur and the exposure walk are the production renderer's, which that change left as
+    they were."""
 
     # --- drawing helpers --------------------------------------------------------------------
-    def _to_cam(self, pts: Array) -> Array:
-        return (pts - self._p_wc) @ self._r_wc
-
     def _fill(self, img: Image, pts_world: Array, shade: int) -> None:
         pc = _clip_near(self._to_cam(pts_world))
         if len(pc) < 3:
@@ -342,44 +236,3 @@ class ReferenceRenderer:
                 self._draw_pole(img, payload)
             else:
                 self._draw_marker(img, payload)
-
-    def _motion_kernel(
-        self,
-        drone_pose: Pose6,
-        yaw_rate_radps: float,
-        rates_radps: tuple[float, float, float] | None,
-        velocity_mps: tuple[float, float, float] | None,
-    ) -> Array | None:
-        """The blur kernel of the image motion at the image centre over the exposure.
-
-        A static point at depth Z on the optical axis moves at (-v_x/Z - w_y, -v_y/Z + w_x)
-        (normalised image units per second) for a camera moving at v and turning at w (both in
-        the optical frame); Z is the mean depth of the markers drawn (3 m when none is)."""
-        r_wb = pose_to_matrix(np.asarray(drone_pose, dtype=float))[:3, :3]
-        w_body = np.array(rates_radps if rates_radps is not None else (0.0, 0.0, yaw_rate_radps))
-        r_bc = self._t_body_camera[:3, :3]
-        w_cam = r_bc.T @ w_body
-        v_world = np.zeros(3) if velocity_mps is None else np.asarray(velocity_mps, dtype=float)
-        # the camera sits ahead of the centre: its own velocity adds w x mount
-        v_cam = self._r_wc.T @ (v_world + r_wb @ np.cross(w_body, self._t_body_camera[:3, 3]))
-        depth_m = float(np.mean(self._depths)) if self._depths else 3.0
-        du = self.camera.fx * (-v_cam[0] / depth_m - w_cam[1]) * self.exposure_s
-        dv = self.camera.fy * (-v_cam[1] / depth_m + w_cam[0]) * self.exposure_s
-        return linear_blur_kernel(du, dv)
-
-    def _exposure_gain(self, rng: np.random.Generator | None, time_s: float | None) -> float:
-        """The auto-exposure's gain of this frame: exp of an Ornstein-Uhlenbeck walk."""
-        fx = self.effects
-        if rng is None:
-            return math.exp(self._gain_log)
-        sigma = fx.exposure_log_std
-        if self._gain_time_s is None:  # first frame: from the stationary distribution
-            self._gain_log = sigma * float(rng.standard_normal())
-        else:
-            dt = 1.0 / fx.h264_fps if time_s is None else max(0.0, time_s - self._gain_time_s)
-            decay = math.exp(-dt / fx.exposure_time_constant_s)
-            step = sigma * math.sqrt(1.0 - decay * decay) * float(rng.standard_normal())
-            self._gain_log = self._gain_log * decay + step
-        previous = self._gain_time_s if self._gain_time_s is not None else 0.0
-        self._gain_time_s = time_s if time_s is not None else previous + 1.0 / fx.h264_fps
-        return math.exp(self._gain_log)
