@@ -29,8 +29,11 @@ MAX_ENTRIES = 64
 """Entries kept per kind of cache (the most recently used): a few missions and arenas in use."""
 
 
-def cache_dir(kind: str) -> Path:
-    """The directory of one kind of cache entry (not created here)."""
+def cache_dir(kind: str | Path) -> Path:
+    """The directory of one kind of cache entry (not created here); a Path is that directory
+    itself (``imavctl tune --cache-dir``)."""
+    if isinstance(kind, Path):
+        return kind
     root = os.environ.get("IMAVCTL_CACHE_DIR")
     if root:
         return Path(root).expanduser() / kind
@@ -121,7 +124,7 @@ def touch(path: Path) -> None:
         os.utime(path)
 
 
-def read_json(kind: str, key: str) -> Any | None:
+def read_json(kind: str | Path, key: str) -> Any | None:
     """The JSON entry stored under ``key`` (None when missing, unreadable or not this key's)."""
     path = cache_dir(kind) / f"{key}.json"
     try:
@@ -134,7 +137,7 @@ def read_json(kind: str, key: str) -> Any | None:
     return doc.get("value")
 
 
-def write_json(kind: str, key: str, value: Any) -> bool:
+def write_json(kind: str | Path, key: str, value: Any) -> bool:
     """Store ``value`` (JSON-serializable) under ``key``; False when the cache is unwritable."""
     data = json.dumps({"key": key, "value": value}, allow_nan=True).encode()
     return write_atomic(cache_dir(kind) / f"{key}.json", data)

@@ -9,8 +9,7 @@ from typer.testing import CliRunner
 
 from imavctl.agent.controller_profile import load_controller_profile
 from imavctl.cli.main import app
-from imavctl.tuning import cache as C
-from imavctl.tuning.api import build_spec, predict, tune
+from imavctl.tuning.api import build_spec, predict, spec_key, tune
 from imavctl.tuning.legs import Leg
 from imavctl.tuning.problem import evaluate
 from imavctl.tuning.spec import TuneConstraints, TuneSpec, profile_params
@@ -49,28 +48,22 @@ def test_cache_hit_returns_the_same_result(tmp_path):
 
 def test_cache_key_follows_the_inputs(tmp_path):
     a, b = _small_spec(), _small_spec(max_blur_px=2.0)
-    assert C.spec_key(a.model_dump(mode="json")) == C.spec_key(
-        _small_spec().model_dump(mode="json")
-    )
-    assert C.spec_key(a.model_dump(mode="json")) != C.spec_key(b.model_dump(mode="json"))
-    assert len(C.spec_key(a.model_dump(mode="json"))) == 64
+    assert spec_key(a.model_dump(mode="json")) == spec_key(_small_spec().model_dump(mode="json"))
+    assert spec_key(a.model_dump(mode="json")) != spec_key(b.model_dump(mode="json"))
+    assert len(spec_key(a.model_dump(mode="json"))) == 64
 
 
-def test_cache_dir_precedence(monkeypatch, tmp_path):
-    monkeypatch.setenv("IMAVCTL_CACHE_DIR", str(tmp_path / "env"))
-    assert C.default_cache_dir() == tmp_path / "env"
-    assert C.default_cache_dir(tmp_path / "opt") == tmp_path / "opt"
-    monkeypatch.delenv("IMAVCTL_CACHE_DIR")
-    assert str(C.default_cache_dir()).endswith(".cache/imavctl/tune")
-
-
-def test_corrupt_cache_entry_is_a_miss(tmp_path):
+def test_corrupt_cache_entry_is_a_miss(monkeypatch, tmp_path):
+    # without --cache-dir the entries are the "tune" kind of imavctl's cache directory
+    monkeypatch.setenv("IMAVCTL_CACHE_DIR", str(tmp_path))
     spec = _small_spec(exposure_s=0.012)
-    key = C.spec_key(spec.model_dump(mode="json"))
-    (tmp_path / f"{key}.json").write_text("{not json")
-    result = tune(spec, cache_dir=tmp_path)
-    assert not result.cached and result.success
-    assert json.loads((tmp_path / f"{key}.json").read_text())["key"] == key
+    key = spec_key(spec.model_dump(mode="json"))
+    entry = tmp_path / "tune" / f"{key}.json"
+    entry.parent.mkdir()
+    entry.write_text("{not json")
+    result = tune(spec)
+    assert not result.cached and result.success and result.cache_path == str(entry)
+    assert json.loads(entry.read_text())["key"] == key
 
 
 def test_predict_accepts_profiles_and_paths(tmp_path):

@@ -7,6 +7,7 @@ any profile so reports can print predicted next to simulated.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from pathlib import Path
@@ -15,8 +16,9 @@ from typing import Any
 import tomli_w
 
 from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
+from imavctl.cache import cache_dir as cache_folder
+from imavctl.cache import code_digest, key_of, read_json, write_json
 from imavctl.errors import ConfigError, ImavError, SourceLocation
-from imavctl.tuning import cache as C
 from imavctl.tuning.legs import Leg, imav2013_lap_legs, legs_from_taskgraph
 from imavctl.tuning.problem import evaluate, solve
 from imavctl.tuning.spec import (
@@ -32,6 +34,9 @@ from imavctl.tuning.spec import (
 REPRESENTATIVE_LEGS = (
     "representative IMAV 2013 lap (8 legs of 4.3 m, 4 corners of 90 deg; [ref §3.7])"
 )
+# Bump when the meaning of a result changes; the key also hashes the tuner's own source files, so an
+# edited model or NLP never reuses old results.
+MODEL_VERSION = "tune-model-1"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +59,12 @@ class TuneResult:
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def spec_key(spec_dump: dict[str, Any]) -> str:
+    """The cache key of a solve: SHA-256 hex of the model version, the tuner's code and the
+    inputs (canonical JSON)."""
+    return key_of([MODEL_VERSION, code_digest("tuning"), json.dumps(spec_dump, sort_keys=True)])
 
 
 def _as_profile(profile_like: Any) -> ControllerProfile:
@@ -215,7 +226,7 @@ def tune(spec: TuneSpec, cache_dir: Path | str | None = None, use_cache: bool = 
     spec : TuneSpec
         From ``build_spec``.
     cache_dir : Path or str, optional
-        Cache directory (default: ``cache.default_cache_dir``).
+        Cache directory (default: the ``tune`` kind of ``imavctl.cache.cache_dir``).
     use_cache : bool
         False: always solve, and store nothing.
 
@@ -226,11 +237,11 @@ def tune(spec: TuneSpec, cache_dir: Path | str | None = None, use_cache: bool = 
         IPOPT's status and iterations, the solve time in s, and whether it came from the cache.
     """
     spec_dump = spec.model_dump(mode="json")
-    key = C.spec_key(spec_dump)
-    directory = C.default_cache_dir(cache_dir)
+    key = spec_key(spec_dump)
+    directory = cache_folder(Path(cache_dir).expanduser() if cache_dir is not None else "tune")
     if use_cache:
-        hit = C.load(directory, key)
-        if hit is not None:
+        hit = read_json(directory, key)
+        if isinstance(hit, dict):
             hit = {
                 k: v
                 for k, v in hit.items()
@@ -261,8 +272,10 @@ def tune(spec: TuneSpec, cache_dir: Path | str | None = None, use_cache: bool = 
         predicted_tuned=evaluate(profile_params(profile), spec),
         spec=spec_dump,
     )
-    path = C.store(directory, key, result.to_json()) if use_cache and out.success else None
-    return dataclasses.replace(result, cache_path=str(path) if path else None)
+    stored = use_cache and out.success and write_json(directory, key, result.to_json())
+    return dataclasses.replace(
+        result, cache_path=str(directory / f"{key}.json") if stored else None
+    )
 
 
 def write_profile(profile: dict[str, Any], path: Path) -> None:
