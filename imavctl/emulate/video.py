@@ -14,12 +14,13 @@ import math
 import threading
 from collections import deque
 from collections.abc import Callable
-from fractions import Fraction
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import av
 import numpy as np
 from numpy.typing import NDArray
+
+from imavctl.sim.camera_render import h264_encoder
 
 T = TypeVar("T")
 
@@ -55,39 +56,26 @@ class DelayedFrames(Generic[T]):
 
 class H264Encoder:
     """Grayscale frames to H.264 access units (Annex B, SPS/PPS in every IDR) with PyAV
-    (libx264, baseline profile, ultrafast, zero latency, one IDR a second)."""
+    (``h264_encoder``: one IDR a second), opened on the first frame (its size)."""
 
     def __init__(self, fps: float):
-        self.codec = av.CodecContext.create("libx264", "w")
+        self.codec: Any = None
         self.fps = max(1, round(fps))
-        self.codec.options = {
-            "preset": "ultrafast",
-            "tune": "zerolatency",
-            "profile": "baseline",
-        }
-        self.opened = False
         self.force_idr = True
         """The next frame is an IDR frame (a new client, a stream that starts again)."""
         self.pts = 0
 
     def encode(self, gray: np.ndarray) -> list[tuple[bytes, bool]]:
         """The access units (and whether each is a key frame) of one more frame."""
-        codec = self.codec
-        if not self.opened:
-            codec.width, codec.height = gray.shape[1], gray.shape[0]
-            codec.pix_fmt = "yuv420p"
-            codec.time_base = Fraction(1, self.fps)
-            codec.framerate = Fraction(self.fps, 1)
-            codec.gop_size = self.fps
-            codec.open()
-            self.opened = True
+        if self.codec is None:
+            self.codec = h264_encoder(gray.shape[1], gray.shape[0], self.fps)
         frame = av.VideoFrame.from_ndarray(gray, format="gray").reformat(format="yuv420p")
         frame.pts = self.pts
         self.pts += 1
         if self.force_idr:
             frame.pict_type = av.video.frame.PictureType.I
             self.force_idr = False
-        return [(bytes(p), bool(p.is_keyframe)) for p in codec.encode(frame)]
+        return [(bytes(p), bool(p.is_keyframe)) for p in self.codec.encode(frame)]
 
 
 def stream_video(

@@ -101,11 +101,37 @@ def linear_blur_kernel(du_px: float, dv_px: float) -> Array | None:
     return kernel / kernel.sum()
 
 
+def h264_encoder(width: int, height: int, fps: int, bitrate_kbps: float | None = None) -> Any:
+    """An opened libx264 encoder of ``width`` x ``height`` yuv420p frames (PyAV): baseline
+    profile, ultrafast, zero latency, constant frame rate, an IDR every ``fps`` frames. With
+    ``bitrate_kbps`` it is single-threaded (deterministic) at that constant bitrate."""
+    av = require("av", "real", "H.264 video")
+    enc = av.CodecContext.create("libx264", "w")
+    enc.width, enc.height = width, height
+    enc.pix_fmt = "yuv420p"
+    enc.time_base = Fraction(1, fps)
+    enc.framerate = Fraction(fps, 1)
+    enc.gop_size = fps
+    options = {"preset": "ultrafast", "tune": "zerolatency", "profile": "baseline"}
+    if bitrate_kbps is not None:
+        enc.bit_rate = int(bitrate_kbps * 1000)
+        enc.thread_count = 1
+        kbps = str(int(bitrate_kbps))
+        options["threads"] = "1"
+        # constant bitrate with a one-frame buffer, as a live link streams it
+        options["x264-params"] = (
+            f"vbv-maxrate={kbps}:vbv-bufsize={max(1, int(bitrate_kbps / fps))}:nal-hrd=none"
+        )
+    enc.options = options
+    enc.open()
+    return enc
+
+
 class H264Channel:
     """Grayscale frames through libx264 and back (PyAV): the compression artefacts of a video link.
 
-    Deterministic: single-threaded encoder and decoder, constant frame rate, an IDR every
-    ``fps`` frames. The encoder is opened on the first frame (its size)."""
+    Deterministic: single-threaded encoder and decoder (``h264_encoder`` at ``bitrate_kbps``).
+    The encoder is opened on the first frame (its size)."""
 
     def __init__(self, bitrate_kbps: float = 1000.0, fps: int = 30):
         self.bitrate_kbps = bitrate_kbps
@@ -115,36 +141,14 @@ class H264Channel:
         self._pts = 0
         self._yuv: Image | None = None
 
-    def _open(self, width: int, height: int) -> None:
-        av = require("av", "real", "the rendered camera's H.264 artefacts")
-
-        enc = av.CodecContext.create("libx264", "w")
-        enc.width, enc.height = width, height
-        enc.pix_fmt = "yuv420p"
-        enc.time_base = Fraction(1, self.fps)
-        enc.framerate = Fraction(self.fps, 1)
-        enc.gop_size = self.fps
-        enc.bit_rate = int(self.bitrate_kbps * 1000)
-        enc.thread_count = 1
-        kbps = str(int(self.bitrate_kbps))
-        enc.options = {
-            "preset": "ultrafast",
-            "tune": "zerolatency",
-            "profile": "baseline",
-            "threads": "1",
-            # constant bitrate with a one-frame buffer, as a live link streams it
-            "x264-params": f"vbv-maxrate={kbps}:vbv-bufsize={max(1, int(self.bitrate_kbps / self.fps))}:nal-hrd=none",
-        }
-        enc.open()
-        dec = av.CodecContext.create("h264", "r")
-        dec.thread_count = 1
-        self._encoder, self._decoder, self._av = enc, dec, av
-
     def transmit(self, image: Image) -> Image:
         """The decoded frame of ``image`` (the same size, uint8) after encoding it."""
         h, w = image.shape
         if self._encoder is None:
-            self._open(w + w % 2, h + h % 2)
+            self._av = require("av", "real", "the rendered camera's H.264 artefacts")
+            self._encoder = h264_encoder(w + w % 2, h + h % 2, self.fps, self.bitrate_kbps)
+            self._decoder = self._av.CodecContext.create("h264", "r")
+            self._decoder.thread_count = 1
         # yuv420p built directly (the luma plane, neutral chroma): no colour conversion
         he, we = h + h % 2, w + w % 2  # 4:2:0 needs even sizes: pad odd ones by a line
         if self._yuv is None or self._yuv.shape != (he * 3 // 2, we):
@@ -163,6 +167,8 @@ class H264Channel:
 
 
 class CameraRenderer:
+    add_noise = staticmethod(add_pixel_noise)  # the camera oracle draws the same noise in numpy
+
     def __init__(
         self,
         arena: Arena,
@@ -377,7 +383,7 @@ class CameraRenderer:
                 img = np.asarray(cv2.blur(img, (k, 1)), dtype=np.uint8)
         gain = self._exposure_gain(rng, time_s) if fx.exposure_changes else 1.0
         if rng is not None and self.pixel_noise > 0.0:
-            img = add_pixel_noise(img, rng, self.pixel_noise, gain)
+            img = self.add_noise(img, rng, self.pixel_noise, gain)
         elif gain != 1.0:
             img = np.clip(img.astype(np.float32) * np.float32(gain) + 0.5, 0.0, 255.0).astype(
                 np.uint8

@@ -11,11 +11,9 @@ import cv2
 import numpy as np
 
 from imavctl.arena.model import Pole
-from imavctl.geometry import Array, pose_to_matrix
-from imavctl.messages import Pose6
+from imavctl.geometry import Array
 from imavctl.sim.camera_geometry import NEAR_M
 from imavctl.sim.camera_render import (
-    SHADE_BACKGROUND,
     SHADE_FLOOR,
     SHADE_POLE,
     SHADE_WALL,
@@ -42,9 +40,9 @@ def _clip_near(points_cam: Array) -> Array:
 class ReferenceRenderer(CameraRenderer):
     """The renderer as it was before the frustum test and the compiled noise (every item drawn,
     numpy's own normals): frames must equal it bit for bit. Its own are the frame: the painter's
-    loop item by item and the noise; the set-up (textures, the scene's world geometry), the
-    motion blur and the exposure walk are the production renderer's, which that change left as
-    they were."""
+    loop item by item and the noise; the set-up (textures, the scene's world geometry) and the
+    post-processing (lens and motion blur, the exposure walk, H.264) are the production
+    renderer's, which that change left as they were."""
 
     # --- drawing helpers --------------------------------------------------------------------
     def _fill(self, img: Image, pts_world: Array, shade: int) -> None:
@@ -136,76 +134,20 @@ class ReferenceRenderer(CameraRenderer):
                 count += 1
         return count
 
-    # --- public -----------------------------------------------------------------------------
-    def render(
-        self,
-        drone_pose: Pose6,
-        yaw_rate_radps: float = 0.0,
-        rng: np.random.Generator | None = None,
-        *,
-        rates_radps: tuple[float, float, float] | None = None,
-        velocity_mps: tuple[float, float, float] | None = None,
-        time_s: float | None = None,
-    ) -> np.ndarray:
-        """The (height, width) uint8 frame seen from ``drone_pose`` (world, m and rad).
-
-        Parameters
-        ----------
-        drone_pose : Pose6
-            The drone's true pose [x, y, z (m), yaw, pitch, roll (rad)].
-        yaw_rate_radps : float
-            Yaw rate (rad/s): the horizontal blur of the default camera, and the body z rate of
-            ``velocity_blur`` when ``rates_radps`` is not given.
-        rng : numpy.random.Generator, optional
-            Pixel noise and exposure walk draws; None renders a noise-free frame.
-        rates_radps : (3,) floats, optional
-            Body angular rates (FLU, rad/s) for ``velocity_blur``.
-        velocity_mps : (3,) floats, optional
-            The drone's world velocity (m/s) for ``velocity_blur``.
-        time_s : float, optional
-            The frame's time (s), for the exposure walk's step (else one frame at ``h264_fps``).
-        """
-        cam = self.camera
-        fx = self.effects
-        t_wc = pose_to_matrix(np.asarray(drone_pose, dtype=float)) @ self._t_body_camera
-        self._r_wc, self._p_wc = t_wc[:3, :3], t_wc[:3, 3]
-        self._depths = []
-        img: Image = np.full((cam.height_px, cam.width_px), SHADE_BACKGROUND, dtype=np.uint8)
-        self._draw_scene(img)
-        if self.lens_blur_sigma_px > 0.0:
-            img = np.asarray(cv2.GaussianBlur(img, (0, 0), self.lens_blur_sigma_px), dtype=np.uint8)
-        if fx.velocity_blur:
-            kernel = self._motion_kernel(drone_pose, yaw_rate_radps, rates_radps, velocity_mps)
-            if kernel is not None:
-                img = np.asarray(
-                    cv2.filter2D(img, -1, kernel, borderType=cv2.BORDER_REPLICATE), dtype=np.uint8
-                )
+    @staticmethod
+    def add_noise(img: Image, rng: np.random.Generator, sigma: float, gain: float) -> Image:
+        # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of
+        # float64 (this was half of a frame's render time); + 0.5 so that the truncation to
+        # uint8 rounds (it used to floor: every noisy frame was 0.5 grey levels too dark)
+        noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
+        noisy *= np.float32(sigma)
+        if gain != 1.0:
+            noisy += img.astype(np.float32) * np.float32(gain)
         else:
-            blur_px = abs(yaw_rate_radps) * self.exposure_s * cam.fx
-            if blur_px >= 1.5:
-                k = round(blur_px)
-                img = np.asarray(cv2.blur(img, (k, 1)), dtype=np.uint8)
-        gain = self._exposure_gain(rng, time_s) if fx.exposure_changes else 1.0
-        if rng is not None and self.pixel_noise > 0.0:
-            # float32 normals, in place: the same N(0, pixel_noise) per pixel at half the cost of
-            # float64 (this was half of a frame's render time); + 0.5 so that the truncation to
-            # uint8 rounds (it used to floor: every noisy frame was 0.5 grey levels too dark)
-            noisy = rng.standard_normal(size=img.shape, dtype=np.float32)
-            noisy *= np.float32(self.pixel_noise)
-            if gain != 1.0:
-                noisy += img.astype(np.float32) * np.float32(gain)
-            else:
-                noisy += img
-            noisy += np.float32(0.5)
-            np.clip(noisy, 0.0, 255.0, out=noisy)
-            img = noisy.astype(np.uint8)
-        elif gain != 1.0:
-            img = np.clip(img.astype(np.float32) * np.float32(gain) + 0.5, 0.0, 255.0).astype(
-                np.uint8
-            )
-        if self._h264 is not None:
-            img = self._h264.transmit(img)
-        return img
+            noisy += img
+        noisy += np.float32(0.5)
+        np.clip(noisy, 0.0, 255.0, out=noisy)
+        return noisy.astype(np.uint8)
 
     def _draw_scene(self, img: Image) -> None:
         """Floor, walls, poles and markers in the painter's order (module docstring)."""
