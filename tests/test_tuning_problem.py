@@ -44,7 +44,8 @@ def test_drag_law_steady_speed_matches_reference():
     theta = M.PITCH_RAD_PER_CMD
     v = 0.0
     for _ in range(4000):
-        v += 0.005 * M.KTR * (M.G_MPS2 * math.sin(theta) - M.KI_DRAG * (abs(v) + M.CI_DRAG_MPS) * v)
+        ar = M.AR_DRONE
+        v += 0.005 * ar.ktr * (ar.g_mps2 * math.sin(theta) - ar.ki * (abs(v) + ar.ci) * v)
     assert v == pytest.approx(4.04, abs=0.05)
     assert math.degrees(theta) == pytest.approx(23.66, abs=0.01)
     del p

@@ -33,21 +33,15 @@ from dataclasses import astuple, dataclass
 import casadi as ca
 import numpy as np
 
-G_MPS2 = 9.81
-KTR = 2.0  # [ref §5.1]
-KI_DRAG = 0.0496 * 2.45  # 0.12152 [ref §5.1]
-CI_DRAG_MPS = 4.0  # [ref §5.1]
-PITCH_POLE_PER_S = 24.607  # [ref §5.1]
-ROLL_POLE_PER_S = 15.317  # [ref §5.1]
-PITCH_RAD_PER_CMD = math.radians(
-    10.0 * 2.3663
-)  # 10 deg/unit input gain x 2.3663 = 23.7 deg [ref §5.1]
-ROLL_RAD_PER_CMD = math.radians(10.0 * 2.5185)  # 25.2 deg [ref §5.1]
-YAW_WN2 = 72.283  # s^2 + 12.821 s + 72.283 [ref §5.1]
-YAW_2ZWN = 12.821
-YAW_RADPS_PER_CMD = math.radians(100.0 * 0.92985)  # ~93 deg/s per unit [ref §5.1]
-DRIVER_YAW_RADPS_PER_CMD = 1.75  # control_yaw 1.75 rad/s at cmd 1.0 [ref §5.2]
-DRIVER_TILT_MAX_RAD = 0.21  # euler_angle_max 0.21 rad [ref §5.2]
+from imavctl.platform.ardrone import DriverLimits, VehicleModel
+
+AR_DRONE = VehicleModel()
+"""The identified AR Drone the simulator flies and the EKF predicts with [ref §5.1]: the plant."""
+DRIVER = DriverLimits()
+"""The AR Drone driver's limits (euler_angle_max, control_yaw at cmd 1.0) [ref §5.2]."""
+PITCH_RAD_PER_CMD = math.radians(AR_DRONE.tilt_input_gain_deg * AR_DRONE.pitch_gain)  # 23.7 deg
+ROLL_RAD_PER_CMD = math.radians(AR_DRONE.tilt_input_gain_deg * AR_DRONE.roll_gain)  # 25.2 deg
+YAW_RADPS_PER_CMD = math.radians(AR_DRONE.yaw_rate_input_gain_degps * AR_DRONE.yaw_rate_gain)
 
 # Softness of the smooth saturations used in the casadi rollouts (units of the saturated value).
 SMOOTH_EPS = 0.01
@@ -104,8 +98,8 @@ def _expm(a: np.ndarray) -> np.ndarray:
 
 def yaw_discrete(dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretization of the identified yaw-rate model (state [w, w_dot])."""
-    a = np.array([[0.0, 1.0], [-YAW_WN2, -YAW_2ZWN]])
-    b = np.array([[0.0], [YAW_WN2 * YAW_RADPS_PER_CMD]])
+    a = np.array([[0.0, 1.0], [-AR_DRONE.yaw_rate_a0, -AR_DRONE.yaw_rate_a1]])
+    b = np.array([[0.0], [AR_DRONE.yaw_rate_a0 * YAW_RADPS_PER_CMD]])
     aug = np.zeros((3, 3))
     aug[:2, :2] = a
     aug[:2, 2:] = b
@@ -170,13 +164,14 @@ def _leg_step(x, p, length_m, dt_s, lib):
     cmd_c = sat(p["speed_kp"] * ec + p["speed_ki"] * ic_n, p["roll_max_cmd"])
     ua_n = alpha * ua + (1.0 - alpha) * cmd_a
     uc_n = alpha * uc + (1.0 - alpha) * cmd_c
-    ga = 1.0 - math.exp(-PITCH_POLE_PER_S * dt_s)
-    gc = 1.0 - math.exp(-ROLL_POLE_PER_S * dt_s)
+    ar = AR_DRONE
+    ga = 1.0 - math.exp(-ar.pitch_pole_per_s * dt_s)
+    gc = 1.0 - math.exp(-ar.roll_pole_per_s * dt_s)
     ta_n = ta + ga * (PITCH_RAD_PER_CMD * ua_n - ta)
     tc_n = tc + gc * (ROLL_RAD_PER_CMD * uc_n - tc)
     speed = sqrt(va * va + vc * vc + (1e-6 if lib is ca else 0.0))
-    va_n = va + dt_s * KTR * (G_MPS2 * sin(ta_n) - KI_DRAG * (speed + CI_DRAG_MPS) * va)
-    vc_n = vc + dt_s * KTR * (G_MPS2 * sin(tc_n) - KI_DRAG * (speed + CI_DRAG_MPS) * vc)
+    va_n = va + dt_s * ar.ktr * (ar.g_mps2 * sin(ta_n) - ar.ki * (speed + ar.ci) * va)
+    vc_n = vc + dt_s * ar.ktr * (ar.g_mps2 * sin(tc_n) - ar.ki * (speed + ar.ci) * vc)
     s_n = s + dt_s * va_n
     d_n = d + dt_s * vc_n
     return [s_n, va_n, ta_n, ua_n, ia_n, d_n, vc_n, tc_n, uc_n, ic_n]

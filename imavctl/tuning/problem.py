@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from typing import Any
 
 import casadi as ca
@@ -178,7 +177,7 @@ def constraint_table(
     rows = [
         (
             "yaw rate, driver (yaw_rate_max_cmd x 1.75 rad/s)",
-            params["yaw_rate_max_cmd"] * M.DRIVER_YAW_RADPS_PER_CMD,
+            params["yaw_rate_max_cmd"] * M.DRIVER.control_yaw_radps,
             w_lim,
             "rad/s",
         ),
@@ -251,9 +250,6 @@ class SolveOutput:
     status: str
     success: bool
     iterations: int
-    solve_time_s: float
-    build_time_s: float
-    objective: float
 
 
 def _initial_guess(
@@ -263,7 +259,7 @@ def _initial_guess(
     guess = {name: base[name] for name in free}
     if "yaw_rate_max_cmd" in guess:
         guess["yaw_rate_max_cmd"] = min(
-            guess["yaw_rate_max_cmd"], shrink * c.yaw_rate_limit_radps / M.DRIVER_YAW_RADPS_PER_CMD
+            guess["yaw_rate_max_cmd"], shrink * c.yaw_rate_limit_radps / M.DRIVER.control_yaw_radps
         )
     if "v_at_max_mps" in guess:
         v_ct = guess.get("v_ct_max_mps", base["v_ct_max_mps"])
@@ -287,14 +283,13 @@ def solve(spec: TuneSpec) -> SolveOutput:
     -------
     SolveOutput
         The tuned values (profile units: m/s, normalized commands, gains), IPOPT's status,
-        success flag, iterations and objective, and the build and solve times in s.
+        success flag and iterations.
 
     Raises
     ------
     ValueError
         A free parameter is not in ``TUNABLE``.
     """
-    t0 = time.perf_counter()
     scen = scenarios_for(spec)
     base = profile_params(spec.base)
     free = list(dict.fromkeys(spec.free))
@@ -358,7 +353,7 @@ def solve(spec: TuneSpec) -> SolveOutput:
         mv = sig((ca.sqrt((dpsi - ys[0, :]) ** 2 + 1e-6) - tol_yaw) / eps_psi)
         yaw_t.append(dt * ca.sum2(mv[1:]))
     p = {k: pvals[i] for i, k in enumerate(M.PARAM_KEYS)}
-    g.append(p["yaw_rate_max_cmd"] * M.DRIVER_YAW_RADPS_PER_CMD / c.yaw_rate_limit_radps)
+    g.append(p["yaw_rate_max_cmd"] * M.DRIVER.control_yaw_radps / c.yaw_rate_limit_radps)
     g.append((p["v_at_max_mps"] + p["v_ct_max_mps"]) / c.flow_max_speed_mps)
     if c.blur_speed_limit_mps is not None:
         g.append(p["v_at_max_mps"] / c.blur_speed_limit_mps)
@@ -394,8 +389,6 @@ def solve(spec: TuneSpec) -> SolveOutput:
         "ipopt.hessian_approximation": "limited-memory",
     }
     solver = ca.nlpsol("tune", "ipopt", nlp, opts)
-    build = time.perf_counter() - t0
-    t1 = time.perf_counter()
     for shrink in (0.9, 0.5, 0.25):  # start inside the static bounds; retry from slower starts
         z0 = _initial_guess(free, base, c, shrink)
         z0 = [min(max(v / s, lo), hi) for v, s, lo, hi in zip(z0, scale, lbx, ubx)]
@@ -403,7 +396,6 @@ def solve(spec: TuneSpec) -> SolveOutput:
         stats = solver.stats()
         if stats.get("success"):
             break
-    solve_s = time.perf_counter() - t1
     zs = np.array(sol["x"]).ravel()
     values = {nm: float(zs[i] * scale[i]) for i, nm in enumerate(free)}
     return SolveOutput(
@@ -411,7 +403,4 @@ def solve(spec: TuneSpec) -> SolveOutput:
         status=str(stats.get("return_status")),
         success=bool(stats.get("success")),
         iterations=int(stats.get("iter_count", -1)),
-        solve_time_s=solve_s,
-        build_time_s=build,
-        objective=float(sol["f"]),
     )

@@ -51,7 +51,7 @@ class TuneConstraints(StrictModel):
         "bounds the translational blur fx*v*exposure/range; None = not constrained",
     )
     tilt_max_rad: FiniteFloat = Field(
-        default=M.DRIVER_TILT_MAX_RAD, gt=0, description="driver euler_angle_max [ref §5.2]"
+        default=M.DRIVER.euler_angle_max_rad, gt=0, description="driver euler_angle_max [ref §5.2]"
     )
     cross_track_max_m: FiniteFloat = Field(
         default=0.24, gt=0, description="arena drone safety_margin_m (IMAV 0.24 m)"
