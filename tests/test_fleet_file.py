@@ -69,7 +69,7 @@ def test_good_fleet(folder: Path):
         (('platform = "tello"', 'platform = "parrot"'), r"drones\[1\] \(2\)\.platform.*parrot"),
         (('address = "192.168.1.22"', 'address = "drone-2"'), r"address.*IPv4"),
         (("state = 0", "at = 0"), r"ports \['at'\] are not ports of platform 'tello'"),
-        (("state = 0", "state = 70000"), r"outside 0..65535"),
+        (("state = 0", "state = 70000"), r"drones\[1\] \(2\)\.ports\.state.*65535"),
         (("id = 2", "id = 3"), r"drone ids must be 1..2"),
         (("pad = 2", "pad = 1"), r"same pad"),
         (('address = "192.168.1.22"', 'address = "192.168.1.1"'), r"share the address"),

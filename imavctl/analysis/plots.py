@@ -47,7 +47,7 @@ def drone_style(drone_id: int) -> dict:
     }
 
 
-def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool = True) -> None:
+def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False) -> None:
     """Walls (solid pieces filled, windows as gaps), nets, known poles in black, unknown poles'
     true position as dashed outlines, pads, landing zone, bounds."""
     alpha = 0.45 if faded else 1.0
@@ -66,8 +66,8 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
     shown: set[str] = set()
 
     def once(name: str) -> str | None:
-        """The legend label for the first patch of a kind (None when unlabelled or shown)."""
-        if not label or name in shown:
+        """The legend label for the first patch of a kind (None once shown)."""
+        if name in shown:
             return None
         shown.add(name)
         return name
@@ -127,7 +127,7 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
                 fill=False,
                 edgecolor="0.5",
                 linewidth=0.7,
-                label="take-off pads" if label and k == 0 else None,
+                label="take-off pads" if k == 0 else None,
             )
         )
     zone = arena.landing_zone
@@ -141,7 +141,7 @@ def draw_arena(ax: plt.Axes, arena: Arena, *, faded: bool = False, label: bool =
                 edgecolor="0.4",
                 linestyle="--",
                 linewidth=0.8,
-                label="landing zone" if label else None,
+                label="landing zone",
             )
         )
     ax.set_xlim(b.x_min - 0.5, b.x_max + 0.5)

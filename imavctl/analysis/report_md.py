@@ -63,20 +63,27 @@ def _pole_summary(poles: Any) -> dict[str, Any]:
     }
 
 
+def _report_rows(
+    report: dict[str, Any], recomputed: dict[Any, dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """report.json's per-drone entries as table rows, ``recomputed`` filling what they lack."""
+    rows = []
+    for entry in report.get("per_drone") or []:
+        if not isinstance(entry, dict) or "id" not in entry:
+            continue
+        row = dict(recomputed.get(entry["id"], {}))
+        row.update({k: v for k, v in entry.items() if v is not None})
+        row.update(_pole_summary(entry.get("unknown_poles")))
+        rows.append(row)
+    return rows
+
+
 def run_metrics(run: RunData) -> tuple[dict[str, Any], list[dict[str, Any]], str]:
     """(run summary, per-drone rows, source) with source "report.json" or "run.mcap"."""
     recomputed = {row["id"]: row for row in recompute_metrics(run)}
     if run.report and isinstance(run.report.get("per_drone"), list):
-        per_drone = []
-        for entry in run.report["per_drone"]:
-            if not isinstance(entry, dict) or "id" not in entry:
-                continue
-            merged = dict(recomputed.get(entry["id"], {}))  # fill only what report.json lacks
-            merged.update({k: v for k, v in entry.items() if v is not None})
-            merged.update(_pole_summary(entry.get("unknown_poles")))
-            per_drone.append(merged)
         summary = {k: v for k, v in run.report.items() if k != "per_drone"}
-        return summary, per_drone, "report.json"
+        return summary, _report_rows(run.report, recomputed), "report.json"
     summary = {
         "mission": run.metadata.get("mission", ""),
         "arena": run.arena_name,
@@ -202,12 +209,7 @@ def make_report(
 
 def table_from_report(report: dict[str, Any]) -> Table:
     """Table 1 + outcome straight from a report.json document (what `sim` prints at the end)."""
-    per_drone = []
-    for entry in report.get("per_drone", []):
-        row = {k: v for k, v in entry.items() if v is not None}
-        row.update(_pole_summary(entry.get("unknown_poles")))
-        per_drone.append(row)
-    return render_table(report, per_drone, "report.json")
+    return render_table(report, _report_rows(report, {}), "report.json")
 
 
 def report_table(run_dir: Path, run: RunData | None = None) -> Table:

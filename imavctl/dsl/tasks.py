@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from imavctl.dsl import ast
 from imavctl.dsl.checks import vertical_clearance_problem
@@ -35,6 +36,11 @@ class Resolved:
 
 
 Flight = list[Resolved | str]
+
+
+def _task(ctx: Context, task_id: int, span: ast.SrcSpan) -> dict[str, Any]:
+    """The fields every task has: its id, its source span and its label (the source line)."""
+    return {"id": task_id, "span": to_span(span), "label": ctx.line_label(span)}
 
 
 def collect_points(ctx: Context, stmts: list[ast.Statement]) -> None:
@@ -83,12 +89,7 @@ def goto_task(ctx: Context, s: ast.Goto, task_id: int, flight: Flight) -> GotoTa
     z = xyz[2] if xyz[2] is not None else ctx.altitude_m
     flight.append(Resolved((xyz[0], xyz[1], z), s.target.span))
     return GotoTask(
-        id=task_id,
-        span=to_span(s.span),
-        label=ctx.line_label(s.span),
-        target=(xyz[0], xyz[1], z),
-        point_name=name,
-        look_at=look,
+        **_task(ctx, task_id, s.span), target=(xyz[0], xyz[1], z), point_name=name, look_at=look
     )
 
 
@@ -106,13 +107,8 @@ def _laps(ctx: Context, s: ast.Laps, laps_id: int, flight: Flight) -> LapsTask |
     flight.append("laps-end")
     if not ok or not body or budget is None:
         return None
-    return LapsTask(
-        id=laps_id,
-        span=to_span(s.span),
-        label=ctx.line_label(s.head_span),
-        budget_s=budget,
-        body=body,
-    )
+    fields = _task(ctx, laps_id, s.head_span) | {"span": to_span(s.span)}  # labelled by its head
+    return LapsTask(**fields, budget_s=budget, body=body)
 
 
 def _check_drift_room(
@@ -148,9 +144,7 @@ def _land(ctx: Context, s: ast.Land, task_id: int, flight: Flight) -> LandTask |
     if look is None or hover_s is None:
         return None
     return LandTask(
-        id=task_id,
-        span=to_span(s.span),
-        label=ctx.line_label(s.span),
+        **_task(ctx, task_id, s.span),
         in_zone=s.in_zone,
         spots=spots,
         look_at=look,
@@ -168,7 +162,7 @@ def build_tasks(ctx: Context, stmts: list[ast.Statement]) -> tuple[list[Task], F
             continue
         task: Task | None = None
         if isinstance(s, ast.TakeOff):
-            task = TakeOffTask(id=next_id, span=to_span(s.span), label=ctx.line_label(s.span))
+            task = TakeOffTask(**_task(ctx, next_id, s.span))
             flight.append("take-off")
             if ctx.arena is not None:
                 _check_drift_room(ctx, [(f"pad {p.name}", (p.x, p.y)) for p in ctx.arena.pads], s)
@@ -181,9 +175,7 @@ def build_tasks(ctx: Context, stmts: list[ast.Statement]) -> tuple[list[Task], F
                 pad = ctx.arena.pads[0] if ctx.arena else None
                 xy = (pad.x, pad.y) if pad else (0.0, 0.0)
                 task = GotoTask(
-                    id=next_id,
-                    span=to_span(s.span),
-                    label=ctx.line_label(s.span),
+                    **_task(ctx, next_id, s.span),
                     target=(xy[0], xy[1], alt),
                     look_at=look,
                     keep_xy=True,
@@ -193,9 +185,7 @@ def build_tasks(ctx: Context, stmts: list[ast.Statement]) -> tuple[list[Task], F
             d = ctx.duration(s.duration, f"{s.kind} time")
             if d is not None:
                 cls = HoverTask if s.kind == "hover" else SleepTask
-                task = cls(
-                    id=next_id, span=to_span(s.span), label=ctx.line_label(s.span), duration_s=d
-                )
+                task = cls(**_task(ctx, next_id, s.span), duration_s=d)
         elif isinstance(s, ast.Laps):
             task = _laps(ctx, s, next_id, flight)
         elif isinstance(s, ast.Land):

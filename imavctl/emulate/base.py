@@ -99,10 +99,6 @@ class EmulatedDrone(Threads):
         with self._lock:
             return self.world.truth_velocity(0)
 
-    def battery_pct(self) -> float:
-        with self._lock:
-            return self.world.battery_pct(0)
-
     def close(self) -> None:
         """Stop the threads (joined with timeouts) and close the sockets."""
         self._join_threads(JOIN_S)

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -77,7 +77,9 @@ class FleetDrone(StrictModel):
     id: int = Field(ge=1, le=99, description="drone id (the agent's)")
     platform: str = Field(description="platform name: " + ", ".join(sorted(PLATFORMS)))
     address: str = Field(description="the drone's IPv4 address")
-    ports: dict[str, int] = Field(default_factory=dict, description="the platform's ports")
+    ports: dict[str, Annotated[int, Field(ge=0, le=65535)]] = Field(
+        default_factory=dict, description="the platform's ports"
+    )
     camera: Path | None = Field(default=None, description="camera calibration TOML")
     pad: int = Field(ge=1, description="take-off pad number (1-based)")
     emulator: EmulatorSettings | None = None
@@ -98,14 +100,6 @@ class FleetDrone(StrictModel):
         except ValueError:
             raise ValueError(f"{address!r} is not an IPv4 address") from None
         return address
-
-    @field_validator("ports")
-    @classmethod
-    def _port_range(cls, ports: dict[str, int]) -> dict[str, int]:
-        for name, port in ports.items():
-            if not 0 <= port <= 65535:
-                raise ValueError(f"port {name} = {port} is outside 0..65535")
-        return ports
 
     @model_validator(mode="after")
     def _platform_ports(self) -> FleetDrone:

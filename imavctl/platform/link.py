@@ -111,10 +111,7 @@ class LinkedDriver(Threads):
 
     def link_ok(self) -> bool:
         with self._lock:
-            return self._link_ok_locked()
-
-    def _link_ok_locked(self) -> bool:
-        return self._link_clock() - self._last_rx_s <= self.link_timeout_s
+            return self._link_clock() - self._last_rx_s <= self.link_timeout_s
 
 
 class ModeKeepingDriver(LinkedDriver):

@@ -43,10 +43,10 @@ class PlatformInfo:
     """Keys a fleet entry's ``ports`` table may have (anything else is an error)."""
     navdata_hz: float
     """Navdata rate the driver should receive (Hz)."""
-    takeoff_battery_min_pct: float
-    """Below this charge (%) the pre-flight check fails: no take-off."""
     failsafe: str
     """What the drone itself does on link loss, low battery or a silent ground station."""
+    takeoff_battery_min_pct: float = 30.0
+    """Below this charge (%) the pre-flight check fails: no take-off."""
     link_loss: LinkLossFailsafe | None = LINK_LOSS_FAILSAFE
     """The same as a model the agent plans with: after a link lost for good, when the drone
     stands on the floor. None when the platform is not known to land by itself (then the
@@ -113,14 +113,12 @@ PLATFORMS: dict[str, PlatformInfo] = {
         name="sim",
         port_names=(),
         navdata_hz=30.0,
-        takeoff_battery_min_pct=30.0,
         failsafe="the World's AR Drone failsafe: hover after 2 s without commands, land 20 s later",
     ),
     "ardrone2": PlatformInfo(
         name="ardrone2",
         port_names=("at", "navdata", "video"),
         navdata_hz=15.0,  # demo navdata rate
-        takeoff_battery_min_pct=30.0,
         failsafe=(
             "firmware: no AT command for 50 ms -> hover (watchdog); no command for 2 s -> "
             "link lost, hover, then land; battery low (VBAT_LOW) -> land"
@@ -132,7 +130,6 @@ PLATFORMS: dict[str, PlatformInfo] = {
         name="tello",
         port_names=("state", "video"),
         navdata_hz=10.0,  # the SDK's state string
-        takeoff_battery_min_pct=30.0,
         failsafe=("firmware: rc stops -> hover; no command for 15 s -> land; battery low -> land"),
         link_loss=TELLO_LINK_LOSS,  # lands 15 s after the last command [ref §6.1]
         video_lag_s=TELLO_VIDEO_LAG_S,  # an assumption [ref §8.2]
@@ -143,7 +140,6 @@ PLATFORMS: dict[str, PlatformInfo] = {
         name="mavlink",
         port_names=("mavlink", "video"),
         navdata_hz=30.0,  # LOCAL_POSITION_NED, asked at 30 Hz
-        takeoff_battery_min_pct=30.0,
         failsafe=(
             "autopilot: set-points stop for COM_OF_LOSS_T (PX4) / GUID_TIMEOUT (ArduPilot) -> "
             "its offboard-loss action (hold, then land as configured); GCS heartbeat lost -> "
