@@ -30,17 +30,17 @@ def test_ref_arguments_match_the_sdk_constants():
 def test_encoder_numbers_commands_strictly_increasing_from_one():
     enc = p.AtEncoder()
     lines = [
-        enc.ftrim(),
+        enc.line("FTRIM"),
         enc.ref(takeoff=True),
-        enc.comwdg(),
-        enc.config("general:navdata_demo", "TRUE"),
+        enc.line("COMWDG"),
+        enc.line("CONFIG", "general:navdata_demo", "TRUE"),
     ]
     assert lines[0] == "AT*FTRIM=1\r"
     assert lines[1] == "AT*REF=2,290718208\r"
     assert lines[2] == "AT*COMWDG=3\r"
     assert lines[3] == 'AT*CONFIG=4,"general:navdata_demo","TRUE"\r'
     with pytest.raises(p.ProtocolError):
-        enc.config('bad"key', "x")
+        enc.line("CONFIG", 'bad"key', "x")
 
 
 def test_pcmd_maps_imavctl_signs_to_the_drones():
@@ -78,7 +78,7 @@ _SMALL = st.integers(min_value=-(2**31), max_value=2**31 - 1)
 )
 def test_at_lines_round_trip(args):
     enc = p.AtEncoder(seq=41)
-    line = enc._line("CONFIG", *args)
+    line = enc.line("CONFIG", *args)
     (command,) = p.parse_at_datagram(line.encode()).commands
     assert command.seq == 42 and list(command.args) == args
 

@@ -107,9 +107,7 @@ class TelloEmulator(EmulatedDrone):
     pad : Pad or int
         Where it stands at power-on (a Pad, or the index of one of ``arena.pads``).
     address : str
-        Local IPv4 address its command socket binds (port ``command_port``); one per drone.
-    command_port : int
-        The SDK's 8889 (0 = any, for tests that address it themselves).
+        Local IPv4 address its command socket binds (the SDK's port 8889); one per drone.
     seed : int
         Seed of the simulated drift and sensor noise.
     auto_land_after_s : float
@@ -130,7 +128,6 @@ class TelloEmulator(EmulatedDrone):
         pad: Pad | int,
         address: str,
         *,
-        command_port: int = SDK_COMMAND_PORT,
         seed: int = 0,
         auto_land_after_s: float = TELLO_LINK_LOSS.hover_after_s + TELLO_LINK_LOSS.land_after_s,
         camera: CameraModel = TELLO_CAMERA,
@@ -149,7 +146,7 @@ class TelloEmulator(EmulatedDrone):
         self._rng = np.random.default_rng(seed)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._sock.bind((address, command_port))
+            self._sock.bind((address, SDK_COMMAND_PORT))
         except OSError:
             self._sock.close()
             raise

@@ -149,7 +149,7 @@ class ArdroneDriver(LinkedDriver):
             if command is ModeCommand.TAKE_OFF:
                 navdata = self._navdata.peek()
                 if navdata is None or navdata.mode is FlightMode.LANDED:
-                    self._pending.append(enc.ftrim())
+                    self._pending.append(enc.line("FTRIM"))
                 # a REF land first: the take-off bit's rising edge is what takes off
                 self._pending.append(enc.ref(takeoff=False))
                 self._ref_takeoff = True
@@ -217,7 +217,7 @@ class ArdroneDriver(LinkedDriver):
         late = now - self._last_send_s > proto.WATCHDOG_S
         fresh = now - self._last_rx_s <= self.link_timeout_s
         if (state & State.COM_WATCHDOG or late) and fresh:
-            lines.insert(0, enc.comwdg())
+            lines.insert(0, enc.line("COMWDG"))
         demo_ok = self._navdata.peek() is not None and bool(state & State.NAVDATA_DEMO)
         ack = bool(state & State.COMMAND_ACK)
         if ((fresh and not demo_ok) or (demo_ok and ack)) and (
@@ -225,10 +225,10 @@ class ArdroneDriver(LinkedDriver):
         ):
             # bootstrap: ask for demo navdata; the ack bit answers, CTRL 5 clears it
             if ack:
-                lines.append(enc.ctrl(5))
+                lines.append(enc.line("CTRL", 5, 0))
             else:
-                lines.append(enc.config_ids("00000000", "00000000", "00000000"))
-                lines.append(enc.config("general:navdata_demo", "TRUE"))
+                lines.append(enc.line("CONFIG_IDS", "00000000", "00000000", "00000000"))
+                lines.append(enc.line("CONFIG", "general:navdata_demo", "TRUE"))
             self._last_config_s = now
         emergency_bit = False
         if self._emergency_target is not None:

@@ -182,32 +182,19 @@ class AtEncoder:
 
     seq: int = 0
 
-    def _line(self, name: str, *args: int | str) -> str:
+    def line(self, name: str, *args: int | str) -> str:
+        """``AT*NAME=seq,args`` (FTRIM, COMWDG, CONFIG key value, CTRL mode 0, ...): integers
+        as they are, strings quoted."""
         self.seq += 1
         rendered = "".join("," + (_quote(a) if isinstance(a, str) else str(int(a))) for a in args)
         return f"AT*{name}={self.seq}{rendered}\r"
 
     def ref(self, *, takeoff: bool, emergency: bool = False) -> str:
-        return self._line("REF", ref_argument(takeoff=takeoff, emergency=emergency))
+        return self.line("REF", ref_argument(takeoff=takeoff, emergency=emergency))
 
     def pcmd(self, command: DroneCommand | None) -> str:
         flag, roll, pitch, gaz, yaw = pcmd_arguments(command)
-        return self._line("PCMD", flag, *(float_arg(v) for v in (roll, pitch, gaz, yaw)))
-
-    def ftrim(self) -> str:
-        return self._line("FTRIM")
-
-    def comwdg(self) -> str:
-        return self._line("COMWDG")
-
-    def config(self, key: str, value: str) -> str:
-        return self._line("CONFIG", key, value)
-
-    def config_ids(self, session: str, user: str, application: str) -> str:
-        return self._line("CONFIG_IDS", session, user, application)
-
-    def ctrl(self, mode: int) -> str:
-        return self._line("CTRL", mode, 0)
+        return self.line("PCMD", flag, *(float_arg(v) for v in (roll, pitch, gaz, yaw)))
 
 
 @dataclass(frozen=True)

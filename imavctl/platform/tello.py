@@ -25,28 +25,21 @@ from imavctl.platform.ardrone import DriverLimits, LinkLossFailsafe, VehicleMode
 from imavctl.platform.camera import CameraModel
 
 TELLO_VEHICLE = VehicleModel(
+    # what is not set here is the AR Drone's (the model's defaults): its 10 deg and 100 deg/s
+    # per unit input gains, the second-order shapes of yaw rate and climb, and its drag law
     # estimate: a 80 g frame responds faster than the 420 g AR Drone (tau 0.05 s both axes)
     pitch_pole_per_s=20.0,
     roll_pole_per_s=20.0,
     # estimate: rc +-100 tilts ~20 deg (10 deg x 2.0)
-    tilt_input_gain_deg=10.0,
     pitch_gain=2.0,
     roll_gain=2.0,
     # estimate: rc yaw +-100 turns ~100 deg/s, with the AR Drone's second-order shape
-    yaw_rate_input_gain_degps=100.0,
     yaw_rate_gain=1.0,
-    yaw_rate_a1=12.821,
-    yaw_rate_a0=72.283,
     # estimate: rc +-100 climbs ~1 m/s, with the AR Drone's second-order shape
     climb_gain_mps=1.0,
-    climb_a1=3.3651,
-    climb_a0=14.598,
-    # estimate: the AR Drone's drag law; at 20 deg it settles near 4.1 m/s, below the published
-    # 8 m/s top speed (the app's fast mode; SDK flights are slower)
-    ktr=2.0,
+    # estimate: the AR Drone's drag law with ki 0.1; at 20 deg it settles near 4.1 m/s, below
+    # the published 8 m/s top speed (the app's fast mode; SDK flights are slower)
     ki=0.1,
-    ci=4.0,
-    g_mps2=9.81,
 )
 """Default Tello vehicle model (estimates; see the module docstring)."""
 
