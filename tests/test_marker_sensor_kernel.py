@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from oracles import projection
 
 from imavctl.geometry import matrix_to_pose
+from imavctl.planning.visibility import best_view_yaw
 from imavctl.platform.camera import (
     R_MARKER_CVMARKER,
     CameraModel,
@@ -316,3 +317,27 @@ def test_kernel_equals_reference_in_other_arenas(imav_arena, variant):
         )
         seen += int(_check_equal(sensor, pose, None).sum())
     assert seen > 300
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    marker=st.integers(0, 39),
+    dist=st.floats(0.5, 5.0),
+    off_normal=st.floats(-1.2, 1.2),
+    prefer=st.floats(-7.0, 7.0),
+    seed=st.integers(0, 2**16),
+)
+def test_best_view_kernel_equals_the_textbook_search(
+    sensor, marker, dist, off_normal, prefer, seed
+):
+    """From near a marker, with a random subset of markers usable: the heading and count of the
+    textbook search over the same headings (the preferred one first)."""
+    marker %= len(sensor.ids)
+    x, y, z = _aimed_pose(sensor, marker, dist, off_normal, 0.0, 0.0, 0.0, 0.0)[:3]
+    usable = np.random.default_rng(seed).random(len(sensor.ids)) < 0.6
+    yaw, count = best_view_yaw(sensor, x, y, z, usable, prefer)
+    want_yaw, want_count = projection.best_view_yaw(
+        sensor.arena, sensor.camera, sensor.config, x, y, z, usable, prefer
+    )
+    assert count == want_count
+    assert abs(math.remainder(yaw - want_yaw, 2.0 * math.pi)) < 1e-9

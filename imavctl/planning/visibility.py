@@ -346,6 +346,20 @@ class MarkerVisibility:
         self._normals = np.ascontiguousarray(self.normals)
         self._t_bc = np.ascontiguousarray(self._t_body_camera, dtype=float)
 
+    @property
+    def _arrays(self) -> tuple[Array, ...]:
+        """visible_kernel's per-arena arguments (t_bc to windows), read at each call: a test may
+        swap one."""
+        return (
+            self._t_bc,
+            self._points_world,
+            self._normals,
+            self._params,
+            self._circles_packed,
+            self._walls_packed,
+            self._windows_packed,
+        )
+
     # --- geometry -------------------------------------------------------------------------
     def visible(
         self, drone_pose: Pose6 | Array, occluders: Array | None = None
@@ -356,21 +370,9 @@ class MarkerVisibility:
         compiled kernel call per camera frame."""
         x, y, z, yaw, pitch, roll = drone_pose
         occ = _NO_OCCLUDERS if occluders is None else np.ascontiguousarray(occluders, dtype=float)
+        occ = occ.reshape(0, 4) if occ.size == 0 else occ
         return visible_kernel(
-            float(x),
-            float(y),
-            float(z),
-            float(yaw),
-            float(pitch),
-            float(roll),
-            self._t_bc,
-            self._points_world,
-            self._normals,
-            self._params,
-            self._circles_packed,
-            self._walls_packed,
-            self._windows_packed,
-            occ.reshape(0, 4) if occ.size == 0 else occ,
+            float(x), float(y), float(z), float(yaw), float(pitch), float(roll), *self._arrays, occ
         )
 
 
@@ -406,14 +408,29 @@ def best_view_yaw(
         The heading (rad, wrapped to [-pi, pi)) and how many usable markers it sees; count 0
         (and ``prefer_yaw_rad``) when none is in view from any heading.
     """
+    usable = np.ascontiguousarray(usable, dtype=np.bool_)
+    prefer = float(prefer_yaw_rad)
+    return best_view_kernel(
+        float(x), float(y), float(z), usable, prefer, *vis._arrays, _NO_OCCLUDERS
+    )
+
+
+@njit
+def best_view_kernel(x, y, z, usable, prefer_yaw_rad, *arrays):
+    """best_view_yaw in one call (``arrays``: visible_kernel's from t_bc on): visible_kernel from
+    the preferred heading, then VIEW_HEADINGS evenly spaced ones, level; the first with the most
+    usable markers wins, ties to the smallest turn from the preferred heading."""
     prefer = (prefer_yaw_rad + math.pi) % (2.0 * math.pi) - math.pi
     best_yaw, best_n, best_turn = prefer, 0, 0.0
     step = 2.0 * math.pi / VIEW_HEADINGS
     for k in range(VIEW_HEADINGS + 1):
         yaw = prefer if k == 0 else -math.pi + (k - 1) * step
         turn = abs((yaw - prefer + math.pi) % (2.0 * math.pi) - math.pi)
-        mask = vis.visible((x, y, z, yaw, 0.0, 0.0))[0]
-        n = int(np.count_nonzero(np.logical_and(mask, usable)))
+        mask = visible_kernel(x, y, z, yaw, 0.0, 0.0, *arrays)[0]
+        n = 0
+        for i in range(mask.shape[0]):
+            if mask[i] and usable[i]:
+                n += 1
         if n > best_n or (n == best_n and n > 0 and turn < best_turn):
             best_yaw, best_n, best_turn = yaw, n, turn
     return best_yaw, best_n
@@ -430,24 +447,7 @@ def _warm_up_kernels() -> None:
     )
     walls = np.zeros((1, 11))
     walls[0, [_W_EX, _W_NY, _W_LEN, _W_HEIGHT, _W_WIN_TO]] = 1.0
-    for occluders in (
-        np.zeros((0, 4)),
-        np.array([[1.0, 0.0, 0.0, 0.1]]),
-        np.array([[1.0, 0.0, 0.1]]),
-    ):
-        visible_kernel(
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            t_bc,
-            points,
-            np.ones((1, 3)),
-            params,
-            np.zeros((1, 3)),
-            walls,
-            np.zeros((1, 4)),
-            occluders,
-        )
+    args = (t_bc, points, np.ones((1, 3)), params, np.zeros((1, 3)), walls, np.zeros((1, 4)))
+    for occluders in (np.zeros((0, 4)), np.array([[1.0, 0, 0, 0.1]]), np.array([[1.0, 0, 0.1]])):
+        visible_kernel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *args, occluders)
+    best_view_kernel(0.0, 0.0, 0.0, np.ones(1, dtype=np.bool_), 0.0, *args, _NO_OCCLUDERS)

@@ -37,7 +37,7 @@ from imavctl.geometry import Array
 from imavctl.jit import njit, warmup
 from imavctl.messages import MarkerObservation, MarkerObservations, Pose6
 from imavctl.planning.visibility import MarkerVisibility, VisibilityLimits
-from imavctl.platform.camera import CameraModel, pnp_to_drone_markers
+from imavctl.platform.camera import CameraModel, marker_object_points, pnp_to_drone_markers
 from imavctl.platform.ippe_square import ippe_square
 from imavctl.sim.realism import CornerModel
 
@@ -121,24 +121,19 @@ class GeometricMarkerSensor(MarkerVisibility):
             p_drop = min(1.0, (abs(yaw_rate_radps) - cfg.blur_start_radps) / span)
             kept = rng.random(len(idx)) >= p_drop
             idx, corners = idx[kept], corners[kept]
-        observations = []
-        if len(idx):
-            if cfg.corner_model is None:
-                noisy = corners + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
-            else:
-                noisy = self._detected_corners(drone_pose, idx, corners, rng)
-            # one compiled IPPE-square call for every marker of the frame (Collins and Bartoli
-            # 2014, platform/ippe_square.py: OpenCV's SOLVEPNP_IPPE_SQUARE without a call per
-            # marker); it writes rvec, tvec into pnp[j]
-            pnp = np.empty((len(idx), 2, 3, 1))
-            solved = ippe_square(self.object_points[idx], noisy, self._K, pnp).tolist()
-            found = [(j, k) for j, k in enumerate(idx.tolist()) if solved[j]]
-            if found:
-                poses = pnp_to_drone_markers(pnp, self._t_bc).tolist()
-                ids = self._id_list
-                for j, k in found:
-                    *pose, range_m = poses[j]
-                    observations.append(MarkerObservation(ids[k], tuple(pose), range_m))
+        if not len(idx):
+            return MarkerObservations(time_s=now_s, observations=())
+        if cfg.corner_model is None:
+            noisy = corners + rng.normal(0.0, cfg.pixel_noise_px, size=(len(idx), 4, 2))
+        else:
+            noisy = self._detected_corners(drone_pose, idx, corners, rng)
+        poses = _measure_kernel(self.object_points, idx, noisy, self._K, self._t_bc).tolist()
+        ids = self._id_list
+        observations = [
+            MarkerObservation(ids[k], tuple(p[:6]), p[6])
+            for k, p in zip(idx.tolist(), poses)
+            if not math.isnan(p[6])
+        ]
         return MarkerObservations(time_s=now_s, observations=tuple(observations))
 
     def _detected_corners(
@@ -211,11 +206,37 @@ def _corner_model_kernel(pose, t_bc, corners, centres, normals, z, params):
     return out
 
 
+@njit
+def _measure_kernel(object_points, idx, corners, camera_matrix, t_bc):
+    """(k, 7) T_drone_marker and range [x, y, z, yaw, pitch, roll, range_m] of the markers ``idx``
+    from their detected corners (k, 4, 2) px: one IPPE-square call for the frame (Collins and
+    Bartoli 2014, platform/ippe_square.py: OpenCV's SOLVEPNP_IPPE_SQUARE), then
+    pnp_to_drone_markers; the range is NaN where the corners are degenerate (no pose)."""
+    objects = np.empty((idx.shape[0], 4, 3))
+    for j in range(idx.shape[0]):
+        objects[j] = object_points[idx[j]]
+    pnp = np.zeros((idx.shape[0], 2, 3, 1))
+    solved = ippe_square(objects, corners, camera_matrix, pnp)
+    poses = pnp_to_drone_markers(pnp, t_bc)
+    for j in range(idx.shape[0]):
+        if not solved[j]:
+            poses[j, 6] = np.nan
+    return poses
+
+
 @warmup
 def _warm_up_kernels() -> None:
-    """Compile (or load) the fleet-occluder and corner-model kernels (the visibility kernel warms
-    up in its module)."""
+    """Compile (or load) the fleet-occluder, measurement and corner-model kernels (the visibility
+    kernel warms up in its module)."""
     other_drones_as_spheres(np.zeros((3, 6)), 1, 0.26)
+    corners = np.array([[[-1.0, -1], [1, -1], [1, 1], [-1, 1]]]) * 20.0 + 300.0
+    _measure_kernel(
+        marker_object_points(0.2)[None],
+        np.zeros(1, dtype=np.intp),
+        corners,
+        CameraModel().K,
+        np.eye(4),
+    )
     _corner_model_kernel(
         np.zeros(6),
         np.eye(4),

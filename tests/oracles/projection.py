@@ -163,3 +163,18 @@ def reprojection_rms_px(
         camera.fy * in_cam[:, 1] / in_cam[:, 2] + camera.cy,
     ]
     return float(np.sqrt(np.mean((uv - np.asarray(corners_px)) ** 2)))
+
+
+def best_view_yaw(arena, camera, config, x, y, z, usable, prefer_yaw_rad, headings=24):
+    """(yaw, count): of the preferred heading and ``headings`` evenly spaced from -pi, a level
+    camera at (x, y, z) sees the most ``usable`` markers from the one with the most, the least
+    turn from the preferred heading among those (then the earliest); (prefer, 0) if none."""
+    prefer = math.atan2(math.sin(prefer_yaw_rad), math.cos(prefer_yaw_rad))
+    yaws = [prefer] + [-math.pi + k * 2.0 * math.pi / headings for k in range(headings)]
+    seen = [
+        sum(bool(usable[k]) for k in visible_markers(arena, camera, config, (x, y, z, a, 0.0, 0.0)))
+        for a in yaws
+    ]
+    turns = [abs(math.atan2(math.sin(a - prefer), math.cos(a - prefer))) for a in yaws]
+    best = min(range(len(yaws)), key=lambda i: (-seen[i], turns[i], i))
+    return (yaws[best], seen[best]) if seen[best] else (prefer, 0)
