@@ -1,6 +1,7 @@
 """The yield spots' route lengths (compiled, imavctl/planning/routes.py) against their definition:
 a textbook Dijkstra (tests/oracles/graph_search.py) on a graph built edge by edge from the
-roadmap, the drone's links and the keep-out discs; ``clear_of`` against every distance."""
+roadmap, the drone's links and the keep-out discs; ``clear_of`` against every distance; the
+polyline distances against a textbook point-to-segment distance (tests/oracles/polyline.py)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from oracles import polyline as oracle
 from oracles.graph_search import distances
 
 from imavctl.planning import PlannerConfig, get_roadmap, ground_truth_elements
 from imavctl.planning.costs import DroneDisc, static_costs
-from imavctl.planning.routes import clear_of, route_lengths
+from imavctl.planning.routes import clear_of, far_from_paths, polyline_distance, route_lengths
 from imavctl.planning.search import clamp_drones
 
 CONFIG = PlannerConfig()
@@ -113,3 +115,37 @@ def test_clear_of_is_every_distance_at_least_the_radius(points, discs):
     got = clear_of(np.array(points, dtype=float), np.array(discs, dtype=float).reshape(-1, 3))
     want = [all(math.hypot(p[0] - x, p[1] - y) >= r for x, y, r in discs) for p in points]
     assert got.tolist() == want
+
+
+coordinate = st.floats(-5, 5).map(lambda v: round(v, 1))  # rounded: repeated vertices, ties
+point = st.tuples(coordinate, coordinate)
+polyline = st.lists(point, min_size=1, max_size=6)
+
+
+@settings(deadline=None)  # the first example loads (or compiles) the kernel
+@given(points=st.lists(point, min_size=1, max_size=20), path=polyline)
+def test_polyline_distance_is_the_textbook_distance_to_the_nearest_segment(points, path):
+    got = polyline_distance(np.array(points, dtype=float), np.array(path, dtype=float))
+    want = [oracle.polyline_distance(p, path) for p in points]
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-9)
+
+
+@settings(deadline=None)
+@given(
+    points=st.lists(point, min_size=1, max_size=20),
+    paths=st.lists(polyline, max_size=4),
+    need_m=st.floats(0.0, 4.0),
+    masked=st.lists(st.booleans(), min_size=20, max_size=20),
+)
+def test_far_from_paths_keeps_the_masked_points_at_least_need_from_every_path(
+    points, paths, need_m, masked
+):
+    mask = np.array(masked[: len(points)])
+    starts = np.cumsum([0] + [len(p) for p in paths], dtype=np.int64)
+    vertices = np.array([v for p in paths for v in p], dtype=float).reshape(-1, 2)
+    got = far_from_paths(np.array(points, dtype=float), mask, vertices, starts, need_m)
+    for k, p in enumerate(points):
+        d = [oracle.polyline_distance(p, path) for path in paths]
+        if any(abs(x - need_m) < 1e-9 for x in d):
+            continue  # a tie: either side is right
+        assert got[k] == (mask[k] and all(x >= need_m for x in d))

@@ -139,7 +139,8 @@ import numpy as np
 
 from imavctl.planning.costs import DroneDisc, StaticCosts
 from imavctl.planning.roadmap import Roadmap
-from imavctl.planning.routes import clear_of, route_lengths
+from imavctl.planning.routes import clear_of, far_from_paths, route_lengths
+from imavctl.planning.routes import polyline_distance as _polyline_distance
 from imavctl.planning.search import plan_path
 
 XY = tuple[float, float]
@@ -154,17 +155,12 @@ YIELD_VIEW_CANDIDATES = 40  # nearest candidates (by route) asked whether a mark
 
 def polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     """Distance (m) from each of ``points`` (n, 2) to the polyline ``path`` (k, 2), k >= 1."""
-    out = np.full(len(points), np.inf)
-    for k in range(max(1, len(path) - 1)):
-        ax, ay = path[k]
-        bx, by = path[min(k + 1, len(path) - 1)]
-        dx, dy = bx - ax, by - ay
-        den = dx * dx + dy * dy
-        t = np.zeros(len(points))
-        if den > 0.0:
-            t = np.clip(((points[:, 0] - ax) * dx + (points[:, 1] - ay) * dy) / den, 0.0, 1.0)
-        out = np.minimum(out, np.hypot(points[:, 0] - ax - t * dx, points[:, 1] - ay - t * dy))
-    return out
+    return _polyline_distance(_xy_array(points), _xy_array(path))
+
+
+def _xy_array(points: np.ndarray) -> np.ndarray:
+    """(n, 2) float64 C-contiguous, as the compiled geometry takes points."""
+    return np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
 
 
 def covers(xy: XY, goal_xy: XY, path: np.ndarray, reach_m: float) -> bool:
@@ -216,6 +212,19 @@ def pad_clear(pad_xy: XY, flying: Iterable[tuple[float, float, float]]) -> bool:
     """True when none of the flying drones ``flying`` ((x, y, keep-out), m) is within its
     keep-out of the pad at ``pad_xy`` (m): taking off there keeps the drones apart."""
     return all(math.hypot(x - pad_xy[0], y - pad_xy[1]) >= r for x, y, r in flying)
+
+
+def _far_from(
+    nodes: np.ndarray, mask: np.ndarray, paths: list[np.ndarray], need_m: float
+) -> np.ndarray:
+    """``mask`` and at least ``need_m`` (m) from each of the polylines ``paths`` (each (k, 2),
+    k >= 1): ``polyline_distance(nodes, path) >= need_m`` for every path, a node tested only
+    while it passes."""
+    if not paths:
+        return mask.copy()
+    arrays = [_xy_array(path) for path in paths]
+    starts = np.cumsum([0] + [len(a) for a in arrays], dtype=np.int64)
+    return far_from_paths(nodes, mask, np.concatenate(arrays), starts, float(need_m))
 
 
 def yield_spot(
@@ -277,30 +286,28 @@ def yield_spot(
     (x, y) or None
         The roadmap node (m), or None when no candidate is reachable.
     """
-    nodes = np.asarray(roadmap.nodes, dtype=float).reshape(-1, 2)
+    nodes = _xy_array(roadmap.nodes)
     if not len(nodes):
         return None
     need = keepout_m + YIELD_MARGIN_M
-    ok = polyline_distance(nodes, clear_path) >= need
-    ok &= np.hypot(nodes[:, 0] - clear_goal[0], nodes[:, 1] - clear_goal[1]) >= need
+    ok = np.hypot(nodes[:, 0] - clear_goal[0], nodes[:, 1] - clear_goal[1]) >= need
     others = [(q.x, q.y, q.keepout_m) for q in drones] + [(x, y, keepout_m) for x, y in reserved]
     ok &= clear_of(nodes, np.array(others, dtype=float).reshape(-1, 3))
     ok &= static.node_clearance(roadmap) >= roadmap.inflation_m
+    ok = _far_from(nodes, ok, [clear_path], need)
     if not ok.any():  # no candidate whatever the routes
         return None
     route = route_lengths(roadmap, static, xy, drones, k_connect)
     ok &= np.isfinite(route)
+    if not ok.any():  # none reachable (what follows only orders and prefers among these)
+        return None
     polite = ok.copy()
     for gx, gy in avoid_goals:
         polite &= np.hypot(nodes[:, 0] - gx, nodes[:, 1] - gy) >= need
     if not polite.any():
         polite = ok
-    kind = polite.copy()
-    for path in avoid_paths:
-        kind &= polyline_distance(nodes, path) >= need
+    kind = _far_from(nodes, polite, list(avoid_paths), need)
     index = np.flatnonzero(kind if kind.any() else polite)
-    if not len(index):
-        return None
     order = index[np.argsort(route[index], kind="stable")]
     # A drone holding a spot hovers there for up to YIELD_HOLD_S, and a hover drifts: among the
     # nearest candidates by route, those with a marker in view come first, then those with room
