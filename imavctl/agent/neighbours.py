@@ -39,7 +39,7 @@ class NeighbourRules(Protocol):
     def failsafe_margin_s(self) -> float: ...
 
 
-@dataclass
+@dataclass(slots=True)
 class _NeighbourRecord:
     drone_id: int
     x: float
@@ -87,33 +87,38 @@ class NeighbourTable:
         self.neighbour_poses_received = 0
 
     def receive(self, now_s: float, messages: list[PoseShare]) -> None:
+        # every other agent's pose on every cycle: the names are local (a message's fields read
+        # once, the count added once)
+        me, table, isfinite, heard = self.drone_id, self._neighbours, math.isfinite, 0
         for msg in messages:
-            if msg.drone_id == self.drone_id:
+            drone_id = msg.drone_id
+            if drone_id == me:
                 continue
-            isfinite = math.isfinite
-            if not all(map(isfinite, (msg.x, msg.y, msg.z, msg.stamp_s))):
+            x, y, z, stamp_s = msg.x, msg.y, msg.z, msg.stamp_s
+            if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(stamp_s)):
                 continue
-            record = self._neighbours.get(msg.drone_id)
+            record = table.get(drone_id)
             if record is None:
-                record = _NeighbourRecord(msg.drone_id, msg.x, msg.y, msg.z, now_s, msg.in_system)
-                self._neighbours[msg.drone_id] = record
-            dt_s = msg.stamp_s - record.stamp_s
+                record = _NeighbourRecord(drone_id, x, y, z, now_s, msg.in_system)
+                table[drone_id] = record
+            dt_s = stamp_s - record.stamp_s
             if dt_s > 0.01:  # not the first pose, nor a repeat: its speed since the last one
-                speed = math.hypot(msg.x - record.x, msg.y - record.y) / dt_s
+                speed = math.hypot(x - record.x, y - record.y) / dt_s
                 record.speed_mps = min(speed, _MAX_NEIGHBOUR_SPEED_MPS)
-            record.stamp_s = msg.stamp_s
-            record.x, record.y, record.z = msg.x, msg.y, msg.z
+            record.stamp_s = stamp_s
+            record.x, record.y, record.z = x, y, z
             record.last_heard_s = now_s
             record.in_system = msg.in_system
-            record.waiting = msg.waiting and isfinite(msg.goal_x) and isfinite(msg.goal_y)
-            record.goal_x, record.goal_y = msg.goal_x, msg.goal_y
+            goal_x, goal_y = msg.goal_x, msg.goal_y
+            record.waiting = msg.waiting and isfinite(goal_x) and isfinite(goal_y)
+            record.goal_x, record.goal_y = goal_x, goal_y
             # a non-finite or negative figure is no figure: the pose is taken as it is shared
-            record.uncertainty_m = msg.uncertainty_m if msg.uncertainty_m > 0.0 else 0.0
-            if not isfinite(record.uncertainty_m):
-                record.uncertainty_m = 0.0
+            uncertainty_m = msg.uncertainty_m
+            record.uncertainty_m = uncertainty_m if 0.0 < uncertainty_m < math.inf else 0.0
             record.received += 1
             record.offline_since_s = None
-            self.neighbour_poses_received += 1
+            heard += 1
+        self.neighbour_poses_received += heard
 
     def keep_as_obstacle_s(self, altitude_m: float) -> float:
         """How long (s) after its last pose a silent neighbour last seen at ``altitude_m`` (m)
@@ -130,9 +135,10 @@ class NeighbourTable:
         """Neighbours the planner must avoid: flying and online, or offline but possibly still
         airborne (``keep_as_obstacle_s``)."""
         out = []
+        timeout_s = self.config.neighbour_timeout_s
         for record in list(self._neighbours.values()):
             silent_s = now_s - record.last_heard_s
-            online = silent_s <= self.config.neighbour_timeout_s
+            online = silent_s <= timeout_s
             if not online and record.offline_since_s is None:
                 record.offline_since_s = now_s
                 self.offline_detections.append(

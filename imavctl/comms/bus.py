@@ -7,7 +7,9 @@ same messages between processes.
 
 from __future__ import annotations
 
+import bisect
 import heapq
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -55,12 +57,21 @@ class InProcessNetwork:
 
     def _send(self, message: PoseShare) -> None:
         self.sent += 1
-        if message.drone_id in self.silenced:
+        sender = message.drone_id
+        if sender in self.silenced:
             self.dropped += 1
             return
-        quality = self.sender_quality.get(message.drone_id, self.default_quality)
+        quality = self.sender_quality.get(sender, self.default_quality)
+        if not (quality.loss > 0.0 or quality.jitter_s > 0.0):  # no draws: one delivery time
+            deliver_at_s, order = self.now_s + quality.latency_s, self._order
+            for receiver, queue in self._queues.items():
+                if receiver != sender:
+                    order += 1
+                    heapq.heappush(queue, (deliver_at_s, order, message))
+            self._order = order
+            return
         for receiver, queue in self._queues.items():
-            if receiver == message.drone_id:
+            if receiver == sender:
                 continue
             if quality.loss > 0.0 and self._rng.random() < quality.loss:
                 self.dropped += 1
@@ -73,9 +84,14 @@ class InProcessNetwork:
 
     def _receive(self, drone_id: int, now_s: float) -> list[PoseShare]:
         queue = self._queues[drone_id]
-        out = []
-        while queue and queue[0][0] <= now_s:
-            out.append(heapq.heappop(queue)[2])
+        if not queue or queue[0][0] > now_s:
+            return []
+        # the due messages in (delivery time, order) as popping them one by one gives them; a
+        # sorted list is still a heap for the rest
+        queue.sort()
+        due = bisect.bisect_right(queue, (now_s, math.inf))
+        out = [entry[2] for entry in queue[:due]]
+        del queue[:due]
         return out
 
 
