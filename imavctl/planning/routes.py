@@ -81,14 +81,28 @@ def route_kernel(
     return dist
 
 
+_SLACK_M = 1e-6  # beyond any rounding of a coordinate difference (m): skipping is exact
+
+
 @njit
 def clear_of(points, discs):
     """(n,) True where a point of ``points`` (n, 2) is outside every disc of ``discs`` ((m, 3)
     x, y, radius; m): at least the disc's radius from its centre. A distance is computed only
-    inside the radius's box (it is never below either coordinate difference)."""
+    inside the radius's box (it is never below either coordinate difference), and only the discs
+    whose centres lie within the largest radius in x are looked at (sorted by x)."""
     ok = np.ones(points.shape[0], dtype=np.bool_)
+    by_x = np.argsort(discs[:, 0])
+    xs = discs[by_x, 0]
+    reach = 0.0
+    for j in range(discs.shape[0]):
+        if discs[j, 2] > reach:  # a NaN radius never excludes: it cannot widen the window
+            reach = discs[j, 2]
+    reach += _SLACK_M
     for i in range(points.shape[0]):
-        for j in range(discs.shape[0]):
+        for k in range(np.searchsorted(xs, points[i, 0] - reach), xs.shape[0]):
+            if xs[k] > points[i, 0] + reach:
+                break
+            j = by_x[k]
             dx, dy, r = points[i, 0] - discs[j, 0], points[i, 1] - discs[j, 1], discs[j, 2]
             if abs(dx) < r and abs(dy) < r and np.hypot(dx, dy) < r:
                 ok[i] = False
