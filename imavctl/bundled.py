@@ -15,10 +15,6 @@ from pathlib import Path
 KINDS = {"arenas": ".toml", "missions": ".imav"}
 
 
-def _package_root() -> Path:
-    return Path(__file__).resolve().parent
-
-
 def bundled_dir(kind: str) -> Path | None:
     """The folder of bundled ``"arenas"`` or ``"missions"``, or None when there is none.
 
@@ -27,7 +23,7 @@ def bundled_dir(kind: str) -> Path | None:
     """
     if kind not in KINDS:
         raise ValueError(f"unknown kind {kind!r}: one of {sorted(KINDS)}")
-    root = _package_root()
+    root = Path(__file__).resolve().parent
     candidates = [root / kind]
     if (root.parent / "pyproject.toml").is_file():
         candidates.append(root.parent / kind)

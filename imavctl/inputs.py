@@ -26,10 +26,6 @@ _KINDS = (
 )
 
 
-def _kind(mode: int) -> str:
-    return next((text for test, text in _KINDS if test(mode)), "not a regular file")
-
-
 def read_input_file(path: Path | str, what: str, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
     """The bytes of a regular file of at most ``max_bytes`` bytes.
 
@@ -61,8 +57,9 @@ def read_input_file(path: Path | str, what: str, max_bytes: int = MAX_INPUT_BYTE
         reason = "not found" if isinstance(exc, FileNotFoundError) else exc.strerror or str(exc)
         raise UsageError(f"cannot read {what}: {reason}", where) from None
     if not stat.S_ISREG(info.st_mode):
+        kind = next((text for test, text in _KINDS if test(info.st_mode)), "not a regular file")
         raise UsageError(
-            f"cannot read {what}: it is {_kind(info.st_mode)}, not a regular file",
+            f"cannot read {what}: it is {kind}, not a regular file",
             where,
             hint=f"pass the path of the {what} itself (a regular file on disk)",
         )

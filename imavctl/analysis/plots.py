@@ -332,18 +332,6 @@ def _mark_incidents(ax: plt.Axes, run: RunData) -> None:
             where = _position_at(run, int(event.get("drone", 0)), float(event["t_s"]))
             if where is not None:
                 collisions.append(where)
-    if collisions:
-        xs, ys = zip(*collisions)
-        ax.plot(
-            xs,
-            ys,
-            "*",
-            color="red",
-            markeredgecolor="black",
-            markersize=13,
-            zorder=12,
-            label=f"collision ({len(collisions)})",
-        )
     conflicts = []
     for data in run.drones.values():
         status = data.status
@@ -357,18 +345,14 @@ def _mark_incidents(ax: plt.Axes, run: RunData) -> None:
                 previous = count[k]
                 if np.isfinite(x[k]) and np.isfinite(y[k]):
                     conflicts.append((x[k], y[k]))
-    if conflicts:
-        xs, ys = zip(*conflicts)
-        ax.plot(
-            xs,
-            ys,
-            "^",
-            color="orange",
-            markeredgecolor="black",
-            markersize=7,
-            zorder=11,
-            label=f"conflict ({len(conflicts)})",
-        )
+    for points, marker, color, size, zorder, what in (
+        (collisions, "*", "red", 13, 12, "collision"),
+        (conflicts, "^", "orange", 7, 11, "conflict"),
+    ):
+        if points:
+            xs, ys = zip(*points)
+            style = {"color": color, "markeredgecolor": "black", "markersize": size}
+            ax.plot(xs, ys, marker, zorder=zorder, label=f"{what} ({len(points)})", **style)
 
 
 def _break_wraps(t: np.ndarray, yaw_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

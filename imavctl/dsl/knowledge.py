@@ -101,10 +101,6 @@ def _pole_ahead(
     return ""
 
 
-def _src(span: Span | None) -> SrcSpan | None:
-    return SrcSpan(span.line, span.col, span.end_line, span.end_col) if span else None
-
-
 def _deg(a_rad: float) -> str:
     d = round(math.degrees(wrap_angle(a_rad)))
     return str(180 if d == -180 else d)
@@ -149,7 +145,8 @@ class KnowledgeReplay:
         if key in self._keys:
             return
         self._keys.add(key)
-        self.diagnostics.append(Diagnostic(code, message, _src(span), hint, self.file))
+        where = SrcSpan(span.line, span.col, span.end_line, span.end_col) if span else None
+        self.diagnostics.append(Diagnostic(code, message, where, hint, self.file))
 
     def _view(self, x: float, y: float, z: float, yaw: float) -> np.ndarray:
         mask, _, _, _ = self.vis.visible((x, y, z, yaw, 0.0, 0.0))

@@ -52,10 +52,6 @@ _SCALARS = {
 }
 
 
-def setting_words(name: str) -> str:
-    return name.replace("_", " ")
-
-
 def is_task(s: ast.Statement) -> bool:
     return isinstance(s, (ast.TakeOff, ast.Goto, ast.Climb, ast.Pause, ast.Laps, ast.Land))
 
@@ -105,7 +101,7 @@ def collect_settings(ctx: Context, stmts: list[ast.Statement]) -> MissionSetting
     for index, s in enumerate(stmts):
         if not isinstance(s, ast.Setting):
             continue
-        words = setting_words(s.name)
+        words = s.name.replace("_", " ")
         if s.name in seen:
             ctx.report(
                 "W502",

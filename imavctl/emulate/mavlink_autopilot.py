@@ -40,18 +40,6 @@ _VISION_GAIN = 0.5  # pull of one vision sample on the position estimate
 _PRESTREAM_S = 1.0
 
 
-def mavlink_sim_config(battery_initial_pct: float = 100.0) -> SimConfig:
-    """The simulator's settings for one emulated MAVLink quad."""
-    return SimConfig(
-        physics_hz=PHYSICS_HZ,
-        takeoff_height_m=0.5,  # the model's own lift-off; the autopilot climbs on from there
-        takeoff_duration_s=1.5,
-        landing_speed_mps=0.5,
-        battery_initial_pct=battery_initial_pct,
-        limits=MAVLINK_EMULATED_LIMITS,
-    )
-
-
 # --- the control laws: a PI velocity loop and a position hold (chosen gains, not a real
 # autopilot's tuning) ---
 
@@ -127,7 +115,16 @@ class EmulatedAutopilot(EmulatedDrone):
     ):
         if autopilot not in (mav.PX4, mav.ARDUPILOT):
             raise ValueError(f"autopilot must be 'px4' or 'ardupilot', not {autopilot!r}")
-        super().__init__(arena, pad, seed, mavlink_sim_config(battery_initial_pct))
+        # the simulator flies a generic quad with the emulated autopilot's tilt and rate limits
+        config = SimConfig(
+            physics_hz=PHYSICS_HZ,
+            takeoff_height_m=0.5,  # the model's own lift-off; the autopilot climbs on from there
+            takeoff_duration_s=1.5,
+            landing_speed_mps=0.5,
+            battery_initial_pct=battery_initial_pct,
+            limits=MAVLINK_EMULATED_LIMITS,
+        )
+        super().__init__(arena, pad, seed, config)
         self.autopilot = autopilot
         self.setpoint_loss_s = (
             SETPOINT_LOSS_S[autopilot] if setpoint_loss_s is None else setpoint_loss_s

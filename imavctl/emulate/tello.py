@@ -60,20 +60,6 @@ from imavctl.sim.camera_render import CameraRenderer
 from imavctl.sim.config import SensorNoise, SimConfig
 
 
-def tello_sim_config(battery_initial_pct: float = 100.0) -> SimConfig:
-    """The simulator's settings for one Tello (vehicle, limits, take-off, battery drain)."""
-    return SimConfig(
-        physics_hz=PHYSICS_HZ,
-        navdata_hz=TELLO_STATE_HZ,
-        takeoff_height_m=TELLO_TAKEOFF_HEIGHT_M,
-        landing_speed_mps=TELLO_LINK_LOSS.descent_mps,
-        battery_initial_pct=battery_initial_pct,
-        vehicle=TELLO_VEHICLE,
-        limits=TELLO_LIMITS,
-        noise=SensorNoise(battery_drain_flying_pct_per_min=100.0 / TELLO_FLIGHT_TIME_MIN),
-    )
-
-
 def state_string(
     pitch_deg: float,
     roll_deg: float,
@@ -137,7 +123,18 @@ class TelloEmulator(EmulatedDrone):
     ):
         if not video_fps > 0.0:
             raise ValueError("video_fps must be > 0")
-        super().__init__(arena, pad, seed, tello_sim_config(battery_initial_pct))
+        # the simulator flies a Tello: its vehicle, limits, take-off and battery drain
+        config = SimConfig(
+            physics_hz=PHYSICS_HZ,
+            navdata_hz=TELLO_STATE_HZ,
+            takeoff_height_m=TELLO_TAKEOFF_HEIGHT_M,
+            landing_speed_mps=TELLO_LINK_LOSS.descent_mps,
+            battery_initial_pct=battery_initial_pct,
+            vehicle=TELLO_VEHICLE,
+            limits=TELLO_LIMITS,
+            noise=SensorNoise(battery_drain_flying_pct_per_min=100.0 / TELLO_FLIGHT_TIME_MIN),
+        )
+        super().__init__(arena, pad, seed, config)
         self.auto_land_after_s = auto_land_after_s
         self.low_battery_pct = low_battery_pct
         self.camera = camera
