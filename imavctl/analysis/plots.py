@@ -351,7 +351,7 @@ def _mark_incidents(ax: plt.Axes, run: RunData) -> None:
     ):
         if points:
             xs, ys = zip(*points)
-            style = {"color": color, "markeredgecolor": "black", "markersize": size}
+            style: dict[str, Any] = {"color": color, "markeredgecolor": "black", "markersize": size}
             ax.plot(xs, ys, marker, zorder=zorder, label=f"{what} ({len(points)})", **style)
 
 
