@@ -169,7 +169,8 @@ class MavlinkEmulator(EmulatedAutopilot):
             self._video_sock = sock
             self.video_port = sock.getsockname()[1]
             self._renderer = CameraRenderer(self.arena, self.camera)
-            loops.append(("video", self._video_loop))
+            # one client at a time, streamed the rendered camera until it leaves
+            loops.append(("video", lambda: accept_clients(sock, self._stop, self._serve_video)))
         self._start_loops(f"mavlink-emu-{address}", loops)
 
     # ------------------------------------------------------------------ public
@@ -257,22 +258,18 @@ class MavlinkEmulator(EmulatedAutopilot):
             for name, hz in schedule.items():
                 if now >= next_send[name]:
                     next_send[name] = max(next_send[name] + 1.0 / hz, now)
-                    self._telemetry(name, now)
+                    with self._lock:
+                        messages = self._telemetry_messages(name, now)
+                    for message, args in messages:  # sent outside the physics lock
+                        self._send(message, *args)
             self._stop.wait(1.0 / CONTROL_HZ)
 
     # ------------------------------------------------------------------ telemetry
-    def _telemetry(self, name: str, now: float) -> None:
-        """Send the messages of telemetry stream ``name`` (a key of ``TELEMETRY_HZ``), time-stamped
-        ``now`` (s since boot) [ref §7.1], [ref §7.3]."""
-        with self._lock:
-            messages = self._telemetry_messages(name, now)
-        for message, args in messages:
-            self._send(message, *args)
-
     def _telemetry_messages(self, name: str, now_s: float) -> list[tuple[str, tuple[Any, ...]]]:
-        """Stream ``name``'s messages as (pymavlink message name without ``_send``, its positional
-        arguments), from the vehicle now: its truth, and its estimate of position and velocity
-        (under the lock)."""
+        """Telemetry stream ``name``'s messages (``name`` a key of ``TELEMETRY_HZ``), time-stamped
+        ``now_s`` (s since boot) [ref §7.1], [ref §7.3], as (pymavlink message name without
+        ``_send``, its positional arguments), from the vehicle now: its truth, and its estimate
+        of position and velocity (under the lock)."""
         world = self.world
         boot_ms = int(now_s * 1000) & 0xFFFFFFFF
         _x, _y, z, yaw, pitch, roll = world.truth_pose(0)
@@ -347,11 +344,6 @@ class MavlinkEmulator(EmulatedAutopilot):
         return mav.MAV_LANDED_STATE_IN_AIR
 
     # ------------------------------------------------------------------ video
-    def _video_loop(self) -> None:
-        """Accept one client at a time and stream the rendered camera to it until it leaves."""
-        assert self._video_sock is not None
-        accept_clients(self._video_sock, self._stop, self._serve_video)
-
     def _serve_video(self, client: socket.socket) -> None:
         size = (self.camera.width_px, self.camera.height_px)
         stream_mpegts(client, size, self.video_period_s, self._stop, self._image, self._sent)
