@@ -80,6 +80,7 @@ class ObstacleDetector:
         self._poles: tuple[PoleObstacle, ...] = ()
         self._walls_key: bool | None = None  # None until the walls are first built
         self._walls: tuple[WallPiece, ...] = ()
+        self._landmarks: tuple[Landmark, ...] | None = None  # those of the last step
 
     def step(self, now_s: float, landmarks: tuple[Landmark, ...]) -> Obstacles:
         """Obstacles for the planner from the localizer's current landmarks.
@@ -98,6 +99,9 @@ class ObstacleDetector:
             Known and mapped poles (centre in m, radius in m) and the solid wall pieces given the
             windows opened so far. Unchanged geometry is returned as the same tuple objects.
         """
+        if landmarks is self._landmarks:  # the localizer's unchanged map: nothing can move
+            return Obstacles(now_s, self._poles, self._walls)
+        self._landmarks = landmarks
         relevant = self._marker_ids
         by_id = {lm.marker_id: lm.pose for lm in landmarks if lm.marker_id in relevant}
         estimates: list[tuple[tuple[float, float], int] | None] = []
