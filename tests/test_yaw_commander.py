@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from imavctl.agent.yaw_commander import YawCommander
+from imavctl.agent.yaw_commander import HOLD_VIEW_AFTER_S, YawCommander
 from imavctl.messages import MissionGoal
 
 
@@ -84,12 +84,45 @@ def test_a_holding_drone_turns_its_camera_to_the_known_markers():
     here = (8.5, 6.5, 1.2, math.pi / 2, 0.0, 0.0)  # east of rack1, the bay's mouth ahead
     north = MissionGoal(5, "goto", (11.5, 6.2, 1.2), look_at_yaw_rad=math.pi / 2)
     ahead = int((vis.visible(here)[0] & known).sum())
-    yaw = yc.step(0.0, here, north, hold=True)
+    assert yc.step(0.0, here, north, hold=True) == pytest.approx(math.pi / 2)  # not yet
+    yaw = yc.step(HOLD_VIEW_AFTER_S, here, north, hold=True)
     assert yaw is not None and yc.holding_view
     seen = int((vis.visible((*here[:3], yaw, 0.0, 0.0))[0] & known).sum())
     assert seen > ahead and seen >= 1
-    assert yc.step(0.1, here, north, hold=True) == yaw  # kept while it sees as much
-    assert yc.step(0.2, here, north) == pytest.approx(math.pi / 2)  # moving on: the mission's
+    assert yc.step(HOLD_VIEW_AFTER_S + 0.1, here, north, hold=True) == yaw  # kept: sees as much
+    # moving on: the mission's
+    assert yc.step(HOLD_VIEW_AFTER_S + 0.2, here, north) == pytest.approx(math.pi / 2)
+
+
+def test_a_flapping_hold_does_not_swing_the_camera():
+    """A planner flapping between waiting and planned (0.7 s holds, 0.2 s moves: the IMAV
+    mission's 7 drones, seed 2) keeps the mission's yaw; only a hold of HOLD_VIEW_AFTER_S without
+    a break turns the camera, and a break restarts the count."""
+    from pathlib import Path
+
+    from imavctl.arena import load_arena
+    from imavctl.planning.visibility import MarkerVisibility
+    from imavctl.platform.camera import CameraModel
+
+    arena = load_arena(Path(__file__).resolve().parents[1] / "arenas" / "warehouse.toml")
+    yc = YawCommander(MarkerVisibility(arena, CameraModel()))
+    here = (8.5, 6.5, 1.2, math.pi / 2, 0.0, 0.0)
+    north = MissionGoal(5, "goto", (11.5, 6.2, 1.2), look_at_yaw_rad=math.pi / 2)
+    t, refs = 0.0, []
+    for _ in range(5):
+        for _ in range(7):
+            refs.append(yc.step(t, here, north, hold=True))
+            t = round(t + 0.1, 9)
+        for _ in range(2):
+            refs.append(yc.step(t, here, north, hold=False))
+            t = round(t + 0.1, 9)
+    assert refs == pytest.approx([math.pi / 2] * len(refs)) and not yc.holding_view
+    start = t
+    while t < start + HOLD_VIEW_AFTER_S - 0.05:
+        assert yc.step(t, here, north, hold=True) == pytest.approx(math.pi / 2)
+        t = round(t + 0.1, 9)
+    assert yc.step(start + HOLD_VIEW_AFTER_S, here, north, hold=True) != pytest.approx(math.pi / 2)
+    assert yc.holding_view
 
 
 def test_holding_where_no_marker_is_in_view_keeps_the_missions_yaw():

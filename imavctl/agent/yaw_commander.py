@@ -10,6 +10,14 @@ its a-priori map (:func:`imavctl.planning.visibility.best_view_yaw`, the visibil
 simulator's marker sensor and the validator), and back to the mission's yaw when it moves on.
 Without it a waiting drone hovers on odometry alone wherever the mission's yaw sees no marker,
 and its estimate drifts for the whole wait (the warehouse example: 0.8 m).
+
+The turn waits until the drone has held for ``HOLD_VIEW_AFTER_S`` without a break: a planner
+whose status flaps between "waiting" and "planned" (a contested goal, drones closing in) made
+the camera swing to the markers and back every half second. Each swing turned the drone at up to
+1.4 rad/s, and a marker view fused in such a turn (100 ms old) left the localization's yaw 3-6
+degrees off; on the blind leg after it, along the window wall with only unmapped wall markers in
+view, that yaw error grew into 0.5 m of position error, and the drone touched the big window's
+edge (the IMAV mission, 7 drones, seed 2 of the real profile).
 """
 
 from __future__ import annotations
@@ -24,6 +32,8 @@ from imavctl.planning.visibility import MarkerVisibility, best_view_yaw
 
 # Closer than this to the look-at point the bearing is meaningless: keep the previous reference.
 MIN_LOOK_DISTANCE_M = 0.10
+# A holding drone turns its camera to the markers once it has held this long without a break (s).
+HOLD_VIEW_AFTER_S = 2.0
 
 
 class YawCommander:
@@ -46,6 +56,7 @@ class YawCommander:
             else np.zeros(0, dtype=bool)
         )
         self.holding_view = False  # the reference is a holding drone's marker heading
+        self._holding_since_s: float | None = None  # start of the current hold (s)
 
     @property
     def yaw_ref_rad(self) -> float | None:
@@ -60,7 +71,8 @@ class YawCommander:
         Parameters
         ----------
         now_s : float
-            Agent time in s (unused: the reference depends on the pose only).
+            Agent time in s (times the hold: the holding view starts ``HOLD_VIEW_AFTER_S`` into
+            it).
         pose : Pose6
             The drone's estimated pose ``[x_m, y_m, z_m, yaw_rad, pitch_rad, roll_rad]``, world
             frame.
@@ -69,12 +81,14 @@ class YawCommander:
         hold : bool
             The drone holds its place for other drones (waiting, or at a yield spot), or it is
             lost (its position std past ``safety_relocalize.LOST_SIGMA_M``): look at the
-            markers instead (see the module docstring).
+            markers instead once it has held for ``HOLD_VIEW_AFTER_S`` (see the module
+            docstring).
 
         Returns
         -------
         float or None
-            Yaw reference in rad, world frame: while holding, the heading that sees the most
+            Yaw reference in rad, world frame: while holding (after the first
+            ``HOLD_VIEW_AFTER_S``), the heading that sees the most
             known markers (when any is in view from some heading); else the bearing to the
             look-at point (kept when the drone is within ``MIN_LOOK_DISTANCE_M`` of it), the
             goal's fixed yaw, or the previous reference when the goal sets neither; None until
@@ -89,7 +103,17 @@ class YawCommander:
                 self._mission_ref = wrap_angle(float(pose[3]))
         elif goal is not None and goal.look_at_yaw_rad is not None:
             self._mission_ref = wrap_angle(float(goal.look_at_yaw_rad))
-        if hold and self._visibility is not None and self._usable.any():
+        if not hold:
+            self._holding_since_s = None
+        elif self._holding_since_s is None:
+            self._holding_since_s = now_s
+        held_s = now_s - self._holding_since_s if self._holding_since_s is not None else 0.0
+        if (
+            hold
+            and held_s >= HOLD_VIEW_AFTER_S - 1e-9
+            and self._visibility is not None
+            and self._usable.any()
+        ):
             prefer = self._yaw_ref if self.holding_view else self._mission_ref
             yaw, seen = best_view_yaw(
                 self._visibility,
