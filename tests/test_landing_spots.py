@@ -36,13 +36,13 @@ def _scheduler(imav_arena, planner, land: dict) -> MissionScheduler:
 
 def _fly_land(scheduler: MissionScheduler, start_xy, others) -> tuple[float, float]:
     """Script a perfect flight of the land task; the (x, y) where the drone touched down."""
-    xy, t, yaw = start_xy, 0.0, 0.0
+    xy, z, t, yaw = start_xy, Z, 0.0, 0.0
     for _ in range(200):
-        out = scheduler.step(t, (xy[0], xy[1], Z, yaw, 0.0, 0.0), F.HOVERING, None, others)
+        out = scheduler.step(t, (xy[0], xy[1], z, yaw, 0.0, 0.0), F.HOVERING, None, others)
         t += 0.1
         if out.request == "move":
             assert out.goal is not None and out.goal.point is not None
-            xy = out.goal.point[:2]  # arrives at once, facing the goal's yaw
+            xy, z = out.goal.point[:2], out.goal.point[2]  # arrives at once, facing its yaw
             yaw = out.goal.look_at_yaw_rad if out.goal.look_at_yaw_rad is not None else yaw
         elif out.request == "land":
             out = scheduler.step(t, (xy[0], xy[1], 0.0, 0.0, 0.0, 0.0), F.LANDED, None, others)

@@ -6,7 +6,13 @@ import math
 
 import pytest
 
-from imavctl.agent.mission_scheduler import MissionScheduler, choose_landing_spot
+from imavctl.agent.mission_scheduler import (
+    LANDING_FLARE_M,
+    LANDING_FLARE_TIMEOUT_S,
+    LANDING_RADIUS_M,
+    MissionScheduler,
+    choose_landing_spot,
+)
 from imavctl.dsl.taskgraph import TaskGraph
 from imavctl.messages import FlightMode
 
@@ -206,9 +212,13 @@ def test_land_in_zone_picks_the_nearest_free_spot_then_lands():
     # another drone arrives over (3.0, 12.8): re-chosen
     out = c.step(pose(4.0, 11.0), neighbours=[(4.6, 12.2), (3.2, 12.5)])
     assert out.goal.point == (1.0, 12.8, Z)
-    out = c.step(pose(1.1, 12.7), neighbours=[(4.6, 12.2), (3.2, 12.5)])
+    out = c.step(pose(1.1, 12.7), neighbours=[(4.6, 12.2), (3.2, 12.5)])  # over it: the flare
+    assert out.request == "move" and out.task_id == 5
+    out = c.step(pose(1.1, 12.7), neighbours=[(3.2, 12.5)])  # the spot stays chosen from now on
+    assert out.request == "move" and out.goal.point == (1.0, 12.8, LANDING_FLARE_M)
+    out = c.step(pose(1.05, 12.75, LANDING_FLARE_M))  # within LANDING_RADIUS_M: land
     assert out.request == "land" and out.task_id == 5
-    out = c.step(pose(1.1, 12.7), F.LANDING)
+    out = c.step(pose(1.05, 12.75, 0.3), F.LANDING)
     assert out.request == "land" and out.goal.point is None and not out.finished
     assert c.step(pose(1.1, 12.7, 0.0), F.LANDED).finished
 
@@ -217,7 +227,8 @@ def test_land_in_zone_after_hover_hovers_over_the_spot_for_its_time_then_lands()
     land = {"kind": "land", "id": 5, "in_zone": True, "spots": [(1.0, 12.8)], "hover_before_s": 0.5}
     c = Clock(MissionScheduler(graph(land)))
     assert c.step(pose(3.0, 10.0)).request == "move"
-    out = c.step(pose(1.1, 12.7))  # over the spot: hover first
+    assert c.step(pose(1.1, 12.7)).request == "move"  # over the spot: the flare first
+    out = c.step(pose(1.0, 12.8, LANDING_FLARE_M))  # down and on the spot: hover
     assert out.request == "hover" and not out.finished
     assert c.step(pose(1.1, 12.7), F.FLYING).request == "hover"  # still braking: no hover time yet
     requests = [c.step(pose(1.1, 12.7), F.HOVERING).request for _ in range(6)]
@@ -342,5 +353,40 @@ def test_land_keeps_its_look_at_during_the_approach_and_the_landing():
         -math.pi / 2
     )
     out = c.step(pose(5.3, 14.0, yaw=-math.pi / 2), yaw_ref=-math.pi / 2)
-    out = c.step(pose(5.3, 14.0, yaw=-math.pi / 2), F.LANDING, yaw_ref=-math.pi / 2)
+    out = c.step(pose(5.3, 14.0, yaw=-math.pi / 2), yaw_ref=-math.pi / 2)
+    assert out.goal.point == (5.3, 14.0, LANDING_FLARE_M)
+    assert out.goal.look_at_yaw_rad == pytest.approx(-math.pi / 2)
+    out = c.step(pose(5.3, 14.0, LANDING_FLARE_M, -math.pi / 2), yaw_ref=-math.pi / 2)
+    out = c.step(pose(5.3, 14.0, 0.2, -math.pi / 2), F.LANDING, yaw_ref=-math.pi / 2)
     assert out.goal.point is None and out.goal.look_at_yaw_rad == pytest.approx(-math.pi / 2)
+
+
+def test_a_landing_on_a_spot_descends_over_it_under_control_before_the_drones_own_landing():
+    """Over the spot at the goto tolerance (0.4 m per axis) the drone does not land yet: it
+    descends to LANDING_FLARE_M under control and lands only within LANDING_RADIUS_M of the
+    spot; the drone's own hover and landing from the cruise altitude drifted up to 1.1 m in
+    drafts (the IMAV mission, 6 and 7 drones). A spot it cannot settle on within
+    LANDING_FLARE_TIMEOUT_S is landed on at the mission's tolerance."""
+    land = {"kind": "land", "id": 5, "in_zone": True, "spots": [(5.3, 14.0)]}
+    c = Clock(MissionScheduler(graph(land)))
+    assert c.step(pose(8.0, 13.0)).goal.point == (5.3, 14.0, Z)
+    out = c.step(pose(5.65, 13.65))  # 0.35 m off on each axis: at the goto tolerance
+    assert out.request == "move" and "down to" in c.events[-1]
+    off = 0.15 + LANDING_RADIUS_M  # still 0.3 m off, down at the flare: not yet
+    for _ in range(20):
+        out = c.step(pose(5.3 + off, 14.0, LANDING_FLARE_M))
+        assert out.request == "move" and out.goal.point == (5.3, 14.0, LANDING_FLARE_M)
+    on = LANDING_RADIUS_M - 0.05
+    assert c.step(pose(5.3 + on, 14.0, 1.0)).request == "move"  # on the spot but still high
+    assert c.step(pose(5.3 + on, 14.0, LANDING_FLARE_M)).request == "land"
+    assert c.step(pose(5.3 + on, 14.0, 0.2), F.LANDING).request == "land"
+    assert c.step(pose(5.3 + on, 14.0, 0.0), F.LANDED).finished
+    # the timeout: 0.3 m off is within the mission's tolerance
+    c = Clock(MissionScheduler(graph(land)))
+    c.step(pose(8.0, 13.0))
+    c.step(pose(5.65, 13.65))
+    requests = [
+        c.step(pose(5.3 + off, 14.0, LANDING_FLARE_M)).request
+        for _ in range(round(LANDING_FLARE_TIMEOUT_S / 0.1) + 2)
+    ]
+    assert requests[0] == "move" and requests[-1] == "land"

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from imavctl.agent.mission_scheduler import MissionScheduler
+from imavctl.agent.mission_scheduler import LANDING_FLARE_M, MissionScheduler
 from imavctl.agent.safe_landing import SafeLanding
 from imavctl.agent.trajectory_planner import TrajectoryPlanner
 from imavctl.dsl.taskgraph import LandTask, LookAt, TakeOffTask, TaskGraph
@@ -105,6 +105,9 @@ def test_an_operator_landing_in_a_window_goes_to_the_safe_spot_first(imav_arena,
     assert out.request == "move"  # not there yet: no landing
     there = (*spot, 1.5, 0.0, 0.0, 0.0)
     out = scheduler.step(5.0, there, FlightMode.FLYING, None)
+    assert out.request == "move"  # over it: down to the flare height under control first
+    flare = (*spot, LANDING_FLARE_M, 0.0, 0.0, 0.0)
+    out = scheduler.step(5.1, flare, FlightMode.FLYING, None)
     assert out.request == "land"
     out = scheduler.step(9.0, (*spot, 0.0, 0.0, 0.0, 0.0), FlightMode.LANDED, None)
     assert out.finished and any(e.startswith("abort: land now done") for e in out.events)

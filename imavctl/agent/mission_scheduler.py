@@ -7,6 +7,17 @@ planner and the yaw commander. Completion rules [ref §4.1]:
   (checked from the task's second cycle on, so the yaw reference is the one computed for this goal);
 - take_off: the drone reports HOVERING; land: LANDED; hover and sleep: after their duration;
 - laps: the body repeats until the budget is spent, then the lap in progress is finished.
+
+A landing on a spot (``land in landing zone``, a plain ``land`` diverted to a safe point, a
+forced landing sent to one) is ours beyond the original's "fly there, hover, land": over the
+spot (the goto rule above) the drone descends under the position controller to
+``LANDING_FLARE_M`` and holds there until it is within ``LANDING_RADIUS_M`` of the spot; only
+then come the drone's own hover (``after hover``) and landing. The drone's own hover holds a
+speed, not a place: in the real profile's drafts it kept 0.1-0.2 m/s, and a hover and landing
+from the cruise altitude (3.5 s), begun at the goto tolerance (0.4 m per axis) while still
+moving at 0.2-0.3 m/s, set drones down 0.4-1.1 m from their spots; the zone's spots are 1.66 m
+apart, and two neighbours landed 0.50 m apart, hulls touching (the IMAV mission with 6 drones,
+seed 1, and 7 drones, seed 3). From the flare the own part lasts 1.3 s.
 Timers and the laps budget count only non-suspended time. Time is passed in; no clock is read.
 """
 
@@ -34,6 +45,12 @@ if TYPE_CHECKING:
 
 # A landing spot counts as taken when another drone is within this horizontal distance of it.
 SPOT_OCCUPIED_RADIUS_M = 1.0
+# Landing on a spot (see the module docstring): the height (m) of the controlled descent over it,
+LANDING_FLARE_M = 0.4
+# ... the horizontal distance (m) to the spot, and to the flare height, to reach there,
+LANDING_RADIUS_M = 0.15
+# ... and after this long (s) there without it, the mission's tolerance will do.
+LANDING_FLARE_TIMEOUT_S = 10.0
 
 NeighboursXY = Sequence[tuple[float, float]]
 
@@ -148,7 +165,8 @@ class MissionScheduler:
         self._task_start_active_s = self._active_s
         self._task_steps = 0
         self._hover_s = 0.0
-        self._land_phase = "approach"
+        self._land_phase = "approach"  # then "flare", "hover" (after hover T), "land"
+        self._flare_start_s = 0.0  # active time (s) the flare began
         self._spot: tuple[float, float] | None = None
         self._spot_altitude_m: float | None = None  # a plain land's approach altitude (m)
         self._spot_yaw_rad: float | None = None  # ... and its heading there (rad)
@@ -194,6 +212,11 @@ class MissionScheduler:
                     look_at_point=point,
                     look_at_yaw_rad=yaw,
                 )
+            if self._land_phase == "flare" and self._spot is not None:
+                if self._spot_yaw_rad is not None:  # diverted: facing the way it came
+                    point, yaw = None, self._spot_yaw_rad
+                flare = (self._spot[0], self._spot[1], LANDING_FLARE_M)
+                return MissionGoal(task.id, "land", flare, look_at_point=point, look_at_yaw_rad=yaw)
             if self._land_phase == "approach" and (
                 self._spot is None
                 or (self.safe_landing is not None and not self.safe_landing.still_clear(self._spot))
@@ -292,6 +315,23 @@ class MissionScheduler:
             return True
         return abs(angle_diff(pose[3], yaw_ref_rad)) <= math.radians(tol.yaw_deg)
 
+    def _settled_over(
+        self, pose: Pose6, flare: tuple[float, float, float], yaw_ref_rad: float | None
+    ) -> bool:
+        """The flare is done: within ``LANDING_RADIUS_M`` of the spot and of the flare height
+        (or, ``LANDING_FLARE_TIMEOUT_S`` into the flare, within the mission's tolerance), the
+        yaw within its tolerance."""
+        if self._active_s - self._flare_start_s >= LANDING_FLARE_TIMEOUT_S - 1e-9:
+            return self._at(pose, flare, yaw_ref_rad)
+        if (
+            math.hypot(pose[0] - flare[0], pose[1] - flare[1]) > LANDING_RADIUS_M
+            or abs(pose[2] - flare[2]) > LANDING_RADIUS_M
+        ):
+            return False
+        return yaw_ref_rad is None or (
+            abs(angle_diff(pose[3], yaw_ref_rad)) <= math.radians(self._tol.yaw_deg)
+        )
+
     def _own_hover_s(self, mode: FlightMode, dt_active: float, started: bool) -> float:
         """Time of the drone's own hover so far: it runs once the drone has stopped flying under
         control (``started``: the hover was requested on an earlier cycle)."""
@@ -325,16 +365,24 @@ class MissionScheduler:
             return "sleep", elapsed >= task.duration_s - 1e-9
         if isinstance(task, LandTask):
             hover_first = task.hover_before_s > 0.0
-            if goal.point is not None:  # land in zone, approaching the spot
+            if goal.point is not None and self._land_phase == "approach":  # to the spot
                 if self._turn_at is not None:
                     return "move", False  # still turning to face the way to a diverted spot
                 if self._task_steps > 1 and self._at(pose, goal.point, yaw_ref_rad):
-                    self._land_phase = "hover" if hover_first else "land"
+                    self._land_phase, self._flare_start_s = "flare", self._active_s
                     self._pending_events.append(
-                        f"over landing spot {self._spot}: {'hovering' if hover_first else 'landing'}"
+                        f"over landing spot {self._spot}: down to {LANDING_FLARE_M:g} m"
                     )
-                    return ("hover", False) if hover_first else ("land", mode == FlightMode.LANDED)
                 return "move", False
+            if goal.point is not None:  # the flare over the spot
+                if not self._settled_over(pose, goal.point, yaw_ref_rad):
+                    return "move", False
+                self._land_phase = "hover" if hover_first else "land"
+                self._pending_events.append(
+                    f"at {LANDING_FLARE_M:g} m over landing spot {self._spot}: "
+                    f"{'hovering' if hover_first else 'landing'}"
+                )
+                return ("hover", False) if hover_first else ("land", mode == FlightMode.LANDED)
             if hover_first and self._land_phase != "land":
                 # `after hover T`: the drone's own hover first, timed like a hover task
                 hovered_s = self._own_hover_s(mode, dt_active, self._land_phase == "hover")
