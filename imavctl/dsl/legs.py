@@ -8,6 +8,7 @@ last waypoint back to the first) and the spacing of consecutive lap waypoints (W
 from __future__ import annotations
 
 import math
+from functools import cached_property
 
 import numpy as np
 
@@ -25,27 +26,24 @@ class _Legs:
         self.ctx, self.arena = ctx, arena
         self.reported: set[tuple] = set()
         self.checker = point_checker(arena)
-        self._keep_out_m: float | None = None
         self._cache: dict[tuple[float, float, float, float, float], LegProblem | None] = {}
         self.free_points: dict[tuple[float, float], bool] = {}
         self.clear_legs: dict[tuple[float, float, float, float], tuple[bool, bool]] = {}
 
+    @cached_property
     def keep_out_m(self) -> float:
-        if self._keep_out_m is None:
-            from imavctl.planning import PlannerConfig
+        """The planner's keep-out between drones (m), asked only for a laps block."""
+        from imavctl.planning import PlannerConfig
 
-            drone = self.arena.drone
-            self._keep_out_m = PlannerConfig().keepout_m(
-                drone.inflation_radius_m, drone.neighbour_radius_m
-            )
-        return self._keep_out_m
+        drone = self.arena.drone
+        return PlannerConfig().keepout_m(drone.inflation_radius_m, drone.neighbour_radius_m)
 
     def lap_spacing(self, previous: Resolved, item: Resolved) -> None:
         """W504: lap waypoints nearer than the drone keep-out block each other in a swarm."""
         gap = math.dist(previous.xyz[:2], item.xyz[:2])
         if gap <= 1e-6:
             return
-        keep_out = self.keep_out_m()
+        keep_out = self.keep_out_m
         if gap < keep_out:
             self.ctx.report(
                 "W504",
