@@ -64,7 +64,7 @@ def tune_command(
     cache_dir: Path | None = typer.Option(
         None,
         "--cache-dir",
-        help="Cache directory (default: $IMAVCTL_CACHE_DIR or ~/.cache/imavctl/tune).",
+        help="Cache directory (default: $IMAVCTL_CACHE_DIR/tune or ~/.cache/imavctl/tune).",
     ),
     sim_default: Path | None = typer.Option(
         None,
