@@ -4,9 +4,9 @@ Keys: ``imav/<swarm>/<drone id>/<leaf>`` (leaf: pose, navdata, camera, cmd, mode
 operator, summary), ``imav/<swarm>/all/operator`` for everyone, and ``imav/<swarm>/world/<leaf>``
 (clock, control, report) for the world process. Payloads are ``imavctl.comms.codec`` bytes.
 
-A run's sessions (``open_router``/``open_client``): the World is the one Zenoh router and the
-only listener, with per-run authentication and access control (``imavctl.comms.security``);
-the launcher and the agents are its clients. ``open_session`` (a peer, no authentication) is
+A run's sessions (``open_router``/``open_client``): the run's bus (``imavctl.comms.router``) is
+the one Zenoh router and the only listener, with per-run authentication and access control
+(``imavctl.comms.security``); the world, the launcher and the agents are its clients. ``open_session`` (a peer, no authentication) is
 kept for tests and benchmarks on loopback. Multicast scouting is always off, endpoints explicit,
 the lease short so a dead process's links close within seconds.
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -83,7 +84,6 @@ def drone_of_key(key_expr: str) -> int | None:
 def session_config(
     connect: Iterable[str] = (),
     listen: Iterable[str] = (DEFAULT_LISTEN,),
-    lease_ms: int = LEASE_MS,
     mode: str = "peer",
     gossip: bool = True,
 ) -> zenoh.Config:
@@ -99,7 +99,7 @@ def session_config(
     config.insert_json5("listen/endpoints", json.dumps(listen))
     # retry connecting quickly: agents may start before the world listens (default 1 s, then 4 s)
     config.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
-    config.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    config.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     config.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVE))
     return config
 
@@ -109,10 +109,9 @@ def _secure_config(
     connect: Iterable[str],
     listen: Iterable[str],
     credentials: BusCredentials,
-    acl: dict | None,
-    lease_ms: int,
+    acl: dict | None = None,
 ) -> zenoh.Config:
-    config = session_config(connect, listen, lease_ms, mode, gossip=False)
+    config = session_config(connect, listen, mode, gossip=False)
     config.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials.user))
     config.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials.password))
     if credentials.dictionary_file is not None:
@@ -125,47 +124,48 @@ def _secure_config(
     return config
 
 
+@functools.cache
+def _init_zenoh_log() -> None:
+    """Zenoh's own (Rust) log: errors only unless RUST_LOG says otherwise; once per process."""
+    with contextlib.suppress(Exception):
+        zenoh.init_log_from_env_or("error")
+
+
+def _open(config: zenoh.Config, error: str, hint: str) -> zenoh.Session:
+    """``zenoh.open(config)``; a Zenoh error becomes a UsageError: ``error``, Zenoh's reason
+    (without its source location) and ``hint``."""
+    _init_zenoh_log()
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise UsageError(f"{error}: {exc}".split(" at /")[0], hint=hint) from None
+
+
 def open_router(
-    listen: Iterable[str],
-    credentials: BusCredentials,
-    swarm: str,
-    n_drones: int,
-    lease_ms: int = LEASE_MS,
+    listen: Iterable[str], credentials: BusCredentials, swarm: str, n_drones: int
 ) -> zenoh.Session:
-    """The World's session: the run's only listener, authenticating and authorising every client."""
+    """The bus's session: the run's only listener, authenticating and authorising every client."""
     listen = list(listen)
     require_auth_beyond_loopback(listen, credentials)
     if credentials.dictionary_file is None:
         raise UsageError("the world's bus credentials name no password dictionary_file")
-    config = _secure_config(
-        "router", [], listen, credentials, access_control(check_swarm(swarm), n_drones), lease_ms
+    acl = access_control(check_swarm(swarm), n_drones)
+    return _open(
+        _secure_config("router", [], listen, credentials, acl),
+        f"cannot listen on {', '.join(listen)}",
+        "is the port already in use (by another run)? choose another with --listen, "
+        "or leave --listen out for a free loopback port",
     )
-    _init_zenoh_log()
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
-        raise UsageError(
-            f"cannot listen on {', '.join(listen)}: {exc}".split(" at /")[0],
-            hint="is the port already in use (by another run)? choose another with --listen, "
-            "or leave --listen out for a free loopback port",
-        ) from None
 
 
-def open_client(
-    connect: Iterable[str], credentials: BusCredentials, lease_ms: int = LEASE_MS
-) -> zenoh.Session:
+def open_client(connect: Iterable[str], credentials: BusCredentials) -> zenoh.Session:
     """A launcher's or agent's session: a client of the world's router, authenticated."""
     connect = list(connect)
-    config = _secure_config("client", connect, [], credentials, None, lease_ms)
-    _init_zenoh_log()
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
-        raise UsageError(
-            f"cannot connect to the world at {', '.join(connect)} as {credentials.user!r}: "
-            f"{exc}".split(" at /")[0],
-            hint="is the world running there, and are these this run's credentials?",
-        ) from None
+    return _open(
+        _secure_config("client", connect, [], credentials),
+        f"cannot connect to the world at {', '.join(connect)} as {credentials.user!r}",
+        "is the world running there, and are these this run's credentials?",
+    )
 
 
 def listening_locators(session: zenoh.Session, timeout_s: float = 5.0) -> list[str]:
@@ -178,33 +178,17 @@ def listening_locators(session: zenoh.Session, timeout_s: float = 5.0) -> list[s
     return []
 
 
-_LOG_READY = False
-
-
-def _init_zenoh_log() -> None:
-    """Zenoh's own (Rust) log: errors only unless RUST_LOG says otherwise; once per process."""
-    global _LOG_READY
-    if not _LOG_READY:
-        _LOG_READY = True
-        with contextlib.suppress(Exception):
-            zenoh.init_log_from_env_or("error")
-
-
 def open_session(
-    connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_LISTEN,), lease_ms: int = LEASE_MS
+    connect: Iterable[str] = (), listen: Iterable[str] = (DEFAULT_LISTEN,)
 ) -> zenoh.Session:
     """Open a Zenoh peer session; use it as a context manager (``with open_session(...) as s``)
     so it is always closed: an unclosed session keeps threads alive and the process hangs at exit."""
     require_auth_beyond_loopback(list(listen), None)
-    config = session_config(connect, listen, lease_ms)
-    _init_zenoh_log()
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
-        raise UsageError(
-            f"cannot open a Zenoh session (listen {list(listen)}, connect {list(connect)}): {exc}",
-            hint="is the port already in use? choose another with --listen",
-        ) from None
+    return _open(
+        session_config(connect, listen),
+        f"cannot open a Zenoh session (listen {list(listen)}, connect {list(connect)})",
+        "is the port already in use? choose another with --listen",
+    )
 
 
 def free_port(host: str = "127.0.0.1") -> int:
