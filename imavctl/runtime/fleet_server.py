@@ -23,33 +23,25 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-import os
-import threading
 import time
-from collections import deque
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from imavctl.analysis.metrics import SwarmMetrics
 from imavctl.comms import codec
-from imavctl.comms.codec import WorldClock, WorldControl, WorldReportMessage
 from imavctl.comms.zenoh_bus import (
-    RejectCounter,
-    check_swarm,
     drone_of_key,
-    key,
-    subscribe_decoded,
 )
 from imavctl.messages import PoseShare
 from imavctl.platform.fleet import Fleet, load_fleet
 from imavctl.runtime.world_process import (
     run_server,
+    serve_until_stopped,
     server_parser,
     server_session,
     stop_on_signals,
 )
-from imavctl.runtime.world_server import record_status_extras
+from imavctl.runtime.world_server import BusServer, record_status_extras
 
 log = logging.getLogger("imavctl.fleet")
 
@@ -69,39 +61,17 @@ TRUTH_ONLY_KEYS = (
 """per_drone keys that only the ground truth gives: null in a fleet run."""
 
 
-class FleetServer:
+class FleetServer(BusServer):
     """Clock, recorder and report of a fleet run over one Zenoh ``session`` (see module doc)."""
 
     def __init__(self, session: Any, swarm: str, arena: Any, fleet: Fleet, recorder: Any = None):
-        self.session = session
-        self.swarm = check_swarm(swarm)
-        self.arena = arena
+        super().__init__(session, swarm, arena, len(fleet.drones), recorder, "fleet")
         self.fleet = fleet
-        self.n = len(fleet.drones)
-        self.recorder = recorder
         self.metrics = SwarmMetrics(arena, self.n)
-        self.rejects = RejectCounter("fleet")
-        self._lock = threading.Lock()
-        self._inbox: deque[tuple[str, int, Any]] = deque()
-        self.latest_pose: list[PoseShare | None] = [None] * self.n
         self._recorded_seq = [-1] * self.n
         self.last_status: list[dict | None] = [None] * self.n
-        self.poses_heard = [0] * self.n
-        self.running = False
-        self.stopping = False
-        self.t0_mono: float | None = None
-        self._next_clock_mono = 0.0
         self._next_record_mono = 0.0
-        self._clock_pub = session.declare_publisher(key(swarm, "world", "clock"))
-        inputs: list[tuple[str, str, Callable[[str, Any], None]]] = [
-            ("*", "pose", self._on_pose),
-            ("*", "status", self._on_status),
-            ("world", "control", self._on_control),
-        ]
-        self._subs = [
-            subscribe_decoded(session, key(swarm, leaf, kind), kind, handler, self.rejects)
-            for leaf, kind, handler in inputs
-        ]
+        self._subscribe([("*", "pose", self._on_pose), ("*", "status", self._on_status)])
 
     # ---- inputs (Zenoh threads: only queue) ------------------------------------------------
     def _drone(self, key_expr: str, claimed: int | None = None) -> int:
@@ -121,16 +91,15 @@ class FleetServer:
         with self._lock:
             self._inbox.append(("status", drone - 1, message))
 
-    def _on_control(self, _key: str, message: WorldControl) -> None:
-        with self._lock:
-            self._inbox.append(("control", -1, message))
-
     # ---- the loop -------------------------------------------------------------------------
     def time_s(self, mono_s: float) -> float:
         return 0.0 if self.t0_mono is None else mono_s - self.t0_mono
 
-    def poll(self, mono_s: float) -> None:
-        """Handle what arrived, publish the clock and record what is due."""
+    def clock_time_s(self) -> float:
+        return self.time_s(time.monotonic())
+
+    def poll(self, mono_s: float) -> float:
+        """Handle what arrived, publish the clock and record what is due; poll again in 10 ms."""
         with self._lock:
             items = list(self._inbox)
             self._inbox.clear()
@@ -147,10 +116,11 @@ class FleetServer:
                 self._status(i, now, dict(message.status))
         if mono_s >= self._next_clock_mono:
             self._next_clock_mono = mono_s + 1.0 / CLOCK_HZ
-            self.publish_clock(mono_s)
+            self.publish_clock()
         if self.recorder is not None and self.running and mono_s >= self._next_record_mono:
             self._next_record_mono = mono_s + 1.0 / RECORD_HZ
             self._record_poses()
+        return 0.01
 
     def _status(self, i: int, now: float, status: dict) -> None:
         extras = status.pop("record", None) or {}
@@ -177,13 +147,7 @@ class FleetServer:
             self._recorded_seq[i] = p.seq
             self.recorder.pose(i + 1, "localization", p.stamp_s, (p.x, p.y, p.z, p.yaw_rad, 0, 0))
 
-    def publish_clock(self, mono_s: float) -> None:
-        clock = WorldClock(
-            self.time_s(mono_s) if self.running else 0.0, self.running, self.stopping, self.n
-        )
-        self._clock_pub.put(codec.encode(clock))
-
-    def report(self, mono_s: float) -> dict:
+    def report(self) -> dict:
         """The world-report part of report.json: what the agents know; truth-only keys null."""
         per_drone = []
         for i, drone in enumerate(sorted(self.fleet.drones, key=lambda d: d.id)):
@@ -204,7 +168,7 @@ class FleetServer:
             )
             per_drone.append(entry)
         return {
-            "sim_time_s": self.time_s(mono_s),
+            "sim_time_s": self.clock_time_s(),
             "collisions": None,
             "drone_drone_collisions": None,
             "collision_events": [],
@@ -215,15 +179,6 @@ class FleetServer:
             "recorded": self.recorder is not None,
             "per_drone": per_drone,
         }
-
-    def publish_report(self, mono_s: float) -> None:
-        pub = self.session.declare_publisher(key(self.swarm, "world", "report"))
-        pub.put(codec.encode(WorldReportMessage(self.report(mono_s))))
-
-    def close(self) -> None:
-        for entity in [*self._subs, self._clock_pub]:
-            with contextlib.suppress(Exception):
-                entity.undeclare()
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -237,22 +192,7 @@ def serve(args: argparse.Namespace) -> int:
     meta["platforms"] = ",".join(fleet.platforms)
     listen = args.listen or ["tcp/127.0.0.1:0"]
     with server_session(args, arena, meta, listen) as (session, recorder):
-        server = FleetServer(session, args.swarm, arena, fleet, recorder)
-        try:
-            while not stop.is_set() and not server.stopping:
-                if args.parent_pid is not None and os.getppid() != args.parent_pid:
-                    log.warning("launcher is gone: stopping")
-                    break
-                server.poll(time.monotonic())
-                time.sleep(0.01)
-            server.stopping = True
-            server.poll(time.monotonic())
-            for _ in range(3):  # tell the agents, then report (repeated: no acks)
-                server.publish_clock(time.monotonic())
-                server.publish_report(time.monotonic())
-                time.sleep(0.1)
-        finally:
-            server.close()
+        serve_until_stopped(FleetServer(session, args.swarm, arena, fleet, recorder), args, stop)
     return 0
 
 

@@ -24,7 +24,7 @@ from imavctl.comms.security import credentials_from_env
 from imavctl.comms.zenoh_bus import open_client, open_session
 from imavctl.errors import exit_code_of
 from imavctl.runtime.faults import parse_faults
-from imavctl.runtime.world_server import WorldServer
+from imavctl.runtime.world_server import BusServer, WorldServer
 
 log = logging.getLogger("imavctl.world")
 
@@ -67,6 +67,28 @@ def server_session(
                 live.close()
 
 
+def serve_until_stopped(server: BusServer, args: argparse.Namespace, stop: threading.Event) -> bool:
+    """Poll ``server`` until ``stop`` is set, the launcher says ``stop`` or is gone
+    (``--parent-pid``); then tell the agents and report, and close it. True: the launcher was gone."""
+    launcher_gone = False
+    try:
+        while not stop.is_set() and not server.stopping:
+            if args.parent_pid is not None and os.getppid() != args.parent_pid:
+                log.warning("launcher is gone: stopping")
+                launcher_gone = True
+                break
+            time.sleep(min(max(server.poll(time.monotonic()), 0.0005), 0.02))
+        server.stopping = True
+        server.drain()
+        for _ in range(3):  # tell the agents, then report (repeated: no acks)
+            server.publish_clock()
+            server.publish_report()
+            time.sleep(0.1)
+    finally:
+        server.close()
+    return launcher_gone
+
+
 def serve(args: argparse.Namespace) -> int:
     """Run the world until ``stop`` (or SIGTERM/SIGINT, or the launcher dies)."""
     from imavctl.dsl.compiler import load_mission
@@ -78,7 +100,6 @@ def serve(args: argparse.Namespace) -> int:
     # is ready): a kernel loaded or compiled inside the first physics step would stall the world
     warm_up()
     meta = {"seed": args.seed, "drones": args.drones, "mission": graph.mission, "runtime": "run"}
-    launcher_gone = False
     with server_session(args, arena, meta, args.listen) as (session, recorder):
         server = WorldServer(
             session,
@@ -90,22 +111,7 @@ def serve(args: argparse.Namespace) -> int:
             camera_mode=args.camera,
             faults=parse_faults(args.fault, args.drones),
         )
-        try:
-            while not stop.is_set() and not server.stopping:
-                if args.parent_pid is not None and os.getppid() != args.parent_pid:
-                    log.warning("launcher is gone: stopping")
-                    launcher_gone = True
-                    break
-                wait_s = server.poll(time.monotonic())
-                time.sleep(min(max(wait_s, 0.0005), 0.02))
-            server.stopping = True
-            server._drain()
-            for _ in range(3):  # tell the agents, then report (repeated: no acks)
-                server.publish_clock()
-                server.publish_report()
-                time.sleep(0.1)
-        finally:
-            server.close()
+        launcher_gone = serve_until_stopped(server, args, stop)
     if launcher_gone and args.record:
         write_orphan_report(Path(args.record).parent, server, graph.mission, args.seed)
     return 0

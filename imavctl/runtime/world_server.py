@@ -56,7 +56,78 @@ AGENT_SILENT_HOVER_S = LINK_LOSS_FAILSAFE.hover_after_s  # the platform's link-l
 TRUTH_HISTORY_S = 2.0  # shared poses older than this are not scored
 
 
-class WorldServer:
+class BusServer:
+    """What the World's processes share (the simulated World, the fleet server): one Zenoh
+    ``session``, the mission clock they publish (``world/clock``), the run log (``recorder``) and
+    the bus inputs, which the Zenoh threads only queue for the caller's thread. A subclass sets
+    up its own state, then subscribes (``_subscribe``)."""
+
+    def __init__(
+        self, session: Any, swarm: str, arena: Any, n_drones: int, recorder: Any, where: str
+    ):
+        self.session = session
+        self.swarm = check_swarm(swarm)
+        self.arena = arena
+        self.n = n_drones
+        self.recorder = recorder
+        self.rejects = RejectCounter(where)
+        self._inbox: deque[tuple[str, int, Any]] = deque()
+        self._lock = threading.Lock()
+        self.latest_pose: list[PoseShare | None] = [None] * n_drones
+        self.poses_heard = [0] * n_drones
+        self.running = False
+        self.stopping = False
+        self.t0_mono: float | None = None
+        self._next_clock_mono = 0.0
+        self._pubs = [session.declare_publisher(key(swarm, "world", "clock"))]
+
+    def _subscribe(self, inputs: list[tuple[str, str, Callable[[str, Any], None]]]) -> None:
+        """Subscribe to ``inputs`` (leaf, kind, handler) and to ``world/control``."""
+        inputs = [*inputs, ("world", "control", self._on_control)]
+        self._subs = [
+            subscribe_decoded(self.session, key(self.swarm, leaf, kind), kind, h, self.rejects)
+            for leaf, kind, h in inputs
+        ]
+
+    def _on_control(self, key_expr: str, message: WorldControl) -> None:
+        with self._lock:
+            self._inbox.append(("control", -1, message))
+
+    def poll(self, mono_s: float) -> float:
+        """Handle what arrived and publish what is due at ``mono_s``; returns the seconds until
+        the next poll is due."""
+        raise NotImplementedError
+
+    def drain(self) -> None:
+        """Handle what arrived (the last inputs once stopping)."""
+        self.poll(time.monotonic())
+
+    def clock_time_s(self) -> float:
+        """The mission time the clock says (s)."""
+        raise NotImplementedError
+
+    def report(self) -> dict:
+        """The world-report part of report.json."""
+        raise NotImplementedError
+
+    def publish_clock(self) -> None:
+        clock = WorldClock(
+            self.clock_time_s() if self.running else 0.0, self.running, self.stopping, self.n
+        )
+        self._pubs[0].put(codec.encode_seq(clock))
+
+    def publish_report(self) -> None:
+        raw = codec.encode_seq(WorldReportMessage(self.report()))
+        pub = self.session.declare_publisher(key(self.swarm, "world", "report"))
+        pub.put(raw)
+
+    def close(self) -> None:
+        for entity in self._subs + self._pubs:
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+
+
+class WorldServer(BusServer):
     """The simulator stepped on a wall clock; its I/O over one Zenoh session.
 
     ``poll(mono_s)`` advances physics to ``mono_s`` (after ``start``) and publishes what is due;
@@ -76,10 +147,7 @@ class WorldServer:
         from imavctl.sim.driver import sim_drone
         from imavctl.sim.world import World
 
-        self.session = session
-        self.swarm = check_swarm(swarm)
-        self.arena = arena
-        self.n = n_drones
+        super().__init__(session, swarm, arena, n_drones, recorder, "world")
         self.world = World(arena, n_drones, seed)
         seeds = np.random.SeedSequence([seed, 0x1A3A]).spawn(n_drones + 1)
         self._sim_drones = [
@@ -97,13 +165,7 @@ class WorldServer:
             elif fault.kind == "battery":
                 self.world.set_battery_drain_factor(fault.drone - 1, fault.value)
         self._link_faults = [f for f in self.faults if f.kind == "link"]
-        self.recorder = recorder
-        self.rejects = RejectCounter("world")
-        self._inbox: deque[tuple[str, int, Any]] = deque()
-        self._lock = threading.Lock()
-        self.latest_pose: list[PoseShare | None] = [None] * n_drones
         self.pose_heard_mono: list[float | None] = [None] * n_drones
-        self.poses_heard = [0] * n_drones
         self.commands_heard = [0] * n_drones
         self.silent_since: list[float | None] = [None] * n_drones
         self.watchdog_events: list[dict] = []
@@ -113,15 +175,11 @@ class WorldServer:
         )
         self.localized_since: list[float | None] = [None] * n_drones
         self._scored_seq: list[int] = [-1] * n_drones
-        self.running = False
-        self.stopping = False
-        self.t0_mono: float | None = None
         self.lag_dropped_s = 0.0
         self.late_iterations = 0
         self._dt = 1.0 / PHYSICS_HZ
         self._next_navdata_s = 0.0
         self._next_camera_s = 0.0
-        self._next_clock_mono = 0.0
         self._next_metrics_s = 0.0
         self._next_record_s = 0.0
 
@@ -135,18 +193,15 @@ class WorldServer:
         self._cam_pubs = [
             session.declare_publisher(key(swarm, i + 1, leaf)) for i in range(n_drones)
         ]
-        self._clock_pub = session.declare_publisher(key(swarm, "world", "clock"))
-        inputs: list[tuple[str, str, Callable[[str, Any], None]]] = [
-            ("*", "cmd", self._queue("cmd")),
-            ("*", "mode", self._queue("mode")),
-            ("*", "pose", self._on_pose),
-            ("*", "status", self._queue("status")),
-            ("world", "control", self._on_control),
-        ]
-        self._subs = [
-            subscribe_decoded(session, key(swarm, leaf, kind), kind, handler, self.rejects)
-            for leaf, kind, handler in inputs
-        ]
+        self._pubs += self._nav_pubs + self._cam_pubs
+        self._subscribe(
+            [
+                ("*", "cmd", self._queue("cmd")),
+                ("*", "mode", self._queue("mode")),
+                ("*", "pose", self._on_pose),
+                ("*", "status", self._queue("status")),
+            ]
+        )
 
     # ---- inputs (Zenoh threads) ------------------------------------------------------------
     def _queue(self, kind: str):
@@ -182,10 +237,6 @@ class WorldServer:
             self.pose_heard_mono[drone - 1] = time.monotonic()
             self.poses_heard[drone - 1] += 1
 
-    def _on_control(self, key_expr: str, message: WorldControl) -> None:
-        with self._lock:
-            self._inbox.append(("control", -1, message))
-
     # ---- the loop ----------------------------------------------------------------------------
     def start(self, mono_s: float) -> None:
         if not self.running:
@@ -193,7 +244,7 @@ class WorldServer:
             self.t0_mono = mono_s
             log.info("world clock started")
 
-    def _drain(self) -> None:
+    def drain(self) -> None:
         with self._lock:
             items = list(self._inbox)
             self._inbox.clear()
@@ -232,7 +283,7 @@ class WorldServer:
 
     def poll(self, mono_s: float) -> float:
         """Advance to ``mono_s``; returns the seconds until the next physics tick is due."""
-        self._drain()
+        self.drain()
         if mono_s >= self._next_clock_mono:
             self._next_clock_mono = mono_s + 1.0 / CLOCK_HZ
             self.publish_clock()
@@ -247,7 +298,7 @@ class WorldServer:
             self.late_iterations += 1
             target_s = mono_s - self.t0_mono
         while self.world.time_s + self._dt <= target_s + 1e-9:
-            self._drain()
+            self.drain()
             self.world.step(self._dt)
             for fault in self._link_faults:
                 self.drivers[fault.drone - 1].set_link(
@@ -382,11 +433,8 @@ class WorldServer:
                 )
                 self.silent_since[i] = now + 1e9  # once
 
-    def publish_clock(self) -> None:
-        clock = WorldClock(
-            self.world.time_s if self.running else 0.0, self.running, self.stopping, self.n
-        )
-        self._clock_pub.put(codec.encode_seq(clock))
+    def clock_time_s(self) -> float:
+        return self.world.time_s
 
     def report(self) -> dict:
         m = self.metrics
@@ -413,16 +461,6 @@ class WorldServer:
             "recorded": self.recorder is not None,
             "per_drone": per_drone,
         }
-
-    def publish_report(self) -> None:
-        raw = codec.encode_seq(WorldReportMessage(self.report()))
-        pub = self.session.declare_publisher(key(self.swarm, "world", "report"))
-        pub.put(raw)
-
-    def close(self) -> None:
-        for entity in self._subs + self._nav_pubs + self._cam_pubs + [self._clock_pub]:
-            with contextlib.suppress(Exception):
-                entity.undeclare()
 
 
 def record_status_extras(
