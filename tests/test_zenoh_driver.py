@@ -79,8 +79,8 @@ def test_driver_flies_a_drone_in_the_world_process(imav_arena):
         bad.put(b'{"t":"navdata","v":1,"d":{"time_s":-1}}')
         bad.put(codec.encode(WorldClock(1.0, True)))  # a valid message of the wrong type
         # counted, not timed: the deadline only catches a hang (5 navdata are 1/6 s of world time)
-        pump(60.0, lambda: driver.rejected >= 2 and driver.navdata_received > received + 5)
-        assert driver.rejected == 2
+        pump(60.0, lambda: driver.rejects.count >= 2 and driver.navdata_received > received + 5)
+        assert driver.rejects.count == 2
         assert driver.navdata_received > received + 5
 
         # commands are clamped to [-1, 1]; a NaN component goes out as 0 (counted)

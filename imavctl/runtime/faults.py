@@ -148,11 +148,8 @@ class FaultyPublisher:
         while self._held and self._held[0][0] <= now:
             self.bus.publish(heapq.heappop(self._held)[2])
 
-    def receive(self, now_s: float):
-        return self.bus.receive(now_s)
-
     def __getattr__(self, name: str):
-        return getattr(self.bus, name)  # received, published, rejected... of the real bus
+        return getattr(self.bus, name)  # receive, received, published... of the real bus
 
 
 def agent_link_quality(faults: list[Fault], drone_id: int | None) -> tuple[float, float, float]:

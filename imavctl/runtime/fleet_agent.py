@@ -13,7 +13,6 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
 
 from imavctl.agent.marker_detector import FrameDetectorSource, MarkerDetector
 from imavctl.arena.model import Arena
@@ -26,46 +25,42 @@ from imavctl.platform.registry import platform_info
 log = logging.getLogger("imavctl.agent")
 
 
-class FleetDriver:
-    """The platform's driver as the realtime runtime uses it: the Driver protocol (the inner
-    driver's own methods), plus ``rejected`` (malformed navdata, undecodable video and refused
-    frames, for the status)."""
+class FleetRejects:
+    """What the link to a real drone dropped, by reason, for the agent's status (as a
+    ``RejectCounter``): malformed navdata and undecodable video (the driver's counters), frames
+    the detector refused (not the calibration's size)."""
 
-    def __init__(self, driver: Driver, entry: FleetDrone):
-        self.inner = driver
+    def __init__(self, driver: Driver, entry: FleetDrone, source: FrameDetectorSource):
+        self.driver = driver
         self.entry = entry
-        self.source: FrameDetectorSource | None = None
+        self.source = source
         self._size_error_logged = False
 
-        self.rejects = self  # the runtime reads ``driver.rejects.counts()``
-
     def counts(self) -> dict[str, int]:
-        """What was dropped, by reason (the driver's counters and the detector's refusals)."""
-        counters = getattr(self.inner, "counters", None)
+        counters = getattr(self.driver, "counters", None)
         out = {
             "navdata malformed": int(getattr(counters, "navdata_malformed", 0)),
             "video undecodable": int(getattr(counters, "decode_errors", 0)),
+            "frame size not the calibration's": self.source.frames_rejected,
         }
-        if self.source is not None:
-            out["frame size not the calibration's"] = self.source.frames_rejected
-            if self.source.first_error is not None and not self._size_error_logged:
-                self._size_error_logged = True
-                log.error("drone %d: %s", self.entry.id, self.source.first_error)
+        if self.source.first_error is not None and not self._size_error_logged:
+            self._size_error_logged = True
+            log.error("drone %d: %s", self.entry.id, self.source.first_error)
         return {reason: n for reason, n in out.items() if n}
 
     @property
-    def rejected(self) -> int:
+    def count(self) -> int:
         return sum(self.counts().values())
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inner, name)  # the Driver protocol (and VelocityDriver's) as it is
 
 
 @dataclass
 class FleetLink:
-    driver: FleetDriver
+    """A real drone's driver (the platform's own), its marker source and its fleet entry."""
+
+    driver: Driver
     source: FrameDetectorSource
     entry: FleetDrone
+    rejects: FleetRejects
 
 
 def open_fleet_link(
@@ -90,9 +85,7 @@ def open_fleet_link(
         )
     calibration = load_calibration(entry.camera)
     camera = calibration.camera_model(info.camera)
-    inner: Any = info.open_driver(entry.address, entry.ports, clock, entry.driver_settings)
-    driver = FleetDriver(inner, entry)
+    driver = info.open_driver(entry.address, entry.ports, clock, entry.driver_settings)
     detector = MarkerDetector.for_arena(arena, camera, undistort=calibration.has_distortion)
-    source = FrameDetectorSource(cast(Driver, driver), detector)
-    driver.source = source
-    return FleetLink(driver, source, entry)
+    source = FrameDetectorSource(driver, detector)
+    return FleetLink(driver, source, entry, FleetRejects(driver, entry, source))

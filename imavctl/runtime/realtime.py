@@ -153,6 +153,7 @@ class AgentProcess:
                     o.fleet, o.drone_id, arena, lambda: clock.now(time.monotonic()) or 0.0
                 )
                 driver: Any = link.driver
+                self.driver_rejects: Any = link.rejects
                 observation_source: Any = link.source
                 pad_index = link.entry.pad_index
                 # what the real drone does on a link lost for good (its platform's failsafe),
@@ -163,6 +164,7 @@ class AgentProcess:
                 )
             else:
                 driver = ZenohDriver(session, o.swarm, o.drone_id)
+                self.driver_rejects = driver.rejects
                 # the world's detections (geometric camera), else the agent's detector on frames
                 driver.detections.fallback = FrameDetectorSource(
                     driver, MarkerDetector.for_arena(arena)
@@ -208,10 +210,9 @@ class AgentProcess:
                 summary["pose_messages_dropped_by_fault"] = getattr(bus, "dropped", 0)
                 summary["silenced"] = self.silenced
                 summary["driver_landed_lost_agent_s"] = self.guard.watchdog.fired_s
-                summary["messages_rejected"] = bus.rejected + driver.rejected + self.rejects.count
-                summary["rejected_messages"] = merge_counts(
-                    bus.rejects.counts(), driver.rejects.counts(), self.rejects.counts()
-                )
+                rejects = (bus.rejects, self.driver_rejects, self.rejects)
+                summary["messages_rejected"] = sum(r.count for r in rejects)
+                summary["rejected_messages"] = merge_counts(*(r.counts() for r in rejects))
                 summary["launched"] = self._launched
                 summary["exit_reason"] = self.exit_reason
                 summary["unknown_poles"] = unknown_pole_errors(arena, agent.obstacles)
@@ -259,10 +260,9 @@ class AgentProcess:
         status["launched"] = self._launched
         status["launch_s"] = self.options.launch_s
         status["poses_received"] = bus.received
-        status["rejected"] = bus.rejected + driver.rejected + self.rejects.count
-        status["rejected_by_reason"] = merge_counts(
-            bus.rejects.counts(), driver.rejects.counts(), self.rejects.counts()
-        )
+        rejects = (bus.rejects, self.driver_rejects, self.rejects)
+        status["rejected"] = sum(r.count for r in rejects)
+        status["rejected_by_reason"] = merge_counts(*(r.counts() for r in rejects))
         events = agent.events[self._events_sent :][-20:]
         self._events_sent = len(agent.events)
         for t_s, text in events:  # in this agent's log too: a status message may be dropped

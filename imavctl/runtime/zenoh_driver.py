@@ -58,14 +58,11 @@ class ZenohDriver:
     platform = "zenoh"
     control_level = ControlLevel.ATTITUDE
 
-    def __init__(
-        self, session: Any, swarm: str, drone_id: int, link_timeout_s: float = LINK_TIMEOUT_S
-    ):
+    def __init__(self, session: Any, swarm: str, drone_id: int):
         import zenoh
 
         self.swarm = check_swarm(swarm)
         self.drone_id = drone_id
-        self.link_timeout_s = link_timeout_s
         self._lock = threading.Lock()
         self._navdata: Latest[Navdata] = Latest()
         self._navdata_mono: float | None = None
@@ -144,15 +141,11 @@ class ZenohDriver:
     def link_ok(self) -> bool:
         with self._lock:
             heard = self._navdata_mono
-        return heard is not None and time.monotonic() - heard <= self.link_timeout_s
+        return heard is not None and time.monotonic() - heard <= LINK_TIMEOUT_S
 
     def frame(self) -> CameraFrame | None:
         """The newest frame since the last call (each returned once)."""
         return self._frame.take()
-
-    @property
-    def rejected(self) -> int:
-        return self.rejects.count
 
     def close(self) -> None:
         for entity in [*self._subs, self._cmd_pub, self._mode_pub]:
