@@ -243,6 +243,20 @@ def cylinder(pose: dict, diameter: float, height: float, color: dict) -> dict:
     return {"pose": pose, "size": size, "bottom_scale": 1.0, "top_scale": 1.0, "color": color}
 
 
+def line_strip(points: Sequence[Sequence[float]], thickness_m: float, color: dict) -> dict:
+    """A foxglove LinePrimitive through ``points`` (x, y, z in m), in world coordinates."""
+    return {
+        "type": LINE_STRIP,
+        "pose": pose_json(0.0, 0.0, 0.0),
+        "thickness": thickness_m,
+        "scale_invariant": False,
+        "points": [{"x": x, "y": y, "z": z} for x, y, z in points],
+        "color": color,
+        "colors": [],
+        "indices": [],
+    }
+
+
 def scene_entity(entity_id: str, sec: int, nsec: int, **primitives: list) -> dict:
     entity = {
         "timestamp": {"sec": sec, "nsec": nsec},
@@ -350,16 +364,7 @@ def arena_scene(arena: Arena) -> dict:
         (bounds.x_min, bounds.y_max),
         (bounds.x_min, bounds.y_min),
     ]
-    bounds_line = {
-        "type": LINE_STRIP,
-        "pose": pose_json(0.0, 0.0, 0.0),
-        "thickness": 0.03,
-        "scale_invariant": False,
-        "points": [{"x": x, "y": y, "z": 0.0} for x, y in corners],
-        "color": rgba((0.3, 0.3, 0.3)),
-        "colors": [],
-        "indices": [],
-    }
+    bounds_line = line_strip([(x, y, 0.0) for x, y in corners], 0.03, rgba((0.3, 0.3, 0.3)))
     entity = scene_entity(
         f"arena/{arena.name}",
         0,

@@ -36,7 +36,6 @@ from imavctl.arena.model import Arena
 from imavctl.errors import SourceLocation, UsageError
 from imavctl.jsonsafe import jsonable
 from imavctl.record.foxglove import (
-    LINE_STRIP,
     LOG_LEVELS,
     LOG_SCHEMA,
     POSE_IN_FRAME_SCHEMA,
@@ -50,6 +49,7 @@ from imavctl.record.foxglove import (
     drone_color,
     field_getter,
     json_bytes,
+    line_strip,
     pose_in_frame_bytes,
     pose_json,
     rgba,
@@ -85,7 +85,6 @@ class RunRecorder:
         metadata: dict[str, Any] | None = None,
         *,
         chunk_size: int = 1024 * 1024,
-        compression: str = "zstd",
         flush_every: int = 5000,
         sync_every_s: float = 1.0,
         sinks: Sequence[MessageSink] = (),
@@ -101,12 +100,7 @@ class RunRecorder:
                 SourceLocation(str(self.path)),
                 hint="choose an --out directory you can write to",
             ) from None
-        kind = {
-            "zstd": CompressionType.ZSTD,
-            "lz4": CompressionType.LZ4,
-            "none": CompressionType.NONE,
-        }[compression]
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=kind)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="imavctl")
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[int | None, str], int] = {}
@@ -251,17 +245,8 @@ class RunRecorder:
         channel_id, t_s, ns, sec, nsec = self._stamped(
             drone_id, "trajectory", f"/drone{drone_id}/trajectory", SCENE_UPDATE_SCHEMA, t_s
         )
-        points = [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2])} for p in waypoints]
-        line = {
-            "type": LINE_STRIP,
-            "pose": pose_json(0.0, 0.0, 0.0),
-            "thickness": 0.05,
-            "scale_invariant": False,
-            "points": points,
-            "color": rgba(drone_color(drone_id)),
-            "colors": [],
-            "indices": [],
-        }
+        points = [(float(p[0]), float(p[1]), float(p[2])) for p in waypoints]
+        line = line_strip(points, 0.05, rgba(drone_color(drone_id)))
         entity = scene_entity(f"drone{drone_id}/trajectory", sec, nsec, lines=[line])
         entity["metadata"] = [{"key": "status", "value": str(status)}]
         if goal is not None:
