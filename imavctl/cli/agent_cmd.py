@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from imavctl.cli import common
 from imavctl.cli.common import cli_errors
 
 
@@ -23,9 +24,7 @@ def agent(
     mission: Path = typer.Option(
         ..., "--mission", help="The .imav mission file (the same on every machine)."
     ),
-    arena: Path | None = typer.Option(
-        None, "--arena", help="Arena TOML (default: the mission header's arena)."
-    ),
+    arena: common.ArenaOption = None,
     connect: list[str] = typer.Option(
         [],
         "--connect",
@@ -49,9 +48,7 @@ def agent(
     launch_at: float = typer.Option(
         0.0, "--launch-at", min=0.0, help="Mission time (s) at which this agent starts its mission."
     ),
-    odometry_only: bool = typer.Option(
-        False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."
-    ),
+    odometry_only: common.OdometryOnlyOption = False,
     parent_pid: int | None = typer.Option(
         None,
         "--parent-pid",
@@ -64,11 +61,7 @@ def agent(
         help="Inject a fault (repeatable), as `imavctl run --fault`: this agent applies silent:D@T (if D is its id), loss:P[@D], latency:S[~J] to the poses it sends.",
     ),
     seed: int = typer.Option(0, "--seed", help="Seed of the injected pose loss and jitter."),
-    controller: Path | None = typer.Option(
-        None,
-        "--controller",
-        help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`).",
-    ),
+    controller: common.ControllerOption = None,
     fleet: Path | None = typer.Option(
         None,
         "--fleet",

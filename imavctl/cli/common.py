@@ -13,7 +13,7 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -25,6 +25,44 @@ stdout = Console(highlight=False, soft_wrap=True)
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+# The options several commands take: one definition (and one help text) each.
+ArenaOption = Annotated[
+    Path | None, typer.Option("--arena", help="Arena TOML (default: the mission header's arena).")
+]
+DurationOption = Annotated[
+    float | None,
+    typer.Option(
+        "--duration",
+        min=0.1,
+        help="Stop after this many mission seconds (default: until all landed or a safety timeout).",
+    ),
+]
+StaggerOption = Annotated[
+    float,
+    typer.Option(
+        "--stagger", min=0.0, help="Seconds between launches (the paper launched every ~15 s)."
+    ),
+]
+ControllerOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--controller",
+        help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`).",
+    ),
+]
+OdometryOnlyOption = Annotated[
+    bool,
+    typer.Option("--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."),
+]
+RealismOption = Annotated[
+    str,
+    typer.Option(
+        "--realism",
+        help="The simulator's realism: real (delays, air, battery sag: what a real flight has), "
+        "ideal (none: the bare identified model) or a profile TOML (see imavctl/sim/realism.py).",
+    ),
+]
 
 
 def fmt_value(value: Any, digits: int = 3) -> str:

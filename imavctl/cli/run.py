@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 
+from imavctl.cli import common
 from imavctl.cli.common import check_run_dir, cli_errors, finish_run, save_report, stderr, stdout
 
 
@@ -18,15 +19,8 @@ def run(
     drones: int = typer.Option(
         1, "--drones", min=1, max=32, help="Number of drones: one agent process each."
     ),
-    arena: Path | None = typer.Option(
-        None, "--arena", help="Arena TOML (default: the mission header's arena)."
-    ),
-    duration: float | None = typer.Option(
-        None,
-        "--duration",
-        min=0.1,
-        help="Stop after this many mission seconds (default: until all landed or a safety timeout).",
-    ),
+    arena: common.ArenaOption = None,
+    duration: common.DurationOption = None,
     no_tui: bool = typer.Option(
         False, "--no-tui", help="Plain status lines every second instead of the live view."
     ),
@@ -39,12 +33,7 @@ def run(
     seed: int = typer.Option(
         0, "--seed", min=0, help="Seed of the simulated world's random streams (0 or more)."
     ),
-    stagger: float = typer.Option(
-        15.0,
-        "--stagger",
-        min=0.0,
-        help="Seconds between launches (the paper launched every ~15 s).",
-    ),
+    stagger: common.StaggerOption = 15.0,
     swarm: str = typer.Option(
         "swarm", "--swarm", help="Swarm name (Zenoh key prefix imav/<swarm>/...)."
     ),
@@ -61,11 +50,7 @@ def run(
         "--record/--no-record",
         help="Write DIR/run.mcap (ground truth, estimates, status, events).",
     ),
-    controller: Path | None = typer.Option(
-        None,
-        "--controller",
-        help="Controller profile TOML for every agent (default: the original IMAV 2013 values; see `imavctl tune`).",
-    ),
+    controller: common.ControllerOption = None,
     camera: str = typer.Option(
         "geometric",
         "--camera",

@@ -10,46 +10,24 @@ from pathlib import Path
 import typer
 from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
-from imavctl.cli.common import (
-    check_run_dir,
-    cli_errors,
-    finish_run,
-    save_report,
-    stderr,
-    stdout,
-)
+from imavctl.cli import common
+from imavctl.cli.common import check_run_dir, cli_errors, finish_run, save_report, stderr, stdout
 from imavctl.errors import UsageError
 
 
 @cli_errors
 def sim(
     mission: Path = typer.Argument(..., help="The .imav mission file."),
-    arena: Path | None = typer.Option(
-        None, "--arena", help="Arena TOML (default: the mission header's arena under arenas/)."
-    ),
+    arena: common.ArenaOption = None,
     drones: int = typer.Option(
         1, "--drones", min=1, max=64, help="Number of drones (each takes off from the next pad)."
     ),
     seed: int = typer.Option(
         0, "--seed", min=0, help="Seed of every random stream of the run (0 or more)."
     ),
-    duration: float | None = typer.Option(
-        None,
-        "--duration",
-        min=0.1,
-        help="Cap on simulated seconds (default: until all landed or a safety timeout).",
-    ),
-    stagger: float = typer.Option(
-        15.0,
-        "--stagger",
-        min=0.0,
-        help="Seconds between launches (the paper launched every ~15 s).",
-    ),
-    controller: Path | None = typer.Option(
-        None,
-        "--controller",
-        help="Controller profile TOML (default: the original IMAV 2013 values; see `imavctl tune`).",
-    ),
+    duration: common.DurationOption = None,
+    stagger: common.StaggerOption = 15.0,
+    controller: common.ControllerOption = None,
     camera: str = typer.Option(
         "geometric",
         "--camera",
@@ -60,15 +38,8 @@ def sim(
         "--fault",
         help="Inject a fault (repeatable): silent:D@T, loss:P[@D], latency:S[~J], blind:D@T0-T1, battery:DxF, link:D@T0-T1, freeze:D@T0-T1.",
     ),
-    odometry_only: bool = typer.Option(
-        False, "--odometry-only", help="Fly on the odometry EKF alone (no marker localization)."
-    ),
-    realism: str = typer.Option(
-        "real",
-        "--realism",
-        help="real (delays, air, battery sag: what a real flight has), ideal (none: the bare "
-        "identified model) or a profile TOML (see imavctl/sim/realism.py).",
-    ),
+    odometry_only: common.OdometryOnlyOption = False,
+    realism: common.RealismOption = "real",
     out: Path | None = typer.Option(
         None, "--out", help="Run directory (default: runs/<mission>-s<seed>-n<drones>-<time>)."
     ),
@@ -99,6 +70,7 @@ def sim(
     from imavctl.dsl.compiler import load_mission
     from imavctl.runtime.faults import parse_fault
     from imavctl.runtime.lockstep import SimOptions, run_simulation
+    from imavctl.runtime.run_options import require_pads
     from imavctl.sim.realism import load_realism
 
     if camera not in ("geometric", "render"):
@@ -117,11 +89,7 @@ def sim(
     realism_profile = load_realism(realism)
     mission = resolve_mission_path(mission)  # a bundled mission by name too
     graph, arena_model = load_mission(mission, arena)
-    if drones > len(arena_model.pads):
-        raise UsageError(
-            f"arena {arena_model.name!r} has {len(arena_model.pads)} take-off pads, --drones {drones} needs more",
-            hint="add [[pads]] to the arena file or fly fewer drones",
-        )
+    require_pads(arena_model, drones)
     profile = load_controller_profile(controller) if controller is not None else None
     faults = [parse_fault(spec, drones) for spec in fault]
     run_dir = (

@@ -9,6 +9,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from imavctl.cli import common
 from imavctl.cli.common import cli_errors, fmt_value, stderr, stdout
 
 
@@ -35,13 +36,9 @@ def sweep(
         help="Run on this Dask scheduler (tcp://HOST:8786) instead of local processes; "
         "needs pip install 'imavctl[cluster]'.",
     ),
-    arena: Path | None = typer.Option(
-        None, "--arena", help="Arena TOML (default: from the mission header)."
-    ),
-    stagger: float = typer.Option(15.0, "--stagger", min=0.0, help="Seconds between launches."),
-    duration: float | None = typer.Option(
-        None, "--duration", min=0.1, help="Stop each run after this many simulated seconds."
-    ),
+    arena: common.ArenaOption = None,
+    stagger: common.StaggerOption = 15.0,
+    duration: common.DurationOption = None,
     max_waiting: float = typer.Option(
         0.05,
         "--max-waiting",
@@ -55,11 +52,7 @@ def sweep(
         help="Output directory (CSV, JSON, PNG; runs/ keeps finished runs: re-running skips them).",
     ),
     json_out: bool = typer.Option(False, "--json", help="Print the sweep JSON on stdout."),
-    realism: str = typer.Option(
-        "real",
-        "--realism",
-        help="The simulator's realism: real (delays, air, battery), ideal or a profile TOML.",
-    ),
+    realism: common.RealismOption = "real",
 ) -> None:
     """How many drones fit, and with which settings? Completion, waiting, conflicts and
     separation per parameter combination and swarm size."""
@@ -67,6 +60,7 @@ def sweep(
     from imavctl.dsl.compiler import compile_mission, load_mission
     from imavctl.errors import UsageError
     from imavctl.inputs import read_input_file
+    from imavctl.runtime.run_options import require_pads
     from imavctl.runtime.sweep import make_tasks, resolve_params, run_sweep
     from imavctl.sim.realism import load_realism
 
@@ -77,10 +71,7 @@ def sweep(
     if compiled.graph is None or compiled.arena is None or compiled.arena_file is None:
         load_mission(mission, arena)  # raises the located error of `sim`
         raise UsageError(f"{mission}: the mission could not be compiled")
-    if max(counts) > len(compiled.arena.pads):
-        raise UsageError(
-            f"the arena has {len(compiled.arena.pads)} pads; --drones {drones} needs {max(counts)}"
-        )
+    require_pads(compiled.arena, max(counts))
     arena_text = read_input_file(compiled.arena_file, "arena file").decode()
     tasks = make_tasks(
         compiled.source,

@@ -15,6 +15,7 @@ from typing import Any
 import typer
 from rich.table import Table
 
+from imavctl.cli import common
 from imavctl.cli.common import cli_errors, fmt_value, stderr, stdout
 from imavctl.errors import ImavError, SourceLocation, UsageError
 
@@ -83,11 +84,7 @@ def tune_command(
         max=20,
         help="Also fly --mission in `sim` with the default and the tuned profile on seeds 1..K (one drone) and print simulated next to predicted.",
     ),
-    realism: str = typer.Option(
-        "real",
-        "--realism",
-        help="With --simulate: the simulator's realism, real (delays, air, battery), ideal or a profile TOML.",
-    ),
+    realism: common.RealismOption = "real",
 ) -> None:
     """Tune the controller's saturations (and position gain) with IPOPT on the identified AR Drone model."""
     from imavctl.agent.controller_profile import load_controller_profile

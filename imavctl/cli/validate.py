@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from imavctl.cli import output_cache
+from imavctl.cli import common, output_cache
 from imavctl.cli.common import cli_errors, stderr, stdout
 from imavctl.errors import UsageError
 
@@ -214,11 +214,7 @@ def _print_prediction(results: list[dict], drones: int, realism: str = "ideal") 
 @cli_errors
 def validate(
     mission: Path = typer.Argument(..., help="the .imav mission file", show_default=False),
-    arena: Path | None = typer.Option(
-        None,
-        "--arena",
-        help="arena TOML file (default: arenas/<name>.toml found from the mission header)",
-    ),
+    arena: common.ArenaOption = None,
     as_json: bool = typer.Option(
         False, "--json", help="print one JSON document (diagnostics, valid, summary)"
     ),
@@ -235,12 +231,7 @@ def validate(
     seeds: int = typer.Option(
         3, "--seeds", min=1, max=64, help="with --drones: seeds 1..K, in parallel"
     ),
-    realism: str = typer.Option(
-        "real",
-        "--realism",
-        help="with --drones: the simulator's realism, real (delays, air, battery), ideal or a "
-        "profile TOML",
-    ),
+    realism: common.RealismOption = "real",
 ) -> None:
     """Check a mission: syntax, names, arena geometry, task order, what the drones can see,
     battery; with --drones N also predict the swarm in the simulator. Exit 0 valid, 1 findings
@@ -301,13 +292,10 @@ def _validate(
     )
     prediction: list[dict] | None = None
     if drones is not None and result.valid and result.graph is not None and result.arena:
-        if drones > len(result.arena.pads):
-            raise UsageError(
-                f"arena {result.arena.name!r} has {len(result.arena.pads)} take-off pads, "
-                f"--drones {drones} needs more",
-                hint="fly fewer drones or add [[pads]] to the arena file",
-            )
+        from imavctl.runtime.run_options import require_pads
         from imavctl.sim.realism import load_realism
+
+        require_pads(result.arena, drones)
 
         profile = load_realism(realism)
         prediction = predict_swarm(result.graph, result.arena, drones, seeds, profile)

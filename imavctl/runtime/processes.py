@@ -51,7 +51,7 @@ from imavctl.comms.zenoh_bus import (
 )
 from imavctl.errors import ImavError, UsageError
 from imavctl.runtime.children import Child, end_children, endpoints, spawn_child, wait_listening
-from imavctl.runtime.run_options import RunOptions, agent_argv, world_server_argv
+from imavctl.runtime.run_options import RunOptions, agent_argv, require_pads, world_server_argv
 from imavctl.runtime.run_report import run_report
 from imavctl.runtime.world_clock import WorldClockFollower
 
@@ -87,11 +87,7 @@ class SwarmLauncher:
         self.options = options
         check_swarm(options.swarm)
         self.graph, self.arena = load_mission(options.mission, options.arena)
-        if options.drones > len(self.arena.pads):
-            raise UsageError(
-                f"arena {self.arena.name!r} has {len(self.arena.pads)} take-off pads, --drones {options.drones} needs more",
-                hint="add take-off pads to the arena file (one pads table per drone) or fly fewer drones",
-            )
+        require_pads(self.arena, options.drones)
         from imavctl.runtime.faults import AGENT_FAULTS, WORLD_FAULTS, parse_faults
 
         self.faults = parse_faults(options.faults, options.drones)
@@ -352,8 +348,6 @@ class SwarmLauncher:
     def limit_s(self) -> float:
         if self.options.duration_s is not None:
             return self.options.duration_s
-        if self.options.timeout_s is not None:
-            return self.options.timeout_s
         from imavctl.runtime.lockstep import SimOptions, safety_timeout_s
 
         return safety_timeout_s(

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+from imavctl.errors import UsageError
 
 
 @dataclass
@@ -24,7 +27,6 @@ class RunOptions:
     out_dir: Path | None = None
     record: bool = True
     external: set[int] = field(default_factory=set)  # drone ids whose agents run elsewhere
-    timeout_s: float | None = None
     faults: list[str] = field(
         default_factory=list
     )  # --fault specs (checked against the run's drones)
@@ -32,6 +34,16 @@ class RunOptions:
     controller: Path | None = None  # controller profile TOML for every agent
     fleet: Path | None = None  # fleet file: real drones, the fleet server instead of the World
     foxglove: tuple[str, int] | None = None  # (host, port): run.mcap served live (port 0: any)
+
+
+def require_pads(arena: Any, drones: int) -> None:
+    """A UsageError unless ``arena`` has a take-off pad for each of ``drones`` drones (``sim``,
+    ``run``, ``sweep``, ``validate --drones``)."""
+    if drones > len(arena.pads):
+        raise UsageError(
+            f"arena {arena.name!r} has {len(arena.pads)} take-off pads, --drones {drones} needs more",
+            hint="add [[pads]] to the arena file (one per drone) or fly fewer drones",
+        )
 
 
 def launch_s(o: RunOptions, drone_id: int) -> float:
