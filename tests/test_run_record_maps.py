@@ -7,7 +7,7 @@ from __future__ import annotations
 from imavctl.comms.zenoh_bus import RejectCounter
 from imavctl.record.reader import read_run
 from imavctl.record.recorder import RunRecorder
-from imavctl.runtime.world_server import record_status_extras
+from imavctl.runtime.sim_record import record_status_extras
 
 
 def test_the_map_in_a_status_is_recorded_and_read_back(tmp_path, imav_arena):

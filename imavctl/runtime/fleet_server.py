@@ -34,6 +34,7 @@ from imavctl.comms.zenoh_bus import (
 )
 from imavctl.messages import PoseShare
 from imavctl.platform.fleet import Fleet, load_fleet
+from imavctl.runtime.sim_record import record_status_extras
 from imavctl.runtime.world_process import (
     run_server,
     serve_until_stopped,
@@ -41,7 +42,7 @@ from imavctl.runtime.world_process import (
     server_session,
     stop_on_signals,
 )
-from imavctl.runtime.world_server import BusServer, record_status_extras
+from imavctl.runtime.world_server import BusServer
 
 log = logging.getLogger("imavctl.fleet")
 

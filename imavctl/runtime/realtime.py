@@ -46,6 +46,7 @@ from imavctl.runtime.faults import (
     parse_faults,
     silent_from_s,
 )
+from imavctl.runtime.sim_record import RecordState, record_extras
 from imavctl.runtime.world_clock import WorldClockFollower
 
 log = logging.getLogger("imavctl.agent")
@@ -89,9 +90,7 @@ class AgentProcess:
         self.exit_reason = ""
         self._launched = False
         self._events_sent = 0
-        self._recorded_trajectory: Any = None
-        self._phases: FlightPhases | None = None  # this drone's flight phases (tracking errors)
-        self._map_countdown = 0  # statuses until the map goes into the run log again
+        self._record = RecordState()  # what this agent's record already holds
         self.silent_from_s: float | None = None  # --fault silent:D@T for this drone
         self.freezes: list[tuple[float, float]] = []  # --fault freeze:D@T0-T1 for this drone
         self.silenced = False
@@ -173,6 +172,7 @@ class AgentProcess:
             from imavctl.agent.controller_profile import load_controller_profile
 
             profile = load_controller_profile(o.controller) if o.controller is not None else None
+            self._phases = FlightPhases(graph)  # this drone's flight phases (tracking errors)
             agent = Agent(
                 o.drone_id,
                 arena,
@@ -272,60 +272,10 @@ class AgentProcess:
             self._grounded_logged = True  # the flight ended before the mission: always said
             log.warning("grounded: %s", grounded)
         status["events"] = [[round(t, 3), str(text)[:200]] for t, text in events]
-        status["record"] = self._record_extras(agent)
-        return AgentStatusMessage(status)
-
-    def _record_extras(self, agent: Any) -> dict:
-        """What the world's run log has of this agent beyond its shared pose (as sim records it)."""
-        extras: dict[str, Any] = {}
-        odometry = getattr(agent, "odometry", None)
-        if odometry is not None:
-            extras["odometry"] = [float(v) for v in odometry.pose]
-        controller = getattr(agent, "controller", None)
-        ref = (
-            controller.reference
-            if controller is not None and getattr(agent, "controller_active", False)
-            else None
+        status["record"] = record_extras(
+            agent, self._record, status["time_s"], tracking_sample(agent, self._phases)
         )
-        if ref is not None:
-            x, y, z = ref.position_ref
-            extras["reference"] = [float(x), float(y), float(z), float(ref.yaw_ref_rad)]
-            if self._phases is None:
-                self._phases = FlightPhases(agent.graph)
-            extras["tracking"] = tracking_sample(agent, self._phases)
-        trajectory = getattr(agent, "trajectory", None)
-        if trajectory is not None and trajectory is not self._recorded_trajectory:
-            self._recorded_trajectory = trajectory
-            extras["trajectory"] = {
-                "status": trajectory.status,
-                "waypoints": [[float(v) for v in p] for p in trajectory.waypoints][:200],
-            }
-        estimate = getattr(agent, "estimate", None)
-        self._map_countdown -= 1
-        if estimate is not None and self._map_countdown <= 0:
-            self._map_countdown = int(STATUS_HZ)  # the map as it is built, once a second (as sim)
-            extras["landmarks"] = [
-                {
-                    "marker_id": int(lm.marker_id),
-                    "pose": [float(v) for v in lm.pose],
-                    "known": False,
-                    "observations": int(lm.observations),
-                }
-                for lm in estimate.landmarks
-                if not lm.known
-            ][:128]
-            obstacles = getattr(agent, "obstacles", None)
-            if obstacles is not None:
-                extras["obstacles"] = [
-                    {
-                        "name": str(pole.name),
-                        "center_xy": [float(v) for v in pole.center_xy],
-                        "radius_m": float(pole.radius_m),
-                        "known": bool(pole.known),
-                    }
-                    for pole in obstacles.poles
-                ][:128]
-        return extras
+        return AgentStatusMessage(status)
 
     def _loop(self, agent: Any, bus: ZenohBus, driver: Any, status_pub: Any) -> None:
         o = self.options

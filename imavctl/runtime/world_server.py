@@ -42,6 +42,7 @@ from imavctl.messages import AIRBORNE_MODES as AIRBORNE
 from imavctl.messages import FlightMode, ModeCommand, PoseShare
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE
 from imavctl.runtime.faults import WORLD_FAULTS
+from imavctl.runtime.sim_record import record_status_extras
 
 log = logging.getLogger("imavctl.world")
 
@@ -461,38 +462,3 @@ class WorldServer(BusServer):
             "recorded": self.recorder is not None,
             "per_drone": per_drone,
         }
-
-
-def record_status_extras(
-    recorder: Any, rejects: RejectCounter, drone_id: int, t_s: float, extras: dict
-) -> None:
-    """Log what an agent's status carries beyond its shared pose (odometry, reference, tracking,
-    trajectory, mapped markers and poles), as sim records it; a malformed field is counted in
-    ``rejects``, never raised."""
-    try:
-        if isinstance(extras.get("odometry"), list):
-            recorder.pose(drone_id, "odometry", t_s, extras["odometry"][:6])
-        ref = extras.get("reference")
-        if isinstance(ref, list) and len(ref) == 4:
-            recorder.pose(drone_id, "reference", t_s, (*ref, 0.0, 0.0))
-        if isinstance(extras.get("tracking"), dict):
-            recorder.tracking(drone_id, t_s, extras["tracking"])
-        trajectory = extras.get("trajectory")
-        if isinstance(trajectory, dict):
-            recorder.trajectory(
-                drone_id,
-                t_s,
-                trajectory.get("waypoints") or [],
-                str(trajectory.get("status", "planned")),
-            )
-        if isinstance(extras.get("landmarks"), list):
-            recorder.landmarks(drone_id, t_s, extras["landmarks"])
-        if isinstance(extras.get("obstacles"), list):
-            recorder.obstacles(drone_id, t_s, extras["obstacles"])
-    except (
-        TypeError,
-        ValueError,
-        IndexError,
-        AttributeError,
-    ) as exc:  # a bad record must not stop the world
-        rejects.reject(f"drone {drone_id} status", f"unrecordable status extras: {exc}")
