@@ -8,7 +8,6 @@ for numpy, numba, OpenCV or Zenoh, and ``imavctl validate`` pays only for what v
 from __future__ import annotations
 
 import importlib
-from collections.abc import Iterator, MutableMapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -81,50 +80,31 @@ def load_command(name: str) -> Any:
     return typer.main.get_group(holder).commands[name]
 
 
-class _LazyCommands(MutableMapping):
-    """``name -> click command``: every name of :data:`COMMANDS` is a key; its command is built
-    on first access."""
-
-    def __init__(self) -> None:
-        self._loaded: dict[str, Any] = {}
+class _LazyCommands(dict):
+    """``name -> click command``: every name of :data:`COMMANDS` is a key from the start (its
+    value None until then); its command is built on first access."""
 
     def __getitem__(self, name: str) -> Any:
-        if name not in self._loaded:
-            if name not in COMMANDS:
-                raise KeyError(name)
-            self._loaded[name] = load_command(name)
-        return self._loaded[name]
+        command = super().__getitem__(name)
+        if command is None:
+            command = self[name] = load_command(name)
+        return command
 
-    def __setitem__(self, name: str, command: Any) -> None:
-        self._loaded[name] = command
-
-    def __delitem__(self, name: str) -> None:
-        del self._loaded[name]
-
-    def __iter__(self) -> Iterator[str]:
-        yield from COMMANDS
-        yield from (n for n in self._loaded if n not in COMMANDS)
-
-    def __len__(self) -> int:
-        return len(set(COMMANDS) | set(self._loaded))
-
-    def __contains__(self, name: object) -> bool:
-        return name in COMMANDS or name in self._loaded
+    def get(self, name: str, default: Any = None) -> Any:  # dict.get does not call __getitem__
+        try:
+            return self[name]
+        except KeyError:
+            return default
 
 
 class LazyGroup(TyperGroup):
-    """The top-level group: lists its commands from :data:`COMMANDS` and imports one only when
-    it is resolved (its name was typed)."""
+    """The top-level group: lists its commands from :data:`COMMANDS` (in that order: typer lists
+    a group's commands as its mapping has them) and imports one only when it is resolved (its
+    name was typed)."""
 
     def __init__(self, **attrs: Any) -> None:
         super().__init__(**attrs)
-        eager = dict(self.commands)
-        self.commands = _LazyCommands()
-        for name, command in eager.items():
-            self.commands[name] = command
-
-    def list_commands(self, ctx: Any) -> list[str]:
-        return list(self.commands)
+        self.commands = _LazyCommands({**dict.fromkeys(COMMANDS), **self.commands})
 
     def _short_help(self, name: str) -> str:
         spec = COMMANDS.get(name)
