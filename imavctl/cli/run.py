@@ -220,14 +220,19 @@ def run(
                         launcher.land_all()
                 render()
 
-        def interrupted() -> None:
+        def fly(render) -> None:
+            """The loop until done; after a Ctrl-C, every drone lands (a second one stops)."""
             nonlocal landing_deadline, next_land_s
-            launcher.land_all()
-            next_land_s = time.monotonic() + LAND_ALL_REPEAT_S
-            message["text"] = "Ctrl-C: landing every drone (Ctrl-C again to stop at once)"
-            landing_deadline = time.monotonic() + LAND_ALL_TIMEOUT_S
-            if not use_tui:
-                stderr.print(message["text"])
+            try:
+                loop(render)
+            except KeyboardInterrupt:
+                launcher.land_all()
+                next_land_s = time.monotonic() + LAND_ALL_REPEAT_S
+                message["text"] = "Ctrl-C: landing every drone (Ctrl-C again to stop at once)"
+                landing_deadline = time.monotonic() + LAND_ALL_TIMEOUT_S
+                if not use_tui:
+                    stderr.print(message["text"])
+                loop(render)
 
         try:
             if use_tui:
@@ -242,11 +247,7 @@ def run(
                         live.update(view())
                         time.sleep(0.25)
 
-                    try:
-                        loop(render)
-                    except KeyboardInterrupt:
-                        interrupted()
-                        loop(render)
+                    fly(render)
             else:
                 next_print = 0.0
 
@@ -257,11 +258,7 @@ def run(
                         print_lines()
                     time.sleep(0.1)
 
-                try:
-                    loop(render)
-                except KeyboardInterrupt:
-                    interrupted()
-                    loop(render)
+                fly(render)
         except KeyboardInterrupt:
             launcher.stop_reason = "interrupted twice"
         launcher.stop()
