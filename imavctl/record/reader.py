@@ -71,13 +71,6 @@ class RecordSeries:
     def __len__(self) -> int:
         return len(self.rows)
 
-    def keys(self) -> list[str]:
-        seen: dict[str, None] = {}
-        for row in self.rows:
-            for key in row:
-                seen.setdefault(key, None)
-        return list(seen)
-
     def column(self, key: str) -> Array:
         """Numeric column (NaN where missing or not a number)."""
         out = np.full(len(self.rows), np.nan)

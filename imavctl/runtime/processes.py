@@ -126,7 +126,7 @@ class SwarmLauncher:
         self._lock = threading.Lock()
         self.statuses: dict[int, dict] = {}
         self.status_mono: dict[int, float] = {}
-        self.drone_reports: dict[int, tuple[str, float]] = {}  # navdata: (mode, altitude_m)
+        self.drone_reports: dict[int, dict] = {}  # each drone's own mode and altitude (navdata)
         self.summaries: dict[int, dict] = {}
         self.summary_pids: dict[int, int] = {}
         self.world_report: dict | None = None
@@ -228,7 +228,10 @@ class SwarmLauncher:
         drone = drone_of_key(key_expr)
         if drone is not None and 1 <= drone <= self.options.drones:
             with self._lock:
-                self.drone_reports[drone] = (message.mode.value, float(message.altitude_m))
+                self.drone_reports[drone] = {
+                    "drone_mode": message.mode.value,
+                    "drone_altitude_m": float(message.altitude_m),
+                }
 
     def _on_summary(self, key_expr: str, message: codec.AgentSummaryMessage) -> None:
         if drone_of_key(key_expr) != message.drone_id:
@@ -252,14 +255,7 @@ class SwarmLauncher:
         now = time.monotonic()
         with self._lock:
             statuses = {
-                i: {
-                    **st,
-                    "drone_mode": self.drone_reports[i][0],
-                    "drone_altitude_m": self.drone_reports[i][1],
-                }
-                if i in self.drone_reports
-                else st
-                for i, st in self.statuses.items()
+                i: {**st, **self.drone_reports.get(i, {})} for i, st in self.statuses.items()
             }
             return statuses, {i: now - t for i, t in self.status_mono.items()}
 

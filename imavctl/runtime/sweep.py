@@ -30,7 +30,7 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from imavctl.agent.agent_config import AgentConfig
-from imavctl.agent.controller_profile import ControllerProfile, load_controller_profile
+from imavctl.agent.controller_profile import load_controller_profile
 from imavctl.analysis.sweep import failed_row, run_row
 from imavctl.errors import UsageError
 from imavctl.planning import PlannerConfig
@@ -62,14 +62,9 @@ def _leaf_keys(model: type[BaseModel], prefix: str) -> list[str]:
 
 def known_params() -> list[str]:
     """Every name ``--param`` accepts: the mission settings, then the config key paths."""
-    models: dict[str, type[BaseModel]] = {
-        "agent": AgentConfig,
-        "planner": PlannerConfig,
-        "controller": ControllerProfile,
-    }
     names = list(MISSION_SETTINGS)
-    for section, model in models.items():
-        names.extend(_leaf_keys(model, section + "."))
+    for section, default in CONFIG_SECTIONS.items():
+        names.extend(_leaf_keys(type(default()), section + "."))
     return [n for n in names if not n.endswith((".name", ".source"))]
 
 

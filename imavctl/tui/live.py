@@ -212,20 +212,12 @@ def summary_line(
 
 
 def _compact_row(drone_id: int, st: dict | None, age_s: float | None) -> list[Any]:
-    link_text, link_style = _link(st, age_s)
-    link_text = link_text.replace("online ", "on ").replace(" (drone link lost)", " LOST")
-    if st is None:
-        return [str(drone_id), "-", "-", "-", "-", Text(link_text, style=link_style), ""]
-    mode = flight_mode(st)
-    return [
-        str(drone_id),
-        Text(mode, style=_MODE_STYLE.get(mode, "")),
-        _task(st),
-        _num(altitude(st), "{:.2f}"),
-        _num(st.get("battery_pct"), "{:.0f}%"),
-        Text(link_text, style=link_style),
-        _last_event(st, None),
-    ]
+    """``drone_row``'s essential columns (#, mode, task, z, batt, link, last event), the link
+    said shorter and the altitude for the pose."""
+    row = drone_row(drone_id, st, age_s)
+    link = row[7].plain.replace("online ", "on ").replace(" (drone link lost)", " LOST")
+    z = "-" if st is None else _num(altitude(st), "{:.2f}")
+    return [row[0], row[1], row[3], z, row[6], Text(link, style=row[7].style), row[10]]
 
 
 @dataclass
