@@ -132,9 +132,8 @@ def run(
 
     from imavctl.jit import prepare_kernels
 
-    launcher = SwarmLauncher(
-        options
-    )  # checks every option (faults, camera, profile) before anything starts
+    # checks every option (faults, camera, profile) before anything starts
+    launcher = SwarmLauncher(options)
     # compile here, once: N agent processes would otherwise all compile the same kernels at once
     prepare_kernels(stderr)
     with launcher:
@@ -188,9 +187,8 @@ def run(
             )
         announced = False
 
-        def announce_foxglove() -> (
-            None
-        ):  # one plain line on stderr, as sim --live (scripts read it)
+        # one plain line on stderr, as sim --live (scripts read it)
+        def announce_foxglove() -> None:
             nonlocal announced
             url = launcher.foxglove_url()
             if url is not None and not announced:

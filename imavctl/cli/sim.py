@@ -119,9 +119,8 @@ def sim(
         print(f"foxglove: {live_sink.url} (speed {live_at[2]:g})", file=sys.stderr, flush=True)
     from imavctl.jit import prepare_kernels
 
-    prepare_kernels(
-        stderr
-    )  # compiled before the clock starts, so the real-time factor is the sim's
+    # compiled before the clock starts, so the real-time factor is the sim's
+    prepare_kernels(stderr)
     with Progress(
         TextColumn("[bold]sim[/bold] {task.description}"),
         BarColumn(),

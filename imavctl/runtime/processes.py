@@ -96,9 +96,8 @@ class SwarmLauncher:
         if options.controller is not None:
             from imavctl.agent.controller_profile import load_controller_profile
 
-            load_controller_profile(
-                options.controller
-            )  # a bad profile fails here, with its key path
+            # a bad profile fails here, with its key path
+            load_controller_profile(options.controller)
         self._world_faults = [f.spec for f in self.faults if f.kind in WORLD_FAULTS]
         self._agent_faults = [f.spec for f in self.faults if f.kind in AGENT_FAULTS]
         if options.fleet is not None and self._world_faults:

@@ -69,9 +69,8 @@ class AgentProcessOptions:
     launch_s: float = 0.0  # mission time at which this agent starts (the stagger)
     parent_pid: int | None = None  # exit if this process (the launcher) goes away
     use_localization: bool = True
-    faults: list[str] = field(
-        default_factory=list
-    )  # --fault specs; this process applies silent/loss/latency
+    # --fault specs; this process applies silent/loss/latency
+    faults: list[str] = field(default_factory=list)
     seed: int = 0  # of the injected pose loss and jitter
     controller: Path | None = None  # controller profile TOML (imavctl tune); None: default
     credentials: BusCredentials | None = None  # None: an unauthenticated peer (loopback only)
@@ -113,9 +112,8 @@ class AgentProcess:
 
         o = self.options
         graph, arena = load_mission(o.mission, o.arena)
-        faults = parse_faults(
-            o.faults, 999
-        )  # the launcher checked the drone numbers against the run
+        # the launcher checked the drone numbers against the run
+        faults = parse_faults(o.faults, 999)
         self.silent_from_s = silent_from_s(faults, o.drone_id)
         self.freezes = freeze_windows(faults, o.drone_id)
         loss, latency_s, jitter_s = agent_link_quality(faults, o.drone_id)

@@ -27,9 +27,8 @@ class RunOptions:
     out_dir: Path | None = None
     record: bool = True
     external: set[int] = field(default_factory=set)  # drone ids whose agents run elsewhere
-    faults: list[str] = field(
-        default_factory=list
-    )  # --fault specs (checked against the run's drones)
+    # --fault specs (checked against the run's drones)
+    faults: list[str] = field(default_factory=list)
     camera: str = "geometric"  # or "render": frames over Zenoh, ArUco in the agents
     controller: Path | None = None  # controller profile TOML for every agent
     fleet: Path | None = None  # fleet file: real drones, the fleet server instead of the World

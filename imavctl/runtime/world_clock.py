@@ -16,9 +16,8 @@ from collections import deque
 from imavctl.comms.codec import WorldClock
 from imavctl.comms.zenoh_bus import RejectedMessage
 
-OFFSET_WINDOW_S = (
-    2.0  # clock offset = max over this window: drops delay, follows a world that lagged
-)
+# clock offset = max over this window: drops delay, follows a world that lagged
+OFFSET_WINDOW_S = 2.0
 # the world's time never runs ahead of the wall clock, so the offset (world - monotonic) can grow
 # only by what the first heartbeat's delay hid; more than this is a forged or corrupt clock
 CLOCK_JUMP_S = 3.0

@@ -188,9 +188,8 @@ class WorldServer(BusServer):
             session.declare_publisher(key(swarm, i + 1, "navdata")) for i in range(n_drones)
         ]
         self.camera_mode = camera_mode
-        leaf = (
-            "frame" if camera_mode == "render" else "camera"
-        )  # frames are binary (codec.encode_frame)
+        # frames are binary (codec.encode_frame)
+        leaf = "frame" if camera_mode == "render" else "camera"
         self._cam_pubs = [
             session.declare_publisher(key(swarm, i + 1, leaf)) for i in range(n_drones)
         ]
