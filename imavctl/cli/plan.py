@@ -6,7 +6,6 @@ Exit 0 with the path, 1 when there is none (the reason names the blocking obstac
 from __future__ import annotations
 
 import itertools
-import json
 import math
 from pathlib import Path
 
@@ -169,15 +168,13 @@ def plan(
                 detail = "other drones block every route"
         if as_json:
             stdout.print_json(
-                json.dumps(
-                    {
-                        "ok": False,
-                        "reason": result.reason,
-                        "blocking": name,
-                        "where": list(where) if where else None,
-                        "detail": detail,
-                    }
-                )
+                data={
+                    "ok": False,
+                    "reason": result.reason,
+                    "blocking": name,
+                    "where": list(where) if where else None,
+                    "detail": detail,
+                }
             )
             raise typer.Exit(1)
         raise NoPathError(
@@ -193,7 +190,7 @@ def plan(
     report = path_report(world, list(result.points))
     report["cost"] = round(result.cost, 3)
     if as_json:
-        stdout.print_json(json.dumps(report))
+        stdout.print_json(data=report)
         return
     stdout.print(
         f"[bold green]path[/bold green] from ({start[0]:g}, {start[1]:g}) to ({goal[0]:g}, {goal[1]:g}) in arena '{world.name}' (ground truth)"

@@ -64,7 +64,6 @@ def sim(
     ),
 ) -> None:
     """Fly a mission in the simulator with the real agent code, faster than real time."""
-    live_at = (live_host, live_port, speed) if live else None
     from imavctl.agent.controller_profile import load_controller_profile
     from imavctl.bundled import resolve_mission_path
     from imavctl.dsl.compiler import load_mission
@@ -80,7 +79,7 @@ def sim(
             "--report needs the run log: --no-record and --report conflict",
             hint="drop --no-record (the report's plots are drawn from run.mcap)",
         )
-    if live_at is not None and not record:
+    if live and not record:
         raise UsageError(
             "--live serves what is recorded: --no-record and --live conflict",
             hint="drop --no-record",
@@ -110,13 +109,13 @@ def sim(
         realism=realism_profile,
     )
     live_sink = None
-    if live_at is not None:
+    if live:
         from imavctl.record.live import FoxgloveSink
 
-        live_sink = FoxgloveSink(live_at[0], live_at[1])
-        options.live_sinks, options.pace_speed = (live_sink,), live_at[2]
+        live_sink = FoxgloveSink(live_host, live_port)
+        options.live_sinks, options.pace_speed = (live_sink,), speed
         # one plain line on stderr (scripts read the port when --live-port 0)
-        print(f"foxglove: {live_sink.url} (speed {live_at[2]:g})", file=sys.stderr, flush=True)
+        print(f"foxglove: {live_sink.url} (speed {speed:g})", file=sys.stderr, flush=True)
     from imavctl.jit import prepare_kernels
 
     # compiled before the clock starts, so the real-time factor is the sim's

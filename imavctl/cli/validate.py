@@ -238,15 +238,12 @@ def validate(
     (or a predicted collision or unfinished mission), 2 usage."""
     if emit is not None and emit != "graph":
         raise UsageError(f"unknown --emit value {emit!r}", hint="the only value is --emit graph")
-    if drones is not None:
-        code, _ = _validate(mission, arena, as_json, emit, drones, seeds, realism)
-        raise typer.Exit(code)
     # the static check: replayed from the output cache when nothing it depends on changed
     from imavctl.bundled import resolve_mission_path
 
     mission_path = resolve_mission_path(mission)
-    source = output_cache.file_digest(mission_path)
-    if source is None:  # unreadable: the check reports it
+    source = output_cache.file_digest(mission_path) if drones is None else None
+    if source is None:  # a swarm prediction (not cached), or an unreadable file: the check says so
         code, _ = _validate(mission, arena, as_json, emit, drones, seeds, realism)
         raise typer.Exit(code)
     key = output_cache.context_key(

@@ -210,12 +210,6 @@ def _enc_dc(obj: Any) -> dict[str, Any]:
     return {name: getattr(obj, name) for name in obj.__dataclass_fields__}
 
 
-def _enc_navdata(obj: Navdata) -> dict[str, Any]:
-    out = _enc_dc(obj)
-    out["mode"] = FlightMode(obj.mode).value
-    return out
-
-
 def _enc_camera(obj: MarkerObservations) -> dict[str, Any]:
     return {
         "time_s": obj.time_s,
@@ -239,7 +233,7 @@ _TYPES: dict[
     "navdata": (
         Navdata,
         NAVDATA_SPEC,
-        _enc_navdata,
+        lambda n: {**_enc_dc(n), "mode": FlightMode(n.mode).value},
         lambda f: Navdata(**{**f, "mode": FlightMode(f["mode"])}),
     ),
     "cmd": (DroneCommand, COMMAND_SPEC, _enc_dc, _dc(DroneCommand)),

@@ -235,9 +235,8 @@ class RejectCounter:
         self.last_error: str | None = None
         self._lock = threading.Lock()
 
-    def reject(self, key_expr: str, error: MessageError | str, reason: str | None = None) -> None:
-        if reason is None:
-            reason = error.reason if isinstance(error, RejectedMessage) else "malformed"
+    def reject(self, key_expr: str, error: MessageError | str) -> None:
+        reason = error.reason if isinstance(error, RejectedMessage) else "malformed"
         with self._lock:
             self.count += 1
             self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
@@ -267,16 +266,15 @@ def subscribe_decoded(
     expect: str | tuple[str, ...],
     handler: Callable[[str, Any], None],
     rejects: RejectCounter,
-    guard: StreamGuard | None = None,
 ) -> Any:
     """Subscribe; decode each sample strictly, hand good ones to ``handler(key, message)``.
 
     Messages carrying a sequence number must carry a larger one than the last accepted on their
-    key (``guard``, one per subscriber unless shared): replays and out-of-order ones are counted.
+    key (a StreamGuard per subscriber): replays and out-of-order ones are counted.
     Runs on a Zenoh thread: nothing raised here may escape (it would kill delivery)."""
     expected = (expect,) if isinstance(expect, str) else expect
     tags = {codec.message_types()[t] for t in expected}
-    guard = guard if guard is not None else StreamGuard()
+    guard = StreamGuard()
 
     def callback(sample: zenoh.Sample) -> None:
         key_text = "?"

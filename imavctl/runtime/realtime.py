@@ -349,8 +349,7 @@ class AgentProcess:
             if flush is not None:
                 flush()
             if now is not None and now >= o.launch_s and not self.silenced:
-                if not self._launched:
-                    self._launched = True
+                self._launched = True
                 if now + 1e-9 >= agent.next_due_s:
                     watchdog = self.guard.watchdog
                     watchdog.step_started(mono)
