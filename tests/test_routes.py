@@ -16,7 +16,13 @@ from oracles.graph_search import distances
 
 from imavctl.planning import PlannerConfig, get_roadmap, ground_truth_elements
 from imavctl.planning.costs import DroneDisc, static_costs
-from imavctl.planning.routes import clear_of, far_from_paths, polyline_distance, route_lengths
+from imavctl.planning.routes import (
+    clear_of,
+    far_from_paths,
+    polyline_distance,
+    route_lengths,
+    smallest_k,
+)
 from imavctl.planning.search import clamp_drones
 
 CONFIG = PlannerConfig()
@@ -149,3 +155,16 @@ def test_far_from_paths_keeps_the_masked_points_at_least_need_from_every_path(
         if any(abs(x - need_m) < 1e-9 for x in d):
             continue  # a tie: either side is right
         assert got[k] == (mask[k] and all(x >= need_m for x in d))
+
+
+@settings(deadline=None)
+@given(
+    values=st.lists(st.floats(0.0, 5.0).map(lambda v: round(v, 1)), min_size=1, max_size=30),
+    count=st.integers(1, 12),
+)
+def test_smallest_k_is_the_sorted_order_or_says_it_is_not_the_only_one(values, count):
+    got, distinct = smallest_k(np.array(values), count)
+    head = sorted(values)[: count + 1]
+    assert distinct == (len(set(head)) == len(head))
+    if distinct:
+        assert got.tolist() == sorted(range(len(values)), key=values.__getitem__)[:count]

@@ -93,8 +93,13 @@ class PlannerConfig(StrictModel):
     def stale_margin_m(self, age_s: float) -> float:
         """Extra keep-out (m) of a neighbour whose last shared pose is ``age_s`` old: the drift
         it may have made since (zero while its poses are fresh)."""
-        late_s = max(0.0, age_s - self.stale_neighbour_after_s)
-        return min(self.stale_neighbour_margin_max_m, self.stale_neighbour_drift_mps * late_s)
+        # asked for every neighbour on every cycle: max(0.0, .) and min(cap, .) written out (the
+        # same choices, a NaN included)
+        late_s = age_s - self.stale_neighbour_after_s
+        if not late_s > 0.0:
+            late_s = 0.0
+        margin_m, cap_m = self.stale_neighbour_drift_mps * late_s, self.stale_neighbour_margin_max_m
+        return margin_m if margin_m < cap_m else cap_m
 
 
 def ground_truth_elements(arena: Arena) -> list[Element]:

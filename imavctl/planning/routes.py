@@ -148,6 +148,34 @@ def link_samples(nodes, near, counts, x, y):
 
 
 @njit
+def smallest_k(values, count):
+    """The indices of the ``count`` smallest of ``values`` (n,), in ascending order, and whether
+    that order is the only one: no two of the ``count + 1`` smallest are equal and none is NaN
+    (then it is ``numpy.argsort(values)[:count]``, whatever the sort; else the caller sorts).
+    By insertion into a sorted buffer, one pass."""
+    n = values.shape[0]
+    keep = min(count + 1, n)
+    best, best_v = np.empty(keep, dtype=np.int64), np.empty(keep)
+    size = 0
+    for i in range(n):
+        v = values[i]
+        if np.isnan(v):
+            return best[:0], False
+        if size == keep and v >= best_v[size - 1]:
+            continue
+        k = size if size < keep else keep - 1
+        while k > 0 and best_v[k - 1] > v:
+            best_v[k], best[k] = best_v[k - 1], best[k - 1]
+            k -= 1
+        best_v[k], best[k] = v, i
+        size = min(size + 1, keep)
+    for j in range(1, size):
+        if best_v[j] == best_v[j - 1]:
+            return best[:0], False
+    return best[: min(count, n)], True
+
+
+@njit
 def segment_distance(px, py, ax, ay, bx, by):
     """Distance (m) from the point (px, py) to the segment from (ax, ay) to (bx, by): to the
     projection of the point on the segment's line, clamped to the segment."""
@@ -227,8 +255,11 @@ def route_lengths(
     if len(nodes) == 0:
         return np.full(0, math.inf)
     discs = drone_array(clamp_drones(xy, drones, roadmap.margin_m))
-    near = np.argsort(np.hypot(nodes[:, 0] - xy[0], nodes[:, 1] - xy[1]))[: max(1, k_connect)]
-    near = near.astype(np.int64)
+    count = max(1, k_connect)
+    d = np.hypot(nodes[:, 0] - xy[0], nodes[:, 1] - xy[1])
+    near, distinct = smallest_k(d, count)
+    if not distinct:  # equal distances: numpy's sort decides which are nearest, as it always did
+        near = np.argsort(d)[:count].astype(np.int64)
     x, y = float(xy[0]), float(xy[1])
     # the static clearance only of the links clear of the drones (a drone boxed in by the
     # others has none: no route), every link's samples in one query
@@ -279,6 +310,7 @@ def _warm() -> None:
             np.array([0.5, -1.0]),
         )
     link_samples(nodes, near, np.array([2, 3]), 0.0, -0.5)
+    smallest_k(np.array([1.0, 0.5]), 1)
     clear_of(nodes, np.array([[0.0, 0.1, 0.2]]))
     polyline_distance(nodes, nodes)
     far_from_paths(nodes, np.ones(2, dtype=bool), nodes, np.array([0, 2]), 0.5)
