@@ -195,25 +195,12 @@ def read_report_json(run_dir: Path) -> dict[str, Any] | None:
 def _load_records(mcap_path: Path):
     """(messages [(topic, log_time_ns, bytes)] in time order, metadata, attachments, truncated).
 
-    A finished file is read through its index; an unfinished one (a run killed before ``close``)
-    is read sequentially up to the first incomplete record, so a crash still leaves a usable log.
+    The file is read sequentially up to its end, or in an unfinished one (a run killed before
+    ``close``) up to the first incomplete record, so a crash still leaves a usable log.
     """
-    from mcap.reader import make_reader
     from mcap.records import Attachment, Channel, Message, Metadata
     from mcap.stream_reader import StreamReader
 
-    try:
-        with open(mcap_path, "rb") as stream:
-            reader = make_reader(stream)
-            metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
-            attachments = [(a.name, bytes(a.data)) for a in reader.iter_attachments()]
-            records = [
-                (channel.topic, message.log_time, message.data)
-                for _, channel, message in reader.iter_messages(log_time_order=True)
-            ]
-        return records, metadata, attachments, False
-    except Exception:
-        pass
     channels: dict[int, str] = {}
     records, metadata, attachments = [], [], []
     complete = False
@@ -234,7 +221,7 @@ def _load_records(mcap_path: Path):
     if not records and not complete:
         raise ValueError("no readable MCAP records")
     records.sort(key=lambda r: r[1])
-    return records, metadata, attachments, True
+    return records, metadata, attachments, not complete
 
 
 def _event(t_s: float, drone_id: int | None, msg: dict) -> EventRecord:
