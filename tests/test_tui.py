@@ -7,7 +7,7 @@ import re
 
 from rich.console import Console
 
-from imavctl.tui.live import KeyParser, SwarmView, status_lines
+from imavctl.tui.live import KeyParser, SwarmView
 
 
 def _status(i: int, **changes) -> dict:
@@ -68,7 +68,7 @@ def test_live_view_shows_three_drones():
 
 
 def test_plain_lines_match_the_view():
-    lines = status_lines({1: _status(1)}, {1: 0.3}, 2, 5.0, None)
+    lines = SwarmView({1: _status(1)}, {1: 0.3}, 2, 5.0, None).lines()
     assert len(lines) == 3
     assert lines[0].startswith("drone=1 | mode=flying")
     assert "battery" not in lines[0] and "batt=91%" in lines[0]
@@ -77,7 +77,7 @@ def test_plain_lines_match_the_view():
 
 
 def test_not_launched_agent_says_so():
-    lines = status_lines({2: _status(2, launched=False, launch_s=15.0)}, {2: 0.1}, 2)
+    lines = SwarmView({2: _status(2, launched=False, launch_s=15.0)}, {2: 0.1}, 2).lines()
     assert "waiting launch @15s" in lines[1]
 
 
@@ -144,7 +144,7 @@ def test_the_drones_own_report_wins_over_a_stale_agent_status():
     drone's navdata (merged by the launcher) shows the truth."""
     stopped = _status(1, flight_mode="emergency", z=1.49)
     landed_by_watchdog = _status(2, flight_mode="flying", drone_mode="landed", drone_altitude_m=0.0)
-    lines = status_lines({1: stopped, 2: landed_by_watchdog}, {1: 0.1, 2: 30.0}, 2)
+    lines = SwarmView({1: stopped, 2: landed_by_watchdog}, {1: 0.1, 2: 30.0}, 2).lines()
     assert "mode=emergency" in lines[0] and "1.00 2.50 0.00 90°" in lines[0]
     assert "mode=landed" in lines[1] and "2.00 2.50 0.00 90°" in lines[1]
     assert "airborne 0" in lines[2]
@@ -153,5 +153,5 @@ def test_the_drones_own_report_wins_over_a_stale_agent_status():
 def test_no_drone_link_lost_before_the_clock_has_run():
     at_start = _status(1, link_ok=False, time_s=0.0)
     later = _status(1, link_ok=False, time_s=30.0)
-    assert "drone link lost" not in status_lines({1: at_start}, {1: 0.1}, 1)[0]
-    assert "drone link lost" in status_lines({1: later}, {1: 0.1}, 1)[0]
+    assert "drone link lost" not in SwarmView({1: at_start}, {1: 0.1}, 1).lines()[0]
+    assert "drone link lost" in SwarmView({1: later}, {1: 0.1}, 1).lines()[0]

@@ -88,7 +88,7 @@ def run(
         RunOptions,
         SwarmLauncher,
     )
-    from imavctl.tui.live import KeyReader, SwarmView, status_lines
+    from imavctl.tui.live import KeyReader, SwarmView
 
     if listen is not None:
         check_endpoint(listen)
@@ -153,10 +153,7 @@ def run(
             )
 
         def print_lines() -> None:
-            statuses, ages = launcher.snapshot()
-            for line in status_lines(
-                statuses, ages, drones, launcher.mission_time_s(), limit, events
-            ):
+            for line in view().lines():
                 lines_out.print(line, markup=False, highlight=False)
 
         def on_key(command: str, target: int | None) -> None:

@@ -183,34 +183,6 @@ COLUMNS = (
 )
 
 
-def summary_line(
-    statuses: dict[int, dict],
-    ages: dict[int, float],
-    n_drones: int,
-    mission_time_s: float,
-    limit_s: float | None,
-    short: bool = False,
-) -> str:
-    modes = [flight_mode(statuses[i]) for i in statuses]
-    airborne = sum(m in AIRBORNE_MODES for m in modes)
-    offline = sum(1 for i in range(1, n_drones + 1) if ages.get(i, math.inf) > OFFLINE_AFTER_S)
-    done = sum(1 for st in statuses.values() if st.get("mission_completed"))
-    waiting = sum(1 for st in statuses.values() if st.get("waiting"))
-    conflicts = sum(int(st.get("conflicts") or 0) for st in statuses.values())
-    poses = sum(int(st.get("poses_received") or 0) for st in statuses.values())
-    limit = f"/{limit_s:.0f}" if limit_s is not None and math.isfinite(limit_s) else ""
-    if short:
-        return (
-            f"t {mission_time_s:.1f}{limit} s · {n_drones} drones · air {airborne} · "
-            f"off {offline} · done {done} · wait {waiting} · confl {conflicts} · poses {poses}"
-        )
-    return (
-        f"t {mission_time_s:.1f}{limit} s · {n_drones} drones · airborne {airborne} · "
-        f"offline {offline} · completed {done} · waiting {waiting} · conflicts {conflicts} · "
-        f"poses received {poses}"
-    )
-
-
 def _compact_row(drone_id: int, st: dict | None, age_s: float | None) -> list[Any]:
     """``drone_row``'s essential columns (#, mode, task, z, batt, link, last event), the link
     said shorter and the altitude for the pose."""
@@ -235,27 +207,53 @@ class SwarmView:
     events: dict[int, str] | None = None
     message: str = ""
 
+    def summary(self, short: bool = False) -> str:
+        """The swarm line: mission time, drones airborne, offline, completed, waiting, ..."""
+        statuses, n_drones, limit_s = self.statuses, self.n_drones, self.limit_s
+        airborne = sum(flight_mode(st) in AIRBORNE_MODES for st in statuses.values())
+        offline = sum(
+            1 for i in range(1, n_drones + 1) if self.ages.get(i, math.inf) > OFFLINE_AFTER_S
+        )
+        done = sum(1 for st in statuses.values() if st.get("mission_completed"))
+        waiting = sum(1 for st in statuses.values() if st.get("waiting"))
+        conflicts = sum(int(st.get("conflicts") or 0) for st in statuses.values())
+        poses = sum(int(st.get("poses_received") or 0) for st in statuses.values())
+        limit = f"/{limit_s:.0f}" if limit_s is not None and math.isfinite(limit_s) else ""
+        if short:
+            return (
+                f"t {self.mission_time_s:.1f}{limit} s · {n_drones} drones · air {airborne} · "
+                f"off {offline} · done {done} · wait {waiting} · confl {conflicts} · poses {poses}"
+            )
+        return (
+            f"t {self.mission_time_s:.1f}{limit} s · {n_drones} drones · airborne {airborne} · "
+            f"offline {offline} · completed {done} · waiting {waiting} · conflicts {conflicts} · "
+            f"poses received {poses}"
+        )
+
+    def lines(self) -> list[str]:
+        """The same information as plain text lines (``--no-tui``)."""
+        lines = []
+        for i in range(1, self.n_drones + 1):
+            row = drone_row(i, self.statuses.get(i), self.ages.get(i), self.events)
+            cells = [c.plain if isinstance(c, Text) else str(c) for c in row]
+            lines.append(" | ".join(f"{name}={cell}" for name, cell in zip(COLUMNS, cells)))
+        return [*lines, self.summary()]
+
     def _full(self) -> Group:
         table = Table(title=self.title, expand=False, pad_edge=False)
         for name in COLUMNS:
             table.add_column(name, overflow="fold")
         for i in range(1, self.n_drones + 1):
             table.add_row(*drone_row(i, self.statuses.get(i), self.ages.get(i), self.events))
-        summary = summary_line(
-            self.statuses, self.ages, self.n_drones, self.mission_time_s, self.limit_s
-        )
-        parts: list[Any] = [table, Text(summary, style="bold"), Text(KEYS_HELP, style="dim")]
+        parts: list[Any] = [table, Text(self.summary(), style="bold"), Text(KEYS_HELP, style="dim")]
         if self.message:
             parts.append(Text(self.message, style="yellow"))
         return Group(*parts)
 
     def _compact(self, width: int, height: int | None) -> Group:
-        summary = summary_line(
-            self.statuses, self.ages, self.n_drones, self.mission_time_s, self.limit_s, short=True
-        )
         head: list[Any] = [
             Text(self.title, style="bold", no_wrap=True, overflow="ellipsis"),
-            Text(summary, style="bold"),
+            Text(self.summary(short=True), style="bold"),
             Text(KEYS_HELP_SHORT, style="dim", no_wrap=True, overflow="ellipsis"),
             Text(self.message or " ", style="yellow", no_wrap=True, overflow="ellipsis"),
         ]
@@ -291,24 +289,6 @@ class SwarmView:
 
 
 COLUMNS_COMPACT_WIDTHS = {"#": 2, "mode": 10, "task": 16, "z": 4, "batt": 4, "link": 12}
-
-
-def status_lines(
-    statuses: dict[int, dict],
-    ages: dict[int, float],
-    n_drones: int,
-    mission_time_s: float = 0.0,
-    limit_s: float | None = None,
-    events: dict[int, str] | None = None,
-) -> list[str]:
-    """The same information as plain text lines (``--no-tui``)."""
-    lines = []
-    for i in range(1, n_drones + 1):
-        row = drone_row(i, statuses.get(i), ages.get(i), events)
-        cells = [c.plain if isinstance(c, Text) else str(c) for c in row]
-        lines.append(" | ".join(f"{name}={cell}" for name, cell in zip(COLUMNS, cells)))
-    lines.append(summary_line(statuses, ages, n_drones, mission_time_s, limit_s))
-    return lines
 
 
 _KEY_COMMANDS = {"l": "land", "e": "emergency"}
