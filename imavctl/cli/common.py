@@ -112,16 +112,6 @@ def check_run_dir(out: Path | None) -> None:
         )
 
 
-def run_caption(report: dict) -> str:
-    """One line under Table 1 (used by `sim` and `run`; keys a report lacks print as '-')."""
-    return (
-        f"sim {fmt_value(report.get('sim_time_s'), 1)} s in {fmt_value(report.get('wall_time_s'), 1)} s wall "
-        f"({fmt_value(report.get('real_time_factor'), 1)}x real time) · collisions {fmt_value(report.get('collisions'))} · "
-        f"min separation {fmt_value(report.get('min_separation_m'), 2)} m · makespan {fmt_value(report.get('makespan_s'), 1)} s"
-        + (" · TIMED OUT" if report.get("timed_out") else "")
-    )
-
-
 def save_report(report: dict, run_dir: Path) -> str:
     """Store the run directory and the verdict (``passed``, ``verdict``) in a sim/run report and
     write it to ``run_dir/report.json``; returns that file's text."""
@@ -151,7 +141,13 @@ def finish_run(report: dict, text: str, json_out: bool, last_line: str, table: b
 
         if table:
             stdout.print(table_from_report(report))
-        stdout.print(run_caption(report))
+        # the line under Table 1 (keys a report lacks print as '-')
+        stdout.print(
+            f"sim {fmt_value(report.get('sim_time_s'), 1)} s in {fmt_value(report.get('wall_time_s'), 1)} s wall "
+            f"({fmt_value(report.get('real_time_factor'), 1)}x real time) · collisions {fmt_value(report.get('collisions'))} · "
+            f"min separation {fmt_value(report.get('min_separation_m'), 2)} m · makespan {fmt_value(report.get('makespan_s'), 1)} s"
+            + (" · TIMED OUT" if report.get("timed_out") else "")
+        )
         stdout.print(last_line)
     result = verdict(report)
     colour = "green" if result.passed else "red"

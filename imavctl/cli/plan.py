@@ -91,11 +91,8 @@ def path_report(arena: Arena, points: list[XY], z_m: float | None = None) -> dic
     """Waypoints, length, minimum clearance (to obstacle surfaces, ground truth) and windows."""
     obs = obstacles_from_arena(arena)
     infl = arena.drone.inflation_radius_m
-    best: tuple[float, tuple[float, float] | None, str] = (math.inf, None, "")
-    for a, b in itertools.pairwise(points):
-        c, where, name = obs.segment_clearance(a, b)
-        if c < best[0]:
-            best = (c, where, name)
+    clearances = (obs.segment_clearance(a, b) for a, b in itertools.pairwise(points))
+    best = min(clearances, key=lambda c: c[0], default=(math.inf, None, ""))
     length = sum(math.dist(a, b) for a, b in itertools.pairwise(points))
     return {
         "ok": True,

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
 
 import typer
 from rich.table import Table
@@ -114,12 +113,8 @@ def tune_command(
         graph, arena_model = load_mission(mission, arena)
     elif arena is not None:
         arena_model = load_arena(arena)
-    updates: dict[str, Any] = {}
-    if max_speed is not None:
-        updates["flow_max_speed_mps"] = max_speed
-    if exposure is not None:
-        updates["exposure_s"] = exposure
-    constraints = TuneConstraints.model_validate(updates)
+    limits = {"flow_max_speed_mps": max_speed, "exposure_s": exposure}
+    constraints = TuneConstraints.model_validate({k: v for k, v in limits.items() if v is not None})
     free = list(DEFAULT_FREE) + (["speed_kp", "speed_ki"] if gains else [])
     spec = build_spec(
         base_profile,

@@ -359,17 +359,11 @@ class ZenohBus:
                 "unknown_drone", f"pose of drone {message.drone_id}, the swarm has 1..{n}"
             )
         now = self._now_s() if self._now_s is not None else None
-        if now is not None:
-            if message.stamp_s < now - STALE_POSE_S:
-                raise RejectedMessage(
-                    "stale",
-                    f"pose of drone {message.drone_id} stamped {message.stamp_s:.2f} s at {now:.2f} s",
-                )
-            if message.stamp_s > now + FUTURE_POSE_S:
-                raise RejectedMessage(
-                    "future",
-                    f"pose of drone {message.drone_id} stamped {message.stamp_s:.2f} s at {now:.2f} s",
-                )
+        if now is not None and not now - STALE_POSE_S <= message.stamp_s <= now + FUTURE_POSE_S:
+            raise RejectedMessage(
+                "stale" if message.stamp_s < now else "future",
+                f"pose of drone {message.drone_id} stamped {message.stamp_s:.2f} s at {now:.2f} s",
+            )
         with self._lock:
             last = self._last_seq.get(message.drone_id)
             if last is not None and message.seq <= last:

@@ -112,7 +112,6 @@ class RunRecorder:
         self._next_sync_mono = time.monotonic() + sync_every_s
         self._last_ns: dict[int, int] = {}  # per channel: the latest log time written
         self.stamps_clamped = 0
-        self.messages_written = 0
 
         run_meta = {
             str(k): v if isinstance(v, str) else json.dumps(jsonable(v))
@@ -210,7 +209,6 @@ class RunRecorder:
             seq = sequence[channel_id]
             sequence[channel_id] = seq + 1
             add(channel_id=channel_id, log_time=ns, data=payload, publish_time=ns, sequence=seq)
-        self.messages_written += len(pending)
 
     # -- channels --
     def pose(self, drone_id: int, kind: str, t_s: float, pose6: Sequence[float]) -> None:

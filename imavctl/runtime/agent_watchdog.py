@@ -126,8 +126,6 @@ class DriverGuard:
         Has ``send_mode(ModeCommand)``, callable from another thread.
     drone_id : int
         For the log.
-    watchdog : AgentWatchdog, optional
-        The rule (default figures when None).
     clock : callable
         Monotonic time (s).
     """
@@ -136,12 +134,11 @@ class DriverGuard:
         self,
         driver,
         drone_id: int,
-        watchdog: AgentWatchdog | None = None,
         clock: Callable[[], float] = time.monotonic,
     ):
         self.driver = driver
         self.drone_id = drone_id
-        self.watchdog = watchdog or AgentWatchdog()
+        self.watchdog = AgentWatchdog()  # the rule, with its default figures
         self.clock = clock
         self.landed_lost_agent = threading.Event()  # set once the guard has sent its land
         self._stop = threading.Event()

@@ -100,24 +100,18 @@ def check_drone(
             calibration = load_calibration(drone.camera)
         except ImavError as error:
             calibration_error = str(error)
+    link_within = f"up within {LINK_WAIT_S:.0f} s"
     try:
         driver = opener(drone)
     except (ImavError, OSError) as error:
-        add(Check("link", False, f"cannot connect: {error}", f"up within {LINK_WAIT_S:.0f} s"))
+        add(Check("link", False, f"cannot connect: {error}", link_within))
         return result
     try:
         deadline = time.monotonic() + LINK_WAIT_S
         while not driver.link_ok() and time.monotonic() < deadline:
             time.sleep(0.02)
         link = driver.link_ok()
-        add(
-            Check(
-                "link",
-                link,
-                "up" if link else f"down after {LINK_WAIT_S:.0f} s",
-                f"up within {LINK_WAIT_S:.0f} s",
-            )
-        )
+        add(Check("link", link, "up" if link else f"down after {LINK_WAIT_S:.0f} s", link_within))
         if not link:
             return result
         counters = getattr(driver, "counters", None)

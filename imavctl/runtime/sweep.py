@@ -175,11 +175,6 @@ class SweepTask:
         text = json.dumps(asdict(self), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:20]
 
-    @property
-    def name(self) -> str:
-        values = ", ".join(f"{n}={v}" for n, v in self.params)
-        return f"{self.drones} drones seed {self.seed}" + (f" ({values})" if values else "")
-
 
 def run_task(task: SweepTask) -> dict:
     """Fly one run (anywhere: it reads no file of ours); a failure is a row with its error."""

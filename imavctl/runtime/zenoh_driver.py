@@ -70,9 +70,6 @@ class ZenohDriver:
         self.detections = RemoteDetections()
         self.rejects = RejectCounter(f"drone {drone_id} driver")
         self.navdata_received = 0
-        self.camera_received = 0
-        self.frames_received = 0
-        self.commands_sent = 0
         self.invalid_commands = 0
         self._cmd_pub = session.declare_publisher(key(swarm, drone_id, "cmd"))
         # mode changes must not be dropped under congestion: block instead
@@ -97,8 +94,6 @@ class ZenohDriver:
 
     def _on_camera(self, _key: str, message: MarkerObservations) -> None:
         self.detections.put(message)
-        with self._lock:
-            self.camera_received += 1
 
     def _on_frame(self, sample: Any) -> None:
         """A binary camera frame (Zenoh thread: nothing may escape)."""
@@ -107,8 +102,6 @@ class ZenohDriver:
             key_text = str(sample.key_expr)
             time_s, image = codec.decode_frame(sample.payload.to_bytes())
             self._frame.put(CameraFrame(time_s, image))
-            with self._lock:
-                self.frames_received += 1
         except MessageError as err:
             self.rejects.reject(key_text, err)
         except Exception as exc:
@@ -132,11 +125,9 @@ class ZenohDriver:
                 value = 0.0
             values.append(min(1.0, max(-1.0, float(value))))
         self._cmd_pub.put(codec.encode(DroneCommand(*values)))
-        self.commands_sent += 1
 
     def send_mode(self, command: ModeCommand) -> None:
         self._mode_pub.put(codec.encode(ModeCommand(command)))
-        self.commands_sent += 1
 
     def link_ok(self) -> bool:
         with self._lock:
