@@ -55,16 +55,15 @@ def spawn_child(
     drone_id: int | None,
     argv: list[str],
     log_dir: Path | None,
-    credentials: Path | None = None,
+    credentials: Path,
 ) -> Child:
     """Start ``argv`` in a new session, output to ``log_dir/<name>.log`` (None: discarded),
     with ``credentials`` (a path to a 0600 file) in its environment."""
     log_path = None if log_dir is None else log_dir / f"{name}.log"
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
-    env.pop(CREDENTIALS_ENV, None)
-    if credentials is not None:  # a path to a 0600 file: the secret is never on a command line
-        env[CREDENTIALS_ENV] = str(credentials)
+    # a path to a 0600 file: the secret is never on a command line
+    env[CREDENTIALS_ENV] = str(credentials)
     with contextlib.ExitStack() as stack:
         out: Any = subprocess.DEVNULL
         if log_path is not None:

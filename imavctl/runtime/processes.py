@@ -142,9 +142,7 @@ class SwarmLauncher:
         self._operator_pubs: dict[str, Any] = {}
 
     # ---- children ---------------------------------------------------------------------------
-    def _spawn(
-        self, name: str, drone_id: int | None, argv: list[str], credentials: Path | None = None
-    ) -> Child:
+    def _spawn(self, name: str, drone_id: int | None, argv: list[str], credentials: Path) -> Child:
         child = spawn_child(name, drone_id, argv, self.options.out_dir, credentials)
         self.children.append(child)
         return child
