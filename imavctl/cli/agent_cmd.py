@@ -9,7 +9,8 @@ from pathlib import Path
 import typer
 
 from imavctl.cli import common
-from imavctl.cli.common import cli_errors
+from imavctl.cli.common import cli_errors, stderr
+from imavctl.errors import UsageError
 
 
 @cli_errors
@@ -69,7 +70,7 @@ def agent(
     ),
 ) -> None:
     """Run one agent: it follows the world's clock, shares its pose and flies its mission."""
-    from imavctl.comms.security import credentials_from_env
+    from imavctl.comms.security import credentials_from_env, require_auth_beyond_loopback
     from imavctl.comms.zenoh_bus import DEFAULT_LISTEN, check_endpoint, check_swarm
     from imavctl.runtime.realtime import AgentProcessOptions, run_agent_process
 
@@ -97,19 +98,13 @@ def agent(
         fleet=fleet,
     )
     if options.credentials is not None and options.credentials.user != f"agent{drone_id}":
-        from imavctl.errors import UsageError
-
         raise UsageError(
             f"these bus credentials are {options.credentials.user!r}'s, not agent{drone_id}'s",
             hint="give each agent the credentials file written for its own drone id",
         )
     if options.credentials is None:
-        from imavctl.comms.security import require_auth_beyond_loopback
-
         require_auth_beyond_loopback(options.listen, None)
     if parent_pid is None:  # started by hand: say what it waits for (run's agents stay quiet)
-        from imavctl.cli.common import stderr
-
         stderr.print(
             f"agent {drone_id}: connecting to {', '.join(options.connect)}; waiting for the world "
             f"clock on imav/{swarm}/world/clock (the world of `imavctl run ... --external "

@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 
 from imavctl.cli.common import cli_errors, stdout
+from imavctl.errors import UsageError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm"}
 
@@ -31,7 +32,6 @@ def calibrate(
 ) -> None:
     """Calibrate a camera (intrinsics, distortion) from a ChArUco board; prints the RMS reprojection error."""
     from imavctl.config import parse_model
-    from imavctl.errors import UsageError
     from imavctl.platform.calibration import CharucoBoardSpec, calibrate_charuco
 
     match = re.fullmatch(r"(\d+)x(\d+)", charuco)
@@ -70,8 +70,6 @@ def calibrate(
 
 def _images(source: Path, every: int) -> Iterator:
     import cv2
-
-    from imavctl.errors import UsageError
 
     if source.is_dir():
         files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)

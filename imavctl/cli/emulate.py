@@ -17,6 +17,7 @@ from typing import Any
 import typer
 
 from imavctl.cli.common import cli_errors, stdout
+from imavctl.errors import UsageError
 
 EmulatorFactory = Callable[[Any, Any], tuple[Any, str]]
 """(arena, FleetDrone) -> (an emulator with close(), where it listens)."""
@@ -117,7 +118,6 @@ def emulate(
     import json
 
     from imavctl.cli.preflight import load_fleet_and_arena
-    from imavctl.errors import UsageError
     from imavctl.runtime.faults import EmulatorLinkPulls, parse_faults
 
     fleet_model, arena_model = load_fleet_and_arena(fleet, arena)
@@ -184,8 +184,6 @@ def _print(text: str) -> None:
 
 def start_emulators(fleet: Any, arena: Any, print_line: Callable[[str], None] = _print) -> list:
     """One emulator per drone of ``fleet`` (closed again if one fails to start)."""
-    from imavctl.errors import UsageError
-
     started: list[Any] = []
     try:
         for drone in sorted(fleet.drones, key=lambda d: d.id):

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from imavctl.cli.common import cli_errors, stdout
+from imavctl.errors import UsageError
 
 
 @cli_errors
@@ -25,8 +26,6 @@ def report_command(
 
     run = read_run(run_dir)
     if drone is not None and drone not in run.drones:
-        from imavctl.errors import UsageError
-
         raise UsageError(
             f"drone {drone} is not in this run (it has {', '.join(map(str, run.drone_ids)) or 'none'})",
             hint="pick one of the drones listed",
