@@ -1,7 +1,7 @@
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from imavctl.geometry import (
@@ -149,13 +149,23 @@ def _ref_compose_jacobians(a, b):
     return ja, jb
 
 
+def _assert_same_pose(p, q, atol=1e-12):
+    """Positions to ``atol``; angles to ``atol`` modulo 2 pi (yaw -pi and +pi are one heading:
+    which one comes out of atan2 at the branch cut is a signed zero's choice)."""
+    np.testing.assert_allclose(p[:3], q[:3], rtol=0, atol=atol)
+    for k in range(3, 6):
+        assert abs(math.remainder(float(p[k]) - float(q[k]), 2.0 * math.pi)) <= atol, (k, p, q)
+
+
 @settings(max_examples=300, deadline=None)
 @given(poses, poses)
+# pitches adding past pi/2: the result's yaw sits on atan2's branch cut (CI found it)
+@example(np.array([0.0, 0.0, 0.0, -0.0, 1.0, -0.0]), np.array([0.0, 0.0, 0.0, -0.0, 1.0, 0.0]))
 def test_scalar_compose_and_jacobians_equal_the_matrix_product_formulation(a, b):
     """The scalar rewrite (for speed) must give the old matrix-product results to 1e-12."""
-    np.testing.assert_allclose(compose(a, b), _ref_compose(a, b), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(compose(tuple(a), list(b)), _ref_compose(a, b), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(inverse(a), _ref_inverse(a), rtol=0, atol=1e-12)
+    _assert_same_pose(compose(a, b), _ref_compose(a, b))
+    _assert_same_pose(compose(tuple(a), list(b)), _ref_compose(a, b))
+    _assert_same_pose(inverse(a), _ref_inverse(a))
     _, ja, jb = compose_with_jacobians(a, b)
     ra, rb = _ref_compose_jacobians(a, b)
     scale = max(1.0, float(np.abs(ra).max()), float(np.abs(rb).max()))

@@ -10,7 +10,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from oracles import projection
 
@@ -327,6 +327,7 @@ def test_kernel_equals_reference_in_other_arenas(imav_arena, variant):
     prefer=st.floats(-7.0, 7.0),
     seed=st.integers(0, 2**16),
 )
+@example(marker=25, dist=2.75, off_normal=0.5, prefer=0.0, seed=51)
 def test_best_view_kernel_equals_the_textbook_search(
     sensor, marker, dist, off_normal, prefer, seed
 ):
@@ -340,4 +341,13 @@ def test_best_view_kernel_equals_the_textbook_search(
         sensor.arena, sensor.camera, sensor.config, x, y, z, usable, prefer
     )
     assert count == want_count
-    assert abs(math.remainder(yaw - want_yaw, 2.0 * math.pi)) < 1e-9
+    if abs(math.remainder(yaw - want_yaw, 2.0 * math.pi)) >= 1e-9:
+        # a tie within rounding (CI found +-15 deg from a preferred 0, whose turns differ by
+        # 5e-16): the kernel's heading must see as many usable markers, as little turn away
+        def turn(a):
+            return abs(math.remainder(a - prefer, 2.0 * math.pi))
+
+        assert abs(turn(yaw) - turn(want_yaw)) < 1e-9
+        pose = (x, y, z, yaw, 0.0, 0.0)
+        seen = projection.visible_markers(sensor.arena, sensor.camera, sensor.config, pose)
+        assert sum(bool(usable[k]) for k in seen) == count
