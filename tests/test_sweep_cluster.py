@@ -42,8 +42,9 @@ def local_rows(root, tmp_path_factory):
 def test_a_local_cluster_of_two_workers_gives_the_local_table(root, tmp_path, local_rows):
     assert [r["status"] for r in local_rows] == ["ok"] * 4 + ["failed"]
     assert "E206" in local_rows[-1]["error"]
+    # ":0": the dashboard on an OS-chosen port (None still binds 8787, shared with other runs)
     with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0"
     ) as cluster:
         seen = []
         rows, skipped = run_sweep(
