@@ -84,18 +84,16 @@ def choose_landing_spot(
     (our decision: landing somewhere beats hovering until the battery dies)."""
     if not spots:
         return None
-
-    def dist(s: tuple[float, float]) -> float:
-        return math.hypot(s[0] - pose_xy[0], s[1] - pose_xy[1])
-
-    free = [
-        s
-        for s in spots
-        if all(math.hypot(s[0] - n[0], s[1] - n[1]) > radius_m for n in neighbours_xy)
-    ]
-    candidates = free or list(spots)
-    best = min(candidates, key=dist)
+    free = [s for s in spots if _clear_of(s, neighbours_xy, radius_m)]
+    best = min(free or spots, key=lambda s: math.hypot(s[0] - pose_xy[0], s[1] - pose_xy[1]))
     return (float(best[0]), float(best[1]))
+
+
+def _clear_of(
+    spot: tuple[float, float], neighbours_xy: NeighboursXY, radius_m: float = SPOT_OCCUPIED_RADIUS_M
+) -> bool:
+    """No other drone within ``radius_m`` (m) of ``spot``."""
+    return all(math.hypot(spot[0] - n[0], spot[1] - n[1]) > radius_m for n in neighbours_xy)
 
 
 class MissionScheduler:
@@ -195,6 +193,8 @@ class MissionScheduler:
             return MissionGoal(task.id, "goto", target, look_at_point=point, look_at_yaw_rad=yaw)
         if isinstance(task, LandTask):
             point, yaw = _look(task.look_at)
+            if self._spot_yaw_rad is not None:  # diverted (never in a zone): facing the way it came
+                point, yaw = None, self._spot_yaw_rad
             if task.in_zone and task.spots and self._land_phase == "approach":
                 spot = self._zone_spot(task.spots, pose, neighbours_xy)
                 if spot != self._spot and self._spot is not None:
@@ -213,8 +213,6 @@ class MissionScheduler:
                     look_at_yaw_rad=yaw,
                 )
             if self._land_phase == "flare" and self._spot is not None:
-                if self._spot_yaw_rad is not None:  # diverted: facing the way it came
-                    point, yaw = None, self._spot_yaw_rad
                 flare = (self._spot[0], self._spot[1], LANDING_FLARE_M)
                 return MissionGoal(task.id, "land", flare, look_at_point=point, look_at_yaw_rad=yaw)
             if self._land_phase == "approach" and (
@@ -223,13 +221,11 @@ class MissionScheduler:
             ):
                 self._spot = self._plain_land_spot(task, pose, neighbours_xy, self._spot)
             if self._land_phase == "approach" and self._spot is not None:
-                altitude = max(float(pose[2]), self._min_altitude_m())
                 if self._spot_altitude_m is None:
-                    self._spot_altitude_m = altitude
+                    self._spot_altitude_m = max(float(pose[2]), self._min_altitude_m())
                 toward = self._spot
                 if self._turn_at is not None:  # turn to face the way first, where it chose
-                    off = abs(angle_diff(float(pose[3]), self._spot_yaw_rad or 0.0))
-                    if off <= math.radians(self._tol.yaw_deg):
+                    if self._facing(float(pose[3]), self._spot_yaw_rad or 0.0):
                         self._turn_at = None
                     else:
                         toward = self._turn_at
@@ -239,8 +235,6 @@ class MissionScheduler:
                     (toward[0], toward[1], self._spot_altitude_m),
                     look_at_yaw_rad=self._spot_yaw_rad,  # facing its way (see _plain_land_spot)
                 )
-            if self._spot_yaw_rad is not None:  # diverted: down facing the way it came
-                point, yaw = None, self._spot_yaw_rad
             return MissionGoal(task.id, "land", None, look_at_point=point, look_at_yaw_rad=yaw)
         return MissionGoal(task.id, task.kind, None)
 
@@ -256,10 +250,7 @@ class MissionScheduler:
         xy = (float(pose[0]), float(pose[1]))
         spot = choose_landing_spot(spots, xy, neighbours_xy)
         assert spot is not None  # spots is not empty
-        if self.safe_landing is not None and not all(
-            math.hypot(spot[0] - n[0], spot[1] - n[1]) > SPOT_OCCUPIED_RADIUS_M
-            for n in neighbours_xy
-        ):
+        if self.safe_landing is not None and not _clear_of(spot, neighbours_xy):
             if self._spot is not None and self._spot not in spots:
                 return self._spot  # the overflow spot chosen before: keep it
             return self.safe_landing.spot_for(spot, neighbours_xy) or spot
@@ -311,9 +302,13 @@ class MissionScheduler:
             or abs(pose[2] - target[2]) > tol.z_m
         ):
             return False
-        if yaw_ref_rad is None:
-            return True
-        return abs(angle_diff(pose[3], yaw_ref_rad)) <= math.radians(tol.yaw_deg)
+        return self._facing(pose[3], yaw_ref_rad)
+
+    def _facing(self, yaw_rad: float, yaw_ref_rad: float | None) -> bool:
+        """Within the mission's yaw tolerance of ``yaw_ref_rad`` (None: any yaw will do)."""
+        return yaw_ref_rad is None or (
+            abs(angle_diff(yaw_rad, yaw_ref_rad)) <= math.radians(self._tol.yaw_deg)
+        )
 
     def _settled_over(
         self, pose: Pose6, flare: tuple[float, float, float], yaw_ref_rad: float | None
@@ -328,9 +323,7 @@ class MissionScheduler:
             or abs(pose[2] - flare[2]) > LANDING_RADIUS_M
         ):
             return False
-        return yaw_ref_rad is None or (
-            abs(angle_diff(pose[3], yaw_ref_rad)) <= math.radians(self._tol.yaw_deg)
-        )
+        return self._facing(pose[3], yaw_ref_rad)
 
     def _own_hover_s(self, mode: FlightMode, dt_active: float, started: bool) -> float:
         """Time of the drone's own hover so far: it runs once the drone has stopped flying under
@@ -396,13 +389,12 @@ class MissionScheduler:
 
     def _complete(self, now_s: float, task) -> None:
         """Move the cursor past the finished innermost task."""
-        if self._forced is None:
-            self._pending_events.append(f"task {task.id} {task.kind} done at {now_s:.1f} s")
         if self._forced is not None:
             self._pending_events.append(f"{self._forced} done at {now_s:.1f} s")
             self._finished = True
             self._pending_events.append(f"mission ended by a forced landing at {now_s:.1f} s")
             return
+        self._pending_events.append(f"task {task.id} {task.kind} done at {now_s:.1f} s")
         if self._land_after:
             self._land_after = False
             self._forced = "battery low: land"

@@ -7,10 +7,10 @@ knows no ground truth, so neither holds a truth metric (those are analysis/metri
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
+from imavctl.agent.safety_relocalize import position_std_m
 from imavctl.agent.stuck_watch import WAITING_STATUSES
 
 if TYPE_CHECKING:
@@ -60,10 +60,7 @@ def agent_status(agent: Agent) -> AgentStatus:
     before localization starts)."""
     pose = agent.pose()
     out = agent.scheduler_output
-    sigma = float("nan")
-    if agent.estimate is not None:
-        cov = agent.estimate.covariance
-        sigma = math.sqrt(max(0.0, cov[0][0] + cov[1][1]))
+    sigma = float("nan") if agent.estimate is None else position_std_m(agent.estimate)
     planner_status = agent.planner.last_status
     return AgentStatus(
         drone_id=agent.drone_id,
