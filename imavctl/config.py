@@ -165,3 +165,14 @@ def parse_model(model: type[M], data: dict[str, Any], file: str) -> M:
         return model.model_validate(data)
     except ValidationError as exc:
         raise validation_to_config_error(exc, file, data) from None
+
+
+def merge_dicts(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``override``'s keys set, nested dicts merged key by key (neither is changed)."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_dicts(out[key], value)
+        else:
+            out[key] = value
+    return out

@@ -32,6 +32,7 @@ from pydantic import BaseModel, ValidationError
 from imavctl.agent.agent_config import AgentConfig
 from imavctl.agent.controller_profile import load_controller_profile
 from imavctl.analysis.sweep import failed_row, run_row
+from imavctl.config import merge_dicts
 from imavctl.errors import UsageError
 from imavctl.planning import PlannerConfig
 
@@ -88,16 +89,6 @@ def _nested(key_path: str, value: Any) -> dict[str, Any]:
     return out
 
 
-def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
-    merged = dict(base)
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _merge(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
-
-
 def config_models(params: Iterable[tuple[str, str]]) -> dict[str, BaseModel]:
     """The config models with the config parameters applied (sections without one: absent).
 
@@ -110,12 +101,12 @@ def config_models(params: Iterable[tuple[str, str]]) -> dict[str, BaseModel]:
     for name, value in params:
         section, _, path = name.partition(".")
         if section in CONFIG_SECTIONS and path:
-            overrides[section] = _merge(overrides.get(section, {}), _nested(path, value))
+            overrides[section] = merge_dicts(overrides.get(section, {}), _nested(path, value))
     models: dict[str, BaseModel] = {}
     for section, data in overrides.items():
         default = CONFIG_SECTIONS[section]()
         try:
-            models[section] = type(default).model_validate(_merge(default.model_dump(), data))
+            models[section] = type(default).model_validate(merge_dicts(default.model_dump(), data))
         except ValidationError as exc:
             err = exc.errors()[0]
             key = ".".join(str(p) for p in (section, *err["loc"]))

@@ -64,10 +64,6 @@ def _clip(v: float, m: float) -> float:
     return -m if v < -m else (m if v > m else v)
 
 
-def _unit(v: float) -> float:
-    return -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
-
-
 def _reference_gains(model: VehicleModel, limits) -> tuple[float, ...]:
     """(gain, limit) per channel, flattened: what _references needs, read once from the config."""
     tilt = limits.euler_angle_max_rad
@@ -85,11 +81,11 @@ def _reference_gains(model: VehicleModel, limits) -> tuple[float, ...]:
 
 def _references(gains: tuple[float, ...], cmd: DroneCommand) -> tuple[float, float, float, float]:
     kp, mp, kr, mr, ky, my, kc, mc = gains
-    return (
-        _clip(kp * _unit(cmd.pitch_cmd), mp),
-        _clip(kr * _unit(cmd.roll_cmd), mr),
-        _clip(ky * _unit(cmd.yaw_rate_cmd), my),
-        _clip(kc * _unit(cmd.climb_rate_cmd), mc),
+    return (  # commands are normalized to [-1, 1]
+        _clip(kp * _clip(cmd.pitch_cmd, 1.0), mp),
+        _clip(kr * _clip(cmd.roll_cmd, 1.0), mr),
+        _clip(ky * _clip(cmd.yaw_rate_cmd, 1.0), my),
+        _clip(kc * _clip(cmd.climb_rate_cmd, 1.0), mc),
     )
 
 
@@ -214,7 +210,11 @@ class FleetDynamics:
             if mode is FlightMode.EMERGENCY and self.state[i, Z] <= 0.0:
                 new = FlightMode.LANDED
         elif cmd is ModeCommand.TAKE_OFF:
-            if mode is FlightMode.LANDED and self.battery_pct[i] > self._takeoff_min_pct():
+            # refused at or below the firmware's low level (or empty)
+            if (
+                mode is FlightMode.LANDED
+                and self.battery_pct[i] > self._battery_params[B_LOW_LAND_PCT]
+            ):
                 new = FlightMode.TAKING_OFF
                 self._arrays.move_after_takeoff[i] = False
         elif cmd is ModeCommand.LAND:
@@ -233,10 +233,6 @@ class FleetDynamics:
         if new is not mode:
             self._enter(i, new)
         return new
-
-    def _takeoff_min_pct(self) -> float:
-        """Take-off is refused at or below this charge (%): empty, or the firmware's low level."""
-        return float(self._battery_params[B_LOW_LAND_PCT])
 
     # ----------------------------------------------------------------------------- history
     def _fill_history(self) -> None:

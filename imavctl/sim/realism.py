@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import Field
 
-from imavctl.config import FiniteFloat, StrictModel, load_model, parse_model, read_toml
+from imavctl.config import FiniteFloat, StrictModel, load_model, merge_dicts, parse_model, read_toml
 from imavctl.errors import ConfigError, SourceLocation, UsageError
 
 Platform = Literal["ardrone2", "tello"]
@@ -425,16 +425,6 @@ def real_profile(platform: Platform = "ardrone2") -> RealismProfile:
 PROFILE_NAMES = ("ideal", "real")
 
 
-def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
 def load_realism(spec: str | Path) -> RealismProfile:
     """The profile named ``spec`` ("ideal", "real") or read from the TOML file ``spec``.
 
@@ -463,5 +453,5 @@ def load_realism(spec: str | Path) -> RealismProfile:
         start = ideal_profile()
     else:
         start = real_profile(platform if platform in PLATFORM_DELAYS else "ardrone2")
-    merged = _merge(start.model_dump(), {"name": path.stem, **data})
+    merged = merge_dicts(start.model_dump(), {"name": path.stem, **data})
     return parse_model(RealismProfile, merged, str(path))
