@@ -207,15 +207,12 @@ def summarize(
     """The aggregate table (one row per parameter combination and swarm size, in the order the
     combinations first appear) and the recommendation with its rule and reason."""
     names = param_names or []
-    combos: list[tuple[str, ...]] = []
+    combos: dict[tuple[str, ...], list[dict]] = {}  # in the order they first appear
     for r in runs:
-        combo = tuple(str(r[n]) for n in names)
-        if combo not in combos:
-            combos.append(combo)
+        combos.setdefault(tuple(str(r[n]) for n in names), []).append(r)
     rows: list[dict] = []
     per_combination = []
-    for combo in combos:
-        mine = [r for r in runs if tuple(str(r[n]) for n in names) == combo]
+    for combo, mine in combos.items():
         params = dict(zip(names, combo, strict=True))
         sizes = []
         for n in sorted({r["drones"] for r in mine}):
@@ -336,6 +333,10 @@ def _finish(fig: Any, axes: Any, sizes: list[int], path: Path, recommendation: d
     return path
 
 
+def _or(value: float | None, default: float) -> float:
+    return default if value is None else value
+
+
 def _plot_param(path: Path, name: str, rows: list[dict], recommendation: dict) -> Path:
     """Waiting, conflicts and makespan (median, quartile bars) against the swarm size, one line
     per value of ``name``, the other parameters at their recommended values."""
@@ -348,17 +349,9 @@ def _plot_param(path: Path, name: str, rows: list[dict], recommendation: dict) -
         n = [r["drones"] for r in mine]
         waiting = [100 * (r["waiting_fraction"] or 0) for r in mine]
         conflicts = [r["conflicts_per_drone_minute"] or 0 for r in mine]
-        med = [
-            r["median_makespan_s"] if r["median_makespan_s"] is not None else math.nan for r in mine
-        ]
-        low = [
-            m - (r["makespan_q1_s"] if r["makespan_q1_s"] is not None else m)
-            for m, r in zip(med, mine, strict=True)
-        ]
-        high = [
-            (r["makespan_q3_s"] if r["makespan_q3_s"] is not None else m) - m
-            for m, r in zip(med, mine, strict=True)
-        ]
+        med = [_or(r["median_makespan_s"], math.nan) for r in mine]
+        low = [m - _or(r["makespan_q1_s"], m) for m, r in zip(med, mine, strict=True)]
+        high = [_or(r["makespan_q3_s"], m) - m for m, r in zip(med, mine, strict=True)]
         label = f"{name} = {value}"
         axes[0].plot(n, waiting, "o-", label=label)
         axes[1].plot(n, conflicts, "o-", label=label)

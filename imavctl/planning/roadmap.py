@@ -288,6 +288,15 @@ def adjacency_csr(
     return start, np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
 
 
+def _adjacency(n_nodes: int, edges: NDArray[np.int64]) -> list[list[tuple[int, int]]]:
+    """node -> [(neighbour, edge)], in edge order."""
+    adjacency: list[list[tuple[int, int]]] = [[] for _ in range(n_nodes)]
+    for e, (i, j) in enumerate(edges.tolist()):
+        adjacency[i].append((j, e))
+        adjacency[j].append((i, e))
+    return adjacency
+
+
 def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
     """Build the arena's roadmap (no cache; see :func:`get_roadmap`).
 
@@ -322,10 +331,7 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
     edge_min = np.minimum.reduceat(solid.clearance(samples), starts)
     edges = edges[edge_min > infl + margin]
     lengths, samples, weight, starts = _sample_edges(nodes, edges, step)
-    adjacency: list[list[tuple[int, int]]] = [[] for _ in range(len(nodes))]
-    for e, (i, j) in enumerate(edges.tolist()):
-        adjacency[i].append((j, e))
-        adjacency[j].append((i, e))
+    adjacency = _adjacency(len(nodes), edges)
     edge_geom = np.column_stack(
         [
             nodes[edges[:, 0]],
@@ -417,23 +423,13 @@ def load_roadmap(path: Path, key: str, config: RoadmapConfig) -> Roadmap | None:
             arrays = {a: data[a] for a in _ARRAYS}
     except Exception:  # a cache is a shortcut: any unreadable entry is rebuilt
         return None
-    start, node, edge = (
-        arrays["adj_start"],
-        arrays["adj_node"].tolist(),
-        arrays["adj_edge"].tolist(),
-    )
-    bounds = start.tolist()
-    adjacency = [
-        list(zip(node[bounds[u] : bounds[u + 1]], edge[bounds[u] : bounds[u + 1]], strict=True))
-        for u in range(len(bounds) - 1)
-    ]
     nodes = arrays["nodes"]
     return Roadmap(
         key=meta["arena_key"],
         config=config,
         inflation_m=float(meta["inflation_m"]),
         bounds=tuple(float(b) for b in meta["bounds"]),  # type: ignore[arg-type]
-        adjacency=adjacency,
+        adjacency=_adjacency(len(nodes), arrays["edges"]),
         nodes_list=[(float(x), float(y)) for x, y in nodes.tolist()],
         build_s=float(meta["build_s"]),
         **arrays,
