@@ -54,7 +54,7 @@ def _same_roadmap(a, b) -> None:
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype and np.array_equal(x, y), name
     assert a.adjacency == b.adjacency and a.nodes_list == b.nodes_list
-    assert (a.key, a.inflation_m, a.bounds) == (b.key, b.inflation_m, b.bounds)
+    assert (a.inflation_m, a.bounds) == (b.inflation_m, b.bounds)
 
 
 def test_roadmap_cache_hits_and_misses_on_a_changed_arena_or_config(cache_root, monkeypatch):

@@ -16,7 +16,7 @@ from pydantic import Field
 from imavctl.arena.model import Arena
 from imavctl.config import FiniteFloat, StrictModel
 from imavctl.planning.costs import DroneDisc, Element, elements_from_arena, static_costs
-from imavctl.planning.roadmap import Roadmap, RoadmapConfig, build_roadmap, get_roadmap
+from imavctl.planning.roadmap import Roadmap, RoadmapConfig, get_roadmap
 from imavctl.planning.search import PlanResult, plan_path
 
 
@@ -141,16 +141,5 @@ def plan_ground_truth(
     )
 
 
-__all__ = [
-    "DroneDisc",
-    "Element",
-    "PlanResult",
-    "PlannerConfig",
-    "Roadmap",
-    "RoadmapConfig",
-    "build_roadmap",
-    "get_roadmap",
-    "ground_truth_elements",
-    "plan_ground_truth",
-    "plan_path",
-]
+# what other packages import from here (the rest from its module)
+__all__ = ["PlannerConfig", "get_roadmap", "ground_truth_elements", "plan_ground_truth"]

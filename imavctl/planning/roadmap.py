@@ -20,7 +20,6 @@ import heapq
 import io
 import json
 import math
-import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,7 +110,6 @@ class LruCache:
 class Roadmap:
     """The graph and its static per-edge data. ``columns`` caches obstacle columns by geometry."""
 
-    key: str
     config: RoadmapConfig
     inflation_m: float
     bounds: tuple[float, float, float, float]
@@ -131,7 +129,6 @@ class Roadmap:
     adj_edge: NDArray[np.int64]
     adj_geom: Array  # edge_geom[adj_edge]
     node_landmarks: Array  # (N, L) length-graph distance of each node to each ALT landmark
-    build_s: float = 0.0
     columns: LruCache = field(default_factory=lambda: LruCache(256))  # obstacle columns, ~130 kB
     static_sets: LruCache = field(default_factory=lambda: LruCache(16))  # StaticCosts per set
 
@@ -314,7 +311,6 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
         and the bounds, k-nearest-neighbour edges that keep that clearance along their whole
         length, their samples (every <= ``sample_step_m``), CSR adjacency and ALT landmarks.
     """
-    t0 = time.perf_counter()
     config = config or RoadmapConfig()
     infl = arena.drone.inflation_radius_m
     step = config.sample_step_m
@@ -344,7 +340,6 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
     landmarks = landmark_distances(adjacency, lengths, config.landmarks)
     b = arena.bounds
     return Roadmap(
-        key=arena_key(arena, config),
         config=config,
         inflation_m=infl,
         bounds=(b.x_min, b.x_max, b.y_min, b.y_max),
@@ -362,7 +357,6 @@ def build_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
         adj_edge=adj_edge,
         adj_geom=np.ascontiguousarray(edge_geom[adj_edge]),
         node_landmarks=np.ascontiguousarray(landmarks.T, dtype=np.float64),
-        build_s=time.perf_counter() - t0,
     )
 
 
@@ -401,13 +395,7 @@ def disk_key(arena: Arena, config: RoadmapConfig) -> str:
 
 def save_roadmap(path: Path, roadmap: Roadmap, key: str) -> bool:
     """Write the roadmap's arrays (``.npz``, no pickle) under ``key``; False when unwritable."""
-    meta = {
-        "key": key,
-        "arena_key": roadmap.key,
-        "inflation_m": roadmap.inflation_m,
-        "bounds": list(roadmap.bounds),
-        "build_s": roadmap.build_s,
-    }
+    meta = {"key": key, "inflation_m": roadmap.inflation_m, "bounds": list(roadmap.bounds)}
     buffer = io.BytesIO()
     np.savez(buffer, meta=np.array(json.dumps(meta)), **{a: getattr(roadmap, a) for a in _ARRAYS})
     return write_atomic(path, buffer.getvalue())
@@ -425,13 +413,11 @@ def load_roadmap(path: Path, key: str, config: RoadmapConfig) -> Roadmap | None:
         return None
     nodes = arrays["nodes"]
     return Roadmap(
-        key=meta["arena_key"],
         config=config,
         inflation_m=float(meta["inflation_m"]),
         bounds=tuple(float(b) for b in meta["bounds"]),  # type: ignore[arg-type]
         adjacency=_adjacency(len(nodes), arrays["edges"]),
         nodes_list=[(float(x), float(y)) for x, y in nodes.tolist()],
-        build_s=float(meta["build_s"]),
         **arrays,
     )
 
