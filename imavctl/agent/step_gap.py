@@ -202,9 +202,8 @@ class StepGapGuard:
             or self._confirmed < CONFIRM_FRAMES
             or estimate is None
             or estimate.time_s <= since
+            or position_std_m(estimate) > self.relocalized_sigma_m
         ):
-            return False, ""
-        if position_std_m(estimate) > self.relocalized_sigma_m:
             return False, ""
         self.untrusted_since_s = None
         stale = self.stale_dropped - self._stale_at_gap

@@ -18,7 +18,6 @@ EXIT_FAILED = 1
 class Verdict:
     passed: bool
     line: str
-    failures: tuple[str, ...]
 
     @property
     def exit_code(self) -> int:
@@ -71,7 +70,7 @@ def verdict(report: dict[str, Any]) -> Verdict:
     if not per_drone:
         failures.append("no drone reported")
     if failures:
-        return Verdict(False, "FAILED: " + "; ".join(failures), tuple(failures))
+        return Verdict(False, "FAILED: " + "; ".join(failures))
     n = len(per_drone)
     makespan = report.get("makespan_s")
     # a fleet run has no ground truth: collisions are not observed, so not claimed
@@ -80,4 +79,4 @@ def verdict(report: dict[str, Any]) -> Verdict:
     line = f"PASSED: {n} mission{'s' if n != 1 else ''} completed {how}" + (
         f" (makespan {makespan:.1f} s)" if isinstance(makespan, (int, float)) else ""
     )
-    return Verdict(True, line, ())
+    return Verdict(True, line)
