@@ -326,7 +326,7 @@ class Supervisor(NeighbourTable):
                     self.state = S.LANDED
                     self.in_system = False
                     self._request_done = True
-                elif flight_mode not in (F.LANDING,):
+                elif flight_mode != F.LANDING:
                     commands.append(ModeCommand.LAND)
             elif state == S.LANDED:
                 self._request_done = True
@@ -355,9 +355,7 @@ class Supervisor(NeighbourTable):
             if state == S.OFF_BOARD_CONTROL:
                 self.state = S.ON_BOARD_HOVERING
                 commands.append(ModeCommand.HOVER)
-            elif (
-                state == S.ON_BOARD_HOVERING and flight_mode == F.HOVERING
-            ) or state != S.ON_BOARD_HOVERING:
+            elif state != S.ON_BOARD_HOVERING or flight_mode == F.HOVERING:
                 self._request_done = True
         elif request == "sleep" and not self._request_done:
             self._request_done = True
