@@ -314,9 +314,8 @@ def test_responses_never_exceed_driver_limits(lab_arena, segments):
     """Any command sequence (even out of [-1, 1]): |tilt| <= 0.21 rad, |yaw rate| <= 1.75 rad/s, |vz| <= 1 m/s."""
     world = World(lab_arena, 1, 0, QUIET)
     dyn = world.dynamics
-    dyn.modes[0] = FlightMode.FLYING  # start flying at 1.5 m without the take-off
+    dyn._enter(0, FlightMode.FLYING)  # start flying at 1.5 m without the take-off
     dyn.state[0, 2] = 1.5
-    dyn._codes_dirty = True
     worst = np.zeros(4)
     for pitch, roll, yaw, climb, ticks in segments:
         world.command(0, DroneCommand(pitch, roll, yaw, climb))
@@ -412,8 +411,7 @@ def test_flight_matches_a_textbook_integration_of_the_model(lab_arena, segments)
     continuous model at 1 ms (tests/oracles/quadrotor.py), to physical tolerances."""
     world = World(lab_arena, 1, 0, QUIET)
     dyn = world.dynamics
-    dyn.modes[0] = FlightMode.FLYING
-    dyn._codes_dirty = True
+    dyn._enter(0, FlightMode.FLYING)
     dyn.state[0, Z] = 3.0  # far from the floor and the ceiling
     start = dyn.state[0].copy()
     segments = [(cmd, round(duration / DT) * DT) for cmd, duration in segments]

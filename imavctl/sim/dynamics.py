@@ -149,7 +149,6 @@ class FleetDynamics:
         self._rngs = rngs
         self._noise_k = self._BLOCK
         self._dt = -1.0
-        self._codes_dirty = True
         self.time_s = 0.0  # the air field's clock (advanced only while the air is on)
         self.air = AirField(
             r.air, air_seed or np.random.SeedSequence(0), drone_radius_m, config.vehicle.g_mps2
@@ -265,11 +264,6 @@ class FleetDynamics:
         self.modes[i] = mode
         self._arrays.codes[i] = _MODE_CODE[mode]
 
-    def _sync_codes(self) -> None:
-        """The kernel's mode codes from self.modes (which tests may set directly)."""
-        self._arrays.codes[:] = [_MODE_CODE[m] for m in self.modes]
-        self._codes_dirty = False
-
     def set_drain_factor(self, i: int, factor: float) -> None:
         if not (math.isfinite(factor) and factor >= 0.0):
             raise ValueError("battery drain factor must be finite and >= 0")
@@ -307,8 +301,6 @@ class FleetDynamics:
             return
         if dt_s != self._dt:
             self._set_dt(dt_s)
-        if self._codes_dirty:
-            self._sync_codes()
         air = self.air
         while ticks > 0:
             if self._noise_k >= self._BLOCK:
