@@ -141,3 +141,38 @@ def test_camera_occluders_are_the_other_airborne_drones_in_index_order(imav_aren
     assert GeometricMarkerSource(world, 1, np.random.default_rng(0)).other_drones().shape == (3, 4)
     alone = GeometricMarkerSource(World(imav_arena, 2, 3), 0, np.random.default_rng(0))
     assert alone.other_drones() is None
+
+
+def test_camera_frame_in_one_call_equals_pose_plus_occluders(imav_arena):
+    """GeometricMarkerSource.observe (the fleet's poses, one kernel for occluders and visibility)
+    gives what the sensor gives from the drone's pose with other_drones() as occluders: the same
+    detections from the same noise, the generator left in the same state."""
+    from imavctl.sim.camera import GeometricMarkerSource
+
+    world = World(imav_arena, 5, 3)
+    rng = np.random.default_rng(11)
+    state = world.dynamics.state
+    hidden = 0
+    for trial in range(40):
+        state[:, :6] = 0.0
+        state[:, 0] = rng.uniform(-0.5, 9.0, 5)
+        state[:, 1] = rng.uniform(-4.5, 11.0, 5)
+        state[:, 2] = np.where(rng.random(5) < 0.8, rng.uniform(0.3, 2.0, 5), 0.0)
+        state[:, 3] = rng.uniform(-np.pi, np.pi, 5)
+        state[:, 4:6] = rng.normal(0.0, 0.05, (5, 2))
+        if trial % 2:  # the others lined up in front of drone 0's camera
+            yaw = state[0, 3]
+            for k in range(1, 5):
+                state[k, :3] = state[0, :3] + k * 0.6 * np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        for i in range(5):
+            cam = GeometricMarkerSource(world, i, np.random.default_rng(trial))
+            expected_rng = np.random.default_rng(trial)
+            sensor = cam._sensor
+            expected = sensor.observe(
+                world.truth_pose(i), expected_rng, world.time_s, cam.other_drones()
+            )
+            assert cam.observe(world.time_s) == expected
+            assert cam.rng.bit_generator.state == expected_rng.bit_generator.state
+            alone = sensor.observe(world.truth_pose(i), np.random.default_rng(trial), 0.0)
+            hidden += len(alone.observations) - len(expected.observations)
+    assert hidden > 0  # the occluders hid markers in some frames

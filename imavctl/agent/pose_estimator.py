@@ -30,7 +30,6 @@ from imavctl.agent.odometry_model import (
     NO_UPDATE,
     ODOMETRY_PARAMS,
     N,
-    NavUpdate,
     Prediction,
     step_coefficients,
 )
@@ -57,6 +56,9 @@ from imavctl.platform.ardrone import (
 )
 
 _DEG = math.pi / 180.0
+# the kernel takes a step's Prediction and NavUpdate as plain tuples, built as such
+_NO_PREDICTION = tuple(Prediction(0, 0.0, (0.0, 0.0, 0.0, 0.0), False))
+_NO_UPDATE = tuple(NO_UPDATE)
 assert (X, Y, Z, YAW) == (0, 1, 2, 3)  # estimate() reports P[:4, :4] as the x, y, z, yaw block
 
 
@@ -255,11 +257,12 @@ class PoseEstimator:
         if not self._started:
             raise RuntimeError("PoseEstimator.step called before start()")
         prediction = self._prediction(now_s, last_command)
-        if prediction.n_sub and prediction.h_s != self._last_h:
-            self._last_coef = self._coefficients(prediction.h_s)
-            self._last_h = prediction.h_s
-        update = NO_UPDATE if navdata is None else self._nav_update(navdata)
-        _step_k(self.x, self.P, self._params, self._last_coef, tuple(prediction), tuple(update))
+        n_sub, h_s = prediction[0], prediction[1]
+        if n_sub and h_s != self._last_h:
+            self._last_coef = self._coefficients(h_s)
+            self._last_h = h_s
+        update = _NO_UPDATE if navdata is None else self._nav_update(navdata)
+        _step_k(self.x, self.P, self._params, self._last_coef, prediction, update)
         return self.estimate()
 
     def coast(self, now_s: float, position_std_m: float) -> OdometryEstimate:
@@ -317,15 +320,16 @@ class PoseEstimator:
             self.P[k, k] = var
         return self.estimate()
 
-    def _prediction(self, now_s: float, last_command: DroneCommand) -> Prediction:
-        """The sub-steps to now_s and the command they run under (advances the clock)."""
+    def _prediction(self, now_s: float, last_command: DroneCommand) -> tuple:
+        """The sub-steps to now_s and the command they run under (advances the clock): a
+        Prediction's fields as a plain tuple (the kernel's argument)."""
         gap = now_s - self._t
         if not gap > 0.0:
-            return Prediction(0, 0.0, (0.0, 0.0, 0.0, 0.0), False)
+            return _NO_PREDICTION
         self._t = now_s
         mode = self._mode
         if mode is FlightMode.LANDED:
-            return Prediction(0, 0.0, (0.0, 0.0, 0.0, 0.0), False)
+            return _NO_PREDICTION
         # up to 10 % over integration_time is one step (30 Hz on 200 Hz ticks gives 0.035 s)
         n = max(1, math.ceil(gap / self.config.integration_time_s - 0.1))
         u = (0.0, 0.0, 0.0, 0.0)
@@ -336,11 +340,12 @@ class PoseEstimator:
             u = (0.0, 0.0, 0.0, self.config.takeoff_climb_mps / self._climb_gain_mps)
         elif mode is FlightMode.LANDING:
             u = (0.0, 0.0, 0.0, -self.config.landing_descent_mps / self._climb_gain_mps)
-        return Prediction(n, gap / n, u, mode is FlightMode.FLYING)
+        return (n, gap / n, u, mode is FlightMode.FLYING)
 
-    def _nav_update(self, nav: Navdata) -> NavUpdate:
+    def _nav_update(self, nav: Navdata) -> tuple:
         """This navdata's measurements (updates the flight mode, the pad alignment and the count
-        of rejected flow samples)."""
+        of rejected flow samples): a NavUpdate's fields as a plain tuple (the kernel's
+        argument)."""
         self._mode = nav.mode
         landed = nav.mode is FlightMode.LANDED
         if self._aligning and not landed:
@@ -353,21 +358,21 @@ class PoseEstimator:
             use_flow = not math.hypot(fx, fy) > self.config.flow_limit_mps
             if not use_flow:
                 self.rejected_flow += 1
-        return NavUpdate(
-            apply=True,
-            pitch_rad=nav.pitch_rad,
-            roll_rad=nav.roll_rad,
-            altitude_m=nav.altitude_m,
-            tilt_var=self._tilt_var,
-            altitude_var=self._z_var,
-            yaw_rad=nav.yaw_rad + self._yaw_offset,
-            yaw_var=self._yaw_var,
-            align_yaw_var=align_var,
-            pad_yaw_rad=self._pad[3],
-            use_flow=use_flow,
-            flow_x_mps=fx,
-            flow_y_mps=fy,
-            flow_var=flow_var,
+        return (  # NavUpdate's order
+            True,
+            nav.pitch_rad,
+            nav.roll_rad,
+            nav.altitude_m,
+            self._tilt_var,
+            self._z_var,
+            nav.yaw_rad + self._yaw_offset,
+            self._yaw_var,
+            align_var,
+            self._pad[3],
+            use_flow,
+            fx,
+            fy,
+            flow_var,
         )
 
     def _align_yaw(self, nav_yaw_rad: float) -> float:

@@ -132,11 +132,12 @@ class GeometricMarkerSource(_DroneCamera):
         if self.blind(t_s):
             return MarkerObservations(t_s, ())
         delay = self.delay_s
-        return self._sensor.observe(
-            world.past_pose(i, delay),
+        return self._sensor.observe_in_fleet(
+            world.past_array(delay),
+            i,
+            self._drone_radius_m,
             self.rng,
             t_s,
-            occluders=self.other_drones(),
             yaw_rate_radps=world.past_yaw_rate(i, delay),
         )
 

@@ -36,7 +36,7 @@ from imavctl.config import FiniteFloat
 from imavctl.geometry import Array
 from imavctl.jit import njit, warmup
 from imavctl.messages import MarkerObservation, MarkerObservations, Pose6
-from imavctl.planning.visibility import MarkerVisibility, VisibilityLimits
+from imavctl.planning.visibility import MarkerVisibility, VisibilityLimits, visible_kernel
 from imavctl.platform.camera import CameraModel, marker_object_points, pnp_to_drone_markers
 from imavctl.platform.ippe_square import ippe_square
 from imavctl.sim.realism import CornerModel
@@ -82,8 +82,25 @@ def _other_drones_kernel(poses, self_index, radius_m, min_height_m):
     return out
 
 
+AIRBORNE_M = 0.05
+"""Above this height (m) another drone hides markers from a camera."""
+
+
+@njit
+def _fleet_visible_kernel(
+    poses, self_index, radius_m, t_bc, points, normals, params, circles, walls, windows
+):
+    """visible_kernel from the pose of drone self_index, a row of the fleet's (N, 6) poses, with
+    the other airborne drones as occluders (_other_drones_kernel): one call per frame."""
+    occluders = _other_drones_kernel(poses, self_index, radius_m, AIRBORNE_M)
+    p = poses[self_index]
+    x, y, z, yaw, pitch, roll = p[0], p[1], p[2], p[3], p[4], p[5]
+    arena = (t_bc, points, normals, params, circles, walls, windows)
+    return visible_kernel(x, y, z, yaw, pitch, roll, *arena, occluders)
+
+
 def other_drones_as_spheres(
-    poses: Array, self_index: int, radius_m: float, min_height_m: float = 0.05
+    poses: Array, self_index: int, radius_m: float, min_height_m: float = AIRBORNE_M
 ) -> Array | None:
     """The occluders of drone self_index's camera: the other airborne drones as (K, 4) spheres
     [x, y, z, r] in index order (None when there are none). One kernel call per frame."""
@@ -114,8 +131,38 @@ class GeometricMarkerSensor(MarkerVisibility):
         yaw_rate_radps: float = 0.0,
     ) -> MarkerObservations:
         """Detections from the ground-truth pose; ``occluders`` are extra (K,3) circles or (K,4) spheres."""
-        cfg = self.config
         _, _, idx, corners = self.visible(drone_pose, occluders)
+        return self._detections(drone_pose, idx, corners, rng, now_s, yaw_rate_radps)
+
+    def observe_in_fleet(
+        self,
+        poses: Array,
+        index: int,
+        radius_m: float,
+        rng: np.random.Generator,
+        now_s: float,
+        yaw_rate_radps: float = 0.0,
+    ) -> MarkerObservations:
+        """``observe`` from drone ``index``'s pose, a row of the fleet's (N, 6) ``poses`` [x_m,
+        y_m, z_m, yaw_rad, pitch_rad, roll_rad], the other airborne drones (spheres of
+        ``radius_m``) hiding markers, as other_drones_as_spheres gives them: one kernel call
+        for the occluders and the visibility."""
+        poses = np.ascontiguousarray(poses, dtype=float)
+        _, _, idx, corners = _fleet_visible_kernel(poses, index, radius_m, *self._arrays)
+        return self._detections(poses[index], idx, corners, rng, now_s, yaw_rate_radps)
+
+    def _detections(
+        self,
+        drone_pose: Pose6 | Array,
+        idx: Array,
+        corners: Array,
+        rng: np.random.Generator,
+        now_s: float,
+        yaw_rate_radps: float,
+    ) -> MarkerObservations:
+        """The visible markers ``idx`` (true corners (k, 4, 2) px) as measured: blur drop-out,
+        corner noise, IPPE-square pose."""
+        cfg = self.config
         if len(idx) and abs(yaw_rate_radps) > cfg.blur_start_radps:
             span = max(cfg.blur_full_radps - cfg.blur_start_radps, 1e-9)
             p_drop = min(1.0, (abs(yaw_rate_radps) - cfg.blur_start_radps) / span)
@@ -138,7 +185,7 @@ class GeometricMarkerSensor(MarkerVisibility):
 
     def _detected_corners(
         self,
-        drone_pose: Pose6,
+        drone_pose: Pose6 | Array,
         idx: Array,
         corners: Array,
         rng: np.random.Generator,
@@ -226,9 +273,18 @@ def _measure_kernel(object_points, idx, corners, camera_matrix, t_bc):
 
 @warmup
 def _warm_up_kernels() -> None:
-    """Compile (or load) the fleet-occluder, measurement and corner-model kernels (the visibility
-    kernel warms up in its module)."""
+    """Compile (or load) the fleet-occluder, fleet-visibility, measurement and corner-model
+    kernels (the visibility kernel warms up in its module)."""
     other_drones_as_spheres(np.zeros((3, 6)), 1, 0.26)
+    points = np.zeros((1, 5, 3))
+    points[0, :, 0] = 2.0
+    params = np.array(
+        [0.5, 5.5, 0.3, 2.0, 2.0, 637.0, 357.0, 115.0, 1280.0, 560.0, 560.0, 320.0, 180.0]
+    )
+    walls = np.zeros((1, 11))
+    walls[0, [2, 5, 7, 8, 10]] = 1.0  # a wall of length 1 and height 1 along x (as visibility's)
+    arrays = (np.eye(4), points, np.ones((1, 3)), params, np.zeros((1, 3)), walls)
+    _fleet_visible_kernel(np.zeros((3, 6)), 1, 0.26, *arrays, np.zeros((1, 4)))
     corners = np.array([[[-1.0, -1], [1, -1], [1, 1], [-1, 1]]]) * 20.0 + 300.0
     _measure_kernel(
         marker_object_points(0.2)[None],
