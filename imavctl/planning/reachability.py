@@ -124,10 +124,6 @@ def explain_blocking(
     return name, where, detail
 
 
-def _leg_cache_key(arena: Arena, config: PlannerConfig) -> str:
-    return key_of(["legs-1", arena.model_dump_json(), config.model_dump_json(), code_digest()])
-
-
 _LEG_MEMOS: dict[str, dict[str, list]] = {}
 
 
@@ -156,7 +152,7 @@ def check_leg(
     config = config or PlannerConfig()
     start = (float(start_xy[0]), float(start_xy[1]))
     end = (float(end_xy[0]), float(end_xy[1]))
-    key = _leg_cache_key(arena, config)
+    key = key_of(["legs-1", arena.model_dump_json(), config.model_dump_json(), code_digest()])
     memo = _LEG_MEMOS.get(key)
     if memo is None:
         stored = read_json("legs", key)

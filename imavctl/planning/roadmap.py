@@ -15,7 +15,6 @@ leave the bounds (inflated) are dropped at build time: they can never be flown.
 
 from __future__ import annotations
 
-import hashlib
 import heapq
 import io
 import json
@@ -75,12 +74,6 @@ class RoadmapConfig(StrictModel):
         le=32,
         description="ALT landmarks (farthest-point) for the A* heuristic; 0 = Euclidean only",
     )
-
-
-def arena_key(arena: Arena, config: RoadmapConfig) -> str:
-    """Hash of everything the roadmap depends on (the arena and the settings)."""
-    text = arena.model_dump_json() + "|" + config.model_dump_json()
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 class LruCache:
@@ -423,17 +416,16 @@ def load_roadmap(path: Path, key: str, config: RoadmapConfig) -> Roadmap | None:
 
 
 def get_roadmap(arena: Arena, config: RoadmapConfig | None = None) -> Roadmap:
-    """The roadmap for this arena and settings: built once per process (keyed by their hash) and
-    kept on disk (:mod:`imavctl.cache`, kind ``roadmap``) for later processes."""
+    """The roadmap for this arena and settings: built once per process and kept on disk
+    (:mod:`imavctl.cache`, kind ``roadmap``) for later processes, both under ``disk_key``."""
     config = config or RoadmapConfig()
-    key = arena_key(arena, config)
+    key = disk_key(arena, config)
     roadmap = _CACHE.get(key)
     if roadmap is None:
-        dkey = disk_key(arena, config)
-        path = cache_dir("roadmap") / f"{dkey}.npz"
-        roadmap = load_roadmap(path, dkey, config)
+        path = cache_dir("roadmap") / f"{key}.npz"
+        roadmap = load_roadmap(path, key, config)
         if roadmap is None:
             roadmap = build_roadmap(arena, config)
-            save_roadmap(path, roadmap, dkey)
+            save_roadmap(path, roadmap, key)
         _CACHE[key] = roadmap
     return roadmap
