@@ -60,14 +60,8 @@ def pole_estimates(run: RunData, drone_id: int) -> list[tuple[str, float, float,
         for pole in entry.get("unknown_poles") or []:
             est = pole.get("estimate") if isinstance(pole, dict) else None
             if est and pole.get("name") in arena.pole_by_name:
-                out.append(
-                    (
-                        pole["name"],
-                        float(est[0]),
-                        float(est[1]),
-                        arena.pole_by_name[pole["name"]].radius_m,
-                    )
-                )
+                radius_m = arena.pole_by_name[pole["name"]].radius_m
+                out.append((pole["name"], float(est[0]), float(est[1]), radius_m))
         return out
     sums: dict[str, list[float]] = {}
     for lm in data.landmarks[-1][1]:
