@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from functools import cache
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -29,9 +29,16 @@ from imavctl.config import FiniteFloat, StrictModel, load_model, merge_dicts, pa
 from imavctl.errors import ConfigError, SourceLocation, UsageError
 
 Platform = Literal["ardrone2", "tello"]
+E = TypeVar("E", bound="Effect")
 
 
-class DelayConfig(StrictModel):
+class Effect(StrictModel):
+    """One of the effects a profile switches on or off (``enabled = false``: the ideal model's)."""
+
+    enabled: bool = True
+
+
+class DelayConfig(Effect):
     """The links' timing: one-way transport delays (s) on each link of a drone, applied on the
     virtual clock, and the navdata rate the platform really sends.
 
@@ -39,7 +46,6 @@ class DelayConfig(StrictModel):
     real driver stamps it); what it sends acts that long later.
     """
 
-    enabled: bool = True
     navdata_hz: FiniteFloat = Field(
         15.0,
         gt=0,
@@ -92,11 +98,10 @@ PLATFORM_DELAYS: dict[str, DelayConfig] = {
 """Delays per platform ([ref §8.4]); ``RealismProfile.platform`` picks one for ``real``."""
 
 
-class DraftConfig(StrictModel):
+class DraftConfig(Effect):
     """Indoor drafts: a smooth random air velocity field of position and time (a sum of a few
     travelling plane waves, phases and directions drawn from the sim seed)."""
 
-    enabled: bool = True
     speed_std_mps: FiniteFloat = Field(
         0.25,
         ge=0,
@@ -117,11 +122,10 @@ class DraftConfig(StrictModel):
     modes: int = Field(4, ge=1, le=16, description="plane waves per axis (bounded field)")
 
 
-class GustConfig(StrictModel):
+class GustConfig(Effect):
     """Gust events: the whole hall's air moves at once (a door, the ventilation), each gust a
     1-cosine pulse in a random horizontal direction at Poisson-distributed times."""
 
-    enabled: bool = True
     rate_per_min: FiniteFloat = Field(0.5, ge=0, le=60.0, description="[ref §8.4] our estimate")
     peak_speed_mps: FiniteFloat = Field(
         0.4, ge=0, le=5.0, description="[ref §8.4] our estimate (a door opening)"
@@ -129,11 +133,10 @@ class GustConfig(StrictModel):
     duration_s: FiniteFloat = Field(4.0, gt=0, le=60.0, description="[ref §8.4] our estimate")
 
 
-class DownwashConfig(StrictModel):
+class DownwashConfig(Effect):
     """The disturbed air under a flying drone: a cylinder of downward flow of the drone's
     radius below its rotors, weakening with the distance below it."""
 
-    enabled: bool = True
     induced_speed_mps: FiniteFloat = Field(
         3.7,
         ge=0,
@@ -152,19 +155,17 @@ class DownwashConfig(StrictModel):
     )
 
 
-class GroundEffectConfig(StrictModel):
+class GroundEffectConfig(Effect):
     """More thrust near the floor (Cheeseman-Bennett: T / T_free = 1 / (1 - (R / 4 h)^2))."""
 
-    enabled: bool = True
     rotor_radius_m: FiniteFloat = Field(
         0.1, gt=0, le=1.0, description="[ref §8.4] AR Drone rotor radius (our estimate)"
     )
 
 
-class AirConfig(StrictModel):
+class AirConfig(Effect):
     """The air the drones fly in; each part can be switched off on its own."""
 
-    enabled: bool = True
     drag_rate_per_s: FiniteFloat = Field(
         0.97,
         ge=0,
@@ -177,10 +178,9 @@ class AirConfig(StrictModel):
     ground_effect: GroundEffectConfig = Field(default_factory=GroundEffectConfig)
 
 
-class BatteryConfig(StrictModel):
+class BatteryConfig(Effect):
     """A 3-cell LiPo pack: open-circuit voltage by charge, sag under load, thrust ~ voltage^2."""
 
-    enabled: bool = True
     cells: int = Field(3, ge=1, le=12, description="[ref §5.7] AR Drone 2.0: 3S LiPo")
     capacity_mah: FiniteFloat = Field(
         1000.0, gt=0, description="[ref §5.7] the AR Drone 2.0's stock pack"
@@ -206,11 +206,10 @@ class BatteryConfig(StrictModel):
     )
 
 
-class SonarConfig(StrictModel):
+class SonarConfig(Effect):
     """The ultrasonic altimeter's errors beyond its white noise (sim/sonar.py): the floor's
     clutter under the beam, the neighbours' pings, the firmware's filtering."""
 
-    enabled: bool = True
     floor_std_m: FiniteFloat = Field(
         0.05,
         ge=0,
@@ -331,7 +330,7 @@ REAL_RENDER_EFFECTS = RenderEffects(
 cost (about 4 ms a frame) and switched on with ``[camera.render] h264 = true``."""
 
 
-class CameraRealism(StrictModel):
+class CameraRealism(Effect):
     """The camera's realism (its models live in sim/marker_sensor.py and sim/camera_render.py).
 
     ``corner_model``: the geometric sensor's corner noise growing with range and viewing angle
@@ -341,7 +340,6 @@ class CameraRealism(StrictModel):
     switchable in ``[camera.render]``. ``enabled = false`` is the ideal camera whatever the rest.
     """
 
-    enabled: bool = True
     corners: bool = Field(
         default=True, description="the corner model in the geometric sensor (else 0.7 px, no bias)"
     )
@@ -397,7 +395,7 @@ class RealismProfile(StrictModel):
         }[path]
 
 
-def _off(model: StrictModel) -> Any:
+def _off(model: E) -> E:
     return model.model_copy(update={"enabled": False})
 
 
