@@ -203,10 +203,15 @@ def _cold_kernels() -> int:
         if kernel._options.get("inline") == "always":
             continue
         try:
-            cold += not kernel._materialize()._cache._cache_file._load_index()
+            cold += _is_cold(kernel)
         except Exception:  # numba's cache internals moved: assume warm (compile here, serially)
             return 0
     return cold
+
+
+def _is_cold(kernel: LazyKernel) -> bool:
+    """Nothing in numba's on-disk cache for this kernel (its index is missing or stale)."""
+    return not kernel._materialize()._cache._cache_file._load_index()
 
 
 def _compile_jobs() -> int:

@@ -9,8 +9,13 @@ comes first). That keeps the test to what the wheel itself must get right (packa
 point, kernels compiling from the installed location) without installing every dependency
 again from the package index. One test: the install is the expensive part.
 
-Slow (the kernels compile cold in the installed location) and a subprocess test; the default
-test command runs it.
+Kernels: numba's cache is keyed by the source's content (not its path or time) and the machine,
+so the checkout's compiled kernels are valid for the installed copy of the same sources. The
+installed package gets them all but one module's (``geometry``), which the sim then compiles
+cold in the installed location: that proves the kernels compile and are cached there, and that
+cached kernels load there, without compiling all of them a second time (about 70 s of CPU).
+
+Slow and a subprocess test; the default test command runs it.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.process]
 
 ROOT = Path(__file__).resolve().parents[1]
 HANG_S = 1800  # a hang catcher only: a cold install and numba compile take minutes
+COLD_MODULE = "geometry"  # its kernels compile in the installed package (imavctl/geometry.py)
 
 
 def _run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
@@ -63,13 +69,36 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
     pip = [sys.executable, "-m", "pip", "--python", str(bin_dir / "python")]
     install = _run([*pip, "install", "--no-deps", str(wheels[0])], work, env)
     assert install.returncode == 0, install.stdout + install.stderr
+    _copy_the_checkouts_kernel_cache(Path(site_dir) / "imavctl", env)
     return bin_dir, env
+
+
+def _copy_the_checkouts_kernel_cache(package: Path, env: dict[str, str]) -> None:
+    """Fill (or load) the checkout's kernel cache, then copy it into the installed package, but
+    for COLD_MODULE's kernels (and with the sources' fingerprint: without it the installed
+    package would drop every cached kernel as stale)."""
+    checkout_env = {k: v for k, v in env.items() if k != "NUMBA_CACHE_DIR"}
+    checkout_env["PYTHONPATH"] = str(ROOT)
+    warm = _run([sys.executable, "-m", "imavctl.jit"], ROOT, checkout_env)
+    assert warm.returncode == 0, warm.stdout + warm.stderr
+    source = ROOT / "imavctl"
+    copied = 0
+    for path in [*source.rglob("*.nbi"), *source.rglob("*.nbc"), *source.rglob("*.sha256")]:
+        relative = path.relative_to(source)
+        if relative.parent == Path("__pycache__") and path.name.startswith(f"{COLD_MODULE}."):
+            continue
+        (package / relative).parent.mkdir(parents=True, exist_ok=True)
+        (package / relative).write_bytes(path.read_bytes())
+        copied += 1
+    assert copied > 50, copied
 
 
 def test_the_installed_wheel_works_from_an_empty_directory(installed, tmp_path):
     bin_dir, env = installed
     _the_wheel_ships_the_bundled_files_and_not_the_checkout(bin_dir, env, tmp_path)
+    _the_copied_kernels_load_and_only_the_cold_module_compiles(bin_dir, env, tmp_path)
     _validate_and_sim_the_bundled_mission_by_name(bin_dir, env, tmp_path)
+    _the_cold_kernels_were_compiled_and_cached_in_the_installed_package(bin_dir, env, tmp_path)
 
 
 def _the_wheel_ships_the_bundled_files_and_not_the_checkout(bin_dir, env, tmp_path):
@@ -127,3 +156,38 @@ def _validate_and_sim_the_bundled_mission_by_name(bin_dir, env, tmp_path):
     report = json.loads(sim.stdout)
     assert report["mission"] == "imav2013-indoor"
     assert (run_dir / "run.mcap").is_file()
+
+
+# the modules with a kernel that has nothing in the on-disk cache (after numba's stale check)
+COLD_PROBE = """
+import importlib, json, imavctl, imavctl.jit as jit
+for group in jit._COMPILE_GROUPS:
+    for name in group:
+        importlib.import_module(name)
+jit._load_numba()
+kernels = [k for k in jit._LAZY if k._options.get("inline") != "always"]
+print(json.dumps({"package": imavctl.__path__[0], "cold": sorted({k.__module__ for k in kernels if jit._is_cold(k)})}))
+"""
+
+
+def _probe(python: str, cwd: Path, env: dict[str, str]) -> dict:
+    out = _run([python, "-c", COLD_PROBE], cwd, env)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return json.loads(out.stdout)
+
+
+def _the_copied_kernels_load_and_only_the_cold_module_compiles(bin_dir, env, tmp_path):
+    checkout_env = {k: v for k, v in env.items() if k != "NUMBA_CACHE_DIR"}
+    checkout_env["PYTHONPATH"] = str(ROOT)
+    checkout = _probe(sys.executable, ROOT, checkout_env)
+    installed = _probe(str(bin_dir / "python"), tmp_path, env)
+    assert installed["package"] != checkout["package"]
+    assert set(installed["cold"]) == {*checkout["cold"], f"imavctl.{COLD_MODULE}"}, installed
+
+
+def _the_cold_kernels_were_compiled_and_cached_in_the_installed_package(bin_dir, env, tmp_path):
+    after = _probe(str(bin_dir / "python"), tmp_path, env)
+    assert f"imavctl.{COLD_MODULE}" not in after["cold"], after
+    cache = Path(after["package"]) / "__pycache__"  # in the package, not a user-wide cache
+    assert list(cache.glob(f"{COLD_MODULE}.*.nbi")), sorted(p.name for p in cache.iterdir())
+    assert list(cache.glob(f"{COLD_MODULE}.*.nbc"))
