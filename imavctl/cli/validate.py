@@ -29,17 +29,30 @@ if TYPE_CHECKING:  # imported where used: a cached validate replays its output w
     from imavctl.dsl.taskgraph import TaskGraph
 
 
+SHOWN_PER_CODE = 20
+"""Diagnostics of one code printed in full; the rest are counted in one line (``--json`` has them
+all): 10,000 repeated settings are 20,000 warnings, and printing them took 9 s."""
+
+
 def _print_diagnostics(result: CompileResult) -> None:
+    from collections import Counter
+
     from rich.text import Text
 
-    from imavctl.dsl.diagnostics import render
+    from imavctl.dsl.diagnostics import Diagnostic, render
 
     lines = (
         result.source.replace("\r\n", "\n").replace("\r", "\n").split("\n")
         if result.source
         else None
     )
+    shown: Counter[str] = Counter()
+    hidden: dict[str, list[Diagnostic]] = {}
     for d in result.diagnostics:
+        shown[d.code] += 1
+        if shown[d.code] > SHOWN_PER_CODE:
+            hidden.setdefault(d.code, []).append(d)
+            continue
         _head, _, rest = render(d, lines).partition("\n")
         styled = Text()
         styled.append(f"{d.location()}: ", style="bold")
@@ -55,6 +68,10 @@ def _print_diagnostics(result: CompileResult) -> None:
                 style = ""
             stderr.print(Text(line, style=style))
         stderr.print()
+    for code, omitted in hidden.items():
+        kind = f"{omitted[0].severity}{'s' if len(omitted) > 1 else ''}"
+        note = f"note: {len(omitted)} more {kind}[{code}] not shown, the first here (`--json` lists them all)"
+        stderr.print(Text(f"{omitted[0].location()}: {note}"))
 
 
 def _print_summary(summary: MissionSummary, result: CompileResult) -> None:

@@ -12,6 +12,9 @@ Only unreadable files (mission or --arena) raise (UsageError) and malformed aren
 
 from __future__ import annotations
 
+import contextlib
+import gc
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +42,11 @@ __all__ = ["CompileResult", "compile_mission", "did_you_mean", "find_arena_file"
 
 MAX_MISSION_BYTES = MAX_INPUT_BYTES
 """Mission files larger than this (8 MiB) are refused before reading (exit 2)."""
+
+AST_CACHE_MAX_CHARS = 256 * 1024
+"""Missions longer than this are parsed without the on-disk AST cache: a hand-written mission is
+a few kB, and pickling a machine-made one's AST costs more than parsing it again (a 5 MB mission
+of gotos: 6.5 s to write the entry against 5 s to parse)."""
 
 EXAMPLE_HINT = (
     'a mission starts like: mission "demo" in arena "imav2013", then take-off, goto ..., land'
@@ -115,15 +123,16 @@ def _compile(ctx: Context, program: ast.Program, header_arena: str) -> TaskGraph
 
 def _parse(text: str, file: str) -> tuple[ast.Program | None, list[Diagnostic]]:
     """``parser.parse``, its successful results cached on disk (keyed by the text and the code of
-    dsl/, grammar included): re-validating an unchanged mission neither imports Lark nor lexes."""
-    key = key_of(["ast-1", text, code_digest("dsl")])
-    program = read_pickle("ast", key)
+    dsl/, grammar included): re-validating an unchanged mission neither imports Lark nor lexes.
+    Texts longer than ``AST_CACHE_MAX_CHARS`` are parsed without the cache."""
+    key = None if len(text) > AST_CACHE_MAX_CHARS else key_of(["ast-1", text, code_digest("dsl")])
+    program = read_pickle("ast", key) if key else None
     if isinstance(program, ast.Program):
         return program, []
     from imavctl.dsl.parser import parse
 
     program, syntax = parse(text, file)
-    if program is not None and not syntax:
+    if key and program is not None and not syntax:
         write_pickle("ast", key, program)
     return program, syntax
 
@@ -216,6 +225,32 @@ def compile_mission(
     ConfigError
         A malformed arena file. Everything wrong inside the mission is a Diagnostic.
     """
+    with _gc_paused():
+        return _compile_mission(path_or_text, arena, arena_path, file_name, flight_checks)
+
+
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Python's cycle collector off while compiling: a big mission is millions of small acyclic
+    objects (spans, quantities, tasks) and the collector rescans all of them again and again as
+    they accumulate (a 5 MB mission of gotos: 16 s with it, 9 s without). Cycles made meanwhile
+    are collected once it is back on."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _compile_mission(
+    path_or_text: str | Path,
+    arena: Arena | None,
+    arena_path: str | Path | None,
+    file_name: str | None,
+    flight_checks: bool,
+) -> CompileResult:
     mission_path: Path | None = None
     if isinstance(path_or_text, Path):  # a str is always mission text ('.imav' is a valid text too)
         mission_path = resolve_mission_path(path_or_text)  # a bundled mission by name too
