@@ -188,6 +188,8 @@ def cascade_step(
     """
     k = constants[0]
     integ = integrators[0]
+    # filtered_derivative's `wrapped` as values, not literals: one compiled signature, not two
+    plain, angle = np.bool_(False), np.bool_(True)
     # filter coefficients of this step, one exp per time constant
     if dt > 0.0:
         a_v = math.exp(-3.0 * dt / k.speed_derivative_tr_s)
@@ -201,8 +203,8 @@ def cascade_step(
     # position PID (world x/y) -> velocity correction
     kp, ki, kd = k.pos_kp, k.pos_ki, k.pos_kd
     d_limit = k.speed_derivative_max_mps
-    dex = filtered_derivative(derivatives[Signal.POS_ERROR_X], ex, dt, a_v, d_limit, False)
-    dey = filtered_derivative(derivatives[Signal.POS_ERROR_Y], ey, dt, a_v, d_limit, False)
+    dex = filtered_derivative(derivatives[Signal.POS_ERROR_X], ex, dt, a_v, d_limit, plain)
+    dey = filtered_derivative(derivatives[Signal.POS_ERROR_Y], ey, dt, a_v, d_limit, plain)
     corr_limit = k.v_ct_max_mps if trajectory_mode else k.vxy_max_mps
     ipx, ipy = integ.pos_x, integ.pos_y
     cx = kp * ex + kd * dex + ki * ipx
@@ -225,13 +227,13 @@ def cascade_step(
     # speed PID (world) -> tilt in the world, rotated into the body by yaw
     skp, ski, skd = k.speed_kp, k.speed_ki, k.speed_kd
     evx, evy = vrx - vx, vry - vy
-    devx = filtered_derivative(derivatives[Signal.SPEED_ERROR_X], evx, dt, a_v, 100.0, False)
-    devy = filtered_derivative(derivatives[Signal.SPEED_ERROR_Y], evy, dt, a_v, 100.0, False)
+    devx = filtered_derivative(derivatives[Signal.SPEED_ERROR_X], evx, dt, a_v, 100.0, plain)
+    devy = filtered_derivative(derivatives[Signal.SPEED_ERROR_Y], evy, dt, a_v, 100.0, plain)
     ux = skp * evx + skd * devx
     uy = skp * evy + skd * devy
     if k.feedforward_on:
-        ax = filtered_derivative(derivatives[Signal.VELOCITY_REF_X], vrx, dt, a_ff, 100.0, False)
-        ay = filtered_derivative(derivatives[Signal.VELOCITY_REF_Y], vry, dt, a_ff, 100.0, False)
+        ax = filtered_derivative(derivatives[Signal.VELOCITY_REF_X], vrx, dt, a_ff, 100.0, plain)
+        ay = filtered_derivative(derivatives[Signal.VELOCITY_REF_Y], vry, dt, a_ff, 100.0, plain)
         ux += k.feedforward_cmd_per_rad * math.atan(ax / GRAVITY_MPS2)
         uy += k.feedforward_cmd_per_rad * math.atan(ay / GRAVITY_MPS2)
     pitch_max, roll_max = k.pitch_max_cmd, k.roll_max_cmd
@@ -260,7 +262,7 @@ def cascade_step(
     # yaw PD on the wrapped error
     yaw_err = wrap_angle_k(yaw_ref - yaw)
     dyaw_err = filtered_derivative(
-        derivatives[Signal.YAW_ERROR], yaw_err, dt, a_yaw, k.yaw_rate_derivative_max_radps, True
+        derivatives[Signal.YAW_ERROR], yaw_err, dt, a_yaw, k.yaw_rate_derivative_max_radps, angle
     )
     yaw_cmd = k.yaw_kp * yaw_err + k.yaw_kd * dyaw_err
     yki, yaw_max = k.yaw_ki, k.yaw_rate_max_cmd
@@ -274,7 +276,7 @@ def cascade_step(
     # altitude PD (z up) -> climb; in trajectory mode correction <= dz_ct_max plus
     # feed-forward <= dz_at_max
     dez = filtered_derivative(
-        derivatives[Signal.ALT_ERROR], ez, dt, a_z, k.climb_derivative_max_mps, False
+        derivatives[Signal.ALT_ERROR], ez, dt, a_z, k.climb_derivative_max_mps, plain
     )
     climb = k.alt_kp * ez + k.alt_kd * dez
     climb_limit = k.dz_ct_max_cmd if trajectory_mode else k.climb_max_cmd

@@ -79,8 +79,11 @@ OBSERVATION_ROW_FLOATS = 14  # a row of the frame's (k, 14) float array: z, mark
 
 @njit
 def observation_columns(rows: Array) -> Observations:
-    """The named columns of a frame's (k, 14) observation rows (the one place of this layout)."""
-    return Observations(rows[:, 0:6], rows[:, 6:12], rows[:, 12], rows[:, 13])
+    """The named columns of a frame's (k, 14) observation rows (the one place of this layout),
+    as contiguous copies: a column slice is a strided array, with which every kernel given a z
+    row (observation_covariance, compose_with_jacobians_k) would compile a second time."""
+    c = np.ascontiguousarray
+    return Observations(c(rows[:, 0:6]), c(rows[:, 6:12]), c(rows[:, 12]), c(rows[:, 13]))
 
 
 @njit

@@ -119,6 +119,8 @@ def segment_eval(sx, sy, ex, ey, obstacles, drones, near, field, static_floor, s
     Stops early (complete False, cost inf) once a sample is closer than ``static_floor`` to a
     static surface (at or below it if ``strict``) or at or below ``drone_floor`` from a drone
     keep-out: the caller only wanted to know whether the segment is free (-inf: never stop).
+    Callers pass ``strict`` as ``np.bool_(True)``/``np.bool_(False)``: a literal would compile this
+    kernel (and the callers between) once per value.
     """
     # unpacked once: the loops below read plain arrays and floats
     circles, rects, bounds, has_bounds = (
@@ -215,7 +217,7 @@ def segments_kernel(starts, ends, obstacles, drones, field, out_cost, out_static
             near,
             field,
             -math.inf,
-            False,
+            np.bool_(False),
             -math.inf,
         )
         out_cost[s], out_static[s], out_drone[s] = cost, min_static, min_drone

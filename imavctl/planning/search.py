@@ -93,9 +93,9 @@ PLANNED, GOAL_BLOCKED, START_BLOCKED, NO_PATH = 0, 1, 2, 3  # plan_kernel's stat
 def _point_clearance(x, y, obstacles, near, field) -> float:
     """Distance from (x, y) to the nearest inflated static surface among ``near`` (m)."""
     no_drones = np.zeros((0, 3))
-    return segment_eval(x, y, x, y, obstacles, no_drones, near, field, -math.inf, False, -math.inf)[
-        1
-    ]
+    return segment_eval(
+        x, y, x, y, obstacles, no_drones, near, field, -math.inf, np.bool_(False), -math.inf
+    )[1]
 
 
 @njit
@@ -166,12 +166,12 @@ def plan_kernel(graph, obstacles, drones, field, margin_m, start_xy, goal_xy, k_
         near,
         field,
         start_limit,
-        False,
+        np.bool_(False),
         margin_m,
         k_connect,
     )
     cost, _, _, free = segment_eval(
-        sx, sy, gx, gy, obstacles, drones, near, field, start_limit, False, margin_m
+        sx, sy, gx, gy, obstacles, drones, near, field, start_limit, np.bool_(False), margin_m
     )
     if free:
         start_nodes[ns], start_costs[ns] = n + 1, cost
@@ -179,7 +179,18 @@ def plan_kernel(graph, obstacles, drones, field, margin_m, start_xy, goal_xy, k_
     if ns == 0:
         return START_BLOCKED, no_chain, no_g, 0, no_chain
     goal_nodes, goal_costs, ng = _links(
-        gx, gy, cand_g, nodes, obstacles, drones, near, field, margin_m, True, margin_m, k_connect
+        gx,
+        gy,
+        cand_g,
+        nodes,
+        obstacles,
+        drones,
+        near,
+        field,
+        margin_m,
+        np.bool_(True),
+        margin_m,
+        k_connect,
     )
     chain, gvals, expanded = astar_kernel(
         graph,
@@ -258,7 +269,7 @@ def shortcut_kernel(points, cum, obstacles, drones, field, margin_m, start_limit
                     near,
                     field,
                     limit,
-                    True,
+                    np.bool_(True),
                     2.0 * margin_m,
                 )
                 if (
