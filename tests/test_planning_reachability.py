@@ -33,9 +33,6 @@ def test_leg_across_the_wall_goes_through_the_big_window(imav_arena):
     r = check_leg(imav_arena, (6.35, -2.0), (6.35, 2.0))
     assert r.reachable and r.blocking is None
     assert r.windows == ("big_window",)
-    assert (
-        r.straight_blocking == "small_window"
-    )  # validate may warn: the straight leg would not fit
     # longer than the 4 m straight line: it detours through the big window (x 0.95-2.59)
     assert 8.0 < r.length_m < 12.0
     crossing = [
@@ -56,7 +53,7 @@ def test_point_in_the_small_window_is_impassable_and_named(imav_arena):
 def test_point_in_the_big_window_is_passable(imav_arena):
     r = check_leg(imav_arena, (1.77, -2.0), (1.77, 0.125))
     assert r.reachable and math.isclose(r.length_m, 2.125, abs_tol=1e-6)
-    assert r.straight_blocking is None and len(r.waypoints) == 2
+    assert len(r.waypoints) == 2
 
 
 def test_only_the_small_window_left_means_no_way_through_it_names_it(imav_arena):

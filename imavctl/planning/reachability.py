@@ -36,8 +36,6 @@ class LegResult:
     detail: str = ""
     waypoints: tuple[XY, ...] = ()
     windows: tuple[str, ...] = ()  # windows the planned path passes, in order
-    straight_blocking: str | None = None  # what the straight line start->end would enter (e.g. a
-    # too-narrow window) when the planner had to detour
 
 
 def windows_passed(arena: Arena, points) -> list[str]:
@@ -128,7 +126,7 @@ _LEG_MEMOS: dict[str, dict[str, list]] = {}
 
 
 def _decode(value: list) -> LegResult:
-    reachable, length_m, blocking, where, detail, waypoints, windows, straight = value
+    reachable, length_m, blocking, where, detail, waypoints, windows = value
     return LegResult(
         bool(reachable),
         length_m,
@@ -137,7 +135,6 @@ def _decode(value: list) -> LegResult:
         detail,
         tuple((p[0], p[1]) for p in waypoints),
         tuple(windows),
-        straight,
     )
 
 
@@ -180,22 +177,8 @@ def _check_leg(arena: Arena, start: XY, end: XY, config: PlannerConfig) -> LegRe
     else:
         result = plan_ground_truth(arena, start, end, None, config, roadmap)
     if result.ok:
-        straight = None
-        detail = ""
-        if len(result.points) > 2:
-            straight, _, why = explain_blocking(arena, start, end, infl)
-            if straight is not None:
-                detail = f"the straight line is blocked ({why}); the planned path detours"
-        return LegResult(
-            True,
-            result.length_m,
-            None,
-            None,
-            detail,
-            result.points,
-            tuple(windows_passed(arena, result.points)),
-            straight,
-        )
+        windows = tuple(windows_passed(arena, result.points))
+        return LegResult(True, result.length_m, None, None, "", result.points, windows)
     if result.reason in ("start_blocked", "goal_blocked"):
         point = start if result.reason == "start_blocked" else end
         which = "start" if result.reason == "start_blocked" else "end"
