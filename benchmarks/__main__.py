@@ -18,7 +18,7 @@ from pathlib import Path
 from benchmarks import machine_info
 
 ROOT = Path(__file__).resolve().parents[1]
-NAMES = ("startup", "estimators", "camera", "planner", "zenoh", "sim", "memory")
+NAMES = ("startup", "inputs", "estimators", "camera", "planner", "zenoh", "sim", "memory")
 # what --baseline measures again on the old tree (the others have no A/B)
 BASELINE_NAMES = ("startup", "sim", "memory")
 
@@ -28,6 +28,7 @@ ROWS = [
     ("cli_validate_s", "imavctl validate imav2013 (fresh process)", "s", "<=", 0.5),
     ("first_run_s", "first run after an install (compile kernels)", "s", "<=", 10.0),
     ("first_run_cached_s", "the same, kernels cached", "s", None, None),
+    ("validate_5mb_s", "imavctl validate, a 5 MB mission (fresh process)", "s", "<=", 10.0),
     ("sim_rtf.1", "sim 1 drone", "x real time", None, None),
     ("sim_rtf.3", "sim 3 drones", "x real time", None, None),
     ("sim_rtf.5", "sim 5 drones (one core)", "x real time", ">=", 50.0),
@@ -53,6 +54,7 @@ CPU_OF = {  # start-up rows: the process's CPU time next to the wall time
     "cli_help_s": "cli_help_cpu_s",
     "cli_validate_s": "cli_validate_cpu_s",
     "first_run_s": "first_run_cpu_s",
+    "validate_5mb_s": "validate_5mb_cpu_s",
 }
 WALL_TWIN = {
     "ekf_step_us": "ekf_step_wall_us",
@@ -148,6 +150,10 @@ def collect(
                 r = bench_startup.run(quick, tree=tree, first_run=tree == ROOT)
                 details["startup_runs"] = r.pop("startup_runs")
                 doc.update(r)
+            elif name == "inputs":
+                from benchmarks import bench_inputs
+
+                doc.update(bench_inputs.run(quick))
             elif name == "estimators":
                 from benchmarks import bench_estimators
 

@@ -70,6 +70,17 @@ def test_targets_report_pass_miss_and_na():
     assert math.isclose(percentile(list(range(101)), 99), 99.0)
 
 
+def test_inputs_benchmark_validates_the_whole_big_mission(monkeypatch):
+    from benchmarks import bench_inputs
+
+    monkeypatch.setattr(bench_inputs, "MISSION_BYTES", 20_000)
+    r = bench_inputs.run(quick=True)
+    assert 19_000 < r["validate_5mb_bytes"] <= 20_000
+    assert r["validate_5mb_rc"] == 1  # the battery error: every stage ran
+    assert r["validate_5mb_outcome"] == "big.imav: 1 error, 0 warnings"
+    assert r["validate_5mb_cpu_s"] > 0 and r["validate_5mb_s"] > 0
+
+
 def test_startup_benchmark_keys(tmp_path, monkeypatch):
     from benchmarks import bench_startup
 
