@@ -110,7 +110,7 @@ def read_toml(path: Path, what: str = "file") -> dict[str, Any]:
     """
     data = read_input_file(path, what)  # regular files only, bounded: never hangs on a FIFO
     try:
-        text = data.decode("utf-8")
+        text = data.decode("utf-8").removeprefix("\ufeff")  # the BOM some Windows editors write
     except UnicodeDecodeError as exc:
         line, col = byte_position(data, exc.start)
         raise ConfigError(

@@ -321,14 +321,30 @@ def _fmt_xy(x: float, y: float) -> str:
     return f"({x:g}, {y:g})"
 
 
+def _obstacle_at(arena: Arena, x: float, y: float) -> str | None:
+    """The pole or wall (its whole footprint, windows included) whose footprint holds (x, y)."""
+    for pole in arena.poles:
+        if math.dist((x, y), pole.center) < pole.radius_m:
+            return f"pole {pole.name!r}"
+    for wall in arena.walls:
+        ux, uy = wall.direction
+        dx, dy = x - wall.start[0], y - wall.start[1]
+        along, across = dx * ux + dy * uy, abs(-dx * uy + dy * ux)
+        if 0.0 <= along <= wall.length_m and across < wall.thickness_m / 2.0:
+            return f"wall {wall.name!r}"
+    return None
+
+
 def layout_problems(arena: Arena) -> list[tuple[str, str]]:
     """What is placed where it cannot be: a list of (key path, reason), empty when all is well.
 
     Checked: wall ends, pole centres, markers, pads, landing spots and named points inside the
-    bounds (x, y, metres; on the boundary counts as inside); window openings below their wall's
-    height; markers of a window or a wall on that wall (along it, within its thickness plus
-    ``MARKER_ON_WALL_TOLERANCE_M`` of its centre line, between the floor and its height) and
-    markers below the ceiling. Key paths use the file's keys: ``poles[3] (P4).center``.
+    bounds (x, y, metres; on the boundary counts as inside); pads and landing spots outside every
+    pole and wall footprint; window openings below their wall's height; markers of a window or a
+    wall on that wall (along it, within its thickness plus ``MARKER_ON_WALL_TOLERANCE_M`` of its
+    centre line, between the floor and its height), markers of a pole on its surface (within
+    ``MARKER_ON_WALL_TOLERANCE_M`` of its radius, below its height) and markers below the
+    ceiling. Key paths use the file's keys: ``poles[3] (P4).center``.
     """
     b = arena.bounds
     out: list[tuple[str, str]] = []
@@ -367,6 +383,19 @@ def layout_problems(arena: Arena) -> list[tuple[str, str]]:
                     f"and the {b.ceiling_m:g} m ceiling",
                 )
             )
+        on_pole = arena.pole_by_name.get(marker.on)
+        if on_pole is not None:
+            off = abs(math.dist((marker.x, marker.y), on_pole.center) - on_pole.radius_m)
+            if off > MARKER_ON_WALL_TOLERANCE_M or marker.z > on_pole.height_m:
+                out.append(
+                    (
+                        f"{key}.x",
+                        f"marker {marker.id} is on pole {on_pole.name!r} but {_fmt_xy(marker.x, marker.y)} "
+                        f"z {marker.z:g} m is not on its surface (within {MARKER_ON_WALL_TOLERANCE_M:g} m "
+                        f"of its {on_pole.radius_m:g} m radius around {_fmt_xy(*on_pole.center)}, below its "
+                        f"{on_pole.height_m:g} m height)",
+                    )
+                )
         host = window_wall.get(marker.on)
         if host is None:
             continue
@@ -384,11 +413,21 @@ def layout_problems(arena: Arena) -> list[tuple[str, str]]:
                     f"{host.height_m:g} m height)",
                 )
             )
-    for i, pad in enumerate(arena.pads):
-        outside(f"pads[{i}] ({pad.name})", "the pad", pad.x, pad.y)
+    places = [
+        (f"pads[{i}] ({pad.name})", "the pad", (pad.x, pad.y)) for i, pad in enumerate(arena.pads)
+    ]
     if arena.landing_zone is not None:
-        for i, spot in enumerate(arena.landing_zone.spots):
-            outside(f"landing_zone.spots[{i}]", "the landing spot", *spot)
+        places += [
+            (f"landing_zone.spots[{i}]", "the landing spot", spot)
+            for i, spot in enumerate(arena.landing_zone.spots)
+        ]
+    for key, what, (x, y) in places:
+        outside(key, what, x, y)
+        inside = _obstacle_at(arena, x, y)
+        if inside is not None:
+            out.append(
+                (key, f"{what} {_fmt_xy(x, y)} is inside {inside}: no drone can stand there")
+            )
     for name, point in arena.points.items():
         outside(f"points.{name}", "the point", *point)
     return out
@@ -425,6 +464,7 @@ def load_arena(path: Path | str) -> Arena:
         raise ConfigError(
             message,
             SourceLocation(str(path), key=key),
-            hint="everything must lie inside [bounds], and a window's markers on its wall",
+            hint="everything must lie inside [bounds], pads and landing spots clear of poles and "
+            "walls, a window's markers on its wall and a pole's on its surface",
         )
     return arena

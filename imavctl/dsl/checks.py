@@ -8,7 +8,7 @@ waypoints is flyable with respect to walls; ``dsl/leg_reach.py`` adds the planne
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -71,12 +71,19 @@ def passable_windows(arena: Arena) -> list[tuple[Wall, Window]]:
     return [(wall, w) for wall, w in arena.windows if w.width_m > need]
 
 
-def _window_text(wall: Wall, window: Window) -> str:
+def window_text(wall: Wall, window: Window) -> str:
     a, b = wall.point_at(window.from_m), wall.point_at(window.to_m)
     return (
         f"{window.name} ({fmt_value(window.width_m)} m wide, from {fmt_xy(a)} to {fmt_xy(b)}, "
         f"z {fmt_value(window.bottom_m)}-{fmt_value(window.top_m)} m)"
     )
+
+
+def altitude_band(arena: Arena, window: Window) -> tuple[float, float]:
+    """The altitudes (m, open interval) a leg may cross ``window`` at: its opening less the drone's
+    vertical clearance at both edges (empty when low >= high)."""
+    clear = arena.drone.vertical_clearance_m
+    return window.bottom_m + clear, window.top_m - clear
 
 
 def altitude_problem(
@@ -86,13 +93,15 @@ def altitude_problem(
     altitude_m: float | None,
     crossing: tuple[float, float],
     routed: bool,
+    also: Sequence[Window] = (),
 ) -> LegProblem | None:
     """E304 when the leg's altitude is not inside the window's opening less the drone's
-    vertical clearance (half its size plus its vertical margin) at either edge."""
+    vertical clearance (half its size plus its vertical margin) at either edge. ``also``: the
+    other windows the same leg passes; the hint's altitude fits them all, or says none does."""
     if altitude_m is None or not math.isfinite(altitude_m):
         return None
     clear = arena.drone.vertical_clearance_m
-    low, high = window.bottom_m + clear, window.top_m - clear
+    low, high = altitude_band(arena, window)
     if low < altitude_m < high:
         return None
     via = "the planner takes it through" if routed else "it crosses"
@@ -101,13 +110,26 @@ def altitude_problem(
         f"the drone needs {fmt_value(clear)} m above and below it (half its {fmt_value(arena.drone.size_m)} m "
         f"size plus a {fmt_value(arena.drone.vertical_margin_m)} m altitude margin)"
     )
-    if low < high:
+    others = list({w.name: w for w in also if w.name != window.name}.values())
+    both_low = max([low, *(altitude_band(arena, w)[0] for w in others)])
+    both_high = min([high, *(altitude_band(arena, w)[1] for w in others)])
+    if low >= high:
+        hint = f"{window.name} is too low for this drone at any altitude: use another window"
+    elif both_low < both_high:
         hint = (
-            f"fly this leg at an altitude between {fmt_value(low)} and {fmt_value(high)} m, e.g. give the "
-            f"point a z of {fmt_value((low + high) / 2)}"
+            f"fly this leg at an altitude between {fmt_value(both_low)} and {fmt_value(both_high)} m, "
+            f"e.g. give the point a z of {fmt_value((both_low + both_high) / 2)}"
         )
     else:
-        hint = f"{window.name} is too low for this drone at any altitude: use another window"
+        bands = ", ".join(
+            f"{w.name} {fmt_value(a)}-{fmt_value(b)} m"
+            for w in [window, *others]
+            for a, b in [altitude_band(arena, w)]
+        )
+        hint = (
+            f"no one altitude fits every window this leg passes ({bands}): add a point between "
+            "them and change the altitude there"
+        )
     if routed:
         hint += "; or add a point in front of a window at this leg's height"
     return LegProblem(
@@ -122,6 +144,11 @@ def altitude_problem(
 
 def window_centre(ww: tuple[Wall, Window]) -> tuple[float, float]:
     return ww[0].point_at((ww[1].from_m + ww[1].to_m) / 2)
+
+
+def dist_to(xy: tuple[float, float], ww: tuple[Wall, Window]) -> float:
+    """Distance (m) from ``xy`` to the window's centre."""
+    return math.dist(xy, window_centre(ww))
 
 
 def front_points(
@@ -159,27 +186,31 @@ def check_leg(
     must lie inside the opening of each window it crosses less the drone's vertical clearance
     (``DroneFootprint.vertical_clearance_m``) at both edges; for a crossing of a solid part the
     nearest fitting window stands in for the route when ``routed_guess`` (without the planner).
+    E303's hint here names the nearest window wide enough (of the same wall first);
+    ``leg_reach.check_leg_reachable`` adds a point in front of it checked to be flyable.
     """
     radius = arena.drone.inflation_radius_m
     need = 2.0 * radius
     fitting = passable_windows(arena)
+    crossings = []
     for wall in arena.walls:
         along = segment_crossing(start_xy, end_xy, wall)
-        if along is None:
-            continue
-        crossing = wall.point_at(along)
-        inside = next((w for w in wall.windows if w.from_m <= along <= w.to_m), None)
+        if along is not None:
+            inside = next((w for w in wall.windows if w.from_m <= along <= w.to_m), None)
+            crossings.append((wall, wall.point_at(along), inside))
+    passed = [w for _, _, w in crossings if w is not None and w.width_m > need]
+    if fitting:  # for E304's hint: where the planner will likely take the solid crossings
+        passed += [
+            min(fitting, key=lambda ww: math.dist(at, window_centre(ww)))[1]
+            for _, at, w in crossings
+            if w is None
+        ]
+    for wall, crossing, inside in crossings:
         if inside is not None and inside.width_m <= need:
+            hint = "no window of this arena is wide enough; fly a smaller drone or widen a window"
             if fitting:
-                best = min(fitting, key=lambda ww: math.dist(crossing, window_centre(ww)))
-                hint = f"go through {_window_text(*best)} instead"
-                front = next(front_points(arena, best, start_xy, (1.0, 1.5, 0.75, 2.0, 2.5)), None)
-                if front is not None:
-                    hint += f": e.g. add a goto to {fmt_xy(front)}, a free point in front of it"
-            else:
-                hint = (
-                    "no window of this arena is wide enough; fly a smaller drone or widen a window"
-                )
+                best = min(fitting, key=lambda ww: (ww[0] is not wall, dist_to(crossing, ww)))
+                hint = f"go through {window_text(*best)} instead"
             return LegProblem(
                 "E303",
                 f"this leg goes through {inside.name}, which is {fmt_value(inside.width_m)} m wide: too small for the "
@@ -190,7 +221,9 @@ def check_leg(
                 crossing,
             )
         if inside is not None:
-            problem = altitude_problem(arena, wall, inside, altitude_m, crossing, routed=False)
+            problem = altitude_problem(
+                arena, wall, inside, altitude_m, crossing, routed=False, also=passed
+            )
             if problem:
                 return problem
             continue
@@ -207,7 +240,9 @@ def check_leg(
         if not routed_guess:
             continue  # the caller checks the planner's real route
         best_wall, best_window = min(fitting, key=lambda ww: math.dist(crossing, window_centre(ww)))
-        problem = altitude_problem(arena, best_wall, best_window, altitude_m, crossing, routed=True)
+        problem = altitude_problem(
+            arena, best_wall, best_window, altitude_m, crossing, routed=True, also=passed
+        )
         if problem:
             return problem
     return None
@@ -310,6 +345,35 @@ def vertical_clearance_problem(
         f"in arena {arena.name!r}, keep it at least {fmt_value(need_m)} m from walls, poles and the "
         f"bounds (move it {fmt_value(need_m - clearance)} m further from {near})",
     )
+
+
+LANDING_RADIUS_M = 0.15
+"""How near its spot (m) a landing drone is when it sets down: the landing flare's rule, the same
+figure as ``LANDING_RADIUS_M`` of agent/mission_scheduler.py (a test checks they agree)."""
+
+LANDING_SPOT_MARGIN_M = 0.20
+"""Two landing drones' localization errors at touchdown (m), 0.10 m each: the real profile's
+estimates were 0.05-0.10 m off at the landings of the IMAV sweep."""
+
+
+def landing_spot_spacing_m(arena: Arena) -> float:
+    """The least distance (m) between two landing spots: each drone sets down within
+    ``LANDING_RADIUS_M`` of its spot (2 x 0.15 m), the drones' hulls (0.52 m for the AR Drone)
+    and ``LANDING_SPOT_MARGIN_M``: 1.02 m for the AR Drone."""
+    return 2.0 * LANDING_RADIUS_M + arena.drone.size_m + LANDING_SPOT_MARGIN_M
+
+
+def crowded_landing_spots(arena: Arena) -> list[tuple[int, int, float]]:
+    """Pairs (i, j, distance in m; 0-based, i < j) of the landing zone's spots nearer each other
+    than :func:`landing_spot_spacing_m`."""
+    spots = arena.landing_zone.spots if arena.landing_zone else []
+    need = landing_spot_spacing_m(arena)
+    return [
+        (i, j, d)
+        for i in range(len(spots))
+        for j in range(i + 1, len(spots))
+        if (d := math.dist(spots[i], spots[j])) < need - 1e-9
+    ]
 
 
 def _opening_at(arena: Arena, xy: tuple[float, float]) -> Window | None:

@@ -42,6 +42,7 @@ CODES: dict[str, tuple[Severity, str]] = {
     "E307": ("error", "a leg through a window the drone cannot know yet (its markers never seen)"),
     "E308": ("error", "a leg flown blind (camera facing away) towards an unmapped unknown pole"),
     "E309": ("error", "the estimated flight time does not leave the battery reserve"),
+    "E310": ("error", "landing spots nearer each other than two landing drones need"),
     "E401": ("error", "take-off must be the first task"),
     "E402": ("error", "missing take-off"),
     "E403": ("error", "missing land at the end"),

@@ -9,6 +9,7 @@ The ``*_many`` forms answer for many legs in one vectorized query.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -18,12 +19,18 @@ from imavctl.arena.geometry import obstacles_from_arena
 from imavctl.arena.model import Arena
 from imavctl.dsl.checks import (
     LegProblem,
+    altitude_band,
     altitude_problem,
     check_leg,
+    dist_to,
     fmt_xy,
+    front_points,
+    passable_windows,
     per_arena,
     window_centre,
+    window_text,
 )
+from imavctl.dsl.context import fmt_value
 
 
 def slab_interval(n: int, slabs) -> tuple[np.ndarray, np.ndarray]:
@@ -105,6 +112,7 @@ def check_leg_reachable(
     *,
     straight_clear: bool | None = None,
     crosses_wall: bool | None = None,
+    hints: bool = True,
 ) -> LegProblem | None:
     """Can the inflated drone fly this leg in the ground-truth arena? None if it can.
 
@@ -122,6 +130,9 @@ def check_leg_reachable(
     crosses_wall
         Whether the leg crosses any wall's centre line (:func:`legs_crossing_walls`); False
         skips the wall rules, which only concern crossings. None: computed here.
+    hints
+        False: E303 (a window too narrow) with the wall rules' hint, not the one checked to be
+        flyable (which asks this function of the new legs itself).
 
     Returns
     -------
@@ -134,6 +145,9 @@ def check_leg_reachable(
     """
     if crosses_wall is not False:
         problem = check_leg(arena, start_xy, end_xy, altitude_m, routed_guess=False)
+        if problem is not None and problem.code == "E303" and problem.window and hints:
+            hint = _detour_hint(arena, problem, start_xy, end_xy, altitude_m)
+            return dataclasses.replace(problem, hint=hint)
         if problem is not None:
             return problem
     if straight_clear is None:
@@ -146,10 +160,17 @@ def check_leg_reachable(
     if result.reachable:
         if altitude_m is not None:
             by_name = {w.name: (wall, w) for wall, w in arena.windows}
+            passed = [by_name[name][1] for name in result.windows]
             for name in result.windows:
                 wall, window = by_name[name]
                 found = altitude_problem(
-                    arena, wall, window, altitude_m, window_centre((wall, window)), routed=True
+                    arena,
+                    wall,
+                    window,
+                    altitude_m,
+                    window_centre((wall, window)),
+                    routed=True,
+                    also=passed,
                 )
                 if found is not None:
                     return found
@@ -180,6 +201,48 @@ def check_leg_reachable(
         result.blocking or "",
         None,
         (float(where[0]), float(where[1])),
+    )
+
+
+def _detour_hint(
+    arena: Arena,
+    problem: LegProblem,
+    start_xy: tuple[float, float],
+    end_xy: tuple[float, float],
+    altitude_m: float | None,
+) -> str:
+    """E303's hint for a leg through a window too narrow: the nearest window of the same wall
+    wide enough (of any wall when it has none), at the leg's altitude or else the middle of the
+    window's band, with a free point in front of it on the start's side from which both new legs
+    are flyable at that altitude (checked as validate checks legs)."""
+    crossing = problem.crossing_xy
+    fitting = passable_windows(arena)
+    same = [ww for ww in fitting if ww[0].name == problem.wall]
+    candidates = sorted(same or fitting, key=lambda ww: dist_to(crossing, ww))
+    for ww in candidates:
+        low, high = altitude_band(arena, ww[1])
+        if low >= high:
+            continue
+        z = altitude_m
+        if z is not None and not low < z < high:
+            z = round((low + high) / 2, 2)
+        for front in front_points(arena, ww, start_xy, (1.0, 1.5, 0.75, 2.0, 2.5)):
+            legs = ((start_xy, front), (front, end_xy))
+            if all(check_leg_reachable(arena, a, b, z, hints=False) is None for a, b in legs):
+                at, point, also = "", fmt_xy(front), ""
+                if z is not None and z != altitude_m:  # both new legs at the window's z
+                    at = f" at z {fmt_value(z)} m, which this leg's altitude does not fit"
+                    point = f"({fmt_value(front[0])}, {fmt_value(front[1])}, {fmt_value(z)})"
+                    also = f", and give this point a z of {fmt_value(z)}"
+                return (
+                    f"go through {window_text(*ww)} instead{at}: e.g. add a goto to {point}, a free "
+                    f"point in front of it{also}"
+                )
+    if not candidates:
+        return problem.hint
+    return (
+        f"go through {window_text(*candidates[0])} instead (no point in front of it was found "
+        "from which both legs fly: find the way with `imavctl plan`)"
     )
 
 

@@ -10,9 +10,17 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from imavctl.arena.model import Arena
 from imavctl.dsl import ast
-from imavctl.dsl.checks import vertical_clearance_problem
-from imavctl.dsl.context import Context, to_span
+from imavctl.dsl.checks import (
+    LANDING_RADIUS_M,
+    LANDING_SPOT_MARGIN_M,
+    crowded_landing_spots,
+    fmt_xy,
+    landing_spot_spacing_m,
+    vertical_clearance_problem,
+)
+from imavctl.dsl.context import Context, fmt_value, to_span
 from imavctl.dsl.names import resolve_look, resolve_point
 from imavctl.dsl.settings import is_task
 from imavctl.dsl.taskgraph import (
@@ -122,6 +130,24 @@ def _check_drift_room(
             ctx.report("W508", problem[0], s.span, problem[1])
 
 
+def _check_spot_spacing(ctx: Context, arena: Arena, s: ast.Land) -> None:
+    """E310 at ``s`` for each pair of landing spots too near for two drones landing on them."""
+    spots = arena.landing_zone.spots if arena.landing_zone else []
+    need = landing_spot_spacing_m(arena)
+    for i, j, dist in crowded_landing_spots(arena):
+        ctx.report(
+            "E310",
+            f"landing spots {i + 1} {fmt_xy(spots[i])} and {j + 1} {fmt_xy(spots[j])} are "
+            f"{fmt_value(dist)} m apart: two drones landing on them need {fmt_value(need)} m (each "
+            f"sets down within {fmt_value(LANDING_RADIUS_M)} m of its spot, plus the drone's "
+            f"{fmt_value(arena.drone.size_m)} m and {fmt_value(LANDING_SPOT_MARGIN_M)} m for their "
+            "localization errors)",
+            s.span,
+            f"in arena {arena.name!r}, move landing_zone.spots[{i}] or [{j}] at least "
+            f"{fmt_value(need - dist)} m further apart",
+        )
+
+
 def _land(ctx: Context, s: ast.Land, task_id: int, flight: Flight) -> LandTask | None:
     look = resolve_look(ctx, s.look)
     spots: list[tuple[float, float]] = []
@@ -137,6 +163,8 @@ def _land(ctx: Context, s: ast.Land, task_id: int, flight: Flight) -> LandTask |
         else:
             spots = list(arena.landing_zone.spots)
             _check_drift_room(ctx, [(f"landing spot {k}", xy) for k, xy in enumerate(spots, 1)], s)
+            if len(arena.pads) > 1:  # more than one drone may land there
+                _check_spot_spacing(ctx, arena, s)
             flight.append(Resolved((spots[0][0], spots[0][1], math.nan), s.span))
     hover_s: float | None = 0.0
     if s.hover_before is not None:
