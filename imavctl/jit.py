@@ -11,6 +11,11 @@ Rules for a kernel:
 - float64 C-contiguous arrays in, so each kernel compiles once (``cache=True``: the machine code is
   kept in ``__pycache__`` and loaded in ~ms by later processes);
 - IEEE semantics: no fastmath, numpy's error model (x/0 gives inf/nan like numpy, never raises).
+- cheap to compile (a cold first run compiles every kernel): each distinct argument type is a
+  full compile, so a kernel gets one signature (contiguous arrays, flags passed to a kernel as
+  ``np.bool_(...)`` values: a literal True/False compiles it once per value); and element loops,
+  not array-to-slice assignments (``x[:6] = pose``), which pull numba's broadcasting and error
+  message code into the process (seconds of compile CPU per process and array kind).
 
 ``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for debugging and coverage).
 numba itself is imported by the first kernel call (``LazyKernel``): importing a module with kernels

@@ -147,7 +147,8 @@ def predict(prev: Array, cur: Array, x: Array, P: Array, q_t: tuple) -> None:
         inc[a] = wrap_angle_k(inc[a])
     pose, j1, j2 = np.empty(6), np.empty((6, 6)), np.empty((6, 6))
     compose_with_jacobians_k(x, inc, pose, j1, j2)
-    x[:6] = pose
+    for a in range(6):  # element loops, not slice assignments (see imavctl.jit)
+        x[a] = pose[a]
     q = np.empty(6)
     process_variances(inc, ProcessNoise(*q_t), q)
     t, prr = np.empty((6, 6)), np.empty((6, 6))
@@ -313,5 +314,7 @@ def correct(
     wrap_pose_angles(x)
     for b in range(blocks.shape[0]):
         s0 = 6 + 6 * b
-        blocks[b] = P[s0 : s0 + 6, s0 : s0 + 6]
+        for i in range(6):
+            for j in range(6):
+                blocks[b, i, j] = P[s0 + i, s0 + j]
     return n_acc

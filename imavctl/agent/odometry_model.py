@@ -149,7 +149,8 @@ def transition(x0: Array, u: Array, h_s: float, coef, params, x1: Array, F: Arra
     dref = np.empty(N_U)
     for ch in range(N_U):
         ref[ch], dref[ch] = command_reference(u[ch], params.ref_gain[ch], params.ref_limit[ch])
-    x1[:] = x0
+    for i in range(N):  # an element loop, not a slice assignment (see imavctl.jit)
+        x1[i] = x0[i]
     F[:, :] = 0.0
     for i in range(N):
         F[i, i] = 1.0
@@ -228,7 +229,8 @@ def predict(x: Array, P: Array, u: Array, h_s: float, q_u: Array, coef, params) 
     F is the identity plus ~40 entries: the products skip its zeros."""
     x1, F, G, FP = np.empty(N), np.empty((N, N)), np.empty((N, N_U)), np.zeros((N, N))
     transition(x, u, h_s, coef, params, x1, F, G)
-    x[:] = x1
+    for i in range(N):
+        x[i] = x1[i]
     for i in range(N):
         for k in range(N):
             f = F[i, k]

@@ -231,8 +231,9 @@ def visible_kernel(
         mask[k] = True
     visible = np.flatnonzero(mask)
     corners = np.empty((len(visible), 4, 2))
-    for i in range(len(visible)):
-        corners[i] = uv[visible[i]]
+    for i in range(len(visible)):  # element loops, not slice assignments (see imavctl.jit)
+        for j in range(4):
+            corners[i, j, 0], corners[i, j, 1] = uv[visible[i], j, 0], uv[visible[i], j, 1]
     return mask, uv, visible, corners
 
 

@@ -191,8 +191,7 @@ def ippe_square(object_points, image_points, camera_matrix, out):
         # does with an SVD: near a half turn the skew part is small and any departure from
         # orthonormality would show), the vector from the skew part, or near a half turn (where
         # that vanishes) from the symmetric part; and tvec.
-        r = polar.copy()
-        r[:, :] = rots[best]
+        r = rots[best].copy()
         for _ in range(3):  # Newton for the polar factor: R <- (R + R^-T) / 2 (cofactors / det)
             c00 = r[1, 1] * r[2, 2] - r[1, 2] * r[2, 1]
             c01 = r[1, 2] * r[2, 0] - r[1, 0] * r[2, 2]

@@ -260,8 +260,10 @@ def _measure_kernel(object_points, idx, corners, camera_matrix, t_bc):
     Bartoli 2014, platform/ippe_square.py: OpenCV's SOLVEPNP_IPPE_SQUARE), then
     pnp_to_drone_markers; the range is NaN where the corners are degenerate (no pose)."""
     objects = np.empty((idx.shape[0], 4, 3))
-    for j in range(idx.shape[0]):
-        objects[j] = object_points[idx[j]]
+    for j in range(idx.shape[0]):  # element loops, not slice assignments (see imavctl.jit)
+        for c in range(4):
+            for a in range(3):
+                objects[j, c, a] = object_points[idx[j], c, a]
     pnp = np.zeros((idx.shape[0], 2, 3, 1))
     solved = ippe_square(objects, corners, camera_matrix, pnp)
     poses = pnp_to_drone_markers(pnp, t_bc)
