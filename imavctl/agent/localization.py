@@ -20,6 +20,16 @@ same marker later corrects the drone. With at most a few dozen markers the state
   with the covariance J1 P J1' + J2 R J2' and the cross-covariance J1 P_r. A mapped marker whose
   observations are rejected ``reinit_after_rejections`` frames in a row (a planar-flip
   initialisation) is re-initialised from the current view.
+- lock-out: when known markers are in view and every one is rejected
+  ``relocalize_after_rejections`` frames in a row, the fixed map is right and the drone's own
+  pose is not: its covariance grows by ``relocalize_sigma_xy_m`` / ``relocalize_sigma_yaw_deg``
+  (:meth:`Localization.inflate`), again after each such streak, until the markers pass the gate
+  and pull the estimate back. Without it an estimate a few tenths off with a covariance too small
+  for it gates out every marker that would correct it, and stays off while markers are in view
+  (the warehouse example, 3 drones, seed 3, real profile, under giving-way rules that made drones
+  yield more than today's: one accepted frame in a fast yaw turn left drone 3
+  0.15 m and 4 deg off, every marker after it was rejected for 40 s while its error grew to 0.7 m
+  at a std of 0.19 m, and it flew into the bay's west wall).
 Angles are wrapped to [-pi, pi) after every step (the original wrapped once).
 
 The maths of predict and correct are compiled kernels (imavctl.agent.localization_model); this
@@ -95,6 +105,18 @@ class LocalizationConfig(StrictModel):
         default=4.0, gt=0.0, description="map new markers only this close"
     )
     reinit_after_rejections: int = Field(default=15, ge=1)
+    relocalize_after_rejections: int = Field(
+        default=15,
+        ge=1,
+        description="frames in a row with known markers in view and all of them rejected, after "
+        "which the drone's own pose is taken to be wrong: its covariance grows (ours)",
+    )
+    relocalize_sigma_xy_m: FiniteFloat = Field(
+        default=0.1, ge=0.0, description="position std added then, each such streak (ours)"
+    )
+    relocalize_sigma_yaw_deg: FiniteFloat = Field(
+        default=1.5, ge=0.0, description="heading std added then, each such streak (ours)"
+    )
     default_marker_size_m: FiniteFloat = Field(default=0.253, gt=0.0, description="[ref §3.6]")
 
 
@@ -193,6 +215,7 @@ class Localization:
         self.slots: dict[int, int] = {}  # marker id -> state offset
         self.obs_count: dict[int, int] = {}
         self.reject_streak: dict[int, int] = {}
+        self.known_reject_streak = 0  # frames in a row whose known markers were all rejected
         self.prev_odom: Array | None = None
         self.markers_used = 0
         self.markers_rejected = 0
@@ -292,8 +315,11 @@ class Localization:
                 raise np.linalg.LinAlgError("Singular matrix")
             self.last_nis = nis_list = nis.tolist()
             gate = cfg.gate_chi2
+            known_seen = known_used = False
             for ob, n in zip(cand, nis_list):
                 mid = ob.marker_id
+                is_known = mid in self.known
+                known_seen |= is_known
                 if n > gate:
                     self.markers_rejected += 1
                     if mid in self.slots:
@@ -310,9 +336,12 @@ class Localization:
                     continue
                 if mid in self.slots:
                     self.reject_streak[mid] = 0
-                elif mid in self.known:
+                elif is_known:
                     self._known_dirty.add(mid)
+                    known_used = True
                 self.obs_count[mid] = self.obs_count.get(mid, 0) + 1
+            if known_seen:
+                self._known_lockout(known_used)
             if used:
                 self.markers_used += used
                 self._map_version += 1
@@ -321,6 +350,19 @@ class Localization:
             self._remove_landmark(mid)
         for mid, z, R in new:
             self._add_landmark(mid, z, R)
+
+    def _known_lockout(self, accepted: bool) -> None:
+        """Count the frames in a row whose known markers were all rejected; after
+        ``relocalize_after_rejections`` of them, grow the pose covariance (the lock-out of the
+        module docstring) and count afresh."""
+        if accepted:
+            self.known_reject_streak = 0
+            return
+        self.known_reject_streak += 1
+        cfg = self.config
+        if self.known_reject_streak >= cfg.relocalize_after_rejections:
+            self.known_reject_streak = 0
+            self.inflate(cfg.relocalize_sigma_xy_m, math.radians(cfg.relocalize_sigma_yaw_deg))
 
     def _add_landmark(self, mid: int, z: Array, R: Array) -> None:
         m, j1, j2 = compose_with_jacobians(self.x[:6], z)
