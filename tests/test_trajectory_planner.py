@@ -279,3 +279,38 @@ def test_a_stale_neighbour_keep_out_grows_with_the_age_of_its_last_pose(planner)
     assert old.keepout_m == pytest.approx(planner.keepout_m + config.stale_neighbour_margin_max_m)
     (undated,) = planner.nearby_drones((0.0, 0.0), [heard])  # no clock given: as before
     assert undated.keepout_m == planner.keepout_m
+
+
+def _nearest_on(points, c):
+    """The point of the polyline ``points`` nearest to ``c`` (sampled every cm)."""
+    best = None
+    for (ax, ay), (bx, by) in itertools.pairwise(points):
+        for t in np.linspace(0.0, 1.0, 1 + int(math.dist((ax, ay), (bx, by)) / 0.01)):
+            p = (ax + t * (bx - ax), ay + t * (by - ay))
+            if best is None or math.dist(p, c) < math.dist(best, c):
+                best = p
+    return best
+
+
+def test_drifting_into_a_static_obstacles_buffer_replans_from_there(imav_arena, planner):
+    # a path past the known pole P3 (1.2, 8.8; r 0.2); the drone drifts towards it, well inside
+    # the off-path tolerance: 5 cm into the inflation buffer it replans ("buffer")
+    goal = (2.0, 10.5, Z)
+    t = planner.step(0.0, pose(2.0, 7.0), goal, None, [])
+    c, r = (1.2, 8.8), 0.2
+    p = _nearest_on([w[:2] for w in t.waypoints], c)
+    u = ((c[0] - p[0]) / math.dist(p, c), (c[1] - p[1]) / math.dist(p, c))
+
+    def at(clearance_m):  # the point towards P3 from the path with this clearance from it
+        s = math.dist(p, c) - r - clearance_m
+        return pose(p[0] + s * u[0], p[1] + s * u[1])
+
+    inflation = planner.inflation_m
+    assert planner.step(0.05, at(inflation - 0.03), goal, None, []) is None
+    t = planner.step(0.10, at(inflation - 0.07), goal, None, [])
+    assert t.status == "replanning" and planner.last_trigger == "buffer"
+    t = planner.step(0.15, at(inflation - 0.07), goal, None, [])
+    assert t.status == "planned" and planner.replans == 1
+    # the new path begins inside the buffer: it replans only once 5 cm deeper than that
+    assert planner.step(0.20, at(inflation - 0.10), goal, None, []) is None
+    assert planner.step(0.25, at(inflation - 0.13), goal, None, []).status == "replanning"

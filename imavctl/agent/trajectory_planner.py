@@ -14,6 +14,14 @@ Rules (the paper's, with the original code's numbers):
 - no feasible path -> empty trajectory, status "no_path" (the controller hovers);
 - a needed replan while a path is being flown first publishes an empty trajectory (status
   "replanning"), the new path on the next cycle (the original's convention);
+- beyond the paper, a drone that drifts into the inflation buffer of a static obstacle, deeper
+  than ``BUFFER_GUARD_M`` and than where its path began, replans from where it is ("buffer"):
+  the path keeps the buffer, but a draft can push the drone across it well inside the 0.6 m
+  off-path tolerance. The safety margin (0.24 m of the AR Drone's 0.5 m inflation) is what
+  tracking and localization errors may use; a path that passes a wall's end 0.1 m outside the
+  buffer, flown 0.4 m off it across a steady draft, touched the wall (the warehouse example, 3
+  drones, seed 2, real profile: drone 3's way round the bay's east wall to a yield spot, under
+  giving-way rules that made drones yield more than today's);
 - starting inside another drone's keep-out is allowed: that keep-out shrinks to the current
   distance so the drone can move away but not closer (no deadlock);
 - beyond the paper, waits end (deadlock-free, still decentralized): a waiting drone shares its
@@ -61,6 +69,9 @@ from imavctl.planning.search import PlanResult, clamp_drones, plan_path
 
 XY = tuple[float, float]
 CLOSING_M = 0.1  # inside a higher-priority drone's keep-out, replan once it came this much nearer
+# replan once the drone came this far into the inflation buffer of a static obstacle (and this much
+# deeper than where its path began): what tracking error spends of the safety margin
+BUFFER_GUARD_M = 0.05
 
 
 @njit
@@ -185,6 +196,7 @@ class TrajectoryPlanner:
         )
         self._mission_goal: messages.Point3 | None = None
         self._inside_m: dict[int, float] = {}  # distance (m) to each nearby drone at the last plan
+        self._start_clearance_m = math.inf  # static clearance (m) where the last path began
         self._keepouts: dict[int, float] = {}  # each neighbour's keep-out this cycle (m)
 
     def reset(self) -> None:
@@ -397,11 +409,24 @@ class TrajectoryPlanner:
         off, covered = path_check_kernel(self._path_array(), float(xy[0]), float(xy[1]), discs)
         if off > self.config.off_path_tolerance_m:
             return "off_path"
+        if self._in_buffer(xy):
+            return "buffer"
         if wait or covered or self._closing_in(xy, drones):
             return "drone"
         if map_changed:
             return self._map_trigger(xy)
         return ""
+
+    def _clearance_m(self, xy: XY) -> float:
+        """Distance (m) from ``xy`` to the nearest static obstacle of the drone's map."""
+        return float(self._static_costs().obstacles.clearance(np.array([xy]))[0])
+
+    def _in_buffer(self, xy: XY) -> bool:
+        """True when the drone drifted into a static obstacle's inflation buffer by more than
+        ``BUFFER_GUARD_M``, and by that much more than where its path began (a path may begin
+        inside it, and leads out)."""
+        limit_m = min(self.inflation_m, self._start_clearance_m) - BUFFER_GUARD_M
+        return self._clearance_m(xy) < limit_m
 
     def _closing_in(self, xy: XY, drones: list[DroneDisc]) -> bool:
         """True when a drone of higher priority inside our keep-out came nearer than at our last
@@ -487,6 +512,7 @@ class TrajectoryPlanner:
                 return self._publish(now_s, (), goal, "no_path")
             return None
         self._path = list(result.points)
+        self._start_clearance_m = self._clearance_m(xy)
         z = float(goal[2])
         return self._publish(now_s, tuple((x, y, z) for x, y in result.points), goal, "planned")
 

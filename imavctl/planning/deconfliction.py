@@ -61,6 +61,16 @@ A drone *holding* (waiting, or at its yield spot) has no direction of travel to 
 commander turns the camera to the known markers (:mod:`imavctl.agent.yaw_commander`), and yield
 spots are chosen where that helps (below): a hover on odometry alone drifts.
 
+Giving way adds flights the mission does not have: to a spot and back, often round a wall's end
+at the mouth of a bay, and a hold whose yaw turn to the markers is a fast one. Two margins that
+belong to the agent, not to these rules, keep those flights off the obstacles (both found on the
+warehouse example in the real profile, with rules that made drones yield more than these): the
+planner replans a drone that a draft pushed into a static obstacle's inflation buffer
+(:data:`imavctl.agent.trajectory_planner.BUFFER_GUARD_M`), and the localization grows its own
+covariance when every known marker in view is gated out frame after frame (its lock-out,
+:mod:`imavctl.agent.localization`), so a hold does not end with an estimate that the markers in
+view can no longer correct.
+
 A yield spot is a roadmap node that (a) keeps the keep-out plus ``YIELD_MARGIN_M`` from the goal
 and the path it clears, (b) keeps the keep-out from every other drone and from every other
 drone's take-off pad and the landing spots (a drone not yet flying is not reported, and one
