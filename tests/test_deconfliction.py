@@ -409,3 +409,53 @@ def test_a_holding_drone_moves_off_a_higher_priority_drones_goal(wall_arena):
     assert p.give_way.state is not None
     assert math.dist(p.give_way.state.spot, (10.2, 3.1)) >= p.keepout_m + YIELD_MARGIN_M
     assert math.dist(p.give_way.state.spot, four_goal) >= p.keepout_m + YIELD_MARGIN_M
+
+
+def test_a_holding_drone_moves_off_a_lower_priority_drones_way(wall_arena):
+    """Rule 8 while holding: drone 7 holds a yield spot for drone 4; then drone 9 (of lower
+    priority) waits with its way through that spot. Drone 7 re-chooses its spot clear of drone
+    9's way (before, only drones of higher priority were cleared: the swarm property's seed
+    1194, where such a holder kept two drones from passing and they blocked the drone it gave
+    way to)."""
+    from imavctl.planning.deconfliction import YIELD_MARGIN_M, polyline_distance
+    from imavctl.planning.giving_way import YieldState
+
+    p = TrajectoryPlanner(wall_arena, drone_id=7)
+    me = (10.0, 3.0)
+    pose = (me[0], me[1], Z, 0.0, 0.0, 0.0)
+    four_goal = (13.0, 3.0)
+    p.give_way.state = YieldState(me, 4, four_goal, np.array([(14.5, 3.0), four_goal]), 0.0)
+    p.last_status = "planned"
+    four = m.Neighbour(4, 14.5, 3.0, Z, 0.0, True, True, *four_goal)
+    nine = m.Neighbour(9, 6.0, 3.0, Z, 0.0, True, True, 11.0, 2.0)
+    p.step(0.1, pose, (1.2, 2.5, Z), None, [four])
+    assert p.give_way.state is not None and p.give_way.state.spot == me  # nothing to clear yet
+    way = p.give_way.free_path(nine)
+    assert polyline_distance(np.array([me]), way)[0] < p.keepout_m  # drone 7 is on it
+    p.step(0.2, pose, (1.2, 2.5, Z), None, [four, nine])
+    spot = p.give_way.state.spot if p.give_way.state is not None else None
+    assert spot is not None and spot != me
+    need = p.keepout_m + YIELD_MARGIN_M
+    assert polyline_distance(np.array([spot]), way)[0] >= need
+    assert math.dist(spot, four_goal) >= need
+
+
+def test_a_trapped_drones_wait_counts_for_the_drone_that_comes_to_block_it(wall_arena):
+    """Rule 5 counts the longer of the two waits: drone 5 waits against the wall (its way out
+    south), on the goal of drone 2; drone 2 comes to wait there after drone 5 has waited longer
+    than the inversion bound, and backs off at once instead of after a bound of its own (the
+    swarm property's seed 2101: a 64.3 s wait)."""
+    from imavctl.planning.deconfliction import INVERSION_BOUND_S
+
+    p = TrajectoryPlanner(wall_arena, drone_id=2)
+    pose = (8.0, 2.5, Z, 0.0, 0.0, 0.0)
+
+    def five(t):
+        return m.Neighbour(5, 8.0, 4.3, Z, t, True, True, 8.0, 0.5)
+
+    assert p.step(0.0, pose, (14.0, 2.0, Z), None, [five(0.0)]).status == "planned"
+    late = INVERSION_BOUND_S + 1.0
+    p.step(late, pose, (8.0, 4.3, Z), None, [five(late)])  # the path ends: "replanning"
+    assert p.step(late + 0.1, pose, (8.0, 4.3, Z), None, [five(late + 0.1)]).status == "waiting"
+    p.step(late + 0.2, pose, (8.0, 4.3, Z), None, [five(late + 0.2)])
+    assert p.give_way.state is not None and p.give_way.state.to_drone == 5

@@ -10,24 +10,20 @@ Seeds 1079 (mixed, 7 drones: drone 1 waited 698 s and no drone completed) and 11
 drones: a wait of 63.1 s) were gridlocks started by yield spots on the ways of other waiting
 drones (rule 8 of the deconfliction rules: spots keep clear of those paths when they can); with
 rule 8 alone, seed 1145 (poles, 6 drones) waited 60.9 s (rule 4 now counts the longer wait).
-Seeds 1194 (bay, 6 drones, a wait of 60.3 s) and 2101 (bay, 7 drones, 64.3 s; the range of
-``--first-seed 2000``) are open, strict expected failures: why, and the fixes measured and
-left out, in the "Why waits end" part of imavctl/planning/deconfliction.py."""
+Seed 1194 (bay, 6 drones: a wait of 60.3 s) came from a holder on the way of two drones of lower
+priority that began to wait after its spot was chosen (rule 8 now holds during the hold), and
+seed 2101 (bay, 7 drones, ``--first-seed 2000``'s range: a wait of 64.3 s) from a drone backing
+off for a trapped one only after its own bound, added to the trapped one's wait (rule 5 now
+counts the longer wait)."""
 
 from __future__ import annotations
 
 import pytest
 from swarm_property import run_case
 
-OPEN = "a wait over the bound, open (imavctl/planning/deconfliction.py, Why waits end)"
-
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "seed",
-    [1000, 1001, 1002, 1003, 1079, 1145, 1182]
-    + [pytest.param(s, marks=pytest.mark.xfail(strict=True, reason=OPEN)) for s in (1194, 2101)],
-)
+@pytest.mark.parametrize("seed", [1000, 1001, 1002, 1003, 1079, 1145, 1182, 1194, 2101])
 def test_generated_swarm_completes_without_collision_or_endless_wait(seed):
     r = run_case(seed)
     assert r.problems == [], r

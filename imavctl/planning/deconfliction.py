@@ -30,9 +30,15 @@ Rules
    long (the swarm property's seed 1145, poles, 6 drones: 30 s of holds, then 20 s more, a
    60.9 s wait).
 5. *Trapped blocker*: when L cannot yield (no reachable yield spot: a dead end behind H), H
-   backs off instead: a drone that has waited longer than ``INVERSION_BOUND_S`` in a row and
-   covers a waiting drone of lower priority yields to it, by the same yield spots. The bound is
-   larger than ``WAIT_BOUND_S`` so that rules 3 and 4 act first wherever they can.
+   backs off instead: a drone that waits and covers a waiting drone of lower priority yields to
+   it, by the same yield spots, once either of the two has waited longer than
+   ``INVERSION_BOUND_S`` in a row. The bound is larger than ``WAIT_BOUND_S`` so that rules 3 and
+   4 act first wherever they can. As in rule 4 the longer of the two waits counts: L's trap is
+   measured by L's wait, and a drone that comes to wait at the trap's mouth late otherwise adds
+   its own bound to it (the swarm property's seed 2101, bay, 7 drones: drone 5 in the pocket
+   beside the bay, on drone 4's goal; drone 4 at the pocket's mouth covered drone 5's way out
+   but had no reachable spot while drone 3 waited in the corridor behind it, and drone 3,
+   covering that way too, backed off only after 30 s of its own wait: drone 5 waited 64.3 s).
 6. *A yield blocks no one before us*: a yield spot keeps clear of the goals of the other waiting
    drones of higher priority than the yielding one (when a spot that does exists), and a drone
    holding a yield spot that comes to cover the goal or path of another waiting drone of higher
@@ -55,7 +61,14 @@ Rules
    corridor lay on the ways of two to five waiting drones, and each yield there started the
    next jam (drone 1 waited 698 s); in seed 1182 (poles, 7 drones) a wait of 63.1 s came from
    the same. Preferring spots with a marker in view or with room (below) made such spots likelier
-   (they lie farther by route), but the gap was this rule's.
+   (they lie farther by route), but the gap was this rule's. The rule holds for the whole hold,
+   as rule 6 does: a drone holding a yield spot that comes to cover the goal or path of another
+   waiting drone, of any priority, re-chooses its spot clear of it too (once per drone and
+   yield). A spot is chosen before some drones wait (they have not taken off yet), and one then
+   on their way holds them up for the whole hold, and with them whatever they block in turn:
+   in seed 1194 (bay, 6 drones) drone 2 held a spot for drone 1 on the way of drones 3 and 4,
+   which, unable to pass, blocked drone 1's way into the bay; drone 1 waited out the hold and
+   then another (60.3 s).
 
 A drone *holding* (waiting, or at its yield spot) has no direction of travel to watch: its yaw
 commander turns the camera to the known markers (:mod:`imavctl.agent.yaw_commander`), and yield
@@ -100,31 +113,16 @@ covering the waiting one for longer than ``WAIT_BOUND_S`` (a task of laps throug
 makes it yield. The drone yielded to never
 waits for the yielding one (the spot is clear of its goal and path), and a yield lasts at most
 ``YIELD_HOLD_S``; after it the drones' goals are re-evaluated from scratch. A drone holding a
-yield spot is neither waiting nor moving: by rule 6 it does not stay on the goal or path of a
-waiting drone of higher priority, so such a drone never waits on a holder for long; a holder
-may still cover the goal of a waiting drone of *lower* priority, for at most ``YIELD_HOLD_S``,
-after which it is a waiting drone like any other and the argument above applies. What the rules
+yield spot is neither waiting nor moving: by rules 6 and 8 it moves off the goal or path of a
+waiting drone when it has a spot clear of it, so such a drone never waits on a holder for long;
+a holder with no such spot may still cover it, for at most ``YIELD_HOLD_S``, after which it is
+a waiting drone like any other and the argument above applies. What the rules
 cannot undo is a geometric impasse: two drones in a corridor with no side pocket, no spot to
 back into on either side and each one's goal beyond the other; the agent's stuck timeout then
 lands them (`stuck timeout` mission setting). The remaining gap: yields can repeat (a drone may
 yield again after its hold ends), and nothing here bounds how often, so the bound on a wait is
-measured (the swarm property, three runs of 200 generated cases: the README), not proved. Two
-measured waits exceed the property's 60 s bound by a few seconds. Seed 1194 (bay, 6 drones,
-60.3 s): drone 2 held a spot for drone 1 on the way of drones 3 and 4, which took off and began
-to wait after the spot was chosen (rule 8 is checked when a spot is chosen, and rule 6's
-re-choice while holding clears only drones of higher priority); unable to pass, they blocked
-drone 1's way into the bay for the whole hold, and the next yield, drone 3's into the bay, sat
-by drone 1's goal for another. Seed 2101 (bay, 7 drones, 64.3 s): drone 5, in the pocket beside
-the bay, sat on drone 4's goal; drone 4 at the pocket's mouth covered drone 5's way out but had
-no reachable spot while drone 3 waited in the corridor behind it, and drone 3, covering that way
-too, backed off by rule 5 only after 30 s of its own wait, which began 25 s into drone 5's. Each
-has a measured fix: a holder re-choosing its spot off the way of any waiting drone (1194:
-31.9 s), and rule 5 counting the longer of the two waits as rule 4 does (2101: 50.2 s); together
-they pass seeds 1000-1199, 2000-2199 and 3000-3199, 600 of 600. They are not in these rules: in
-the full simulator they change the warehouse example's flights for the worse. With 3 drones,
-drone 3 touches a bay wall's end in seeds 2, 3 and 6 of 1-3 and 5-8 (in 2 and 3 after a hold,
-its position estimate 0.4-0.9 m off), where these rules fly seeds 1-8 clean; with 5 drones, seed
-1, drone 2 waits 60 s at the bay and its stuck timeout lands it. The assumptions:
+measured (the swarm property, three runs of 200 generated cases: the README), not proved. The
+assumptions:
 the shared intents are current (the codec carries them with every pose) and the drones plan on
 the same map (the arena's known obstacles; mapped poles can differ between drones, making a free
 path differ, so the rules also re-check on every cycle).
@@ -136,7 +134,8 @@ the cover of its goal and path, the pad it may be over and the closing-in replan
 
 Checked by ``tests/test_deconfliction.py`` (the dead-end bay, both ways; route order, third
 drones' goals, a holder moving off one, a drone flying laps giving way, the stale neighbour's
-keep-out in every rule, the other waiting drones' paths) and the swarm property over generated arenas
+keep-out in every rule, the other waiting drones' paths, a holder moving off one) and the swarm
+property over generated arenas
 (``tests/swarm_property.py``).
 """
 

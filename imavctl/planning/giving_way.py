@@ -190,12 +190,12 @@ class GiveWay:
         # rules 3 and 4: give way to a waiting drone of higher priority; rule 5: back off for a
         # waiting drone of lower priority that has found no spot of its own
         for q in near:
+            # rules 4 and 5 count the longer of the two waits: ours, or q's as we have seen it
+            longer_s = max(waited_s, now_s - self._seen_waiting_s.get(q.drone_id, now_s))
             if q.drone_id < self.drone_id:
-                # rule 4 counts the longer of the two waits: ours, or q's as we have seen it
-                seen_s = now_s - self._seen_waiting_s.get(q.drone_id, now_s)
-                if max(waited_s, seen_s) <= WAIT_BOUND_S and not self.covers(xy, q):
+                if longer_s <= WAIT_BOUND_S and not self.covers(xy, q):
                     continue
-            elif waited_s <= INVERSION_BOUND_S or not self.covers(xy, q):
+            elif longer_s <= INVERSION_BOUND_S or not self.covers(xy, q):
                 continue
             path = self.free_path(q)
             spot = self.find_spot(xy, (q.goal_x, q.goal_y), path, neighbours, q.drone_id)
@@ -269,18 +269,17 @@ class GiveWay:
                 return goal
             y.spot = spot
         else:
-            self._clear_third(xy, y, neighbours)
+            self._clear_waiting(xy, y, neighbours)
         return (y.spot[0], y.spot[1], float(goal[2]))
 
-    def _clear_third(self, xy: XY, y: YieldState, neighbours: list[messages.Neighbour]) -> None:
-        """Rule 3 while holding: a yielding drone that covers another waiting drone of higher
-        priority (its goal or path) moves to a spot clear of that drone's goal as well, once per
-        drone and yield."""
+    def _clear_waiting(self, xy: XY, y: YieldState, neighbours: list[messages.Neighbour]) -> None:
+        """Rules 6 and 8 while holding: a yielding drone that comes to cover another waiting
+        drone (its goal or path; of any priority) re-chooses its spot, clear of that drone's goal
+        (higher priority) and path too when it can, once per drone and yield."""
         r = self.config.neighbour_radius_m
         for q in sorted(neighbours, key=lambda n: n.drone_id):
             if (
                 not q.waiting
-                or q.drone_id >= self.drone_id
                 or q.drone_id == y.to_drone
                 or q.drone_id in y.cleared
                 or math.hypot(q.x - xy[0], q.y - xy[1]) >= r
