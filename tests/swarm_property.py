@@ -83,7 +83,7 @@ class Swarm:
             traj = p.step(self.t, pose, goal, None, self.neighbours(i))
             if traj is not None:
                 self.paths[i] = [w[:2] for w in traj.waypoints]
-            if p.last_status in ("waiting", "no_path"):
+            if p.waiting:  # waiting, no path, or making room to wait (rule 9)
                 self.wait_run_s[i] += DT_S
                 self.max_wait_s[i] = max(self.max_wait_s[i], self.wait_run_s[i])
             else:

@@ -459,3 +459,72 @@ def test_a_trapped_drones_wait_counts_for_the_drone_that_comes_to_block_it(wall_
     assert p.step(late + 0.1, pose, (8.0, 4.3, Z), None, [five(late + 0.1)]).status == "waiting"
     p.step(late + 0.2, pose, (8.0, 4.3, Z), None, [five(late + 0.2)])
     assert p.give_way.state is not None and p.give_way.state.to_drone == 5
+
+
+def test_a_drone_that_must_wait_beside_a_wall_waits_where_it_has_room(warehouse):
+    """Rule 9: drone 2 must wait (drone 1 is on its goal) 0.45 m from the dock wall, inside the
+    inflation buffer: it flies to the nearest spot with ``HOLD_ROOM_M`` of room beyond the
+    inflation clearance and waits there, its intent shared all the while (before, it hovered
+    where it was: the warehouse example, 5 drones, seed 6, drifted into the wall that way)."""
+    from imavctl.planning.deconfliction import HOLD_ROOM_M
+
+    p = TrajectoryPlanner(warehouse, drone_id=2)
+    goal = (8.0, 6.5, Z)
+    one = m.Neighbour(1, 8.0, 6.6, Z, 0.0, True, False, 0.0, 0.0)
+    me = (12.0, 5.55)
+    assert p._clearance_m(me) < p.inflation_m
+    t = p.step(0.0, (*me, Z, 0.0, 0.0, 0.0), goal, None, [one])
+    assert t.status == "waiting" and not t.waypoints
+    t = p.step(0.1, (*me, Z, 0.0, 0.0, 0.0), goal, None, [one])
+    assert t is not None and t.status == "planned" and t.waypoints, t
+    spot = t.waypoints[-1][:2]
+    assert p._clearance_m(spot) >= p.inflation_m + HOLD_ROOM_M - 1e-9
+    assert math.dist(spot, (one.x, one.y)) >= p.keepout_m
+    assert p.waiting and p.waiting_for_xy() == goal[:2]  # still a wait, shared as one
+    # there, it waits for its goal again
+    p.step(10.0, (*spot, Z, 0.0, 0.0, 0.0), goal, None, [one])
+    t = p.step(10.1, (*spot, Z, 0.0, 0.0, 0.0), goal, None, [one])
+    assert p.give_way.state is None and p.last_status == "waiting", t
+
+
+def test_a_yield_spot_with_room_comes_before_one_with_a_marker_in_view(wall_arena):
+    """A holder drifts: among the nearest candidates the spots with ``YIELD_MARGIN_M`` of room
+    beyond the inflation clearance come first, a marker in view second (the warehouse example,
+    5 drones, seed 6: a spot 0.11 m beyond the clearance of the dock wall, chosen for its
+    marker, and the holder drifted to 0.17 m of hull clearance)."""
+    from imavctl.planning.deconfliction import YIELD_MARGIN_M, yield_spot
+
+    p = TrajectoryPlanner(wall_arena, drone_id=5)
+    static = p._static_costs()
+    room = p.inflation_m + YIELD_MARGIN_M
+
+    def in_view(xy):  # only the spots without room see a marker
+        return p._clearance_m(xy) < room
+
+    me, goal = (10.0, 3.5), (13.0, 3.5)
+    args = (p.roadmap, static, me, goal, np.array([(14.5, 3.5), goal]), [], p.keepout_m)
+    spot = yield_spot(*args, **_spot_args(p), in_view=in_view)
+    assert spot is not None and p._clearance_m(spot) >= room
+
+
+def test_a_moving_blocker_that_found_no_spot_tries_again(warehouse, monkeypatch):
+    """Rule 7 retries: drone 2 flies in the bay and covers drone 1, which has waited past the
+    bound; its first search finds no spot (the drones around it leave none free), and it
+    searches again ``SPOT_RETRY_S`` later (before, once per wait: the warehouse example, 5
+    drones, seed 4, a drone landed by the stuck timeout)."""
+    from imavctl.planning.deconfliction import WAIT_BOUND_S
+    from imavctl.planning.giving_way import SPOT_RETRY_S
+
+    p = TrajectoryPlanner(warehouse, drone_id=2)
+    results = [None, (8.0, 6.0)]
+    monkeypatch.setattr(p.give_way, "find_spot", lambda *a, **k: results.pop(0))
+    one = m.Neighbour(1, BAY_ENTRY[0], BAY_ENTRY[1] - 0.2, Z, 0.0, True, True, *BAY_END)
+    here, lap = (11.5, 8.0, Z, 0.0, 0.0, 0.0), (BAY_END[0], BAY_END[1], Z)
+    p.step(0.0, here, lap, None, [one])
+    t = WAIT_BOUND_S + 1.0
+    p.step(t, here, lap, None, [one])
+    assert p.give_way.state is None and len(results) == 1  # searched, found none
+    p.step(t + SPOT_RETRY_S / 2, here, lap, None, [one])
+    assert len(results) == 1  # not before the retry time
+    p.step(t + SPOT_RETRY_S + 0.1, here, lap, None, [one])
+    assert p.give_way.state is not None and p.give_way.state.spot == (8.0, 6.0)

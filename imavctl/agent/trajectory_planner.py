@@ -32,6 +32,9 @@ Rules (the paper's, with the original code's numbers):
   :mod:`imavctl.planning.deconfliction`; this drone's side of them (the goal to plan for) is
   :class:`imavctl.planning.giving_way.GiveWay`. Without a conflict nothing changes (the paper's
   behaviour);
+- beyond the paper, a drone that must wait where it has little room beyond the inflation
+  clearance (a window's opening, beside a wall) first flies to a spot with room and waits there,
+  still sharing its wait (rule 9; :attr:`TrajectoryPlanner.waiting` says so);
 - every rule takes a neighbour's keep-out from one figure (:meth:`TrajectoryPlanner.
   neighbour_keepout_m`: grown when its last pose is stale), computed once per neighbour a cycle;
 - ``holding`` tells the agent when the drone holds its place for others (waiting, at a yield
@@ -379,14 +382,18 @@ class TrajectoryPlanner:
             return True
         return self.last_status == "no_path" and bool(self._inside_m)
 
+    @property
+    def waiting(self) -> bool:
+        """True while this drone waits for its mission goal: status "waiting" or "no_path" (not
+        giving way), or on its way to a spot with room to wait at (rule 9)."""
+        if self.give_way.state is not None:
+            return self.give_way.making_room
+        return self.last_status in ("waiting", "no_path")
+
     def waiting_for_xy(self) -> XY | None:
         """The intent to share: the goal (x, y in m) this drone waits for, None if it moves."""
         g = self._mission_goal
-        if (
-            g is None
-            or self.give_way.state is not None
-            or self.last_status not in ("waiting", "no_path")
-        ):
+        if g is None or not self.waiting:
             return None
         return (float(g[0]), float(g[1]))
 

@@ -50,7 +50,10 @@ Rules
    than ``WAIT_BOUND_S`` without a break yields to it as in rule 3, once per such wait. Rules
    3-5 ask only waiting drones to move, so a drone flying laps in a dead-end bay made the one
    waiting at the bay's mouth wait out its whole laps task (the warehouse example needed a
-   150 s stuck timeout).
+   150 s stuck timeout). A search that finds no spot is tried again every second while the wait
+   lasts (``giving_way.SPOT_RETRY_S``; before, once per wait): drones holding the bay's exits
+   left the blocker no spot at first, and the waiting drone was landed by its stuck timeout
+   (the warehouse example, 5 drones, seed 4).
 8. *A yield blocks no waiting drone's way*: a yield spot keeps clear (the keep-out plus
    ``YIELD_MARGIN_M``) of the drone-free path (the one every agent computes alike from the
    shared pose and intent) of every other waiting drone, of any priority, when a spot that does
@@ -69,6 +72,18 @@ Rules
    in seed 1194 (bay, 6 drones) drone 2 held a spot for drone 1 on the way of drones 3 and 4,
    which, unable to pass, blocked drone 1's way into the bay; drone 1 waited out the hold and
    then another (60.3 s).
+9. *A wait is held where there is room*: a drone that must wait (rule 1's "waiting" or "no
+   path", not giving way) with less than ``HOLD_ROOM_M - ROOM_AT_M`` of room beyond the
+   inflation clearance of the static obstacles (in a window's opening, beside a wall, at a
+   wall's end) first flies to the nearest spot by route with ``HOLD_ROOM_M`` of room
+   (:func:`room_spot`: a roadmap node clear of the other drones, the pads and landing spots and,
+   when it can, of the other waiting drones' paths) and waits there; it is still waiting (its
+   intent is shared, its wait counts on), only the place changes. No spot, or the way there
+   blocked: it waits where it is and searches again a second later. A hover drifts, and a wait
+   is a hover of unknown length: with the paper's rule a drone waited 0.4 m from the warehouse's
+   dock wall ("no path" while the bay was full), drifted into it with a draft (5 drones, seed
+   6), and on the IMAV arena drones waited in the big window's opening, 0.82 m from its edges at
+   best, and passed 0.07-0.10 m from them with the localization error of a blind leg.
 
 A drone *holding* (waiting, or at its yield spot) has no direction of travel to watch: its yaw
 commander turns the camera to the known markers (:mod:`imavctl.agent.yaw_commander`), and yield
@@ -91,15 +106,17 @@ taking off there would meet the yielding drone at its pad), (c) keeps the inflat
 from the static obstacles, (d) is *reachable*: the planner finds a path to it around the other
 drones as they are now, (e) by rule 6, keeps clear of the goals of the waiting drones of
 higher priority when it can, and (f) by rule 8, of the paths of the other waiting drones when
-it can. Among the ``YIELD_VIEW_CANDIDATES`` nearest by route, the spots
-with a known marker in view from some heading (the visibility model of the marker sensor,
-:func:`imavctl.planning.visibility.best_view_yaw`) come first, then those with
-``YIELD_MARGIN_M`` of room beyond the inflation clearance: a holding drone drifts, and a spot at
-the bare clearance of a rack put one into it. Candidates are tried nearest *by route* first
+it can. Among the ``YIELD_VIEW_CANDIDATES`` nearest by route, the spots with
+``YIELD_MARGIN_M`` of room beyond the inflation clearance come first, then those with a known
+marker in view from some heading (the visibility model of the marker sensor,
+:func:`imavctl.planning.visibility.best_view_yaw`): a holding drone drifts, and a spot at the
+bare clearance of a rack put one into it. Candidates are tried nearest *by route* first
 (:func:`route_lengths`: the roadmap distance around the static obstacles and the other drones'
 keep-outs; the straight-line nearest can all lie behind a wall, and trying a dozen of those
 found no spot where a reachable one existed); a spot that becomes unreachable while the drone
-flies there is replaced by the next (or the yield ends).
+flies there is replaced by the next (or the yield ends). Room comes before a marker in view: a
+spot 0.11 m beyond the dock wall's clearance, chosen for its marker, let its holder drift to
+0.17 m of hull clearance (the warehouse example, 5 drones, seed 6).
 
 Why waits end
 -------------
@@ -107,6 +124,8 @@ Take the wait-for relation: A -> B when A waits and B covers A's goal or path (o
 path", is near A). In every cycle of it the member of lowest priority, L, waits and covers its
 predecessor, of higher priority: by rule 3 L leaves at once when it has a yield spot, and by
 rule 5 its predecessor leaves after ``INVERSION_BOUND_S`` when L has none, so no cycle lasts.
+Rule 9 moves a waiting drone without ending its wait (the others count it on), to a spot off the
+other waiting drones' paths when one exists, once per place it must leave: it adds no edge.
 A chain without a cycle ends at a drone that does not wait: it is moving along its path (or
 hovering at its goal for a bounded task), so the chain shortens; and when that drone keeps
 covering the waiting one for longer than ``WAIT_BOUND_S`` (a task of laps through it), rule 7
@@ -134,8 +153,9 @@ the cover of its goal and path, the pad it may be over and the closing-in replan
 
 Checked by ``tests/test_deconfliction.py`` (the dead-end bay, both ways; route order, third
 drones' goals, a holder moving off one, a drone flying laps giving way, the stale neighbour's
-keep-out in every rule, the other waiting drones' paths, a holder moving off one) and the swarm
-property over generated arenas
+keep-out in every rule, the other waiting drones' paths, a holder moving off one, a moving
+blocker's retried search, room before a marker, a wait beside a wall moved to room) and the
+swarm property over generated arenas
 (``tests/swarm_property.py``).
 """
 
@@ -160,6 +180,8 @@ INVERSION_BOUND_S = 30.0  # after this long waiting in a row, back off for a tra
 YIELD_MARGIN_M = 0.3  # a yield spot is this much beyond the keep-out of the goal and path
 YIELD_TRIES = 12  # yield spot candidates whose path is planned before giving up
 YIELD_VIEW_CANDIDATES = 40  # nearest candidates (by route) asked whether a marker is in view
+HOLD_ROOM_M = 0.6  # rule 9: a wait is held with this much room (m) beyond the inflation clearance
+ROOM_AT_M = 0.15  # rule 9: this near its spot a drone is there; it moves where it has less room
 
 
 def polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -319,15 +341,76 @@ def yield_spot(
     index = np.flatnonzero(kind if kind.any() else polite)
     order = index[np.argsort(route[index], kind="stable")]
     # A drone holding a spot hovers there for up to YIELD_HOLD_S, and a hover drifts: among the
-    # nearest candidates by route, those with a marker in view come first, then those with room
-    # beyond the inflation clearance (YIELD_MARGIN_M more), each group by route.
+    # nearest candidates by route, those with room beyond the inflation clearance (YIELD_MARGIN_M
+    # more) come first, then those with a marker in view, each group by route.
     head = order[:YIELD_VIEW_CANDIDATES]
     roomy = static.node_clearance(roadmap)[head] >= roadmap.inflation_m + YIELD_MARGIN_M
     seen = np.ones(len(head), dtype=bool)
     if in_view is not None:
         seen = np.array([in_view((float(nodes[k, 0]), float(nodes[k, 1]))) for k in head], bool)
-    head = head[np.lexsort((np.arange(len(head)), ~roomy, ~seen))]
+    head = head[np.lexsort((np.arange(len(head)), ~seen, ~roomy))]
     order = np.concatenate([head, order[YIELD_VIEW_CANDIDATES:]])
+    return _first_reachable(
+        roadmap, static, xy, nodes, order, drones, weight, sharpness_per_m, k_connect
+    )
+
+
+def room_spot(
+    roadmap: Roadmap,
+    static: StaticCosts,
+    xy: XY,
+    drones: list[DroneDisc],
+    keepout_m: float,
+    reserved: Iterable[XY] = (),
+    *,
+    weight: float,
+    sharpness_per_m: float,
+    k_connect: int,
+    avoid_paths: Iterable[np.ndarray] = (),
+) -> XY | None:
+    """Rule 9's spot: the nearest reachable roadmap node (by route) with ``HOLD_ROOM_M`` of room
+    beyond the inflation clearance, where a drone at ``xy`` (m) that must wait holds.
+
+    The node keeps each of ``drones`` (keep-out discs) by its keep-out and the points
+    ``reserved`` (m) by ``keepout_m``, as a yield spot does; it keeps clear of the paths
+    ``avoid_paths`` ((k, 2) m, the other waiting drones' drone-free paths) by ``keepout_m`` plus
+    ``YIELD_MARGIN_M`` when any candidate does. None when no candidate is reachable. The other
+    parameters are :func:`yield_spot`'s.
+    """
+    nodes = _xy_array(roadmap.nodes)
+    if not len(nodes):
+        return None
+    ok = static.node_clearance(roadmap) >= roadmap.inflation_m + HOLD_ROOM_M
+    others = [(q.x, q.y, q.keepout_m) for q in drones] + [(x, y, keepout_m) for x, y in reserved]
+    ok &= clear_of(nodes, np.array(others, dtype=float).reshape(-1, 3))
+    if not ok.any():
+        return None
+    route = route_lengths(roadmap, static, xy, drones, k_connect)
+    if np.isfinite(route[ok]).any():
+        ok &= np.isfinite(route)
+    else:  # from inside the inflation buffer no link is open; the planner's path leads out
+        route = np.hypot(nodes[:, 0] - xy[0], nodes[:, 1] - xy[1])
+    kind = _far_from(nodes, ok, list(avoid_paths), keepout_m + YIELD_MARGIN_M)
+    index = np.flatnonzero(kind if kind.any() else ok)
+    order = index[np.argsort(route[index], kind="stable")]
+    return _first_reachable(
+        roadmap, static, xy, nodes, order, drones, weight, sharpness_per_m, k_connect
+    )
+
+
+def _first_reachable(
+    roadmap: Roadmap,
+    static: StaticCosts,
+    xy: XY,
+    nodes: np.ndarray,
+    order: np.ndarray,
+    drones: list[DroneDisc],
+    weight: float,
+    sharpness_per_m: float,
+    k_connect: int,
+) -> XY | None:
+    """The first of ``nodes[order]`` (at most ``YIELD_TRIES``) that the planner finds a path to
+    from ``xy`` (m) around ``drones``, or None."""
     for k in order[:YIELD_TRIES]:
         spot = (float(nodes[k, 0]), float(nodes[k, 1]))
         result = plan_path(

@@ -20,10 +20,13 @@ from imavctl.arena.model import Arena
 from imavctl.planning import PlannerConfig
 from imavctl.planning.costs import DroneDisc, StaticCosts
 from imavctl.planning.deconfliction import (
+    HOLD_ROOM_M,
     INVERSION_BOUND_S,
+    ROOM_AT_M,
     WAIT_BOUND_S,
     YIELD_HOLD_S,
     covers,
+    room_spot,
     yield_spot,
 )
 from imavctl.planning.roadmap import Roadmap
@@ -33,6 +36,7 @@ from imavctl.platform.camera import CameraModel
 
 XY = tuple[float, float]
 YIELD_AT_SPOT_M = 0.3  # a yielding drone this near its spot holds it (not flying there)
+SPOT_RETRY_S = 1.0  # rule 7 searches again this long (s) after a search found no yield spot
 
 
 @dataclass(slots=True)
@@ -46,6 +50,8 @@ class YieldState:
     path: np.ndarray
     since_s: float
     cleared: set[int] = field(default_factory=set)  # drones the spot was re-chosen for
+    room: bool = False  # rule 9: a waiting drone making room for its own wait (to_drone: itself)
+    planned: bool = False  # rule 9: the planner has planned a path to the spot since
 
 
 class GiveWay:
@@ -97,6 +103,8 @@ class GiveWay:
         self._waiting_since_s: float | None = None  # start of the current wait (s)
         self._seen_waiting_s: dict[int, float] = {}  # since when each neighbour waits (s)
         self._moved_for: set[int] = set()  # drones given way to by rule 7 in their current wait
+        self._spot_tried_s: dict[int, float] = {}  # rule 7's last failed spot search, by drone (s)
+        self._room_tried_s = -math.inf  # rule 9's last failed search (s)
         self._free_paths: dict[tuple, np.ndarray] = {}  # other drones' drone-free paths (cache)
         self._visibility: MarkerVisibility | None = None  # made when a yield first asks
         self._known_markers = np.zeros(0, dtype=bool)
@@ -105,6 +113,11 @@ class GiveWay:
     def holding(self, xy: XY) -> bool:
         """True when a yield is held and the drone at ``xy`` (m) is at its spot."""
         return self.state is not None and math.dist(xy, self.state.spot) < YIELD_AT_SPOT_M
+
+    @property
+    def making_room(self) -> bool:
+        """True while rule 9 takes this waiting drone to a spot with room to wait at."""
+        return self.state is not None and self.state.room
 
     def free_path(self, q: messages.Neighbour) -> np.ndarray:
         """(n, 2) the path ``q`` would fly to the goal it waits for with no drone about (the same
@@ -205,7 +218,44 @@ class GiveWay:
             self._waiting_since_s = None
             self.yields += 1
             return (spot[0], spot[1], float(goal[2]))
-        return goal
+        return self._make_room(now_s, xy, goal, neighbours)
+
+    def _make_room(
+        self,
+        now_s: float,
+        xy: XY,
+        goal: messages.Point3,
+        neighbours: list[messages.Neighbour],
+    ) -> messages.Point3:
+        """Rule 9: a drone that must wait where it has less than ``HOLD_ROOM_M - ROOM_AT_M`` of
+        room beyond the inflation clearance (in a window's opening, beside a wall) first flies to
+        the nearest reachable spot with ``HOLD_ROOM_M`` of room, and waits there: a hover
+        drifts. A search that finds none is tried again every ``SPOT_RETRY_S``."""
+        static = self._static_costs()
+        clearance_m = float(static.obstacles.clearance(np.array([xy], dtype=float))[0])
+        if (
+            clearance_m >= self.roadmap.inflation_m + HOLD_ROOM_M - ROOM_AT_M
+            or now_s - self._room_tried_s < SPOT_RETRY_S
+        ):
+            return goal
+        spot = room_spot(
+            self.roadmap,
+            static,
+            xy,
+            [DroneDisc(n.drone_id, n.x, n.y, self._keepout(n.drone_id)) for n in neighbours],
+            self.keepout_m,
+            self._reserved,
+            weight=self.config.potential_weight,
+            sharpness_per_m=self.config.potential_sharpness_per_m,
+            k_connect=self.config.k_connect,
+            avoid_paths=[self.free_path(n) for n in neighbours if n.waiting],
+        )
+        if spot is None or math.dist(spot, xy) < ROOM_AT_M:
+            self._room_tried_s = now_s
+            return goal
+        # still a wait (its intent shared, its wait counted on): only the place changes
+        self.state = YieldState(spot, self.drone_id, spot, np.array([spot]), now_s, room=True)
+        return (spot[0], spot[1], float(goal[2]))
 
     def _note_waits(self, now_s: float, neighbours: list[messages.Neighbour]) -> None:
         """Since when each neighbour has been waiting without a break (as its shared intents
@@ -215,6 +265,7 @@ class GiveWay:
             if d not in waiting:
                 del self._seen_waiting_s[d]
                 self._moved_for.discard(d)
+                self._spot_tried_s.pop(d, None)
         for d in waiting:
             self._seen_waiting_s.setdefault(d, now_s)
 
@@ -228,7 +279,9 @@ class GiveWay:
         """Rule 7: a drone that is not waiting (it flies its mission, or holds at its goal) and
         covers a nearby drone of higher priority that has waited longer than ``WAIT_BOUND_S``
         gives way to a yield spot, once per such wait: a drone that keeps moving (laps in a
-        dead-end bay) would otherwise make the other wait out its whole task."""
+        dead-end bay) would otherwise make the other wait out its whole task. A search that finds
+        no spot is tried again every ``SPOT_RETRY_S`` while the wait lasts: the drones that left
+        no spot free move on (the warehouse's bay, 5 drones: holders at the bay's exits)."""
         r = self.config.neighbour_radius_m
         for q in sorted(neighbours, key=lambda n: n.drone_id):
             if (
@@ -236,15 +289,17 @@ class GiveWay:
                 or q.drone_id >= self.drone_id
                 or q.drone_id in self._moved_for
                 or now_s - self._seen_waiting_s.get(q.drone_id, now_s) <= WAIT_BOUND_S
+                or now_s - self._spot_tried_s.get(q.drone_id, -math.inf) < SPOT_RETRY_S
                 or math.hypot(q.x - xy[0], q.y - xy[1]) >= r
                 or not self.covers(xy, q)
             ):
                 continue
-            self._moved_for.add(q.drone_id)
             path = self.free_path(q)
             spot = self.find_spot(xy, (q.goal_x, q.goal_y), path, neighbours, q.drone_id)
             if spot is None:
+                self._spot_tried_s[q.drone_id] = now_s
                 continue
+            self._moved_for.add(q.drone_id)
             self.state = YieldState(spot, q.drone_id, (q.goal_x, q.goal_y), path, now_s)
             self.yields += 1
             return (spot[0], spot[1], float(goal[2]))
@@ -257,6 +312,16 @@ class GiveWay:
         spot that cannot be reached any more is replaced by the next one, or the yield ends."""
         y = self.state
         assert y is not None
+        if y.room:  # rule 9: until there (or blocked on the way: wait where it is, search again)
+            blocked = y.planned and self._status in ("waiting", "no_path")
+            y.planned = y.planned or self._status not in ("waiting", "no_path")
+            there = math.dist(xy, y.spot) < ROOM_AT_M
+            if blocked or there or now_s - y.since_s > YIELD_HOLD_S:
+                self.state = None
+                if blocked:
+                    self._room_tried_s = now_s
+                return goal
+            return (y.spot[0], y.spot[1], float(goal[2]))
         q = next((n for n in neighbours if n.drone_id == y.to_drone), None)
         arrived = q is None or math.hypot(q.x - y.goal[0], q.y - y.goal[1]) < 0.6
         if arrived or now_s - y.since_s > YIELD_HOLD_S:
