@@ -37,7 +37,9 @@ REACHED_M = 0.3
 
 
 class Swarm:
-    """Planners stepped in lockstep on a virtual clock; ``legs[i]``: drone i's goals (x, y)."""
+    """Planners stepped in lockstep on a virtual clock; ``legs[i]``: drone i's goals (x, y), or
+    (x, y, z) to fly one at its own altitude (the planner closes the windows it cannot pass
+    there; ``altitude_m`` otherwise)."""
 
     def __init__(self, arena, starts, legs, altitude_m=1.2, stagger_s=0.0, speed_mps=2.5):
         self.planners = [TrajectoryPlanner(arena, drone_id=i + 1) for i in range(len(starts))]
@@ -78,7 +80,8 @@ class Swarm:
         for i, p in enumerate(self.planners):
             if not self.flying(i):
                 continue
-            goal = (self.legs[i][0][0], self.legs[i][0][1], self.z)
+            leg = self.legs[i][0]
+            goal = (leg[0], leg[1], leg[2] if len(leg) > 2 else self.z)
             pose = (self.xy[i][0], self.xy[i][1], self.z, 0.0, 0.0, 0.0)
             traj = p.step(self.t, pose, goal, None, self.neighbours(i))
             if traj is not None:
@@ -91,7 +94,7 @@ class Swarm:
         for i in range(len(self.xy)):
             if self.flying(i):
                 self._advance(i)
-                if math.dist(self.xy[i], self.legs[i][0]) < REACHED_M:
+                if math.dist(self.xy[i], self.legs[i][0][:2]) < REACHED_M:
                     self.legs[i].pop(0)
         flying = [i for i in range(len(self.xy)) if self.flying(i)]
         for a, i in enumerate(flying):
@@ -139,7 +142,7 @@ def run_case(seed: int, kind: str | None = None, drones: int | None = None) -> C
     arena = random_arena(rng, kind)
     result = compile_mission(random_mission(rng, arena, drones), arena=arena)
     assert result.valid and result.graph is not None
-    targets = [(mv.target[0], mv.target[1]) for mv in result.graph.flat_moves() if not mv.keep_xy]
+    targets = [tuple(mv.target[:3]) for mv in result.graph.flat_moves() if not mv.keep_xy]
     starts = [(arena.pads[i].x, arena.pads[i].y) for i in range(drones)]
     swarm = Swarm(
         arena,

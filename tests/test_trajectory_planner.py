@@ -314,3 +314,24 @@ def test_drifting_into_a_static_obstacles_buffer_replans_from_there(imav_arena, 
     # the new path begins inside the buffer: it replans only once 5 cm deeper than that
     assert planner.step(0.20, at(inflation - 0.10), goal, None, []) is None
     assert planner.step(0.25, at(inflation - 0.13), goal, None, []).status == "replanning"
+
+
+def test_a_window_is_closed_at_an_altitude_it_cannot_be_passed_at():
+    """The warehouse's high window is open from 1.6 m to 3.2 m (1.96-2.84 m less the drone's
+    vertical clearance): at 2.4 m the planner goes through it, at 1.2 m it finds no way through
+    the mezzanine wall (before, it planned through it at any altitude: a yield spot behind it)."""
+    from pathlib import Path
+
+    from imavctl.arena import load_arena
+
+    arena = load_arena(Path(__file__).resolve().parents[1] / "arenas" / "warehouse.toml")
+    p = TrajectoryPlanner(arena)
+    front, back = (3.0, 8.8), (3.0, 11.5)
+    start = (front[0], front[1], 2.4, 0.0, 0.0, 0.0)
+    t = p.step(0.0, start, (*back, 2.4), None, [])
+    assert t.status == "planned" and len(t.waypoints) == 2  # straight through the window
+    p.reset()
+    t = p.step(1.0, (front[0], front[1], 1.2, 0.0, 0.0, 0.0), (*back, 1.2), None, [])
+    assert t.status == "no_path", t  # the wall spans the arena: no other way
+    p.reset()
+    assert p.step(2.0, start, (*back, 2.4), None, []).status == "planned"  # open again

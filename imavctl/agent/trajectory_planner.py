@@ -40,7 +40,11 @@ Rules (the paper's, with the original code's numbers):
 - ``holding`` tells the agent when the drone holds its place for others (waiting, at a yield
   spot): its yaw commander then turns the camera to the known markers.
 The a-priori map is the arena's known poles and known windows; an Obstacles message, when given,
-replaces it (it lists known + mapped poles and the wall pieces as currently known).
+replaces it (it lists known + mapped poles and the wall pieces as currently known). Either way a
+window whose opening, less the drone's vertical clearance at both edges (the figure the mission
+validator checks window legs with), does not hold the goal's altitude is closed in the map: the
+map is a plan view, and a path, a yield spot or a spot with room behind a window at the wrong
+height would fly the drone into the wall below or above it.
 """
 
 from __future__ import annotations
@@ -179,6 +183,10 @@ class TrajectoryPlanner:
         )
         self._obstacles_seen: tuple | None = None  # (poles, walls) of the last Obstacles message
         self._static: StaticCosts | None = None
+        # windows the drone cannot pass at its goal's altitude are closed in its map
+        self._vertical_clearance_m = arena.drone.vertical_clearance_m
+        self._closed_windows: tuple[str, ...] = ()
+        self._map_elements: list[Element] = []  # the a-priori map, or the detector's view
         self._set_elements(self._apriori)
         self._goal: messages.Point3 | None = None
         self._path: list[XY] = []
@@ -224,6 +232,8 @@ class TrajectoryPlanner:
         self._set_elements(elements_from_obstacles(obstacles))
 
     def _set_elements(self, elements: list[Element]) -> None:
+        self._map_elements = elements
+        elements = elements + self._window_closures()
         keys = [e.key for e in elements]
         if self._static is not None and keys == self._element_keys:
             return
@@ -236,6 +246,35 @@ class TrajectoryPlanner:
             self.config.potential_sharpness_per_m,
         )
         self._map_changed = True
+
+    def _window_closures(self) -> list[Element]:
+        """A solid piece over each window in ``_closed_windows`` (the arena's windows whose
+        opening, less the drone's vertical clearance at both edges, does not hold the altitude
+        flown): a planner that knows only where walls stand routed a drone at 1.2 m through a
+        window open from 1.6 m (the warehouse example, 5 drones, seed 8: a yield spot behind the
+        high window)."""
+        out = []
+        for wall, w in self.arena.windows:
+            if w.name in self._closed_windows:
+                cx, cy = wall.point_at((w.from_m + w.to_m) / 2.0)
+                ux, uy = wall.direction
+                rect = (cx, cy, (w.to_m - w.from_m) / 2.0, wall.thickness_m / 2.0, ux, uy)
+                out.append(
+                    Element(f"{wall.name} ({w.name}, closed at this altitude)", "rect", rect)
+                )
+        return out
+
+    def _set_altitude(self, z_m: float) -> None:
+        """Close the windows the drone cannot pass at ``z_m`` (m), open the others again."""
+        c = self._vertical_clearance_m
+        closed = tuple(
+            w.name
+            for _, w in self.arena.windows
+            if not w.bottom_m + c - 1e-6 <= z_m <= w.top_m - c + 1e-6
+        )
+        if closed != self._closed_windows:
+            self._closed_windows = closed
+            self._set_elements(self._map_elements)
 
     def nearby_drones(
         self, xy: XY, neighbours: list[messages.Neighbour], now_s: float | None = None
@@ -314,6 +353,8 @@ class TrajectoryPlanner:
             all but "planned" carry no waypoints: hover), or None when nothing changed.
         """
         xy = (float(pose[0]), float(pose[1]))
+        if goal is not None:
+            self._set_altitude(float(goal[2]))
         if obstacles is not None:
             self._set_obstacles(obstacles)
         map_changed, self._map_changed = self._map_changed, False
