@@ -82,8 +82,13 @@ def observation_columns(rows: Array) -> Observations:
     """The named columns of a frame's (k, 14) observation rows (the one place of this layout),
     as contiguous copies: a column slice is a strided array, with which every kernel given a z
     row (observation_covariance, compose_with_jacobians_k) would compile a second time."""
-    c = np.ascontiguousarray
-    return Observations(c(rows[:, 0:6]), c(rows[:, 6:12]), c(rows[:, 12]), c(rows[:, 13]))
+    k = rows.shape[0]
+    z, pose, size, slot = np.empty((k, 6)), np.empty((k, 6)), np.empty(k), np.empty(k)
+    for i in range(k):  # element loops (np.ascontiguousarray compiles slower, see imavctl.jit)
+        for a in range(6):
+            z[i, a], pose[i, a] = rows[i, a], rows[i, 6 + a]
+        size[i], slot[i] = rows[i, 12], rows[i, 13]
+    return Observations(z, pose, size, slot)
 
 
 @njit
