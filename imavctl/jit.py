@@ -285,7 +285,6 @@ _COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
         "imavctl.analysis.metrics",
         "imavctl.sim.dynamics",
         "imavctl.sim.camera_noise",
-        "imavctl.sim.camera_render",
         "imavctl.sim.camera_geometry",
     ),
     (

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 
 from imavctl.arena.model import Arena
@@ -67,6 +66,8 @@ class MarkerDetector:
         self.camera = camera
         self.marker_size_m = marker_size_m
         self.sizes_by_id = dict(sizes_by_id or {})
+        import cv2  # not at the top: the agent imports this module, a geometric sim needs no OpenCV
+
         params = cv2.aruco.DetectorParameters()
         params.adaptiveThreshWinSizeMin = 7
         params.adaptiveThreshWinSizeMax = 27
@@ -123,6 +124,8 @@ class MarkerDetector:
                 hint="calibrate the camera at this resolution (imavctl calibrate) or set the "
                 "drone's video to the calibrated size",
             )
+        import cv2  # loaded by __init__
+
         corners, ids, _ = self.detector.detectMarkers(frame)
         observations = []
         if ids is not None:

@@ -12,7 +12,6 @@ import time
 from typing import Any
 
 from imavctl import __version__
-from imavctl.comms.zenoh_bus import merge_counts
 from imavctl.runtime.run_options import launch_s
 
 REPORT_SCHEMA_VERSION = 1
@@ -57,6 +56,9 @@ def run_report(launcher: Any) -> dict:
     the final summary per drone (1-based), the world's ground truth (``world_report``, None if
     it never came), its children, the run's mission clock and wall duration (s).
     """
+    # here, not at the top: ``sim`` imports this module for report_head and never needs zenoh
+    from imavctl.comms.zenoh_bus import merge_counts
+
     o = launcher.options
     statuses = launcher.snapshot()[0]
     summaries, children, rejects = launcher.summaries, launcher.children, launcher.rejects

@@ -21,12 +21,12 @@ import numpy as np
 
 from imavctl.messages import CameraFrame, MarkerObservations
 from imavctl.platform.camera import CameraModel
-from imavctl.sim.camera_render import CameraRenderer, RenderEffects
 from imavctl.sim.marker_sensor import (
     GeometricMarkerSensor,
     MarkerSensorConfig,
     other_drones_as_spheres,
 )
+from imavctl.sim.realism import RenderEffects
 from imavctl.sim.world import World
 
 CameraMode = Literal["geometric", "render"]
@@ -68,6 +68,9 @@ class RenderedCamera(_DroneCamera):
         effects: RenderEffects | None = None,
     ):
         super().__init__(world, drone_index, rng, camera)
+        # here, not at the top: the renderer needs OpenCV, which a geometric sim never loads
+        from imavctl.sim.camera_render import CameraRenderer
+
         self._renderer = CameraRenderer(world.arena, self.camera, effects=effects)
         self._motion = effects is not None and effects.velocity_blur
         self._last: tuple[float, float, float] | None = None  # time, pitch, roll
