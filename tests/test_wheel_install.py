@@ -47,7 +47,9 @@ def _run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.Complete
 def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str]]:
     """(the venv's bin directory, an environment without PYTHONPATH) after installing the wheel."""
     work = tmp_path_factory.mktemp("wheel")
-    env = {k: v for k, v in os.environ.items() if k not in {"PYTHONPATH", "VIRTUAL_ENV"}}
+    # without NUMBA_CACHE_DIR: the kernels are cached in the packages' own __pycache__
+    unset = {"PYTHONPATH", "VIRTUAL_ENV", "NUMBA_CACHE_DIR"}
+    env = {k: v for k, v in os.environ.items() if k not in unset}
     build = _run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(work / "dist"), str(ROOT)],
         work,
@@ -77,8 +79,7 @@ def _copy_the_checkouts_kernel_cache(package: Path, env: dict[str, str]) -> None
     """Fill (or load) the checkout's kernel cache, then copy it into the installed package, but
     for COLD_MODULE's kernels (and with the sources' fingerprint: without it the installed
     package would drop every cached kernel as stale)."""
-    checkout_env = {k: v for k, v in env.items() if k != "NUMBA_CACHE_DIR"}
-    checkout_env["PYTHONPATH"] = str(ROOT)
+    checkout_env = {**env, "PYTHONPATH": str(ROOT)}
     warm = _run([sys.executable, "-m", "imavctl.jit"], ROOT, checkout_env)
     assert warm.returncode == 0, warm.stdout + warm.stderr
     source = ROOT / "imavctl"
@@ -177,8 +178,7 @@ def _probe(python: str, cwd: Path, env: dict[str, str]) -> dict:
 
 
 def _the_copied_kernels_load_and_only_the_cold_module_compiles(bin_dir, env, tmp_path):
-    checkout_env = {k: v for k, v in env.items() if k != "NUMBA_CACHE_DIR"}
-    checkout_env["PYTHONPATH"] = str(ROOT)
+    checkout_env = {**env, "PYTHONPATH": str(ROOT)}
     checkout = _probe(sys.executable, ROOT, checkout_env)
     installed = _probe(str(bin_dir / "python"), tmp_path, env)
     assert installed["package"] != checkout["package"]
