@@ -17,7 +17,9 @@ Rules for a kernel:
   not array-to-slice assignments (``x[:6] = pose``), which pull numba's broadcasting and error
   message code into the process (seconds of compile CPU per process and array kind).
 
-``NUMBA_DISABLE_JIT=1`` runs every kernel as plain Python (for debugging and coverage).
+``NUMBA_DISABLE_JIT=1`` runs a kernel as plain Python, for debugging it in its own tests; the
+whole simulator does not run that way (the odometry kernel reads its parameters as record
+attributes, which numba supports and a plain numpy record does not).
 numba itself is imported by the first kernel call (``LazyKernel``): importing a module with kernels
 costs nothing until one runs. numba's cache checks only the source file of the kernel it loads, not the files of the kernels
 it calls (a kernel in localization.py that calls one in geometry.py would keep the old geometry
