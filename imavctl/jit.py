@@ -298,6 +298,7 @@ _COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
         "imavctl.platform.camera",
         "imavctl.agent.trajectory_planner",
         "imavctl.geometry",
+        "imavctl.arena.geometry",
         "imavctl.sim.marker_sensor",
         "imavctl.platform.ippe_square",
     ),

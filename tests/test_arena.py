@@ -1,8 +1,11 @@
 import math
 
+import numpy as np
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
-from imavctl.arena.geometry import known_windows, obstacles_from_arena
+from imavctl.arena.geometry import ObstacleSet, known_windows, obstacles_from_arena
 from imavctl.arena.model import Arena, load_arena
 from imavctl.config import parse_model
 from imavctl.errors import ConfigError
@@ -116,3 +119,32 @@ def test_second_arena_is_not_imav(lab_arena):
     obstacles = obstacles_from_arena(lab_arena)
     door, _, _ = obstacles.segment_clearance((2.1, 1.5), (2.1, 2.5))
     assert door > lab_arena.drone.inflation_radius_m
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-30, 30, allow_nan=False),
+    y=st.floats(-30, 30, allow_nan=False),
+    seed=st.integers(0, 2**31 - 1),
+    bounded=st.booleans(),
+)
+@example(x=0.0, y=0.0, seed=0, bounded=False)
+def test_point_clearance_is_clearance_of_the_point_to_the_bit(x, y, seed, bounded):
+    rng = np.random.default_rng(seed)
+    angles = rng.uniform(-math.pi, math.pi, size=3)
+    rects = np.column_stack(
+        [
+            rng.uniform(-10, 10, (3, 2)),
+            rng.uniform(0.01, 5, (3, 2)),
+            np.cos(angles),
+            np.sin(angles),
+        ]
+    )
+    circles = np.column_stack([rng.uniform(-10, 10, (2, 2)), rng.uniform(0.05, 2, 2)])
+    bounds = (-8.0, 9.0, -7.0, 6.0) if bounded else None
+    for obs in (
+        ObstacleSet(circles=circles, rects=rects, bounds=bounds),
+        ObstacleSet(bounds=bounds),  # nothing, or the bounds alone
+    ):
+        want = float(obs.clearance(np.array([[x, y]]))[0])
+        assert obs.point_clearance(x, y) == want

@@ -467,7 +467,7 @@ class TrajectoryPlanner:
 
     def _clearance_m(self, xy: XY) -> float:
         """Distance (m) from ``xy`` to the nearest static obstacle of the drone's map."""
-        return float(self._static_costs().obstacles.clearance(np.array([xy]))[0])
+        return self._static_costs().obstacles.point_clearance(xy[0], xy[1])
 
     def _in_buffer(self, xy: XY) -> bool:
         """True when the drone drifted into a static obstacle's inflation buffer by more than

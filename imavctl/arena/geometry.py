@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from imavctl.arena.model import Arena, Wall
+from imavctl.jit import njit, warmup
 
 Array = NDArray[np.float64]
 
@@ -65,6 +66,12 @@ class ObstacleSet:
         d = self.distances(points)
         return d.min(axis=1) if d.shape[1] else np.full(len(d), np.inf)
 
+    def point_clearance(self, x: float, y: float) -> float:
+        """``clearance`` of the one point (x, y) (m), the same number in one compiled call: the
+        planner asks it of the drone's position every cycle."""
+        x_min, x_max, y_min, y_max = self.bounds or (-np.inf, np.inf, -np.inf, np.inf)
+        return _point_clearance_k(x, y, self.circles, self.rects, x_min, x_max, y_min, y_max)
+
     def nearest(self, points: Array) -> tuple[Array, list[str]]:
         d = self.distances(points)
         if not d.shape[1]:
@@ -84,6 +91,29 @@ class ObstacleSet:
         values, names = self.nearest(pts)
         k = int(values.argmin())
         return float(values[k]), (float(pts[k, 0]), float(pts[k, 1])), names[k]
+
+
+@njit
+def _point_clearance_k(x, y, circles, rects, x_min, x_max, y_min, y_max) -> float:
+    """``ObstacleSet.distances``'s arithmetic for one point, reduced to its minimum (no bounds:
+    infinite ones, which never win)."""
+    best = min(x - x_min, x_max - x, y - y_min, y_max - y)
+    for i in range(circles.shape[0]):
+        best = min(best, np.hypot(x - circles[i, 0], y - circles[i, 1]) - circles[i, 2])
+    for i in range(rects.shape[0]):
+        dx, dy = x - rects[i, 0], y - rects[i, 1]
+        along = abs(dx * rects[i, 4] + dy * rects[i, 5]) - rects[i, 2]
+        across = abs(-dx * rects[i, 5] + dy * rects[i, 4]) - rects[i, 3]
+        outside = np.hypot(max(along, 0.0), max(across, 0.0))
+        best = min(best, outside + min(max(along, across), 0.0))
+    return best
+
+
+@warmup
+def _warm() -> None:
+    ObstacleSet(
+        circles=np.ones((1, 3)), rects=np.ones((1, 6)), bounds=(0, 1, 0, 1)
+    ).point_clearance(0.5, 0.5)
 
 
 def wall_rectangles(
