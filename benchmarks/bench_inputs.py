@@ -4,7 +4,7 @@ A mission of alternating ``goto`` lines (two points of the small lab arena,
 ``examples/lab_small.toml``) is written to a temporary directory and validated in a fresh
 process, with warm imavctl caches (a small mission in the same arena validates first, untimed:
 the arena's roadmap and the imports are the same for any mission; missions this large skip the
-on-disk AST cache).
+on-disk AST cache), copied afresh for each run (validate would replay the big mission's output).
 The mission is far too long for one battery, so validate ends with its battery error (exit 1):
 the whole pipeline (read, parse, compile, leg checks, battery estimate) has run. Reported: the
 wall and CPU seconds of the best of ``REPEATS`` runs (1 with ``--quick``), the exit code and
@@ -14,6 +14,7 @@ validate's closing line.
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -46,11 +47,18 @@ def run(quick: bool = False, tree: Path = ROOT) -> dict:
         ]
         small = Path(tmp) / "small.imav"
         small.write_text(HEAD + LEGS + "land\n", encoding="utf-8")
-        env = dict(os.environ, PYTHONPATH=str(tree), IMAVCTL_CACHE_DIR=str(Path(tmp) / "cache"))
+        warm_cache = Path(tmp) / "cache"
+        env = dict(os.environ, PYTHONPATH=str(tree), IMAVCTL_CACHE_DIR=str(warm_cache))
         warm = timed([*argv[:4], small.name, *argv[5:]], env, cwd=Path(tmp))
         if warm["rc"] != 0:
             raise RuntimeError(f"the small mission does not validate: {warm['stderr']}")
-        runs = [timed(argv, env, cwd=Path(tmp)) for _ in range(1 if quick else REPEATS)]
+        runs = []
+        for i in range(1 if quick else REPEATS):
+            # a copy of the warm cache each time: validate replays an unchanged mission's output
+            # from its cache, so a second run in the same cache would time the replay
+            cache = Path(tmp) / f"cache{i}"
+            shutil.copytree(warm_cache, cache)
+            runs.append(timed(argv, {**env, "IMAVCTL_CACHE_DIR": str(cache)}, cwd=Path(tmp)))
     return {
         "validate_5mb_s": min(r["wall_s"] for r in runs),
         "validate_5mb_cpu_s": min(r["cpu_s"] for r in runs),
