@@ -203,6 +203,15 @@ def run(
     duration = duration_s if duration_s is not None else (20.0 if quick else 60.0)
     cam_duration = camera_duration_s if camera_duration_s is not None else (8.0 if quick else 20.0)
     core = default_core() if core is None else core
+    # fill the tree's kernel cache first, in a process of its own: a run whose own warm-up
+    # compiled them is slower after it (a cold tree's 1-drone run took 2.7x the CPU; not gc)
+    subprocess.run(
+        [sys.executable, "-m", "imavctl.jit"],
+        cwd=tree,
+        env={**os.environ, "PYTHONPATH": str(tree)},
+        capture_output=True,
+        check=False,
+    )
     runs = {}
     for n in counts:
         runs[str(n)] = run_child({"drones": n, "duration_s": duration, "core": core}, tree=tree)
