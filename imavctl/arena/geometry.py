@@ -69,8 +69,10 @@ class ObstacleSet:
     def point_clearance(self, x: float, y: float) -> float:
         """``clearance`` of the one point (x, y) (m), the same number in one compiled call: the
         planner asks it of the drone's position every cycle."""
-        x_min, x_max, y_min, y_max = self.bounds or (-np.inf, np.inf, -np.inf, np.inf)
-        return _point_clearance_k(x, y, self.circles, self.rects, x_min, x_max, y_min, y_max)
+        x_min, x_max, y_min, y_max = (float(b) for b in self.bounds or (-np.inf, np.inf) * 2)
+        return _point_clearance_k(
+            float(x), float(y), self.circles, self.rects, x_min, x_max, y_min, y_max
+        )  # floats: one compiled signature
 
     def nearest(self, points: Array) -> tuple[Array, list[str]]:
         d = self.distances(points)
@@ -112,7 +114,7 @@ def _point_clearance_k(x, y, circles, rects, x_min, x_max, y_min, y_max) -> floa
 @warmup
 def _warm() -> None:
     ObstacleSet(
-        circles=np.ones((1, 3)), rects=np.ones((1, 6)), bounds=(0, 1, 0, 1)
+        circles=np.ones((1, 3)), rects=np.ones((1, 6)), bounds=(0.0, 1.0, 0.0, 1.0)
     ).point_clearance(0.5, 0.5)
 
 
