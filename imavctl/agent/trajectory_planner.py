@@ -495,7 +495,7 @@ class TrajectoryPlanner:
         _, rest = remaining_path(self._path, xy)
         pts = [xy, *rest]
         static = self._static_costs()
-        start_d = float(static.obstacles.clearance(np.array([xy]))[0]) - self.inflation_m
+        start_d = self._clearance_m(xy) - self.inflation_m
         ev = evaluate_segments(
             np.array(pts[:-1]),
             np.array(pts[1:]),

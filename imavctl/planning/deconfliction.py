@@ -337,9 +337,7 @@ def yield_spot(
         polite &= np.hypot(nodes[:, 0] - gx, nodes[:, 1] - gy) >= need
     if not polite.any():
         polite = ok
-    kind = _far_from(nodes, polite, list(avoid_paths), need)
-    index = np.flatnonzero(kind if kind.any() else polite)
-    order = index[np.argsort(route[index], kind="stable")]
+    order = _by_route(nodes, polite, route, avoid_paths, need)
     # A drone holding a spot hovers there for up to YIELD_HOLD_S, and a hover drifts: among the
     # nearest candidates by route, those with room beyond the inflation clearance (YIELD_MARGIN_M
     # more) come first, then those with a marker in view, each group by route.
@@ -390,12 +388,25 @@ def room_spot(
         ok &= np.isfinite(route)
     else:  # from inside the inflation buffer no link is open; the planner's path leads out
         route = np.hypot(nodes[:, 0] - xy[0], nodes[:, 1] - xy[1])
-    kind = _far_from(nodes, ok, list(avoid_paths), keepout_m + YIELD_MARGIN_M)
-    index = np.flatnonzero(kind if kind.any() else ok)
-    order = index[np.argsort(route[index], kind="stable")]
+    order = _by_route(nodes, ok, route, avoid_paths, keepout_m + YIELD_MARGIN_M)
     return _first_reachable(
         roadmap, static, xy, nodes, order, drones, weight, sharpness_per_m, k_connect
     )
+
+
+def _by_route(
+    nodes: np.ndarray,
+    candidates: np.ndarray,
+    route: np.ndarray,
+    avoid_paths: Iterable[np.ndarray],
+    need_m: float,
+) -> np.ndarray:
+    """Indices of the ``candidates`` (a mask over ``nodes``) nearest first by ``route``, only
+    those ``need_m`` (m) clear of every path of ``avoid_paths`` when any is (rule 8's order, for
+    yield and room spots alike)."""
+    kind = _far_from(nodes, candidates, list(avoid_paths), need_m)
+    index = np.flatnonzero(kind if kind.any() else candidates)
+    return index[np.argsort(route[index], kind="stable")]
 
 
 def _first_reachable(

@@ -232,7 +232,7 @@ class GiveWay:
         the nearest reachable spot with ``HOLD_ROOM_M`` of room, and waits there: a hover
         drifts. A search that finds none is tried again every ``SPOT_RETRY_S``."""
         static = self._static_costs()
-        clearance_m = float(static.obstacles.clearance(np.array([xy], dtype=float))[0])
+        clearance_m = static.obstacles.point_clearance(xy[0], xy[1])
         if (
             clearance_m >= self.roadmap.inflation_m + HOLD_ROOM_M - ROOM_AT_M
             or now_s - self._room_tried_s < SPOT_RETRY_S
