@@ -49,7 +49,7 @@ def test_a_geometric_simulation_loads_neither_opencv_nor_zenoh(root):
         capture_output=True,
         text=True,
         check=True,
-        timeout=300,
+        timeout=1800,  # a hang catcher: warm_up may compile every kernel cold first
         cwd=root,
     )
     sim_time_s, loaded = json.loads(out.stdout.strip().splitlines()[-1])
