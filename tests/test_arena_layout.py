@@ -4,12 +4,14 @@ non-UTF-8 and non-regular files are located errors; arena-file discovery."""
 from __future__ import annotations
 
 import os
+import tomllib
 from pathlib import Path
 
 import pytest
 
 from imavctl.arena.files import find_arena_file, known_arena_names
-from imavctl.arena.model import layout_problems, load_arena
+from imavctl.arena.model import Arena, layout_problems, load_arena
+from imavctl.config import parse_model
 from imavctl.errors import ConfigError, UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,6 +45,10 @@ def test_bundled_arenas_have_a_clean_layout():
     ("old", "new", "key"),
     [
         ("center = [6.8, 3.2]", "center = [16.8, 3.2]", "poles[0] (P1).center"),
+        # only partly outside: the centre inside, 0.1 m of the radius beyond x_max
+        ("center = [6.8, 3.2]", "center = [9.9, 3.2]", "poles[0] (P1).radius_m"),
+        # pad2 0.3 m from pad1: two AR Drones (0.52 m) standing there would overlap
+        ('name = "pad2"\nx = 5.0', 'name = "pad2"\nx = 6.5', "pads[1] (pad2)"),
         ('name = "pad1"\nx = 6.8', 'name = "pad1"\nx = 26.8', "pads[0] (pad1)"),
         (
             "top_m = 2.10\nknown = false\nleft_marker_ids = [1, 2]",
@@ -64,6 +70,33 @@ def test_misplaced_things_are_located_errors(tmp_path, old, new, key):
         load_arena(path)
     assert err.value.where is not None and err.value.where.key == key
     assert err.value.where.file == str(path)
+
+
+@pytest.mark.parametrize(("x", "bad"), [(9.8, False), (9.81, True)])
+def test_a_pole_must_keep_its_whole_radius_inside(x, bad):
+    """Tangent to x_max (10.0) is inside, as a centre on the boundary is; 0.01 m more is not."""
+    data = tomllib.loads(IMAV)
+    data["poles"][0]["center"] = [x, 3.2]
+    problems = [p for p in layout_problems(parse_model(Arena, data, "a.toml")) if "poles" in p[0]]
+    assert problems == (
+        [
+            (
+                "poles[0] (P1).radius_m",
+                "the pole's 0.2 m radius around (9.81, 3.2) reaches 0.01 m "
+                "outside the bounds (x -2..10, y -5..15 m)",
+            )
+        ]
+        if bad
+        else []
+    )
+
+
+def test_pads_nearer_than_the_drone_are_refused_and_farther_ones_kept(tmp_path):
+    # the threshold is the arena's drone size: 0.52 m for the AR Drone (pad1 is at x 6.8)
+    near = IMAV.replace('name = "pad2"\nx = 5.0', 'name = "pad2"\nx = 6.29', 1)
+    with pytest.raises(ConfigError, match=r"0\.51 m from pad 'pad1': two drones standing on them"):
+        load_arena(_write(tmp_path, near))
+    load_arena(_write(tmp_path, near.replace("x = 6.29", "x = 6.28")))
 
 
 def test_non_utf8_arena_is_a_located_config_error(tmp_path):

@@ -61,3 +61,37 @@ def test_the_threshold_is_the_drift_plus_half_the_drone(lab_arena, extra_m, warn
     arena = _moved(lab_arena, pad_xy=(need + extra_m, 1.0))
     assert point_checker(arena).clearance((need + extra_m, 1.0))[1] == "arena boundary"
     assert bool(_w508(arena)[1]) is warned
+
+
+def _pads_apart(lab_arena, dist_m: float, size_m: float | None = None) -> Arena:
+    """The lab with pad2 ``dist_m`` east of pad1 (and a drone of ``size_m``)."""
+    data = lab_arena.model_dump(mode="json")
+    first = data["pads"][0]
+    data["pads"][1]["x"], data["pads"][1]["y"] = first["x"] + dist_m, first["y"]
+    if size_m is not None:
+        data["drone"]["size_m"] = size_m
+    return parse_model(Arena, data, "lab.toml")
+
+
+def _w510(arena):
+    return [d for d in compile_mission(LAB, arena=arena).diagnostics if d.code == "W510"]
+
+
+@pytest.mark.parametrize(("size_m", "warned"), [(0.18, False), (0.30, False), (0.52, True)])
+def test_pads_0_9_m_apart_warn_for_an_ar_drone_only(lab_arena, size_m, warned):
+    """W510's figure is the take-off drift plus the drone's size: 0.68 m for a Tello-sized
+    0.18 m drone and 0.80 m for the lab's, both clean at 0.9 m; 1.02 m for the AR Drone."""
+    found = _w510(_pads_apart(lab_arena, 0.9, size_m))
+    assert bool(found) is warned
+    if warned:
+        [w] = found
+        assert not w.is_error and w.span is not None
+        assert LAB.splitlines()[w.span.line - 1] == "take-off"
+        assert "pads pad1 (1, 0.5) and pad2 (1.9, 0.5) are 0.9 m apart" in w.message
+        assert w.hint is not None and "move pads[0] or [1] at least 0.12 m further apart" in w.hint
+
+
+@pytest.mark.parametrize(("extra_m", "warned"), [(-0.01, True), (0.0, False)])
+def test_the_pad_threshold_is_the_drift_plus_the_drone(lab_arena, extra_m, warned):
+    need = TAKE_OFF_DRIFT_M + lab_arena.drone.size_m
+    assert bool(_w510(_pads_apart(lab_arena, need + extra_m))) is warned

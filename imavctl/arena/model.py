@@ -6,6 +6,7 @@ z up; metres, degrees in the file, radians in code via the ``*_rad`` properties)
 
 from __future__ import annotations
 
+import itertools
 import math
 from functools import cached_property
 from pathlib import Path
@@ -338,9 +339,10 @@ def _obstacle_at(arena: Arena, x: float, y: float) -> str | None:
 def layout_problems(arena: Arena) -> list[tuple[str, str]]:
     """What is placed where it cannot be: a list of (key path, reason), empty when all is well.
 
-    Checked: wall ends, pole centres, markers, pads, landing spots and named points inside the
-    bounds (x, y, metres; on the boundary counts as inside); pads and landing spots outside every
-    pole and wall footprint; window openings below their wall's height; markers of a window or a
+    Checked: wall ends, poles (centre and radius), markers, pads, landing spots and named points
+    inside the bounds (x, y, metres; on the boundary counts as inside); pads and landing spots
+    outside every pole and wall footprint; pads at least the drone's size apart (closer, the
+    drones standing on them overlap; validate's W510 asks for the take-off drift on top); window openings below their wall's height; markers of a window or a
     wall on that wall (along it, within its thickness plus ``MARKER_ON_WALL_TOLERANCE_M`` of its
     centre line, between the floor and its height), markers of a pole on its surface (within
     ``MARKER_ON_WALL_TOLERANCE_M`` of its radius, below its height) and markers below the
@@ -371,7 +373,17 @@ def layout_problems(arena: Arena) -> list[tuple[str, str]]:
                     )
                 )
     for i, pole in enumerate(arena.poles):
-        outside(f"poles[{i}] ({pole.name}).center", "the pole's centre", *pole.center)
+        key, (x, y), r = f"poles[{i}] ({pole.name})", pole.center, pole.radius_m
+        outside(f"{key}.center", "the pole's centre", x, y)
+        over = max(b.x_min - (x - r), x + r - b.x_max, b.y_min - (y - r), y + r - b.y_max)
+        if over > 1e-9 and b.x_min <= x <= b.x_max and b.y_min <= y <= b.y_max:
+            out.append(
+                (
+                    f"{key}.radius_m",
+                    f"the pole's {r:g} m radius around {_fmt_xy(x, y)} reaches {over:.2f} m "
+                    f"outside the bounds ({box})",
+                )
+            )
     for i, marker in enumerate(arena.markers):
         key = f"markers[{i}] ({marker.id})"
         outside(f"{key}.x", "the marker", marker.x, marker.y)
@@ -421,6 +433,17 @@ def layout_problems(arena: Arena) -> list[tuple[str, str]]:
             (f"landing_zone.spots[{i}]", "the landing spot", spot)
             for i, spot in enumerate(arena.landing_zone.spots)
         ]
+    size = arena.drone.size_m
+    for i, j in itertools.combinations(range(len(arena.pads)), 2):
+        a, c = arena.pads[i], arena.pads[j]
+        if (d := math.dist((a.x, a.y), (c.x, c.y))) < size - 1e-9:
+            out.append(
+                (
+                    f"pads[{j}] ({c.name})",
+                    f"the pad is {d:.2f} m from pad {a.name!r}: two drones standing on them "
+                    f"overlap (the drone is {size:g} m across)",
+                )
+            )
     for key, what, (x, y) in places:
         outside(key, what, x, y)
         inside = _obstacle_at(arena, x, y)
@@ -464,7 +487,8 @@ def load_arena(path: Path | str) -> Arena:
         raise ConfigError(
             message,
             SourceLocation(str(path), key=key),
-            hint="everything must lie inside [bounds], pads and landing spots clear of poles and "
-            "walls, a window's markers on its wall and a pole's on its surface",
+            hint="everything must lie inside [bounds] (a pole's whole radius too), pads and landing "
+            "spots clear of poles and walls and pads a drone's size apart, a window's markers on "
+            "its wall and a pole's on its surface",
         )
     return arena

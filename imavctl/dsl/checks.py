@@ -376,6 +376,25 @@ def crowded_landing_spots(arena: Arena) -> list[tuple[int, int, float]]:
     ]
 
 
+def pad_spacing_m(arena: Arena) -> float:
+    """The least distance (m) between two take-off pads: a drone taking off drifts up to
+    :data:`TAKE_OFF_DRIFT_M` sideways towards the drone still standing on the next pad, and their
+    hulls need the drone's size between their centres: 0.5 + 0.52 = 1.02 m for the AR Drone."""
+    return TAKE_OFF_DRIFT_M + arena.drone.size_m
+
+
+def crowded_pads(arena: Arena) -> list[tuple[int, int, float]]:
+    """Pairs (i, j, distance in m; 0-based, i < j) of pads nearer each other than
+    :func:`pad_spacing_m`."""
+    pads, need = arena.pads, pad_spacing_m(arena)
+    return [
+        (i, j, d)
+        for i in range(len(pads))
+        for j in range(i + 1, len(pads))
+        if (d := math.dist((pads[i].x, pads[i].y), (pads[j].x, pads[j].y))) < need - 1e-9
+    ]
+
+
 def _opening_at(arena: Arena, xy: tuple[float, float]) -> Window | None:
     """The window whose opening (between its edges, within its wall's thickness) holds ``xy``."""
     for wall, window in arena.windows:

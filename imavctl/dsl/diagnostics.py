@@ -65,6 +65,10 @@ CODES: dict[str, tuple[Severity, str]] = {
         "warning",
         "a waypoint where drones wait or give way with no marker in view from any heading",
     ),
+    "W510": (
+        "warning",
+        "take-off pads nearer each other than the take-off drift plus the drone",
+    ),
 }
 
 

@@ -15,9 +15,12 @@ from imavctl.dsl import ast
 from imavctl.dsl.checks import (
     LANDING_RADIUS_M,
     LANDING_SPOT_MARGIN_M,
+    TAKE_OFF_DRIFT_M,
     crowded_landing_spots,
+    crowded_pads,
     fmt_xy,
     landing_spot_spacing_m,
+    pad_spacing_m,
     vertical_clearance_problem,
 )
 from imavctl.dsl.context import Context, fmt_value, to_span
@@ -148,6 +151,23 @@ def _check_spot_spacing(ctx: Context, arena: Arena, s: ast.Land) -> None:
         )
 
 
+def _check_pad_spacing(ctx: Context, arena: Arena, s: ast.Statement) -> None:
+    """W510 at ``s`` for each pair of pads too near for a drone taking off beside another."""
+    pads, need = arena.pads, pad_spacing_m(arena)
+    for i, j, dist in crowded_pads(arena):
+        ctx.report(
+            "W510",
+            f"pads {pads[i].name} {fmt_xy((pads[i].x, pads[i].y))} and {pads[j].name} "
+            f"{fmt_xy((pads[j].x, pads[j].y))} are {fmt_value(dist)} m apart: a drone taking off "
+            f"may drift {fmt_value(TAKE_OFF_DRIFT_M)} m sideways, and with the drone's "
+            f"{fmt_value(arena.drone.size_m)} m it would touch the one still standing on the "
+            f"other pad ({fmt_value(need)} m needed)",
+            s.span,
+            f"in arena {arena.name!r}, move pads[{i}] or [{j}] at least "
+            f"{fmt_value(need - dist)} m further apart",
+        )
+
+
 def _land(ctx: Context, s: ast.Land, task_id: int, flight: Flight) -> LandTask | None:
     look = resolve_look(ctx, s.look)
     spots: list[tuple[float, float]] = []
@@ -194,6 +214,7 @@ def build_tasks(ctx: Context, stmts: list[ast.Statement]) -> tuple[list[Task], F
             flight.append("take-off")
             if ctx.arena is not None:
                 _check_drift_room(ctx, [(f"pad {p.name}", (p.x, p.y)) for p in ctx.arena.pads], s)
+                _check_pad_spacing(ctx, ctx.arena, s)
         elif isinstance(s, ast.Goto):
             task = goto_task(ctx, s, next_id, flight)
         elif isinstance(s, ast.Climb):
