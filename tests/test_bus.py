@@ -1,5 +1,7 @@
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imavctl.comms.bus import InProcessNetwork, LinkQuality
 from imavctl.messages import PoseShare
@@ -97,3 +99,88 @@ def test_messages_fast_init_is_the_dataclass_init(cls):
     with pytest.raises(TypeError):
         cls(*values.values(), 0.0)
     assert repr(full).startswith(cls.__name__ + "(")
+
+
+class _QueuePerReceiver:
+    """The in-process network's definition: every message pushed into each other receiver's
+    priority queue at its delivery time (send order breaks ties), popped when due."""
+
+    def __init__(self, ids, rng, quality):
+        self.queues = {i: [] for i in ids}
+        self.rng, self.quality, self.order, self.now_s = rng, quality, 0, 0.0
+        self.sender_quality = {}
+
+    def send(self, message):
+        import heapq
+
+        quality = self.sender_quality.get(message.drone_id, self.quality)
+        for receiver, queue in self.queues.items():
+            if receiver == message.drone_id:
+                continue
+            if quality.loss > 0.0 and self.rng.random() < quality.loss:
+                continue
+            delay = quality.latency_s
+            if quality.jitter_s > 0.0:
+                delay += abs(self.rng.normal(0.0, quality.jitter_s))
+            self.order += 1
+            heapq.heappush(queue, (self.now_s + delay, self.order, message))
+
+    def receive(self, receiver, now_s):
+        import heapq
+
+        queue, out = self.queues[receiver], []
+        while queue and queue[0][0] <= now_s:
+            out.append(heapq.heappop(queue)[2])
+        return out
+
+
+_LINKS = st.sampled_from(
+    [
+        LinkQuality(),
+        LinkQuality(latency_s=0.1),
+        LinkQuality(latency_s=0.03, jitter_s=0.02),
+        LinkQuality(loss=0.3),
+        LinkQuality(loss=0.2, latency_s=0.05),
+    ]
+)
+
+
+@given(
+    seed=st.integers(0, 2**16),
+    default=_LINKS,
+    own=st.dictionaries(st.integers(1, 4), _LINKS, max_size=2),
+    steps=st.lists(
+        st.tuples(st.floats(0.0, 0.08), st.integers(1, 4), st.booleans(), st.integers(1, 4)),
+        min_size=1,
+        max_size=300,
+    ),
+)
+@settings(max_examples=150, deadline=None)
+def test_network_delivers_as_one_queue_per_receiver(seed, default, own, steps):
+    """Whatever the senders' link qualities (the same for all or their own), the network hands
+    each receiver the messages its own priority queue would, in the same order: the log shared by
+    the receivers of a message without draws, its trimming (a small threshold here) included."""
+    import imavctl.comms.bus as bus
+
+    saved, bus._LOG_TRIM = bus._LOG_TRIM, 3
+    try:
+        ids = [1, 2, 3, 4]
+        net = InProcessNetwork(ids, np.random.default_rng(seed), default)
+        ref = _QueuePerReceiver(ids, np.random.default_rng(seed), default)
+        net.sender_quality.update(own)
+        ref.sender_quality.update(own)
+        now_s = 0.0
+        for seq, (advance_s, sender, receive, receiver) in enumerate(steps):
+            now_s += advance_s
+            net.now_s = ref.now_s = now_s
+            message = PoseShare(sender, now_s, seq, float(sender), 0.0, 1.5, 0.0, True)
+            net.endpoint(sender).publish(message)
+            ref.send(message)
+            if receive:
+                got = net.endpoint(receiver).receive(now_s)
+                assert [m.seq for m in got] == [m.seq for m in ref.receive(receiver, now_s)]
+        for receiver in ids:
+            got = net.endpoint(receiver).receive(now_s + 1.0)
+            assert [m.seq for m in got] == [m.seq for m in ref.receive(receiver, now_s + 1.0)]
+    finally:
+        bus._LOG_TRIM = saved

@@ -222,3 +222,27 @@ def test_alt_heuristic_keeps_astar_optimal(imav_arena):
             assert b.expanded <= a.expanded
             fewer += b.expanded < a.expanded
     assert fewer >= 5
+
+
+def test_a_repeated_search_is_answered_as_a_fresh_one(gt):
+    """plan_path and route_lengths keep their recent answers on the static costs: asked again
+    with the same inputs (in any order, among others) they answer what a search answers; an
+    input of another type (a list start) or value (a drone moved by 1e-9 m) is searched."""
+    from imavctl.planning.routes import _route_lengths, route_lengths
+    from imavctl.planning.search import _plan_path
+
+    config, roadmap, static = gt
+    kw = {"weight": config.potential_weight, "sharpness_per_m": config.potential_sharpness_per_m}
+    starts = [(8.3, 10.3), (0.5, -1.0), [8.3, 10.3]]
+    drone_sets = [[], [DroneDisc(2, 4.0, 10.3, 1.5)], [DroneDisc(2, 4.0 + 1e-9, 10.3, 1.5)]]
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        start = starts[rng.integers(len(starts))]
+        drones = drone_sets[rng.integers(len(drone_sets))]
+        got = plan_path(roadmap, static, start, (-0.3, 10.3), drones, **kw, k_connect=10)
+        want = _plan_path(roadmap, static, start, (-0.3, 10.3), drones, *kw.values(), 10, True)
+        assert got == want and type(got.points[0]) is type(start)
+        route = route_lengths(roadmap, static, tuple(start), drones, config.k_connect)
+        assert not route.flags.writeable
+        assert np.array_equal(route, _route_lengths(roadmap, static, start, drones, 10))
+    assert len(static.answers) > 0

@@ -1,3 +1,5 @@
+import math
+
 import pytest
 
 from imavctl.agent.supervisor import BatteryState, Supervisor, SupervisorConfig, SupervisorState
@@ -105,6 +107,17 @@ def test_non_finite_pose_is_ignored():
     sup = Supervisor(1)
     sup.receive(0.0, [_pose(2, 0.0, x=float("nan"))])
     assert sup.neighbours(0.1) == [] and sup.neighbour_poses_received == 0
+    for t, x, y, z in (
+        (0.0, math.inf, 0.0, 1.0),
+        (0.0, 0.0, 0.0, -math.inf),
+        (0.0, math.inf, -math.inf, 1.0),
+        (math.nan, 0.0, 0.0, 1.0),
+    ):
+        sup.receive(0.0, [PoseShare(2, t, 1, x, y, z, 0.0, True)])
+    assert sup.neighbours(0.1) == [] and sup.neighbour_poses_received == 0
+    # finite figures whose sum overflows are finite: the pose is taken
+    sup.receive(0.0, [PoseShare(2, 0.0, 1, 1e308, 1e308, 1.0, 0.0, True)])
+    assert [n.x for n in sup.neighbours(0.1)] == [1e308] and sup.neighbour_poses_received == 1
 
 
 def test_battery_thresholds():

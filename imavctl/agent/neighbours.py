@@ -90,12 +90,16 @@ class NeighbourTable:
         # every other agent's pose on every cycle: the names are local (a message's fields read
         # once, the count added once)
         me, table, isfinite, heard = self.drone_id, self._neighbours, math.isfinite, 0
+        hypot, max_speed, inf = math.hypot, _MAX_NEIGHBOUR_SPEED_MPS, math.inf
         for msg in messages:
             drone_id = msg.drone_id
             if drone_id == me:
                 continue
             x, y, z, stamp_s = msg.x, msg.y, msg.z, msg.stamp_s
-            if not (isfinite(x) and isfinite(y) and isfinite(z) and isfinite(stamp_s)):
+            # a finite sum has finite terms; only a message failing it is looked at term by term
+            if not isfinite(x + y + z + stamp_s) and not (
+                isfinite(x) and isfinite(y) and isfinite(z) and isfinite(stamp_s)
+            ):
                 continue
             record = table.get(drone_id)
             if record is None:
@@ -103,8 +107,8 @@ class NeighbourTable:
                 table[drone_id] = record
             dt_s = stamp_s - record.stamp_s
             if dt_s > 0.01:  # not the first pose, nor a repeat: its speed since the last one
-                speed = math.hypot(x - record.x, y - record.y) / dt_s
-                record.speed_mps = min(speed, _MAX_NEIGHBOUR_SPEED_MPS)
+                speed = hypot(x - record.x, y - record.y) / dt_s
+                record.speed_mps = max_speed if speed > max_speed else speed  # min(), NaN kept
             record.stamp_s = stamp_s
             record.x, record.y, record.z = x, y, z
             record.last_heard_s = now_s
@@ -114,7 +118,7 @@ class NeighbourTable:
             record.goal_x, record.goal_y = goal_x, goal_y
             # a non-finite or negative figure is no figure: the pose is taken as it is shared
             uncertainty_m = msg.uncertainty_m
-            record.uncertainty_m = uncertainty_m if 0.0 < uncertainty_m < math.inf else 0.0
+            record.uncertainty_m = uncertainty_m if 0.0 < uncertainty_m < inf else 0.0
             record.received += 1
             record.offline_since_s = None
             heard += 1

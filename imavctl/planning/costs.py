@@ -27,7 +27,7 @@ from imavctl.arena.model import Arena
 from imavctl.jit import njit, warmup
 from imavctl.planning.astar import Graph
 from imavctl.planning.field import potential_scalar
-from imavctl.planning.roadmap import Roadmap
+from imavctl.planning.roadmap import LruCache, Roadmap
 
 if TYPE_CHECKING:  # annotations only: validate need not import the message types
     from imavctl import messages
@@ -232,6 +232,9 @@ class StaticCosts:
     obstacles: ObstacleSet  # the same elements + bounds, for connections and shortcuts
     _graph: Graph | None = None
     _node_clearance: Array | None = None
+    # answers of the pure searches over these costs (a route_lengths or plan_path call with
+    # the very inputs of a recent one: a hovering drone's planner asks the same cycle after cycle)
+    answers: LruCache = field(default_factory=lambda: LruCache(64))
 
     def graph(self, roadmap: Roadmap) -> Graph:
         """The roadmap with these costs as A* reads it (a node's edges contiguous: cost in

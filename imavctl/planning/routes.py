@@ -251,6 +251,20 @@ def route_lengths(
     segment keeps the inflation clearance and the keep-outs. This orders yield spot candidates
     by how far the drone must fly, not by straight-line distance (a spot just behind a wall is
     near in a straight line and far by air)."""
+    key = ("route_lengths", float(xy[0]), float(xy[1]), tuple(drones), k_connect)
+    hit = static.answers.get(key)
+    if hit is not None and hit[0] is roadmap:
+        return hit[1]
+    route = _route_lengths(roadmap, static, xy, drones, k_connect)
+    route.flags.writeable = False  # shared by the calls with these inputs
+    static.answers[key] = (roadmap, route)
+    return route
+
+
+def _route_lengths(
+    roadmap: Roadmap, static: StaticCosts, xy: XY, drones: list[DroneDisc], k_connect: int
+) -> np.ndarray:
+    """:func:`route_lengths`, computed."""
     nodes = roadmap.nodes
     if len(nodes) == 0:
         return np.full(0, math.inf)

@@ -329,6 +329,35 @@ def plan_path(
             return PlanResult(
                 False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y)
             )
+    # a search with the inputs of a recent one has its answer (the types too: they are in it)
+    key = ("plan_path", *map(_typed, (*start, *goal)), type(start), type(goal), tuple(drones))
+    key += (weight, sharpness_per_m, k_connect, simplify)
+    hit = static.answers.get(key)
+    if hit is not None and hit[0] is roadmap:
+        return hit[1]
+    result = _plan_path(
+        roadmap, static, start, goal, drones, weight, sharpness_per_m, k_connect, simplify
+    )
+    static.answers[key] = (roadmap, result)
+    return result
+
+
+def _typed(value: float) -> tuple[type, float]:
+    return type(value), value
+
+
+def _plan_path(
+    roadmap: Roadmap,
+    static: StaticCosts,
+    start: XY,
+    goal: XY,
+    drones: list[DroneDisc],
+    weight: float,
+    sharpness_per_m: float,
+    k_connect: int,
+    simplify: bool,
+) -> PlanResult:
+    """:func:`plan_path` past its drone checks, searched."""
     margin = roadmap.margin_m
     obs = static.obstacles
     step = roadmap.config.sample_step_m
