@@ -24,15 +24,18 @@ numba itself is imported by the first kernel call (``LazyKernel``): importing a 
 costs nothing until one runs. numba's cache checks only the source file of the kernel it loads, not the files of the kernels
 it calls (a kernel in localization.py that calls one in geometry.py would keep the old geometry
 code after an edit): so before numba loads anything this module drops every cached kernel of the package when a
-module with kernels changed (``_drop_stale_kernel_cache``: a few ms).
+module with kernels changed, or numba, llvmlite or numpy did (``_drop_stale_kernel_cache``: a few
+ms; ``__pycache__/kernel-cache.json`` records what the cache was built from).
 ``warm_up()`` compiles (or loads) every registered kernel; ``imavctl run`` calls it once before it
 starts the agent processes, so N processes do not all compile the same kernels at once. With an
-empty cache it compiles in one worker process per core (``_COMPILE_GROUPS``).
+empty cache it compiles in one worker process per core (``_COMPILE_GROUPS``). ``pip install``
+fills the cache at install time (build_backend/imavctl_build.py), so the first command loads it.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import sys
 from collections.abc import Callable
@@ -41,7 +44,9 @@ from typing import Any
 
 _WARMUPS: list[Callable[[], None]] = []
 _PACKAGE = Path(__file__).resolve().parent
-_FINGERPRINT = _PACKAGE / "__pycache__" / "numba-sources.sha256"
+_FINGERPRINT = _PACKAGE / "__pycache__" / "kernel-cache.json"
+# why the cache was dropped by this process (the spinner says it), "" when it was kept
+_stale_reason = ""
 
 
 def _sources_fingerprint(package: Path) -> str:
@@ -55,15 +60,51 @@ def _sources_fingerprint(package: Path) -> str:
     return digest.hexdigest()
 
 
+def _cache_key(package: Path) -> dict[str, str]:
+    """What the cached machine code depends on: the kernel sources, Python, and the numba,
+    llvmlite and numpy it was compiled with (numba checks only its own version; code compiled
+    against one numpy can differ from another's, e.g. in type promotion). Imports numba."""
+    import llvmlite
+    import numba
+    import numpy
+
+    return {
+        "sources": _sources_fingerprint(package),
+        "python": f"{sys.version_info.major}.{sys.version_info.minor}",
+        "numba": numba.__version__,
+        "llvmlite": llvmlite.__version__,
+        "numpy": numpy.__version__,
+    }
+
+
+def _why_stale(old: dict[str, str], new: dict[str, str]) -> str:
+    if not old:
+        return "no kernel cache yet"
+    changed = [
+        f"{k} {old.get(k)} -> {new[k]}" for k in new if k != "sources" and old.get(k) != new[k]
+    ]
+    if old.get("sources") != new["sources"]:
+        changed.insert(0, "kernel sources changed")
+    return ", ".join(changed) or "kernel sources changed"
+
+
 def _drop_stale_kernel_cache(
     package: Path = _PACKAGE, fingerprint_file: Path = _FINGERPRINT
 ) -> int:
-    """Delete the package's cached kernels (*.nbi, *.nbc) if any source changed since they were
-    written; returns how many files were deleted. A read-only install is left alone."""
+    """Delete the package's cached kernels (*.nbi, *.nbc) if any source, or numba, llvmlite or
+    numpy, changed since they were written (an install-time cache built in pip's build
+    environment with other versions than the runtime's is dropped here, not used half-way);
+    returns how many files were deleted. A read-only install is left alone."""
+    global _stale_reason
     try:
-        current = _sources_fingerprint(package)
-        if fingerprint_file.exists() and fingerprint_file.read_text().strip() == current:
+        current = _cache_key(package)
+        try:
+            old = json.loads(fingerprint_file.read_text())
+        except (OSError, ValueError):
+            old = {}
+        if old == current:
             return 0
+        _stale_reason = _why_stale(old if isinstance(old, dict) else {}, current)
         removed = 0
         for pattern in ("*.nbi", "*.nbc"):
             for path in package.rglob(pattern):
@@ -71,7 +112,7 @@ def _drop_stale_kernel_cache(
                 removed += 1
         fingerprint_file.parent.mkdir(exist_ok=True)
         tmp = fingerprint_file.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(current + "\n")
+        tmp.write_text(json.dumps(current, indent=1) + "\n")
         tmp.replace(fingerprint_file)
         return removed
     except OSError:
@@ -176,7 +217,9 @@ def warm_up(progress: Callable[[str], None] | None = None, jobs: int | None = No
     """Compile or load every kernel of the modules the agent and the simulator use; returns how
     many warm-up functions ran. ``progress`` is told what is being done before each step.
 
-    With an empty cache (the first run after an install or an edit) the kernels are compiled in
+    ``pip install`` fills the cache (build_backend/imavctl_build.py runs this function in the
+    build). With an empty or stale cache (a kernel source edited, another numba or numpy, an
+    install that skipped that step) the kernels are compiled in
     ``jobs`` worker processes at once (default: ``IMAVCTL_COMPILE_JOBS``, else the usable cores,
     at most ``len(_COMPILE_GROUPS)``), each writing the on-disk cache; this process then loads
     them. The CPU time is the same (a little more: each worker imports numba), the wall time is
@@ -193,11 +236,14 @@ def warm_up(progress: Callable[[str], None] | None = None, jobs: int | None = No
     jobs = _compile_jobs() if jobs is None else jobs
     # a cold cache (an install, or any kernel source edited: _drop_stale_kernel_cache drops all);
     # a few kernels no warm-up calls stay uncached for good and must not start workers each run
+    verb = "loading" if cold == 0 else "compiling or loading"
     if jobs > 1 and 4 * cold >= len(_LAZY):
         _compile_in_workers(jobs, cold, progress)
+        verb = "loading"
     for k, function in enumerate(_WARMUPS):
         if progress is not None:
-            progress(f"{function.__module__.removeprefix('imavctl.')} ({k + 1}/{len(_WARMUPS)})")
+            module = function.__module__.removeprefix("imavctl.")
+            progress(f"{verb} {module} ({k + 1}/{len(_WARMUPS)})")
         function()
     return len(_WARMUPS)
 
@@ -241,8 +287,9 @@ def _compile_in_workers(jobs: int, cold: int, progress: Callable[[str], None] | 
     groups = [list(g) for g in _COMPILE_GROUPS[:jobs]]
     for extra in _COMPILE_GROUPS[jobs:]:
         groups[-1].extend(extra)
+    why = f" ({_stale_reason})" if _stale_reason else ""
     if progress is not None:
-        progress(f"compiling {cold} kernels in {len(groups)} processes")
+        progress(f"compiling {cold} kernels{why} in {len(groups)} processes")
     workers = [
         subprocess.Popen(
             [
@@ -258,7 +305,7 @@ def _compile_in_workers(jobs: int, cold: int, progress: Callable[[str], None] | 
     for done, worker in enumerate(workers, 1):
         worker.wait()
         if progress is not None:
-            progress(f"compiling {cold} kernels in {len(groups)} processes ({done} done)")
+            progress(f"compiling {cold} kernels{why} in {len(groups)} processes, {done} done")
 
 
 def _compile_group(modules: list[str]) -> None:
@@ -306,21 +353,30 @@ _COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
 
 
 def prepare_kernels(console=None) -> float:
-    """``warm_up()`` behind a spinner on a terminal (the first run after an install compiles every
-    kernel, tens of seconds; later runs load them from the cache); returns the seconds it took."""
+    """``warm_up()`` behind a spinner on a terminal; returns the seconds it took. With the cache
+    that ``pip install`` builds (build_backend/imavctl_build.py) the kernels load in about a
+    second; when it is missing or stale (a kernel source edited, numba or numpy changed, an
+    install with ``IMAVCTL_BUILD_KERNELS=0``) the spinner says so and what it compiles, tens of
+    seconds, and ``python -m imavctl.jit`` is how to rebuild it ahead of time."""
     import time
 
     start = time.perf_counter()
     if console is not None and console.is_terminal:
-        head = "compiling kernels (first run after an install; cached afterwards)"
-        with console.status(head) as status:
-            warm_up(lambda step: status.update(f"{head}: {step}"))
+        with console.status("kernels: loading") as status:
+
+            def show(step: str) -> None:
+                head = (
+                    "kernels" if not step.startswith("compiling") else "kernels (cached afterwards)"
+                )
+                status.update(f"{head}: {step}")
+
+            warm_up(show)
     else:
         warm_up()
     return time.perf_counter() - start
 
 
-if __name__ == "__main__":  # `python -m imavctl.jit`: build the kernel cache now (after an install)
+if __name__ == "__main__":  # `python -m imavctl.jit`: build (or check) the kernel cache now
     from rich.console import Console
 
     seconds = prepare_kernels(Console(stderr=True))

@@ -1,5 +1,6 @@
 """The kernel convention of imavctl.jit: numpy semantics inside kernels, a working warm-up."""
 
+import json
 import math
 import sys
 import types
@@ -34,7 +35,12 @@ def test_warm_up_runs_every_registered_function(monkeypatch):
     assert calls == ["a", "b"]
     steps: list[str] = []
     assert jit.warm_up(steps.append) == 2  # what a spinner shows: numba, then each module
-    assert steps[0] == "loading numba" and steps[1].endswith("(1/2)") and len(steps) == 3
+    assert (
+        steps[0] == "loading numba"
+        and steps[1].startswith("loading ")
+        and steps[1].endswith("(1/2)")
+        and len(steps) == 3
+    )
 
 
 def test_every_warm_up_module_is_in_one_compile_group():
@@ -68,11 +74,18 @@ def test_a_cold_cache_is_compiled_in_worker_processes_then_loaded(monkeypatch):
     monkeypatch.setattr(jit, "_cold_kernels", lambda: 5)
     # the registry as if only these modules were loaded (in a full run, every kernel module is)
     monkeypatch.setattr(jit, "_LAZY", [])
+    monkeypatch.setattr(jit, "_stale_reason", "")  # the cache was not dropped: no reason known
     steps: list[str] = []
     assert jit.warm_up(steps.append, jobs=2) == 1  # a failing worker (no such module) is no error
     assert calls == ["a"]
-    assert "compiling 5 kernels in 2 processes" in steps
-    assert steps[-2] == "compiling 5 kernels in 2 processes (2 done)"
+    assert steps[1] == "compiling 5 kernels in 2 processes"
+    assert steps[-2] == "compiling 5 kernels in 2 processes, 2 done"
+    assert steps[-1].startswith("loading ")  # the workers compiled: this process loads
+    # what the spinner says when _load_numba dropped a stale cache
+    monkeypatch.setattr(jit, "_stale_reason", "kernel sources changed")
+    steps.clear()
+    assert jit.warm_up(steps.append, jobs=2) == 1
+    assert steps[1] == "compiling 5 kernels (kernel sources changed) in 2 processes"
 
 
 def test_every_kernel_module_imports_and_warms_up():
@@ -93,25 +106,44 @@ def test_every_kernel_module_imports_and_warms_up():
         assert compiled, f"{module_name}: its warm-up compiled no kernel"
 
 
-def test_stale_kernel_caches_are_dropped_when_a_source_changes(tmp_path):
+def test_stale_kernel_caches_are_dropped_when_a_source_or_numba_changes(tmp_path, monkeypatch):
     package = tmp_path / "pkg"
     (package / "__pycache__").mkdir(parents=True)
     (package / "a.py").write_text("from imavctl.jit import njit\n")
     (package / "b.py").write_text("y = 1\n")  # no kernels
-    fingerprint = package / "__pycache__" / "numba-sources.sha256"
+    fingerprint = package / "__pycache__" / "kernel-cache.json"
     cached = [
         package / "__pycache__" / "a.f-1.py311.nbi",
         package / "__pycache__" / "a.f-1.py311.1.nbc",
     ]
-    for path in cached:
-        path.write_bytes(b"old machine code")
-    assert jit._drop_stale_kernel_cache(package, fingerprint) == 2  # no fingerprint yet: dropped
-    for path in cached:
-        path.write_bytes(b"machine code")
-    assert jit._drop_stale_kernel_cache(package, fingerprint) == 0  # unchanged sources: kept
+
+    def fill() -> None:
+        for path in cached:
+            path.write_bytes(b"machine code")
+
+    def drop() -> tuple[int, str]:
+        monkeypatch.setattr(jit, "_stale_reason", "")
+        return jit._drop_stale_kernel_cache(package, fingerprint), jit._stale_reason
+
+    fill()
+    assert drop() == (2, "no kernel cache yet")  # no fingerprint: dropped
+    fill()
+    assert drop() == (0, "")  # unchanged sources: kept
     assert all(path.exists() for path in cached)
     (package / "b.py").write_text("y = 2\n")  # a module without kernels
-    assert jit._drop_stale_kernel_cache(package, fingerprint) == 0
+    assert drop() == (0, "")
     (package / "a.py").write_text("from imavctl.jit import njit  # edited\n")
-    assert jit._drop_stale_kernel_cache(package, fingerprint) == 2
+    assert drop() == (2, "kernel sources changed")
     assert not any(path.exists() for path in cached)
+    # built by another numba (an install-time cache from a build environment of its own)
+    fill()
+    recorded = json.loads(fingerprint.read_text())
+    import numba
+
+    assert recorded["numba"] == numba.__version__ and recorded["python"].startswith("3.")
+    fingerprint.write_text(json.dumps({**recorded, "numba": "0.1.0"}))
+    assert drop() == (2, f"numba 0.1.0 -> {numba.__version__}")
+    assert not any(path.exists() for path in cached)
+    fingerprint.write_text("not json")  # a damaged record is no record
+    fill()
+    assert drop() == (2, "no kernel cache yet")

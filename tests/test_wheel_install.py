@@ -9,26 +9,40 @@ comes first). That keeps the test to what the wheel itself must get right (packa
 point, kernels compiling from the installed location) without installing every dependency
 again from the package index. One test: the install is the expensive part.
 
-Kernels: numba's cache is keyed by the source's content (not its path or time) and the machine,
-so the checkout's compiled kernels are valid for the installed copy of the same sources. The
-installed package gets them all but one module's (``geometry``), which the sim then compiles
-cold in the installed location: that proves the kernels compile and are cached there, and that
-cached kernels load there, without compiling all of them a second time (about 70 s of CPU).
+Kernels: ``pip wheel`` would compile every kernel into the wheel (build_backend/imavctl_build.py)
+in a build environment of its own (numba, llvmlite and numpy installed again: 15-20 s); here it
+is built without (``IMAVCTL_BUILD_KERNELS=0``: that such a wheel carries no cache is checked), and
+the backend's own steps then compile (load, when the checkout's cache is filled) the checkout's
+kernels and add their cache to the wheel, as ``build_wheel`` does. numba's cache is keyed by the
+source's content (not its path or time) and the machine, so the cache the wheel carries is valid
+for the installed copy of the same sources. It carries all of it but one module's
+(``geometry``), which the sim then compiles cold in the installed location: that proves the
+kernels compile and are cached there, and that packed kernels load there, without compiling all
+of them a second time (about 70 s of CPU).
 
 Slow and a subprocess test; the default test command runs it.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
 import sys
 import sysconfig
 import venv
+import zipfile
 from pathlib import Path
 
 import pytest
+
+_SPEC = importlib.util.spec_from_file_location(
+    "imavctl_build", Path(__file__).resolve().parents[1] / "build_backend" / "imavctl_build.py"
+)
+assert _SPEC is not None and _SPEC.loader is not None
+backend = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(backend)
 
 pytestmark = [pytest.mark.slow, pytest.mark.process]
 
@@ -53,11 +67,14 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
     build = _run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(work / "dist"), str(ROOT)],
         work,
-        env,
+        {**env, backend.SWITCH: "0"},
     )
     assert build.returncode == 0, build.stdout + build.stderr
     wheels = sorted((work / "dist").glob("imavctl-*.whl"))
     assert len(wheels) == 1, wheels
+    with zipfile.ZipFile(wheels[0]) as wheel:
+        assert not [n for n in wheel.namelist() if "__pycache__" in n]  # switched off: no cache
+    _pack_the_checkouts_kernel_cache(wheels[0], env)
     # no pip of its own (bootstrapping one is much of the set-up): this pip installs into it
     venv.EnvBuilder(with_pip=False, system_site_packages=False).create(work / "venv")
     bin_dir = work / "venv" / ("Scripts" if os.name == "nt" else "bin")
@@ -71,33 +88,30 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
     pip = [sys.executable, "-m", "pip", "--python", str(bin_dir / "python")]
     install = _run([*pip, "install", "--no-deps", str(wheels[0])], work, env)
     assert install.returncode == 0, install.stdout + install.stderr
-    _copy_the_checkouts_kernel_cache(Path(site_dir) / "imavctl", env)
     return bin_dir, env
 
 
-def _copy_the_checkouts_kernel_cache(package: Path, env: dict[str, str]) -> None:
-    """Fill (or load) the checkout's kernel cache, then copy it into the installed package, but
-    for COLD_MODULE's kernels (and with the sources' fingerprint: without it the installed
-    package would drop every cached kernel as stale)."""
-    checkout_env = {**env, "PYTHONPATH": str(ROOT)}
-    warm = _run([sys.executable, "-m", "imavctl.jit"], ROOT, checkout_env)
-    assert warm.returncode == 0, warm.stdout + warm.stderr
-    source = ROOT / "imavctl"
-    copied = 0
-    for path in [*source.rglob("*.nbi"), *source.rglob("*.nbc"), *source.rglob("*.sha256")]:
-        relative = path.relative_to(source)
-        if relative.parent == Path("__pycache__") and path.name.startswith(f"{COLD_MODULE}."):
-            continue
-        (package / relative).parent.mkdir(parents=True, exist_ok=True)
-        (package / relative).write_bytes(path.read_bytes())
-        copied += 1
-    assert copied > 50, copied
+def _pack_the_checkouts_kernel_cache(wheel: Path, env: dict[str, str]) -> None:
+    """What ``build_wheel`` does after setuptools' build, in this environment: fill (or load) the
+    checkout's kernel cache, then add it to the wheel, but for COLD_MODULE's kernels (with the
+    record of what it was built from: without it the installed package would drop every cached
+    kernel as stale)."""
+    built = backend.compile_kernels(ROOT)
+    assert built["sources"], built
+    files = {
+        arcname: path.read_bytes()
+        for arcname, path in backend.cache_files(ROOT).items()
+        if not arcname.startswith(f"imavctl/__pycache__/{COLD_MODULE}.")
+    }
+    assert "imavctl/__pycache__/kernel-cache.json" in files
+    assert len(files) > 50, sorted(files)
+    backend.add_to_wheel(wheel, files)
 
 
 def test_the_installed_wheel_works_from_an_empty_directory(installed, tmp_path):
     bin_dir, env = installed
     _the_wheel_ships_the_bundled_files_and_not_the_checkout(bin_dir, env, tmp_path)
-    _the_copied_kernels_load_and_only_the_cold_module_compiles(bin_dir, env, tmp_path)
+    _the_packed_kernels_load_and_only_the_cold_module_compiles(bin_dir, env, tmp_path)
     _validate_and_sim_the_bundled_mission_by_name(bin_dir, env, tmp_path)
     _the_cold_kernels_were_compiled_and_cached_in_the_installed_package(bin_dir, env, tmp_path)
 
@@ -177,7 +191,7 @@ def _probe(python: str, cwd: Path, env: dict[str, str]) -> dict:
     return json.loads(out.stdout)
 
 
-def _the_copied_kernels_load_and_only_the_cold_module_compiles(bin_dir, env, tmp_path):
+def _the_packed_kernels_load_and_only_the_cold_module_compiles(bin_dir, env, tmp_path):
     checkout_env = {**env, "PYTHONPATH": str(ROOT)}
     checkout = _probe(sys.executable, ROOT, checkout_env)
     installed = _probe(str(bin_dir / "python"), tmp_path, env)
