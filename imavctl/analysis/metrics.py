@@ -285,21 +285,21 @@ class SwarmMetrics:
             distance = self._distance.tolist()
             pair_min = math.inf
             contact = 2 * self._radius_m
-            for a, i in enumerate(pairs):
+            touching = []  # the pairs in contact now, (i, j) in order
+            for a, i in enumerate(pairs[:-1]):
                 row = distance[i]
-                for j in pairs[a + 1 :]:
-                    dist = row[j]
-                    pair_min = min(pair_min, dist)
-                    key = (i, j)
-                    if dist < contact:
-                        if key not in self._pair_in_collision:
-                            self._pair_in_collision.add(key)
-                            self.drone_drone_collisions += 1
-                            self.collision_events.append(
-                                {"t_s": round(now_s, 2), "drone": i + 1, "with": f"drone{j + 1}"}
-                            )
-                    else:
-                        self._pair_in_collision.discard(key)
+                others = pairs[a + 1 :]
+                dists = [row[j] for j in others]
+                pair_min = min(pair_min, *dists)  # pair by pair, as min(pair_min, dist) each
+                touching += [(i, j) for j, dist in zip(others, dists) if dist < contact]
+            for i, j in touching:
+                if (i, j) not in self._pair_in_collision:
+                    self.drone_drone_collisions += 1
+                    self.collision_events.append(
+                        {"t_s": round(now_s, 2), "drone": i + 1, "with": f"drone{j + 1}"}
+                    )
+            # every pair once present stays present (_has_flown): the set is those in contact
+            self._pair_in_collision = set(touching)
             self.min_separation_m = min(self.min_separation_m, pair_min)
         rows = None
         for i in idx:
