@@ -230,8 +230,11 @@ class PoseShare:
     z: float
     yaw_rad: float
     in_system: bool  # false while landed / after landing, as the original's isInTheSystem
-    # intent, beyond the paper: set while the drone waits, the goal (x, y in m) it waits for, so
-    # the drone it waits on can yield (deadlock-free deconfliction, agent/trajectory_planner.py)
+    # intent, beyond the paper (deadlock-free deconfliction, agent/trajectory_planner.py): the
+    # goal (x, y in m) the drone waits for (``waiting``: so the drone it waits on can yield) or,
+    # not waiting, flies to (two drones heading for goals close together: one goes first); its
+    # own x, y when it has none (the wire fields are the same as before: a pose from a sender
+    # that shared a goal only while waiting reads as heading for (0, 0))
     waiting: bool = False
     goal_x: float = 0.0
     goal_y: float = 0.0
@@ -252,6 +255,7 @@ class Neighbour:
     goal_x: float = 0.0
     goal_y: float = 0.0
     uncertainty_m: float = 0.0  # its shared pose may be this far off (PoseShare.uncertainty_m)
+    heading: bool = False  # not waiting, it flies to the goal (goal_x, goal_y) in m
 
 
 @message

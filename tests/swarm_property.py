@@ -69,10 +69,24 @@ class Swarm:
         for j, p in enumerate(self.planners):
             if j == i or not self.flying(j):
                 continue
-            intent = p.waiting_for_xy()
-            gx, gy = intent if intent is not None else (0.0, 0.0)
+            intent, heading = p.waiting_for_xy(), p.heading_for_xy()
             x, y = self.xy[j]
-            out.append(m.Neighbour(j + 1, x, y, self.z, self.t, True, intent is not None, gx, gy))
+            gx, gy = intent or heading or (x, y)
+            out.append(
+                m.Neighbour(
+                    j + 1,
+                    x,
+                    y,
+                    self.z,
+                    self.t,
+                    True,
+                    intent is not None,
+                    gx,
+                    gy,
+                    0.0,
+                    bool(heading),
+                )
+            )
         return out
 
     def step(self):

@@ -47,11 +47,12 @@ class _Swarm:
         for j, p in enumerate(self.planners):
             if j == i:
                 continue
-            intent = p.waiting_for_xy()
-            gx, gy = intent if intent is not None else (0.0, 0.0)
+            intent, heading = p.waiting_for_xy(), p.heading_for_xy()
+            x, y = self.xy[j]
+            gx, gy = intent or heading or (x, y)
             out.append(
                 m.Neighbour(
-                    j + 1, self.xy[j][0], self.xy[j][1], Z, self.t, True, intent is not None, gx, gy
+                    j + 1, x, y, Z, self.t, True, intent is not None, gx, gy, 0.0, bool(heading)
                 )
             )
         return out
@@ -147,7 +148,17 @@ def test_the_intent_travels_with_the_pose(warehouse):
     n = other.neighbours(1.0)
     assert len(n) == 1 and (n[0].waiting and (n[0].goal_x, n[0].goal_y) == (3.5, 4.5))
     plain = decode(encode(sup.pose_message(2.0, (1.0, 2.0, Z, 0.0, 0.0, 0.0))))
-    assert not plain.waiting
+    assert not plain.waiting and (plain.goal_x, plain.goal_y) == (1.0, 2.0)  # no goal: its place
+    other.receive(2.0, [plain])
+    assert not other.neighbours(2.0)[0].heading
+    # rule 10: not waiting, the goal it flies to travels in the same fields
+    flying = decode(
+        encode(sup.pose_message(3.0, (1.0, 2.0, Z, 0.0, 0.0, 0.0), None, 0.0, (6.0, 7.0)))
+    )
+    assert not flying.waiting and (flying.goal_x, flying.goal_y) == (6.0, 7.0)
+    other.receive(3.0, [flying])
+    n = other.neighbours(3.0)
+    assert n[0].heading and not n[0].waiting and (n[0].goal_x, n[0].goal_y) == (6.0, 7.0)
 
 
 def test_trapped_blocker_the_higher_priority_drone_backs_off(warehouse):
@@ -528,3 +539,52 @@ def test_a_moving_blocker_that_found_no_spot_tries_again(warehouse, monkeypatch)
     assert len(results) == 1  # not before the retry time
     p.step(t + SPOT_RETRY_S + 0.1, here, lap, None, [one])
     assert p.give_way.state is not None and p.give_way.state.spot == (8.0, 6.0)
+
+
+def test_two_drones_heading_for_one_free_goal_the_farther_waits_short_of_it(warehouse):
+    """Rule 10: drones 1 and 2 converge on the same free goal (the IMAV sweep's 7 drones, seed
+    2: both planned, neither waited, and they touched at the goal). Every drone shares the goal
+    it flies to; the farther one (drone 1: the distance decides, not the id) waits while drone
+    2 is still beyond the keep-out of the goal, short of it, and goes on when drone 2 has moved
+    on."""
+    goal = (9.0, 2.8)
+    s = _Swarm(warehouse, [(3.2, 3.2), (4.0, 2.1)], [goal, goal])  # inside each other's keep-out
+    keepout = s.planners[0].keepout_m
+    early_wait = False
+    for _ in range(80):
+        s.step()
+        two_out = math.dist(s.xy[1], goal) > keepout
+        if s.planners[0].waiting and two_out:
+            early_wait = True
+            assert math.dist(s.xy[0], goal) > keepout  # short of the goal
+        assert not s.planners[1].waiting  # the nearer one never waits
+        if s.at_goal(1):
+            break
+    assert early_wait and s.at_goal(1)
+    s.goals[1] = (11.0, 2.0, Z)  # drone 2 moves on: drone 1 may go
+    for _ in range(200):
+        s.step()
+        if s.at_goal(0):
+            break
+    assert s.at_goal(0)
+    assert s.min_separation() > keepout - 0.1
+
+
+def test_of_two_drones_heading_for_goals_close_together_never_both_wait():
+    """Rule 10 decides alike in every agent: whatever the poses and goals (within keep-out of
+    each other), one of the two goes first, and it never waits for the other."""
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    from imavctl.planning.deconfliction import contest_wait
+
+    coord = st.floats(-5.0, 5.0)
+
+    @given(coord, coord, coord, coord, coord, coord, st.floats(0.0, 1.49), st.floats(0.0, 6.3))
+    def check(ax, ay, bx, by, gx, gy, apart, angle):
+        ga, gb = (gx, gy), (gx + apart * math.cos(angle), gy + apart * math.sin(angle))
+        a_waits = contest_wait(1, (ax, ay), ga, [(2, bx, by, *gb)], 1.5)
+        b_waits = contest_wait(2, (bx, by), gb, [(1, ax, ay, *ga)], 1.5)
+        assert not (a_waits and b_waits)
+
+    check()

@@ -292,8 +292,9 @@ class Agent:
         if late >= self._rate_share.next_s and self._rate_share.due(now_s):
             intent = self.planner.waiting_for_xy()  # shared so a drone we wait on can yield
             uncertainty_m = self.pose_uncertainty_m()
+            heading = self.planner.heading_for_xy()  # and one heading for a goal near ours waits
             self.bus.publish(
-                self.supervisor.pose_message(now_s, self.pose(), intent, uncertainty_m)
+                self.supervisor.pose_message(now_s, self.pose(), intent, uncertainty_m, heading)
             )
         self.next_due_s = min(map(_NEXT_S, self._rates))
 

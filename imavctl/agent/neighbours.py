@@ -55,6 +55,7 @@ class _NeighbourRecord:
     stamp_s: float = math.nan  # its last pose's own stamp
     speed_mps: float = 0.0  # horizontal, from its last two poses
     uncertainty_m: float = 0.0  # how far its last pose may be off (its own figure)
+    heading: bool = False  # not waiting, it flies to (goal_x, goal_y)
 
 
 @dataclass
@@ -116,6 +117,10 @@ class NeighbourTable:
             goal_x, goal_y = msg.goal_x, msg.goal_y
             record.waiting = msg.waiting and isfinite(goal_x) and isfinite(goal_y)
             record.goal_x, record.goal_y = goal_x, goal_y
+            # no goal is shared as its own position (exactly: the same floats)
+            record.heading = (
+                not record.waiting and isfinite(goal_x + goal_y) and (goal_x, goal_y) != (x, y)
+            )
             # a non-finite or negative figure is no figure: the pose is taken as it is shared
             uncertainty_m = msg.uncertainty_m
             record.uncertainty_m = uncertainty_m if 0.0 < uncertainty_m < inf else 0.0
@@ -164,6 +169,7 @@ class NeighbourTable:
                     record.goal_x,
                     record.goal_y,
                     record.uncertainty_m,
+                    record.heading and online,
                 )
             )
         return out

@@ -140,13 +140,20 @@ class Supervisor(NeighbourTable):
         pose: tuple[float, ...],
         waiting_for_xy: tuple[float, float] | None = None,
         uncertainty_m: float = 0.0,
+        heading_for_xy: tuple[float, float] | None = None,
     ) -> PoseShare:
         """The shared pose; ``waiting_for_xy``: the goal (m) the planner waits for, if it waits;
-        ``uncertainty_m``: how far (m) the pose may be off while it is not trusted (0 when it is)."""
+        ``uncertainty_m``: how far (m) the pose may be off while it is not trusted (0 when it is);
+        ``heading_for_xy``: the goal (m) it flies to when not waiting (none: its own x, y)."""
         self._seq += 1
         self._altitude_m = float(pose[2])
         waiting = waiting_for_xy is not None and all(map(math.isfinite, waiting_for_xy))
-        goal_x, goal_y = waiting_for_xy if waiting and waiting_for_xy is not None else (0.0, 0.0)
+        if waiting and waiting_for_xy is not None:
+            goal_x, goal_y = waiting_for_xy
+        elif heading_for_xy is not None and all(map(math.isfinite, heading_for_xy)):
+            goal_x, goal_y = heading_for_xy
+        else:
+            goal_x, goal_y = pose[0], pose[1]
         return PoseShare(
             drone_id=self.drone_id,
             stamp_s=now_s,

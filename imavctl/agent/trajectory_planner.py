@@ -28,7 +28,9 @@ Rules (the paper's, with the original code's numbers):
   intent (the goal it waits for) with its pose, and the drone ids are a total priority order; a
   waiting drone that blocks a waiting drone of higher priority gives way to a reachable yield
   spot, a drone that keeps moving gives way to one that has waited long, and bounded waits end
-  the remaining gridlocks. The rules and why every wait ends:
+  the remaining gridlocks; every drone also shares the goal it flies to, and of two drones
+  heading for goals close together the nearer goes first (rule 10). The rules and why every
+  wait ends:
   :mod:`imavctl.planning.deconfliction`; this drone's side of them (the goal to plan for) is
   :class:`imavctl.planning.giving_way.GiveWay`. Without a conflict nothing changes (the paper's
   behaviour);
@@ -68,7 +70,7 @@ from imavctl.planning.costs import (
     elements_from_obstacles,
     static_costs,
 )
-from imavctl.planning.deconfliction import pad_clear, right_of_way
+from imavctl.planning.deconfliction import contest_wait, pad_clear, right_of_way
 from imavctl.planning.field import FieldParams, evaluate_segments
 from imavctl.planning.giving_way import GiveWay
 from imavctl.planning.roadmap import Roadmap, get_roadmap
@@ -209,6 +211,8 @@ class TrajectoryPlanner:
         self._inside_m: dict[int, float] = {}  # distance (m) to each nearby drone at the last plan
         self._start_clearance_m = math.inf  # static clearance (m) where the last path began
         self._keepouts: dict[int, float] = {}  # each neighbour's keep-out this cycle (m)
+        # the nearby drones heading for a goal (rule 10): (id, x, y, goal x, goal y), m
+        self._heading: list[tuple[int, float, float, float, float]] = []
 
     def reset(self) -> None:
         """Forget the goal and the path (e.g. the controller restarted): the next step plans anew.
@@ -363,6 +367,12 @@ class TrajectoryPlanner:
         self._keepouts = {n.drone_id: self.neighbour_keepout_m(n, now_s) for n in neighbours}
         goal = self.give_way.goal_for(now_s, xy, goal, neighbours, self.last_status, self._keepouts)
         drones = self._discs(xy, neighbours, lambda n: self._keepouts[n.drone_id])
+        r = self.config.neighbour_radius_m
+        self._heading = [
+            (n.drone_id, n.x, n.y, n.goal_x, n.goal_y)
+            for n in neighbours
+            if n.heading and math.hypot(n.x - xy[0], n.y - xy[1]) < r
+        ]
 
         if goal is None:
             had = self._goal is not None or self._path or self.last_status not in ("idle",)
@@ -393,6 +403,7 @@ class TrajectoryPlanner:
                 round(xy[1], 1),
                 tuple((q.drone_id, round(q.x, 2), round(q.y, 2)) for q in drones),
                 id(self._static),
+                self._heading_key(),
             )
             if key != self._last_attempt:
                 trigger = "retry"
@@ -438,6 +449,18 @@ class TrajectoryPlanner:
             return None
         return (float(g[0]), float(g[1]))
 
+    def heading_for_xy(self) -> XY | None:
+        """The intent to share when not waiting: the goal (x, y in m) this drone flies to (the
+        mission's, or a spot it gives way to), None if it waits or has none."""
+        g = self._goal
+        if g is None or self.waiting or self._mission_goal is None:
+            return None
+        return (float(g[0]), float(g[1]))
+
+    def _heading_key(self) -> tuple:
+        """The shared goals of the drones heading somewhere, rounded (a retry when one changes)."""
+        return tuple((d, round(gx, 2), round(gy, 2)) for d, _, _, gx, gy in self._heading)
+
     def _keepout(self, drone_id: int) -> float:
         """This cycle's keep-out (m) of neighbour ``drone_id`` (the plain one if not reported)."""
         return self._keepouts.get(drone_id, self.keepout_m)
@@ -445,9 +468,15 @@ class TrajectoryPlanner:
     def _right_of_way(
         self, xy: XY, goal_xy: XY, drones: list[DroneDisc]
     ) -> tuple[bool, list[DroneDisc]]:
-        """Rule 1's contested goal: :func:`imavctl.planning.deconfliction.right_of_way`."""
+        """Rule 1's contested goal (:func:`imavctl.planning.deconfliction.right_of_way`), and
+        rule 10's contested free goal (:func:`imavctl.planning.deconfliction.contest_wait`)."""
         margin_m = self.roadmap.margin_m
-        return right_of_way(self.drone_id, xy, goal_xy, drones, self.goal_occupied_m, margin_m)
+        wait, drones = right_of_way(
+            self.drone_id, xy, goal_xy, drones, self.goal_occupied_m, margin_m
+        )
+        if wait or not self._heading:
+            return wait, drones
+        return contest_wait(self.drone_id, xy, goal_xy, self._heading, self.keepout_m), drones
 
     def _path_trigger(self, xy: XY, drones: list[DroneDisc], map_changed: bool) -> str:
         # the rest of the path always ends at path[-1]: the right of way needs no projection, so
@@ -531,6 +560,7 @@ class TrajectoryPlanner:
             round(xy[1], 1),
             tuple((q.drone_id, round(q.x, 2), round(q.y, 2)) for q in drones),
             id(self._static),
+            self._heading_key(),
         )
         self._inside_m = {q.drone_id: math.hypot(q.x - xy[0], q.y - xy[1]) for q in drones}
         gxy = (float(goal[0]), float(goal[1]))

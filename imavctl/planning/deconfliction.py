@@ -1,7 +1,8 @@
 """Deconfliction between drones: who waits, who gives way, and where to (decentralized).
 
 Every drone evaluates the same rules on the same shared data (the others' poses and intents:
-``Neighbour.waiting`` with the goal ``goal_x, goal_y`` it waits for) over the same arena map,
+``Neighbour.waiting`` with the goal ``goal_x, goal_y`` it waits for, or ``Neighbour.heading``
+with the goal it flies to) over the same arena map,
 so no negotiation is needed. One drone's side of them (which goal to plan for: the mission's
 or a yield spot, and the state the rules keep between cycles) is
 :class:`imavctl.planning.giving_way.GiveWay`, which the agent's trajectory planner
@@ -84,6 +85,20 @@ Rules
    dock wall ("no path" while the bay was full), drifted into it with a draft (5 drones, seed
    6), and on the IMAV arena drones waited in the big window's opening, 0.82 m from its edges at
    best, and passed 0.07-0.10 m from them with the localization error of a blind leg.
+10. *A contested free goal*: every drone shares the goal it flies to, not only the one it waits
+    for (``Neighbour.heading``: the same two fields, with ``waiting`` false), and of two drones
+    heading for goals within the keep-out of each other, one goes first (:func:`contest_wait`):
+    the one nearer to its goal in a straight line, within ``CONTEST_TIE_M`` of each other the
+    lower id. The other waits (rule 1's "waiting", so rules 3-9 count it) once it comes within
+    the keep-out plus ``YIELD_MARGIN_M`` of either goal or of the drone that goes first, and
+    goes on when that drone waits itself, has reached its goal and moved on, or has left that
+    distance. Rule 1 covers a goal that another drone is at or inside the keep-out of; two
+    drones converging on a free goal side by side (each inside the other's keep-out, which then
+    only stops them closing in) both kept their paths until both were within about a metre of
+    it, where rule 1 held one and then the other while the first went on again, each within
+    the other's "occupied" distance (the IMAV sweep's 7 drones, seed 2: drones 1 and 6 touched
+    at the lap waypoint (-0.3, 1.7), 0.51 m apart, their estimates within 0.05 m of the truth). The decision uses only shared figures, and a band (not a point) for the tie,
+    so that a pose shared a cycle late does not let both go.
 
 A drone *holding* (waiting, or at its yield spot) has no direction of travel to watch: its yaw
 commander turns the camera to the known markers (:mod:`imavctl.agent.yaw_commander`), and yield
@@ -126,6 +141,9 @@ predecessor, of higher priority: by rule 3 L leaves at once when it has a yield 
 rule 5 its predecessor leaves after ``INVERSION_BOUND_S`` when L has none, so no cycle lasts.
 Rule 9 moves a waiting drone without ending its wait (the others count it on), to a spot off the
 other waiting drones' paths when one exists, once per place it must leave: it adds no edge.
+Rule 10 adds an edge A -> B only to a drone B that does not wait and goes first by an order
+of the shared figures alone (distance to its goal, then id), and drops it when B waits: it
+closes no cycle.
 A chain without a cycle ends at a drone that does not wait: it is moving along its path (or
 hovering at its goal for a bounded task), so the chain shortens; and when that drone keeps
 covering the waiting one for longer than ``WAIT_BOUND_S`` (a task of laps through it), rule 7
@@ -154,7 +172,8 @@ the cover of its goal and path, the pad it may be over and the closing-in replan
 Checked by ``tests/test_deconfliction.py`` (the dead-end bay, both ways; route order, third
 drones' goals, a holder moving off one, a drone flying laps giving way, the stale neighbour's
 keep-out in every rule, the other waiting drones' paths, a holder moving off one, a moving
-blocker's retried search, room before a marker, a wait beside a wall moved to room) and the
+blocker's retried search, room before a marker, a wait beside a wall moved to room, two drones
+converging on one free goal) and the
 swarm property over generated arenas
 (``tests/swarm_property.py``).
 """
@@ -182,6 +201,7 @@ YIELD_TRIES = 12  # yield spot candidates whose path is planned before giving up
 YIELD_VIEW_CANDIDATES = 40  # nearest candidates (by route) asked whether a marker is in view
 HOLD_ROOM_M = 0.6  # rule 9: a wait is held with this much room (m) beyond the inflation clearance
 ROOM_AT_M = 0.15  # rule 9: this near its spot a drone is there; it moves where it has less room
+CONTEST_TIE_M = 0.3  # rule 10: distances to the goals this close are a tie (the lower id first)
 
 
 def polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -237,6 +257,37 @@ def right_of_way(
             return True, drones
         out.append(DroneDisc(q.drone_id, q.x, q.y, max(occupied_m, dq - margin_m - 0.02)))
     return False, out
+
+
+def contest_wait(
+    drone_id: int,
+    xy: XY,
+    goal_xy: XY,
+    heading: Iterable[tuple[int, float, float, float, float]],
+    keepout_m: float,
+) -> bool:
+    """Rule 10's contested free goal: must drone ``drone_id`` at ``xy`` (m), heading for
+    ``goal_xy`` (m), wait for a drone heading for a goal within ``keepout_m`` of it?
+
+    ``heading`` lists the other drones that fly to a goal (not waiting): (drone id, x, y, goal x,
+    goal y), m, as they share them. Of two such drones the one nearer to its goal goes first;
+    within ``CONTEST_TIE_M`` of each other, the lower id (every agent decides alike from the
+    shared poses and goals: a band, not a point, so that the few centimetres a shared pose lags
+    behind do not let both go). The other waits once it comes within ``keepout_m`` plus
+    ``YIELD_MARGIN_M`` of either goal or of the first drone (short of the goal, and before two
+    drones converging on it fly side by side; not at once wherever it is).
+    """
+    gx, gy = goal_xy
+    d_me = math.hypot(gx - xy[0], gy - xy[1])
+    for q_id, qx, qy, qgx, qgy in heading:
+        if math.hypot(qgx - gx, qgy - gy) >= keepout_m:
+            continue
+        dq = math.hypot(qgx - qx, qgy - qy)
+        first = q_id < drone_id if abs(dq - d_me) < CONTEST_TIE_M else dq < d_me
+        near_m = min(d_me, math.hypot(qgx - xy[0], qgy - xy[1]), math.hypot(qx - xy[0], qy - xy[1]))
+        if first and near_m < keepout_m + YIELD_MARGIN_M:
+            return True
+    return False
 
 
 def pad_clear(pad_xy: XY, flying: Iterable[tuple[float, float, float]]) -> bool:
