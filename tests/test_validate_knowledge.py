@@ -138,6 +138,30 @@ def test_prediction_verdict():
     assert not _prediction_ok([ok, {**ok, "completed": False}])
 
 
+def test_the_prediction_names_drones_whose_estimate_drifted_past_the_tolerance(monkeypatch):
+    """validate --drones: a drone whose position estimate was ever farther from the truth than
+    the mission's tolerance is named (the warehouse example's first version, five drones: 0.5-1.2
+    m, where the swarm's yields and detours flew it blind; the replay flies each drone alone)."""
+    from rich.console import Console
+
+    import imavctl.cli.validate as validate_cli
+
+    per = [{"id": 1, "localization_max_m": 0.33}, {"id": 2, "localization_max_m": 0.52}]
+    per.append({"id": 3, "localization_max_m": None})  # no estimate (never flew)
+    assert validate_cli.drifted(per, 0.4) == [
+        {"drone": 2, "localization_max_m": 0.52, "tolerance_m": 0.4}
+    ]
+    assert validate_cli.drifted(per, 0.6) == []
+    console = Console(record=True, width=400)
+    monkeypatch.setattr(validate_cli, "stdout", console)
+    seed = {"seed": 8, "completed": True, "collisions": 0, "makespan_s": 400.0}
+    seed |= {"waiting_fraction": 0.1, "min_separation_m": 1.0, "stuck": []}
+    validate_cli._print_prediction([{**seed, "drift": validate_cli.drifted(per, 0.4)}], 5)
+    text = console.export_text()
+    assert "seed 8: drone 2's position estimate was up to 0.52 m from the truth" in text
+    assert "--drones 5 --seed 8" in text and "drone 1's" not in text
+
+
 def test_too_many_drones_is_a_usage_error():
     result = CliRunner().invoke(
         app, ["validate", str(ROOT / "examples" / "short.imav"), "--drones", "9"]
@@ -166,6 +190,7 @@ def test_swarm_prediction_flies_the_mission():
     [seed] = prediction["seeds"]
     assert prediction["ok"] and seed["completed"] and seed["collisions"] == 0
     assert seed["makespan_s"] > 0
+    assert seed["drift"] == []  # one drone on the IMAV arena keeps its estimate within 0.4 m
 
 
 def test_waits_where_no_marker_is_in_view_warn_and_the_warehouse_markers_cure_them():

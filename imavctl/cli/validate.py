@@ -149,7 +149,20 @@ def _predict_seed(
         "collisions": int(report.get("collisions") or 0)
         + int(report.get("drone_drone_collisions") or 0),
         "stuck": [e for d in per for e in (d.get("events") or []) if "stuck" in str(e).lower()][:3],
+        "drift": drifted(per, min(graph.settings.tolerance.x_m, graph.settings.tolerance.y_m)),
     }
+
+
+def drifted(per_drone: list[dict], tolerance_m: float) -> list[dict]:
+    """The drones of a report's ``per_drone`` whose position estimate was ever farther from the
+    truth (m) than ``tolerance_m`` (the mission's horizontal tolerance): where the swarm flew
+    them (giving way, waiting, detours) the camera saw too few markers, which the knowledge
+    replay (W507, W509), flying each drone alone along its plan, cannot see."""
+    return [
+        {"drone": d.get("id"), "localization_max_m": err, "tolerance_m": tolerance_m}
+        for d in per_drone
+        if (err := d.get("localization_max_m")) is not None and err > tolerance_m
+    ]
 
 
 def predict_swarm(
@@ -217,6 +230,18 @@ def _print_prediction(results: list[dict], drones: int, realism: str = "ideal") 
     for r in results:
         for event in r["stuck"]:
             stdout.print(Text(f"seed {r['seed']}: {event}", style="yellow"))
+        for d in r.get("drift", []):
+            stdout.print(
+                Text(
+                    f"seed {r['seed']}: drone {d['drone']}'s position estimate was up to "
+                    f"{d['localization_max_m']:.2f} m from the truth, more than the "
+                    f"{d['tolerance_m']:g} m tolerance: its camera saw too few markers where "
+                    "the simulator flew it (the swarm's waits, yields and detours, which the "
+                    f"knowledge replay does not fly); trace it with `imavctl sim MISSION --drones "
+                    f"{drones} --seed {r['seed']}`",
+                    style="yellow",
+                )
+            )
     ok = _prediction_ok(results)
     stdout.print(
         Text(
