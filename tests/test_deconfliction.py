@@ -588,3 +588,34 @@ def test_of_two_drones_heading_for_goals_close_together_never_both_wait():
         assert not (a_waits and b_waits)
 
     check()
+
+
+def test_with_no_spot_keeping_the_margin_a_spot_at_the_bare_keep_out_is_taken():
+    """Rule 11: in a strip 4 m wide, a drone on the path of the drone it yields to has no spot
+    with the keep-out plus ``YIELD_MARGIN_M`` of that path (the strip is too narrow), but one at
+    the bare keep-out (the swarm property's seed 4062: no spot with the margin, a wait of 61.1
+    s until a third drone moved)."""
+    from imavctl.arena.model import Arena
+    from imavctl.planning.deconfliction import YIELD_MARGIN_M, polyline_distance, yield_spot
+
+    strip = Arena.model_validate(
+        {
+            "name": "strip",
+            "bounds": {"x_min": 0, "x_max": 16, "y_min": 0, "y_max": 4, "ceiling_m": 3.5},
+            "walls": [],
+            "poles": [],
+            "markers": [],
+            "pads": [{"name": "pad1", "x": 1.0, "y": 1.0}],
+        }
+    )
+    p = TrajectoryPlanner(strip, drone_id=2)
+    path = np.array([(0.6, 1.75), (15.4, 1.75)])
+    far = polyline_distance(p.roadmap.nodes, path)
+    assert far.max() < p.keepout_m + YIELD_MARGIN_M  # no node keeps the margin
+    static = p._static_costs()
+    spot = yield_spot(
+        p.roadmap, static, (8.0, 1.75), (12.0, 1.75), path, [], p.keepout_m, **_spot_args(p)
+    )
+    assert spot is not None
+    assert polyline_distance(np.array([spot]), path)[0] >= p.keepout_m
+    assert math.dist(spot, (12.0, 1.75)) >= p.keepout_m

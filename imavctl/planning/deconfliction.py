@@ -99,6 +99,14 @@ Rules
     the other's "occupied" distance (the IMAV sweep's 7 drones, seed 2: drones 1 and 6 touched
     at the lap waypoint (-0.3, 1.7), 0.51 m apart, their estimates within 0.05 m of the truth). The decision uses only shared figures, and a band (not a point) for the tie,
     so that a pose shared a cycle late does not let both go.
+11. *A yield spot at the bare keep-out*: when no reachable yield spot keeps the keep-out plus
+    ``YIELD_MARGIN_M`` from the goal and path it clears, one that keeps the bare keep-out is
+    taken (in the same order, with the same preferences): the drones still stay a keep-out
+    apart, only the margin for a hover's drift goes. Without it a drone that found no spot
+    with the margin did not yield at all: in the swarm property's seed 4062 (mixed arena, 6
+    drones) drone 1 waited in a bay and drone 2 at its mouth against the arena's bound, and
+    neither had a spot with the margin until a third drone moved (a wait of 61.1 s; 102.4 s
+    with rule 10).
 
 A drone *holding* (waiting, or at its yield spot) has no direction of travel to watch: its yaw
 commander turns the camera to the known markers (:mod:`imavctl.agent.yaw_commander`), and yield
@@ -115,7 +123,7 @@ covariance when every known marker in view is gated out frame after frame (its l
 view can no longer correct.
 
 A yield spot is a roadmap node that (a) keeps the keep-out plus ``YIELD_MARGIN_M`` from the goal
-and the path it clears, (b) keeps the keep-out from every other drone and from every other
+and the path it clears (the bare keep-out when no reachable node does: rule 11), (b) keeps the keep-out from every other drone and from every other
 drone's take-off pad and the landing spots (a drone not yet flying is not reported, and one
 taking off there would meet the yielding drone at its pad), (c) keeps the inflation clearance
 from the static obstacles, (d) is *reachable*: the planner finds a path to it around the other
@@ -173,7 +181,7 @@ Checked by ``tests/test_deconfliction.py`` (the dead-end bay, both ways; route o
 drones' goals, a holder moving off one, a drone flying laps giving way, the stale neighbour's
 keep-out in every rule, the other waiting drones' paths, a holder moving off one, a moving
 blocker's retried search, room before a marker, a wait beside a wall moved to room, two drones
-converging on one free goal) and the
+converging on one free goal, a spot at the bare keep-out) and the
 swarm property over generated arenas
 (``tests/swarm_property.py``).
 """
@@ -342,7 +350,8 @@ def yield_spot(
         keep-out from it, and the path to it avoids them.
     keepout_m
         The keep-out (m) of the drone yielded to: the spot keeps it plus ``YIELD_MARGIN_M`` from
-        that drone's goal and path; and the centre distance kept from the pads and spots.
+        that drone's goal and path (it alone when no reachable spot does: rule 11); and the
+        centre distance kept from the pads and spots.
     reserved
         Points (m) a drone may appear at without being reported: the other drones' take-off pads
         and the landing spots; the spot keeps ``keepout_m`` from each.
@@ -371,18 +380,54 @@ def yield_spot(
     nodes = _xy_array(roadmap.nodes)
     if not len(nodes):
         return None
-    need = keepout_m + YIELD_MARGIN_M
-    ok = np.hypot(nodes[:, 0] - clear_goal[0], nodes[:, 1] - clear_goal[1]) >= need
     others = [(q.x, q.y, q.keepout_m) for q in drones] + [(x, y, keepout_m) for x, y in reserved]
-    ok &= clear_of(nodes, np.array(others, dtype=float).reshape(-1, 3))
-    ok &= static.node_clearance(roadmap) >= roadmap.inflation_m
-    ok = _far_from(nodes, ok, [clear_path], need)
-    if not ok.any():  # no candidate whatever the routes
-        return None
-    route = route_lengths(roadmap, static, xy, drones, k_connect)
-    ok &= np.isfinite(route)
-    if not ok.any():  # none reachable (what follows only orders and prefers among these)
-        return None
+    base = clear_of(nodes, np.array(others, dtype=float).reshape(-1, 3))
+    base &= static.node_clearance(roadmap) >= roadmap.inflation_m
+    route = None
+    # rule 11: the margin first; with none reachable, the bare keep-out (still clear of contact)
+    for need in (keepout_m + YIELD_MARGIN_M, keepout_m):
+        ok = base & (np.hypot(nodes[:, 0] - clear_goal[0], nodes[:, 1] - clear_goal[1]) >= need)
+        ok = _far_from(nodes, ok, [clear_path], need)
+        if not ok.any():  # no candidate whatever the routes
+            continue
+        if route is None:
+            route = route_lengths(roadmap, static, xy, drones, k_connect)
+        ok &= np.isfinite(route)
+        if not ok.any():  # none reachable (what follows only orders and prefers among these)
+            continue
+        spot = _first_reachable(
+            roadmap,
+            static,
+            xy,
+            nodes,
+            _yield_order(
+                roadmap, static, nodes, ok, route, need, avoid_goals, avoid_paths, in_view
+            ),
+            drones,
+            weight,
+            sharpness_per_m,
+            k_connect,
+        )
+        if spot is not None:
+            return spot
+    return None
+
+
+def _yield_order(
+    roadmap: Roadmap,
+    static: StaticCosts,
+    nodes: np.ndarray,
+    ok: np.ndarray,
+    route: np.ndarray,
+    need: float,
+    avoid_goals: Iterable[XY],
+    avoid_paths: Iterable[np.ndarray],
+    in_view: Callable[[XY], bool] | None,
+) -> np.ndarray:
+    """The yield spot candidates ``ok`` (a mask over ``nodes``) in the order they are tried:
+    clear of ``avoid_goals`` (rule 6) and ``avoid_paths`` (rule 8) by ``need`` (m) when any is,
+    by ``route``, the nearest ``YIELD_VIEW_CANDIDATES`` with room first, then with a marker
+    ``in_view``."""
     polite = ok.copy()
     for gx, gy in avoid_goals:
         polite &= np.hypot(nodes[:, 0] - gx, nodes[:, 1] - gy) >= need
@@ -398,10 +443,7 @@ def yield_spot(
     if in_view is not None:
         seen = np.array([in_view((float(nodes[k, 0]), float(nodes[k, 1]))) for k in head], bool)
     head = head[np.lexsort((np.arange(len(head)), ~seen, ~roomy))]
-    order = np.concatenate([head, order[YIELD_VIEW_CANDIDATES:]])
-    return _first_reachable(
-        roadmap, static, xy, nodes, order, drones, weight, sharpness_per_m, k_connect
-    )
+    return np.concatenate([head, order[YIELD_VIEW_CANDIDATES:]])
 
 
 def room_spot(
