@@ -26,8 +26,12 @@ BASELINE_NAMES = ("startup", "sim", "memory")
 ROWS = [
     ("cli_help_s", "imavctl --help (fresh process)", "s", "<=", 0.3),
     ("cli_validate_s", "imavctl validate imav2013 (fresh process)", "s", "<=", 0.5),
-    ("first_run_s", "first run after an install (compile kernels)", "s", "<=", 10.0),
-    ("first_run_cached_s", "the same, kernels cached", "s", None, None),
+    ("first_run_s", "first run after pip install -e . (fresh venv)", "s", "<=", 10.0),
+    ("first_run_cached_s", "the same, run again", "s", None, None),
+    ("first_run_cold_s", "first run, kernel cache cold (a source edited)", "s", None, None),
+    ("install_s", "pip install -e . (fresh venv, clean copy)", "s", None, None),
+    ("install_kernels_s", "its extra time (against IMAVCTL_BUILD_KERNELS=0)", "s", None, None),
+    ("install_kernels_compile_s", "its kernel compile (the backend's own clock)", "s", None, None),
     ("validate_5mb_s", "imavctl validate, a 5 MB mission (fresh process)", "s", "<=", 10.0),
     ("sim_rtf.1", "sim 1 drone", "x real time", None, None),
     ("sim_rtf.3", "sim 3 drones", "x real time", None, None),
@@ -54,6 +58,9 @@ CPU_OF = {  # start-up rows: the process's CPU time next to the wall time
     "cli_help_s": "cli_help_cpu_s",
     "cli_validate_s": "cli_validate_cpu_s",
     "first_run_s": "first_run_cpu_s",
+    "first_run_cold_s": "first_run_cold_cpu_s",
+    "install_s": "install_cpu_s",
+    "install_kernels_s": "install_kernels_cpu_s",
     "validate_5mb_s": "validate_5mb_cpu_s",
 }
 WALL_TWIN = {
@@ -146,7 +153,8 @@ def collect(
             if name == "startup":
                 from benchmarks import bench_startup
 
-                # the cold compile once, for this tree (minutes of CPU on a loaded machine)
+                # the cold compile and a fresh install once, for this tree (minutes on a loaded
+                # machine; the install uses pip's index as configured here)
                 r = bench_startup.run(quick, tree=tree, first_run=tree == ROOT)
                 details["startup_runs"] = r.pop("startup_runs")
                 doc.update(r)

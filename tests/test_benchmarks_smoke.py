@@ -118,3 +118,26 @@ def test_table_shows_targets_and_the_baseline_next_to_each_value():
     assert rows["peak RSS, 7-drone sim"][5] == "miss"
     text = cli.markdown_table(doc)
     assert "baseline: commit old" in text and "| baseline |" in text
+
+
+def test_first_run_benchmark_installs_a_clean_copy(tmp_path):
+    """The tree a fresh install gets: tracked and new files, none that git ignores (caches)."""
+    import subprocess
+
+    from benchmarks import bench_startup
+
+    tree = tmp_path / "tree"
+    (tree / "pkg" / "__pycache__").mkdir(parents=True)
+    (tree / ".gitignore").write_text("__pycache__/\n")
+    (tree / "pkg" / "a.py").write_text("a = 1\n")
+    (tree / "pkg" / "__pycache__" / "a.f-1.py311.nbi").write_bytes(b"cache")
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q"], cwd=tree, check=True)
+    subprocess.run([*git, "add", "."], cwd=tree, check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "a"], cwd=tree, check=True)
+    (tree / "pkg" / "b.py").write_text("b = 1\n")  # not committed yet: a clone of the work tree
+    copy = bench_startup.clean_copy(tree, tmp_path / "copy")
+    files = sorted(p.relative_to(copy).as_posix() for p in copy.rglob("*") if p.is_file())
+    assert files == [".gitignore", "pkg/a.py", "pkg/b.py"]
+    log = "  imavctl build: kernels compiled in 27.5 s (numba 0.68.1, llvmlite 0.50.0, numpy 2.4.6)"
+    assert float(bench_startup.COMPILED.search(log).group(1)) == 27.5
