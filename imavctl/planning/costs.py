@@ -296,6 +296,12 @@ class DroneDisc:
 _NO_DRONES = np.zeros((0, 3))
 
 
+def discs_key(drones: list[DroneDisc]) -> tuple:
+    """The drones' figures (id, x, y, keep-out) as one flat tuple: a memo key hashed in C (a
+    tuple of DroneDiscs hashes each through its Python ``__hash__``, on every lookup)."""
+    return tuple([v for q in drones for v in (q.drone_id, q.x, q.y, q.keepout_m)])
+
+
 def drone_array(drones: list[DroneDisc]) -> Array:
     """(D, 3) x, y, keep-out radius (m): the kernels' view of the other drones."""
     if not drones:

@@ -21,7 +21,7 @@ import numpy as np
 
 from imavctl.jit import njit, warmup
 from imavctl.planning.astar import _heap_pop, _heap_push
-from imavctl.planning.costs import DroneDisc, StaticCosts, drone_array
+from imavctl.planning.costs import DroneDisc, StaticCosts, discs_key, drone_array
 from imavctl.planning.roadmap import Roadmap
 from imavctl.planning.search import clamp_drones
 
@@ -251,7 +251,7 @@ def route_lengths(
     segment keeps the inflation clearance and the keep-outs. This orders yield spot candidates
     by how far the drone must fly, not by straight-line distance (a spot just behind a wall is
     near in a straight line and far by air)."""
-    key = ("route_lengths", float(xy[0]), float(xy[1]), tuple(drones), k_connect)
+    key = ("route_lengths", float(xy[0]), float(xy[1]), discs_key(drones), k_connect)
     hit = static.answers.get(key)
     if hit is not None and hit[0] is roadmap:
         return hit[1]

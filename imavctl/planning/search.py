@@ -17,7 +17,7 @@ import numpy as np
 
 from imavctl.jit import njit, warmup
 from imavctl.planning.astar import Graph, Links, astar_kernel
-from imavctl.planning.costs import DroneDisc, StaticCosts, drone_array
+from imavctl.planning.costs import DroneDisc, StaticCosts, discs_key, drone_array
 from imavctl.planning.field import (
     FieldParams,
     ObstacleArrays,
@@ -330,7 +330,7 @@ def plan_path(
                 False, reason="goal_occupied", blocking=f"drone {q.drone_id}", where=(q.x, q.y)
             )
     # a search with the inputs of a recent one has its answer (the types too: they are in it)
-    key = ("plan_path", *map(_typed, (*start, *goal)), type(start), type(goal), tuple(drones))
+    key = ("plan_path", *map(_typed, (*start, *goal)), type(start), type(goal), discs_key(drones))
     key += (weight, sharpness_per_m, k_connect, simplify)
     hit = static.answers.get(key)
     if hit is not None and hit[0] is roadmap:
