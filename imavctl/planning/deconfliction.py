@@ -380,19 +380,21 @@ def yield_spot(
     nodes = _xy_array(roadmap.nodes)
     if not len(nodes):
         return None
+    # the routes first: in a crowd the drone reaches few nodes (none when boxed in), and each
+    # test of a candidate is of that node alone, so they are made only at the nodes reached
+    route = route_lengths(roadmap, static, xy, drones, k_connect)
+    reached = np.flatnonzero(np.isfinite(route))
+    if not len(reached):
+        return None
+    at = nodes[reached]
     others = [(q.x, q.y, q.keepout_m) for q in drones] + [(x, y, keepout_m) for x, y in reserved]
-    base = clear_of(nodes, np.array(others, dtype=float).reshape(-1, 3))
-    base &= static.node_clearance(roadmap) >= roadmap.inflation_m
-    route = None
+    base = clear_of(at, np.array(others, dtype=float).reshape(-1, 3))
+    base &= static.node_clearance(roadmap)[reached] >= roadmap.inflation_m
     # rule 11: the margin first; with none reachable, the bare keep-out (still clear of contact)
     for need in (keepout_m + YIELD_MARGIN_M, keepout_m):
-        ok = base & (np.hypot(nodes[:, 0] - clear_goal[0], nodes[:, 1] - clear_goal[1]) >= need)
-        ok = _far_from(nodes, ok, [clear_path], need)
-        if not ok.any():  # no candidate whatever the routes
-            continue
-        if route is None:
-            route = route_lengths(roadmap, static, xy, drones, k_connect)
-        ok &= np.isfinite(route)
+        near = base & (np.hypot(at[:, 0] - clear_goal[0], at[:, 1] - clear_goal[1]) >= need)
+        ok = np.zeros(len(nodes), dtype=bool)
+        ok[reached] = _far_from(at, near, [clear_path], need)
         if not ok.any():  # none reachable (what follows only orders and prefers among these)
             continue
         spot = _first_reachable(

@@ -106,6 +106,8 @@ class GiveWay:
         self._spot_tried_s: dict[int, float] = {}  # rule 7's last failed spot search, by drone (s)
         self._room_tried_s = -math.inf  # rule 9's last failed search (s)
         self._free_paths: dict[tuple, np.ndarray] = {}  # other drones' drone-free paths (cache)
+        # by drone: the report last asked about, the map, and the key and path it had
+        self._free_path_of: dict[int, tuple[messages.Neighbour, object, tuple, np.ndarray]] = {}
         self._visibility: MarkerVisibility | None = None  # made when a yield first asks
         self._known_markers = np.zeros(0, dtype=bool)
         self._in_view: dict[tuple, bool] = {}  # yield spot candidates with a marker in view
@@ -122,15 +124,17 @@ class GiveWay:
     def free_path(self, q: messages.Neighbour) -> np.ndarray:
         """(n, 2) the path ``q`` would fly to the goal it waits for with no drone about (the same
         planner on the same map: every agent computes it alike); the straight segment if none."""
-        key = (
-            round(q.x, 1),
-            round(q.y, 1),
-            round(q.goal_x, 1),
-            round(q.goal_y, 1),
-            id(self._static_costs()),
-        )
+        # asked again for the same report (a cycle asks for each neighbour's path several
+        # times): the entry found then, while the cache still holds it
+        static = self._static_costs()
+        last = self._free_path_of.get(q.drone_id)
+        if last and last[0] is q and last[1] is static and self._free_paths.get(last[2]) is last[3]:
+            return last[3]
+        key = (round(q.x, 1), round(q.y, 1), round(q.goal_x, 1), round(q.goal_y, 1), id(static))
         if key in self._free_paths:
-            return self._free_paths[key]
+            path = self._free_paths[key]
+            self._free_path_of[q.drone_id] = (q, static, key, path)
+            return path
         if len(self._free_paths) > 64:
             self._free_paths.clear()
         result = plan_path(
@@ -147,6 +151,7 @@ class GiveWay:
         points = list(result.points) if result.ok else [(q.x, q.y), (q.goal_x, q.goal_y)]
         path = np.array(points, dtype=np.float64).reshape(-1, 2)
         self._free_paths[key] = path
+        self._free_path_of[q.drone_id] = (q, static, key, path)
         return path
 
     def goal_for(
