@@ -343,7 +343,7 @@ _COMPILE_GROUPS: tuple[tuple[str, ...], ...] = (
         "imavctl.planning.field",
         "imavctl.planning.visibility",
         "imavctl.platform.camera",
-        "imavctl.agent.trajectory_planner",
+        "imavctl.agent.path_check",
         "imavctl.geometry",
         "imavctl.arena.geometry",
         "imavctl.sim.marker_sensor",

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from imavctl import messages as m
-from imavctl.agent.trajectory_planner import TrajectoryPlanner, remaining_path
+from imavctl.agent.path_check import remaining_path
+from imavctl.agent.trajectory_planner import TrajectoryPlanner
 from imavctl.arena.geometry import obstacles_from_arena, wall_rectangles
 from imavctl.planning import PlannerConfig
 

@@ -11,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from imavctl.agent.trajectory_planner import TrajectoryPlanner, path_check_kernel, remaining_path
+from imavctl.agent.path_check import path_check_kernel, remaining_path
+from imavctl.agent.trajectory_planner import TrajectoryPlanner
 from imavctl.planning.costs import DroneDisc, drone_array
 
 xy = st.tuples(st.floats(-2.0, 10.0), st.floats(-5.0, 15.0))
