@@ -339,7 +339,7 @@ class TrajectoryPlanner:
                 round(xy[0], 1),
                 round(xy[1], 1),
                 tuple((q.drone_id, round(q.x, 2), round(q.y, 2)) for q in drones),
-                id(self._static),
+                self._static,  # itself, not its id: an id can be reused once the object is freed
                 self._heading_key(),
             )
             if key != self._last_attempt:
@@ -496,7 +496,7 @@ class TrajectoryPlanner:
             round(xy[0], 1),
             round(xy[1], 1),
             tuple((q.drone_id, round(q.x, 2), round(q.y, 2)) for q in drones),
-            id(self._static),
+            self._static,  # itself, not its id: an id can be reused once the object is freed
             self._heading_key(),
         )
         self._inside_m = {q.drone_id: math.hypot(q.x - xy[0], q.y - xy[1]) for q in drones}

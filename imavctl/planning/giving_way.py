@@ -130,7 +130,8 @@ class GiveWay:
         last = self._free_path_of.get(q.drone_id)
         if last and last[0] is q and last[1] is static and self._free_paths.get(last[2]) is last[3]:
             return last[3]
-        key = (round(q.x, 1), round(q.y, 1), round(q.goal_x, 1), round(q.goal_y, 1), id(static))
+        # the costs object itself (compared by identity), not its id: an id is reused once freed
+        key = (round(q.x, 1), round(q.y, 1), round(q.goal_x, 1), round(q.goal_y, 1), static)
         if key in self._free_paths:
             path = self._free_paths[key]
             self._free_path_of[q.drone_id] = (q, static, key, path)
