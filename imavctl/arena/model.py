@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from functools import cached_property
 from pathlib import Path
 
@@ -336,13 +337,26 @@ def _obstacle_at(arena: Arena, x: float, y: float) -> str | None:
     return None
 
 
+def close_pairs(
+    points: Sequence[tuple[float, float]], need_m: float
+) -> list[tuple[int, int, float]]:
+    """Pairs (i, j, distance in m; 0-based, i < j, in that order) of ``points`` (x, y in m) nearer
+    each other than ``need_m`` (pads, landing spots)."""
+    return [
+        (i, j, d)
+        for (i, a), (j, b) in itertools.combinations(enumerate(points), 2)
+        if (d := math.dist(a, b)) < need_m - 1e-9
+    ]
+
+
 def layout_problems(arena: Arena) -> list[tuple[str, str]]:
     """What is placed where it cannot be: a list of (key path, reason), empty when all is well.
 
     Checked: wall ends, poles (centre and radius), markers, pads, landing spots and named points
     inside the bounds (x, y, metres; on the boundary counts as inside); pads and landing spots
     outside every pole and wall footprint; pads at least the drone's size apart (closer, the
-    drones standing on them overlap; validate's W510 asks for the take-off drift on top); window openings below their wall's height; markers of a window or a
+    drones standing on them overlap; validate's W510 asks for the take-off drift on top); window
+    openings below their wall's height; markers of a window or a
     wall on that wall (along it, within its thickness plus ``MARKER_ON_WALL_TOLERANCE_M`` of its
     centre line, between the floor and its height), markers of a pole on its surface (within
     ``MARKER_ON_WALL_TOLERANCE_M`` of its radius, below its height) and markers below the
@@ -434,16 +448,15 @@ def layout_problems(arena: Arena) -> list[tuple[str, str]]:
             for i, spot in enumerate(arena.landing_zone.spots)
         ]
     size = arena.drone.size_m
-    for i, j in itertools.combinations(range(len(arena.pads)), 2):
+    for i, j, d in close_pairs([(pad.x, pad.y) for pad in arena.pads], size):
         a, c = arena.pads[i], arena.pads[j]
-        if (d := math.dist((a.x, a.y), (c.x, c.y))) < size - 1e-9:
-            out.append(
-                (
-                    f"pads[{j}] ({c.name})",
-                    f"the pad is {d:.2f} m from pad {a.name!r}: two drones standing on them "
-                    f"overlap (the drone is {size:g} m across)",
-                )
+        out.append(
+            (
+                f"pads[{j}] ({c.name})",
+                f"the pad is {d:.2f} m from pad {a.name!r}: two drones standing on them "
+                f"overlap (the drone is {size:g} m across)",
             )
+        )
     for key, what, (x, y) in places:
         outside(key, what, x, y)
         inside = _obstacle_at(arena, x, y)

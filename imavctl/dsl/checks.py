@@ -15,7 +15,7 @@ from typing import TypeVar
 import numpy as np
 
 from imavctl.arena.geometry import ObstacleSet, obstacles_from_arena
-from imavctl.arena.model import Arena, Wall, Window
+from imavctl.arena.model import Arena, Wall, Window, close_pairs
 from imavctl.dsl.context import fmt_value
 from imavctl.platform.ardrone import LINK_LOSS_FAILSAFE, LinkLossFailsafe
 
@@ -367,13 +367,7 @@ def crowded_landing_spots(arena: Arena) -> list[tuple[int, int, float]]:
     """Pairs (i, j, distance in m; 0-based, i < j) of the landing zone's spots nearer each other
     than :func:`landing_spot_spacing_m`."""
     spots = arena.landing_zone.spots if arena.landing_zone else []
-    need = landing_spot_spacing_m(arena)
-    return [
-        (i, j, d)
-        for i in range(len(spots))
-        for j in range(i + 1, len(spots))
-        if (d := math.dist(spots[i], spots[j])) < need - 1e-9
-    ]
+    return close_pairs(spots, landing_spot_spacing_m(arena))
 
 
 def pad_spacing_m(arena: Arena) -> float:
@@ -386,13 +380,7 @@ def pad_spacing_m(arena: Arena) -> float:
 def crowded_pads(arena: Arena) -> list[tuple[int, int, float]]:
     """Pairs (i, j, distance in m; 0-based, i < j) of pads nearer each other than
     :func:`pad_spacing_m`."""
-    pads, need = arena.pads, pad_spacing_m(arena)
-    return [
-        (i, j, d)
-        for i in range(len(pads))
-        for j in range(i + 1, len(pads))
-        if (d := math.dist((pads[i].x, pads[i].y), (pads[j].x, pads[j].y))) < need - 1e-9
-    ]
+    return close_pairs([(pad.x, pad.y) for pad in arena.pads], pad_spacing_m(arena))
 
 
 def _opening_at(arena: Arena, xy: tuple[float, float]) -> Window | None:
