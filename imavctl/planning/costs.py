@@ -16,8 +16,9 @@ a bounded U keep them comparable with lengths.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +34,7 @@ if TYPE_CHECKING:  # annotations only: validate need not import the message type
     from imavctl import messages
 
 Array = NDArray[np.float64]
+T = TypeVar("T")
 
 
 KEY_RESOLUTION = 0.01
@@ -249,6 +251,16 @@ class StaticCosts:
                 roadmap.node_landmarks,
             )
         return self._graph
+
+    def answer(self, key: tuple, roadmap: Roadmap, compute: Callable[[], T]) -> T:
+        """``compute()``'s answer, or the one a recent call with ``key`` on ``roadmap`` got (a
+        pure search over these costs: the same inputs, the same answer)."""
+        hit = self.answers.get(key)
+        if hit is not None and hit[0] is roadmap:
+            return hit[1]
+        value = compute()
+        self.answers[key] = (roadmap, value)
+        return value
 
     def node_clearance(self, roadmap: Roadmap) -> Array:
         """(N,) clearance (m) of each roadmap node from these obstacles (computed on first use)."""

@@ -97,8 +97,9 @@ Rules
     only stops them closing in) both kept their paths until both were within about a metre of
     it, where rule 1 held one and then the other while the first went on again, each within
     the other's "occupied" distance (the IMAV sweep's 7 drones, seed 2: drones 1 and 6 touched
-    at the lap waypoint (-0.3, 1.7), 0.51 m apart, their estimates within 0.05 m of the truth). The decision uses only shared figures, and a band (not a point) for the tie,
-    so that a pose shared a cycle late does not let both go.
+    at the lap waypoint (-0.3, 1.7), 0.51 m apart, their estimates within 0.05 m of the
+    truth). The decision uses only shared figures, and a band (not a point) for the tie, so
+    that a pose shared a cycle late does not let both go.
 11. *A yield spot at the bare keep-out*: when no reachable yield spot keeps the keep-out plus
     ``YIELD_MARGIN_M`` from the goal and path it clears, one that keeps the bare keep-out is
     taken (in the same order, with the same preferences): the drones still stay a keep-out
@@ -123,8 +124,8 @@ covariance when every known marker in view is gated out frame after frame (its l
 view can no longer correct.
 
 A yield spot is a roadmap node that (a) keeps the keep-out plus ``YIELD_MARGIN_M`` from the goal
-and the path it clears (the bare keep-out when no reachable node does: rule 11), (b) keeps the keep-out from every other drone and from every other
-drone's take-off pad and the landing spots (a drone not yet flying is not reported, and one
+and the path it clears (the bare keep-out when no reachable node does: rule 11), (b) keeps the
+keep-out from every other drone and from every other drone's take-off pad and the landing spots (a drone not yet flying is not reported, and one
 taking off there would meet the yielding drone at its pad), (c) keeps the inflation clearance
 from the static obstacles, (d) is *reachable*: the planner finds a path to it around the other
 drones as they are now, (e) by rule 6, keeps clear of the goals of the waiting drones of

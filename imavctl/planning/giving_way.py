@@ -140,7 +140,7 @@ class GiveWay:
             self._free_paths.clear()
         result = plan_path(
             self.roadmap,
-            self._static_costs(),
+            static,
             (q.x, q.y),
             (q.goal_x, q.goal_y),
             [],

@@ -252,13 +252,13 @@ def route_lengths(
     by how far the drone must fly, not by straight-line distance (a spot just behind a wall is
     near in a straight line and far by air)."""
     key = ("route_lengths", float(xy[0]), float(xy[1]), discs_key(drones), k_connect)
-    hit = static.answers.get(key)
-    if hit is not None and hit[0] is roadmap:
-        return hit[1]
-    route = _route_lengths(roadmap, static, xy, drones, k_connect)
-    route.flags.writeable = False  # shared by the calls with these inputs
-    static.answers[key] = (roadmap, route)
-    return route
+
+    def computed() -> np.ndarray:
+        route = _route_lengths(roadmap, static, xy, drones, k_connect)
+        route.flags.writeable = False  # shared by the calls with these inputs
+        return route
+
+    return static.answer(key, roadmap, computed)
 
 
 def _route_lengths(

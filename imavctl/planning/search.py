@@ -332,14 +332,13 @@ def plan_path(
     # a search with the inputs of a recent one has its answer (the types too: they are in it)
     key = ("plan_path", *map(_typed, (*start, *goal)), type(start), type(goal), discs_key(drones))
     key += (weight, sharpness_per_m, k_connect, simplify)
-    hit = static.answers.get(key)
-    if hit is not None and hit[0] is roadmap:
-        return hit[1]
-    result = _plan_path(
-        roadmap, static, start, goal, drones, weight, sharpness_per_m, k_connect, simplify
+    return static.answer(
+        key,
+        roadmap,
+        lambda: _plan_path(
+            roadmap, static, start, goal, drones, weight, sharpness_per_m, k_connect, simplify
+        ),
     )
-    static.answers[key] = (roadmap, result)
-    return result
 
 
 def _typed(value: float) -> tuple[type, float]:
